@@ -1,0 +1,13 @@
+//! `scr-core`: the physics twin of the two-segment soft continuum robot, the recording
+//! formats, and (in later modules) the latent models, training and control.
+//!
+//! The crate does no file or network I/O and spawns no threads, so it runs unchanged in the
+//! browser (`wasm32-unknown-unknown`), in the CLI and in the bridge.
+//!
+//! Units: pressures in bar, time in s, lengths in m; images are uint8 on disk and f32 in
+//! `[0, 1]` in models, row 0 at the top (the robot's base). The data rate is 50 Hz.
+
+#![warn(missing_docs)]
+
+pub mod data;
+pub mod twin;

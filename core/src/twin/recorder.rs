@@ -1,0 +1,123 @@
+//! Recording sessions on the twin: excite it, film it, and return a [`Recording`] in the
+//! authors' layout with our ground-truth extras.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::excitation::{self, SmoothParams};
+use super::{Observation, Twin, TwinConfig, TwinError, FRAME_DT, INPUTS};
+use crate::data::{Backbone, Frames, Layout, Recording, SCR_MATCH2_DT};
+
+/// What kind of excitation to record.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum RecordingKind {
+    /// Smooth random excitation (training data).
+    Smooth,
+    /// Random steps held 18 s (validation data; the static set is derived from it).
+    Steps,
+}
+
+/// Leading rest of a smooth recording: 5 s.
+pub const SMOOTH_REST_FRAMES: usize = 250;
+/// Leading rest of a step recording: 882 frames, so that the authors' static-set indices
+/// `arange(1782, N, 900)` fall on the last frame of each hold.
+pub const STEPS_REST_FRAMES: usize = 882;
+/// Hold time of a step, in frames (18 s).
+pub const STEP_HOLD_FRAMES: usize = 900;
+
+/// A recording request.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordSpec {
+    /// Excitation kind.
+    pub kind: RecordingKind,
+    /// Total number of 50 Hz frames, rest included.
+    pub frames: usize,
+    /// Seed for the excitation and all noise.
+    pub seed: u64,
+    /// Smooth-excitation parameters.
+    pub smooth: SmoothParams,
+}
+
+impl RecordSpec {
+    /// A recording of `minutes` minutes (rounded to whole frames).
+    pub fn minutes(kind: RecordingKind, minutes: f64, seed: u64) -> Result<Self, TwinError> {
+        if !(minutes.is_finite() && minutes > 0.0) {
+            return Err(TwinError::Duration(minutes));
+        }
+        let frames = (minutes * 60.0 / FRAME_DT).round() as usize;
+        if frames < 2 {
+            return Err(TwinError::Duration(minutes));
+        }
+        Ok(Self { kind, frames, seed, smooth: SmoothParams::default() })
+    }
+
+    /// The commanded pressures per frame and the trajectory time per frame.
+    pub fn commands(&self) -> (Vec<[f64; INPUTS]>, Vec<f64>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
+        // The excitation has its own generator, independent of the twin's sensor noise.
+        rng.set_stream(1);
+        let rest = match self.kind {
+            RecordingKind::Smooth => SMOOTH_REST_FRAMES,
+            RecordingKind::Steps => STEPS_REST_FRAMES,
+        }
+        .min(self.frames);
+        let active = self.frames - rest;
+        let excitation = match self.kind {
+            RecordingKind::Smooth => excitation::smooth(active, FRAME_DT, &self.smooth, &mut rng),
+            RecordingKind::Steps => {
+                excitation::steps(active, STEP_HOLD_FRAMES, self.smooth.max_pressure, &mut rng)
+            }
+        };
+        let mut cmd = vec![[0.0; INPUTS]; rest];
+        cmd.extend(excitation);
+        let time = (0..self.frames)
+            .map(|i| if i < rest { 0.0 } else { (i - rest + 1) as f64 * FRAME_DT })
+            .collect();
+        (cmd, time)
+    }
+}
+
+/// Runs the twin through the excitation and films it. `progress(done, total)` is called
+/// every 500 frames and at the end.
+pub fn record(
+    config: &TwinConfig,
+    spec: &RecordSpec,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Recording, TwinError> {
+    let mut twin = Twin::new(config.clone(), spec.seed)?;
+    let (commands, trajectory_time) = spec.commands();
+    let n = spec.frames;
+    let res = config.camera.resolution;
+    let points = config.rod.links() + 1;
+    let mut images = Vec::with_capacity(n * res * res);
+    let mut measured = Vec::with_capacity(n * INPUTS);
+    let mut commanded = Vec::with_capacity(n * INPUTS);
+    let mut backbone = Vec::with_capacity(n * points * 2);
+    let mut tip = Vec::with_capacity(n * 2);
+    let mut obs = Observation::default();
+    for (i, cmd) in commands.iter().enumerate() {
+        // Frame i: the camera and the sensors now; then the command for the next 20 ms.
+        twin.observe_into(&mut obs);
+        images.extend_from_slice(&obs.image);
+        measured.extend_from_slice(&obs.measured);
+        backbone.extend(obs.backbone.iter().flat_map(|p| [p[0] as f32, p[1] as f32]));
+        tip.extend_from_slice(&obs.tip);
+        twin.command(*cmd)?;
+        commanded.extend_from_slice(cmd);
+        twin.advance();
+        if (i + 1) % 500 == 0 || i + 1 == n {
+            progress(i + 1, n);
+        }
+    }
+    Ok(Recording {
+        frames: Frames::gray_u8(n, res, res, images),
+        actuation_dim: INPUTS,
+        pressure: measured,
+        trajectory_time: Some(trajectory_time),
+        dt: SCR_MATCH2_DT,
+        layout: Layout::ScrMatch2,
+        commanded: Some(commanded),
+        backbone: Some(Backbone { points, xy: backbone }),
+        tip: Some(tip),
+    })
+}

@@ -1,1 +1,51 @@
-fn main() {}
+//! `scr`: record datasets on the physics twin (and, as the project grows, train, import,
+//! check conformance, plan and evaluate).
+
+mod fsio;
+mod record;
+
+use clap::{Parser, Subcommand};
+
+/// Soft continuum robot: learned latent dynamics and open-loop control.
+#[derive(Parser, Debug)]
+#[command(name = "scr", version, about, propagate_version = true)]
+struct Cli {
+    /// Log more (-v: debug, -vv: trace). RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Record a dataset on the physics twin, or derive the static set from a step recording.
+    Record(record::RecordArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let level = match cli.verbose {
+        0 => "info",
+        1 => "debug",
+        _ => "trace",
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level)),
+        )
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+    let result = match cli.command {
+        Command::Record(args) => record::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -159,7 +159,7 @@ mod tests {
         }
         // Smooth: no frame-to-frame jump larger than a 2 Hz full-range sine would produce,
         // except where linear segments change (bounded by range / 0.25 s).
-        let max_jump = 0.86 / 0.25 * 0.02 + 1e-9;
+        let max_jump: f64 = 0.86 / 0.25 * 0.02 + 1e-9;
         for w in u.windows(2) {
             for c in 0..4 {
                 assert!((w[1][c] - w[0][c]).abs() <= max_jump.max(0.86 * std::f64::consts::PI * 2.0 * 0.02));

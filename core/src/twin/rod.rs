@@ -349,6 +349,28 @@ impl Rod {
 
     /// Advances the rod by `dt` seconds (one implicit step; use at most a few ms).
     pub fn step(&mut self, dt: f64) {
+        if !(dt > 0.0) || !self.solve_increment(dt) {
+            // A non-positive step, or a singular system (impossible for a positive mass
+            // matrix): keep the state rather than produce NaN.
+            return;
+        }
+        for j in 0..self.links() {
+            self.omega[j] += self.rhs[j];
+            self.phi[j] += dt * self.omega[j];
+        }
+    }
+
+    /// The exact (continuous-time) angular accelerations `M^-1 f(phi, omega)` of the current
+    /// state, in rad/s^2. The integrator does not use this; it is the ODE's right-hand side,
+    /// for checks such as energy balance along the flow.
+    pub fn acceleration(&mut self) -> Vec<f64> {
+        if self.solve_increment(0.0) { self.rhs.clone() } else { vec![f64::NAN; self.links()] }
+    }
+
+    /// Assembles and solves the linearly implicit system for the velocity increment, leaving
+    /// it in `rhs`: `(M (1 + dt a) + dt D + dt^2 K) dw = dt f - dt^2 K w`. With `dt == 0` the
+    /// system is `M a = f` and `rhs` receives the acceleration.
+    fn solve_increment(&mut self, dt: f64) -> bool {
         let n = self.links();
         let p = &self.params;
         let (ei, alpha, beta, air, g) =
@@ -417,18 +439,14 @@ impl Rod {
             if j > 0 {
                 ks_omega += -self.stiff_diag[j] * self.omega[j - 1];
             }
-            self.rhs[j] = dt * self.force[j] - dt * dt * ks_omega;
+            self.rhs[j] =
+                if dt > 0.0 { dt * self.force[j] - dt * dt * ks_omega } else { self.force[j] };
         }
         if self.solver.factor().is_err() {
-            // Cannot happen for a positive mass matrix and dt > 0; keep the state unchanged
-            // rather than produce NaN.
-            return;
+            return false;
         }
         self.solver.solve(&mut self.rhs);
-        for j in 0..n {
-            self.omega[j] += self.rhs[j];
-            self.phi[j] += dt * self.omega[j];
-        }
+        true
     }
 
     /// Backbone points from the base (index 0) to the tip (index `links()`), in m.

@@ -1,0 +1,122 @@
+//! `scr record`: smooth and step recordings on the twin, and the static set.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use scr_core::data::{derive_static_set, Recording, StaticSetParams};
+use scr_core::twin::recorder::{record, RecordSpec, RecordingKind};
+use scr_core::twin::TwinConfig;
+
+use crate::fsio;
+
+/// What to record.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Kind {
+    /// Smooth random excitation (sinusoids and ramps, <= 2 Hz, 0..0.86 bar), after 5 s rest.
+    Smooth,
+    /// Random setpoints held 18 s each, after 17.64 s rest.
+    Steps,
+    /// The static set derived from a step recording (needs --from).
+    Static,
+}
+
+/// Arguments of `scr record`.
+#[derive(Args, Debug)]
+#[command(after_help = "Examples:\n  \
+    scr record --kind smooth --minutes 15 --seed 1 --out data/smooth.npz\n  \
+    scr record --kind steps  --minutes 15 --seed 2 --out data/steps.npz\n  \
+    scr record --kind static --from data/steps.npz --out data/static.npz")]
+pub struct RecordArgs {
+    /// Recording kind.
+    #[arg(long, value_enum)]
+    kind: Kind,
+    /// Duration in minutes (smooth and steps).
+    #[arg(long, default_value_t = 15.0, conflicts_with = "from")]
+    minutes: f64,
+    /// Seed for the excitation and all sensor noise (same seed, same file).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Step recording to derive the static set from (static only).
+    #[arg(long)]
+    from: Option<PathBuf>,
+    /// First setpoint frame of the static set (the authors: 1782).
+    #[arg(long, default_value_t = 1782)]
+    offset: usize,
+    /// Frames between setpoints of the static set (18 s = 900).
+    #[arg(long, default_value_t = 900)]
+    spacing: usize,
+    /// Frames averaged before each setpoint.
+    #[arg(long, default_value_t = 50)]
+    window: usize,
+    /// Output .npz file (written atomically).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(args: RecordArgs) -> anyhow::Result<()> {
+    let rec = match args.kind {
+        Kind::Static => {
+            let Some(from) = &args.from else {
+                bail!("--kind static needs --from <steps.npz>");
+            };
+            let bytes = fsio::read(from)?;
+            let steps = Recording::from_npz(&bytes).with_context(|| format!("cannot load {}", from.display()))?;
+            let params = StaticSetParams { offset: args.offset, spacing: args.spacing, window: args.window };
+            let (set, sel) = derive_static_set(&steps, params)
+                .with_context(|| format!("cannot derive the static set from {}", from.display()))?;
+            tracing::info!("{} static states from setpoints {:?}..", sel.setpoints.len(), sel.setpoints.first());
+            set
+        }
+        kind => {
+            if args.from.is_some() {
+                bail!("--from is only for --kind static");
+            }
+            let kind = if kind == Kind::Smooth { RecordingKind::Smooth } else { RecordingKind::Steps };
+            let spec = RecordSpec::minutes(kind, args.minutes, args.seed).context("bad --minutes")?;
+            let bar = ProgressBar::new(spec.frames as u64).with_style(
+                ProgressStyle::with_template(
+                    "{msg} [{bar:40}] {pos}/{len} frames ({per_sec}, ETA {eta})",
+                )
+                .map_err(|e| anyhow::anyhow!("{e}"))?
+                .progress_chars("=> "),
+            );
+            bar.set_message("recording");
+            let start = Instant::now();
+            let rec = record(&TwinConfig::default(), &spec, &mut |done, _| bar.set_position(done as u64))?;
+            bar.finish_and_clear();
+            let secs = start.elapsed().as_secs_f64();
+            tracing::info!(
+                "simulated {:.1} s in {:.1} s ({:.0}x real time)",
+                spec.frames as f64 * rec.dt,
+                secs,
+                spec.frames as f64 * rec.dt / secs.max(1e-9)
+            );
+            rec
+        }
+    };
+    let bytes = rec.to_npz()?;
+    fsio::write_atomic(&args.out, &bytes)?;
+    let k = rec.actuation_dim;
+    let range = |c: usize| {
+        (0..rec.len()).map(|i| rec.pressure[i * k + c]).fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)))
+    };
+    println!(
+        "wrote {} ({} frames, {:.1} s at {:.0} Hz, {:.1} MB)",
+        args.out.display(),
+        rec.len(),
+        rec.len() as f64 * rec.dt,
+        1.0 / rec.dt,
+        bytes.len() as f64 / 1e6
+    );
+    for c in 0..k {
+        let (lo, hi) = range(c);
+        println!("  p{}: {:.3} .. {:.3} bar", c + 1, lo, hi);
+    }
+    if rec.rest_frames() > 0 {
+        println!("  leading rest: {} frames (trajectory_time == 0)", rec.rest_frames());
+    }
+    Ok(())
+}

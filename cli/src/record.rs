@@ -34,7 +34,7 @@ pub struct RecordArgs {
     #[arg(long, value_enum)]
     kind: Kind,
     /// Duration in minutes (smooth and steps).
-    #[arg(long, default_value_t = 15.0, conflicts_with = "from")]
+    #[arg(long, default_value_t = 15.0, allow_negative_numbers = true)]
     minutes: f64,
     /// Seed for the excitation and all sensor noise (same seed, same file).
     #[arg(long, default_value_t = 0)]
@@ -103,14 +103,18 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let range = |c: usize| {
         (0..rec.len()).map(|i| rec.pressure[i * k + c]).fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)))
     };
-    println!(
-        "wrote {} ({} frames, {:.1} s at {:.0} Hz, {:.1} MB)",
-        args.out.display(),
-        rec.len(),
-        rec.len() as f64 * rec.dt,
-        1.0 / rec.dt,
-        bytes.len() as f64 / 1e6
-    );
+    if rec.trajectory_time.is_some() {
+        println!(
+            "wrote {} ({} frames, {:.1} s at {:.0} Hz, {:.1} MB)",
+            args.out.display(),
+            rec.len(),
+            rec.len() as f64 * rec.dt,
+            1.0 / rec.dt,
+            bytes.len() as f64 / 1e6
+        );
+    } else {
+        println!("wrote {} ({} frames, static set)", args.out.display(), rec.len());
+    }
     for c in 0..k {
         let (lo, hi) = range(c);
         println!("  p{}: {:.3} .. {:.3} bar", c + 1, lo, hi);

@@ -211,6 +211,8 @@ fn dtype_name(dtype: &DType) -> String {
 /// Element types [`NpzWriter`] can store.
 pub trait Element: npyz::AutoSerialize + Copy {}
 impl Element for u8 {}
+impl Element for i32 {}
+impl Element for i64 {}
 impl Element for f32 {}
 impl Element for f64 {}
 

@@ -1,10 +1,8 @@
 //! `scr`: record datasets on the physics twin (and, as the project grows, train, import,
 //! check conformance, plan and evaluate).
 
-mod fsio;
-mod record;
-
 use clap::{Parser, Subcommand};
+use scr_cli::{models, record};
 
 /// Soft continuum robot: learned latent dynamics and open-loop control.
 #[derive(Parser, Debug)]
@@ -21,6 +19,10 @@ struct Cli {
 enum Command {
     /// Record a dataset on the physics twin, or derive the static set from a step recording.
     Record(record::RecordArgs),
+    /// Convert an authors' PyTorch checkpoint (model_checkpoint.pt + config.json) to a model file.
+    ImportTorch(models::ImportArgs),
+    /// Check a model against PyTorch reference outputs; fails above tolerance.
+    Conformance(models::ConformanceArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -40,6 +42,8 @@ fn main() -> std::process::ExitCode {
         .init();
     let result = match cli.command {
         Command::Record(args) => record::run(args),
+        Command::ImportTorch(args) => models::import(args),
+        Command::Conformance(args) => models::conformance(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

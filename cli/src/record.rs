@@ -56,6 +56,7 @@ pub struct RecordArgs {
     out: PathBuf,
 }
 
+/// `scr record`.
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let rec = match args.kind {
         Kind::Static => {
@@ -67,7 +68,9 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
             let params = StaticSetParams { offset: args.offset, spacing: args.spacing, window: args.window };
             let (set, sel) = derive_static_set(&steps, params)
                 .with_context(|| format!("cannot derive the static set from {}", from.display()))?;
-            tracing::info!("{} static states from setpoints {:?}..", sel.setpoints.len(), sel.setpoints.first());
+            let shown: Vec<String> = sel.setpoints.iter().take(4).map(|i| i.to_string()).collect();
+            let more = if sel.setpoints.len() > 4 { ", ..." } else { "" };
+            tracing::info!("{} static states at setpoint frames {}{more}", sel.setpoints.len(), shown.join(", "));
             set
         }
         kind => {

@@ -1,0 +1,6 @@
+//! The `scr` command line as a library, so that end-to-end tests can reuse its file handling.
+
+pub mod fsio;
+pub mod models;
+pub mod record;
+pub mod torch;

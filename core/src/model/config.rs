@@ -1,0 +1,403 @@
+//! One serde config describes every model: the beta-VAE encoder, the decoder (plain
+//! deconvolution or ABCD) and the latent dynamics (Koopman, MLP, oscillator network and all
+//! their variants). Presets give the control paper's six models and seven VON ablations.
+
+use serde::{Deserialize, Serialize};
+
+use super::ModelError;
+
+/// Current version of [`ModelConfig`] (and of the model file format).
+pub const CONFIG_VERSION: u32 = 1;
+
+/// The six main models and the seven VON ablations of the control paper.
+pub const PRESETS: [&str; 13] = [
+    "koopman",
+    "koopman_abcd",
+    "mlp",
+    "mlp_abcd",
+    "oscillator",
+    "von",
+    "von_ablation1",
+    "von_ablation2",
+    "von_ablation3",
+    "von_ablation4",
+    "von_ablation5",
+    "von_ablation6",
+    "von_ablation7",
+];
+
+/// A nonlinearity between layers.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Activation {
+    /// `max(x, slope x)`; PyTorch's `nn.LeakyReLU()` default slope is 0.01.
+    LeakyRelu {
+        /// Negative slope.
+        slope: f64,
+    },
+    /// Exact (erf) GELU, PyTorch's `nn.GELU()` default.
+    Gelu,
+    /// `max(x, 0)`.
+    Relu,
+    /// `tanh(x)`.
+    Tanh,
+}
+
+/// How the (delay-stacked) pressures enter the dynamics.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum InputMap {
+    /// An MLP `inputs -> hidden... -> outputs` with biases.
+    Mlp {
+        /// Hidden layer widths.
+        hidden: Vec<usize>,
+        /// Nonlinearity after every hidden layer.
+        activation: Activation,
+    },
+    /// A linear map without bias (`u @ B^T`).
+    Linear,
+}
+
+/// Damping matrix of the oscillator network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Damping {
+    /// A learned coupling matrix built like the stiffness.
+    Full,
+    /// Rayleigh damping `D = exp(alpha) M + exp(beta) K`.
+    Rayleigh,
+}
+
+/// Time integrator of the oscillator network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Integrator {
+    /// Symplectic Euler with implicit (diagonal) damping (control paper).
+    ImplicitDamping,
+    /// Explicit symplectic Euler (RA-L paper; ablation 7).
+    ExplicitSymplectic,
+}
+
+/// The latent dynamics.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DynamicsConfig {
+    /// `x' = K x + B(u)` on `x = [z, z_dot]`.
+    Koopman {
+        /// `B`, output size `2 L`.
+        input_map: InputMap,
+    },
+    /// `z_dot' = f([z, z_dot]) + B(u)`, `z' = z + dt z_dot'`.
+    Mlp {
+        /// Hidden widths of `f`.
+        hidden: Vec<usize>,
+        /// Nonlinearity of `f`.
+        activation: Activation,
+        /// `B`, output size `L`.
+        input_map: InputMap,
+    },
+    /// Coupled damped oscillators `M z'' + D z' + K (z - z0) = B(u)`.
+    Oscillator {
+        /// Latent dimensions per oscillator node (1, or 2 for the VON).
+        node_dim: usize,
+        /// Damping model.
+        damping: Damping,
+        /// Integrator.
+        integrator: Integrator,
+        /// Learnable rest position `z0` (else 0).
+        learn_rest: bool,
+        /// `B`, output size `L`.
+        input_map: InputMap,
+    },
+}
+
+/// The attention broadcast decoder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AbcdConfig {
+    /// Features per latent dimension (`F`).
+    pub feature_dim: usize,
+    /// Constant background logit (`background_token_value`).
+    pub background_logit: f64,
+    /// Latent dimensions sharing one attention map (2 for 2-D oscillator nodes).
+    pub dims_per_map: usize,
+    /// Hidden widths of the 1x1-conv attention network.
+    pub attention_hidden: Vec<usize>,
+    /// Hidden widths of the 1x1-conv pixel decoder.
+    pub decoder_hidden: Vec<usize>,
+    /// Gumbel noise on the logits during training (0 disables).
+    pub gumbel_noise: f64,
+}
+
+/// The decoder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DecoderConfig {
+    /// Linear + transposed convolutions.
+    Deconv,
+    /// Attention broadcast decoder.
+    Abcd(AbcdConfig),
+}
+
+/// A complete model description.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Format version ([`CONFIG_VERSION`]).
+    pub version: u32,
+    /// Preset or model name.
+    pub name: String,
+    /// Image channels (1 grayscale, 3 RGB).
+    pub channels: usize,
+    /// Image side in pixels (16, 32 or 64).
+    pub resolution: usize,
+    /// Latent size `L`.
+    pub latent_dim: usize,
+    /// Pressure inputs per time step.
+    pub actuation_dim: usize,
+    /// Stacked past inputs fed to the dynamics (1 = current only; oldest first).
+    pub actuation_delays: usize,
+    /// Time step of the dynamics, in s.
+    pub dt: f64,
+    /// Decoder.
+    pub decoder: DecoderConfig,
+    /// Dynamics.
+    pub dynamics: DynamicsConfig,
+}
+
+impl ModelConfig {
+    /// One of [`PRESETS`] for the two-segment robot (grayscale 32x32, L = 10, 4 inputs, 50 Hz).
+    pub fn preset(name: &str) -> Result<Self, ModelError> {
+        let gelu_b = |hidden: Vec<usize>| InputMap::Mlp { hidden, activation: Activation::Gelu };
+        let lrelu_b = InputMap::Mlp { hidden: vec![32, 32], activation: Activation::LeakyRelu { slope: 0.01 } };
+        let abcd = |background_logit: f64, dims_per_map: usize| {
+            DecoderConfig::Abcd(AbcdConfig {
+                feature_dim: 8,
+                background_logit,
+                dims_per_map,
+                attention_hidden: vec![128, 64, 64],
+                decoder_hidden: vec![64, 64, 64],
+                gumbel_noise: 0.0,
+            })
+        };
+        let koopman = DynamicsConfig::Koopman { input_map: gelu_b(vec![32, 16]) };
+        let mlp = DynamicsConfig::Mlp {
+            hidden: vec![24, 24],
+            activation: Activation::Gelu,
+            input_map: gelu_b(vec![32, 16]),
+        };
+        let osc = |node_dim, damping, integrator, learn_rest, input_map| DynamicsConfig::Oscillator {
+            node_dim,
+            damping,
+            integrator,
+            learn_rest,
+            input_map,
+        };
+        let von = |damping, integrator, input_map| osc(2, damping, integrator, true, input_map);
+        let (decoder, dynamics) = match name {
+            "koopman" => (DecoderConfig::Deconv, koopman),
+            "koopman_abcd" => (abcd(3.0, 1), koopman),
+            "mlp" => (DecoderConfig::Deconv, mlp),
+            "mlp_abcd" => (abcd(3.0, 1), mlp),
+            "oscillator" => (
+                DecoderConfig::Deconv,
+                osc(1, Damping::Full, Integrator::ImplicitDamping, false, lrelu_b.clone()),
+            ),
+            // Ablations 2-5 change only training settings (loss weights, beta, rest loss,
+            // single-step loss); their architecture is the VON's.
+            "von" | "von_ablation2" | "von_ablation3" | "von_ablation4" | "von_ablation5" => {
+                (abcd(1.0, 2), von(Damping::Full, Integrator::ImplicitDamping, lrelu_b))
+            }
+            "von_ablation1" => {
+                (abcd(1.0, 2), von(Damping::Full, Integrator::ImplicitDamping, InputMap::Linear))
+            }
+            "von_ablation6" => (abcd(1.0, 2), von(Damping::Rayleigh, Integrator::ImplicitDamping, lrelu_b)),
+            "von_ablation7" => {
+                (abcd(1.0, 2), von(Damping::Full, Integrator::ExplicitSymplectic, lrelu_b))
+            }
+            other => {
+                return Err(ModelError::Config(format!(
+                    "unknown preset `{other}`; presets are: {}",
+                    PRESETS.join(", ")
+                )));
+            }
+        };
+        let cfg = Self {
+            version: CONFIG_VERSION,
+            name: name.to_owned(),
+            channels: 1,
+            resolution: 32,
+            latent_dim: 10,
+            actuation_dim: 4,
+            actuation_delays: 1,
+            dt: 0.02,
+            decoder,
+            dynamics,
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Parses and validates a JSON config (as stored in model files).
+    pub fn from_json(json: &str) -> Result<Self, ModelError> {
+        let cfg: Self = serde_json::from_str(json)
+            .map_err(|e| ModelError::Config(format!("model config JSON: {e}")))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The config as pretty JSON.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Number of encoder convolutions for the resolution (3 up to 32 px, 4 for 64 px).
+    pub fn conv_layers(&self) -> usize {
+        if self.resolution <= 32 { 3 } else { 4 }
+    }
+
+    /// Side of the encoder's last feature map (and the deconv decoder's first).
+    pub fn bottleneck_side(&self) -> usize {
+        self.resolution >> self.conv_layers()
+    }
+
+    /// Channels of the encoder's last feature map.
+    pub fn bottleneck_channels(&self) -> usize {
+        32 << (self.conv_layers() - 1)
+    }
+
+    /// Inputs of the dynamics' input map per step (`actuation_dim * actuation_delays`).
+    pub fn input_width(&self) -> usize {
+        self.actuation_dim * self.actuation_delays
+    }
+
+    /// Checks sizes and cross-field consistency; every error names the field.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |field: &str, why: String| Err(ModelError::Config(format!("`{field}`: {why}")));
+        if self.version != CONFIG_VERSION {
+            return bad("version", format!("{} is not supported (this build reads {CONFIG_VERSION})", self.version));
+        }
+        if !(1..=4).contains(&self.channels) {
+            return bad("channels", format!("{} must be 1..=4", self.channels));
+        }
+        if ![16, 32, 64].contains(&self.resolution) {
+            return bad("resolution", format!("{} must be 16, 32 or 64", self.resolution));
+        }
+        if !(1..=256).contains(&self.latent_dim) {
+            return bad("latent_dim", format!("{} must be 1..=256", self.latent_dim));
+        }
+        if self.actuation_dim == 0 || self.actuation_dim > 64 {
+            return bad("actuation_dim", format!("{} must be 1..=64", self.actuation_dim));
+        }
+        if self.actuation_delays == 0 || self.actuation_delays > 64 {
+            return bad("actuation_delays", format!("{} must be 1..=64", self.actuation_delays));
+        }
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return bad("dt", format!("{} must be a finite number > 0", self.dt));
+        }
+        let widths_ok = |w: &[usize]| w.iter().all(|&x| (1..=4096).contains(&x));
+        let check_act = |field: &str, a: &Activation| match a {
+            Activation::LeakyRelu { slope } if !slope.is_finite() => {
+                bad(field, format!("leaky slope {slope} is not finite"))
+            }
+            _ => Ok(()),
+        };
+        let check_map = |m: &InputMap| match m {
+            InputMap::Mlp { hidden, activation } => {
+                if !widths_ok(hidden) {
+                    return bad("dynamics.input_map.hidden", format!("{hidden:?}: widths must be 1..=4096"));
+                }
+                check_act("dynamics.input_map.activation", activation)
+            }
+            InputMap::Linear => Ok(()),
+        };
+        let node_dim = match &self.dynamics {
+            DynamicsConfig::Koopman { input_map } => {
+                check_map(input_map)?;
+                1
+            }
+            DynamicsConfig::Mlp { hidden, activation, input_map } => {
+                if !widths_ok(hidden) {
+                    return bad("dynamics.hidden", format!("{hidden:?}: widths must be 1..=4096"));
+                }
+                check_act("dynamics.activation", activation)?;
+                check_map(input_map)?;
+                1
+            }
+            DynamicsConfig::Oscillator { node_dim, input_map, .. } => {
+                if !(*node_dim == 1 || *node_dim == 2) {
+                    return bad("dynamics.node_dim", format!("{node_dim} must be 1 or 2"));
+                }
+                if self.latent_dim % node_dim != 0 {
+                    return bad("dynamics.node_dim", format!("latent_dim {} is not a multiple of {node_dim}", self.latent_dim));
+                }
+                check_map(input_map)?;
+                *node_dim
+            }
+        };
+        if let DecoderConfig::Abcd(a) = &self.decoder {
+            if !(1..=256).contains(&a.feature_dim) {
+                return bad("decoder.feature_dim", format!("{} must be 1..=256", a.feature_dim));
+            }
+            if !a.background_logit.is_finite() {
+                return bad("decoder.background_logit", "must be finite".into());
+            }
+            if !(a.dims_per_map == 1 || a.dims_per_map == 2) || self.latent_dim % a.dims_per_map != 0 {
+                return bad("decoder.dims_per_map", format!("{} must be 1 or 2 and divide latent_dim", a.dims_per_map));
+            }
+            if a.dims_per_map != node_dim {
+                return bad(
+                    "decoder.dims_per_map",
+                    format!("{} must equal the oscillator node_dim {node_dim}", a.dims_per_map),
+                );
+            }
+            if a.attention_hidden.is_empty() || !widths_ok(&a.attention_hidden) {
+                return bad("decoder.attention_hidden", format!("{:?}: need >= 1 width in 1..=4096", a.attention_hidden));
+            }
+            if a.decoder_hidden.is_empty() || !widths_ok(&a.decoder_hidden) {
+                return bad("decoder.decoder_hidden", format!("{:?}: need >= 1 width in 1..=4096", a.decoder_hidden));
+            }
+            if !(a.gumbel_noise.is_finite() && a.gumbel_noise >= 0.0) {
+                return bad("decoder.gumbel_noise", format!("{} must be >= 0", a.gumbel_noise));
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of attention maps of the ABCD (`L / dims_per_map`), if it has one.
+    pub fn attention_maps(&self) -> Option<usize> {
+        match &self.decoder {
+            DecoderConfig::Abcd(a) => Some(self.latent_dim / a.dims_per_map),
+            DecoderConfig::Deconv => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_preset_is_valid_and_round_trips_through_json() {
+        for name in PRESETS {
+            let cfg = ModelConfig::preset(name).unwrap();
+            assert_eq!(ModelConfig::from_json(&cfg.to_json()).unwrap(), cfg);
+        }
+        assert!(ModelConfig::preset("vonn").unwrap_err().to_string().contains("unknown preset `vonn`"));
+    }
+
+    #[test]
+    fn bad_configs_name_the_field() {
+        let mut cfg = ModelConfig::preset("von").unwrap();
+        cfg.resolution = 48;
+        assert!(cfg.validate().unwrap_err().to_string().contains("`resolution`"));
+        let mut cfg = ModelConfig::preset("von").unwrap();
+        cfg.latent_dim = 9;
+        assert!(cfg.validate().unwrap_err().to_string().contains("node_dim"));
+        let err = ModelConfig::from_json("{\"version\": 1}").unwrap_err().to_string();
+        assert!(err.contains("missing field"), "{err}");
+        let mut json: serde_json::Value = serde_json::from_str(&ModelConfig::preset("koopman").unwrap().to_json()).unwrap();
+        json["surprise"] = 1.into();
+        assert!(ModelConfig::from_json(&json.to_string()).unwrap_err().to_string().contains("unknown field `surprise`"));
+    }
+}

@@ -1,0 +1,217 @@
+//! The latent models: one burn module type used unchanged by training, the browser and the
+//! CLI. The backend is the tensors' device, chosen at runtime (`Device::flex()` on the CPU,
+//! `.autodiff()` for training, wgpu with the `wgpu` feature).
+//!
+//! A model is a beta-VAE encoder, a decoder (plain deconvolution or the attention broadcast
+//! decoder, ABCD) and latent dynamics (Koopman, MLP or oscillator network; oscillator + ABCD
+//! is the VON), all described by one [`ModelConfig`].
+//!
+//! ```
+//! use burn::prelude::*;
+//! use scr_core::model::{LatentModel, ModelConfig};
+//! let device = Device::flex();
+//! let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 0, &device).unwrap();
+//! let images = Tensor::<4>::zeros([2, 1, 32, 32], &device);
+//! let (mu, _logvar) = model.encode(images).unwrap();
+//! let decoded = model.decode(mu.clone());
+//! assert_eq!(decoded.dims(), [2, 1, 32, 32]);
+//! let u = Tensor::<2>::zeros([2, 4], &device);
+//! let (z1, z_dot1) = model.step(mu.clone(), mu.zeros_like(), u).unwrap();
+//! assert_eq!(z1.dims(), [2, 10]);
+//! # let _ = z_dot1;
+//! ```
+
+pub mod abcd;
+pub mod conformance;
+pub mod config;
+pub mod deconv;
+pub mod dynamics;
+pub mod encoder;
+pub mod file;
+pub mod import;
+pub mod layers;
+pub mod params;
+
+pub use abcd::{attention_centres, Abcd, Attention};
+pub use config::{
+    AbcdConfig, Activation, Damping, DecoderConfig, DynamicsConfig, InputMap, Integrator, ModelConfig,
+    CONFIG_VERSION, PRESETS,
+};
+pub use dynamics::{stack_delays, Dynamics};
+pub use encoder::Encoder;
+pub use params::{Init, ParamSource, RandomInit, TensorMap};
+
+use burn::prelude::*;
+use deconv::DeconvDecoder;
+
+/// Everything that can go wrong building, loading or running a model.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum ModelError {
+    /// A config field is invalid.
+    #[error("invalid model config: {0}")]
+    Config(String),
+    /// A tensor the architecture needs is not in the checkpoint.
+    #[error("tensor `{tensor}` is missing (the model expects shape {expected:?})")]
+    MissingTensor {
+        /// PyTorch name.
+        tensor: String,
+        /// Expected shape.
+        expected: Vec<usize>,
+    },
+    /// A tensor has the wrong shape.
+    #[error("tensor `{tensor}` has shape {found:?}, the model expects {expected:?}")]
+    ShapeMismatch {
+        /// PyTorch name.
+        tensor: String,
+        /// Expected shape.
+        expected: Vec<usize>,
+        /// Shape in the file.
+        found: Vec<usize>,
+    },
+    /// The checkpoint has tensors the architecture does not use.
+    #[error("the checkpoint has tensors this model does not use: {tensors}")]
+    ExtraTensors {
+        /// Names and shapes.
+        tensors: String,
+    },
+    /// A parameter holds NaN or infinity.
+    #[error("tensor `{tensor}` has a non-finite value at flat index {index}")]
+    NonFinite {
+        /// Name.
+        tensor: String,
+        /// First bad index.
+        index: usize,
+    },
+    /// A model file or checkpoint is unreadable.
+    #[error("model file: {0}")]
+    File(String),
+    /// An input of the wrong size.
+    #[error("bad input: {0}")]
+    Input(String),
+}
+
+/// A complete latent model.
+#[derive(Module, Debug)]
+pub struct LatentModel {
+    /// Encoder.
+    pub encoder: Encoder,
+    /// Plain decoder (if the config says so).
+    pub deconv: Option<DeconvDecoder>,
+    /// ABCD decoder (if the config says so).
+    pub abcd: Option<Abcd>,
+    /// Dynamics.
+    pub dynamics: Dynamics,
+    #[module(skip)]
+    config: ModelConfig,
+}
+
+impl LatentModel {
+    /// A new model with the authors' initialisation, seeded.
+    pub fn new(config: ModelConfig, seed: u64, device: &Device) -> Result<Self, ModelError> {
+        Self::from_source(config, &mut RandomInit::new(seed), device)
+    }
+
+    /// Builds a model taking every parameter from `src` by its PyTorch name.
+    pub fn from_source(config: ModelConfig, src: &mut dyn ParamSource, device: &Device) -> Result<Self, ModelError> {
+        config.validate()?;
+        let encoder = Encoder::load(&config, src, device)?;
+        let (deconv, abcd) = match &config.decoder {
+            DecoderConfig::Deconv => (Some(DeconvDecoder::load(&config, src, device)?), None),
+            DecoderConfig::Abcd(a) => (None, Some(Abcd::load(&config, a, src, device)?)),
+        };
+        let dynamics = Dynamics::load(&config, src, device)?;
+        Ok(Self { encoder, deconv, abcd, dynamics, config })
+    }
+
+    /// The model's config.
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    /// Encoder mean and log-variance `(B, L)` of images `(B, C, H, W)` in `[0, 1]`.
+    pub fn encode(&self, images: Tensor<4>) -> Result<(Tensor<2>, Tensor<2>), ModelError> {
+        self.encoder.check_input(images.dims())?;
+        Ok(self.encoder.forward(images))
+    }
+
+    /// Encoder mean and latent velocity: the Jacobian-vector product of the mean at `images`
+    /// along the observation velocity `images_dot` (exact; the encoder is piecewise linear).
+    pub fn encode_with_velocity(
+        &self,
+        images: Tensor<4>,
+        images_dot: Tensor<4>,
+    ) -> Result<(Tensor<2>, Tensor<2>), ModelError> {
+        self.encoder.check_input(images.dims())?;
+        if images_dot.dims() != images.dims() {
+            return Err(ModelError::Input(format!(
+                "observation velocity has shape {:?}, the images {:?}",
+                images_dot.dims(),
+                images.dims()
+            )));
+        }
+        Ok(self.encoder.jvp(images, images_dot))
+    }
+
+    /// Decoded images `(B, C, H, W)` in `[0, 1]` of latents `(B, L)`.
+    pub fn decode(&self, z: Tensor<2>) -> Tensor<4> {
+        match (&self.deconv, &self.abcd) {
+            (Some(d), _) => d.forward(z),
+            (None, Some(a)) => a.forward(z),
+            (None, None) => unreachable!("a model has one of the two decoders"),
+        }
+    }
+
+    /// The ABCD's attention maps and background weight (None for the plain decoder).
+    pub fn attention(&self, z: Tensor<2>) -> Option<Attention> {
+        self.abcd.as_ref().map(|a| a.attention(z))
+    }
+
+    /// One dynamics step from `(z, z_dot)` under delay-stacked inputs `u (B, m * delays)`.
+    pub fn step(&self, z: Tensor<2>, z_dot: Tensor<2>, u: Tensor<2>) -> Result<(Tensor<2>, Tensor<2>), ModelError> {
+        let l = self.config.latent_dim;
+        let m = self.config.input_width();
+        let [b, zl] = z.dims();
+        if zl != l || z_dot.dims() != [b, l] {
+            return Err(ModelError::Input(format!(
+                "latent state has shapes {:?} and {:?}, the model expects ({b}, {l})",
+                z.dims(),
+                z_dot.dims()
+            )));
+        }
+        if u.dims() != [b, m] {
+            return Err(ModelError::Input(format!(
+                "inputs have shape {:?}, the model expects ({b}, {m}) = {} pressures x {} delays",
+                u.dims(),
+                self.config.actuation_dim,
+                self.config.actuation_delays
+            )));
+        }
+        Ok(self.dynamics.step(z, z_dot, u))
+    }
+
+    /// Rolls out `steps` steps from `(z0, z_dot0)` `(B, L)` under delay-stacked inputs
+    /// `u (steps, B, m * delays)`; returns the states after each step `(steps, B, L)` twice.
+    pub fn rollout(
+        &self,
+        z0: Tensor<2>,
+        z_dot0: Tensor<2>,
+        u: Tensor<3>,
+    ) -> Result<(Tensor<3>, Tensor<3>), ModelError> {
+        let [steps, _, _] = u.dims();
+        let (mut z, mut zd) = (z0, z_dot0);
+        let mut zs = Vec::with_capacity(steps);
+        let mut zds = Vec::with_capacity(steps);
+        for t in 0..steps {
+            let ut = u.clone().narrow(0, t, 1).squeeze_dim(0);
+            let (zn, zdn) = self.step(z, zd, ut)?;
+            zs.push(zn.clone());
+            zds.push(zdn.clone());
+            z = zn;
+            zd = zdn;
+        }
+        if steps == 0 {
+            return Err(ModelError::Input("a rollout needs at least one step".into()));
+        }
+        Ok((Tensor::stack(zs, 0), Tensor::stack(zds, 0)))
+    }
+}

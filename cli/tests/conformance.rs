@@ -85,13 +85,67 @@ fn a_wrong_checkpoint_names_the_tensor_and_both_shapes() {
 }
 
 #[test]
-fn an_extra_tensor_is_reported() {
-    // The harmonic checkpoint with a Koopman+ABCD config has decoder tensors missing;
-    // the reverse direction (ABCD checkpoint, plain config) leaves ABCD tensors unused.
+fn an_extra_tensor_is_reported_with_its_shape() {
     let device = Device::flex();
-    let attn = CHECKPOINTS[1];
-    let plain = String::from_utf8(fixture(CHECKPOINTS[0], "config.json")).unwrap();
-    let err = import_torch(attn, &plain, None, &device).unwrap_err().to_string();
-    // The plain decoder's `decoder.0.weight` (2048, 10) does not exist in the ABCD checkpoint.
-    assert!(err.contains("decoder.0.weight"), "{err}");
+    let mut map = read_checkpoint(&path(CHECKPOINTS[0], "model_checkpoint.pt")).unwrap();
+    map.insert("decoder.surplus.weight", vec![3, 2], vec![0.0; 6]).unwrap();
+    let config = String::from_utf8(fixture(CHECKPOINTS[0], "config.json")).unwrap();
+    let err = model_from_torch(map, &config, None, &device).unwrap_err();
+    assert!(matches!(err, ModelError::ExtraTensors { .. }), "{err}");
+    assert!(err.to_string().contains("decoder.surplus.weight [3, 2]"), "{err}");
+    // A NaN in a checkpoint tensor is caught on read, naming it.
+    let mut map = TensorMapExt::fresh();
+    let err = map.insert("K", vec![2], vec![1.0, f32::NAN]).unwrap_err();
+    assert!(err.to_string().contains("`K`") && err.to_string().contains("index 1"), "{err}");
+}
+
+/// Shorthand for an empty tensor map.
+struct TensorMapExt;
+impl TensorMapExt {
+    fn fresh() -> scr_core::model::TensorMap {
+        scr_core::model::TensorMap::new()
+    }
+}
+
+fn scr(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_scr")).args(args).output().expect("run scr")
+}
+
+#[test]
+fn cli_import_then_conformance_passes_and_fails_where_it_should() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in CHECKPOINTS {
+        let out = dir.path().join(format!("{name}.scrmodel"));
+        let o = scr(&[
+            "import-torch",
+            "--checkpoint",
+            path(name, "model_checkpoint.pt").to_str().unwrap(),
+            "--config",
+            path(name, "config.json").to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let o = scr(&["conformance", "--model", out.to_str().unwrap(), "--reference", path(name, "reference_outputs.npz").to_str().unwrap()]);
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
+        assert!(stdout.contains("within tolerance") && stdout.contains("rollout_decoded"), "{stdout}");
+    }
+    // A model checked against another model's reference fails, naming the keys.
+    let model = dir.path().join(format!("{}.scrmodel", CHECKPOINTS[0]));
+    let o = scr(&["conformance", "--model", model.to_str().unwrap(), "--reference", path(CHECKPOINTS[2], "reference_outputs.npz").to_str().unwrap()]);
+    assert!(!o.status.success());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("exceed tolerance") && stderr.contains("decoded"), "{stderr}");
+    // Bad files.
+    let junk = dir.path().join("junk.pt");
+    std::fs::write(&junk, b"definitely not a checkpoint").unwrap();
+    let cfg = path(CHECKPOINTS[0], "config.json");
+    let o = scr(&["import-torch", "--checkpoint", junk.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--out", "x.scrmodel"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("cannot read `vae_state_dict`"));
+    let o = scr(&["import-torch", "--checkpoint", "/no/such.pt", "--config", cfg.to_str().unwrap(), "--out", "x.scrmodel"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("no such file"));
+    let o = scr(&["conformance", "--model", junk.to_str().unwrap(), "--reference", path(CHECKPOINTS[0], "reference_outputs.npz").to_str().unwrap()]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not an scr model file"));
+    assert!(!std::path::Path::new("x.scrmodel").exists());
 }

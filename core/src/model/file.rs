@@ -72,7 +72,8 @@ pub fn load_model(bytes: &[u8], device: &Device) -> Result<LatentModel, ModelErr
         return Err(ModelError::File("truncated: the file has a config but no parameters".into()));
     }
     let mut model = LatentModel::new(cfg, 0, device)?;
-    let mut store = BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(record.to_vec())));
+    // Validation off: mismatches come back in the result and are reported by tensor name.
+    let mut store = BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(record.to_vec()))).validate(false);
     let result = model
         .load_from(&mut store)
         .map_err(|e| ModelError::File(format!("the parameter record is unreadable (truncated or corrupt?): {e}")))?;

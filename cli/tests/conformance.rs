@@ -94,17 +94,9 @@ fn an_extra_tensor_is_reported_with_its_shape() {
     assert!(matches!(err, ModelError::ExtraTensors { .. }), "{err}");
     assert!(err.to_string().contains("decoder.surplus.weight [3, 2]"), "{err}");
     // A NaN in a checkpoint tensor is caught on read, naming it.
-    let mut map = TensorMapExt::fresh();
+    let mut map = scr_core::model::TensorMap::new();
     let err = map.insert("K", vec![2], vec![1.0, f32::NAN]).unwrap_err();
     assert!(err.to_string().contains("`K`") && err.to_string().contains("index 1"), "{err}");
-}
-
-/// Shorthand for an empty tensor map.
-struct TensorMapExt;
-impl TensorMapExt {
-    fn fresh() -> scr_core::model::TensorMap {
-        scr_core::model::TensorMap::new()
-    }
 }
 
 fn scr(args: &[&str]) -> std::process::Output {

@@ -39,7 +39,7 @@ pub use config::{
 };
 pub use dynamics::{stack_delays, Dynamics};
 pub use encoder::Encoder;
-pub use params::{Init, ParamSource, RandomInit, TensorMap};
+pub use params::{Init, ParamSource, RandomInit, Recorder, TensorMap};
 
 use burn::prelude::*;
 use deconv::DeconvDecoder;

@@ -179,3 +179,26 @@ pub fn transpose(data: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     }
     out
 }
+
+/// Wraps a source and keeps a copy of every tensor handed out, by PyTorch name and shape
+/// (e.g. to export freshly initialised weights for a PyTorch baseline).
+pub struct Recorder<S> {
+    inner: S,
+    /// `(name, shape, data)` in the order they were taken.
+    pub taken: Vec<(String, Vec<usize>, Vec<f32>)>,
+}
+
+impl<S> Recorder<S> {
+    /// Records what `inner` supplies.
+    pub fn new(inner: S) -> Self {
+        Self { inner, taken: Vec::new() }
+    }
+}
+
+impl<S: ParamSource> ParamSource for Recorder<S> {
+    fn take(&mut self, name: &str, shape: &[usize], init: Init) -> Result<Vec<f32>, ModelError> {
+        let data = self.inner.take(name, shape, init)?;
+        self.taken.push((name.to_owned(), shape.to_vec(), data.clone()));
+        Ok(data)
+    }
+}

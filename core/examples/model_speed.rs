@@ -1,0 +1,53 @@
+//! Model speed in any runtime, including wasm: VON decode (batch 1 and 32), encoder (batch 1
+//! and 32), and all six shipped model types stepping and decoding one frame together (the
+//! live simulator's work per 50 Hz tick). Built for `wasm32-wasip1` and run in Node.js by
+//! `bench/wasm.sh`; natively with `cargo run --release -p scr-core --example model_speed`.
+
+use std::time::Instant;
+
+use burn::prelude::*;
+use scr_core::model::{LatentModel, ModelConfig};
+
+fn timed(mut f: impl FnMut()) -> f64 {
+    for _ in 0..3 {
+        f();
+    }
+    let mut times = Vec::new();
+    let start = Instant::now();
+    while start.elapsed().as_secs_f64() < 1.0 || times.len() < 10 {
+        let t = Instant::now();
+        f();
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+fn main() {
+    let device = Device::flex();
+    let von = LatentModel::new(ModelConfig::preset("von").expect("preset"), 7, &device).expect("model");
+    let x: Tensor<4> = Tensor::full([32, 1, 32, 32], 0.3, &device);
+    let z = von.encode(x.clone()).expect("encode").0;
+    let (x1, z1) = (x.clone().narrow(0, 0, 1), z.clone().narrow(0, 0, 1));
+    let rows = [
+        ("VON decode, batch 1", timed(|| drop(von.decode(z1.clone()).into_data()))),
+        ("VON decode, batch 32", timed(|| drop(von.decode(z.clone()).into_data()))),
+        ("encoder, batch 1", timed(|| drop(von.encode(x1.clone()).expect("encode").0.into_data()))),
+        ("encoder, batch 32", timed(|| drop(von.encode(x.clone()).expect("encode").0.into_data()))),
+    ];
+    for (name, ms) in rows {
+        println!("{name:<40} {ms:8.3} ms");
+    }
+    let six: Vec<LatentModel> = ["koopman", "koopman_abcd", "mlp", "mlp_abcd", "oscillator", "von"]
+        .iter()
+        .map(|p| LatentModel::new(ModelConfig::preset(p).expect("preset"), 1, &device).expect("model"))
+        .collect();
+    let u: Tensor<2> = Tensor::full([1, 4], 0.4, &device);
+    let tick = timed(|| {
+        for m in &six {
+            let (zn, _) = m.step(z1.clone(), z1.clone().zeros_like(), u.clone()).expect("step");
+            drop(m.decode(zn).into_data());
+        }
+    });
+    println!("{:<40} {tick:8.3} ms  ({:.0} Hz possible; real time needs 50 Hz)", "six models: step + decode one frame", 1e3 / tick);
+}

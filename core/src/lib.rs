@@ -9,6 +9,7 @@
 
 #![warn(missing_docs)]
 
+pub mod control;
 pub mod data;
 pub mod model;
 pub mod twin;

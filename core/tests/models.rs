@@ -385,3 +385,19 @@ fn bad_inputs_and_bad_files_are_clear_errors() {
     let err = load_model(&save_model(&broken).unwrap(), &device).unwrap_err();
     assert!(matches!(err, ModelError::NonFinite { index: 7, .. }) && err.to_string().contains("koopman"), "{err}");
 }
+
+#[test]
+fn other_resolutions_and_channel_counts_work() {
+    let device = dev();
+    for (resolution, channels) in [(16usize, 1usize), (64, 3), (32, 3)] {
+        for preset in ["koopman", "von"] {
+            let mut cfg = ModelConfig::preset(preset).unwrap();
+            cfg.resolution = resolution;
+            cfg.channels = channels;
+            let model = LatentModel::new(cfg, 4, &device).unwrap();
+            let x = Tensor::<4>::full([2, channels, resolution, resolution], 0.5, &device);
+            let (mu, _) = model.encode(x).unwrap();
+            assert_eq!(model.decode(mu).dims(), [2, channels, resolution, resolution], "{preset} {resolution}px {channels}ch");
+        }
+    }
+}

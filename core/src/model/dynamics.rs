@@ -284,6 +284,11 @@ impl Oscillator {
         (minv, k, d)
     }
 
+    /// The integrator.
+    pub fn integrator(&self) -> Integrator {
+        self.integrator
+    }
+
     /// The rest position `(L)` (zero if not learned).
     pub fn rest(&self, device: &Device) -> Tensor<1> {
         match &self.z0 {

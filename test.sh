@@ -19,8 +19,8 @@ echo "== native tests (release profile, shared with benches and builds)"
 cargo test --release --locked
 
 echo "== scr-core and the app build for wasm32-unknown-unknown"
-cargo build --release --locked -p scr-core --target wasm32-unknown-unknown
-cargo build --release --locked -p scr-app --target wasm32-unknown-unknown
+# One invocation, so both share one feature set and burn is compiled for wasm once.
+cargo build --release --locked -p scr-core -p scr-app --target wasm32-unknown-unknown
 
 echo "== benchmarks compile (run them with: cargo bench -p scr-core --bench twin)"
 cargo bench --locked --no-run

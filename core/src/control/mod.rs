@@ -1,11 +1,45 @@
 //! Open-loop optimal control in latent space (single shooting), as in the control paper.
 //!
-//! So far: the trained dynamics exported to flat arrays with an exact hand-derived adjoint
-//! ([`flat`]) and a preallocated rollout with its gradient ([`rollout`]). The cost terms,
-//! targets, presets and the optimiser build on these.
+//! * [`flat`]: the trained dynamics exported to plain arrays with an exact hand-derived adjoint;
+//! * [`rollout`]: a preallocated rollout over the horizon and its gradient;
+//! * [`problem`]: targets, waypoints and assignment, weights, the paper's six presets;
+//! * [`optimize`]: the cost terms and Adam with step decay on `u = u_max sigmoid(raw)`;
+//! * [`plan`]: setpoint chaining with a return to rest, dynamic references
+//!   `[rest, targets..., rest]`, and the versioned plan format.
 
 pub mod flat;
+pub mod optimize;
+pub mod plan;
+pub mod problem;
 pub mod rollout;
 
 pub use flat::{FlatDynamics, Real};
+pub use optimize::CostTerms;
+pub use plan::{make_plan, Plan, PlanRequest, PLAN_VERSION};
+pub use problem::{Assignment, ControlSettings, LatentTarget, Weights, CONTROL_PRESETS};
 pub use rollout::Rollout;
+
+/// Why a plan could not be made.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum ControlError {
+    /// A field of the request is invalid.
+    #[error("invalid `{field}`: {why}")]
+    Invalid {
+        /// The field.
+        field: String,
+        /// What is wrong.
+        why: String,
+    },
+    /// The optimisation produced a non-finite cost.
+    #[error("the optimisation diverged (non-finite cost) at iteration {iteration}")]
+    Diverged {
+        /// Iteration.
+        iteration: usize,
+    },
+    /// Cancelled by the caller.
+    #[error("cancelled")]
+    Cancelled,
+    /// The model could not be exported.
+    #[error(transparent)]
+    Model(#[from] crate::model::ModelError),
+}

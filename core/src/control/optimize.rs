@@ -1,0 +1,200 @@
+//! Single-shooting optimisation of the pressure sequence: the paper's cost, its exact
+//! gradient (adjoint of the rollout plus the control terms), Adam with step decay.
+
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+
+use super::problem::{assign, waypoint_steps, ControlSettings, LatentTarget};
+use super::rollout::Rollout;
+use super::ControlError;
+
+/// The terms of the cost at one iterate.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CostTerms {
+    /// Path tracking (position and velocity).
+    pub path: f64,
+    /// Waypoint-exact.
+    pub waypoint: f64,
+    /// Terminal.
+    pub terminal: f64,
+    /// Control increments.
+    pub increment: f64,
+    /// Increment-bound penalty.
+    pub increment_bound: f64,
+}
+
+impl CostTerms {
+    /// The total cost.
+    pub fn total(&self) -> f64 {
+        self.path + self.waypoint + self.terminal + self.increment + self.increment_bound
+    }
+}
+
+/// One segment to optimise.
+#[derive(Clone, Debug)]
+pub struct Segment<'a> {
+    /// Initial state `[z0, z_dot0]`.
+    pub start: Vec<f32>,
+    /// Fixed first input `u_0` (the pressure of the initial static configuration), bar.
+    pub u0: Vec<f32>,
+    /// Waypoint targets of this segment (`K` of them).
+    pub targets: &'a [LatentTarget],
+}
+
+/// The optimised segment.
+#[derive(Clone, Debug)]
+pub struct SegmentResult {
+    /// Pressures `u_0..u_{T-1}`, `(T, m)` row-major, bar.
+    pub pressures: Vec<f32>,
+    /// Predicted states `s_1..s_T`, `(T, 2L)`.
+    pub states: Vec<f32>,
+    /// Total cost per iteration.
+    pub cost_history: Vec<f64>,
+    /// Final cost terms.
+    pub terms: CostTerms,
+}
+
+fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// Evaluates the cost of `states` / `u` and writes its gradient w.r.t. the states into `g_s`
+/// and w.r.t. the inputs (control terms only) into `g_u`.
+#[allow(clippy::too_many_arguments)]
+pub fn cost_and_gradient(
+    settings: &ControlSettings,
+    targets: &[LatentTarget],
+    latent_std: f32,
+    dt: f32,
+    states: &[f32],
+    u: &[f32],
+    m: usize,
+    g_s: &mut [f32],
+    g_u: &mut [f32],
+) -> CostTerms {
+    let t_len = settings.horizon;
+    let l = targets[0].z.len();
+    let n = 2 * l;
+    let w = &settings.weights;
+    let steps = waypoint_steps(targets.len(), t_len);
+    let which = assign(&steps, t_len, settings.assignment);
+    let inv_s = 1.0 / latent_std as f64;
+    let dt = dt as f64;
+    let mut terms = CostTerms::default();
+    g_s.iter_mut().for_each(|v| *v = 0.0);
+    g_u.iter_mut().for_each(|v| *v = 0.0);
+    // Adds weight * sum(e^2) over one state, e = scale (x - target) / s; with the gradient.
+    let add = |t: usize, target: &LatentTarget, wz: f64, wv: f64, acc: &mut f64, g_s: &mut [f32]| {
+        for i in 0..l {
+            let ez = (states[t * n + i] - target.z[i]) as f64 * inv_s;
+            let ev = (states[t * n + l + i] - target.z_dot[i]) as f64 * inv_s * dt;
+            *acc += wz * ez * ez + wv * ev * ev;
+            g_s[t * n + i] += (2.0 * wz * ez * inv_s) as f32;
+            g_s[t * n + l + i] += (2.0 * wv * ev * inv_s * dt) as f32;
+        }
+    };
+    // Path: mean over steps and dimensions.
+    let path_norm = 1.0 / (t_len * l) as f64;
+    if w.path > 0.0 || w.path_velocity > 0.0 {
+        for t in 0..t_len {
+            add(t, &targets[which[t]], w.path * path_norm, w.path_velocity * path_norm, &mut terms.path, g_s);
+        }
+    }
+    // Waypoint-exact: mean over waypoints of the squared error norms.
+    if w.waypoint > 0.0 || w.waypoint_velocity > 0.0 {
+        let k = targets.len() as f64;
+        for (j, &t) in steps.iter().enumerate() {
+            add(t, &targets[j], w.waypoint / k, w.waypoint_velocity / k, &mut terms.waypoint, g_s);
+        }
+    }
+    // Terminal.
+    if w.terminal > 0.0 || w.terminal_velocity > 0.0 {
+        add(t_len - 1, &targets[which[t_len - 1]], w.terminal, w.terminal_velocity, &mut terms.terminal, g_s);
+    }
+    // Increments u_i - u_{i-1}, i = 1..T-1 (including the step from the fixed u_0).
+    let inc_norm = 1.0 / ((t_len - 1) * m) as f64;
+    for i in 1..t_len {
+        for c in 0..m {
+            let du = (u[i * m + c] - u[(i - 1) * m + c]) as f64;
+            let excess = (du.abs() - w.max_increment).max(0.0);
+            terms.increment += w.increment * inc_norm * du * du;
+            terms.increment_bound += w.increment_bound * inc_norm * excess * excess;
+            let g = 2.0 * w.increment * inc_norm * du + 2.0 * w.increment_bound * inc_norm * excess * du.signum();
+            g_u[i * m + c] += g as f32;
+            g_u[(i - 1) * m + c] -= g as f32;
+        }
+    }
+    terms
+}
+
+/// Optimises one segment. `progress(iteration, cost)` returns false to cancel.
+pub fn optimise_segment(
+    rollout: &mut Rollout<f32>,
+    settings: &ControlSettings,
+    segment: &Segment,
+    latent_std: f32,
+    progress: &mut dyn FnMut(usize, f64) -> bool,
+) -> Result<SegmentResult, ControlError> {
+    let t_len = settings.horizon;
+    let l = rollout.dynamics().latent_dim;
+    let m = segment.u0.len();
+    let o = &settings.optimiser;
+    let u_max = o.u_max;
+    let dt = rollout.dynamics().dt;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(o.seed);
+    let normal = Normal::new(0.0, 1.0).map_err(|_| ControlError::Invalid { field: "optimiser.init_noise".into(), why: "bad".into() })?;
+    // Raw parameters for u_1..u_{T-1}; u_0 fixed.
+    let logit = |u: f64| {
+        let p = (u / u_max).clamp(1e-3, 1.0 - 1e-3);
+        (p / (1.0 - p)).ln()
+    };
+    let mut raw: Vec<f64> = (1..t_len)
+        .flat_map(|_| segment.u0.iter().map(|&u| logit(u as f64)).collect::<Vec<_>>())
+        .map(|r| r + o.init_noise * normal.sample(&mut rng))
+        .collect();
+    let (mut m1, mut m2) = (vec![0.0f64; raw.len()], vec![0.0f64; raw.len()]);
+    let mut u = vec![0.0f32; t_len * m];
+    let mut g_s = vec![0.0f32; t_len * 2 * l];
+    let mut g_u = vec![0.0f32; t_len * m];
+    let mut g_dyn = vec![0.0f32; t_len * m];
+    let mut history = Vec::with_capacity(o.iterations);
+    let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f64);
+    let fill_u = |raw: &[f64], u: &mut [f32]| {
+        u[..m].copy_from_slice(&segment.u0);
+        for (i, r) in raw.iter().enumerate() {
+            u[m + i] = (u_max * sigmoid(*r)) as f32;
+        }
+    };
+    let mut terms = CostTerms::default();
+    for it in 0..=o.iterations {
+        fill_u(&raw, &mut u);
+        let states = rollout.forward(&segment.start, &u);
+        terms = cost_and_gradient(settings, segment.targets, latent_std, dt, states, &u, m, &mut g_s, &mut g_u);
+        let total = terms.total();
+        if !total.is_finite() {
+            return Err(ControlError::Diverged { iteration: it });
+        }
+        if it == o.iterations {
+            break;
+        }
+        history.push(total);
+        if !progress(it, total) {
+            return Err(ControlError::Cancelled);
+        }
+        rollout.backward(&g_s, &mut g_dyn);
+        let lr = o.learning_rate * o.lr_gamma.powi((it / o.lr_step) as i32);
+        let t = (it + 1) as i32;
+        for (k, r) in raw.iter_mut().enumerate() {
+            let idx = m + k;
+            let s = sigmoid(*r);
+            let g = (g_u[idx] + g_dyn[idx]) as f64 * u_max * s * (1.0 - s);
+            m1[k] = b1 * m1[k] + (1.0 - b1) * g;
+            m2[k] = b2 * m2[k] + (1.0 - b2) * g * g;
+            let mh = m1[k] / (1.0 - b1.powi(t));
+            let vh = m2[k] / (1.0 - b2.powi(t));
+            *r -= lr * mh / (vh.sqrt() + eps);
+        }
+    }
+    let states = rollout.forward(&segment.start, &u).to_vec();
+    Ok(SegmentResult { pressures: u, states, cost_history: history, terms })
+}

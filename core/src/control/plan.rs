@@ -1,0 +1,173 @@
+//! Plans: what the optimiser produces and the bridge executes.
+//!
+//! A plan is versioned JSON: `version`, `model`, `preset`, `dt`, `pressures` (T x 4, bar, 50 Hz,
+//! the first row is the initial static pressure), the predicted latent path (T x 2L, states
+//! after each step), the cost per iteration, and which steps track which target (for
+//! evaluation: setpoints all frames of a segment after its first, dynamic plans the waypoints).
+
+use serde::{Deserialize, Serialize};
+
+use super::optimize::{optimise_segment, CostTerms, Segment};
+use super::problem::{waypoint_steps, ControlSettings, LatentTarget};
+use super::rollout::Rollout;
+use super::{ControlError, FlatDynamics};
+
+/// Current plan format version.
+pub const PLAN_VERSION: u32 = 1;
+
+/// A plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    /// Format version ([`PLAN_VERSION`]).
+    pub version: u32,
+    /// Model name.
+    pub model: String,
+    /// Control preset.
+    pub preset: String,
+    /// Step, in s.
+    pub dt: f64,
+    /// Pressures per step, bar.
+    pub pressures: Vec<Vec<f32>>,
+    /// Predicted latent states `[z, z_dot]` after each step.
+    pub latent: Vec<Vec<f32>>,
+    /// Total cost per iteration (segments one after another).
+    pub cost: Vec<f64>,
+    /// Final cost terms, summed over segments.
+    pub terms: CostTerms,
+    /// `(state index 1..=T, target index)` pairs to evaluate against; target `None` is rest.
+    pub evaluation: Vec<(usize, Option<usize>)>,
+}
+
+/// Everything a plan needs besides the dynamics.
+#[derive(Clone, Debug)]
+pub struct PlanRequest {
+    /// Settings (usually a preset).
+    pub settings: ControlSettings,
+    /// User targets.
+    pub targets: Vec<LatentTarget>,
+    /// The rest state (first frame, zero velocity).
+    pub rest: LatentTarget,
+    /// Rest pressure (the initial static pressure), bar.
+    pub rest_pressure: Vec<f32>,
+    /// Scalar latent standard deviation of the model.
+    pub latent_std: f32,
+    /// Model name for the plan.
+    pub model: String,
+    /// The rig's maximum pressure (limits `u_max`), bar.
+    pub rig_max_pressure: f64,
+}
+
+fn check_target(t: &LatentTarget, l: usize, field: &str) -> Result<(), ControlError> {
+    let bad = |why: String| Err(ControlError::Invalid { field: field.into(), why });
+    if t.z.len() != l || t.z_dot.len() != l {
+        return bad(format!("latent size {} / {} does not match the model's {l}", t.z.len(), t.z_dot.len()));
+    }
+    if let Some(v) = t.z.iter().chain(&t.z_dot).find(|v| !v.is_finite()) {
+        return bad(format!("contains a non-finite value ({v})"));
+    }
+    Ok(())
+}
+
+/// Plans on `dynamics`. `progress(done, total)` (iterations over all segments) returns false
+/// to cancel.
+pub fn make_plan(
+    dynamics: &FlatDynamics<f32>,
+    request: &PlanRequest,
+    progress: &mut dyn FnMut(usize, usize) -> bool,
+) -> Result<Plan, ControlError> {
+    let s = &request.settings;
+    s.validate(request.rig_max_pressure)?;
+    let l = dynamics.latent_dim;
+    if request.targets.is_empty() {
+        return Err(ControlError::Invalid { field: "targets".into(), why: "no targets".into() });
+    }
+    for (i, t) in request.targets.iter().enumerate() {
+        check_target(t, l, &format!("targets[{i}]"))?;
+    }
+    check_target(&request.rest, l, "rest")?;
+    if !(request.latent_std.is_finite() && request.latent_std > 0.0) {
+        return Err(ControlError::Invalid { field: "latent_std".into(), why: format!("{} must be > 0", request.latent_std) });
+    }
+    let m = request.rest_pressure.len();
+    if m == 0 || dynamics.input_width % m != 0 {
+        return Err(ControlError::Invalid {
+            field: "rest_pressure".into(),
+            why: format!("{m} channels do not fit the model's input width {}", dynamics.input_width),
+        });
+    }
+    if let Some(p) = request.rest_pressure.iter().find(|p| !p.is_finite() || **p < 0.0 || **p as f64 > s.optimiser.u_max) {
+        return Err(ControlError::Invalid { field: "rest_pressure".into(), why: format!("{p} bar is outside 0..=u_max") });
+    }
+    // Segments: setpoints chain [target, target] segments and return to rest; dynamic plans
+    // are one segment through [rest, targets..., rest].
+    let rest_idx = request.targets.len();
+    let all: Vec<LatentTarget> = request.targets.iter().cloned().chain(std::iter::once(request.rest.clone())).collect();
+    let segments: Vec<(Vec<usize>, ControlSettings)> = if s.setpoint {
+        (0..=rest_idx).map(|i| (vec![i, i], s.clone())).collect()
+    } else {
+        let mut refs = vec![rest_idx];
+        refs.extend(0..rest_idx);
+        refs.push(rest_idx);
+        if refs.len() > s.horizon {
+            return Err(ControlError::Invalid {
+                field: "targets".into(),
+                why: format!("{} waypoints do not fit a horizon of {} steps", refs.len(), s.horizon),
+            });
+        }
+        let mut seg = s.clone();
+        seg.waypoints = refs.len();
+        vec![(refs, seg)]
+    };
+    let total_iters = segments.len() * s.optimiser.iterations;
+    let mut rollout = Rollout::new(dynamics.clone(), s.horizon, m);
+    let mut start: Vec<f32> = request.rest.z.iter().chain(&request.rest.z_dot).copied().collect();
+    let mut u0 = request.rest_pressure.clone();
+    let mut plan = Plan {
+        version: PLAN_VERSION,
+        model: request.model.clone(),
+        preset: s.name.clone(),
+        dt: dynamics.dt as f64,
+        pressures: Vec::new(),
+        latent: Vec::new(),
+        cost: Vec::new(),
+        terms: CostTerms::default(),
+        evaluation: Vec::new(),
+    };
+    for (k, (refs, seg)) in segments.iter().enumerate() {
+        let targets: Vec<LatentTarget> = refs.iter().map(|&i| all[i].clone()).collect();
+        let offset = plan.pressures.len();
+        let done = k * s.optimiser.iterations;
+        let result = optimise_segment(
+            &mut rollout,
+            seg,
+            &Segment { start: start.clone(), u0: u0.clone(), targets: &targets },
+            request.latent_std,
+            &mut |it, _| progress(done + it + 1, total_iters),
+        )?;
+        if result.pressures.iter().chain(&result.states).any(|v| !v.is_finite()) {
+            return Err(ControlError::Diverged { iteration: s.optimiser.iterations });
+        }
+        let label = |i: usize| if i == rest_idx { None } else { Some(i) };
+        if s.setpoint {
+            plan.evaluation.extend((2..=seg.horizon).map(|j| (offset + j, label(refs[0]))));
+        } else {
+            for (j, &t) in waypoint_steps(refs.len(), seg.horizon).iter().enumerate() {
+                plan.evaluation.push((offset + t + 1, label(refs[j])));
+            }
+        }
+        plan.pressures.extend(result.pressures.chunks(m).map(|c| c.to_vec()));
+        plan.latent.extend(result.states.chunks(2 * l).map(|c| c.to_vec()));
+        plan.cost.extend(&result.cost_history);
+        let t = &result.terms;
+        plan.terms.path += t.path;
+        plan.terms.waypoint += t.waypoint;
+        plan.terms.terminal += t.terminal;
+        plan.terms.increment += t.increment;
+        plan.terms.increment_bound += t.increment_bound;
+        // The next segment starts from this one's predicted end at rest (zero velocity).
+        let end = &result.states[(seg.horizon - 1) * 2 * l..];
+        start = end[..l].iter().copied().chain(std::iter::repeat_n(0.0, l)).collect();
+        u0 = result.pressures[(seg.horizon - 1) * m..].to_vec();
+    }
+    Ok(plan)
+}

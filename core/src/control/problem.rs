@@ -1,0 +1,218 @@
+//! The optimal control problem: latent targets, waypoints, weights and the paper's presets
+//! (Table I of the control paper; values from the authors' published runs).
+
+use serde::{Deserialize, Serialize};
+
+/// A latent target: position and velocity.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LatentTarget {
+    /// Latent position `z*` (L).
+    pub z: Vec<f32>,
+    /// Latent velocity `z_dot*` (L); zero for static targets.
+    pub z_dot: Vec<f32>,
+}
+
+/// Which waypoint each step tracks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Assignment {
+    /// The next waypoint at or after the step.
+    Next,
+    /// The closest waypoint (ties to the earlier one).
+    Closest,
+}
+
+/// Cost weights. Velocity errors enter scaled by `dt` (as in training), all errors divided by
+/// the model's latent standard deviation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Weights {
+    /// Path position error `w_Q`.
+    pub path: f64,
+    /// Path velocity error `w_dQ`.
+    pub path_velocity: f64,
+    /// Waypoint-exact position error `w_Qk`.
+    pub waypoint: f64,
+    /// Waypoint-exact velocity error `w_dQk`.
+    pub waypoint_velocity: f64,
+    /// Terminal position error `w_Qf`.
+    pub terminal: f64,
+    /// Terminal velocity error `w_dQf`.
+    pub terminal_velocity: f64,
+    /// Control increment `w_R`.
+    pub increment: f64,
+    /// Increment-bound penalty `w_du`.
+    pub increment_bound: f64,
+    /// Increment bound `du_max`, in bar per step.
+    pub max_increment: f64,
+}
+
+/// Optimiser settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimiserSettings {
+    /// Adam iterations.
+    pub iterations: usize,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// StepLR: decay every this many iterations.
+    pub lr_step: usize,
+    /// StepLR factor.
+    pub lr_gamma: f64,
+    /// Upper pressure bound `u_max` in `u = u_max sigmoid(raw)`, in bar.
+    pub u_max: f64,
+    /// Std of the noise added to the initial raw controls.
+    pub init_noise: f64,
+    /// Seed of that noise.
+    pub seed: u64,
+}
+
+/// A complete problem setup (everything but the targets and the model).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlSettings {
+    /// Preset name.
+    pub name: String,
+    /// Horizon `T` (steps, 50 Hz).
+    pub horizon: usize,
+    /// Number of waypoints `K` of one segment (2 for setpoints).
+    pub waypoints: usize,
+    /// Waypoint assignment.
+    pub assignment: Assignment,
+    /// Weights.
+    pub weights: Weights,
+    /// Optimiser.
+    pub optimiser: OptimiserSettings,
+    /// Setpoint presets: targets are chained segments, each `horizon` long, ending at rest.
+    pub setpoint: bool,
+}
+
+/// The paper's six presets.
+pub const CONTROL_PRESETS: [&str; 6] =
+    ["setpoint_normal", "setpoint_extrapolated", "dynamic_normal", "dynamic_fast", "upswing", "long"];
+
+impl ControlSettings {
+    /// One of [`CONTROL_PRESETS`].
+    pub fn preset(name: &str) -> Result<Self, super::ControlError> {
+        let w = |path, path_velocity, waypoint, waypoint_velocity, terminal_velocity, increment, max_increment, increment_bound| Weights {
+            path,
+            path_velocity,
+            waypoint,
+            waypoint_velocity,
+            terminal: 0.0,
+            terminal_velocity,
+            increment,
+            increment_bound,
+            max_increment,
+        };
+        let opt = |iterations, lr_step| OptimiserSettings {
+            iterations,
+            learning_rate: 0.1,
+            lr_step,
+            lr_gamma: 0.1,
+            u_max: 0.9,
+            init_noise: 0.01,
+            seed: 0,
+        };
+        let (horizon, waypoints, weights, optimiser, setpoint) = match name {
+            "setpoint_normal" | "setpoint_extrapolated" => {
+                (100, 2, w(1.0, 0.1, 0.0, 0.0, 0.0, 1e2, 0.02, 1e3), opt(300, 500), true)
+            }
+            "dynamic_normal" => (200, 8, w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.02, 1e3), opt(300, 500), false),
+            "dynamic_fast" => (150, 8, w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.03, 1e3), opt(300, 500), false),
+            "upswing" => (150, 3, w(0.0, 0.0, 1.0, 0.1, 0.0, 1e3, 0.02, 1e4), opt(500, 400), false),
+            "long" => (1000, 22, w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.04, 1e3), opt(200, 500), false),
+            other => {
+                return Err(super::ControlError::Invalid {
+                    field: "preset".into(),
+                    why: format!("unknown preset `{other}`; presets are: {}", CONTROL_PRESETS.join(", ")),
+                });
+            }
+        };
+        Ok(Self { name: name.into(), horizon, waypoints, assignment: Assignment::Next, weights, optimiser, setpoint })
+    }
+
+    /// Checks every field.
+    pub fn validate(&self, rig_max_pressure: f64) -> Result<(), super::ControlError> {
+        let bad = |field: &str, why: String| Err(super::ControlError::Invalid { field: field.into(), why });
+        let w = &self.weights;
+        for (name, v) in [
+            ("weights.path", w.path),
+            ("weights.path_velocity", w.path_velocity),
+            ("weights.waypoint", w.waypoint),
+            ("weights.waypoint_velocity", w.waypoint_velocity),
+            ("weights.terminal", w.terminal),
+            ("weights.terminal_velocity", w.terminal_velocity),
+            ("weights.increment", w.increment),
+            ("weights.increment_bound", w.increment_bound),
+            ("weights.max_increment", w.max_increment),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(name, format!("{v} must be a finite number >= 0"));
+            }
+        }
+        if self.horizon < 2 {
+            return bad("horizon", format!("{} must be at least 2", self.horizon));
+        }
+        if self.waypoints < 2 || self.waypoints > self.horizon {
+            return bad("waypoints", format!("{} must be in 2..={} (the horizon)", self.waypoints, self.horizon));
+        }
+        let o = &self.optimiser;
+        if !(o.u_max.is_finite() && o.u_max > 0.0 && o.u_max <= rig_max_pressure) {
+            return bad("optimiser.u_max", format!("{} bar must be in (0, {rig_max_pressure}] (the rig's limit)", o.u_max));
+        }
+        if !(o.learning_rate.is_finite() && o.learning_rate > 0.0) {
+            return bad("optimiser.learning_rate", format!("{} must be > 0", o.learning_rate));
+        }
+        if !(o.lr_gamma.is_finite() && o.lr_gamma > 0.0) || o.lr_step == 0 {
+            return bad("optimiser.lr_step", "StepLR needs a step > 0 and a finite gamma > 0".into());
+        }
+        if !(o.init_noise.is_finite() && o.init_noise >= 0.0) {
+            return bad("optimiser.init_noise", format!("{} must be >= 0", o.init_noise));
+        }
+        Ok(())
+    }
+}
+
+/// State indices (0-based over states `1..T`) of `k` waypoints over a horizon `t`:
+/// `round(j (T - 1) / (K - 1))`.
+pub fn waypoint_steps(k: usize, t: usize) -> Vec<usize> {
+    (0..k).map(|j| ((j as f64) * (t - 1) as f64 / (k - 1).max(1) as f64).round() as usize).collect()
+}
+
+/// For each state index `0..t`, the waypoint it tracks.
+pub fn assign(steps: &[usize], t: usize, how: Assignment) -> Vec<usize> {
+    (0..t)
+        .map(|i| match how {
+            Assignment::Next => steps.iter().position(|&s| s >= i).unwrap_or(steps.len() - 1),
+            Assignment::Closest => {
+                let mut best = 0;
+                for (k, &s) in steps.iter().enumerate() {
+                    if i.abs_diff(s) < i.abs_diff(steps[best]) {
+                        best = k;
+                    }
+                }
+                best
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn waypoints_span_the_horizon_and_assignment_follows_the_paper() {
+        assert_eq!(waypoint_steps(3, 101), vec![0, 50, 100]);
+        assert_eq!(waypoint_steps(8, 200), vec![0, 28, 57, 85, 114, 142, 171, 199]);
+        let steps = waypoint_steps(3, 11);
+        assert_eq!(assign(&steps, 11, Assignment::Next), vec![0, 1, 1, 1, 1, 1, 2, 2, 2, 2, 2]);
+        assert_eq!(assign(&steps, 11, Assignment::Closest), vec![0, 0, 0, 1, 1, 1, 1, 1, 2, 2, 2]);
+        for name in CONTROL_PRESETS {
+            let s = ControlSettings::preset(name).unwrap();
+            s.validate(2.0).unwrap();
+        }
+        assert!(ControlSettings::preset("wobble").is_err());
+    }
+}

@@ -1,0 +1,150 @@
+//! The control problem: cost gradient by finite differences, the optimiser reaching a
+//! reachable target, presets, and every bad request.
+
+use burn::prelude::*;
+use scr_core::control::optimize::cost_and_gradient;
+use scr_core::control::{make_plan, ControlSettings, FlatDynamics, LatentTarget, PlanRequest, Rollout};
+use scr_core::model::{LatentModel, ModelConfig};
+
+fn flat(preset: &str) -> (LatentModel, FlatDynamics<f32>) {
+    let model = LatentModel::new(ModelConfig::preset(preset).unwrap(), 3, &Device::flex()).unwrap();
+    let f = FlatDynamics::from_model(&model).unwrap();
+    (model, f)
+}
+
+fn target(v: f32, vel: f32) -> LatentTarget {
+    LatentTarget { z: (0..10).map(|i| v * (i as f32 * 0.7).sin()).collect(), z_dot: vec![vel; 10] }
+}
+
+#[test]
+fn cost_gradient_matches_finite_differences() {
+    let mut s = ControlSettings::preset("dynamic_normal").unwrap();
+    s.horizon = 30;
+    s.weights.terminal = 0.5;
+    s.weights.waypoint = 0.3;
+    s.weights.waypoint_velocity = 0.2;
+    s.weights.path_velocity = 0.4;
+    let targets = vec![target(0.0, 0.0), target(0.5, 1.0), target(-0.3, -2.0), target(0.0, 0.0)];
+    let states: Vec<f32> = (0..30 * 20).map(|i| ((i * 37 % 101) as f32 / 50.0 - 1.0) * 0.8).collect();
+    let u: Vec<f32> = (0..30 * 4).map(|i| ((i * 13 % 17) as f32 / 17.0) * 0.9).collect();
+    let (mut gs, mut gu) = (vec![0.0; states.len()], vec![0.0; u.len()]);
+    let terms = cost_and_gradient(&s, &targets, 0.7, 0.02, &states, &u, 4, &mut gs, &mut gu);
+    assert!(terms.path > 0.0 && terms.waypoint > 0.0 && terms.terminal > 0.0 && terms.increment > 0.0 && terms.increment_bound > 0.0);
+    let total = |st: &[f32], uu: &[f32]| {
+        let (mut a, mut b) = (vec![0.0; st.len()], vec![0.0; uu.len()]);
+        cost_and_gradient(&s, &targets, 0.7, 0.02, st, uu, 4, &mut a, &mut b).total()
+    };
+    let h = 1e-3f32;
+    for i in (0..states.len()).step_by(7) {
+        let mut p = states.clone();
+        p[i] += h;
+        let cp = total(&p, &u);
+        p[i] -= 2.0 * h;
+        let cm = total(&p, &u);
+        let fd = (cp - cm) / (2.0 * h as f64);
+        assert!((fd - gs[i] as f64).abs() <= 1e-3 * fd.abs().max(1e-3), "state {i}: {fd} vs {}", gs[i]);
+    }
+    for i in 0..u.len() {
+        let mut p = u.clone();
+        p[i] += h;
+        let cp = total(&states, &p);
+        p[i] -= 2.0 * h;
+        let cm = total(&states, &p);
+        let fd = (cp - cm) / (2.0 * h as f64);
+        assert!((fd - gu[i] as f64).abs() <= 2e-3 * fd.abs().max(1e-2), "u {i}: {fd} vs {}", gu[i]);
+    }
+}
+
+#[test]
+fn the_optimiser_reaches_a_reachable_setpoint() {
+    // (Randomly initialised oscillator networks barely respond to the input; their gradient
+    // is covered by the adjoint tests.)
+    for preset in ["koopman", "mlp"] {
+        let (_, dynamics) = flat(preset);
+        // A reachable target: where the model goes under a constant pressure from rest.
+        let rest = LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] };
+        let u_star = [0.2f32, 0.6, 0.3, 0.5];
+        let mut r = Rollout::new(dynamics.clone(), 100, 4);
+        let u: Vec<f32> = (0..100).flat_map(|_| u_star).collect();
+        let s0 = vec![0.0f32; 20];
+        let states = r.forward(&s0, &u).to_vec();
+        let goal = LatentTarget { z: states[99 * 20..99 * 20 + 10].to_vec(), z_dot: vec![0.0; 10] };
+        let mut settings = ControlSettings::preset("setpoint_normal").unwrap();
+        settings.optimiser.iterations = 300;
+        let request = PlanRequest {
+            settings,
+            targets: vec![goal.clone()],
+            rest: rest.clone(),
+            rest_pressure: vec![0.001; 4],
+            latent_std: 0.1,
+            model: preset.into(),
+            rig_max_pressure: 2.0,
+        };
+        let plan = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
+        assert_eq!(plan.pressures.len(), 200, "target segment + return to rest");
+        assert!(plan.pressures.iter().flatten().all(|p| (0.0..=0.9).contains(p)));
+        assert_eq!(plan.pressures[0], vec![0.001; 4], "u0 is the initial static pressure");
+        let first = plan.cost[0];
+        let last_of_segment = plan.cost[299];
+        // The transient from rest keeps a path cost; the optimiser must still improve on the
+        // constant initial guess.
+        assert!(last_of_segment < first, "{preset}: cost {first} -> {last_of_segment}");
+        // The predicted end of the first segment is near the goal (relative to its distance from rest).
+        let end = &plan.latent[99][..10];
+        let dist = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
+        assert!(dist(end, &goal.z) < 0.1 * dist(&rest.z, &goal.z), "{preset}: ended {:?}, goal {:?}", end, goal.z);
+        // Evaluation indices: every frame after the first of each segment.
+        assert_eq!(plan.evaluation.len(), 2 * 99);
+        assert_eq!(plan.evaluation[0], (2, Some(0)));
+        assert_eq!(plan.evaluation.last(), Some(&(200, None)));
+        // Same seed, same plan.
+        assert_eq!(make_plan(&dynamics, &request, &mut |_, _| true).unwrap(), plan);
+    }
+}
+
+#[test]
+fn presets_carry_the_published_settings() {
+    let s = ControlSettings::preset("long").unwrap();
+    assert_eq!((s.horizon, s.waypoints, s.optimiser.iterations), (1000, 22, 200));
+    assert_eq!((s.weights.max_increment, s.weights.increment, s.weights.increment_bound), (0.04, 1e2, 1e3));
+    let s = ControlSettings::preset("upswing").unwrap();
+    assert_eq!((s.horizon, s.waypoints, s.optimiser.iterations, s.optimiser.lr_step), (150, 3, 500, 400));
+    assert_eq!((s.weights.path, s.weights.waypoint, s.weights.increment_bound), (0.0, 1.0, 1e4));
+    assert_eq!(ControlSettings::preset("dynamic_fast").unwrap().weights.max_increment, 0.03);
+    assert_eq!(ControlSettings::preset("setpoint_extrapolated").unwrap().optimiser.u_max, 0.9);
+}
+
+#[test]
+fn bad_requests_name_the_field_and_never_give_nan() {
+    let (_, dynamics) = flat("koopman");
+    let rest = LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] };
+    let base = PlanRequest {
+        settings: ControlSettings::preset("dynamic_normal").unwrap(),
+        targets: vec![target(0.3, 0.0)],
+        rest: rest.clone(),
+        rest_pressure: vec![0.001; 4],
+        latent_std: 0.5,
+        model: "m".into(),
+        rig_max_pressure: 2.0,
+    };
+    let err = |edit: &dyn Fn(&mut PlanRequest)| {
+        let mut r = base.clone();
+        r.settings.optimiser.iterations = 2;
+        edit(&mut r);
+        make_plan(&dynamics, &r, &mut |_, _| true).unwrap_err().to_string()
+    };
+    assert!(err(&|r| r.targets[0].z.pop().map(|_| ()).unwrap_or(())).contains("targets[0]"));
+    assert!(err(&|r| r.targets.clear()).contains("`targets`"));
+    assert!(err(&|r| r.targets[0].z_dot[3] = f32::NAN).contains("non-finite"));
+    assert!(err(&|r| r.settings.horizon = 2).contains("`waypoints`"));
+    assert!(err(&|r| r.settings.weights.increment = -1.0).contains("weights.increment"));
+    assert!(err(&|r| r.settings.weights.path = f64::NAN).contains("weights.path"));
+    assert!(err(&|r| r.settings.optimiser.u_max = 2.5).contains("u_max"));
+    assert!(err(&|r| r.latent_std = 0.0).contains("latent_std"));
+    assert!(err(&|r| r.rest_pressure = vec![0.0; 3]).contains("rest_pressure"));
+    // Cancellation.
+    let mut r = base.clone();
+    r.settings.optimiser.iterations = 20;
+    let e = make_plan(&dynamics, &r, &mut |done, _| done < 5).unwrap_err();
+    assert_eq!(e.to_string(), "cancelled");
+}

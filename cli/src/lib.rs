@@ -2,5 +2,6 @@
 
 pub mod fsio;
 pub mod models;
+pub mod plan;
 pub mod record;
 pub mod torch;

@@ -2,7 +2,7 @@
 //! check conformance, plan and evaluate).
 
 use clap::{Parser, Subcommand};
-use scr_cli::{models, record};
+use scr_cli::{models, plan, record};
 
 /// Soft continuum robot: learned latent dynamics and open-loop control.
 #[derive(Parser, Debug)]
@@ -23,6 +23,10 @@ enum Command {
     ImportTorch(models::ImportArgs),
     /// Check a model against PyTorch reference outputs; fails above tolerance.
     Conformance(models::ConformanceArgs),
+    /// Write an untrained model of a preset (a starting point, and for tests).
+    InitModel(models::InitArgs),
+    /// Optimise an open-loop pressure plan for target observations (optionally run it on the twin).
+    Plan(plan::PlanArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -44,6 +48,8 @@ fn main() -> std::process::ExitCode {
         Command::Record(args) => record::run(args),
         Command::ImportTorch(args) => models::import(args),
         Command::Conformance(args) => models::conformance(args),
+        Command::Plan(args) => plan::run(args),
+        Command::InitModel(args) => models::init(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

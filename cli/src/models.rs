@@ -50,6 +50,30 @@ pub struct ConformanceArgs {
     reference: PathBuf,
 }
 
+/// Arguments of `scr init-model`.
+#[derive(Args, Debug)]
+pub struct InitArgs {
+    /// Model preset (koopman, koopman_abcd, mlp, mlp_abcd, oscillator, von, von_ablation1..7).
+    #[arg(long)]
+    preset: String,
+    /// Seed of the initialisation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output model file.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `scr init-model`: an untrained model with the authors' initialisation.
+pub fn init(args: InitArgs) -> anyhow::Result<()> {
+    let device = Device::flex();
+    let cfg = scr_core::model::ModelConfig::preset(&args.preset)?;
+    let model = LatentModel::new(cfg, args.seed, &device)?;
+    fsio::write_atomic(&args.out, &save_model(&model)?)?;
+    println!("wrote {} (untrained)\n  {}", args.out.display(), describe(&model));
+    Ok(())
+}
+
 /// Reads a model file.
 pub fn read_model(path: &Path, device: &Device) -> anyhow::Result<LatentModel> {
     let bytes = fsio::read(path)?;

@@ -251,6 +251,8 @@ pub struct FlatDynamics<T> {
     pub input_width: usize,
     /// Time step, in s.
     pub dt: T,
+    /// Time step, in s, at full precision (for plans).
+    pub dt_seconds: f64,
     /// The input map.
     pub input_map: FlatInputMap<T>,
     /// The dynamics.
@@ -318,7 +320,7 @@ impl<T: Real> FlatDynamics<T> {
         } else {
             return Err(ModelError::Config("model has no dynamics".into()));
         };
-        let flat = Self { latent_dim: l, input_width: cfg.input_width(), dt: T::of(cfg.dt), input_map, kind };
+        let flat = Self { latent_dim: l, input_width: cfg.input_width(), dt: T::of(cfg.dt), dt_seconds: cfg.dt, input_map, kind };
         Ok(flat)
     }
 

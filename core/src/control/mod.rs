@@ -4,6 +4,7 @@
 //! * [`rollout`]: a preallocated rollout over the horizon and its gradient;
 //! * [`problem`]: targets, waypoints and assignment, weights, the paper's six presets;
 //! * [`optimize`]: the cost terms and Adam with step decay on `u = u_max sigmoid(raw)`;
+//! * [`targets`]: latent targets from observations, saved states and drawings;
 //! * [`plan`]: setpoint chaining with a return to rest, dynamic references
 //!   `[rest, targets..., rest]`, and the versioned plan format.
 
@@ -12,6 +13,7 @@ pub mod optimize;
 pub mod plan;
 pub mod problem;
 pub mod rollout;
+pub mod targets;
 
 pub use flat::{FlatDynamics, Real};
 pub use optimize::CostTerms;

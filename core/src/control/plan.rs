@@ -126,7 +126,7 @@ pub fn make_plan(
         version: PLAN_VERSION,
         model: request.model.clone(),
         preset: s.name.clone(),
-        dt: dynamics.dt as f64,
+        dt: dynamics.dt_seconds,
         pressures: Vec::new(),
         latent: Vec::new(),
         cost: Vec::new(),

@@ -1,0 +1,172 @@
+//! `scr plan`: optimise a pressure plan for target observations, and optionally execute it
+//! open-loop on the physics twin and score it like the paper (image MSE at the waypoints;
+//! for setpoints every frame after the initial one).
+//!
+//! Targets file (`.npz`): `images` uint8 `(K, H, W)` (or float `(K, C, H, W)`) target
+//! observations; optional `images_prev` / `images_next` of the same shape give target
+//! velocities (encoder JVP along `(next - prev) / 2 dt`); optional `rest` `(H, W)` is the rest
+//! observation (default: the twin's camera at rest). A static set from `scr record --kind
+//! static` is a valid targets file.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use burn::prelude::*;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use scr_core::control::targets::target_from_observation;
+use scr_core::control::{make_plan, ControlSettings, FlatDynamics, Plan, PlanRequest, CONTROL_PRESETS};
+use scr_core::data::{ArrayData, NpzReader};
+use scr_core::twin::{Twin, TwinConfig};
+
+use crate::{fsio, models::read_model};
+
+/// Arguments of `scr plan`.
+#[derive(Args, Debug)]
+#[command(after_help = "Example:\n  scr plan --model models/von.scrmodel --targets data/twin_static.npz --preset setpoint_normal --out plan.json --execute-twin")]
+pub struct PlanArgs {
+    /// Model file.
+    #[arg(long)]
+    model: PathBuf,
+    /// Targets `.npz` (see `scr plan --help`).
+    #[arg(long)]
+    targets: PathBuf,
+    /// Control preset: setpoint_normal, setpoint_extrapolated, dynamic_normal, dynamic_fast, upswing, long.
+    #[arg(long)]
+    preset: String,
+    /// Use only the first N targets of the file.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Scalar latent standard deviation of the model (errors are divided by it).
+    #[arg(long, default_value_t = 1.0)]
+    latent_std: f32,
+    /// Seed of the initial control noise (and of the twin).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output plan (JSON, written atomically).
+    #[arg(long)]
+    out: PathBuf,
+    /// Run the plan open-loop on the physics twin and print the image MSE to the targets.
+    #[arg(long)]
+    execute_twin: bool,
+}
+
+/// Frames of an array as f32 `[0, 1]`, `(K, per-frame)`.
+fn frames(r: &mut NpzReader, key: &str, per: usize) -> anyhow::Result<Option<Vec<Vec<f32>>>> {
+    let Some(a) = r.read_optional(key)? else { return Ok(None) };
+    let data: Vec<f32> = match a.data {
+        ArrayData::U8(v) => v.into_iter().map(|x| x as f32 / 255.0).collect(),
+        ArrayData::F32(v) => v,
+        ArrayData::F64(v) => v.into_iter().map(|x| x as f32).collect(),
+    };
+    if data.is_empty() || data.len() % per != 0 {
+        bail!("`{key}` has shape {:?}: not a stack of {per}-pixel frames for this model", a.shape);
+    }
+    Ok(Some(data.chunks(per).map(<[f32]>::to_vec).collect()))
+}
+
+/// `scr plan`.
+pub fn run(args: PlanArgs) -> anyhow::Result<()> {
+    let device = Device::flex();
+    let model = read_model(&args.model, &device)?;
+    let cfg = model.config().clone();
+    let per = cfg.channels * cfg.resolution * cfg.resolution;
+    let mut settings = ControlSettings::preset(&args.preset)
+        .with_context(|| format!("--preset {} (presets: {})", args.preset, CONTROL_PRESETS.join(", ")))?;
+    settings.optimiser.seed = args.seed;
+    let bytes = fsio::read(&args.targets)?;
+    let mut r = NpzReader::new(&bytes).with_context(|| format!("cannot read targets {}", args.targets.display()))?;
+    let mut images = frames(&mut r, "images", per)?.context("the targets file has no `images`")?;
+    let prev = frames(&mut r, "images_prev", per)?;
+    let next = frames(&mut r, "images_next", per)?;
+    if let Some(n) = args.limit {
+        if n == 0 {
+            bail!("--limit must be at least 1");
+        }
+        images.truncate(n);
+    }
+    let rest_image = match frames(&mut r, "rest", per)? {
+        Some(mut v) => v.remove(0),
+        None => {
+            let mut twin = Twin::new(TwinConfig::default(), args.seed)?;
+            twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect()
+        }
+    };
+    let mut targets = Vec::with_capacity(images.len());
+    for (k, img) in images.iter().enumerate() {
+        let neighbours = match (&prev, &next) {
+            (Some(p), Some(n)) if p.len() > k && n.len() > k => Some((p[k].as_slice(), n[k].as_slice())),
+            _ => None,
+        };
+        targets.push(target_from_observation(&model, img, neighbours, &device).with_context(|| format!("target {k}"))?);
+    }
+    let rest = target_from_observation(&model, &rest_image, None, &device)?;
+    let dynamics = FlatDynamics::<f32>::from_model(&model)?;
+    let request = PlanRequest {
+        settings,
+        targets,
+        rest,
+        rest_pressure: vec![0.001; cfg.actuation_dim],
+        latent_std: args.latent_std,
+        model: cfg.name.clone(),
+        rig_max_pressure: TwinConfig::default().pressure.max_pressure,
+    };
+    let bar = ProgressBar::new(1).with_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} iterations ({eta})")
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .progress_chars("=> "),
+    );
+    bar.set_message("optimising");
+    let start = std::time::Instant::now();
+    let plan = make_plan(&dynamics, &request, &mut |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        true
+    })?;
+    bar.finish_and_clear();
+    let json = serde_json::to_vec_pretty(&plan).context("cannot serialise the plan")?;
+    fsio::write_atomic(&args.out, &json)?;
+    let iters = request.settings.optimiser.iterations.max(1);
+    let initial: f64 = plan.cost.iter().step_by(iters).sum();
+    println!(
+        "wrote {} ({} steps, {:.1} s, {} targets; cost summed over segments {:.4e} -> {:.4e}; optimised in {:.2} s)",
+        args.out.display(),
+        plan.pressures.len(),
+        plan.pressures.len() as f64 * plan.dt,
+        images.len(),
+        initial,
+        plan.terms.total(),
+        start.elapsed().as_secs_f64()
+    );
+    if args.execute_twin {
+        let mse = execute_on_twin(&plan, &images, &rest_image, args.seed)?;
+        println!("executed open-loop on the twin: image MSE to the targets {mse:.4e} (over {} frames)", plan.evaluation.len());
+    }
+    Ok(())
+}
+
+/// Runs a plan open-loop on a fresh twin and returns the mean image MSE at the plan's
+/// evaluation frames (twin frame `j` is the state after step `j`).
+pub fn execute_on_twin(plan: &Plan, targets: &[Vec<f32>], rest: &[f32], seed: u64) -> anyhow::Result<f64> {
+    let mut twin = Twin::new(TwinConfig::default(), seed)?;
+    let mut frames = vec![twin.observe().image];
+    for p in &plan.pressures {
+        let cmd: [f64; 4] = std::array::from_fn(|c| p.get(c).copied().unwrap_or(0.0) as f64);
+        twin.command(cmd)?;
+        twin.advance();
+        frames.push(twin.observe().image);
+    }
+    let mut total = 0.0;
+    for &(j, k) in &plan.evaluation {
+        let target = match k {
+            Some(k) => &targets[k],
+            None => rest,
+        };
+        let frame = frames.get(j).context("evaluation index beyond the plan")?;
+        if frame.len() != target.len() {
+            bail!("the twin camera has {} pixels, the targets {}", frame.len(), target.len());
+        }
+        total += frame.iter().zip(target).map(|(&a, &b)| (a as f64 / 255.0 - b as f64).powi(2)).sum::<f64>() / frame.len() as f64;
+    }
+    Ok(total / plan.evaluation.len().max(1) as f64)
+}

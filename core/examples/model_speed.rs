@@ -6,6 +6,7 @@
 use std::time::Instant;
 
 use burn::prelude::*;
+use scr_core::control::{make_plan, ControlSettings, FlatDynamics, LatentTarget, PlanRequest};
 use scr_core::model::{LatentModel, ModelConfig};
 
 fn timed(mut f: impl FnMut()) -> f64 {
@@ -50,4 +51,23 @@ fn main() {
         }
     });
     println!("{:<40} {tick:8.3} ms  ({:.0} Hz possible; real time needs 50 Hz)", "six models: step + decode one frame", 1e3 / tick);
+    // Planning: the `long` preset (T = 1000, 22 waypoints, 200 iterations).
+    for preset in ["koopman", "von"] {
+        let model = LatentModel::new(ModelConfig::preset(preset).expect("preset"), 3, &device).expect("model");
+        let dynamics = FlatDynamics::<f32>::from_model(&model).expect("export");
+        let request = PlanRequest {
+            settings: ControlSettings::preset("long").expect("preset"),
+            targets: (0..20)
+                .map(|k| LatentTarget { z: (0..10).map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin()).collect(), z_dot: vec![0.0; 10] })
+                .collect(),
+            rest: LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] },
+            rest_pressure: vec![0.001; 4],
+            latent_std: 0.2,
+            model: preset.into(),
+            rig_max_pressure: 2.0,
+        };
+        let t = Instant::now();
+        let plan = make_plan(&dynamics, &request, &mut |_, _| true).expect("plan");
+        println!("{:<40} {:8.3} s  (T = {}, 200 iterations)", format!("plan `long`, {preset}"), t.elapsed().as_secs_f64(), plan.pressures.len());
+    }
 }

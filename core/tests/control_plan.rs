@@ -148,3 +148,45 @@ fn bad_requests_name_the_field_and_never_give_nan() {
     let e = make_plan(&dynamics, &r, &mut |done, _| done < 5).unwrap_err();
     assert_eq!(e.to_string(), "cancelled");
 }
+
+#[test]
+fn targets_from_observations_saved_states_and_drawings() {
+    use scr_core::control::targets::{target_from_drawing, target_from_observation, target_from_saved_state, SavedState};
+    use scr_core::model::params::tensor;
+    let device = Device::flex();
+    let (model, _) = flat("von");
+    let img: Vec<f32> = (0..1024).map(|i| ((i % 32) as f32 / 31.0) * 0.8).collect();
+    let prev: Vec<f32> = img.iter().map(|v| v * 0.9).collect();
+    let next: Vec<f32> = img.iter().map(|v| (v * 1.1).min(1.0)).collect();
+    let t = target_from_observation(&model, &img, Some((&prev, &next)), &device).unwrap();
+    // z is the encoder mean; z_dot the JVP along (next - prev) / (2 dt).
+    let x = tensor(img.clone(), [1, 1, 32, 32], &device);
+    let v: Vec<f32> = next.iter().zip(&prev).map(|(n, p)| (n - p) / 0.04).collect();
+    let (mu, mu_dot) = model.encode_with_velocity(x, tensor(v, [1, 1, 32, 32], &device)).unwrap();
+    let close = |a: &[f32], b: &[f32]| {
+        let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-5 * scale)
+    };
+    assert!(close(&t.z, &mu.into_data().try_to_vec::<f32>().unwrap()));
+    assert!(close(&t.z_dot, &mu_dot.into_data().try_to_vec::<f32>().unwrap()));
+    let state = SavedState {
+        version: 1,
+        model: "von".into(),
+        shape: [1, 32, 32],
+        image: img.clone(),
+        prev: prev.clone(),
+        next: next.clone(),
+        z: vec![0.0; 10],
+        z_dot: vec![0.0; 10],
+        pressures: vec![0.1; 4],
+    };
+    assert_eq!(target_from_saved_state(&model, &state, &device).unwrap(), t);
+    let drawn = target_from_drawing(&model, &img, &device).unwrap();
+    assert_eq!(drawn.z, t.z);
+    assert!(drawn.z_dot.iter().all(|v| *v == 0.0));
+    assert!(target_from_drawing(&model, &vec![0.0; 1024], &device).unwrap_err().to_string().contains("empty"));
+    assert!(target_from_drawing(&model, &vec![0.5; 100], &device).unwrap_err().to_string().contains("1x32x32"));
+    let mut nan = img.clone();
+    nan[5] = f32::NAN;
+    assert!(target_from_observation(&model, &nan, None, &device).unwrap_err().to_string().contains("non-finite"));
+}

@@ -1,0 +1,98 @@
+//! Planning speed: the paper's long preset (T = 1000, 22 waypoints, 200 Adam iterations) for
+//! Koopman and the VON, our flat adjoint against the same algorithm in PyTorch with autograd
+//! through the rollout (`bench/torch_control.py`, same weights and targets, same CPU). Set
+//! `SCR_BENCH_PYTHON` to a Python with torch; `SCR_BENCH_TORCH_ITERS` (default 10) PyTorch
+//! iterations are timed and scaled to 200.
+
+use std::process::Command;
+use std::time::Instant;
+
+use burn::prelude::*;
+use scr_core::control::problem::{assign, waypoint_steps};
+use scr_core::control::{make_plan, ControlSettings, FlatDynamics, LatentTarget, PlanRequest};
+use scr_core::data::NpzWriter;
+use scr_core::model::{LatentModel, ModelConfig, RandomInit, Recorder};
+
+fn main() {
+    let device = Device::flex();
+    let python = std::env::var("SCR_BENCH_PYTHON").ok();
+    let torch_iters: usize = std::env::var("SCR_BENCH_TORCH_ITERS").ok().and_then(|v| v.parse().ok()).unwrap_or(10);
+    println!("planning, preset `long`: T = 1000, 22 waypoints, 200 iterations");
+    println!("{:<10} {:>12} {:>16} {:>10}  {}", "model", "ours (s)", "PyTorch (s)", "speedup", "first cost ours / PyTorch");
+    for preset in ["koopman", "von"] {
+        let mut rec = Recorder::new(RandomInit::new(3));
+        let model = LatentModel::from_source(ModelConfig::preset(preset).expect("preset"), &mut rec, &device).expect("model");
+        let dynamics = FlatDynamics::<f32>::from_model(&model).expect("export");
+        let targets: Vec<LatentTarget> = (0..20)
+            .map(|k| LatentTarget { z: (0..10).map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin()).collect(), z_dot: vec![0.0; 10] })
+            .collect();
+        let rest = LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] };
+        let settings = ControlSettings::preset("long").expect("preset");
+        let request = PlanRequest {
+            settings: settings.clone(),
+            targets: targets.clone(),
+            rest: rest.clone(),
+            rest_pressure: vec![0.001; 4],
+            latent_std: 0.2,
+            model: preset.into(),
+            rig_max_pressure: 2.0,
+        };
+        let mut best = f64::INFINITY;
+        let mut plan = None;
+        for _ in 0..3 {
+            let t = Instant::now();
+            plan = Some(make_plan(&dynamics, &request, &mut |_, _| true).expect("plan"));
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        let plan = plan.expect("plan");
+        let ours_first = plan.cost[0];
+        let Some(python) = &python else {
+            println!("{preset:<10} {best:>12.3} {:>16} {:>10}  {ours_first:.5e}", "-", "-");
+            continue;
+        };
+        let dir = tempfile::tempdir().expect("tmp");
+        let mut w = NpzWriter::new();
+        for (name, shape, data) in &rec.taken {
+            w.add(name, shape, data).expect("npz");
+        }
+        std::fs::write(dir.path().join("w.npz"), w.finish().expect("npz")).expect("write");
+        let refs: Vec<&LatentTarget> = std::iter::once(&rest).chain(&targets).chain(std::iter::once(&rest)).collect();
+        let steps = waypoint_steps(refs.len(), 1000);
+        let which = assign(&steps, 1000, settings.assignment);
+        let mut p = NpzWriter::new();
+        let flat_targets: Vec<f32> = refs.iter().flat_map(|t| t.z.iter().copied()).collect();
+        p.add("targets", &[refs.len(), 10], &flat_targets).expect("npz");
+        p.add("steps", &[steps.len()], &steps.iter().map(|&s| s as i64).collect::<Vec<_>>()).expect("npz");
+        p.add("which", &[which.len()], &which.iter().map(|&s| s as i64).collect::<Vec<_>>()).expect("npz");
+        p.add("s0", &[20], &[0.0f32; 20]).expect("npz");
+        p.add("u0", &[4], &[0.001f32; 4]).expect("npz");
+        let scalar = |p: &mut NpzWriter, k: &str, v: f64| p.add(k, &[], &[v]).expect("npz");
+        scalar(&mut p, "T", 1000.0);
+        scalar(&mut p, "latent_std", 0.2);
+        let wt = &settings.weights;
+        scalar(&mut p, "w_path", wt.path);
+        scalar(&mut p, "w_terminal_velocity", wt.terminal_velocity);
+        scalar(&mut p, "w_increment", wt.increment);
+        scalar(&mut p, "w_increment_bound", wt.increment_bound);
+        scalar(&mut p, "max_increment", wt.max_increment);
+        std::fs::write(dir.path().join("p.npz"), p.finish().expect("npz")).expect("write");
+        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/torch_control.py");
+        let out = Command::new(python)
+            .arg(script)
+            .arg(dir.path().join("w.npz"))
+            .arg(dir.path().join("p.npz"))
+            .arg(preset)
+            .arg(torch_iters.to_string())
+            .output()
+            .expect("run PyTorch");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let json: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("json");
+        let torch_total = json["seconds_per_iteration"].as_f64().unwrap_or(f64::NAN) * 200.0;
+        println!(
+            "{preset:<10} {best:>12.3} {torch_total:>16.1} {:>9.0}x  {ours_first:.5e} / {:.5e}",
+            torch_total / best,
+            json["first_cost"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    println!("(PyTorch: {torch_iters} iterations timed, scaled to 200; ours: best of 3 full runs)");
+}

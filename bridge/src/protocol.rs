@@ -1,0 +1,337 @@
+//! The WebSocket protocol between the browser app and the bridge: versioned JSON messages,
+//! one per WebSocket text frame. The wire format lives here; what the bridge does with a
+//! message lives in the server.
+//!
+//! Every message carries `"v": 1` and a `"type"`. Client to bridge:
+//!
+//! ```json
+//! {"v":1,"type":"hello","token":"3f9c...","role":"control"}
+//! {"v":1,"type":"upload_plan","plan_id":"p1","dt":0.02,"pressures":[[0.001,0.2,0.0,0.1],[0.001,0.21,0.0,0.1]]}
+//! {"v":1,"type":"validate","plan_id":"p1"}
+//! {"v":1,"type":"execute","plan_id":"p1"}
+//! {"v":1,"type":"abort"}
+//! {"v":1,"type":"vent"}
+//! {"v":1,"type":"heartbeat","seq":17}
+//! ```
+//!
+//! Bridge to client:
+//!
+//! ```json
+//! {"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.05,"max_steps":30000,"dt":0.02}}
+//! {"v":1,"type":"rig_status","rig":{"kind":"twin","firmware":"twin-1","state":"streaming"}}
+//! {"v":1,"type":"validation","plan_id":"p1","ok":false,"violations":[{"step":3,"channel":2,"code":"above_max","message":"1.2 bar > 0.9 bar"}]}
+//! {"v":1,"type":"telemetry","t":1.24,"step":62,"commanded":[0.1,0.2,0.0,0.1],"measured":[0.09,0.19,0.0,0.1]}
+//! {"v":1,"type":"completed","plan_id":"p1","recording_id":"20261213-101500-p1","steps":200,"aborted":false}
+//! {"v":1,"type":"error","code":"bad_token","message":"the access token is wrong"}
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+/// Protocol version.
+pub const PROTOCOL_VERSION: u32 = 1;
+/// Largest accepted message, in bytes (a 10-minute plan is about 1 MB of JSON).
+pub const MAX_MESSAGE_BYTES: usize = 4 << 20;
+
+/// What a client wants to be.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// May upload, execute, abort and vent (one client at a time).
+    Control,
+    /// Receives status and telemetry only.
+    Observe,
+}
+
+/// Client to bridge.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ClientMessage {
+    /// Authenticate and pick a role; must be first.
+    Hello {
+        /// The per-start access token the bridge printed.
+        token: String,
+        /// Requested role.
+        role: Role,
+    },
+    /// Store a plan under an id (replaces an earlier one with the same id).
+    UploadPlan {
+        /// Client-chosen id (1-64 characters of `[A-Za-z0-9_.-]`).
+        plan_id: String,
+        /// Step in seconds; must equal the rig's 0.02.
+        dt: f64,
+        /// Pressures per step, bar, one row per step, one value per channel.
+        pressures: Vec<Vec<f64>>,
+    },
+    /// Check a stored plan against the rig's limits.
+    Validate {
+        /// Plan id.
+        plan_id: String,
+    },
+    /// Validate and stream a stored plan at 50 Hz.
+    Execute {
+        /// Plan id.
+        plan_id: String,
+    },
+    /// Stop streaming, ramp to rest and vent.
+    Abort,
+    /// Vent all chambers now.
+    Vent,
+    /// Liveness; the bridge vents if a controlling client's heartbeats stop.
+    Heartbeat {
+        /// Sequence number (echoed in logs only).
+        seq: u64,
+    },
+}
+
+/// The rig's limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Limits {
+    /// Per-channel maximum pressure, bar.
+    pub max_pressure: Vec<f64>,
+    /// Largest change of a channel between consecutive steps, bar.
+    pub max_step_change: f64,
+    /// Longest plan, in steps.
+    pub max_steps: usize,
+    /// Step, seconds.
+    pub dt: f64,
+}
+
+/// What the rig is doing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RigState {
+    /// Connected, vented, waiting.
+    Idle,
+    /// Streaming a plan.
+    Streaming,
+    /// Ramping to rest and venting.
+    Venting,
+    /// The rig (serial device) is gone.
+    Disconnected,
+}
+
+/// Rig description and state.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RigStatus {
+    /// `twin`, `serial` or `emulator`.
+    pub kind: String,
+    /// Firmware version from the handshake.
+    pub firmware: String,
+    /// State.
+    pub state: RigState,
+}
+
+/// One limit violation of a plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Violation {
+    /// Step index (0-based), if the violation is at a step.
+    pub step: Option<usize>,
+    /// Channel index (0-based), if it concerns one channel.
+    pub channel: Option<usize>,
+    /// Stable code.
+    pub code: ViolationCode,
+    /// Human-readable detail.
+    pub message: String,
+}
+
+/// Stable codes of plan violations.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ViolationCode {
+    /// NaN or infinite.
+    NotFinite,
+    /// Below 0 bar.
+    Negative,
+    /// Above the channel's maximum.
+    AboveMax,
+    /// Change from the previous step (or from rest) too large.
+    StepTooLarge,
+    /// A row without one value per channel.
+    WrongChannels,
+    /// Too many steps.
+    TooLong,
+    /// No steps.
+    Empty,
+    /// `dt` is not the rig's.
+    WrongDt,
+}
+
+/// Stable error codes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// Not JSON, or not a known message.
+    BadMessage,
+    /// Larger than [`MAX_MESSAGE_BYTES`].
+    TooLarge,
+    /// Wrong or missing protocol version.
+    BadVersion,
+    /// `hello` missing or the token is wrong.
+    BadToken,
+    /// Another client is in control.
+    NotController,
+    /// No plan with that id.
+    UnknownPlan,
+    /// The plan violates the rig's limits.
+    PlanRejected,
+    /// A plan is already streaming.
+    Busy,
+    /// The rig failed or disappeared.
+    RigFailure,
+}
+
+/// Bridge to client.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServerMessage {
+    /// Reply to `hello`.
+    Welcome {
+        /// Granted role.
+        role: Role,
+        /// The rig.
+        rig: RigStatus,
+        /// Its limits.
+        limits: Limits,
+    },
+    /// The rig changed state.
+    RigStatus {
+        /// The rig.
+        rig: RigStatus,
+    },
+    /// Result of `validate` (and of a rejected `execute`).
+    Validation {
+        /// Plan id.
+        plan_id: String,
+        /// No violations.
+        ok: bool,
+        /// Every violation.
+        violations: Vec<Violation>,
+    },
+    /// One sample while streaming.
+    Telemetry {
+        /// Seconds since the start of the plan.
+        t: f64,
+        /// Step index.
+        step: usize,
+        /// Commanded pressures, bar.
+        commanded: Vec<f64>,
+        /// Measured pressures, bar.
+        measured: Vec<f64>,
+        /// The twin's camera frame (32x32 uint8, row-major), for the twin rig.
+        #[serde(skip_serializing_if = "Option::is_none", default)]
+        frame: Option<Vec<u8>>,
+    },
+    /// A plan finished (or was aborted); its recording is stored.
+    Completed {
+        /// Plan id.
+        plan_id: String,
+        /// Recording id (download at `/recordings/<id>.npz`).
+        recording_id: String,
+        /// Steps streamed.
+        steps: usize,
+        /// Whether it stopped early.
+        aborted: bool,
+    },
+    /// Something was refused.
+    Error {
+        /// Stable code.
+        code: ErrorCode,
+        /// Detail.
+        message: String,
+    },
+}
+
+#[derive(Serialize, Deserialize)]
+struct Envelope<T> {
+    v: u32,
+    #[serde(flatten)]
+    body: T,
+}
+
+/// Why a client message was refused.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+#[error("{message}")]
+pub struct DecodeError {
+    /// Stable code.
+    pub code: ErrorCode,
+    /// Detail naming what was wrong.
+    pub message: String,
+}
+
+/// Parses one client message, checking size and version first.
+pub fn decode_client(text: &str) -> Result<ClientMessage, DecodeError> {
+    if text.len() > MAX_MESSAGE_BYTES {
+        return Err(DecodeError {
+            code: ErrorCode::TooLarge,
+            message: format!("message of {} bytes exceeds the limit of {MAX_MESSAGE_BYTES}", text.len()),
+        });
+    }
+    let value: serde_json::Value = serde_json::from_str(text)
+        .map_err(|e| DecodeError { code: ErrorCode::BadMessage, message: format!("not JSON: {e}") })?;
+    match value.get("v").and_then(serde_json::Value::as_u64) {
+        Some(v) if v == PROTOCOL_VERSION as u64 => {}
+        Some(v) => {
+            return Err(DecodeError {
+                code: ErrorCode::BadVersion,
+                message: format!("protocol version {v} is not supported (this bridge speaks {PROTOCOL_VERSION})"),
+            });
+        }
+        None => {
+            return Err(DecodeError { code: ErrorCode::BadVersion, message: "missing protocol version `v`".into() });
+        }
+    }
+    let mut value = value;
+    if let Some(obj) = value.as_object_mut() {
+        obj.remove("v");
+    }
+    serde_json::from_value(value).map_err(|e| DecodeError { code: ErrorCode::BadMessage, message: format!("bad message: {e}") })
+}
+
+/// Serialises a bridge message with its version.
+pub fn encode_server(msg: &ServerMessage) -> String {
+    serde_json::to_string(&Envelope { v: PROTOCOL_VERSION, body: msg }).unwrap_or_default()
+}
+
+/// Serialises a client message with its version (for clients and tests).
+pub fn encode_client(msg: &ClientMessage) -> String {
+    serde_json::to_string(&Envelope { v: PROTOCOL_VERSION, body: msg }).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_documented_example_parses_and_round_trips() {
+        let doc = include_str!("protocol.rs");
+        let examples: Vec<&str> =
+            doc.lines().filter_map(|l| l.trim_start().strip_prefix("//! ")).filter(|l| l.starts_with("{\"v\"")).collect();
+        assert_eq!(examples.len(), 13);
+        for ex in &examples[..7] {
+            let msg = decode_client(ex).unwrap_or_else(|e| panic!("{ex}: {e}"));
+            assert_eq!(decode_client(&encode_client(&msg)).unwrap(), msg);
+        }
+        for ex in &examples[7..] {
+            let v: serde_json::Value = serde_json::from_str(ex).unwrap();
+            let mut body = v.clone();
+            body.as_object_mut().unwrap().remove("v");
+            let msg: ServerMessage = serde_json::from_value(body).unwrap_or_else(|e| panic!("{ex}: {e}"));
+            let back: serde_json::Value = serde_json::from_str(&encode_server(&msg)).unwrap();
+            assert_eq!(back, v, "{ex}");
+        }
+    }
+
+    #[test]
+    fn bad_messages_get_stable_codes() {
+        assert_eq!(decode_client("nope").unwrap_err().code, ErrorCode::BadMessage);
+        assert_eq!(decode_client("{\"type\":\"abort\"}").unwrap_err().code, ErrorCode::BadVersion);
+        assert_eq!(decode_client("{\"v\":2,\"type\":\"abort\"}").unwrap_err().code, ErrorCode::BadVersion);
+        let e = decode_client("{\"v\":1,\"type\":\"launch\"}").unwrap_err();
+        assert_eq!(e.code, ErrorCode::BadMessage);
+        assert!(e.message.contains("launch"), "{}", e.message);
+        let e = decode_client("{\"v\":1,\"type\":\"execute\"}").unwrap_err();
+        assert!(e.message.contains("plan_id"), "{}", e.message);
+        let big = format!("{{\"v\":1,\"type\":\"vent\",\"pad\":\"{}\"}}", "x".repeat(MAX_MESSAGE_BYTES));
+        assert_eq!(decode_client(&big).unwrap_err().code, ErrorCode::TooLarge);
+    }
+}

@@ -149,7 +149,7 @@ impl Abcd {
     }
 
     /// Softmax weights `(B, maps + 1, P)` (background last).
-    fn weights(&self, z: Tensor<2>) -> Tensor<3> {
+    fn weights(&self, z: Tensor<2>, coords: Tensor<2>) -> Tensor<3> {
         let device = z.device();
         let [b, l] = z.dims();
         let p = self.side * self.side;
@@ -157,7 +157,7 @@ impl Abcd {
         let w = first.weight.val(); // (H1, L + 2)
         let h1 = w.dims()[0];
         let latent_term = z.matmul(w.clone().narrow(1, 0, l).transpose()); // (B, H1)
-        let coord_term = w.narrow(1, l, 2).matmul(self.coords(&device)); // (H1, P)
+        let coord_term = w.narrow(1, l, 2).matmul(coords); // (H1, P)
         let mut h: Tensor<3> = latent_term.reshape([b, h1, 1])
             + coord_term.reshape([1, h1, p])
             + first.bias.val().reshape([1, h1, 1]);
@@ -178,7 +178,8 @@ impl Abcd {
         let [b, _] = z.dims();
         let m = self.maps();
         let s = self.side;
-        let weights = self.weights(z);
+        let coords = self.coords(&z.device());
+        let weights = self.weights(z, coords);
         Attention {
             maps: weights.clone().narrow(1, 0, m).reshape([b, m, s, s]),
             background: weights.narrow(1, m, 1).reshape([b, 1, s, s]),
@@ -193,14 +194,16 @@ impl Abcd {
         let p = self.side * self.side;
         let f = self.cfg.feature_dim;
         let fd = f * self.cfg.dims_per_map;
-        let weights = self.weights(z.clone());
+        // One coordinate grid per call, shared by the attention net and the pixel decoder.
+        let coords = self.coords(&device);
+        let weights = self.weights(z.clone(), coords.clone());
         // Node features (B, maps, F_node): w_i z_i + b_i, a node's dimensions concatenated.
         let features: Tensor<3> = z.reshape([b, l, 1]) * self.expander_weight.val().unsqueeze_dim(0)
             + self.expander_bias.val().unsqueeze_dim(0);
         let features = features.reshape([b, m, fd]);
         let attended = features.swap_dims(1, 2).matmul(weights.clone().narrow(1, 0, m)) // (B, Fd, P)
             + self.background_features.val().unsqueeze_dim::<3>(0) * weights.narrow(1, m, 1);
-        let coords = self.coords(&device).unsqueeze_dim::<3>(0).expand([b, 2, p]);
+        let coords = coords.unsqueeze_dim::<3>(0).expand([b, 2, p]);
         let mut h = Tensor::cat(vec![attended, coords], 1);
         let last = self.pixel_decoder.len() - 1;
         for (i, layer) in self.pixel_decoder.iter().enumerate() {

@@ -5,7 +5,7 @@
 
 use std::time::{Duration, Instant};
 
-use scr_core::twin::{Twin, TwinConfig, FRAME_DT};
+use scr_core::twin::{FRAME_DT, Twin, TwinConfig};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -28,6 +28,9 @@ fn main() -> anyhow::Result<()> {
         std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
     }
     let obs = twin.observe();
-    println!("t = {:.2} s, tip = ({:.4}, {:.4}) m", obs.time, obs.tip[0], obs.tip[1]);
+    println!(
+        "t = {:.2} s, tip = ({:.4}, {:.4}) m",
+        obs.time, obs.tip[0], obs.tip[1]
+    );
     Ok(())
 }

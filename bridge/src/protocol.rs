@@ -263,38 +263,59 @@ pub fn decode_client(text: &str) -> Result<ClientMessage, DecodeError> {
     if text.len() > MAX_MESSAGE_BYTES {
         return Err(DecodeError {
             code: ErrorCode::TooLarge,
-            message: format!("message of {} bytes exceeds the limit of {MAX_MESSAGE_BYTES}", text.len()),
+            message: format!(
+                "message of {} bytes exceeds the limit of {MAX_MESSAGE_BYTES}",
+                text.len()
+            ),
         });
     }
-    let value: serde_json::Value = serde_json::from_str(text)
-        .map_err(|e| DecodeError { code: ErrorCode::BadMessage, message: format!("not JSON: {e}") })?;
+    let value: serde_json::Value = serde_json::from_str(text).map_err(|e| DecodeError {
+        code: ErrorCode::BadMessage,
+        message: format!("not JSON: {e}"),
+    })?;
     match value.get("v").and_then(serde_json::Value::as_u64) {
         Some(v) if v == PROTOCOL_VERSION as u64 => {}
         Some(v) => {
             return Err(DecodeError {
                 code: ErrorCode::BadVersion,
-                message: format!("protocol version {v} is not supported (this bridge speaks {PROTOCOL_VERSION})"),
+                message: format!(
+                    "protocol version {v} is not supported (this bridge speaks {PROTOCOL_VERSION})"
+                ),
             });
         }
         None => {
-            return Err(DecodeError { code: ErrorCode::BadVersion, message: "missing protocol version `v`".into() });
+            return Err(DecodeError {
+                code: ErrorCode::BadVersion,
+                message: "missing protocol version `v`".into(),
+            });
         }
     }
     let mut value = value;
     if let Some(obj) = value.as_object_mut() {
         obj.remove("v");
     }
-    serde_json::from_value(value).map_err(|e| DecodeError { code: ErrorCode::BadMessage, message: format!("bad message: {e}") })
+    serde_json::from_value(value).map_err(|e| DecodeError {
+        code: ErrorCode::BadMessage,
+        message: format!("bad message: {e}"),
+    })
 }
 
 /// Serialises a bridge message with its version.
 pub fn encode_server(msg: &ServerMessage) -> String {
-    serde_json::to_string(&Envelope { v: PROTOCOL_VERSION, body: msg }).unwrap_or_default()
+    serde_json::to_string(&Envelope {
+        v: PROTOCOL_VERSION,
+        body: msg,
+    })
+    .unwrap_or_default()
 }
 
 /// Serialises a client message with its version (for clients and tests).
 pub fn encode_client(msg: &ClientMessage) -> String {
-    serde_json::to_string(&Envelope { v: PROTOCOL_VERSION, body: msg }).unwrap_or_default()
+    serde_json::to_string(&Envelope {
+        v: PROTOCOL_VERSION,
+        body: msg,
+    })
+    .unwrap_or_default()
 }
 
 #[cfg(test)]
@@ -304,8 +325,11 @@ mod tests {
     #[test]
     fn every_documented_example_parses_and_round_trips() {
         let doc = include_str!("protocol.rs");
-        let examples: Vec<&str> =
-            doc.lines().filter_map(|l| l.trim_start().strip_prefix("//! ")).filter(|l| l.starts_with("{\"v\"")).collect();
+        let examples: Vec<&str> = doc
+            .lines()
+            .filter_map(|l| l.trim_start().strip_prefix("//! "))
+            .filter(|l| l.starts_with("{\"v\""))
+            .collect();
         assert_eq!(examples.len(), 13);
         for ex in &examples[..7] {
             let msg = decode_client(ex).unwrap_or_else(|e| panic!("{ex}: {e}"));
@@ -315,7 +339,8 @@ mod tests {
             let v: serde_json::Value = serde_json::from_str(ex).unwrap();
             let mut body = v.clone();
             body.as_object_mut().unwrap().remove("v");
-            let msg: ServerMessage = serde_json::from_value(body).unwrap_or_else(|e| panic!("{ex}: {e}"));
+            let msg: ServerMessage =
+                serde_json::from_value(body).unwrap_or_else(|e| panic!("{ex}: {e}"));
             let back: serde_json::Value = serde_json::from_str(&encode_server(&msg)).unwrap();
             assert_eq!(back, v, "{ex}");
         }
@@ -323,15 +348,29 @@ mod tests {
 
     #[test]
     fn bad_messages_get_stable_codes() {
-        assert_eq!(decode_client("nope").unwrap_err().code, ErrorCode::BadMessage);
-        assert_eq!(decode_client("{\"type\":\"abort\"}").unwrap_err().code, ErrorCode::BadVersion);
-        assert_eq!(decode_client("{\"v\":2,\"type\":\"abort\"}").unwrap_err().code, ErrorCode::BadVersion);
+        assert_eq!(
+            decode_client("nope").unwrap_err().code,
+            ErrorCode::BadMessage
+        );
+        assert_eq!(
+            decode_client("{\"type\":\"abort\"}").unwrap_err().code,
+            ErrorCode::BadVersion
+        );
+        assert_eq!(
+            decode_client("{\"v\":2,\"type\":\"abort\"}")
+                .unwrap_err()
+                .code,
+            ErrorCode::BadVersion
+        );
         let e = decode_client("{\"v\":1,\"type\":\"launch\"}").unwrap_err();
         assert_eq!(e.code, ErrorCode::BadMessage);
         assert!(e.message.contains("launch"), "{}", e.message);
         let e = decode_client("{\"v\":1,\"type\":\"execute\"}").unwrap_err();
         assert!(e.message.contains("plan_id"), "{}", e.message);
-        let big = format!("{{\"v\":1,\"type\":\"vent\",\"pad\":\"{}\"}}", "x".repeat(MAX_MESSAGE_BYTES));
+        let big = format!(
+            "{{\"v\":1,\"type\":\"vent\",\"pad\":\"{}\"}}",
+            "x".repeat(MAX_MESSAGE_BYTES)
+        );
         assert_eq!(decode_client(&big).unwrap_err().code, ErrorCode::TooLarge);
     }
 }

@@ -9,24 +9,43 @@ use std::time::Instant;
 
 use burn::prelude::*;
 use scr_core::control::problem::{assign, waypoint_steps};
-use scr_core::control::{make_plan, ControlSettings, FlatDynamics, LatentTarget, PlanRequest};
+use scr_core::control::{ControlSettings, FlatDynamics, LatentTarget, PlanRequest, make_plan};
 use scr_core::data::NpzWriter;
 use scr_core::model::{LatentModel, ModelConfig, RandomInit, Recorder};
 
 fn main() {
     let device = Device::flex();
     let python = std::env::var("SCR_BENCH_PYTHON").ok();
-    let torch_iters: usize = std::env::var("SCR_BENCH_TORCH_ITERS").ok().and_then(|v| v.parse().ok()).unwrap_or(10);
+    let torch_iters: usize = std::env::var("SCR_BENCH_TORCH_ITERS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10);
     println!("planning, preset `long`: T = 1000, 22 waypoints, 200 iterations");
-    println!("{:<10} {:>12} {:>16} {:>10}  {}", "model", "ours (s)", "PyTorch (s)", "speedup", "first cost ours / PyTorch");
+    println!(
+        "{:<10} {:>12} {:>16} {:>10}  {}",
+        "model", "ours (s)", "PyTorch (s)", "speedup", "first cost ours / PyTorch"
+    );
     for preset in ["koopman", "von"] {
         let mut rec = Recorder::new(RandomInit::new(3));
-        let model = LatentModel::from_source(ModelConfig::preset(preset).expect("preset"), &mut rec, &device).expect("model");
+        let model = LatentModel::from_source(
+            ModelConfig::preset(preset).expect("preset"),
+            &mut rec,
+            &device,
+        )
+        .expect("model");
         let dynamics = FlatDynamics::<f32>::from_model(&model).expect("export");
         let targets: Vec<LatentTarget> = (0..20)
-            .map(|k| LatentTarget { z: (0..10).map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin()).collect(), z_dot: vec![0.0; 10] })
+            .map(|k| LatentTarget {
+                z: (0..10)
+                    .map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin())
+                    .collect(),
+                z_dot: vec![0.0; 10],
+            })
             .collect();
-        let rest = LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] };
+        let rest = LatentTarget {
+            z: vec![0.0; 10],
+            z_dot: vec![0.0; 10],
+        };
         let settings = ControlSettings::preset("long").expect("preset");
         let request = PlanRequest {
             settings: settings.clone(),
@@ -47,7 +66,10 @@ fn main() {
         let plan = plan.expect("plan");
         let ours_first = plan.cost[0];
         let Some(python) = &python else {
-            println!("{preset:<10} {best:>12.3} {:>16} {:>10}  {ours_first:.5e}", "-", "-");
+            println!(
+                "{preset:<10} {best:>12.3} {:>16} {:>10}  {ours_first:.5e}",
+                "-", "-"
+            );
             continue;
         };
         let dir = tempfile::tempdir().expect("tmp");
@@ -56,14 +78,28 @@ fn main() {
             w.add(name, shape, data).expect("npz");
         }
         std::fs::write(dir.path().join("w.npz"), w.finish().expect("npz")).expect("write");
-        let refs: Vec<&LatentTarget> = std::iter::once(&rest).chain(&targets).chain(std::iter::once(&rest)).collect();
+        let refs: Vec<&LatentTarget> = std::iter::once(&rest)
+            .chain(&targets)
+            .chain(std::iter::once(&rest))
+            .collect();
         let steps = waypoint_steps(refs.len(), 1000);
         let which = assign(&steps, 1000, settings.assignment);
         let mut p = NpzWriter::new();
         let flat_targets: Vec<f32> = refs.iter().flat_map(|t| t.z.iter().copied()).collect();
-        p.add("targets", &[refs.len(), 10], &flat_targets).expect("npz");
-        p.add("steps", &[steps.len()], &steps.iter().map(|&s| s as i64).collect::<Vec<_>>()).expect("npz");
-        p.add("which", &[which.len()], &which.iter().map(|&s| s as i64).collect::<Vec<_>>()).expect("npz");
+        p.add("targets", &[refs.len(), 10], &flat_targets)
+            .expect("npz");
+        p.add(
+            "steps",
+            &[steps.len()],
+            &steps.iter().map(|&s| s as i64).collect::<Vec<_>>(),
+        )
+        .expect("npz");
+        p.add(
+            "which",
+            &[which.len()],
+            &which.iter().map(|&s| s as i64).collect::<Vec<_>>(),
+        )
+        .expect("npz");
         p.add("s0", &[20], &[0.0f32; 20]).expect("npz");
         p.add("u0", &[4], &[0.001f32; 4]).expect("npz");
         let scalar = |p: &mut NpzWriter, k: &str, v: f64| p.add(k, &[], &[v]).expect("npz");
@@ -76,7 +112,8 @@ fn main() {
         scalar(&mut p, "w_increment_bound", wt.increment_bound);
         scalar(&mut p, "max_increment", wt.max_increment);
         std::fs::write(dir.path().join("p.npz"), p.finish().expect("npz")).expect("write");
-        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/torch_control.py");
+        let script =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/torch_control.py");
         let out = Command::new(python)
             .arg(script)
             .arg(dir.path().join("w.npz"))
@@ -85,8 +122,13 @@ fn main() {
             .arg(torch_iters.to_string())
             .output()
             .expect("run PyTorch");
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        let json: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("json");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let json: serde_json::Value =
+            serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("json");
         let torch_total = json["seconds_per_iteration"].as_f64().unwrap_or(f64::NAN) * 200.0;
         println!(
             "{preset:<10} {best:>12.3} {torch_total:>16.1} {:>9.0}x  {ours_first:.5e} / {:.5e}",

@@ -29,9 +29,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
         use std::os::unix::fs::PermissionsExt;
         builder.permissions(std::fs::Permissions::from_mode(0o644));
     }
-    let mut tmp = builder
-        .tempfile_in(dir)
-        .map_err(|e| anyhow::anyhow!("cannot write {}: cannot create a file in {}: {}", path.display(), dir.display(), e.kind()))?;
+    let mut tmp = builder.tempfile_in(dir).map_err(|e| {
+        anyhow::anyhow!(
+            "cannot write {}: cannot create a file in {}: {}",
+            path.display(),
+            dir.display(),
+            e.kind()
+        )
+    })?;
     tmp.write_all(bytes)
         .and_then(|()| tmp.as_file().sync_all())
         .with_context(|| format!("cannot write {}", path.display()))?;

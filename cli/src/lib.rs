@@ -3,5 +3,7 @@
 pub mod fsio;
 pub mod models;
 pub mod plan;
+pub mod plot;
 pub mod record;
 pub mod torch;
+pub mod train;

@@ -2,7 +2,7 @@
 //! check conformance, plan and evaluate).
 
 use clap::{Parser, Subcommand};
-use scr_cli::{models, plan, record};
+use scr_cli::{models, plan, record, train};
 
 /// Soft continuum robot: learned latent dynamics and open-loop control.
 #[derive(Parser, Debug)]
@@ -25,6 +25,10 @@ enum Command {
     Conformance(models::ConformanceArgs),
     /// Write an untrained model of a preset (a starting point, and for tests).
     InitModel(models::InitArgs),
+    /// Train a model preset on a recording (progress, loss plots, checkpoints, --resume).
+    Train(train::TrainArgs),
+    /// Evaluate a model on a recording: multi-step image MSE, static-hold drift, latent std.
+    EvalModel(train::EvalArgs),
     /// Optimise an open-loop pressure plan for target observations (optionally run it on the twin).
     Plan(plan::PlanArgs),
 }
@@ -50,6 +54,8 @@ fn main() -> std::process::ExitCode {
         Command::Conformance(args) => models::conformance(args),
         Command::Plan(args) => plan::run(args),
         Command::InitModel(args) => models::init(args),
+        Command::Train(args) => train::train(args),
+        Command::EvalModel(args) => train::eval_model(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

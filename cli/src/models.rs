@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use burn::prelude::*;
 use clap::{Args, ValueEnum};
-use scr_core::model::conformance::{check_conformance, Measure};
+use scr_core::model::conformance::{Measure, check_conformance};
 use scr_core::model::file::{load_model, save_model};
-use scr_core::model::import::{model_from_torch, CodeVariant};
+use scr_core::model::import::{CodeVariant, model_from_torch};
 use scr_core::model::{DecoderConfig, DynamicsConfig, LatentModel};
 
 use crate::{fsio, torch};
@@ -23,7 +23,9 @@ pub enum Variant {
 
 /// Arguments of `scr import-torch`.
 #[derive(Args, Debug)]
-#[command(after_help = "Example:\n  scr import-torch --checkpoint run/model_checkpoint.pt --config run/config.json --out von.scrmodel")]
+#[command(
+    after_help = "Example:\n  scr import-torch --checkpoint run/model_checkpoint.pt --config run/config.json --out von.scrmodel"
+)]
 pub struct ImportArgs {
     /// The authors' `model_checkpoint.pt`.
     #[arg(long)]
@@ -70,7 +72,11 @@ pub fn init(args: InitArgs) -> anyhow::Result<()> {
     let cfg = scr_core::model::ModelConfig::preset(&args.preset)?;
     let model = LatentModel::new(cfg, args.seed, &device)?;
     fsio::write_atomic(&args.out, &save_model(&model)?)?;
-    println!("wrote {} (untrained)\n  {}", args.out.display(), describe(&model));
+    println!(
+        "wrote {} (untrained)\n  {}",
+        args.out.display(),
+        describe(&model)
+    );
     Ok(())
 }
 
@@ -86,7 +92,12 @@ pub fn describe(model: &LatentModel) -> String {
     let dynamics = match &c.dynamics {
         DynamicsConfig::Koopman { .. } => "Koopman".to_string(),
         DynamicsConfig::Mlp { .. } => "MLP".to_string(),
-        DynamicsConfig::Oscillator { node_dim, damping, integrator, .. } => {
+        DynamicsConfig::Oscillator {
+            node_dim,
+            damping,
+            integrator,
+            ..
+        } => {
             format!("oscillator ({node_dim}-D nodes, {damping:?} damping, {integrator:?})")
         }
     };
@@ -118,8 +129,13 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
         Variant::Ral => CodeVariant::Ral,
         Variant::Control => CodeVariant::Control,
     });
-    let model = model_from_torch(map, &json, variant, &device)
-        .with_context(|| format!("cannot convert {} with {}", args.checkpoint.display(), args.config.display()))?;
+    let model = model_from_torch(map, &json, variant, &device).with_context(|| {
+        format!(
+            "cannot convert {} with {}",
+            args.checkpoint.display(),
+            args.config.display()
+        )
+    })?;
     fsio::write_atomic(&args.out, &save_model(&model)?)?;
     println!("wrote {}", args.out.display());
     println!("  {}", describe(&model));
@@ -134,7 +150,10 @@ pub fn conformance(args: ConformanceArgs) -> anyhow::Result<()> {
     let reports = check_conformance(&model, &reference, &device)
         .with_context(|| format!("cannot check against {}", args.reference.display()))?;
     println!("{}", describe(&model));
-    println!("{:<18} {:<10} {:>12} {:>10}  result", "key", "measure", "error", "tolerance");
+    println!(
+        "{:<18} {:<10} {:>12} {:>10}  result",
+        "key", "measure", "error", "tolerance"
+    );
     let mut failed = Vec::new();
     for r in &reports {
         let measure = match r.measure {
@@ -154,7 +173,12 @@ pub fn conformance(args: ConformanceArgs) -> anyhow::Result<()> {
         }
     }
     if !failed.is_empty() {
-        anyhow::bail!("{} of {} outputs exceed tolerance: {}", failed.len(), reports.len(), failed.join(", "));
+        anyhow::bail!(
+            "{} of {} outputs exceed tolerance: {}",
+            failed.len(),
+            reports.len(),
+            failed.join(", ")
+        );
     }
     println!("all {} outputs within tolerance", reports.len());
     Ok(())

@@ -10,12 +10,14 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context};
+use anyhow::{Context, bail};
 use burn::prelude::*;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use scr_core::control::targets::target_from_observation;
-use scr_core::control::{make_plan, ControlSettings, FlatDynamics, Plan, PlanRequest, CONTROL_PRESETS};
+use scr_core::control::{
+    CONTROL_PRESETS, ControlSettings, FlatDynamics, Plan, PlanRequest, make_plan,
+};
 use scr_core::data::{ArrayData, NpzReader};
 use scr_core::twin::{Twin, TwinConfig};
 
@@ -23,7 +25,9 @@ use crate::{fsio, models::read_model};
 
 /// Arguments of `scr plan`.
 #[derive(Args, Debug)]
-#[command(after_help = "Example:\n  scr plan --model models/von.scrmodel --targets data/twin_static.npz --preset setpoint_normal --out plan.json --execute-twin")]
+#[command(
+    after_help = "Example:\n  scr plan --model models/von.scrmodel --targets data/twin_static.npz --preset setpoint_normal --out plan.json --execute-twin"
+)]
 pub struct PlanArgs {
     /// Model file.
     #[arg(long)]
@@ -53,14 +57,19 @@ pub struct PlanArgs {
 
 /// Frames of an array as f32 `[0, 1]`, `(K, per-frame)`.
 fn frames(r: &mut NpzReader, key: &str, per: usize) -> anyhow::Result<Option<Vec<Vec<f32>>>> {
-    let Some(a) = r.read_optional(key)? else { return Ok(None) };
+    let Some(a) = r.read_optional(key)? else {
+        return Ok(None);
+    };
     let data: Vec<f32> = match a.data {
         ArrayData::U8(v) => v.into_iter().map(|x| x as f32 / 255.0).collect(),
         ArrayData::F32(v) => v,
         ArrayData::F64(v) => v.into_iter().map(|x| x as f32).collect(),
     };
     if data.is_empty() || data.len() % per != 0 {
-        bail!("`{key}` has shape {:?}: not a stack of {per}-pixel frames for this model", a.shape);
+        bail!(
+            "`{key}` has shape {:?}: not a stack of {per}-pixel frames for this model",
+            a.shape
+        );
     }
     Ok(Some(data.chunks(per).map(<[f32]>::to_vec).collect()))
 }
@@ -71,11 +80,17 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
     let model = read_model(&args.model, &device)?;
     let cfg = model.config().clone();
     let per = cfg.channels * cfg.resolution * cfg.resolution;
-    let mut settings = ControlSettings::preset(&args.preset)
-        .with_context(|| format!("--preset {} (presets: {})", args.preset, CONTROL_PRESETS.join(", ")))?;
+    let mut settings = ControlSettings::preset(&args.preset).with_context(|| {
+        format!(
+            "--preset {} (presets: {})",
+            args.preset,
+            CONTROL_PRESETS.join(", ")
+        )
+    })?;
     settings.optimiser.seed = args.seed;
     let bytes = fsio::read(&args.targets)?;
-    let mut r = NpzReader::new(&bytes).with_context(|| format!("cannot read targets {}", args.targets.display()))?;
+    let mut r = NpzReader::new(&bytes)
+        .with_context(|| format!("cannot read targets {}", args.targets.display()))?;
     let mut images = frames(&mut r, "images", per)?.context("the targets file has no `images`")?;
     let prev = frames(&mut r, "images_prev", per)?;
     let next = frames(&mut r, "images_next", per)?;
@@ -89,16 +104,25 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         Some(mut v) => v.remove(0),
         None => {
             let mut twin = Twin::new(TwinConfig::default(), args.seed)?;
-            twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect()
+            twin.observe()
+                .image
+                .iter()
+                .map(|&v| v as f32 / 255.0)
+                .collect()
         }
     };
     let mut targets = Vec::with_capacity(images.len());
     for (k, img) in images.iter().enumerate() {
         let neighbours = match (&prev, &next) {
-            (Some(p), Some(n)) if p.len() > k && n.len() > k => Some((p[k].as_slice(), n[k].as_slice())),
+            (Some(p), Some(n)) if p.len() > k && n.len() > k => {
+                Some((p[k].as_slice(), n[k].as_slice()))
+            }
             _ => None,
         };
-        targets.push(target_from_observation(&model, img, neighbours, &device).with_context(|| format!("target {k}"))?);
+        targets.push(
+            target_from_observation(&model, img, neighbours, &device)
+                .with_context(|| format!("target {k}"))?,
+        );
     }
     let rest = target_from_observation(&model, &rest_image, None, &device)?;
     let dynamics = FlatDynamics::<f32>::from_model(&model)?;
@@ -140,14 +164,22 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
     );
     if args.execute_twin {
         let mse = execute_on_twin(&plan, &images, &rest_image, args.seed)?;
-        println!("executed open-loop on the twin: image MSE to the targets {mse:.4e} (over {} frames)", plan.evaluation.len());
+        println!(
+            "executed open-loop on the twin: image MSE to the targets {mse:.4e} (over {} frames)",
+            plan.evaluation.len()
+        );
     }
     Ok(())
 }
 
 /// Runs a plan open-loop on a fresh twin and returns the mean image MSE at the plan's
 /// evaluation frames (twin frame `j` is the state after step `j`).
-pub fn execute_on_twin(plan: &Plan, targets: &[Vec<f32>], rest: &[f32], seed: u64) -> anyhow::Result<f64> {
+pub fn execute_on_twin(
+    plan: &Plan,
+    targets: &[Vec<f32>],
+    rest: &[f32],
+    seed: u64,
+) -> anyhow::Result<f64> {
     let mut twin = Twin::new(TwinConfig::default(), seed)?;
     let mut frames = vec![twin.observe().image];
     for p in &plan.pressures {
@@ -164,9 +196,18 @@ pub fn execute_on_twin(plan: &Plan, targets: &[Vec<f32>], rest: &[f32], seed: u6
         };
         let frame = frames.get(j).context("evaluation index beyond the plan")?;
         if frame.len() != target.len() {
-            bail!("the twin camera has {} pixels, the targets {}", frame.len(), target.len());
+            bail!(
+                "the twin camera has {} pixels, the targets {}",
+                frame.len(),
+                target.len()
+            );
         }
-        total += frame.iter().zip(target).map(|(&a, &b)| (a as f64 / 255.0 - b as f64).powi(2)).sum::<f64>() / frame.len() as f64;
+        total += frame
+            .iter()
+            .zip(target)
+            .map(|(&a, &b)| (a as f64 / 255.0 - b as f64).powi(2))
+            .sum::<f64>()
+            / frame.len() as f64;
     }
     Ok(total / plan.evaluation.len().max(1) as f64)
 }

@@ -3,12 +3,12 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{bail, Context};
+use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use scr_core::data::{derive_static_set, Recording, StaticSetParams};
-use scr_core::twin::recorder::{record, RecordSpec, RecordingKind};
+use scr_core::data::{Recording, StaticSetParams, derive_static_set};
 use scr_core::twin::TwinConfig;
+use scr_core::twin::recorder::{RecordSpec, RecordingKind, record};
 
 use crate::fsio;
 
@@ -64,21 +64,40 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
                 bail!("--kind static needs --from <steps.npz>");
             };
             let bytes = fsio::read(from)?;
-            let steps = Recording::from_npz(&bytes).with_context(|| format!("cannot load {}", from.display()))?;
-            let params = StaticSetParams { offset: args.offset, spacing: args.spacing, window: args.window };
+            let steps = Recording::from_npz(&bytes)
+                .with_context(|| format!("cannot load {}", from.display()))?;
+            let params = StaticSetParams {
+                offset: args.offset,
+                spacing: args.spacing,
+                window: args.window,
+            };
             let (set, sel) = derive_static_set(&steps, params)
                 .with_context(|| format!("cannot derive the static set from {}", from.display()))?;
-            let shown: Vec<String> = sel.setpoints.iter().take(4).map(|i| i.to_string()).collect();
+            let shown: Vec<String> = sel
+                .setpoints
+                .iter()
+                .take(4)
+                .map(|i| i.to_string())
+                .collect();
             let more = if sel.setpoints.len() > 4 { ", ..." } else { "" };
-            tracing::info!("{} static states at setpoint frames {}{more}", sel.setpoints.len(), shown.join(", "));
+            tracing::info!(
+                "{} static states at setpoint frames {}{more}",
+                sel.setpoints.len(),
+                shown.join(", ")
+            );
             set
         }
         kind => {
             if args.from.is_some() {
                 bail!("--from is only for --kind static");
             }
-            let kind = if kind == Kind::Smooth { RecordingKind::Smooth } else { RecordingKind::Steps };
-            let spec = RecordSpec::minutes(kind, args.minutes, args.seed).context("bad --minutes")?;
+            let kind = if kind == Kind::Smooth {
+                RecordingKind::Smooth
+            } else {
+                RecordingKind::Steps
+            };
+            let spec =
+                RecordSpec::minutes(kind, args.minutes, args.seed).context("bad --minutes")?;
             let bar = ProgressBar::new(spec.frames as u64).with_style(
                 ProgressStyle::with_template(
                     "{msg} [{bar:40}] {pos}/{len} frames ({per_sec}, ETA {eta})",
@@ -88,7 +107,9 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
             );
             bar.set_message("recording");
             let start = Instant::now();
-            let rec = record(&TwinConfig::default(), &spec, &mut |done, _| bar.set_position(done as u64))?;
+            let rec = record(&TwinConfig::default(), &spec, &mut |done, _| {
+                bar.set_position(done as u64)
+            })?;
             bar.finish_and_clear();
             let secs = start.elapsed().as_secs_f64();
             tracing::info!(
@@ -104,7 +125,9 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     fsio::write_atomic(&args.out, &bytes)?;
     let k = rec.actuation_dim;
     let range = |c: usize| {
-        (0..rec.len()).map(|i| rec.pressure[i * k + c]).fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)))
+        (0..rec.len())
+            .map(|i| rec.pressure[i * k + c])
+            .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)))
     };
     if rec.trajectory_time.is_some() {
         println!(
@@ -116,14 +139,21 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
             bytes.len() as f64 / 1e6
         );
     } else {
-        println!("wrote {} ({} frames, static set)", args.out.display(), rec.len());
+        println!(
+            "wrote {} ({} frames, static set)",
+            args.out.display(),
+            rec.len()
+        );
     }
     for c in 0..k {
         let (lo, hi) = range(c);
         println!("  p{}: {:.3} .. {:.3} bar", c + 1, lo, hi);
     }
     if rec.rest_frames() > 0 {
-        println!("  leading rest: {} frames (trajectory_time == 0)", rec.rest_frames());
+        println!(
+            "  leading rest: {} frames (trajectory_time == 0)",
+            rec.rest_frames()
+        );
     }
     Ok(())
 }

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use anyhow::{bail, Context};
+use anyhow::{Context, bail};
 use scr_core::model::TensorMap;
 
 /// The state dicts of an authors' checkpoint.
@@ -22,10 +22,19 @@ pub fn read_checkpoint(path: &Path) -> anyhow::Result<TensorMap> {
         })?;
         for (name, t) in reader.into_tensors() {
             if t.dtype() != pytorch_reader::DType::F32 {
-                bail!("tensor `{name}` in {} is {:?}; only float32 is supported", path.display(), t.dtype());
+                bail!(
+                    "tensor `{name}` in {} is {:?}; only float32 is supported",
+                    path.display(),
+                    t.dtype()
+                );
             }
-            let bytes = t.read().with_context(|| format!("cannot read tensor `{name}` from {}", path.display()))?;
-            let data = bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            let bytes = t
+                .read()
+                .with_context(|| format!("cannot read tensor `{name}` from {}", path.display()))?;
+            let data = bytes
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
             map.insert(&name, t.shape().to_vec(), data)?;
         }
     }

@@ -4,10 +4,10 @@
 use std::path::PathBuf;
 
 use burn::prelude::*;
-use scr_core::model::conformance::{check_conformance, Measure};
-use scr_core::model::file::{load_model, save_model};
 use scr_cli::torch::read_checkpoint;
-use scr_core::model::import::{model_from_torch, CodeVariant};
+use scr_core::model::conformance::{Measure, check_conformance};
+use scr_core::model::file::{load_model, save_model};
+use scr_core::model::import::{CodeVariant, model_from_torch};
 use scr_core::model::{LatentModel, ModelError};
 
 const CHECKPOINTS: [&str; 3] = [
@@ -17,7 +17,10 @@ const CHECKPOINTS: [&str; 3] = [
 ];
 
 fn path(name: &str, file: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/torch").join(name).join(file)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/fixtures/torch")
+        .join(name)
+        .join(file)
 }
 
 fn fixture(name: &str, file: &str) -> Vec<u8> {
@@ -26,8 +29,14 @@ fn fixture(name: &str, file: &str) -> Vec<u8> {
 }
 
 /// Imports checkpoint `ckpt` with the config JSON `config`.
-fn import_torch(ckpt: &str, config: &str, variant: Option<CodeVariant>, device: &Device) -> Result<LatentModel, ModelError> {
-    let map = read_checkpoint(&path(ckpt, "model_checkpoint.pt")).expect("fixture checkpoint reads");
+fn import_torch(
+    ckpt: &str,
+    config: &str,
+    variant: Option<CodeVariant>,
+    device: &Device,
+) -> Result<LatentModel, ModelError> {
+    let map =
+        read_checkpoint(&path(ckpt, "model_checkpoint.pt")).expect("fixture checkpoint reads");
     model_from_torch(map, config, variant, device)
 }
 
@@ -36,18 +45,30 @@ fn imported_checkpoints_match_the_pytorch_reference_outputs() {
     let device = Device::flex();
     for name in CHECKPOINTS {
         let config = String::from_utf8(fixture(name, "config.json")).unwrap();
-        let model = import_torch(name, &config, None, &device)
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let model =
+            import_torch(name, &config, None, &device).unwrap_or_else(|e| panic!("{name}: {e}"));
         let reference = fixture(name, "reference_outputs.npz");
         let reports = check_conformance(&model, &reference, &device).unwrap();
         let keys: Vec<&str> = reports.iter().map(|r| r.key.as_str()).collect();
-        assert!(keys.contains(&"rollout_decoded") && keys.contains(&"z_dot_jvp"), "{keys:?}");
+        assert!(
+            keys.contains(&"rollout_decoded") && keys.contains(&"z_dot_jvp"),
+            "{keys:?}"
+        );
         if name.ends_with("attn") {
             assert!(keys.contains(&"attention") && keys.contains(&"background"));
         }
         for r in &reports {
-            eprintln!("{name:45} {:16} {:?} {:.3e} (tol {:.0e})", r.key, r.measure, r.error, r.tolerance);
-            assert!(r.passed(), "{name}: `{}` error {:.3e} exceeds {:.0e}", r.key, r.error, r.tolerance);
+            eprintln!(
+                "{name:45} {:16} {:?} {:.3e} (tol {:.0e})",
+                r.key, r.measure, r.error, r.tolerance
+            );
+            assert!(
+                r.passed(),
+                "{name}: `{}` error {:.3e} exceeds {:.0e}",
+                r.key,
+                r.error,
+                r.tolerance
+            );
             if r.measure == Measure::Absolute {
                 assert!(r.tolerance <= 1e-5);
             }
@@ -69,18 +90,28 @@ fn a_wrong_checkpoint_names_the_tensor_and_both_shapes() {
     let attn_config = String::from_utf8(fixture(CHECKPOINTS[1], "config.json")).unwrap();
     let err = import_torch(koopman, &attn_config, None, &device).unwrap_err();
     assert!(matches!(err, ModelError::MissingTensor { .. }), "{err}");
-    assert!(err.to_string().contains("decoder.attention_net.0.weight"), "{err}");
+    assert!(
+        err.to_string().contains("decoder.attention_net.0.weight"),
+        "{err}"
+    );
     // A config with another latent size: the first tensor that differs is named with both shapes.
     let mut cfg: serde_json::Value =
         serde_json::from_slice(&fixture(CHECKPOINTS[0], "config.json")).unwrap();
     cfg["latent_dim"] = 12.into();
     let err = import_torch(koopman, &cfg.to_string(), None, &device).unwrap_err();
     let msg = err.to_string();
-    assert!(msg.contains("encoder.7.weight") && msg.contains("[20, 2048]") && msg.contains("[24, 2048]"), "{msg}");
+    assert!(
+        msg.contains("encoder.7.weight")
+            && msg.contains("[20, 2048]")
+            && msg.contains("[24, 2048]"),
+        "{msg}"
+    );
     // The oscillator checkpoint read as a Koopman model: Koopman tensors are missing.
     let osc = CHECKPOINTS[2];
     let koopman_cfg = String::from_utf8(fixture(CHECKPOINTS[0], "config.json")).unwrap();
-    let msg = import_torch(osc, &koopman_cfg, None, &device).unwrap_err().to_string();
+    let msg = import_torch(osc, &koopman_cfg, None, &device)
+        .unwrap_err()
+        .to_string();
     assert!(msg.contains("`K`"), "{msg}");
 }
 
@@ -88,19 +119,29 @@ fn a_wrong_checkpoint_names_the_tensor_and_both_shapes() {
 fn an_extra_tensor_is_reported_with_its_shape() {
     let device = Device::flex();
     let mut map = read_checkpoint(&path(CHECKPOINTS[0], "model_checkpoint.pt")).unwrap();
-    map.insert("decoder.surplus.weight", vec![3, 2], vec![0.0; 6]).unwrap();
+    map.insert("decoder.surplus.weight", vec![3, 2], vec![0.0; 6])
+        .unwrap();
     let config = String::from_utf8(fixture(CHECKPOINTS[0], "config.json")).unwrap();
     let err = model_from_torch(map, &config, None, &device).unwrap_err();
     assert!(matches!(err, ModelError::ExtraTensors { .. }), "{err}");
-    assert!(err.to_string().contains("decoder.surplus.weight [3, 2]"), "{err}");
+    assert!(
+        err.to_string().contains("decoder.surplus.weight [3, 2]"),
+        "{err}"
+    );
     // A NaN in a checkpoint tensor is caught on read, naming it.
     let mut map = scr_core::model::TensorMap::new();
     let err = map.insert("K", vec![2], vec![1.0, f32::NAN]).unwrap_err();
-    assert!(err.to_string().contains("`K`") && err.to_string().contains("index 1"), "{err}");
+    assert!(
+        err.to_string().contains("`K`") && err.to_string().contains("index 1"),
+        "{err}"
+    );
 }
 
 fn scr(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_scr")).args(args).output().expect("run scr")
+    std::process::Command::new(env!("CARGO_BIN_EXE_scr"))
+        .args(args)
+        .output()
+        .expect("run scr")
 }
 
 #[test]
@@ -118,26 +159,79 @@ fn cli_import_then_conformance_passes_and_fails_where_it_should() {
             out.to_str().unwrap(),
         ]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let o = scr(&["conformance", "--model", out.to_str().unwrap(), "--reference", path(name, "reference_outputs.npz").to_str().unwrap()]);
+        let o = scr(&[
+            "conformance",
+            "--model",
+            out.to_str().unwrap(),
+            "--reference",
+            path(name, "reference_outputs.npz").to_str().unwrap(),
+        ]);
         let stdout = String::from_utf8_lossy(&o.stdout);
-        assert!(o.status.success(), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
-        assert!(stdout.contains("within tolerance") && stdout.contains("rollout_decoded"), "{stdout}");
+        assert!(
+            o.status.success(),
+            "{stdout}{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(
+            stdout.contains("within tolerance") && stdout.contains("rollout_decoded"),
+            "{stdout}"
+        );
     }
     // A model checked against another model's reference fails, naming the keys.
     let model = dir.path().join(format!("{}.scrmodel", CHECKPOINTS[0]));
-    let o = scr(&["conformance", "--model", model.to_str().unwrap(), "--reference", path(CHECKPOINTS[2], "reference_outputs.npz").to_str().unwrap()]);
+    let o = scr(&[
+        "conformance",
+        "--model",
+        model.to_str().unwrap(),
+        "--reference",
+        path(CHECKPOINTS[2], "reference_outputs.npz")
+            .to_str()
+            .unwrap(),
+    ]);
     assert!(!o.status.success());
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(stderr.contains("exceed tolerance") && stderr.contains("decoded"), "{stderr}");
+    assert!(
+        stderr.contains("exceed tolerance") && stderr.contains("decoded"),
+        "{stderr}"
+    );
     // Bad files.
     let junk = dir.path().join("junk.pt");
     std::fs::write(&junk, b"definitely not a checkpoint").unwrap();
     let cfg = path(CHECKPOINTS[0], "config.json");
-    let o = scr(&["import-torch", "--checkpoint", junk.to_str().unwrap(), "--config", cfg.to_str().unwrap(), "--out", "x.scrmodel"]);
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("cannot read `vae_state_dict`"));
-    let o = scr(&["import-torch", "--checkpoint", "/no/such.pt", "--config", cfg.to_str().unwrap(), "--out", "x.scrmodel"]);
+    let o = scr(&[
+        "import-torch",
+        "--checkpoint",
+        junk.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        "x.scrmodel",
+    ]);
+    assert!(
+        !o.status.success()
+            && String::from_utf8_lossy(&o.stderr).contains("cannot read `vae_state_dict`")
+    );
+    let o = scr(&[
+        "import-torch",
+        "--checkpoint",
+        "/no/such.pt",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        "x.scrmodel",
+    ]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("no such file"));
-    let o = scr(&["conformance", "--model", junk.to_str().unwrap(), "--reference", path(CHECKPOINTS[0], "reference_outputs.npz").to_str().unwrap()]);
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not an scr model file"));
+    let o = scr(&[
+        "conformance",
+        "--model",
+        junk.to_str().unwrap(),
+        "--reference",
+        path(CHECKPOINTS[0], "reference_outputs.npz")
+            .to_str()
+            .unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not an scr model file")
+    );
     assert!(!std::path::Path::new("x.scrmodel").exists());
 }

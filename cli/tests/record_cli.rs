@@ -5,11 +5,17 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn scr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_scr")).args(args).output().expect("run scr")
+    Command::new(env!("CARGO_BIN_EXE_scr"))
+        .args(args)
+        .output()
+        .expect("run scr")
 }
 
 fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
 }
 
 /// The Python with numpy: $SCR_PYTHON, else the project's .venv (the README's test command
@@ -29,7 +35,11 @@ fn python() -> PathBuf {
 
 fn numpy_check(args: &[&str]) {
     let script = root().join("tests/python/check_recording.py");
-    let out = Command::new(python()).arg(script).args(args).output().expect("run python");
+    let out = Command::new(python())
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("run python");
     assert!(
         out.status.success(),
         "numpy check {args:?} failed:\n{}{}",
@@ -39,7 +49,11 @@ fn numpy_check(args: &[&str]) {
 }
 
 fn ok(out: &Output) {
-    assert!(out.status.success(), "scr failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "scr failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
@@ -48,9 +62,37 @@ fn recordings_load_in_numpy_with_the_authors_layout() {
     let smooth = dir.path().join("smooth.npz");
     let steps = dir.path().join("steps.npz");
     let stat = dir.path().join("static.npz");
-    ok(&scr(&["record", "--kind", "smooth", "--minutes", "0.2", "--seed", "1", "--out", smooth.to_str().unwrap()]));
-    ok(&scr(&["record", "--kind", "steps", "--minutes", "1.3", "--seed", "2", "--out", steps.to_str().unwrap()]));
-    let out = scr(&["record", "--kind", "static", "--from", steps.to_str().unwrap(), "--out", stat.to_str().unwrap()]);
+    ok(&scr(&[
+        "record",
+        "--kind",
+        "smooth",
+        "--minutes",
+        "0.2",
+        "--seed",
+        "1",
+        "--out",
+        smooth.to_str().unwrap(),
+    ]));
+    ok(&scr(&[
+        "record",
+        "--kind",
+        "steps",
+        "--minutes",
+        "1.3",
+        "--seed",
+        "2",
+        "--out",
+        steps.to_str().unwrap(),
+    ]));
+    let out = scr(&[
+        "record",
+        "--kind",
+        "static",
+        "--from",
+        steps.to_str().unwrap(),
+        "--out",
+        stat.to_str().unwrap(),
+    ]);
     ok(&out);
     assert!(String::from_utf8_lossy(&out.stdout).contains("3 frames"));
     numpy_check(&["layout", smooth.to_str().unwrap(), "smooth"]);
@@ -63,7 +105,17 @@ fn same_seed_same_file() {
     let dir = tempfile::tempdir().unwrap();
     let path = |name: &str| dir.path().join(name).to_str().unwrap().to_owned();
     for (name, seed) in [("a.npz", "5"), ("b.npz", "5"), ("c.npz", "6")] {
-        ok(&scr(&["record", "--kind", "steps", "--minutes", "0.1", "--seed", seed, "--out", &path(name)]));
+        ok(&scr(&[
+            "record",
+            "--kind",
+            "steps",
+            "--minutes",
+            "0.1",
+            "--seed",
+            seed,
+            "--out",
+            &path(name),
+        ]));
     }
     let read = |name: &str| std::fs::read(dir.path().join(name)).unwrap();
     assert_eq!(read("a.npz"), read("b.npz"));
@@ -74,7 +126,10 @@ fn fails_with(args: &[&str], needle: &str) {
     let out = scr(args);
     assert!(!out.status.success(), "{args:?} should fail");
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains(needle), "{args:?}: expected `{needle}` in:\n{err}");
+    assert!(
+        err.contains(needle),
+        "{args:?}: expected `{needle}` in:\n{err}"
+    );
 }
 
 #[test]
@@ -82,20 +137,92 @@ fn bad_input_is_a_clear_error_and_leaves_no_file() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("x.npz");
     let o = out.to_str().unwrap();
-    fails_with(&["record", "--kind", "wiggle", "--out", o], "invalid value 'wiggle' for '--kind");
-    fails_with(&["record", "--kind", "smooth", "--minutes", "0", "--out", o], "duration 0 min is invalid");
-    fails_with(&["record", "--kind", "smooth", "--minutes", "-2", "--out", o], "duration -2 min is invalid");
-    fails_with(&["record", "--kind", "smooth", "--minutes", "nan", "--out", o], "duration NaN min is invalid");
-    fails_with(&["record", "--kind", "smooth", "--minutes", "ten", "--out", o], "invalid value 'ten'");
-    fails_with(&["record", "--kind", "smooth", "--frobnicate", "--out", o], "unexpected argument '--frobnicate'");
-    fails_with(&["record", "--kind", "static", "--out", o], "--kind static needs --from");
-    fails_with(&["record", "--kind", "static", "--from", "/no/such.npz", "--out", o], "cannot read /no/such.npz");
+    fails_with(
+        &["record", "--kind", "wiggle", "--out", o],
+        "invalid value 'wiggle' for '--kind",
+    );
+    fails_with(
+        &["record", "--kind", "smooth", "--minutes", "0", "--out", o],
+        "duration 0 min is invalid",
+    );
+    fails_with(
+        &["record", "--kind", "smooth", "--minutes", "-2", "--out", o],
+        "duration -2 min is invalid",
+    );
+    fails_with(
+        &["record", "--kind", "smooth", "--minutes", "nan", "--out", o],
+        "duration NaN min is invalid",
+    );
+    fails_with(
+        &["record", "--kind", "smooth", "--minutes", "ten", "--out", o],
+        "invalid value 'ten'",
+    );
+    fails_with(
+        &["record", "--kind", "smooth", "--frobnicate", "--out", o],
+        "unexpected argument '--frobnicate'",
+    );
+    fails_with(
+        &["record", "--kind", "static", "--out", o],
+        "--kind static needs --from",
+    );
+    fails_with(
+        &[
+            "record",
+            "--kind",
+            "static",
+            "--from",
+            "/no/such.npz",
+            "--out",
+            o,
+        ],
+        "cannot read /no/such.npz",
+    );
     let not_npz = dir.path().join("notes.npz");
     std::fs::write(&not_npz, b"hello").unwrap();
-    fails_with(&["record", "--kind", "static", "--from", not_npz.to_str().unwrap(), "--out", o], "truncated or corrupt");
-    fails_with(&["record", "--kind", "smooth", "--minutes", "0.05", "--out", "/no/such/dir/x.npz"], "cannot write /no/such/dir/x.npz");
-    fails_with(&["record", "--kind", "smooth", "--minutes", "0.05", "--out", dir.path().to_str().unwrap()], "is a directory");
+    fails_with(
+        &[
+            "record",
+            "--kind",
+            "static",
+            "--from",
+            not_npz.to_str().unwrap(),
+            "--out",
+            o,
+        ],
+        "truncated or corrupt",
+    );
+    fails_with(
+        &[
+            "record",
+            "--kind",
+            "smooth",
+            "--minutes",
+            "0.05",
+            "--out",
+            "/no/such/dir/x.npz",
+        ],
+        "cannot write /no/such/dir/x.npz",
+    );
+    fails_with(
+        &[
+            "record",
+            "--kind",
+            "smooth",
+            "--minutes",
+            "0.05",
+            "--out",
+            dir.path().to_str().unwrap(),
+        ],
+        "is a directory",
+    );
     // Nothing was written, and no temporary file was left behind.
-    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
-    assert_eq!(left, vec![std::ffi::OsString::from("notes.npz")], "left behind: {left:?}");
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(
+        left,
+        vec![std::ffi::OsString::from("notes.npz")],
+        "left behind: {left:?}"
+    );
 }

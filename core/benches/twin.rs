@@ -6,7 +6,7 @@
 use std::hint::black_box;
 use std::time::Instant;
 
-use scr_core::twin::{Camera, CameraParams, Observation, Twin, TwinConfig, FRAME_DT};
+use scr_core::twin::{Camera, CameraParams, FRAME_DT, Observation, Twin, TwinConfig};
 
 fn drive(twin: &mut Twin, k: usize) {
     // A busy excitation: every input moving.
@@ -28,13 +28,19 @@ fn measure(label: &str, frames: usize, mut frame: impl FnMut(usize)) -> f64 {
         best = best.min(start.elapsed().as_secs_f64());
     }
     let rtf = frames as f64 * FRAME_DT / best;
-    println!("{label:<44} {:>8.1} us/frame   {rtf:>7.0}x real time", best / frames as f64 * 1e6);
+    println!(
+        "{label:<44} {:>8.1} us/frame   {rtf:>7.0}x real time",
+        best / frames as f64 * 1e6
+    );
     rtf
 }
 
 fn main() {
     let frames = 5000;
-    println!("twin real-time factor (best of 5 runs of {frames} frames = {} s simulated)", frames as f64 * FRAME_DT);
+    println!(
+        "twin real-time factor (best of 5 runs of {frames} frames = {} s simulated)",
+        frames as f64 * FRAME_DT
+    );
     let mut twin = Twin::new(TwinConfig::default(), 0).expect("default config");
     measure("physics + pressure loop (no rendering)", frames, |k| {
         drive(&mut twin, k);
@@ -50,12 +56,19 @@ fn main() {
         black_box(&obs.image);
     });
     let mut twin = Twin::new(TwinConfig::default(), 0).expect("default config");
-    let mut big = Camera::new(CameraParams { resolution: 256, supersampling: 2, ..CameraParams::default() })
-        .expect("display camera");
+    let mut big = Camera::new(CameraParams {
+        resolution: 256,
+        supersampling: 2,
+        ..CameraParams::default()
+    })
+    .expect("display camera");
     measure("physics + 256x256 display render", frames / 5, |k| {
         drive(&mut twin, k);
         twin.advance();
         black_box(twin.render_with(&mut big));
     });
-    println!("requirement: >= 200x real time including rendering -> {}", if rtf >= 200.0 { "met" } else { "NOT met" });
+    println!(
+        "requirement: >= 200x real time including rendering -> {}",
+        if rtf >= 200.0 { "met" } else { "NOT met" }
+    );
 }

@@ -12,4 +12,5 @@
 pub mod control;
 pub mod data;
 pub mod model;
+pub mod train;
 pub mod twin;

@@ -4,7 +4,7 @@
 
 use burn::prelude::*;
 use scr_core::control::{FlatDynamics, Rollout};
-use scr_core::model::{params::tensor, LatentModel, ModelConfig, PRESETS};
+use scr_core::model::{LatentModel, ModelConfig, PRESETS, params::tensor};
 
 fn noise(n: usize, seed: u64, a: f64) -> Vec<f64> {
     let mut s = seed.wrapping_mul(0x9E3779B97F4A7C15).wrapping_add(7);
@@ -20,7 +20,10 @@ fn noise(n: usize, seed: u64, a: f64) -> Vec<f64> {
 
 /// Every preset, plus Koopman and the VON with three stacked actuation delays.
 fn configs() -> Vec<ModelConfig> {
-    let mut out: Vec<ModelConfig> = PRESETS.iter().map(|p| ModelConfig::preset(p).unwrap()).collect();
+    let mut out: Vec<ModelConfig> = PRESETS
+        .iter()
+        .map(|p| ModelConfig::preset(p).unwrap())
+        .collect();
     for p in ["koopman", "von", "mlp", "von_ablation1"] {
         let mut c = ModelConfig::preset(p).unwrap();
         c.actuation_delays = 3;
@@ -47,7 +50,10 @@ fn flat_rollout_equals_the_burn_model() {
         let flat = FlatDynamics::<f32>::from_model(&model).unwrap();
         let mut r = Rollout::new(flat, T, m);
         let s0: Vec<f32> = noise(20, 1, 1.0).iter().map(|&v| v as f32).collect();
-        let u: Vec<f32> = noise(T * m, 2, 0.45).iter().map(|&v| v as f32 + 0.45).collect();
+        let u: Vec<f32> = noise(T * m, 2, 0.45)
+            .iter()
+            .map(|&v| v as f32 + 0.45)
+            .collect();
         let ours = r.forward(&s0, &u).to_vec();
         // The same with the burn model, stacking delays oldest first.
         let d = model.config().actuation_delays;
@@ -72,7 +78,10 @@ fn flat_rollout_equals_the_burn_model() {
             for i in 0..10 {
                 let (a, b) = (ours[t * 20 + i], zs[t * 10 + i]);
                 let (c, e) = (ours[t * 20 + 10 + i], zds[t * 10 + i]);
-                assert!((a - b).abs() <= 1e-5 * scale && (c - e).abs() <= 1e-5 * scale.max(1.0), "{name} t={t} i={i}: {a} vs {b}, {c} vs {e}");
+                assert!(
+                    (a - b).abs() <= 1e-5 * scale && (c - e).abs() <= 1e-5 * scale.max(1.0),
+                    "{name} t={t} i={i}: {a} vs {b}, {c} vs {e}"
+                );
             }
         }
     }
@@ -105,9 +114,19 @@ fn adjoint_gradient_matches_finite_differences() {
             fd[i] = (cp - cm) / (2.0 * h);
         }
         let scale = fd.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        let err = g_u.iter().zip(&fd).fold(0.0f64, |a, (x, y)| a.max((x - y).abs())) / scale;
-        assert!(scale > 1e-3, "{name}: degenerate test, gradient scale {scale}");
-        assert!(err < 1e-4, "{name}: adjoint vs finite differences relative error {err:e}");
+        let err = g_u
+            .iter()
+            .zip(&fd)
+            .fold(0.0f64, |a, (x, y)| a.max((x - y).abs()))
+            / scale;
+        assert!(
+            scale > 1e-3,
+            "{name}: degenerate test, gradient scale {scale}"
+        );
+        assert!(
+            err < 1e-4,
+            "{name}: adjoint vs finite differences relative error {err:e}"
+        );
     }
 }
 
@@ -122,7 +141,10 @@ fn adjoint_gradient_matches_burn_autodiff() {
         let flat = FlatDynamics::<f32>::from_model(&model).unwrap();
         let mut r = Rollout::new(flat, T, m);
         let s0: Vec<f32> = noise(20, 6, 0.5).iter().map(|&v| v as f32).collect();
-        let u: Vec<f32> = noise(T * m, 7, 0.4).iter().map(|&v| v as f32 + 0.45).collect();
+        let u: Vec<f32> = noise(T * m, 7, 0.4)
+            .iter()
+            .map(|&v| v as f32 + 0.45)
+            .collect();
         let c: Vec<f32> = noise(T * 20, 8, 1.0).iter().map(|&v| v as f32).collect();
         let states = r.forward(&s0, &u).to_vec();
         let g: Vec<f32> = states.iter().zip(&c).map(|(s, w)| w + s).collect();
@@ -134,19 +156,36 @@ fn adjoint_gradient_matches_burn_autodiff() {
         let mut zd = tensor(s0[10..].to_vec(), [1, 10], &device);
         let mut total = Tensor::<1>::zeros([1], &device);
         for t in 0..T {
-            let parts: Vec<Tensor<2>> = (0..d).map(|k| ut.clone().narrow(0, (t + k + 1).saturating_sub(d), 1)).collect();
+            let parts: Vec<Tensor<2>> = (0..d)
+                .map(|k| ut.clone().narrow(0, (t + k + 1).saturating_sub(d), 1))
+                .collect();
             let v = Tensor::cat(parts, 1);
             let (zn, zdn) = model.step(z, zd, v).unwrap();
             let s = Tensor::cat(vec![zn.clone(), zdn.clone()], 1);
             let ct = tensor(c[t * 20..(t + 1) * 20].to_vec(), [1, 20], &device);
-            total = total + (s.clone() * ct + s.powi_scalar(2).mul_scalar(0.5)).sum().reshape([1]);
+            total = total
+                + (s.clone() * ct + s.powi_scalar(2).mul_scalar(0.5))
+                    .sum()
+                    .reshape([1]);
             z = zn;
             zd = zdn;
         }
         let grads = total.backward();
-        let auto = ut.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        let auto = ut
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         let scale = auto.iter().fold(0.0f32, |a, v| a.max(v.abs())) as f64;
-        let err = g_u.iter().zip(&auto).fold(0.0f64, |a, (x, y)| a.max((*x as f64 - *y as f64).abs())) / scale;
-        assert!(err < 1e-4, "{name}: adjoint vs burn autodiff relative error {err:e}");
+        let err = g_u
+            .iter()
+            .zip(&auto)
+            .fold(0.0f64, |a, (x, y)| a.max((*x as f64 - *y as f64).abs()))
+            / scale;
+        assert!(
+            err < 1e-4,
+            "{name}: adjoint vs burn autodiff relative error {err:e}"
+        );
     }
 }

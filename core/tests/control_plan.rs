@@ -3,7 +3,9 @@
 
 use burn::prelude::*;
 use scr_core::control::optimize::cost_and_gradient;
-use scr_core::control::{make_plan, ControlSettings, FlatDynamics, LatentTarget, PlanRequest, Rollout};
+use scr_core::control::{
+    ControlSettings, FlatDynamics, LatentTarget, PlanRequest, Rollout, make_plan,
+};
 use scr_core::model::{LatentModel, ModelConfig};
 
 fn flat(preset: &str) -> (LatentModel, FlatDynamics<f32>) {
@@ -13,7 +15,10 @@ fn flat(preset: &str) -> (LatentModel, FlatDynamics<f32>) {
 }
 
 fn target(v: f32, vel: f32) -> LatentTarget {
-    LatentTarget { z: (0..10).map(|i| v * (i as f32 * 0.7).sin()).collect(), z_dot: vec![vel; 10] }
+    LatentTarget {
+        z: (0..10).map(|i| v * (i as f32 * 0.7).sin()).collect(),
+        z_dot: vec![vel; 10],
+    }
 }
 
 #[test]
@@ -24,12 +29,27 @@ fn cost_gradient_matches_finite_differences() {
     s.weights.waypoint = 0.3;
     s.weights.waypoint_velocity = 0.2;
     s.weights.path_velocity = 0.4;
-    let targets = vec![target(0.0, 0.0), target(0.5, 1.0), target(-0.3, -2.0), target(0.0, 0.0)];
-    let states: Vec<f32> = (0..30 * 20).map(|i| ((i * 37 % 101) as f32 / 50.0 - 1.0) * 0.8).collect();
-    let u: Vec<f32> = (0..30 * 4).map(|i| ((i * 13 % 17) as f32 / 17.0) * 0.9).collect();
+    let targets = vec![
+        target(0.0, 0.0),
+        target(0.5, 1.0),
+        target(-0.3, -2.0),
+        target(0.0, 0.0),
+    ];
+    let states: Vec<f32> = (0..30 * 20)
+        .map(|i| ((i * 37 % 101) as f32 / 50.0 - 1.0) * 0.8)
+        .collect();
+    let u: Vec<f32> = (0..30 * 4)
+        .map(|i| ((i * 13 % 17) as f32 / 17.0) * 0.9)
+        .collect();
     let (mut gs, mut gu) = (vec![0.0; states.len()], vec![0.0; u.len()]);
     let terms = cost_and_gradient(&s, &targets, 0.7, 0.02, &states, &u, 4, &mut gs, &mut gu);
-    assert!(terms.path > 0.0 && terms.waypoint > 0.0 && terms.terminal > 0.0 && terms.increment > 0.0 && terms.increment_bound > 0.0);
+    assert!(
+        terms.path > 0.0
+            && terms.waypoint > 0.0
+            && terms.terminal > 0.0
+            && terms.increment > 0.0
+            && terms.increment_bound > 0.0
+    );
     let total = |st: &[f32], uu: &[f32]| {
         let (mut a, mut b) = (vec![0.0; st.len()], vec![0.0; uu.len()]);
         cost_and_gradient(&s, &targets, 0.7, 0.02, st, uu, 4, &mut a, &mut b).total()
@@ -42,7 +62,11 @@ fn cost_gradient_matches_finite_differences() {
         p[i] -= 2.0 * h;
         let cm = total(&p, &u);
         let fd = (cp - cm) / (2.0 * h as f64);
-        assert!((fd - gs[i] as f64).abs() <= 1e-3 * fd.abs().max(1e-3), "state {i}: {fd} vs {}", gs[i]);
+        assert!(
+            (fd - gs[i] as f64).abs() <= 1e-3 * fd.abs().max(1e-3),
+            "state {i}: {fd} vs {}",
+            gs[i]
+        );
     }
     for i in 0..u.len() {
         let mut p = u.clone();
@@ -51,7 +75,11 @@ fn cost_gradient_matches_finite_differences() {
         p[i] -= 2.0 * h;
         let cm = total(&states, &p);
         let fd = (cp - cm) / (2.0 * h as f64);
-        assert!((fd - gu[i] as f64).abs() <= 2e-3 * fd.abs().max(1e-2), "u {i}: {fd} vs {}", gu[i]);
+        assert!(
+            (fd - gu[i] as f64).abs() <= 2e-3 * fd.abs().max(1e-2),
+            "u {i}: {fd} vs {}",
+            gu[i]
+        );
     }
 }
 
@@ -62,13 +90,19 @@ fn the_optimiser_reaches_a_reachable_setpoint() {
     for preset in ["koopman", "mlp"] {
         let (_, dynamics) = flat(preset);
         // A reachable target: where the model goes under a constant pressure from rest.
-        let rest = LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] };
+        let rest = LatentTarget {
+            z: vec![0.0; 10],
+            z_dot: vec![0.0; 10],
+        };
         let u_star = [0.2f32, 0.6, 0.3, 0.5];
         let mut r = Rollout::new(dynamics.clone(), 100, 4);
         let u: Vec<f32> = (0..100).flat_map(|_| u_star).collect();
         let s0 = vec![0.0f32; 20];
         let states = r.forward(&s0, &u).to_vec();
-        let goal = LatentTarget { z: states[99 * 20..99 * 20 + 10].to_vec(), z_dot: vec![0.0; 10] };
+        let goal = LatentTarget {
+            z: states[99 * 20..99 * 20 + 10].to_vec(),
+            z_dot: vec![0.0; 10],
+        };
         let mut settings = ControlSettings::preset("setpoint_normal").unwrap();
         settings.optimiser.iterations = 300;
         let request = PlanRequest {
@@ -82,42 +116,108 @@ fn the_optimiser_reaches_a_reachable_setpoint() {
         };
         let plan = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
         assert_eq!(plan.pressures.len(), 200, "target segment + return to rest");
-        assert!(plan.pressures.iter().flatten().all(|p| (0.0..=0.9).contains(p)));
-        assert_eq!(plan.pressures[0], vec![0.001; 4], "u0 is the initial static pressure");
+        assert!(
+            plan.pressures
+                .iter()
+                .flatten()
+                .all(|p| (0.0..=0.9).contains(p))
+        );
+        assert_eq!(
+            plan.pressures[0],
+            vec![0.001; 4],
+            "u0 is the initial static pressure"
+        );
         let first = plan.cost[0];
         let last_of_segment = plan.cost[299];
         // The transient from rest keeps a path cost; the optimiser must still improve on the
         // constant initial guess.
-        assert!(last_of_segment < first, "{preset}: cost {first} -> {last_of_segment}");
+        assert!(
+            last_of_segment < first,
+            "{preset}: cost {first} -> {last_of_segment}"
+        );
         // The predicted end of the first segment is near the goal (relative to its distance from rest).
         let end = &plan.latent[99][..10];
-        let dist = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
-        assert!(dist(end, &goal.z) < 0.1 * dist(&rest.z, &goal.z), "{preset}: ended {:?}, goal {:?}", end, goal.z);
+        let dist = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y) * (x - y))
+                .sum::<f32>()
+                .sqrt()
+        };
+        assert!(
+            dist(end, &goal.z) < 0.1 * dist(&rest.z, &goal.z),
+            "{preset}: ended {:?}, goal {:?}",
+            end,
+            goal.z
+        );
         // Evaluation indices: every frame after the first of each segment.
         assert_eq!(plan.evaluation.len(), 2 * 99);
         assert_eq!(plan.evaluation[0], (2, Some(0)));
         assert_eq!(plan.evaluation.last(), Some(&(200, None)));
         // Same seed, same plan.
-        assert_eq!(make_plan(&dynamics, &request, &mut |_, _| true).unwrap(), plan);
+        assert_eq!(
+            make_plan(&dynamics, &request, &mut |_, _| true).unwrap(),
+            plan
+        );
     }
 }
 
 #[test]
 fn presets_carry_the_published_settings() {
     let s = ControlSettings::preset("long").unwrap();
-    assert_eq!((s.horizon, s.waypoints, s.optimiser.iterations), (1000, 22, 200));
-    assert_eq!((s.weights.max_increment, s.weights.increment, s.weights.increment_bound), (0.04, 1e2, 1e3));
+    assert_eq!(
+        (s.horizon, s.waypoints, s.optimiser.iterations),
+        (1000, 22, 200)
+    );
+    assert_eq!(
+        (
+            s.weights.max_increment,
+            s.weights.increment,
+            s.weights.increment_bound
+        ),
+        (0.04, 1e2, 1e3)
+    );
     let s = ControlSettings::preset("upswing").unwrap();
-    assert_eq!((s.horizon, s.waypoints, s.optimiser.iterations, s.optimiser.lr_step), (150, 3, 500, 400));
-    assert_eq!((s.weights.path, s.weights.waypoint, s.weights.increment_bound), (0.0, 1.0, 1e4));
-    assert_eq!(ControlSettings::preset("dynamic_fast").unwrap().weights.max_increment, 0.03);
-    assert_eq!(ControlSettings::preset("setpoint_extrapolated").unwrap().optimiser.u_max, 0.9);
+    assert_eq!(
+        (
+            s.horizon,
+            s.waypoints,
+            s.optimiser.iterations,
+            s.optimiser.lr_step
+        ),
+        (150, 3, 500, 400)
+    );
+    assert_eq!(
+        (
+            s.weights.path,
+            s.weights.waypoint,
+            s.weights.increment_bound
+        ),
+        (0.0, 1.0, 1e4)
+    );
+    assert_eq!(
+        ControlSettings::preset("dynamic_fast")
+            .unwrap()
+            .weights
+            .max_increment,
+        0.03
+    );
+    assert_eq!(
+        ControlSettings::preset("setpoint_extrapolated")
+            .unwrap()
+            .optimiser
+            .u_max,
+        0.9
+    );
 }
 
 #[test]
 fn bad_requests_name_the_field_and_never_give_nan() {
     let (_, dynamics) = flat("koopman");
-    let rest = LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] };
+    let rest = LatentTarget {
+        z: vec![0.0; 10],
+        z_dot: vec![0.0; 10],
+    };
     let base = PlanRequest {
         settings: ControlSettings::preset("dynamic_normal").unwrap(),
         targets: vec![target(0.3, 0.0)],
@@ -131,7 +231,9 @@ fn bad_requests_name_the_field_and_never_give_nan() {
         let mut r = base.clone();
         r.settings.optimiser.iterations = 2;
         edit(&mut r);
-        make_plan(&dynamics, &r, &mut |_, _| true).unwrap_err().to_string()
+        make_plan(&dynamics, &r, &mut |_, _| true)
+            .unwrap_err()
+            .to_string()
     };
     assert!(err(&|r| r.targets[0].z.pop().map(|_| ()).unwrap_or(())).contains("targets[0]"));
     assert!(err(&|r| r.targets.clear()).contains("`targets`"));
@@ -151,7 +253,9 @@ fn bad_requests_name_the_field_and_never_give_nan() {
 
 #[test]
 fn targets_from_observations_saved_states_and_drawings() {
-    use scr_core::control::targets::{target_from_drawing, target_from_observation, target_from_saved_state, SavedState};
+    use scr_core::control::targets::{
+        SavedState, target_from_drawing, target_from_observation, target_from_saved_state,
+    };
     use scr_core::model::params::tensor;
     let device = Device::flex();
     let (model, _) = flat("von");
@@ -161,14 +265,23 @@ fn targets_from_observations_saved_states_and_drawings() {
     let t = target_from_observation(&model, &img, Some((&prev, &next)), &device).unwrap();
     // z is the encoder mean; z_dot the JVP along (next - prev) / (2 dt).
     let x = tensor(img.clone(), [1, 1, 32, 32], &device);
-    let v: Vec<f32> = next.iter().zip(&prev).map(|(n, p)| (n - p) / 0.04).collect();
-    let (mu, mu_dot) = model.encode_with_velocity(x, tensor(v, [1, 1, 32, 32], &device)).unwrap();
+    let v: Vec<f32> = next
+        .iter()
+        .zip(&prev)
+        .map(|(n, p)| (n - p) / 0.04)
+        .collect();
+    let (mu, mu_dot) = model
+        .encode_with_velocity(x, tensor(v, [1, 1, 32, 32], &device))
+        .unwrap();
     let close = |a: &[f32], b: &[f32]| {
         let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
         a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-5 * scale)
     };
     assert!(close(&t.z, &mu.into_data().try_to_vec::<f32>().unwrap()));
-    assert!(close(&t.z_dot, &mu_dot.into_data().try_to_vec::<f32>().unwrap()));
+    assert!(close(
+        &t.z_dot,
+        &mu_dot.into_data().try_to_vec::<f32>().unwrap()
+    ));
     let state = SavedState {
         version: 1,
         model: "von".into(),
@@ -184,9 +297,24 @@ fn targets_from_observations_saved_states_and_drawings() {
     let drawn = target_from_drawing(&model, &img, &device).unwrap();
     assert_eq!(drawn.z, t.z);
     assert!(drawn.z_dot.iter().all(|v| *v == 0.0));
-    assert!(target_from_drawing(&model, &vec![0.0; 1024], &device).unwrap_err().to_string().contains("empty"));
-    assert!(target_from_drawing(&model, &vec![0.5; 100], &device).unwrap_err().to_string().contains("1x32x32"));
+    assert!(
+        target_from_drawing(&model, &vec![0.0; 1024], &device)
+            .unwrap_err()
+            .to_string()
+            .contains("empty")
+    );
+    assert!(
+        target_from_drawing(&model, &vec![0.5; 100], &device)
+            .unwrap_err()
+            .to_string()
+            .contains("1x32x32")
+    );
     let mut nan = img.clone();
     nan[5] = f32::NAN;
-    assert!(target_from_observation(&model, &nan, None, &device).unwrap_err().to_string().contains("non-finite"));
+    assert!(
+        target_from_observation(&model, &nan, None, &device)
+            .unwrap_err()
+            .to_string()
+            .contains("non-finite")
+    );
 }

@@ -8,7 +8,8 @@ use burn::module::Param;
 use burn::prelude::*;
 use scr_core::model::file::{load_model, read_config, save_model};
 use scr_core::model::{
-    params::tensor, Activation, DecoderConfig, DynamicsConfig, InputMap, LatentModel, ModelConfig, ModelError, PRESETS,
+    Activation, DecoderConfig, DynamicsConfig, InputMap, LatentModel, ModelConfig, ModelError,
+    PRESETS, params::tensor,
 };
 
 fn dev() -> Device {
@@ -25,10 +26,14 @@ fn pv<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f64> {
 
 /// Deterministic pseudo-random numbers in [-a, a].
 fn noise(n: usize, seed: u64, a: f32) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
     (0..n)
         .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * a
         })
         .collect()
@@ -36,7 +41,10 @@ fn noise(n: usize, seed: u64, a: f32) -> Vec<f32> {
 
 fn max_rel(a: &[f32], b: &[f64]) -> f64 {
     let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-9);
-    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((*x as f64 - y).abs())) / scale
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |m, (x, y)| m.max((*x as f64 - y).abs()))
+        / scale
 }
 
 #[test]
@@ -45,10 +53,16 @@ fn encoder_jvp_matches_autodiff_gradients() {
     let device = dev().autodiff();
     for preset in ["koopman", "von"] {
         let model = LatentModel::new(ModelConfig::preset(preset).unwrap(), 3, &device).unwrap();
-        let x = noise(1024, 1, 0.5).into_iter().map(|v| v + 0.5).collect::<Vec<_>>();
+        let x = noise(1024, 1, 0.5)
+            .into_iter()
+            .map(|v| v + 0.5)
+            .collect::<Vec<_>>();
         let v = noise(1024, 2, 1.0);
         let (_, jvp) = model
-            .encode_with_velocity(tensor(x.clone(), [1, 1, 32, 32], &device), tensor(v.clone(), [1, 1, 32, 32], &device))
+            .encode_with_velocity(
+                tensor(x.clone(), [1, 1, 32, 32], &device),
+                tensor(v.clone(), [1, 1, 32, 32], &device),
+            )
             .unwrap();
         let jvp = vals(jvp);
         let mut want = Vec::new();
@@ -57,7 +71,12 @@ fn encoder_jvp_matches_autodiff_gradients() {
             let (mu, _) = model.encode(xt.clone()).unwrap();
             let grads = mu.narrow(1, i, 1).sum().backward();
             let g = vals(xt.grad(&grads).expect("gradient w.r.t. the image"));
-            want.push(g.iter().zip(&v).map(|(a, b)| *a as f64 * *b as f64).sum::<f64>());
+            want.push(
+                g.iter()
+                    .zip(&v)
+                    .map(|(a, b)| *a as f64 * *b as f64)
+                    .sum::<f64>(),
+            );
         }
         let err = max_rel(&jvp, &want);
         assert!(err < 1e-5, "{preset}: JVP vs autodiff relative error {err}");
@@ -71,7 +90,9 @@ fn leaky(x: f64, s: f64) -> f64 {
 /// The authors' ABCD, written out per pixel in f64 from the model's parameters.
 fn naive_abcd(model: &LatentModel, z: &[f64]) -> (Vec<f64>, Vec<f64>) {
     let a = model.abcd.as_ref().unwrap();
-    let DecoderConfig::Abcd(cfg) = &model.config().decoder else { unreachable!() };
+    let DecoderConfig::Abcd(cfg) = &model.config().decoder else {
+        unreachable!()
+    };
     let l = z.len();
     let maps = l / cfg.dims_per_map;
     let f = cfg.feature_dim;
@@ -80,14 +101,15 @@ fn naive_abcd(model: &LatentModel, z: &[f64]) -> (Vec<f64>, Vec<f64>) {
     let ew = pv(&a.expander_weight);
     let eb = pv(&a.expander_bias);
     let bg = pv(&a.background_features);
-    let layers = |net: &Vec<scr_core::model::layers::Pointwise>| -> Vec<(Vec<f64>, Vec<f64>, usize, usize)> {
-        net.iter()
-            .map(|p| {
-                let [o, i] = p.weight.val().dims();
-                (pv(&p.weight), pv(&p.bias), o, i)
-            })
-            .collect()
-    };
+    let layers =
+        |net: &Vec<scr_core::model::layers::Pointwise>| -> Vec<(Vec<f64>, Vec<f64>, usize, usize)> {
+            net.iter()
+                .map(|p| {
+                    let [o, i] = p.weight.val().dims();
+                    (pv(&p.weight), pv(&p.bias), o, i)
+                })
+                .collect()
+        };
     let att = layers(&a.attention_net);
     let dec = layers(&a.pixel_decoder);
     let run = |net: &[(Vec<f64>, Vec<f64>, usize, usize)], mut h: Vec<f64>, last_sigmoid: bool| {
@@ -95,7 +117,13 @@ fn naive_abcd(model: &LatentModel, z: &[f64]) -> (Vec<f64>, Vec<f64>) {
             let mut y = vec![0.0; *o];
             for r in 0..*o {
                 y[r] = b[r] + (0..*i).map(|c| w[r * i + c] * h[c]).sum::<f64>();
-                y[r] = if k + 1 < net.len() { leaky(y[r], 0.2) } else if last_sigmoid { 1.0 / (1.0 + (-y[r]).exp()) } else { y[r] };
+                y[r] = if k + 1 < net.len() {
+                    leaky(y[r], 0.2)
+                } else if last_sigmoid {
+                    1.0 / (1.0 + (-y[r]).exp())
+                } else {
+                    y[r]
+                };
             }
             h = y;
         }
@@ -146,9 +174,18 @@ fn abcd_with_2d_nodes_matches_the_per_pixel_definition() {
         let att = vals(model.attention(zt).unwrap().maps);
         let z64: Vec<f64> = z.iter().map(|&v| v as f64).collect();
         let (want_img, want_att) = naive_abcd(&model, &z64);
-        let e_img = img.iter().zip(&want_img).fold(0.0f64, |m, (a, b)| m.max((*a as f64 - b).abs()));
-        let e_att = att.iter().zip(&want_att).fold(0.0f64, |m, (a, b)| m.max((*a as f64 - b).abs()));
-        assert!(e_img < 1e-5 && e_att < 1e-5, "{preset}: image error {e_img}, attention error {e_att}");
+        let e_img = img
+            .iter()
+            .zip(&want_img)
+            .fold(0.0f64, |m, (a, b)| m.max((*a as f64 - b).abs()));
+        let e_att = att
+            .iter()
+            .zip(&want_att)
+            .fold(0.0f64, |m, (a, b)| m.max((*a as f64 - b).abs()));
+        assert!(
+            e_img < 1e-5 && e_att < 1e-5,
+            "{preset}: image error {e_img}, attention error {e_att}"
+        );
     }
 }
 
@@ -161,24 +198,38 @@ fn coupling(raw: &[f64], ground: &[f64], scale: f64, n: usize) -> Vec<f64> {
     let mut p = vec![0.0; n * n];
     for i in 0..n {
         for j in 0..n {
-            p[i * n + j] = if i == j { 0.0 } else { 0.5 * (softplus(raw[i * n + j]) + softplus(raw[j * n + i])) };
+            p[i * n + j] = if i == j {
+                0.0
+            } else {
+                0.5 * (softplus(raw[i * n + j]) + softplus(raw[j * n + i]))
+            };
         }
     }
     let mut a = vec![0.0; n * n];
     for i in 0..n {
         let row: f64 = (0..n).map(|j| p[i * n + j]).sum();
         for j in 0..n {
-            a[i * n + j] = (if i == j { row + softplus(ground[i]) } else { -p[i * n + j] }) * scale.exp();
+            a[i * n + j] = (if i == j {
+                row + softplus(ground[i])
+            } else {
+                -p[i * n + j]
+            }) * scale.exp();
         }
     }
     a
 }
 
-fn input_force(map: &scr_core::model::dynamics::InputMapModule, u: &[f64], act: Option<Activation>) -> Vec<f64> {
+fn input_force(
+    map: &scr_core::model::dynamics::InputMapModule,
+    u: &[f64],
+    act: Option<Activation>,
+) -> Vec<f64> {
     if let Some(b) = &map.linear {
         let [i, o] = b.val().dims();
         let w = pv(b);
-        return (0..o).map(|c| (0..i).map(|r| u[r] * w[r * o + c]).sum()).collect();
+        return (0..o)
+            .map(|c| (0..i).map(|r| u[r] * w[r * o + c]).sum())
+            .collect();
     }
     let mlp = map.mlp.as_ref().unwrap();
     let mut h = u.to_vec();
@@ -186,14 +237,19 @@ fn input_force(map: &scr_core::model::dynamics::InputMapModule, u: &[f64], act: 
         let [i, o] = layer.weight.val().dims();
         let w = pv(&layer.weight);
         let b = pv(layer.bias.as_ref().unwrap());
-        h = (0..o).map(|c| b[c] + (0..i).map(|r| h[r] * w[r * o + c]).sum::<f64>()).collect();
+        h = (0..o)
+            .map(|c| b[c] + (0..i).map(|r| h[r] * w[r * o + c]).sum::<f64>())
+            .collect();
         if k + 1 < mlp.layers.len() {
-            h = h.into_iter().map(|v| match act.unwrap() {
-                Activation::LeakyRelu { slope } => leaky(v, slope),
-                Activation::Gelu => 0.5 * v * (1.0 + erf(v / std::f64::consts::SQRT_2)),
-                Activation::Relu => v.max(0.0),
-                Activation::Tanh => v.tanh(),
-            }).collect();
+            h = h
+                .into_iter()
+                .map(|v| match act.unwrap() {
+                    Activation::LeakyRelu { slope } => leaky(v, slope),
+                    Activation::Gelu => 0.5 * v * (1.0 + erf(v / std::f64::consts::SQRT_2)),
+                    Activation::Relu => v.max(0.0),
+                    Activation::Tanh => v.tanh(),
+                })
+                .collect();
         }
     }
     h
@@ -211,16 +267,33 @@ fn erf(x: f64) -> f64 {
         }
         2.0 / std::f64::consts::PI.sqrt() * sum
     } else {
-        x.signum() * (1.0 - (-(x * x)).exp() / (x.abs() * std::f64::consts::PI.sqrt()) * (1.0 - 0.5 / (x * x)))
+        x.signum()
+            * (1.0
+                - (-(x * x)).exp() / (x.abs() * std::f64::consts::PI.sqrt())
+                    * (1.0 - 0.5 / (x * x)))
     }
 }
 
 #[test]
 fn every_oscillator_variant_steps_like_the_authors_equations() {
     let device = dev();
-    for preset in ["oscillator", "von", "von_ablation1", "von_ablation6", "von_ablation7"] {
+    for preset in [
+        "oscillator",
+        "von",
+        "von_ablation1",
+        "von_ablation6",
+        "von_ablation7",
+    ] {
         let cfg = ModelConfig::preset(preset).unwrap();
-        let DynamicsConfig::Oscillator { node_dim, integrator, input_map, .. } = cfg.dynamics.clone() else { unreachable!() };
+        let DynamicsConfig::Oscillator {
+            node_dim,
+            integrator,
+            input_map,
+            ..
+        } = cfg.dynamics.clone()
+        else {
+            unreachable!()
+        };
         let act = match &input_map {
             InputMap::Mlp { activation, .. } => Some(*activation),
             InputMap::Linear => None,
@@ -232,13 +305,21 @@ fn every_oscillator_variant_steps_like_the_authors_equations() {
             if o.z0.is_some() {
                 o.z0 = Some(Param::from_tensor(tensor(noise(10, 8, 0.5), [10], &device)));
             }
-            o.minv_raw = Param::from_tensor(tensor(noise(10 / node_dim, 9, 1.0), [10 / node_dim], &device));
+            o.minv_raw = Param::from_tensor(tensor(
+                noise(10 / node_dim, 9, 1.0),
+                [10 / node_dim],
+                &device,
+            ));
         }
         let o = model.dynamics.oscillator.as_ref().unwrap();
         let n = 10;
         let (z, zd, u) = (noise(n, 1, 1.0), noise(n, 2, 2.0), noise(4, 3, 0.9));
         let (zn, zdn) = model
-            .step(tensor(z.clone(), [1, n], &device), tensor(zd.clone(), [1, n], &device), tensor(u.clone(), [1, 4], &device))
+            .step(
+                tensor(z.clone(), [1, n], &device),
+                tensor(zd.clone(), [1, n], &device),
+                tensor(u.clone(), [1, 4], &device),
+            )
             .unwrap();
         let (z, zd, u): (Vec<f64>, Vec<f64>, Vec<f64>) = (
             z.iter().map(|&v| v as f64).collect(),
@@ -246,13 +327,29 @@ fn every_oscillator_variant_steps_like_the_authors_equations() {
             u.iter().map(|&v| v as f64).collect(),
         );
         let m_scale = pv(&o.m_scale)[0];
-        let minv: Vec<f64> = (0..n).map(|i| softplus(pv(&o.minv_raw)[i / node_dim]) * m_scale.exp()).collect();
+        let minv: Vec<f64> = (0..n)
+            .map(|i| softplus(pv(&o.minv_raw)[i / node_dim]) * m_scale.exp())
+            .collect();
         let k = coupling(&pv(&o.k_raw), &pv(&o.k_ground), pv(&o.k_scale)[0], n);
         let d = match (&o.d_raw, &o.alpha) {
-            (Some(raw), _) => coupling(&pv(raw), &pv(o.d_ground.as_ref().unwrap()), pv(o.d_scale.as_ref().unwrap())[0], n),
+            (Some(raw), _) => coupling(
+                &pv(raw),
+                &pv(o.d_ground.as_ref().unwrap()),
+                pv(o.d_scale.as_ref().unwrap())[0],
+                n,
+            ),
             (None, Some(alpha)) => {
                 let (a, b) = (pv(alpha)[0].exp(), pv(o.beta.as_ref().unwrap())[0].exp());
-                (0..n * n).map(|ij| b * k[ij] + if ij / n == ij % n { a / minv[ij / n] } else { 0.0 }).collect()
+                (0..n * n)
+                    .map(|ij| {
+                        b * k[ij]
+                            + if ij / n == ij % n {
+                                a / minv[ij / n]
+                            } else {
+                                0.0
+                            }
+                    })
+                    .collect()
             }
             _ => unreachable!(),
         };
@@ -267,12 +364,17 @@ fn every_oscillator_variant_steps_like_the_authors_equations() {
                     let damp: f64 = (0..n).map(|j| d[i * n + j] * zd[j]).sum();
                     zd[i] + dt * minv[i] * (spring - damp)
                 }
-                scr_core::model::Integrator::ImplicitDamping => (zd[i] + dt * minv[i] * spring) / (1.0 + dt * minv[i] * d[i * n + i]),
+                scr_core::model::Integrator::ImplicitDamping => {
+                    (zd[i] + dt * minv[i] * spring) / (1.0 + dt * minv[i] * d[i * n + i])
+                }
             };
         }
         let z_next: Vec<f64> = (0..n).map(|i| z[i] + dt * v_next[i]).collect();
         let (ez, ev) = (max_rel(&vals(zn), &z_next), max_rel(&vals(zdn), &v_next));
-        assert!(ez < 1e-5 && ev < 1e-5, "{preset}: z error {ez}, z_dot error {ev}");
+        assert!(
+            ez < 1e-5 && ev < 1e-5,
+            "{preset}: z error {ez}, z_dot error {ev}"
+        );
     }
 }
 
@@ -291,7 +393,10 @@ fn mlp_and_koopman_dynamics_step_like_their_equations() {
     let m = model.dynamics.mlp.as_ref().unwrap();
     let (zn, zdn) = model.step(t(&z, 10), t(&zd, 10), t(&u, 4)).unwrap();
     let fx = {
-        let map = scr_core::model::dynamics::InputMapModule { mlp: Some(m.f.clone()), linear: None };
+        let map = scr_core::model::dynamics::InputMapModule {
+            mlp: Some(m.f.clone()),
+            linear: None,
+        };
         input_force(&map, &x, Some(Activation::Gelu))
     };
     let bu = input_force(&m.input_map, &u64_, Some(Activation::Gelu));
@@ -303,7 +408,9 @@ fn mlp_and_koopman_dynamics_step_like_their_equations() {
     let k = model.dynamics.koopman.as_ref().unwrap();
     let kk = pv(&k.k);
     let bu = input_force(&k.input_map, &u64_, Some(Activation::Gelu));
-    let next: Vec<f64> = (0..20).map(|i| bu[i] + (0..20).map(|j| kk[i * 20 + j] * x[j]).sum::<f64>()).collect();
+    let next: Vec<f64> = (0..20)
+        .map(|i| bu[i] + (0..20).map(|j| kk[i * 20 + j] * x[j]).sum::<f64>())
+        .collect();
     let (zn, zdn) = model.step(t(&z, 10), t(&zd, 10), t(&u, 4)).unwrap();
     assert!(max_rel(&vals(zn), &next[..10]) < 1e-5 && max_rel(&vals(zdn), &next[10..]) < 1e-5);
 }
@@ -313,7 +420,14 @@ fn every_preset_runs_and_survives_its_model_file() {
     let device = dev();
     for name in PRESETS {
         let model = LatentModel::new(ModelConfig::preset(name).unwrap(), 1, &device).unwrap();
-        let x = tensor(noise(3 * 1024, 3, 0.5).into_iter().map(|v| v + 0.5).collect(), [3, 1, 32, 32], &device);
+        let x = tensor(
+            noise(3 * 1024, 3, 0.5)
+                .into_iter()
+                .map(|v| v + 0.5)
+                .collect(),
+            [3, 1, 32, 32],
+            &device,
+        );
         let (mu, logvar) = model.encode(x.clone()).unwrap();
         assert_eq!(mu.dims(), [3, 10]);
         assert_eq!(logvar.dims(), [3, 10]);
@@ -322,7 +436,9 @@ fn every_preset_runs_and_survives_its_model_file() {
         let v = vals(img.clone());
         assert!(v.iter().all(|p| (0.0..=1.0).contains(p)));
         let u = Tensor::<3>::zeros([5, 3, 4], &device);
-        let (zs, zds) = model.rollout(mu.clone(), mu.zeros_like(), u.clone()).unwrap();
+        let (zs, zds) = model
+            .rollout(mu.clone(), mu.zeros_like(), u.clone())
+            .unwrap();
         assert_eq!(zs.dims(), [5, 3, 10]);
         let bytes = save_model(&model).unwrap();
         assert_eq!(read_config(&bytes).unwrap(), *model.config());
@@ -349,24 +465,43 @@ fn bad_inputs_and_bad_files_are_clear_errors() {
     let device = dev();
     let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 1, &device).unwrap();
     // Wrong image size or channels.
-    let err = model.encode(Tensor::zeros([1, 3, 32, 32], &device)).unwrap_err();
-    assert!(matches!(err, ModelError::Input(_)) && err.to_string().contains("3x32x32"), "{err}");
-    let err = model.encode(Tensor::zeros([1, 1, 64, 64], &device)).unwrap_err();
+    let err = model
+        .encode(Tensor::zeros([1, 3, 32, 32], &device))
+        .unwrap_err();
+    assert!(
+        matches!(err, ModelError::Input(_)) && err.to_string().contains("3x32x32"),
+        "{err}"
+    );
+    let err = model
+        .encode(Tensor::zeros([1, 1, 64, 64], &device))
+        .unwrap_err();
     assert!(err.to_string().contains("1x32x32"), "{err}");
     let z = Tensor::<2>::zeros([2, 10], &device);
-    let err = model.step(z.clone(), z.clone(), Tensor::zeros([2, 3], &device)).unwrap_err();
+    let err = model
+        .step(z.clone(), z.clone(), Tensor::zeros([2, 3], &device))
+        .unwrap_err();
     assert!(err.to_string().contains("inputs have shape"), "{err}");
     // Model files: foreign bytes, truncation anywhere, a newer version, a config that does not
     // fit the weights, NaN in a tensor.
     let bytes = save_model(&model).unwrap();
-    assert!(load_model(b"PK\x03\x04 not a model", &device).unwrap_err().to_string().contains("not an scr model file"));
+    assert!(
+        load_model(b"PK\x03\x04 not a model", &device)
+            .unwrap_err()
+            .to_string()
+            .contains("not an scr model file")
+    );
     for cut in [0, 12, 20, 300, bytes.len() / 2, bytes.len() - 1] {
         let err = load_model(&bytes[..cut], &device).unwrap_err();
         assert!(matches!(err, ModelError::File(_)), "cut {cut}: {err}");
     }
     let mut newer = bytes.clone();
     newer[8] = 9;
-    assert!(load_model(&newer, &device).unwrap_err().to_string().contains("version 9"));
+    assert!(
+        load_model(&newer, &device)
+            .unwrap_err()
+            .to_string()
+            .contains("version 9")
+    );
     // Rewrite the config with another latent size: the weights no longer fit.
     let n = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
     let mut cfg = read_config(&bytes).unwrap();
@@ -383,7 +518,11 @@ fn bad_inputs_and_bad_files_are_clear_errors() {
     k[7] = f32::NAN;
     broken.dynamics.koopman.as_mut().unwrap().k = Param::from_tensor(tensor(k, [20, 20], &device));
     let err = load_model(&save_model(&broken).unwrap(), &device).unwrap_err();
-    assert!(matches!(err, ModelError::NonFinite { index: 7, .. }) && err.to_string().contains("koopman"), "{err}");
+    assert!(
+        matches!(err, ModelError::NonFinite { index: 7, .. })
+            && err.to_string().contains("koopman"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -397,7 +536,11 @@ fn other_resolutions_and_channel_counts_work() {
             let model = LatentModel::new(cfg, 4, &device).unwrap();
             let x = Tensor::<4>::full([2, channels, resolution, resolution], 0.5, &device);
             let (mu, _) = model.encode(x).unwrap();
-            assert_eq!(model.decode(mu).dims(), [2, channels, resolution, resolution], "{preset} {resolution}px {channels}ch");
+            assert_eq!(
+                model.decode(mu).dims(),
+                [2, channels, resolution, resolution],
+                "{preset} {resolution}px {channels}ch"
+            );
         }
     }
 }

@@ -2,11 +2,13 @@
 //! key for every kind of bad file.
 
 use scr_core::data::{
-    derive_static_set, DataError, FrameData, Frames, Layout, NpzWriter, Recording, StaticSetParams,
-    BAR_PER_ATM, RAL_DT,
+    BAR_PER_ATM, DataError, FrameData, Frames, Layout, NpzWriter, RAL_DT, Recording,
+    StaticSetParams, derive_static_set,
 };
-use scr_core::twin::recorder::{record, RecordSpec, RecordingKind, SMOOTH_REST_FRAMES, STEPS_REST_FRAMES};
 use scr_core::twin::TwinConfig;
+use scr_core::twin::recorder::{
+    RecordSpec, RecordingKind, SMOOTH_REST_FRAMES, STEPS_REST_FRAMES, record,
+};
 
 fn short(kind: RecordingKind, minutes: f64, seed: u64) -> Recording {
     let spec = RecordSpec::minutes(kind, minutes, seed).unwrap();
@@ -17,18 +19,30 @@ fn short(kind: RecordingKind, minutes: f64, seed: u64) -> Recording {
 fn smooth_recording_has_the_authors_layout_and_round_trips() {
     let rec = short(RecordingKind::Smooth, 0.5, 1);
     assert_eq!(rec.len(), 1500);
-    assert_eq!((rec.frames.channels, rec.frames.height, rec.frames.width), (1, 32, 32));
+    assert_eq!(
+        (rec.frames.channels, rec.frames.height, rec.frames.width),
+        (1, 32, 32)
+    );
     assert!(matches!(rec.frames.data, FrameData::U8(_)));
     // At least 5 s of rest first, then a running clock.
     let t = rec.trajectory_time.as_ref().unwrap();
     assert!(rec.rest_frames() >= 250 && rec.rest_frames() == SMOOTH_REST_FRAMES);
-    assert!(t[SMOOTH_REST_FRAMES..].windows(2).all(|w| (w[1] - w[0] - 0.02).abs() < 1e-9));
+    assert!(
+        t[SMOOTH_REST_FRAMES..]
+            .windows(2)
+            .all(|w| (w[1] - w[0] - 0.02).abs() < 1e-9)
+    );
     // Commands in 0..0.86 bar; measured pressure follows them with lag and noise.
     let cmd = rec.commanded.as_ref().unwrap();
     assert!(cmd.iter().all(|v| (0.0..=0.86).contains(v)));
-    let rest_p: Vec<f64> = (0..SMOOTH_REST_FRAMES).map(|i| rec.pressure_at(i)[0]).collect();
+    let rest_p: Vec<f64> = (0..SMOOTH_REST_FRAMES)
+        .map(|i| rec.pressure_at(i)[0])
+        .collect();
     let mean_rest = rest_p.iter().sum::<f64>() / rest_p.len() as f64;
-    assert!((mean_rest - 0.001).abs() < 0.001, "rest pressure {mean_rest}");
+    assert!(
+        (mean_rest - 0.001).abs() < 0.001,
+        "rest pressure {mean_rest}"
+    );
     let bytes = rec.to_npz().unwrap();
     let back = Recording::from_npz(&bytes).unwrap();
     assert_eq!(back, rec);
@@ -37,7 +51,10 @@ fn smooth_recording_has_the_authors_layout_and_round_trips() {
     let bb = back.backbone.as_ref().unwrap();
     let tip = back.tip.as_ref().unwrap();
     let last = (bb.points - 1) * 2;
-    assert!((bb.xy[last] as f64 - tip[0]).abs() < 1e-6 && (bb.xy[last + 1] as f64 - tip[1]).abs() < 1e-6);
+    assert!(
+        (bb.xy[last] as f64 - tip[0]).abs() < 1e-6
+            && (bb.xy[last + 1] as f64 - tip[1]).abs() < 1e-6
+    );
 }
 
 #[test]
@@ -91,7 +108,12 @@ fn good_arrays(w: &mut NpzWriter, n: usize, skip: &str) {
         }
     }
     if skip != "trajectory_time" {
-        w.add("trajectory_time", &[n], &(0..n).map(|i| i as f64 * 0.02).collect::<Vec<_>>()).unwrap();
+        w.add(
+            "trajectory_time",
+            &[n],
+            &(0..n).map(|i| i as f64 * 0.02).collect::<Vec<_>>(),
+        )
+        .unwrap();
     }
 }
 
@@ -104,20 +126,27 @@ fn every_loader_error_names_the_key() {
     let n = 10;
     // Missing keys.
     let e = load_err(&npz(n, |w, n| good_arrays(w, n, "images")));
-    assert!(e.contains("missing array `images`") && e.contains("p1"), "{e}");
+    assert!(
+        e.contains("missing array `images`") && e.contains("p1"),
+        "{e}"
+    );
     let e = load_err(&npz(n, |w, n| good_arrays(w, n, "p1")));
     assert!(e.contains("missing array `p1`"), "{e}");
     // Wrong dtypes.
     let e = load_err(&npz(n, |w, n| {
         good_arrays(w, n, "images");
-        w.add("images", &[n, 32, 32], &vec![1i32; n * 1024]).unwrap();
+        w.add("images", &[n, 32, 32], &vec![1i32; n * 1024])
+            .unwrap();
     }));
     assert!(e.contains("`images`") && e.contains("int32"), "{e}");
     let e = load_err(&npz(n, |w, n| {
         good_arrays(w, n, "p2");
         w.add("p2", &[n], &vec![1u8; n]).unwrap();
     }));
-    assert!(e.contains("`p2`") && e.contains("uint8") && e.contains("float"), "{e}");
+    assert!(
+        e.contains("`p2`") && e.contains("uint8") && e.contains("float"),
+        "{e}"
+    );
     // Wrong shapes and mismatched lengths.
     let e = load_err(&npz(n, |w, n| {
         good_arrays(w, n, "images");
@@ -128,10 +157,14 @@ fn every_loader_error_names_the_key() {
         good_arrays(w, n, "p3");
         w.add("p3", &[n - 1], &vec![0.0f64; n - 1]).unwrap();
     }));
-    assert!(e.contains("`p3`") && e.contains("9") && e.contains("10"), "{e}");
+    assert!(
+        e.contains("`p3`") && e.contains("9") && e.contains("10"),
+        "{e}"
+    );
     let e = load_err(&npz(n, |w, n| {
         good_arrays(w, n, "trajectory_time");
-        w.add("trajectory_time", &[n + 2], &vec![0.0f64; n + 2]).unwrap();
+        w.add("trajectory_time", &[n + 2], &vec![0.0f64; n + 2])
+            .unwrap();
     }));
     assert!(e.contains("`trajectory_time`"), "{e}");
     // NaN pressure.
@@ -160,13 +193,18 @@ fn truncated_and_corrupt_files_are_reported() {
         *b ^= 0x5a;
     }
     let e = load_err(&bad);
-    assert!(e.contains("`p2`") && e.contains("truncated or corrupt"), "{e}");
+    assert!(
+        e.contains("`p2`") && e.contains("truncated or corrupt"),
+        "{e}"
+    );
 }
 
 #[test]
 fn reads_the_ral_layout_in_bar() {
     let (n, r) = (5usize, 16usize);
-    let img: Vec<f32> = (0..n * 3 * r * r).map(|i| (i % 255) as f32 / 255.0).collect();
+    let img: Vec<f32> = (0..n * 3 * r * r)
+        .map(|i| (i % 255) as f32 / 255.0)
+        .collect();
     let atm: Vec<f64> = (0..n).map(|i| 0.1 * i as f64).collect();
     let bytes = npz(n, |w, n| {
         w.add("images", &[n, 3, r, r], &img).unwrap();
@@ -209,7 +247,9 @@ fn static_set_picks_window_means_and_the_closest_frame() {
     for i in 0..n {
         images.extend(std::iter::repeat_n(gray(i), 1024));
     }
-    let pressure: Vec<f64> = (0..n).flat_map(|i| [i as f64 * 1e-4, 0.5, 0.0, 1.0 - i as f64 * 1e-4]).collect();
+    let pressure: Vec<f64> = (0..n)
+        .flat_map(|i| [i as f64 * 1e-4, 0.5, 0.0, 1.0 - i as f64 * 1e-4])
+        .collect();
     let rec = Recording::new(Frames::gray_u8(n, 32, 32, images), 4, pressure).unwrap();
     let (set, sel) = derive_static_set(&rec, params).unwrap();
     assert_eq!(sel.setpoints, vec![1782, 2682, 3582]);
@@ -220,7 +260,11 @@ fn static_set_picks_window_means_and_the_closest_frame() {
         let best = window
             .iter()
             .copied()
-            .min_by(|&a, &b| (gray(a) as f64 - mean).abs().total_cmp(&(gray(b) as f64 - mean).abs()))
+            .min_by(|&a, &b| {
+                (gray(a) as f64 - mean)
+                    .abs()
+                    .total_cmp(&(gray(b) as f64 - mean).abs())
+            })
             .unwrap();
         assert_eq!(sel.frames[k], best);
         let mean_p1 = window.iter().map(|&i| i as f64 * 1e-4).sum::<f64>() / 50.0;
@@ -233,7 +277,12 @@ fn static_set_picks_window_means_and_the_closest_frame() {
     let back = Recording::from_npz(&set.to_npz().unwrap()).unwrap();
     assert_eq!(back.len(), 3);
     // Too short: a clear error.
-    let short_rec = Recording::new(rec.frames.select(&(0..1000).collect::<Vec<_>>()), 4, rec.pressure[..4000].to_vec()).unwrap();
+    let short_rec = Recording::new(
+        rec.frames.select(&(0..1000).collect::<Vec<_>>()),
+        4,
+        rec.pressure[..4000].to_vec(),
+    )
+    .unwrap();
     let err = derive_static_set(&short_rec, params).unwrap_err();
     assert!(matches!(err, DataError::TooShort(_)), "{err}");
 }

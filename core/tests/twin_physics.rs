@@ -3,14 +3,20 @@
 //! the renderer's geometry.
 
 use scr_core::twin::{
-    Camera, CameraParams, PressureController, PressureParams, Rod, RodParams, Twin, TwinConfig,
-    FRAME_DT,
+    Camera, CameraParams, FRAME_DT, PressureController, PressureParams, Rod, RodParams, Twin,
+    TwinConfig,
 };
 
 fn quiet_config() -> TwinConfig {
     TwinConfig {
-        camera: CameraParams { noise: 0.0, ..CameraParams::default() },
-        pressure: PressureParams { sensor_noise: 0.0, ..PressureParams::default() },
+        camera: CameraParams {
+            noise: 0.0,
+            ..CameraParams::default()
+        },
+        pressure: PressureParams {
+            sensor_noise: 0.0,
+            ..PressureParams::default()
+        },
         ..TwinConfig::default()
     }
 }
@@ -43,7 +49,10 @@ fn free_decay_frequency_and_damping_are_in_the_real_robots_band() {
     assert!(crossings.len() >= 5, "rod does not swing: {crossings:?}");
     let period = (crossings[crossings.len() - 1] - crossings[1]) / (crossings.len() - 2) as f64;
     let f = 1.0 / period;
-    assert!((1.2..=1.8).contains(&f), "first bending mode {f:.3} Hz outside 1.2-1.8 Hz");
+    assert!(
+        (1.2..=1.8).contains(&f),
+        "first bending mode {f:.3} Hz outside 1.2-1.8 Hz"
+    );
     // Logarithmic decrement over successive positive peaks (skip the first, where higher
     // modes still ring).
     let peaks: Vec<f64> = (1..xs.len() - 1)
@@ -54,10 +63,18 @@ fn free_decay_frequency_and_damping_are_in_the_real_robots_band() {
     let k = peaks.len() - 1;
     let delta = (peaks[1] / peaks[k]).ln() / (k - 1) as f64;
     let zeta = delta / (4.0 * std::f64::consts::PI.powi(2) + delta * delta).sqrt();
-    assert!((0.03..=0.2).contains(&zeta), "damping ratio {zeta:.4} outside 0.03-0.2");
+    assert!(
+        (0.03..=0.2).contains(&zeta),
+        "damping ratio {zeta:.4} outside 0.03-0.2"
+    );
     // "Settles within a few seconds": after 5 s the amplitude is below 5 % of the start.
-    let late = xs[(5.0 / h) as usize..].iter().fold(0.0f64, |m, x| m.max(x.abs()));
-    assert!(late < 0.05 * xs[0].abs().max(peaks[0]), "still swinging: {late}");
+    let late = xs[(5.0 / h) as usize..]
+        .iter()
+        .fold(0.0f64, |m, x| m.max(x.abs()));
+    assert!(
+        late < 0.05 * xs[0].abs().max(peaks[0]),
+        "still swinging: {late}"
+    );
 }
 
 fn settle(rod: &mut Rod, seconds: f64) {
@@ -69,7 +86,10 @@ fn settle(rod: &mut Rod, seconds: f64) {
 #[test]
 fn small_tip_force_matches_the_cantilever_solution() {
     // Without gravity, a small lateral tip force F deflects a cantilever by F L^3 / (3 EI).
-    let params = RodParams { gravity: 0.0, ..RodParams::default() };
+    let params = RodParams {
+        gravity: 0.0,
+        ..RodParams::default()
+    };
     let (ei, l) = (params.bending_stiffness, params.total_length());
     let mut rod = Rod::new(params).unwrap();
     let f = 1.0e-3;
@@ -78,7 +98,11 @@ fn small_tip_force_matches_the_cantilever_solution() {
     let expected = f * l.powi(3) / (3.0 * ei);
     let got = rod.tip()[0];
     let err = (got - expected).abs() / expected;
-    assert!(err < 0.05, "tip deflection {got:.6e} m vs analytic {expected:.6e} m ({:.2} %)", err * 100.0);
+    assert!(
+        err < 0.05,
+        "tip deflection {got:.6e} m vs analytic {expected:.6e} m ({:.2} %)",
+        err * 100.0
+    );
     // Small deflection: the static solution, not a drifting state.
     assert!(rod.angular_velocities().iter().all(|w| w.abs() < 1e-9));
 }
@@ -87,8 +111,15 @@ fn small_tip_force_matches_the_cantilever_solution() {
 fn small_tip_moment_matches_the_cantilever_solution() {
     // Equal small bending pressure on both segments = a uniform moment M along the rod;
     // the tip deflects by M L^2 / (2 EI) (small deflection, linear material).
-    let params = RodParams { gravity: 0.0, ..RodParams::default() };
-    let (ei, l0, ext) = (params.bending_stiffness, params.total_length(), params.extension_per_bar);
+    let params = RodParams {
+        gravity: 0.0,
+        ..RodParams::default()
+    };
+    let (ei, l0, ext) = (
+        params.bending_stiffness,
+        params.total_length(),
+        params.extension_per_bar,
+    );
     let dp = 0.01;
     let m = params.moment_per_bar * dp;
     let mut rod = Rod::new(params).unwrap();
@@ -98,7 +129,11 @@ fn small_tip_moment_matches_the_cantilever_solution() {
     let expected = m * l * l / (2.0 * ei);
     let got = rod.tip()[0];
     let err = (got - expected).abs() / expected;
-    assert!(err < 0.05, "tip deflection {got:.6e} vs {expected:.6e} ({:.2} %)", err * 100.0);
+    assert!(
+        err < 0.05,
+        "tip deflection {got:.6e} vs {expected:.6e} ({:.2} %)",
+        err * 100.0
+    );
 }
 
 #[test]
@@ -106,9 +141,16 @@ fn large_uniform_moment_bends_into_the_stiffening_arc() {
     // A uniform moment bends the rod into a circular arc of curvature kappa solving
     // EI (kappa + alpha kappa^3) = M: the exact solution of the continuum model, nonlinear in
     // both material and geometry.
-    let params = RodParams { gravity: 0.0, ..RodParams::default() };
-    let (ei, alpha, l0, ext) =
-        (params.bending_stiffness, params.stiffening, params.total_length(), params.extension_per_bar);
+    let params = RodParams {
+        gravity: 0.0,
+        ..RodParams::default()
+    };
+    let (ei, alpha, l0, ext) = (
+        params.bending_stiffness,
+        params.stiffening,
+        params.total_length(),
+        params.extension_per_bar,
+    );
     let dp = 0.5;
     let m = params.moment_per_bar * dp;
     let mut rod = Rod::new(params).unwrap();
@@ -142,12 +184,18 @@ fn pressure_to_shape_map_is_clearly_nonlinear_and_extension_follows_mean_pressur
     let half = tip_at([0.0, 0.43, 0.0, 0.43])[0];
     let full = tip_at([0.0, 0.86, 0.0, 0.86])[0];
     assert!(half > 0.01 && full > half);
-    assert!(full < 1.7 * half, "doubling the bending pressure gives {full} vs {half}: too linear");
+    assert!(
+        full < 1.7 * half,
+        "doubling the bending pressure gives {full} vs {half}: too linear"
+    );
     // Equal pressure in all chambers: no bend, extension by extension_per_bar * p.
     let p = RodParams::default();
     let tip = tip_at([0.86; 4]);
     let expected = p.total_length() * (1.0 + p.extension_per_bar * 0.86);
-    assert!(tip[0].abs() < 1e-9 && (tip[1] - expected).abs() < 1e-9, "{tip:?} vs {expected}");
+    assert!(
+        tip[0].abs() < 1e-9 && (tip[1] - expected).abs() < 1e-9,
+        "{tip:?} vs {expected}"
+    );
     // p_B - p_A sets the direction: the pair of A chambers bends the other way.
     assert!(tip_at([0.86, 0.0, 0.86, 0.0])[0] < -0.01);
 }
@@ -159,8 +207,15 @@ fn energy_rate(rod: &mut Rod) -> f64 {
     let d = 1e-7;
     let shifted = |sign: f64| -> (Vec<f64>, Vec<f64>) {
         (
-            phi.iter().zip(&omega).map(|(p, w)| p + sign * d * w).collect(),
-            omega.iter().zip(&acc).map(|(w, a)| w + sign * d * a).collect(),
+            phi.iter()
+                .zip(&omega)
+                .map(|(p, w)| p + sign * d * w)
+                .collect(),
+            omega
+                .iter()
+                .zip(&acc)
+                .map(|(w, a)| w + sign * d * a)
+                .collect(),
         )
     };
     let (p1, w1) = shifted(1.0);
@@ -185,8 +240,16 @@ fn random_state(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
 fn the_model_is_conservative_and_the_dampers_dissipate_exactly() {
     // Independent of the integrator: along the exact flow, dE/dt = 0 without damping and
     // dE/dt = -(2 a E_kin + sum_k c_k theta_dot_k^2) with damping.
-    for (seed, pressure) in [(1u64, [0.0; 4]), (2, [0.2, 0.6, 0.5, 0.1]), (3, [2.0, 0.0, 0.3, 1.7])] {
-        let undamped = RodParams { air_damping: 0.0, material_damping: 0.0, ..RodParams::default() };
+    for (seed, pressure) in [
+        (1u64, [0.0; 4]),
+        (2, [0.2, 0.6, 0.5, 0.1]),
+        (3, [2.0, 0.0, 0.3, 1.7]),
+    ] {
+        let undamped = RodParams {
+            air_damping: 0.0,
+            material_damping: 0.0,
+            ..RodParams::default()
+        };
         let mut rod = Rod::new(undamped).unwrap();
         rod.set_pressures(pressure);
         rod.set_tip_force([0.01, -0.02]);
@@ -194,9 +257,18 @@ fn the_model_is_conservative_and_the_dampers_dissipate_exactly() {
         rod.set_state(&phi, &omega).unwrap();
         // Scale: the power of the largest single force term.
         let acc = rod.acceleration();
-        let scale: f64 = omega.iter().zip(&acc).map(|(w, a)| (w * a).abs()).sum::<f64>() * 1e-3 + 1e-6;
+        let scale: f64 = omega
+            .iter()
+            .zip(&acc)
+            .map(|(w, a)| (w * a).abs())
+            .sum::<f64>()
+            * 1e-3
+            + 1e-6;
         let rate = energy_rate(&mut rod);
-        assert!(rate.abs() < 1e-4 * scale, "undamped dE/dt = {rate:e} (scale {scale:e}) at {pressure:?}");
+        assert!(
+            rate.abs() < 1e-4 * scale,
+            "undamped dE/dt = {rate:e} (scale {scale:e}) at {pressure:?}"
+        );
 
         let params = RodParams::default();
         let mut rod = Rod::new(params.clone()).unwrap();
@@ -209,9 +281,17 @@ fn the_model_is_conservative_and_the_dampers_dissipate_exactly() {
         let lens = rod.link_lengths().to_vec();
         let mut joint = 0.0;
         for k in 0..phi.len() {
-            let lambda = if k == 0 { lens[0] / 2.0 } else { (lens[k - 1] + lens[k]) / 2.0 };
+            let lambda = if k == 0 {
+                lens[0] / 2.0
+            } else {
+                (lens[k - 1] + lens[k]) / 2.0
+            };
             let c = params.material_damping * params.bending_stiffness / lambda;
-            let td = if k == 0 { omega[0] } else { omega[k] - omega[k - 1] };
+            let td = if k == 0 {
+                omega[0]
+            } else {
+                omega[k] - omega[k - 1]
+            };
             joint += c * td * td;
         }
         let expected = -(2.0 * params.air_damping * kinetic + joint);
@@ -228,7 +308,11 @@ fn energy_does_not_grow_without_input() {
     // The integrator at the twin's 2 ms step never adds energy, at rest pressure and under a
     // constant pressure (constant inputs do no net work).
     for (seed, pressure) in [(4u64, [0.0; 4]), (5, [0.2, 0.6, 0.5, 0.1])] {
-        let undamped = RodParams { air_damping: 0.0, material_damping: 0.0, ..RodParams::default() };
+        let undamped = RodParams {
+            air_damping: 0.0,
+            material_damping: 0.0,
+            ..RodParams::default()
+        };
         let mut rod = Rod::new(undamped).unwrap();
         rod.set_pressures(pressure);
         let (phi, omega) = random_state(rod.links(), seed);
@@ -244,7 +328,10 @@ fn energy_does_not_grow_without_input() {
             rod.step(0.002);
             let e = rod.energy();
             assert!(rod.angles().iter().all(|a| a.is_finite()));
-            assert!(e <= previous + 1e-9 * (e0 - e_min), "energy grew from {previous} to {e}");
+            assert!(
+                e <= previous + 1e-9 * (e0 - e_min),
+                "energy grew from {previous} to {e}"
+            );
             previous = e;
         }
         assert!(previous >= e_min - 1e-9, "fell below the static minimum");
@@ -263,12 +350,20 @@ fn two_bar_everywhere_is_stable_and_in_frame() {
     let margin = cam.tube_radius_px();
     let mut corners = Vec::new();
     for bits in 0..16u32 {
-        corners.push(std::array::from_fn::<f64, 4, _>(|i| if bits >> i & 1 == 1 { 2.0 } else { 0.0 }));
+        corners.push(std::array::from_fn::<f64, 4, _>(|i| {
+            if bits >> i & 1 == 1 { 2.0 } else { 0.0 }
+        }));
     }
     let check = |twin: &Twin, what: &str| {
         for p in twin.rod().backbone() {
-            assert!(p[0].is_finite() && p[1].is_finite(), "{what}: non-finite state");
-            assert!(cam.contains(p, margin), "{what}: backbone point {p:?} leaves the frame");
+            assert!(
+                p[0].is_finite() && p[1].is_finite(),
+                "{what}: non-finite state"
+            );
+            assert!(
+                cam.contains(p, margin),
+                "{what}: backbone point {p:?} leaves the frame"
+            );
         }
     };
     for p in &corners {
@@ -295,7 +390,11 @@ fn two_bar_everywhere_is_stable_and_in_frame() {
 
 #[test]
 fn pressure_loop_shows_time_constant_rate_limit_and_saturation() {
-    let params = PressureParams { sensor_noise: 0.0, sensor_offset: 0.0, ..PressureParams::default() };
+    let params = PressureParams {
+        sensor_noise: 0.0,
+        sensor_offset: 0.0,
+        ..PressureParams::default()
+    };
     let (tau, rate) = (params.time_constant, params.rate_limit);
     let h = 0.001;
     // Small step: pure first-order lag (the slope 0.05 / 0.08 = 0.6 bar/s is under the limit).
@@ -309,7 +408,10 @@ fn pressure_loop_shows_time_constant_rate_limit_and_saturation() {
         }
     }
     let t63 = t63.unwrap();
-    assert!((t63 - tau).abs() <= 0.02 * tau + h, "63 % rise after {t63} s, tau = {tau}");
+    assert!(
+        (t63 - tau).abs() <= 0.02 * tau + h,
+        "63 % rise after {t63} s, tau = {tau}"
+    );
     // Large step: slew-limited ramp at the rate limit, then the lag.
     let mut pc = PressureController::new(params.clone()).unwrap();
     pc.command([1.0, 0.0, 0.0, 0.0]).unwrap();
@@ -319,7 +421,10 @@ fn pressure_loop_shows_time_constant_rate_limit_and_saturation() {
         trace.push(pc.chamber()[0]);
     }
     let slope = (trace[399] - trace[99]) / (300.0 * h);
-    assert!((slope - rate).abs() < 0.01 * rate, "ramp slope {slope} bar/s, limit {rate}");
+    assert!(
+        (slope - rate).abs() < 0.01 * rate,
+        "ramp slope {slope} bar/s, limit {rate}"
+    );
     assert!((trace[1999] - 1.0).abs() < 1e-3);
     // Saturation: 3 bar commanded never exceeds the valve maximum; negative vents to 0.
     let mut pc = PressureController::new(params.clone()).unwrap();
@@ -344,8 +449,16 @@ fn twin_exposes_commanded_and_noisy_measured_pressures() {
         residuals.push(obs.measured[3] - 0.001);
     }
     let sd = (residuals.iter().map(|r| r * r).sum::<f64>() / residuals.len() as f64).sqrt();
-    assert!((0.002..0.004).contains(&sd), "sensor noise sd {sd} bar, expected about 0.003");
-    assert!(twin.command([0.0, f64::INFINITY, 0.0, 0.0]).unwrap_err().to_string().contains("p2"));
+    assert!(
+        (0.002..0.004).contains(&sd),
+        "sensor noise sd {sd} bar, expected about 0.003"
+    );
+    assert!(
+        twin.command([0.0, f64::INFINITY, 0.0, 0.0])
+            .unwrap_err()
+            .to_string()
+            .contains("p2")
+    );
 }
 
 /// Distance from point `q` to polyline `pts` (pixels).
@@ -364,14 +477,23 @@ fn dist_to_polyline(q: [f64; 2], pts: &[[f64; 2]]) -> f64 {
 #[test]
 fn renderer_puts_robot_pixels_where_the_backbone_is() {
     for resolution in [32usize, 96] {
-        for p in [[0.0; 4], [0.0, 0.8, 0.0, 0.0], [0.7, 0.0, 0.0, 0.9], [0.0, 2.0, 2.0, 0.0]] {
+        for p in [
+            [0.0; 4],
+            [0.0, 0.8, 0.0, 0.0],
+            [0.7, 0.0, 0.0, 0.9],
+            [0.0, 2.0, 2.0, 0.0],
+        ] {
             let mut twin = Twin::new(quiet_config(), 0).unwrap();
             twin.command(p).unwrap();
             for _ in 0..300 {
                 twin.advance();
             }
-            let mut cam = Camera::new(CameraParams { resolution, noise: 0.0, ..CameraParams::default() })
-                .unwrap();
+            let mut cam = Camera::new(CameraParams {
+                resolution,
+                noise: 0.0,
+                ..CameraParams::default()
+            })
+            .unwrap();
             let img = twin.render_with(&mut cam);
             let backbone = twin.rod().backbone();
             let px: Vec<[f64; 2]> = backbone.iter().map(|&q| cam.project(q)).collect();
@@ -388,7 +510,10 @@ fn renderer_puts_robot_pixels_where_the_backbone_is() {
                 }
                 let [c, rr] = px[i];
                 let v = img[rr as usize * r + c as usize];
-                assert!(v > 0.5, "res {r} p {p:?}: backbone point {i} at pixel ({c:.1}, {rr:.1}) is {v}");
+                assert!(
+                    v > 0.5,
+                    "res {r} p {p:?}: backbone point {i} at pixel ({c:.1}, {rr:.1}) is {v}"
+                );
             }
             // Far from the backbone (and outside the bar and the corner object): dark.
             for row in (3.0 * scale) as usize..(24.0 * scale) as usize {
@@ -396,7 +521,10 @@ fn renderer_puts_robot_pixels_where_the_backbone_is() {
                     let q = [col as f64 + 0.5, row as f64 + 0.5];
                     if dist_to_polyline(q, &px) > 2.5 * scale {
                         let v = img[row * r + col];
-                        assert!(v < 0.2, "res {r} p {p:?}: pixel ({col}, {row}) is {v} far from the robot");
+                        assert!(
+                            v < 0.2,
+                            "res {r} p {p:?}: pixel ({col}, {row}) is {v} far from the robot"
+                        );
                     }
                 }
             }
@@ -416,20 +544,31 @@ fn camera_scene_looks_like_the_real_camera() {
         m(a).total_cmp(&m(b))
     });
     let bar_row = bar_row.unwrap();
-    assert!(img[bar_row * r..(bar_row + 1) * r].iter().all(|&v| v > 0.4), "no mounting bar");
+    assert!(
+        img[bar_row * r..(bar_row + 1) * r].iter().all(|&v| v > 0.4),
+        "no mounting bar"
+    );
     // Dark background: the median pixel is dark.
     let mut sorted = img.clone();
     sorted.sort_by(f64::total_cmp);
     assert!(sorted[sorted.len() / 2] < 0.15);
     // A static bright object in the lower-right corner, none in the lower-left.
-    let corner = |c0: usize| (27..32).flat_map(|row| (c0..c0 + 5).map(move |col| (row, col)))
-        .map(|(row, col)| img[row * r + col])
-        .fold(0.0f64, f64::max);
+    let corner = |c0: usize| {
+        (27..32)
+            .flat_map(|row| (c0..c0 + 5).map(move |col| (row, col)))
+            .map(|(row, col)| img[row * r + col])
+            .fold(0.0f64, f64::max)
+    };
     assert!(corner(27) > 0.4 && corner(0) < 0.25);
     // Mild sensor noise: two frames of the still robot differ, but only slightly.
     twin.advance();
     let next = twin.observe().image;
-    let diffs: Vec<i32> = obs.image.iter().zip(&next).map(|(&a, &b)| a as i32 - b as i32).collect();
+    let diffs: Vec<i32> = obs
+        .image
+        .iter()
+        .zip(&next)
+        .map(|(&a, &b)| a as i32 - b as i32)
+        .collect();
     assert!(diffs.iter().any(|&d| d != 0));
     assert!(diffs.iter().all(|&d| d.abs() <= 10));
 }

@@ -140,16 +140,26 @@ pub fn encode(frame: &Frame) -> String {
         Frame::Hello { protocol } => {
             let _ = write!(body, "HELLO,{protocol}");
         }
-        Frame::Firmware { version, channels, max_mbar } => {
+        Frame::Firmware {
+            version,
+            channels,
+            max_mbar,
+        } => {
             let _ = write!(body, "FW,{version},{channels},{max_mbar}");
         }
         Frame::Setpoint { seq, mbar } => {
             let _ = write!(body, "SP,{seq}");
-            list(&mut body, &mbar.iter().map(u32::to_string).collect::<Vec<_>>());
+            list(
+                &mut body,
+                &mbar.iter().map(u32::to_string).collect::<Vec<_>>(),
+            );
         }
         Frame::Measurement { seq, t_ms, mbar } => {
             let _ = write!(body, "MEAS,{seq},{t_ms}");
-            list(&mut body, &mbar.iter().map(i32::to_string).collect::<Vec<_>>());
+            list(
+                &mut body,
+                &mbar.iter().map(i32::to_string).collect::<Vec<_>>(),
+            );
         }
         Frame::Vent { seq } => {
             let _ = write!(body, "VENT,{seq}");
@@ -161,7 +171,10 @@ pub fn encode(frame: &Frame) -> String {
             let _ = write!(body, "ACK,{seq}");
         }
         Frame::Error { code, text } => {
-            let clean: String = text.chars().filter(|c| c.is_ascii() && !matches!(c, ',' | '*' | '$' | '\n' | '\r')).collect();
+            let clean: String = text
+                .chars()
+                .filter(|c| c.is_ascii() && !matches!(c, ',' | '*' | '$' | '\n' | '\r'))
+                .collect();
             let _ = write!(body, "ERR,{code},{clean}");
         }
     }
@@ -170,7 +183,10 @@ pub fn encode(frame: &Frame) -> String {
 }
 
 fn num<T: std::str::FromStr>(kind: &str, name: &str, s: &str) -> Result<T, FrameError> {
-    s.parse().map_err(|_| FrameError::Field { kind: kind.into(), why: format!("{name} `{s}` is not a valid number") })
+    s.parse().map_err(|_| FrameError::Field {
+        kind: kind.into(),
+        why: format!("{name} `{s}` is not a valid number"),
+    })
 }
 
 /// Decodes one line (without or with its trailing `\r`/`\n`).
@@ -182,13 +198,23 @@ pub fn decode(line: &[u8]) -> Result<Frame, FrameError> {
     if line.len() > MAX_LINE {
         return Err(FrameError::TooLong(line.len()));
     }
-    let text = std::str::from_utf8(line).ok().filter(|t| t.is_ascii()).ok_or(FrameError::NotAscii)?;
+    let text = std::str::from_utf8(line)
+        .ok()
+        .filter(|t| t.is_ascii())
+        .ok_or(FrameError::NotAscii)?;
     let show = || text.chars().take(40).collect::<String>();
-    let inner = text.strip_prefix('$').ok_or_else(|| FrameError::Malformed(show()))?;
-    let (body, crc) = inner.rsplit_once('*').ok_or_else(|| FrameError::Malformed(show()))?;
+    let inner = text
+        .strip_prefix('$')
+        .ok_or_else(|| FrameError::Malformed(show()))?;
+    let (body, crc) = inner
+        .rsplit_once('*')
+        .ok_or_else(|| FrameError::Malformed(show()))?;
     let expected = checksum(body);
     if !crc.eq_ignore_ascii_case(&expected) {
-        return Err(FrameError::Checksum { found: crc.into(), expected });
+        return Err(FrameError::Checksum {
+            found: crc.into(),
+            expected,
+        });
     }
     let fields: Vec<&str> = body.split(',').collect();
     let kind = fields[0];
@@ -197,20 +223,28 @@ pub fn decode(line: &[u8]) -> Result<Frame, FrameError> {
         if args.len() == n {
             Ok(())
         } else {
-            Err(FrameError::Field { kind: kind.into(), why: format!("expected {n} fields, got {}", args.len()) })
+            Err(FrameError::Field {
+                kind: kind.into(),
+                why: format!("expected {n} fields, got {}", args.len()),
+            })
         }
     };
     let at_least = |n: usize| {
         if args.len() >= n {
             Ok(())
         } else {
-            Err(FrameError::Field { kind: kind.into(), why: format!("expected at least {n} fields, got {}", args.len()) })
+            Err(FrameError::Field {
+                kind: kind.into(),
+                why: format!("expected at least {n} fields, got {}", args.len()),
+            })
         }
     };
     Ok(match kind {
         "HELLO" => {
             arity(1)?;
-            Frame::Hello { protocol: num(kind, "protocol", args[0])? }
+            Frame::Hello {
+                protocol: num(kind, "protocol", args[0])?,
+            }
         }
         "FW" => {
             arity(3)?;
@@ -224,7 +258,10 @@ pub fn decode(line: &[u8]) -> Result<Frame, FrameError> {
             at_least(2)?;
             Frame::Setpoint {
                 seq: num(kind, "seq", args[0])?,
-                mbar: args[1..].iter().map(|s| num(kind, "pressure", s)).collect::<Result<_, _>>()?,
+                mbar: args[1..]
+                    .iter()
+                    .map(|s| num(kind, "pressure", s))
+                    .collect::<Result<_, _>>()?,
             }
         }
         "MEAS" => {
@@ -232,24 +269,36 @@ pub fn decode(line: &[u8]) -> Result<Frame, FrameError> {
             Frame::Measurement {
                 seq: num(kind, "seq", args[0])?,
                 t_ms: num(kind, "t_ms", args[1])?,
-                mbar: args[2..].iter().map(|s| num(kind, "pressure", s)).collect::<Result<_, _>>()?,
+                mbar: args[2..]
+                    .iter()
+                    .map(|s| num(kind, "pressure", s))
+                    .collect::<Result<_, _>>()?,
             }
         }
         "VENT" => {
             arity(1)?;
-            Frame::Vent { seq: num(kind, "seq", args[0])? }
+            Frame::Vent {
+                seq: num(kind, "seq", args[0])?,
+            }
         }
         "PING" => {
             arity(1)?;
-            Frame::Ping { seq: num(kind, "seq", args[0])? }
+            Frame::Ping {
+                seq: num(kind, "seq", args[0])?,
+            }
         }
         "ACK" => {
             arity(1)?;
-            Frame::Ack { seq: num(kind, "seq", args[0])? }
+            Frame::Ack {
+                seq: num(kind, "seq", args[0])?,
+            }
         }
         "ERR" => {
             arity(2)?;
-            Frame::Error { code: num(kind, "code", args[0])?, text: args[1].to_owned() }
+            Frame::Error {
+                code: num(kind, "code", args[0])?,
+                text: args[1].to_owned(),
+            }
         }
         other => return Err(FrameError::UnknownType(other.chars().take(16).collect())),
     })
@@ -299,26 +348,47 @@ mod tests {
 
     #[test]
     fn documented_example_is_valid() {
-        let f = Frame::Setpoint { seq: 42, mbar: vec![1, 200, 0, 100] };
+        let f = Frame::Setpoint {
+            seq: 42,
+            mbar: vec![1, 200, 0, 100],
+        };
         let line = encode(&f);
         assert_eq!(decode(line.as_bytes()).unwrap(), f);
         let doc = include_str!("frame.rs");
-        assert!(doc.contains(&format!("Example: `{}`", line.trim_end())), "update the doc example to {}", line.trim_end());
+        assert!(
+            doc.contains(&format!("Example: `{}`", line.trim_end())),
+            "update the doc example to {}",
+            line.trim_end()
+        );
     }
 
     #[test]
     fn garbage_is_rejected_with_a_reason() {
         assert!(matches!(decode(b"hello"), Err(FrameError::Malformed(_))));
-        assert!(matches!(decode(b"$SP,1,2,3"), Err(FrameError::Malformed(_))));
+        assert!(matches!(
+            decode(b"$SP,1,2,3"),
+            Err(FrameError::Malformed(_))
+        ));
         let mut line = encode(&Frame::Ping { seq: 7 });
         line = line.replace("PING,7", "PING,8");
-        assert!(matches!(decode(line.as_bytes()), Err(FrameError::Checksum { .. })));
+        assert!(matches!(
+            decode(line.as_bytes()),
+            Err(FrameError::Checksum { .. })
+        ));
         let body = "ZAP,1";
         let l = format!("${body}*{}", super::checksum(body));
-        assert_eq!(decode(l.as_bytes()), Err(FrameError::UnknownType("ZAP".into())));
+        assert_eq!(
+            decode(l.as_bytes()),
+            Err(FrameError::UnknownType("ZAP".into()))
+        );
         let body = "SP,1,x";
         let l = format!("${body}*{}", super::checksum(body));
-        assert!(decode(l.as_bytes()).unwrap_err().to_string().contains("`x`"));
+        assert!(
+            decode(l.as_bytes())
+                .unwrap_err()
+                .to_string()
+                .contains("`x`")
+        );
         assert!(matches!(decode(&[b'$'; 200]), Err(FrameError::TooLong(_))));
         assert_eq!(decode(&[b'$', 0xff, b'*']), Err(FrameError::NotAscii));
     }

@@ -44,8 +44,16 @@ impl Real for f64 {
 
 fn act<T: Real>(a: Activation, x: T) -> T {
     match a {
-        Activation::LeakyRelu { slope } => if x > T::zero() { x } else { T::of(slope) * x },
-        Activation::Gelu => T::of(0.5) * x * (T::one() + (x / T::of(std::f64::consts::SQRT_2)).erf()),
+        Activation::LeakyRelu { slope } => {
+            if x > T::zero() {
+                x
+            } else {
+                T::of(slope) * x
+            }
+        }
+        Activation::Gelu => {
+            T::of(0.5) * x * (T::one() + (x / T::of(std::f64::consts::SQRT_2)).erf())
+        }
         Activation::Relu => x.max(T::zero()),
         Activation::Tanh => x.tanh(),
     }
@@ -53,13 +61,25 @@ fn act<T: Real>(a: Activation, x: T) -> T {
 
 fn act_grad<T: Real>(a: Activation, x: T) -> T {
     match a {
-        Activation::LeakyRelu { slope } => if x > T::zero() { T::one() } else { T::of(slope) },
+        Activation::LeakyRelu { slope } => {
+            if x > T::zero() {
+                T::one()
+            } else {
+                T::of(slope)
+            }
+        }
         Activation::Gelu => {
             let cdf = T::of(0.5) * (T::one() + (x / T::of(std::f64::consts::SQRT_2)).erf());
             let pdf = (-(x * x) / T::of(2.0)).exp() / T::of((2.0 * std::f64::consts::PI).sqrt());
             cdf + x * pdf
         }
-        Activation::Relu => if x > T::zero() { T::one() } else { T::zero() },
+        Activation::Relu => {
+            if x > T::zero() {
+                T::one()
+            } else {
+                T::zero()
+            }
+        }
         Activation::Tanh => T::one() - x.tanh() * x.tanh(),
     }
 }
@@ -125,7 +145,11 @@ impl<T: Real> FlatMlp<T> {
     }
 
     fn width(&self) -> usize {
-        self.layers.iter().map(|l| l.outputs.max(l.inputs)).max().unwrap_or(0)
+        self.layers
+            .iter()
+            .map(|l| l.outputs.max(l.inputs))
+            .max()
+            .unwrap_or(0)
     }
 
     /// Forward; `tape` receives every layer's pre-activation; `out` the result.
@@ -260,7 +284,13 @@ pub struct FlatDynamics<T> {
 }
 
 fn data<const D: usize, T: Real>(t: Tensor<D>) -> Vec<T> {
-    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default().into_iter().map(|v| T::of(v as f64)).collect()
+    t.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .unwrap_or_default()
+        .into_iter()
+        .map(|v| T::of(v as f64))
+        .collect()
 }
 
 fn export_mlp<T: Real>(m: &Mlp) -> FlatMlp<T> {
@@ -274,7 +304,11 @@ fn export_mlp<T: Real>(m: &Mlp) -> FlatMlp<T> {
                     inputs: i,
                     outputs: o,
                     weight: data(l.weight.val()),
-                    bias: l.bias.as_ref().map(|b| data(b.val())).unwrap_or(vec![T::zero(); o]),
+                    bias: l
+                        .bias
+                        .as_ref()
+                        .map(|b| data(b.val()))
+                        .unwrap_or(vec![T::zero(); o]),
                 }
             })
             .collect(),
@@ -287,7 +321,12 @@ fn export_input_map<T: Real>(m: &InputMapModule) -> FlatInputMap<T> {
         (Some(mlp), _) => FlatInputMap::Mlp(export_mlp(mlp)),
         (None, Some(b)) => {
             let [i, o] = b.val().dims();
-            FlatInputMap::Linear(FlatDense { inputs: i, outputs: o, weight: data(b.val()), bias: vec![T::zero(); o] })
+            FlatInputMap::Linear(FlatDense {
+                inputs: i,
+                outputs: o,
+                weight: data(b.val()),
+                bias: vec![T::zero(); o],
+            })
         }
         (None, None) => unreachable!("an input map has one of its two variants"),
     }
@@ -300,13 +339,24 @@ impl<T: Real> FlatDynamics<T> {
         let l = cfg.latent_dim;
         let dynamics: &Dynamics = &model.dynamics;
         let (input_map, kind) = if let Some(k) = &dynamics.koopman {
-            (export_input_map(&k.input_map), FlatKind::Koopman { k: data(k.k.val()) })
+            (
+                export_input_map(&k.input_map),
+                FlatKind::Koopman { k: data(k.k.val()) },
+            )
         } else if let Some(m) = &dynamics.mlp {
-            (export_input_map(&m.input_map), FlatKind::Mlp { f: export_mlp(&m.f) })
+            (
+                export_input_map(&m.input_map),
+                FlatKind::Mlp {
+                    f: export_mlp(&m.f),
+                },
+            )
         } else if let Some(o) = dynamics.oscillator() {
             let (minv, k, d) = o.matrices();
             let device = k.device();
-            let kz0: Tensor<2> = o.rest(&device).reshape([1, l]).matmul(k.clone().transpose());
+            let kz0: Tensor<2> = o
+                .rest(&device)
+                .reshape([1, l])
+                .matmul(k.clone().transpose());
             (
                 export_input_map(&o.input_map),
                 FlatKind::Oscillator {
@@ -320,7 +370,14 @@ impl<T: Real> FlatDynamics<T> {
         } else {
             return Err(ModelError::Config("model has no dynamics".into()));
         };
-        let flat = Self { latent_dim: l, input_width: cfg.input_width(), dt: T::of(cfg.dt), dt_seconds: cfg.dt, input_map, kind };
+        let flat = Self {
+            latent_dim: l,
+            input_width: cfg.input_width(),
+            dt: T::of(cfg.dt),
+            dt_seconds: cfg.dt,
+            input_map,
+            kind,
+        };
         Ok(flat)
     }
 
@@ -359,7 +416,11 @@ impl<T: Real> FlatDynamics<T> {
             FlatKind::Koopman { k } => {
                 let n = 2 * l;
                 for i in 0..n {
-                    next[i] = force[i] + k[i * n..(i + 1) * n].iter().zip(s).fold(T::zero(), |a, (kk, x)| a + *kk * *x);
+                    next[i] = force[i]
+                        + k[i * n..(i + 1) * n]
+                            .iter()
+                            .zip(s)
+                            .fold(T::zero(), |a, (kk, x)| a + *kk * *x);
                 }
             }
             FlatKind::Mlp { f } => {
@@ -370,17 +431,30 @@ impl<T: Real> FlatDynamics<T> {
                     z[i] = s[i] + dt * zd[i];
                 }
             }
-            FlatKind::Oscillator { minv, k, d, kz0, integrator } => {
+            FlatKind::Oscillator {
+                minv,
+                k,
+                d,
+                kz0,
+                integrator,
+            } => {
                 for i in 0..l {
-                    let kzi = k[i * l..(i + 1) * l].iter().zip(&s[..l]).fold(T::zero(), |a, (kk, x)| a + *kk * *x);
+                    let kzi = k[i * l..(i + 1) * l]
+                        .iter()
+                        .zip(&s[..l])
+                        .fold(T::zero(), |a, (kk, x)| a + *kk * *x);
                     let spring = force[i] + kz0[i] - kzi;
                     let v = match integrator {
                         Integrator::ExplicitSymplectic => {
-                            let dv = d[i * l..(i + 1) * l].iter().zip(&s[l..]).fold(T::zero(), |a, (dd, x)| a + *dd * *x);
+                            let dv = d[i * l..(i + 1) * l]
+                                .iter()
+                                .zip(&s[l..])
+                                .fold(T::zero(), |a, (dd, x)| a + *dd * *x);
                             s[l + i] + dt * minv[i] * (spring - dv)
                         }
                         Integrator::ImplicitDamping => {
-                            (s[l + i] + dt * minv[i] * spring) / (T::one() + dt * minv[i] * d[i * l + i])
+                            (s[l + i] + dt * minv[i] * spring)
+                                / (T::one() + dt * minv[i] * d[i * l + i])
                         }
                     };
                     next[l + i] = v;
@@ -393,7 +467,15 @@ impl<T: Real> FlatDynamics<T> {
     /// Adjoint of [`FlatDynamics::step`]: from `g_next = dC/d next` (2L), writes `g_s = dC/ds`
     /// (2L) and adds `dC/du` into `g_u`. Needs the step's `s`, `u` and `tape`.
     #[allow(clippy::too_many_arguments)]
-    pub fn step_backward(&self, s: &[T], tape: &[T], g_next: &[T], g_s: &mut [T], g_u: &mut [T], work: &mut [T]) {
+    pub fn step_backward(
+        &self,
+        s: &[T],
+        tape: &[T],
+        g_next: &[T],
+        g_s: &mut [T],
+        g_u: &mut [T],
+        work: &mut [T],
+    ) {
         let l = self.latent_dim;
         let dt = self.dt;
         let _ = s;
@@ -423,7 +505,13 @@ impl<T: Real> FlatDynamics<T> {
                 g_force[..l].copy_from_slice(gv);
                 &mut g_force[..l]
             }
-            FlatKind::Oscillator { minv, k, d, integrator, .. } => {
+            FlatKind::Oscillator {
+                minv,
+                k,
+                d,
+                integrator,
+                ..
+            } => {
                 // gv: total gradient on the new velocity; gs: on the spring force sum.
                 let (gv, gsp) = g_mid.split_at_mut(l);
                 for i in 0..l {
@@ -436,7 +524,8 @@ impl<T: Real> FlatDynamics<T> {
                         }
                         for j in 0..l {
                             // z_dot' = z_dot + dt minv (spring - D z_dot)
-                            g_s[l + j] = gv[j] - (0..l).fold(T::zero(), |a, i| a + d[i * l + j] * gsp[i]);
+                            g_s[l + j] =
+                                gv[j] - (0..l).fold(T::zero(), |a, i| a + d[i * l + j] * gsp[i]);
                         }
                     }
                     Integrator::ImplicitDamping => {

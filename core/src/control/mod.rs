@@ -17,8 +17,8 @@ pub mod targets;
 
 pub use flat::{FlatDynamics, Real};
 pub use optimize::CostTerms;
-pub use plan::{make_plan, Plan, PlanRequest, PLAN_VERSION};
-pub use problem::{Assignment, ControlSettings, LatentTarget, Weights, CONTROL_PRESETS};
+pub use plan::{PLAN_VERSION, Plan, PlanRequest, make_plan};
+pub use problem::{Assignment, CONTROL_PRESETS, ControlSettings, LatentTarget, Weights};
 pub use rollout::Rollout;
 
 /// Why a plan could not be made.

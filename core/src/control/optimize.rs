@@ -4,9 +4,9 @@
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-use super::problem::{assign, waypoint_steps, ControlSettings, LatentTarget};
-use super::rollout::Rollout;
 use super::ControlError;
+use super::problem::{ControlSettings, LatentTarget, assign, waypoint_steps};
+use super::rollout::Rollout;
 
 /// The terms of the cost at one iterate.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -84,32 +84,54 @@ pub fn cost_and_gradient(
     g_s.iter_mut().for_each(|v| *v = 0.0);
     g_u.iter_mut().for_each(|v| *v = 0.0);
     // Adds weight * sum(e^2) over one state, e = scale (x - target) / s; with the gradient.
-    let add = |t: usize, target: &LatentTarget, wz: f64, wv: f64, acc: &mut f64, g_s: &mut [f32]| {
-        for i in 0..l {
-            let ez = (states[t * n + i] - target.z[i]) as f64 * inv_s;
-            let ev = (states[t * n + l + i] - target.z_dot[i]) as f64 * inv_s * dt;
-            *acc += wz * ez * ez + wv * ev * ev;
-            g_s[t * n + i] += (2.0 * wz * ez * inv_s) as f32;
-            g_s[t * n + l + i] += (2.0 * wv * ev * inv_s * dt) as f32;
-        }
-    };
+    let add =
+        |t: usize, target: &LatentTarget, wz: f64, wv: f64, acc: &mut f64, g_s: &mut [f32]| {
+            for i in 0..l {
+                let ez = (states[t * n + i] - target.z[i]) as f64 * inv_s;
+                let ev = (states[t * n + l + i] - target.z_dot[i]) as f64 * inv_s * dt;
+                *acc += wz * ez * ez + wv * ev * ev;
+                g_s[t * n + i] += (2.0 * wz * ez * inv_s) as f32;
+                g_s[t * n + l + i] += (2.0 * wv * ev * inv_s * dt) as f32;
+            }
+        };
     // Path: mean over steps and dimensions.
     let path_norm = 1.0 / (t_len * l) as f64;
     if w.path > 0.0 || w.path_velocity > 0.0 {
         for t in 0..t_len {
-            add(t, &targets[which[t]], w.path * path_norm, w.path_velocity * path_norm, &mut terms.path, g_s);
+            add(
+                t,
+                &targets[which[t]],
+                w.path * path_norm,
+                w.path_velocity * path_norm,
+                &mut terms.path,
+                g_s,
+            );
         }
     }
     // Waypoint-exact: mean over waypoints of the squared error norms.
     if w.waypoint > 0.0 || w.waypoint_velocity > 0.0 {
         let k = targets.len() as f64;
         for (j, &t) in steps.iter().enumerate() {
-            add(t, &targets[j], w.waypoint / k, w.waypoint_velocity / k, &mut terms.waypoint, g_s);
+            add(
+                t,
+                &targets[j],
+                w.waypoint / k,
+                w.waypoint_velocity / k,
+                &mut terms.waypoint,
+                g_s,
+            );
         }
     }
     // Terminal.
     if w.terminal > 0.0 || w.terminal_velocity > 0.0 {
-        add(t_len - 1, &targets[which[t_len - 1]], w.terminal, w.terminal_velocity, &mut terms.terminal, g_s);
+        add(
+            t_len - 1,
+            &targets[which[t_len - 1]],
+            w.terminal,
+            w.terminal_velocity,
+            &mut terms.terminal,
+            g_s,
+        );
     }
     // Increments u_i - u_{i-1}, i = 1..T-1 (including the step from the fixed u_0).
     let inc_norm = 1.0 / ((t_len - 1) * m) as f64;
@@ -119,7 +141,8 @@ pub fn cost_and_gradient(
             let excess = (du.abs() - w.max_increment).max(0.0);
             terms.increment += w.increment * inc_norm * du * du;
             terms.increment_bound += w.increment_bound * inc_norm * excess * excess;
-            let g = 2.0 * w.increment * inc_norm * du + 2.0 * w.increment_bound * inc_norm * excess * du.signum();
+            let g = 2.0 * w.increment * inc_norm * du
+                + 2.0 * w.increment_bound * inc_norm * excess * du.signum();
             g_u[i * m + c] += g as f32;
             g_u[(i - 1) * m + c] -= g as f32;
         }
@@ -142,14 +165,23 @@ pub fn optimise_segment(
     let u_max = o.u_max;
     let dt = rollout.dynamics().dt;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(o.seed);
-    let normal = Normal::new(0.0, 1.0).map_err(|_| ControlError::Invalid { field: "optimiser.init_noise".into(), why: "bad".into() })?;
+    let normal = Normal::new(0.0, 1.0).map_err(|_| ControlError::Invalid {
+        field: "optimiser.init_noise".into(),
+        why: "bad".into(),
+    })?;
     // Raw parameters for u_1..u_{T-1}; u_0 fixed.
     let logit = |u: f64| {
         let p = (u / u_max).clamp(1e-3, 1.0 - 1e-3);
         (p / (1.0 - p)).ln()
     };
     let mut raw: Vec<f64> = (1..t_len)
-        .flat_map(|_| segment.u0.iter().map(|&u| logit(u as f64)).collect::<Vec<_>>())
+        .flat_map(|_| {
+            segment
+                .u0
+                .iter()
+                .map(|&u| logit(u as f64))
+                .collect::<Vec<_>>()
+        })
         .map(|r| r + o.init_noise * normal.sample(&mut rng))
         .collect();
     let (mut m1, mut m2) = (vec![0.0f64; raw.len()], vec![0.0f64; raw.len()]);
@@ -169,7 +201,17 @@ pub fn optimise_segment(
     for it in 0..=o.iterations {
         fill_u(&raw, &mut u);
         let states = rollout.forward(&segment.start, &u);
-        terms = cost_and_gradient(settings, segment.targets, latent_std, dt, states, &u, m, &mut g_s, &mut g_u);
+        terms = cost_and_gradient(
+            settings,
+            segment.targets,
+            latent_std,
+            dt,
+            states,
+            &u,
+            m,
+            &mut g_s,
+            &mut g_u,
+        );
         let total = terms.total();
         if !total.is_finite() {
             return Err(ControlError::Diverged { iteration: it });
@@ -196,5 +238,10 @@ pub fn optimise_segment(
         }
     }
     let states = rollout.forward(&segment.start, &u).to_vec();
-    Ok(SegmentResult { pressures: u, states, cost_history: history, terms })
+    Ok(SegmentResult {
+        pressures: u,
+        states,
+        cost_history: history,
+        terms,
+    })
 }

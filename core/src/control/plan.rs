@@ -7,8 +7,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::optimize::{optimise_segment, CostTerms, Segment};
-use super::problem::{waypoint_steps, ControlSettings, LatentTarget};
+use super::optimize::{CostTerms, Segment, optimise_segment};
+use super::problem::{ControlSettings, LatentTarget, waypoint_steps};
 use super::rollout::Rollout;
 use super::{ControlError, FlatDynamics};
 
@@ -58,9 +58,18 @@ pub struct PlanRequest {
 }
 
 fn check_target(t: &LatentTarget, l: usize, field: &str) -> Result<(), ControlError> {
-    let bad = |why: String| Err(ControlError::Invalid { field: field.into(), why });
+    let bad = |why: String| {
+        Err(ControlError::Invalid {
+            field: field.into(),
+            why,
+        })
+    };
     if t.z.len() != l || t.z_dot.len() != l {
-        return bad(format!("latent size {} / {} does not match the model's {l}", t.z.len(), t.z_dot.len()));
+        return bad(format!(
+            "latent size {} / {} does not match the model's {l}",
+            t.z.len(),
+            t.z_dot.len()
+        ));
     }
     if let Some(v) = t.z.iter().chain(&t.z_dot).find(|v| !v.is_finite()) {
         return bad(format!("contains a non-finite value ({v})"));
@@ -79,29 +88,50 @@ pub fn make_plan(
     s.validate(request.rig_max_pressure)?;
     let l = dynamics.latent_dim;
     if request.targets.is_empty() {
-        return Err(ControlError::Invalid { field: "targets".into(), why: "no targets".into() });
+        return Err(ControlError::Invalid {
+            field: "targets".into(),
+            why: "no targets".into(),
+        });
     }
     for (i, t) in request.targets.iter().enumerate() {
         check_target(t, l, &format!("targets[{i}]"))?;
     }
     check_target(&request.rest, l, "rest")?;
     if !(request.latent_std.is_finite() && request.latent_std > 0.0) {
-        return Err(ControlError::Invalid { field: "latent_std".into(), why: format!("{} must be > 0", request.latent_std) });
+        return Err(ControlError::Invalid {
+            field: "latent_std".into(),
+            why: format!("{} must be > 0", request.latent_std),
+        });
     }
     let m = request.rest_pressure.len();
     if m == 0 || dynamics.input_width % m != 0 {
         return Err(ControlError::Invalid {
             field: "rest_pressure".into(),
-            why: format!("{m} channels do not fit the model's input width {}", dynamics.input_width),
+            why: format!(
+                "{m} channels do not fit the model's input width {}",
+                dynamics.input_width
+            ),
         });
     }
-    if let Some(p) = request.rest_pressure.iter().find(|p| !p.is_finite() || **p < 0.0 || **p as f64 > s.optimiser.u_max) {
-        return Err(ControlError::Invalid { field: "rest_pressure".into(), why: format!("{p} bar is outside 0..=u_max") });
+    if let Some(p) = request
+        .rest_pressure
+        .iter()
+        .find(|p| !p.is_finite() || **p < 0.0 || **p as f64 > s.optimiser.u_max)
+    {
+        return Err(ControlError::Invalid {
+            field: "rest_pressure".into(),
+            why: format!("{p} bar is outside 0..=u_max"),
+        });
     }
     // Segments: setpoints chain [target, target] segments and return to rest; dynamic plans
     // are one segment through [rest, targets..., rest].
     let rest_idx = request.targets.len();
-    let all: Vec<LatentTarget> = request.targets.iter().cloned().chain(std::iter::once(request.rest.clone())).collect();
+    let all: Vec<LatentTarget> = request
+        .targets
+        .iter()
+        .cloned()
+        .chain(std::iter::once(request.rest.clone()))
+        .collect();
     let segments: Vec<(Vec<usize>, ControlSettings)> = if s.setpoint {
         (0..=rest_idx).map(|i| (vec![i, i], s.clone())).collect()
     } else {
@@ -111,7 +141,11 @@ pub fn make_plan(
         if refs.len() > s.horizon {
             return Err(ControlError::Invalid {
                 field: "targets".into(),
-                why: format!("{} waypoints do not fit a horizon of {} steps", refs.len(), s.horizon),
+                why: format!(
+                    "{} waypoints do not fit a horizon of {} steps",
+                    refs.len(),
+                    s.horizon
+                ),
             });
         }
         let mut seg = s.clone();
@@ -120,7 +154,13 @@ pub fn make_plan(
     };
     let total_iters = segments.len() * s.optimiser.iterations;
     let mut rollout = Rollout::new(dynamics.clone(), s.horizon, m);
-    let mut start: Vec<f32> = request.rest.z.iter().chain(&request.rest.z_dot).copied().collect();
+    let mut start: Vec<f32> = request
+        .rest
+        .z
+        .iter()
+        .chain(&request.rest.z_dot)
+        .copied()
+        .collect();
     let mut u0 = request.rest_pressure.clone();
     let mut plan = Plan {
         version: PLAN_VERSION,
@@ -140,23 +180,37 @@ pub fn make_plan(
         let result = optimise_segment(
             &mut rollout,
             seg,
-            &Segment { start: start.clone(), u0: u0.clone(), targets: &targets },
+            &Segment {
+                start: start.clone(),
+                u0: u0.clone(),
+                targets: &targets,
+            },
             request.latent_std,
             &mut |it, _| progress(done + it + 1, total_iters),
         )?;
-        if result.pressures.iter().chain(&result.states).any(|v| !v.is_finite()) {
-            return Err(ControlError::Diverged { iteration: s.optimiser.iterations });
+        if result
+            .pressures
+            .iter()
+            .chain(&result.states)
+            .any(|v| !v.is_finite())
+        {
+            return Err(ControlError::Diverged {
+                iteration: s.optimiser.iterations,
+            });
         }
         let label = |i: usize| if i == rest_idx { None } else { Some(i) };
         if s.setpoint {
-            plan.evaluation.extend((2..=seg.horizon).map(|j| (offset + j, label(refs[0]))));
+            plan.evaluation
+                .extend((2..=seg.horizon).map(|j| (offset + j, label(refs[0]))));
         } else {
             for (j, &t) in waypoint_steps(refs.len(), seg.horizon).iter().enumerate() {
                 plan.evaluation.push((offset + t + 1, label(refs[j])));
             }
         }
-        plan.pressures.extend(result.pressures.chunks(m).map(|c| c.to_vec()));
-        plan.latent.extend(result.states.chunks(2 * l).map(|c| c.to_vec()));
+        plan.pressures
+            .extend(result.pressures.chunks(m).map(|c| c.to_vec()));
+        plan.latent
+            .extend(result.states.chunks(2 * l).map(|c| c.to_vec()));
         plan.cost.extend(&result.cost_history);
         let t = &result.terms;
         plan.terms.path += t.path;
@@ -166,7 +220,11 @@ pub fn make_plan(
         plan.terms.increment_bound += t.increment_bound;
         // The next segment starts from this one's predicted end at rest (zero velocity).
         let end = &result.states[(seg.horizon - 1) * 2 * l..];
-        start = end[..l].iter().copied().chain(std::iter::repeat_n(0.0, l)).collect();
+        start = end[..l]
+            .iter()
+            .copied()
+            .chain(std::iter::repeat_n(0.0, l))
+            .collect();
         u0 = result.pressures[(seg.horizon - 1) * m..].to_vec();
     }
     Ok(plan)

@@ -88,13 +88,26 @@ pub struct ControlSettings {
 }
 
 /// The paper's six presets.
-pub const CONTROL_PRESETS: [&str; 6] =
-    ["setpoint_normal", "setpoint_extrapolated", "dynamic_normal", "dynamic_fast", "upswing", "long"];
+pub const CONTROL_PRESETS: [&str; 6] = [
+    "setpoint_normal",
+    "setpoint_extrapolated",
+    "dynamic_normal",
+    "dynamic_fast",
+    "upswing",
+    "long",
+];
 
 impl ControlSettings {
     /// One of [`CONTROL_PRESETS`].
     pub fn preset(name: &str) -> Result<Self, super::ControlError> {
-        let w = |path, path_velocity, waypoint, waypoint_velocity, terminal_velocity, increment, max_increment, increment_bound| Weights {
+        let w = |path,
+                 path_velocity,
+                 waypoint,
+                 waypoint_velocity,
+                 terminal_velocity,
+                 increment,
+                 max_increment,
+                 increment_bound| Weights {
             path,
             path_velocity,
             waypoint,
@@ -115,26 +128,70 @@ impl ControlSettings {
             seed: 0,
         };
         let (horizon, waypoints, weights, optimiser, setpoint) = match name {
-            "setpoint_normal" | "setpoint_extrapolated" => {
-                (100, 2, w(1.0, 0.1, 0.0, 0.0, 0.0, 1e2, 0.02, 1e3), opt(300, 500), true)
-            }
-            "dynamic_normal" => (200, 8, w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.02, 1e3), opt(300, 500), false),
-            "dynamic_fast" => (150, 8, w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.03, 1e3), opt(300, 500), false),
-            "upswing" => (150, 3, w(0.0, 0.0, 1.0, 0.1, 0.0, 1e3, 0.02, 1e4), opt(500, 400), false),
-            "long" => (1000, 22, w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.04, 1e3), opt(200, 500), false),
+            "setpoint_normal" | "setpoint_extrapolated" => (
+                100,
+                2,
+                w(1.0, 0.1, 0.0, 0.0, 0.0, 1e2, 0.02, 1e3),
+                opt(300, 500),
+                true,
+            ),
+            "dynamic_normal" => (
+                200,
+                8,
+                w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.02, 1e3),
+                opt(300, 500),
+                false,
+            ),
+            "dynamic_fast" => (
+                150,
+                8,
+                w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.03, 1e3),
+                opt(300, 500),
+                false,
+            ),
+            "upswing" => (
+                150,
+                3,
+                w(0.0, 0.0, 1.0, 0.1, 0.0, 1e3, 0.02, 1e4),
+                opt(500, 400),
+                false,
+            ),
+            "long" => (
+                1000,
+                22,
+                w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.04, 1e3),
+                opt(200, 500),
+                false,
+            ),
             other => {
                 return Err(super::ControlError::Invalid {
                     field: "preset".into(),
-                    why: format!("unknown preset `{other}`; presets are: {}", CONTROL_PRESETS.join(", ")),
+                    why: format!(
+                        "unknown preset `{other}`; presets are: {}",
+                        CONTROL_PRESETS.join(", ")
+                    ),
                 });
             }
         };
-        Ok(Self { name: name.into(), horizon, waypoints, assignment: Assignment::Next, weights, optimiser, setpoint })
+        Ok(Self {
+            name: name.into(),
+            horizon,
+            waypoints,
+            assignment: Assignment::Next,
+            weights,
+            optimiser,
+            setpoint,
+        })
     }
 
     /// Checks every field.
     pub fn validate(&self, rig_max_pressure: f64) -> Result<(), super::ControlError> {
-        let bad = |field: &str, why: String| Err(super::ControlError::Invalid { field: field.into(), why });
+        let bad = |field: &str, why: String| {
+            Err(super::ControlError::Invalid {
+                field: field.into(),
+                why,
+            })
+        };
         let w = &self.weights;
         for (name, v) in [
             ("weights.path", w.path),
@@ -155,20 +212,41 @@ impl ControlSettings {
             return bad("horizon", format!("{} must be at least 2", self.horizon));
         }
         if self.waypoints < 2 || self.waypoints > self.horizon {
-            return bad("waypoints", format!("{} must be in 2..={} (the horizon)", self.waypoints, self.horizon));
+            return bad(
+                "waypoints",
+                format!(
+                    "{} must be in 2..={} (the horizon)",
+                    self.waypoints, self.horizon
+                ),
+            );
         }
         let o = &self.optimiser;
         if !(o.u_max.is_finite() && o.u_max > 0.0 && o.u_max <= rig_max_pressure) {
-            return bad("optimiser.u_max", format!("{} bar must be in (0, {rig_max_pressure}] (the rig's limit)", o.u_max));
+            return bad(
+                "optimiser.u_max",
+                format!(
+                    "{} bar must be in (0, {rig_max_pressure}] (the rig's limit)",
+                    o.u_max
+                ),
+            );
         }
         if !(o.learning_rate.is_finite() && o.learning_rate > 0.0) {
-            return bad("optimiser.learning_rate", format!("{} must be > 0", o.learning_rate));
+            return bad(
+                "optimiser.learning_rate",
+                format!("{} must be > 0", o.learning_rate),
+            );
         }
         if !(o.lr_gamma.is_finite() && o.lr_gamma > 0.0) || o.lr_step == 0 {
-            return bad("optimiser.lr_step", "StepLR needs a step > 0 and a finite gamma > 0".into());
+            return bad(
+                "optimiser.lr_step",
+                "StepLR needs a step > 0 and a finite gamma > 0".into(),
+            );
         }
         if !(o.init_noise.is_finite() && o.init_noise >= 0.0) {
-            return bad("optimiser.init_noise", format!("{} must be >= 0", o.init_noise));
+            return bad(
+                "optimiser.init_noise",
+                format!("{} must be >= 0", o.init_noise),
+            );
         }
         Ok(())
     }
@@ -177,14 +255,19 @@ impl ControlSettings {
 /// State indices (0-based over states `1..T`) of `k` waypoints over a horizon `t`:
 /// `round(j (T - 1) / (K - 1))`.
 pub fn waypoint_steps(k: usize, t: usize) -> Vec<usize> {
-    (0..k).map(|j| ((j as f64) * (t - 1) as f64 / (k - 1).max(1) as f64).round() as usize).collect()
+    (0..k)
+        .map(|j| ((j as f64) * (t - 1) as f64 / (k - 1).max(1) as f64).round() as usize)
+        .collect()
 }
 
 /// For each state index `0..t`, the waypoint it tracks.
 pub fn assign(steps: &[usize], t: usize, how: Assignment) -> Vec<usize> {
     (0..t)
         .map(|i| match how {
-            Assignment::Next => steps.iter().position(|&s| s >= i).unwrap_or(steps.len() - 1),
+            Assignment::Next => steps
+                .iter()
+                .position(|&s| s >= i)
+                .unwrap_or(steps.len() - 1),
             Assignment::Closest => {
                 let mut best = 0;
                 for (k, &s) in steps.iter().enumerate() {
@@ -205,10 +288,19 @@ mod tests {
     #[test]
     fn waypoints_span_the_horizon_and_assignment_follows_the_paper() {
         assert_eq!(waypoint_steps(3, 101), vec![0, 50, 100]);
-        assert_eq!(waypoint_steps(8, 200), vec![0, 28, 57, 85, 114, 142, 171, 199]);
+        assert_eq!(
+            waypoint_steps(8, 200),
+            vec![0, 28, 57, 85, 114, 142, 171, 199]
+        );
         let steps = waypoint_steps(3, 11);
-        assert_eq!(assign(&steps, 11, Assignment::Next), vec![0, 1, 1, 1, 1, 1, 2, 2, 2, 2, 2]);
-        assert_eq!(assign(&steps, 11, Assignment::Closest), vec![0, 0, 0, 1, 1, 1, 1, 1, 2, 2, 2]);
+        assert_eq!(
+            assign(&steps, 11, Assignment::Next),
+            vec![0, 1, 1, 1, 1, 1, 2, 2, 2, 2, 2]
+        );
+        assert_eq!(
+            assign(&steps, 11, Assignment::Closest),
+            vec![0, 0, 0, 1, 1, 1, 1, 1, 2, 2, 2]
+        );
         for name in CONTROL_PRESETS {
             let s = ControlSettings::preset(name).unwrap();
             s.validate(2.0).unwrap();

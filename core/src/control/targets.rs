@@ -4,9 +4,9 @@
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::problem::LatentTarget;
 use super::ControlError;
-use crate::model::{params::tensor, LatentModel};
+use super::problem::LatentTarget;
+use crate::model::{LatentModel, params::tensor};
 
 /// A live-simulator state as saved by the browser app (the authors' "save state").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -37,11 +37,20 @@ fn check_image(model: &LatentModel, img: &[f32], what: &str) -> Result<(), Contr
     if img.len() != n {
         return Err(ControlError::Invalid {
             field: what.into(),
-            why: format!("{} values, the model expects {}x{}x{} = {n}", img.len(), c.channels, c.resolution, c.resolution),
+            why: format!(
+                "{} values, the model expects {}x{}x{} = {n}",
+                img.len(),
+                c.channels,
+                c.resolution,
+                c.resolution
+            ),
         });
     }
     if let Some(v) = img.iter().find(|v| !v.is_finite()) {
-        return Err(ControlError::Invalid { field: what.into(), why: format!("non-finite pixel {v}") });
+        return Err(ControlError::Invalid {
+            field: what.into(),
+            why: format!("non-finite pixel {v}"),
+        });
     }
     Ok(())
 }
@@ -63,7 +72,11 @@ pub fn target_from_observation(
             check_image(model, prev, "previous frame")?;
             check_image(model, next, "next frame")?;
             let scale = 1.0 / (2.0 * c.dt as f32);
-            let v: Vec<f32> = next.iter().zip(prev).map(|(n, p)| (n - p) * scale).collect();
+            let v: Vec<f32> = next
+                .iter()
+                .zip(prev)
+                .map(|(n, p)| (n - p) * scale)
+                .collect();
             let (mu, mu_dot) = model.encode_with_velocity(x, tensor(v, shape, device))?;
             (mu, mu_dot)
         }
@@ -74,21 +87,42 @@ pub fn target_from_observation(
         }
     };
     let to_vec = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
-    Ok(LatentTarget { z: to_vec(z), z_dot: to_vec(z_dot) })
+    Ok(LatentTarget {
+        z: to_vec(z),
+        z_dot: to_vec(z_dot),
+    })
 }
 
 /// A target from a saved live-simulator state: this model encodes the saved decoded image,
 /// with the velocity from its previous and next decoded frames.
-pub fn target_from_saved_state(model: &LatentModel, state: &SavedState, device: &Device) -> Result<LatentTarget, ControlError> {
-    target_from_observation(model, &state.image, Some((&state.prev, &state.next)), device)
+pub fn target_from_saved_state(
+    model: &LatentModel,
+    state: &SavedState,
+    device: &Device,
+) -> Result<LatentTarget, ControlError> {
+    target_from_observation(
+        model,
+        &state.image,
+        Some((&state.prev, &state.next)),
+        device,
+    )
 }
 
 /// A target from a drawn image (static: zero velocity). An empty drawing is an error.
-pub fn target_from_drawing(model: &LatentModel, image: &[f32], device: &Device) -> Result<LatentTarget, ControlError> {
+pub fn target_from_drawing(
+    model: &LatentModel,
+    image: &[f32],
+    device: &Device,
+) -> Result<LatentTarget, ControlError> {
     check_image(model, image, "drawing")?;
-    let (lo, hi) = image.iter().fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+    let (lo, hi) = image
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
     if hi - lo < 1e-3 {
-        return Err(ControlError::Invalid { field: "drawing".into(), why: "the drawing is empty (a uniform image)".into() });
+        return Err(ControlError::Invalid {
+            field: "drawing".into(),
+            why: "the drawing is empty (a uniform image)".into(),
+        });
     }
     target_from_observation(model, image, None, device)
 }

@@ -8,6 +8,6 @@ pub mod static_set;
 
 pub use npz::{Array, ArrayData, NpzError, NpzReader, NpzWriter};
 pub use recording::{
-    Backbone, DataError, FrameData, Frames, Layout, Recording, BAR_PER_ATM, RAL_DT, SCR_MATCH2_DT,
+    BAR_PER_ATM, Backbone, DataError, FrameData, Frames, Layout, RAL_DT, Recording, SCR_MATCH2_DT,
 };
-pub use static_set::{derive_static_set, StaticSelection, StaticSetParams};
+pub use static_set::{StaticSelection, StaticSetParams, derive_static_set};

@@ -139,10 +139,11 @@ impl<'a> NpzReader<'a> {
 
     /// Reads array `key`, which must exist.
     pub fn read(&mut self, key: &str) -> Result<Array, NpzError> {
-        self.read_optional(key)?.ok_or_else(|| NpzError::MissingKey {
-            key: key.to_owned(),
-            available: self.names.join(", "),
-        })
+        self.read_optional(key)?
+            .ok_or_else(|| NpzError::MissingKey {
+                key: key.to_owned(),
+                available: self.names.join(", "),
+            })
     }
 
     /// Reads array `key` if present.
@@ -154,11 +155,17 @@ impl<'a> NpzReader<'a> {
             key: key.to_owned(),
             detail: e.to_string(),
         };
-        let member = self.zip.by_name(&format!("{key}.npy")).map_err(|e| corrupt(&e))?;
+        let member = self
+            .zip
+            .by_name(&format!("{key}.npy"))
+            .map_err(|e| corrupt(&e))?;
         // Read the whole member first so that a truncated deflate stream or a CRC mismatch is
         // reported for this key.
         let mut raw = Vec::with_capacity(member.size().min(1 << 30) as usize);
-        member.take(1 << 34).read_to_end(&mut raw).map_err(|e| corrupt(&e))?;
+        member
+            .take(1 << 34)
+            .read_to_end(&mut raw)
+            .map_err(|e| corrupt(&e))?;
         let npy = npyz::NpyFile::new(&raw[..]).map_err(|e| corrupt(&e))?;
         let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
         let numel: usize = shape.iter().product();
@@ -230,21 +237,36 @@ impl Default for NpzWriter {
 impl NpzWriter {
     /// An empty archive.
     pub fn new() -> Self {
-        Self { zip: zip::ZipWriter::new(Cursor::new(Vec::new())) }
+        Self {
+            zip: zip::ZipWriter::new(Cursor::new(Vec::new())),
+        }
     }
 
     /// Adds array `key` with `shape` (C order). `data.len()` must equal the shape's product.
-    pub fn add<T: Element>(&mut self, key: &str, shape: &[usize], data: &[T]) -> Result<(), NpzError> {
-        let err = |e: &dyn std::fmt::Display| NpzError::Write { key: key.to_owned(), detail: e.to_string() };
+    pub fn add<T: Element>(
+        &mut self,
+        key: &str,
+        shape: &[usize],
+        data: &[T],
+    ) -> Result<(), NpzError> {
+        let err = |e: &dyn std::fmt::Display| NpzError::Write {
+            key: key.to_owned(),
+            detail: e.to_string(),
+        };
         let numel: usize = shape.iter().product();
         if numel != data.len() {
-            return Err(err(&format!("shape {shape:?} needs {numel} elements, got {}", data.len())));
+            return Err(err(&format!(
+                "shape {shape:?} needs {numel} elements, got {}",
+                data.len()
+            )));
         }
         let options = zip::write::SimpleFileOptions::default()
             .compression_method(zip::CompressionMethod::Deflated)
             .last_modified_time(zip::DateTime::default())
             .large_file(data.len() * std::mem::size_of::<T>() > u32::MAX as usize / 2);
-        self.zip.start_file(format!("{key}.npy"), options).map_err(|e| err(&e))?;
+        self.zip
+            .start_file(format!("{key}.npy"), options)
+            .map_err(|e| err(&e))?;
         let shape64: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
         let mut w = npyz::WriteOptions::new()
             .default_dtype()
@@ -260,10 +282,10 @@ impl NpzWriter {
 
     /// Finishes the archive and returns its bytes.
     pub fn finish(self) -> Result<Vec<u8>, NpzError> {
-        let cursor = self
-            .zip
-            .finish()
-            .map_err(|e| NpzError::Write { key: "(archive)".into(), detail: e.to_string() })?;
+        let cursor = self.zip.finish().map_err(|e| NpzError::Write {
+            key: "(archive)".into(),
+            detail: e.to_string(),
+        })?;
         Ok(cursor.into_inner())
     }
 }
@@ -284,7 +306,10 @@ mod tests {
         let a = r.read("a").unwrap();
         assert_eq!(a.shape, [2, 3]);
         assert_eq!(a.data, ArrayData::U8(vec![1, 2, 3, 4, 5, 6]));
-        assert_eq!(r.read("b").unwrap().data, ArrayData::F64(vec![0.5, -1.0, 2.0]));
+        assert_eq!(
+            r.read("b").unwrap().data,
+            ArrayData::F64(vec![0.5, -1.0, 2.0])
+        );
         assert_eq!(r.read("c").unwrap().data, ArrayData::F32(vec![1.5]));
         let missing = r.read("zz").unwrap_err();
         assert!(missing.to_string().contains("`zz`") && missing.to_string().contains("a, b, c"));

@@ -130,7 +130,13 @@ pub struct Frames {
 impl Frames {
     /// Grayscale uint8 frames `(count, height, width)`.
     pub fn gray_u8(count: usize, height: usize, width: usize, data: Vec<u8>) -> Self {
-        Self { count, channels: 1, height, width, data: FrameData::U8(data) }
+        Self {
+            count,
+            channels: 1,
+            height,
+            width,
+            data: FrameData::U8(data),
+        }
     }
 
     /// Values per frame.
@@ -142,7 +148,10 @@ impl Frames {
     pub fn frame_f32(&self, i: usize) -> Vec<f32> {
         let n = self.frame_len();
         match &self.data {
-            FrameData::U8(v) => v[i * n..(i + 1) * n].iter().map(|&x| x as f32 / 255.0).collect(),
+            FrameData::U8(v) => v[i * n..(i + 1) * n]
+                .iter()
+                .map(|&x| x as f32 / 255.0)
+                .collect(),
             FrameData::F32(v) => v[i * n..(i + 1) * n].to_vec(),
         }
     }
@@ -161,13 +170,23 @@ impl Frames {
         let n = self.frame_len();
         let data = match &self.data {
             FrameData::U8(v) => FrameData::U8(
-                indices.iter().flat_map(|&i| v[i * n..(i + 1) * n].iter().copied()).collect(),
+                indices
+                    .iter()
+                    .flat_map(|&i| v[i * n..(i + 1) * n].iter().copied())
+                    .collect(),
             ),
             FrameData::F32(v) => FrameData::F32(
-                indices.iter().flat_map(|&i| v[i * n..(i + 1) * n].iter().copied()).collect(),
+                indices
+                    .iter()
+                    .flat_map(|&i| v[i * n..(i + 1) * n].iter().copied())
+                    .collect(),
             ),
         };
-        Frames { count: indices.len(), data, ..*self }
+        Frames {
+            count: indices.len(),
+            data,
+            ..*self
+        }
     }
 }
 
@@ -205,7 +224,11 @@ pub struct Recording {
 
 impl Recording {
     /// A scr_match2 recording from frames and row-major `(N, actuation_dim)` pressures in bar.
-    pub fn new(frames: Frames, actuation_dim: usize, pressure: Vec<f64>) -> Result<Self, DataError> {
+    pub fn new(
+        frames: Frames,
+        actuation_dim: usize,
+        pressure: Vec<f64>,
+    ) -> Result<Self, DataError> {
         let rec = Self {
             frames,
             actuation_dim,
@@ -284,7 +307,10 @@ impl Recording {
             check_rows("tip_xy", t, n, 2)?;
         }
         if !(self.dt.is_finite() && self.dt > 0.0) {
-            return Err(DataError::InvalidArgument { name: "dt", why: format!("{} is not > 0", self.dt) });
+            return Err(DataError::InvalidArgument {
+                name: "dt",
+                why: format!("{} is not > 0", self.dt),
+            });
         }
         Ok(())
     }
@@ -295,7 +321,11 @@ impl Recording {
         let images = r.read("images")?;
         let has_time = r.contains("trajectory_time");
         let float_images = !matches!(images.data, ArrayData::U8(_));
-        let layout = if float_images && !has_time { Layout::Ral } else { Layout::ScrMatch2 };
+        let layout = if float_images && !has_time {
+            Layout::Ral
+        } else {
+            Layout::ScrMatch2
+        };
         let frames = frames_from(images)?;
         let n = frames.count;
 
@@ -308,9 +338,17 @@ impl Recording {
             }
         }
         if channels.is_empty() {
-            return Err(NpzError::MissingKey { key: "p1".into(), available: r.names().join(", ") }.into());
+            return Err(NpzError::MissingKey {
+                key: "p1".into(),
+                available: r.names().join(", "),
+            }
+            .into());
         }
-        let scale = if layout == Layout::Ral { BAR_PER_ATM } else { 1.0 };
+        let scale = if layout == Layout::Ral {
+            BAR_PER_ATM
+        } else {
+            1.0
+        };
         let pressure = interleave(&channels, scale);
         let trajectory_time = match r.read_optional("trajectory_time")? {
             Some(a) => Some(float_column("trajectory_time", a, n)?),
@@ -362,7 +400,10 @@ impl Recording {
                     }
                 };
                 check_finite_f32("backbone_xy", &xy)?;
-                Some(Backbone { points: a.shape[1], xy })
+                Some(Backbone {
+                    points: a.shape[1],
+                    xy,
+                })
             }
             None => None,
         };
@@ -390,7 +431,11 @@ impl Recording {
             actuation_dim: channels.len(),
             pressure,
             trajectory_time,
-            dt: if layout == Layout::Ral { RAL_DT } else { SCR_MATCH2_DT },
+            dt: if layout == Layout::Ral {
+                RAL_DT
+            } else {
+                SCR_MATCH2_DT
+            },
             layout,
             commanded,
             backbone,
@@ -442,21 +487,33 @@ impl Recording {
 
 fn check_rows(key: &str, v: &[f64], n: usize, width: usize) -> Result<(), DataError> {
     if v.len() != n * width {
-        return Err(DataError::LengthMismatch { key: key.into(), found: v.len() / width, expected: n });
+        return Err(DataError::LengthMismatch {
+            key: key.into(),
+            found: v.len() / width,
+            expected: n,
+        });
     }
     check_finite(key, v)
 }
 
 fn check_finite(key: &str, v: &[f64]) -> Result<(), DataError> {
     match v.iter().position(|x| !x.is_finite()) {
-        Some(index) => Err(DataError::NonFinite { key: key.into(), index, value: v[index] }),
+        Some(index) => Err(DataError::NonFinite {
+            key: key.into(),
+            index,
+            value: v[index],
+        }),
         None => Ok(()),
     }
 }
 
 fn check_finite_f32(key: &str, v: &[f32]) -> Result<(), DataError> {
     match v.iter().position(|x| !x.is_finite()) {
-        Some(index) => Err(DataError::NonFinite { key: key.into(), index, value: v[index] as f64 }),
+        Some(index) => Err(DataError::NonFinite {
+            key: key.into(),
+            index,
+            value: v[index] as f64,
+        }),
         None => Ok(()),
     }
 }
@@ -478,18 +535,36 @@ fn frames_from(images: Array) -> Result<Frames, DataError> {
         return Err(bad_shape());
     }
     let data = match images.data {
-        ArrayData::U8(v) => FrameData::U8(if channel_last { to_channel_first(&v, count, height, width, channels) } else { v }),
+        ArrayData::U8(v) => FrameData::U8(if channel_last {
+            to_channel_first(&v, count, height, width, channels)
+        } else {
+            v
+        }),
         ArrayData::F32(v) => {
             check_finite_f32("images", &v)?;
-            FrameData::F32(if channel_last { to_channel_first(&v, count, height, width, channels) } else { v })
+            FrameData::F32(if channel_last {
+                to_channel_first(&v, count, height, width, channels)
+            } else {
+                v
+            })
         }
         ArrayData::F64(v) => {
             let v: Vec<f32> = v.into_iter().map(|x| x as f32).collect();
             check_finite_f32("images", &v)?;
-            FrameData::F32(if channel_last { to_channel_first(&v, count, height, width, channels) } else { v })
+            FrameData::F32(if channel_last {
+                to_channel_first(&v, count, height, width, channels)
+            } else {
+                v
+            })
         }
     };
-    Ok(Frames { count, channels, height, width, data })
+    Ok(Frames {
+        count,
+        channels,
+        height,
+        width,
+        data,
+    })
 }
 
 fn to_channel_first<T: Copy + Default>(v: &[T], n: usize, h: usize, w: usize, c: usize) -> Vec<T> {
@@ -519,7 +594,11 @@ fn float_column(key: &str, a: Array, n: usize) -> Result<Vec<f64>, DataError> {
         }
     };
     if len != n {
-        return Err(DataError::LengthMismatch { key: key.into(), found: len, expected: n });
+        return Err(DataError::LengthMismatch {
+            key: key.into(),
+            found: len,
+            expected: n,
+        });
     }
     let v = a.data.to_f64().ok_or_else(|| DataError::WrongDtype {
         key: key.into(),

@@ -22,7 +22,11 @@ pub struct StaticSetParams {
 impl Default for StaticSetParams {
     /// The authors' two-segment values: `arange(1782, N, 900)`, 50-frame window.
     fn default() -> Self {
-        Self { offset: 1782, spacing: 900, window: 50 }
+        Self {
+            offset: 1782,
+            spacing: 900,
+            window: 50,
+        }
     }
 }
 
@@ -42,7 +46,10 @@ pub fn derive_static_set(
     params: StaticSetParams,
 ) -> Result<(Recording, StaticSelection), DataError> {
     if params.spacing == 0 {
-        return Err(DataError::InvalidArgument { name: "spacing", why: "must be > 0".into() });
+        return Err(DataError::InvalidArgument {
+            name: "spacing",
+            why: "must be > 0".into(),
+        });
     }
     if params.window == 0 || params.window > params.offset {
         return Err(DataError::InvalidArgument {
@@ -70,7 +77,9 @@ pub fn derive_static_set(
             pressure.push(sum / params.window as f64);
         }
         mean_img.iter_mut().for_each(|v| *v = 0.0);
-        let frames: Vec<Vec<f64>> = (start..idx).map(|i| steps.frames.frame_raw_f64(i)).collect();
+        let frames: Vec<Vec<f64>> = (start..idx)
+            .map(|i| steps.frames.frame_raw_f64(i))
+            .collect();
         for f in &frames {
             for (m, v) in mean_img.iter_mut().zip(f) {
                 *m += v;
@@ -79,7 +88,12 @@ pub fn derive_static_set(
         mean_img.iter_mut().for_each(|v| *v /= params.window as f64);
         let mut best = (f64::INFINITY, 0);
         for (j, f) in frames.iter().enumerate() {
-            let mse = f.iter().zip(&mean_img).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / pix as f64;
+            let mse = f
+                .iter()
+                .zip(&mean_img)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                / pix as f64;
             if mse < best.0 {
                 best = (mse, j);
             }
@@ -89,5 +103,11 @@ pub fn derive_static_set(
     let mut rec = Recording::new(steps.frames.select(&chosen), k, pressure)?;
     rec.dt = steps.dt;
     rec.layout = steps.layout;
-    Ok((rec, StaticSelection { setpoints, frames: chosen }))
+    Ok((
+        rec,
+        StaticSelection {
+            setpoints,
+            frames: chosen,
+        },
+    ))
 }

@@ -18,10 +18,10 @@ use burn::module::Param;
 use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, sigmoid, softmax};
 
+use super::ModelError;
 use super::config::{AbcdConfig, ModelConfig};
 use super::layers::Pointwise;
-use super::params::{tensor, Init, ParamSource};
-use super::ModelError;
+use super::params::{Init, ParamSource, tensor};
 
 const SLOPE: f64 = 0.2;
 
@@ -66,7 +66,13 @@ pub struct Abcd {
 /// `(2, S*S)` coordinates: row 0 is `y` (down the image), row 1 is `x`, `linspace(-1, 1, S)`
 /// with `ij` indexing, as the authors' decoder.
 pub fn coordinate_grid(side: usize) -> Vec<f32> {
-    let lin = |i: usize| if side == 1 { -1.0 } else { -1.0 + 2.0 * i as f32 / (side - 1) as f32 };
+    let lin = |i: usize| {
+        if side == 1 {
+            -1.0
+        } else {
+            -1.0 + 2.0 * i as f32 / (side - 1) as f32
+        }
+    };
     let mut out = vec![0.0; 2 * side * side];
     for r in 0..side {
         for c in 0..side {
@@ -82,7 +88,12 @@ impl Abcd {
     /// `decoder.latent_expanders.{i}`, `decoder.background_features`, `decoder.decoder.{0,2,4,6}`
     /// (and `decoder.coord_*` for 2-D nodes). Xavier weights and zero biases, background
     /// features `N(0, 1)`.
-    pub fn load(cfg: &ModelConfig, a: &AbcdConfig, src: &mut dyn ParamSource, device: &Device) -> Result<Self, ModelError> {
+    pub fn load(
+        cfg: &ModelConfig,
+        a: &AbcdConfig,
+        src: &mut dyn ParamSource,
+        device: &Device,
+    ) -> Result<Self, ModelError> {
         let l = cfg.latent_dim;
         let maps = l / a.dims_per_map;
         let f = a.feature_dim;
@@ -94,22 +105,50 @@ impl Abcd {
         let attention_net = sizes
             .windows(2)
             .enumerate()
-            .map(|(i, w)| Pointwise::load(src, &format!("decoder.attention_net.{}", 2 * i), w[0], w[1], device))
+            .map(|(i, w)| {
+                Pointwise::load(
+                    src,
+                    &format!("decoder.attention_net.{}", 2 * i),
+                    w[0],
+                    w[1],
+                    device,
+                )
+            })
             .collect::<Result<Vec<_>, _>>()?;
         let mut ew = Vec::with_capacity(l * f);
         let mut eb = Vec::with_capacity(l * f);
         for i in 0..l {
-            ew.extend(src.take(&format!("decoder.latent_expanders.{i}.weight"), &[f, 1], Init::XavierUniform)?);
-            eb.extend(src.take(&format!("decoder.latent_expanders.{i}.bias"), &[f], Init::Constant(0.0))?);
+            ew.extend(src.take(
+                &format!("decoder.latent_expanders.{i}.weight"),
+                &[f, 1],
+                Init::XavierUniform,
+            )?);
+            eb.extend(src.take(
+                &format!("decoder.latent_expanders.{i}.bias"),
+                &[f],
+                Init::Constant(0.0),
+            )?);
         }
-        let bg = src.take("decoder.background_features", &[1, fd, side, side], Init::Normal { std: 1.0 })?;
+        let bg = src.take(
+            "decoder.background_features",
+            &[1, fd, side, side],
+            Init::Normal { std: 1.0 },
+        )?;
         let mut sizes = vec![fd + 2];
         sizes.extend_from_slice(&a.decoder_hidden);
         sizes.push(cfg.channels);
         let pixel_decoder = sizes
             .windows(2)
             .enumerate()
-            .map(|(i, w)| Pointwise::load(src, &format!("decoder.decoder.{}", 2 * i), w[0], w[1], device))
+            .map(|(i, w)| {
+                Pointwise::load(
+                    src,
+                    &format!("decoder.decoder.{}", 2 * i),
+                    w[0],
+                    w[1],
+                    device,
+                )
+            })
             .collect::<Result<Vec<_>, _>>()?;
         let (coord_scale, coord_rotation, coord_bias) = if a.dims_per_map == 2 {
             let s = src.take("decoder.coord_scale", &[2], Init::Constant(1.0))?;
@@ -139,38 +178,138 @@ impl Abcd {
         })
     }
 
+    /// The decoder's config.
+    pub fn config(&self) -> &AbcdConfig {
+        &self.cfg
+    }
+
     /// Number of attention maps.
     pub fn maps(&self) -> usize {
         self.latent_dim / self.cfg.dims_per_map
     }
 
+    /// Pixel coordinates as rows `(P, 2)`: `(y, x)` per pixel.
     fn coords(&self, device: &Device) -> Tensor<2> {
-        tensor(coordinate_grid(self.side), [2, self.side * self.side], device)
+        tensor(
+            coordinate_grid(self.side),
+            [2, self.side * self.side],
+            device,
+        )
+        .transpose()
     }
 
-    /// Softmax weights `(B, maps + 1, P)` (background last).
-    fn weights(&self, z: Tensor<2>, coords: Tensor<2>) -> Tensor<3> {
-        let device = z.device();
+    /// Attention logits as rows `(B * P, maps)` (without the background), and their
+    /// directional derivative along `z_dot` when given (forward mode through the 1x1 network;
+    /// exact, the network is piecewise linear).
+    ///
+    /// Every 1x1 convolution runs on "rows" (one row per pixel of every sample, channels
+    /// last) as one large matrix product `(B * P, in) x (in, out)`, forward and backward.
+    fn logits(
+        &self,
+        z: Tensor<2>,
+        z_dot: Option<Tensor<2>>,
+        coords: Tensor<2>,
+    ) -> (Tensor<2>, Option<Tensor<2>>) {
         let [b, l] = z.dims();
         let p = self.side * self.side;
         let first = &self.attention_net[0];
         let w = first.weight.val(); // (H1, L + 2)
         let h1 = w.dims()[0];
-        let latent_term = z.matmul(w.clone().narrow(1, 0, l).transpose()); // (B, H1)
-        let coord_term = w.narrow(1, l, 2).matmul(coords); // (H1, P)
-        let mut h: Tensor<3> = latent_term.reshape([b, h1, 1])
-            + coord_term.reshape([1, h1, p])
-            + first.bias.val().reshape([1, h1, 1]);
-        h = leaky_relu(h, SLOPE);
+        let wz = w.clone().narrow(1, 0, l).transpose(); // (L, H1)
+        let latent_term = z.matmul(wz.clone()); // (B, H1)
+        let coord_term = coords.matmul(w.narrow(1, l, 2).transpose()); // (P, H1)
+        let pre: Tensor<3> = latent_term.reshape([b, 1, h1])
+            + coord_term.reshape([1, p, h1])
+            + first.bias.val().reshape([1, 1, h1]);
+        let slope = |pre: &Tensor<2>| {
+            pre.clone()
+                .greater_elem(0.0)
+                .float()
+                .mul_scalar(1.0 - SLOPE)
+                .add_scalar(SLOPE)
+        };
+        let pre: Tensor<2> = pre.reshape([b * p, h1]);
+        let mut t: Option<Tensor<2>> = z_dot.map(|zd| {
+            let s: Tensor<3> = slope(&pre).reshape([b, p, h1]);
+            (zd.matmul(wz).reshape([b, 1, h1]) * s).reshape([b * p, h1])
+        });
+        let mut h = leaky_relu(pre, SLOPE);
         let last = self.attention_net.len() - 1;
         for (i, layer) in self.attention_net.iter().enumerate().skip(1) {
-            h = layer.forward(h);
+            let pre = layer.forward_rows(h);
+            let wt = layer.weight.val().transpose();
             if i < last {
-                h = leaky_relu(h, SLOPE);
+                t = t.map(|t| t.matmul(wt) * slope(&pre));
+                h = leaky_relu(pre, SLOPE);
+            } else {
+                t = t.map(|t| t.matmul(wt));
+                h = pre;
             }
         }
-        let background = Tensor::full([b, 1, p], self.cfg.background_logit, &device);
-        softmax(Tensor::cat(vec![h, background], 1), 1)
+        (h, t)
+    }
+
+    /// Softmax weights as rows `(B * P, maps + 1)` (background last), with optional additive
+    /// noise `(B, P, maps + 1)` on the logits (Gumbel noise in training).
+    fn weights(&self, z: Tensor<2>, coords: Tensor<2>, noise: Option<Tensor<3>>) -> Tensor<2> {
+        let device = z.device();
+        let [b, _] = z.dims();
+        let p = self.side * self.side;
+        let (h, _) = self.logits(z, None, coords);
+        let background = Tensor::full([b * p, 1], self.cfg.background_logit, &device);
+        let logits = Tensor::cat(vec![h, background], 1);
+        let logits = match noise {
+            Some(n) => {
+                let [nb, np, nm] = n.dims();
+                logits + n.reshape([nb * np, nm])
+            }
+            None => logits,
+        };
+        softmax(logits, 1)
+    }
+
+    /// Attention maps `(B, maps, H, W)` at `z` and their time derivative along `z_dot`
+    /// (the softmax's Jacobian applied to the logits' directional derivative; the background
+    /// logit is constant).
+    pub fn attention_with_tangent(&self, z: Tensor<2>, z_dot: Tensor<2>) -> (Tensor<4>, Tensor<4>) {
+        let device = z.device();
+        let [b, _] = z.dims();
+        let m = self.maps();
+        let s = self.side;
+        let p = s * s;
+        let coords = self.coords(&device);
+        let (h, t) = self.logits(z, Some(z_dot), coords);
+        let t = t.expect("tangent requested");
+        let background = Tensor::full([b * p, 1], self.cfg.background_logit, &device);
+        let w = softmax(Tensor::cat(vec![h, background], 1), 1).narrow(1, 0, m); // (BP, M)
+        let mean_t = (w.clone() * t.clone()).sum_dim(1); // (BP, 1)
+        let w_dot = w.clone() * (t - mean_t);
+        let maps = |x: Tensor<2>| x.reshape([b, p, m]).swap_dims(1, 2).reshape([b, m, s, s]);
+        (maps(w), maps(w_dot))
+    }
+
+    /// Maps 2-D node latents `(B, nodes, 2)` to image coordinates with the learned scale,
+    /// rotation and bias (`p = R(theta) (s * q) + b`, the bias only if `with_bias`, e.g. not
+    /// for velocities); identity for 1-D nodes.
+    pub fn node_positions(&self, q: Tensor<3>, with_bias: bool) -> Tensor<3> {
+        match (&self.coord_scale, &self.coord_rotation, &self.coord_bias) {
+            (Some(scale), Some(rot), Some(bias)) => {
+                let [b, n, _] = q.dims();
+                let sq = q * scale.val().reshape([1, 1, 2]);
+                let th = rot.val();
+                let (c, s) = (th.clone().cos(), th.sin());
+                // Rows of R^T so that p = sq R^T: [[c, s], [-s, c]].
+                let rt: Tensor<2> =
+                    Tensor::cat(vec![c.clone(), s.clone(), s.neg(), c], 0).reshape([2, 2]);
+                let p = sq.reshape([b * n, 2]).matmul(rt).reshape([b, n, 2]);
+                if with_bias {
+                    p + bias.val().reshape([1, 1, 2])
+                } else {
+                    p
+                }
+            }
+            _ => q,
+        }
     }
 
     /// Attention maps and background weight for latents `(B, L)`.
@@ -179,7 +318,10 @@ impl Abcd {
         let m = self.maps();
         let s = self.side;
         let coords = self.coords(&z.device());
-        let weights = self.weights(z, coords);
+        let weights = self
+            .weights(z, coords, None)
+            .reshape([b, s * s, m + 1])
+            .swap_dims(1, 2); // (B, M + 1, P)
         Attention {
             maps: weights.clone().narrow(1, 0, m).reshape([b, m, s, s]),
             background: weights.narrow(1, m, 1).reshape([b, 1, s, s]),
@@ -188,6 +330,12 @@ impl Abcd {
 
     /// Images `(B, C, H, W)` in `[0, 1]` from latents `(B, L)`.
     pub fn forward(&self, z: Tensor<2>) -> Tensor<4> {
+        self.forward_with_noise(z, None)
+    }
+
+    /// [`forward`](Self::forward) with additive noise `(B, H * W, maps + 1)` on the attention
+    /// logits (the optional Gumbel noise of training).
+    pub fn forward_with_noise(&self, z: Tensor<2>, noise: Option<Tensor<3>>) -> Tensor<4> {
         let device = z.device();
         let [b, l] = z.dims();
         let m = self.maps();
@@ -195,22 +343,36 @@ impl Abcd {
         let f = self.cfg.feature_dim;
         let fd = f * self.cfg.dims_per_map;
         // One coordinate grid per call, shared by the attention net and the pixel decoder.
-        let coords = self.coords(&device);
-        let weights = self.weights(z.clone(), coords.clone());
+        let coords = self.coords(&device); // (P, 2)
+        let weights = self
+            .weights(z.clone(), coords.clone(), noise)
+            .reshape([b, p, m + 1]);
         // Node features (B, maps, F_node): w_i z_i + b_i, a node's dimensions concatenated.
-        let features: Tensor<3> = z.reshape([b, l, 1]) * self.expander_weight.val().unsqueeze_dim(0)
+        let features: Tensor<3> = z.reshape([b, l, 1])
+            * self.expander_weight.val().unsqueeze_dim(0)
             + self.expander_bias.val().unsqueeze_dim(0);
         let features = features.reshape([b, m, fd]);
-        let attended = features.swap_dims(1, 2).matmul(weights.clone().narrow(1, 0, m)) // (B, Fd, P)
-            + self.background_features.val().unsqueeze_dim::<3>(0) * weights.narrow(1, m, 1);
-        let coords = coords.unsqueeze_dim::<3>(0).expand([b, 2, p]);
-        let mut h = Tensor::cat(vec![attended, coords], 1);
+        // Node features are constant over pixels: one (P, maps) x (maps, Fd) product per sample.
+        let attended = weights.clone().narrow(2, 0, m).matmul(features) // (B, P, Fd)
+            + self.background_features.val().transpose().unsqueeze_dim::<3>(0) * weights.narrow(2, m, 1);
+        let coords = coords.unsqueeze_dim::<3>(0).expand([b, p, 2]);
+        let mut h: Tensor<2> = Tensor::cat(vec![attended, coords], 2).reshape([b * p, fd + 2]);
         let last = self.pixel_decoder.len() - 1;
         for (i, layer) in self.pixel_decoder.iter().enumerate() {
-            h = layer.forward(h);
-            h = if i < last { leaky_relu(h, SLOPE) } else { sigmoid(h) };
+            h = layer.forward_rows(h);
+            h = if i < last {
+                leaky_relu(h, SLOPE)
+            } else {
+                sigmoid(h)
+            };
         }
-        h.reshape([b, self.channels, self.side, self.side])
+        let out: Tensor<3> = h.reshape([b, p, self.channels]);
+        let out = if self.channels == 1 {
+            out.reshape([b, 1, p])
+        } else {
+            out.swap_dims(1, 2)
+        };
+        out.reshape([b, self.channels, self.side, self.side])
     }
 }
 

@@ -163,13 +163,40 @@ pub struct ModelConfig {
     pub decoder: DecoderConfig,
     /// Dynamics.
     pub dynamics: DynamicsConfig,
+    /// What training measured on the data (absent for untrained or imported models).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained: Option<TrainedStats>,
+}
+
+/// Statistics a trained model carries for planning and for the live simulator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainedStats {
+    /// Mean over latent dimensions of the latent standard deviation over the static
+    /// validation states: the scale `s` the control cost divides errors by.
+    pub latent_std: f64,
+    /// Per channel `[min, max]` of the training pressures, in bar.
+    pub pressure_range: Vec<[f64; 2]>,
+    /// Per pixel maximum over the training frames (uint8, `C * H * W`): the range of motion
+    /// seen in the data, for the live simulator's overlay.
+    pub motion_envelope: Vec<u8>,
+    /// The training preset that produced the model.
+    pub train_preset: String,
+    /// Epochs trained.
+    pub epochs: usize,
 }
 
 impl ModelConfig {
     /// One of [`PRESETS`] for the two-segment robot (grayscale 32x32, L = 10, 4 inputs, 50 Hz).
     pub fn preset(name: &str) -> Result<Self, ModelError> {
-        let gelu_b = |hidden: Vec<usize>| InputMap::Mlp { hidden, activation: Activation::Gelu };
-        let lrelu_b = InputMap::Mlp { hidden: vec![32, 32], activation: Activation::LeakyRelu { slope: 0.01 } };
+        let gelu_b = |hidden: Vec<usize>| InputMap::Mlp {
+            hidden,
+            activation: Activation::Gelu,
+        };
+        let lrelu_b = InputMap::Mlp {
+            hidden: vec![32, 32],
+            activation: Activation::LeakyRelu { slope: 0.01 },
+        };
         let abcd = |background_logit: f64, dims_per_map: usize| {
             DecoderConfig::Abcd(AbcdConfig {
                 feature_dim: 8,
@@ -180,19 +207,22 @@ impl ModelConfig {
                 gumbel_noise: 0.0,
             })
         };
-        let koopman = DynamicsConfig::Koopman { input_map: gelu_b(vec![32, 16]) };
+        let koopman = DynamicsConfig::Koopman {
+            input_map: gelu_b(vec![32, 16]),
+        };
         let mlp = DynamicsConfig::Mlp {
             hidden: vec![24, 24],
             activation: Activation::Gelu,
             input_map: gelu_b(vec![32, 16]),
         };
-        let osc = |node_dim, damping, integrator, learn_rest, input_map| DynamicsConfig::Oscillator {
-            node_dim,
-            damping,
-            integrator,
-            learn_rest,
-            input_map,
-        };
+        let osc =
+            |node_dim, damping, integrator, learn_rest, input_map| DynamicsConfig::Oscillator {
+                node_dim,
+                damping,
+                integrator,
+                learn_rest,
+                input_map,
+            };
         let von = |damping, integrator, input_map| osc(2, damping, integrator, true, input_map);
         let (decoder, dynamics) = match name {
             "koopman" => (DecoderConfig::Deconv, koopman),
@@ -201,20 +231,32 @@ impl ModelConfig {
             "mlp_abcd" => (abcd(3.0, 1), mlp),
             "oscillator" => (
                 DecoderConfig::Deconv,
-                osc(1, Damping::Full, Integrator::ImplicitDamping, false, lrelu_b.clone()),
+                osc(
+                    1,
+                    Damping::Full,
+                    Integrator::ImplicitDamping,
+                    false,
+                    lrelu_b.clone(),
+                ),
             ),
             // Ablations 2-5 change only training settings (loss weights, beta, rest loss,
             // single-step loss); their architecture is the VON's.
-            "von" | "von_ablation2" | "von_ablation3" | "von_ablation4" | "von_ablation5" => {
-                (abcd(1.0, 2), von(Damping::Full, Integrator::ImplicitDamping, lrelu_b))
-            }
-            "von_ablation1" => {
-                (abcd(1.0, 2), von(Damping::Full, Integrator::ImplicitDamping, InputMap::Linear))
-            }
-            "von_ablation6" => (abcd(1.0, 2), von(Damping::Rayleigh, Integrator::ImplicitDamping, lrelu_b)),
-            "von_ablation7" => {
-                (abcd(1.0, 2), von(Damping::Full, Integrator::ExplicitSymplectic, lrelu_b))
-            }
+            "von" | "von_ablation2" | "von_ablation3" | "von_ablation4" | "von_ablation5" => (
+                abcd(1.0, 2),
+                von(Damping::Full, Integrator::ImplicitDamping, lrelu_b),
+            ),
+            "von_ablation1" => (
+                abcd(1.0, 2),
+                von(Damping::Full, Integrator::ImplicitDamping, InputMap::Linear),
+            ),
+            "von_ablation6" => (
+                abcd(1.0, 2),
+                von(Damping::Rayleigh, Integrator::ImplicitDamping, lrelu_b),
+            ),
+            "von_ablation7" => (
+                abcd(1.0, 2),
+                von(Damping::Full, Integrator::ExplicitSymplectic, lrelu_b),
+            ),
             other => {
                 return Err(ModelError::Config(format!(
                     "unknown preset `{other}`; presets are: {}",
@@ -233,6 +275,7 @@ impl ModelConfig {
             dt: 0.02,
             decoder,
             dynamics,
+            trained: None,
         };
         cfg.validate()?;
         Ok(cfg)
@@ -275,22 +318,37 @@ impl ModelConfig {
     pub fn validate(&self) -> Result<(), ModelError> {
         let bad = |field: &str, why: String| Err(ModelError::Config(format!("`{field}`: {why}")));
         if self.version != CONFIG_VERSION {
-            return bad("version", format!("{} is not supported (this build reads {CONFIG_VERSION})", self.version));
+            return bad(
+                "version",
+                format!(
+                    "{} is not supported (this build reads {CONFIG_VERSION})",
+                    self.version
+                ),
+            );
         }
         if !(1..=4).contains(&self.channels) {
             return bad("channels", format!("{} must be 1..=4", self.channels));
         }
         if ![16, 32, 64].contains(&self.resolution) {
-            return bad("resolution", format!("{} must be 16, 32 or 64", self.resolution));
+            return bad(
+                "resolution",
+                format!("{} must be 16, 32 or 64", self.resolution),
+            );
         }
         if !(1..=256).contains(&self.latent_dim) {
             return bad("latent_dim", format!("{} must be 1..=256", self.latent_dim));
         }
         if self.actuation_dim == 0 || self.actuation_dim > 64 {
-            return bad("actuation_dim", format!("{} must be 1..=64", self.actuation_dim));
+            return bad(
+                "actuation_dim",
+                format!("{} must be 1..=64", self.actuation_dim),
+            );
         }
         if self.actuation_delays == 0 || self.actuation_delays > 64 {
-            return bad("actuation_delays", format!("{} must be 1..=64", self.actuation_delays));
+            return bad(
+                "actuation_delays",
+                format!("{} must be 1..=64", self.actuation_delays),
+            );
         }
         if !(self.dt.is_finite() && self.dt > 0.0) {
             return bad("dt", format!("{} must be a finite number > 0", self.dt));
@@ -305,7 +363,10 @@ impl ModelConfig {
         let check_map = |m: &InputMap| match m {
             InputMap::Mlp { hidden, activation } => {
                 if !widths_ok(hidden) {
-                    return bad("dynamics.input_map.hidden", format!("{hidden:?}: widths must be 1..=4096"));
+                    return bad(
+                        "dynamics.input_map.hidden",
+                        format!("{hidden:?}: widths must be 1..=4096"),
+                    );
                 }
                 check_act("dynamics.input_map.activation", activation)
             }
@@ -316,20 +377,37 @@ impl ModelConfig {
                 check_map(input_map)?;
                 1
             }
-            DynamicsConfig::Mlp { hidden, activation, input_map } => {
+            DynamicsConfig::Mlp {
+                hidden,
+                activation,
+                input_map,
+            } => {
                 if !widths_ok(hidden) {
-                    return bad("dynamics.hidden", format!("{hidden:?}: widths must be 1..=4096"));
+                    return bad(
+                        "dynamics.hidden",
+                        format!("{hidden:?}: widths must be 1..=4096"),
+                    );
                 }
                 check_act("dynamics.activation", activation)?;
                 check_map(input_map)?;
                 1
             }
-            DynamicsConfig::Oscillator { node_dim, input_map, .. } => {
+            DynamicsConfig::Oscillator {
+                node_dim,
+                input_map,
+                ..
+            } => {
                 if !(*node_dim == 1 || *node_dim == 2) {
                     return bad("dynamics.node_dim", format!("{node_dim} must be 1 or 2"));
                 }
                 if self.latent_dim % node_dim != 0 {
-                    return bad("dynamics.node_dim", format!("latent_dim {} is not a multiple of {node_dim}", self.latent_dim));
+                    return bad(
+                        "dynamics.node_dim",
+                        format!(
+                            "latent_dim {} is not a multiple of {node_dim}",
+                            self.latent_dim
+                        ),
+                    );
                 }
                 check_map(input_map)?;
                 *node_dim
@@ -337,28 +415,73 @@ impl ModelConfig {
         };
         if let DecoderConfig::Abcd(a) = &self.decoder {
             if !(1..=256).contains(&a.feature_dim) {
-                return bad("decoder.feature_dim", format!("{} must be 1..=256", a.feature_dim));
+                return bad(
+                    "decoder.feature_dim",
+                    format!("{} must be 1..=256", a.feature_dim),
+                );
             }
             if !a.background_logit.is_finite() {
                 return bad("decoder.background_logit", "must be finite".into());
             }
-            if !(a.dims_per_map == 1 || a.dims_per_map == 2) || self.latent_dim % a.dims_per_map != 0 {
-                return bad("decoder.dims_per_map", format!("{} must be 1 or 2 and divide latent_dim", a.dims_per_map));
+            if !(a.dims_per_map == 1 || a.dims_per_map == 2)
+                || self.latent_dim % a.dims_per_map != 0
+            {
+                return bad(
+                    "decoder.dims_per_map",
+                    format!("{} must be 1 or 2 and divide latent_dim", a.dims_per_map),
+                );
             }
             if a.dims_per_map != node_dim {
                 return bad(
                     "decoder.dims_per_map",
-                    format!("{} must equal the oscillator node_dim {node_dim}", a.dims_per_map),
+                    format!(
+                        "{} must equal the oscillator node_dim {node_dim}",
+                        a.dims_per_map
+                    ),
                 );
             }
             if a.attention_hidden.is_empty() || !widths_ok(&a.attention_hidden) {
-                return bad("decoder.attention_hidden", format!("{:?}: need >= 1 width in 1..=4096", a.attention_hidden));
+                return bad(
+                    "decoder.attention_hidden",
+                    format!("{:?}: need >= 1 width in 1..=4096", a.attention_hidden),
+                );
             }
             if a.decoder_hidden.is_empty() || !widths_ok(&a.decoder_hidden) {
-                return bad("decoder.decoder_hidden", format!("{:?}: need >= 1 width in 1..=4096", a.decoder_hidden));
+                return bad(
+                    "decoder.decoder_hidden",
+                    format!("{:?}: need >= 1 width in 1..=4096", a.decoder_hidden),
+                );
             }
             if !(a.gumbel_noise.is_finite() && a.gumbel_noise >= 0.0) {
-                return bad("decoder.gumbel_noise", format!("{} must be >= 0", a.gumbel_noise));
+                return bad(
+                    "decoder.gumbel_noise",
+                    format!("{} must be >= 0", a.gumbel_noise),
+                );
+            }
+        }
+        if let Some(t) = &self.trained {
+            if !(t.latent_std.is_finite() && t.latent_std > 0.0) {
+                return bad(
+                    "trained.latent_std",
+                    format!("{} must be a finite number > 0", t.latent_std),
+                );
+            }
+            if t.pressure_range.len() != self.actuation_dim {
+                return bad(
+                    "trained.pressure_range",
+                    format!(
+                        "{} channels, the model has {}",
+                        t.pressure_range.len(),
+                        self.actuation_dim
+                    ),
+                );
+            }
+            let pix = self.channels * self.resolution * self.resolution;
+            if !t.motion_envelope.is_empty() && t.motion_envelope.len() != pix {
+                return bad(
+                    "trained.motion_envelope",
+                    format!("{} values, the images have {pix}", t.motion_envelope.len()),
+                );
             }
         }
         Ok(())
@@ -383,21 +506,39 @@ mod tests {
             let cfg = ModelConfig::preset(name).unwrap();
             assert_eq!(ModelConfig::from_json(&cfg.to_json()).unwrap(), cfg);
         }
-        assert!(ModelConfig::preset("vonn").unwrap_err().to_string().contains("unknown preset `vonn`"));
+        assert!(
+            ModelConfig::preset("vonn")
+                .unwrap_err()
+                .to_string()
+                .contains("unknown preset `vonn`")
+        );
     }
 
     #[test]
     fn bad_configs_name_the_field() {
         let mut cfg = ModelConfig::preset("von").unwrap();
         cfg.resolution = 48;
-        assert!(cfg.validate().unwrap_err().to_string().contains("`resolution`"));
+        assert!(
+            cfg.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("`resolution`")
+        );
         let mut cfg = ModelConfig::preset("von").unwrap();
         cfg.latent_dim = 9;
         assert!(cfg.validate().unwrap_err().to_string().contains("node_dim"));
-        let err = ModelConfig::from_json("{\"version\": 1}").unwrap_err().to_string();
+        let err = ModelConfig::from_json("{\"version\": 1}")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("missing field"), "{err}");
-        let mut json: serde_json::Value = serde_json::from_str(&ModelConfig::preset("koopman").unwrap().to_json()).unwrap();
+        let mut json: serde_json::Value =
+            serde_json::from_str(&ModelConfig::preset("koopman").unwrap().to_json()).unwrap();
         json["surprise"] = 1.into();
-        assert!(ModelConfig::from_json(&json.to_string()).unwrap_err().to_string().contains("unknown field `surprise`"));
+        assert!(
+            ModelConfig::from_json(&json.to_string())
+                .unwrap_err()
+                .to_string()
+                .contains("unknown field `surprise`")
+        );
     }
 }

@@ -49,11 +49,17 @@ impl KeyReport {
 }
 
 fn array(r: &mut NpzReader, key: &str) -> Result<(Vec<usize>, Vec<f32>), ModelError> {
-    let a = r.read(key).map_err(|e| ModelError::File(format!("reference: {e}")))?;
+    let a = r
+        .read(key)
+        .map_err(|e| ModelError::File(format!("reference: {e}")))?;
     let data = match a.data {
         ArrayData::F32(v) => v,
         ArrayData::F64(v) => v.into_iter().map(|x| x as f32).collect(),
-        ArrayData::U8(_) => return Err(ModelError::File(format!("reference `{key}` is uint8, expected float"))),
+        ArrayData::U8(_) => {
+            return Err(ModelError::File(format!(
+                "reference `{key}` is uint8, expected float"
+            )));
+        }
     };
     Ok((a.shape, data))
 }
@@ -61,14 +67,18 @@ fn array(r: &mut NpzReader, key: &str) -> Result<(Vec<usize>, Vec<f32>), ModelEr
 fn t2(shape: &[usize], data: Vec<f32>, device: &Device) -> Result<Tensor<2>, ModelError> {
     match shape {
         [a, b] => Ok(super::params::tensor(data, [*a, *b], device)),
-        _ => Err(ModelError::Input(format!("reference array has shape {shape:?}, expected 2-D"))),
+        _ => Err(ModelError::Input(format!(
+            "reference array has shape {shape:?}, expected 2-D"
+        ))),
     }
 }
 
 fn t4(shape: &[usize], data: Vec<f32>, device: &Device) -> Result<Tensor<4>, ModelError> {
     match shape {
         [a, b, c, d] => Ok(super::params::tensor(data, [*a, *b, *c, *d], device)),
-        _ => Err(ModelError::Input(format!("reference array has shape {shape:?}, expected 4-D"))),
+        _ => Err(ModelError::Input(format!(
+            "reference array has shape {shape:?}, expected 4-D"
+        ))),
     }
 }
 
@@ -80,34 +90,67 @@ fn compare(key: &str, got: Vec<f32>, want: &[f32], measure: Measure) -> KeyRepor
     let max_abs = if got.len() != want.len() {
         f64::INFINITY
     } else {
-        got.iter().zip(want).map(|(a, b)| (*a as f64 - *b as f64).abs()).fold(0.0, f64::max)
+        got.iter()
+            .zip(want)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .fold(0.0, f64::max)
     };
     let (error, tolerance) = match measure {
         Measure::Absolute => (max_abs, IMAGE_TOL),
         Measure::Relative => {
-            let scale = want.iter().map(|v| v.abs() as f64).fold(0.0, f64::max).max(1e-12);
+            let scale = want
+                .iter()
+                .map(|v| v.abs() as f64)
+                .fold(0.0, f64::max)
+                .max(1e-12);
             (max_abs / scale, LATENT_TOL)
         }
     };
-    KeyReport { key: key.to_owned(), measure, error: if error.is_nan() { f64::INFINITY } else { error }, max_abs, tolerance }
+    KeyReport {
+        key: key.to_owned(),
+        measure,
+        error: if error.is_nan() { f64::INFINITY } else { error },
+        max_abs,
+        tolerance,
+    }
 }
 
 /// Runs the model on the reference inputs and compares every reference output.
-pub fn check_conformance(model: &LatentModel, reference: &[u8], device: &Device) -> Result<Vec<KeyReport>, ModelError> {
-    let mut r = NpzReader::new(reference).map_err(|e| ModelError::File(format!("reference: {e}")))?;
+pub fn check_conformance(
+    model: &LatentModel,
+    reference: &[u8],
+    device: &Device,
+) -> Result<Vec<KeyReport>, ModelError> {
+    let mut r =
+        NpzReader::new(reference).map_err(|e| ModelError::File(format!("reference: {e}")))?;
     let mut reports = Vec::new();
     let (zs, z) = array(&mut r, "z")?;
     let z = t2(&zs, z, device)?;
     let (_, decoded) = array(&mut r, "decoded")?;
-    reports.push(compare("decoded", values(model.decode(z.clone())), &decoded, Measure::Absolute));
+    reports.push(compare(
+        "decoded",
+        values(model.decode(z.clone())),
+        &decoded,
+        Measure::Absolute,
+    ));
     if r.contains("attention") {
-        let attention = model
-            .attention(z.clone())
-            .ok_or_else(|| ModelError::Input("the reference has attention maps but the model has no ABCD".into()))?;
+        let attention = model.attention(z.clone()).ok_or_else(|| {
+            ModelError::Input("the reference has attention maps but the model has no ABCD".into())
+        })?;
         let (_, maps) = array(&mut r, "attention")?;
         let (_, bg) = array(&mut r, "background")?;
-        reports.push(compare("attention", values(attention.maps), &maps, Measure::Absolute));
-        reports.push(compare("background", values(attention.background), &bg, Measure::Absolute));
+        reports.push(compare(
+            "attention",
+            values(attention.maps),
+            &maps,
+            Measure::Absolute,
+        ));
+        reports.push(compare(
+            "background",
+            values(attention.background),
+            &bg,
+            Measure::Absolute,
+        ));
     }
     let (xs, x) = array(&mut r, "encoder_input")?;
     let x = t4(&xs, x, device)?;
@@ -115,19 +158,43 @@ pub fn check_conformance(model: &LatentModel, reference: &[u8], device: &Device)
     let (_, mu_ref) = array(&mut r, "mu")?;
     let (_, logvar_ref) = array(&mut r, "logvar")?;
     reports.push(compare("mu", values(mu), &mu_ref, Measure::Relative));
-    reports.push(compare("logvar", values(logvar), &logvar_ref, Measure::Relative));
+    reports.push(compare(
+        "logvar",
+        values(logvar),
+        &logvar_ref,
+        Measure::Relative,
+    ));
     let (ds, o_dot) = array(&mut r, "o_dot")?;
     let (_, mu_dot) = model.encode_with_velocity(x, t4(&ds, o_dot, device)?)?;
     let (_, jvp_ref) = array(&mut r, "z_dot_jvp")?;
-    reports.push(compare("z_dot_jvp", values(mu_dot), &jvp_ref, Measure::Relative));
+    reports.push(compare(
+        "z_dot_jvp",
+        values(mu_dot),
+        &jvp_ref,
+        Measure::Relative,
+    ));
     let (ss, sz) = array(&mut r, "step_z")?;
     let (_, szd) = array(&mut r, "step_z_dot")?;
     let (us, su) = array(&mut r, "step_u")?;
-    let (zn, zdn) = model.step(t2(&ss, sz.clone(), device)?, t2(&ss, szd.clone(), device)?, t2(&us, su, device)?)?;
+    let (zn, zdn) = model.step(
+        t2(&ss, sz.clone(), device)?,
+        t2(&ss, szd.clone(), device)?,
+        t2(&us, su, device)?,
+    )?;
     let (_, zn_ref) = array(&mut r, "step_z_next")?;
     let (_, zdn_ref) = array(&mut r, "step_z_dot_next")?;
-    reports.push(compare("step_z_next", values(zn), &zn_ref, Measure::Relative));
-    reports.push(compare("step_z_dot_next", values(zdn), &zdn_ref, Measure::Relative));
+    reports.push(compare(
+        "step_z_next",
+        values(zn),
+        &zn_ref,
+        Measure::Relative,
+    ));
+    reports.push(compare(
+        "step_z_dot_next",
+        values(zdn),
+        &zdn_ref,
+        Measure::Relative,
+    ));
     let (rs, ru) = array(&mut r, "rollout_u")?;
     let l = ss[1];
     let steps = rs[0];
@@ -138,9 +205,24 @@ pub fn check_conformance(model: &LatentModel, reference: &[u8], device: &Device)
     let (_, zr_ref) = array(&mut r, "rollout_z")?;
     let (_, zdr_ref) = array(&mut r, "rollout_z_dot")?;
     let zr2: Tensor<2> = zr.reshape([steps, l]);
-    reports.push(compare("rollout_z", values(zr2.clone()), &zr_ref, Measure::Relative));
-    reports.push(compare("rollout_z_dot", values(zdr.reshape([steps, l])), &zdr_ref, Measure::Relative));
+    reports.push(compare(
+        "rollout_z",
+        values(zr2.clone()),
+        &zr_ref,
+        Measure::Relative,
+    ));
+    reports.push(compare(
+        "rollout_z_dot",
+        values(zdr.reshape([steps, l])),
+        &zdr_ref,
+        Measure::Relative,
+    ));
     let (_, dec_ref) = array(&mut r, "rollout_decoded")?;
-    reports.push(compare("rollout_decoded", values(model.decode(zr2)), &dec_ref, Measure::Absolute));
+    reports.push(compare(
+        "rollout_decoded",
+        values(model.decode(zr2)),
+        &dec_ref,
+        Measure::Absolute,
+    ));
     Ok(reports)
 }

@@ -7,10 +7,10 @@ use burn::tensor::activation::{leaky_relu, sigmoid};
 use burn::tensor::module::conv_transpose2d;
 use burn::tensor::ops::ConvTransposeOptions;
 
+use super::ModelError;
 use super::config::ModelConfig;
 use super::layers::Dense;
-use super::params::{tensor, Init, ParamSource};
-use super::ModelError;
+use super::params::{Init, ParamSource, tensor};
 
 /// A 4x4, stride 2, padding 1 transposed convolution.
 #[derive(Module, Debug)]
@@ -34,7 +34,11 @@ pub struct DeconvDecoder {
 
 impl DeconvDecoder {
     /// Builds from PyTorch names `decoder.0` (linear) and `decoder.{2,4,6}` (transposed convs).
-    pub fn load(cfg: &ModelConfig, src: &mut dyn ParamSource, device: &Device) -> Result<Self, ModelError> {
+    pub fn load(
+        cfg: &ModelConfig,
+        src: &mut dyn ParamSource,
+        device: &Device,
+    ) -> Result<Self, ModelError> {
         let layers = cfg.conv_layers();
         let c0 = cfg.bottleneck_channels();
         let side = cfg.bottleneck_side();
@@ -50,9 +54,17 @@ impl DeconvDecoder {
         let mut ups = Vec::with_capacity(layers);
         let mut cin = c0;
         for i in 0..layers {
-            let cout = if i + 1 == layers { cfg.channels } else { cin / 2 };
+            let cout = if i + 1 == layers {
+                cfg.channels
+            } else {
+                cin / 2
+            };
             let name = format!("decoder.{}", 2 * i + 2);
-            let w = src.take(&format!("{name}.weight"), &[cin, cout, 4, 4], Init::XavierUniform)?;
+            let w = src.take(
+                &format!("{name}.weight"),
+                &[cin, cout, 4, 4],
+                Init::XavierUniform,
+            )?;
             let b = src.take(&format!("{name}.bias"), &[cout], Init::Constant(0.0))?;
             ups.push(UpConv {
                 weight: Param::from_tensor(tensor(w, [cin, cout, 4, 4], device)),
@@ -60,7 +72,11 @@ impl DeconvDecoder {
             });
             cin = cout;
         }
-        Ok(Self { stem, ups, start: [c0, side, side] })
+        Ok(Self {
+            stem,
+            ups,
+            start: [c0, side, side],
+        })
     }
 
     /// Images `(B, C, H, W)` in `[0, 1]` from latents `(B, L)`.
@@ -72,7 +88,11 @@ impl DeconvDecoder {
         let opts = ConvTransposeOptions::new([2, 2], [1, 1], [0, 0], [1, 1], 1);
         for (i, up) in self.ups.iter().enumerate() {
             x = conv_transpose2d(x, up.weight.val(), Some(up.bias.val()), opts.clone());
-            x = if i < last { leaky_relu(x, 0.2) } else { sigmoid(x) };
+            x = if i < last {
+                leaky_relu(x, 0.2)
+            } else {
+                sigmoid(x)
+            };
         }
         x
     }

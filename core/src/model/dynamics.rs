@@ -8,10 +8,10 @@ use burn::module::Param;
 use burn::prelude::*;
 use burn::tensor::activation::softplus;
 
+use super::ModelError;
 use super::config::{Damping, DynamicsConfig, InputMap, Integrator, ModelConfig};
 use super::layers::Mlp;
-use super::params::{tensor, transpose, Init, ParamSource};
-use super::ModelError;
+use super::params::{Init, ParamSource, tensor, transpose};
 
 /// Stacks `delays` consecutive inputs per step, oldest first, repeating the first input
 /// before the start (the authors' `num_actuation_delays`). `u` is `(T, m)` row-major; the
@@ -65,10 +65,18 @@ impl InputMapModule {
                 linear: None,
             },
             InputMap::Linear => {
-                let b = src.take(&format!("{prefix}B"), &[outputs, inputs], Init::Normal { std: 0.01 })?;
+                let b = src.take(
+                    &format!("{prefix}B"),
+                    &[outputs, inputs],
+                    Init::Normal { std: 0.01 },
+                )?;
                 Self {
                     mlp: None,
-                    linear: Some(Param::from_tensor(tensor(transpose(&b, outputs, inputs), [inputs, outputs], device))),
+                    linear: Some(Param::from_tensor(tensor(
+                        transpose(&b, outputs, inputs),
+                        [inputs, outputs],
+                        device,
+                    ))),
                 }
             }
         })
@@ -150,45 +158,111 @@ pub struct Dynamics {
     dt: f64,
 }
 
-fn scalar(src: &mut dyn ParamSource, name: &str, init: f32, device: &Device) -> Result<Param<Tensor<1>>, ModelError> {
+fn scalar(
+    src: &mut dyn ParamSource,
+    name: &str,
+    init: f32,
+    device: &Device,
+) -> Result<Param<Tensor<1>>, ModelError> {
     // PyTorch stores these as `()` or `(1,)`; both are accepted.
     let v = src.take(name, &[1], Init::Constant(init))?;
     Ok(Param::from_tensor(tensor(v, [1], device)))
 }
 
-fn vector(src: &mut dyn ParamSource, name: &str, n: usize, init: Init, device: &Device) -> Result<Param<Tensor<1>>, ModelError> {
-    Ok(Param::from_tensor(tensor(src.take(name, &[n], init)?, [n], device)))
+fn vector(
+    src: &mut dyn ParamSource,
+    name: &str,
+    n: usize,
+    init: Init,
+    device: &Device,
+) -> Result<Param<Tensor<1>>, ModelError> {
+    Ok(Param::from_tensor(tensor(
+        src.take(name, &[n], init)?,
+        [n],
+        device,
+    )))
 }
 
-fn matrix(src: &mut dyn ParamSource, name: &str, n: usize, init: Init, device: &Device) -> Result<Param<Tensor<2>>, ModelError> {
-    Ok(Param::from_tensor(tensor(src.take(name, &[n, n], init)?, [n, n], device)))
+fn matrix(
+    src: &mut dyn ParamSource,
+    name: &str,
+    n: usize,
+    init: Init,
+    device: &Device,
+) -> Result<Param<Tensor<2>>, ModelError> {
+    Ok(Param::from_tensor(tensor(
+        src.take(name, &[n, n], init)?,
+        [n, n],
+        device,
+    )))
 }
 
 impl Dynamics {
     /// Builds the configured dynamics from the authors' parameter names.
-    pub fn load(cfg: &ModelConfig, src: &mut dyn ParamSource, device: &Device) -> Result<Self, ModelError> {
+    pub fn load(
+        cfg: &ModelConfig,
+        src: &mut dyn ParamSource,
+        device: &Device,
+    ) -> Result<Self, ModelError> {
         let l = cfg.latent_dim;
         let m = cfg.input_width();
-        let mut out = Self { koopman: None, mlp: None, oscillator: None, latent_dim: l, dt: cfg.dt };
+        let mut out = Self {
+            koopman: None,
+            mlp: None,
+            oscillator: None,
+            latent_dim: l,
+            dt: cfg.dt,
+        };
         match &cfg.dynamics {
             DynamicsConfig::Koopman { input_map } => {
                 out.koopman = Some(Koopman {
-                    k: matrix(src, "K", 2 * l, Init::NoisyIdentity { diag: 0.9, noise: 0.01 }, device)?,
+                    k: matrix(
+                        src,
+                        "K",
+                        2 * l,
+                        Init::NoisyIdentity {
+                            diag: 0.9,
+                            noise: 0.01,
+                        },
+                        device,
+                    )?,
                     input_map: InputMapModule::load(input_map, src, "", m, 2 * l, device)?,
                 });
             }
-            DynamicsConfig::Mlp { hidden, activation, input_map } => {
+            DynamicsConfig::Mlp {
+                hidden,
+                activation,
+                input_map,
+            } => {
                 out.mlp = Some(MlpDynamics {
                     f: Mlp::load(src, "mlp", 2 * l, hidden, l, *activation, None, device)?,
                     input_map: InputMapModule::load(input_map, src, "", m, l, device)?,
                 });
             }
-            DynamicsConfig::Oscillator { node_dim, damping, integrator, learn_rest, input_map } => {
+            DynamicsConfig::Oscillator {
+                node_dim,
+                damping,
+                integrator,
+                learn_rest,
+                input_map,
+            } => {
                 let p = "osc_net.";
                 let (d_raw, d_ground, d_scale, alpha, beta) = match damping {
                     Damping::Full => (
-                        Some(matrix(src, "osc_net.d_raw", l, Init::XavierUniform, device)?),
-                        Some(vector(src, "osc_net.d_ground_raw", l, Init::Constant(0.0), device)?),
+                        Some(matrix(
+                            src,
+                            "osc_net.d_raw",
+                            l,
+                            Init::XavierUniform,
+                            device,
+                        )?),
+                        Some(vector(
+                            src,
+                            "osc_net.d_ground_raw",
+                            l,
+                            Init::Constant(0.0),
+                            device,
+                        )?),
                         Some(scalar(src, "osc_net.d_scale", 1.0, device)?),
                         None,
                         None,
@@ -202,7 +276,13 @@ impl Dynamics {
                     ),
                 };
                 out.oscillator = Some(Oscillator {
-                    minv_raw: vector(src, "osc_net.minv_diag_raw", l / node_dim, Init::Constant(1.0), device)?,
+                    minv_raw: vector(
+                        src,
+                        "osc_net.minv_diag_raw",
+                        l / node_dim,
+                        Init::Constant(1.0),
+                        device,
+                    )?,
                     m_scale: scalar(src, "osc_net.m_scale", 1.0, device)?,
                     k_raw: matrix(src, "osc_net.k_raw", l, Init::XavierUniform, device)?,
                     k_ground: vector(src, "osc_net.k_ground_raw", l, Init::Constant(0.0), device)?,
@@ -240,7 +320,10 @@ impl Dynamics {
             let v = m.f.forward(x) + m.input_map.forward(u);
             return (z + v.clone().mul_scalar(dt), v);
         }
-        let o = self.oscillator.as_ref().expect("a dynamics model has one of its three variants");
+        let o = self
+            .oscillator
+            .as_ref()
+            .expect("a dynamics model has one of its three variants");
         o.step(z, z_dot, u, dt)
     }
 
@@ -270,13 +353,23 @@ impl Oscillator {
         let l = nodes * self.node_dim;
         let minv_nodes = softplus(self.minv_raw.val(), 1.0) * self.m_scale.val().exp();
         // Repeat each node's value for its dimensions (repeat_interleave).
-        let minv: Tensor<1> = minv_nodes.reshape([nodes, 1]).expand([nodes, self.node_dim]).reshape([l]);
+        let minv: Tensor<1> = minv_nodes
+            .reshape([nodes, 1])
+            .expand([nodes, self.node_dim])
+            .reshape([l]);
         let k = coupling(self.k_raw.val(), self.k_ground.val(), self.k_scale.val());
-        let d = match (&self.d_raw, &self.d_ground, &self.d_scale, &self.alpha, &self.beta) {
+        let d = match (
+            &self.d_raw,
+            &self.d_ground,
+            &self.d_scale,
+            &self.alpha,
+            &self.beta,
+        ) {
             (Some(raw), Some(g), Some(s), _, _) => coupling(raw.val(), g.val(), s.val()),
             (_, _, _, Some(a), Some(b)) => {
                 let device = k.device();
-                let m_diag: Tensor<2> = Tensor::eye(l, &device) * minv.clone().recip().reshape([1, l]);
+                let m_diag: Tensor<2> =
+                    Tensor::eye(l, &device) * minv.clone().recip().reshape([1, l]);
                 m_diag * a.val().exp().reshape([1, 1]) + k.clone() * b.val().exp().reshape([1, 1])
             }
             _ => unreachable!("an oscillator has full or Rayleigh damping"),
@@ -297,12 +390,21 @@ impl Oscillator {
         }
     }
 
-    fn step(&self, z: Tensor<2>, z_dot: Tensor<2>, u: Tensor<2>, dt: f64) -> (Tensor<2>, Tensor<2>) {
+    fn step(
+        &self,
+        z: Tensor<2>,
+        z_dot: Tensor<2>,
+        u: Tensor<2>,
+        dt: f64,
+    ) -> (Tensor<2>, Tensor<2>) {
         let device = z.device();
         let (minv, k, d) = self.matrices();
         let l = minv.dims()[0];
         let minv_row = minv.clone().reshape([1, l]);
-        let kz0 = self.rest(&device).reshape([1, l]).matmul(k.clone().transpose());
+        let kz0 = self
+            .rest(&device)
+            .reshape([1, l])
+            .matmul(k.clone().transpose());
         let spring = self.input_map.forward(u) + kz0 - z.clone().matmul(k.transpose());
         let v_next = match self.integrator {
             Integrator::ExplicitSymplectic => {
@@ -312,7 +414,10 @@ impl Oscillator {
             Integrator::ImplicitDamping => {
                 let eye: Tensor<2> = Tensor::eye(l, &device);
                 let d_diag = (d * eye).sum_dim(1).reshape([1, l]);
-                let decay = (minv_row.clone() * d_diag).mul_scalar(dt).add_scalar(1.0).recip();
+                let decay = (minv_row.clone() * d_diag)
+                    .mul_scalar(dt)
+                    .add_scalar(1.0)
+                    .recip();
                 (z_dot + (spring * minv_row).mul_scalar(dt)) * decay
             }
         };

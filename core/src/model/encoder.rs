@@ -11,10 +11,10 @@ use burn::tensor::activation::leaky_relu;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 
+use super::ModelError;
 use super::config::ModelConfig;
 use super::layers::Dense;
-use super::params::{tensor, Init, ParamSource};
-use super::ModelError;
+use super::params::{Init, ParamSource, tensor};
 
 const SLOPE: f64 = 0.2;
 
@@ -57,14 +57,22 @@ pub struct Encoder {
 impl Encoder {
     /// Builds from PyTorch names `encoder.{0,2,4}` (convolutions) and `encoder.7` (linear), or
     /// `encoder.{0,2,4,6}` and `encoder.9` at 64 px. Xavier-uniform weights, zero biases.
-    pub fn load(cfg: &ModelConfig, src: &mut dyn ParamSource, device: &Device) -> Result<Self, ModelError> {
+    pub fn load(
+        cfg: &ModelConfig,
+        src: &mut dyn ParamSource,
+        device: &Device,
+    ) -> Result<Self, ModelError> {
         let layers = cfg.conv_layers();
         let mut convs = Vec::with_capacity(layers);
         let mut cin = cfg.channels;
         for i in 0..layers {
             let cout = 32 << i;
             let name = format!("encoder.{}", 2 * i);
-            let w = src.take(&format!("{name}.weight"), &[cout, cin, 4, 4], Init::XavierUniform)?;
+            let w = src.take(
+                &format!("{name}.weight"),
+                &[cout, cin, 4, 4],
+                Init::XavierUniform,
+            )?;
             let b = src.take(&format!("{name}.bias"), &[cout], Init::Constant(0.0))?;
             convs.push(DownConv {
                 weight: Param::from_tensor(tensor(w, [cout, cin, 4, 4], device)),
@@ -83,7 +91,12 @@ impl Encoder {
             (Init::XavierUniform, Init::Constant(0.0)),
             device,
         )?;
-        Ok(Self { convs, head, latent_dim: cfg.latent_dim, input: [cfg.channels, cfg.resolution, cfg.resolution] })
+        Ok(Self {
+            convs,
+            head,
+            latent_dim: cfg.latent_dim,
+            input: [cfg.channels, cfg.resolution, cfg.resolution],
+        })
     }
 
     /// Checks an image batch `(B, C, H, W)` against the model.
@@ -110,18 +123,33 @@ impl Encoder {
 
     /// The mean and its directional derivative along `x_dot`: `(mu, J_mu(x) x_dot)`, exactly.
     pub fn jvp(&self, x: Tensor<4>, x_dot: Tensor<4>) -> (Tensor<2>, Tensor<2>) {
+        let (mu, _, mu_dot) = self.forward_with_jvp(x, x_dot);
+        (mu, mu_dot)
+    }
+
+    /// Mean, log-variance and the mean's directional derivative along `x_dot`, in one pass.
+    pub fn forward_with_jvp(
+        &self,
+        x: Tensor<4>,
+        x_dot: Tensor<4>,
+    ) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
         let mut h = x;
         let mut t = x_dot;
         for conv in &self.convs {
             let pre = conv.forward(h);
-            let slope = pre.clone().greater_elem(0.0).float().mul_scalar(1.0 - SLOPE).add_scalar(SLOPE);
+            let slope = pre
+                .clone()
+                .greater_elem(0.0)
+                .float()
+                .mul_scalar(1.0 - SLOPE)
+                .add_scalar(SLOPE);
             t = conv.forward_tangent(t) * slope;
             h = leaky_relu(pre, SLOPE);
         }
         let l = self.latent_dim;
-        let mu = self.head.forward(h.flatten(1, 3)).narrow(1, 0, l);
+        let out = self.head.forward(h.flatten(1, 3));
         let w = self.head.weight.val().narrow(1, 0, l);
         let mu_dot = t.flatten(1, 3).matmul(w);
-        (mu, mu_dot)
+        (out.clone().narrow(1, 0, l), out.narrow(1, l, l), mu_dot)
     }
 }

@@ -31,32 +31,57 @@ pub enum CodeVariant {
 }
 
 fn field<'a>(cfg: &'a Value, key: &str) -> Result<&'a Value, ModelError> {
-    cfg.get(key).ok_or_else(|| ModelError::Config(format!("config.json has no `{key}`")))
+    cfg.get(key)
+        .ok_or_else(|| ModelError::Config(format!("config.json has no `{key}`")))
 }
 
 fn uint(cfg: &Value, key: &str) -> Result<usize, ModelError> {
     field(cfg, key)?
         .as_u64()
         .map(|v| v as usize)
-        .ok_or_else(|| ModelError::Config(format!("config.json `{key}` is not a non-negative integer")))
+        .ok_or_else(|| {
+            ModelError::Config(format!("config.json `{key}` is not a non-negative integer"))
+        })
 }
 
 fn float(cfg: &Value, key: &str) -> Result<f64, ModelError> {
-    field(cfg, key)?.as_f64().ok_or_else(|| ModelError::Config(format!("config.json `{key}` is not a number")))
+    field(cfg, key)?
+        .as_f64()
+        .ok_or_else(|| ModelError::Config(format!("config.json `{key}` is not a number")))
 }
 
 fn string<'a>(cfg: &'a Value, key: &str) -> Result<&'a str, ModelError> {
-    field(cfg, key)?.as_str().ok_or_else(|| ModelError::Config(format!("config.json `{key}` is not a string")))
+    field(cfg, key)?
+        .as_str()
+        .ok_or_else(|| ModelError::Config(format!("config.json `{key}` is not a string")))
 }
 
 /// Translates the authors' `config.json` to our config; `channels` comes from the checkpoint.
-pub fn config_from_torch(json: &str, channels: usize, variant: Option<CodeVariant>) -> Result<ModelConfig, ModelError> {
-    let cfg: Value = serde_json::from_str(json).map_err(|e| ModelError::Config(format!("config.json: {e}")))?;
-    let variant = variant.unwrap_or(if cfg.get("use_linear_control").is_some() { CodeVariant::Control } else { CodeVariant::Ral });
+pub fn config_from_torch(
+    json: &str,
+    channels: usize,
+    variant: Option<CodeVariant>,
+) -> Result<ModelConfig, ModelError> {
+    let cfg: Value =
+        serde_json::from_str(json).map_err(|e| ModelError::Config(format!("config.json: {e}")))?;
+    let variant = variant.unwrap_or(if cfg.get("use_linear_control").is_some() {
+        CodeVariant::Control
+    } else {
+        CodeVariant::Ral
+    });
     let latent_dim = uint(&cfg, "latent_dim")?;
-    let linear = cfg.get("use_linear_control").and_then(Value::as_bool).unwrap_or(false);
+    let linear = cfg
+        .get("use_linear_control")
+        .and_then(Value::as_bool)
+        .unwrap_or(false);
     let lrelu = Activation::LeakyRelu { slope: 0.01 };
-    let input_map = |hidden: Vec<usize>, activation| if linear { InputMap::Linear } else { InputMap::Mlp { hidden, activation } };
+    let input_map = |hidden: Vec<usize>, activation| {
+        if linear {
+            InputMap::Linear
+        } else {
+            InputMap::Mlp { hidden, activation }
+        }
+    };
     let dynamics_type = string(&cfg, "dynamics_type")?;
     let dynamics = match dynamics_type {
         "koopman" => DynamicsConfig::Koopman {
@@ -78,17 +103,30 @@ pub fn config_from_torch(json: &str, channels: usize, variant: Option<CodeVarian
             let damping = match string(&cfg, "harmonic_damping_type")? {
                 "full" => Damping::Full,
                 "rayleigh" => Damping::Rayleigh,
-                other => return Err(ModelError::Config(format!("config.json `harmonic_damping_type` = `{other}` is not supported"))),
-            };
-            let integrator = match (string(&cfg, "harmonic_prediction_function")?, variant) {
-                ("symplectic_euler", CodeVariant::Ral) | ("symplectic_euler_old", CodeVariant::Control) => Integrator::ExplicitSymplectic,
-                ("symplectic_euler", CodeVariant::Control) => Integrator::ImplicitDamping,
-                (other, _) => {
-                    return Err(ModelError::Config(format!("config.json `harmonic_prediction_function` = `{other}` is not supported")));
+                other => {
+                    return Err(ModelError::Config(format!(
+                        "config.json `harmonic_damping_type` = `{other}` is not supported"
+                    )));
                 }
             };
-            if cfg.get("harmonic_use_nonlinear_forcing").and_then(Value::as_bool).unwrap_or(false) {
-                return Err(ModelError::Config("config.json `harmonic_use_nonlinear_forcing` = true is not supported".into()));
+            let integrator = match (string(&cfg, "harmonic_prediction_function")?, variant) {
+                ("symplectic_euler", CodeVariant::Ral)
+                | ("symplectic_euler_old", CodeVariant::Control) => Integrator::ExplicitSymplectic,
+                ("symplectic_euler", CodeVariant::Control) => Integrator::ImplicitDamping,
+                (other, _) => {
+                    return Err(ModelError::Config(format!(
+                        "config.json `harmonic_prediction_function` = `{other}` is not supported"
+                    )));
+                }
+            };
+            if cfg
+                .get("harmonic_use_nonlinear_forcing")
+                .and_then(Value::as_bool)
+                .unwrap_or(false)
+            {
+                return Err(ModelError::Config(
+                    "config.json `harmonic_use_nonlinear_forcing` = true is not supported".into(),
+                ));
             }
             DynamicsConfig::Oscillator {
                 node_dim: if two_d { 2 } else { 1 },
@@ -98,39 +136,70 @@ pub fn config_from_torch(json: &str, channels: usize, variant: Option<CodeVarian
                 input_map: input_map(vec![32, 32], lrelu),
             }
         }
-        other => return Err(ModelError::Config(format!("config.json `dynamics_type` = `{other}` is not supported"))),
-    };
-    let decoder = if field(&cfg, "use_attention_decoder")?.as_bool().unwrap_or(false) {
-        let down = cfg.get("attention_downsample_factor").and_then(Value::as_u64).unwrap_or(1);
-        if down != 1 {
-            return Err(ModelError::Config(format!("config.json `attention_downsample_factor` = {down} is not supported (only 1)")));
+        other => {
+            return Err(ModelError::Config(format!(
+                "config.json `dynamics_type` = `{other}` is not supported"
+            )));
         }
-        let dims_per_map = if dynamics_type.contains("harmonic2d") { 2 } else { 1 };
+    };
+    let decoder = if field(&cfg, "use_attention_decoder")?
+        .as_bool()
+        .unwrap_or(false)
+    {
+        let down = cfg
+            .get("attention_downsample_factor")
+            .and_then(Value::as_u64)
+            .unwrap_or(1);
+        if down != 1 {
+            return Err(ModelError::Config(format!(
+                "config.json `attention_downsample_factor` = {down} is not supported (only 1)"
+            )));
+        }
+        let dims_per_map = if dynamics_type.contains("harmonic2d") {
+            2
+        } else {
+            1
+        };
         DecoderConfig::Abcd(AbcdConfig {
             feature_dim: uint(&cfg, "attention_feature_dim")?,
             background_logit: float(&cfg, "background_token_value")?,
             dims_per_map,
             attention_hidden: vec![128, 64, 64],
             decoder_hidden: vec![64, 64, 64],
-            gumbel_noise: cfg.get("gumbel_noise_strength").and_then(Value::as_f64).unwrap_or(0.0),
+            gumbel_noise: cfg
+                .get("gumbel_noise_strength")
+                .and_then(Value::as_f64)
+                .unwrap_or(0.0),
         })
     } else {
         DecoderConfig::Deconv
     };
     if !cfg.get("use_vae").and_then(Value::as_bool).unwrap_or(true) {
-        return Err(ModelError::Config("config.json `use_vae` = false (plain autoencoder) is not supported".into()));
+        return Err(ModelError::Config(
+            "config.json `use_vae` = false (plain autoencoder) is not supported".into(),
+        ));
     }
     let out = ModelConfig {
         version: CONFIG_VERSION,
-        name: format!("{}-{}", cfg.get("dataset").and_then(Value::as_str).unwrap_or("torch"), dynamics_type),
+        name: format!(
+            "{}-{}",
+            cfg.get("dataset")
+                .and_then(Value::as_str)
+                .unwrap_or("torch"),
+            dynamics_type
+        ),
         channels,
         resolution: uint(&cfg, "resolution")?,
         latent_dim,
         actuation_dim: uint(&cfg, "actuation_dim")?,
-        actuation_delays: cfg.get("num_actuation_delays").and_then(Value::as_u64).unwrap_or(1) as usize,
+        actuation_delays: cfg
+            .get("num_actuation_delays")
+            .and_then(Value::as_u64)
+            .unwrap_or(1) as usize,
         dt: float(&cfg, "delta_t")?,
         decoder,
         dynamics,
+        trained: None,
     };
     out.validate()?;
     Ok(out)
@@ -146,7 +215,10 @@ pub fn model_from_torch(
     let channels = map
         .shape_of("encoder.0.weight")
         .and_then(|s| s.get(1).copied())
-        .ok_or_else(|| ModelError::MissingTensor { tensor: "encoder.0.weight".into(), expected: vec![32, 0, 4, 4] })?;
+        .ok_or_else(|| ModelError::MissingTensor {
+            tensor: "encoder.0.weight".into(),
+            expected: vec![32, 0, 4, 4],
+        })?;
     let cfg = config_from_torch(config_json, channels, variant)?;
     let model = LatentModel::from_source(cfg, &mut map, device)?;
     map.finish()?;

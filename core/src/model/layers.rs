@@ -9,9 +9,9 @@ use burn::module::Param;
 use burn::prelude::*;
 use burn::tensor::activation;
 
-use super::config::Activation;
-use super::params::{tensor, transpose, Init, ParamSource};
 use super::ModelError;
+use super::config::Activation;
+use super::params::{Init, ParamSource, tensor, transpose};
 
 /// Applies an activation.
 pub fn activate<const D: usize>(x: Tensor<D>, a: Activation) -> Tensor<D> {
@@ -44,7 +44,11 @@ impl Dense {
         device: &Device,
     ) -> Result<Self, ModelError> {
         let w = src.take(&format!("{name}.weight"), &[outputs, inputs], init.0)?;
-        let weight = Param::from_tensor(tensor(transpose(&w, outputs, inputs), [inputs, outputs], device));
+        let weight = Param::from_tensor(tensor(
+            transpose(&w, outputs, inputs),
+            [inputs, outputs],
+            device,
+        ));
         let bias = if bias {
             let b = src.take(&format!("{name}.bias"), &[outputs], init.1)?;
             Some(Param::from_tensor(tensor(b, [outputs], device)))
@@ -97,8 +101,17 @@ impl Mlp {
             .enumerate()
             .map(|(i, w)| {
                 let fan_in = w[0];
-                let init = init.unwrap_or((Init::TorchDefault { fan_in }, Init::TorchDefault { fan_in }));
-                Dense::load(src, &format!("{prefix}.{}", 2 * i), w[0], w[1], true, init, device)
+                let init =
+                    init.unwrap_or((Init::TorchDefault { fan_in }, Init::TorchDefault { fan_in }));
+                Dense::load(
+                    src,
+                    &format!("{prefix}.{}", 2 * i),
+                    w[0],
+                    w[1],
+                    true,
+                    init,
+                    device,
+                )
             })
             .collect::<Result<_, _>>()?;
         Ok(Self { layers, activation })
@@ -135,12 +148,21 @@ impl Pointwise {
         outputs: usize,
         device: &Device,
     ) -> Result<Self, ModelError> {
-        let w = src.take(&format!("{name}.weight"), &[outputs, inputs, 1, 1], Init::XavierUniform)?;
+        let w = src.take(
+            &format!("{name}.weight"),
+            &[outputs, inputs, 1, 1],
+            Init::XavierUniform,
+        )?;
         let b = src.take(&format!("{name}.bias"), &[outputs], Init::Constant(0.0))?;
         Ok(Self {
             weight: Param::from_tensor(tensor(w, [outputs, inputs], device)),
             bias: Param::from_tensor(tensor(b, [outputs], device)),
         })
+    }
+
+    /// Rows `x (N, in) -> (N, out)` (channels last: one row per pixel).
+    pub fn forward_rows(&self, x: Tensor<2>) -> Tensor<2> {
+        x.matmul(self.weight.val().transpose()) + self.bias.val().unsqueeze_dim(0)
     }
 
     /// `x (B, in, P) -> (B, out, P)`.

@@ -22,8 +22,8 @@
 //! ```
 
 pub mod abcd;
-pub mod conformance;
 pub mod config;
+pub mod conformance;
 pub mod deconv;
 pub mod dynamics;
 pub mod encoder;
@@ -32,12 +32,12 @@ pub mod import;
 pub mod layers;
 pub mod params;
 
-pub use abcd::{attention_centres, Abcd, Attention};
+pub use abcd::{Abcd, Attention, attention_centres};
 pub use config::{
-    AbcdConfig, Activation, Damping, DecoderConfig, DynamicsConfig, InputMap, Integrator, ModelConfig,
-    CONFIG_VERSION, PRESETS,
+    AbcdConfig, Activation, CONFIG_VERSION, Damping, DecoderConfig, DynamicsConfig, InputMap,
+    Integrator, ModelConfig, PRESETS, TrainedStats,
 };
-pub use dynamics::{stack_delays, Dynamics};
+pub use dynamics::{Dynamics, stack_delays};
 pub use encoder::Encoder;
 pub use params::{Init, ParamSource, RandomInit, Recorder, TensorMap};
 
@@ -112,7 +112,11 @@ impl LatentModel {
     }
 
     /// Builds a model taking every parameter from `src` by its PyTorch name.
-    pub fn from_source(config: ModelConfig, src: &mut dyn ParamSource, device: &Device) -> Result<Self, ModelError> {
+    pub fn from_source(
+        config: ModelConfig,
+        src: &mut dyn ParamSource,
+        device: &Device,
+    ) -> Result<Self, ModelError> {
         config.validate()?;
         let encoder = Encoder::load(&config, src, device)?;
         let (deconv, abcd) = match &config.decoder {
@@ -120,7 +124,13 @@ impl LatentModel {
             DecoderConfig::Abcd(a) => (None, Some(Abcd::load(&config, a, src, device)?)),
         };
         let dynamics = Dynamics::load(&config, src, device)?;
-        Ok(Self { encoder, deconv, abcd, dynamics, config })
+        Ok(Self {
+            encoder,
+            deconv,
+            abcd,
+            dynamics,
+            config,
+        })
     }
 
     /// The model's config.
@@ -161,13 +171,36 @@ impl LatentModel {
         }
     }
 
+    /// [`decode`](Self::decode) with additive noise `(B, H * W, maps + 1)` on the ABCD's
+    /// attention logits (training's optional Gumbel noise; ignored by the plain decoder).
+    pub fn decode_with_noise(&self, z: Tensor<2>, noise: Option<Tensor<3>>) -> Tensor<4> {
+        match (&self.deconv, &self.abcd) {
+            (Some(d), _) => d.forward(z),
+            (None, Some(a)) => a.forward_with_noise(z, noise),
+            (None, None) => unreachable!("a model has one of the two decoders"),
+        }
+    }
+
+    /// The latent rest position `z0 (L)`: the oscillator's learned rest, else zero.
+    pub fn rest_position(&self, device: &Device) -> Tensor<1> {
+        match self.dynamics.oscillator() {
+            Some(o) => o.rest(device),
+            None => Tensor::zeros([self.config.latent_dim], device),
+        }
+    }
+
     /// The ABCD's attention maps and background weight (None for the plain decoder).
     pub fn attention(&self, z: Tensor<2>) -> Option<Attention> {
         self.abcd.as_ref().map(|a| a.attention(z))
     }
 
     /// One dynamics step from `(z, z_dot)` under delay-stacked inputs `u (B, m * delays)`.
-    pub fn step(&self, z: Tensor<2>, z_dot: Tensor<2>, u: Tensor<2>) -> Result<(Tensor<2>, Tensor<2>), ModelError> {
+    pub fn step(
+        &self,
+        z: Tensor<2>,
+        z_dot: Tensor<2>,
+        u: Tensor<2>,
+    ) -> Result<(Tensor<2>, Tensor<2>), ModelError> {
         let l = self.config.latent_dim;
         let m = self.config.input_width();
         let [b, zl] = z.dims();
@@ -210,7 +243,9 @@ impl LatentModel {
             zd = zdn;
         }
         if steps == 0 {
-            return Err(ModelError::Input("a rollout needs at least one step".into()));
+            return Err(ModelError::Input(
+                "a rollout needs at least one step".into(),
+            ));
         }
         Ok((Tensor::stack(zs, 0), Tensor::stack(zds, 0)))
     }

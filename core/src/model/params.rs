@@ -56,7 +56,9 @@ pub struct RandomInit {
 impl RandomInit {
     /// A seeded initialiser.
     pub fn new(seed: u64) -> Self {
-        Self { rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed) }
+        Self {
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed),
+        }
     }
 }
 
@@ -91,7 +93,11 @@ impl ParamSource for RandomInit {
                 let side = shape.first().copied().unwrap_or(0);
                 (0..n)
                     .map(|i| {
-                        let d = if i / side.max(1) == i % side.max(1) { diag } else { 0.0 };
+                        let d = if i / side.max(1) == i % side.max(1) {
+                            diag
+                        } else {
+                            0.0
+                        };
                         d + noise * normal.sample(&mut self.rng)
                     })
                     .collect()
@@ -113,9 +119,17 @@ impl TensorMap {
     }
 
     /// Adds a tensor (PyTorch layout). Non-finite values are rejected here, naming the tensor.
-    pub fn insert(&mut self, name: &str, shape: Vec<usize>, data: Vec<f32>) -> Result<(), ModelError> {
+    pub fn insert(
+        &mut self,
+        name: &str,
+        shape: Vec<usize>,
+        data: Vec<f32>,
+    ) -> Result<(), ModelError> {
         if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-            return Err(ModelError::NonFinite { tensor: name.to_owned(), index: i });
+            return Err(ModelError::NonFinite {
+                tensor: name.to_owned(),
+                index: i,
+            });
         }
         self.tensors.insert(name.to_owned(), (shape, data));
         Ok(())
@@ -150,15 +164,22 @@ impl TensorMap {
 
 impl ParamSource for TensorMap {
     fn take(&mut self, name: &str, shape: &[usize], _init: Init) -> Result<Vec<f32>, ModelError> {
-        let (found, data) = self.tensors.remove(name).ok_or_else(|| ModelError::MissingTensor {
-            tensor: name.to_owned(),
-            expected: shape.to_vec(),
-        })?;
+        let (found, data) = self
+            .tensors
+            .remove(name)
+            .ok_or_else(|| ModelError::MissingTensor {
+                tensor: name.to_owned(),
+                expected: shape.to_vec(),
+            })?;
         // A PyTorch scalar parameter () and a one-element vector (1,) hold the same thing.
         let same = found == shape
             || (found.iter().product::<usize>() == 1 && shape.iter().product::<usize>() == 1);
         if !same {
-            return Err(ModelError::ShapeMismatch { tensor: name.to_owned(), expected: shape.to_vec(), found });
+            return Err(ModelError::ShapeMismatch {
+                tensor: name.to_owned(),
+                expected: shape.to_vec(),
+                found,
+            });
         }
         Ok(data)
     }
@@ -191,14 +212,18 @@ pub struct Recorder<S> {
 impl<S> Recorder<S> {
     /// Records what `inner` supplies.
     pub fn new(inner: S) -> Self {
-        Self { inner, taken: Vec::new() }
+        Self {
+            inner,
+            taken: Vec::new(),
+        }
     }
 }
 
 impl<S: ParamSource> ParamSource for Recorder<S> {
     fn take(&mut self, name: &str, shape: &[usize], init: Init) -> Result<Vec<f32>, ModelError> {
         let data = self.inner.take(name, shape, init)?;
-        self.taken.push((name.to_owned(), shape.to_vec(), data.clone()));
+        self.taken
+            .push((name.to_owned(), shape.to_vec(), data.clone()));
         Ok(data)
     }
 }

@@ -83,7 +83,11 @@ impl CameraParams {
     /// Checks all parameters.
     pub fn validate(&self) -> Result<(), CameraError> {
         let check = |name, value: f64, ok: bool, why| {
-            if ok && value.is_finite() { Ok(()) } else { Err(CameraError { name, value, why }) }
+            if ok && value.is_finite() {
+                Ok(())
+            } else {
+                Err(CameraError { name, value, why })
+            }
         };
         check(
             "resolution",
@@ -97,11 +101,36 @@ impl CameraParams {
             (1..=16).contains(&self.supersampling),
             "must be in 1..=16",
         )?;
-        check("view_width", self.view_width, self.view_width > 0.0, "must be > 0")?;
-        check("view_top", self.view_top, self.view_top < 0.0, "must be < 0 (above the base)")?;
-        check("tube_radius", self.tube_radius, self.tube_radius > 0.0, "must be > 0")?;
-        check("ring_half_width", self.ring_half_width, self.ring_half_width >= 0.0, "must be >= 0")?;
-        check("noise", self.noise as f64, self.noise >= 0.0, "must be >= 0")?;
+        check(
+            "view_width",
+            self.view_width,
+            self.view_width > 0.0,
+            "must be > 0",
+        )?;
+        check(
+            "view_top",
+            self.view_top,
+            self.view_top < 0.0,
+            "must be < 0 (above the base)",
+        )?;
+        check(
+            "tube_radius",
+            self.tube_radius,
+            self.tube_radius > 0.0,
+            "must be > 0",
+        )?;
+        check(
+            "ring_half_width",
+            self.ring_half_width,
+            self.ring_half_width >= 0.0,
+            "must be >= 0",
+        )?;
+        check(
+            "noise",
+            self.noise as f64,
+            self.noise >= 0.0,
+            "must be >= 0",
+        )?;
         for (name, v) in [
             ("tube_brightness", self.tube_brightness),
             ("ring_brightness", self.ring_brightness),
@@ -109,7 +138,12 @@ impl CameraParams {
             ("bar_brightness", self.bar_brightness),
             ("object_brightness", self.object_brightness),
         ] {
-            check(name, v as f64, (0.0..=1.0).contains(&v), "must be in [0, 1]")?;
+            check(
+                name,
+                v as f64,
+                (0.0..=1.0).contains(&v),
+                "must be in [0, 1]",
+            )?;
         }
         Ok(())
     }
@@ -159,7 +193,10 @@ impl Camera {
     /// `(c, r)` covers `[c, c+1) x [r, r+1)`.
     pub fn project(&self, p: [f64; 2]) -> [f64; 2] {
         let scale = self.params.resolution as f64 / self.params.view_width;
-        [(p[0] + self.params.view_width / 2.0) * scale, (p[1] - self.params.view_top) * scale]
+        [
+            (p[0] + self.params.view_width / 2.0) * scale,
+            (p[1] - self.params.view_top) * scale,
+        ]
     }
 
     /// Tube radius in pixels.
@@ -338,7 +375,11 @@ impl Camera {
         out.clear();
         let sigma = self.params.noise;
         out.extend(buf.iter().map(|&v| {
-            let v = if sigma > 0.0 { v + sigma * approx_standard_normal(rng) } else { v };
+            let v = if sigma > 0.0 {
+                v + sigma * approx_standard_normal(rng)
+            } else {
+                v
+            };
             // Round half up; `as u8` truncates the clamped, non-negative value.
             ((v * 255.0).clamp(0.0, 255.0) + 0.5) as u8
         }));
@@ -362,7 +403,11 @@ fn point_segment_distance(q: [f64; 2], a: [f64; 2], b: [f64; 2]) -> (f64, f64) {
     let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
     let (wx, wy) = (q[0] - a[0], q[1] - a[1]);
     let len2 = ex * ex + ey * ey;
-    let t = if len2 > 0.0 { ((wx * ex + wy * ey) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let t = if len2 > 0.0 {
+        ((wx * ex + wy * ey) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let (dx, dy) = (wx - t * ex, wy - t * ey);
     ((dx * dx + dy * dy).sqrt(), t)
 }
@@ -373,7 +418,11 @@ mod tests {
 
     #[test]
     fn vertical_tube_covers_the_expected_columns() {
-        let mut cam = Camera::new(CameraParams { noise: 0.0, ..CameraParams::default() }).unwrap();
+        let mut cam = Camera::new(CameraParams {
+            noise: 0.0,
+            ..CameraParams::default()
+        })
+        .unwrap();
         let backbone: Vec<[f64; 2]> = (0..=20).map(|i| [0.0, 0.012 * i as f64]).collect();
         let mut img = Vec::new();
         cam.render_f32(&backbone, 0.12, &mut img);
@@ -387,7 +436,11 @@ mod tests {
 
     #[test]
     fn rejects_bad_resolution() {
-        let err = Camera::new(CameraParams { resolution: 0, ..CameraParams::default() }).unwrap_err();
+        let err = Camera::new(CameraParams {
+            resolution: 0,
+            ..CameraParams::default()
+        })
+        .unwrap_err();
         assert!(err.to_string().contains("resolution"));
     }
 }

@@ -38,8 +38,14 @@ impl Default for SmoothParams {
 
 /// One block of one input channel.
 enum Block {
-    Sines { offset: f64, parts: Vec<(f64, f64, f64)> },
-    Ramps { times: Vec<f64>, values: Vec<f64> },
+    Sines {
+        offset: f64,
+        parts: Vec<(f64, f64, f64)>,
+    },
+    Ramps {
+        times: Vec<f64>,
+        values: Vec<f64>,
+    },
 }
 
 impl Block {
@@ -112,13 +118,20 @@ pub fn smooth(frames: usize, dt: f64, p: &SmoothParams, rng: &mut impl Rng) -> V
     (0..frames)
         .map(|i| {
             let t = i as f64 * dt;
-            let b = starts.partition_point(|&s| s <= t).saturating_sub(1).min(blocks.len() - 1);
+            let b = starts
+                .partition_point(|&s| s <= t)
+                .saturating_sub(1)
+                .min(blocks.len() - 1);
             let local = t - starts[b];
             std::array::from_fn(|c| {
                 let mut v = blocks[b][c].eval(local);
                 if local < p.crossfade {
                     // Fade in from the previous block (or from rest for the first one).
-                    let prev = if b == 0 { 0.0 } else { blocks[b - 1][c].eval(t - starts[b - 1]) };
+                    let prev = if b == 0 {
+                        0.0
+                    } else {
+                        blocks[b - 1][c].eval(t - starts[b - 1])
+                    };
                     let w = fade(local / p.crossfade);
                     v = prev * (1.0 - w) + v * w;
                 }
@@ -129,7 +142,12 @@ pub fn smooth(frames: usize, dt: f64, p: &SmoothParams, rng: &mut impl Rng) -> V
 }
 
 /// Random step setpoints in `0..=max_pressure`, each held `hold_frames` frames.
-pub fn steps(frames: usize, hold_frames: usize, max_pressure: f64, rng: &mut impl Rng) -> Vec<[f64; INPUTS]> {
+pub fn steps(
+    frames: usize,
+    hold_frames: usize,
+    max_pressure: f64,
+    rng: &mut impl Rng,
+) -> Vec<[f64; INPUTS]> {
     let mut out = Vec::with_capacity(frames);
     let mut current = [0.0; INPUTS];
     for i in 0..frames {
@@ -154,7 +172,9 @@ mod tests {
         assert!(u.iter().flatten().all(|v| (0.0..=0.86).contains(v)));
         // It moves: every channel spans a good part of the range.
         for c in 0..4 {
-            let (lo, hi) = u.iter().fold((1.0f64, 0.0f64), |(lo, hi), x| (lo.min(x[c]), hi.max(x[c])));
+            let (lo, hi) = u
+                .iter()
+                .fold((1.0f64, 0.0f64), |(lo, hi), x| (lo.min(x[c]), hi.max(x[c])));
             assert!(hi - lo > 0.4, "channel {c} spans only {lo}..{hi}");
         }
         // Smooth: no frame-to-frame jump larger than a 2 Hz full-range sine would produce,
@@ -162,7 +182,10 @@ mod tests {
         let max_jump: f64 = 0.86 / 0.25 * 0.02 + 1e-9;
         for w in u.windows(2) {
             for c in 0..4 {
-                assert!((w[1][c] - w[0][c]).abs() <= max_jump.max(0.86 * std::f64::consts::PI * 2.0 * 0.02));
+                assert!(
+                    (w[1][c] - w[0][c]).abs()
+                        <= max_jump.max(0.86 * std::f64::consts::PI * 2.0 * 0.02)
+                );
             }
         }
     }

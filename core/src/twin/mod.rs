@@ -23,7 +23,7 @@ pub mod recorder;
 pub mod rod;
 
 pub use camera::{Camera, CameraError, CameraParams};
-pub use pressure::{PressureController, PressureError, PressureParams, INPUTS};
+pub use pressure::{INPUTS, PressureController, PressureError, PressureParams};
 pub use rod::{Rod, RodError, RodParams};
 
 use rand::SeedableRng;
@@ -73,7 +73,9 @@ pub enum TwinError {
     #[error("twin substep {0} s is invalid: must be in (0, 0.002] and divide 0.02 s")]
     Substep(f64),
     /// Bad recording duration.
-    #[error("recording duration {0} min is invalid: must be a finite number > 0 (and at least 2 frames)")]
+    #[error(
+        "recording duration {0} min is invalid: must be a finite number > 0 (and at least 2 frames)"
+    )]
     Duration(f64),
 }
 
@@ -171,7 +173,13 @@ impl Twin {
         self.rod.backbone_into(&mut obs.backbone);
         obs.tip = *obs.backbone.last().unwrap_or(&[0.0, 0.0]);
         let ring = self.rod.junction_arc_length();
-        self.camera.render(&obs.backbone, ring, &mut self.rng, &mut self.render_buf, &mut obs.image);
+        self.camera.render(
+            &obs.backbone,
+            ring,
+            &mut self.rng,
+            &mut self.render_buf,
+            &mut obs.image,
+        );
     }
 
     /// Reads the pressure sensors only (no rendering), in bar.
@@ -183,7 +191,11 @@ impl Twin {
     /// without noise, as brightness in `[0, 1]`.
     pub fn render_with(&self, camera: &mut Camera) -> Vec<f32> {
         let mut out = Vec::new();
-        camera.render_f32(&self.rod.backbone(), self.rod.junction_arc_length(), &mut out);
+        camera.render_f32(
+            &self.rod.backbone(),
+            self.rod.junction_arc_length(),
+            &mut out,
+        );
         out
     }
 

@@ -72,10 +72,30 @@ impl PressureParams {
                 Err(PressureError::InvalidParameter { name, value, why })
             }
         };
-        check("time_constant", self.time_constant, self.time_constant > 0.0, "must be > 0")?;
-        check("rate_limit", self.rate_limit, self.rate_limit > 0.0, "must be > 0")?;
-        check("max_pressure", self.max_pressure, self.max_pressure > 0.0, "must be > 0")?;
-        check("sensor_noise", self.sensor_noise, self.sensor_noise >= 0.0, "must be >= 0")?;
+        check(
+            "time_constant",
+            self.time_constant,
+            self.time_constant > 0.0,
+            "must be > 0",
+        )?;
+        check(
+            "rate_limit",
+            self.rate_limit,
+            self.rate_limit > 0.0,
+            "must be > 0",
+        )?;
+        check(
+            "max_pressure",
+            self.max_pressure,
+            self.max_pressure > 0.0,
+            "must be > 0",
+        )?;
+        check(
+            "sensor_noise",
+            self.sensor_noise,
+            self.sensor_noise >= 0.0,
+            "must be >= 0",
+        )?;
         check("sensor_offset", self.sensor_offset, true, "must be finite")?;
         Ok(())
     }
@@ -94,14 +114,18 @@ impl PressureController {
     /// All chambers vented (0 bar), commands 0.
     pub fn new(params: PressureParams) -> Result<Self, PressureError> {
         params.validate()?;
-        let noise = Normal::new(0.0, params.sensor_noise).map_err(|_| {
-            PressureError::InvalidParameter {
+        let noise =
+            Normal::new(0.0, params.sensor_noise).map_err(|_| PressureError::InvalidParameter {
                 name: "sensor_noise",
                 value: params.sensor_noise,
                 why: "must be >= 0",
-            }
-        })?;
-        Ok(Self { params, commanded: [0.0; INPUTS], chamber: [0.0; INPUTS], noise })
+            })?;
+        Ok(Self {
+            params,
+            commanded: [0.0; INPUTS],
+            chamber: [0.0; INPUTS],
+            noise,
+        })
     }
 
     /// The loop parameters.
@@ -114,7 +138,10 @@ impl PressureController {
     /// the previous command in place.
     pub fn command(&mut self, p: [f64; INPUTS]) -> Result<(), PressureError> {
         if let Some((i, v)) = p.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(PressureError::NotFinite { channel: i + 1, value: *v });
+            return Err(PressureError::NotFinite {
+                channel: i + 1,
+                value: *v,
+            });
         }
         self.commanded = p;
         Ok(())
@@ -134,7 +161,11 @@ impl PressureController {
     pub fn measure(&self, rng: &mut impl Rng) -> [f64; INPUTS] {
         let mut out = [0.0; INPUTS];
         for (o, c) in out.iter_mut().zip(&self.chamber) {
-            let noise = if self.params.sensor_noise > 0.0 { self.noise.sample(rng) } else { 0.0 };
+            let noise = if self.params.sensor_noise > 0.0 {
+                self.noise.sample(rng)
+            } else {
+                0.0
+            };
             *o = c + self.params.sensor_offset + noise;
         }
         out

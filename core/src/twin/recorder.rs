@@ -5,7 +5,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::excitation::{self, SmoothParams};
-use super::{Observation, Twin, TwinConfig, TwinError, FRAME_DT, INPUTS};
+use super::{FRAME_DT, INPUTS, Observation, Twin, TwinConfig, TwinError};
 use crate::data::{Backbone, Frames, Layout, Recording, SCR_MATCH2_DT};
 
 /// What kind of excitation to record.
@@ -48,7 +48,12 @@ impl RecordSpec {
         if frames < 2 {
             return Err(TwinError::Duration(minutes));
         }
-        Ok(Self { kind, frames, seed, smooth: SmoothParams::default() })
+        Ok(Self {
+            kind,
+            frames,
+            seed,
+            smooth: SmoothParams::default(),
+        })
     }
 
     /// The commanded pressures per frame and the trajectory time per frame.
@@ -71,7 +76,13 @@ impl RecordSpec {
         let mut cmd = vec![[0.0; INPUTS]; rest];
         cmd.extend(excitation);
         let time = (0..self.frames)
-            .map(|i| if i < rest { 0.0 } else { (i - rest + 1) as f64 * FRAME_DT })
+            .map(|i| {
+                if i < rest {
+                    0.0
+                } else {
+                    (i - rest + 1) as f64 * FRAME_DT
+                }
+            })
             .collect();
         (cmd, time)
     }
@@ -117,7 +128,10 @@ pub fn record(
         dt: SCR_MATCH2_DT,
         layout: Layout::ScrMatch2,
         commanded: Some(commanded),
-        backbone: Some(Backbone { points, xy: backbone }),
+        backbone: Some(Backbone {
+            points,
+            xy: backbone,
+        }),
         tip: Some(tip),
     })
 }

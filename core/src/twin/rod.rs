@@ -100,14 +100,22 @@ impl RodParams {
             if value.is_finite() && value > 0.0 {
                 Ok(())
             } else {
-                Err(RodError::InvalidParameter { name, value, why: "must be finite and > 0" })
+                Err(RodError::InvalidParameter {
+                    name,
+                    value,
+                    why: "must be finite and > 0",
+                })
             }
         };
         let non_negative = |name: &'static str, value: f64| {
             if value.is_finite() && value >= 0.0 {
                 Ok(())
             } else {
-                Err(RodError::InvalidParameter { name, value, why: "must be finite and >= 0" })
+                Err(RodError::InvalidParameter {
+                    name,
+                    value,
+                    why: "must be finite and >= 0",
+                })
             }
         };
         positive("segment_length[0]", self.segment_length[0])?;
@@ -252,7 +260,11 @@ impl Rod {
             });
         }
         if let Some(v) = phi.iter().chain(omega).find(|v| !v.is_finite()) {
-            return Err(RodError::InvalidParameter { name: "state", value: *v, why: "must be finite" });
+            return Err(RodError::InvalidParameter {
+                name: "state",
+                value: *v,
+                why: "must be finite",
+            });
         }
         self.phi.copy_from_slice(phi);
         self.omega.copy_from_slice(omega);
@@ -340,11 +352,19 @@ impl Rod {
 
     /// Relative angle at joint `k`.
     fn theta(&self, k: usize) -> f64 {
-        if k == 0 { self.phi[0] } else { self.phi[k] - self.phi[k - 1] }
+        if k == 0 {
+            self.phi[0]
+        } else {
+            self.phi[k] - self.phi[k - 1]
+        }
     }
 
     fn theta_dot(&self, k: usize) -> f64 {
-        if k == 0 { self.omega[0] } else { self.omega[k] - self.omega[k - 1] }
+        if k == 0 {
+            self.omega[0]
+        } else {
+            self.omega[k] - self.omega[k - 1]
+        }
     }
 
     /// Advances the rod by `dt` seconds (one implicit step; use at most a few ms).
@@ -364,7 +384,11 @@ impl Rod {
     /// state, in rad/s^2. The integrator does not use this; it is the ODE's right-hand side,
     /// for checks such as energy balance along the flow.
     pub fn acceleration(&mut self) -> Vec<f64> {
-        if self.solve_increment(0.0) { self.rhs.clone() } else { vec![f64::NAN; self.links()] }
+        if self.solve_increment(0.0) {
+            self.rhs.clone()
+        } else {
+            vec![f64::NAN; self.links()]
+        }
     }
 
     /// Assembles and solves the linearly implicit system for the velocity increment, leaving
@@ -373,8 +397,13 @@ impl Rod {
     fn solve_increment(&mut self, dt: f64) -> bool {
         let n = self.links();
         let p = &self.params;
-        let (ei, alpha, beta, air, g) =
-            (p.bending_stiffness, p.stiffening, p.material_damping, p.air_damping, p.gravity);
+        let (ei, alpha, beta, air, g) = (
+            p.bending_stiffness,
+            p.stiffening,
+            p.material_damping,
+            p.air_damping,
+            p.gravity,
+        );
         for j in 0..n {
             let (s, c) = self.phi[j].sin_cos();
             self.sin[j] = s;
@@ -439,8 +468,11 @@ impl Rod {
             if j > 0 {
                 ks_omega += -self.stiff_diag[j] * self.omega[j - 1];
             }
-            self.rhs[j] =
-                if dt > 0.0 { dt * self.force[j] - dt * dt * ks_omega } else { self.force[j] };
+            self.rhs[j] = if dt > 0.0 {
+                dt * self.force[j] - dt * dt * ks_omega
+            } else {
+                self.force[j]
+            };
         }
         if self.solver.factor().is_err() {
             return false;
@@ -534,14 +566,24 @@ mod tests {
     fn inertia_matrix_matches_direct_sum() {
         // H_jk = sum_i m_i a_ij a_ik (+ point masses, + rod inertia on the diagonal),
         // evaluated naively from the definition.
-        let rod = Rod::new(RodParams { elements_per_segment: 3, ..RodParams::default() }).unwrap();
+        let rod = Rod::new(RodParams {
+            elements_per_segment: 3,
+            ..RodParams::default()
+        })
+        .unwrap();
         let n = rod.links();
         for j in 0..n {
             for k in 0..n {
                 let mut v = 0.0;
                 for i in 0..n {
                     let a = |q: usize| {
-                        if q < i { rod.len[q] } else if q == i { rod.len[i] / 2.0 } else { 0.0 }
+                        if q < i {
+                            rod.len[q]
+                        } else if q == i {
+                            rod.len[i] / 2.0
+                        } else {
+                            0.0
+                        }
                     };
                     let b = |q: usize| if q <= i { rod.len[q] } else { 0.0 };
                     v += rod.mass[i] * a(j) * a(k) + rod.end_mass[i] * b(j) * b(k);
@@ -556,11 +598,17 @@ mod tests {
 
     #[test]
     fn rejects_bad_parameters() {
-        let err = Rod::new(RodParams { bending_stiffness: f64::NAN, ..RodParams::default() })
-            .unwrap_err();
+        let err = Rod::new(RodParams {
+            bending_stiffness: f64::NAN,
+            ..RodParams::default()
+        })
+        .unwrap_err();
         assert!(err.to_string().contains("bending_stiffness"));
-        let err =
-            Rod::new(RodParams { elements_per_segment: 1, ..RodParams::default() }).unwrap_err();
+        let err = Rod::new(RodParams {
+            elements_per_segment: 1,
+            ..RodParams::default()
+        })
+        .unwrap_err();
         assert!(err.to_string().contains("elements_per_segment"));
     }
 }

@@ -1,0 +1,449 @@
+//! `scr train` and `scr eval-model`: train a preset on a recording with progress, loss
+//! history (CSV, PNG, SVG), atomic checkpoints and exact resume; evaluate any model file.
+//!
+//! A run directory holds:
+//!
+//! | file | content |
+//! |---|---|
+//! | `train.json` | the training settings (written at the start) |
+//! | `checkpoint.scrckpt` | the last completed epoch: model, optimiser state, history |
+//! | `history.csv` | per epoch: horizon, lr, every training loss term, validation total |
+//! | `loss.png`, `loss.svg` | the loss history |
+//! | `model.scrmodel` | the trained model with its statistics (latent std, ranges) |
+//! | `eval.csv`, `eval.json` | the evaluation table |
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use burn::prelude::*;
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use scr_core::data::{Recording, StaticSetParams, derive_static_set};
+use scr_core::model::file::save_model;
+use scr_core::model::{LatentModel, ModelConfig, TrainedStats};
+use scr_core::train::Dataset;
+use scr_core::train::{
+    EpochRecord, EvalReport, EvalSettings, LossValues, TrainConfig, Trainer, evaluate,
+};
+
+use crate::{fsio, models::read_model, plot};
+
+/// Compute backend.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Backend {
+    /// burn's pure-Rust CPU backend (multi-threaded).
+    Flex,
+    /// burn's wgpu backend (Vulkan, Metal, DX12; needs a build with `--features wgpu`).
+    Wgpu,
+}
+
+/// Arguments of `scr train`.
+#[derive(Args, Debug)]
+#[command(
+    after_help = "Examples:\n  scr train --preset von --data data/twin_smooth.npz --val data/twin_steps.npz --out runs/von\n  scr train --preset von --data data/twin_smooth.npz --val data/twin_steps.npz --out runs/von --resume\n  scr train --preset koopman_abcd@paper --data smooth.npz --out runs/kabcd --backend wgpu\n\nPresets: <model>[@cpu|@paper|@tiny]; <model> is koopman, koopman_abcd, mlp, mlp_abcd, oscillator,\nvon or von_ablation1..7. @cpu (the default) fits one model in under 45 min on a 2-core CPU;\n@paper is the paper's 500-epoch protocol (175 for ablations)."
+)]
+pub struct TrainArgs {
+    /// Training preset, e.g. `von`, `von@paper`, `koopman_abcd@cpu`.
+    #[arg(long)]
+    preset: String,
+    /// Training recording (npz, the authors' layout).
+    #[arg(long)]
+    data: PathBuf,
+    /// Validation recording (e.g. the step recording). Without it the last 20 % of --data.
+    #[arg(long)]
+    val: Option<PathBuf>,
+    /// Static set for the hold test and the latent std (default: derived from --val).
+    #[arg(long = "static")]
+    static_set: Option<PathBuf>,
+    /// Run directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue from the run directory's last checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Compute backend.
+    #[arg(long, value_enum, default_value_t = Backend::Flex)]
+    backend: Backend,
+    /// Seed (initialisation and noise).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Override the preset's number of epochs.
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Stop after this many epochs in this invocation (the run stays resumable).
+    #[arg(long)]
+    max_epochs_now: Option<usize>,
+}
+
+/// Arguments of `scr eval-model`.
+#[derive(Args, Debug)]
+#[command(
+    after_help = "Example:\n  scr eval-model --model static/models/von.scrmodel --data data/twin_steps.npz --out von_eval.csv"
+)]
+pub struct EvalArgs {
+    /// Model file.
+    #[arg(long)]
+    model: PathBuf,
+    /// Validation recording (all of it is used).
+    #[arg(long)]
+    data: PathBuf,
+    /// Static set (default: derived from --data when it is a step recording).
+    #[arg(long = "static")]
+    static_set: Option<PathBuf>,
+    /// Write the table as CSV here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+fn device(backend: Backend) -> anyhow::Result<Device> {
+    match backend {
+        Backend::Flex => Ok(Device::flex()),
+        #[cfg(feature = "wgpu")]
+        Backend::Wgpu => Ok(Device::wgpu(Default::default())),
+        #[cfg(not(feature = "wgpu"))]
+        Backend::Wgpu => bail!(
+            "this build has no wgpu backend; rebuild with `cargo build --release -p scr-cli --features wgpu`"
+        ),
+    }
+}
+
+fn read_recording(path: &Path) -> anyhow::Result<Recording> {
+    Recording::from_npz(&fsio::read(path)?)
+        .with_context(|| format!("cannot load recording {}", path.display()))
+}
+
+fn static_from(steps: &Recording, model: &ModelConfig, what: &Path) -> Option<Dataset> {
+    let (set, _) = derive_static_set(steps, StaticSetParams::default()).ok()?;
+    let mut set = set;
+    set.dt = steps.dt;
+    Dataset::new(&set, model, &what.display().to_string()).ok()
+}
+
+/// Keeps this process's freed tensor memory for reuse: the training step allocates and frees
+/// the same large buffers every step, and glibc would otherwise return them to the kernel
+/// and page-fault them back in (measured: about 5 % of a step).
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only tunes the allocator; called before any training allocation.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
+}
+
+fn history_csv(history: &[EpochRecord]) -> String {
+    let mut s = String::from("epoch,horizon,lr,steps");
+    for n in LossValues::NAMES {
+        let _ = write!(s, ",train_{n}");
+    }
+    s.push_str(",val_total,val_recon_dyn\n");
+    for r in history {
+        let _ = write!(s, "{},{},{:e},{}", r.epoch, r.horizon, r.lr, r.steps);
+        for v in r.train.to_array() {
+            let _ = write!(s, ",{v:e}");
+        }
+        match r.val {
+            Some(v) => {
+                let _ = writeln!(s, ",{:e},{:e}", v.total, v.recon_dyn);
+            }
+            None => s.push_str(",,\n"),
+        }
+    }
+    s
+}
+
+/// The evaluation table as CSV (one row per model).
+pub fn eval_csv(reports: &[EvalReport]) -> String {
+    let mut s = String::from(
+        "model,windows,mse_0.5s,mse_1s,reconstruction,hold_states,hold_latent_drift,hold_image_mse,hold_image_mse_start,latent_std\n",
+    );
+    for r in reports {
+        let at = |n: usize| {
+            r.multi_step
+                .iter()
+                .find(|(h, _)| *h == n)
+                .map_or(f64::NAN, |(_, v)| *v)
+        };
+        let _ = writeln!(
+            s,
+            "{},{},{:e},{:e},{:e},{},{:e},{:e},{:e},{:e}",
+            r.model,
+            r.windows,
+            at(25),
+            at(50),
+            r.reconstruction,
+            r.hold_states,
+            r.hold_latent_drift,
+            r.hold_image_mse,
+            r.hold_image_mse_start,
+            r.latent_std
+        );
+    }
+    s
+}
+
+fn print_report(r: &EvalReport) {
+    println!(
+        "evaluation of {} ({} validation windows, {} static states):",
+        r.model, r.windows, r.hold_states
+    );
+    for (n, v) in &r.multi_step {
+        println!(
+            "  multi-step image MSE, {:>4.2} s ({n} steps): {v:.3e}",
+            *n as f64 * 0.02
+        );
+    }
+    println!(
+        "  reconstruction of the start frames:  {:.3e}",
+        r.reconstruction
+    );
+    println!(
+        "  static hold 500 steps: latent drift {:.3} latent std, image MSE {:.3e} (at start {:.3e})",
+        r.hold_latent_drift, r.hold_image_mse, r.hold_image_mse_start
+    );
+    println!("  latent std (for planning): {:.4}", r.latent_std);
+}
+
+/// `scr train`.
+pub fn train(args: TrainArgs) -> anyhow::Result<()> {
+    keep_freed_memory();
+    let (mut cfg, model_cfg) = TrainConfig::preset(&args.preset)?;
+    cfg.seed = args.seed;
+    if let Some(e) = args.epochs {
+        if e == 0 {
+            bail!("--epochs must be > 0");
+        }
+        cfg.epochs = e;
+    }
+    let base = device(args.backend)?;
+    let ad = base.clone().autodiff();
+    // Data first: every bad input is reported before any training.
+    let rec = read_recording(&args.data)?;
+    let data = Dataset::new(&rec, &model_cfg, &args.data.display().to_string())?;
+    let (val_data, val_range, train_range, val_rec) = match &args.val {
+        Some(p) => {
+            let vr = read_recording(p)?;
+            let vd = Dataset::new(&vr, &model_cfg, &p.display().to_string())?;
+            let n = vd.len;
+            (Some(vd), 0..n, 0..data.len, Some(vr))
+        }
+        None => {
+            let split = (data.len as f64 * cfg.train_fraction) as usize;
+            (None, split..data.len, 0..split, None)
+        }
+    };
+    let static_set = match (&args.static_set, &val_rec) {
+        (Some(p), _) => {
+            let r = read_recording(p)?;
+            Some(Dataset::new(&r, &model_cfg, &p.display().to_string())?)
+        }
+        (None, Some(vr)) => static_from(
+            vr,
+            &model_cfg,
+            args.val.as_deref().unwrap_or(Path::new("val")),
+        ),
+        (None, None) => None,
+    };
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let ckpt = args.out.join("checkpoint.scrckpt");
+    let mut trainer = if args.resume {
+        let bytes = fsio::read(&ckpt).context("--resume needs the run directory's checkpoint")?;
+        let t = Trainer::from_checkpoint(&bytes, Some(&cfg.name), &ad)
+            .with_context(|| format!("cannot resume from {}", ckpt.display()))?;
+        tracing::info!(
+            "resuming {} at epoch {}/{} (step {})",
+            t.config.name,
+            t.epochs_done(),
+            t.config.epochs,
+            t.steps()
+        );
+        t
+    } else {
+        if ckpt.exists() {
+            bail!(
+                "{} already holds a run; pass --resume to continue it or choose another --out",
+                args.out.display()
+            );
+        }
+        fsio::write_atomic(
+            &args.out.join("train.json"),
+            serde_json::to_string_pretty(&cfg)?.as_bytes(),
+        )?;
+        Trainer::new(cfg.clone(), model_cfg.clone(), &ad)?
+    };
+    trainer.check_data(&data, train_range.clone())?;
+    let eval_settings = EvalSettings::default();
+    if let Some(vd) = &val_data {
+        if vd.len < eval_settings.horizons.iter().max().copied().unwrap_or(50) + 3 {
+            bail!(
+                "{}: {} frames is too short for the evaluation horizon",
+                args.val
+                    .as_ref()
+                    .map_or(String::new(), |p| p.display().to_string()),
+                vd.len
+            );
+        }
+    }
+
+    let epochs = trainer.config.epochs;
+    let remaining: Vec<usize> = (trainer.epochs_done()..epochs).collect();
+    let total_steps: usize = remaining
+        .iter()
+        .map(|&e| trainer.epoch_batches(&data, train_range.clone(), e).len())
+        .sum();
+    let bar = ProgressBar::new(total_steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps, ETA {eta} {msg}",
+        )
+        .expect("progress template"),
+    );
+    let start = Instant::now();
+    let mut this_call = 0;
+    while !trainer.finished() {
+        if args.max_epochs_now.is_some_and(|m| this_call >= m) {
+            break;
+        }
+        let e = trainer.epochs_done();
+        let h = trainer.config.horizon(e);
+        let val = val_data
+            .as_ref()
+            .map(|d| (d, val_range.clone()))
+            .or(Some((&data, val_range.clone())));
+        let record = trainer.run_epoch(&data, train_range.clone(), val, &ad, &mut |s| {
+            bar.inc(1);
+            bar.set_message(format!(
+                "epoch {}/{epochs} H={h} loss {:.4e}",
+                s.epoch + 1,
+                s.loss.total
+            ));
+        })?;
+        this_call += 1;
+        bar.println(format!(
+            "epoch {:>3}/{epochs} H={:>2} lr {:.1e}: train {:.4e} (static {:.3e}, dyn img {:.3e}, latent {:.3e}) val {:.4e}",
+            record.epoch + 1,
+            record.horizon,
+            record.lr,
+            record.train.total,
+            record.train.recon_static,
+            record.train.recon_dyn,
+            record.train.dynamics,
+            record.val.map_or(f64::NAN, |v| v.total)
+        ));
+        if trainer.epochs_done() % trainer.config.checkpoint_every == 0 || trainer.finished() {
+            fsio::write_atomic(&ckpt, &trainer.checkpoint()?)?;
+        }
+        fsio::write_atomic(
+            &args.out.join("history.csv"),
+            history_csv(trainer.history()).as_bytes(),
+        )?;
+        plot::loss_history(
+            trainer.history(),
+            &format!("{} loss", trainer.config.name),
+            &args.out.join("loss.png"),
+            &args.out.join("loss.svg"),
+        )?;
+    }
+    bar.finish_and_clear();
+    if !trainer.finished() {
+        fsio::write_atomic(&ckpt, &trainer.checkpoint()?)?;
+        println!(
+            "stopped after epoch {}/{epochs} ({:.0} s); continue with the same command and --resume",
+            trainer.epochs_done(),
+            start.elapsed().as_secs_f64()
+        );
+        return Ok(());
+    }
+    tracing::info!(
+        "trained {} in {:.0} s",
+        trainer.config.name,
+        start.elapsed().as_secs_f64()
+    );
+
+    // Evaluate on the plain device, record the statistics in the model, save it.
+    let mut model = trainer.inference_model(&base)?;
+    let (eval_data, eval_range) = match &val_data {
+        Some(vd) => (vd, val_range.clone()),
+        None => (&data, val_range.clone()),
+    };
+    let report = evaluate(
+        &model,
+        eval_data,
+        eval_range,
+        static_set.as_ref(),
+        &eval_settings,
+    )?;
+    print_report(&report);
+    let stats = TrainedStats {
+        latent_std: report.latent_std,
+        pressure_range: data.pressure_range(train_range.clone()),
+        motion_envelope: data.motion_envelope(train_range),
+        train_preset: trainer.config.name.clone(),
+        epochs: trainer.epochs_done(),
+    };
+    model = with_stats(model, stats, &base)?;
+    fsio::write_atomic(&args.out.join("model.scrmodel"), &save_model(&model)?)?;
+    fsio::write_atomic(
+        &args.out.join("eval.csv"),
+        eval_csv(std::slice::from_ref(&report)).as_bytes(),
+    )?;
+    fsio::write_atomic(
+        &args.out.join("eval.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    println!("model: {}", args.out.join("model.scrmodel").display());
+    Ok(())
+}
+
+/// The same parameters under a config that carries `stats`.
+fn with_stats(
+    model: LatentModel,
+    stats: TrainedStats,
+    device: &Device,
+) -> anyhow::Result<LatentModel> {
+    let bytes = save_model(&model)?;
+    let mut cfg = model.config().clone();
+    cfg.trained = Some(stats);
+    cfg.validate()?;
+    // Rebuild the file with the new config and the same record.
+    let old = model.config().to_json();
+    let n = u32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]) as usize;
+    debug_assert_eq!(n, old.len());
+    let json = cfg.to_json();
+    let mut out = bytes[..12].to_vec();
+    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    out.extend_from_slice(json.as_bytes());
+    out.extend_from_slice(&bytes[16 + n..]);
+    Ok(scr_core::model::file::load_model(&out, device)?)
+}
+
+/// `scr eval-model`.
+pub fn eval_model(args: EvalArgs) -> anyhow::Result<()> {
+    let device = Device::flex();
+    let model = read_model(&args.model, &device)?;
+    let rec = read_recording(&args.data)?;
+    let data = Dataset::new(&rec, model.config(), &args.data.display().to_string())?;
+    let static_set = match &args.static_set {
+        Some(p) => Some(Dataset::new(
+            &read_recording(p)?,
+            model.config(),
+            &p.display().to_string(),
+        )?),
+        None => static_from(&rec, model.config(), &args.data),
+    };
+    let report = evaluate(
+        &model,
+        &data,
+        0..data.len,
+        static_set.as_ref(),
+        &EvalSettings::default(),
+    )?;
+    print_report(&report);
+    if let Some(out) = &args.out {
+        fsio::write_atomic(out, eval_csv(std::slice::from_ref(&report)).as_bytes())?;
+    }
+    Ok(())
+}

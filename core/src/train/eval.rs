@@ -1,0 +1,259 @@
+//! Evaluation of a trained model on recordings (nothing here exists in the authors' code):
+//!
+//! * **multi-step image MSE**: from evenly spaced validation frames, encode the frame with its
+//!   JVP latent velocity (central-difference observation velocity), roll the dynamics out
+//!   driven by the recorded pressures, decode every step, and average the pixel MSE to the
+//!   recorded frames over the first 25 steps (0.5 s) and the first 50 steps (1 s);
+//! * **static-hold drift**: from static states (saved image and pressure), hold the pressure
+//!   for 500 steps from zero velocity and measure how far the latent state and the decoded
+//!   image move;
+//! * the **latent std** the control cost divides errors by: the standard deviation of the
+//!   static states' latents per dimension, averaged over dimensions.
+
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::TrainError;
+use super::data::Dataset;
+use crate::model::params::tensor;
+use crate::model::{LatentModel, stack_delays};
+
+/// Evaluation settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalSettings {
+    /// Validation windows.
+    pub windows: usize,
+    /// Horizons (steps) at which the mean MSE is reported.
+    pub horizons: Vec<usize>,
+    /// Static states used for the hold test (at most).
+    pub hold_states: usize,
+    /// Steps held.
+    pub hold_steps: usize,
+}
+
+impl Default for EvalSettings {
+    fn default() -> Self {
+        Self {
+            windows: 50,
+            horizons: vec![25, 50],
+            hold_states: 50,
+            hold_steps: 500,
+        }
+    }
+}
+
+/// The evaluation of one model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// Model name.
+    pub model: String,
+    /// `(horizon steps, mean image MSE over steps 1..=horizon)`.
+    pub multi_step: Vec<(usize, f64)>,
+    /// Windows evaluated.
+    pub windows: usize,
+    /// Mean image MSE of the decoded encoded start frames (the autoencoder's floor).
+    pub reconstruction: f64,
+    /// Static states held.
+    pub hold_states: usize,
+    /// RMS latent displacement after the hold, in units of the latent std.
+    pub hold_latent_drift: f64,
+    /// Mean image MSE between the decoded held state and the static image.
+    pub hold_image_mse: f64,
+    /// Mean image MSE between the decoded initial state and the static image.
+    pub hold_image_mse_start: f64,
+    /// The latent std (see the module docs).
+    pub latent_std: f64,
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .unwrap_or_default()
+}
+
+fn mean_sq(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| ((x - y) as f64).powi(2))
+        .sum::<f64>()
+        / a.len().max(1) as f64
+}
+
+/// The latent std of the model's encoder means on `frames` (`(N, C, H, W)` flattened).
+pub fn latent_std(
+    model: &LatentModel,
+    data: &Dataset,
+    indices: &[usize],
+) -> Result<f64, TrainError> {
+    if indices.len() < 2 {
+        return Err(TrainError::Data(
+            "the latent std needs at least two states".into(),
+        ));
+    }
+    let device = Device::flex();
+    let [c, h, w] = data.shape;
+    let mut img = Vec::with_capacity(indices.len() * data.frame_len);
+    for &i in indices {
+        img.extend_from_slice(&data.frames[i * data.frame_len..(i + 1) * data.frame_len]);
+    }
+    let (mu, _) = model.encode(tensor(img, [indices.len(), c, h, w], &device))?;
+    let l = model.config().latent_dim;
+    let v = to_vec(mu);
+    let n = indices.len() as f64;
+    let mut total = 0.0;
+    for d in 0..l {
+        let mean = (0..indices.len()).map(|i| v[i * l + d] as f64).sum::<f64>() / n;
+        let var = (0..indices.len())
+            .map(|i| (v[i * l + d] as f64 - mean).powi(2))
+            .sum::<f64>()
+            / (n - 1.0);
+        total += var.sqrt();
+    }
+    Ok(total / l as f64)
+}
+
+/// Evaluates `model` (on a plain device) on validation frames `val` of `data` and, if given,
+/// on a static set.
+pub fn evaluate(
+    model: &LatentModel,
+    data: &Dataset,
+    val: std::ops::Range<usize>,
+    static_set: Option<&Dataset>,
+    settings: &EvalSettings,
+) -> Result<EvalReport, TrainError> {
+    let cfg = model.config();
+    let device = Device::flex();
+    let [c, h, w] = data.shape;
+    let l = cfg.latent_dim;
+    let m = cfg.actuation_dim;
+    let d = cfg.actuation_delays;
+    let horizon = settings.horizons.iter().copied().max().unwrap_or(25).max(1);
+    if val.len() < horizon + 3 {
+        return Err(TrainError::Data(format!(
+            "the validation part has {} frames; the evaluation needs more than {}",
+            val.len(),
+            horizon + 2
+        )));
+    }
+    // Start frames: evenly spaced, with a frame before (velocity) and `horizon` after.
+    let first = val.start + 1;
+    let last = val.end - horizon - 1;
+    let k = settings.windows.max(1).min(last - first + 1);
+    let starts: Vec<usize> = (0..k)
+        .map(|i| {
+            first
+                + if k == 1 {
+                    0
+                } else {
+                    i * (last - first) / (k - 1)
+                }
+        })
+        .collect();
+    let fl = data.frame_len;
+    let mut img = Vec::with_capacity(k * fl);
+    let mut vel = Vec::with_capacity(k * fl);
+    for &s in &starts {
+        img.extend_from_slice(&data.frames[s * fl..(s + 1) * fl]);
+        let (a, b) = (
+            &data.frames[(s + 1) * fl..(s + 2) * fl],
+            &data.frames[(s - 1) * fl..s * fl],
+        );
+        vel.extend(
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y) / (2.0 * data.dt as f32)),
+        );
+    }
+    let images = tensor(img.clone(), [k, c, h, w], &device);
+    let (mut z, mut zd) = model.encode_with_velocity(images, tensor(vel, [k, c, h, w], &device))?;
+    let reconstruction = mean_sq(&to_vec(model.decode(z.clone())), &img);
+    // Inputs per window: the recorded pressures from the start, delays from the history.
+    let hist = d.saturating_sub(1);
+    let stacked: Vec<Vec<f32>> = starts
+        .iter()
+        .map(|&s| {
+            let from = s.saturating_sub(hist);
+            let u = &data.pressure[from * m..(s + horizon) * m];
+            let st = stack_delays(u, m, d);
+            st[(s - from) * m * d..].to_vec()
+        })
+        .collect();
+    let mut per_step = Vec::with_capacity(horizon);
+    for t in 0..horizon {
+        let u: Vec<f32> = stacked
+            .iter()
+            .flat_map(|v| v[t * m * d..(t + 1) * m * d].iter().copied())
+            .collect();
+        let (zn, zdn) = model.step(z, zd, tensor(u, [k, m * d], &device))?;
+        let pred = to_vec(model.decode(zn.clone()));
+        let truth: Vec<f32> = starts
+            .iter()
+            .flat_map(|&s| {
+                data.frames[(s + t + 1) * fl..(s + t + 2) * fl]
+                    .iter()
+                    .copied()
+            })
+            .collect();
+        per_step.push(mean_sq(&pred, &truth));
+        z = zn;
+        zd = zdn;
+    }
+    let multi_step = settings
+        .horizons
+        .iter()
+        .map(|&n| {
+            (
+                n,
+                per_step[..n.min(horizon)].iter().sum::<f64>() / n.min(horizon).max(1) as f64,
+            )
+        })
+        .collect();
+
+    // Static hold and latent std.
+    let (mut hold_states, mut drift, mut hold_mse, mut hold_start, mut std) =
+        (0, f64::NAN, f64::NAN, f64::NAN, f64::NAN);
+    if let Some(st) = static_set {
+        let n = st.len.min(settings.hold_states);
+        if n >= 2 {
+            let idx: Vec<usize> = (0..n).collect();
+            std = latent_std(model, st, &idx)?;
+            let images = st.images(0, n, &device);
+            let truth = st.frames[..n * fl].to_vec();
+            let (z0, _) = model.encode(images)?;
+            let start_img = to_vec(model.decode(z0.clone()));
+            let u = st.inputs(0, n, 1, &device);
+            // Delay-stacked constant input: the same pressure in every slot.
+            let u = if d > 1 { Tensor::cat(vec![u; d], 1) } else { u };
+            let (mut z, mut zd) = (z0.clone(), z0.zeros_like());
+            for _ in 0..settings.hold_steps {
+                let (zn, zdn) = model.step(z, zd, u.clone())?;
+                z = zn;
+                zd = zdn;
+            }
+            let end_img = to_vec(model.decode(z.clone()));
+            let dz = to_vec(z - z0);
+            drift =
+                (dz.iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / (n * l) as f64).sqrt() / std;
+            hold_mse = mean_sq(&end_img, &truth);
+            hold_start = mean_sq(&start_img, &truth);
+            hold_states = n;
+        }
+    }
+    if !std.is_finite() {
+        // No static set: the spread of the validation start frames' latents.
+        let idx: Vec<usize> = starts.clone();
+        std = latent_std(model, data, &idx)?;
+    }
+    Ok(EvalReport {
+        model: cfg.name.clone(),
+        multi_step,
+        windows: k,
+        reconstruction,
+        hold_states,
+        hold_latent_drift: drift,
+        hold_image_mse: hold_mse,
+        hold_image_mse_start: hold_start,
+        latent_std: std,
+    })
+}

@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Trains the six shipped default models with the CPU preset on the twin recordings and
+# copies them to static/models/. Resumable: rerun after an interruption and every run
+# continues from its last checkpoint; finished runs are skipped.
+# Usage: ./train_models.sh [MODEL...]   (default: all six)
+set -euo pipefail
+cd "$(dirname "$0")"
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
+cargo build --release --locked -p scr-cli
+scr="$CARGO_TARGET_DIR/release/scr"
+[ -f data/twin_smooth.npz ] || "$scr" record --kind smooth --minutes 15 --seed 1 --out data/twin_smooth.npz
+[ -f data/twin_steps.npz ] || "$scr" record --kind steps --minutes 15 --seed 2 --out data/twin_steps.npz
+models=("$@")
+[ ${#models[@]} -gt 0 ] || models=(koopman mlp oscillator koopman_abcd mlp_abcd von)
+mkdir -p runs static/models
+for m in "${models[@]}"; do
+  run="runs/$m"
+  if [ ! -f "$run/model.scrmodel" ]; then
+    resume=()
+    [ -f "$run/checkpoint.scrckpt" ] && resume=(--resume)
+    "$scr" train --preset "$m@cpu" --data data/twin_smooth.npz --val data/twin_steps.npz --out "$run" "${resume[@]}"
+  fi
+  cp "$run/model.scrmodel" "static/models/$m.scrmodel"
+  cp "$run/eval.csv" "static/models/$m.eval.csv"
+  cp "$run/loss.png" "static/models/$m.loss.png"
+done

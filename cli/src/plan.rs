@@ -41,9 +41,10 @@ pub struct PlanArgs {
     /// Use only the first N targets of the file.
     #[arg(long)]
     limit: Option<usize>,
-    /// Scalar latent standard deviation of the model (errors are divided by it).
-    #[arg(long, default_value_t = 1.0)]
-    latent_std: f32,
+    /// Scalar latent standard deviation (errors are divided by it). Default: the one the
+    /// model file carries from training, else 1.
+    #[arg(long)]
+    latent_std: Option<f32>,
     /// Seed of the initial control noise (and of the twin).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -131,7 +132,10 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         targets,
         rest,
         rest_pressure: vec![0.001; cfg.actuation_dim],
-        latent_std: args.latent_std,
+        latent_std: args
+            .latent_std
+            .or(cfg.trained.as_ref().map(|t| t.latent_std as f32))
+            .unwrap_or(1.0),
         model: cfg.name.clone(),
         rig_max_pressure: TwinConfig::default().pressure.max_pressure,
     };

@@ -16,11 +16,11 @@
 
 use burn::module::Param;
 use burn::prelude::*;
-use burn::tensor::activation::{leaky_relu, sigmoid, softmax};
+use burn::tensor::activation::{sigmoid, softmax};
 
 use super::ModelError;
 use super::config::{AbcdConfig, ModelConfig};
-use super::layers::Pointwise;
+use super::layers::{Pointwise, leaky_relu};
 use super::params::{Init, ParamSource, tensor};
 
 const SLOPE: f64 = 0.2;

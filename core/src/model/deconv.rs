@@ -3,13 +3,13 @@
 
 use burn::module::Param;
 use burn::prelude::*;
-use burn::tensor::activation::{leaky_relu, sigmoid};
+use burn::tensor::activation::sigmoid;
 use burn::tensor::module::conv_transpose2d;
 use burn::tensor::ops::ConvTransposeOptions;
 
 use super::ModelError;
 use super::config::ModelConfig;
-use super::layers::Dense;
+use super::layers::{Dense, leaky_relu};
 use super::params::{Init, ParamSource, tensor};
 
 /// A 4x4, stride 2, padding 1 transposed convolution.

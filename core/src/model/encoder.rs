@@ -7,13 +7,12 @@
 
 use burn::module::Param;
 use burn::prelude::*;
-use burn::tensor::activation::leaky_relu;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 
 use super::ModelError;
 use super::config::ModelConfig;
-use super::layers::Dense;
+use super::layers::{Dense, leaky_relu};
 use super::params::{Init, ParamSource, tensor};
 
 const SLOPE: f64 = 0.2;

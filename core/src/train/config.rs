@@ -106,7 +106,7 @@ impl TrainConfig {
     ///
     /// The **cpu** profile keeps every loss, weight and the optimiser, and compresses time:
     /// 20 epochs that each visit every 8th batch (plain decoders; 2.5 passes over the data)
-    /// or every 16th batch (ABCD models; 1.25 passes), horizon 1, 3, 5, 10 from epochs 0, 2,
+    /// or every 12th batch (ABCD models; 1.7 passes), horizon 1, 3, 5, 10 from epochs 0, 2,
     /// 4, 6, warmup 1 epoch, lr x 0.2 at epoch 12 (ablations: 12 epochs, decay at 8).
     pub fn preset(name: &str) -> Result<(Self, ModelConfig), TrainError> {
         let (model, profile) = match name.split_once('@') {
@@ -192,9 +192,9 @@ impl TrainConfig {
         match profile {
             Profile::Paper => {}
             Profile::Cpu => {
-                // Plain decoders step in ~0.2 s, ABCD models in ~1.8 s at horizon 10 (batch 32,
-                // 2 cores): the ABCD models visit half as many batches per epoch.
-                cfg.batch_stride = if abcd { 16 } else { 8 };
+                // Plain decoders step in ~0.2 s, ABCD models in ~1.0 s at horizon 10 (batch 32,
+                // 2 cores): the ABCD models visit two thirds as many batches per epoch.
+                cfg.batch_stride = if abcd { 12 } else { 8 };
                 cfg.epochs = if ablation { 12 } else { 20 };
                 cfg.horizon_schedule = vec![[0, 1], [2, 3], [4, 5], [6, 10]];
                 cfg.warmup_epochs = 1;

@@ -124,7 +124,7 @@ fn static_from(steps: &Recording, model: &ModelConfig, what: &Path) -> Option<Da
 /// Keeps this process's freed tensor memory for reuse: the training step allocates and frees
 /// the same large buffers every step, and glibc would otherwise return them to the kernel
 /// and page-fault them back in (measured: about 5 % of a step).
-fn keep_freed_memory() {
+pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only tunes the allocator; called before any training allocation.
     unsafe {

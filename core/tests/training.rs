@@ -332,3 +332,62 @@ fn bad_training_data_is_refused_before_training() {
     .to_string();
     assert!(err.contains("autodiff device"), "{err}");
 }
+
+fn f32s(a: scr_core::data::Array) -> Vec<f32> {
+    match a.data {
+        scr_core::data::ArrayData::F32(v) => v,
+        scr_core::data::ArrayData::F64(v) => v.into_iter().map(|x| x as f32).collect(),
+        _ => panic!("float array expected"),
+    }
+}
+
+#[test]
+fn von_losses_match_pytorch_on_the_same_weights_and_batch() {
+    // Fixture written by `SCR_WRITE_LOSS_FIXTURE=... cargo bench -p scr-cli --bench train`:
+    // our initial VON weights, a twin batch, and bench/torch_train.py's loss terms on them.
+    let dir =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/torch_losses");
+    let device = Device::flex();
+    let wbytes = std::fs::read(dir.join("weights.npz")).unwrap();
+    let mut r = scr_core::data::NpzReader::new(&wbytes).unwrap();
+    let mut map = scr_core::model::TensorMap::new();
+    for name in r.names().to_vec() {
+        let a = r.read(&name).unwrap();
+        let shape = a.shape.clone();
+        map.insert(&name, shape, f32s(a)).unwrap();
+    }
+    let (cfg, model_cfg) = TrainConfig::preset("von@cpu").unwrap();
+    let model = LatentModel::from_source(model_cfg, &mut map, &device).unwrap();
+    map.finish().unwrap();
+    let bbytes = std::fs::read(dir.join("batch.npz")).unwrap();
+    let mut r = scr_core::data::NpzReader::new(&bbytes).unwrap();
+    let mut get = |k: &str| f32s(r.read(k).unwrap());
+    let batch = scr_core::train::Batch {
+        images: tensor(get("images"), [32, 1, 32, 32], &device),
+        images_dot: tensor(get("images_dot"), [32, 1, 32, 32], &device),
+        inputs: tensor(get("inputs"), [32, 4], &device),
+    };
+    let rest = scr_core::train::Batch {
+        images: tensor(get("rest_images"), [32, 1, 32, 32], &device),
+        images_dot: Tensor::zeros([32, 1, 32, 32], &device),
+        inputs: tensor(get("rest_inputs"), [32, 4], &device),
+    };
+    let noise = Noise {
+        eps: Tensor::zeros([32, 10], &device),
+        gumbel: None,
+    };
+    let ours = losses(&model, &batch, Some(&rest), 10, &cfg.weights, noise)
+        .values()
+        .to_array();
+    let expected: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("expected.json")).unwrap()).unwrap();
+    let theirs: Vec<f64> = expected["losses"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    for (i, name) in scr_core::train::LossValues::NAMES.iter().enumerate() {
+        close(ours[i], theirs[i], 1e-4, &format!("VON {name} vs PyTorch"));
+    }
+}

@@ -355,10 +355,25 @@ impl Abcd {
         // Node features are constant over pixels: one (P, maps) x (maps, Fd) product per sample.
         let attended = weights.clone().narrow(2, 0, m).matmul(features) // (B, P, Fd)
             + self.background_features.val().transpose().unsqueeze_dim::<3>(0) * weights.narrow(2, m, 1);
-        let coords = coords.unsqueeze_dim::<3>(0).expand([b, p, 2]);
-        let mut h: Tensor<2> = Tensor::cat(vec![attended, coords], 2).reshape([b * p, fd + 2]);
+        // First pixel layer split like the attention net's: features through the weight's
+        // feature columns, plus a per-pixel coordinate term shared by the batch (no concat).
+        let first = &self.pixel_decoder[0];
+        let w = first.weight.val(); // (D1, Fd + 2)
+        let d1 = w.dims()[0];
+        let feature_term = attended
+            .reshape([b * p, fd])
+            .matmul(w.clone().narrow(1, 0, fd).transpose()); // (BP, D1)
+        let coord_term =
+            coords.matmul(w.narrow(1, fd, 2).transpose()) + first.bias.val().unsqueeze_dim(0); // (P, D1)
+        let pre: Tensor<3> = feature_term.reshape([b, p, d1]) + coord_term.unsqueeze_dim::<3>(0);
+        let mut h: Tensor<2> = pre.reshape([b * p, d1]);
         let last = self.pixel_decoder.len() - 1;
-        for (i, layer) in self.pixel_decoder.iter().enumerate() {
+        h = if last == 0 {
+            sigmoid(h)
+        } else {
+            leaky_relu(h, SLOPE)
+        };
+        for (i, layer) in self.pixel_decoder.iter().enumerate().skip(1) {
             h = layer.forward_rows(h);
             h = if i < last {
                 leaky_relu(h, SLOPE)

@@ -1,36 +1,183 @@
-//! `scr-bridge`: the lab-PC daemon that will stream plans to the robot's pressure controller.
+//! `scr-bridge`: serves the browser app and streams plans to the rig at 50 Hz.
 //!
-//! The WebSocket server, rig drivers and safety layer are tracked in the bridge issue; this
-//! binary so far only proves the twin rig runs in real time inside it.
+//! ```text
+//! scr-bridge                                  # the physics twin, http://127.0.0.1:8080
+//! scr-bridge --rig serial --serial-port /dev/ttyUSB0
+//! scr-bridge --rig emulator                   # the twin behind a pseudo-terminal
+//! ```
 
-use std::time::{Duration, Instant};
+use std::io::BufRead;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
 
-use scr_core::twin::{FRAME_DT, Twin, TwinConfig};
+use anyhow::Context;
+use clap::{Parser, ValueEnum};
+use scr_bridge::rig::Rig;
+use scr_bridge::rig::serial::SerialRig;
+use scr_bridge::rig::twin::TwinRig;
+use scr_bridge::server::{Bridge, BridgeConfig, new_token};
 
-fn main() -> anyhow::Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    if args.iter().any(|a| a == "--help" || a == "-h") || args.is_empty() {
-        println!(
-            "scr-bridge: not yet a server. Run `scr-bridge --twin-smoke` to drive the physics \
-             twin at 50 Hz for 2 s and print the tip position."
-        );
-        return Ok(());
+/// Which rig to drive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum RigKind {
+    /// The physics twin in-process, in real time.
+    Twin,
+    /// The pressure controller on a serial port (--serial-port).
+    Serial,
+    /// The twin behind a pseudo-terminal (scr-rig-emulator), through the serial driver.
+    Emulator,
+}
+
+/// The lab-PC bridge: serves the app and streams plans to the robot's pressure controller.
+#[derive(Parser, Debug)]
+#[command(name = "scr-bridge", version, about)]
+struct Args {
+    /// Address to listen on. Only 127.0.0.1 is safe without further measures.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    listen: SocketAddr,
+    /// Rig.
+    #[arg(long, value_enum, default_value_t = RigKind::Twin)]
+    rig: RigKind,
+    /// Serial device of the pressure controller (with --rig serial).
+    #[arg(long)]
+    serial_port: Option<String>,
+    /// Serial baud rate.
+    #[arg(long, default_value_t = 115_200)]
+    baud: u32,
+    /// The app's directory.
+    #[arg(long, default_value = "static")]
+    static_dir: PathBuf,
+    /// Where recordings of executed plans are written.
+    #[arg(long, default_value = "recordings")]
+    recordings_dir: PathBuf,
+    /// Another allowed WebSocket Origin (repeatable); the bridge's own origins always are.
+    #[arg(long)]
+    allow_origin: Vec<String>,
+    /// Abort a streaming plan when the controller's heartbeats stop this long (ms).
+    #[arg(long, default_value_t = 1000)]
+    heartbeat_timeout_ms: u64,
+    /// Highest pressure a plan may command, bar (never above the rig's own limit).
+    #[arg(long, default_value_t = 0.9)]
+    max_pressure: f64,
+    /// Largest step-to-step change, bar.
+    #[arg(long, default_value_t = 0.1)]
+    max_step_change: f64,
+    /// Use this token instead of a random one (for scripted tests only).
+    #[arg(long, hide = true)]
+    token: Option<String>,
+    /// Twin seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn open_serial(path: &str, baud: u32, kind: &str) -> anyhow::Result<Box<dyn Rig>> {
+    let port = serialport::new(path, baud)
+        .timeout(Duration::from_millis(5))
+        .open_native()
+        .with_context(|| format!("cannot open serial port {path}"))?;
+    Ok(Box::new(
+        SerialRig::connect(Box::new(port), kind)
+            .with_context(|| format!("no pressure controller answers on {path}"))?,
+    ))
+}
+
+fn start_emulator(seed: u64) -> anyhow::Result<(std::process::Child, String)> {
+    let exe = std::env::current_exe()?.with_file_name("scr-rig-emulator");
+    let mut child = std::process::Command::new(&exe)
+        .args(["--seed", &seed.to_string()])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .with_context(|| format!("cannot start {}", exe.display()))?;
+    let stdout = child.stdout.take().context("emulator stdout")?;
+    let mut line = String::new();
+    std::io::BufReader::new(stdout).read_line(&mut line)?;
+    let path = line
+        .trim()
+        .strip_prefix("SCR_RIG_PTY=")
+        .with_context(|| format!("unexpected emulator output `{line}`"))?
+        .to_owned();
+    Ok((child, path))
+}
+
+#[tokio::main]
+async fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+    match run(Args::parse()).await {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
-    if args[0] != "--twin-smoke" {
-        anyhow::bail!("unknown argument `{}` (try --help)", args[0]);
+}
+
+async fn run(args: Args) -> anyhow::Result<()> {
+    let mut emulator = None;
+    let rig: Box<dyn Rig> = match args.rig {
+        RigKind::Twin => Box::new(TwinRig::new(args.seed)?),
+        RigKind::Serial => {
+            let p = args
+                .serial_port
+                .as_deref()
+                .context("--rig serial needs --serial-port (e.g. /dev/ttyUSB0)")?;
+            open_serial(p, args.baud, "serial")?
+        }
+        RigKind::Emulator => {
+            let (child, path) = start_emulator(args.seed)?;
+            tracing::info!("rig emulator on {path}");
+            emulator = Some(child);
+            open_serial(&path, args.baud, "emulator")?
+        }
+    };
+    let info = rig.info();
+    if !(args.max_pressure.is_finite() && args.max_pressure > 0.0) {
+        anyhow::bail!("--max-pressure must be > 0 bar, got {}", args.max_pressure);
     }
-    let mut twin = Twin::new(TwinConfig::default(), 0)?;
-    twin.command([0.0, 0.5, 0.0, 0.0])?;
-    let start = Instant::now();
-    for k in 1..=100u32 {
-        twin.advance();
-        let deadline = start + Duration::from_secs_f64(FRAME_DT) * k;
-        std::thread::sleep(deadline.saturating_duration_since(Instant::now()));
-    }
-    let obs = twin.observe();
-    println!(
-        "t = {:.2} s, tip = ({:.4}, {:.4}) m",
-        obs.time, obs.tip[0], obs.tip[1]
+    let token = args.token.clone().unwrap_or_else(new_token);
+    let mut config = BridgeConfig::new(
+        args.listen,
+        token,
+        info.channels,
+        info.max_pressure.min(args.max_pressure),
     );
+    config.static_dir = args.static_dir.clone();
+    config.recordings_dir = args.recordings_dir.clone();
+    config.allowed_origins = args.allow_origin.clone();
+    config.heartbeat_timeout = Duration::from_millis(args.heartbeat_timeout_ms);
+    config.limits.max_step_change = args.max_step_change;
+    if !args.static_dir.join("index.html").is_file() {
+        tracing::warn!(
+            "{} has no index.html: the app is not built there",
+            args.static_dir.display()
+        );
+    }
+    let bridge = Bridge::start(config, rig).await?;
+    println!(
+        "scr-bridge: rig {} ({}), {} channels, plans up to {:.2} bar",
+        info.kind,
+        info.firmware,
+        info.channels,
+        info.max_pressure.min(args.max_pressure)
+    );
+    println!("open {}", bridge.url());
+    use std::io::Write;
+    std::io::stdout().flush()?;
+    tokio::signal::ctrl_c()
+        .await
+        .context("waiting for Ctrl-C")?;
+    println!("shutting down: venting first");
+    bridge.shutdown().await;
+    if let Some(mut c) = emulator {
+        let _ = c.kill();
+    }
+    println!("vented; bye");
     Ok(())
 }

@@ -180,6 +180,17 @@ pub enum ErrorCode {
     RigFailure,
 }
 
+/// Error of the setpoint send times against the 50 Hz schedule (absolute deadlines).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    /// Median lateness, ms.
+    pub p50_ms: f64,
+    /// 99th percentile lateness, ms.
+    pub p99_ms: f64,
+    /// Largest lateness, ms.
+    pub max_ms: f64,
+}
+
 /// Bridge to client.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
@@ -231,6 +242,12 @@ pub enum ServerMessage {
         steps: usize,
         /// Whether it stopped early.
         aborted: bool,
+        /// Why it stopped early (abort, client lost, heartbeat missed, rig lost, shutdown).
+        #[serde(skip_serializing_if = "Option::is_none", default)]
+        reason: Option<String>,
+        /// How closely the 50 Hz schedule was kept.
+        #[serde(skip_serializing_if = "Option::is_none", default)]
+        timing: Option<Timing>,
     },
     /// Something was refused.
     Error {

@@ -304,6 +304,11 @@ pub fn decode(line: &[u8]) -> Result<Frame, FrameError> {
     })
 }
 
+/// Feeds `bytes` to `reader` and returns the decoded frames (convenience for drivers).
+pub fn decode_lines(reader: &mut LineReader, bytes: &[u8]) -> Vec<Result<Frame, FrameError>> {
+    reader.push(bytes)
+}
+
 /// Splits a byte stream into lines, dropping lines that grow past [`MAX_LINE`] (reported
 /// once as [`FrameError::TooLong`]) until the next newline.
 #[derive(Debug, Default)]

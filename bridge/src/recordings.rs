@@ -1,0 +1,154 @@
+//! Recordings of executed plans, in the recordings' npz layout (`images`, measured `p1..pK`,
+//! `commanded_p1..pK`, `trajectory_time`), written atomically into one directory and served
+//! at `/recordings/` (list) and `/recordings/<id>.npz`.
+//!
+//! Frame 0 is the observation before the first setpoint (`trajectory_time` 0); frame `k`
+//! is the observation after setpoint `k - 1`. Rigs without a camera record black frames.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use anyhow::Context;
+use scr_core::data::{Frames, Recording};
+
+use crate::rig::Sample;
+
+/// Camera side of recorded frames.
+pub const FRAME_SIDE: usize = 32;
+
+/// A run being recorded.
+#[derive(Debug, Clone)]
+pub struct RunLog {
+    channels: usize,
+    dt: f64,
+    images: Vec<u8>,
+    measured: Vec<f64>,
+    commanded: Vec<f64>,
+    frames: usize,
+}
+
+impl RunLog {
+    /// An empty log.
+    pub fn new(channels: usize, dt: f64) -> Self {
+        Self {
+            channels,
+            dt,
+            images: Vec::new(),
+            measured: Vec::new(),
+            commanded: Vec::new(),
+            frames: 0,
+        }
+    }
+
+    /// Adds one frame: the setpoint that was sent and what was measured after it.
+    pub fn push(&mut self, commanded: &[f64], s: &Sample) {
+        match &s.frame {
+            Some(f) if f.len() == FRAME_SIDE * FRAME_SIDE => self.images.extend_from_slice(f),
+            _ => self
+                .images
+                .extend(std::iter::repeat_n(0u8, FRAME_SIDE * FRAME_SIDE)),
+        }
+        let pad = |v: &[f64], n: usize| {
+            (0..n)
+                .map(|i| v.get(i).copied().unwrap_or(0.0))
+                .collect::<Vec<_>>()
+        };
+        self.measured.extend(pad(&s.measured, self.channels));
+        self.commanded.extend(pad(commanded, self.channels));
+        self.frames += 1;
+    }
+
+    /// Frames recorded.
+    pub fn len(&self) -> usize {
+        self.frames
+    }
+
+    /// Whether nothing was recorded.
+    pub fn is_empty(&self) -> bool {
+        self.frames == 0
+    }
+
+    /// The recording.
+    pub fn to_recording(&self) -> anyhow::Result<Recording> {
+        let frames = Frames::gray_u8(self.frames, FRAME_SIDE, FRAME_SIDE, self.images.clone());
+        let mut rec = Recording::new(frames, self.channels, self.measured.clone())?;
+        rec.dt = self.dt;
+        rec.commanded = Some(self.commanded.clone());
+        rec.trajectory_time = Some((0..self.frames).map(|k| k as f64 * self.dt).collect());
+        Ok(rec)
+    }
+}
+
+/// The directory of recordings.
+#[derive(Debug)]
+pub struct RecordingStore {
+    dir: PathBuf,
+    counter: AtomicU64,
+}
+
+impl RecordingStore {
+    /// Uses (and creates) `dir`.
+    pub fn new(dir: &Path) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create the recordings directory {}", dir.display()))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            counter: AtomicU64::new(0),
+        })
+    }
+
+    /// The directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Writes a run atomically; returns its id (`<unix seconds>-<n>-<plan id>`).
+    pub fn save(&self, plan_id: &str, log: &RunLog) -> anyhow::Result<String> {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let n = self.counter.fetch_add(1, Ordering::Relaxed);
+        let id = format!("{secs}-{n}-{plan_id}");
+        let bytes = log.to_recording()?.to_npz()?;
+        let mut tmp = tempfile::Builder::new()
+            .prefix(".rec-")
+            .suffix(".tmp")
+            .tempfile_in(&self.dir)?;
+        tmp.write_all(&bytes)?;
+        tmp.as_file().sync_all()?;
+        tmp.persist(self.dir.join(format!("{id}.npz")))
+            .map_err(|e| e.error)?;
+        Ok(id)
+    }
+
+    /// Ids of the stored recordings, sorted.
+    pub fn list(&self) -> Vec<String> {
+        let mut out: Vec<String> = std::fs::read_dir(&self.dir)
+            .map(|rd| {
+                rd.filter_map(|e| e.ok())
+                    .filter_map(|e| {
+                        e.file_name()
+                            .to_str()
+                            .and_then(|n| n.strip_suffix(".npz"))
+                            .map(str::to_owned)
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        out.sort();
+        out
+    }
+
+    /// The path of a recording id, if it is a valid, existing id.
+    pub fn path_of(&self, id: &str) -> Option<PathBuf> {
+        let ok = !id.is_empty()
+            && id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+            && !id.contains("..");
+        let p = self.dir.join(format!("{id}.npz"));
+        (ok && p.is_file()).then_some(p)
+    }
+}

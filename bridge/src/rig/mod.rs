@@ -1,0 +1,80 @@
+//! Rig drivers behind one trait: the physics twin in-process ([`twin::TwinRig`]) and the
+//! serial pressure controller ([`serial::SerialRig`], also used with the rig emulator behind
+//! a pseudo-terminal).
+//!
+//! The streaming thread owns the rig and calls [`Rig::tick`] once per 20 ms deadline: the
+//! setpoint goes out and the newest measurement comes back.
+
+pub mod serial;
+pub mod twin;
+
+/// What a rig says about itself.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RigInfo {
+    /// `twin`, `serial` or `emulator`.
+    pub kind: String,
+    /// Firmware version (from the handshake).
+    pub firmware: String,
+    /// Pressure channels.
+    pub channels: usize,
+    /// Valve limit per channel, bar.
+    pub max_pressure: f64,
+}
+
+/// One tick's measurement.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sample {
+    /// Measured chamber pressures, bar.
+    pub measured: Vec<f64>,
+    /// The camera frame (32x32 uint8), for the twin.
+    pub frame: Option<Vec<u8>>,
+}
+
+/// A rig failure.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum RigError {
+    /// The device is gone or does not answer.
+    #[error("rig lost: {0}")]
+    Lost(String),
+    /// The device answered something unexpected.
+    #[error("rig protocol: {0}")]
+    Protocol(String),
+    /// A setpoint was refused before it was sent.
+    #[error("setpoint refused: {0}")]
+    Refused(String),
+}
+
+/// A pressure rig driven at 50 Hz.
+pub trait Rig: Send {
+    /// Description (after the handshake).
+    fn info(&self) -> RigInfo;
+    /// Sends `setpoint` (bar, one per channel) and returns the current measurement.
+    fn tick(&mut self, setpoint: &[f64]) -> Result<Sample, RigError>;
+    /// Vents every chamber now.
+    fn vent(&mut self) -> Result<(), RigError>;
+    /// The current measurement without commanding anything (the first recorded frame).
+    fn observe(&mut self) -> Result<Sample, RigError>;
+}
+
+/// Checks a setpoint against the rig before it is sent: one finite value per channel in
+/// `0..=max`. The last line of defence; plans are validated before streaming.
+pub fn check_setpoint(info: &RigInfo, setpoint: &[f64]) -> Result<(), RigError> {
+    if setpoint.len() != info.channels {
+        return Err(RigError::Refused(format!(
+            "{} values for {} channels",
+            setpoint.len(),
+            info.channels
+        )));
+    }
+    if let Some((i, p)) = setpoint
+        .iter()
+        .enumerate()
+        .find(|(_, p)| !(p.is_finite() && **p >= 0.0 && **p <= info.max_pressure))
+    {
+        return Err(RigError::Refused(format!(
+            "channel {i}: {p} bar is outside 0..={} bar",
+            info.max_pressure
+        )));
+    }
+    Ok(())
+}

@@ -1,0 +1,189 @@
+//! The serial pressure controller ([`crate::serial::frame`] protocol) as a rig.
+//!
+//! Handshake: `$HELLO,1` -> `$FW,<version>,<channels>,<max_mbar>` within [`HANDSHAKE_TIMEOUT`].
+//! Each tick writes `$SP,<seq>,...` and waits up to [`MEASUREMENT_TIMEOUT`] for the
+//! matching `$MEAS,<seq>,...`. Garbage, bad checksums and stale measurements are logged and
+//! skipped; silence past the timeout is a lost rig (the firmware vents by itself after 200 ms
+//! without frames).
+
+use std::io::{ErrorKind, Read, Write};
+use std::time::{Duration, Instant};
+
+use super::{Rig, RigError, RigInfo, Sample, check_setpoint};
+use crate::serial::frame::{Frame, LineReader, SERIAL_PROTOCOL, decode_lines, encode};
+
+/// Longest wait for the firmware's handshake reply.
+pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_millis(1000);
+/// Longest wait for a measurement after a setpoint.
+pub const MEASUREMENT_TIMEOUT: Duration = Duration::from_millis(60);
+
+/// A byte stream to the firmware with a short read timeout (a serial port or a pty).
+pub trait Port: Read + Write + Send {}
+impl<T: Read + Write + Send> Port for T {}
+
+/// The serial rig.
+pub struct SerialRig {
+    port: Box<dyn Port>,
+    reader: LineReader,
+    seq: u32,
+    info: RigInfo,
+    last: Vec<f64>,
+}
+
+impl SerialRig {
+    /// Handshakes over `port` (which must have a read timeout of a few ms). `kind` is
+    /// `serial` or `emulator`.
+    pub fn connect(mut port: Box<dyn Port>, kind: &str) -> Result<Self, RigError> {
+        write_frame(
+            &mut port,
+            &Frame::Hello {
+                protocol: SERIAL_PROTOCOL,
+            },
+        )?;
+        let mut reader = LineReader::new();
+        let deadline = Instant::now() + HANDSHAKE_TIMEOUT;
+        loop {
+            for f in read_frames(&mut port, &mut reader, deadline)? {
+                match f {
+                    Ok(Frame::Firmware {
+                        version,
+                        channels,
+                        max_mbar,
+                    }) => {
+                        if channels == 0 || channels > 16 {
+                            return Err(RigError::Protocol(format!(
+                                "firmware reports {channels} channels"
+                            )));
+                        }
+                        let info = RigInfo {
+                            kind: kind.into(),
+                            firmware: version,
+                            channels,
+                            max_pressure: max_mbar as f64 / 1000.0,
+                        };
+                        return Ok(Self {
+                            port,
+                            reader,
+                            seq: 0,
+                            last: vec![0.0; channels],
+                            info,
+                        });
+                    }
+                    Ok(other) => tracing::warn!("serial handshake: ignoring {other:?}"),
+                    Err(e) => tracing::warn!("serial handshake: {e}"),
+                }
+            }
+            if Instant::now() >= deadline {
+                return Err(RigError::Lost(format!(
+                    "no `$FW` handshake reply within {} ms",
+                    HANDSHAKE_TIMEOUT.as_millis()
+                )));
+            }
+        }
+    }
+
+    fn wait_measurement(&mut self, seq: u32) -> Result<Vec<f64>, RigError> {
+        let deadline = Instant::now() + MEASUREMENT_TIMEOUT;
+        loop {
+            for f in read_frames(&mut self.port, &mut self.reader, deadline)? {
+                match f {
+                    Ok(Frame::Measurement { seq: s, mbar, .. }) if s == seq => {
+                        if mbar.len() != self.info.channels {
+                            return Err(RigError::Protocol(format!(
+                                "measurement with {} channels, expected {}",
+                                mbar.len(),
+                                self.info.channels
+                            )));
+                        }
+                        self.last = mbar.iter().map(|m| *m as f64 / 1000.0).collect();
+                        return Ok(self.last.clone());
+                    }
+                    Ok(Frame::Error { code, text }) => {
+                        return Err(RigError::Protocol(format!("firmware error {code}: {text}")));
+                    }
+                    Ok(_) => {}
+                    Err(e) => tracing::warn!("serial: skipping a bad frame: {e}"),
+                }
+            }
+            if Instant::now() >= deadline {
+                return Err(RigError::Lost(format!(
+                    "no measurement for setpoint {seq} within {} ms",
+                    MEASUREMENT_TIMEOUT.as_millis()
+                )));
+            }
+        }
+    }
+}
+
+fn write_frame(port: &mut Box<dyn Port>, f: &Frame) -> Result<(), RigError> {
+    port.write_all(encode(f).as_bytes())
+        .and_then(|()| port.flush())
+        .map_err(|e| RigError::Lost(format!("serial write: {e}")))
+}
+
+/// Reads what is available (blocking at most until the port's timeout) and decodes lines.
+fn read_frames(
+    port: &mut Box<dyn Port>,
+    reader: &mut LineReader,
+    deadline: Instant,
+) -> Result<Vec<Result<Frame, crate::serial::frame::FrameError>>, RigError> {
+    let mut buf = [0u8; 512];
+    loop {
+        match port.read(&mut buf) {
+            Ok(0) => return Err(RigError::Lost("serial device closed".into())),
+            Ok(n) => return Ok(decode_lines(reader, &buf[..n])),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted
+                ) =>
+            {
+                if Instant::now() >= deadline {
+                    return Ok(Vec::new());
+                }
+            }
+            Err(e) => return Err(RigError::Lost(format!("serial read: {e}"))),
+        }
+    }
+}
+
+impl Rig for SerialRig {
+    fn info(&self) -> RigInfo {
+        self.info.clone()
+    }
+
+    fn tick(&mut self, setpoint: &[f64]) -> Result<Sample, RigError> {
+        check_setpoint(&self.info, setpoint)?;
+        self.seq = self.seq.wrapping_add(1);
+        let mbar = setpoint
+            .iter()
+            .map(|p| (p * 1000.0).round() as u32)
+            .collect();
+        write_frame(
+            &mut self.port,
+            &Frame::Setpoint {
+                seq: self.seq,
+                mbar,
+            },
+        )?;
+        let measured = self.wait_measurement(self.seq)?;
+        Ok(Sample {
+            measured,
+            frame: None,
+        })
+    }
+
+    fn vent(&mut self) -> Result<(), RigError> {
+        self.seq = self.seq.wrapping_add(1);
+        write_frame(&mut self.port, &Frame::Vent { seq: self.seq })
+    }
+
+    fn observe(&mut self) -> Result<Sample, RigError> {
+        self.seq = self.seq.wrapping_add(1);
+        write_frame(&mut self.port, &Frame::Ping { seq: self.seq })?;
+        Ok(Sample {
+            measured: self.last.clone(),
+            frame: None,
+        })
+    }
+}

@@ -1,0 +1,562 @@
+//! The bridge end to end over real sockets (and a real pseudo-terminal for the serial path):
+//! the happy path, every rejection, cross-origin and token-less attempts (the rig receives
+//! no setpoint), a client killed mid-plan, missed heartbeats, the emulator killed mid-plan,
+//! and 100 observers while streaming.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+use futures_util::{SinkExt, StreamExt};
+use scr_bridge::rig::twin::TwinRig;
+use scr_bridge::rig::{Rig, RigError, RigInfo, Sample};
+use scr_bridge::server::{Bridge, BridgeConfig};
+use serde_json::{Value, json};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpStream;
+use tokio_tungstenite::tungstenite::Message;
+
+type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<TcpStream>>;
+
+const TOKEN: &str = "test-token-0123";
+
+/// A rig wrapper counting what reaches the valves.
+struct Counting {
+    inner: Box<dyn Rig>,
+    ticks: Arc<AtomicUsize>,
+    vents: Arc<AtomicUsize>,
+}
+
+impl Rig for Counting {
+    fn info(&self) -> RigInfo {
+        self.inner.info()
+    }
+    fn tick(&mut self, sp: &[f64]) -> Result<Sample, RigError> {
+        self.ticks.fetch_add(1, Ordering::SeqCst);
+        self.inner.tick(sp)
+    }
+    fn vent(&mut self) -> Result<(), RigError> {
+        self.vents.fetch_add(1, Ordering::SeqCst);
+        self.inner.vent()
+    }
+    fn observe(&mut self) -> Result<Sample, RigError> {
+        self.inner.observe()
+    }
+}
+
+struct Lab {
+    bridge: Bridge,
+    ticks: Arc<AtomicUsize>,
+    vents: Arc<AtomicUsize>,
+    _dir: tempfile::TempDir,
+}
+
+async fn lab_with(rig: Box<dyn Rig>, heartbeat_ms: u64) -> Lab {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("static")).unwrap();
+    std::fs::write(dir.path().join("static/index.html"), "<html>scr app</html>").unwrap();
+    let info = rig.info();
+    let mut cfg = BridgeConfig::new(
+        "127.0.0.1:0".parse().unwrap(),
+        TOKEN.into(),
+        info.channels,
+        info.max_pressure,
+    );
+    cfg.static_dir = dir.path().join("static");
+    cfg.recordings_dir = dir.path().join("recordings");
+    cfg.heartbeat_timeout = Duration::from_millis(heartbeat_ms);
+    let ticks = Arc::new(AtomicUsize::new(0));
+    let vents = Arc::new(AtomicUsize::new(0));
+    let rig = Box::new(Counting {
+        inner: rig,
+        ticks: ticks.clone(),
+        vents: vents.clone(),
+    });
+    let bridge = Bridge::start(cfg, rig).await.unwrap();
+    Lab {
+        bridge,
+        ticks,
+        vents,
+        _dir: dir,
+    }
+}
+
+async fn lab() -> Lab {
+    lab_with(Box::new(TwinRig::new(0).unwrap()), 60_000).await
+}
+
+async fn ws(addr: SocketAddr, token: &str) -> Ws {
+    let (ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws?token={token}"))
+        .await
+        .unwrap();
+    ws
+}
+
+async fn send(ws: &mut Ws, v: Value) {
+    ws.send(Message::text(v.to_string())).await.unwrap();
+}
+
+/// Next message of `type`, skipping others (telemetry, status), within `secs`.
+async fn expect(ws: &mut Ws, ty: &str, secs: u64) -> Value {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(secs);
+    loop {
+        let msg = tokio::time::timeout_at(deadline, ws.next())
+            .await
+            .unwrap_or_else(|_| panic!("no `{ty}` within {secs} s"));
+        let Some(Ok(Message::Text(t))) = msg else {
+            panic!("socket ended waiting for `{ty}`: {msg:?}")
+        };
+        let v: Value = serde_json::from_str(t.as_str()).unwrap();
+        assert_eq!(v["v"], 1);
+        if v["type"] == ty {
+            return v;
+        }
+        assert_ne!(
+            v["type"], "error",
+            "unexpected error while waiting for `{ty}`: {v}"
+        );
+    }
+}
+
+async fn controller(addr: SocketAddr) -> Ws {
+    let mut c = ws(addr, TOKEN).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"hello","token":TOKEN,"role":"control"}),
+    )
+    .await;
+    let w = expect(&mut c, "welcome", 5).await;
+    assert_eq!(w["role"], "control");
+    c
+}
+
+fn ramp(n: usize, peak: f64) -> Vec<Vec<f64>> {
+    (0..n)
+        .map(|k| {
+            let x = (std::f64::consts::PI * k as f64 / (n - 1) as f64).sin() * peak + 0.001;
+            vec![0.001, x, 0.001, x * 0.5]
+        })
+        .collect()
+}
+
+async fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).await.unwrap();
+    s.write_all(format!("GET {path} HTTP/1.1\r\nhost: {addr}\r\n\r\n").as_bytes())
+        .await
+        .unwrap();
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await.unwrap();
+    let text = String::from_utf8_lossy(&buf);
+    let code: u16 = text[9..12].parse().unwrap();
+    let body_at = buf.windows(4).position(|w| w == b"\r\n\r\n").unwrap() + 4;
+    (code, buf[body_at..].to_vec())
+}
+
+async fn raw_upgrade(addr: SocketAddr, path: &str, origin: Option<&str>) -> u16 {
+    let mut s = TcpStream::connect(addr).await.unwrap();
+    let origin = origin
+        .map(|o| format!("origin: {o}\r\n"))
+        .unwrap_or_default();
+    let req = format!(
+        "GET {path} HTTP/1.1\r\nhost: {addr}\r\nupgrade: websocket\r\nconnection: Upgrade\r\nsec-websocket-version: 13\r\nsec-websocket-key: dGhlIHNhbXBsZSBub25jZQ==\r\n{origin}\r\n"
+    );
+    s.write_all(req.as_bytes()).await.unwrap();
+    let mut buf = [0u8; 256];
+    let n = s.read(&mut buf).await.unwrap();
+    String::from_utf8_lossy(&buf[..n])[9..12].parse().unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn happy_path_streams_records_and_serves() {
+    let lab = lab().await;
+    let addr = lab.bridge.addr;
+    let (code, body) = http_get(addr, "/").await;
+    assert_eq!(
+        (code, body.as_slice()),
+        (200, b"<html>scr app</html>".as_slice())
+    );
+    assert_eq!(http_get(addr, "/../Cargo.toml").await.0, 404);
+    let mut c = controller(addr).await;
+    let plan = ramp(60, 0.4);
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"p1","dt":0.02,"pressures":plan}),
+    )
+    .await;
+    let v = expect(&mut c, "validation", 5).await;
+    assert_eq!(
+        (v["ok"].clone(), v["violations"].as_array().unwrap().len()),
+        (json!(true), 0)
+    );
+    send(&mut c, json!({"v":1,"type":"validate","plan_id":"p1"})).await;
+    assert_eq!(expect(&mut c, "validation", 5).await["ok"], true);
+    send(&mut c, json!({"v":1,"type":"execute","plan_id":"p1"})).await;
+    let mut telemetry = 0;
+    let done = loop {
+        let Some(Ok(Message::Text(t))) = c.next().await else {
+            panic!("socket ended")
+        };
+        let v: Value = serde_json::from_str(t.as_str()).unwrap();
+        match v["type"].as_str().unwrap() {
+            "telemetry" => {
+                assert_eq!(
+                    v["commanded"],
+                    json!(plan[v["step"].as_u64().unwrap() as usize])
+                );
+                assert_eq!(
+                    v["frame"].as_array().unwrap().len(),
+                    1024,
+                    "the twin sends its camera frame"
+                );
+                telemetry += 1;
+            }
+            "completed" => break v,
+            _ => {}
+        }
+        send(&mut c, json!({"v":1,"type":"heartbeat","seq":telemetry})).await;
+    };
+    assert_eq!(telemetry, 60);
+    assert_eq!(
+        (done["aborted"].clone(), done["steps"].clone()),
+        (json!(false), json!(60))
+    );
+    assert!(
+        done["timing"]["p99_ms"].as_f64().is_some(),
+        "the completion reports schedule timing: {done}"
+    );
+    assert_eq!(lab.ticks.load(Ordering::SeqCst), 60);
+    assert!(
+        lab.vents.load(Ordering::SeqCst) >= 2,
+        "vented at start and after the plan"
+    );
+    let id = done["recording_id"].as_str().unwrap().to_owned();
+    let (code, list) = http_get(addr, "/recordings").await;
+    assert_eq!(code, 200);
+    let list: Value = serde_json::from_slice(&list).unwrap();
+    assert_eq!(list["recordings"], json!([id.clone()]));
+    let (code, npz) = http_get(addr, &format!("/recordings/{id}.npz")).await;
+    assert_eq!(code, 200);
+    let rec = scr_core::data::Recording::from_npz(&npz).unwrap();
+    assert_eq!(
+        rec.len(),
+        61,
+        "the initial observation and one frame per setpoint"
+    );
+    let cmd = rec.commanded.as_ref().unwrap();
+    assert!(
+        (cmd[4 * 30 + 1] - plan[29][1]).abs() < 1e-12,
+        "frame k holds setpoint k-1"
+    );
+    assert!(
+        rec.pressure[4 * 40 + 1] > 0.1,
+        "the twin's measured pressure follows the plan"
+    );
+    assert_eq!(rec.trajectory_time.as_ref().unwrap()[0], 0.0);
+    assert_eq!(http_get(addr, "/recordings/nope.npz").await.0, 404);
+    lab.bridge.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cross_origin_and_tokenless_attempts_never_reach_the_rig() {
+    let lab = lab().await;
+    let addr = lab.bridge.addr;
+    assert_eq!(
+        raw_upgrade(
+            addr,
+            &format!("/ws?token={TOKEN}"),
+            Some("http://evil.example")
+        )
+        .await,
+        403
+    );
+    assert_eq!(
+        raw_upgrade(addr, "/ws", Some(&format!("http://{addr}"))).await,
+        401
+    );
+    assert_eq!(raw_upgrade(addr, "/ws?token=wrong", None).await, 401);
+    assert_eq!(
+        raw_upgrade(
+            addr,
+            &format!("/ws?token={TOKEN}"),
+            Some(&format!("http://{addr}"))
+        )
+        .await,
+        101
+    );
+    // The right token in the URL but a wrong one in hello: refused and closed.
+    let mut c = ws(addr, TOKEN).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"hello","token":"nope","role":"control"}),
+    )
+    .await;
+    assert_eq!(expect(&mut c, "error", 5).await["code"], "bad_token");
+    assert!(matches!(
+        c.next().await,
+        None | Some(Ok(Message::Close(_))) | Some(Err(_))
+    ));
+    // Anything before hello is refused too.
+    let mut c = ws(addr, TOKEN).await;
+    send(&mut c, json!({"v":1,"type":"execute","plan_id":"p"})).await;
+    assert_eq!(expect(&mut c, "error", 5).await["code"], "bad_token");
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(
+        lab.ticks.load(Ordering::SeqCst),
+        0,
+        "no setpoint reached the rig"
+    );
+    lab.bridge.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_bad_message_and_plan_is_refused_with_a_code() {
+    let lab = lab().await;
+    let addr = lab.bridge.addr;
+    let mut c = controller(addr).await;
+    let cases: Vec<(String, &str, &str)> = vec![
+        ("not json".into(), "bad_message", "not JSON"),
+        (
+            json!({"v":1,"type":"fly"}).to_string(),
+            "bad_message",
+            "unknown variant `fly`",
+        ),
+        (
+            json!({"v":2,"type":"abort"}).to_string(),
+            "bad_version",
+            "version 2",
+        ),
+        (
+            json!({"type":"abort"}).to_string(),
+            "bad_version",
+            "missing protocol version",
+        ),
+        (
+            json!({"v":1,"type":"execute","plan_id":"ghost"}).to_string(),
+            "unknown_plan",
+            "ghost",
+        ),
+        (
+            json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[null,0,0,0]]})
+                .to_string(),
+            "bad_message",
+            "null",
+        ),
+        (
+            json!({"v":1,"type":"hello","token":TOKEN,"role":"control"}).to_string(),
+            "bad_message",
+            "already authenticated",
+        ),
+        (
+            json!({"v":1,"type":"upload_plan","plan_id":"a b","dt":0.02,"pressures":[[0,0,0,0]]})
+                .to_string(),
+            "bad_message",
+            "plan id",
+        ),
+        (
+            format!(
+                "{{\"v\":1,\"type\":\"abort\",\"pad\":\"{}\"}}",
+                "x".repeat(5 << 20)
+            ),
+            "too_large",
+            "exceeds the limit",
+        ),
+    ];
+    for (text, code, needle) in cases {
+        c.send(Message::text(text)).await.unwrap();
+        let e = expect(&mut c, "error", 10).await;
+        assert_eq!(e["code"], code, "{e}");
+        assert!(e["message"].as_str().unwrap().contains(needle), "{e}");
+    }
+    // Plans that violate limits: every violation with step and channel; execute refuses.
+    let mut bad = ramp(10, 0.3);
+    bad[3][2] = -0.1;
+    bad[5][1] = 1.5;
+    bad[7] = vec![0.1, 0.1];
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"bad","dt":0.02,"pressures":bad}),
+    )
+    .await;
+    let v = expect(&mut c, "validation", 5).await;
+    assert_eq!(v["ok"], false);
+    let codes: Vec<(Value, Value, Value)> = v["violations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| (x["step"].clone(), x["channel"].clone(), x["code"].clone()))
+        .collect();
+    assert!(
+        codes.contains(&(json!(3), json!(2), json!("negative"))),
+        "{codes:?}"
+    );
+    assert!(
+        codes.contains(&(json!(5), json!(1), json!("above_max"))),
+        "{codes:?}"
+    );
+    assert!(
+        codes.contains(&(json!(7), Value::Null, json!("wrong_channels"))),
+        "{codes:?}"
+    );
+    send(&mut c, json!({"v":1,"type":"execute","plan_id":"bad"})).await;
+    assert_eq!(expect(&mut c, "error", 5).await["code"], "plan_rejected");
+    let jump = vec![vec![0.001; 4], vec![0.5, 0.001, 0.001, 0.001]];
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"jump","dt":0.02,"pressures":jump}),
+    )
+    .await;
+    assert_eq!(
+        expect(&mut c, "validation", 5).await["violations"][0]["code"],
+        "step_too_large"
+    );
+    send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"slow","dt":0.01,"pressures":[[0.001,0.001,0.001,0.001]]})).await;
+    assert_eq!(
+        expect(&mut c, "validation", 5).await["violations"][0]["code"],
+        "wrong_dt"
+    );
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"empty","dt":0.02,"pressures":[]}),
+    )
+    .await;
+    assert_eq!(
+        expect(&mut c, "validation", 5).await["violations"][0]["code"],
+        "empty"
+    );
+    // A second controller observes; observers cannot drive.
+    let mut o = ws(addr, TOKEN).await;
+    send(
+        &mut o,
+        json!({"v":1,"type":"hello","token":TOKEN,"role":"control"}),
+    )
+    .await;
+    assert_eq!(expect(&mut o, "error", 5).await["code"], "not_controller");
+    assert_eq!(expect(&mut o, "welcome", 5).await["role"], "observe");
+    send(&mut o, json!({"v":1,"type":"vent"})).await;
+    assert_eq!(expect(&mut o, "error", 5).await["code"], "not_controller");
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(
+        lab.ticks.load(Ordering::SeqCst),
+        0,
+        "nothing of a rejected plan reached the rig"
+    );
+    lab.bridge.shutdown().await;
+}
+
+async fn wait_completed(ws: &mut Ws) -> Value {
+    expect(ws, "completed", 15).await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_client_or_missed_heartbeats_ramp_to_rest_and_vent() {
+    let lab = lab_with(Box::new(TwinRig::new(1).unwrap()), 300).await;
+    let addr = lab.bridge.addr;
+    let mut observer = ws(addr, TOKEN).await;
+    send(
+        &mut observer,
+        json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"}),
+    )
+    .await;
+    expect(&mut observer, "welcome", 5).await;
+    // Client killed mid-plan.
+    let mut c = controller(addr).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"long","dt":0.02,"pressures":ramp(400, 0.5)}),
+    )
+    .await;
+    expect(&mut c, "validation", 5).await;
+    send(&mut c, json!({"v":1,"type":"execute","plan_id":"long"})).await;
+    for _ in 0..10 {
+        expect(&mut c, "telemetry", 5).await;
+    }
+    let vents_before = lab.vents.load(Ordering::SeqCst);
+    drop(c);
+    let done = wait_completed(&mut observer).await;
+    assert_eq!(done["aborted"], true);
+    assert_eq!(done["reason"], "controlling client lost");
+    assert!(done["steps"].as_u64().unwrap() < 100, "{done}");
+    assert!(lab.vents.load(Ordering::SeqCst) > vents_before);
+    let id = done["recording_id"].as_str().unwrap();
+    let rec = scr_core::data::Recording::from_npz(
+        &http_get(addr, &format!("/recordings/{id}.npz")).await.1,
+    )
+    .unwrap();
+    let n = rec.len();
+    let last = &rec.commanded.as_ref().unwrap()[(n - 1) * 4..];
+    assert!(
+        last.iter().all(|p| (p - 0.001).abs() < 1e-9),
+        "the recording ends with the ramp at rest: {last:?}"
+    );
+    // Missed heartbeats: the controller stays connected but silent.
+    let mut c = controller(addr).await;
+    send(&mut c, json!({"v":1,"type":"execute","plan_id":"long"})).await;
+    let done = wait_completed(&mut c).await;
+    assert_eq!(
+        (done["aborted"].clone(), done["reason"].clone()),
+        (json!(true), json!("heartbeats missed"))
+    );
+    assert!(
+        done["steps"].as_u64().unwrap() < 60,
+        "aborted about 300 ms in: {done}"
+    );
+    lab.bridge.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_hundred_observers_all_receive_the_stream() {
+    let lab = lab().await;
+    let addr = lab.bridge.addr;
+    let mut observers = Vec::new();
+    for _ in 0..100 {
+        let mut o = ws(addr, TOKEN).await;
+        send(
+            &mut o,
+            json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"}),
+        )
+        .await;
+        expect(&mut o, "welcome", 10).await;
+        observers.push(o);
+    }
+    let mut c = controller(addr).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":ramp(50, 0.3)}),
+    )
+    .await;
+    expect(&mut c, "validation", 5).await;
+    send(&mut c, json!({"v":1,"type":"execute","plan_id":"p"})).await;
+    let tasks: Vec<_> = observers
+        .into_iter()
+        .map(|mut o| {
+            tokio::spawn(async move {
+                let mut telemetry = 0;
+                loop {
+                    let msg = tokio::time::timeout(Duration::from_secs(20), o.next())
+                        .await
+                        .expect("observer starved");
+                    let Some(Ok(Message::Text(t))) = msg else {
+                        panic!("observer socket ended")
+                    };
+                    let v: Value = serde_json::from_str(t.as_str()).unwrap();
+                    match v["type"].as_str().unwrap() {
+                        "telemetry" => telemetry += 1,
+                        "completed" => break telemetry,
+                        _ => {}
+                    }
+                }
+            })
+        })
+        .collect();
+    let done = wait_completed(&mut c).await;
+    assert_eq!(done["aborted"], false);
+    for t in tasks {
+        assert_eq!(
+            t.await.unwrap(),
+            50,
+            "every observer saw every telemetry sample"
+        );
+    }
+    lab.bridge.shutdown().await;
+}

@@ -21,7 +21,17 @@
 //! {"v":1,"type":"rig_status","rig":{"kind":"twin","firmware":"twin-1","state":"streaming"}}
 //! {"v":1,"type":"validation","plan_id":"p1","ok":false,"violations":[{"step":3,"channel":2,"code":"above_max","message":"1.2 bar > 0.9 bar"}]}
 //! {"v":1,"type":"telemetry","t":1.24,"step":62,"commanded":[0.1,0.2,0.0,0.1],"measured":[0.09,0.19,0.0,0.1]}
-//! {"v":1,"type":"completed","plan_id":"p1","recording_id":"20261213-101500-p1","steps":200,"aborted":false}
+//! ```
+//!
+//! With the twin rig, telemetry also carries `"frame"`: the camera image, 1024 uint8 values
+//! (32 x 32, row-major, row 0 at the robot's base). Recordings of executed plans are listed
+//! at `GET /recordings` (`{"recordings":[id,...]}`) and downloaded at
+//! `GET /recordings/<id>.npz`. The WebSocket is `ws://<host>/ws?token=<token>`: the Origin
+//! (if sent) must be the bridge's own or allowlisted, and the token right, before the upgrade.
+//!
+//! ```json
+//! {"v":1,"type":"completed","plan_id":"p1","recording_id":"1797000000-0-p1","steps":200,"aborted":false,"timing":{"p50_ms":0.002,"p99_ms":1.1,"max_ms":3.9}}
+//! {"v":1,"type":"completed","plan_id":"p2","recording_id":"1797000060-1-p2","steps":31,"aborted":true,"reason":"controlling client lost"}
 //! {"v":1,"type":"error","code":"bad_token","message":"the access token is wrong"}
 //! ```
 

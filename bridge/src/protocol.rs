@@ -357,7 +357,7 @@ mod tests {
             .filter_map(|l| l.trim_start().strip_prefix("//! "))
             .filter(|l| l.starts_with("{\"v\""))
             .collect();
-        assert_eq!(examples.len(), 13);
+        assert_eq!(examples.len(), 14);
         for ex in &examples[..7] {
             let msg = decode_client(ex).unwrap_or_else(|e| panic!("{ex}: {e}"));
             assert_eq!(decode_client(&encode_client(&msg)).unwrap(), msg);

@@ -1,18 +1,18 @@
 #!/usr/bin/env bash
-# The main job. For now: record the lab datasets on the physics twin (15 min smooth
-# excitation for training, 15 min steps for validation, the static set derived from the
-# steps) and say where they went. Usage: ./demo.sh [OUT_DIR]   (default: data/)
+# The main job: the bridge with the physics-twin rig, serving the app and the shipped models
+# (static/) on http://127.0.0.1:8080; it prints the URL with this start's access token.
+# Also records the twin datasets into data/ if they are missing (a few seconds).
+# Usage: ./demo.sh [scr-bridge flags...]   e.g. ./demo.sh --rig emulator
 set -euo pipefail
 cd "$(dirname "$0")"
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
-out="${1:-data}"
-mkdir -p "$out"
-cargo build --release --locked -p scr-cli
-scr="$CARGO_TARGET_DIR/release/scr"
-"$scr" record --kind smooth --minutes 15 --seed 1 --out "$out/twin_smooth.npz"
-"$scr" record --kind steps --minutes 15 --seed 2 --out "$out/twin_steps.npz"
-"$scr" record --kind static --from "$out/twin_steps.npz" --out "$out/twin_static.npz"
-echo
-echo "Recordings (the authors' scr_match2 npz layout) are in $(cd "$out" && pwd):"
-ls -l "$out"/twin_*.npz
-echo "Load them in Python with: numpy.load('$out/twin_smooth.npz')"
+rustup target add wasm32-unknown-unknown >/dev/null 2>&1 || true
+cargo build --release --locked -p scr-cli -p scr-bridge
+bin="$CARGO_TARGET_DIR/release"
+mkdir -p data
+[ -f data/twin_smooth.npz ] || "$bin/scr" record --kind smooth --minutes 15 --seed 1 --out data/twin_smooth.npz
+[ -f data/twin_steps.npz ] || "$bin/scr" record --kind steps --minutes 15 --seed 2 --out data/twin_steps.npz
+[ -f data/twin_static.npz ] || "$bin/scr" record --kind static --from data/twin_steps.npz --out data/twin_static.npz
+echo "shipped models: $(ls static/models/*.scrmodel 2>/dev/null | xargs -n1 basename 2>/dev/null | tr '\n' ' ')"
+echo "recordings of executed plans go to recordings/ (also at http://127.0.0.1:8080/recordings)"
+exec "$bin/scr-bridge" --rig twin --static-dir static --recordings-dir recordings "$@"

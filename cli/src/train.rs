@@ -72,6 +72,9 @@ pub struct TrainArgs {
     /// Override the preset's number of epochs.
     #[arg(long)]
     epochs: Option<usize>,
+    /// Write a checkpoint every N epochs (default: the preset's; always at the end).
+    #[arg(long)]
+    checkpoint_every: Option<usize>,
     /// Stop after this many epochs in this invocation (the run stays resumable).
     #[arg(long)]
     max_epochs_now: Option<usize>,
@@ -216,6 +219,12 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             bail!("--epochs must be > 0");
         }
         cfg.epochs = e;
+    }
+    if let Some(n) = args.checkpoint_every {
+        if n == 0 {
+            bail!("--checkpoint-every must be > 0");
+        }
+        cfg.checkpoint_every = n;
     }
     let base = device(args.backend)?;
     let ad = base.clone().autodiff();

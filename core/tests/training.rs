@@ -391,3 +391,25 @@ fn von_losses_match_pytorch_on_the_same_weights_and_batch() {
         close(ours[i], theirs[i], 1e-4, &format!("VON {name} vs PyTorch"));
     }
 }
+
+#[test]
+fn gumbel_noise_perturbs_only_the_abcd_reconstructions() {
+    let rec = recording(12.0, 5);
+    let ad = Device::flex().autodiff();
+    let (cfg, mut model_cfg) = TrainConfig::preset("koopman_abcd@tiny").unwrap();
+    let data = Dataset::new(&rec, &model_cfg, "twin").unwrap();
+    let mut plain = Trainer::new(cfg.clone(), model_cfg.clone(), &ad).unwrap();
+    if let scr_core::model::DecoderConfig::Abcd(a) = &mut model_cfg.decoder {
+        a.gumbel_noise = 0.5;
+    }
+    let mut noisy = Trainer::new(cfg, model_cfg, &ad).unwrap();
+    let a = plain.step(&data, 300, 0, &ad).unwrap();
+    let b = noisy.step(&data, 300, 0, &ad).unwrap();
+    assert!(b.total.is_finite());
+    assert_ne!(
+        a.recon_static, b.recon_static,
+        "noise on the attention logits changes the decoded image"
+    );
+    assert_eq!(a.kl, b.kl, "the encoder is untouched");
+    assert_eq!(a.dynamics, b.dynamics, "the dynamics are untouched");
+}

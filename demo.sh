@@ -14,5 +14,5 @@ mkdir -p data
 [ -f data/twin_steps.npz ] || "$bin/scr" record --kind steps --minutes 15 --seed 2 --out data/twin_steps.npz
 [ -f data/twin_static.npz ] || "$bin/scr" record --kind static --from data/twin_steps.npz --out data/twin_static.npz
 echo "shipped models: $(ls static/models/*.scrmodel 2>/dev/null | xargs -n1 basename 2>/dev/null | tr '\n' ' ')"
-echo "recordings of executed plans go to recordings/ (also at http://127.0.0.1:8080/recordings)"
+echo "recordings of executed plans go to recordings/ (listed at /recordings on the bridge)"
 exec "$bin/scr-bridge" --rig twin --static-dir static --recordings-dir recordings "$@"

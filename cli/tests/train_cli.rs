@@ -266,3 +266,59 @@ fn bad_inputs_are_refused_before_training() {
     );
     assert!(!out.join("checkpoint.scrckpt").exists());
 }
+
+/// The Python with numpy: $SCR_PYTHON, else the project's .venv (./test.sh creates it).
+fn python() -> std::path::PathBuf {
+    if let Ok(p) = std::env::var("SCR_PYTHON") {
+        return p.into();
+    }
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    assert!(
+        venv.exists(),
+        "no Python with numpy: set SCR_PYTHON or run ./test.sh once"
+    );
+    venv
+}
+
+#[test]
+fn trains_on_a_recording_written_by_numpy_in_the_authors_layout() {
+    // Only the authors' keys (images uint8, p1..p4, trajectory_time), written by numpy with
+    // float32 pressures: what their notebooks save.
+    let dir = tempfile::tempdir().unwrap();
+    let ours = dir.path().join("ours.npz");
+    ok(&scr(&[
+        "record",
+        "--kind",
+        "smooth",
+        "--minutes",
+        "0.7",
+        "--seed",
+        "9",
+        "--out",
+        s(&ours),
+    ]));
+    let theirs = dir.path().join("theirs.npz");
+    let code = format!(
+        "import numpy as np\nd = np.load('{}')\nnp.savez('{}', images=d['images'], p1=d['p1'].astype(np.float32), p2=d['p2'].astype(np.float32), p3=d['p3'].astype(np.float32), p4=d['p4'].astype(np.float32), trajectory_time=d['trajectory_time'])\n",
+        s(&ours),
+        s(&theirs)
+    );
+    let out = Command::new(python()).args(["-c", &code]).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = dir.path().join("run");
+    let text = ok(&scr(&[
+        "train",
+        "--preset",
+        "koopman@tiny",
+        "--data",
+        s(&theirs),
+        "--out",
+        s(&run),
+    ]));
+    assert!(text.contains("multi-step image MSE"), "{text}");
+    assert!(run.join("model.scrmodel").exists());
+}

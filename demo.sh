@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# The main job: the bridge with the physics-twin rig, serving the app and the shipped models
+# The main job: builds the browser app, then runs the bridge with the physics-twin rig serving
+# the app and the shipped models
 # (static/) on http://127.0.0.1:8080; it prints the URL with this start's access token.
+# First run on a fresh machine: also installs wasm-bindgen-cli 0.2.130 (about 4 min).
 # Also records the twin datasets into data/ if they are missing (a few seconds).
 # Usage: ./demo.sh [scr-bridge flags...]   e.g. ./demo.sh --rig emulator
 set -euo pipefail
@@ -9,6 +11,12 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
 rustup target add wasm32-unknown-unknown >/dev/null 2>&1 || true
 cargo build --release --locked -p scr-cli -p scr-bridge
 bin="$CARGO_TARGET_DIR/release"
+# The browser app: wasm32 build + wasm-bindgen into static/pkg (offline once installed).
+if [ "$(wasm-bindgen --version 2>/dev/null)" != "wasm-bindgen 0.2.130" ]; then
+  cargo install wasm-bindgen-cli --version 0.2.130
+fi
+cargo build --release --locked -p scr-core -p scr-app --target wasm32-unknown-unknown
+wasm-bindgen --target web --no-typescript --out-dir static/pkg "$CARGO_TARGET_DIR/wasm32-unknown-unknown/release/scr-app.wasm"
 mkdir -p data
 [ -f data/twin_smooth.npz ] || "$bin/scr" record --kind smooth --minutes 15 --seed 1 --out data/twin_smooth.npz
 [ -f data/twin_steps.npz ] || "$bin/scr" record --kind steps --minutes 15 --seed 2 --out data/twin_steps.npz

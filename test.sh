@@ -15,14 +15,14 @@ if ! .venv/bin/python -c "import numpy" 2>/dev/null; then
 fi
 export SCR_PYTHON="$PWD/.venv/bin/python"
 
-echo "== native tests (release profile, shared with benches and builds)"
-cargo test --release --locked
+echo "== native tests of every crate, the app's logic included (release profile, shared with benches and builds)"
+cargo test --release --locked --workspace
 
 echo "== scr-core and the app build for wasm32-unknown-unknown"
 # One invocation, so both share one feature set and burn is compiled for wasm once.
 cargo build --release --locked -p scr-core -p scr-app --target wasm32-unknown-unknown
 
 echo "== benchmarks compile (run them with: cargo bench -p scr-core --bench twin)"
-cargo bench --locked --no-run
+cargo bench --locked --workspace --no-run
 
 echo "== all tests passed"

@@ -3,8 +3,8 @@
 //! natively and runs unchanged in the page.
 
 use burn::prelude::*;
-use scr_core::model::params::tensor;
 use scr_core::model::LatentModel;
+use scr_core::model::params::tensor;
 
 /// One model in the live view.
 pub struct LiveModel {
@@ -24,7 +24,10 @@ pub struct LiveModel {
 }
 
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default()
+    t.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .unwrap_or_default()
 }
 
 impl LiveModel {
@@ -35,7 +38,10 @@ impl LiveModel {
         let cfg = model.config().clone();
         let side = cfg.resolution;
         if rest_image.len() != cfg.channels * side * side {
-            return Err(format!("{name}: the model expects {}x{side}x{side} images", cfg.channels));
+            return Err(format!(
+                "{name}: the model expects {}x{side}x{side} images",
+                cfg.channels
+            ));
         }
         let x = tensor(rest_image.to_vec(), [1, cfg.channels, side, side], &device);
         let (z, _) = model.encode(x).map_err(|e| format!("{name}: {e}"))?;
@@ -68,17 +74,26 @@ impl LiveModel {
         let cfg = self.model.config();
         let m = cfg.actuation_dim;
         if pressures.len() != m {
-            return Err(format!("{}: {} pressures for {m} inputs", self.name, pressures.len()));
+            return Err(format!(
+                "{}: {} pressures for {m} inputs",
+                self.name,
+                pressures.len()
+            ));
         }
         let device = Device::flex();
         for _ in 0..steps {
             self.history.remove(0);
-            self.history.push(pressures.iter().map(|&p| p as f32).collect());
+            self.history
+                .push(pressures.iter().map(|&p| p as f32).collect());
             let u: Vec<f32> = self.history.iter().flatten().copied().collect();
             let n = u.len();
             let (z, zd) = self
                 .model
-                .step(self.z.clone(), self.z_dot.clone(), tensor(u, [1, n], &device))
+                .step(
+                    self.z.clone(),
+                    self.z_dot.clone(),
+                    tensor(u, [1, n], &device),
+                )
                 .map_err(|e| format!("{}: {e}", self.name))?;
             self.z = z;
             self.z_dot = zd;
@@ -108,17 +123,30 @@ mod tests {
     #[test]
     fn models_step_under_pressure_and_reset_to_rest() {
         let mut twin = Twin::new(TwinConfig::default(), 0).unwrap();
-        let rest: Vec<f32> = twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect();
+        let rest: Vec<f32> = twin
+            .observe()
+            .image
+            .iter()
+            .map(|&v| v as f32 / 255.0)
+            .collect();
         for preset in ["koopman", "von"] {
-            let model = LatentModel::new(ModelConfig::preset(preset).unwrap(), 1, &Device::flex()).unwrap();
+            let model =
+                LatentModel::new(ModelConfig::preset(preset).unwrap(), 1, &Device::flex()).unwrap();
             let mut live = LiveModel::new(preset, model, &rest).unwrap();
             let at_rest = live.latent.clone();
             live.advance(&[0.0, 0.8, 0.0, 0.8], 25).unwrap();
-            assert_ne!(live.latent, at_rest, "{preset}: pressure moves the latent state");
+            assert_ne!(
+                live.latent, at_rest,
+                "{preset}: pressure moves the latent state"
+            );
             assert_eq!(live.rgba().len(), 32 * 32 * 4);
             live.reset();
             assert_eq!(live.latent, at_rest);
-            assert!(live.advance(&[0.1], 1).unwrap_err().contains("1 pressures for 4 inputs"));
+            assert!(
+                live.advance(&[0.1], 1)
+                    .unwrap_err()
+                    .contains("1 pressures for 4 inputs")
+            );
         }
     }
 }

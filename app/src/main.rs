@@ -21,7 +21,14 @@ use scr_core::twin::{Twin, TwinConfig};
 use wasm_bindgen::{Clamped, JsCast};
 
 /// The shipped models, in display order.
-const SHIPPED: [&str; 6] = ["koopman", "koopman_abcd", "mlp", "mlp_abcd", "oscillator", "von"];
+const SHIPPED: [&str; 6] = [
+    "koopman",
+    "koopman_abcd",
+    "mlp",
+    "mlp_abcd",
+    "oscillator",
+    "von",
+];
 
 /// What the page shows about a loaded model.
 #[derive(Clone, Debug, PartialEq)]
@@ -31,17 +38,29 @@ struct Shown {
 }
 
 fn now_ms() -> f64 {
-    web_sys::window().and_then(|w| w.performance()).map_or(0.0, |p| p.now())
+    web_sys::window()
+        .and_then(|w| w.performance())
+        .map_or(0.0, |p| p.now())
 }
 
 fn draw(name: &str, rgba: &[u8], side: u32) {
-    let Some(doc) = web_sys::window().and_then(|w| w.document()) else { return };
-    let Some(canvas) = doc.get_element_by_id(&format!("view-{name}")).and_then(|e| e.dyn_into::<web_sys::HtmlCanvasElement>().ok()) else {
+    let Some(doc) = web_sys::window().and_then(|w| w.document()) else {
         return;
     };
-    let Ok(Some(ctx)) = canvas.get_context("2d") else { return };
-    let Ok(ctx) = ctx.dyn_into::<web_sys::CanvasRenderingContext2d>() else { return };
-    if let Ok(img) = web_sys::ImageData::new_with_u8_clamped_array_and_sh(Clamped(rgba), side, side) {
+    let Some(canvas) = doc
+        .get_element_by_id(&format!("view-{name}"))
+        .and_then(|e| e.dyn_into::<web_sys::HtmlCanvasElement>().ok())
+    else {
+        return;
+    };
+    let Ok(Some(ctx)) = canvas.get_context("2d") else {
+        return;
+    };
+    let Ok(ctx) = ctx.dyn_into::<web_sys::CanvasRenderingContext2d>() else {
+        return;
+    };
+    if let Ok(img) = web_sys::ImageData::new_with_u8_clamped_array_and_sh(Clamped(rgba), side, side)
+    {
         let _ = ctx.put_image_data(&img, 0.0, 0.0);
     }
 }
@@ -49,7 +68,11 @@ fn draw(name: &str, rgba: &[u8], side: u32) {
 fn rest_image() -> Vec<f32> {
     // The rest observation: the twin's camera at rest (the lab this app is shipped for).
     let mut twin = Twin::new(TwinConfig::default(), 0).expect("default twin config is valid");
-    twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect()
+    twin.observe()
+        .image
+        .iter()
+        .map(|&v| v as f32 / 255.0)
+        .collect()
 }
 
 #[component]
@@ -58,7 +81,12 @@ fn App() -> impl IntoView {
     let (shown, set_shown) = signal(Vec::<Shown>::new());
     let (status, set_status) = signal(String::from("loading the shipped models…"));
     let (range, set_range) = signal(vec![[0.0f64, 0.0]; 4]);
-    let kpa = [RwSignal::new(0.1), RwSignal::new(0.1), RwSignal::new(0.1), RwSignal::new(0.1)];
+    let kpa = [
+        RwSignal::new(0.1),
+        RwSignal::new(0.1),
+        RwSignal::new(0.1),
+        RwSignal::new(0.1),
+    ];
     let (running, set_running) = signal(true);
     let (speed, set_speed) = signal(1.0f64);
     let (fps, set_fps) = signal(0.0f64);
@@ -73,7 +101,9 @@ fn App() -> impl IntoView {
             for name in SHIPPED {
                 let url = format!("models/{name}.scrmodel");
                 let loaded = match fetch::bytes(&url).await {
-                    Ok(bytes) => load_model(&bytes, &Device::flex()).map_err(|e| format!("{url}: {e}")),
+                    Ok(bytes) => {
+                        load_model(&bytes, &Device::flex()).map_err(|e| format!("{url}: {e}"))
+                    }
                     Err(e) => Err(e),
                 };
                 match loaded.and_then(|m| LiveModel::new(name, m, &rest)) {
@@ -87,7 +117,12 @@ fn App() -> impl IntoView {
                             None => "untrained".into(),
                         };
                         draw(name, &live.rgba(), cfg.resolution as u32);
-                        set_shown.update(|s| s.push(Shown { name: name.to_owned(), summary }));
+                        set_shown.update(|s| {
+                            s.push(Shown {
+                                name: name.to_owned(),
+                                summary,
+                            })
+                        });
                         sim.borrow_mut().push(live);
                     }
                     Err(e) => errors.push(e),
@@ -95,9 +130,16 @@ fn App() -> impl IntoView {
             }
             set_range.set(units::union_range(&ranges, 4));
             set_status.set(if errors.is_empty() {
-                format!("{} models running on the CPU backend (wasm)", sim.borrow().len())
+                format!(
+                    "{} models running on the CPU backend (wasm)",
+                    sim.borrow().len()
+                )
             } else {
-                format!("loaded {} models; not loaded: {}", sim.borrow().len(), errors.join("; "))
+                format!(
+                    "loaded {} models; not loaded: {}",
+                    sim.borrow().len(),
+                    errors.join("; ")
+                )
             });
         });
     }

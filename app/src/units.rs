@@ -32,7 +32,12 @@ pub fn extrapolated(pressures: &[f64], range: &[[f64; 2]]) -> Vec<usize> {
 pub fn union_range(ranges: &[Vec<[f64; 2]>], channels: usize) -> Vec<[f64; 2]> {
     (0..channels)
         .map(|c| {
-            ranges.iter().filter_map(|r| r.get(c)).fold([f64::INFINITY, f64::NEG_INFINITY], |[a, b], [lo, hi]| [a.min(*lo), b.max(*hi)])
+            ranges
+                .iter()
+                .filter_map(|r| r.get(c))
+                .fold([f64::INFINITY, f64::NEG_INFINITY], |[a, b], [lo, hi]| {
+                    [a.min(*lo), b.max(*hi)]
+                })
         })
         .map(|[a, b]| if a.is_finite() { [a, b] } else { [0.0, 0.0] })
         .collect()

@@ -69,7 +69,7 @@ pub struct TrainArgs {
     /// Seed (initialisation and noise).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Override the preset's number of epochs.
+    /// Override the preset's number of epochs (with --resume: extend a finished or running run).
     #[arg(long)]
     epochs: Option<usize>,
     /// Write a checkpoint every N epochs (default: the preset's; always at the end).
@@ -260,8 +260,19 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     let ckpt = args.out.join("checkpoint.scrckpt");
     let mut trainer = if args.resume {
         let bytes = fsio::read(&ckpt).context("--resume needs the run directory's checkpoint")?;
-        let t = Trainer::from_checkpoint(&bytes, Some(&cfg.name), &ad)
+        let mut t = Trainer::from_checkpoint(&bytes, Some(&cfg.name), &ad)
             .with_context(|| format!("cannot resume from {}", ckpt.display()))?;
+        // `--epochs` on resume extends (or shortens) the run; the rest of the settings are the
+        // checkpoint's.
+        if let Some(e) = args.epochs {
+            if e < t.epochs_done() {
+                bail!(
+                    "--epochs {e} is below the {} epochs already done",
+                    t.epochs_done()
+                );
+            }
+            t.config.epochs = e;
+        }
         tracing::info!(
             "resuming {} at epoch {}/{} (step {})",
             t.config.name,

@@ -156,6 +156,43 @@ fn train_resume_and_evaluate() {
         std::fs::read(full.join("history.csv")).unwrap()
     );
 
+    // A finished run can be extended.
+    let text = ok(&scr(&[
+        "train",
+        "--preset",
+        "koopman@tiny",
+        "--data",
+        s(&data),
+        "--out",
+        s(&parts),
+        "--resume",
+        "--epochs",
+        "4",
+    ]));
+    assert!(text.contains("multi-step image MSE"), "{text}");
+    assert_eq!(
+        std::fs::read_to_string(parts.join("history.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        5
+    );
+    fails(
+        &scr(&[
+            "train",
+            "--preset",
+            "koopman@tiny",
+            "--data",
+            s(&data),
+            "--out",
+            s(&parts),
+            "--resume",
+            "--epochs",
+            "2",
+        ]),
+        "below the 4 epochs",
+    );
+
     // eval-model on the trained model, and its CSV.
     let table = dir.path().join("eval.csv");
     let text = ok(&scr(&[

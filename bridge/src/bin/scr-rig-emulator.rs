@@ -5,7 +5,7 @@
 //! It prints `SCR_RIG_PTY=<path>` (the device to pass as `--serial-port`) and serves until
 //! killed. Each `$SP` commands the twin, advances it 20 ms and answers `$MEAS` with the same
 //! sequence number; `$VENT` vents; `$PING` is acknowledged; like firmware, it vents by
-//! itself when no frame arrives for 200 ms.
+//! itself when no frame arrives for 100 ms.
 //!
 //! Usage: `scr-rig-emulator [--link PATH] [--seed N]`
 
@@ -139,8 +139,8 @@ fn main() -> anyhow::Result<()> {
                 let _ = master.write_all(encode(&r).as_bytes());
             }
         }
-        if pressurised && last_frame.elapsed() > Duration::from_millis(200) {
-            eprintln!("emulator: no frame for 200 ms, venting");
+        if pressurised && last_frame.elapsed() > Duration::from_millis(100) {
+            eprintln!("emulator: no frame for 100 ms, venting");
             twin.command([0.0; 4])?;
             pressurised = false;
         }

@@ -3,7 +3,7 @@
 //! Handshake: `$HELLO,1` -> `$FW,<version>,<channels>,<max_mbar>` within [`HANDSHAKE_TIMEOUT`].
 //! Each tick writes `$SP,<seq>,...` and waits up to [`MEASUREMENT_TIMEOUT`] for the
 //! matching `$MEAS,<seq>,...`. Garbage, bad checksums and stale measurements are logged and
-//! skipped; silence past the timeout is a lost rig (the firmware vents by itself after 200 ms
+//! skipped; silence past the timeout is a lost rig (the firmware vents by itself after 100 ms
 //! without frames).
 
 use std::io::{ErrorKind, Read, Write};

@@ -20,7 +20,8 @@
 //! | fw -> host | `$ACK,<seq>` | acknowledgement |
 //! | fw -> host | `$ERR,<code>,<text>` | firmware error |
 //!
-//! Firmware must vent on its own if no frame arrives for 200 ms.
+//! Firmware must vent on its own if no frame arrives for 100 ms (five missed 50 Hz setpoints):
+//! the bridge cannot reach a device it has lost, so this is what vents within 100 ms then.
 //!
 //! Example: `$SP,42,1,200,0,100*2E36`.
 

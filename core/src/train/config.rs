@@ -107,7 +107,8 @@ impl TrainConfig {
     /// The **cpu** profile keeps every loss, weight and the optimiser, and compresses time:
     /// 20 epochs that each visit every 8th batch (plain decoders; 2.5 passes over the data)
     /// or every 12th batch (ABCD models; 1.7 passes), horizon 1, 3, 5, 10 from epochs 0, 2,
-    /// 4, 6, warmup 1 epoch, lr x 0.2 at epoch 12 (ablations: 12 epochs, decay at 8).
+    /// 4, 6 (ABCD models: 0, 8, 10, 12, the autoencoder first), warmup 1 epoch, lr x 0.2 at
+    /// epoch 12 (ABCD: 16; ablations: 12 epochs, horizon from 0, 5, 6, 7, decay at 10).
     pub fn preset(name: &str) -> Result<(Self, ModelConfig), TrainError> {
         let (model, profile) = match name.split_once('@') {
             Some((m, p)) => (m, p),
@@ -196,9 +197,22 @@ impl TrainConfig {
                 // 2 cores): the ABCD models visit two thirds as many batches per epoch.
                 cfg.batch_stride = if abcd { 12 } else { 8 };
                 cfg.epochs = if ablation { 12 } else { 20 };
-                cfg.horizon_schedule = vec![[0, 1], [2, 3], [4, 5], [6, 10]];
+                // The ABCD models first learn the autoencoder at H = 1: measured on the twin,
+                // the ABCD sits at the mean-image MSE (1.15e-2) for about 550 steps before its
+                // attention localises the robot (PyTorch on the same losses does the same);
+                // multi-step losses on still-poor predictions, started earlier, hold the
+                // decoder on the mean image (a VON run stayed there for 1300 steps).
+                cfg.horizon_schedule = match (abcd, ablation) {
+                    (false, _) => vec![[0, 1], [2, 3], [4, 5], [6, 10]],
+                    (true, false) => vec![[0, 1], [8, 3], [10, 5], [12, 10]],
+                    (true, true) => vec![[0, 1], [5, 3], [6, 5], [7, 10]],
+                };
                 cfg.warmup_epochs = 1;
-                cfg.decay_every = if ablation { 8 } else { 12 };
+                cfg.decay_every = match (abcd, ablation) {
+                    (false, false) => 12,
+                    (true, false) => 16,
+                    (_, true) => 10,
+                };
                 cfg.checkpoint_every = 1;
             }
             Profile::Tiny => {

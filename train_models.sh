@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Trains the six shipped default models with the CPU preset on the twin recordings and
 # copies them to static/models/. Resumable: rerun after an interruption and every run
-# continues from its last checkpoint; finished runs are skipped.
+# continues from its last checkpoint (runs/<model>/checkpoint.scrckpt, also in a fresh clone
+# when a session committed it); shipped models without a run are skipped.
 # Usage: ./train_models.sh [MODEL...]   (default: all six)
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -15,6 +16,10 @@ models=("$@")
 mkdir -p runs static/models
 for m in "${models[@]}"; do
   run="runs/$m"
+  if [ -f "static/models/$m.scrmodel" ] && [ ! -f "$run/checkpoint.scrckpt" ]; then
+    echo "$m: shipped in static/models (delete static/models/$m.scrmodel to retrain)"
+    continue
+  fi
   if [ ! -f "$run/model.scrmodel" ]; then
     resume=()
     [ -f "$run/checkpoint.scrckpt" ] && resume=(--resume)

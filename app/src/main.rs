@@ -20,15 +20,8 @@ use scr_core::model::file::load_model;
 use scr_core::twin::{Twin, TwinConfig};
 use wasm_bindgen::{Clamped, JsCast};
 
-/// The shipped models, in display order.
-const SHIPPED: [&str; 6] = [
-    "koopman",
-    "koopman_abcd",
-    "mlp",
-    "mlp_abcd",
-    "oscillator",
-    "von",
-];
+/// The shipped models, in display order: the six main presets.
+const SHIPPED: &[&str] = scr_core::model::PRESETS.split_at(6).0;
 
 /// What the page shows about a loaded model.
 #[derive(Clone, Debug, PartialEq)]
@@ -98,7 +91,7 @@ fn App() -> impl IntoView {
             let rest = rest_image();
             let mut errors = Vec::new();
             let mut ranges = Vec::new();
-            for name in SHIPPED {
+            for &name in SHIPPED {
                 let url = format!("models/{name}.scrmodel");
                 let loaded = match fetch::bytes(&url).await {
                     Ok(bytes) => {

@@ -22,7 +22,7 @@ use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use scr_core::data::{Recording, StaticSetParams, derive_static_set};
 use scr_core::model::file::save_model;
-use scr_core::model::{LatentModel, ModelConfig, TrainedStats};
+use scr_core::model::{ModelConfig, TrainedStats};
 use scr_core::train::Dataset;
 use scr_core::train::{
     EpochRecord, EvalReport, EvalSettings, LossValues, TrainConfig, Trainer, evaluate,
@@ -404,7 +404,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         train_preset: trainer.config.name.clone(),
         epochs: trainer.epochs_done(),
     };
-    model = with_stats(model, stats, &base)?;
+    model = model.with_trained(stats)?;
     fsio::write_atomic(&args.out.join("model.scrmodel"), &save_model(&model)?)?;
     fsio::write_atomic(
         &args.out.join("eval.csv"),
@@ -416,28 +416,6 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     )?;
     println!("model: {}", args.out.join("model.scrmodel").display());
     Ok(())
-}
-
-/// The same parameters under a config that carries `stats`.
-fn with_stats(
-    model: LatentModel,
-    stats: TrainedStats,
-    device: &Device,
-) -> anyhow::Result<LatentModel> {
-    let bytes = save_model(&model)?;
-    let mut cfg = model.config().clone();
-    cfg.trained = Some(stats);
-    cfg.validate()?;
-    // Rebuild the file with the new config and the same record.
-    let old = model.config().to_json();
-    let n = u32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]) as usize;
-    debug_assert_eq!(n, old.len());
-    let json = cfg.to_json();
-    let mut out = bytes[..12].to_vec();
-    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
-    out.extend_from_slice(json.as_bytes());
-    out.extend_from_slice(&bytes[16 + n..]);
-    Ok(scr_core::model::file::load_model(&out, device)?)
 }
 
 /// `scr eval-model`.

@@ -133,6 +133,15 @@ impl LatentModel {
         })
     }
 
+    /// The same model carrying `stats` (what training measured) in its config.
+    pub fn with_trained(mut self, stats: TrainedStats) -> Result<Self, ModelError> {
+        let mut cfg = self.config.clone();
+        cfg.trained = Some(stats);
+        cfg.validate()?;
+        self.config = cfg;
+        Ok(self)
+    }
+
     /// The model's config.
     pub fn config(&self) -> &ModelConfig {
         &self.config

@@ -11,7 +11,8 @@
 //!   Origin and token checks before the upgrade, one controller, and the watchdog.
 
 pub mod http;
-pub mod protocol;
+/// The wire format, shared with the browser app (it lives in `scr-core`, which builds for wasm).
+pub use scr_core::protocol;
 pub mod recordings;
 pub mod rig;
 pub mod safety;

@@ -12,5 +12,6 @@
 pub mod control;
 pub mod data;
 pub mod model;
+pub mod protocol;
 pub mod train;
 pub mod twin;

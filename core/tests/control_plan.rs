@@ -318,3 +318,54 @@ fn targets_from_observations_saved_states_and_drawings() {
             .contains("non-finite")
     );
 }
+
+#[test]
+fn waypoint_times_place_each_target_where_the_user_put_it() {
+    let (_, dynamics) = flat("koopman");
+    let rest = LatentTarget {
+        z: vec![0.0; 10],
+        z_dot: vec![0.0; 10],
+    };
+    let mut settings = ControlSettings::preset("dynamic_normal").unwrap();
+    settings.optimiser.iterations = 3;
+    let request = |settings: ControlSettings| PlanRequest {
+        settings,
+        targets: vec![target(0.3, 0.0), target(-0.2, 0.0)],
+        rest: rest.clone(),
+        rest_pressure: vec![0.001; 4],
+        latent_std: 0.5,
+        model: "m".into(),
+        rig_max_pressure: 2.0,
+    };
+    let even = make_plan(&dynamics, &request(settings.clone()), &mut |_, _| true).unwrap();
+    // Evenly spaced by default: round(j * 199 / 3) for rest, two targets, rest.
+    let at: Vec<usize> = even.evaluation.iter().map(|e| e.0).collect();
+    assert_eq!(at, vec![1, 67, 134, 200]);
+    // The same times given explicitly reproduce the plan exactly.
+    let mut same = settings.clone();
+    same.waypoint_steps = Some(vec![0, 66, 133, 199]);
+    assert_eq!(
+        make_plan(&dynamics, &request(same), &mut |_, _| true).unwrap(),
+        even
+    );
+    // Other times move the targets (and change the optimised pressures).
+    let mut early = settings.clone();
+    early.waypoint_steps = Some(vec![0, 20, 40, 199]);
+    let p = make_plan(&dynamics, &request(early), &mut |_, _| true).unwrap();
+    assert_eq!(
+        p.evaluation,
+        vec![(1, None), (21, Some(0)), (41, Some(1)), (200, None)]
+    );
+    assert_ne!(p.pressures, even.pressures);
+    // Bad times name the field.
+    for bad in [vec![0, 40, 20, 199], vec![1, 20, 40, 199], vec![0, 20, 40, 150]] {
+        let mut s = settings.clone();
+        s.waypoint_steps = Some(bad.clone());
+        let e = make_plan(&dynamics, &request(s), &mut |_, _| true).unwrap_err();
+        assert!(e.to_string().contains("waypoint_steps"), "{bad:?}: {e}");
+    }
+    let mut s = settings.clone();
+    s.waypoint_steps = Some(vec![0, 50, 199]);
+    let e = make_plan(&dynamics, &request(s), &mut |_, _| true).unwrap_err();
+    assert!(e.to_string().contains("3 times for 4 waypoints"), "{e}");
+}

@@ -5,7 +5,7 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
 use super::ControlError;
-use super::problem::{ControlSettings, LatentTarget, assign, waypoint_steps};
+use super::problem::{ControlSettings, LatentTarget, assign};
 use super::rollout::Rollout;
 
 /// The terms of the cost at one iterate.
@@ -76,7 +76,7 @@ pub fn cost_and_gradient(
     let l = targets[0].z.len();
     let n = 2 * l;
     let w = &settings.weights;
-    let steps = waypoint_steps(targets.len(), t_len);
+    let steps = settings.steps_of_waypoints(targets.len());
     let which = assign(&steps, t_len, settings.assignment);
     let inv_s = 1.0 / latent_std as f64;
     let dt = dt as f64;

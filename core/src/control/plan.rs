@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::optimize::{CostTerms, Segment, optimise_segment};
-use super::problem::{ControlSettings, LatentTarget, waypoint_steps};
+use super::problem::{ControlSettings, LatentTarget};
 use super::rollout::Rollout;
 use super::{ControlError, FlatDynamics};
 
@@ -148,6 +148,19 @@ pub fn make_plan(
                 ),
             });
         }
+        if let Some(steps) = &s.waypoint_steps
+            && steps.len() != refs.len()
+        {
+            return Err(ControlError::Invalid {
+                field: "waypoint_steps".into(),
+                why: format!(
+                    "{} times for {} waypoints (rest, {} targets, rest)",
+                    steps.len(),
+                    refs.len(),
+                    request.targets.len()
+                ),
+            });
+        }
         let mut seg = s.clone();
         seg.waypoints = refs.len();
         vec![(refs, seg)]
@@ -203,7 +216,7 @@ pub fn make_plan(
             plan.evaluation
                 .extend((2..=seg.horizon).map(|j| (offset + j, label(refs[0]))));
         } else {
-            for (j, &t) in waypoint_steps(refs.len(), seg.horizon).iter().enumerate() {
+            for (j, &t) in seg.steps_of_waypoints(refs.len()).iter().enumerate() {
                 plan.evaluation.push((offset + t + 1, label(refs[j])));
             }
         }

@@ -85,6 +85,11 @@ pub struct ControlSettings {
     pub optimiser: OptimiserSettings,
     /// Setpoint presets: targets are chained segments, each `horizon` long, ending at rest.
     pub setpoint: bool,
+    /// Dynamic plans: the state index (`0..horizon`) at which each waypoint of the segment
+    /// (rest, the targets in order, rest) is due, strictly increasing from 0 to
+    /// `horizon - 1`. `None` spaces them evenly ([`waypoint_steps`]), as the paper does.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waypoint_steps: Option<Vec<usize>>,
 }
 
 /// The paper's six presets.
@@ -181,6 +186,7 @@ impl ControlSettings {
             weights,
             optimiser,
             setpoint,
+            waypoint_steps: None,
         })
     }
 
@@ -220,6 +226,28 @@ impl ControlSettings {
                 ),
             );
         }
+        if let Some(steps) = &self.waypoint_steps {
+            if self.setpoint {
+                return bad(
+                    "waypoint_steps",
+                    "setpoint plans hold each target for the horizon; waypoint times apply to dynamic plans".into(),
+                );
+            }
+            let increasing = steps.windows(2).all(|w| w[0] < w[1]);
+            if steps.len() < 2
+                || steps[0] != 0
+                || steps[steps.len() - 1] != self.horizon - 1
+                || !increasing
+            {
+                return bad(
+                    "waypoint_steps",
+                    format!(
+                        "{steps:?} must increase strictly from 0 to {} (the last state of the horizon)",
+                        self.horizon - 1
+                    ),
+                );
+            }
+        }
         let o = &self.optimiser;
         if !(o.u_max.is_finite() && o.u_max > 0.0 && o.u_max <= rig_max_pressure) {
             return bad(
@@ -249,6 +277,17 @@ impl ControlSettings {
             );
         }
         Ok(())
+    }
+}
+
+impl ControlSettings {
+    /// The state indices of `k` waypoints: the user's [`Self::waypoint_steps`] when they are
+    /// `k`, else evenly spaced.
+    pub fn steps_of_waypoints(&self, k: usize) -> Vec<usize> {
+        match &self.waypoint_steps {
+            Some(s) if s.len() == k => s.clone(),
+            _ => waypoint_steps(k, self.horizon),
+        }
     }
 }
 

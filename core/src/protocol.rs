@@ -336,6 +336,31 @@ pub fn encode_server(msg: &ServerMessage) -> String {
     .unwrap_or_default()
 }
 
+/// Parses one bridge message (for clients: the browser app and tests), checking the version.
+pub fn decode_server(text: &str) -> Result<ServerMessage, DecodeError> {
+    let value: serde_json::Value = serde_json::from_str(text).map_err(|e| DecodeError {
+        code: ErrorCode::BadMessage,
+        message: format!("the bridge sent something that is not JSON: {e}"),
+    })?;
+    match value.get("v").and_then(|v| v.as_u64()) {
+        Some(v) if v == PROTOCOL_VERSION as u64 => {}
+        other => {
+            return Err(DecodeError {
+                code: ErrorCode::BadVersion,
+                message: format!(
+                    "the bridge speaks protocol version {}, this app {PROTOCOL_VERSION}",
+                    other.map_or("(none)".to_string(), |v| v.to_string())
+                ),
+            });
+        }
+    }
+    let env: Envelope<ServerMessage> = serde_json::from_value(value).map_err(|e| DecodeError {
+        code: ErrorCode::BadMessage,
+        message: format!("unknown bridge message: {e}"),
+    })?;
+    Ok(env.body)
+}
+
 /// Serialises a client message with its version (for clients and tests).
 pub fn encode_client(msg: &ClientMessage) -> String {
     serde_json::to_string(&Envelope {
@@ -370,7 +395,14 @@ mod tests {
                 serde_json::from_value(body).unwrap_or_else(|e| panic!("{ex}: {e}"));
             let back: serde_json::Value = serde_json::from_str(&encode_server(&msg)).unwrap();
             assert_eq!(back, v, "{ex}");
+            assert_eq!(decode_server(ex).unwrap(), msg, "{ex}");
         }
+        assert_eq!(decode_server("<html>").unwrap_err().code, ErrorCode::BadMessage);
+        let e = decode_server("{\"v\":9,\"type\":\"welcome\"}").unwrap_err();
+        assert_eq!(e.code, ErrorCode::BadVersion);
+        assert!(e.message.contains("version 9"), "{}", e.message);
+        let e = decode_server("{\"v\":1,\"type\":\"party\"}").unwrap_err();
+        assert!(e.message.contains("party"), "{}", e.message);
     }
 
     #[test]

@@ -1,0 +1,199 @@
+//! Target design: which saved states and drawings a plan should reach, in which order and
+//! when. Setpoint presets hold each target for a time and return to rest; dynamic presets pass
+//! through the targets as an ordered trajectory, evenly spaced (the paper) or at the times the
+//! user gives. The result is a [`PlanJob`] for the planner worker.
+
+use scr_core::control::ControlSettings;
+use serde::{Deserialize, Serialize};
+
+use crate::library::{EntryKind, Library};
+use crate::planner::{PlanJob, TargetImage};
+
+/// The step of the models and the rig, s.
+pub const DT: f64 = 0.02;
+
+/// One target of a design.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DesignItem {
+    /// Library entry id.
+    pub entry: u64,
+    /// Dynamic presets: when the target is due, s from the start (all or none of the items).
+    pub time_s: Option<f64>,
+}
+
+/// A target design.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Design {
+    /// Control preset (one of the paper's six).
+    pub preset: String,
+    /// Targets in order.
+    pub items: Vec<DesignItem>,
+    /// Setpoints: how long each target is held (the segment horizon), s; `None` keeps the
+    /// preset's. Dynamic: the trajectory's duration, s; `None` keeps the preset's.
+    pub duration_s: Option<f64>,
+}
+
+impl Design {
+    /// The control settings of this design: the preset with its horizon and waypoint times.
+    pub fn settings(&self) -> Result<ControlSettings, String> {
+        let mut s = ControlSettings::preset(&self.preset).map_err(|e| e.to_string())?;
+        if let Some(d) = self.duration_s {
+            if !(d.is_finite() && d >= 2.0 * DT) {
+                return Err(format!("the duration {d} s must be at least {} s", 2.0 * DT));
+            }
+            s.horizon = (d / DT).round() as usize;
+        }
+        let timed = self.items.iter().filter(|i| i.time_s.is_some()).count();
+        if timed > 0 {
+            if s.setpoint {
+                return Err(format!(
+                    "`{}` holds each target for the duration; times apply to dynamic presets",
+                    self.preset
+                ));
+            }
+            if timed != self.items.len() {
+                return Err(format!(
+                    "give every target a time or none ({timed} of {} have one)",
+                    self.items.len()
+                ));
+            }
+            let total = s.horizon as f64 * DT;
+            let mut steps = vec![0];
+            for (k, item) in self.items.iter().enumerate() {
+                let t = item.time_s.unwrap_or(0.0);
+                let idx = (t / DT).round() as i64 - 1;
+                let prev = *steps.last().unwrap_or(&0) as i64;
+                if !t.is_finite() || idx <= prev || idx >= s.horizon as i64 - 1 {
+                    return Err(format!(
+                        "target {} at {t} s: times must increase and lie inside (0, {total:.2}) s with at least one step between targets",
+                        k + 1
+                    ));
+                }
+                steps.push(idx as usize);
+            }
+            steps.push(s.horizon - 1);
+            s.waypoint_steps = Some(steps);
+        }
+        Ok(s)
+    }
+
+    /// The planner job for `model` from the library's entries.
+    pub fn job(
+        &self,
+        library: &Library,
+        model: &str,
+        rest_image: &[f32],
+        rig_max_pressure: f64,
+    ) -> Result<PlanJob, String> {
+        if self.items.is_empty() {
+            return Err("add at least one target (a saved state or a drawing)".into());
+        }
+        let settings = self.settings()?;
+        let mut targets = Vec::with_capacity(self.items.len());
+        for (k, item) in self.items.iter().enumerate() {
+            let e = library
+                .get(item.entry)
+                .ok_or_else(|| format!("target {} was deleted from the library", k + 1))?;
+            targets.push(match &e.kind {
+                EntryKind::State(s) => TargetImage {
+                    label: e.label.clone(),
+                    image: s.image.clone(),
+                    neighbours: Some((s.prev.clone(), s.next.clone())),
+                },
+                EntryKind::Drawing { image, .. } => TargetImage {
+                    label: e.label.clone(),
+                    image: image.clone(),
+                    neighbours: None,
+                },
+            });
+        }
+        Ok(PlanJob {
+            model: model.to_owned(),
+            settings,
+            targets,
+            rest_image: rest_image.to_vec(),
+            rest_pressure: vec![0.001; 4],
+            rig_max_pressure,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use scr_core::control::targets::SavedState;
+
+    fn library() -> Library {
+        let mut lib = Library::new();
+        let s = SavedState {
+            version: 1,
+            model: "von".into(),
+            shape: [1, 2, 2],
+            image: vec![0.5; 4],
+            prev: vec![0.4; 4],
+            next: vec![0.6; 4],
+            z: vec![0.0; 2],
+            z_dot: vec![0.0; 2],
+            pressures: vec![0.1; 4],
+        };
+        lib.add("a", 0.0, EntryKind::State(s)).unwrap();
+        lib.add(
+            "b",
+            0.0,
+            EntryKind::Drawing {
+                shape: [1, 2, 2],
+                image: vec![0.0, 1.0, 0.0, 1.0],
+            },
+        )
+        .unwrap();
+        lib
+    }
+
+    #[test]
+    fn times_become_waypoint_steps_between_rest_and_rest() {
+        let d = Design {
+            preset: "dynamic_normal".into(),
+            items: vec![
+                DesignItem { entry: 1, time_s: Some(1.0) },
+                DesignItem { entry: 2, time_s: Some(2.5) },
+            ],
+            duration_s: Some(4.0),
+        };
+        let s = d.settings().unwrap();
+        assert_eq!(s.horizon, 200);
+        // State i is the state after step i + 1, at (i + 1) dt.
+        assert_eq!(s.waypoint_steps, Some(vec![0, 49, 124, 199]));
+        let job = d.job(&library(), "von", &[0.1; 4], 0.9).unwrap();
+        assert_eq!(job.targets.len(), 2);
+        assert_eq!(job.targets[0].neighbours.as_ref().unwrap().0, vec![0.4; 4]);
+        assert!(job.targets[1].neighbours.is_none(), "drawings are static");
+        // Untimed: the preset's horizon and even spacing.
+        let mut even = d.clone();
+        even.items.iter_mut().for_each(|i| i.time_s = None);
+        even.duration_s = None;
+        let s = even.settings().unwrap();
+        assert_eq!((s.horizon, s.waypoint_steps), (200, None));
+    }
+
+    #[test]
+    fn bad_designs_say_what_to_change() {
+        let item = |entry, t| DesignItem { entry, time_s: t };
+        let d = |preset: &str, items, dur| Design {
+            preset: preset.into(),
+            items,
+            duration_s: dur,
+        };
+        let err = |x: Design| x.job(&library(), "von", &[0.1; 4], 0.9).unwrap_err();
+        assert!(err(d("dynamic_normal", vec![], None)).contains("at least one target"));
+        assert!(err(d("nope", vec![item(1, None)], None)).contains("unknown preset"));
+        assert!(err(d("dynamic_normal", vec![item(1, Some(1.0)), item(2, None)], None)).contains("every target a time or none"));
+        assert!(err(d("dynamic_normal", vec![item(1, Some(2.0)), item(2, Some(1.0))], None)).contains("target 2 at 1 s"));
+        assert!(err(d("dynamic_normal", vec![item(1, Some(4.0))], Some(4.0))).contains("inside (0, 4.00) s"));
+        assert!(err(d("setpoint_normal", vec![item(1, Some(1.0))], None)).contains("times apply to dynamic"));
+        assert!(err(d("setpoint_normal", vec![item(1, None)], Some(0.0))).contains("duration 0 s"));
+        assert!(err(d("setpoint_normal", vec![item(9, None)], None)).contains("deleted"));
+        // Setpoints: the duration is the hold time per target.
+        let s = d("setpoint_normal", vec![item(1, None)], Some(1.5)).settings().unwrap();
+        assert_eq!(s.horizon, 75);
+    }
+}

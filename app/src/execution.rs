@@ -1,0 +1,332 @@
+//! Execution through the bridge: what the page knows of the rig and of the plan being streamed,
+//! updated from the bridge's messages (`scr_core::protocol`), and the result of a run (image
+//! MSE of the camera frames to the targets at the plan's evaluation steps). The WebSocket
+//! itself lives in `browser.rs`; this is plain Rust, tested natively.
+
+use scr_core::control::Plan;
+use scr_core::protocol::{
+    ClientMessage, Limits, RigStatus, Role, ServerMessage, Timing, decode_server, encode_client,
+};
+
+/// Where the connection stands.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Link {
+    /// Not connected.
+    Closed,
+    /// Socket open, waiting for `welcome`.
+    Connecting,
+    /// Welcomed in a role.
+    Ready(Role),
+}
+
+/// How a run ended.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunResult {
+    /// Plan id.
+    pub plan_id: String,
+    /// Recording id (download link `/recordings/<id>.npz`).
+    pub recording_id: String,
+    /// Steps streamed.
+    pub steps: usize,
+    /// Stopped early, and why.
+    pub aborted: Option<String>,
+    /// Schedule error.
+    pub timing: Option<Timing>,
+    /// Mean image MSE of the camera frames to the targets over the plan's evaluation steps
+    /// that were streamed (None without camera frames).
+    pub mse: Option<f64>,
+}
+
+/// The page's view of the bridge.
+#[derive(Clone, Debug)]
+pub struct Session {
+    /// Connection.
+    pub link: Link,
+    /// The rig, once welcomed.
+    pub rig: Option<RigStatus>,
+    /// Its limits.
+    pub limits: Option<Limits>,
+    /// The plan being (or last) streamed.
+    pub plan_id: Option<String>,
+    /// Commanded pressures per streamed step, bar.
+    pub commanded: Vec<Vec<f64>>,
+    /// Measured pressures per streamed step, bar.
+    pub measured: Vec<Vec<f64>>,
+    /// Camera frame after each streamed step (twin rig), uint8.
+    pub frames: Vec<Option<Vec<u8>>>,
+    /// The last result.
+    pub result: Option<RunResult>,
+    /// The last refusal or failure, for the page.
+    pub error: Option<String>,
+    /// Heartbeat sequence.
+    pub seq: u64,
+}
+
+impl Default for Session {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The bridge's WebSocket URL for a page served at `origin` (`http://host:port`).
+pub fn socket_url(origin: &str, token: &str) -> String {
+    let base = origin
+        .strip_prefix("https://")
+        .map(|h| format!("wss://{h}"))
+        .or_else(|| origin.strip_prefix("http://").map(|h| format!("ws://{h}")))
+        .unwrap_or_else(|| format!("ws://{origin}"));
+    format!("{}/ws?token={}", base.trim_end_matches('/'), token)
+}
+
+/// The `token` query parameter of a page URL's search string (`?token=...&...`).
+pub fn token_from_search(search: &str) -> Option<String> {
+    search
+        .trim_start_matches('?')
+        .split('&')
+        .filter_map(|kv| kv.split_once('='))
+        .find(|(k, _)| *k == "token")
+        .map(|(_, v)| v.to_owned())
+        .filter(|v| !v.is_empty())
+}
+
+impl Session {
+    /// Not connected.
+    pub fn new() -> Self {
+        Self {
+            link: Link::Closed,
+            rig: None,
+            limits: None,
+            plan_id: None,
+            commanded: Vec::new(),
+            measured: Vec::new(),
+            frames: Vec::new(),
+            result: None,
+            error: None,
+            seq: 0,
+        }
+    }
+
+    /// The first message on a fresh socket.
+    pub fn hello(&mut self, token: &str) -> String {
+        self.link = Link::Connecting;
+        encode_client(&ClientMessage::Hello {
+            token: token.to_owned(),
+            role: Role::Control,
+        })
+    }
+
+    /// The next heartbeat.
+    pub fn heartbeat(&mut self) -> String {
+        self.seq += 1;
+        encode_client(&ClientMessage::Heartbeat { seq: self.seq })
+    }
+
+    /// The messages that upload `plan` under `plan_id` and start it; clears the last run.
+    pub fn execute(&mut self, plan: &Plan, plan_id: &str) -> Vec<String> {
+        self.plan_id = Some(plan_id.to_owned());
+        self.commanded.clear();
+        self.measured.clear();
+        self.frames.clear();
+        self.result = None;
+        self.error = None;
+        vec![
+            encode_client(&ClientMessage::UploadPlan {
+                plan_id: plan_id.to_owned(),
+                dt: plan.dt,
+                pressures: plan
+                    .pressures
+                    .iter()
+                    .map(|r| r.iter().map(|&p| p as f64).collect())
+                    .collect(),
+            }),
+            encode_client(&ClientMessage::Execute {
+                plan_id: plan_id.to_owned(),
+            }),
+        ]
+    }
+
+    /// The abort message.
+    pub fn abort(&self) -> String {
+        encode_client(&ClientMessage::Abort)
+    }
+
+    /// The socket closed (bridge gone or refused the connection).
+    pub fn closed(&mut self, why: &str) {
+        if self.link == Link::Connecting && self.error.is_none() {
+            self.error = Some(format!(
+                "the bridge refused the connection or is not running ({why}); open the URL with the token that scr-bridge printed"
+            ));
+        } else if self.link != Link::Closed && self.error.is_none() {
+            self.error = Some(format!("connection to the bridge lost ({why})"));
+        }
+        self.link = Link::Closed;
+    }
+
+    /// Applies one bridge message; `outcome` (the plan being executed, with its targets) lets
+    /// a completed run compute its image MSE.
+    pub fn handle(
+        &mut self,
+        text: &str,
+        targets: Option<(&Plan, &[Vec<f32>], &[f32])>,
+    ) -> Result<(), String> {
+        let msg = decode_server(text).map_err(|e| e.message)?;
+        match msg {
+            ServerMessage::Welcome { role, rig, limits } => {
+                self.link = Link::Ready(role);
+                self.rig = Some(rig);
+                self.limits = Some(limits);
+                self.error = None;
+            }
+            ServerMessage::RigStatus { rig } => self.rig = Some(rig),
+            ServerMessage::Validation { ok, violations, plan_id } => {
+                if !ok {
+                    let first: Vec<String> = violations
+                        .iter()
+                        .take(3)
+                        .map(|v| v.message.clone())
+                        .collect();
+                    self.error = Some(format!(
+                        "the bridge rejected plan {plan_id}: {} violation(s), e.g. {}",
+                        violations.len(),
+                        first.join("; ")
+                    ));
+                }
+            }
+            ServerMessage::Telemetry { step, commanded, measured, frame, .. } => {
+                if self.commanded.len() <= step {
+                    self.commanded.resize(step + 1, Vec::new());
+                    self.measured.resize(step + 1, Vec::new());
+                    self.frames.resize(step + 1, None);
+                }
+                self.commanded[step] = commanded;
+                self.measured[step] = measured;
+                self.frames[step] = frame;
+            }
+            ServerMessage::Completed { plan_id, recording_id, steps, aborted, reason, timing } => {
+                let mse = targets.and_then(|(plan, imgs, rest)| self.image_mse(plan, imgs, rest));
+                self.result = Some(RunResult {
+                    plan_id,
+                    recording_id,
+                    steps,
+                    aborted: aborted.then(|| reason.unwrap_or_else(|| "aborted".into())),
+                    timing,
+                    mse,
+                });
+            }
+            ServerMessage::Error { code, message } => {
+                self.error = Some(format!("bridge: {message} ({code:?})"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Mean image MSE of the received frames to the targets at the plan's evaluation pairs
+    /// (state `j` is the frame after step `j`, i.e. telemetry step `j - 1`), over the pairs
+    /// that were streamed.
+    pub fn image_mse(&self, plan: &Plan, targets: &[Vec<f32>], rest: &[f32]) -> Option<f64> {
+        let mut total = 0.0;
+        let mut n = 0usize;
+        for &(j, k) in &plan.evaluation {
+            let Some(Some(frame)) = j.checked_sub(1).and_then(|s| self.frames.get(s)) else {
+                continue;
+            };
+            let target: &[f32] = match k {
+                Some(k) => targets.get(k)?,
+                None => rest,
+            };
+            if frame.len() != target.len() {
+                return None;
+            }
+            total += frame
+                .iter()
+                .zip(target)
+                .map(|(&a, &b)| (a as f64 / 255.0 - b as f64).powi(2))
+                .sum::<f64>()
+                / frame.len() as f64;
+            n += 1;
+        }
+        (n > 0).then(|| total / n as f64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use scr_core::control::optimize::CostTerms;
+    use scr_core::control::PLAN_VERSION;
+
+    fn plan() -> Plan {
+        Plan {
+            version: PLAN_VERSION,
+            model: "von".into(),
+            preset: "setpoint_normal".into(),
+            dt: 0.02,
+            pressures: vec![vec![0.001; 4], vec![0.1; 4], vec![0.2; 4]],
+            latent: vec![vec![0.0; 4]; 3],
+            cost: vec![1.0],
+            terms: CostTerms::default(),
+            evaluation: vec![(2, Some(0)), (3, None)],
+        }
+    }
+
+    #[test]
+    fn urls_and_tokens() {
+        assert_eq!(socket_url("http://127.0.0.1:8080", "ab12"), "ws://127.0.0.1:8080/ws?token=ab12");
+        assert_eq!(socket_url("https://lab.example/", "x"), "wss://lab.example/ws?token=x");
+        assert_eq!(token_from_search("?model=von&token=3f9c"), Some("3f9c".into()));
+        assert_eq!(token_from_search("?token="), None);
+        assert_eq!(token_from_search(""), None);
+    }
+
+    #[test]
+    fn a_run_from_welcome_to_result() {
+        let mut s = Session::new();
+        let hello: serde_json::Value = serde_json::from_str(&s.hello("tok")).unwrap();
+        assert_eq!(hello["type"], "hello");
+        assert_eq!(hello["token"], "tok");
+        assert_eq!(s.link, Link::Connecting);
+        s.handle(r#"{"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.1,"max_steps":30000,"dt":0.02}}"#, None).unwrap();
+        assert_eq!(s.link, Link::Ready(Role::Control));
+        assert_eq!(s.limits.as_ref().unwrap().max_step_change, 0.1);
+        let p = plan();
+        let msgs = s.execute(&p, "p1");
+        let up: serde_json::Value = serde_json::from_str(&msgs[0]).unwrap();
+        assert_eq!(up["type"], "upload_plan");
+        assert_eq!(up["pressures"].as_array().unwrap().len(), 3);
+        assert!((up["pressures"][1][0].as_f64().unwrap() - 0.1).abs() < 1e-7);
+        assert_eq!(serde_json::from_str::<serde_json::Value>(&msgs[1]).unwrap()["type"], "execute");
+        // Telemetry: frames after steps 0, 1, 2; targets: target 0 is all 0.5, rest all 0.
+        let frame = |v: u8| format!("[{}]", vec![v.to_string(); 4].join(","));
+        for (k, v) in [(0usize, 0u8), (1, 255), (2, 0)] {
+            s.handle(&format!(r#"{{"v":1,"type":"telemetry","t":{},"step":{k},"commanded":[0.1,0.1,0.1,0.1],"measured":[0.05,0.05,0.05,0.05],"frame":{}}}"#, k as f64 * 0.02, frame(v)), None).unwrap();
+        }
+        assert_eq!(s.commanded.len(), 3);
+        assert_eq!(s.measured[2], vec![0.05; 4]);
+        let targets = vec![vec![0.5f32; 4]];
+        let rest = vec![0.0f32; 4];
+        s.handle(r#"{"v":1,"type":"completed","plan_id":"p1","recording_id":"r1","steps":3,"aborted":false,"timing":{"p50_ms":0.01,"p99_ms":0.1,"max_ms":1.0}}"#, Some((&p, &targets, &rest))).unwrap();
+        let r = s.result.clone().unwrap();
+        assert_eq!(r.recording_id, "r1");
+        assert_eq!(r.aborted, None);
+        // Pair (2, target 0): the frame after step 2 = telemetry step 1 (255 vs 0.5): 0.25;
+        // pair (3, rest): telemetry step 2 (0 vs 0): 0. Mean 0.125.
+        assert!((r.mse.unwrap() - 0.125).abs() < 1e-12, "{:?}", r.mse);
+        // Refusals become a message for the page.
+        s.handle(r#"{"v":1,"type":"validation","plan_id":"p2","ok":false,"violations":[{"step":3,"channel":2,"code":"above_max","message":"1.2 bar > 0.9 bar"}]}"#, None).unwrap();
+        assert!(s.error.as_ref().unwrap().contains("rejected plan p2: 1 violation(s), e.g. 1.2 bar > 0.9 bar"));
+        s.handle(r#"{"v":1,"type":"error","code":"busy","message":"a plan is streaming"}"#, None).unwrap();
+        assert!(s.error.as_ref().unwrap().contains("a plan is streaming"));
+        assert!(s.handle("not json", None).unwrap_err().contains("not JSON"));
+        s.closed("1006");
+        assert_eq!(s.link, Link::Closed);
+        // A refused connection (never welcomed) says so.
+        let mut t = Session::new();
+        t.hello("wrong");
+        t.closed("1006");
+        assert!(t.error.unwrap().contains("refused the connection"));
+        // An aborted run reports why.
+        let mut a = Session::new();
+        a.handle(r#"{"v":1,"type":"completed","plan_id":"p2","recording_id":"r2","steps":31,"aborted":true,"reason":"controlling client lost"}"#, None).unwrap();
+        assert_eq!(a.result.unwrap().aborted.as_deref(), Some("controlling client lost"));
+    }
+}

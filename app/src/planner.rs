@@ -1,0 +1,200 @@
+//! The planner job the Web Worker runs: encode the targets with the chosen model, optimise the
+//! pressures on its flat dynamics, and decode the predicted path into preview frames. Plain Rust
+//! on `scr-core` (tested natively); `worker.rs` moves jobs and results across the worker boundary.
+
+use burn::prelude::*;
+use scr_core::control::targets::{target_from_drawing, target_from_observation};
+use scr_core::control::{ControlSettings, FlatDynamics, Plan, PlanRequest, make_plan};
+use scr_core::model::LatentModel;
+use scr_core::model::params::tensor;
+use serde::{Deserialize, Serialize};
+
+/// One target image of a job.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TargetImage {
+    /// Label shown in the page.
+    pub label: String,
+    /// The target image, `[0, 1]`, C-order.
+    pub image: Vec<f32>,
+    /// The neighbouring frames `(prev, next)` of a saved state (its velocity); `None` for a
+    /// drawing (static, must not be empty).
+    pub neighbours: Option<(Vec<f32>, Vec<f32>)>,
+}
+
+/// What the worker is asked to plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanJob {
+    /// Model name (the model's bytes travel next to the job).
+    pub model: String,
+    /// Control settings (a preset with the design's horizon and times).
+    pub settings: ControlSettings,
+    /// Targets in order.
+    pub targets: Vec<TargetImage>,
+    /// The rest observation.
+    pub rest_image: Vec<f32>,
+    /// The initial static pressure, bar.
+    pub rest_pressure: Vec<f32>,
+    /// The rig's maximum pressure, bar.
+    pub rig_max_pressure: f64,
+}
+
+/// What the worker sends back.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanOutcome {
+    /// The plan (versioned JSON as the CLI writes it).
+    pub plan: Plan,
+    /// Decoded prediction after every step, `T` frames of `C * H * W` uint8, concatenated.
+    #[serde(skip)]
+    pub preview: Vec<u8>,
+    /// The target images (to show next to the preview and for the execution's MSE).
+    pub target_images: Vec<Vec<f32>>,
+    /// The rest image (target `None` of the plan's evaluation pairs).
+    pub rest_image: Vec<f32>,
+    /// Optimisation time, ms.
+    pub millis: f64,
+}
+
+/// Decoded frames of `latent` (rows `[z, z_dot]`) as uint8, in batches of 64.
+pub fn decode_preview(model: &LatentModel, latent: &[Vec<f32>], device: &Device) -> Vec<u8> {
+    let l = model.config().latent_dim;
+    let mut out = Vec::new();
+    for chunk in latent.chunks(64) {
+        let z: Vec<f32> = chunk.iter().flat_map(|s| s[..l.min(s.len())].to_vec()).collect();
+        if z.len() != chunk.len() * l {
+            break;
+        }
+        let x = model.decode(tensor(z, [chunk.len(), l], device));
+        let px = x.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
+        out.extend(px.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8));
+    }
+    out
+}
+
+/// Runs a job. `progress(done, total)` returns false to cancel. `now_ms` measures time (the
+/// page's clock in the browser).
+pub fn run_job(
+    model: &LatentModel,
+    job: &PlanJob,
+    progress: &mut dyn FnMut(usize, usize) -> bool,
+    now_ms: &dyn Fn() -> f64,
+) -> Result<PlanOutcome, String> {
+    let device = Device::flex();
+    let t0 = now_ms();
+    let mut targets = Vec::with_capacity(job.targets.len());
+    for t in &job.targets {
+        let encoded = match &t.neighbours {
+            Some((p, n)) => target_from_observation(model, &t.image, Some((p, n)), &device),
+            None => target_from_drawing(model, &t.image, &device),
+        }
+        .map_err(|e| format!("target `{}`: {e}", t.label))?;
+        targets.push(encoded);
+    }
+    let rest = target_from_observation(model, &job.rest_image, None, &device)
+        .map_err(|e| format!("rest image: {e}"))?;
+    let latent_std = model
+        .config()
+        .trained
+        .as_ref()
+        .map(|t| t.latent_std as f32)
+        .ok_or_else(|| {
+            format!(
+                "model `{}` carries no training statistics (latent std); train it with `scr train` or set them with `scr import-torch`",
+                job.model
+            )
+        })?;
+    let dynamics = FlatDynamics::from_model(model).map_err(|e| e.to_string())?;
+    let request = PlanRequest {
+        settings: job.settings.clone(),
+        targets,
+        rest,
+        rest_pressure: job.rest_pressure.clone(),
+        latent_std,
+        model: job.model.clone(),
+        rig_max_pressure: job.rig_max_pressure,
+    };
+    let plan = make_plan(&dynamics, &request, progress).map_err(|e| e.to_string())?;
+    let millis = now_ms() - t0;
+    let preview = decode_preview(model, &plan.latent, &device);
+    Ok(PlanOutcome {
+        plan,
+        preview,
+        target_images: job.targets.iter().map(|t| t.image.clone()).collect(),
+        rest_image: job.rest_image.clone(),
+        millis,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use scr_core::model::{ModelConfig, TrainedStats};
+    use scr_core::twin::{Twin, TwinConfig};
+
+    fn model(preset: &str) -> LatentModel {
+        let m = LatentModel::new(ModelConfig::preset(preset).unwrap(), 2, &Device::flex()).unwrap();
+        m.with_trained(TrainedStats {
+            latent_std: 0.5,
+            pressure_range: vec![[0.0, 0.8]; 4],
+            motion_envelope: Vec::new(),
+            train_preset: "test".into(),
+            epochs: 0,
+        })
+        .unwrap()
+    }
+
+    fn rest() -> Vec<f32> {
+        let mut twin = Twin::new(TwinConfig::default(), 0).unwrap();
+        twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect()
+    }
+
+    #[test]
+    fn a_job_plans_and_decodes_a_preview_frame_per_step() {
+        let m = model("koopman");
+        let rest = rest();
+        let drawn: Vec<f32> = rest.iter().enumerate().map(|(i, v)| if i % 32 > 20 { 0.8 } else { *v }).collect();
+        let mut settings = ControlSettings::preset("dynamic_fast").unwrap();
+        settings.optimiser.iterations = 4;
+        let job = PlanJob {
+            model: "koopman".into(),
+            settings,
+            targets: vec![
+                TargetImage { label: "drawn".into(), image: drawn.clone(), neighbours: None },
+                TargetImage {
+                    label: "state".into(),
+                    image: rest.clone(),
+                    neighbours: Some((rest.clone(), drawn.clone())),
+                },
+            ],
+            rest_image: rest.clone(),
+            rest_pressure: vec![0.001; 4],
+            rig_max_pressure: 0.9,
+        };
+        let mut calls = Vec::new();
+        let out = run_job(&m, &job, &mut |d, t| {
+            calls.push((d, t));
+            true
+        }, &|| 0.0)
+        .unwrap();
+        assert_eq!(out.plan.pressures.len(), 150);
+        assert_eq!(out.preview.len(), 150 * 1024);
+        assert_eq!(calls.last(), Some(&(4, 4)));
+        // The preview frames are the model's decodes of the plan's latent path.
+        let l = m.config().latent_dim;
+        let z = tensor(out.plan.latent[77][..l].to_vec(), [1, l], &Device::flex());
+        let frame: Vec<u8> = m.decode(z).into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+            .iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+        assert_eq!(&out.preview[77 * 1024..78 * 1024], &frame[..]);
+        // Cancel.
+        let e = run_job(&m, &job, &mut |d, _| d < 2, &|| 0.0).unwrap_err();
+        assert_eq!(e, "cancelled");
+        // An empty drawing is refused with the target's name.
+        let mut bad = job.clone();
+        bad.targets[0].image = vec![0.3; 1024];
+        let e = run_job(&m, &bad, &mut |_, _| true, &|| 0.0).unwrap_err();
+        assert!(e.contains("target `drawn`") && e.contains("empty"), "{e}");
+        // A model without training statistics cannot plan (no latent std).
+        let raw = LatentModel::new(ModelConfig::preset("koopman").unwrap(), 2, &Device::flex()).unwrap();
+        let e = run_job(&raw, &job, &mut |_, _| true, &|| 0.0).unwrap_err();
+        assert!(e.contains("latent std"), "{e}");
+    }
+}

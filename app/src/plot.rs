@@ -1,0 +1,92 @@
+//! Line plots on a canvas (latents, pressures, costs): the scaling from data to canvas pixels
+//! is plain Rust and tested; `browser.rs` strokes the points.
+
+/// A plot area in canvas pixels with a data range.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Frame {
+    /// Canvas width and height, px.
+    pub size: (f64, f64),
+    /// Margin on every side, px.
+    pub margin: f64,
+    /// Data x range.
+    pub x: (f64, f64),
+    /// Data y range.
+    pub y: (f64, f64),
+}
+
+impl Frame {
+    /// A frame whose y range covers every value of `series` (padded 5 %, never empty) and x
+    /// range `0..n - 1` for the longest series.
+    pub fn fit(size: (f64, f64), margin: f64, series: &[&[f64]]) -> Self {
+        let n = series.iter().map(|s| s.len()).max().unwrap_or(0);
+        let (mut lo, mut hi) = series
+            .iter()
+            .flat_map(|s| s.iter())
+            .filter(|v| v.is_finite())
+            .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        if lo > hi {
+            (lo, hi) = (0.0, 1.0);
+        }
+        if hi - lo < 1e-9 {
+            lo -= 0.5;
+            hi += 0.5;
+        }
+        let pad = 0.05 * (hi - lo);
+        Self {
+            size,
+            margin,
+            x: (0.0, (n.max(2) - 1) as f64),
+            y: (lo - pad, hi + pad),
+        }
+    }
+
+    /// Canvas point of data `(x, y)` (y grows upwards in data, downwards on the canvas).
+    pub fn point(&self, x: f64, y: f64) -> (f64, f64) {
+        let (w, h) = self.size;
+        let m = self.margin;
+        let fx = (x - self.x.0) / (self.x.1 - self.x.0);
+        let fy = (y - self.y.0) / (self.y.1 - self.y.0);
+        (m + fx * (w - 2.0 * m), h - m - fy * (h - 2.0 * m))
+    }
+
+    /// The polyline of a series sampled at `x = 0, 1, ...`, skipping non-finite values.
+    pub fn polyline(&self, series: &[f64]) -> Vec<(f64, f64)> {
+        series
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.is_finite())
+            .map(|(i, &v)| self.point(i as f64, v))
+            .collect()
+    }
+}
+
+/// Distinct colours for up to 10 lines (matplotlib's tab10, as the authors' plots).
+pub const COLOURS: [&str; 10] = [
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+    "#bcbd22", "#17becf",
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fits_the_data_and_maps_corners() {
+        let a = [0.0, 1.0, 2.0];
+        let b = [-2.0, 4.0];
+        let f = Frame::fit((220.0, 120.0), 10.0, &[&a, &b]);
+        assert_eq!(f.x, (0.0, 2.0));
+        assert!((f.y.0 - -2.3).abs() < 1e-12 && (f.y.1 - 4.3).abs() < 1e-12);
+        // Data extremes land inside the margins; y is flipped.
+        let (x0, y0) = f.point(0.0, f.y.0);
+        let (x1, y1) = f.point(2.0, f.y.1);
+        assert_eq!((x0, y0), (10.0, 110.0));
+        assert_eq!((x1, y1), (210.0, 10.0));
+        assert_eq!(f.polyline(&[1.0, f64::NAN, 2.0]).len(), 2);
+        // Constant and empty data still give a usable range.
+        let c = Frame::fit((100.0, 100.0), 0.0, &[&[3.0, 3.0]]);
+        assert!(c.y.0 < 3.0 && c.y.1 > 3.0);
+        let e = Frame::fit((100.0, 100.0), 0.0, &[]);
+        assert!(e.y.1 > e.y.0 && e.x.1 > e.x.0);
+    }
+}

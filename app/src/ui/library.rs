@@ -1,0 +1,148 @@
+//! Saved states and drawings: list, load into the simulator, use as targets, delete, export,
+//! import. Kept in browser storage across reloads.
+
+use leptos::prelude::*;
+use wasm_bindgen::JsCast;
+
+use super::Shared;
+use crate::browser;
+use crate::design::DesignItem;
+use crate::library::{EntryKind, Library};
+use crate::units;
+
+fn draw_thumbnails(lib: &Library) {
+    for e in &lib.entries {
+        let px: Vec<u8> = e.image().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+        browser::put_gray_u8(&format!("thumb-{}", e.id), &px, e.shape()[1] as u32);
+    }
+}
+
+/// The section.
+pub fn section(sh: Shared) -> impl IntoView {
+    let library = sh.library;
+    let range = sh.range;
+    Effect::new(move |_| library.with(draw_thumbnails));
+
+    let export = {
+        let sh = sh.clone();
+        move |_| {
+            let text = sh.library.with_untracked(|l| l.to_json());
+            match browser::download("scr-library.json", text.as_bytes(), "application/json") {
+                Ok(()) => sh.say(false, format!("exported {} entries", sh.library.with_untracked(|l| l.entries.len()))),
+                Err(e) => sh.say(true, format!("export failed: {e}")),
+            }
+        }
+    };
+    let import = {
+        let sh = sh.clone();
+        move |ev: leptos::ev::Event| {
+            let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
+                return;
+            };
+            let sh = sh.clone();
+            leptos::task::spawn_local(async move {
+                match browser::read_file(&input).await {
+                    Ok((name, bytes)) => {
+                        let parsed = std::str::from_utf8(&bytes)
+                            .map_err(|_| "not a text file".to_string())
+                            .and_then(Library::from_json);
+                        match parsed {
+                            Ok(other) => sh.edit_library(|lib| {
+                                let n = lib.merge(other);
+                                Ok(format!("imported {n} entries from {name}"))
+                            }),
+                            Err(e) => sh.say(true, format!("{name}: {e}; nothing was imported")),
+                        }
+                    }
+                    Err(e) => sh.say(true, e),
+                }
+                input.set_value("");
+            });
+        }
+    };
+    let sh_rows = sh.clone();
+
+    view! {
+        <section class="panel" id="library">
+            <h2>"Saved states and drawings"</h2>
+            <div class="buttons">
+                <button id="export" on:click=export>"export…"</button>
+                <label class="file">"import… "<input type="file" id="import-file" accept=".json" on:change=import /></label>
+                <span class="count" id="library-count">{move || format!("{} saved", library.with(|l| l.entries.len()))}</span>
+            </div>
+            <ul class="entries">
+                <For each=move || library.get().entries key=|e| e.id let:e>
+                    {
+                        let sh = sh_rows.clone();
+                        let id = e.id;
+                        let detail = match &e.kind {
+                            EntryKind::State(s) => {
+                                let p: Vec<f64> = s.pressures.iter().map(|&v| v as f64).collect();
+                                let kpa: Vec<String> = p.iter().map(|&v| format!("{:.0}", units::kpa(v))).collect();
+                                let extra = !units::extrapolated(&p, &range.get_untracked()).is_empty();
+                                format!("{}, {} kPa{}", s.model, kpa.join("/"), if extra { ", extrapolated" } else { "" })
+                            }
+                            EntryKind::Drawing { .. } => "drawing (static target)".to_string(),
+                        };
+                        let load = {
+                            let sh = sh.clone();
+                            move |_| {
+                                let Some(e) = sh.library.with_untracked(|l| l.get(id).cloned()) else { return };
+                                match &e.kind {
+                                    EntryKind::State(s) => {
+                                        for (k, p) in sh.kpa.iter().zip(&s.pressures) {
+                                            k.set(units::kpa(*p as f64));
+                                        }
+                                        let mut sim = sh.sim.write_value();
+                                        match sim.iter_mut().find(|m| m.name == s.model) {
+                                            Some(m) => match m.set_state(&s.z, &s.z_dot) {
+                                                Ok(()) => {
+                                                    sh.draw_model(m);
+                                                    sh.say(false, format!("loaded `{}` into {}", e.label, s.model));
+                                                }
+                                                Err(err) => sh.say(true, err),
+                                            },
+                                            None => sh.say(true, format!("`{}` was saved from model {}, which is not loaded; its pressures were set", e.label, s.model)),
+                                        }
+                                    }
+                                    EntryKind::Drawing { .. } => {
+                                        let _ = super::drawing::start_from(&sh, id);
+                                    }
+                                }
+                            }
+                        };
+                        let target = {
+                            let sh = sh.clone();
+                            move |_| {
+                                sh.design.update(|d| d.items.push(DesignItem { entry: id, time_s: None }));
+                                sh.say(false, "added to the targets (see Planning)");
+                            }
+                        };
+                        let draw_from = {
+                            let sh = sh.clone();
+                            move |_| { let _ = super::drawing::start_from(&sh, id); }
+                        };
+                        let delete = {
+                            let sh = sh.clone();
+                            move |_| {
+                                sh.edit_library(|lib| Ok(if lib.remove(id) { "deleted".into() } else { String::new() }));
+                                sh.design.update(|d| d.items.retain(|i| i.entry != id));
+                            }
+                        };
+                        view! {
+                            <li class="entry">
+                                <canvas id=format!("thumb-{}", e.id) width="64" height="64"></canvas>
+                                <span class="label">{e.label.clone()}</span>
+                                <small>{detail}</small>
+                                <button on:click=load>"load"</button>
+                                <button class="use-target" on:click=target>"use as target"</button>
+                                <button on:click=draw_from>"draw from"</button>
+                                <button class="delete" on:click=delete>"delete"</button>
+                            </li>
+                        }
+                    }
+                </For>
+            </ul>
+        </section>
+    }
+}

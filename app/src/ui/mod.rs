@@ -1,0 +1,361 @@
+//! The page: one [`Shared`] state and five sections (live simulator, library, drawing,
+//! planning, execution), with the frame loop that steps the models and animates the preview.
+
+mod drawing;
+mod execution;
+mod library;
+mod planning;
+mod simulator;
+
+use std::collections::HashMap;
+
+use burn::prelude::*;
+use leptos::prelude::*;
+use leptos::reactive::owner::LocalStorage;
+use scr_core::model::file::load_model;
+use scr_core::twin::{Twin, TwinConfig};
+
+use crate::browser;
+use crate::design::Design;
+use crate::drawing::Drawing;
+use crate::execution::Session;
+use crate::library::Library;
+use crate::live::{LiveModel, gray_rgba};
+use crate::planner::PlanOutcome;
+use crate::units;
+use crate::worker::Planner;
+
+/// The shipped models, in display order: the six main presets.
+pub const SHIPPED: &[&str] = scr_core::model::PRESETS.split_at(6).0;
+
+/// What the page lists about a loaded model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelInfo {
+    /// Name (file stem).
+    pub name: String,
+    /// Training summary.
+    pub summary: String,
+    /// Shown and stepped in the live view.
+    pub visible: bool,
+}
+
+/// A message for the user.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Notice {
+    /// An error (red) or information.
+    pub error: bool,
+    /// Text.
+    pub text: String,
+}
+
+/// Everything the sections share: signals for what the page shows, stored values for the
+/// engines that only event handlers and the frame loop touch (the page is single-threaded, so
+/// the browser objects live in local storage; all of it is `Copy`).
+#[derive(Clone, Copy)]
+pub struct Shared {
+    /// Live models.
+    pub sim: StoredValue<Vec<LiveModel>, LocalStorage>,
+    /// Each model's file (sent to the planner worker).
+    pub bytes: StoredValue<HashMap<String, Vec<u8>>>,
+    /// Loaded models.
+    pub models: RwSignal<Vec<ModelInfo>>,
+    /// Slider pressures, kPa.
+    pub kpa: [RwSignal<f64>; 4],
+    /// Union of the loaded models' training ranges, bar.
+    pub range: RwSignal<Vec<[f64; 2]>>,
+    /// Stepping.
+    pub running: RwSignal<bool>,
+    /// Speed factor.
+    pub speed: RwSignal<f64>,
+    /// Measured frame rate.
+    pub fps: RwSignal<f64>,
+    /// Draw oscillator centres.
+    pub show_centres: RwSignal<bool>,
+    /// Draw force arrows.
+    pub show_forces: RwSignal<bool>,
+    /// Tint the training range of motion.
+    pub show_envelope: RwSignal<bool>,
+    /// The model whose latents are plotted.
+    pub plot_model: RwSignal<String>,
+    /// Saved states and drawings.
+    pub library: RwSignal<Library>,
+    /// The last message.
+    pub notice: RwSignal<Option<Notice>>,
+    /// The drawing canvas.
+    pub drawing: StoredValue<Drawing>,
+    /// Target design.
+    pub design: RwSignal<Design>,
+    /// Model to plan with.
+    pub plan_model: RwSignal<String>,
+    /// The last plan.
+    pub plan: RwSignal<Option<PlanOutcome>>,
+    /// Planner progress while running.
+    pub progress: RwSignal<Option<(usize, usize)>>,
+    /// The planner worker.
+    pub planner: Planner,
+    /// The bridge session.
+    pub session: RwSignal<Session>,
+    /// The bridge socket.
+    pub socket: StoredValue<Option<web_sys::WebSocket>, LocalStorage>,
+    /// The rest observation (the twin's camera at rest).
+    pub rest: StoredValue<Vec<f32>>,
+    /// When the preview animation started, ms.
+    pub preview_t0: StoredValue<f64>,
+    /// Whether the library from storage was readable (an unreadable one is never overwritten).
+    pub library_ok: StoredValue<bool>,
+}
+
+impl Shared {
+    /// Shows a message.
+    pub fn say(&self, error: bool, text: impl Into<String>) {
+        self.notice.set(Some(Notice {
+            error,
+            text: text.into(),
+        }));
+    }
+
+    /// Edits the library and writes it to browser storage.
+    pub fn edit_library(&self, f: impl FnOnce(&mut Library) -> Result<String, String>) {
+        let mut lib = self.library.get_untracked();
+        match f(&mut lib) {
+            Ok(msg) => {
+                if self.library_ok.get_value() {
+                    if let Err(e) = browser::save_library(&lib) {
+                        self.say(true, e);
+                    } else if !msg.is_empty() {
+                        self.say(false, msg);
+                    }
+                } else if !msg.is_empty() {
+                    self.say(false, format!("{msg} (not written to browser storage: the stored library is unreadable; export to keep it)"));
+                }
+                self.library.set(lib);
+            }
+            Err(e) => self.say(true, e),
+        }
+    }
+
+    /// The current slider pressures, bar.
+    pub fn pressures(&self) -> Vec<f64> {
+        self.kpa.iter().map(|k| units::bar(k.get_untracked())).collect()
+    }
+
+    /// Adds a loaded model to the live view (replacing one of the same name).
+    pub fn add_model(&self, name: &str, bytes: Vec<u8>) -> Result<(), String> {
+        let model = load_model(&bytes, &Device::flex()).map_err(|e| format!("{name}: {e}"))?;
+        let live = LiveModel::new(name, model, &self.rest.read_value())?;
+        let cfg = live.model.config().clone();
+        let summary = match &cfg.trained {
+            Some(t) => format!("{} ({} epochs)", t.train_preset, t.epochs),
+            None => "untrained (no training statistics)".into(),
+        };
+        self.bytes.write_value().insert(name.to_owned(), bytes);
+        {
+            let mut sim = self.sim.write_value();
+            sim.retain(|m| m.name != name);
+            sim.push(live);
+        }
+        self.models.update(|ms| {
+            ms.retain(|m| m.name != name);
+            ms.push(ModelInfo {
+                name: name.to_owned(),
+                summary,
+                visible: true,
+            })
+        });
+        let ranges: Vec<Vec<[f64; 2]>> = self
+            .sim
+            .read_value()
+            .iter()
+            .filter_map(|m| m.model.config().trained.as_ref().map(|t| t.pressure_range.clone()))
+            .collect();
+        self.range.set(units::union_range(&ranges, 4));
+        if self.plan_model.get_untracked().is_empty() {
+            self.plan_model.set(name.to_owned());
+        }
+        if self.plot_model.get_untracked().is_empty() {
+            self.plot_model.set(name.to_owned());
+        }
+        Ok(())
+    }
+
+    /// Draws model `m`'s current image (with the overlays that are switched on).
+    pub fn draw_model(&self, m: &LiveModel) {
+        let cfg = m.model.config();
+        let envelope = if self.show_envelope.get_untracked() {
+            cfg.trained
+                .as_ref()
+                .map(|t| t.motion_envelope.as_slice())
+                .filter(|e| !e.is_empty())
+        } else {
+            None
+        };
+        let id = format!("view-{}", m.name);
+        browser::put_image(&id, &gray_rgba(&m.image, envelope), cfg.resolution as u32);
+        if self.show_centres.get_untracked()
+            && let Some(o) = m.overlay()
+        {
+            browser::draw_overlay(&id, &o, cfg.resolution, self.show_forces.get_untracked());
+        }
+    }
+}
+
+fn rest_image() -> Vec<f32> {
+    // The rest observation: the twin's camera at rest (the lab this app is shipped for).
+    match Twin::new(TwinConfig::default(), 0) {
+        Ok(mut twin) => twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect(),
+        Err(_) => vec![0.0; 1024],
+    }
+}
+
+/// One animation frame: step the visible models by the elapsed time, draw them, animate the
+/// plan preview, and schedule the next frame.
+fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
+    let t = browser::now_ms();
+    let mut carry = carry;
+    let mut counted = counted;
+    if sh.running.get_untracked() {
+        carry += (t - last) / 20.0 * sh.speed.get_untracked();
+        // After a hidden tab or a long stall, do not try to catch up more than 0.2 s.
+        let steps = (carry.floor() as usize).min(10);
+        carry = (carry - steps as f64).min(10.0);
+        if steps > 0 {
+            let p = sh.pressures();
+            let visible: Vec<String> = sh
+                .models
+                .get_untracked()
+                .iter()
+                .filter(|m| m.visible)
+                .map(|m| m.name.clone())
+                .collect();
+            let plot = sh.plot_model.get_untracked();
+            for m in sh.sim.write_value().iter_mut() {
+                if !visible.contains(&m.name) {
+                    continue;
+                }
+                if let Err(e) = m.advance(&p, steps) {
+                    sh.say(true, e);
+                    sh.running.set(false);
+                }
+                sh.draw_model(m);
+                if m.name == plot {
+                    simulator::draw_latents(m);
+                }
+            }
+            counted.0 += 1;
+        }
+    }
+    if t - counted.1 >= 1000.0 {
+        sh.fps.set(counted.0 as f64 * 1000.0 / (t - counted.1));
+        counted = (0, t);
+    }
+    planning::animate_preview(&sh, t);
+    request_animation_frame(move || frame(sh, t, carry, counted));
+}
+
+/// The page.
+#[component]
+pub fn App() -> impl IntoView {
+    let (library, library_ok) = match browser::load_library() {
+        Ok(l) => (l, true),
+        Err(e) => {
+            leptos::logging::error!("{e}");
+            (Library::new(), false)
+        }
+    };
+    let rest = rest_image();
+    let sh = Shared {
+        sim: StoredValue::new_local(Vec::new()),
+        bytes: StoredValue::new(HashMap::new()),
+        models: RwSignal::new(Vec::new()),
+        kpa: std::array::from_fn(|_| RwSignal::new(0.1)),
+        range: RwSignal::new(vec![[0.0, 0.0]; 4]),
+        running: RwSignal::new(true),
+        speed: RwSignal::new(1.0),
+        fps: RwSignal::new(0.0),
+        show_centres: RwSignal::new(true),
+        show_forces: RwSignal::new(false),
+        show_envelope: RwSignal::new(false),
+        plot_model: RwSignal::new(String::new()),
+        library: RwSignal::new(library),
+        notice: RwSignal::new(if library_ok {
+            None
+        } else {
+            Some(Notice {
+                error: true,
+                text: "the saved library in browser storage cannot be read; it is kept untouched (states saved now live until reload, export them)".into(),
+            })
+        }),
+        drawing: StoredValue::new(Drawing::new(32, Drawing::background_of(&rest))),
+        design: RwSignal::new(Design {
+            preset: "setpoint_normal".into(),
+            items: Vec::new(),
+            duration_s: None,
+        }),
+        plan_model: RwSignal::new(String::new()),
+        plan: RwSignal::new(None),
+        progress: RwSignal::new(None),
+        planner: Planner::new(),
+        session: RwSignal::new(Session::new()),
+        socket: StoredValue::new_local(None),
+        rest: StoredValue::new(rest),
+        preview_t0: StoredValue::new(0.0),
+        library_ok: StoredValue::new(library_ok),
+    };
+    let (status, set_status) = signal(String::from("loading the shipped models…"));
+
+    // Load the shipped models, then start the frame loop (or the benchmark).
+    {
+        let sh = sh.clone();
+        leptos::task::spawn_local(async move {
+            let mut errors = Vec::new();
+            for &name in SHIPPED {
+                let url = format!("models/{name}.scrmodel");
+                match crate::fetch::bytes(&url).await {
+                    Ok(bytes) => {
+                        if let Err(e) = sh.add_model(name, bytes) {
+                            errors.push(e);
+                        }
+                    }
+                    Err(e) => errors.push(e),
+                }
+            }
+            for m in sh.sim.read_value().iter() {
+                sh.draw_model(m);
+            }
+            let n = sh.sim.read_value().len();
+            set_status.set(if errors.is_empty() {
+                format!("{n} models running in wasm on the CPU backend (burn flex)")
+            } else {
+                format!("loaded {n} models; not loaded: {}", errors.join("; "))
+            });
+            let (search, _) = browser::location();
+            if let Some(which) = search
+                .trim_start_matches('?')
+                .split('&')
+                .find_map(|kv| kv.strip_prefix("bench="))
+            {
+                simulator::benchmark(&sh, which);
+            } else {
+                let t = browser::now_ms();
+                frame(sh, t, 0.0, (0, t));
+            }
+        });
+    }
+
+    let notice = sh.notice;
+    view! {
+        <main>
+            <h1>"SCR latent control"</h1>
+            <p class="status" id="status">{move || status.get()}</p>
+            <p id="notice" class=move || match notice.get() { Some(n) if n.error => "notice error", Some(_) => "notice", None => "notice empty" }>
+                {move || notice.get().map(|n| n.text).unwrap_or_default()}
+                <button class="dismiss" on:click=move |_| notice.set(None)>"×"</button>
+            </p>
+            {simulator::section(sh.clone())}
+            {library::section(sh.clone())}
+            {drawing::section(sh.clone())}
+            {planning::section(sh.clone())}
+            {execution::section(sh.clone())}
+        </main>
+    }
+}

@@ -1,0 +1,225 @@
+//! Planning: the target design (order, timing, preset, duration), the optimiser in the Web
+//! Worker with progress and cancel, and the result: pressures with the rate limit, predicted
+//! latent paths, and the decoded preview animated next to the targets.
+
+use leptos::prelude::*;
+use scr_core::control::CONTROL_PRESETS;
+
+use super::Shared;
+use crate::browser::{self, Line};
+use crate::plot::COLOURS;
+use crate::worker::Event;
+
+/// Shows the preview frame for time `t` (ms, looping at 50 Hz).
+pub fn animate_preview(sh: &Shared, t: f64) {
+    sh.plan.with_untracked(|p| {
+        let Some(p) = p else { return };
+        let n = p.plan.pressures.len();
+        let px = p.rest_image.len();
+        if n == 0 || px == 0 || p.preview.len() < n * px {
+            return;
+        }
+        let idx = ((t - sh.preview_t0.get_value()) / 20.0).max(0.0) as usize % n;
+        let side = (px as f64).sqrt() as u32;
+        browser::put_gray_u8("preview", &p.preview[idx * px..(idx + 1) * px], side);
+    });
+}
+
+fn draw_result(sh: &Shared) {
+    sh.plan.with_untracked(|p| {
+        let Some(p) = p else { return };
+        let m = p.plan.pressures.first().map_or(0, |r| r.len());
+        let series: Vec<Vec<f64>> = (0..m)
+            .map(|c| p.plan.pressures.iter().map(|r| r[c] as f64).collect())
+            .collect();
+        let lines: Vec<Line> = series
+            .iter()
+            .enumerate()
+            .map(|(i, s)| Line { values: s, colour: COLOURS[i], dashed: false })
+            .collect();
+        browser::plot("plan-pressures", &lines, None, "pressure, bar (p1..p4)");
+        let l = p.plan.latent.first().map_or(0, |r| r.len() / 2);
+        let zs: Vec<Vec<f64>> = (0..l)
+            .map(|i| p.plan.latent.iter().map(|r| r[i] as f64).collect())
+            .collect();
+        let lines: Vec<Line> = zs
+            .iter()
+            .enumerate()
+            .map(|(i, s)| Line { values: s, colour: COLOURS[i % 10], dashed: false })
+            .collect();
+        browser::plot("plan-latents", &lines, None, "predicted z");
+        let side = (p.rest_image.len() as f64).sqrt() as u32;
+        for (k, img) in p.target_images.iter().enumerate() {
+            let px: Vec<u8> = img.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+            browser::put_gray_u8(&format!("plan-target-{k}"), &px, side);
+        }
+    });
+}
+
+/// Largest change of any channel between consecutive steps, bar.
+pub fn max_step_change(pressures: &[Vec<f32>]) -> f64 {
+    pressures
+        .windows(2)
+        .flat_map(|w| w[0].iter().zip(&w[1]).map(|(a, b)| (b - a).abs() as f64))
+        .fold(0.0, f64::max)
+}
+
+/// The section.
+pub fn section(sh: Shared) -> impl IntoView {
+    let design = sh.design;
+    let library = sh.library;
+    let models = sh.models;
+    let plan_model = sh.plan_model;
+    let plan = sh.plan;
+    let progress = sh.progress;
+    let session = sh.session;
+    {
+        let sh = sh.clone();
+        Effect::new(move |_| {
+            plan.track();
+            // After the page has rendered the result's canvases.
+            let sh = sh.clone();
+            request_animation_frame(move || draw_result(&sh));
+        });
+    }
+    let start = {
+        let sh = sh.clone();
+        move |_| {
+            let model = sh.plan_model.get_untracked();
+            let rig_max = sh
+                .session
+                .with_untracked(|s| s.limits.as_ref().map(|l| l.max_pressure.iter().copied().fold(f64::MAX, f64::min)))
+                .unwrap_or(0.9);
+            let job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| d.job(lib, &model, &sh.rest.read_value(), rig_max)));
+            let job = match job {
+                Ok(j) => j,
+                Err(e) => return sh.say(true, e),
+            };
+            let Some(bytes) = sh.bytes.read_value().get(&model).cloned() else {
+                return sh.say(true, format!("model `{model}` is not loaded"));
+            };
+            let sh2 = sh.clone();
+            sh.progress.set(Some((0, 1)));
+            let started = sh.planner.start(&job, &bytes, move |ev| match ev {
+                Event::Progress(d, t) => sh2.progress.set(Some((d, t))),
+                Event::Done(o) => {
+                    sh2.progress.set(None);
+                    sh2.say(false, format!(
+                        "planned {} steps ({:.1} s) with {} / {} in {:.1} s; cost {:.3e}",
+                        o.plan.pressures.len(),
+                        o.plan.pressures.len() as f64 * o.plan.dt,
+                        o.plan.model,
+                        o.plan.preset,
+                        o.millis / 1000.0,
+                        o.plan.terms.total()
+                    ));
+                    sh2.preview_t0.set_value(browser::now_ms());
+                    sh2.plan.set(Some(*o));
+                }
+                Event::Failed(e) => {
+                    sh2.progress.set(None);
+                    sh2.say(true, format!("planning failed: {e}"));
+                }
+            });
+            if let Err(e) = started {
+                sh.progress.set(None);
+                sh.say(true, e);
+            }
+        }
+    };
+    let cancel = {
+        let sh = sh.clone();
+        move |_| {
+            if sh.planner.cancel() {
+                sh.progress.set(None);
+                sh.say(false, "planning cancelled");
+            }
+        }
+    };
+    let download = {
+        let sh = sh.clone();
+        move |_| {
+            let json = sh.plan.with_untracked(|p| p.as_ref().map(|p| serde_json::to_vec_pretty(&p.plan)));
+            if let Some(Ok(bytes)) = json {
+                let _ = browser::download("plan.json", &bytes, "application/json");
+            }
+        }
+    };
+    let dynamic = move || !design.with(|d| d.preset.starts_with("setpoint"));
+    let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
+
+    view! {
+        <section class="panel" id="planning">
+            <h2>"Planning"</h2>
+            <div class="buttons">
+                <label>"model "
+                    <select id="plan-model" on:change=move |ev| plan_model.set(event_target_value(&ev))>
+                        {move || models.get().into_iter().map(|m| {
+                            let sel = m.name == plan_model.get_untracked();
+                            view! { <option value=m.name.clone() selected=sel>{m.name.clone()}</option> }
+                        }).collect_view()}
+                    </select>
+                </label>
+                <label>"preset "
+                    <select id="plan-preset" on:change=move |ev| design.update(|d| d.preset = event_target_value(&ev))>
+                        {CONTROL_PRESETS.iter().map(|p| view! { <option value=*p>{*p}</option> }).collect_view()}
+                    </select>
+                </label>
+                <label>{move || if dynamic() { "duration, s " } else { "hold per target, s " }}
+                    <input type="number" id="plan-duration" min="0.1" step="0.1" placeholder="preset"
+                        on:change=move |ev| design.update(|d| d.duration_s = event_target_value(&ev).parse().ok()) />
+                </label>
+            </div>
+            <ol class="targets" id="plan-targets">
+                {move || {
+                    let items = design.get().items;
+                    let n = items.len();
+                    items.into_iter().enumerate().map(|(k, item)| {
+                        let label = library.with(|l| l.get(item.entry).map(|e| e.label.clone())).unwrap_or_else(|| "(deleted)".into());
+                        let time = item.time_s.map(|t| t.to_string()).unwrap_or_default();
+                        view! {
+                            <li>
+                                <span>{label}</span>
+                                <input type="number" class="time" step="0.1" min="0" placeholder="even" prop:value=time
+                                    disabled=move || !dynamic()
+                                    on:change=move |ev| design.update(|d| if let Some(i) = d.items.get_mut(k) { i.time_s = event_target_value(&ev).parse().ok() }) />
+                                <span class="unit">"s"</span>
+                                <button disabled=k == 0 on:click=move |_| design.update(|d| d.items.swap(k, k - 1))>"↑"</button>
+                                <button disabled=k + 1 == n on:click=move |_| design.update(|d| d.items.swap(k, k + 1))>"↓"</button>
+                                <button on:click=move |_| design.update(|d| { d.items.remove(k); })>"remove"</button>
+                            </li>
+                        }
+                    }).collect_view()
+                }}
+            </ol>
+            <p class="legend">{move || if design.with(|d| d.items.is_empty()) { "No targets yet: save states in the simulator or drawings, then \"use as target\"." } else if dynamic() { "Dynamic: rest → targets in order → rest; times (s) are optional (default: evenly spaced)." } else { "Setpoints: each target is held, then the robot returns to rest." }}</p>
+            <div class="buttons">
+                <button id="plan-start" disabled=move || progress.get().is_some() on:click=start>"plan"</button>
+                <button id="plan-cancel" disabled=move || progress.get().is_none() on:click=cancel>"cancel"</button>
+                <progress id="plan-progress" max="1" prop:value=move || progress.get().map_or(0.0, |(d, t)| d as f64 / t.max(1) as f64)></progress>
+                <span>{move || progress.get().map(|(d, t)| format!("{d}/{t} iterations")).unwrap_or_default()}</span>
+                <button disabled=move || plan.with(|p| p.is_none()) on:click=download>"download plan.json"</button>
+            </div>
+            <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
+                <p id="plan-summary">{move || plan.with(|p| p.as_ref().map(|p| {
+                    let du = max_step_change(&p.plan.pressures);
+                    format!("{} steps, {:.2} s; largest step change {:.3} bar (rig limit {:.3} bar{})",
+                        p.plan.pressures.len(), p.plan.pressures.len() as f64 * p.plan.dt, du, limit(),
+                        if du > limit() { ": the bridge will refuse it" } else { "" })
+                }).unwrap_or_default())}</p>
+                <div class="views">
+                    <figure><canvas id="preview" class="view" width="192" height="192"></canvas><figcaption>"predicted (preview)"</figcaption></figure>
+                    {move || target_figures(plan.with(|p| p.as_ref().map(|p| p.target_images.len()).unwrap_or(0)))}
+                </div>
+                <canvas id="plan-pressures" class="plot" width="640" height="160"></canvas>
+                <canvas id="plan-latents" class="plot" width="640" height="160"></canvas>
+            </div>
+        </section>
+    }
+}
+
+fn target_figures(n: usize) -> impl IntoView {
+    (0..n)
+        .map(|k| view! { <figure><canvas id=format!("plan-target-{k}") class="view small" width="96" height="96"></canvas><figcaption>{format!("target {}", k + 1)}</figcaption></figure> })
+        .collect_view()
+}

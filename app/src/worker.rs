@@ -1,0 +1,177 @@
+//! The planner's Web Worker, both sides. The page posts `{job: <PlanJob JSON>, model: bytes}`;
+//! the worker (the same wasm, started by `static/worker.js`, where `main` finds no window)
+//! loads the model, runs [`crate::planner::run_job`] and posts `{kind: "progress", done,
+//! total}` about a hundred times, then `{kind: "done", outcome: <JSON>, preview: bytes}` or
+//! `{kind: "error", message}`. Cancelling terminates the worker (the optimiser never yields,
+//! so a message could not reach it); the next plan starts a fresh one.
+
+use burn::prelude::*;
+use js_sys::{Object, Reflect, Uint8Array};
+use leptos::prelude::*;
+use leptos::reactive::owner::LocalStorage;
+use scr_core::model::file::load_model;
+use wasm_bindgen::JsCast;
+use wasm_bindgen::prelude::*;
+
+use crate::planner::{PlanJob, PlanOutcome, run_job};
+
+fn set(obj: &Object, key: &str, v: &JsValue) {
+    let _ = Reflect::set(obj, &JsValue::from_str(key), v);
+}
+
+fn get(obj: &JsValue, key: &str) -> JsValue {
+    Reflect::get(obj, &JsValue::from_str(key)).unwrap_or(JsValue::UNDEFINED)
+}
+
+fn worker_now() -> f64 {
+    js_sys::global()
+        .dyn_into::<web_sys::WorkerGlobalScope>()
+        .ok()
+        .and_then(|g| g.performance())
+        .map_or(0.0, |p| p.now())
+}
+
+/// Inside the worker: answers plan jobs.
+pub fn install() {
+    let Ok(scope) = js_sys::global().dyn_into::<web_sys::DedicatedWorkerGlobalScope>() else {
+        return;
+    };
+    let post_scope = scope.clone();
+    let handler = Closure::<dyn FnMut(web_sys::MessageEvent)>::new(move |ev: web_sys::MessageEvent| {
+        let data = ev.data();
+        let post = |o: &Object| {
+            let _ = post_scope.post_message(o);
+        };
+        let fail = |message: String| {
+            let o = Object::new();
+            set(&o, "kind", &"error".into());
+            set(&o, "message", &message.into());
+            post(&o);
+        };
+        let job: PlanJob = match get(&data, "job").as_string().map(|s| serde_json::from_str(&s)) {
+            Some(Ok(j)) => j,
+            Some(Err(e)) => return fail(format!("bad plan job: {e}")),
+            None => return fail("bad plan job: no `job`".into()),
+        };
+        let bytes = Uint8Array::new(&get(&data, "model")).to_vec();
+        let model = match load_model(&bytes, &Device::flex()) {
+            Ok(m) => m,
+            Err(e) => return fail(format!("model `{}`: {e}", job.model)),
+        };
+        let mut last = -1i64;
+        let mut progress = |done: usize, total: usize| {
+            let pct = (100 * done / total.max(1)) as i64;
+            if pct != last {
+                last = pct;
+                let o = Object::new();
+                set(&o, "kind", &"progress".into());
+                set(&o, "done", &(done as f64).into());
+                set(&o, "total", &(total as f64).into());
+                post(&o);
+            }
+            true
+        };
+        match run_job(&model, &job, &mut progress, &worker_now) {
+            Ok(outcome) => {
+                let o = Object::new();
+                set(&o, "kind", &"done".into());
+                set(&o, "outcome", &serde_json::to_string(&outcome).unwrap_or_default().into());
+                set(&o, "preview", &Uint8Array::from(&outcome.preview[..]).into());
+                post(&o);
+            }
+            Err(e) => fail(e),
+        }
+    });
+    scope.set_onmessage(Some(handler.as_ref().unchecked_ref()));
+    handler.forget();
+}
+
+/// What the page hears from the worker.
+pub enum Event {
+    /// Iterations done of total.
+    Progress(usize, usize),
+    /// The plan.
+    Done(Box<PlanOutcome>),
+    /// A refusal or failure.
+    Failed(String),
+}
+
+/// The page's handle on the planner worker.
+#[derive(Clone, Copy)]
+pub struct Planner {
+    worker: StoredValue<Option<web_sys::Worker>, LocalStorage>,
+}
+
+impl Planner {
+    /// No worker yet (one starts per plan).
+    pub fn new() -> Self {
+        Self {
+            worker: StoredValue::new_local(None),
+        }
+    }
+
+    /// Starts `job` with the model's bytes; `on_event` hears progress and the result.
+    pub fn start(
+        &self,
+        job: &PlanJob,
+        model: &[u8],
+        on_event: impl Fn(Event) + 'static,
+    ) -> Result<(), String> {
+        self.cancel();
+        let opts = web_sys::WorkerOptions::new();
+        opts.set_type(web_sys::WorkerType::Module);
+        let worker = web_sys::Worker::new_with_options("worker.js", &opts)
+            .map_err(|e| format!("cannot start the planner worker: {e:?}"))?;
+        let slot = self.worker;
+        let handler = Closure::<dyn FnMut(web_sys::MessageEvent)>::new(move |ev: web_sys::MessageEvent| {
+            let d = ev.data();
+            let kind = get(&d, "kind").as_string().unwrap_or_default();
+            match kind.as_str() {
+                "progress" => on_event(Event::Progress(
+                    get(&d, "done").as_f64().unwrap_or(0.0) as usize,
+                    get(&d, "total").as_f64().unwrap_or(1.0) as usize,
+                )),
+                "done" => {
+                    let text = get(&d, "outcome").as_string().unwrap_or_default();
+                    match serde_json::from_str::<PlanOutcome>(&text) {
+                        Ok(mut o) => {
+                            o.preview = Uint8Array::new(&get(&d, "preview")).to_vec();
+                            on_event(Event::Done(Box::new(o)));
+                        }
+                        Err(e) => on_event(Event::Failed(format!("bad answer from the planner: {e}"))),
+                    }
+                    if let Some(w) = slot.write_value().take() {
+                        w.terminate();
+                    }
+                }
+                _ => {
+                    on_event(Event::Failed(get(&d, "message").as_string().unwrap_or_else(|| "the planner failed".into())));
+                    if let Some(w) = slot.write_value().take() {
+                        w.terminate();
+                    }
+                }
+            }
+        });
+        worker.set_onmessage(Some(handler.as_ref().unchecked_ref()));
+        handler.forget();
+        let msg = Object::new();
+        set(&msg, "job", &serde_json::to_string(job).map_err(|e| e.to_string())?.into());
+        set(&msg, "model", &Uint8Array::from(model).into());
+        worker
+            .post_message(&msg)
+            .map_err(|e| format!("cannot send the job to the planner: {e:?}"))?;
+        *self.worker.write_value() = Some(worker);
+        Ok(())
+    }
+
+    /// Stops a running plan (terminates the worker).
+    pub fn cancel(&self) -> bool {
+        match self.worker.write_value().take() {
+            Some(w) => {
+                w.terminate();
+                true
+            }
+            None => false,
+        }
+    }
+}

@@ -11,12 +11,7 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
 rustup target add wasm32-unknown-unknown >/dev/null 2>&1 || true
 cargo build --release --locked -p scr-cli -p scr-bridge
 bin="$CARGO_TARGET_DIR/release"
-# The browser app: wasm32 build + wasm-bindgen into static/pkg (offline once installed).
-if [ "$(wasm-bindgen --version 2>/dev/null)" != "wasm-bindgen 0.2.130" ]; then
-  cargo install wasm-bindgen-cli --version 0.2.130
-fi
-cargo build --release --locked -p scr-core -p scr-app --target wasm32-unknown-unknown
-wasm-bindgen --target web --no-typescript --out-dir static/pkg "$CARGO_TARGET_DIR/wasm32-unknown-unknown/release/scr-app.wasm"
+app/build.sh
 mkdir -p data
 [ -f data/twin_smooth.npz ] || "$bin/scr" record --kind smooth --minutes 15 --seed 1 --out data/twin_smooth.npz
 [ -f data/twin_steps.npz ] || "$bin/scr" record --kind steps --minutes 15 --seed 2 --out data/twin_steps.npz

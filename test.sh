@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Runs every test on a fresh machine (only the Rust toolchain needed): installs the wasm
-# target and a small numpy venv for the file-format checks, then tests, wasm builds and
-# benchmark builds. Usage: ./test.sh
+# target, wasm-bindgen-cli 0.2.130, headless Chromium + chromedriver (apt) and a small numpy
+# venv for the file-format checks; builds the browser app; then the native tests (the browser
+# end-to-end tests included), the app's wasm unit tests in Chromium, and benchmark builds.
+# Screenshots of the browser tests are kept in artifacts/browser/. Usage: ./test.sh
 set -euo pipefail
 cd "$(dirname "$0")"
 # One shared target dir outside the clone, so repeated runs (and CI) reuse builds.
@@ -9,18 +11,26 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
 
 echo "== setup"
 rustup target add wasm32-unknown-unknown
+if ! [ -x /usr/bin/chromium ] || ! [ -x /usr/bin/chromedriver ]; then
+  sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"
+  $sudo apt-get update -qq && $sudo apt-get install -y -qq chromium chromium-driver
+fi
 if ! .venv/bin/python -c "import numpy" 2>/dev/null; then
   python3 -m venv .venv
   .venv/bin/pip install --quiet "numpy==2.4.6"
 fi
 export SCR_PYTHON="$PWD/.venv/bin/python"
 
-echo "== native tests of every crate, the app's logic included (release profile, shared with benches and builds)"
+echo "== the browser app: scr-core and scr-app for wasm32-unknown-unknown, into static/pkg"
+app/build.sh
+
+echo "== native tests of every crate: the app's logic and the browser end-to-end tests included"
 cargo test --release --locked --workspace
 
-echo "== scr-core and the app build for wasm32-unknown-unknown"
-# One invocation, so both share one feature set and burn is compiled for wasm once.
-cargo build --release --locked -p scr-core -p scr-app --target wasm32-unknown-unknown
+echo "== the app's page glue in headless Chromium (wasm-bindgen-test)"
+(cd app && CHROMEDRIVER=/usr/bin/chromedriver \
+  CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_RUNNER=wasm-bindgen-test-runner \
+  cargo test --release --locked -p scr-app --target wasm32-unknown-unknown)
 
 echo "== benchmarks compile (run them with: cargo bench -p scr-core --bench twin)"
 cargo bench --locked --workspace --no-run

@@ -84,6 +84,7 @@ impl Design {
         model: &str,
         rest_image: &[f32],
         rig_max_pressure: f64,
+        rig_max_step_change: Option<f64>,
     ) -> Result<PlanJob, String> {
         if self.items.is_empty() {
             return Err("add at least one target (a saved state or a drawing)".into());
@@ -114,6 +115,7 @@ impl Design {
             rest_image: rest_image.to_vec(),
             rest_pressure: vec![0.001; 4],
             rig_max_pressure,
+            rig_max_step_change,
         })
     }
 }
@@ -163,7 +165,7 @@ mod tests {
         assert_eq!(s.horizon, 200);
         // State i is the state after step i + 1, at (i + 1) dt.
         assert_eq!(s.waypoint_steps, Some(vec![0, 49, 124, 199]));
-        let job = d.job(&library(), "von", &[0.1; 4], 0.9).unwrap();
+        let job = d.job(&library(), "von", &[0.1; 4], 0.9, Some(0.1)).unwrap();
         assert_eq!(job.targets.len(), 2);
         assert_eq!(job.targets[0].neighbours.as_ref().unwrap().0, vec![0.4; 4]);
         assert!(job.targets[1].neighbours.is_none(), "drawings are static");
@@ -183,7 +185,7 @@ mod tests {
             items,
             duration_s: dur,
         };
-        let err = |x: Design| x.job(&library(), "von", &[0.1; 4], 0.9).unwrap_err();
+        let err = |x: Design| x.job(&library(), "von", &[0.1; 4], 0.9, Some(0.1)).unwrap_err();
         assert!(err(d("dynamic_normal", vec![], None)).contains("at least one target"));
         assert!(err(d("nope", vec![item(1, None)], None)).contains("unknown preset"));
         assert!(err(d("dynamic_normal", vec![item(1, Some(1.0)), item(2, None)], None)).contains("every target a time or none"));

@@ -266,6 +266,7 @@ mod tests {
             cost: vec![1.0],
             terms: CostTerms::default(),
             evaluation: vec![(2, Some(0)), (3, None)],
+            rate_limited_steps: 0,
         }
     }
 

@@ -45,6 +45,8 @@ pub struct LiveModel {
     history: Vec<Vec<f32>>,
     /// The last [`LATENT_HISTORY`] latent states, oldest first.
     pub trail: VecDeque<Vec<f32>>,
+    /// The ABCD's attention maps of the current image (same decode pass).
+    maps: Option<Tensor<4>>,
 }
 
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -70,7 +72,8 @@ impl LiveModel {
         let x = tensor(rest_image.to_vec(), [1, cfg.channels, side, side], &device);
         let (z, _) = model.encode(x).map_err(|e| format!("{name}: {e}"))?;
         let z_dot = z.zeros_like();
-        let image = to_vec(model.decode(z.clone()));
+        let (image, maps) = model.decode_with_attention(z.clone());
+        let image = to_vec(image);
         let latent = to_vec(z.clone());
         let delays = cfg.actuation_delays;
         Ok(Self {
@@ -83,7 +86,14 @@ impl LiveModel {
             latent,
             history: vec![vec![0.001; cfg.actuation_dim]; delays],
             trail: VecDeque::new(),
+            maps,
         })
+    }
+
+    fn redecode(&mut self) {
+        let (image, maps) = self.model.decode_with_attention(self.z.clone());
+        self.image = to_vec(image);
+        self.maps = maps;
     }
 
     /// Back to rest.
@@ -91,7 +101,7 @@ impl LiveModel {
         self.z = self.rest.0.clone();
         self.z_dot = self.rest.1.clone();
         self.latent = to_vec(self.z.clone());
-        self.image = to_vec(self.model.decode(self.z.clone()));
+        self.redecode();
         self.trail.clear();
     }
 
@@ -109,7 +119,7 @@ impl LiveModel {
         self.z = tensor(z.to_vec(), [1, l], &device);
         self.z_dot = tensor(z_dot.to_vec(), [1, l], &device);
         self.latent = z.to_vec();
-        self.image = to_vec(self.model.decode(self.z.clone()));
+        self.redecode();
         self.trail.clear();
         Ok(())
     }
@@ -148,7 +158,7 @@ impl LiveModel {
             self.trail.push_back(to_vec(self.z.clone()));
         }
         self.latent = to_vec(self.z.clone());
-        self.image = to_vec(self.model.decode(self.z.clone()));
+        self.redecode();
         Ok(())
     }
 
@@ -156,8 +166,7 @@ impl LiveModel {
     /// for other models.
     pub fn overlay(&self) -> Option<Overlay> {
         let abcd = self.model.abcd.as_ref()?;
-        let att = self.model.attention(self.z.clone())?;
-        let centres = attention_centres(att.maps);
+        let centres = attention_centres(self.maps.clone()?);
         let [_, n, _] = centres.dims();
         let c = to_vec(centres);
         let centres: Vec<(f32, f32)> = c.chunks(2).map(|p| (p[0], p[1])).collect();

@@ -21,6 +21,8 @@ mod planner;
 mod plot;
 mod ui;
 mod units;
+#[cfg(all(test, target_arch = "wasm32"))]
+mod wasm_tests;
 mod worker;
 
 fn main() {

@@ -36,6 +36,8 @@ pub struct PlanJob {
     pub rest_pressure: Vec<f32>,
     /// The rig's maximum pressure, bar.
     pub rig_max_pressure: f64,
+    /// The rig's largest change per step, bar (the plan is projected onto it).
+    pub rig_max_step_change: Option<f64>,
 }
 
 /// What the worker sends back.
@@ -111,6 +113,7 @@ pub fn run_job(
         latent_std,
         model: job.model.clone(),
         rig_max_pressure: job.rig_max_pressure,
+        rig_max_step_change: job.rig_max_step_change,
     };
     let plan = make_plan(&dynamics, &request, progress).map_err(|e| e.to_string())?;
     let millis = now_ms() - t0;
@@ -168,6 +171,7 @@ mod tests {
             rest_image: rest.clone(),
             rest_pressure: vec![0.001; 4],
             rig_max_pressure: 0.9,
+            rig_max_step_change: Some(0.01),
         };
         let mut calls = Vec::new();
         let out = run_job(&m, &job, &mut |d, t| {
@@ -176,6 +180,9 @@ mod tests {
         }, &|| 0.0)
         .unwrap();
         assert_eq!(out.plan.pressures.len(), 150);
+        // The rig's rate limit holds for every step (from the fixed first input on).
+        let du = out.plan.pressures.windows(2).flat_map(|w| w[0].iter().zip(&w[1]).map(|(a, b)| (b - a).abs())).fold(0.0f32, f32::max);
+        assert!(du <= 0.01 + 1e-6, "largest change {du}");
         assert_eq!(out.preview.len(), 150 * 1024);
         assert_eq!(calls.last(), Some(&(4, 4)));
         // The preview frames are the model's decodes of the plan's latent path.

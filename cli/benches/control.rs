@@ -55,6 +55,7 @@ fn main() {
             latent_std: 0.2,
             model: preset.into(),
             rig_max_pressure: 2.0,
+            rig_max_step_change: None,
         };
         let mut best = f64::INFINITY;
         let mut plan = None;

@@ -45,6 +45,10 @@ pub struct PlanArgs {
     /// model file carries from training, else 1.
     #[arg(long)]
     latent_std: Option<f32>,
+    /// The rig's largest pressure change per step, bar (the bridge's `--max-step-change`);
+    /// the optimised plan is projected onto it. 0 turns the projection off.
+    #[arg(long, default_value_t = 0.1)]
+    max_step_change: f64,
     /// Seed of the initial control noise (and of the twin).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -138,6 +142,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
             .unwrap_or(1.0),
         model: cfg.name.clone(),
         rig_max_pressure: TwinConfig::default().pressure.max_pressure,
+        rig_max_step_change: (args.max_step_change > 0.0).then_some(args.max_step_change),
     };
     let bar = ProgressBar::new(1).with_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} iterations ({eta})")

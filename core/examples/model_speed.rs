@@ -100,6 +100,7 @@ fn main() {
             latent_std: 0.2,
             model: preset.into(),
             rig_max_pressure: 2.0,
+            rig_max_step_change: None,
         };
         let t = Instant::now();
         let plan = make_plan(&dynamics, &request, &mut |_, _| true).expect("plan");

@@ -113,6 +113,7 @@ fn the_optimiser_reaches_a_reachable_setpoint() {
             latent_std: 0.1,
             model: preset.into(),
             rig_max_pressure: 2.0,
+            rig_max_step_change: None,
         };
         let plan = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
         assert_eq!(plan.pressures.len(), 200, "target segment + return to rest");
@@ -226,6 +227,7 @@ fn bad_requests_name_the_field_and_never_give_nan() {
         latent_std: 0.5,
         model: "m".into(),
         rig_max_pressure: 2.0,
+        rig_max_step_change: None,
     };
     let err = |edit: &dyn Fn(&mut PlanRequest)| {
         let mut r = base.clone();
@@ -336,6 +338,7 @@ fn waypoint_times_place_each_target_where_the_user_put_it() {
         latent_std: 0.5,
         model: "m".into(),
         rig_max_pressure: 2.0,
+        rig_max_step_change: None,
     };
     let even = make_plan(&dynamics, &request(settings.clone()), &mut |_, _| true).unwrap();
     // Evenly spaced by default: round(j * 199 / 3) for rest, two targets, rest.
@@ -368,4 +371,65 @@ fn waypoint_times_place_each_target_where_the_user_put_it() {
     s.waypoint_steps = Some(vec![0, 50, 199]);
     let e = make_plan(&dynamics, &request(s), &mut |_, _| true).unwrap_err();
     assert!(e.to_string().contains("3 times for 4 waypoints"), "{e}");
+}
+
+#[test]
+fn plans_are_projected_onto_the_rigs_rate_limit_and_re_predicted() {
+    use scr_core::control::plan::rate_limit;
+    // The projection itself: changes clipped in order from the fixed first row.
+    let mut p = vec![0.0f32, 0.5, 0.5, 0.0, 0.2, 0.8];
+    assert_eq!(rate_limit(&mut p, 2, 0.1), 2);
+    let want = [0.0, 0.5, 0.1, 0.4, 0.2, 0.5];
+    assert!(p.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6), "{p:?}");
+    // Exact in f64, as the bridge checks: no clipped change exceeds 0.1 by rounding.
+    let mut q: Vec<f32> = (0..400).map(|i| if i % 2 == 0 { 0.0 } else { 0.9 }).collect();
+    for (i, v) in q.iter_mut().enumerate() {
+        *v += (i as f32 * 0.37).sin() * 0.05 + 0.05;
+    }
+    rate_limit(&mut q, 1, 0.1);
+    assert!(q.windows(2).all(|w| (w[1] as f64 - w[0] as f64).abs() <= 0.1));
+    let (_, dynamics) = flat("koopman");
+    let rest = LatentTarget {
+        z: vec![0.0; 10],
+        z_dot: vec![0.0; 10],
+    };
+    let mut settings = ControlSettings::preset("dynamic_fast").unwrap();
+    settings.optimiser.iterations = 30;
+    let mut request = PlanRequest {
+        settings,
+        targets: vec![target(2.0, 0.0)],
+        rest: rest.clone(),
+        rest_pressure: vec![0.001; 4],
+        latent_std: 0.05,
+        model: "m".into(),
+        rig_max_pressure: 2.0,
+        rig_max_step_change: None,
+    };
+    let free = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
+    let du = |p: &scr_core::control::Plan| {
+        p.pressures
+            .windows(2)
+            .flat_map(|w| w[0].iter().zip(&w[1]).map(|(a, b)| (b - a).abs()))
+            .fold(0.0f32, f32::max)
+    };
+    let limit = 0.5 * du(&free);
+    assert!(limit > 0.0);
+    request.rig_max_step_change = Some(limit as f64);
+    let limited = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
+    assert!(du(&limited) <= limit, "{} > {limit}", du(&limited));
+    assert!(limited.rate_limited_steps > 0);
+    assert_eq!(free.rate_limited_steps, 0);
+    // The predicted path is the rollout of the clipped pressures.
+    let mut r = Rollout::new(dynamics.clone(), 150, 4);
+    let u: Vec<f32> = limited.pressures.iter().flatten().copied().collect();
+    let states = r.forward(&[0.0; 20], &u).to_vec();
+    let predicted: Vec<f32> = limited.latent.iter().flatten().copied().collect();
+    assert_eq!(states, predicted);
+    request.rig_max_step_change = Some(0.0);
+    assert!(
+        make_plan(&dynamics, &request, &mut |_, _| true)
+            .unwrap_err()
+            .to_string()
+            .contains("rig_max_step_change")
+    );
 }

@@ -171,7 +171,11 @@ fn abcd_with_2d_nodes_matches_the_per_pixel_definition() {
         let z: Vec<f32> = noise(10, 5, 1.5);
         let zt = tensor(z.clone(), [1, 10], &device);
         let img = vals(model.decode(zt.clone()));
-        let att = vals(model.attention(zt).unwrap().maps);
+        let att = vals(model.attention(zt.clone()).unwrap().maps);
+        // One pass for both (the live view's overlay) gives the same image and maps.
+        let (img1, maps1) = model.decode_with_attention(zt);
+        assert_eq!(vals(img1), img, "{preset}");
+        assert_eq!(vals(maps1.unwrap()), att, "{preset}");
         let z64: Vec<f64> = z.iter().map(|&v| v as f64).collect();
         let (want_img, want_att) = naive_abcd(&model, &z64);
         let e_img = img

@@ -86,11 +86,12 @@ pub fn section(sh: Shared) -> impl IntoView {
         let sh = sh.clone();
         move |_| {
             let model = sh.plan_model.get_untracked();
-            let rig_max = sh
+            // The connected rig's limits; without a connection the bridge's defaults.
+            let (rig_max, rig_step) = sh
                 .session
-                .with_untracked(|s| s.limits.as_ref().map(|l| l.max_pressure.iter().copied().fold(f64::MAX, f64::min)))
-                .unwrap_or(0.9);
-            let job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| d.job(lib, &model, &sh.rest.read_value(), rig_max)));
+                .with_untracked(|s| s.limits.as_ref().map(|l| (l.max_pressure.iter().copied().fold(f64::MAX, f64::min), l.max_step_change)))
+                .unwrap_or((0.9, 0.1));
+            let job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| d.job(lib, &model, &sh.rest.read_value(), rig_max, Some(rig_step))));
             let job = match job {
                 Ok(j) => j,
                 Err(e) => return sh.say(true, e),
@@ -184,8 +185,8 @@ pub fn section(sh: Shared) -> impl IntoView {
                                     disabled=move || !dynamic()
                                     on:change=move |ev| design.update(|d| if let Some(i) = d.items.get_mut(k) { i.time_s = event_target_value(&ev).parse().ok() }) />
                                 <span class="unit">"s"</span>
-                                <button disabled=k == 0 on:click=move |_| design.update(|d| d.items.swap(k, k - 1))>"↑"</button>
-                                <button disabled=k + 1 == n on:click=move |_| design.update(|d| d.items.swap(k, k + 1))>"↓"</button>
+                                <button disabled=k == 0 on:click=move |_| design.update(|d| d.items.swap(k, k - 1))>"up"</button>
+                                <button disabled=k + 1 == n on:click=move |_| design.update(|d| d.items.swap(k, k + 1))>"down"</button>
                                 <button on:click=move |_| design.update(|d| { d.items.remove(k); })>"remove"</button>
                             </li>
                         }
@@ -203,9 +204,10 @@ pub fn section(sh: Shared) -> impl IntoView {
             <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
                 <p id="plan-summary">{move || plan.with(|p| p.as_ref().map(|p| {
                     let du = max_step_change(&p.plan.pressures);
-                    format!("{} steps, {:.2} s; largest step change {:.3} bar (rig limit {:.3} bar{})",
+                    format!("{} steps, {:.2} s; largest step change {:.3} bar (rig limit {:.3} bar{}){}",
                         p.plan.pressures.len(), p.plan.pressures.len() as f64 * p.plan.dt, du, limit(),
-                        if du > limit() { ": the bridge will refuse it" } else { "" })
+                        if du > limit() + 1e-6 { ": the bridge will refuse it" } else { "" },
+                        if p.plan.rate_limited_steps > 0 { format!("; {} steps clipped to the rate limit", p.plan.rate_limited_steps) } else { String::new() })
                 }).unwrap_or_default())}</p>
                 <div class="views">
                     <figure><canvas id="preview" class="view" width="192" height="192"></canvas><figcaption>"predicted (preview)"</figcaption></figure>

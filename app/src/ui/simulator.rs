@@ -45,21 +45,31 @@ pub fn benchmark(sh: &Shared, which: &str) {
     };
     for (label, set) in cases {
         let mut sim = sh.sim.write_value();
+        // Time in the models (step + decode) and in drawing (image, overlay), separately.
         let mut run = |n: usize| {
+            let (mut model_ms, mut draw_ms) = (0.0, 0.0);
             for k in 0..n {
                 let wave = [0.0, 0.3, 0.6, 0.3][k / 25 % 4];
                 let pk: Vec<f64> = p.iter().enumerate().map(|(c, v)| if c % 2 == 1 { wave } else { *v }).collect();
                 for m in sim.iter_mut().filter(|m| set.contains(&m.name)) {
+                    let t0 = browser::now_ms();
                     let _ = m.advance(&pk, 1);
+                    let t1 = browser::now_ms();
                     sh.draw_model(m);
+                    model_ms += t1 - t0;
+                    draw_ms += browser::now_ms() - t1;
                 }
             }
+            (model_ms / n as f64, draw_ms / n as f64)
         };
         run(20);
         let t0 = browser::now_ms();
-        run(frames);
+        let (model_ms, draw_ms) = run(frames);
         let ms = (browser::now_ms() - t0) / frames as f64;
-        out.insert(label.clone(), serde_json::json!({"models": set, "ms_per_frame": ms, "fps": 1000.0 / ms}));
+        out.insert(
+            label.clone(),
+            serde_json::json!({"models": set, "ms_per_frame": ms, "fps": 1000.0 / ms, "model_ms": model_ms, "draw_ms": draw_ms}),
+        );
     }
     let text = serde_json::Value::Object(out).to_string();
     leptos::logging::log!("benchmark: {text}");

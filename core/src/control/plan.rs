@@ -36,6 +36,10 @@ pub struct Plan {
     pub terms: CostTerms,
     /// `(state index 1..=T, target index)` pairs to evaluate against; target `None` is rest.
     pub evaluation: Vec<(usize, Option<usize>)>,
+    /// Steps whose pressure change was clipped to the rig's rate limit after optimising
+    /// (the predicted path is that of the clipped pressures).
+    #[serde(default)]
+    pub rate_limited_steps: usize,
 }
 
 /// Everything a plan needs besides the dynamics.
@@ -55,6 +59,37 @@ pub struct PlanRequest {
     pub model: String,
     /// The rig's maximum pressure (limits `u_max`), bar.
     pub rig_max_pressure: f64,
+    /// The rig's largest change per step, bar (the bridge refuses plans beyond it). The
+    /// optimiser's increment penalty is soft; with a limit the optimised pressures are then
+    /// projected onto it (each step's change clipped, in order from the fixed first input)
+    /// and the predicted path is recomputed from them, so prediction and execution agree.
+    pub rig_max_step_change: Option<f64>,
+}
+
+/// Clips each row's change from the previous row to `limit` (in place, in order; row 0 is
+/// fixed). Returns how many rows changed. The check is exact in f64 (as the bridge's), so a
+/// clipped f32 value never exceeds the limit by a rounding error.
+pub fn rate_limit(pressures: &mut [f32], m: usize, limit: f64) -> usize {
+    let mut changed = 0;
+    for t in 1..pressures.len() / m.max(1) {
+        let mut row_changed = false;
+        for c in 0..m {
+            let prev = pressures[(t - 1) * m + c];
+            let v = &mut pressures[t * m + c];
+            let d = *v as f64 - prev as f64;
+            if d.abs() <= limit {
+                continue;
+            }
+            let mut clipped = (prev as f64 + limit.copysign(d)) as f32;
+            while (clipped as f64 - prev as f64).abs() > limit {
+                clipped = if d > 0.0 { clipped.next_down() } else { clipped.next_up() };
+            }
+            *v = clipped;
+            row_changed = true;
+        }
+        changed += row_changed as usize;
+    }
+    changed
 }
 
 fn check_target(t: &LatentTarget, l: usize, field: &str) -> Result<(), ControlError> {
@@ -185,12 +220,21 @@ pub fn make_plan(
         cost: Vec::new(),
         terms: CostTerms::default(),
         evaluation: Vec::new(),
+        rate_limited_steps: 0,
     };
+    if let Some(limit) = request.rig_max_step_change
+        && !(limit.is_finite() && limit > 0.0)
+    {
+        return Err(ControlError::Invalid {
+            field: "rig_max_step_change".into(),
+            why: format!("{limit} bar must be > 0"),
+        });
+    }
     for (k, (refs, seg)) in segments.iter().enumerate() {
         let targets: Vec<LatentTarget> = refs.iter().map(|&i| all[i].clone()).collect();
         let offset = plan.pressures.len();
         let done = k * s.optimiser.iterations;
-        let result = optimise_segment(
+        let mut result = optimise_segment(
             &mut rollout,
             seg,
             &Segment {
@@ -210,6 +254,13 @@ pub fn make_plan(
             return Err(ControlError::Diverged {
                 iteration: s.optimiser.iterations,
             });
+        }
+        if let Some(limit) = request.rig_max_step_change {
+            let n = rate_limit(&mut result.pressures, m, limit);
+            if n > 0 {
+                result.states = rollout.forward(&start, &result.pressures).to_vec();
+                plan.rate_limited_steps += n;
+            }
         }
         let label = |i: usize| if i == rest_idx { None } else { Some(i) };
         if s.setpoint {

@@ -336,6 +336,20 @@ impl Abcd {
     /// [`forward`](Self::forward) with additive noise `(B, H * W, maps + 1)` on the attention
     /// logits (the optional Gumbel noise of training).
     pub fn forward_with_noise(&self, z: Tensor<2>, noise: Option<Tensor<3>>) -> Tensor<4> {
+        self.forward_parts(z, noise).0
+    }
+
+    /// Images and the attention maps `(B, maps, H, W)` they were composed with, from one pass
+    /// (the live view draws the oscillators without a second attention evaluation).
+    pub fn forward_with_attention(&self, z: Tensor<2>) -> (Tensor<4>, Tensor<4>) {
+        let [b, _] = z.dims();
+        let (m, s) = (self.maps(), self.side);
+        let (img, weights) = self.forward_parts(z, None);
+        let maps = weights.narrow(2, 0, m).swap_dims(1, 2).reshape([b, m, s, s]);
+        (img, maps)
+    }
+
+    fn forward_parts(&self, z: Tensor<2>, noise: Option<Tensor<3>>) -> (Tensor<4>, Tensor<3>) {
         let device = z.device();
         let [b, l] = z.dims();
         let m = self.maps();
@@ -354,7 +368,8 @@ impl Abcd {
         let features = features.reshape([b, m, fd]);
         // Node features are constant over pixels: one (P, maps) x (maps, Fd) product per sample.
         let attended = weights.clone().narrow(2, 0, m).matmul(features) // (B, P, Fd)
-            + self.background_features.val().transpose().unsqueeze_dim::<3>(0) * weights.narrow(2, m, 1);
+            + self.background_features.val().transpose().unsqueeze_dim::<3>(0)
+                * weights.clone().narrow(2, m, 1);
         // First pixel layer split like the attention net's: features through the weight's
         // feature columns, plus a per-pixel coordinate term shared by the batch (no concat).
         let first = &self.pixel_decoder[0];
@@ -387,7 +402,7 @@ impl Abcd {
         } else {
             out.swap_dims(1, 2)
         };
-        out.reshape([b, self.channels, self.side, self.side])
+        (out.reshape([b, self.channels, self.side, self.side]), weights)
     }
 }
 

@@ -180,6 +180,19 @@ impl LatentModel {
         }
     }
 
+    /// [`decode`](Self::decode) and, for the ABCD, the attention maps `(B, maps, H, W)` of the
+    /// same pass.
+    pub fn decode_with_attention(&self, z: Tensor<2>) -> (Tensor<4>, Option<Tensor<4>>) {
+        match (&self.deconv, &self.abcd) {
+            (Some(d), _) => (d.forward(z), None),
+            (None, Some(a)) => {
+                let (img, maps) = a.forward_with_attention(z);
+                (img, Some(maps))
+            }
+            (None, None) => unreachable!("a model has one of the two decoders"),
+        }
+    }
+
     /// [`decode`](Self::decode) with additive noise `(B, H * W, maps + 1)` on the ABCD's
     /// attention logits (training's optional Gumbel noise; ignored by the plain decoder).
     pub fn decode_with_noise(&self, z: Tensor<2>, noise: Option<Tensor<3>>) -> Tensor<4> {

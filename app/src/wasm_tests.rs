@@ -1,0 +1,97 @@
+//! Tests of the page glue in a real browser (wasm-bindgen-test in headless Chromium): browser
+//! storage keeps the library and never loses an unreadable one, images land on canvases pixel
+//! for pixel, plots draw inside their frame. Run by `./test.sh` (`wasm-bindgen-test-runner`
+//! with chromedriver).
+
+use wasm_bindgen::JsCast;
+use wasm_bindgen_test::*;
+
+use crate::browser;
+use crate::library::{EntryKind, Library, STORAGE_KEY};
+
+wasm_bindgen_test_configure!(run_in_browser);
+
+fn canvas(id: &str, w: u32, h: u32) -> web_sys::HtmlCanvasElement {
+    let doc = web_sys::window().unwrap().document().unwrap();
+    if let Some(old) = doc.get_element_by_id(id) {
+        old.remove();
+    }
+    let c: web_sys::HtmlCanvasElement = doc.create_element("canvas").unwrap().dyn_into().unwrap();
+    c.set_id(id);
+    c.set_width(w);
+    c.set_height(h);
+    doc.body().unwrap().append_child(&c).unwrap();
+    c
+}
+
+fn pixels(id: &str) -> Vec<u8> {
+    let (ctx, w, h) = browser::context(id).unwrap();
+    ctx.get_image_data(0.0, 0.0, w, h).unwrap().data().to_vec()
+}
+
+#[wasm_bindgen_test]
+fn the_library_survives_in_browser_storage_and_an_unreadable_one_is_kept() {
+    let storage = web_sys::window().unwrap().local_storage().unwrap().unwrap();
+    storage.remove_item(STORAGE_KEY).unwrap();
+    assert_eq!(browser::load_library().unwrap(), Library::new());
+    let mut lib = Library::new();
+    lib.add(
+        "drawn",
+        1.0,
+        EntryKind::Drawing {
+            shape: [1, 2, 2],
+            image: vec![0.0, 0.5, 1.0, 0.25],
+        },
+    )
+    .unwrap();
+    browser::save_library(&lib).unwrap();
+    assert_eq!(browser::load_library().unwrap(), lib);
+    // Something else under our key: an error that says so, and the text stays untouched.
+    storage.set_item(STORAGE_KEY, "{\"version\": 99}").unwrap();
+    let e = browser::load_library().unwrap_err();
+    assert!(e.contains("version 99") && e.contains("left untouched"), "{e}");
+    assert_eq!(storage.get_item(STORAGE_KEY).unwrap().unwrap(), "{\"version\": 99}");
+    storage.remove_item(STORAGE_KEY).unwrap();
+}
+
+#[wasm_bindgen_test]
+fn images_are_drawn_nearest_neighbour_to_the_canvas_size() {
+    canvas("t-img", 8, 8);
+    // A 2x2 image: top-left black, top-right white, bottom row mid gray.
+    browser::put_gray_u8("t-img", &[0, 255, 128, 128], 2);
+    let px = pixels("t-img");
+    let at = |x: usize, y: usize| px[(y * 8 + x) * 4];
+    assert_eq!(at(0, 0), 0);
+    assert_eq!(at(3, 3), 0);
+    assert_eq!(at(4, 0), 255);
+    assert_eq!(at(7, 3), 255);
+    assert_eq!(at(1, 5), 128);
+    assert_eq!(px[3], 255, "opaque");
+}
+
+#[wasm_bindgen_test]
+fn plots_stay_inside_their_frame() {
+    canvas("t-plot", 100, 60);
+    let a = [0.0, 1.0, 0.5, 2.0];
+    browser::plot(
+        "t-plot",
+        &[browser::Line {
+            values: &a,
+            colour: "#ff0000",
+            dashed: false,
+        }],
+        None,
+        "",
+    );
+    let px = pixels("t-plot");
+    let red: Vec<(usize, usize)> = (0..60)
+        .flat_map(|y| (0..100).map(move |x| (x, y)))
+        .filter(|&(x, y)| {
+            let i = (y * 100 + x) * 4;
+            px[i] > 150 && px[i + 1] < 80
+        })
+        .collect();
+    assert!(red.len() > 50, "the line is drawn ({} red pixels)", red.len());
+    // Margin 14 px: nothing red outside the frame.
+    assert!(red.iter().all(|&(x, y)| (12..=88).contains(&x) && (12..=48).contains(&y)), "{red:?}");
+}

@@ -1,0 +1,92 @@
+//! Frame rate of the live view in headless Chromium (the wasm CPU backend), for the VON alone
+//! and all six shipped models: the page's `?bench=both` mode steps, decodes and draws 200 frames
+//! back to back and reports ms per frame. Baseline in the same run: the same step + decode
+//! natively (scr-core, release, one thread) on this CPU. Goals: VON >= 60 fps, all six >= 50 Hz.
+//! Also reads the page's own FPS readout (requestAnimationFrame-paced) with all six running.
+//!
+//! Run: `cargo bench -p scr-e2e --bench live_fps` (after `app/build.sh`).
+
+use std::time::{Duration, Instant};
+
+use burn::prelude::*;
+use scr_core::model::file::load_model;
+use scr_core::model::params::tensor;
+use scr_e2e::{Browser, Lab, repo};
+
+fn native_ms_per_frame(names: &[&str]) -> anyhow::Result<f64> {
+    let device = Device::flex();
+    let mut models = Vec::new();
+    for n in names {
+        let bytes = std::fs::read(repo().join(format!("static/models/{n}.scrmodel")))?;
+        models.push(load_model(&bytes, &device)?);
+    }
+    let frames = 200;
+    let mut states: Vec<(Tensor<2>, Tensor<2>)> = models
+        .iter()
+        .map(|m| {
+            let l = m.config().latent_dim;
+            (Tensor::zeros([1, l], &device), Tensor::zeros([1, l], &device))
+        })
+        .collect();
+    let mut run = |n: usize| -> anyhow::Result<()> {
+        for k in 0..n {
+            let p = [0.1f32, [0.0, 0.3, 0.6, 0.3][k / 25 % 4], 0.1, 0.3];
+            for (m, s) in models.iter().zip(states.iter_mut()) {
+                let c = m.config();
+                let u: Vec<f32> = (0..c.actuation_delays).flat_map(|_| p).collect();
+                let w = u.len();
+                let (z, zd) = m.step(s.0.clone(), s.1.clone(), tensor(u, [1, w], &device))?;
+                let img = m.decode(z.clone()).into_data();
+                std::hint::black_box(img);
+                *s = (z, zd);
+            }
+        }
+        Ok(())
+    };
+    run(20)?;
+    let t0 = Instant::now();
+    run(frames)?;
+    Ok(t0.elapsed().as_secs_f64() * 1e3 / frames as f64)
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() -> anyhow::Result<()> {
+    let lab = Lab::start(|_| {}).await?;
+    let b = Browser::start(&[]).await?;
+    b.client.goto(&format!("{}&bench=both", lab.url())).await?;
+    let text = b
+        .wait_text("bench-result", Duration::from_secs(300), |t| t.contains("all"))
+        .await?;
+    let v: serde_json::Value = serde_json::from_str(&text)?;
+    // The rAF-paced readout of the normal page with all six models.
+    b.client.goto(&lab.url()).await?;
+    b.wait_text("status", Duration::from_secs(60), |t| t.contains("models running") || t.starts_with("loaded"))
+        .await?;
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    let readout = b.text("fps").await;
+    b.close().await;
+    lab.bridge.shutdown().await;
+
+    // The same models as the page ran (those shipped).
+    let all: Vec<String> = v["all"]["models"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_str().map(str::to_owned)).collect())
+        .unwrap_or_default();
+    let all: Vec<&str> = all.iter().map(String::as_str).collect();
+    let native_von = native_ms_per_frame(&["von"])?;
+    let native_all = native_ms_per_frame(&all)?;
+    println!("live view frame (step + decode + draw), headless Chromium, wasm CPU backend:");
+    for (key, native, goal) in [("von", native_von, 60.0), ("all", native_all, 50.0)] {
+        let ms = v[key]["ms_per_frame"].as_f64().unwrap_or(f64::NAN);
+        let (model_ms, draw_ms) = (v[key]["model_ms"].as_f64().unwrap_or(f64::NAN), v[key]["draw_ms"].as_f64().unwrap_or(f64::NAN));
+        let fps = 1000.0 / ms;
+        println!(
+            "  {key:>3}: wasm {ms:.2} ms/frame (models {model_ms:.2}, drawing {draw_ms:.2}) = {fps:.0} fps (goal {goal:.0}: {}); native step + decode {native:.2} ms/frame = {:.0} fps; wasm models/native {:.2}x",
+            if fps >= goal { "met" } else { "MISSED" },
+            1000.0 / native,
+            model_ms / native
+        );
+    }
+    println!("  page readout with all six running (requestAnimationFrame-paced): {readout}");
+    Ok(())
+}

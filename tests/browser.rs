@@ -1,0 +1,215 @@
+//! The browser app end to end in headless Chromium against the real bridge with the twin rig:
+//! load the page, move a slider and see the image change, save a state, draw a target, plan
+//! with a preset (and cancel one), execute, see telemetry and a result with its recording; the
+//! library survives a reload; bad model and library files, an empty drawing, a wrong token and
+//! a plan the bridge rejects each give a message in the page. Screenshots of every stage are
+//! kept in `artifacts/browser/`.
+
+use std::time::Duration;
+
+use scr_e2e::{Browser, Lab};
+use serde_json::json;
+
+const LOAD: Duration = Duration::from_secs(60);
+
+async fn open(b: &Browser, url: &str) -> anyhow::Result<()> {
+    b.client.goto(url).await?;
+    // Every shipped model in static/models loads (a model not shipped yet is reported by name).
+    let status = b.wait_text("status", LOAD, |t| !t.is_empty() && !t.starts_with("loading")).await?;
+    let shipped = std::fs::read_dir(scr_e2e::repo().join("static/models"))?
+        .filter(|e| e.as_ref().is_ok_and(|e| e.path().extension().is_some_and(|x| x == "scrmodel")))
+        .count();
+    assert!(
+        status.contains(&format!("{shipped} models running")) || status.starts_with(&format!("loaded {shipped} models")),
+        "{status}"
+    );
+    Ok(())
+}
+
+/// Mean absolute difference of two RGBA buffers (0..255).
+fn diff(a: &[u8], b: &[u8]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).abs()).sum::<f64>() / a.len().max(1) as f64
+}
+
+async fn set_slider(b: &Browser, i: usize, kpa: f64) -> anyhow::Result<()> {
+    b.js(
+        "const s = document.getElementById('slider-' + arguments[0]); s.value = arguments[1]; \
+         s.dispatchEvent(new Event('input', {bubbles: true}));",
+        vec![json!(i), json!(kpa)],
+    )
+    .await?;
+    Ok(())
+}
+
+async fn select(b: &Browser, id: &str, value: &str) -> anyhow::Result<()> {
+    b.js(
+        "const s = document.getElementById(arguments[0]); s.value = arguments[1]; \
+         s.dispatchEvent(new Event('change', {bubbles: true}));",
+        vec![json!(id), json!(value)],
+    )
+    .await?;
+    Ok(())
+}
+
+async fn notice(b: &Browser, what: &str) -> anyhow::Result<String> {
+    let w = what.to_owned();
+    b.wait_text("notice", Duration::from_secs(20), move |t| t.contains(&w)).await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> {
+    let lab = Lab::start(|_| {}).await?;
+    let b = Browser::start(&[]).await?;
+    open(&b, &lab.url()).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected") && t.contains("twin")).await?;
+    b.screenshot("01-loaded").await?;
+
+    // The live view: the image settles at the slider pressure; moving a slider changes it.
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let a = b.canvas("view-von").await?;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let a2 = b.canvas("view-von").await?;
+    set_slider(&b, 1, 150.0).await?;
+    set_slider(&b, 3, 150.0).await?;
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let c = b.canvas("view-von").await?;
+    assert!(a.len() == 192 * 192 * 4, "the VON view is drawn ({} bytes)", a.len());
+    let (still, moved) = (diff(&a, &a2), diff(&a, &c));
+    assert!(moved > 3.0 * still.max(0.2), "slider moved the image by {moved}, at rest it drifts {still}");
+    b.screenshot("02-slider").await?;
+
+    // Save the state and use it as a target.
+    b.click("save-von").await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    b.wait_text("plan-targets", Duration::from_secs(5), |t| t.contains("von state")).await?;
+
+    // An empty drawing is refused; a painted one is saved.
+    b.click("draw-clear").await?;
+    b.click("draw-save").await?;
+    notice(&b, "the drawing is empty").await?;
+    b.js(
+        "const c = document.getElementById('draw-canvas'); const r = c.getBoundingClientRect(); \
+         const ev = (t, x, y) => c.dispatchEvent(new PointerEvent(t, {bubbles: true, clientX: r.left + x, clientY: r.top + y})); \
+         ev('pointerdown', 128, 4); for (let y = 8; y < 200; y += 8) ev('pointermove', 128 + y / 4, y); ev('pointerup', 178, 200);",
+        vec![],
+    )
+    .await?;
+    let drawn = b.canvas("draw-canvas").await?;
+    let bright = drawn.chunks(4).filter(|p| p[0] > 150).count();
+    assert!(bright > 500, "the stroke is painted ({bright} bright pixels)");
+    b.click("draw-save").await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "2 saved").await?;
+    b.screenshot("03-library-and-drawing").await?;
+
+    // Plan with the VON and the setpoint preset (the saved state only); cancel a second run.
+    select(&b, "plan-model", "von").await?;
+    b.click("plan-start").await?;
+    let summary = b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    assert!(summary.starts_with("200 steps"), "setpoint: hold + return to rest: {summary}");
+    assert!(!summary.contains("refuse"), "{summary}");
+    let preview = b.canvas("preview").await?;
+    assert!(preview.chunks(4).any(|p| p[0] > 100), "the preview animation is drawn");
+    let pressures = b.canvas("plan-pressures").await?;
+    assert!(pressures.chunks(4).any(|p| p[3] > 0), "the pressure plot is drawn");
+    b.screenshot("04-planned").await?;
+    b.click("plan-start").await?;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    b.click("plan-cancel").await?;
+    notice(&b, "planning cancelled").await?;
+
+    // Execute on the twin: telemetry, camera, result with the MSE and the recording.
+    b.click("execute").await?;
+    b.wait_text("exec-progress", Duration::from_secs(10), |t| t.starts_with("step")).await?;
+    b.screenshot("05-executing").await?;
+    let result = b.wait_text("exec-result", Duration::from_secs(30), |t| t.contains("steps streamed")).await?;
+    assert!(result.starts_with("200 steps streamed"), "{result}");
+    assert!(result.contains("image MSE to the targets"), "{result}");
+    let mse: f64 = result
+        .split("targets ")
+        .nth(1)
+        .and_then(|s| s.split(';').next())
+        .and_then(|s| s.trim_end_matches('.').trim().parse().ok())
+        .unwrap_or(f64::NAN);
+    assert!(mse.is_finite() && mse < 0.05, "image MSE {mse} ({result})");
+    let camera = b.canvas("exec-camera").await?;
+    assert!(camera.chunks(4).any(|p| p[0] > 150), "the twin's camera is shown");
+    let status = b
+        .js_async(
+            "const a = document.getElementById('recording-link'); \
+             fetch(a.href).then(async r => done([r.status, (await r.arrayBuffer()).byteLength]));",
+        )
+        .await?;
+    assert_eq!(status[0], 200, "the recording downloads: {status}");
+    assert!(status[1].as_u64().unwrap_or(0) > 100_000, "{status}");
+    b.screenshot("06-executed").await?;
+
+    // Bad files: a model that is not a model, a library that is not a library.
+    let junk = lab.dir.path().join("junk.scrmodel");
+    std::fs::write(&junk, b"this is not a model")?;
+    b.client
+        .find(fantoccini::Locator::Id("model-file"))
+        .await?
+        .send_keys(&junk.display().to_string())
+        .await?;
+    notice(&b, "is not a usable model").await?;
+    let bad_lib = lab.dir.path().join("lib.json");
+    std::fs::write(&bad_lib, br#"{"version": 3, "entries": []}"#)?;
+    b.client
+        .find(fantoccini::Locator::Id("import-file"))
+        .await?
+        .send_keys(&bad_lib.display().to_string())
+        .await?;
+    let n = notice(&b, "nothing was imported").await?;
+    assert!(n.contains("version 3"), "{n}");
+
+    // The library survives a reload (browser storage).
+    open(&b, &lab.url()).await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "2 saved").await?;
+
+    // A wrong token: the page says the bridge refused it.
+    let wrong = lab.url().replace("token=", "token=wrong");
+    open(&b, &wrong).await?;
+    b.wait_text("exec-error", Duration::from_secs(10), |t| t.contains("refused")).await?;
+    b.screenshot("07-wrong-token").await?;
+    b.close().await;
+    lab.bridge.shutdown().await;
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plan_the_bridge_rejects_is_explained_in_the_page() -> anyhow::Result<()> {
+    // A rig that allows only tiny pressure steps; the plan is made before connecting (with the
+    // bridge's default limits), so it exceeds this rig's.
+    let lab = Lab::start(|cfg| cfg.limits.max_step_change = 0.001).await?;
+    let b = Browser::start(&[]).await?;
+    let url = lab.url();
+    let (page, token) = url.split_once("?token=").unwrap_or((&url, ""));
+    open(&b, page).await?;
+    assert_eq!(b.text("link").await, "not connected");
+    set_slider(&b, 0, 120.0).await?;
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    select(&b, "plan-model", "koopman").await?;
+    b.click("save-koopman").await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    select(&b, "plan-preset", "dynamic_fast").await?;
+    b.click("plan-start").await?;
+    b.wait_text("plan-summary", Duration::from_secs(120), |t| t.contains("steps")).await?;
+    b.js(
+        "const t = document.getElementById('token'); t.value = arguments[0]; t.dispatchEvent(new Event('change', {bubbles: true}));",
+        vec![json!(token)],
+    )
+    .await?;
+    b.click("connect").await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
+    // With the rig's limits known, the page warns before sending.
+    b.wait_text("plan-summary", Duration::from_secs(5), |t| t.contains("the bridge will refuse it")).await?;
+    b.click("execute").await?;
+    let e = b.wait_text("exec-error", Duration::from_secs(10), |t| t.contains("limits")).await?;
+    assert!(e.contains("violates the rig's limits"), "{e}");
+    b.screenshot("08-rejected").await?;
+    b.close().await;
+    lab.bridge.shutdown().await;
+    Ok(())
+}

@@ -1,6 +1,7 @@
 //! The browser app end to end in headless Chromium against the real bridge with the twin rig:
 //! load the page, move a slider and see the image change, save a state, draw a target, plan
-//! with a preset (and cancel one), execute, see telemetry and a result with its recording; the
+//! with a preset (and cancel one), execute, see telemetry and a result with its recording, abort
+//! a second run; the
 //! library survives a reload; bad model and library files, an empty drawing, a wrong token and
 //! a plan the bridge rejects each give a message in the page. Screenshots of every stage are
 //! kept in `artifacts/browser/`.
@@ -143,6 +144,16 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     assert_eq!(status[0], 200, "the recording downloads: {status}");
     assert!(status[1].as_u64().unwrap_or(0) > 100_000, "{status}");
     b.screenshot("06-executed").await?;
+
+    // Execute again and abort: the bridge ramps to rest, the result says it stopped early.
+    b.click("execute").await?;
+    b.wait_text("exec-progress", Duration::from_secs(10), |t| t.starts_with("step")).await?;
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    b.click("abort").await?;
+    let aborted = b.wait_text("exec-result", Duration::from_secs(10), |t| t.contains("stopped early")).await?;
+    assert!(aborted.contains("abort"), "{aborted}");
+    let steps: usize = aborted.split(' ').next().and_then(|n| n.parse().ok()).unwrap_or(999);
+    assert!(steps < 200, "aborted after {steps} steps");
 
     // Bad files: a model that is not a model, a library that is not a library.
     let junk = lab.dir.path().join("junk.scrmodel");

@@ -114,10 +114,15 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     let pressures = b.canvas("plan-pressures").await?;
     assert!(pressures.chunks(4).any(|p| p[3] > 0), "the pressure plot is drawn");
     b.screenshot("04-planned").await?;
+    // The longest preset, cancelled at once (the worker is still starting or optimising).
+    select(&b, "plan-preset", "long").await?;
     b.click("plan-start").await?;
-    tokio::time::sleep(Duration::from_millis(300)).await;
     b.click("plan-cancel").await?;
     notice(&b, "planning cancelled").await?;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let kept = b.text("plan-summary").await;
+    assert!(kept.starts_with("200 steps"), "a cancelled plan replaces nothing: {kept}");
+    select(&b, "plan-preset", "setpoint_normal").await?;
 
     // Execute on the twin: telemetry, camera, result with the MSE and the recording.
     b.click("execute").await?;

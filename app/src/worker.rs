@@ -96,10 +96,25 @@ pub enum Event {
     Failed(String),
 }
 
+type Slot = StoredValue<Option<(web_sys::Worker, Closure<dyn FnMut(web_sys::MessageEvent)>)>, LocalStorage>;
+
+/// Ends the worker once its answer is in. The handler that calls this is part of the slot, so
+/// it is released on the next tick rather than while it runs.
+fn finish(slot: Slot) {
+    if let Some((w, _)) = slot.read_value().as_ref() {
+        w.terminate();
+    }
+    wasm_bindgen_futures::spawn_local(async move {
+        let running = slot.write_value().take();
+        drop(running);
+    });
+}
+
 /// The page's handle on the planner worker.
 #[derive(Clone, Copy)]
 pub struct Planner {
-    worker: StoredValue<Option<web_sys::Worker>, LocalStorage>,
+    /// The running worker and its message handler (dropped together when it ends).
+    worker: Slot,
 }
 
 impl Planner {
@@ -140,34 +155,30 @@ impl Planner {
                         }
                         Err(e) => on_event(Event::Failed(format!("bad answer from the planner: {e}"))),
                     }
-                    if let Some(w) = slot.write_value().take() {
-                        w.terminate();
-                    }
+                    finish(slot);
                 }
                 _ => {
                     on_event(Event::Failed(get(&d, "message").as_string().unwrap_or_else(|| "the planner failed".into())));
-                    if let Some(w) = slot.write_value().take() {
-                        w.terminate();
-                    }
+                    finish(slot);
                 }
             }
         });
         worker.set_onmessage(Some(handler.as_ref().unchecked_ref()));
-        handler.forget();
         let msg = Object::new();
         set(&msg, "job", &serde_json::to_string(job).map_err(|e| e.to_string())?.into());
         set(&msg, "model", &Uint8Array::from(model).into());
         worker
             .post_message(&msg)
             .map_err(|e| format!("cannot send the job to the planner: {e:?}"))?;
-        *self.worker.write_value() = Some(worker);
+        *self.worker.write_value() = Some((worker, handler));
         Ok(())
     }
 
     /// Stops a running plan (terminates the worker).
     pub fn cancel(&self) -> bool {
-        match self.worker.write_value().take() {
-            Some(w) => {
+        let running = self.worker.write_value().take();
+        match running {
+            Some((w, _handler)) => {
                 w.terminate();
                 true
             }

@@ -19,6 +19,9 @@ pub enum Link {
     Ready(Role),
 }
 
+/// What a completed run is scored against: the plan, its target images and the rest image.
+pub type Scoring<'a> = (&'a Plan, &'a [Vec<f32>], &'a [f32]);
+
 /// How a run ended.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunResult {
@@ -167,7 +170,7 @@ impl Session {
     pub fn handle(
         &mut self,
         text: &str,
-        targets: Option<(&Plan, &[Vec<f32>], &[f32])>,
+        targets: Option<Scoring<'_>>,
     ) -> Result<(), String> {
         let msg = decode_server(text).map_err(|e| e.message)?;
         match msg {

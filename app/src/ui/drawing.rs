@@ -41,11 +41,9 @@ pub fn section(sh: Shared) -> impl IntoView {
     let intensity = RwSignal::new(0.85f64);
     let painting = RwSignal::new(false);
     {
-        let sh = sh.clone();
         Effect::new(move |_| redraw(&sh));
     }
     let paint = {
-        let sh = sh.clone();
         move |x: f64, y: f64| {
             {
                 let mut d = sh.drawing.write_value();
@@ -56,7 +54,6 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let down = {
-        let paint = paint.clone();
         move |ev: leptos::ev::PointerEvent| {
             painting.set(true);
             paint(ev.offset_x() as f64, ev.offset_y() as f64);
@@ -68,22 +65,19 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let up = {
-        let sh = sh.clone();
         move |_| {
             painting.set(false);
             sh.drawing.write_value().end_stroke();
         }
     };
-    let leave = up.clone();
+    let leave = up;
     let clear = {
-        let sh = sh.clone();
         move |_| {
             sh.drawing.write_value().clear();
             redraw(&sh);
         }
     };
     let save = {
-        let sh = sh.clone();
         move |_| {
             let d = sh.drawing.read_value().clone();
             if d.is_empty() {
@@ -98,7 +92,7 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let library = sh.library;
-    let sh_from = sh.clone();
+    let sh_from = sh;
     view! {
         <section class="panel" id="drawing">
             <h2>"Draw a target"</h2>

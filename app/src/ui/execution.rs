@@ -91,7 +91,7 @@ fn connect(sh: &Shared, token: &str) {
         onopen.forget();
     }
     {
-        let sh = sh.clone();
+        let sh = *sh;
         let onmessage = Closure::<dyn FnMut(web_sys::MessageEvent)>::new(move |ev: web_sys::MessageEvent| {
             if let Some(text) = ev.data().as_string() {
                 on_message(&sh, &text);
@@ -101,7 +101,7 @@ fn connect(sh: &Shared, token: &str) {
         onmessage.forget();
     }
     {
-        let sh = sh.clone();
+        let sh = *sh;
         let onclose = Closure::<dyn FnMut(web_sys::CloseEvent)>::new(move |ev: web_sys::CloseEvent| {
             sh.session.update(|s| s.closed(&format!("code {}", ev.code())));
             sh.socket.write_value().take();
@@ -120,7 +120,6 @@ pub fn section(sh: Shared) -> impl IntoView {
     let plan = sh.plan;
     // Heartbeats keep the bridge's watchdog from venting while we are in control.
     {
-        let sh = sh.clone();
         set_interval(
             move || {
                 if matches!(sh.session.with_untracked(|s| s.link.clone()), Link::Ready(_)) {
@@ -135,11 +134,9 @@ pub fn section(sh: Shared) -> impl IntoView {
         connect(&sh, &token.get_untracked());
     }
     let connect_click = {
-        let sh = sh.clone();
         move |_| connect(&sh, &token.get_untracked())
     };
     let execute = {
-        let sh = sh.clone();
         move |_| {
             let msgs = sh.plan.with_untracked(|p| {
                 p.as_ref().map(|p| {
@@ -160,7 +157,6 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let abort = {
-        let sh = sh.clone();
         move |_| {
             let msg = sh.session.with_untracked(|s| s.abort());
             send(&sh, &msg);

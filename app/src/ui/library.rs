@@ -24,7 +24,6 @@ pub fn section(sh: Shared) -> impl IntoView {
     Effect::new(move |_| library.with(draw_thumbnails));
 
     let export = {
-        let sh = sh.clone();
         move |_| {
             let text = sh.library.with_untracked(|l| l.to_json());
             match browser::download("scr-library.json", text.as_bytes(), "application/json") {
@@ -34,12 +33,10 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let import = {
-        let sh = sh.clone();
         move |ev: leptos::ev::Event| {
             let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
                 return;
             };
-            let sh = sh.clone();
             leptos::task::spawn_local(async move {
                 match browser::read_file(&input).await {
                     Ok((name, bytes)) => {
@@ -60,7 +57,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             });
         }
     };
-    let sh_rows = sh.clone();
+    let sh_rows = sh;
 
     view! {
         <section class="panel" id="library">
@@ -73,7 +70,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             <ul class="entries">
                 <For each=move || library.get().entries key=|e| e.id let:e>
                     {
-                        let sh = sh_rows.clone();
+                        let sh = sh_rows;
                         let id = e.id;
                         let detail = match &e.kind {
                             EntryKind::State(s) => {
@@ -85,7 +82,6 @@ pub fn section(sh: Shared) -> impl IntoView {
                             EntryKind::Drawing { .. } => "drawing (static target)".to_string(),
                         };
                         let load = {
-                            let sh = sh.clone();
                             move |_| {
                                 let Some(e) = sh.library.with_untracked(|l| l.get(id).cloned()) else { return };
                                 match &e.kind {
@@ -112,18 +108,15 @@ pub fn section(sh: Shared) -> impl IntoView {
                             }
                         };
                         let target = {
-                            let sh = sh.clone();
                             move |_| {
                                 sh.design.update(|d| d.items.push(DesignItem { entry: id, time_s: None }));
                                 sh.say(false, "added to the targets (see Planning)");
                             }
                         };
                         let draw_from = {
-                            let sh = sh.clone();
                             move |_| { let _ = super::drawing::start_from(&sh, id); }
                         };
                         let delete = {
-                            let sh = sh.clone();
                             move |_| {
                                 sh.edit_library(|lib| Ok(if lib.remove(id) { "deleted".into() } else { String::new() }));
                                 sh.design.update(|d| d.items.retain(|i| i.entry != id));

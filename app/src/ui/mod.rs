@@ -305,7 +305,6 @@ pub fn App() -> impl IntoView {
 
     // Load the shipped models, then start the frame loop (or the benchmark).
     {
-        let sh = sh.clone();
         leptos::task::spawn_local(async move {
             let mut errors = Vec::new();
             for &name in SHIPPED {
@@ -351,11 +350,11 @@ pub fn App() -> impl IntoView {
                 {move || notice.get().map(|n| n.text).unwrap_or_default()}
                 <button class="dismiss" on:click=move |_| notice.set(None)>"×"</button>
             </p>
-            {simulator::section(sh.clone())}
-            {library::section(sh.clone())}
-            {drawing::section(sh.clone())}
-            {planning::section(sh.clone())}
-            {execution::section(sh.clone())}
+            {simulator::section(sh)}
+            {library::section(sh)}
+            {drawing::section(sh)}
+            {planning::section(sh)}
+            {execution::section(sh)}
         </main>
     }
 }

@@ -74,16 +74,13 @@ pub fn section(sh: Shared) -> impl IntoView {
     let progress = sh.progress;
     let session = sh.session;
     {
-        let sh = sh.clone();
         Effect::new(move |_| {
             plan.track();
             // After the page has rendered the result's canvases.
-            let sh = sh.clone();
             request_animation_frame(move || draw_result(&sh));
         });
     }
     let start = {
-        let sh = sh.clone();
         move |_| {
             let model = sh.plan_model.get_untracked();
             // The connected rig's limits; without a connection the bridge's defaults.
@@ -99,7 +96,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             let Some(bytes) = sh.bytes.read_value().get(&model).cloned() else {
                 return sh.say(true, format!("model `{model}` is not loaded"));
             };
-            let sh2 = sh.clone();
+            let sh2 = sh;
             sh.progress.set(Some((0, 1)));
             let started = sh.planner.start(&job, &bytes, move |ev| match ev {
                 Event::Progress(d, t) => sh2.progress.set(Some((d, t))),
@@ -129,7 +126,6 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let cancel = {
-        let sh = sh.clone();
         move |_| {
             if sh.planner.cancel() {
                 sh.progress.set(None);
@@ -138,7 +134,6 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let download = {
-        let sh = sh.clone();
         move |_| {
             let json = sh.plan.with_untracked(|p| p.as_ref().map(|p| serde_json::to_vec_pretty(&p.plan)));
             if let Some(Ok(bytes)) = json {

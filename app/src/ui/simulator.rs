@@ -115,7 +115,6 @@ pub fn section(sh: Shared) -> impl IntoView {
         .collect_view();
 
     let reset = {
-        let sh = sh.clone();
         move |_| {
             for m in sh.sim.write_value().iter_mut() {
                 m.reset();
@@ -124,7 +123,6 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let load_file = {
-        let sh = sh.clone();
         move |ev: leptos::ev::Event| {
             let Some(input) = ev
                 .target()
@@ -132,7 +130,6 @@ pub fn section(sh: Shared) -> impl IntoView {
             else {
                 return;
             };
-            let sh = sh.clone();
             leptos::task::spawn_local(async move {
                 match browser::read_file(&input).await {
                     Ok((name, bytes)) => {
@@ -152,7 +149,7 @@ pub fn section(sh: Shared) -> impl IntoView {
     let plot_model = sh.plot_model;
     let (running, speed, fps) = (sh.running, sh.speed, sh.fps);
     let (show_centres, show_forces, show_envelope) = (sh.show_centres, sh.show_forces, sh.show_envelope);
-    let sh_views = sh.clone();
+    let sh_views = sh;
     let visible_models = move || {
         let v: Vec<super::ModelInfo> = models.get().into_iter().filter(|m| m.visible).collect();
         v
@@ -200,7 +197,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             <div class="views">
                 <For each=visible_models key=|m| m.name.clone() let:m>
                     {
-                        let sh = sh_views.clone();
+                        let sh = sh_views;
                         let name = m.name.clone();
                         let save = move |_| {
                             let state = sh.sim.read_value().iter().find(|x| x.name == name).map(|x| x.save_state());

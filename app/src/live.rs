@@ -63,6 +63,12 @@ impl LiveModel {
         let device = Device::flex();
         let cfg = model.config().clone();
         let side = cfg.resolution;
+        if cfg.actuation_dim != 4 {
+            return Err(format!(
+                "{name}: the model takes {} pressures, the robot has 4 chambers",
+                cfg.actuation_dim
+            ));
+        }
         if rest_image.len() != cfg.channels * side * side {
             return Err(format!(
                 "{name}: the model expects {}x{side}x{side} images",

@@ -161,6 +161,12 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
     fsio::write_atomic(&args.out, &json)?;
     let iters = request.settings.optimiser.iterations.max(1);
     let initial: f64 = plan.cost.iter().step_by(iters).sum();
+    if plan.rate_limited_steps > 0 {
+        println!(
+            "{} steps clipped to the rig's rate limit of {} bar per step (the prediction follows the clipped pressures)",
+            plan.rate_limited_steps, args.max_step_change
+        );
+    }
     println!(
         "wrote {} ({} steps, {:.1} s, {} targets; cost summed over segments {:.4e} -> {:.4e}; optimised in {:.2} s)",
         args.out.display(),

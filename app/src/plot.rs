@@ -49,15 +49,52 @@ impl Frame {
         (m + fx * (w - 2.0 * m), h - m - fy * (h - 2.0 * m))
     }
 
-    /// The polyline of a series sampled at `x = 0, 1, ...`, skipping non-finite values.
+    /// The polyline of a series sampled at `x = 0, 1, ...`, skipping non-finite values, with
+    /// at most about two points per canvas pixel column ([`decimate`]).
     pub fn polyline(&self, series: &[f64]) -> Vec<(f64, f64)> {
-        series
+        let finite: Vec<(usize, f64)> = series
             .iter()
+            .copied()
             .enumerate()
             .filter(|(_, v)| v.is_finite())
-            .map(|(i, &v)| self.point(i as f64, v))
+            .collect();
+        let values: Vec<f64> = finite.iter().map(|p| p.1).collect();
+        let width = (self.size.0 - 2.0 * self.margin).max(1.0) as usize;
+        decimate(&values, 2 * width)
+            .into_iter()
+            .map(|(k, v)| self.point(finite[k as usize].0 as f64, v))
             .collect()
     }
+}
+
+/// At most about `max` points of a series for drawing: each bucket of consecutive values
+/// keeps its minimum and maximum (in order), so spikes survive. Returns `(x, y)` pairs.
+pub fn decimate(series: &[f64], max: usize) -> Vec<(f64, f64)> {
+    let n = series.len();
+    if n <= max.max(2) {
+        return series.iter().enumerate().map(|(i, &v)| (i as f64, v)).collect();
+    }
+    let buckets = (max / 2).max(1);
+    let size = n.div_ceil(buckets);
+    let mut out = Vec::with_capacity(2 * buckets);
+    for start in (0..n).step_by(size) {
+        let end = (start + size).min(n);
+        let (mut lo, mut hi) = (start, start);
+        for i in start..end {
+            if series[i] < series[lo] {
+                lo = i;
+            }
+            if series[i] > series[hi] {
+                hi = i;
+            }
+        }
+        for i in if lo <= hi { [lo, hi] } else { [hi, lo] } {
+            if out.last().is_none_or(|&(x, _)| x != i as f64) {
+                out.push((i as f64, series[i]));
+            }
+        }
+    }
+    out
 }
 
 /// Distinct colours for up to 10 lines (matplotlib's tab10, as the authors' plots).
@@ -69,6 +106,21 @@ pub const COLOURS: [&str; 10] = [
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn decimation_keeps_extremes_in_order_and_short_series_whole() {
+        let short = [3.0, 1.0, 2.0];
+        assert_eq!(decimate(&short, 10), vec![(0.0, 3.0), (1.0, 1.0), (2.0, 2.0)]);
+        // 30000 steps with one spike at 12345: about 400 points, the spike kept.
+        let mut long: Vec<f64> = (0..30000).map(|i| (i as f64 * 0.01).sin()).collect();
+        long[12345] = 5.0;
+        let d = decimate(&long, 400);
+        assert!(d.len() <= 402, "{}", d.len());
+        assert!(d.contains(&(12345.0, 5.0)));
+        assert!(d.windows(2).all(|w| w[0].0 < w[1].0), "x increases");
+        let min = d.iter().map(|p| p.1).fold(f64::MAX, f64::min);
+        assert!((min + 1.0).abs() < 1e-3, "the troughs survive: {min}");
+    }
 
     #[test]
     fn fits_the_data_and_maps_corners() {
@@ -83,6 +135,7 @@ mod tests {
         assert_eq!((x0, y0), (10.0, 110.0));
         assert_eq!((x1, y1), (210.0, 10.0));
         assert_eq!(f.polyline(&[1.0, f64::NAN, 2.0]).len(), 2);
+        assert_eq!(f.polyline(&[1.0, f64::NAN, 2.0])[1], f.point(2.0, 2.0));
         // Constant and empty data still give a usable range.
         let c = Frame::fit((100.0, 100.0), 0.0, &[&[3.0, 3.0]]);
         assert!(c.y.0 < 3.0 && c.y.1 > 3.0);

@@ -3,7 +3,7 @@
 //! through the targets as an ordered trajectory, evenly spaced (the paper) or at the times the
 //! user gives. The result is a [`PlanJob`] for the planner worker.
 
-use scr_core::control::ControlSettings;
+use scr_core::control::{ControlSettings, REST_PRESSURE};
 use serde::{Deserialize, Serialize};
 
 use crate::library::{EntryKind, Library};
@@ -113,7 +113,7 @@ impl Design {
             settings,
             targets,
             rest_image: rest_image.to_vec(),
-            rest_pressure: vec![0.001; 4],
+            rest_pressure: vec![REST_PRESSURE; 4],
             rig_max_pressure,
             rig_max_step_change,
         })

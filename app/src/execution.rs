@@ -3,7 +3,7 @@
 //! MSE of the camera frames to the targets at the plan's evaluation steps). The WebSocket
 //! itself lives in `browser.rs`; this is plain Rust, tested natively.
 
-use scr_core::control::Plan;
+use scr_core::control::{Plan, evaluation_mse};
 use scr_core::protocol::{
     ClientMessage, Limits, RigStatus, Role, ServerMessage, Timing, decode_server, encode_client,
 };
@@ -225,30 +225,14 @@ impl Session {
 
     /// Mean image MSE of the received frames to the targets at the plan's evaluation pairs
     /// (state `j` is the frame after step `j`, i.e. telemetry step `j - 1`), over the pairs
-    /// that were streamed.
+    /// that were streamed (`scr_core::control::evaluation_mse`, as `scr plan --execute-twin`).
     pub fn image_mse(&self, plan: &Plan, targets: &[Vec<f32>], rest: &[f32]) -> Option<f64> {
-        let mut total = 0.0;
-        let mut n = 0usize;
-        for &(j, k) in &plan.evaluation {
-            let Some(Some(frame)) = j.checked_sub(1).and_then(|s| self.frames.get(s)) else {
-                continue;
-            };
-            let target: &[f32] = match k {
-                Some(k) => targets.get(k)?,
-                None => rest,
-            };
-            if frame.len() != target.len() {
-                return None;
-            }
-            total += frame
-                .iter()
-                .zip(target)
-                .map(|(&a, &b)| (a as f64 / 255.0 - b as f64).powi(2))
-                .sum::<f64>()
-                / frame.len() as f64;
-            n += 1;
-        }
-        (n > 0).then(|| total / n as f64)
+        let frame = |j: usize| {
+            j.checked_sub(1)
+                .and_then(|s| self.frames.get(s))
+                .and_then(|f| f.as_deref())
+        };
+        evaluation_mse(plan, targets, rest, frame).ok().flatten()
     }
 }
 

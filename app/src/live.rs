@@ -5,6 +5,7 @@
 use std::collections::VecDeque;
 
 use burn::prelude::*;
+use scr_core::control::REST_PRESSURE;
 use scr_core::control::targets::SavedState;
 use scr_core::model::LatentModel;
 use scr_core::model::abcd::attention_centres;
@@ -90,7 +91,7 @@ impl LiveModel {
             z_dot,
             image,
             latent,
-            history: vec![vec![0.001; cfg.actuation_dim]; delays],
+            history: vec![vec![REST_PRESSURE; cfg.actuation_dim]; delays],
             trail: VecDeque::new(),
             maps,
         })

@@ -69,7 +69,7 @@ impl BridgeConfig {
                 max_steps: 30_000,
                 dt: 0.02,
             },
-            rest: vec![0.001; channels],
+            rest: vec![scr_core::control::REST_PRESSURE as f64; channels],
             heartbeat_timeout: Duration::from_millis(1000),
         }
     }

@@ -16,7 +16,8 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use scr_core::control::targets::target_from_observation;
 use scr_core::control::{
-    CONTROL_PRESETS, ControlSettings, FlatDynamics, Plan, PlanRequest, make_plan,
+    CONTROL_PRESETS, ControlSettings, FlatDynamics, Plan, PlanRequest, REST_PRESSURE, evaluation_mse,
+    make_plan,
 };
 use scr_core::data::{ArrayData, NpzReader};
 use scr_core::twin::{Twin, TwinConfig};
@@ -135,7 +136,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         settings,
         targets,
         rest,
-        rest_pressure: vec![0.001; cfg.actuation_dim],
+        rest_pressure: vec![REST_PRESSURE; cfg.actuation_dim],
         latent_std: args
             .latent_std
             .or(cfg.trained.as_ref().map(|t| t.latent_std as f32))
@@ -203,26 +204,9 @@ pub fn execute_on_twin(
         twin.advance();
         frames.push(twin.observe().image);
     }
-    let mut total = 0.0;
-    for &(j, k) in &plan.evaluation {
-        let target = match k {
-            Some(k) => &targets[k],
-            None => rest,
-        };
-        let frame = frames.get(j).context("evaluation index beyond the plan")?;
-        if frame.len() != target.len() {
-            bail!(
-                "the twin camera has {} pixels, the targets {}",
-                frame.len(),
-                target.len()
-            );
-        }
-        total += frame
-            .iter()
-            .zip(target)
-            .map(|(&a, &b)| (a as f64 / 255.0 - b as f64).powi(2))
-            .sum::<f64>()
-            / frame.len() as f64;
+    if let Some(&(j, _)) = plan.evaluation.iter().find(|(j, _)| *j >= frames.len()) {
+        bail!("evaluation index {j} beyond the plan's {} frames", frames.len() - 1);
     }
-    Ok(total / plan.evaluation.len().max(1) as f64)
+    evaluation_mse(plan, targets, rest, |j| frames.get(j).map(Vec::as_slice))?
+        .context("the plan has no evaluation frames")
 }

@@ -433,3 +433,36 @@ fn plans_are_projected_onto_the_rigs_rate_limit_and_re_predicted() {
             .contains("rig_max_step_change")
     );
 }
+
+#[test]
+fn evaluation_mse_scores_observed_frames_against_their_targets() {
+    use scr_core::control::{Plan, evaluation_mse};
+    let plan = Plan {
+        version: 1,
+        model: "m".into(),
+        preset: "setpoint_normal".into(),
+        dt: 0.02,
+        pressures: vec![vec![0.0; 4]; 3],
+        latent: vec![vec![0.0; 2]; 3],
+        cost: vec![],
+        terms: Default::default(),
+        evaluation: vec![(1, Some(0)), (2, Some(0)), (3, None)],
+        rate_limited_steps: 0,
+    };
+    let targets = vec![vec![0.5f32; 4]];
+    let rest = vec![0.0f32; 4];
+    let frames: Vec<Vec<u8>> = vec![vec![0; 4], vec![255; 4], vec![0; 4], vec![51; 4]];
+    // Pairs: frame 1 (1.0 vs 0.5) 0.25, frame 2 (0 vs 0.5) 0.25, frame 3 (0.2 vs 0) 0.04.
+    let all = evaluation_mse(&plan, &targets, &rest, |j| frames.get(j).map(Vec::as_slice)).unwrap();
+    assert!((all.unwrap() - 0.54 / 3.0).abs() < 1e-12, "{all:?}");
+    // Unobserved frames are skipped; none observed gives None.
+    let two = evaluation_mse(&plan, &targets, &rest, |j| frames.get(j).filter(|_| j < 3).map(Vec::as_slice)).unwrap();
+    assert!((two.unwrap() - 0.25).abs() < 1e-12);
+    assert_eq!(evaluation_mse(&plan, &targets, &rest, |_| None).unwrap(), None);
+    // Misfits are errors naming what is wrong.
+    let e = evaluation_mse(&plan, &[], &rest, |j| frames.get(j).map(Vec::as_slice)).unwrap_err();
+    assert!(e.to_string().contains("target 0, only 0 given"), "{e}");
+    let small = vec![0u8; 3];
+    let e = evaluation_mse(&plan, &targets, &rest, |_| Some(&small[..])).unwrap_err();
+    assert!(e.to_string().contains("3 pixels, the target 4"), "{e}");
+}

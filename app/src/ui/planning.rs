@@ -25,29 +25,31 @@ pub fn animate_preview(sh: &Shared, t: f64) {
     });
 }
 
+/// The first `n` columns of row-major `rows`, as series.
+fn columns(rows: &[Vec<f32>], n: usize) -> Vec<Vec<f64>> {
+    (0..n)
+        .map(|c| rows.iter().map(|r| r.get(c).copied().unwrap_or(f32::NAN) as f64).collect())
+        .collect()
+}
+
+/// One solid line per series, in the plot colours.
+fn lines(series: &[Vec<f64>]) -> Vec<Line<'_>> {
+    series
+        .iter()
+        .enumerate()
+        .map(|(i, s)| Line { values: s, colour: COLOURS[i % COLOURS.len()], dashed: false })
+        .collect()
+}
+
 fn draw_result(sh: &Shared) {
     sh.plan.with_untracked(|p| {
         let Some(p) = p else { return };
         let m = p.plan.pressures.first().map_or(0, |r| r.len());
-        let series: Vec<Vec<f64>> = (0..m)
-            .map(|c| p.plan.pressures.iter().map(|r| r[c] as f64).collect())
-            .collect();
-        let lines: Vec<Line> = series
-            .iter()
-            .enumerate()
-            .map(|(i, s)| Line { values: s, colour: COLOURS[i], dashed: false })
-            .collect();
-        browser::plot("plan-pressures", &lines, None, "pressure, bar (p1..p4)");
+        let pressures = columns(&p.plan.pressures, m);
+        browser::plot("plan-pressures", &lines(&pressures), None, "pressure, bar (p1..p4)");
         let l = p.plan.latent.first().map_or(0, |r| r.len() / 2);
-        let zs: Vec<Vec<f64>> = (0..l)
-            .map(|i| p.plan.latent.iter().map(|r| r[i] as f64).collect())
-            .collect();
-        let lines: Vec<Line> = zs
-            .iter()
-            .enumerate()
-            .map(|(i, s)| Line { values: s, colour: COLOURS[i % 10], dashed: false })
-            .collect();
-        browser::plot("plan-latents", &lines, None, "predicted z");
+        let zs = columns(&p.plan.latent, l);
+        browser::plot("plan-latents", &lines(&zs), None, "predicted z");
         let side = (p.rest_image.len() as f64).sqrt() as u32;
         for (k, img) in p.target_images.iter().enumerate() {
             let px: Vec<u8> = img.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();

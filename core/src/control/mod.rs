@@ -17,9 +17,13 @@ pub mod targets;
 
 pub use flat::{FlatDynamics, Real};
 pub use optimize::CostTerms;
-pub use plan::{PLAN_VERSION, Plan, PlanRequest, make_plan};
+pub use plan::{PLAN_VERSION, Plan, PlanRequest, evaluation_mse, make_plan};
 pub use problem::{Assignment, CONTROL_PRESETS, ControlSettings, LatentTarget, Weights};
 pub use rollout::Rollout;
+
+/// The rest (vented) pressure of every chamber, bar: what the authors' recordings read at
+/// rest, the plans' fixed first input and the bridge's rest setpoint.
+pub const REST_PRESSURE: f32 = 0.001;
 
 /// Why a plan could not be made.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]

@@ -92,6 +92,48 @@ pub fn rate_limit(pressures: &mut [f32], m: usize, limit: f64) -> usize {
     changed
 }
 
+/// Mean image MSE (images in `[0, 1]`) of observed camera frames to the targets at the plan's
+/// evaluation pairs. `frame(j)` is the uint8 frame after step `j` (state `j`), `None` when it
+/// was not observed (e.g. a run aborted early): such pairs are skipped. `Ok(None)` when no pair
+/// was observed. A target index or frame size that does not fit is an error.
+pub fn evaluation_mse<'a>(
+    plan: &Plan,
+    targets: &[Vec<f32>],
+    rest: &[f32],
+    frame: impl Fn(usize) -> Option<&'a [u8]>,
+) -> Result<Option<f64>, ControlError> {
+    let mut total = 0.0;
+    let mut n = 0usize;
+    for &(j, k) in &plan.evaluation {
+        let Some(frame) = frame(j) else { continue };
+        let target: &[f32] = match k {
+            Some(k) => targets.get(k).ok_or_else(|| ControlError::Invalid {
+                field: "targets".into(),
+                why: format!("the plan scores target {k}, only {} given", targets.len()),
+            })?,
+            None => rest,
+        };
+        if frame.len() != target.len() {
+            return Err(ControlError::Invalid {
+                field: "frame".into(),
+                why: format!(
+                    "the camera frame has {} pixels, the target {}",
+                    frame.len(),
+                    target.len()
+                ),
+            });
+        }
+        total += frame
+            .iter()
+            .zip(target)
+            .map(|(&a, &b)| (a as f64 / 255.0 - b as f64).powi(2))
+            .sum::<f64>()
+            / frame.len() as f64;
+        n += 1;
+    }
+    Ok((n > 0).then(|| total / n as f64))
+}
+
 fn check_target(t: &LatentTarget, l: usize, field: &str) -> Result<(), ControlError> {
     let bad = |why: String| {
         Err(ControlError::Invalid {

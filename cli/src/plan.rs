@@ -132,6 +132,12 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
     }
     let rest = target_from_observation(&model, &rest_image, None, &device)?;
     let dynamics = FlatDynamics::<f32>::from_model(&model)?;
+    if !(args.max_step_change.is_finite() && args.max_step_change >= 0.0) {
+        bail!(
+            "--max-step-change {} must be a pressure change in bar >= 0 (0 turns the projection off)",
+            args.max_step_change
+        );
+    }
     let request = PlanRequest {
         settings,
         targets,

@@ -141,6 +141,10 @@ fn plan_errors_are_clear() {
     };
     run(with(&["--preset", "zigzag"]), "unknown preset `zigzag`");
     run(
+        with(&["--preset", "setpoint_normal", "--max-step-change=-0.1"]),
+        "--max-step-change -0.1 must be a pressure change in bar >= 0",
+    );
+    run(
         with(&["--preset", "dynamic_normal", "--latent-std", "0"]),
         "latent_std",
     );

@@ -28,9 +28,9 @@ echo "== native tests of every crate: the app's logic and the browser end-to-end
 cargo test --release --locked --workspace
 
 echo "== the app's page glue in headless Chromium (wasm-bindgen-test)"
-(cd app && CHROMEDRIVER=/usr/bin/chromedriver \
+(cd app && CHROMEDRIVER=/usr/bin/chromedriver WASM_BINDGEN_TEST_TIMEOUT=300 \
   CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_RUNNER=wasm-bindgen-test-runner \
-  cargo test --release --locked -p scr-app --target wasm32-unknown-unknown)
+  cargo test --release --locked -p scr-app --features webgpu --target wasm32-unknown-unknown)
 
 echo "== benchmarks compile (run them with: cargo bench -p scr-core --bench twin)"
 cargo bench --locked --workspace --no-run

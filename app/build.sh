@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Builds the browser app into static/pkg: the wasm32 build of scr-app (with scr-core, one
-# feature set) and wasm-bindgen's JS glue. Installs wasm-bindgen-cli 0.2.130 on first use
+# Builds the browser app into static/pkg: the wasm32 build of scr-app (with scr-core and burn's
+# CPU and wgpu backends: feature `webgpu`; the page picks at load) and wasm-bindgen's JS glue. Installs wasm-bindgen-cli 0.2.130 on first use
 # (about 4 min; the version must equal the lock file's wasm-bindgen). Offline afterwards.
 # Usage: app/build.sh   (from anywhere; used by ./demo.sh and ./test.sh)
 set -euo pipefail
@@ -10,5 +10,5 @@ rustup target add wasm32-unknown-unknown >/dev/null 2>&1 || true
 if [ "$(wasm-bindgen --version 2>/dev/null)" != "wasm-bindgen 0.2.130" ]; then
   cargo install wasm-bindgen-cli --version 0.2.130
 fi
-cargo build --release --locked -p scr-core -p scr-app --target wasm32-unknown-unknown
+cargo build --release --locked -p scr-app --features webgpu --target wasm32-unknown-unknown
 wasm-bindgen --target web --no-typescript --out-dir static/pkg "$CARGO_TARGET_DIR/wasm32-unknown-unknown/release/scr-app.wasm"

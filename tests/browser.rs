@@ -3,12 +3,14 @@
 //! with a preset (and cancel one), execute, see telemetry and a result with its recording, abort
 //! a second run; the
 //! library survives a reload; bad model and library files, an empty drawing, a wrong token and
-//! a plan the bridge rejects each give a message in the page. Screenshots of every stage are
-//! kept in `artifacts/browser/`.
+//! a plan the bridge rejects each give a message in the page. Both backends: without WebGPU the
+//! page says so and runs on the CPU; with SwiftShader's WebGPU the live view and the plan
+//! preview run on WebGPU when asked, and the default measures both and names the faster.
+//! Screenshots of every stage are kept in `artifacts/browser/`.
 
 use std::time::Duration;
 
-use scr_e2e::{Browser, Lab};
+use scr_e2e::{Browser, Lab, WEBGPU_FLAGS};
 use serde_json::json;
 
 const LOAD: Duration = Duration::from_secs(60);
@@ -63,6 +65,9 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     let b = Browser::start(&[]).await?;
     open(&b, &lab.url()).await?;
     b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected") && t.contains("twin")).await?;
+    // This browser has no WebGPU (no SwiftShader flags): the page says so and uses the CPU.
+    let backends = b.wait_text("backends", LOAD, |t| t.contains("WebGPU: not used")).await?;
+    assert!(backends.contains("live view: CPU"), "{backends}");
     b.screenshot("01-loaded").await?;
 
     // The live view: the image settles at the slider pressure; moving a slider changes it.
@@ -225,6 +230,57 @@ async fn a_plan_the_bridge_rejects_is_explained_in_the_page() -> anyhow::Result<
     let e = b.wait_text("exec-error", Duration::from_secs(10), |t| t.contains("limits")).await?;
     assert!(e.contains("violates the rig's limits"), "{e}");
     b.screenshot("08-rejected").await?;
+    b.close().await;
+    lab.bridge.shutdown().await;
+    Ok(())
+}
+
+/// The live view's image of `model` changes when two sliders move (not only by its drift).
+async fn slider_moves(b: &Browser, model: &str) -> anyhow::Result<()> {
+    let id = format!("view-{model}");
+    let a = b.canvas(&id).await?;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let a2 = b.canvas(&id).await?;
+    set_slider(b, 1, 150.0).await?;
+    set_slider(b, 3, 150.0).await?;
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    let c = b.canvas(&id).await?;
+    let (still, moved) = (diff(&a, &a2), diff(&a, &c));
+    assert!(moved > 3.0 * still.max(0.2), "{model}: slider moved the image by {moved}, at rest it drifts {still}");
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Result<()> {
+    let lab = Lab::start(|_| {}).await?;
+    let b = Browser::start(WEBGPU_FLAGS).await?;
+    // Asked for WebGPU: the live view and the plan preview run on it.
+    open(&b, &format!("{}&backend=webgpu", lab.url())).await?;
+    let backends = b.wait_text("backends", LOAD, |t| t.contains("live view: WebGPU")).await?;
+    assert!(backends.contains("WebGPU: ") && !backends.contains("not used"), "{backends}");
+    slider_moves(&b, "von").await?;
+    b.screenshot("09-webgpu-live").await?;
+    b.click("save-von").await?;
+    b.wait_text("library-count", Duration::from_secs(10), |t| t.ends_with(" saved") && t != "0 saved").await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    select(&b, "plan-model", "von").await?;
+    b.click("plan-start").await?;
+    b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    let backends = b.wait_text("backends", Duration::from_secs(5), |t| t.contains("plan preview: WebGPU")).await?;
+    assert!(backends.contains("for 200 frames"), "{backends}");
+    let preview = b.canvas("preview").await?;
+    assert!(preview.chunks(4).any(|p| p[0] > 100), "the WebGPU preview is drawn");
+    b.screenshot("10-webgpu-preview").await?;
+
+    // The default: both measured at load, the faster one named with both times.
+    open(&b, &lab.url()).await?;
+    let backends = b
+        .wait_text("backends", Duration::from_secs(120), |t| t.contains("live view:") && !t.contains("not measured") && !t.contains("looking"))
+        .await?;
+    let live = backends.lines().find(|l| l.starts_with("live view:")).unwrap_or_default().to_owned();
+    assert!(live.contains("(CPU: ") || live.contains("(WebGPU: "), "{live}");
+    slider_moves(&b, "koopman").await?;
+    b.screenshot("11-webgpu-auto").await?;
     b.close().await;
     lab.bridge.shutdown().await;
     Ok(())

@@ -42,8 +42,17 @@ pub struct Browser {
     driver: tokio::process::Child,
 }
 
+/// Chromium flags that give headless Chromium WebGPU on a machine without a GPU: SwiftShader's
+/// software adapter (correct, not fast; TOOLCHAIN.md).
+pub const WEBGPU_FLAGS: &[&str] = &[
+    "--enable-unsafe-webgpu",
+    "--use-webgpu-adapter=swiftshader",
+    "--enable-unsafe-swiftshader",
+];
+
 impl Browser {
-    /// Starts chromedriver and a headless Chromium (`extra` flags appended).
+    /// Starts chromedriver and a headless Chromium (`extra` flags appended; with
+    /// [`WEBGPU_FLAGS`] the GPU process is kept, else it is disabled).
     pub async fn start(extra: &[&str]) -> anyhow::Result<Self> {
         let driver_bin = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "/usr/bin/chromedriver".into());
         let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
@@ -66,7 +75,6 @@ impl Browser {
         let mut args = vec![
             "--headless".to_string(),
             "--no-sandbox".into(),
-            "--disable-gpu".into(),
             "--disable-quic".into(),
             "--no-first-run".into(),
             "--disable-background-networking".into(),
@@ -75,6 +83,9 @@ impl Browser {
             "--window-size=1280,2400".into(),
             format!("--user-data-dir={}", profile.display()),
         ];
+        if !extra.contains(&"--enable-unsafe-webgpu") {
+            args.push("--disable-gpu".into());
+        }
         args.extend(extra.iter().map(|s| s.to_string()));
         let caps = json!({"goog:chromeOptions": {"binary": chromium, "args": args}});
         let caps = caps.as_object().cloned().unwrap_or_default();

@@ -116,6 +116,7 @@ impl Design {
             rest_pressure: vec![REST_PRESSURE; 4],
             rig_max_pressure,
             rig_max_step_change,
+            preview_backend: None,
         })
     }
 }

@@ -11,6 +11,8 @@ use scr_core::model::LatentModel;
 use scr_core::model::abcd::attention_centres;
 use scr_core::model::params::tensor;
 
+use crate::backend::{Backend, read, ready_now};
+
 /// How many past latent states the live plot shows (5 s at 50 Hz).
 pub const LATENT_HISTORY: usize = 250;
 
@@ -30,36 +32,94 @@ pub fn to_canvas(v: f32, side: usize, scale: f64) -> f64 {
 }
 
 /// One model in the live view.
+///
+/// The model runs on one backend (the CPU, or a copy on WebGPU: [`LiveModel::move_to`]); each
+/// frame is [`LiveModel::advance`] (the dynamics steps, no readback), then [`LiveModel::readout`]
+/// (the decode and overlay, as tensors), [`Readout::read`] (asynchronous readback) and
+/// [`LiveModel::apply`]; [`LiveModel::sync`] does the last three at once on the CPU.
 pub struct LiveModel {
     /// Name (file stem).
     pub name: String,
-    /// The model.
+    /// The model on the CPU backend (saved states are computed here, read synchronously).
     pub model: LatentModel,
+    /// The backend the frame loop runs on.
+    pub backend: Backend,
+    runner: LatentModel,
+    device: Device,
     z: Tensor<2>,
     z_dot: Tensor<2>,
-    rest: (Tensor<2>, Tensor<2>),
+    rest: (Vec<f32>, Vec<f32>),
     /// Decoded image of the current state, `[0, 1]`, row-major.
     pub image: Vec<f32>,
     /// Current latent state `z` (for the plot).
     pub latent: Vec<f32>,
+    /// Current latent velocity `z_dot`.
+    pub latent_velocity: Vec<f32>,
     /// Pressure history for delay-stacked inputs (oldest first).
     history: Vec<Vec<f32>>,
     /// The last [`LATENT_HISTORY`] latent states, oldest first.
     pub trail: VecDeque<Vec<f32>>,
-    /// The ABCD's attention maps of the current image (same decode pass).
-    maps: Option<Tensor<4>>,
+    /// Latent states stepped since the last readout, not yet read back.
+    unread: Vec<Tensor<2>>,
+    /// The overlay of the current image (ABCD models with 2-D nodes).
+    overlay: Option<Overlay>,
+}
+
+/// The tensors of one frame, taken from a [`LiveModel`] so they can be read back without
+/// holding it (a WebGPU readback awaits).
+pub struct Readout {
+    image: Tensor<4>,
+    z: Tensor<2>,
+    z_dot: Tensor<2>,
+    steps: Option<Tensor<2>>,
+    centres: Option<Tensor<3>>,
+    forces: Option<Tensor<3>>,
+}
+
+/// The values of a [`Readout`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    image: Vec<f32>,
+    z: Vec<f32>,
+    z_dot: Vec<f32>,
+    steps: Vec<f32>,
+    centres: Vec<f32>,
+    forces: Vec<f32>,
+    has_overlay: bool,
+}
+
+impl Readout {
+    /// Reads everything back (ready at once on the CPU backend).
+    pub async fn read(self) -> Result<Frame, String> {
+        let opt = |t: Option<Tensor<3>>| async move {
+            match t {
+                Some(t) => read(t).await,
+                None => Ok(Vec::new()),
+            }
+        };
+        let has_overlay = self.centres.is_some();
+        Ok(Frame {
+            image: read(self.image).await?,
+            z: read(self.z).await?,
+            z_dot: read(self.z_dot).await?,
+            steps: match self.steps {
+                Some(t) => read(t).await?,
+                None => Vec::new(),
+            },
+            centres: opt(self.centres).await?,
+            forces: opt(self.forces).await?,
+            has_overlay,
+        })
+    }
 }
 
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_to_vec::<f32>()
-        .unwrap_or_default()
+    ready_now(read(t)).and_then(Result::ok).unwrap_or_default()
 }
 
 impl LiveModel {
     /// Starts at the encoded rest observation `rest_image` (`C * H * W` in `[0, 1]`) with
-    /// zero latent velocity.
+    /// zero latent velocity, on the CPU backend (`model` must be on the CPU).
     pub fn new(name: &str, model: LatentModel, rest_image: &[f32]) -> Result<Self, String> {
         let device = Device::flex();
         let cfg = model.config().clone();
@@ -79,40 +139,62 @@ impl LiveModel {
         let x = tensor(rest_image.to_vec(), [1, cfg.channels, side, side], &device);
         let (z, _) = model.encode(x).map_err(|e| format!("{name}: {e}"))?;
         let z_dot = z.zeros_like();
-        let (image, maps) = model.decode_with_attention(z.clone());
-        let image = to_vec(image);
         let latent = to_vec(z.clone());
         let delays = cfg.actuation_delays;
-        Ok(Self {
+        let mut live = Self {
             name: name.to_owned(),
+            runner: model.clone(),
             model,
-            rest: (z.clone(), z_dot.clone()),
+            backend: Backend::Cpu,
+            device,
+            rest: (latent.clone(), vec![0.0; latent.len()]),
             z,
             z_dot,
-            image,
+            image: Vec::new(),
+            latent_velocity: vec![0.0; latent.len()],
             latent,
             history: vec![vec![REST_PRESSURE; cfg.actuation_dim]; delays],
             trail: VecDeque::new(),
-            maps,
-        })
+            unread: Vec::new(),
+            overlay: None,
+        };
+        live.sync()?;
+        Ok(live)
     }
 
-    fn redecode(&mut self) {
-        let (image, maps) = self.model.decode_with_attention(self.z.clone());
-        self.image = to_vec(image);
-        self.maps = maps;
+    /// Runs the frame loop on `backend` from now on (`device` is its device: a copy of the model
+    /// is made there), keeping the current state. Nothing is read back until the next readout.
+    pub fn move_to(&mut self, backend: Backend, device: &Device) {
+        self.runner = if backend == Backend::Cpu {
+            self.model.clone()
+        } else {
+            self.model.clone().to_device(device)
+        };
+        self.backend = backend;
+        self.device = device.clone();
+        let l = self.latent.len();
+        self.z = tensor(self.latent.clone(), [1, l], device);
+        self.z_dot = tensor(self.latent_velocity.clone(), [1, l], device);
+        self.unread.clear();
     }
 
-    /// Back to rest.
+    /// Back to rest (shown after the next readout).
     pub fn reset(&mut self) {
-        self.z = self.rest.0.clone();
-        self.z_dot = self.rest.1.clone();
-        self.latent = to_vec(self.z.clone());
-        self.redecode();
+        let (z, zd) = self.rest.clone();
+        self.put_state(z, zd);
+    }
+
+    fn put_state(&mut self, z: Vec<f32>, z_dot: Vec<f32>) {
+        let l = z.len();
+        self.z = tensor(z.clone(), [1, l], &self.device);
+        self.z_dot = tensor(z_dot.clone(), [1, l], &self.device);
+        self.latent = z;
+        self.latent_velocity = z_dot;
+        self.unread.clear();
         self.trail.clear();
     }
 
-    /// Restores a saved latent state (`z`, `z_dot`) and decodes it.
+    /// Restores a saved latent state (`z`, `z_dot`); shown after the next readout.
     pub fn set_state(&mut self, z: &[f32], z_dot: &[f32]) -> Result<(), String> {
         let l = self.model.config().latent_dim;
         if z.len() != l || z_dot.len() != l {
@@ -122,16 +204,11 @@ impl LiveModel {
                 z.len()
             ));
         }
-        let device = Device::flex();
-        self.z = tensor(z.to_vec(), [1, l], &device);
-        self.z_dot = tensor(z_dot.to_vec(), [1, l], &device);
-        self.latent = z.to_vec();
-        self.redecode();
-        self.trail.clear();
+        self.put_state(z.to_vec(), z_dot.to_vec());
         Ok(())
     }
 
-    /// `steps` dynamics steps under `pressures` (bar), then one decode.
+    /// `steps` dynamics steps under `pressures` (bar) on the model's backend, no readback.
     pub fn advance(&mut self, pressures: &[f64], steps: usize) -> Result<(), String> {
         let cfg = self.model.config();
         let m = cfg.actuation_dim;
@@ -142,7 +219,6 @@ impl LiveModel {
                 pressures.len()
             ));
         }
-        let device = Device::flex();
         for _ in 0..steps {
             self.history.remove(0);
             self.history
@@ -150,72 +226,118 @@ impl LiveModel {
             let u: Vec<f32> = self.history.iter().flatten().copied().collect();
             let n = u.len();
             let (z, zd) = self
-                .model
+                .runner
                 .step(
                     self.z.clone(),
                     self.z_dot.clone(),
-                    tensor(u, [1, n], &device),
+                    tensor(u, [1, n], &self.device),
                 )
                 .map_err(|e| format!("{}: {e}", self.name))?;
             self.z = z;
             self.z_dot = zd;
-            if self.trail.len() == LATENT_HISTORY {
-                self.trail.pop_front();
-            }
-            self.trail.push_back(to_vec(self.z.clone()));
+            self.unread.push(self.z.clone());
         }
-        self.latent = to_vec(self.z.clone());
-        self.redecode();
         Ok(())
     }
 
-    /// The overlay of an ABCD model with 2-D oscillator nodes under `pressures` (bar); None
-    /// for other models.
-    pub fn overlay(&self) -> Option<Overlay> {
-        let abcd = self.model.abcd.as_ref()?;
-        let centres = attention_centres(self.maps.clone()?);
-        let [_, n, _] = centres.dims();
-        let c = to_vec(centres);
-        let centres: Vec<(f32, f32)> = c.chunks(2).map(|p| (p[0], p[1])).collect();
-        let mut forces = Vec::new();
-        if let Some(osc) = self.model.dynamics.oscillator() {
-            let l = self.model.config().latent_dim;
-            if l == 2 * n {
+    /// The decode (and overlay) of the current state and the unread steps, as tensors.
+    pub fn readout(&mut self) -> Readout {
+        let (image, maps) = self.runner.decode_with_attention(self.z.clone());
+        let steps = (!self.unread.is_empty()).then(|| Tensor::cat(std::mem::take(&mut self.unread), 0));
+        let (mut centres, mut forces) = (None, None);
+        if let (Some(abcd), Some(maps)) = (self.runner.abcd.as_ref(), maps) {
+            let c = attention_centres(maps);
+            let [_, n, _] = c.dims();
+            if let Some(osc) = self.runner.dynamics.oscillator()
+                && self.model.config().latent_dim == 2 * n
+            {
                 let u: Vec<f32> = self.history.iter().flatten().copied().collect();
                 let w = u.len();
-                let f = osc.input_map.forward(tensor(u, [1, w], &Device::flex()));
-                let img = to_vec(abcd.node_positions(f.reshape([1, n, 2]), false));
-                let max = img.chunks(2).map(|p| p[0].hypot(p[1])).fold(1e-12f32, f32::max);
-                forces = img.chunks(2).map(|p| (p[0] / max, p[1] / max)).collect();
+                let f = osc.input_map.forward(tensor(u, [1, w], &self.device));
+                forces = Some(abcd.node_positions(f.reshape([1, n, 2]), false));
             }
+            centres = Some(c);
         }
-        Some(Overlay { centres, forces })
+        Readout {
+            image,
+            z: self.z.clone(),
+            z_dot: self.z_dot.clone(),
+            steps,
+            centres,
+            forces,
+        }
+    }
+
+    /// Takes a frame's values.
+    pub fn apply(&mut self, f: Frame) {
+        let l = self.model.config().latent_dim.max(1);
+        for z in f.steps.chunks(l) {
+            if self.trail.len() == LATENT_HISTORY {
+                self.trail.pop_front();
+            }
+            self.trail.push_back(z.to_vec());
+        }
+        self.image = f.image;
+        self.latent = f.z;
+        self.latent_velocity = f.z_dot;
+        self.overlay = f.has_overlay.then(|| {
+            let centres = f.centres.chunks(2).map(|p| (p[0], p[1])).collect();
+            let max = f.forces.chunks(2).map(|p| p[0].hypot(p[1])).fold(1e-12f32, f32::max);
+            let forces = f.forces.chunks(2).map(|p| (p[0] / max, p[1] / max)).collect();
+            Overlay { centres, forces }
+        });
+    }
+
+    /// Readout, readback and apply at once (the CPU backend; an error on WebGPU, which reads
+    /// asynchronously).
+    pub fn sync(&mut self) -> Result<(), String> {
+        // Never start a WebGPU readback only to drop it: a buffer left mapping breaks the next.
+        if self.backend != Backend::Cpu {
+            return Err(format!("{}: the {} reads back asynchronously", self.name, self.backend.label()));
+        }
+        let frame = ready_now(self.readout().read()).ok_or_else(|| {
+            format!("{}: the {} reads back asynchronously", self.name, self.backend.label())
+        })??;
+        self.apply(frame);
+        Ok(())
+    }
+
+    /// The overlay of an ABCD model with 2-D oscillator nodes (oscillator positions and, for
+    /// the oscillator dynamics, the input forces); None for other models.
+    pub fn overlay(&self) -> Option<&Overlay> {
+        self.overlay.as_ref()
     }
 
     /// The current state as the authors' "save state": the decoded image, the decoded frames
     /// one step before (`z - dt z_dot`) and after (one more step under the last pressures),
-    /// the latent state and the pressures.
+    /// the latent state and the pressures. Computed on the CPU copy of the model from the
+    /// last values read back.
     pub fn save_state(&self) -> Result<SavedState, String> {
         let cfg = self.model.config();
         let device = Device::flex();
+        let l = cfg.latent_dim;
+        let z = tensor(self.latent.clone(), [1, l], &device);
+        let z_dot = tensor(self.latent_velocity.clone(), [1, l], &device);
         let dt = cfg.dt as f32;
-        let prev = to_vec(self.model.decode(self.z.clone() - self.z_dot.clone().mul_scalar(dt)));
+        let now = to_vec(self.model.decode(z.clone()));
+        let prev = to_vec(self.model.decode(z.clone() - z_dot.clone().mul_scalar(dt)));
         let u: Vec<f32> = self.history.iter().flatten().copied().collect();
         let n = u.len();
         let (zn, _) = self
             .model
-            .step(self.z.clone(), self.z_dot.clone(), tensor(u, [1, n], &device))
+            .step(z, z_dot, tensor(u, [1, n], &device))
             .map_err(|e| format!("{}: {e}", self.name))?;
         let next = to_vec(self.model.decode(zn));
+        let clamp = |v: Vec<f32>| v.iter().map(|v| v.clamp(0.0, 1.0)).collect();
         Ok(SavedState {
             version: 1,
             model: self.name.clone(),
             shape: [cfg.channels, cfg.resolution, cfg.resolution],
-            image: self.image.iter().map(|v| v.clamp(0.0, 1.0)).collect(),
-            prev: prev.iter().map(|v| v.clamp(0.0, 1.0)).collect(),
-            next: next.iter().map(|v| v.clamp(0.0, 1.0)).collect(),
+            image: clamp(now),
+            prev: clamp(prev),
+            next: clamp(next),
             z: self.latent.clone(),
-            z_dot: to_vec(self.z_dot.clone()),
+            z_dot: self.latent_velocity.clone(),
             pressures: self.history.last().cloned().unwrap_or_default(),
         })
     }
@@ -269,6 +391,8 @@ mod tests {
             let mut live = LiveModel::new(preset, model, &rest).unwrap();
             let at_rest = live.latent.clone();
             live.advance(&[0.0, 0.8, 0.0, 0.8], 25).unwrap();
+            assert_eq!(live.latent, at_rest, "nothing is read back before the readout");
+            live.sync().unwrap();
             assert_ne!(
                 live.latent, at_rest,
                 "{preset}: pressure moves the latent state"
@@ -296,11 +420,14 @@ mod tests {
             live.reset();
             assert!(live.trail.is_empty());
             live.set_state(&z, &zd).unwrap();
+            live.sync().unwrap();
             assert_eq!(live.latent, z);
+            assert_eq!(live.latent_velocity, zd);
             let clamped: Vec<f32> = live.image.iter().map(|v| v.clamp(0.0, 1.0)).collect();
             assert_eq!(clamped, s.image, "the saved image is the decode of the restored state");
             assert!(live.set_state(&z[..3], &zd).unwrap_err().contains("3 latents"));
             live.reset();
+            live.sync().unwrap();
             assert_eq!(live.latent, at_rest);
             assert!(
                 live.advance(&[0.1], 1)

@@ -10,6 +10,7 @@
 //! `live`, `plot`, `units`) are plain Rust, tested natively; `browser`, `worker`, `fetch` and
 //! `ui` are the page glue.
 
+mod backend;
 mod browser;
 mod design;
 mod drawing;

@@ -9,6 +9,8 @@ use scr_core::model::LatentModel;
 use scr_core::model::params::tensor;
 use serde::{Deserialize, Serialize};
 
+use crate::backend::{Backend, read};
+
 /// One target image of a job.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TargetImage {
@@ -38,6 +40,9 @@ pub struct PlanJob {
     pub rig_max_pressure: f64,
     /// The rig's largest change per step, bar (the plan is projected onto it).
     pub rig_max_step_change: Option<f64>,
+    /// Where to decode the preview; `None`: on both backends, timed, keeping the faster.
+    #[serde(default)]
+    pub preview_backend: Option<Backend>,
 }
 
 /// What the worker sends back.
@@ -54,25 +59,36 @@ pub struct PlanOutcome {
     pub rest_image: Vec<f32>,
     /// Optimisation time, ms.
     pub millis: f64,
+    /// The backend that decoded the preview.
+    #[serde(default)]
+    pub preview_backend: Backend,
+    /// Preview decode times, ms: (CPU, WebGPU including its start), where measured.
+    #[serde(default)]
+    pub preview_ms: (Option<f64>, Option<f64>),
 }
 
-/// Decoded frames of `latent` (rows `[z, z_dot]`) as uint8, in batches of 64.
-pub fn decode_preview(model: &LatentModel, latent: &[Vec<f32>], device: &Device) -> Vec<u8> {
+/// Decoded frames of `latent` (rows `[z, z_dot]`) on `device` as uint8, in batches of 64 (read
+/// back asynchronously, as WebGPU needs; ready at once on the CPU).
+pub async fn decode_preview(
+    model: &LatentModel,
+    latent: &[Vec<f32>],
+    device: &Device,
+) -> Result<Vec<u8>, String> {
     let l = model.config().latent_dim;
-    let mut out = Vec::new();
+    let mut out = Vec::with_capacity(latent.len() * model.config().channels * model.config().resolution.pow(2));
     for chunk in latent.chunks(64) {
         let z: Vec<f32> = chunk.iter().flat_map(|s| s[..l.min(s.len())].to_vec()).collect();
         if z.len() != chunk.len() * l {
-            break;
+            return Err(format!("the plan's latent rows are shorter than the model's {l} latents"));
         }
-        let x = model.decode(tensor(z, [chunk.len(), l], device));
-        let px = x.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
+        let px = read(model.decode(tensor(z, [chunk.len(), l], device))).await?;
         out.extend(px.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8));
     }
-    out
+    Ok(out)
 }
 
-/// Runs a job. `progress(done, total)` returns false to cancel. `now_ms` measures time (the
+/// Runs a job (the preview is left to [`decode_preview`], on the backend the caller picks).
+/// `progress(done, total)` returns false to cancel. `now_ms` measures time (the
 /// page's clock in the browser).
 pub fn run_job(
     model: &LatentModel,
@@ -117,19 +133,21 @@ pub fn run_job(
     };
     let plan = make_plan(&dynamics, &request, progress).map_err(|e| e.to_string())?;
     let millis = now_ms() - t0;
-    let preview = decode_preview(model, &plan.latent, &device);
     Ok(PlanOutcome {
         plan,
-        preview,
+        preview: Vec::new(),
         target_images: job.targets.iter().map(|t| t.image.clone()).collect(),
         rest_image: job.rest_image.clone(),
         millis,
+        preview_backend: Backend::Cpu,
+        preview_ms: (None, None),
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::backend::ready_now;
     use scr_core::model::{ModelConfig, TrainedStats};
     use scr_core::twin::{Twin, TwinConfig};
 
@@ -172,6 +190,7 @@ mod tests {
             rest_pressure: vec![0.001; 4],
             rig_max_pressure: 0.9,
             rig_max_step_change: Some(0.01),
+            preview_backend: None,
         };
         let mut calls = Vec::new();
         let out = run_job(&m, &job, &mut |d, t| {
@@ -183,14 +202,16 @@ mod tests {
         // The rig's rate limit holds for every step (from the fixed first input on).
         let du = out.plan.pressures.windows(2).flat_map(|w| w[0].iter().zip(&w[1]).map(|(a, b)| (b - a).abs())).fold(0.0f32, f32::max);
         assert!(du <= 0.01 + 1e-6, "largest change {du}");
-        assert_eq!(out.preview.len(), 150 * 1024);
+        assert!(out.preview.is_empty(), "the preview is decoded by the caller");
+        let preview = ready_now(decode_preview(&m, &out.plan.latent, &Device::flex())).unwrap().unwrap();
+        assert_eq!(preview.len(), 150 * 1024);
         assert_eq!(calls.last(), Some(&(4, 4)));
         // The preview frames are the model's decodes of the plan's latent path.
         let l = m.config().latent_dim;
         let z = tensor(out.plan.latent[77][..l].to_vec(), [1, l], &Device::flex());
         let frame: Vec<u8> = m.decode(z).into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
             .iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
-        assert_eq!(&out.preview[77 * 1024..78 * 1024], &frame[..]);
+        assert_eq!(&preview[77 * 1024..78 * 1024], &frame[..]);
         // Cancel.
         let e = run_job(&m, &job, &mut |d, _| d < 2, &|| 0.0).unwrap_err();
         assert_eq!(e, "cancelled");

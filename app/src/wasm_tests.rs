@@ -95,3 +95,55 @@ fn plots_stay_inside_their_frame() {
     // Margin 14 px: nothing red outside the frame.
     assert!(red.iter().all(|&(x, y)| (12..=88).contains(&x) && (12..=48).contains(&y)), "{red:?}");
 }
+
+/// The WebGPU path against the CPU path, in the browser: the same model, copied to WebGPU,
+/// steps and decodes what the CPU backend computes (the live view's batch-1 frames with the
+/// VON overlay, and a plan preview of more than one batch). Needs WebGPU in the test browser:
+/// `app/webdriver.json` starts Chromium with SwiftShader's software adapter (TOOLCHAIN.md).
+#[cfg(feature = "webgpu")]
+#[wasm_bindgen_test]
+async fn webgpu_computes_what_the_cpu_computes() {
+    use burn::prelude::*;
+    use scr_core::model::{LatentModel, ModelConfig};
+
+    use crate::backend::{Backend, init_webgpu};
+    use crate::live::LiveModel;
+    use crate::planner::decode_preview;
+
+    let gpu = init_webgpu().await.expect("WebGPU in the test browser (SwiftShader flags)");
+    assert!(!gpu.adapter.is_empty());
+    let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 3, &Device::flex()).unwrap();
+    let rest: Vec<f32> = (0..1024).map(|i| if i % 32 == 16 { 0.9 } else { 0.05 }).collect();
+    let mut cpu = LiveModel::new("von", model.clone(), &rest).unwrap();
+    let mut web = LiveModel::new("von", model.clone(), &rest).unwrap();
+    web.move_to(Backend::WebGpu, &gpu.device);
+    for (k, p) in [[0.0, 0.5, 0.0, 0.5], [0.3, 0.0, 0.6, 0.1]].iter().enumerate() {
+        cpu.advance(p, 5 + k).unwrap();
+        web.advance(p, 5 + k).unwrap();
+        cpu.sync().unwrap();
+        assert!(web.sync().is_err(), "a WebGPU readback is not ready at once");
+        web.advance(p, 0).unwrap();
+        let frame = web.readout().read().await.unwrap();
+        web.apply(frame);
+        let diff = |a: &[f32], b: &[f32]| {
+            assert_eq!(a.len(), b.len());
+            a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
+        };
+        assert!(diff(&cpu.latent, &web.latent) < 1e-4, "latents {:?} vs {:?}", cpu.latent, web.latent);
+        assert!(diff(&cpu.image, &web.image) < 1e-3, "images differ by {}", diff(&cpu.image, &web.image));
+        let (a, b) = (cpu.overlay().unwrap(), web.overlay().unwrap());
+        for (p, q) in a.centres.iter().zip(&b.centres).chain(a.forces.iter().zip(&b.forces)) {
+            assert!((p.0 - q.0).abs() < 1e-3 && (p.1 - q.1).abs() < 1e-3, "overlay {p:?} vs {q:?}");
+        }
+    }
+    // A 70-frame preview (two batches).
+    let l = model.config().latent_dim;
+    let path: Vec<Vec<f32>> = (0..70)
+        .map(|k| (0..2 * l).map(|i| ((k * 7 + i * 3) % 11) as f32 / 5.0 - 1.0).collect())
+        .collect();
+    let on_cpu = decode_preview(&model, &path, &Device::flex()).await.unwrap();
+    let on_gpu = decode_preview(&model.clone().to_device(&gpu.device), &path, &gpu.device).await.unwrap();
+    assert_eq!(on_cpu.len(), 70 * 1024);
+    let worst = on_cpu.iter().zip(&on_gpu).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
+    assert!(worst <= 1, "preview frames differ by {worst} grey levels");
+}

@@ -1,8 +1,9 @@
 //! The planner's Web Worker, both sides. The page posts `{job: <PlanJob JSON>, model: bytes}`;
 //! the worker (the same wasm, started by `static/worker.js`, where `main` finds no window)
 //! loads the model, runs [`crate::planner::run_job`] and posts `{kind: "progress", done,
-//! total}` about a hundred times, then `{kind: "done", outcome: <JSON>, preview: bytes}` or
-//! `{kind: "error", message}`. Cancelling terminates the worker (the optimiser never yields,
+//! total}` about a hundred times, decodes the preview (on the job's backend, or on both, timed,
+//! keeping the faster: [`decode_where_faster`]), then posts `{kind: "done", outcome: <JSON>,
+//! preview: bytes}` or `{kind: "error", message}`. Cancelling terminates the worker (the optimiser never yields,
 //! so a message could not reach it); the next plan starts a fresh one.
 
 use burn::prelude::*;
@@ -13,7 +14,57 @@ use scr_core::model::file::load_model;
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::*;
 
-use crate::planner::{PlanJob, PlanOutcome, run_job};
+use crate::backend::{Backend, init_webgpu};
+use crate::planner::{PlanJob, PlanOutcome, decode_preview, run_job};
+
+/// Decodes the plan preview on `want` (falling back to the CPU where WebGPU does not start),
+/// or, with `want` `None`, on both backends, timing each (WebGPU including its start in this
+/// fresh worker), and keeps the faster one's frames. Returns the frames, the backend used and
+/// the times (CPU, WebGPU) measured.
+pub async fn decode_where_faster(
+    model: &scr_core::model::LatentModel,
+    latent: &[Vec<f32>],
+    want: Option<Backend>,
+    now_ms: &dyn Fn() -> f64,
+) -> Result<(Vec<u8>, Backend, (Option<f64>, Option<f64>)), String> {
+    let cpu = |t0: f64| async move {
+        let px = decode_preview(model, latent, &Device::flex()).await?;
+        Ok::<_, String>((px, now_ms() - t0))
+    };
+    if want == Some(Backend::Cpu) {
+        let (px, ms) = cpu(now_ms()).await?;
+        return Ok((px, Backend::Cpu, (Some(ms), None)));
+    }
+    let t0 = now_ms();
+    let gpu = match init_webgpu().await {
+        Ok(g) => {
+            let on_gpu = model.clone().to_device(&g.device);
+            decode_preview(&on_gpu, latent, &g.device)
+                .await
+                .map(|px| (px, now_ms() - t0))
+        }
+        Err(e) => Err(e),
+    };
+    match (want, gpu) {
+        (Some(_), Ok((px, ms))) => Ok((px, Backend::WebGpu, (None, Some(ms)))),
+        (Some(_), Err(_)) => {
+            let (px, ms) = cpu(now_ms()).await?;
+            Ok((px, Backend::Cpu, (Some(ms), None)))
+        }
+        (None, Ok((gpx, gms))) => {
+            let (px, ms) = cpu(now_ms()).await?;
+            if gms < ms {
+                Ok((gpx, Backend::WebGpu, (Some(ms), Some(gms))))
+            } else {
+                Ok((px, Backend::Cpu, (Some(ms), Some(gms))))
+            }
+        }
+        (None, Err(_)) => {
+            let (px, ms) = cpu(now_ms()).await?;
+            Ok((px, Backend::Cpu, (Some(ms), None)))
+        }
+    }
+}
 
 fn set(obj: &Object, key: &str, v: &JsValue) {
     let _ = Reflect::set(obj, &JsValue::from_str(key), v);
@@ -71,16 +122,28 @@ pub fn install() {
             }
             true
         };
-        match run_job(&model, &job, &mut progress, &worker_now) {
-            Ok(outcome) => {
-                let o = Object::new();
-                set(&o, "kind", &"done".into());
-                set(&o, "outcome", &serde_json::to_string(&outcome).unwrap_or_default().into());
-                set(&o, "preview", &Uint8Array::from(&outcome.preview[..]).into());
-                post(&o);
+        let mut outcome = match run_job(&model, &job, &mut progress, &worker_now) {
+            Ok(o) => o,
+            Err(e) => return fail(e),
+        };
+        let scope = post_scope.clone();
+        wasm_bindgen_futures::spawn_local(async move {
+            let o = Object::new();
+            match decode_where_faster(&model, &outcome.plan.latent, job.preview_backend, &worker_now).await {
+                Ok((px, backend, ms)) => {
+                    outcome.preview_backend = backend;
+                    outcome.preview_ms = ms;
+                    set(&o, "kind", &"done".into());
+                    set(&o, "outcome", &serde_json::to_string(&outcome).unwrap_or_default().into());
+                    set(&o, "preview", &Uint8Array::from(&px[..]).into());
+                }
+                Err(e) => {
+                    set(&o, "kind", &"error".into());
+                    set(&o, "message", &format!("decoding the preview: {e}").into());
+                }
             }
-            Err(e) => fail(e),
-        }
+            let _ = scope.post_message(&o);
+        });
     });
     scope.set_onmessage(Some(handler.as_ref().unchecked_ref()));
     handler.forget();

@@ -93,7 +93,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                                         match sim.iter_mut().find(|m| m.name == s.model) {
                                             Some(m) => match m.set_state(&s.z, &s.z_dot) {
                                                 Ok(()) => {
-                                                    sh.draw_model(m);
+                                                    sh.show(vec![m.name.clone()]);
                                                     sh.say(false, format!("loaded `{}` into {}", e.label, s.model));
                                                 }
                                                 Err(err) => sh.say(true, err),

@@ -15,6 +15,7 @@ use leptos::reactive::owner::LocalStorage;
 use scr_core::model::file::load_model;
 use scr_core::twin::{Twin, TwinConfig};
 
+use crate::backend::{self, Backend, Choice, Report, WebGpu};
 use crate::browser;
 use crate::design::Design;
 use crate::drawing::Drawing;
@@ -103,6 +104,14 @@ pub struct Shared {
     pub preview_t0: StoredValue<f64>,
     /// Whether the library from storage was readable (an unreadable one is never overwritten).
     pub library_ok: StoredValue<bool>,
+    /// The browser's WebGPU device, once found.
+    pub webgpu: StoredValue<Option<WebGpu>, LocalStorage>,
+    /// The URL's backend choice.
+    pub choice: StoredValue<Choice>,
+    /// Which backend each use runs on and what was measured.
+    pub backends: RwSignal<Report>,
+    /// A frame is being read back (asynchronously), so the loop does not start another.
+    pub busy: StoredValue<bool>,
 }
 
 impl Shared {
@@ -139,10 +148,26 @@ impl Shared {
         self.kpa.iter().map(|k| units::bar(k.get_untracked())).collect()
     }
 
-    /// Adds a loaded model to the live view (replacing one of the same name).
+    /// Where the planner decodes the preview: the URL's choice, the faster one once measured,
+    /// else `None` (measure on this plan).
+    pub fn preview_backend(&self) -> Option<Backend> {
+        match self.choice.get_value() {
+            Choice::Force(b) => Some(b),
+            Choice::Auto if self.webgpu.with_value(Option::is_none) => Some(Backend::Cpu),
+            Choice::Auto => self.backends.with_untracked(|r| r.preview),
+        }
+    }
+
+    /// Adds a loaded model to the live view (replacing one of the same name), on the live
+    /// view's backend. Models are checked and kept on the CPU; the WebGPU copy runs the loop.
     pub fn add_model(&self, name: &str, bytes: Vec<u8>) -> Result<(), String> {
         let model = load_model(&bytes, &Device::flex()).map_err(|e| format!("{name}: {e}"))?;
-        let live = LiveModel::new(name, model, &self.rest.read_value())?;
+        let mut live = LiveModel::new(name, model, &self.rest.read_value())?;
+        if self.backends.with_untracked(|r| r.live) == Backend::WebGpu
+            && let Some(g) = self.webgpu.read_value().as_ref()
+        {
+            live.move_to(Backend::WebGpu, &g.device);
+        }
         let cfg = live.model.config().clone();
         let summary = match &cfg.trained {
             Some(t) => format!("{} ({} epochs)", t.train_preset, t.epochs),
@@ -194,7 +219,7 @@ impl Shared {
         if self.show_centres.get_untracked()
             && let Some(o) = m.overlay()
         {
-            browser::draw_overlay(&id, &o, cfg.resolution, self.show_forces.get_untracked());
+            browser::draw_overlay(&id, o, cfg.resolution, self.show_forces.get_untracked());
         }
     }
 }
@@ -207,18 +232,120 @@ fn rest_image() -> Vec<f32> {
     }
 }
 
-/// One animation frame: step the visible models by the elapsed time, draw them, animate the
-/// plan preview, and schedule the next frame.
+/// Steps the named models by `steps` under `p` (bar), reads their frames back (awaiting on
+/// WebGPU) and draws them; stops at the first model error. The models are not borrowed
+/// across the readback, so the page stays usable while it waits.
+pub async fn step_and_show(sh: Shared, names: &[String], p: &[f64], steps: usize) -> Result<(), String> {
+    let plot = sh.plot_model.get_untracked();
+    for name in names {
+        let readout = {
+            let mut sim = sh.sim.write_value();
+            let Some(m) = sim.iter_mut().find(|m| &m.name == name) else { continue };
+            m.advance(p, steps)?;
+            m.readout()
+        };
+        let frame = readout.read().await.map_err(|e| format!("{name}: {e}"))?;
+        let mut sim = sh.sim.write_value();
+        if let Some(m) = sim.iter_mut().find(|m| &m.name == name) {
+            m.apply(frame);
+            sh.draw_model(m);
+            if m.name == plot {
+                simulator::draw_latents(m);
+            }
+        }
+    }
+    Ok(())
+}
+
+impl Shared {
+    /// Reads back and draws the named models' current state (after a reset or a load).
+    pub fn show(&self, names: Vec<String>) {
+        let sh = *self;
+        leptos::task::spawn_local(async move {
+            if let Err(e) = step_and_show(sh, &names, &[0.0; 4], 0).await {
+                sh.say(true, e);
+            }
+        });
+    }
+
+    /// All loaded models' names.
+    pub fn model_names(&self) -> Vec<String> {
+        self.sim.read_value().iter().map(|m| m.name.clone()).collect()
+    }
+
+    /// Runs the live view on `backend` (with `device`) from now on.
+    pub fn move_live(&self, backend: Backend, device: &Device) {
+        for m in self.sim.write_value().iter_mut() {
+            m.move_to(backend, device);
+        }
+        self.backends.update(|r| r.live = backend);
+    }
+}
+
+/// Times `frames` live-view frames (all loaded models, one step each, read back) on the current
+/// backend after `warm` unmeasured ones, ms per frame; the models return to rest afterwards.
+pub async fn time_live(sh: Shared, warm: usize, frames: usize) -> Result<f64, String> {
+    let names = sh.model_names();
+    let p = [0.0, 0.4, 0.0, 0.4];
+    for _ in 0..warm {
+        step_and_show(sh, &names, &p, 1).await?;
+    }
+    let t0 = browser::now_ms();
+    for _ in 0..frames {
+        step_and_show(sh, &names, &p, 1).await?;
+    }
+    let ms = (browser::now_ms() - t0) / frames.max(1) as f64;
+    for m in sh.sim.write_value().iter_mut() {
+        m.reset();
+    }
+    Ok(ms)
+}
+
+/// Finds WebGPU and picks the live view's backend: the URL's choice, or both timed on the
+/// loaded models (batch 1 each) and the faster kept. Reports in [`Shared::backends`].
+pub async fn choose_live_backend(sh: Shared) {
+    let found = backend::init_webgpu().await;
+    let choice = sh.choice.get_value();
+    sh.backends.update(|r| r.webgpu = Some(found.as_ref().map(|g| g.adapter.clone()).map_err(Clone::clone)));
+    let Ok(gpu) = found else {
+        if choice == Choice::Force(Backend::WebGpu) {
+            sh.say(true, "backend=webgpu was asked for, but WebGPU is not available here; the models run on the CPU");
+        }
+        return;
+    };
+    sh.webgpu.set_value(Some(gpu.clone()));
+    let cpu_ms = if choice == Choice::Auto { time_live(sh, 3, 20).await.ok() } else { None };
+    if choice == Choice::Force(Backend::Cpu) {
+        return;
+    }
+    sh.move_live(Backend::WebGpu, &gpu.device);
+    let gpu_ms = match time_live(sh, 3, 20).await {
+        Ok(ms) => Some(ms),
+        Err(e) => {
+            sh.say(true, format!("WebGPU failed in the live view ({e}); back to the CPU"));
+            None
+        }
+    };
+    let chosen = backend::pick(choice, cpu_ms, gpu_ms, gpu_ms.is_some());
+    if chosen == Backend::Cpu {
+        sh.move_live(Backend::Cpu, &Device::flex());
+    }
+    sh.backends.update(|r| r.live_ms = (cpu_ms, gpu_ms));
+    sh.show(sh.model_names());
+}
+
+/// One animation frame: step the visible models by the elapsed time (unless the last frame is
+/// still being read back), draw them, animate the plan preview, and schedule the next frame.
 fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
     let t = browser::now_ms();
     let mut carry = carry;
     let mut counted = counted;
     if sh.running.get_untracked() {
-        carry += (t - last) / 20.0 * sh.speed.get_untracked();
         // After a hidden tab or a long stall, do not try to catch up more than 0.2 s.
-        let steps = (carry.floor() as usize).min(10);
-        carry = (carry - steps as f64).min(10.0);
-        if steps > 0 {
+        carry = (carry + (t - last) / 20.0 * sh.speed.get_untracked()).min(10.0);
+        let steps = carry.floor() as usize;
+        if steps > 0 && !sh.busy.get_value() {
+            carry -= steps as f64;
             let p = sh.pressures();
             let visible: Vec<String> = sh
                 .models
@@ -227,20 +354,14 @@ fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
                 .filter(|m| m.visible)
                 .map(|m| m.name.clone())
                 .collect();
-            let plot = sh.plot_model.get_untracked();
-            for m in sh.sim.write_value().iter_mut() {
-                if !visible.contains(&m.name) {
-                    continue;
-                }
-                if let Err(e) = m.advance(&p, steps) {
+            sh.busy.set_value(true);
+            leptos::task::spawn_local(async move {
+                if let Err(e) = step_and_show(sh, &visible, &p, steps).await {
                     sh.say(true, e);
                     sh.running.set(false);
                 }
-                sh.draw_model(m);
-                if m.name == plot {
-                    simulator::draw_latents(m);
-                }
-            }
+                sh.busy.set_value(false);
+            });
             counted.0 += 1;
         }
     }
@@ -300,7 +421,15 @@ pub fn App() -> impl IntoView {
         rest: StoredValue::new(rest),
         preview_t0: StoredValue::new(0.0),
         library_ok: StoredValue::new(library_ok),
+        webgpu: StoredValue::new_local(None),
+        choice: StoredValue::new(Choice::Auto),
+        backends: RwSignal::new(Report::default()),
+        busy: StoredValue::new(false),
     };
+    match backend::choice_from_search(&browser::location().0) {
+        Ok(c) => sh.choice.set_value(c),
+        Err(e) => sh.say(true, e),
+    }
     let (status, set_status) = signal(String::from("loading the shipped models…"));
 
     // Load the shipped models, then start the frame loop (or the benchmark).
@@ -323,17 +452,18 @@ pub fn App() -> impl IntoView {
             }
             let n = sh.sim.read_value().len();
             set_status.set(if errors.is_empty() {
-                format!("{n} models running in wasm on the CPU backend (burn flex)")
+                format!("{n} models running in wasm")
             } else {
                 format!("loaded {n} models; not loaded: {}", errors.join("; "))
             });
+            choose_live_backend(sh).await;
             let (search, _) = browser::location();
             if let Some(which) = search
                 .trim_start_matches('?')
                 .split('&')
                 .find_map(|kv| kv.strip_prefix("bench="))
             {
-                simulator::benchmark(&sh, which);
+                simulator::benchmark(sh, which).await;
             } else {
                 let t = browser::now_ms();
                 frame(sh, t, 0.0, (0, t));
@@ -346,6 +476,9 @@ pub fn App() -> impl IntoView {
         <main>
             <h1>"SCR latent control"</h1>
             <p class="status" id="status">{move || status.get()}</p>
+            <ul class="status" id="backends">
+                {move || sh.backends.get().describe().into_iter().map(|l| view! { <li>{l}</li> }).collect_view()}
+            </ul>
             <p id="notice" class=move || match notice.get() { Some(n) if n.error => "notice error", Some(_) => "notice", None => "notice empty" }>
                 {move || notice.get().map(|n| n.text).unwrap_or_default()}
                 <button class="dismiss" on:click=move |_| notice.set(None)>"×"</button>

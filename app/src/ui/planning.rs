@@ -91,10 +91,12 @@ pub fn section(sh: Shared) -> impl IntoView {
                 .with_untracked(|s| s.limits.as_ref().map(|l| (l.max_pressure.iter().copied().fold(f64::MAX, f64::min), l.max_step_change)))
                 .unwrap_or((0.9, 0.1));
             let job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| d.job(lib, &model, &sh.rest.read_value(), rig_max, Some(rig_step))));
-            let job = match job {
+            let mut job = match job {
                 Ok(j) => j,
                 Err(e) => return sh.say(true, e),
             };
+            // Measured once (on the first plan), then the faster backend; or the URL's choice.
+            job.preview_backend = sh.preview_backend();
             let Some(bytes) = sh.bytes.read_value().get(&model).cloned() else {
                 return sh.say(true, format!("model `{model}` is not loaded"));
             };
@@ -114,6 +116,13 @@ pub fn section(sh: Shared) -> impl IntoView {
                         o.plan.terms.total()
                     ));
                     sh2.preview_t0.set_value(browser::now_ms());
+                    sh2.backends.update(|r| {
+                        r.preview = Some(o.preview_backend);
+                        if o.preview_ms.0.is_some() || o.preview_ms.1.is_some() {
+                            r.preview_ms = o.preview_ms;
+                            r.preview_frames = o.plan.pressures.len();
+                        }
+                    });
                     sh2.plan.set(Some(*o));
                 }
                 Event::Failed(e) => {

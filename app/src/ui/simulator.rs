@@ -1,12 +1,17 @@
 //! The live simulator: pressure sliders (kPa, beyond the training range, flagged, never
 //! clamped), the models side by side with their overlays, save-state buttons, the latent plot,
-//! the model picker and file loader, and the frame-rate benchmark (`?bench=von` / `?bench=all`).
+//! the model picker and file loader, and the frame-rate benchmark (`?bench=von` / `?bench=all`,
+//! on each backend).
 
 use leptos::prelude::*;
 use wasm_bindgen::JsCast;
 
 use super::Shared;
+use burn::prelude::*;
+
+use crate::backend::Backend;
 use crate::browser::{self, Line};
+use crate::planner::decode_preview;
 use crate::library::EntryKind;
 use crate::live::LiveModel;
 use crate::plot::COLOURS;
@@ -31,46 +36,87 @@ pub fn draw_latents(m: &LiveModel) {
 }
 
 /// Measures how many frames per second the live view sustains (step + decode + overlay +
-/// draw, back to back) for the VON alone and all models, and writes the result as JSON into
-/// `#bench-result` (read by `tests/benches/live_fps.rs`).
-pub fn benchmark(sh: &Shared, which: &str) {
+/// readback + draw, back to back) for the VON alone and all models, on the CPU and (where the
+/// browser offers it) on WebGPU, and the plan preview's decode of 300 frames on each; writes
+/// the result as JSON into `#bench-result` (read by `tests/benches/live_fps.rs`). The live
+/// view is left on the backend it was on.
+pub async fn benchmark(sh: Shared, which: &str) {
     let frames = 200usize;
     let p = sh.pressures();
-    let mut out = serde_json::Map::new();
-    let names: Vec<String> = sh.sim.read_value().iter().map(|m| m.name.clone()).collect();
+    let names = sh.model_names();
+    let was = sh.backends.with_untracked(|r| r.live);
+    let mut backends = vec![(Backend::Cpu, Device::flex())];
+    if let Some(g) = sh.webgpu.read_value().as_ref() {
+        backends.push((Backend::WebGpu, g.device.clone()));
+    }
     let cases: Vec<(String, Vec<String>)> = match which {
         "von" => vec![("von".into(), vec!["von".into()])],
         "all" => vec![("all".into(), names.clone())],
         _ => vec![("von".into(), vec!["von".into()]), ("all".into(), names.clone())],
     };
-    for (label, set) in cases {
-        let mut sim = sh.sim.write_value();
-        // Time in the models (step + decode) and in drawing (image, overlay), separately.
-        let mut run = |n: usize| {
-            let (mut model_ms, mut draw_ms) = (0.0, 0.0);
-            for k in 0..n {
-                let wave = [0.0, 0.3, 0.6, 0.3][k / 25 % 4];
-                let pk: Vec<f64> = p.iter().enumerate().map(|(c, v)| if c % 2 == 1 { wave } else { *v }).collect();
-                for m in sim.iter_mut().filter(|m| set.contains(&m.name)) {
-                    let t0 = browser::now_ms();
-                    let _ = m.advance(&pk, 1);
-                    let t1 = browser::now_ms();
-                    sh.draw_model(m);
-                    model_ms += t1 - t0;
-                    draw_ms += browser::now_ms() - t1;
+    let mut out = serde_json::Map::new();
+    for (backend, device) in &backends {
+        sh.move_live(*backend, device);
+        let mut per = serde_json::Map::new();
+        for (label, set) in &cases {
+            // Time in the models (step + decode + readback) and in drawing, separately.
+            let run = |n: usize| {
+                let p = p.clone();
+                async move {
+                    let (mut model_ms, mut draw_ms) = (0.0, 0.0);
+                    for k in 0..n {
+                        let wave = [0.0, 0.3, 0.6, 0.3][k / 25 % 4];
+                        let pk: Vec<f64> = p.iter().enumerate().map(|(c, v)| if c % 2 == 1 { wave } else { *v }).collect();
+                        for name in set {
+                            let t0 = browser::now_ms();
+                            let readout = {
+                                let mut sim = sh.sim.write_value();
+                                let Some(m) = sim.iter_mut().find(|m| &m.name == name) else { continue };
+                                m.advance(&pk, 1).map(|_| m.readout())
+                            };
+                            let frame = match readout {
+                                Ok(r) => r.read().await,
+                                Err(e) => Err(e),
+                            };
+                            let t1 = browser::now_ms();
+                            if let (Ok(f), Some(m)) = (frame, sh.sim.write_value().iter_mut().find(|m| &m.name == name)) {
+                                m.apply(f);
+                                sh.draw_model(m);
+                            }
+                            model_ms += t1 - t0;
+                            draw_ms += browser::now_ms() - t1;
+                        }
+                    }
+                    (model_ms / n as f64, draw_ms / n as f64)
                 }
-            }
-            (model_ms / n as f64, draw_ms / n as f64)
-        };
-        run(20);
-        let t0 = browser::now_ms();
-        let (model_ms, draw_ms) = run(frames);
-        let ms = (browser::now_ms() - t0) / frames as f64;
-        out.insert(
-            label.clone(),
-            serde_json::json!({"models": set, "ms_per_frame": ms, "fps": 1000.0 / ms, "model_ms": model_ms, "draw_ms": draw_ms}),
-        );
+            };
+            run(20).await;
+            let t0 = browser::now_ms();
+            let (model_ms, draw_ms) = run(frames).await;
+            let ms = (browser::now_ms() - t0) / frames as f64;
+            per.insert(
+                label.clone(),
+                serde_json::json!({"models": set, "ms_per_frame": ms, "fps": 1000.0 / ms, "model_ms": model_ms, "draw_ms": draw_ms}),
+            );
+        }
+        // The plan preview: 300 frames of a VON latent path, decoded in batches of 64.
+        if let Some(m) = sh.sim.read_value().iter().find(|m| m.name == "von") {
+            let l = m.model.config().latent_dim;
+            let path: Vec<Vec<f32>> = (0..300)
+                .map(|k| (0..2 * l).map(|i| m.latent.get(i % l).copied().unwrap_or(0.0) + 0.01 * ((k * (i + 1)) % 17) as f32).collect())
+                .collect();
+            let model = if *backend == Backend::Cpu { m.model.clone() } else { m.model.clone().to_device(device) };
+            let _ = decode_preview(&model, &path[..64], device).await;
+            let t0 = browser::now_ms();
+            let ok = decode_preview(&model, &path, device).await.is_ok();
+            per.insert("preview_300".into(), serde_json::json!({"ms": browser::now_ms() - t0, "ok": ok}));
+        }
+        out.insert(if *backend == Backend::Cpu { "cpu" } else { "webgpu" }.into(), serde_json::Value::Object(per));
     }
+    if let Some((b, d)) = backends.iter().find(|(b, _)| *b == was) {
+        sh.move_live(*b, d);
+    }
+    out.insert("adapter".into(), serde_json::json!(sh.webgpu.read_value().as_ref().map(|g| g.adapter.clone())));
     let text = serde_json::Value::Object(out).to_string();
     leptos::logging::log!("benchmark: {text}");
     if let Some(el) = web_sys::window()
@@ -118,8 +164,8 @@ pub fn section(sh: Shared) -> impl IntoView {
         move |_| {
             for m in sh.sim.write_value().iter_mut() {
                 m.reset();
-                sh.draw_model(m);
             }
+            sh.show(sh.model_names());
         }
     };
     let load_file = {

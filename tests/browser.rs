@@ -15,6 +15,10 @@ use serde_json::json;
 
 const LOAD: Duration = Duration::from_secs(60);
 
+/// One browser at a time: the tests time their clicks against a 50 Hz execution, and a second
+/// Chromium (SwiftShader's WebGPU is CPU-heavy) on this 2-core machine would starve the first.
+static ONE_BROWSER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 async fn open(b: &Browser, url: &str) -> anyhow::Result<()> {
     b.client.goto(url).await?;
     // Every shipped model in static/models loads (a model not shipped yet is reported by name).
@@ -61,6 +65,7 @@ async fn notice(b: &Browser, what: &str) -> anyhow::Result<String> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> {
+    let _one = ONE_BROWSER.lock().await;
     let lab = Lab::start(|_| {}).await?;
     let b = Browser::start(&[]).await?;
     open(&b, &lab.url()).await?;
@@ -202,6 +207,7 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
 async fn a_plan_the_bridge_rejects_is_explained_in_the_page() -> anyhow::Result<()> {
     // A rig that allows only tiny pressure steps; the plan is made before connecting (with the
     // bridge's default limits), so it exceeds this rig's.
+    let _one = ONE_BROWSER.lock().await;
     let lab = Lab::start(|cfg| cfg.limits.max_step_change = 0.001).await?;
     let b = Browser::start(&[]).await?;
     let url = lab.url();
@@ -235,30 +241,58 @@ async fn a_plan_the_bridge_rejects_is_explained_in_the_page() -> anyhow::Result<
     Ok(())
 }
 
-/// The live view's image of `model` changes when two sliders move (not only by its drift).
-async fn slider_moves(b: &Browser, model: &str) -> anyhow::Result<()> {
+/// The live view's image of `model` changes when two sliders move (more than its drift at
+/// rest), within `within` (a software WebGPU adapter takes a while per frame).
+async fn slider_moves(b: &Browser, model: &str, within: Duration) -> anyhow::Result<()> {
     let id = format!("view-{model}");
     let a = b.canvas(&id).await?;
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let a2 = b.canvas(&id).await?;
+    let still = diff(&a, &b.canvas(&id).await?);
     set_slider(b, 1, 150.0).await?;
     set_slider(b, 3, 150.0).await?;
-    tokio::time::sleep(Duration::from_millis(2500)).await;
-    let c = b.canvas(&id).await?;
-    let (still, moved) = (diff(&a, &a2), diff(&a, &c));
-    assert!(moved > 3.0 * still.max(0.2), "{model}: slider moved the image by {moved}, at rest it drifts {still}");
-    Ok(())
+    let deadline = std::time::Instant::now() + within;
+    loop {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let moved = diff(&a, &b.canvas(&id).await?);
+        if moved > 3.0 * still.max(0.2) {
+            return Ok(());
+        }
+        if std::time::Instant::now() > deadline {
+            b.screenshot(&format!("failed-slider-{model}")).await?;
+            anyhow::bail!(
+                "{model}: slider moved the image by {moved}, at rest it drifts {still}; backends: {:?}; notice: {:?}; fps: {:?}; errors: {:?}",
+                b.text("backends").await,
+                b.text("notice").await,
+                b.text("fps").await,
+                b.js("return window.__errors || [];", vec![]).await.ok()
+            );
+        }
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Result<()> {
+    let _one = ONE_BROWSER.lock().await;
     let lab = Lab::start(|_| {}).await?;
     let b = Browser::start(WEBGPU_FLAGS).await?;
     // Asked for WebGPU: the live view and the plan preview run on it.
     open(&b, &format!("{}&backend=webgpu", lab.url())).await?;
+    b.js(
+        "window.__errors = []; const e = console.error; console.error = (...a) => { window.__errors.push(a.join(' ')); e(...a); }; \
+         window.addEventListener('error', ev => window.__errors.push(String(ev.message)));",
+        vec![],
+    )
+    .await?;
     let backends = b.wait_text("backends", LOAD, |t| t.contains("live view: WebGPU")).await?;
     assert!(backends.contains("WebGPU: ") && !backends.contains("not used"), "{backends}");
-    slider_moves(&b, "von").await?;
+    // Only the VON in view (SwiftShader computes WebGPU on the CPU: seconds for all six).
+    b.js(
+        "document.querySelectorAll('label.pick').forEach(l => { const i = l.querySelector('input'); \
+         if (l.textContent.trim() !== 'von' && i.checked) i.click(); });",
+        vec![],
+    )
+    .await?;
+    slider_moves(&b, "von", Duration::from_secs(30)).await?;
     b.screenshot("09-webgpu-live").await?;
     b.click("save-von").await?;
     b.wait_text("library-count", Duration::from_secs(10), |t| t.ends_with(" saved") && t != "0 saved").await?;
@@ -279,7 +313,7 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
         .await?;
     let live = backends.lines().find(|l| l.starts_with("live view:")).unwrap_or_default().to_owned();
     assert!(live.contains("(CPU: ") || live.contains("(WebGPU: "), "{live}");
-    slider_moves(&b, "koopman").await?;
+    slider_moves(&b, "koopman", Duration::from_secs(30)).await?;
     b.screenshot("11-webgpu-auto").await?;
     b.close().await;
     lab.bridge.shutdown().await;

@@ -41,8 +41,10 @@ pub struct Report {
     pub webgpu: Option<Result<String, String>>,
     /// The live view's backend.
     pub live: Backend,
-    /// Live view, ms per frame of all loaded models (batch 1 each): (CPU, WebGPU).
+    /// Live view, ms per frame of one model (batch 1): (CPU, WebGPU).
     pub live_ms: (Option<f64>, Option<f64>),
+    /// The model those frames were timed on.
+    pub live_probe: String,
     /// The plan preview's backend, once the first plan has measured it.
     pub preview: Option<Backend>,
     /// Plan preview decode, ms for the whole plan: (CPU, WebGPU including its start in the
@@ -53,6 +55,9 @@ pub struct Report {
 }
 
 fn versus(ms: (Option<f64>, Option<f64>), chosen: Backend) -> String {
+    if ms == (None, None) {
+        return "not measured".into();
+    }
     let f = |v: Option<f64>| v.map_or("not measured".to_string(), |v| format!("{v:.1} ms"));
     match chosen {
         Backend::Cpu => format!("{} (WebGPU: {})", f(ms.0), f(ms.1)),
@@ -68,11 +73,15 @@ impl Report {
             Some(Ok(a)) => format!("WebGPU: {a}"),
             Some(Err(why)) => format!("WebGPU: not used ({why}); everything runs on the CPU"),
         }];
-        lines.push(format!(
-            "live view: {} — {} per frame",
-            self.live.label(),
-            versus(self.live_ms, self.live)
-        ));
+        lines.push(match self.live_ms {
+            (None, None) => format!("live view: {}", self.live.label()),
+            ms => format!(
+                "live view: {} — {} per {} frame",
+                self.live.label(),
+                versus(ms, self.live),
+                self.live_probe
+            ),
+        });
         lines.push(match self.preview {
             None => "plan preview: measured on the first plan".to_string(),
             Some(b) => format!(
@@ -243,11 +252,12 @@ mod tests {
             webgpu: Some(Ok("google swiftshader".into())),
             live: Backend::Cpu,
             live_ms: (Some(4.56), Some(31.0)),
+            live_probe: "von".into(),
             ..Report::default()
         };
         let d = r.describe();
         assert_eq!(d[0], "WebGPU: google swiftshader");
-        assert!(d[1].starts_with("live view: CPU") && d[1].contains("4.6 ms (WebGPU: 31.0 ms)"), "{}", d[1]);
+        assert!(d[1].starts_with("live view: CPU") && d[1].contains("4.6 ms (WebGPU: 31.0 ms) per von frame"), "{}", d[1]);
         assert!(d[2].contains("first plan"));
         r.preview = Some(Backend::WebGpu);
         r.preview_ms = (Some(300.0), Some(120.0));

@@ -227,3 +227,13 @@ pub fn location() -> (String, String) {
     let origin = loc.as_ref().and_then(|l| l.origin().ok()).unwrap_or_default();
     (search, origin)
 }
+
+/// Waits `ms` milliseconds (a `setTimeout` promise) without blocking the page.
+pub async fn sleep_ms(ms: i32) {
+    let promise = js_sys::Promise::new(&mut |resolve, _| {
+        if let Some(w) = web_sys::window() {
+            let _ = w.set_timeout_with_callback_and_timeout_and_arguments_0(&resolve, ms);
+        }
+    });
+    let _ = wasm_bindgen_futures::JsFuture::from(promise).await;
+}

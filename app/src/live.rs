@@ -89,25 +89,49 @@ pub struct Frame {
 }
 
 impl Readout {
-    /// Reads everything back (ready at once on the CPU backend).
+    /// Reads everything back in one transfer (one buffer mapping on WebGPU, where each
+    /// readback waits for the queue; ready at once on the CPU backend).
     pub async fn read(self) -> Result<Frame, String> {
-        let opt = |t: Option<Tensor<3>>| async move {
-            match t {
-                Some(t) => read(t).await,
-                None => Ok(Vec::new()),
-            }
-        };
         let has_overlay = self.centres.is_some();
+        let flat = |t: Tensor<2>| {
+            let n = t.shape().num_elements();
+            t.reshape([n])
+        };
+        let mut parts: Vec<Tensor<1>> = vec![
+            self.image.clone().reshape([self.image.shape().num_elements()]),
+            flat(self.z),
+            flat(self.z_dot),
+        ];
+        let mut sizes: Vec<usize> = parts.iter().map(|t| t.dims()[0]).collect();
+        for t in [self.steps.map(|t| t.unsqueeze::<3>()), self.centres, self.forces] {
+            match t {
+                Some(t) => {
+                    let n = t.shape().num_elements();
+                    sizes.push(n);
+                    if n > 0 {
+                        parts.push(t.reshape([n]));
+                    }
+                }
+                None => sizes.push(0),
+            }
+        }
+        let all = read(Tensor::cat(parts, 0)).await?;
+        if all.len() != sizes.iter().sum::<usize>() {
+            return Err(format!("read back {} values, expected {}", all.len(), sizes.iter().sum::<usize>()));
+        }
+        let mut at = 0;
+        let mut take = |n: usize| {
+            let v = all[at..at + n].to_vec();
+            at += n;
+            v
+        };
         Ok(Frame {
-            image: read(self.image).await?,
-            z: read(self.z).await?,
-            z_dot: read(self.z_dot).await?,
-            steps: match self.steps {
-                Some(t) => read(t).await?,
-                None => Vec::new(),
-            },
-            centres: opt(self.centres).await?,
-            forces: opt(self.forces).await?,
+            image: take(sizes[0]),
+            z: take(sizes[1]),
+            z_dot: take(sizes[2]),
+            steps: take(sizes[3]),
+            centres: take(sizes[4]),
+            forces: take(sizes[5]),
             has_overlay,
         })
     }

@@ -1,8 +1,12 @@
-//! Frame rate of the live view in headless Chromium (the wasm CPU backend), for the VON alone
-//! and all six shipped models: the page's `?bench=both` mode steps, decodes and draws 200 frames
-//! back to back and reports ms per frame. Baseline in the same run: the same step + decode
-//! natively (scr-core, release, one thread) on this CPU. Goals: VON >= 60 fps, all six >= 50 Hz.
-//! Also reads the page's own FPS readout (requestAnimationFrame-paced) with all six running.
+//! Frame rate of the live view in headless Chromium on both of the page's backends (the wasm
+//! CPU backend, and WebGPU through SwiftShader's software adapter, the only one on this
+//! GPU-less machine), for the VON alone and all six shipped models: the page's `?bench=both`
+//! mode steps, decodes, reads back and draws up to 200 frames back to back (at most 15 s per
+//! case) and reports ms per frame; it also times the plan preview's decode of 300 VON frames on
+//! each backend (at most 20 s). Baseline in the same run: the same step + decode natively (scr-core, release,
+//! one thread) on this CPU. Goals: VON >= 60 fps, all six >= 50 Hz. Also reads the page's own
+//! FPS readout (requestAnimationFrame-paced) with all six running, and which backend the page
+//! chose for each use.
 //!
 //! Run: `cargo bench -p scr-e2e --bench live_fps` (after `app/build.sh`).
 
@@ -11,7 +15,7 @@ use std::time::{Duration, Instant};
 use burn::prelude::*;
 use scr_core::model::file::load_model;
 use scr_core::model::params::tensor;
-use scr_e2e::{Browser, Lab, repo};
+use scr_e2e::{Browser, Lab, WEBGPU_FLAGS, repo};
 
 fn native_ms_per_frame(names: &[&str]) -> anyhow::Result<f64> {
     let device = Device::flex();
@@ -52,41 +56,62 @@ fn native_ms_per_frame(names: &[&str]) -> anyhow::Result<f64> {
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() -> anyhow::Result<()> {
     let lab = Lab::start(|_| {}).await?;
-    let b = Browser::start(&[]).await?;
+    let b = Browser::start(WEBGPU_FLAGS).await?;
     b.client.goto(&format!("{}&bench=both", lab.url())).await?;
     let text = b
-        .wait_text("bench-result", Duration::from_secs(300), |t| t.contains("all"))
+        .wait_text("bench-result", Duration::from_secs(900), |t| t.contains("adapter"))
         .await?;
     let v: serde_json::Value = serde_json::from_str(&text)?;
     // The rAF-paced readout of the normal page with all six models.
     b.client.goto(&lab.url()).await?;
     b.wait_text("status", Duration::from_secs(60), |t| t.contains("models running") || t.starts_with("loaded"))
         .await?;
+    b.wait_text("backends", Duration::from_secs(120), |t| t.contains("live view:") && t.contains(" per "))
+        .await?;
     tokio::time::sleep(Duration::from_secs(4)).await;
     let readout = b.text("fps").await;
+    let chosen = b.text("backends").await;
     b.close().await;
     lab.bridge.shutdown().await;
 
     // The same models as the page ran (those shipped).
-    let all: Vec<String> = v["all"]["models"]
+    let all: Vec<String> = v["cpu"]["all"]["models"]
         .as_array()
         .map(|a| a.iter().filter_map(|x| x.as_str().map(str::to_owned)).collect())
         .unwrap_or_default();
     let all: Vec<&str> = all.iter().map(String::as_str).collect();
     let native_von = native_ms_per_frame(&["von"])?;
     let native_all = native_ms_per_frame(&all)?;
-    println!("live view frame (step + decode + draw), headless Chromium, wasm CPU backend:");
-    for (key, native, goal) in [("von", native_von, 60.0), ("all", native_all, 50.0)] {
-        let ms = v[key]["ms_per_frame"].as_f64().unwrap_or(f64::NAN);
-        let (model_ms, draw_ms) = (v[key]["model_ms"].as_f64().unwrap_or(f64::NAN), v[key]["draw_ms"].as_f64().unwrap_or(f64::NAN));
-        let fps = 1000.0 / ms;
-        println!(
-            "  {key:>3}: wasm {ms:.2} ms/frame (models {model_ms:.2}, drawing {draw_ms:.2}) = {fps:.0} fps (goal {goal:.0}: {}); native step + decode {native:.2} ms/frame = {:.0} fps; wasm models/native {:.2}x",
-            if fps >= goal { "met" } else { "MISSED" },
-            1000.0 / native,
-            model_ms / native
-        );
+    println!("live view frame (step + decode + readback + draw), headless Chromium; WebGPU adapter: {}", v["adapter"]);
+    for backend in ["cpu", "webgpu"] {
+        let Some(r) = v.get(backend) else {
+            println!("  {backend}: not offered by this browser");
+            continue;
+        };
+        for (key, native, goal) in [("von", native_von, 60.0), ("all", native_all, 50.0)] {
+            let ms = r[key]["ms_per_frame"].as_f64().unwrap_or(f64::NAN);
+            let (model_ms, draw_ms) = (r[key]["model_ms"].as_f64().unwrap_or(f64::NAN), r[key]["draw_ms"].as_f64().unwrap_or(f64::NAN));
+            let fps = 1000.0 / ms;
+            println!(
+                "  {backend:>6} {key:>3}: {ms:.2} ms/frame over {} frames (models {model_ms:.2}, drawing {draw_ms:.2}) = {fps:.1} fps (goal {goal:.0}: {}); native step + decode {native:.2} ms/frame; wasm models/native {:.2}x",
+                r[key]["frames"],
+                if fps >= goal { "met" } else { "MISSED" },
+                model_ms / native
+            );
+        }
+    }
+    let preview = |b: &str| {
+        let p = &v[b]["preview"];
+        p["ms_per_frame"].as_f64().map(|ms| (ms, p["frames"].as_u64().unwrap_or(0)))
+    };
+    if let Some((c, cn)) = preview("cpu") {
+        print!("  plan preview decode (VON, batches of 64): CPU {c:.2} ms/frame over {cn} frames");
+        match preview("webgpu") {
+            Some((g, gn)) => println!(", WebGPU {g:.2} ms/frame over {gn} frames (WebGPU/CPU {:.1}x)", g / c),
+            None => println!(),
+        }
     }
     println!("  page readout with all six running (requestAnimationFrame-paced): {readout}");
+    println!("  the page's choice: {}", chosen.replace('\n', "; "));
     Ok(())
 }

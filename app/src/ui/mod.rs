@@ -262,10 +262,22 @@ impl Shared {
     pub fn show(&self, names: Vec<String>) {
         let sh = *self;
         leptos::task::spawn_local(async move {
+            sh.take_models().await;
             if let Err(e) = step_and_show(sh, &names, &[0.0; 4], 0).await {
                 sh.say(true, e);
             }
+            sh.busy.set_value(false);
         });
+    }
+
+    /// Waits until no other task is stepping or reading back the live models, then holds them
+    /// (`busy`; the holder clears it). One readback at a time: WebGPU maps a staging buffer per
+    /// read, and overlapping reads of the same models would also mix their frames.
+    pub async fn take_models(&self) {
+        while self.busy.get_value() {
+            browser::sleep_ms(2).await;
+        }
+        self.busy.set_value(true);
     }
 
     /// All loaded models' names.
@@ -282,19 +294,22 @@ impl Shared {
     }
 }
 
-/// Times `frames` live-view frames (all loaded models, one step each, read back) on the current
-/// backend after `warm` unmeasured ones, ms per frame; the models return to rest afterwards.
-pub async fn time_live(sh: Shared, warm: usize, frames: usize) -> Result<f64, String> {
-    let names = sh.model_names();
+/// Times live-view frames of `model` (one step, read back, drawn: the live view's batch-1
+/// work per model) on the current backend: `warm` unmeasured ones, then up to `frames` or
+/// `budget_ms`, whichever ends first; ms per frame. The models return to rest afterwards.
+pub async fn time_live(sh: Shared, model: &str, warm: usize, frames: usize, budget_ms: f64) -> Result<f64, String> {
+    let names = [model.to_owned()];
     let p = [0.0, 0.4, 0.0, 0.4];
     for _ in 0..warm {
         step_and_show(sh, &names, &p, 1).await?;
     }
     let t0 = browser::now_ms();
-    for _ in 0..frames {
+    let mut n = 0;
+    while n < frames.max(1) && (n == 0 || browser::now_ms() - t0 < budget_ms) {
         step_and_show(sh, &names, &p, 1).await?;
+        n += 1;
     }
-    let ms = (browser::now_ms() - t0) / frames.max(1) as f64;
+    let ms = (browser::now_ms() - t0) / n as f64;
     for m in sh.sim.write_value().iter_mut() {
         m.reset();
     }
@@ -302,7 +317,8 @@ pub async fn time_live(sh: Shared, warm: usize, frames: usize) -> Result<f64, St
 }
 
 /// Finds WebGPU and picks the live view's backend: the URL's choice, or both timed on the
-/// loaded models (batch 1 each) and the faster kept. Reports in [`Shared::backends`].
+/// loaded models (batch 1 each) and the faster kept. Reports in [`Shared::backends`]. The frame
+/// loop pauses while the measurement runs (it holds the loop's `busy` flag).
 pub async fn choose_live_backend(sh: Shared) {
     let found = backend::init_webgpu().await;
     let choice = sh.choice.get_value();
@@ -314,24 +330,41 @@ pub async fn choose_live_backend(sh: Shared) {
         return;
     };
     sh.webgpu.set_value(Some(gpu.clone()));
-    let cpu_ms = if choice == Choice::Auto { time_live(sh, 3, 20).await.ok() } else { None };
-    if choice == Choice::Force(Backend::Cpu) {
-        return;
-    }
-    sh.move_live(Backend::WebGpu, &gpu.device);
-    let gpu_ms = match time_live(sh, 3, 20).await {
-        Ok(ms) => Some(ms),
-        Err(e) => {
-            sh.say(true, format!("WebGPU failed in the live view ({e}); back to the CPU"));
-            None
+    match choice {
+        Choice::Force(Backend::Cpu) => {}
+        Choice::Force(Backend::WebGpu) => {
+            sh.take_models().await;
+            sh.move_live(Backend::WebGpu, &gpu.device);
+            sh.busy.set_value(false);
+            sh.show(sh.model_names());
         }
-    };
-    let chosen = backend::pick(choice, cpu_ms, gpu_ms, gpu_ms.is_some());
-    if chosen == Backend::Cpu {
-        sh.move_live(Backend::Cpu, &Device::flex());
+        Choice::Auto => {
+            sh.take_models().await;
+            // One model's frames on each backend (the VON where it is loaded): the page is
+            // paused meanwhile, so the measurement is short (a slow adapter shows in one frame).
+            let names = sh.model_names();
+            let probe = names.iter().find(|n| *n == "von").or(names.first()).cloned().unwrap_or_default();
+            let cpu_ms = time_live(sh, &probe, 3, 20, 300.0).await.ok();
+            sh.move_live(Backend::WebGpu, &gpu.device);
+            let gpu_ms = match time_live(sh, &probe, 2, 20, 300.0).await {
+                Ok(ms) => Some(ms),
+                Err(e) => {
+                    sh.say(true, format!("WebGPU failed in the live view ({e}); back to the CPU"));
+                    None
+                }
+            };
+            let chosen = backend::pick(choice, cpu_ms, gpu_ms, gpu_ms.is_some());
+            if chosen == Backend::Cpu {
+                sh.move_live(Backend::Cpu, &Device::flex());
+            }
+            sh.backends.update(|r| {
+                r.live_ms = (cpu_ms, gpu_ms);
+                r.live_probe = probe;
+            });
+            sh.busy.set_value(false);
+            sh.show(sh.model_names());
+        }
     }
-    sh.backends.update(|r| r.live_ms = (cpu_ms, gpu_ms));
-    sh.show(sh.model_names());
 }
 
 /// One animation frame: step the visible models by the elapsed time (unless the last frame is
@@ -456,17 +489,18 @@ pub fn App() -> impl IntoView {
             } else {
                 format!("loaded {n} models; not loaded: {}", errors.join("; "))
             });
-            choose_live_backend(sh).await;
             let (search, _) = browser::location();
             if let Some(which) = search
                 .trim_start_matches('?')
                 .split('&')
                 .find_map(|kv| kv.strip_prefix("bench="))
             {
+                choose_live_backend(sh).await;
                 simulator::benchmark(sh, which).await;
             } else {
                 let t = browser::now_ms();
                 frame(sh, t, 0.0, (0, t));
+                choose_live_backend(sh).await;
             }
         });
     }

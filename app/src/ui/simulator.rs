@@ -37,11 +37,13 @@ pub fn draw_latents(m: &LiveModel) {
 
 /// Measures how many frames per second the live view sustains (step + decode + overlay +
 /// readback + draw, back to back) for the VON alone and all models, on the CPU and (where the
-/// browser offers it) on WebGPU, and the plan preview's decode of 300 frames on each; writes
+/// browser offers it) on WebGPU, and the plan preview's decode of 300 frames on each (at most
+/// 20 s); writes
 /// the result as JSON into `#bench-result` (read by `tests/benches/live_fps.rs`). The live
 /// view is left on the backend it was on.
 pub async fn benchmark(sh: Shared, which: &str) {
     let frames = 200usize;
+    sh.take_models().await;
     let p = sh.pressures();
     let names = sh.model_names();
     let was = sh.backends.with_untracked(|r| r.live);
@@ -60,11 +62,18 @@ pub async fn benchmark(sh: Shared, which: &str) {
         let mut per = serde_json::Map::new();
         for (label, set) in &cases {
             // Time in the models (step + decode + readback) and in drawing, separately.
-            let run = |n: usize| {
+            // Up to `n` frames or `budget_ms` (SwiftShader's WebGPU takes seconds per frame).
+            let run = |n: usize, budget_ms: f64| {
                 let p = p.clone();
                 async move {
                     let (mut model_ms, mut draw_ms) = (0.0, 0.0);
+                    let start = browser::now_ms();
+                    let mut done = 0;
                     for k in 0..n {
+                        if k > 0 && browser::now_ms() - start > budget_ms {
+                            break;
+                        }
+                        done += 1;
                         let wave = [0.0, 0.3, 0.6, 0.3][k / 25 % 4];
                         let pk: Vec<f64> = p.iter().enumerate().map(|(c, v)| if c % 2 == 1 { wave } else { *v }).collect();
                         for name in set {
@@ -87,16 +96,16 @@ pub async fn benchmark(sh: Shared, which: &str) {
                             draw_ms += browser::now_ms() - t1;
                         }
                     }
-                    (model_ms / n as f64, draw_ms / n as f64)
+                    (model_ms / done as f64, draw_ms / done as f64, done)
                 }
             };
-            run(20).await;
+            run(20, 3000.0).await;
             let t0 = browser::now_ms();
-            let (model_ms, draw_ms) = run(frames).await;
-            let ms = (browser::now_ms() - t0) / frames as f64;
+            let (model_ms, draw_ms, done) = run(frames, 15000.0).await;
+            let ms = (browser::now_ms() - t0) / done as f64;
             per.insert(
                 label.clone(),
-                serde_json::json!({"models": set, "ms_per_frame": ms, "fps": 1000.0 / ms, "model_ms": model_ms, "draw_ms": draw_ms}),
+                serde_json::json!({"models": set, "frames": done, "ms_per_frame": ms, "fps": 1000.0 / ms, "model_ms": model_ms, "draw_ms": draw_ms}),
             );
         }
         // The plan preview: 300 frames of a VON latent path, decoded in batches of 64.
@@ -107,15 +116,28 @@ pub async fn benchmark(sh: Shared, which: &str) {
                 .collect();
             let model = if *backend == Backend::Cpu { m.model.clone() } else { m.model.clone().to_device(device) };
             let _ = decode_preview(&model, &path[..64], device).await;
+            // Batch by batch, stopping after 20 s (a software adapter), per frame decoded.
             let t0 = browser::now_ms();
-            let ok = decode_preview(&model, &path, device).await.is_ok();
-            per.insert("preview_300".into(), serde_json::json!({"ms": browser::now_ms() - t0, "ok": ok}));
+            let (mut frames, mut ok) = (0, true);
+            for batch in path.chunks(64) {
+                ok &= decode_preview(&model, batch, device).await.is_ok();
+                frames += batch.len();
+                if browser::now_ms() - t0 > 20000.0 {
+                    break;
+                }
+            }
+            let ms = browser::now_ms() - t0;
+            per.insert(
+                "preview".into(),
+                serde_json::json!({"frames": frames, "ms": ms, "ms_per_frame": ms / frames as f64, "ok": ok}),
+            );
         }
         out.insert(if *backend == Backend::Cpu { "cpu" } else { "webgpu" }.into(), serde_json::Value::Object(per));
     }
     if let Some((b, d)) = backends.iter().find(|(b, _)| *b == was) {
         sh.move_live(*b, d);
     }
+    sh.busy.set_value(false);
     out.insert("adapter".into(), serde_json::json!(sh.webgpu.read_value().as_ref().map(|g| g.adapter.clone())));
     let text = serde_json::Value::Object(out).to_string();
     leptos::logging::log!("benchmark: {text}");

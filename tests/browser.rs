@@ -275,14 +275,25 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     let _one = ONE_BROWSER.lock().await;
     let lab = Lab::start(|_| {}).await?;
     let b = Browser::start(WEBGPU_FLAGS).await?;
+    let errors = "window.__errors = []; const e = console.error; console.error = (...a) => { window.__errors.push(a.join(' ')); e(...a); }; \
+                  window.addEventListener('error', ev => window.__errors.push(String(ev.message)));";
+
+    // The default: both backends timed at load on one model, the faster one named with both
+    // times (SwiftShader's WebGPU runs on the CPU, so here the CPU wins).
+    open(&b, &lab.url()).await?;
+    b.js(errors, vec![]).await?;
+    let backends = b
+        .wait_text("backends", Duration::from_secs(120), |t| t.contains(" per von frame"))
+        .await?;
+    assert!(backends.contains("WebGPU: ") && !backends.contains("not used"), "{backends}");
+    let live = backends.split("live view:").nth(1).and_then(|l| l.split("plan preview").next()).unwrap_or_default().to_owned();
+    assert!(live.contains(" ms (CPU: ") || live.contains(" ms (WebGPU: "), "both times shown: {live}");
+    slider_moves(&b, "koopman", Duration::from_secs(30)).await?;
+    b.screenshot("09-webgpu-auto").await?;
+
     // Asked for WebGPU: the live view and the plan preview run on it.
     open(&b, &format!("{}&backend=webgpu", lab.url())).await?;
-    b.js(
-        "window.__errors = []; const e = console.error; console.error = (...a) => { window.__errors.push(a.join(' ')); e(...a); }; \
-         window.addEventListener('error', ev => window.__errors.push(String(ev.message)));",
-        vec![],
-    )
-    .await?;
+    b.js(errors, vec![]).await?;
     let backends = b.wait_text("backends", LOAD, |t| t.contains("live view: WebGPU")).await?;
     assert!(backends.contains("WebGPU: ") && !backends.contains("not used"), "{backends}");
     // Only the VON in view (SwiftShader computes WebGPU on the CPU: seconds for all six).
@@ -293,28 +304,22 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     )
     .await?;
     slider_moves(&b, "von", Duration::from_secs(30)).await?;
-    b.screenshot("09-webgpu-live").await?;
+    b.screenshot("10-webgpu-live").await?;
     b.click("save-von").await?;
     b.wait_text("library-count", Duration::from_secs(10), |t| t.ends_with(" saved") && t != "0 saved").await?;
     b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
     select(&b, "plan-model", "von").await?;
+    // A short hold (SwiftShader decodes about 3 frames a second).
+    select(&b, "plan-duration", "0.3").await?;
     b.click("plan-start").await?;
-    b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    let summary = b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    let steps: usize = summary.split(' ').next().and_then(|n| n.parse().ok()).unwrap_or(0);
+    assert!(steps > 0 && steps < 200, "{summary}");
     let backends = b.wait_text("backends", Duration::from_secs(5), |t| t.contains("plan preview: WebGPU")).await?;
-    assert!(backends.contains("for 200 frames"), "{backends}");
+    assert!(backends.contains(&format!("for {steps} frames")), "{backends}");
     let preview = b.canvas("preview").await?;
     assert!(preview.chunks(4).any(|p| p[0] > 100), "the WebGPU preview is drawn");
-    b.screenshot("10-webgpu-preview").await?;
-
-    // The default: both measured at load, the faster one named with both times.
-    open(&b, &lab.url()).await?;
-    let backends = b
-        .wait_text("backends", Duration::from_secs(120), |t| t.contains("live view:") && !t.contains("not measured") && !t.contains("looking"))
-        .await?;
-    let live = backends.lines().find(|l| l.starts_with("live view:")).unwrap_or_default().to_owned();
-    assert!(live.contains("(CPU: ") || live.contains("(WebGPU: "), "{live}");
-    slider_moves(&b, "koopman", Duration::from_secs(30)).await?;
-    b.screenshot("11-webgpu-auto").await?;
+    b.screenshot("11-webgpu-preview").await?;
     b.close().await;
     lab.bridge.shutdown().await;
     Ok(())

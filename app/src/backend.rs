@@ -185,7 +185,13 @@ pub async fn init_webgpu() -> Result<WebGpu, String> {
     }
     #[cfg(not(all(feature = "webgpu", target_arch = "wasm32")))]
     {
-        Err("this build of the app has no WebGPU backend (built without the `webgpu` feature)".into())
+        // The page's loader (static/index.html) says why it chose this build.
+        let reason = js_sys::Reflect::get(&js_sys::global(), &"SCR_BUILD".into())
+            .and_then(|b| js_sys::Reflect::get(&b, &"reason".into()))
+            .ok()
+            .and_then(|r| r.as_string())
+            .filter(|r| !r.is_empty());
+        Err(reason.unwrap_or_else(|| "this build of the app has no WebGPU backend (built without the `webgpu` feature)".into()))
     }
 }
 

@@ -1,7 +1,6 @@
 //! Thin browser glue: canvases, storage, files, time. Everything that decides something lives
 //! in the plain-Rust modules; these functions only move bytes to and from the page.
 
-use std::cell::RefCell;
 
 use wasm_bindgen::{Clamped, JsCast, JsValue};
 
@@ -31,49 +30,48 @@ pub fn context(id: &str) -> Option<(web_sys::CanvasRenderingContext2d, f64, f64)
         .get_element_by_id(id)?
         .dyn_into::<web_sys::HtmlCanvasElement>()
         .ok()?;
+    // `willReadFrequently`: a CPU-side canvas; the images are replaced every frame and read
+    // back by the tests, so nothing is gained from GPU rasterisation.
+    let options = js_sys::Object::new();
+    let _ = js_sys::Reflect::set(&options, &"willReadFrequently".into(), &true.into());
     let ctx = canvas
-        .get_context("2d")
+        .get_context_with_context_options("2d", &options)
         .ok()??
         .dyn_into::<web_sys::CanvasRenderingContext2d>()
         .ok()?;
     Some((ctx, canvas.width() as f64, canvas.height() as f64))
 }
 
-thread_local! {
-    static SCRATCH: RefCell<Option<web_sys::HtmlCanvasElement>> = const { RefCell::new(None) };
+
+/// `side x side` RGBA pixels scaled to `w x h` (nearest neighbour).
+pub fn upscale_nearest(rgba: &[u8], side: usize, w: usize, h: usize) -> Vec<u8> {
+    let mut out = vec![0u8; w * h * 4];
+    if side == 0 || rgba.len() < side * side * 4 {
+        return out;
+    }
+    let cols: Vec<usize> = (0..w).map(|x| x * side / w).collect();
+    for y in 0..h {
+        let row = &rgba[(y * side / h) * side * 4..][..side * 4];
+        let dst = &mut out[y * w * 4..][..w * 4];
+        for (x, &c) in cols.iter().enumerate() {
+            dst[x * 4..x * 4 + 4].copy_from_slice(&row[c * 4..c * 4 + 4]);
+        }
+    }
+    out
 }
 
-/// Draws `side x side` RGBA pixels scaled to fill canvas `id` (nearest neighbour).
+/// Draws `side x side` RGBA pixels scaled to fill canvas `id` (nearest neighbour), scaled here
+/// and put with one `putImageData` (three calls into the browser instead of eight with a
+/// scratch canvas and `drawImage`; each call costs, see the README on the WebGPU build).
 pub fn put_image(id: &str, rgba: &[u8], side: u32) {
     let Some((ctx, w, h)) = context(id) else {
         return;
     };
-    SCRATCH.with(|s| {
-        let mut s = s.borrow_mut();
-        if s.is_none() {
-            *s = document()
-                .and_then(|d| d.create_element("canvas").ok())
-                .and_then(|e| e.dyn_into::<web_sys::HtmlCanvasElement>().ok());
-        }
-        let Some(scratch) = s.as_ref() else {
-            return;
-        };
-        scratch.set_width(side);
-        scratch.set_height(side);
-        let Some(sctx) = scratch
-            .get_context("2d")
-            .ok()
-            .flatten()
-            .and_then(|c| c.dyn_into::<web_sys::CanvasRenderingContext2d>().ok())
-        else {
-            return;
-        };
-        if let Ok(img) = web_sys::ImageData::new_with_u8_clamped_array_and_sh(Clamped(rgba), side, side) {
-            let _ = sctx.put_image_data(&img, 0.0, 0.0);
-            ctx.set_image_smoothing_enabled(false);
-            let _ = ctx.draw_image_with_html_canvas_element_and_dw_and_dh(scratch, 0.0, 0.0, w, h);
-        }
-    });
+    let (w, h) = (w as usize, h as usize);
+    let big = upscale_nearest(rgba, side as usize, w, h);
+    if let Ok(img) = web_sys::ImageData::new_with_u8_clamped_array_and_sh(Clamped(&big), w as u32, h as u32) {
+        let _ = ctx.put_image_data(&img, 0.0, 0.0);
+    }
 }
 
 /// Draws grayscale uint8 pixels on canvas `id`.
@@ -236,4 +234,23 @@ pub async fn sleep_ms(ms: i32) {
         }
     });
     let _ = wasm_bindgen_futures::JsFuture::from(promise).await;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::upscale_nearest;
+
+    #[test]
+    fn nearest_neighbour_upscaling_repeats_each_pixel() {
+        // 2x2: red, green / blue, white -> 4x4 blocks of 2x2.
+        let px = [255, 0, 0, 255, 0, 255, 0, 255, 0, 0, 255, 255, 255, 255, 255, 255];
+        let big = upscale_nearest(&px, 2, 4, 4);
+        let at = |x: usize, y: usize| &big[(y * 4 + x) * 4..(y * 4 + x) * 4 + 4];
+        assert_eq!(at(1, 1), &[255, 0, 0, 255]);
+        assert_eq!(at(2, 0), &[0, 255, 0, 255]);
+        assert_eq!(at(0, 3), &[0, 0, 255, 255]);
+        assert_eq!(at(3, 2), &[255, 255, 255, 255]);
+        // Too few pixels: a blank image, no panic.
+        assert_eq!(upscale_nearest(&px[..4], 2, 4, 4), vec![0; 64]);
+    }
 }

@@ -198,7 +198,9 @@ impl Planner {
         self.cancel();
         let opts = web_sys::WorkerOptions::new();
         opts.set_type(web_sys::WorkerType::Module);
-        let worker = web_sys::Worker::new_with_options("worker.js", &opts)
+        // The worker loads the same build as the page (index.html: pkg or pkg-webgpu).
+        let script = if cfg!(feature = "webgpu") { "worker.js?pkg=pkg-webgpu" } else { "worker.js?pkg=pkg" };
+        let worker = web_sys::Worker::new_with_options(script, &opts)
             .map_err(|e| format!("cannot start the planner worker: {e:?}"))?;
         let slot = self.worker;
         let handler = Closure::<dyn FnMut(web_sys::MessageEvent)>::new(move |ev: web_sys::MessageEvent| {

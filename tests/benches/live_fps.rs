@@ -53,10 +53,10 @@ fn native_ms_per_frame(names: &[&str]) -> anyhow::Result<f64> {
     Ok(t0.elapsed().as_secs_f64() * 1e3 / frames as f64)
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() -> anyhow::Result<()> {
-    let lab = Lab::start(|_| {}).await?;
-    let b = Browser::start(WEBGPU_FLAGS).await?;
+/// The page's `?bench=both` result and, on the normal page afterwards, its FPS readout and
+/// backend report, in a Chromium started with `flags`.
+async fn run_page(lab: &Lab, flags: &[&str]) -> anyhow::Result<(serde_json::Value, String, String)> {
+    let b = Browser::start(flags).await?;
     b.client.goto(&format!("{}&bench=both", lab.url())).await?;
     let text = b
         .wait_text("bench-result", Duration::from_secs(900), |t| t.contains("adapter"))
@@ -66,26 +66,19 @@ async fn main() -> anyhow::Result<()> {
     b.client.goto(&lab.url()).await?;
     b.wait_text("status", Duration::from_secs(60), |t| t.contains("models running") || t.starts_with("loaded"))
         .await?;
-    b.wait_text("backends", Duration::from_secs(120), |t| t.contains("live view:") && t.contains(" per "))
+    b.wait_text("backends", Duration::from_secs(120), |t| t.contains("live view:") && !t.contains("looking"))
         .await?;
     tokio::time::sleep(Duration::from_secs(4)).await;
     let readout = b.text("fps").await;
     let chosen = b.text("backends").await;
     b.close().await;
-    lab.bridge.shutdown().await;
+    Ok((v, readout, chosen))
+}
 
-    // The same models as the page ran (those shipped).
-    let all: Vec<String> = v["cpu"]["all"]["models"]
-        .as_array()
-        .map(|a| a.iter().filter_map(|x| x.as_str().map(str::to_owned)).collect())
-        .unwrap_or_default();
-    let all: Vec<&str> = all.iter().map(String::as_str).collect();
-    let native_von = native_ms_per_frame(&["von"])?;
-    let native_all = native_ms_per_frame(&all)?;
-    println!("live view frame (step + decode + readback + draw), headless Chromium; WebGPU adapter: {}", v["adapter"]);
+fn report(v: &serde_json::Value, native_von: f64, native_all: f64) {
     for backend in ["cpu", "webgpu"] {
         let Some(r) = v.get(backend) else {
-            println!("  {backend}: not offered by this browser");
+            println!("  {backend:>6}: not offered by this browser");
             continue;
         };
         for (key, native, goal) in [("von", native_von, 60.0), ("all", native_all, 50.0)] {
@@ -111,7 +104,31 @@ async fn main() -> anyhow::Result<()> {
             None => println!(),
         }
     }
-    println!("  page readout with all six running (requestAnimationFrame-paced): {readout}");
-    println!("  the page's choice: {}", chosen.replace('\n', "; "));
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() -> anyhow::Result<()> {
+    let lab = Lab::start(|_| {}).await?;
+    // Chromium as users run it here (no WebGPU: GPU process off), then with SwiftShader's
+    // WebGPU (which also rasterises the page's canvases in software, slowing the drawing).
+    let plain = run_page(&lab, &[]).await?;
+    let webgpu = run_page(&lab, WEBGPU_FLAGS).await?;
+    lab.bridge.shutdown().await;
+
+    // The same models as the page ran (those shipped).
+    let all: Vec<String> = plain.0["cpu"]["all"]["models"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_str().map(str::to_owned)).collect())
+        .unwrap_or_default();
+    let all: Vec<&str> = all.iter().map(String::as_str).collect();
+    let native_von = native_ms_per_frame(&["von"])?;
+    let native_all = native_ms_per_frame(&all)?;
+    println!("live view frame (step + decode + readback + draw), headless Chromium");
+    for (label, (v, readout, chosen)) in [("without WebGPU", &plain), ("with SwiftShader's WebGPU", &webgpu)] {
+        println!("{label} (adapter: {}):", v["adapter"]);
+        report(v, native_von, native_all);
+        println!("  page readout with all six running (requestAnimationFrame-paced): {readout}");
+        println!("  the page's choice: {chosen}");
+    }
     Ok(())
 }

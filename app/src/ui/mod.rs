@@ -320,8 +320,12 @@ pub async fn time_live(sh: Shared, model: &str, warm: usize, frames: usize, budg
 /// loaded models (batch 1 each) and the faster kept. Reports in [`Shared::backends`]. The frame
 /// loop pauses while the measurement runs (it holds the loop's `busy` flag).
 pub async fn choose_live_backend(sh: Shared) {
-    let found = backend::init_webgpu().await;
     let choice = sh.choice.get_value();
+    if choice == Choice::Force(Backend::Cpu) {
+        sh.backends.update(|r| r.webgpu = Some(Err("not asked for (backend=cpu in the URL)".into())));
+        return;
+    }
+    let found = backend::init_webgpu().await;
     sh.backends.update(|r| r.webgpu = Some(found.as_ref().map(|g| g.adapter.clone()).map_err(Clone::clone)));
     let Ok(gpu) = found else {
         if choice == Choice::Force(Backend::WebGpu) {

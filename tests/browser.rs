@@ -275,6 +275,8 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     let _one = ONE_BROWSER.lock().await;
     let lab = Lab::start(|_| {}).await?;
     let b = Browser::start(WEBGPU_FLAGS).await?;
+    let t0 = std::time::Instant::now();
+    let stage = |what: &str| eprintln!("webgpu test: {what} after {:.1} s", t0.elapsed().as_secs_f64());
     let errors = "window.__errors = []; const e = console.error; console.error = (...a) => { window.__errors.push(a.join(' ')); e(...a); }; \
                   window.addEventListener('error', ev => window.__errors.push(String(ev.message)));";
 
@@ -290,6 +292,7 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     assert!(live.contains(" ms (CPU: ") || live.contains(" ms (WebGPU: "), "both times shown: {live}");
     slider_moves(&b, "koopman", Duration::from_secs(30)).await?;
     b.screenshot("09-webgpu-auto").await?;
+    stage("09-webgpu-auto");
 
     // Asked for WebGPU: the live view and the plan preview run on it.
     open(&b, &format!("{}&backend=webgpu", lab.url())).await?;
@@ -305,6 +308,10 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     .await?;
     slider_moves(&b, "von", Duration::from_secs(30)).await?;
     b.screenshot("10-webgpu-live").await?;
+    stage("10-webgpu-live");
+    // Pause the live view: its WebGPU frames keep the page's thread busy (see the README on
+    // the cost of browser calls in the WebGPU build), which delays every WebDriver command.
+    b.click("run").await?;
     b.click("save-von").await?;
     b.wait_text("library-count", Duration::from_secs(10), |t| t.ends_with(" saved") && t != "0 saved").await?;
     b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
@@ -320,6 +327,7 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     let preview = b.canvas("preview").await?;
     assert!(preview.chunks(4).any(|p| p[0] > 100), "the WebGPU preview is drawn");
     b.screenshot("11-webgpu-preview").await?;
+    stage("11-webgpu-preview");
     b.close().await;
     lab.bridge.shutdown().await;
     Ok(())

@@ -45,6 +45,8 @@ pub struct Report {
     pub live_ms: (Option<f64>, Option<f64>),
     /// The model those frames were timed on.
     pub live_probe: String,
+    /// Both backends are being timed for the live view right now.
+    pub measuring: bool,
     /// The plan preview's backend, once the first plan has measured it.
     pub preview: Option<Backend>,
     /// Plan preview decode, ms for the whole plan: (CPU, WebGPU including its start in the
@@ -74,6 +76,7 @@ impl Report {
             Some(Err(why)) => format!("WebGPU: not used ({why}); everything runs on the CPU"),
         }];
         lines.push(match self.live_ms {
+            _ if self.measuring => "live view: timing the CPU and WebGPU…".to_string(),
             (None, None) => format!("live view: {}", self.live.label()),
             ms => format!(
                 "live view: {} — {} per {} frame",
@@ -272,6 +275,8 @@ mod tests {
         r.preview_ms = (Some(300.0), Some(120.0));
         r.preview_frames = 200;
         assert!(r.describe()[2].contains("WebGPU (burn wgpu) — 120.0 ms (CPU: 300.0 ms) for 200 frames"));
+        r.measuring = true;
+        assert!(r.describe()[1].contains("timing the CPU and WebGPU"));
         r.webgpu = Some(Err("navigator.gpu is absent".into()));
         assert!(r.describe()[0].contains("not used (navigator.gpu is absent)"));
     }

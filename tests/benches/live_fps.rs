@@ -66,7 +66,9 @@ async fn run_page(lab: &Lab, flags: &[&str]) -> anyhow::Result<(serde_json::Valu
     b.client.goto(&lab.url()).await?;
     b.wait_text("status", Duration::from_secs(60), |t| t.contains("models running") || t.starts_with("loaded"))
         .await?;
-    b.wait_text("backends", Duration::from_secs(120), |t| t.contains("live view:") && !t.contains("looking"))
+    b.wait_text("backends", Duration::from_secs(120), |t| {
+        t.contains("live view:") && !t.contains("looking") && !t.contains("timing the")
+    })
         .await?;
     tokio::time::sleep(Duration::from_secs(4)).await;
     let readout = b.text("fps").await;

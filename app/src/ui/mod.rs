@@ -344,6 +344,7 @@ pub async fn choose_live_backend(sh: Shared) {
         }
         Choice::Auto => {
             sh.take_models().await;
+            sh.backends.update(|r| r.measuring = true);
             // One model's frames on each backend (the VON where it is loaded): the page is
             // paused meanwhile, so the measurement is short (a slow adapter shows in one frame).
             let names = sh.model_names();
@@ -364,6 +365,7 @@ pub async fn choose_live_backend(sh: Shared) {
             sh.backends.update(|r| {
                 r.live_ms = (cpu_ms, gpu_ms);
                 r.live_probe = probe;
+                r.measuring = false;
             });
             sh.busy.set_value(false);
             sh.show(sh.model_names());

@@ -24,6 +24,15 @@ fn document() -> Option<web_sys::Document> {
     web_sys::window().and_then(|w| w.document())
 }
 
+thread_local! {
+    // Made once: `context` runs twice per model and frame, and each call into the browser costs.
+    static CONTEXT_OPTIONS: js_sys::Object = {
+        let options = js_sys::Object::new();
+        let _ = js_sys::Reflect::set(&options, &"willReadFrequently".into(), &true.into());
+        options
+    };
+}
+
 /// The 2-D context of canvas `id`, with its size.
 pub fn context(id: &str) -> Option<(web_sys::CanvasRenderingContext2d, f64, f64)> {
     let canvas = document()?
@@ -32,10 +41,8 @@ pub fn context(id: &str) -> Option<(web_sys::CanvasRenderingContext2d, f64, f64)
         .ok()?;
     // `willReadFrequently`: a CPU-side canvas; the images are replaced every frame and read
     // back by the tests, so nothing is gained from GPU rasterisation.
-    let options = js_sys::Object::new();
-    let _ = js_sys::Reflect::set(&options, &"willReadFrequently".into(), &true.into());
-    let ctx = canvas
-        .get_context_with_context_options("2d", &options)
+    let ctx = CONTEXT_OPTIONS
+        .with(|options| canvas.get_context_with_context_options("2d", options))
         .ok()??
         .dyn_into::<web_sys::CanvasRenderingContext2d>()
         .ok()?;
@@ -229,8 +236,11 @@ pub fn location() -> (String, String) {
 /// Waits `ms` milliseconds (a `setTimeout` promise) without blocking the page.
 pub async fn sleep_ms(ms: i32) {
     let promise = js_sys::Promise::new(&mut |resolve, _| {
-        if let Some(w) = web_sys::window() {
-            let _ = w.set_timeout_with_callback_and_timeout_and_arguments_0(&resolve, ms);
+        let queued = web_sys::window()
+            .is_some_and(|w| w.set_timeout_with_callback_and_timeout_and_arguments_0(&resolve, ms).is_ok());
+        if !queued {
+            // No window (a worker) or no timer: do not wait forever.
+            let _ = resolve.call0(&wasm_bindgen::JsValue::UNDEFINED);
         }
     });
     let _ = wasm_bindgen_futures::JsFuture::from(promise).await;

@@ -93,28 +93,15 @@ impl Readout {
     /// readback waits for the queue; ready at once on the CPU backend).
     pub async fn read(self) -> Result<Frame, String> {
         let has_overlay = self.centres.is_some();
-        let flat = |t: Tensor<2>| {
+        fn flat<const D: usize>(t: Tensor<D>) -> Tensor<1> {
             let n = t.shape().num_elements();
             t.reshape([n])
-        };
-        let mut parts: Vec<Tensor<1>> = vec![
-            self.image.clone().reshape([self.image.shape().num_elements()]),
-            flat(self.z),
-            flat(self.z_dot),
-        ];
-        let mut sizes: Vec<usize> = parts.iter().map(|t| t.dims()[0]).collect();
-        for t in [self.steps.map(|t| t.unsqueeze::<3>()), self.centres, self.forces] {
-            match t {
-                Some(t) => {
-                    let n = t.shape().num_elements();
-                    sizes.push(n);
-                    if n > 0 {
-                        parts.push(t.reshape([n]));
-                    }
-                }
-                None => sizes.push(0),
-            }
         }
+        let optional = [self.steps.map(flat), self.centres.map(flat), self.forces.map(flat)];
+        let mut parts = vec![flat(self.image), flat(self.z), flat(self.z_dot)];
+        parts.extend(optional.iter().flatten().filter(|t| t.dims()[0] > 0).cloned());
+        let mut sizes: Vec<usize> = parts[..3].iter().map(|t| t.dims()[0]).collect();
+        sizes.extend(optional.iter().map(|t| t.as_ref().map_or(0, |t| t.dims()[0])));
         let all = read(Tensor::cat(parts, 0)).await?;
         if all.len() != sizes.iter().sum::<usize>() {
             return Err(format!("read back {} values, expected {}", all.len(), sizes.iter().sum::<usize>()));

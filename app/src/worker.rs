@@ -14,7 +14,7 @@ use scr_core::model::file::load_model;
 use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::*;
 
-use crate::backend::{Backend, init_webgpu};
+use crate::backend::{Backend, Choice, init_webgpu, pick};
 use crate::planner::{PlanJob, PlanOutcome, decode_preview, run_job};
 
 /// Decodes the plan preview on `want` (falling back to the CPU where WebGPU does not start),
@@ -27,42 +27,32 @@ pub async fn decode_where_faster(
     want: Option<Backend>,
     now_ms: &dyn Fn() -> f64,
 ) -> Result<(Vec<u8>, Backend, (Option<f64>, Option<f64>)), String> {
-    let cpu = |t0: f64| async move {
-        let px = decode_preview(model, latent, &Device::flex()).await?;
-        Ok::<_, String>((px, now_ms() - t0))
-    };
-    if want == Some(Backend::Cpu) {
-        let (px, ms) = cpu(now_ms()).await?;
-        return Ok((px, Backend::Cpu, (Some(ms), None)));
-    }
-    let t0 = now_ms();
-    let gpu = match init_webgpu().await {
-        Ok(g) => {
-            let on_gpu = model.clone().to_device(&g.device);
-            decode_preview(&on_gpu, latent, &g.device)
+    let gpu = if want == Some(Backend::Cpu) {
+        None
+    } else {
+        let t0 = now_ms();
+        match init_webgpu().await {
+            Ok(g) => decode_preview(&model.clone().to_device(&g.device), latent, &g.device)
                 .await
-                .map(|px| (px, now_ms() - t0))
+                .ok()
+                .map(|px| (px, now_ms() - t0)),
+            Err(_) => None,
         }
-        Err(e) => Err(e),
     };
-    match (want, gpu) {
-        (Some(_), Ok((px, ms))) => Ok((px, Backend::WebGpu, (None, Some(ms)))),
-        (Some(_), Err(_)) => {
-            let (px, ms) = cpu(now_ms()).await?;
-            Ok((px, Backend::Cpu, (Some(ms), None)))
-        }
-        (None, Ok((gpx, gms))) => {
-            let (px, ms) = cpu(now_ms()).await?;
-            if gms < ms {
-                Ok((gpx, Backend::WebGpu, (Some(ms), Some(gms))))
-            } else {
-                Ok((px, Backend::Cpu, (Some(ms), Some(gms))))
-            }
-        }
-        (None, Err(_)) => {
-            let (px, ms) = cpu(now_ms()).await?;
-            Ok((px, Backend::Cpu, (Some(ms), None)))
-        }
+    let gpu_ms = gpu.as_ref().map(|g| g.1);
+    if want == Some(Backend::WebGpu)
+        && let Some((px, ms)) = gpu
+    {
+        return Ok((px, Backend::WebGpu, (None, Some(ms))));
+    }
+    // The CPU: asked for, WebGPU absent or failed, or timed against it.
+    let t0 = now_ms();
+    let px = decode_preview(model, latent, &Device::flex()).await?;
+    let ms = now_ms() - t0;
+    let choice = want.map_or(Choice::Auto, Choice::Force);
+    match (pick(choice, Some(ms), gpu_ms, gpu.is_some()), gpu) {
+        (Backend::WebGpu, Some((gpx, _))) => Ok((gpx, Backend::WebGpu, (Some(ms), gpu_ms))),
+        _ => Ok((px, Backend::Cpu, (Some(ms), gpu_ms))),
     }
 }
 

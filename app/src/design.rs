@@ -3,82 +3,30 @@
 //! through the targets as an ordered trajectory, evenly spaced (the paper) or at the times the
 //! user gives. The result is a [`PlanJob`] for the planner worker.
 
-use scr_core::control::{ControlSettings, REST_PRESSURE};
-use serde::{Deserialize, Serialize};
+use scr_core::control::REST_PRESSURE;
 
-use crate::library::{EntryKind, Library};
+pub use crate::library::{Design, DesignItem};
+use crate::library::Library;
 use crate::planner::{PlanJob, TargetImage};
 
 /// The step of the models and the rig, s.
-pub const DT: f64 = 0.02;
+pub const DT: f64 = scr_core::control::DT;
 
-/// One target of a design.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DesignItem {
-    /// Library entry id.
-    pub entry: u64,
-    /// Dynamic presets: when the target is due, s from the start (all or none of the items).
-    pub time_s: Option<f64>,
-}
-
-/// A target design.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Design {
-    /// Control preset (one of the paper's six).
-    pub preset: String,
-    /// Targets in order.
-    pub items: Vec<DesignItem>,
-    /// Setpoints: how long each target is held (the segment horizon), s; `None` keeps the
-    /// preset's. Dynamic: the trajectory's duration, s; `None` keeps the preset's.
-    pub duration_s: Option<f64>,
-}
-
-impl Design {
-    /// The control settings of this design: the preset with its horizon and waypoint times.
-    pub fn settings(&self) -> Result<ControlSettings, String> {
-        let mut s = ControlSettings::preset(&self.preset).map_err(|e| e.to_string())?;
-        if let Some(d) = self.duration_s {
-            if !(d.is_finite() && d >= 2.0 * DT) {
-                return Err(format!("the duration {d} s must be at least {} s", 2.0 * DT));
-            }
-            s.horizon = (d / DT).round() as usize;
-        }
-        let timed = self.items.iter().filter(|i| i.time_s.is_some()).count();
-        if timed > 0 {
-            if s.setpoint {
-                return Err(format!(
-                    "`{}` holds each target for the duration; times apply to dynamic presets",
-                    self.preset
-                ));
-            }
-            if timed != self.items.len() {
-                return Err(format!(
-                    "give every target a time or none ({timed} of {} have one)",
-                    self.items.len()
-                ));
-            }
-            let total = s.horizon as f64 * DT;
-            let mut steps = vec![0];
-            for (k, item) in self.items.iter().enumerate() {
-                let t = item.time_s.unwrap_or(0.0);
-                let idx = (t / DT).round() as i64 - 1;
-                let prev = *steps.last().unwrap_or(&0) as i64;
-                if !t.is_finite() || idx <= prev || idx >= s.horizon as i64 - 1 {
-                    return Err(format!(
-                        "target {} at {t} s: times must increase and lie inside (0, {total:.2}) s with at least one step between targets",
-                        k + 1
-                    ));
-                }
-                steps.push(idx as usize);
-            }
-            steps.push(s.horizon - 1);
-            s.waypoint_steps = Some(steps);
-        }
-        Ok(s)
-    }
-
+/// The planner job for `model` from the library's entries.
+pub trait PlanJobOf {
     /// The planner job for `model` from the library's entries.
-    pub fn job(
+    fn job(
+        &self,
+        library: &Library,
+        model: &str,
+        rest_image: &[f32],
+        rig_max_pressure: f64,
+        rig_max_step_change: Option<f64>,
+    ) -> Result<PlanJob, String>;
+}
+
+impl PlanJobOf for Design {
+    fn job(
         &self,
         library: &Library,
         model: &str,
@@ -95,17 +43,11 @@ impl Design {
             let e = library
                 .get(item.entry)
                 .ok_or_else(|| format!("target {} was deleted from the library", k + 1))?;
-            targets.push(match &e.kind {
-                EntryKind::State(s) => TargetImage {
-                    label: e.label.clone(),
-                    image: s.image.clone(),
-                    neighbours: Some((s.prev.clone(), s.next.clone())),
-                },
-                EntryKind::Drawing { image, .. } => TargetImage {
-                    label: e.label.clone(),
-                    image: image.clone(),
-                    neighbours: None,
-                },
+            // Saved states carry their velocity; drawings and recorded frames are static.
+            targets.push(TargetImage {
+                label: e.label.clone(),
+                image: e.image().to_vec(),
+                neighbours: e.neighbours().map(|(p, n)| (p.to_vec(), n.to_vec())),
             });
         }
         Ok(PlanJob {
@@ -124,6 +66,7 @@ impl Design {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::library::EntryKind;
     use scr_core::control::targets::SavedState;
 
     fn library() -> Library {

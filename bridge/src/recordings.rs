@@ -25,6 +25,8 @@ pub struct RunLog {
     images: Vec<u8>,
     measured: Vec<f64>,
     commanded: Vec<f64>,
+    /// Tip positions while every sample carried one (the twin).
+    tips: Option<Vec<f64>>,
     frames: usize,
 }
 
@@ -37,6 +39,7 @@ impl RunLog {
             images: Vec::new(),
             measured: Vec::new(),
             commanded: Vec::new(),
+            tips: Some(Vec::new()),
             frames: 0,
         }
     }
@@ -56,6 +59,10 @@ impl RunLog {
         };
         self.measured.extend(pad(&s.measured, self.channels));
         self.commanded.extend(pad(commanded, self.channels));
+        match (&mut self.tips, s.tip) {
+            (Some(t), Some(xy)) => t.extend(xy),
+            _ => self.tips = None,
+        }
         self.frames += 1;
     }
 
@@ -75,6 +82,7 @@ impl RunLog {
         let mut rec = Recording::new(frames, self.channels, self.measured.clone())?;
         rec.dt = self.dt;
         rec.commanded = Some(self.commanded.clone());
+        rec.tip = self.tips.clone().filter(|t| t.len() == 2 * self.frames && self.frames > 0);
         rec.trajectory_time = Some((0..self.frames).map(|k| k as f64 * self.dt).collect());
         Ok(rec)
     }

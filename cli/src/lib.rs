@@ -1,5 +1,7 @@
 //! The `scr` command line as a library, so that end-to-end tests can reuse its file handling.
 
+pub mod design;
+pub mod evaluate;
 pub mod fsio;
 pub mod models;
 pub mod plan;

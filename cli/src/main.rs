@@ -1,8 +1,8 @@
-//! `scr`: record datasets on the physics twin (and, as the project grows, train, import,
-//! check conformance, plan and evaluate).
+//! `scr`: record datasets on the physics twin, train, import, check conformance, design
+//! target sets, plan, and run the paper's evaluation.
 
 use clap::{Parser, Subcommand};
-use scr_cli::{models, plan, record, train};
+use scr_cli::{design, evaluate, models, plan, record, train};
 
 /// Soft continuum robot: learned latent dynamics and open-loop control.
 #[derive(Parser, Debug)]
@@ -31,6 +31,10 @@ enum Command {
     EvalModel(train::EvalArgs),
     /// Optimise an open-loop pressure plan for target observations (optionally run it on the twin).
     Plan(plan::PlanArgs),
+    /// Make a target set the paper's way (model states under a pressure schedule, or recorded frames).
+    Design(design::DesignArgs),
+    /// The paper's evaluation: open-loop control on a rig, the ablation, the stress tests, a report.
+    Evaluate(evaluate::EvaluateArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -56,6 +60,8 @@ fn main() -> std::process::ExitCode {
         Command::InitModel(args) => models::init(args),
         Command::Train(args) => train::train(args),
         Command::EvalModel(args) => train::eval_model(args),
+        Command::Design(args) => design::run(args),
+        Command::Evaluate(args) => evaluate::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -10,7 +10,8 @@ use crate::fsio;
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
-fn register_font() {
+/// Registers the embedded font (PNGs need one in the binary; a fresh machine may have none).
+pub fn register_font() {
     // PNGs need a font in the binary (a fresh machine may have none); SVG text needs none.
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {

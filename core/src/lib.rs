@@ -1,5 +1,6 @@
 //! `scr-core`: the physics twin of the two-segment soft continuum robot, the recording
-//! formats, and (in later modules) the latent models, training and control.
+//! formats, the latent models, training, control, the target library and the paper's
+//! evaluation (scoring rules, target design and stress tests).
 //!
 //! The crate does no file or network I/O and spawns no threads, so it runs unchanged in the
 //! browser (`wasm32-unknown-unknown`), in the CLI and in the bridge.
@@ -11,6 +12,8 @@
 
 pub mod control;
 pub mod data;
+pub mod evaluation;
+pub mod library;
 pub mod model;
 pub mod protocol;
 pub mod train;

@@ -341,9 +341,9 @@ fn waypoint_times_place_each_target_where_the_user_put_it() {
         rig_max_step_change: None,
     };
     let even = make_plan(&dynamics, &request(settings.clone()), &mut |_, _| true).unwrap();
-    // Evenly spaced by default: round(j * 199 / 3) for rest, two targets, rest.
+    // Evenly spaced by default: round(j * 199 / 3) for rest, two targets, rest (state j + 1).
     let at: Vec<usize> = even.evaluation.iter().map(|e| e.0).collect();
-    assert_eq!(at, vec![1, 67, 134, 200]);
+    assert_eq!(at, vec![67, 134, 200], "the initial waypoint is not scored");
     // The same times given explicitly reproduce the plan exactly.
     let mut same = settings.clone();
     same.waypoint_steps = Some(vec![0, 66, 133, 199]);
@@ -357,7 +357,7 @@ fn waypoint_times_place_each_target_where_the_user_put_it() {
     let p = make_plan(&dynamics, &request(early), &mut |_, _| true).unwrap();
     assert_eq!(
         p.evaluation,
-        vec![(1, None), (21, Some(0)), (41, Some(1)), (200, None)]
+        vec![(21, Some(0)), (41, Some(1)), (200, None)]
     );
     assert_ne!(p.pressures, even.pressures);
     // Bad times name the field.

@@ -80,6 +80,10 @@ pub fn section(sh: Shared) -> impl IntoView {
                                 format!("{}, {} kPa{}", s.model, kpa.join("/"), if extra { ", extrapolated" } else { "" })
                             }
                             EntryKind::Drawing { .. } => "drawing (static target)".to_string(),
+                            EntryKind::Observation { pressures, source, .. } => {
+                                let kpa: Vec<String> = pressures.iter().map(|&v| format!("{:.0}", units::kpa(v as f64))).collect();
+                                format!("recorded frame ({source}), {} kPa", kpa.join("/"))
+                            }
                         };
                         let load = {
                             move |_| {
@@ -103,6 +107,13 @@ pub fn section(sh: Shared) -> impl IntoView {
                                     }
                                     EntryKind::Drawing { .. } => {
                                         let _ = super::drawing::start_from(&sh, id);
+                                    }
+                                    EntryKind::Observation { pressures, .. } => {
+                                        // A recorded frame has no latent state: set the pressures that made it.
+                                        for (k, p) in sh.kpa.iter().zip(pressures) {
+                                            k.set(units::kpa(*p as f64));
+                                        }
+                                        sh.say(false, format!("`{}` is a recorded frame: its pressures were set", e.label));
                                     }
                                 }
                             }
@@ -131,6 +142,30 @@ pub fn section(sh: Shared) -> impl IntoView {
                                 <button class="use-target" on:click=target>"use as target"</button>
                                 <button on:click=draw_from>"draw from"</button>
                                 <button class="delete" on:click=delete>"delete"</button>
+                            </li>
+                        }
+                    }
+                </For>
+            </ul>
+            <h3>"Trajectories"</h3>
+            <p class="help">"Target sets (e.g. the evaluation report's, in static/targets/) bring named trajectories: plan one to see the very targets of the report."</p>
+            <ul class="trajectories">
+                <For each=move || library.get().trajectories key=|t| t.name.clone() let:t>
+                    {
+                        let sh = sh_rows;
+                        let design = t.design.clone();
+                        let detail = format!("{}, {} targets, designed with {}", t.design.preset, t.design.items.len(),
+                            if t.designed.model.is_empty() { "a recording".to_string() } else { t.designed.model.clone() });
+                        let name = t.name.clone();
+                        let plan_it = move |_| {
+                            sh.design.set(design.clone());
+                            sh.say(false, format!("trajectory `{name}` set as the targets (see Planning)"));
+                        };
+                        view! {
+                            <li class="trajectory">
+                                <span class="label">{t.name.clone()}</span>
+                                <small>{detail}</small>
+                                <button class="use-trajectory" on:click=plan_it>"plan this"</button>
                             </li>
                         }
                     }

@@ -6,6 +6,7 @@ use leptos::prelude::*;
 use scr_core::control::CONTROL_PRESETS;
 
 use super::Shared;
+use crate::design::PlanJobOf;
 use crate::browser::{self, Line};
 use crate::plot::COLOURS;
 use crate::worker::Event;

@@ -28,6 +28,9 @@ pub struct Sample {
     pub measured: Vec<f64>,
     /// The camera frame (32x32 uint8), for the twin.
     pub frame: Option<Vec<u8>>,
+    /// The true tip position `(x right, y down)`, m: only the twin knows it (recorded as
+    /// `tip_xy`, so an evaluation can score tip errors).
+    pub tip: Option<[f64; 2]>,
 }
 
 /// A rig failure.

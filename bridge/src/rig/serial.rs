@@ -170,6 +170,7 @@ impl Rig for SerialRig {
         Ok(Sample {
             measured,
             frame: None,
+            tip: None,
         })
     }
 
@@ -184,6 +185,7 @@ impl Rig for SerialRig {
         Ok(Sample {
             measured: self.last.clone(),
             frame: None,
+            tip: None,
         })
     }
 }

@@ -35,6 +35,7 @@ impl TwinRig {
         Sample {
             measured: self.obs.measured.to_vec(),
             frame: Some(self.obs.image.clone()),
+            tip: Some(self.obs.tip),
         }
     }
 }

@@ -21,6 +21,9 @@ pub use plan::{PLAN_VERSION, Plan, PlanRequest, evaluation_mse, make_plan};
 pub use problem::{Assignment, CONTROL_PRESETS, ControlSettings, LatentTarget, Weights};
 pub use rollout::Rollout;
 
+/// The step of the models, the plans and the rig, s (50 Hz).
+pub const DT: f64 = 0.02;
+
 /// The rest (vented) pressure of every chamber, bar: what the authors' recordings read at
 /// rest, the plans' fixed first input and the bridge's rest setpoint.
 pub const REST_PRESSURE: f32 = 0.001;

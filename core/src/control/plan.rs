@@ -3,7 +3,8 @@
 //! A plan is versioned JSON: `version`, `model`, `preset`, `dt`, `pressures` (T x 4, bar, 50 Hz,
 //! the first row is the initial static pressure), the predicted latent path (T x 2L, states
 //! after each step), the cost per iteration, and which steps track which target (for
-//! evaluation: setpoints all frames of a segment after its first, dynamic plans the waypoints).
+//! evaluation: setpoints all frames of a segment after its first, dynamic plans the waypoints
+//! after the initial one).
 
 use serde::{Deserialize, Serialize};
 
@@ -309,7 +310,9 @@ pub fn make_plan(
             plan.evaluation
                 .extend((2..=seg.horizon).map(|j| (offset + j, label(refs[0]))));
         } else {
-            for (j, &t) in seg.steps_of_waypoints(refs.len()).iter().enumerate() {
+            // Every waypoint but the initial one (the paper's rule, Sec. V-B): the plan starts
+            // there, so scoring it would only dilute the error.
+            for (j, &t) in seg.steps_of_waypoints(refs.len()).iter().enumerate().skip(1) {
                 plan.evaluation.push((offset + t + 1, label(refs[j])));
             }
         }

@@ -1,0 +1,233 @@
+//! `scr evaluate`: the paper's evaluation (Sec. V) as one command and one report.
+//!
+//! * `control`: every trajectory of every target set, for each model, planned with its
+//!   preset and executed open loop on a rig (the twin in-process, or a running bridge), scored
+//!   as the paper (Fig. 4a, Fig. 5);
+//! * `ablation`: pressure MAE of planned setpoints against multi-step image MSE for the six
+//!   models and the seven ablation VONs (Fig. 4b);
+//! * `stress`: the three simulation stress tests (Fig. 6);
+//! * `all`: the three, then `report.md`.
+//!
+//! Every finished cell is cached in the output folder ([`cells`]), so a rerun resumes; a
+//! failed cell is stored with its reason, the others go on. `--quick` runs one trajectory per
+//! type with few iterations (what CI runs).
+
+pub mod ablation;
+pub mod cells;
+pub mod control;
+pub mod figures;
+pub mod report;
+pub mod rig;
+pub mod stress;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use burn::prelude::*;
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use scr_core::control::CONTROL_PRESETS;
+use scr_core::library::Library;
+use scr_core::model::LatentModel;
+
+use crate::{fsio, models::read_model};
+
+/// Arguments of `scr evaluate`.
+#[derive(Args, Debug)]
+pub struct EvaluateArgs {
+    #[command(subcommand)]
+    study: Study,
+}
+
+#[derive(Subcommand, Debug)]
+enum Study {
+    /// Open-loop control on a rig: image MSE per model and trajectory type (Fig. 4a, Fig. 5).
+    Control(ControlArgs),
+    /// Pressure MAE of planned setpoints against multi-step MSE, with the ablations (Fig. 4b).
+    Ablation(AblationArgs),
+    /// The three simulation stress tests (Fig. 6).
+    Stress(Common),
+    /// All three studies and the report.
+    All(AllArgs),
+}
+
+/// What every study takes.
+#[derive(Args, Debug, Clone)]
+#[command(
+    after_help = "Example:\n  scr evaluate all --models static/models --out report/\n  scr evaluate control --models static/models --out report/ --bridge 'http://127.0.0.1:8080/?token=...'"
+)]
+pub struct Common {
+    /// Model files (`.scrmodel`), or folders of them.
+    #[arg(long, num_args = 1.., required = true)]
+    pub models: Vec<PathBuf>,
+    /// Output folder (cells, CSVs, figures, report.md); a rerun resumes from it.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Target sets (library files from `scr design`), or folders of them.
+    #[arg(long, num_args = 1.., default_value = "static/targets")]
+    pub targets: Vec<PathBuf>,
+    /// The step validation recording (static set, ablation and stress tests).
+    #[arg(long, default_value = "data/twin_steps.npz")]
+    pub recording: PathBuf,
+    /// One trajectory per type, few iterations, short stress tests (CI).
+    #[arg(long)]
+    pub quick: bool,
+    /// Seed of the planner's initial noise and of the twin.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// Arguments of `scr evaluate control`.
+#[derive(Args, Debug, Clone)]
+pub struct ControlArgs {
+    #[command(flatten)]
+    common: Common,
+    /// Execute through a running scr-bridge (the URL it printed, with its token) instead of
+    /// the twin in-process.
+    #[arg(long)]
+    bridge: Option<String>,
+}
+
+/// Arguments of `scr evaluate ablation`.
+#[derive(Args, Debug, Clone)]
+pub struct AblationArgs {
+    #[command(flatten)]
+    common: Common,
+    /// The ablation VONs (files or folders; `./train_models.sh --ablations` writes them).
+    #[arg(long, num_args = 1.., default_value = "static/models/ablations")]
+    ablations: Vec<PathBuf>,
+}
+
+/// Arguments of `scr evaluate all`.
+#[derive(Args, Debug, Clone)]
+pub struct AllArgs {
+    #[command(flatten)]
+    common: Common,
+    /// As for `control`.
+    #[arg(long)]
+    bridge: Option<String>,
+    /// As for `ablation`.
+    #[arg(long, num_args = 1.., default_value = "static/models/ablations")]
+    ablations: Vec<PathBuf>,
+}
+
+/// A model file, loaded or not (a file that does not load fails its cells, the rest go on).
+pub struct NamedModel {
+    /// File stem.
+    pub name: String,
+    /// The file.
+    pub path: PathBuf,
+    /// The model, or why it did not load.
+    pub model: Result<LatentModel, String>,
+}
+
+/// A target set (a library file with trajectories).
+pub struct TargetSet {
+    /// File stem.
+    pub name: String,
+    /// Its contents.
+    pub library: Library,
+}
+
+fn files_in(paths: &[PathBuf], ext: &str, what: &str) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let mut found: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| format!("cannot list {}", p.display()))?
+                .flatten()
+                .map(|e| e.path())
+                .filter(|f| f.extension().is_some_and(|e| e == ext))
+                .collect();
+            found.sort();
+            out.extend(found);
+        } else if p.exists() {
+            out.push(p.clone());
+        } else {
+            bail!("{what} {} does not exist", p.display());
+        }
+    }
+    Ok(out)
+}
+
+/// The model files of `paths` (folders give their `.scrmodel` files), each loaded.
+pub fn load_models(paths: &[PathBuf]) -> anyhow::Result<Vec<NamedModel>> {
+    let files = files_in(paths, "scrmodel", "model")?;
+    let device = Device::flex();
+    Ok(files
+        .into_iter()
+        .map(|path| NamedModel {
+            name: crate::design::model_name(&path),
+            model: read_model(&path, &device).map_err(|e| format!("{e:#}")),
+            path,
+        })
+        .collect())
+}
+
+/// The target sets of `paths` (folders give their `.json` files), in the paper's type order.
+pub fn load_sets(paths: &[PathBuf]) -> anyhow::Result<Vec<TargetSet>> {
+    let mut sets = Vec::new();
+    for path in files_in(paths, "json", "target set")? {
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read target set {}", path.display()))?;
+        let library = Library::from_json(&text)
+            .map_err(|e| anyhow::anyhow!("target set {}: {e}", path.display()))?;
+        if library.trajectories.is_empty() {
+            bail!("target set {} has no trajectories (make one with `scr design`)", path.display());
+        }
+        sets.push(TargetSet {
+            name: crate::design::model_name(&path),
+            library,
+        });
+    }
+    if sets.is_empty() {
+        bail!("no target sets found in {paths:?}");
+    }
+    let order = |s: &TargetSet| {
+        let preset = &s.library.trajectories[0].design.preset;
+        CONTROL_PRESETS.iter().position(|p| p == preset).unwrap_or(CONTROL_PRESETS.len())
+    };
+    sets.sort_by_key(order);
+    Ok(sets)
+}
+
+/// A progress bar over `n` cells with an ETA.
+pub fn progress(n: usize, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(n as u64);
+    if let Ok(style) = ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} cells, {elapsed} elapsed, ETA {eta}") {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(what.to_owned());
+    bar
+}
+
+/// Writes `text` to `out/name` atomically.
+pub fn write(out: &Path, name: &str, text: &str) -> anyhow::Result<()> {
+    fsio::write_atomic(&out.join(name), text.as_bytes())
+}
+
+/// `scr evaluate`.
+pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
+    match args.study {
+        Study::Control(a) => {
+            control::run(&a.common, a.bridge.as_deref())?;
+        }
+        Study::Ablation(a) => {
+            ablation::run(&a.common, &a.ablations)?;
+        }
+        Study::Stress(c) => {
+            stress::run(&c)?;
+        }
+        Study::All(a) => {
+            control::run(&a.common, a.bridge.as_deref())?;
+            ablation::run(&a.common, &a.ablations)?;
+            stress::run(&a.common)?;
+        }
+    }
+    Ok(())
+}
+
+/// Creates the output folder.
+pub fn out_dir(out: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))
+}

@@ -1,0 +1,296 @@
+//! Where an evaluation executes its plans: the twin in-process (a fresh robot at rest for every
+//! run) or a running `scr-bridge`, exactly as the page sends a plan to a real robot (upload,
+//! execute, heartbeats, telemetry, then the bridge's own recording of the run).
+
+use std::io::ErrorKind;
+use std::net::TcpStream;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use scr_core::data::Recording;
+use scr_core::protocol::{
+    ClientMessage, ErrorCode, Limits, Role, ServerMessage, decode_server, encode_client,
+};
+use scr_core::twin::{Twin, TwinConfig};
+use tungstenite::stream::MaybeTlsStream;
+use tungstenite::{Message, WebSocket};
+
+/// One executed run; index `j` is the state after step `j` (0: before the first step).
+#[derive(Clone, Debug, Default)]
+pub struct Run {
+    /// Camera frames, uint8, row-major.
+    pub frames: Vec<Vec<u8>>,
+    /// Commanded pressures, bar.
+    pub commanded: Vec<Vec<f64>>,
+    /// Measured pressures, bar.
+    pub measured: Vec<Vec<f64>>,
+    /// The true tip, m (the twin only).
+    pub tips: Option<Vec<[f64; 2]>>,
+}
+
+/// A rig that runs plans.
+pub trait Rig {
+    /// What it is, for the report.
+    fn describe(&self) -> String;
+    /// The limits plans must respect.
+    fn limits(&self) -> Limits;
+    /// Runs `pressures` (one row per step, bar) open loop under the id `plan_id`.
+    fn run(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run>;
+}
+
+/// The physics twin in-process: every run starts from a fresh robot at rest.
+pub struct TwinRig {
+    config: TwinConfig,
+    seed: u64,
+}
+
+impl TwinRig {
+    /// The default twin, seeded (camera and sensor noise).
+    pub fn new(seed: u64) -> Self {
+        Self {
+            config: TwinConfig::default(),
+            seed,
+        }
+    }
+}
+
+impl Rig for TwinRig {
+    fn describe(&self) -> String {
+        "the physics twin in-process (a fresh robot at rest for every run)".into()
+    }
+
+    fn limits(&self) -> Limits {
+        // The bridge's defaults, so the in-process and bridge runs plan the same.
+        Limits {
+            max_pressure: vec![self.config.pressure.max_pressure; 4],
+            max_step_change: 0.1,
+            max_steps: 30_000,
+            dt: scr_core::control::DT,
+        }
+    }
+
+    fn run(&mut self, _plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
+        let mut twin = Twin::new(self.config.clone(), self.seed)?;
+        let mut run = Run::default();
+        let mut tips = Vec::with_capacity(pressures.len() + 1);
+        let mut record = |twin: &mut Twin, run: &mut Run| {
+            let o = twin.observe();
+            run.frames.push(o.image);
+            run.commanded.push(o.commanded.to_vec());
+            run.measured.push(o.measured.to_vec());
+            tips.push(o.tip);
+        };
+        record(&mut twin, &mut run);
+        for p in pressures {
+            let cmd: [f64; 4] = std::array::from_fn(|c| p.get(c).copied().unwrap_or(0.0) as f64);
+            twin.command(cmd)?;
+            twin.advance();
+            record(&mut twin, &mut run);
+        }
+        run.tips = Some(tips);
+        Ok(run)
+    }
+}
+
+/// A running `scr-bridge`, reached by the URL it printed (`http://host:port/?token=...`, or the
+/// WebSocket `ws://host:port/ws?token=...`).
+pub struct BridgeRig {
+    host: String,
+    token: String,
+    ws: WebSocket<MaybeTlsStream<TcpStream>>,
+    limits: Limits,
+    rig: String,
+}
+
+/// `host:port` and the token of a bridge URL.
+pub fn parse_bridge_url(url: &str) -> anyhow::Result<(String, String)> {
+    let rest = ["http://", "ws://"]
+        .iter()
+        .find_map(|p| url.strip_prefix(p))
+        .with_context(|| format!("--bridge {url}: give the URL the bridge printed (http://HOST:PORT/?token=...); https/wss are not served by the bridge"))?;
+    let (host, query) = rest.split_once('?').unwrap_or((rest, ""));
+    let host = host.split('/').next().unwrap_or_default().to_owned();
+    let token = form_urlencoded::parse(query.as_bytes())
+        .find(|(k, _)| k == "token")
+        .map(|(_, v)| v.into_owned())
+        .with_context(|| format!("--bridge {url}: the URL has no `token` (the bridge prints it at start)"))?;
+    if host.is_empty() {
+        bail!("--bridge {url}: no host:port");
+    }
+    Ok((host, token))
+}
+
+impl BridgeRig {
+    /// Connects as the controlling client.
+    pub fn connect(url: &str) -> anyhow::Result<Self> {
+        let (host, token) = parse_bridge_url(url)?;
+        let ws_url = format!("ws://{host}/ws?token={token}");
+        let (mut ws, _) = tungstenite::connect(&ws_url).map_err(|e| match e {
+            tungstenite::Error::Io(io) if io.kind() == ErrorKind::ConnectionRefused => {
+                anyhow::anyhow!("no bridge at {host} (connection refused): is scr-bridge running?")
+            }
+            tungstenite::Error::Http(r) => anyhow::anyhow!(
+                "the bridge at {host} refused the connection: HTTP {} ({})",
+                r.status(),
+                if r.status().as_u16() == 401 { "wrong token" } else { "origin or token" }
+            ),
+            other => anyhow::anyhow!("cannot reach the bridge at {host}: {other}"),
+        })?;
+        if let MaybeTlsStream::Plain(s) = ws.get_mut() {
+            // Short reads, so heartbeats go out while we wait for telemetry.
+            s.set_read_timeout(Some(Duration::from_millis(100)))?;
+        }
+        let hello = ClientMessage::Hello {
+            token: token.clone(),
+            role: Role::Control,
+        };
+        ws.send(Message::text(encode_client(&hello)))?;
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            match next(&mut ws, deadline)? {
+                ServerMessage::Welcome { role, rig, limits } => {
+                    if role != Role::Control {
+                        bail!("the bridge at {host} made us an observer: another client is in control");
+                    }
+                    return Ok(Self {
+                        host,
+                        token,
+                        ws,
+                        limits,
+                        rig: format!("{} ({})", rig.kind, rig.firmware),
+                    });
+                }
+                ServerMessage::Error { code, message } => {
+                    bail!("the bridge at {host} refused us ({code:?}): {message}")
+                }
+                _ => continue,
+            }
+        }
+    }
+
+    fn send(&mut self, msg: &ClientMessage) -> anyhow::Result<()> {
+        self.ws
+            .send(Message::text(encode_client(msg)))
+            .with_context(|| format!("the connection to the bridge at {} dropped", self.host))
+    }
+
+    fn recording(&self, id: &str) -> anyhow::Result<Recording> {
+        let url = format!("http://{}/recordings/{id}.npz?token={}", self.host, self.token);
+        let mut resp = ureq::get(&url)
+            .call()
+            .with_context(|| format!("cannot download the recording {id} from the bridge"))?;
+        let bytes = resp
+            .body_mut()
+            .with_config()
+            .limit(1 << 30)
+            .read_to_vec()
+            .with_context(|| format!("the recording {id} did not download whole"))?;
+        Recording::from_npz(&bytes).with_context(|| format!("the bridge's recording {id} does not read"))
+    }
+}
+
+/// The next bridge message before `deadline` (heartbeats are the caller's business).
+fn next(ws: &mut WebSocket<MaybeTlsStream<TcpStream>>, deadline: Instant) -> anyhow::Result<ServerMessage> {
+    loop {
+        if Instant::now() > deadline {
+            bail!("the bridge did not answer in time");
+        }
+        match ws.read() {
+            Ok(Message::Text(t)) => {
+                return decode_server(&t).map_err(|e| anyhow::anyhow!("the bridge sent a message we cannot read: {e}"));
+            }
+            Ok(Message::Close(f)) => bail!(
+                "the bridge closed the connection{}",
+                f.map(|f| format!(": {}", f.reason)).unwrap_or_default()
+            ),
+            Ok(_) => continue,
+            Err(tungstenite::Error::Io(e))
+                if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) =>
+            {
+                return Err(Timeout.into());
+            }
+            Err(e) => bail!("the connection to the bridge dropped: {e}"),
+        }
+    }
+}
+
+/// No message within the read timeout (not an error: time for a heartbeat).
+#[derive(Debug, thiserror::Error)]
+#[error("no message yet")]
+struct Timeout;
+
+impl Rig for BridgeRig {
+    fn describe(&self) -> String {
+        format!("scr-bridge at {} with the {} rig", self.host, self.rig)
+    }
+
+    fn limits(&self) -> Limits {
+        self.limits.clone()
+    }
+
+    fn run(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
+        let id: String = plan_id
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() || "_.-".contains(c) { c } else { '-' })
+            .take(64)
+            .collect();
+        let rows = pressures.iter().map(|r| r.iter().map(|&v| v as f64).collect()).collect();
+        self.send(&ClientMessage::UploadPlan { plan_id: id.clone(), dt: self.limits.dt, pressures: rows })?;
+        self.send(&ClientMessage::Execute { plan_id: id.clone() })?;
+        let mut seq = 0;
+        let mut beat = Instant::now();
+        // The run takes T x 20 ms; allow the bridge generous slack before calling it lost.
+        let deadline = Instant::now() + Duration::from_secs_f64(pressures.len() as f64 * 0.02 + 30.0);
+        loop {
+            if beat.elapsed() > Duration::from_millis(200) {
+                seq += 1;
+                self.send(&ClientMessage::Heartbeat { seq })?;
+                beat = Instant::now();
+            }
+            let msg = match next(&mut self.ws, deadline) {
+                Ok(m) => m,
+                Err(e) if e.is::<Timeout>() => continue,
+                Err(e) => return Err(e),
+            };
+            match msg {
+                ServerMessage::Validation { ok: false, violations, .. } => {
+                    let first = violations.first().map(|v| v.message.clone()).unwrap_or_default();
+                    bail!("the bridge rejected the plan ({} violations; first: {first})", violations.len());
+                }
+                ServerMessage::Error { code: ErrorCode::PlanRejected, message } => bail!("the bridge rejected the plan: {message}"),
+                ServerMessage::Error { code, message } => bail!("the bridge refused ({code:?}): {message}"),
+                ServerMessage::Completed { plan_id: done, recording_id, aborted, reason, steps, .. } if done == id => {
+                    if aborted {
+                        bail!(
+                            "the run stopped early after {steps} of {} steps: {}",
+                            pressures.len(),
+                            reason.unwrap_or_else(|| "no reason given".into())
+                        );
+                    }
+                    return run_of(&self.recording(&recording_id)?);
+                }
+                _ => {}
+            }
+        }
+    }
+}
+
+/// A bridge recording as a run (frame `k` is the observation after setpoint `k - 1`).
+fn run_of(rec: &Recording) -> anyhow::Result<Run> {
+    let n = rec.len();
+    let m = rec.actuation_dim;
+    let side = rec.frames.width * rec.frames.height;
+    let frames = (0..n)
+        .map(|i| rec.frames.frame_f32(i).iter().map(|v| (v * 255.0).round() as u8).collect::<Vec<u8>>())
+        .collect::<Vec<_>>();
+    if frames.iter().any(|f| f.len() != side) {
+        bail!("the recording's frames are not grayscale");
+    }
+    let rows = |v: &[f64]| v.chunks(m).map(<[f64]>::to_vec).collect::<Vec<_>>();
+    Ok(Run {
+        frames,
+        commanded: rows(rec.commanded.as_deref().context("the bridge's recording has no commanded pressures")?),
+        measured: rows(&rec.pressure),
+        tips: rec.tip.as_ref().map(|t| t.chunks(2).map(|c| [c[0], c[1]]).collect()),
+    })
+}

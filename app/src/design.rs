@@ -142,4 +142,29 @@ mod tests {
         let s = d("setpoint_normal", vec![item(1, None)], Some(1.5)).settings().unwrap();
         assert_eq!(s.horizon, 75);
     }
+
+    #[test]
+    fn the_evaluation_target_sets_import_and_plan_in_the_page() {
+        // The sets `scr design` wrote for the report (static/targets/) are what the page imports:
+        // each reads as a library, merges into a user's library, and every trajectory becomes a
+        // planner job with its targets and times.
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../static/targets");
+        let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == "json")).collect();
+        files.sort();
+        assert_eq!(files.len(), 6, "one set per trajectory type in {}", dir.display());
+        let mut mine = library();
+        for f in files {
+            let set = Library::from_json(&std::fs::read_to_string(&f).unwrap()).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            assert!(!set.trajectories.is_empty());
+            mine.merge(set);
+        }
+        let rest = vec![0.0; 1024];
+        let mut kinds = std::collections::BTreeSet::new();
+        for t in &mine.trajectories {
+            let job = t.design.job(&mine, "von", &rest, 0.9, Some(0.1)).unwrap_or_else(|e| panic!("{}: {e}", t.name));
+            assert_eq!(job.targets.len(), t.design.items.len());
+            kinds.insert(t.design.preset.clone());
+        }
+        assert_eq!(kinds.len(), 6, "{kinds:?}");
+    }
 }

@@ -163,13 +163,30 @@ fn control_section(out: &Path, study: &str, title: &str) -> anyhow::Result<Optio
         let _ = writeln!(s, "| {m} | {} | {} | {} | {} |", sci(table.over(m, |_| true)), sci(p_all), sci(table.over(m, |k| k != "upswing")), sci(p_ex));
     }
     s.push_str(&claims(&table));
-    let tips: Vec<f64> = cells.iter().filter_map(|(_, o)| o.value.as_ref()?.tip_error_mm).collect();
-    if let Some(t) = mean(&tips) {
-        let _ = writeln!(s, "\nTip error where the target's true tip is known (setpoints from the recording): mean {t:.1} mm over {} trajectories.", tips.len());
-    }
+    s.push_str(&tip_table(&cells, &table.models));
     s.push_str(&timing(&cells));
     s.push_str(&fig5(out, study)?);
     Ok(Some(s))
+}
+
+/// Tip errors of the setpoint-normal trajectories: their targets are recorded frames whose
+/// true tip the recording knows (the others are model decodes, with no true tip).
+fn tip_table(cells: &[(String, Outcome<ControlCell>)], models: &[String]) -> String {
+    let mut s = String::from("\nTip-position error on `setpoint_normal` (targets recorded on the twin with their true tip; every scored frame, transients included), mm:\n\n| model | mean tip error (mm) |\n|---|---|\n");
+    let mut any = false;
+    for m in models {
+        let v: Vec<f64> = cells
+            .iter()
+            .filter_map(|(_, o)| o.value.as_ref())
+            .filter(|c| &c.model == m && c.kind == "setpoint_normal")
+            .filter_map(|c| c.tip_error_mm)
+            .collect();
+        if let Some(t) = mean(&v) {
+            any = true;
+            let _ = writeln!(s, "| {m} | {t:.1} |");
+        }
+    }
+    if any { s } else { String::new() }
 }
 
 fn claims(t: &ControlTable) -> String {
@@ -217,7 +234,8 @@ fn timing(cells: &[(String, Outcome<ControlCell>)]) -> String {
 }
 
 fn fig5(out: &Path, study: &str) -> anyhow::Result<String> {
-    let traces: Vec<(String, Outcome<Trace>)> = Cells::new(out, &format!("{study}_traces"))?.all();
+    let mut traces: Vec<(String, Outcome<Trace>)> = Cells::new(out, &format!("{study}_traces"))?.all();
+    traces.sort_by_key(|(k, _)| CONTROL_PRESETS.iter().position(|p| p == k).unwrap_or(99));
     let mut s = String::new();
     for (_, o) in traces {
         let Some(t) = o.value else { continue };

@@ -95,6 +95,9 @@ impl Rig for TwinRig {
 /// A running `scr-bridge`, reached by the URL it printed (`http://host:port/?token=...`, or the
 /// WebSocket `ws://host:port/ws?token=...`).
 pub struct BridgeRig {
+    url: String,
+    /// The connection failed during the last run: reconnect before the next.
+    broken: bool,
     host: String,
     token: String,
     ws: WebSocket<MaybeTlsStream<TcpStream>>,
@@ -129,6 +132,10 @@ impl BridgeRig {
             tungstenite::Error::Io(io) if io.kind() == ErrorKind::ConnectionRefused => {
                 anyhow::anyhow!("no bridge at {host} (connection refused): is scr-bridge running?")
             }
+            // tungstenite reports a refused TCP connect as this URL error.
+            tungstenite::Error::Url(tungstenite::error::UrlError::UnableToConnect(_)) => {
+                anyhow::anyhow!("no bridge at {host} (nothing answers): is scr-bridge running?")
+            }
             tungstenite::Error::Http(r) => anyhow::anyhow!(
                 "the bridge at {host} refused the connection: HTTP {} ({})",
                 r.status(),
@@ -153,6 +160,8 @@ impl BridgeRig {
                         bail!("the bridge at {host} made us an observer: another client is in control");
                     }
                     return Ok(Self {
+                        url: url.to_owned(),
+                        broken: false,
                         host,
                         token,
                         ws,
@@ -171,7 +180,7 @@ impl BridgeRig {
     fn send(&mut self, msg: &ClientMessage) -> anyhow::Result<()> {
         self.ws
             .send(Message::text(encode_client(msg)))
-            .with_context(|| format!("the connection to the bridge at {} dropped", self.host))
+            .map_err(|e| Dropped(format!("the connection to the bridge at {} dropped: {e}", self.host)).into())
     }
 
     fn recording(&self, id: &str) -> anyhow::Result<Recording> {
@@ -199,20 +208,28 @@ fn next(ws: &mut WebSocket<MaybeTlsStream<TcpStream>>, deadline: Instant) -> any
             Ok(Message::Text(t)) => {
                 return decode_server(&t).map_err(|e| anyhow::anyhow!("the bridge sent a message we cannot read: {e}"));
             }
-            Ok(Message::Close(f)) => bail!(
-                "the bridge closed the connection{}",
-                f.map(|f| format!(": {}", f.reason)).unwrap_or_default()
-            ),
+            Ok(Message::Close(f)) => {
+                return Err(Dropped(format!(
+                    "the bridge closed the connection{}",
+                    f.map(|f| format!(": {}", f.reason)).unwrap_or_default()
+                ))
+                .into());
+            }
             Ok(_) => continue,
             Err(tungstenite::Error::Io(e))
                 if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) =>
             {
                 return Err(Timeout.into());
             }
-            Err(e) => bail!("the connection to the bridge dropped: {e}"),
+            Err(e) => return Err(Dropped(format!("the connection to the bridge dropped: {e}")).into()),
         }
     }
 }
+
+/// The WebSocket is gone (closed, reset): the next run reconnects.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct Dropped(String);
 
 /// No message within the read timeout (not an error: time for a heartbeat).
 #[derive(Debug, thiserror::Error)]
@@ -229,6 +246,22 @@ impl Rig for BridgeRig {
     }
 
     fn run(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
+        if self.broken {
+            // A bridge that dropped mid-run (restarted, network) fails that cell only.
+            *self = Self::connect(&self.url)?;
+        }
+        let result = self.stream(plan_id, pressures);
+        if let Err(e) = &result
+            && e.is::<Dropped>()
+        {
+            self.broken = true;
+        }
+        result
+    }
+}
+
+impl BridgeRig {
+    fn stream(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
         let id: String = plan_id
             .chars()
             .map(|c| if c.is_ascii_alphanumeric() || "_.-".contains(c) { c } else { '-' })

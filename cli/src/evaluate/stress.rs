@@ -109,7 +109,7 @@ fn inputs(test: &str, common: &Common, static_set: &Recording, rest: &[f32]) -> 
                 pressures.push(seq);
             }
             Ok(Inputs {
-                references: vec!["designed target".into(), "the twin under the same pressures".into()],
+                references: vec!["designed target".into(), "twin under the same pressures".into()],
                 starts: vec![rest.to_vec(); targets.len()],
                 frames: vec![targets.iter().map(|t| vec![t.0.clone()]).collect(), twin],
                 pressures,
@@ -128,7 +128,7 @@ fn inputs(test: &str, common: &Common, static_set: &Recording, rest: &[f32]) -> 
                 pressures.push(seq);
             }
             Ok(Inputs {
-                references: vec!["rest observation".into(), "the twin under the same pressures".into()],
+                references: vec!["rest observation".into(), "twin under the same pressures".into()],
                 starts: vec![rest.to_vec(); n],
                 frames: vec![vec![vec![rest.to_vec()]; n], twin],
                 pressures,

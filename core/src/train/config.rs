@@ -108,7 +108,10 @@ impl TrainConfig {
     /// 20 epochs that each visit every 8th batch (plain decoders; 2.5 passes over the data)
     /// or every 12th batch (ABCD models; 1.7 passes), horizon 1, 3, 5, 10 from epochs 0, 2,
     /// 4, 6 (ABCD models: 0, 8, 10, 12, the autoencoder first), warmup 1 epoch, lr x 0.2 at
-    /// epoch 12 (ABCD: 16; ablations: 12 epochs, horizon from 0, 5, 6, 7, decay at 10).
+    /// epoch 12 (ABCD: 16). The ablation VONs get exactly the full VON's CPU schedule, so the
+    /// ablation compares like with like (the paper's ablations also share the full model's
+    /// protocol, at 175 epochs): a shorter one (12 epochs, the autoencoder phase 5) left the
+    /// first ablation on the mean-image plateau (static reconstruction 1.15e-2 at epoch 7).
     pub fn preset(name: &str) -> Result<(Self, ModelConfig), TrainError> {
         let (model, profile) = match name.split_once('@') {
             Some((m, p)) => (m, p),
@@ -196,23 +199,19 @@ impl TrainConfig {
                 // Plain decoders step in ~0.2 s, ABCD models in ~1.0 s at horizon 10 (batch 32,
                 // 2 cores): the ABCD models visit two thirds as many batches per epoch.
                 cfg.batch_stride = if abcd { 12 } else { 8 };
-                cfg.epochs = if ablation { 12 } else { 20 };
+                cfg.epochs = 20;
                 // The ABCD models first learn the autoencoder at H = 1: measured on the twin,
                 // the ABCD sits at the mean-image MSE (1.15e-2) for about 550 steps before its
                 // attention localises the robot (PyTorch on the same losses does the same);
                 // multi-step losses on still-poor predictions, started earlier, hold the
                 // decoder on the mean image (a VON run stayed there for 1300 steps).
-                cfg.horizon_schedule = match (abcd, ablation) {
-                    (false, _) => vec![[0, 1], [2, 3], [4, 5], [6, 10]],
-                    (true, false) => vec![[0, 1], [8, 3], [10, 5], [12, 10]],
-                    (true, true) => vec![[0, 1], [5, 3], [6, 5], [7, 10]],
+                cfg.horizon_schedule = if abcd {
+                    vec![[0, 1], [8, 3], [10, 5], [12, 10]]
+                } else {
+                    vec![[0, 1], [2, 3], [4, 5], [6, 10]]
                 };
                 cfg.warmup_epochs = 1;
-                cfg.decay_every = match (abcd, ablation) {
-                    (false, false) => 12,
-                    (true, false) => 16,
-                    (_, true) => 10,
-                };
+                cfg.decay_every = if abcd { 16 } else { 12 };
                 cfg.checkpoint_every = 1;
             }
             Profile::Tiny => {
@@ -367,6 +366,13 @@ mod tests {
         );
         let (a5, _) = TrainConfig::preset("von_ablation5").unwrap();
         assert_eq!(a5.max_horizon(), 1);
+        // On the CPU an ablation gets the full VON's schedule, so the comparison is like for like.
+        let (vc, _) = TrainConfig::preset("von@cpu").unwrap();
+        let (a1, _) = TrainConfig::preset("von_ablation1@cpu").unwrap();
+        assert_eq!(
+            (a1.epochs, &a1.horizon_schedule, a1.batch_stride, a1.decay_every),
+            (vc.epochs, &vc.horizon_schedule, vc.batch_stride, vc.decay_every)
+        );
         assert_eq!(a5.profile, Profile::Cpu);
         // Warmup from 0.1 lr; the decoder is not warmed up; step decay.
         let (dec, rest) = von.learning_rates(0);

@@ -1,0 +1,250 @@
+//! `scr design` and `scr evaluate` end to end on a tiny trained model: reproducible target
+//! sets, the quick evaluation in-process and through a real `scr-bridge` process on the twin
+//! rig, the report's tables and CSVs finite, resume, and every bad input named.
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output};
+use std::time::{Duration, Instant};
+
+use scr_core::library::Library;
+
+fn scr(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_scr")).args(args).output().expect("run scr")
+}
+
+fn ok(out: &Output) -> String {
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "scr failed:\n{text}");
+    text
+}
+
+fn fails(out: &Output, needle: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "expected a failure");
+    assert!(err.contains(needle), "expected `{needle}` in:\n{err}");
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// The six kinds' specs, small: one trajectory each (two for setpoint normal).
+const SPECS: [(&str, &str); 6] = [
+    ("setpoint_normal", "preset = \"setpoint_normal\"\ncount = 2\nseed = 1\ngenerate = { kind = \"static_frames\", targets = 1 }\n"),
+    ("setpoint_extrapolated", "preset = \"setpoint_extrapolated\"\ncount = 1\nseed = 2\n[generate]\nkind = \"setpoints\"\ntargets = 2\nrange = { low = 0.0, high = 0.5 }\nextrapolated = 1\nbeyond = { low = 0.87, high = 0.89 }\nramp_s = 0.5\nsettle_s = 1.0\n"),
+    ("dynamic_normal", "preset = \"dynamic_normal\"\ncount = 1\nseed = 3\n[generate]\nkind = \"keyframes\"\nevery_s = 0.8\nrange = { low = 0.05, high = 0.75 }\n"),
+    ("dynamic_fast", "preset = \"dynamic_fast\"\ncount = 1\nseed = 4\n[generate]\nkind = \"keyframes\"\nevery_s = 0.4\nrange = { low = 0.05, high = 0.75 }\n"),
+    ("upswing", "preset = \"upswing\"\ncount = 1\nseed = 5\n[generate]\nkind = \"swing\"\nfreq_hz = { low = 1.4, high = 1.8 }\namplitude = { low = 0.6, high = 0.86 }\nsegments = 2\n"),
+    ("long", "preset = \"long\"\ncount = 1\nseed = 6\n[generate]\nkind = \"keyframes\"\nevery_s = 1.5\nrange = { low = 0.05, high = 0.75 }\n"),
+];
+
+struct Setup {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    steps: PathBuf,
+    model: PathBuf,
+    targets: PathBuf,
+}
+
+fn setup() -> Setup {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().to_path_buf();
+    let steps = root.join("steps.npz");
+    // 1.5 minutes of steps: static states at 1782, 2682, 3582.
+    ok(&scr(&["record", "--kind", "steps", "--minutes", "1.5", "--seed", "2", "--out", s(&steps)]));
+    let run = root.join("run");
+    ok(&scr(&["train", "--preset", "von@tiny", "--data", s(&steps), "--out", s(&run)]));
+    let model = root.join("models");
+    std::fs::create_dir_all(&model).unwrap();
+    std::fs::copy(run.join("model.scrmodel"), model.join("von.scrmodel")).unwrap();
+    let targets = root.join("targets");
+    std::fs::create_dir_all(&targets).unwrap();
+    for (name, spec) in SPECS {
+        let file = root.join(format!("{name}.toml"));
+        std::fs::write(&file, spec).unwrap();
+        let out = targets.join(format!("{name}.json"));
+        ok(&scr(&["design", "--spec", s(&file), "--model", s(&model.join("von.scrmodel")), "--recording", s(&steps), "--out", s(&out)]));
+    }
+    Setup { _dir: dir, root, steps, model, targets }
+}
+
+fn rows(path: &Path) -> Vec<csv::StringRecord> {
+    let mut r = csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    r.records().map(Result::unwrap).collect()
+}
+
+fn finite(v: &str) -> f64 {
+    let x: f64 = v.parse().unwrap_or_else(|_| panic!("`{v}` is not a number"));
+    assert!(x.is_finite(), "{v}");
+    x
+}
+
+#[test]
+fn designed_sets_are_reproducible_and_load_as_libraries() {
+    let t = setup();
+    // Same spec, model and seed: the same bytes.
+    let spec = t.root.join("dynamic_fast.toml");
+    let again = t.root.join("again.json");
+    ok(&scr(&["design", "--spec", s(&spec), "--model", s(&t.model.join("von.scrmodel")), "--out", s(&again)]));
+    assert_eq!(std::fs::read(&again).unwrap(), std::fs::read(t.targets.join("dynamic_fast.json")).unwrap());
+    // Another seed: other targets.
+    std::fs::write(&spec, SPECS[3].1.replace("seed = 4", "seed = 40")).unwrap();
+    ok(&scr(&["design", "--spec", s(&spec), "--model", s(&t.model.join("von.scrmodel")), "--out", s(&again)]));
+    assert_ne!(std::fs::read(&again).unwrap(), std::fs::read(t.targets.join("dynamic_fast.json")).unwrap());
+    // Every set reads as a library with its provenance; recorded frames carry pressures and tips.
+    for (name, _) in SPECS {
+        let lib = Library::from_json(&std::fs::read_to_string(t.targets.join(format!("{name}.json"))).unwrap()).unwrap();
+        assert!(!lib.trajectories.is_empty());
+        for tr in &lib.trajectories {
+            assert_eq!(tr.design.preset, name);
+            tr.design.settings().unwrap();
+            assert!(!tr.designed.how.is_empty());
+        }
+        if name == "setpoint_normal" {
+            assert!(lib.trajectories[0].designed.model.is_empty(), "recorded, not designed by a model");
+            let e = lib.get(lib.trajectories[0].design.items[0].entry).unwrap();
+            assert!(matches!(&e.kind, scr_core::library::EntryKind::Observation { tip_xy: Some(_), .. }));
+        } else {
+            assert_eq!(lib.trajectories[0].designed.model, "von");
+        }
+    }
+    // Bad specs name what is wrong.
+    std::fs::write(&spec, "preset = \"wobble\"\ncount = 1\ngenerate = { kind = \"static_frames\", targets = 1 }\n").unwrap();
+    fails(&scr(&["design", "--spec", s(&spec), "--recording", s(&t.steps), "--out", s(&again)]), "unknown preset `wobble`");
+    std::fs::write(&spec, "preset = \"long\"\ncount = 1\ncolour = 3\ngenerate = { kind = \"static_frames\", targets = 1 }\n").unwrap();
+    fails(&scr(&["design", "--spec", s(&spec), "--out", s(&again)]), "colour");
+    std::fs::write(&spec, SPECS[2].1).unwrap();
+    fails(&scr(&["design", "--spec", s(&spec), "--out", s(&again)]), "give --model");
+    std::fs::write(&spec, SPECS[0].1).unwrap();
+    fails(&scr(&["design", "--spec", s(&spec), "--out", s(&again)]), "needs --recording");
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A real scr-bridge process (built next to `scr` by `cargo test --workspace`).
+struct Bridge(Child);
+
+impl Drop for Bridge {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn bridge(root: &Path, port: u16, token: &str) -> Bridge {
+    let exe = Path::new(env!("CARGO_BIN_EXE_scr")).with_file_name("scr-bridge");
+    assert!(exe.exists(), "{} is missing: build it with cargo build --release -p scr-bridge (cargo test --workspace does)", exe.display());
+    let child = Command::new(exe)
+        .args(["--rig", "twin", "--listen", &format!("127.0.0.1:{port}"), "--token", token])
+        .args(["--static-dir", s(root), "--recordings-dir", s(&root.join("recordings"))])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(start.elapsed() < Duration::from_secs(20), "the bridge did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Bridge(child)
+}
+
+#[test]
+fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
+    let t = setup();
+    let out = t.root.join("report");
+    let common = |extra: &[&str]| {
+        let mut a = vec!["evaluate"];
+        a.extend_from_slice(extra);
+        a.extend(["--models", s(&t.model), "--targets", s(&t.targets), "--recording", s(&t.steps), "--out", s(&out), "--quick"]);
+        a.into_iter().map(str::to_owned).collect::<Vec<_>>()
+    };
+    let run = |extra: &[&str]| {
+        let a = common(extra);
+        scr(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let text = ok(&run(&["all"]));
+    assert!(text.contains("6 cells done, 0 failed"), "{text}");
+    // The control table: one row per trajectory, every kind, finite scores.
+    let control = rows(&out.join("control.csv"));
+    assert_eq!(control.len(), 6, "one trajectory per type in --quick");
+    let kinds: Vec<&str> = control.iter().map(|r| &r[1]).collect();
+    for (k, _) in SPECS {
+        assert!(kinds.contains(&k), "{k} missing");
+    }
+    for r in &control {
+        assert_eq!(&r[3], "ok", "{r:?}");
+        assert!(finite(&r[4]) > 0.0 && finite(&r[5]) > 0.0);
+    }
+    let sp = control.iter().find(|r| &r[1] == "setpoint_normal").unwrap();
+    assert!(finite(&sp[7]) >= 0.0, "recorded targets carry the tip: {sp:?}");
+    // Ablation and stress: finite numbers.
+    let ablation = rows(&out.join("ablation.csv"));
+    assert_eq!(ablation.len(), 1);
+    assert!(finite(&ablation[0][3]) >= 0.0 && finite(&ablation[0][5]) > 0.0);
+    let stress = rows(&out.join("stress.csv"));
+    for test in ["hold", "ramp", "release"] {
+        assert!(stress.iter().any(|r| &r[0] == test), "{test} missing");
+    }
+    assert!(stress.iter().all(|r| finite(&r[4]) >= 0.0));
+    // The report's tables parse and hold finite numbers.
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let table: Vec<&str> = md.lines().skip_while(|l| !l.starts_with("| model | setpoint_normal")).take_while(|l| l.starts_with('|')).collect();
+    assert!(table.len() >= 3, "{md}");
+    let von: Vec<&str> = table[2].split('|').map(str::trim).collect();
+    assert_eq!(von[1], "von");
+    for v in &von[2..von.len() - 1] {
+        finite(v);
+    }
+    for f in ["control_upswing_frames.png", "control_long_signals.svg", "ablation.png", "stress_hold.svg", "stress_ramp_frames.png"] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    // A rerun resumes: nothing recomputed, the same table.
+    let before = std::fs::read(out.join("control.csv")).unwrap();
+    ok(&run(&["control"]));
+    assert_eq!(std::fs::read(out.join("control.csv")).unwrap(), before);
+
+    // A model that does not load and a target set of another image size fail their cells with
+    // the reason; the others go on.
+    std::fs::write(t.model.join("broken.scrmodel"), b"not a model").unwrap();
+    let mut odd = Library::new();
+    let id = odd.add("x", 0.0, scr_core::library::EntryKind::Drawing { shape: [1, 16, 16], image: vec![0.5; 256] }).unwrap();
+    odd.trajectories.push(scr_core::library::Trajectory {
+        name: "odd_1".into(),
+        design: scr_core::library::Design { preset: "dynamic_fast".into(), items: vec![scr_core::library::DesignItem { entry: id, time_s: None }], duration_s: None },
+        designed: Default::default(),
+    });
+    std::fs::write(t.targets.join("zz_odd.json"), odd.to_json()).unwrap();
+    let text = ok(&run(&["control"]));
+    assert!(text.contains("8 failed"), "{text}");
+    let control = rows(&out.join("control.csv"));
+    let broken: Vec<_> = control.iter().filter(|r| &r[0] == "broken").collect();
+    assert_eq!(broken.len(), 7);
+    assert!(broken.iter().all(|r| &r[3] == "failed" && r[13].contains("does not load")), "{broken:?}");
+    let odd_row = control.iter().find(|r| &r[0] == "von" && &r[2] == "odd_1").unwrap();
+    assert!(odd_row[13].contains("[1, 16, 16]"), "{odd_row:?}");
+    assert!(std::fs::read_to_string(out.join("report.md")).unwrap().contains("Failed cells"));
+    std::fs::remove_file(t.model.join("broken.scrmodel")).unwrap();
+    std::fs::remove_file(t.targets.join("zz_odd.json")).unwrap();
+
+    // Through a real bridge process on the twin rig, exactly as the page sends plans.
+    let port = free_port();
+    let _b = bridge(&t.root, port, "evaltoken");
+    let url = format!("http://127.0.0.1:{port}/?token=evaltoken");
+    let text = ok(&run(&["control", "--bridge", &url]));
+    assert!(text.contains("6 cells done, 0 failed"), "{text}");
+    let via = rows(&out.join("control_bridge.csv"));
+    assert_eq!(via.len(), 6);
+    for r in &via {
+        assert_eq!(&r[3], "ok", "{r:?}");
+        finite(&r[4]);
+    }
+    assert!(finite(&via.iter().find(|r| &r[1] == "setpoint_normal").unwrap()[7]) >= 0.0, "the bridge's recording carries the twin's tip");
+    assert!(std::fs::read_dir(t.root.join("recordings")).unwrap().count() >= 6, "the bridge recorded every run");
+    // A wrong token and an absent bridge say so.
+    fails(&run(&["control", "--bridge", &format!("http://127.0.0.1:{port}/?token=wrong")]), "refused");
+    fails(&run(&["control", "--bridge", &format!("http://127.0.0.1:{}/?token=x", free_port())]), "no bridge at");
+    fails(&run(&["control", "--bridge", "127.0.0.1:1"]), "give the URL the bridge printed");
+}

@@ -69,6 +69,18 @@ struct Args {
     /// Twin seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// A twin variant for --rig twin (TOML, keys as in static/twin/default.toml; a partial
+    /// file overrides only what it names).
+    #[arg(long)]
+    twin_config: Option<PathBuf>,
+}
+
+fn twin_config(path: Option<&std::path::Path>) -> anyhow::Result<scr_core::twin::TwinConfig> {
+    let Some(path) = path else {
+        return Ok(scr_core::twin::TwinConfig::default());
+    };
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the twin config {}", path.display()))?;
+    scr_core::twin::TwinConfig::from_toml(&text).with_context(|| format!("--twin-config {}", path.display()))
 }
 
 fn open_serial(path: &str, baud: u32, kind: &str) -> anyhow::Result<Box<dyn Rig>> {
@@ -122,7 +134,7 @@ async fn main() -> std::process::ExitCode {
 async fn run(args: Args) -> anyhow::Result<()> {
     let mut emulator = None;
     let rig: Box<dyn Rig> = match args.rig {
-        RigKind::Twin => Box::new(TwinRig::new(args.seed)?),
+        RigKind::Twin => Box::new(TwinRig::with_config(twin_config(args.twin_config.as_deref())?, args.seed)?),
         RigKind::Serial => {
             let p = args
                 .serial_port

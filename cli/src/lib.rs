@@ -9,3 +9,4 @@ pub mod plot;
 pub mod record;
 pub mod torch;
 pub mod train;
+pub mod twin_config;

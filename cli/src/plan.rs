@@ -59,6 +59,9 @@ pub struct PlanArgs {
     /// Run the plan open-loop on the physics twin and print the image MSE to the targets.
     #[arg(long)]
     execute_twin: bool,
+    /// The twin variant to execute on (TOML, see static/twin/default.toml); default today's twin.
+    #[arg(long)]
+    twin_config: Option<PathBuf>,
 }
 
 /// Frames of an array as f32 `[0, 1]`, `(K, per-frame)`.
@@ -109,7 +112,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
     let rest_image = match frames(&mut r, "rest", per)? {
         Some(mut v) => v.remove(0),
         None => {
-            let mut twin = Twin::new(TwinConfig::default(), args.seed)?;
+            let mut twin = Twin::new(crate::twin_config::load(args.twin_config.as_deref())?, args.seed)?;
             twin.observe()
                 .image
                 .iter()
@@ -185,7 +188,8 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         start.elapsed().as_secs_f64()
     );
     if args.execute_twin {
-        let mse = execute_on_twin(&plan, &images, &rest_image, args.seed)?;
+        let twin = crate::twin_config::load(args.twin_config.as_deref())?;
+        let mse = execute_on_twin(&plan, &images, &rest_image, &twin, args.seed)?;
         println!(
             "executed open-loop on the twin: image MSE to the targets {mse:.4e} (over {} frames)",
             plan.evaluation.len()
@@ -200,9 +204,10 @@ pub fn execute_on_twin(
     plan: &Plan,
     targets: &[Vec<f32>],
     rest: &[f32],
+    config: &TwinConfig,
     seed: u64,
 ) -> anyhow::Result<f64> {
-    let mut twin = Twin::new(TwinConfig::default(), seed)?;
+    let mut twin = Twin::new(config.clone(), seed)?;
     let mut frames = vec![twin.observe().image];
     for p in &plan.pressures {
         let cmd: [f64; 4] = std::array::from_fn(|c| p.get(c).copied().unwrap_or(0.0) as f64);

@@ -7,7 +7,6 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use scr_core::data::{Recording, StaticSetParams, derive_static_set};
-use scr_core::twin::TwinConfig;
 use scr_core::twin::recorder::{RecordSpec, RecordingKind, record};
 
 use crate::fsio;
@@ -54,6 +53,10 @@ pub struct RecordArgs {
     /// Output .npz file (written atomically).
     #[arg(long)]
     out: PathBuf,
+    /// A twin variant (TOML; keys as in static/twin/default.toml; a partial file overrides
+    /// only what it names).
+    #[arg(long)]
+    twin_config: Option<PathBuf>,
 }
 
 /// `scr record`.
@@ -107,7 +110,7 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
             );
             bar.set_message("recording");
             let start = Instant::now();
-            let rec = record(&TwinConfig::default(), &spec, &mut |done, _| {
+            let rec = record(&crate::twin_config::load(args.twin_config.as_deref())?, &spec, &mut |done, _| {
                 bar.set_position(done as u64)
             })?;
             bar.finish_and_clear();

@@ -201,6 +201,17 @@ fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
     for f in ["control_upswing_frames.png", "control_long_signals.svg", "ablation.png", "stress_hold.svg", "stress_ramp_frames.png"] {
         assert!(out.join(f).exists(), "{f} missing");
     }
+    // A twin variant (`--twin-config`, partial TOML) runs the same; a bad key is named.
+    let slow = t.root.join("slow.toml");
+    std::fs::write(&slow, "[pressure]\ntime_constant = 0.16\nrate_limit = 0.75\n").unwrap();
+    let variant = t.root.join("variant");
+    let text = ok(&scr(&["evaluate", "control", "--models", s(&t.model), "--targets", s(&t.targets), "--recording", s(&t.steps), "--out", s(&variant), "--quick", "--twin-config", s(&slow)]));
+    assert!(text.contains("a twin variant in-process") && text.contains("6 cells done, 0 failed"), "{text}");
+    assert_ne!(std::fs::read(variant.join("control.csv")).unwrap(), std::fs::read(out.join("control.csv")).unwrap());
+    std::fs::write(&slow, "[pressure]\ntime_constnt = 0.16\n").unwrap();
+    fails(&scr(&["evaluate", "control", "--models", s(&t.model), "--targets", s(&t.targets), "--out", s(&variant), "--twin-config", s(&slow)]), "unknown field `time_constnt`");
+    fails(&scr(&["record", "--kind", "steps", "--minutes", "0.1", "--out", s(&t.root.join("x.npz")), "--twin-config", s(&slow)]), "time_constnt");
+
     // A rerun resumes: nothing recomputed, the same table.
     let before = std::fs::read(out.join("control.csv")).unwrap();
     ok(&run(&["control"]));

@@ -5,7 +5,7 @@
 use burn::prelude::*;
 use scr_core::control::{Plan, REST_PRESSURE};
 use scr_core::evaluation::design::design_states;
-use scr_core::evaluation::score::{frame_mse, pressure_mae_kpa, score_execution};
+use scr_core::evaluation::score::{Tips, frame_mse, pressure_mae_kpa, score_execution};
 use scr_core::evaluation::stress::rollout_mse;
 use scr_core::library::{Design, DesignItem, EntryKind, Library, Provenance, Trajectory};
 use scr_core::model::params::tensor;
@@ -40,7 +40,7 @@ fn scores_are_the_mean_frame_mse_at_the_evaluation_steps_and_the_tip_distance() 
     // step 3 [0.2, 0] vs [0,0]: 0.02. Mean (0.25 + 0.5 + 0.02) / 3.
     let tips_run = [[0.0, 0.0], [0.003, 0.004], [0.01, 0.0], [0.0, 0.0]];
     let truth = [Some([0.0, 0.0]), None];
-    let s = score_execution(&p, &targets, &rest, &frames, Some((&tips_run, &truth, Some([0.0, 0.001])))).unwrap();
+    let s = score_execution(&p, &targets, &rest, &frames, Some(Tips { run: &tips_run, targets: &truth, rest: Some([0.0, 0.001]) })).unwrap();
     assert!((s.image_mse - 0.77 / 3.0).abs() < 1e-12, "{s:?}");
     assert_eq!(s.frames, 3);
     // Tips: step 1 5 mm from target 0; target 1 has no truth; step 3 1 mm from the rest tip.

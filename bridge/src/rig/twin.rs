@@ -15,7 +15,11 @@ pub struct TwinRig {
 impl TwinRig {
     /// A twin with the default robot, seeded.
     pub fn new(seed: u64) -> Result<Self, RigError> {
-        let config = TwinConfig::default();
+        Self::with_config(TwinConfig::default(), seed)
+    }
+
+    /// A twin variant (`--twin-config`), seeded.
+    pub fn with_config(config: TwinConfig, seed: u64) -> Result<Self, RigError> {
         let max = config.pressure.max_pressure;
         let twin = Twin::new(config, seed).map_err(|e| RigError::Lost(e.to_string()))?;
         Ok(Self {

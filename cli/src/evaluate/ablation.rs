@@ -65,7 +65,7 @@ pub fn run(common: &Common, ablations: &[PathBuf]) -> anyhow::Result<()> {
         .with_context(|| format!("cannot read the step recording {}", common.recording.display()))?;
     let (static_set, _) = derive_static_set(&rec, StaticSetParams::default())
         .context("cannot derive the static set of the step recording")?;
-    let rest = crate::design::rest_image(common.seed)?;
+    let rest = common.rest_image()?;
     let cells = Cells::new(&common.out, "ablation")?;
     let bar = progress(models.len(), "ablation: setpoint pressure MAE and multi-step MSE");
     for (m, group) in &models {

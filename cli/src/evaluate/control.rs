@@ -11,7 +11,7 @@ use anyhow::{Context, bail};
 use burn::prelude::*;
 use scr_core::control::targets::target_from_observation;
 use scr_core::control::{FlatDynamics, Plan, PlanRequest, REST_PRESSURE, make_plan};
-use scr_core::evaluation::score::score_execution;
+use scr_core::evaluation::score::{Tips, score_execution};
 use scr_core::library::{EntryKind, Trajectory};
 use scr_core::model::LatentModel;
 use scr_core::model::params::tensor;
@@ -93,11 +93,11 @@ pub fn run(common: &Common, bridge: Option<&str>) -> anyhow::Result<()> {
     let sets = load_sets(&common.targets)?;
     let mut rig: Box<dyn Rig> = match bridge {
         Some(url) => Box::new(BridgeRig::connect(url)?),
-        None => Box::new(TwinRig::new(common.seed)),
+        None => Box::new(TwinRig::new(common.twin()?, common.seed)),
     };
     let study = if bridge.is_some() { "control_bridge" } else { "control" };
     let cells = Cells::new(&common.out, study)?;
-    let rest = crate::design::rest_image(common.seed)?;
+    let rest = common.rest_image()?;
     let names: Vec<String> = models.iter().map(|m| m.name.clone()).collect();
     let fig_model = figure_model(&names);
     let total: usize = models.len() * sets.iter().map(|s| chosen(s, common.quick).len()).sum::<usize>();
@@ -145,7 +145,14 @@ pub fn run(common: &Common, bridge: Option<&str>) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn target_images(traj: &Trajectory, set: &TargetSet, model: &LatentModel) -> anyhow::Result<Vec<(Vec<f32>, Option<(Vec<f32>, Vec<f32>)>, Option<[f64; 2]>)>> {
+/// A target as the planner and the scoring need it.
+struct Target {
+    image: Vec<f32>,
+    neighbours: Option<(Vec<f32>, Vec<f32>)>,
+    tip: Option<[f64; 2]>,
+}
+
+fn target_images(traj: &Trajectory, set: &TargetSet, model: &LatentModel) -> anyhow::Result<Vec<Target>> {
     let c = model.config();
     let want = [c.channels, c.resolution, c.resolution];
     traj.design
@@ -164,7 +171,7 @@ fn target_images(traj: &Trajectory, set: &TargetSet, model: &LatentModel) -> any
                 EntryKind::Observation { tip_xy, .. } => *tip_xy,
                 _ => None,
             };
-            Ok((e.image().to_vec(), e.neighbours().map(|(p, n)| (p.to_vec(), n.to_vec())), tip))
+            Ok(Target { image: e.image().to_vec(), neighbours: e.neighbours().map(|(p, n)| (p.to_vec(), n.to_vec())), tip })
         })
         .collect()
 }
@@ -192,9 +199,9 @@ fn cell(
     settings.optimiser.u_max = settings.optimiser.u_max.min(rig_max);
     let t0 = Instant::now();
     let mut latent_targets = Vec::with_capacity(targets.len());
-    for (k, (img, nb, _)) in targets.iter().enumerate() {
-        let nb = nb.as_ref().map(|(p, n)| (p.as_slice(), n.as_slice()));
-        latent_targets.push(target_from_observation(model, img, nb, &device).with_context(|| format!("target {}", k + 1))?);
+    for (k, t) in targets.iter().enumerate() {
+        let nb = t.neighbours.as_ref().map(|(p, n)| (p.as_slice(), n.as_slice()));
+        latent_targets.push(target_from_observation(model, &t.image, nb, &device).with_context(|| format!("target {}", k + 1))?);
     }
     let request = PlanRequest {
         settings,
@@ -216,15 +223,15 @@ fn cell(
     let run = rig.run(&format!("{name}-{}", traj.name), &plan.pressures)?;
     let exec_s = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
-    let images: Vec<Vec<f32>> = targets.iter().map(|t| t.0.clone()).collect();
-    let tips: Vec<Option<[f64; 2]>> = targets.iter().map(|t| t.2).collect();
+    let images: Vec<Vec<f32>> = targets.iter().map(|t| t.image.clone()).collect();
+    let tips: Vec<Option<[f64; 2]>> = targets.iter().map(|t| t.tip).collect();
     let rest_frame: Vec<f32> = run.frames.first().map(|f| f.iter().map(|&v| v as f32 / 255.0).collect()).unwrap_or_else(|| rest_image.to_vec());
     let score = score_execution(
         &plan,
         &images,
         &rest_frame,
         &run.frames,
-        run.tips.as_deref().map(|t| (t, tips.as_slice(), t.first().copied())),
+        run.tips.as_deref().map(|t| Tips { run: t, targets: &tips, rest: t.first().copied() }),
     )?;
     let still = vec![run.frames.first().cloned().unwrap_or_default(); run.frames.len()];
     let baseline = score_execution(&plan, &images, &rest_frame, &still, None)?;

@@ -75,6 +75,23 @@ pub struct Common {
     /// Seed of the planner's initial noise and of the twin.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The twin variant plans execute on and the stress tests compare with (TOML, see
+    /// static/twin/default.toml); default today's twin. With --bridge the bridge's twin runs.
+    #[arg(long)]
+    pub twin_config: Option<PathBuf>,
+}
+
+impl Common {
+    /// The twin of `--twin-config`.
+    pub fn twin(&self) -> anyhow::Result<scr_core::twin::TwinConfig> {
+        crate::twin_config::load(self.twin_config.as_deref())
+    }
+
+    /// What the twin's camera sees at rest, `[0, 1]`: the rest observation of the plans.
+    pub fn rest_image(&self) -> anyhow::Result<Vec<f32>> {
+        let mut twin = scr_core::twin::Twin::new(self.twin()?, self.seed)?;
+        Ok(twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect())
+    }
 }
 
 /// Arguments of `scr evaluate control`.

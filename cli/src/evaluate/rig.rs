@@ -45,18 +45,19 @@ pub struct TwinRig {
 }
 
 impl TwinRig {
-    /// The default twin, seeded (camera and sensor noise).
-    pub fn new(seed: u64) -> Self {
-        Self {
-            config: TwinConfig::default(),
-            seed,
-        }
+    /// A twin (`TwinConfig::default()` is today's), seeded (camera and sensor noise).
+    pub fn new(config: TwinConfig, seed: u64) -> Self {
+        Self { config, seed }
     }
 }
 
 impl Rig for TwinRig {
     fn describe(&self) -> String {
-        "the physics twin in-process (a fresh robot at rest for every run)".into()
+        if self.config == TwinConfig::default() {
+            "the physics twin in-process (a fresh robot at rest for every run)".into()
+        } else {
+            "a twin variant in-process (--twin-config; a fresh robot at rest for every run)".into()
+        }
     }
 
     fn limits(&self) -> Limits {

@@ -58,8 +58,8 @@ struct Inputs {
 }
 
 /// The twin's frames under `pressures` from rest, `[0, 1]`, one per step.
-fn twin_frames(pressures: &[Vec<f32>], seed: u64) -> anyhow::Result<Vec<Vec<f32>>> {
-    let mut twin = Twin::new(TwinConfig::default(), seed)?;
+fn twin_frames(pressures: &[Vec<f32>], config: &TwinConfig, seed: u64) -> anyhow::Result<Vec<Vec<f32>>> {
+    let mut twin = Twin::new(config.clone(), seed)?;
     pressures
         .iter()
         .map(|p| {
@@ -105,7 +105,7 @@ fn inputs(test: &str, common: &Common, static_set: &Recording, rest: &[f32]) -> 
             let mut twin = Vec::new();
             for (_, p) in &targets {
                 let seq = schedule::cosine_ramp(p, 2.0).sample(steps);
-                twin.push(twin_frames(&seq, common.seed)?);
+                twin.push(twin_frames(&seq, &common.twin()?, common.seed)?);
                 pressures.push(seq);
             }
             Ok(Inputs {
@@ -124,7 +124,7 @@ fn inputs(test: &str, common: &Common, static_set: &Recording, rest: &[f32]) -> 
                 let amp: Vec<f64> = (0..4).map(|_| if rng.random_bool(0.5) { rng.random_range(0.3..0.8) } else { 0.0 }).collect();
                 let freq = rng.random_range(0.5..2.0);
                 let seq = Schedule::sample(&schedule::cosine_excitation(&amp, freq, 4.0_f64.min(steps as f64 * DT / 2.0), true), steps);
-                twin.push(twin_frames(&seq, common.seed)?);
+                twin.push(twin_frames(&seq, &common.twin()?, common.seed)?);
                 pressures.push(seq);
             }
             Ok(Inputs {
@@ -166,7 +166,7 @@ pub fn run(common: &Common) -> anyhow::Result<()> {
         .with_context(|| format!("cannot read the step recording {}", common.recording.display()))?;
     let (static_set, _) = derive_static_set(&rec, StaticSetParams::default())
         .context("cannot derive the static set of the step recording")?;
-    let rest = crate::design::rest_image(common.seed)?;
+    let rest = common.rest_image()?;
     let cells = Cells::new(&common.out, "stress")?;
     let bar = progress(models.len() * TESTS.len(), "stress tests");
     for test in TESTS {

@@ -23,16 +23,26 @@ pub struct ControlScore {
     pub tip_error_mm: Option<f64>,
 }
 
+/// True tip positions for the tip error, m.
+#[derive(Clone, Copy, Debug)]
+pub struct Tips<'a> {
+    /// The executed tip after each step (index as the frames).
+    pub run: &'a [[f64; 2]],
+    /// Each target's true tip, where known.
+    pub targets: &'a [Option<[f64; 2]>],
+    /// The rest tip, where known.
+    pub rest: Option<[f64; 2]>,
+}
+
 /// Scores an executed plan. `frames[j]` is the uint8 camera frame after step `j` (frame 0
 /// before the first step); `targets[k]` target `k`'s image in `[0, 1]`, `rest` the rest image.
-/// With `tips`, `tips.0[j]` is the executed tip after step `j` (m) and `tips.1[k]` target
-/// `k`'s true tip (`tips.2` the rest's), where known.
+/// With `tips`, the tip error is scored too.
 pub fn score_execution(
     plan: &Plan,
     targets: &[Vec<f32>],
     rest: &[f32],
     frames: &[Vec<u8>],
-    tips: Option<(&[[f64; 2]], &[Option<[f64; 2]>], Option<[f64; 2]>)>,
+    tips: Option<Tips<'_>>,
 ) -> Result<ControlScore, EvaluationError> {
     if let Some(&(j, _)) = plan.evaluation.iter().find(|(j, _)| *j >= frames.len()) {
         return Err(EvaluationError::invalid(
@@ -45,7 +55,7 @@ pub fn score_execution(
     }
     let image_mse = evaluation_mse(plan, targets, rest, |j| frames.get(j).map(Vec::as_slice))?
         .ok_or_else(|| EvaluationError::invalid("plan", "the plan has no evaluation steps"))?;
-    let tip_error_mm = tips.and_then(|(run, truth, rest_tip)| {
+    let tip_error_mm = tips.and_then(|Tips { run, targets: truth, rest: rest_tip }| {
         let errors: Vec<f64> = plan
             .evaluation
             .iter()

@@ -18,6 +18,8 @@ use rand::Rng;
 /// Geometry and appearance of the camera and the scene. Lengths in metres, brightness in
 /// `[0, 1]`.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+// A twin-config file names only what it changes; anything else keeps today's value.
+#[serde(default, deny_unknown_fields)]
 pub struct CameraParams {
     /// Image width and height in pixels (the models use 32).
     pub resolution: usize,

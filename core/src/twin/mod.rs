@@ -33,8 +33,19 @@ type NoiseRng = rand_pcg::Pcg64Mcg;
 /// Output frame interval of the twin (50 Hz), in s.
 pub const FRAME_DT: f64 = 0.02;
 
-/// Everything that defines a twin.
+/// Everything that defines a twin. As a file (TOML, `--twin-config` wherever the twin runs):
+/// sections `[rod]`, `[pressure]`, `[camera]` with their field names and `substep`; a partial
+/// file overrides only what it names (`static/twin/default.toml` lists every key).
+///
+/// ```
+/// use scr_core::twin::TwinConfig;
+/// let slow = TwinConfig::from_toml("[pressure]\ntime_constant = 0.16\nrate_limit = 0.75\n").unwrap();
+/// assert_eq!(slow.pressure.time_constant, 0.16);
+/// assert_eq!(slow.rod, TwinConfig::default().rod);
+/// assert!(TwinConfig::from_toml("[pressure]\ntime_constant = -1\n").unwrap_err().to_string().contains("time_constant"));
+/// ```
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TwinConfig {
     /// The rod.
     pub rod: RodParams,
@@ -44,6 +55,22 @@ pub struct TwinConfig {
     pub camera: CameraParams,
     /// Internal integration step, in s (at most 2 ms; must divide the frame interval).
     pub substep: f64,
+}
+
+impl TwinConfig {
+    /// A twin variant from a TOML file's text: unknown keys and out-of-range values are errors
+    /// naming the key.
+    pub fn from_toml(text: &str) -> Result<Self, TwinError> {
+        let config: Self = toml::from_str(text).map_err(|e| TwinError::Config(e.message().to_owned() + &location(text, e.span())))?;
+        Twin::new(config.clone(), 0)?;
+        Ok(config)
+    }
+}
+
+/// ` (line N)` of a byte span, for config errors.
+fn location(text: &str, span: Option<std::ops::Range<usize>>) -> String {
+    span.map(|s| format!(" (line {})", text[..s.start.min(text.len())].matches('\n').count() + 1))
+        .unwrap_or_default()
 }
 
 impl Default for TwinConfig {
@@ -69,6 +96,9 @@ pub enum TwinError {
     /// Bad camera parameter.
     #[error(transparent)]
     Camera(#[from] CameraError),
+    /// A twin-config file that does not parse (unknown key, wrong type).
+    #[error("twin config: {0}")]
+    Config(String),
     /// Bad integration step.
     #[error("twin substep {0} s is invalid: must be in (0, 0.002] and divide 0.02 s")]
     Substep(f64),

@@ -14,6 +14,8 @@ pub const INPUTS: usize = 4;
 
 /// Parameters of the pressure loop. Pressures in bar, times in s.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+// A twin-config file names only what it changes; anything else keeps today's value.
+#[serde(default, deny_unknown_fields)]
 pub struct PressureParams {
     /// First-order lag time constant, in s.
     pub time_constant: f64,

@@ -32,6 +32,8 @@ use super::linalg::SpdSolver;
 
 /// Physical parameters of the rod. Units: SI (m, kg, s, N), pressures in bar.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+// A twin-config file names only what it changes; anything else keeps today's value.
+#[serde(default, deny_unknown_fields)]
 pub struct RodParams {
     /// Unpressurised length of each segment (base segment first), in m.
     pub segment_length: [f64; 2],

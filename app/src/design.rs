@@ -9,58 +9,41 @@ pub use crate::library::{Design, DesignItem};
 use crate::library::Library;
 use crate::planner::{PlanJob, TargetImage};
 
-/// The step of the models and the rig, s.
-pub const DT: f64 = scr_core::control::DT;
-
-/// The planner job for `model` from the library's entries.
-pub trait PlanJobOf {
-    /// The planner job for `model` from the library's entries.
-    fn job(
-        &self,
-        library: &Library,
-        model: &str,
-        rest_image: &[f32],
-        rig_max_pressure: f64,
-        rig_max_step_change: Option<f64>,
-    ) -> Result<PlanJob, String>;
-}
-
-impl PlanJobOf for Design {
-    fn job(
-        &self,
-        library: &Library,
-        model: &str,
-        rest_image: &[f32],
-        rig_max_pressure: f64,
-        rig_max_step_change: Option<f64>,
-    ) -> Result<PlanJob, String> {
-        if self.items.is_empty() {
-            return Err("add at least one target (a saved state or a drawing)".into());
-        }
-        let settings = self.settings()?;
-        let mut targets = Vec::with_capacity(self.items.len());
-        for (k, item) in self.items.iter().enumerate() {
-            let e = library
-                .get(item.entry)
-                .ok_or_else(|| format!("target {} was deleted from the library", k + 1))?;
-            // Saved states carry their velocity; drawings and recorded frames are static.
-            targets.push(TargetImage {
-                label: e.label.clone(),
-                image: e.image().to_vec(),
-                neighbours: e.neighbours().map(|(p, n)| (p.to_vec(), n.to_vec())),
-            });
-        }
-        Ok(PlanJob {
-            model: model.to_owned(),
-            settings,
-            targets,
-            rest_image: rest_image.to_vec(),
-            rest_pressure: vec![REST_PRESSURE; 4],
-            rig_max_pressure,
-            rig_max_step_change,
-            preview_backend: None,
-        })
+/// The planner job of `design` for `model` from the library's entries.
+pub fn job(
+    design: &Design,
+    library: &Library,
+    model: &str,
+    rest_image: &[f32],
+    rig_max_pressure: f64,
+    rig_max_step_change: Option<f64>,
+) -> Result<PlanJob, String> {
+    if design.items.is_empty() {
+        return Err("add at least one target (a saved state or a drawing)".into());
     }
+    let settings = design.settings()?;
+    let mut targets = Vec::with_capacity(design.items.len());
+    for (k, item) in design.items.iter().enumerate() {
+        let e = library
+            .get(item.entry)
+            .ok_or_else(|| format!("target {} was deleted from the library", k + 1))?;
+        // Saved states carry their velocity; drawings and recorded frames are static.
+        targets.push(TargetImage {
+            label: e.label.clone(),
+            image: e.image().to_vec(),
+            neighbours: e.neighbours().map(|(p, n)| (p.to_vec(), n.to_vec())),
+        });
+    }
+    Ok(PlanJob {
+        model: model.to_owned(),
+        settings,
+        targets,
+        rest_image: rest_image.to_vec(),
+        rest_pressure: vec![REST_PRESSURE; 4],
+        rig_max_pressure,
+        rig_max_step_change,
+        preview_backend: None,
+    })
 }
 
 #[cfg(test)]
@@ -109,7 +92,7 @@ mod tests {
         assert_eq!(s.horizon, 200);
         // State i is the state after step i + 1, at (i + 1) dt.
         assert_eq!(s.waypoint_steps, Some(vec![0, 49, 124, 199]));
-        let job = d.job(&library(), "von", &[0.1; 4], 0.9, Some(0.1)).unwrap();
+        let job = job(&d, &library(), "von", &[0.1; 4], 0.9, Some(0.1)).unwrap();
         assert_eq!(job.targets.len(), 2);
         assert_eq!(job.targets[0].neighbours.as_ref().unwrap().0, vec![0.4; 4]);
         assert!(job.targets[1].neighbours.is_none(), "drawings are static");
@@ -129,7 +112,7 @@ mod tests {
             items,
             duration_s: dur,
         };
-        let err = |x: Design| x.job(&library(), "von", &[0.1; 4], 0.9, Some(0.1)).unwrap_err();
+        let err = |x: Design| job(&x, &library(), "von", &[0.1; 4], 0.9, Some(0.1)).unwrap_err();
         assert!(err(d("dynamic_normal", vec![], None)).contains("at least one target"));
         assert!(err(d("nope", vec![item(1, None)], None)).contains("unknown preset"));
         assert!(err(d("dynamic_normal", vec![item(1, Some(1.0)), item(2, None)], None)).contains("every target a time or none"));
@@ -161,8 +144,8 @@ mod tests {
         let rest = vec![0.0; 1024];
         let mut kinds = std::collections::BTreeSet::new();
         for t in &mine.trajectories {
-            let job = t.design.job(&mine, "von", &rest, 0.9, Some(0.1)).unwrap_or_else(|e| panic!("{}: {e}", t.name));
-            assert_eq!(job.targets.len(), t.design.items.len());
+            let planned = job(&t.design, &mine, "von", &rest, 0.9, Some(0.1)).unwrap_or_else(|e| panic!("{}: {e}", t.name));
+            assert_eq!(planned.targets.len(), t.design.items.len());
             kinds.insert(t.design.preset.clone());
         }
         assert_eq!(kinds.len(), 6, "{kinds:?}");

@@ -6,7 +6,6 @@ use leptos::prelude::*;
 use scr_core::control::CONTROL_PRESETS;
 
 use super::Shared;
-use crate::design::PlanJobOf;
 use crate::browser::{self, Line};
 use crate::plot::COLOURS;
 use crate::worker::Event;
@@ -91,7 +90,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                 .session
                 .with_untracked(|s| s.limits.as_ref().map(|l| (l.max_pressure.iter().copied().fold(f64::MAX, f64::min), l.max_step_change)))
                 .unwrap_or((0.9, 0.1));
-            let job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| d.job(lib, &model, &sh.rest.read_value(), rig_max, Some(rig_step))));
+            let job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| crate::design::job(d, lib, &model, &sh.rest.read_value(), rig_max, Some(rig_step))));
             let mut job = match job {
                 Ok(j) => j,
                 Err(e) => return sh.say(true, e),

@@ -14,7 +14,7 @@ use anyhow::Context;
 use burn::prelude::*;
 use scr_core::control::targets::target_from_observation;
 use scr_core::control::{ControlSettings, FlatDynamics, PlanRequest, REST_PRESSURE, make_plan};
-use scr_core::data::{Recording, StaticSetParams, derive_static_set};
+use scr_core::data::Recording;
 use scr_core::evaluation::score::pressure_mae_kpa;
 use scr_core::model::LatentModel;
 use scr_core::train::data::Dataset;
@@ -23,7 +23,6 @@ use serde::{Deserialize, Serialize};
 
 use super::cells::{Cells, Outcome};
 use super::{Common, load_models, out_dir, progress};
-use crate::fsio;
 
 /// One model's ablation metrics.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -61,10 +60,7 @@ pub fn run(common: &Common, ablations: &[PathBuf]) -> anyhow::Result<()> {
     if !present.is_empty() {
         models.extend(load_models(&present)?.into_iter().map(|m| (m, "ablation")));
     }
-    let rec = Recording::from_npz(&fsio::read(&common.recording)?)
-        .with_context(|| format!("cannot read the step recording {}", common.recording.display()))?;
-    let (static_set, _) = derive_static_set(&rec, StaticSetParams::default())
-        .context("cannot derive the static set of the step recording")?;
+    let (rec, static_set) = common.step_recording()?;
     let rest = common.rest_image()?;
     let cells = Cells::new(&common.out, "ablation")?;
     let bar = progress(models.len(), "ablation: setpoint pressure MAE and multi-step MSE");

@@ -87,6 +87,16 @@ impl Common {
         crate::twin_config::load(self.twin_config.as_deref())
     }
 
+    /// The step validation recording (`--recording`) and its static set.
+    pub fn step_recording(&self) -> anyhow::Result<(scr_core::data::Recording, scr_core::data::Recording)> {
+        use scr_core::data::{Recording, StaticSetParams, derive_static_set};
+        let rec = Recording::from_npz(&fsio::read(&self.recording)?)
+            .with_context(|| format!("cannot read the step recording {}", self.recording.display()))?;
+        let (static_set, _) = derive_static_set(&rec, StaticSetParams::default())
+            .context("cannot derive the static set of the step recording")?;
+        Ok((rec, static_set))
+    }
+
     /// What the twin's camera sees at rest, `[0, 1]`: the rest observation of the plans.
     pub fn rest_image(&self) -> anyhow::Result<Vec<f32>> {
         let mut twin = scr_core::twin::Twin::new(self.twin()?, self.seed)?;

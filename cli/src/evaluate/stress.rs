@@ -11,7 +11,7 @@
 use anyhow::{Context, bail};
 use rand::Rng;
 use scr_core::control::DT;
-use scr_core::data::{Recording, StaticSetParams, derive_static_set};
+use scr_core::data::Recording;
 use scr_core::evaluation::schedule::{self, Schedule};
 use scr_core::evaluation::stress::rollout_mse;
 use scr_core::model::LatentModel;
@@ -20,7 +20,6 @@ use serde::{Deserialize, Serialize};
 
 use super::cells::{Cells, Outcome};
 use super::{Common, load_models, load_sets, out_dir, progress};
-use crate::fsio;
 
 /// The three tests, in the paper's order.
 pub const TESTS: [&str; 3] = ["hold", "ramp", "release"];
@@ -162,10 +161,7 @@ fn cell(model: &LatentModel, name: &str, test: &str, inp: &Inputs) -> anyhow::Re
 pub fn run(common: &Common) -> anyhow::Result<()> {
     out_dir(&common.out)?;
     let models = load_models(&common.models)?;
-    let rec = Recording::from_npz(&fsio::read(&common.recording)?)
-        .with_context(|| format!("cannot read the step recording {}", common.recording.display()))?;
-    let (static_set, _) = derive_static_set(&rec, StaticSetParams::default())
-        .context("cannot derive the static set of the step recording")?;
+    let (_, static_set) = common.step_recording()?;
     let rest = common.rest_image()?;
     let cells = Cells::new(&common.out, "stress")?;
     let bar = progress(models.len() * TESTS.len(), "stress tests");

@@ -1,15 +1,26 @@
 //! The physics twin as a rig, in-process: each tick commands the twin's pressure loop,
-//! advances it 20 ms and films it.
+//! advances it 20 ms and films it. Between runs the twin keeps running, as a real robot does:
+//! the idle time is simulated (under the last command, vented after a run) before the next
+//! observation, so a run starts from a robot that has relaxed, not from a frozen one.
 
-use scr_core::twin::{Observation, Twin, TwinConfig};
+use std::time::{Duration, Instant};
+
+use scr_core::twin::{FRAME_DT, Observation, Twin, TwinConfig};
 
 use super::{Rig, RigError, RigInfo, Sample, check_setpoint};
+
+/// Idle time simulated at most before an observation: after 15 s the robot is at rest (its
+/// first mode decays in about 1.2 s), and 750 frames cost about 25 ms, before the run's clock
+/// starts.
+const MAX_IDLE: Duration = Duration::from_secs(15);
 
 /// The twin rig.
 pub struct TwinRig {
     twin: Twin,
     obs: Observation,
     info: RigInfo,
+    /// Wall time up to which the twin has been simulated.
+    clock: Instant,
 }
 
 impl TwinRig {
@@ -24,6 +35,7 @@ impl TwinRig {
         let twin = Twin::new(config, seed).map_err(|e| RigError::Lost(e.to_string()))?;
         Ok(Self {
             twin,
+            clock: Instant::now(),
             obs: Observation::default(),
             info: RigInfo {
                 kind: "twin".into(),
@@ -32,6 +44,15 @@ impl TwinRig {
                 max_pressure: max,
             },
         })
+    }
+
+    /// Simulates the wall time since the last step (at most [`MAX_IDLE`]).
+    fn catch_up(&mut self) {
+        let idle = self.clock.elapsed().min(MAX_IDLE);
+        for _ in 0..(idle.as_secs_f64() / FRAME_DT).floor() as usize {
+            self.twin.advance();
+        }
+        self.clock = Instant::now();
     }
 
     fn sample(&mut self) -> Sample {
@@ -56,16 +77,49 @@ impl Rig for TwinRig {
             .command(cmd)
             .map_err(|e| RigError::Refused(e.to_string()))?;
         self.twin.advance();
+        // A tick is one step of the run's own 50 Hz schedule, not idle time.
+        self.clock = Instant::now();
         Ok(self.sample())
     }
 
     fn vent(&mut self) -> Result<(), RigError> {
+        self.catch_up();
         self.twin
             .command([0.0; 4])
             .map_err(|e| RigError::Refused(e.to_string()))
     }
 
     fn observe(&mut self) -> Result<Sample, RigError> {
+        self.catch_up();
         Ok(self.sample())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_twin_relaxes_while_idle_instead_of_freezing() {
+        let mut rig = TwinRig::new(1).unwrap();
+        let rest_tip = rig.observe().unwrap().tip.unwrap();
+        // Bend it for 2 s, then vent as the bridge does after a run.
+        for _ in 0..100 {
+            rig.tick(&[0.0, 0.7, 0.0, 0.0]).unwrap();
+        }
+        let bent = rig.observe().unwrap();
+        assert!((bent.tip.unwrap()[0] - rest_tip[0]).abs() > 0.01, "the tip moved");
+        assert!(bent.measured[1] > 0.5);
+        rig.vent().unwrap();
+        // While idle the twin runs on: after 5 s (the first mode decays with a 1.2 s time
+        // constant) the chambers are empty and the robot hangs again (a frozen twin would
+        // still read 0.7 bar and a bent tip).
+        std::thread::sleep(Duration::from_secs(5));
+        let later = rig.observe().unwrap();
+        assert!(later.measured.iter().all(|p| p.abs() < 0.02), "{:?}", later.measured);
+        let tip = later.tip.unwrap();
+        let off = (tip[0] - rest_tip[0]).hypot(tip[1] - rest_tip[1]);
+        let was = (bent.tip.unwrap()[0] - rest_tip[0]).hypot(bent.tip.unwrap()[1] - rest_tip[1]);
+        assert!(off < 0.1 * was && off < 0.003, "{off} m from rest (bent: {was} m)");
     }
 }

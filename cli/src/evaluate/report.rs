@@ -307,7 +307,7 @@ fn ablation_section(out: &Path) -> anyhow::Result<Option<String>> {
         let holds = v.pressure_mae_kpa < am && v.multi_step_mse < ams;
         let _ = writeln!(s, "\n- the full VON lies lower-left of the ablation mean ({} ablations): **{}**", abl.0.len(), if holds { "holds" } else { "does not hold" });
     }
-    figures::scatter(out, "ablation", "pressure MAE of planned setpoints vs multi-step MSE (blue: ablations)", "pressure MAE (kPa)", "multi-step image MSE, 0.5 s", &points)?;
+    figures::scatter(out, "ablation", "pressure MAE of planned setpoints vs multi-step MSE (red: the six models, green: ablation VONs)", "pressure MAE (kPa)", "multi-step image MSE, 0.5 s", &points)?;
     s.push_str("\n![ablation](ablation.png) ([SVG](ablation.svg))\n");
     Ok(Some(s))
 }

@@ -153,6 +153,13 @@ async fn run(args: Args) -> anyhow::Result<()> {
     if !(args.max_pressure.is_finite() && args.max_pressure > 0.0) {
         anyhow::bail!("--max-pressure must be > 0 bar, got {}", args.max_pressure);
     }
+    // NaN or infinity would switch the rate limit off (every comparison with NaN is false).
+    if !(args.max_step_change.is_finite() && args.max_step_change > 0.0) {
+        anyhow::bail!(
+            "--max-step-change must be a finite change in bar per step > 0, got {}",
+            args.max_step_change
+        );
+    }
     let token = args.token.clone().unwrap_or_else(new_token);
     let mut config = BridgeConfig::new(
         args.listen,

@@ -98,4 +98,17 @@ fn bad_flags_fail_clearly() {
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("--listen"));
+    // A rate limit of NaN, infinity, zero or below is refused (NaN used to turn it off).
+    for bad in ["NaN", "inf", "0", "-0.1"] {
+        let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
+            .args(["--rig", "twin", "--listen", "127.0.0.1:0", &format!("--max-step-change={bad}")])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "--max-step-change {bad} accepted");
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains("--max-step-change must be a finite change"),
+            "{bad}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
 }

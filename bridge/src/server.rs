@@ -500,14 +500,16 @@ fn on_message(shared: &Shared, controls: bool, text: &str) -> Vec<ServerMessage>
             let mut violations = validate_plan(&pressures, dt, limits, &shared.config.rest);
             violations.truncate(100);
             let ok = violations.is_empty();
-            // Stored as uploaded; `execute` validates again (dt is part of the check).
+            // Stored as uploaded; `execute` validates again (dt is part of the check). A plan
+            // of another dt is not stored, and it replaces an earlier plan of that id all the
+            // same: `execute` must never stream the old plan after a rejected re-upload.
+            let mut plans = shared.plans.lock().expect("lock");
             if (dt - limits.dt).abs() <= 1e-9 {
-                shared
-                    .plans
-                    .lock()
-                    .expect("lock")
-                    .insert(plan_id.clone(), pressures);
+                plans.insert(plan_id.clone(), pressures);
+            } else {
+                plans.remove(&plan_id);
             }
+            drop(plans);
             vec![ServerMessage::Validation {
                 plan_id,
                 ok,

@@ -424,6 +424,14 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
         expect(&mut c, "validation", 5).await["violations"][0]["code"],
         "empty"
     );
+    // A rejected re-upload (another dt) leaves nothing under that id: execute does not
+    // stream the earlier, valid plan.
+    send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"again","dt":0.02,"pressures":ramp(10, 0.2)})).await;
+    assert_eq!(expect(&mut c, "validation", 5).await["ok"], true);
+    send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"again","dt":0.01,"pressures":ramp(10, 0.2)})).await;
+    assert_eq!(expect(&mut c, "validation", 5).await["ok"], false);
+    send(&mut c, json!({"v":1,"type":"execute","plan_id":"again"})).await;
+    assert_eq!(expect(&mut c, "error", 5).await["code"], "unknown_plan");
     // A second controller observes; observers cannot drive.
     let mut o = ws(addr, TOKEN).await;
     send(

@@ -5,7 +5,8 @@
 
 use scr_core::control::{Plan, evaluation_mse};
 use scr_core::protocol::{
-    ClientMessage, Limits, RigStatus, Role, ServerMessage, Timing, decode_server, encode_client,
+    ClientMessage, Limits, RigStatus, Role, RunStart, ServerMessage, Timing, decode_server,
+    encode_client,
 };
 
 /// Where the connection stands.
@@ -81,6 +82,12 @@ pub fn socket_url(origin: &str, token: &str) -> String {
     format!("{}/ws?token={}", base.trim_end_matches('/'), token)
 }
 
+/// The download link of a run's recording: recordings are behind the token, like the
+/// WebSocket (a page of another site must not read camera frames and pressures).
+pub fn recording_url(recording_id: &str, token: &str) -> String {
+    format!("recordings/{recording_id}.npz?token={token}")
+}
+
 /// The `token` query parameter of a page URL's search string (`?token=...&...`).
 pub fn token_from_search(search: &str) -> Option<String> {
     search
@@ -144,13 +151,14 @@ impl Session {
             }),
             encode_client(&ClientMessage::Execute {
                 plan_id: plan_id.to_owned(),
+                start: RunStart::Rest,
             }),
         ]
     }
 
     /// The abort message.
     pub fn abort(&self) -> String {
-        encode_client(&ClientMessage::Abort)
+        encode_client(&ClientMessage::Abort {})
     }
 
     /// The socket closed (bridge gone or refused the connection).

@@ -1,14 +1,27 @@
-//! The HTTP side of the bridge's one port: the request head is read here, WebSocket upgrades
-//! on `/ws` are checked (Origin allowlist, token) **before** any upgrade, and everything else
-//! is a static file of the app or a recording.
+//! HTTP on the wire, the little the bridge needs: read one request head (httparse, with a
+//! deadline), write a response, stream a file in chunks with a deadline per chunk. What is
+//! served where lives in [`crate::routes`].
+//!
+//! Hand-written rather than axum + tower-http: the bridge serves GET of files and one
+//! upgrade whose checks (Host, Origin, token) must run on the raw request before the
+//! WebSocket exists; axum's `ws` feature pins another tokio-tungstenite (0.29) than ours
+//! (0.30), and the bounds that matter here (head deadline, chunked writes with a deadline,
+//! a connection cap at accept) are a few lines each. Revisit with precompressed assets.
 
 use std::path::{Component, Path, PathBuf};
+use std::time::Duration;
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
+use tokio::time::timeout;
 
 /// Longest accepted request head.
 pub const MAX_HEAD: usize = 16 * 1024;
+/// Each chunk of a response must be taken by the client within this: a client that stops
+/// reading is dropped, and memory per connection stays one chunk.
+pub const WRITE_TIMEOUT: Duration = Duration::from_secs(10);
+/// Files are sent in chunks of this size (read from disk as they go, never whole).
+pub const CHUNK: usize = 64 * 1024;
 
 /// A parsed request head.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,12 +45,11 @@ impl Request {
             .map(|(_, v)| v.as_str())
     }
 
-    /// A query parameter's value.
+    /// A query parameter's value, percent-decoded.
     pub fn query_param(&self, name: &str) -> Option<String> {
-        self.query.split('&').find_map(|kv| {
-            let (k, v) = kv.split_once('=')?;
-            (k == name).then(|| v.to_owned())
-        })
+        form_urlencoded::parse(self.query.as_bytes())
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.into_owned())
     }
 
     /// Whether this asks for a WebSocket upgrade.
@@ -47,8 +59,17 @@ impl Request {
     }
 }
 
-/// Reads and parses a request head (httparse); `Err` carries the HTTP status and reason.
-pub async fn read_head(stream: &mut TcpStream) -> Result<Request, (u16, String)> {
+/// Reads and parses a request head, which must arrive whole within `limit` (a client that
+/// opens a connection and says nothing holds its slot at most that long); `Err` carries
+/// the HTTP status and reason.
+pub async fn read_head(stream: &mut TcpStream, limit: Duration) -> Result<Request, (u16, String)> {
+    match timeout(limit, read_head_now(stream)).await {
+        Ok(r) => r,
+        Err(_) => Err((408, format!("no complete request head within {limit:?}"))),
+    }
+}
+
+async fn read_head_now(stream: &mut TcpStream) -> Result<Request, (u16, String)> {
     let mut buf = Vec::with_capacity(1024);
     let mut chunk = [0u8; 2048];
     loop {
@@ -92,8 +113,7 @@ pub async fn read_head(stream: &mut TcpStream) -> Result<Request, (u16, String)>
     }
 }
 
-/// Writes a complete response and closes.
-pub async fn respond(stream: &mut TcpStream, status: u16, content_type: &str, body: &[u8]) {
+fn head(status: u16, content_type: &str, len: u64) -> String {
     let reason = match status {
         200 => "OK",
         400 => "Bad Request",
@@ -101,16 +121,55 @@ pub async fn respond(stream: &mut TcpStream, status: u16, content_type: &str, bo
         403 => "Forbidden",
         404 => "Not Found",
         405 => "Method Not Allowed",
+        408 => "Request Timeout",
+        421 => "Misdirected Request",
         431 => "Request Header Fields Too Large",
+        503 => "Service Unavailable",
         _ => "Error",
     };
-    let head = format!(
-        "HTTP/1.1 {status} {reason}\r\ncontent-type: {content_type}\r\ncontent-length: {}\r\ncache-control: no-store\r\nx-content-type-options: nosniff\r\nconnection: close\r\n\r\n",
-        body.len()
-    );
-    let _ = stream.write_all(head.as_bytes()).await;
-    let _ = stream.write_all(body).await;
-    let _ = stream.shutdown().await;
+    format!(
+        "HTTP/1.1 {status} {reason}\r\ncontent-type: {content_type}\r\ncontent-length: {len}\r\ncache-control: no-store\r\nx-content-type-options: nosniff\r\nconnection: close\r\n\r\n"
+    )
+}
+
+/// Writes all of `bytes` within [`WRITE_TIMEOUT`]; false if the client did not take them.
+async fn write_timed(stream: &mut TcpStream, bytes: &[u8]) -> bool {
+    matches!(timeout(WRITE_TIMEOUT, stream.write_all(bytes)).await, Ok(Ok(())))
+}
+
+/// Writes a complete small response and closes.
+pub async fn respond(stream: &mut TcpStream, status: u16, content_type: &str, body: &[u8]) {
+    let h = head(status, content_type, body.len() as u64);
+    if write_timed(stream, h.as_bytes()).await && write_timed(stream, body).await {
+        let _ = timeout(WRITE_TIMEOUT, stream.shutdown()).await;
+    }
+}
+
+/// Streams a file (or only its head, for HEAD) in [`CHUNK`]s, each with its deadline, and
+/// closes. Returns false if the file could not be opened (nothing was written then).
+pub async fn send_file(stream: &mut TcpStream, path: &Path, head_only: bool) -> bool {
+    let Ok(mut file) = tokio::fs::File::open(path).await else {
+        return false;
+    };
+    let Ok(meta) = file.metadata().await else {
+        return false;
+    };
+    if !write_timed(stream, head(200, content_type(path), meta.len()).as_bytes()).await {
+        return true;
+    }
+    if !head_only {
+        let mut buf = vec![0u8; CHUNK];
+        loop {
+            match file.read(&mut buf).await {
+                Ok(0) => break,
+                Ok(n) if write_timed(stream, &buf[..n]).await => {}
+                // A slow or gone client, or a read error mid-file: drop the connection.
+                _ => return true,
+            }
+        }
+    }
+    let _ = timeout(WRITE_TIMEOUT, stream.shutdown()).await;
+    true
 }
 
 /// The content type of a static file.

@@ -1,21 +1,30 @@
 //! `scr-bridge`: the lab-PC daemon between the browser app and the robot's pressure
-//! controller.
+//! controller, laid out like tokio's mini-redis:
 //!
-//! * [`protocol`]: the versioned JSON WebSocket protocol (wire format only);
-//! * [`safety`]: plan validation against the rig's limits;
-//! * [`serial`]: the framed line protocol spoken with the firmware;
-//! * [`rig`]: rig drivers behind one trait (twin, serial; the emulator is a binary);
-//! * [`stream`]: the 50 Hz executor on absolute deadlines, ramp-to-rest and vent;
-//! * [`recordings`]: every run recorded in the recordings' npz layout;
-//! * [`http`], [`server`]: one port for the app, recordings and the WebSocket, with the
-//!   Origin and token checks before the upgrade, one controller, and the watchdog.
+//! * [`server`]: bind, accept under a cap, shut down on SIGINT/SIGTERM;
+//! * [`routes`]: what is served where (Host check, static files streamed, recordings behind
+//!   the token), on the wire format of [`http`];
+//! * [`session`]: one WebSocket client (Origin and token, hello, role, release);
+//! * [`cmd`]: one file per message with its `apply`; [`plans`]: a session's plans;
+//! * [`protocol`]: the versioned JSON wire format (in `scr-core`, shared with the app);
+//! * [`safety`]: the one plan check and the rate-limited ramp to rest;
+//! * [`stream`]: the 50 Hz executor on absolute deadlines; [`state`]: what they share;
+//! * [`rig`]: rig drivers behind one trait (twin, serial; the emulator is a binary) and
+//!   [`serial`] their framed line protocol; [`recordings`]: every run in the npz layout;
+//! * [`config`]: the settings.
 
+pub mod cmd;
+pub mod config;
 pub mod http;
+pub mod plans;
 /// The wire format, shared with the browser app (it lives in `scr-core`, which builds for wasm).
 pub use scr_core::protocol;
 pub mod recordings;
 pub mod rig;
+pub mod routes;
 pub mod safety;
 pub mod serial;
 pub mod server;
+pub mod session;
+pub mod state;
 pub mod stream;

@@ -1,4 +1,6 @@
-//! `scr-bridge`: serves the browser app and streams plans to the rig at 50 Hz.
+//! `scr-bridge`: serves the browser app and streams plans to the rig at 50 Hz. SIGINT
+//! (Ctrl-C) and SIGTERM (systemd stop, `kill`) both stop a running plan the safe way
+//! (ramp to rest, vent, recording saved) before the process exits.
 //!
 //! ```text
 //! scr-bridge                                  # the physics twin, http://127.0.0.1:8080
@@ -16,7 +18,7 @@ use clap::{Parser, ValueEnum};
 use scr_bridge::rig::Rig;
 use scr_bridge::rig::serial::SerialRig;
 use scr_bridge::rig::twin::TwinRig;
-use scr_bridge::server::{Bridge, BridgeConfig, new_token};
+use scr_bridge::server::{Bridge, BridgeConfig, new_token, shutdown_signal};
 
 /// Which rig to drive.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -54,6 +56,11 @@ struct Args {
     /// Another allowed WebSocket Origin (repeatable); the bridge's own origins always are.
     #[arg(long)]
     allow_origin: Vec<String>,
+    /// Another name the bridge answers to, as `name:port` in the Host header (repeatable),
+    /// e.g. `lab-pc.local:8080` when it listens beyond loopback. Requests naming any other
+    /// host are refused (DNS rebinding).
+    #[arg(long)]
+    allow_host: Vec<String>,
     /// Abort a streaming plan when the controller's heartbeats stop this long (ms).
     #[arg(long, default_value_t = 1000)]
     heartbeat_timeout_ms: u64,
@@ -81,6 +88,20 @@ fn twin_config(path: Option<&std::path::Path>) -> anyhow::Result<scr_core::twin:
     };
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the twin config {}", path.display()))?;
     scr_core::twin::TwinConfig::from_toml(&text).with_context(|| format!("--twin-config {}", path.display()))
+}
+
+/// The process's soft limit on open files (`ulimit -n`).
+#[cfg(unix)]
+fn open_file_limit() -> Option<u64> {
+    let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: getrlimit only writes the one struct it is given, which we own.
+    let ok = unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) } == 0;
+    ok.then_some(r.rlim_cur as u64)
+}
+
+#[cfg(not(unix))]
+fn open_file_limit() -> Option<u64> {
+    None
 }
 
 fn open_serial(path: &str, baud: u32, kind: &str) -> anyhow::Result<Box<dyn Rig>> {
@@ -170,7 +191,16 @@ async fn run(args: Args) -> anyhow::Result<()> {
     config.static_dir = args.static_dir.clone();
     config.recordings_dir = args.recordings_dir.clone();
     config.allowed_origins = args.allow_origin.clone();
+    config.allowed_hosts = args.allow_host.clone();
     config.heartbeat_timeout = Duration::from_millis(args.heartbeat_timeout_ms);
+    if let Some(n) = open_file_limit() {
+        config.fit_open_files(n);
+        tracing::info!(
+            "open-file limit {n}: at most {} connections and {} clients at once",
+            config.max_connections,
+            config.max_sessions
+        );
+    }
     config.limits.max_step_change = args.max_step_change;
     if !args.static_dir.join("index.html").is_file() {
         tracing::warn!(
@@ -189,10 +219,9 @@ async fn run(args: Args) -> anyhow::Result<()> {
     println!("open {}", bridge.url());
     use std::io::Write;
     std::io::stdout().flush()?;
-    tokio::signal::ctrl_c()
-        .await
-        .context("waiting for Ctrl-C")?;
-    println!("shutting down: venting first");
+    let signal = shutdown_signal().await.context("waiting for SIGINT or SIGTERM")?;
+    println!("{signal}: shutting down: a running plan ramps to rest, vents and is recorded first");
+    std::io::stdout().flush()?;
     bridge.shutdown().await;
     if let Some(mut c) = emulator {
         let _ = c.kill();

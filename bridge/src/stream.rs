@@ -1,6 +1,8 @@
 //! The 50 Hz executor: a dedicated thread owns the rig and streams a plan on absolute
-//! deadlines (`start + k dt`, never sleep-after-work, so the schedule cannot drift), polls
-//! for abort between steps, ramps to rest and vents on every early stop, and records the run.
+//! deadlines (`start + k dt`, never sleep-after-work, so the schedule cannot drift). Before
+//! every step it checks that the run may go on: no abort, vent or shutdown was asked for,
+//! the run's controller is still connected and in control, and its heartbeats are fresh.
+//! Every early stop ramps to rest within the rate limit and vents; every run is recorded.
 
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex};
@@ -8,29 +10,49 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::broadcast;
 
-use crate::protocol::{RigState, RigStatus, ServerMessage, Timing, encode_server};
+use crate::protocol::{RigState, RigStatus, RunStart, ServerMessage, Timing, encode_server};
 use crate::recordings::{RecordingStore, RunLog};
 use crate::rig::{Rig, RigInfo};
+use crate::safety::ramp_to_rest;
+use crate::state::{Control, lock};
 
-/// Steps of the ramp from the last setpoint to rest before venting (4 x 20 ms = 80 ms, so
-/// chambers are at rest and vented within 100 ms of the stop).
-pub const RAMP_STEPS: usize = 4;
+/// What the executor needs to know of the bridge's settings.
+#[derive(Clone, Debug)]
+pub struct StreamConfig {
+    /// Step, s.
+    pub dt: f64,
+    /// Rest pressure per channel, bar (the ramp's end).
+    pub rest: Vec<f64>,
+    /// The rate limit plans respect, bar per step; the ramp to rest respects it too.
+    pub max_step_change: f64,
+    /// A run stops when its controller's heartbeats are older than this.
+    pub heartbeat_timeout: Duration,
+}
+
+/// A run to stream: a checked plan and the session that started it.
+#[derive(Clone, Debug)]
+pub struct Run {
+    /// Plan id.
+    pub plan_id: String,
+    /// Pressures per step, bar (already checked against the limits).
+    pub pressures: Arc<Vec<Vec<f64>>>,
+    /// Session id of the controller that started it: the run stops the step after that
+    /// session is no longer in control.
+    pub owner: u64,
+    /// From rest (settle first) or from the current state.
+    pub start: RunStart,
+}
 
 /// Commands to the executor thread.
 #[derive(Debug)]
 pub enum Command {
-    /// Stream a validated plan.
-    Execute {
-        /// Plan id.
-        plan_id: String,
-        /// Pressures per step, bar.
-        pressures: Vec<Vec<f64>>,
-    },
+    /// Stream a run (sent by [`Executor::execute`] only).
+    Execute(Run),
     /// Stop now (ramp to rest and vent); the reason goes into the completion message.
     Abort(String),
     /// Vent now.
     Vent,
-    /// Vent and end the thread.
+    /// Ramp to rest, vent, record, and end the thread.
     Shutdown,
 }
 
@@ -40,6 +62,7 @@ pub struct Executor {
     tx: Sender<Command>,
     state: Arc<Mutex<RigState>>,
     info: RigInfo,
+    events: Events,
 }
 
 /// Broadcast of encoded server messages (telemetry, rig status, completion) to every client.
@@ -48,28 +71,45 @@ pub type Events = broadcast::Sender<Arc<str>>;
 impl Executor {
     /// Starts the thread that owns `rig`.
     pub fn start(
-        mut rig: Box<dyn Rig>,
-        dt: f64,
-        rest: Vec<f64>,
+        rig: Box<dyn Rig>,
+        config: StreamConfig,
+        control: Arc<Control>,
         events: Events,
         store: Arc<RecordingStore>,
-    ) -> (Self, std::thread::JoinHandle<()>) {
+    ) -> std::io::Result<(Self, std::thread::JoinHandle<()>)> {
         let (tx, rx) = std::sync::mpsc::channel();
         let state = Arc::new(Mutex::new(RigState::Idle));
         let info = rig.info();
-        let st = state.clone();
-        let inf = info.clone();
+        let streamer = Streamer {
+            rig,
+            rx,
+            config,
+            control,
+            events: events.clone(),
+            store,
+            state: state.clone(),
+            info: info.clone(),
+        };
         let handle = std::thread::Builder::new()
             .name("scr-stream".into())
-            .spawn(move || {
-                // Start vented.
-                if let Err(e) = rig.vent() {
-                    tracing::error!("initial vent failed: {e}");
-                }
-                run(rig.as_mut(), &rx, dt, &rest, &events, &store, &st, &inf);
-            })
-            .expect("spawn the streaming thread");
-        (Self { tx, state, info }, handle)
+            .spawn(move || streamer.serve())?;
+        Ok((Self { tx, state, info, events }, handle))
+    }
+
+    /// Starts `run` if the rig is idle, else returns the state it is in. The state becomes
+    /// `streaming` here, at once, not when the thread picks the run up: a client that
+    /// leaves right after `execute` finds a run to abort, and a second `execute` is busy.
+    pub fn execute(&self, run: Run) -> Result<(), RigState> {
+        {
+            let mut s = lock(&self.state);
+            if *s != RigState::Idle {
+                return Err(*s);
+            }
+            *s = RigState::Streaming;
+        }
+        broadcast_status(&self.events, &self.info, RigState::Streaming);
+        self.send(Command::Execute(run));
+        Ok(())
     }
 
     /// Sends a command (ignored if the thread has ended).
@@ -79,16 +119,12 @@ impl Executor {
 
     /// The rig's state.
     pub fn state(&self) -> RigState {
-        *self.state.lock().expect("state lock")
+        *lock(&self.state)
     }
 
     /// The rig's description and state.
     pub fn status(&self) -> RigStatus {
-        RigStatus {
-            kind: self.info.kind.clone(),
-            firmware: self.info.firmware.clone(),
-            state: self.state(),
-        }
+        status(&self.info, self.state())
     }
 
     /// The rig's description.
@@ -97,20 +133,21 @@ impl Executor {
     }
 }
 
-fn set_state(state: &Mutex<RigState>, s: RigState, events: &Events, info: &RigInfo) {
-    *state.lock().expect("state lock") = s;
-    let msg = ServerMessage::RigStatus {
-        rig: RigStatus {
-            kind: info.kind.clone(),
-            firmware: info.firmware.clone(),
-            state: s,
-        },
-    };
+fn status(info: &RigInfo, state: RigState) -> RigStatus {
+    RigStatus {
+        kind: info.kind.clone(),
+        firmware: info.firmware.clone(),
+        state,
+    }
+}
+
+fn broadcast_status(events: &Events, info: &RigInfo, state: RigState) {
+    let msg = ServerMessage::RigStatus { rig: status(info, state) };
     let _ = events.send(encode_server(&msg).into());
 }
 
+/// Sleeps to just before the deadline, then spins: OS sleeps overshoot by up to ~1 ms.
 fn sleep_until(deadline: Instant) {
-    // Sleep to just before the deadline, then spin: OS sleeps overshoot by up to ~1 ms.
     loop {
         let now = Instant::now();
         if now >= deadline {
@@ -125,165 +162,206 @@ fn sleep_until(deadline: Instant) {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn run(
-    rig: &mut dyn Rig,
-    rx: &Receiver<Command>,
-    dt: f64,
-    rest: &[f64],
-    events: &Events,
-    store: &RecordingStore,
-    state: &Mutex<RigState>,
-    info: &RigInfo,
-) {
-    loop {
-        let cmd = match rx.recv_timeout(Duration::from_millis(500)) {
-            Ok(c) => c,
-            Err(RecvTimeoutError::Timeout) => continue,
-            Err(RecvTimeoutError::Disconnected) => Command::Shutdown,
-        };
-        match cmd {
-            Command::Execute { plan_id, pressures } => {
-                let shutdown = stream(
-                    rig, rx, dt, rest, &plan_id, &pressures, events, store, state, info,
-                );
-                if shutdown {
+/// Why a run stopped before its end.
+#[derive(Debug)]
+enum Stop {
+    /// Abort, vent, controller lost, heartbeats missed: ramp to rest, vent.
+    Early(String),
+    /// The bridge shuts down: ramp to rest, vent, and end the thread.
+    Shutdown,
+    /// The rig failed: no ramp is possible, vent is tried.
+    RigLost(String),
+}
+
+/// What playing a plan left behind.
+struct Played {
+    lateness_ms: Vec<f64>,
+    stop: Option<Stop>,
+    /// The last setpoint sent (the ramp starts there).
+    last: Vec<f64>,
+}
+
+/// The thread's side: owns the rig.
+struct Streamer {
+    rig: Box<dyn Rig>,
+    rx: Receiver<Command>,
+    config: StreamConfig,
+    control: Arc<Control>,
+    events: Events,
+    store: Arc<RecordingStore>,
+    state: Arc<Mutex<RigState>>,
+    info: RigInfo,
+}
+
+impl Streamer {
+    /// The thread's loop: start vented, then serve commands until shutdown.
+    fn serve(mut self) {
+        if let Err(e) = self.rig.vent() {
+            tracing::error!("initial vent failed: {e}");
+        }
+        loop {
+            let cmd = match self.rx.recv_timeout(Duration::from_millis(500)) {
+                Ok(c) => c,
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => Command::Shutdown,
+            };
+            match cmd {
+                Command::Execute(run) => {
+                    if self.stream(run) {
+                        return;
+                    }
+                }
+                Command::Abort(_) | Command::Vent => self.vent(),
+                Command::Shutdown => {
+                    let _ = self.rig.vent();
+                    tracing::info!("rig vented; streaming thread ends");
                     return;
                 }
             }
-            Command::Abort(_) | Command::Vent => {
-                if let Err(e) = rig.vent() {
-                    tracing::error!("vent failed: {e}");
-                    set_state(state, RigState::Disconnected, events, info);
-                }
-            }
-            Command::Shutdown => {
-                let _ = rig.vent();
-                tracing::info!("rig vented; streaming thread ends");
-                return;
-            }
         }
     }
-}
 
-/// Streams one plan; returns whether a shutdown was requested.
-#[allow(clippy::too_many_arguments)]
-fn stream(
-    rig: &mut dyn Rig,
-    rx: &Receiver<Command>,
-    dt: f64,
-    rest: &[f64],
-    plan_id: &str,
-    plan: &[Vec<f64>],
-    events: &Events,
-    store: &RecordingStore,
-    state: &Mutex<RigState>,
-    info: &RigInfo,
-) -> bool {
-    set_state(state, RigState::Streaming, events, info);
-    let mut log = RunLog::new(info.channels, dt);
-    match rig.observe() {
-        Ok(s) => log.push(rest, &s),
-        Err(e) => tracing::warn!("no initial observation: {e}"),
+    fn set_state(&self, s: RigState) {
+        *lock(&self.state) = s;
+        broadcast_status(&self.events, &self.info, s);
     }
-    let period = Duration::from_secs_f64(dt);
-    let start = Instant::now();
-    let mut lateness = Vec::with_capacity(plan.len());
-    let mut reason: Option<String> = None;
-    let mut shutdown = false;
-    let mut lost = false;
-    let mut last = rest.to_vec();
-    for (k, sp) in plan.iter().enumerate() {
-        let deadline = start + period * k as u32;
-        sleep_until(deadline);
-        match rx.try_recv() {
-            Ok(Command::Abort(why)) => reason = Some(why),
-            Ok(Command::Vent) => reason = Some("vent requested".into()),
-            Ok(Command::Shutdown) => {
-                reason = Some("bridge shutting down".into());
-                shutdown = true;
-            }
-            Ok(Command::Execute { .. }) => tracing::warn!("execute while streaming ignored"),
-            Err(_) => {}
+
+    fn vent(&mut self) {
+        if let Err(e) = self.rig.vent() {
+            tracing::error!("vent failed: {e}");
+            self.set_state(RigState::Disconnected);
         }
-        if reason.is_some() {
-            break;
+    }
+
+    /// Streams one run, then ramps, vents, records and reports; returns whether the bridge
+    /// is shutting down.
+    fn stream(&mut self, run: Run) -> bool {
+        let mut log = RunLog::new(self.info.channels, self.config.dt);
+        if run.start == RunStart::Rest
+            && let Err(e) = self.rig.settle()
+        {
+            tracing::warn!("the rig did not settle before the run: {e}");
         }
-        lateness.push(deadline.elapsed().as_secs_f64() * 1e3);
-        match rig.tick(sp) {
-            Ok(sample) => {
-                last = sp.clone();
-                let msg = ServerMessage::Telemetry {
-                    t: k as f64 * dt,
-                    step: k,
-                    commanded: sp.clone(),
-                    measured: sample.measured.clone(),
-                    frame: sample.frame.clone(),
-                };
-                let _ = events.send(encode_server(&msg).into());
-                log.push(sp, &sample);
-            }
-            Err(e) => {
-                tracing::error!("rig failed at step {k}: {e}");
-                reason = Some(format!("rig lost at step {k}: {e}"));
-                lost = true;
+        match self.rig.observe() {
+            Ok(s) => log.push(&self.config.rest, &s),
+            Err(e) => tracing::warn!("no initial observation: {e}"),
+        }
+        let mut played = self.play(&run, &mut log);
+        let mut lost = matches!(played.stop, Some(Stop::RigLost(_)));
+        if played.stop.is_some() && !lost {
+            self.set_state(RigState::Venting);
+            lost = !self.ramp_down(&played.last, &mut log);
+        }
+        if let Err(e) = self.rig.vent() {
+            tracing::error!("vent failed: {e}");
+            lost = true;
+        }
+        let recording_id = self.store.save(&run.plan_id, &log).unwrap_or_else(|e| {
+            tracing::error!("cannot save the recording of {}: {e:#}", run.plan_id);
+            String::new()
+        });
+        let shutdown = matches!(played.stop, Some(Stop::Shutdown));
+        let reason = played.stop.map(|s| match s {
+            Stop::Early(why) | Stop::RigLost(why) => why,
+            Stop::Shutdown => "bridge shutting down".to_owned(),
+        });
+        let msg = ServerMessage::Completed {
+            plan_id: run.plan_id.clone(),
+            recording_id,
+            steps: played.lateness_ms.len(),
+            aborted: reason.is_some(),
+            reason,
+            timing: timing(&mut played.lateness_ms),
+        };
+        // The rig is ready again before anyone hears that the plan is done.
+        self.set_state(if lost { RigState::Disconnected } else { RigState::Idle });
+        let _ = self.events.send(encode_server(&msg).into());
+        shutdown
+    }
+
+    /// Sends the plan's setpoints on their deadlines until its end or a stop.
+    fn play(&mut self, run: &Run, log: &mut RunLog) -> Played {
+        let period = Duration::from_secs_f64(self.config.dt);
+        let mut played = Played {
+            lateness_ms: Vec::with_capacity(run.pressures.len()),
+            stop: None,
+            last: self.config.rest.clone(),
+        };
+        let start = Instant::now();
+        for (k, sp) in run.pressures.iter().enumerate() {
+            let deadline = start + period * k as u32;
+            sleep_until(deadline);
+            if let Some(stop) = self.must_stop(run.owner) {
+                played.stop = Some(stop);
                 break;
             }
-        }
-    }
-    let aborted = reason.is_some();
-    if aborted && !lost {
-        // Ramp from the last setpoint to rest, then vent (within 100 ms in all).
-        set_state(state, RigState::Venting, events, info);
-        let t0 = Instant::now();
-        for r in 1..=RAMP_STEPS {
-            let a = r as f64 / RAMP_STEPS as f64;
-            let sp: Vec<f64> = last
-                .iter()
-                .zip(rest)
-                .map(|(l, z)| l + a * (z - l))
-                .collect();
-            sleep_until(t0 + period * (r as u32 - 1));
-            match rig.tick(&sp) {
-                Ok(s) => log.push(&sp, &s),
+            played.lateness_ms.push(deadline.elapsed().as_secs_f64() * 1e3);
+            match self.rig.tick(sp) {
+                Ok(sample) => {
+                    played.last.clone_from(sp);
+                    let msg = ServerMessage::Telemetry {
+                        t: k as f64 * self.config.dt,
+                        step: k,
+                        commanded: sp.clone(),
+                        measured: sample.measured.clone(),
+                        frame: sample.frame.clone(),
+                    };
+                    let _ = self.events.send(encode_server(&msg).into());
+                    log.push(sp, &sample);
+                }
                 Err(e) => {
-                    tracing::error!("rig failed while ramping to rest: {e}");
-                    lost = true;
+                    tracing::error!("rig failed at step {k}: {e}");
+                    played.stop = Some(Stop::RigLost(format!("rig lost at step {k}: {e}")));
                     break;
                 }
             }
         }
+        played
     }
-    if let Err(e) = rig.vent() {
-        tracing::error!("vent failed: {e}");
-        lost = true;
+
+    /// Whether the run of `owner` must stop before its next step, and why.
+    fn must_stop(&self, owner: u64) -> Option<Stop> {
+        match self.rx.try_recv() {
+            Ok(Command::Abort(why)) => return Some(Stop::Early(why)),
+            Ok(Command::Vent) => return Some(Stop::Early("vent requested".into())),
+            Ok(Command::Shutdown) => return Some(Stop::Shutdown),
+            // `Executor::execute` refuses a second run while one streams.
+            Ok(Command::Execute(_)) => tracing::error!("a second run was queued; ignored"),
+            Err(_) => {}
+        }
+        if !self.control.is(owner) {
+            tracing::warn!("the controlling client is gone: ramping to rest and venting");
+            return Some(Stop::Early("controlling client lost".into()));
+        }
+        if self.control.since_beat() > self.config.heartbeat_timeout {
+            // A frozen client loses control as well as its run: it must reconnect.
+            self.control.release(owner);
+            tracing::warn!(
+                "heartbeats missed for {:?}: ramping to rest, venting, control revoked",
+                self.config.heartbeat_timeout
+            );
+            return Some(Stop::Early("heartbeats missed".into()));
+        }
+        None
     }
-    let recording_id = store.save(plan_id, &log).unwrap_or_else(|e| {
-        tracing::error!("cannot save the recording of {plan_id}: {e:#}");
-        String::new()
-    });
-    let timing = timing(&mut lateness);
-    let msg = ServerMessage::Completed {
-        plan_id: plan_id.to_owned(),
-        recording_id,
-        steps: lateness.len(),
-        aborted,
-        reason,
-        timing,
-    };
-    // The rig is ready again before anyone hears that the plan is done.
-    set_state(
-        state,
-        if lost {
-            RigState::Disconnected
-        } else {
-            RigState::Idle
-        },
-        events,
-        info,
-    );
-    let _ = events.send(encode_server(&msg).into());
-    shutdown
+
+    /// Ramps from `last` to rest on the 50 Hz schedule; returns false if the rig failed.
+    fn ramp_down(&mut self, last: &[f64], log: &mut RunLog) -> bool {
+        let period = Duration::from_secs_f64(self.config.dt);
+        let t0 = Instant::now();
+        let ramp = ramp_to_rest(last, &self.config.rest, self.config.max_step_change);
+        for (r, sp) in ramp.iter().enumerate() {
+            sleep_until(t0 + period * r as u32);
+            match self.rig.tick(sp) {
+                Ok(s) => log.push(sp, &s),
+                Err(e) => {
+                    tracing::error!("rig failed while ramping to rest: {e}");
+                    return false;
+                }
+            }
+        }
+        true
+    }
 }
 
 fn timing(lateness: &mut [f64]) -> Option<Timing> {

@@ -66,7 +66,7 @@ fn run_and_interrupt(rig: &str) {
     let code = child.wait().unwrap();
     assert!(code.success(), "exit {code:?}");
     assert!(
-        rest.contains("shutting down: venting first") && rest.contains("vented; bye"),
+        rest.contains("SIGINT: shutting down") && rest.contains("vented; bye"),
         "{rest}"
     );
 }

@@ -231,11 +231,15 @@ async fn happy_path_streams_records_and_serves() {
         "vented at start and after the plan"
     );
     let id = done["recording_id"].as_str().unwrap().to_owned();
-    let (code, list) = http_get(addr, "/recordings").await;
+    // Recordings are behind the token (camera frames and pressures).
+    assert_eq!(http_get(addr, "/recordings").await.0, 401);
+    assert_eq!(http_get(addr, &format!("/recordings/{id}.npz")).await.0, 401);
+    assert_eq!(http_get(addr, "/recordings?token=wrong").await.0, 401);
+    let (code, list) = http_get(addr, &format!("/recordings?token={TOKEN}")).await;
     assert_eq!(code, 200);
     let list: Value = serde_json::from_slice(&list).unwrap();
     assert_eq!(list["recordings"], json!([id.clone()]));
-    let (code, npz) = http_get(addr, &format!("/recordings/{id}.npz")).await;
+    let (code, npz) = http_get(addr, &format!("/recordings/{id}.npz?token={TOKEN}")).await;
     assert_eq!(code, 200);
     let rec = scr_core::data::Recording::from_npz(&npz).unwrap();
     assert_eq!(
@@ -253,7 +257,7 @@ async fn happy_path_streams_records_and_serves() {
         "the twin's measured pressure follows the plan"
     );
     assert_eq!(rec.trajectory_time.as_ref().unwrap()[0], 0.0);
-    assert_eq!(http_get(addr, "/recordings/nope.npz").await.0, 404);
+    assert_eq!(http_get(addr, &format!("/recordings/nope.npz?token={TOKEN}")).await.0, 404);
     lab.bridge.shutdown().await;
 }
 
@@ -353,20 +357,32 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
             "bad_message",
             "plan id",
         ),
-        (
-            format!(
-                "{{\"v\":1,\"type\":\"abort\",\"pad\":\"{}\"}}",
-                "x".repeat(5 << 20)
-            ),
-            "too_large",
-            "exceeds the limit",
-        ),
     ];
     for (text, code, needle) in cases {
         c.send(Message::text(text)).await.unwrap();
         let e = expect(&mut c, "error", 10).await;
         assert_eq!(e["code"], code, "{e}");
         assert!(e["message"].as_str().unwrap().contains(needle), "{e}");
+    }
+    // Over the size limit: `too_large`, and that connection ends (the rest of the message is
+    // drained so the client reads the error); 5 MB and 20 MB alike (20 MB used to be closed
+    // as `bad_message`).
+    for size in [5usize << 20, 20 << 20] {
+        let big = ws(addr, TOKEN).await;
+        let (mut tx, mut rx) = big.split();
+        tx.send(Message::text(json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"}).to_string())).await.unwrap();
+        let pad = format!("{{\"v\":1,\"type\":\"abort\",\"pad\":\"{}\"}}", "x".repeat(size));
+        let writer = tokio::spawn(async move { tx.send(Message::text(pad)).await });
+        let e = loop {
+            let Some(Ok(Message::Text(t))) = rx.next().await else { panic!("no error for {size} bytes") };
+            let v: Value = serde_json::from_str(t.as_str()).unwrap();
+            if v["type"] == "error" {
+                break v;
+            }
+        };
+        assert_eq!(e["code"], "too_large", "{size}: {e}");
+        assert!(e["message"].as_str().unwrap().contains("exceeds the limit"), "{e}");
+        let _ = writer.await;
     }
     // Plans that violate limits: every violation with step and channel; execute refuses.
     let mut bad = ramp(10, 0.3);
@@ -431,7 +447,7 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
     send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"again","dt":0.01,"pressures":ramp(10, 0.2)})).await;
     assert_eq!(expect(&mut c, "validation", 5).await["ok"], false);
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"again"})).await;
-    assert_eq!(expect(&mut c, "error", 5).await["code"], "unknown_plan");
+    assert_eq!(expect(&mut c, "error", 5).await["code"], "plan_rejected");
     // A second controller observes; observers cannot drive.
     let mut o = ws(addr, TOKEN).await;
     send(
@@ -441,7 +457,9 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
     .await;
     assert_eq!(expect(&mut o, "error", 5).await["code"], "not_controller");
     assert_eq!(expect(&mut o, "welcome", 5).await["role"], "observe");
-    send(&mut o, json!({"v":1,"type":"vent"})).await;
+    send(&mut o, json!({"v":1,"type":"upload_plan","plan_id":"o1","dt":0.02,"pressures":ramp(10, 0.2)})).await;
+    assert_eq!(expect(&mut o, "error", 5).await["code"], "not_controller");
+    send(&mut o, json!({"v":1,"type":"execute","plan_id":"again"})).await;
     assert_eq!(expect(&mut o, "error", 5).await["code"], "not_controller");
     tokio::time::sleep(Duration::from_millis(100)).await;
     assert_eq!(
@@ -488,7 +506,7 @@ async fn a_killed_client_or_missed_heartbeats_ramp_to_rest_and_vent() {
     assert!(lab.vents.load(Ordering::SeqCst) > vents_before);
     let id = done["recording_id"].as_str().unwrap();
     let rec = scr_core::data::Recording::from_npz(
-        &http_get(addr, &format!("/recordings/{id}.npz")).await.1,
+        &http_get(addr, &format!("/recordings/{id}.npz?token={TOKEN}")).await.1,
     )
     .unwrap();
     let n = rec.len();
@@ -497,8 +515,15 @@ async fn a_killed_client_or_missed_heartbeats_ramp_to_rest_and_vent() {
         last.iter().all(|p| (p - 0.001).abs() < 1e-9),
         "the recording ends with the ramp at rest: {last:?}"
     );
-    // Missed heartbeats: the controller stays connected but silent.
+    // Missed heartbeats: the controller stays connected but silent. (Plans live as long as
+    // the session that uploaded them: a new session uploads again.)
     let mut c = controller(addr).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"long","dt":0.02,"pressures":ramp(400, 0.5)}),
+    )
+    .await;
+    expect(&mut c, "validation", 5).await;
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"long"})).await;
     let done = wait_completed(&mut c).await;
     assert_eq!(

@@ -202,8 +202,10 @@ async fn the_bridge_streams_to_the_emulator_and_survives_its_death() {
     let up = json!({"v":1,"type":"upload_plan","plan_id":"e2","dt":0.02,"pressures":plan});
     c.send(Message::text(up.to_string())).await.unwrap();
     expect(&mut c, "validation").await;
+    // From where e1 left the robot: a run from rest would first wait out the serial rig's
+    // settling time (6 s after the last pressurised setpoint).
     c.send(Message::text(
-        json!({"v":1,"type":"execute","plan_id":"e2"}).to_string(),
+        json!({"v":1,"type":"execute","plan_id":"e2","start":"current"}).to_string(),
     ))
     .await
     .unwrap();

@@ -9,6 +9,7 @@
 //! {"v":1,"type":"upload_plan","plan_id":"p1","dt":0.02,"pressures":[[0.001,0.2,0.0,0.1],[0.001,0.21,0.0,0.1]]}
 //! {"v":1,"type":"validate","plan_id":"p1"}
 //! {"v":1,"type":"execute","plan_id":"p1"}
+//! {"v":1,"type":"execute","plan_id":"p1","start":"current"}
 //! {"v":1,"type":"abort"}
 //! {"v":1,"type":"vent"}
 //! {"v":1,"type":"heartbeat","seq":17}
@@ -22,6 +23,17 @@
 //! {"v":1,"type":"validation","plan_id":"p1","ok":false,"violations":[{"step":3,"channel":2,"code":"above_max","message":"1.2 bar > 0.9 bar"}]}
 //! {"v":1,"type":"telemetry","t":1.24,"step":62,"commanded":[0.1,0.2,0.0,0.1],"measured":[0.09,0.19,0.0,0.1]}
 //! ```
+//!
+//! A message is refused (with a stable `code`, the connection kept) when it is not JSON,
+//! repeats a key, names a field its type does not have, or lacks `"v": 1`; a message over
+//! [`MAX_MESSAGE_BYTES`] is refused as `too_large` and the connection closed. Only the
+//! controlling client may upload, validate and execute; any authenticated client may
+//! `abort` and `vent` (an emergency stop from a second window). Plans are checked once on
+//! upload and live as long as the session that uploaded them (at most 8, the oldest
+//! forgotten first); a re-upload under the same id replaces the plan, also when it is
+//! rejected. A run starts from rest
+//! (the rig waits, vented, until the robot has settled) unless `execute` says
+//! `"start":"current"`.
 //!
 //! With the twin rig, telemetry also carries `"frame"`: the camera image, 1024 uint8 values
 //! (32 x 32, row-major, row 0 at the robot's base). Recordings of executed plans are listed
@@ -77,20 +89,44 @@ pub enum ClientMessage {
         /// Plan id.
         plan_id: String,
     },
-    /// Validate and stream a stored plan at 50 Hz.
+    /// Stream a stored, valid plan at 50 Hz (controller only).
     Execute {
         /// Plan id.
         plan_id: String,
+        /// Where the run starts: from rest (the default: the rig waits until the robot has
+        /// settled, vented) or from wherever the last run left it.
+        #[serde(default, skip_serializing_if = "RunStart::is_rest")]
+        start: RunStart,
     },
-    /// Stop streaming, ramp to rest and vent.
-    Abort,
-    /// Vent all chambers now.
-    Vent,
+    /// Stop streaming, ramp to rest and vent. Any authenticated client may stop the rig
+    /// (an emergency stop from a second window); only the controller can start it.
+    /// An empty struct variant, not a unit one, so that unknown fields are refused.
+    Abort {},
+    /// Vent all chambers now (any authenticated client; while streaming it is an abort).
+    Vent {},
     /// Liveness; the bridge vents if a controlling client's heartbeats stop.
     Heartbeat {
         /// Sequence number (echoed in logs only).
         seq: u64,
     },
+}
+
+/// Where an executed plan starts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunStart {
+    /// From rest: vented and settled (the robot hangs still), as the paper's runs start.
+    #[default]
+    Rest,
+    /// From the current state (e.g. a run continuing a previous one).
+    Current,
+}
+
+impl RunStart {
+    /// Whether this is the default, [`RunStart::Rest`] (not written on the wire).
+    pub fn is_rest(&self) -> bool {
+        *self == RunStart::Rest
+    }
 }
 
 /// The rig's limits.
@@ -275,6 +311,12 @@ struct Envelope<T> {
     body: T,
 }
 
+/// Only the version of a message (every other field skipped without being built).
+#[derive(Deserialize)]
+struct VersionOnly {
+    v: Option<serde_json::Value>,
+}
+
 /// Why a client message was refused.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 #[error("{message}")]
@@ -296,18 +338,27 @@ pub fn decode_client(text: &str) -> Result<ClientMessage, DecodeError> {
             ),
         });
     }
-    let value: serde_json::Value = serde_json::from_str(text).map_err(|e| DecodeError {
+    // Two passes straight from the text, never through `serde_json::Value`: a `Value`
+    // keeps only the last of duplicate keys, so `{"type":"heartbeat","type":"vent"}` would
+    // read as `vent`; the derived deserialisers refuse duplicates and unknown fields.
+    let version: VersionOnly = serde_json::from_str(text).map_err(|e| DecodeError {
         code: ErrorCode::BadMessage,
-        message: format!("not JSON: {e}"),
+        message: if e.is_data() { format!("bad message: {e}") } else { format!("not JSON: {e}") },
     })?;
-    match value.get("v").and_then(serde_json::Value::as_u64) {
-        Some(v) if v == PROTOCOL_VERSION as u64 => {}
-        Some(v) => {
+    match version.v.as_ref().map(|v| v.as_u64()) {
+        Some(Some(v)) if v == PROTOCOL_VERSION as u64 => {}
+        Some(Some(v)) => {
             return Err(DecodeError {
                 code: ErrorCode::BadVersion,
                 message: format!(
                     "protocol version {v} is not supported (this bridge speaks {PROTOCOL_VERSION})"
                 ),
+            });
+        }
+        Some(None) => {
+            return Err(DecodeError {
+                code: ErrorCode::BadVersion,
+                message: format!("protocol version `v` must be the integer {PROTOCOL_VERSION}"),
             });
         }
         None => {
@@ -317,14 +368,12 @@ pub fn decode_client(text: &str) -> Result<ClientMessage, DecodeError> {
             });
         }
     }
-    let mut value = value;
-    if let Some(obj) = value.as_object_mut() {
-        obj.remove("v");
-    }
-    serde_json::from_value(value).map_err(|e| DecodeError {
-        code: ErrorCode::BadMessage,
-        message: format!("bad message: {e}"),
-    })
+    serde_json::from_str::<Envelope<ClientMessage>>(text)
+        .map(|e| e.body)
+        .map_err(|e| DecodeError {
+            code: ErrorCode::BadMessage,
+            message: format!("bad message: {e}"),
+        })
 }
 
 /// Serialises a bridge message with its version.
@@ -382,12 +431,12 @@ mod tests {
             .filter_map(|l| l.trim_start().strip_prefix("//! "))
             .filter(|l| l.starts_with("{\"v\""))
             .collect();
-        assert_eq!(examples.len(), 14);
-        for ex in &examples[..7] {
+        assert_eq!(examples.len(), 15);
+        for ex in &examples[..8] {
             let msg = decode_client(ex).unwrap_or_else(|e| panic!("{ex}: {e}"));
             assert_eq!(decode_client(&encode_client(&msg)).unwrap(), msg);
         }
-        for ex in &examples[7..] {
+        for ex in &examples[8..] {
             let v: serde_json::Value = serde_json::from_str(ex).unwrap();
             let mut body = v.clone();
             body.as_object_mut().unwrap().remove("v");
@@ -431,5 +480,38 @@ mod tests {
             "x".repeat(MAX_MESSAGE_BYTES)
         );
         assert_eq!(decode_client(&big).unwrap_err().code, ErrorCode::TooLarge);
+    }
+
+    #[test]
+    fn duplicate_keys_and_unknown_fields_are_refused() {
+        // A `Value` keeps the last duplicate: this used to read as `vent`.
+        for text in [
+            r#"{"v":1,"type":"heartbeat","type":"vent"}"#,
+            r#"{"v":1,"type":"heartbeat","seq":1,"seq":2}"#,
+            r#"{"v":1,"v":1,"type":"abort"}"#,
+        ] {
+            let e = decode_client(text).unwrap_err();
+            assert_eq!(e.code, ErrorCode::BadMessage, "{text}");
+            assert!(e.message.contains("duplicate field"), "{text}: {}", e.message);
+        }
+        for text in [
+            r#"{"v":1,"type":"abort","force":true}"#,
+            r#"{"v":1,"type":"vent","x":1}"#,
+            r#"{"v":1,"type":"heartbeat","seq":1,"extra":0}"#,
+            r#"{"v":1,"type":"execute","plan_id":"p","speed":2}"#,
+        ] {
+            let e = decode_client(text).unwrap_err();
+            assert!(e.message.contains("unknown field"), "{text}: {}", e.message);
+        }
+        assert_eq!(
+            decode_client(r#"{"v":"1","type":"abort"}"#).unwrap_err().code,
+            ErrorCode::BadVersion
+        );
+        // `start` is optional and defaults to rest; the default is not written.
+        let m = decode_client(r#"{"v":1,"type":"execute","plan_id":"p"}"#).unwrap();
+        assert_eq!(m, ClientMessage::Execute { plan_id: "p".into(), start: RunStart::Rest });
+        assert!(!encode_client(&m).contains("start"));
+        let m = decode_client(r#"{"v":1,"type":"execute","plan_id":"p","start":"current"}"#).unwrap();
+        assert_eq!(m, ClientMessage::Execute { plan_id: "p".into(), start: RunStart::Current });
     }
 }

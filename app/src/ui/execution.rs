@@ -10,7 +10,7 @@ use wasm_bindgen::prelude::*;
 
 use super::Shared;
 use crate::browser::{self, Line};
-use crate::execution::{Link, socket_url, token_from_search};
+use crate::execution::{Link, recording_url, socket_url, token_from_search};
 use crate::plot::COLOURS;
 
 fn send(sh: &Shared, text: &str) -> bool {
@@ -203,7 +203,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                 let aborted = r.aborted.as_ref().map(|a| format!(" — stopped early: {a}")).unwrap_or_default();
                 view! {
                     <span>{format!("{} steps streamed{aborted}; {mse}{timing}. ", r.steps)}</span>
-                    <a id="recording-link" href=format!("recordings/{}.npz", r.recording_id)>{format!("recording {}", r.recording_id)}</a>
+                    <a id="recording-link" href=recording_url(&r.recording_id, &token.get_untracked())>{format!("recording {}", r.recording_id)}</a>
                 }
             }))}</p>
         </section>

@@ -57,6 +57,11 @@ pub trait Rig: Send {
     fn vent(&mut self) -> Result<(), RigError>;
     /// The current measurement without commanding anything (the first recorded frame).
     fn observe(&mut self) -> Result<Sample, RigError>;
+    /// Vents and waits until the robot is at rest, before a run that starts from rest
+    /// (the default; `execute` with `"start":"current"` skips it). The default only vents.
+    fn settle(&mut self) -> Result<(), RigError> {
+        self.vent()
+    }
 }
 
 /// Checks a setpoint against the rig before it is sent: one finite value per channel in

@@ -17,6 +17,10 @@ pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_millis(1000);
 /// Longest wait for a measurement after a setpoint.
 pub const MEASUREMENT_TIMEOUT: Duration = Duration::from_millis(60);
 
+/// How long a run from rest waits after the last pressurised setpoint, vented: the robot's
+/// slowest mode decays in about 1.2 s (the twin's), so after 6 s it hangs still.
+pub const SETTLE_TIME: Duration = Duration::from_secs(6);
+
 /// A byte stream to the firmware with a short read timeout (a serial port or a pty).
 pub trait Port: Read + Write + Send {}
 impl<T: Read + Write + Send> Port for T {}
@@ -28,6 +32,9 @@ pub struct SerialRig {
     seq: u32,
     info: RigInfo,
     last: Vec<f64>,
+    /// When a setpoint above rest was last sent (a run from rest waits [`SETTLE_TIME`]).
+    pressurised_at: Option<Instant>,
+    settle_time: Duration,
 }
 
 impl SerialRig {
@@ -66,6 +73,8 @@ impl SerialRig {
                             reader,
                             seq: 0,
                             last: vec![0.0; channels],
+                            pressurised_at: None,
+                            settle_time: SETTLE_TIME,
                             info,
                         });
                     }
@@ -80,6 +89,12 @@ impl SerialRig {
                 )));
             }
         }
+    }
+
+    /// Another settling time than [`SETTLE_TIME`] (a stiffer robot, or a test).
+    pub fn with_settle_time(mut self, t: Duration) -> Self {
+        self.settle_time = t;
+        self
     }
 
     fn wait_measurement(&mut self, seq: u32) -> Result<Vec<f64>, RigError> {
@@ -166,6 +181,9 @@ impl Rig for SerialRig {
                 mbar,
             },
         )?;
+        if setpoint.iter().any(|&p| p > 0.02) {
+            self.pressurised_at = Some(Instant::now());
+        }
         let measured = self.wait_measurement(self.seq)?;
         Ok(Sample {
             measured,
@@ -177,6 +195,20 @@ impl Rig for SerialRig {
     fn vent(&mut self) -> Result<(), RigError> {
         self.seq = self.seq.wrapping_add(1);
         write_frame(&mut self.port, &Frame::Vent { seq: self.seq })
+    }
+
+    /// Vents and waits out the rest of the settling time (the firmware keeps the valves
+    /// open while no setpoints come).
+    fn settle(&mut self) -> Result<(), RigError> {
+        self.vent()?;
+        if let Some(t) = self.pressurised_at {
+            let until = t + self.settle_time;
+            if let Some(left) = until.checked_duration_since(Instant::now()) {
+                tracing::info!("waiting {left:.1?} for the robot to settle before the run");
+                std::thread::sleep(left);
+            }
+        }
+        Ok(())
     }
 
     fn observe(&mut self) -> Result<Sample, RigError> {

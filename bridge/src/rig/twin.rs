@@ -21,6 +21,8 @@ pub struct TwinRig {
     info: RigInfo,
     /// Wall time up to which the twin has been simulated.
     clock: Instant,
+    /// Frames simulated since the last setpoint of a run (the robot's time to relax).
+    idle_frames: usize,
 }
 
 impl TwinRig {
@@ -36,6 +38,7 @@ impl TwinRig {
         Ok(Self {
             twin,
             clock: Instant::now(),
+            idle_frames: 0,
             obs: Observation::default(),
             info: RigInfo {
                 kind: "twin".into(),
@@ -49,9 +52,11 @@ impl TwinRig {
     /// Simulates the wall time since the last step (at most [`MAX_IDLE`]).
     fn catch_up(&mut self) {
         let idle = self.clock.elapsed().min(MAX_IDLE);
-        for _ in 0..(idle.as_secs_f64() / FRAME_DT).floor() as usize {
+        let frames = (idle.as_secs_f64() / FRAME_DT).floor() as usize;
+        for _ in 0..frames {
             self.twin.advance();
         }
+        self.idle_frames += frames;
         self.clock = Instant::now();
     }
 
@@ -79,6 +84,7 @@ impl Rig for TwinRig {
         self.twin.advance();
         // A tick is one step of the run's own 50 Hz schedule, not idle time.
         self.clock = Instant::now();
+        self.idle_frames = 0;
         Ok(self.sample())
     }
 
@@ -93,11 +99,39 @@ impl Rig for TwinRig {
         self.catch_up();
         Ok(self.sample())
     }
+
+    /// Vented, the twin relaxes for the rest of [`MAX_IDLE`] since the last run's last
+    /// setpoint, simulated at once (a lab would wait that long; the twin need not).
+    fn settle(&mut self) -> Result<(), RigError> {
+        self.vent()?;
+        let need = (MAX_IDLE.as_secs_f64() / FRAME_DT).round() as usize;
+        while self.idle_frames < need {
+            self.twin.advance();
+            self.idle_frames += 1;
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_from_rest_starts_from_the_rest_state_right_after_an_abort() {
+        let mut rig = TwinRig::new(2).unwrap();
+        let rest = rig.observe().unwrap();
+        for _ in 0..100 {
+            rig.tick(&[0.0, 0.0, 0.6, 0.3]).unwrap();
+        }
+        rig.vent().unwrap();
+        // No wall time passes: settling is simulated.
+        rig.settle().unwrap();
+        let s = rig.observe().unwrap();
+        assert!(s.measured.iter().all(|p| p.abs() < 0.01), "{:?}", s.measured);
+        let (t, r) = (s.tip.unwrap(), rest.tip.unwrap());
+        assert!((t[0] - r[0]).hypot(t[1] - r[1]) < 1e-3, "{t:?} vs rest {r:?}");
+    }
 
     #[test]
     fn the_twin_relaxes_while_idle_instead_of_freezing() {

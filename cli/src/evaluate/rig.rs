@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use scr_core::data::Recording;
 use scr_core::protocol::{
-    ClientMessage, ErrorCode, Limits, Role, ServerMessage, decode_server, encode_client,
+    ClientMessage, ErrorCode, Limits, Role, RunStart, ServerMessage, decode_server, encode_client,
 };
 use scr_core::twin::{Twin, TwinConfig};
 use tungstenite::stream::MaybeTlsStream;
@@ -270,7 +270,7 @@ impl BridgeRig {
             .collect();
         let rows = pressures.iter().map(|r| r.iter().map(|&v| v as f64).collect()).collect();
         self.send(&ClientMessage::UploadPlan { plan_id: id.clone(), dt: self.limits.dt, pressures: rows })?;
-        self.send(&ClientMessage::Execute { plan_id: id.clone() })?;
+        self.send(&ClientMessage::Execute { plan_id: id.clone(), start: RunStart::Rest })?;
         let mut seq = 0;
         let mut beat = Instant::now();
         // The run takes T x 20 ms; allow the bridge generous slack before calling it lost.

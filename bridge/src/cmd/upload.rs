@@ -1,0 +1,24 @@
+//! `upload_plan`: check a plan against the rig's limits once and keep it (or only its
+//! violations) in the session under its id.
+
+use super::{Context, error};
+use crate::protocol::{ErrorCode, ServerMessage};
+
+/// Whether a plan id is 1-64 characters of `[A-Za-z0-9_.-]` (ids name recordings on disk).
+pub fn valid_plan_id(id: &str) -> bool {
+    (1..=64).contains(&id.len()) && id.chars().all(|c| c.is_ascii_alphanumeric() || "_.-".contains(c))
+}
+
+/// Checks and stores the plan; replies with its `validation`.
+pub fn apply(ctx: &mut Context, plan_id: String, dt: f64, pressures: Vec<Vec<f64>>) -> Vec<ServerMessage> {
+    if let Err(refusal) = ctx.require_control("upload plans") {
+        return vec![refusal];
+    }
+    if !valid_plan_id(&plan_id) {
+        let shown: String = plan_id.chars().take(80).collect();
+        return vec![error(ErrorCode::BadMessage, format!("plan id `{shown}` must be 1-64 characters of [A-Za-z0-9_.-]"))];
+    }
+    let shared = ctx.shared;
+    let violations = ctx.plans.upload(&plan_id, dt, pressures, &shared.config.limits, &shared.config.rest);
+    vec![ServerMessage::Validation { plan_id, ok: violations.is_empty(), violations }]
+}

@@ -1,0 +1,109 @@
+//! The bridge's settings and its access token.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use crate::protocol::Limits;
+
+/// Bridge settings.
+#[derive(Clone, Debug)]
+pub struct BridgeConfig {
+    /// Address to listen on (127.0.0.1:8080 by default).
+    pub listen: SocketAddr,
+    /// The app's files.
+    pub static_dir: PathBuf,
+    /// Where recordings of executed plans go.
+    pub recordings_dir: PathBuf,
+    /// The per-start access token (WebSocket and recordings).
+    pub token: String,
+    /// Extra allowed origins (the bridge's own `http://host:port` origins always are).
+    pub allowed_origins: Vec<String>,
+    /// Extra `Host` header values the bridge answers to (`name:port`), for a bridge reached
+    /// by a name on the lab network. Its own loopback names always are; any other Host is
+    /// refused, so a DNS-rebinding page cannot read through a name it controls.
+    pub allowed_hosts: Vec<String>,
+    /// Plan limits.
+    pub limits: Limits,
+    /// Rest pressure, bar per channel.
+    pub rest: Vec<f64>,
+    /// A streaming plan stops when the controller's heartbeats are older than this.
+    pub heartbeat_timeout: Duration,
+    /// Connections not yet upgraded (file transfers, request heads) served at once; more are
+    /// refused at accept, so a flood of slow readers cannot use up the open-file limit.
+    pub max_connections: usize,
+    /// Authenticated WebSocket sessions at once.
+    pub max_sessions: usize,
+    /// A request head must arrive whole within this.
+    pub request_timeout: Duration,
+}
+
+impl BridgeConfig {
+    /// Defaults for a rig with `channels` channels and valve limit `max_pressure`: plans up to
+    /// 10 minutes, at most 0.9 bar (and never above the rig's limit), 0.1 bar per step.
+    pub fn new(listen: SocketAddr, token: String, channels: usize, max_pressure: f64) -> Self {
+        Self {
+            listen,
+            static_dir: PathBuf::from("static"),
+            recordings_dir: PathBuf::from("recordings"),
+            token,
+            allowed_origins: Vec::new(),
+            allowed_hosts: Vec::new(),
+            limits: Limits {
+                max_pressure: vec![0.9f64.min(max_pressure); channels],
+                max_step_change: 0.1,
+                max_steps: 30_000,
+                dt: 0.02,
+            },
+            rest: vec![scr_core::control::REST_PRESSURE as f64; channels],
+            heartbeat_timeout: Duration::from_millis(1000),
+            max_connections: 256,
+            max_sessions: 128,
+            request_timeout: Duration::from_secs(10),
+        }
+    }
+
+    /// Lowers the connection and session caps to fit `open_files`, the process's limit on
+    /// open files: a connection can hold two (its socket and a file it streams), and 32 stay
+    /// free for the recordings, the rig and the runtime, so a flood of connections can never
+    /// take the file a run's recording needs.
+    pub fn fit_open_files(&mut self, open_files: u64) {
+        let budget = open_files.saturating_sub(32) as usize;
+        self.max_sessions = self.max_sessions.min(budget / 4).max(1);
+        self.max_connections = self.max_connections.min((budget - budget / 4) / 2).max(1);
+    }
+
+    /// The `Host` values this bridge answers to: its loopback names at its port, the
+    /// listen address itself (unless it is 0.0.0.0 or ::), and [`Self::allowed_hosts`].
+    pub fn hosts(&self, addr: SocketAddr) -> Vec<String> {
+        let port = addr.port();
+        let mut hosts = vec![
+            format!("127.0.0.1:{port}"),
+            format!("localhost:{port}"),
+            format!("[::1]:{port}"),
+        ];
+        if !addr.ip().is_unspecified() {
+            hosts.push(addr.to_string());
+        }
+        if port == 80 {
+            hosts.extend(["127.0.0.1", "localhost", "[::1]"].map(String::from));
+        }
+        hosts.extend(self.allowed_hosts.iter().map(|h| h.to_ascii_lowercase()));
+        hosts
+    }
+
+    /// The Origins allowed to open the WebSocket: the page as served from each of
+    /// [`Self::hosts`], and [`Self::allowed_origins`].
+    pub fn origins(&self, addr: SocketAddr) -> Vec<String> {
+        let mut origins: Vec<String> = self.hosts(addr).iter().map(|h| format!("http://{h}")).collect();
+        origins.extend(self.allowed_origins.iter().cloned());
+        origins
+    }
+}
+
+/// A fresh random access token (128 bits, hex).
+pub fn new_token() -> String {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand::rngs::StdRng::from_os_rng();
+    (0..16).map(|_| format!("{:02x}", rng.random::<u8>())).collect()
+}

@@ -1,0 +1,91 @@
+//! The plans a controlling session has uploaded: checked once on upload, kept with their
+//! verdict, at most [`MAX_PLANS`] per session and freed when the session ends (they were
+//! kept forever: eight 4 MB uploads held 613 MB).
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use crate::protocol::{Limits, Violation};
+use crate::safety::check_plan;
+
+/// Plans kept per session; a further upload forgets the oldest.
+pub const MAX_PLANS: usize = 8;
+
+/// An uploaded plan and its verdict.
+#[derive(Clone, Debug)]
+pub enum Stored {
+    /// Within the rig's limits: may be executed (shared with the streaming thread).
+    Valid(Arc<Vec<Vec<f64>>>),
+    /// Refused: only the violations are kept, never the setpoints.
+    Rejected(Vec<Violation>),
+}
+
+/// One session's plans, oldest first.
+#[derive(Debug, Default)]
+pub struct PlanStore {
+    plans: VecDeque<(String, Stored)>,
+}
+
+impl PlanStore {
+    /// Checks a plan and stores it (or its violations) under `id`, replacing an earlier plan
+    /// of that id: after a rejected re-upload, `execute` must not stream the old plan.
+    /// Returns the violations.
+    pub fn upload(&mut self, id: &str, dt: f64, pressures: Vec<Vec<f64>>, limits: &Limits, rest: &[f64]) -> Vec<Violation> {
+        let violations = check_plan(&pressures, dt, limits, rest);
+        let stored = if violations.is_empty() {
+            Stored::Valid(Arc::new(pressures))
+        } else {
+            Stored::Rejected(violations.clone())
+        };
+        self.plans.retain(|(k, _)| k != id);
+        if self.plans.len() >= MAX_PLANS {
+            self.plans.pop_front();
+        }
+        self.plans.push_back((id.to_owned(), stored));
+        violations
+    }
+
+    /// The plan stored under `id`.
+    pub fn get(&self, id: &str) -> Option<&Stored> {
+        self.plans.iter().find(|(k, _)| k == id).map(|(_, s)| s)
+    }
+
+    /// Plans kept.
+    pub fn len(&self) -> usize {
+        self.plans.len()
+    }
+
+    /// Whether none are kept.
+    pub fn is_empty(&self) -> bool {
+        self.plans.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limits() -> Limits {
+        Limits {
+            max_pressure: vec![0.9; 4],
+            max_step_change: 0.1,
+            max_steps: 100,
+            dt: 0.02,
+        }
+    }
+
+    #[test]
+    fn the_store_is_capped_and_a_rejected_reupload_replaces_the_plan() {
+        let mut s = PlanStore::default();
+        let good = vec![vec![0.01; 4]; 10];
+        for i in 0..MAX_PLANS + 3 {
+            assert!(s.upload(&format!("p{i}"), 0.02, good.clone(), &limits(), &[0.0; 4]).is_empty());
+        }
+        assert_eq!(s.len(), MAX_PLANS);
+        assert!(s.get("p0").is_none(), "the oldest is forgotten");
+        assert!(matches!(s.get(&format!("p{}", MAX_PLANS + 2)), Some(Stored::Valid(_))));
+        assert!(!s.upload("p5", 0.01, good, &limits(), &[0.0; 4]).is_empty());
+        assert!(matches!(s.get("p5"), Some(Stored::Rejected(v)) if !v.is_empty()));
+        assert_eq!(s.len(), MAX_PLANS);
+    }
+}

@@ -1,0 +1,81 @@
+//! What is served where on the bridge's one port, for one connection:
+//!
+//! * every request must name this bridge in `Host` (421 otherwise: a DNS-rebinding page
+//!   reaches the port under a name it controls, never under ours);
+//! * `/ws`: the WebSocket, after the Origin and token checks ([`crate::session`]);
+//! * `/recordings` (list) and `/recordings/<id>.npz`: behind the token (`?token=` or
+//!   `Authorization: Bearer`), as they hold camera frames and pressures;
+//! * anything else: a file of the app, streamed from disk.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use tokio::net::TcpStream;
+use tokio::sync::OwnedSemaphorePermit;
+
+use crate::http::{Request, read_head, respond, send_file, static_path};
+use crate::session;
+use crate::state::Shared;
+
+/// Serves one accepted connection; `slot` is its place under the connection cap, held
+/// until the response is written (or handed to the session's own slot on upgrade).
+pub async fn handle(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>, slot: OwnedSemaphorePermit) {
+    let req = match read_head(&mut stream, shared.config.request_timeout).await {
+        Ok(r) => r,
+        Err((code, why)) => return respond(&mut stream, code, "text/plain", why.as_bytes()).await,
+    };
+    if !shared.host_allowed(req.header("host")) {
+        let host = req.header("host").unwrap_or("(none)");
+        tracing::warn!("refused a request from {peer} for Host `{host}`");
+        let why = format!("Host `{host}` is not this bridge (start it with --allow-host to add a name)");
+        return respond(&mut stream, 421, "text/plain", why.as_bytes()).await;
+    }
+    if req.path == "/ws" {
+        return session::upgrade(stream, peer, req, shared, slot).await;
+    }
+    if req.method != "GET" && req.method != "HEAD" {
+        return respond(&mut stream, 405, "text/plain", b"only GET is served").await;
+    }
+    if req.path == "/recordings" || req.path.starts_with("/recordings/") {
+        return recordings(&mut stream, &req, &shared).await;
+    }
+    let head_only = req.method == "HEAD";
+    let sent = match static_path(&shared.config.static_dir, &req.path) {
+        Some(p) => send_file(&mut stream, &p, head_only).await,
+        None => false,
+    };
+    if !sent {
+        let why = format!("not found: {}", req.path);
+        respond(&mut stream, 404, "text/plain", why.as_bytes()).await;
+    }
+}
+
+/// The token of a request: `?token=` or `Authorization: Bearer <token>`.
+fn request_token(req: &Request) -> Option<String> {
+    req.query_param("token").or_else(|| {
+        req.header("authorization")
+            .and_then(|a| a.strip_prefix("Bearer "))
+            .map(|t| t.trim().to_owned())
+    })
+}
+
+/// The recordings list and files, for holders of the token.
+async fn recordings(stream: &mut TcpStream, req: &Request, shared: &Shared) {
+    if !shared.token_ok(request_token(req).as_deref()) {
+        let why = b"recordings need the access token (?token=... as in the URL the bridge printed)";
+        return respond(stream, 401, "text/plain", why).await;
+    }
+    let name = req.path.trim_start_matches("/recordings").trim_start_matches('/');
+    if name.is_empty() {
+        let list = serde_json::json!({ "recordings": shared.store.list() });
+        return respond(stream, 200, "application/json", list.to_string().as_bytes()).await;
+    }
+    let id = name.strip_suffix(".npz").unwrap_or(name);
+    let sent = match shared.store.path_of(id) {
+        Some(p) => send_file(stream, &p, req.method == "HEAD").await,
+        None => false,
+    };
+    if !sent {
+        respond(stream, 404, "text/plain", format!("no recording `{id}`").as_bytes()).await;
+    }
+}

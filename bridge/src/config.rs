@@ -32,6 +32,10 @@ pub struct BridgeConfig {
     /// Connections not yet upgraded (file transfers, request heads) served at once; more are
     /// refused at accept, so a flood of slow readers cannot use up the open-file limit.
     pub max_connections: usize,
+    /// Public file transfers (the app's files) at once; more get 503 at once. Requests with
+    /// the token (recordings) are not counted, so a flood of slow downloads of the app cannot
+    /// keep the lab from its recordings.
+    pub max_transfers: usize,
     /// Authenticated WebSocket sessions at once.
     pub max_sessions: usize,
     /// A request head must arrive whole within this.
@@ -58,6 +62,7 @@ impl BridgeConfig {
             rest: vec![scr_core::control::REST_PRESSURE as f64; channels],
             heartbeat_timeout: Duration::from_millis(1000),
             max_connections: 256,
+            max_transfers: 64,
             max_sessions: 128,
             request_timeout: Duration::from_secs(10),
         }
@@ -71,6 +76,7 @@ impl BridgeConfig {
         let budget = open_files.saturating_sub(32) as usize;
         self.max_sessions = self.max_sessions.min(budget / 4).max(1);
         self.max_connections = self.max_connections.min((budget - budget / 4) / 2).max(1);
+        self.max_transfers = self.max_transfers.min(self.max_connections);
     }
 
     /// The `Host` values this bridge answers to: its loopback names at its port, the

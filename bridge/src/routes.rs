@@ -5,7 +5,8 @@
 //! * `/ws`: the WebSocket, after the Origin and token checks ([`crate::session`]);
 //! * `/recordings` (list) and `/recordings/<id>.npz`: behind the token (`?token=` or
 //!   `Authorization: Bearer`), as they hold camera frames and pressures;
-//! * anything else: a file of the app, streamed from disk.
+//! * anything else: a file of the app, streamed from disk, at most
+//!   [`crate::config::BridgeConfig::max_transfers`] at once (503 beyond).
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -40,6 +41,10 @@ pub async fn handle(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>
         return recordings(&mut stream, &req, &shared).await;
     }
     let head_only = req.method == "HEAD";
+    let Ok(_transfer) = shared.transfer_slots.clone().try_acquire_owned() else {
+        let why = format!("{} downloads are running, the most this bridge serves at once; retry", shared.config.max_transfers);
+        return respond(&mut stream, 503, "text/plain", why.as_bytes()).await;
+    };
     let sent = match static_path(&shared.config.static_dir, &req.path) {
         Some(p) => send_file(&mut stream, &p, head_only).await,
         None => false,

@@ -32,6 +32,8 @@ pub struct Shared {
     pub origins: Vec<String>,
     /// Slots for connections not yet upgraded.
     pub connection_slots: Arc<Semaphore>,
+    /// Slots for public file transfers.
+    pub transfer_slots: Arc<Semaphore>,
     /// Slots for authenticated sessions.
     pub session_slots: Arc<Semaphore>,
     next_session: AtomicU64,
@@ -51,6 +53,7 @@ impl Shared {
             hosts: config.hosts(addr),
             origins: config.origins(addr),
             connection_slots: Arc::new(Semaphore::new(config.max_connections)),
+            transfer_slots: Arc::new(Semaphore::new(config.max_transfers)),
             session_slots: Arc::new(Semaphore::new(config.max_sessions)),
             config,
             executor,

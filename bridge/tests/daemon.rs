@@ -112,3 +112,77 @@ fn bad_flags_fail_clearly() {
         );
     }
 }
+
+/// SIGTERM (systemd stop, `kill`) mid-plan, with the process at a low open-file limit and
+/// flooded by 300 idle connections: the flood is refused quietly (no accept busy loop:
+/// before, 1.6 M log lines in 6 s, and the run's recording was lost), and SIGTERM ramps to
+/// rest, vents and saves the recording before the exit (before: an exit at once).
+#[test]
+fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
+    use futures_util::{SinkExt, StreamExt};
+    use tokio_tungstenite::tungstenite::Message;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("index.html"), "app").unwrap();
+    let rec = dir.path().join("rec");
+    let mut child = Command::new("bash")
+        .arg("-c")
+        .arg("ulimit -n 96 && exec \"$0\" \"$@\"")
+        .arg(env!("CARGO_BIN_EXE_scr-bridge"))
+        .args(["--listen", "127.0.0.1:0", "--token", "tok", "--heartbeat-timeout-ms", "60000"])
+        .args(["--static-dir", dir.path().to_str().unwrap(), "--recordings-dir", rec.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let host = loop {
+        let mut l = String::new();
+        assert!(out.read_line(&mut l).unwrap() > 0, "bridge ended early");
+        if let Some(u) = l.trim().strip_prefix("open http://") {
+            break u.split('/').next().unwrap().to_owned();
+        }
+    };
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let flood = rt.block_on(async {
+        let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{host}/ws?token=tok")).await.unwrap();
+        let msg = |v: serde_json::Value| Message::text(v.to_string());
+        c.send(msg(serde_json::json!({"v":1,"type":"hello","token":"tok","role":"control"}))).await.unwrap();
+        let plan: Vec<Vec<f64>> = (0..250).map(|k| vec![0.001, (0.001 + 0.005 * k as f64).min(0.5), 0.001, 0.001]).collect();
+        c.send(msg(serde_json::json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":plan}))).await.unwrap();
+        c.send(msg(serde_json::json!({"v":1,"type":"execute","plan_id":"p"}))).await.unwrap();
+        let mut flood = Vec::new();
+        for _ in 0..300 {
+            if let Ok(s) = tokio::net::TcpStream::connect(&host).await {
+                flood.push(s);
+            }
+        }
+        // Into the run, then the signal.
+        let mut telemetry = 0;
+        while telemetry < 60 {
+            if let Some(Ok(Message::Text(t))) = c.next().await
+                && t.contains("\"telemetry\"")
+            {
+                telemetry += 1;
+            }
+        }
+        (c, flood)
+    });
+    let status = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut out, &mut rest).unwrap();
+    let code = child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    drop(flood);
+    assert!(code.success(), "exit {code:?}: {err}");
+    assert!(rest.contains("SIGTERM: shutting down") && rest.contains("vented; bye"), "{rest}");
+    assert!(err.lines().count() < 60, "{} log lines:\n{err}", err.lines().count());
+    let files: Vec<_> = std::fs::read_dir(&rec).unwrap().filter_map(|e| e.ok()).collect();
+    assert_eq!(files.len(), 1, "the stopped run's recording was saved");
+    let r = scr_core::data::Recording::from_npz(&std::fs::read(files[0].path()).unwrap()).unwrap();
+    assert!(r.len() > 60 && r.len() < 251, "stopped early: {} frames", r.len());
+    let cmd = r.commanded.unwrap();
+    let last = &cmd[cmd.len() - 4..];
+    assert!(last.iter().all(|p| (p - 0.001).abs() < 1e-6), "ramped to rest: {last:?}");
+}

@@ -62,7 +62,7 @@ impl BridgeConfig {
             rest: vec![scr_core::control::REST_PRESSURE as f64; channels],
             heartbeat_timeout: Duration::from_millis(1000),
             max_connections: 256,
-            max_transfers: 64,
+            max_transfers: 192,
             max_sessions: 128,
             request_timeout: Duration::from_secs(10),
         }

@@ -245,14 +245,15 @@ def p6_plans(exe):
     v = upload(c, "bad", bad)
     took = time.time() - t0
     rss0 = b.rss_mb()
-    good = climb(30000, 0.00001, 0.3)
+    # 130000 steps (over the 30000-step limit), about 4 MB of JSON each.
+    long = [[0.001] * 4 for _ in range(130000)]
     for i in range(8):
-        upload(c, f"g{i}", good)
+        upload(c, f"g{i}", long)
     rss = b.rss_mb()
     b.stop()
     return [{"probe": "6a a 30000-step plan, every value wrong (3.9 MB)",
              "value": f"validation after {took * 1000:.0f} ms, {len(v['violations']) if v else '?'} violations listed"},
-            {"probe": "6b eight 30000-step plans uploaded", "value": f"bridge memory +{rss - rss0:.0f} MB"}]
+            {"probe": "6b eight 4 MB plans (130000 steps, over the limit) uploaded", "value": f"bridge memory +{rss - rss0:.0f} MB"}]
 
 
 def abort_at(c, level):
@@ -368,11 +369,12 @@ def main():
     ap.add_argument("--label", default="bridge")
     ap.add_argument("--out")
     ap.add_argument("--table", nargs="+", help="print the markdown table of these result files")
+    ap.add_argument("--only", help="run only the probes whose function name contains this")
     a = ap.parse_args()
     if a.table:
         return table(a.table)
     rows = []
-    for probe in PROBES:
+    for probe in [p for p in PROBES if not a.only or a.only in p.__name__]:
         try:
             r = probe(a.bridge)
         except Exception as e:  # a probe that breaks the bridge is a result too

@@ -262,6 +262,7 @@ mod tests {
             terms: CostTerms::default(),
             evaluation: vec![(2, Some(0)), (3, None)],
             rate_limited_steps: 0,
+            measured: None,
         }
     }
 

@@ -130,6 +130,7 @@ pub fn run_job(
         model: job.model.clone(),
         rig_max_pressure: job.rig_max_pressure,
         rig_max_step_change: job.rig_max_step_change,
+        actuator: None,
     };
     let plan = make_plan(&dynamics, &request, progress).map_err(|e| e.to_string())?;
     let millis = now_ms() - t0;

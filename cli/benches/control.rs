@@ -56,6 +56,7 @@ fn main() {
             model: preset.into(),
             rig_max_pressure: 2.0,
             rig_max_step_change: None,
+            actuator: None,
         };
         let mut best = f64::INFINITY;
         let mut plan = None;

@@ -3,6 +3,7 @@
 pub mod design;
 pub mod evaluate;
 pub mod fsio;
+pub mod identify;
 pub mod models;
 pub mod plan;
 pub mod plot;

@@ -2,7 +2,7 @@
 //! target sets, plan, and run the paper's evaluation.
 
 use clap::{Parser, Subcommand};
-use scr_cli::{design, evaluate, models, plan, record, train};
+use scr_cli::{design, evaluate, identify, models, plan, record, train};
 
 /// Soft continuum robot: learned latent dynamics and open-loop control.
 #[derive(Parser, Debug)]
@@ -35,6 +35,9 @@ enum Command {
     Design(design::DesignArgs),
     /// The paper's evaluation: open-loop control on a rig, the ablation, the stress tests, a report.
     Evaluate(evaluate::EvaluateArgs),
+    /// Identify the rig's pressure controller (dead time, lag, rate limits, saturation) from a
+    /// recording, or from an excitation plan run on the twin or a bridge.
+    IdentifyActuator(identify::IdentifyArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -62,6 +65,7 @@ fn main() -> std::process::ExitCode {
         Command::EvalModel(args) => train::eval_model(args),
         Command::Design(args) => design::run(args),
         Command::Evaluate(args) => evaluate::run(args),
+        Command::IdentifyActuator(args) => identify::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -62,6 +62,16 @@ pub struct PlanArgs {
     /// The twin variant to execute on (TOML, see static/twin/default.toml); default today's twin.
     #[arg(long)]
     twin_config: Option<PathBuf>,
+    /// The rig's pressure controller (`scr identify-actuator --out actuator.json`): optimise
+    /// the commands through it, so that the measured pressures are the ones the model needs.
+    #[arg(long)]
+    actuator: Option<PathBuf>,
+}
+
+/// Reads an actuator file for a rig of `channels` channels.
+pub fn read_actuator(path: &std::path::Path, channels: usize) -> anyhow::Result<scr_core::actuator::ActuatorModel> {
+    let text = String::from_utf8(fsio::read(path)?).with_context(|| format!("{} is not text", path.display()))?;
+    scr_core::actuator::ActuatorModel::from_json(&text, channels).with_context(|| format!("--actuator {}", path.display()))
 }
 
 /// Frames of an array as f32 `[0, 1]`, `(K, per-frame)`.
@@ -153,6 +163,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         model: cfg.name.clone(),
         rig_max_pressure: TwinConfig::default().pressure.max_pressure,
         rig_max_step_change: (args.max_step_change > 0.0).then_some(args.max_step_change),
+        actuator: args.actuator.as_deref().map(|p| read_actuator(p, cfg.actuation_dim)).transpose()?,
     };
     let bar = ProgressBar::new(1).with_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} iterations ({eta})")

@@ -101,6 +101,7 @@ fn main() {
             model: preset.into(),
             rig_max_pressure: 2.0,
             rig_max_step_change: None,
+            actuator: None,
         };
         let t = Instant::now();
         let plan = make_plan(&dynamics, &request, &mut |_, _| true).expect("plan");

@@ -1,5 +1,6 @@
 //! `scr-core`: the physics twin of the two-segment soft continuum robot, the recording
-//! formats, the latent models, training, control, the target library and the paper's
+//! formats, the latent models, training, control (optionally through an identified model of
+//! the rig's pressure controller, [`actuator`]), the target library and the paper's
 //! evaluation (scoring rules, target design and stress tests).
 //!
 //! The crate does no file or network I/O and spawns no threads, so it runs unchanged in the
@@ -10,6 +11,7 @@
 
 #![warn(missing_docs)]
 
+pub mod actuator;
 pub mod control;
 pub mod data;
 pub mod evaluation;

@@ -114,6 +114,7 @@ fn the_optimiser_reaches_a_reachable_setpoint() {
             model: preset.into(),
             rig_max_pressure: 2.0,
             rig_max_step_change: None,
+            actuator: None,
         };
         let plan = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
         assert_eq!(plan.pressures.len(), 200, "target segment + return to rest");
@@ -228,6 +229,7 @@ fn bad_requests_name_the_field_and_never_give_nan() {
         model: "m".into(),
         rig_max_pressure: 2.0,
         rig_max_step_change: None,
+        actuator: None,
     };
     let err = |edit: &dyn Fn(&mut PlanRequest)| {
         let mut r = base.clone();
@@ -339,6 +341,7 @@ fn waypoint_times_place_each_target_where_the_user_put_it() {
         model: "m".into(),
         rig_max_pressure: 2.0,
         rig_max_step_change: None,
+        actuator: None,
     };
     let even = make_plan(&dynamics, &request(settings.clone()), &mut |_, _| true).unwrap();
     // Evenly spaced by default: round(j * 199 / 3) for rest, two targets, rest (state j + 1).
@@ -404,6 +407,7 @@ fn plans_are_projected_onto_the_rigs_rate_limit_and_re_predicted() {
         model: "m".into(),
         rig_max_pressure: 2.0,
         rig_max_step_change: None,
+        actuator: None,
     };
     let free = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
     let du = |p: &scr_core::control::Plan| {
@@ -448,6 +452,7 @@ fn evaluation_mse_scores_observed_frames_against_their_targets() {
         terms: Default::default(),
         evaluation: vec![(1, Some(0)), (2, Some(0)), (3, None)],
         rate_limited_steps: 0,
+        measured: None,
     };
     let targets = vec![vec![0.5f32; 4]];
     let rest = vec![0.0f32; 4];
@@ -465,4 +470,78 @@ fn evaluation_mse_scores_observed_frames_against_their_targets() {
     let small = vec![0u8; 3];
     let e = evaluation_mse(&plan, &targets, &rest, |_| Some(&small[..])).unwrap_err();
     assert!(e.to_string().contains("3 pixels, the target 4"), "{e}");
+}
+
+#[test]
+fn planning_through_the_actuator_model() {
+    use scr_core::actuator::drive::drive;
+    use scr_core::actuator::{ActuatorModel, ChannelModel};
+    let (_, dynamics) = flat("koopman");
+    let rest = LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] };
+    let mut settings = ControlSettings::preset("dynamic_fast").unwrap();
+    settings.optimiser.iterations = 200;
+    // Scored at the waypoint (position and velocity) and the end, not along the path (whose
+    // error no plan can remove: the path tracks the next waypoint from the first step on).
+    settings.weights.path = 0.0;
+    settings.weights.path_velocity = 0.0;
+    settings.weights.waypoint = 1.0;
+    settings.weights.waypoint_velocity = 0.5;
+    let horizon = settings.horizon;
+    // A reachable waypoint: where constant pressures take the model from rest, at the
+    // waypoint's own step (position and velocity).
+    let mid = settings.steps_of_waypoints(3)[1];
+    let mut r = Rollout::new(dynamics.clone(), horizon, 4);
+    let u_star: Vec<f32> = (0..horizon).flat_map(|k| if k == 0 { [0.001; 4] } else { [0.2, 0.6, 0.3, 0.5] }).collect();
+    let path = r.forward(&[0.0; 20], &u_star).to_vec();
+    let goal = LatentTarget { z: path[mid * 20..mid * 20 + 10].to_vec(), z_dot: path[mid * 20 + 10..mid * 20 + 20].to_vec() };
+    let request = PlanRequest {
+        settings: settings.clone(),
+        targets: vec![goal.clone()],
+        rest: rest.clone(),
+        rest_pressure: vec![0.001; 4],
+        latent_std: 0.1,
+        model: "m".into(),
+        rig_max_pressure: 2.0,
+        rig_max_step_change: None,
+        actuator: None,
+    };
+    let unaware = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
+    assert!(unaware.measured.is_none());
+    // Through the ideal controller (measured = commanded at once): the same plan.
+    let ideal = make_plan(&dynamics, &PlanRequest { actuator: Some(ActuatorModel::ideal(4, 0.02)), ..request.clone() }, &mut |_, _| true).unwrap();
+    for (a, b) in ideal.pressures.iter().flatten().zip(unaware.pressures.iter().flatten()) {
+        assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+    }
+    // Through a slow controller: a lag of 0.25 s after a dead time of 40 ms.
+    let slow = ChannelModel { dead_time_steps: 2, time_constant: 0.25, rise_rate: 5.0, fall_rate: 5.0, max_pressure: None, offset: 0.0 };
+    let mut actuator = ActuatorModel::ideal(4, 0.02);
+    actuator.channels = vec![slow; 4];
+    let aware = make_plan(&dynamics, &PlanRequest { actuator: Some(actuator.clone()), ..request.clone() }, &mut |_, _| true).unwrap();
+    // The plan carries the predicted measured pressures, and its latent path is theirs.
+    let measured = aware.measured.clone().expect("the measured pressures");
+    assert_eq!(measured.len(), aware.pressures.len());
+    let commands: Vec<f32> = aware.pressures.iter().flatten().copied().collect();
+    let exact = drive(&actuator, &commands, &[0.001; 4], false).measured;
+    assert_eq!(measured.iter().flatten().copied().collect::<Vec<f32>>(), exact);
+    let states = r.forward(&[0.0; 20], &exact).to_vec();
+    assert_eq!(states, aware.latent.iter().flatten().copied().collect::<Vec<f32>>());
+    // Judged through the slow controller (the truth here), the aware plan reaches the
+    // waypoint better: the squared latent error there, in units of the latent std.
+    let mut miss = |plan: &scr_core::control::Plan| {
+        let c: Vec<f32> = plan.pressures.iter().flatten().copied().collect();
+        let p = drive(&actuator, &c, &[0.001; 4], false).measured;
+        let states = r.forward(&[0.0; 20], &p).to_vec();
+        let s = &states[mid * 20..mid * 20 + 20];
+        let (z, v) = (&s[..10], &s[10..]);
+        z.iter().zip(&goal.z).chain(v.iter().zip(&goal.z_dot)).map(|(a, b)| ((a - b) / 0.1).powi(2) as f64).sum::<f64>()
+    };
+    let (a, u) = (miss(&aware), miss(&unaware));
+    // (A random Koopman model responds slowly, so the margin is modest here: 5.1 against
+    // 6.1 when this was written; the evaluation on trained models is the real measure.)
+    assert!(a < 0.95 * u, "waypoint error through the controller: aware {a}, unaware {u}");
+    // An actuator file of another channel count is refused by name.
+    let mut three = actuator.clone();
+    three.channels.pop();
+    let e = make_plan(&dynamics, &PlanRequest { actuator: Some(three), ..request }, &mut |_, _| true).unwrap_err();
+    assert!(e.to_string().contains("actuator"), "{e}");
 }

@@ -23,6 +23,7 @@ fn plan(evaluation: Vec<(usize, Option<usize>)>) -> Plan {
         terms: Default::default(),
         evaluation,
         rate_limited_steps: 0,
+        measured: None,
     }
 }
 

@@ -123,6 +123,7 @@ fn cell(
             model: name.to_owned(),
             rig_max_pressure: 2.0,
             rig_max_step_change: Some(0.1),
+            actuator: None,
         };
         let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;
         // The pressure held at the end of the segment to the target (before the return to rest).

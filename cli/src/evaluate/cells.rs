@@ -31,6 +31,24 @@ impl Cells {
         })
     }
 
+    /// Refuses to mix cells made under different settings in one folder: the first run
+    /// writes `settings` (e.g. which actuator model planned the commands) next to its cells,
+    /// a later run with other settings is an error naming both.
+    pub fn pin(&self, settings: &str) -> anyhow::Result<()> {
+        let file = self.dir.join("SETTINGS");
+        match std::fs::read_to_string(&file) {
+            Ok(old) if old == settings => Ok(()),
+            Ok(old) => anyhow::bail!(
+                "{} holds cells made with `{old}`, this run uses `{settings}`: choose another --out",
+                self.dir.display()
+            ),
+            Err(_) => {
+                std::fs::create_dir_all(&self.dir)?;
+                crate::fsio::write_atomic(&file, settings.as_bytes())
+            }
+        }
+    }
+
     fn path(&self, key: &str) -> PathBuf {
         let safe: String = key
             .chars()

@@ -97,6 +97,10 @@ pub fn run(common: &Common, bridge: Option<&str>) -> anyhow::Result<()> {
     };
     let study = if bridge.is_some() { "control_bridge" } else { "control" };
     let cells = Cells::new(&common.out, study)?;
+    cells.pin(&match &common.actuator {
+        Some(p) => format!("actuator {}", p.display()),
+        None => "no actuator model".into(),
+    })?;
     let rest = common.rest_image()?;
     let names: Vec<String> = models.iter().map(|m| m.name.clone()).collect();
     let fig_model = figure_model(&names);
@@ -212,6 +216,7 @@ fn cell(
         model: name.to_owned(),
         rig_max_pressure: rig_max,
         rig_max_step_change: Some(limits.max_step_change),
+        actuator: common.actuator(cfg.actuation_dim)?,
     };
     let dynamics = FlatDynamics::<f32>::from_model(model)?;
     let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;

@@ -79,9 +79,18 @@ pub struct Common {
     /// static/twin/default.toml); default today's twin. With --bridge the bridge's twin runs.
     #[arg(long)]
     pub twin_config: Option<PathBuf>,
+    /// The rig's pressure controller (`scr identify-actuator`): the control study plans its
+    /// commands through it. Use another --out than the runs without it.
+    #[arg(long)]
+    pub actuator: Option<PathBuf>,
 }
 
 impl Common {
+    /// The actuator model of `--actuator`, for a rig of `channels` channels.
+    pub fn actuator(&self, channels: usize) -> anyhow::Result<Option<scr_core::actuator::ActuatorModel>> {
+        self.actuator.as_deref().map(|p| crate::plan::read_actuator(p, channels)).transpose()
+    }
+
     /// The twin of `--twin-config`.
     pub fn twin(&self) -> anyhow::Result<scr_core::twin::TwinConfig> {
         crate::twin_config::load(self.twin_config.as_deref())

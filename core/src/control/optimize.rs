@@ -5,6 +5,8 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
 use super::ControlError;
+use crate::actuator::ActuatorModel;
+use crate::actuator::drive::{adjoint, drive};
 use super::problem::{ControlSettings, LatentTarget, assign};
 use super::rollout::Rollout;
 
@@ -35,8 +37,11 @@ impl CostTerms {
 pub struct Segment<'a> {
     /// Initial state `[z0, z_dot0]`.
     pub start: Vec<f32>,
-    /// Fixed first input `u_0` (the pressure of the initial static configuration), bar.
+    /// Fixed first input `u_0` (the pressure of the initial static configuration), bar: the
+    /// first command.
     pub u0: Vec<f32>,
+    /// The measured pressure at the start, bar (equal to `u0` without an actuator model).
+    pub measured0: Vec<f32>,
     /// Waypoint targets of this segment (`K` of them).
     pub targets: &'a [LatentTarget],
 }
@@ -44,8 +49,11 @@ pub struct Segment<'a> {
 /// The optimised segment.
 #[derive(Clone, Debug)]
 pub struct SegmentResult {
-    /// Pressures `u_0..u_{T-1}`, `(T, m)` row-major, bar.
+    /// Pressures `u_0..u_{T-1}`, `(T, m)` row-major, bar: the commands.
     pub pressures: Vec<f32>,
+    /// With an actuator model, the measured pressures it predicts for the commands (exact
+    /// limits), `(T, m)`: what the latent model was driven with.
+    pub measured: Option<Vec<f32>>,
     /// Predicted states `s_1..s_T`, `(T, 2L)`.
     pub states: Vec<f32>,
     /// Total cost per iteration.
@@ -150,12 +158,16 @@ pub fn cost_and_gradient(
     terms
 }
 
-/// Optimises one segment. `progress(iteration, cost)` returns false to cancel.
+/// Optimises one segment. `progress(iteration, cost)` returns false to cancel. With an
+/// `actuator`, the decision is the commanded pressure and the latent model is driven by the
+/// measured pressure the actuator model predicts (smooth limits while optimising, exact
+/// ones for the result); the increment terms apply to the commands, which the rig streams.
 pub fn optimise_segment(
     rollout: &mut Rollout<f32>,
     settings: &ControlSettings,
     segment: &Segment,
     latent_std: f32,
+    actuator: Option<&ActuatorModel>,
     progress: &mut dyn FnMut(usize, f64) -> bool,
 ) -> Result<SegmentResult, ControlError> {
     let t_len = settings.horizon;
@@ -189,6 +201,7 @@ pub fn optimise_segment(
     let mut g_s = vec![0.0f32; t_len * 2 * l];
     let mut g_u = vec![0.0f32; t_len * m];
     let mut g_dyn = vec![0.0f32; t_len * m];
+    let mut g_cmd = vec![0.0f32; t_len * m];
     let mut history = Vec::with_capacity(o.iterations);
     let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f64);
     let fill_u = |raw: &[f64], u: &mut [f32]| {
@@ -200,7 +213,9 @@ pub fn optimise_segment(
     let mut terms = CostTerms::default();
     for it in 0..=o.iterations {
         fill_u(&raw, &mut u);
-        let states = rollout.forward(&segment.start, &u);
+        let driven = actuator.map(|a| drive(a, &u, &segment.measured0, true));
+        let inputs: &[f32] = driven.as_ref().map_or(&u, |d| &d.measured);
+        let states = rollout.forward(&segment.start, inputs);
         terms = cost_and_gradient(
             settings,
             segment.targets,
@@ -224,6 +239,12 @@ pub fn optimise_segment(
             return Err(ControlError::Cancelled);
         }
         rollout.backward(&g_s, &mut g_dyn);
+        if let (Some(a), Some(d)) = (actuator, &driven) {
+            // `g_dyn` is the gradient w.r.t. the measured pressures: carry it to the commands.
+            g_cmd.iter_mut().for_each(|v| *v = 0.0);
+            adjoint(a, d, &g_dyn, m, &mut g_cmd);
+            std::mem::swap(&mut g_dyn, &mut g_cmd);
+        }
         let lr = o.learning_rate * o.lr_gamma.powi((it / o.lr_step) as i32);
         let t = (it + 1) as i32;
         for (k, r) in raw.iter_mut().enumerate() {
@@ -237,9 +258,11 @@ pub fn optimise_segment(
             *r -= lr * mh / (vh.sqrt() + eps);
         }
     }
-    let states = rollout.forward(&segment.start, &u).to_vec();
+    let measured = actuator.map(|a| drive(a, &u, &segment.measured0, false).measured);
+    let states = rollout.forward(&segment.start, measured.as_deref().unwrap_or(&u)).to_vec();
     Ok(SegmentResult {
         pressures: u,
+        measured,
         states,
         cost_history: history,
         terms,

@@ -41,6 +41,10 @@ pub struct Plan {
     /// (the predicted path is that of the clipped pressures).
     #[serde(default)]
     pub rate_limited_steps: usize,
+    /// Planned through an actuator model: the measured pressures it predicts for
+    /// `pressures` (the commands), one row per step, bar; the latent path is theirs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub measured: Option<Vec<Vec<f32>>>,
 }
 
 /// Everything a plan needs besides the dynamics.
@@ -65,6 +69,8 @@ pub struct PlanRequest {
     /// projected onto it (each step's change clipped, in order from the fixed first input)
     /// and the predicted path is recomputed from them, so prediction and execution agree.
     pub rig_max_step_change: Option<f64>,
+    /// The rig's pressure controller (`scr identify-actuator`): plan the commands through it.
+    pub actuator: Option<crate::actuator::ActuatorModel>,
 }
 
 /// Clips each row's change from the previous row to `limit` (in place, in order; row 0 is
@@ -252,7 +258,11 @@ pub fn make_plan(
         .chain(&request.rest.z_dot)
         .copied()
         .collect();
+    if let Some(a) = &request.actuator {
+        a.validate(m).map_err(|e| ControlError::Invalid { field: "actuator".into(), why: e.to_string() })?;
+    }
     let mut u0 = request.rest_pressure.clone();
+    let mut measured0 = request.rest_pressure.clone();
     let mut plan = Plan {
         version: PLAN_VERSION,
         model: request.model.clone(),
@@ -264,6 +274,7 @@ pub fn make_plan(
         terms: CostTerms::default(),
         evaluation: Vec::new(),
         rate_limited_steps: 0,
+        measured: request.actuator.as_ref().map(|_| Vec::new()),
     };
     if let Some(limit) = request.rig_max_step_change
         && !(limit.is_finite() && limit > 0.0)
@@ -283,9 +294,11 @@ pub fn make_plan(
             &Segment {
                 start: start.clone(),
                 u0: u0.clone(),
+                measured0: measured0.clone(),
                 targets: &targets,
             },
             request.latent_std,
+            request.actuator.as_ref(),
             &mut |it, _| progress(done + it + 1, total_iters),
         )?;
         if result
@@ -301,7 +314,11 @@ pub fn make_plan(
         if let Some(limit) = request.rig_max_step_change {
             let n = rate_limit(&mut result.pressures, m, limit);
             if n > 0 {
-                result.states = rollout.forward(&start, &result.pressures).to_vec();
+                if let Some(a) = &request.actuator {
+                    result.measured = Some(crate::actuator::drive::drive(a, &result.pressures, &measured0, false).measured);
+                }
+                let inputs = result.measured.as_deref().unwrap_or(&result.pressures);
+                result.states = rollout.forward(&start, inputs).to_vec();
                 plan.rate_limited_steps += n;
             }
         }
@@ -318,6 +335,9 @@ pub fn make_plan(
         }
         plan.pressures
             .extend(result.pressures.chunks(m).map(|c| c.to_vec()));
+        if let (Some(all), Some(seg)) = (&mut plan.measured, &result.measured) {
+            all.extend(seg.chunks(m).map(|c| c.to_vec()));
+        }
         plan.latent
             .extend(result.states.chunks(2 * l).map(|c| c.to_vec()));
         plan.cost.extend(&result.cost_history);
@@ -335,6 +355,7 @@ pub fn make_plan(
             .chain(std::iter::repeat_n(0.0, l))
             .collect();
         u0 = result.pressures[(seg.horizon - 1) * m..].to_vec();
+        measured0 = result.measured.as_ref().map_or_else(|| u0.clone(), |p| p[(seg.horizon - 1) * m..].to_vec());
     }
     Ok(plan)
 }

@@ -1,0 +1,261 @@
+//! Identification of the pressure controller from commanded against measured pressures:
+//! per channel, the dead time by search over `0..=max_dead_time` steps and, for each, the
+//! time constant, rise and fall rates and sensor offset by Nelder-Mead on the free-run
+//! error (the model driven by the commands alone, which is how a plan uses it); the
+//! saturation from settled frames that stay below their command.
+
+use super::{ACTUATOR_VERSION, ActuatorError, ActuatorModel, ChannelFit, ChannelModel};
+
+/// Fewest frames a recording must have (5 s at 50 Hz).
+pub const MIN_FRAMES: usize = 250;
+/// Frames a command must have stayed constant for its frame to count as settled.
+const SETTLED: usize = 25;
+
+/// Settings of the fit.
+#[derive(Clone, Debug)]
+pub struct IdentifyOptions {
+    /// Longest dead time tried, in steps.
+    pub max_dead_time: usize,
+    /// Frames used for fitting (the first ones; the error is reported on all).
+    pub max_fit_frames: usize,
+}
+
+impl Default for IdentifyOptions {
+    fn default() -> Self {
+        Self { max_dead_time: 5, max_fit_frames: 15_000 }
+    }
+}
+
+/// Identifies every channel from row-major `(N, channels)` commanded and measured pressures
+/// (bar; frame `k` holds the command that preceded measurement `k`).
+pub fn identify(
+    commanded: &[f64],
+    measured: &[f64],
+    channels: usize,
+    dt: f64,
+    options: &IdentifyOptions,
+) -> Result<ActuatorModel, ActuatorError> {
+    check_inputs(commanded, measured, channels)?;
+    let column = |v: &[f64], c: usize| v.iter().skip(c).step_by(channels).copied().collect::<Vec<f64>>();
+    let mut models = Vec::new();
+    let mut fits = Vec::new();
+    for c in 0..channels {
+        let (u, y) = (column(commanded, c), column(measured, c));
+        let range = u.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - u.iter().cloned().fold(f64::INFINITY, f64::min);
+        if range < 0.02 {
+            return Err(ActuatorError::Recording(format!(
+                "channel p{}: the commanded pressure stays within {:.1} kPa: nothing to identify (excite it, e.g. `scr identify-actuator --twin` or the excitation plan)",
+                c + 1,
+                range * 100.0
+            )));
+        }
+        let model = fit_channel(&u, &y, dt, options);
+        fits.push(report(&model, &u, &y, dt));
+        models.push(model);
+    }
+    Ok(ActuatorModel { version: ACTUATOR_VERSION, dt, channels: models, fit: Some(fits), source: String::new() })
+}
+
+fn check_inputs(commanded: &[f64], measured: &[f64], channels: usize) -> Result<(), ActuatorError> {
+    if channels == 0 || commanded.len() != measured.len() || commanded.len() % channels != 0 {
+        return Err(ActuatorError::Recording(format!(
+            "{} commanded and {} measured values do not make frames of {channels} channels",
+            commanded.len(),
+            measured.len()
+        )));
+    }
+    let frames = commanded.len() / channels;
+    if frames < MIN_FRAMES {
+        return Err(ActuatorError::Recording(format!(
+            "{frames} frames ({:.1} s) are too short: at least {MIN_FRAMES} (5 s) are needed",
+            frames as f64 * 0.02
+        )));
+    }
+    if let Some(i) = commanded.iter().chain(measured).position(|v| !v.is_finite()) {
+        let which = if i < commanded.len() { "commanded" } else { "measured" };
+        let i = i % commanded.len();
+        return Err(ActuatorError::Recording(format!(
+            "the {which} pressure of frame {}, p{} is not a number",
+            i / channels,
+            i % channels + 1
+        )));
+    }
+    Ok(())
+}
+
+/// Frames whose command has been constant for [`SETTLED`] frames.
+fn settled(u: &[f64]) -> Vec<usize> {
+    let mut run = 0;
+    (0..u.len())
+        .filter(|&k| {
+            run = if k > 0 && (u[k] - u[k - 1]).abs() < 1e-9 { run + 1 } else { 0 };
+            run >= SETTLED
+        })
+        .collect()
+}
+
+fn quantile(mut v: Vec<f64>, q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Starting values from the data: offset from settled frames, rates from the fastest
+/// measured changes, saturation from settled frames far below their command.
+fn initial(u: &[f64], y: &[f64], dt: f64) -> (ChannelModel, Option<f64>) {
+    let calm = settled(u);
+    let offset = quantile(calm.iter().map(|&k| y[k] - u[k]).collect(), 0.5);
+    let offset = if offset.is_finite() && offset.abs() < 0.1 { offset } else { 0.0 };
+    let rises: Vec<f64> = y.windows(2).map(|w| (w[1] - w[0]) / dt).filter(|&r| r > 0.0).collect();
+    let falls: Vec<f64> = y.windows(2).map(|w| (w[0] - w[1]) / dt).filter(|&r| r > 0.0).collect();
+    let rate = |v: Vec<f64>| {
+        let r = quantile(v, 0.995);
+        if r.is_finite() && r > 0.05 { r } else { 1.0 }
+    };
+    // Saturated: settled frames at least 0.05 bar below their command, all at one level.
+    let low: Vec<f64> = calm.iter().filter(|&&k| u[k] - (y[k] - offset) > 0.05).map(|&k| y[k] - offset).collect();
+    let saturation = (low.len() >= 20).then(|| quantile(low.clone(), 0.5)).filter(|&m| {
+        let spread = quantile(low.iter().map(|v| (v - m).abs()).collect(), 0.9);
+        spread < 0.02 && m > 0.05
+    });
+    let model = ChannelModel {
+        dead_time_steps: 0,
+        time_constant: 0.1,
+        rise_rate: rate(rises),
+        fall_rate: rate(falls),
+        max_pressure: saturation,
+        offset,
+    };
+    (model, saturation)
+}
+
+/// Mean squared free-run error of `m` over `(u, y)`.
+fn cost(m: &ChannelModel, u: &[f64], y: &[f64], dt: f64) -> f64 {
+    let sim = m.simulate(u, y[0] - m.offset, dt);
+    sim.iter().zip(y).map(|(s, t)| (s - t) * (s - t)).sum::<f64>() / y.len() as f64
+}
+
+fn with(base: &ChannelModel, d: usize, x: &[f64]) -> ChannelModel {
+    ChannelModel {
+        dead_time_steps: d,
+        time_constant: x[0].exp(),
+        rise_rate: x[1].exp(),
+        fall_rate: x[2].exp(),
+        offset: x[3],
+        ..base.clone()
+    }
+}
+
+fn fit_channel(u: &[f64], y: &[f64], dt: f64, options: &IdentifyOptions) -> ChannelModel {
+    let n = y.len().min(options.max_fit_frames);
+    let (u_fit, y_fit) = (&u[..n], &y[..n]);
+    let (start, _) = initial(u, y, dt);
+    let x0 = [start.time_constant.ln(), start.rise_rate.ln(), start.fall_rate.ln(), start.offset];
+    let steps = [0.5, 0.4, 0.4, 0.002];
+    let mut best: Option<(f64, ChannelModel)> = None;
+    for d in 0..=options.max_dead_time {
+        let f = |x: &[f64]| cost(&with(&start, d, x), u_fit, y_fit, dt);
+        let (x, v) = nelder_mead(&f, &x0, &steps, 300);
+        // A restart from the optimum escapes a collapsed simplex.
+        let (x, v) = nelder_mead(&f, &x, &steps.map(|s| s * 0.3), 200).min_by_value((x, v));
+        if best.as_ref().is_none_or(|(b, _)| v < *b) {
+            best = Some((v, with(&start, d, &x)));
+        }
+    }
+    best.map(|(_, m)| m).unwrap_or(start)
+}
+
+trait MinByValue {
+    fn min_by_value(self, other: Self) -> Self;
+}
+
+impl MinByValue for (Vec<f64>, f64) {
+    fn min_by_value(self, other: Self) -> Self {
+        if self.1 <= other.1 { self } else { other }
+    }
+}
+
+/// Free-run and one-step errors of `m` on the whole recording.
+fn report(m: &ChannelModel, u: &[f64], y: &[f64], dt: f64) -> ChannelFit {
+    let free = cost(m, u, y, dt).sqrt();
+    let d = m.dead_time_steps;
+    let one: f64 = (1..y.len())
+        .map(|k| {
+            let p = m.step(y[k - 1] - m.offset, u[k.saturating_sub(d)], dt) + m.offset;
+            (p - y[k]) * (p - y[k])
+        })
+        .sum::<f64>()
+        / (y.len() - 1) as f64;
+    ChannelFit { rmse_free_kpa: free * 100.0, rmse_one_step_kpa: one.sqrt() * 100.0, frames: y.len() }
+}
+
+/// Minimises `f` from `x0` with initial simplex steps `step`, for at most `iters`
+/// iterations; returns the best point and value. Hand-written (the standard
+/// Nelder-Mead-Lagarias rules): four parameters per fit, and scr-core keeps its dependencies
+/// to what the browser build needs.
+pub fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, x0: &[f64], step: &[f64], iters: usize) -> (Vec<f64>, f64) {
+    let n = x0.len();
+    let mut pts: Vec<(Vec<f64>, f64)> = (0..=n)
+        .map(|i| {
+            let mut x = x0.to_vec();
+            if i > 0 {
+                x[i - 1] += step[i - 1];
+            }
+            let v = f(&x);
+            (x, v)
+        })
+        .collect();
+    let at = |c: &[f64], w: &[f64], t: f64| c.iter().zip(w).map(|(a, b)| a + t * (b - a)).collect::<Vec<f64>>();
+    for _ in 0..iters {
+        pts.sort_by(|a, b| a.1.total_cmp(&b.1));
+        if (pts[n].1 - pts[0].1).abs() <= 1e-14 * (1.0 + pts[0].1.abs()) {
+            break;
+        }
+        let centroid: Vec<f64> = (0..n).map(|j| pts[..n].iter().map(|p| p.0[j]).sum::<f64>() / n as f64).collect();
+        let worst = pts[n].clone();
+        let r = at(&centroid, &worst.0, -1.0);
+        let fr = f(&r);
+        if fr < pts[0].1 {
+            let e = at(&centroid, &worst.0, -2.0);
+            let fe = f(&e);
+            pts[n] = if fe < fr { (e, fe) } else { (r, fr) };
+        } else if fr < pts[n - 1].1 {
+            pts[n] = (r, fr);
+        } else {
+            let (c, fc) = if fr < worst.1 {
+                let c = at(&centroid, &worst.0, -0.5);
+                let fc = f(&c);
+                (c, fc)
+            } else {
+                let c = at(&centroid, &worst.0, 0.5);
+                let fc = f(&c);
+                (c, fc)
+            };
+            if fc < worst.1.min(fr) {
+                pts[n] = (c, fc);
+            } else {
+                let best = pts[0].0.clone();
+                for p in pts.iter_mut().skip(1) {
+                    p.0 = at(&best, &p.0, 0.5);
+                    p.1 = f(&p.0);
+                }
+            }
+        }
+    }
+    pts.sort_by(|a, b| a.1.total_cmp(&b.1));
+    pts.swap_remove(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nelder_mead_finds_the_minimum_of_rosenbrock() {
+        let f = |x: &[f64]| (1.0 - x[0]).powi(2) + 100.0 * (x[1] - x[0] * x[0]).powi(2);
+        let (x, v) = nelder_mead(&f, &[-1.2, 1.0], &[0.5, 0.5], 2000);
+        assert!(v < 1e-8 && (x[0] - 1.0).abs() < 1e-3 && (x[1] - 1.0).abs() < 1e-3, "{x:?} {v}");
+    }
+}

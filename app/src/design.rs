@@ -43,6 +43,7 @@ pub fn job(
         rig_max_pressure,
         rig_max_step_change,
         preview_backend: None,
+        actuator: None,
     })
 }
 

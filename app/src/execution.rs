@@ -50,6 +50,9 @@ pub struct Session {
     pub rig: Option<RigStatus>,
     /// Its limits.
     pub limits: Option<Limits>,
+    /// Its pressure controller model, if the bridge has one (plans go through it unless
+    /// the user loaded another).
+    pub actuator: Option<scr_core::actuator::ActuatorModel>,
     /// The plan being (or last) streamed.
     pub plan_id: Option<String>,
     /// Commanded pressures per streamed step, bar.
@@ -106,6 +109,7 @@ impl Session {
             link: Link::Closed,
             rig: None,
             limits: None,
+            actuator: None,
             plan_id: None,
             commanded: Vec::new(),
             measured: Vec::new(),
@@ -182,10 +186,11 @@ impl Session {
     ) -> Result<(), String> {
         let msg = decode_server(text).map_err(|e| e.message)?;
         match msg {
-            ServerMessage::Welcome { role, rig, limits } => {
+            ServerMessage::Welcome { role, rig, limits, actuator } => {
                 self.link = Link::Ready(role);
                 self.rig = Some(rig);
                 self.limits = Some(limits);
+                self.actuator = actuator;
                 self.error = None;
             }
             ServerMessage::RigStatus { rig } => self.rig = Some(rig),

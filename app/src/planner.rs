@@ -43,6 +43,10 @@ pub struct PlanJob {
     /// Where to decode the preview; `None`: on both backends, timed, keeping the faster.
     #[serde(default)]
     pub preview_backend: Option<Backend>,
+    /// The rig's pressure controller (an `actuator.json` the user loaded): plan the commands
+    /// through it.
+    #[serde(default)]
+    pub actuator: Option<scr_core::actuator::ActuatorModel>,
 }
 
 /// What the worker sends back.
@@ -130,7 +134,7 @@ pub fn run_job(
         model: job.model.clone(),
         rig_max_pressure: job.rig_max_pressure,
         rig_max_step_change: job.rig_max_step_change,
-        actuator: None,
+        actuator: job.actuator.clone(),
     };
     let plan = make_plan(&dynamics, &request, progress).map_err(|e| e.to_string())?;
     let millis = now_ms() - t0;
@@ -192,6 +196,7 @@ mod tests {
             rig_max_pressure: 0.9,
             rig_max_step_change: Some(0.01),
             preview_backend: None,
+            actuator: None,
         };
         let mut calls = Vec::new();
         let out = run_job(&m, &job, &mut |d, t| {

@@ -40,6 +40,9 @@ pub struct BridgeConfig {
     pub max_sessions: usize,
     /// A request head must arrive whole within this.
     pub request_timeout: Duration,
+    /// The rig's pressure controller model (`--actuator`), sent to every client in
+    /// `welcome` so that plans go through it.
+    pub actuator: Option<scr_core::actuator::ActuatorModel>,
 }
 
 impl BridgeConfig {
@@ -65,6 +68,7 @@ impl BridgeConfig {
             max_transfers: 192,
             max_sessions: 128,
             request_timeout: Duration::from_secs(10),
+            actuator: None,
         }
     }
 

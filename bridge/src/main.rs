@@ -73,6 +73,10 @@ struct Args {
     /// Use this token instead of a random one (for scripted tests only).
     #[arg(long, hide = true)]
     token: Option<String>,
+    /// The rig's pressure controller model (`scr identify-actuator --out actuator.json`),
+    /// given to every client so that plans are optimised through it.
+    #[arg(long)]
+    actuator: Option<PathBuf>,
     /// Twin seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -192,6 +196,13 @@ async fn run(args: Args) -> anyhow::Result<()> {
     config.recordings_dir = args.recordings_dir.clone();
     config.allowed_origins = args.allow_origin.clone();
     config.allowed_hosts = args.allow_host.clone();
+    if let Some(path) = &args.actuator {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the actuator model {}", path.display()))?;
+        config.actuator = Some(
+            scr_core::actuator::ActuatorModel::from_json(&text, info.channels)
+                .with_context(|| format!("--actuator {}", path.display()))?,
+        );
+    }
     config.heartbeat_timeout = Duration::from_millis(args.heartbeat_timeout_ms);
     if let Some(n) = open_file_limit() {
         config.fit_open_files(n);

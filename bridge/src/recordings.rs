@@ -3,7 +3,10 @@
 //! at `/recordings/` (list) and `/recordings/<id>.npz`.
 //!
 //! Frame 0 is the observation before the first setpoint (`trajectory_time` 0); frame `k`
-//! is the observation after setpoint `k - 1`. Rigs without a camera record black frames.
+//! is the observation after setpoint `k - 1`. `commanded_p*` at frame `k` is the setpoint
+//! sent right after frame `k` was observed (setpoint `k`; the last frame repeats the last
+//! setpoint, after which the rig vents): the convention of `scr record` and of plans, whose
+//! row `k` is sent after state `k`. Rigs without a camera record black frames.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -81,7 +84,12 @@ impl RunLog {
         let frames = Frames::gray_u8(self.frames, FRAME_SIDE, FRAME_SIDE, self.images.clone());
         let mut rec = Recording::new(frames, self.channels, self.measured.clone())?;
         rec.dt = self.dt;
-        rec.commanded = Some(self.commanded.clone());
+        // Stored per push as (setpoint, what was measured after it); written as the setpoint
+        // sent after each frame: shift by one frame, the last repeating the last setpoint.
+        let m = self.channels;
+        let mut commanded = self.commanded.get(m..).unwrap_or_default().to_vec();
+        commanded.extend_from_slice(self.commanded.get(self.commanded.len().saturating_sub(m)..).unwrap_or_default());
+        rec.commanded = Some(commanded);
         rec.tip = self.tips.clone().filter(|t| t.len() == 2 * self.frames && self.frames > 0);
         rec.trajectory_time = Some((0..self.frames).map(|k| k as f64 * self.dt).collect());
         Ok(rec)

@@ -98,6 +98,20 @@ fn bad_flags_fail_clearly() {
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("--listen"));
+    // An actuator model that cannot be read, or is not one, is named.
+    let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
+        .args(["--rig", "twin", "--listen", "127.0.0.1:0", "--actuator", "/does/not/exist.json"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read the actuator model /does/not/exist.json"));
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, r#"{"version":1,"dt":0.02,"channels":[]}"#).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
+        .args(["--rig", "twin", "--listen", "127.0.0.1:0", "--actuator", bad.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("the rig has 4 pressure channels"), "{}", String::from_utf8_lossy(&out.stderr));
     // A rate limit of NaN, infinity, zero or below is refused (NaN used to turn it off).
     for bad in ["NaN", "inf", "0", "-0.1"] {
         let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))

@@ -96,8 +96,8 @@ async fn happy_path_streams_records_and_serves() {
     );
     let cmd = rec.commanded.as_ref().unwrap();
     assert!(
-        (cmd[4 * 30 + 1] - plan[29][1]).abs() < 1e-12,
-        "frame k holds setpoint k-1"
+        (cmd[4 * 29 + 1] - plan[29][1]).abs() < 1e-12 && (cmd[4 * 60 + 1] - plan[59][1]).abs() < 1e-12,
+        "frame k holds setpoint k, the one sent after it; the last frame repeats the last"
     );
     assert!(
         rec.pressure[4 * 40 + 1] > 0.1,
@@ -438,5 +438,25 @@ async fn a_hundred_observers_all_receive_the_stream() {
             "every observer saw every telemetry sample"
         );
     }
+    lab.bridge.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_rigs_controller_model_comes_with_welcome() {
+    let mut model = scr_core::actuator::ActuatorModel::ideal(4, 0.02);
+    model.source = "the lab's controller".into();
+    let with = lab_config(Box::new(TwinRig::new(0).unwrap()), |cfg| cfg.actuator = Some(model.clone())).await;
+    let mut c = ws(with.bridge.addr, TOKEN).await;
+    send(&mut c, json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"})).await;
+    let w = expect(&mut c, "welcome", 5).await;
+    assert_eq!(w["actuator"]["source"], "the lab's controller");
+    let back: scr_core::actuator::ActuatorModel = serde_json::from_value(w["actuator"].clone()).unwrap();
+    assert_eq!(back, model);
+    with.bridge.shutdown().await;
+    // Without one, `welcome` has no `actuator` at all.
+    let lab = lab().await;
+    let mut c = ws(lab.bridge.addr, TOKEN).await;
+    send(&mut c, json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"})).await;
+    assert!(expect(&mut c, "welcome", 5).await.get("actuator").is_none());
     lab.bridge.shutdown().await;
 }

@@ -189,6 +189,11 @@ async fn duplicate_keys_and_unknown_fields_do_nothing() {
     let lab = lab_with(twin(7), 60_000).await;
     let addr = lab.bridge.addr;
     let mut c = controller(addr).await;
+    // The streaming thread vents once as it starts: count from after that.
+    let t0 = Instant::now();
+    while lab.vents.load(std::sync::atomic::Ordering::SeqCst) == 0 && t0.elapsed() < Duration::from_secs(5) {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     let vents = lab.vents.load(std::sync::atomic::Ordering::SeqCst);
     // Before: read as `vent` (a JSON value keeps the last duplicate).
     c.send(tokio_tungstenite::tungstenite::Message::text(r#"{"v":1,"type":"heartbeat","type":"vent"}"#)).await.unwrap();

@@ -139,4 +139,48 @@ fn main() {
         );
     }
     println!("(PyTorch: {torch_iters} iterations timed, scaled to 200; ours: best of 3 full runs)");
+    actuator_overhead(&device);
+}
+
+/// Planning with and without the twin's identified controller model (issue 16: the goal is
+/// within 1.5x), for the `upswing` and `long` presets, best of 3.
+fn actuator_overhead(device: &Device) {
+    use scr_core::actuator::{ActuatorModel, ChannelModel};
+    let twin = ChannelModel { dead_time_steps: 1, time_constant: 0.08, rise_rate: 1.5, fall_rate: 1.5, max_pressure: None, offset: 0.001 };
+    let mut actuator = ActuatorModel::ideal(4, 0.02);
+    actuator.channels = vec![twin; 4];
+    println!("\nplanning through the controller model (the twin's: 20 ms dead time, 80 ms lag, 1.5 bar/s)");
+    println!("{:<10} {:<8} {:>14} {:>14} {:>7}", "model", "preset", "without (s)", "with (s)", "ratio");
+    for preset in ["koopman", "von"] {
+        let model = LatentModel::from_source(ModelConfig::preset(preset).expect("preset"), &mut Recorder::new(RandomInit::new(3)), device).expect("model");
+        let dynamics = FlatDynamics::<f32>::from_model(&model).expect("export");
+        for (control, n) in [("upswing", 3usize), ("long", 20)] {
+            let targets: Vec<LatentTarget> = (0..n)
+                .map(|k| LatentTarget { z: (0..10).map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin()).collect(), z_dot: vec![0.0; 10] })
+                .collect();
+            let request = PlanRequest {
+                settings: ControlSettings::preset(control).expect("preset"),
+                targets,
+                rest: LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] },
+                rest_pressure: vec![0.001; 4],
+                latent_std: 0.2,
+                model: preset.into(),
+                rig_max_pressure: 2.0,
+                rig_max_step_change: Some(0.1),
+                actuator: None,
+            };
+            let time = |r: &PlanRequest| {
+                (0..3)
+                    .map(|_| {
+                        let t = Instant::now();
+                        make_plan(&dynamics, r, &mut |_, _| true).expect("plan");
+                        t.elapsed().as_secs_f64()
+                    })
+                    .fold(f64::INFINITY, f64::min)
+            };
+            let without = time(&request);
+            let with = time(&PlanRequest { actuator: Some(actuator.clone()), ..request.clone() });
+            println!("{preset:<10} {control:<8} {without:>14.3} {with:>14.3} {:>6.2}x", with / without);
+        }
+    }
 }

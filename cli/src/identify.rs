@@ -102,10 +102,12 @@ fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String)
     Ok((u, y, format!("excitation of {:.0} s (seed {}) on {what}", args.seconds, args.seed)))
 }
 
-/// Frames 1.. of a run (frame 0 is the observation before the first command).
+/// A run in the recordings' convention: measured frame `k` with setpoint `k`, the one sent
+/// after it (a run's `commanded[k]` is setpoint `k - 1`); the last frame has none.
 fn flatten(run: &Run) -> (Vec<f64>, Vec<f64>) {
+    let n = run.measured.len();
     let u = run.commanded.iter().skip(1).flatten().copied().collect();
-    let y = run.measured.iter().skip(1).flatten().copied().collect();
+    let y = run.measured.iter().take(n.saturating_sub(1)).flatten().copied().collect();
     (u, y)
 }
 

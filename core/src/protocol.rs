@@ -249,6 +249,10 @@ pub enum ServerMessage {
         rig: RigStatus,
         /// Its limits.
         limits: Limits,
+        /// The rig's pressure controller model, when the bridge was started with one
+        /// (`scr-bridge --actuator actuator.json`): clients plan through it.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        actuator: Option<crate::actuator::ActuatorModel>,
     },
     /// The rig changed state.
     RigStatus {

@@ -1,7 +1,7 @@
 //! Identification of the pressure controller against known answers: a synthetic recording
 //! made with known parameters (sensor noise included), the twin's own controller and a
-//! slower variant of it (the twin's parameters are the independent truth), and every bad
-//! input named.
+//! slower variant of it (the twin's parameters are the independent truth; its dead time is
+//! the one step between sending a setpoint and the next frame), and every bad input named.
 
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
@@ -20,16 +20,18 @@ fn within(got: f64, want: f64, tol: f64, what: &str) {
     assert!((got - want).abs() <= tol * want.abs(), "{what}: identified {got}, true {want}");
 }
 
-/// Row-major commanded and measured pressures of the twin under `plan`.
+/// Row-major commanded and measured pressures of the twin under `plan`, as recordings
+/// hold them: frame `k` measured, then setpoint `k` sent (so the sampling itself is a dead
+/// time of one step).
 fn twin_run(config: TwinConfig, plan: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
     let mut twin = Twin::new(config, 3).unwrap();
     let (mut u, mut y) = (Vec::new(), Vec::new());
     for row in plan {
         let cmd = [row[0], row[1], row[2], row[3]];
+        y.extend(twin.measure());
         twin.command(cmd).unwrap();
         twin.advance();
         u.extend(cmd);
-        y.extend(twin.measure());
     }
     (u, y)
 }
@@ -80,7 +82,7 @@ fn the_twins_controller_and_a_slower_variant_are_recovered() {
         let (u, y) = twin_run(config, &plan(60.0, 2));
         let fit = identify(&u, &y, 4, DT, &IdentifyOptions::default()).unwrap();
         for (c, m) in fit.channels.iter().enumerate() {
-            assert_eq!(m.dead_time_steps, 0, "p{}", c + 1);
+            assert_eq!(m.dead_time_steps, 1, "p{}: the one-step sampling delay", c + 1);
             within(m.time_constant, tau, 0.1, &format!("twin tau={tau} p{} time constant", c + 1));
             within(m.rise_rate, rate, 0.1, &format!("twin rate={rate} p{} rise rate", c + 1));
             within(m.fall_rate, rate, 0.1, &format!("twin rate={rate} p{} fall rate", c + 1));

@@ -90,6 +90,9 @@ pub struct Shared {
     pub plan_model: RwSignal<String>,
     /// The last plan.
     pub plan: RwSignal<Option<PlanOutcome>>,
+    /// The rig's pressure controller model the user loaded (`actuator.json`): plans are
+    /// optimised through it.
+    pub actuator: RwSignal<Option<scr_core::actuator::ActuatorModel>>,
     /// Planner progress while running.
     pub progress: RwSignal<Option<(usize, usize)>>,
     /// The planner worker.
@@ -453,6 +456,7 @@ pub fn App() -> impl IntoView {
         }),
         plan_model: RwSignal::new(String::new()),
         plan: RwSignal::new(None),
+        actuator: RwSignal::new(None),
         progress: RwSignal::new(None),
         planner: Planner::new(),
         session: RwSignal::new(Session::new()),

@@ -41,12 +41,37 @@ fn lines(series: &[Vec<f64>]) -> Vec<Line<'_>> {
         .collect()
 }
 
+/// The plan's pressure plot: per channel the commands (solid) and, for a plan made through
+/// a controller model, the measured pressures it predicts (dashed, same colour); and the
+/// plot's label.
+pub fn pressure_series(plan: &scr_core::control::Plan) -> (Vec<(usize, bool, Vec<f64>)>, &'static str) {
+    let m = plan.pressures.first().map_or(0, |r| r.len());
+    let commanded = columns(&plan.pressures, m);
+    let measured = plan.measured.as_ref().map(|p| columns(p, m));
+    let mut out = Vec::new();
+    for (c, s) in commanded.into_iter().enumerate() {
+        out.push((c, false, s));
+        if let Some(p) = &measured {
+            out.push((c, true, p[c].clone()));
+        }
+    }
+    let label = if measured.is_some() {
+        "commanded (solid) and predicted measured (dashed) pressure, bar (p1..p4)"
+    } else {
+        "pressure, bar (p1..p4)"
+    };
+    (out, label)
+}
+
 fn draw_result(sh: &Shared) {
     sh.plan.with_untracked(|p| {
         let Some(p) = p else { return };
-        let m = p.plan.pressures.first().map_or(0, |r| r.len());
-        let pressures = columns(&p.plan.pressures, m);
-        browser::plot("plan-pressures", &lines(&pressures), None, "pressure, bar (p1..p4)");
+        let (series, label) = pressure_series(&p.plan);
+        let pressure_lines: Vec<Line> = series
+            .iter()
+            .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[c % COLOURS.len()], dashed: *dashed })
+            .collect();
+        browser::plot("plan-pressures", &pressure_lines, None, label);
         let l = p.plan.latent.first().map_or(0, |r| r.len() / 2);
         let zs = columns(&p.plan.latent, l);
         browser::plot("plan-latents", &lines(&zs), None, "predicted z");
@@ -97,6 +122,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             };
             // Measured once (on the first plan), then the faster backend; or the URL's choice.
             job.preview_backend = sh.preview_backend();
+            job.actuator = sh.actuator.get_untracked().or_else(|| sh.session.with_untracked(|s| s.actuator.clone()));
             let Some(bytes) = sh.bytes.read_value().get(&model).cloned() else {
                 return sh.say(true, format!("model `{model}` is not loaded"));
             };
@@ -152,6 +178,26 @@ pub fn section(sh: Shared) -> impl IntoView {
             }
         }
     };
+    let actuator = sh.actuator;
+    let load_actuator = move |ev: leptos::ev::Event| {
+        use wasm_bindgen::JsCast;
+        let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
+            return;
+        };
+        leptos::task::spawn_local(async move {
+            match browser::read_file(&input).await {
+                Ok((name, bytes)) => match std::str::from_utf8(&bytes).map_err(|e| e.to_string()).and_then(|t| scr_core::actuator::ActuatorModel::from_json(t, 4).map_err(|e| e.to_string())) {
+                    Ok(m) => {
+                        sh.say(false, format!("plans now go through the controller model of {name} ({})", m.source));
+                        actuator.set(Some(m));
+                    }
+                    Err(e) => sh.say(true, format!("{name} is not a controller model: {e}")),
+                },
+                Err(e) => sh.say(true, e),
+            }
+            input.set_value("");
+        });
+    };
     let dynamic = move || !design.with(|d| d.preset.starts_with("setpoint"));
     let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
 
@@ -176,6 +222,13 @@ pub fn section(sh: Shared) -> impl IntoView {
                     <input type="number" id="plan-duration" min="0.1" step="0.1" placeholder="preset"
                         on:change=move |ev| design.update(|d| d.duration_s = event_target_value(&ev).parse().ok()) />
                 </label>
+            </div>
+            <div class="buttons">
+                <label title="scr identify-actuator writes it: plans are then optimised through the rig's pressure controller">"controller model "
+                    <input type="file" id="plan-actuator" accept=".json" on:change=load_actuator />
+                </label>
+                <span id="plan-actuator-status">{move || actuator_status(actuator.get().as_ref(), session.with(|s| s.actuator.clone()).as_ref())}</span>
+                <button disabled=move || actuator.with(|a| a.is_none()) on:click=move |_| actuator.set(None)>"clear"</button>
             </div>
             <ol class="targets" id="plan-targets">
                 {move || {
@@ -223,6 +276,67 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <canvas id="plan-latents" class="plot" width="640" height="160"></canvas>
             </div>
         </section>
+    }
+}
+
+/// Which controller model plans go through: the user's file, else the rig's (from the
+/// bridge's `welcome`), else none.
+pub fn actuator_status(user: Option<&scr_core::actuator::ActuatorModel>, rig: Option<&scr_core::actuator::ActuatorModel>) -> String {
+    let name = |a: &scr_core::actuator::ActuatorModel| if a.source.is_empty() { "a controller model".to_string() } else { a.source.clone() };
+    match (user, rig) {
+        (Some(a), _) => format!("planning through the loaded model ({})", name(a)),
+        (None, Some(a)) => format!("planning through the rig's model ({})", name(a)),
+        (None, None) => "none: the model sees the commands as measured".into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{actuator_status, pressure_series};
+    use scr_core::control::Plan;
+
+    fn plan(measured: Option<Vec<Vec<f32>>>) -> Plan {
+        Plan {
+            version: 1,
+            model: "m".into(),
+            preset: "upswing".into(),
+            dt: 0.02,
+            pressures: vec![vec![0.1, 0.2, 0.3, 0.4], vec![0.2, 0.3, 0.4, 0.5]],
+            latent: vec![],
+            cost: vec![],
+            terms: Default::default(),
+            evaluation: vec![],
+            rate_limited_steps: 0,
+            measured,
+        }
+    }
+
+    #[test]
+    fn a_plan_through_a_controller_model_shows_commanded_and_measured() {
+        let (series, label) = pressure_series(&plan(None));
+        assert_eq!(series.len(), 4);
+        assert!(series.iter().all(|(_, dashed, _)| !dashed));
+        assert!(!label.contains("measured"));
+        let (series, label) = pressure_series(&plan(Some(vec![vec![0.01, 0.02, 0.03, 0.04], vec![0.05, 0.1, 0.2, 0.3]])));
+        assert_eq!(series.len(), 8, "both series for every channel");
+        let (c, dashed, v) = &series[3];
+        assert_eq!((*c, *dashed), (1, true));
+        assert!((v[1] - 0.1).abs() < 1e-6, "channel p2's predicted measured pressure");
+        let (c, dashed, v) = &series[2];
+        assert_eq!((*c, *dashed), (1, false));
+        assert!((v[1] - 0.3).abs() < 1e-6, "channel p2's command");
+        assert!(label.contains("predicted measured (dashed)"));
+    }
+
+    #[test]
+    fn the_users_controller_model_comes_before_the_rigs() {
+        let mut user = scr_core::actuator::ActuatorModel::ideal(4, 0.02);
+        user.source = "mine.json".into();
+        let mut rig = user.clone();
+        rig.source = "the lab's".into();
+        assert!(actuator_status(Some(&user), Some(&rig)).contains("loaded model (mine.json)"));
+        assert!(actuator_status(None, Some(&rig)).contains("rig's model (the lab's)"));
+        assert!(actuator_status(None, None).starts_with("none"));
     }
 }
 

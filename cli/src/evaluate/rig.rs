@@ -156,7 +156,7 @@ impl BridgeRig {
         let deadline = Instant::now() + Duration::from_secs(5);
         loop {
             match next(&mut ws, deadline)? {
-                ServerMessage::Welcome { role, rig, limits } => {
+                ServerMessage::Welcome { role, rig, limits, .. } => {
                     if role != Role::Control {
                         bail!("the bridge at {host} made us an observer: another client is in control");
                     }
@@ -309,7 +309,8 @@ impl BridgeRig {
     }
 }
 
-/// A bridge recording as a run (frame `k` is the observation after setpoint `k - 1`).
+/// A bridge recording as a run (frame `k` is the observation after setpoint `k - 1`; the
+/// recording's `commanded` at frame `k` is setpoint `k`, the run's is setpoint `k - 1`).
 fn run_of(rec: &Recording) -> anyhow::Result<Run> {
     let n = rec.len();
     let m = rec.actuation_dim;
@@ -321,9 +322,12 @@ fn run_of(rec: &Recording) -> anyhow::Result<Run> {
         bail!("the recording's frames are not grayscale");
     }
     let rows = |v: &[f64]| v.chunks(m).map(<[f64]>::to_vec).collect::<Vec<_>>();
+    let sent = rows(rec.commanded.as_deref().context("the bridge's recording has no commanded pressures")?);
+    let before_first = vec![scr_core::control::REST_PRESSURE as f64; m];
+    let commanded = std::iter::once(before_first).chain(sent.into_iter().take(n.saturating_sub(1))).collect();
     Ok(Run {
         frames,
-        commanded: rows(rec.commanded.as_deref().context("the bridge's recording has no commanded pressures")?),
+        commanded,
         measured: rows(&rec.pressure),
         tips: rec.tip.as_ref().map(|t| t.chunks(2).map(|c| [c[0], c[1]]).collect()),
     })

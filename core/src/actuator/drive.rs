@@ -5,10 +5,11 @@
 //! ones for the final plan), and [`adjoint`] carries the gradient with respect to the
 //! measured pressures back to the commands (checked against finite differences).
 //!
-//! Indexing follows the recordings: row `k` of a plan is the command attributed to frame
-//! `k`, `p_k = F(p_{k-1}, c_{k-d})` with `d` the dead time; row 0 and the commands before
-//! it are the fixed first command, `p_0` the measured pressure at the start. With the ideal
-//! controller `p = c`, so a plan through it is the plan without an actuator model.
+//! Indexing follows the recordings: row `k` of a plan is the command sent after state `k`,
+//! `p_k = F(p_{k-1}, c_{k-d})` with `d` the dead time (at least 1 for a real controller:
+//! the sampling); row 0 and the commands before it are the fixed first command, `p_0` the
+//! measured pressure at the start. With the identity (`d = 0`, no lag) `p = c`, so a plan
+//! through it is the plan without an actuator model.
 
 use super::{ActuatorModel, ChannelModel, SUBSTEPS};
 

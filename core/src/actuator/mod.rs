@@ -7,7 +7,10 @@
 //! Per channel, at each 20 ms step the command of `dead_time_steps` steps ago drives a
 //! first-order lag (`time_constant`), limited to `rise_rate` / `fall_rate` bar/s, saturated
 //! to `0..=max_pressure`, simulated in [`SUBSTEPS`] substeps; the sensor reads the chamber
-//! plus `offset`. The twin's own controller has this form (dead time 0, 0.08 s, 1.5 bar/s).
+//! plus `offset`. Commands are indexed as in recordings and plans: command `k` is the one
+//! sent after frame `k` was observed, so measured frame `k` can respond to command `k - 1`
+//! at the earliest and a real controller has a dead time of at least one step. The twin's
+//! own controller has this form (dead time 1 step, 0.08 s, 1.5 bar/s).
 
 pub mod drive;
 pub mod excitation;
@@ -98,7 +101,9 @@ fn bad(key: String, value: impl ToString, why: &str) -> ActuatorError {
 }
 
 impl ChannelModel {
-    /// The ideal controller: the measured pressure is the command, at once.
+    /// The identity: the measured pressure of frame `k` is command `k` (dead time 0, not a
+    /// physical controller, whose dead time is at least one step): a plan through it is
+    /// the plan without an actuator model.
     pub fn ideal() -> Self {
         Self {
             dead_time_steps: 0,
@@ -146,10 +151,9 @@ impl ChannelModel {
         c
     }
 
-    /// The measured pressures of a free run: `measured[k]` after `commanded[k]` (the
-    /// recordings' convention: frame `k` holds the command that preceded its measurement),
-    /// starting from the chamber pressure `chamber0`. Commands before the first one are
-    /// taken equal to it (dead time).
+    /// The measured pressures of a free run: `measured[k]` driven by `commanded[k - d]`
+    /// (commands indexed as in recordings: command `k` sent after frame `k`), starting from
+    /// the chamber pressure `chamber0`. Commands before the first one are taken equal to it.
     pub fn simulate(&self, commanded: &[f64], chamber0: f64, dt: f64) -> Vec<f64> {
         let mut c = chamber0;
         let d = self.dead_time_steps;
@@ -164,8 +168,7 @@ impl ChannelModel {
 }
 
 impl ActuatorModel {
-    /// The ideal controller for `channels` channels (a plan through it equals a plan
-    /// without an actuator model).
+    /// [`ChannelModel::ideal`] for `channels` channels.
     pub fn ideal(channels: usize, dt: f64) -> Self {
         Self {
             version: ACTUATOR_VERSION,

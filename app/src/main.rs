@@ -26,7 +26,25 @@ mod units;
 mod wasm_tests;
 mod worker;
 
+// The WebGPU build links about 4,900 `inventory` constructors (cubecl). A program that
+// never calls `__wasm_call_ctors` itself gets "command-style" linkage from wasm-ld: every
+// export (malloc, free, closure shims: every browser call that passes an object) is wrapped
+// in a call that runs all of them again, about 0.3 ms each time. Calling it once, first, from
+// the exported `main` (which the worker runs too) makes wasm-ld leave the exports alone
+// (the `inventory` crate's docs, "WebAssembly and constructors"); `app/build.sh` checks the
+// glue for the wrappers.
+#[cfg(target_family = "wasm")]
+unsafe extern "C" {
+    fn __wasm_call_ctors();
+}
+
 fn main() {
+    #[cfg(target_family = "wasm")]
+    // SAFETY: the linker's constructor function, run once before anything else, as an
+    // embedder of a reactor module would; the constructors are idempotent anyway.
+    unsafe {
+        __wasm_call_ctors();
+    }
     if web_sys::window().is_some() {
         leptos::mount::mount_to_body(ui::App);
     } else {

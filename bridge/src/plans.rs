@@ -64,15 +64,7 @@ impl PlanStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn limits() -> Limits {
-        Limits {
-            max_pressure: vec![0.9; 4],
-            max_step_change: 0.1,
-            max_steps: 100,
-            dt: 0.02,
-        }
-    }
+    use crate::safety::tests::limits;
 
     #[test]
     fn the_store_is_capped_and_a_rejected_reupload_replaces_the_plan() {

@@ -133,10 +133,11 @@ pub fn ramp_to_rest(last: &[f64], rest: &[f64], max_step_change: f64) -> Vec<Vec
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn limits() -> Limits {
+    /// Limits of the unit tests: 0.9 bar, 0.05 bar per step, 100 steps.
+    pub(crate) fn limits() -> Limits {
         Limits {
             max_pressure: vec![0.9; 4],
             max_step_change: 0.05,

@@ -4,30 +4,18 @@
 
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output};
+use std::process::{Child, Command};
+
+mod common;
+
+use common::{fails, ok, s, scr};
 use std::time::{Duration, Instant};
 
 use scr_core::library::Library;
 
-fn scr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_scr")).args(args).output().expect("run scr")
-}
 
-fn ok(out: &Output) -> String {
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "scr failed:\n{text}");
-    text
-}
 
-fn fails(out: &Output, needle: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "expected a failure");
-    assert!(err.contains(needle), "expected `{needle}` in:\n{err}");
-}
 
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 /// The six kinds' specs, small: one trajectory each (two for setpoint normal).
 const SPECS: [(&str, &str); 6] = [

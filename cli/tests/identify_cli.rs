@@ -3,30 +3,17 @@
 //! a slower twin variant from its own run), and every recording that cannot be identified
 //! refused by name; then `scr plan --actuator` reads the file and refuses a bad one.
 
+mod common;
+
 use std::path::Path;
-use std::process::{Command, Output};
+
+use common::{fails, ok, s, scr};
 
 use scr_core::actuator::ActuatorModel;
 
-fn scr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_scr")).args(args).output().expect("run scr")
-}
 
-fn ok(out: &Output) -> String {
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "scr failed:\n{text}");
-    text
-}
 
-fn fails(out: &Output, needle: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "expected a failure");
-    assert!(err.contains(needle), "expected `{needle}` in:\n{err}");
-}
 
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 fn read(p: &Path) -> ActuatorModel {
     ActuatorModel::from_json(&std::fs::read_to_string(p).unwrap(), 4).unwrap()

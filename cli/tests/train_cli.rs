@@ -2,35 +2,16 @@
 //! files, a killed-and-resumed run equal to an uninterrupted one, and every bad input
 //! refused before training with a message naming it.
 
+mod common;
+
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn scr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_scr"))
-        .args(args)
-        .output()
-        .expect("run scr")
-}
+use common::{fails, ok, s, scr};
+use std::process::Command;
 
-fn ok(out: &Output) -> String {
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "scr failed:\n{text}");
-    text
-}
 
-fn fails(out: &Output, needle: &str) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "scr should have failed");
-    assert!(err.contains(needle), "expected `{needle}` in:\n{err}");
-}
 
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+
 
 #[test]
 fn train_resume_and_evaluate() {

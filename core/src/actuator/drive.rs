@@ -19,20 +19,81 @@ pub const SHARPNESS: f64 = 20.0;
 /// Width of the smooth saturation corner, bar.
 const SATURATION_WIDTH: f64 = 0.01;
 
+/// Beyond this argument a softplus is its asymptote and a sigmoid 0 or 1 to within
+/// `exp(-15)` = 3e-7: most substeps are far inside or far beyond a limit, and skipping the
+/// exponentials there is most of the actuator model's cost in planning.
+const FAR: f64 = 15.0;
+
 fn softplus(x: f64) -> f64 {
-    if x > 30.0 { x } else { x.exp().ln_1p() }
+    if x > FAR {
+        x
+    } else if x < -FAR {
+        0.0
+    } else {
+        x.exp().ln_1p()
+    }
 }
 
 fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + (-x).exp())
+    if x > FAR {
+        1.0
+    } else if x < -FAR {
+        0.0
+    } else {
+        1.0 / (1.0 + (-x).exp())
+    }
 }
 
-/// `x` clamped smoothly to `[-down, up]`, and its derivative.
-fn soft_clamp(x: f64, down: f64, up: f64) -> (f64, f64) {
-    let (ku, kd) = (SHARPNESS / up, SHARPNESS / down);
-    let v = x - softplus(ku * (x - up)) / ku + softplus(kd * (-down - x)) / kd;
-    let dv = 1.0 - sigmoid(ku * (x - up)) - sigmoid(kd * (-down - x));
-    (v, dv)
+/// A channel's constants for one step length, computed once per plan pass (not per step).
+#[derive(Clone, Copy, Debug)]
+struct Prepared {
+    gain: f64,
+    up: f64,
+    down: f64,
+    ku: f64,
+    kd: f64,
+    max: Option<f64>,
+}
+
+impl Prepared {
+    fn new(ch: &ChannelModel, dt: f64) -> Self {
+        let h = dt / SUBSTEPS as f64;
+        let (up, down) = (ch.rise_rate * h, ch.fall_rate * h);
+        Self {
+            gain: 1.0 - (-h / ch.time_constant).exp(),
+            up,
+            down,
+            ku: SHARPNESS / up,
+            kd: SHARPNESS / down,
+            max: ch.max_pressure,
+        }
+    }
+
+    /// `x` clamped smoothly to `[-down, up]`, and its derivative.
+    fn soft_clamp(&self, x: f64) -> (f64, f64) {
+        let (a, b) = (self.ku * (x - self.up), self.kd * (-self.down - x));
+        let v = x - softplus(a) / self.ku + softplus(b) / self.kd;
+        (v, 1.0 - sigmoid(a) - sigmoid(b))
+    }
+
+    /// One smooth step: the chamber after it, and its derivatives with respect to the
+    /// chamber before and to the command.
+    fn step(&self, chamber: f64, command: f64) -> (f64, f64, f64) {
+        let (target, dtarget) = match self.max {
+            Some(max) => soft_min(command, max),
+            None => (command, 1.0),
+        };
+        let (mut c, mut dc_dc0, mut dc_dt) = (chamber, 1.0, 0.0);
+        for _ in 0..SUBSTEPS {
+            let (change, s) = self.soft_clamp(self.gain * (target - c));
+            c += change;
+            // d c'/d c = 1 - gain s, d c'/d target = gain s.
+            let keep = 1.0 - self.gain * s;
+            dc_dc0 *= keep;
+            dc_dt = dc_dt * keep + self.gain * s;
+        }
+        (c, dc_dc0, dc_dt * dtarget)
+    }
 }
 
 /// `x` with a smooth upper bound at `max`, and its derivative.
@@ -45,22 +106,7 @@ impl ChannelModel {
     /// One smooth step: the chamber after `dt`, and its derivatives with respect to the
     /// chamber before and to the command.
     pub fn step_smooth(&self, chamber: f64, command: f64, dt: f64) -> (f64, f64, f64) {
-        let h = dt / SUBSTEPS as f64;
-        let gain = 1.0 - (-h / self.time_constant).exp();
-        let (up, down) = (self.rise_rate * h, self.fall_rate * h);
-        let (target, dtarget) = match self.max_pressure {
-            Some(max) => soft_min(command, max),
-            None => (command, 1.0),
-        };
-        let (mut c, mut dc_dc0, mut dc_dt) = (chamber, 1.0, 0.0);
-        for _ in 0..SUBSTEPS {
-            let (change, s) = soft_clamp(gain * (target - c), down, up);
-            c += change;
-            // d c'/d c = 1 - gain s, d c'/d target = gain s.
-            dc_dc0 *= 1.0 - gain * s;
-            dc_dt = dc_dt * (1.0 - gain * s) + gain * s;
-        }
-        (c, dc_dc0, dc_dt * dtarget)
+        Prepared::new(self, dt).step(chamber, command)
     }
 }
 
@@ -95,13 +141,14 @@ pub fn drive_f64(model: &ActuatorModel, commands: &[f64], start: &[f64], smooth:
     };
     let mut measured = vec![0.0f64; t_len * m];
     for (c, ch) in model.channels.iter().enumerate().take(m) {
+        let prepared = Prepared::new(ch, model.dt);
         let mut chamber = start[c] - ch.offset;
         measured[c] = start[c];
         for k in 1..t_len {
             let j = k.saturating_sub(ch.dead_time_steps);
             let u = commands[j * m + c];
             if smooth {
-                let (next, a, b) = ch.step_smooth(chamber, u, model.dt);
+                let (next, a, b) = prepared.step(chamber, u);
                 chamber = next;
                 out.d_prev[k * m + c] = a;
                 out.d_command[k * m + c] = if k >= ch.dead_time_steps { b } else { 0.0 };

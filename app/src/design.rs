@@ -21,7 +21,12 @@ pub fn job(
     if design.items.is_empty() {
         return Err("add at least one target (a saved state or a drawing)".into());
     }
-    let settings = design.settings()?;
+    let mut settings = design.settings()?;
+    // The preset's pressure bound (0.9 bar) follows a rig limited below it (`scr-bridge
+    // --max-pressure 0.3`): otherwise no plan could be made for that rig at all.
+    if rig_max_pressure.is_finite() && rig_max_pressure > 0.0 {
+        settings.optimiser.u_max = settings.optimiser.u_max.min(rig_max_pressure);
+    }
     let mut targets = Vec::with_capacity(design.items.len());
     for (k, item) in design.items.iter().enumerate() {
         let e = library
@@ -150,5 +155,16 @@ mod tests {
             kinds.insert(t.design.preset.clone());
         }
         assert_eq!(kinds.len(), 6, "{kinds:?}");
+    }
+
+    #[test]
+    fn a_rig_limited_below_the_preset_bound_can_be_planned_for() {
+        let d = Design { preset: "setpoint_normal".into(), items: vec![DesignItem { entry: 1, time_s: None }], duration_s: None };
+        let j = job(&d, &library(), "von", &[0.1; 4], 0.3, Some(0.1)).unwrap();
+        assert_eq!(j.settings.optimiser.u_max, 0.3);
+        // The request passes the planner's own check against the rig's limit.
+        j.settings.validate(j.rig_max_pressure).unwrap();
+        let j = job(&d, &library(), "von", &[0.1; 4], 2.0, Some(0.1)).unwrap();
+        assert_eq!(j.settings.optimiser.u_max, 0.9, "a stronger rig keeps the preset's bound");
     }
 }

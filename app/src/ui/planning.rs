@@ -266,7 +266,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                     format!("{} steps, {:.2} s; largest step change {:.3} bar (rig limit {:.3} bar{}){}",
                         p.plan.pressures.len(), p.plan.pressures.len() as f64 * p.plan.dt, du, limit(),
                         if du > limit() + 1e-6 { ": the bridge will refuse it" } else { "" },
-                        if p.plan.rate_limited_steps > 0 { format!("; {} steps clipped to the rate limit", p.plan.rate_limited_steps) } else { String::new() })
+                        match p.plan.rate_limited_steps { 0 => String::new(), 1 => "; 1 step clipped to the rate limit".into(), n => format!("; {n} steps clipped to the rate limit") })
                 }).unwrap_or_default())}</p>
                 <div class="views">
                     <figure><canvas id="preview" class="view" width="192" height="192"></canvas><figcaption>"predicted (preview)"</figcaption></figure>

@@ -194,6 +194,8 @@ impl Session {
                 self.error = None;
             }
             ServerMessage::RigStatus { rig } => self.rig = Some(rig),
+            // The page does not amend yet (closed-loop execution is issue 17).
+            ServerMessage::Amended { .. } => {}
             ServerMessage::Validation { ok, violations, plan_id } => {
                 if !ok {
                     let first: Vec<String> = violations

@@ -10,10 +10,10 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::broadcast;
 
-use crate::protocol::{RigState, RigStatus, RunStart, ServerMessage, Timing, encode_server};
+use crate::protocol::{Limits, RigState, RigStatus, RunStart, ServerMessage, Timing, Violation, encode_server};
 use crate::recordings::{RecordingStore, RunLog};
 use crate::rig::{Rig, RigInfo};
-use crate::safety::ramp_to_rest;
+use crate::safety::{check_plan, ramp_to_rest};
 use crate::state::{Control, lock};
 
 /// What the executor needs to know of the bridge's settings.
@@ -27,6 +27,35 @@ pub struct StreamConfig {
     pub max_step_change: f64,
     /// A run stops when its controller's heartbeats are older than this.
     pub heartbeat_timeout: Duration,
+    /// The limits an amendment is checked against (as a plan is).
+    pub limits: Limits,
+}
+
+/// Why an amendment was refused.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AmendRefusal {
+    /// No run is streaming, or another plan is.
+    NotRunning,
+    /// `from_step` is due or past: the stream is at `next`.
+    Late {
+        /// The step the stream sends next.
+        next: usize,
+    },
+    /// The new tail violates the limits (the first violations, steps of the new tail).
+    Rejected(Vec<Violation>),
+}
+
+/// An amendment on its way to the streaming thread, with the channel its answer goes back on.
+#[derive(Debug)]
+pub struct Amendment {
+    /// The running plan's id.
+    pub plan_id: String,
+    /// First replaced step.
+    pub from_step: usize,
+    /// The new tail.
+    pub pressures: Vec<Vec<f64>>,
+    /// The plan's new length, or why not.
+    pub reply: Sender<Result<usize, AmendRefusal>>,
 }
 
 /// A run to stream: a checked plan and the session that started it.
@@ -48,6 +77,8 @@ pub struct Run {
 pub enum Command {
     /// Stream a run (sent by [`Executor::execute`] only).
     Execute(Run),
+    /// Replace the running plan's tail between two steps (answered on its channel).
+    Amend(Amendment),
     /// Stop now (ramp to rest and vent); the reason goes into the completion message.
     Abort(String),
     /// Vent now.
@@ -110,6 +141,14 @@ impl Executor {
         broadcast_status(&self.events, &self.info, RigState::Streaming);
         self.send(Command::Execute(run));
         Ok(())
+    }
+
+    /// Hands an amendment to the streaming thread and waits for its answer, which comes
+    /// before the next step (within one 20 ms step; at most 200 ms, else "not running").
+    pub fn amend(&self, plan_id: String, from_step: usize, pressures: Vec<Vec<f64>>) -> Result<usize, AmendRefusal> {
+        let (reply, answer) = std::sync::mpsc::channel();
+        self.send(Command::Amend(Amendment { plan_id, from_step, pressures, reply }));
+        answer.recv_timeout(Duration::from_millis(200)).unwrap_or(Err(AmendRefusal::NotRunning))
     }
 
     /// Sends a command (ignored if the thread has ended).
@@ -212,6 +251,9 @@ impl Streamer {
                     }
                 }
                 Command::Abort(_) | Command::Vent => self.vent(),
+                Command::Amend(a) => {
+                    let _ = a.reply.send(Err(AmendRefusal::NotRunning));
+                }
                 Command::Shutdown => {
                     let _ = self.rig.vent();
                     tracing::info!("rig vented; streaming thread ends");
@@ -279,26 +321,32 @@ impl Streamer {
         shutdown
     }
 
-    /// Sends the plan's setpoints on their deadlines until its end or a stop.
+    /// Sends the plan's setpoints on their deadlines until its end or a stop; amendments
+    /// replace the plan's tail between two steps.
     fn play(&mut self, run: &Run, log: &mut RunLog) -> Played {
         let period = Duration::from_secs_f64(self.config.dt);
+        let mut plan: Vec<Vec<f64>> = run.pressures.to_vec();
         let mut played = Played {
-            lateness_ms: Vec::with_capacity(run.pressures.len()),
+            lateness_ms: Vec::with_capacity(plan.len()),
             stop: None,
             last: self.config.rest.clone(),
         };
         let start = Instant::now();
-        for (k, sp) in run.pressures.iter().enumerate() {
+        let mut k = 0;
+        while k < plan.len() {
             let deadline = start + period * k as u32;
             sleep_until(deadline);
-            if let Some(stop) = self.must_stop(run.owner) {
+            if let Some(stop) = self.poll(run, k, &mut plan) {
                 played.stop = Some(stop);
                 break;
             }
+            if k >= plan.len() {
+                break;
+            }
             played.lateness_ms.push(deadline.elapsed().as_secs_f64() * 1e3);
-            match self.rig.tick(sp) {
+            let sp = plan[k].clone();
+            match self.rig.tick(&sp) {
                 Ok(sample) => {
-                    played.last.clone_from(sp);
                     let msg = ServerMessage::Telemetry {
                         t: k as f64 * self.config.dt,
                         step: k,
@@ -307,7 +355,8 @@ impl Streamer {
                         frame: sample.frame.clone(),
                     };
                     let _ = self.events.send(encode_server(&msg).into());
-                    log.push(sp, &sample);
+                    log.push(&sp, &sample);
+                    played.last = sp;
                 }
                 Err(e) => {
                     tracing::error!("rig failed at step {k}: {e}");
@@ -315,20 +364,58 @@ impl Streamer {
                     break;
                 }
             }
+            k += 1;
         }
         played
     }
 
-    /// Whether the run of `owner` must stop before its next step, and why.
-    fn must_stop(&self, owner: u64) -> Option<Stop> {
-        match self.rx.try_recv() {
-            Ok(Command::Abort(why)) => return Some(Stop::Early(why)),
-            Ok(Command::Vent) => return Some(Stop::Early("vent requested".into())),
-            Ok(Command::Shutdown) => return Some(Stop::Shutdown),
-            // `Executor::execute` refuses a second run while one streams.
-            Ok(Command::Execute(_)) => tracing::error!("a second run was queued; ignored"),
-            Err(_) => {}
+    /// Everything the run must heed before step `k`: the commands that arrived (amendments
+    /// applied to `plan`), its controller, its heartbeats. `Some` when it must stop.
+    fn poll(&self, run: &Run, k: usize, plan: &mut Vec<Vec<f64>>) -> Option<Stop> {
+        while let Ok(cmd) = self.rx.try_recv() {
+            match cmd {
+                Command::Abort(why) => return Some(Stop::Early(why)),
+                Command::Vent => return Some(Stop::Early("vent requested".into())),
+                Command::Shutdown => return Some(Stop::Shutdown),
+                Command::Amend(a) => {
+                    let answer = self.amend(run, k, plan, &a);
+                    let _ = a.reply.send(answer);
+                }
+                // `Executor::execute` refuses a second run while one streams.
+                Command::Execute(_) => tracing::error!("a second run was queued; ignored"),
+            }
         }
+        self.must_stop(run.owner)
+    }
+
+    /// Applies an amendment before step `next` is sent, or says why not.
+    fn amend(&self, run: &Run, next: usize, plan: &mut Vec<Vec<f64>>, a: &Amendment) -> Result<usize, AmendRefusal> {
+        if a.plan_id != run.plan_id {
+            return Err(AmendRefusal::NotRunning);
+        }
+        if a.from_step <= next || a.from_step > plan.len() {
+            return Err(if a.from_step <= next { AmendRefusal::Late { next } } else { AmendRefusal::Rejected(vec![Violation {
+                step: None,
+                channel: None,
+                code: crate::protocol::ViolationCode::TooLong,
+                message: format!("from_step {} is beyond the plan's {} steps", a.from_step, plan.len()),
+            }]) });
+        }
+        // The tail is a plan of its own, starting from the step before it.
+        let mut limits = self.config.limits.clone();
+        limits.max_steps = limits.max_steps.saturating_sub(a.from_step);
+        let violations = check_plan(&a.pressures, self.config.dt, &limits, &plan[a.from_step - 1]);
+        if !violations.is_empty() {
+            return Err(AmendRefusal::Rejected(violations));
+        }
+        plan.truncate(a.from_step);
+        plan.extend(a.pressures.iter().cloned());
+        Ok(plan.len())
+    }
+
+    /// Whether the run of `owner` must stop before its next step, and why: its controller
+    /// is gone or silent.
+    fn must_stop(&self, owner: u64) -> Option<Stop> {
         if !self.control.is(owner) {
             tracing::warn!("the controlling client is gone: ramping to rest and venting");
             return Some(Stop::Early("controlling client lost".into()));

@@ -10,6 +10,7 @@
 //! {"v":1,"type":"validate","plan_id":"p1"}
 //! {"v":1,"type":"execute","plan_id":"p1"}
 //! {"v":1,"type":"execute","plan_id":"p1","start":"current"}
+//! {"v":1,"type":"amend","plan_id":"p1","from_step":120,"pressures":[[0.001,0.31,0.0,0.1],[0.001,0.3,0.0,0.1]]}
 //! {"v":1,"type":"abort"}
 //! {"v":1,"type":"vent"}
 //! {"v":1,"type":"heartbeat","seq":17}
@@ -27,7 +28,7 @@
 //! A message is refused (with a stable `code`, the connection kept) when it is not JSON,
 //! repeats a key, names a field its type does not have, or lacks `"v": 1`; a message over
 //! [`MAX_MESSAGE_BYTES`] is refused as `too_large` and the connection closed. Only the
-//! controlling client may upload, validate and execute; any authenticated client may
+//! controlling client may upload, validate, execute and amend; any authenticated client may
 //! `abort` and `vent` (an emergency stop from a second window). Plans are checked once on
 //! upload and live as long as the session that uploaded them (at most 8, the oldest
 //! forgotten first); a re-upload under the same id replaces the plan, also when it is
@@ -42,6 +43,7 @@
 //! (if sent) must be the bridge's own or allowlisted, and the token right, before the upgrade.
 //!
 //! ```json
+//! {"v":1,"type":"amended","plan_id":"p1","from_step":120,"steps":122}
 //! {"v":1,"type":"completed","plan_id":"p1","recording_id":"1797000000-0-p1","steps":200,"aborted":false,"timing":{"p50_ms":0.002,"p99_ms":1.1,"max_ms":3.9}}
 //! {"v":1,"type":"completed","plan_id":"p2","recording_id":"1797000060-1-p2","steps":31,"aborted":true,"reason":"controlling client lost"}
 //! {"v":1,"type":"error","code":"bad_token","message":"the access token is wrong"}
@@ -104,6 +106,18 @@ pub enum ClientMessage {
     Abort {},
     /// Vent all chambers now (any authenticated client; while streaming it is an abort).
     Vent {},
+    /// Replace the running plan's setpoints from step `from_step` on (closed-loop
+    /// re-planning; controller only). Checked like a plan, the first new setpoint against the
+    /// running plan's step `from_step - 1`; applied between two steps, or refused with
+    /// `amend_late` when `from_step` is already due or past (the running plan untouched).
+    Amend {
+        /// The running plan's id.
+        plan_id: String,
+        /// The first step replaced (0-based, in the running plan's steps).
+        from_step: usize,
+        /// New setpoints from `from_step` on, bar, one row per step (the plan's new tail).
+        pressures: Vec<Vec<f64>>,
+    },
     /// Liveness; the bridge vents if a controlling client's heartbeats stop.
     Heartbeat {
         /// Sequence number (echoed in logs only).
@@ -224,6 +238,8 @@ pub enum ErrorCode {
     Busy,
     /// The rig failed or disappeared.
     RigFailure,
+    /// An `amend` arrived when its first step was already due or past.
+    AmendLate,
 }
 
 /// Error of the setpoint send times against the 50 Hz schedule (absolute deadlines).
@@ -298,6 +314,15 @@ pub enum ServerMessage {
         /// How closely the 50 Hz schedule was kept.
         #[serde(skip_serializing_if = "Option::is_none", default)]
         timing: Option<Timing>,
+    },
+    /// An `amend` took effect: the running plan now has `steps` steps.
+    Amended {
+        /// Plan id.
+        plan_id: String,
+        /// The first replaced step.
+        from_step: usize,
+        /// The plan's length after the amendment.
+        steps: usize,
     },
     /// Something was refused.
     Error {
@@ -435,12 +460,12 @@ mod tests {
             .filter_map(|l| l.trim_start().strip_prefix("//! "))
             .filter(|l| l.starts_with("{\"v\""))
             .collect();
-        assert_eq!(examples.len(), 15);
-        for ex in &examples[..8] {
+        assert_eq!(examples.len(), 17);
+        for ex in &examples[..9] {
             let msg = decode_client(ex).unwrap_or_else(|e| panic!("{ex}: {e}"));
             assert_eq!(decode_client(&encode_client(&msg)).unwrap(), msg);
         }
-        for ex in &examples[8..] {
+        for ex in &examples[9..] {
             let v: serde_json::Value = serde_json::from_str(ex).unwrap();
             let mut body = v.clone();
             body.as_object_mut().unwrap().remove("v");

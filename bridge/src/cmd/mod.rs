@@ -3,10 +3,11 @@
 //! its session. Adding a message costs its variant in [`crate::protocol`], one file here
 //! and one match arm in [`apply`].
 //!
-//! Who may do what: the controlling client uploads, validates and executes; any
+//! Who may do what: the controlling client uploads, validates, executes and amends; any
 //! authenticated client may abort and vent (an emergency stop from a second window).
 
 pub mod abort;
+pub mod amend;
 pub mod execute;
 pub mod heartbeat;
 pub mod upload;
@@ -50,6 +51,7 @@ pub fn apply(msg: ClientMessage, ctx: &mut Context) -> Vec<ServerMessage> {
         ClientMessage::UploadPlan { plan_id, dt, pressures } => upload::apply(ctx, plan_id, dt, pressures),
         ClientMessage::Validate { plan_id } => validate::apply(ctx, plan_id),
         ClientMessage::Execute { plan_id, start } => execute::apply(ctx, plan_id, start),
+        ClientMessage::Amend { plan_id, from_step, pressures } => amend::apply(ctx, plan_id, from_step, pressures),
         ClientMessage::Abort {} => abort::apply(ctx),
         ClientMessage::Vent {} => vent::apply(ctx),
     }

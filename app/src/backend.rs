@@ -109,11 +109,8 @@ pub enum Choice {
 
 /// Reads `backend=` from a query string (`?a=b&backend=webgpu`).
 pub fn choice_from_search(search: &str) -> Result<Choice, String> {
-    let value = search
-        .trim_start_matches('?')
-        .split('&')
-        .find_map(|kv| kv.strip_prefix("backend="));
-    match value {
+    let value = scr_core::query::param(search, "backend");
+    match value.as_deref() {
         None | Some("auto") => Ok(Choice::Auto),
         Some("cpu") => Ok(Choice::Force(Backend::Cpu)),
         Some("webgpu") => Ok(Choice::Force(Backend::WebGpu)),

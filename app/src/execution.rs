@@ -93,13 +93,7 @@ pub fn recording_url(recording_id: &str, token: &str) -> String {
 
 /// The `token` query parameter of a page URL's search string (`?token=...&...`).
 pub fn token_from_search(search: &str) -> Option<String> {
-    search
-        .trim_start_matches('?')
-        .split('&')
-        .filter_map(|kv| kv.split_once('='))
-        .find(|(k, _)| *k == "token")
-        .map(|(_, v)| v.to_owned())
-        .filter(|v| !v.is_empty())
+    scr_core::query::param(search, "token").filter(|v| !v.is_empty())
 }
 
 impl Session {

@@ -45,11 +45,9 @@ impl Request {
             .map(|(_, v)| v.as_str())
     }
 
-    /// A query parameter's value, percent-decoded.
+    /// A query parameter's value, percent-decoded (the project's one parser).
     pub fn query_param(&self, name: &str) -> Option<String> {
-        form_urlencoded::parse(self.query.as_bytes())
-            .find(|(k, _)| k == name)
-            .map(|(_, v)| v.into_owned())
+        scr_core::query::param(&self.query, name)
     }
 
     /// Whether this asks for a WebSocket upgrade.

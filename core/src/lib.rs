@@ -18,5 +18,6 @@ pub mod evaluation;
 pub mod library;
 pub mod model;
 pub mod protocol;
+pub mod query;
 pub mod train;
 pub mod twin;

@@ -500,13 +500,9 @@ pub fn App() -> impl IntoView {
                 format!("loaded {n} models; not loaded: {}", errors.join("; "))
             });
             let (search, _) = browser::location();
-            if let Some(which) = search
-                .trim_start_matches('?')
-                .split('&')
-                .find_map(|kv| kv.strip_prefix("bench="))
-            {
+            if let Some(which) = scr_core::query::param(&search, "bench") {
                 choose_live_backend(sh).await;
-                simulator::benchmark(sh, which).await;
+                simulator::benchmark(sh, &which).await;
             } else {
                 let t = browser::now_ms();
                 frame(sh, t, 0.0, (0, t));

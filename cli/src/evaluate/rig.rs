@@ -114,9 +114,7 @@ pub fn parse_bridge_url(url: &str) -> anyhow::Result<(String, String)> {
         .with_context(|| format!("--bridge {url}: give the URL the bridge printed (http://HOST:PORT/?token=...); https/wss are not served by the bridge"))?;
     let (host, query) = rest.split_once('?').unwrap_or((rest, ""));
     let host = host.split('/').next().unwrap_or_default().to_owned();
-    let token = form_urlencoded::parse(query.as_bytes())
-        .find(|(k, _)| k == "token")
-        .map(|(_, v)| v.into_owned())
+    let token = scr_core::query::param(query, "token")
         .with_context(|| format!("--bridge {url}: the URL has no `token` (the bridge prints it at start)"))?;
     if host.is_empty() {
         bail!("--bridge {url}: no host:port");

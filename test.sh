@@ -21,8 +21,8 @@ if ! .venv/bin/python -c "import numpy" 2>/dev/null; then
 fi
 export SCR_PYTHON="$PWD/.venv/bin/python"
 
-echo "== the browser app: scr-core and scr-app for wasm32-unknown-unknown, into static/pkg"
-app/build.sh
+echo "== the browser app: scr-core and scr-app for wasm32-unknown-unknown, into static/pkg; the static site into dist/"
+app/build.sh --site dist
 
 echo "== native tests of every crate: the app's logic and the browser end-to-end tests included"
 cargo test --release --locked --workspace

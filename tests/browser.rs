@@ -20,7 +20,9 @@ const LOAD: Duration = Duration::from_secs(60);
 static ONE_BROWSER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 async fn open(b: &Browser, url: &str) -> anyhow::Result<()> {
-    b.client.goto(url).await?;
+    // All six shipped models (a first visit loads two; tests/site.rs checks that).
+    let url = if url.contains('?') { format!("{url}&models=all") } else { format!("{url}?models=all") };
+    b.client.goto(&url).await?;
     // Every shipped model in static/models loads (a model not shipped yet is reported by name).
     let status = b.wait_text("status", LOAD, |t| !t.is_empty() && !t.starts_with("loading")).await?;
     let shipped = std::fs::read_dir(scr_e2e::repo().join("static/models"))?

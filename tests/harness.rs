@@ -230,3 +230,61 @@ impl Lab {
         self.bridge.url()
     }
 }
+
+/// A plain static file server (Python's `http.server`: no compression, no server features)
+/// serving `dir` on a port of its own, as any static host would serve the site.
+pub struct StaticSite {
+    /// Its port on 127.0.0.1.
+    pub port: u16,
+    server: Option<std::process::Child>,
+}
+
+impl StaticSite {
+    /// Serves `dir` (built by `app/build.sh --site dir`).
+    pub fn serve(dir: &Path) -> anyhow::Result<Self> {
+        if !dir.join("index.html").exists() {
+            bail!("no site in {}: run app/build.sh --site {} (./test.sh does)", dir.display(), dir.display());
+        }
+        let port = free_port()?;
+        let python = std::env::var("SCR_PYTHON").unwrap_or_else(|_| "python3".into());
+        let server = std::process::Command::new(python)
+            .args(["-m", "http.server", &port.to_string(), "--bind", "127.0.0.1", "--directory"])
+            .arg(dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .context("cannot start python3 -m http.server")?;
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            if Instant::now() > deadline {
+                bail!("the static server on port {port} did not start");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Ok(Self { port, server: Some(server) })
+    }
+
+    /// `http://127.0.0.1:<port>`: the page's origin.
+    pub fn origin(&self) -> String {
+        format!("http://127.0.0.1:{}", self.port)
+    }
+
+    /// Stops serving (the network is down for this origin).
+    pub fn stop(&mut self) {
+        if let Some(mut s) = self.server.take() {
+            let _ = s.kill();
+            let _ = s.wait();
+        }
+    }
+}
+
+impl Drop for StaticSite {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// The site folder the tests serve (`./test.sh` builds it with `app/build.sh --site dist`).
+pub fn site_dir() -> PathBuf {
+    repo().join("dist")
+}

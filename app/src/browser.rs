@@ -15,6 +15,22 @@ pub fn now_ms() -> f64 {
         .map_or(0.0, |p| p.now())
 }
 
+/// Marks `scr-first-frame` in the page's performance timeline the first time a model's image
+/// is drawn: the first-visit benchmark (`tests/benches/first_visit.rs`) reads when the page
+/// became useful, in ms since navigation, from it.
+pub fn mark_first_frame() {
+    thread_local! { static MARKED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) }; }
+    if MARKED.with(|m| m.replace(true)) {
+        return;
+    }
+    if let Some(p) = web_sys::window().and_then(|w| w.performance())
+        && let Ok(mark) = js_sys::Reflect::get(&p, &"mark".into())
+        && let Some(mark) = mark.dyn_ref::<js_sys::Function>()
+    {
+        let _ = mark.call1(&p, &"scr-first-frame".into());
+    }
+}
+
 /// Milliseconds since the epoch.
 pub fn epoch_ms() -> f64 {
     js_sys::Date::now()
@@ -191,6 +207,20 @@ pub fn save_library(lib: &Library) -> Result<(), String> {
     storage()?
         .set_item(STORAGE_KEY, &lib.to_json())
         .map_err(|e| format!("browser storage refused the library (full?): {e:?}; export it to a file"))
+}
+
+/// A JSON value kept in browser storage under `key` (small settings: recent bridges, the
+/// models to load); `None` where absent or unreadable.
+pub fn load_setting<T: serde::de::DeserializeOwned>(key: &str) -> Option<T> {
+    storage().ok()?.get_item(key).ok().flatten().and_then(|t| serde_json::from_str(&t).ok())
+}
+
+/// Keeps a small setting in browser storage (best effort: a full or absent storage only
+/// means it is not remembered).
+pub fn save_setting<T: serde::Serialize>(key: &str, value: &T) {
+    if let (Ok(s), Ok(text)) = (storage(), serde_json::to_string(value)) {
+        let _ = s.set_item(key, &text);
+    }
 }
 
 /// Offers `bytes` as a download named `name`.

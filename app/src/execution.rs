@@ -75,22 +75,6 @@ impl Default for Session {
     }
 }
 
-/// The bridge's WebSocket URL for a page served at `origin` (`http://host:port`).
-pub fn socket_url(origin: &str, token: &str) -> String {
-    let base = origin
-        .strip_prefix("https://")
-        .map(|h| format!("wss://{h}"))
-        .or_else(|| origin.strip_prefix("http://").map(|h| format!("ws://{h}")))
-        .unwrap_or_else(|| format!("ws://{origin}"));
-    format!("{}/ws?token={}", base.trim_end_matches('/'), token)
-}
-
-/// The download link of a run's recording: recordings are behind the token, like the
-/// WebSocket (a page of another site must not read camera frames and pressures).
-pub fn recording_url(recording_id: &str, token: &str) -> String {
-    format!("recordings/{recording_id}.npz?token={token}")
-}
-
 /// The `token` query parameter of a page URL's search string (`?token=...&...`).
 pub fn token_from_search(search: &str) -> Option<String> {
     scr_core::query::param(search, "token").filter(|v| !v.is_empty())
@@ -163,7 +147,7 @@ impl Session {
     pub fn closed(&mut self, why: &str) {
         if self.link == Link::Connecting && self.error.is_none() {
             self.error = Some(format!(
-                "the bridge refused the connection or is not running ({why}); open the URL with the token that scr-bridge printed"
+                "the connection to the bridge failed ({why}); asking the bridge why…"
             ));
         } else if self.link != Link::Closed && self.error.is_none() {
             self.error = Some(format!("connection to the bridge lost ({why})"));
@@ -269,8 +253,6 @@ mod tests {
 
     #[test]
     fn urls_and_tokens() {
-        assert_eq!(socket_url("http://127.0.0.1:8080", "ab12"), "ws://127.0.0.1:8080/ws?token=ab12");
-        assert_eq!(socket_url("https://lab.example/", "x"), "wss://lab.example/ws?token=x");
         assert_eq!(token_from_search("?model=von&token=3f9c"), Some("3f9c".into()));
         assert_eq!(token_from_search("?token="), None);
         assert_eq!(token_from_search(""), None);
@@ -317,11 +299,12 @@ mod tests {
         assert!(s.handle("not json", None).unwrap_err().contains("not JSON"));
         s.closed("1006");
         assert_eq!(s.link, Link::Closed);
-        // A refused connection (never welcomed) says so.
+        // A refused connection (never welcomed) says so while the page asks the bridge why
+        // (`address::diagnose`).
         let mut t = Session::new();
         t.hello("wrong");
         t.closed("1006");
-        assert!(t.error.unwrap().contains("refused the connection"));
+        assert!(t.error.unwrap().contains("the connection to the bridge failed (1006)"));
         // An aborted run reports why.
         let mut a = Session::new();
         a.handle(r#"{"v":1,"type":"completed","plan_id":"p2","recording_id":"r2","steps":31,"aborted":true,"reason":"controlling client lost"}"#, None).unwrap();

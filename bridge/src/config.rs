@@ -111,9 +111,48 @@ impl BridgeConfig {
     }
 }
 
+/// Checks an `--allow-origin` value: an Origin as browsers send it, `scheme://host[:port]`
+/// (http or https, no path, no trailing slash), since it is compared exactly; a value with a
+/// path (the site's URL pasted whole) would never match, so it is refused with the fix.
+pub fn parse_origin(value: &str) -> Result<String, String> {
+    let v = value.trim();
+    let Some((scheme, rest)) = v.split_once("://") else {
+        return Err(format!("origin `{v}` has no scheme: write it as https://HOST or http://HOST:PORT"));
+    };
+    if scheme != "http" && scheme != "https" {
+        return Err(format!("origin `{v}`: a page's origin is http:// or https://, not {scheme}://"));
+    }
+    if rest.is_empty() {
+        return Err(format!("origin `{v}` names no host"));
+    }
+    if let Some(i) = rest.find(['/', '?', '#']) {
+        return Err(format!(
+            "origin `{v}` has a path: an origin is scheme, host and port only (--allow-origin {scheme}://{})",
+            &rest[..i]
+        ));
+    }
+    Ok(v.to_ascii_lowercase())
+}
+
 /// A fresh random access token (128 bits, hex).
 pub fn new_token() -> String {
     use rand::{Rng, SeedableRng};
     let mut rng = rand::rngs::StdRng::from_os_rng();
     (0..16).map(|_| format!("{:02x}", rng.random::<u8>())).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn origins_are_scheme_host_and_port_only() {
+        assert_eq!(parse_origin("https://Group.github.io").unwrap(), "https://group.github.io");
+        assert_eq!(parse_origin("http://127.0.0.1:9000").unwrap(), "http://127.0.0.1:9000");
+        let e = parse_origin("https://group.github.io/scr/").unwrap_err();
+        assert!(e.contains("--allow-origin https://group.github.io"), "{e}");
+        assert!(parse_origin("group.github.io").unwrap_err().contains("no scheme"));
+        assert!(parse_origin("ws://lab:8080").unwrap_err().contains("not ws://"));
+        assert!(parse_origin("https://").unwrap_err().contains("no host"));
+    }
 }

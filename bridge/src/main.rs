@@ -53,8 +53,10 @@ struct Args {
     /// Where recordings of executed plans are written.
     #[arg(long, default_value = "recordings")]
     recordings_dir: PathBuf,
-    /// Another allowed WebSocket Origin (repeatable); the bridge's own origins always are.
-    #[arg(long)]
+    /// Another allowed WebSocket Origin (repeatable), e.g. the static site that hosts the page
+    /// (`https://group.github.io`: scheme, host and port, no path); the bridge's own origins
+    /// always are.
+    #[arg(long, value_parser = scr_bridge::config::parse_origin)]
     allow_origin: Vec<String>,
     /// Another name the bridge answers to, as `name:port` in the Host header (repeatable),
     /// e.g. `lab-pc.local:8080` when it listens beyond loopback. Requests naming any other

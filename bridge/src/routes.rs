@@ -3,10 +3,14 @@
 //! * every request must name this bridge in `Host` (421 otherwise: a DNS-rebinding page
 //!   reaches the port under a name it controls, never under ours);
 //! * `/ws`: the WebSocket, after the Origin and token checks ([`crate::session`]);
+//! * `/probe`: what a page on another site needs to explain a refused WebSocket (browsers
+//!   hide the upgrade's status from scripts): this bridge's protocol version and whether the
+//!   asking page's Origin is allowed; readable from any origin (CORS), it tells nothing else;
 //! * `/recordings` (list) and `/recordings/<id>.npz`: behind the token (`?token=` or
 //!   `Authorization: Bearer`), as they hold camera frames and pressures;
 //! * anything else: a file of the app, streamed from disk, at most
-//!   [`crate::config::BridgeConfig::max_transfers`] at once (503 beyond).
+//!   [`crate::config::BridgeConfig::max_transfers`] at once (503 beyond), revalidated by ETag
+//!   and gzip-encoded where `app/build.sh` left a `.gz` beside it.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -14,7 +18,7 @@ use std::sync::Arc;
 use tokio::net::TcpStream;
 use tokio::sync::OwnedSemaphorePermit;
 
-use crate::http::{Request, read_head, respond, send_file, static_path};
+use crate::http::{Caching, FileAsk, Request, read_head, respond, respond_with, send_file, static_path};
 use crate::session;
 use crate::state::Shared;
 
@@ -34,19 +38,21 @@ pub async fn handle(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>
     if req.path == "/ws" {
         return session::upgrade(stream, peer, req, shared, slot).await;
     }
+    if req.path == "/probe" {
+        return probe(&mut stream, &req, &shared).await;
+    }
     if req.method != "GET" && req.method != "HEAD" {
         return respond(&mut stream, 405, "text/plain", b"only GET is served").await;
     }
     if req.path == "/recordings" || req.path.starts_with("/recordings/") {
         return recordings(&mut stream, &req, &shared).await;
     }
-    let head_only = req.method == "HEAD";
     let Ok(_transfer) = shared.transfer_slots.clone().try_acquire_owned() else {
         let why = format!("{} downloads are running, the most this bridge serves at once; retry", shared.config.max_transfers);
         return respond(&mut stream, 503, "text/plain", why.as_bytes()).await;
     };
     let sent = match static_path(&shared.config.static_dir, &req.path) {
-        Some(p) => send_file(&mut stream, &p, head_only).await,
+        Some(p) => send_file(&mut stream, &p, &FileAsk::of(&req), Caching::Revalidate).await,
         None => false,
     };
     if !sent {
@@ -77,10 +83,34 @@ async fn recordings(stream: &mut TcpStream, req: &Request, shared: &Shared) {
     }
     let id = name.strip_suffix(".npz").unwrap_or(name);
     let sent = match shared.store.path_of(id) {
-        Some(p) => send_file(stream, &p, req.method == "HEAD").await,
+        Some(p) => send_file(stream, &p, &FileAsk::of(req), Caching::NoStore).await,
         None => false,
     };
     if !sent {
         respond(stream, 404, "text/plain", format!("no recording `{id}`").as_bytes()).await;
     }
+}
+
+/// `/probe`: the protocol version and whether the asking Origin may open the WebSocket, for
+/// any page (`Access-Control-Allow-Origin: *`); answers the CORS and local-network-access
+/// preflight (`OPTIONS`) that a public page's request to a lab address triggers.
+async fn probe(stream: &mut TcpStream, req: &Request, shared: &Shared) {
+    let origin = req.header("origin");
+    let allowed = origin.is_none_or(|o| shared.origins.iter().any(|a| a == o));
+    let cors = vec![
+        "access-control-allow-origin: *".to_owned(),
+        "access-control-allow-methods: GET".to_owned(),
+        "access-control-allow-private-network: true".to_owned(),
+    ];
+    if req.method == "OPTIONS" {
+        return respond_with(stream, 204, "text/plain", b"", &cors).await;
+    }
+    let body = serde_json::json!({
+        "bridge": "scr-bridge",
+        "protocol_version": scr_core::protocol::PROTOCOL_VERSION,
+        "origin": origin,
+        "origin_allowed": allowed,
+    })
+    .to_string();
+    respond_with(stream, 200, "application/json", body.as_bytes(), &cors).await
 }

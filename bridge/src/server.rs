@@ -53,6 +53,11 @@ impl Bridge {
         Ok(Self { addr, shared, stream_thread: Some(thread), accept })
     }
 
+    /// The access token (printed at start; a page elsewhere is given it with `?token=`).
+    pub fn token(&self) -> &str {
+        &self.shared.config.token
+    }
+
     /// The URL that opens the app with the token.
     pub fn url(&self) -> String {
         format!("http://{}/?token={}", self.addr, self.shared.config.token)

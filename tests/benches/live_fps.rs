@@ -57,13 +57,13 @@ fn native_ms_per_frame(names: &[&str]) -> anyhow::Result<f64> {
 /// backend report, in a Chromium started with `flags`.
 async fn run_page(lab: &Lab, flags: &[&str]) -> anyhow::Result<(serde_json::Value, String, String)> {
     let b = Browser::start(flags).await?;
-    b.client.goto(&format!("{}&bench=both", lab.url())).await?;
+    b.client.goto(&format!("{}&bench=both&models=all", lab.url())).await?;
     let text = b
         .wait_text("bench-result", Duration::from_secs(900), |t| t.contains("adapter"))
         .await?;
     let v: serde_json::Value = serde_json::from_str(&text)?;
     // The rAF-paced readout of the normal page with all six models.
-    b.client.goto(&lab.url()).await?;
+    b.client.goto(&format!("{}&models=all", lab.url())).await?;
     b.wait_text("status", Duration::from_secs(60), |t| t.contains("models running") || t.starts_with("loaded"))
         .await?;
     b.wait_text("backends", Duration::from_secs(120), |t| {

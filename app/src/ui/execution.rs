@@ -1,6 +1,7 @@
-//! Execution: connect to the bridge with the token, see the rig, send the plan, watch commanded
-//! vs measured pressure and the camera next to the prediction, abort; then the image MSE to the
-//! targets and the recording's link.
+//! Execution: connect to a bridge (the one serving the page, or any named in `?bridge=` or the
+//! field) with the token, see the rig, send the plan, watch commanded vs measured pressure and
+//! the camera next to the prediction, abort; then the image MSE to the targets and the
+//! recording's link. A failed connection is explained from the bridge's `/probe`.
 
 use std::time::Duration;
 
@@ -10,7 +11,8 @@ use wasm_bindgen::prelude::*;
 
 use super::Shared;
 use crate::browser::{self, Line};
-use crate::execution::{Link, recording_url, socket_url, token_from_search};
+use crate::address::{self, BridgeAddress, Probe};
+use crate::execution::{Link, token_from_search};
 use crate::plot::COLOURS;
 
 fn send(sh: &Shared, text: &str) -> bool {
@@ -36,8 +38,12 @@ fn draw_pressures(sh: &Shared) {
     });
 }
 
-fn on_message(sh: &Shared, text: &str) {
+/// Where recent bridges are remembered in browser storage.
+const RECENT_KEY: &str = "scr.bridges";
+
+fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress) {
     let mut telemetry_step = None;
+    let was_ready = sh.session.with_untracked(|s| matches!(s.link, Link::Ready(_)));
     sh.session.update(|s| {
         let result = sh.plan.with_untracked(|p| {
             let targets = p.as_ref().map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
@@ -45,6 +51,11 @@ fn on_message(sh: &Shared, text: &str) {
         });
         if let Err(e) = result {
             s.error = Some(e);
+        }
+        if !was_ready && matches!(s.link, Link::Ready(_)) {
+            let mut recent: Vec<String> = browser::load_setting(RECENT_KEY).unwrap_or_default();
+            address::remember(&mut recent, addr);
+            browser::save_setting(RECENT_KEY, &recent);
         }
         telemetry_step = s.frames.len().checked_sub(1);
         if let Some(k) = telemetry_step
@@ -71,17 +82,35 @@ fn on_message(sh: &Shared, text: &str) {
     }
 }
 
-fn connect(sh: &Shared, token: &str) {
+/// What the bridge's `/probe` says, or why it could not be asked.
+async fn probe(addr: &BridgeAddress) -> Result<Probe, String> {
+    let bytes = crate::fetch::bytes(&addr.probe_url()).await?;
+    serde_json::from_slice(&bytes).map_err(|e| format!("{} is not a bridge's answer ({e})", addr.probe_url()))
+}
+
+fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<BridgeAddress>>) {
     if let Some(old) = sh.socket.write_value().take() {
         let _ = old.close();
     }
+    let addr = match BridgeAddress::parse(bridge) {
+        Ok(a) => a,
+        Err(e) => return sh.session.update(|s| s.error = Some(e)),
+    };
     let (_, origin) = browser::location();
-    let url = socket_url(&origin, token);
+    if let Some(why) = address::blocked(&origin, &addr) {
+        return sh.session.update(|s| s.error = Some(why));
+    }
+    let url = addr.socket_url(token);
     let ws = match web_sys::WebSocket::new(&url) {
         Ok(ws) => ws,
-        Err(e) => return sh.say(true, format!("cannot open {url}: {e:?}")),
+        Err(e) => return sh.session.update(|s| s.error = Some(format!("the browser will not open {}: {e:?}", addr.as_str()))),
     };
-    let hello = sh.session.try_update(|s| s.hello(token)).unwrap_or_default();
+    connected.set(Some(addr.clone()));
+    let hello = sh.session.try_update(|s| {
+        s.error = None;
+        s.hello(token)
+    });
+    let hello = hello.unwrap_or_default();
     {
         let ws2 = ws.clone();
         let onopen = Closure::<dyn FnMut()>::new(move || {
@@ -92,9 +121,10 @@ fn connect(sh: &Shared, token: &str) {
     }
     {
         let sh = *sh;
+        let addr = addr.clone();
         let onmessage = Closure::<dyn FnMut(web_sys::MessageEvent)>::new(move |ev: web_sys::MessageEvent| {
             if let Some(text) = ev.data().as_string() {
-                on_message(&sh, &text);
+                on_message(&sh, &text, &addr);
             }
         });
         ws.set_onmessage(Some(onmessage.as_ref().unchecked_ref()));
@@ -102,9 +132,21 @@ fn connect(sh: &Shared, token: &str) {
     }
     {
         let sh = *sh;
+        let token = token.to_owned();
         let onclose = Closure::<dyn FnMut(web_sys::CloseEvent)>::new(move |ev: web_sys::CloseEvent| {
+            // Closed before `welcome`: the upgrade was refused or nothing listens; the
+            // browser hides which, so ask the bridge.
+            let refused = sh.session.with_untracked(|s| s.link == Link::Connecting && s.error.is_none());
             sh.session.update(|s| s.closed(&format!("code {}", ev.code())));
             sh.socket.write_value().take();
+            if refused {
+                let (addr, token) = (addr.clone(), token.clone());
+                leptos::task::spawn_local(async move {
+                    let (_, origin) = browser::location();
+                    let why = address::diagnose(&origin, &addr, probe(&addr).await, &token);
+                    sh.session.update(|s| s.error = Some(why));
+                });
+            }
         });
         ws.set_onclose(Some(onclose.as_ref().unchecked_ref()));
         onclose.forget();
@@ -112,10 +154,38 @@ fn connect(sh: &Shared, token: &str) {
     *sh.socket.write_value() = Some(ws);
 }
 
+/// The bridge to offer first: `?bridge=` (a bad one is said in `error`), else the page's own
+/// origin where a bridge serves the page (asked at `probe`), else none (a static site).
+fn initial_bridge(sh: Shared, bridge: RwSignal<String>, served: RwSignal<Option<bool>>) {
+    let (search, origin) = browser::location();
+    match address::from_search(&search) {
+        Some(Ok(a)) => bridge.set(a.as_str()),
+        Some(Err(e)) => sh.session.update(|s| s.error = Some(e)),
+        None => {}
+    }
+    leptos::task::spawn_local(async move {
+        let here = match BridgeAddress::of_page(&origin) {
+            Ok(a) => probe(&a).await.is_ok_and(|p| p.bridge == "scr-bridge"),
+            Err(_) => false,
+        };
+        served.set(Some(here));
+        if here && bridge.get_untracked().is_empty()
+            && let Ok(a) = BridgeAddress::of_page(&origin)
+        {
+            bridge.set(a.as_str());
+        }
+    });
+}
+
 /// The section.
 pub fn section(sh: Shared) -> impl IntoView {
-    let (search, _) = browser::location();
+    let (search, origin) = browser::location();
     let token = RwSignal::new(token_from_search(&search).unwrap_or_default());
+    let bridge = RwSignal::new(String::new());
+    let served = RwSignal::new(None::<bool>);
+    let connected = RwSignal::new(None::<BridgeAddress>);
+    let recent: Vec<String> = browser::load_setting(RECENT_KEY).unwrap_or_default();
+    initial_bridge(sh, bridge, served);
     let session = sh.session;
     let plan = sh.plan;
     // Heartbeats keep the bridge's watchdog from venting while we are in control.
@@ -130,11 +200,33 @@ pub fn section(sh: Shared) -> impl IntoView {
             Duration::from_millis(250),
         );
     }
+    // With a token in the URL, connect as soon as the bridge to use is known.
     if !token.get_untracked().is_empty() {
-        connect(&sh, &token.get_untracked());
+        Effect::new(move |done: Option<bool>| {
+            if done == Some(true) || served.get().is_none() {
+                return done.unwrap_or(false);
+            }
+            let b = bridge.get_untracked();
+            if !b.is_empty() {
+                connect(&sh, &b, &token.get_untracked(), connected);
+            }
+            true
+        });
     }
     let connect_click = {
-        move |_| connect(&sh, &token.get_untracked())
+        let origin = origin.clone();
+        move |_| {
+            // The field is filled once the page has asked its own origin; before that (or
+            // cleared) the bridge serving the page is meant.
+            let b = bridge.get_untracked();
+            let b = if b.trim().is_empty() { origin.clone() } else { b };
+            connect(&sh, &b, &token.get_untracked(), connected)
+        }
+    };
+    let no_bridge_help = move || {
+        (served.get() == Some(false) && bridge.with(String::is_empty)).then(|| format!(
+            "No bridge serves this page: the simulator, library, drawing and planning work here without one. To execute a plan on a rig, start the bridge on the lab PC with `scr-bridge --allow-origin {origin}` and open this page with ?bridge=ws://HOST:8080&token=TOKEN (or fill in both fields)."
+        ))
     };
     let execute = {
         move |_| {
@@ -177,7 +269,11 @@ pub fn section(sh: Shared) -> impl IntoView {
     view! {
         <section class="panel" id="execution">
             <h2>"Execution"</h2>
+            <p class="help" id="no-bridge">{no_bridge_help}</p>
             <div class="buttons">
+                <label>"bridge "<input type="text" id="bridge" size="26" list="recent-bridges" placeholder="ws://HOST:8080"
+                    prop:value=move || bridge.get() on:change=move |ev| bridge.set(event_target_value(&ev)) /></label>
+                <datalist id="recent-bridges">{recent.into_iter().map(|r| view! { <option value=r></option> }).collect_view()}</datalist>
                 <label>"token "<input type="text" id="token" size="34" prop:value=move || token.get()
                     on:change=move |ev| token.set(event_target_value(&ev)) /></label>
                 <button id="connect" on:click=connect_click>"connect"</button>
@@ -203,7 +299,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                 let aborted = r.aborted.as_ref().map(|a| format!(" — stopped early: {a}")).unwrap_or_default();
                 view! {
                     <span>{format!("{} steps streamed{aborted}; {mse}{timing}. ", r.steps)}</span>
-                    <a id="recording-link" href=recording_url(&r.recording_id, &token.get_untracked())>{format!("recording {}", r.recording_id)}</a>
+                    <a id="recording-link" href=connected.with_untracked(|a| a.as_ref().map(|a| a.recording_url(&r.recording_id, &token.get_untracked())).unwrap_or_default())>{format!("recording {}", r.recording_id)}</a>
                 }
             }))}</p>
         </section>

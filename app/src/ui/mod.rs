@@ -26,8 +26,7 @@ use crate::planner::PlanOutcome;
 use crate::units;
 use crate::worker::Planner;
 
-/// The shipped models, in display order: the six main presets.
-pub const SHIPPED: &[&str] = scr_core::model::PRESETS.split_at(6).0;
+pub use crate::shipped::SHIPPED;
 
 /// What the page lists about a loaded model.
 #[derive(Clone, Debug, PartialEq)]
@@ -206,6 +205,19 @@ impl Shared {
         Ok(())
     }
 
+    /// Fetches shipped model `name` (`models/<name>.scrmodel`, next to the page) and adds it.
+    pub async fn load_shipped(&self, name: &str) -> Result<(), String> {
+        let bytes = crate::fetch::bytes(&format!("models/{name}.scrmodel")).await?;
+        self.add_model(name, bytes)
+    }
+
+    /// Remembers which shipped models are loaded, for the next visit.
+    pub fn remember_loaded(&self) {
+        let names = self.model_names();
+        let shipped: Vec<&str> = SHIPPED.iter().copied().filter(|s| names.iter().any(|n| n == s)).collect();
+        browser::save_setting(crate::shipped::STORAGE_KEY, &shipped);
+    }
+
     /// Draws model `m`'s current image (with the overlays that are switched on).
     pub fn draw_model(&self, m: &LiveModel) {
         let cfg = m.model.config();
@@ -219,6 +231,7 @@ impl Shared {
         };
         let id = format!("view-{}", m.name);
         browser::put_image(&id, &gray_rgba(&m.image, envelope), cfg.resolution as u32);
+        browser::mark_first_frame();
         if self.show_centres.get_untracked()
             && let Some(o) = m.overlay()
         {
@@ -478,16 +491,15 @@ pub fn App() -> impl IntoView {
     // Load the shipped models, then start the frame loop (or the benchmark).
     {
         leptos::task::spawn_local(async move {
+            let (search, _) = browser::location();
+            let (load, unknown) = crate::shipped::to_load(&search, browser::load_setting(crate::shipped::STORAGE_KEY));
+            if !unknown.is_empty() {
+                sh.say(true, format!("?models= names {} that is not shipped (shipped: {})", unknown.join(", "), SHIPPED.join(", ")));
+            }
             let mut errors = Vec::new();
-            for &name in SHIPPED {
-                let url = format!("models/{name}.scrmodel");
-                match crate::fetch::bytes(&url).await {
-                    Ok(bytes) => {
-                        if let Err(e) = sh.add_model(name, bytes) {
-                            errors.push(e);
-                        }
-                    }
-                    Err(e) => errors.push(e),
+            for name in &load {
+                if let Err(e) = sh.load_shipped(name).await {
+                    errors.push(e);
                 }
             }
             for m in sh.sim.read_value().iter() {
@@ -497,9 +509,8 @@ pub fn App() -> impl IntoView {
             set_status.set(if errors.is_empty() {
                 format!("{n} models running in wasm")
             } else {
-                format!("loaded {n} models; not loaded: {}", errors.join("; "))
+                format!("loaded {n} models; {}", crate::shipped::fetch_failure(&errors, load.len()))
             });
-            let (search, _) = browser::location();
             if let Some(which) = scr_core::query::param(&search, "bench") {
                 choose_live_backend(sh).await;
                 simulator::benchmark(sh, &which).await;

@@ -218,6 +218,25 @@ pub fn section(sh: Shared) -> impl IntoView {
     let (running, speed, fps) = (sh.running, sh.speed, sh.fps);
     let (show_centres, show_forces, show_envelope) = (sh.show_centres, sh.show_forces, sh.show_envelope);
     let sh_views = sh;
+    // Shipped models not loaded yet (a first visit loads two): one button each.
+    let unloaded = move || {
+        let loaded: Vec<String> = models.get().into_iter().map(|m| m.name).collect();
+        let rest: Vec<String> = super::SHIPPED.iter().filter(|s| !loaded.iter().any(|l| l == *s)).map(|s| s.to_string()).collect();
+        rest
+    };
+    let load_shipped = move |name: String| {
+        leptos::task::spawn_local(async move {
+            sh.say(false, format!("loading `{name}`…"));
+            match sh.load_shipped(&name).await {
+                Ok(()) => {
+                    sh.remember_loaded();
+                    sh.show(vec![name.clone()]);
+                    sh.say(false, format!("loaded `{name}` (kept for the next visit)"));
+                }
+                Err(e) => sh.say(true, e),
+            }
+        });
+    };
     let visible_models = move || {
         let v: Vec<super::ModelInfo> = models.get().into_iter().filter(|m| m.visible).collect();
         v
@@ -257,6 +276,13 @@ pub fn section(sh: Shared) -> impl IntoView {
                                         models.update(|ms| ms.iter_mut().filter(|x| x.name == name).for_each(|x| x.visible = on));
                                     } />{format!(" {}", m.name)}</label>
                             }
+                        }
+                    </For>
+                    <For each=unloaded key=|n| n.clone() let:name>
+                        {
+                            let n2 = name.clone();
+                            view! { <button class="load-model" id=format!("load-{name}") title="fetch this shipped model"
+                                on:click=move |_| load_shipped(n2.clone())>{format!("+ {name}")}</button> }
                         }
                     </For>
                     <label class="file">"load a model file… "<input type="file" id="model-file" accept=".scrmodel" on:change=load_file /></label>

@@ -10,6 +10,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use burn::prelude::*;
 use scr_core::control::targets::target_from_observation;
+use scr_core::control::mpc::{Tracker, TrackerConfig};
 use scr_core::control::{FlatDynamics, Plan, PlanRequest, REST_PRESSURE, make_plan};
 use scr_core::evaluation::score::{Tips, score_execution};
 use scr_core::library::{EntryKind, Trajectory};
@@ -18,7 +19,7 @@ use scr_core::model::params::tensor;
 use serde::{Deserialize, Serialize};
 
 use super::cells::{Cells, Outcome};
-use super::rig::{BridgeRig, Rig, Run, TwinRig};
+use super::rig::{Amends, BridgeRig, Controller, Rig, Run, TwinRig};
 use super::{Common, TargetSet, load_models, load_sets, out_dir, progress};
 
 /// One model on one trajectory.
@@ -48,6 +49,51 @@ pub struct ControlCell {
     pub exec_s: f64,
     /// Wall time of scoring, s.
     pub score_s: f64,
+    /// Closed loop (`--closed-loop`): how the re-plans went.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closed_loop: Option<LoopStats>,
+}
+
+/// What a closed-loop run did.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LoopStats {
+    /// Re-plans made.
+    pub replans: usize,
+    /// Amendments taken, late and refused by the rig.
+    pub amends: Amends,
+    /// Mean and largest re-plan time (encode + estimate + optimise), ms.
+    pub replan_ms: (f64, f64),
+}
+
+/// The closed loop of one run: encode each frame, estimate, re-plan when due.
+struct TrackLoop<'a> {
+    model: &'a LatentModel,
+    tracker: Tracker,
+    replan_ms: Vec<f64>,
+}
+
+impl Controller for TrackLoop<'_> {
+    fn frame(&mut self, k: usize, frame: &[u8]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>> {
+        let t0 = Instant::now();
+        let c = self.model.config();
+        let pixels: Vec<f32> = frame.iter().map(|&v| v as f32 / 255.0).collect();
+        if pixels.len() != c.channels * c.resolution * c.resolution {
+            bail!("a camera frame of {} pixels, the model takes {}x{}", pixels.len(), c.resolution, c.resolution);
+        }
+        let (mu, _) = self.model.encode(tensor(pixels, [1, c.channels, c.resolution, c.resolution], &Device::flex()))?;
+        let z = mu.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
+        self.tracker.observe(k, &z)?;
+        if !self.tracker.due(k) {
+            return Ok(None);
+        }
+        let amendment = self.tracker.replan()?;
+        if std::env::var("SCR_DEBUG_MPC").is_ok() {
+            let d: f32 = self.tracker.disturbance().iter().map(|v| v * v).sum::<f32>().sqrt();
+            eprintln!("k {k} |d| {d:.4} cost {:?}", amendment.as_ref().map(|a| a.cost));
+        }
+        self.replan_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        Ok(amendment.map(|a| (a.from_step, a.pressures)))
+    }
 }
 
 /// What a Fig. 5 panel needs of one run.
@@ -87,7 +133,7 @@ pub fn chosen(set: &TargetSet, quick: bool) -> &[Trajectory] {
 }
 
 /// `scr evaluate control`.
-pub fn run(common: &Common, bridge: Option<&str>) -> anyhow::Result<()> {
+pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>) -> anyhow::Result<()> {
     out_dir(&common.out)?;
     let models = load_models(&common.models)?;
     let sets = load_sets(&common.targets)?;
@@ -95,12 +141,16 @@ pub fn run(common: &Common, bridge: Option<&str>) -> anyhow::Result<()> {
         Some(url) => Box::new(BridgeRig::connect(url)?),
         None => Box::new(TwinRig::new(common.twin()?, common.seed)),
     };
-    let study = if bridge.is_some() { "control_bridge" } else { "control" };
+    let study = study_name(bridge.is_some(), closed.is_some());
     let cells = Cells::new(&common.out, study)?;
-    cells.pin(&match &common.actuator {
+    let mut pinned = match &common.actuator {
         Some(p) => format!("actuator {}", p.display()),
         None => "no actuator model".into(),
-    })?;
+    };
+    if let Some(t) = closed {
+        pinned.push_str(&format!("; closed loop {}", serde_json::to_string(t)?));
+    }
+    cells.pin(&pinned)?;
     let rest = common.rest_image()?;
     let names: Vec<String> = models.iter().map(|m| m.name.clone()).collect();
     let fig_model = figure_model(&names);
@@ -122,7 +172,7 @@ pub fn run(common: &Common, bridge: Option<&str>) -> anyhow::Result<()> {
                     .as_ref()
                     .map_err(|e| anyhow::anyhow!("the model does not load: {e}"))
                     .and_then(|model| {
-                        cell(model, &m.name, set, traj, &rest, rig.as_mut(), common)
+                        cell(model, &m.name, set, traj, &rest, rig.as_mut(), common, closed)
                     });
                 let outcome = match result {
                     Ok((c, trace)) => {
@@ -147,6 +197,16 @@ pub fn run(common: &Common, bridge: Option<&str>) -> anyhow::Result<()> {
     println!("control ({}): {done} cells done, {failed} failed", rig.describe());
     super::report::write_all(&common.out)?;
     Ok(())
+}
+
+/// The cells' study: open or closed loop, in-process or through a bridge.
+pub fn study_name(bridge: bool, closed: bool) -> &'static str {
+    match (bridge, closed) {
+        (false, false) => "control",
+        (true, false) => "control_bridge",
+        (false, true) => "control_closed",
+        (true, true) => "control_bridge_closed",
+    }
 }
 
 /// A target as the planner and the scoring need it.
@@ -189,6 +249,7 @@ fn cell(
     rest_image: &[f32],
     rig: &mut dyn Rig,
     common: &Common,
+    closed: Option<&TrackerConfig>,
 ) -> anyhow::Result<(ControlCell, Trace)> {
     let device = Device::flex();
     let cfg = model.config();
@@ -225,7 +286,21 @@ fn cell(
     }
     let plan_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let run = rig.run(&format!("{name}-{}", traj.name), &plan.pressures)?;
+    let id = format!("{name}-{}", traj.name);
+    let (run, closed_loop) = match closed {
+        None => (rig.run(&id, &plan.pressures)?, None),
+        Some(config) => {
+            let start: Vec<f32> = request.rest.z.iter().chain(&request.rest.z_dot).copied().collect();
+            let u_max = request.settings.optimiser.u_max;
+            let tracker = Tracker::new(dynamics.clone(), &plan, &start, request.latent_std, u_max, Some(limits.max_step_change), config.clone())?;
+            let mut ctl = TrackLoop { model, tracker, replan_ms: Vec::new() };
+            let (run, amends) = rig.run_closed(&id, &plan.pressures, &mut ctl)?;
+            let n = ctl.replan_ms.len();
+            let mean = ctl.replan_ms.iter().sum::<f64>() / n.max(1) as f64;
+            let max = ctl.replan_ms.iter().copied().fold(0.0, f64::max);
+            (run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max) }))
+        }
+    };
     let exec_s = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
     let images: Vec<Vec<f32>> = targets.iter().map(|t| t.image.clone()).collect();
@@ -256,6 +331,7 @@ fn cell(
             plan_s,
             exec_s,
             score_s,
+            closed_loop,
         },
         trace,
     ))

@@ -122,6 +122,39 @@ pub struct ControlArgs {
     /// the twin in-process.
     #[arg(long)]
     bridge: Option<String>,
+    /// Closed loop: re-plan from the camera frames while each plan runs
+    /// (`scr_core::control::mpc`), sending the new commands as amendments. Its cells sit
+    /// beside the open-loop ones in the same --out, and the report compares the two.
+    #[arg(long)]
+    closed_loop: bool,
+    /// The closed loop's settings (TOML, fields of `TrackerConfig`; missing ones keep their
+    /// defaults: every = 5, lead = 3, horizon = 50, iterations = 40, ...).
+    #[arg(long, requires = "closed_loop")]
+    tracker: Option<PathBuf>,
+}
+
+impl ControlArgs {
+    /// The closed loop's settings, if asked for.
+    fn tracker(&self) -> anyhow::Result<Option<scr_core::control::mpc::TrackerConfig>> {
+        if !self.closed_loop {
+            return Ok(None);
+        }
+        let config = match &self.tracker {
+            None => scr_core::control::mpc::TrackerConfig::default(),
+            Some(p) => {
+                let text = String::from_utf8(fsio::read(p)?).with_context(|| format!("{} is not text", p.display()))?;
+                let mut v: toml::Table = toml::from_str(&text).with_context(|| format!("{} is not TOML", p.display()))?;
+                // Missing fields keep their defaults.
+                let defaults = toml::Table::try_from(scr_core::control::mpc::TrackerConfig::default())?;
+                for (k, d) in defaults {
+                    v.entry(k).or_insert(d);
+                }
+                toml::Value::Table(v).try_into().with_context(|| format!("{}: not tracker settings", p.display()))?
+            }
+        };
+        config.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(Some(config))
+    }
 }
 
 /// Arguments of `scr evaluate ablation`.
@@ -246,7 +279,7 @@ pub fn write(out: &Path, name: &str, text: &str) -> anyhow::Result<()> {
 pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     match args.study {
         Study::Control(a) => {
-            control::run(&a.common, a.bridge.as_deref())?;
+            control::run(&a.common, a.bridge.as_deref(), a.tracker()?.as_ref())?;
         }
         Study::Ablation(a) => {
             ablation::run(&a.common, &a.ablations)?;
@@ -255,7 +288,7 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
             stress::run(&c)?;
         }
         Study::All(a) => {
-            control::run(&a.common, a.bridge.as_deref())?;
+            control::run(&a.common, a.bridge.as_deref(), None)?;
             ablation::run(&a.common, &a.ablations)?;
             stress::run(&a.common)?;
         }

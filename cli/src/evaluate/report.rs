@@ -9,7 +9,7 @@ use scr_core::control::CONTROL_PRESETS;
 
 use super::ablation::AblationCell;
 use super::cells::{Cells, Outcome};
-use super::control::{ControlCell, Trace};
+use super::control::{ControlCell, LoopStats, Trace};
 use super::figures::{self, Panel, Series};
 use super::stress::{StressCell, TESTS};
 use super::write;
@@ -351,11 +351,53 @@ fn stress_section(out: &Path) -> anyhow::Result<Option<String>> {
 }
 
 /// Writes every CSV, figure and `report.md` from the cells in `out`.
+/// Closed against open loop, where both ran in this folder: per model and type the mean image
+/// MSE of each and their ratio, and how the re-plans went.
+fn closed_vs_open(out: &Path, open: &str, closed: &str) -> anyhow::Result<Option<String>> {
+    let c: Vec<(String, Outcome<ControlCell>)> = Cells::new(out, closed)?.all();
+    let o: Vec<(String, Outcome<ControlCell>)> = Cells::new(out, open)?.all();
+    if c.is_empty() || o.is_empty() {
+        return Ok(None);
+    }
+    let (tc, to) = (ControlTable::new(&c), ControlTable::new(&o));
+    let mut s = format!("## Closed against open loop (`{closed}` against `{open}`)\n\nMean image MSE per type, open loop / closed loop (ratio closed / open; below 1 the loop helped). Only trajectories both ran are compared.\n\n| model | type | open loop | closed loop | closed / open |\n|---|---|---|---|---|\n");
+    for m in &tc.models {
+        let mut all = (Vec::new(), Vec::new());
+        for k in &tc.kinds {
+            let key = (m.clone(), k.clone());
+            if let (Some(a), Some(b)) = (to.mse.get(&key).and_then(|v| mean(v)), tc.mse.get(&key).and_then(|v| mean(v))) {
+                let _ = writeln!(s, "| {m} | {k} | {} | {} | {:.2} |", sci(Some(a)), sci(Some(b)), b / a);
+                all.0.extend(to.mse[&key].iter().copied());
+                all.1.extend(tc.mse[&key].iter().copied());
+            }
+        }
+        if let (Some(a), Some(b)) = (mean(&all.0), mean(&all.1)) {
+            let _ = writeln!(s, "| {m} | **all** | {} | {} | **{:.2}** |", sci(Some(a)), sci(Some(b)), b / a);
+        }
+    }
+    let stats: Vec<&LoopStats> = c.iter().filter_map(|(_, o)| o.value.as_ref()?.closed_loop.as_ref()).collect();
+    let replans: usize = stats.iter().map(|l| l.replans).sum();
+    let late: usize = stats.iter().map(|l| l.amends.late).sum();
+    let refused: usize = stats.iter().map(|l| l.amends.refused).sum();
+    let worst = stats.iter().map(|l| l.replan_ms.1).fold(0.0, f64::max);
+    let mean_ms = stats.iter().map(|l| l.replan_ms.0 * l.replans as f64).sum::<f64>() / replans.max(1) as f64;
+    let _ = writeln!(
+        s,
+        "\n{replans} re-plans over {} runs; amendments late: {late}, refused: {refused}; re-plan time (encode, estimate, optimise) mean {mean_ms:.2} ms, largest {worst:.2} ms against the 20 ms step.",
+        stats.len()
+    );
+    Ok(Some(s))
+}
+
 pub fn write_all(out: &Path) -> anyhow::Result<()> {
     let mut md = String::from("# Evaluation report\n\nThe control paper's evaluation (Sec. V) run by `scr evaluate` on the models and target sets named below; every number here comes from the cells in `cells/` (rerun the command to resume or refresh).\n\n");
     let sections = [
         control_section(out, "control", "Open-loop control on the twin, in-process (Fig. 4a, Fig. 5)")?,
         control_section(out, "control_bridge", "Open-loop control through scr-bridge (Fig. 4a)")?,
+        control_section(out, "control_closed", "Closed-loop control on the twin, in-process (re-planning from the camera)")?,
+        control_section(out, "control_bridge_closed", "Closed-loop control through scr-bridge (re-planning from the camera, amendments)")?,
+        closed_vs_open(out, "control", "control_closed")?,
+        closed_vs_open(out, "control_bridge", "control_bridge_closed")?,
         ablation_section(out)?,
         stress_section(out)?,
     ];

@@ -28,6 +28,26 @@ pub struct Run {
     pub tips: Option<Vec<[f64; 2]>>,
 }
 
+/// A closed-loop controller: sees each camera frame as it arrives and may answer with a new
+/// tail for the running plan.
+pub trait Controller {
+    /// The frame after step `k` (`k` = 0: before the first step); returns `(from_step, new
+    /// commands from there to the end)` to amend the plan, or `None`.
+    fn frame(&mut self, k: usize, frame: &[u8]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>>;
+}
+
+/// How the amendments of a closed-loop run went.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Amends {
+    /// Amendments taken.
+    pub applied: usize,
+    /// Amendments that arrived when their first step was due or past (refused; the plan ran
+    /// on unchanged).
+    pub late: usize,
+    /// Amendments the rig refused for another reason.
+    pub refused: usize,
+}
+
 /// A rig that runs plans.
 pub trait Rig {
     /// What it is, for the report.
@@ -36,6 +56,9 @@ pub trait Rig {
     fn limits(&self) -> Limits;
     /// Runs `pressures` (one row per step, bar) open loop under the id `plan_id`.
     fn run(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run>;
+    /// Runs `pressures` with `controller` amending them from the camera frames; the run's
+    /// `commanded` are what was actually sent.
+    fn run_closed(&mut self, plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)>;
 }
 
 /// The physics twin in-process: every run starts from a fresh robot at rest.
@@ -71,6 +94,20 @@ impl Rig for TwinRig {
     }
 
     fn run(&mut self, _plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
+        struct OpenLoop;
+        impl Controller for OpenLoop {
+            fn frame(&mut self, _: usize, _: &[u8]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>> {
+                Ok(None)
+            }
+        }
+        Ok(self.run_closed(_plan_id, pressures, &mut OpenLoop)?.0)
+    }
+
+    fn run_closed(&mut self, _plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)> {
+        // In-process the twin waits for the controller, so an amendment is never late: the
+        // controller's own `lead` is the latency it plans for.
+        let mut pressures = pressures.to_vec();
+        let mut amends = Amends::default();
         let mut twin = Twin::new(self.config.clone(), self.seed)?;
         let mut run = Run::default();
         let mut tips = Vec::with_capacity(pressures.len() + 1);
@@ -82,14 +119,26 @@ impl Rig for TwinRig {
             tips.push(o.tip);
         };
         record(&mut twin, &mut run);
-        for p in pressures {
+        let mut k = 0;
+        while k < pressures.len() {
+            if let Some((from, tail)) = controller.frame(k, &run.frames[k])? {
+                if from > k && from <= pressures.len() {
+                    pressures.truncate(from);
+                    pressures.extend(tail);
+                    amends.applied += 1;
+                } else {
+                    amends.late += 1;
+                }
+            }
+            let p = &pressures[k];
             let cmd: [f64; 4] = std::array::from_fn(|c| p.get(c).copied().unwrap_or(0.0) as f64);
             twin.command(cmd)?;
             twin.advance();
             record(&mut twin, &mut run);
+            k += 1;
         }
         run.tips = Some(tips);
-        Ok(run)
+        Ok((run, amends))
     }
 }
 
@@ -245,11 +294,21 @@ impl Rig for BridgeRig {
     }
 
     fn run(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
+        Ok(self.run_with(plan_id, pressures, None)?.0)
+    }
+
+    fn run_closed(&mut self, plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)> {
+        self.run_with(plan_id, pressures, Some(controller))
+    }
+}
+
+impl BridgeRig {
+    fn run_with(&mut self, plan_id: &str, pressures: &[Vec<f32>], controller: Option<&mut dyn Controller>) -> anyhow::Result<(Run, Amends)> {
         if self.broken {
             // A bridge that dropped mid-run (restarted, network) fails that cell only.
             *self = Self::connect(&self.url)?;
         }
-        let result = self.stream(plan_id, pressures);
+        let result = self.stream(plan_id, pressures, controller);
         if let Err(e) = &result
             && e.is::<Dropped>()
         {
@@ -257,10 +316,8 @@ impl Rig for BridgeRig {
         }
         result
     }
-}
 
-impl BridgeRig {
-    fn stream(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
+    fn stream(&mut self, plan_id: &str, pressures: &[Vec<f32>], mut controller: Option<&mut dyn Controller>) -> anyhow::Result<(Run, Amends)> {
         let id: String = plan_id
             .chars()
             .map(|c| if c.is_ascii_alphanumeric() || "_.-".contains(c) { c } else { '-' })
@@ -271,6 +328,8 @@ impl BridgeRig {
         self.send(&ClientMessage::Execute { plan_id: id.clone(), start: RunStart::Rest })?;
         let mut seq = 0;
         let mut beat = Instant::now();
+        let mut amends = Amends::default();
+        let mut started = false;
         // The run takes T x 20 ms; allow the bridge generous slack before calling it lost.
         let deadline = Instant::now() + Duration::from_secs_f64(pressures.len() as f64 * 0.02 + 30.0);
         loop {
@@ -285,6 +344,24 @@ impl BridgeRig {
                 Err(e) => return Err(e),
             };
             match msg {
+                ServerMessage::Telemetry { step, frame: Some(frame), .. } => {
+                    started = true;
+                    // Telemetry of step `step` carries the frame after it: the run's `step + 1`.
+                    if let Some(c) = controller.as_deref_mut()
+                        && let Some((from_step, tail)) = c.frame(step + 1, &frame)?
+                    {
+                        let pressures = tail.iter().map(|r| r.iter().map(|&v| v as f64).collect()).collect();
+                        self.send(&ClientMessage::Amend { plan_id: id.clone(), from_step, pressures })?;
+                    }
+                }
+                ServerMessage::Telemetry { .. } => started = true,
+                ServerMessage::Amended { .. } => amends.applied += 1,
+                ServerMessage::Error { code: ErrorCode::AmendLate, .. } => amends.late += 1,
+                // An amendment that crossed the plan's last step.
+                ServerMessage::Error { code: ErrorCode::UnknownPlan, .. } if started => amends.late += 1,
+                // After the start, a refusal answers an amendment: the plan runs on unchanged.
+                ServerMessage::Validation { ok: false, .. } if started => {}
+                ServerMessage::Error { code: ErrorCode::PlanRejected, .. } if started => amends.refused += 1,
                 ServerMessage::Validation { ok: false, violations, .. } => {
                     let first = violations.first().map(|v| v.message.clone()).unwrap_or_default();
                     bail!("the bridge rejected the plan ({} violations; first: {first})", violations.len());
@@ -299,7 +376,7 @@ impl BridgeRig {
                             reason.unwrap_or_else(|| "no reason given".into())
                         );
                     }
-                    return run_of(&self.recording(&recording_id)?);
+                    return Ok((run_of(&self.recording(&recording_id)?)?, amends));
                 }
                 _ => {}
             }

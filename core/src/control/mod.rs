@@ -1,14 +1,18 @@
-//! Open-loop optimal control in latent space (single shooting), as in the control paper.
+//! Optimal control in latent space (single shooting), as in the control paper, open loop, and
+//! closed loop on top of it.
 //!
 //! * [`flat`]: the trained dynamics exported to plain arrays with an exact hand-derived adjoint;
 //! * [`rollout`]: a preallocated rollout over the horizon and its gradient;
 //! * [`problem`]: targets, waypoints and assignment, weights, the paper's six presets;
 //! * [`optimize`]: the cost terms and Adam with step decay on `u = u_max sigmoid(raw)`;
 //! * [`targets`]: latent targets from observations, saved states and drawings;
+//! * [`mpc`]: closed-loop tracking of a running plan from camera frames (receding horizon,
+//!   offset-free observer), sending the plan's new tail as `amend`s;
 //! * [`plan`]: setpoint chaining with a return to rest, dynamic references
 //!   `[rest, targets..., rest]`, and the versioned plan format.
 
 pub mod flat;
+pub mod mpc;
 pub mod optimize;
 pub mod plan;
 pub mod problem;

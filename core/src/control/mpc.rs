@@ -1,0 +1,350 @@
+//! Closed-loop tracking of a plan from camera frames: a receding-horizon controller on top of
+//! the open-loop planner, for a robot that is not quite the one the model learned (a payload,
+//! a softer tube, a slower valve).
+//!
+//! The open-loop plan is the model's best path to the targets: its commands and the latent
+//! path it predicts. While it runs, every frame is encoded (the encoder mean) and fed to an
+//! observer of the model's state with an output disturbance, the textbook offset-free form:
+//!
+//! * `x` is the model's own state `[z, z_dot]`, predicted each step from the command sent;
+//! * `d` is what the camera sees beyond it (`y = z + d`): a payload or a softer tube shows as a
+//!   lasting offset in the latent, a slow valve as a lag;
+//! * with the innovation `e = y - (z + d)`, the state takes `state_gain * e` (and its velocity
+//!   the change of that correction) and the disturbance `disturbance_gain * e`.
+//!
+//! Every [`TrackerConfig::every`] steps the controller re-plans the commands of the next
+//! [`TrackerConfig::horizon`] steps from the estimate, so that the model's path plus `d`
+//! follows the plan's predicted path (Adam on the same sigmoid parameterisation as the
+//! planner, warm-started from the commands it replaces, a fixed iteration budget). The new
+//! commands start [`TrackerConfig::lead`] steps after the frame they answer, so the compute
+//! and the network never leave the rig without a setpoint; they are projected onto the rig's
+//! rate limit, across the splice too, and sent as the plan's new tail (`amend`). With a
+//! model that matches the robot, `e` stays near zero and the plan runs as planned.
+
+use super::flat::FlatDynamics;
+use super::plan::{Plan, rate_limit};
+use super::rollout::Rollout;
+use super::ControlError;
+
+/// How the tracker estimates and re-plans.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackerConfig {
+    /// Re-plan every this many steps.
+    pub every: usize,
+    /// Steps between the frame a re-plan answers and its first new command (latency budget:
+    /// at 50 Hz, 3 steps are 60 ms for encoding, optimising and the amend's round trip).
+    pub lead: usize,
+    /// Steps re-optimised per re-plan (after them the plan's own commands follow).
+    pub horizon: usize,
+    /// Adam iterations per re-plan.
+    pub iterations: usize,
+    /// Adam learning rate on the raw (pre-sigmoid) commands.
+    pub learning_rate: f64,
+    /// Share of the innovation taken into the model state (0: the model runs on its own).
+    pub state_gain: f64,
+    /// Share of the innovation per step taken into the latent velocity (the correction read
+    /// as motion over the last step; 0 keeps the model's velocity, which camera noise would
+    /// otherwise shake).
+    pub velocity_gain: f64,
+    /// Share of the innovation taken into the disturbance per frame (its time constant is
+    /// about `1 / disturbance_gain` steps).
+    pub disturbance_gain: f64,
+    /// Weight of the latent velocity error against the position error.
+    pub velocity_weight: f64,
+    /// Weight of squared command changes (bar per step), against the tracking error.
+    pub increment_weight: f64,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            every: 5,
+            lead: 3,
+            horizon: 50,
+            iterations: 40,
+            learning_rate: 0.05,
+            state_gain: 0.5,
+            velocity_gain: 0.0,
+            disturbance_gain: 0.1,
+            velocity_weight: 0.1,
+            increment_weight: 1.0,
+        }
+    }
+}
+
+impl TrackerConfig {
+    /// Checks the settings; names the first wrong one.
+    pub fn validate(&self) -> Result<(), ControlError> {
+        let bad = |field: &str, why: String| Err(ControlError::Invalid { field: format!("tracker.{field}"), why });
+        if self.every == 0 {
+            return bad("every", "must be at least 1 step".into());
+        }
+        if self.lead == 0 {
+            return bad("lead", "must be at least 1 step (a command due now cannot be replaced)".into());
+        }
+        if self.horizon == 0 {
+            return bad("horizon", "must be at least 1 step".into());
+        }
+        for (f, v) in [("state_gain", self.state_gain), ("velocity_gain", self.velocity_gain), ("disturbance_gain", self.disturbance_gain)] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(f, format!("{v} must be in [0, 1]"));
+            }
+        }
+        for (f, v) in [
+            ("learning_rate", self.learning_rate),
+            ("velocity_weight", self.velocity_weight),
+            ("increment_weight", self.increment_weight),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(f, format!("{v} must be finite and >= 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A new tail for the running plan: commands from `from_step` on (one row per step, bar).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Amendment {
+    /// The first replaced step.
+    pub from_step: usize,
+    /// The plan's new commands from `from_step` to its end.
+    pub pressures: Vec<Vec<f32>>,
+    /// The frame (step) it answers.
+    pub at_step: usize,
+    /// The tracking cost of the re-planned window before and after optimising.
+    pub cost: (f64, f64),
+}
+
+/// The closed-loop tracker of one running plan.
+#[derive(Clone, Debug)]
+pub struct Tracker {
+    config: TrackerConfig,
+    dynamics: FlatDynamics<f32>,
+    /// The commands as they stand (the plan, then every amendment spliced in), `(T, m)`.
+    commands: Vec<f32>,
+    /// The plan's predicted states after each step, `(T, 2L)`: the reference.
+    reference: Vec<f32>,
+    m: usize,
+    l: usize,
+    u_max: f32,
+    max_step_change: Option<f64>,
+    latent_std: f32,
+    /// The model state after the last observed step.
+    x: Vec<f32>,
+    /// The output disturbance.
+    d: Vec<f32>,
+    /// The step `x` belongs to.
+    step: usize,
+    one: Rollout<f32>,
+}
+
+impl Tracker {
+    /// Tracks `plan` (made on `dynamics`) starting from `start` (the plan's initial state, as
+    /// planned); `u_max` bounds the re-planned commands, `max_step_change` is the rig's rate
+    /// limit.
+    pub fn new(
+        dynamics: FlatDynamics<f32>,
+        plan: &Plan,
+        start: &[f32],
+        latent_std: f32,
+        u_max: f64,
+        max_step_change: Option<f64>,
+        config: TrackerConfig,
+    ) -> Result<Self, ControlError> {
+        config.validate()?;
+        let l = dynamics.latent_dim;
+        let m = plan.pressures.first().map_or(0, Vec::len);
+        let bad = |field: &str, why: String| Err(ControlError::Invalid { field: field.into(), why });
+        if m == 0 || dynamics.input_width % m != 0 {
+            return bad("plan.pressures", format!("{m} channels do not fit the model's input width {}", dynamics.input_width));
+        }
+        if plan.latent.len() != plan.pressures.len() || plan.latent.iter().any(|s| s.len() != 2 * l) {
+            return bad("plan.latent", format!("needs one state of {} values per step (the plan was made on another model?)", 2 * l));
+        }
+        if start.len() != 2 * l {
+            return bad("start", format!("{} values, the model's state has {}", start.len(), 2 * l));
+        }
+        if !(latent_std.is_finite() && latent_std > 0.0) {
+            return bad("latent_std", format!("{latent_std} must be > 0"));
+        }
+        Ok(Self {
+            one: Rollout::new(dynamics.clone(), 1, m),
+            commands: plan.pressures.iter().flatten().copied().collect(),
+            reference: plan.latent.iter().flatten().copied().collect(),
+            x: start.to_vec(),
+            d: vec![0.0; l],
+            step: 0,
+            u_max: u_max as f32,
+            max_step_change,
+            latent_std,
+            m,
+            l,
+            config,
+            dynamics,
+        })
+    }
+
+    /// The plan's length, steps.
+    pub fn len(&self) -> usize {
+        self.commands.len() / self.m
+    }
+
+    /// Whether the plan has no steps.
+    pub fn is_empty(&self) -> bool {
+        self.commands.is_empty()
+    }
+
+    /// The commands as they stand, `(T, m)` row-major.
+    pub fn commands(&self) -> &[f32] {
+        &self.commands
+    }
+
+    /// The current output disturbance estimate (latent units).
+    pub fn disturbance(&self) -> &[f32] {
+        &self.d
+    }
+
+    /// Takes the encoded frame after step `k` (`y`: the encoder mean, L values): the state
+    /// estimate advances to `k` under the commands sent and is corrected by the camera.
+    /// Frames must come in order; a skipped frame is predicted through.
+    pub fn observe(&mut self, k: usize, y: &[f32]) -> Result<(), ControlError> {
+        if y.len() != self.l || y.iter().any(|v| !v.is_finite()) {
+            return Err(ControlError::Invalid { field: "frame latent".into(), why: format!("needs {} finite values", self.l) });
+        }
+        if k < self.step || k > self.len() {
+            return Err(ControlError::Invalid { field: "step".into(), why: format!("frame of step {k} after step {} (plan of {})", self.step, self.len()) });
+        }
+        while self.step < k {
+            let t = self.step;
+            let u = self.commands[t * self.m..(t + 1) * self.m].to_vec();
+            self.x = self.one.forward(&self.x, &u).to_vec();
+            self.step += 1;
+        }
+        let (a, av, b) = (self.config.state_gain as f32, self.config.velocity_gain as f32, self.config.disturbance_gain as f32);
+        let l = self.l;
+        let dt = self.dynamics.dt_seconds as f32;
+        for i in 0..l {
+            let e = y[i] - (self.x[i] + self.d[i]);
+            self.x[i] += a * e;
+            self.x[l + i] += av * e / dt;
+            self.d[i] += b * e;
+        }
+        Ok(())
+    }
+
+    /// Whether a re-plan is due after the frame of step `k`.
+    pub fn due(&self, k: usize) -> bool {
+        k % self.config.every == 0 && k + self.config.lead < self.len()
+    }
+
+    /// Re-plans from the estimate at the last observed step: the commands of the next
+    /// [`TrackerConfig::horizon`] steps from `step + lead` on, spliced into the plan; returns
+    /// the plan's new tail from there, or `None` when nothing is left to change.
+    pub fn replan(&mut self) -> Result<Option<Amendment>, ControlError> {
+        let k = self.step;
+        let a = k + self.config.lead;
+        let t_len = self.len();
+        if a >= t_len {
+            return Ok(None);
+        }
+        let free = self.config.horizon.min(t_len - a);
+        let window = a + free - k;
+        let (m, l) = (self.m, self.l);
+        let mut rollout = Rollout::new(self.dynamics.clone(), window, m);
+        let mut u: Vec<f32> = self.commands[k * m..(a + free) * m].to_vec();
+        let fixed = (a - k) * m;
+        let mut raw: Vec<f64> = u[fixed..].iter().map(|&v| logit(v as f64 / self.u_max as f64)).collect();
+        let (mut m1, mut m2) = (vec![0.0f64; raw.len()], vec![0.0f64; raw.len()]);
+        let mut g_s = vec![0.0f32; window * 2 * l];
+        let mut g_u = vec![0.0f32; window * m];
+        let prev = if a > 0 { self.commands[(a - 1) * m..a * m].to_vec() } else { u[..m].to_vec() };
+        let mut first = f64::NAN;
+        let mut cost = f64::NAN;
+        for it in 0..=self.config.iterations {
+            for (i, r) in raw.iter().enumerate() {
+                u[fixed + i] = self.u_max * sigmoid(*r) as f32;
+            }
+            let states = rollout.forward(&self.x, &u).to_vec();
+            let (c, g_inc) = self.window_cost(&states, &u, k, fixed, &prev, &mut g_s);
+            if !c.is_finite() {
+                return Err(ControlError::Diverged { iteration: it });
+            }
+            if it == 0 {
+                first = c;
+            }
+            cost = c;
+            if it == self.config.iterations {
+                break;
+            }
+            rollout.backward(&g_s, &mut g_u);
+            let t = (it + 1) as i32;
+            for (i, r) in raw.iter_mut().enumerate() {
+                let s = sigmoid(*r);
+                let g = (g_u[fixed + i] as f64 + g_inc[i]) * self.u_max as f64 * s * (1.0 - s);
+                m1[i] = 0.9 * m1[i] + 0.1 * g;
+                m2[i] = 0.999 * m2[i] + 0.001 * g * g;
+                let mh = m1[i] / (1.0 - 0.9f64.powi(t));
+                let vh = m2[i] / (1.0 - 0.999f64.powi(t));
+                *r -= self.config.learning_rate * mh / (vh.sqrt() + 1e-8);
+            }
+        }
+        self.commands[a * m..(a + free) * m].copy_from_slice(&u[fixed..]);
+        if let Some(limit) = self.max_step_change {
+            // The new tail from the step before the splice: its first change, and the one
+            // back into the plan's own commands after the window, within the rig's limit.
+            // (`a >= lead >= 1`, so the step before exists; it is already sent and stays.)
+            rate_limit(&mut self.commands[(a - 1) * m..], m, limit);
+        }
+        let pressures = self.commands[a * m..].chunks(m).map(<[f32]>::to_vec).collect();
+        Ok(Some(Amendment { from_step: a, pressures, at_step: k, cost: (first, cost) }))
+    }
+
+    /// The tracking cost of a window's states (after steps `k+1..`) against the reference
+    /// shifted by the disturbance, plus the command increments of its free part; the state
+    /// gradient goes into `g_s`, the increments' gradient per free command is returned.
+    fn window_cost(&self, states: &[f32], u: &[f32], k: usize, fixed: usize, prev: &[f32], g_s: &mut [f32]) -> (f64, Vec<f64>) {
+        let (m, l) = (self.m, self.l);
+        let n = 2 * l;
+        let window = states.len() / n;
+        let inv = 1.0 / self.latent_std as f64;
+        let dt = self.dynamics.dt_seconds;
+        let wv = self.config.velocity_weight;
+        let norm = 1.0 / (window * l) as f64;
+        let mut c = 0.0;
+        for t in 0..window {
+            // State after step k + t + 1 is the plan's latent[k + t].
+            let r = &self.reference[(k + t) * n..(k + t + 1) * n];
+            for i in 0..l {
+                let ez = (states[t * n + i] as f64 + self.d[i] as f64 - r[i] as f64) * inv;
+                let ev = (states[t * n + l + i] - r[l + i]) as f64 * inv * dt;
+                c += norm * (ez * ez + wv * ev * ev);
+                g_s[t * n + i] = (2.0 * norm * ez * inv) as f32;
+                g_s[t * n + l + i] = (2.0 * norm * wv * ev * inv * dt) as f32;
+            }
+        }
+        let w = self.config.increment_weight * norm * window as f64;
+        let free = &u[fixed..];
+        let mut g = vec![0.0f64; free.len()];
+        let before = |i: usize| if i < m { prev[i] } else { free[i - m] };
+        for i in 0..free.len() {
+            let du = (free[i] - before(i)) as f64;
+            c += w * du * du;
+            g[i] += 2.0 * w * du;
+            if i >= m {
+                g[i - m] -= 2.0 * w * du;
+            }
+        }
+        (c, g)
+    }
+}
+
+fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+fn logit(p: f64) -> f64 {
+    let p = p.clamp(1e-3, 1.0 - 1e-3);
+    (p / (1.0 - p)).ln()
+}

@@ -1,0 +1,186 @@
+//! The closed-loop tracker (`control::mpc`): the observer's disturbance converges to a held
+//! offset as its gain says; on a robot that matches the model it leaves the plan alone; its
+//! amendments keep the rig's rate limit across the splice; on a robot that is not the model
+//! (weaker actuation) it ends nearer the target than the open-loop plan; bad settings and
+//! frames are refused by name.
+
+use burn::prelude::*;
+use scr_core::control::mpc::{Tracker, TrackerConfig};
+use scr_core::control::{FlatDynamics, Plan, PlanRequest, ControlSettings, LatentTarget, Rollout, make_plan, CostTerms, PLAN_VERSION};
+use scr_core::model::{LatentModel, ModelConfig};
+
+fn model(preset: &str) -> (LatentModel, FlatDynamics<f32>) {
+    let m = LatentModel::new(ModelConfig::preset(preset).unwrap(), 5, &Device::flex()).unwrap();
+    let f = FlatDynamics::from_model(&m).unwrap();
+    (m, f)
+}
+
+/// A plan of constant pressure `p` for `t` steps with the latent path the model predicts.
+fn constant_plan(f: &FlatDynamics<f32>, start: &[f32], p: f32, t: usize) -> Plan {
+    let mut r = Rollout::new(f.clone(), t, 4);
+    let u: Vec<f32> = (0..t).flat_map(|k| [if k == 0 { 0.001 } else { p }; 4]).collect();
+    let states = r.forward(start, &u).to_vec();
+    Plan {
+        version: PLAN_VERSION,
+        model: "test".into(),
+        preset: "setpoint_normal".into(),
+        dt: 0.02,
+        pressures: u.chunks(4).map(<[f32]>::to_vec).collect(),
+        latent: states.chunks(2 * f.latent_dim).map(<[f32]>::to_vec).collect(),
+        cost: vec![],
+        terms: CostTerms::default(),
+        evaluation: (2..=t).map(|j| (j, Some(0))).collect(),
+        rate_limited_steps: 0,
+        measured: None,
+    }
+}
+
+fn z_of(plan: &Plan, k: usize, l: usize) -> Vec<f32> {
+    plan.latent[k - 1][..l].to_vec()
+}
+
+#[test]
+fn the_disturbance_converges_to_a_held_offset_at_its_gain() {
+    let (_, f) = model("von");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let plan = constant_plan(&f, &start, 0.3, 80);
+    let config = TrackerConfig { state_gain: 0.0, disturbance_gain: 0.1, ..TrackerConfig::default() };
+    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
+    let offset: Vec<f32> = (0..l).map(|i| 0.05 * (i as f32 - 4.0)).collect();
+    for k in 1..=30 {
+        let y: Vec<f32> = z_of(&plan, k, l).iter().zip(&offset).map(|(z, o)| z + o).collect();
+        tr.observe(k, &y).unwrap();
+    }
+    // d_n = offset (1 - (1 - b)^n): the observer's model state follows the plan exactly.
+    let expect = 1.0 - 0.9f32.powi(30);
+    for (d, o) in tr.disturbance().iter().zip(&offset) {
+        assert!((d - o * expect).abs() < 1e-4, "d {d}, expected {}", o * expect);
+    }
+}
+
+#[test]
+fn on_a_robot_that_is_the_model_the_plan_is_left_alone() {
+    let (_, f) = model("koopman");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let plan = constant_plan(&f, &start, 0.3, 120);
+    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, Some(0.1), TrackerConfig::default()).unwrap();
+    let mut amended = 0;
+    for k in 1..100 {
+        tr.observe(k, &z_of(&plan, k, l)).unwrap();
+        if tr.due(k) && tr.replan().unwrap().is_some() {
+            amended += 1;
+        }
+    }
+    assert!(amended >= 15, "{amended} re-plans");
+    assert!(tr.disturbance().iter().all(|d| d.abs() < 1e-5), "no innovation, no disturbance");
+    let worst = tr
+        .commands()
+        .chunks(4)
+        .zip(&plan.pressures)
+        .flat_map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y).abs()))
+        .fold(0.0f32, f32::max);
+    assert!(worst < 0.02, "the commands moved by up to {worst} bar on a perfect model");
+}
+
+#[test]
+fn amendments_keep_the_rate_limit_across_the_splice() {
+    let (_, f) = model("von");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let plan = constant_plan(&f, &start, 0.3, 100);
+    let limit = 0.01;
+    let config = TrackerConfig { disturbance_gain: 1.0, state_gain: 0.0, learning_rate: 0.5, ..TrackerConfig::default() };
+    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, Some(limit), config).unwrap();
+    // A large held offset asks for large changes; the splice must still respect the limit.
+    for k in 1..=10 {
+        let y: Vec<f32> = z_of(&plan, k, l).iter().map(|z| z + 0.5).collect();
+        tr.observe(k, &y).unwrap();
+    }
+    let a = tr.replan().unwrap().expect("an amendment");
+    assert_eq!(a.from_step, 10 + TrackerConfig::default().lead);
+    assert_eq!(a.pressures.len(), 100 - a.from_step, "the new tail runs to the plan's end");
+    let before = &plan.pressures[a.from_step - 1];
+    let mut prev = before.clone();
+    let mut moved = 0.0f32;
+    for row in &a.pressures {
+        for (x, p) in row.iter().zip(&prev) {
+            assert!(((x - p).abs() as f64) <= limit + 1e-6, "a change of {} bar", (x - p).abs());
+        }
+        moved = moved.max(row.iter().zip(before).map(|(x, b)| (x - b).abs()).fold(0.0, f32::max));
+        prev = row.clone();
+    }
+    assert!(moved > 0.02, "the amendment does change the commands ({moved} bar)");
+}
+
+/// Steps `robot` (the model's dynamics with its inputs scaled by `gain`: a weaker actuator)
+/// under the tracker's commands, closed loop or not; the final latent error to the target.
+fn run_on_weaker_robot(closed: bool) -> f64 {
+    let (_, f) = model("koopman");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let target = LatentTarget { z: z_of(&constant_plan(&f, &start, 0.4, 150), 150, l), z_dot: vec![0.0; l] };
+    let mut settings = ControlSettings::preset("setpoint_normal").unwrap();
+    settings.horizon = 150;
+    settings.optimiser.iterations = 150;
+    let request = PlanRequest {
+        settings,
+        targets: vec![target.clone()],
+        rest: LatentTarget { z: vec![0.0; l], z_dot: vec![0.0; l] },
+        rest_pressure: vec![0.001; 4],
+        latent_std: 1.0,
+        model: "test".into(),
+        rig_max_pressure: 0.9,
+        rig_max_step_change: Some(0.1),
+        actuator: None,
+    };
+    let plan = make_plan(&f, &request, &mut |_, _| true).unwrap();
+    let config = TrackerConfig { state_gain: 0.0, disturbance_gain: 0.05, ..TrackerConfig::default() };
+    let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
+    let mut robot = Rollout::new(f, 1, 4);
+    let mut s = start.clone();
+    for k in 0..150 {
+        let u: Vec<f32> = tr.commands()[k * 4..(k + 1) * 4].iter().map(|p| 0.7 * p).collect();
+        s = robot.forward(&s, &u).to_vec();
+        if closed {
+            tr.observe(k + 1, &s[..l]).unwrap();
+            if tr.due(k + 1) {
+                tr.replan().unwrap();
+            }
+        }
+    }
+    s[..l].iter().zip(&target.z).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt()
+}
+
+#[test]
+fn on_a_weaker_robot_the_closed_loop_ends_nearer_the_target() {
+    let open = run_on_weaker_robot(false);
+    let closed = run_on_weaker_robot(true);
+    assert!(closed < 0.5 * open, "closed loop {closed} against open loop {open}");
+}
+
+#[test]
+fn bad_settings_and_frames_are_refused_by_name() {
+    let (_, f) = model("von");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let plan = constant_plan(&f, &start, 0.3, 20);
+    for (config, field) in [
+        (TrackerConfig { every: 0, ..TrackerConfig::default() }, "tracker.every"),
+        (TrackerConfig { lead: 0, ..TrackerConfig::default() }, "tracker.lead"),
+        (TrackerConfig { state_gain: 1.5, ..TrackerConfig::default() }, "tracker.state_gain"),
+        (TrackerConfig { increment_weight: f64::NAN, ..TrackerConfig::default() }, "tracker.increment_weight"),
+    ] {
+        let e = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap_err();
+        assert!(e.to_string().contains(field), "{e}");
+    }
+    let e = Tracker::new(f.clone(), &plan, &start[..3], 1.0, 0.9, None, TrackerConfig::default()).unwrap_err();
+    assert!(e.to_string().contains("start"), "{e}");
+    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, TrackerConfig::default()).unwrap();
+    assert!(tr.observe(1, &[0.0; 3]).unwrap_err().to_string().contains("frame latent"));
+    assert!(tr.observe(1, &vec![f32::NAN; l]).is_err());
+    tr.observe(5, &vec![0.0; l]).unwrap();
+    assert!(tr.observe(2, &vec![0.0; l]).unwrap_err().to_string().contains("step"), "frames come in order");
+    assert!(tr.observe(21, &vec![0.0; l]).is_err(), "past the plan's end");
+}

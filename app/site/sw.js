@@ -8,7 +8,7 @@ const CACHE = `scr-${VERSION}`;
 // Fetched at install: what a first visit needs to run offline (the CPU build, the two
 // models a first visit loads). Everything else the page fetches is kept when fetched.
 const SHELL = [
-  "./", "index.html", "styles.css", "worker.js",
+  "./", "index.html", "styles.css", "worker.js?pkg=pkg",
   "pkg/scr-app.js", "pkg/scr-app_bg.wasm",
   "models/von.scrmodel", "models/koopman_abcd.scrmodel",
 ];
@@ -44,13 +44,15 @@ self.addEventListener("fetch", (event) => {
     event.respondWith(fetch(req).catch(() => caches.match("index.html", { cacheName: CACHE })));
     return;
   }
-  // Assets: this version's copy, else fetched and kept (the cache is per version).
+  // Assets: this version's copy, else fetched and kept (the cache is per version). Keys are
+  // whole URLs: `worker.js?pkg=pkg-webgpu` reads its query from its own URL (a module's
+  // import.meta.url is the response's URL), so it must never get `worker.js?pkg=pkg`'s.
   event.respondWith((async () => {
     const cache = await caches.open(CACHE);
-    const hit = await cache.match(req, { ignoreSearch: true });
+    const hit = await cache.match(req);
     if (hit) return hit;
     const resp = await fetch(req);
-    if (resp.ok) await cache.put(new Request(url.origin + url.pathname), resp.clone());
+    if (resp.ok) await cache.put(req, resp.clone());
     return resp;
   })());
 });

@@ -115,15 +115,16 @@ fn amendments_keep_the_rate_limit_across_the_splice() {
 }
 
 /// Steps `robot` (the model's dynamics with its inputs scaled by `gain`: a weaker actuator)
-/// under the tracker's commands, closed loop or not; the final latent error to the target.
+/// under the tracker's commands for 6 s, closed loop or not; the latent error to the target
+/// at the end of its hold (the goal of issue 17: closed loop at least halves it).
 fn run_on_weaker_robot(closed: bool) -> f64 {
     let (_, f) = model("koopman");
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
     let target = LatentTarget { z: z_of(&constant_plan(&f, &start, 0.4, 150), 150, l), z_dot: vec![0.0; l] };
     let mut settings = ControlSettings::preset("setpoint_normal").unwrap();
-    settings.horizon = 150;
-    settings.optimiser.iterations = 150;
+    settings.horizon = 300;
+    settings.optimiser.iterations = 200;
     let request = PlanRequest {
         settings,
         targets: vec![target.clone()],
@@ -140,7 +141,7 @@ fn run_on_weaker_robot(closed: bool) -> f64 {
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
     let mut robot = Rollout::new(f, 1, 4);
     let mut s = start.clone();
-    for k in 0..150 {
+    for k in 0..300 {
         let u: Vec<f32> = tr.commands()[k * 4..(k + 1) * 4].iter().map(|p| 0.7 * p).collect();
         s = robot.forward(&s, &u).to_vec();
         if closed {

@@ -87,10 +87,8 @@ impl Controller for TrackLoop<'_> {
             return Ok(None);
         }
         let amendment = self.tracker.replan()?;
-        if std::env::var("SCR_DEBUG_MPC").is_ok() {
-            let d: f32 = self.tracker.disturbance().iter().map(|v| v * v).sum::<f32>().sqrt();
-            eprintln!("k {k} |d| {d:.4} cost {:?}", amendment.as_ref().map(|a| a.cost));
-        }
+        let d: f32 = self.tracker.disturbance().iter().map(|v| v * v).sum::<f32>().sqrt();
+        tracing::debug!("re-plan at step {k}: |d| {d:.4}, window cost before and after {:?}", amendment.as_ref().map(|a| a.cost));
         self.replan_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         Ok(amendment.map(|a| (a.from_step, a.pressures)))
     }

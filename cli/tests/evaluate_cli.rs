@@ -242,6 +242,31 @@ fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
     }
     assert!(finite(&via.iter().find(|r| &r[1] == "setpoint_normal").unwrap()[7]) >= 0.0, "the bridge's recording carries the twin's tip");
     assert!(std::fs::read_dir(t.root.join("recordings")).unwrap().count() >= 6, "the bridge recorded every run");
+    // Closed loop, in-process and through the bridge (re-plans sent as amendments of the
+    // running plan); the report puts each next to its open loop.
+    let text = ok(&run(&["control", "--closed-loop"]));
+    assert!(text.contains("6 cells done, 0 failed"), "{text}");
+    let text = ok(&run(&["control", "--bridge", &url, "--closed-loop"]));
+    assert!(text.contains("6 cells done, 0 failed"), "{text}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for study in ["`control_closed` against `control`", "`control_bridge_closed` against `control_bridge`"] {
+        assert!(md.contains(&format!("Closed against open loop ({study})")), "{study} missing");
+    }
+    let amended: usize = std::fs::read_dir(out.join("cells/control_bridge_closed"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.path().extension().is_some_and(|x| x == "json"))
+        .map(|e| {
+            let v: serde_json::Value = serde_json::from_slice(&std::fs::read(e.path()).unwrap()).unwrap();
+            v["value"]["closed_loop"]["amends"]["applied"].as_u64().unwrap_or(0) as usize
+        })
+        .sum();
+    assert!(amended > 0, "the bridge took the tracker's amendments");
+    let bad = t.root.join("tracker.toml");
+    std::fs::write(&bad, "every = 0\n").unwrap();
+    fails(&run(&["control", "--closed-loop", "--tracker", s(&bad)]), "tracker.every");
+    std::fs::write(&bad, "evrey = 5\n").unwrap();
+    fails(&run(&["control", "--closed-loop", "--tracker", s(&bad)]), "evrey");
     // A wrong token and an absent bridge say so.
     fails(&run(&["control", "--bridge", &format!("http://127.0.0.1:{port}/?token=wrong")]), "refused");
     fails(&run(&["control", "--bridge", &format!("http://127.0.0.1:{}/?token=x", free_port())]), "no bridge at");

@@ -45,7 +45,7 @@ fn the_disturbance_converges_to_a_held_offset_at_its_gain() {
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.3, 80);
-    let config = TrackerConfig { state_gain: 0.0, disturbance_gain: 0.1, ..TrackerConfig::default() };
+    let config = TrackerConfig { state_gain: 0.0, disturbance_gain: 0.1, still_speed: f64::INFINITY, ..TrackerConfig::default() };
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
     let offset: Vec<f32> = (0..l).map(|i| 0.05 * (i as f32 - 4.0)).collect();
     for k in 1..=30 {
@@ -56,6 +56,33 @@ fn the_disturbance_converges_to_a_held_offset_at_its_gain() {
     let expect = 1.0 - 0.9f32.powi(30);
     for (d, o) in tr.disturbance().iter().zip(&offset) {
         assert!((d - o * expect).abs() < 1e-4, "d {d}, expected {}", o * expect);
+    }
+}
+
+#[test]
+fn the_disturbance_is_learned_only_where_the_plan_holds_still() {
+    let (_, f) = model("von");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let plan = constant_plan(&f, &start, 0.3, 80);
+    // The planned latent speed (RMS, latent stds per second) at each step.
+    let speed = |k: usize| (plan.latent[k - 1][l..].iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / l as f64).sqrt();
+    let still = speed(1) * 0.5; // below the first steps' speed: no learning while it moves
+    let config = TrackerConfig { state_gain: 0.0, disturbance_gain: 0.1, still_speed: still, ..TrackerConfig::default() };
+    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
+    let (mut expect, mut learned_while_moving) = (0.0f64, false);
+    for k in 1..=60 {
+        let y: Vec<f32> = z_of(&plan, k, l).iter().map(|z| z + 0.2).collect();
+        tr.observe(k, &y).unwrap();
+        let w = (1.0 - speed(k) / still).clamp(0.0, 1.0);
+        expect += 0.1 * w * (0.2 - expect);
+        if w == 0.0 && k == 1 {
+            learned_while_moving = tr.disturbance().iter().any(|d| *d != 0.0);
+        }
+    }
+    assert!(!learned_while_moving, "nothing is learned at a speed beyond still_speed");
+    for d in tr.disturbance() {
+        assert!((*d as f64 - expect).abs() < 1e-4, "d {d}, expected {expect}");
     }
 }
 
@@ -137,7 +164,9 @@ fn run_on_weaker_robot(closed: bool) -> f64 {
         actuator: None,
     };
     let plan = make_plan(&f, &request, &mut |_, _| true).unwrap();
-    let config = TrackerConfig { state_gain: 0.0, disturbance_gain: 0.05, ..TrackerConfig::default() };
+    // The mechanism alone: no noise here, so a light increment weight (the default's heavier
+    // one smooths a real camera's noise and converges more slowly).
+    let config = TrackerConfig { disturbance_gain: 0.05, still_speed: f64::INFINITY, increment_weight: 1.0, ..TrackerConfig::default() };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
     let mut robot = Rollout::new(f, 1, 4);
     let mut s = start.clone();

@@ -50,6 +50,12 @@ pub struct TrackerConfig {
     /// Share of the innovation taken into the disturbance per frame (its time constant is
     /// about `1 / disturbance_gain` steps).
     pub disturbance_gain: f64,
+    /// The disturbance is learned where the plan holds still: its gain is scaled by
+    /// `1 - v / still_speed` (0 beyond), `v` the planned latent speed (RMS over the latent,
+    /// in latent standard deviations per second). While the robot moves, the innovation is
+    /// mostly the model's timing error (a lag), not a lasting offset, and integrating it
+    /// would push the commands the wrong way a moment later. `inf` learns always.
+    pub still_speed: f64,
     /// Weight of the latent velocity error against the position error.
     pub velocity_weight: f64,
     /// Weight of squared command changes (bar per step), against the tracking error.
@@ -64,11 +70,16 @@ impl Default for TrackerConfig {
             horizon: 50,
             iterations: 40,
             learning_rate: 0.05,
-            state_gain: 0.5,
+            // Measured on the twin (VON, setpoint and dynamic sets, default / payload /
+            // slow-controller twins; README, issue 17): correcting the model state from the
+            // camera made every case worse (1.2-2.3x the open-loop MSE at 0.2-1.0), the
+            // disturbance alone helped, most with these values (0.71-0.84x).
+            state_gain: 0.0,
             velocity_gain: 0.0,
-            disturbance_gain: 0.1,
+            disturbance_gain: 0.03,
+            still_speed: 1.0,
             velocity_weight: 0.1,
-            increment_weight: 1.0,
+            increment_weight: 10.0,
         }
     }
 }
@@ -90,6 +101,9 @@ impl TrackerConfig {
             if !(0.0..=1.0).contains(&v) {
                 return bad(f, format!("{v} must be in [0, 1]"));
             }
+        }
+        if self.still_speed.is_nan() || self.still_speed <= 0.0 {
+            return bad("still_speed", format!("{} must be > 0 (inf: always learn the disturbance)", self.still_speed));
         }
         for (f, v) in [
             ("learning_rate", self.learning_rate),
@@ -222,9 +236,10 @@ impl Tracker {
             self.x = self.one.forward(&self.x, &u).to_vec();
             self.step += 1;
         }
-        let (a, av, b) = (self.config.state_gain as f32, self.config.velocity_gain as f32, self.config.disturbance_gain as f32);
         let l = self.l;
         let dt = self.dynamics.dt_seconds as f32;
+        let (a, av) = (self.config.state_gain as f32, self.config.velocity_gain as f32);
+        let b = (self.config.disturbance_gain * self.stillness(k)) as f32;
         for i in 0..l {
             let e = y[i] - (self.x[i] + self.d[i]);
             self.x[i] += a * e;
@@ -232,6 +247,18 @@ impl Tracker {
             self.d[i] += b * e;
         }
         Ok(())
+    }
+
+    /// How still the plan holds at step `k`: 1 at rest, 0 at [`TrackerConfig::still_speed`]
+    /// and beyond.
+    fn stillness(&self, k: usize) -> f64 {
+        if k == 0 || self.config.still_speed.is_infinite() {
+            return 1.0;
+        }
+        let n = 2 * self.l;
+        let s = &self.reference[(k - 1) * n..k * n];
+        let v = (s[self.l..].iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / self.l as f64).sqrt() / self.latent_std as f64;
+        (1.0 - v / self.config.still_speed).clamp(0.0, 1.0)
     }
 
     /// Whether a re-plan is due after the frame of step `k`.

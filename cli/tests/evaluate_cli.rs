@@ -272,3 +272,37 @@ fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
     fails(&run(&["control", "--bridge", &format!("http://127.0.0.1:{}/?token=x", free_port())]), "no bridge at");
     fails(&run(&["control", "--bridge", "127.0.0.1:1"]), "give the URL the bridge printed");
 }
+
+/// Closed loop on a twin variant the model never saw (a 26 g tip payload): the shipped VON on
+/// the report's nine setpoint targets, open loop and closed loop with the tracker's defaults;
+/// closing the loop must lower the mean image MSE (on this set the twin study measured 0.8x).
+#[test]
+fn closed_loop_beats_open_loop_on_a_payload_twin() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
+    let out = tempfile::tempdir().unwrap();
+    let args = |closed: bool| {
+        let mut a = vec![
+            "evaluate".to_owned(), "control".into(),
+            "--models".into(), repo.join("static/models/von.scrmodel").display().to_string(),
+            "--targets".into(), repo.join("static/targets/setpoint_normal.json").display().to_string(),
+            "--twin-config".into(), repo.join("static/twin/payload.toml").display().to_string(),
+            "--out".into(), out.path().display().to_string(),
+        ];
+        if closed {
+            a.push("--closed-loop".into());
+        }
+        a
+    };
+    for closed in [false, true] {
+        let a = args(closed);
+        let text = ok(&scr(&a.iter().map(String::as_str).collect::<Vec<_>>()));
+        assert!(text.contains("9 cells done, 0 failed"), "{text}");
+    }
+    let mean = |name: &str| {
+        let r = rows(&out.path().join(name));
+        assert_eq!(r.len(), 9);
+        r.iter().map(|r| finite(&r[4])).sum::<f64>() / 9.0
+    };
+    let (open, closed) = (mean("control.csv"), mean("control_closed.csv"));
+    assert!(closed < open, "closed loop {closed:.3e} against open loop {open:.3e}");
+}

@@ -7,7 +7,9 @@
 use burn::prelude::*;
 use scr_core::control::mpc::{Tracker, TrackerConfig};
 use scr_core::control::{FlatDynamics, Plan, PlanRequest, ControlSettings, LatentTarget, Rollout, make_plan, CostTerms, PLAN_VERSION};
+use scr_core::model::params::tensor;
 use scr_core::model::{LatentModel, ModelConfig};
+use scr_core::twin::{Twin, TwinConfig};
 
 fn model(preset: &str) -> (LatentModel, FlatDynamics<f32>) {
     let m = LatentModel::new(ModelConfig::preset(preset).unwrap(), 5, &Device::flex()).unwrap();
@@ -57,6 +59,42 @@ fn the_disturbance_converges_to_a_held_offset_at_its_gain() {
     for (d, o) in tr.disturbance().iter().zip(&offset) {
         assert!((d - o * expect).abs() < 1e-4, "d {d}, expected {}", o * expect);
     }
+}
+
+#[test]
+fn on_twin_frames_of_a_held_state_the_estimate_reaches_their_encoded_latent() {
+    let (m, f) = model("von");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    // The twin held at a pressure the plan does not command: the model is wrong about it.
+    let mut twin = Twin::new(TwinConfig::default(), 1).unwrap();
+    let encode = |twin: &mut Twin| -> Vec<f32> {
+        let px: Vec<f32> = twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect();
+        let (mu, _) = m.encode(tensor(px, [1, 1, 32, 32], &Device::flex())).unwrap();
+        mu.into_data().to_vec::<f32>().unwrap()
+    };
+    for _ in 0..150 {
+        twin.command([0.4, 0.0, 0.2, 0.0]).unwrap();
+        twin.advance();
+    }
+    let plan = constant_plan(&f, &start, 0.1, 120);
+    let config = TrackerConfig { disturbance_gain: 0.1, still_speed: f64::INFINITY, ..TrackerConfig::default() };
+    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
+    let first = encode(&mut twin);
+    let gap0: f32 = first.iter().zip(tr.estimate()).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt();
+    let mut seen = Vec::new();
+    for k in 1..=100 {
+        twin.command([0.4, 0.0, 0.2, 0.0]).unwrap();
+        twin.advance();
+        let y = encode(&mut twin);
+        tr.observe(k, &y).unwrap();
+        seen.push(y);
+    }
+    // The held state's encoded latent: the mean of the last frames (camera noise averages out).
+    let held: Vec<f32> = (0..l).map(|i| seen[80..].iter().map(|y| y[i]).sum::<f32>() / 20.0).collect();
+    let gap: f32 = held.iter().zip(tr.estimate()).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt();
+    assert!(gap0 > 1e-3, "the model starts away from the camera ({gap0})");
+    assert!(gap < 0.05 * gap0 + 1e-3, "estimate {gap} from the held state's latent (started {gap0})");
 }
 
 #[test]

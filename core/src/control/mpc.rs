@@ -215,6 +215,12 @@ impl Tracker {
         &self.commands
     }
 
+    /// What the camera should see now by the estimate: the model's latent plus the
+    /// disturbance (`z + d`, L values).
+    pub fn estimate(&self) -> Vec<f32> {
+        self.x[..self.l].iter().zip(&self.d).map(|(z, d)| z + d).collect()
+    }
+
     /// The current output disturbance estimate (latent units).
     pub fn disturbance(&self) -> &[f32] {
         &self.d

@@ -84,11 +84,6 @@ impl BridgeAddress {
         u.to_string()
     }
 
-    /// Whether this bridge is the one serving a page at `origin`.
-    pub fn serves(&self, origin: &str) -> bool {
-        Self::of_page(origin).is_ok_and(|o| &o == self)
-    }
-
     /// Whether the host is this computer or a private network's (where browsers apply their
     /// local-network-access rules to public pages).
     pub fn is_local(&self) -> bool {
@@ -189,8 +184,7 @@ mod tests {
         let page = BridgeAddress::of_page("https://lab.example:8443").unwrap();
         assert_eq!(page.as_str(), "wss://lab.example:8443");
         assert_eq!(page.http_base(), "https://lab.example:8443");
-        assert!(a.serves("http://127.0.0.1:8080"));
-        assert!(!a.serves("http://127.0.0.1:9000"));
+        assert_eq!(BridgeAddress::of_page("http://127.0.0.1:8080").unwrap(), a);
     }
 
     #[test]

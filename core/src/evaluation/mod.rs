@@ -10,7 +10,7 @@
 //!   image MSE to reference frames over time).
 //!
 //! The `scr evaluate` command runs these over target sets, models and a rig and writes the
-//! report; nothing here exists in the authors' code (METHOD.md: "no evaluation code").
+//! report; nothing here exists in the authors' code (the authors' public code has no evaluation code).
 
 pub mod design;
 pub mod schedule;

@@ -1,4 +1,4 @@
-//! Training settings: the control paper's defaults (METHOD.md), its seven ablations, and a
+//! Training settings: the control paper's defaults (from the authors' public code), its seven ablations, and a
 //! CPU profile that fits one model into well under an hour on a laptop.
 
 use serde::{Deserialize, Serialize};
@@ -101,7 +101,7 @@ impl TrainConfig {
     /// A preset by name: `<model>` (the CPU profile), `<model>@cpu`, `<model>@paper` or
     /// `<model>@tiny`, where `<model>` is one of [`PRESETS`].
     ///
-    /// The **paper** profile is METHOD.md's: 500 epochs (ablations 175) over every batch,
+    /// The **paper** profile is the authors' published run: 500 epochs (ablations 175) over every batch,
     /// horizon 1, 3, 5, 10 from epochs 0, 25, 50, 100, warmup 5 epochs, lr x 0.2 every 150.
     ///
     /// The **cpu** profile keeps every loss, weight and the optimiser, and compresses time:

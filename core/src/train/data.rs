@@ -1,5 +1,5 @@
 //! Training data: a recording checked against the model and cut into batches of consecutive
-//! frames with observation velocities (METHOD.md: forward difference at a batch's first
+//! frames with observation velocities (as the authors' code: forward difference at a batch's first
 //! frame, central inside, backward at the last).
 
 use std::ops::Range;

@@ -1,4 +1,4 @@
-//! The training losses of the control paper (METHOD.md), each returned separately.
+//! The training losses of the control paper (as in the authors' public code), each returned separately.
 //!
 //! `total = recon_static + beta KL + lam_o recon_dyn + lam_z dyn + lam_steady steady
 //!  + lam_attn consistency + lam_attn_pos coupling`.

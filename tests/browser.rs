@@ -334,3 +334,35 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     lab.bridge.shutdown().await;
     Ok(())
 }
+
+/// Closed-loop execution from the page: with "closed loop" ticked, the page encodes each
+/// telemetry frame, re-plans and sends amendments, and the bridge takes them while the plan
+/// streams; the run completes with its result and the page says what the loop did.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
+    let _one = ONE_BROWSER.lock().await;
+    let lab = Lab::start(|_| {}).await?;
+    let b = Browser::start(&[]).await?;
+    open(&b, &lab.url()).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
+    b.click("save-von").await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    select(&b, "plan-model", "von").await?;
+    b.click("plan-start").await?;
+    b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    b.click("closed-loop").await?;
+    b.click("execute").await?;
+    let result = b.wait_text("exec-result", Duration::from_secs(40), |t| t.contains("steps streamed")).await?;
+    assert!(result.starts_with("200 steps streamed") && result.contains("image MSE"), "{result}");
+    let status = b.text("loop-status").await;
+    let number = |after: &str| -> usize {
+        status.split(after).next().and_then(|s| s.split_whitespace().last()).and_then(|n| n.parse().ok()).unwrap_or(0)
+    };
+    assert!(number(" re-plans") >= 10, "{status}");
+    assert!(number(" amendments taken") >= 1, "the bridge took amendments: {status}");
+    b.screenshot("12-closed-loop").await?;
+    b.close().await;
+    lab.bridge.shutdown().await;
+    Ok(())
+}

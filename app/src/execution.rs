@@ -5,7 +5,7 @@
 
 use scr_core::control::{Plan, evaluation_mse};
 use scr_core::protocol::{
-    ClientMessage, Limits, RigStatus, Role, RunStart, ServerMessage, Timing, decode_server,
+    ClientMessage, ErrorCode, Limits, RigStatus, Role, RunStart, ServerMessage, Timing, decode_server,
     encode_client,
 };
 
@@ -172,7 +172,7 @@ impl Session {
                 self.error = None;
             }
             ServerMessage::RigStatus { rig } => self.rig = Some(rig),
-            // The page does not amend yet (closed-loop execution is issue 17).
+            // Closed-loop amendments taken (counted in `closed_loop.rs`).
             ServerMessage::Amended { .. } => {}
             ServerMessage::Validation { ok, violations, plan_id } => {
                 if !ok {
@@ -209,6 +209,9 @@ impl Session {
                     mse,
                 });
             }
+            // A closed-loop amendment that came late: the plan ran on unchanged, and the
+            // closed loop counts it (`closed_loop.rs`); not an error of the run.
+            ServerMessage::Error { code: ErrorCode::AmendLate, .. } => {}
             ServerMessage::Error { code, message } => {
                 self.error = Some(format!("bridge: {message} ({code:?})"));
             }

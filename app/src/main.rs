@@ -7,13 +7,14 @@
 //! The same wasm starts in the planner worker (`static/worker.js`), where `main` finds no
 //! window and installs the job handler instead of the page.
 //!
-//! Modules that decide something (`address`, `library`, `drawing`, `design`, `planner`, `execution`,
+//! Modules that decide something (`address`, `closed_loop`, `library`, `drawing`, `design`, `planner`, `execution`,
 //! `live`, `plot`, `shipped`, `units`) are plain Rust, tested natively; `browser`, `worker`, `fetch` and
 //! `ui` are the page glue.
 
 mod address;
 mod backend;
 mod browser;
+mod closed_loop;
 mod design;
 mod drawing;
 mod execution;

@@ -71,7 +71,7 @@ fn on_twin_frames_of_a_held_state_the_estimate_reaches_their_encoded_latent() {
     let encode = |twin: &mut Twin| -> Vec<f32> {
         let px: Vec<f32> = twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect();
         let (mu, _) = m.encode(tensor(px, [1, 1, 32, 32], &Device::flex())).unwrap();
-        mu.into_data().to_vec::<f32>().unwrap()
+        mu.into_data().try_to_vec::<f32>().unwrap()
     };
     for _ in 0..150 {
         twin.command([0.4, 0.0, 0.2, 0.0]).unwrap();

@@ -12,6 +12,7 @@ use wasm_bindgen::prelude::*;
 use super::Shared;
 use crate::browser::{self, Line};
 use crate::address::{self, BridgeAddress, Probe};
+use crate::closed_loop::{LoopStats, PageLoop};
 use crate::execution::{Link, token_from_search};
 use crate::plot::COLOURS;
 
@@ -41,7 +42,52 @@ fn draw_pressures(sh: &Shared) {
 /// Where recent bridges are remembered in browser storage.
 const RECENT_KEY: &str = "scr.bridges";
 
-fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress) {
+/// The closed loop of the running plan, if execution asked for one, and what it did.
+#[derive(Clone, Copy)]
+struct Loop {
+    run: StoredValue<Option<PageLoop>, leptos::reactive::owner::LocalStorage>,
+    stats: RwSignal<Option<LoopStats>>,
+}
+
+impl Loop {
+    /// Feeds one bridge message to the closed loop: frames may give an amendment to send.
+    fn feed(&self, sh: &Shared, text: &str) {
+        if self.run.with_value(Option::is_none) {
+            return;
+        }
+        let Ok(msg) = scr_core::protocol::decode_server(text) else { return };
+        let out = self.run.try_update_value(|lp| {
+            let lp = lp.as_mut()?;
+            let amend = match &msg {
+                scr_core::protocol::ServerMessage::Telemetry { step, frame: Some(f), .. } => lp.on_frame(*step, f, &browser::now_ms),
+                other => {
+                    lp.on_reply(other);
+                    Ok(None)
+                }
+            };
+            Some((amend, lp.stats.clone()))
+        });
+        let Some(Some((amend, stats))) = out else { return };
+        match amend {
+            Ok(Some(m)) => {
+                send(sh, &m);
+            }
+            Ok(None) => {}
+            // The loop stops; the plan runs on open loop, and the page says why.
+            Err(e) => {
+                self.run.set_value(None);
+                sh.say(true, format!("closed loop stopped, the plan runs on open loop: {e}"));
+            }
+        }
+        self.stats.set(Some(stats));
+        if matches!(msg, scr_core::protocol::ServerMessage::Completed { .. }) {
+            self.run.set_value(None);
+        }
+    }
+}
+
+fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
+    lp.feed(sh, text);
     let mut telemetry_step = None;
     let was_ready = sh.session.with_untracked(|s| matches!(s.link, Link::Ready(_)));
     sh.session.update(|s| {
@@ -88,7 +134,7 @@ async fn probe(addr: &BridgeAddress) -> Result<Probe, String> {
     serde_json::from_slice(&bytes).map_err(|e| format!("{} is not a bridge's answer ({e})", addr.probe_url()))
 }
 
-fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<BridgeAddress>>) {
+fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<BridgeAddress>>, lp: Loop) {
     if let Some(old) = sh.socket.write_value().take() {
         let _ = old.close();
     }
@@ -124,7 +170,7 @@ fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<Br
         let addr = addr.clone();
         let onmessage = Closure::<dyn FnMut(web_sys::MessageEvent)>::new(move |ev: web_sys::MessageEvent| {
             if let Some(text) = ev.data().as_string() {
-                on_message(&sh, &text, &addr);
+                on_message(&sh, &text, &addr, lp);
             }
         });
         ws.set_onmessage(Some(onmessage.as_ref().unchecked_ref()));
@@ -152,6 +198,15 @@ fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<Br
         onclose.forget();
     }
     *sh.socket.write_value() = Some(ws);
+}
+
+/// The closed loop for plan `p` uploaded as `id`: the plan's model loaded afresh on the CPU
+/// (the live copy may be on WebGPU and busy with the live view), the rig's limits.
+fn start_loop(sh: &Shared, p: &crate::planner::PlanOutcome, id: &str) -> Result<PageLoop, String> {
+    let limits = sh.session.with_untracked(|s| s.limits.clone()).ok_or("not connected to a rig")?;
+    let bytes = sh.bytes.with_value(|b| b.get(&p.plan.model).cloned()).ok_or_else(|| format!("model `{}` is not loaded", p.plan.model))?;
+    let model = scr_core::model::file::load_model(&bytes, &burn::prelude::Device::flex()).map_err(|e| e.to_string())?;
+    PageLoop::new(model, &p.plan, id, &p.rest_image, &limits, scr_core::control::mpc::TrackerConfig::default())
 }
 
 /// The bridge to offer first: `?bridge=` (a bad one is said in `error`), else the page's own
@@ -184,6 +239,8 @@ pub fn section(sh: Shared) -> impl IntoView {
     let bridge = RwSignal::new(String::new());
     let served = RwSignal::new(None::<bool>);
     let connected = RwSignal::new(None::<BridgeAddress>);
+    let lp = Loop { run: StoredValue::new_local(None), stats: RwSignal::new(None) };
+    let closed = RwSignal::new(false);
     let recent: Vec<String> = browser::load_setting(RECENT_KEY).unwrap_or_default();
     initial_bridge(sh, bridge, served);
     let session = sh.session;
@@ -208,7 +265,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             }
             let b = bridge.get_untracked();
             if !b.is_empty() {
-                connect(&sh, &b, &token.get_untracked(), connected);
+                connect(&sh, &b, &token.get_untracked(), connected, lp);
             }
             true
         });
@@ -220,7 +277,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             // cleared) the bridge serving the page is meant.
             let b = bridge.get_untracked();
             let b = if b.trim().is_empty() { origin.clone() } else { b };
-            connect(&sh, &b, &token.get_untracked(), connected)
+            connect(&sh, &b, &token.get_untracked(), connected, lp)
         }
     };
     let no_bridge_help = move || {
@@ -233,6 +290,14 @@ pub fn section(sh: Shared) -> impl IntoView {
             let msgs = sh.plan.with_untracked(|p| {
                 p.as_ref().map(|p| {
                     let id = format!("{}-{}", p.plan.model, (browser::epoch_ms() / 1000.0) as u64);
+                    lp.stats.set(None);
+                    lp.run.set_value(None);
+                    if closed.get_untracked() {
+                        match start_loop(&sh, p, &id) {
+                            Ok(l) => lp.run.set_value(Some(l)),
+                            Err(e) => sh.say(true, format!("closed loop not started, the plan runs open loop: {e}")),
+                        }
+                    }
                     sh.session.try_update(|s| s.execute(&p.plan, &id)).unwrap_or_default()
                 })
             });
@@ -285,8 +350,11 @@ pub fn section(sh: Shared) -> impl IntoView {
             <div class="buttons">
                 <button id="execute" disabled=move || !ready() || plan.with(|p| p.is_none()) on:click=execute>"execute plan"</button>
                 <button id="abort" class="danger" disabled=move || !ready() on:click=abort>"abort"</button>
+                <label title="re-plan from the camera while the plan runs, sending each re-plan as an amendment (scr_core::control::mpc)">
+                    <input type="checkbox" id="closed-loop" prop:checked=move || closed.get() on:change=move |ev| closed.set(event_target_checked(&ev)) />" closed loop"</label>
                 <span id="exec-progress">{move || session.with(|s| if s.commanded.is_empty() { String::new() } else { format!("step {}", s.commanded.len()) })}</span>
             </div>
+            <p class="legend" id="loop-status">{move || lp.stats.get().map(|s| s.describe()).unwrap_or_default()}</p>
             <p class="error" id="exec-error">{move || session.with(|s| s.error.clone().unwrap_or_default())}</p>
             <div class="views">
                 <figure><canvas id="exec-camera" class="view" width="192" height="192"></canvas><figcaption>"camera (twin)"</figcaption></figure>

@@ -1,0 +1,178 @@
+//! Closed-loop execution in the page: while a plan streams, every telemetry frame is encoded
+//! by the plan's model (its own CPU copy) and fed to `scr_core::control::mpc::Tracker`; each
+//! re-plan goes to the bridge as an `amend` of the running plan. The page shows how many
+//! re-plans it made, how long they took against the 20 ms step, how many amendments the
+//! bridge took and how many came late. Plain Rust, tested natively.
+
+use burn::prelude::*;
+use scr_core::control::Plan;
+use scr_core::control::mpc::{Tracker, TrackerConfig};
+use scr_core::model::LatentModel;
+use scr_core::model::params::tensor;
+use scr_core::protocol::{ClientMessage, ErrorCode, Limits, ServerMessage, encode_client};
+
+/// What the closed loop of one run did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LoopStats {
+    /// Re-plans made.
+    pub replans: usize,
+    /// Amendments the bridge took.
+    pub taken: usize,
+    /// Amendments that came when their first step was due or past (the plan ran on).
+    pub late: usize,
+    /// The last and the largest re-plan time (encode + estimate + optimise), ms.
+    pub last_ms: f64,
+    /// The largest re-plan time, ms.
+    pub max_ms: f64,
+    /// The size of the estimated disturbance (latent units): what the camera sees beyond
+    /// the model.
+    pub disturbance: f32,
+}
+
+impl LoopStats {
+    /// One line for the page.
+    pub fn describe(&self) -> String {
+        format!(
+            "closed loop: {} re-plans (last {:.1} ms, largest {:.1} ms, against the 20 ms step), {} amendments taken, {} late; disturbance {:.3}",
+            self.replans, self.last_ms, self.max_ms, self.taken, self.late, self.disturbance
+        )
+    }
+}
+
+/// The closed loop of one running plan.
+pub struct PageLoop {
+    model: LatentModel,
+    tracker: Tracker,
+    plan_id: String,
+    /// What it did so far.
+    pub stats: LoopStats,
+}
+
+impl PageLoop {
+    /// Tracks `plan` (uploaded as `plan_id`) made on `model` (a CPU copy), from the encoded
+    /// `rest_image`, within the rig's `limits`.
+    pub fn new(model: LatentModel, plan: &Plan, plan_id: &str, rest_image: &[f32], limits: &Limits, config: TrackerConfig) -> Result<Self, String> {
+        let dynamics = scr_core::control::FlatDynamics::<f32>::from_model(&model).map_err(|e| e.to_string())?;
+        let rest = encode(&model, rest_image)?;
+        let start: Vec<f32> = rest.iter().copied().chain(std::iter::repeat_n(0.0, rest.len())).collect();
+        let latent_std = model.config().trained.as_ref().map_or(1.0, |t| t.latent_std as f32);
+        let u_max = limits.max_pressure.iter().copied().fold(f64::INFINITY, f64::min).min(0.9);
+        let tracker = Tracker::new(dynamics, plan, &start, latent_std, u_max, Some(limits.max_step_change), config).map_err(|e| e.to_string())?;
+        Ok(Self { model, tracker, plan_id: plan_id.to_owned(), stats: LoopStats::default() })
+    }
+
+    /// The telemetry frame after step `step` (uint8): the estimate advances and, when a
+    /// re-plan is due, the `amend` message to send. `now_ms` times the re-plan.
+    pub fn on_frame(&mut self, step: usize, frame: &[u8], now_ms: &dyn Fn() -> f64) -> Result<Option<String>, String> {
+        let t0 = now_ms();
+        let px: Vec<f32> = frame.iter().map(|&v| v as f32 / 255.0).collect();
+        let y = encode(&self.model, &px)?;
+        // Telemetry of step `step` carries the state after it: the tracker's `step + 1`.
+        let k = step + 1;
+        if k > self.tracker.len() {
+            return Ok(None);
+        }
+        self.tracker.observe(k, &y).map_err(|e| e.to_string())?;
+        self.stats.disturbance = self.tracker.disturbance().iter().map(|d| d * d).sum::<f32>().sqrt();
+        if !self.tracker.due(k) {
+            return Ok(None);
+        }
+        let Some(a) = self.tracker.replan().map_err(|e| e.to_string())? else {
+            return Ok(None);
+        };
+        let ms = now_ms() - t0;
+        self.stats.replans += 1;
+        self.stats.last_ms = ms;
+        self.stats.max_ms = self.stats.max_ms.max(ms);
+        Ok(Some(encode_client(&ClientMessage::Amend {
+            plan_id: self.plan_id.clone(),
+            from_step: a.from_step,
+            pressures: a.pressures.iter().map(|r| r.iter().map(|&p| p as f64).collect()).collect(),
+        })))
+    }
+
+    /// Counts the bridge's answers to the amendments.
+    pub fn on_reply(&mut self, msg: &ServerMessage) {
+        match msg {
+            ServerMessage::Amended { plan_id, .. } if *plan_id == self.plan_id => self.stats.taken += 1,
+            ServerMessage::Error { code: ErrorCode::AmendLate, .. } => self.stats.late += 1,
+            _ => {}
+        }
+    }
+}
+
+/// The encoder mean of one image in `[0, 1]`.
+fn encode(model: &LatentModel, image: &[f32]) -> Result<Vec<f32>, String> {
+    let c = model.config();
+    let want = c.channels * c.resolution * c.resolution;
+    if image.len() != want {
+        return Err(format!("a camera frame of {} pixels, the model takes {want}", image.len()));
+    }
+    let (mu, _) = model
+        .encode(tensor(image.to_vec(), [1, c.channels, c.resolution, c.resolution], &Device::flex()))
+        .map_err(|e| e.to_string())?;
+    mu.into_data().try_to_vec::<f32>().map_err(|e| format!("{e:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use scr_core::control::{CostTerms, PLAN_VERSION, Rollout};
+    use scr_core::model::ModelConfig;
+    use scr_core::protocol::{decode_client, ClientMessage};
+
+    #[test]
+    fn frames_drive_re_plans_that_become_amend_messages() {
+        let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 2, &Device::flex()).unwrap();
+        let rest_image = vec![0.1f32; 1024];
+        let z0 = encode(&model, &rest_image).unwrap();
+        let l = z0.len();
+        let start: Vec<f32> = z0.iter().copied().chain(vec![0.0; l]).collect();
+        let f = scr_core::control::FlatDynamics::<f32>::from_model(&model).unwrap();
+        let t = 40;
+        let u: Vec<f32> = (0..t).flat_map(|k| [if k == 0 { 0.001 } else { 0.2 }; 4]).collect();
+        let states = Rollout::new(f, t, 4).forward(&start, &u).to_vec();
+        let plan = Plan {
+            version: PLAN_VERSION,
+            model: "von".into(),
+            preset: "setpoint_normal".into(),
+            dt: 0.02,
+            pressures: u.chunks(4).map(<[f32]>::to_vec).collect(),
+            latent: states.chunks(2 * l).map(<[f32]>::to_vec).collect(),
+            cost: vec![],
+            terms: CostTerms::default(),
+            evaluation: vec![],
+            rate_limited_steps: 0,
+            measured: None,
+        };
+        let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
+        let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default()).unwrap();
+        let clock = std::cell::Cell::new(0.0);
+        let now = || {
+            clock.set(clock.get() + 1.0);
+            clock.get()
+        };
+        let mut sent = Vec::new();
+        for step in 0..t {
+            let frame = vec![30u8; 1024];
+            if let Some(m) = lp.on_frame(step, &frame, &now).unwrap() {
+                sent.push(m);
+            }
+        }
+        // Re-plans at frames 5, 10, ... while 3 steps of lead still fit.
+        assert_eq!(lp.stats.replans, sent.len());
+        assert_eq!(sent.len(), (1..=t).filter(|k| k % 5 == 0 && k + 3 < t).count());
+        match decode_client(&sent[0]).unwrap() {
+            ClientMessage::Amend { plan_id, from_step, pressures } => {
+                assert_eq!((plan_id.as_str(), from_step), ("p1", 5 + 3));
+                assert_eq!(pressures.len(), t - from_step, "the plan's new tail");
+            }
+            other => panic!("{other:?}"),
+        }
+        lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 8, steps: t });
+        lp.on_reply(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() });
+        assert_eq!((lp.stats.taken, lp.stats.late), (1, 1));
+        assert!(lp.stats.describe().contains("1 amendments taken, 1 late"));
+        assert!(lp.on_frame(0, &[0u8; 10], &now).unwrap_err().contains("10 pixels"));
+    }
+}

@@ -196,7 +196,7 @@ impl Drop for Browser {
 
 /// The bridge with the twin rig serving the repository's `static/`.
 pub struct Lab {
-    /// The bridge.
+    /// The bridge under test, in-process.
     pub bridge: Bridge,
     /// Recordings go here.
     pub dir: tempfile::TempDir,

@@ -117,7 +117,7 @@ pub fn remember(recent: &mut Vec<String>, addr: &BridgeAddress) {
 pub struct Probe {
     /// `scr-bridge`.
     pub bridge: String,
-    /// Its protocol version.
+    /// The wire protocol version the bridge speaks (the page speaks `PROTOCOL_VERSION`).
     pub protocol_version: u32,
     /// Whether the asking page's Origin may open the WebSocket.
     pub origin_allowed: bool,

@@ -186,15 +186,17 @@ pub async fn init_webgpu() -> Result<WebGpu, String> {
     #[cfg(not(all(feature = "webgpu", target_arch = "wasm32")))]
     {
         // The page's loader (static/index.html) says why it chose this build.
+        const NO_WEBGPU: &str = "this build of the app has no WebGPU backend (built without the `webgpu` feature)";
         #[cfg(target_arch = "wasm32")]
         let reason = js_sys::Reflect::get(&js_sys::global(), &"SCR_BUILD".into())
             .and_then(|b| js_sys::Reflect::get(&b, &"reason".into()))
             .ok()
             .and_then(|r| r.as_string())
-            .filter(|r| !r.is_empty());
+            .filter(|r| !r.is_empty())
+            .unwrap_or_else(|| NO_WEBGPU.into());
         #[cfg(not(target_arch = "wasm32"))]
-        let reason: Option<String> = None;
-        Err(reason.unwrap_or_else(|| "this build of the app has no WebGPU backend (built without the `webgpu` feature)".into()))
+        let reason = NO_WEBGPU.to_string();
+        Err(reason)
     }
 }
 

@@ -26,7 +26,7 @@ pub type Scoring<'a> = (&'a Plan, &'a [Vec<f32>], &'a [f32]);
 /// How a run ended.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunResult {
-    /// Plan id.
+    /// The id the plan was uploaded under (the page uses one per plan).
     pub plan_id: String,
     /// Recording id (download link `/recordings/<id>.npz`).
     pub recording_id: String,
@@ -44,11 +44,11 @@ pub struct RunResult {
 /// The page's view of the bridge.
 #[derive(Clone, Debug)]
 pub struct Session {
-    /// Connection.
+    /// The WebSocket state: connecting, connected or closed, and why.
     pub link: Link,
     /// The rig, once welcomed.
     pub rig: Option<RigStatus>,
-    /// Its limits.
+    /// The rig's limits from the welcome (pressure, step change, length, dt).
     pub limits: Option<Limits>,
     /// Its pressure controller model, if the bridge has one (plans go through it unless
     /// the user loaded another).
@@ -168,7 +168,7 @@ impl Session {
                 self.link = Link::Ready(role);
                 self.rig = Some(rig);
                 self.limits = Some(limits);
-                self.actuator = actuator;
+                self.actuator = actuator.map(|a| *a);
                 self.error = None;
             }
             ServerMessage::RigStatus { rig } => self.rig = Some(rig),

@@ -256,7 +256,7 @@ impl LiveModel {
         let (image, maps) = self.runner.decode_with_attention(self.z.clone());
         let steps = (!self.unread.is_empty()).then(|| Tensor::cat(std::mem::take(&mut self.unread), 0));
         let (mut centres, mut forces) = (None, None);
-        if let (Some(abcd), Some(maps)) = (self.runner.abcd.as_ref(), maps) {
+        if let (Some(abcd), Some(maps)) = (self.runner.decoder.abcd(), maps) {
             let c = attention_centres(maps);
             let [_, n, _] = c.dims();
             if let Some(osc) = self.runner.dynamics.oscillator()

@@ -19,6 +19,7 @@ mod design;
 mod drawing;
 mod execution;
 mod fetch;
+mod fps_bench;
 mod library;
 mod live;
 mod planner;

@@ -2,7 +2,7 @@
 //! shows kPa; sliders reach beyond the training range (as the authors' simulator, -1 to 2 bar)
 //! and extrapolation is flagged, never clamped.
 
-/// kPa per bar.
+/// The UI shows kPa; models, files and the wire carry bar.
 pub const KPA_PER_BAR: f64 = 100.0;
 /// Slider range, kPa (the authors' live simulator: -1 to 2 bar).
 pub const SLIDER_KPA: (f64, f64) = (-100.0, 200.0);

@@ -212,7 +212,7 @@ async fn main() {
     );
     fault.garbage.abort();
     drop(fault);
-    let hostile = json!({"v":1,"type":"upload_plan","plan_id":"bad","dt":0.02,"pressures":vec![vec![-0.123456789012345678f64; 4]; 30_000]}).to_string();
+    let hostile = json!({"v":1,"type":"upload_plan","plan_id":"bad","dt":0.02,"pressures":vec![vec![-0.123_456_789_012_345_68_f64; 4]; 30_000]}).to_string();
     let t0 = Instant::now();
     c.send(Message::text(hostile.clone())).await.expect("send");
     let v = next_of(&mut c, "validation").await;

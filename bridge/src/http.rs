@@ -28,7 +28,7 @@ pub const CHUNK: usize = 64 * 1024;
 /// A parsed request head.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Request {
-    /// Method.
+    /// HTTP method, as sent (`GET`, `OPTIONS`, ...).
     pub method: String,
     /// Path without the query.
     pub path: String,
@@ -178,7 +178,7 @@ pub enum Caching {
 /// browser already holds.
 #[derive(Clone, Debug, Default)]
 pub struct FileAsk<'a> {
-    /// Only the head.
+    /// A `HEAD` request: answer with the headers of the `GET`, no body.
     pub head_only: bool,
     /// The client accepts gzip (`Accept-Encoding`).
     pub gzip: bool,

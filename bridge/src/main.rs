@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, ValueEnum};
-use scr_bridge::rig::Rig;
+use scr_bridge::rig::{Rig, RigInfo};
 use scr_bridge::rig::serial::SerialRig;
 use scr_bridge::rig::twin::TwinRig;
 use scr_bridge::server::{Bridge, BridgeConfig, new_token, shutdown_signal};
@@ -38,7 +38,7 @@ struct Args {
     /// Address to listen on. Only 127.0.0.1 is safe without further measures.
     #[arg(long, default_value = "127.0.0.1:8080")]
     listen: SocketAddr,
-    /// Rig.
+    /// Which rig to drive: the in-process twin, a serial pressure controller, or the twin behind a pseudo-terminal.
     #[arg(long, value_enum, default_value_t = RigKind::Twin)]
     rig: RigKind,
     /// Serial device of the pressure controller (with --rig serial).
@@ -102,7 +102,7 @@ fn open_file_limit() -> Option<u64> {
     let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
     // SAFETY: getrlimit only writes the one struct it is given, which we own.
     let ok = unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) } == 0;
-    ok.then_some(r.rlim_cur as u64)
+    ok.then_some(r.rlim_cur)
 }
 
 #[cfg(not(unix))]
@@ -158,25 +158,30 @@ async fn main() -> std::process::ExitCode {
     }
 }
 
-async fn run(args: Args) -> anyhow::Result<()> {
-    let mut emulator = None;
-    let rig: Box<dyn Rig> = match args.rig {
-        RigKind::Twin => Box::new(TwinRig::with_config(twin_config(args.twin_config.as_deref())?, args.seed)?),
+/// The rig of `--rig`, and the emulator process behind it (if any).
+fn open_rig(args: &Args) -> anyhow::Result<(Box<dyn Rig>, Option<std::process::Child>)> {
+    Ok(match args.rig {
+        RigKind::Twin => (
+            Box::new(TwinRig::with_config(twin_config(args.twin_config.as_deref())?, args.seed)?),
+            None,
+        ),
         RigKind::Serial => {
             let p = args
                 .serial_port
                 .as_deref()
                 .context("--rig serial needs --serial-port (e.g. /dev/ttyUSB0)")?;
-            open_serial(p, args.baud, "serial")?
+            (open_serial(p, args.baud, "serial")?, None)
         }
         RigKind::Emulator => {
             let (child, path) = start_emulator(args.seed)?;
             tracing::info!("rig emulator on {path}");
-            emulator = Some(child);
-            open_serial(&path, args.baud, "emulator")?
+            (open_serial(&path, args.baud, "emulator")?, Some(child))
         }
-    };
-    let info = rig.info();
+    })
+}
+
+/// The bridge's settings from the flags and the rig's own limits.
+fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
     if !(args.max_pressure.is_finite() && args.max_pressure > 0.0) {
         anyhow::bail!("--max-pressure must be > 0 bar, got {}", args.max_pressure);
     }
@@ -215,6 +220,13 @@ async fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     config.limits.max_step_change = args.max_step_change;
+    Ok(config)
+}
+
+async fn run(args: Args) -> anyhow::Result<()> {
+    let (rig, emulator) = open_rig(&args)?;
+    let info = rig.info();
+    let config = bridge_config(&args, &info)?;
     if !args.static_dir.join("index.html").is_file() {
         tracing::warn!(
             "{} has no index.html: the app is not built there",

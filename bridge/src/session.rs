@@ -134,7 +134,7 @@ async fn run(ws: WebSocketStream<TcpStream>, peer: SocketAddr, shared: Arc<Share
         role: if controls { Role::Control } else { Role::Observe },
         rig: shared.executor.status(),
         limits: shared.config.limits.clone(),
-        actuator: shared.config.actuator.clone(),
+        actuator: shared.config.actuator.clone().map(Box::new),
     };
     if send(&mut sink, text(&welcome)).await {
         tracing::info!("client {id} ({peer}) connected as {}", if controls { "controller" } else { "observer" });

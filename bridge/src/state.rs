@@ -16,7 +16,7 @@ use crate::stream::{Events, Executor};
 
 /// The state every connection handler sees.
 pub struct Shared {
-    /// Settings.
+    /// The flags the bridge was started with.
     pub config: BridgeConfig,
     /// The streaming thread.
     pub executor: Executor,

@@ -61,7 +61,7 @@ pub struct Amendment {
 /// A run to stream: a checked plan and the session that started it.
 #[derive(Clone, Debug)]
 pub struct Run {
-    /// Plan id.
+    /// The plan's id as the client uploaded it.
     pub plan_id: String,
     /// Pressures per step, bar (already checked against the limits).
     pub pressures: Arc<Vec<Vec<f64>>>,

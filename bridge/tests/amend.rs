@@ -50,10 +50,7 @@ async fn amendments_are_applied_at_their_step_or_refused_whole() {
     send(&mut c, json!({"v":1,"type":"amend","plan_id":"p","from_step":at,"pressures":tail})).await;
     let a = expect(&mut c, "amended", 5).await;
     assert_eq!((a["from_step"].clone(), a["steps"].clone()), (json!(at), json!(at + 40)), "{a}");
-    let done: Value = loop {
-        let m = expect(&mut c, "completed", 15).await;
-        break m;
-    };
+    let done: Value = expect(&mut c, "completed", 15).await;
     assert_eq!((done["aborted"].clone(), done["steps"].clone()), (json!(false), json!(at + 40)), "{done}");
     let rows = commanded_rows(&recording(addr, &done).await);
     // Frame k holds setpoint k (the one sent after it).

@@ -158,7 +158,7 @@ async fn plans_are_checked_once_capped_in_violations_and_in_number() {
     let before = rss_mb();
     // A 30000-step plan with every value wrong, about 3.9 MB of JSON: before, 1.2 s of CPU
     // and 400 MB per message for a million violations.
-    let bad: Vec<Vec<f64>> = vec![vec![-0.123456789012345678; 4]; 30_000];
+    let bad: Vec<Vec<f64>> = vec![vec![-0.123_456_789_012_345_68; 4]; 30_000];
     for i in 0..12 {
         send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":format!("bad{i}"),"dt":0.02,"pressures":bad})).await;
         let v = expect(&mut c, "validation", 20).await;

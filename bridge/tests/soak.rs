@@ -224,7 +224,7 @@ async fn noise(addr: std::net::SocketAddr, seed: u64, stop: Arc<AtomicBool>, sto
                 ];
                 let _ = o.send(Message::text(bad[(rng.next() % bad.len() as u64) as usize].clone())).await;
                 let _ = o.send(Message::binary(vec![1u8, 2, 3])).await;
-                if stops_rig && rng.next() % 3 == 0 {
+                if stops_rig && rng.next().is_multiple_of(3) {
                     let _ = o.send(Message::text(json!({"v":1,"type":"abort"}).to_string())).await;
                 }
                 let reads = rng.next() % 40;
@@ -235,7 +235,7 @@ async fn noise(addr: std::net::SocketAddr, seed: u64, stop: Arc<AtomicBool>, sto
                     tokio::time::sleep(Duration::from_millis(30)).await;
                 }
                 // Sometimes held without reading at all for a while.
-                if rng.next() % 2 == 0 {
+                if rng.next().is_multiple_of(2) {
                     tokio::time::sleep(Duration::from_millis(rng.next() % 1000)).await;
                 }
             }
@@ -350,27 +350,29 @@ async fn soak_under_faults_keeps_every_invariant() {
     assert_eq!((done["aborted"].clone(), done["steps"].clone()), (json!(false), json!(150)), "{done}");
     let rec = recording(addr, &done).await;
     assert_eq!(rec.len(), 151);
-    // The invariants.
-    let seen = seen.lock().unwrap();
-    assert!(seen.violations.is_empty(), "{:?}", &seen.violations[..seen.violations.len().min(10)]);
-    let gone = gone.lock().unwrap();
-    let mut late = Vec::new();
-    for (client, at) in gone.iter() {
-        for t in seen.plan_ticks.get(client).into_iter().flatten() {
-            if *t > *at + GRACE {
-                late.push(format!("client {client}: a setpoint {:?} after it was gone", *t - *at));
+    // The invariants (the locks released before the shutdown awaits).
+    let (runs, ticks) = {
+        let seen = seen.lock().unwrap();
+        assert!(seen.violations.is_empty(), "{:?}", &seen.violations[..seen.violations.len().min(10)]);
+        let gone = gone.lock().unwrap();
+        let mut late = Vec::new();
+        for (client, at) in gone.iter() {
+            for t in seen.plan_ticks.get(client).into_iter().flatten() {
+                if *t > *at + GRACE {
+                    late.push(format!("client {client}: a setpoint {:?} after it was gone", *t - *at));
+                }
             }
         }
-    }
-    assert!(late.is_empty(), "{late:?}");
-    let runs = seen.plan_ticks.len();
+        assert!(late.is_empty(), "{late:?}");
+        (seen.plan_ticks.len(), seen.ticks)
+    };
     assert!(id > 8 && runs >= 4, "the soak exercised {id} controllers, {runs} of them streamed");
     let grown = peak.load(Ordering::SeqCst) as f64 - rss0;
     assert!(grown < 400.0, "memory grew by {grown:.0} MB at the peak");
     eprintln!(
         "soak: {} controllers ({runs} streamed), {} setpoints, peak memory +{grown:.0} MB, the lab's run complete",
         id - 1,
-        seen.ticks
+        ticks
     );
     lab.bridge.shutdown().await;
 }

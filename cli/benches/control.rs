@@ -22,8 +22,8 @@ fn main() {
         .unwrap_or(10);
     println!("planning, preset `long`: T = 1000, 22 waypoints, 200 iterations");
     println!(
-        "{:<10} {:>12} {:>16} {:>10}  {}",
-        "model", "ours (s)", "PyTorch (s)", "speedup", "first cost ours / PyTorch"
+        "{:<10} {:>12} {:>16} {:>10}  first cost ours / PyTorch",
+        "model", "ours (s)", "PyTorch (s)", "speedup"
     );
     for preset in ["koopman", "von"] {
         let mut rec = Recorder::new(RandomInit::new(3));

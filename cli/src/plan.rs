@@ -20,6 +20,7 @@ use scr_core::control::{
     make_plan,
 };
 use scr_core::data::{ArrayData, NpzReader};
+use scr_core::model::LatentModel;
 use scr_core::twin::{Twin, TwinConfig};
 
 use crate::{fsio, models::read_model};
@@ -84,7 +85,7 @@ fn frames(r: &mut NpzReader, key: &str, per: usize) -> anyhow::Result<Option<Vec
         ArrayData::F32(v) => v,
         ArrayData::F64(v) => v.into_iter().map(|x| x as f32).collect(),
     };
-    if data.is_empty() || data.len() % per != 0 {
+    if data.is_empty() || !data.len().is_multiple_of(per) {
         bail!(
             "`{key}` has shape {:?}: not a stack of {per}-pixel frames for this model",
             a.shape
@@ -93,91 +94,104 @@ fn frames(r: &mut NpzReader, key: &str, per: usize) -> anyhow::Result<Option<Vec
     Ok(Some(data.chunks(per).map(<[f32]>::to_vec).collect()))
 }
 
-/// `scr plan`.
-pub fn run(args: PlanArgs) -> anyhow::Result<()> {
-    let device = Device::flex();
-    let model = read_model(&args.model, &device)?;
-    let cfg = model.config().clone();
-    let per = cfg.channels * cfg.resolution * cfg.resolution;
-    let mut settings = ControlSettings::preset(&args.preset).with_context(|| {
-        format!(
-            "--preset {} (presets: {})",
-            args.preset,
-            CONTROL_PRESETS.join(", ")
-        )
-    })?;
-    settings.optimiser.seed = args.seed;
-    let bytes = fsio::read(&args.targets)?;
-    let mut r = NpzReader::new(&bytes)
-        .with_context(|| format!("cannot read targets {}", args.targets.display()))?;
-    let mut images = frames(&mut r, "images", per)?.context("the targets file has no `images`")?;
-    let prev = frames(&mut r, "images_prev", per)?;
-    let next = frames(&mut r, "images_next", per)?;
-    if let Some(n) = args.limit {
-        if n == 0 {
-            bail!("--limit must be at least 1");
-        }
-        images.truncate(n);
-    }
-    let rest_image = match frames(&mut r, "rest", per)? {
-        Some(mut v) => v.remove(0),
-        None => {
-            let mut twin = Twin::new(crate::twin_config::load(args.twin_config.as_deref())?, args.seed)?;
-            twin.observe()
-                .image
-                .iter()
-                .map(|&v| v as f32 / 255.0)
-                .collect()
-        }
-    };
-    let mut targets = Vec::with_capacity(images.len());
-    for (k, img) in images.iter().enumerate() {
-        let neighbours = match (&prev, &next) {
-            (Some(p), Some(n)) if p.len() > k && n.len() > k => {
-                Some((p[k].as_slice(), n[k].as_slice()))
+/// The target observations of a targets file (with `--limit`), their neighbour frames if
+/// present (for target velocities), and the rest observation (the file's, else the twin's).
+struct TargetImages {
+    images: Vec<Vec<f32>>,
+    prev: Option<Vec<Vec<f32>>>,
+    next: Option<Vec<Vec<f32>>>,
+    rest: Vec<f32>,
+}
+
+impl TargetImages {
+    fn read(args: &PlanArgs, per: usize) -> anyhow::Result<Self> {
+        let bytes = fsio::read(&args.targets)?;
+        let mut r = NpzReader::new(&bytes)
+            .with_context(|| format!("cannot read targets {}", args.targets.display()))?;
+        let mut images = frames(&mut r, "images", per)?.context("the targets file has no `images`")?;
+        let prev = frames(&mut r, "images_prev", per)?;
+        let next = frames(&mut r, "images_next", per)?;
+        if let Some(n) = args.limit {
+            if n == 0 {
+                bail!("--limit must be at least 1");
             }
-            _ => None,
+            images.truncate(n);
+        }
+        let rest = match frames(&mut r, "rest", per)? {
+            Some(mut v) => v.remove(0),
+            None => {
+                let mut twin = Twin::new(crate::twin_config::load(args.twin_config.as_deref())?, args.seed)?;
+                twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect()
+            }
         };
-        targets.push(
-            target_from_observation(&model, img, neighbours, &device)
-                .with_context(|| format!("target {k}"))?,
-        );
+        Ok(Self { images, prev, next, rest })
     }
-    let rest = target_from_observation(&model, &rest_image, None, &device)?;
-    let dynamics = FlatDynamics::<f32>::from_model(&model)?;
-    if !(args.max_step_change.is_finite() && args.max_step_change >= 0.0) {
-        bail!(
-            "--max-step-change {} must be a pressure change in bar >= 0 (0 turns the projection off)",
-            args.max_step_change
-        );
+
+    /// The planning request: targets and rest encoded by the model, the CLI's limits.
+    fn request(&self, model: &LatentModel, settings: ControlSettings, args: &PlanArgs) -> anyhow::Result<PlanRequest> {
+        let device = Device::flex();
+        let cfg = model.config();
+        let mut targets = Vec::with_capacity(self.images.len());
+        for (k, img) in self.images.iter().enumerate() {
+            let neighbours = match (&self.prev, &self.next) {
+                (Some(p), Some(n)) if p.len() > k && n.len() > k => Some((p[k].as_slice(), n[k].as_slice())),
+                _ => None,
+            };
+            targets.push(target_from_observation(model, img, neighbours, &device).with_context(|| format!("target {k}"))?);
+        }
+        Ok(PlanRequest {
+            settings,
+            targets,
+            rest: target_from_observation(model, &self.rest, None, &device)?,
+            rest_pressure: vec![REST_PRESSURE; cfg.actuation_dim],
+            latent_std: args
+                .latent_std
+                .or(cfg.trained.as_ref().map(|t| t.latent_std as f32))
+                .unwrap_or(1.0),
+            model: cfg.name.clone(),
+            rig_max_pressure: TwinConfig::default().pressure.max_pressure,
+            rig_max_step_change: (args.max_step_change > 0.0).then_some(args.max_step_change),
+            actuator: args.actuator.as_deref().map(|p| read_actuator(p, cfg.actuation_dim)).transpose()?,
+        })
     }
-    let request = PlanRequest {
-        settings,
-        targets,
-        rest,
-        rest_pressure: vec![REST_PRESSURE; cfg.actuation_dim],
-        latent_std: args
-            .latent_std
-            .or(cfg.trained.as_ref().map(|t| t.latent_std as f32))
-            .unwrap_or(1.0),
-        model: cfg.name.clone(),
-        rig_max_pressure: TwinConfig::default().pressure.max_pressure,
-        rig_max_step_change: (args.max_step_change > 0.0).then_some(args.max_step_change),
-        actuator: args.actuator.as_deref().map(|p| read_actuator(p, cfg.actuation_dim)).transpose()?,
-    };
+}
+
+/// Optimises with a progress bar of the iterations.
+fn optimise(dynamics: &FlatDynamics<f32>, request: &PlanRequest) -> anyhow::Result<Plan> {
     let bar = ProgressBar::new(1).with_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} iterations ({eta})")
             .map_err(|e| anyhow::anyhow!("{e}"))?
             .progress_chars("=> "),
     );
     bar.set_message("optimising");
-    let start = std::time::Instant::now();
-    let plan = make_plan(&dynamics, &request, &mut |done, total| {
+    let plan = make_plan(dynamics, request, &mut |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
         true
     })?;
     bar.finish_and_clear();
+    Ok(plan)
+}
+
+/// `scr plan`.
+pub fn run(args: PlanArgs) -> anyhow::Result<()> {
+    let device = Device::flex();
+    let model = read_model(&args.model, &device)?;
+    let cfg = model.config().clone();
+    let mut settings = ControlSettings::preset(&args.preset)
+        .with_context(|| format!("--preset {} (presets: {})", args.preset, CONTROL_PRESETS.join(", ")))?;
+    settings.optimiser.seed = args.seed;
+    let targets = TargetImages::read(&args, cfg.channels * cfg.resolution * cfg.resolution)?;
+    if !(args.max_step_change.is_finite() && args.max_step_change >= 0.0) {
+        bail!(
+            "--max-step-change {} must be a pressure change in bar >= 0 (0 turns the projection off)",
+            args.max_step_change
+        );
+    }
+    let request = targets.request(&model, settings, &args)?;
+    let dynamics = FlatDynamics::<f32>::from_model(&model)?;
+    let start = std::time::Instant::now();
+    let plan = optimise(&dynamics, &request)?;
     let json = serde_json::to_vec_pretty(&plan).context("cannot serialise the plan")?;
     fsio::write_atomic(&args.out, &json)?;
     let iters = request.settings.optimiser.iterations.max(1);
@@ -193,14 +207,14 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         args.out.display(),
         plan.pressures.len(),
         plan.pressures.len() as f64 * plan.dt,
-        images.len(),
+        targets.images.len(),
         initial,
         plan.terms.total(),
         start.elapsed().as_secs_f64()
     );
     if args.execute_twin {
         let twin = crate::twin_config::load(args.twin_config.as_deref())?;
-        let mse = execute_on_twin(&plan, &images, &rest_image, &twin, args.seed)?;
+        let mse = execute_on_twin(&plan, &targets.images, &targets.rest, &twin, args.seed)?;
         println!(
             "executed open-loop on the twin: image MSE to the targets {mse:.4e} (over {} frames)",
             plan.evaluation.len()

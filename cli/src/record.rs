@@ -62,76 +62,62 @@ pub struct RecordArgs {
 /// `scr record`.
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let rec = match args.kind {
-        Kind::Static => {
-            let Some(from) = &args.from else {
-                bail!("--kind static needs --from <steps.npz>");
-            };
-            let bytes = fsio::read(from)?;
-            let steps = Recording::from_npz(&bytes)
-                .with_context(|| format!("cannot load {}", from.display()))?;
-            let params = StaticSetParams {
-                offset: args.offset,
-                spacing: args.spacing,
-                window: args.window,
-            };
-            let (set, sel) = derive_static_set(&steps, params)
-                .with_context(|| format!("cannot derive the static set from {}", from.display()))?;
-            let shown: Vec<String> = sel
-                .setpoints
-                .iter()
-                .take(4)
-                .map(|i| i.to_string())
-                .collect();
-            let more = if sel.setpoints.len() > 4 { ", ..." } else { "" };
-            tracing::info!(
-                "{} static states at setpoint frames {}{more}",
-                sel.setpoints.len(),
-                shown.join(", ")
-            );
-            set
-        }
+        Kind::Static => static_set(&args)?,
         kind => {
             if args.from.is_some() {
                 bail!("--from is only for --kind static");
             }
-            let kind = if kind == Kind::Smooth {
-                RecordingKind::Smooth
-            } else {
-                RecordingKind::Steps
-            };
-            let spec =
-                RecordSpec::minutes(kind, args.minutes, args.seed).context("bad --minutes")?;
-            let bar = ProgressBar::new(spec.frames as u64).with_style(
-                ProgressStyle::with_template(
-                    "{msg} [{bar:40}] {pos}/{len} frames ({per_sec}, ETA {eta})",
-                )
-                .map_err(|e| anyhow::anyhow!("{e}"))?
-                .progress_chars("=> "),
-            );
-            bar.set_message("recording");
-            let start = Instant::now();
-            let rec = record(&crate::twin_config::load(args.twin_config.as_deref())?, &spec, &mut |done, _| {
-                bar.set_position(done as u64)
-            })?;
-            bar.finish_and_clear();
-            let secs = start.elapsed().as_secs_f64();
-            tracing::info!(
-                "simulated {:.1} s in {:.1} s ({:.0}x real time)",
-                spec.frames as f64 * rec.dt,
-                secs,
-                spec.frames as f64 * rec.dt / secs.max(1e-9)
-            );
-            rec
+            let kind = if kind == Kind::Smooth { RecordingKind::Smooth } else { RecordingKind::Steps };
+            record_on_twin(&args, kind)?
         }
     };
     let bytes = rec.to_npz()?;
     fsio::write_atomic(&args.out, &bytes)?;
-    let k = rec.actuation_dim;
-    let range = |c: usize| {
-        (0..rec.len())
-            .map(|i| rec.pressure[i * k + c])
-            .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)))
+    summarise(&args, &rec, bytes.len());
+    Ok(())
+}
+
+/// The authors' static set of `--from` (a step recording).
+fn static_set(args: &RecordArgs) -> anyhow::Result<Recording> {
+    let Some(from) = &args.from else {
+        bail!("--kind static needs --from <steps.npz>");
     };
+    let steps = Recording::from_npz(&fsio::read(from)?).with_context(|| format!("cannot load {}", from.display()))?;
+    let params = StaticSetParams {
+        offset: args.offset,
+        spacing: args.spacing,
+        window: args.window,
+    };
+    let (set, sel) = derive_static_set(&steps, params)
+        .with_context(|| format!("cannot derive the static set from {}", from.display()))?;
+    let shown: Vec<String> = sel.setpoints.iter().take(4).map(|i| i.to_string()).collect();
+    let more = if sel.setpoints.len() > 4 { ", ..." } else { "" };
+    tracing::info!("{} static states at setpoint frames {}{more}", sel.setpoints.len(), shown.join(", "));
+    Ok(set)
+}
+
+/// A recording of the twin (a variant with `--twin-config`), with a progress bar.
+fn record_on_twin(args: &RecordArgs, kind: RecordingKind) -> anyhow::Result<Recording> {
+    let spec = RecordSpec::minutes(kind, args.minutes, args.seed).context("bad --minutes")?;
+    let bar = ProgressBar::new(spec.frames as u64).with_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames ({per_sec}, ETA {eta})")
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .progress_chars("=> "),
+    );
+    bar.set_message("recording");
+    let start = Instant::now();
+    let twin = crate::twin_config::load(args.twin_config.as_deref())?;
+    let rec = record(&twin, &spec, &mut |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    let simulated = spec.frames as f64 * rec.dt;
+    tracing::info!("simulated {simulated:.1} s in {secs:.1} s ({:.0}x real time)", simulated / secs.max(1e-9));
+    Ok(rec)
+}
+
+/// What was written: length, pressure ranges, leading rest.
+fn summarise(args: &RecordArgs, rec: &Recording, bytes: usize) {
+    let k = rec.actuation_dim;
     if rec.trajectory_time.is_some() {
         println!(
             "wrote {} ({} frames, {:.1} s at {:.0} Hz, {:.1} MB)",
@@ -139,24 +125,18 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
             rec.len(),
             rec.len() as f64 * rec.dt,
             1.0 / rec.dt,
-            bytes.len() as f64 / 1e6
+            bytes as f64 / 1e6
         );
     } else {
-        println!(
-            "wrote {} ({} frames, static set)",
-            args.out.display(),
-            rec.len()
-        );
+        println!("wrote {} ({} frames, static set)", args.out.display(), rec.len());
     }
     for c in 0..k {
-        let (lo, hi) = range(c);
+        let (lo, hi) = (0..rec.len())
+            .map(|i| rec.pressure[i * k + c])
+            .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
         println!("  p{}: {:.3} .. {:.3} bar", c + 1, lo, hi);
     }
     if rec.rest_frames() > 0 {
-        println!(
-            "  leading rest: {} frames (trajectory_time == 0)",
-            rec.rest_frames()
-        );
+        println!("  leading rest: {} frames (trajectory_time == 0)", rec.rest_frames());
     }
-    Ok(())
 }

@@ -13,6 +13,7 @@
 //! | `eval.csv`, `eval.json` | the evaluation table |
 
 use std::fmt::Write as _;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -22,7 +23,7 @@ use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use scr_core::data::{Recording, StaticSetParams, derive_static_set};
 use scr_core::model::file::save_model;
-use scr_core::model::{ModelConfig, TrainedStats};
+use scr_core::model::{LatentModel, ModelConfig, TrainedStats};
 use scr_core::train::Dataset;
 use scr_core::train::{
     EpochRecord, EvalReport, EvalSettings, LossValues, TrainConfig, Trainer, evaluate,
@@ -209,9 +210,92 @@ fn print_report(r: &EvalReport) {
     println!("  latent std (for planning): {:.4}", r.latent_std);
 }
 
-/// `scr train`.
-pub fn train(args: TrainArgs) -> anyhow::Result<()> {
-    keep_freed_memory();
+/// A run directory (see the module docs for its files).
+struct RunDir {
+    out: PathBuf,
+}
+
+impl RunDir {
+    fn create(out: &Path) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+        Ok(Self { out: out.to_path_buf() })
+    }
+
+    fn path(&self, file: &str) -> PathBuf {
+        self.out.join(file)
+    }
+
+    fn checkpoint(&self) -> PathBuf {
+        self.path("checkpoint.scrckpt")
+    }
+
+    /// After an epoch: the checkpoint when due (and at the end), the history and its plots.
+    fn save_epoch(&self, trainer: &Trainer) -> anyhow::Result<()> {
+        if trainer.epochs_done().is_multiple_of(trainer.config.checkpoint_every) || trainer.finished() {
+            fsio::write_atomic(&self.checkpoint(), &trainer.checkpoint()?)?;
+        }
+        fsio::write_atomic(&self.path("history.csv"), history_csv(trainer.history()).as_bytes())?;
+        let title = format!("{} loss", trainer.config.name);
+        plot::loss_history(trainer.history(), &title, &self.path("loss.png"), &self.path("loss.svg"))
+    }
+
+    /// The trained model and its evaluation.
+    fn save_final(&self, model: &LatentModel, report: &EvalReport) -> anyhow::Result<()> {
+        fsio::write_atomic(&self.path("model.scrmodel"), &save_model(model)?)?;
+        fsio::write_atomic(&self.path("eval.csv"), eval_csv(std::slice::from_ref(report)).as_bytes())?;
+        fsio::write_atomic(&self.path("eval.json"), serde_json::to_string_pretty(report)?.as_bytes())?;
+        Ok(())
+    }
+}
+
+/// What a run trains and validates on, loaded and checked before any training.
+struct Inputs {
+    data: Dataset,
+    train_range: Range<usize>,
+    /// A separate validation recording (else the end of `data`).
+    val_data: Option<Dataset>,
+    val_range: Range<usize>,
+    static_set: Option<Dataset>,
+}
+
+impl Inputs {
+    fn load(args: &TrainArgs, cfg: &TrainConfig, model_cfg: &ModelConfig) -> anyhow::Result<Self> {
+        let rec = read_recording(&args.data)?;
+        let data = Dataset::new(&rec, model_cfg, &args.data.display().to_string())?;
+        let (val_data, val_range, train_range, val_rec) = match &args.val {
+            Some(p) => {
+                let vr = read_recording(p)?;
+                let vd = Dataset::new(&vr, model_cfg, &p.display().to_string())?;
+                let n = vd.len;
+                (Some(vd), 0..n, 0..data.len, Some(vr))
+            }
+            None => {
+                let split = (data.len as f64 * cfg.train_fraction) as usize;
+                (None, split..data.len, 0..split, None)
+            }
+        };
+        let static_set = match (&args.static_set, &val_rec) {
+            (Some(p), _) => Some(Dataset::new(&read_recording(p)?, model_cfg, &p.display().to_string())?),
+            (None, Some(vr)) => static_from(vr, model_cfg, args.val.as_deref().unwrap_or(Path::new("val"))),
+            (None, None) => None,
+        };
+        if let Some(vd) = &val_data
+            && vd.len < EvalSettings::default().horizons.iter().max().copied().unwrap_or(50) + 3
+        {
+            let name = args.val.as_ref().map_or(String::new(), |p| p.display().to_string());
+            bail!("{name}: {} frames is too short for the evaluation horizon", vd.len);
+        }
+        Ok(Self { data, train_range, val_data, val_range, static_set })
+    }
+
+    /// The validation data and range (a separate recording or the end of the training data).
+    fn validation(&self) -> (&Dataset, Range<usize>) {
+        (self.val_data.as_ref().unwrap_or(&self.data), self.val_range.clone())
+    }
+}
+
+/// The preset with the command line's overrides.
+fn settings(args: &TrainArgs) -> anyhow::Result<(TrainConfig, ModelConfig)> {
     let (mut cfg, model_cfg) = TrainConfig::preset(&args.preset)?;
     cfg.seed = args.seed;
     if let Some(e) = args.epochs {
@@ -226,120 +310,52 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         }
         cfg.checkpoint_every = n;
     }
-    let base = device(args.backend)?;
-    let ad = base.clone().autodiff();
-    // Data first: every bad input is reported before any training.
-    let rec = read_recording(&args.data)?;
-    let data = Dataset::new(&rec, &model_cfg, &args.data.display().to_string())?;
-    let (val_data, val_range, train_range, val_rec) = match &args.val {
-        Some(p) => {
-            let vr = read_recording(p)?;
-            let vd = Dataset::new(&vr, &model_cfg, &p.display().to_string())?;
-            let n = vd.len;
-            (Some(vd), 0..n, 0..data.len, Some(vr))
-        }
-        None => {
-            let split = (data.len as f64 * cfg.train_fraction) as usize;
-            (None, split..data.len, 0..split, None)
-        }
-    };
-    let static_set = match (&args.static_set, &val_rec) {
-        (Some(p), _) => {
-            let r = read_recording(p)?;
-            Some(Dataset::new(&r, &model_cfg, &p.display().to_string())?)
-        }
-        (None, Some(vr)) => static_from(
-            vr,
-            &model_cfg,
-            args.val.as_deref().unwrap_or(Path::new("val")),
-        ),
-        (None, None) => None,
-    };
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let ckpt = args.out.join("checkpoint.scrckpt");
-    let mut trainer = if args.resume {
-        let bytes = fsio::read(&ckpt).context("--resume needs the run directory's checkpoint")?;
-        let mut t = Trainer::from_checkpoint(&bytes, Some(&cfg.name), &ad)
-            .with_context(|| format!("cannot resume from {}", ckpt.display()))?;
-        // `--epochs` on resume extends (or shortens) the run; the rest of the settings are the
-        // checkpoint's.
-        if let Some(e) = args.epochs {
-            if e < t.epochs_done() {
-                bail!(
-                    "--epochs {e} is below the {} epochs already done",
-                    t.epochs_done()
-                );
-            }
-            t.config.epochs = e;
-        }
-        tracing::info!(
-            "resuming {} at epoch {}/{} (step {})",
-            t.config.name,
-            t.epochs_done(),
-            t.config.epochs,
-            t.steps()
-        );
-        t
-    } else {
-        if ckpt.exists() {
-            bail!(
-                "{} already holds a run; pass --resume to continue it or choose another --out",
-                args.out.display()
-            );
-        }
-        fsio::write_atomic(
-            &args.out.join("train.json"),
-            serde_json::to_string_pretty(&cfg)?.as_bytes(),
-        )?;
-        Trainer::new(cfg.clone(), model_cfg.clone(), &ad)?
-    };
-    trainer.check_data(&data, train_range.clone())?;
-    let eval_settings = EvalSettings::default();
-    if let Some(vd) = &val_data {
-        if vd.len < eval_settings.horizons.iter().max().copied().unwrap_or(50) + 3 {
-            bail!(
-                "{}: {} frames is too short for the evaluation horizon",
-                args.val
-                    .as_ref()
-                    .map_or(String::new(), |p| p.display().to_string()),
-                vd.len
-            );
-        }
-    }
+    Ok((cfg, model_cfg))
+}
 
+/// A fresh run (refusing a directory that holds one), or the checkpoint's with `--resume`.
+fn open_trainer(args: &TrainArgs, run: &RunDir, cfg: &TrainConfig, model_cfg: &ModelConfig, ad: &Device) -> anyhow::Result<Trainer> {
+    let ckpt = run.checkpoint();
+    if !args.resume {
+        if ckpt.exists() {
+            bail!("{} already holds a run; pass --resume to continue it or choose another --out", args.out.display());
+        }
+        fsio::write_atomic(&run.path("train.json"), serde_json::to_string_pretty(cfg)?.as_bytes())?;
+        return Ok(Trainer::new(cfg.clone(), model_cfg.clone(), ad)?);
+    }
+    let bytes = fsio::read(&ckpt).context("--resume needs the run directory's checkpoint")?;
+    let mut t = Trainer::from_checkpoint(&bytes, Some(&cfg.name), ad)
+        .with_context(|| format!("cannot resume from {}", ckpt.display()))?;
+    // `--epochs` on resume extends (or shortens) the run; the rest of the settings are the
+    // checkpoint's.
+    if let Some(e) = args.epochs {
+        if e < t.epochs_done() {
+            bail!("--epochs {e} is below the {} epochs already done", t.epochs_done());
+        }
+        t.config.epochs = e;
+    }
+    tracing::info!("resuming {} at epoch {}/{} (step {})", t.config.name, t.epochs_done(), t.config.epochs, t.steps());
+    Ok(t)
+}
+
+/// Trains epoch after epoch with a progress bar, saving after each, until the run is done or
+/// `--max-epochs-now` epochs were trained in this call.
+fn run_epochs(trainer: &mut Trainer, inputs: &Inputs, run: &RunDir, max_now: Option<usize>, ad: &Device) -> anyhow::Result<()> {
     let epochs = trainer.config.epochs;
-    let remaining: Vec<usize> = (trainer.epochs_done()..epochs).collect();
-    let total_steps: usize = remaining
-        .iter()
-        .map(|&e| trainer.epoch_batches(&data, train_range.clone(), e).len())
+    let total_steps: usize = (trainer.epochs_done()..epochs)
+        .map(|e| trainer.epoch_batches(&inputs.data, inputs.train_range.clone(), e).len())
         .sum();
     let bar = ProgressBar::new(total_steps as u64);
     bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps, ETA {eta} {msg}",
-        )
-        .expect("progress template"),
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps, ETA {eta} {msg}")
+            .expect("progress template"),
     );
-    let start = Instant::now();
     let mut this_call = 0;
-    while !trainer.finished() {
-        if args.max_epochs_now.is_some_and(|m| this_call >= m) {
-            break;
-        }
-        let e = trainer.epochs_done();
-        let h = trainer.config.horizon(e);
-        let val = val_data
-            .as_ref()
-            .map(|d| (d, val_range.clone()))
-            .or(Some((&data, val_range.clone())));
-        let record = trainer.run_epoch(&data, train_range.clone(), val, &ad, &mut |s| {
+    while !trainer.finished() && max_now.is_none_or(|m| this_call < m) {
+        let h = trainer.config.horizon(trainer.epochs_done());
+        let record = trainer.run_epoch(&inputs.data, inputs.train_range.clone(), Some(inputs.validation()), ad, &mut |s| {
             bar.inc(1);
-            bar.set_message(format!(
-                "epoch {}/{epochs} H={h} loss {:.4e}",
-                s.epoch + 1,
-                s.loss.total
-            ));
+            bar.set_message(format!("epoch {}/{epochs} H={h} loss {:.4e}", s.epoch + 1, s.loss.total));
         })?;
         this_call += 1;
         bar.println(format!(
@@ -353,69 +369,55 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             record.train.dynamics,
             record.val.map_or(f64::NAN, |v| v.total)
         ));
-        if trainer.epochs_done() % trainer.config.checkpoint_every == 0 || trainer.finished() {
-            fsio::write_atomic(&ckpt, &trainer.checkpoint()?)?;
-        }
-        fsio::write_atomic(
-            &args.out.join("history.csv"),
-            history_csv(trainer.history()).as_bytes(),
-        )?;
-        plot::loss_history(
-            trainer.history(),
-            &format!("{} loss", trainer.config.name),
-            &args.out.join("loss.png"),
-            &args.out.join("loss.svg"),
-        )?;
+        run.save_epoch(trainer)?;
     }
     bar.finish_and_clear();
-    if !trainer.finished() {
-        fsio::write_atomic(&ckpt, &trainer.checkpoint()?)?;
-        println!(
-            "stopped after epoch {}/{epochs} ({:.0} s); continue with the same command and --resume",
-            trainer.epochs_done(),
-            start.elapsed().as_secs_f64()
-        );
-        return Ok(());
-    }
-    tracing::info!(
-        "trained {} in {:.0} s",
-        trainer.config.name,
-        start.elapsed().as_secs_f64()
-    );
+    Ok(())
+}
 
-    // Evaluate on the plain device, record the statistics in the model, save it.
-    let mut model = trainer.inference_model(&base)?;
-    let (eval_data, eval_range) = match &val_data {
-        Some(vd) => (vd, val_range.clone()),
-        None => (&data, val_range.clone()),
-    };
-    let report = evaluate(
-        &model,
-        eval_data,
-        eval_range,
-        static_set.as_ref(),
-        &eval_settings,
-    )?;
+/// Evaluates the trained model on the plain device, records the statistics in it, saves it.
+fn finish(trainer: &Trainer, inputs: &Inputs, run: &RunDir, base: &Device) -> anyhow::Result<()> {
+    let model = trainer.inference_model(base)?;
+    let (eval_data, eval_range) = inputs.validation();
+    let report = evaluate(&model, eval_data, eval_range, inputs.static_set.as_ref(), &EvalSettings::default())?;
     print_report(&report);
     let stats = TrainedStats {
         latent_std: report.latent_std,
-        pressure_range: data.pressure_range(train_range.clone()),
-        motion_envelope: data.motion_envelope(train_range),
+        pressure_range: inputs.data.pressure_range(inputs.train_range.clone()),
+        motion_envelope: inputs.data.motion_envelope(inputs.train_range.clone()),
         train_preset: trainer.config.name.clone(),
         epochs: trainer.epochs_done(),
     };
-    model = model.with_trained(stats)?;
-    fsio::write_atomic(&args.out.join("model.scrmodel"), &save_model(&model)?)?;
-    fsio::write_atomic(
-        &args.out.join("eval.csv"),
-        eval_csv(std::slice::from_ref(&report)).as_bytes(),
-    )?;
-    fsio::write_atomic(
-        &args.out.join("eval.json"),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
-    )?;
-    println!("model: {}", args.out.join("model.scrmodel").display());
+    run.save_final(&model.with_trained(stats)?, &report)?;
+    println!("model: {}", run.path("model.scrmodel").display());
     Ok(())
+}
+
+/// `scr train`: every bad input is reported before any training, then epochs with progress,
+/// checkpoints and plots, then the evaluated model.
+pub fn train(args: TrainArgs) -> anyhow::Result<()> {
+    keep_freed_memory();
+    let (cfg, model_cfg) = settings(&args)?;
+    let base = device(args.backend)?;
+    let ad = base.clone().autodiff();
+    let inputs = Inputs::load(&args, &cfg, &model_cfg)?;
+    let run = RunDir::create(&args.out)?;
+    let mut trainer = open_trainer(&args, &run, &cfg, &model_cfg, &ad)?;
+    trainer.check_data(&inputs.data, inputs.train_range.clone())?;
+    let start = Instant::now();
+    run_epochs(&mut trainer, &inputs, &run, args.max_epochs_now, &ad)?;
+    let secs = start.elapsed().as_secs_f64();
+    if !trainer.finished() {
+        fsio::write_atomic(&run.checkpoint(), &trainer.checkpoint()?)?;
+        println!(
+            "stopped after epoch {}/{} ({secs:.0} s); continue with the same command and --resume",
+            trainer.epochs_done(),
+            trainer.config.epochs
+        );
+        return Ok(());
+    }
+    tracing::info!("trained {} in {secs:.0} s", trainer.config.name);
+    finish(&trainer, &inputs, &run, &base)
 }
 
 /// `scr eval-model`.

@@ -51,7 +51,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Protocol version.
+/// Version of the WebSocket protocol (`v` in every message).
 pub const PROTOCOL_VERSION: u32 = 1;
 /// Largest accepted message, in bytes (a 10-minute plan is about 1 MB of JSON).
 pub const MAX_MESSAGE_BYTES: usize = 4 << 20;
@@ -88,12 +88,12 @@ pub enum ClientMessage {
     },
     /// Check a stored plan against the rig's limits.
     Validate {
-        /// Plan id.
+        /// The id of an uploaded plan.
         plan_id: String,
     },
     /// Stream a stored, valid plan at 50 Hz (controller only).
     Execute {
-        /// Plan id.
+        /// The id of an uploaded plan.
         plan_id: String,
         /// Where the run starts: from rest (the default: the rig waits until the robot has
         /// settled, vented) or from wherever the last run left it.
@@ -177,7 +177,7 @@ pub struct RigStatus {
     pub kind: String,
     /// Firmware version from the handshake.
     pub firmware: String,
-    /// State.
+    /// Idle, running a plan, or disconnected.
     pub state: RigState,
 }
 
@@ -261,23 +261,24 @@ pub enum ServerMessage {
     Welcome {
         /// Granted role.
         role: Role,
-        /// The rig.
+        /// What the rig is and does.
         rig: RigStatus,
-        /// Its limits.
+        /// What the bridge accepts from this rig.
         limits: Limits,
         /// The rig's pressure controller model, when the bridge was started with one
-        /// (`scr-bridge --actuator actuator.json`): clients plan through it.
+        /// (`scr-bridge --actuator actuator.json`): clients plan through it. Boxed: it is
+        /// the largest part of any message, and most bridges have none.
         #[serde(default, skip_serializing_if = "Option::is_none")]
-        actuator: Option<crate::actuator::ActuatorModel>,
+        actuator: Option<Box<crate::actuator::ActuatorModel>>,
     },
     /// The rig changed state.
     RigStatus {
-        /// The rig.
+        /// What the rig is and does now.
         rig: RigStatus,
     },
     /// Result of `validate` (and of a rejected `execute`).
     Validation {
-        /// Plan id.
+        /// The id the plan was uploaded under.
         plan_id: String,
         /// No violations.
         ok: bool,
@@ -300,7 +301,7 @@ pub enum ServerMessage {
     },
     /// A plan finished (or was aborted); its recording is stored.
     Completed {
-        /// Plan id.
+        /// The id the plan was uploaded under.
         plan_id: String,
         /// Recording id (download at `/recordings/<id>.npz`).
         recording_id: String,
@@ -317,7 +318,7 @@ pub enum ServerMessage {
     },
     /// An `amend` took effect: the running plan now has `steps` steps.
     Amended {
-        /// Plan id.
+        /// The id the plan was uploaded under.
         plan_id: String,
         /// The first replaced step.
         from_step: usize,
@@ -328,7 +329,7 @@ pub enum ServerMessage {
     Error {
         /// Stable code.
         code: ErrorCode,
-        /// Detail.
+        /// Human-readable explanation, naming the field or limit.
         message: String,
     },
 }

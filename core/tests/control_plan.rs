@@ -467,7 +467,7 @@ fn evaluation_mse_scores_observed_frames_against_their_targets() {
     // Misfits are errors naming what is wrong.
     let e = evaluation_mse(&plan, &[], &rest, |j| frames.get(j).map(Vec::as_slice)).unwrap_err();
     assert!(e.to_string().contains("target 0, only 0 given"), "{e}");
-    let small = vec![0u8; 3];
+    let small = [0u8; 3];
     let e = evaluation_mse(&plan, &targets, &rest, |_| Some(&small[..])).unwrap_err();
     assert!(e.to_string().contains("3 pixels, the target 4"), "{e}");
 }

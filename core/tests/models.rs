@@ -8,7 +8,7 @@ use burn::module::Param;
 use burn::prelude::*;
 use scr_core::model::file::{load_model, read_config, save_model};
 use scr_core::model::{
-    Activation, DecoderConfig, DynamicsConfig, InputMap, LatentModel, ModelConfig, ModelError,
+    Activation, DampingParams, DecoderConfig, Dynamics, DynamicsConfig, InputMap, LatentModel, ModelConfig, ModelError,
     PRESETS, params::tensor,
 };
 
@@ -89,7 +89,7 @@ fn leaky(x: f64, s: f64) -> f64 {
 
 /// The authors' ABCD, written out per pixel in f64 from the model's parameters.
 fn naive_abcd(model: &LatentModel, z: &[f64]) -> (Vec<f64>, Vec<f64>) {
-    let a = model.abcd.as_ref().unwrap();
+    let a = model.decoder.abcd().unwrap();
     let DecoderConfig::Abcd(cfg) = &model.config().decoder else {
         unreachable!()
     };
@@ -228,14 +228,16 @@ fn input_force(
     u: &[f64],
     act: Option<Activation>,
 ) -> Vec<f64> {
-    if let Some(b) = &map.linear {
-        let [i, o] = b.val().dims();
-        let w = pv(b);
-        return (0..o)
-            .map(|c| (0..i).map(|r| u[r] * w[r * o + c]).sum())
-            .collect();
-    }
-    let mlp = map.mlp.as_ref().unwrap();
+    let mlp = match map {
+        scr_core::model::dynamics::InputMapModule::Linear(b) => {
+            let [i, o] = b.val().dims();
+            let w = pv(b);
+            return (0..o)
+                .map(|c| (0..i).map(|r| u[r] * w[r * o + c]).sum())
+                .collect();
+        }
+        scr_core::model::dynamics::InputMapModule::Mlp(mlp) => mlp,
+    };
     let mut h = u.to_vec();
     for (k, layer) in mlp.layers.iter().enumerate() {
         let [i, o] = layer.weight.val().dims();
@@ -305,7 +307,7 @@ fn every_oscillator_variant_steps_like_the_authors_equations() {
         let mut model = LatentModel::new(cfg, 21, &device).unwrap();
         // Non-trivial rest position and scales.
         {
-            let o = model.dynamics.oscillator.as_mut().unwrap();
+            let Dynamics::Oscillator(o) = &mut model.dynamics else { unreachable!() };
             if o.z0.is_some() {
                 o.z0 = Some(Param::from_tensor(tensor(noise(10, 8, 0.5), [10], &device)));
             }
@@ -315,7 +317,7 @@ fn every_oscillator_variant_steps_like_the_authors_equations() {
                 &device,
             ));
         }
-        let o = model.dynamics.oscillator.as_ref().unwrap();
+        let o = model.dynamics.oscillator().unwrap();
         let n = 10;
         let (z, zd, u) = (noise(n, 1, 1.0), noise(n, 2, 2.0), noise(4, 3, 0.9));
         let (zn, zdn) = model
@@ -335,15 +337,10 @@ fn every_oscillator_variant_steps_like_the_authors_equations() {
             .map(|i| softplus(pv(&o.minv_raw)[i / node_dim]) * m_scale.exp())
             .collect();
         let k = coupling(&pv(&o.k_raw), &pv(&o.k_ground), pv(&o.k_scale)[0], n);
-        let d = match (&o.d_raw, &o.alpha) {
-            (Some(raw), _) => coupling(
-                &pv(raw),
-                &pv(o.d_ground.as_ref().unwrap()),
-                pv(o.d_scale.as_ref().unwrap())[0],
-                n,
-            ),
-            (None, Some(alpha)) => {
-                let (a, b) = (pv(alpha)[0].exp(), pv(o.beta.as_ref().unwrap())[0].exp());
+        let d = match &o.damping {
+            DampingParams::Full(f) => coupling(&pv(&f.raw), &pv(&f.ground), pv(&f.scale)[0], n),
+            DampingParams::Rayleigh(r) => {
+                let (a, b) = (pv(&r.alpha)[0].exp(), pv(&r.beta)[0].exp());
                 (0..n * n)
                     .map(|ij| {
                         b * k[ij]
@@ -355,7 +352,6 @@ fn every_oscillator_variant_steps_like_the_authors_equations() {
                     })
                     .collect()
             }
-            _ => unreachable!(),
         };
         let z0: Vec<f64> = o.z0.as_ref().map(pv).unwrap_or(vec![0.0; n]);
         let f = input_force(&o.input_map, &u, act);
@@ -394,13 +390,10 @@ fn mlp_and_koopman_dynamics_step_like_their_equations() {
     let t = |v: &Vec<f32>, n| tensor(v.clone(), [1, n], &device);
     // MLP: z_dot' = f([z, z_dot]) + B(u), z' = z + dt z_dot'.
     let model = LatentModel::new(ModelConfig::preset("mlp").unwrap(), 2, &device).unwrap();
-    let m = model.dynamics.mlp.as_ref().unwrap();
+    let Dynamics::Mlp(m) = &model.dynamics else { unreachable!() };
     let (zn, zdn) = model.step(t(&z, 10), t(&zd, 10), t(&u, 4)).unwrap();
     let fx = {
-        let map = scr_core::model::dynamics::InputMapModule {
-            mlp: Some(m.f.clone()),
-            linear: None,
-        };
+        let map = scr_core::model::dynamics::InputMapModule::Mlp(m.f.clone());
         input_force(&map, &x, Some(Activation::Gelu))
     };
     let bu = input_force(&m.input_map, &u64_, Some(Activation::Gelu));
@@ -409,7 +402,7 @@ fn mlp_and_koopman_dynamics_step_like_their_equations() {
     assert!(max_rel(&vals(zdn), &v) < 1e-5 && max_rel(&vals(zn), &zz) < 1e-5);
     // Koopman: x' = K x + B(u).
     let model = LatentModel::new(ModelConfig::preset("koopman").unwrap(), 2, &device).unwrap();
-    let k = model.dynamics.koopman.as_ref().unwrap();
+    let Dynamics::Koopman(k) = &model.dynamics else { unreachable!() };
     let kk = pv(&k.k);
     let bu = input_force(&k.input_map, &u64_, Some(Activation::Gelu));
     let next: Vec<f64> = (0..20)
@@ -518,13 +511,14 @@ fn bad_inputs_and_bad_files_are_clear_errors() {
     let err = load_model(&edited, &device).unwrap_err();
     assert!(matches!(err, ModelError::ShapeMismatch { .. }), "{err}");
     let mut broken = LatentModel::new(ModelConfig::preset("koopman").unwrap(), 1, &device).unwrap();
-    let mut k = vals(broken.dynamics.koopman.as_ref().unwrap().k.val());
+    let Dynamics::Koopman(koopman) = &mut broken.dynamics else { unreachable!() };
+    let mut k = vals(koopman.k.val());
     k[7] = f32::NAN;
-    broken.dynamics.koopman.as_mut().unwrap().k = Param::from_tensor(tensor(k, [20, 20], &device));
+    koopman.k = Param::from_tensor(tensor(k, [20, 20], &device));
     let err = load_model(&save_model(&broken).unwrap(), &device).unwrap_err();
     assert!(
         matches!(err, ModelError::NonFinite { index: 7, .. })
-            && err.to_string().contains("koopman"),
+            && err.to_string().contains("dynamics.Koopman.k"),
         "{err}"
     );
 }

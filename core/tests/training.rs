@@ -176,7 +176,7 @@ fn attention_tangent_matches_finite_differences() {
     for preset in ["von", "koopman_abcd"] {
         let (_, model_cfg) = TrainConfig::preset(preset).unwrap();
         let model = LatentModel::new(model_cfg, 9, &device).unwrap();
-        let abcd = model.abcd.as_ref().unwrap();
+        let abcd = model.decoder.abcd().unwrap();
         let z: Vec<f32> = (0..30).map(|i| ((i * 7 % 11) as f32 - 5.0) / 4.0).collect();
         let v: Vec<f32> = (0..30).map(|i| ((i * 5 % 13) as f32 - 6.0) / 6.0).collect();
         let (_, tangent) = abcd.attention_with_tangent(

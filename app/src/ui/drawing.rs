@@ -34,7 +34,7 @@ pub fn start_from(sh: &Shared, id: u64) -> Result<(), ()> {
     }
 }
 
-/// The section.
+/// The drawing panel: canvas, brush and eraser, "save drawing".
 pub fn section(sh: Shared) -> impl IntoView {
     let tool = RwSignal::new(Tool::Brush);
     let radius = RwSignal::new(1.5f64);

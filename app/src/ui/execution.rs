@@ -232,7 +232,7 @@ fn initial_bridge(sh: Shared, bridge: RwSignal<String>, served: RwSignal<Option<
     });
 }
 
-/// The section.
+/// The execution panel: bridge and token, rig status, execute and abort, telemetry and the run's result.
 pub fn section(sh: Shared) -> impl IntoView {
     let (search, origin) = browser::location();
     let token = RwSignal::new(token_from_search(&search).unwrap_or_default());

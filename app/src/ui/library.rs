@@ -17,48 +17,18 @@ fn draw_thumbnails(lib: &Library) {
     }
 }
 
-/// The section.
+/// The library panel: saved states and drawings, import and export, target sets.
 pub fn section(sh: Shared) -> impl IntoView {
     let library = sh.library;
-    let range = sh.range;
     Effect::new(move |_| library.with(draw_thumbnails));
-
-    let export = {
-        move |_| {
-            let text = sh.library.with_untracked(|l| l.to_json());
-            match browser::download("scr-library.json", text.as_bytes(), "application/json") {
-                Ok(()) => sh.say(false, format!("exported {} entries", sh.library.with_untracked(|l| l.entries.len()))),
-                Err(e) => sh.say(true, format!("export failed: {e}")),
-            }
+    let export = move |_| {
+        let text = sh.library.with_untracked(|l| l.to_json());
+        match browser::download("scr-library.json", text.as_bytes(), "application/json") {
+            Ok(()) => sh.say(false, format!("exported {} entries", sh.library.with_untracked(|l| l.entries.len()))),
+            Err(e) => sh.say(true, format!("export failed: {e}")),
         }
     };
-    let import = {
-        move |ev: leptos::ev::Event| {
-            let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
-                return;
-            };
-            leptos::task::spawn_local(async move {
-                match browser::read_file(&input).await {
-                    Ok((name, bytes)) => {
-                        let parsed = std::str::from_utf8(&bytes)
-                            .map_err(|_| "not a text file".to_string())
-                            .and_then(Library::from_json);
-                        match parsed {
-                            Ok(other) => sh.edit_library(|lib| {
-                                let n = lib.merge(other);
-                                Ok(format!("imported {n} entries from {name}"))
-                            }),
-                            Err(e) => sh.say(true, format!("{name}: {e}; nothing was imported")),
-                        }
-                    }
-                    Err(e) => sh.say(true, e),
-                }
-                input.set_value("");
-            });
-        }
-    };
-    let sh_rows = sh;
-
+    let import = move |ev: leptos::ev::Event| import_file(sh, ev);
     view! {
         <section class="panel" id="library">
             <h2>"Saved states and drawings"</h2>
@@ -69,82 +39,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             </div>
             <ul class="entries">
                 <For each=move || library.get().entries key=|e| e.id let:e>
-                    {
-                        let sh = sh_rows;
-                        let id = e.id;
-                        let detail = match &e.kind {
-                            EntryKind::State(s) => {
-                                let p: Vec<f64> = s.pressures.iter().map(|&v| v as f64).collect();
-                                let kpa: Vec<String> = p.iter().map(|&v| format!("{:.0}", units::kpa(v))).collect();
-                                let extra = !units::extrapolated(&p, &range.get_untracked()).is_empty();
-                                format!("{}, {} kPa{}", s.model, kpa.join("/"), if extra { ", extrapolated" } else { "" })
-                            }
-                            EntryKind::Drawing { .. } => "drawing (static target)".to_string(),
-                            EntryKind::Observation { pressures, source, .. } => {
-                                let kpa: Vec<String> = pressures.iter().map(|&v| format!("{:.0}", units::kpa(v as f64))).collect();
-                                format!("recorded frame ({source}), {} kPa", kpa.join("/"))
-                            }
-                        };
-                        let load = {
-                            move |_| {
-                                let Some(e) = sh.library.with_untracked(|l| l.get(id).cloned()) else { return };
-                                match &e.kind {
-                                    EntryKind::State(s) => {
-                                        for (k, p) in sh.kpa.iter().zip(&s.pressures) {
-                                            k.set(units::kpa(*p as f64));
-                                        }
-                                        let mut sim = sh.sim.write_value();
-                                        match sim.iter_mut().find(|m| m.name == s.model) {
-                                            Some(m) => match m.set_state(&s.z, &s.z_dot) {
-                                                Ok(()) => {
-                                                    sh.show(vec![m.name.clone()]);
-                                                    sh.say(false, format!("loaded `{}` into {}", e.label, s.model));
-                                                }
-                                                Err(err) => sh.say(true, err),
-                                            },
-                                            None => sh.say(true, format!("`{}` was saved from model {}, which is not loaded; its pressures were set", e.label, s.model)),
-                                        }
-                                    }
-                                    EntryKind::Drawing { .. } => {
-                                        let _ = super::drawing::start_from(&sh, id);
-                                    }
-                                    EntryKind::Observation { pressures, .. } => {
-                                        // A recorded frame has no latent state: set the pressures that made it.
-                                        for (k, p) in sh.kpa.iter().zip(pressures) {
-                                            k.set(units::kpa(*p as f64));
-                                        }
-                                        sh.say(false, format!("`{}` is a recorded frame: its pressures were set", e.label));
-                                    }
-                                }
-                            }
-                        };
-                        let target = {
-                            move |_| {
-                                sh.design.update(|d| d.items.push(DesignItem { entry: id, time_s: None }));
-                                sh.say(false, "added to the targets (see Planning)");
-                            }
-                        };
-                        let draw_from = {
-                            move |_| { let _ = super::drawing::start_from(&sh, id); }
-                        };
-                        let delete = {
-                            move |_| {
-                                sh.edit_library(|lib| Ok(if lib.remove(id) { "deleted".into() } else { String::new() }));
-                                sh.design.update(|d| d.items.retain(|i| i.entry != id));
-                            }
-                        };
-                        view! {
-                            <li class="entry">
-                                <canvas id=format!("thumb-{}", e.id) width="64" height="64"></canvas>
-                                <span class="label">{e.label.clone()}</span>
-                                <small>{detail}</small>
-                                <button on:click=load>"load"</button>
-                                <button class="use-target" on:click=target>"use as target"</button>
-                                <button on:click=draw_from>"draw from"</button>
-                                <button class="delete" on:click=delete>"delete"</button>
-                            </li>
-                        }
-                    }
+                    {entry_row(sh, e)}
                 </For>
             </ul>
             <h3>"Trajectories"</h3>
@@ -152,7 +47,6 @@ pub fn section(sh: Shared) -> impl IntoView {
             <ul class="trajectories">
                 <For each=move || library.get().trajectories key=|t| t.name.clone() let:t>
                     {
-                        let sh = sh_rows;
                         let design = t.design.clone();
                         let detail = format!("{}, {} targets, designed with {}", t.design.preset, t.design.items.len(),
                             if t.designed.model.is_empty() { "a recording".to_string() } else { t.designed.model.clone() });
@@ -172,5 +66,108 @@ pub fn section(sh: Shared) -> impl IntoView {
                 </For>
             </ul>
         </section>
+    }
+}
+
+/// Merges a library file chosen in the file input (imports get fresh ids).
+fn import_file(sh: Shared, ev: leptos::ev::Event) {
+    let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
+        return;
+    };
+    leptos::task::spawn_local(async move {
+        match browser::read_file(&input).await {
+            Ok((name, bytes)) => {
+                let parsed = std::str::from_utf8(&bytes)
+                    .map_err(|_| "not a text file".to_string())
+                    .and_then(Library::from_json);
+                match parsed {
+                    Ok(other) => sh.edit_library(|lib| {
+                        let n = lib.merge(other);
+                        Ok(format!("imported {n} entries from {name}"))
+                    }),
+                    Err(e) => sh.say(true, format!("{name}: {e}; nothing was imported")),
+                }
+            }
+            Err(e) => sh.say(true, e),
+        }
+        input.set_value("");
+    });
+}
+
+/// What an entry's row says about it: model and pressures (flagged when extrapolated).
+fn entry_detail(sh: Shared, kind: &EntryKind) -> String {
+    match kind {
+        EntryKind::State(s) => {
+            let p: Vec<f64> = s.pressures.iter().map(|&v| v as f64).collect();
+            let kpa: Vec<String> = p.iter().map(|&v| format!("{:.0}", units::kpa(v))).collect();
+            let extra = !units::extrapolated(&p, &sh.range.get_untracked()).is_empty();
+            format!("{}, {} kPa{}", s.model, kpa.join("/"), if extra { ", extrapolated" } else { "" })
+        }
+        EntryKind::Drawing { .. } => "drawing (static target)".to_string(),
+        EntryKind::Observation { pressures, source, .. } => {
+            let kpa: Vec<String> = pressures.iter().map(|&v| format!("{:.0}", units::kpa(v as f64))).collect();
+            format!("recorded frame ({source}), {} kPa", kpa.join("/"))
+        }
+    }
+}
+
+/// One saved state or drawing with its thumbnail and buttons.
+fn entry_row(sh: Shared, e: crate::library::Entry) -> impl IntoView {
+    let id = e.id;
+    let target = move |_| {
+        sh.design.update(|d| d.items.push(DesignItem { entry: id, time_s: None }));
+        sh.say(false, "added to the targets (see Planning)");
+    };
+    let draw_from = move |_| {
+        let _ = super::drawing::start_from(&sh, id);
+    };
+    let delete = move |_| {
+        sh.edit_library(|lib| Ok(if lib.remove(id) { "deleted".into() } else { String::new() }));
+        sh.design.update(|d| d.items.retain(|i| i.entry != id));
+    };
+    view! {
+        <li class="entry">
+            <canvas id=format!("thumb-{}", e.id) width="64" height="64"></canvas>
+            <span class="label">{e.label.clone()}</span>
+            <small>{entry_detail(sh, &e.kind)}</small>
+            <button on:click=move |_| load_entry(sh, id)>"load"</button>
+            <button class="use-target" on:click=target>"use as target"</button>
+            <button on:click=draw_from>"draw from"</button>
+            <button class="delete" on:click=delete>"delete"</button>
+        </li>
+    }
+}
+
+/// "load": a state into its model and the sliders, a drawing into the canvas, a recorded
+/// frame's pressures into the sliders.
+fn load_entry(sh: Shared, id: u64) {
+    let Some(e) = sh.library.with_untracked(|l| l.get(id).cloned()) else { return };
+    match &e.kind {
+        EntryKind::State(s) => {
+            for (k, p) in sh.kpa.iter().zip(&s.pressures) {
+                k.set(units::kpa(*p as f64));
+            }
+            let mut sim = sh.sim.write_value();
+            match sim.iter_mut().find(|m| m.name == s.model) {
+                Some(m) => match m.set_state(&s.z, &s.z_dot) {
+                    Ok(()) => {
+                        sh.show(vec![m.name.clone()]);
+                        sh.say(false, format!("loaded `{}` into {}", e.label, s.model));
+                    }
+                    Err(err) => sh.say(true, err),
+                },
+                None => sh.say(true, format!("`{}` was saved from model {}, which is not loaded; its pressures were set", e.label, s.model)),
+            }
+        }
+        EntryKind::Drawing { .. } => {
+            let _ = super::drawing::start_from(&sh, id);
+        }
+        EntryKind::Observation { pressures, .. } => {
+            // A recorded frame has no latent state: set the pressures that made it.
+            for (k, p) in sh.kpa.iter().zip(pressures) {
+                k.set(units::kpa(*p as f64));
+            }
+            sh.say(false, format!("`{}` is a recorded frame: its pressures were set", e.label));
+        }
     }
 }

@@ -44,7 +44,7 @@ pub struct ModelInfo {
 pub struct Notice {
     /// An error (red) or information.
     pub error: bool,
-    /// Text.
+    /// What the notice says.
     pub text: String,
 }
 
@@ -63,7 +63,7 @@ pub struct Shared {
     pub kpa: [RwSignal<f64>; 4],
     /// Union of the loaded models' training ranges, bar.
     pub range: RwSignal<Vec<[f64; 2]>>,
-    /// Stepping.
+    /// Whether the live view steps the models (false when paused).
     pub running: RwSignal<bool>,
     /// Speed factor.
     pub speed: RwSignal<f64>,
@@ -513,7 +513,7 @@ pub fn App() -> impl IntoView {
             });
             if let Some(which) = scr_core::query::param(&search, "bench") {
                 choose_live_backend(sh).await;
-                simulator::benchmark(sh, &which).await;
+                crate::fps_bench::benchmark(sh, &which).await;
             } else {
                 let t = browser::now_ms();
                 frame(sh, t, 0.0, (0, t));

@@ -41,10 +41,13 @@ fn lines(series: &[Vec<f64>]) -> Vec<Line<'_>> {
         .collect()
 }
 
+/// One line of the pressure plot: channel, dashed (a predicted measured pressure), values.
+pub type Series = (usize, bool, Vec<f64>);
+
 /// The plan's pressure plot: per channel the commands (solid) and, for a plan made through
 /// a controller model, the measured pressures it predicts (dashed, same colour); and the
 /// plot's label.
-pub fn pressure_series(plan: &scr_core::control::Plan) -> (Vec<(usize, bool, Vec<f64>)>, &'static str) {
+pub fn pressure_series(plan: &scr_core::control::Plan) -> (Vec<Series>, &'static str) {
     let m = plan.pressures.first().map_or(0, |r| r.len());
     let commanded = columns(&plan.pressures, m);
     let measured = plan.measured.as_ref().map(|p| columns(p, m));
@@ -91,10 +94,9 @@ pub fn max_step_change(pressures: &[Vec<f32>]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// The section.
+/// The planning panel: model, preset, targets and their times, plan, preview and plots.
 pub fn section(sh: Shared) -> impl IntoView {
     let design = sh.design;
-    let library = sh.library;
     let models = sh.models;
     let plan_model = sh.plan_model;
     let plan = sh.plan;
@@ -107,61 +109,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             request_animation_frame(move || draw_result(&sh));
         });
     }
-    let start = {
-        move |_| {
-            let model = sh.plan_model.get_untracked();
-            // The connected rig's limits; without a connection the bridge's defaults.
-            let (rig_max, rig_step) = sh
-                .session
-                .with_untracked(|s| s.limits.as_ref().map(|l| (l.max_pressure.iter().copied().fold(f64::MAX, f64::min), l.max_step_change)))
-                .unwrap_or((0.9, 0.1));
-            let job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| crate::design::job(d, lib, &model, &sh.rest.read_value(), rig_max, Some(rig_step))));
-            let mut job = match job {
-                Ok(j) => j,
-                Err(e) => return sh.say(true, e),
-            };
-            // Measured once (on the first plan), then the faster backend; or the URL's choice.
-            job.preview_backend = sh.preview_backend();
-            job.actuator = sh.actuator.get_untracked().or_else(|| sh.session.with_untracked(|s| s.actuator.clone()));
-            let Some(bytes) = sh.bytes.read_value().get(&model).cloned() else {
-                return sh.say(true, format!("model `{model}` is not loaded"));
-            };
-            let sh2 = sh;
-            sh.progress.set(Some((0, 1)));
-            let started = sh.planner.start(&job, &bytes, move |ev| match ev {
-                Event::Progress(d, t) => sh2.progress.set(Some((d, t))),
-                Event::Done(o) => {
-                    sh2.progress.set(None);
-                    sh2.say(false, format!(
-                        "planned {} steps ({:.1} s) with {} / {} in {:.1} s; cost {:.3e}",
-                        o.plan.pressures.len(),
-                        o.plan.pressures.len() as f64 * o.plan.dt,
-                        o.plan.model,
-                        o.plan.preset,
-                        o.millis / 1000.0,
-                        o.plan.terms.total()
-                    ));
-                    sh2.preview_t0.set_value(browser::now_ms());
-                    sh2.backends.update(|r| {
-                        r.preview = Some(o.preview_backend);
-                        if o.preview_ms.0.is_some() || o.preview_ms.1.is_some() {
-                            r.preview_ms = o.preview_ms;
-                            r.preview_frames = o.plan.pressures.len();
-                        }
-                    });
-                    sh2.plan.set(Some(*o));
-                }
-                Event::Failed(e) => {
-                    sh2.progress.set(None);
-                    sh2.say(true, format!("planning failed: {e}"));
-                }
-            });
-            if let Err(e) = started {
-                sh.progress.set(None);
-                sh.say(true, e);
-            }
-        }
-    };
+    let start = move |_| start_plan(sh);
     let cancel = {
         move |_| {
             if sh.planner.cancel() {
@@ -179,27 +127,8 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let actuator = sh.actuator;
-    let load_actuator = move |ev: leptos::ev::Event| {
-        use wasm_bindgen::JsCast;
-        let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
-            return;
-        };
-        leptos::task::spawn_local(async move {
-            match browser::read_file(&input).await {
-                Ok((name, bytes)) => match std::str::from_utf8(&bytes).map_err(|e| e.to_string()).and_then(|t| scr_core::actuator::ActuatorModel::from_json(t, 4).map_err(|e| e.to_string())) {
-                    Ok(m) => {
-                        sh.say(false, format!("plans now go through the controller model of {name} ({})", m.source));
-                        actuator.set(Some(m));
-                    }
-                    Err(e) => sh.say(true, format!("{name} is not a controller model: {e}")),
-                },
-                Err(e) => sh.say(true, e),
-            }
-            input.set_value("");
-        });
-    };
+    let on_actuator_file = move |ev: leptos::ev::Event| load_actuator(sh, ev);
     let dynamic = move || !design.with(|d| d.preset.starts_with("setpoint"));
-    let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
 
     view! {
         <section class="panel" id="planning">
@@ -225,33 +154,12 @@ pub fn section(sh: Shared) -> impl IntoView {
             </div>
             <div class="buttons">
                 <label title="scr identify-actuator writes it: plans are then optimised through the rig's pressure controller">"controller model "
-                    <input type="file" id="plan-actuator" accept=".json" on:change=load_actuator />
+                    <input type="file" id="plan-actuator" accept=".json" on:change=on_actuator_file />
                 </label>
                 <span id="plan-actuator-status">{move || actuator_status(actuator.get().as_ref(), session.with(|s| s.actuator.clone()).as_ref())}</span>
                 <button disabled=move || actuator.with(|a| a.is_none()) on:click=move |_| actuator.set(None)>"clear"</button>
             </div>
-            <ol class="targets" id="plan-targets">
-                {move || {
-                    let items = design.get().items;
-                    let n = items.len();
-                    items.into_iter().enumerate().map(|(k, item)| {
-                        let label = library.with(|l| l.get(item.entry).map(|e| e.label.clone())).unwrap_or_else(|| "(deleted)".into());
-                        let time = item.time_s.map(|t| t.to_string()).unwrap_or_default();
-                        view! {
-                            <li>
-                                <span>{label}</span>
-                                <input type="number" class="time" step="0.1" min="0" placeholder="even" prop:value=time
-                                    disabled=move || !dynamic()
-                                    on:change=move |ev| design.update(|d| if let Some(i) = d.items.get_mut(k) { i.time_s = event_target_value(&ev).parse().ok() }) />
-                                <span class="unit">"s"</span>
-                                <button disabled=k == 0 on:click=move |_| design.update(|d| d.items.swap(k, k - 1))>"up"</button>
-                                <button disabled=k + 1 == n on:click=move |_| design.update(|d| d.items.swap(k, k + 1))>"down"</button>
-                                <button on:click=move |_| design.update(|d| { d.items.remove(k); })>"remove"</button>
-                            </li>
-                        }
-                    }).collect_view()
-                }}
-            </ol>
+            {target_list(sh)}
             <p class="legend">{move || if design.with(|d| d.items.is_empty()) { "No targets yet: save states in the simulator or drawings, then \"use as target\"." } else if dynamic() { "Dynamic: rest → targets in order → rest; times (s) are optional (default: evenly spaced)." } else { "Setpoints: each target is held, then the robot returns to rest." }}</p>
             <div class="buttons">
                 <button id="plan-start" disabled=move || progress.get().is_some() on:click=start>"plan"</button>
@@ -260,22 +168,140 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <span>{move || progress.get().map(|(d, t)| format!("{d}/{t} iterations")).unwrap_or_default()}</span>
                 <button disabled=move || plan.with(|p| p.is_none()) on:click=download>"download plan.json"</button>
             </div>
-            <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
-                <p id="plan-summary">{move || plan.with(|p| p.as_ref().map(|p| {
-                    let du = max_step_change(&p.plan.pressures);
-                    format!("{} steps, {:.2} s; largest step change {:.3} bar (rig limit {:.3} bar{}){}",
-                        p.plan.pressures.len(), p.plan.pressures.len() as f64 * p.plan.dt, du, limit(),
-                        if du > limit() + 1e-6 { ": the bridge will refuse it" } else { "" },
-                        match p.plan.rate_limited_steps { 0 => String::new(), 1 => "; 1 step clipped to the rate limit".into(), n => format!("; {n} steps clipped to the rate limit") })
-                }).unwrap_or_default())}</p>
-                <div class="views">
-                    <figure><canvas id="preview" class="view" width="192" height="192"></canvas><figcaption>"predicted (preview)"</figcaption></figure>
-                    {move || target_figures(plan.with(|p| p.as_ref().map(|p| p.target_images.len()).unwrap_or(0)))}
-                </div>
-                <canvas id="plan-pressures" class="plot" width="640" height="160"></canvas>
-                <canvas id="plan-latents" class="plot" width="640" height="160"></canvas>
-            </div>
+            {plan_result(sh)}
         </section>
+    }
+}
+
+/// Starts the planner worker on the design (the connected rig's limits, or the bridge's
+/// defaults without a connection) and reports its progress, result or failure.
+fn start_plan(sh: Shared) {
+    let model = sh.plan_model.get_untracked();
+    // The connected rig's limits; without a connection the bridge's defaults.
+    let (rig_max, rig_step) = sh
+        .session
+        .with_untracked(|s| s.limits.as_ref().map(|l| (l.max_pressure.iter().copied().fold(f64::MAX, f64::min), l.max_step_change)))
+        .unwrap_or((0.9, 0.1));
+    let job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| crate::design::job(d, lib, &model, &sh.rest.read_value(), rig_max, Some(rig_step))));
+    let mut job = match job {
+        Ok(j) => j,
+        Err(e) => return sh.say(true, e),
+    };
+    // Measured once (on the first plan), then the faster backend; or the URL's choice.
+    job.preview_backend = sh.preview_backend();
+    job.actuator = sh.actuator.get_untracked().or_else(|| sh.session.with_untracked(|s| s.actuator.clone()));
+    let Some(bytes) = sh.bytes.read_value().get(&model).cloned() else {
+        return sh.say(true, format!("model `{model}` is not loaded"));
+    };
+    let sh2 = sh;
+    sh.progress.set(Some((0, 1)));
+    let started = sh.planner.start(&job, &bytes, move |ev| match ev {
+        Event::Progress(d, t) => sh2.progress.set(Some((d, t))),
+        Event::Done(o) => {
+            sh2.progress.set(None);
+            sh2.say(false, format!(
+                "planned {} steps ({:.1} s) with {} / {} in {:.1} s; cost {:.3e}",
+                o.plan.pressures.len(),
+                o.plan.pressures.len() as f64 * o.plan.dt,
+                o.plan.model,
+                o.plan.preset,
+                o.millis / 1000.0,
+                o.plan.terms.total()
+            ));
+            sh2.preview_t0.set_value(browser::now_ms());
+            sh2.backends.update(|r| {
+                r.preview = Some(o.preview_backend);
+                if o.preview_ms.0.is_some() || o.preview_ms.1.is_some() {
+                    r.preview_ms = o.preview_ms;
+                    r.preview_frames = o.plan.pressures.len();
+                }
+            });
+            sh2.plan.set(Some(*o));
+        }
+        Event::Failed(e) => {
+            sh2.progress.set(None);
+            sh2.say(true, format!("planning failed: {e}"));
+        }
+    });
+    if let Err(e) = started {
+        sh.progress.set(None);
+        sh.say(true, e);
+    }
+}
+
+/// Reads a controller model (`scr identify-actuator`'s JSON) chosen in the file input.
+fn load_actuator(sh: Shared, ev: leptos::ev::Event) {
+    let actuator = sh.actuator;
+    use wasm_bindgen::JsCast;
+    let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
+        return;
+    };
+    leptos::task::spawn_local(async move {
+        match browser::read_file(&input).await {
+            Ok((name, bytes)) => match std::str::from_utf8(&bytes).map_err(|e| e.to_string()).and_then(|t| scr_core::actuator::ActuatorModel::from_json(t, 4).map_err(|e| e.to_string())) {
+                Ok(m) => {
+                    sh.say(false, format!("plans now go through the controller model of {name} ({})", m.source));
+                    actuator.set(Some(m));
+                }
+                Err(e) => sh.say(true, format!("{name} is not a controller model: {e}")),
+            },
+            Err(e) => sh.say(true, e),
+        }
+        input.set_value("");
+    });
+}
+
+/// The design's targets in order, each with its optional time, move and remove buttons.
+fn target_list(sh: Shared) -> impl IntoView {
+    let (design, library) = (sh.design, sh.library);
+    let dynamic = move || !design.with(|d| d.preset.starts_with("setpoint"));
+    view! {
+        <ol class="targets" id="plan-targets">
+            {move || {
+                let items = design.get().items;
+                let n = items.len();
+                items.into_iter().enumerate().map(|(k, item)| {
+                    let label = library.with(|l| l.get(item.entry).map(|e| e.label.clone())).unwrap_or_else(|| "(deleted)".into());
+                    let time = item.time_s.map(|t| t.to_string()).unwrap_or_default();
+                    view! {
+                        <li>
+                            <span>{label}</span>
+                            <input type="number" class="time" step="0.1" min="0" placeholder="even" prop:value=time
+                                disabled=move || !dynamic()
+                                on:change=move |ev| design.update(|d| if let Some(i) = d.items.get_mut(k) { i.time_s = event_target_value(&ev).parse().ok() }) />
+                            <span class="unit">"s"</span>
+                            <button disabled=k == 0 on:click=move |_| design.update(|d| d.items.swap(k, k - 1))>"up"</button>
+                            <button disabled=k + 1 == n on:click=move |_| design.update(|d| d.items.swap(k, k + 1))>"down"</button>
+                            <button on:click=move |_| design.update(|d| { d.items.remove(k); })>"remove"</button>
+                        </li>
+                    }
+                }).collect_view()
+            }}
+        </ol>
+    }
+}
+
+/// The plan's summary (length, largest step against the rig's limit, clipped steps), the
+/// animated preview next to the targets, and the pressure and latent plots.
+fn plan_result(sh: Shared) -> impl IntoView {
+    let (plan, session) = (sh.plan, sh.session);
+    let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
+    view! {
+        <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
+            <p id="plan-summary">{move || plan.with(|p| p.as_ref().map(|p| {
+                let du = max_step_change(&p.plan.pressures);
+                format!("{} steps, {:.2} s; largest step change {:.3} bar (rig limit {:.3} bar{}){}",
+                    p.plan.pressures.len(), p.plan.pressures.len() as f64 * p.plan.dt, du, limit(),
+                    if du > limit() + 1e-6 { ": the bridge will refuse it" } else { "" },
+                    match p.plan.rate_limited_steps { 0 => String::new(), 1 => "; 1 step clipped to the rate limit".into(), n => format!("; {n} steps clipped to the rate limit") })
+            }).unwrap_or_default())}</p>
+            <div class="views">
+                <figure><canvas id="preview" class="view" width="192" height="192"></canvas><figcaption>"predicted (preview)"</figcaption></figure>
+                {move || target_figures(plan.with(|p| p.as_ref().map(|p| p.target_images.len()).unwrap_or(0)))}
+            </div>
+            <canvas id="plan-pressures" class="plot" width="640" height="160"></canvas>
+            <canvas id="plan-latents" class="plot" width="640" height="160"></canvas>
+        </div>
     }
 }
 
@@ -288,6 +314,12 @@ pub fn actuator_status(user: Option<&scr_core::actuator::ActuatorModel>, rig: Op
         (None, Some(a)) => format!("planning through the rig's model ({})", name(a)),
         (None, None) => "none: the model sees the commands as measured".into(),
     }
+}
+
+fn target_figures(n: usize) -> impl IntoView {
+    (0..n)
+        .map(|k| view! { <figure><canvas id=format!("plan-target-{k}") class="view small" width="96" height="96"></canvas><figcaption>{format!("target {}", k + 1)}</figcaption></figure> })
+        .collect_view()
 }
 
 #[cfg(test)]
@@ -338,10 +370,4 @@ mod tests {
         assert!(actuator_status(None, Some(&rig)).contains("rig's model (the lab's)"));
         assert!(actuator_status(None, None).starts_with("none"));
     }
-}
-
-fn target_figures(n: usize) -> impl IntoView {
-    (0..n)
-        .map(|k| view! { <figure><canvas id=format!("plan-target-{k}") class="view small" width="96" height="96"></canvas><figcaption>{format!("target {}", k + 1)}</figcaption></figure> })
-        .collect_view()
 }

@@ -25,7 +25,7 @@ pub const SETTLE_TIME: Duration = Duration::from_secs(6);
 pub trait Port: Read + Write + Send {}
 impl<T: Read + Write + Send> Port for T {}
 
-/// The serial rig.
+/// A pressure controller on a serial port, driven through the line protocol of [`crate::serial::frame`].
 pub struct SerialRig {
     port: Box<dyn Port>,
     reader: LineReader,

@@ -14,7 +14,7 @@ use super::{Rig, RigError, RigInfo, Sample, check_setpoint};
 /// starts.
 const MAX_IDLE: Duration = Duration::from_secs(15);
 
-/// The twin rig.
+/// The physics twin in-process, keeping its state between runs like a real robot.
 pub struct TwinRig {
     twin: Twin,
     obs: Observation,

@@ -51,14 +51,14 @@ pub enum Frame {
         /// Valve limit, mbar.
         max_mbar: u32,
     },
-    /// Setpoint.
+    /// Setpoints the firmware applies at once (host to firmware).
     Setpoint {
         /// Sequence number.
         seq: u32,
         /// mbar per channel.
         mbar: Vec<u32>,
     },
-    /// Measurement.
+    /// Measured pressures (firmware to host).
     Measurement {
         /// Sequence number.
         seq: u32,
@@ -77,18 +77,34 @@ pub enum Frame {
         /// Sequence number.
         seq: u32,
     },
-    /// Acknowledgement.
+    /// Reply to a `PING`, echoing its sequence number.
     Ack {
         /// Sequence number.
         seq: u32,
     },
     /// Firmware error.
     Error {
-        /// Code.
+        /// Firmware-defined error code; the bridge reports it with the text as a rig error.
         code: u32,
         /// Text (no commas or `*`).
         text: String,
     },
+}
+
+impl Frame {
+    /// The frame's type as it appears on the line (`SP`, `MEAS`, ...), for messages.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Frame::Hello { .. } => "HELLO",
+            Frame::Firmware { .. } => "FW",
+            Frame::Setpoint { .. } => "SP",
+            Frame::Measurement { .. } => "MEAS",
+            Frame::Vent { .. } => "VENT",
+            Frame::Ping { .. } => "PING",
+            Frame::Ack { .. } => "ACK",
+            Frame::Error { .. } => "ERR",
+        }
+    }
 }
 
 /// Why a line is not a valid frame.
@@ -108,7 +124,7 @@ pub enum FrameError {
     Checksum {
         /// From the frame.
         found: String,
-        /// Computed.
+        /// CRC16 of the frame body as we compute it.
         expected: String,
     },
     /// Unknown frame type.
@@ -192,6 +208,13 @@ fn num<T: std::str::FromStr>(kind: &str, name: &str, s: &str) -> Result<T, Frame
 
 /// Decodes one line (without or with its trailing `\r`/`\n`).
 pub fn decode(line: &[u8]) -> Result<Frame, FrameError> {
+    let body = checked_body(line)?;
+    let fields: Vec<&str> = body.split(',').collect();
+    parse_fields(fields[0], &fields[1..])
+}
+
+/// The text between `$` and `*` of a line whose length, characters and checksum are right.
+fn checked_body(line: &[u8]) -> Result<&str, FrameError> {
     let mut line = line;
     while let [rest @ .., b'\n' | b'\r'] = line {
         line = rest;
@@ -217,29 +240,29 @@ pub fn decode(line: &[u8]) -> Result<Frame, FrameError> {
             expected,
         });
     }
-    let fields: Vec<&str> = body.split(',').collect();
-    let kind = fields[0];
-    let args = &fields[1..];
-    let arity = |n: usize| {
-        if args.len() == n {
+    Ok(body)
+}
+
+/// Millibar values (unsigned setpoints, signed measurements).
+fn pressures<T: std::str::FromStr>(kind: &str, fields: &[&str]) -> Result<Vec<T>, FrameError> {
+    fields.iter().map(|s| num(kind, "pressure", s)).collect()
+}
+
+/// The frame of type `kind` from its fields, each checked.
+fn parse_fields(kind: &str, args: &[&str]) -> Result<Frame, FrameError> {
+    let count = |ok: bool, want: String| {
+        if ok {
             Ok(())
         } else {
             Err(FrameError::Field {
                 kind: kind.into(),
-                why: format!("expected {n} fields, got {}", args.len()),
+                why: format!("expected {want} fields, got {}", args.len()),
             })
         }
     };
-    let at_least = |n: usize| {
-        if args.len() >= n {
-            Ok(())
-        } else {
-            Err(FrameError::Field {
-                kind: kind.into(),
-                why: format!("expected at least {n} fields, got {}", args.len()),
-            })
-        }
-    };
+    let arity = |n: usize| count(args.len() == n, n.to_string());
+    let at_least = |n: usize| count(args.len() >= n, format!("at least {n}"));
+    let seq = || num(kind, "seq", args[0]);
     Ok(match kind {
         "HELLO" => {
             arity(1)?;
@@ -257,42 +280,27 @@ pub fn decode(line: &[u8]) -> Result<Frame, FrameError> {
         }
         "SP" => {
             at_least(2)?;
-            Frame::Setpoint {
-                seq: num(kind, "seq", args[0])?,
-                mbar: args[1..]
-                    .iter()
-                    .map(|s| num(kind, "pressure", s))
-                    .collect::<Result<_, _>>()?,
-            }
+            Frame::Setpoint { seq: seq()?, mbar: pressures(kind, &args[1..])? }
         }
         "MEAS" => {
             at_least(3)?;
             Frame::Measurement {
-                seq: num(kind, "seq", args[0])?,
+                seq: seq()?,
                 t_ms: num(kind, "t_ms", args[1])?,
-                mbar: args[2..]
-                    .iter()
-                    .map(|s| num(kind, "pressure", s))
-                    .collect::<Result<_, _>>()?,
+                mbar: pressures(kind, &args[2..])?,
             }
         }
         "VENT" => {
             arity(1)?;
-            Frame::Vent {
-                seq: num(kind, "seq", args[0])?,
-            }
+            Frame::Vent { seq: seq()? }
         }
         "PING" => {
             arity(1)?;
-            Frame::Ping {
-                seq: num(kind, "seq", args[0])?,
-            }
+            Frame::Ping { seq: seq()? }
         }
         "ACK" => {
             arity(1)?;
-            Frame::Ack {
-                seq: num(kind, "seq", args[0])?,
-            }
+            Frame::Ack { seq: seq()? }
         }
         "ERR" => {
             arity(2)?;
@@ -366,6 +374,24 @@ mod tests {
             "update the doc example to {}",
             line.trim_end()
         );
+    }
+
+    #[test]
+    fn kind_is_the_type_on_the_line() {
+        let frames = [
+            Frame::Hello { protocol: 1 },
+            Frame::Firmware { version: "v".into(), channels: 4, max_mbar: 900 },
+            Frame::Setpoint { seq: 1, mbar: vec![0; 4] },
+            Frame::Measurement { seq: 1, t_ms: 2, mbar: vec![0; 4] },
+            Frame::Vent { seq: 1 },
+            Frame::Ping { seq: 1 },
+            Frame::Ack { seq: 1 },
+            Frame::Error { code: 1, text: "x".into() },
+        ];
+        for f in frames {
+            let line = encode(&f);
+            assert!(line.starts_with(&format!("${},", f.kind())), "{line} vs {}", f.kind());
+        }
     }
 
     #[test]

@@ -20,13 +20,16 @@ pub type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStre
 
 pub const TOKEN: &str = "test-token-0123";
 
+/// Every setpoint a rig received, with the time it was sent.
+pub type SetpointLog = Arc<Mutex<Vec<(Instant, Vec<f64>)>>>;
+
 /// A rig wrapper counting what reaches the valves, and logging every setpoint with the
 /// time it was sent.
 pub struct Counting {
     pub inner: Box<dyn Rig>,
     pub ticks: Arc<AtomicUsize>,
     pub vents: Arc<AtomicUsize>,
-    pub log: Arc<Mutex<Vec<(Instant, Vec<f64>)>>>,
+    pub log: SetpointLog,
 }
 
 impl Rig for Counting {
@@ -55,7 +58,7 @@ pub struct Lab {
     pub ticks: Arc<AtomicUsize>,
     pub vents: Arc<AtomicUsize>,
     /// Every setpoint the rig received, with its time.
-    pub log: Arc<Mutex<Vec<(Instant, Vec<f64>)>>>,
+    pub log: SetpointLog,
     pub dir: tempfile::TempDir,
 }
 

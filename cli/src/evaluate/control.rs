@@ -12,7 +12,8 @@ use burn::prelude::*;
 use scr_core::control::targets::target_from_observation;
 use scr_core::control::mpc::{Tracker, TrackerConfig};
 use scr_core::control::{FlatDynamics, Plan, PlanRequest, REST_PRESSURE, make_plan};
-use scr_core::evaluation::score::{Tips, score_execution};
+use scr_core::protocol::Limits;
+use scr_core::evaluation::score::{ControlScore, Tips, score_execution};
 use scr_core::library::{EntryKind, Trajectory};
 use scr_core::model::LatentModel;
 use scr_core::model::params::tensor;
@@ -170,7 +171,8 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
                     .as_ref()
                     .map_err(|e| anyhow::anyhow!("the model does not load: {e}"))
                     .and_then(|model| {
-                        cell(model, &m.name, set, traj, &rest, rig.as_mut(), common, closed)
+                        let job = Job { model, name: &m.name, set, traj, rest_image: &rest };
+                        cell(&job, rig.as_mut(), common, closed)
                     });
                 let outcome = match result {
                     Ok((c, trace)) => {
@@ -238,88 +240,37 @@ fn target_images(traj: &Trajectory, set: &TargetSet, model: &LatentModel) -> any
         .collect()
 }
 
-/// Plans, executes and scores one trajectory.
-fn cell(
-    model: &LatentModel,
-    name: &str,
-    set: &TargetSet,
-    traj: &Trajectory,
-    rest_image: &[f32],
-    rig: &mut dyn Rig,
-    common: &Common,
-    closed: Option<&TrackerConfig>,
-) -> anyhow::Result<(ControlCell, Trace)> {
-    let device = Device::flex();
-    let cfg = model.config();
-    let targets = target_images(traj, set, model)?;
-    let mut settings = traj.design.settings().map_err(anyhow::Error::msg)?;
-    settings.optimiser.seed = common.seed;
-    if common.quick {
-        settings.optimiser.iterations = settings.optimiser.iterations.min(30);
-    }
-    let limits = rig.limits();
-    let rig_max = limits.max_pressure.iter().copied().fold(f64::INFINITY, f64::min);
-    settings.optimiser.u_max = settings.optimiser.u_max.min(rig_max);
+/// One trajectory for one model: what a cell plans, runs and scores.
+struct Job<'a> {
+    model: &'a LatentModel,
+    name: &'a str,
+    set: &'a TargetSet,
+    traj: &'a Trajectory,
+    /// The rest observation the plan starts from (and the score falls back to).
+    rest_image: &'a [f32],
+}
+
+/// Plans, executes and scores one trajectory, timing each phase.
+fn cell(job: &Job, rig: &mut dyn Rig, common: &Common, closed: Option<&TrackerConfig>) -> anyhow::Result<(ControlCell, Trace)> {
     let t0 = Instant::now();
-    let mut latent_targets = Vec::with_capacity(targets.len());
-    for (k, t) in targets.iter().enumerate() {
-        let nb = t.neighbours.as_ref().map(|(p, n)| (p.as_slice(), n.as_slice()));
-        latent_targets.push(target_from_observation(model, &t.image, nb, &device).with_context(|| format!("target {}", k + 1))?);
-    }
-    let request = PlanRequest {
-        settings,
-        targets: latent_targets,
-        rest: target_from_observation(model, rest_image, None, &device)?,
-        rest_pressure: vec![REST_PRESSURE; cfg.actuation_dim],
-        latent_std: cfg.trained.as_ref().map(|t| t.latent_std as f32).unwrap_or(1.0),
-        model: name.to_owned(),
-        rig_max_pressure: rig_max,
-        rig_max_step_change: Some(limits.max_step_change),
-        actuator: common.actuator(cfg.actuation_dim)?,
-    };
-    let dynamics = FlatDynamics::<f32>::from_model(model)?;
-    let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;
-    if plan.pressures.len() > limits.max_steps {
-        bail!("the plan has {} steps, the rig takes at most {}", plan.pressures.len(), limits.max_steps);
-    }
+    let targets = target_images(job.traj, job.set, job.model)?;
+    let planned = plan_job(job, &targets, &rig.limits(), common)?;
     let plan_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let id = format!("{name}-{}", traj.name);
-    let (run, closed_loop) = match closed {
-        None => (rig.run(&id, &plan.pressures)?, None),
-        Some(config) => {
-            let start: Vec<f32> = request.rest.z.iter().chain(&request.rest.z_dot).copied().collect();
-            let u_max = request.settings.optimiser.u_max;
-            let tracker = Tracker::new(dynamics.clone(), &plan, &start, request.latent_std, u_max, Some(limits.max_step_change), config.clone())?;
-            let mut ctl = TrackLoop { model, tracker, replan_ms: Vec::new() };
-            let (run, amends) = rig.run_closed(&id, &plan.pressures, &mut ctl)?;
-            let n = ctl.replan_ms.len();
-            let mean = ctl.replan_ms.iter().sum::<f64>() / n.max(1) as f64;
-            let max = ctl.replan_ms.iter().copied().fold(0.0, f64::max);
-            (run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max) }))
-        }
-    };
+    let id = format!("{}-{}", job.name, job.traj.name);
+    let (run, closed_loop) = execute(job.model, &planned, &id, rig, closed)?;
     let exec_s = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
     let images: Vec<Vec<f32>> = targets.iter().map(|t| t.image.clone()).collect();
-    let tips: Vec<Option<[f64; 2]>> = targets.iter().map(|t| t.tip).collect();
-    let rest_frame: Vec<f32> = run.frames.first().map(|f| f.iter().map(|&v| v as f32 / 255.0).collect()).unwrap_or_else(|| rest_image.to_vec());
-    let score = score_execution(
-        &plan,
-        &images,
-        &rest_frame,
-        &run.frames,
-        run.tips.as_deref().map(|t| Tips { run: t, targets: &tips, rest: t.first().copied() }),
-    )?;
-    let still = vec![run.frames.first().cloned().unwrap_or_default(); run.frames.len()];
-    let baseline = score_execution(&plan, &images, &rest_frame, &still, None)?;
+    let (score, baseline) = score_run(&planned.plan, &targets, &images, job.rest_image, &run)?;
     let score_s = t2.elapsed().as_secs_f64();
-    let trace = trace(model, name, traj, &plan, &images, &run)?;
+    let plan = &planned.plan;
+    let trace = trace(job.model, job.name, job.traj, plan, &images, &run)?;
     Ok((
         ControlCell {
-            model: name.to_owned(),
-            kind: traj.design.preset.clone(),
-            trajectory: traj.name.clone(),
+            model: job.name.to_owned(),
+            kind: job.traj.design.preset.clone(),
+            trajectory: job.traj.name.clone(),
             image_mse: score.image_mse,
             baseline_mse: baseline.image_mse,
             frames: score.frames,
@@ -333,6 +284,90 @@ fn cell(
         },
         trace,
     ))
+}
+
+/// A plan with what made it (the closed loop re-plans from the same request).
+struct Planned {
+    request: PlanRequest,
+    dynamics: FlatDynamics<f32>,
+    plan: Plan,
+}
+
+/// Encodes the targets and plans the trajectory with its preset, within the rig's limits
+/// (u_max capped at the rig's lowest channel limit, the rate limit projected).
+fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common) -> anyhow::Result<Planned> {
+    let device = Device::flex();
+    let cfg = job.model.config();
+    let mut settings = job.traj.design.settings().map_err(anyhow::Error::msg)?;
+    settings.optimiser.seed = common.seed;
+    if common.quick {
+        settings.optimiser.iterations = settings.optimiser.iterations.min(30);
+    }
+    let rig_max = limits.max_pressure.iter().copied().fold(f64::INFINITY, f64::min);
+    settings.optimiser.u_max = settings.optimiser.u_max.min(rig_max);
+    let mut latent_targets = Vec::with_capacity(targets.len());
+    for (k, t) in targets.iter().enumerate() {
+        let nb = t.neighbours.as_ref().map(|(p, n)| (p.as_slice(), n.as_slice()));
+        latent_targets.push(target_from_observation(job.model, &t.image, nb, &device).with_context(|| format!("target {}", k + 1))?);
+    }
+    let request = PlanRequest {
+        settings,
+        targets: latent_targets,
+        rest: target_from_observation(job.model, job.rest_image, None, &device)?,
+        rest_pressure: vec![REST_PRESSURE; cfg.actuation_dim],
+        latent_std: cfg.trained.as_ref().map(|t| t.latent_std as f32).unwrap_or(1.0),
+        model: job.name.to_owned(),
+        rig_max_pressure: rig_max,
+        rig_max_step_change: Some(limits.max_step_change),
+        actuator: common.actuator(cfg.actuation_dim)?,
+    };
+    let dynamics = FlatDynamics::<f32>::from_model(job.model)?;
+    let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;
+    if plan.pressures.len() > limits.max_steps {
+        bail!("the plan has {} steps, the rig takes at most {}", plan.pressures.len(), limits.max_steps);
+    }
+    Ok(Planned { request, dynamics, plan })
+}
+
+/// Runs the plan on the rig, open loop or with the tracker amending it.
+fn execute(
+    model: &LatentModel,
+    planned: &Planned,
+    id: &str,
+    rig: &mut dyn Rig,
+    closed: Option<&TrackerConfig>,
+) -> anyhow::Result<(Run, Option<LoopStats>)> {
+    let Some(config) = closed else {
+        return Ok((rig.run(id, &planned.plan.pressures)?, None));
+    };
+    let (request, plan) = (&planned.request, &planned.plan);
+    let start: Vec<f32> = request.rest.z.iter().chain(&request.rest.z_dot).copied().collect();
+    let u_max = request.settings.optimiser.u_max;
+    let max_step = Some(rig.limits().max_step_change);
+    let tracker = Tracker::new(planned.dynamics.clone(), plan, &start, request.latent_std, u_max, max_step, config.clone())?;
+    let mut ctl = TrackLoop { model, tracker, replan_ms: Vec::new() };
+    let (run, amends) = rig.run_closed(id, &plan.pressures, &mut ctl)?;
+    let n = ctl.replan_ms.len();
+    let mean = ctl.replan_ms.iter().sum::<f64>() / n.max(1) as f64;
+    let max = ctl.replan_ms.iter().copied().fold(0.0, f64::max);
+    Ok((run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max) })))
+}
+
+/// The run's score (the paper's rule) and the rest baseline: what staying at the run's first
+/// frame would have scored.
+fn score_run(plan: &Plan, targets: &[Target], images: &[Vec<f32>], rest_image: &[f32], run: &Run) -> anyhow::Result<(ControlScore, ControlScore)> {
+    let tips: Vec<Option<[f64; 2]>> = targets.iter().map(|t| t.tip).collect();
+    let rest_frame: Vec<f32> = run.frames.first().map(|f| f.iter().map(|&v| v as f32 / 255.0).collect()).unwrap_or_else(|| rest_image.to_vec());
+    let score = score_execution(
+        plan,
+        images,
+        &rest_frame,
+        &run.frames,
+        run.tips.as_deref().map(|t| Tips { run: t, targets: &tips, rest: t.first().copied() }),
+    )?;
+    let still = vec![run.frames.first().cloned().unwrap_or_default(); run.frames.len()];
+    let baseline = score_execution(plan, images, &rest_frame, &still, None)?;
+    Ok((score, baseline))
 }
 
 /// The Fig. 5 material of a run: targets and executed frames where each target's scored run

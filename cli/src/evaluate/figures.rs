@@ -11,7 +11,7 @@ use crate::{fsio, plot};
 pub struct Series {
     /// Legend label (empty: no legend entry).
     pub label: String,
-    /// Points.
+    /// `(x, y)` in data units, in drawing order.
     pub points: Vec<(f64, f64)>,
     /// Colour index (Palette99).
     pub colour: usize,
@@ -21,7 +21,7 @@ pub struct Series {
 
 /// One panel of a line figure.
 pub struct Panel {
-    /// Title.
+    /// Caption drawn above the plot.
     pub title: String,
     /// X axis label.
     pub x: String,
@@ -29,7 +29,7 @@ pub struct Panel {
     pub y: String,
     /// Log-scale y.
     pub log_y: bool,
-    /// Lines.
+    /// One line per series, each with its legend label.
     pub series: Vec<Series>,
 }
 

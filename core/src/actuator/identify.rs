@@ -57,7 +57,7 @@ pub fn identify(
 }
 
 fn check_inputs(commanded: &[f64], measured: &[f64], channels: usize) -> Result<(), ActuatorError> {
-    if channels == 0 || commanded.len() != measured.len() || commanded.len() % channels != 0 {
+    if channels == 0 || commanded.len() != measured.len() || !commanded.len().is_multiple_of(channels) {
         return Err(ActuatorError::Recording(format!(
             "{} commanded and {} measured values do not make frames of {channels} channels",
             commanded.len(),

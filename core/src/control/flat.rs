@@ -87,9 +87,9 @@ fn act_grad<T: Real>(a: Activation, x: T) -> T {
 /// A dense layer `y = x W + b`, `W` row-major `(inputs, outputs)`.
 #[derive(Clone, Debug)]
 pub struct FlatDense<T> {
-    /// Inputs.
+    /// Input width (columns of the weight).
     pub inputs: usize,
-    /// Outputs.
+    /// Output width (rows of the weight).
     pub outputs: usize,
     /// `(inputs, outputs)` row-major.
     pub weight: Vec<T>,
@@ -132,7 +132,7 @@ impl<T: Real> FlatDense<T> {
 /// An MLP with a tape of pre-activations for its backward pass.
 #[derive(Clone, Debug)]
 pub struct FlatMlp<T> {
-    /// Layers.
+    /// Dense layers, input first.
     pub layers: Vec<FlatDense<T>>,
     /// Activation between layers.
     pub activation: Activation,
@@ -205,7 +205,7 @@ impl<T: Real> FlatMlp<T> {
 /// The input map `B`.
 #[derive(Clone, Debug)]
 pub enum FlatInputMap<T> {
-    /// MLP.
+    /// An MLP (`control_to_state`).
     Mlp(FlatMlp<T>),
     /// Linear, `B^T` as a dense layer without bias.
     Linear(FlatDense<T>),
@@ -248,7 +248,7 @@ pub enum FlatKind<T> {
     },
     /// `z_dot' = f([z, z_dot]) + B(u)`, `z' = z + dt z_dot'`.
     Mlp {
-        /// `f`.
+        /// `f([z, z_dot])`, the new velocity before the input force.
         f: FlatMlp<T>,
     },
     /// The oscillator network.
@@ -261,7 +261,7 @@ pub enum FlatKind<T> {
         d: Vec<T>,
         /// `K z0` `(L)`.
         kz0: Vec<T>,
-        /// Integrator.
+        /// How the oscillator network is integrated over one step.
         integrator: Integrator,
     },
 }
@@ -277,7 +277,7 @@ pub struct FlatDynamics<T> {
     pub dt: T,
     /// Time step, in s, at full precision (for plans).
     pub dt_seconds: f64,
-    /// The input map.
+    /// Inputs (delay-stacked pressures) to force or state increment.
     pub input_map: FlatInputMap<T>,
     /// The dynamics.
     pub kind: FlatKind<T>,
@@ -317,9 +317,9 @@ fn export_mlp<T: Real>(m: &Mlp) -> FlatMlp<T> {
 }
 
 fn export_input_map<T: Real>(m: &InputMapModule) -> FlatInputMap<T> {
-    match (&m.mlp, &m.linear) {
-        (Some(mlp), _) => FlatInputMap::Mlp(export_mlp(mlp)),
-        (None, Some(b)) => {
+    match m {
+        InputMapModule::Mlp(mlp) => FlatInputMap::Mlp(export_mlp(mlp)),
+        InputMapModule::Linear(b) => {
             let [i, o] = b.val().dims();
             FlatInputMap::Linear(FlatDense {
                 inputs: i,
@@ -328,7 +328,6 @@ fn export_input_map<T: Real>(m: &InputMapModule) -> FlatInputMap<T> {
                 bias: vec![T::zero(); o],
             })
         }
-        (None, None) => unreachable!("an input map has one of its two variants"),
     }
 }
 
@@ -337,38 +336,35 @@ impl<T: Real> FlatDynamics<T> {
     pub fn from_model(model: &LatentModel) -> Result<Self, ModelError> {
         let cfg = model.config();
         let l = cfg.latent_dim;
-        let dynamics: &Dynamics = &model.dynamics;
-        let (input_map, kind) = if let Some(k) = &dynamics.koopman {
-            (
+        let (input_map, kind) = match &model.dynamics {
+            Dynamics::Koopman(k) => (
                 export_input_map(&k.input_map),
                 FlatKind::Koopman { k: data(k.k.val()) },
-            )
-        } else if let Some(m) = &dynamics.mlp {
-            (
+            ),
+            Dynamics::Mlp(m) => (
                 export_input_map(&m.input_map),
                 FlatKind::Mlp {
                     f: export_mlp(&m.f),
                 },
-            )
-        } else if let Some(o) = dynamics.oscillator() {
-            let (minv, k, d) = o.matrices();
-            let device = k.device();
-            let kz0: Tensor<2> = o
-                .rest(&device)
-                .reshape([1, l])
-                .matmul(k.clone().transpose());
-            (
-                export_input_map(&o.input_map),
-                FlatKind::Oscillator {
-                    minv: data(minv),
-                    k: data(k),
-                    d: data(d),
-                    kz0: data(kz0),
-                    integrator: o.integrator(),
-                },
-            )
-        } else {
-            return Err(ModelError::Config("model has no dynamics".into()));
+            ),
+            Dynamics::Oscillator(o) => {
+                let (minv, k, d) = o.matrices();
+                let device = k.device();
+                let kz0: Tensor<2> = o
+                    .rest(&device)
+                    .reshape([1, l])
+                    .matmul(k.clone().transpose());
+                (
+                    export_input_map(&o.input_map),
+                    FlatKind::Oscillator {
+                        minv: data(minv),
+                        k: data(k),
+                        d: data(d),
+                        kz0: data(kz0),
+                        integrator: o.integrator(),
+                    },
+                )
+            }
         };
         let flat = Self {
             latent_dim: l,

@@ -11,6 +11,7 @@
 //! * [`plan`]: setpoint chaining with a return to rest, dynamic references
 //!   `[rest, targets..., rest]`, and the versioned plan format.
 
+pub mod adam;
 pub mod flat;
 pub mod mpc;
 pub mod optimize;
@@ -38,7 +39,7 @@ pub enum ControlError {
     /// A field of the request is invalid.
     #[error("invalid `{field}`: {why}")]
     Invalid {
-        /// The field.
+        /// The request field or setting that is wrong (e.g. `targets[2]`).
         field: String,
         /// What is wrong.
         why: String,
@@ -46,7 +47,7 @@ pub enum ControlError {
     /// The optimisation produced a non-finite cost.
     #[error("the optimisation diverged (non-finite cost) at iteration {iteration}")]
     Diverged {
-        /// Iteration.
+        /// Zero-based optimiser iteration at which the cost was first non-finite.
         iteration: usize,
     },
     /// Cancelled by the caller.

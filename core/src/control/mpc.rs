@@ -21,6 +21,7 @@
 //! rate limit, across the splice too, and sent as the plan's new tail (`amend`). With a
 //! model that matches the robot, `e` stays near zero and the plan runs as planned.
 
+use super::adam::{BoundedAdam, logit};
 use super::flat::FlatDynamics;
 use super::plan::{Plan, rate_limit};
 use super::rollout::Rollout;
@@ -171,7 +172,7 @@ impl Tracker {
         let l = dynamics.latent_dim;
         let m = plan.pressures.first().map_or(0, Vec::len);
         let bad = |field: &str, why: String| Err(ControlError::Invalid { field: field.into(), why });
-        if m == 0 || dynamics.input_width % m != 0 {
+        if m == 0 || !dynamics.input_width.is_multiple_of(m) {
             return bad("plan.pressures", format!("{m} channels do not fit the model's input width {}", dynamics.input_width));
         }
         if plan.latent.len() != plan.pressures.len() || plan.latent.iter().any(|s| s.len() != 2 * l) {
@@ -246,8 +247,8 @@ impl Tracker {
         let dt = self.dynamics.dt_seconds as f32;
         let (a, av) = (self.config.state_gain as f32, self.config.velocity_gain as f32);
         let b = (self.config.disturbance_gain * self.stillness(k)) as f32;
-        for i in 0..l {
-            let e = y[i] - (self.x[i] + self.d[i]);
+        for (i, &yi) in y.iter().enumerate().take(l) {
+            let e = yi - (self.x[i] + self.d[i]);
             self.x[i] += a * e;
             self.x[l + i] += av * e / dt;
             self.d[i] += b * e;
@@ -269,7 +270,7 @@ impl Tracker {
 
     /// Whether a re-plan is due after the frame of step `k`.
     pub fn due(&self, k: usize) -> bool {
-        k % self.config.every == 0 && k + self.config.lead < self.len()
+        k.is_multiple_of(self.config.every) && k + self.config.lead < self.len()
     }
 
     /// Re-plans from the estimate at the last observed step: the commands of the next
@@ -288,17 +289,15 @@ impl Tracker {
         let mut rollout = Rollout::new(self.dynamics.clone(), window, m);
         let mut u: Vec<f32> = self.commands[k * m..(a + free) * m].to_vec();
         let fixed = (a - k) * m;
-        let mut raw: Vec<f64> = u[fixed..].iter().map(|&v| logit(v as f64 / self.u_max as f64)).collect();
-        let (mut m1, mut m2) = (vec![0.0f64; raw.len()], vec![0.0f64; raw.len()]);
+        let u_max = self.u_max as f64;
+        let mut adam = BoundedAdam::new(u[fixed..].iter().map(|&v| logit(v as f64, u_max)).collect(), u_max);
         let mut g_s = vec![0.0f32; window * 2 * l];
         let mut g_u = vec![0.0f32; window * m];
         let prev = if a > 0 { self.commands[(a - 1) * m..a * m].to_vec() } else { u[..m].to_vec() };
         let mut first = f64::NAN;
         let mut cost = f64::NAN;
         for it in 0..=self.config.iterations {
-            for (i, r) in raw.iter().enumerate() {
-                u[fixed + i] = self.u_max * sigmoid(*r) as f32;
-            }
+            adam.pressures(&mut u[fixed..]);
             let states = rollout.forward(&self.x, &u).to_vec();
             let (c, g_inc) = self.window_cost(&states, &u, k, fixed, &prev, &mut g_s);
             if !c.is_finite() {
@@ -312,16 +311,7 @@ impl Tracker {
                 break;
             }
             rollout.backward(&g_s, &mut g_u);
-            let t = (it + 1) as i32;
-            for (i, r) in raw.iter_mut().enumerate() {
-                let s = sigmoid(*r);
-                let g = (g_u[fixed + i] as f64 + g_inc[i]) * self.u_max as f64 * s * (1.0 - s);
-                m1[i] = 0.9 * m1[i] + 0.1 * g;
-                m2[i] = 0.999 * m2[i] + 0.001 * g * g;
-                let mh = m1[i] / (1.0 - 0.9f64.powi(t));
-                let vh = m2[i] / (1.0 - 0.999f64.powi(t));
-                *r -= self.config.learning_rate * mh / (vh.sqrt() + 1e-8);
-            }
+            adam.step(self.config.learning_rate, |i| g_u[fixed + i] as f64 + g_inc[i]);
         }
         self.commands[a * m..(a + free) * m].copy_from_slice(&u[fixed..]);
         if let Some(limit) = self.max_step_change {
@@ -373,11 +363,3 @@ impl Tracker {
     }
 }
 
-fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + (-x).exp())
-}
-
-fn logit(p: f64) -> f64 {
-    let p = p.clamp(1e-3, 1.0 - 1e-3);
-    (p / (1.0 - p)).ln()
-}

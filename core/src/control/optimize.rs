@@ -5,6 +5,7 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
 use super::ControlError;
+use super::adam::{BoundedAdam, logit};
 use crate::actuator::ActuatorModel;
 use crate::actuator::drive::{adjoint, drive};
 use super::problem::{ControlSettings, LatentTarget, assign};
@@ -17,7 +18,7 @@ pub struct CostTerms {
     pub path: f64,
     /// Waypoint-exact.
     pub waypoint: f64,
-    /// Terminal.
+    /// Weighted error of the final state.
     pub terminal: f64,
     /// Control increments.
     pub increment: f64,
@@ -60,10 +61,6 @@ pub struct SegmentResult {
     pub cost_history: Vec<f64>,
     /// Final cost terms.
     pub terms: CostTerms,
-}
-
-fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + (-x).exp())
 }
 
 /// Evaluates the cost of `states` / `u` and writes its gradient w.r.t. the states into `g_s`
@@ -182,51 +179,25 @@ pub fn optimise_segment(
         why: "bad".into(),
     })?;
     // Raw parameters for u_1..u_{T-1}; u_0 fixed.
-    let logit = |u: f64| {
-        let p = (u / u_max).clamp(1e-3, 1.0 - 1e-3);
-        (p / (1.0 - p)).ln()
-    };
-    let mut raw: Vec<f64> = (1..t_len)
-        .flat_map(|_| {
-            segment
-                .u0
-                .iter()
-                .map(|&u| logit(u as f64))
-                .collect::<Vec<_>>()
-        })
+    let raw: Vec<f64> = (1..t_len)
+        .flat_map(|_| segment.u0.iter().map(|&u| logit(u as f64, u_max)).collect::<Vec<_>>())
         .map(|r| r + o.init_noise * normal.sample(&mut rng))
         .collect();
-    let (mut m1, mut m2) = (vec![0.0f64; raw.len()], vec![0.0f64; raw.len()]);
+    let mut adam = BoundedAdam::new(raw, u_max);
     let mut u = vec![0.0f32; t_len * m];
+    u[..m].copy_from_slice(&segment.u0);
     let mut g_s = vec![0.0f32; t_len * 2 * l];
     let mut g_u = vec![0.0f32; t_len * m];
     let mut g_dyn = vec![0.0f32; t_len * m];
     let mut g_cmd = vec![0.0f32; t_len * m];
     let mut history = Vec::with_capacity(o.iterations);
-    let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f64);
-    let fill_u = |raw: &[f64], u: &mut [f32]| {
-        u[..m].copy_from_slice(&segment.u0);
-        for (i, r) in raw.iter().enumerate() {
-            u[m + i] = (u_max * sigmoid(*r)) as f32;
-        }
-    };
     let mut terms = CostTerms::default();
     for it in 0..=o.iterations {
-        fill_u(&raw, &mut u);
+        adam.pressures(&mut u[m..]);
         let driven = actuator.map(|a| drive(a, &u, &segment.measured0, true));
         let inputs: &[f32] = driven.as_ref().map_or(&u, |d| &d.measured);
         let states = rollout.forward(&segment.start, inputs);
-        terms = cost_and_gradient(
-            settings,
-            segment.targets,
-            latent_std,
-            dt,
-            states,
-            &u,
-            m,
-            &mut g_s,
-            &mut g_u,
-        );
+        terms = cost_and_gradient(settings, segment.targets, latent_std, dt, states, &u, m, &mut g_s, &mut g_u);
         let total = terms.total();
         if !total.is_finite() {
             return Err(ControlError::Diverged { iteration: it });
@@ -246,17 +217,7 @@ pub fn optimise_segment(
             std::mem::swap(&mut g_dyn, &mut g_cmd);
         }
         let lr = o.learning_rate * o.lr_gamma.powi((it / o.lr_step) as i32);
-        let t = (it + 1) as i32;
-        for (k, r) in raw.iter_mut().enumerate() {
-            let idx = m + k;
-            let s = sigmoid(*r);
-            let g = (g_u[idx] + g_dyn[idx]) as f64 * u_max * s * (1.0 - s);
-            m1[k] = b1 * m1[k] + (1.0 - b1) * g;
-            m2[k] = b2 * m2[k] + (1.0 - b2) * g * g;
-            let mh = m1[k] / (1.0 - b1.powi(t));
-            let vh = m2[k] / (1.0 - b2.powi(t));
-            *r -= lr * mh / (vh.sqrt() + eps);
-        }
+        adam.step(lr, |k| (g_u[m + k] + g_dyn[m + k]) as f64);
     }
     let measured = actuator.map(|a| drive(a, &u, &segment.measured0, false).measured);
     let states = rollout.forward(&segment.start, measured.as_deref().unwrap_or(&u)).to_vec();

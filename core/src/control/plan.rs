@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::optimize::{CostTerms, Segment, optimise_segment};
+use super::optimize::{CostTerms, Segment, SegmentResult, optimise_segment};
 use super::problem::{ControlSettings, LatentTarget};
 use super::rollout::Rollout;
 use super::{ControlError, FlatDynamics};
@@ -16,7 +16,7 @@ use super::{ControlError, FlatDynamics};
 /// Current plan format version.
 pub const PLAN_VERSION: u32 = 1;
 
-/// A plan.
+/// A plan: what the optimiser produces and the bridge executes (see the module docs).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Plan {
     /// Format version ([`PLAN_VERSION`]).
@@ -161,6 +161,121 @@ fn check_target(t: &LatentTarget, l: usize, field: &str) -> Result<(), ControlEr
     Ok(())
 }
 
+fn invalid(field: &str, why: String) -> ControlError {
+    ControlError::Invalid {
+        field: field.into(),
+        why,
+    }
+}
+
+impl PlanRequest {
+    /// Checks everything a plan on `dynamics` needs, before anything is allocated: the
+    /// settings against the rig, targets and rest of the model's latent size, the latent
+    /// std, the rest pressure, the rig's rate limit, the actuator model and, for dynamic
+    /// presets, that the waypoints fit the horizon.
+    pub fn validate(&self, dynamics: &FlatDynamics<f32>) -> Result<(), ControlError> {
+        let s = &self.settings;
+        s.validate(self.rig_max_pressure)?;
+        let l = dynamics.latent_dim;
+        if self.targets.is_empty() {
+            return Err(invalid("targets", "no targets".into()));
+        }
+        for (i, t) in self.targets.iter().enumerate() {
+            check_target(t, l, &format!("targets[{i}]"))?;
+        }
+        check_target(&self.rest, l, "rest")?;
+        if !(self.latent_std.is_finite() && self.latent_std > 0.0) {
+            return Err(invalid("latent_std", format!("{} must be > 0", self.latent_std)));
+        }
+        self.validate_pressures(dynamics)?;
+        if !s.setpoint {
+            self.validate_waypoints()?;
+        }
+        Ok(())
+    }
+
+    /// The rest pressure fits the model's inputs and `0..=u_max`; the rig's rate limit is
+    /// positive; the actuator model has the channels.
+    fn validate_pressures(&self, dynamics: &FlatDynamics<f32>) -> Result<(), ControlError> {
+        let m = self.rest_pressure.len();
+        if m == 0 || !dynamics.input_width.is_multiple_of(m) {
+            return Err(invalid(
+                "rest_pressure",
+                format!("{m} channels do not fit the model's input width {}", dynamics.input_width),
+            ));
+        }
+        let u_max = self.settings.optimiser.u_max;
+        if let Some(p) = self
+            .rest_pressure
+            .iter()
+            .find(|p| !p.is_finite() || **p < 0.0 || **p as f64 > u_max)
+        {
+            return Err(invalid("rest_pressure", format!("{p} bar is outside 0..=u_max")));
+        }
+        if let Some(limit) = self.rig_max_step_change
+            && !(limit.is_finite() && limit > 0.0)
+        {
+            return Err(invalid("rig_max_step_change", format!("{limit} bar must be > 0")));
+        }
+        if let Some(a) = &self.actuator {
+            a.validate(m).map_err(|e| invalid("actuator", e.to_string()))?;
+        }
+        Ok(())
+    }
+
+    /// A dynamic plan's waypoints (rest, targets, rest) fit its horizon and its times.
+    fn validate_waypoints(&self) -> Result<(), ControlError> {
+        let s = &self.settings;
+        let n = self.targets.len() + 2;
+        if n > s.horizon {
+            return Err(invalid(
+                "targets",
+                format!("{n} waypoints do not fit a horizon of {} steps", s.horizon),
+            ));
+        }
+        if let Some(steps) = &s.waypoint_steps
+            && steps.len() != n
+        {
+            return Err(invalid(
+                "waypoint_steps",
+                format!(
+                    "{} times for {n} waypoints (rest, {} targets, rest)",
+                    steps.len(),
+                    self.targets.len()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The optimisation problems: setpoints chain one `[target, target]` segment per target
+    /// and return to rest; a dynamic plan is one segment through `[rest, targets..., rest]`.
+    /// Indices refer to the targets, `targets.len()` to rest.
+    fn segments(&self) -> Vec<(Vec<usize>, ControlSettings)> {
+        let s = &self.settings;
+        let rest = self.targets.len();
+        if s.setpoint {
+            return (0..=rest).map(|i| (vec![i, i], s.clone())).collect();
+        }
+        let mut refs = vec![rest];
+        refs.extend(0..rest);
+        refs.push(rest);
+        let mut seg = s.clone();
+        seg.waypoints = refs.len();
+        vec![(refs, seg)]
+    }
+}
+
+/// Where the next segment starts: the previous one's predicted end at rest.
+struct Chain {
+    /// State `[z, z_dot]`.
+    start: Vec<f32>,
+    /// The last command, bar.
+    u0: Vec<f32>,
+    /// The last measured pressure (the command without an actuator model), bar.
+    measured0: Vec<f32>,
+}
+
 /// Plans on `dynamics`. `progress(done, total)` (iterations over all segments) returns false
 /// to cancel.
 pub fn make_plan(
@@ -168,194 +283,140 @@ pub fn make_plan(
     request: &PlanRequest,
     progress: &mut dyn FnMut(usize, usize) -> bool,
 ) -> Result<Plan, ControlError> {
+    request.validate(dynamics)?;
     let s = &request.settings;
-    s.validate(request.rig_max_pressure)?;
-    let l = dynamics.latent_dim;
-    if request.targets.is_empty() {
-        return Err(ControlError::Invalid {
-            field: "targets".into(),
-            why: "no targets".into(),
-        });
-    }
-    for (i, t) in request.targets.iter().enumerate() {
-        check_target(t, l, &format!("targets[{i}]"))?;
-    }
-    check_target(&request.rest, l, "rest")?;
-    if !(request.latent_std.is_finite() && request.latent_std > 0.0) {
-        return Err(ControlError::Invalid {
-            field: "latent_std".into(),
-            why: format!("{} must be > 0", request.latent_std),
-        });
-    }
     let m = request.rest_pressure.len();
-    if m == 0 || dynamics.input_width % m != 0 {
-        return Err(ControlError::Invalid {
-            field: "rest_pressure".into(),
-            why: format!(
-                "{m} channels do not fit the model's input width {}",
-                dynamics.input_width
-            ),
-        });
-    }
-    if let Some(p) = request
-        .rest_pressure
-        .iter()
-        .find(|p| !p.is_finite() || **p < 0.0 || **p as f64 > s.optimiser.u_max)
-    {
-        return Err(ControlError::Invalid {
-            field: "rest_pressure".into(),
-            why: format!("{p} bar is outside 0..=u_max"),
-        });
-    }
-    // Segments: setpoints chain [target, target] segments and return to rest; dynamic plans
-    // are one segment through [rest, targets..., rest].
-    let rest_idx = request.targets.len();
-    let all: Vec<LatentTarget> = request
-        .targets
-        .iter()
-        .cloned()
-        .chain(std::iter::once(request.rest.clone()))
-        .collect();
-    let segments: Vec<(Vec<usize>, ControlSettings)> = if s.setpoint {
-        (0..=rest_idx).map(|i| (vec![i, i], s.clone())).collect()
-    } else {
-        let mut refs = vec![rest_idx];
-        refs.extend(0..rest_idx);
-        refs.push(rest_idx);
-        if refs.len() > s.horizon {
-            return Err(ControlError::Invalid {
-                field: "targets".into(),
-                why: format!(
-                    "{} waypoints do not fit a horizon of {} steps",
-                    refs.len(),
-                    s.horizon
-                ),
-            });
-        }
-        if let Some(steps) = &s.waypoint_steps
-            && steps.len() != refs.len()
-        {
-            return Err(ControlError::Invalid {
-                field: "waypoint_steps".into(),
-                why: format!(
-                    "{} times for {} waypoints (rest, {} targets, rest)",
-                    steps.len(),
-                    refs.len(),
-                    request.targets.len()
-                ),
-            });
-        }
-        let mut seg = s.clone();
-        seg.waypoints = refs.len();
-        vec![(refs, seg)]
-    };
+    let segments = request.segments();
     let total_iters = segments.len() * s.optimiser.iterations;
     let mut rollout = Rollout::new(dynamics.clone(), s.horizon, m);
-    let mut start: Vec<f32> = request
-        .rest
-        .z
-        .iter()
-        .chain(&request.rest.z_dot)
-        .copied()
-        .collect();
-    if let Some(a) = &request.actuator {
-        a.validate(m).map_err(|e| ControlError::Invalid { field: "actuator".into(), why: e.to_string() })?;
-    }
-    let mut u0 = request.rest_pressure.clone();
-    let mut measured0 = request.rest_pressure.clone();
-    let mut plan = Plan {
-        version: PLAN_VERSION,
-        model: request.model.clone(),
-        preset: s.name.clone(),
-        dt: dynamics.dt_seconds,
-        pressures: Vec::new(),
-        latent: Vec::new(),
-        cost: Vec::new(),
-        terms: CostTerms::default(),
-        evaluation: Vec::new(),
-        rate_limited_steps: 0,
-        measured: request.actuator.as_ref().map(|_| Vec::new()),
+    let rest = &request.rest;
+    let mut chain = Chain {
+        start: rest.z.iter().chain(&rest.z_dot).copied().collect(),
+        u0: request.rest_pressure.clone(),
+        measured0: request.rest_pressure.clone(),
     };
-    if let Some(limit) = request.rig_max_step_change
-        && !(limit.is_finite() && limit > 0.0)
-    {
-        return Err(ControlError::Invalid {
-            field: "rig_max_step_change".into(),
-            why: format!("{limit} bar must be > 0"),
+    let mut plan = Plan::empty(request, dynamics.dt_seconds);
+    for (k, (refs, seg)) in segments.iter().enumerate() {
+        let done = k * s.optimiser.iterations;
+        let mut report = |it: usize, _: f64| progress(done + it + 1, total_iters);
+        let result = plan_segment(&mut rollout, request, refs, seg, &chain, &mut report)?;
+        plan.rate_limited_steps += result.1;
+        chain = plan.append(request, refs, seg, &result.0, dynamics.latent_dim);
+    }
+    Ok(plan)
+}
+
+/// Optimises one segment from `chain`, then projects it onto the rig's rate limit (and
+/// recomputes its prediction when that changed it). Returns it with the clipped step count.
+fn plan_segment(
+    rollout: &mut Rollout<f32>,
+    request: &PlanRequest,
+    refs: &[usize],
+    seg: &ControlSettings,
+    chain: &Chain,
+    progress: &mut dyn FnMut(usize, f64) -> bool,
+) -> Result<(SegmentResult, usize), ControlError> {
+    let targets: Vec<LatentTarget> = refs
+        .iter()
+        .map(|&i| request.targets.get(i).unwrap_or(&request.rest).clone())
+        .collect();
+    let segment = Segment {
+        start: chain.start.clone(),
+        u0: chain.u0.clone(),
+        measured0: chain.measured0.clone(),
+        targets: &targets,
+    };
+    let actuator = request.actuator.as_ref();
+    let mut result = optimise_segment(rollout, seg, &segment, request.latent_std, actuator, progress)?;
+    if result.pressures.iter().chain(&result.states).any(|v| !v.is_finite()) {
+        return Err(ControlError::Diverged {
+            iteration: seg.optimiser.iterations,
         });
     }
-    for (k, (refs, seg)) in segments.iter().enumerate() {
-        let targets: Vec<LatentTarget> = refs.iter().map(|&i| all[i].clone()).collect();
-        let offset = plan.pressures.len();
-        let done = k * s.optimiser.iterations;
-        let mut result = optimise_segment(
-            &mut rollout,
-            seg,
-            &Segment {
-                start: start.clone(),
-                u0: u0.clone(),
-                measured0: measured0.clone(),
-                targets: &targets,
-            },
-            request.latent_std,
-            request.actuator.as_ref(),
-            &mut |it, _| progress(done + it + 1, total_iters),
-        )?;
-        if result
-            .pressures
-            .iter()
-            .chain(&result.states)
-            .any(|v| !v.is_finite())
-        {
-            return Err(ControlError::Diverged {
-                iteration: s.optimiser.iterations,
-            });
+    let Some(limit) = request.rig_max_step_change else {
+        return Ok((result, 0));
+    };
+    let m = chain.u0.len();
+    let clipped = rate_limit(&mut result.pressures, m, limit);
+    if clipped > 0 {
+        if let Some(a) = actuator {
+            let drive = crate::actuator::drive::drive(a, &result.pressures, &chain.measured0, false);
+            result.measured = Some(drive.measured);
         }
-        if let Some(limit) = request.rig_max_step_change {
-            let n = rate_limit(&mut result.pressures, m, limit);
-            if n > 0 {
-                if let Some(a) = &request.actuator {
-                    result.measured = Some(crate::actuator::drive::drive(a, &result.pressures, &measured0, false).measured);
-                }
-                let inputs = result.measured.as_deref().unwrap_or(&result.pressures);
-                result.states = rollout.forward(&start, inputs).to_vec();
-                plan.rate_limited_steps += n;
-            }
+        let inputs = result.measured.as_deref().unwrap_or(&result.pressures);
+        result.states = rollout.forward(&chain.start, inputs).to_vec();
+    }
+    Ok((result, clipped))
+}
+
+impl Plan {
+    /// A plan with no steps yet.
+    fn empty(request: &PlanRequest, dt: f64) -> Self {
+        Plan {
+            version: PLAN_VERSION,
+            model: request.model.clone(),
+            preset: request.settings.name.clone(),
+            dt,
+            pressures: Vec::new(),
+            latent: Vec::new(),
+            cost: Vec::new(),
+            terms: CostTerms::default(),
+            evaluation: Vec::new(),
+            rate_limited_steps: 0,
+            measured: request.actuator.as_ref().map(|_| Vec::new()),
         }
-        let label = |i: usize| if i == rest_idx { None } else { Some(i) };
-        if s.setpoint {
-            plan.evaluation
+    }
+
+    /// Appends an optimised segment (its steps, which of them are scored against which target,
+    /// its costs) and returns where the next segment starts.
+    fn append(
+        &mut self,
+        request: &PlanRequest,
+        refs: &[usize],
+        seg: &ControlSettings,
+        result: &SegmentResult,
+        l: usize,
+    ) -> Chain {
+        let m = request.rest_pressure.len();
+        let offset = self.pressures.len();
+        let rest = request.targets.len();
+        let label = |i: usize| (i != rest).then_some(i);
+        if request.settings.setpoint {
+            self.evaluation
                 .extend((2..=seg.horizon).map(|j| (offset + j, label(refs[0]))));
         } else {
             // Every waypoint but the initial one (the paper's rule, Sec. V-B): the plan starts
             // there, so scoring it would only dilute the error.
             for (j, &t) in seg.steps_of_waypoints(refs.len()).iter().enumerate().skip(1) {
-                plan.evaluation.push((offset + t + 1, label(refs[j])));
+                self.evaluation.push((offset + t + 1, label(refs[j])));
             }
         }
-        plan.pressures
+        self.pressures
             .extend(result.pressures.chunks(m).map(|c| c.to_vec()));
-        if let (Some(all), Some(seg)) = (&mut plan.measured, &result.measured) {
+        if let (Some(all), Some(seg)) = (&mut self.measured, &result.measured) {
             all.extend(seg.chunks(m).map(|c| c.to_vec()));
         }
-        plan.latent
+        self.latent
             .extend(result.states.chunks(2 * l).map(|c| c.to_vec()));
-        plan.cost.extend(&result.cost_history);
+        self.cost.extend(&result.cost_history);
         let t = &result.terms;
-        plan.terms.path += t.path;
-        plan.terms.waypoint += t.waypoint;
-        plan.terms.terminal += t.terminal;
-        plan.terms.increment += t.increment;
-        plan.terms.increment_bound += t.increment_bound;
+        self.terms.path += t.path;
+        self.terms.waypoint += t.waypoint;
+        self.terms.terminal += t.terminal;
+        self.terms.increment += t.increment;
+        self.terms.increment_bound += t.increment_bound;
         // The next segment starts from this one's predicted end at rest (zero velocity).
-        let end = &result.states[(seg.horizon - 1) * 2 * l..];
-        start = end[..l]
-            .iter()
-            .copied()
-            .chain(std::iter::repeat_n(0.0, l))
-            .collect();
-        u0 = result.pressures[(seg.horizon - 1) * m..].to_vec();
-        measured0 = result.measured.as_ref().map_or_else(|| u0.clone(), |p| p[(seg.horizon - 1) * m..].to_vec());
+        let last = seg.horizon - 1;
+        let end = &result.states[last * 2 * l..];
+        let u0 = result.pressures[last * m..].to_vec();
+        let measured0 = result
+            .measured
+            .as_ref()
+            .map_or_else(|| u0.clone(), |p| p[last * m..].to_vec());
+        Chain {
+            start: end[..l].iter().copied().chain(std::iter::repeat_n(0.0, l)).collect(),
+            u0,
+            measured0,
+        }
     }
-    Ok(plan)
 }

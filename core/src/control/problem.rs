@@ -47,7 +47,7 @@ pub struct Weights {
     pub max_increment: f64,
 }
 
-/// Optimiser settings.
+/// Adam with StepLR on `u = u_max sigmoid(raw)`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OptimiserSettings {
@@ -79,9 +79,9 @@ pub struct ControlSettings {
     pub waypoints: usize,
     /// Waypoint assignment.
     pub assignment: Assignment,
-    /// Weights.
+    /// Weights of the cost terms.
     pub weights: Weights,
-    /// Optimiser.
+    /// Adam, its learning-rate schedule and the pressure bound.
     pub optimiser: OptimiserSettings,
     /// Setpoint presets: targets are chained segments, each `horizon` long, ending at rest.
     pub setpoint: bool,
@@ -102,102 +102,111 @@ pub const CONTROL_PRESETS: [&str; 6] = [
     "long",
 ];
 
+/// One row of the presets (the control paper's Table I and the authors' settings).
+struct PresetRow {
+    names: &'static [&'static str],
+    horizon: usize,
+    waypoints: usize,
+    /// path, path velocity, waypoint, waypoint velocity, terminal velocity, increment,
+    /// max increment (bar per step), increment bound.
+    weights: [f64; 8],
+    iterations: usize,
+    /// StepLR: the learning rate falls tenfold every this many iterations.
+    lr_step: usize,
+    setpoint: bool,
+}
+
+const PRESET_TABLE: [PresetRow; 5] = [
+    PresetRow {
+        names: &["setpoint_normal", "setpoint_extrapolated"],
+        horizon: 100,
+        waypoints: 2,
+        weights: [1.0, 0.1, 0.0, 0.0, 0.0, 1e2, 0.02, 1e3],
+        iterations: 300,
+        lr_step: 500,
+        setpoint: true,
+    },
+    PresetRow {
+        names: &["dynamic_normal"],
+        horizon: 200,
+        waypoints: 8,
+        weights: [1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.02, 1e3],
+        iterations: 300,
+        lr_step: 500,
+        setpoint: false,
+    },
+    PresetRow {
+        names: &["dynamic_fast"],
+        horizon: 150,
+        waypoints: 8,
+        weights: [1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.03, 1e3],
+        iterations: 300,
+        lr_step: 500,
+        setpoint: false,
+    },
+    PresetRow {
+        names: &["upswing"],
+        horizon: 150,
+        waypoints: 3,
+        weights: [0.0, 0.0, 1.0, 0.1, 0.0, 1e3, 0.02, 1e4],
+        iterations: 500,
+        lr_step: 400,
+        setpoint: false,
+    },
+    PresetRow {
+        names: &["long"],
+        horizon: 1000,
+        waypoints: 22,
+        weights: [1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.04, 1e3],
+        iterations: 200,
+        lr_step: 500,
+        setpoint: false,
+    },
+];
+
 impl ControlSettings {
     /// One of [`CONTROL_PRESETS`].
     pub fn preset(name: &str) -> Result<Self, super::ControlError> {
-        let w = |path,
-                 path_velocity,
-                 waypoint,
-                 waypoint_velocity,
-                 terminal_velocity,
-                 increment,
-                 max_increment,
-                 increment_bound| Weights {
-            path,
-            path_velocity,
-            waypoint,
-            waypoint_velocity,
-            terminal: 0.0,
-            terminal_velocity,
-            increment,
-            increment_bound,
-            max_increment,
+        let Some(row) = PRESET_TABLE.iter().find(|r| r.names.contains(&name)) else {
+            return Err(super::ControlError::Invalid {
+                field: "preset".into(),
+                why: format!("unknown preset `{name}`; presets are: {}", CONTROL_PRESETS.join(", ")),
+            });
         };
-        let opt = |iterations, lr_step| OptimiserSettings {
-            iterations,
-            learning_rate: 0.1,
-            lr_step,
-            lr_gamma: 0.1,
-            u_max: 0.9,
-            init_noise: 0.01,
-            seed: 0,
-        };
-        let (horizon, waypoints, weights, optimiser, setpoint) = match name {
-            "setpoint_normal" | "setpoint_extrapolated" => (
-                100,
-                2,
-                w(1.0, 0.1, 0.0, 0.0, 0.0, 1e2, 0.02, 1e3),
-                opt(300, 500),
-                true,
-            ),
-            "dynamic_normal" => (
-                200,
-                8,
-                w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.02, 1e3),
-                opt(300, 500),
-                false,
-            ),
-            "dynamic_fast" => (
-                150,
-                8,
-                w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.03, 1e3),
-                opt(300, 500),
-                false,
-            ),
-            "upswing" => (
-                150,
-                3,
-                w(0.0, 0.0, 1.0, 0.1, 0.0, 1e3, 0.02, 1e4),
-                opt(500, 400),
-                false,
-            ),
-            "long" => (
-                1000,
-                22,
-                w(1.0, 0.0, 0.0, 0.0, 0.1, 1e2, 0.04, 1e3),
-                opt(200, 500),
-                false,
-            ),
-            other => {
-                return Err(super::ControlError::Invalid {
-                    field: "preset".into(),
-                    why: format!(
-                        "unknown preset `{other}`; presets are: {}",
-                        CONTROL_PRESETS.join(", ")
-                    ),
-                });
-            }
-        };
+        let [path, path_velocity, waypoint, waypoint_velocity, terminal_velocity, increment, max_increment, increment_bound] =
+            row.weights;
         Ok(Self {
             name: name.into(),
-            horizon,
-            waypoints,
+            horizon: row.horizon,
+            waypoints: row.waypoints,
             assignment: Assignment::Next,
-            weights,
-            optimiser,
-            setpoint,
+            weights: Weights {
+                path,
+                path_velocity,
+                waypoint,
+                waypoint_velocity,
+                terminal: 0.0,
+                terminal_velocity,
+                increment,
+                increment_bound,
+                max_increment,
+            },
+            optimiser: OptimiserSettings {
+                iterations: row.iterations,
+                learning_rate: 0.1,
+                lr_step: row.lr_step,
+                lr_gamma: 0.1,
+                u_max: 0.9,
+                init_noise: 0.01,
+                seed: 0,
+            },
+            setpoint: row.setpoint,
             waypoint_steps: None,
         })
     }
 
     /// Checks every field.
     pub fn validate(&self, rig_max_pressure: f64) -> Result<(), super::ControlError> {
-        let bad = |field: &str, why: String| {
-            Err(super::ControlError::Invalid {
-                field: field.into(),
-                why,
-            })
-        };
         let w = &self.weights;
         for (name, v) in [
             ("weights.path", w.path),
@@ -211,73 +220,69 @@ impl ControlSettings {
             ("weights.max_increment", w.max_increment),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return bad(name, format!("{v} must be a finite number >= 0"));
+                return invalid(name, format!("{v} must be a finite number >= 0"));
             }
         }
+        self.validate_horizon()?;
+        self.optimiser.validate(rig_max_pressure)
+    }
+
+    /// Horizon, waypoint count and the user's waypoint times.
+    fn validate_horizon(&self) -> Result<(), super::ControlError> {
         if self.horizon < 2 {
-            return bad("horizon", format!("{} must be at least 2", self.horizon));
+            return invalid("horizon", format!("{} must be at least 2", self.horizon));
         }
         if self.waypoints < 2 || self.waypoints > self.horizon {
-            return bad(
-                "waypoints",
-                format!(
-                    "{} must be in 2..={} (the horizon)",
-                    self.waypoints, self.horizon
-                ),
+            let why = format!("{} must be in 2..={} (the horizon)", self.waypoints, self.horizon);
+            return invalid("waypoints", why);
+        }
+        let Some(steps) = &self.waypoint_steps else {
+            return Ok(());
+        };
+        if self.setpoint {
+            return invalid(
+                "waypoint_steps",
+                "setpoint plans hold each target for the horizon; waypoint times apply to dynamic plans".into(),
             );
         }
-        if let Some(steps) = &self.waypoint_steps {
-            if self.setpoint {
-                return bad(
-                    "waypoint_steps",
-                    "setpoint plans hold each target for the horizon; waypoint times apply to dynamic plans".into(),
-                );
-            }
-            let increasing = steps.windows(2).all(|w| w[0] < w[1]);
-            if steps.len() < 2
-                || steps[0] != 0
-                || steps[steps.len() - 1] != self.horizon - 1
-                || !increasing
-            {
-                return bad(
-                    "waypoint_steps",
-                    format!(
-                        "{steps:?} must increase strictly from 0 to {} (the last state of the horizon)",
-                        self.horizon - 1
-                    ),
-                );
-            }
-        }
-        let o = &self.optimiser;
-        if !(o.u_max.is_finite() && o.u_max > 0.0 && o.u_max <= rig_max_pressure) {
-            return bad(
-                "optimiser.u_max",
-                format!(
-                    "{} bar must be in (0, {rig_max_pressure}] (the rig's limit)",
-                    o.u_max
-                ),
+        let increasing = steps.windows(2).all(|w| w[0] < w[1]);
+        if steps.len() < 2 || steps[0] != 0 || steps[steps.len() - 1] != self.horizon - 1 || !increasing {
+            let why = format!(
+                "{steps:?} must increase strictly from 0 to {} (the last state of the horizon)",
+                self.horizon - 1
             );
-        }
-        if !(o.learning_rate.is_finite() && o.learning_rate > 0.0) {
-            return bad(
-                "optimiser.learning_rate",
-                format!("{} must be > 0", o.learning_rate),
-            );
-        }
-        if !(o.lr_gamma.is_finite() && o.lr_gamma > 0.0) || o.lr_step == 0 {
-            return bad(
-                "optimiser.lr_step",
-                "StepLR needs a step > 0 and a finite gamma > 0".into(),
-            );
-        }
-        if !(o.init_noise.is_finite() && o.init_noise >= 0.0) {
-            return bad(
-                "optimiser.init_noise",
-                format!("{} must be >= 0", o.init_noise),
-            );
+            return invalid("waypoint_steps", why);
         }
         Ok(())
     }
+}
+
+impl OptimiserSettings {
+    /// The pressure bound within the rig's limit, a positive learning rate and StepLR, a
+    /// non-negative initial noise.
+    fn validate(&self, rig_max_pressure: f64) -> Result<(), super::ControlError> {
+        if !(self.u_max.is_finite() && self.u_max > 0.0 && self.u_max <= rig_max_pressure) {
+            let why = format!("{} bar must be in (0, {rig_max_pressure}] (the rig's limit)", self.u_max);
+            return invalid("optimiser.u_max", why);
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return invalid("optimiser.learning_rate", format!("{} must be > 0", self.learning_rate));
+        }
+        if !(self.lr_gamma.is_finite() && self.lr_gamma > 0.0) || self.lr_step == 0 {
+            return invalid("optimiser.lr_step", "StepLR needs a step > 0 and a finite gamma > 0".into());
+        }
+        if !(self.init_noise.is_finite() && self.init_noise >= 0.0) {
+            return invalid("optimiser.init_noise", format!("{} must be >= 0", self.init_noise));
+        }
+        Ok(())
+    }
+}
+
+fn invalid(field: &str, why: String) -> Result<(), super::ControlError> {
+    Err(super::ControlError::Invalid {
+        field: field.into(),
+        why,
+    })
 }
 
 impl ControlSettings {

@@ -48,7 +48,7 @@ impl<T: Real> Rollout<T> {
         self.horizon
     }
 
-    /// The dynamics.
+    /// The exported dynamics it rolls out.
     pub fn dynamics(&self) -> &FlatDynamics<T> {
         &self.dynamics
     }

@@ -263,7 +263,7 @@ impl NpzWriter {
         let options = zip::write::SimpleFileOptions::default()
             .compression_method(zip::CompressionMethod::Deflated)
             .last_modified_time(zip::DateTime::default())
-            .large_file(data.len() * std::mem::size_of::<T>() > u32::MAX as usize / 2);
+            .large_file(std::mem::size_of_val(data) > u32::MAX as usize / 2);
         self.zip
             .start_file(format!("{key}.npy"), options)
             .map_err(|e| err(&e))?;

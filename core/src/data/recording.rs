@@ -77,7 +77,7 @@ pub enum DataError {
         key: String,
         /// Flat index of the first bad value.
         index: usize,
-        /// The value.
+        /// The offending value.
         value: f64,
     },
     /// A wrong dtype for a key whose dtype is fixed by the layout.
@@ -119,9 +119,9 @@ pub struct Frames {
     pub count: usize,
     /// Channels (1 grayscale, 3 RGB).
     pub channels: usize,
-    /// Rows.
+    /// Image rows (pixels; row 0 is the top).
     pub height: usize,
-    /// Columns.
+    /// Image columns (pixels).
     pub width: usize,
     /// C-order pixels.
     pub data: FrameData,
@@ -328,118 +328,31 @@ impl Recording {
         };
         let frames = frames_from(images)?;
         let n = frames.count;
-
-        let mut channels = Vec::new();
-        for k in 1.. {
-            let key = format!("p{k}");
-            match r.read_optional(&key)? {
-                Some(a) => channels.push(float_column(&key, a, n)?),
-                None => break,
-            }
-        }
+        let scale = if layout == Layout::Ral { BAR_PER_ATM } else { 1.0 };
+        let channels = read_columns(&mut r, "p", n, None)?;
         if channels.is_empty() {
-            return Err(NpzError::MissingKey {
-                key: "p1".into(),
-                available: r.names().join(", "),
-            }
-            .into());
+            return Err(missing(&r, "p1"));
         }
-        let scale = if layout == Layout::Ral {
-            BAR_PER_ATM
-        } else {
-            1.0
-        };
-        let pressure = interleave(&channels, scale);
         let trajectory_time = match r.read_optional("trajectory_time")? {
             Some(a) => Some(float_column("trajectory_time", a, n)?),
             None => None,
         };
-        let mut commanded_cols = Vec::new();
-        for k in 1..=channels.len() {
-            let key = format!("commanded_p{k}");
-            if let Some(a) = r.read_optional(&key)? {
-                commanded_cols.push(float_column(&key, a, n)?);
-            }
-        }
+        let commanded_cols = read_columns(&mut r, "commanded_p", n, Some(channels.len()))?;
         let commanded = match commanded_cols.len() {
             0 => None,
             c if c == channels.len() => Some(interleave(&commanded_cols, scale)),
-            _ => {
-                return Err(NpzError::MissingKey {
-                    key: format!("commanded_p{}", commanded_cols.len() + 1),
-                    available: r.names().join(", "),
-                }
-                .into());
-            }
-        };
-        let backbone = match r.read_optional("backbone_xy")? {
-            Some(a) => {
-                if a.shape.len() != 3 || a.shape[2] != 2 {
-                    return Err(DataError::WrongShape {
-                        key: "backbone_xy".into(),
-                        found: a.shape,
-                        expected: "(N, points, 2)".into(),
-                    });
-                }
-                if a.shape[0] != n {
-                    return Err(DataError::LengthMismatch {
-                        key: "backbone_xy".into(),
-                        found: a.shape[0],
-                        expected: n,
-                    });
-                }
-                let xy = match a.data {
-                    ArrayData::F32(v) => v,
-                    ArrayData::F64(v) => v.into_iter().map(|x| x as f32).collect(),
-                    ArrayData::U8(_) => {
-                        return Err(DataError::WrongDtype {
-                            key: "backbone_xy".into(),
-                            found: "uint8".into(),
-                            expected: "float32 or float64".into(),
-                        });
-                    }
-                };
-                check_finite_f32("backbone_xy", &xy)?;
-                Some(Backbone {
-                    points: a.shape[1],
-                    xy,
-                })
-            }
-            None => None,
-        };
-        let tip = match r.read_optional("tip_xy")? {
-            Some(a) => {
-                if a.shape != [n, 2] {
-                    return Err(DataError::WrongShape {
-                        key: "tip_xy".into(),
-                        found: a.shape,
-                        expected: format!("({n}, 2)"),
-                    });
-                }
-                let v = a.data.to_f64().ok_or_else(|| DataError::WrongDtype {
-                    key: "tip_xy".into(),
-                    found: "uint8".into(),
-                    expected: "float32 or float64".into(),
-                })?;
-                check_finite("tip_xy", &v)?;
-                Some(v)
-            }
-            None => None,
+            c => return Err(missing(&r, &format!("commanded_p{}", c + 1))),
         };
         let rec = Self {
             frames,
             actuation_dim: channels.len(),
-            pressure,
+            pressure: interleave(&channels, scale),
             trajectory_time,
-            dt: if layout == Layout::Ral {
-                RAL_DT
-            } else {
-                SCR_MATCH2_DT
-            },
+            dt: if layout == Layout::Ral { RAL_DT } else { SCR_MATCH2_DT },
             layout,
             commanded,
-            backbone,
-            tip,
+            backbone: read_backbone(&mut r, n)?,
+            tip: read_tip(&mut r, n)?,
         };
         rec.validate()?;
         Ok(rec)
@@ -619,4 +532,86 @@ fn interleave(cols: &[Vec<f64>], scale: f64) -> Vec<f64> {
         }
     }
     out
+}
+
+/// `{prefix}1`, `{prefix}2`, ... as long as they exist (at most `max` of them), each checked
+/// to be `n` finite floats.
+fn read_columns(r: &mut NpzReader, prefix: &str, n: usize, max: Option<usize>) -> Result<Vec<Vec<f64>>, DataError> {
+    let mut cols = Vec::new();
+    for k in 1..=max.unwrap_or(usize::MAX) {
+        let key = format!("{prefix}{k}");
+        match r.read_optional(&key)? {
+            Some(a) => cols.push(float_column(&key, a, n)?),
+            None if max.is_some() => continue,
+            None => break,
+        }
+    }
+    Ok(cols)
+}
+
+/// The error for a key the layout needs, listing what the file has.
+fn missing(r: &NpzReader, key: &str) -> DataError {
+    NpzError::MissingKey {
+        key: key.into(),
+        available: r.names().join(", "),
+    }
+    .into()
+}
+
+/// The optional ground-truth backbone `(N, points, 2)`.
+fn read_backbone(r: &mut NpzReader, n: usize) -> Result<Option<Backbone>, DataError> {
+    let Some(a) = r.read_optional("backbone_xy")? else {
+        return Ok(None);
+    };
+    if a.shape.len() != 3 || a.shape[2] != 2 {
+        return Err(DataError::WrongShape {
+            key: "backbone_xy".into(),
+            found: a.shape,
+            expected: "(N, points, 2)".into(),
+        });
+    }
+    if a.shape[0] != n {
+        return Err(DataError::LengthMismatch {
+            key: "backbone_xy".into(),
+            found: a.shape[0],
+            expected: n,
+        });
+    }
+    let xy = match a.data {
+        ArrayData::F32(v) => v,
+        ArrayData::F64(v) => v.into_iter().map(|x| x as f32).collect(),
+        ArrayData::U8(_) => {
+            return Err(DataError::WrongDtype {
+                key: "backbone_xy".into(),
+                found: "uint8".into(),
+                expected: "float32 or float64".into(),
+            });
+        }
+    };
+    check_finite_f32("backbone_xy", &xy)?;
+    Ok(Some(Backbone {
+        points: a.shape[1],
+        xy,
+    }))
+}
+
+/// The optional ground-truth tip `(N, 2)`.
+fn read_tip(r: &mut NpzReader, n: usize) -> Result<Option<Vec<f64>>, DataError> {
+    let Some(a) = r.read_optional("tip_xy")? else {
+        return Ok(None);
+    };
+    if a.shape != [n, 2] {
+        return Err(DataError::WrongShape {
+            key: "tip_xy".into(),
+            found: a.shape,
+            expected: format!("({n}, 2)"),
+        });
+    }
+    let v = a.data.to_f64().ok_or_else(|| DataError::WrongDtype {
+        key: "tip_xy".into(),
+        found: "uint8".into(),
+        expected: "float32 or float64".into(),
+    })?;
+    check_finite("tip_xy", &v)?;
+    Ok(Some(v))
 }

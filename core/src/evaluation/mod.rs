@@ -28,7 +28,7 @@ pub enum EvaluationError {
     Invalid {
         /// What was wrong (a field or argument name).
         field: String,
-        /// Why.
+        /// What the value should have been.
         why: String,
     },
     /// The model refused an input.

@@ -34,7 +34,7 @@ pub struct Attention {
     pub background: Tensor<4>,
 }
 
-/// The ABCD.
+/// The attention broadcast decoder: attention maps and a background map that broadcast per-map features to pixels.
 #[derive(Module, Debug)]
 pub struct Abcd {
     /// Attention network (first layer takes `[z, y, x]`).

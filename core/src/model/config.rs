@@ -102,7 +102,7 @@ pub enum DynamicsConfig {
         node_dim: usize,
         /// Damping model.
         damping: Damping,
-        /// Integrator.
+        /// How the oscillator network is integrated over one step.
         integrator: Integrator,
         /// Learnable rest position `z0` (else 0).
         learn_rest: bool,
@@ -129,7 +129,7 @@ pub struct AbcdConfig {
     pub gumbel_noise: f64,
 }
 
-/// The decoder.
+/// Which decoder turns latents into images.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum DecoderConfig {
@@ -159,9 +159,9 @@ pub struct ModelConfig {
     pub actuation_delays: usize,
     /// Time step of the dynamics, in s.
     pub dt: f64,
-    /// Decoder.
+    /// How latents become images.
     pub decoder: DecoderConfig,
-    /// Dynamics.
+    /// How latents evolve under the pressures.
     pub dynamics: DynamicsConfig,
     /// What training measured on the data (absent for untrained or imported models).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -316,66 +316,51 @@ impl ModelConfig {
 
     /// Checks sizes and cross-field consistency; every error names the field.
     pub fn validate(&self) -> Result<(), ModelError> {
-        let bad = |field: &str, why: String| Err(ModelError::Config(format!("`{field}`: {why}")));
+        self.validate_sizes()?;
+        let node_dim = self.validate_dynamics()?;
+        if let DecoderConfig::Abcd(a) = &self.decoder {
+            self.validate_abcd(a, node_dim)?;
+        }
+        if let Some(t) = &self.trained {
+            self.validate_trained(t)?;
+        }
+        Ok(())
+    }
+
+    /// Version, image and latent sizes, inputs and step.
+    fn validate_sizes(&self) -> Result<(), ModelError> {
         if self.version != CONFIG_VERSION {
-            return bad(
-                "version",
-                format!(
-                    "{} is not supported (this build reads {CONFIG_VERSION})",
-                    self.version
-                ),
-            );
+            let why = format!("{} is not supported (this build reads {CONFIG_VERSION})", self.version);
+            return bad("version", why);
         }
         if !(1..=4).contains(&self.channels) {
             return bad("channels", format!("{} must be 1..=4", self.channels));
         }
         if ![16, 32, 64].contains(&self.resolution) {
-            return bad(
-                "resolution",
-                format!("{} must be 16, 32 or 64", self.resolution),
-            );
+            return bad("resolution", format!("{} must be 16, 32 or 64", self.resolution));
         }
         if !(1..=256).contains(&self.latent_dim) {
             return bad("latent_dim", format!("{} must be 1..=256", self.latent_dim));
         }
-        if self.actuation_dim == 0 || self.actuation_dim > 64 {
-            return bad(
-                "actuation_dim",
-                format!("{} must be 1..=64", self.actuation_dim),
-            );
+        if !(1..=64).contains(&self.actuation_dim) {
+            return bad("actuation_dim", format!("{} must be 1..=64", self.actuation_dim));
         }
-        if self.actuation_delays == 0 || self.actuation_delays > 64 {
-            return bad(
-                "actuation_delays",
-                format!("{} must be 1..=64", self.actuation_delays),
-            );
+        if !(1..=64).contains(&self.actuation_delays) {
+            return bad("actuation_delays", format!("{} must be 1..=64", self.actuation_delays));
         }
         if !(self.dt.is_finite() && self.dt > 0.0) {
             return bad("dt", format!("{} must be a finite number > 0", self.dt));
         }
-        let widths_ok = |w: &[usize]| w.iter().all(|&x| (1..=4096).contains(&x));
-        let check_act = |field: &str, a: &Activation| match a {
-            Activation::LeakyRelu { slope } if !slope.is_finite() => {
-                bad(field, format!("leaky slope {slope} is not finite"))
-            }
-            _ => Ok(()),
-        };
-        let check_map = |m: &InputMap| match m {
-            InputMap::Mlp { hidden, activation } => {
-                if !widths_ok(hidden) {
-                    return bad(
-                        "dynamics.input_map.hidden",
-                        format!("{hidden:?}: widths must be 1..=4096"),
-                    );
-                }
-                check_act("dynamics.input_map.activation", activation)
-            }
-            InputMap::Linear => Ok(()),
-        };
-        let node_dim = match &self.dynamics {
+        Ok(())
+    }
+
+    /// The dynamics' widths and activations; returns the latent node size (1 unless a 2-D
+    /// oscillator), which the ABCD's maps must match.
+    fn validate_dynamics(&self) -> Result<usize, ModelError> {
+        match &self.dynamics {
             DynamicsConfig::Koopman { input_map } => {
-                check_map(input_map)?;
-                1
+                check_input_map(input_map)?;
+                Ok(1)
             }
             DynamicsConfig::Mlp {
                 hidden,
@@ -383,14 +368,11 @@ impl ModelConfig {
                 input_map,
             } => {
                 if !widths_ok(hidden) {
-                    return bad(
-                        "dynamics.hidden",
-                        format!("{hidden:?}: widths must be 1..=4096"),
-                    );
+                    return bad("dynamics.hidden", format!("{hidden:?}: widths must be 1..=4096"));
                 }
-                check_act("dynamics.activation", activation)?;
-                check_map(input_map)?;
-                1
+                check_activation("dynamics.activation", activation)?;
+                check_input_map(input_map)?;
+                Ok(1)
             }
             DynamicsConfig::Oscillator {
                 node_dim,
@@ -400,89 +382,62 @@ impl ModelConfig {
                 if !(*node_dim == 1 || *node_dim == 2) {
                     return bad("dynamics.node_dim", format!("{node_dim} must be 1 or 2"));
                 }
-                if self.latent_dim % node_dim != 0 {
-                    return bad(
-                        "dynamics.node_dim",
-                        format!(
-                            "latent_dim {} is not a multiple of {node_dim}",
-                            self.latent_dim
-                        ),
-                    );
+                if !self.latent_dim.is_multiple_of(*node_dim) {
+                    let why = format!("latent_dim {} is not a multiple of {node_dim}", self.latent_dim);
+                    return bad("dynamics.node_dim", why);
                 }
-                check_map(input_map)?;
-                *node_dim
-            }
-        };
-        if let DecoderConfig::Abcd(a) = &self.decoder {
-            if !(1..=256).contains(&a.feature_dim) {
-                return bad(
-                    "decoder.feature_dim",
-                    format!("{} must be 1..=256", a.feature_dim),
-                );
-            }
-            if !a.background_logit.is_finite() {
-                return bad("decoder.background_logit", "must be finite".into());
-            }
-            if !(a.dims_per_map == 1 || a.dims_per_map == 2)
-                || self.latent_dim % a.dims_per_map != 0
-            {
-                return bad(
-                    "decoder.dims_per_map",
-                    format!("{} must be 1 or 2 and divide latent_dim", a.dims_per_map),
-                );
-            }
-            if a.dims_per_map != node_dim {
-                return bad(
-                    "decoder.dims_per_map",
-                    format!(
-                        "{} must equal the oscillator node_dim {node_dim}",
-                        a.dims_per_map
-                    ),
-                );
-            }
-            if a.attention_hidden.is_empty() || !widths_ok(&a.attention_hidden) {
-                return bad(
-                    "decoder.attention_hidden",
-                    format!("{:?}: need >= 1 width in 1..=4096", a.attention_hidden),
-                );
-            }
-            if a.decoder_hidden.is_empty() || !widths_ok(&a.decoder_hidden) {
-                return bad(
-                    "decoder.decoder_hidden",
-                    format!("{:?}: need >= 1 width in 1..=4096", a.decoder_hidden),
-                );
-            }
-            if !(a.gumbel_noise.is_finite() && a.gumbel_noise >= 0.0) {
-                return bad(
-                    "decoder.gumbel_noise",
-                    format!("{} must be >= 0", a.gumbel_noise),
-                );
+                check_input_map(input_map)?;
+                Ok(*node_dim)
             }
         }
-        if let Some(t) = &self.trained {
-            if !(t.latent_std.is_finite() && t.latent_std > 0.0) {
-                return bad(
-                    "trained.latent_std",
-                    format!("{} must be a finite number > 0", t.latent_std),
-                );
+    }
+
+    /// The ABCD's sizes, and that its maps are the oscillator's nodes.
+    fn validate_abcd(&self, a: &AbcdConfig, node_dim: usize) -> Result<(), ModelError> {
+        if !(1..=256).contains(&a.feature_dim) {
+            return bad("decoder.feature_dim", format!("{} must be 1..=256", a.feature_dim));
+        }
+        if !a.background_logit.is_finite() {
+            return bad("decoder.background_logit", "must be finite".into());
+        }
+        if !(a.dims_per_map == 1 || a.dims_per_map == 2)
+            || !self.latent_dim.is_multiple_of(a.dims_per_map)
+        {
+            let why = format!("{} must be 1 or 2 and divide latent_dim", a.dims_per_map);
+            return bad("decoder.dims_per_map", why);
+        }
+        if a.dims_per_map != node_dim {
+            let why = format!("{} must equal the oscillator node_dim {node_dim}", a.dims_per_map);
+            return bad("decoder.dims_per_map", why);
+        }
+        for (field, widths) in [
+            ("decoder.attention_hidden", &a.attention_hidden),
+            ("decoder.decoder_hidden", &a.decoder_hidden),
+        ] {
+            if widths.is_empty() || !widths_ok(widths) {
+                return bad(field, format!("{widths:?}: need >= 1 width in 1..=4096"));
             }
-            if t.pressure_range.len() != self.actuation_dim {
-                return bad(
-                    "trained.pressure_range",
-                    format!(
-                        "{} channels, the model has {}",
-                        t.pressure_range.len(),
-                        self.actuation_dim
-                    ),
-                );
-            }
-            let pix = self.channels * self.resolution * self.resolution;
-            if !t.motion_envelope.is_empty() && t.motion_envelope.len() != pix {
-                return bad(
-                    "trained.motion_envelope",
-                    format!("{} values, the images have {pix}", t.motion_envelope.len()),
-                );
-            }
+        }
+        if !(a.gumbel_noise.is_finite() && a.gumbel_noise >= 0.0) {
+            return bad("decoder.gumbel_noise", format!("{} must be >= 0", a.gumbel_noise));
+        }
+        Ok(())
+    }
+
+    /// What training measured fits the model: latent std, pressure channels, envelope size.
+    fn validate_trained(&self, t: &TrainedStats) -> Result<(), ModelError> {
+        if !(t.latent_std.is_finite() && t.latent_std > 0.0) {
+            let why = format!("{} must be a finite number > 0", t.latent_std);
+            return bad("trained.latent_std", why);
+        }
+        if t.pressure_range.len() != self.actuation_dim {
+            let why = format!("{} channels, the model has {}", t.pressure_range.len(), self.actuation_dim);
+            return bad("trained.pressure_range", why);
+        }
+        let pix = self.channels * self.resolution * self.resolution;
+        if !t.motion_envelope.is_empty() && t.motion_envelope.len() != pix {
+            let why = format!("{} values, the images have {pix}", t.motion_envelope.len());
+            return bad("trained.motion_envelope", why);
         }
         Ok(())
     }
@@ -493,6 +448,38 @@ impl ModelConfig {
             DecoderConfig::Abcd(a) => Some(self.latent_dim / a.dims_per_map),
             DecoderConfig::Deconv => None,
         }
+    }
+}
+
+/// A config error naming its field.
+fn bad<T>(field: &str, why: String) -> Result<T, ModelError> {
+    Err(ModelError::Config(format!("`{field}`: {why}")))
+}
+
+/// Layer widths of 1..=4096.
+fn widths_ok(w: &[usize]) -> bool {
+    w.iter().all(|&x| (1..=4096).contains(&x))
+}
+
+fn check_activation(field: &str, a: &Activation) -> Result<(), ModelError> {
+    match a {
+        Activation::LeakyRelu { slope } if !slope.is_finite() => {
+            bad(field, format!("leaky slope {slope} is not finite"))
+        }
+        _ => Ok(()),
+    }
+}
+
+fn check_input_map(m: &InputMap) -> Result<(), ModelError> {
+    match m {
+        InputMap::Mlp { hidden, activation } => {
+            if !widths_ok(hidden) {
+                let why = format!("{hidden:?}: widths must be 1..=4096");
+                return bad("dynamics.input_map.hidden", why);
+            }
+            check_activation("dynamics.input_map.activation", activation)
+        }
+        InputMap::Linear => Ok(()),
     }
 }
 

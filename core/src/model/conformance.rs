@@ -123,106 +123,72 @@ pub fn check_conformance(
 ) -> Result<Vec<KeyReport>, ModelError> {
     let mut r =
         NpzReader::new(reference).map_err(|e| ModelError::File(format!("reference: {e}")))?;
-    let mut reports = Vec::new();
-    let (zs, z) = array(&mut r, "z")?;
+    let mut reports = decoder_reports(model, &mut r, device)?;
+    reports.extend(encoder_reports(model, &mut r, device)?);
+    reports.extend(dynamics_reports(model, &mut r, device)?);
+    Ok(reports)
+}
+
+/// Decoded images (and the ABCD's attention and background maps) of the reference latents.
+fn decoder_reports(model: &LatentModel, r: &mut NpzReader, device: &Device) -> Result<Vec<KeyReport>, ModelError> {
+    let (zs, z) = array(r, "z")?;
     let z = t2(&zs, z, device)?;
-    let (_, decoded) = array(&mut r, "decoded")?;
-    reports.push(compare(
-        "decoded",
-        values(model.decode(z.clone())),
-        &decoded,
-        Measure::Absolute,
-    ));
+    let (_, decoded) = array(r, "decoded")?;
+    let mut reports = vec![compare("decoded", values(model.decode(z.clone())), &decoded, Measure::Absolute)];
     if r.contains("attention") {
-        let attention = model.attention(z.clone()).ok_or_else(|| {
+        let attention = model.attention(z).ok_or_else(|| {
             ModelError::Input("the reference has attention maps but the model has no ABCD".into())
         })?;
-        let (_, maps) = array(&mut r, "attention")?;
-        let (_, bg) = array(&mut r, "background")?;
-        reports.push(compare(
-            "attention",
-            values(attention.maps),
-            &maps,
-            Measure::Absolute,
-        ));
-        reports.push(compare(
-            "background",
-            values(attention.background),
-            &bg,
-            Measure::Absolute,
-        ));
+        let (_, maps) = array(r, "attention")?;
+        let (_, bg) = array(r, "background")?;
+        reports.push(compare("attention", values(attention.maps), &maps, Measure::Absolute));
+        reports.push(compare("background", values(attention.background), &bg, Measure::Absolute));
     }
-    let (xs, x) = array(&mut r, "encoder_input")?;
+    Ok(reports)
+}
+
+/// Mean, log-variance and JVP velocity of the reference observations.
+fn encoder_reports(model: &LatentModel, r: &mut NpzReader, device: &Device) -> Result<Vec<KeyReport>, ModelError> {
+    let (xs, x) = array(r, "encoder_input")?;
     let x = t4(&xs, x, device)?;
     let (mu, logvar) = model.encode(x.clone())?;
-    let (_, mu_ref) = array(&mut r, "mu")?;
-    let (_, logvar_ref) = array(&mut r, "logvar")?;
-    reports.push(compare("mu", values(mu), &mu_ref, Measure::Relative));
-    reports.push(compare(
-        "logvar",
-        values(logvar),
-        &logvar_ref,
-        Measure::Relative,
-    ));
-    let (ds, o_dot) = array(&mut r, "o_dot")?;
+    let (_, mu_ref) = array(r, "mu")?;
+    let (_, logvar_ref) = array(r, "logvar")?;
+    let (ds, o_dot) = array(r, "o_dot")?;
     let (_, mu_dot) = model.encode_with_velocity(x, t4(&ds, o_dot, device)?)?;
-    let (_, jvp_ref) = array(&mut r, "z_dot_jvp")?;
-    reports.push(compare(
-        "z_dot_jvp",
-        values(mu_dot),
-        &jvp_ref,
-        Measure::Relative,
-    ));
-    let (ss, sz) = array(&mut r, "step_z")?;
-    let (_, szd) = array(&mut r, "step_z_dot")?;
-    let (us, su) = array(&mut r, "step_u")?;
-    let (zn, zdn) = model.step(
-        t2(&ss, sz.clone(), device)?,
-        t2(&ss, szd.clone(), device)?,
-        t2(&us, su, device)?,
-    )?;
-    let (_, zn_ref) = array(&mut r, "step_z_next")?;
-    let (_, zdn_ref) = array(&mut r, "step_z_dot_next")?;
-    reports.push(compare(
-        "step_z_next",
-        values(zn),
-        &zn_ref,
-        Measure::Relative,
-    ));
-    reports.push(compare(
-        "step_z_dot_next",
-        values(zdn),
-        &zdn_ref,
-        Measure::Relative,
-    ));
-    let (rs, ru) = array(&mut r, "rollout_u")?;
+    let (_, jvp_ref) = array(r, "z_dot_jvp")?;
+    Ok(vec![
+        compare("mu", values(mu), &mu_ref, Measure::Relative),
+        compare("logvar", values(logvar), &logvar_ref, Measure::Relative),
+        compare("z_dot_jvp", values(mu_dot), &jvp_ref, Measure::Relative),
+    ])
+}
+
+/// One step, and a rollout with its decoded frames, from the reference state and inputs.
+fn dynamics_reports(model: &LatentModel, r: &mut NpzReader, device: &Device) -> Result<Vec<KeyReport>, ModelError> {
+    let (ss, sz) = array(r, "step_z")?;
+    let (_, szd) = array(r, "step_z_dot")?;
+    let (us, su) = array(r, "step_u")?;
+    let (zn, zdn) = model.step(t2(&ss, sz.clone(), device)?, t2(&ss, szd.clone(), device)?, t2(&us, su, device)?)?;
+    let (_, zn_ref) = array(r, "step_z_next")?;
+    let (_, zdn_ref) = array(r, "step_z_dot_next")?;
+    let mut reports = vec![
+        compare("step_z_next", values(zn), &zn_ref, Measure::Relative),
+        compare("step_z_dot_next", values(zdn), &zdn_ref, Measure::Relative),
+    ];
+    let (rs, ru) = array(r, "rollout_u")?;
     let l = ss[1];
     let steps = rs[0];
     let u = super::params::tensor(ru, [steps, 1, rs[1]], device);
     let z0 = super::params::tensor(sz[..l].to_vec(), [1, l], device);
     let zd0 = super::params::tensor(szd[..l].to_vec(), [1, l], device);
     let (zr, zdr) = model.rollout(z0, zd0, u)?;
-    let (_, zr_ref) = array(&mut r, "rollout_z")?;
-    let (_, zdr_ref) = array(&mut r, "rollout_z_dot")?;
+    let (_, zr_ref) = array(r, "rollout_z")?;
+    let (_, zdr_ref) = array(r, "rollout_z_dot")?;
+    let (_, dec_ref) = array(r, "rollout_decoded")?;
     let zr2: Tensor<2> = zr.reshape([steps, l]);
-    reports.push(compare(
-        "rollout_z",
-        values(zr2.clone()),
-        &zr_ref,
-        Measure::Relative,
-    ));
-    reports.push(compare(
-        "rollout_z_dot",
-        values(zdr.reshape([steps, l])),
-        &zdr_ref,
-        Measure::Relative,
-    ));
-    let (_, dec_ref) = array(&mut r, "rollout_decoded")?;
-    reports.push(compare(
-        "rollout_decoded",
-        values(model.decode(zr2)),
-        &dec_ref,
-        Measure::Absolute,
-    ));
+    reports.push(compare("rollout_z", values(zr2.clone()), &zr_ref, Measure::Relative));
+    reports.push(compare("rollout_z_dot", values(zdr.reshape([steps, l])), &zdr_ref, Measure::Relative));
+    reports.push(compare("rollout_decoded", values(model.decode(zr2)), &dec_ref, Measure::Absolute));
     Ok(reports)
 }

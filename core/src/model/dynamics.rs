@@ -31,13 +31,13 @@ pub fn stack_delays(u: &[f32], m: usize, delays: usize) -> Vec<f32> {
     out
 }
 
-/// The map from (stacked) inputs to a force or state increment.
+/// The map from (stacked) inputs to a force or state increment (the config's [`InputMap`]).
 #[derive(Module, Debug)]
-pub struct InputMapModule {
-    /// MLP variant.
-    pub mlp: Option<Mlp>,
-    /// Linear variant: `B^T`, stored `(inputs, outputs)`.
-    pub linear: Option<Param<Tensor<2>>>,
+pub enum InputMapModule {
+    /// An MLP (the authors' `control_to_state`).
+    Mlp(Mlp),
+    /// A linear map `B^T`, stored `(inputs, outputs)`.
+    Linear(Param<Tensor<2>>),
 }
 
 impl InputMapModule {
@@ -51,43 +51,36 @@ impl InputMapModule {
         device: &Device,
     ) -> Result<Self, ModelError> {
         Ok(match map {
-            InputMap::Mlp { hidden, activation } => Self {
-                mlp: Some(Mlp::load(
-                    src,
-                    &format!("{prefix}control_to_state"),
-                    inputs,
-                    hidden,
-                    outputs,
-                    *activation,
-                    None,
-                    device,
-                )?),
-                linear: None,
-            },
+            InputMap::Mlp { hidden, activation } => Self::Mlp(Mlp::load(
+                src,
+                &format!("{prefix}control_to_state"),
+                inputs,
+                hidden,
+                outputs,
+                *activation,
+                None,
+                device,
+            )?),
             InputMap::Linear => {
                 let b = src.take(
                     &format!("{prefix}B"),
                     &[outputs, inputs],
                     Init::Normal { std: 0.01 },
                 )?;
-                Self {
-                    mlp: None,
-                    linear: Some(Param::from_tensor(tensor(
-                        transpose(&b, outputs, inputs),
-                        [inputs, outputs],
-                        device,
-                    ))),
-                }
+                Self::Linear(Param::from_tensor(tensor(
+                    transpose(&b, outputs, inputs),
+                    [inputs, outputs],
+                    device,
+                )))
             }
         })
     }
 
     /// `(B, inputs) -> (B, outputs)`.
     pub fn forward(&self, u: Tensor<2>) -> Tensor<2> {
-        match (&self.mlp, &self.linear) {
-            (Some(mlp), _) => mlp.forward(u),
-            (None, Some(b)) => u.matmul(b.val()),
-            (None, None) => unreachable!("an input map has one of its two variants"),
+        match self {
+            Self::Mlp(mlp) => mlp.forward(u),
+            Self::Linear(b) => u.matmul(b.val()),
         }
     }
 }
@@ -104,10 +97,13 @@ pub struct Koopman {
 /// MLP dynamics: `z_dot' = f([z, z_dot]) + B(u)`, `z' = z + dt z_dot'`.
 #[derive(Module, Debug)]
 pub struct MlpDynamics {
-    /// `f`.
+    /// `f`, from `[z, z_dot]` (2L) to the new velocity (L).
     pub f: Mlp,
     /// `B`, output `L`.
     pub input_map: InputMapModule,
+    /// Step, s.
+    #[module(skip)]
+    dt: f64,
 }
 
 /// The oscillator network `M z'' + D z' + K (z - z0) = B(u)`.
@@ -123,16 +119,8 @@ pub struct Oscillator {
     pub k_ground: Param<Tensor<1>>,
     /// Log scale of the stiffness (1 element).
     pub k_scale: Param<Tensor<1>>,
-    /// Full damping: raw pairwise `(L, L)`.
-    pub d_raw: Option<Param<Tensor<2>>>,
-    /// Full damping: raw ground `(L)`.
-    pub d_ground: Option<Param<Tensor<1>>>,
-    /// Full damping: log scale (1 element).
-    pub d_scale: Option<Param<Tensor<1>>>,
-    /// Rayleigh: log mass coefficient (1 element).
-    pub alpha: Option<Param<Tensor<1>>>,
-    /// Rayleigh: log stiffness coefficient (1 element).
-    pub beta: Option<Param<Tensor<1>>>,
+    /// The damping matrix's parameters (full or Rayleigh).
+    pub damping: DampingParams,
     /// Learnable rest position `(L)` (else zero).
     pub z0: Option<Param<Tensor<1>>>,
     /// `B`, output `L`.
@@ -141,21 +129,49 @@ pub struct Oscillator {
     node_dim: usize,
     #[module(skip)]
     integrator: Integrator,
-}
-
-/// One of the dynamics models.
-#[derive(Module, Debug)]
-pub struct Dynamics {
-    /// Koopman.
-    pub koopman: Option<Koopman>,
-    /// MLP.
-    pub mlp: Option<MlpDynamics>,
-    /// Oscillator network.
-    pub oscillator: Option<Oscillator>,
-    #[module(skip)]
-    latent_dim: usize,
+    /// Step, s.
     #[module(skip)]
     dt: f64,
+}
+
+/// The oscillator's damping parameters (the config's [`Damping`]).
+#[derive(Module, Debug)]
+pub enum DampingParams {
+    /// A full coupling matrix, built like the stiffness.
+    Full(FullDamping),
+    /// `D = alpha M + beta K`.
+    Rayleigh(RayleighDamping),
+}
+
+/// Full damping: `D` from raw pairwise couplings, like `K`.
+#[derive(Module, Debug)]
+pub struct FullDamping {
+    /// Raw pairwise `(L, L)`.
+    pub raw: Param<Tensor<2>>,
+    /// Raw ground `(L)`.
+    pub ground: Param<Tensor<1>>,
+    /// Log scale (1 element).
+    pub scale: Param<Tensor<1>>,
+}
+
+/// Rayleigh damping `D = exp(alpha) M + exp(beta) K`.
+#[derive(Module, Debug)]
+pub struct RayleighDamping {
+    /// Log mass coefficient (1 element).
+    pub alpha: Param<Tensor<1>>,
+    /// Log stiffness coefficient (1 element).
+    pub beta: Param<Tensor<1>>,
+}
+
+/// One of the dynamics models (the config's [`DynamicsConfig`]).
+#[derive(Module, Debug)]
+pub enum Dynamics {
+    /// Koopman: linear on `[z, z_dot]`.
+    Koopman(Koopman),
+    /// MLP on `[z, z_dot]`.
+    Mlp(MlpDynamics),
+    /// The oscillator network (the VON's dynamics).
+    Oscillator(Oscillator),
 }
 
 fn scalar(
@@ -206,130 +222,116 @@ impl Dynamics {
     ) -> Result<Self, ModelError> {
         let l = cfg.latent_dim;
         let m = cfg.input_width();
-        let mut out = Self {
-            koopman: None,
-            mlp: None,
-            oscillator: None,
-            latent_dim: l,
-            dt: cfg.dt,
-        };
-        match &cfg.dynamics {
-            DynamicsConfig::Koopman { input_map } => {
-                out.koopman = Some(Koopman {
-                    k: matrix(
-                        src,
-                        "K",
-                        2 * l,
-                        Init::NoisyIdentity {
-                            diag: 0.9,
-                            noise: 0.01,
-                        },
-                        device,
-                    )?,
-                    input_map: InputMapModule::load(input_map, src, "", m, 2 * l, device)?,
-                });
-            }
+        Ok(match &cfg.dynamics {
+            DynamicsConfig::Koopman { input_map } => Self::Koopman(Koopman {
+                k: matrix(
+                    src,
+                    "K",
+                    2 * l,
+                    Init::NoisyIdentity {
+                        diag: 0.9,
+                        noise: 0.01,
+                    },
+                    device,
+                )?,
+                input_map: InputMapModule::load(input_map, src, "", m, 2 * l, device)?,
+            }),
             DynamicsConfig::Mlp {
                 hidden,
                 activation,
                 input_map,
-            } => {
-                out.mlp = Some(MlpDynamics {
-                    f: Mlp::load(src, "mlp", 2 * l, hidden, l, *activation, None, device)?,
-                    input_map: InputMapModule::load(input_map, src, "", m, l, device)?,
-                });
-            }
+            } => Self::Mlp(MlpDynamics {
+                f: Mlp::load(src, "mlp", 2 * l, hidden, l, *activation, None, device)?,
+                input_map: InputMapModule::load(input_map, src, "", m, l, device)?,
+                dt: cfg.dt,
+            }),
             DynamicsConfig::Oscillator {
                 node_dim,
                 damping,
                 integrator,
                 learn_rest,
                 input_map,
-            } => {
-                let p = "osc_net.";
-                let (d_raw, d_ground, d_scale, alpha, beta) = match damping {
-                    Damping::Full => (
-                        Some(matrix(
-                            src,
-                            "osc_net.d_raw",
-                            l,
-                            Init::XavierUniform,
-                            device,
-                        )?),
-                        Some(vector(
-                            src,
-                            "osc_net.d_ground_raw",
-                            l,
-                            Init::Constant(0.0),
-                            device,
-                        )?),
-                        Some(scalar(src, "osc_net.d_scale", 1.0, device)?),
-                        None,
-                        None,
-                    ),
-                    Damping::Rayleigh => (
-                        None,
-                        None,
-                        None,
-                        Some(scalar(src, "osc_net.alpha_raw", 2.0, device)?),
-                        Some(scalar(src, "osc_net.beta_raw", -2.0, device)?),
-                    ),
-                };
-                out.oscillator = Some(Oscillator {
-                    minv_raw: vector(
-                        src,
-                        "osc_net.minv_diag_raw",
-                        l / node_dim,
-                        Init::Constant(1.0),
-                        device,
-                    )?,
-                    m_scale: scalar(src, "osc_net.m_scale", 1.0, device)?,
-                    k_raw: matrix(src, "osc_net.k_raw", l, Init::XavierUniform, device)?,
-                    k_ground: vector(src, "osc_net.k_ground_raw", l, Init::Constant(0.0), device)?,
-                    k_scale: scalar(src, "osc_net.k_scale", 1.0, device)?,
-                    d_raw,
-                    d_ground,
-                    d_scale,
-                    alpha,
-                    beta,
-                    z0: if *learn_rest {
-                        Some(vector(src, "osc_net.x0", l, Init::Constant(0.0), device)?)
-                    } else {
-                        None
-                    },
-                    input_map: InputMapModule::load(input_map, src, p, m, l, device)?,
-                    node_dim: *node_dim,
-                    integrator: *integrator,
-                });
-            }
-        }
-        Ok(out)
+            } => Self::Oscillator(Oscillator {
+                minv_raw: vector(
+                    src,
+                    "osc_net.minv_diag_raw",
+                    l / node_dim,
+                    Init::Constant(1.0),
+                    device,
+                )?,
+                m_scale: scalar(src, "osc_net.m_scale", 1.0, device)?,
+                k_raw: matrix(src, "osc_net.k_raw", l, Init::XavierUniform, device)?,
+                k_ground: vector(src, "osc_net.k_ground_raw", l, Init::Constant(0.0), device)?,
+                k_scale: scalar(src, "osc_net.k_scale", 1.0, device)?,
+                damping: DampingParams::load(*damping, src, l, device)?,
+                z0: if *learn_rest {
+                    Some(vector(src, "osc_net.x0", l, Init::Constant(0.0), device)?)
+                } else {
+                    None
+                },
+                input_map: InputMapModule::load(input_map, src, "osc_net.", m, l, device)?,
+                node_dim: *node_dim,
+                integrator: *integrator,
+                dt: cfg.dt,
+            }),
+        })
     }
 
     /// One step. `z`, `z_dot`: `(B, L)`; `u`: `(B, inputs)` delay-stacked.
     pub fn step(&self, z: Tensor<2>, z_dot: Tensor<2>, u: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        let l = self.latent_dim;
-        let dt = self.dt;
-        if let Some(k) = &self.koopman {
-            let x = Tensor::cat(vec![z, z_dot], 1);
-            let next = x.matmul(k.k.val().transpose()) + k.input_map.forward(u);
-            return (next.clone().narrow(1, 0, l), next.narrow(1, l, l));
+        match self {
+            Self::Koopman(k) => {
+                let l = z.dims()[1];
+                let x = Tensor::cat(vec![z, z_dot], 1);
+                let next = x.matmul(k.k.val().transpose()) + k.input_map.forward(u);
+                (next.clone().narrow(1, 0, l), next.narrow(1, l, l))
+            }
+            Self::Mlp(m) => {
+                let x = Tensor::cat(vec![z.clone(), z_dot], 1);
+                let v = m.f.forward(x) + m.input_map.forward(u);
+                (z + v.clone().mul_scalar(m.dt), v)
+            }
+            Self::Oscillator(o) => o.step(z, z_dot, u),
         }
-        if let Some(m) = &self.mlp {
-            let x = Tensor::cat(vec![z.clone(), z_dot], 1);
-            let v = m.f.forward(x) + m.input_map.forward(u);
-            return (z + v.clone().mul_scalar(dt), v);
-        }
-        let o = self
-            .oscillator
-            .as_ref()
-            .expect("a dynamics model has one of its three variants");
-        o.step(z, z_dot, u, dt)
     }
 
     /// The oscillator network, if this is one.
     pub fn oscillator(&self) -> Option<&Oscillator> {
-        self.oscillator.as_ref()
+        match self {
+            Self::Oscillator(o) => Some(o),
+            _ => None,
+        }
+    }
+}
+
+impl DampingParams {
+    /// Builds from the authors' names: `osc_net.d_raw`, `d_ground_raw`, `d_scale` (full) or
+    /// `osc_net.alpha_raw`, `beta_raw` (Rayleigh).
+    fn load(
+        damping: Damping,
+        src: &mut dyn ParamSource,
+        l: usize,
+        device: &Device,
+    ) -> Result<Self, ModelError> {
+        Ok(match damping {
+            Damping::Full => Self::Full(FullDamping {
+                raw: matrix(src, "osc_net.d_raw", l, Init::XavierUniform, device)?,
+                ground: vector(src, "osc_net.d_ground_raw", l, Init::Constant(0.0), device)?,
+                scale: scalar(src, "osc_net.d_scale", 1.0, device)?,
+            }),
+            Damping::Rayleigh => Self::Rayleigh(RayleighDamping {
+                alpha: scalar(src, "osc_net.alpha_raw", 2.0, device)?,
+                beta: scalar(src, "osc_net.beta_raw", -2.0, device)?,
+            }),
+        })
+    }
+
+    /// The log-scale parameters (no weight decay in training, as the authors' groups).
+    pub fn scales(&self) -> Vec<&Param<Tensor<1>>> {
+        match self {
+            Self::Full(f) => vec![&f.scale],
+            Self::Rayleigh(r) => vec![&r.alpha, &r.beta],
+        }
     }
 }
 
@@ -358,26 +360,20 @@ impl Oscillator {
             .expand([nodes, self.node_dim])
             .reshape([l]);
         let k = coupling(self.k_raw.val(), self.k_ground.val(), self.k_scale.val());
-        let d = match (
-            &self.d_raw,
-            &self.d_ground,
-            &self.d_scale,
-            &self.alpha,
-            &self.beta,
-        ) {
-            (Some(raw), Some(g), Some(s), _, _) => coupling(raw.val(), g.val(), s.val()),
-            (_, _, _, Some(a), Some(b)) => {
+        let d = match &self.damping {
+            DampingParams::Full(f) => coupling(f.raw.val(), f.ground.val(), f.scale.val()),
+            DampingParams::Rayleigh(r) => {
                 let device = k.device();
                 let m_diag: Tensor<2> =
                     Tensor::eye(l, &device) * minv.clone().recip().reshape([1, l]);
-                m_diag * a.val().exp().reshape([1, 1]) + k.clone() * b.val().exp().reshape([1, 1])
+                m_diag * r.alpha.val().exp().reshape([1, 1])
+                    + k.clone() * r.beta.val().exp().reshape([1, 1])
             }
-            _ => unreachable!("an oscillator has full or Rayleigh damping"),
         };
         (minv, k, d)
     }
 
-    /// The integrator.
+    /// How a step is integrated (explicit symplectic or implicit damping).
     pub fn integrator(&self) -> Integrator {
         self.integrator
     }
@@ -390,13 +386,8 @@ impl Oscillator {
         }
     }
 
-    fn step(
-        &self,
-        z: Tensor<2>,
-        z_dot: Tensor<2>,
-        u: Tensor<2>,
-        dt: f64,
-    ) -> (Tensor<2>, Tensor<2>) {
+    fn step(&self, z: Tensor<2>, z_dot: Tensor<2>, u: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let dt = self.dt;
         let device = z.device();
         let (minv, k, d) = self.matrices();
         let l = minv.dims()[0];

@@ -40,7 +40,7 @@ impl DownConv {
     }
 }
 
-/// The encoder.
+/// The beta-VAE encoder: 4x4 stride-2 convolutions, then linear maps to the latent mean and log-variance.
 #[derive(Module, Debug)]
 pub struct Encoder {
     /// The convolutions.

@@ -69,7 +69,40 @@ pub fn config_from_torch(
     } else {
         CodeVariant::Ral
     });
-    let latent_dim = uint(&cfg, "latent_dim")?;
+    let dynamics_type = string(&cfg, "dynamics_type")?;
+    let dynamics = torch_dynamics(&cfg, dynamics_type, variant)?;
+    let decoder = torch_decoder(&cfg, dynamics_type.contains("harmonic2d"))?;
+    if !cfg.get("use_vae").and_then(Value::as_bool).unwrap_or(true) {
+        return Err(unsupported("`use_vae` = false (plain autoencoder)"));
+    }
+    let dataset = cfg.get("dataset").and_then(Value::as_str).unwrap_or("torch");
+    let out = ModelConfig {
+        version: CONFIG_VERSION,
+        name: format!("{dataset}-{dynamics_type}"),
+        channels,
+        resolution: uint(&cfg, "resolution")?,
+        latent_dim: uint(&cfg, "latent_dim")?,
+        actuation_dim: uint(&cfg, "actuation_dim")?,
+        actuation_delays: cfg
+            .get("num_actuation_delays")
+            .and_then(Value::as_u64)
+            .unwrap_or(1) as usize,
+        dt: float(&cfg, "delta_t")?,
+        decoder,
+        dynamics,
+        trained: None,
+    };
+    out.validate()?;
+    Ok(out)
+}
+
+fn unsupported(what: &str) -> ModelError {
+    ModelError::Config(format!("config.json {what} is not supported"))
+}
+
+/// The dynamics of `dynamics_type`, with the input map and widths of the code `variant`
+/// (the authors changed them between papers under the same option names).
+fn torch_dynamics(cfg: &Value, dynamics_type: &str, variant: CodeVariant) -> Result<DynamicsConfig, ModelError> {
     let linear = cfg
         .get("use_linear_control")
         .and_then(Value::as_bool)
@@ -82,8 +115,7 @@ pub fn config_from_torch(
             InputMap::Mlp { hidden, activation }
         }
     };
-    let dynamics_type = string(&cfg, "dynamics_type")?;
-    let dynamics = match dynamics_type {
+    Ok(match dynamics_type {
         "koopman" => DynamicsConfig::Koopman {
             input_map: match variant {
                 CodeVariant::Ral => input_map(vec![16], lrelu),
@@ -100,109 +132,70 @@ pub fn config_from_torch(
         }
         t if t.starts_with("harmonic") => {
             let two_d = t.contains("harmonic2d");
-            let damping = match string(&cfg, "harmonic_damping_type")? {
-                "full" => Damping::Full,
-                "rayleigh" => Damping::Rayleigh,
-                other => {
-                    return Err(ModelError::Config(format!(
-                        "config.json `harmonic_damping_type` = `{other}` is not supported"
-                    )));
-                }
-            };
-            let integrator = match (string(&cfg, "harmonic_prediction_function")?, variant) {
-                ("symplectic_euler", CodeVariant::Ral)
-                | ("symplectic_euler_old", CodeVariant::Control) => Integrator::ExplicitSymplectic,
-                ("symplectic_euler", CodeVariant::Control) => Integrator::ImplicitDamping,
-                (other, _) => {
-                    return Err(ModelError::Config(format!(
-                        "config.json `harmonic_prediction_function` = `{other}` is not supported"
-                    )));
-                }
-            };
-            if cfg
-                .get("harmonic_use_nonlinear_forcing")
-                .and_then(Value::as_bool)
-                .unwrap_or(false)
-            {
-                return Err(ModelError::Config(
-                    "config.json `harmonic_use_nonlinear_forcing` = true is not supported".into(),
-                ));
-            }
             DynamicsConfig::Oscillator {
                 node_dim: if two_d { 2 } else { 1 },
-                damping,
-                integrator,
+                damping: torch_damping(cfg)?,
+                integrator: torch_integrator(cfg, variant)?,
                 learn_rest: two_d,
                 input_map: input_map(vec![32, 32], lrelu),
             }
         }
-        other => {
-            return Err(ModelError::Config(format!(
-                "config.json `dynamics_type` = `{other}` is not supported"
-            )));
-        }
-    };
-    let decoder = if field(&cfg, "use_attention_decoder")?
-        .as_bool()
+        other => return Err(unsupported(&format!("`dynamics_type` = `{other}`"))),
+    })
+}
+
+fn torch_damping(cfg: &Value) -> Result<Damping, ModelError> {
+    match string(cfg, "harmonic_damping_type")? {
+        "full" => Ok(Damping::Full),
+        "rayleigh" => Ok(Damping::Rayleigh),
+        other => Err(unsupported(&format!("`harmonic_damping_type` = `{other}`"))),
+    }
+}
+
+/// `symplectic_euler` is the explicit integrator in the RA-L code and the implicit-damping
+/// one in the control paper's (which renamed the explicit one `symplectic_euler_old`).
+fn torch_integrator(cfg: &Value, variant: CodeVariant) -> Result<Integrator, ModelError> {
+    if cfg
+        .get("harmonic_use_nonlinear_forcing")
+        .and_then(Value::as_bool)
         .unwrap_or(false)
     {
-        let down = cfg
-            .get("attention_downsample_factor")
-            .and_then(Value::as_u64)
-            .unwrap_or(1);
-        if down != 1 {
-            return Err(ModelError::Config(format!(
-                "config.json `attention_downsample_factor` = {down} is not supported (only 1)"
-            )));
-        }
-        let dims_per_map = if dynamics_type.contains("harmonic2d") {
-            2
-        } else {
-            1
-        };
-        DecoderConfig::Abcd(AbcdConfig {
-            feature_dim: uint(&cfg, "attention_feature_dim")?,
-            background_logit: float(&cfg, "background_token_value")?,
-            dims_per_map,
-            attention_hidden: vec![128, 64, 64],
-            decoder_hidden: vec![64, 64, 64],
-            gumbel_noise: cfg
-                .get("gumbel_noise_strength")
-                .and_then(Value::as_f64)
-                .unwrap_or(0.0),
-        })
-    } else {
-        DecoderConfig::Deconv
-    };
-    if !cfg.get("use_vae").and_then(Value::as_bool).unwrap_or(true) {
-        return Err(ModelError::Config(
-            "config.json `use_vae` = false (plain autoencoder) is not supported".into(),
-        ));
+        return Err(unsupported("`harmonic_use_nonlinear_forcing` = true"));
     }
-    let out = ModelConfig {
-        version: CONFIG_VERSION,
-        name: format!(
-            "{}-{}",
-            cfg.get("dataset")
-                .and_then(Value::as_str)
-                .unwrap_or("torch"),
-            dynamics_type
-        ),
-        channels,
-        resolution: uint(&cfg, "resolution")?,
-        latent_dim,
-        actuation_dim: uint(&cfg, "actuation_dim")?,
-        actuation_delays: cfg
-            .get("num_actuation_delays")
-            .and_then(Value::as_u64)
-            .unwrap_or(1) as usize,
-        dt: float(&cfg, "delta_t")?,
-        decoder,
-        dynamics,
-        trained: None,
-    };
-    out.validate()?;
-    Ok(out)
+    match (string(cfg, "harmonic_prediction_function")?, variant) {
+        ("symplectic_euler", CodeVariant::Ral) | ("symplectic_euler_old", CodeVariant::Control) => {
+            Ok(Integrator::ExplicitSymplectic)
+        }
+        ("symplectic_euler", CodeVariant::Control) => Ok(Integrator::ImplicitDamping),
+        (other, _) => Err(unsupported(&format!("`harmonic_prediction_function` = `{other}`"))),
+    }
+}
+
+/// The plain decoder, or the ABCD with the authors' widths.
+fn torch_decoder(cfg: &Value, two_d: bool) -> Result<DecoderConfig, ModelError> {
+    if !field(cfg, "use_attention_decoder")?.as_bool().unwrap_or(false) {
+        return Ok(DecoderConfig::Deconv);
+    }
+    let down = cfg
+        .get("attention_downsample_factor")
+        .and_then(Value::as_u64)
+        .unwrap_or(1);
+    if down != 1 {
+        return Err(ModelError::Config(format!(
+            "config.json `attention_downsample_factor` = {down} is not supported (only 1)"
+        )));
+    }
+    Ok(DecoderConfig::Abcd(AbcdConfig {
+        feature_dim: uint(cfg, "attention_feature_dim")?,
+        background_logit: float(cfg, "background_token_value")?,
+        dims_per_map: if two_d { 2 } else { 1 },
+        attention_hidden: vec![128, 64, 64],
+        decoder_hidden: vec![64, 64, 64],
+        gumbel_noise: cfg
+            .get("gumbel_noise_strength")
+            .and_then(Value::as_f64)
+            .unwrap_or(0.0),
+    }))
 }
 
 /// Builds our model from an authors' checkpoint's tensors and its `config.json`.

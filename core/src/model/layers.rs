@@ -79,7 +79,7 @@ impl Dense {
 /// (activations in between).
 #[derive(Module, Debug)]
 pub struct Mlp {
-    /// The layers.
+    /// Dense layers, input first; the activation follows every layer but the last.
     pub layers: Vec<Dense>,
     /// Nonlinearity after every layer but the last.
     #[module(skip)]

@@ -25,6 +25,7 @@ pub mod abcd;
 pub mod config;
 pub mod conformance;
 pub mod deconv;
+pub mod decoder;
 pub mod dynamics;
 pub mod encoder;
 pub mod file;
@@ -37,12 +38,12 @@ pub use config::{
     AbcdConfig, Activation, CONFIG_VERSION, Damping, DecoderConfig, DynamicsConfig, InputMap,
     Integrator, ModelConfig, PRESETS, TrainedStats,
 };
-pub use dynamics::{Dynamics, stack_delays};
+pub use decoder::Decoder;
+pub use dynamics::{DampingParams, Dynamics, InputMapModule, stack_delays};
 pub use encoder::Encoder;
 pub use params::{Init, ParamSource, RandomInit, Recorder, TensorMap};
 
 use burn::prelude::*;
-use deconv::DeconvDecoder;
 
 /// Everything that can go wrong building, loading or running a model.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
@@ -77,7 +78,7 @@ pub enum ModelError {
     /// A parameter holds NaN or infinity.
     #[error("tensor `{tensor}` has a non-finite value at flat index {index}")]
     NonFinite {
-        /// Name.
+        /// The parameter's record path, e.g. `encoder.conv1.weight`.
         tensor: String,
         /// First bad index.
         index: usize,
@@ -93,13 +94,11 @@ pub enum ModelError {
 /// A complete latent model.
 #[derive(Module, Debug)]
 pub struct LatentModel {
-    /// Encoder.
+    /// Images to latent mean and log-variance (and, by its tangent, latent velocity).
     pub encoder: Encoder,
-    /// Plain decoder (if the config says so).
-    pub deconv: Option<DeconvDecoder>,
-    /// ABCD decoder (if the config says so).
-    pub abcd: Option<Abcd>,
-    /// Dynamics.
+    /// Latents to images.
+    pub decoder: Decoder,
+    /// Latent state and pressures to the next latent state.
     pub dynamics: Dynamics,
     #[module(skip)]
     config: ModelConfig,
@@ -119,15 +118,11 @@ impl LatentModel {
     ) -> Result<Self, ModelError> {
         config.validate()?;
         let encoder = Encoder::load(&config, src, device)?;
-        let (deconv, abcd) = match &config.decoder {
-            DecoderConfig::Deconv => (Some(DeconvDecoder::load(&config, src, device)?), None),
-            DecoderConfig::Abcd(a) => (None, Some(Abcd::load(&config, a, src, device)?)),
-        };
+        let decoder = Decoder::load(&config, src, device)?;
         let dynamics = Dynamics::load(&config, src, device)?;
         Ok(Self {
             encoder,
-            deconv,
-            abcd,
+            decoder,
             dynamics,
             config,
         })
@@ -173,34 +168,19 @@ impl LatentModel {
 
     /// Decoded images `(B, C, H, W)` in `[0, 1]` of latents `(B, L)`.
     pub fn decode(&self, z: Tensor<2>) -> Tensor<4> {
-        match (&self.deconv, &self.abcd) {
-            (Some(d), _) => d.forward(z),
-            (None, Some(a)) => a.forward(z),
-            (None, None) => unreachable!("a model has one of the two decoders"),
-        }
+        self.decoder.forward(z)
     }
 
     /// [`decode`](Self::decode) and, for the ABCD, the attention maps `(B, maps, H, W)` of the
     /// same pass.
     pub fn decode_with_attention(&self, z: Tensor<2>) -> (Tensor<4>, Option<Tensor<4>>) {
-        match (&self.deconv, &self.abcd) {
-            (Some(d), _) => (d.forward(z), None),
-            (None, Some(a)) => {
-                let (img, maps) = a.forward_with_attention(z);
-                (img, Some(maps))
-            }
-            (None, None) => unreachable!("a model has one of the two decoders"),
-        }
+        self.decoder.forward_with_attention(z)
     }
 
     /// [`decode`](Self::decode) with additive noise `(B, H * W, maps + 1)` on the ABCD's
     /// attention logits (training's optional Gumbel noise; ignored by the plain decoder).
     pub fn decode_with_noise(&self, z: Tensor<2>, noise: Option<Tensor<3>>) -> Tensor<4> {
-        match (&self.deconv, &self.abcd) {
-            (Some(d), _) => d.forward(z),
-            (None, Some(a)) => a.forward_with_noise(z, noise),
-            (None, None) => unreachable!("a model has one of the two decoders"),
-        }
+        self.decoder.forward_with_noise(z, noise)
     }
 
     /// The latent rest position `z0 (L)`: the oscillator's learned rest, else zero.
@@ -213,7 +193,7 @@ impl LatentModel {
 
     /// The ABCD's attention maps and background weight (None for the plain decoder).
     pub fn attention(&self, z: Tensor<2>) -> Option<Attention> {
-        self.abcd.as_ref().map(|a| a.attention(z))
+        self.decoder.attention(z)
     }
 
     /// One dynamics step from `(z, z_dot)` under delay-stacked inputs `u (B, m * delays)`.

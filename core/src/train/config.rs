@@ -51,7 +51,7 @@ pub struct TrainConfig {
     pub model_preset: String,
     /// Compute profile.
     pub profile: Profile,
-    /// Epochs.
+    /// Passes of the schedule (each visits the batches picked by the stride).
     pub epochs: usize,
     /// Consecutive frames per batch (transitions exist only inside a batch).
     pub batch_size: usize,

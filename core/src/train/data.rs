@@ -18,7 +18,7 @@ pub struct Dataset {
     pub frames: Vec<f32>,
     /// Pressures `(N, m)` in bar.
     pub pressure: Vec<f32>,
-    /// Frames.
+    /// Number of frames.
     pub len: usize,
     /// Values per frame.
     pub frame_len: usize,

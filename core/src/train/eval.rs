@@ -122,12 +122,6 @@ pub fn evaluate(
     static_set: Option<&Dataset>,
     settings: &EvalSettings,
 ) -> Result<EvalReport, TrainError> {
-    let cfg = model.config();
-    let device = Device::flex();
-    let [c, h, w] = data.shape;
-    let l = cfg.latent_dim;
-    let m = cfg.actuation_dim;
-    let d = cfg.actuation_delays;
     let horizon = settings.horizons.iter().copied().max().unwrap_or(25).max(1);
     if val.len() < horizon + 3 {
         return Err(TrainError::Data(format!(
@@ -136,34 +130,63 @@ pub fn evaluate(
             horizon + 2
         )));
     }
-    // Start frames: evenly spaced, with a frame before (velocity) and `horizon` after.
-    let first = val.start + 1;
-    let last = val.end - horizon - 1;
-    let k = settings.windows.max(1).min(last - first + 1);
-    let starts: Vec<usize> = (0..k)
-        .map(|i| {
-            first
-                + if k == 1 {
-                    0
-                } else {
-                    i * (last - first) / (k - 1)
-                }
+    let starts = window_starts(&val, horizon, settings.windows);
+    let (per_step, reconstruction) = multi_step_errors(model, data, &starts, horizon)?;
+    let multi_step = settings
+        .horizons
+        .iter()
+        .map(|&n| {
+            let h = n.min(horizon);
+            (n, per_step[..h].iter().sum::<f64>() / h.max(1) as f64)
         })
         .collect();
+    let hold = match static_set {
+        Some(st) if st.len.min(settings.hold_states) >= 2 => Some(hold_test(model, st, settings)?),
+        _ => None,
+    };
+    let std = match &hold {
+        Some(h) if h.latent_std.is_finite() => h.latent_std,
+        // No static set: the spread of the validation start frames' latents.
+        _ => latent_std(model, data, &starts)?,
+    };
+    Ok(EvalReport {
+        model: model.config().name.clone(),
+        multi_step,
+        windows: starts.len(),
+        reconstruction,
+        hold_states: hold.as_ref().map_or(0, |h| h.states),
+        hold_latent_drift: hold.as_ref().map_or(f64::NAN, |h| h.drift),
+        hold_image_mse: hold.as_ref().map_or(f64::NAN, |h| h.image_mse),
+        hold_image_mse_start: hold.as_ref().map_or(f64::NAN, |h| h.image_mse_start),
+        latent_std: std,
+    })
+}
+
+/// Up to `windows` evenly spaced start frames in `val`, each with a frame before (for the
+/// velocity) and `horizon` after.
+fn window_starts(val: &std::ops::Range<usize>, horizon: usize, windows: usize) -> Vec<usize> {
+    let first = val.start + 1;
+    let last = val.end - horizon - 1;
+    let k = windows.max(1).min(last - first + 1);
+    (0..k)
+        .map(|i| first + if k == 1 { 0 } else { i * (last - first) / (k - 1) })
+        .collect()
+}
+
+/// Image MSE after each of `horizon` steps of rollouts from `starts` (encoded with JVP
+/// velocities, driven by the recorded pressures), and the reconstruction MSE of the starts.
+fn multi_step_errors(model: &LatentModel, data: &Dataset, starts: &[usize], horizon: usize) -> Result<(Vec<f64>, f64), TrainError> {
+    let device = Device::flex();
+    let [c, h, w] = data.shape;
+    let (m, d) = (model.config().actuation_dim, model.config().actuation_delays);
+    let k = starts.len();
     let fl = data.frame_len;
     let mut img = Vec::with_capacity(k * fl);
     let mut vel = Vec::with_capacity(k * fl);
-    for &s in &starts {
+    for &s in starts {
         img.extend_from_slice(&data.frames[s * fl..(s + 1) * fl]);
-        let (a, b) = (
-            &data.frames[(s + 1) * fl..(s + 2) * fl],
-            &data.frames[(s - 1) * fl..s * fl],
-        );
-        vel.extend(
-            a.iter()
-                .zip(b)
-                .map(|(x, y)| (x - y) / (2.0 * data.dt as f32)),
-        );
+        let (a, b) = (&data.frames[(s + 1) * fl..(s + 2) * fl], &data.frames[(s - 1) * fl..s * fl]);
+        vel.extend(a.iter().zip(b).map(|(x, y)| (x - y) / (2.0 * data.dt as f32)));
     }
     let images = tensor(img.clone(), [k, c, h, w], &device);
     let (mut z, mut zd) = model.encode_with_velocity(images, tensor(vel, [k, c, h, w], &device))?;
@@ -174,86 +197,64 @@ pub fn evaluate(
         .iter()
         .map(|&s| {
             let from = s.saturating_sub(hist);
-            let u = &data.pressure[from * m..(s + horizon) * m];
-            let st = stack_delays(u, m, d);
+            let st = stack_delays(&data.pressure[from * m..(s + horizon) * m], m, d);
             st[(s - from) * m * d..].to_vec()
         })
         .collect();
     let mut per_step = Vec::with_capacity(horizon);
     for t in 0..horizon {
-        let u: Vec<f32> = stacked
-            .iter()
-            .flat_map(|v| v[t * m * d..(t + 1) * m * d].iter().copied())
-            .collect();
+        let u: Vec<f32> = stacked.iter().flat_map(|v| v[t * m * d..(t + 1) * m * d].iter().copied()).collect();
         let (zn, zdn) = model.step(z, zd, tensor(u, [k, m * d], &device))?;
         let pred = to_vec(model.decode(zn.clone()));
         let truth: Vec<f32> = starts
             .iter()
-            .flat_map(|&s| {
-                data.frames[(s + t + 1) * fl..(s + t + 2) * fl]
-                    .iter()
-                    .copied()
-            })
+            .flat_map(|&s| data.frames[(s + t + 1) * fl..(s + t + 2) * fl].iter().copied())
             .collect();
         per_step.push(mean_sq(&pred, &truth));
         z = zn;
         zd = zdn;
     }
-    let multi_step = settings
-        .horizons
-        .iter()
-        .map(|&n| {
-            (
-                n,
-                per_step[..n.min(horizon)].iter().sum::<f64>() / n.min(horizon).max(1) as f64,
-            )
-        })
-        .collect();
+    Ok((per_step, reconstruction))
+}
 
-    // Static hold and latent std.
-    let (mut hold_states, mut drift, mut hold_mse, mut hold_start, mut std) =
-        (0, f64::NAN, f64::NAN, f64::NAN, f64::NAN);
-    if let Some(st) = static_set {
-        let n = st.len.min(settings.hold_states);
-        if n >= 2 {
-            let idx: Vec<usize> = (0..n).collect();
-            std = latent_std(model, st, &idx)?;
-            let images = st.images(0, n, &device);
-            let truth = st.frames[..n * fl].to_vec();
-            let (z0, _) = model.encode(images)?;
-            let start_img = to_vec(model.decode(z0.clone()));
-            let u = st.inputs(0, n, 1, &device);
-            // Delay-stacked constant input: the same pressure in every slot.
-            let u = if d > 1 { Tensor::cat(vec![u; d], 1) } else { u };
-            let (mut z, mut zd) = (z0.clone(), z0.zeros_like());
-            for _ in 0..settings.hold_steps {
-                let (zn, zdn) = model.step(z, zd, u.clone())?;
-                z = zn;
-                zd = zdn;
-            }
-            let end_img = to_vec(model.decode(z.clone()));
-            let dz = to_vec(z - z0);
-            drift =
-                (dz.iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / (n * l) as f64).sqrt() / std;
-            hold_mse = mean_sq(&end_img, &truth);
-            hold_start = mean_sq(&start_img, &truth);
-            hold_states = n;
-        }
+/// The static-hold test's results.
+struct Hold {
+    states: usize,
+    /// RMS latent drift in latent stds.
+    drift: f64,
+    image_mse: f64,
+    image_mse_start: f64,
+    latent_std: f64,
+}
+
+/// Holds up to `hold_states` static states at their pressure for `hold_steps` steps: the
+/// latent drift and the image MSE at the end (and at the start) against the saved frames.
+fn hold_test(model: &LatentModel, st: &Dataset, settings: &EvalSettings) -> Result<Hold, TrainError> {
+    let device = Device::flex();
+    let (l, d) = (model.config().latent_dim, model.config().actuation_delays);
+    let n = st.len.min(settings.hold_states);
+    let idx: Vec<usize> = (0..n).collect();
+    let std = latent_std(model, st, &idx)?;
+    let truth = st.frames[..n * st.frame_len].to_vec();
+    let (z0, _) = model.encode(st.images(0, n, &device))?;
+    let start_img = to_vec(model.decode(z0.clone()));
+    let u = st.inputs(0, n, 1, &device);
+    // Delay-stacked constant input: the same pressure in every slot.
+    let u = if d > 1 { Tensor::cat(vec![u; d], 1) } else { u };
+    let (mut z, mut zd) = (z0.clone(), z0.zeros_like());
+    for _ in 0..settings.hold_steps {
+        let (zn, zdn) = model.step(z, zd, u.clone())?;
+        z = zn;
+        zd = zdn;
     }
-    if !std.is_finite() {
-        // No static set: the spread of the validation start frames' latents.
-        let idx: Vec<usize> = starts.clone();
-        std = latent_std(model, data, &idx)?;
-    }
-    Ok(EvalReport {
-        model: cfg.name.clone(),
-        multi_step,
-        windows: k,
-        reconstruction,
-        hold_states,
-        hold_latent_drift: drift,
-        hold_image_mse: hold_mse,
-        hold_image_mse_start: hold_start,
+    let end_img = to_vec(model.decode(z.clone()));
+    let dz = to_vec(z - z0);
+    let drift = (dz.iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / (n * l) as f64).sqrt() / std;
+    Ok(Hold {
+        states: n,
+        drift,
+        image_mse: mean_sq(&end_img, &truth),
+        image_mse_start: mean_sq(&start_img, &truth),
         latent_std: std,
     })
 }

@@ -10,7 +10,7 @@ use super::config::LossWeights;
 use super::data::Batch;
 use crate::model::abcd::coordinate_grid;
 use crate::model::params::tensor;
-use crate::model::{DynamicsConfig, LatentModel};
+use crate::model::{Abcd, DynamicsConfig, LatentModel};
 
 /// The value of every term (and the weighted total) for one batch.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -127,126 +127,33 @@ pub fn losses(
     w: &LossWeights,
     noise: Noise,
 ) -> LossTensors {
-    let cfg = model.config();
-    let dt = cfg.dt;
-    let l = cfg.latent_dim;
-    let [b, _, _, _] = batch.images.dims();
+    let l = model.config().latent_dim;
     let device = batch.images.device();
-    let zero = || Tensor::<1>::zeros([1], &device);
-    let learn_rest = matches!(
-        cfg.dynamics,
-        DynamicsConfig::Oscillator {
-            learn_rest: true,
-            ..
-        }
-    );
-
     let (mu, logvar, mu_dot) = model
         .encoder
         .forward_with_jvp(batch.images.clone(), batch.images_dot.clone());
     let z0 = model.rest_position(&device).reshape([1, l]);
-
-    // KL to N(z0, I), z0 detached (VON), else N(0, I).
-    let centre = if learn_rest {
-        z0.clone().detach()
-    } else {
-        Tensor::zeros([1, l], &device)
-    };
-    let kl = (logvar.clone().add_scalar(1.0)
-        - (mu.clone() - centre).powi_scalar(2)
-        - logvar.clone().exp())
-    .mean()
-    .mul_scalar(-0.5);
-
+    let kl = kl_to_rest(model, &mu, &logvar, &z0);
     // Static reconstruction from a sampled latent.
-    let (g_static, g_dyn) = match noise.gumbel {
-        Some((a, b)) => (Some(a), Some(b)),
-        None => (None, None),
-    };
+    let (g_static, g_dyn) = noise.gumbel.unzip();
     let z_sample = mu.clone() + logvar.mul_scalar(0.5).exp() * noise.eps;
     let recon_static = mse(
         model.decode_with_noise(z_sample, g_static),
         batch.images.clone(),
     );
-
-    // Multi-step rollout from every frame with `horizon` successors.
-    let n = horizon.min(b - 1).max(1);
-    let s = b - n;
-    let (mut z, mut zd) = (mu.clone().narrow(0, 0, s), mu_dot.clone().narrow(0, 0, s));
-    let mut dyn_loss = zero();
-    let mut predicted = Vec::with_capacity(n);
-    let mut observed = Vec::with_capacity(n);
-    for k in 1..=n {
-        let u = batch.inputs.clone().narrow(0, k - 1, s);
-        let (zn, zdn) = model.dynamics.step(z, zd, u);
-        dyn_loss = dyn_loss
-            + mse(zn.clone(), mu.clone().narrow(0, k, s))
-            + mse(
-                zdn.clone().mul_scalar(dt),
-                mu_dot.clone().narrow(0, k, s).mul_scalar(dt),
-            );
-        predicted.push(zn.clone());
-        observed.push(batch.images.clone().narrow(0, k, s));
-        z = zn;
-        zd = zdn;
-    }
-    let dyn_loss = dyn_loss.div_scalar(n as f64);
-    // Decoded in chunks of about one batch: a single decode of all n (B - n) latents builds
-    // intermediates of hundreds of MB, which costs more in page faults than it saves.
-    let chunk = (b / s).max(1);
-    let mut recon_dyn = zero();
-    let g_dyn: Vec<Option<Tensor<3>>> = match g_dyn {
-        Some(g) => (0..n.div_ceil(chunk))
-            .map(|c| {
-                Some(
-                    g.clone()
-                        .narrow(0, c * chunk * s, (chunk.min(n - c * chunk)) * s),
-                )
-            })
-            .collect(),
-        None => vec![None; n.div_ceil(chunk)],
-    };
-    for (c, g) in (0..n).step_by(chunk).zip(g_dyn) {
-        let k = chunk.min(n - c);
-        let z = Tensor::cat(predicted[c..c + k].to_vec(), 0);
-        let o = Tensor::cat(observed[c..c + k].to_vec(), 0);
-        recon_dyn = recon_dyn + mse(model.decode_with_noise(z, g), o).mul_scalar(k as f64);
-    }
-    let recon_dyn = recon_dyn.div_scalar(n as f64);
-
-    // Rest state: the encoder maps rest frames to z0 and one step from (z0, 0) stays there.
+    let rollout = roll_out(model, batch, &mu, &mu_dot, horizon);
+    let dyn_loss = rollout.latent.clone();
+    let recon_dyn = decode_rollout(model, rollout, g_dyn);
     let steady = match rest {
-        Some(r) if w.lam_steady > 0.0 => {
-            let [br, _, _, _] = r.images.dims();
-            let (mu_r, _) = model.encoder.forward(r.images.clone());
-            let z0b = z0.clone().expand([br, l]);
-            let (z1, zd1) = model.dynamics.step(
-                z0b.clone(),
-                Tensor::zeros([br, l], &device),
-                r.inputs.clone(),
-            );
-            (mse(mu_r, z0b.clone()) + mse(z1, z0b) + zd1.mul_scalar(dt).powi_scalar(2).mean())
-                .div_scalar(2.0)
-        }
-        _ => zero(),
+        Some(r) if w.lam_steady > 0.0 => steady_loss(model, r, &z0),
+        _ => zero(&device),
     };
-
-    // Attention terms (ABCD).
-    let (mut consistency, mut coupling) = (zero(), zero());
-    if let Some(abcd) = &model.abcd {
-        if w.lam_attn > 0.0 || w.lam_attn_pos > 0.0 {
-            let (attn, attn_dot) = abcd.attention_with_tangent(mu.clone(), mu_dot.clone());
-            if w.lam_attn > 0.0 {
-                let speed = batch.images_dot.clone().powi_scalar(2).sum_dim(1).sqrt(); // (B, 1, H, W)
-                let max = speed.clone().max().add_scalar(1e-8).reshape([1, 1, 1, 1]);
-                let weight = (speed / max).neg().add_scalar(1.0);
-                consistency = (attn_dot.clone().abs() * weight).mean();
-            }
-            if w.lam_attn_pos > 0.0 && abcd.config().dims_per_map == 2 {
-                coupling = coupling_loss(abcd, mu.clone(), mu_dot.clone(), attn, attn_dot);
-            }
+    let (consistency, coupling) = match model.decoder.abcd() {
+        Some(abcd) if w.lam_attn > 0.0 || w.lam_attn_pos > 0.0 => {
+            attention_losses(abcd, batch, &mu, &mu_dot, w)
         }
-    }
+        _ => (zero(&device), zero(&device)),
+    };
 
     let total = recon_static.clone()
         + kl.clone().mul_scalar(w.beta)
@@ -267,6 +174,135 @@ pub fn losses(
             coupling,
         ],
     }
+}
+
+fn zero(device: &Device) -> Tensor<1> {
+    Tensor::zeros([1], device)
+}
+
+/// KL of the encoder's posterior to `N(z0, I)` with the VON's learned rest `z0` detached,
+/// else to `N(0, I)`.
+fn kl_to_rest(model: &LatentModel, mu: &Tensor<2>, logvar: &Tensor<2>, z0: &Tensor<2>) -> Tensor<1> {
+    let learn_rest = matches!(
+        model.config().dynamics,
+        DynamicsConfig::Oscillator {
+            learn_rest: true,
+            ..
+        }
+    );
+    let centre = if learn_rest {
+        z0.clone().detach()
+    } else {
+        z0.zeros_like()
+    };
+    (logvar.clone().add_scalar(1.0) - (mu.clone() - centre).powi_scalar(2) - logvar.clone().exp())
+        .mean()
+        .mul_scalar(-0.5)
+}
+
+/// A multi-step rollout from every frame of a batch that has `n` successors.
+struct Rollout {
+    /// Latent loss: positions and `dt`-scaled velocities against the encoded successors,
+    /// mean over the steps.
+    latent: Tensor<1>,
+    /// Predicted latents after each step, `(B - n, L)` each.
+    predicted: Vec<Tensor<2>>,
+    /// The observed successor frames, `(B - n, C, H, W)` each.
+    observed: Vec<Tensor<4>>,
+    /// Batch size `B`.
+    batch: usize,
+}
+
+/// Rolls the dynamics out `min(horizon, B - 1)` steps from each start frame, driven by the
+/// recorded inputs.
+fn roll_out(model: &LatentModel, batch: &Batch, mu: &Tensor<2>, mu_dot: &Tensor<2>, horizon: usize) -> Rollout {
+    let dt = model.config().dt;
+    let [b, _, _, _] = batch.images.dims();
+    let n = horizon.min(b - 1).max(1);
+    let s = b - n;
+    let (mut z, mut zd) = (mu.clone().narrow(0, 0, s), mu_dot.clone().narrow(0, 0, s));
+    let mut latent = zero(&mu.device());
+    let mut predicted = Vec::with_capacity(n);
+    let mut observed = Vec::with_capacity(n);
+    for k in 1..=n {
+        let u = batch.inputs.clone().narrow(0, k - 1, s);
+        let (zn, zdn) = model.dynamics.step(z, zd, u);
+        latent = latent
+            + mse(zn.clone(), mu.clone().narrow(0, k, s))
+            + mse(
+                zdn.clone().mul_scalar(dt),
+                mu_dot.clone().narrow(0, k, s).mul_scalar(dt),
+            );
+        predicted.push(zn.clone());
+        observed.push(batch.images.clone().narrow(0, k, s));
+        z = zn;
+        zd = zdn;
+    }
+    Rollout {
+        latent: latent.div_scalar(n as f64),
+        predicted,
+        observed,
+        batch: b,
+    }
+}
+
+/// Image loss of the decoded rollout, mean over the steps. Decoded in chunks of about one
+/// batch: a single decode of all n (B - n) latents builds intermediates of hundreds of MB,
+/// which costs more in page faults than it saves.
+fn decode_rollout(model: &LatentModel, r: Rollout, gumbel: Option<Tensor<3>>) -> Tensor<1> {
+    let n = r.predicted.len();
+    let s = r.batch - n;
+    let chunk = (r.batch / s).max(1);
+    let chunks = n.div_ceil(chunk);
+    let noise: Vec<Option<Tensor<3>>> = match gumbel {
+        Some(g) => (0..chunks)
+            .map(|c| Some(g.clone().narrow(0, c * chunk * s, chunk.min(n - c * chunk) * s)))
+            .collect(),
+        None => vec![None; chunks],
+    };
+    let mut recon = zero(&r.latent.device());
+    for (c, g) in (0..n).step_by(chunk).zip(noise) {
+        let k = chunk.min(n - c);
+        let z = Tensor::cat(r.predicted[c..c + k].to_vec(), 0);
+        let o = Tensor::cat(r.observed[c..c + k].to_vec(), 0);
+        recon = recon + mse(model.decode_with_noise(z, g), o).mul_scalar(k as f64);
+    }
+    recon.div_scalar(n as f64)
+}
+
+/// Rest state: the encoder maps rest frames to z0 and one step from (z0, 0) stays there.
+fn steady_loss(model: &LatentModel, rest: &Batch, z0: &Tensor<2>) -> Tensor<1> {
+    let dt = model.config().dt;
+    let l = model.config().latent_dim;
+    let [br, _, _, _] = rest.images.dims();
+    let (mu_r, _) = model.encoder.forward(rest.images.clone());
+    let z0b = z0.clone().expand([br, l]);
+    let (z1, zd1) = model.dynamics.step(
+        z0b.clone(),
+        Tensor::zeros([br, l], &z0.device()),
+        rest.inputs.clone(),
+    );
+    (mse(mu_r, z0b.clone()) + mse(z1, z0b) + zd1.mul_scalar(dt).powi_scalar(2).mean())
+        .div_scalar(2.0)
+}
+
+/// The ABCD's attention terms: consistency (`|d attention/dt|` where the image does not
+/// move) and, for 2-D nodes, the coupling of node and attention-centre radial velocities.
+fn attention_losses(abcd: &Abcd, batch: &Batch, mu: &Tensor<2>, mu_dot: &Tensor<2>, w: &LossWeights) -> (Tensor<1>, Tensor<1>) {
+    let device = mu.device();
+    let (attn, attn_dot) = abcd.attention_with_tangent(mu.clone(), mu_dot.clone());
+    let mut consistency = zero(&device);
+    if w.lam_attn > 0.0 {
+        let speed = batch.images_dot.clone().powi_scalar(2).sum_dim(1).sqrt(); // (B, 1, H, W)
+        let max = speed.clone().max().add_scalar(1e-8).reshape([1, 1, 1, 1]);
+        let weight = (speed / max).neg().add_scalar(1.0);
+        consistency = (attn_dot.clone().abs() * weight).mean();
+    }
+    let mut coupling = zero(&device);
+    if w.lam_attn_pos > 0.0 && abcd.config().dims_per_map == 2 {
+        coupling = coupling_loss(abcd, mu.clone(), mu_dot.clone(), attn, attn_dot);
+    }
+    (consistency, coupling)
 }
 
 /// Relative radial velocity of every node pair, normalised by the pair's mean speed and

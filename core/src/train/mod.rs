@@ -59,11 +59,11 @@ pub enum TrainError {
     /// The loss became NaN or infinite.
     #[error("training diverged: loss {loss} at epoch {epoch}, step {step}")]
     Diverged {
-        /// Epoch.
+        /// Zero-based epoch of the bad loss.
         epoch: usize,
-        /// Step.
+        /// Global optimiser step of the bad loss.
         step: usize,
-        /// The loss.
+        /// The non-finite total loss.
         loss: f64,
     },
 }

@@ -40,7 +40,7 @@ pub struct EpochRecord {
 /// Progress of one optimiser step, for progress bars.
 #[derive(Clone, Copy, Debug)]
 pub struct StepInfo {
-    /// Epoch.
+    /// Zero-based epoch.
     pub epoch: usize,
     /// Batch within the epoch.
     pub batch: usize,
@@ -177,28 +177,14 @@ impl Trainer {
         history: Vec<EpochRecord>,
     ) -> Self {
         let model = model.map(&mut StableIds(0));
-        let decoder_ids = match (&model.deconv, &model.abcd) {
-            (Some(d), _) => ids(d),
-            (_, Some(a)) => ids(a),
-            _ => Vec::new(),
-        };
+        let decoder_ids = ids(&model.decoder);
+        // The oscillator's log scales get no weight decay (the authors' parameter groups).
         let scale_ids = match model.dynamics.oscillator() {
-            Some(o) => {
-                let mut v = Vec::new();
-                for p in [
-                    Some(&o.m_scale),
-                    Some(&o.k_scale),
-                    o.d_scale.as_ref(),
-                    o.alpha.as_ref(),
-                    o.beta.as_ref(),
-                ]
+            Some(o) => [&o.m_scale, &o.k_scale]
                 .into_iter()
-                .flatten()
-                {
-                    v.push((p.id, 1));
-                }
-                v
-            }
+                .chain(o.damping.scales())
+                .map(|p| (p.id, 1))
+                .collect(),
             None => Vec::new(),
         };
         let other_ids = ids(&model)
@@ -535,13 +521,13 @@ impl Trainer {
         }
         let state: State =
             serde_json::from_slice(parts[0]).map_err(|e| bad(format!("state: {e}")))?;
-        if let Some(want) = expected {
-            if state.train.name != want {
-                return Err(bad(format!(
-                    "the checkpoint is from preset `{}`, not `{want}`; use another --out directory or the same preset",
-                    state.train.name
-                )));
-            }
+        if let Some(want) = expected
+            && state.train.name != want
+        {
+            return Err(bad(format!(
+                "the checkpoint is from preset `{}`, not `{want}`; use another --out directory or the same preset",
+                state.train.name
+            )));
         }
         let model = load_model(parts[1], device)?;
         let mut t = Self::assemble(

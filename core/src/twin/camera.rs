@@ -35,7 +35,7 @@ pub struct CameraParams {
     pub ring_half_width: f64,
     /// Brightness of the tube's centre line.
     pub tube_brightness: f32,
-    /// Brightness of the ring.
+    /// Brightness of the dark ring at the segment joint, 0..1.
     pub ring_brightness: f32,
     /// Mean background brightness.
     pub background: f32,

@@ -181,9 +181,9 @@ mod tests {
         // except where linear segments change (bounded by range / 0.25 s).
         let max_jump: f64 = 0.86 / 0.25 * 0.02 + 1e-9;
         for w in u.windows(2) {
-            for c in 0..4 {
+            for (before, after) in w[0].iter().zip(&w[1]) {
                 assert!(
-                    (w[1][c] - w[0][c]).abs()
+                    (after - before).abs()
                         <= max_jump.max(0.86 * std::f64::consts::PI * 2.0 * 0.02)
                 );
             }

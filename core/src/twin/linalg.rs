@@ -38,7 +38,7 @@ impl SpdSolver {
             for k in 0..j {
                 d -= a[j * n + k] * a[j * n + k];
             }
-            if !(d > 0.0) || !d.is_finite() {
+            if d <= 0.0 || !d.is_finite() {
                 return Err(NotPositiveDefinite);
             }
             let d = d.sqrt();

@@ -47,7 +47,7 @@ pub const FRAME_DT: f64 = 0.02;
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TwinConfig {
-    /// The rod.
+    /// Geometry, mass, stiffness and actuation of the rod.
     pub rod: RodParams,
     /// The pressure loops.
     pub pressure: PressureParams,
@@ -244,7 +244,7 @@ impl Twin {
         &self.valves
     }
 
-    /// The camera.
+    /// The camera that renders the frames.
     pub fn camera(&self) -> &Camera {
         &self.camera
     }

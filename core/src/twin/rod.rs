@@ -371,7 +371,7 @@ impl Rod {
 
     /// Advances the rod by `dt` seconds (one implicit step; use at most a few ms).
     pub fn step(&mut self, dt: f64) {
-        if !(dt > 0.0) || !self.solve_increment(dt) {
+        if dt.is_nan() || dt <= 0.0 || !self.solve_increment(dt) {
             // A non-positive step, or a singular system (impossible for a positive mass
             // matrix): keep the state rather than produce NaN.
             return;

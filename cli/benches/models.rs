@@ -6,28 +6,15 @@
 
 use std::path::PathBuf;
 use std::process::Command;
-use std::time::Instant;
 
 use burn::prelude::*;
 use scr_core::data::{ArrayData, NpzReader, NpzWriter};
 use scr_core::model::{LatentModel, ModelConfig, RandomInit, Recorder, params::tensor};
 use scr_core::twin::{Twin, TwinConfig};
 
-/// Median wall time in ms of `f`, over at least 10 runs and 1 s.
-fn timed(mut f: impl FnMut()) -> f64 {
-    for _ in 0..3 {
-        f();
-    }
-    let mut times = Vec::new();
-    let start = Instant::now();
-    while start.elapsed().as_secs_f64() < 1.0 || times.len() < 10 {
-        let t = Instant::now();
-        f();
-        times.push(t.elapsed().as_secs_f64() * 1e3);
-    }
-    times.sort_by(f64::total_cmp);
-    times[times.len() / 2]
-}
+#[path = "../../bench/timed.rs"]
+mod timed;
+use timed::timed;
 
 fn main() {
     let device = Device::flex();

@@ -4,6 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod common;
+use common::python;
+
 fn scr(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_scr"))
         .args(args)
@@ -18,20 +21,6 @@ fn root() -> PathBuf {
         .to_path_buf()
 }
 
-/// The Python with numpy: $SCR_PYTHON, else the project's .venv (the README's test command
-/// creates it).
-fn python() -> PathBuf {
-    if let Ok(p) = std::env::var("SCR_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let venv = root().join(".venv/bin/python");
-    assert!(
-        venv.exists(),
-        "no Python with numpy: set SCR_PYTHON or create {} (see README: the test command does it)",
-        venv.display()
-    );
-    venv
-}
 
 fn numpy_check(args: &[&str]) {
     let script = root().join("tests/python/check_recording.py");

@@ -4,9 +4,8 @@
 
 mod common;
 
-use std::path::Path;
 
-use common::{fails, ok, s, scr};
+use common::{fails, ok, python, s, scr};
 use std::process::Command;
 
 
@@ -285,18 +284,6 @@ fn bad_inputs_are_refused_before_training() {
     assert!(!out.join("checkpoint.scrckpt").exists());
 }
 
-/// The Python with numpy: $SCR_PYTHON, else the project's .venv (./test.sh creates it).
-fn python() -> std::path::PathBuf {
-    if let Ok(p) = std::env::var("SCR_PYTHON") {
-        return p.into();
-    }
-    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
-    assert!(
-        venv.exists(),
-        "no Python with numpy: set SCR_PYTHON or run ./test.sh once"
-    );
-    venv
-}
 
 #[test]
 fn trains_on_a_recording_written_by_numpy_in_the_authors_layout() {

@@ -542,3 +542,32 @@ fn other_resolutions_and_channel_counts_work() {
         }
     }
 }
+
+/// The shipped models were written by earlier versions (model file version 1, the presets of
+/// their day): each still loads, carries exactly its preset's architecture, decodes to
+/// finite images, and survives a save in today's version.
+#[test]
+fn shipped_models_load_and_match_their_presets() {
+    let device = dev();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../static/models");
+    let mut files: Vec<_> = std::fs::read_dir(&root).unwrap().chain(std::fs::read_dir(root.join("ablations")).unwrap())
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "scrmodel"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 6, "{files:?}");
+    for path in files {
+        let bytes = std::fs::read(&path).unwrap();
+        let model = load_model(&bytes, &device).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let mut cfg = model.config().clone();
+        assert!(cfg.trained.is_some(), "{}", path.display());
+        cfg.trained = None;
+        let preset = ModelConfig::preset(&cfg.name).unwrap();
+        assert_eq!(cfg, preset, "{}", path.display());
+        let z = tensor(noise(20, 5, 1.0), [2, 10], &device);
+        let img = vals(model.decode(z.clone()));
+        assert!(img.iter().all(|v| v.is_finite()), "{}", path.display());
+        let again = load_model(&save_model(&model).unwrap(), &device).unwrap();
+        assert_eq!(vals(again.decode(z)), img, "{}", path.display());
+    }
+}

@@ -34,6 +34,20 @@ pub fn start_from(sh: &Shared, id: u64) -> Result<(), ()> {
     }
 }
 
+/// "save drawing": the canvas as a static target in the library (an empty one is refused).
+fn save_drawing(sh: Shared) {
+    let d = sh.drawing.read_value().clone();
+    if d.is_empty() {
+        sh.say(true, "the drawing is empty: paint the robot's shape first");
+        return;
+    }
+    let label = sh.library.with_untracked(|l| l.fresh_label("drawing"));
+    sh.edit_library(|lib| {
+        lib.add(&label, browser::epoch_ms(), EntryKind::Drawing { shape: [1, d.side, d.side], image: d.pixels.clone() })
+            .map(|_| format!("saved `{label}` (use it as a target in Planning)"))
+    });
+}
+
 /// The drawing panel: canvas, brush and eraser, "save drawing".
 pub fn section(sh: Shared) -> impl IntoView {
     let tool = RwSignal::new(Tool::Brush);
@@ -77,20 +91,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             redraw(&sh);
         }
     };
-    let save = {
-        move |_| {
-            let d = sh.drawing.read_value().clone();
-            if d.is_empty() {
-                sh.say(true, "the drawing is empty: paint the robot's shape first");
-                return;
-            }
-            let label = sh.library.with_untracked(|l| l.fresh_label("drawing"));
-            sh.edit_library(|lib| {
-                lib.add(&label, browser::epoch_ms(), EntryKind::Drawing { shape: [1, d.side, d.side], image: d.pixels.clone() })
-                    .map(|_| format!("saved `{label}` (use it as a target in Planning)"))
-            });
-        }
-    };
+    let save = move |_| save_drawing(sh);
     let library = sh.library;
     let sh_from = sh;
     view! {

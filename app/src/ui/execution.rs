@@ -13,7 +13,7 @@ use super::Shared;
 use crate::browser::{self, Line};
 use crate::address::{self, BridgeAddress, Probe};
 use crate::closed_loop::{LoopStats, PageLoop};
-use crate::execution::{Link, token_from_search};
+use crate::execution::{Link, Session, token_from_search};
 use crate::plot::COLOURS;
 
 fn send(sh: &Shared, text: &str) -> bool {
@@ -232,6 +232,98 @@ fn initial_bridge(sh: Shared, bridge: RwSignal<String>, served: RwSignal<Option<
     });
 }
 
+/// Heartbeats every 250 ms keep the bridge's watchdog from venting while we are in control.
+fn send_heartbeats(sh: Shared) {
+    set_interval(
+        move || {
+            if matches!(sh.session.with_untracked(|s| s.link.clone()), Link::Ready(_)) {
+                let hb = sh.session.try_update(|s| s.heartbeat()).unwrap_or_default();
+                send(&sh, &hb);
+            }
+        },
+        Duration::from_millis(250),
+    );
+}
+
+/// Uploads and executes the current plan, starting the closed loop first when it is ticked
+/// (a loop that cannot start leaves the plan to run open loop, with a notice).
+fn execute_plan(sh: Shared, lp: Loop, closed: bool) {
+    let msgs = sh.plan.with_untracked(|p| {
+        p.as_ref().map(|p| {
+            let id = format!("{}-{}", p.plan.model, (browser::epoch_ms() / 1000.0) as u64);
+            lp.stats.set(None);
+            lp.run.set_value(None);
+            if closed {
+                match start_loop(&sh, p, &id) {
+                    Ok(l) => lp.run.set_value(Some(l)),
+                    Err(e) => sh.say(true, format!("closed loop not started, the plan runs open loop: {e}")),
+                }
+            }
+            sh.session.try_update(|s| s.execute(&p.plan, &id)).unwrap_or_default()
+        })
+    });
+    match msgs {
+        Some(msgs) => {
+            for m in msgs {
+                if !send(&sh, &m) {
+                    return sh.say(true, "not connected to the bridge");
+                }
+            }
+        }
+        None => sh.say(true, "plan first, then execute"),
+    }
+}
+
+/// After a run: steps streamed, why it stopped early, the image MSE to the targets, the
+/// schedule's timing and the link to the bridge's recording.
+fn run_result(sh: Shared, connected: RwSignal<Option<BridgeAddress>>, token: RwSignal<String>) -> impl IntoView {
+    let session = sh.session;
+    view! {
+        <p id="exec-result">{move || session.with(|s| s.result.as_ref().map(|r| {
+            let mse = r.mse.map(|m| format!("image MSE to the targets {m:.3e}")).unwrap_or_else(|| "no camera frames to score".into());
+            let timing = r.timing.map(|t| format!("; schedule p99 {:.3} ms, max {:.3} ms", t.p99_ms, t.max_ms)).unwrap_or_default();
+            let aborted = r.aborted.as_ref().map(|a| format!(" — stopped early: {a}")).unwrap_or_default();
+            view! {
+                <span>{format!("{} steps streamed{aborted}; {mse}{timing}. ", r.steps)}</span>
+                <a id="recording-link" href=connected.with_untracked(|a| a.as_ref().map(|a| a.recording_url(&r.recording_id, &token.get_untracked())).unwrap_or_default())>{format!("recording {}", r.recording_id)}</a>
+            }
+        }))}</p>
+    }
+}
+
+/// What the connection is: closed, connecting, or connected in a role to which rig.
+fn link_status(s: &Session) -> String {
+    match &s.link {
+        Link::Closed => "not connected".to_string(),
+        Link::Connecting => "connecting…".to_string(),
+        Link::Ready(role) => match &s.rig {
+            Some(r) => format!("connected ({role:?}); rig {} ({}) {:?}", r.kind, r.firmware, r.state).to_lowercase(),
+            None => format!("connected ({role:?})"),
+        },
+    }
+}
+
+/// With a token in the URL, connects once, as soon as the bridge to use is known.
+fn connect_when_known(
+    sh: Shared,
+    bridge: RwSignal<String>,
+    served: RwSignal<Option<bool>>,
+    token: RwSignal<String>,
+    connected: RwSignal<Option<BridgeAddress>>,
+    lp: Loop,
+) {
+    Effect::new(move |done: Option<bool>| {
+        if done == Some(true) || served.get().is_none() {
+            return done.unwrap_or(false);
+        }
+        let b = bridge.get_untracked();
+        if !b.is_empty() {
+            connect(&sh, &b, &token.get_untracked(), connected, lp);
+        }
+        true
+    });
+}
+
 /// The execution panel: bridge and token, rig status, execute and abort, telemetry and the run's result.
 pub fn section(sh: Shared) -> impl IntoView {
     let (search, origin) = browser::location();
@@ -245,30 +337,9 @@ pub fn section(sh: Shared) -> impl IntoView {
     initial_bridge(sh, bridge, served);
     let session = sh.session;
     let plan = sh.plan;
-    // Heartbeats keep the bridge's watchdog from venting while we are in control.
-    {
-        set_interval(
-            move || {
-                if matches!(sh.session.with_untracked(|s| s.link.clone()), Link::Ready(_)) {
-                    let hb = sh.session.try_update(|s| s.heartbeat()).unwrap_or_default();
-                    send(&sh, &hb);
-                }
-            },
-            Duration::from_millis(250),
-        );
-    }
-    // With a token in the URL, connect as soon as the bridge to use is known.
+    send_heartbeats(sh);
     if !token.get_untracked().is_empty() {
-        Effect::new(move |done: Option<bool>| {
-            if done == Some(true) || served.get().is_none() {
-                return done.unwrap_or(false);
-            }
-            let b = bridge.get_untracked();
-            if !b.is_empty() {
-                connect(&sh, &b, &token.get_untracked(), connected, lp);
-            }
-            true
-        });
+        connect_when_known(sh, bridge, served, token, connected, lp);
     }
     let connect_click = {
         let origin = origin.clone();
@@ -285,50 +356,14 @@ pub fn section(sh: Shared) -> impl IntoView {
             "No bridge serves this page: the simulator, library, drawing and planning work here without one. To execute a plan on a rig, start the bridge on the lab PC with `scr-bridge --allow-origin {origin}` and open this page with ?bridge=ws://HOST:8080&token=TOKEN (or fill in both fields)."
         ))
     };
-    let execute = {
-        move |_| {
-            let msgs = sh.plan.with_untracked(|p| {
-                p.as_ref().map(|p| {
-                    let id = format!("{}-{}", p.plan.model, (browser::epoch_ms() / 1000.0) as u64);
-                    lp.stats.set(None);
-                    lp.run.set_value(None);
-                    if closed.get_untracked() {
-                        match start_loop(&sh, p, &id) {
-                            Ok(l) => lp.run.set_value(Some(l)),
-                            Err(e) => sh.say(true, format!("closed loop not started, the plan runs open loop: {e}")),
-                        }
-                    }
-                    sh.session.try_update(|s| s.execute(&p.plan, &id)).unwrap_or_default()
-                })
-            });
-            match msgs {
-                Some(msgs) => {
-                    for m in msgs {
-                        if !send(&sh, &m) {
-                            return sh.say(true, "not connected to the bridge");
-                        }
-                    }
-                }
-                None => sh.say(true, "plan first, then execute"),
-            }
-        }
-    };
+    let execute = move |_| execute_plan(sh, lp, closed.get_untracked());
     let abort = {
         move |_| {
             let msg = sh.session.with_untracked(|s| s.abort());
             send(&sh, &msg);
         }
     };
-    let link_text = move || {
-        session.with(|s| match &s.link {
-            Link::Closed => "not connected".to_string(),
-            Link::Connecting => "connecting…".to_string(),
-            Link::Ready(role) => match &s.rig {
-                Some(r) => format!("connected ({role:?}); rig {} ({}) {:?}", r.kind, r.firmware, r.state).to_lowercase(),
-                None => format!("connected ({role:?})"),
-            },
-        })
-    };
+    let link_text = move || session.with(link_status);
     let ready = move || session.with(|s| matches!(s.link, Link::Ready(_)));
 
     view! {
@@ -361,15 +396,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <figure><canvas id="exec-predicted" class="view" width="192" height="192"></canvas><figcaption>"predicted"</figcaption></figure>
             </div>
             <canvas id="exec-pressures" class="plot" width="640" height="160"></canvas>
-            <p id="exec-result">{move || session.with(|s| s.result.as_ref().map(|r| {
-                let mse = r.mse.map(|m| format!("image MSE to the targets {m:.3e}")).unwrap_or_else(|| "no camera frames to score".into());
-                let timing = r.timing.map(|t| format!("; schedule p99 {:.3} ms, max {:.3} ms", t.p99_ms, t.max_ms)).unwrap_or_default();
-                let aborted = r.aborted.as_ref().map(|a| format!(" — stopped early: {a}")).unwrap_or_default();
-                view! {
-                    <span>{format!("{} steps streamed{aborted}; {mse}{timing}. ", r.steps)}</span>
-                    <a id="recording-link" href=connected.with_untracked(|a| a.as_ref().map(|a| a.recording_url(&r.recording_id, &token.get_untracked())).unwrap_or_default())>{format!("recording {}", r.recording_id)}</a>
-                }
-            }))}</p>
+            {run_result(sh, connected, token)}
         </section>
     }
 }

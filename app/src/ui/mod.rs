@@ -428,9 +428,9 @@ fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
     request_animation_frame(move || frame(sh, t, carry, counted));
 }
 
-/// The page.
-#[component]
-pub fn App() -> impl IntoView {
+/// The page's state at start: the stored library (or an empty one and a notice when it
+/// cannot be read), the twin's rest frame, nothing loaded yet.
+fn initial_state() -> Shared {
     let (library, library_ok) = match browser::load_library() {
         Ok(l) => (l, true),
         Err(e) => {
@@ -439,7 +439,7 @@ pub fn App() -> impl IntoView {
         }
     };
     let rest = rest_image();
-    let sh = Shared {
+    Shared {
         sim: StoredValue::new_local(Vec::new()),
         bytes: StoredValue::new(HashMap::new()),
         models: RwSignal::new(Vec::new()),
@@ -481,47 +481,52 @@ pub fn App() -> impl IntoView {
         choice: StoredValue::new(Choice::Auto),
         backends: RwSignal::new(Report::default()),
         busy: StoredValue::new(false),
-    };
+    }
+}
+
+/// Loads the shipped models a visit asks for, then starts the frame loop (or, with
+/// `?bench=`, the frame-rate benchmark).
+async fn start(sh: Shared, set_status: WriteSignal<String>) {
+    let (search, _) = browser::location();
+    let (load, unknown) = crate::shipped::to_load(&search, browser::load_setting(crate::shipped::STORAGE_KEY));
+    if !unknown.is_empty() {
+        sh.say(true, format!("?models= names {} that is not shipped (shipped: {})", unknown.join(", "), SHIPPED.join(", ")));
+    }
+    let mut errors = Vec::new();
+    for name in &load {
+        if let Err(e) = sh.load_shipped(name).await {
+            errors.push(e);
+        }
+    }
+    for m in sh.sim.read_value().iter() {
+        sh.draw_model(m);
+    }
+    let n = sh.sim.read_value().len();
+    set_status.set(if errors.is_empty() {
+        format!("{n} models running in wasm")
+    } else {
+        format!("loaded {n} models; {}", crate::shipped::fetch_failure(&errors, load.len()))
+    });
+    if let Some(which) = scr_core::query::param(&search, "bench") {
+        choose_live_backend(sh).await;
+        crate::fps_bench::benchmark(sh, &which).await;
+    } else {
+        let t = browser::now_ms();
+        frame(sh, t, 0.0, (0, t));
+        choose_live_backend(sh).await;
+    }
+}
+
+/// The page.
+#[component]
+pub fn App() -> impl IntoView {
+    let sh = initial_state();
     match backend::choice_from_search(&browser::location().0) {
         Ok(c) => sh.choice.set_value(c),
         Err(e) => sh.say(true, e),
     }
     let (status, set_status) = signal(String::from("loading the shipped models…"));
-
-    // Load the shipped models, then start the frame loop (or the benchmark).
-    {
-        leptos::task::spawn_local(async move {
-            let (search, _) = browser::location();
-            let (load, unknown) = crate::shipped::to_load(&search, browser::load_setting(crate::shipped::STORAGE_KEY));
-            if !unknown.is_empty() {
-                sh.say(true, format!("?models= names {} that is not shipped (shipped: {})", unknown.join(", "), SHIPPED.join(", ")));
-            }
-            let mut errors = Vec::new();
-            for name in &load {
-                if let Err(e) = sh.load_shipped(name).await {
-                    errors.push(e);
-                }
-            }
-            for m in sh.sim.read_value().iter() {
-                sh.draw_model(m);
-            }
-            let n = sh.sim.read_value().len();
-            set_status.set(if errors.is_empty() {
-                format!("{n} models running in wasm")
-            } else {
-                format!("loaded {n} models; {}", crate::shipped::fetch_failure(&errors, load.len()))
-            });
-            if let Some(which) = scr_core::query::param(&search, "bench") {
-                choose_live_backend(sh).await;
-                crate::fps_bench::benchmark(sh, &which).await;
-            } else {
-                let t = browser::now_ms();
-                frame(sh, t, 0.0, (0, t));
-                choose_live_backend(sh).await;
-            }
-        });
-    }
-
+    leptos::task::spawn_local(start(sh, set_status));
     let notice = sh.notice;
     view! {
         <main>

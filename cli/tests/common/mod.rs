@@ -1,7 +1,7 @@
 //! Helpers of the CLI's end-to-end tests: run `scr`, expect success or a named failure.
 #![allow(dead_code)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// Runs `scr` with `args`.
@@ -26,4 +26,18 @@ pub fn fails(out: &Output, needle: &str) {
 /// A path as a flag value.
 pub fn s(p: &Path) -> &str {
     p.to_str().unwrap()
+}
+
+/// The Python with numpy: $SCR_PYTHON, else the project's .venv (`./test.sh` creates it).
+pub fn python() -> PathBuf {
+    if let Ok(p) = std::env::var("SCR_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    assert!(
+        venv.exists(),
+        "no Python with numpy: set SCR_PYTHON or create {} (./test.sh does it)",
+        venv.display()
+    );
+    venv
 }

@@ -189,81 +189,9 @@ pub struct TrainedStats {
 impl ModelConfig {
     /// One of [`PRESETS`] for the two-segment robot (grayscale 32x32, L = 10, 4 inputs, 50 Hz).
     pub fn preset(name: &str) -> Result<Self, ModelError> {
-        let gelu_b = |hidden: Vec<usize>| InputMap::Mlp {
-            hidden,
-            activation: Activation::Gelu,
-        };
-        let lrelu_b = InputMap::Mlp {
-            hidden: vec![32, 32],
-            activation: Activation::LeakyRelu { slope: 0.01 },
-        };
-        let abcd = |background_logit: f64, dims_per_map: usize| {
-            DecoderConfig::Abcd(AbcdConfig {
-                feature_dim: 8,
-                background_logit,
-                dims_per_map,
-                attention_hidden: vec![128, 64, 64],
-                decoder_hidden: vec![64, 64, 64],
-                gumbel_noise: 0.0,
-            })
-        };
-        let koopman = DynamicsConfig::Koopman {
-            input_map: gelu_b(vec![32, 16]),
-        };
-        let mlp = DynamicsConfig::Mlp {
-            hidden: vec![24, 24],
-            activation: Activation::Gelu,
-            input_map: gelu_b(vec![32, 16]),
-        };
-        let osc =
-            |node_dim, damping, integrator, learn_rest, input_map| DynamicsConfig::Oscillator {
-                node_dim,
-                damping,
-                integrator,
-                learn_rest,
-                input_map,
-            };
-        let von = |damping, integrator, input_map| osc(2, damping, integrator, true, input_map);
-        let (decoder, dynamics) = match name {
-            "koopman" => (DecoderConfig::Deconv, koopman),
-            "koopman_abcd" => (abcd(3.0, 1), koopman),
-            "mlp" => (DecoderConfig::Deconv, mlp),
-            "mlp_abcd" => (abcd(3.0, 1), mlp),
-            "oscillator" => (
-                DecoderConfig::Deconv,
-                osc(
-                    1,
-                    Damping::Full,
-                    Integrator::ImplicitDamping,
-                    false,
-                    lrelu_b.clone(),
-                ),
-            ),
-            // Ablations 2-5 change only training settings (loss weights, beta, rest loss,
-            // single-step loss); their architecture is the VON's.
-            "von" | "von_ablation2" | "von_ablation3" | "von_ablation4" | "von_ablation5" => (
-                abcd(1.0, 2),
-                von(Damping::Full, Integrator::ImplicitDamping, lrelu_b),
-            ),
-            "von_ablation1" => (
-                abcd(1.0, 2),
-                von(Damping::Full, Integrator::ImplicitDamping, InputMap::Linear),
-            ),
-            "von_ablation6" => (
-                abcd(1.0, 2),
-                von(Damping::Rayleigh, Integrator::ImplicitDamping, lrelu_b),
-            ),
-            "von_ablation7" => (
-                abcd(1.0, 2),
-                von(Damping::Full, Integrator::ExplicitSymplectic, lrelu_b),
-            ),
-            other => {
-                return Err(ModelError::Config(format!(
-                    "unknown preset `{other}`; presets are: {}",
-                    PRESETS.join(", ")
-                )));
-            }
-        };
+        let (decoder, dynamics) = preset_parts(name).ok_or_else(|| {
+            ModelError::Config(format!("unknown preset `{name}`; presets are: {}", PRESETS.join(", ")))
+        })?;
         let cfg = Self {
             version: CONFIG_VERSION,
             name: name.to_owned(),
@@ -449,6 +377,63 @@ impl ModelConfig {
             DecoderConfig::Deconv => None,
         }
     }
+}
+
+/// The decoder and dynamics of a preset (the authors' widths and activations).
+fn preset_parts(name: &str) -> Option<(DecoderConfig, DynamicsConfig)> {
+    let gelu_b = || InputMap::Mlp {
+        hidden: vec![32, 16],
+        activation: Activation::Gelu,
+    };
+    let lrelu_b = || InputMap::Mlp {
+        hidden: vec![32, 32],
+        activation: Activation::LeakyRelu { slope: 0.01 },
+    };
+    let koopman = || DynamicsConfig::Koopman { input_map: gelu_b() };
+    let mlp = || DynamicsConfig::Mlp {
+        hidden: vec![24, 24],
+        activation: Activation::Gelu,
+        input_map: gelu_b(),
+    };
+    let osc = |node_dim, damping, integrator, learn_rest, input_map| DynamicsConfig::Oscillator {
+        node_dim,
+        damping,
+        integrator,
+        learn_rest,
+        input_map,
+    };
+    let von = |damping, integrator, input_map| (abcd(1.0, 2), osc(2, damping, integrator, true, input_map));
+    Some(match name {
+        "koopman" => (DecoderConfig::Deconv, koopman()),
+        "koopman_abcd" => (abcd(3.0, 1), koopman()),
+        "mlp" => (DecoderConfig::Deconv, mlp()),
+        "mlp_abcd" => (abcd(3.0, 1), mlp()),
+        "oscillator" => (
+            DecoderConfig::Deconv,
+            osc(1, Damping::Full, Integrator::ImplicitDamping, false, lrelu_b()),
+        ),
+        // Ablations 2-5 change only training settings (loss weights, beta, rest loss,
+        // single-step loss); their architecture is the VON's.
+        "von" | "von_ablation2" | "von_ablation3" | "von_ablation4" | "von_ablation5" => {
+            von(Damping::Full, Integrator::ImplicitDamping, lrelu_b())
+        }
+        "von_ablation1" => von(Damping::Full, Integrator::ImplicitDamping, InputMap::Linear),
+        "von_ablation6" => von(Damping::Rayleigh, Integrator::ImplicitDamping, lrelu_b()),
+        "von_ablation7" => von(Damping::Full, Integrator::ExplicitSymplectic, lrelu_b()),
+        _ => return None,
+    })
+}
+
+/// The authors' ABCD: 8 features per map, attention MLP 128-64-64, decoder MLP 64-64-64.
+fn abcd(background_logit: f64, dims_per_map: usize) -> DecoderConfig {
+    DecoderConfig::Abcd(AbcdConfig {
+        feature_dim: 8,
+        background_logit,
+        dims_per_map,
+        attention_hidden: vec![128, 64, 64],
+        decoder_hidden: vec![64, 64, 64],
+        gumbel_noise: 0.0,
+    })
 }
 
 /// A config error naming its field.

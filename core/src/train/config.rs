@@ -113,10 +113,7 @@ impl TrainConfig {
     /// protocol, at 175 epochs): a shorter one (12 epochs, the autoencoder phase 5) left the
     /// first ablation on the mean-image plateau (static reconstruction 1.15e-2 at epoch 7).
     pub fn preset(name: &str) -> Result<(Self, ModelConfig), TrainError> {
-        let (model, profile) = match name.split_once('@') {
-            Some((m, p)) => (m, p),
-            None => (name, "cpu"),
-        };
+        let (model, profile) = name.split_once('@').unwrap_or((name, "cpu"));
         let model_cfg = ModelConfig::preset(model).map_err(|_| {
             TrainError::Config(format!(
                 "unknown training preset `{name}`; use <model>[@cpu|@paper|@tiny] with <model> one of: {}",
@@ -134,49 +131,29 @@ impl TrainConfig {
             }
         };
         let abcd = matches!(model_cfg.decoder, DecoderConfig::Abcd(_));
-        let von = matches!(
-            model_cfg.dynamics,
-            DynamicsConfig::Oscillator { node_dim: 2, .. }
-        ) && abcd;
-        let ablation = model.starts_with("von_ablation");
-        let mut weights = LossWeights {
-            beta: 1e-4,
-            lam_o: 1.0,
-            lam_z: 1.0,
-            lam_steady: 1.0,
-            lam_attn: if von {
-                0.005
-            } else if abcd {
-                0.01
-            } else {
-                0.0
-            },
-            lam_attn_pos: if von { 0.01 } else { 0.0 },
-        };
-        let mut single_step = false;
-        match model {
-            "von_ablation2" => {
-                weights.lam_o = 10.0;
-                weights.lam_z = 0.1;
-            }
-            "von_ablation3" => weights.beta = 0.01,
-            "von_ablation4" => weights.lam_steady = 0.0,
-            "von_ablation5" => single_step = true,
-            _ => {}
+        let mut cfg = Self::paper(model, profile, loss_weights(model, &model_cfg));
+        profile.compress(&mut cfg, abcd);
+        if model == "von_ablation5" {
+            // Ablation 5: single-step training only.
+            cfg.horizon_schedule = vec![[0, 1]];
         }
-        let mut cfg = Self {
+        cfg.validate()?;
+        Ok((cfg, model_cfg))
+    }
+
+    /// The paper's protocol for `model` (500 epochs, ablations 175).
+    fn paper(model: &str, profile: Profile, weights: LossWeights) -> Self {
+        let profile_name = match profile {
+            Profile::Cpu => "cpu",
+            Profile::Paper => "paper",
+            Profile::Tiny => "tiny",
+        };
+        Self {
             version: TRAIN_CONFIG_VERSION,
-            name: format!(
-                "{model}@{}",
-                match profile {
-                    Profile::Cpu => "cpu",
-                    Profile::Paper => "paper",
-                    Profile::Tiny => "tiny",
-                }
-            ),
+            name: format!("{model}@{profile_name}"),
             model_preset: model.to_owned(),
             profile,
-            epochs: if ablation { 175 } else { 500 },
+            epochs: if model.starts_with("von_ablation") { 175 } else { 500 },
             batch_size: 32,
             batch_stride: 1,
             max_batches: 0,
@@ -192,43 +169,7 @@ impl TrainConfig {
             rest_batch: 32,
             checkpoint_every: 10,
             seed: 0,
-        };
-        match profile {
-            Profile::Paper => {}
-            Profile::Cpu => {
-                // Plain decoders step in ~0.2 s, ABCD models in ~1.0 s at horizon 10 (batch 32,
-                // 2 cores): the ABCD models visit two thirds as many batches per epoch.
-                cfg.batch_stride = if abcd { 12 } else { 8 };
-                cfg.epochs = 20;
-                // The ABCD models first learn the autoencoder at H = 1: measured on the twin,
-                // the ABCD sits at the mean-image MSE (1.15e-2) for about 550 steps before its
-                // attention localises the robot (PyTorch on the same losses does the same);
-                // multi-step losses on still-poor predictions, started earlier, hold the
-                // decoder on the mean image (a VON run stayed there for 1300 steps).
-                cfg.horizon_schedule = if abcd {
-                    vec![[0, 1], [8, 3], [10, 5], [12, 10]]
-                } else {
-                    vec![[0, 1], [2, 3], [4, 5], [6, 10]]
-                };
-                cfg.warmup_epochs = 1;
-                cfg.decay_every = if abcd { 16 } else { 12 };
-                cfg.checkpoint_every = 1;
-            }
-            Profile::Tiny => {
-                cfg.epochs = 3;
-                cfg.batch_stride = 1;
-                cfg.max_batches = 2;
-                cfg.horizon_schedule = vec![[0, 1], [1, 3], [2, 5]];
-                cfg.warmup_epochs = 1;
-                cfg.decay_every = 2;
-                cfg.checkpoint_every = 1;
-            }
         }
-        if single_step {
-            cfg.horizon_schedule = vec![[0, 1]];
-        }
-        cfg.validate()?;
-        Ok((cfg, model_cfg))
     }
 
     /// The multi-step horizon at `epoch`.
@@ -332,6 +273,75 @@ impl TrainConfig {
             return bad("checkpoint_every", "must be > 0".into());
         }
         Ok(())
+    }
+}
+
+/// The paper's loss weights for `model` (attention terms for ABCD models, the coupling term
+/// for the VON), with the ablations' changes (ablations 1, 6 and 7 change the model, 5 the
+/// horizon).
+fn loss_weights(model: &str, cfg: &ModelConfig) -> LossWeights {
+    let abcd = matches!(cfg.decoder, DecoderConfig::Abcd(_));
+    let von = abcd && matches!(cfg.dynamics, DynamicsConfig::Oscillator { node_dim: 2, .. });
+    let mut w = LossWeights {
+        beta: 1e-4,
+        lam_o: 1.0,
+        lam_z: 1.0,
+        lam_steady: 1.0,
+        lam_attn: if von {
+            0.005
+        } else if abcd {
+            0.01
+        } else {
+            0.0
+        },
+        lam_attn_pos: if von { 0.01 } else { 0.0 },
+    };
+    match model {
+        "von_ablation2" => {
+            w.lam_o = 10.0;
+            w.lam_z = 0.1;
+        }
+        "von_ablation3" => w.beta = 0.01,
+        "von_ablation4" => w.lam_steady = 0.0,
+        _ => {}
+    }
+    w
+}
+
+impl Profile {
+    /// Compresses the paper's protocol to this profile's budget (`@paper` keeps it).
+    fn compress(self, cfg: &mut TrainConfig, abcd: bool) {
+        match self {
+            Profile::Paper => {}
+            Profile::Cpu => {
+                // Plain decoders step in ~0.2 s, ABCD models in ~1.0 s at horizon 10 (batch 32,
+                // 2 cores): the ABCD models visit two thirds as many batches per epoch.
+                cfg.batch_stride = if abcd { 12 } else { 8 };
+                cfg.epochs = 20;
+                // The ABCD models first learn the autoencoder at H = 1: measured on the twin,
+                // the ABCD sits at the mean-image MSE (1.15e-2) for about 550 steps before its
+                // attention localises the robot (PyTorch on the same losses does the same);
+                // multi-step losses on still-poor predictions, started earlier, hold the
+                // decoder on the mean image (a VON run stayed there for 1300 steps).
+                cfg.horizon_schedule = if abcd {
+                    vec![[0, 1], [8, 3], [10, 5], [12, 10]]
+                } else {
+                    vec![[0, 1], [2, 3], [4, 5], [6, 10]]
+                };
+                cfg.warmup_epochs = 1;
+                cfg.decay_every = if abcd { 16 } else { 12 };
+                cfg.checkpoint_every = 1;
+            }
+            Profile::Tiny => {
+                cfg.epochs = 3;
+                cfg.batch_stride = 1;
+                cfg.max_batches = 2;
+                cfg.horizon_schedule = vec![[0, 1], [1, 3], [2, 5]];
+                cfg.warmup_epochs = 1;
+                cfg.decay_every = 2;
+                cfg.checkpoint_every = 1;
+            }
+        }
     }
 }
 

@@ -259,49 +259,68 @@ impl Camera {
     /// row-major `resolution x resolution`. `backbone` runs from the base to the tip (world
     /// metres); `ring_arc_length` is the arc length of the segment joint from the base.
     pub fn render_f32(&mut self, backbone: &[[f64; 2]], ring_arc_length: f64, out: &mut Vec<f32>) {
-        let r = self.params.resolution;
-        let ss = self.params.supersampling;
-        let side = r * ss;
         out.clear();
         out.extend_from_slice(&self.scene);
         if backbone.len() < 2 {
             return;
         }
-        let px_per_m = r as f64 / self.params.view_width;
-        let rad = self.tube_radius_px();
-        let rad2 = (rad * rad) as f32;
         let mut pts = std::mem::take(&mut self.pts);
         pts.clear();
         pts.extend(backbone.iter().map(|&p| self.project(p)));
-        // Union bounding box in subsample units.
+        if let Some(area) = self.tube_area(&pts) {
+            self.nearest_backbone(&pts, &area);
+            self.shade(&area, ring_arc_length, out);
+        }
+        self.pts = pts;
+    }
+
+    /// A pixel coordinate as a subsample index, clamped to the image.
+    fn to_sub(&self, v: f64) -> usize {
+        let ss = self.params.supersampling;
+        ((v * ss as f64).floor().max(0.0) as usize).min(self.params.resolution * ss)
+    }
+
+    /// The subsamples the tube can cover: the backbone's bounding box grown by its radius
+    /// (`None` when that is outside the image).
+    fn tube_area(&self, pts: &[[f64; 2]]) -> Option<SubArea> {
+        let rad = self.tube_radius_px();
+        let inv_ss = 1.0 / self.params.supersampling as f64;
         let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for p in &pts {
+        for p in pts {
             x0 = x0.min(p[0]);
             y0 = y0.min(p[1]);
             x1 = x1.max(p[0]);
             y1 = y1.max(p[1]);
         }
-        let to_sub = |v: f64| ((v * ss as f64).floor().max(0.0) as usize).min(side);
-        let bx0 = to_sub(x0 - rad - 1.0);
-        let by0 = to_sub(y0 - rad - 1.0);
-        let bx1 = to_sub(x1 + rad + 1.0 + 1.0 / ss as f64);
-        let by1 = to_sub(y1 + rad + 1.0 + 1.0 / ss as f64);
-        if bx0 >= bx1 || by0 >= by1 {
-            self.pts = pts;
-            return;
-        }
-        for y in by0..by1 {
-            self.best_d2[y * side + bx0..y * side + bx1].fill(f32::INFINITY);
+        let area = SubArea {
+            x0: self.to_sub(x0 - rad - 1.0),
+            y0: self.to_sub(y0 - rad - 1.0),
+            x1: self.to_sub(x1 + rad + 1.0 + inv_ss),
+            y1: self.to_sub(y1 + rad + 1.0 + inv_ss),
+        };
+        (area.x0 < area.x1 && area.y0 < area.y1).then_some(area)
+    }
+
+    /// For every subsample of `area` within the tube's radius of the backbone polyline `pts`
+    /// (pixels): the squared distance to the nearest segment and the arc length there (m),
+    /// in `best_d2` / `best_s`.
+    fn nearest_backbone(&mut self, pts: &[[f64; 2]], area: &SubArea) {
+        let side = self.params.resolution * self.params.supersampling;
+        let px_per_m = self.params.resolution as f64 / self.params.view_width;
+        let rad = self.tube_radius_px();
+        let rad2 = (rad * rad) as f32;
+        let inv_ss = 1.0 / self.params.supersampling as f64;
+        for y in area.y0..area.y1 {
+            self.best_d2[y * side + area.x0..y * side + area.x1].fill(f32::INFINITY);
         }
         let mut arc = 0.0;
-        let inv_ss = 1.0 / ss as f64;
         for w in pts.windows(2) {
             let (a, b) = (w[0], w[1]);
             let seg_len_px = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
-            let sx0 = to_sub(a[0].min(b[0]) - rad).max(bx0);
-            let sy0 = to_sub(a[1].min(b[1]) - rad).max(by0);
-            let sx1 = to_sub(a[0].max(b[0]) + rad + inv_ss).min(bx1);
-            let sy1 = to_sub(a[1].max(b[1]) + rad + inv_ss).min(by1);
+            let sx0 = self.to_sub(a[0].min(b[0]) - rad).max(area.x0);
+            let sy0 = self.to_sub(a[1].min(b[1]) - rad).max(area.y0);
+            let sx1 = self.to_sub(a[0].max(b[0]) + rad + inv_ss).min(area.x1);
+            let sy1 = self.to_sub(a[1].max(b[1]) + rad + inv_ss).min(area.y1);
             let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
             let len2 = ex * ex + ey * ey;
             let inv_len2 = if len2 > 0.0 { 1.0 / len2 } else { 0.0 };
@@ -322,20 +341,28 @@ impl Camera {
             }
             arc += seg_len_px;
         }
-        self.pts = pts;
+    }
+
+    /// Averages the covered subsamples of each pixel of `area` over the scene: cylindrical
+    /// shading across the tube, the dark ring around `ring_arc_length`.
+    fn shade(&self, area: &SubArea, ring_arc_length: f64, out: &mut [f32]) {
         let p = &self.params;
+        let (r, ss) = (p.resolution, p.supersampling);
+        let side = r * ss;
+        let rad = self.tube_radius_px();
+        let rad2 = (rad * rad) as f32;
         let ring = ring_arc_length as f32;
         let ring_hw = p.ring_half_width as f32;
         let inv_rad2 = 1.0 / rad2;
         let inv_n = 1.0 / (ss * ss) as f32;
-        let (cx0, cx1) = (bx0 / ss, bx1.div_ceil(ss).min(r));
-        let (cy0, cy1) = (by0 / ss, by1.div_ceil(ss).min(r));
+        let (cx0, cx1) = (area.x0 / ss, area.x1.div_ceil(ss).min(r));
+        let (cy0, cy1) = (area.y0 / ss, area.y1.div_ceil(ss).min(r));
         for row in cy0..cy1 {
-            let sy_lo = (row * ss).max(by0);
-            let sy_hi = ((row + 1) * ss).min(by1);
+            let sy_lo = (row * ss).max(area.y0);
+            let sy_hi = ((row + 1) * ss).min(area.y1);
             for col in cx0..cx1 {
-                let sx_lo = (col * ss).max(bx0);
-                let sx_hi = ((col + 1) * ss).min(bx1);
+                let sx_lo = (col * ss).max(area.x0);
+                let sx_hi = ((col + 1) * ss).min(area.x1);
                 let mut hits = 0u32;
                 let mut shade = 0.0f32;
                 for sy in sy_lo..sy_hi {
@@ -412,6 +439,14 @@ fn point_segment_distance(q: [f64; 2], a: [f64; 2], b: [f64; 2]) -> (f64, f64) {
     };
     let (dx, dy) = (wx - t * ex, wy - t * ey);
     ((dx * dx + dy * dy).sqrt(), t)
+}
+
+/// A rectangle of subsamples, `[x0, x1) x [y0, y1)`.
+struct SubArea {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
 }
 
 #[cfg(test)]

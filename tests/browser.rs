@@ -311,7 +311,7 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     slider_moves(&b, "von", Duration::from_secs(30)).await?;
     b.screenshot("10-webgpu-live").await?;
     stage("10-webgpu-live");
-    // Pause the live view: its WebGPU frames keep the page's thread busy (see the README on
+    // Pause the live view: its WebGPU frames keep the page's thread busy (see docs/app.md on
     // the cost of browser calls in the WebGPU build), which delays every WebDriver command.
     b.click("run").await?;
     b.click("save-von").await?;

@@ -85,7 +85,7 @@ pub fn upscale_nearest(rgba: &[u8], side: usize, w: usize, h: usize) -> Vec<u8> 
 
 /// Draws `side x side` RGBA pixels scaled to fill canvas `id` (nearest neighbour), scaled here
 /// and put with one `putImageData` (three calls into the browser instead of eight with a
-/// scratch canvas and `drawImage`; each call costs, see the README on the WebGPU build).
+/// scratch canvas and `drawImage`; each call costs, see the WebGPU build in docs/app.md).
 pub fn put_image(id: &str, rgba: &[u8], side: u32) {
     let Some((ctx, w, h)) = context(id) else {
         return;

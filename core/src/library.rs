@@ -333,6 +333,25 @@ impl Library {
         Ok(id)
     }
 
+    /// Renames entry `id` to `label` (trimmed); a blank label, one another entry has, or an
+    /// unknown id is refused with the reason.
+    pub fn rename(&mut self, id: u64, label: &str) -> Result<(), String> {
+        let label = label.trim();
+        if label.is_empty() {
+            return Err("a label cannot be blank".into());
+        }
+        if self.entries.iter().any(|e| e.id != id && e.label == label) {
+            return Err(format!("another entry is already called `{label}`"));
+        }
+        let e = self
+            .entries
+            .iter_mut()
+            .find(|e| e.id == id)
+            .ok_or_else(|| format!("no entry {id}"))?;
+        e.label = label.to_owned();
+        Ok(())
+    }
+
     /// Removes the entry `id` (and the trajectories that use it); false if there was none.
     pub fn remove(&mut self, id: u64) -> bool {
         let before = self.entries.len();
@@ -350,21 +369,32 @@ impl Library {
 
     /// Adds every entry of `other` under fresh ids (nothing of this library is replaced),
     /// and its trajectories with their entry ids renumbered (a name already used gets a
-    /// suffix); returns how many entries were added.
+    /// suffix); returns how many entries were added. An entry this library already holds
+    /// (same label, time and content) and a trajectory it already holds are not added again,
+    /// so re-importing an export changes nothing.
     pub fn merge(&mut self, other: Library) -> usize {
-        let n = other.entries.len();
-        let mut renumber = Vec::with_capacity(n);
+        let mut added = 0;
+        let mut renumber = Vec::with_capacity(other.entries.len());
         for mut e in other.entries {
+            let same = |x: &&Entry| x.label == e.label && x.saved_ms == e.saved_ms && x.kind == e.kind;
+            if let Some(existing) = self.entries.iter().find(same) {
+                renumber.push((e.id, existing.id));
+                continue;
+            }
             let id = self.next_id();
             renumber.push((e.id, id));
             e.id = id;
             self.entries.push(e);
+            added += 1;
         }
         for mut t in other.trajectories {
             for item in &mut t.design.items {
                 if let Some(&(_, new)) = renumber.iter().find(|(old, _)| *old == item.entry) {
                     item.entry = new;
                 }
+            }
+            if self.trajectories.contains(&t) {
+                continue;
             }
             let base = t.name.clone();
             let mut k = 2;
@@ -374,7 +404,7 @@ impl Library {
             }
             self.trajectories.push(t);
         }
-        n
+        added
     }
 
     /// A label not yet used: `base`, `base 2`, `base 3`, ...
@@ -445,6 +475,38 @@ mod tests {
         assert_eq!(mine.entries.len(), 2);
         assert_eq!(mine.fresh_label("mine"), "mine 2");
         assert_eq!(mine.fresh_label("other"), "other");
+    }
+
+    #[test]
+    fn entries_are_renamed_to_unique_non_blank_labels() {
+        let mut lib = Library::new();
+        let a = lib.add("a", 1.0, EntryKind::State(state(0.2))).unwrap();
+        lib.add("b", 2.0, EntryKind::State(state(0.3))).unwrap();
+        lib.rename(a, "  upswing start ").unwrap();
+        assert_eq!(lib.get(a).unwrap().label, "upswing start");
+        assert!(lib.rename(a, " ").unwrap_err().contains("blank"));
+        assert!(lib.rename(a, "b").unwrap_err().contains("already called `b`"));
+        assert!(lib.rename(99, "c").unwrap_err().contains("no entry 99"));
+        lib.rename(a, "upswing start").unwrap();
+        assert_eq!(lib.get(a).unwrap().label, "upswing start");
+    }
+
+    #[test]
+    fn re_importing_an_export_adds_nothing() {
+        let mut lib = Library::new();
+        lib.add("a", 1.0, EntryKind::State(state(0.2))).unwrap();
+        lib.add("b", 2.0, EntryKind::Drawing { shape: [1, 4, 4], image: vec![0.5; 16] }).unwrap();
+        let export = lib.to_json();
+        let mut mine = Library::new();
+        mine.add("mine", 3.0, EntryKind::State(state(0.1))).unwrap();
+        assert_eq!(mine.merge(Library::from_json(&export).unwrap()), 2);
+        assert_eq!(mine.merge(Library::from_json(&export).unwrap()), 0);
+        assert_eq!(mine.entries.len(), 3);
+        // The same label with other content is another entry.
+        let mut changed = Library::from_json(&export).unwrap();
+        changed.entries[0].saved_ms = 9.0;
+        assert_eq!(mine.merge(changed), 1);
+        assert_eq!(mine.entries.len(), 4);
     }
 
     #[test]

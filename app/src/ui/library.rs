@@ -94,13 +94,14 @@ fn import_file(sh: Shared, ev: leptos::ev::Event) {
     });
 }
 
-/// What an entry's row says about it: model and pressures (flagged when extrapolated).
+/// What an entry's row says about it: model and pressures, flagged when outside the loaded
+/// models' training range (tracked: the flag follows the range as the models load).
 fn entry_detail(sh: Shared, kind: &EntryKind) -> String {
     match kind {
         EntryKind::State(s) => {
             let p: Vec<f64> = s.pressures.iter().map(|&v| v as f64).collect();
             let kpa: Vec<String> = p.iter().map(|&v| format!("{:.0}", units::kpa(v))).collect();
-            let extra = !units::extrapolated(&p, &sh.range.get_untracked()).is_empty();
+            let extra = !units::extrapolated(&p, &sh.range.get()).is_empty();
             format!("{}, {} kPa{}", s.model, kpa.join("/"), if extra { ", extrapolated" } else { "" })
         }
         EntryKind::Drawing { .. } => "drawing (static target)".to_string(),
@@ -114,6 +115,7 @@ fn entry_detail(sh: Shared, kind: &EntryKind) -> String {
 /// One saved state or drawing with its thumbnail and buttons.
 fn entry_row(sh: Shared, e: crate::library::Entry) -> impl IntoView {
     let id = e.id;
+    let kind = e.kind.clone();
     let target = move |_| {
         sh.design.update(|d| d.items.push(DesignItem { entry: id, time_s: None }));
         sh.say(false, "added to the targets (see Planning)");
@@ -129,13 +131,23 @@ fn entry_row(sh: Shared, e: crate::library::Entry) -> impl IntoView {
         <li class="entry">
             <canvas id=format!("thumb-{}", e.id) width="64" height="64"></canvas>
             <span class="label">{e.label.clone()}</span>
-            <small>{entry_detail(sh, &e.kind)}</small>
+            <small>{move || entry_detail(sh, &kind)}</small>
             <button on:click=move |_| load_entry(sh, id)>"load"</button>
             <button class="use-target" on:click=target>"use as target"</button>
             <button on:click=draw_from>"draw from"</button>
+            <button class="rename" on:click=move |_| rename_entry(sh, id)>"rename"</button>
             <button class="delete" on:click=delete>"delete"</button>
         </li>
     }
+}
+
+/// "rename": asks for the new label (refused when blank or taken, with the reason).
+fn rename_entry(sh: Shared, id: u64) {
+    let old = sh.library.with_untracked(|l| l.get(id).map(|e| e.label.clone())).unwrap_or_default();
+    let Some(new) = web_sys::window().and_then(|w| w.prompt_with_message_and_default("new label", &old).ok().flatten()) else {
+        return;
+    };
+    sh.edit_library(|lib| lib.rename(id, &new).map(|_| format!("renamed `{old}` to `{}`", new.trim())));
 }
 
 /// "load": a state into its model and the sliders, a drawing into the canvas, a recorded

@@ -160,7 +160,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <button disabled=move || actuator.with(|a| a.is_none()) on:click=move |_| actuator.set(None)>"clear"</button>
             </div>
             {target_list(sh)}
-            <p class="legend">{move || if design.with(|d| d.items.is_empty()) { "No targets yet: save states in the simulator or drawings, then \"use as target\"." } else if dynamic() { "Dynamic: rest → targets in order → rest; times (s) are optional (default: evenly spaced)." } else { "Setpoints: each target is held, then the robot returns to rest." }}</p>
+            <p class="legend">{move || if design.with(|d| d.items.is_empty()) { "No targets yet: save states in the simulator or drawings, then \"use as target\"." } else if dynamic() { "Dynamic: rest → targets in order → rest; times (s) are optional (default: evenly spaced)." } else { "Setpoints: each target is held, then the robot returns to rest (setpoint_normal and setpoint_extrapolated plan alike: they name the paper's two target sets, inside and outside the training pressures)." }}</p>
             <div class="buttons">
                 <button id="plan-start" disabled=move || progress.get().is_some() on:click=start>"plan"</button>
                 <button id="plan-cancel" disabled=move || progress.get().is_none() on:click=cancel>"cancel"</button>

@@ -72,7 +72,7 @@ impl Default for TrackerConfig {
             iterations: 40,
             learning_rate: 0.05,
             // Measured on the twin (VON, setpoint and dynamic sets, default / payload /
-            // slow-controller twins; README, issue 17): correcting the model state from the
+            // slow-controller twins; docs/planning.md, issue 17): correcting the model state from the
             // camera made every case worse (1.2-2.3x the open-loop MSE at 0.2-1.0), the
             // disturbance alone helped, most with these values (0.71-0.84x).
             state_gain: 0.0,

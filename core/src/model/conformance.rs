@@ -1,5 +1,5 @@
 //! Conformance against reference outputs computed with the authors' PyTorch code
-//! (`reference_outputs.npz`, see the reference README): decoded images, attention and
+//! (`reference_outputs.npz` beside each checkpoint in `tests/fixtures/torch/`): decoded images, attention and
 //! background maps, encoder mean and log-variance, the JVP latent velocity, one dynamics step,
 //! and a 50-step rollout with its decoded frames.
 //!

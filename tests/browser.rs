@@ -96,6 +96,11 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
     b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
     b.wait_text("plan-targets", Duration::from_secs(5), |t| t.contains("von state")).await?;
+    // Renamed in the library (the prompt answered by script): the row and the targets follow.
+    b.js("window.prompt = () => 'von bent'; document.querySelector('#library .rename').click();", vec![]).await?;
+    b.wait_text("plan-targets", Duration::from_secs(5), |t| t.contains("von bent")).await?;
+    notice(&b, "renamed `von state` to `von bent`").await?;
+    assert!(b.text("library").await.contains("von bent"));
 
     // An empty drawing is refused; a painted one is saved.
     b.click("draw-clear").await?;

@@ -125,8 +125,11 @@ pub fn run_job(
             )
         })?;
     let dynamics = FlatDynamics::from_model(model).map_err(|e| e.to_string())?;
+    // Through a controller model, path-tracking plans keep each waypoint a little longer
+    // (`ControlSettings::through_actuator` says why).
+    let settings = if job.actuator.is_some() { job.settings.clone().through_actuator() } else { job.settings.clone() };
     let request = PlanRequest {
-        settings: job.settings.clone(),
+        settings,
         targets,
         rest,
         rest_pressure: job.rest_pressure.clone(),

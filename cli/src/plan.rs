@@ -139,6 +139,10 @@ impl TargetImages {
             };
             targets.push(target_from_observation(model, img, neighbours, &device).with_context(|| format!("target {k}"))?);
         }
+        let actuator = args.actuator.as_deref().map(|p| read_actuator(p, cfg.actuation_dim)).transpose()?;
+        // Through a controller model, path-tracking plans keep each waypoint a little longer
+        // (`ControlSettings::through_actuator` says why).
+        let settings = if actuator.is_some() { settings.through_actuator() } else { settings };
         Ok(PlanRequest {
             settings,
             targets,
@@ -151,7 +155,7 @@ impl TargetImages {
             model: cfg.name.clone(),
             rig_max_pressure: TwinConfig::default().pressure.max_pressure,
             rig_max_step_change: (args.max_step_change > 0.0).then_some(args.max_step_change),
-            actuator: args.actuator.as_deref().map(|p| read_actuator(p, cfg.actuation_dim)).transpose()?,
+            actuator,
         })
     }
 }

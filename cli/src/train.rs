@@ -375,9 +375,10 @@ fn run_epochs(trainer: &mut Trainer, inputs: &Inputs, run: &RunDir, max_now: Opt
     Ok(())
 }
 
-/// Evaluates the trained model on the plain device, records the statistics in it, saves it.
-fn finish(trainer: &Trainer, inputs: &Inputs, run: &RunDir, base: &Device) -> anyhow::Result<()> {
-    let model = trainer.inference_model(base)?;
+/// Evaluates the trained model on the CPU (where `evaluate` builds its inputs, whatever the
+/// training backend), records the statistics in it, saves it.
+fn finish(trainer: &Trainer, inputs: &Inputs, run: &RunDir) -> anyhow::Result<()> {
+    let model = trainer.inference_model(&Device::flex())?;
     let (eval_data, eval_range) = inputs.validation();
     let report = evaluate(&model, eval_data, eval_range, inputs.static_set.as_ref(), &EvalSettings::default())?;
     print_report(&report);
@@ -398,8 +399,7 @@ fn finish(trainer: &Trainer, inputs: &Inputs, run: &RunDir, base: &Device) -> an
 pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     keep_freed_memory();
     let (cfg, model_cfg) = settings(&args)?;
-    let base = device(args.backend)?;
-    let ad = base.clone().autodiff();
+    let ad = device(args.backend)?.autodiff();
     let inputs = Inputs::load(&args, &cfg, &model_cfg)?;
     let run = RunDir::create(&args.out)?;
     let mut trainer = open_trainer(&args, &run, &cfg, &model_cfg, &ad)?;
@@ -417,7 +417,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     tracing::info!("trained {} in {secs:.0} s", trainer.config.name);
-    finish(&trainer, &inputs, &run, &base)
+    finish(&trainer, &inputs, &run)
 }
 
 /// `scr eval-model`.

@@ -130,7 +130,8 @@ fn entry_row(sh: Shared, e: crate::library::Entry) -> impl IntoView {
     view! {
         <li class="entry">
             <canvas id=format!("thumb-{}", e.id) width="64" height="64"></canvas>
-            <span class="label">{e.label.clone()}</span>
+            // Tracked: a renamed entry keeps its row (keyed by id), its label follows.
+            <span class="label">{move || sh.library.with(|l| l.get(id).map(|e| e.label.clone()).unwrap_or_default())}</span>
             <small>{move || entry_detail(sh, &kind)}</small>
             <button on:click=move |_| load_entry(sh, id)>"load"</button>
             <button class="use-target" on:click=target>"use as target"</button>

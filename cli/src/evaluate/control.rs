@@ -310,6 +310,12 @@ fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common) -> 
         let nb = t.neighbours.as_ref().map(|(p, n)| (p.as_slice(), n.as_slice()));
         latent_targets.push(target_from_observation(job.model, &t.image, nb, &device).with_context(|| format!("target {}", k + 1))?);
     }
+    let actuator = common.actuator(cfg.actuation_dim)?;
+    // Through a controller model, path-tracking plans keep each waypoint a little longer
+    // (`ControlSettings::through_actuator` says why).
+    if actuator.is_some() {
+        settings = settings.through_actuator();
+    }
     let request = PlanRequest {
         settings,
         targets: latent_targets,
@@ -319,7 +325,7 @@ fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common) -> 
         model: job.name.to_owned(),
         rig_max_pressure: rig_max,
         rig_max_step_change: Some(limits.max_step_change),
-        actuator: common.actuator(cfg.actuation_dim)?,
+        actuator,
     };
     let dynamics = FlatDynamics::<f32>::from_model(job.model)?;
     let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;

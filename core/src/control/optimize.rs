@@ -82,7 +82,8 @@ pub fn cost_and_gradient(
     let n = 2 * l;
     let w = &settings.weights;
     let steps = settings.steps_of_waypoints(targets.len());
-    let which = assign(&steps, t_len, settings.assignment);
+    // The path's waypoint per state (delayed when planned through an actuator model).
+    let which = assign(&settings.path_steps(&steps), t_len, settings.assignment);
     let inv_s = 1.0 / latent_std as f64;
     let dt = dt as f64;
     let mut terms = CostTerms::default();

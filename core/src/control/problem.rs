@@ -79,6 +79,11 @@ pub struct ControlSettings {
     pub waypoints: usize,
     /// Waypoint assignment.
     pub assignment: Assignment,
+    /// Dynamic plans: the path keeps tracking each waypoint for this many steps after it is
+    /// due before it moves on (0, the paper's cost, unless planned through an actuator
+    /// model: [`ControlSettings::through_actuator`]).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub path_delay_steps: usize,
     /// Weights of the cost terms.
     pub weights: Weights,
     /// Adam, its learning-rate schedule and the pressure bound.
@@ -91,6 +96,10 @@ pub struct ControlSettings {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub waypoint_steps: Option<Vec<usize>>,
 }
+
+/// How long a plan through an actuator model keeps tracking a waypoint after its time,
+/// steps (0.1 s; [`ControlSettings::through_actuator`] says why).
+pub const ACTUATOR_PATH_DELAY_STEPS: usize = 5;
 
 /// The paper's six presets.
 pub const CONTROL_PRESETS: [&str; 6] = [
@@ -180,6 +189,7 @@ impl ControlSettings {
             horizon: row.horizon,
             waypoints: row.waypoints,
             assignment: Assignment::Next,
+            path_delay_steps: 0,
             weights: Weights {
                 path,
                 path_velocity,
@@ -232,6 +242,10 @@ impl ControlSettings {
         if self.horizon < 2 {
             return invalid("horizon", format!("{} must be at least 2", self.horizon));
         }
+        if self.path_delay_steps >= self.horizon {
+            let why = format!("{} steps must be less than the horizon ({})", self.path_delay_steps, self.horizon);
+            return invalid("path_delay_steps", why);
+        }
         if self.waypoints < 2 || self.waypoints > self.horizon {
             let why = format!("{} must be in 2..={} (the horizon)", self.waypoints, self.horizon);
             return invalid("waypoints", why);
@@ -278,6 +292,10 @@ impl OptimiserSettings {
     }
 }
 
+fn is_zero(v: &usize) -> bool {
+    *v == 0
+}
+
 fn invalid(field: &str, why: String) -> Result<(), super::ControlError> {
     Err(super::ControlError::Invalid {
         field: field.into(),
@@ -286,6 +304,30 @@ fn invalid(field: &str, why: String) -> Result<(), super::ControlError> {
 }
 
 impl ControlSettings {
+    /// The settings for a plan optimised through an actuator model: a dynamic plan's path
+    /// keeps tracking each waypoint for [`ACTUATOR_PATH_DELAY_STEPS`] after its time. Why:
+    /// the paper's path cost pulls each state towards the next waypoint as soon as the
+    /// previous one is due, so the model's optimal path leaves every waypoint a few steps
+    /// early. Without an actuator model the pressure controller's lag (on the twin 20 ms dead
+    /// time and an 80 ms time constant: 5 steps) delays the run by about as much, and the
+    /// paper's numbers are measured with that delay. A plan through the controller runs as
+    /// planned and showed the bias (on the twin its executed frames matched the targets best
+    /// 4-5 steps before the waypoint times, and image MSE doubled); delaying the path's
+    /// assignment by the same 5 steps restores the timing. Setpoint plans and waypoint-exact
+    /// plans (path weight 0: upswing) are unchanged.
+    pub fn through_actuator(mut self) -> Self {
+        if !self.setpoint && self.weights.path > 0.0 {
+            self.path_delay_steps = ACTUATOR_PATH_DELAY_STEPS;
+        }
+        self
+    }
+
+    /// The state indices at which the path moves on from each waypoint: the waypoint steps
+    /// delayed by [`Self::path_delay_steps`] (within the horizon).
+    pub fn path_steps(&self, steps: &[usize]) -> Vec<usize> {
+        steps.iter().map(|&s| (s + self.path_delay_steps).min(self.horizon - 1)).collect()
+    }
+
     /// The state indices of `k` waypoints: the user's [`Self::waypoint_steps`] when they are
     /// `k`, else evenly spaced.
     pub fn steps_of_waypoints(&self, k: usize) -> Vec<usize> {
@@ -350,5 +392,28 @@ mod tests {
             s.validate(2.0).unwrap();
         }
         assert!(ControlSettings::preset("wobble").is_err());
+    }
+
+    #[test]
+    fn through_an_actuator_only_path_tracking_plans_delay_their_assignment() {
+        for name in CONTROL_PRESETS {
+            let s = ControlSettings::preset(name).unwrap();
+            let a = s.clone().through_actuator();
+            // Path-tracking dynamic presets: dynamic_normal, dynamic_fast, long (Table I).
+            let path_tracking = matches!(name, "dynamic_normal" | "dynamic_fast" | "long");
+            let want = if path_tracking { ACTUATOR_PATH_DELAY_STEPS } else { 0 };
+            assert_eq!(a.path_delay_steps, want, "{name}");
+            assert_eq!(ControlSettings { path_delay_steps: 0, ..a.clone() }, s, "{name}: nothing else changes");
+            // The delayed path steps stay inside the horizon.
+            let steps = waypoint_steps(s.waypoints, s.horizon);
+            let delayed = a.path_steps(&steps);
+            assert_eq!(delayed[0], want.min(s.horizon - 1));
+            assert_eq!(*delayed.last().unwrap(), s.horizon - 1);
+        }
+        // Assignment through the delayed steps: each waypoint is tracked 2 steps longer.
+        let s = ControlSettings { path_delay_steps: 2, horizon: 9, ..ControlSettings::preset("dynamic_normal").unwrap() };
+        let steps = vec![0, 4, 8];
+        assert_eq!(s.path_steps(&steps), vec![2, 6, 8]);
+        assert_eq!(assign(&s.path_steps(&steps), 9, Assignment::Next), vec![0, 0, 0, 1, 1, 1, 1, 2, 2]);
     }
 }

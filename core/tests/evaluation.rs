@@ -155,17 +155,27 @@ fn target_sets_keep_their_trajectories_through_the_file_and_an_import() {
     let mut mine = Library::new();
     mine.add("mine", 0.0, EntryKind::Drawing { shape: [1, 4, 4], image: vec![0.1; 16] }).unwrap();
     mine.merge(back.clone());
-    mine.merge(back);
-    assert_eq!(mine.trajectories.len(), 2);
+    // The same export again adds nothing (entries and trajectory deduplicated); another
+    // trajectory of the same name is kept under a fresh name.
+    mine.merge(back.clone());
+    assert_eq!((mine.entries.len(), mine.trajectories.len()), (3, 1));
+    let mut other = back;
+    other.trajectories[0].design.items.reverse();
+    mine.merge(other);
+    assert_eq!((mine.entries.len(), mine.trajectories.len()), (3, 2));
     assert_eq!(mine.trajectories[1].name, "t1 2");
     for t in &mine.trajectories {
         assert!(t.design.items.iter().all(|i| mine.get(i.entry).is_some_and(|e| e.label != "mine")));
     }
     Library::from_json(&mine.to_json()).unwrap();
-    // Deleting a target drops the trajectories that used it.
-    let first = mine.trajectories[0].design.items[0].entry;
+    // Deleting a target drops the trajectories that used it (both use `b`), not the others.
+    let mut two = mine.clone();
+    let first = mine.trajectories[0].design.items[1].entry;
     mine.remove(first);
-    assert_eq!(mine.trajectories.len(), 1);
+    assert_eq!(mine.trajectories.len(), 0);
+    let unused = two.entries.iter().find(|e| e.label == "mine").unwrap().id;
+    two.remove(unused);
+    assert_eq!(two.trajectories.len(), 2);
     // A trajectory naming a missing entry, or with a bad preset, is refused by name.
     let mut bad = lib.clone();
     bad.trajectories.push(traj("t2", vec![99]));

@@ -415,5 +415,9 @@ mod tests {
         let steps = vec![0, 4, 8];
         assert_eq!(s.path_steps(&steps), vec![2, 6, 8]);
         assert_eq!(assign(&s.path_steps(&steps), 9, Assignment::Next), vec![0, 0, 0, 1, 1, 1, 1, 2, 2]);
+        // A delay as long as the horizon is refused by name.
+        let long = ControlSettings { path_delay_steps: 200, ..ControlSettings::preset("dynamic_normal").unwrap() };
+        let err = long.validate(2.0).unwrap_err().to_string();
+        assert!(err.contains("path_delay_steps") && err.contains("horizon (200)"), "{err}");
     }
 }

@@ -5,7 +5,7 @@
 
 use scr_core::control::{Plan, evaluation_mse};
 use scr_core::protocol::{
-    ClientMessage, ErrorCode, Limits, RigStatus, Role, RunStart, ServerMessage, Timing, decode_server,
+    CameraLoss, ClientMessage, ErrorCode, Limits, RigStatus, Role, RunStart, ServerMessage, Timing, decode_server,
     encode_client,
 };
 
@@ -39,6 +39,20 @@ pub struct RunResult {
     /// Mean image MSE of the camera frames to the targets over the plan's evaluation steps
     /// that were streamed (None without camera frames).
     pub mse: Option<f64>,
+    /// The camera failed mid-run: from which step the run went on without frames.
+    pub camera_lost: Option<CameraLoss>,
+}
+
+impl RunResult {
+    /// What the camera did, for the run summary: nothing to say when it kept up.
+    pub fn camera_note(&self) -> Option<String> {
+        self.camera_lost.as_ref().map(|c| {
+            format!(
+                "camera lost at step {} ({}, {}): the rest ran open loop without frames, and the MSE covers only the frames before",
+                c.step, c.code, c.message
+            )
+        })
+    }
 }
 
 /// The page's view of the bridge.
@@ -198,7 +212,7 @@ impl Session {
                 self.measured[step] = measured;
                 self.frames[step] = frame;
             }
-            ServerMessage::Completed { plan_id, recording_id, steps, aborted, reason, timing } => {
+            ServerMessage::Completed { plan_id, recording_id, steps, aborted, reason, timing, camera_lost } => {
                 let mse = targets.and_then(|(plan, imgs, rest)| self.image_mse(plan, imgs, rest));
                 self.result = Some(RunResult {
                     plan_id,
@@ -207,6 +221,7 @@ impl Session {
                     aborted: aborted.then(|| reason.unwrap_or_else(|| "aborted".into())),
                     timing,
                     mse,
+                    camera_lost,
                 });
             }
             // A closed-loop amendment that came late: the plan ran on unchanged, and the
@@ -311,6 +326,14 @@ mod tests {
         // An aborted run reports why.
         let mut a = Session::new();
         a.handle(r#"{"v":1,"type":"completed","plan_id":"p2","recording_id":"r2","steps":31,"aborted":true,"reason":"controlling client lost"}"#, None).unwrap();
-        assert_eq!(a.result.unwrap().aborted.as_deref(), Some("controlling client lost"));
+        let r = a.result.unwrap();
+        assert_eq!(r.aborted.as_deref(), Some("controlling client lost"));
+        assert_eq!(r.camera_note(), None, "the camera kept up: nothing to say");
+        // A run whose camera failed says from which step it went on without frames.
+        let mut c = Session::new();
+        c.handle(r#"{"v":1,"type":"completed","plan_id":"p3","recording_id":"r3","steps":500,"aborted":false,"camera_lost":{"step":212,"code":"camera_lost","message":"camera lost: no frame for 512ms"}}"#, None).unwrap();
+        let note = c.result.unwrap().camera_note().unwrap();
+        assert!(note.starts_with("camera lost at step 212 (camera_lost, camera lost: no frame for 512ms)"), "{note}");
+        assert!(note.contains("open loop") && note.contains("only the frames before"), "{note}");
     }
 }

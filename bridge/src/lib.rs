@@ -9,10 +9,12 @@
 //! * [`protocol`]: the versioned JSON wire format (in `scr-core`, shared with the app);
 //! * [`safety`]: the one plan check and the rate-limited ramp to rest;
 //! * [`stream`]: the 50 Hz executor on absolute deadlines; [`state`]: what they share;
-//! * [`rig`]: rig drivers behind one trait (twin, serial; the emulator is a binary) and
+//! * [`rig`]: rig drivers behind one trait (twin, serial; the emulator is a binary), with
+//!   [`camera`] sources for rigs without one (V4L2, replay), and
 //!   [`serial`] their framed line protocol; [`recordings`]: every run in the npz layout;
 //! * [`config`]: the settings.
 
+pub mod camera;
 pub mod cmd;
 pub mod config;
 pub mod http;

@@ -6,6 +6,8 @@
 //! scr-bridge                                  # the physics twin, http://127.0.0.1:8080
 //! scr-bridge --rig serial --serial-port /dev/ttyUSB0
 //! scr-bridge --rig emulator                   # the twin behind a pseudo-terminal
+//! scr-bridge --rig serial --serial-port /dev/ttyUSB0 --camera v4l2:/dev/video0 --camera-crop 80,0,480,480
+//! scr-bridge --camera replay:recordings/run.npz  # the twin's pressures, a recording's frames
 //! ```
 
 use std::io::BufRead;
@@ -86,6 +88,71 @@ struct Args {
     /// file overrides only what it names).
     #[arg(long)]
     twin_config: Option<PathBuf>,
+    /// A camera for the rig: `v4l2:/dev/video0` (Linux) or `replay:FILE.npz` (a recording's
+    /// frames, one per step, for tests). Its frames replace the rig's own (the twin's).
+    #[arg(long)]
+    camera: Option<String>,
+    /// The part of the camera image that shows the robot, `X,Y,W,H` in its pixels
+    /// (default: all of it), before the resize to 32x32.
+    #[arg(long)]
+    camera_crop: Option<scr_bridge::camera::Crop>,
+    /// Clockwise rotation after the crop, so the robot's base is at the top: 0, 90, 180 or 270.
+    #[arg(long, default_value_t = 0, value_parser = parse_rotation)]
+    camera_rotate: u16,
+    /// The capture size to ask a V4L2 camera for, `WxH` (the driver picks the nearest).
+    #[arg(long, default_value = "640x480", value_parser = parse_size)]
+    camera_size: (u32, u32),
+    /// The V4L2 pixel format: grey, yuyv, mjpeg or rgb24 (default: the first of these the
+    /// camera offers).
+    #[arg(long, value_parser = parse_pixel_format)]
+    camera_format: Option<scr_bridge::camera::PixelFormat>,
+}
+
+fn parse_rotation(s: &str) -> Result<u16, String> {
+    match s.parse::<u16>() {
+        Ok(d @ (0 | 90 | 180 | 270)) => Ok(d),
+        _ => Err(format!("the rotation is 0, 90, 180 or 270 degrees, got `{s}`")),
+    }
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let bad = || format!("a capture size is WxH in pixels, e.g. 640x480, got `{s}`");
+    let (w, h) = s.split_once('x').ok_or_else(bad)?;
+    match (w.parse::<u32>(), h.parse::<u32>()) {
+        (Ok(w), Ok(h)) if w > 0 && h > 0 => Ok((w, h)),
+        _ => Err(bad()),
+    }
+}
+
+fn parse_pixel_format(s: &str) -> Result<scr_bridge::camera::PixelFormat, String> {
+    use scr_bridge::camera::PixelFormat::*;
+    match s.to_ascii_lowercase().as_str() {
+        "grey" | "gray" => Ok(Grey),
+        "yuyv" => Ok(Yuyv),
+        "mjpeg" | "mjpg" => Ok(Mjpeg),
+        "rgb24" | "rgb" => Ok(Rgb24),
+        _ => Err(format!("the pixel format is grey, yuyv, mjpeg or rgb24, got `{s}`")),
+    }
+}
+
+/// The `--camera` joined to `rig`, or the rig alone.
+fn with_camera(rig: Box<dyn Rig>, args: &Args) -> anyhow::Result<Box<dyn Rig>> {
+    let Some(spec) = &args.camera else {
+        anyhow::ensure!(
+            args.camera_crop.is_none(),
+            "--camera-crop needs --camera (the twin's camera is already 32x32)"
+        );
+        return Ok(rig);
+    };
+    let preprocess = scr_bridge::camera::Preprocess {
+        crop: args.camera_crop,
+        quarter_turns: (args.camera_rotate / 90) as u8,
+        ..Default::default()
+    };
+    let request = scr_bridge::camera::CaptureRequest { size: args.camera_size, format: args.camera_format };
+    let camera = scr_bridge::camera::open(spec, preprocess, request).with_context(|| format!("--camera {spec}"))?;
+    tracing::info!("camera: {}", camera.describe());
+    Ok(Box::new(scr_bridge::rig::camera::CameraRig::new(rig, camera)))
 }
 
 fn twin_config(path: Option<&std::path::Path>) -> anyhow::Result<scr_core::twin::TwinConfig> {
@@ -225,6 +292,7 @@ fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
 
 async fn run(args: Args) -> anyhow::Result<()> {
     let (rig, emulator) = open_rig(&args)?;
+    let rig = with_camera(rig, &args)?;
     let info = rig.info();
     let config = bridge_config(&args, &info)?;
     if !args.static_dir.join("index.html").is_file() {
@@ -235,11 +303,12 @@ async fn run(args: Args) -> anyhow::Result<()> {
     }
     let bridge = Bridge::start(config, rig).await?;
     println!(
-        "scr-bridge: rig {} ({}), {} channels, plans up to {:.2} bar",
+        "scr-bridge: rig {} ({}), {} channels, plans up to {:.2} bar, camera: {}",
         info.kind,
         info.firmware,
         info.channels,
-        info.max_pressure.min(args.max_pressure)
+        info.max_pressure.min(args.max_pressure),
+        info.camera.as_deref().unwrap_or("none")
     );
     println!("open {}", bridge.url());
     use std::io::Write;

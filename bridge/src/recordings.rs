@@ -6,7 +6,10 @@
 //! is the observation after setpoint `k - 1`. `commanded_p*` at frame `k` is the setpoint
 //! sent right after frame `k` was observed (setpoint `k`; the last frame repeats the last
 //! setpoint, after which the rig vents): the convention of `scr record` and of plans, whose
-//! row `k` is sent after state `k`. Rigs without a camera record black frames.
+//! row `k` is sent after state `k`. Rigs without a camera record black frames. Rigs with one
+//! also record `frame_ok` (1 where the frame is the camera's, 0 where it had none: a camera
+//! lost mid-run) and `frame_time` (when each frame was captured, s on the bridge's clock
+//! since the run began; a missing frame gets the time of its step).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -30,6 +33,12 @@ pub struct RunLog {
     commanded: Vec<f64>,
     /// Tip positions while every sample carried one (the twin).
     tips: Option<Vec<f64>>,
+    /// Per frame: whether the camera gave it.
+    frame_ok: Vec<u8>,
+    /// Per frame: its capture time since `start`, s.
+    frame_time: Vec<f64>,
+    /// When the log began (the run's clock origin).
+    start: std::time::Instant,
     frames: usize,
 }
 
@@ -43,18 +52,28 @@ impl RunLog {
             measured: Vec::new(),
             commanded: Vec::new(),
             tips: Some(Vec::new()),
+            frame_ok: Vec::new(),
+            frame_time: Vec::new(),
+            start: std::time::Instant::now(),
             frames: 0,
         }
     }
 
     /// Adds one frame: the setpoint that was sent and what was measured after it.
     pub fn push(&mut self, commanded: &[f64], s: &Sample) {
-        match &s.frame {
-            Some(f) if f.len() == FRAME_SIDE * FRAME_SIDE => self.images.extend_from_slice(f),
-            _ => self
-                .images
-                .extend(std::iter::repeat_n(0u8, FRAME_SIDE * FRAME_SIDE)),
-        }
+        let ok = match &s.frame {
+            Some(f) if f.len() == FRAME_SIDE * FRAME_SIDE => {
+                self.images.extend_from_slice(f);
+                true
+            }
+            _ => {
+                self.images.extend(std::iter::repeat_n(0u8, FRAME_SIDE * FRAME_SIDE));
+                false
+            }
+        };
+        self.frame_ok.push(ok as u8);
+        let taken = s.frame_stamp.filter(|_| ok).unwrap_or_else(std::time::Instant::now);
+        self.frame_time.push(taken.saturating_duration_since(self.start).as_secs_f64());
         let pad = |v: &[f64], n: usize| {
             (0..n)
                 .map(|i| v.get(i).copied().unwrap_or(0.0))
@@ -92,6 +111,11 @@ impl RunLog {
         rec.commanded = Some(commanded);
         rec.tip = self.tips.clone().filter(|t| t.len() == 2 * self.frames && self.frames > 0);
         rec.trajectory_time = Some((0..self.frames).map(|k| k as f64 * self.dt).collect());
+        // Only a rig with a camera (some frame came from it) records when its frames came.
+        if self.frame_ok.contains(&1) {
+            rec.frame_ok = Some(self.frame_ok.clone());
+            rec.frame_time = Some(self.frame_time.clone());
+        }
         Ok(rec)
     }
 }

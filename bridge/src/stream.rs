@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::broadcast;
 
-use crate::protocol::{Limits, RigState, RigStatus, RunStart, ServerMessage, Timing, Violation, encode_server};
+use crate::protocol::{CameraLoss, Limits, RigState, RigStatus, RunStart, ServerMessage, Timing, Violation, encode_server};
 use crate::recordings::{RecordingStore, RunLog};
 use crate::rig::{Rig, RigInfo};
 use crate::safety::{check_plan, ramp_to_rest};
@@ -177,6 +177,7 @@ fn status(info: &RigInfo, state: RigState) -> RigStatus {
         kind: info.kind.clone(),
         firmware: info.firmware.clone(),
         state,
+        camera: info.camera.clone(),
     }
 }
 
@@ -218,6 +219,8 @@ struct Played {
     stop: Option<Stop>,
     /// The last setpoint sent (the ramp starts there).
     last: Vec<f64>,
+    /// The first step without a camera frame, on a rig with a camera.
+    camera_lost: Option<CameraLoss>,
 }
 
 /// The thread's side: owns the rig.
@@ -314,6 +317,7 @@ impl Streamer {
             aborted: reason.is_some(),
             reason,
             timing: timing(&mut played.lateness_ms),
+            camera_lost: played.camera_lost.take(),
         };
         // The rig is ready again before anyone hears that the plan is done.
         self.set_state(if lost { RigState::Disconnected } else { RigState::Idle });
@@ -330,6 +334,7 @@ impl Streamer {
             lateness_ms: Vec::with_capacity(plan.len()),
             stop: None,
             last: self.config.rest.clone(),
+            camera_lost: None,
         };
         let start = Instant::now();
         let mut k = 0;
@@ -347,6 +352,10 @@ impl Streamer {
             let sp = plan[k].clone();
             match self.rig.tick(&sp) {
                 Ok(sample) => {
+                    if let (None, Some(e)) = (&played.camera_lost, &sample.camera_error) {
+                        tracing::warn!("camera lost at step {k}: the run goes on open loop");
+                        played.camera_lost = Some(CameraLoss { step: k, code: e.code().into(), message: e.to_string() });
+                    }
                     let msg = ServerMessage::Telemetry {
                         t: k as f64 * self.config.dt,
                         step: k,

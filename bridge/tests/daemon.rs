@@ -112,6 +112,28 @@ fn bad_flags_fail_clearly() {
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("the rig has 4 pressure channels"), "{}", String::from_utf8_lossy(&out.stderr));
+    // Camera flags: an unknown source, a crop without a camera, a crop that does not fit
+    // the replayed frames, a rotation that is not a quarter turn: each named.
+    let frames = scr_core::data::Frames::gray_u8(2, 48, 64, vec![9u8; 2 * 48 * 64]);
+    let rec = scr_core::data::Recording::new(frames, 4, vec![0.0; 8]).unwrap();
+    let replay = dir.path().join("replay.npz");
+    std::fs::write(&replay, rec.to_npz().unwrap()).unwrap();
+    let replay_arg = format!("replay:{}", replay.display());
+    for (args, want) in [
+        (vec!["--camera", "usb0"], "v4l2:/dev/videoN or replay:FILE.npz"),
+        (vec!["--camera-crop", "0,0,10,10"], "--camera-crop needs --camera"),
+        (vec!["--camera", &replay_arg, "--camera-crop", "0,0,64,64"], "does not fit the 64x48 camera image"),
+        (vec!["--camera", &replay_arg, "--camera-rotate", "45"], "0, 90, 180 or 270"),
+        (vec!["--camera", &replay_arg, "--camera-crop", "1,2,3"], "four numbers"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
+            .args(["--rig", "twin", "--listen", "127.0.0.1:0"])
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(want), "{args:?}: {err}");
+    }
     // A rate limit of NaN, infinity, zero or below is refused (NaN used to turn it off).
     for bad in ["NaN", "inf", "0", "-0.1"] {
         let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))

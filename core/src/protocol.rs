@@ -36,8 +36,11 @@
 //! (the rig waits, vented, until the robot has settled) unless `execute` says
 //! `"start":"current"`.
 //!
-//! With the twin rig, telemetry also carries `"frame"`: the camera image, 1024 uint8 values
-//! (32 x 32, row-major, row 0 at the robot's base). Recordings of executed plans are listed
+//! With a camera (the twin's, or `scr-bridge --camera` on any rig: the rig status names it
+//! in `"camera"`), telemetry also carries `"frame"`: the camera image, 1024 uint8 values
+//! (32 x 32, row-major, row 0 at the robot's base). A camera that fails mid-run leaves the
+//! run going, open loop, with no `"frame"` from then on; `completed` says from which step
+//! (`"camera_lost"`). Recordings of executed plans are listed
 //! at `GET /recordings` (`{"recordings":[id,...]}`) and downloaded at
 //! `GET /recordings/<id>.npz`. The WebSocket is `ws://<host>/ws?token=<token>`: the Origin
 //! (if sent) must be the bridge's own or allowlisted, and the token right, before the upgrade.
@@ -46,6 +49,7 @@
 //! {"v":1,"type":"amended","plan_id":"p1","from_step":120,"steps":122}
 //! {"v":1,"type":"completed","plan_id":"p1","recording_id":"1797000000-0-p1","steps":200,"aborted":false,"timing":{"p50_ms":0.002,"p99_ms":1.1,"max_ms":3.9}}
 //! {"v":1,"type":"completed","plan_id":"p2","recording_id":"1797000060-1-p2","steps":31,"aborted":true,"reason":"controlling client lost"}
+//! {"v":1,"type":"completed","plan_id":"p3","recording_id":"1797000120-2-p3","steps":500,"aborted":false,"camera_lost":{"step":212,"code":"camera_lost","message":"camera lost: no frame for 512ms"}}
 //! {"v":1,"type":"error","code":"bad_token","message":"the access token is wrong"}
 //! ```
 
@@ -179,6 +183,20 @@ pub struct RigStatus {
     pub firmware: String,
     /// Idle, running a plan, or disconnected.
     pub state: RigState,
+    /// The camera, if the rig has one (e.g. `v4l2 /dev/video0 YUYV 640x480`).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub camera: Option<String>,
+}
+
+/// The first step of a run without a camera frame, and why.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CameraLoss {
+    /// The first step whose telemetry (and recording frame) has no camera frame.
+    pub step: usize,
+    /// Stable code: `camera_lost`, `camera_format`, `camera_size`.
+    pub code: String,
+    /// Human-readable detail.
+    pub message: String,
 }
 
 /// One limit violation of a plan.
@@ -315,6 +333,9 @@ pub enum ServerMessage {
         /// How closely the 50 Hz schedule was kept.
         #[serde(skip_serializing_if = "Option::is_none", default)]
         timing: Option<Timing>,
+        /// The camera failed during the run: the run went on open loop from this step.
+        #[serde(skip_serializing_if = "Option::is_none", default)]
+        camera_lost: Option<CameraLoss>,
     },
     /// An `amend` took effect: the running plan now has `steps` steps.
     Amended {
@@ -461,7 +482,7 @@ mod tests {
             .filter_map(|l| l.trim_start().strip_prefix("//! "))
             .filter(|l| l.starts_with("{\"v\""))
             .collect();
-        assert_eq!(examples.len(), 17);
+        assert_eq!(examples.len(), 18);
         for ex in &examples[..9] {
             let msg = decode_client(ex).unwrap_or_else(|e| panic!("{ex}: {e}"));
             assert_eq!(decode_client(&encode_client(&msg)).unwrap(), msg);

@@ -286,3 +286,34 @@ fn static_set_picks_window_means_and_the_closest_frame() {
     let err = derive_static_set(&short_rec, params).unwrap_err();
     assert!(matches!(err, DataError::TooShort(_)), "{err}");
 }
+
+#[test]
+fn camera_frame_flags_and_times_round_trip_and_bad_ones_are_named() {
+    let n = 6;
+    let bytes = npz(n, |w, n| {
+        good_arrays(w, n, "");
+        w.add("frame_ok", &[n], &[1u8, 1, 1, 0, 0, 1]).unwrap();
+        w.add("frame_time", &[n], &[0.0, 0.021, 0.04, 0.06, 0.08, 0.101]).unwrap();
+    });
+    let rec = Recording::from_npz(&bytes).unwrap();
+    assert_eq!(rec.frame_ok.as_deref(), Some(&[1u8, 1, 1, 0, 0, 1][..]));
+    assert_eq!(rec.frame_time.as_ref().unwrap()[5], 0.101);
+    let back = Recording::from_npz(&rec.to_npz().unwrap()).unwrap();
+    assert_eq!(back.frame_ok, rec.frame_ok);
+    assert_eq!(back.frame_time, rec.frame_time);
+    let e = load_err(&npz(n, |w, n| {
+        good_arrays(w, n, "");
+        w.add("frame_ok", &[n], &[1u8, 2, 1, 0, 0, 1]).unwrap();
+    }));
+    assert!(e.contains("frame_ok") && e.contains("frame 1 has 2"), "{e}");
+    let e = load_err(&npz(n, |w, n| {
+        good_arrays(w, n, "");
+        w.add("frame_ok", &[n], &[1.0f64; 6]).unwrap();
+    }));
+    assert!(e.contains("`frame_ok`") && e.contains("uint8"), "{e}");
+    let e = load_err(&npz(n, |w, n| {
+        good_arrays(w, n, "");
+        w.add("frame_time", &[n - 1], &[0.0f64; 5]).unwrap();
+    }));
+    assert!(e.contains("`frame_time`") && e.contains("5"), "{e}");
+}

@@ -283,8 +283,9 @@ fn run_result(sh: Shared, connected: RwSignal<Option<BridgeAddress>>, token: RwS
             let mse = r.mse.map(|m| format!("image MSE to the targets {m:.3e}")).unwrap_or_else(|| "no camera frames to score".into());
             let timing = r.timing.map(|t| format!("; schedule p99 {:.3} ms, max {:.3} ms", t.p99_ms, t.max_ms)).unwrap_or_default();
             let aborted = r.aborted.as_ref().map(|a| format!(" — stopped early: {a}")).unwrap_or_default();
+            let camera = r.camera_note().map(|c| format!(" — {c}")).unwrap_or_default();
             view! {
-                <span>{format!("{} steps streamed{aborted}; {mse}{timing}. ", r.steps)}</span>
+                <span>{format!("{} steps streamed{aborted}{camera}; {mse}{timing}. ", r.steps)}</span>
                 <a id="recording-link" href=connected.with_untracked(|a| a.as_ref().map(|a| a.recording_url(&r.recording_id, &token.get_untracked())).unwrap_or_default())>{format!("recording {}", r.recording_id)}</a>
             }
         }))}</p>
@@ -297,7 +298,10 @@ fn link_status(s: &Session) -> String {
         Link::Closed => "not connected".to_string(),
         Link::Connecting => "connecting…".to_string(),
         Link::Ready(role) => match &s.rig {
-            Some(r) => format!("connected ({role:?}); rig {} ({}) {:?}", r.kind, r.firmware, r.state).to_lowercase(),
+            Some(r) => {
+                let camera = r.camera.as_deref().map(|c| format!(", camera {c}")).unwrap_or_else(|| ", no camera".into());
+                format!("connected ({role:?}); rig {} ({}{camera}) {:?}", r.kind, r.firmware, r.state).to_lowercase()
+            }
             None => format!("connected ({role:?})"),
         },
     }

@@ -1,10 +1,11 @@
 //! Rig drivers behind one trait: the physics twin in-process ([`twin::TwinRig`]) and the
 //! serial pressure controller ([`serial::SerialRig`], also used with the rig emulator behind
-//! a pseudo-terminal).
+//! a pseudo-terminal), either of them with a separate camera ([`camera::CameraRig`]).
 //!
 //! The streaming thread owns the rig and calls [`Rig::tick`] once per 20 ms deadline: the
 //! setpoint goes out and the newest measurement comes back.
 
+pub mod camera;
 pub mod serial;
 pub mod twin;
 
@@ -19,15 +20,21 @@ pub struct RigInfo {
     pub channels: usize,
     /// Valve limit per channel, bar.
     pub max_pressure: f64,
+    /// The camera, if the rig has one (`None` for the serial rig without `--camera`).
+    pub camera: Option<String>,
 }
 
 /// One tick's measurement.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Sample {
     /// Measured chamber pressures, bar.
     pub measured: Vec<f64>,
-    /// The camera frame (32x32 uint8), for the twin.
+    /// The camera frame (32x32 uint8): the twin's, or a separate camera's.
     pub frame: Option<Vec<u8>>,
+    /// When `frame` was captured (the rig's own frames: when it was taken).
+    pub frame_stamp: Option<std::time::Instant>,
+    /// Why a rig that has a camera has no frame this step.
+    pub camera_error: Option<crate::camera::CameraError>,
     /// The true tip position `(x right, y down)`, m: only the twin knows it (recorded as
     /// `tip_xy`, so an evaluation can score tip errors).
     pub tip: Option<[f64; 2]>,

@@ -67,6 +67,7 @@ impl SerialRig {
                             firmware: version,
                             channels,
                             max_pressure: max_mbar as f64 / 1000.0,
+                            camera: None,
                         };
                         return Ok(Self {
                             port,
@@ -187,8 +188,7 @@ impl Rig for SerialRig {
         let measured = self.wait_measurement(self.seq)?;
         Ok(Sample {
             measured,
-            frame: None,
-            tip: None,
+            ..Sample::default()
         })
     }
 
@@ -216,8 +216,7 @@ impl Rig for SerialRig {
         write_frame(&mut self.port, &Frame::Ping { seq: self.seq })?;
         Ok(Sample {
             measured: self.last.clone(),
-            frame: None,
-            tip: None,
+            ..Sample::default()
         })
     }
 }

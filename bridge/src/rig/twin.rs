@@ -45,6 +45,7 @@ impl TwinRig {
                 firmware: "twin-1".into(),
                 channels: 4,
                 max_pressure: max,
+                camera: Some("twin camera 32x32".into()),
             },
         })
     }
@@ -65,7 +66,9 @@ impl TwinRig {
         Sample {
             measured: self.obs.measured.to_vec(),
             frame: Some(self.obs.image.clone()),
+            frame_stamp: Some(Instant::now()),
             tip: Some(self.obs.tip),
+            camera_error: None,
         }
     }
 }

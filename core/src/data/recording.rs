@@ -12,7 +12,10 @@
 //!   59.94 fps, no `trajectory_time`. Pressures are converted to bar on load.
 //! * our extras on top of scr_match2 (all optional): `commanded_p1`..`commanded_pK` float
 //!   `(N,)` commanded pressure in bar, `backbone_xy` float32 `(N, P, 2)` and `tip_xy` float64
-//!   `(N, 2)` ground truth in metres (`x` right, `y` down, base at the origin).
+//!   `(N, 2)` ground truth in metres (`x` right, `y` down, base at the origin); from a
+//!   bridge with a separate camera, `frame_ok` uint8 `(N,)` (1 where the frame is the
+//!   camera's, 0 where it had none) and `frame_time` float64 `(N,)` (capture time, s since
+//!   the run began).
 //!
 //! ```
 //! use scr_core::data::{Frames, Recording};
@@ -220,6 +223,10 @@ pub struct Recording {
     pub backbone: Option<Backbone>,
     /// Ground-truth tip `(N, 2)`, in m.
     pub tip: Option<Vec<f64>>,
+    /// Per frame, 1 where the camera gave it and 0 where it had none (black frame).
+    pub frame_ok: Option<Vec<u8>>,
+    /// Per frame, when it was captured, s since the run began.
+    pub frame_time: Option<Vec<f64>>,
 }
 
 impl Recording {
@@ -239,6 +246,8 @@ impl Recording {
             commanded: None,
             backbone: None,
             tip: None,
+            frame_ok: None,
+            frame_time: None,
         };
         rec.validate()?;
         Ok(rec)
@@ -306,6 +315,14 @@ impl Recording {
         if let Some(t) = &self.tip {
             check_rows("tip_xy", t, n, 2)?;
         }
+        if let Some(ok) = &self.frame_ok
+            && ok.len() != n
+        {
+            return Err(DataError::LengthMismatch { key: "frame_ok".into(), found: ok.len(), expected: n });
+        }
+        if let Some(t) = &self.frame_time {
+            check_rows("frame_time", t, n, 1)?;
+        }
         if !(self.dt.is_finite() && self.dt > 0.0) {
             return Err(DataError::InvalidArgument {
                 name: "dt",
@@ -353,6 +370,11 @@ impl Recording {
             commanded,
             backbone: read_backbone(&mut r, n)?,
             tip: read_tip(&mut r, n)?,
+            frame_ok: read_frame_ok(&mut r, n)?,
+            frame_time: match r.read_optional("frame_time")? {
+                Some(a) => Some(float_column("frame_time", a, n)?),
+                None => None,
+            },
         };
         rec.validate()?;
         Ok(rec)
@@ -393,6 +415,12 @@ impl Recording {
         }
         if let Some(t) = &self.tip {
             w.add("tip_xy", &[n, 2], t)?;
+        }
+        if let Some(ok) = &self.frame_ok {
+            w.add("frame_ok", &[n], ok)?;
+        }
+        if let Some(t) = &self.frame_time {
+            w.add("frame_time", &[n], t)?;
         }
         Ok(w.finish()?)
     }
@@ -596,6 +624,30 @@ fn read_backbone(r: &mut NpzReader, n: usize) -> Result<Option<Backbone>, DataEr
 }
 
 /// The optional ground-truth tip `(N, 2)`.
+/// `frame_ok`: uint8 (or numpy bool written as uint8) `(N,)`, each 0 or 1.
+fn read_frame_ok(r: &mut NpzReader, n: usize) -> Result<Option<Vec<u8>>, DataError> {
+    let Some(a) = r.read_optional("frame_ok")? else {
+        return Ok(None);
+    };
+    if a.shape != [n] {
+        return Err(DataError::WrongShape { key: "frame_ok".into(), found: a.shape, expected: format!("({n},)") });
+    }
+    let ArrayData::U8(v) = a.data else {
+        return Err(DataError::WrongDtype {
+            key: "frame_ok".into(),
+            found: a.data.dtype_name().into(),
+            expected: "uint8".into(),
+        });
+    };
+    if let Some(index) = v.iter().position(|&x| x > 1) {
+        return Err(DataError::InvalidArgument {
+            name: "frame_ok",
+            why: format!("values are 0 or 1, frame {index} has {}", v[index]),
+        });
+    }
+    Ok(Some(v))
+}
+
 fn read_tip(r: &mut NpzReader, n: usize) -> Result<Option<Vec<f64>>, DataError> {
     let Some(a) = r.read_optional("tip_xy")? else {
         return Ok(None);

@@ -133,5 +133,7 @@ pub fn record(
             xy: backbone,
         }),
         tip: Some(tip),
+        frame_ok: None,
+        frame_time: None,
     })
 }

@@ -20,10 +20,17 @@ pub struct LoopStats {
     pub taken: usize,
     /// Amendments that came when their first step was due or past (the plan ran on).
     pub late: usize,
-    /// The last and the largest re-plan time (encode + estimate + optimise), ms.
+    /// The last re-plan time (encode + estimate + optimise), ms.
     pub last_ms: f64,
+    /// The mean re-plan time, ms.
+    pub mean_ms: f64,
     /// The largest re-plan time, ms.
     pub max_ms: f64,
+    /// Answered amendments: from the page's send to the bridge's answer (`amended` or
+    /// `amend_late`), mean and largest, ms.
+    pub round_trip_ms: (f64, f64),
+    /// Amendments answered.
+    pub answered: usize,
     /// The size of the estimated disturbance (latent units): what the camera sees beyond
     /// the model.
     pub disturbance: f32,
@@ -33,8 +40,8 @@ impl LoopStats {
     /// One line for the page.
     pub fn describe(&self) -> String {
         format!(
-            "closed loop: {} re-plans (last {:.1} ms, largest {:.1} ms, against the 20 ms step), {} amendments taken, {} late; disturbance {:.3}",
-            self.replans, self.last_ms, self.max_ms, self.taken, self.late, self.disturbance
+            "closed loop: {} re-plans (mean {:.1} ms, largest {:.1} ms, against the 20 ms step; amend round trip mean {:.1} ms, largest {:.1} ms), {} amendments taken, {} late; disturbance {:.3}",
+            self.replans, self.mean_ms, self.max_ms, self.round_trip_ms.0, self.round_trip_ms.1, self.taken, self.late, self.disturbance
         )
     }
 }
@@ -44,6 +51,8 @@ pub struct PageLoop {
     model: LatentModel,
     tracker: Tracker,
     plan_id: String,
+    /// When each unanswered amendment was sent (the bridge answers them in order).
+    sent_at: std::collections::VecDeque<f64>,
     /// What it did so far.
     pub stats: LoopStats,
 }
@@ -58,7 +67,7 @@ impl PageLoop {
         let latent_std = model.config().trained.as_ref().map_or(1.0, |t| t.latent_std as f32);
         let u_max = limits.max_pressure.iter().copied().fold(f64::INFINITY, f64::min).min(0.9);
         let tracker = Tracker::new(dynamics, plan, &start, latent_std, u_max, Some(limits.max_step_change), config).map_err(|e| e.to_string())?;
-        Ok(Self { model, tracker, plan_id: plan_id.to_owned(), stats: LoopStats::default() })
+        Ok(Self { model, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats: LoopStats::default() })
     }
 
     /// The telemetry frame after step `step` (uint8): the estimate advances and, when a
@@ -80,10 +89,14 @@ impl PageLoop {
         let Some(a) = self.tracker.replan().map_err(|e| e.to_string())? else {
             return Ok(None);
         };
-        let ms = now_ms() - t0;
-        self.stats.replans += 1;
-        self.stats.last_ms = ms;
-        self.stats.max_ms = self.stats.max_ms.max(ms);
+        let now = now_ms();
+        let ms = now - t0;
+        let st = &mut self.stats;
+        st.mean_ms = (st.mean_ms * st.replans as f64 + ms) / (st.replans + 1) as f64;
+        st.replans += 1;
+        st.last_ms = ms;
+        st.max_ms = st.max_ms.max(ms);
+        self.sent_at.push_back(now);
         Ok(Some(encode_client(&ClientMessage::Amend {
             plan_id: self.plan_id.clone(),
             from_step: a.from_step,
@@ -91,12 +104,19 @@ impl PageLoop {
         })))
     }
 
-    /// Counts the bridge's answers to the amendments.
-    pub fn on_reply(&mut self, msg: &ServerMessage) {
+    /// Counts the bridge's answers to the amendments, and times their round trips.
+    pub fn on_reply(&mut self, msg: &ServerMessage, now_ms: &dyn Fn() -> f64) {
         match msg {
             ServerMessage::Amended { plan_id, .. } if *plan_id == self.plan_id => self.stats.taken += 1,
             ServerMessage::Error { code: ErrorCode::AmendLate, .. } => self.stats.late += 1,
-            _ => {}
+            _ => return,
+        }
+        if let Some(sent) = self.sent_at.pop_front() {
+            let st = &mut self.stats;
+            let rt = now_ms() - sent;
+            let n = st.answered as f64;
+            st.round_trip_ms = ((st.round_trip_ms.0 * n + rt) / (n + 1.0), st.round_trip_ms.1.max(rt));
+            st.answered += 1;
         }
     }
 }
@@ -169,10 +189,23 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 8, steps: t });
-        lp.on_reply(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() });
-        assert_eq!((lp.stats.taken, lp.stats.late), (1, 1));
-        assert!(lp.stats.describe().contains("1 amendments taken, 1 late"));
+        // The clock ticks once per call: each re-plan took 1 ms (its start and end).
+        assert_eq!((lp.stats.mean_ms, lp.stats.max_ms), (1.0, 1.0));
+        let sent_last = clock.get();
+        lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 8, steps: t }, &now);
+        lp.on_reply(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() }, &now);
+        assert_eq!((lp.stats.taken, lp.stats.late, lp.stats.answered), (1, 1, 2));
+        // Round trips from each amendment's own send time. The clock ticks once per frame and
+        // once more per re-plan: the first amendment was sent at tick 6 (frames 0-4, then the
+        // re-plan's end), the second at 12; 40 frames and 7 re-plans end at 47, and the two
+        // answers come at 48 and 49: 42 and 37 ms.
+        assert_eq!(sent_last, 47.0);
+        assert_eq!(lp.stats.round_trip_ms, (39.5, 42.0));
+        // Another plan's answers and other messages are not counted.
+        lp.on_reply(&ServerMessage::Amended { plan_id: "p9".into(), from_step: 8, steps: t }, &now);
+        assert_eq!(lp.stats.answered, 2);
+        let line = lp.stats.describe();
+        assert!(line.contains("1 amendments taken, 1 late") && line.contains("mean 1.0 ms") && line.contains("amend round trip"), "{line}");
         assert!(lp.on_frame(0, &[0u8; 10], &now).unwrap_err().contains("10 pixels"));
     }
 }

@@ -127,7 +127,7 @@ pub fn run_job(
     let dynamics = FlatDynamics::from_model(model).map_err(|e| e.to_string())?;
     // Through a controller model, path-tracking plans keep each waypoint a little longer
     // (`ControlSettings::through_actuator` says why).
-    let settings = if job.actuator.is_some() { job.settings.clone().through_actuator() } else { job.settings.clone() };
+    let settings = job.settings.clone().for_actuator(job.actuator.is_some());
     let request = PlanRequest {
         settings,
         targets,

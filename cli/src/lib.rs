@@ -9,5 +9,6 @@ pub mod plan;
 pub mod plot;
 pub mod record;
 pub mod torch;
+pub mod track;
 pub mod train;
 pub mod twin_config;

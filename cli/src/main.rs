@@ -1,8 +1,8 @@
 //! `scr`: record datasets on the physics twin, train, import, check conformance, design
-//! target sets, plan, and run the paper's evaluation.
+//! target sets, plan, run the paper's evaluation, and track target sets in closed loop.
 
 use clap::{Parser, Subcommand};
-use scr_cli::{design, evaluate, identify, models, plan, record, train};
+use scr_cli::{design, evaluate, identify, models, plan, record, track, train};
 
 /// Soft continuum robot: learned latent dynamics and open-loop control.
 #[derive(Parser, Debug)]
@@ -38,6 +38,9 @@ enum Command {
     /// Identify the rig's pressure controller (dead time, lag, rate limits, saturation) from a
     /// recording, or from an excitation plan run on the twin or a bridge.
     IdentifyActuator(identify::IdentifyArgs),
+    /// Closed-loop control of one model on a target set, on a running bridge or the twin:
+    /// re-plans from the camera while each plan runs; scores and figures per trajectory.
+    Track(track::TrackArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -66,6 +69,7 @@ fn main() -> std::process::ExitCode {
         Command::Design(args) => design::run(args),
         Command::Evaluate(args) => evaluate::run(args),
         Command::IdentifyActuator(args) => identify::run(args),
+        Command::Track(args) => track::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -142,7 +142,7 @@ impl TargetImages {
         let actuator = args.actuator.as_deref().map(|p| read_actuator(p, cfg.actuation_dim)).transpose()?;
         // Through a controller model, path-tracking plans keep each waypoint a little longer
         // (`ControlSettings::through_actuator` says why).
-        let settings = if actuator.is_some() { settings.through_actuator() } else { settings };
+        let settings = settings.for_actuator(actuator.is_some());
         Ok(PlanRequest {
             settings,
             targets,

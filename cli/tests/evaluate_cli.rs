@@ -267,6 +267,32 @@ fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
     fails(&run(&["control", "--closed-loop", "--tracker", s(&bad)]), "tracker.every");
     std::fs::write(&bad, "evrey = 5\n").unwrap();
     fails(&run(&["control", "--closed-loop", "--tracker", s(&bad)]), "evrey");
+    // `scr track`, the one-run form: through the bridge in closed loop, and in-process open
+    // loop with another preset; a score per trajectory and its figures.
+    let track = t.root.join("track");
+    let von = t.model.join("von.scrmodel");
+    let dn = t.targets.join("dynamic_normal.json");
+    let text = ok(&scr(&["track", "--bridge", &url, "--model", s(&von), "--targets", s(&dn), "--out", s(&track)]));
+    assert!(text.contains("closed loop") && text.contains("re-plans") && text.contains("amendments"), "{text}");
+    let cells: serde_json::Value = serde_json::from_slice(&std::fs::read(track.join("track.json")).unwrap()).unwrap();
+    let c = &cells[0];
+    assert!(c["image_mse"].as_f64().unwrap().is_finite() && c["baseline_mse"].as_f64().unwrap() > 0.0, "{c}");
+    assert!(c["closed_loop"]["amends"]["applied"].as_u64().unwrap() > 0, "the bridge took the amendments: {c}");
+    let traj = c["trajectory"].as_str().unwrap();
+    assert!(track.join(format!("{traj}_signals.png")).is_file() && track.join(format!("{traj}_frames.png")).is_file());
+    let sn = t.targets.join("setpoint_normal.json");
+    let text = ok(&scr(&["track", "--open-loop", "--preset", "setpoint_extrapolated", "--model", s(&von), "--targets", s(&sn), "--out", s(&track)]));
+    assert!(text.contains("open loop") && !text.contains("re-plans"), "{text}");
+    let cells: serde_json::Value = serde_json::from_slice(&std::fs::read(track.join("track.json")).unwrap()).unwrap();
+    assert_eq!(cells.as_array().unwrap().len(), 2, "both setpoint trajectories: {cells}");
+    assert_eq!(cells[0]["kind"], "setpoint_extrapolated", "--preset replaces the trajectory's own");
+    // A preset whose horizon the designed waypoint times do not fit is refused by trajectory.
+    fails(&scr(&["track", "--preset", "dynamic_fast", "--model", s(&von), "--targets", s(&dn), "--out", s(&track)]), "trajectory dynamic_normal_1: target");
+    fails(&scr(&["track", "--model", s(&von), "--targets", s(&dn), "--trajectory", "nope", "--out", s(&track)]), "has no trajectory `nope`");
+    fails(&scr(&["track", "--model", s(&von), "--targets", s(&dn), "--preset", "bogus", "--out", s(&track)]), "--preset bogus");
+    // An unreadable actuator model is refused once, before any cell runs (it used to fail
+    // every cell).
+    fails(&run(&["control", "--actuator", "/does/not/exist.json"]), "/does/not/exist.json");
     // A wrong token and an absent bridge say so.
     fails(&run(&["control", "--bridge", &format!("http://127.0.0.1:{port}/?token=wrong")]), "refused");
     fails(&run(&["control", "--bridge", &format!("http://127.0.0.1:{}/?token=x", free_port())]), "no bridge at");

@@ -61,7 +61,7 @@ impl Loop {
             let amend = match &msg {
                 scr_core::protocol::ServerMessage::Telemetry { step, frame: Some(f), .. } => lp.on_frame(*step, f, &browser::now_ms),
                 other => {
-                    lp.on_reply(other);
+                    lp.on_reply(other, &browser::now_ms);
                     Ok(None)
                 }
             };

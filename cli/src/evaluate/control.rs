@@ -136,6 +136,10 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
     out_dir(&common.out)?;
     let models = load_models(&common.models)?;
     let sets = load_sets(&common.targets)?;
+    // An actuator model that cannot be read is refused here, not once per cell.
+    if let Some(m) = models.iter().find_map(|m| m.model.as_ref().ok()) {
+        common.actuator(m.config().actuation_dim)?;
+    }
     let mut rig: Box<dyn Rig> = match bridge {
         Some(url) => Box::new(BridgeRig::connect(url)?),
         None => Box::new(TwinRig::new(common.twin()?, common.seed)),
@@ -241,17 +245,21 @@ fn target_images(traj: &Trajectory, set: &TargetSet, model: &LatentModel) -> any
 }
 
 /// One trajectory for one model: what a cell plans, runs and scores.
-struct Job<'a> {
-    model: &'a LatentModel,
-    name: &'a str,
-    set: &'a TargetSet,
-    traj: &'a Trajectory,
+pub struct Job<'a> {
+    /// The model.
+    pub model: &'a LatentModel,
+    /// Its name (file stem).
+    pub name: &'a str,
+    /// The target set the trajectory is from.
+    pub set: &'a TargetSet,
+    /// The trajectory.
+    pub traj: &'a Trajectory,
     /// The rest observation the plan starts from (and the score falls back to).
-    rest_image: &'a [f32],
+    pub rest_image: &'a [f32],
 }
 
-/// Plans, executes and scores one trajectory, timing each phase.
-fn cell(job: &Job, rig: &mut dyn Rig, common: &Common, closed: Option<&TrackerConfig>) -> anyhow::Result<(ControlCell, Trace)> {
+/// Plans, executes and scores one trajectory, timing each phase (also `scr track`).
+pub fn cell(job: &Job, rig: &mut dyn Rig, common: &Common, closed: Option<&TrackerConfig>) -> anyhow::Result<(ControlCell, Trace)> {
     let t0 = Instant::now();
     let targets = target_images(job.traj, job.set, job.model)?;
     let planned = plan_job(job, &targets, &rig.limits(), common)?;
@@ -313,9 +321,7 @@ fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common) -> 
     let actuator = common.actuator(cfg.actuation_dim)?;
     // Through a controller model, path-tracking plans keep each waypoint a little longer
     // (`ControlSettings::through_actuator` says why).
-    if actuator.is_some() {
-        settings = settings.through_actuator();
-    }
+    settings = settings.for_actuator(actuator.is_some());
     let request = PlanRequest {
         settings,
         targets: latent_targets,

@@ -136,25 +136,27 @@ pub struct ControlArgs {
 impl ControlArgs {
     /// The closed loop's settings, if asked for.
     fn tracker(&self) -> anyhow::Result<Option<scr_core::control::mpc::TrackerConfig>> {
-        if !self.closed_loop {
-            return Ok(None);
-        }
-        let config = match &self.tracker {
-            None => scr_core::control::mpc::TrackerConfig::default(),
-            Some(p) => {
-                let text = String::from_utf8(fsio::read(p)?).with_context(|| format!("{} is not text", p.display()))?;
-                let mut v: toml::Table = toml::from_str(&text).with_context(|| format!("{} is not TOML", p.display()))?;
-                // Missing fields keep their defaults.
-                let defaults = toml::Table::try_from(scr_core::control::mpc::TrackerConfig::default())?;
-                for (k, d) in defaults {
-                    v.entry(k).or_insert(d);
-                }
-                toml::Value::Table(v).try_into().with_context(|| format!("{}: not tracker settings", p.display()))?
-            }
-        };
-        config.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
-        Ok(Some(config))
+        self.closed_loop.then(|| tracker_config(self.tracker.as_deref())).transpose()
     }
+}
+
+/// Closed-loop settings: the defaults, or a TOML file of `TrackerConfig` fields (missing
+/// ones keep their defaults), validated.
+pub fn tracker_config(path: Option<&std::path::Path>) -> anyhow::Result<scr_core::control::mpc::TrackerConfig> {
+    let config = match path {
+        None => scr_core::control::mpc::TrackerConfig::default(),
+        Some(p) => {
+            let text = String::from_utf8(fsio::read(p)?).with_context(|| format!("{} is not text", p.display()))?;
+            let mut v: toml::Table = toml::from_str(&text).with_context(|| format!("{} is not TOML", p.display()))?;
+            let defaults = toml::Table::try_from(scr_core::control::mpc::TrackerConfig::default())?;
+            for (k, d) in defaults {
+                v.entry(k).or_insert(d);
+            }
+            toml::Value::Table(v).try_into().with_context(|| format!("{}: not tracker settings", p.display()))?
+        }
+    };
+    config.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(config)
 }
 
 /// Arguments of `scr evaluate ablation`.

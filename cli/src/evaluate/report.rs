@@ -240,28 +240,36 @@ fn fig5(out: &Path, study: &str) -> anyhow::Result<String> {
     for (_, o) in traces {
         let Some(t) = o.value else { continue };
         let stem = format!("{study}_{}", t.kind);
-        let executed: Vec<Vec<f32>> = t.executed.iter().map(|f| f.iter().map(|&v| v as f32 / 255.0).collect()).collect();
-        figures::image_rows(out, &format!("{stem}_frames"), &format!("{} on {}: targets (top) and executed frames (bottom)", t.model, t.trajectory),
-            &[("target".into(), t.targets.iter().map(|x| x.1.clone()).collect()), ("executed".into(), executed)], t.side)?;
-        let time = |i: usize| (i + 1) as f64 * 0.02;
-        let dims = t.predicted.first().map_or(0, Vec::len).min(4);
-        let mut lat = Vec::new();
-        for d in 0..dims {
-            lat.push(Series { label: format!("z{d}"), points: t.predicted.iter().enumerate().map(|(i, z)| (time(i), z[d] as f64)).collect(), colour: d, dashed: false });
-            lat.push(Series { label: String::new(), points: t.encoded.iter().enumerate().map(|(i, z)| (time(i), z[d] as f64)).collect(), colour: d, dashed: true });
-        }
-        let mut pres = Vec::new();
-        for c in 0..t.commanded.first().map_or(0, Vec::len) {
-            pres.push(Series { label: format!("p{}", c + 1), points: t.commanded.iter().enumerate().map(|(i, p)| (time(i), p[c] * 100.0)).collect(), colour: c, dashed: false });
-            pres.push(Series { label: String::new(), points: t.measured.iter().enumerate().map(|(i, p)| (time(i), p[c] * 100.0)).collect(), colour: c, dashed: true });
-        }
-        figures::lines(out, &format!("{stem}_signals"), &[
-            Panel { title: format!("{}: latents, predicted (solid) and encoded from the executed frames (dashed)", t.model), x: "time (s)".into(), y: "latent".into(), log_y: false, series: lat },
-            Panel { title: "pressures, commanded (solid) and measured (dashed)".into(), x: "time (s)".into(), y: "kPa".into(), log_y: false, series: pres },
-        ])?;
+        trace_figures(out, &stem, &t)?;
         let _ = writeln!(s, "\n### {} ({}, {})\n\n![frames]({stem}_frames.png)\n\n![signals]({stem}_signals.png) ([SVG]({stem}_signals.svg))", t.kind, t.model, t.trajectory);
     }
     Ok(s)
+}
+
+/// The Fig. 5 figures of one run: `{stem}_frames.png` (targets over executed frames) and
+/// `{stem}_signals.png/.svg` (latents predicted against encoded, pressures commanded against
+/// measured).
+pub fn trace_figures(out: &Path, stem: &str, t: &Trace) -> anyhow::Result<()> {
+    let executed: Vec<Vec<f32>> = t.executed.iter().map(|f| f.iter().map(|&v| v as f32 / 255.0).collect()).collect();
+    figures::image_rows(out, &format!("{stem}_frames"), &format!("{} on {}: targets (top) and executed frames (bottom)", t.model, t.trajectory),
+        &[("target".into(), t.targets.iter().map(|x| x.1.clone()).collect()), ("executed".into(), executed)], t.side)?;
+    let time = |i: usize| (i + 1) as f64 * 0.02;
+    let dims = t.predicted.first().map_or(0, Vec::len).min(4);
+    let mut lat = Vec::new();
+    for d in 0..dims {
+        lat.push(Series { label: format!("z{d}"), points: t.predicted.iter().enumerate().map(|(i, z)| (time(i), z[d] as f64)).collect(), colour: d, dashed: false });
+        lat.push(Series { label: String::new(), points: t.encoded.iter().enumerate().map(|(i, z)| (time(i), z[d] as f64)).collect(), colour: d, dashed: true });
+    }
+    let mut pres = Vec::new();
+    for c in 0..t.commanded.first().map_or(0, Vec::len) {
+        pres.push(Series { label: format!("p{}", c + 1), points: t.commanded.iter().enumerate().map(|(i, p)| (time(i), p[c] * 100.0)).collect(), colour: c, dashed: false });
+        pres.push(Series { label: String::new(), points: t.measured.iter().enumerate().map(|(i, p)| (time(i), p[c] * 100.0)).collect(), colour: c, dashed: true });
+    }
+    figures::lines(out, &format!("{stem}_signals"), &[
+        Panel { title: format!("{}: latents, predicted (solid) and encoded from the executed frames (dashed)", t.model), x: "time (s)".into(), y: "latent".into(), log_y: false, series: lat },
+        Panel { title: "pressures, commanded (solid) and measured (dashed)".into(), x: "time (s)".into(), y: "kPa".into(), log_y: false, series: pres },
+    ])?;
+    Ok(())
 }
 
 fn ablation_section(out: &Path) -> anyhow::Result<Option<String>> {

@@ -322,6 +322,13 @@ impl ControlSettings {
         self
     }
 
+    /// These settings for a plan with or without an actuator model: through one, the path
+    /// delay of [`Self::through_actuator`]; the one place every planner (CLI, evaluation,
+    /// page) decides it.
+    pub fn for_actuator(self, has_actuator: bool) -> Self {
+        if has_actuator { self.through_actuator() } else { self }
+    }
+
     /// The state indices at which the path moves on from each waypoint: the waypoint steps
     /// delayed by [`Self::path_delay_steps`] (within the horizon).
     pub fn path_steps(&self, steps: &[usize]) -> Vec<usize> {
@@ -398,7 +405,8 @@ mod tests {
     fn through_an_actuator_only_path_tracking_plans_delay_their_assignment() {
         for name in CONTROL_PRESETS {
             let s = ControlSettings::preset(name).unwrap();
-            let a = s.clone().through_actuator();
+            let a = s.clone().for_actuator(true);
+            assert_eq!(s.clone().for_actuator(false), s, "{name}: without an actuator nothing changes");
             // Path-tracking dynamic presets: dynamic_normal, dynamic_fast, long (Table I).
             let path_tracking = matches!(name, "dynamic_normal" | "dynamic_fast" | "long");
             let want = if path_tracking { ACTUATOR_PATH_DELAY_STEPS } else { 0 };

@@ -151,10 +151,18 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     let mse: f64 = result
         .split("targets ")
         .nth(1)
-        .and_then(|s| s.split(';').next())
+        .and_then(|s| s.split([';', ' ']).next())
         .and_then(|s| s.trim_end_matches('.').trim().parse().ok())
         .unwrap_or(f64::NAN);
     assert!(mse.is_finite() && mse < 0.05, "image MSE {mse} ({result})");
+    // The MSE comes with its baseline: what holding rest would score at the same steps.
+    let baseline: f64 = result
+        .split("holding rest would score ")
+        .nth(1)
+        .and_then(|s| s.split(')').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(f64::NAN);
+    assert!(baseline.is_finite() && !result.contains("partial"), "{result}");
     let camera = b.canvas("exec-camera").await?;
     assert!(camera.chunks(4).any(|p| p[0] > 150), "the twin's camera is shown");
     let status = b
@@ -173,7 +181,7 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     tokio::time::sleep(Duration::from_millis(400)).await;
     b.click("abort").await?;
     let aborted = b.wait_text("exec-result", Duration::from_secs(10), |t| t.contains("stopped early")).await?;
-    assert!(aborted.contains("abort"), "{aborted}");
+    assert!(aborted.contains("abort") && aborted.contains("(partial: "), "an aborted run is marked partial: {aborted}");
     let steps: usize = aborted.split(' ').next().and_then(|n| n.parse().ok()).unwrap_or(999);
     assert!(steps < 200, "aborted after {steps} steps");
 

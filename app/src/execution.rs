@@ -41,9 +41,42 @@ pub struct RunResult {
     pub mse: Option<f64>,
     /// The camera failed mid-run: from which step the run went on without frames.
     pub camera_lost: Option<CameraLoss>,
+    /// What holding the rest observation would score at the same evaluation pairs: the
+    /// baseline the MSE is judged by.
+    pub baseline_mse: Option<f64>,
+    /// The plan's length, when the page knows the plan (a run shorter than it is partial).
+    pub planned: Option<usize>,
 }
 
 impl RunResult {
+    /// The run in one line: steps (marked partial when it stopped before the plan's end),
+    /// why it stopped, the camera, and the MSE next to the holding-rest baseline.
+    pub fn summary(&self) -> String {
+        let mut s = format!("{} steps streamed", self.steps);
+        if let Some(p) = self.planned.filter(|&p| self.steps < p) {
+            s.push_str(&format!(" (partial: {} of {p} steps)", self.steps));
+        }
+        if let Some(a) = &self.aborted {
+            s.push_str(&format!(" — stopped early: {a}"));
+        }
+        if let Some(c) = self.camera_note() {
+            s.push_str(&format!(" — {c}"));
+        }
+        match self.mse {
+            Some(m) => {
+                s.push_str(&format!("; image MSE to the targets {m:.3e}"));
+                if let Some(b) = self.baseline_mse {
+                    s.push_str(&format!(" (holding rest would score {b:.3e})"));
+                }
+                if self.planned.is_some_and(|p| self.steps < p) {
+                    s.push_str(", over the steps reached only");
+                }
+            }
+            None => s.push_str("; no camera frames to score"),
+        }
+        s
+    }
+
     /// What the camera did, for the run summary: nothing to say when it kept up.
     pub fn camera_note(&self) -> Option<String> {
         self.camera_lost.as_ref().map(|c| {
@@ -214,6 +247,8 @@ impl Session {
             }
             ServerMessage::Completed { plan_id, recording_id, steps, aborted, reason, timing, camera_lost } => {
                 let mse = targets.and_then(|(plan, imgs, rest)| self.image_mse(plan, imgs, rest));
+                let baseline_mse = targets.and_then(|(plan, imgs, rest)| self.rest_mse(plan, imgs, rest));
+                let planned = targets.map(|(plan, _, _)| plan.pressures.len());
                 self.result = Some(RunResult {
                     plan_id,
                     recording_id,
@@ -222,6 +257,8 @@ impl Session {
                     timing,
                     mse,
                     camera_lost,
+                    baseline_mse,
+                    planned,
                 });
             }
             // A closed-loop amendment that came late: the plan ran on unchanged, and the
@@ -244,6 +281,14 @@ impl Session {
                 .and_then(|f| f.as_deref())
         };
         evaluation_mse(plan, targets, rest, frame).ok().flatten()
+    }
+
+    /// What the rest observation scores at the pairs [`Self::image_mse`] scored (those with a
+    /// received frame): the run's baseline.
+    pub fn rest_mse(&self, plan: &Plan, targets: &[Vec<f32>], rest: &[f32]) -> Option<f64> {
+        let still: Vec<u8> = rest.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+        let received = |j: usize| j.checked_sub(1).and_then(|s| self.frames.get(s)).is_some_and(Option::is_some);
+        evaluation_mse(plan, targets, rest, |j| received(j).then_some(still.as_slice())).ok().flatten()
     }
 }
 
@@ -309,6 +354,9 @@ mod tests {
         // Pair (2, target 0): the frame after step 2 = telemetry step 1 (255 vs 0.5): 0.25;
         // pair (3, rest): telemetry step 2 (0 vs 0): 0. Mean 0.125.
         assert!((r.mse.unwrap() - 0.125).abs() < 1e-12, "{:?}", r.mse);
+        // Holding rest (all 0) at the same pairs: (0 vs 0.5)^2 = 0.25 and 0: mean 0.125 too.
+        assert!((r.baseline_mse.unwrap() - 0.125).abs() < 1e-12, "{:?}", r.baseline_mse);
+        assert_eq!(r.summary(), "3 steps streamed; image MSE to the targets 1.250e-1 (holding rest would score 1.250e-1)");
         // Refusals become a message for the page.
         s.handle(r#"{"v":1,"type":"validation","plan_id":"p2","ok":false,"violations":[{"step":3,"channel":2,"code":"above_max","message":"1.2 bar > 0.9 bar"}]}"#, None).unwrap();
         assert!(s.error.as_ref().unwrap().contains("rejected plan p2: 1 violation(s), e.g. 1.2 bar > 0.9 bar"));
@@ -328,6 +376,13 @@ mod tests {
         a.handle(r#"{"v":1,"type":"completed","plan_id":"p2","recording_id":"r2","steps":31,"aborted":true,"reason":"controlling client lost"}"#, None).unwrap();
         let r = a.result.unwrap();
         assert_eq!(r.aborted.as_deref(), Some("controlling client lost"));
+        // Without the plan the page cannot say it was partial; with it, it does.
+        assert!(!r.summary().contains("partial"));
+        let partial = RunResult { planned: Some(200), mse: Some(1e-3), baseline_mse: Some(2e-2), ..r.clone() };
+        assert_eq!(
+            partial.summary(),
+            "31 steps streamed (partial: 31 of 200 steps) — stopped early: controlling client lost; image MSE to the targets 1.000e-3 (holding rest would score 2.000e-2), over the steps reached only"
+        );
         assert_eq!(r.camera_note(), None, "the camera kept up: nothing to say");
         // A run whose camera failed says from which step it went on without frames.
         let mut c = Session::new();

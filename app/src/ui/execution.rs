@@ -280,12 +280,9 @@ fn run_result(sh: Shared, connected: RwSignal<Option<BridgeAddress>>, token: RwS
     let session = sh.session;
     view! {
         <p id="exec-result">{move || session.with(|s| s.result.as_ref().map(|r| {
-            let mse = r.mse.map(|m| format!("image MSE to the targets {m:.3e}")).unwrap_or_else(|| "no camera frames to score".into());
             let timing = r.timing.map(|t| format!("; schedule p99 {:.3} ms, max {:.3} ms", t.p99_ms, t.max_ms)).unwrap_or_default();
-            let aborted = r.aborted.as_ref().map(|a| format!(" — stopped early: {a}")).unwrap_or_default();
-            let camera = r.camera_note().map(|c| format!(" — {c}")).unwrap_or_default();
             view! {
-                <span>{format!("{} steps streamed{aborted}{camera}; {mse}{timing}. ", r.steps)}</span>
+                <span>{format!("{}{timing}. ", r.summary())}</span>
                 <a id="recording-link" href=connected.with_untracked(|a| a.as_ref().map(|a| a.recording_url(&r.recording_id, &token.get_untracked())).unwrap_or_default())>{format!("recording {}", r.recording_id)}</a>
             }
         }))}</p>

@@ -364,6 +364,18 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     select(&b, "plan-model", "von").await?;
     b.click("plan-start").await?;
     b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    // A plan whose inputs changed is out of date: the page says so and will not execute it;
+    // back to the inputs it was made from, it is current again.
+    let hidden = "return document.getElementById('plan-stale').classList.contains('hidden');";
+    assert_eq!(b.js(hidden, vec![]).await?, json!(true), "a fresh plan is current");
+    select(&b, "plan-preset", "setpoint_extrapolated").await?;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(b.js(hidden, vec![]).await?, json!(false), "the changed preset makes the plan out of date");
+    b.click("execute").await?;
+    notice(&b, "not executed: the plan is out of date").await?;
+    select(&b, "plan-preset", "setpoint_normal").await?;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(b.js(hidden, vec![]).await?, json!(true), "back to its own inputs");
     b.click("closed-loop").await?;
     b.click("execute").await?;
     let result = b.wait_text("exec-result", Duration::from_secs(40), |t| t.contains("steps streamed")).await?;

@@ -69,6 +69,33 @@ pub struct PlanOutcome {
     /// Preview decode times, ms: (CPU, WebGPU including its start), where measured.
     #[serde(default)]
     pub preview_ms: (Option<f64>, Option<f64>),
+    /// The job that made it (set by the page), so that a plan whose inputs changed since is
+    /// known to be out of date.
+    #[serde(skip)]
+    pub inputs: Option<PlanJob>,
+}
+
+impl PlanJob {
+    /// Whether `other` asks for the same plan: everything but where the preview is decoded.
+    pub fn same_inputs(&self, other: &PlanJob) -> bool {
+        PlanJob { preview_backend: None, ..self.clone() } == PlanJob { preview_backend: None, ..other.clone() }
+    }
+
+    /// The plan's length, known before optimising: refused when the rig cannot take it
+    /// (`max_steps` from its limits), with the numbers and what to change.
+    pub fn check_length(&self, max_steps: usize) -> Result<usize, String> {
+        let steps = self.settings.plan_steps(self.targets.len());
+        let s = |n: usize| n as f64 * scr_core::control::DT;
+        if steps > max_steps {
+            let what = if self.settings.setpoint { "the hold per target" } else { "the duration" };
+            return Err(format!(
+                "this plan would be {steps} steps ({:.1} s), the rig takes at most {max_steps} ({:.1} s): shorten {what}",
+                s(steps),
+                s(max_steps)
+            ));
+        }
+        Ok(steps)
+    }
 }
 
 /// Decoded frames of `latent` (rows `[z, z_dot]`) on `device` as uint8, in batches of 64 (read
@@ -149,6 +176,7 @@ pub fn run_job(
         millis,
         preview_backend: Backend::Cpu,
         preview_ms: (None, None),
+        inputs: None,
     })
 }
 
@@ -208,6 +236,26 @@ mod tests {
         }, &|| 0.0)
         .unwrap();
         assert_eq!(out.plan.pressures.len(), 150);
+        assert_eq!(job.check_length(30_000), Ok(150), "the length is known before optimising");
+        // A rig that takes fewer steps refuses the job before it is optimised, and says
+        // what to shorten; a long setpoint hold likewise.
+        let e = job.check_length(100).unwrap_err();
+        assert!(e.contains("150 steps (3.0 s)") && e.contains("at most 100 (2.0 s)") && e.contains("the duration"), "{e}");
+        let mut hold = job.clone();
+        hold.settings = ControlSettings::preset("setpoint_normal").unwrap();
+        hold.settings.horizon = 50_000; // 1000 s per target
+        let e = hold.check_length(30_000).unwrap_err();
+        assert!(e.contains("150000 steps") && e.contains("the hold per target"), "{e}");
+        // Another preview backend asks for the same plan; any other input does not.
+        let same = PlanJob { preview_backend: Some(Backend::Cpu), ..job.clone() };
+        assert!(job.same_inputs(&same));
+        let other_model = PlanJob { model: "von".into(), ..job.clone() };
+        let fewer_targets = PlanJob { targets: job.targets[..1].to_vec(), ..job.clone() };
+        let lower_limit = PlanJob { rig_max_pressure: 0.3, ..job.clone() };
+        let through = PlanJob { actuator: Some(scr_core::actuator::ActuatorModel::ideal(4, 0.02)), ..job.clone() };
+        for changed in [other_model, fewer_targets, lower_limit, through] {
+            assert!(!job.same_inputs(&changed), "{changed:?}");
+        }
         // The rig's rate limit holds for every step (from the fixed first input on).
         let du = out.plan.pressures.windows(2).flat_map(|w| w[0].iter().zip(&w[1]).map(|(a, b)| (b - a).abs())).fold(0.0f32, f32::max);
         assert!(du <= 0.01 + 1e-6, "largest change {du}");

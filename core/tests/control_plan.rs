@@ -118,6 +118,7 @@ fn the_optimiser_reaches_a_reachable_setpoint() {
         };
         let plan = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
         assert_eq!(plan.pressures.len(), 200, "target segment + return to rest");
+        assert_eq!(request.settings.plan_steps(1), 200, "the length is known before optimising");
         assert!(
             plan.pressures
                 .iter()
@@ -507,6 +508,7 @@ fn planning_through_the_actuator_model() {
     };
     let unaware = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
     assert!(unaware.measured.is_none());
+    assert_eq!(unaware.pressures.len(), settings.plan_steps(1), "a dynamic plan is one horizon");
     // Through the ideal controller (measured = commanded at once): the same plan.
     let ideal = make_plan(&dynamics, &PlanRequest { actuator: Some(ActuatorModel::ideal(4, 0.02)), ..request.clone() }, &mut |_, _| true).unwrap();
     for (a, b) in ideal.pressures.iter().flatten().zip(unaware.pressures.iter().flatten()) {

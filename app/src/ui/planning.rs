@@ -165,7 +165,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <button id="plan-start" disabled=move || progress.get().is_some() on:click=start>"plan"</button>
                 <button id="plan-cancel" disabled=move || progress.get().is_none() on:click=cancel>"cancel"</button>
                 <progress id="plan-progress" max="1" prop:value=move || progress.get().map_or(0.0, |(d, t)| d as f64 / t.max(1) as f64)></progress>
-                <span>{move || progress.get().map(|(d, t)| format!("{d}/{t} iterations")).unwrap_or_default()}</span>
+                <span id="plan-progress-label">{move || progress.get().map(|(d, t)| progress_label(d, t)).unwrap_or_default()}</span>
                 <button disabled=move || plan.with(|p| p.is_none()) on:click=download>"download plan.json"</button>
             </div>
             {plan_result(sh)}
@@ -173,23 +173,52 @@ pub fn section(sh: Shared) -> impl IntoView {
     }
 }
 
-/// Starts the planner worker on the design (the connected rig's limits, or the bridge's
-/// defaults without a connection) and reports its progress, result or failure.
-fn start_plan(sh: Shared) {
+/// The job the page's inputs ask for now: the design on the chosen model, within the
+/// connected rig's limits (without a connection the bridge's defaults), through the user's or
+/// the rig's controller model. Also what a made plan is compared with (out of date?).
+pub fn current_job(sh: &Shared) -> Result<crate::planner::PlanJob, String> {
     let model = sh.plan_model.get_untracked();
-    // The connected rig's limits; without a connection the bridge's defaults.
     let (rig_max, rig_step) = sh
         .session
         .with_untracked(|s| s.limits.as_ref().map(|l| (l.max_pressure.iter().copied().fold(f64::MAX, f64::min), l.max_step_change)))
         .unwrap_or((0.9, 0.1));
-    let job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| crate::design::job(d, lib, &model, &sh.rest.read_value(), rig_max, Some(rig_step))));
-    let mut job = match job {
+    let mut job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| crate::design::job(d, lib, &model, &sh.rest.read_value(), rig_max, Some(rig_step))))?;
+    job.actuator = sh.actuator.get_untracked().or_else(|| sh.session.with_untracked(|s| s.actuator.clone()));
+    Ok(job)
+}
+
+/// Whether the plan shown was made from other inputs than the page's now (tracks them).
+pub fn plan_is_stale(sh: &Shared) -> bool {
+    sh.design.track();
+    sh.library.track();
+    sh.plan_model.track();
+    sh.actuator.track();
+    // The rig's limits and controller model come with the session.
+    sh.session.track();
+    sh.plan.with(|p| {
+        let Some(inputs) = p.as_ref().and_then(|p| p.inputs.as_ref()) else { return false };
+        current_job(sh).map_or(true, |now| !now.same_inputs(inputs))
+    })
+}
+
+/// Starts the planner worker on the design (the connected rig's limits, or the bridge's
+/// defaults without a connection) and reports its progress, result or failure. The old plan
+/// goes first, so a failed or cancelled planning leaves nothing to execute.
+fn start_plan(sh: Shared) {
+    let model = sh.plan_model.get_untracked();
+    let mut job = match current_job(&sh) {
         Ok(j) => j,
         Err(e) => return sh.say(true, e),
     };
+    // A plan the rig cannot take is refused before minutes of optimising.
+    let max_steps = sh.session.with_untracked(|s| s.limits.as_ref().map(|l| l.max_steps)).unwrap_or(30_000);
+    if let Err(e) = job.check_length(max_steps) {
+        return sh.say(true, e);
+    }
+    sh.plan.set(None);
+    let inputs = job.clone();
     // Measured once (on the first plan), then the faster backend; or the URL's choice.
     job.preview_backend = sh.preview_backend();
-    job.actuator = sh.actuator.get_untracked().or_else(|| sh.session.with_untracked(|s| s.actuator.clone()));
     let Some(bytes) = sh.bytes.read_value().get(&model).cloned() else {
         return sh.say(true, format!("model `{model}` is not loaded"));
     };
@@ -216,7 +245,9 @@ fn start_plan(sh: Shared) {
                     r.preview_frames = o.plan.pressures.len();
                 }
             });
-            sh2.plan.set(Some(*o));
+            let mut o = *o;
+            o.inputs = Some(inputs.clone());
+            sh2.plan.set(Some(o));
         }
         Event::Failed(e) => {
             sh2.progress.set(None);
@@ -227,6 +258,12 @@ fn start_plan(sh: Shared) {
         sh.progress.set(None);
         sh.say(true, e);
     }
+}
+
+/// What the planning progress bar stands for: the optimiser's iterations, then (full bar)
+/// the decode of the preview frames.
+pub fn progress_label(done: usize, total: usize) -> String {
+    if done >= total && total > 0 { "optimised; decoding the preview…".into() } else { format!("optimising: {done}/{total} iterations") }
 }
 
 /// Reads a controller model (`scr identify-actuator`'s JSON) chosen in the file input.
@@ -286,6 +323,7 @@ fn target_list(sh: Shared) -> impl IntoView {
 fn plan_result(sh: Shared) -> impl IntoView {
     let (plan, session) = (sh.plan, sh.session);
     let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
+    let stale = Memo::new(move |_| plan_is_stale(&sh));
     view! {
         <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
             <p id="plan-summary">{move || plan.with(|p| p.as_ref().map(|p| {
@@ -295,6 +333,7 @@ fn plan_result(sh: Shared) -> impl IntoView {
                     if du > limit() + 1e-6 { ": the bridge will refuse it" } else { "" },
                     match p.plan.rate_limited_steps { 0 => String::new(), 1 => "; 1 step clipped to the rate limit".into(), n => format!("; {n} steps clipped to the rate limit") })
             }).unwrap_or_default())}</p>
+            <p id="plan-stale" class="warning" class:hidden=move || !stale.get()>{STALE}</p>
             <div class="views">
                 <figure><canvas id="preview" class="view" width="192" height="192"></canvas><figcaption>"predicted (preview)"</figcaption></figure>
                 {move || target_figures(plan.with(|p| p.as_ref().map(|p| p.target_images.len()).unwrap_or(0)))}
@@ -304,6 +343,9 @@ fn plan_result(sh: Shared) -> impl IntoView {
         </div>
     }
 }
+
+/// What the page says of a plan made from other inputs than today's.
+pub const STALE: &str = "out of date: the targets, model, preset, duration, rig limits or controller model changed since this plan was made; plan again to execute";
 
 /// Which controller model plans go through: the user's file, else the rig's (from the
 /// bridge's `welcome`), else none.
@@ -324,7 +366,13 @@ fn target_figures(n: usize) -> impl IntoView {
 
 #[cfg(test)]
 mod tests {
-    use super::{actuator_status, pressure_series};
+    use super::{actuator_status, pressure_series, progress_label};
+
+    #[test]
+    fn the_progress_says_when_the_preview_is_decoding() {
+        assert_eq!(progress_label(3, 40), "optimising: 3/40 iterations");
+        assert_eq!(progress_label(40, 40), "optimised; decoding the preview…");
+    }
     use scr_core::control::Plan;
 
     fn plan(measured: Option<Vec<Vec<f32>>>) -> Plan {

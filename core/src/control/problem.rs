@@ -322,6 +322,13 @@ impl ControlSettings {
         self
     }
 
+    /// How many steps a plan of these settings for `targets` targets has: a setpoint plan
+    /// holds each target and then rest for one horizon each, a dynamic plan is one horizon.
+    /// Known before optimising, so a plan too long for the rig is refused first.
+    pub fn plan_steps(&self, targets: usize) -> usize {
+        if self.setpoint { (targets + 1) * self.horizon } else { self.horizon }
+    }
+
     /// These settings for a plan with or without an actuator model: through one, the path
     /// delay of [`Self::through_actuator`]; the one place every planner (CLI, evaluation,
     /// page) decides it.

@@ -163,6 +163,17 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
         .and_then(|s| s.parse().ok())
         .unwrap_or(f64::NAN);
     assert!(baseline.is_finite() && !result.contains("partial"), "{result}");
+    // The review: scrub to step 120 and see its camera frame, prediction and target, with its
+    // own MSE (the hold's target is scored at every step).
+    b.js(
+        "const r = document.getElementById('review-step'); r.value = 120; r.dispatchEvent(new Event('input', {bubbles: true}));",
+        vec![],
+    )
+    .await?;
+    let review = b.wait_text("review-info", Duration::from_secs(5), |t| t.starts_with("step 120")).await?;
+    assert!(review.contains("target 1 (scored here)") && review.contains("frame MSE to it"), "{review}");
+    let target = b.canvas("exec-target").await?;
+    assert!(target.chunks(4).any(|p| p[0] > 100), "the review draws the step's target");
     let camera = b.canvas("exec-camera").await?;
     assert!(camera.chunks(4).any(|p| p[0] > 150), "the twin's camera is shown");
     let status = b

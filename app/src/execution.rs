@@ -88,6 +88,33 @@ impl RunResult {
     }
 }
 
+/// One step of a finished run in the review.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReviewStep {
+    /// Telemetry step (the state after it is shown).
+    pub step: usize,
+    /// The camera frame, if one came.
+    pub camera: Option<Vec<u8>>,
+    /// The target image scored at this step, or the next one the plan approaches (`None`
+    /// past the last).
+    pub target: Option<Vec<f32>>,
+    /// Which target: `target N`, `rest` or `none`.
+    pub target_label: String,
+    /// Whether the plan scores this very step (else the target is the next waypoint).
+    pub scored: bool,
+    /// This frame's image MSE to that target.
+    pub mse: Option<f64>,
+}
+
+impl ReviewStep {
+    /// One line for the page.
+    pub fn describe(&self, dt: f64) -> String {
+        let how = if self.scored { "scored here" } else { "next waypoint" };
+        let mse = self.mse.map(|m| format!("; frame MSE to it {m:.3e}")).unwrap_or_else(|| "; no frame to score".into());
+        format!("step {} (t = {:.2} s): camera, prediction and {} ({how}){mse}", self.step, (self.step + 1) as f64 * dt, self.target_label)
+    }
+}
+
 /// The page's view of the bridge.
 #[derive(Clone, Debug)]
 pub struct Session {
@@ -283,6 +310,31 @@ impl Session {
         evaluation_mse(plan, targets, rest, frame).ok().flatten()
     }
 
+    /// Step `k` of the last run, for the review: its camera frame (the state after step `k`,
+    /// telemetry step `k`), the target the plan scores there or approaches next, and that
+    /// frame's MSE to it. `None` when step `k` was not streamed.
+    pub fn review(&self, plan: &Plan, targets: &[Vec<f32>], rest: &[f32], k: usize) -> Option<ReviewStep> {
+        let frame = self.frames.get(k)?.clone();
+        let state = k + 1;
+        let pair = plan.evaluation.iter().filter(|&&(j, _)| j >= state).min_by_key(|&&(j, _)| j).copied();
+        let (target, scored) = match pair {
+            Some((j, t)) => (Some(t.and_then(|t| targets.get(t).cloned()).unwrap_or_else(|| rest.to_vec())), j == state),
+            None => (None, false),
+        };
+        let target_label = match pair {
+            Some((_, Some(t))) => format!("target {}", t + 1),
+            Some((_, None)) => "rest".into(),
+            None => "none".into(),
+        };
+        let mse = match (&frame, &target) {
+            (Some(f), Some(t)) if f.len() == t.len() => {
+                Some(f.iter().zip(t).map(|(&a, &b)| (a as f64 / 255.0 - b as f64).powi(2)).sum::<f64>() / f.len() as f64)
+            }
+            _ => None,
+        };
+        Some(ReviewStep { step: k, camera: frame, target, target_label, scored, mse })
+    }
+
     /// What the rest observation scores at the pairs [`Self::image_mse`] scored (those with a
     /// received frame): the run's baseline.
     pub fn rest_mse(&self, plan: &Plan, targets: &[Vec<f32>], rest: &[f32]) -> Option<f64> {
@@ -354,6 +406,17 @@ mod tests {
         // Pair (2, target 0): the frame after step 2 = telemetry step 1 (255 vs 0.5): 0.25;
         // pair (3, rest): telemetry step 2 (0 vs 0): 0. Mean 0.125.
         assert!((r.mse.unwrap() - 0.125).abs() < 1e-12, "{:?}", r.mse);
+        // The review: telemetry step 0 is state 1, before the first scored pair (2, target 0):
+        // its next waypoint; step 1 is scored against target 0; step 2 against rest.
+        let r0 = s.review(&p, &targets, &rest, 0).unwrap();
+        assert_eq!((r0.target_label.as_str(), r0.scored, r0.mse), ("target 1", false, Some(0.25)));
+        let r1 = s.review(&p, &targets, &rest, 1).unwrap();
+        assert_eq!((r1.target_label.as_str(), r1.scored), ("target 1", true));
+        assert!((r1.mse.unwrap() - 0.25).abs() < 1e-12, "255 against 0.5");
+        let r2 = s.review(&p, &targets, &rest, 2).unwrap();
+        assert_eq!((r2.target_label.as_str(), r2.scored, r2.mse), ("rest", true, Some(0.0)));
+        assert_eq!(r2.describe(0.02), "step 2 (t = 0.06 s): camera, prediction and rest (scored here); frame MSE to it 0.000e0");
+        assert_eq!(s.review(&p, &targets, &rest, 3), None, "not streamed");
         // Holding rest (all 0) at the same pairs: (0 vs 0.5)^2 = 0.25 and 0: mean 0.125 too.
         assert!((r.baseline_mse.unwrap() - 0.125).abs() < 1e-12, "{:?}", r.baseline_mse);
         assert_eq!(r.summary(), "3 steps streamed; image MSE to the targets 1.250e-1 (holding rest would score 1.250e-1)");

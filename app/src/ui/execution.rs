@@ -23,7 +23,7 @@ fn send(sh: &Shared, text: &str) -> bool {
     }
 }
 
-fn draw_pressures(sh: &Shared) {
+fn draw_pressures(sh: &Shared, marker: Option<usize>) {
     sh.session.with_untracked(|s| {
         let m = s.commanded.iter().map(|r| r.len()).max().unwrap_or(0);
         let mut series = Vec::new();
@@ -35,7 +35,7 @@ fn draw_pressures(sh: &Shared) {
             .iter()
             .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[*c], dashed: *dashed })
             .collect();
-        browser::plot("exec-pressures", &lines, None, "commanded (solid) and measured (dashed) pressure, bar");
+        browser::plot("exec-pressures", &lines, marker.map(|k| k as f64), "commanded (solid) and measured (dashed) pressure, bar");
     });
 }
 
@@ -120,12 +120,38 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
             }
         });
         if k % 5 == 0 {
-            draw_pressures(sh);
+            draw_pressures(sh, None);
         }
     }
     if text.contains("\"completed\"") {
-        draw_pressures(sh);
+        draw_pressures(sh, None);
     }
+}
+
+/// Shows step `k` of the last run: its camera frame, the prediction and the target of that
+/// step side by side, the pressure plot's cursor at it; returns the step's line.
+fn show_review(sh: &Shared, k: usize) -> String {
+    let text = sh.session.with_untracked(|s| {
+        sh.plan.with_untracked(|p| {
+            let p = p.as_ref()?;
+            let r = s.review(&p.plan, &p.target_images, &p.rest_image, k)?;
+            let px = p.rest_image.len();
+            let side = (px as f64).sqrt() as u32;
+            if let Some(f) = &r.camera {
+                browser::put_gray_u8("exec-camera", f, side);
+            }
+            if px > 0 && p.preview.len() >= (k + 1) * px {
+                browser::put_gray_u8("exec-predicted", &p.preview[k * px..(k + 1) * px], side);
+            }
+            if let Some(t) = &r.target {
+                let t: Vec<u8> = t.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+                browser::put_gray_u8("exec-target", &t, side);
+            }
+            Some(r.describe(p.plan.dt))
+        })
+    });
+    draw_pressures(sh, Some(k));
+    text.unwrap_or_else(|| "plan and execute in this page to review a run".into())
 }
 
 /// What the bridge's `/probe` says, or why it could not be asked.
@@ -372,6 +398,8 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let link_text = move || session.with(link_status);
+    // The review line of the step the slider shows (empty until it is moved).
+    let review = RwSignal::new(String::new());
     let ready = move || session.with(|s| matches!(s.link, Link::Ready(_)));
 
     view! {
@@ -400,8 +428,15 @@ pub fn section(sh: Shared) -> impl IntoView {
             <p class="legend" id="loop-status">{move || lp.stats.get().map(|s| s.describe()).unwrap_or_default()}</p>
             <p class="error" id="exec-error">{move || session.with(|s| s.error.clone().unwrap_or_default())}</p>
             <div class="views">
-                <figure><canvas id="exec-camera" class="view" width="192" height="192"></canvas><figcaption>"camera (twin)"</figcaption></figure>
+                <figure><canvas id="exec-camera" class="view" width="192" height="192"></canvas><figcaption>"camera"</figcaption></figure>
                 <figure><canvas id="exec-predicted" class="view" width="192" height="192"></canvas><figcaption>"predicted"</figcaption></figure>
+                <figure class:hidden=move || session.with(|s| s.result.is_none())><canvas id="exec-target" class="view" width="192" height="192"></canvas><figcaption>"target (review)"</figcaption></figure>
+            </div>
+            <div class="buttons" class:hidden=move || session.with(|s| s.result.is_none())>
+                <label title="scrub through the last run: camera, prediction and target of each step, the pressure plot's cursor">"review "
+                    <input type="range" id="review-step" min="0" prop:max=move || session.with(|s| s.frames.len().saturating_sub(1))
+                        on:input=move |ev| { let k = event_target_value(&ev).parse().unwrap_or(0); review.set(show_review(&sh, k)); } /></label>
+                <span id="review-info">{move || review.get()}</span>
             </div>
             <canvas id="exec-pressures" class="plot" width="640" height="160"></canvas>
             {run_result(sh, connected, token)}

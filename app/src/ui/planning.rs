@@ -202,8 +202,8 @@ pub fn plan_is_stale(sh: &Shared) -> bool {
 }
 
 /// Starts the planner worker on the design (the connected rig's limits, or the bridge's
-/// defaults without a connection) and reports its progress, result or failure. The old plan
-/// goes first, so a failed or cancelled planning leaves nothing to execute.
+/// defaults without a connection) and reports its progress, result or failure. A failed or
+/// cancelled planning leaves the last plan, which executes only while its inputs are unchanged.
 fn start_plan(sh: Shared) {
     let model = sh.plan_model.get_untracked();
     let mut job = match current_job(&sh) {
@@ -215,7 +215,6 @@ fn start_plan(sh: Shared) {
     if let Err(e) = job.check_length(max_steps) {
         return sh.say(true, e);
     }
-    sh.plan.set(None);
     let inputs = job.clone();
     // Measured once (on the first plan), then the faster backend; or the URL's choice.
     job.preview_backend = sh.preview_backend();

@@ -205,6 +205,16 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
         .send_keys(&junk.display().to_string())
         .await?;
     notice(&b, "is not a usable model").await?;
+    // A recording from disk opens in the review: the first run's (200 steps, the page's plan:
+    // scored again), then a file that is not one.
+    let mut recs: Vec<_> = std::fs::read_dir(lab.dir.path().join("recordings"))?.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "npz")).collect();
+    recs.sort();
+    b.client.find(fantoccini::Locator::Id("recording-file")).await?.send_keys(&recs[0].display().to_string()).await?;
+    notice(&b, "200 steps to review").await?;
+    let reopened = b.text("exec-result").await;
+    assert!(reopened.starts_with("200 steps streamed") && reopened.contains("image MSE to the targets"), "{reopened}");
+    b.client.find(fantoccini::Locator::Id("recording-file")).await?.send_keys(&junk.display().to_string()).await?;
+    notice(&b, "is not a recording").await?;
     let bad_lib = lab.dir.path().join("lib.json");
     std::fs::write(&bad_lib, br#"{"version": 3, "entries": []}"#)?;
     b.client

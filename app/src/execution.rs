@@ -188,6 +188,48 @@ impl Session {
     }
 
     /// The messages that upload `plan` under `plan_id` and start it; clears the last run.
+    /// Opens a recording (the bridge's npz, or `scr record`'s) for the review as if it had
+    /// just run: frame `k + 1` is the state after step `k` (the recordings' convention), the
+    /// commands are `commanded_p*` where recorded (else the measured pressures), and the
+    /// result names the file. Scored against the current plan only where the page's plan
+    /// has as many steps (a recording of another plan would be scored wrongly).
+    pub fn open_recording(&mut self, bytes: &[u8], name: &str, plan: Option<(&Plan, &[Vec<f32>], &[f32])>) -> Result<usize, String> {
+        let rec = scr_core::data::Recording::from_npz(bytes).map_err(|e| format!("{name} is not a recording: {e}"))?;
+        if rec.len() < 2 {
+            return Err(format!("{name} has {} frames: nothing ran", rec.len()));
+        }
+        let f = &rec.frames;
+        let scr_core::data::FrameData::U8(px) = &f.data else {
+            return Err(format!("{name} has float frames; the review shows uint8 camera frames (the bridge's and scr record's)"));
+        };
+        let m = rec.actuation_dim;
+        let steps = rec.len() - 1;
+        let row = |v: &[f64], i: usize| v[i * m..(i + 1) * m].to_vec();
+        self.frames = (1..=steps)
+            .map(|i| {
+                let ok = rec.frame_ok.as_ref().is_none_or(|o| o[i] == 1);
+                ok.then(|| px[i * f.frame_len()..(i + 1) * f.frame_len()].to_vec())
+            })
+            .collect();
+        let commanded = rec.commanded.as_deref().unwrap_or(&rec.pressure);
+        self.commanded = (0..steps).map(|k| row(commanded, k)).collect();
+        self.measured = (1..=steps).map(|i| row(&rec.pressure, i)).collect();
+        let scoring = plan.filter(|(p, _, _)| p.pressures.len() == steps);
+        self.result = Some(RunResult {
+            plan_id: name.to_owned(),
+            // A bridge recording's id is its file stem (the link then points at it).
+            recording_id: name.trim_end_matches(".npz").to_owned(),
+            steps,
+            aborted: None,
+            timing: None,
+            mse: scoring.and_then(|(p, t, r)| self.image_mse(p, t, r)),
+            camera_lost: None,
+            baseline_mse: scoring.and_then(|(p, t, r)| self.rest_mse(p, t, r)),
+            planned: scoring.map(|(p, _, _)| p.pressures.len()),
+        });
+        Ok(steps)
+    }
+
     pub fn execute(&mut self, plan: &Plan, plan_id: &str) -> Vec<String> {
         self.plan_id = Some(plan_id.to_owned());
         self.commanded.clear();
@@ -417,6 +459,29 @@ mod tests {
         assert_eq!((r2.target_label.as_str(), r2.scored, r2.mse), ("rest", true, Some(0.0)));
         assert_eq!(r2.describe(0.02), "step 2 (t = 0.06 s): camera, prediction and rest (scored here); frame MSE to it 0.000e0");
         assert_eq!(s.review(&p, &targets, &rest, 3), None, "not streamed");
+        // A recording opened from disk reviews the same way: 4 frames = the rest frame and
+        // the states after steps 0-2; commands as sent, measured after each step.
+        let rec = scr_core::data::Recording {
+            commanded: Some((0..16).map(|i| (i / 4) as f64 * 0.1).collect()),
+            ..scr_core::data::Recording::new(
+                scr_core::data::Frames::gray_u8(4, 2, 2, [9u8, 0, 255, 0].iter().flat_map(|&v| [v; 4]).collect()),
+                4,
+                (0..16).map(|i| (i / 4) as f64 * 0.01).collect(),
+            )
+            .unwrap()
+        };
+        let mut o = Session::new();
+        assert_eq!(o.open_recording(&rec.to_npz().unwrap(), "run.npz", Some((&p, &targets, &rest))).unwrap(), 3);
+        assert_eq!(o.frames, s.frames, "the same frames as the streamed run");
+        assert_eq!((o.commanded[1][0], o.measured[1][0]), (0.1, 0.02), "command k, measured after step k");
+        let r = o.result.clone().unwrap();
+        assert!((r.mse.unwrap() - 0.125).abs() < 1e-12, "scored like the streamed run: {:?}", r.mse);
+        assert_eq!(o.review(&p, &targets, &rest, 1).unwrap().mse, r1.mse);
+        // Another plan's length: reviewed, not scored; garbage and empty runs are named.
+        let longer = Plan { pressures: vec![vec![0.0; 4]; 9], ..p.clone() };
+        o.open_recording(&rec.to_npz().unwrap(), "run.npz", Some((&longer, &targets, &rest))).unwrap();
+        assert_eq!(o.result.as_ref().unwrap().mse, None);
+        assert!(o.open_recording(b"junk", "junk.npz", None).unwrap_err().contains("junk.npz is not a recording"));
         // Holding rest (all 0) at the same pairs: (0 vs 0.5)^2 = 0.25 and 0: mean 0.125 too.
         assert!((r.baseline_mse.unwrap() - 0.125).abs() < 1e-12, "{:?}", r.baseline_mse);
         assert_eq!(r.summary(), "3 steps streamed; image MSE to the targets 1.250e-1 (holding rest would score 1.250e-1)");

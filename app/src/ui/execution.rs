@@ -128,18 +128,21 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
     }
 }
 
-/// Shows step `k` of the last run: its camera frame, the prediction and the target of that
-/// step side by side, the pressure plot's cursor at it; returns the step's line.
+/// Shows step `k` of the last run (or opened recording): its camera frame, and where the
+/// page's plan is the one that ran, the prediction and the target of that step side by side;
+/// the pressure plot's cursor at it. Returns the step's line.
 fn show_review(sh: &Shared, k: usize) -> String {
     let text = sh.session.with_untracked(|s| {
-        sh.plan.with_untracked(|p| {
-            let p = p.as_ref()?;
+        let frame = s.frames.get(k)?.clone();
+        if let Some(f) = &frame {
+            browser::put_gray_u8("exec-camera", f, (f.len() as f64).sqrt() as u32);
+        }
+        let same_plan = s.result.as_ref().is_some_and(|r| r.planned.is_some());
+        let planned = sh.plan.with_untracked(|p| {
+            let p = p.as_ref().filter(|_| same_plan)?;
             let r = s.review(&p.plan, &p.target_images, &p.rest_image, k)?;
             let px = p.rest_image.len();
             let side = (px as f64).sqrt() as u32;
-            if let Some(f) = &r.camera {
-                browser::put_gray_u8("exec-camera", f, side);
-            }
             if px > 0 && p.preview.len() >= (k + 1) * px {
                 browser::put_gray_u8("exec-predicted", &p.preview[k * px..(k + 1) * px], side);
             }
@@ -148,10 +151,43 @@ fn show_review(sh: &Shared, k: usize) -> String {
                 browser::put_gray_u8("exec-target", &t, side);
             }
             Some(r.describe(p.plan.dt))
-        })
+        });
+        Some(planned.unwrap_or_else(|| {
+            format!("step {k} (t = {:.2} s): camera only (the page's plan is not the one that ran)", (k + 1) as f64 * scr_core::control::DT)
+        }))
     });
     draw_pressures(sh, Some(k));
-    text.unwrap_or_else(|| "plan and execute in this page to review a run".into())
+    text.unwrap_or_else(|| "nothing to review yet: execute a plan or open a recording".into())
+}
+
+/// Reads a recording chosen in the file input into the run review.
+fn open_recording(sh: Shared, ev: leptos::ev::Event, review: RwSignal<String>) {
+    use wasm_bindgen::JsCast;
+    let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
+        return;
+    };
+    leptos::task::spawn_local(async move {
+        match browser::read_file(&input).await {
+            Ok((name, bytes)) => {
+                let opened = sh.session.try_update(|s| {
+                    sh.plan.with_untracked(|p| {
+                        let scoring = p.as_ref().map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
+                        s.open_recording(&bytes, &name, scoring)
+                    })
+                });
+                match opened {
+                    Some(Ok(steps)) => {
+                        sh.say(false, format!("opened {name}: {steps} steps to review"));
+                        review.set(show_review(&sh, 0));
+                    }
+                    Some(Err(e)) => sh.say(true, e),
+                    None => {}
+                }
+            }
+            Err(e) => sh.say(true, e),
+        }
+        input.set_value("");
+    });
 }
 
 /// What the bridge's `/probe` says, or why it could not be asked.
@@ -437,6 +473,10 @@ pub fn section(sh: Shared) -> impl IntoView {
                     <input type="range" id="review-step" min="0" prop:max=move || session.with(|s| s.frames.len().saturating_sub(1))
                         on:input=move |ev| { let k = event_target_value(&ev).parse().unwrap_or(0); review.set(show_review(&sh, k)); } /></label>
                 <span id="review-info">{move || review.get()}</span>
+            </div>
+            <div class="buttons">
+                <label title="a recording from the bridge (or scr record): review it here, scored against the current plan when it has as many steps">"open a recording "
+                    <input type="file" id="recording-file" accept=".npz" on:change=move |ev| open_recording(sh, ev, review) /></label>
             </div>
             <canvas id="exec-pressures" class="plot" width="640" height="160"></canvas>
             {run_result(sh, connected, token)}

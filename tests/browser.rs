@@ -408,6 +408,16 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     assert!(number(" re-plans") >= 10, "{status}");
     assert!(number(" amendments taken") >= 1, "the bridge took amendments: {status}");
     b.screenshot("12-closed-loop").await?;
+    // Meanwhile the live view has run at rest since the page loaded: the shipped plain Koopman
+    // model diverges there after about 25 simulated seconds (issue 15), and the page says so
+    // next to it and offers a reset, which recovers it. (A retrained Koopman that holds rest
+    // would not trip this: then drive it out with the -100 kPa excursion instead.)
+    let warning = b.wait_text("health-koopman", Duration::from_secs(150), |t| t.contains("training envelope") || t.contains("diverged")).await?;
+    assert!(warning.contains("reset"), "{warning}");
+    assert_eq!(b.text("health-von").await, "", "the VON holds rest");
+    b.screenshot("13-model-flagged").await?;
+    b.click("reset-koopman").await?;
+    b.wait_text("health-koopman", Duration::from_secs(10), str::is_empty).await?;
     b.close().await;
     lab.bridge.shutdown().await;
     Ok(())

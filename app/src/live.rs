@@ -65,6 +65,40 @@ pub struct LiveModel {
     overlay: Option<Overlay>,
 }
 
+/// How far from rest, in the model's latent standard deviations (`TrainedStats::latent_std`,
+/// the spread of the static validation states), a latent state may be before the page says
+/// the model has left its training envelope. A proxy (the model files carry no per-latent
+/// training range), set from the shipped models: held at the corners of the training
+/// pressures for 5 s they reach at most 27 stds (Koopman; the VON 5), while the failures
+/// of issue 15 pass 40 and keep growing (the plain Koopman at rest: 17 stds after 25 s, 81
+/// after 30 s, 5.8e4 after 60 s; the MLP drifts 1 std a second).
+pub const ENVELOPE_STDS: f64 = 40.0;
+
+/// Whether a live model's state is still one it was trained on.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Health {
+    /// Within [`ENVELOPE_STDS`] of rest.
+    Ok,
+    /// Farther from rest than [`ENVELOPE_STDS`]: its images are no longer to be trusted.
+    Outside {
+        /// The largest latent distance from rest, in latent standard deviations.
+        stds: f64,
+    },
+    /// A latent is NaN or infinite: the model has diverged.
+    NonFinite,
+}
+
+impl Health {
+    /// What the page says, if anything.
+    pub fn warning(&self) -> Option<String> {
+        match self {
+            Health::Ok => None,
+            Health::Outside { stds } => Some(format!("left its training envelope ({stds:.0} latent stds from rest): its image is not to be trusted; reset")),
+            Health::NonFinite => Some("diverged (a latent is not finite): reset".into()),
+        }
+    }
+}
+
 /// The tensors of one frame, taken from a [`LiveModel`] so they can be read back without
 /// holding it (a WebGPU readback awaits).
 pub struct Readout {
@@ -187,6 +221,20 @@ impl LiveModel {
         self.z = tensor(self.latent.clone(), [1, l], device);
         self.z_dot = tensor(self.latent_velocity.clone(), [1, l], device);
         self.unread.clear();
+    }
+
+    /// Whether the current state is inside the training envelope (read back: the state of
+    /// the last readout).
+    pub fn health(&self) -> Health {
+        if self.latent.iter().chain(&self.latent_velocity).any(|v| !v.is_finite()) {
+            return Health::NonFinite;
+        }
+        let std = self.model.config().trained.as_ref().map_or(0.0, |t| t.latent_std);
+        if !(std.is_finite() && std > 0.0) {
+            return Health::Ok;
+        }
+        let far = self.latent.iter().zip(&self.rest.0).map(|(z, r)| (z - r).abs() as f64).fold(0.0, f64::max);
+        if far / std > ENVELOPE_STDS { Health::Outside { stds: far / std } } else { Health::Ok }
     }
 
     /// Back to rest (shown after the next readout).
@@ -386,6 +434,58 @@ mod tests {
 
     use scr_core::model::ModelConfig;
     use scr_core::twin::{Twin, TwinConfig};
+
+    #[test]
+    fn a_state_far_from_rest_or_not_finite_is_flagged() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../static/models/koopman.scrmodel");
+        let model = scr_core::model::file::load_model(&std::fs::read(path).unwrap(), &Device::flex()).unwrap();
+        let std = model.config().trained.as_ref().unwrap().latent_std as f32;
+        let mut live = LiveModel::new("koopman", model, &vec![0.1f32; 1024]).unwrap();
+        assert_eq!(live.health(), Health::Ok, "at rest");
+        let (rest, still) = (live.latent.clone(), vec![0.0f32; live.latent.len()]);
+        let moved = |d: f32| {
+            let mut z = rest.clone();
+            z[3] += d * std;
+            z
+        };
+        live.set_state(&moved(39.0), &still).unwrap();
+        assert_eq!(live.health(), Health::Ok, "39 latent stds from rest is still inside");
+        live.set_state(&moved(-45.0), &still).unwrap();
+        match live.health() {
+            Health::Outside { stds } => assert!((stds - 45.0).abs() < 1e-3, "{stds}"),
+            other => panic!("{other:?}"),
+        }
+        assert!(live.health().warning().unwrap().contains("45 latent stds from rest"));
+        let mut bad = rest.clone();
+        bad[0] = f32::NAN;
+        live.set_state(&bad, &still).unwrap();
+        assert_eq!(live.health(), Health::NonFinite);
+        live.reset();
+        assert_eq!(live.health(), Health::Ok, "reset recovers");
+    }
+
+    /// No false alarm: every shipped model held 5 s at the corners of the training pressures
+    /// (the robot settles in about 2 s) stays inside the envelope. Held longer, the plain MLP
+    /// drifts on (42 stds after 10 s: its static-holding failure of the stress test), and
+    /// then the flag is right.
+    #[test]
+    fn shipped_models_in_the_training_range_are_not_flagged() {
+        let mut twin = Twin::new(TwinConfig::default(), 0).unwrap();
+        let rest: Vec<f32> = twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect();
+        for name in crate::shipped::SHIPPED {
+            let path = format!("{}/../static/models/{name}.scrmodel", env!("CARGO_MANIFEST_DIR"));
+            let model = scr_core::model::file::load_model(&std::fs::read(path).unwrap(), &Device::flex()).unwrap();
+            let mut live = LiveModel::new(name, model, &rest).unwrap();
+            for p in [[0.86, 0.0, 0.86, 0.0], [0.0, 0.86, 0.0, 0.86], [0.86, 0.86, 0.0, 0.0], [0.43; 4]] {
+                live.reset();
+                for _ in 0..10 {
+                    live.advance(&p, 25).unwrap();
+                    live.sync().unwrap();
+                    assert_eq!(live.health(), Health::Ok, "{name} at {p:?}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn models_step_under_pressure_and_reset_to_rest() {

@@ -75,6 +75,9 @@ pub struct Shared {
     pub show_forces: RwSignal<bool>,
     /// Tint the training range of motion.
     pub show_envelope: RwSignal<bool>,
+    /// Per live model, why its state is not to be trusted (left its training envelope,
+    /// diverged); absent while it is fine.
+    pub health: RwSignal<HashMap<String, String>>,
     /// The model whose latents are plotted.
     pub plot_model: RwSignal<String>,
     /// Saved states and drawings.
@@ -265,6 +268,19 @@ pub async fn step_and_show(sh: Shared, names: &[String], p: &[f64], steps: usize
         if let Some(m) = sim.iter_mut().find(|m| &m.name == name) {
             m.apply(frame);
             sh.draw_model(m);
+            // The page says when a model leaves what it was trained on (only on a change:
+            // this runs at 50 Hz).
+            let warning = m.health().warning();
+            if sh.health.with_untracked(|h| h.get(name) != warning.as_ref()) {
+                sh.health.update(|h| match warning {
+                    Some(w) => {
+                        h.insert(name.clone(), w);
+                    }
+                    None => {
+                        h.remove(name);
+                    }
+                });
+            }
             if m.name == plot {
                 simulator::draw_latents(m);
             }
@@ -451,6 +467,7 @@ fn initial_state() -> Shared {
         show_centres: RwSignal::new(true),
         show_forces: RwSignal::new(false),
         show_envelope: RwSignal::new(false),
+        health: RwSignal::new(HashMap::new()),
         plot_model: RwSignal::new(String::new()),
         library: RwSignal::new(library),
         notice: RwSignal::new(if library_ok {

@@ -193,12 +193,22 @@ fn model_views(sh: Shared) -> impl IntoView {
                     let name = m.name.clone();
                     let save = move |_| save_state(sh, &name);
                     let plot_name = m.name.clone();
+                    let (warn_name, reset_name) = (m.name.clone(), m.name.clone());
+                    let warning = Memo::new(move |_| sh.health.with(|h| h.get(&warn_name).cloned()));
+                    let reset_one = move |_| {
+                        for x in sh.sim.write_value().iter_mut().filter(|x| x.name == reset_name) {
+                            x.reset();
+                        }
+                        sh.show(vec![reset_name.clone()]);
+                    };
                     view! {
                         <figure>
                             <canvas id=format!("view-{}", m.name) class="view" width="192" height="192"></canvas>
                             <figcaption>{m.name.clone()}<br/><small>{m.summary.clone()}</small><br/>
                                 <button class="save-state" id=format!("save-{}", m.name) on:click=save>"save state"</button>
                                 <button on:click=move |_| plot_model.set(plot_name.clone())>"plot latents"</button>
+                                <br/><span class="error health" id=format!("health-{}", m.name)>{move || warning.get().unwrap_or_default()}</span>
+                                <button id=format!("reset-{}", m.name) class:hidden=move || warning.with(Option::is_none) on:click=reset_one>"reset this model"</button>
                             </figcaption>
                         </figure>
                     }

@@ -163,14 +163,14 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
         .and_then(|s| s.parse().ok())
         .unwrap_or(f64::NAN);
     assert!(baseline.is_finite() && !result.contains("partial"), "{result}");
-    // The review: scrub to step 120 and see its camera frame, prediction and target, with its
-    // own MSE (the hold's target is scored at every step).
+    // The review: scrub to step 60 (inside the 100-step hold of the target) and see its camera
+    // frame, prediction and target, with its own MSE (the hold is scored at every step).
     b.js(
-        "const r = document.getElementById('review-step'); r.value = 120; r.dispatchEvent(new Event('input', {bubbles: true}));",
+        "const r = document.getElementById('review-step'); r.value = 60; r.dispatchEvent(new Event('input', {bubbles: true}));",
         vec![],
     )
     .await?;
-    let review = b.wait_text("review-info", Duration::from_secs(5), |t| t.starts_with("step 120")).await?;
+    let review = b.wait_text("review-info", Duration::from_secs(5), |t| t.starts_with("step 60")).await?;
     assert!(review.contains("target 1 (scored here)") && review.contains("frame MSE to it"), "{review}");
     let target = b.canvas("exec-target").await?;
     assert!(target.chunks(4).any(|p| p[0] > 100), "the review draws the step's target");
@@ -240,7 +240,7 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_plan_the_bridge_rejects_is_explained_in_the_page() -> anyhow::Result<()> {
+async fn a_plan_made_for_other_rig_limits_is_not_sent() -> anyhow::Result<()> {
     // A rig that allows only tiny pressure steps; the plan is made before connecting (with the
     // bridge's default limits), so it exceeds this rig's.
     let _one = ONE_BROWSER.lock().await;
@@ -266,11 +266,16 @@ async fn a_plan_the_bridge_rejects_is_explained_in_the_page() -> anyhow::Result<
     .await?;
     b.click("connect").await?;
     b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
-    // With the rig's limits known, the page warns before sending.
+    // With the rig's limits known, the page warns before sending, and since the plan was made
+    // for other limits it is out of date: the page refuses to send it (before, the bridge
+    // rejected it; its rejection message is tested natively in app/src/execution.rs and in
+    // the bridge's own tests).
     b.wait_text("plan-summary", Duration::from_secs(5), |t| t.contains("the bridge will refuse it")).await?;
+    let hidden = b.js("return document.getElementById('plan-stale').classList.contains('hidden');", vec![]).await?;
+    assert_eq!(hidden, json!(false), "the rig's limits changed: out of date");
     b.click("execute").await?;
-    let e = b.wait_text("exec-error", Duration::from_secs(10), |t| t.contains("limits")).await?;
-    assert!(e.contains("violates the rig's limits"), "{e}");
+    notice(&b, "not executed: the plan is out of date").await?;
+    assert_eq!(b.text("exec-progress").await, "", "nothing was streamed");
     b.screenshot("08-rejected").await?;
     b.close().await;
     lab.bridge.shutdown().await;

@@ -2,7 +2,7 @@
 //! in the plain-Rust modules; these functions only move bytes to and from the page.
 
 
-use wasm_bindgen::{Clamped, JsCast, JsValue};
+use wasm_bindgen::{Clamped, JsCast};
 
 use crate::library::{Library, STORAGE_KEY};
 use crate::live::{Overlay, to_canvas};
@@ -134,57 +134,97 @@ pub fn draw_overlay(id: &str, overlay: &Overlay, side: usize, forces: bool) {
 
 /// One line of a plot.
 pub struct Line<'a> {
-    /// Values at `x = 0, 1, ...`.
+    /// Values at `x = 0, 1, ...` (one per step of the axes' `dt`).
     pub values: &'a [f64],
-    /// CSS colour.
+    /// CSS colour, `#rrggbb`.
     pub colour: &'a str,
     /// Dashed (e.g. measured next to commanded).
     pub dashed: bool,
+    /// Its legend entry (empty: none).
+    pub name: &'a str,
 }
 
-/// Clears canvas `id` and draws `lines` fitted to it, with a vertical marker at `marker`.
-pub fn plot(id: &str, lines: &[Line], marker: Option<f64>, label: &str) {
-    let Some((ctx, w, h)) = context(id) else {
+/// What a plot's axes say.
+pub struct Axes<'a> {
+    /// Above the plot.
+    pub title: &'a str,
+    /// The y axis, with its unit (e.g. `kPa`).
+    pub y: &'a str,
+    /// Seconds per sample: the x axis is time in s.
+    pub dt: f64,
+}
+
+/// Clears canvas `id` and draws `lines` on axes with ticks and units (time in s along x), a
+/// legend of the named lines and a vertical cursor at sample `marker`. Drawn by plotters
+/// through its canvas backend (the CLI's figures use the same library).
+pub fn plot(id: &str, lines: &[Line], marker: Option<f64>, axes: &Axes) {
+    use plotters::prelude::*;
+    let Some(backend) = plotters_canvas::CanvasBackend::new(id) else {
         return;
     };
-    ctx.clear_rect(0.0, 0.0, w, h);
+    let root = backend.into_drawing_area();
+    let (w, _) = root.dim_in_pixel();
     let series: Vec<&[f64]> = lines.iter().map(|l| l.values).collect();
-    let f = Frame::fit((w, h), 14.0, &series);
-    ctx.set_stroke_style_str("#444");
-    ctx.set_line_width(1.0);
-    ctx.stroke_rect(f.margin, f.margin, w - 2.0 * f.margin, h - 2.0 * f.margin);
-    ctx.set_fill_style_str("#999");
-    ctx.set_font("11px system-ui");
-    let _ = ctx.fill_text(&format!("{label}  [{:.3}, {:.3}]", f.y.0, f.y.1), f.margin + 2.0, 11.0);
-    for l in lines {
-        let pts = f.polyline(l.values);
-        ctx.set_stroke_style_str(l.colour);
-        ctx.set_line_width(1.5);
-        let dash = js_sys::Array::new();
-        if l.dashed {
-            dash.push(&JsValue::from(4.0));
-            dash.push(&JsValue::from(3.0));
-        }
-        let _ = ctx.set_line_dash(&dash);
-        ctx.begin_path();
-        for (i, (x, y)) in pts.iter().enumerate() {
-            if i == 0 {
-                ctx.move_to(*x, *y);
+    let f = Frame::fit(&series);
+    let colour = |css: &str| {
+        let (r, g, b) = crate::plot::rgb(css);
+        RGBColor(r, g, b)
+    };
+    let text = colour("#999999");
+    let draw = || -> Result<(), Box<dyn std::error::Error + '_>> {
+        root.fill(&colour("#161616"))?;
+        let x_end = f.x.1.max(1.0) * axes.dt;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(axes.title, ("sans-serif", 12).into_font().color(&text))
+            .margin(4)
+            .x_label_area_size(26)
+            .y_label_area_size(46)
+            .build_cartesian_2d(0.0..x_end, f.y.0..f.y.1)?;
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc(axes.y)
+            .x_labels(8)
+            .y_labels(5)
+            .label_style(("sans-serif", 10).into_font().color(&text))
+            .axis_desc_style(("sans-serif", 10).into_font().color(&text))
+            .axis_style(colour("#555555"))
+            .bold_line_style(colour("#2a2a2a"))
+            .light_line_style(TRANSPARENT)
+            .draw()?;
+        let px = (w as usize).max(2);
+        for l in lines {
+            let finite: Vec<(usize, f64)> = l.values.iter().copied().enumerate().filter(|(_, v)| v.is_finite()).collect();
+            let ys: Vec<f64> = finite.iter().map(|p| p.1).collect();
+            let pts: Vec<(f64, f64)> = crate::plot::decimate(&ys, 2 * px).into_iter().map(|(k, v)| (finite[k as usize].0 as f64 * axes.dt, v)).collect();
+            let style = ShapeStyle::from(colour(l.colour)).stroke_width(1);
+            let drawn = if l.dashed {
+                chart.draw_series(DashedLineSeries::new(pts, 4, 3, style))?
             } else {
-                ctx.line_to(*x, *y);
+                chart.draw_series(LineSeries::new(pts, style))?
+            };
+            if !l.name.is_empty() {
+                drawn.label(l.name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], style));
             }
         }
-        ctx.stroke();
-    }
-    let _ = ctx.set_line_dash(&js_sys::Array::new());
-    if let Some(m) = marker {
-        let (x, _) = f.point(m, 0.0);
-        ctx.set_stroke_style_str("#ddd");
-        ctx.begin_path();
-        ctx.move_to(x, f.margin);
-        ctx.line_to(x, h - f.margin);
-        ctx.stroke();
-    }
+        if let Some(m) = marker {
+            let x = m * axes.dt;
+            chart.draw_series(std::iter::once(PathElement::new(vec![(x, f.y.0), (x, f.y.1)], colour("#dddddd"))))?;
+        }
+        if lines.iter().any(|l| !l.name.is_empty()) {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(colour("#161616").mix(0.8))
+                .border_style(colour("#444444"))
+                .label_font(("sans-serif", 10).into_font().color(&text))
+                .draw()?;
+        }
+        root.present()?;
+        Ok(())
+    };
+    // A plot that cannot be drawn (a canvas of no size) leaves the canvas as it is.
+    let _ = draw();
 }
 
 fn storage() -> Result<web_sys::Storage, String> {

@@ -63,6 +63,10 @@ pub struct LiveModel {
     unread: Vec<Tensor<2>>,
     /// The overlay of the current image (ABCD models with 2-D nodes).
     overlay: Option<Overlay>,
+    /// The worst [`Health`] since the last reset or restored state: a model that left its
+    /// envelope stays flagged even when its state swings back in (a growing oscillation
+    /// crosses the bound twice a period).
+    alarm: Health,
 }
 
 /// How far from rest, in the model's latent standard deviations (`TrainedStats::latent_std`,
@@ -202,6 +206,7 @@ impl LiveModel {
             trail: VecDeque::new(),
             unread: Vec::new(),
             overlay: None,
+            alarm: Health::Ok,
         };
         live.sync()?;
         Ok(live)
@@ -221,6 +226,24 @@ impl LiveModel {
         self.z = tensor(self.latent.clone(), [1, l], device);
         self.z_dot = tensor(self.latent_velocity.clone(), [1, l], device);
         self.unread.clear();
+    }
+
+    /// Updates and returns the flag the page shows: the worst [`Self::health`] since the last
+    /// reset or restored state (a non-finite state outranks any distance, a farther one a
+    /// nearer).
+    pub fn check_health(&mut self) -> &Health {
+        let now = self.health();
+        let worse = match (&self.alarm, &now) {
+            (Health::NonFinite, _) => false,
+            (_, Health::NonFinite) => true,
+            (Health::Ok, Health::Outside { .. }) => true,
+            (Health::Outside { stds: a }, Health::Outside { stds: b }) => b > a,
+            _ => false,
+        };
+        if worse {
+            self.alarm = now;
+        }
+        &self.alarm
     }
 
     /// Whether the current state is inside the training envelope (read back: the state of
@@ -251,6 +274,7 @@ impl LiveModel {
         self.latent_velocity = z_dot;
         self.unread.clear();
         self.trail.clear();
+        self.alarm = Health::Ok;
     }
 
     /// Restores a saved latent state (`z`, `z_dot`); shown after the next readout.
@@ -435,6 +459,13 @@ mod tests {
     use scr_core::model::ModelConfig;
     use scr_core::twin::{Twin, TwinConfig};
 
+    fn live_stds(m: &LiveModel) -> f64 {
+        match m.health() {
+            Health::Outside { stds } => stds,
+            _ => 0.0,
+        }
+    }
+
     #[test]
     fn a_state_far_from_rest_or_not_finite_is_flagged() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../static/models/koopman.scrmodel");
@@ -456,6 +487,15 @@ mod tests {
             other => panic!("{other:?}"),
         }
         assert!(live.health().warning().unwrap().contains("45 latent stds from rest"));
+        // The page's flag stays up when the state swings back in (a growing oscillation),
+        // until a reset or a restored state.
+        let stds = live_stds(&live);
+        assert_eq!(*live.check_health(), Health::Outside { stds });
+        live.latent = rest.clone();
+        assert_eq!(live.health(), Health::Ok);
+        assert!(matches!(live.check_health(), Health::Outside { .. }), "latched");
+        live.set_state(&moved(1.0), &still).unwrap();
+        assert_eq!(*live.check_health(), Health::Ok, "a restored state clears it");
         let mut bad = rest.clone();
         bad[0] = f32::NAN;
         live.set_state(&bad, &still).unwrap();

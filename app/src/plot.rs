@@ -1,23 +1,19 @@
-//! Line plots on a canvas (latents, pressures, costs): the scaling from data to canvas pixels
-//! is plain Rust and tested; `browser.rs` strokes the points.
+//! Line plots on a canvas (latents, pressures): the data range, decimation and colours are
+//! plain Rust and tested here; `browser.rs` draws them with plotters.
 
-/// A plot area in canvas pixels with a data range.
+/// The data range a plot shows.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Frame {
-    /// Canvas width and height, px.
-    pub size: (f64, f64),
-    /// Margin on every side, px.
-    pub margin: f64,
-    /// Data x range.
+    /// Data x range (sample indices).
     pub x: (f64, f64),
     /// Data y range.
     pub y: (f64, f64),
 }
 
 impl Frame {
-    /// A frame whose y range covers every value of `series` (padded 5 %, never empty) and x
-    /// range `0..n - 1` for the longest series.
-    pub fn fit(size: (f64, f64), margin: f64, series: &[&[f64]]) -> Self {
+    /// A frame whose y range covers every finite value of `series` (padded 5 %, never empty)
+    /// and x range `0..n - 1` for the longest series.
+    pub fn fit(series: &[&[f64]]) -> Self {
         let n = series.iter().map(|s| s.len()).max().unwrap_or(0);
         let (mut lo, mut hi) = series
             .iter()
@@ -32,38 +28,7 @@ impl Frame {
             hi += 0.5;
         }
         let pad = 0.05 * (hi - lo);
-        Self {
-            size,
-            margin,
-            x: (0.0, (n.max(2) - 1) as f64),
-            y: (lo - pad, hi + pad),
-        }
-    }
-
-    /// Canvas point of data `(x, y)` (y grows upwards in data, downwards on the canvas).
-    pub fn point(&self, x: f64, y: f64) -> (f64, f64) {
-        let (w, h) = self.size;
-        let m = self.margin;
-        let fx = (x - self.x.0) / (self.x.1 - self.x.0);
-        let fy = (y - self.y.0) / (self.y.1 - self.y.0);
-        (m + fx * (w - 2.0 * m), h - m - fy * (h - 2.0 * m))
-    }
-
-    /// The polyline of a series sampled at `x = 0, 1, ...`, skipping non-finite values, with
-    /// at most about two points per canvas pixel column ([`decimate`]).
-    pub fn polyline(&self, series: &[f64]) -> Vec<(f64, f64)> {
-        let finite: Vec<(usize, f64)> = series
-            .iter()
-            .copied()
-            .enumerate()
-            .filter(|(_, v)| v.is_finite())
-            .collect();
-        let values: Vec<f64> = finite.iter().map(|p| p.1).collect();
-        let width = (self.size.0 - 2.0 * self.margin).max(1.0) as usize;
-        decimate(&values, 2 * width)
-            .into_iter()
-            .map(|(k, v)| self.point(finite[k as usize].0 as f64, v))
-            .collect()
+        Self { x: (0.0, (n.max(2) - 1) as f64), y: (lo - pad, hi + pad) }
     }
 }
 
@@ -97,6 +62,13 @@ pub fn decimate(series: &[f64], max: usize) -> Vec<(f64, f64)> {
     out
 }
 
+/// The `(r, g, b)` of a `#rrggbb` colour (black for anything else).
+pub fn rgb(css: &str) -> (u8, u8, u8) {
+    let hex = css.strip_prefix('#').filter(|h| h.len() == 6 && h.is_ascii());
+    let part = |i: usize| hex.and_then(|h| u8::from_str_radix(&h[i..i + 2], 16).ok()).unwrap_or(0);
+    (part(0), part(2), part(4))
+}
+
 /// Distinct colours for up to 10 lines (matplotlib's tab10, as the authors' plots).
 pub const COLOURS: [&str; 10] = [
     "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
@@ -123,23 +95,27 @@ mod tests {
     }
 
     #[test]
-    fn fits_the_data_and_maps_corners() {
+    fn css_colours_become_rgb() {
+        assert_eq!(rgb("#1f77b4"), (0x1f, 0x77, 0xb4));
+        assert_eq!(rgb(COLOURS[3]), (0xd6, 0x27, 0x28));
+        assert_eq!(rgb("red"), (0, 0, 0));
+        assert_eq!(rgb("#12345"), (0, 0, 0));
+    }
+
+    #[test]
+    fn fits_the_data() {
         let a = [0.0, 1.0, 2.0];
         let b = [-2.0, 4.0];
-        let f = Frame::fit((220.0, 120.0), 10.0, &[&a, &b]);
+        let f = Frame::fit(&[&a, &b]);
         assert_eq!(f.x, (0.0, 2.0));
         assert!((f.y.0 - -2.3).abs() < 1e-12 && (f.y.1 - 4.3).abs() < 1e-12);
-        // Data extremes land inside the margins; y is flipped.
-        let (x0, y0) = f.point(0.0, f.y.0);
-        let (x1, y1) = f.point(2.0, f.y.1);
-        assert_eq!((x0, y0), (10.0, 110.0));
-        assert_eq!((x1, y1), (210.0, 10.0));
-        assert_eq!(f.polyline(&[1.0, f64::NAN, 2.0]).len(), 2);
-        assert_eq!(f.polyline(&[1.0, f64::NAN, 2.0])[1], f.point(2.0, 2.0));
+        // Non-finite values are left out of the range.
+        let g = Frame::fit(&[&[1.0, f64::NAN, 2.0, f64::INFINITY]]);
+        assert!((g.y.0 - 0.95).abs() < 1e-12 && (g.y.1 - 2.05).abs() < 1e-12, "{g:?}");
         // Constant and empty data still give a usable range.
-        let c = Frame::fit((100.0, 100.0), 0.0, &[&[3.0, 3.0]]);
+        let c = Frame::fit(&[&[3.0, 3.0]]);
         assert!(c.y.0 < 3.0 && c.y.1 > 3.0);
-        let e = Frame::fit((100.0, 100.0), 0.0, &[]);
+        let e = Frame::fit(&[]);
         assert!(e.y.1 > e.y.0 && e.x.1 > e.x.0);
     }
 }

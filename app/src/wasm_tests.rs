@@ -70,30 +70,37 @@ fn images_are_drawn_nearest_neighbour_to_the_canvas_size() {
 }
 
 #[wasm_bindgen_test]
-fn plots_stay_inside_their_frame() {
-    canvas("t-plot", 100, 60);
+fn plots_draw_their_lines_inside_the_axes_with_a_legend() {
+    canvas("t-plot", 320, 160);
     let a = [0.0, 1.0, 0.5, 2.0];
+    let b = [2.0, 1.5, 1.0, 0.0];
     browser::plot(
         "t-plot",
-        &[browser::Line {
-            values: &a,
-            colour: "#ff0000",
-            dashed: false,
-        }],
-        None,
-        "",
+        &[
+            browser::Line { values: &a, colour: "#ff0000", dashed: false, name: "p1" },
+            browser::Line { values: &b, colour: "#00ff00", dashed: true, name: "" },
+        ],
+        Some(2.0),
+        &browser::Axes { title: "test", y: "kPa", dt: 0.02 },
     );
     let px = pixels("t-plot");
-    let red: Vec<(usize, usize)> = (0..60)
-        .flat_map(|y| (0..100).map(move |x| (x, y)))
-        .filter(|&(x, y)| {
-            let i = (y * 100 + x) * 4;
-            px[i] > 150 && px[i + 1] < 80
-        })
-        .collect();
-    assert!(red.len() > 50, "the line is drawn ({} red pixels)", red.len());
-    // Margin 14 px: nothing red outside the frame.
-    assert!(red.iter().all(|&(x, y)| (12..=88).contains(&x) && (12..=48).contains(&y)), "{red:?}");
+    let is = |x: usize, y: usize, f: &dyn Fn(u8, u8, u8) -> bool| {
+        let i = (y * 320 + x) * 4;
+        f(px[i], px[i + 1], px[i + 2])
+    };
+    let all = |f: &dyn Fn(u8, u8, u8) -> bool| -> Vec<(usize, usize)> {
+        (0..160).flat_map(|y| (0..320).map(move |x| (x, y))).filter(|&(x, y)| is(x, y, f)).collect()
+    };
+    let red = all(&|r, g, b| r > 200 && g < 60 && b < 60);
+    let green = all(&|r, g, b| g > 200 && r < 60 && b < 60);
+    assert!(red.len() > 60, "the solid line is drawn ({} red pixels)", red.len());
+    assert!(green.len() > 30, "the dashed line is drawn ({} green pixels)", green.len());
+    // The axes take the left 46 px (y ticks) and the bottom 26 px (time ticks): the lines
+    // stay right of and above them.
+    assert!(green.iter().all(|&(x, y)| x > 40 && y < 140), "{green:?}");
+    // Tick labels and the title are drawn in gray text.
+    let text = all(&|r, g, b| r == g && g == b && r > 120 && r < 200);
+    assert!(text.len() > 50, "labels drawn ({} gray pixels)", text.len());
 }
 
 /// The WebGPU path against the CPU path, in the browser: the same model, copied to WebGPU,

@@ -26,16 +26,19 @@ fn send(sh: &Shared, text: &str) -> bool {
 fn draw_pressures(sh: &Shared, marker: Option<usize>) {
     sh.session.with_untracked(|s| {
         let m = s.commanded.iter().map(|r| r.len()).max().unwrap_or(0);
+        let kpa = |rows: &[Vec<f64>], c: usize| rows.iter().map(|r| r.get(c).map_or(f64::NAN, |&p| crate::units::kpa(p))).collect::<Vec<f64>>();
         let mut series = Vec::new();
         for c in 0..m {
-            series.push((c, false, s.commanded.iter().map(|r| r.get(c).copied().unwrap_or(f64::NAN)).collect::<Vec<f64>>()));
-            series.push((c, true, s.measured.iter().map(|r| r.get(c).copied().unwrap_or(f64::NAN)).collect::<Vec<f64>>()));
+            series.push((c, false, kpa(&s.commanded, c)));
+            series.push((c, true, kpa(&s.measured, c)));
         }
+        let names = ["p1", "p2", "p3", "p4"];
         let lines: Vec<Line> = series
             .iter()
-            .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[*c], dashed: *dashed })
+            .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[*c % COLOURS.len()], dashed: *dashed, name: if *dashed { "" } else { names.get(*c).copied().unwrap_or("") } })
             .collect();
-        browser::plot("exec-pressures", &lines, marker.map(|k| k as f64), "commanded (solid) and measured (dashed) pressure, bar");
+        let axes = browser::Axes { title: "pressure: commanded (solid), measured (dashed)", y: "kPa", dt: scr_core::control::DT };
+        browser::plot("exec-pressures", &lines, marker.map(|k| k as f64), &axes);
     });
 }
 
@@ -452,8 +455,9 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <span id="link">{link_text}</span>
             </div>
             <p class="legend">{move || session.with(|s| s.limits.as_ref().map(|l| format!(
-                "limits: max {:?} bar, max change {} bar per step, at most {} steps of {} s",
-                l.max_pressure, l.max_step_change, l.max_steps, l.dt)).unwrap_or_default())}</p>
+                "limits: at most {} kPa, a change of at most {:.1} kPa per step, at most {} steps of {} s",
+                l.max_pressure.iter().map(|&p| format!("{:.0}", crate::units::kpa(p))).collect::<Vec<_>>().join(" / "),
+                crate::units::kpa(l.max_step_change), l.max_steps, l.dt)).unwrap_or_default())}</p>
             <div class="buttons">
                 <button id="execute" disabled=move || !ready() || plan.with(|p| p.is_none()) on:click=execute>"execute plan"</button>
                 <button id="abort" class="danger" disabled=move || !ready() on:click=abort>"abort"</button>

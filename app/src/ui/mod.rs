@@ -270,7 +270,7 @@ pub async fn step_and_show(sh: Shared, names: &[String], p: &[f64], steps: usize
             sh.draw_model(m);
             // The page says when a model leaves what it was trained on (only on a change:
             // this runs at 50 Hz).
-            let warning = m.health().warning();
+            let warning = m.check_health().warning();
             if sh.health.with_untracked(|h| h.get(name) != warning.as_ref()) {
                 sh.health.update(|h| match warning {
                     Some(w) => {

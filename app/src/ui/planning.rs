@@ -32,12 +32,13 @@ fn columns(rows: &[Vec<f32>], n: usize) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// One solid line per series, in the plot colours.
+/// One solid line per series, in the plot colours (no legend: the latents are numbered by
+/// colour as in the live plot).
 fn lines(series: &[Vec<f64>]) -> Vec<Line<'_>> {
     series
         .iter()
         .enumerate()
-        .map(|(i, s)| Line { values: s, colour: COLOURS[i % COLOURS.len()], dashed: false })
+        .map(|(i, s)| Line { values: s, colour: COLOURS[i % COLOURS.len()], dashed: false, name: "" })
         .collect()
 }
 
@@ -59,9 +60,9 @@ pub fn pressure_series(plan: &scr_core::control::Plan) -> (Vec<Series>, &'static
         }
     }
     let label = if measured.is_some() {
-        "commanded (solid) and predicted measured (dashed) pressure, bar (p1..p4)"
+        "planned pressure: commanded (solid), predicted measured (dashed)"
     } else {
-        "pressure, bar (p1..p4)"
+        "planned pressure"
     };
     (out, label)
 }
@@ -70,14 +71,18 @@ fn draw_result(sh: &Shared) {
     sh.plan.with_untracked(|p| {
         let Some(p) = p else { return };
         let (series, label) = pressure_series(&p.plan);
-        let pressure_lines: Vec<Line> = series
+        // The page shows kPa; plans are in bar.
+        let kpa: Vec<(usize, bool, Vec<f64>)> = series.into_iter().map(|(c, d, v)| (c, d, v.into_iter().map(crate::units::kpa).collect())).collect();
+        let names = ["p1", "p2", "p3", "p4"];
+        let pressure_lines: Vec<Line> = kpa
             .iter()
-            .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[c % COLOURS.len()], dashed: *dashed })
+            .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[c % COLOURS.len()], dashed: *dashed, name: if *dashed { "" } else { names.get(*c).copied().unwrap_or("") } })
             .collect();
-        browser::plot("plan-pressures", &pressure_lines, None, label);
+        let dt = p.plan.dt;
+        browser::plot("plan-pressures", &pressure_lines, None, &browser::Axes { title: label, y: "kPa", dt });
         let l = p.plan.latent.first().map_or(0, |r| r.len() / 2);
         let zs = columns(&p.plan.latent, l);
-        browser::plot("plan-latents", &lines(&zs), None, "predicted z");
+        browser::plot("plan-latents", &lines(&zs), None, &browser::Axes { title: "predicted latents z (colours as in the live plot)", y: "latent", dt });
         let side = (p.rest_image.len() as f64).sqrt() as u32;
         for (k, img) in p.target_images.iter().enumerate() {
             let px: Vec<u8> = img.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
@@ -327,8 +332,8 @@ fn plan_result(sh: Shared) -> impl IntoView {
         <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
             <p id="plan-summary">{move || plan.with(|p| p.as_ref().map(|p| {
                 let du = max_step_change(&p.plan.pressures);
-                format!("{} steps, {:.2} s; largest step change {:.3} bar (rig limit {:.3} bar{}){}",
-                    p.plan.pressures.len(), p.plan.pressures.len() as f64 * p.plan.dt, du, limit(),
+                format!("{} steps, {:.2} s; largest step change {:.1} kPa (rig limit {:.1} kPa{}){}",
+                    p.plan.pressures.len(), p.plan.pressures.len() as f64 * p.plan.dt, crate::units::kpa(du), crate::units::kpa(limit()),
                     if du > limit() + 1e-6 { ": the bridge will refuse it" } else { "" },
                     match p.plan.rate_limited_steps { 0 => String::new(), 1 => "; 1 step clipped to the rate limit".into(), n => format!("; {n} steps clipped to the rate limit") })
             }).unwrap_or_default())}</p>

@@ -26,9 +26,11 @@ pub fn draw_latents(m: &LiveModel) {
             values: s,
             colour: COLOURS[i % 10],
             dashed: i >= 10,
+            name: "",
         })
         .collect();
-    browser::plot("latent-plot", &lines, None, &format!("{}: z over the last 5 s", m.name));
+    let title = format!("{}: latents z over the last 5 s (z0 blue, z1 orange, ... as in tab10)", m.name);
+    browser::plot("latent-plot", &lines, None, &browser::Axes { title: &title, y: "latent", dt: m.model.config().dt });
 }
 
 /// The live simulator panel: sliders, model views, latent plot.

@@ -193,7 +193,7 @@ impl Session {
     /// commands are `commanded_p*` where recorded (else the measured pressures), and the
     /// result names the file. Scored against the current plan only where the page's plan
     /// has as many steps (a recording of another plan would be scored wrongly).
-    pub fn open_recording(&mut self, bytes: &[u8], name: &str, plan: Option<(&Plan, &[Vec<f32>], &[f32])>) -> Result<usize, String> {
+    pub fn open_recording(&mut self, bytes: &[u8], name: &str, plan: Option<Scoring<'_>>) -> Result<usize, String> {
         let rec = scr_core::data::Recording::from_npz(bytes).map_err(|e| format!("{name} is not a recording: {e}"))?;
         if rec.len() < 2 {
             return Err(format!("{name} has {} frames: nothing ran", rec.len()));
@@ -282,7 +282,7 @@ impl Session {
         match msg {
             ServerMessage::Welcome { role, rig, limits, actuator } => {
                 self.link = Link::Ready(role);
-                self.rig = Some(rig);
+                self.rig = Some(*rig);
                 self.limits = Some(limits);
                 self.actuator = actuator.map(|a| *a);
                 self.error = None;
@@ -323,9 +323,9 @@ impl Session {
                     recording_id,
                     steps,
                     aborted: aborted.then(|| reason.unwrap_or_else(|| "aborted".into())),
-                    timing,
+                    timing: timing.map(|t| *t),
                     mse,
-                    camera_lost,
+                    camera_lost: camera_lost.map(|c| *c),
                     baseline_mse,
                     planned,
                 });

@@ -132,7 +132,7 @@ async fn run(ws: WebSocketStream<TcpStream>, peer: SocketAddr, shared: Arc<Share
     }
     let welcome = ServerMessage::Welcome {
         role: if controls { Role::Control } else { Role::Observe },
-        rig: shared.executor.status(),
+        rig: Box::new(shared.executor.status()),
         limits: shared.config.limits.clone(),
         actuator: shared.config.actuator.clone().map(Box::new),
     };

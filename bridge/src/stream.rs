@@ -316,8 +316,8 @@ impl Streamer {
             steps: played.lateness_ms.len(),
             aborted: reason.is_some(),
             reason,
-            timing: timing(&mut played.lateness_ms),
-            camera_lost: played.camera_lost.take(),
+            timing: timing(&mut played.lateness_ms).map(Box::new),
+            camera_lost: played.camera_lost.take().map(Box::new),
         };
         // The rig is ready again before anyone hears that the plan is done.
         self.set_state(if lost { RigState::Disconnected } else { RigState::Idle });

@@ -279,8 +279,9 @@ pub enum ServerMessage {
     Welcome {
         /// Granted role.
         role: Role,
-        /// What the rig is and does.
-        rig: RigStatus,
+        /// What the rig is and does (boxed, with its camera's name, to keep every message
+        /// small).
+        rig: Box<RigStatus>,
         /// What the bridge accepts from this rig.
         limits: Limits,
         /// The rig's pressure controller model, when the bridge was started with one
@@ -332,10 +333,11 @@ pub enum ServerMessage {
         reason: Option<String>,
         /// How closely the 50 Hz schedule was kept.
         #[serde(skip_serializing_if = "Option::is_none", default)]
-        timing: Option<Timing>,
+        timing: Option<Box<Timing>>,
         /// The camera failed during the run: the run went on open loop from this step.
+        /// (Boxed, like `timing`, to keep every message small.)
         #[serde(skip_serializing_if = "Option::is_none", default)]
-        camera_lost: Option<CameraLoss>,
+        camera_lost: Option<Box<CameraLoss>>,
     },
     /// An `amend` took effect: the running plan now has `steps` steps.
     Amended {

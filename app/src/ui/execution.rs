@@ -314,7 +314,10 @@ fn send_heartbeats(sh: Shared) {
 /// (a loop that cannot start leaves the plan to run open loop, with a notice).
 fn execute_plan(sh: Shared, lp: Loop, closed: bool) {
     // Only a plan made from the page's inputs as they are now goes to the robot.
-    if super::planning::plan_is_stale(&sh) {
+    let inputs = sh.plan.with_untracked(|p| p.as_ref().and_then(|p| p.inputs.clone()));
+    if let Some(inputs) = inputs
+        && super::planning::current_job(&sh).map_or(true, |now| !now.same_inputs(&inputs))
+    {
         return sh.say(true, format!("not executed: the plan is {}", super::planning::STALE));
     }
     let msgs = sh.plan.with_untracked(|p| {

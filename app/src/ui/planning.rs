@@ -192,10 +192,15 @@ pub fn current_job(sh: &Shared) -> Result<crate::planner::PlanJob, String> {
     Ok(job)
 }
 
-/// Whether the plan shown was made from other inputs than the page's now (reads them
-/// untracked: the summary's memo tracks them, `execute` asks once).
+/// Whether the plan shown was made from other inputs than the page's now (tracks them).
 pub fn plan_is_stale(sh: &Shared) -> bool {
-    sh.plan.with_untracked(|p| {
+    sh.design.track();
+    sh.library.track();
+    sh.plan_model.track();
+    sh.actuator.track();
+    // The rig's limits and controller model come with the session.
+    sh.session.track();
+    sh.plan.with(|p| {
         let Some(inputs) = p.as_ref().and_then(|p| p.inputs.as_ref()) else { return false };
         current_job(sh).map_or(true, |now| !now.same_inputs(inputs))
     })
@@ -322,18 +327,7 @@ fn target_list(sh: Shared) -> impl IntoView {
 fn plan_result(sh: Shared) -> impl IntoView {
     let (plan, session) = (sh.plan, sh.session);
     let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
-    // The session changes with every telemetry message (50 Hz); only its limits and
-    // controller model are plan inputs, so the staleness check reruns only when they change.
-    let rig = Memo::new(move |_| session.with(|s| (s.limits.clone(), s.actuator.clone())));
-    let stale = Memo::new(move |_| {
-        sh.design.track();
-        sh.library.track();
-        sh.plan_model.track();
-        sh.actuator.track();
-        rig.track();
-        plan.track();
-        plan_is_stale(&sh)
-    });
+    let stale = Memo::new(move |_| plan_is_stale(&sh));
     view! {
         <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
             <p id="plan-summary">{move || plan.with(|p| p.as_ref().map(|p| {

@@ -3,6 +3,11 @@
 # copies them to static/models/. Resumable: rerun after an interruption and every run
 # continues from its last checkpoint (runs/<model>/checkpoint.scrckpt, also in a fresh clone
 # when a session committed it); shipped models without a run are skipped.
+# Every model then passes `scr eval-model --require-stable` (10 minutes at rest, and back to
+# rest after 5 s at each corner of the slider box) or gets the stability fine-tune of its
+# dynamics (`scr stabilize`, seeded: the same input gives the same model) and must pass after
+# it; a model that still cannot hold still is not shipped (issue 15). Shipped models are
+# checked too, and fine-tuned in place when they fail.
 # Usage: ./train_models.sh [MODEL...]   (default: all six)
 #        ./train_models.sh --ablations    (the seven ablation VONs von_ablation1..7, into
 #        static/models/ablations/, out of the page's default list; `scr evaluate ablation`)
@@ -24,10 +29,32 @@ else
   [ ${#models[@]} -gt 0 ] || models=(koopman mlp oscillator koopman_abcd mlp_abcd von)
 fi
 mkdir -p runs "$shipped"
+# Makes model file $2 (named $1) hold still, in place; fails if it cannot.
+hold_still() {
+  local m=$1 file=$2 log="runs/$1/stability.txt"
+  mkdir -p "runs/$m"
+  if "$scr" eval-model --model "$file" --data data/twin_steps.npz --require-stable > "$log" 2>&1; then
+    echo "$m: holds still"
+    return 0
+  fi
+  echo "$m: does not hold still (runs/$m/stability.txt): stability fine-tune"
+  "$scr" stabilize --model "$file" --data data/twin_smooth.npz --out "runs/$m/stable.scrmodel" --history "runs/$m/stabilize.csv"
+  if ! "$scr" eval-model --model "runs/$m/stable.scrmodel" --data data/twin_steps.npz --require-stable \
+      --out "runs/$m/stable.eval.csv" --stability-out "runs/$m" > "$log" 2>&1; then
+    cat "$log"
+    echo "$m: still does not hold still after the fine-tune: not shipped" >&2
+    return 1
+  fi
+  mv "runs/$m/stable.scrmodel" "$file"
+  [ "$(dirname "$file")" = "$shipped" ] && cp "runs/$m/stable.eval.csv" "$shipped/$m.eval.csv"
+  echo "$m: fine-tuned, holds still"
+}
+failed=()
 for m in "${models[@]}"; do
   run="runs/$m"
   if [ -f "$shipped/$m.scrmodel" ] && [ ! -f "$run/checkpoint.scrckpt" ]; then
     echo "$m: shipped in $shipped (delete $shipped/$m.scrmodel to retrain)"
+    hold_still "$m" "$shipped/$m.scrmodel" || failed+=("$m")
     continue
   fi
   if [ ! -f "$run/model.scrmodel" ]; then
@@ -35,7 +62,15 @@ for m in "${models[@]}"; do
     [ -f "$run/checkpoint.scrckpt" ] && resume=(--resume)
     "$scr" train --preset "$m@cpu" --data data/twin_smooth.npz --val data/twin_steps.npz --out "$run" "${resume[@]}"
   fi
+  if ! hold_still "$m" "$run/model.scrmodel"; then
+    failed+=("$m")
+    continue
+  fi
   cp "$run/model.scrmodel" "$shipped/$m.scrmodel"
-  cp "$run/eval.csv" "$shipped/$m.eval.csv"
+  if [ -f "$run/stable.eval.csv" ]; then cp "$run/stable.eval.csv" "$shipped/$m.eval.csv"; else cp "$run/eval.csv" "$shipped/$m.eval.csv"; fi
   cp "$run/loss.png" "$shipped/$m.loss.png"
 done
+if [ ${#failed[@]} -gt 0 ]; then
+  echo "not holding still, not shipped: ${failed[*]}" >&2
+  exit 1
+fi

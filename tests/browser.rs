@@ -6,6 +6,8 @@
 //! a plan the bridge rejects each give a message in the page. Both backends: without WebGPU the
 //! page says so and runs on the CPU; with SwiftShader's WebGPU the live view and the plan
 //! preview run on WebGPU when asked, and the default measures both and names the faster.
+//! Every shipped model holds rest for ten simulated minutes; a model that leaves its envelope
+//! is flagged and its reset clears the flag.
 //! Screenshots of every stage are kept in `artifacts/browser/`.
 
 use std::time::Duration;
@@ -413,16 +415,104 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     assert!(number(" re-plans") >= 10, "{status}");
     assert!(number(" amendments taken") >= 1, "the bridge took amendments: {status}");
     b.screenshot("12-closed-loop").await?;
-    // Meanwhile the live view has run at rest since the page loaded: the shipped plain Koopman
-    // model diverges there after about 25 simulated seconds (issue 15), and the page says so
-    // next to it and offers a reset, which recovers it. (A retrained Koopman that holds rest
-    // would not trip this: then drive it out with the -100 kPa excursion instead.)
-    let warning = b.wait_text("health-koopman", Duration::from_secs(150), |t| t.contains("training envelope") || t.contains("diverged")).await?;
+    b.close().await;
+    lab.bridge.shutdown().await;
+    Ok(())
+}
+
+/// Hex digits of `bytes` (the page gets a file through a script argument as a string).
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A model that cannot stay in its envelope: an untrained Koopman model (it settles where its
+/// random input map puts it) that claims a latent std of 1e-4, so that any motion is
+/// thousands of stds.
+fn drifting_model() -> anyhow::Result<Vec<u8>> {
+    use scr_core::model::{LatentModel, ModelConfig, TrainedStats};
+    let m = LatentModel::new(ModelConfig::preset("koopman")?, 3, &burn::prelude::Device::flex())?.with_trained(TrainedStats {
+        latent_std: 1e-4,
+        pressure_range: vec![[0.0, 0.9]; 4],
+        motion_envelope: Vec::new(),
+        train_preset: "test".into(),
+        epochs: 1,
+        stabilized: 0,
+    })?;
+    Ok(scr_core::model::file::save_model(&m)?)
+}
+
+/// Issue 15: every shipped model left at rest for ten simulated minutes (the 60x speed) stays
+/// finite and in its envelope; a model that leaves its envelope is flagged next to its view,
+/// and its reset clears the flag.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shipped_models_hold_rest_for_ten_minutes_and_a_drifting_one_is_flagged() -> anyhow::Result<()> {
+    let _one = ONE_BROWSER.lock().await;
+    let lab = Lab::start(|_| {}).await?;
+    let b = Browser::start(&[]).await?;
+    open(&b, &lab.url()).await?;
+    select(&b, "speed", "60").await?;
+    let names = ["koopman", "mlp", "oscillator", "koopman_abcd", "mlp_abcd", "von"];
+    for name in names {
+        b.wait_text(&format!("clock-{name}"), Duration::from_secs(300), |t| t.parse::<u64>().is_ok_and(|s| s >= 600)).await?;
+    }
+    for name in names {
+        assert_eq!(b.text(&format!("health-{name}")).await, "", "{name} after {} simulated s at rest", b.text(&format!("clock-{name}")).await);
+    }
+    b.screenshot("13-ten-minutes-at-rest").await?;
+    // Hovering a plot reads every line's value at the pointer's time.
+    let readout = b
+        .js(
+            "const c = document.getElementById('latent-plot'); const r = c.getBoundingClientRect(); \
+             c.dispatchEvent(new MouseEvent('mousemove', {clientX: r.left + 0.6 * r.width, clientY: r.top + r.height / 2})); \
+             return c.getAttribute('data-readout');",
+            vec![],
+        )
+        .await?;
+    let readout = readout.as_str().unwrap_or_default().to_owned();
+    assert!(readout.starts_with("t = ") && readout.contains(" s: z0 ") && readout.contains(", z9 "), "{readout}");
+    // A tool on one screen: at 1280x800 the four panels are all in view, side by side.
+    // (The window is the viewport plus the browser's own bars, whatever their height here.)
+    b.client.set_window_size(1280, 800).await?;
+    let inner = b.js("return innerHeight;", vec![]).await?.as_f64().unwrap_or(800.0) as u32;
+    b.client.set_window_size(1280, 1600 - inner.min(800)).await?;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let rects = b
+        .js(
+            "return [innerWidth, innerHeight].concat(['simulator', 'targets', 'planning', 'execution'].map((id) => { \
+               const r = document.getElementById(id).getBoundingClientRect(); return [r.left, r.top, r.right, r.bottom]; }));",
+            vec![],
+        )
+        .await?;
+    let v: Vec<Vec<f64>> = rects.as_array().into_iter().flatten().map(|x| x.as_array().map_or_else(|| vec![x.as_f64().unwrap_or(0.0)], |a| a.iter().filter_map(|y| y.as_f64()).collect())).collect();
+    let (w, h) = (v[0][0], v[1][0]);
+    assert!(w == 1280.0 && h == 800.0, "viewport {w}x{h}");
+    for (name, r) in ["simulator", "targets", "planning", "execution"].iter().zip(&v[2..]) {
+        let (left, top, right, bottom) = (r[0], r[1], r[2], r[3]);
+        assert!(left >= 0.0 && top >= 0.0 && right <= w + 0.5 && bottom <= h + 0.5, "#{name} at {r:?} is not in the {w}x{h} view");
+        assert!(right - left > 400.0 && bottom - top > 250.0, "#{name} is only {}x{}", right - left, bottom - top);
+    }
+    b.screenshot("15-panels-1280x800").await?;
+    for name in ["simulator", "targets", "planning", "execution"] {
+        b.screenshot_of(name, &format!("16-panel-{name}")).await?;
+    }
+    b.js(
+        "const hex = arguments[0]; const bytes = new Uint8Array(hex.length / 2); \
+         for (let i = 0; i < bytes.length; i++) bytes[i] = parseInt(hex.substr(2 * i, 2), 16); \
+         const dt = new DataTransfer(); dt.items.add(new File([bytes], 'drifting.scrmodel')); \
+         const input = document.getElementById('model-file'); input.files = dt.files; \
+         input.dispatchEvent(new Event('change', {bubbles: true}));",
+        vec![json!(hex(&drifting_model()?))],
+    )
+    .await?;
+    notice(&b, "loaded model `drifting`").await?;
+    let warning = b.wait_text("health-drifting", Duration::from_secs(30), |t| t.contains("training envelope") || t.contains("diverged")).await?;
     assert!(warning.contains("reset"), "{warning}");
-    assert_eq!(b.text("health-von").await, "", "the VON holds rest");
-    b.screenshot("13-model-flagged").await?;
-    b.click("reset-koopman").await?;
-    b.wait_text("health-koopman", Duration::from_secs(10), str::is_empty).await?;
+    b.screenshot("17-model-flagged").await?;
+    // Paused, a reset puts it back at rest and clears the flag (running, it would drift out again).
+    b.click("run").await?;
+    b.click("reset-drifting").await?;
+    b.wait_text("health-drifting", Duration::from_secs(10), str::is_empty).await?;
+    assert_eq!(b.text("clock-drifting").await, "0", "the reset restarts its clock");
     b.close().await;
     lab.bridge.shutdown().await;
     Ok(())

@@ -174,6 +174,14 @@ impl Browser {
         Ok(arr.iter().map(|x| x.as_u64().unwrap_or(0) as u8).collect())
     }
 
+    /// Saves a screenshot of element `#id` alone as `artifacts/browser/<name>.png`.
+    pub async fn screenshot_of(&self, id: &str, name: &str) -> anyhow::Result<PathBuf> {
+        let png = self.client.find(Locator::Id(id)).await.with_context(|| format!("no #{id}"))?.screenshot().await?;
+        let path = artifacts().join(format!("{name}.png"));
+        std::fs::write(&path, png)?;
+        Ok(path)
+    }
+
     /// Saves a screenshot as `artifacts/browser/<name>.png`.
     pub async fn screenshot(&self, name: &str) -> anyhow::Result<PathBuf> {
         let png = self.client.screenshot().await?;

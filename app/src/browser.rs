@@ -152,30 +152,114 @@ pub struct Axes<'a> {
     pub y: &'a str,
     /// Seconds per sample: the x axis is time in s.
     pub dt: f64,
+    /// What the hover readout calls a line without a legend name, before its index (`z`
+    /// for latents; see [`crate::plot::labels`]).
+    pub unnamed: &'a str,
+}
+
+/// A plot as last drawn, kept so that hovering can redraw it with a readout.
+struct Drawn {
+    lines: Vec<(Vec<f64>, String, bool, String)>,
+    marker: Option<f64>,
+    title: String,
+    y: String,
+    dt: f64,
+    unnamed: String,
+    /// The hovered sample, if the pointer is over the data.
+    hover: Option<usize>,
+    /// The data area's x pixels (canvas pixels) and the last sample.
+    area: (f64, f64, usize),
+}
+
+thread_local! {
+    static PLOTS: std::cell::RefCell<std::collections::HashMap<String, Drawn>> = Default::default();
 }
 
 /// Clears canvas `id` and draws `lines` on axes with ticks and units (time in s along x), a
 /// legend of the named lines and a vertical cursor at sample `marker`. Drawn by plotters
-/// through its canvas backend (the CLI's figures use the same library).
+/// through its canvas backend (the CLI's figures use the same library). Hovering shows every
+/// line's value at the pointer (drawn on the plot and left in the canvas's `data-readout`).
 pub fn plot(id: &str, lines: &[Line], marker: Option<f64>, axes: &Axes) {
+    let hover = PLOTS.with(|p| p.borrow().get(id).and_then(|d| d.hover));
+    let mut d = Drawn {
+        lines: lines.iter().map(|l| (l.values.to_vec(), l.colour.to_owned(), l.dashed, l.name.to_owned())).collect(),
+        marker,
+        title: axes.title.to_owned(),
+        y: axes.y.to_owned(),
+        dt: axes.dt,
+        unnamed: axes.unnamed.to_owned(),
+        hover,
+        area: (0.0, 0.0, 0),
+    };
+    render(id, &mut d);
+    listen_for_hover(id);
+    PLOTS.with(|p| p.borrow_mut().insert(id.to_owned(), d));
+}
+
+/// Redraws plot `id` with the readout at canvas pixel `px` (None: the pointer left).
+fn hover(id: &str, px: Option<f64>) {
+    PLOTS.with(|p| {
+        if let Some(d) = p.borrow_mut().get_mut(id) {
+            let (x0, x1, last) = d.area;
+            let k = px.and_then(|px| crate::plot::sample_at(px, x0, x1, last));
+            if k != d.hover {
+                d.hover = k;
+                render(id, d);
+            }
+        }
+    });
+}
+
+/// Mouse listeners on canvas `id`, once per element (a redrawn plot keeps its element).
+fn listen_for_hover(id: &str) {
+    let Some(canvas) = element::<web_sys::HtmlCanvasElement>(id) else {
+        return;
+    };
+    if canvas.get_attribute("data-hover").is_some() {
+        return;
+    }
+    let _ = canvas.set_attribute("data-hover", "on");
+    let (name, c) = (id.to_owned(), canvas.clone());
+    let moved = wasm_bindgen::closure::Closure::<dyn FnMut(web_sys::MouseEvent)>::new(move |e: web_sys::MouseEvent| {
+        // Event offsets are CSS pixels; the plot is drawn in canvas pixels.
+        let scale = c.width() as f64 / (c.client_width().max(1) as f64);
+        hover(&name, Some(e.offset_x() as f64 * scale));
+    });
+    let name = id.to_owned();
+    let left = wasm_bindgen::closure::Closure::<dyn FnMut(web_sys::MouseEvent)>::new(move |_| hover(&name, None));
+    let _ = canvas.add_event_listener_with_callback("mousemove", moved.as_ref().unchecked_ref());
+    let _ = canvas.add_event_listener_with_callback("mouseleave", left.as_ref().unchecked_ref());
+    // The canvas lives as long as the page: so do its listeners.
+    moved.forget();
+    left.forget();
+}
+
+fn element<T: JsCast>(id: &str) -> Option<T> {
+    web_sys::window()?.document()?.get_element_by_id(id)?.dyn_into::<T>().ok()
+}
+
+fn render(id: &str, d: &mut Drawn) {
     use plotters::prelude::*;
     let Some(backend) = plotters_canvas::CanvasBackend::new(id) else {
         return;
     };
     let root = backend.into_drawing_area();
     let (w, _) = root.dim_in_pixel();
-    let series: Vec<&[f64]> = lines.iter().map(|l| l.values).collect();
+    let series: Vec<&[f64]> = d.lines.iter().map(|l| l.0.as_slice()).collect();
     let f = Frame::fit(&series);
     let colour = |css: &str| {
         let (r, g, b) = crate::plot::rgb(css);
         RGBColor(r, g, b)
     };
     let text = colour("#999999");
-    let draw = || -> Result<(), Box<dyn std::error::Error + '_>> {
+    let dt = d.dt;
+    let mut area = d.area;
+    let mut readout = None;
+    let mut draw = || -> Result<(), Box<dyn std::error::Error + '_>> {
         root.fill(&colour("#161616"))?;
-        let x_end = f.x.1.max(1.0) * axes.dt;
+        let x_end = f.x.1.max(1.0) * dt;
         let mut chart = ChartBuilder::on(&root)
-            .caption(axes.title, ("sans-serif", 12).into_font().color(&text))
+            .caption(&d.title, ("sans-serif", 12).into_font().color(&text))
             .margin(4)
             .x_label_area_size(26)
             .y_label_area_size(46)
@@ -183,7 +267,7 @@ pub fn plot(id: &str, lines: &[Line], marker: Option<f64>, axes: &Axes) {
         chart
             .configure_mesh()
             .x_desc("time (s)")
-            .y_desc(axes.y)
+            .y_desc(&d.y)
             .x_labels(8)
             .y_labels(5)
             .label_style(("sans-serif", 10).into_font().color(&text))
@@ -193,25 +277,37 @@ pub fn plot(id: &str, lines: &[Line], marker: Option<f64>, axes: &Axes) {
             .light_line_style(TRANSPARENT)
             .draw()?;
         let px = (w as usize).max(2);
-        for l in lines {
-            let finite: Vec<(usize, f64)> = l.values.iter().copied().enumerate().filter(|(_, v)| v.is_finite()).collect();
+        for (values, css, dashed, name) in &d.lines {
+            let finite: Vec<(usize, f64)> = values.iter().copied().enumerate().filter(|(_, v)| v.is_finite()).collect();
             let ys: Vec<f64> = finite.iter().map(|p| p.1).collect();
-            let pts: Vec<(f64, f64)> = crate::plot::decimate(&ys, 2 * px).into_iter().map(|(k, v)| (finite[k as usize].0 as f64 * axes.dt, v)).collect();
-            let style = ShapeStyle::from(colour(l.colour)).stroke_width(1);
-            let drawn = if l.dashed {
+            let pts: Vec<(f64, f64)> = crate::plot::decimate(&ys, 2 * px).into_iter().map(|(k, v)| (finite[k as usize].0 as f64 * dt, v)).collect();
+            let style = ShapeStyle::from(colour(css)).stroke_width(1);
+            let drawn = if *dashed {
                 chart.draw_series(DashedLineSeries::new(pts, 4, 3, style))?
             } else {
                 chart.draw_series(LineSeries::new(pts, style))?
             };
-            if !l.name.is_empty() {
-                drawn.label(l.name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], style));
+            if !name.is_empty() {
+                drawn.label(name.as_str()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], style));
             }
         }
-        if let Some(m) = marker {
-            let x = m * axes.dt;
+        if let Some(m) = d.marker {
+            let x = m * dt;
             chart.draw_series(std::iter::once(PathElement::new(vec![(x, f.y.0), (x, f.y.1)], colour("#dddddd"))))?;
         }
-        if lines.iter().any(|l| !l.name.is_empty()) {
+        let (xs, _) = chart.plotting_area().get_pixel_range();
+        area = (xs.start as f64, xs.end as f64, f.x.1.max(1.0) as usize);
+        if let Some(k) = d.hover {
+            let x = k as f64 * dt;
+            chart.draw_series(DashedLineSeries::new(vec![(x, f.y.0), (x, f.y.1)], 3, 3, colour("#bbbbbb").into()))?;
+            let legend: Vec<(&str, &str, bool)> = d.lines.iter().map(|l| (l.3.as_str(), l.1.as_str(), l.2)).collect();
+            let labels = crate::plot::labels(&legend, &d.unnamed);
+            let named: Vec<(&str, &[f64])> = labels.iter().zip(&d.lines).map(|(n, l)| (n.as_str(), l.0.as_slice())).collect();
+            let line = crate::plot::readout(&named, k, dt);
+            root.draw(&Text::new(line.clone(), (xs.start + 4, 16), ("sans-serif", 11).into_font().color(&colour("#eeeeee"))))?;
+            readout = Some(line);
+        }
+        if d.lines.iter().any(|l| !l.3.is_empty()) {
             chart
                 .configure_series_labels()
                 .position(SeriesLabelPosition::UpperRight)
@@ -225,6 +321,13 @@ pub fn plot(id: &str, lines: &[Line], marker: Option<f64>, axes: &Axes) {
     };
     // A plot that cannot be drawn (a canvas of no size) leaves the canvas as it is.
     let _ = draw();
+    d.area = area;
+    if let Some(c) = element::<web_sys::Element>(id) {
+        let _ = match readout {
+            Some(r) => c.set_attribute("data-readout", &r),
+            None => c.remove_attribute("data-readout"),
+        };
+    }
 }
 
 fn storage() -> Result<web_sys::Storage, String> {
@@ -301,19 +404,6 @@ pub fn location() -> (String, String) {
     let search = loc.as_ref().and_then(|l| l.search().ok()).unwrap_or_default();
     let origin = loc.as_ref().and_then(|l| l.origin().ok()).unwrap_or_default();
     (search, origin)
-}
-
-/// Waits `ms` milliseconds (a `setTimeout` promise) without blocking the page.
-pub async fn sleep_ms(ms: i32) {
-    let promise = js_sys::Promise::new(&mut |resolve, _| {
-        let queued = web_sys::window()
-            .is_some_and(|w| w.set_timeout_with_callback_and_timeout_and_arguments_0(&resolve, ms).is_ok());
-        if !queued {
-            // No window (a worker) or no timer: do not wait forever.
-            let _ = resolve.call0(&wasm_bindgen::JsValue::UNDEFINED);
-        }
-    });
-    let _ = wasm_bindgen_futures::JsFuture::from(promise).await;
 }
 
 #[cfg(test)]

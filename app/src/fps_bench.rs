@@ -19,7 +19,7 @@ const FRAMES: usize = 200;
 /// Runs every case on every backend and publishes the JSON; the live view is left on the
 /// backend it was on.
 pub async fn benchmark(sh: Shared, which: &str) {
-    sh.take_models().await;
+    let live = sh.take_models().await;
     let names = sh.model_names();
     let was = sh.backends.with_untracked(|r| r.live);
     let mut backends = vec![(Backend::Cpu, Device::flex())];
@@ -53,7 +53,7 @@ pub async fn benchmark(sh: Shared, which: &str) {
     if let Some((b, d)) = backends.iter().find(|(b, _)| *b == was) {
         sh.move_live(*b, d);
     }
-    sh.busy.set_value(false);
+    drop(live);
     out.insert("adapter".into(), serde_json::json!(sh.webgpu.read_value().as_ref().map(|g| g.adapter.clone())));
     publish(&serde_json::Value::Object(out).to_string());
 }

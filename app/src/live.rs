@@ -67,16 +67,15 @@ pub struct LiveModel {
     /// envelope stays flagged even when its state swings back in (a growing oscillation
     /// crosses the bound twice a period).
     alarm: Health,
+    /// Steps taken since the last reset or restored state.
+    steps: u64,
 }
 
 /// How far from rest, in the model's latent standard deviations (`TrainedStats::latent_std`,
 /// the spread of the static validation states), a latent state may be before the page says
-/// the model has left its training envelope. A proxy (the model files carry no per-latent
-/// training range), set from the shipped models: held at the corners of the training
-/// pressures for 5 s they reach at most 27 stds (Koopman; the VON 5), while the failures
-/// of issue 15 pass 40 and keep growing (the plain Koopman at rest: 17 stds after 25 s, 81
-/// after 30 s, 5.8e4 after 60 s; the MLP drifts 1 std a second).
-pub const ENVELOPE_STDS: f64 = 40.0;
+/// the model has left its training envelope: the bound `scr eval-model`'s stability probe
+/// reports against (a proxy: the model files carry no per-latent training range).
+pub use scr_core::train::ENVELOPE_STDS;
 
 /// Whether a live model's state is still one it was trained on.
 #[derive(Clone, Debug, PartialEq)]
@@ -207,6 +206,7 @@ impl LiveModel {
             unread: Vec::new(),
             overlay: None,
             alarm: Health::Ok,
+            steps: 0,
         };
         live.sync()?;
         Ok(live)
@@ -237,7 +237,9 @@ impl LiveModel {
             (Health::NonFinite, _) => false,
             (_, Health::NonFinite) => true,
             (Health::Ok, Health::Outside { .. }) => true,
-            (Health::Outside { stds: a }, Health::Outside { stds: b }) => b > a,
+            // Only when it has doubled: a diverging model would otherwise change the
+            // page's text every frame.
+            (Health::Outside { stds: a }, Health::Outside { stds: b }) => *b > 2.0 * a,
             _ => false,
         };
         if worse {
@@ -275,6 +277,12 @@ impl LiveModel {
         self.unread.clear();
         self.trail.clear();
         self.alarm = Health::Ok;
+        self.steps = 0;
+    }
+
+    /// Simulated seconds since the last reset or restored state.
+    pub fn simulated_s(&self) -> f64 {
+        self.steps as f64 * self.model.config().dt
     }
 
     /// Restores a saved latent state (`z`, `z_dot`); shown after the next readout.
@@ -319,6 +327,7 @@ impl LiveModel {
             self.z = z;
             self.z_dot = zd;
             self.unread.push(self.z.clone());
+            self.steps += 1;
         }
         Ok(())
     }

@@ -195,6 +195,7 @@ mod tests {
             motion_envelope: Vec::new(),
             train_preset: "test".into(),
             epochs: 0,
+            stabilized: 0,
         })
         .unwrap()
     }

@@ -75,6 +75,66 @@ pub const COLOURS: [&str; 10] = [
     "#bcbd22", "#17becf",
 ];
 
+/// The sample under pixel `px` of a plot whose data area spans pixels `x0..x1` for samples
+/// `0..=last` (None outside it).
+pub fn sample_at(px: f64, x0: f64, x1: f64, last: usize) -> Option<usize> {
+    if !(x1 > x0) || px < x0 || px > x1 {
+        return None;
+    }
+    Some((((px - x0) / (x1 - x0)) * last as f64).round() as usize)
+}
+
+/// What the hover readout calls each line `(legend name, colour, dashed)`: its legend name;
+/// a dashed line without one is the measured twin of the solid line of its colour (the
+/// page's convention: `p1 measured`); any other is `unnamed` and its index (`z3`).
+pub fn labels(lines: &[(&str, &str, bool)], unnamed: &str) -> Vec<String> {
+    lines
+        .iter()
+        .enumerate()
+        .map(|(i, (name, colour, dashed))| {
+            if !name.is_empty() {
+                return name.to_string();
+            }
+            let twin = lines.iter().find(|(n, c, d)| !n.is_empty() && !d && c == colour);
+            match twin {
+                Some((n, _, _)) if *dashed => format!("{n} measured"),
+                _ => format!("{unnamed}{i}"),
+            }
+        })
+        .collect()
+}
+
+/// The hover readout of labelled lines at sample `k` (`dt` s per sample): `t = 1.24 s: p1
+/// 40.0, p2 12.5`; a line too short (or not finite) there shows `-`.
+pub fn readout(lines: &[(&str, &[f64])], k: usize, dt: f64) -> String {
+    let values: Vec<String> = lines
+        .iter()
+        .map(|(name, v)| {
+            match v.get(k) {
+                Some(x) if x.is_finite() => format!("{name} {}", significant(*x)),
+                _ => format!("{name} -"),
+            }
+        })
+        .collect();
+    format!("t = {:.2} s: {}", k as f64 * dt, values.join(", "))
+}
+
+/// Three significant digits, no exponent in the usual range.
+fn significant(x: f64) -> String {
+    let a = x.abs();
+    if a != 0.0 && !(1e-3..1e5).contains(&a) {
+        format!("{x:.2e}")
+    } else if a >= 100.0 {
+        format!("{x:.0}")
+    } else if a >= 10.0 {
+        format!("{x:.1}")
+    } else if a >= 1.0 {
+        format!("{x:.2}")
+    } else {
+        format!("{x:.3}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -117,5 +177,19 @@ mod tests {
         assert!(c.y.0 < 3.0 && c.y.1 > 3.0);
         let e = Frame::fit(&[]);
         assert!(e.y.1 > e.y.0 && e.x.1 > e.x.0);
+    }
+
+    #[test]
+    fn the_hover_readout_names_every_line_at_the_hovered_sample() {
+        assert_eq!(super::sample_at(50.0, 0.0, 100.0, 10), Some(5));
+        assert_eq!(super::sample_at(-1.0, 0.0, 100.0, 10), None);
+        assert_eq!(super::sample_at(100.0, 0.0, 100.0, 10), Some(10));
+        let (a, b) = ([1.0, 40.04, 2.0], [0.5, f64::NAN]);
+        let text = super::readout(&[("p1", &a), ("z1", &b)], 1, 0.02);
+        assert_eq!(text, "t = 0.02 s: p1 40.0, z1 -");
+        let names = super::labels(&[("p1", "#1f77b4", false), ("", "#1f77b4", true), ("", "#ff7f0e", false)], "z");
+        assert_eq!(names, ["p1", "p1 measured", "z2"]);
+        assert_eq!(super::readout(&[("p1", &a)], 2, 0.02), "t = 0.04 s: p1 2.00");
+        assert_eq!(super::readout(&[("z", &[123456.0])], 0, 0.02), "t = 0.00 s: z 1.23e5");
     }
 }

@@ -81,7 +81,7 @@ fn plots_draw_their_lines_inside_the_axes_with_a_legend() {
             browser::Line { values: &b, colour: "#00ff00", dashed: true, name: "" },
         ],
         Some(2.0),
-        &browser::Axes { title: "test", y: "kPa", dt: 0.02 },
+        &browser::Axes { title: "test", y: "kPa", dt: 0.02, unnamed: "p" },
     );
     let px = pixels("t-plot");
     let is = |x: usize, y: usize, f: &dyn Fn(u8, u8, u8) -> bool| {

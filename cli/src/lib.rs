@@ -8,6 +8,8 @@ pub mod models;
 pub mod plan;
 pub mod plot;
 pub mod record;
+pub mod stability;
+pub mod stabilize;
 pub mod torch;
 pub mod track;
 pub mod train;

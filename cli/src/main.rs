@@ -2,7 +2,7 @@
 //! target sets, plan, run the paper's evaluation, and track target sets in closed loop.
 
 use clap::{Parser, Subcommand};
-use scr_cli::{design, evaluate, identify, models, plan, record, track, train};
+use scr_cli::{design, evaluate, identify, models, plan, record, stabilize, track, train};
 
 /// Soft continuum robot: learned latent dynamics and open-loop control.
 #[derive(Parser, Debug)]
@@ -31,6 +31,9 @@ enum Command {
     EvalModel(train::EvalArgs),
     /// Optimise an open-loop pressure plan for target observations (optionally run it on the twin).
     Plan(plan::PlanArgs),
+    /// Fine-tune a trained model's dynamics to hold rest and return to it after any slider
+    /// excursion (the ten-minute probe of eval-model before and after).
+    Stabilize(stabilize::StabilizeArgs),
     /// Make a target set the paper's way (model states under a pressure schedule, or recorded frames).
     Design(design::DesignArgs),
     /// The paper's evaluation: open-loop control on a rig, the ablation, the stress tests, a report.
@@ -67,6 +70,7 @@ fn main() -> std::process::ExitCode {
         Command::Train(args) => train::train(args),
         Command::EvalModel(args) => train::eval_model(args),
         Command::Design(args) => design::run(args),
+        Command::Stabilize(args) => stabilize::run(args),
         Command::Evaluate(args) => evaluate::run(args),
         Command::IdentifyActuator(args) => identify::run(args),
         Command::Track(args) => track::run(args),

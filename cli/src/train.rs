@@ -29,7 +29,7 @@ use scr_core::train::{
     EpochRecord, EvalReport, EvalSettings, LossValues, TrainConfig, Trainer, evaluate,
 };
 
-use crate::{fsio, models::read_model, plot};
+use crate::{fsio, models::read_model, plot, stability};
 
 /// Compute backend.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -99,6 +99,18 @@ pub struct EvalArgs {
     /// Write the table as CSV here.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Minutes of the stability probe: hold rest that long, and return to rest after 5 s at
+    /// each corner of the slider box (-100..200 kPa per channel) and at each channel's ends
+    /// alone; 0 skips it.
+    #[arg(long, default_value_t = 10.0)]
+    hold_minutes: f64,
+    /// Write the probe's table (`stability.csv`) and figure (`stability.png`, `.svg`) here.
+    #[arg(long)]
+    stability_out: Option<PathBuf>,
+    /// Fail (exit status 1) when the model does not pass the probe: a model that cannot
+    /// hold still is not to be shipped.
+    #[arg(long)]
+    require_stable: bool,
 }
 
 fn device(backend: Backend) -> anyhow::Result<Device> {
@@ -388,6 +400,7 @@ fn finish(trainer: &Trainer, inputs: &Inputs, run: &RunDir) -> anyhow::Result<()
         motion_envelope: inputs.data.motion_envelope(inputs.train_range.clone()),
         train_preset: trainer.config.name.clone(),
         epochs: trainer.epochs_done(),
+        stabilized: 0,
     };
     run.save_final(&model.with_trained(stats)?, &report)?;
     println!("model: {}", run.path("model.scrmodel").display());
@@ -444,6 +457,14 @@ pub fn eval_model(args: EvalArgs) -> anyhow::Result<()> {
     print_report(&report);
     if let Some(out) = &args.out {
         fsio::write_atomic(out, eval_csv(std::slice::from_ref(&report)).as_bytes())?;
+    }
+    if args.hold_minutes > 0.0 {
+        let stable = stability::run(&model, &data, args.hold_minutes, args.stability_out.as_deref())?;
+        if args.require_stable && !stable {
+            bail!("{} does not hold still (see above); do not ship it as is", args.model.display());
+        }
+    } else if args.require_stable {
+        bail!("--require-stable needs the probe (--hold-minutes above 0)");
     }
     Ok(())
 }

@@ -97,6 +97,7 @@ pub fn section(sh: Shared) -> impl IntoView {
     view! {
         <section class="panel" id="drawing">
             <h2>"Draw a target"</h2>
+            <p class="help" id="help-drawing">"Paint the pose you want the robot in, as the camera sees it, and save it as a target."</p>
             <div class="draw">
                 <canvas id="draw-canvas" width="256" height="256"
                     on:pointerdown=down on:pointermove=moved on:pointerup=up on:pointerleave=leave></canvas>

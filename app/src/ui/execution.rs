@@ -37,7 +37,7 @@ fn draw_pressures(sh: &Shared, marker: Option<usize>) {
             .iter()
             .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[*c % COLOURS.len()], dashed: *dashed, name: if *dashed { "" } else { names.get(*c).copied().unwrap_or("") } })
             .collect();
-        let axes = browser::Axes { title: "pressure: commanded (solid), measured (dashed)", y: "kPa", dt: scr_core::control::DT };
+        let axes = browser::Axes { title: "pressure: commanded (solid), measured (dashed)", y: "kPa", dt: scr_core::control::DT, unnamed: "p" };
         browser::plot("exec-pressures", &lines, marker.map(|k| k as f64), &axes);
     });
 }
@@ -444,6 +444,7 @@ pub fn section(sh: Shared) -> impl IntoView {
     view! {
         <section class="panel" id="execution">
             <h2>"Execution"</h2>
+            <p class="help" id="help-execution">"Connect to the bridge on the lab PC (its URL and token), run the plan on the robot open loop (or closed loop), then scrub through the run: camera, prediction and target at every step."</p>
             <p class="help" id="no-bridge">{no_bridge_help}</p>
             <div class="buttons">
                 <label>"bridge "<input type="text" id="bridge" size="26" list="recent-bridges" placeholder="ws://HOST:8080"

@@ -32,6 +32,7 @@ pub fn section(sh: Shared) -> impl IntoView {
     view! {
         <section class="panel" id="library">
             <h2>"Saved states and drawings"</h2>
+            <p class="help" id="help-library">"Your targets, kept in this browser: use one as a plan target, load it back into the simulator, rename, export or import them."</p>
             <div class="buttons">
                 <button id="export" on:click=export>"export…"</button>
                 <label class="file">"import… "<input type="file" id="import-file" accept=".json" on:change=import /></label>

@@ -8,6 +8,7 @@ mod planning;
 mod simulator;
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use burn::prelude::*;
 use leptos::prelude::*;
@@ -78,6 +79,8 @@ pub struct Shared {
     /// Per live model, why its state is not to be trusted (left its training envelope,
     /// diverged); absent while it is fine.
     pub health: RwSignal<HashMap<String, String>>,
+    /// Per live model, whole simulated seconds since its last reset.
+    pub clock: RwSignal<HashMap<String, u64>>,
     /// The model whose latents are plotted.
     pub plot_model: RwSignal<String>,
     /// Saved states and drawings.
@@ -115,9 +118,12 @@ pub struct Shared {
     pub choice: StoredValue<Choice>,
     /// Which backend each use runs on and what was measured.
     pub backends: RwSignal<Report>,
-    /// A frame is being read back (asynchronously), so the loop does not start another.
-    pub busy: StoredValue<bool>,
+    /// Who steps or reads back the live models now (see [`Shared::take_models`]).
+    pub live_lock: StoredValue<Arc<async_lock::Mutex<()>>>,
 }
+
+/// Holds the live models (released on drop): see [`Shared::take_models`].
+pub type LiveGuard = async_lock::MutexGuardArc<()>;
 
 impl Shared {
     /// Shows a message.
@@ -281,6 +287,12 @@ pub async fn step_and_show(sh: Shared, names: &[String], p: &[f64], steps: usize
                     }
                 });
             }
+            let seconds = m.simulated_s() as u64;
+            if sh.clock.with_untracked(|c| c.get(name) != Some(&seconds)) {
+                sh.clock.update(|c| {
+                    c.insert(name.clone(), seconds);
+                });
+            }
             if m.name == plot {
                 simulator::draw_latents(m);
             }
@@ -294,22 +306,24 @@ impl Shared {
     pub fn show(&self, names: Vec<String>) {
         let sh = *self;
         leptos::task::spawn_local(async move {
-            sh.take_models().await;
+            let _live = sh.take_models().await;
             if let Err(e) = step_and_show(sh, &names, &[0.0; 4], 0).await {
                 sh.say(true, e);
             }
-            sh.busy.set_value(false);
         });
     }
 
-    /// Waits until no other task is stepping or reading back the live models, then holds them
-    /// (`busy`; the holder clears it). One readback at a time: WebGPU maps a staging buffer per
-    /// read, and overlapping reads of the same models would also mix their frames.
-    pub async fn take_models(&self) {
-        while self.busy.get_value() {
-            browser::sleep_ms(2).await;
-        }
-        self.busy.set_value(true);
+    /// Waits (woken, not polling) until no other task is stepping or reading back the live
+    /// models, then holds them until the guard is dropped, on every path out of the holder
+    /// (an early return or an error included). One readback at a time: WebGPU maps a staging
+    /// buffer per read, and overlapping reads of the same models would also mix their frames.
+    pub async fn take_models(&self) -> LiveGuard {
+        self.live_lock.get_value().lock_arc().await
+    }
+
+    /// The live models if nobody holds them now (the frame loop skips a frame otherwise).
+    pub fn try_take_models(&self) -> Option<LiveGuard> {
+        self.live_lock.get_value().try_lock_arc()
     }
 
     /// All loaded models' names.
@@ -350,7 +364,7 @@ pub async fn time_live(sh: Shared, model: &str, warm: usize, frames: usize, budg
 
 /// Finds WebGPU and picks the live view's backend: the URL's choice, or both timed on the
 /// loaded models (batch 1 each) and the faster kept. Reports in [`Shared::backends`]. The frame
-/// loop pauses while the measurement runs (it holds the loop's `busy` flag).
+/// loop pauses while the measurement runs (it holds the live models' guard).
 pub async fn choose_live_backend(sh: Shared) {
     let choice = sh.choice.get_value();
     if choice == Choice::Force(Backend::Cpu) {
@@ -369,13 +383,13 @@ pub async fn choose_live_backend(sh: Shared) {
     match choice {
         Choice::Force(Backend::Cpu) => {}
         Choice::Force(Backend::WebGpu) => {
-            sh.take_models().await;
+            let live = sh.take_models().await;
             sh.move_live(Backend::WebGpu, &gpu.device);
-            sh.busy.set_value(false);
+            drop(live);
             sh.show(sh.model_names());
         }
         Choice::Auto => {
-            sh.take_models().await;
+            let live = sh.take_models().await;
             sh.backends.update(|r| r.measuring = true);
             // One model's frames on each backend (the VON where it is loaded): the page is
             // paused meanwhile, so the measurement is short (a slow adapter shows in one frame).
@@ -399,7 +413,7 @@ pub async fn choose_live_backend(sh: Shared) {
                 r.live_probe = probe;
                 r.measuring = false;
             });
-            sh.busy.set_value(false);
+            drop(live);
             sh.show(sh.model_names());
         }
     }
@@ -413,9 +427,12 @@ fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
     let mut counted = counted;
     if sh.running.get_untracked() {
         // After a hidden tab or a long stall, do not try to catch up more than 0.2 s.
-        carry = (carry + (t - last) / 20.0 * sh.speed.get_untracked()).min(10.0);
+        let speed = sh.speed.get_untracked();
+        carry = (carry + (t - last) / 20.0 * speed).min(10.0 * speed.max(1.0));
         let steps = carry.floor() as usize;
-        if steps > 0 && !sh.busy.get_value() {
+        if steps > 0
+            && let Some(live) = sh.try_take_models()
+        {
             carry -= steps as f64;
             let p = sh.pressures();
             let visible: Vec<String> = sh
@@ -425,13 +442,12 @@ fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
                 .filter(|m| m.visible)
                 .map(|m| m.name.clone())
                 .collect();
-            sh.busy.set_value(true);
             leptos::task::spawn_local(async move {
+                let _live = live;
                 if let Err(e) = step_and_show(sh, &visible, &p, steps).await {
                     sh.say(true, e);
                     sh.running.set(false);
                 }
-                sh.busy.set_value(false);
             });
             counted.0 += 1;
         }
@@ -468,6 +484,7 @@ fn initial_state() -> Shared {
         show_forces: RwSignal::new(false),
         show_envelope: RwSignal::new(false),
         health: RwSignal::new(HashMap::new()),
+        clock: RwSignal::new(HashMap::new()),
         plot_model: RwSignal::new(String::new()),
         library: RwSignal::new(library),
         notice: RwSignal::new(if library_ok {
@@ -497,7 +514,7 @@ fn initial_state() -> Shared {
         webgpu: StoredValue::new_local(None),
         choice: StoredValue::new(Choice::Auto),
         backends: RwSignal::new(Report::default()),
-        busy: StoredValue::new(false),
+        live_lock: StoredValue::new(Arc::new(async_lock::Mutex::new(()))),
     }
 }
 
@@ -547,20 +564,28 @@ pub fn App() -> impl IntoView {
     let notice = sh.notice;
     view! {
         <main>
-            <h1>"SCR latent control"</h1>
-            <p class="status" id="status">{move || status.get()}</p>
-            <ul class="status" id="backends">
-                {move || sh.backends.get().describe().into_iter().map(|l| view! { <li>{l}</li> }).collect_view()}
-            </ul>
-            <p id="notice" class=move || match notice.get() { Some(n) if n.error => "notice error", Some(_) => "notice", None => "notice empty" }>
-                {move || notice.get().map(|n| n.text).unwrap_or_default()}
-                <button class="dismiss" on:click=move |_| notice.set(None)>"×"</button>
-            </p>
-            {simulator::section(sh)}
-            {library::section(sh)}
-            {drawing::section(sh)}
-            {planning::section(sh)}
-            {execution::section(sh)}
+            <header>
+                <h1>"SCR latent control"</h1>
+                <p class="status" id="status">{move || status.get()}</p>
+                <ul class="status" id="backends">
+                    {move || sh.backends.get().describe().into_iter().map(|l| view! { <li>{l}</li> }).collect_view()}
+                </ul>
+                <p id="notice" class=move || match notice.get() { Some(n) if n.error => "notice error", Some(_) => "notice", None => "notice empty" }>
+                    {move || notice.get().map(|n| n.text).unwrap_or_default()}
+                    <button class="dismiss" on:click=move |_| notice.set(None)>"×"</button>
+                </p>
+            </header>
+            // Four panels on one screen (styles.css: a 2x2 grid from 1100 px wide, each
+            // panel scrolling on its own; one column on a narrow screen).
+            <div class="panels">
+                {simulator::section(sh)}
+                <div class="column" id="targets">
+                    {library::section(sh)}
+                    {drawing::section(sh)}
+                </div>
+                {planning::section(sh)}
+                {execution::section(sh)}
+            </div>
         </main>
     }
 }

@@ -79,10 +79,10 @@ fn draw_result(sh: &Shared) {
             .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[c % COLOURS.len()], dashed: *dashed, name: if *dashed { "" } else { names.get(*c).copied().unwrap_or("") } })
             .collect();
         let dt = p.plan.dt;
-        browser::plot("plan-pressures", &pressure_lines, None, &browser::Axes { title: label, y: "kPa", dt });
+        browser::plot("plan-pressures", &pressure_lines, None, &browser::Axes { title: label, y: "kPa", dt, unnamed: "p" });
         let l = p.plan.latent.first().map_or(0, |r| r.len() / 2);
         let zs = columns(&p.plan.latent, l);
-        browser::plot("plan-latents", &lines(&zs), None, &browser::Axes { title: "predicted latents z (colours as in the live plot)", y: "latent", dt });
+        browser::plot("plan-latents", &lines(&zs), None, &browser::Axes { title: "predicted latents z (colours as in the live plot)", y: "latent", dt, unnamed: "z" });
         let side = (p.rest_image.len() as f64).sqrt() as u32;
         for (k, img) in p.target_images.iter().enumerate() {
             let px: Vec<u8> = img.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
@@ -138,6 +138,7 @@ pub fn section(sh: Shared) -> impl IntoView {
     view! {
         <section class="panel" id="planning">
             <h2>"Planning"</h2>
+            <p class="help" id="help-planning">"Pick a model and a preset, then plan: the optimiser finds the pressures that take the model to the targets, and the preview shows what it predicts."</p>
             <div class="buttons">
                 <label>"model "
                     <select id="plan-model" on:change=move |ev| plan_model.set(event_target_value(&ev))>

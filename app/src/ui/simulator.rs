@@ -30,7 +30,7 @@ pub fn draw_latents(m: &LiveModel) {
         })
         .collect();
     let title = format!("{}: latents z over the last 5 s (z0 blue, z1 orange, ... as in tab10)", m.name);
-    browser::plot("latent-plot", &lines, None, &browser::Axes { title: &title, y: "latent", dt: m.model.config().dt });
+    browser::plot("latent-plot", &lines, None, &browser::Axes { title: &title, y: "latent", dt: m.model.config().dt, unnamed: "z" });
 }
 
 /// The live simulator panel: sliders, model views, latent plot.
@@ -46,17 +46,20 @@ pub fn section(sh: Shared) -> impl IntoView {
     view! {
         <section class="panel" id="simulator">
             <h2>"Live simulator"</h2>
+            <p class="help" id="help-simulator">"Drag a slider (kPa) and every model predicts the camera image live; save a state to make it a target. A model that leaves what it was trained on is flagged; reset brings it back."</p>
             <div class="controls">
                 {sliders(sh)}
                 <div class="buttons">
                     <button id="run" on:click=move |_| running.update(|r| *r = !*r)>{move || if running.get() { "pause" } else { "run" }}</button>
                     <button id="reset" on:click=reset>"reset"</button>
                     <label>"speed "
-                        <select on:change=move |ev| speed.set(event_target_value(&ev).parse().unwrap_or(1.0))>
+                        <select id="speed" on:change=move |ev| speed.set(event_target_value(&ev).parse().unwrap_or(1.0))>
                             <option value="0.25">"0.25x"</option>
                             <option value="0.5">"0.5x"</option>
                             <option value="1" selected>"1x"</option>
                             <option value="2">"2x"</option>
+                            <option value="10">"10x"</option>
+                            <option value="60">"60x"</option>
                         </select>
                     </label>
                     <span class="fps" id="fps">{move || format!("{:.0} fps", fps.get())}</span>
@@ -64,10 +67,10 @@ pub fn section(sh: Shared) -> impl IntoView {
                     <label><input type="checkbox" prop:checked=move || show_forces.get() on:change=move |ev| show_forces.set(event_target_checked(&ev)) />" forces"</label>
                     <label><input type="checkbox" prop:checked=move || show_envelope.get() on:change=move |ev| show_envelope.set(event_target_checked(&ev)) />" training range of motion"</label>
                 </div>
-                <p class="legend">"green: pressure range seen in training; outside it the models extrapolate. Oscillators: the VON's attention centres of mass; forces: the input force on each."</p>
-                {model_picker(sh)}
             </div>
             {model_views(sh)}
+            <p class="legend">"green: pressure range seen in training; outside it the models extrapolate. Oscillators: the VON's attention centres of mass; forces: the input force on each."</p>
+            {model_picker(sh)}
             <canvas id="latent-plot" class="plot" width="640" height="160"></canvas>
             <pre id="bench-result"></pre>
         </section>
@@ -197,6 +200,8 @@ fn model_views(sh: Shared) -> impl IntoView {
                     let plot_name = m.name.clone();
                     let (warn_name, reset_name) = (m.name.clone(), m.name.clone());
                     let warning = Memo::new(move |_| sh.health.with(|h| h.get(&warn_name).cloned()));
+                    let clock_name = m.name.clone();
+                    let clock = move || sh.clock.with(|c| c.get(&clock_name).copied().unwrap_or(0));
                     let reset_one = move |_| {
                         for x in sh.sim.write_value().iter_mut().filter(|x| x.name == reset_name) {
                             x.reset();
@@ -207,6 +212,7 @@ fn model_views(sh: Shared) -> impl IntoView {
                         <figure>
                             <canvas id=format!("view-{}", m.name) class="view" width="192" height="192"></canvas>
                             <figcaption>{m.name.clone()}<br/><small>{m.summary.clone()}</small><br/>
+                                <small class="clock" title="simulated time since this model's last reset">"t = "<span id=format!("clock-{}", m.name)>{move || clock().to_string()}</span>" s"</small><br/>
                                 <button class="save-state" id=format!("save-{}", m.name) on:click=save>"save state"</button>
                                 <button on:click=move |_| plot_model.set(plot_name.clone())>"plot latents"</button>
                                 <br/><span class="error health" id=format!("health-{}", m.name)>{move || warning.get().unwrap_or_default()}</span>

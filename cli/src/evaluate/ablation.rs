@@ -63,6 +63,12 @@ pub fn run(common: &Common, ablations: &[PathBuf]) -> anyhow::Result<()> {
     let (rec, static_set) = common.step_recording()?;
     let rest = common.rest_image()?;
     let cells = Cells::new(&common.out, "ablation")?;
+    for (m, _) in &models {
+        let key = super::cells::key_part(&m.name);
+        if cells.refresh(&m.name, &m.digest, |k| k == key)? > 0 {
+            println!("{}: the model file changed, its ablation cell is evaluated again", m.name);
+        }
+    }
     let bar = progress(models.len(), "ablation: setpoint pressure MAE and multi-step MSE");
     for (m, group) in &models {
         bar.inc(1);

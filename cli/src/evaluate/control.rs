@@ -154,6 +154,13 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
         pinned.push_str(&format!("; closed loop {}", serde_json::to_string(t)?));
     }
     cells.pin(&pinned)?;
+    for m in &models {
+        let prefix = format!("{}__", super::cells::key_part(&m.name));
+        let n = cells.refresh(&m.name, &m.digest, |k| k.starts_with(&prefix))?;
+        if n > 0 {
+            println!("{}: the model file changed, its {n} cached cells are evaluated again", m.name);
+        }
+    }
     let rest = common.rest_image()?;
     let names: Vec<String> = models.iter().map(|m| m.name.clone()).collect();
     let fig_model = figure_model(&names);

@@ -190,6 +190,9 @@ pub struct NamedModel {
     pub path: PathBuf,
     /// The model, or why it did not load.
     pub model: Result<LatentModel, String>,
+    /// What the file holds (its length and CRC-32), to tell a retrained model from the one
+    /// cached cells were made with.
+    pub digest: String,
 }
 
 /// A target set (a library file with trajectories).
@@ -230,6 +233,7 @@ pub fn load_models(paths: &[PathBuf]) -> anyhow::Result<Vec<NamedModel>> {
         .map(|path| NamedModel {
             name: crate::design::model_name(&path),
             model: read_model(&path, &device).map_err(|e| format!("{e:#}")),
+            digest: std::fs::read(&path).map_or_else(|e| format!("unreadable: {e}"), |b| format!("{} bytes, crc32 {:08x}", b.len(), crc32fast::hash(&b))),
             path,
         })
         .collect())

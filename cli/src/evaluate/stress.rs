@@ -164,6 +164,13 @@ pub fn run(common: &Common) -> anyhow::Result<()> {
     let (_, static_set) = common.step_recording()?;
     let rest = common.rest_image()?;
     let cells = Cells::new(&common.out, "stress")?;
+    for m in &models {
+        let suffix = format!("__{}", super::cells::key_part(&m.name));
+        let n = cells.refresh(&m.name, &m.digest, |k| k.ends_with(&suffix))?;
+        if n > 0 {
+            println!("{}: the model file changed, its {n} cached stress cells are evaluated again", m.name);
+        }
+    }
     let bar = progress(models.len() * TESTS.len(), "stress tests");
     for test in TESTS {
         let inp = inputs(test, common, &static_set, &rest);

@@ -184,6 +184,13 @@ pub struct TrainedStats {
     pub train_preset: String,
     /// Epochs trained.
     pub epochs: usize,
+    /// Steps of the stability fine-tune of its dynamics (`scr stabilize`), 0 if none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub stabilized: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl ModelConfig {

@@ -6,7 +6,9 @@
 //! * [`loss`]: every loss term of the paper, returned separately;
 //! * [`trainer`]: AdamW with the paper's parameter groups, warmup, step decay, global
 //!   gradient clipping, seeded noise, and checkpoints that resume exactly;
-//! * [`eval`]: multi-step image MSE, the static-hold drift test and the latent std.
+//! * [`eval`]: multi-step image MSE, the static-hold drift test and the latent std;
+//! * [`stability`]: the ten-minute rest hold and the return from slider excursions;
+//! * [`stabilize`]: a fine-tune of the dynamics that holds rest and returns to it.
 //!
 //! The crate does no I/O: checkpoints and models are bytes; the CLI writes them.
 //!
@@ -31,12 +33,16 @@ pub mod config;
 pub mod data;
 pub mod eval;
 pub mod loss;
+pub mod stability;
+pub mod stabilize;
 pub mod trainer;
 
 pub use config::{LossWeights, Profile, TRAIN_CONFIG_VERSION, TrainConfig, train_presets};
 pub use data::{Batch, Dataset};
 pub use eval::{EvalReport, EvalSettings, evaluate, latent_std};
 pub use loss::{LossValues, losses};
+pub use stabilize::{StabilizeConfig, StabilizeRecord, Stabilizer};
+pub use stability::{ENVELOPE_STDS, StabilityReport, StabilitySettings, StabilityTrace, stability_probe};
 pub use trainer::{CHECKPOINT_VERSION, EpochRecord, StepInfo, Trainer};
 
 use crate::model::ModelError;

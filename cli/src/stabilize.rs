@@ -1,0 +1,95 @@
+//! `scr stabilize`: the stability fine-tune of a trained model's dynamics
+//! (`scr_core::train::stabilize`), with progress, a loss table and the stability probe of
+//! `scr eval-model` before and after.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use burn::prelude::*;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use scr_core::data::Recording;
+use scr_core::model::file::save_model;
+use scr_core::train::{Dataset, StabilizeConfig, Stabilizer};
+
+use crate::{fsio, models::read_model, stability};
+
+/// Arguments of `scr stabilize`.
+#[derive(Args, Debug)]
+pub struct StabilizeArgs {
+    /// The trained model.
+    #[arg(long)]
+    model: PathBuf,
+    /// The training recording (its first frames at rest; the first 80 % are used, as in training).
+    #[arg(long)]
+    data: PathBuf,
+    /// The fine-tuned model.
+    #[arg(long)]
+    out: PathBuf,
+    /// Settings (TOML, fields of `StabilizeConfig`; missing ones keep their defaults:
+    /// iterations = 1000, lr = 1e-3, rollout_steps = 500, ...).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override the number of optimiser steps.
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Write the loss per step as CSV here.
+    #[arg(long)]
+    history: Option<PathBuf>,
+}
+
+fn settings(args: &StabilizeArgs) -> anyhow::Result<StabilizeConfig> {
+    let mut cfg = match &args.config {
+        Some(p) => toml::from_str(&String::from_utf8(fsio::read(p)?).context("the settings are not UTF-8")?)
+            .with_context(|| format!("cannot read the settings {}", p.display()))?,
+        None => StabilizeConfig::default(),
+    };
+    if let Some(n) = args.iterations {
+        cfg.iterations = n;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Runs the fine-tune and writes the model (atomically).
+pub fn run(args: StabilizeArgs) -> anyhow::Result<()> {
+    let cfg = settings(&args)?;
+    let plain = Device::flex();
+    let model = read_model(&args.model, &plain)?;
+    let rec = Recording::from_npz(&fsio::read(&args.data)?).with_context(|| format!("cannot load recording {}", args.data.display()))?;
+    let data = Dataset::new(&rec, model.config(), &args.data.display().to_string())?;
+    let train = 0..(data.len as f64 * 0.8) as usize;
+    println!("before:");
+    stability::run(&model, &data, 10.0, None)?;
+    let mut tuner = Stabilizer::new(&model, &data, train, cfg.clone(), &plain.clone().autodiff())?;
+    let bar = ProgressBar::new(cfg.iterations as u64).with_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} steps, {elapsed} (eta {eta}) {msg}").expect("a fixed template"),
+    );
+    while !tuner.finished() {
+        let r = tuner.step()?;
+        bar.set_message(format!("data {:.3} hold {:.3} back {:.3} ({} steps)", r.data, r.hold, r.back, r.rollout_steps));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let (first, last) = (tuner.history()[0], *tuner.history().last().expect("at least one step"));
+    println!(
+        "fine-tune, {} steps: data {:.4} -> {:.4}, hold {:.4} -> {:.4}, return {:.4} -> {:.4} (latent stds squared, log(1 + d^2))",
+        cfg.iterations, first.data, last.data, first.hold, last.hold, first.back, last.back
+    );
+    let mut stats = model.config().trained.clone().context("the model has no training statistics")?;
+    stats.stabilized += cfg.iterations;
+    let tuned = tuner.model(&plain)?.with_trained(stats)?;
+    println!("after:");
+    stability::run(&tuned, &data, 10.0, None)?;
+    fsio::write_atomic(&args.out, &save_model(&tuned)?)?;
+    if let Some(h) = &args.history {
+        let mut s = String::from("iteration,rollout_steps,data,hold,back\n");
+        for r in tuner.history() {
+            let _ = writeln!(s, "{},{},{:e},{:e},{:e}", r.iteration, r.rollout_steps, r.data, r.hold, r.back);
+        }
+        fsio::write_atomic(h, s.as_bytes())?;
+    }
+    println!("model: {}", args.out.display());
+    Ok(())
+}

@@ -78,7 +78,7 @@ pub const COLOURS: [&str; 10] = [
 /// The sample under pixel `px` of a plot whose data area spans pixels `x0..x1` for samples
 /// `0..=last` (None outside it).
 pub fn sample_at(px: f64, x0: f64, x1: f64, last: usize) -> Option<usize> {
-    if !(x1 > x0) || px < x0 || px > x1 {
+    if x1.is_nan() || x0.is_nan() || x1 <= x0 || px < x0 || px > x1 {
         return None;
     }
     Some((((px - x0) / (x1 - x0)) * last as f64).round() as usize)

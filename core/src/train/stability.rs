@@ -122,14 +122,14 @@ impl StabilityReport {
         let minutes = s.steps as f64 * 0.02 / 60.0;
         let mut out = Vec::new();
         let rest = self.rest();
-        if !(rest.max_stds <= s.hold_stds) {
+        if rest.max_stds.is_nan() || rest.max_stds > s.hold_stds {
             out.push(format!(
                 "at rest it moves {:.1} latent stds from rest within {minutes:.0} min (at most {} allowed)",
                 rest.max_stds, s.hold_stds
             ));
         }
         for t in &self.traces[1..] {
-            if !(t.final_stds <= s.recovered_stds) {
+            if t.final_stds.is_nan() || t.final_stds > s.recovered_stds {
                 let p = t.excursion.as_deref().unwrap_or_default();
                 out.push(format!(
                     "after {:.0} s at {} kPa it ends {:.1} latent stds from rest (at most {} allowed)",

@@ -106,7 +106,8 @@ impl StabilizeConfig {
         if !(0.0..1.0).contains(&self.continue_probability) {
             return bad("continue_probability", format!("{} must be in [0, 1)", self.continue_probability));
         }
-        if !(self.lr > 0.0 && self.lr.is_finite()) || !(self.grad_clip > 0.0) || !(self.stability_weight >= 0.0) {
+        let positive = |x: f64| x > 0.0 && x.is_finite();
+        if !positive(self.lr) || !positive(self.grad_clip) || self.stability_weight.is_nan() || self.stability_weight < 0.0 {
             return bad("lr", "lr and grad_clip must be positive, stability_weight not negative".into());
         }
         Ok(())
@@ -306,10 +307,11 @@ impl Stabilizer {
     fn start(&self, row: usize, rng: &mut impl Rng) -> Start {
         let l = self.model.config().latent_dim;
         let m = self.model.config().actuation_dim;
-        if row > 0 && rng.random_bool(self.config.continue_probability) {
-            if let Some((z, z_dot)) = self.carry.get(row).filter(|(z, v)| z.iter().chain(v).all(|x| x.is_finite())) {
-                return Start { z: z.clone(), z_dot: z_dot.clone(), excursion: None, continued: true };
-            }
+        if row > 0
+            && rng.random_bool(self.config.continue_probability)
+            && let Some((z, z_dot)) = self.carry.get(row).filter(|(z, v)| z.iter().chain(v).all(|x| x.is_finite()))
+        {
+            return Start { z: z.clone(), z_dot: z_dot.clone(), excursion: None, continued: true };
         }
         let fresh_rest = Start { z: self.rest.clone(), z_dot: vec![0.0; l], excursion: None, continued: false };
         if row == 0 {

@@ -21,9 +21,9 @@ const FRAMES: usize = 200;
 pub async fn benchmark(sh: Shared, which: &str) {
     let live = sh.take_models().await;
     let names = sh.model_names();
-    let was = sh.backends.with_untracked(|r| r.live);
+    let was = sh.live.backends.with_untracked(|r| r.live);
     let mut backends = vec![(Backend::Cpu, Device::flex())];
-    if let Some(g) = sh.webgpu.read_value().as_ref() {
+    if let Some(g) = sh.live.webgpu.read_value().as_ref() {
         backends.push((Backend::WebGpu, g.device.clone()));
     }
     let cases: Vec<(String, Vec<String>)> = match which {
@@ -54,7 +54,7 @@ pub async fn benchmark(sh: Shared, which: &str) {
         sh.move_live(*b, d);
     }
     drop(live);
-    out.insert("adapter".into(), serde_json::json!(sh.webgpu.read_value().as_ref().map(|g| g.adapter.clone())));
+    out.insert("adapter".into(), serde_json::json!(sh.live.webgpu.read_value().as_ref().map(|g| g.adapter.clone())));
     publish(&serde_json::Value::Object(out).to_string());
 }
 
@@ -77,7 +77,7 @@ async fn live_frames(sh: Shared, set: &[String], n: usize, budget_ms: f64) -> (f
         for name in set {
             let t0 = browser::now_ms();
             let readout = {
-                let mut sim = sh.sim.write_value();
+                let mut sim = sh.live.sim.write_value();
                 let Some(m) = sim.iter_mut().find(|m| &m.name == name) else { continue };
                 m.advance(&pk, 1).map(|_| m.readout())
             };
@@ -86,7 +86,7 @@ async fn live_frames(sh: Shared, set: &[String], n: usize, budget_ms: f64) -> (f
                 Err(e) => Err(e),
             };
             let t1 = browser::now_ms();
-            if let (Ok(f), Some(m)) = (frame, sh.sim.write_value().iter_mut().find(|m| &m.name == name)) {
+            if let (Ok(f), Some(m)) = (frame, sh.live.sim.write_value().iter_mut().find(|m| &m.name == name)) {
                 m.apply(f);
                 sh.draw_model(m);
             }
@@ -101,7 +101,7 @@ async fn live_frames(sh: Shared, set: &[String], n: usize, budget_ms: f64) -> (f
 /// `device`, batch by batch, stopping after 20 s (a software adapter); `None` without a VON.
 async fn preview_decode(sh: Shared, backend: Backend, device: &Device) -> Option<serde_json::Value> {
     let (model, path) = {
-        let sim = sh.sim.read_value();
+        let sim = sh.live.sim.read_value();
         let m = sim.iter().find(|m| m.name == "von")?;
         let l = m.model.config().latent_dim;
         let path: Vec<Vec<f32>> = (0..300)

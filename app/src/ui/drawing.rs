@@ -9,20 +9,20 @@ use crate::drawing::{Drawing, Tool};
 use crate::library::EntryKind;
 
 fn redraw(sh: &Shared) {
-    let d = sh.drawing.read_value();
+    let d = sh.targets.drawing.read_value();
     let px: Vec<u8> = d.pixels.iter().map(|v| (v * 255.0).round() as u8).collect();
     browser::put_gray_u8("draw-canvas", &px, d.side as u32);
 }
 
 /// Loads library entry `id`'s image into the drawing.
 pub fn start_from(sh: &Shared, id: u64) -> Result<(), ()> {
-    let Some(e) = sh.library.with_untracked(|l| l.get(id).cloned()) else {
+    let Some(e) = sh.targets.library.with_untracked(|l| l.get(id).cloned()) else {
         return Err(());
     };
-    let bg = sh.drawing.read_value().background;
+    let bg = sh.targets.drawing.read_value().background;
     match Drawing::from_image(e.image(), e.shape()[1], bg) {
         Ok(d) => {
-            *sh.drawing.write_value() = d;
+            *sh.targets.drawing.write_value() = d;
             redraw(sh);
             sh.say(false, format!("drawing from `{}`", e.label));
             Ok(())
@@ -36,12 +36,12 @@ pub fn start_from(sh: &Shared, id: u64) -> Result<(), ()> {
 
 /// "save drawing": the canvas as a static target in the library (an empty one is refused).
 fn save_drawing(sh: Shared) {
-    let d = sh.drawing.read_value().clone();
+    let d = sh.targets.drawing.read_value().clone();
     if d.is_empty() {
         sh.say(true, "the drawing is empty: paint the robot's shape first");
         return;
     }
-    let label = sh.library.with_untracked(|l| l.fresh_label("drawing"));
+    let label = sh.targets.library.with_untracked(|l| l.fresh_label("drawing"));
     sh.edit_library(|lib| {
         lib.add(&label, browser::epoch_ms(), EntryKind::Drawing { shape: [1, d.side, d.side], image: d.pixels.clone() })
             .map(|_| format!("saved `{label}` (use it as a target in Planning)"))
@@ -60,7 +60,7 @@ pub fn section(sh: Shared) -> impl IntoView {
     let paint = {
         move |x: f64, y: f64| {
             {
-                let mut d = sh.drawing.write_value();
+                let mut d = sh.targets.drawing.write_value();
                 let (gx, gy) = d.to_grid(x, y, 256.0, 256.0);
                 d.paint(gx, gy, radius.get_untracked() as f32, tool.get_untracked(), intensity.get_untracked() as f32);
             }
@@ -81,18 +81,18 @@ pub fn section(sh: Shared) -> impl IntoView {
     let up = {
         move |_| {
             painting.set(false);
-            sh.drawing.write_value().end_stroke();
+            sh.targets.drawing.write_value().end_stroke();
         }
     };
     let leave = up;
     let clear = {
         move |_| {
-            sh.drawing.write_value().clear();
+            sh.targets.drawing.write_value().clear();
             redraw(&sh);
         }
     };
     let save = move |_| save_drawing(sh);
-    let library = sh.library;
+    let library = sh.targets.library;
     let sh_from = sh;
     view! {
         <section class="panel" id="drawing">

@@ -17,14 +17,14 @@ use crate::execution::{Link, Session, token_from_search};
 use crate::plot::COLOURS;
 
 fn send(sh: &Shared, text: &str) -> bool {
-    match sh.socket.read_value().as_ref() {
+    match sh.run.socket.read_value().as_ref() {
         Some(ws) if ws.ready_state() == web_sys::WebSocket::OPEN => ws.send_with_str(text).is_ok(),
         _ => false,
     }
 }
 
 fn draw_pressures(sh: &Shared, marker: Option<usize>) {
-    sh.session.with_untracked(|s| {
+    sh.run.session.with_untracked(|s| {
         let m = s.commanded.iter().map(|r| r.len()).max().unwrap_or(0);
         let kpa = |rows: &[Vec<f64>], c: usize| rows.iter().map(|r| r.get(c).map_or(f64::NAN, |&p| crate::units::kpa(p))).collect::<Vec<f64>>();
         let mut series = Vec::new();
@@ -92,9 +92,9 @@ impl Loop {
 fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
     lp.feed(sh, text);
     let mut telemetry_step = None;
-    let was_ready = sh.session.with_untracked(|s| matches!(s.link, Link::Ready(_)));
-    sh.session.update(|s| {
-        let result = sh.plan.with_untracked(|p| {
+    let was_ready = sh.run.session.with_untracked(|s| matches!(s.link, Link::Ready(_)));
+    sh.run.session.update(|s| {
+        let result = sh.planning.plan.with_untracked(|p| {
             let targets = p.as_ref().map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
             s.handle(text, targets)
         });
@@ -114,7 +114,7 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
         }
     });
     if let Some(k) = telemetry_step {
-        sh.plan.with_untracked(|p| {
+        sh.planning.plan.with_untracked(|p| {
             if let Some(p) = p {
                 let px = p.rest_image.len();
                 if px > 0 && p.preview.len() >= (k + 1) * px {
@@ -135,13 +135,13 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
 /// page's plan is the one that ran, the prediction and the target of that step side by side;
 /// the pressure plot's cursor at it. Returns the step's line.
 fn show_review(sh: &Shared, k: usize) -> String {
-    let text = sh.session.with_untracked(|s| {
+    let text = sh.run.session.with_untracked(|s| {
         let frame = s.frames.get(k)?.clone();
         if let Some(f) = &frame {
             browser::put_gray_u8("exec-camera", f, (f.len() as f64).sqrt() as u32);
         }
         let same_plan = s.result.as_ref().is_some_and(|r| r.planned.is_some());
-        let planned = sh.plan.with_untracked(|p| {
+        let planned = sh.planning.plan.with_untracked(|p| {
             let p = p.as_ref().filter(|_| same_plan)?;
             let r = s.review(&p.plan, &p.target_images, &p.rest_image, k)?;
             let px = p.rest_image.len();
@@ -172,8 +172,8 @@ fn open_recording(sh: Shared, ev: leptos::ev::Event, review: RwSignal<String>) {
     leptos::task::spawn_local(async move {
         match browser::read_file(&input).await {
             Ok((name, bytes)) => {
-                let opened = sh.session.try_update(|s| {
-                    sh.plan.with_untracked(|p| {
+                let opened = sh.run.session.try_update(|s| {
+                    sh.planning.plan.with_untracked(|p| {
                         let scoring = p.as_ref().map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
                         s.open_recording(&bytes, &name, scoring)
                     })
@@ -200,24 +200,24 @@ async fn probe(addr: &BridgeAddress) -> Result<Probe, String> {
 }
 
 fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<BridgeAddress>>, lp: Loop) {
-    if let Some(old) = sh.socket.write_value().take() {
+    if let Some(old) = sh.run.socket.write_value().take() {
         let _ = old.close();
     }
     let addr = match BridgeAddress::parse(bridge) {
         Ok(a) => a,
-        Err(e) => return sh.session.update(|s| s.error = Some(e)),
+        Err(e) => return sh.run.session.update(|s| s.error = Some(e)),
     };
     let (_, origin) = browser::location();
     if let Some(why) = address::blocked(&origin, &addr) {
-        return sh.session.update(|s| s.error = Some(why));
+        return sh.run.session.update(|s| s.error = Some(why));
     }
     let url = addr.socket_url(token);
     let ws = match web_sys::WebSocket::new(&url) {
         Ok(ws) => ws,
-        Err(e) => return sh.session.update(|s| s.error = Some(format!("the browser will not open {}: {e:?}", addr.as_str()))),
+        Err(e) => return sh.run.session.update(|s| s.error = Some(format!("the browser will not open {}: {e:?}", addr.as_str()))),
     };
     connected.set(Some(addr.clone()));
-    let hello = sh.session.try_update(|s| {
+    let hello = sh.run.session.try_update(|s| {
         s.error = None;
         s.hello(token)
     });
@@ -247,29 +247,29 @@ fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<Br
         let onclose = Closure::<dyn FnMut(web_sys::CloseEvent)>::new(move |ev: web_sys::CloseEvent| {
             // Closed before `welcome`: the upgrade was refused or nothing listens; the
             // browser hides which, so ask the bridge.
-            let refused = sh.session.with_untracked(|s| s.link == Link::Connecting && s.error.is_none());
-            sh.session.update(|s| s.closed(&format!("code {}", ev.code())));
-            sh.socket.write_value().take();
+            let refused = sh.run.session.with_untracked(|s| s.link == Link::Connecting && s.error.is_none());
+            sh.run.session.update(|s| s.closed(&format!("code {}", ev.code())));
+            sh.run.socket.write_value().take();
             if refused {
                 let (addr, token) = (addr.clone(), token.clone());
                 leptos::task::spawn_local(async move {
                     let (_, origin) = browser::location();
                     let why = address::diagnose(&origin, &addr, probe(&addr).await, &token);
-                    sh.session.update(|s| s.error = Some(why));
+                    sh.run.session.update(|s| s.error = Some(why));
                 });
             }
         });
         ws.set_onclose(Some(onclose.as_ref().unchecked_ref()));
         onclose.forget();
     }
-    *sh.socket.write_value() = Some(ws);
+    *sh.run.socket.write_value() = Some(ws);
 }
 
 /// The closed loop for plan `p` uploaded as `id`: the plan's model loaded afresh on the CPU
 /// (the live copy may be on WebGPU and busy with the live view), the rig's limits.
 fn start_loop(sh: &Shared, p: &crate::planner::PlanOutcome, id: &str) -> Result<PageLoop, String> {
-    let limits = sh.session.with_untracked(|s| s.limits.clone()).ok_or("not connected to a rig")?;
-    let bytes = sh.bytes.with_value(|b| b.get(&p.plan.model).cloned()).ok_or_else(|| format!("model `{}` is not loaded", p.plan.model))?;
+    let limits = sh.run.session.with_untracked(|s| s.limits.clone()).ok_or("not connected to a rig")?;
+    let bytes = sh.live.bytes.with_value(|b| b.get(&p.plan.model).cloned()).ok_or_else(|| format!("model `{}` is not loaded", p.plan.model))?;
     let model = scr_core::model::file::load_model(&bytes, &burn::prelude::Device::flex()).map_err(|e| e.to_string())?;
     PageLoop::new(model, &p.plan, id, &p.rest_image, &limits, scr_core::control::mpc::TrackerConfig::default())
 }
@@ -280,7 +280,7 @@ fn initial_bridge(sh: Shared, bridge: RwSignal<String>, served: RwSignal<Option<
     let (search, origin) = browser::location();
     match address::from_search(&search) {
         Some(Ok(a)) => bridge.set(a.as_str()),
-        Some(Err(e)) => sh.session.update(|s| s.error = Some(e)),
+        Some(Err(e)) => sh.run.session.update(|s| s.error = Some(e)),
         None => {}
     }
     leptos::task::spawn_local(async move {
@@ -301,8 +301,8 @@ fn initial_bridge(sh: Shared, bridge: RwSignal<String>, served: RwSignal<Option<
 fn send_heartbeats(sh: Shared) {
     set_interval(
         move || {
-            if matches!(sh.session.with_untracked(|s| s.link.clone()), Link::Ready(_)) {
-                let hb = sh.session.try_update(|s| s.heartbeat()).unwrap_or_default();
+            if matches!(sh.run.session.with_untracked(|s| s.link.clone()), Link::Ready(_)) {
+                let hb = sh.run.session.try_update(|s| s.heartbeat()).unwrap_or_default();
                 send(&sh, &hb);
             }
         },
@@ -314,13 +314,13 @@ fn send_heartbeats(sh: Shared) {
 /// (a loop that cannot start leaves the plan to run open loop, with a notice).
 fn execute_plan(sh: Shared, lp: Loop, closed: bool) {
     // Only a plan made from the page's inputs as they are now goes to the robot.
-    let inputs = sh.plan.with_untracked(|p| p.as_ref().and_then(|p| p.inputs.clone()));
+    let inputs = sh.planning.plan.with_untracked(|p| p.as_ref().and_then(|p| p.inputs.clone()));
     if let Some(inputs) = inputs
         && super::planning::current_job(&sh).map_or(true, |now| !now.same_inputs(&inputs))
     {
         return sh.say(true, format!("not executed: the plan is {}", super::planning::STALE));
     }
-    let msgs = sh.plan.with_untracked(|p| {
+    let msgs = sh.planning.plan.with_untracked(|p| {
         p.as_ref().map(|p| {
             let id = format!("{}-{}", p.plan.model, (browser::epoch_ms() / 1000.0) as u64);
             lp.stats.set(None);
@@ -331,7 +331,7 @@ fn execute_plan(sh: Shared, lp: Loop, closed: bool) {
                     Err(e) => sh.say(true, format!("closed loop not started, the plan runs open loop: {e}")),
                 }
             }
-            sh.session.try_update(|s| s.execute(&p.plan, &id)).unwrap_or_default()
+            sh.run.session.try_update(|s| s.execute(&p.plan, &id)).unwrap_or_default()
         })
     });
     match msgs {
@@ -349,7 +349,7 @@ fn execute_plan(sh: Shared, lp: Loop, closed: bool) {
 /// After a run: steps streamed, why it stopped early, the image MSE to the targets, the
 /// schedule's timing and the link to the bridge's recording.
 fn run_result(sh: Shared, connected: RwSignal<Option<BridgeAddress>>, token: RwSignal<String>) -> impl IntoView {
-    let session = sh.session;
+    let session = sh.run.session;
     view! {
         <p id="exec-result">{move || session.with(|s| s.result.as_ref().map(|r| {
             let timing = r.timing.map(|t| format!("; schedule p99 {:.3} ms, max {:.3} ms", t.p99_ms, t.max_ms)).unwrap_or_default();
@@ -408,8 +408,8 @@ pub fn section(sh: Shared) -> impl IntoView {
     let closed = RwSignal::new(false);
     let recent: Vec<String> = browser::load_setting(RECENT_KEY).unwrap_or_default();
     initial_bridge(sh, bridge, served);
-    let session = sh.session;
-    let plan = sh.plan;
+    let session = sh.run.session;
+    let plan = sh.planning.plan;
     send_heartbeats(sh);
     if !token.get_untracked().is_empty() {
         connect_when_known(sh, bridge, served, token, connected, lp);
@@ -432,7 +432,7 @@ pub fn section(sh: Shared) -> impl IntoView {
     let execute = move |_| execute_plan(sh, lp, closed.get_untracked());
     let abort = {
         move |_| {
-            let msg = sh.session.with_untracked(|s| s.abort());
+            let msg = sh.run.session.with_untracked(|s| s.abort());
             send(&sh, &msg);
         }
     };

@@ -19,12 +19,12 @@ fn draw_thumbnails(lib: &Library) {
 
 /// The library panel: saved states and drawings, import and export, target sets.
 pub fn section(sh: Shared) -> impl IntoView {
-    let library = sh.library;
+    let library = sh.targets.library;
     Effect::new(move |_| library.with(draw_thumbnails));
     let export = move |_| {
-        let text = sh.library.with_untracked(|l| l.to_json());
+        let text = sh.targets.library.with_untracked(|l| l.to_json());
         match browser::download("scr-library.json", text.as_bytes(), "application/json") {
-            Ok(()) => sh.say(false, format!("exported {} entries", sh.library.with_untracked(|l| l.entries.len()))),
+            Ok(()) => sh.say(false, format!("exported {} entries", sh.targets.library.with_untracked(|l| l.entries.len()))),
             Err(e) => sh.say(true, format!("export failed: {e}")),
         }
     };
@@ -53,7 +53,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                             if t.designed.model.is_empty() { "a recording".to_string() } else { t.designed.model.clone() });
                         let name = t.name.clone();
                         let plan_it = move |_| {
-                            sh.design.set(design.clone());
+                            sh.planning.design.set(design.clone());
                             sh.say(false, format!("trajectory `{name}` set as the targets (see Planning)"));
                         };
                         view! {
@@ -102,7 +102,7 @@ fn entry_detail(sh: Shared, kind: &EntryKind) -> String {
         EntryKind::State(s) => {
             let p: Vec<f64> = s.pressures.iter().map(|&v| v as f64).collect();
             let kpa: Vec<String> = p.iter().map(|&v| format!("{:.0}", units::kpa(v))).collect();
-            let extra = !units::extrapolated(&p, &sh.range.get()).is_empty();
+            let extra = !units::extrapolated(&p, &sh.live.range.get()).is_empty();
             format!("{}, {} kPa{}", s.model, kpa.join("/"), if extra { ", extrapolated" } else { "" })
         }
         EntryKind::Drawing { .. } => "drawing (static target)".to_string(),
@@ -118,7 +118,7 @@ fn entry_row(sh: Shared, e: crate::library::Entry) -> impl IntoView {
     let id = e.id;
     let kind = e.kind.clone();
     let target = move |_| {
-        sh.design.update(|d| d.items.push(DesignItem { entry: id, time_s: None }));
+        sh.planning.design.update(|d| d.items.push(DesignItem { entry: id, time_s: None }));
         sh.say(false, "added to the targets (see Planning)");
     };
     let draw_from = move |_| {
@@ -126,13 +126,13 @@ fn entry_row(sh: Shared, e: crate::library::Entry) -> impl IntoView {
     };
     let delete = move |_| {
         sh.edit_library(|lib| Ok(if lib.remove(id) { "deleted".into() } else { String::new() }));
-        sh.design.update(|d| d.items.retain(|i| i.entry != id));
+        sh.planning.design.update(|d| d.items.retain(|i| i.entry != id));
     };
     view! {
         <li class="entry">
             <canvas id=format!("thumb-{}", e.id) width="64" height="64"></canvas>
             // Tracked: a renamed entry keeps its row (keyed by id), its label follows.
-            <span class="label">{move || sh.library.with(|l| l.get(id).map(|e| e.label.clone()).unwrap_or_default())}</span>
+            <span class="label">{move || sh.targets.library.with(|l| l.get(id).map(|e| e.label.clone()).unwrap_or_default())}</span>
             <small>{move || entry_detail(sh, &kind)}</small>
             <button on:click=move |_| load_entry(sh, id)>"load"</button>
             <button class="use-target" on:click=target>"use as target"</button>
@@ -145,7 +145,7 @@ fn entry_row(sh: Shared, e: crate::library::Entry) -> impl IntoView {
 
 /// "rename": asks for the new label (refused when blank or taken, with the reason).
 fn rename_entry(sh: Shared, id: u64) {
-    let old = sh.library.with_untracked(|l| l.get(id).map(|e| e.label.clone())).unwrap_or_default();
+    let old = sh.targets.library.with_untracked(|l| l.get(id).map(|e| e.label.clone())).unwrap_or_default();
     let Some(new) = web_sys::window().and_then(|w| w.prompt_with_message_and_default("new label", &old).ok().flatten()) else {
         return;
     };
@@ -155,13 +155,13 @@ fn rename_entry(sh: Shared, id: u64) {
 /// "load": a state into its model and the sliders, a drawing into the canvas, a recorded
 /// frame's pressures into the sliders.
 fn load_entry(sh: Shared, id: u64) {
-    let Some(e) = sh.library.with_untracked(|l| l.get(id).cloned()) else { return };
+    let Some(e) = sh.targets.library.with_untracked(|l| l.get(id).cloned()) else { return };
     match &e.kind {
         EntryKind::State(s) => {
-            for (k, p) in sh.kpa.iter().zip(&s.pressures) {
+            for (k, p) in sh.live.kpa.iter().zip(&s.pressures) {
                 k.set(units::kpa(*p as f64));
             }
-            let mut sim = sh.sim.write_value();
+            let mut sim = sh.live.sim.write_value();
             match sim.iter_mut().find(|m| m.name == s.model) {
                 Some(m) => match m.set_state(&s.z, &s.z_dot) {
                     Ok(()) => {
@@ -178,7 +178,7 @@ fn load_entry(sh: Shared, id: u64) {
         }
         EntryKind::Observation { pressures, .. } => {
             // A recorded frame has no latent state: set the pressures that made it.
-            for (k, p) in sh.kpa.iter().zip(pressures) {
+            for (k, p) in sh.live.kpa.iter().zip(pressures) {
                 k.set(units::kpa(*p as f64));
             }
             sh.say(false, format!("`{}` is a recorded frame: its pressures were set", e.label));

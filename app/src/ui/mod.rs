@@ -49,11 +49,10 @@ pub struct Notice {
     pub text: String,
 }
 
-/// Everything the sections share: signals for what the page shows, stored values for the
-/// engines that only event handlers and the frame loop touch (the page is single-threaded, so
-/// the browser objects live in local storage; all of it is `Copy`).
+/// The live simulator's state: the models, the sliders, the view's settings and flags, and
+/// the backends they run on.
 #[derive(Clone, Copy)]
-pub struct Shared {
+pub struct LiveState {
     /// Live models.
     pub sim: StoredValue<Vec<LiveModel>, LocalStorage>,
     /// Each model's file (sent to the planner worker).
@@ -83,12 +82,33 @@ pub struct Shared {
     pub clock: RwSignal<HashMap<String, u64>>,
     /// The model whose latents are plotted.
     pub plot_model: RwSignal<String>,
+    /// The rest observation (the twin's camera at rest).
+    pub rest: StoredValue<Vec<f32>>,
+    /// The browser's WebGPU device, once found.
+    pub webgpu: StoredValue<Option<WebGpu>, LocalStorage>,
+    /// The URL's backend choice.
+    pub choice: StoredValue<Choice>,
+    /// Which backend each use runs on and what was measured.
+    pub backends: RwSignal<Report>,
+    /// Who steps or reads back the live models now (see [`Shared::take_models`]).
+    pub live_lock: StoredValue<Arc<async_lock::Mutex<()>>>,
+}
+
+/// The targets' state: the saved states and drawings, and the drawing canvas.
+#[derive(Clone, Copy)]
+pub struct TargetState {
     /// Saved states and drawings.
     pub library: RwSignal<Library>,
-    /// The last message.
-    pub notice: RwSignal<Option<Notice>>,
     /// The drawing canvas.
     pub drawing: StoredValue<Drawing>,
+    /// Whether the library from storage was readable (an unreadable one is never overwritten).
+    pub library_ok: StoredValue<bool>,
+}
+
+/// The planning panel's state: the target design, the model and controller to plan with, the
+/// plan and the worker.
+#[derive(Clone, Copy)]
+pub struct PlanState {
     /// Target design.
     pub design: RwSignal<Design>,
     /// Model to plan with.
@@ -102,24 +122,34 @@ pub struct Shared {
     pub progress: RwSignal<Option<(usize, usize)>>,
     /// The planner worker.
     pub planner: Planner,
+    /// When the preview animation started, ms.
+    pub preview_t0: StoredValue<f64>,
+}
+
+/// The execution panel's state: the bridge session and its socket.
+#[derive(Clone, Copy)]
+pub struct RunState {
     /// The bridge session.
     pub session: RwSignal<Session>,
     /// The bridge socket.
     pub socket: StoredValue<Option<web_sys::WebSocket>, LocalStorage>,
-    /// The rest observation (the twin's camera at rest).
-    pub rest: StoredValue<Vec<f32>>,
-    /// When the preview animation started, ms.
-    pub preview_t0: StoredValue<f64>,
-    /// Whether the library from storage was readable (an unreadable one is never overwritten).
-    pub library_ok: StoredValue<bool>,
-    /// The browser's WebGPU device, once found.
-    pub webgpu: StoredValue<Option<WebGpu>, LocalStorage>,
-    /// The URL's backend choice.
-    pub choice: StoredValue<Choice>,
-    /// Which backend each use runs on and what was measured.
-    pub backends: RwSignal<Report>,
-    /// Who steps or reads back the live models now (see [`Shared::take_models`]).
-    pub live_lock: StoredValue<Arc<async_lock::Mutex<()>>>,
+}
+
+/// Everything the sections share, one part per panel: signals for what the page shows, stored
+/// values for the engines that only event handlers and the frame loop touch (the page is
+/// single-threaded, so the browser objects live in local storage; all of it is `Copy`).
+#[derive(Clone, Copy)]
+pub struct Shared {
+    /// The live simulator.
+    pub live: LiveState,
+    /// Saved states, drawings and target sets.
+    pub targets: TargetState,
+    /// Planning.
+    pub planning: PlanState,
+    /// Execution on the rig.
+    pub run: RunState,
+    /// The last message.
+    pub notice: RwSignal<Option<Notice>>,
 }
 
 /// Holds the live models (released on drop): see [`Shared::take_models`].
@@ -136,10 +166,10 @@ impl Shared {
 
     /// Edits the library and writes it to browser storage.
     pub fn edit_library(&self, f: impl FnOnce(&mut Library) -> Result<String, String>) {
-        let mut lib = self.library.get_untracked();
+        let mut lib = self.targets.library.get_untracked();
         match f(&mut lib) {
             Ok(msg) => {
-                if self.library_ok.get_value() {
+                if self.targets.library_ok.get_value() {
                     if let Err(e) = browser::save_library(&lib) {
                         self.say(true, e);
                     } else if !msg.is_empty() {
@@ -148,7 +178,7 @@ impl Shared {
                 } else if !msg.is_empty() {
                     self.say(false, format!("{msg} (not written to browser storage: the stored library is unreadable; export to keep it)"));
                 }
-                self.library.set(lib);
+                self.targets.library.set(lib);
             }
             Err(e) => self.say(true, e),
         }
@@ -156,16 +186,16 @@ impl Shared {
 
     /// The current slider pressures, bar.
     pub fn pressures(&self) -> Vec<f64> {
-        self.kpa.iter().map(|k| units::bar(k.get_untracked())).collect()
+        self.live.kpa.iter().map(|k| units::bar(k.get_untracked())).collect()
     }
 
     /// Where the planner decodes the preview: the URL's choice, the faster one once measured,
     /// else `None` (measure on this plan).
     pub fn preview_backend(&self) -> Option<Backend> {
-        match self.choice.get_value() {
+        match self.live.choice.get_value() {
             Choice::Force(b) => Some(b),
-            Choice::Auto if self.webgpu.with_value(Option::is_none) => Some(Backend::Cpu),
-            Choice::Auto => self.backends.with_untracked(|r| r.preview),
+            Choice::Auto if self.live.webgpu.with_value(Option::is_none) => Some(Backend::Cpu),
+            Choice::Auto => self.live.backends.with_untracked(|r| r.preview),
         }
     }
 
@@ -173,9 +203,9 @@ impl Shared {
     /// view's backend. Models are checked and kept on the CPU; the WebGPU copy runs the loop.
     pub fn add_model(&self, name: &str, bytes: Vec<u8>) -> Result<(), String> {
         let model = load_model(&bytes, &Device::flex()).map_err(|e| format!("{name}: {e}"))?;
-        let mut live = LiveModel::new(name, model, &self.rest.read_value())?;
-        if self.backends.with_untracked(|r| r.live) == Backend::WebGpu
-            && let Some(g) = self.webgpu.read_value().as_ref()
+        let mut live = LiveModel::new(name, model, &self.live.rest.read_value())?;
+        if self.live.backends.with_untracked(|r| r.live) == Backend::WebGpu
+            && let Some(g) = self.live.webgpu.read_value().as_ref()
         {
             live.move_to(Backend::WebGpu, &g.device);
         }
@@ -184,13 +214,13 @@ impl Shared {
             Some(t) => format!("{} ({} epochs)", t.train_preset, t.epochs),
             None => "untrained (no training statistics)".into(),
         };
-        self.bytes.write_value().insert(name.to_owned(), bytes);
+        self.live.bytes.write_value().insert(name.to_owned(), bytes);
         {
-            let mut sim = self.sim.write_value();
+            let mut sim = self.live.sim.write_value();
             sim.retain(|m| m.name != name);
             sim.push(live);
         }
-        self.models.update(|ms| {
+        self.live.models.update(|ms| {
             ms.retain(|m| m.name != name);
             ms.push(ModelInfo {
                 name: name.to_owned(),
@@ -199,17 +229,18 @@ impl Shared {
             })
         });
         let ranges: Vec<Vec<[f64; 2]>> = self
+            .live
             .sim
             .read_value()
             .iter()
             .filter_map(|m| m.model.config().trained.as_ref().map(|t| t.pressure_range.clone()))
             .collect();
-        self.range.set(units::union_range(&ranges, 4));
-        if self.plan_model.get_untracked().is_empty() {
-            self.plan_model.set(name.to_owned());
+        self.live.range.set(units::union_range(&ranges, 4));
+        if self.planning.plan_model.get_untracked().is_empty() {
+            self.planning.plan_model.set(name.to_owned());
         }
-        if self.plot_model.get_untracked().is_empty() {
-            self.plot_model.set(name.to_owned());
+        if self.live.plot_model.get_untracked().is_empty() {
+            self.live.plot_model.set(name.to_owned());
         }
         Ok(())
     }
@@ -230,7 +261,7 @@ impl Shared {
     /// Draws model `m`'s current image (with the overlays that are switched on).
     pub fn draw_model(&self, m: &LiveModel) {
         let cfg = m.model.config();
-        let envelope = if self.show_envelope.get_untracked() {
+        let envelope = if self.live.show_envelope.get_untracked() {
             cfg.trained
                 .as_ref()
                 .map(|t| t.motion_envelope.as_slice())
@@ -241,10 +272,10 @@ impl Shared {
         let id = format!("view-{}", m.name);
         browser::put_image(&id, &gray_rgba(&m.image, envelope), cfg.resolution as u32);
         browser::mark_first_frame();
-        if self.show_centres.get_untracked()
+        if self.live.show_centres.get_untracked()
             && let Some(o) = m.overlay()
         {
-            browser::draw_overlay(&id, o, cfg.resolution, self.show_forces.get_untracked());
+            browser::draw_overlay(&id, o, cfg.resolution, self.live.show_forces.get_untracked());
         }
     }
 }
@@ -261,24 +292,24 @@ fn rest_image() -> Vec<f32> {
 /// WebGPU) and draws them; stops at the first model error. The models are not borrowed
 /// across the readback, so the page stays usable while it waits.
 pub async fn step_and_show(sh: Shared, names: &[String], p: &[f64], steps: usize) -> Result<(), String> {
-    let plot = sh.plot_model.get_untracked();
+    let plot = sh.live.plot_model.get_untracked();
     for name in names {
         let readout = {
-            let mut sim = sh.sim.write_value();
+            let mut sim = sh.live.sim.write_value();
             let Some(m) = sim.iter_mut().find(|m| &m.name == name) else { continue };
             m.advance(p, steps)?;
             m.readout()
         };
         let frame = readout.read().await.map_err(|e| format!("{name}: {e}"))?;
-        let mut sim = sh.sim.write_value();
+        let mut sim = sh.live.sim.write_value();
         if let Some(m) = sim.iter_mut().find(|m| &m.name == name) {
             m.apply(frame);
             sh.draw_model(m);
             // The page says when a model leaves what it was trained on (only on a change:
             // this runs at 50 Hz).
             let warning = m.check_health().warning();
-            if sh.health.with_untracked(|h| h.get(name) != warning.as_ref()) {
-                sh.health.update(|h| match warning {
+            if sh.live.health.with_untracked(|h| h.get(name) != warning.as_ref()) {
+                sh.live.health.update(|h| match warning {
                     Some(w) => {
                         h.insert(name.clone(), w);
                     }
@@ -288,8 +319,8 @@ pub async fn step_and_show(sh: Shared, names: &[String], p: &[f64], steps: usize
                 });
             }
             let seconds = m.simulated_s() as u64;
-            if sh.clock.with_untracked(|c| c.get(name) != Some(&seconds)) {
-                sh.clock.update(|c| {
+            if sh.live.clock.with_untracked(|c| c.get(name) != Some(&seconds)) {
+                sh.live.clock.update(|c| {
                     c.insert(name.clone(), seconds);
                 });
             }
@@ -318,25 +349,25 @@ impl Shared {
     /// (an early return or an error included). One readback at a time: WebGPU maps a staging
     /// buffer per read, and overlapping reads of the same models would also mix their frames.
     pub async fn take_models(&self) -> LiveGuard {
-        self.live_lock.get_value().lock_arc().await
+        self.live.live_lock.get_value().lock_arc().await
     }
 
     /// The live models if nobody holds them now (the frame loop skips a frame otherwise).
     pub fn try_take_models(&self) -> Option<LiveGuard> {
-        self.live_lock.get_value().try_lock_arc()
+        self.live.live_lock.get_value().try_lock_arc()
     }
 
     /// All loaded models' names.
     pub fn model_names(&self) -> Vec<String> {
-        self.sim.read_value().iter().map(|m| m.name.clone()).collect()
+        self.live.sim.read_value().iter().map(|m| m.name.clone()).collect()
     }
 
     /// Runs the live view on `backend` (with `device`) from now on.
     pub fn move_live(&self, backend: Backend, device: &Device) {
-        for m in self.sim.write_value().iter_mut() {
+        for m in self.live.sim.write_value().iter_mut() {
             m.move_to(backend, device);
         }
-        self.backends.update(|r| r.live = backend);
+        self.live.backends.update(|r| r.live = backend);
     }
 }
 
@@ -356,7 +387,7 @@ pub async fn time_live(sh: Shared, model: &str, warm: usize, frames: usize, budg
         n += 1;
     }
     let ms = (browser::now_ms() - t0) / n as f64;
-    for m in sh.sim.write_value().iter_mut() {
+    for m in sh.live.sim.write_value().iter_mut() {
         m.reset();
     }
     Ok(ms)
@@ -366,20 +397,20 @@ pub async fn time_live(sh: Shared, model: &str, warm: usize, frames: usize, budg
 /// loaded models (batch 1 each) and the faster kept. Reports in [`Shared::backends`]. The frame
 /// loop pauses while the measurement runs (it holds the live models' guard).
 pub async fn choose_live_backend(sh: Shared) {
-    let choice = sh.choice.get_value();
+    let choice = sh.live.choice.get_value();
     if choice == Choice::Force(Backend::Cpu) {
-        sh.backends.update(|r| r.webgpu = Some(Err("not asked for (backend=cpu in the URL)".into())));
+        sh.live.backends.update(|r| r.webgpu = Some(Err("not asked for (backend=cpu in the URL)".into())));
         return;
     }
     let found = backend::init_webgpu().await;
-    sh.backends.update(|r| r.webgpu = Some(found.as_ref().map(|g| g.adapter.clone()).map_err(Clone::clone)));
+    sh.live.backends.update(|r| r.webgpu = Some(found.as_ref().map(|g| g.adapter.clone()).map_err(Clone::clone)));
     let Ok(gpu) = found else {
         if choice == Choice::Force(Backend::WebGpu) {
             sh.say(true, "backend=webgpu was asked for, but WebGPU is not available here; the models run on the CPU");
         }
         return;
     };
-    sh.webgpu.set_value(Some(gpu.clone()));
+    sh.live.webgpu.set_value(Some(gpu.clone()));
     match choice {
         Choice::Force(Backend::Cpu) => {}
         Choice::Force(Backend::WebGpu) => {
@@ -390,7 +421,7 @@ pub async fn choose_live_backend(sh: Shared) {
         }
         Choice::Auto => {
             let live = sh.take_models().await;
-            sh.backends.update(|r| r.measuring = true);
+            sh.live.backends.update(|r| r.measuring = true);
             // One model's frames on each backend (the VON where it is loaded): the page is
             // paused meanwhile, so the measurement is short (a slow adapter shows in one frame).
             let names = sh.model_names();
@@ -408,7 +439,7 @@ pub async fn choose_live_backend(sh: Shared) {
             if chosen == Backend::Cpu {
                 sh.move_live(Backend::Cpu, &Device::flex());
             }
-            sh.backends.update(|r| {
+            sh.live.backends.update(|r| {
                 r.live_ms = (cpu_ms, gpu_ms);
                 r.live_probe = probe;
                 r.measuring = false;
@@ -425,9 +456,9 @@ fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
     let t = browser::now_ms();
     let mut carry = carry;
     let mut counted = counted;
-    if sh.running.get_untracked() {
+    if sh.live.running.get_untracked() {
         // After a hidden tab or a long stall, do not try to catch up more than 0.2 s.
-        let speed = sh.speed.get_untracked();
+        let speed = sh.live.speed.get_untracked();
         carry = (carry + (t - last) / 20.0 * speed).min(10.0 * speed.max(1.0));
         let steps = carry.floor() as usize;
         if steps > 0
@@ -436,6 +467,7 @@ fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
             carry -= steps as f64;
             let p = sh.pressures();
             let visible: Vec<String> = sh
+                .live
                 .models
                 .get_untracked()
                 .iter()
@@ -446,14 +478,14 @@ fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
                 let _live = live;
                 if let Err(e) = step_and_show(sh, &visible, &p, steps).await {
                     sh.say(true, e);
-                    sh.running.set(false);
+                    sh.live.running.set(false);
                 }
             });
             counted.0 += 1;
         }
     }
     if t - counted.1 >= 1000.0 {
-        sh.fps.set(counted.0 as f64 * 1000.0 / (t - counted.1));
+        sh.live.fps.set(counted.0 as f64 * 1000.0 / (t - counted.1));
         counted = (0, t);
     }
     planning::animate_preview(&sh, t);
@@ -471,22 +503,51 @@ fn initial_state() -> Shared {
         }
     };
     let rest = rest_image();
+    let background = Drawing::background_of(&rest);
     Shared {
-        sim: StoredValue::new_local(Vec::new()),
-        bytes: StoredValue::new(HashMap::new()),
-        models: RwSignal::new(Vec::new()),
-        kpa: std::array::from_fn(|_| RwSignal::new(0.1)),
-        range: RwSignal::new(vec![[0.0, 0.0]; 4]),
-        running: RwSignal::new(true),
-        speed: RwSignal::new(1.0),
-        fps: RwSignal::new(0.0),
-        show_centres: RwSignal::new(true),
-        show_forces: RwSignal::new(false),
-        show_envelope: RwSignal::new(false),
-        health: RwSignal::new(HashMap::new()),
-        clock: RwSignal::new(HashMap::new()),
-        plot_model: RwSignal::new(String::new()),
-        library: RwSignal::new(library),
+        live: LiveState {
+            sim: StoredValue::new_local(Vec::new()),
+            bytes: StoredValue::new(HashMap::new()),
+            models: RwSignal::new(Vec::new()),
+            kpa: std::array::from_fn(|_| RwSignal::new(0.1)),
+            range: RwSignal::new(vec![[0.0, 0.0]; 4]),
+            running: RwSignal::new(true),
+            speed: RwSignal::new(1.0),
+            fps: RwSignal::new(0.0),
+            show_centres: RwSignal::new(true),
+            show_forces: RwSignal::new(false),
+            show_envelope: RwSignal::new(false),
+            health: RwSignal::new(HashMap::new()),
+            clock: RwSignal::new(HashMap::new()),
+            plot_model: RwSignal::new(String::new()),
+            rest: StoredValue::new(rest),
+            webgpu: StoredValue::new_local(None),
+            choice: StoredValue::new(Choice::Auto),
+            backends: RwSignal::new(Report::default()),
+            live_lock: StoredValue::new(Arc::new(async_lock::Mutex::new(()))),
+        },
+        targets: TargetState {
+            library: RwSignal::new(library),
+            library_ok: StoredValue::new(library_ok),
+            drawing: StoredValue::new(Drawing::new(32, background)),
+        },
+        planning: PlanState {
+            design: RwSignal::new(Design {
+                preset: "setpoint_normal".into(),
+                items: Vec::new(),
+                duration_s: None,
+            }),
+            plan_model: RwSignal::new(String::new()),
+            plan: RwSignal::new(None),
+            actuator: RwSignal::new(None),
+            progress: RwSignal::new(None),
+            planner: Planner::new(),
+            preview_t0: StoredValue::new(0.0),
+        },
+        run: RunState {
+            session: RwSignal::new(Session::new()),
+            socket: StoredValue::new_local(None),
+        },
         notice: RwSignal::new(if library_ok {
             None
         } else {
@@ -495,26 +556,6 @@ fn initial_state() -> Shared {
                 text: "the saved library in browser storage cannot be read; it is kept untouched (states saved now live until reload, export them)".into(),
             })
         }),
-        drawing: StoredValue::new(Drawing::new(32, Drawing::background_of(&rest))),
-        design: RwSignal::new(Design {
-            preset: "setpoint_normal".into(),
-            items: Vec::new(),
-            duration_s: None,
-        }),
-        plan_model: RwSignal::new(String::new()),
-        plan: RwSignal::new(None),
-        actuator: RwSignal::new(None),
-        progress: RwSignal::new(None),
-        planner: Planner::new(),
-        session: RwSignal::new(Session::new()),
-        socket: StoredValue::new_local(None),
-        rest: StoredValue::new(rest),
-        preview_t0: StoredValue::new(0.0),
-        library_ok: StoredValue::new(library_ok),
-        webgpu: StoredValue::new_local(None),
-        choice: StoredValue::new(Choice::Auto),
-        backends: RwSignal::new(Report::default()),
-        live_lock: StoredValue::new(Arc::new(async_lock::Mutex::new(()))),
     }
 }
 
@@ -532,10 +573,10 @@ async fn start(sh: Shared, set_status: WriteSignal<String>) {
             errors.push(e);
         }
     }
-    for m in sh.sim.read_value().iter() {
+    for m in sh.live.sim.read_value().iter() {
         sh.draw_model(m);
     }
-    let n = sh.sim.read_value().len();
+    let n = sh.live.sim.read_value().len();
     set_status.set(if errors.is_empty() {
         format!("{n} models running in wasm")
     } else {
@@ -556,7 +597,7 @@ async fn start(sh: Shared, set_status: WriteSignal<String>) {
 pub fn App() -> impl IntoView {
     let sh = initial_state();
     match backend::choice_from_search(&browser::location().0) {
-        Ok(c) => sh.choice.set_value(c),
+        Ok(c) => sh.live.choice.set_value(c),
         Err(e) => sh.say(true, e),
     }
     let (status, set_status) = signal(String::from("loading the shipped models…"));
@@ -568,7 +609,7 @@ pub fn App() -> impl IntoView {
                 <h1>"SCR latent control"</h1>
                 <p class="status" id="status">{move || status.get()}</p>
                 <ul class="status" id="backends">
-                    {move || sh.backends.get().describe().into_iter().map(|l| view! { <li>{l}</li> }).collect_view()}
+                    {move || sh.live.backends.get().describe().into_iter().map(|l| view! { <li>{l}</li> }).collect_view()}
                 </ul>
                 <p id="notice" class=move || match notice.get() { Some(n) if n.error => "notice error", Some(_) => "notice", None => "notice empty" }>
                     {move || notice.get().map(|n| n.text).unwrap_or_default()}

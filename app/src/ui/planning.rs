@@ -12,14 +12,14 @@ use crate::worker::Event;
 
 /// Shows the preview frame for time `t` (ms, looping at 50 Hz).
 pub fn animate_preview(sh: &Shared, t: f64) {
-    sh.plan.with_untracked(|p| {
+    sh.planning.plan.with_untracked(|p| {
         let Some(p) = p else { return };
         let n = p.plan.pressures.len();
         let px = p.rest_image.len();
         if n == 0 || px == 0 || p.preview.len() < n * px {
             return;
         }
-        let idx = ((t - sh.preview_t0.get_value()) / 20.0).max(0.0) as usize % n;
+        let idx = ((t - sh.planning.preview_t0.get_value()) / 20.0).max(0.0) as usize % n;
         let side = (px as f64).sqrt() as u32;
         browser::put_gray_u8("preview", &p.preview[idx * px..(idx + 1) * px], side);
     });
@@ -68,7 +68,7 @@ pub fn pressure_series(plan: &scr_core::control::Plan) -> (Vec<Series>, &'static
 }
 
 fn draw_result(sh: &Shared) {
-    sh.plan.with_untracked(|p| {
+    sh.planning.plan.with_untracked(|p| {
         let Some(p) = p else { return };
         let (series, label) = pressure_series(&p.plan);
         // The page shows kPa; plans are in bar.
@@ -101,12 +101,12 @@ pub fn max_step_change(pressures: &[Vec<f32>]) -> f64 {
 
 /// The planning panel: model, preset, targets and their times, plan, preview and plots.
 pub fn section(sh: Shared) -> impl IntoView {
-    let design = sh.design;
-    let models = sh.models;
-    let plan_model = sh.plan_model;
-    let plan = sh.plan;
-    let progress = sh.progress;
-    let session = sh.session;
+    let design = sh.planning.design;
+    let models = sh.live.models;
+    let plan_model = sh.planning.plan_model;
+    let plan = sh.planning.plan;
+    let progress = sh.planning.progress;
+    let session = sh.run.session;
     {
         Effect::new(move |_| {
             plan.track();
@@ -117,21 +117,21 @@ pub fn section(sh: Shared) -> impl IntoView {
     let start = move |_| start_plan(sh);
     let cancel = {
         move |_| {
-            if sh.planner.cancel() {
-                sh.progress.set(None);
+            if sh.planning.planner.cancel() {
+                sh.planning.progress.set(None);
                 sh.say(false, "planning cancelled");
             }
         }
     };
     let download = {
         move |_| {
-            let json = sh.plan.with_untracked(|p| p.as_ref().map(|p| serde_json::to_vec_pretty(&p.plan)));
+            let json = sh.planning.plan.with_untracked(|p| p.as_ref().map(|p| serde_json::to_vec_pretty(&p.plan)));
             if let Some(Ok(bytes)) = json {
                 let _ = browser::download("plan.json", &bytes, "application/json");
             }
         }
     };
-    let actuator = sh.actuator;
+    let actuator = sh.planning.actuator;
     let on_actuator_file = move |ev: leptos::ev::Event| load_actuator(sh, ev);
     let dynamic = move || !design.with(|d| d.preset.starts_with("setpoint"));
 
@@ -183,25 +183,26 @@ pub fn section(sh: Shared) -> impl IntoView {
 /// connected rig's limits (without a connection the bridge's defaults), through the user's or
 /// the rig's controller model. Also what a made plan is compared with (out of date?).
 pub fn current_job(sh: &Shared) -> Result<crate::planner::PlanJob, String> {
-    let model = sh.plan_model.get_untracked();
+    let model = sh.planning.plan_model.get_untracked();
     let (rig_max, rig_step) = sh
+        .run
         .session
         .with_untracked(|s| s.limits.as_ref().map(|l| (l.max_pressure.iter().copied().fold(f64::MAX, f64::min), l.max_step_change)))
         .unwrap_or((0.9, 0.1));
-    let mut job = sh.library.with_untracked(|lib| sh.design.with_untracked(|d| crate::design::job(d, lib, &model, &sh.rest.read_value(), rig_max, Some(rig_step))))?;
-    job.actuator = sh.actuator.get_untracked().or_else(|| sh.session.with_untracked(|s| s.actuator.clone()));
+    let mut job = sh.targets.library.with_untracked(|lib| sh.planning.design.with_untracked(|d| crate::design::job(d, lib, &model, &sh.live.rest.read_value(), rig_max, Some(rig_step))))?;
+    job.actuator = sh.planning.actuator.get_untracked().or_else(|| sh.run.session.with_untracked(|s| s.actuator.clone()));
     Ok(job)
 }
 
 /// Whether the plan shown was made from other inputs than the page's now (tracks them).
 pub fn plan_is_stale(sh: &Shared) -> bool {
-    sh.design.track();
-    sh.library.track();
-    sh.plan_model.track();
-    sh.actuator.track();
+    sh.planning.design.track();
+    sh.targets.library.track();
+    sh.planning.plan_model.track();
+    sh.planning.actuator.track();
     // The rig's limits and controller model come with the session.
-    sh.session.track();
-    sh.plan.with(|p| {
+    sh.run.session.track();
+    sh.planning.plan.with(|p| {
         let Some(inputs) = p.as_ref().and_then(|p| p.inputs.as_ref()) else { return false };
         current_job(sh).map_or(true, |now| !now.same_inputs(inputs))
     })
@@ -211,28 +212,28 @@ pub fn plan_is_stale(sh: &Shared) -> bool {
 /// defaults without a connection) and reports its progress, result or failure. A failed or
 /// cancelled planning leaves the last plan, which executes only while its inputs are unchanged.
 fn start_plan(sh: Shared) {
-    let model = sh.plan_model.get_untracked();
+    let model = sh.planning.plan_model.get_untracked();
     let mut job = match current_job(&sh) {
         Ok(j) => j,
         Err(e) => return sh.say(true, e),
     };
     // A plan the rig cannot take is refused before minutes of optimising.
-    let max_steps = sh.session.with_untracked(|s| s.limits.as_ref().map(|l| l.max_steps)).unwrap_or(30_000);
+    let max_steps = sh.run.session.with_untracked(|s| s.limits.as_ref().map(|l| l.max_steps)).unwrap_or(30_000);
     if let Err(e) = job.check_length(max_steps) {
         return sh.say(true, e);
     }
     let inputs = job.clone();
     // Measured once (on the first plan), then the faster backend; or the URL's choice.
     job.preview_backend = sh.preview_backend();
-    let Some(bytes) = sh.bytes.read_value().get(&model).cloned() else {
+    let Some(bytes) = sh.live.bytes.read_value().get(&model).cloned() else {
         return sh.say(true, format!("model `{model}` is not loaded"));
     };
     let sh2 = sh;
-    sh.progress.set(Some((0, 1)));
-    let started = sh.planner.start(&job, &bytes, move |ev| match ev {
-        Event::Progress(d, t) => sh2.progress.set(Some((d, t))),
+    sh.planning.progress.set(Some((0, 1)));
+    let started = sh.planning.planner.start(&job, &bytes, move |ev| match ev {
+        Event::Progress(d, t) => sh2.planning.progress.set(Some((d, t))),
         Event::Done(o) => {
-            sh2.progress.set(None);
+            sh2.planning.progress.set(None);
             sh2.say(false, format!(
                 "planned {} steps ({:.1} s) with {} / {} in {:.1} s; cost {:.3e}",
                 o.plan.pressures.len(),
@@ -242,8 +243,8 @@ fn start_plan(sh: Shared) {
                 o.millis / 1000.0,
                 o.plan.terms.total()
             ));
-            sh2.preview_t0.set_value(browser::now_ms());
-            sh2.backends.update(|r| {
+            sh2.planning.preview_t0.set_value(browser::now_ms());
+            sh2.live.backends.update(|r| {
                 r.preview = Some(o.preview_backend);
                 if o.preview_ms.0.is_some() || o.preview_ms.1.is_some() {
                     r.preview_ms = o.preview_ms;
@@ -252,15 +253,15 @@ fn start_plan(sh: Shared) {
             });
             let mut o = *o;
             o.inputs = Some(inputs.clone());
-            sh2.plan.set(Some(o));
+            sh2.planning.plan.set(Some(o));
         }
         Event::Failed(e) => {
-            sh2.progress.set(None);
+            sh2.planning.progress.set(None);
             sh2.say(true, format!("planning failed: {e}"));
         }
     });
     if let Err(e) = started {
-        sh.progress.set(None);
+        sh.planning.progress.set(None);
         sh.say(true, e);
     }
 }
@@ -273,7 +274,7 @@ pub fn progress_label(done: usize, total: usize) -> String {
 
 /// Reads a controller model (`scr identify-actuator`'s JSON) chosen in the file input.
 fn load_actuator(sh: Shared, ev: leptos::ev::Event) {
-    let actuator = sh.actuator;
+    let actuator = sh.planning.actuator;
     use wasm_bindgen::JsCast;
     let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
         return;
@@ -295,7 +296,7 @@ fn load_actuator(sh: Shared, ev: leptos::ev::Event) {
 
 /// The design's targets in order, each with its optional time, move and remove buttons.
 fn target_list(sh: Shared) -> impl IntoView {
-    let (design, library) = (sh.design, sh.library);
+    let (design, library) = (sh.planning.design, sh.targets.library);
     let dynamic = move || !design.with(|d| d.preset.starts_with("setpoint"));
     view! {
         <ol class="targets" id="plan-targets">
@@ -326,7 +327,7 @@ fn target_list(sh: Shared) -> impl IntoView {
 /// The plan's summary (length, largest step against the rig's limit, clipped steps), the
 /// animated preview next to the targets, and the pressure and latent plots.
 fn plan_result(sh: Shared) -> impl IntoView {
-    let (plan, session) = (sh.plan, sh.session);
+    let (plan, session) = (sh.planning.plan, sh.run.session);
     let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
     let stale = Memo::new(move |_| plan_is_stale(&sh));
     view! {

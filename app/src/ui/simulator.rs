@@ -35,10 +35,10 @@ pub fn draw_latents(m: &LiveModel) {
 
 /// The live simulator panel: sliders, model views, latent plot.
 pub fn section(sh: Shared) -> impl IntoView {
-    let (running, speed, fps) = (sh.running, sh.speed, sh.fps);
-    let (show_centres, show_forces, show_envelope) = (sh.show_centres, sh.show_forces, sh.show_envelope);
+    let (running, speed, fps) = (sh.live.running, sh.live.speed, sh.live.fps);
+    let (show_centres, show_forces, show_envelope) = (sh.live.show_centres, sh.live.show_forces, sh.live.show_envelope);
     let reset = move |_| {
-        for m in sh.sim.write_value().iter_mut() {
+        for m in sh.live.sim.write_value().iter_mut() {
             m.reset();
         }
         sh.show(sh.model_names());
@@ -80,7 +80,7 @@ pub fn section(sh: Shared) -> impl IntoView {
 /// The four pressure sliders in kPa, the training range marked green, values outside it
 /// flagged (never clamped).
 fn sliders(sh: Shared) -> impl IntoView {
-    let (range, kpa) = (sh.range, sh.kpa);
+    let (range, kpa) = (sh.live.range, sh.live.kpa);
     let flagged = move || {
         let p: Vec<f64> = kpa.iter().map(|k| units::bar(k.get())).collect();
         units::extrapolated(&p, &range.get())
@@ -114,7 +114,7 @@ fn sliders(sh: Shared) -> impl IntoView {
 /// Which models are shown, one button per shipped model not loaded yet (a first visit loads
 /// two), and the model-file input.
 fn model_picker(sh: Shared) -> impl IntoView {
-    let models = sh.models;
+    let models = sh.live.models;
     let unloaded = move || {
         let loaded: Vec<String> = models.get().into_iter().map(|m| m.name).collect();
         let rest: Vec<String> = super::SHIPPED.iter().filter(|s| !loaded.iter().any(|l| l == *s)).map(|s| s.to_string()).collect();
@@ -186,7 +186,7 @@ fn load_model_file(sh: Shared, ev: leptos::ev::Event) {
 
 /// One figure per shown model, with "save state" and "plot latents".
 fn model_views(sh: Shared) -> impl IntoView {
-    let (models, plot_model) = (sh.models, sh.plot_model);
+    let (models, plot_model) = (sh.live.models, sh.live.plot_model);
     let visible_models = move || {
         let v: Vec<super::ModelInfo> = models.get().into_iter().filter(|m| m.visible).collect();
         v
@@ -199,11 +199,11 @@ fn model_views(sh: Shared) -> impl IntoView {
                     let save = move |_| save_state(sh, &name);
                     let plot_name = m.name.clone();
                     let (warn_name, reset_name) = (m.name.clone(), m.name.clone());
-                    let warning = Memo::new(move |_| sh.health.with(|h| h.get(&warn_name).cloned()));
+                    let warning = Memo::new(move |_| sh.live.health.with(|h| h.get(&warn_name).cloned()));
                     let clock_name = m.name.clone();
-                    let clock = move || sh.clock.with(|c| c.get(&clock_name).copied().unwrap_or(0));
+                    let clock = move || sh.live.clock.with(|c| c.get(&clock_name).copied().unwrap_or(0));
                     let reset_one = move |_| {
-                        for x in sh.sim.write_value().iter_mut().filter(|x| x.name == reset_name) {
+                        for x in sh.live.sim.write_value().iter_mut().filter(|x| x.name == reset_name) {
                             x.reset();
                         }
                         sh.show(vec![reset_name.clone()]);
@@ -228,10 +228,10 @@ fn model_views(sh: Shared) -> impl IntoView {
 
 /// Saves model `name`'s current state in the library under a fresh label.
 fn save_state(sh: Shared, name: &str) {
-    let state = sh.sim.read_value().iter().find(|x| x.name == name).map(|x| x.save_state());
+    let state = sh.live.sim.read_value().iter().find(|x| x.name == name).map(|x| x.save_state());
     match state {
         Some(Ok(s)) => {
-            let label = sh.library.with_untracked(|l| l.fresh_label(&format!("{name} state")));
+            let label = sh.targets.library.with_untracked(|l| l.fresh_label(&format!("{name} state")));
             sh.edit_library(|lib| {
                 lib.add(&label, browser::epoch_ms(), EntryKind::State(s))
                     .map(|_| format!("saved `{label}`"))

@@ -7,7 +7,7 @@
 # rest after 5 s at each corner of the slider box) or gets the stability fine-tune of its
 # dynamics (`scr stabilize`, seeded: the same input gives the same model) and must pass after
 # it; a model that still cannot hold still is not shipped (issue 15). Shipped models are
-# checked too, and fine-tuned in place when they fail.
+# checked too, and fine-tuned in place when they fail. (Not the ablations: see hold_still.)
 # Usage: ./train_models.sh [MODEL...]   (default: all six)
 #        ./train_models.sh --ablations    (the seven ablation VONs von_ablation1..7, into
 #        static/models/ablations/, out of the page's default list; `scr evaluate ablation`)
@@ -20,8 +20,10 @@ mkdir -p data
 [ -f data/twin_smooth.npz ] || "$scr" record --kind smooth --minutes 15 --seed 1 --out data/twin_smooth.npz
 [ -f data/twin_steps.npz ] || "$scr" record --kind steps --minutes 15 --seed 2 --out data/twin_steps.npz
 shipped=static/models
+ablations=0
 if [ "${1:-}" = "--ablations" ]; then
   shift
+  ablations=1
   models=(von_ablation1 von_ablation2 von_ablation3 von_ablation4 von_ablation5 von_ablation6 von_ablation7)
   shipped=static/models/ablations
 else
@@ -29,10 +31,13 @@ else
   [ ${#models[@]} -gt 0 ] || models=(koopman mlp oscillator koopman_abcd mlp_abcd von)
 fi
 mkdir -p runs "$shipped"
-# Makes model file $2 (named $1) hold still, in place; fails if it cannot.
+# Makes model file $2 (named $1) hold still, in place; fails if it cannot. The ablation VONs
+# are left as trained: the fine-tune would undo what some of them ablate (the rest loss, the
+# multi-step loss), and they are not on the page.
 hold_still() {
   local m=$1 file=$2 log="runs/$1/stability.txt"
   mkdir -p "runs/$m"
+  [ "$ablations" = 1 ] && return 0
   if "$scr" eval-model --model "$file" --data data/twin_steps.npz --require-stable > "$log" 2>&1; then
     echo "$m: holds still"
     return 0

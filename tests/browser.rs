@@ -517,3 +517,47 @@ async fn shipped_models_hold_rest_for_ten_minutes_and_a_drifting_one_is_flagged(
     lab.bridge.shutdown().await;
     Ok(())
 }
+
+/// Issue 15's page state across a reload and a re-import, and a rig whose limit is below the
+/// presets' 0.9 bar bound: an in-range saved state still reads in range after a reload (the
+/// flag follows the models' ranges as they load), importing the library's own export adds
+/// nothing, and a plan for a 0.3 bar rig is made within its limit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn targets_keep_their_flags_and_a_0_3_bar_rig_can_be_planned_for() -> anyhow::Result<()> {
+    let _one = ONE_BROWSER.lock().await;
+    let lab = Lab::start(|cfg| cfg.limits.max_pressure = vec![0.3; 4]).await?;
+    let b = Browser::start(&[]).await?;
+    open(&b, &lab.url()).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
+    set_slider(&b, 1, 20.0).await?;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    b.click("save-von").await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
+    let row = "return document.querySelector('#library .entry').textContent;";
+    let before = b.js(row, vec![]).await?.as_str().unwrap_or_default().to_owned();
+    assert!(before.contains("kPa") && !before.contains("extrapolated"), "{before}");
+    open(&b, &lab.url()).await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
+    let after = b.js(row, vec![]).await?.as_str().unwrap_or_default().to_owned();
+    assert!(!after.contains("extrapolated"), "after a reload: {after}");
+    // The export is the stored library; importing it again adds nothing.
+    let stored = b.js("return localStorage.getItem('scr.library.v1');", vec![]).await?;
+    let export = lab.dir.path().join("export.json");
+    std::fs::write(&export, stored.as_str().unwrap_or_default())?;
+    b.client.find(fantoccini::Locator::Id("import-file")).await?.send_keys(&export.display().to_string()).await?;
+    notice(&b, "imported 0 entries").await?;
+    assert_eq!(b.text("library-count").await, "1 saved");
+    // The rig allows 0.3 bar: the plan is made within it (u_max follows the rig).
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    select(&b, "plan-model", "von").await?;
+    b.click("plan-start").await?;
+    let summary = b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    assert!(!summary.contains("refuse") && summary.contains("(rig max 30 kPa)"), "{summary}");
+    let peak: f64 = summary.split("peak ").nth(1).and_then(|t| t.split(" kPa").next()).and_then(|v| v.parse().ok()).unwrap_or(f64::NAN);
+    assert!(peak <= 30.0 && peak > 1.0, "the plan's peak {peak} kPa is within the rig's 30 kPa: {summary}");
+    b.screenshot("18-planned-for-0.3-bar").await?;
+    b.close().await;
+    lab.bridge.shutdown().await;
+    Ok(())
+}

@@ -329,13 +329,17 @@ fn target_list(sh: Shared) -> impl IntoView {
 fn plan_result(sh: Shared) -> impl IntoView {
     let (plan, session) = (sh.planning.plan, sh.run.session);
     let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
+    let max_pressure = move || session.with(|s| s.limits.as_ref().map(|l| l.max_pressure.iter().copied().fold(f64::MAX, f64::min)));
     let stale = Memo::new(move |_| plan_is_stale(&sh));
     view! {
         <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
             <p id="plan-summary">{move || plan.with(|p| p.as_ref().map(|p| {
                 let du = max_step_change(&p.plan.pressures);
-                format!("{} steps, {:.2} s; largest step change {:.1} kPa (rig limit {:.1} kPa{}){}",
-                    p.plan.pressures.len(), p.plan.pressures.len() as f64 * p.plan.dt, crate::units::kpa(du), crate::units::kpa(limit()),
+                let peak = p.plan.pressures.iter().flatten().fold(f64::NEG_INFINITY, |a, &v| a.max(v as f64));
+                format!("{} steps, {:.2} s; peak {:.0} kPa{}; largest step change {:.1} kPa (rig limit {:.1} kPa{}){}",
+                    p.plan.pressures.len(), p.plan.pressures.len() as f64 * p.plan.dt, crate::units::kpa(peak),
+                    max_pressure().map(|m| format!(" (rig max {:.0} kPa)", crate::units::kpa(m))).unwrap_or_default(),
+                    crate::units::kpa(du), crate::units::kpa(limit()),
                     if du > limit() + 1e-6 { ": the bridge will refuse it" } else { "" },
                     match p.plan.rate_limited_steps { 0 => String::new(), 1 => "; 1 step clipped to the rate limit".into(), n => format!("; {n} steps clipped to the rate limit") })
             }).unwrap_or_default())}</p>

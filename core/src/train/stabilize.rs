@@ -53,7 +53,8 @@ pub struct StabilizeConfig {
     pub excursions: usize,
     /// Steps of the hold and return rollouts (at the end of the curriculum).
     pub rollout_steps: usize,
-    /// `[min, max]` steps an excursion pressure is held.
+    /// `[min, max]` steps an excursion pressure is held (shortened where the rollout is too
+    /// short to leave a tenth of it between the release and the scored tail).
     pub excursion_steps: [usize; 2],
     /// The returned rows are scored on the last this fraction of their rollout.
     pub settled_fraction: f64,
@@ -255,7 +256,7 @@ impl Stabilizer {
         let cfg = self.model.config().clone();
         let (l, m, d) = (cfg.latent_dim, cfg.actuation_dim, cfg.actuation_delays);
         let rows = self.rows();
-        let starts: Vec<Start> = (0..rows).map(|row| self.start(row, rng)).collect();
+        let starts: Vec<Start> = (0..rows).map(|row| self.start(row, steps, rng)).collect();
         let rest_p = vec![REST_PRESSURE; m];
         let pressure = |row: usize, t: usize| -> &[f32] {
             match &starts[row].excursion {
@@ -304,7 +305,7 @@ impl Stabilizer {
     /// Where `row` starts: with probability `continue_probability` from its last end state
     /// (at rest pressure), unless that state is not finite; otherwise fresh (rest, a recorded
     /// state, or rest with an excursion).
-    fn start(&self, row: usize, rng: &mut impl Rng) -> Start {
+    fn start(&self, row: usize, steps: usize, rng: &mut impl Rng) -> Start {
         let l = self.model.config().latent_dim;
         let m = self.model.config().actuation_dim;
         if row > 0
@@ -325,8 +326,11 @@ impl Stabilizer {
             let p = (0..m)
                 .map(|_| if rng.random_bool(0.5) { if rng.random_bool(0.5) { lo } else { hi } } else { rng.random_range(lo..hi) } as f32)
                 .collect();
+            // Released before the scored tail starts (at least a tenth of the rollout before
+            // it, also while the curriculum's rollouts are short).
             let n = rng.random_range(self.config.excursion_steps[0]..=self.config.excursion_steps[1]);
-            Start { excursion: Some((p, n)), ..fresh_rest }
+            let latest = (steps as f64 * (0.9 - self.config.settled_fraction)).max(1.0) as usize;
+            Start { excursion: Some((p, n.min(latest).max(1))), ..fresh_rest }
         }
     }
 }

@@ -88,10 +88,13 @@ fn csv(r: &StabilityReport) -> String {
 /// Distance over time, log scale: the rest row and every excursion.
 fn figure(dir: &Path, r: &StabilityReport, minutes: f64) -> anyhow::Result<()> {
     let every = r.settings.sample_every as f64 * 0.02;
+    // The excursions first, the rest row last: drawn on top of them.
     let series = r
         .traces
         .iter()
         .enumerate()
+        .skip(1)
+        .chain(std::iter::once((0, &r.traces[0])))
         .map(|(i, t)| Series {
             label: if i == 0 { "rest".into() } else if i == 1 { "after an excursion".into() } else { String::new() },
             points: t.stds.iter().enumerate().map(|(k, v)| ((k + 1) as f64 * every, v.max(1e-4))).collect(),
@@ -100,7 +103,7 @@ fn figure(dir: &Path, r: &StabilityReport, minutes: f64) -> anyhow::Result<()> {
         })
         .collect();
     let panel = Panel {
-        title: format!("{}: {minutes} min at rest, and after 5 s at each slider corner", r.model),
+        title: format!("{}: {minutes} min at rest, and after 5 s at each corner of the slider box or one channel's end", r.model),
         x: "time (s)".into(),
         y: "distance from rest (latent stds)".into(),
         log_y: true,

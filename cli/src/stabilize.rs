@@ -13,6 +13,7 @@ use scr_core::data::Recording;
 use scr_core::model::file::save_model;
 use scr_core::train::{Dataset, StabilizeConfig, Stabilizer};
 
+use crate::evaluate::figures::{Panel, Series, lines};
 use crate::{fsio, models::read_model, stability};
 
 /// Arguments of `scr stabilize`.
@@ -34,7 +35,8 @@ pub struct StabilizeArgs {
     /// Override the number of optimiser steps.
     #[arg(long)]
     iterations: Option<usize>,
-    /// Write the loss per step as CSV here.
+    /// Write the loss per step as CSV here, and its figure next to it (same stem, `.png` and
+    /// `.svg`).
     #[arg(long)]
     history: Option<PathBuf>,
 }
@@ -84,12 +86,40 @@ pub fn run(args: StabilizeArgs) -> anyhow::Result<()> {
     stability::run(&tuned, &data, 10.0, None)?;
     fsio::write_atomic(&args.out, &save_model(&tuned)?)?;
     if let Some(h) = &args.history {
+        if let Some(dir) = h.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        }
         let mut s = String::from("iteration,rollout_steps,data,hold,back\n");
         for r in tuner.history() {
             let _ = writeln!(s, "{},{},{:e},{:e},{:e}", r.iteration, r.rollout_steps, r.data, r.hold, r.back);
         }
         fsio::write_atomic(h, s.as_bytes())?;
+        figure(h, tuner.history())?;
     }
     println!("model: {}", args.out.display());
     Ok(())
+}
+
+/// The three terms over the steps, log scale, next to the history CSV.
+fn figure(csv: &std::path::Path, history: &[scr_core::train::StabilizeRecord]) -> anyhow::Result<()> {
+    let dir = csv.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    let stem = csv.file_stem().map_or("stabilize".into(), |s| s.to_string_lossy().into_owned());
+    let term = |label: &str, colour: usize, f: fn(&scr_core::train::StabilizeRecord) -> f64| Series {
+        label: label.into(),
+        points: history.iter().map(|r| (r.iteration as f64 + 1.0, f(r))).collect(),
+        colour,
+        dashed: false,
+    };
+    let panel = Panel {
+        title: "stability fine-tune".into(),
+        x: "step".into(),
+        y: "loss (latent stds)".into(),
+        log_y: true,
+        series: vec![
+            term("data (squared error)", 0, |r| r.data),
+            term("hold rest (log(1 + d^2))", 1, |r| r.hold),
+            term("return to rest (log(1 + d^2))", 2, |r| r.back),
+        ],
+    };
+    lines(dir, &stem, &[panel])
 }

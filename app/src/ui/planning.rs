@@ -179,6 +179,9 @@ pub fn section(sh: Shared) -> impl IntoView {
     }
 }
 
+/// What a plan takes from the session: the rig's limits and its controller model.
+pub type RigInputs = (Option<scr_core::protocol::Limits>, Option<scr_core::actuator::ActuatorModel>);
+
 /// The job the page's inputs ask for now: the design on the chosen model, within the
 /// connected rig's limits (without a connection the bridge's defaults), through the user's or
 /// the rig's controller model. Also what a made plan is compared with (out of date?).
@@ -194,14 +197,17 @@ pub fn current_job(sh: &Shared) -> Result<crate::planner::PlanJob, String> {
     Ok(job)
 }
 
-/// Whether the plan shown was made from other inputs than the page's now (tracks them).
-pub fn plan_is_stale(sh: &Shared) -> bool {
+/// Whether the plan shown was made from other inputs than the page's now (tracks them, but
+/// the session only through `rig`: its limits and controller model, the plan inputs it
+/// holds; the session itself changes with every telemetry message, 50 times a second).
+pub fn plan_is_stale(sh: &Shared, rig: Memo<RigInputs>) -> bool {
     sh.planning.design.track();
     sh.targets.library.track();
     sh.planning.plan_model.track();
     sh.planning.actuator.track();
-    // The rig's limits and controller model come with the session.
-    sh.run.session.track();
+    // Read, not `track()`ed: `track` subscribes without running a memo, and a memo that never
+    // ran never subscribed to the session, so it would never change.
+    rig.with(|_| ());
     sh.planning.plan.with(|p| {
         let Some(inputs) = p.as_ref().and_then(|p| p.inputs.as_ref()) else { return false };
         current_job(sh).map_or(true, |now| !now.same_inputs(inputs))
@@ -330,7 +336,8 @@ fn plan_result(sh: Shared) -> impl IntoView {
     let (plan, session) = (sh.planning.plan, sh.run.session);
     let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
     let max_pressure = move || session.with(|s| s.limits.as_ref().map(|l| l.max_pressure.iter().copied().fold(f64::MAX, f64::min)));
-    let stale = Memo::new(move |_| plan_is_stale(&sh));
+    let rig = Memo::new(move |_| session.with(|s| (s.limits.clone(), s.actuator.clone())));
+    let stale = Memo::new(move |_| plan_is_stale(&sh, rig));
     view! {
         <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
             <p id="plan-summary">{move || plan.with(|p| p.as_ref().map(|p| {

@@ -211,6 +211,7 @@ impl Shared {
         }
         let cfg = live.model.config().clone();
         let summary = match &cfg.trained {
+            Some(t) if t.stabilized > 0 => format!("{} ({} epochs, stability fine-tune)", t.train_preset, t.epochs),
             Some(t) => format!("{} ({} epochs)", t.train_preset, t.epochs),
             None => "untrained (no training statistics)".into(),
         };

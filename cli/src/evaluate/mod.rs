@@ -30,7 +30,7 @@ use scr_core::control::CONTROL_PRESETS;
 use scr_core::library::Library;
 use scr_core::model::LatentModel;
 
-use crate::{fsio, models::read_model};
+use crate::fsio;
 
 /// Arguments of `scr evaluate`.
 #[derive(Args, Debug)]
@@ -230,11 +230,14 @@ pub fn load_models(paths: &[PathBuf]) -> anyhow::Result<Vec<NamedModel>> {
     let device = Device::flex();
     Ok(files
         .into_iter()
-        .map(|path| NamedModel {
-            name: crate::design::model_name(&path),
-            model: read_model(&path, &device).map_err(|e| format!("{e:#}")),
-            digest: std::fs::read(&path).map_or_else(|e| format!("unreadable: {e}"), |b| format!("{} bytes, crc32 {:08x}", b.len(), crc32fast::hash(&b))),
-            path,
+        .map(|path| {
+            // Read once: the model and its digest come from the same bytes.
+            let bytes = fsio::read(&path);
+            let digest = bytes.as_ref().map_or_else(|e| format!("unreadable: {e:#}"), |b| format!("{} bytes, crc32 {:08x}", b.len(), crc32fast::hash(b)));
+            let model = bytes
+                .map_err(|e| format!("{e:#}"))
+                .and_then(|b| scr_core::model::file::load_model(&b, &device).map_err(|e| format!("cannot load model {}: {e}", path.display())));
+            NamedModel { name: crate::design::model_name(&path), model, digest, path }
         })
         .collect())
 }

@@ -65,7 +65,8 @@ pub struct EvalReport {
     pub latent_std: f64,
 }
 
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+/// A tensor's values as f32 (empty if they cannot be read back).
+pub(super) fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
         .try_to_vec::<f32>()

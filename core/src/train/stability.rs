@@ -15,6 +15,7 @@ use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::TrainError;
+use super::eval::to_vec;
 use crate::control::REST_PRESSURE;
 use crate::model::LatentModel;
 use crate::model::params::tensor;
@@ -230,8 +231,4 @@ fn record(traces: &mut [StabilityTrace], z: &[f32], zd: &[f32], start: &[f32], s
             tr.stds.push(far);
         }
     }
-}
-
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default()
 }

@@ -26,6 +26,7 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::TrainError;
+use super::eval::to_vec;
 use super::data::Dataset;
 use super::stability::SLIDER_RANGE;
 use crate::control::REST_PRESSURE;
@@ -91,6 +92,9 @@ impl StabilizeConfig {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), TrainError> {
         let bad = |what: &str, why: String| Err(TrainError::Config(format!("stabilize.{what}: {why}")));
+        if self.iterations == 0 {
+            return bad("iterations", "must be at least 1".into());
+        }
         if self.windows == 0 || self.horizon == 0 {
             return bad("windows", "the data term needs at least one window of one step".into());
         }
@@ -350,16 +354,8 @@ fn scalar(t: &Tensor<1>) -> f64 {
 }
 
 /// Scales `grads` so that their global norm is at most `max` (torch's `clip_grad_norm_`).
-fn clip<M: Module>(grads: GradientsParams, module: &M, max: f64) -> GradientsParams {
+fn clip<M: Module>(mut grads: GradientsParams, module: &M, max: f64) -> GradientsParams {
     use burn::module::{ModuleVisitor, Param};
-    struct Norm<'a>(&'a GradientsParams, f64);
-    impl ModuleVisitor for Norm<'_> {
-        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-            if let Some(g) = self.0.get::<D>(p.id) {
-                self.1 += g.powi_scalar(2).sum().into_scalar::<f32>() as f64;
-            }
-        }
-    }
     struct Scale<'a>(&'a mut GradientsParams, f64);
     impl ModuleVisitor for Scale<'_> {
         fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
@@ -368,10 +364,7 @@ fn clip<M: Module>(grads: GradientsParams, module: &M, max: f64) -> GradientsPar
             }
         }
     }
-    let mut norm = Norm(&grads, 0.0);
-    module.visit(&mut norm);
-    let norm = norm.1.sqrt();
-    let mut grads = grads;
+    let norm = super::trainer::grad_norm(&grads, module);
     if norm > max {
         module.visit(&mut Scale(&mut grads, max / (norm + 1e-6)));
     }
@@ -404,8 +397,4 @@ fn encode_rest(model: &LatentModel, data: &Dataset) -> Result<Vec<f32>, TrainErr
     let n = data.rest_frames.min(64);
     let (mu, _) = model.encode(data.images(0, n, &Device::flex()))?;
     Ok(to_vec(mu.mean_dim(0)))
-}
-
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default()
 }

@@ -104,6 +104,13 @@ fn ids<M: Module>(m: &M) -> Vec<(ParamId, usize)> {
     v.0
 }
 
+/// The global L2 norm of `grads` over `module`'s parameters (torch's `clip_grad_norm_`).
+pub(super) fn grad_norm<M: Module>(grads: &GradientsParams, module: &M) -> f64 {
+    let mut norm = SquaredNorm { grads, sum: 0.0 };
+    module.visit(&mut norm);
+    norm.sum.sqrt()
+}
+
 struct SquaredNorm<'a> {
     grads: &'a GradientsParams,
     sum: f64,
@@ -335,12 +342,7 @@ impl Trainer {
         let grads = out.total.backward();
         let mut all = GradientsParams::from_grads(grads, &self.model);
         // Global gradient norm over every parameter, as torch's clip_grad_norm_.
-        let mut norm = SquaredNorm {
-            grads: &all,
-            sum: 0.0,
-        };
-        self.model.visit(&mut norm);
-        let norm = norm.sum.sqrt();
+        let norm = grad_norm(&all, &self.model);
         let scale = if norm > self.config.grad_clip {
             self.config.grad_clip / (norm + 1e-6)
         } else {

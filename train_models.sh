@@ -50,6 +50,9 @@ hold_still() {
     echo "$m: still does not hold still after the fine-tune: not shipped" >&2
     return 1
   fi
+  # The model as trained stays beside it (the fine-tune's input, e.g. for the ablation's
+  # like-for-like comparisons).
+  cp "$file" "runs/$m/as_trained.scrmodel"
   mv "runs/$m/stable.scrmodel" "$file"
   [ "$(dirname "$file")" = "$shipped" ] && cp "runs/$m/stable.eval.csv" "$shipped/$m.eval.csv"
   echo "$m: fine-tuned, holds still"

@@ -21,6 +21,21 @@ fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().expect("f32")
 }
 
+/// Median wall time of steps 3-7 of a fresh trainer (the first two warm the allocator).
+fn median_step(cfg: TrainConfig, model_cfg: &ModelConfig, data: &Dataset, start: usize, ad: &Device) -> f64 {
+    let mut trainer = Trainer::new(cfg, model_cfg.clone(), ad).expect("trainer");
+    let mut times = Vec::new();
+    for i in 0..7 {
+        let t = Instant::now();
+        trainer.step(data, start + 32 * (i % 3), 0, ad).expect("step");
+        if i >= 2 {
+            times.push(t.elapsed().as_secs_f64());
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
 fn main() {
     scr_cli::train::keep_freed_memory();
     let seed = 7;
@@ -32,7 +47,7 @@ fn main() {
     cfg.seed = seed;
     let data = Dataset::new(&rec, &model_cfg, "twin").expect("data");
     let ad = Device::flex().autodiff();
-    let mut trainer = Trainer::new(cfg.clone(), model_cfg.clone(), &ad).expect("trainer");
+    let trainer = Trainer::new(cfg.clone(), model_cfg.clone(), &ad).expect("trainer");
     let start = 400;
     // First-step losses without noise, on the plain device.
     let plain = Device::flex();
@@ -44,20 +59,15 @@ fn main() {
         gumbel: None,
     };
     let ours_first = losses(&model, &batch, Some(&rest), 10, &cfg.weights, noise).values();
-    let mut times = Vec::new();
-    for i in 0..7 {
-        let t = Instant::now();
-        trainer
-            .step(&data, start + 32 * (i % 3), 0, &ad)
-            .expect("step");
-        if i >= 2 {
-            times.push(t.elapsed().as_secs_f64());
-        }
-    }
-    times.sort_by(f64::total_cmp);
-    let ours = times[times.len() / 2];
+    // One graph on one thread (as before issue 20), then the preset's lanes.
+    let lanes = cfg.lanes;
+    let mut one = cfg.clone();
+    one.lanes = 1;
+    let one_lane = median_step(one, &model_cfg, &data, start, &ad);
+    let ours = median_step(cfg.clone(), &model_cfg, &data, start, &ad);
     println!(
-        "VON training step (batch 32, H = 10, all losses, AdamW): burn flex {ours:.3} s (median of 5)"
+        "VON training step (batch 32, H = 10, all losses, AdamW): burn flex {ours:.3} s on {lanes} lanes, {one_lane:.3} s on one graph (median of 5 each; {:.2}x)",
+        one_lane / ours
     );
     let Ok(python) = std::env::var("SCR_BENCH_PYTHON") else {
         println!(
@@ -144,9 +154,10 @@ fn main() {
         );
     }
     println!(
-        "PyTorch {} ({} threads): {theirs:.3} s per step; ours {ours:.3} s; ratio (PyTorch / ours) {:.2}x",
+        "PyTorch {} ({} threads): {theirs:.3} s per step; ours {ours:.3} s ({lanes} lanes), {one_lane:.3} s (one graph); ratio (PyTorch / ours) {:.2}x ({:.2}x on one graph)",
         json["torch"],
         json["threads"],
-        theirs / ours
+        theirs / ours,
+        theirs / one_lane
     );
 }

@@ -84,7 +84,20 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     /// Seed of the initialisation, the reparameterisation noise and Gumbel noise.
     pub seed: u64,
+    /// Autodiff graphs a step's loss is spread over, run at once (`train::lanes`): 1 is one
+    /// graph on one thread; the default 2 uses both cores of a 2-core CPU. The losses are the
+    /// same; the gradients differ in rounding only. Older configs without it read as 1.
+    #[serde(default = "one_lane")]
+    pub lanes: usize,
 }
+
+/// What a config written before `lanes` existed was trained with.
+fn one_lane() -> usize {
+    1
+}
+
+/// Lanes of the presets (see [`TrainConfig::lanes`]).
+pub const DEFAULT_LANES: usize = 2;
 
 /// Training presets: every model preset at each profile.
 pub fn train_presets() -> Vec<String> {
@@ -169,6 +182,7 @@ impl TrainConfig {
             rest_batch: 32,
             checkpoint_every: 10,
             seed: 0,
+            lanes: DEFAULT_LANES,
         }
     }
 
@@ -271,6 +285,9 @@ impl TrainConfig {
         }
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every", "must be > 0".into());
+        }
+        if !(1..=64).contains(&self.lanes) {
+            return bad("lanes", format!("{} must be in 1..=64", self.lanes));
         }
         Ok(())
     }

@@ -127,52 +127,246 @@ pub fn losses(
     w: &LossWeights,
     noise: Noise,
 ) -> LossTensors {
-    let l = model.config().latent_dim;
-    let device = batch.images.device();
-    let (mu, logvar, mu_dot) = model
-        .encoder
-        .forward_with_jvp(batch.images.clone(), batch.images_dot.clone());
-    let z0 = model.rest_position(&device).reshape([1, l]);
-    let kl = kl_to_rest(model, &mu, &logvar, &z0);
-    // Static reconstruction from a sampled latent.
-    let (g_static, g_dyn) = noise.gumbel.unzip();
-    let z_sample = mu.clone() + logvar.mul_scalar(0.5).exp() * noise.eps;
-    let recon_static = mse(
-        model.decode_with_noise(z_sample, g_static),
-        batch.images.clone(),
-    );
-    let rollout = roll_out(model, batch, &mu, &mu_dot, horizon);
-    let dyn_loss = rollout.latent.clone();
-    let recon_dyn = decode_rollout(model, rollout, g_dyn);
-    let steady = match rest {
-        Some(r) if w.lam_steady > 0.0 => steady_loss(model, r, &z0),
-        _ => zero(&device),
-    };
-    let (consistency, coupling) = match model.decoder.abcd() {
-        Some(abcd) if w.lam_attn > 0.0 || w.lam_attn_pos > 0.0 => {
-            attention_losses(abcd, batch, &mu, &mu_dot, w)
-        }
-        _ => (zero(&device), zero(&device)),
-    };
+    let front = Front::new(model, batch, horizon, noise);
+    let values: Vec<Vec<(Term, Tensor<1>)>> = front
+        .parts
+        .iter()
+        .map(|p| p.evaluate(model, batch, rest, w))
+        .collect();
+    front.assemble(values, w)
+}
 
-    let total = recon_static.clone()
-        + kl.clone().mul_scalar(w.beta)
-        + recon_dyn.clone().mul_scalar(w.lam_o)
-        + dyn_loss.clone().mul_scalar(w.lam_z)
-        + steady.clone().mul_scalar(w.lam_steady)
-        + consistency.clone().mul_scalar(w.lam_attn)
-        + coupling.clone().mul_scalar(w.lam_attn_pos);
-    LossTensors {
-        total,
-        terms: [
-            recon_static,
+/// The front of the loss, on the caller's graph: the encoder (with its tangent), the KL, the
+/// rollout of the dynamics and its latent loss, and the [`Part`]s that follow from them.
+pub(crate) struct Front {
+    /// KL to the rest prior.
+    pub kl: Tensor<1>,
+    /// Multi-step latent loss.
+    pub dynamics: Tensor<1>,
+    /// The rest of the loss, in a fixed order.
+    pub parts: Vec<Part>,
+    /// Rollout steps `n` (the image loss is a mean over them).
+    pub steps: usize,
+}
+
+impl Front {
+    /// Encodes the batch, rolls the dynamics out and cuts the rest of the loss into parts.
+    pub fn new(model: &LatentModel, batch: &Batch, horizon: usize, noise: Noise) -> Self {
+        let l = model.config().latent_dim;
+        let device = batch.images.device();
+        let (mu, logvar, mu_dot) = model
+            .encoder
+            .forward_with_jvp(batch.images.clone(), batch.images_dot.clone());
+        let z0 = model.rest_position(&device).reshape([1, l]);
+        let kl = kl_to_rest(model, &mu, &logvar, &z0);
+        let (g_static, g_dyn) = noise.gumbel.unzip();
+        // Static reconstruction from a sampled latent.
+        let z_sample = mu.clone() + logvar.mul_scalar(0.5).exp() * noise.eps;
+        let rollout = roll_out(model, batch, &mu, &mu_dot, horizon);
+        let dynamics = rollout.latent.clone();
+        let steps = rollout.predicted.len();
+        let mut parts = vec![Part::Static {
+            z: z_sample,
+            gumbel: g_static,
+        }];
+        parts.extend(rollout_chunks(rollout, g_dyn));
+        parts.push(Part::Steady);
+        if model.decoder.abcd().is_some() {
+            parts.push(Part::Attention { mu, mu_dot });
+        }
+        Self {
             kl,
-            recon_dyn,
-            dyn_loss,
-            steady,
-            consistency,
-            coupling,
-        ],
+            dynamics,
+            parts,
+            steps,
+        }
+    }
+
+    /// The terms and the weighted total from every part's values (`values[i]`: part `i`'s),
+    /// summed in part order so that the result does not depend on where a part ran.
+    pub fn assemble(&self, values: Vec<Vec<(Term, Tensor<1>)>>, w: &LossWeights) -> LossTensors {
+        let device = self.kl.device();
+        let mut sums: [Option<Tensor<1>>; 5] = Default::default();
+        for (term, v) in values.into_iter().flatten() {
+            let slot = &mut sums[term as usize];
+            *slot = Some(match slot.take() {
+                Some(acc) => acc + v,
+                None => v,
+            });
+        }
+        let [recon_static, recon_sum, steady, consistency, coupling] =
+            sums.map(|s| s.unwrap_or_else(|| zero(&device)));
+        let recon_dyn = recon_sum.div_scalar(self.steps as f64);
+        let (kl, dyn_loss) = (self.kl.clone(), self.dynamics.clone());
+        let total = recon_static.clone()
+            + kl.clone().mul_scalar(w.beta)
+            + recon_dyn.clone().mul_scalar(w.lam_o)
+            + dyn_loss.clone().mul_scalar(w.lam_z)
+            + steady.clone().mul_scalar(w.lam_steady)
+            + consistency.clone().mul_scalar(w.lam_attn)
+            + coupling.clone().mul_scalar(w.lam_attn_pos);
+        LossTensors {
+            total,
+            terms: [
+                recon_static,
+                kl,
+                recon_dyn,
+                dyn_loss,
+                steady,
+                consistency,
+                coupling,
+            ],
+        }
+    }
+}
+
+/// A term that [`Part`]s add to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Term {
+    /// `recon_static`.
+    ReconStatic = 0,
+    /// `n recon_dyn` (the sum over the rollout's steps).
+    ReconDynSum = 1,
+    /// `steady`.
+    Steady = 2,
+    /// `attn_consistency`.
+    Consistency = 3,
+    /// `attn_coupling`.
+    Coupling = 4,
+}
+
+impl Term {
+    /// `d total / d term` for a rollout of `steps` steps.
+    pub fn weight(self, w: &LossWeights, steps: usize) -> f64 {
+        match self {
+            Term::ReconStatic => 1.0,
+            Term::ReconDynSum => w.lam_o / steps as f64,
+            Term::Steady => w.lam_steady,
+            Term::Consistency => w.lam_attn,
+            Term::Coupling => w.lam_attn_pos,
+        }
+    }
+}
+
+/// A piece of the loss that depends on the encoder's outputs only through the tensors it
+/// holds (and on the model's parameters), so it can be computed on a graph of its own
+/// ([`super::lanes`]). Together with the [`Front`] they make up the whole loss.
+pub(crate) enum Part {
+    /// The static reconstruction of the sampled latents `z (B, L)`.
+    Static {
+        /// Sampled latents.
+        z: Tensor<2>,
+        /// Gumbel noise on the attention logits, if enabled.
+        gumbel: Option<Tensor<3>>,
+    },
+    /// The image loss of consecutive rollout steps, decoded together.
+    Rollout {
+        /// Predicted latents of `steps` steps, stacked `(steps (B - n), L)`.
+        latents: Tensor<2>,
+        /// Observed frames `(steps (B - n), C, H, W)`.
+        observed: Tensor<4>,
+        /// Gumbel noise on the attention logits, if enabled.
+        gumbel: Option<Tensor<3>>,
+        /// Rollout steps in the chunk (its weight in the sum over steps).
+        steps: usize,
+    },
+    /// The rest-state loss (depends on the parameters only).
+    Steady,
+    /// The ABCD's attention terms from the encoded means and their tangents `(B, L)`.
+    Attention {
+        /// Encoded means.
+        mu: Tensor<2>,
+        /// Their time derivatives.
+        mu_dot: Tensor<2>,
+    },
+}
+
+impl Part {
+    /// The part's contributions to the terms, on whatever graph its tensors and `model` are.
+    pub fn evaluate(
+        &self,
+        model: &LatentModel,
+        batch: &Batch,
+        rest: Option<&Batch>,
+        w: &LossWeights,
+    ) -> Vec<(Term, Tensor<1>)> {
+        match self {
+            Part::Static { z, gumbel } => {
+                let decoded = model.decode_with_noise(z.clone(), gumbel.clone());
+                vec![(Term::ReconStatic, mse(decoded, batch.images.clone()))]
+            }
+            Part::Rollout {
+                latents,
+                observed,
+                gumbel,
+                steps,
+            } => {
+                let decoded = model.decode_with_noise(latents.clone(), gumbel.clone());
+                let sum = mse(decoded, observed.clone()).mul_scalar(*steps as f64);
+                vec![(Term::ReconDynSum, sum)]
+            }
+            Part::Steady => match rest {
+                Some(r) if w.lam_steady > 0.0 => vec![(Term::Steady, steady_loss(model, r))],
+                _ => Vec::new(),
+            },
+            Part::Attention { mu, mu_dot } => match model.decoder.abcd() {
+                Some(abcd) if w.lam_attn > 0.0 || w.lam_attn_pos > 0.0 => {
+                    let (consistency, coupling) = attention_losses(abcd, batch, mu, mu_dot, w);
+                    vec![(Term::Consistency, consistency), (Term::Coupling, coupling)]
+                }
+                _ => Vec::new(),
+            },
+        }
+    }
+
+    /// The tensors it takes from the front's graph.
+    pub fn inputs(&self) -> Vec<&Tensor<2>> {
+        match self {
+            Part::Static { z, .. } => vec![z],
+            Part::Rollout { latents, .. } => vec![latents],
+            Part::Steady => Vec::new(),
+            Part::Attention { mu, mu_dot } => vec![mu, mu_dot],
+        }
+    }
+
+    /// The same part with its inputs cut from the front's graph: leaves of a new one.
+    pub fn detached(&self) -> Part {
+        let leaf = |t: &Tensor<2>| t.clone().detach().require_grad();
+        match self {
+            Part::Static { z, gumbel } => Part::Static {
+                z: leaf(z),
+                gumbel: gumbel.clone(),
+            },
+            Part::Rollout {
+                latents,
+                observed,
+                gumbel,
+                steps,
+            } => Part::Rollout {
+                latents: leaf(latents),
+                observed: observed.clone(),
+                gumbel: gumbel.clone(),
+                steps: *steps,
+            },
+            Part::Steady => Part::Steady,
+            Part::Attention { mu, mu_dot } => Part::Attention {
+                mu: leaf(mu),
+                mu_dot: leaf(mu_dot),
+            },
+        }
+    }
+
+    /// Relative cost, in decoded images, for sharing parts out evenly. Measured with the
+    /// training benchmark's VON (lanes timed apart): the attention terms (the attention's
+    /// tangent and the coupling) cost about 1.2 decodes per frame, one rest frame (an encode
+    /// and a dynamics step) about a quarter of one.
+    pub fn cost(&self, rest: Option<&Batch>) -> usize {
+        match self {
+            Part::Static { z, .. } => z.dims()[0],
+            Part::Rollout { latents, .. } => latents.dims()[0],
+            Part::Steady => rest.map_or(0, |r| r.images.dims()[0] / 4),
+            Part::Attention { mu, .. } => mu.dims()[0] * 5 / 4,
+        }
     }
 }
 
@@ -246,34 +440,32 @@ fn roll_out(model: &LatentModel, batch: &Batch, mu: &Tensor<2>, mu_dot: &Tensor<
     }
 }
 
-/// Image loss of the decoded rollout, mean over the steps. Decoded in chunks of about one
-/// batch: a single decode of all n (B - n) latents builds intermediates of hundreds of MB,
-/// which costs more in page faults than it saves.
-fn decode_rollout(model: &LatentModel, r: Rollout, gumbel: Option<Tensor<3>>) -> Tensor<1> {
+/// The rollout's image loss cut into parts of about one batch of images each: a single
+/// decode of all n (B - n) latents builds intermediates of hundreds of MB, which costs more in
+/// page faults than it saves.
+fn rollout_chunks(r: Rollout, gumbel: Option<Tensor<3>>) -> Vec<Part> {
     let n = r.predicted.len();
     let s = r.batch - n;
     let chunk = (r.batch / s).max(1);
-    let chunks = n.div_ceil(chunk);
-    let noise: Vec<Option<Tensor<3>>> = match gumbel {
-        Some(g) => (0..chunks)
-            .map(|c| Some(g.clone().narrow(0, c * chunk * s, chunk.min(n - c * chunk) * s)))
-            .collect(),
-        None => vec![None; chunks],
-    };
-    let mut recon = zero(&r.latent.device());
-    for (c, g) in (0..n).step_by(chunk).zip(noise) {
-        let k = chunk.min(n - c);
-        let z = Tensor::cat(r.predicted[c..c + k].to_vec(), 0);
-        let o = Tensor::cat(r.observed[c..c + k].to_vec(), 0);
-        recon = recon + mse(model.decode_with_noise(z, g), o).mul_scalar(k as f64);
-    }
-    recon.div_scalar(n as f64)
+    (0..n)
+        .step_by(chunk)
+        .map(|c| {
+            let k = chunk.min(n - c);
+            Part::Rollout {
+                latents: Tensor::cat(r.predicted[c..c + k].to_vec(), 0),
+                observed: Tensor::cat(r.observed[c..c + k].to_vec(), 0),
+                gumbel: gumbel.as_ref().map(|g| g.clone().narrow(0, c * s, k * s)),
+                steps: k,
+            }
+        })
+        .collect()
 }
 
 /// Rest state: the encoder maps rest frames to z0 and one step from (z0, 0) stays there.
-fn steady_loss(model: &LatentModel, rest: &Batch, z0: &Tensor<2>) -> Tensor<1> {
+fn steady_loss(model: &LatentModel, rest: &Batch) -> Tensor<1> {
     let dt = model.config().dt;
     let l = model.config().latent_dim;
+    let z0 = &model.rest_position(&rest.images.device()).reshape([1, l]);
     let [br, _, _, _] = rest.images.dims();
     let (mu_r, _) = model.encoder.forward(rest.images.clone());
     let z0b = z0.clone().expand([br, l]);

@@ -33,6 +33,7 @@ pub mod config;
 pub mod data;
 pub mod eval;
 pub mod loss;
+mod lanes;
 pub mod stability;
 pub mod stabilize;
 pub mod trainer;

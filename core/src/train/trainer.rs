@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use super::TrainError;
 use super::config::TrainConfig;
 use super::data::{Batch, Dataset};
+use super::lanes::losses_in_lanes;
 use super::loss::{LossValues, Noise, losses};
 use crate::model::file::{load_model, save_model};
 use crate::model::params::tensor;
@@ -72,6 +73,8 @@ pub struct Trainer {
     decoder_ids: Vec<(ParamId, usize)>,
     scale_ids: Vec<(ParamId, usize)>,
     other_ids: Vec<(ParamId, usize)>,
+    /// Every parameter with its rank (the lanes' gradients are added by id).
+    all_ids: Vec<(ParamId, usize)>,
     epochs_done: usize,
     steps: usize,
     history: Vec<EpochRecord>,
@@ -194,8 +197,10 @@ impl Trainer {
                 .collect(),
             None => Vec::new(),
         };
-        let other_ids = ids(&model)
-            .into_iter()
+        let all_ids = ids(&model);
+        let other_ids = all_ids
+            .iter()
+            .copied()
             .filter(|(id, _)| {
                 !decoder_ids.iter().any(|(d, _)| d == id) && !scale_ids.iter().any(|(d, _)| d == id)
             })
@@ -209,6 +214,7 @@ impl Trainer {
             decoder_ids,
             scale_ids,
             other_ids,
+            all_ids,
             epochs_done,
             steps,
             history,
@@ -228,6 +234,12 @@ impl Trainer {
     /// The loss history.
     pub fn history(&self) -> &[EpochRecord] {
         &self.history
+    }
+
+    /// Every parameter's id with its rank.
+    #[cfg(test)]
+    pub(super) fn all_ids(&self) -> &[(ParamId, usize)] {
+        &self.all_ids
     }
 
     /// The model being trained (on the autodiff device).
@@ -276,7 +288,8 @@ impl Trainer {
         (n >= 1).then(|| data.batch(0, n, delays, device))
     }
 
-    fn noise(&self, step: usize, b: usize, horizon: usize, device: &Device) -> Noise {
+    /// The seeded noise of optimiser step `step`.
+    pub(super) fn noise(&self, step: usize, b: usize, horizon: usize, device: &Device) -> Noise {
         let cfg = self.model.config();
         let l = cfg.latent_dim;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
@@ -323,15 +336,30 @@ impl Trainer {
         let batch = data.batch(start, b, delays, device);
         let rest = self.rest_batch(data, device, delays);
         let noise = self.noise(self.steps, b, horizon, device);
-        let out = losses(
-            &self.model,
-            &batch,
-            rest.as_ref(),
-            horizon,
-            &self.config.weights,
-            noise,
-        );
-        let values = out.values();
+        let (values, mut all) = if self.config.lanes > 1 {
+            let out = losses_in_lanes(
+                &self.model,
+                &self.all_ids,
+                &batch,
+                rest.as_ref(),
+                horizon,
+                &self.config.weights,
+                noise,
+                self.config.lanes,
+            );
+            (out.tensors.values(), out.grads)
+        } else {
+            let out = losses(
+                &self.model,
+                &batch,
+                rest.as_ref(),
+                horizon,
+                &self.config.weights,
+                noise,
+            );
+            let values = out.values();
+            (values, GradientsParams::from_grads(out.total.backward(), &self.model))
+        };
         if !values.total.is_finite() {
             return Err(TrainError::Diverged {
                 epoch,
@@ -339,8 +367,6 @@ impl Trainer {
                 loss: values.total,
             });
         }
-        let grads = out.total.backward();
-        let mut all = GradientsParams::from_grads(grads, &self.model);
         // Global gradient norm over every parameter, as torch's clip_grad_norm_.
         let norm = grad_norm(&all, &self.model);
         let scale = if norm > self.config.grad_clip {

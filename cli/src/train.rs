@@ -79,6 +79,11 @@ pub struct TrainArgs {
     /// Stop after this many epochs in this invocation (the run stays resumable).
     #[arg(long)]
     max_epochs_now: Option<usize>,
+    /// Autodiff graphs a step's loss is spread over, run at once (default: the preset's 2 on
+    /// the CPU, 1 with --backend wgpu; 1 = one graph). More can help on more cores. It changes
+    /// the gradients' rounding, not the losses; on --resume it applies from here on.
+    #[arg(long)]
+    lanes: Option<usize>,
 }
 
 /// Arguments of `scr eval-model`.
@@ -322,6 +327,13 @@ fn settings(args: &TrainArgs) -> anyhow::Result<(TrainConfig, ModelConfig)> {
         }
         cfg.checkpoint_every = n;
     }
+    match args.lanes {
+        Some(n) if !(1..=64).contains(&n) => bail!("--lanes {n}: must be in 1..=64"),
+        Some(n) => cfg.lanes = n,
+        // The GPU runs each kernel across its cores already; a second graph only adds copies.
+        None if matches!(args.backend, Backend::Wgpu) => cfg.lanes = 1,
+        None => {}
+    }
     Ok((cfg, model_cfg))
 }
 
@@ -345,6 +357,9 @@ fn open_trainer(args: &TrainArgs, run: &RunDir, cfg: &TrainConfig, model_cfg: &M
             bail!("--epochs {e} is below the {} epochs already done", t.epochs_done());
         }
         t.config.epochs = e;
+    }
+    if args.lanes.is_some() {
+        t.config.lanes = cfg.lanes;
     }
     tracing::info!("resuming {} at epoch {}/{} (step {})", t.config.name, t.epochs_done(), t.config.epochs, t.steps());
     Ok(t)

@@ -267,6 +267,20 @@ fn bad_inputs_are_refused_before_training() {
         ]),
         "wgpu",
     );
+    fails(
+        &scr(&[
+            "train",
+            "--preset",
+            "koopman@tiny",
+            "--data",
+            s(&short),
+            "--out",
+            s(&out),
+            "--lanes",
+            "0",
+        ]),
+        "--lanes 0: must be in 1..=64",
+    );
     let not_npz = dir.path().join("x.npz");
     std::fs::write(&not_npz, b"not a zip").unwrap();
     fails(

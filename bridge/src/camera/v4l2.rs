@@ -5,7 +5,9 @@
 //! ([`super::pixels`]) and keeps only the newest frame; the streaming thread takes that
 //! frame each step without waiting, so a 30 fps camera never slows the 50 Hz stream (a
 //! frame then appears in two steps, with its one capture stamp). A device that stops
-//! delivering (unplugged, driver error) is reported as lost after [`STALE`].
+//! delivering (unplugged, driver error) is reported as lost after [`STALE`]. Dropping the
+//! camera (the rig closing, a failed start) stops the thread at its next buffer, which closes
+//! the device.
 
 use std::path::Path;
 use std::sync::{Arc, Mutex};
@@ -30,6 +32,8 @@ const PREFERENCE: [PixelFormat; 4] = [PixelFormat::Grey, PixelFormat::Yuyv, Pixe
 struct Shared {
     newest: Option<CameraFrame>,
     failed: Option<CameraError>,
+    /// Set when the camera is dropped: the thread returns instead of dequeuing again.
+    stop: bool,
 }
 
 /// A V4L2 capture device.
@@ -60,12 +64,13 @@ impl V4l2Camera {
             CameraError::Open(format!("{device}: the driver switched to an unsupported format {}", got.pixel_format()))
         })?;
         let stream = capture.into_stream().map_err(open_err)?;
+        // From here the device belongs to the capture thread; `Drop` tells it to let go.
         let description = format!("v4l2 {device} {} {w}x{h}", String::from_utf8_lossy(&got_format.fourcc()));
         let shared = Arc::new(Mutex::new(Shared::default()));
         let thread_shared = shared.clone();
         std::thread::Builder::new()
             .name("scr-camera".into())
-            .spawn(move || capture_loop(stream, got_format, (w, h, stride), preprocess, thread_shared))
+            .spawn(move || dequeue_loop(stream, got_format, (w, h, stride), preprocess, thread_shared))
             .map_err(|e| CameraError::Open(format!("cannot start the capture thread: {e}")))?;
         let cam = Self { shared, description };
         cam.wait_first_frame(device)?;
@@ -105,19 +110,31 @@ fn choose_format(offered: &[[u8; 4]], wanted: Option<PixelFormat>) -> Result<Pix
     }
 }
 
-/// Dequeues buffers until the device fails; each becomes the newest frame.
-fn capture_loop(
+/// One dequeued buffer, converted: a frame, a frame to skip, or the device's failure.
+type Dequeued = std::io::Result<Result<CameraFrame, CameraError>>;
+
+/// Dequeues buffers from `stream`, each converted and preprocessed.
+fn dequeue_loop(
     mut stream: linuxvideo::stream::ReadStream,
     format: PixelFormat,
     (w, h, stride): (usize, usize, usize),
     preprocess: Preprocess,
     shared: Arc<Mutex<Shared>>,
 ) {
-    loop {
-        let frame = stream.dequeue(|buf| {
+    let next = move || -> Dequeued {
+        stream.dequeue(|buf| {
             let stamp = Instant::now();
             Ok(pixels::to_gray(format, w, h, stride, &buf).and_then(|g| preprocess.apply(&g)).map(|pixels| CameraFrame { pixels, stamp }))
-        });
+        })
+    };
+    capture_loop(next, &shared);
+}
+
+/// Takes frames from `next` until the device fails or the camera is dropped; each becomes
+/// the newest frame. Apart from the device so that stopping is tested without one.
+fn capture_loop(mut next: impl FnMut() -> Dequeued, shared: &Mutex<Shared>) {
+    while !shared.lock().unwrap_or_else(|p| p.into_inner()).stop {
+        let frame = next();
         let mut s = shared.lock().unwrap_or_else(|p| p.into_inner());
         match frame {
             Ok(Ok(f)) => s.newest = Some(f),
@@ -128,6 +145,15 @@ fn capture_loop(
                 return;
             }
         }
+    }
+}
+
+impl Drop for V4l2Camera {
+    /// Stops the capture thread: it finishes the buffer it waits for (one frame time at most
+    /// while the camera delivers; a dead device has already ended it) and closes the device.
+    /// Not joined, so a driver that hangs cannot hang the bridge's shutdown.
+    fn drop(&mut self) {
+        self.shared.lock().unwrap_or_else(|p| p.into_inner()).stop = true;
     }
 }
 
@@ -152,6 +178,47 @@ impl Camera for V4l2Camera {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The capture thread ends once the camera is dropped (before the fix it dequeued
+    /// forever and kept the device open after the rig closed), and a failing device ends it
+    /// with the failure recorded.
+    #[test]
+    fn the_capture_loop_stops_when_the_camera_is_dropped_or_the_device_fails() {
+        let shared = Arc::new(Mutex::new(Shared::default()));
+        let (thread_shared, frames) = (shared.clone(), Arc::new(std::sync::atomic::AtomicUsize::new(0)));
+        let counted = frames.clone();
+        let worker = std::thread::spawn(move || {
+            capture_loop(
+                || {
+                    std::thread::sleep(Duration::from_millis(5));
+                    counted.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    Ok(Ok(CameraFrame { pixels: vec![7; 4], stamp: Instant::now() }))
+                },
+                &thread_shared,
+            )
+        });
+        let cam = V4l2Camera { shared: shared.clone(), description: "fake".into() };
+        let start = Instant::now();
+        while shared.lock().unwrap().newest.is_none() {
+            assert!(start.elapsed() < Duration::from_secs(5), "no frame arrived");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        drop(cam);
+        let start = Instant::now();
+        while !worker.is_finished() {
+            assert!(start.elapsed() < Duration::from_secs(5), "the capture thread still runs after the camera was dropped");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        worker.join().unwrap();
+        let at_stop = frames.load(std::sync::atomic::Ordering::SeqCst);
+        std::thread::sleep(Duration::from_millis(30));
+        assert_eq!(frames.load(std::sync::atomic::Ordering::SeqCst), at_stop, "frames taken after stopping");
+
+        let failing = Mutex::new(Shared::default());
+        capture_loop(|| Err(std::io::Error::other("unplugged")), &failing);
+        let e = failing.lock().unwrap().failed.clone().expect("failure recorded");
+        assert!(e.to_string().contains("unplugged"), "{e}");
+    }
 
     #[test]
     fn the_best_offered_format_is_chosen_and_a_missing_one_named() {

@@ -1,5 +1,6 @@
 //! Times training steps of a preset on a recording: `cargo run --release -p scr-core
-//! --features parallel --example train_step -- data/twin_smooth.npz von 10 [steps]`.
+//! --features parallel --example train_step -- data/twin_smooth.npz von 10 [steps] [lanes]`
+//! (lanes: autodiff graphs per step, default the preset's).
 use std::time::Instant;
 
 use burn::prelude::*;
@@ -14,6 +15,9 @@ fn main() {
     let h: usize = args[3].parse().expect("horizon");
     let steps: usize = args.get(4).map_or(5, |s| s.parse().expect("steps"));
     cfg.horizon_schedule = vec![[0, h]];
+    if let Some(l) = args.get(5) {
+        cfg.lanes = l.parse().expect("lanes");
+    }
     let data = Dataset::new(&rec, &model_cfg, &args[1]).expect("data");
     let device = Device::flex().autodiff();
     let mut t = Trainer::new(cfg, model_cfg, &device).expect("trainer");

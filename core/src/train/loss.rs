@@ -2,6 +2,11 @@
 //!
 //! `total = recon_static + beta KL + lam_o recon_dyn + lam_z dyn + lam_steady steady
 //!  + lam_attn consistency + lam_attn_pos coupling`.
+//!
+//! The loss is built as a `Front` (encoder, KL, rollout: what everything else depends on)
+//! and `Part`s that depend on the front only through a few latent tensors, so that the
+//! training step can put the parts on graphs of their own (`train::lanes`); [`losses`]
+//! evaluates all of it on one graph.
 
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};

@@ -4,6 +4,8 @@
 //! * [`data`]: recordings checked against the model and cut into batches of consecutive
 //!   frames with observation velocities;
 //! * [`loss`]: every loss term of the paper, returned separately;
+//! * `lanes`: a step's loss spread over several autodiff graphs that run at once (both
+//!   cores of a 2-core CPU);
 //! * [`trainer`]: AdamW with the paper's parameter groups, warmup, step decay, global
 //!   gradient clipping, seeded noise, and checkpoints that resume exactly;
 //! * [`eval`]: multi-step image MSE, the static-hold drift test and the latent std;

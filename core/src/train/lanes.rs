@@ -28,6 +28,7 @@ use burn::prelude::*;
 use super::config::LossWeights;
 use super::data::Batch;
 use super::loss::{Front, LossTensors, Noise, Part, Term};
+use super::trainer::move_grad;
 use crate::model::LatentModel;
 
 /// Gives every parameter a fresh leaf with the same value and id, so that a copy of a module
@@ -104,7 +105,7 @@ pub(crate) fn losses_in_lanes(
     let mut grads = GradientsParams::from_grads(backward.backward(), model);
     for mut lane in lane_grads {
         for &(id, rank) in ids {
-            add_grad(&mut lane, &mut grads, id, rank);
+            move_grad(&mut lane, &mut grads, id, rank, 1.0);
         }
     }
     LaneLosses { tensors, grads }
@@ -204,25 +205,6 @@ where
     #[cfg(all(not(feature = "parallel"), target_family = "wasm"))]
     {
         work.iter().map(|w| f(w)).collect()
-    }
-}
-
-/// Adds `from`'s gradient of parameter `id` (rank `rank`) to `to`'s.
-fn add_grad(from: &mut GradientsParams, to: &mut GradientsParams, id: ParamId, rank: usize) {
-    fn add<const D: usize>(from: &mut GradientsParams, to: &mut GradientsParams, id: ParamId) {
-        if let Some(g) = from.remove::<D>(id) {
-            let sum = match to.remove::<D>(id) {
-                Some(mine) => mine + g,
-                None => g,
-            };
-            to.register(id, sum);
-        }
-    }
-    match rank {
-        1 => add::<1>(from, to, id),
-        2 => add::<2>(from, to, id),
-        3 => add::<3>(from, to, id),
-        _ => add::<4>(from, to, id),
     }
 }
 

@@ -127,7 +127,10 @@ impl ModuleVisitor for SquaredNorm<'_> {
     }
 }
 
-fn move_grad(
+/// Moves the gradient of parameter `id` (rank `rank`) from `from` to `to`, scaled by
+/// `scale`, and adds it to what `to` already holds for `id` (the optimiser groups start
+/// empty; the lanes' gradients meet the model graph's).
+pub(super) fn move_grad(
     from: &mut GradientsParams,
     to: &mut GradientsParams,
     id: ParamId,
@@ -141,7 +144,12 @@ fn move_grad(
         scale: f64,
     ) {
         if let Some(g) = from.remove::<D>(id) {
-            to.register(id, if scale == 1.0 { g } else { g.mul_scalar(scale) });
+            let g = if scale == 1.0 { g } else { g.mul_scalar(scale) };
+            let sum = match to.remove::<D>(id) {
+                Some(held) => held + g,
+                None => g,
+            };
+            to.register(id, sum);
         }
     }
     match rank {

@@ -5,7 +5,7 @@
 //! bridge took and how many came late. Plain Rust, tested natively.
 
 use burn::prelude::*;
-use scr_core::control::Plan;
+use scr_core::control::{LatentTarget, Plan};
 use scr_core::control::mpc::{Tracker, TrackerConfig};
 use scr_core::model::LatentModel;
 use scr_core::model::params::tensor;
@@ -59,20 +59,39 @@ pub struct PageLoop {
 
 impl PageLoop {
     /// Tracks `plan` (uploaded as `plan_id`) made on `model` (a CPU copy), from the encoded
-    /// `rest_image`, within the rig's `limits`.
-    pub fn new(model: LatentModel, plan: &Plan, plan_id: &str, rest_image: &[f32], limits: &Limits, config: TrackerConfig) -> Result<Self, String> {
+    /// `rest_image`, within the rig's `limits`; `aim`: the plan's latent targets and rest,
+    /// which the loop aims at where the plan is scored (`Tracker::aim_at`).
+    pub fn new(
+        model: LatentModel,
+        plan: &Plan,
+        plan_id: &str,
+        rest_image: &[f32],
+        limits: &Limits,
+        config: TrackerConfig,
+        aim: Option<(&[LatentTarget], &LatentTarget)>,
+    ) -> Result<Self, String> {
         let dynamics = scr_core::control::FlatDynamics::<f32>::from_model(&model).map_err(|e| e.to_string())?;
         let rest = encode(&model, rest_image)?;
         let start: Vec<f32> = rest.iter().copied().chain(std::iter::repeat_n(0.0, rest.len())).collect();
         let latent_std = model.config().trained.as_ref().map_or(1.0, |t| t.latent_std as f32);
         let u_max = limits.max_pressure.iter().copied().fold(f64::INFINITY, f64::min).min(0.9);
-        let tracker = Tracker::new(dynamics, plan, &start, latent_std, u_max, Some(limits.max_step_change), config).map_err(|e| e.to_string())?;
+        let mut tracker = Tracker::new(dynamics, plan, &start, latent_std, u_max, Some(limits.max_step_change), config).map_err(|e| e.to_string())?;
+        if let Some((targets, rest)) = aim {
+            tracker.aim_at(&plan.evaluation, targets, rest).map_err(|e| e.to_string())?;
+        }
         Ok(Self { model, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats: LoopStats::default() })
     }
 
-    /// The telemetry frame after step `step` (uint8): the estimate advances and, when a
-    /// re-plan is due, the `amend` message to send. `now_ms` times the re-plan.
-    pub fn on_frame(&mut self, step: usize, frame: &[u8], now_ms: &dyn Fn() -> f64) -> Result<Option<String>, String> {
+    /// Re-plans through the rig's pressure controller (the `actuator.json` the plan was made
+    /// through), as `Tracker::through_actuator`.
+    pub fn through_actuator(&mut self, actuator: scr_core::actuator::ActuatorModel) -> Result<(), String> {
+        self.tracker.through_actuator(actuator).map_err(|e| e.to_string())
+    }
+
+    /// The telemetry frame after step `step` (uint8) and the measured pressures with it (bar):
+    /// the estimate advances and, when a re-plan is due, the `amend` message to send.
+    /// `now_ms` times the re-plan.
+    pub fn on_frame(&mut self, step: usize, frame: &[u8], measured: &[f64], now_ms: &dyn Fn() -> f64) -> Result<Option<String>, String> {
         let t0 = now_ms();
         let px: Vec<f32> = frame.iter().map(|&v| v as f32 / 255.0).collect();
         let y = encode(&self.model, &px)?;
@@ -81,6 +100,8 @@ impl PageLoop {
         if k > self.tracker.len() {
             return Ok(None);
         }
+        let p: Vec<f32> = measured.iter().map(|&v| v as f32).collect();
+        self.tracker.measured(k, &p).map_err(|e| e.to_string())?;
         self.tracker.observe(k, &y).map_err(|e| e.to_string())?;
         self.stats.disturbance = self.tracker.disturbance().iter().map(|d| d * d).sum::<f32>().sqrt();
         if !self.tracker.due(k) {
@@ -166,7 +187,7 @@ mod tests {
             measured: None,
         };
         let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
-        let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default()).unwrap();
+        let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
         let clock = std::cell::Cell::new(0.0);
         let now = || {
             clock.set(clock.get() + 1.0);
@@ -175,7 +196,7 @@ mod tests {
         let mut sent = Vec::new();
         for step in 0..t {
             let frame = vec![30u8; 1024];
-            if let Some(m) = lp.on_frame(step, &frame, &now).unwrap() {
+            if let Some(m) = lp.on_frame(step, &frame, &[0.2; 4], &now).unwrap() {
                 sent.push(m);
             }
         }
@@ -206,6 +227,6 @@ mod tests {
         assert_eq!(lp.stats.answered, 2);
         let line = lp.stats.describe();
         assert!(line.contains("1 amendments taken, 1 late") && line.contains("mean 1.0 ms") && line.contains("amend round trip"), "{line}");
-        assert!(lp.on_frame(0, &[0u8; 10], &now).unwrap_err().contains("10 pixels"));
+        assert!(lp.on_frame(0, &[0u8; 10], &[0.0; 4], &now).unwrap_err().contains("10 pixels"));
     }
 }

@@ -4,7 +4,7 @@
 
 use burn::prelude::*;
 use scr_core::control::targets::{target_from_drawing, target_from_observation};
-use scr_core::control::{ControlSettings, FlatDynamics, Plan, PlanRequest, make_plan};
+use scr_core::control::{ControlSettings, FlatDynamics, LatentTarget, Plan, PlanRequest, make_plan};
 use scr_core::model::LatentModel;
 use scr_core::model::params::tensor;
 use serde::{Deserialize, Serialize};
@@ -61,6 +61,13 @@ pub struct PlanOutcome {
     pub target_images: Vec<Vec<f32>>,
     /// The rest image (target `None` of the plan's evaluation pairs).
     pub rest_image: Vec<f32>,
+    /// The targets as the plan's model encoded them, then the rest (what the closed loop
+    /// aims at, `Tracker::aim_at`).
+    #[serde(default)]
+    pub latent_targets: Vec<LatentTarget>,
+    /// The rest as the plan's model encoded it.
+    #[serde(default)]
+    pub latent_rest: Option<LatentTarget>,
     /// Optimisation time, ms.
     pub millis: f64,
     /// The backend that decoded the preview.
@@ -173,6 +180,8 @@ pub fn run_job(
         preview: Vec::new(),
         target_images: job.targets.iter().map(|t| t.image.clone()).collect(),
         rest_image: job.rest_image.clone(),
+        latent_targets: request.targets,
+        latent_rest: Some(request.rest),
         millis,
         preview_backend: Backend::Cpu,
         preview_ms: (None, None),

@@ -1,8 +1,11 @@
 //! The closed-loop tracker (`control::mpc`): the observer's disturbance converges to a held
 //! offset as its gain says; on a robot that matches the model it leaves the plan alone; its
 //! amendments keep the rig's rate limit across the splice; on a robot that is not the model
-//! (weaker actuation) it ends nearer the target than the open-loop plan; bad settings and
-//! frames are refused by name.
+//! (weaker actuation) it ends nearer the target than the open-loop plan; aimed at the targets
+//! it reaches what the plan missed; told the measured pressures, a slow valve is no
+//! disturbance; re-planned through the identity actuator it is the plain loop, through a slow
+//! valve's model it follows the path better; bad settings, frames and pressures are refused by
+//! name.
 
 use burn::prelude::*;
 use scr_core::control::mpc::{Tracker, TrackerConfig};
@@ -251,4 +254,166 @@ fn bad_settings_and_frames_are_refused_by_name() {
     tr.observe(5, &vec![0.0; l]).unwrap();
     assert!(tr.observe(2, &vec![0.0; l]).unwrap_err().to_string().contains("step"), "frames come in order");
     assert!(tr.observe(21, &vec![0.0; l]).is_err(), "past the plan's end");
+}
+
+/// Runs a constant-pressure plan (0.2 bar) on a robot that is the model, closed loop with
+/// perfect frames, scored on every frame against the state that 0.4 bar holds; `aim` as
+/// [`TrackerConfig::aim`]. The latent error to that target over the last second.
+fn run_plan_that_misses(aim: f64) -> f64 {
+    let (_, f) = model("koopman");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let target = LatentTarget { z: z_of(&constant_plan(&f, &start, 0.4, 150), 150, l), z_dot: vec![0.0; l] };
+    let plan = constant_plan(&f, &start, 0.2, 300);
+    let rest = LatentTarget { z: vec![0.0; l], z_dot: vec![0.0; l] };
+    let config = TrackerConfig { aim, increment_weight: 1.0, ..TrackerConfig::default() };
+    let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
+    tr.aim_at(&plan.evaluation, std::slice::from_ref(&target), &rest).unwrap();
+    let mut robot = Rollout::new(f, 1, 4);
+    let mut s = start.clone();
+    let mut err = 0.0;
+    for k in 0..300 {
+        let u = tr.commands()[k * 4..(k + 1) * 4].to_vec();
+        s = robot.forward(&s, &u).to_vec();
+        tr.observe(k + 1, &s[..l]).unwrap();
+        if tr.due(k + 1) {
+            tr.replan().unwrap();
+        }
+        if k >= 250 {
+            err += s[..l].iter().zip(&target.z).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt() / 50.0;
+        }
+    }
+    err
+}
+
+#[test]
+fn aimed_at_the_targets_the_loop_reaches_what_the_plan_missed() {
+    // The plan's own path (0.2 bar) ends away from the target (0.4 bar's state): following it,
+    // the loop keeps the miss; aimed at the target, it reaches it.
+    let follow = run_plan_that_misses(0.0);
+    let aimed = run_plan_that_misses(1.0);
+    assert!(follow > 1e-2, "the plan misses the target ({follow})");
+    assert!(aimed < 0.2 * follow, "aimed {aimed} against following the plan {follow}");
+}
+
+#[test]
+fn aiming_at_targets_the_plan_does_not_score_is_refused() {
+    let (_, f) = model("von");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let plan = constant_plan(&f, &start, 0.3, 20);
+    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, TrackerConfig::default()).unwrap();
+    let rest = LatentTarget { z: vec![0.0; l], z_dot: vec![0.0; l] };
+    // The plan scores target 0: none given, or one of the wrong size.
+    assert!(tr.aim_at(&plan.evaluation, &[], &rest).unwrap_err().to_string().contains("targets"));
+    let short = LatentTarget { z: vec![0.0; 3], z_dot: vec![0.0; 3] };
+    assert!(tr.aim_at(&plan.evaluation, &[short], &rest).unwrap_err().to_string().contains("targets"));
+    let e = Tracker::new(FlatDynamics::from_model(&model("von").0).unwrap(), &plan, &start, 1.0, 0.9, None, TrackerConfig { aim: 1.5, ..TrackerConfig::default() }).unwrap_err();
+    assert!(e.to_string().contains("tracker.aim"), "{e}");
+}
+
+/// The disturbance the tracker learns on a robot that is the model but gets each command
+/// 4 steps late (a slow valve), with the observer told the measured pressures or not.
+fn disturbance_under_a_lagging_valve(told: bool) -> f32 {
+    let (_, f) = model("von");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let plan = constant_plan(&f, &start, 0.4, 60);
+    let config = TrackerConfig { disturbance_gain: 0.1, still_speed: f64::INFINITY, ..TrackerConfig::default() };
+    let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap();
+    let mut robot = Rollout::new(f, 1, 4);
+    let mut s = start.clone();
+    let valve = |k: usize| plan.pressures[k.saturating_sub(4)].clone();
+    for k in 0..40 {
+        // The pressure at frame k drives the step from k (as the model was trained).
+        if told {
+            tr.measured(k, &valve(k)).unwrap();
+        }
+        s = robot.forward(&s, &valve(k)).to_vec();
+        tr.observe(k + 1, &s[..l]).unwrap();
+    }
+    tr.disturbance().iter().map(|d| d * d).sum::<f32>().sqrt()
+}
+
+#[test]
+fn told_the_measured_pressures_the_observer_sees_a_slow_valve_as_no_disturbance() {
+    let told = disturbance_under_a_lagging_valve(true);
+    let blind = disturbance_under_a_lagging_valve(false);
+    assert!(blind > 1e-4, "driven by the commands, the valve's lag shows as a disturbance ({blind})");
+    assert!(told < 1e-3 * blind, "driven by the measured pressures, the model state is the robot's ({told}; blind {blind})");
+}
+
+#[test]
+fn bad_measured_pressures_are_refused_by_name() {
+    let (_, f) = model("von");
+    let start = vec![0.0; 2 * f.latent_dim];
+    let plan = constant_plan(&f, &start, 0.3, 20);
+    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, TrackerConfig::default()).unwrap();
+    assert!(tr.measured(0, &[0.1; 3]).unwrap_err().to_string().contains("measured pressure"));
+    assert!(tr.measured(0, &[f32::NAN; 4]).unwrap_err().to_string().contains("measured pressure"));
+    tr.measured(0, &[0.1; 4]).unwrap();
+}
+
+/// A slow valve: 2 steps of dead time, a 0.1 s lag.
+fn slow_valve() -> scr_core::actuator::ActuatorModel {
+    let mut a = scr_core::actuator::ActuatorModel::ideal(4, 0.02);
+    for c in &mut a.channels {
+        *c = scr_core::actuator::ChannelModel { dead_time_steps: 2, time_constant: 0.1, rise_rate: 5.0, fall_rate: 5.0, max_pressure: None, offset: 0.0 };
+    }
+    a
+}
+
+/// Tracks a step plan's latent path on a robot that is the model behind `valve`, told the
+/// measured pressures, re-planning through `through` (or treating commands as pressures);
+/// the RMS latent error to the plan's path over the run, and the amendments.
+fn track_behind_a_valve(valve: &scr_core::actuator::ActuatorModel, through: Option<scr_core::actuator::ActuatorModel>) -> (f64, Vec<Vec<f32>>) {
+    let (_, f) = model("koopman");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let plan = constant_plan(&f, &start, 0.4, 120);
+    let config = TrackerConfig { disturbance_gain: 0.0, increment_weight: 0.1, ..TrackerConfig::default() };
+    let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap();
+    if let Some(a) = through {
+        tr.through_actuator(a).unwrap();
+    }
+    let mut robot = Rollout::new(f, 1, 4);
+    let (mut s, mut chamber) = (start.clone(), [0.001f64; 4]);
+    let (mut err, mut amendments) = (0.0, Vec::new());
+    for k in 0..100 {
+        let p: Vec<f32> = chamber.iter().map(|&c| c as f32).collect();
+        tr.measured(k, &p).unwrap();
+        s = robot.forward(&s, &p).to_vec();
+        // The valve: the chamber after this step follows the command sent `dead` steps ago.
+        for (c, ch) in valve.channels.iter().enumerate() {
+            let u = tr.commands()[(k + 1).saturating_sub(ch.dead_time_steps) * 4 + c] as f64;
+            chamber[c] = ch.step(chamber[c], u, 0.02);
+        }
+        tr.observe(k + 1, &s[..l]).unwrap();
+        if tr.due(k + 1) && let Some(a) = tr.replan().unwrap() {
+            amendments.push(a.pressures.concat());
+        }
+        // Scored once the first re-plans act (step 5 + lead 3 + dead time 2).
+        if k >= 15 {
+            err += z_of(&plan, k + 1, l).iter().zip(&s[..l]).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>() / 85.0;
+        }
+    }
+    (err.sqrt(), amendments)
+}
+
+#[test]
+fn through_the_identity_actuator_the_re_plans_are_the_plain_ones() {
+    let ideal = scr_core::actuator::ActuatorModel::ideal(4, 0.02);
+    let (_, plain) = track_behind_a_valve(&ideal, None);
+    let (_, through) = track_behind_a_valve(&ideal, Some(ideal.clone()));
+    assert!(!plain.is_empty());
+    let worst = plain.iter().flatten().zip(through.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "amendments differ by up to {worst} bar");
+}
+
+#[test]
+fn through_the_valve_model_the_loop_follows_the_path_a_slow_valve_delays() {
+    let valve = slow_valve();
+    let (blind, _) = track_behind_a_valve(&valve, None);
+    let (aware, _) = track_behind_a_valve(&valve, Some(valve.clone()));
+    assert!(aware < 0.95 * blind, "through the valve model {aware:.4e}, treating commands as pressures {blind:.4e}");
 }

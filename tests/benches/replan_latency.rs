@@ -68,9 +68,10 @@ fn native(name: &str) -> anyhow::Result<(usize, f64, f64)> {
     let mut pressures = plan.pressures.clone();
     let mut ms = Vec::new();
     for k in 0..pressures.len() {
-        let frame = twin.observe().image;
+        let o = twin.observe();
         let t0 = Instant::now();
-        tracker.observe(k, &encode(&model, &frame)?)?;
+        tracker.measured(k, &o.measured.map(|p| p as f32))?;
+        tracker.observe(k, &encode(&model, &o.image)?)?;
         if tracker.due(k) {
             if let Some(a) = tracker.replan()? {
                 pressures.truncate(a.from_step);

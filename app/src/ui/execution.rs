@@ -62,7 +62,7 @@ impl Loop {
         let out = self.run.try_update_value(|lp| {
             let lp = lp.as_mut()?;
             let amend = match &msg {
-                scr_core::protocol::ServerMessage::Telemetry { step, frame: Some(f), .. } => lp.on_frame(*step, f, &browser::now_ms),
+                scr_core::protocol::ServerMessage::Telemetry { step, frame: Some(f), measured, .. } => lp.on_frame(*step, f, measured, &browser::now_ms),
                 other => {
                     lp.on_reply(other, &browser::now_ms);
                     Ok(None)
@@ -271,7 +271,13 @@ fn start_loop(sh: &Shared, p: &crate::planner::PlanOutcome, id: &str) -> Result<
     let limits = sh.run.session.with_untracked(|s| s.limits.clone()).ok_or("not connected to a rig")?;
     let bytes = sh.live.bytes.with_value(|b| b.get(&p.plan.model).cloned()).ok_or_else(|| format!("model `{}` is not loaded", p.plan.model))?;
     let model = scr_core::model::file::load_model(&bytes, &burn::prelude::Device::flex()).map_err(|e| e.to_string())?;
-    PageLoop::new(model, &p.plan, id, &p.rest_image, &limits, scr_core::control::mpc::TrackerConfig::default())
+    let aim = p.latent_rest.as_ref().map(|rest| (p.latent_targets.as_slice(), rest));
+    let mut lp = PageLoop::new(model, &p.plan, id, &p.rest_image, &limits, scr_core::control::mpc::TrackerConfig::default(), aim)?;
+    // A plan made through the controller model is tracked through it too.
+    if let Some(a) = p.inputs.as_ref().and_then(|job| job.actuator.clone()) {
+        lp.through_actuator(a)?;
+    }
+    Ok(lp)
 }
 
 /// The bridge to offer first: `?bridge=` (a bad one is said in `error`), else the page's own

@@ -74,8 +74,9 @@ struct TrackLoop<'a> {
 }
 
 impl Controller for TrackLoop<'_> {
-    fn frame(&mut self, k: usize, frame: &[u8]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>> {
+    fn frame(&mut self, k: usize, frame: &[u8], measured: &[f64]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>> {
         let t0 = Instant::now();
+        self.tracker.measured(k, &measured.iter().map(|&p| p as f32).collect::<Vec<f32>>())?;
         let c = self.model.config();
         let pixels: Vec<f32> = frame.iter().map(|&v| v as f32 / 255.0).collect();
         if pixels.len() != c.channels * c.resolution * c.resolution {
@@ -221,13 +222,13 @@ pub fn study_name(bridge: bool, closed: bool) -> &'static str {
 }
 
 /// A target as the planner and the scoring need it.
-struct Target {
-    image: Vec<f32>,
-    neighbours: Option<(Vec<f32>, Vec<f32>)>,
-    tip: Option<[f64; 2]>,
+pub struct Target {
+    pub image: Vec<f32>,
+    pub neighbours: Option<(Vec<f32>, Vec<f32>)>,
+    pub tip: Option<[f64; 2]>,
 }
 
-fn target_images(traj: &Trajectory, set: &TargetSet, model: &LatentModel) -> anyhow::Result<Vec<Target>> {
+pub fn target_images(traj: &Trajectory, set: &TargetSet, model: &LatentModel) -> anyhow::Result<Vec<Target>> {
     let c = model.config();
     let want = [c.channels, c.resolution, c.resolution];
     traj.design
@@ -302,15 +303,15 @@ pub fn cell(job: &Job, rig: &mut dyn Rig, common: &Common, closed: Option<&Track
 }
 
 /// A plan with what made it (the closed loop re-plans from the same request).
-struct Planned {
-    request: PlanRequest,
-    dynamics: FlatDynamics<f32>,
-    plan: Plan,
+pub struct Planned {
+    pub request: PlanRequest,
+    pub dynamics: FlatDynamics<f32>,
+    pub plan: Plan,
 }
 
 /// Encodes the targets and plans the trajectory with its preset, within the rig's limits
 /// (u_max capped at the rig's lowest channel limit, the rate limit projected).
-fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common) -> anyhow::Result<Planned> {
+pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common) -> anyhow::Result<Planned> {
     let device = Device::flex();
     let cfg = job.model.config();
     let mut settings = job.traj.design.settings().map_err(anyhow::Error::msg)?;
@@ -349,7 +350,7 @@ fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common) -> 
 }
 
 /// Runs the plan on the rig, open loop or with the tracker amending it.
-fn execute(
+pub fn execute(
     model: &LatentModel,
     planned: &Planned,
     id: &str,
@@ -363,7 +364,11 @@ fn execute(
     let start: Vec<f32> = request.rest.z.iter().chain(&request.rest.z_dot).copied().collect();
     let u_max = request.settings.optimiser.u_max;
     let max_step = Some(rig.limits().max_step_change);
-    let tracker = Tracker::new(planned.dynamics.clone(), plan, &start, request.latent_std, u_max, max_step, config.clone())?;
+    let mut tracker = Tracker::new(planned.dynamics.clone(), plan, &start, request.latent_std, u_max, max_step, config.clone())?;
+    tracker.aim_at(&plan.evaluation, &request.targets, &request.rest)?;
+    if let Some(actuator) = &request.actuator {
+        tracker.through_actuator(actuator.clone())?;
+    }
     let mut ctl = TrackLoop { model, tracker, replan_ms: Vec::new() };
     let (run, amends) = rig.run_closed(id, &plan.pressures, &mut ctl)?;
     let n = ctl.replan_ms.len();
@@ -374,7 +379,7 @@ fn execute(
 
 /// The run's score (the paper's rule) and the rest baseline: what staying at the run's first
 /// frame would have scored.
-fn score_run(plan: &Plan, targets: &[Target], images: &[Vec<f32>], rest_image: &[f32], run: &Run) -> anyhow::Result<(ControlScore, ControlScore)> {
+pub fn score_run(plan: &Plan, targets: &[Target], images: &[Vec<f32>], rest_image: &[f32], run: &Run) -> anyhow::Result<(ControlScore, ControlScore)> {
     let tips: Vec<Option<[f64; 2]>> = targets.iter().map(|t| t.tip).collect();
     let rest_frame: Vec<f32> = run.frames.first().map(|f| f.iter().map(|&v| v as f32 / 255.0).collect()).unwrap_or_else(|| rest_image.to_vec());
     let score = score_execution(

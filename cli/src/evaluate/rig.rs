@@ -31,9 +31,10 @@ pub struct Run {
 /// A closed-loop controller: sees each camera frame as it arrives and may answer with a new
 /// tail for the running plan.
 pub trait Controller {
-    /// The frame after step `k` (`k` = 0: before the first step); returns `(from_step, new
-    /// commands from there to the end)` to amend the plan, or `None`.
-    fn frame(&mut self, k: usize, frame: &[u8]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>>;
+    /// The frame after step `k` (`k` = 0: before the first step) and the measured pressures
+    /// at that frame (bar); returns `(from_step, new commands from there to the end)` to amend
+    /// the plan, or `None`.
+    fn frame(&mut self, k: usize, frame: &[u8], measured: &[f64]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>>;
 }
 
 /// How the amendments of a closed-loop run went.
@@ -96,7 +97,7 @@ impl Rig for TwinRig {
     fn run(&mut self, _plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
         struct OpenLoop;
         impl Controller for OpenLoop {
-            fn frame(&mut self, _: usize, _: &[u8]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>> {
+            fn frame(&mut self, _: usize, _: &[u8], _: &[f64]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>> {
                 Ok(None)
             }
         }
@@ -121,7 +122,7 @@ impl Rig for TwinRig {
         record(&mut twin, &mut run);
         let mut k = 0;
         while k < pressures.len() {
-            if let Some((from, tail)) = controller.frame(k, &run.frames[k])? {
+            if let Some((from, tail)) = controller.frame(k, &run.frames[k], &run.measured[k])? {
                 if from > k && from <= pressures.len() {
                     pressures.truncate(from);
                     pressures.extend(tail);
@@ -344,11 +345,11 @@ impl BridgeRig {
                 Err(e) => return Err(e),
             };
             match msg {
-                ServerMessage::Telemetry { step, frame: Some(frame), .. } => {
+                ServerMessage::Telemetry { step, frame: Some(frame), measured, .. } => {
                     started = true;
                     // Telemetry of step `step` carries the frame after it: the run's `step + 1`.
                     if let Some(c) = controller.as_deref_mut()
-                        && let Some((from_step, tail)) = c.frame(step + 1, &frame)?
+                        && let Some((from_step, tail)) = c.frame(step + 1, &frame, &measured)?
                     {
                         let pressures = tail.iter().map(|r| r.iter().map(|&v| v as f64).collect()).collect();
                         self.send(&ClientMessage::Amend { plan_id: id.clone(), from_step, pressures })?;

@@ -14,22 +14,28 @@
 //!
 //! Every [`TrackerConfig::every`] steps the controller re-plans the commands of the next
 //! [`TrackerConfig::horizon`] steps from the estimate, so that the model's path plus `d`
-//! follows the plan's predicted path (Adam on the same sigmoid parameterisation as the
-//! planner, warm-started from the commands it replaces, a fixed iteration budget). The new
+//! follows the reference (Adam on the same sigmoid parameterisation as the planner,
+//! warm-started from the commands it replaces, a fixed iteration budget). The reference is
+//! the plan's predicted path, except at the steps the run is scored on, where it is the
+//! targets themselves ([`Tracker::aim_at`]): the plan is the model's guess of how to reach
+//! them, and a robot that is not the model needs other commands to get there. The new
 //! commands start [`TrackerConfig::lead`] steps after the frame they answer, so the compute
 //! and the network never leave the rig without a setpoint; they are projected onto the rig's
 //! rate limit, across the splice too, and sent as the plan's new tail (`amend`). With a
-//! model that matches the robot, `e` stays near zero and the plan runs as planned.
+//! model that matches the robot and a plan that reaches its targets, `e` stays near zero and
+//! the plan runs as planned.
 
 use super::adam::{BoundedAdam, logit};
 use super::flat::FlatDynamics;
 use super::plan::{Plan, rate_limit};
 use super::rollout::Rollout;
 use super::ControlError;
+use crate::actuator::ActuatorModel;
+use crate::actuator::drive::{Driven, adjoint, drive};
 
 /// How the tracker estimates and re-plans.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct TrackerConfig {
     /// Re-plan every this many steps.
     pub every: usize,
@@ -61,6 +67,9 @@ pub struct TrackerConfig {
     pub velocity_weight: f64,
     /// Weight of squared command changes (bar per step), against the tracking error.
     pub increment_weight: f64,
+    /// How far the reference at the scored steps moves from the plan's predicted path to the
+    /// targets themselves ([`Tracker::aim_at`]; 0: follow the plan, 1: the targets).
+    pub aim: f64,
 }
 
 impl Default for TrackerConfig {
@@ -71,16 +80,21 @@ impl Default for TrackerConfig {
             horizon: 50,
             iterations: 40,
             learning_rate: 0.05,
-            // Measured on the twin (VON, setpoint and dynamic sets, default / payload /
-            // slow-controller twins; docs/planning.md, issue 17): correcting the model state from the
-            // camera made every case worse (1.2-2.3x the open-loop MSE at 0.2-1.0), the
-            // disturbance alone helped, most with these values (0.71-0.84x).
+            // Measured on the twin (VON, softer and slow-controller twins, issue 17;
+            // docs/planning.md): correcting the model state from the camera made every case
+            // worse (1.2-2.3x the open-loop MSE at 0.1-1.0), the output disturbance alone helped.
+            // Learned always: with the observer driven by the measured pressures
+            // (`Tracker::measured`) the innovation during motion is no longer the valve's lag,
+            // and gating it by stillness (still_speed 1.0) was worse on every dynamic set.
             state_gain: 0.0,
             velocity_gain: 0.0,
             disturbance_gain: 0.03,
-            still_speed: 1.0,
+            still_speed: f64::INFINITY,
             velocity_weight: 0.1,
             increment_weight: 10.0,
+            // Measured on the twin (issue 17): aiming at the targets took the VON's setpoint
+            // error on the softer twin from 0.90 to 0.64 of open loop (aim 0.5: 0.74).
+            aim: 1.0,
         }
     }
 }
@@ -98,7 +112,12 @@ impl TrackerConfig {
         if self.horizon == 0 {
             return bad("horizon", "must be at least 1 step".into());
         }
-        for (f, v) in [("state_gain", self.state_gain), ("velocity_gain", self.velocity_gain), ("disturbance_gain", self.disturbance_gain)] {
+        for (f, v) in [
+            ("state_gain", self.state_gain),
+            ("velocity_gain", self.velocity_gain),
+            ("disturbance_gain", self.disturbance_gain),
+            ("aim", self.aim),
+        ] {
             if !(0.0..=1.0).contains(&v) {
                 return bad(f, format!("{v} must be in [0, 1]"));
             }
@@ -146,6 +165,13 @@ pub struct Tracker {
     u_max: f32,
     max_step_change: Option<f64>,
     latent_std: f32,
+    /// The rig's measured pressures per frame, where given ([`Tracker::measured`]), `(T, m)`.
+    measured: Vec<f32>,
+    /// Which rows of `measured` were given.
+    known: Vec<bool>,
+    /// The rig's pressure controller ([`Tracker::through_actuator`]): re-plans drive the model
+    /// with the measured pressures it predicts for the commands.
+    actuator: Option<ActuatorModel>,
     /// The model state after the last observed step.
     x: Vec<f32>,
     /// The output disturbance.
@@ -188,6 +214,9 @@ impl Tracker {
             one: Rollout::new(dynamics.clone(), 1, m),
             commands: plan.pressures.iter().flatten().copied().collect(),
             reference: plan.latent.iter().flatten().copied().collect(),
+            measured: vec![0.0; plan.pressures.len() * m],
+            known: vec![false; plan.pressures.len()],
+            actuator: None,
             x: start.to_vec(),
             d: vec![0.0; l],
             step: 0,
@@ -199,6 +228,53 @@ impl Tracker {
             config,
             dynamics,
         })
+    }
+
+    /// Re-plans through the rig's pressure controller (`scr identify-actuator`): the commands
+    /// are optimised so that the measured pressures the actuator model predicts for them, which
+    /// is what the model needs, follow the reference. Without it a re-plan treats the commands
+    /// as the measured pressures, and a slow valve makes the loop push too late and too hard.
+    pub fn through_actuator(&mut self, actuator: ActuatorModel) -> Result<(), ControlError> {
+        actuator
+            .validate(self.m)
+            .map_err(|e| ControlError::Invalid { field: "actuator".into(), why: e.to_string() })?;
+        self.actuator = Some(actuator);
+        Ok(())
+    }
+
+    /// Aims the reference at what the run is scored on: at each scored step `j` of the plan
+    /// (`evaluation`, `(j, k)`: the frame after step `j` against target `k`, `None` the rest),
+    /// the reference moves [`TrackerConfig::aim`] of the way from the plan's predicted state to
+    /// the target's latent. The plan is the model's best path; where the robot is not the
+    /// model, following it reproduces the model's error, while the targets are what the camera
+    /// should see (through the disturbance `d`, the loop then drives the encoded frames to them).
+    pub fn aim_at(&mut self, evaluation: &[(usize, Option<usize>)], targets: &[super::LatentTarget], rest: &super::LatentTarget) -> Result<(), ControlError> {
+        let (l, n) = (self.l, 2 * self.l);
+        let bad = |why: String| ControlError::Invalid { field: "targets".into(), why };
+        // All checked before any is applied, so a refusal leaves the reference as it was.
+        let chosen = evaluation
+            .iter()
+            .map(|&(j, k)| {
+                let target = match k {
+                    Some(k) => targets.get(k).ok_or_else(|| bad(format!("the plan scores target {k}, {} given", targets.len())))?,
+                    None => rest,
+                };
+                if target.z.len() != l || target.z_dot.len() != l {
+                    return Err(bad(format!("a target latent of {} values, the model has {l}", target.z.len())));
+                }
+                Ok((j, target))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let w = self.config.aim as f32;
+        for (j, target) in chosen {
+            // The state after step j is the plan's latent[j - 1]; frame 0 is never re-planned.
+            let Some(r) = j.checked_sub(1).and_then(|i| self.reference.get_mut(i * n..(i + 1) * n)) else { continue };
+            for i in 0..l {
+                r[i] += w * (target.z[i] - r[i]);
+                r[l + i] += w * (target.z_dot[i] - r[l + i]);
+            }
+        }
+        Ok(())
     }
 
     /// The plan's length, steps.
@@ -227,6 +303,21 @@ impl Tracker {
         &self.d
     }
 
+    /// The rig's measured pressure at frame `k` (bar, one per channel): the observer drives the
+    /// model's step from `k` with it rather than with the command, as the model was trained
+    /// (row `i` of a recording, its measured pressure, drives the step from frame `i`). The
+    /// pressure controller's lag then shows in the model state, not as an innovation.
+    pub fn measured(&mut self, k: usize, p: &[f32]) -> Result<(), ControlError> {
+        if p.len() != self.m || p.iter().any(|v| !v.is_finite()) {
+            return Err(ControlError::Invalid { field: "measured pressure".into(), why: format!("needs {} finite values", self.m) });
+        }
+        if k < self.known.len() {
+            self.measured[k * self.m..(k + 1) * self.m].copy_from_slice(p);
+            self.known[k] = true;
+        }
+        Ok(())
+    }
+
     /// Takes the encoded frame after step `k` (`y`: the encoder mean, L values): the state
     /// estimate advances to `k` under the commands sent and is corrected by the camera.
     /// Frames must come in order; a skipped frame is predicted through.
@@ -239,7 +330,8 @@ impl Tracker {
         }
         while self.step < k {
             let t = self.step;
-            let u = self.commands[t * self.m..(t + 1) * self.m].to_vec();
+            let inputs = if self.known[t] { &self.measured } else { &self.commands };
+            let u = inputs[t * self.m..(t + 1) * self.m].to_vec();
             self.x = self.one.forward(&self.x, &u).to_vec();
             self.step += 1;
         }
@@ -296,9 +388,11 @@ impl Tracker {
         let prev = if a > 0 { self.commands[(a - 1) * m..a * m].to_vec() } else { u[..m].to_vec() };
         let mut first = f64::NAN;
         let mut cost = f64::NAN;
+        let mut g_in = vec![0.0f32; window * m];
         for it in 0..=self.config.iterations {
             adam.pressures(&mut u[fixed..]);
-            let states = rollout.forward(&self.x, &u).to_vec();
+            let (inputs, driven) = self.window_inputs(k, &u);
+            let states = rollout.forward(&self.x, &inputs).to_vec();
             let (c, g_inc) = self.window_cost(&states, &u, k, fixed, &prev, &mut g_s);
             if !c.is_finite() {
                 return Err(ControlError::Diverged { iteration: it });
@@ -310,7 +404,8 @@ impl Tracker {
             if it == self.config.iterations {
                 break;
             }
-            rollout.backward(&g_s, &mut g_u);
+            rollout.backward(&g_s, &mut g_in);
+            self.input_gradient(k, &driven, &mut g_in, &mut g_u);
             adam.step(self.config.learning_rate, |i| g_u[fixed + i] as f64 + g_inc[i]);
         }
         self.commands[a * m..(a + free) * m].copy_from_slice(&u[fixed..]);
@@ -322,6 +417,55 @@ impl Tracker {
         }
         let pressures = self.commands[a * m..].chunks(m).map(<[f32]>::to_vec).collect();
         Ok(Some(Amendment { from_step: a, pressures, at_step: k, cost: (first, cost) }))
+    }
+
+    /// The model's inputs over a window of commands `u` from step `k` (`(window, m)`): the
+    /// measured pressure where the rig told it (the first row), then the commands, or with an
+    /// actuator model the measured pressures it predicts for them. The controller's dead time
+    /// reaches back before `k`, so the actuator model runs from `dead` steps earlier, from the
+    /// measured pressure there, over the commands sent since; returns that pass (smooth, for
+    /// the gradient) and where it starts.
+    fn window_inputs(&self, k: usize, u: &[f32]) -> (Vec<f32>, Option<(Driven, usize)>) {
+        let m = self.m;
+        let known = |t: usize| self.known.get(t).copied().unwrap_or(false);
+        let mut driven = None;
+        let mut inputs = match &self.actuator {
+            None => u.to_vec(),
+            Some(act) => {
+                let dead = act.channels.iter().map(|c| c.dead_time_steps).max().unwrap_or(0);
+                let s0 = k.saturating_sub(dead);
+                let mut ext = self.commands[s0 * m..k * m].to_vec();
+                ext.extend_from_slice(u);
+                let source = if known(s0) { &self.measured } else { &self.commands };
+                let d = drive(act, &ext, &source[s0 * m..(s0 + 1) * m], true);
+                let inputs = d.measured[(k - s0) * m..].to_vec();
+                driven = Some((d, s0));
+                inputs
+            }
+        };
+        if known(k) {
+            inputs[..m].copy_from_slice(&self.measured[k * m..(k + 1) * m]);
+        }
+        (inputs, driven)
+    }
+
+    /// The gradient with respect to the window's commands (`g_u`) from the one with respect
+    /// to the model's inputs (`g_in`, [`Tracker::window_inputs`]): the same without an
+    /// actuator model, else through its adjoint. The first row is fixed either way.
+    fn input_gradient(&self, k: usize, driven: &Option<(Driven, usize)>, g_in: &mut [f32], g_u: &mut [f32]) {
+        let m = self.m;
+        g_in[..m].fill(0.0);
+        match (&self.actuator, driven) {
+            (Some(act), Some((d, s0))) => {
+                let pad = (k - s0) * m;
+                let mut g_meas = vec![0.0f32; pad + g_in.len()];
+                g_meas[pad..].copy_from_slice(g_in);
+                let mut g_ext = vec![0.0f32; g_meas.len()];
+                adjoint(act, d, &g_meas, m, &mut g_ext);
+                g_u.copy_from_slice(&g_ext[pad..]);
+            }
+            _ => g_u.copy_from_slice(g_in),
+        }
     }
 
     /// The tracking cost of a window's states (after steps `k+1..`) against the reference

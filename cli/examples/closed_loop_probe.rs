@@ -1,0 +1,91 @@
+//! Where the control score's error lies, per trajectory of one target set on the twin
+//! in-process: the open-loop plan, the closed loop (the tracker's defaults, or the TOML file in
+//! `$TRACKER`; `$ACTUATOR` plans and tracks through an `actuator.json`), and an oracle that
+//! steps each target's recorded pressures (meaningful for sets of recorded frames,
+//! `setpoint_normal`). Each as the paper's score, and "late half": the second half of each
+//! target's run of scored frames (where a setpoint has settled, so the transient after a step
+//! is left out).
+//!
+//! ```sh
+//! cargo run --release -p scr-cli --example closed_loop_probe -- \
+//!     static/models/von.scrmodel static/targets/setpoint_normal.json [static/twin/softer.toml]
+//! ```
+//!
+//! Issue 17's finding (docs/planning.md): on the default twin the oracle scores about what the
+//! plan does (6.3e-3 against 6.9e-3, VON, setpoint_normal): most of the setpoint score is the
+//! robot's own settling after each step, which no controller of the pressures removes.
+use scr_cli::evaluate::{self, control, rig::{Rig, TwinRig}};
+use scr_core::library::EntryKind;
+use scr_core::twin::TwinConfig;
+use scr_core::evaluation::score::frame_mse;
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let (Some(model_path), Some(set_path)) = (args.get(1).map(std::path::PathBuf::from), args.get(2).map(std::path::PathBuf::from)) else {
+        anyhow::bail!("usage: closed_loop_probe MODEL.scrmodel TARGETS.json [TWIN.toml]");
+    };
+    let twin_cfg = match args.get(3) { Some(p) => TwinConfig::from_toml(&std::fs::read_to_string(p)?)?, None => TwinConfig::default() };
+    let models = evaluate::load_models(&[model_path])?;
+    let sets = evaluate::load_sets(&[set_path])?;
+    let m = &models[0];
+    let model = m.model.as_ref().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let set = &sets[0];
+    #[derive(clap::Parser)]
+    struct W { #[command(flatten)] c: evaluate::Common }
+    let mut cargs = vec!["x".to_string(), "--models".into(), "x".into(), "--out".into(), "/tmp/probe".into()];
+    if let Ok(a) = std::env::var("ACTUATOR") { cargs.push("--actuator".into()); cargs.push(a); }
+    let common = <W as clap::Parser>::parse_from(cargs).c;
+    let rest = common.rest_image()?;
+    let mut rig = TwinRig::new(twin_cfg, 0);
+    let (mut so, mut sor, mut n) = (0.0, 0.0, 0);
+    let (mut sc, mut lo, mut lc, mut lor) = (0.0, 0.0, 0.0, 0.0);
+    for traj in &set.library.trajectories {
+        let job = control::Job { model, name: &m.name, set, traj, rest_image: &rest };
+        let targets = control::target_images(traj, set, model)?;
+        let planned = control::plan_job(&job, &targets, &rig.limits(), &common)?;
+        let plan = &planned.plan;
+        let run = rig.run("p", &plan.pressures)?;
+        let tcfg = evaluate::tracker_config(std::env::var("TRACKER").ok().as_deref().map(std::path::Path::new))?;
+        let (crun, _) = control::execute(model, &planned, "c", &mut rig, Some(&tcfg))?;
+        let cper: Vec<f64> = plan.evaluation.iter().map(|&(j, k)| frame_mse(&crun.frames[j], k.map(|k| targets[k].image.as_slice()).unwrap_or(&rest))).collect();
+        let per: Vec<f64> = plan.evaluation.iter().map(|&(j, k)| frame_mse(&run.frames[j], k.map(|k| targets[k].image.as_slice()).unwrap_or(&rest))).collect();
+        // oracle: each step commands the pressure of the target the next frame is scored on.
+        let press: Vec<Vec<f32>> = traj.design.items.iter().map(|it| match &set.library.get(it.entry).unwrap().kind { EntryKind::Observation { pressures, .. } => pressures.clone(), _ => vec![0.0; 4] }).collect();
+        let t_len = plan.pressures.len();
+        let mut who: Vec<Option<usize>> = vec![None; t_len + 1];
+        for &(j, k) in &plan.evaluation { who[j] = k; }
+        // fill: a step without a scored frame takes the next scored target (segments start before scoring)
+        let mut oracle = vec![vec![0.0f32; 4]; t_len];
+        let mut next: Option<usize> = None;
+        for t in (0..t_len).rev() { if plan.evaluation.iter().any(|&(j, _)| j == t + 1) { next = who[t + 1]; } oracle[t] = next.map(|k| press[k].clone()).unwrap_or(vec![0.0; 4]); }
+        let orun = rig.run("o", &oracle)?;
+        let oper: Vec<f64> = plan.evaluation.iter().map(|&(j, k)| frame_mse(&orun.frames[j], k.map(|k| targets[k].image.as_slice()).unwrap_or(&rest))).collect();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        // steady part: last half of each segment
+        let ev = plan.evaluation.clone();
+        let late = move |v: &[f64]| {
+            // last half of each run of pairs scored against the same target
+            let mut out = Vec::new();
+            let mut i = 0;
+            while i < ev.len() {
+                let mut e = i;
+                while e < ev.len() && ev[e].1 == ev[i].1 { e += 1; }
+                let h = i + (e - i) / 2;
+                out.extend_from_slice(&v[h..e]);
+                i = e;
+            }
+            out.iter().sum::<f64>() / out.len() as f64
+        };
+        println!("{}: T {} scored {} | plan {:.2e} (late half {:.2e}) | closed {:.2e} (late {:.2e}) | oracle {:.2e} (late half {:.2e})", traj.name, t_len, per.len(), mean(&per), late(&per), mean(&cper), late(&cper), mean(&oper), late(&oper));
+        sc += mean(&cper); lo += late(&per); lc += late(&cper); lor += late(&oper);
+        so += mean(&per); sor += mean(&oper); n += 1;
+        if traj.name.ends_with("_1") {
+            let s: Vec<String> = per.iter().step_by(10).map(|v| format!("{:.1}", v * 1e3)).collect();
+            let o: Vec<String> = oper.iter().step_by(10).map(|v| format!("{:.1}", v * 1e3)).collect();
+            println!("  plan per-frame x1e3 every 10: {}\n  oracle: {}", s.join(" "), o.join(" "));
+        }
+    }
+    let n = n as f64;
+    println!("mean plan {:.3e} closed {:.3e} oracle {:.3e} | late: plan {:.3e} closed {:.3e} oracle {:.3e}", so / n, sc / n, sor / n, lo / n, lc / n, lor / n);
+    Ok(())
+}

@@ -2,8 +2,9 @@
 # Issue 17, item 5: closed-loop re-planning from the camera, measured on the twin. For the VON
 # and Koopman+ABCD on the default twin and three variants (a tip payload, 20 % softer, a
 # controller twice as slow): the control evaluation open loop, closed loop
-# (`--closed-loop`, the tracker's defaults or TRACKER=file.toml) and actuator-aware open loop
-# (the variant's controller identified from the twin, `--actuator`). Cells, CSVs and
+# (`--closed-loop`, the tracker's defaults or TRACKER=file.toml), actuator-aware open loop
+# (the variant's controller identified from the twin, `--actuator`) and closed loop through
+# that controller (`--closed-loop --actuator`: planned and re-planned through it). Cells, CSVs and
 # report.md (with the closed-against-open table) go to report/closed_loop/<variant>/ and
 # .../<variant>_aware/; a rerun resumes. Prints the mean image MSE per model of each.
 # Usage: bench/closed_loop_study.sh [VARIANT...]   (default: default payload softer slow_controller)
@@ -24,15 +25,17 @@ for v in "${variants[@]}"; do
   "$scr" evaluate control --models "${models[@]}" --out "$out/$v" "${cfg[@]}"
   "$scr" evaluate control --models "${models[@]}" --out "$out/$v" "${cfg[@]}" --closed-loop "${tracker[@]}"
   "$scr" evaluate control --models "${models[@]}" --out "$out/${v}_aware" "${cfg[@]}" --actuator "$out/$v.actuator.json"
+  "$scr" evaluate control --models "${models[@]}" --out "$out/${v}_aware" "${cfg[@]}" --actuator "$out/$v.actuator.json" --closed-loop "${tracker[@]}"
 done
 mean() {  # mean image MSE per model of a control CSV
   awk -F, 'FNR > 1 && $4 == "ok" { s[$1] += $5; n[$1]++ } END { for (m in s) printf "%s %.3e\n", m, s[m] / n[m] }' "$1" | sort
 }
 {
-  echo "| twin | model | open loop | closed loop | closed / open | actuator-aware open loop | aware / open |"
-  echo "|---|---|---|---|---|---|---|"
+  echo "| twin | model | open loop | closed loop | closed / open | actuator-aware open loop | aware / open | aware closed loop | aware closed / open |"
+  echo "|---|---|---|---|---|---|---|---|---|"
   for v in "${variants[@]}"; do
     join <(mean "$out/$v/control.csv") <(mean "$out/$v/control_closed.csv") | join - <(mean "$out/${v}_aware/control.csv") |
-      awk -v v="$v" '{ printf "| %s | %s | %s | %s | %.2f | %s | %.2f |\n", v, $1, $2, $3, $3 / $2, $4, $4 / $2 }'
+      join - <(mean "$out/${v}_aware/control_closed.csv") |
+      awk -v v="$v" '{ printf "| %s | %s | %s | %s | %.2f | %s | %.2f | %s | %.2f |\n", v, $1, $2, $3, $3 / $2, $4, $4 / $2, $5, $5 / $2 }'
   done
 } | tee "$out/summary.md"

@@ -45,7 +45,7 @@ fn main() -> anyhow::Result<()> {
         let planned = control::plan_job(&job, &targets, &rig.limits(), &common)?;
         let plan = &planned.plan;
         let run = rig.run("p", &plan.pressures)?;
-        let tcfg = evaluate::tracker_config(std::env::var("TRACKER").ok().as_deref().map(std::path::Path::new))?;
+        let tcfg = evaluate::tracker_config(std::env::var("TRACKER").ok().filter(|s| !s.is_empty()).as_deref().map(std::path::Path::new))?;
         let (crun, _) = control::execute(model, &planned, "c", &mut rig, Some(&tcfg))?;
         let cper: Vec<f64> = plan.evaluation.iter().map(|&(j, k)| frame_mse(&crun.frames[j], k.map(|k| targets[k].image.as_slice()).unwrap_or(&rest))).collect();
         let per: Vec<f64> = plan.evaluation.iter().map(|&(j, k)| frame_mse(&run.frames[j], k.map(|k| targets[k].image.as_slice()).unwrap_or(&rest))).collect();

@@ -4,7 +4,9 @@
 //! steps each target's recorded pressures (meaningful for sets of recorded frames,
 //! `setpoint_normal`). Each as the paper's score, and "late half": the second half of each
 //! target's run of scored frames (where a setpoint has settled, so the transient after a step
-//! is left out).
+//! is left out). With `$PREDICTED` set, also the score the model predicts for its plan (its
+//! decoded latent at the scored steps against the targets): where the run scores much worse,
+//! the model is wrong about the motion, not the optimiser about the model.
 //!
 //! ```sh
 //! cargo run --release -p scr-cli --example closed_loop_probe -- \
@@ -45,6 +47,24 @@ fn main() -> anyhow::Result<()> {
         let planned = control::plan_job(&job, &targets, &rig.limits(), &common)?;
         let plan = &planned.plan;
         let run = rig.run("p", &plan.pressures)?;
+        // What the model predicts the score to be: its decoded latent at each scored step.
+        let predicted = {
+            use burn::prelude::*;
+            let l = model.config().latent_dim;
+            let steps: Vec<usize> = plan.evaluation.iter().map(|&(j, _)| j).collect();
+            let z: Vec<f32> = steps.iter().flat_map(|&j| plan.latent[j.max(1) - 1][..l].to_vec()).collect();
+            let img = model.decode(scr_core::model::params::tensor(z, [steps.len(), l], &Device::flex()));
+            let px = img.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
+            let side = px.len() / steps.len().max(1);
+            let mse: f64 = plan.evaluation.iter().enumerate().map(|(i, &(_, k))| {
+                let t = k.map(|k| targets[k].image.as_slice()).unwrap_or(&rest);
+                px[i * side..(i + 1) * side].iter().zip(t).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>() / side as f64
+            }).sum::<f64>() / plan.evaluation.len() as f64;
+            mse
+        };
+        if std::env::var_os("PREDICTED").is_some() {
+            println!("  {}: the model predicts {predicted:.2e} (its decoded latent at the scored steps)", traj.name);
+        }
         let tcfg = evaluate::tracker_config(std::env::var("TRACKER").ok().filter(|s| !s.is_empty()).as_deref().map(std::path::Path::new))?;
         let (crun, _) = control::execute(model, &planned, "c", &mut rig, Some(&tcfg))?;
         let cper: Vec<f64> = plan.evaluation.iter().map(|&(j, k)| frame_mse(&crun.frames[j], k.map(|k| targets[k].image.as_slice()).unwrap_or(&rest))).collect();

@@ -6,7 +6,8 @@
 # 50 Hz stream), from an empty folder, then prints per model and trajectory type: re-plans,
 # the mean and worst time of one re-plan (encode the camera frame, update the estimate,
 # optimise the next 50 steps' commands), that worst time against the 20 ms step, and the
-# amendments applied, late or refused.
+# amendments applied, late or refused. With ACTUATOR=actuator.json the plans are made and
+# re-planned through that pressure-controller model (`--actuator`).
 # Usage: bench/replan_latency.sh [OUT_DIR]   (default: a temporary folder)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,10 +16,11 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
 scr="${SCR:-$CARGO_TARGET_DIR/release/scr}"
 out="${1:-$(mktemp -d)}"
 bridge=(); [ -z "${BRIDGE:-}" ] || bridge=(--bridge "$BRIDGE")
+actuator=(); [ -z "${ACTUATOR:-}" ] || actuator=(--actuator "$ACTUATOR")
 echo "machine: $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg); output in $out"
 start=$(date +%s)
 "$scr" evaluate control --models static/models/von.scrmodel static/models/koopman_abcd.scrmodel \
-  --out "$out" --closed-loop "${bridge[@]}" >/dev/null
+  --out "$out" --closed-loop "${bridge[@]}" "${actuator[@]}" >/dev/null
 echo "wall time $(( $(date +%s) - start )) s"
 dir="$out/cells/control_closed"; [ -z "${BRIDGE:-}" ] || dir="$out/cells/control_bridge_closed"
 python3 - "$dir" <<'PY'

@@ -7,7 +7,7 @@
 # that controller (`--closed-loop --actuator`: planned and re-planned through it). Cells, CSVs and
 # report.md (with the closed-against-open table) go to report/closed_loop/<variant>/ and
 # .../<variant>_aware/; a rerun resumes. Prints the mean image MSE per model of each.
-# Usage: bench/closed_loop_study.sh [VARIANT...]   (default: default payload softer slow_controller)
+# Usage: bench/closed_loop_study.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
@@ -15,7 +15,7 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
 scr="${SCR:-$CARGO_TARGET_DIR/release/scr}"
 out=report/closed_loop
 mkdir -p "$out"
-variants=("$@"); [ ${#variants[@]} -gt 0 ] || variants=(default payload softer slow_controller)
+variants=("$@"); [ ${#variants[@]} -gt 0 ] || variants=(default payload softer slow_controller stiffer_weaker)
 models=(static/models/von.scrmodel static/models/koopman_abcd.scrmodel)
 tracker=(); [ -z "${TRACKER:-}" ] || tracker=(--tracker "$TRACKER")
 for v in "${variants[@]}"; do

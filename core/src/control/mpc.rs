@@ -6,9 +6,11 @@
 //! path it predicts. While it runs, every frame is encoded (the encoder mean) and fed to an
 //! observer of the model's state with an output disturbance, the textbook offset-free form:
 //!
-//! * `x` is the model's own state `[z, z_dot]`, predicted each step from the command sent;
+//! * `x` is the model's own state `[z, z_dot]`, predicted each step from the measured pressure the
+//!   rig reported with the frame ([`Tracker::measured`], as the model was trained), or from
+//!   the command sent where none was;
 //! * `d` is what the camera sees beyond it (`y = z + d`): a payload or a softer tube shows as a
-//!   lasting offset in the latent, a slow valve as a lag;
+//!   lasting offset in the latent (a slow valve does not: the measured pressures carry it);
 //! * with the innovation `e = y - (z + d)`, the state takes `state_gain * e` (and its velocity
 //!   the change of that correction) and the disturbance `disturbance_gain * e`.
 //!
@@ -319,7 +321,8 @@ impl Tracker {
     }
 
     /// Takes the encoded frame after step `k` (`y`: the encoder mean, L values): the state
-    /// estimate advances to `k` under the commands sent and is corrected by the camera.
+    /// estimate advances to `k` under the measured pressures (or, where the rig did not report
+    /// them, the commands sent) and is corrected by the camera.
     /// Frames must come in order; a skipped frame is predicted through.
     pub fn observe(&mut self, k: usize, y: &[f32]) -> Result<(), ControlError> {
         if y.len() != self.l || y.iter().any(|v| !v.is_finite()) {

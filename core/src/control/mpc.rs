@@ -83,12 +83,14 @@ impl Default for TrackerConfig {
             iterations: 40,
             learning_rate: 0.05,
             // Measured on the twin (VON, softer and slow-controller twins, issue 17;
-            // docs/planning.md): correcting the model state from the camera made every case
-            // worse (1.2-2.3x the open-loop MSE at 0.1-1.0), the output disturbance alone helped.
-            // Learned always: with the observer driven by the measured pressures
-            // (`Tracker::measured`) the innovation during motion is no longer the valve's lag,
-            // and gating it by stillness (still_speed 1.0) was worse on every dynamic set.
-            state_gain: 0.0,
+            // docs/planning.md): correcting the model state from the camera by 0.1-1.0 of the
+            // innovation made every case worse (up to 2.3x the open-loop MSE); 0.01-0.05 helps
+            // a little (0.03: 0.02-0.07 of open loop off the mean on every twin); the output
+            // disturbance does most. Learned always: with the observer driven by the measured
+            // pressures (`Tracker::measured`) the innovation during motion is no longer the
+            // valve's lag, and gating it by stillness (still_speed 1.0) was worse on every
+            // dynamic set.
+            state_gain: 0.03,
             velocity_gain: 0.0,
             disturbance_gain: 0.03,
             still_speed: f64::INFINITY,

@@ -162,18 +162,15 @@ mod tests {
     use scr_core::model::ModelConfig;
     use scr_core::protocol::{decode_client, ClientMessage};
 
-    #[test]
-    fn frames_drive_re_plans_that_become_amend_messages() {
-        let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 2, &Device::flex()).unwrap();
-        let rest_image = vec![0.1f32; 1024];
-        let z0 = encode(&model, &rest_image).unwrap();
+    /// A `t`-step plan holding 0.2 bar from the encoded rest image, with the model's path.
+    fn hold_plan(model: &LatentModel, rest_image: &[f32], t: usize) -> Plan {
+        let z0 = encode(model, rest_image).unwrap();
         let l = z0.len();
         let start: Vec<f32> = z0.iter().copied().chain(vec![0.0; l]).collect();
-        let f = scr_core::control::FlatDynamics::<f32>::from_model(&model).unwrap();
-        let t = 40;
+        let f = scr_core::control::FlatDynamics::<f32>::from_model(model).unwrap();
         let u: Vec<f32> = (0..t).flat_map(|k| [if k == 0 { 0.001 } else { 0.2 }; 4]).collect();
         let states = Rollout::new(f, t, 4).forward(&start, &u).to_vec();
-        let plan = Plan {
+        Plan {
             version: PLAN_VERSION,
             model: "von".into(),
             preset: "setpoint_normal".into(),
@@ -185,7 +182,15 @@ mod tests {
             evaluation: vec![],
             rate_limited_steps: 0,
             measured: None,
-        };
+        }
+    }
+
+    #[test]
+    fn frames_drive_re_plans_that_become_amend_messages() {
+        let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 2, &Device::flex()).unwrap();
+        let rest_image = vec![0.1f32; 1024];
+        let t = 40;
+        let plan = hold_plan(&model, &rest_image, t);
         let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
         let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
         let clock = std::cell::Cell::new(0.0);
@@ -228,5 +233,28 @@ mod tests {
         let line = lp.stats.describe();
         assert!(line.contains("1 amendments taken, 1 late") && line.contains("mean 1.0 ms") && line.contains("amend round trip"), "{line}");
         assert!(lp.on_frame(0, &[0u8; 10], &[0.0; 4], &now).unwrap_err().contains("10 pixels"));
+    }
+
+    #[test]
+    fn the_targets_and_the_controller_model_it_is_given_are_checked() {
+        let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 2, &Device::flex()).unwrap();
+        let rest_image = vec![0.1f32; 1024];
+        let mut plan = hold_plan(&model, &rest_image, 40);
+        plan.evaluation = (2..=40).map(|j| (j, Some(0))).collect();
+        let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
+        let l = plan.latent[0].len() / 2;
+        let rest = LatentTarget { z: vec![0.0; l], z_dot: vec![0.0; l] };
+        // The plan scores target 0: aiming with none is refused by name.
+        let e = PageLoop::new(model.clone(), &plan, "p1", &rest_image, &limits, TrackerConfig::default(), Some((&[], &rest))).err().unwrap();
+        assert!(e.contains("targets"), "{e}");
+        let targets = [rest.clone()];
+        let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), Some((&targets, &rest))).unwrap();
+        let e = lp.through_actuator(scr_core::actuator::ActuatorModel::ideal(3, 0.02)).unwrap_err();
+        assert!(e.contains("actuator"), "{e}");
+        lp.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
+        let now = || 0.0;
+        let sent = (0..40).filter_map(|step| lp.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap()).count();
+        assert_eq!(sent, lp.stats.replans);
+        assert!(sent > 0, "re-plans through the controller model become amendments");
     }
 }

@@ -128,7 +128,7 @@ pub struct ControlArgs {
     #[arg(long)]
     closed_loop: bool,
     /// The closed loop's settings (TOML, fields of `TrackerConfig`; missing ones keep their
-    /// defaults: every = 5, lead = 3, horizon = 50, iterations = 40, disturbance_gain = 0.03, still_speed = inf, increment_weight = 10, aim = 1 (the scored steps aim at the targets, 0: follow the plan), ...).
+    /// defaults: every = 5, lead = 3, horizon = 50, iterations = 40, state_gain = 0.03, disturbance_gain = 0.03, still_speed = inf, increment_weight = 10, aim = 1 (the scored steps aim at the targets, 0: follow the plan), ...).
     #[arg(long, requires = "closed_loop")]
     tracker: Option<PathBuf>,
 }

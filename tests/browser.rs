@@ -420,6 +420,60 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Issue 16 and 17 in the page, end to end: a bridge started with its rig's controller model
+/// (`scr-bridge --actuator`) sends it in the welcome; the page says it plans through it, the
+/// plan's pressure plot carries the predicted measured pressures beside the commands, and the
+/// closed loop re-plans through the same model, says so, and the bridge takes its amendments.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Result<()> {
+    let _one = ONE_BROWSER.lock().await;
+    // The twin's controller as `scr identify-actuator` finds it (20 ms dead time, 80 ms lag,
+    // 1.5 bar/s both ways, 1 mbar sensor offset; core/src/twin/pressure.rs).
+    let mut actuator = scr_core::actuator::ActuatorModel::ideal(4, 0.02);
+    for c in &mut actuator.channels {
+        (c.dead_time_steps, c.time_constant, c.rise_rate, c.fall_rate, c.offset) = (1, 0.08, 1.5, 1.5, 0.001);
+    }
+    actuator.source = "twin controller".into();
+    let lab = Lab::start(|cfg| cfg.actuator = Some(actuator)).await?;
+    let b = Browser::start(&[]).await?;
+    open(&b, &lab.url()).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
+    let status = b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.contains("rig's model")).await?;
+    assert_eq!(status, "planning through the rig's model (twin controller)");
+    b.click("save-von").await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    select(&b, "plan-model", "von").await?;
+    b.click("plan-start").await?;
+    b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    // Hovering the plan's pressure plot reads the commands and the pressures the controller
+    // model predicts for them, per channel.
+    let readout = b
+        .js(
+            "const c = document.getElementById('plan-pressures'); const r = c.getBoundingClientRect(); \
+             c.dispatchEvent(new MouseEvent('mousemove', {clientX: r.left + 0.5 * r.width, clientY: r.top + r.height / 2})); \
+             return c.getAttribute('data-readout');",
+            vec![],
+        )
+        .await?;
+    let readout = readout.as_str().unwrap_or_default().to_string();
+    for p in ["p1", "p2", "p3", "p4"] {
+        assert!(readout.contains(&format!("{p} measured ")), "{p}'s predicted measured pressure in {readout}");
+    }
+    b.click("closed-loop").await?;
+    b.click("execute").await?;
+    let result = b.wait_text("exec-result", Duration::from_secs(40), |t| t.contains("steps streamed")).await?;
+    assert!(result.contains("image MSE"), "{result}");
+    let status = b.text("loop-status").await;
+    assert!(status.starts_with("closed loop through the controller model (twin controller): "), "{status}");
+    let taken = status.split(" amendments taken").next().and_then(|s| s.split_whitespace().last()).and_then(|n| n.parse::<usize>().ok());
+    assert!(taken.is_some_and(|n| n >= 1), "the bridge took amendments made through the controller model: {status}");
+    b.screenshot("14-closed-loop-through-the-controller").await?;
+    b.close().await;
+    lab.bridge.shutdown().await;
+    Ok(())
+}
+
 /// Hex digits of `bytes` (the page gets a file through a script argument as a string).
 fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()

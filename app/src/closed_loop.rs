@@ -34,13 +34,20 @@ pub struct LoopStats {
     /// The size of the estimated disturbance (latent units): what the camera sees beyond
     /// the model.
     pub disturbance: f32,
+    /// The controller model the re-plans go through (its `source`), where the plan was made
+    /// through one: the page says so, as the loop then optimises commands, not pressures.
+    pub through: Option<String>,
 }
 
 impl LoopStats {
     /// One line for the page.
     pub fn describe(&self) -> String {
+        let through = match &self.through {
+            Some(source) => format!(" through the controller model ({source})"),
+            None => String::new(),
+        };
         format!(
-            "closed loop: {} re-plans (mean {:.1} ms, largest {:.1} ms, against the 20 ms step; amend round trip mean {:.1} ms, largest {:.1} ms), {} amendments taken, {} late; disturbance {:.3}",
+            "closed loop{through}: {} re-plans (mean {:.1} ms, largest {:.1} ms, against the 20 ms step; amend round trip mean {:.1} ms, largest {:.1} ms), {} amendments taken, {} late; disturbance {:.3}",
             self.replans, self.mean_ms, self.max_ms, self.round_trip_ms.0, self.round_trip_ms.1, self.taken, self.late, self.disturbance
         )
     }
@@ -85,7 +92,10 @@ impl PageLoop {
     /// Re-plans through the rig's pressure controller (the `actuator.json` the plan was made
     /// through), as `Tracker::through_actuator`.
     pub fn through_actuator(&mut self, actuator: scr_core::actuator::ActuatorModel) -> Result<(), String> {
-        self.tracker.through_actuator(actuator).map_err(|e| e.to_string())
+        let source = if actuator.source.is_empty() { "a controller model".to_string() } else { actuator.source.clone() };
+        self.tracker.through_actuator(actuator).map_err(|e| e.to_string())?;
+        self.stats.through = Some(source);
+        Ok(())
     }
 
     /// The telemetry frame after step `step` (uint8) and the measured pressures with it (bar):
@@ -251,7 +261,10 @@ mod tests {
         let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), Some((&targets, &rest))).unwrap();
         let e = lp.through_actuator(scr_core::actuator::ActuatorModel::ideal(3, 0.02)).unwrap_err();
         assert!(e.contains("actuator"), "{e}");
+        assert!(lp.stats.through.is_none(), "a refused controller model is not used");
+        assert!(!lp.stats.describe().contains("through"));
         lp.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
+        assert!(lp.stats.describe().starts_with("closed loop through the controller model (ideal): "), "{}", lp.stats.describe());
         let now = || 0.0;
         let sent = (0..40).filter_map(|step| lp.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap()).count();
         assert_eq!(sent, lp.stats.replans);

@@ -37,6 +37,9 @@ pub struct LoopStats {
     /// The controller model the re-plans go through (its `source`), where the plan was made
     /// through one: the page says so, as the loop then optimises commands, not pressures.
     pub through: Option<String>,
+    /// The lead the re-plans use now, steps (sized to the page's latency:
+    /// `scr_core::control::lead::Lead`).
+    pub lead: usize,
 }
 
 impl LoopStats {
@@ -47,8 +50,8 @@ impl LoopStats {
             None => String::new(),
         };
         format!(
-            "closed loop{through}: {} re-plans (mean {:.1} ms, largest {:.1} ms, against the 20 ms step; amend round trip mean {:.1} ms, largest {:.1} ms), {} amendments taken, {} late; disturbance {:.3}",
-            self.replans, self.mean_ms, self.max_ms, self.round_trip_ms.0, self.round_trip_ms.1, self.taken, self.late, self.disturbance
+            "closed loop{through}: {} re-plans (mean {:.1} ms, largest {:.1} ms, against the 20 ms step; amend round trip mean {:.1} ms, largest {:.1} ms), {} amendments taken, {} late; lead {} steps; disturbance {:.3}",
+            self.replans, self.mean_ms, self.max_ms, self.round_trip_ms.0, self.round_trip_ms.1, self.taken, self.late, self.lead, self.disturbance
         )
     }
 }
@@ -86,7 +89,8 @@ impl PageLoop {
         if let Some((targets, rest)) = aim {
             tracker.aim_at(&plan.evaluation, targets, rest).map_err(|e| e.to_string())?;
         }
-        Ok(Self { model, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats: LoopStats::default() })
+        let lead = tracker.lead();
+        Ok(Self { model, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats: LoopStats { lead, ..LoopStats::default() } })
     }
 
     /// Re-plans through the rig's pressure controller (the `actuator.json` the plan was made
@@ -135,13 +139,21 @@ impl PageLoop {
         })))
     }
 
-    /// Counts the bridge's answers to the amendments, and times their round trips.
+    /// Counts the bridge's answers to the amendments, times their round trips, and sizes
+    /// the lead of the next re-plans to them (`scr_core::control::lead::Lead`).
     pub fn on_reply(&mut self, msg: &ServerMessage, now_ms: &dyn Fn() -> f64) {
         match msg {
-            ServerMessage::Amended { plan_id, .. } if *plan_id == self.plan_id => self.stats.taken += 1,
-            ServerMessage::Error { code: ErrorCode::AmendLate, .. } => self.stats.late += 1,
+            ServerMessage::Amended { plan_id, from_step, next_step, .. } if *plan_id == self.plan_id => {
+                self.stats.taken += 1;
+                self.tracker.amend_taken(next_step.map(|next| from_step.saturating_sub(next)));
+            }
+            ServerMessage::Error { code: ErrorCode::AmendLate, .. } => {
+                self.stats.late += 1;
+                self.tracker.amend_late();
+            }
             _ => return,
         }
+        self.stats.lead = self.tracker.lead();
         if let Some(sent) = self.sent_at.pop_front() {
             let st = &mut self.stats;
             let rt = now_ms() - sent;
@@ -228,7 +240,7 @@ mod tests {
         // The clock ticks once per call: each re-plan took 1 ms (its start and end).
         assert_eq!((lp.stats.mean_ms, lp.stats.max_ms), (1.0, 1.0));
         let sent_last = clock.get();
-        lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 8, steps: t }, &now);
+        lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 8, steps: t, next_step: Some(6) }, &now);
         lp.on_reply(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() }, &now);
         assert_eq!((lp.stats.taken, lp.stats.late, lp.stats.answered), (1, 1, 2));
         // Round trips from each amendment's own send time. The clock ticks once per frame and
@@ -238,11 +250,39 @@ mod tests {
         assert_eq!(sent_last, 47.0);
         assert_eq!(lp.stats.round_trip_ms, (39.5, 42.0));
         // Another plan's answers and other messages are not counted.
-        lp.on_reply(&ServerMessage::Amended { plan_id: "p9".into(), from_step: 8, steps: t }, &now);
+        lp.on_reply(&ServerMessage::Amended { plan_id: "p9".into(), from_step: 8, steps: t, next_step: Some(6) }, &now);
         assert_eq!(lp.stats.answered, 2);
         let line = lp.stats.describe();
         assert!(line.contains("1 amendments taken, 1 late") && line.contains("mean 1.0 ms") && line.contains("amend round trip"), "{line}");
         assert!(lp.on_frame(0, &[0u8; 10], &[0.0; 4], &now).unwrap_err().contains("10 pixels"));
+    }
+
+    /// The bridge's answers size the lead (`scr_core::control::lead`'s tests hold the rule): a
+    /// late one grows it, and the next amendment starts that much further ahead; the page
+    /// shows it.
+    #[test]
+    fn the_lead_follows_the_bridges_answers() {
+        let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 2, &Device::flex()).unwrap();
+        let rest_image = vec![0.1f32; 1024];
+        let t = 120;
+        let plan = hold_plan(&model, &rest_image, t);
+        let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
+        let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
+        let now = || 0.0;
+        assert_eq!(lp.stats.lead, 3);
+        lp.on_reply(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() }, &now);
+        assert_eq!(lp.stats.lead, 5);
+        assert!(lp.stats.describe().contains("lead 5 steps"), "{}", lp.stats.describe());
+        let sent: Vec<String> = (0..10).filter_map(|step| lp.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap()).collect();
+        match decode_client(&sent[0]).unwrap() {
+            ClientMessage::Amend { from_step, .. } => assert_eq!(from_step, 5 + 5, "the re-plan after frame 5 starts 5 steps ahead"),
+            other => panic!("{other:?}"),
+        }
+        // Ten taken with room to spare: one step shorter.
+        for _ in 0..10 {
+            lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 50, steps: t, next_step: Some(44) }, &now);
+        }
+        assert_eq!(lp.stats.lead, 4);
     }
 
     #[test]

@@ -54,8 +54,8 @@ pub struct Amendment {
     pub from_step: usize,
     /// The new tail.
     pub pressures: Vec<Vec<f64>>,
-    /// The plan's new length, or why not.
-    pub reply: Sender<Result<usize, AmendRefusal>>,
+    /// The plan's new length and the step the stream sends next, or why not.
+    pub reply: Sender<Result<(usize, usize), AmendRefusal>>,
 }
 
 /// A run to stream: a checked plan and the session that started it.
@@ -145,7 +145,8 @@ impl Executor {
 
     /// Hands an amendment to the streaming thread and waits for its answer, which comes
     /// before the next step (within one 20 ms step; at most 200 ms, else "not running").
-    pub fn amend(&self, plan_id: String, from_step: usize, pressures: Vec<Vec<f64>>) -> Result<usize, AmendRefusal> {
+    /// `Ok((steps, next))`: the plan's new length, and the step the stream sends next.
+    pub fn amend(&self, plan_id: String, from_step: usize, pressures: Vec<Vec<f64>>) -> Result<(usize, usize), AmendRefusal> {
         let (reply, answer) = std::sync::mpsc::channel();
         self.send(Command::Amend(Amendment { plan_id, from_step, pressures, reply }));
         answer.recv_timeout(Duration::from_millis(200)).unwrap_or(Err(AmendRefusal::NotRunning))
@@ -398,7 +399,7 @@ impl Streamer {
     }
 
     /// Applies an amendment before step `next` is sent, or says why not.
-    fn amend(&self, run: &Run, next: usize, plan: &mut Vec<Vec<f64>>, a: &Amendment) -> Result<usize, AmendRefusal> {
+    fn amend(&self, run: &Run, next: usize, plan: &mut Vec<Vec<f64>>, a: &Amendment) -> Result<(usize, usize), AmendRefusal> {
         if a.plan_id != run.plan_id {
             return Err(AmendRefusal::NotRunning);
         }
@@ -419,7 +420,7 @@ impl Streamer {
         }
         plan.truncate(a.from_step);
         plan.extend(a.pressures.iter().cloned());
-        Ok(plan.len())
+        Ok((plan.len(), next))
     }
 
     /// Whether the run of `owner` must stop before its next step, and why: its controller

@@ -50,6 +50,10 @@ async fn amendments_are_applied_at_their_step_or_refused_whole() {
     send(&mut c, json!({"v":1,"type":"amend","plan_id":"p","from_step":at,"pressures":tail})).await;
     let a = expect(&mut c, "amended", 5).await;
     assert_eq!((a["from_step"].clone(), a["steps"].clone()), (json!(at), json!(at + 40)), "{a}");
+    // How early it came: the stream had not reached `at`, and had passed the step the
+    // telemetry showed before the late amendment.
+    let next = a["next_step"].as_u64().expect("amended says the stream's next step") as usize;
+    assert!(next >= now && next < at, "next_step {next}: between {now} and {at}");
     let done: Value = expect(&mut c, "completed", 15).await;
     assert_eq!((done["aborted"].clone(), done["steps"].clone()), (json!(false), json!(at + 40)), "{done}");
     let rows = commanded_rows(&recording(addr, &done).await);

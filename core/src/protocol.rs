@@ -46,7 +46,7 @@
 //! (if sent) must be the bridge's own or allowlisted, and the token right, before the upgrade.
 //!
 //! ```json
-//! {"v":1,"type":"amended","plan_id":"p1","from_step":120,"steps":122}
+//! {"v":1,"type":"amended","plan_id":"p1","from_step":120,"steps":122,"next_step":117}
 //! {"v":1,"type":"completed","plan_id":"p1","recording_id":"1797000000-0-p1","steps":200,"aborted":false,"timing":{"p50_ms":0.002,"p99_ms":1.1,"max_ms":3.9}}
 //! {"v":1,"type":"completed","plan_id":"p2","recording_id":"1797000060-1-p2","steps":31,"aborted":true,"reason":"controlling client lost"}
 //! {"v":1,"type":"completed","plan_id":"p3","recording_id":"1797000120-2-p3","steps":500,"aborted":false,"camera_lost":{"step":212,"code":"camera_lost","message":"camera lost: no frame for 512ms"}}
@@ -347,6 +347,11 @@ pub enum ServerMessage {
         from_step: usize,
         /// The plan's length after the amendment.
         steps: usize,
+        /// The step the stream was to send next when the amendment took effect:
+        /// `from_step - next_step` is how many steps early it came (at least 1), so a
+        /// controller can size its lead to its latency (absent from older bridges).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        next_step: Option<usize>,
     },
     /// Something was refused.
     Error {

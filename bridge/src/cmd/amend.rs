@@ -17,7 +17,7 @@ pub fn apply(ctx: &mut Context, plan_id: String, from_step: usize, pressures: Ve
     let executor = &ctx.shared.executor;
     let answer = tokio::task::block_in_place(|| executor.amend(plan_id.clone(), from_step, pressures));
     match answer {
-        Ok(steps) => vec![ServerMessage::Amended { plan_id, from_step, steps }],
+        Ok((steps, next)) => vec![ServerMessage::Amended { plan_id, from_step, steps, next_step: Some(next) }],
         Err(AmendRefusal::NotRunning) => vec![error(ErrorCode::UnknownPlan, format!("plan `{plan_id}` is not streaming: only the running plan can be amended"))],
         Err(AmendRefusal::Late { next }) => vec![error(
             ErrorCode::AmendLate,

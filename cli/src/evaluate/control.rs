@@ -94,6 +94,13 @@ impl Controller for TrackLoop<'_> {
         self.replan_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         Ok(amendment.map(|a| (a.from_step, a.pressures)))
     }
+
+    fn answered(&mut self, taken: Option<Option<usize>>) {
+        match taken {
+            Some(spare) => self.tracker.amend_taken(spare),
+            None => self.tracker.amend_late(),
+        }
+    }
 }
 
 /// What a Fig. 5 panel needs of one run.

@@ -35,6 +35,11 @@ pub trait Controller {
     /// at that frame (bar); returns `(from_step, new commands from there to the end)` to amend
     /// the plan, or `None`.
     fn frame(&mut self, k: usize, frame: &[u8], measured: &[f64]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>>;
+
+    /// The rig's answer to an amendment: taken `Some(spare)` steps before its first step was
+    /// due (`Some(None)`: taken, the rig did not say), or late (`None`). A controller sizes
+    /// its lead to it (`scr_core::control::lead`); in-process nothing is ever late.
+    fn answered(&mut self, _taken: Option<Option<usize>>) {}
 }
 
 /// How the amendments of a closed-loop run went.
@@ -356,8 +361,18 @@ impl BridgeRig {
                     }
                 }
                 ServerMessage::Telemetry { .. } => started = true,
-                ServerMessage::Amended { .. } => amends.applied += 1,
-                ServerMessage::Error { code: ErrorCode::AmendLate, .. } => amends.late += 1,
+                ServerMessage::Amended { from_step, next_step, .. } => {
+                    amends.applied += 1;
+                    if let Some(c) = controller.as_deref_mut() {
+                        c.answered(Some(next_step.map(|next| from_step.saturating_sub(next))));
+                    }
+                }
+                ServerMessage::Error { code: ErrorCode::AmendLate, .. } => {
+                    amends.late += 1;
+                    if let Some(c) = controller.as_deref_mut() {
+                        c.answered(None);
+                    }
+                }
                 // An amendment that crossed the plan's last step.
                 ServerMessage::Error { code: ErrorCode::UnknownPlan, .. } if started => amends.late += 1,
                 // After the start, a refusal answers an amendment: the plan runs on unchanged.

@@ -13,6 +13,7 @@
 
 pub mod adam;
 pub mod flat;
+pub mod lead;
 pub mod mpc;
 pub mod optimize;
 pub mod plan;

@@ -29,6 +29,7 @@
 
 use super::adam::{BoundedAdam, logit};
 use super::flat::FlatDynamics;
+use super::lead::Lead;
 use super::plan::{Plan, rate_limit};
 use super::rollout::Rollout;
 use super::ControlError;
@@ -183,6 +184,8 @@ pub struct Tracker {
     /// The step `x` belongs to.
     step: usize,
     one: Rollout<f32>,
+    /// The lead of the re-plans, following the rig's answers.
+    lead: Lead,
 }
 
 impl Tracker {
@@ -221,6 +224,7 @@ impl Tracker {
             measured: vec![0.0; plan.pressures.len() * m],
             known: vec![false; plan.pressures.len()],
             actuator: None,
+            lead: Lead::new(config.lead),
             x: start.to_vec(),
             d: vec![0.0; l],
             step: 0,
@@ -279,6 +283,24 @@ impl Tracker {
             }
         }
         Ok(())
+    }
+
+    /// Steps between the frame a re-plan answers and its first new command: starts at
+    /// [`TrackerConfig::lead`] and follows the rig's answers ([`Tracker::amend_taken`],
+    /// [`Tracker::amend_late`]).
+    pub fn lead(&self) -> usize {
+        self.lead.steps()
+    }
+
+    /// The rig took an amendment `spare` steps before its first step was due (`None`: it did
+    /// not say): the lead may shrink ([`Lead`]).
+    pub fn amend_taken(&mut self, spare: Option<usize>) {
+        self.lead.taken(spare);
+    }
+
+    /// The rig refused an amendment as late: the next re-plans start further ahead ([`Lead`]).
+    pub fn amend_late(&mut self) {
+        self.lead.late();
     }
 
     /// The plan's length, steps.
@@ -367,7 +389,7 @@ impl Tracker {
 
     /// Whether a re-plan is due after the frame of step `k`.
     pub fn due(&self, k: usize) -> bool {
-        k.is_multiple_of(self.config.every) && k + self.config.lead < self.len()
+        k.is_multiple_of(self.config.every) && k + self.lead.steps() < self.len()
     }
 
     /// Re-plans from the estimate at the last observed step: the commands of the next
@@ -375,7 +397,7 @@ impl Tracker {
     /// the plan's new tail from there, or `None` when nothing is left to change.
     pub fn replan(&mut self) -> Result<Option<Amendment>, ControlError> {
         let k = self.step;
-        let a = k + self.config.lead;
+        let a = k + self.lead.steps();
         let t_len = self.len();
         if a >= t_len {
             return Ok(None);

@@ -1,0 +1,103 @@
+//! How far ahead of the frame it answers a re-plan starts, sized to the controller's own
+//! latency. A re-plan answers the frame of step `k` with commands from `k + lead` on; the
+//! rig refuses an amendment whose first step is already due (`amend_late`) and the correction
+//! is lost. A browser on a busy laptop can take longer than the tracker's 3 steps (60 ms)
+//! from a telemetry frame to its amendment at the bridge (measured: 25 of 39 late with both
+//! cores busy, round trips of 71 ms mean), so the lead follows the bridge's answers: after a
+//! late one it grows by 2 steps (up to [`Lead::MAX`]); when the last [`Lead::WINDOW`] taken
+//! ones all came at least [`Lead::SPARE`] steps early (the bridge says by how much,
+//! `amended.next_step`), it shrinks by one, never below the configured lead. Shorter is better
+//! while it is in time: the correction acts sooner.
+
+use std::collections::VecDeque;
+
+/// The lead of a closed loop's re-plans, in steps, adapted to its amendments' fate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Lead {
+    /// The configured lead: the shortest.
+    base: usize,
+    /// The lead now.
+    now: usize,
+    /// Steps to spare of the last taken amendments.
+    spare: VecDeque<usize>,
+}
+
+impl Lead {
+    /// The longest lead, steps (300 ms): beyond it the loop corrects too late to matter.
+    pub const MAX: usize = 15;
+    /// Taken amendments looked at before shrinking.
+    pub const WINDOW: usize = 10;
+    /// Steps to spare that every one of them must have had.
+    pub const SPARE: usize = 3;
+
+    /// Starts at (and never goes below) `base` steps.
+    pub fn new(base: usize) -> Self {
+        Self { base, now: base, spare: VecDeque::new() }
+    }
+
+    /// The lead now, steps.
+    pub fn steps(&self) -> usize {
+        self.now
+    }
+
+    /// An amendment was taken `spare` steps before its first step was due (`None`: the rig
+    /// did not say; the lead stays).
+    pub fn taken(&mut self, spare: Option<usize>) {
+        let Some(spare) = spare else { return };
+        self.spare.push_back(spare);
+        if self.spare.len() > Self::WINDOW {
+            self.spare.pop_front();
+        }
+        if self.now > self.base && self.spare.len() == Self::WINDOW && self.spare.iter().all(|&s| s >= Self::SPARE) {
+            self.spare.clear();
+            self.now -= 1;
+        }
+    }
+
+    /// An amendment came late.
+    pub fn late(&mut self) {
+        self.spare.clear();
+        self.now = (self.now + 2).min(Self::MAX.max(self.base));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn late_grows_it_and_ten_with_room_shrink_it_to_no_less_than_the_base() {
+        let mut lead = Lead::new(3);
+        lead.late();
+        assert_eq!(lead.steps(), 5);
+        for _ in 0..10 {
+            lead.late();
+        }
+        assert_eq!(lead.steps(), Lead::MAX, "at most 15 steps");
+        // Nine with room to spare and one tight: no change; nine more with room still hold
+        // the tight one among the last ten; the tenth shrinks it by one.
+        for spare in [4, 4, 4, 4, 4, 4, 4, 4, 4, 1] {
+            lead.taken(Some(spare));
+        }
+        assert_eq!(lead.steps(), 15);
+        for _ in 0..9 {
+            lead.taken(Some(3));
+        }
+        assert_eq!(lead.steps(), 15);
+        lead.taken(Some(3));
+        assert_eq!(lead.steps(), 14);
+        for _ in 0..200 {
+            lead.taken(Some(8));
+        }
+        assert_eq!(lead.steps(), 3, "never below the configured lead");
+        lead.late();
+        for _ in 0..20 {
+            lead.taken(None);
+        }
+        assert_eq!(lead.steps(), 5, "a rig that does not say how early leaves it");
+        // A configured lead above the cap is kept.
+        let mut long = Lead::new(20);
+        long.late();
+        assert_eq!(long.steps(), 20);
+    }
+}

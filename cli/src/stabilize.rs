@@ -30,8 +30,13 @@ pub struct StabilizeArgs {
     out: PathBuf,
     /// Settings (TOML, fields of `StabilizeConfig`; missing ones keep their defaults:
     /// iterations = 1000, lr = 1e-3, rollout_steps = 500, ...).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "preset")]
     config: Option<PathBuf>,
+    /// Named settings instead of `--config`: `stability` (the defaults) or `long-horizon`
+    /// (50-step data rollouts, 1500 steps, rest terms at 0.3: the models predict better over
+    /// the seconds a plan runs; docs/training.md).
+    #[arg(long, value_enum)]
+    preset: Option<StabilizePreset>,
     /// Override the number of optimiser steps.
     #[arg(long)]
     iterations: Option<usize>,
@@ -41,11 +46,21 @@ pub struct StabilizeArgs {
     history: Option<PathBuf>,
 }
 
+/// The named settings of `scr stabilize --preset`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StabilizePreset {
+    /// The stability fine-tune (issue 15): the defaults.
+    Stability,
+    /// `StabilizeConfig::long_horizon`.
+    LongHorizon,
+}
+
 fn settings(args: &StabilizeArgs) -> anyhow::Result<StabilizeConfig> {
-    let mut cfg = match &args.config {
-        Some(p) => toml::from_str(&String::from_utf8(fsio::read(p)?).context("the settings are not UTF-8")?)
+    let mut cfg = match (&args.config, args.preset) {
+        (Some(p), _) => toml::from_str(&String::from_utf8(fsio::read(p)?).context("the settings are not UTF-8")?)
             .with_context(|| format!("cannot read the settings {}", p.display()))?,
-        None => StabilizeConfig::default(),
+        (None, Some(StabilizePreset::LongHorizon)) => StabilizeConfig::long_horizon(),
+        (None, _) => StabilizeConfig::default(),
     };
     if let Some(n) = args.iterations {
         cfg.iterations = n;
@@ -122,4 +137,34 @@ fn figure(csv: &std::path::Path, history: &[scr_core::train::StabilizeRecord]) -
         ],
     };
     lines(dir, &stem, &[panel])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: StabilizeArgs,
+    }
+
+    fn parse(extra: &[&str]) -> Result<StabilizeArgs, clap::Error> {
+        let base = ["scr", "--model", "m.scrmodel", "--data", "d.npz", "--out", "o.scrmodel"];
+        Cli::try_parse_from(base.iter().chain(extra)).map(|c| c.args)
+    }
+
+    #[test]
+    fn a_preset_names_its_settings_and_excludes_a_settings_file() {
+        assert_eq!(settings(&parse(&[]).unwrap()).unwrap(), StabilizeConfig::default());
+        let long = settings(&parse(&["--preset", "long-horizon"]).unwrap()).unwrap();
+        assert_eq!((long.horizon, long.iterations, long.stability_weight), (50, 1500, 0.3));
+        let fewer = settings(&parse(&["--preset", "long-horizon", "--iterations", "7"]).unwrap()).unwrap();
+        assert_eq!((fewer.horizon, fewer.iterations), (50, 7), "--iterations still overrides");
+        let e = parse(&["--preset", "long-horizon", "--config", "s.toml"]).err().unwrap().to_string();
+        assert!(e.contains("--config") && e.contains("--preset"), "{e}");
+        let e = parse(&["--preset", "longer"]).err().unwrap().to_string();
+        assert!(e.contains("long-horizon"), "the error lists the presets: {e}");
+    }
 }

@@ -89,6 +89,17 @@ impl Default for StabilizeConfig {
 }
 
 impl StabilizeConfig {
+    /// The long-horizon fine-tune (`scr stabilize --preset long-horizon`): the data term rolls
+    /// the dynamics out over 50 steps (1 s) of the recording instead of 25, for 1500 steps,
+    /// with holding and returning to rest at 0.3 of its weight. The CPU presets train the
+    /// multi-step loss to 10 steps (0.2 s) while a plan runs 3-10 s through the model; on the
+    /// twin this took the VON's 0.5 s image MSE from 2.57e-3 to 2.11e-3 and Koopman + ABCD's
+    /// from 2.47e-3 to 1.41e-3, and their open-loop control error down by 7-22 % on five twins
+    /// (`bench/long_horizon_study.sh`, docs/training.md). Chosen once, not tuned.
+    pub fn long_horizon() -> Self {
+        Self { iterations: 1500, horizon: 50, stability_weight: 0.3, ..Self::default() }
+    }
+
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), TrainError> {
         let bad = |what: &str, why: String| Err(TrainError::Config(format!("stabilize.{what}: {why}")));

@@ -36,13 +36,10 @@ done
 # loop, closed loop and closed loop through the controller, against the best command sequence
 # found for each trajectory (by any model's search: the floor belongs to the twin and the
 # targets), means over all trajectories as that study's table, then per type.
-mean_of() {  # mean image MSE of model $2 in control CSV $1 (optionally of type $3), or nothing
-  [ -f "$1" ] && awk -F, -v m="$2" -v t="${3:-}" 'FNR > 1 && $1 == m && $4 == "ok" && (t == "" || $2 == t) { s += $5; n++ } END { if (n) printf "%.3e", s / n }' "$1"
-}
+source bench/tables.sh
 best_of() {  # mean over trajectories (optionally of type $2) of the best found on twin $1
   awk -F, -v t="${2:-}" 't == "" || $2 == t { if (!($3 in b) || $5 < b[$3]) b[$3] = $5 } END { for (k in b) { s += b[k]; n++ } if (n) printf "%.3e", s / n }' "$out/$1.csv"
 }
-ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (a != "" && b != "") printf "%.2f", a / b; else printf "-" }'; }
 {
   echo "| twin | model | open loop | closed loop | aware closed loop | best found on the twin | closed / open | aware closed / open | best / open |"
   echo "|---|---|---|---|---|---|---|---|---|"
@@ -50,21 +47,20 @@ ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (a != "" && b != "") printf "%.2f"
     [ -f "$out/$v.csv" ] || continue
     b=$(best_of "$v")
     for m in von koopman_abcd; do
-      o=$(mean_of "report/closed_loop/$v/control.csv" "$m"); [ -n "$o" ] || continue
+      o=$(mean_of "report/closed_loop/$v/control.csv" "$m"); [ "$o" != - ] || continue
       c=$(mean_of "report/closed_loop/$v/control_closed.csv" "$m")
       ac=$(mean_of "report/closed_loop/${v}_aware/control_closed.csv" "$m")
-      echo "| $v | $m | $o | ${c:--} | ${ac:--} | $b | $(ratio "$c" "$o") | $(ratio "$ac" "$o") | $(ratio "$b" "$o") |"
+      echo "| $v | $m | $o | $c | $ac | $b | $(ratio "$c" "$o") | $(ratio "$ac" "$o") | $(ratio "$b" "$o") |"
     done
   done
   echo
   echo "Per type, best found / open loop (means over the type's trajectories):"
   echo
-  echo "| twin | model |$(printf ' %s |' "${sets[@]}")"
-  echo "|---|---|$(printf -- '---|%.0s' "${sets[@]}")"
+  type_header "${sets[@]}"
   for v in "${variants[@]}"; do
     [ -f "$out/$v.csv" ] || continue
     for m in von koopman_abcd; do
-      [ -n "$(mean_of "report/closed_loop/$v/control.csv" "$m")" ] || continue
+      [ "$(mean_of "report/closed_loop/$v/control.csv" "$m")" != - ] || continue
       row="| $v | $m |"
       for s in "${sets[@]}"; do
         row="$row $(ratio "$(best_of "$v" "$s")" "$(mean_of "report/closed_loop/$v/control.csv" "$m" "$s")") |"

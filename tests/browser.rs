@@ -448,15 +448,7 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
     b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
     // Hovering the plan's pressure plot reads the commands and the pressures the controller
     // model predicts for them, per channel.
-    let readout = b
-        .js(
-            "const c = document.getElementById('plan-pressures'); const r = c.getBoundingClientRect(); \
-             c.dispatchEvent(new MouseEvent('mousemove', {clientX: r.left + 0.5 * r.width, clientY: r.top + r.height / 2})); \
-             return c.getAttribute('data-readout');",
-            vec![],
-        )
-        .await?;
-    let readout = readout.as_str().unwrap_or_default().to_string();
+    let readout = hover_readout(&b, "plan-pressures", 0.5).await?;
     for p in ["p1", "p2", "p3", "p4"] {
         assert!(readout.contains(&format!("{p} measured ")), "{p}'s predicted measured pressure in {readout}");
     }
@@ -472,6 +464,20 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
     b.close().await;
     lab.bridge.shutdown().await;
     Ok(())
+}
+
+/// Hovers plot `id` at `fraction` of its width and returns its readout: every line's value at
+/// the pointer's time (the canvas's `data-readout`).
+async fn hover_readout(b: &Browser, id: &str, fraction: f64) -> anyhow::Result<String> {
+    let v = b
+        .js(
+            "const c = document.getElementById(arguments[0]); const r = c.getBoundingClientRect(); \
+             c.dispatchEvent(new MouseEvent('mousemove', {clientX: r.left + arguments[1] * r.width, clientY: r.top + r.height / 2})); \
+             return c.getAttribute('data-readout');",
+            vec![json!(id), json!(fraction)],
+        )
+        .await?;
+    Ok(v.as_str().unwrap_or_default().to_owned())
 }
 
 /// Hex digits of `bytes` (the page gets a file through a script argument as a string).
@@ -514,15 +520,7 @@ async fn shipped_models_hold_rest_for_ten_minutes_and_a_drifting_one_is_flagged(
     }
     b.screenshot("13-ten-minutes-at-rest").await?;
     // Hovering a plot reads every line's value at the pointer's time.
-    let readout = b
-        .js(
-            "const c = document.getElementById('latent-plot'); const r = c.getBoundingClientRect(); \
-             c.dispatchEvent(new MouseEvent('mousemove', {clientX: r.left + 0.6 * r.width, clientY: r.top + r.height / 2})); \
-             return c.getAttribute('data-readout');",
-            vec![],
-        )
-        .await?;
-    let readout = readout.as_str().unwrap_or_default().to_owned();
+    let readout = hover_readout(&b, "latent-plot", 0.6).await?;
     assert!(readout.starts_with("t = ") && readout.contains(" s: z0 ") && readout.contains(", z9 "), "{readout}");
     // A tool on one screen: at 1280x800 the four panels are all in view, side by side.
     // (The window is the viewport plus the browser's own bars, whatever their height here.)

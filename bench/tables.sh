@@ -1,0 +1,18 @@
+# Shared by the study scripts (sourced): means of `scr evaluate control` CSVs and the pieces of
+# their Markdown tables.
+
+# mean_of CSV MODEL [TYPE]: the mean image MSE of MODEL's scored rows (of trajectory type
+# TYPE), or "-" when the file or the rows are missing.
+mean_of() {
+  [ -f "$1" ] || { printf -- "-"; return; }
+  awk -F, -v m="$2" -v t="${3:-}" 'FNR > 1 && $1 == m && $4 == "ok" && (t == "" || $2 == t) { s += $5; n++ } END { if (n) printf "%.3e", s / n; else printf "-" }' "$1"
+}
+
+# ratio A B: A / B to two decimals, or "-" when either is missing.
+ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (a != "" && b != "" && a != "-" && b != "-") printf "%.2f", a / b; else printf "-" }'; }
+
+# type_header TYPE...: the header and separator rows of a per-type table (twin, model, types).
+type_header() {
+  echo "| twin | model |$(printf ' %s |' "$@")"
+  echo "|---|---|$(printf -- '---|%.0s' "$@")"
+}

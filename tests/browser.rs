@@ -94,9 +94,7 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     b.screenshot("02-slider").await?;
 
     // Save the state and use it as a target.
-    b.click("save-von").await?;
-    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
-    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    save_first_target(&b, "von").await?;
     b.wait_text("plan-targets", Duration::from_secs(5), |t| t.contains("von state")).await?;
     // Renamed in the library (the prompt answered by script): the row and the targets follow.
     b.js("window.prompt = () => 'von bent'; document.querySelector('#library .rename').click();", vec![]).await?;
@@ -255,9 +253,7 @@ async fn a_plan_made_for_other_rig_limits_is_not_sent() -> anyhow::Result<()> {
     set_slider(&b, 0, 120.0).await?;
     tokio::time::sleep(Duration::from_millis(1000)).await;
     select(&b, "plan-model", "koopman").await?;
-    b.click("save-koopman").await?;
-    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
-    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    save_first_target(&b, "koopman").await?;
     select(&b, "plan-preset", "dynamic_fast").await?;
     b.click("plan-start").await?;
     b.wait_text("plan-summary", Duration::from_secs(120), |t| t.contains("steps")).await?;
@@ -386,9 +382,7 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     let b = Browser::start(&[]).await?;
     open(&b, &lab.url()).await?;
     b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
-    b.click("save-von").await?;
-    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
-    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    save_first_target(&b, "von").await?;
     select(&b, "plan-model", "von").await?;
     b.click("plan-start").await?;
     b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
@@ -440,9 +434,7 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
     b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
     let status = b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.contains("rig's model")).await?;
     assert_eq!(status, "planning through the rig's model (twin controller)");
-    b.click("save-von").await?;
-    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
-    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    save_first_target(&b, "von").await?;
     select(&b, "plan-model", "von").await?;
     b.click("plan-start").await?;
     b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
@@ -463,6 +455,14 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
     b.screenshot("14-closed-loop-through-the-controller").await?;
     b.close().await;
     lab.bridge.shutdown().await;
+    Ok(())
+}
+
+/// Saves the live view of `model` as the library's first state and makes it the plan's target.
+async fn save_first_target(b: &Browser, model: &str) -> anyhow::Result<()> {
+    b.click(&format!("save-{model}")).await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
     Ok(())
 }
 

@@ -6,6 +6,7 @@
 
 use burn::prelude::*;
 use scr_core::control::{LatentTarget, Plan};
+use scr_core::control::lead::AmendAnswer;
 use scr_core::control::mpc::{Tracker, TrackerConfig};
 use scr_core::model::LatentModel;
 use scr_core::model::params::tensor;
@@ -145,11 +146,11 @@ impl PageLoop {
         match msg {
             ServerMessage::Amended { plan_id, from_step, next_step, .. } if *plan_id == self.plan_id => {
                 self.stats.taken += 1;
-                self.tracker.amend_taken(next_step.map(|next| from_step.saturating_sub(next)));
+                self.tracker.answered(AmendAnswer::Taken { spare: next_step.map(|next| from_step.saturating_sub(next)) });
             }
             ServerMessage::Error { code: ErrorCode::AmendLate, .. } => {
                 self.stats.late += 1;
-                self.tracker.amend_late();
+                self.tracker.answered(AmendAnswer::Late);
             }
             _ => return,
         }

@@ -95,11 +95,8 @@ impl Controller for TrackLoop<'_> {
         Ok(amendment.map(|a| (a.from_step, a.pressures)))
     }
 
-    fn answered(&mut self, taken: Option<Option<usize>>) {
-        match taken {
-            Some(spare) => self.tracker.amend_taken(spare),
-            None => self.tracker.amend_late(),
-        }
+    fn answered(&mut self, answer: scr_core::control::lead::AmendAnswer) {
+        self.tracker.answered(answer);
     }
 }
 

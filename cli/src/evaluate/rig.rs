@@ -7,6 +7,7 @@ use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
+use scr_core::control::lead::AmendAnswer;
 use scr_core::data::Recording;
 use scr_core::protocol::{
     ClientMessage, ErrorCode, Limits, Role, RunStart, ServerMessage, decode_server, encode_client,
@@ -36,10 +37,9 @@ pub trait Controller {
     /// the plan, or `None`.
     fn frame(&mut self, k: usize, frame: &[u8], measured: &[f64]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>>;
 
-    /// The rig's answer to an amendment: taken `Some(spare)` steps before its first step was
-    /// due (`Some(None)`: taken, the rig did not say), or late (`None`). A controller sizes
-    /// its lead to it (`scr_core::control::lead`); in-process nothing is ever late.
-    fn answered(&mut self, _taken: Option<Option<usize>>) {}
+    /// The rig's answer to an amendment: a controller sizes its lead to it
+    /// (`scr_core::control::lead`); in-process nothing is ever late.
+    fn answered(&mut self, _answer: scr_core::control::lead::AmendAnswer) {}
 }
 
 /// How the amendments of a closed-loop run went.
@@ -364,13 +364,13 @@ impl BridgeRig {
                 ServerMessage::Amended { from_step, next_step, .. } => {
                     amends.applied += 1;
                     if let Some(c) = controller.as_deref_mut() {
-                        c.answered(Some(next_step.map(|next| from_step.saturating_sub(next))));
+                        c.answered(AmendAnswer::Taken { spare: next_step.map(|next| from_step.saturating_sub(next)) });
                     }
                 }
                 ServerMessage::Error { code: ErrorCode::AmendLate, .. } => {
                     amends.late += 1;
                     if let Some(c) = controller.as_deref_mut() {
-                        c.answered(None);
+                        c.answered(AmendAnswer::Late);
                     }
                 }
                 // An amendment that crossed the plan's last step.

@@ -11,6 +11,18 @@
 
 use std::collections::VecDeque;
 
+/// The rig's answer to one amendment.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AmendAnswer {
+    /// Taken `spare` steps before its first step was due (`None`: the rig did not say).
+    Taken {
+        /// `from_step - next_step` of the rig's `amended`.
+        spare: Option<usize>,
+    },
+    /// Refused: its first step was already due or past.
+    Late,
+}
+
 /// The lead of a closed loop's re-plans, in steps, adapted to its amendments' fate.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Lead {
@@ -40,9 +52,16 @@ impl Lead {
         self.now
     }
 
-    /// An amendment was taken `spare` steps before its first step was due (`None`: the rig
-    /// did not say; the lead stays).
-    pub fn taken(&mut self, spare: Option<usize>) {
+    /// Follows the rig's answer to an amendment.
+    pub fn answered(&mut self, answer: AmendAnswer) {
+        match answer {
+            AmendAnswer::Taken { spare } => self.taken(spare),
+            AmendAnswer::Late => self.late(),
+        }
+    }
+
+    /// Taken `spare` steps early (`None`: the rig did not say; the lead stays).
+    fn taken(&mut self, spare: Option<usize>) {
         let Some(spare) = spare else { return };
         self.spare.push_back(spare);
         if self.spare.len() > Self::WINDOW {
@@ -55,7 +74,7 @@ impl Lead {
     }
 
     /// An amendment came late.
-    pub fn late(&mut self) {
+    fn late(&mut self) {
         self.spare.clear();
         self.now = (self.now + 2).min(Self::MAX.max(self.base));
     }
@@ -68,36 +87,36 @@ mod tests {
     #[test]
     fn late_grows_it_and_ten_with_room_shrink_it_to_no_less_than_the_base() {
         let mut lead = Lead::new(3);
-        lead.late();
+        lead.answered(AmendAnswer::Late);
         assert_eq!(lead.steps(), 5);
         for _ in 0..10 {
-            lead.late();
+            lead.answered(AmendAnswer::Late);
         }
         assert_eq!(lead.steps(), Lead::MAX, "at most 15 steps");
         // Nine with room to spare and one tight: no change; nine more with room still hold
         // the tight one among the last ten; the tenth shrinks it by one.
         for spare in [4, 4, 4, 4, 4, 4, 4, 4, 4, 1] {
-            lead.taken(Some(spare));
+            lead.answered(AmendAnswer::Taken { spare: Some(spare) });
         }
         assert_eq!(lead.steps(), 15);
         for _ in 0..9 {
-            lead.taken(Some(3));
+            lead.answered(AmendAnswer::Taken { spare: Some(3) });
         }
         assert_eq!(lead.steps(), 15);
-        lead.taken(Some(3));
+        lead.answered(AmendAnswer::Taken { spare: Some(3) });
         assert_eq!(lead.steps(), 14);
         for _ in 0..200 {
-            lead.taken(Some(8));
+            lead.answered(AmendAnswer::Taken { spare: Some(8) });
         }
         assert_eq!(lead.steps(), 3, "never below the configured lead");
-        lead.late();
+        lead.answered(AmendAnswer::Late);
         for _ in 0..20 {
-            lead.taken(None);
+            lead.answered(AmendAnswer::Taken { spare: None });
         }
         assert_eq!(lead.steps(), 5, "a rig that does not say how early leaves it");
         // A configured lead above the cap is kept.
         let mut long = Lead::new(20);
-        long.late();
+        long.answered(AmendAnswer::Late);
         assert_eq!(long.steps(), 20);
     }
 }

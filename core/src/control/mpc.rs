@@ -29,7 +29,7 @@
 
 use super::adam::{BoundedAdam, logit};
 use super::flat::FlatDynamics;
-use super::lead::Lead;
+use super::lead::{AmendAnswer, Lead};
 use super::plan::{Plan, rate_limit};
 use super::rollout::Rollout;
 use super::ControlError;
@@ -286,21 +286,15 @@ impl Tracker {
     }
 
     /// Steps between the frame a re-plan answers and its first new command: starts at
-    /// [`TrackerConfig::lead`] and follows the rig's answers ([`Tracker::amend_taken`],
-    /// [`Tracker::amend_late`]).
+    /// [`TrackerConfig::lead`] and follows the rig's answers ([`Tracker::answered`]).
     pub fn lead(&self) -> usize {
         self.lead.steps()
     }
 
-    /// The rig took an amendment `spare` steps before its first step was due (`None`: it did
-    /// not say): the lead may shrink ([`Lead`]).
-    pub fn amend_taken(&mut self, spare: Option<usize>) {
-        self.lead.taken(spare);
-    }
-
-    /// The rig refused an amendment as late: the next re-plans start further ahead ([`Lead`]).
-    pub fn amend_late(&mut self) {
-        self.lead.late();
+    /// The rig's answer to an amendment: a late one makes the next re-plans start further
+    /// ahead, many taken with steps to spare bring them closer ([`Lead`]).
+    pub fn answered(&mut self, answer: AmendAnswer) {
+        self.lead.answered(answer);
     }
 
     /// The plan's length, steps.

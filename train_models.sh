@@ -8,6 +8,10 @@
 # dynamics (`scr stabilize`, seeded: the same input gives the same model) and must pass after
 # it; a model that still cannot hold still is not shipped (issue 15). Shipped models are
 # checked too, and fine-tuned in place when they fail. (Not the ablations: see hold_still.)
+# A freshly trained model that holds still then gets the long-horizon fine-tune of its
+# dynamics (`scr stabilize --preset long-horizon`: 1 s rollouts; docs/training.md), must
+# still pass the check, and is shipped as that (runs/<model>/long_horizon.scrmodel; the
+# shipped six were made so).
 # Usage: ./train_models.sh [MODEL...]   (default: all six)
 #        ./train_models.sh --ablations    (the seven ablation VONs von_ablation1..7, into
 #        static/models/ablations/, out of the page's default list; `scr evaluate ablation`)
@@ -57,6 +61,25 @@ hold_still() {
   [ "$(dirname "$file")" = "$shipped" ] && cp "runs/$m/stable.eval.csv" "$shipped/$m.eval.csv"
   echo "$m: fine-tuned, holds still"
 }
+# Fine-tunes run $1's model (which holds still) on 50-step rollouts into
+# runs/$1/long_horizon.scrmodel (kept if there: seeded, a rerun gives the same bytes) and
+# checks that it still holds still. Prediction over a plan's length is what the CPU budget's
+# 10-step training leaves short (docs/training.md, "Long-horizon fine-tune").
+long_horizon() {
+  local m=$1 run="runs/$1"
+  [ "$ablations" = 1 ] && return 0
+  if [ ! -f "$run/long_horizon.scrmodel" ]; then
+    "$scr" stabilize --model "$run/model.scrmodel" --data data/twin_smooth.npz --preset long-horizon \
+      --out "$run/long_horizon.scrmodel" --history "$run/long_horizon.csv"
+  fi
+  if ! "$scr" eval-model --model "$run/long_horizon.scrmodel" --data data/twin_steps.npz --require-stable \
+      --out "$run/long_horizon.eval.csv" --stability-out "$run/long_horizon" > "$run/stability.txt" 2>&1; then
+    cat "$run/stability.txt"
+    echo "$m: does not hold still after the long-horizon fine-tune: not shipped" >&2
+    return 1
+  fi
+  echo "$m: long-horizon fine-tune done, holds still"
+}
 failed=()
 for m in "${models[@]}"; do
   run="runs/$m"
@@ -74,8 +97,14 @@ for m in "${models[@]}"; do
     failed+=("$m")
     continue
   fi
-  cp "$run/model.scrmodel" "$shipped/$m.scrmodel"
-  if [ -f "$run/stable.eval.csv" ]; then cp "$run/stable.eval.csv" "$shipped/$m.eval.csv"; else cp "$run/eval.csv" "$shipped/$m.eval.csv"; fi
+  if [ "$ablations" = 1 ]; then
+    cp "$run/model.scrmodel" "$shipped/$m.scrmodel"
+    if [ -f "$run/stable.eval.csv" ]; then cp "$run/stable.eval.csv" "$shipped/$m.eval.csv"; else cp "$run/eval.csv" "$shipped/$m.eval.csv"; fi
+  else
+    long_horizon "$m" || { failed+=("$m"); continue; }
+    cp "$run/long_horizon.scrmodel" "$shipped/$m.scrmodel"
+    cp "$run/long_horizon.eval.csv" "$shipped/$m.eval.csv"
+  fi
   cp "$run/loss.png" "$shipped/$m.loss.png"
 done
 if [ ${#failed[@]} -gt 0 ]; then

@@ -301,7 +301,7 @@ fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
 
 /// Closed loop on a twin variant the model never saw (a 26 g tip payload): the shipped VON on
 /// the report's nine setpoint targets, open loop and closed loop with the tracker's defaults;
-/// closing the loop must lower the mean image MSE (on this set the twin study measured 0.8x).
+/// closing the loop must lower the mean image MSE (on this set the twin study measured 0.65x).
 #[test]
 fn closed_loop_beats_open_loop_on_a_payload_twin() {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();

@@ -1,4 +1,5 @@
-//! `scr record`: smooth and step recordings on the twin, and the static set.
+//! `scr record`: smooth and step recordings on the twin, a replay of another recording's
+//! commands on the twin, and the static set.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -7,7 +8,7 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use scr_core::data::{Recording, StaticSetParams, derive_static_set};
-use scr_core::twin::recorder::{RecordSpec, RecordingKind, record};
+use scr_core::twin::recorder::{RecordSpec, RecordingKind, film, record};
 
 use crate::fsio;
 
@@ -20,6 +21,9 @@ pub enum Kind {
     Steps,
     /// The static set derived from a step recording (needs --from).
     Static,
+    /// The commanded pressures of another recording (needs --from; e.g. a bridge's
+    /// recording of a plan) replayed on the twin from rest, with its time base.
+    Replay,
 }
 
 /// Arguments of `scr record`.
@@ -27,7 +31,8 @@ pub enum Kind {
 #[command(after_help = "Examples:\n  \
     scr record --kind smooth --minutes 15 --seed 1 --out data/smooth.npz\n  \
     scr record --kind steps  --minutes 15 --seed 2 --out data/steps.npz\n  \
-    scr record --kind static --from data/steps.npz --out data/static.npz")]
+    scr record --kind static --from data/steps.npz --out data/static.npz\n  \
+    scr record --kind replay --from recordings/run.npz --seed 3 --out data/replayed.npz")]
 pub struct RecordArgs {
     /// Recording kind.
     #[arg(long, value_enum)]
@@ -38,7 +43,8 @@ pub struct RecordArgs {
     /// Seed for the excitation and all sensor noise (same seed, same file).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Step recording to derive the static set from (static only).
+    /// Step recording to derive the static set from (static), or whose commanded pressures
+    /// to replay (replay).
     #[arg(long)]
     from: Option<PathBuf>,
     /// First setpoint frame of the static set (the authors: 1782).
@@ -63,9 +69,10 @@ pub struct RecordArgs {
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let rec = match args.kind {
         Kind::Static => static_set(&args)?,
+        Kind::Replay => replay(&args)?,
         kind => {
             if args.from.is_some() {
-                bail!("--from is only for --kind static");
+                bail!("--from is only for --kind static and --kind replay");
             }
             let kind = if kind == Kind::Smooth { RecordingKind::Smooth } else { RecordingKind::Steps };
             record_on_twin(&args, kind)?
@@ -97,6 +104,32 @@ fn static_set(args: &RecordArgs) -> anyhow::Result<Recording> {
 }
 
 /// A recording of the twin (a variant with `--twin-config`), with a progress bar.
+/// The twin under the commands of `--from`: the recording's `commanded_p*` (or, in a
+/// recording without them, its measured pressures, which is what a plan asked for when the
+/// rig's controller is fast) and its `trajectory_time`.
+fn replay(args: &RecordArgs) -> anyhow::Result<Recording> {
+    let Some(from) = &args.from else {
+        bail!("--kind replay needs --from <recording.npz> (the run whose commands to replay)");
+    };
+    let source = Recording::from_npz(&fsio::read(from)?).with_context(|| format!("cannot load {}", from.display()))?;
+    let k = source.actuation_dim;
+    if k != scr_core::twin::INPUTS {
+        bail!("{}: {k} pressure channels, the twin has {}", from.display(), scr_core::twin::INPUTS);
+    }
+    let flat = source.commanded.as_ref().unwrap_or(&source.pressure);
+    let commands: Vec<[f64; scr_core::twin::INPUTS]> =
+        flat.chunks_exact(k).map(|c| std::array::from_fn(|i| c[i])).collect();
+    let time = source
+        .trajectory_time
+        .clone()
+        .unwrap_or_else(|| (0..commands.len()).map(|i| i as f64 * source.dt).collect());
+    let twin = crate::twin_config::load(args.twin_config.as_deref())?;
+    let rec = film(&twin, args.seed, &commands, time, &mut |_, _| {})
+        .with_context(|| format!("cannot replay {}", from.display()))?;
+    tracing::info!("replayed {} commands of {} on the twin", commands.len(), from.display());
+    Ok(rec)
+}
+
 fn record_on_twin(args: &RecordArgs, kind: RecordingKind) -> anyhow::Result<Recording> {
     let spec = RecordSpec::minutes(kind, args.minutes, args.seed).context("bad --minutes")?;
     let bar = ProgressBar::new(spec.frames as u64).with_style(

@@ -111,6 +111,21 @@ fn same_seed_same_file() {
     assert_ne!(read("a.npz"), read("c.npz"));
 }
 
+/// `--kind replay` replays another recording's commands: with that recording's seed the twin
+/// films the same run, byte for byte; without `--from` it says what it needs.
+#[test]
+fn a_replay_with_the_recordings_seed_is_the_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = |name: &str| dir.path().join(name).to_str().unwrap().to_owned();
+    ok(&scr(&["record", "--kind", "smooth", "--minutes", "0.1", "--seed", "3", "--out", &path("a.npz")]));
+    ok(&scr(&["record", "--kind", "replay", "--from", &path("a.npz"), "--seed", "3", "--out", &path("b.npz")]));
+    let read = |name: &str| std::fs::read(dir.path().join(name)).unwrap();
+    assert_eq!(read("a.npz"), read("b.npz"));
+    numpy_check(&["layout", &path("b.npz"), "smooth"]);
+    fails_with(&["record", "--kind", "replay", "--out", &path("c.npz")], "--kind replay needs --from");
+    fails_with(&["record", "--kind", "smooth", "--from", &path("a.npz"), "--out", &path("c.npz")], "--from is only for --kind static and --kind replay");
+}
+
 fn fails_with(args: &[&str], needle: &str) {
     let out = scr(args);
     assert!(!out.status.success(), "{args:?} should fail");

@@ -7,7 +7,7 @@ use scr_core::data::{
 };
 use scr_core::twin::TwinConfig;
 use scr_core::twin::recorder::{
-    RecordSpec, RecordingKind, SMOOTH_REST_FRAMES, STEPS_REST_FRAMES, record,
+    RecordSpec, RecordingKind, SMOOTH_REST_FRAMES, STEPS_REST_FRAMES, film, record,
 };
 
 fn short(kind: RecordingKind, minutes: f64, seed: u64) -> Recording {
@@ -80,6 +80,35 @@ fn same_seed_gives_identical_bytes() {
     let c = short(RecordingKind::Smooth, 0.1, 10).to_npz().unwrap();
     assert_eq!(a, b);
     assert_ne!(a, c);
+}
+
+/// Replaying a recording's commands on the twin with its seed films the same run again,
+/// frame for frame (the commands land on the frames they were sent at); with another seed
+/// the commands and the time base are the same and the noise is not.
+#[test]
+fn a_replay_of_the_commands_films_the_same_run() {
+    let rec = short(RecordingKind::Steps, 0.1, 4);
+    let cmd = rec.commanded.clone().unwrap();
+    let commands: Vec<[f64; 4]> = cmd.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
+    let time = rec.trajectory_time.clone().unwrap();
+    let again = film(&TwinConfig::default(), 4, &commands, time.clone(), &mut |_, _| {}).unwrap();
+    assert_eq!(again.to_npz().unwrap(), rec.to_npz().unwrap());
+    let other = film(&TwinConfig::default(), 5, &commands, time, &mut |_, _| {}).unwrap();
+    assert_eq!(other.commanded, rec.commanded);
+    assert_eq!(other.trajectory_time, rec.trajectory_time);
+    assert_ne!(other.pressure, rec.pressure);
+}
+
+#[test]
+fn a_replay_of_bad_commands_is_refused_with_the_reason() {
+    let cfg = TwinConfig::default();
+    let two = [[0.1; 4]; 2];
+    let err = |commands: &[[f64; 4]], time: Vec<f64>| film(&cfg, 0, commands, time, &mut |_, _| {}).unwrap_err().to_string();
+    assert!(err(&two[..1], vec![0.0]).contains("1 commands: at least 2 frames"), "{}", err(&two[..1], vec![0.0]));
+    assert!(err(&two, vec![0.0]).contains("1 trajectory times for 2 commands"));
+    let mut bad = two;
+    bad[1][2] = f64::NAN;
+    assert!(err(&bad, vec![0.0, 0.02]).contains("the command of frame 1 is not finite"));
 }
 
 #[test]

@@ -107,6 +107,10 @@ pub enum TwinError {
         "recording duration {0} min is invalid: must be a finite number > 0 (and at least 2 frames)"
     )]
     Duration(f64),
+    /// Commands to replay that cannot be filmed (too few, a time base of another length,
+    /// non-finite values).
+    #[error("replay: {0}")]
+    Replay(String),
 }
 
 /// One 50 Hz sample of the twin: what the rig measures, what the camera sees and the ground

@@ -95,9 +95,32 @@ pub fn record(
     spec: &RecordSpec,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Recording, TwinError> {
-    let mut twin = Twin::new(config.clone(), spec.seed)?;
     let (commands, trajectory_time) = spec.commands();
-    let n = spec.frames;
+    film(config, spec.seed, &commands, trajectory_time, progress)
+}
+
+/// Runs the twin (seeded with `seed`, at rest) through `commands`, one per 50 Hz frame, and
+/// films it; `trajectory_time` (one per command, 0 for leading rest frames) is stored as
+/// given. The recorder behind [`record`], also for replaying the commands of other runs
+/// (e.g. a bridge's recordings) on the twin.
+pub fn film(
+    config: &TwinConfig,
+    seed: u64,
+    commands: &[[f64; INPUTS]],
+    trajectory_time: Vec<f64>,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Recording, TwinError> {
+    let n = commands.len();
+    if n < 2 {
+        return Err(TwinError::Replay(format!("{n} commands: at least 2 frames are needed")));
+    }
+    if trajectory_time.len() != n {
+        return Err(TwinError::Replay(format!("{} trajectory times for {n} commands", trajectory_time.len())));
+    }
+    if let Some(i) = commands.iter().position(|c| c.iter().any(|v| !v.is_finite())) {
+        return Err(TwinError::Replay(format!("the command of frame {i} is not finite: {:?}", commands[i])));
+    }
+    let mut twin = Twin::new(config.clone(), seed)?;
     let res = config.camera.resolution;
     let points = config.rod.links() + 1;
     let mut images = Vec::with_capacity(n * res * res);

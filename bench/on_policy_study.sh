@@ -1,0 +1,150 @@
+#!/usr/bin/env bash
+# Does a model control better through the pressure controller when it is fine-tuned on the
+# motions such plans make? (Issue 16: plans through the controller score worse on dynamic-fast
+# targets for the VON and Koopman + ABCD, while the model predicts them well; the plans go
+# where the training recording did not.) The classic remedy of model-based control (data
+# aggregation, "DAgger"): record the planner's own runs on the robot, add them to the data.
+#
+#  1. Training targets, never the evaluation's: `scr design` with the evaluation's dynamic
+#     specs but another seed (9001) and 16 trajectories each, made by the plain Koopman of
+#     commit 54cfd5a as the evaluation's sets were (git show; needs the repository's history).
+#  2. The VON and Koopman + ABCD plan each through the twin's identified controller
+#     (report/actuator/twin.json) and run it on a scr-bridge twin rig, which records every
+#     run (bridge recordings, the authors' npz layout with commanded pressures): 64 runs, ~4 min.
+#  3. One command sequence (numpy, bench venv): the training recording's first 80 %, then
+#     every run's commands twice in shuffled order, each followed by 1.5 s at rest, then an
+#     unused rest tail so that the fine-tune's first 80 % holds both; replayed on the twin
+#     (`scr record --kind replay`): one continuous recording, no jumps between runs.
+#  4. The long-horizon fine-tune of each shipped model on it (`scr stabilize --preset
+#     long-horizon`; VON ~13 min, Koopman + ABCD ~4 min), checked with `--require-stable`.
+#  5. The control evaluation plain and through the controller, default and slow-controller
+#     twins, against the shipped models (report/actuator/) and against a control fine-tune of
+#     the same length on the training recording alone (report/on_policy/control/models/),
+#     so that the data, not the extra steps, is what is measured.
+# Everything goes to report/on_policy/: <which>/models/<model>.scrmodel (which: on_policy,
+# control), their logs, histories and eval CSVs, <which>/<planner>/ evaluation folders,
+# summary.md (committed; a rerun skips what exists); work/ is rebuilt (not committed).
+# Usage: bench/on_policy_study.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
+cargo build --release --locked -p scr-cli -p scr-bridge
+bin="$CARGO_TARGET_DIR/release"
+scr="$bin/scr"
+out=report/on_policy
+work="$out/work"   # targets, recordings and the replayed recording (not committed: rebuilt)
+mkdir -p "$out" "$work"
+py=.venv-bench/bin/python
+[ -x "$py" ] || { python3 -m venv .venv-bench && .venv-bench/bin/pip install -q numpy; }
+models=(von koopman_abcd)
+# 1. Training targets.
+[ -f "$work/koopman_54cfd5a.scrmodel" ] || git show 54cfd5a:static/models/koopman.scrmodel > "$work/koopman_54cfd5a.scrmodel"
+for t in dynamic_fast dynamic_normal; do
+  [ -f "$work/$t.json" ] && continue
+  sed -e 's/^seed = .*/seed = 9001/' -e 's/^count = .*/count = 16/' "static/targets/$t.toml" > "$work/$t.toml"
+  "$scr" design --spec "$work/$t.toml" --model "$work/koopman_54cfd5a.scrmodel" --out "$work/$t.json"
+done
+# 2. The planner's own runs through the controller, recorded by a bridge.
+if [ ! -f "$work/runs.done" ]; then
+  rm -rf "$work/recordings" "$work/runs"
+  port=$($py -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+  "$bin/scr-bridge" --rig twin --listen "127.0.0.1:$port" --token study --static-dir static \
+    --recordings-dir "$work/recordings" 2> "$work/bridge.log" &
+  bridge=$!
+  trap 'kill $bridge 2>/dev/null || true' EXIT
+  sleep 1
+  "$scr" evaluate control --models static/models/von.scrmodel static/models/koopman_abcd.scrmodel \
+    --targets "$work/dynamic_fast.json" "$work/dynamic_normal.json" --actuator report/actuator/twin.json \
+    --out "$work/runs" --bridge "http://127.0.0.1:$port/?token=study"
+  kill $bridge; wait $bridge 2>/dev/null || true
+  trap - EXIT
+  touch "$work/runs.done"
+fi
+# 3. One continuous recording: the training data, then the runs' commands, replayed on the twin.
+if [ ! -f "$work/train.npz" ]; then
+  $py - "$work/recordings" "$work/commands.npz" <<'EOF'
+import glob, sys, numpy as np
+rng = np.random.default_rng(7)
+s = np.load('data/twin_smooth.npz')
+n0 = int(len(s['p1']) * 0.8)
+cmd = [np.stack([s['commanded_p%d' % i][:n0] for i in range(1, 5)], 1)]
+time = [s['trajectory_time'][:n0]]
+files = sorted(glob.glob(sys.argv[1] + '/*.npz')) * 2
+rng.shuffle(files)
+t = time[0][-1]
+for f in files:
+    d = np.load(f)
+    c = np.concatenate([np.stack([d['commanded_p%d' % i] for i in range(1, 5)], 1), np.zeros((75, 4))])
+    cmd.append(c)
+    time.append(t + 0.02 * np.arange(1, len(c) + 1))
+    t = time[-1][-1]
+train = sum(len(c) for c in cmd)
+tail = train // 4 + 10
+cmd.append(np.zeros((tail, 4)))
+time.append(t + 0.02 * np.arange(1, tail + 1))
+C, T = np.concatenate(cmd), np.concatenate(time)
+arrays = {'images': np.zeros((len(C), 32, 32), np.uint8), 'trajectory_time': T}
+for i in range(4):
+    arrays['p%d' % (i + 1)] = C[:, i]
+    arrays['commanded_p%d' % (i + 1)] = C[:, i]
+np.savez(sys.argv[2], **arrays)
+print(f'{len(files)} runs, {len(C)} frames; training part {train}, of which replayed runs {train - n0}')
+EOF
+  "$scr" record --kind replay --from "$work/commands.npz" --seed 11 --out "$work/train.npz"
+fi
+# 4. The fine-tunes (on-policy and the control), two at a time.
+for which in on_policy control; do
+  mkdir -p "$out/$which/models"
+  for m in "${models[@]}"; do
+    f="$out/$which/models/$m.scrmodel"
+    [ -f "$f" ] && continue
+    data="$work/train.npz"; [ "$which" = on_policy ] || data=data/twin_smooth.npz
+    while [ "$(jobs -rp | wc -l)" -ge 2 ]; do wait -n; done
+    "$scr" stabilize --model "static/models/$m.scrmodel" --data "$data" --preset long-horizon \
+      --out "$f" --history "$out/$which/models/$m.history.csv" > "$out/$which/models/$m.log" 2>&1 &
+  done
+done
+wait
+for which in on_policy control; do
+  for m in "${models[@]}"; do
+    f="$out/$which/models/$m.scrmodel"
+    [ -f "$f" ] || { cat "$out/$which/models/$m.log"; echo "$m ($which): the fine-tune failed" >&2; exit 1; }
+    [ -f "$out/$which/models/$m.eval.csv" ] || "$scr" eval-model --model "$f" --data data/twin_steps.npz \
+      --require-stable --out "$out/$which/models/$m.eval.csv" > /dev/null
+  done
+done
+# 5. The control evaluation (one folder per fine-tune, twin and planner; cells resume).
+for which in on_policy control; do
+  files=("$out/$which/models/von.scrmodel" "$out/$which/models/koopman_abcd.scrmodel")
+  "$scr" evaluate control --models "${files[@]}" --out "$out/$which/plain"
+  "$scr" evaluate control --models "${files[@]}" --out "$out/$which/aware" --actuator report/actuator/twin.json
+  "$scr" evaluate control --models "${files[@]}" --out "$out/$which/slow_plain" --twin-config static/twin/slow_controller.toml
+  "$scr" evaluate control --models "${files[@]}" --out "$out/$which/slow_aware" --twin-config static/twin/slow_controller.toml \
+    --actuator report/actuator/slow_controller.json
+done
+# The table: mean image MSE per type, shipped / control / on-policy, plain and through the controller.
+$py - "$out" <<'EOF' | tee "$out/summary.md"
+import csv, collections, sys
+out = sys.argv[1]
+types = ['setpoint_normal', 'setpoint_extrapolated', 'dynamic_normal', 'dynamic_fast', 'upswing', 'long']
+def means(path, model):
+    d = collections.defaultdict(list)
+    for r in csv.DictReader(open(path)):
+        if r['status'] == 'ok' and r['model'] == model:
+            d[r['kind']].append(float(r['image_mse']))
+    m = {k: sum(v) / len(v) for k, v in d.items()}
+    m['all'] = sum(x for v in d.values() for x in v) / sum(len(v) for v in d.values())
+    return m
+print('Mean image MSE over the 31 evaluation trajectories (x1e-3); "aware": planned through the identified controller.\n')
+print('| twin | model | fine-tune | planner | ' + ' | '.join(types) + ' | all |')
+print('|' + '---|' * (len(types) + 5))
+for twin, tag in [('default', 'twin'), ('slow controller', 'slow_controller')]:
+    for model in ['von', 'koopman_abcd']:
+        for planner in ['plain', 'aware']:
+            rows = [('shipped', f'report/actuator/{tag}_{planner}/control.csv')]
+            sub = planner if tag == 'twin' else 'slow_' + planner
+            rows += [(w, f'{out}/{w}/{sub}/control.csv') for w in ['control', 'on_policy']]
+            for name, path in rows:
+                m = means(path, model)
+                print(f'| {twin} | {model} | {name} | {planner} | ' + ' | '.join(f'{1e3 * m[t]:.2f}' for t in types + ['all']) + ' |')
+EOF

@@ -7,7 +7,8 @@
 #
 #  1. Training targets, never the evaluation's: `scr design` with the evaluation's dynamic
 #     specs but another seed (9001) and 16 trajectories each, made by the plain Koopman of
-#     commit 54cfd5a as the evaluation's sets were (git show; needs the repository's history).
+#     commit 54cfd5a (git show; needs the repository's history; the evaluation's sets were
+#     made by its predecessor as trained, commit 3b42f71).
 #  2. The VON and Koopman + ABCD plan each through the twin's identified controller
 #     (report/actuator/twin.json) and run it on a scr-bridge twin rig, which records every
 #     run (bridge recordings, the authors' npz layout with commanded pressures): 64 runs, ~4 min.

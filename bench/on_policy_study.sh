@@ -37,7 +37,12 @@ work="$out/work"   # targets, recordings and the replayed recording (not committ
 mkdir -p "$out" "$work"
 py=.venv-bench/bin/python
 [ -x "$py" ] || { python3 -m venv .venv-bench && .venv-bench/bin/pip install -q numpy; }
-models=(von koopman_abcd)
+models=(von koopman_abcd)   # whose plans make the runs, and who get the control fine-tune
+# The on-policy fine-tune for all six (the runs are the VON's and Koopman + ABCD's plans; for
+# the other four they are plans through the controller made by other models): what shipping it
+# would take, like for like.
+all=(koopman mlp oscillator koopman_abcd mlp_abcd von)
+tuned() { if [ "$1" = on_policy ]; then echo "${all[@]}"; else echo "${models[@]}"; fi; }
 # 1. Training targets.
 [ -f "$work/koopman_54cfd5a.scrmodel" ] || git show 54cfd5a:static/models/koopman.scrmodel > "$work/koopman_54cfd5a.scrmodel"
 for t in dynamic_fast dynamic_normal; do
@@ -96,7 +101,7 @@ fi
 # 4. The fine-tunes (on-policy and the control), two at a time.
 for which in on_policy control; do
   mkdir -p "$out/$which/models"
-  for m in "${models[@]}"; do
+  for m in $(tuned $which); do
     f="$out/$which/models/$m.scrmodel"
     [ -f "$f" ] && continue
     data="$work/train.npz"; [ "$which" = on_policy ] || data=data/twin_smooth.npz
@@ -107,7 +112,7 @@ for which in on_policy control; do
 done
 wait
 for which in on_policy control; do
-  for m in "${models[@]}"; do
+  for m in $(tuned $which); do
     f="$out/$which/models/$m.scrmodel"
     [ -f "$f" ] || { cat "$out/$which/models/$m.log"; echo "$m ($which): the fine-tune failed" >&2; exit 1; }
     [ -f "$out/$which/models/$m.eval.csv" ] || "$scr" eval-model --model "$f" --data data/twin_steps.npz \
@@ -116,7 +121,7 @@ for which in on_policy control; do
 done
 # 5. The control evaluation (one folder per fine-tune, twin and planner; cells resume).
 for which in on_policy control; do
-  files=("$out/$which/models/von.scrmodel" "$out/$which/models/koopman_abcd.scrmodel")
+  files=(); for m in $(tuned $which); do files+=("$out/$which/models/$m.scrmodel"); done
   "$scr" evaluate control --models "${files[@]}" --out "$out/$which/plain"
   "$scr" evaluate control --models "${files[@]}" --out "$out/$which/aware" --actuator report/actuator/twin.json
   "$scr" evaluate control --models "${files[@]}" --out "$out/$which/slow_plain" --twin-config static/twin/slow_controller.toml
@@ -148,4 +153,19 @@ for twin, tag in [('default', 'twin'), ('slow controller', 'slow_controller')]:
             for name, path in rows:
                 m = means(path, model)
                 print(f'| {twin} | {model} | {name} | {planner} | ' + ' | '.join(f'{1e3 * m[t]:.2f}' for t in types + ['all']) + ' |')
+print('\nAll six, shipped -> on-policy (x1e-3; excluding upswing is the paper\'s second column):\n')
+print('| twin | planner | model | all | excluding upswing | dynamic fast | long | upswing |')
+print('|---|---|---|---|---|---|---|---|')
+for twin, tag in [('default', 'twin'), ('slow controller', 'slow_controller')]:
+    for planner in ['plain', 'aware']:
+        sub = planner if tag == 'twin' else 'slow_' + planner
+        for model in ['koopman', 'koopman_abcd', 'mlp', 'mlp_abcd', 'oscillator', 'von']:
+            a = means(f'report/actuator/{tag}_{planner}/control.csv', model)
+            b = means(f'{out}/on_policy/{sub}/control.csv', model)
+            def ex(m):
+                # The mean over every trajectory but the upswing's (n = 9, 6, 5, 3, 5).
+                n = {'setpoint_normal': 9, 'setpoint_extrapolated': 6, 'dynamic_normal': 5, 'dynamic_fast': 3, 'long': 5}
+                return sum(m[k] * v for k, v in n.items()) / sum(n.values())
+            cells = [(a['all'], b['all']), (ex(a), ex(b))] + [(a[k], b[k]) for k in ['dynamic_fast', 'long', 'upswing']]
+            print(f'| {twin} | {planner} | {model} | ' + ' | '.join(f'{1e3 * x:.2f} -> {1e3 * y:.2f}' for x, y in cells) + ' |')
 EOF

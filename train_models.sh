@@ -10,8 +10,13 @@
 # checked too, and fine-tuned in place when they fail. (Not the ablations: see hold_still.)
 # A freshly trained model that holds still then gets the long-horizon fine-tune of its
 # dynamics (`scr stabilize --preset long-horizon`: 1 s rollouts; docs/training.md), must
-# still pass the check, and is shipped as that (runs/<model>/long_horizon.scrmodel; the
-# shipped six were made so).
+# still pass the check, and is shipped as that (runs/<model>/long_horizon.scrmodel).
+# Last, every model shipped from a run gets the on-policy fine-tune (docs/planning.md, "Fine-tuned
+# on the planner's own runs"): the shipped VON and Koopman + ABCD plan training targets (not the
+# evaluation's) through the twin's controller, a bridge runs them, their commands are replayed
+# after the training recording (bench/on_policy_study.sh --data-only runs/on_policy), and each
+# model gets the long-horizon fine-tune on that (runs/<model>/on_policy.scrmodel), must hold
+# still, and is shipped as that. The shipped six were made so.
 # Usage: ./train_models.sh [MODEL...]   (default: all six)
 #        ./train_models.sh --ablations    (the seven ablation VONs von_ablation1..7, into
 #        static/models/ablations/, out of the page's default list; `scr evaluate ablation`)
@@ -111,3 +116,27 @@ if [ ${#failed[@]} -gt 0 ]; then
   echo "not holding still, not shipped: ${failed[*]}" >&2
   exit 1
 fi
+# The on-policy stage, for the models shipped from a run that do not have it yet (after the loop:
+# the runs are the plans of the VON and Koopman + ABCD as now shipped).
+[ "$ablations" = 1 ] && exit 0
+pending=()
+for m in "${models[@]}"; do
+  [ -f "runs/$m/long_horizon.scrmodel" ] && [ ! -f "runs/$m/on_policy.scrmodel" ] && pending+=("$m")
+done
+[ ${#pending[@]} -gt 0 ] || exit 0
+bench/on_policy_study.sh --data-only runs/on_policy
+for m in "${pending[@]}"; do
+  run="runs/$m"
+  "$scr" stabilize --model "$run/long_horizon.scrmodel" --data runs/on_policy/train.npz --preset long-horizon \
+    --out "$run/on_policy.tmp.scrmodel" --history "$run/on_policy.csv"
+  if ! "$scr" eval-model --model "$run/on_policy.tmp.scrmodel" --data data/twin_steps.npz --require-stable \
+      --out "$run/on_policy.eval.csv" --stability-out "$run/on_policy" > "$run/stability.txt" 2>&1; then
+    cat "$run/stability.txt"
+    echo "$m: does not hold still after the on-policy fine-tune: shipped without it" >&2
+    continue
+  fi
+  mv "$run/on_policy.tmp.scrmodel" "$run/on_policy.scrmodel"
+  cp "$run/on_policy.scrmodel" "$shipped/$m.scrmodel"
+  cp "$run/on_policy.eval.csv" "$shipped/$m.eval.csv"
+  echo "$m: on-policy fine-tune done, holds still, shipped"
+done

@@ -26,6 +26,8 @@
 # control), their logs, histories and eval CSVs, <which>/<planner>/ evaluation folders,
 # summary.md (committed; a rerun skips what exists); work/ is rebuilt (not committed).
 # Usage: bench/on_policy_study.sh
+#        bench/on_policy_study.sh --data-only WORK   (steps 1-3 into WORK, with the shipped VON's
+#        and Koopman + ABCD's plans: WORK/train.npz; train_models.sh's on-policy stage)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
@@ -34,7 +36,14 @@ bin="$CARGO_TARGET_DIR/release"
 scr="$bin/scr"
 out=report/on_policy
 work="$out/work"   # targets, recordings and the replayed recording (not committed: rebuilt)
-mkdir -p "$out" "$work"
+data_only=0
+if [ "${1:-}" = "--data-only" ]; then
+  [ -n "${2:-}" ] || { echo "usage: bench/on_policy_study.sh --data-only WORK" >&2; exit 2; }
+  data_only=1
+  work=$2
+fi
+mkdir -p "$work"
+[ "$data_only" = 1 ] || mkdir -p "$out"
 py=.venv-bench/bin/python
 [ -x "$py" ] || { python3 -m venv .venv-bench && .venv-bench/bin/pip install -q numpy; }
 models=(von koopman_abcd)   # whose plans make the runs, and who get the control fine-tune
@@ -98,6 +107,7 @@ print(f'{len(files)} runs, {len(C)} frames; training part {train}, of which repl
 EOF
   "$scr" record --kind replay --from "$work/commands.npz" --seed 11 --out "$work/train.npz"
 fi
+[ "$data_only" = 1 ] && exit 0
 # 4. The fine-tunes (on-policy and the control), two at a time.
 for which in on_policy control; do
   mkdir -p "$out/$which/models"

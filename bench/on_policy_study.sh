@@ -139,6 +139,8 @@ for which in on_policy control; do
     --actuator report/actuator/slow_controller.json
 done
 # The table: mean image MSE per type, shipped / control / on-policy, plain and through the controller.
+# "Shipped" is report/actuator/: since the on-policy models were shipped it holds them; the
+# committed summary.md was made before, with the models of commit 74a2928.
 $py - "$out" <<'EOF' | tee "$out/summary.md"
 import csv, collections, sys
 out = sys.argv[1]

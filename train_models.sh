@@ -23,7 +23,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
-cargo build --release --locked -p scr-cli
+cargo build --release --locked -p scr-cli -p scr-bridge   # the bridge: the on-policy stage
 scr="$CARGO_TARGET_DIR/release/scr"
 mkdir -p data
 [ -f data/twin_smooth.npz ] || "$scr" record --kind smooth --minutes 15 --seed 1 --out data/twin_smooth.npz
@@ -124,7 +124,7 @@ for m in "${models[@]}"; do
   [ -f "runs/$m/long_horizon.scrmodel" ] && [ ! -f "runs/$m/on_policy.scrmodel" ] && pending+=("$m")
 done
 [ ${#pending[@]} -gt 0 ] || exit 0
-bench/on_policy_study.sh --data-only runs/on_policy
+BIN="$CARGO_TARGET_DIR/release" bench/on_policy_study.sh --data-only runs/on_policy
 for m in "${pending[@]}"; do
   run="runs/$m"
   "$scr" stabilize --model "$run/long_horizon.scrmodel" --data runs/on_policy/train.npz --preset long-horizon \

@@ -28,20 +28,26 @@
 # Usage: bench/on_policy_study.sh
 #        bench/on_policy_study.sh --data-only WORK   (steps 1-3 into WORK, with the shipped VON's
 #        and Koopman + ABCD's plans: WORK/train.npz; train_models.sh's on-policy stage)
+#        BIN=DIR bench/on_policy_study.sh ...   (the binaries in DIR, nothing built)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
-cargo build --release --locked -p scr-cli -p scr-bridge
-bin="$CARGO_TARGET_DIR/release"
-scr="$bin/scr"
 out=report/on_policy
 work="$out/work"   # targets, recordings and the replayed recording (not committed: rebuilt)
 data_only=0
-if [ "${1:-}" = "--data-only" ]; then
-  [ -n "${2:-}" ] || { echo "usage: bench/on_policy_study.sh --data-only WORK" >&2; exit 2; }
-  data_only=1
-  work=$2
-fi
+case "${1:-}" in
+  "") ;;
+  --data-only)
+    [ -n "${2:-}" ] || { echo "usage: bench/on_policy_study.sh --data-only WORK" >&2; exit 2; }
+    data_only=1
+    work=$2 ;;
+  *) echo "error: unknown argument \`$1\` (usage: bench/on_policy_study.sh [--data-only WORK])" >&2; exit 2 ;;
+esac
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
+# BIN=dir uses the scr and scr-bridge there instead of building them (train_models.sh passes
+# its own, so the two scripts never build burn in two feature sets).
+[ -n "${BIN:-}" ] || cargo build --release --locked -p scr-cli -p scr-bridge
+bin="${BIN:-$CARGO_TARGET_DIR/release}"
+scr="$bin/scr"
 mkdir -p "$work"
 [ "$data_only" = 1 ] || mkdir -p "$out"
 py=.venv-bench/bin/python

@@ -35,6 +35,9 @@ pub struct LoopStats {
     /// The size of the estimated disturbance (latent units): what the camera sees beyond
     /// the model.
     pub disturbance: f32,
+    /// The input gain of the robot against the model the re-plans use now (1: the model as
+    /// learned; `TrackerConfig::input_gains`).
+    pub input_gain: f64,
     /// The controller model the re-plans go through (its `source`), where the plan was made
     /// through one: the page says so, as the loop then optimises commands, not pressures.
     pub through: Option<String>,
@@ -51,8 +54,17 @@ impl LoopStats {
             None => String::new(),
         };
         format!(
-            "closed loop{through}: {} re-plans (mean {:.1} ms, largest {:.1} ms, against the 20 ms step; amend round trip mean {:.1} ms, largest {:.1} ms), {} amendments taken, {} late; lead {} steps; disturbance {:.3}",
-            self.replans, self.mean_ms, self.max_ms, self.round_trip_ms.0, self.round_trip_ms.1, self.taken, self.late, self.lead, self.disturbance
+            "closed loop{through}: {} re-plans (mean {:.1} ms, largest {:.1} ms, against the 20 ms step; amend round trip mean {:.1} ms, largest {:.1} ms), {} amendments taken, {} late; lead {} steps; disturbance {:.3}; input gain {:.2}",
+            self.replans,
+            self.mean_ms,
+            self.max_ms,
+            self.round_trip_ms.0,
+            self.round_trip_ms.1,
+            self.taken,
+            self.late,
+            self.lead,
+            self.disturbance,
+            self.input_gain
         )
     }
 }
@@ -90,8 +102,9 @@ impl PageLoop {
         if let Some((targets, rest)) = aim {
             tracker.aim_at(&plan.evaluation, targets, rest).map_err(|e| e.to_string())?;
         }
-        let lead = tracker.lead();
-        Ok(Self { model, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats: LoopStats { lead, ..LoopStats::default() } })
+        let (lead, input_gain) = (tracker.lead(), tracker.input_gain());
+        let stats = LoopStats { lead, input_gain, ..LoopStats::default() };
+        Ok(Self { model, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats })
     }
 
     /// Re-plans through the rig's pressure controller (the `actuator.json` the plan was made
@@ -119,6 +132,7 @@ impl PageLoop {
         self.tracker.measured(k, &p).map_err(|e| e.to_string())?;
         self.tracker.observe(k, &y).map_err(|e| e.to_string())?;
         self.stats.disturbance = self.tracker.disturbance().iter().map(|d| d * d).sum::<f32>().sqrt();
+        self.stats.input_gain = self.tracker.input_gain();
         if !self.tracker.due(k) {
             return Ok(None);
         }

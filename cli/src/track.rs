@@ -140,8 +140,8 @@ fn line(c: &ControlCell) -> String {
     if let Some(l) = &c.closed_loop {
         let _ = write!(
             s,
-            "; {} re-plans, {:.1} ms mean, {:.1} ms largest; amendments {} taken, {} late, {} refused",
-            l.replans, l.replan_ms.0, l.replan_ms.1, l.amends.applied, l.amends.late, l.amends.refused
+            "; {} re-plans, {:.1} ms mean, {:.1} ms largest; amendments {} taken, {} late, {} refused; input gain {:.2}",
+            l.replans, l.replan_ms.0, l.replan_ms.1, l.amends.applied, l.amends.late, l.amends.refused, l.input_gain
         );
     }
     s

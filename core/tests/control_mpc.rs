@@ -1,7 +1,8 @@
 //! The closed-loop tracker (`control::mpc`): the observer's disturbance converges to a held
 //! offset as its gain says; on a robot that matches the model it leaves the plan alone; its
 //! amendments keep the rig's rate limit across the splice; on a robot that is not the model
-//! (weaker actuation) it ends nearer the target than the open-loop plan; aimed at the targets
+//! (weaker actuation) it ends nearer the target than the open-loop plan, and among candidate
+//! input gains it finds the robot's and follows the path closer; aimed at the targets
 //! it reaches what the plan missed; told the measured pressures, a slow valve is no
 //! disturbance; re-planned through the identity actuator it is the plain loop, through a slow
 //! valve's model it follows the path better; bad settings, frames and pressures are refused by
@@ -182,10 +183,16 @@ fn amendments_keep_the_rate_limit_across_the_splice() {
     assert!(moved > 0.02, "the amendment does change the commands ({moved} bar)");
 }
 
-/// Steps `robot` (the model's dynamics with its inputs scaled by `gain`: a weaker actuator)
+/// Steps `robot` (the model's dynamics with its inputs scaled by 0.7: a weaker actuator)
 /// under the tracker's commands for 6 s, closed loop or not; the latent error to the target
 /// at the end of its hold (the goal of issue 17: closed loop at least halves it).
 fn run_on_weaker_robot(closed: bool) -> f64 {
+    run_on_weaker_robot_with(closed, vec![1.0]).0
+}
+
+/// [`run_on_weaker_robot`] with candidate input gains; also the latent error to the plan's
+/// path, mean over the run (its transient included), and the gain the tracker chose.
+fn run_on_weaker_robot_with(closed: bool, input_gains: Vec<f64>) -> (f64, f64, f64) {
     let (_, f) = model("koopman");
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
@@ -207,13 +214,17 @@ fn run_on_weaker_robot(closed: bool) -> f64 {
     let plan = make_plan(&f, &request, &mut |_, _| true).unwrap();
     // The mechanism alone: no noise here, so a light increment weight (the default's heavier
     // one smooths a real camera's noise and converges more slowly).
-    let config = TrackerConfig { disturbance_gain: 0.05, still_speed: f64::INFINITY, increment_weight: 1.0, ..TrackerConfig::default() };
+    let config = TrackerConfig { disturbance_gain: 0.05, still_speed: f64::INFINITY, increment_weight: 1.0, input_gains, ..TrackerConfig::default() };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
     let mut robot = Rollout::new(f, 1, 4);
     let mut s = start.clone();
+    // The robot's gain about the plan's first (rest) pressure, as the candidates pivot.
+    let p0 = plan.pressures[0][0];
+    let mut path = 0.0;
     for k in 0..300 {
-        let u: Vec<f32> = tr.commands()[k * 4..(k + 1) * 4].iter().map(|p| 0.7 * p).collect();
+        let u: Vec<f32> = tr.commands()[k * 4..(k + 1) * 4].iter().map(|p| p0 + 0.7 * (p - p0)).collect();
         s = robot.forward(&s, &u).to_vec();
+        path += s[..l].iter().zip(&plan.latent[k][..l]).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt() / 300.0;
         if closed {
             tr.observe(k + 1, &s[..l]).unwrap();
             if tr.due(k + 1) {
@@ -221,7 +232,8 @@ fn run_on_weaker_robot(closed: bool) -> f64 {
             }
         }
     }
-    s[..l].iter().zip(&target.z).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt()
+    let err = s[..l].iter().zip(&target.z).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt();
+    (err, path, tr.input_gain())
 }
 
 #[test]
@@ -229,6 +241,24 @@ fn on_a_weaker_robot_the_closed_loop_ends_nearer_the_target() {
     let open = run_on_weaker_robot(false);
     let closed = run_on_weaker_robot(true);
     assert!(closed < 0.5 * open, "closed loop {closed} against open loop {open}");
+}
+
+#[test]
+fn among_candidate_input_gains_the_tracker_finds_the_robots_and_follows_the_path_closer() {
+    // The robot has 0.7 of the model's gain; the observers of 0.5, 1.0 and 1.4 mispredict
+    // every motion, the one of 0.7 does not. Where the gain matters is the motion: the
+    // disturbance alone (gain 1) reaches the held target too, by integrating the miss, but
+    // lags the path on the way.
+    let (_, alone, _) = run_on_weaker_robot_with(true, vec![1.0]);
+    let (_, adaptive, chosen) = run_on_weaker_robot_with(true, vec![0.5, 0.7, 1.0, 1.4]);
+    assert_eq!(chosen, 0.7f32 as f64, "the chosen gain");
+    assert!(adaptive < 0.8 * alone, "path error with the robot's gain {adaptive} against the model's {alone}");
+    let (_, open, _) = run_on_weaker_robot_with(false, vec![1.0]);
+    assert!(adaptive < 0.5 * open, "path error closed loop {adaptive} against open loop {open}");
+    // A single candidate is a fixed gain: the robot's own from the start does as well.
+    let (_, fixed, chosen) = run_on_weaker_robot_with(true, vec![0.7]);
+    assert_eq!(chosen, 0.7f32 as f64);
+    assert!(fixed < 0.8 * alone, "path error with the robot's gain {fixed} against the model's {alone}");
 }
 
 #[test]
@@ -242,6 +272,9 @@ fn bad_settings_and_frames_are_refused_by_name() {
         (TrackerConfig { lead: 0, ..TrackerConfig::default() }, "tracker.lead"),
         (TrackerConfig { state_gain: 1.5, ..TrackerConfig::default() }, "tracker.state_gain"),
         (TrackerConfig { increment_weight: f64::NAN, ..TrackerConfig::default() }, "tracker.increment_weight"),
+        (TrackerConfig { input_gains: vec![], ..TrackerConfig::default() }, "tracker.input_gains"),
+        (TrackerConfig { input_gains: vec![1.0, -0.5], ..TrackerConfig::default() }, "tracker.input_gains"),
+        (TrackerConfig { gain_memory: 0.0, ..TrackerConfig::default() }, "tracker.gain_memory"),
     ] {
         let e = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap_err();
         assert!(e.to_string().contains(field), "{e}");

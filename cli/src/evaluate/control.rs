@@ -64,6 +64,13 @@ pub struct LoopStats {
     pub amends: Amends,
     /// Mean and largest re-plan time (encode + estimate + optimise), ms.
     pub replan_ms: (f64, f64),
+    /// The input gain the tracker re-planned with at the end (`input_gains`; 1: the model's).
+    #[serde(default = "one")]
+    pub input_gain: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// The closed loop of one run: encode each frame, estimate, re-plan when due.
@@ -90,7 +97,11 @@ impl Controller for TrackLoop<'_> {
         }
         let amendment = self.tracker.replan()?;
         let d: f32 = self.tracker.disturbance().iter().map(|v| v * v).sum::<f32>().sqrt();
-        tracing::debug!("re-plan at step {k}: |d| {d:.4}, window cost before and after {:?}", amendment.as_ref().map(|a| a.cost));
+        tracing::debug!(
+            "re-plan at step {k}: |d| {d:.4}, input gain {}, window cost before and after {:?}",
+            self.tracker.input_gain(),
+            amendment.as_ref().map(|a| a.cost)
+        );
         self.replan_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         Ok(amendment.map(|a| (a.from_step, a.pressures)))
     }
@@ -378,7 +389,8 @@ pub fn execute(
     let n = ctl.replan_ms.len();
     let mean = ctl.replan_ms.iter().sum::<f64>() / n.max(1) as f64;
     let max = ctl.replan_ms.iter().copied().fold(0.0, f64::max);
-    Ok((run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max) })))
+    let input_gain = ctl.tracker.input_gain();
+    Ok((run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max), input_gain })))
 }
 
 /// The run's score (the paper's rule) and the rest baseline: what staying at the run's first

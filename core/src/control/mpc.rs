@@ -73,6 +73,20 @@ pub struct TrackerConfig {
     /// How far the reference at the scored steps moves from the plan's predicted path to the
     /// targets themselves ([`Tracker::aim_at`]; 0: follow the plan, 1: the targets).
     pub aim: f64,
+    /// Candidate input gains of the robot against the model (adaptive, beside the output
+    /// disturbance): the robot is taken to respond to a pressure `p` as the model does to
+    /// `p_0 + g (p - p_0)`, `p_0` the plan's first (rest) pressure. A softer tube bends more
+    /// per bar, a stiffer one or a weaker actuator less: a lasting offset (`d`) cannot say
+    /// that, because the error it makes grows and shrinks with every motion. One observer runs
+    /// per candidate on the same frames and pressures; re-plans use the one whose recent
+    /// innovation is smallest ([`TrackerConfig::gain_memory`]). `[1.0]`: the model as learned.
+    pub input_gains: Vec<f64>,
+    /// Frames over which a candidate's innovation is averaged (exponential memory) to choose
+    /// among [`TrackerConfig::input_gains`].
+    pub gain_memory: f64,
+    /// How much smaller (relative) a candidate's recent innovation must be than the active
+    /// one's before re-plans switch to it (near-equal candidates do not alternate).
+    pub gain_margin: f64,
 }
 
 impl Default for TrackerConfig {
@@ -100,6 +114,12 @@ impl Default for TrackerConfig {
             // Measured on the twin (issue 17): aiming at the targets took the VON's setpoint
             // error on the softer twin from 0.90 to 0.64 of open loop (aim 0.5: 0.74).
             aim: 1.0,
+            // Measured on the twin (issue 17, docs/planning.md): from 0.7 to 1.4 of the model's
+            // gain, which spans the softer (-20 % stiffness) and the stiffer, weaker twins'
+            // (their fixed gains 1.25 and 0.8 scored about as well as choosing among these).
+            input_gains: vec![0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4],
+            gain_memory: 50.0,
+            gain_margin: 0.05,
         }
     }
 }
@@ -126,6 +146,18 @@ impl TrackerConfig {
             if !(0.0..=1.0).contains(&v) {
                 return bad(f, format!("{v} must be in [0, 1]"));
             }
+        }
+        if self.input_gains.is_empty() {
+            return bad("input_gains", "needs at least one gain ([1.0]: the model as learned)".into());
+        }
+        if let Some(g) = self.input_gains.iter().find(|g| !(g.is_finite() && (0.25..=4.0).contains(*g))) {
+            return bad("input_gains", format!("{g} must be a gain in [0.25, 4]"));
+        }
+        if !(self.gain_memory.is_finite() && self.gain_memory >= 1.0) {
+            return bad("gain_memory", format!("{} must be at least 1 frame", self.gain_memory));
+        }
+        if !(0.0..1.0).contains(&self.gain_margin) {
+            return bad("gain_margin", format!("{} must be in [0, 1)", self.gain_margin));
         }
         if self.still_speed.is_nan() || self.still_speed <= 0.0 {
             return bad("still_speed", format!("{} must be > 0 (inf: always learn the disturbance)", self.still_speed));
@@ -156,6 +188,33 @@ pub struct Amendment {
     pub cost: (f64, f64),
 }
 
+/// One hypothesis of how the robot responds to pressure, with its own observer.
+#[derive(Clone, Debug)]
+struct Candidate {
+    /// Input gain about the pivot pressure.
+    gain: f32,
+    /// The model state after the last observed step.
+    x: Vec<f32>,
+    /// The output disturbance.
+    d: Vec<f32>,
+    /// Recent mean squared innovation (in latent standard deviations), exponentially weighted.
+    score: f64,
+}
+
+impl Candidate {
+    /// `u` (rows of `m`) as this candidate's model sees it: `p_0 + g (u - p_0)`.
+    fn scale(&self, u: &mut [f32], pivot: &[f32]) {
+        if self.gain == 1.0 {
+            return;
+        }
+        for row in u.chunks_mut(pivot.len()) {
+            for (v, p) in row.iter_mut().zip(pivot) {
+                *v = p + self.gain * (*v - p);
+            }
+        }
+    }
+}
+
 /// The closed-loop tracker of one running plan.
 #[derive(Clone, Debug)]
 pub struct Tracker {
@@ -177,11 +236,13 @@ pub struct Tracker {
     /// The rig's pressure controller ([`Tracker::through_actuator`]): re-plans drive the model
     /// with the measured pressures it predicts for the commands.
     actuator: Option<ActuatorModel>,
-    /// The model state after the last observed step.
-    x: Vec<f32>,
-    /// The output disturbance.
-    d: Vec<f32>,
-    /// The step `x` belongs to.
+    /// One observer per candidate input gain ([`TrackerConfig::input_gains`]).
+    candidates: Vec<Candidate>,
+    /// The candidate re-plans use.
+    active: usize,
+    /// The pressure the input gains pivot on (the plan's first row), `m` values.
+    pivot: Vec<f32>,
+    /// The step the observers' states belong to.
     step: usize,
     one: Rollout<f32>,
     /// The lead of the re-plans, following the rig's answers.
@@ -225,8 +286,13 @@ impl Tracker {
             known: vec![false; plan.pressures.len()],
             actuator: None,
             lead: Lead::new(config.lead),
-            x: start.to_vec(),
-            d: vec![0.0; l],
+            candidates: config
+                .input_gains
+                .iter()
+                .map(|&g| Candidate { gain: g as f32, x: start.to_vec(), d: vec![0.0; l], score: 0.0 })
+                .collect(),
+            active: config.input_gains.iter().position(|&g| g == 1.0).unwrap_or(0),
+            pivot: plan.pressures[0].clone(),
             step: 0,
             u_max: u_max as f32,
             max_step_change,
@@ -315,12 +381,18 @@ impl Tracker {
     /// What the camera should see now by the estimate: the model's latent plus the
     /// disturbance (`z + d`, L values).
     pub fn estimate(&self) -> Vec<f32> {
-        self.x[..self.l].iter().zip(&self.d).map(|(z, d)| z + d).collect()
+        let c = &self.candidates[self.active];
+        c.x[..self.l].iter().zip(&c.d).map(|(z, d)| z + d).collect()
     }
 
     /// The current output disturbance estimate (latent units).
     pub fn disturbance(&self) -> &[f32] {
-        &self.d
+        &self.candidates[self.active].d
+    }
+
+    /// The input gain re-plans use now ([`TrackerConfig::input_gains`]).
+    pub fn input_gain(&self) -> f64 {
+        self.candidates[self.active].gain as f64
     }
 
     /// The rig's measured pressure at frame `k` (bar, one per channel): the observer drives the
@@ -349,24 +421,48 @@ impl Tracker {
         if k < self.step || k > self.len() {
             return Err(ControlError::Invalid { field: "step".into(), why: format!("frame of step {k} after step {} (plan of {})", self.step, self.len()) });
         }
+        let m = self.m;
         while self.step < k {
             let t = self.step;
             let inputs = if self.known[t] { &self.measured } else { &self.commands };
-            let u = inputs[t * self.m..(t + 1) * self.m].to_vec();
-            self.x = self.one.forward(&self.x, &u).to_vec();
+            let u = &inputs[t * m..(t + 1) * m];
+            for c in self.candidates.iter_mut() {
+                let mut v = u.to_vec();
+                c.scale(&mut v, &self.pivot);
+                c.x = self.one.forward(&c.x, &v).to_vec();
+            }
             self.step += 1;
         }
         let l = self.l;
         let dt = self.dynamics.dt_seconds as f32;
         let (a, av) = (self.config.state_gain as f32, self.config.velocity_gain as f32);
         let b = (self.config.disturbance_gain * self.stillness(k)) as f32;
-        for (i, &yi) in y.iter().enumerate().take(l) {
-            let e = yi - (self.x[i] + self.d[i]);
-            self.x[i] += a * e;
-            self.x[l + i] += av * e / dt;
-            self.d[i] += b * e;
+        let forget = 1.0 / self.config.gain_memory;
+        let inv = 1.0 / (self.latent_std as f64).powi(2);
+        for c in self.candidates.iter_mut() {
+            let mut e2 = 0.0f64;
+            for (i, &yi) in y.iter().enumerate().take(l) {
+                let e = yi - (c.x[i] + c.d[i]);
+                e2 += (e as f64).powi(2) * inv / l as f64;
+                c.x[i] += a * e;
+                c.x[l + i] += av * e / dt;
+                c.d[i] += b * e;
+            }
+            c.score += forget * (e2 - c.score);
         }
+        self.choose();
         Ok(())
+    }
+
+    /// Re-plans follow the candidate with the smallest recent innovation, once it is clearly
+    /// smaller ([`TrackerConfig::gain_margin`]: near-equal candidates do not alternate).
+    fn choose(&mut self) {
+        let best = (0..self.candidates.len())
+            .min_by(|&i, &j| self.candidates[i].score.total_cmp(&self.candidates[j].score))
+            .unwrap_or(0);
+        if self.candidates[best].score < (1.0 - self.config.gain_margin) * self.candidates[self.active].score {
+            self.active = best;
+        }
     }
 
     /// How still the plan holds at step `k`: 1 at rest, 0 at [`TrackerConfig::still_speed`]
@@ -412,8 +508,10 @@ impl Tracker {
         let mut g_in = vec![0.0f32; window * m];
         for it in 0..=self.config.iterations {
             adam.pressures(&mut u[fixed..]);
-            let (inputs, driven) = self.window_inputs(k, &u);
-            let states = rollout.forward(&self.x, &inputs).to_vec();
+            let (mut inputs, driven) = self.window_inputs(k, &u);
+            let c = &self.candidates[self.active];
+            c.scale(&mut inputs, &self.pivot);
+            let states = rollout.forward(&c.x, &inputs).to_vec();
             let (c, g_inc) = self.window_cost(&states, &u, k, fixed, &prev, &mut g_s);
             if !c.is_finite() {
                 return Err(ControlError::Diverged { iteration: it });
@@ -426,6 +524,9 @@ impl Tracker {
                 break;
             }
             rollout.backward(&g_s, &mut g_in);
+            // Through the candidate's input gain: d(p_0 + g (u - p_0)) / du = g.
+            let gain = self.candidates[self.active].gain;
+            g_in.iter_mut().for_each(|v| *v *= gain);
             self.input_gradient(k, &driven, &mut g_in, &mut g_u);
             adam.step(self.config.learning_rate, |i| g_u[fixed + i] as f64 + g_inc[i]);
         }
@@ -500,12 +601,13 @@ impl Tracker {
         let dt = self.dynamics.dt_seconds;
         let wv = self.config.velocity_weight;
         let norm = 1.0 / (window * l) as f64;
+        let d = &self.candidates[self.active].d;
         let mut c = 0.0;
         for t in 0..window {
             // State after step k + t + 1 is the plan's latent[k + t].
             let r = &self.reference[(k + t) * n..(k + t + 1) * n];
             for i in 0..l {
-                let ez = (states[t * n + i] as f64 + self.d[i] as f64 - r[i] as f64) * inv;
+                let ez = (states[t * n + i] as f64 + d[i] as f64 - r[i] as f64) * inv;
                 let ev = (states[t * n + l + i] - r[l + i]) as f64 * inv * dt;
                 c += norm * (ez * ez + wv * ev * ev);
                 g_s[t * n + i] = (2.0 * norm * ez * inv) as f32;

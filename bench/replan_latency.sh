@@ -7,7 +7,8 @@
 # the mean and worst time of one re-plan (encode the camera frame, update the estimate,
 # optimise the next 50 steps' commands), that worst time against the 20 ms step, and the
 # amendments applied, late or refused. With ACTUATOR=actuator.json the plans are made and
-# re-planned through that pressure-controller model (`--actuator`).
+# re-planned through that pressure-controller model (`--actuator`); with TRACKER=file.toml the
+# tracker takes those settings (e.g. `input_gains = [1.0]`: one observer, no candidate gains).
 # Usage: bench/replan_latency.sh [OUT_DIR]   (default: a temporary folder)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,10 +18,11 @@ scr="${SCR:-$CARGO_TARGET_DIR/release/scr}"
 out="${1:-$(mktemp -d)}"
 bridge=(); [ -z "${BRIDGE:-}" ] || bridge=(--bridge "$BRIDGE")
 actuator=(); [ -z "${ACTUATOR:-}" ] || actuator=(--actuator "$ACTUATOR")
+tracker=(); [ -z "${TRACKER:-}" ] || tracker=(--tracker "$TRACKER")
 echo "machine: $(nproc) cores, load $(cut -d' ' -f1-3 /proc/loadavg); output in $out"
 start=$(date +%s)
 "$scr" evaluate control --models static/models/von.scrmodel static/models/koopman_abcd.scrmodel \
-  --out "$out" --closed-loop "${bridge[@]}" "${actuator[@]}" >/dev/null
+  --out "$out" --closed-loop "${tracker[@]}" "${bridge[@]}" "${actuator[@]}" >/dev/null
 echo "wall time $(( $(date +%s) - start )) s"
 dir="$out/cells/control_closed"; [ -z "${BRIDGE:-}" ] || dir="$out/cells/control_bridge_closed"
 python3 - "$dir" <<'PY'

@@ -1,5 +1,5 @@
 //! The closed-loop tracker (`control::mpc`): the observer's disturbance converges to a held
-//! offset as its gain says; on a robot that matches the model it leaves the plan alone; its
+//! offset as its gain says; its velocity correction follows a push the model did not see; on a robot that matches the model it leaves the plan alone; its
 //! amendments keep the rig's rate limit across the splice; on a robot that is not the model
 //! (weaker actuation) it ends nearer the target than the open-loop plan, and among candidate
 //! input gains it finds the robot's and follows the path closer; aimed at the targets
@@ -51,7 +51,7 @@ fn the_disturbance_converges_to_a_held_offset_at_its_gain() {
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.3, 80);
-    let config = TrackerConfig { state_gain: 0.0, disturbance_gain: 0.1, still_speed: f64::INFINITY, ..TrackerConfig::default() };
+    let config = TrackerConfig { state_gain: 0.0, velocity_gain: 0.0, disturbance_gain: 0.1, still_speed: f64::INFINITY, ..TrackerConfig::default() };
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
     let offset: Vec<f32> = (0..l).map(|i| 0.05 * (i as f32 - 4.0)).collect();
     for k in 1..=30 {
@@ -110,7 +110,7 @@ fn the_disturbance_is_learned_only_where_the_plan_holds_still() {
     // The planned latent speed (RMS, latent stds per second) at each step.
     let speed = |k: usize| (plan.latent[k - 1][l..].iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / l as f64).sqrt();
     let still = speed(1) * 0.5; // below the first steps' speed: no learning while it moves
-    let config = TrackerConfig { state_gain: 0.0, disturbance_gain: 0.1, still_speed: still, ..TrackerConfig::default() };
+    let config = TrackerConfig { state_gain: 0.0, velocity_gain: 0.0, disturbance_gain: 0.1, still_speed: still, ..TrackerConfig::default() };
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
     let (mut expect, mut learned_while_moving) = (0.0f64, false);
     for k in 1..=60 {
@@ -126,6 +126,42 @@ fn the_disturbance_is_learned_only_where_the_plan_holds_still() {
     for d in tr.disturbance() {
         assert!((*d as f64 - expect).abs() < 1e-4, "d {d}, expected {expect}");
     }
+}
+
+/// The filtered error (estimate against the frame, mean over 60 frames) of an observer with
+/// this velocity correction, on a robot that is the model but was pushed: it starts with a
+/// latent velocity the observer does not know (a payload's swing, a bump).
+fn pushed_robot_error(preset: &str, velocity_gain: f64) -> f64 {
+    let (_, f) = model(preset);
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let plan = constant_plan(&f, &start, 0.2, 80);
+    let config = TrackerConfig { velocity_gain, input_gains: vec![1.0], ..TrackerConfig::default() };
+    let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap();
+    let mut pushed = start.clone();
+    for (i, v) in pushed[l..].iter_mut().enumerate() {
+        *v = 0.5 * (1.0 - 0.25 * i as f32);
+    }
+    let robot = Rollout::new(f, 80, 4).forward(&pushed, &plan.pressures.concat()).to_vec();
+    let mut err = 0.0;
+    for k in 1..=60 {
+        let y = &robot[(k - 1) * 2 * l..(k - 1) * 2 * l + l];
+        tr.observe(k, y).unwrap();
+        err += tr.estimate().iter().zip(y).map(|(e, y)| ((e - y) as f64).powi(2)).sum::<f64>().sqrt() / 60.0;
+    }
+    err
+}
+
+#[test]
+fn the_velocity_correction_follows_a_push_the_model_did_not_see() {
+    // Without it the observer learns the push only as a slow position correction and an
+    // offset; reading the innovation as motion (velocity_gain) keeps the estimate on the frames.
+    let (without, with) = (pushed_robot_error("von", 0.0), pushed_robot_error("von", 0.3));
+    assert!(without > 1e-3, "the push moves the robot away from the model ({without})");
+    assert!(with < 0.5 * without, "filtered error {with} with the velocity correction, {without} without");
+    // A Koopman state's second half is no velocity by construction: left alone.
+    let (without, with) = (pushed_robot_error("koopman", 0.0), pushed_robot_error("koopman", 0.3));
+    assert_eq!(with, without, "the Koopman model's estimate is not velocity-corrected");
 }
 
 #[test]
@@ -352,7 +388,8 @@ fn disturbance_under_a_lagging_valve(told: bool) -> f32 {
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.4, 60);
-    let config = TrackerConfig { disturbance_gain: 0.1, still_speed: f64::INFINITY, ..TrackerConfig::default() };
+    // The disturbance alone: the velocity correction would take up the lag as motion.
+    let config = TrackerConfig { velocity_gain: 0.0, disturbance_gain: 0.1, still_speed: f64::INFINITY, ..TrackerConfig::default() };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap();
     let mut robot = Rollout::new(f, 1, 4);
     let mut s = start.clone();

@@ -377,6 +377,13 @@ impl<T: Real> FlatDynamics<T> {
         Ok(flat)
     }
 
+    /// Whether the state's second half is the rate of its first, by construction: the MLP
+    /// and oscillator dynamics integrate `z' = z + dt z_dot'`; a Koopman operator maps both
+    /// halves freely, so its "velocity" is only what training made of it.
+    pub fn integrates_velocity(&self) -> bool {
+        !matches!(self.kind, FlatKind::Koopman { .. })
+    }
+
     /// Tape entries per step.
     pub fn tape_per_step(&self) -> usize {
         let f = match &self.kind {

@@ -11,8 +11,9 @@
 //!   the command sent where none was;
 //! * `d` is what the camera sees beyond it (`y = z + d`): a payload or a softer tube shows as a
 //!   lasting offset in the latent (a slow valve does not: the measured pressures carry it);
-//! * with the innovation `e = y - (z + d)`, the state takes `state_gain * e` (and its velocity
-//!   the change of that correction) and the disturbance `disturbance_gain * e`.
+//! * with the innovation `e = y - (z + d)`, the state takes `state_gain * e`, its velocity the
+//!   change that moves the next position by `velocity_gain * e` (the innovation read as motion
+//!   the model missed), and the disturbance `disturbance_gain * e`.
 //!
 //! Every [`TrackerConfig::every`] steps the controller re-plans the commands of the next
 //! [`TrackerConfig::horizon`] steps from the estimate, so that the model's path plus `d`
@@ -34,6 +35,7 @@ use super::plan::{Plan, rate_limit};
 use super::rollout::Rollout;
 use super::ControlError;
 use crate::actuator::ActuatorModel;
+use crate::twin::linalg::SpdSolver;
 use crate::actuator::drive::{Driven, adjoint, drive};
 
 /// How the tracker estimates and re-plans.
@@ -53,9 +55,16 @@ pub struct TrackerConfig {
     pub learning_rate: f64,
     /// Share of the innovation taken into the model state (0: the model runs on its own).
     pub state_gain: f64,
-    /// Share of the innovation per step taken into the latent velocity (the correction read
-    /// as motion over the last step; 0 keeps the model's velocity, which camera noise would
-    /// otherwise shake).
+    /// Share of the innovation read as motion the model missed: the latent velocity changes so
+    /// that the model's next position moves by `velocity_gain * e` (through the model's own
+    /// velocity-to-position Jacobian). A robot that swings on after the model has settled (a
+    /// payload) shows as a growing innovation that only this follows in time. Applied only
+    /// where the state's second half is a velocity by construction (the oscillator and MLP
+    /// dynamics, [`FlatDynamics::integrates_velocity`]): a Koopman operator maps both halves
+    /// freely, and on the twin the correction made Koopman + ABCD worse on three of five twins
+    /// (the plain loop on the default twin 0.82 -> 1.09 of open loop, through the controller on
+    /// the softer twin 0.47 -> 0.53) though better with the payload (0.73 -> 0.62). 0 keeps
+    /// the model's velocity.
     pub velocity_gain: f64,
     /// Share of the innovation taken into the disturbance per frame (its time constant is
     /// about `1 / disturbance_gain` steps).
@@ -106,7 +115,10 @@ impl Default for TrackerConfig {
             // valve's lag, and gating it by stillness (still_speed 1.0) was worse on every
             // dynamic set.
             state_gain: 0.03,
-            velocity_gain: 0.0,
+            // Measured on the twin (issue 17, docs/planning.md): with the payload, through the
+            // controller, 0.2-0.5 took the VON from 0.74 to 0.54-0.55 of open loop (0.3: the
+            // other four twins 0.43-0.49, was 0.47-0.50; the plain loop better on four of five).
+            velocity_gain: 0.3,
             disturbance_gain: 0.03,
             still_speed: f64::INFINITY,
             velocity_weight: 0.1,
@@ -213,6 +225,49 @@ impl Candidate {
             }
         }
     }
+}
+
+/// The change of the latent velocity in state `x` that moves the model's next position by
+/// `want` (L values) under input `u`: the least-squares solution through the model's
+/// velocity-to-next-position Jacobian `J` (finite differences, one model step per latent).
+/// Why not `want / dt`: the oscillator's `J` is about `dt` times one step's damping, the MLP's
+/// `dt` times its learned velocity map: near `dt I`, not equal. `J^T J` is damped by 10 % of its mean
+/// diagonal, so a direction the model hardly moves cannot take a large kick. `None` where `J`
+/// is zero or not finite.
+fn velocity_correction(one: &mut Rollout<f32>, x: &[f32], u: &[f32], want: &[f32]) -> Option<Vec<f32>> {
+    let l = want.len();
+    // A small velocity step (latent units per second): at dt = 0.02 s it moves a position
+    // by 2e-4, well above f32's resolution of a latent of order one.
+    let h = 0.01f32;
+    let base: Vec<f32> = one.forward(x, u)[..l].to_vec();
+    let mut j = vec![0.0f64; l * l]; // row-major J[i][c] = d z'_i / d v_c
+    let mut xp = x.to_vec();
+    for col in 0..l {
+        xp[l + col] += h;
+        let moved = one.forward(&xp, u);
+        for i in 0..l {
+            j[i * l + col] = (moved[i] - base[i]) as f64 / h as f64;
+        }
+        xp[l + col] = x[l + col];
+    }
+    let mut solver = SpdSolver::new(l);
+    let a = solver.matrix_mut();
+    for r in 0..l {
+        for c in 0..l {
+            a[r * l + c] = (0..l).map(|i| j[i * l + r] * j[i * l + c]).sum();
+        }
+    }
+    let trace = (0..l).map(|i| a[i * l + i]).sum::<f64>() / l as f64;
+    if !(trace.is_finite() && trace > 0.0) {
+        return None;
+    }
+    for i in 0..l {
+        a[i * l + i] += 0.1 * trace;
+    }
+    solver.factor().ok()?;
+    let mut b: Vec<f64> = (0..l).map(|c| (0..l).map(|i| j[i * l + c] * want[i] as f64).sum()).collect();
+    solver.solve(&mut b);
+    b.iter().all(|v| v.is_finite()).then(|| b.iter().map(|v| *v as f32).collect())
 }
 
 /// The closed-loop tracker of one running plan.
@@ -434,19 +489,32 @@ impl Tracker {
             self.step += 1;
         }
         let l = self.l;
-        let dt = self.dynamics.dt_seconds as f32;
         let (a, av) = (self.config.state_gain as f32, self.config.velocity_gain as f32);
         let b = (self.config.disturbance_gain * self.stillness(k)) as f32;
         let forget = 1.0 / self.config.gain_memory;
         let inv = 1.0 / (self.latent_std as f64).powi(2);
+        // The next step's command: the velocity correction is read through it. Only where
+        // the model's velocity is one (`FlatDynamics::integrates_velocity`; TrackerConfig's
+        // velocity_gain says why).
+        let kinematic = self.dynamics.integrates_velocity();
+        let next = (av > 0.0 && kinematic && k < self.len()).then(|| self.commands[k * m..(k + 1) * m].to_vec());
         for c in self.candidates.iter_mut() {
-            let mut e2 = 0.0f64;
-            for (i, &yi) in y.iter().enumerate().take(l) {
-                let e = yi - (c.x[i] + c.d[i]);
-                e2 += (e as f64).powi(2) * inv / l as f64;
-                c.x[i] += a * e;
-                c.x[l + i] += av * e / dt;
-                c.d[i] += b * e;
+            let e: Vec<f32> = y.iter().zip(c.x.iter().zip(&c.d)).map(|(yi, (z, d))| yi - (z + d)).collect();
+            let e2: f64 = e.iter().map(|e| (*e as f64).powi(2) * inv / l as f64).sum();
+            if let Some(u) = &next {
+                let mut u = u.clone();
+                c.scale(&mut u, &self.pivot);
+                let want: Vec<f32> = e.iter().map(|e| av * e).collect();
+                // A model whose velocity does not move its position (nothing to invert)
+                // keeps its velocity.
+                let dv = velocity_correction(&mut self.one, &c.x, &u, &want).unwrap_or_default();
+                for (v, dv) in c.x[l..].iter_mut().zip(dv) {
+                    *v += dv;
+                }
+            }
+            for ((x, d), e) in c.x[..l].iter_mut().zip(c.d.iter_mut()).zip(&e) {
+                *x += a * e;
+                *d += b * e;
             }
             c.score += forget * (e2 - c.score);
         }
@@ -494,25 +562,19 @@ impl Tracker {
         }
         let free = self.config.horizon.min(t_len - a);
         let window = a + free - k;
-        let (m, l) = (self.m, self.l);
+        let m = self.m;
         let mut rollout = Rollout::new(self.dynamics.clone(), window, m);
         let mut u: Vec<f32> = self.commands[k * m..(a + free) * m].to_vec();
         let fixed = (a - k) * m;
         let u_max = self.u_max as f64;
         let mut adam = BoundedAdam::new(u[fixed..].iter().map(|&v| logit(v as f64, u_max)).collect(), u_max);
-        let mut g_s = vec![0.0f32; window * 2 * l];
-        let mut g_u = vec![0.0f32; window * m];
         let prev = if a > 0 { self.commands[(a - 1) * m..a * m].to_vec() } else { u[..m].to_vec() };
         let mut first = f64::NAN;
         let mut cost = f64::NAN;
-        let mut g_in = vec![0.0f32; window * m];
         for it in 0..=self.config.iterations {
             adam.pressures(&mut u[fixed..]);
-            let (mut inputs, driven) = self.window_inputs(k, &u);
-            let c = &self.candidates[self.active];
-            c.scale(&mut inputs, &self.pivot);
-            let states = rollout.forward(&c.x, &inputs).to_vec();
-            let (c, g_inc) = self.window_cost(&states, &u, k, fixed, &prev, &mut g_s);
+            let last = it == self.config.iterations;
+            let (c, g) = self.window_cost_and_gradient(&mut rollout, k, &u, fixed, &prev, !last);
             if !c.is_finite() {
                 return Err(ControlError::Diverged { iteration: it });
             }
@@ -520,15 +582,10 @@ impl Tracker {
                 first = c;
             }
             cost = c;
-            if it == self.config.iterations {
+            if last {
                 break;
             }
-            rollout.backward(&g_s, &mut g_in);
-            // Through the candidate's input gain: d(p_0 + g (u - p_0)) / du = g.
-            let gain = self.candidates[self.active].gain;
-            g_in.iter_mut().for_each(|v| *v *= gain);
-            self.input_gradient(k, &driven, &mut g_in, &mut g_u);
-            adam.step(self.config.learning_rate, |i| g_u[fixed + i] as f64 + g_inc[i]);
+            adam.step(self.config.learning_rate, |i| g[i]);
         }
         self.commands[a * m..(a + free) * m].copy_from_slice(&u[fixed..]);
         if let Some(limit) = self.max_step_change {
@@ -539,6 +596,34 @@ impl Tracker {
         }
         let pressures = self.commands[a * m..].chunks(m).map(<[f32]>::to_vec).collect();
         Ok(Some(Amendment { from_step: a, pressures, at_step: k, cost: (first, cost) }))
+    }
+
+    /// The re-plan's cost of the window's commands `u` (`(window, m)` from step `k`, the first
+    /// `fixed` values already due; `prev` the command before the free ones) and, if asked, its
+    /// gradient with respect to the free commands: back through the model, the active
+    /// candidate's input gain and, with one, the actuator model (the smooth pass).
+    fn window_cost_and_gradient(&self, rollout: &mut Rollout<f32>, k: usize, u: &[f32], fixed: usize, prev: &[f32], gradient: bool) -> (f64, Vec<f64>) {
+        let (m, n) = (self.m, 2 * self.l);
+        let window = u.len() / m;
+        let (mut inputs, driven) = self.window_inputs(k, u);
+        let c = &self.candidates[self.active];
+        c.scale(&mut inputs, &self.pivot);
+        let states = rollout.forward(&c.x, &inputs).to_vec();
+        let mut g_s = vec![0.0f32; window * n];
+        let (cost, mut g) = self.window_cost(&states, u, k, fixed, prev, &mut g_s);
+        if !gradient || !cost.is_finite() {
+            return (cost, g);
+        }
+        let mut g_in = vec![0.0f32; window * m];
+        rollout.backward(&g_s, &mut g_in);
+        // Through the candidate's input gain: d(p_0 + g (u - p_0)) / du = g.
+        g_in.iter_mut().for_each(|v| *v *= c.gain);
+        let mut g_u = vec![0.0f32; window * m];
+        self.input_gradient(k, &driven, &mut g_in, &mut g_u);
+        for (gi, gu) in g.iter_mut().zip(&g_u[fixed..]) {
+            *gi += *gu as f64;
+        }
+        (cost, g)
     }
 
     /// The model's inputs over a window of commands `u` from step `k` (`(window, m)`): the
@@ -630,3 +715,89 @@ impl Tracker {
     }
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::actuator::ChannelModel;
+    use crate::control::plan::PLAN_VERSION;
+    use burn::prelude::*;
+
+    /// A tracker of a varying plan on the shipped Koopman + ABCD with the one candidate gain `gain`,
+    /// through a slow valve's model if `valve`, after 12 frames off the plan (so the estimate,
+    /// its disturbance and the measured pressures all differ from the plan).
+    fn tracker(gain: f64, valve: bool, increment_weight: f64) -> Tracker {
+        // A shipped model: an untrained one's inputs move its states too little for f32 finite
+        // differences to resolve the gradient. Koopman + ABCD: its input map is smooth (GELU),
+        // where the VON's leaky ReLUs put kinks that a difference step may straddle.
+        let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../static/models/koopman_abcd.scrmodel")).unwrap();
+        let model = crate::model::file::load_model(&bytes, &Device::flex()).unwrap();
+        let f = FlatDynamics::from_model(&model).unwrap();
+        let (l, t) = (f.latent_dim, 60);
+        let pressures: Vec<Vec<f32>> =
+            (0..t).map(|k| (0..4).map(|c| 0.2 + 0.15 * ((k as f32) * 0.11 + c as f32).sin()).collect()).collect();
+        let start = vec![0.0; 2 * l];
+        let latent = Rollout::new(f.clone(), t, 4).forward(&start, &pressures.concat()).chunks(2 * l).map(<[f32]>::to_vec).collect();
+        let plan = Plan {
+            version: PLAN_VERSION,
+            model: "test".into(),
+            preset: "dynamic_normal".into(),
+            dt: 0.02,
+            pressures,
+            latent,
+            cost: vec![],
+            terms: Default::default(),
+            evaluation: vec![],
+            rate_limited_steps: 0,
+            measured: None,
+        };
+        let config = TrackerConfig { input_gains: vec![gain], increment_weight, ..TrackerConfig::default() };
+        let mut tr = Tracker::new(f, &plan, &start, 0.1, 0.9, None, config).unwrap();
+        if valve {
+            let slow = ChannelModel { dead_time_steps: 2, time_constant: 0.12, rise_rate: 1.5, fall_rate: 1.2, max_pressure: None, offset: 0.0 };
+            let mut act = ActuatorModel::ideal(4, 0.02);
+            act.channels = vec![slow; 4];
+            tr.through_actuator(act).unwrap();
+        }
+        for k in 1..=12 {
+            let p: Vec<f32> = plan.pressures[k].iter().map(|p| 0.9 * p).collect();
+            tr.measured(k, &p).unwrap();
+            let y: Vec<f32> = plan.latent[k - 1][..l].iter().enumerate().map(|(i, z)| z + 0.05 * (i as f32 - 1.5)).collect();
+            tr.observe(k, &y).unwrap();
+        }
+        tr
+    }
+
+    #[test]
+    fn the_replan_gradient_matches_finite_differences_through_the_gain_and_the_valve() {
+        // Without the increment term the gradient is the model's alone (the increments'
+        // would otherwise hide a wrong factor on it); then everything at the defaults.
+        for (gain, valve, increments) in [(1.4, false, 0.0), (0.7, true, 0.0), (1.0, false, 10.0), (0.8, true, 10.0)] {
+            let tr = tracker(gain, valve, increments);
+            let (m, k, window, fixed) = (4, 12, 20, 3 * 4);
+            let u: Vec<f32> = tr.commands[k * m..(k + window) * m].iter().enumerate().map(|(i, v)| v + 0.03 * ((i as f32) * 0.7).cos()).collect();
+            let prev = tr.commands[(k + 2) * m..(k + 3) * m].to_vec();
+            let mut rollout = Rollout::new(tr.dynamics.clone(), window, m);
+            let (_, g) = tr.window_cost_and_gradient(&mut rollout, k, &u, fixed, &prev, true);
+            // Central differences on every free command. The model is f32: steps of 1e-3 bar
+            // resolve the gradient to 0.5-5e-4 of its largest entry (measured); a lost factor
+            // (the gain, the valve's adjoint) would be 0.2 or more.
+            let h = 1e-3f32;
+            let fd: Vec<f64> = (0..u.len() - fixed)
+                .map(|i| {
+                    let mut up = u.clone();
+                    up[fixed + i] += h;
+                    let cp = tr.window_cost_and_gradient(&mut rollout, k, &up, fixed, &prev, false).0;
+                    up[fixed + i] -= 2.0 * h;
+                    let cm = tr.window_cost_and_gradient(&mut rollout, k, &up, fixed, &prev, false).0;
+                    (cp - cm) / (2.0 * h as f64)
+                })
+                .collect();
+            let scale = fd.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            let err = g.iter().zip(&fd).fold(0.0f64, |a, (x, y)| a.max((x - y).abs())) / scale;
+            assert!(scale > 1e-4, "gain {gain}, valve {valve}: degenerate test, gradient scale {scale}");
+
+            assert!(err < 1e-3, "gain {gain}, valve {valve}: re-plan gradient vs finite differences, relative error {err:e}");
+        }
+    }
+}

@@ -17,7 +17,7 @@
 
 pub mod camera;
 pub mod excitation;
-mod linalg;
+pub(crate) mod linalg;
 pub mod pressure;
 pub mod recorder;
 pub mod rod;

@@ -15,6 +15,21 @@ fn the_documented_default_file_is_the_built_in_twin() {
 }
 
 #[test]
+fn every_variant_in_static_twin_is_a_valid_twin() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../static/twin");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let name = entry.unwrap().file_name().into_string().unwrap();
+        if name.ends_with(".toml") {
+            let cfg = TwinConfig::from_toml(&file(&name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+            Twin::new(cfg, 1).unwrap_or_else(|e| panic!("{name}: {e}"));
+            n += 1;
+        }
+    }
+    assert!(n >= 6, "{n} variants in {}", dir.display());
+}
+
+#[test]
 fn variants_override_only_what_they_name() {
     let slow = TwinConfig::from_toml(&file("slow_controller.toml")).unwrap();
     let d = TwinConfig::default();

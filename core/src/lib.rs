@@ -16,6 +16,7 @@ pub mod control;
 pub mod data;
 pub mod evaluation;
 pub mod library;
+pub(crate) mod linalg;
 pub mod model;
 pub mod protocol;
 pub mod query;

@@ -35,8 +35,8 @@ use super::plan::{Plan, rate_limit};
 use super::rollout::Rollout;
 use super::ControlError;
 use crate::actuator::ActuatorModel;
-use crate::twin::linalg::SpdSolver;
 use crate::actuator::drive::{Driven, adjoint, drive};
+use crate::linalg::SpdSolver;
 
 /// How the tracker estimates and re-plans.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -715,7 +715,6 @@ impl Tracker {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -796,7 +795,6 @@ mod tests {
             let scale = fd.iter().fold(0.0f64, |a, v| a.max(v.abs()));
             let err = g.iter().zip(&fd).fold(0.0f64, |a, (x, y)| a.max((x - y).abs())) / scale;
             assert!(scale > 1e-4, "gain {gain}, valve {valve}: degenerate test, gradient scale {scale}");
-
             assert!(err < 1e-3, "gain {gain}, valve {valve}: re-plan gradient vs finite differences, relative error {err:e}");
         }
     }

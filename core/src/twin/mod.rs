@@ -17,7 +17,6 @@
 
 pub mod camera;
 pub mod excitation;
-pub(crate) mod linalg;
 pub mod pressure;
 pub mod recorder;
 pub mod rod;

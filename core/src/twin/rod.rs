@@ -28,7 +28,7 @@
 //! explicitly. This is unconditionally stable for the stiff high-frequency bending modes of a
 //! finely discretised rod, which explicit schemes are not at a 2 ms step.
 
-use super::linalg::SpdSolver;
+use crate::linalg::SpdSolver;
 
 /// Physical parameters of the rod. Units: SI (m, kg, s, N), pressures in bar.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -1,4 +1,5 @@
-//! A tiny dense symmetric-positive-definite solver for the rod's implicit step.
+//! A tiny dense symmetric-positive-definite solver: the twin rod's implicit step and the
+//! closed-loop tracker's velocity correction (a damped least-squares solve per frame).
 //!
 //! Hand-written on purpose: the rod solves one n x n system (n = 20 by default) every 2 ms of
 //! simulated time, and this must be allocation-free and fast in wasm as well as natively.

@@ -38,6 +38,9 @@ pub struct LoopStats {
     /// The input gain of the robot against the model the re-plans use now (1: the model as
     /// learned; `TrackerConfig::input_gains`).
     pub input_gain: f64,
+    /// The speed of the robot against the model the re-plans use now (1: the model as
+    /// learned; `TrackerConfig::time_scales`).
+    pub time_scale: f64,
     /// The controller model the re-plans go through (its `source`), where the plan was made
     /// through one: the page says so, as the loop then optimises commands, not pressures.
     pub through: Option<String>,
@@ -54,7 +57,7 @@ impl LoopStats {
             None => String::new(),
         };
         format!(
-            "closed loop{through}: {} re-plans (mean {:.1} ms, largest {:.1} ms, against the 20 ms step; amend round trip mean {:.1} ms, largest {:.1} ms), {} amendments taken, {} late; lead {} steps; disturbance {:.3}; input gain {:.2}",
+            "closed loop{through}: {} re-plans (mean {:.1} ms, largest {:.1} ms, against the 20 ms step; amend round trip mean {:.1} ms, largest {:.1} ms), {} amendments taken, {} late; lead {} steps; disturbance {:.3}; input gain {:.2}, speed {:.2}",
             self.replans,
             self.mean_ms,
             self.max_ms,
@@ -64,7 +67,8 @@ impl LoopStats {
             self.late,
             self.lead,
             self.disturbance,
-            self.input_gain
+            self.input_gain,
+            self.time_scale
         )
     }
 }
@@ -102,8 +106,8 @@ impl PageLoop {
         if let Some((targets, rest)) = aim {
             tracker.aim_at(&plan.evaluation, targets, rest).map_err(|e| e.to_string())?;
         }
-        let (lead, input_gain) = (tracker.lead(), tracker.input_gain());
-        let stats = LoopStats { lead, input_gain, ..LoopStats::default() };
+        let (lead, input_gain, time_scale) = (tracker.lead(), tracker.input_gain(), tracker.time_scale());
+        let stats = LoopStats { lead, input_gain, time_scale, ..LoopStats::default() };
         Ok(Self { model, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats })
     }
 
@@ -133,6 +137,7 @@ impl PageLoop {
         self.tracker.observe(k, &y).map_err(|e| e.to_string())?;
         self.stats.disturbance = self.tracker.disturbance().iter().map(|d| d * d).sum::<f32>().sqrt();
         self.stats.input_gain = self.tracker.input_gain();
+        self.stats.time_scale = self.tracker.time_scale();
         if !self.tracker.due(k) {
             return Ok(None);
         }

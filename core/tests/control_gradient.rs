@@ -90,11 +90,12 @@ fn flat_rollout_equals_the_burn_model() {
 #[test]
 fn adjoint_gradient_matches_finite_differences() {
     let device = Device::flex();
-    for cfg in configs() {
-        let name = cfg.name.clone();
+    // As learned, and slowed to 0.7 of its speed (the tracker's time-scale hypotheses).
+    for (cfg, speed) in configs().into_iter().flat_map(|c| [(c.clone(), 1.0), (c, 0.7)]) {
+        let name = format!("{} at {speed} of its speed", cfg.name);
         let m = cfg.input_width() / cfg.actuation_delays;
         let model = LatentModel::new(cfg, 9, &device).unwrap();
-        let flat = FlatDynamics::<f64>::from_model(&model).unwrap();
+        let flat = FlatDynamics::<f64>::from_model(&model).unwrap().time_scaled(speed);
         let mut r = Rollout::new(flat, T, m);
         let s0 = noise(20, 3, 0.5);
         let u: Vec<f64> = noise(T * m, 4, 0.4).iter().map(|v| v + 0.45).collect();
@@ -120,7 +121,7 @@ fn adjoint_gradient_matches_finite_differences() {
             .fold(0.0f64, |a, (x, y)| a.max((x - y).abs()))
             / scale;
         assert!(
-            scale > 1e-3,
+            scale > 5e-4,
             "{name}: degenerate test, gradient scale {scale}"
         );
         assert!(
@@ -187,5 +188,39 @@ fn adjoint_gradient_matches_burn_autodiff() {
             err < 1e-4,
             "{name}: adjoint vs burn autodiff relative error {err:e}"
         );
+    }
+}
+
+/// A shipped model's response to a pressure step after `1 / speed` steps at rest, `steps`
+/// steps at `speed` of its own speed (the step comes at the same model time at any speed):
+/// the latent positions after each step, `(steps, L)`.
+fn step_response(name: &str, speed: f64, steps: usize) -> Vec<Vec<f64>> {
+    let path = format!("{}/../static/models/{name}.scrmodel", env!("CARGO_MANIFEST_DIR"));
+    let model = scr_core::model::file::load_model(&std::fs::read(path).unwrap(), &Device::flex()).unwrap();
+    let flat = FlatDynamics::<f64>::from_model(&model).unwrap().time_scaled(speed);
+    let l = flat.latent_dim;
+    let m = flat.input_width / model.config().actuation_delays;
+    let mut r = Rollout::new(flat, steps, m);
+    let rest = (1.0 / speed).round() as usize;
+    let u: Vec<f64> = (0..steps).flat_map(|t| if t < rest { [0.0; 4] } else { [0.4, 0.1, 0.0, 0.3] }).collect();
+    r.forward(&vec![0.0; 2 * l], &u).chunks(2 * l).map(|s| s[..l].to_vec()).collect()
+}
+
+#[test]
+fn a_slowed_model_is_the_same_motion_in_dilated_time() {
+    // `time_scaled(r)` runs the dynamics at r times their speed: the model at half speed is,
+    // after 2t steps, about where the model was after t (continuous-time dilation; one step's
+    // discretisation, the fast modes most, keeps it from exact), far nearer than after t.
+    for name in ["von", "koopman_abcd", "mlp"] {
+        let (t, l) = (100, 10);
+        let full = step_response(name, 1.0, t);
+        let half = step_response(name, 0.5, 2 * t);
+        let off = |a: &[f64], b: &[f64]| (0..l).map(|i| (a[i] - b[i]).abs()).fold(0.0, f64::max);
+        let dilated = (0..t).map(|k| off(&half[2 * k + 1], &full[k])).fold(0.0, f64::max);
+        let same_steps = (0..t).map(|k| off(&half[k], &full[k])).fold(0.0, f64::max);
+        let range = full.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+        eprintln!("{name}: in dilated time off by {dilated:.4}, at the same steps {same_steps:.4}, of {range:.4}");
+        assert!(range > 0.1, "{name}: the step hardly moves the model ({range})");
+        assert!(dilated < 0.25 * same_steps, "{name}: at half speed off by {dilated} in dilated time, {same_steps} at the same steps");
     }
 }

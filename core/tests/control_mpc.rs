@@ -229,6 +229,16 @@ fn run_on_weaker_robot(closed: bool) -> f64 {
 /// [`run_on_weaker_robot`] with candidate input gains; also the latent error to the plan's
 /// path, mean over the run (its transient included), and the gain the tracker chose.
 fn run_on_weaker_robot_with(closed: bool, input_gains: Vec<f64>) -> (f64, f64, f64) {
+    let (err, path, choices) = run_on_robot(closed, (0.7, 1.0), input_gains, vec![1.0], (0.0, 0.0));
+    (err, path, choices.last().map_or(1.0, |c| c.0))
+}
+
+/// A Koopman plan to a held target, run on a robot that is the model with `robot = (gain,
+/// speed)` (its input gain about the rest pressure, and the model at `speed` times its
+/// speed), open or closed loop with the candidate gains and speeds, its frames off by
+/// `camera = (offset, noise)` (a lasting offset and uniform noise, latent units): the latent error at the end to the target, the mean error to the
+/// plan's path, and the gain and speed the tracker chose after each frame.
+fn run_on_robot(closed: bool, robot: (f32, f64), input_gains: Vec<f64>, time_scales: Vec<f64>, camera: (f32, f32)) -> (f64, f64, Vec<(f64, f64)>) {
     let (_, f) = model("koopman");
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
@@ -250,26 +260,36 @@ fn run_on_weaker_robot_with(closed: bool, input_gains: Vec<f64>) -> (f64, f64, f
     let plan = make_plan(&f, &request, &mut |_, _| true).unwrap();
     // The mechanism alone: no noise here, so a light increment weight (the default's heavier
     // one smooths a real camera's noise and converges more slowly).
-    let config = TrackerConfig { disturbance_gain: 0.05, still_speed: f64::INFINITY, increment_weight: 1.0, input_gains, ..TrackerConfig::default() };
+    let config = TrackerConfig { disturbance_gain: 0.05, still_speed: f64::INFINITY, increment_weight: 1.0, input_gains, time_scales, ..TrackerConfig::default() };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
-    let mut robot = Rollout::new(f, 1, 4);
+    let mut robot_model = Rollout::new(f.time_scaled(robot.1), 1, 4);
     let mut s = start.clone();
     // The robot's gain about the plan's first (rest) pressure, as the candidates pivot.
     let p0 = plan.pressures[0][0];
     let mut path = 0.0;
+    let mut choices = vec![];
+    let mut rng = 12345u64;
     for k in 0..300 {
-        let u: Vec<f32> = tr.commands()[k * 4..(k + 1) * 4].iter().map(|p| p0 + 0.7 * (p - p0)).collect();
-        s = robot.forward(&s, &u).to_vec();
+        let u: Vec<f32> = tr.commands()[k * 4..(k + 1) * 4].iter().map(|p| p0 + robot.0 * (p - p0)).collect();
+        s = robot_model.forward(&s, &u).to_vec();
         path += s[..l].iter().zip(&plan.latent[k][..l]).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt() / 300.0;
         if closed {
-            tr.observe(k + 1, &s[..l]).unwrap();
+            let y: Vec<f32> = s[..l]
+                .iter()
+                .map(|v| {
+                    rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    v + camera.0 + camera.1 * (((rng >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0)
+                })
+                .collect();
+            tr.observe(k + 1, &y).unwrap();
             if tr.due(k + 1) {
                 tr.replan().unwrap();
             }
+            choices.push((tr.input_gain(), tr.time_scale()));
         }
     }
     let err = s[..l].iter().zip(&target.z).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt();
-    (err, path, tr.input_gain())
+    (err, path, choices)
 }
 
 #[test]
@@ -298,6 +318,32 @@ fn among_candidate_input_gains_the_tracker_finds_the_robots_and_follows_the_path
 }
 
 #[test]
+fn among_candidate_speeds_the_tracker_finds_the_slower_robots_and_follows_the_path_closer() {
+    // The robot is the model at 0.6 of its speed (a payload swings slower): its gain is the
+    // model's, so only a candidate speed predicts its motion.
+    let slow = (1.0, 0.6);
+    let (_, alone, _) = run_on_robot(true, slow, vec![1.0], vec![1.0], (0.0, 0.0));
+    let (_, adaptive, chosen) = run_on_robot(true, slow, vec![1.0], vec![0.6, 0.8, 1.0, 1.25], (0.0, 0.0));
+    assert_eq!(chosen.last(), Some(&(1.0, 0.6)), "the chosen gain and speed");
+    assert!(adaptive < 0.8 * alone, "path error with the robot's speed {adaptive} against the model's {alone}");
+    // With the gains as well (every pair one observer), the same speed and the model's gain.
+    let (_, both, chosen) = run_on_robot(true, slow, vec![0.8, 1.0, 1.25], vec![0.6, 0.8, 1.0, 1.25], (0.0, 0.0));
+    assert_eq!(chosen.last(), Some(&(1.0, 0.6)), "the chosen gain and speed among both");
+    assert!(both < 0.8 * alone, "path error {both} against the model's own {alone}");
+}
+
+#[test]
+fn on_a_robot_that_is_the_model_the_candidates_keep_its_gain_and_speed() {
+    // No evidence against the model's gain and speed, only a lasting offset (the disturbance
+    // takes it up) and noise: over the first frames, before the disturbance has learned the
+    // offset, a candidate whose response happens to move toward it must not take over, nor
+    // any later.
+    let (_, _, chosen) = run_on_robot(true, (1.0, 1.0), TrackerConfig::default().input_gains, vec![0.7, 0.85, 1.0, 1.15], (0.05, 0.01));
+    let other = chosen.iter().position(|c| *c != (1.0, 1.0));
+    assert_eq!(other, None, "switched after frame {:?} to {:?}", other.map(|k| k + 1), other.map(|k| chosen[k]));
+}
+
+#[test]
 fn bad_settings_and_frames_are_refused_by_name() {
     let (_, f) = model("von");
     let l = f.latent_dim;
@@ -310,6 +356,10 @@ fn bad_settings_and_frames_are_refused_by_name() {
         (TrackerConfig { increment_weight: f64::NAN, ..TrackerConfig::default() }, "tracker.increment_weight"),
         (TrackerConfig { input_gains: vec![], ..TrackerConfig::default() }, "tracker.input_gains"),
         (TrackerConfig { input_gains: vec![1.0, -0.5], ..TrackerConfig::default() }, "tracker.input_gains"),
+        (TrackerConfig { time_scales: vec![], ..TrackerConfig::default() }, "tracker.time_scales"),
+        (TrackerConfig { time_scales: vec![1.0, f64::NAN], ..TrackerConfig::default() }, "tracker.time_scales"),
+        (TrackerConfig { time_scales: vec![0.1], ..TrackerConfig::default() }, "tracker.time_scales"),
+        (TrackerConfig { score_horizon: 0, ..TrackerConfig::default() }, "tracker.score_horizon"),
         (TrackerConfig { gain_memory: 0.0, ..TrackerConfig::default() }, "tracker.gain_memory"),
     ] {
         let e = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap_err();

@@ -67,6 +67,10 @@ pub struct LoopStats {
     /// The input gain the tracker re-planned with at the end (`input_gains`; 1: the model's).
     #[serde(default = "one")]
     pub input_gain: f64,
+    /// The robot's speed against the model the tracker re-planned with at the end
+    /// (`time_scales`; 1: the model's).
+    #[serde(default = "one")]
+    pub time_scale: f64,
 }
 
 fn one() -> f64 {
@@ -98,8 +102,9 @@ impl Controller for TrackLoop<'_> {
         let amendment = self.tracker.replan()?;
         let d: f32 = self.tracker.disturbance().iter().map(|v| v * v).sum::<f32>().sqrt();
         tracing::debug!(
-            "re-plan at step {k}: |d| {d:.4}, input gain {}, window cost before and after {:?}",
+            "re-plan at step {k}: |d| {d:.4}, input gain {}, speed {}, window cost before and after {:?}",
             self.tracker.input_gain(),
+            self.tracker.time_scale(),
             amendment.as_ref().map(|a| a.cost)
         );
         self.replan_ms.push(t0.elapsed().as_secs_f64() * 1e3);
@@ -389,8 +394,8 @@ pub fn execute(
     let n = ctl.replan_ms.len();
     let mean = ctl.replan_ms.iter().sum::<f64>() / n.max(1) as f64;
     let max = ctl.replan_ms.iter().copied().fold(0.0, f64::max);
-    let input_gain = ctl.tracker.input_gain();
-    Ok((run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max), input_gain })))
+    let (input_gain, time_scale) = (ctl.tracker.input_gain(), ctl.tracker.time_scale());
+    Ok((run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max), input_gain, time_scale })))
 }
 
 /// The run's score (the paper's rule) and the rest baseline: what staying at the run's first

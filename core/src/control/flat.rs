@@ -281,6 +281,13 @@ pub struct FlatDynamics<T> {
     pub input_map: FlatInputMap<T>,
     /// The dynamics.
     pub kind: FlatKind<T>,
+    /// How fast the model runs against the robot as learned (1): a step moves the state by
+    /// `time_scale` of the learned step, `s' = s + r (F(s, u) - s)`, which for small steps is
+    /// the same dynamics with `dt` scaled by `r` (a second-order system's frequencies and
+    /// decay rates scaled by `r`, its equilibria unchanged). The closed-loop tracker uses it
+    /// for hypotheses of a slower or faster robot (a payload, a stiffer tube;
+    /// [`FlatDynamics::time_scaled`]).
+    pub time_scale: T,
 }
 
 fn data<const D: usize, T: Real>(t: Tensor<D>) -> Vec<T> {
@@ -373,8 +380,15 @@ impl<T: Real> FlatDynamics<T> {
             dt_seconds: cfg.dt,
             input_map,
             kind,
+            time_scale: T::one(),
         };
         Ok(flat)
+    }
+
+    /// The same dynamics running at `r` times the learned speed ([`FlatDynamics::time_scale`];
+    /// scales compose).
+    pub fn time_scaled(&self, r: f64) -> Self {
+        Self { time_scale: self.time_scale * T::of(r), ..self.clone() }
     }
 
     /// Whether the state's second half is the rate of its first, by construction: the MLP
@@ -465,6 +479,12 @@ impl<T: Real> FlatDynamics<T> {
                 }
             }
         }
+        let r = self.time_scale;
+        if r != T::one() {
+            for (x, s) in next.iter_mut().zip(s) {
+                *x = *s + r * (*x - *s);
+            }
+        }
     }
 
     /// Adjoint of [`FlatDynamics::step`]: from `g_next = dC/d next` (2L), writes `g_s = dC/ds`
@@ -549,8 +569,16 @@ impl<T: Real> FlatDynamics<T> {
         };
         let gu = &mut gu_tmp[..self.input_width];
         self.input_map.backward(tape_b, g_force, gu, scratch);
+        // Through the time scale, `s' = (1 - r) s + r F(s, u)`: everything above is linear
+        // in `g_next`, so it is scaled by `r` after the fact.
+        let r = self.time_scale;
         for (a, b) in g_u.iter_mut().zip(gu.iter()) {
-            *a = *a + *b;
+            *a = *a + r * *b;
+        }
+        if r != T::one() {
+            for (g, gn) in g_s.iter_mut().zip(g_next) {
+                *g = r * *g + (T::one() - r) * *gn;
+            }
         }
     }
 }

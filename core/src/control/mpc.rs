@@ -24,7 +24,13 @@
 //! them, and a robot that is not the model needs other commands to get there. The new
 //! commands start [`TrackerConfig::lead`] steps after the frame they answer, so the compute
 //! and the network never leave the rig without a setpoint; they are projected onto the rig's
-//! rate limit, across the splice too, and sent as the plan's new tail (`amend`). With a
+//! rate limit, across the splice too, and sent as the plan's new tail (`amend`).
+//!
+//! The robot may also respond more or less strongly than the model (an input gain) or move
+//! slower (a payload): one observer runs per pair of a candidate gain and a candidate speed
+//! ([`TrackerConfig::input_gains`], [`TrackerConfig::time_scales`]), each scored on its
+//! uncorrected predictions over [`TrackerConfig::score_horizon`] steps, and re-plans use
+//! the best. With a
 //! model that matches the robot and a plan that reaches its targets, `e` stays near zero and
 //! the plan runs as planned.
 
@@ -88,11 +94,26 @@ pub struct TrackerConfig {
     /// per bar, a stiffer one or a weaker actuator less: a lasting offset (`d`) cannot say
     /// that, because the error it makes grows and shrinks with every motion. One observer runs
     /// per candidate on the same frames and pressures; re-plans use the one whose recent
-    /// innovation is smallest ([`TrackerConfig::gain_memory`]). `[1.0]`: the model as learned.
+    /// prediction error is smallest ([`TrackerConfig::score_horizon`], [`TrackerConfig::gain_memory`]).
+    /// `[1.0]`: the model as learned.
     pub input_gains: Vec<f64>,
+    /// Candidate speeds of the robot against the model (beside the input gains; every pair
+    /// of a gain and a speed is one observer): the robot is taken to move as the model run at
+    /// `r` times its learned speed ([`FlatDynamics::time_scaled`]: frequencies and decay rates
+    /// scaled by `r`, equilibria kept). A payload makes the tube swing slower and longer than
+    /// the model, which neither a lasting offset nor an input gain can say. `[1.0]`: the
+    /// model's own speed.
+    pub time_scales: Vec<f64>,
     /// Frames over which a candidate's innovation is averaged (exponential memory) to choose
-    /// among [`TrackerConfig::input_gains`].
+    /// among the candidates ([`TrackerConfig::input_gains`], [`TrackerConfig::time_scales`]).
     pub gain_memory: f64,
+    /// Candidates are scored on predictions this many steps long: each runs a copy of its
+    /// estimate forward without the camera's corrections, restarted from the estimate every
+    /// `score_horizon` frames, and its error to the frames (with the disturbance) is the
+    /// score. A re-plan trusts the model over many steps; a one-step innovation (1) says
+    /// little about that, since the observer's corrections hide a model that runs at the wrong
+    /// speed.
+    pub score_horizon: usize,
     /// How much smaller (relative) a candidate's recent innovation must be than the active
     /// one's before re-plans switch to it (near-equal candidates do not alternate).
     pub gain_margin: f64,
@@ -130,7 +151,16 @@ impl Default for TrackerConfig {
             // gain, which spans the softer (-20 % stiffness) and the stiffer, weaker twins'
             // (their fixed gains 1.25 and 0.8 scored about as well as choosing among these).
             input_gains: vec![0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4],
+            // Measured on the twin (issue 17, docs/planning.md): with the payload, through the
+            // controller, the VON 0.54 -> 0.46 and Koopman + ABCD 0.73 -> 0.50 of open loop;
+            // the other twins within a few hundredths either way (Koopman + ABCD on the softer
+            // twin 0.47 -> 0.52). A faster candidate (1.15) was worse on the three twins tried.
+            time_scales: vec![0.7, 0.85, 1.0],
             gain_memory: 50.0,
+            // 0.2 s, a fifth of a re-plan's horizon. Measured on the twin (issue 17, with the
+            // speeds, on the default and payload twins): about as good as one-step
+            // innovations; kept because it scores what a re-plan relies on.
+            score_horizon: 10,
             gain_margin: 0.05,
         }
     }
@@ -145,6 +175,9 @@ impl TrackerConfig {
         }
         if self.lead == 0 {
             return bad("lead", "must be at least 1 step (a command due now cannot be replaced)".into());
+        }
+        if self.score_horizon == 0 {
+            return bad("score_horizon", "must be at least 1 step".into());
         }
         if self.horizon == 0 {
             return bad("horizon", "must be at least 1 step".into());
@@ -164,6 +197,12 @@ impl TrackerConfig {
         }
         if let Some(g) = self.input_gains.iter().find(|g| !(g.is_finite() && (0.25..=4.0).contains(*g))) {
             return bad("input_gains", format!("{g} must be a gain in [0.25, 4]"));
+        }
+        if self.time_scales.is_empty() {
+            return bad("time_scales", "needs at least one speed ([1.0]: the model's own)".into());
+        }
+        if let Some(r) = self.time_scales.iter().find(|r| !(r.is_finite() && (0.25..=2.0).contains(*r))) {
+            return bad("time_scales", format!("{r} must be a speed in [0.25, 2]"));
         }
         if !(self.gain_memory.is_finite() && self.gain_memory >= 1.0) {
             return bad("gain_memory", format!("{} must be at least 1 frame", self.gain_memory));
@@ -205,8 +244,13 @@ pub struct Amendment {
 struct Candidate {
     /// Input gain about the pivot pressure.
     gain: f32,
+    /// Which of the tracker's time-scaled models it runs ([`TrackerConfig::time_scales`]).
+    model: usize,
     /// The model state after the last observed step.
     x: Vec<f32>,
+    /// The prediction it is scored on: `x` as it was some frames ago, run forward since
+    /// without corrections ([`TrackerConfig::score_horizon`]).
+    branch: Vec<f32>,
     /// The output disturbance.
     d: Vec<f32>,
     /// Recent mean squared innovation (in latent standard deviations), exponentially weighted.
@@ -299,7 +343,8 @@ pub struct Tracker {
     pivot: Vec<f32>,
     /// The step the observers' states belong to.
     step: usize,
-    one: Rollout<f32>,
+    /// One-step rollouts of the model at each of [`TrackerConfig::time_scales`].
+    ones: Vec<Rollout<f32>>,
     /// The lead of the re-plans, following the rig's answers.
     lead: Lead,
 }
@@ -334,19 +379,23 @@ impl Tracker {
             return bad("latent_std", format!("{latent_std} must be > 0"));
         }
         Ok(Self {
-            one: Rollout::new(dynamics.clone(), 1, m),
+            ones: config.time_scales.iter().map(|&r| Rollout::new(dynamics.time_scaled(r), 1, m)).collect(),
             commands: plan.pressures.iter().flatten().copied().collect(),
             reference: plan.latent.iter().flatten().copied().collect(),
             measured: vec![0.0; plan.pressures.len() * m],
             known: vec![false; plan.pressures.len()],
             actuator: None,
             lead: Lead::new(config.lead),
-            candidates: config
-                .input_gains
-                .iter()
-                .map(|&g| Candidate { gain: g as f32, x: start.to_vec(), d: vec![0.0; l], score: 0.0 })
+            candidates: (0..config.time_scales.len())
+                .flat_map(|model| config.input_gains.iter().map(move |&g| (model, g)))
+                .map(|(model, g)| Candidate { gain: g as f32, model, x: start.to_vec(), branch: start.to_vec(), d: vec![0.0; l], score: 0.0 })
                 .collect(),
-            active: config.input_gains.iter().position(|&g| g == 1.0).unwrap_or(0),
+            // The model as learned where it is a candidate (the first otherwise).
+            active: {
+                let n = config.input_gains.len();
+                let g = config.input_gains.iter().position(|&g| g == 1.0).unwrap_or(0);
+                config.time_scales.iter().position(|&r| r == 1.0).unwrap_or(0) * n + g
+            },
             pivot: plan.pressures[0].clone(),
             step: 0,
             u_max: u_max as f32,
@@ -450,6 +499,11 @@ impl Tracker {
         self.candidates[self.active].gain as f64
     }
 
+    /// The robot's speed against the model that re-plans use now ([`TrackerConfig::time_scales`]).
+    pub fn time_scale(&self) -> f64 {
+        self.config.time_scales[self.candidates[self.active].model]
+    }
+
     /// The rig's measured pressure at frame `k` (bar, one per channel): the observer drives the
     /// model's step from `k` with it rather than with the command, as the model was trained
     /// (row `i` of a recording, its measured pressure, drives the step from frame `i`). The
@@ -484,7 +538,8 @@ impl Tracker {
             for c in self.candidates.iter_mut() {
                 let mut v = u.to_vec();
                 c.scale(&mut v, &self.pivot);
-                c.x = self.one.forward(&c.x, &v).to_vec();
+                c.x = self.ones[c.model].forward(&c.x, &v).to_vec();
+                c.branch = self.ones[c.model].forward(&c.branch, &v).to_vec();
             }
             self.step += 1;
         }
@@ -498,16 +553,22 @@ impl Tracker {
         // velocity_gain says why).
         let kinematic = self.dynamics.integrates_velocity();
         let next = (av > 0.0 && kinematic && k < self.len()).then(|| self.commands[k * m..(k + 1) * m].to_vec());
+        let restart = k.is_multiple_of(self.config.score_horizon);
         for c in self.candidates.iter_mut() {
             let e: Vec<f32> = y.iter().zip(c.x.iter().zip(&c.d)).map(|(yi, (z, d))| yi - (z + d)).collect();
-            let e2: f64 = e.iter().map(|e| (*e as f64).powi(2) * inv / l as f64).sum();
+            // Scored on its uncorrected prediction (TrackerConfig::score_horizon says why).
+            let e2: f64 = y
+                .iter()
+                .zip(c.branch.iter().zip(&c.d))
+                .map(|(yi, (z, d))| ((yi - (z + d)) as f64).powi(2) * inv / l as f64)
+                .sum();
             if let Some(u) = &next {
                 let mut u = u.clone();
                 c.scale(&mut u, &self.pivot);
                 let want: Vec<f32> = e.iter().map(|e| av * e).collect();
                 // A model whose velocity does not move its position (nothing to invert)
                 // keeps its velocity.
-                let dv = velocity_correction(&mut self.one, &c.x, &u, &want).unwrap_or_default();
+                let dv = velocity_correction(&mut self.ones[c.model], &c.x, &u, &want).unwrap_or_default();
                 for (v, dv) in c.x[l..].iter_mut().zip(dv) {
                     *v += dv;
                 }
@@ -517,14 +578,27 @@ impl Tracker {
                 *d += b * e;
             }
             c.score += forget * (e2 - c.score);
+            if restart {
+                c.branch.copy_from_slice(&c.x);
+            }
         }
         self.choose();
         Ok(())
     }
 
-    /// Re-plans follow the candidate with the smallest recent innovation, once it is clearly
-    /// smaller ([`TrackerConfig::gain_margin`]: near-equal candidates do not alternate).
+    /// Re-plans follow the candidate with the smallest recent prediction error, once it is
+    /// clearly smaller ([`TrackerConfig::gain_margin`]: near-equal candidates do not
+    /// alternate), and not before three prediction windows have been scored
+    /// ([`TrackerConfig::score_horizon`]): over the first frames every candidate predicts the
+    /// robot at rest alike, the errors are the camera's offset before the disturbance has
+    /// learned it, and the smallest is chance. On the twin the first choice was then an extreme
+    /// gain and speed in most runs, five steps in, and the plan's first motion was re-planned
+    /// on it (waiting two windows or 50 frames measured about the same on the default twin;
+    /// 50 gave away most of the payload's gain).
     fn choose(&mut self) {
+        if self.step < 3 * self.config.score_horizon {
+            return;
+        }
         let best = (0..self.candidates.len())
             .min_by(|&i, &j| self.candidates[i].score.total_cmp(&self.candidates[j].score))
             .unwrap_or(0);
@@ -563,7 +637,8 @@ impl Tracker {
         let free = self.config.horizon.min(t_len - a);
         let window = a + free - k;
         let m = self.m;
-        let mut rollout = Rollout::new(self.dynamics.clone(), window, m);
+        let speed = self.config.time_scales[self.candidates[self.active].model];
+        let mut rollout = Rollout::new(self.dynamics.time_scaled(speed), window, m);
         let mut u: Vec<f32> = self.commands[k * m..(a + free) * m].to_vec();
         let fixed = (a - k) * m;
         let u_max = self.u_max as f64;

@@ -341,8 +341,12 @@ async fn a_killed_client_or_missed_heartbeats_ramp_to_rest_and_vent() {
     .await;
     expect(&mut c, "validation", 5).await;
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"long"})).await;
-    for _ in 0..10 {
+    // Alive until killed: a heartbeat with every telemetry, so that on a loaded machine (ten
+    // telemetry messages later than the 300 ms heartbeat window) the plan is not aborted for
+    // missed heartbeats before the kill this part is about.
+    for seq in 0..10 {
         expect(&mut c, "telemetry", 5).await;
+        send(&mut c, json!({"v":1,"type":"heartbeat","seq":seq})).await;
     }
     let vents_before = lab.vents.load(Ordering::SeqCst);
     drop(c);

@@ -237,7 +237,9 @@ fn run_on_weaker_robot_with(closed: bool, input_gains: Vec<f64>) -> (f64, f64, f
 /// speed)` (its input gain about the rest pressure, and the model at `speed` times its
 /// speed), open or closed loop with the candidate gains and speeds, its frames off by
 /// `camera = (offset, noise)` (a lasting offset and uniform noise, latent units): the latent error at the end to the target, the mean error to the
-/// plan's path, and the gain and speed the tracker chose after each frame.
+/// plan's path, and the gain and speed the tracker chose after each frame. The loop re-plans
+/// through an ideal controller model (the speeds are observed only through one), the same
+/// re-plans as without one (`through_the_identity_actuator_the_re_plans_are_the_plain_ones`).
 fn run_on_robot(closed: bool, robot: (f32, f64), input_gains: Vec<f64>, time_scales: Vec<f64>, camera: (f32, f32)) -> (f64, f64, Vec<(f64, f64)>) {
     let (_, f) = model("koopman");
     let l = f.latent_dim;
@@ -262,6 +264,7 @@ fn run_on_robot(closed: bool, robot: (f32, f64), input_gains: Vec<f64>, time_sca
     // one smooths a real camera's noise and converges more slowly).
     let config = TrackerConfig { disturbance_gain: 0.05, still_speed: f64::INFINITY, increment_weight: 1.0, input_gains, time_scales, ..TrackerConfig::default() };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
+    tr.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
     let mut robot_model = Rollout::new(f.time_scaled(robot.1), 1, 4);
     let mut s = start.clone();
     // The robot's gain about the plan's first (rest) pressure, as the candidates pivot.
@@ -330,6 +333,28 @@ fn among_candidate_speeds_the_tracker_finds_the_slower_robots_and_follows_the_pa
     let (_, both, chosen) = run_on_robot(true, slow, vec![0.8, 1.0, 1.25], vec![0.6, 0.8, 1.0, 1.25], (0.0, 0.0));
     assert_eq!(chosen.last(), Some(&(1.0, 0.6)), "the chosen gain and speed among both");
     assert!(both < 0.8 * alone, "path error {both} against the model's own {alone}");
+}
+
+#[test]
+fn without_a_controller_model_the_speeds_are_not_observed() {
+    let (_, f) = model("koopman");
+    let l = f.latent_dim;
+    let start = vec![0.0; 2 * l];
+    let plan = constant_plan(&f, &start, 0.4, 100);
+    let config = TrackerConfig { time_scales: vec![0.6, 1.0], ..TrackerConfig::default() };
+    let mut plain = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config.clone()).unwrap();
+    let mut through = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap();
+    through.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
+    // The robot is the model at 0.6 of its speed.
+    let mut robot = Rollout::new(f.time_scaled(0.6), 1, 4);
+    let mut s = start;
+    for k in 0..100 {
+        s = robot.forward(&s, &plan.pressures[k]).to_vec();
+        plain.observe(k + 1, &s[..l]).unwrap();
+        through.observe(k + 1, &s[..l]).unwrap();
+        assert_eq!(plain.time_scale(), 1.0, "the plain loop took speed {} at frame {}", plain.time_scale(), k + 1);
+    }
+    assert_eq!(through.time_scale(), 0.6, "through the controller model, the robot's speed");
 }
 
 #[test]
@@ -491,7 +516,9 @@ fn track_behind_a_valve(valve: &scr_core::actuator::ActuatorModel, through: Opti
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.4, 120);
-    let config = TrackerConfig { disturbance_gain: 0.0, increment_weight: 0.1, ..TrackerConfig::default() };
+    // One speed: the speeds are observed only through a controller model, so with them the
+    // two loops would differ by more than the actuator's pass.
+    let config = TrackerConfig { disturbance_gain: 0.0, increment_weight: 0.1, time_scales: vec![1.0], ..TrackerConfig::default() };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap();
     if let Some(a) = through {
         tr.through_actuator(a).unwrap();

@@ -28,7 +28,8 @@
 //!
 //! The robot may also respond more or less strongly than the model (an input gain) or move
 //! slower (a payload): one observer runs per pair of a candidate gain and a candidate speed
-//! ([`TrackerConfig::input_gains`], [`TrackerConfig::time_scales`]), each scored on its
+//! ([`TrackerConfig::input_gains`], [`TrackerConfig::time_scales`], the speeds only through
+//! a controller model), each scored on its
 //! uncorrected predictions over [`TrackerConfig::score_horizon`] steps, and re-plans use
 //! the best. With a
 //! model that matches the robot and a plan that reaches its targets, `e` stays near zero and
@@ -101,8 +102,9 @@ pub struct TrackerConfig {
     /// of a gain and a speed is one observer): the robot is taken to move as the model run at
     /// `r` times its learned speed ([`FlatDynamics::time_scaled`]: frequencies and decay rates
     /// scaled by `r`, equilibria kept). A payload makes the tube swing slower and longer than
-    /// the model, which neither a lasting offset nor an input gain can say. `[1.0]`: the
-    /// model's own speed.
+    /// the model, which neither a lasting offset nor an input gain can say. Observed only
+    /// where re-plans go through the controller model ([`Tracker::through_actuator`] says
+    /// why). `[1.0]`: the model's own speed.
     pub time_scales: Vec<f64>,
     /// Frames over which a candidate's innovation is averaged (exponential memory) to choose
     /// among the candidates ([`TrackerConfig::input_gains`], [`TrackerConfig::time_scales`]).
@@ -244,7 +246,7 @@ pub struct Amendment {
 struct Candidate {
     /// Input gain about the pivot pressure.
     gain: f32,
-    /// Which of the tracker's time-scaled models it runs ([`TrackerConfig::time_scales`]).
+    /// Which of the tracker's time-scaled models it runs (`Tracker::speeds`).
     model: usize,
     /// The model state after the last observed step.
     x: Vec<f32>,
@@ -343,7 +345,10 @@ pub struct Tracker {
     pivot: Vec<f32>,
     /// The step the observers' states belong to.
     step: usize,
-    /// One-step rollouts of the model at each of [`TrackerConfig::time_scales`].
+    /// The candidate speeds observed: [`TrackerConfig::time_scales`] through the controller
+    /// ([`Tracker::through_actuator`]), the model's own otherwise.
+    speeds: Vec<f64>,
+    /// One-step rollouts of the model at each of `speeds`.
     ones: Vec<Rollout<f32>>,
     /// The lead of the re-plans, following the rig's answers.
     lead: Lead,
@@ -378,24 +383,17 @@ impl Tracker {
         if !(latent_std.is_finite() && latent_std > 0.0) {
             return bad("latent_std", format!("{latent_std} must be > 0"));
         }
-        Ok(Self {
-            ones: config.time_scales.iter().map(|&r| Rollout::new(dynamics.time_scaled(r), 1, m)).collect(),
+        let mut tracker = Self {
+            ones: vec![],
+            speeds: vec![],
+            candidates: vec![],
+            active: 0,
             commands: plan.pressures.iter().flatten().copied().collect(),
             reference: plan.latent.iter().flatten().copied().collect(),
             measured: vec![0.0; plan.pressures.len() * m],
             known: vec![false; plan.pressures.len()],
             actuator: None,
             lead: Lead::new(config.lead),
-            candidates: (0..config.time_scales.len())
-                .flat_map(|model| config.input_gains.iter().map(move |&g| (model, g)))
-                .map(|(model, g)| Candidate { gain: g as f32, model, x: start.to_vec(), branch: start.to_vec(), d: vec![0.0; l], score: 0.0 })
-                .collect(),
-            // The model as learned where it is a candidate (the first otherwise).
-            active: {
-                let n = config.input_gains.len();
-                let g = config.input_gains.iter().position(|&g| g == 1.0).unwrap_or(0);
-                config.time_scales.iter().position(|&r| r == 1.0).unwrap_or(0) * n + g
-            },
             pivot: plan.pressures[0].clone(),
             step: 0,
             u_max: u_max as f32,
@@ -405,18 +403,44 @@ impl Tracker {
             l,
             config,
             dynamics,
-        })
+        };
+        // The model's own speed until the loop re-plans through the controller.
+        tracker.observers(vec![1.0], start);
+        Ok(tracker)
+    }
+
+    /// One observer per pair of a candidate input gain and a speed, all from `start`; re-plans
+    /// begin with the model as learned where it is a candidate (the first otherwise).
+    fn observers(&mut self, speeds: Vec<f64>, start: &[f32]) {
+        let (gains, l, m) = (&self.config.input_gains, self.l, self.m);
+        self.ones = speeds.iter().map(|&r| Rollout::new(self.dynamics.time_scaled(r), 1, m)).collect();
+        self.candidates = (0..speeds.len())
+            .flat_map(|model| gains.iter().map(move |&g| (model, g)))
+            .map(|(model, g)| Candidate { gain: g as f32, model, x: start.to_vec(), branch: start.to_vec(), d: vec![0.0; l], score: 0.0 })
+            .collect();
+        let g = gains.iter().position(|&g| g == 1.0).unwrap_or(0);
+        self.active = speeds.iter().position(|&r| r == 1.0).unwrap_or(0) * gains.len() + g;
+        self.speeds = speeds;
     }
 
     /// Re-plans through the rig's pressure controller (`scr identify-actuator`): the commands
     /// are optimised so that the measured pressures the actuator model predicts for them, which
     /// is what the model needs, follow the reference. Without it a re-plan treats the commands
     /// as the measured pressures, and a slow valve makes the loop push too late and too hard.
+    ///
+    /// Only then are the candidate speeds ([`TrackerConfig::time_scales`]) observed: a re-plan
+    /// that takes the commands for the measured pressures, driving a slower model, pushes
+    /// harder and earlier than a valve's lag allows (on the twin the plain loop with the speeds
+    /// went from 0.67 to 0.99 of open loop with the payload, VON). Call before the first frame.
     pub fn through_actuator(&mut self, actuator: ActuatorModel) -> Result<(), ControlError> {
         actuator
             .validate(self.m)
             .map_err(|e| ControlError::Invalid { field: "actuator".into(), why: e.to_string() })?;
         self.actuator = Some(actuator);
+        if self.step == 0 {
+            let start = self.candidates[0].x.clone();
+            self.observers(self.config.time_scales.clone(), &start);
+        }
         Ok(())
     }
 
@@ -501,7 +525,7 @@ impl Tracker {
 
     /// The robot's speed against the model that re-plans use now ([`TrackerConfig::time_scales`]).
     pub fn time_scale(&self) -> f64 {
-        self.config.time_scales[self.candidates[self.active].model]
+        self.speeds[self.candidates[self.active].model]
     }
 
     /// The rig's measured pressure at frame `k` (bar, one per channel): the observer drives the
@@ -637,7 +661,7 @@ impl Tracker {
         let free = self.config.horizon.min(t_len - a);
         let window = a + free - k;
         let m = self.m;
-        let speed = self.config.time_scales[self.candidates[self.active].model];
+        let speed = self.speeds[self.candidates[self.active].model];
         let mut rollout = Rollout::new(self.dynamics.time_scaled(speed), window, m);
         let mut u: Vec<f32> = self.commands[k * m..(a + free) * m].to_vec();
         let fixed = (a - k) * m;

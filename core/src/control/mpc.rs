@@ -106,7 +106,7 @@ pub struct TrackerConfig {
     /// where re-plans go through the controller model ([`Tracker::through_actuator`] says
     /// why). `[1.0]`: the model's own speed.
     pub time_scales: Vec<f64>,
-    /// Frames over which a candidate's innovation is averaged (exponential memory) to choose
+    /// Frames over which a candidate's prediction error is averaged (exponential memory) to choose
     /// among the candidates ([`TrackerConfig::input_gains`], [`TrackerConfig::time_scales`]).
     pub gain_memory: f64,
     /// Candidates are scored on predictions this many steps long: each runs a copy of its
@@ -116,7 +116,7 @@ pub struct TrackerConfig {
     /// little about that, since the observer's corrections hide a model that runs at the wrong
     /// speed.
     pub score_horizon: usize,
-    /// How much smaller (relative) a candidate's recent innovation must be than the active
+    /// How much smaller (relative) a candidate's recent prediction error must be than the active
     /// one's before re-plans switch to it (near-equal candidates do not alternate).
     pub gain_margin: f64,
 }
@@ -255,7 +255,8 @@ struct Candidate {
     branch: Vec<f32>,
     /// The output disturbance.
     d: Vec<f32>,
-    /// Recent mean squared innovation (in latent standard deviations), exponentially weighted.
+    /// Recent mean squared error of its scored prediction (in latent standard deviations),
+    /// exponentially weighted.
     score: f64,
 }
 
@@ -428,10 +429,11 @@ impl Tracker {
     /// is what the model needs, follow the reference. Without it a re-plan treats the commands
     /// as the measured pressures, and a slow valve makes the loop push too late and too hard.
     ///
-    /// Only then are the candidate speeds ([`TrackerConfig::time_scales`]) observed: a re-plan
-    /// that takes the commands for the measured pressures, driving a slower model, pushes
-    /// harder and earlier than a valve's lag allows (on the twin the plain loop with the speeds
-    /// went from 0.67 to 0.99 of open loop with the payload, VON). Call before the first frame.
+    /// Only then are the candidate speeds ([`TrackerConfig::time_scales`]) observed: on the
+    /// twin the plain loop did worse with them (VON with the payload: 0.99 of open loop with
+    /// them, 0.72 without), probably because a re-plan that takes the commands for the
+    /// measured pressures, driving a slower model, pushes harder and earlier than the valve
+    /// it does not model lets through. Call before the first frame.
     pub fn through_actuator(&mut self, actuator: ActuatorModel) -> Result<(), ControlError> {
         actuator
             .validate(self.m)

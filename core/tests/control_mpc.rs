@@ -241,6 +241,12 @@ fn run_on_weaker_robot_with(closed: bool, input_gains: Vec<f64>) -> (f64, f64, f
 /// through an ideal controller model (the speeds are observed only through one), the same
 /// re-plans as without one (`through_the_identity_actuator_the_re_plans_are_the_plain_ones`).
 fn run_on_robot(closed: bool, robot: (f32, f64), input_gains: Vec<f64>, time_scales: Vec<f64>, camera: (f32, f32)) -> (f64, f64, Vec<(f64, f64)>) {
+    run_on_robot_with(closed, robot, TrackerConfig { input_gains, time_scales, ..TrackerConfig::default() }, camera)
+}
+
+/// [`run_on_robot`] with the tracker's other settings from `tracker` (its candidates
+/// included).
+fn run_on_robot_with(closed: bool, robot: (f32, f64), tracker: TrackerConfig, camera: (f32, f32)) -> (f64, f64, Vec<(f64, f64)>) {
     let (_, f) = model("koopman");
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
@@ -262,7 +268,7 @@ fn run_on_robot(closed: bool, robot: (f32, f64), input_gains: Vec<f64>, time_sca
     let plan = make_plan(&f, &request, &mut |_, _| true).unwrap();
     // The mechanism alone: no noise here, so a light increment weight (the default's heavier
     // one smooths a real camera's noise and converges more slowly).
-    let config = TrackerConfig { disturbance_gain: 0.05, still_speed: f64::INFINITY, increment_weight: 1.0, input_gains, time_scales, ..TrackerConfig::default() };
+    let config = TrackerConfig { disturbance_gain: 0.05, still_speed: f64::INFINITY, increment_weight: 1.0, ..tracker };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
     tr.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
     let mut robot_model = Rollout::new(f.time_scaled(robot.1), 1, 4);
@@ -336,6 +342,19 @@ fn among_candidate_speeds_the_tracker_finds_the_slower_robots_and_follows_the_pa
 }
 
 #[test]
+fn a_candidate_speed_is_taken_only_where_it_predicts_clearly_better_than_the_models_own() {
+    // The robot is the model at 0.8 of its speed: of the candidates 0.7 and 1.0 the slower
+    // predicts it better (its squared error about a quarter). With no prior it is taken;
+    // with a prior for the model's own speed stronger than that ratio it is not.
+    let speeds = |speed_margin: f64| TrackerConfig { input_gains: vec![1.0], time_scales: vec![0.7, 1.0], speed_margin, ..TrackerConfig::default() };
+    let (_, _, chosen) = run_on_robot_with(true, (1.0, 0.8), speeds(0.0), (0.0, 0.0));
+    assert_eq!(chosen.last(), Some(&(1.0, 0.7)), "without a prior, the nearer speed");
+    let (_, _, chosen) = run_on_robot_with(true, (1.0, 0.8), speeds(10.0), (0.0, 0.0));
+    let other = chosen.iter().position(|c| *c != (1.0, 1.0));
+    assert_eq!(other, None, "with a prior of 10, switched after frame {:?}", other.map(|k| k + 1));
+}
+
+#[test]
 fn without_a_controller_model_the_speeds_are_not_observed() {
     let (_, f) = model("koopman");
     let l = f.latent_dim;
@@ -385,6 +404,8 @@ fn bad_settings_and_frames_are_refused_by_name() {
         (TrackerConfig { time_scales: vec![1.0, f64::NAN], ..TrackerConfig::default() }, "tracker.time_scales"),
         (TrackerConfig { time_scales: vec![0.1], ..TrackerConfig::default() }, "tracker.time_scales"),
         (TrackerConfig { score_horizon: 0, ..TrackerConfig::default() }, "tracker.score_horizon"),
+        (TrackerConfig { speed_margin: -0.1, ..TrackerConfig::default() }, "tracker.speed_margin"),
+        (TrackerConfig { speed_margin: f64::INFINITY, ..TrackerConfig::default() }, "tracker.speed_margin"),
         (TrackerConfig { gain_memory: 0.0, ..TrackerConfig::default() }, "tracker.gain_memory"),
     ] {
         let e = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap_err();

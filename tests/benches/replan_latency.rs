@@ -2,13 +2,16 @@
 //! Chromium, the CPU build) plans a hold to a saved state for the VON and for Koopman+ABCD,
 //! executes it on the bridge's twin with "closed loop" ticked, and reports its re-plans (each
 //! telemetry frame encoded, the estimate updated, and every 5 steps the next 50 steps'
-//! commands re-optimised: 40 Adam iterations, on the page's main thread) and each
+//! commands re-optimised by Adam, `TrackerConfig::iterations`, on the page's main thread) and each
 //! amendment's round trip (the page's send to the bridge's answer over the WebSocket).
-//! Baseline in the same run: the same tracker natively (scr-core, release, one thread) on the
-//! same model, plan preset and twin.
+//! Twice: plain, and with the bridge started with the twin's identified pressure controller
+//! (`report/closed_loop/default.actuator.json`, the rig's own model in the page), so the plan
+//! is made and tracked through it (the candidate speeds observed too: 21 observers instead of
+//! 7). Baseline in the same run: the same tracker natively (scr-core, release, one thread) on
+//! the same model, plan preset, controller model and twin.
 //!
 //! The re-plan does the same work for every preset (its window is the tracker's 50 steps and
-//! 40 iterations whatever the trajectory), so one preset per model is measured here;
+//! iterations whatever the trajectory), so one preset per model is measured here;
 //! `bench/replan_latency.sh` has the native numbers per trajectory type.
 //!
 //! Run: `cargo bench -p scr-e2e --bench replan_latency` (after `app/build.sh`).
@@ -16,6 +19,7 @@
 use std::time::{Duration, Instant};
 
 use burn::prelude::*;
+use scr_core::actuator::ActuatorModel;
 use scr_core::control::mpc::{Tracker, TrackerConfig};
 use scr_core::control::targets::target_from_observation;
 use scr_core::control::{ControlSettings, FlatDynamics, PlanRequest, REST_PRESSURE, make_plan};
@@ -39,7 +43,7 @@ fn encode(model: &LatentModel, frame: &[u8]) -> anyhow::Result<Vec<f32>> {
 
 /// The same tracker natively: plans a hold to the twin's frame at a mid pressure, then runs
 /// it on the twin with every frame encoded and re-plans when due. Mean and largest ms.
-fn native(name: &str) -> anyhow::Result<(usize, f64, f64)> {
+fn native(name: &str, actuator: Option<&ActuatorModel>) -> anyhow::Result<(usize, f64, f64)> {
     let device = Device::flex();
     let model = load_model(&std::fs::read(repo().join(format!("static/models/{name}.scrmodel")))?, &device)?;
     let mut twin = Twin::new(TwinConfig::default(), 0)?;
@@ -51,7 +55,8 @@ fn native(name: &str) -> anyhow::Result<(usize, f64, f64)> {
     let latent_std = model.config().trained.as_ref().map_or(1.0, |t| t.latent_std as f32);
     let rest = target_from_observation(&model, &to_f32(&rest_frame), None, &device)?;
     let request = PlanRequest {
-        settings: ControlSettings::preset(PRESET)?,
+        // As the page: a plan through the controller model keeps its waypoints longer.
+        settings: ControlSettings::preset(PRESET)?.for_actuator(actuator.is_some()),
         targets: vec![target_from_observation(&model, &to_f32(&held.observe().image), None, &device)?],
         rest: rest.clone(),
         rest_pressure: vec![REST_PRESSURE; 4],
@@ -59,12 +64,15 @@ fn native(name: &str) -> anyhow::Result<(usize, f64, f64)> {
         model: name.into(),
         rig_max_pressure: 0.9,
         rig_max_step_change: Some(0.1),
-        actuator: None,
+        actuator: actuator.cloned(),
     };
     let dynamics = FlatDynamics::<f32>::from_model(&model)?;
     let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;
     let start: Vec<f32> = rest.z.iter().chain(&rest.z_dot).copied().collect();
     let mut tracker = Tracker::new(dynamics, &plan, &start, latent_std, 0.9, Some(0.1), TrackerConfig::default())?;
+    if let Some(a) = actuator {
+        tracker.through_actuator(a.clone())?;
+    }
     let mut pressures = plan.pressures.clone();
     let mut ms = Vec::new();
     for k in 0..pressures.len() {
@@ -148,19 +156,25 @@ async fn page(lab: &Lab, name: &str) -> anyhow::Result<(PageLoop, String)> {
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
-    let lab = Lab::start(|_| {}).await?;
+    let text = std::fs::read_to_string(repo().join("report/closed_loop/default.actuator.json"))?;
+    let actuator = ActuatorModel::from_json(&text, 4)?;
     println!("closed-loop re-plan latency, preset {PRESET}, against the 20 ms step (page: headless Chromium, CPU build)");
-    println!("| model | page re-plans | page mean ms | page largest ms | amend round trip mean / largest ms | taken | late | native mean ms | native largest ms | page / native (mean) |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
-    for name in MODELS {
-        let (n_native, native_mean, native_max) = native(name)?;
-        let (p, raw) = page(&lab, name).await?;
-        eprintln!("{name}: {raw}");
-        println!(
-            "| {name} | {} | {:.1} | {:.1} | {:.1} / {:.1} | {} | {} | {native_mean:.1} ({n_native} re-plans) | {native_max:.1} | {:.2}x |",
-            p.replans, p.mean_ms, p.max_ms, p.round_trip.0, p.round_trip.1, p.taken, p.late, p.mean_ms / native_mean
-        );
+    println!("| model | controller model | page re-plans | page mean ms | page largest ms | amend round trip mean / largest ms | taken | late | native mean ms | native largest ms | page / native (mean) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for through in [None, Some(&actuator)] {
+        // The rig's own controller model: the page plans and tracks through it.
+        let lab = Lab::start(|c| c.actuator = through.cloned()).await?;
+        for name in MODELS {
+            let (n_native, native_mean, native_max) = native(name, through)?;
+            let (p, raw) = page(&lab, name).await?;
+            eprintln!("{name}: {raw}");
+            println!(
+                "| {name} | {} | {} | {:.1} | {:.1} | {:.1} / {:.1} | {} | {} | {native_mean:.1} ({n_native} re-plans) | {native_max:.1} | {:.2}x |",
+                if through.is_some() { "the twin's" } else { "none" },
+                p.replans, p.mean_ms, p.max_ms, p.round_trip.0, p.round_trip.1, p.taken, p.late, p.mean_ms / native_mean
+            );
+        }
+        lab.bridge.shutdown().await;
     }
-    lab.bridge.shutdown().await;
     Ok(())
 }

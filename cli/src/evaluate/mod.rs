@@ -128,7 +128,7 @@ pub struct ControlArgs {
     #[arg(long)]
     closed_loop: bool,
     /// The closed loop's settings (TOML, fields of `TrackerConfig`; missing ones keep their
-    /// defaults: every = 5, lead = 3, horizon = 50, iterations = 40, state_gain = 0.03, disturbance_gain = 0.03, still_speed = inf, increment_weight = 10, aim = 1 (the scored steps aim at the targets, 0: follow the plan), velocity_gain = 0.3, input_gains = [0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4] (candidate gains of the robot against the model), time_scales = [0.7, 0.85, 1.0] (candidate speeds of the robot against the model; one observer per gain and speed; [1.0] and [1.0]: the model as learned), score_horizon = 10 (steps of the predictions candidates are scored on), gain_memory = 50, gain_margin = 0.05, ...).
+    /// defaults: every = 5, lead = 3, horizon = 50, iterations = 40, state_gain = 0.03, disturbance_gain = 0.03, still_speed = inf, increment_weight = 10, aim = 1 (the scored steps aim at the targets, 0: follow the plan), velocity_gain = 0.3, input_gains = [0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4] (candidate gains of the robot against the model), time_scales = [0.7, 0.85, 1.0] (candidate speeds of the robot against the model; one observer per gain and speed; [1.0] and [1.0]: the model as learned), score_horizon = 10 (steps of the predictions candidates are scored on), gain_memory = 50, gain_margin = 0.05, speed_margin = 1 (a prior for the model's own speed: another is chosen as if its error were 1 + speed_margin times what it is), ...).
     #[arg(long, requires = "closed_loop")]
     tracker: Option<PathBuf>,
 }

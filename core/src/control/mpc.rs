@@ -119,6 +119,10 @@ pub struct TrackerConfig {
     /// How much smaller (relative) a candidate's recent prediction error must be than the active
     /// one's before re-plans switch to it (near-equal candidates do not alternate).
     pub gain_margin: f64,
+    /// A prior for the model's own speed: a candidate at another speed
+    /// ([`TrackerConfig::time_scales`]) is chosen as if its prediction error were
+    /// `1 + speed_margin` times what it is. 0: speeds compete on their errors alone.
+    pub speed_margin: f64,
 }
 
 impl Default for TrackerConfig {
@@ -127,6 +131,12 @@ impl Default for TrackerConfig {
             every: 5,
             lead: 3,
             horizon: 50,
+            // Measured on the twin (issue 17, 2026-12-21, docs/planning.md): 80 iterations
+            // gained 0.01-0.02 of open loop on some twins (Koopman + ABCD with the payload
+            // 0.511 -> 0.501, the VON with the slow controller 0.493 -> 0.479) for twice the
+            // time: through the controller Koopman + ABCD's worst re-plan 26 ms natively and
+            // 31 ms in the page, over the 20 ms step; kept at 40, which leaves a slower lab PC
+            // twice the headroom.
             iterations: 40,
             learning_rate: 0.05,
             // Measured on the twin (VON, softer and slow-controller twins, issue 17;
@@ -164,6 +174,12 @@ impl Default for TrackerConfig {
             // innovations; kept because it scores what a re-plan relies on.
             score_horizon: 10,
             gain_margin: 0.05,
+            // Measured on the twin (issue 17, 2026-12-21, docs/planning.md): Koopman + ABCD
+            // on the slow-controller twin 0.508 -> 0.480 of open loop, softer 0.517 -> 0.492,
+            // payload 0.496 -> 0.511 (a slower speed taken in fewer runs there); 0.1-0.5 kept
+            // most of the slow twin's loss (0.52-0.53), where a slower candidate predicts ten
+            // steps better by chance in fast motion and re-plans on it do worse.
+            speed_margin: 1.0,
         }
     }
 }
@@ -211,6 +227,9 @@ impl TrackerConfig {
         }
         if !(0.0..1.0).contains(&self.gain_margin) {
             return bad("gain_margin", format!("{} must be in [0, 1)", self.gain_margin));
+        }
+        if !(self.speed_margin.is_finite() && (0.0..=10.0).contains(&self.speed_margin)) {
+            return bad("speed_margin", format!("{} must be in [0, 10]", self.speed_margin));
         }
         if self.still_speed.is_nan() || self.still_speed <= 0.0 {
             return bad("still_speed", format!("{} must be > 0 (inf: always learn the disturbance)", self.still_speed));
@@ -557,15 +576,19 @@ impl Tracker {
             return Err(ControlError::Invalid { field: "step".into(), why: format!("frame of step {k} after step {} (plan of {})", self.step, self.len()) });
         }
         let m = self.m;
+        // One input buffer for all candidates and steps: this runs for every frame.
+        let mut v = vec![0.0; m];
         while self.step < k {
             let t = self.step;
             let inputs = if self.known[t] { &self.measured } else { &self.commands };
             let u = &inputs[t * m..(t + 1) * m];
             for c in self.candidates.iter_mut() {
-                let mut v = u.to_vec();
+                v.copy_from_slice(u);
                 c.scale(&mut v, &self.pivot);
-                c.x = self.ones[c.model].forward(&c.x, &v).to_vec();
-                c.branch = self.ones[c.model].forward(&c.branch, &v).to_vec();
+                let next = self.ones[c.model].forward(&c.x, &v);
+                c.x.copy_from_slice(next);
+                let next = self.ones[c.model].forward(&c.branch, &v);
+                c.branch.copy_from_slice(next);
             }
             self.step += 1;
         }
@@ -625,10 +648,13 @@ impl Tracker {
         if self.step < 3 * self.config.score_horizon {
             return;
         }
-        let best = (0..self.candidates.len())
-            .min_by(|&i, &j| self.candidates[i].score.total_cmp(&self.candidates[j].score))
-            .unwrap_or(0);
-        if self.candidates[best].score < (1.0 - self.config.gain_margin) * self.candidates[self.active].score {
+        let weighed = |i: usize| {
+            let c = &self.candidates[i];
+            let prior = if self.speeds[c.model] == 1.0 { 1.0 } else { 1.0 + self.config.speed_margin };
+            prior * c.score
+        };
+        let best = (0..self.candidates.len()).min_by(|&i, &j| weighed(i).total_cmp(&weighed(j))).unwrap_or(0);
+        if weighed(best) < (1.0 - self.config.gain_margin) * weighed(self.active) {
             self.active = best;
         }
     }

@@ -5,7 +5,9 @@
 //! input gains it finds the robot's and follows the path closer; aimed at the targets
 //! it reaches what the plan missed; told the measured pressures, a slow valve is no
 //! disturbance; re-planned through the identity actuator it is the plain loop, through a slow
-//! valve's model it follows the path better; bad settings, frames and pressures are refused by
+//! valve's model it follows the path better; among candidate speeds it finds a slower
+//! robot's, takes another speed only where it predicts clearly better, and held at rest on the
+//! twin keeps the model's gain and speed; bad settings, frames and pressures are refused by
 //! name.
 
 use burn::prelude::*;
@@ -387,6 +389,50 @@ fn on_a_robot_that_is_the_model_the_candidates_keep_its_gain_and_speed() {
     assert_eq!(other, None, "switched after frame {:?} to {:?}", other.map(|k| k + 1), other.map(|k| chosen[k]));
 }
 
+/// The shipped VON tracking a plan that holds the twin at rest for `t` steps, through an ideal
+/// controller model (every candidate observed), told the twin's measured pressures and its
+/// encoded frames: the gain and speed the tracker chose after each frame.
+fn held_at_rest_on_the_twin(t: usize) -> Vec<(f64, f64)> {
+    let path = format!("{}/../static/models/von.scrmodel", env!("CARGO_MANIFEST_DIR"));
+    let m = scr_core::model::file::load_model(&std::fs::read(path).unwrap(), &Device::flex()).unwrap();
+    let f = FlatDynamics::<f32>::from_model(&m).unwrap();
+    let l = f.latent_dim;
+    let mut twin = Twin::new(TwinConfig::default(), 3).unwrap();
+    let encode = |twin: &mut Twin| -> (Vec<f32>, Vec<f32>) {
+        let o = twin.observe();
+        let px: Vec<f32> = o.image.iter().map(|&v| v as f32 / 255.0).collect();
+        let (mu, _) = m.encode(tensor(px, [1, 1, 32, 32], &Device::flex())).unwrap();
+        (mu.into_data().try_to_vec::<f32>().unwrap(), o.measured.map(|p| p as f32).to_vec())
+    };
+    let (z0, _) = encode(&mut twin);
+    let start: Vec<f32> = z0.iter().copied().chain(std::iter::repeat_n(0.0, l)).collect();
+    let plan = constant_plan(&f, &start, scr_core::control::REST_PRESSURE, t);
+    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, Some(0.1), TrackerConfig::default()).unwrap();
+    tr.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
+    let mut chosen = vec![];
+    for k in 0..t {
+        let (_, p) = encode(&mut twin);
+        tr.measured(k, &p).unwrap();
+        twin.command([scr_core::control::REST_PRESSURE as f64; 4]).unwrap();
+        twin.advance();
+        let (y, _) = encode(&mut twin);
+        tr.observe(k + 1, &y).unwrap();
+        chosen.push((tr.input_gain(), tr.time_scale()));
+    }
+    chosen
+}
+
+#[test]
+fn held_at_rest_the_candidates_keep_the_models_gain_and_speed() {
+    // At rest nothing tells the gains or the speeds apart: the pressures sit at the pivot but
+    // for the sensor's noise and offset, the frames move by the camera's noise only. A
+    // candidate must not win on that noise (a low gain damps the sensor noise it is fed), or
+    // the first motion after the rest would be re-planned on it.
+    let chosen = held_at_rest_on_the_twin(200);
+    let other = chosen.iter().position(|c| *c != (1.0, 1.0));
+    assert_eq!(other, None, "switched after frame {:?} to {:?}", other.map(|k| k + 1), other.map(|k| chosen[k]));
+}
+
 #[test]
 fn bad_settings_and_frames_are_refused_by_name() {
     let (_, f) = model("von");
@@ -405,6 +451,7 @@ fn bad_settings_and_frames_are_refused_by_name() {
         (TrackerConfig { time_scales: vec![0.1], ..TrackerConfig::default() }, "tracker.time_scales"),
         (TrackerConfig { score_horizon: 0, ..TrackerConfig::default() }, "tracker.score_horizon"),
         (TrackerConfig { speed_margin: -0.1, ..TrackerConfig::default() }, "tracker.speed_margin"),
+        (TrackerConfig { excitation: f64::NAN, ..TrackerConfig::default() }, "tracker.excitation"),
         (TrackerConfig { speed_margin: f64::INFINITY, ..TrackerConfig::default() }, "tracker.speed_margin"),
         (TrackerConfig { gain_memory: 0.0, ..TrackerConfig::default() }, "tracker.gain_memory"),
     ] {

@@ -123,6 +123,13 @@ pub struct TrackerConfig {
     /// ([`TrackerConfig::time_scales`]) is chosen as if its prediction error were
     /// `1 + speed_margin` times what it is. 0: speeds compete on their errors alone.
     pub speed_margin: f64,
+    /// Candidates are scored only while the commands stand at least this far (bar, on some
+    /// channel) from the pivot, and for three prediction windows after: at rest nothing tells
+    /// them apart but the pressure sensor's noise, which a low gain or a slow speed damps, so
+    /// the lowest gain and speed won on it (the twin held at rest: gain 0.7 after 54 frames,
+    /// test `held_at_rest_the_candidates_keep_the_models_gain_and_speed`), and the first motion
+    /// after a rest was re-planned on them. 0: always scored.
+    pub excitation: f64,
 }
 
 impl Default for TrackerConfig {
@@ -180,6 +187,9 @@ impl Default for TrackerConfig {
             // most of the slow twin's loss (0.52-0.53), where a slower candidate predicts ten
             // steps better by chance in fast motion and re-plans on it do worse.
             speed_margin: 1.0,
+            // 2 kPa: well above the twin's sensor noise (0.3 kPa) and well below a plan's
+            // moves (tens of kPa).
+            excitation: 0.02,
         }
     }
 }
@@ -230,6 +240,9 @@ impl TrackerConfig {
         }
         if !(self.speed_margin.is_finite() && (0.0..=10.0).contains(&self.speed_margin)) {
             return bad("speed_margin", format!("{} must be in [0, 10]", self.speed_margin));
+        }
+        if !(self.excitation.is_finite() && self.excitation >= 0.0) {
+            return bad("excitation", format!("{} must be finite and >= 0 (bar)", self.excitation));
         }
         if self.still_speed.is_nan() || self.still_speed <= 0.0 {
             return bad("still_speed", format!("{} must be > 0 (inf: always learn the disturbance)", self.still_speed));
@@ -372,6 +385,8 @@ pub struct Tracker {
     ones: Vec<Rollout<f32>>,
     /// The lead of the re-plans, following the rig's answers.
     lead: Lead,
+    /// The candidates are scored up to this step ([`TrackerConfig::excitation`]).
+    excited_until: usize,
 }
 
 impl Tracker {
@@ -414,6 +429,7 @@ impl Tracker {
             known: vec![false; plan.pressures.len()],
             actuator: None,
             lead: Lead::new(config.lead),
+            excited_until: 0,
             pivot: plan.pressures[0].clone(),
             step: 0,
             u_max: u_max as f32,
@@ -580,6 +596,10 @@ impl Tracker {
         let mut v = vec![0.0; m];
         while self.step < k {
             let t = self.step;
+            let command = &self.commands[t * m..(t + 1) * m];
+            if command.iter().zip(&self.pivot).any(|(c, p)| ((c - p).abs() as f64) > self.config.excitation) {
+                self.excited_until = t + 1 + 3 * self.config.score_horizon;
+            }
             let inputs = if self.known[t] { &self.measured } else { &self.commands };
             let u = &inputs[t * m..(t + 1) * m];
             for c in self.candidates.iter_mut() {
@@ -603,6 +623,7 @@ impl Tracker {
         let kinematic = self.dynamics.integrates_velocity();
         let next = (av > 0.0 && kinematic && k < self.len()).then(|| self.commands[k * m..(k + 1) * m].to_vec());
         let restart = k.is_multiple_of(self.config.score_horizon);
+        let scored = self.config.excitation == 0.0 || k <= self.excited_until;
         for c in self.candidates.iter_mut() {
             let e: Vec<f32> = y.iter().zip(c.x.iter().zip(&c.d)).map(|(yi, (z, d))| yi - (z + d)).collect();
             // Scored on its uncorrected prediction (TrackerConfig::score_horizon says why).
@@ -626,7 +647,9 @@ impl Tracker {
                 *x += a * e;
                 *d += b * e;
             }
-            c.score += forget * (e2 - c.score);
+            if scored {
+                c.score += forget * (e2 - c.score);
+            }
             if restart {
                 c.branch.copy_from_slice(&c.x);
             }

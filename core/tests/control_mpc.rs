@@ -404,19 +404,20 @@ fn held_at_rest_on_the_twin(t: usize) -> Vec<(f64, f64)> {
         let (mu, _) = m.encode(tensor(px, [1, 1, 32, 32], &Device::flex())).unwrap();
         (mu.into_data().try_to_vec::<f32>().unwrap(), o.measured.map(|p| p as f32).to_vec())
     };
-    let (z0, _) = encode(&mut twin);
+    let (z0, mut p) = encode(&mut twin);
     let start: Vec<f32> = z0.iter().copied().chain(std::iter::repeat_n(0.0, l)).collect();
     let plan = constant_plan(&f, &start, scr_core::control::REST_PRESSURE, t);
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, Some(0.1), TrackerConfig::default()).unwrap();
     tr.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
     let mut chosen = vec![];
     for k in 0..t {
-        let (_, p) = encode(&mut twin);
+        // The pressure measured at frame k drives the model's step from k.
         tr.measured(k, &p).unwrap();
         twin.command([scr_core::control::REST_PRESSURE as f64; 4]).unwrap();
         twin.advance();
-        let (y, _) = encode(&mut twin);
+        let (y, next) = encode(&mut twin);
         tr.observe(k + 1, &y).unwrap();
+        p = next;
         chosen.push((tr.input_gain(), tr.time_scale()));
     }
     chosen

@@ -6,8 +6,8 @@
 //! it reaches what the plan missed; told the measured pressures, a slow valve is no
 //! disturbance; re-planned through the identity actuator it is the plain loop, through a slow
 //! valve's model it follows the path better; among candidate speeds it finds a slower
-//! robot's, takes another speed only where it predicts clearly better, and held at rest on the
-//! twin keeps the model's gain and speed; bad settings, frames and pressures are refused by
+//! robot's, takes another speed only where it predicts clearly better, held at rest on the
+//! twin keeps the model's gain and speed and held elsewhere the choice the motion made; bad settings, frames and pressures are refused by
 //! name.
 
 use burn::prelude::*;
@@ -389,10 +389,11 @@ fn on_a_robot_that_is_the_model_the_candidates_keep_its_gain_and_speed() {
     assert_eq!(other, None, "switched after frame {:?} to {:?}", other.map(|k| k + 1), other.map(|k| chosen[k]));
 }
 
-/// The shipped VON tracking a plan that holds the twin at rest for `t` steps, through an ideal
-/// controller model (every candidate observed), told the twin's measured pressures and its
-/// encoded frames: the gain and speed the tracker chose after each frame.
-fn held_at_rest_on_the_twin(t: usize) -> Vec<(f64, f64)> {
+/// The shipped VON tracking a plan of `t` steps whose commands `schedule(k)` gives (4 channels,
+/// bar) on the twin, through an ideal controller model (every candidate observed), told the
+/// twin's measured pressures and its encoded frames: the gain and speed the tracker chose
+/// after each frame.
+fn tracked_on_the_twin(t: usize, schedule: impl Fn(usize) -> [f32; 4]) -> Vec<(f64, f64)> {
     let path = format!("{}/../static/models/von.scrmodel", env!("CARGO_MANIFEST_DIR"));
     let m = scr_core::model::file::load_model(&std::fs::read(path).unwrap(), &Device::flex()).unwrap();
     let f = FlatDynamics::<f32>::from_model(&m).unwrap();
@@ -406,14 +407,20 @@ fn held_at_rest_on_the_twin(t: usize) -> Vec<(f64, f64)> {
     };
     let (z0, mut p) = encode(&mut twin);
     let start: Vec<f32> = z0.iter().copied().chain(std::iter::repeat_n(0.0, l)).collect();
-    let plan = constant_plan(&f, &start, scr_core::control::REST_PRESSURE, t);
+    let u: Vec<f32> = (0..t).flat_map(&schedule).collect();
+    let states = Rollout::new(f.clone(), t, 4).forward(&start, &u).to_vec();
+    let plan = Plan {
+        pressures: u.chunks(4).map(<[f32]>::to_vec).collect(),
+        latent: states.chunks(2 * l).map(<[f32]>::to_vec).collect(),
+        ..constant_plan(&f, &start, 0.0, t)
+    };
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, Some(0.1), TrackerConfig::default()).unwrap();
     tr.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
     let mut chosen = vec![];
     for k in 0..t {
         // The pressure measured at frame k drives the model's step from k.
         tr.measured(k, &p).unwrap();
-        twin.command([scr_core::control::REST_PRESSURE as f64; 4]).unwrap();
+        twin.command(schedule(k).map(f64::from)).unwrap();
         twin.advance();
         let (y, next) = encode(&mut twin);
         tr.observe(k + 1, &y).unwrap();
@@ -429,9 +436,29 @@ fn held_at_rest_the_candidates_keep_the_models_gain_and_speed() {
     // for the sensor's noise and offset, the frames move by the camera's noise only. A
     // candidate must not win on that noise (a low gain damps the sensor noise it is fed), or
     // the first motion after the rest would be re-planned on it.
-    let chosen = held_at_rest_on_the_twin(200);
+    let chosen = tracked_on_the_twin(200, |_| [scr_core::control::REST_PRESSURE; 4]);
     let other = chosen.iter().position(|c| *c != (1.0, 1.0));
     assert_eq!(other, None, "switched after frame {:?} to {:?}", other.map(|k| k + 1), other.map(|k| chosen[k]));
+}
+
+#[test]
+fn held_away_from_rest_the_choice_made_in_the_motion_stays() {
+    // A 1 s cosine ramp of two chambers to 0.3 and 0.15 bar, then a 29 s hold. Once each
+    // candidate's disturbance has taken up its offset (three of its time constants, 100
+    // frames at the default gain 0.03), the hold tells the candidates apart by the sensor
+    // noise they damp only. Scored on it, the choice wandered from 1.0 to 1.12, 1.25, 0.9,
+    // 1.4 and 0.8 over the hold (measured before `excitation` looked at the commands' motion
+    // rather than their distance from rest).
+    let (ramp, t) = (50, 1500);
+    let chosen = tracked_on_the_twin(t, |k| {
+        let s = 0.5 - 0.5 * (std::f32::consts::PI * (k.min(ramp) as f32) / ramp as f32).cos();
+        let r = scr_core::control::REST_PRESSURE;
+        [r + s * (0.3 - r), r, r + s * (0.15 - r), r]
+    });
+    let scored = ramp + 100;
+    let settled = chosen[scored];
+    let other = chosen[scored..].iter().position(|c| *c != settled);
+    assert_eq!(other, None, "chose {settled:?} by frame {}, then {:?} after frame {:?}", scored + 1, other.map(|k| chosen[scored + k]), other.map(|k| scored + 1 + k));
 }
 
 #[test]

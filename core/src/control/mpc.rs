@@ -123,12 +123,14 @@ pub struct TrackerConfig {
     /// ([`TrackerConfig::time_scales`]) is chosen as if its prediction error were
     /// `1 + speed_margin` times what it is. 0: speeds compete on their errors alone.
     pub speed_margin: f64,
-    /// Candidates are scored only while the commands stand at least this far (bar, on some
-    /// channel) from the pivot, and for three prediction windows after: at rest nothing tells
-    /// them apart but the pressure sensor's noise, which a low gain or a slow speed damps, so
-    /// the lowest gain and speed won on it (the twin held at rest: gain 0.7 after 54 frames,
-    /// test `held_at_rest_the_candidates_keep_the_models_gain_and_speed`), and the first motion
-    /// after a rest was re-planned on them. 0: always scored.
+    /// Candidates are scored only while the commands move at least this much (bar, summed
+    /// over a prediction window on some channel, [`TrackerConfig::score_horizon`]), and for
+    /// three prediction windows after: where the plan holds, at rest or at any pressure, each
+    /// candidate's disturbance takes up its offset and nothing tells them apart but the
+    /// pressure sensor's noise, which a low gain or a slow speed damps, so the lowest gain and
+    /// speed won on it (the twin held at rest: gain 0.7 after 54 frames, test
+    /// `held_at_rest_the_candidates_keep_the_models_gain_and_speed`), and the next motion was
+    /// re-planned on them. 0: always scored.
     pub excitation: f64,
 }
 
@@ -596,9 +598,8 @@ impl Tracker {
         let mut v = vec![0.0; m];
         while self.step < k {
             let t = self.step;
-            let command = &self.commands[t * m..(t + 1) * m];
-            if command.iter().zip(&self.pivot).any(|(c, p)| ((c - p).abs() as f64) > self.config.excitation) {
-                self.excited_until = t + 1 + 3 * self.config.score_horizon;
+            if self.moved(t) > self.config.excitation {
+                self.excited_until = (t + 1).saturating_add(self.scored_after_motion());
             }
             let inputs = if self.known[t] { &self.measured } else { &self.commands };
             let u = &inputs[t * m..(t + 1) * m];
@@ -680,6 +681,36 @@ impl Tracker {
         if weighed(best) < (1.0 - self.config.gain_margin) * weighed(self.active) {
             self.active = best;
         }
+    }
+
+    /// Frames the candidates stay scored after the commands last moved
+    /// ([`TrackerConfig::excitation`]): three prediction windows, and three of the
+    /// disturbance's time constants (`1 / disturbance_gain` frames), while it takes up the
+    /// offset the motion left. Until then the candidates' errors differ by their steady gains;
+    /// after it, by the noise they damp only.
+    fn scored_after_motion(&self) -> usize {
+        let settle = if self.config.disturbance_gain > 0.0 { (3.0 / self.config.disturbance_gain).ceil() as usize } else { 0 };
+        (3 * self.config.score_horizon).max(settle)
+    }
+
+    /// How far the commands moved over the prediction window up to step `t`: the largest
+    /// channel's summed absolute change (bar; the command before the first step is the pivot).
+    /// A plan that holds, at rest or anywhere, moves nothing, and there the candidates differ
+    /// by the noise they damp only: each one's disturbance has taken up its offset.
+    fn moved(&self, t: usize) -> f64 {
+        let m = self.m;
+        let row = |s: usize| &self.commands[s * m..(s + 1) * m];
+        let from = t.saturating_sub(self.config.score_horizon - 1);
+        (0..m)
+            .map(|c| {
+                (from..=t)
+                    .map(|s| {
+                        let before = if s == 0 { self.pivot[c] } else { row(s - 1)[c] };
+                        (row(s)[c] - before).abs() as f64
+                    })
+                    .sum::<f64>()
+            })
+            .fold(0.0, f64::max)
     }
 
     /// How still the plan holds at step `k`: 1 at rest, 0 at [`TrackerConfig::still_speed`]

@@ -124,8 +124,9 @@ pub struct TrackerConfig {
     /// `1 + speed_margin` times what it is. 0: speeds compete on their errors alone.
     pub speed_margin: f64,
     /// Candidates are scored only while the commands move at least this much (bar, summed
-    /// over a prediction window on some channel, [`TrackerConfig::score_horizon`]), and for
-    /// three prediction windows after: where the plan holds, at rest or at any pressure, each
+    /// over a prediction window on some channel, [`TrackerConfig::score_horizon`]), and
+    /// while the disturbance takes up what the motion left (`Tracker::scored_after_motion`,
+    /// 100 frames at the defaults): where the plan holds, at rest or at any pressure, each
     /// candidate's disturbance takes up its offset and nothing tells them apart but the
     /// pressure sensor's noise, which a low gain or a slow speed damps, so the lowest gain and
     /// speed won on it (the twin held at rest: gain 0.7 after 54 frames, test

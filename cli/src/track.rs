@@ -95,16 +95,25 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
         if closed.is_some() { "closed loop" } else { "open loop" }
     );
     let mut cells = Vec::new();
+    let path = args.out.join("track.json");
     for traj in &set.library.trajectories {
         let job = Job { model: &model, name: &named.name, set: &set, traj, rest_image: &rest };
-        let (cell, trace) = control::cell(&job, rig.as_mut(), &common, closed.as_ref())
-            .with_context(|| format!("trajectory {}", traj.name))?;
+        let (cell, trace) = match control::cell(&job, rig.as_mut(), &common, closed.as_ref()) {
+            Ok(done) => done,
+            Err(e) => {
+                if !cells.is_empty() {
+                    eprintln!("the scores of the trajectories before it ({}) are in {}", cells.len(), path.display());
+                }
+                return Err(e.context(format!("trajectory {}", traj.name)));
+            }
+        };
         println!("{}", line(&cell));
         report::trace_figures(&args.out, &traj.name, &trace)?;
         cells.push(cell);
+        // Written after every trajectory: a set that fails later on (the bridge gone, a
+        // target the preset cannot reach) keeps the scores of the runs done.
+        fsio::write_atomic(&path, serde_json::to_string_pretty(&cells)?.as_bytes())?;
     }
-    let path = args.out.join("track.json");
-    fsio::write_atomic(&path, serde_json::to_string_pretty(&cells)?.as_bytes())?;
     println!("scores in {}, figures beside them", path.display());
     Ok(())
 }

@@ -288,6 +288,23 @@ fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
     assert_eq!(cells[0]["kind"], "setpoint_extrapolated", "--preset replaces the trajectory's own");
     // A preset whose horizon the designed waypoint times do not fit is refused by trajectory.
     fails(&scr(&["track", "--preset", "dynamic_fast", "--model", s(&von), "--targets", s(&dn), "--out", s(&track)]), "trajectory dynamic_normal_1: target");
+    // A set whose second trajectory fails keeps the first one's score (written per trajectory):
+    // its first target is a 16x16 image, which the library takes and the 32x32 model refuses.
+    let mut broken: serde_json::Value = serde_json::from_slice(&std::fs::read(&sn).unwrap()).unwrap();
+    let second = broken["trajectories"][1]["name"].as_str().unwrap().to_owned();
+    let id = broken["trajectories"][1]["items"][0]["entry"].clone();
+    let entry = broken["entries"].as_array_mut().unwrap().iter_mut().find(|e| e["id"] == id).unwrap();
+    entry["shape"] = serde_json::json!([1, 16, 16]);
+    let small: Vec<serde_json::Value> = entry["image"].as_array().unwrap()[..256].to_vec();
+    entry["image"] = small.into();
+    let broken_path = t.root.join("broken_setpoints.json");
+    std::fs::write(&broken_path, serde_json::to_vec(&broken).unwrap()).unwrap();
+    let partial = t.root.join("track_partial");
+    let out = scr(&["track", "--open-loop", "--model", s(&von), "--targets", s(&broken_path), "--out", s(&partial)]);
+    fails(&out, &format!("trajectory {second}"));
+    fails(&out, "the scores of the trajectories before it (1) are in");
+    let cells: serde_json::Value = serde_json::from_slice(&std::fs::read(partial.join("track.json")).unwrap()).unwrap();
+    assert_eq!(cells.as_array().unwrap().len(), 1, "the first trajectory's score: {cells}");
     fails(&scr(&["track", "--model", s(&von), "--targets", s(&dn), "--trajectory", "nope", "--out", s(&track)]), "has no trajectory `nope`");
     fails(&scr(&["track", "--model", s(&von), "--targets", s(&dn), "--preset", "bogus", "--out", s(&track)]), "--preset bogus");
     // An unreadable actuator model is refused once, before any cell runs (it used to fail

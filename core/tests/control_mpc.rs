@@ -7,7 +7,7 @@
 //! disturbance; re-planned through the identity actuator it is the plain loop, through a slow
 //! valve's model it follows the path better; among candidate speeds it finds a slower
 //! robot's, takes another speed only where it predicts clearly better, held at rest on the
-//! twin keeps the model's gain and speed and held elsewhere the choice the motion made; bad settings, frames and pressures are refused by
+//! twin keeps the model's gain and speed and held elsewhere, with the loop open or closed, the choice the motion made; bad settings, frames and pressures are refused by
 //! name.
 
 use burn::prelude::*;
@@ -394,7 +394,14 @@ fn on_a_robot_that_is_the_model_the_candidates_keep_its_gain_and_speed() {
 /// twin's measured pressures and its encoded frames: the gain and speed the tracker chose
 /// after each frame.
 fn tracked_on_the_twin(t: usize, schedule: impl Fn(usize) -> [f32; 4]) -> Vec<(f64, f64)> {
-    let path = format!("{}/../static/models/von.scrmodel", env!("CARGO_MANIFEST_DIR"));
+    tracked_on_the_twin_with("von", t, schedule, false, TrackerConfig::default()).0
+}
+
+/// [`tracked_on_the_twin`] with the shipped `model` and the tracker's `config`; with `replans`
+/// the loop closed as `scr track` closes it: the twin is sent the tracker's commands and every
+/// due re-plan is made and spliced in. Also returns the commands sent.
+fn tracked_on_the_twin_with(model: &str, t: usize, schedule: impl Fn(usize) -> [f32; 4], replans: bool, config: TrackerConfig) -> (Vec<(f64, f64)>, Vec<[f32; 4]>) {
+    let path = format!("{}/../static/models/{model}.scrmodel", env!("CARGO_MANIFEST_DIR"));
     let m = scr_core::model::file::load_model(&std::fs::read(path).unwrap(), &Device::flex()).unwrap();
     let f = FlatDynamics::<f32>::from_model(&m).unwrap();
     let l = f.latent_dim;
@@ -414,20 +421,25 @@ fn tracked_on_the_twin(t: usize, schedule: impl Fn(usize) -> [f32; 4]) -> Vec<(f
         latent: states.chunks(2 * l).map(<[f32]>::to_vec).collect(),
         ..constant_plan(&f, &start, 0.0, t)
     };
-    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, Some(0.1), TrackerConfig::default()).unwrap();
+    let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
     tr.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
-    let mut chosen = vec![];
+    let (mut chosen, mut sent) = (vec![], vec![]);
     for k in 0..t {
         // The pressure measured at frame k drives the model's step from k.
         tr.measured(k, &p).unwrap();
-        twin.command(schedule(k).map(f64::from)).unwrap();
+        let command: [f32; 4] = if replans { tr.commands()[k * 4..(k + 1) * 4].try_into().unwrap() } else { schedule(k) };
+        twin.command(command.map(f64::from)).unwrap();
+        sent.push(command);
         twin.advance();
         let (y, next) = encode(&mut twin);
         tr.observe(k + 1, &y).unwrap();
+        if replans && tr.due(k + 1) {
+            tr.replan().unwrap();
+        }
         p = next;
         chosen.push((tr.input_gain(), tr.time_scale()));
     }
-    chosen
+    (chosen, sent)
 }
 
 #[test]
@@ -459,6 +471,38 @@ fn held_away_from_rest_the_choice_made_in_the_motion_stays() {
     let settled = chosen[scored];
     let other = chosen[scored..].iter().position(|c| *c != settled);
     assert_eq!(other, None, "chose {settled:?} by frame {}, then {:?} after frame {:?}", scored + 1, other.map(|k| chosen[scored + k]), other.map(|k| scored + 1 + k));
+}
+
+#[test]
+fn held_away_from_rest_with_the_loop_closed_the_choice_made_in_the_motion_stays() {
+    // As above, with the re-plans the loop makes: in the hold they correct the camera's noise
+    // and so move the commands, zigzagging by a few tenths of a kPa a step. Those corrections
+    // answer noise; they do not tell the candidates apart. Summed over the 10-step window they
+    // came to 1.4-1.7 kPa (six models, five twin seeds), near the default gate of 2 kPa, and
+    // with a gate of 1 kPa, which a lab may set, the VON's choice moved from 1.12 to 1.0 at
+    // frame 195 and Koopman + ABCD's from 1.0 to 0.7 at frame 628; their range is 0.5-0.7 kPa.
+    for model in ["von", "koopman_abcd"] {
+        let (ramp, t) = (50, 1500);
+        let config = TrackerConfig { excitation: 0.01, ..TrackerConfig::default() };
+        let (chosen, sent) = tracked_on_the_twin_with(
+            model,
+            t,
+            |k| {
+                let s = 0.5 - 0.5 * (std::f32::consts::PI * (k.min(ramp) as f32) / ramp as f32).cos();
+                let r = scr_core::control::REST_PRESSURE;
+                [r + s * (0.3 - r), r, r + s * (0.15 - r), r]
+            },
+            true,
+            config.clone(),
+        );
+        // The ramp's last steps are in the prediction window for 10 more frames.
+        let scored = ramp + config.score_horizon + 100;
+        let settled = chosen[scored];
+        let other = chosen[scored..].iter().position(|c| *c != settled);
+        let step = sent[scored..].windows(2).map(|w| (0..4).map(|c| (w[1][c] - w[0][c]).abs()).fold(0.0, f32::max)).fold(0.0, f32::max);
+        assert!(step > 1e-3, "{model}: the re-plans did not move the commands in the hold (largest step {step} bar): nothing tested");
+        assert_eq!(other, None, "{model}: chose {settled:?} by frame {}, then {:?} after frame {:?}", scored + 1, other.map(|k| chosen[scored + k]), other.map(|k| scored + 1 + k));
+    }
 }
 
 #[test]

@@ -123,8 +123,10 @@ pub struct TrackerConfig {
     /// ([`TrackerConfig::time_scales`]) is chosen as if its prediction error were
     /// `1 + speed_margin` times what it is. 0: speeds compete on their errors alone.
     pub speed_margin: f64,
-    /// Candidates are scored only while the commands move at least this much (bar, summed
-    /// over a prediction window on some channel, [`TrackerConfig::score_horizon`]), and
+    /// Candidates are scored only while the commands move at least this much (bar, the range
+    /// a channel's commands span over a prediction window, [`TrackerConfig::score_horizon`];
+    /// the range, not the summed changes, so that a closed loop's own small corrections
+    /// during a hold, which zigzag about it, do not count as motion), and
     /// while the disturbance takes up what the motion left (`Tracker::scored_after_motion`,
     /// 100 frames at the defaults): where the plan holds, at rest or at any pressure, each
     /// candidate's disturbance takes up its offset and nothing tells them apart but the
@@ -695,21 +697,20 @@ impl Tracker {
     }
 
     /// How far the commands moved over the prediction window up to step `t`: the largest
-    /// channel's summed absolute change (bar; the command before the first step is the pivot).
-    /// A plan that holds, at rest or anywhere, moves nothing, and there the candidates differ
-    /// by the noise they damp only: each one's disturbance has taken up its offset.
+    /// channel's range over the window and the command before it (bar; before the first step,
+    /// the pivot). A plan that holds, at rest or anywhere, moves nothing, and there the
+    /// candidates differ by the noise they damp only: each one's disturbance has taken up its
+    /// offset. The range, since the re-plans of a closed loop in a hold correct the camera's
+    /// noise and zigzag: their summed changes over 10 steps came to 1.4-1.7 kPa on the twin
+    /// (six models), their range to 0.5-0.7 kPa, and a ramp's two are the same.
     fn moved(&self, t: usize) -> f64 {
         let m = self.m;
-        let row = |s: usize| &self.commands[s * m..(s + 1) * m];
         let from = t.saturating_sub(self.config.score_horizon - 1);
         (0..m)
             .map(|c| {
-                (from..=t)
-                    .map(|s| {
-                        let before = if s == 0 { self.pivot[c] } else { row(s - 1)[c] };
-                        (row(s)[c] - before).abs() as f64
-                    })
-                    .sum::<f64>()
+                let before = if from == 0 { self.pivot[c] } else { self.commands[(from - 1) * m + c] };
+                let (lo, hi) = (from..=t).map(|s| self.commands[s * m + c]).fold((before, before), |(lo, hi), v| (lo.min(v), hi.max(v)));
+                (hi - lo) as f64
             })
             .fold(0.0, f64::max)
     }

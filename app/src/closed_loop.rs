@@ -2,7 +2,9 @@
 //! by the plan's model (its own CPU copy) and fed to `scr_core::control::mpc::Tracker`; each
 //! re-plan goes to the bridge as an `amend` of the running plan. The page shows how many
 //! re-plans it made, how long they took against the 20 ms step, how many amendments the
-//! bridge took and how many came late. Plain Rust, tested natively.
+//! bridge took and how many came late. It runs on the page's thread, where the telemetry
+//! arrives: in its own Web Worker the re-plans took twice as long on a 2-core machine
+//! (docs/planning.md, "In the page"). Plain Rust, tested natively.
 
 use burn::prelude::*;
 use scr_core::control::{LatentTarget, Plan};
@@ -106,6 +108,14 @@ impl PageLoop {
         if let Some((targets, rest)) = aim {
             tracker.aim_at(&plan.evaluation, targets, rest).map_err(|e| e.to_string())?;
         }
+        // The page's first frames come while it is still busy with the run's start, and its
+        // first re-plan pays for growing the wasm memory: in the page bench the late
+        // amendments were among the first of a run (the 1st, 2nd or 7th of 39, four runs of
+        // four). So one re-plan on a copy, thrown away, before the plan streams, and the first
+        // re-plans 2 steps further ahead, coming down to the configured lead as the bridge
+        // takes them early enough.
+        let _ = tracker.clone().replan();
+        tracker.start_ahead(2);
         let (lead, input_gain, time_scale) = (tracker.lead(), tracker.input_gain(), tracker.time_scale());
         let stats = LoopStats { lead, input_gain, time_scale, ..LoopStats::default() };
         Ok(Self { model, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats })
@@ -157,6 +167,22 @@ impl PageLoop {
             from_step: a.from_step,
             pressures: a.pressures.iter().map(|r| r.iter().map(|&p| p as f64).collect()).collect(),
         })))
+    }
+
+    /// One message from the bridge, as the page received it: a telemetry frame may give the
+    /// `amend` message to send; the answers to amendments are counted. `Ok(true)` in the
+    /// second place once the run has completed (the loop has nothing more to do).
+    pub fn feed(&mut self, text: &str, now_ms: &dyn Fn() -> f64) -> Result<(Option<String>, bool), String> {
+        // Not the loop's to judge: the page says what is wrong with a bad message.
+        let Ok(msg) = scr_core::protocol::decode_server(text) else { return Ok((None, false)) };
+        match &msg {
+            ServerMessage::Telemetry { step, frame: Some(f), measured, .. } => Ok((self.on_frame(*step, f, measured, now_ms)?, false)),
+            ServerMessage::Completed { plan_id, .. } if *plan_id == self.plan_id => Ok((None, true)),
+            other => {
+                self.on_reply(other, now_ms);
+                Ok((None, false))
+            }
+        }
     }
 
     /// Counts the bridge's answers to the amendments, times their round trips, and sizes
@@ -247,12 +273,14 @@ mod tests {
                 sent.push(m);
             }
         }
-        // Re-plans at frames 5, 10, ... while 3 steps of lead still fit.
+        // Re-plans at frames 5, 10, ... while the lead still fits: 5 steps at the start, the
+        // configured 3 and 2 more until the bridge has taken ten early enough.
+        assert_eq!(lp.stats.lead, 5);
         assert_eq!(lp.stats.replans, sent.len());
-        assert_eq!(sent.len(), (1..=t).filter(|k| k % 5 == 0 && k + 3 < t).count());
+        assert_eq!(sent.len(), (1..=t).filter(|k| k % 5 == 0 && k + 5 < t).count());
         match decode_client(&sent[0]).unwrap() {
             ClientMessage::Amend { plan_id, from_step, pressures } => {
-                assert_eq!((plan_id.as_str(), from_step), ("p1", 5 + 3));
+                assert_eq!((plan_id.as_str(), from_step), ("p1", 5 + 5));
                 assert_eq!(pressures.len(), t - from_step, "the plan's new tail");
             }
             other => panic!("{other:?}"),
@@ -265,10 +293,10 @@ mod tests {
         assert_eq!((lp.stats.taken, lp.stats.late, lp.stats.answered), (1, 1, 2));
         // Round trips from each amendment's own send time. The clock ticks once per frame and
         // once more per re-plan: the first amendment was sent at tick 6 (frames 0-4, then the
-        // re-plan's end), the second at 12; 40 frames and 7 re-plans end at 47, and the two
-        // answers come at 48 and 49: 42 and 37 ms.
-        assert_eq!(sent_last, 47.0);
-        assert_eq!(lp.stats.round_trip_ms, (39.5, 42.0));
+        // re-plan's end), the second at 12; 40 frames and 6 re-plans end at 46, and the two
+        // answers come at 47 and 48: 41 and 36 ms.
+        assert_eq!(sent_last, 46.0);
+        assert_eq!(lp.stats.round_trip_ms, (38.5, 41.0));
         // Another plan's answers and other messages are not counted.
         lp.on_reply(&ServerMessage::Amended { plan_id: "p9".into(), from_step: 8, steps: t, next_step: Some(6) }, &now);
         assert_eq!(lp.stats.answered, 2);
@@ -289,20 +317,60 @@ mod tests {
         let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
         let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
         let now = || 0.0;
-        assert_eq!(lp.stats.lead, 3);
+        assert_eq!(lp.stats.lead, 5, "the configured 3 steps and 2 while the page starts");
         lp.on_reply(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() }, &now);
-        assert_eq!(lp.stats.lead, 5);
-        assert!(lp.stats.describe().contains("lead 5 steps"), "{}", lp.stats.describe());
+        assert_eq!(lp.stats.lead, 7);
+        assert!(lp.stats.describe().contains("lead 7 steps"), "{}", lp.stats.describe());
         let sent: Vec<String> = (0..10).filter_map(|step| lp.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap()).collect();
         match decode_client(&sent[0]).unwrap() {
-            ClientMessage::Amend { from_step, .. } => assert_eq!(from_step, 5 + 5, "the re-plan after frame 5 starts 5 steps ahead"),
+            ClientMessage::Amend { from_step, .. } => assert_eq!(from_step, 5 + 7, "the re-plan after frame 5 starts 7 steps ahead"),
             other => panic!("{other:?}"),
         }
         // Ten taken with room to spare: one step shorter.
         for _ in 0..10 {
             lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 50, steps: t, next_step: Some(44) }, &now);
         }
-        assert_eq!(lp.stats.lead, 4);
+        assert_eq!(lp.stats.lead, 6);
+        // Many more: down to the configured lead, and no further.
+        for _ in 0..100 {
+            lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 50, steps: t, next_step: Some(44) }, &now);
+        }
+        assert_eq!(lp.stats.lead, 3);
+    }
+
+    /// The page passes the loop every bridge message as text: telemetry frames drive the same
+    /// re-plans as `on_frame` (to the value), the answers are counted, and the loop ends at its
+    /// own plan's completion only.
+    #[test]
+    fn the_bridges_messages_as_text_drive_the_same_loop() {
+        use scr_core::protocol::encode_server;
+        let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 2, &Device::flex()).unwrap();
+        let rest_image: Vec<f32> = (0..1024).map(|i| (i % 7) as f32 / 9.0 + 0.013).collect();
+        let t = 40;
+        let plan = hold_plan(&model, &rest_image, t);
+        let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
+        let config = TrackerConfig { iterations: 7, ..TrackerConfig::default() };
+        let mut direct = PageLoop::new(model.clone(), &plan, "p1", &rest_image, &limits, config.clone(), None).unwrap();
+        let mut fed = PageLoop::new(model, &plan, "p1", &rest_image, &limits, config, None).unwrap();
+        let now = || 0.0;
+        let mut amendments = 0;
+        for step in 0..t {
+            let frame: Vec<u8> = (0..1024).map(|i| ((i * 3 + step) % 200) as u8).collect();
+            let measured = vec![0.2 - 0.001 * step as f64; 4];
+            let text = encode_server(&ServerMessage::Telemetry { t: step as f64 * 0.02, step, commanded: vec![0.2; 4], measured: measured.clone(), frame: Some(frame.clone()) });
+            let (amend, done) = fed.feed(&text, &now).unwrap();
+            assert_eq!(amend, direct.on_frame(step, &frame, &measured, &now).unwrap(), "step {step}");
+            assert!(!done);
+            amendments += amend.is_some() as usize;
+        }
+        assert!(amendments > 0 && fed.stats == direct.stats, "{:?} against {:?}", fed.stats, direct.stats);
+        let answer = encode_server(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() });
+        assert_eq!(fed.feed(&answer, &now).unwrap(), (None, false));
+        assert_eq!((fed.stats.late, fed.stats.answered), (1, 1), "answers are counted");
+        let completed = |id: &str| encode_server(&ServerMessage::Completed { plan_id: id.into(), recording_id: "r".into(), steps: t, aborted: false, reason: None, timing: None, camera_lost: None });
+        assert_eq!(fed.feed(&completed("p9"), &now).unwrap(), (None, false), "another plan's completion");
+        assert_eq!(fed.feed(&completed("p1"), &now).unwrap(), (None, true));
+        assert_eq!(fed.feed("not json", &now).unwrap(), (None, false), "a bad message is the page's to report");
     }
 
     #[test]

@@ -58,24 +58,20 @@ impl Loop {
         if self.run.with_value(Option::is_none) {
             return;
         }
-        let Ok(msg) = scr_core::protocol::decode_server(text) else { return };
         let out = self.run.try_update_value(|lp| {
             let lp = lp.as_mut()?;
-            let amend = match &msg {
-                scr_core::protocol::ServerMessage::Telemetry { step, frame: Some(f), measured, .. } => lp.on_frame(*step, f, measured, &browser::now_ms),
-                other => {
-                    lp.on_reply(other, &browser::now_ms);
-                    Ok(None)
-                }
-            };
-            Some((amend, lp.stats.clone()))
+            Some((lp.feed(text, &browser::now_ms), lp.stats.clone()))
         });
-        let Some(Some((amend, stats))) = out else { return };
-        match amend {
-            Ok(Some(m)) => {
-                send(sh, &m);
+        let Some(Some((fed, stats))) = out else { return };
+        match fed {
+            Ok((amend, done)) => {
+                if let Some(m) = amend {
+                    send(sh, &m);
+                }
+                if done {
+                    self.run.set_value(None);
+                }
             }
-            Ok(None) => {}
             // The loop stops; the plan runs on open loop, and the page says why.
             Err(e) => {
                 self.run.set_value(None);
@@ -83,9 +79,6 @@ impl Loop {
             }
         }
         self.stats.set(Some(stats));
-        if matches!(msg, scr_core::protocol::ServerMessage::Completed { .. }) {
-            self.run.set_value(None);
-        }
     }
 }
 

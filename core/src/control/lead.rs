@@ -47,6 +47,13 @@ impl Lead {
         Self { base, now: base, spare: VecDeque::new() }
     }
 
+    /// Starts at `start` steps (at least `base`) and shrinks from there to `base` as
+    /// amendments come early enough: for a controller whose first frames are slower than the
+    /// rest (a page still busy with its own start).
+    pub fn starting_at(base: usize, start: usize) -> Self {
+        Self { now: start.max(base), ..Self::new(base) }
+    }
+
     /// The lead now, steps.
     pub fn steps(&self) -> usize {
         self.now
@@ -114,6 +121,18 @@ mod tests {
             lead.answered(AmendAnswer::Taken { spare: None });
         }
         assert_eq!(lead.steps(), 5, "a rig that does not say how early leaves it");
+        // Started further ahead, it comes down to the base ten early ones a step.
+        let mut started = Lead::starting_at(3, 5);
+        assert_eq!(started.steps(), 5);
+        for _ in 0..10 {
+            started.answered(AmendAnswer::Taken { spare: Some(4) });
+        }
+        assert_eq!(started.steps(), 4);
+        for _ in 0..30 {
+            started.answered(AmendAnswer::Taken { spare: Some(4) });
+        }
+        assert_eq!(started.steps(), 3);
+        assert_eq!(Lead::starting_at(3, 1).steps(), 3, "never below the base");
         // A configured lead above the cap is kept.
         let mut long = Lead::new(20);
         long.answered(AmendAnswer::Late);

@@ -80,7 +80,9 @@ pub struct TrackerConfig {
     /// `1 - v / still_speed` (0 beyond), `v` the planned latent speed (RMS over the latent,
     /// in latent standard deviations per second). While the robot moves, the innovation is
     /// mostly the model's timing error (a lag), not a lasting offset, and integrating it
-    /// would push the commands the wrong way a moment later. `inf` learns always.
+    /// would push the commands the wrong way a moment later. `inf` learns always (in JSON,
+    /// which has no infinity, `null`).
+    #[serde(deserialize_with = "null_is_infinity")]
     pub still_speed: f64,
     /// Weight of the latent velocity error against the position error.
     pub velocity_weight: f64,
@@ -135,6 +137,11 @@ pub struct TrackerConfig {
     /// `held_at_rest_the_candidates_keep_the_models_gain_and_speed`), and the next motion was
     /// re-planned on them. 0: always scored.
     pub excitation: f64,
+}
+
+/// Reads a number where JSON's `null` (serde_json's writing of an infinite `f64`) is infinity.
+fn null_is_infinity<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(<Option<f64> as serde::Deserialize>::deserialize(d)?.unwrap_or(f64::INFINITY))
 }
 
 impl Default for TrackerConfig {
@@ -527,6 +534,13 @@ impl Tracker {
         self.lead.steps()
     }
 
+    /// Starts the re-plans `extra` steps further ahead than [`TrackerConfig::lead`], coming
+    /// down to it as the rig takes them early enough ([`Lead::starting_at`]): for a
+    /// controller whose first frames are slower than the rest. Before the first re-plan.
+    pub fn start_ahead(&mut self, extra: usize) {
+        self.lead = Lead::starting_at(self.config.lead, self.config.lead + extra);
+    }
+
     /// The rig's answer to an amendment: a late one makes the next re-plans start further
     /// ahead, many taken with steps to spare bring them closer ([`Lead`]).
     pub fn answered(&mut self, answer: AmendAnswer) {
@@ -904,6 +918,18 @@ mod tests {
     use crate::actuator::ChannelModel;
     use crate::control::plan::PLAN_VERSION;
     use burn::prelude::*;
+
+    #[test]
+    fn the_settings_survive_json_infinite_still_speed_included() {
+        // The page sends them to the loop's worker as JSON, which writes infinity as null.
+        let d = TrackerConfig::default();
+        assert!(d.still_speed.is_infinite());
+        let text = serde_json::to_string(&d).unwrap();
+        assert!(text.contains("\"still_speed\":null"), "{text}");
+        assert_eq!(serde_json::from_str::<TrackerConfig>(&text).unwrap(), d);
+        let finite = TrackerConfig { still_speed: 1.5, ..d };
+        assert_eq!(serde_json::from_str::<TrackerConfig>(&serde_json::to_string(&finite).unwrap()).unwrap(), finite);
+    }
 
     /// A tracker of a varying plan on the shipped Koopman + ABCD with the one candidate gain `gain`,
     /// through a slow valve's model if `valve`, after 12 frames off the plan (so the estimate,

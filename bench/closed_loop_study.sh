@@ -7,7 +7,8 @@
 # that controller (`--closed-loop --actuator`: planned and re-planned through it). Cells, CSVs and
 # report.md (with the closed-against-open table) go to report/closed_loop/<variant>/ and
 # .../<variant>_aware/; a rerun resumes. Prints the mean image MSE per model of each.
-# Usage: bench/closed_loop_study.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker)
+# Usage: bench/closed_loop_study.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker;
+# the report's summary names all eight: add light_payload_softer payload_stiffer_damped worn)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

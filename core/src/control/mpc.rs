@@ -921,7 +921,8 @@ mod tests {
 
     #[test]
     fn the_settings_survive_json_infinite_still_speed_included() {
-        // The page sends them to the loop's worker as JSON, which writes infinity as null.
+        // The settings are `Serialize`: JSON (a report, a job for another thread) writes an
+        // infinite `f64` as null, which must read back as infinity.
         let d = TrackerConfig::default();
         assert!(d.still_speed.is_infinite());
         let text = serde_json::to_string(&d).unwrap();

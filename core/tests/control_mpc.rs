@@ -1,5 +1,6 @@
 //! The closed-loop tracker (`control::mpc`): the observer's disturbance converges to a held
-//! offset as its gain says; its velocity correction follows a push the model did not see; on a robot that matches the model it leaves the plan alone; its
+//! offset as its gain says; its velocity correction follows a push the model did not see (a
+//! Koopman state, which has no velocity, takes that share in its position); on a robot that matches the model it leaves the plan alone; its
 //! amendments keep the rig's rate limit across the splice; on a robot that is not the model
 //! (weaker actuation) it ends nearer the target than the open-loop plan, and among candidate
 //! input gains it finds the robot's and follows the path closer; aimed at the targets
@@ -161,9 +162,34 @@ fn the_velocity_correction_follows_a_push_the_model_did_not_see() {
     let (without, with) = (pushed_robot_error("von", 0.0), pushed_robot_error("von", 0.3));
     assert!(without > 1e-3, "the push moves the robot away from the model ({without})");
     assert!(with < 0.5 * without, "filtered error {with} with the velocity correction, {without} without");
-    // A Koopman state's second half is no velocity by construction: left alone.
+    // A Koopman state's second half is no velocity by construction: the share goes into its
+    // position, which follows the push then too.
     let (without, with) = (pushed_robot_error("koopman", 0.0), pushed_robot_error("koopman", 0.3));
-    assert_eq!(with, without, "the Koopman model's estimate is not velocity-corrected");
+    assert!(with < 0.8 * without, "Koopman: filtered error {with} with the share in the position, {without} without");
+}
+
+#[test]
+fn a_koopman_position_takes_the_velocity_corrections_share_of_a_frame() {
+    // One frame off the model's prediction by `e` everywhere: the estimate `z + d` moves by
+    // the position's and the disturbance's shares of it. The VON's velocity correction moves
+    // its position only from the next step; a Koopman state, which has no velocity half, takes
+    // that share in its position at once.
+    let e = 0.1f32;
+    for preset in ["koopman", "von"] {
+        let (_, f) = model(preset);
+        let l = f.latent_dim;
+        let start = vec![0.0; 2 * l];
+        let plan = constant_plan(&f, &start, 0.2, 20);
+        let config = TrackerConfig { input_gains: vec![1.0], time_scales: vec![1.0], ..TrackerConfig::default() };
+        let (state, velocity, disturbance) = (config.state_gain as f32, config.velocity_gain as f32, config.disturbance_gain as f32);
+        let taken = if preset == "koopman" { state + velocity + disturbance } else { state + disturbance };
+        let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
+        let y: Vec<f32> = z_of(&plan, 1, l).iter().map(|z| z + e).collect();
+        tr.observe(1, &y).unwrap();
+        for (got, z) in tr.estimate().iter().zip(z_of(&plan, 1, l)) {
+            assert!((got - (z + taken * e)).abs() < 1e-5, "{preset}: estimate {got}, expected {}", z + taken * e);
+        }
+    }
 }
 
 #[test]

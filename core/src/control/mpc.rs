@@ -13,7 +13,8 @@
 //!   lasting offset in the latent (a slow valve does not: the measured pressures carry it);
 //! * with the innovation `e = y - (z + d)`, the state takes `state_gain * e`, its velocity the
 //!   change that moves the next position by `velocity_gain * e` (the innovation read as motion
-//!   the model missed), and the disturbance `disturbance_gain * e`.
+//!   the model missed; a Koopman state, whose second half is no velocity, takes that share in
+//!   its position), and the disturbance `disturbance_gain * e`.
 //!
 //! Every [`TrackerConfig::every`] steps the controller re-plans the commands of the next
 //! [`TrackerConfig::horizon`] steps from the estimate, so that the model's path plus `d`
@@ -70,8 +71,9 @@ pub struct TrackerConfig {
     /// dynamics, [`FlatDynamics::integrates_velocity`]): a Koopman operator maps both halves
     /// freely, and on the twin the correction made Koopman + ABCD worse on three of five twins
     /// (the plain loop on the default twin 0.82 -> 1.09 of open loop, through the controller on
-    /// the softer twin 0.47 -> 0.53) though better with the payload (0.73 -> 0.62). 0 keeps
-    /// the model's velocity.
+    /// the softer twin 0.47 -> 0.53) though better with the payload (0.73 -> 0.62). There the
+    /// position takes this share as well ([`TrackerConfig::position_gain`]), so that every
+    /// model follows the frames as fast. 0 keeps the model's velocity.
     pub velocity_gain: f64,
     /// Share of the innovation taken into the disturbance per frame (its time constant is
     /// about `1 / disturbance_gain` steps).
@@ -207,6 +209,17 @@ impl Default for TrackerConfig {
 }
 
 impl TrackerConfig {
+    /// The share of the innovation the model's position takes per frame: `state_gain` where
+    /// the velocity correction applies (`kinematic`: the state's second half is a velocity),
+    /// `state_gain + velocity_gain` where it does not (Koopman), the share the velocity
+    /// correction would have moved the next position by. With `state_gain` alone a Koopman
+    /// state took up 3 % of each frame's innovation, where the VON's next position moves by
+    /// 33 %, and it followed a robot that is not the model that much later
+    /// (docs/planning.md, "Koopman's position gain").
+    pub fn position_gain(&self, kinematic: bool) -> f64 {
+        if kinematic { self.state_gain } else { self.state_gain + self.velocity_gain }
+    }
+
     /// Checks the settings; names the first wrong one.
     pub fn validate(&self) -> Result<(), ControlError> {
         let bad = |field: &str, why: String| Err(ControlError::Invalid { field: format!("tracker.{field}"), why });
@@ -631,14 +644,14 @@ impl Tracker {
             self.step += 1;
         }
         let l = self.l;
-        let (a, av) = (self.config.state_gain as f32, self.config.velocity_gain as f32);
+        // The next step's command: the velocity correction is read through it. Only where
+        // the model's velocity is one (`FlatDynamics::integrates_velocity`; TrackerConfig's
+        // velocity_gain says why); elsewhere its share goes into the position directly.
+        let kinematic = self.dynamics.integrates_velocity();
+        let (a, av) = (self.config.position_gain(kinematic) as f32, self.config.velocity_gain as f32);
         let b = (self.config.disturbance_gain * self.stillness(k)) as f32;
         let forget = 1.0 / self.config.gain_memory;
         let inv = 1.0 / (self.latent_std as f64).powi(2);
-        // The next step's command: the velocity correction is read through it. Only where
-        // the model's velocity is one (`FlatDynamics::integrates_velocity`; TrackerConfig's
-        // velocity_gain says why).
-        let kinematic = self.dynamics.integrates_velocity();
         let next = (av > 0.0 && kinematic && k < self.len()).then(|| self.commands[k * m..(k + 1) * m].to_vec());
         let restart = k.is_multiple_of(self.config.score_horizon);
         let scored = self.config.excitation == 0.0 || k <= self.excited_until;

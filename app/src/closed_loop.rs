@@ -175,7 +175,13 @@ impl PageLoop {
     pub fn feed(&mut self, text: &str, now_ms: &dyn Fn() -> f64) -> Result<(Option<String>, bool), String> {
         // Not the loop's to judge: the page says what is wrong with a bad message.
         let Ok(msg) = scr_core::protocol::decode_server(text) else { return Ok((None, false)) };
-        match &msg {
+        self.feed_message(&msg, now_ms)
+    }
+
+    /// [`PageLoop::feed`] of a message the page has decoded already (a telemetry message is
+    /// a few KB of JSON, decoded once per frame).
+    pub fn feed_message(&mut self, msg: &ServerMessage, now_ms: &dyn Fn() -> f64) -> Result<(Option<String>, bool), String> {
+        match msg {
             ServerMessage::Telemetry { step, frame: Some(f), measured, .. } => Ok((self.on_frame(*step, f, measured, now_ms)?, false)),
             ServerMessage::Completed { plan_id, .. } if *plan_id == self.plan_id => Ok((None, true)),
             other => {

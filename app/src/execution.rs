@@ -271,14 +271,24 @@ impl Session {
         self.link = Link::Closed;
     }
 
-    /// Applies one bridge message; `outcome` (the plan being executed, with its targets) lets
-    /// a completed run compute its image MSE.
+    /// Applies one bridge message as text ([`Session::apply`] after decoding it); a message
+    /// that is not one of the protocol's is the error.
     pub fn handle(
         &mut self,
         text: &str,
         targets: Option<Scoring<'_>>,
     ) -> Result<(), String> {
-        let msg = decode_server(text).map_err(|e| e.message)?;
+        self.apply(decode_server(text).map_err(|e| e.message)?, targets)
+    }
+
+    /// Applies one decoded bridge message; `targets` (the plan being executed, with its
+    /// targets) lets a completed run compute its image MSE. The page decodes each message
+    /// once and gives it to the closed loop too (`closed_loop::PageLoop::feed_message`).
+    pub fn apply(
+        &mut self,
+        msg: ServerMessage,
+        targets: Option<Scoring<'_>>,
+    ) -> Result<(), String> {
         match msg {
             ServerMessage::Welcome { role, rig, limits, actuator } => {
                 self.link = Link::Ready(role);

@@ -14,6 +14,7 @@ use crate::browser::{self, Line};
 use crate::address::{self, BridgeAddress, Probe};
 use crate::closed_loop::{LoopStats, PageLoop};
 use crate::execution::{Link, Session, token_from_search};
+use scr_core::protocol::{ServerMessage, decode_server};
 use crate::plot::COLOURS;
 
 fn send(sh: &Shared, text: &str) -> bool {
@@ -54,13 +55,13 @@ struct Loop {
 
 impl Loop {
     /// Feeds one bridge message to the closed loop: frames may give an amendment to send.
-    fn feed(&self, sh: &Shared, text: &str) {
+    fn feed(&self, sh: &Shared, msg: &ServerMessage) {
         if self.run.with_value(Option::is_none) {
             return;
         }
         let out = self.run.try_update_value(|lp| {
             let lp = lp.as_mut()?;
-            Some((lp.feed(text, &browser::now_ms), lp.stats.clone()))
+            Some((lp.feed_message(msg, &browser::now_ms), lp.stats.clone()))
         });
         let Some(Some((fed, stats))) = out else { return };
         match fed {
@@ -83,13 +84,19 @@ impl Loop {
 }
 
 fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
-    lp.feed(sh, text);
+    // Decoded once, for the closed loop and the session both.
+    let msg = decode_server(text).map_err(|e| e.message);
+    if let Ok(m) = &msg {
+        lp.feed(sh, m);
+    }
     let mut telemetry_step = None;
     let was_ready = sh.run.session.with_untracked(|s| matches!(s.link, Link::Ready(_)));
     sh.run.session.update(|s| {
-        let result = sh.planning.plan.with_untracked(|p| {
-            let targets = p.as_ref().map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
-            s.handle(text, targets)
+        let result = msg.and_then(|m| {
+            sh.planning.plan.with_untracked(|p| {
+                let targets = p.as_ref().map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
+                s.apply(m, targets)
+            })
         });
         if let Err(e) = result {
             s.error = Some(e);

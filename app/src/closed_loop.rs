@@ -171,7 +171,9 @@ impl PageLoop {
 
     /// One message from the bridge, as the page received it: a telemetry frame may give the
     /// `amend` message to send; the answers to amendments are counted. `Ok(true)` in the
-    /// second place once the run has completed (the loop has nothing more to do).
+    /// second place once the run has completed (the loop has nothing more to do). The tests'
+    /// form: the page decodes each message once and calls [`PageLoop::feed_message`].
+    #[cfg(test)]
     pub fn feed(&mut self, text: &str, now_ms: &dyn Fn() -> f64) -> Result<(Option<String>, bool), String> {
         // Not the loop's to judge: the page says what is wrong with a bad message.
         let Ok(msg) = scr_core::protocol::decode_server(text) else { return Ok((None, false)) };

@@ -5,7 +5,7 @@
 
 use scr_core::control::{Plan, evaluation_mse};
 use scr_core::protocol::{
-    CameraLoss, ClientMessage, ErrorCode, Limits, RigStatus, Role, RunStart, ServerMessage, Timing, decode_server,
+    CameraLoss, ClientMessage, ErrorCode, Limits, RigStatus, Role, RunStart, ServerMessage, Timing,
     encode_client,
 };
 
@@ -272,13 +272,15 @@ impl Session {
     }
 
     /// Applies one bridge message as text ([`Session::apply`] after decoding it); a message
-    /// that is not one of the protocol's is the error.
+    /// that is not one of the protocol's is the error. The tests' form: the page decodes each
+    /// message once and calls [`Session::apply`].
+    #[cfg(test)]
     pub fn handle(
         &mut self,
         text: &str,
         targets: Option<Scoring<'_>>,
     ) -> Result<(), String> {
-        self.apply(decode_server(text).map_err(|e| e.message)?, targets)
+        self.apply(scr_core::protocol::decode_server(text).map_err(|e| e.message)?, targets)
     }
 
     /// Applies one decoded bridge message; `targets` (the plan being executed, with its

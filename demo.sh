@@ -3,7 +3,8 @@
 # the app and the shipped models
 # (static/) on http://127.0.0.1:8080; it prints the URL with this start's access token.
 # First run on a fresh machine: also installs wasm-bindgen-cli 0.2.130 (about 4 min).
-# Also records the twin datasets into data/ if they are missing (a few seconds).
+# Also records the twin datasets into data/ and identifies the twin's pressure controller
+# from them if they are missing (a few seconds).
 # Usage: ./demo.sh [scr-bridge flags...]   e.g. ./demo.sh --rig emulator
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -16,6 +17,15 @@ mkdir -p data
 [ -f data/twin_smooth.npz ] || "$bin/scr" record --kind smooth --minutes 15 --seed 1 --out data/twin_smooth.npz
 [ -f data/twin_steps.npz ] || "$bin/scr" record --kind steps --minutes 15 --seed 2 --out data/twin_steps.npz
 [ -f data/twin_static.npz ] || "$bin/scr" record --kind static --from data/twin_steps.npz --out data/twin_static.npz
+# The twin's pressure controller as `scr identify-actuator` finds it in the step recording
+# (dead time, lag, rate limits; about 10 s): the bridge hands it to the page, which then plans
+# through it and closes the loop through it (docs/planning.md). Not for another rig or twin
+# variant: a flag naming one (or the user's own --actuator) leaves it out.
+[ -f data/twin_actuator.json ] || "$bin/scr" identify-actuator --recording data/twin_steps.npz --out data/twin_actuator.json
+controller=(--actuator data/twin_actuator.json)
+for a in "$@"; do
+  case "$a" in --actuator* | --twin-config* | --serial-port* | serial | --rig=serial) controller=() ;; esac
+done
 echo "shipped models: $(ls static/models/*.scrmodel 2>/dev/null | xargs -n1 basename 2>/dev/null | tr '\n' ' ')"
 echo "recordings of executed plans go to recordings/ (listed at /recordings on the bridge)"
-exec "$bin/scr-bridge" --rig twin --static-dir static --recordings-dir recordings "$@"
+exec "$bin/scr-bridge" --rig twin --static-dir static --recordings-dir recordings "${controller[@]}" "$@"

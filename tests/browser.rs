@@ -399,6 +399,9 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert_eq!(b.js(hidden, vec![]).await?, json!(true), "back to its own inputs");
     b.click("closed-loop").await?;
+    // This bridge has no controller model: the page says before the run what that costs.
+    let advice = b.wait_text("loop-advice", Duration::from_secs(5), |t| !t.is_empty()).await?;
+    assert!(advice.contains("made without a controller model"), "{advice}");
     b.click("execute").await?;
     let result = b.wait_text("exec-result", Duration::from_secs(40), |t| t.contains("steps streamed")).await?;
     assert!(result.starts_with("200 steps streamed") && result.contains("image MSE"), "{result}");
@@ -434,6 +437,12 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
     b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
     let status = b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.contains("rig's model")).await?;
     assert_eq!(status, "planning through the rig's model (twin controller)");
+    // Unticked, plans leave the rig's model out (the paper's planning); ticked again, back.
+    b.click("plan-through-actuator").await?;
+    let off = b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.starts_with("off")).await?;
+    assert!(off.contains("twin controller not used"), "{off}");
+    b.click("plan-through-actuator").await?;
+    b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.contains("rig's model")).await?;
     save_first_target(&b, "von").await?;
     select(&b, "plan-model", "von").await?;
     b.click("plan-start").await?;
@@ -445,6 +454,7 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
         assert!(readout.contains(&format!("{p} measured ")), "{p}'s predicted measured pressure in {readout}");
     }
     b.click("closed-loop").await?;
+    assert_eq!(b.text("loop-advice").await, "", "planned through the controller: nothing to advise");
     b.click("execute").await?;
     let result = b.wait_text("exec-result", Duration::from_secs(40), |t| t.contains("steps streamed")).await?;
     assert!(result.contains("image MSE"), "{result}");

@@ -231,6 +231,22 @@ fn encode(model: &LatentModel, image: &[f32]) -> Result<Vec<f32>, String> {
     mu.into_data().try_to_vec::<f32>().map_err(|e| format!("{e:?}"))
 }
 
+/// A word for the execution panel when "closed loop" is ticked for a plan made without a
+/// controller model: its re-plans then take the commands for the measured pressures and
+/// chase the controller's lag. On the twin that loop scored 0.53-1.01 of open loop's image
+/// MSE, the one through the identified controller 0.42-0.50 (eight twins, docs/planning.md),
+/// so the page says so before the run, not after. `None`: nothing to say.
+pub fn advice(closed: bool, plan_through_actuator: Option<bool>) -> Option<&'static str> {
+    match (closed, plan_through_actuator) {
+        (true, Some(false)) => Some(
+            "this plan was made without a controller model: the closed loop then ignores the pressure controller's lag \
+             (on the twin 0.53-1.01 of open loop's image MSE; through the identified controller 0.42-0.50). \
+             Load the rig's model (scr identify-actuator) in the planning panel, or start the bridge with --actuator, and plan again.",
+        ),
+        _ => None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -405,5 +421,14 @@ mod tests {
         let sent = (0..40).filter_map(|step| lp.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap()).count();
         assert_eq!(sent, lp.stats.replans);
         assert!(sent > 0, "re-plans through the controller model become amendments");
+    }
+
+    #[test]
+    fn a_closed_loop_without_a_controller_model_is_advised_against_before_the_run() {
+        assert!(super::advice(true, Some(false)).is_some_and(|a| a.contains("controller model")));
+        // Through a controller model, open loop, or no plan yet: nothing to say.
+        assert_eq!(super::advice(true, Some(true)), None);
+        assert_eq!(super::advice(false, Some(false)), None);
+        assert_eq!(super::advice(true, None), None);
     }
 }

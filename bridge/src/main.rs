@@ -35,7 +35,9 @@ enum RigKind {
 
 /// The lab-PC bridge: serves the app and streams plans to the robot's pressure controller.
 #[derive(Parser, Debug)]
-#[command(name = "scr-bridge", version, about)]
+// A flag given twice takes its last value (`./demo.sh --rig emulator` after the script's own
+// `--rig twin`), as most daemons' command lines do.
+#[command(name = "scr-bridge", version, about, args_override_self = true)]
 struct Args {
     /// Address to listen on. Only 127.0.0.1 is safe without further measures.
     #[arg(long, default_value = "127.0.0.1:8080")]
@@ -303,12 +305,14 @@ async fn run(args: Args) -> anyhow::Result<()> {
     }
     let bridge = Bridge::start(config, rig).await?;
     println!(
-        "scr-bridge: rig {} ({}), {} channels, plans up to {:.2} bar, camera: {}",
+        "scr-bridge: rig {} ({}), {} channels, plans up to {:.2} bar, camera: {}, controller model: {}",
         info.kind,
         info.firmware,
         info.channels,
         info.max_pressure.min(args.max_pressure),
-        info.camera.as_deref().unwrap_or("none")
+        info.camera.as_deref().unwrap_or("none"),
+        // Said at the start: a lab sees which model the pages will plan through.
+        args.actuator.as_ref().map_or("none".to_string(), |p| p.display().to_string())
     );
     println!("open {}", bridge.url());
     use std::io::Write;
@@ -322,4 +326,22 @@ async fn run(args: Args) -> anyhow::Result<()> {
     }
     println!("vented; bye");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::{Args, RigKind};
+
+    /// demo.sh passes its own flags first and the user's after them: the user's win.
+    #[test]
+    fn a_flag_given_again_takes_the_later_value() {
+        let args = Args::try_parse_from(["scr-bridge", "--rig", "twin", "--seed", "1", "--rig", "emulator", "--seed", "7"]).unwrap();
+        assert_eq!(args.rig, RigKind::Emulator);
+        assert_eq!(args.seed, 7);
+        // Repeatable flags still collect every value.
+        let args = Args::try_parse_from(["scr-bridge", "--allow-host", "a:1", "--allow-host", "b:2"]).unwrap();
+        assert_eq!(args.allow_host, ["a:1", "b:2"]);
+    }
 }

@@ -472,6 +472,8 @@ pub fn section(sh: Shared) -> impl IntoView {
                     <input type="checkbox" id="closed-loop" prop:checked=move || closed.get() on:change=move |ev| closed.set(event_target_checked(&ev)) />" closed loop"</label>
                 <span id="exec-progress">{move || session.with(|s| if s.commanded.is_empty() { String::new() } else { format!("step {}", s.commanded.len()) })}</span>
             </div>
+            <p class="legend" id="loop-advice">{move || crate::closed_loop::advice(closed.get(),
+                plan.with(|p| p.as_ref().map(|p| p.inputs.as_ref().is_some_and(|j| j.actuator.is_some())))).unwrap_or_default()}</p>
             <p class="legend" id="loop-status">{move || lp.stats.get().map(|s| s.describe()).unwrap_or_default()}</p>
             <p class="error" id="exec-error">{move || session.with(|s| s.error.clone().unwrap_or_default())}</p>
             <div class="views">

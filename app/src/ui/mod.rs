@@ -118,6 +118,9 @@ pub struct PlanState {
     /// The rig's pressure controller model the user loaded (`actuator.json`): plans are
     /// optimised through it.
     pub actuator: RwSignal<Option<scr_core::actuator::ActuatorModel>>,
+    /// Whether plans go through the controller model at hand (the user's, else the rig's);
+    /// unticked, the model sees the commands as measured, as in the paper.
+    pub through_actuator: RwSignal<bool>,
     /// Planner progress while running.
     pub progress: RwSignal<Option<(usize, usize)>>,
     /// The planner worker.
@@ -541,6 +544,7 @@ fn initial_state() -> Shared {
             plan_model: RwSignal::new(String::new()),
             plan: RwSignal::new(None),
             actuator: RwSignal::new(None),
+            through_actuator: RwSignal::new(true),
             progress: RwSignal::new(None),
             planner: Planner::new(),
             preview_t0: StoredValue::new(0.0),

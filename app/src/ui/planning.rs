@@ -132,6 +132,7 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let actuator = sh.planning.actuator;
+    let through = sh.planning.through_actuator;
     let on_actuator_file = move |ev: leptos::ev::Event| load_actuator(sh, ev);
     let dynamic = move || !design.with(|d| d.preset.starts_with("setpoint"));
 
@@ -162,7 +163,10 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <label title="scr identify-actuator writes it: plans are then optimised through the rig's pressure controller">"controller model "
                     <input type="file" id="plan-actuator" accept=".json" on:change=on_actuator_file />
                 </label>
-                <span id="plan-actuator-status">{move || actuator_status(actuator.get().as_ref(), session.with(|s| s.actuator.clone()).as_ref())}</span>
+                <label title="unticked, the model sees the commands as measured pressures, as in the paper">
+                    <input type="checkbox" id="plan-through-actuator" prop:checked=move || through.get()
+                        on:change=move |ev| through.set(event_target_checked(&ev)) />" plan through it"</label>
+                <span id="plan-actuator-status">{move || actuator_status(actuator.get().as_ref(), session.with(|s| s.actuator.clone()).as_ref(), through.get())}</span>
                 <button disabled=move || actuator.with(|a| a.is_none()) on:click=move |_| actuator.set(None)>"clear"</button>
             </div>
             {target_list(sh)}
@@ -193,7 +197,9 @@ pub fn current_job(sh: &Shared) -> Result<crate::planner::PlanJob, String> {
         .with_untracked(|s| s.limits.as_ref().map(|l| (l.max_pressure.iter().copied().fold(f64::MAX, f64::min), l.max_step_change)))
         .unwrap_or((0.9, 0.1));
     let mut job = sh.targets.library.with_untracked(|lib| sh.planning.design.with_untracked(|d| crate::design::job(d, lib, &model, &sh.live.rest.read_value(), rig_max, Some(rig_step))))?;
-    job.actuator = sh.planning.actuator.get_untracked().or_else(|| sh.run.session.with_untracked(|s| s.actuator.clone()));
+    let user = sh.planning.actuator.get_untracked();
+    let rig = sh.run.session.with_untracked(|s| s.actuator.clone());
+    job.actuator = chosen_actuator(user.as_ref(), rig.as_ref(), sh.planning.through_actuator.get_untracked()).cloned();
     Ok(job)
 }
 
@@ -205,6 +211,7 @@ pub fn plan_is_stale(sh: &Shared, rig: Memo<RigInputs>) -> bool {
     sh.targets.library.track();
     sh.planning.plan_model.track();
     sh.planning.actuator.track();
+    sh.planning.through_actuator.track();
     // Read, not `track()`ed: `track` subscribes without running a memo, and a memo that never
     // ran never subscribed to the session, so it would never change.
     rig.with(|_| ());
@@ -364,14 +371,25 @@ fn plan_result(sh: Shared) -> impl IntoView {
 /// What the page says of a plan made from other inputs than today's.
 pub const STALE: &str = "out of date: the targets, model, preset, duration, rig limits or controller model changed since this plan was made; plan again to execute";
 
-/// Which controller model plans go through: the user's file, else the rig's (from the
-/// bridge's `welcome`), else none.
-pub fn actuator_status(user: Option<&scr_core::actuator::ActuatorModel>, rig: Option<&scr_core::actuator::ActuatorModel>) -> String {
+/// The controller model plans go through: the user's file, else the rig's (from the
+/// bridge's `welcome`), else none; none as well where the user unticked "plan through it"
+/// (the paper's planning, e.g. to compare with it on a rig that has a model).
+pub fn chosen_actuator<'a>(
+    user: Option<&'a scr_core::actuator::ActuatorModel>,
+    rig: Option<&'a scr_core::actuator::ActuatorModel>,
+    through: bool,
+) -> Option<&'a scr_core::actuator::ActuatorModel> {
+    if through { user.or(rig) } else { None }
+}
+
+/// What [`chosen_actuator`] chose, in words.
+pub fn actuator_status(user: Option<&scr_core::actuator::ActuatorModel>, rig: Option<&scr_core::actuator::ActuatorModel>, through: bool) -> String {
     let name = |a: &scr_core::actuator::ActuatorModel| if a.source.is_empty() { "a controller model".to_string() } else { a.source.clone() };
-    match (user, rig) {
-        (Some(a), _) => format!("planning through the loaded model ({})", name(a)),
-        (None, Some(a)) => format!("planning through the rig's model ({})", name(a)),
-        (None, None) => "none: the model sees the commands as measured".into(),
+    match (user, rig, through) {
+        (Some(a), _, true) => format!("planning through the loaded model ({})", name(a)),
+        (None, Some(a), true) => format!("planning through the rig's model ({})", name(a)),
+        (Some(a), _, false) | (None, Some(a), false) => format!("off: the model sees the commands as measured ({} not used)", name(a)),
+        (None, None, _) => "none: the model sees the commands as measured".into(),
     }
 }
 
@@ -383,7 +401,7 @@ fn target_figures(n: usize) -> impl IntoView {
 
 #[cfg(test)]
 mod tests {
-    use super::{actuator_status, pressure_series, progress_label};
+    use super::{actuator_status, chosen_actuator, pressure_series, progress_label};
 
     #[test]
     fn the_progress_says_when_the_preview_is_decoding() {
@@ -431,8 +449,22 @@ mod tests {
         user.source = "mine.json".into();
         let mut rig = user.clone();
         rig.source = "the lab's".into();
-        assert!(actuator_status(Some(&user), Some(&rig)).contains("loaded model (mine.json)"));
-        assert!(actuator_status(None, Some(&rig)).contains("rig's model (the lab's)"));
-        assert!(actuator_status(None, None).starts_with("none"));
+        assert!(actuator_status(Some(&user), Some(&rig), true).contains("loaded model (mine.json)"));
+        assert!(actuator_status(None, Some(&rig), true).contains("rig's model (the lab's)"));
+        assert!(actuator_status(None, None, true).starts_with("none"));
+        assert_eq!(chosen_actuator(Some(&user), Some(&rig), true).map(|a| a.source.as_str()), Some("mine.json"));
+        assert_eq!(chosen_actuator(None, Some(&rig), true).map(|a| a.source.as_str()), Some("the lab's"));
+        assert!(chosen_actuator(None, None, true).is_none());
+    }
+
+    #[test]
+    fn unticked_no_controller_model_is_used_and_the_status_says_which_is_left_out() {
+        let mut rig = scr_core::actuator::ActuatorModel::ideal(4, 0.02);
+        rig.source = "the lab's".into();
+        assert!(chosen_actuator(Some(&rig), Some(&rig), false).is_none());
+        assert!(chosen_actuator(None, Some(&rig), false).is_none());
+        let s = actuator_status(None, Some(&rig), false);
+        assert!(s.starts_with("off") && s.contains("the lab's not used"), "{s}");
+        assert!(actuator_status(None, None, false).starts_with("none"));
     }
 }

@@ -13,6 +13,14 @@
 //!     static/models/von.scrmodel static/targets/setpoint_normal.json [static/twin/softer.toml]
 //! ```
 //!
+//! With `$SPEEDS` (e.g. `0.85,0.9,0.95,1,1.05`), also which speed of the model best explains
+//! the open-loop run: the model at each of those times its learned speed
+//! ([`scr_core::control::FlatDynamics::time_scaled`]), run from the plan's start on the
+//! pressures the twin measured, decoded at every step against the run's frames (image MSE);
+//! first checked against the plan's own prediction (the model at speed 1 on the pressures it
+//! planned with must give the plan's latent path). A best speed below 1 says the robot moved
+//! slower under those pressures than the model thinks (docs/planning.md, issue 16).
+//!
 //! Issue 17's finding (docs/planning.md): on the default twin the oracle scores about what the
 //! plan does (6.3e-3 against 6.9e-3, VON, setpoint_normal): most of the setpoint score is the
 //! robot's own settling after each step, which no controller of the pressures removes.
@@ -47,6 +55,9 @@ fn main() -> anyhow::Result<()> {
         let planned = control::plan_job(&job, &targets, &rig.limits(), &common)?;
         let plan = &planned.plan;
         let run = rig.run("p", &plan.pressures)?;
+        if let Ok(list) = std::env::var("SPEEDS") {
+            speed_fit(model, plan, &run, &rest, &list, &traj.name)?;
+        }
         // What the model predicts the score to be: its decoded latent at each scored step.
         let predicted = {
             use burn::prelude::*;
@@ -107,5 +118,48 @@ fn main() -> anyhow::Result<()> {
     }
     let n = n as f64;
     println!("mean plan {:.3e} closed {:.3e} oracle {:.3e} | late: plan {:.3e} closed {:.3e} oracle {:.3e}", so / n, sc / n, sor / n, lo / n, lc / n, lor / n);
+    Ok(())
+}
+
+/// The `$SPEEDS` diagnostic (see the module docs): prints, for one trajectory, the image MSE
+/// of the model's prediction of the run at each speed, and the best.
+fn speed_fit(model: &scr_core::model::LatentModel, plan: &scr_core::control::Plan, run: &scr_cli::evaluate::rig::Run, rest: &[f32], list: &str, name: &str) -> anyhow::Result<()> {
+    use burn::prelude::*;
+    use scr_core::control::{FlatDynamics, rollout::Rollout};
+    let speeds: Vec<f64> = list.split(',').filter_map(|s| s.trim().parse().ok()).collect();
+    anyhow::ensure!(!speeds.is_empty(), "SPEEDS: no numbers in `{list}`");
+    let device = Device::flex();
+    let l = model.config().latent_dim;
+    let (t_len, m) = (plan.pressures.len(), plan.pressures[0].len());
+    let side = rest.len();
+    // The plan starts at rest: the encoded rest image, zero velocity.
+    let (mu, _) = model.encode(scr_core::model::params::tensor(rest.to_vec(), [1, 1, 32, 32], &device))?;
+    let mut start = mu.into_data().convert::<f32>().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    start.resize(2 * l, 0.0);
+    let flat = FlatDynamics::from_model(model)?;
+    // What drove the model in planning: the predicted measured pressures, else the commands.
+    let planned: Vec<f32> = plan.measured.as_ref().unwrap_or(&plan.pressures).concat();
+    let check = Rollout::new(flat.clone(), t_len, m).forward(&start, &planned).to_vec();
+    let gap = check.iter().zip(plan.latent.concat()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    anyhow::ensure!(gap < 1e-3, "{name}: the model on its planned pressures is {gap} from the plan's latent path");
+    // The run's measured pressures, row k the one at frame k (what step k was driven by).
+    let measured: Vec<f32> = run.measured.iter().take(t_len).flat_map(|r| r.iter().map(|&v| v as f32)).collect();
+    anyhow::ensure!(measured.len() == t_len * m, "{name}: the run has {} measured rows, the plan {t_len} steps", run.measured.len());
+    let mut row = Vec::new();
+    for &r in &speeds {
+        let states = Rollout::new(flat.time_scaled(r), t_len, m).forward(&start, &measured).to_vec();
+        let z: Vec<f32> = states.chunks(2 * l).flat_map(|s| s[..l].to_vec()).collect();
+        let img = model.decode(scr_core::model::params::tensor(z, [t_len, l], &device));
+        let px = img.into_data().convert::<f32>().try_to_vec::<f32>().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        // State j (after step j + 1) against frame j + 1.
+        let mse = (0..t_len)
+            .map(|j| px[j * side..(j + 1) * side].iter().zip(&run.frames[j + 1]).map(|(a, &b)| (*a as f64 - b as f64 / 255.0).powi(2)).sum::<f64>() / side as f64)
+            .sum::<f64>()
+            / t_len as f64;
+        row.push((r, mse));
+    }
+    let best = row.iter().copied().fold((1.0, f64::MAX), |b, x| if x.1 < b.1 { x } else { b });
+    let cells: Vec<String> = row.iter().map(|(r, e)| format!("{r}: {:.3e}", e)).collect();
+    println!("  {name}: the model on the run's measured pressures, image MSE by speed: {} | best {}", cells.join(", "), best.0);
     Ok(())
 }

@@ -2,6 +2,7 @@
 
 pub mod design;
 pub mod evaluate;
+pub mod fit_speed;
 pub mod fsio;
 pub mod identify;
 pub mod models;

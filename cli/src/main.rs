@@ -2,7 +2,7 @@
 //! target sets, plan, run the paper's evaluation, and track target sets in closed loop.
 
 use clap::{Parser, Subcommand};
-use scr_cli::{design, evaluate, identify, models, plan, record, stabilize, track, train};
+use scr_cli::{design, evaluate, fit_speed, identify, models, plan, record, stabilize, track, train};
 
 /// Soft continuum robot: learned latent dynamics and open-loop control.
 #[derive(Parser, Debug)]
@@ -41,6 +41,9 @@ enum Command {
     /// Identify the rig's pressure controller (dead time, lag, rate limits, saturation) from a
     /// recording, or from an excitation plan run on the twin or a bridge.
     IdentifyActuator(identify::IdentifyArgs),
+    /// How fast the robot of a recording moves against each model: the speed each plans with
+    /// (`scr evaluate control --model-speeds`, `scr plan --model-speeds`).
+    FitSpeed(fit_speed::FitSpeedArgs),
     /// Closed-loop control of one model on a target set, on a running bridge or the twin:
     /// re-plans from the camera while each plan runs; scores and figures per trajectory.
     Track(track::TrackArgs),
@@ -73,6 +76,7 @@ fn main() -> std::process::ExitCode {
         Command::Stabilize(args) => stabilize::run(args),
         Command::Evaluate(args) => evaluate::run(args),
         Command::IdentifyActuator(args) => identify::run(args),
+        Command::FitSpeed(args) => fit_speed::run(args),
         Command::Track(args) => track::run(args),
     };
     match result {

@@ -67,6 +67,10 @@ pub struct PlanArgs {
     /// the commands through it, so that the measured pressures are the ones the model needs.
     #[arg(long)]
     actuator: Option<PathBuf>,
+    /// A speeds file (`scr fit-speed`): plan with the model at the speed fitted for it (by its
+    /// file stem) on a recording of the robot.
+    #[arg(long)]
+    model_speeds: Option<PathBuf>,
 }
 
 /// Reads an actuator file for a rig of `channels` channels.
@@ -193,7 +197,14 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         );
     }
     let request = targets.request(&model, settings, &args)?;
-    let dynamics = FlatDynamics::<f32>::from_model(&model)?;
+    let mut dynamics = FlatDynamics::<f32>::from_model(&model)?;
+    if let Some(path) = &args.model_speeds {
+        let speeds = crate::fit_speed::read_speeds(path)?;
+        let name = crate::design::model_name(&args.model);
+        let r = speeds.speed(&name).with_context(|| format!("--model-speeds {} has no fit for model `{name}`", path.display()))?;
+        println!("planning with {name} at {r:.3} of its learned speed ({})", speeds.recording);
+        dynamics = dynamics.time_scaled(r);
+    }
     let start = std::time::Instant::now();
     let plan = optimise(&dynamics, &request)?;
     let json = serde_json::to_vec_pretty(&plan).context("cannot serialise the plan")?;

@@ -59,6 +59,9 @@ pub struct TrackArgs {
     /// Seed of the planner's initial noise and of the twin.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// A speeds file (`scr fit-speed`): plan with the model at the speed fitted for it.
+    #[arg(long)]
+    model_speeds: Option<PathBuf>,
     /// Output folder: `track.json` (one score per trajectory) and each run's figures.
     #[arg(long)]
     out: PathBuf,
@@ -76,6 +79,7 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
         seed: args.seed,
         twin_config: args.twin_config.clone(),
         actuator: args.actuator.clone(),
+        model_speeds: args.model_speeds.clone(),
     };
     let named = load_models(&common.models)?.pop().context("no model")?;
     let model = named.model.map_err(|e| anyhow::anyhow!("{}: {e}", args.model.display()))?;

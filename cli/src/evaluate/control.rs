@@ -171,6 +171,11 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
         Some(p) => format!("actuator {}", p.display()),
         None => "no actuator model".into(),
     };
+    // The speeds file is read here, so that a bad one stops the run before any cell.
+    if let Some(speeds) = common.model_speeds()? {
+        let each: Vec<String> = models.iter().map(|m| format!("{} {:.4}", m.name, crate::fit_speed::speed_of(Some(&speeds), &m.name))).collect();
+        pinned.push_str(&format!("; model speeds {}", each.join(", ")));
+    }
     if let Some(t) = closed {
         pinned.push_str(&format!("; closed loop {}", serde_json::to_string(t)?));
     }
@@ -361,7 +366,8 @@ pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common)
         rig_max_step_change: Some(limits.max_step_change),
         actuator,
     };
-    let dynamics = FlatDynamics::<f32>::from_model(job.model)?;
+    let speed = crate::fit_speed::speed_of(common.model_speeds()?.as_ref(), job.name);
+    let dynamics = FlatDynamics::<f32>::from_model(job.model)?.time_scaled(speed);
     let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;
     if plan.pressures.len() > limits.max_steps {
         bail!("the plan has {} steps, the rig takes at most {}", plan.pressures.len(), limits.max_steps);

@@ -83,12 +83,22 @@ pub struct Common {
     /// commands through it. Use another --out than the runs without it.
     #[arg(long)]
     pub actuator: Option<PathBuf>,
+    /// A speeds file (`scr fit-speed`): the control study plans with each model at the speed
+    /// fitted for it on a recording of the rig (a model it lacks plans at 1). Use another
+    /// --out than the runs without it.
+    #[arg(long)]
+    pub model_speeds: Option<PathBuf>,
 }
 
 impl Common {
     /// The actuator model of `--actuator`, for a rig of `channels` channels.
     pub fn actuator(&self, channels: usize) -> anyhow::Result<Option<scr_core::actuator::ActuatorModel>> {
         self.actuator.as_deref().map(|p| crate::plan::read_actuator(p, channels)).transpose()
+    }
+
+    /// The speeds file of `--model-speeds`.
+    pub fn model_speeds(&self) -> anyhow::Result<Option<scr_core::train::ModelSpeeds>> {
+        self.model_speeds.as_deref().map(crate::fit_speed::read_speeds).transpose()
     }
 
     /// The twin of `--twin-config`.

@@ -132,7 +132,7 @@ pub fn evaluate(
         )));
     }
     let starts = window_starts(&val, horizon, settings.windows);
-    let (per_step, reconstruction) = multi_step_errors(model, data, &starts, horizon)?;
+    let (per_step, reconstruction) = multi_step_errors(model, data, &starts, horizon, 1.0)?;
     let multi_step = settings
         .horizons
         .iter()
@@ -165,7 +165,7 @@ pub fn evaluate(
 
 /// Up to `windows` evenly spaced start frames in `val`, each with a frame before (for the
 /// velocity) and `horizon` after.
-fn window_starts(val: &std::ops::Range<usize>, horizon: usize, windows: usize) -> Vec<usize> {
+pub(super) fn window_starts(val: &std::ops::Range<usize>, horizon: usize, windows: usize) -> Vec<usize> {
     let first = val.start + 1;
     let last = val.end - horizon - 1;
     let k = windows.max(1).min(last - first + 1);
@@ -176,7 +176,15 @@ fn window_starts(val: &std::ops::Range<usize>, horizon: usize, windows: usize) -
 
 /// Image MSE after each of `horizon` steps of rollouts from `starts` (encoded with JVP
 /// velocities, driven by the recorded pressures), and the reconstruction MSE of the starts.
-fn multi_step_errors(model: &LatentModel, data: &Dataset, starts: &[usize], horizon: usize) -> Result<(Vec<f64>, f64), TrainError> {
+/// `speed` runs the dynamics at that multiple of their learned speed, `s' = s + r (F(s, u) -
+/// s)` as [`crate::control::FlatDynamics::time_scaled`] (1: the model as learned).
+pub(super) fn multi_step_errors(
+    model: &LatentModel,
+    data: &Dataset,
+    starts: &[usize],
+    horizon: usize,
+    speed: f64,
+) -> Result<(Vec<f64>, f64), TrainError> {
     let device = Device::flex();
     let [c, h, w] = data.shape;
     let (m, d) = (model.config().actuation_dim, model.config().actuation_delays);
@@ -205,7 +213,11 @@ fn multi_step_errors(model: &LatentModel, data: &Dataset, starts: &[usize], hori
     let mut per_step = Vec::with_capacity(horizon);
     for t in 0..horizon {
         let u: Vec<f32> = stacked.iter().flat_map(|v| v[t * m * d..(t + 1) * m * d].iter().copied()).collect();
-        let (zn, zdn) = model.step(z, zd, tensor(u, [k, m * d], &device))?;
+        let (mut zn, mut zdn) = model.step(z.clone(), zd.clone(), tensor(u, [k, m * d], &device))?;
+        if speed != 1.0 {
+            zn = z.clone() + (zn - z) * speed;
+            zdn = zd.clone() + (zdn - zd) * speed;
+        }
         let pred = to_vec(model.decode(zn.clone()));
         let truth: Vec<f32> = starts
             .iter()

@@ -10,7 +10,8 @@
 //!   gradient clipping, seeded noise, and checkpoints that resume exactly;
 //! * [`eval`]: multi-step image MSE, the static-hold drift test and the latent std;
 //! * [`stability`]: the ten-minute rest hold and the return from slider excursions;
-//! * [`stabilize`]: a fine-tune of the dynamics that holds rest and returns to it.
+//! * [`stabilize`]: a fine-tune of the dynamics that holds rest and returns to it;
+//! * [`speed`]: how fast the robot of a recording moves against the model.
 //!
 //! The crate does no I/O: checkpoints and models are bytes; the CLI writes them.
 //!
@@ -37,6 +38,7 @@ pub mod eval;
 pub mod loss;
 mod lanes;
 pub mod stability;
+pub mod speed;
 pub mod stabilize;
 pub mod trainer;
 
@@ -44,6 +46,7 @@ pub use config::{LossWeights, Profile, TRAIN_CONFIG_VERSION, TrainConfig, train_
 pub use data::{Batch, Dataset};
 pub use eval::{EvalReport, EvalSettings, evaluate, latent_std};
 pub use loss::{LossValues, losses};
+pub use speed::{ModelSpeeds, SPEEDS_VERSION, SpeedFit, SpeedFitSettings, fit_speed, fit_speed_on};
 pub use stabilize::{StabilizeConfig, StabilizeRecord, Stabilizer};
 pub use stability::{ENVELOPE_STDS, StabilityReport, StabilitySettings, StabilityTrace, stability_probe};
 pub use trainer::{CHECKPOINT_VERSION, EpochRecord, StepInfo, Trainer};

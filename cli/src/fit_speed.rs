@@ -170,7 +170,7 @@ fn plot(file: &ModelSpeeds, stem: &Path) -> anyhow::Result<()> {
         .map(|(k, (name, fit))| Series { label: format!("{name} ({:.2})", fit.speed), points: normalised(fit), colour: k, dashed: false })
         .collect();
     let panel = Panel {
-        title: format!("rollout image MSE against model speed on {}", file.recording),
+        title: format!("rollout image MSE against model speed, {}", source(&file.recording)),
         x: "model speed (1: as learned)".into(),
         y: "image MSE / MSE at 1".into(),
         log_y: false,
@@ -179,6 +179,14 @@ fn plot(file: &ModelSpeeds, stem: &Path) -> anyhow::Result<()> {
     let dir = stem.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = stem.file_name().and_then(|s| s.to_str()).unwrap_or("speeds");
     figures::lines(dir, name, &[panel])
+}
+
+/// The recordings, for a title: one by name, several by their count.
+fn source(recording: &str) -> String {
+    match recording.split(", ").count() {
+        1 => recording.to_owned(),
+        n => format!("{n} recordings"),
+    }
 }
 
 fn normalised(fit: &SpeedFit) -> Vec<(f64, f64)> {

@@ -155,6 +155,8 @@ pub fn chosen(set: &TargetSet, quick: bool) -> &[Trajectory] {
 /// `scr evaluate control`.
 pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>) -> anyhow::Result<()> {
     out_dir(&common.out)?;
+    // A bad speeds file stops the run before anything else is read.
+    let speeds = common.model_speeds()?;
     let models = load_models(&common.models)?;
     let sets = load_sets(&common.targets)?;
     // An actuator model that cannot be read is refused here, not once per cell.
@@ -171,9 +173,8 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
         Some(p) => format!("actuator {}", p.display()),
         None => "no actuator model".into(),
     };
-    // The speeds file is read here, so that a bad one stops the run before any cell.
-    if let Some(speeds) = common.model_speeds()? {
-        let each: Vec<String> = models.iter().map(|m| format!("{} {:.4}", m.name, crate::fit_speed::speed_of(Some(&speeds), &m.name))).collect();
+    if let Some(speeds) = &speeds {
+        let each: Vec<String> = models.iter().map(|m| format!("{} {:.4}", m.name, crate::fit_speed::speed_of(Some(speeds), &m.name))).collect();
         pinned.push_str(&format!("; model speeds {}", each.join(", ")));
     }
     if let Some(t) = closed {
@@ -366,7 +367,8 @@ pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common)
         rig_max_step_change: Some(limits.max_step_change),
         actuator,
     };
-    let speed = crate::fit_speed::speed_of(common.model_speeds()?.as_ref(), job.name);
+    // (A model the file lacks was warned about when the run began.)
+    let speed = common.model_speeds()?.and_then(|s| s.speed(job.name)).unwrap_or(1.0);
     let dynamics = FlatDynamics::<f32>::from_model(job.model)?.time_scaled(speed);
     let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;
     if plan.pressures.len() > limits.max_steps {

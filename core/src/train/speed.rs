@@ -92,7 +92,7 @@ pub const SPEEDS_VERSION: u32 = 1;
 pub struct ModelSpeeds {
     /// Format version ([`SPEEDS_VERSION`]).
     pub version: u32,
-    /// The recording the speeds were fitted on.
+    /// The recordings the speeds were fitted on (their paths, joined by ", ").
     pub recording: String,
     /// Per model name (the model file's stem), its fit.
     pub models: BTreeMap<String, SpeedFit>,

@@ -1,0 +1,72 @@
+#!/usr/bin/env bash
+# Issue 16: plans through the pressure controller are timed to the model's speed, and the VON
+# and Koopman + ABCD run a few percent fast for the motions such plans make (docs/planning.md,
+# "How the plan through the controller depends on the model's timing"). This study measures
+# each model's speed against the twin from recordings of a few plans' runs, never from the
+# evaluation's targets, then plans with it:
+#
+#  1. Training targets, not the evaluation's: the dynamic specs with seed 9001, 4 trajectories
+#     each of dynamic normal and dynamic fast, designed by the shipped Koopman.
+#  2. The VON and Koopman + ABCD plan each through the twin's identified controller
+#     (report/actuator/<twin>.json) and run it on a scr-bridge twin rig, which records every
+#     run (16 recordings, ~1 min of real time).
+#  3. `scr fit-speed` fits all six shipped models on those recordings (report/speed/<twin>.json
+#     and its figure).
+#  4. The control evaluation of the six with --model-speeds, through the controller and plain,
+#     compared with report/actuator/<twin>_{aware,plain} (the same planner without speeds).
+# Done on the default twin and on the slow-controller variant, each from its own runs.
+# Results: report/speed/<twin>.json, <twin>_<aware|plain>/ (evaluation folders; a rerun
+# resumes), <twin>_comparison.txt; work/ is rebuilt (not committed).
+# Usage: bench/speed_study.sh            SCR=dir/scr BRIDGE=dir/scr-bridge: those binaries
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
+[ -n "${SCR:-}" ] || cargo build --release --locked -p scr-cli -p scr-bridge
+scr="${SCR:-$CARGO_TARGET_DIR/release/scr}"
+bridge="${BRIDGE:-$(dirname "$scr")/scr-bridge}"
+out=report/speed
+work="$out/work"
+mkdir -p "$work"
+# 1. Training targets.
+for t in dynamic_fast dynamic_normal; do
+  [ -f "$work/$t.json" ] && continue
+  sed -e 's/^seed = .*/seed = 9001/' -e 's/^count = .*/count = 4/' "static/targets/$t.toml" > "$work/$t.toml"
+  "$scr" design --spec "$work/$t.toml" --model static/models/koopman.scrmodel --out "$work/$t.json"
+done
+for twin in twin slow_controller; do
+  cfg=(); [ "$twin" = twin ] || cfg=(--twin-config "static/twin/$twin.toml")
+  actuator="report/actuator/$twin.json"
+  # 2. The planner's own runs through the controller, recorded by a bridge.
+  if [ ! -f "$work/$twin.runs.done" ]; then
+    rm -rf "$work/$twin"
+    port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+    "$bridge" --rig twin "${cfg[@]}" --listen "127.0.0.1:$port" --token study --static-dir static \
+      --recordings-dir "$work/$twin/recordings" 2> "$work/$twin.bridge.log" &
+    pid=$!
+    sleep 1
+    "$scr" evaluate control --models static/models/von.scrmodel static/models/koopman_abcd.scrmodel \
+      --targets "$work/dynamic_fast.json" "$work/dynamic_normal.json" --actuator "$actuator" \
+      --out "$work/$twin/runs" --bridge "http://127.0.0.1:$port/?token=study"
+    kill $pid; wait $pid 2>/dev/null || true
+    touch "$work/$twin.runs.done"
+  fi
+  # 3. Each model's speed on those runs.
+  [ -f "$out/$twin.json" ] || "$scr" fit-speed --models static/models --recording "$work/$twin/recordings" --out "$out/$twin.json"
+  # 4. The evaluation with the speeds, through the controller and plain.
+  "$scr" evaluate control --models static/models --out "$out/${twin}_aware" "${cfg[@]}" --actuator "$actuator" --model-speeds "$out/$twin.json"
+  "$scr" evaluate control --models static/models --out "$out/${twin}_plain" "${cfg[@]}" --model-speeds "$out/$twin.json"
+done
+compare() {  # mean image MSE per (kind, model) of the CSVs given, and each against the first
+  awk -F, 'FNR == 1 { f++ } FNR > 1 && $4 == "ok" { k = $2 "," $1; s[f, k] += $5; n[f, k]++; keys[k] = 1 }
+    END { for (k in keys) { split(k, a, ","); line = sprintf("%-22s %-13s", a[1], a[2]);
+            for (i = 1; i <= f; i++) line = line sprintf(" %10.3e", s[i, k] / n[i, k]);
+            for (i = 2; i <= f; i++) line = line sprintf(" %6.2f", s[i, k] / n[i, k] / (s[1, k] / n[1, k]));
+            print line } }' "$@" | sort
+}
+for twin in twin slow_controller; do
+  {
+    echo "== $twin: image MSE, plain / through the controller / through the controller with the fitted speeds / plain with them; each against plain"
+    compare "report/actuator/${twin}_plain/control.csv" "report/actuator/${twin}_aware/control.csv" \
+      "$out/${twin}_aware/control.csv" "$out/${twin}_plain/control.csv"
+  } | tee "$out/${twin}_comparison.txt"
+done

@@ -107,23 +107,9 @@ pub fn run(args: FitSpeedArgs) -> anyhow::Result<()> {
 
 /// The recordings of `paths` (folders give their `.npz` files, sorted), each read.
 fn read_recordings(paths: &[PathBuf]) -> anyhow::Result<Vec<(PathBuf, Recording)>> {
-    let mut files = Vec::new();
-    for p in paths {
-        if p.is_dir() {
-            let mut found: Vec<PathBuf> = std::fs::read_dir(p)
-                .with_context(|| format!("cannot list {}", p.display()))?
-                .flatten()
-                .map(|e| e.path())
-                .filter(|f| f.extension().is_some_and(|e| e == "npz"))
-                .collect();
-            if found.is_empty() {
-                bail!("--recording {} holds no .npz recordings", p.display());
-            }
-            found.sort();
-            files.extend(found);
-        } else {
-            files.push(p.clone());
-        }
+    let files = crate::evaluate::files_in(paths, "npz", "recording")?;
+    if files.is_empty() {
+        bail!("--recording {} holds no .npz recordings", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(" "));
     }
     files
         .into_iter()
@@ -150,13 +136,20 @@ fn grid(min: f64, max: f64, step: f64) -> anyhow::Result<Vec<f64>> {
     Ok((0..n).map(|i| ((min + step * i as f64) * 1e9).round() / 1e9).collect())
 }
 
-/// One line per model: the fit, the MSE at its learned speed and at the fit's best candidate.
+/// One line per model: the fit, the MSE at its learned speed and at the fit's best candidate;
+/// a note where the best is at an end of the grid (the speed may lie beyond it).
 fn print_fits(file: &ModelSpeeds) {
     println!("model           speed   image MSE at 1.0   at the best candidate   windows x steps");
     for (name, fit) in &file.models {
         let best = fit.table.iter().map(|x| x.1).fold(f64::INFINITY, f64::min);
         let one = fit.at_one().map_or("-".to_string(), |e| format!("{e:.3e}"));
         println!("{name:<15} {:>5.3}   {one:>16}   {best:>21.3e}   {} x {}", fit.speed, fit.windows, fit.horizon);
+    }
+    for (name, fit) in &file.models {
+        let (first, last) = (fit.table.first().map(|x| x.0), fit.table.last().map(|x| x.0));
+        if Some(fit.speed) == first || Some(fit.speed) == last {
+            println!("note: {name}'s best speed {:.2} is an end of the grid; widen --min/--max to see past it", fit.speed);
+        }
     }
 }
 

@@ -213,7 +213,9 @@ pub struct TargetSet {
     pub library: Library,
 }
 
-fn files_in(paths: &[PathBuf], ext: &str, what: &str) -> anyhow::Result<Vec<PathBuf>> {
+/// The files of `paths`: a folder gives its files ending in `.ext` (sorted), a file itself;
+/// a path that does not exist is refused, `what` naming it.
+pub fn files_in(paths: &[PathBuf], ext: &str, what: &str) -> anyhow::Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for p in paths {
         if p.is_dir() {

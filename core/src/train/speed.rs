@@ -2,11 +2,14 @@
 //! driven by a recording's measured pressures, best predicts the recording's frames.
 //!
 //! Why: a model can be right about where a pressure takes the robot and wrong about how fast
-//! it gets there (issue 16: the VON runs about 10 % fast on the evaluation's dynamic targets
-//! and plans through the pressure controller then arrive early). The speed is measured the
-//! way `scr identify-actuator` measures the controller: from a recording, no target involved.
-//! It is a property of a model and a robot together, so it lives beside the model, not in it
-//! ([`crate::control::FlatDynamics::time_scaled`] plans with it).
+//! it gets there. Plans through the pressure controller are timed to the model's speed (issue
+//! 16: the VON, the oscillator and both Koopman models run 3-6 % fast for the motions such
+//! plans make, and their plans then arrive early). The speed is measured the way `scr
+//! identify-actuator` measures the controller: from recordings of the robot (best, a bridge's
+//! recordings of a few plans' runs, whose motions the plans will make again), never from the
+//! targets a plan is scored on. It is a property of a model and a robot together, so it
+//! lives beside the model, not in it ([`crate::control::FlatDynamics::time_scaled`] plans
+//! with it).
 //!
 //! The fit: from evenly spaced windows of the recording (each start frame encoded with its
 //! JVP velocity, as the multi-step MSE of [`super::eval`]), roll the model out at each

@@ -50,7 +50,7 @@ fn main() -> anyhow::Result<()> {
     let (mut so, mut sor, mut n) = (0.0, 0.0, 0);
     let (mut sc, mut lo, mut lc, mut lor) = (0.0, 0.0, 0.0, 0.0);
     for traj in &set.library.trajectories {
-        let job = control::Job { model, name: &m.name, set, traj, rest_image: &rest };
+        let job = control::Job { model, name: &m.name, set, traj, rest_image: &rest, speed: 1.0 };
         let targets = control::target_images(traj, set, model)?;
         let planned = control::plan_job(&job, &targets, &rig.limits(), &common)?;
         let plan = &planned.plan;

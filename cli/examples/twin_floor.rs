@@ -49,7 +49,7 @@ fn main() -> anyhow::Result<()> {
     let limits = rig.limits();
     let (mut sum_plan, mut sum_best) = (0.0, 0.0);
     for traj in &set.library.trajectories {
-        let job = control::Job { model, name: &m.name, set, traj, rest_image: &rest };
+        let job = control::Job { model, name: &m.name, set, traj, rest_image: &rest, speed: 1.0 };
         let targets = control::target_images(traj, set, model)?;
         let planned = control::plan_job(&job, &targets, &limits, &common)?;
         let plan = &planned.plan;

@@ -22,7 +22,7 @@ use crate::fsio;
 
 /// Arguments of `scr fit-speed`.
 #[derive(Args, Debug)]
-#[command(after_help = "Example:\n  scr fit-speed --models static/models --recording data/twin_steps.npz --out speeds.json\n  scr evaluate control --models static/models --model-speeds speeds.json --out report/speeds")]
+#[command(after_help = "Example:\n  scr fit-speed --models static/models --recording recordings/ --out speeds.json   # a bridge's recordings of a few plans' runs\n  scr evaluate control --models static/models --model-speeds speeds.json --out report/speeds")]
 pub struct FitSpeedArgs {
     /// Model files (`.scrmodel`), or folders of them.
     #[arg(long, num_args = 1.., required = true)]
@@ -33,13 +33,13 @@ pub struct FitSpeedArgs {
     #[arg(long, num_args = 1.., required = true)]
     pub recording: Vec<PathBuf>,
     /// Lowest candidate speed.
-    #[arg(long, default_value_t = 0.7)]
+    #[arg(long, default_value_t = 0.7, allow_negative_numbers = true)]
     pub min: f64,
     /// Highest candidate speed.
-    #[arg(long, default_value_t = 1.3)]
+    #[arg(long, default_value_t = 1.3, allow_negative_numbers = true)]
     pub max: f64,
     /// Grid step of the candidates.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, allow_negative_numbers = true)]
     pub step: f64,
     /// Steps per rollout window (50: 1 s).
     #[arg(long, default_value_t = 50)]

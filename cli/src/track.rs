@@ -90,6 +90,7 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
         None => Box::new(TwinRig::new(common.twin()?, common.seed)),
     };
     let rest = common.rest_image()?;
+    let speed = crate::fit_speed::speed_of(common.model_speeds()?.as_ref(), &named.name);
     println!(
         "{} on {}, {} trajectories of {}, {}",
         named.name,
@@ -101,7 +102,7 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
     let mut cells = Vec::new();
     let path = args.out.join("track.json");
     for traj in &set.library.trajectories {
-        let job = Job { model: &model, name: &named.name, set: &set, traj, rest_image: &rest };
+        let job = Job { model: &model, name: &named.name, set: &set, traj, rest_image: &rest, speed };
         let (cell, trace) = match control::cell(&job, rig.as_mut(), &common, closed.as_ref()) {
             Ok(done) => done,
             Err(e) => {

@@ -70,4 +70,9 @@ fn recordings_that_cannot_be_fitted_are_refused_by_name() {
         &scr(&["fit-speed", "--models", &mlp, "--recording", s(&p("short.npz")), "--min", "1.2", "--max", "0.9", "--out", s(&p("o.json"))]),
         "--min 1.2",
     );
+    fails(
+        &scr(&["fit-speed", "--models", &mlp, "--recording", s(&p("short.npz")), "--step", "-1", "--out", s(&p("o.json"))]),
+        "--step -1 must be a positive speed step",
+    );
+    assert!(!p("o.json").exists(), "a refused fit writes nothing");
 }

@@ -173,8 +173,10 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
         Some(p) => format!("actuator {}", p.display()),
         None => "no actuator model".into(),
     };
-    if let Some(speeds) = &speeds {
-        let each: Vec<String> = models.iter().map(|m| format!("{} {:.4}", m.name, crate::fit_speed::speed_of(Some(speeds), &m.name))).collect();
+    // Each model's speed, looked up (and a missing one warned about) once.
+    let model_speed: Vec<f64> = models.iter().map(|m| crate::fit_speed::speed_of(speeds.as_ref(), &m.name)).collect();
+    if speeds.is_some() {
+        let each: Vec<String> = models.iter().zip(&model_speed).map(|(m, r)| format!("{} {r:.4}", m.name)).collect();
         pinned.push_str(&format!("; model speeds {}", each.join(", ")));
     }
     if let Some(t) = closed {
@@ -194,7 +196,7 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
     let total: usize = models.len() * sets.iter().map(|s| chosen(s, common.quick).len()).sum::<usize>();
     let bar = progress(total, &format!("control on {}", rig.describe()));
     let (mut done, mut failed) = (0, 0);
-    for m in &models {
+    for (m, &speed) in models.iter().zip(&model_speed) {
         for set in &sets {
             for (k, traj) in chosen(set, common.quick).iter().enumerate() {
                 let key = format!("{}__{}", m.name, traj.name);
@@ -209,7 +211,7 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
                     .as_ref()
                     .map_err(|e| anyhow::anyhow!("the model does not load: {e}"))
                     .and_then(|model| {
-                        let job = Job { model, name: &m.name, set, traj, rest_image: &rest };
+                        let job = Job { model, name: &m.name, set, traj, rest_image: &rest, speed };
                         cell(&job, rig.as_mut(), common, closed)
                     });
                 let outcome = match result {
@@ -290,6 +292,8 @@ pub struct Job<'a> {
     pub traj: &'a Trajectory,
     /// The rest observation the plan starts from (and the score falls back to).
     pub rest_image: &'a [f32],
+    /// The speed the model plans at (`--model-speeds`; 1: as learned).
+    pub speed: f64,
 }
 
 /// Plans, executes and scores one trajectory, timing each phase (also `scr track`).
@@ -367,9 +371,7 @@ pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common)
         rig_max_step_change: Some(limits.max_step_change),
         actuator,
     };
-    // (A model the file lacks was warned about when the run began.)
-    let speed = common.model_speeds()?.and_then(|s| s.speed(job.name)).unwrap_or(1.0);
-    let dynamics = FlatDynamics::<f32>::from_model(job.model)?.time_scaled(speed);
+    let dynamics = FlatDynamics::<f32>::from_model(job.model)?.time_scaled(job.speed);
     let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;
     if plan.pressures.len() > limits.max_steps {
         bail!("the plan has {} steps, the rig takes at most {}", plan.pressures.len(), limits.max_steps);

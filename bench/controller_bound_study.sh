@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# Issue 16: how much of the plain plan's error can any plan of commanded pressures remove?
+# Planning through the controller model at best makes the controller transparent: the robot
+# then receives the measured pressures the plan was optimised for. The bound of that is a
+# twin whose pressure loop follows its command at once (static/twin/ideal_controller.toml),
+# planned through its own identified model (dead time only) with the same path cost and the
+# same fitted speeds (report/speed/twin.json; a model's speed is its timing against the
+# robot's response to measured pressures, not against the controller).
+#
+#  1. `scr identify-actuator --twin` on the ideal twin (report/controller_bound/ideal.json).
+#  2. The control evaluation of the six shipped models on it, through that model, with the
+#     speeds (report/controller_bound/ideal_aware/).
+#  3. Against the default twin's plain plans (the paper's, no speeds: report/actuator/
+#     twin_plain, bench/actuator_study.sh) and its plans through its controller with the
+#     speeds (report/speed/twin_aware, bench/speed_study.sh).
+# Results: report/controller_bound/comparison.txt. A rerun resumes (the evaluation does).
+# Usage: bench/controller_bound_study.sh     SCR=dir/scr: that binary
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
+[ -n "${SCR:-}" ] || cargo build --release --locked -p scr-cli
+scr="${SCR:-$CARGO_TARGET_DIR/release/scr}"
+out=report/controller_bound
+ideal=static/twin/ideal_controller.toml
+mkdir -p "$out"
+for f in report/speed/twin.json report/actuator/twin_plain/control.csv report/speed/twin_aware/control.csv; do
+  [ -f "$f" ] || { echo "missing $f: run bench/actuator_study.sh and bench/speed_study.sh first" >&2; exit 1; }
+done
+# 1. The ideal controller's own model, identified as a lab would.
+[ -f "$out/ideal.json" ] || "$scr" identify-actuator --twin --twin-config "$ideal" --out "$out/ideal.json"
+# 2. The evaluation through it.
+"$scr" evaluate control --models static/models --twin-config "$ideal" --actuator "$out/ideal.json" \
+  --model-speeds report/speed/twin.json --out "$out/ideal_aware"
+# 3. Mean image MSE per (kind, model) of the CSVs given, and each against the first.
+compare() {
+  awk -F, 'FNR == 1 { f++ } FNR > 1 && $4 == "ok" { k = $2 "," $1; s[f, k] += $5; n[f, k]++; keys[k] = 1 }
+    END { for (k in keys) { split(k, a, ","); line = sprintf("%-22s %-13s", a[1], a[2]);
+            for (i = 1; i <= f; i++) line = line sprintf(" %10.3e", s[i, k] / n[i, k]);
+            for (i = 2; i <= f; i++) line = line sprintf(" %6.2f", s[i, k] / n[i, k] / (s[1, k] / n[1, k]));
+            print line } }' "$@" | sort
+}
+{
+  echo "== image MSE: plain (default twin) / through its controller with the speeds / through an ideal controller with the speeds; each against plain"
+  compare report/actuator/twin_plain/control.csv report/speed/twin_aware/control.csv "$out/ideal_aware/control.csv"
+} | tee "$out/comparison.txt"

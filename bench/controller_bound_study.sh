@@ -12,7 +12,8 @@
 #     speeds (report/controller_bound/ideal_aware/).
 #  3. Against the default twin's plain plans (the paper's, no speeds: report/actuator/
 #     twin_plain, bench/actuator_study.sh) and its plans through its controller with the
-#     speeds (report/speed/twin_aware, bench/speed_study.sh).
+#     speeds (report/speed/twin_aware, bench/speed_study.sh); the same for the slow-controller
+#     twin (the rod is the same, only the pressure loop differs).
 # Results: report/controller_bound/comparison.txt. A rerun resumes (the evaluation does).
 # Usage: bench/controller_bound_study.sh     SCR=dir/scr: that binary
 set -euo pipefail
@@ -23,7 +24,7 @@ scr="${SCR:-$CARGO_TARGET_DIR/release/scr}"
 out=report/controller_bound
 ideal=static/twin/ideal_controller.toml
 mkdir -p "$out"
-for f in report/speed/twin.json report/actuator/twin_plain/control.csv report/speed/twin_aware/control.csv; do
+for f in report/speed/twin.json report/actuator/{twin,slow_controller}_plain/control.csv report/speed/{twin,slow_controller}_aware/control.csv; do
   [ -f "$f" ] || { echo "missing $f: run bench/actuator_study.sh and bench/speed_study.sh first" >&2; exit 1; }
 done
 # 1. The ideal controller's own model, identified as a lab would.
@@ -42,4 +43,6 @@ compare() {
 {
   echo "== image MSE: plain (default twin) / through its controller with the speeds / through an ideal controller with the speeds; each against plain"
   compare report/actuator/twin_plain/control.csv report/speed/twin_aware/control.csv "$out/ideal_aware/control.csv"
+  echo "== the same against the slow-controller twin: its plain plans / through its controller with its speeds / through an ideal controller"
+  compare report/actuator/slow_controller_plain/control.csv report/speed/slow_controller_aware/control.csv "$out/ideal_aware/control.csv"
 } | tee "$out/comparison.txt"

@@ -23,8 +23,13 @@ mkdir -p data
 # variant: a flag naming one (or the user's own --actuator) leaves it out.
 [ -f data/twin_actuator.json ] || "$bin/scr" identify-actuator --recording data/twin_steps.npz --out data/twin_actuator.json
 controller=(--actuator data/twin_actuator.json)
+# Each shipped model's speed against this twin (`scr fit-speed` on a bridge's recordings of 16
+# plans' runs, bench/speed_study.sh): plans through the controller run each model at it (the
+# VON's upswing 0.37 -> 0.14 of the plain plan). Fitted for these models on the default twin:
+# left out with the controller model, and refit after retraining the models.
+[ -f report/speed/twin.json ] && controller+=(--model-speeds report/speed/twin.json)
 for a in "$@"; do
-  case "$a" in --actuator* | --twin-config* | --serial-port* | serial | --rig=serial) controller=() ;; esac
+  case "$a" in --actuator* | --model-speeds* | --twin-config* | --serial-port* | serial | --rig=serial) controller=() ;; esac
 done
 echo "shipped models: $(ls static/models/*.scrmodel 2>/dev/null | xargs -n1 basename 2>/dev/null | tr '\n' ' ')"
 echo "recordings of executed plans go to recordings/ (listed at /recordings on the bridge)"

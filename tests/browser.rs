@@ -421,6 +421,8 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
 /// (`scr-bridge --actuator`) sends it in the welcome; the page says it plans through it, the
 /// plan's pressure plot carries the predicted measured pressures beside the commands, and the
 /// closed loop re-plans through the same model, says so, and the bridge takes its amendments.
+/// With the rig's model speeds (`scr-bridge --model-speeds`) the page says at which speed it
+/// plans the chosen model, and only through the controller.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Result<()> {
     let _one = ONE_BROWSER.lock().await;
@@ -431,7 +433,11 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
         (c.dead_time_steps, c.time_constant, c.rise_rate, c.fall_rate, c.offset) = (1, 0.08, 1.5, 1.5, 0.001);
     }
     actuator.source = "twin controller".into();
-    let lab = Lab::start(|cfg| cfg.actuator = Some(actuator)).await?;
+    let lab = Lab::start(|cfg| {
+        cfg.actuator = Some(actuator);
+        cfg.model_speeds = [("von".to_string(), 0.942)].into();
+    })
+    .await?;
     let b = Browser::start(&[]).await?;
     open(&b, &lab.url()).await?;
     b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
@@ -445,6 +451,13 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
     b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.contains("rig's model")).await?;
     save_first_target(&b, "von").await?;
     select(&b, "plan-model", "von").await?;
+    let speed = b.wait_text("plan-speed-status", Duration::from_secs(5), |t| t.contains("von")).await?;
+    assert_eq!(speed, "von at 0.942 of its learned speed (the rig's fitted speeds)");
+    b.click("plan-through-actuator").await?;
+    let plain = b.wait_text("plan-speed-status", Duration::from_secs(5), |t| t.contains("learned speed (")).await?;
+    assert!(plain.contains("is for plans through the controller"), "{plain}");
+    b.click("plan-through-actuator").await?;
+    b.wait_text("plan-speed-status", Duration::from_secs(5), |t| t.contains("0.942 of")).await?;
     b.click("plan-start").await?;
     b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
     // Hovering the plan's pressure plot reads the commands and the pressures the controller

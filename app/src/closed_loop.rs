@@ -87,11 +87,16 @@ pub struct PageLoop {
 }
 
 impl PageLoop {
-    /// Tracks `plan` (uploaded as `plan_id`) made on `model` (a CPU copy), from the encoded
+    /// Tracks `plan` (uploaded as `plan_id`) made on `model` (a CPU copy) run at `speed`
+    /// times its learned speed (the plan's, `PlanJob::speed`), from the encoded
     /// `rest_image`, within the rig's `limits`; `aim`: the plan's latent targets and rest,
     /// which the loop aims at where the plan is scored (`Tracker::aim_at`).
+    // Eight inputs, each from another part of the page; a struct for them would only be
+    // filled and emptied at the one call site.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         model: LatentModel,
+        speed: f64,
         plan: &Plan,
         plan_id: &str,
         rest_image: &[f32],
@@ -99,7 +104,7 @@ impl PageLoop {
         config: TrackerConfig,
         aim: Option<(&[LatentTarget], &LatentTarget)>,
     ) -> Result<Self, String> {
-        let dynamics = scr_core::control::FlatDynamics::<f32>::from_model(&model).map_err(|e| e.to_string())?;
+        let dynamics = scr_core::control::FlatDynamics::<f32>::from_model(&model).map_err(|e| e.to_string())?.time_scaled(speed);
         let rest = encode(&model, rest_image)?;
         let start: Vec<f32> = rest.iter().copied().chain(std::iter::repeat_n(0.0, rest.len())).collect();
         let latent_std = model.config().trained.as_ref().map_or(1.0, |t| t.latent_std as f32);
@@ -284,7 +289,7 @@ mod tests {
         let t = 40;
         let plan = hold_plan(&model, &rest_image, t);
         let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
-        let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
+        let mut lp = PageLoop::new(model, 1.0, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
         let clock = std::cell::Cell::new(0.0);
         let now = || {
             clock.set(clock.get() + 1.0);
@@ -339,7 +344,7 @@ mod tests {
         let t = 120;
         let plan = hold_plan(&model, &rest_image, t);
         let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
-        let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
+        let mut lp = PageLoop::new(model, 1.0, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
         let now = || 0.0;
         assert_eq!(lp.stats.lead, 5, "the configured 3 steps and 2 while the page starts");
         lp.on_reply(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() }, &now);
@@ -374,8 +379,8 @@ mod tests {
         let plan = hold_plan(&model, &rest_image, t);
         let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
         let config = TrackerConfig { iterations: 7, ..TrackerConfig::default() };
-        let mut direct = PageLoop::new(model.clone(), &plan, "p1", &rest_image, &limits, config.clone(), None).unwrap();
-        let mut fed = PageLoop::new(model, &plan, "p1", &rest_image, &limits, config, None).unwrap();
+        let mut direct = PageLoop::new(model.clone(), 1.0, &plan, "p1", &rest_image, &limits, config.clone(), None).unwrap();
+        let mut fed = PageLoop::new(model, 1.0, &plan, "p1", &rest_image, &limits, config, None).unwrap();
         let now = || 0.0;
         let mut amendments = 0;
         for step in 0..t {
@@ -407,10 +412,10 @@ mod tests {
         let l = plan.latent[0].len() / 2;
         let rest = LatentTarget { z: vec![0.0; l], z_dot: vec![0.0; l] };
         // The plan scores target 0: aiming with none is refused by name.
-        let e = PageLoop::new(model.clone(), &plan, "p1", &rest_image, &limits, TrackerConfig::default(), Some((&[], &rest))).err().unwrap();
+        let e = PageLoop::new(model.clone(), 1.0, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), Some((&[], &rest))).err().unwrap();
         assert!(e.contains("targets"), "{e}");
         let targets = [rest.clone()];
-        let mut lp = PageLoop::new(model, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), Some((&targets, &rest))).unwrap();
+        let mut lp = PageLoop::new(model, 1.0, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), Some((&targets, &rest))).unwrap();
         let e = lp.through_actuator(scr_core::actuator::ActuatorModel::ideal(3, 0.02)).unwrap_err();
         assert!(e.contains("actuator"), "{e}");
         assert!(lp.stats.through.is_none(), "a refused controller model is not used");

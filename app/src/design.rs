@@ -49,6 +49,7 @@ pub fn job(
         rig_max_step_change,
         preview_backend: None,
         actuator: None,
+        speed: 1.0,
     })
 }
 

@@ -47,6 +47,16 @@ pub struct PlanJob {
     /// through it.
     #[serde(default)]
     pub actuator: Option<scr_core::actuator::ActuatorModel>,
+    /// The model's speed against the rig (`scr fit-speed`, from the bridge's `welcome`): the
+    /// plan runs the model at this many times its learned speed
+    /// ([`FlatDynamics::time_scaled`]); 1: as learned.
+    #[serde(default = "learned_speed")]
+    pub speed: f64,
+}
+
+/// A model's own speed: [`PlanJob::speed`] of a job that says none.
+fn learned_speed() -> f64 {
+    1.0
 }
 
 /// What the worker sends back.
@@ -158,7 +168,7 @@ pub fn run_job(
                 job.model
             )
         })?;
-    let dynamics = FlatDynamics::from_model(model).map_err(|e| e.to_string())?;
+    let dynamics = FlatDynamics::from_model(model).map_err(|e| e.to_string())?.time_scaled(job.speed);
     // Through a controller model, path-tracking plans keep each waypoint a little longer
     // (`ControlSettings::through_actuator` says why).
     let settings = job.settings.clone().for_actuator(job.actuator.is_some());
@@ -238,6 +248,7 @@ mod tests {
             rig_max_step_change: Some(0.01),
             preview_backend: None,
             actuator: None,
+            speed: 1.0,
         };
         let mut calls = Vec::new();
         let out = run_job(&m, &job, &mut |d, t| {
@@ -263,7 +274,8 @@ mod tests {
         let fewer_targets = PlanJob { targets: job.targets[..1].to_vec(), ..job.clone() };
         let lower_limit = PlanJob { rig_max_pressure: 0.3, ..job.clone() };
         let through = PlanJob { actuator: Some(scr_core::actuator::ActuatorModel::ideal(4, 0.02)), ..job.clone() };
-        for changed in [other_model, fewer_targets, lower_limit, through] {
+        let slower = PlanJob { speed: 0.95, ..job.clone() };
+        for changed in [other_model, fewer_targets, lower_limit, through, slower] {
             assert!(!job.same_inputs(&changed), "{changed:?}");
         }
         // The rig's rate limit holds for every step (from the fixed first input on).
@@ -291,5 +303,51 @@ mod tests {
         let raw = LatentModel::new(ModelConfig::preset("koopman").unwrap(), 2, &Device::flex()).unwrap();
         let e = run_job(&raw, &job, &mut |_, _| true, &|| 0.0).unwrap_err();
         assert!(e.contains("latent std"), "{e}");
+    }
+
+    #[test]
+    fn a_job_at_the_rigs_speed_plans_the_time_scaled_model() {
+        let m = model("koopman");
+        let rest = rest();
+        let drawn: Vec<f32> = rest.iter().enumerate().map(|(i, v)| if i % 32 > 20 { 0.8 } else { *v }).collect();
+        let mut settings = ControlSettings::preset("dynamic_fast").unwrap();
+        settings.optimiser.iterations = 4;
+        let target = TargetImage { label: "drawn".into(), image: drawn, neighbours: None };
+        let job = PlanJob {
+            model: "koopman".into(),
+            settings,
+            targets: vec![target],
+            rest_image: rest.clone(),
+            rest_pressure: vec![0.001; 4],
+            rig_max_pressure: 0.9,
+            rig_max_step_change: Some(0.05),
+            preview_backend: None,
+            actuator: Some(scr_core::actuator::ActuatorModel::ideal(4, 0.02)),
+            speed: 0.9,
+        };
+        let slow = run_job(&m, &job, &mut |_, _| true, &|| 0.0).unwrap();
+        let own = run_job(&m, &PlanJob { speed: 1.0, ..job.clone() }, &mut |_, _| true, &|| 0.0).unwrap();
+        assert_ne!(slow.plan.pressures, own.plan.pressures, "the speed reaches the optimiser");
+        // The same problem handed to the core planner on the time-scaled model.
+        let device = Device::flex();
+        let target = target_from_drawing(&m, &job.targets[0].image, &device).unwrap();
+        let request = PlanRequest {
+            settings: job.settings.clone().for_actuator(true),
+            targets: vec![target],
+            rest: target_from_observation(&m, &rest, None, &device).unwrap(),
+            rest_pressure: job.rest_pressure.clone(),
+            latent_std: m.config().trained.as_ref().unwrap().latent_std as f32,
+            model: "koopman".into(),
+            rig_max_pressure: 0.9,
+            rig_max_step_change: Some(0.05),
+            actuator: job.actuator.clone(),
+        };
+        let dynamics = FlatDynamics::from_model(&m).unwrap().time_scaled(0.9);
+        let direct = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
+        assert_eq!(slow.plan.pressures, direct.pressures);
+        // An older page's job (no `speed`) plans at the model's own speed.
+        let mut v = serde_json::to_value(&job).unwrap();
+        v.as_object_mut().unwrap().remove("speed");
+        assert_eq!(serde_json::from_value::<PlanJob>(v).unwrap().speed, 1.0);
     }
 }

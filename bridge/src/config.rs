@@ -43,6 +43,9 @@ pub struct BridgeConfig {
     /// The rig's pressure controller model (`--actuator`), sent to every client in
     /// `welcome` so that plans go through it.
     pub actuator: Option<scr_core::actuator::ActuatorModel>,
+    /// Each model's speed against the rig (`--model-speeds`, by model name), sent to every
+    /// client in `welcome`.
+    pub model_speeds: std::collections::BTreeMap<String, f64>,
 }
 
 impl BridgeConfig {
@@ -69,6 +72,7 @@ impl BridgeConfig {
             max_sessions: 128,
             request_timeout: Duration::from_secs(10),
             actuator: None,
+            model_speeds: Default::default(),
         }
     }
 

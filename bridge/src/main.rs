@@ -83,6 +83,11 @@ struct Args {
     /// given to every client so that plans are optimised through it.
     #[arg(long)]
     actuator: Option<PathBuf>,
+    /// Each model's speed against this rig (`scr fit-speed --recording recordings/ --out
+    /// speeds.json`), given to every client: plans through the controller model run each
+    /// model at its speed.
+    #[arg(long)]
+    model_speeds: Option<PathBuf>,
     /// Twin seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -279,6 +284,11 @@ fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
                 .with_context(|| format!("--actuator {}", path.display()))?,
         );
     }
+    if let Some(path) = &args.model_speeds {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the model speeds {}", path.display()))?;
+        let speeds = scr_core::train::speed::ModelSpeeds::from_json(&text).with_context(|| format!("--model-speeds {}", path.display()))?;
+        config.model_speeds = speeds.models.iter().map(|(name, fit)| (name.clone(), fit.speed)).collect();
+    }
     config.heartbeat_timeout = Duration::from_millis(args.heartbeat_timeout_ms);
     if let Some(n) = open_file_limit() {
         config.fit_open_files(n);
@@ -305,14 +315,15 @@ async fn run(args: Args) -> anyhow::Result<()> {
     }
     let bridge = Bridge::start(config, rig).await?;
     println!(
-        "scr-bridge: rig {} ({}), {} channels, plans up to {:.2} bar, camera: {}, controller model: {}",
+        "scr-bridge: rig {} ({}), {} channels, plans up to {:.2} bar, camera: {}, controller model: {}, model speeds: {}",
         info.kind,
         info.firmware,
         info.channels,
         info.max_pressure.min(args.max_pressure),
         info.camera.as_deref().unwrap_or("none"),
         // Said at the start: a lab sees which model the pages will plan through.
-        args.actuator.as_ref().map_or("none".to_string(), |p| p.display().to_string())
+        args.actuator.as_ref().map_or("none".to_string(), |p| p.display().to_string()),
+        args.model_speeds.as_ref().map_or("none".to_string(), |p| p.display().to_string())
     );
     println!("open {}", bridge.url());
     use std::io::Write;

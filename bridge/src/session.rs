@@ -135,6 +135,7 @@ async fn run(ws: WebSocketStream<TcpStream>, peer: SocketAddr, shared: Arc<Share
         rig: Box::new(shared.executor.status()),
         limits: shared.config.limits.clone(),
         actuator: shared.config.actuator.clone().map(Box::new),
+        model_speeds: shared.config.model_speeds.clone(),
     };
     if send(&mut sink, text(&welcome)).await {
         tracing::info!("client {id} ({peer}) connected as {}", if controls { "controller" } else { "observer" });

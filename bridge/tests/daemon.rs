@@ -112,6 +112,20 @@ fn bad_flags_fail_clearly() {
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("the rig has 4 pressure channels"), "{}", String::from_utf8_lossy(&out.stderr));
+    // So is a speeds file that cannot be read, or holds a speed no planner can use.
+    let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
+        .args(["--rig", "twin", "--listen", "127.0.0.1:0", "--model-speeds", "/does/not/speeds.json"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read the model speeds /does/not/speeds.json"));
+    let speeds = dir.path().join("speeds.json");
+    std::fs::write(&speeds, r#"{"version":1,"recording":"r.npz","models":{"von":{"speed":-1.0,"table":[],"windows":1,"horizon":50}}}"#).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
+        .args(["--rig", "twin", "--listen", "127.0.0.1:0", "--model-speeds", speeds.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--model-speeds") && err.contains("models.von.speed"), "{err}");
     // Camera flags: an unknown source, a crop without a camera, a crop that does not fit
     // the replayed frames, a rotation that is not a quarter turn: each named.
     let frames = scr_core::data::Frames::gray_u8(2, 48, 64, vec![9u8; 2 * 48 * 64]);

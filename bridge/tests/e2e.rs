@@ -449,18 +449,25 @@ async fn a_hundred_observers_all_receive_the_stream() {
 async fn the_rigs_controller_model_comes_with_welcome() {
     let mut model = scr_core::actuator::ActuatorModel::ideal(4, 0.02);
     model.source = "the lab's controller".into();
-    let with = lab_config(Box::new(TwinRig::new(0).unwrap()), |cfg| cfg.actuator = Some(model.clone())).await;
+    let speeds: std::collections::BTreeMap<String, f64> = [("von".to_string(), 0.942), ("mlp".to_string(), 1.009)].into();
+    let with = lab_config(Box::new(TwinRig::new(0).unwrap()), |cfg| {
+        cfg.actuator = Some(model.clone());
+        cfg.model_speeds = speeds.clone();
+    })
+    .await;
     let mut c = ws(with.bridge.addr, TOKEN).await;
     send(&mut c, json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"})).await;
     let w = expect(&mut c, "welcome", 5).await;
     assert_eq!(w["actuator"]["source"], "the lab's controller");
     let back: scr_core::actuator::ActuatorModel = serde_json::from_value(w["actuator"].clone()).unwrap();
     assert_eq!(back, model);
+    assert_eq!(w["model_speeds"], json!({"mlp": 1.009, "von": 0.942}));
     with.bridge.shutdown().await;
-    // Without one, `welcome` has no `actuator` at all.
+    // Without them, `welcome` has no `actuator` and no `model_speeds` at all.
     let lab = lab().await;
     let mut c = ws(lab.bridge.addr, TOKEN).await;
     send(&mut c, json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"})).await;
-    assert!(expect(&mut c, "welcome", 5).await.get("actuator").is_none());
+    let w = expect(&mut c, "welcome", 5).await;
+    assert!(w.get("actuator").is_none() && w.get("model_speeds").is_none(), "{w}");
     lab.bridge.shutdown().await;
 }

@@ -189,6 +189,18 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
     let mut settings = ControlSettings::preset(&args.preset)
         .with_context(|| format!("--preset {} (presets: {})", args.preset, CONTROL_PRESETS.join(", ")))?;
     settings.optimiser.seed = args.seed;
+    // The speeds file is read before the targets: a run with both wrong names the cheaper
+    // mistake first (the targets may be many images).
+    let speed = match &args.model_speeds {
+        Some(path) => {
+            let speeds = crate::fit_speed::read_speeds(path)?;
+            let name = crate::design::model_name(&args.model);
+            let r = speeds.speed(&name).with_context(|| format!("--model-speeds {} has no fit for model `{name}`", path.display()))?;
+            println!("planning with {name} at {r:.3} of its learned speed ({})", path.display());
+            Some(r)
+        }
+        None => None,
+    };
     let targets = TargetImages::read(&args, cfg.channels * cfg.resolution * cfg.resolution)?;
     if !(args.max_step_change.is_finite() && args.max_step_change >= 0.0) {
         bail!(
@@ -197,14 +209,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         );
     }
     let request = targets.request(&model, settings, &args)?;
-    let mut dynamics = FlatDynamics::<f32>::from_model(&model)?;
-    if let Some(path) = &args.model_speeds {
-        let speeds = crate::fit_speed::read_speeds(path)?;
-        let name = crate::design::model_name(&args.model);
-        let r = speeds.speed(&name).with_context(|| format!("--model-speeds {} has no fit for model `{name}`", path.display()))?;
-        println!("planning with {name} at {r:.3} of its learned speed ({})", speeds.recording);
-        dynamics = dynamics.time_scaled(r);
-    }
+    let dynamics = FlatDynamics::<f32>::from_model(&model)?.time_scaled(speed.unwrap_or(1.0));
     let start = std::time::Instant::now();
     let plan = optimise(&dynamics, &request)?;
     let json = serde_json::to_vec_pretty(&plan).context("cannot serialise the plan")?;

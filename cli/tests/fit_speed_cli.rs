@@ -50,6 +50,11 @@ fn a_model_fits_its_own_speed_on_the_motions_it_was_trained_for_and_plans_with_i
     fails(&plan(&p("other.json")), "no fit for model `mlp`");
     std::fs::write(p("v2.json"), wrong.replace("\"version\": 1", "\"version\": 2")).unwrap();
     fails(&plan(&p("v2.json")), "version 2");
+    // The speeds file is read before the targets: with both wrong, the speeds are named.
+    fails(
+        &scr(&["plan", "--model", &mlp, "--targets", "/no/such/targets.npz", "--preset", "setpoint_normal", "--out", s(&p("plan.json")), "--model-speeds", s(&p("v2.json"))]),
+        "version 2",
+    );
     fails(
         &scr(&["evaluate", "control", "--models", &mlp, "--out", s(&p("eval")), "--model-speeds", s(&p("v2.json"))]),
         "version 2",

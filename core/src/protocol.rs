@@ -25,6 +25,13 @@
 //! {"v":1,"type":"telemetry","t":1.24,"step":62,"commanded":[0.1,0.2,0.0,0.1],"measured":[0.09,0.19,0.0,0.1]}
 //! ```
 //!
+//! A bridge started with the rig's controller model (`--actuator`) and each model's speed
+//! against the rig (`--model-speeds`) says so in `welcome` (the actuator shortened here):
+//!
+//! ```json
+//! {"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.05,"max_steps":30000,"dt":0.02},"actuator":{"version":1,"dt":0.02,"channels":["..."]},"model_speeds":{"koopman_abcd":0.968,"von":0.942}}
+//! ```
+//!
 //! A message is refused (with a stable `code`, the connection kept) when it is not JSON,
 //! repeats a key, names a field its type does not have, or lacks `"v": 1`; a message over
 //! [`MAX_MESSAGE_BYTES`] is refused as `too_large` and the connection closed. Only the
@@ -289,6 +296,11 @@ pub enum ServerMessage {
         /// the largest part of any message, and most bridges have none.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         actuator: Option<Box<crate::actuator::ActuatorModel>>,
+        /// Each model's speed against this rig, by model name (`scr-bridge --model-speeds
+        /// speeds.json`, fitted by `scr fit-speed` on the rig's recordings): clients that
+        /// plan through the controller plan the model at this speed. Empty: none given.
+        #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+        model_speeds: std::collections::BTreeMap<String, f64>,
     },
     /// The rig changed state.
     RigStatus {

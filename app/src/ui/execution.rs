@@ -272,7 +272,8 @@ fn start_loop(sh: &Shared, p: &crate::planner::PlanOutcome, id: &str) -> Result<
     let bytes = sh.live.bytes.with_value(|b| b.get(&p.plan.model).cloned()).ok_or_else(|| format!("model `{}` is not loaded", p.plan.model))?;
     let model = scr_core::model::file::load_model(&bytes, &burn::prelude::Device::flex()).map_err(|e| e.to_string())?;
     let aim = p.latent_rest.as_ref().map(|rest| (p.latent_targets.as_slice(), rest));
-    let mut lp = PageLoop::new(model, &p.plan, id, &p.rest_image, &limits, scr_core::control::mpc::TrackerConfig::default(), aim)?;
+    let speed = p.inputs.as_ref().map_or(1.0, |job| job.speed);
+    let mut lp = PageLoop::new(model, speed, &p.plan, id, &p.rest_image, &limits, scr_core::control::mpc::TrackerConfig::default(), aim)?;
     // A plan made through the controller model is tracked through it too.
     if let Some(a) = p.inputs.as_ref().and_then(|job| job.actuator.clone()) {
         lp.through_actuator(a)?;

@@ -168,6 +168,10 @@ pub fn section(sh: Shared) -> impl IntoView {
                         on:change=move |ev| through.set(event_target_checked(&ev)) />" plan through it"</label>
                 <span id="plan-actuator-status">{move || actuator_status(actuator.get().as_ref(), session.with(|s| s.actuator.clone()).as_ref(), through.get())}</span>
                 <button disabled=move || actuator.with(|a| a.is_none()) on:click=move |_| actuator.set(None)>"clear"</button>
+                <span id="plan-speed-status">{move || {
+                    let on = through.get() && (actuator.with(Option::is_some) || session.with(|s| s.actuator.is_some()));
+                    session.with(|s| speed_status(&s.model_speeds, &plan_model.get(), on))
+                }}</span>
             </div>
             {target_list(sh)}
             <p class="legend">{move || if design.with(|d| d.items.is_empty()) { "No targets yet: save states in the simulator or drawings, then \"use as target\"." } else if dynamic() { "Dynamic: rest → targets in order → rest; times (s) are optional (default: evenly spaced)." } else { "Setpoints: each target is held, then the robot returns to rest (setpoint_normal and setpoint_extrapolated plan alike: they name the paper's two target sets, inside and outside the training pressures)." }}</p>
@@ -183,8 +187,9 @@ pub fn section(sh: Shared) -> impl IntoView {
     }
 }
 
-/// What a plan takes from the session: the rig's limits and its controller model.
-pub type RigInputs = (Option<scr_core::protocol::Limits>, Option<scr_core::actuator::ActuatorModel>);
+/// What a plan takes from the session: the rig's limits, its controller model and each
+/// model's speed against it.
+pub type RigInputs = (Option<scr_core::protocol::Limits>, Option<scr_core::actuator::ActuatorModel>, std::collections::BTreeMap<String, f64>);
 
 /// The job the page's inputs ask for now: the design on the chosen model, within the
 /// connected rig's limits (without a connection the bridge's defaults), through the user's or
@@ -200,6 +205,7 @@ pub fn current_job(sh: &Shared) -> Result<crate::planner::PlanJob, String> {
     let user = sh.planning.actuator.get_untracked();
     let rig = sh.run.session.with_untracked(|s| s.actuator.clone());
     job.actuator = chosen_actuator(user.as_ref(), rig.as_ref(), sh.planning.through_actuator.get_untracked()).cloned();
+    job.speed = sh.run.session.with_untracked(|s| chosen_speed(&s.model_speeds, &job.model, job.actuator.is_some()));
     Ok(job)
 }
 
@@ -343,7 +349,7 @@ fn plan_result(sh: Shared) -> impl IntoView {
     let (plan, session) = (sh.planning.plan, sh.run.session);
     let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
     let max_pressure = move || session.with(|s| s.limits.as_ref().map(|l| l.max_pressure.iter().copied().fold(f64::MAX, f64::min)));
-    let rig = Memo::new(move |_| session.with(|s| (s.limits.clone(), s.actuator.clone())));
+    let rig = Memo::new(move |_| session.with(|s| (s.limits.clone(), s.actuator.clone(), s.model_speeds.clone())));
     let stale = Memo::new(move |_| plan_is_stale(&sh, rig));
     view! {
         <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
@@ -382,6 +388,26 @@ pub fn chosen_actuator<'a>(
     if through { user.or(rig) } else { None }
 }
 
+/// The speed a plan runs `model` at: the rig's fitted speed for it (`scr-bridge
+/// --model-speeds`) when the plan goes through a controller model, else the model's own (1).
+/// Only through the controller: such a plan is timed to the model's speed and gains from it
+/// (the upswing 0.37 -> 0.14 of the plain plan for the VON, docs/planning.md), while a plain
+/// plan hardly changes with it (0.84-1.20) and unticking "plan through it" asks for the
+/// paper's planning.
+pub fn chosen_speed(rig_speeds: &std::collections::BTreeMap<String, f64>, model: &str, through_actuator: bool) -> f64 {
+    if through_actuator { rig_speeds.get(model).copied().unwrap_or(1.0) } else { 1.0 }
+}
+
+/// What [`chosen_speed`] chose, in words (empty at the model's own speed with nothing to say).
+pub fn speed_status(rig_speeds: &std::collections::BTreeMap<String, f64>, model: &str, through_actuator: bool) -> String {
+    match (rig_speeds.get(model), through_actuator) {
+        (Some(r), true) => format!("{model} at {r:.3} of its learned speed (the rig's fitted speeds)"),
+        (Some(r), false) => format!("{model} at its learned speed (the rig's fit, {r:.3}, is for plans through the controller)"),
+        (None, _) if !rig_speeds.is_empty() => format!("{model} at its learned speed (the rig's speeds have no fit for it)"),
+        (None, _) => String::new(),
+    }
+}
+
 /// What [`chosen_actuator`] chose, in words.
 pub fn actuator_status(user: Option<&scr_core::actuator::ActuatorModel>, rig: Option<&scr_core::actuator::ActuatorModel>, through: bool) -> String {
     let name = |a: &scr_core::actuator::ActuatorModel| if a.source.is_empty() { "a controller model".to_string() } else { a.source.clone() };
@@ -401,7 +427,20 @@ fn target_figures(n: usize) -> impl IntoView {
 
 #[cfg(test)]
 mod tests {
-    use super::{actuator_status, chosen_actuator, pressure_series, progress_label};
+    use super::{actuator_status, chosen_actuator, chosen_speed, pressure_series, progress_label, speed_status};
+
+    #[test]
+    fn the_rigs_speed_is_used_only_through_the_controller() {
+        let speeds: std::collections::BTreeMap<String, f64> = [("von".to_string(), 0.942)].into();
+        assert_eq!(chosen_speed(&speeds, "von", true), 0.942);
+        assert_eq!(chosen_speed(&speeds, "von", false), 1.0, "unticked: the paper's planning");
+        assert_eq!(chosen_speed(&speeds, "mlp", true), 1.0, "no fit for the model");
+        assert_eq!(chosen_speed(&Default::default(), "von", true), 1.0, "a bridge without speeds");
+        assert_eq!(speed_status(&speeds, "von", true), "von at 0.942 of its learned speed (the rig's fitted speeds)");
+        assert!(speed_status(&speeds, "von", false).contains("for plans through the controller"));
+        assert!(speed_status(&speeds, "mlp", true).contains("no fit for it"));
+        assert_eq!(speed_status(&Default::default(), "von", true), "");
+    }
 
     #[test]
     fn the_progress_says_when_the_preview_is_decoding() {

@@ -32,14 +32,8 @@ done
 # 2. The evaluation through it.
 "$scr" evaluate control --models static/models --twin-config "$ideal" --actuator "$out/ideal.json" \
   --model-speeds report/speed/twin.json --out "$out/ideal_aware"
-# 3. Mean image MSE per (kind, model) of the CSVs given, and each against the first.
-compare() {
-  awk -F, 'FNR == 1 { f++ } FNR > 1 && $4 == "ok" { k = $2 "," $1; s[f, k] += $5; n[f, k]++; keys[k] = 1 }
-    END { for (k in keys) { split(k, a, ","); line = sprintf("%-22s %-13s", a[1], a[2]);
-            for (i = 1; i <= f; i++) line = line sprintf(" %10.3e", s[i, k] / n[i, k]);
-            for (i = 2; i <= f; i++) line = line sprintf(" %6.2f", s[i, k] / n[i, k] / (s[1, k] / n[1, k]));
-            print line } }' "$@" | sort
-}
+# 3. The comparison (`compare`, bench/tables.sh).
+source bench/tables.sh
 {
   echo "== image MSE: plain (default twin) / through its controller with the speeds / through an ideal controller with the speeds; each against plain"
   compare report/actuator/twin_plain/control.csv report/speed/twin_aware/control.csv "$out/ideal_aware/control.csv"

@@ -56,13 +56,7 @@ for twin in twin slow_controller; do
   "$scr" evaluate control --models static/models --out "$out/${twin}_aware" "${cfg[@]}" --actuator "$actuator" --model-speeds "$out/$twin.json"
   "$scr" evaluate control --models static/models --out "$out/${twin}_plain" "${cfg[@]}" --model-speeds "$out/$twin.json"
 done
-compare() {  # mean image MSE per (kind, model) of the CSVs given, and each against the first
-  awk -F, 'FNR == 1 { f++ } FNR > 1 && $4 == "ok" { k = $2 "," $1; s[f, k] += $5; n[f, k]++; keys[k] = 1 }
-    END { for (k in keys) { split(k, a, ","); line = sprintf("%-22s %-13s", a[1], a[2]);
-            for (i = 1; i <= f; i++) line = line sprintf(" %10.3e", s[i, k] / n[i, k]);
-            for (i = 2; i <= f; i++) line = line sprintf(" %6.2f", s[i, k] / n[i, k] / (s[1, k] / n[1, k]));
-            print line } }' "$@" | sort
-}
+source bench/tables.sh  # compare
 for twin in twin slow_controller; do
   {
     echo "== $twin: image MSE, plain / through the controller / through the controller with the fitted speeds / plain with them; each against plain"

@@ -16,3 +16,13 @@ type_header() {
   echo "| twin | model |$(printf ' %s |' "$@")"
   echo "|---|---|$(printf -- '---|%.0s' "$@")"
 }
+
+# compare CSV...: one line per (type, model) of the CSVs given: each file's mean image MSE,
+# then each against the first.
+compare() {
+  awk -F, 'FNR == 1 { f++ } FNR > 1 && $4 == "ok" { k = $2 "," $1; s[f, k] += $5; n[f, k]++; keys[k] = 1 }
+    END { for (k in keys) { split(k, a, ","); line = sprintf("%-22s %-13s", a[1], a[2]);
+            for (i = 1; i <= f; i++) line = line sprintf(" %10.3e", s[i, k] / n[i, k]);
+            for (i = 2; i <= f; i++) line = line sprintf(" %6.2f", s[i, k] / n[i, k] / (s[1, k] / n[1, k]));
+            print line } }' "$@" | sort
+}

@@ -25,11 +25,12 @@
 //! {"v":1,"type":"telemetry","t":1.24,"step":62,"commanded":[0.1,0.2,0.0,0.1],"measured":[0.09,0.19,0.0,0.1]}
 //! ```
 //!
-//! A bridge started with the rig's controller model (`--actuator`) and each model's speed
-//! against the rig (`--model-speeds`) says so in `welcome` (the actuator shortened here):
+//! A bridge started with each model's speed against the rig (`--model-speeds`) sends them in
+//! `welcome`; one started with the rig's controller model (`--actuator`) sends it there too,
+//! as `"actuator"`, the `actuator.json` that `scr identify-actuator` writes:
 //!
 //! ```json
-//! {"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.05,"max_steps":30000,"dt":0.02},"actuator":{"version":1,"dt":0.02,"channels":["..."]},"model_speeds":{"koopman_abcd":0.968,"von":0.942}}
+//! {"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.05,"max_steps":30000,"dt":0.02},"model_speeds":{"koopman_abcd":0.968,"von":0.942}}
 //! ```
 //!
 //! A message is refused (with a stable `code`, the connection kept) when it is not JSON,
@@ -501,7 +502,7 @@ mod tests {
             .filter_map(|l| l.trim_start().strip_prefix("//! "))
             .filter(|l| l.starts_with("{\"v\""))
             .collect();
-        assert_eq!(examples.len(), 18);
+        assert_eq!(examples.len(), 19);
         for ex in &examples[..9] {
             let msg = decode_client(ex).unwrap_or_else(|e| panic!("{ex}: {e}"));
             assert_eq!(decode_client(&encode_client(&msg)).unwrap(), msg);

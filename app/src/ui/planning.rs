@@ -375,7 +375,7 @@ fn plan_result(sh: Shared) -> impl IntoView {
 }
 
 /// What the page says of a plan made from other inputs than today's.
-pub const STALE: &str = "out of date: the targets, model, preset, duration, rig limits or controller model changed since this plan was made; plan again to execute";
+pub const STALE: &str = "out of date: the targets, model, preset, duration, rig limits, controller model or model speeds changed since this plan was made; plan again to execute";
 
 /// The controller model plans go through: the user's file, else the rig's (from the
 /// bridge's `welcome`), else none; none as well where the user unticked "plan through it"

@@ -40,8 +40,9 @@ pub struct LoopStats {
     /// The input gain of the robot against the model the re-plans use now (1: the model as
     /// learned; `TrackerConfig::input_gains`).
     pub input_gain: f64,
-    /// The speed of the robot against the model the re-plans use now (1: the model as
-    /// learned; `TrackerConfig::time_scales`).
+    /// The speed of the robot against the model as learned, as the re-plans use it now: the
+    /// plan's speed (the rig's fit, `PlanJob::speed`) times the observers' choice
+    /// (`TrackerConfig::time_scales`).
     pub time_scale: f64,
     /// The controller model the re-plans go through (its `source`), where the plan was made
     /// through one: the page says so, as the loop then optimises commands, not pressures.
@@ -78,6 +79,8 @@ impl LoopStats {
 /// The closed loop of one running plan.
 pub struct PageLoop {
     model: LatentModel,
+    /// The plan's speed of the model (the tracker's speeds are relative to it).
+    speed: f64,
     tracker: Tracker,
     plan_id: String,
     /// When each unanswered amendment was sent (the bridge answers them in order).
@@ -121,9 +124,9 @@ impl PageLoop {
         // takes them early enough.
         let _ = tracker.clone().replan();
         tracker.start_ahead(2);
-        let (lead, input_gain, time_scale) = (tracker.lead(), tracker.input_gain(), tracker.time_scale());
+        let (lead, input_gain, time_scale) = (tracker.lead(), tracker.input_gain(), speed * tracker.time_scale());
         let stats = LoopStats { lead, input_gain, time_scale, ..LoopStats::default() };
-        Ok(Self { model, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats })
+        Ok(Self { model, speed, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats })
     }
 
     /// Re-plans through the rig's pressure controller (the `actuator.json` the plan was made
@@ -152,7 +155,7 @@ impl PageLoop {
         self.tracker.observe(k, &y).map_err(|e| e.to_string())?;
         self.stats.disturbance = self.tracker.disturbance().iter().map(|d| d * d).sum::<f32>().sqrt();
         self.stats.input_gain = self.tracker.input_gain();
-        self.stats.time_scale = self.tracker.time_scale();
+        self.stats.time_scale = self.speed * self.tracker.time_scale();
         if !self.tracker.due(k) {
             return Ok(None);
         }
@@ -435,5 +438,23 @@ mod tests {
         assert_eq!(super::advice(true, Some(true)), None);
         assert_eq!(super::advice(false, Some(false)), None);
         assert_eq!(super::advice(true, None), None);
+    }
+
+    #[test]
+    fn the_loop_says_the_robots_speed_against_the_model_as_learned() {
+        let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 2, &Device::flex()).unwrap();
+        let rest_image = vec![0.1f32; 1024];
+        let plan = hold_plan(&model, &rest_image, 40);
+        let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
+        let own = PageLoop::new(model.clone(), 1.0, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
+        let mut slow = PageLoop::new(model, 0.9, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
+        assert!((slow.stats.time_scale - 0.9 * own.stats.time_scale).abs() < 1e-12, "{} {}", slow.stats.time_scale, own.stats.time_scale);
+        // After frames, the observers' choice is one of the candidates, times the plan's 0.9.
+        let now = || 0.0;
+        for step in 0..40 {
+            slow.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap();
+        }
+        let r = slow.stats.time_scale / 0.9;
+        assert!(TrackerConfig::default().time_scales.iter().any(|c| (c - r).abs() < 1e-9), "{r}");
     }
 }

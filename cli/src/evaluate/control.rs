@@ -67,8 +67,8 @@ pub struct LoopStats {
     /// The input gain the tracker re-planned with at the end (`input_gains`; 1: the model's).
     #[serde(default = "one")]
     pub input_gain: f64,
-    /// The robot's speed against the model the tracker re-planned with at the end
-    /// (`time_scales`; 1: the model's).
+    /// The robot's speed against the model as learned, as the tracker re-planned at the end:
+    /// the plan's speed (`--model-speeds`) times the observers' choice (`time_scales`).
     #[serde(default = "one")]
     pub time_scale: f64,
 }
@@ -404,7 +404,9 @@ pub fn execute(
     let n = ctl.replan_ms.len();
     let mean = ctl.replan_ms.iter().sum::<f64>() / n.max(1) as f64;
     let max = ctl.replan_ms.iter().copied().fold(0.0, f64::max);
-    let (input_gain, time_scale) = (ctl.tracker.input_gain(), ctl.tracker.time_scale());
+    // The tracker's speeds are relative to the model it was given, which runs at the plan's.
+    let time_scale = ctl.tracker.time_scale() * f64::from(planned.dynamics.time_scale);
+    let input_gain = ctl.tracker.input_gain();
     Ok((run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max), input_gain, time_scale })))
 }
 

@@ -209,9 +209,20 @@ impl BridgeRig {
         let deadline = Instant::now() + Duration::from_secs(5);
         loop {
             match next(&mut ws, deadline)? {
-                ServerMessage::Welcome { role, rig, limits, .. } => {
+                ServerMessage::Welcome { role, rig, limits, actuator, model_speeds } => {
                     if role != Role::Control {
                         bail!("the bridge at {host} made us an observer: another client is in control");
+                    }
+                    // The page plans through what the bridge offers; this command only
+                    // through what its flags name, so a run is reproducible from its
+                    // command line. Said, so the two are not compared unawares.
+                    if actuator.is_some() || !model_speeds.is_empty() {
+                        tracing::warn!(
+                            "the bridge at {host} offers {}{}{}; this run plans through what --actuator and --model-speeds name",
+                            if actuator.is_some() { "a controller model" } else { "" },
+                            if actuator.is_some() && !model_speeds.is_empty() { " and " } else { "" },
+                            if model_speeds.is_empty() { "" } else { "model speeds" },
+                        );
                     }
                     return Ok(Self {
                         url: url.to_owned(),

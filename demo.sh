@@ -19,7 +19,8 @@ controller=(--actuator data/twin_actuator.json)
 # plans' runs, bench/speed_study.sh): plans through the controller run each model at it (the
 # VON's upswing 0.37 -> 0.14 of the plain plan). Fitted for these models on the default twin:
 # left out for another rig or variant as the controller model is (and for the user's own
-# --model-speeds); refit them after retraining the models.
+# --model-speeds); each fit names its model file, so after retraining the bridge drops the
+# stale ones with a warning (refit them: bench/speed_study.sh).
 speeds=()
 [ -f report/speed/twin.json ] && speeds=(--model-speeds report/speed/twin.json)
 for a in "$@"; do

@@ -138,6 +138,24 @@ pub fn parse_origin(value: &str) -> Result<String, String> {
     Ok(v.to_ascii_lowercase())
 }
 
+/// The speeds of `file` (`--model-speeds`) that fit the models this bridge serves: a fit made
+/// for another file than `models_dir/<name>.scrmodel` (the model retrained since) is left out
+/// and its reason returned, so the page never plans a retrained model at an old model's speed;
+/// a model the bridge does not serve keeps its fit (the page may load it from a file).
+pub fn served_speeds(file: &scr_core::train::speed::ModelSpeeds, models_dir: &std::path::Path) -> (std::collections::BTreeMap<String, f64>, Vec<String>) {
+    let (mut kept, mut stale) = (std::collections::BTreeMap::new(), Vec::new());
+    for (name, fit) in &file.models {
+        let served = std::fs::read(models_dir.join(format!("{name}.scrmodel")));
+        match served.map(|bytes| file.speed_of_file(name, &scr_core::train::speed::model_digest(&bytes))) {
+            Ok(Err(why)) => stale.push(why),
+            _ => {
+                kept.insert(name.clone(), fit.speed);
+            }
+        }
+    }
+    (kept, stale)
+}
+
 /// A fresh random access token (128 bits, hex).
 pub fn new_token() -> String {
     use rand::{Rng, SeedableRng};
@@ -148,6 +166,30 @@ pub fn new_token() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn speeds_fitted_for_another_model_file_are_left_out() {
+        use scr_core::train::speed::{ModelSpeeds, SPEEDS_VERSION, SpeedFit, model_digest};
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("von.scrmodel"), b"the weights fitted").unwrap();
+        std::fs::write(dir.path().join("mlp.scrmodel"), b"retrained weights").unwrap();
+        let fit = |speed: f64, model: Option<String>| SpeedFit { speed, table: vec![], windows: 1, horizon: 50, model };
+        let file = ModelSpeeds {
+            version: SPEEDS_VERSION,
+            recording: "runs".into(),
+            models: [
+                ("von".to_string(), fit(0.942, Some(model_digest(b"the weights fitted")))),
+                ("mlp".to_string(), fit(1.009, Some(model_digest(b"the weights before")))),
+                ("koopman".to_string(), fit(0.96, None)),
+                ("oscillator".to_string(), fit(0.954, Some(model_digest(b"not served here")))),
+            ]
+            .into(),
+        };
+        let (kept, stale) = served_speeds(&file, dir.path());
+        assert_eq!(kept, [("koopman".to_string(), 0.96), ("oscillator".to_string(), 0.954), ("von".to_string(), 0.942)].into());
+        assert_eq!(stale.len(), 1);
+        assert!(stale[0].contains("`mlp`") && stale[0].contains("fit it again"), "{}", stale[0]);
+    }
 
     #[test]
     fn origins_are_scheme_host_and_port_only() {

@@ -287,7 +287,11 @@ fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
     if let Some(path) = &args.model_speeds {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the model speeds {}", path.display()))?;
         let speeds = scr_core::train::speed::ModelSpeeds::from_json(&text).with_context(|| format!("--model-speeds {}", path.display()))?;
-        config.model_speeds = speeds.models.iter().map(|(name, fit)| (name.clone(), fit.speed)).collect();
+        let (kept, stale) = scr_bridge::config::served_speeds(&speeds, &args.static_dir.join("models"));
+        for why in stale {
+            tracing::warn!("--model-speeds {}: {why}; left out", path.display());
+        }
+        config.model_speeds = kept;
     }
     config.heartbeat_timeout = Duration::from_millis(args.heartbeat_timeout_ms);
     if let Some(n) = open_file_limit() {

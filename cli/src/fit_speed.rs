@@ -61,13 +61,21 @@ pub fn read_speeds(path: &Path) -> anyhow::Result<ModelSpeeds> {
     ModelSpeeds::from_json(&text).with_context(|| format!("--model-speeds {}", path.display()))
 }
 
-/// The speed model `name` plans with: the file's fit, else (with a warning) its learned speed.
-pub fn speed_of(speeds: Option<&ModelSpeeds>, name: &str) -> f64 {
+/// The speed model `name` (its file's digest `digest`) plans with: the file's fit, else (with a
+/// warning: no fit, or a fit for another model file) its learned speed.
+pub fn speed_of(speeds: Option<&ModelSpeeds>, name: &str, digest: &str) -> f64 {
     let Some(s) = speeds else { return 1.0 };
-    s.speed(name).unwrap_or_else(|| {
-        tracing::warn!("the speeds file has no fit for model `{name}`: it plans at its learned speed (1.0)");
-        1.0
-    })
+    match s.speed_of_file(name, digest) {
+        Ok(Some(r)) => r,
+        Ok(None) => {
+            tracing::warn!("the speeds file has no fit for model `{name}`: it plans at its learned speed (1.0)");
+            1.0
+        }
+        Err(why) => {
+            tracing::warn!("{why}; it plans at its learned speed (1.0)");
+            1.0
+        }
+    }
 }
 
 /// Runs the command.
@@ -92,7 +100,8 @@ pub fn run(args: FitSpeedArgs) -> anyhow::Result<()> {
         }
         let parts: Vec<(&Dataset, std::ops::Range<usize>)> = sets.iter().map(|d| (d, 0..d.len)).collect();
         bar.set_message(m.name.clone());
-        let fit = fit_speed_on(model, &parts, &settings, &mut |_| bar.inc(1)).with_context(|| format!("speed fit of {}", m.name))?;
+        let mut fit = fit_speed_on(model, &parts, &settings, &mut |_| bar.inc(1)).with_context(|| format!("speed fit of {}", m.name))?;
+        fit.model = Some(m.digest.clone());
         tracing::info!("{}: speed {:.3}", m.name, fit.speed);
         file.models.insert(m.name.clone(), fit);
     }

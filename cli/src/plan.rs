@@ -195,7 +195,11 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         Some(path) => {
             let speeds = crate::fit_speed::read_speeds(path)?;
             let name = crate::design::model_name(&args.model);
-            let r = speeds.speed(&name).with_context(|| format!("--model-speeds {} has no fit for model `{name}`", path.display()))?;
+            let digest = scr_core::train::speed::model_digest(&fsio::read(&args.model)?);
+            let r = speeds
+                .speed_of_file(&name, &digest)
+                .map_err(|why| anyhow::anyhow!("--model-speeds {}: {why}", path.display()))?
+                .with_context(|| format!("--model-speeds {} has no fit for model `{name}`", path.display()))?;
             println!("planning with {name} at {r:.3} of its learned speed ({})", path.display());
             Some(r)
         }

@@ -90,7 +90,7 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
         None => Box::new(TwinRig::new(common.twin()?, common.seed)),
     };
     let rest = common.rest_image()?;
-    let speed = crate::fit_speed::speed_of(common.model_speeds()?.as_ref(), &named.name);
+    let speed = crate::fit_speed::speed_of(common.model_speeds()?.as_ref(), &named.name, &named.digest);
     println!(
         "{} on {}, {} trajectories of {}, {}",
         named.name,

@@ -32,6 +32,9 @@ fn a_model_fits_its_own_speed_on_the_motions_it_was_trained_for_and_plans_with_i
     // The MLP was trained on this kind of excitation (another seed): it runs at its own speed.
     assert!((speed - 1.0).abs() < 0.06, "{fit}");
     assert_eq!(fit["table"].as_array().unwrap().len(), 5, "{fit}");
+    // The fit names the model file it was made for (length and CRC-32, as the evaluation pins).
+    let bytes = std::fs::read(&mlp).unwrap();
+    assert_eq!(fit["model"], format!("{} bytes, crc32 {:08x}", bytes.len(), crc32fast::hash(&bytes)));
     assert!(p("speeds.png").is_file() && p("speeds.svg").is_file());
 
     // scr plan reads it.
@@ -50,6 +53,10 @@ fn a_model_fits_its_own_speed_on_the_motions_it_was_trained_for_and_plans_with_i
     fails(&plan(&p("other.json")), "no fit for model `mlp`");
     std::fs::write(p("v2.json"), wrong.replace("\"version\": 1", "\"version\": 2")).unwrap();
     fails(&plan(&p("v2.json")), "version 2");
+    // A fit made for another file of the model (retrained since) is refused, with both named.
+    let fitted = fit["model"].as_str().unwrap();
+    std::fs::write(p("stale.json"), wrong.replace(fitted, "12 bytes, crc32 0badf00d")).unwrap();
+    fails(&plan(&p("stale.json")), "fitted for another model file (12 bytes, crc32 0badf00d");
     // The speeds file is read before the targets: with both wrong, the speeds are named.
     fails(
         &scr(&["plan", "--model", &mlp, "--targets", "/no/such/targets.npz", "--preset", "setpoint_normal", "--out", s(&p("plan.json")), "--model-speeds", s(&p("v2.json"))]),

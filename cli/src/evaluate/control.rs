@@ -174,7 +174,7 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
         None => "no actuator model".into(),
     };
     // Each model's speed, looked up (and a missing one warned about) once.
-    let model_speed: Vec<f64> = models.iter().map(|m| crate::fit_speed::speed_of(speeds.as_ref(), &m.name)).collect();
+    let model_speed: Vec<f64> = models.iter().map(|m| crate::fit_speed::speed_of(speeds.as_ref(), &m.name, &m.digest)).collect();
     if speeds.is_some() {
         let each: Vec<String> = models.iter().zip(&model_speed).map(|(m, r)| format!("{} {r:.4}", m.name)).collect();
         pinned.push_str(&format!("; model speeds {}", each.join(", ")));

@@ -76,6 +76,18 @@ pub struct SpeedFit {
     pub windows: usize,
     /// Steps per window.
     pub horizon: usize,
+    /// The digest of the model file fitted ([`model_digest`]): a speed is a property of
+    /// those weights, so a retrained model's file does not match. `None` in files written
+    /// before it was recorded (then nothing is checked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+}
+
+/// The digest of a model file's bytes, as `scr evaluate` pins it in its cells (length and
+/// CRC-32: enough to tell a retrained or another model from the one fitted, not a security
+/// check).
+pub fn model_digest(bytes: &[u8]) -> String {
+    format!("{} bytes, crc32 {:08x}", bytes.len(), crc32fast::hash(bytes))
 }
 
 impl SpeedFit {
@@ -124,6 +136,19 @@ impl ModelSpeeds {
     /// The speed of model `name`, if the file has it.
     pub fn speed(&self, name: &str) -> Option<f64> {
         self.models.get(name).map(|f| f.speed)
+    }
+
+    /// The speed of model `name` whose file has `digest` ([`model_digest`]): `Ok(None)` where
+    /// the file has no fit for it, an error saying both digests where the fit was made for
+    /// another model file (retrained since: fit again). A fit without a digest is taken.
+    pub fn speed_of_file(&self, name: &str, digest: &str) -> Result<Option<f64>, String> {
+        let Some(fit) = self.models.get(name) else { return Ok(None) };
+        match &fit.model {
+            Some(fitted) if fitted != digest => Err(format!(
+                "the speed of `{name}` was fitted for another model file ({fitted}; this one: {digest}): fit it again with scr fit-speed"
+            )),
+            _ => Ok(Some(fit.speed)),
+        }
     }
 }
 
@@ -181,7 +206,7 @@ pub fn fit_speed_on(
         table.push((r, mse));
         progress(r);
     }
-    Ok(SpeedFit { speed: refine(&table), table, windows, horizon: h })
+    Ok(SpeedFit { speed: refine(&table), table, windows, horizon: h, model: None })
 }
 
 /// The best candidate of `table` (ties: the one nearest 1), moved to the vertex of the parabola through it and its two
@@ -232,12 +257,21 @@ mod tests {
 
     #[test]
     fn a_speeds_file_round_trips_and_bad_ones_are_named() {
-        let fit = SpeedFit { speed: 0.9, table: vec![(0.9, 1e-3), (1.0, 2e-3)], windows: 3, horizon: 50 };
+        let fit = SpeedFit { speed: 0.9, table: vec![(0.9, 1e-3), (1.0, 2e-3)], windows: 3, horizon: 50, model: Some(model_digest(b"weights")) };
         let file = ModelSpeeds { version: SPEEDS_VERSION, recording: "r.npz".into(), models: [("von".to_string(), fit)].into() };
         let back = ModelSpeeds::from_json(&file.to_json()).unwrap();
         assert_eq!(back, file);
         assert_eq!(back.speed("von"), Some(0.9));
         assert_eq!(back.speed("mlp"), None);
+        // The fit belongs to the file it was made for.
+        assert_eq!(back.speed_of_file("von", &model_digest(b"weights")), Ok(Some(0.9)));
+        assert_eq!(back.speed_of_file("mlp", &model_digest(b"weights")), Ok(None));
+        let e = back.speed_of_file("von", &model_digest(b"retrained")).unwrap_err();
+        assert!(e.contains("7 bytes") && e.contains("9 bytes") && e.contains("fit it again"), "{e}");
+        let mut legacy = back.clone();
+        legacy.models.get_mut("von").unwrap().model = None;
+        assert_eq!(legacy.speed_of_file("von", "anything"), Ok(Some(0.9)), "a file from before digests");
+        assert_eq!(model_digest(b"weights"), format!("7 bytes, crc32 {:08x}", crc32fast::hash(b"weights")));
         let wrong = file.to_json().replace("\"version\": 1", "\"version\": 7");
         assert!(ModelSpeeds::from_json(&wrong).unwrap_err().to_string().contains("version 7"));
         let wrong = file.to_json().replace("\"speed\": 0.9", "\"speed\": -1.0");

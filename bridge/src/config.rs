@@ -146,7 +146,7 @@ pub fn served_speeds(file: &scr_core::train::speed::ModelSpeeds, models_dir: &st
     let (mut kept, mut stale) = (std::collections::BTreeMap::new(), Vec::new());
     for (name, fit) in &file.models {
         let served = std::fs::read(models_dir.join(format!("{name}.scrmodel")));
-        match served.map(|bytes| file.speed_of_file(name, &scr_core::train::speed::model_digest(&bytes))) {
+        match served.map(|bytes| file.speed_of_file(name, &scr_core::model::file::digest(&bytes))) {
             Ok(Err(why)) => stale.push(why),
             _ => {
                 kept.insert(name.clone(), fit.speed);
@@ -169,7 +169,8 @@ mod tests {
 
     #[test]
     fn speeds_fitted_for_another_model_file_are_left_out() {
-        use scr_core::train::speed::{ModelSpeeds, SPEEDS_VERSION, SpeedFit, model_digest};
+        use scr_core::model::file::digest as model_digest;
+        use scr_core::train::speed::{ModelSpeeds, SPEEDS_VERSION, SpeedFit};
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("von.scrmodel"), b"the weights fitted").unwrap();
         std::fs::write(dir.path().join("mlp.scrmodel"), b"retrained weights").unwrap();

@@ -195,7 +195,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         Some(path) => {
             let speeds = crate::fit_speed::read_speeds(path)?;
             let name = crate::design::model_name(&args.model);
-            let digest = scr_core::train::speed::model_digest(&fsio::read(&args.model)?);
+            let digest = scr_core::model::file::digest(&fsio::read(&args.model)?);
             let r = speeds
                 .speed_of_file(&name, &digest)
                 .map_err(|why| anyhow::anyhow!("--model-speeds {}: {why}", path.display()))?

@@ -169,7 +169,8 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <span id="plan-actuator-status">{move || actuator_status(actuator.get().as_ref(), session.with(|s| s.actuator.clone()).as_ref(), through.get())}</span>
                 <button disabled=move || actuator.with(|a| a.is_none()) on:click=move |_| actuator.set(None)>"clear"</button>
                 <span id="plan-speed-status">{move || {
-                    let on = through.get() && (actuator.with(Option::is_some) || session.with(|s| s.actuator.is_some()));
+                    // The plan goes through a controller model exactly when this chooses one.
+                    let on = chosen_actuator(actuator.get().as_ref(), session.with(|s| s.actuator.clone()).as_ref(), through.get()).is_some();
                     session.with(|s| speed_status(&s.model_speeds, &plan_model.get(), on))
                 }}</span>
             </div>

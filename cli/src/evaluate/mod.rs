@@ -245,7 +245,7 @@ pub fn load_models(paths: &[PathBuf]) -> anyhow::Result<Vec<NamedModel>> {
         .map(|path| {
             // Read once: the model and its digest come from the same bytes.
             let bytes = fsio::read(&path);
-            let digest = bytes.as_ref().map_or_else(|e| format!("unreadable: {e:#}"), |b| scr_core::train::speed::model_digest(b));
+            let digest = bytes.as_ref().map_or_else(|e| format!("unreadable: {e:#}"), |b| scr_core::model::file::digest(b));
             let model = bytes
                 .map_err(|e| format!("{e:#}"))
                 .and_then(|b| scr_core::model::file::load_model(&b, &device).map_err(|e| format!("cannot load model {}: {e}", path.display())));

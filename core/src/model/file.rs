@@ -78,6 +78,13 @@ pub fn save_model(model: &LatentModel) -> Result<Vec<u8>, ModelError> {
     Ok(out)
 }
 
+/// The digest of a model file's bytes: its length and CRC-32, as `scr evaluate` pins it in
+/// its cells and `scr fit-speed` in a speeds file. Enough to tell a retrained or another model
+/// from the one a result was made with; not a security check.
+pub fn digest(bytes: &[u8]) -> String {
+    format!("{} bytes, crc32 {:08x}", bytes.len(), crc32fast::hash(bytes))
+}
+
 /// Reads only the config of a model file.
 pub fn read_config(bytes: &[u8]) -> Result<ModelConfig, ModelError> {
     Ok(split(bytes)?.0)

@@ -76,19 +76,13 @@ pub struct SpeedFit {
     pub windows: usize,
     /// Steps per window.
     pub horizon: usize,
-    /// The digest of the model file fitted ([`model_digest`]): a speed is a property of
+    /// The digest of the model file fitted ([`crate::model::file::digest`]): a speed is a property of
     /// those weights, so a retrained model's file does not match. `None` in files written
     /// before it was recorded (then nothing is checked).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
 }
 
-/// The digest of a model file's bytes, as `scr evaluate` pins it in its cells (length and
-/// CRC-32: enough to tell a retrained or another model from the one fitted, not a security
-/// check).
-pub fn model_digest(bytes: &[u8]) -> String {
-    format!("{} bytes, crc32 {:08x}", bytes.len(), crc32fast::hash(bytes))
-}
 
 impl SpeedFit {
     /// The mean image MSE at the model's own speed, if 1 was a candidate.
@@ -133,12 +127,7 @@ impl ModelSpeeds {
         serde_json::to_string_pretty(self).unwrap_or_default()
     }
 
-    /// The speed of model `name`, if the file has it.
-    pub fn speed(&self, name: &str) -> Option<f64> {
-        self.models.get(name).map(|f| f.speed)
-    }
-
-    /// The speed of model `name` whose file has `digest` ([`model_digest`]): `Ok(None)` where
+    /// The speed of model `name` whose file has `digest` ([`crate::model::file::digest`]): `Ok(None)` where
     /// the file has no fit for it, an error saying both digests where the fit was made for
     /// another model file (retrained since: fit again). A fit without a digest is taken.
     pub fn speed_of_file(&self, name: &str, digest: &str) -> Result<Option<f64>, String> {
@@ -237,6 +226,7 @@ fn refine(table: &[(f64, f64)]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::file::digest as model_digest;
 
     #[test]
     fn the_refinement_finds_the_vertex_of_a_parabola() {
@@ -261,8 +251,6 @@ mod tests {
         let file = ModelSpeeds { version: SPEEDS_VERSION, recording: "r.npz".into(), models: [("von".to_string(), fit)].into() };
         let back = ModelSpeeds::from_json(&file.to_json()).unwrap();
         assert_eq!(back, file);
-        assert_eq!(back.speed("von"), Some(0.9));
-        assert_eq!(back.speed("mlp"), None);
         // The fit belongs to the file it was made for.
         assert_eq!(back.speed_of_file("von", &model_digest(b"weights")), Ok(Some(0.9)));
         assert_eq!(back.speed_of_file("mlp", &model_digest(b"weights")), Ok(None));

@@ -12,10 +12,10 @@
 #  2. The VON and Koopman + ABCD plan each through the twin's identified controller
 #     (report/actuator/twin.json) and run it on a scr-bridge twin rig, which records every
 #     run (bridge recordings, the authors' npz layout with commanded pressures): 64 runs, ~4 min.
-#  3. One command sequence (numpy, bench venv): the training recording's first 80 %, then
-#     every run's commands twice in shuffled order, each followed by 1.5 s at rest, then an
-#     unused rest tail so that the fine-tune's first 80 % holds both; replayed on the twin
-#     (`scr record --kind replay`): one continuous recording, no jumps between runs.
+#  3. One command sequence (bench/replay_runs.py, numpy, bench venv): the training recording's
+#     first 80 %, then every run's commands twice in shuffled order, each followed by 1.5 s at
+#     rest, then an unused rest tail so that the fine-tune's first 80 % holds both; replayed on
+#     the twin (`scr record --kind replay`): one continuous recording, no jumps between runs.
 #  4. The long-horizon fine-tune of each shipped model on it (`scr stabilize --preset
 #     long-horizon`; VON ~13 min, Koopman + ABCD ~4 min), checked with `--require-stable`.
 #  5. The control evaluation plain and through the controller, default and slow-controller
@@ -83,34 +83,7 @@ if [ ! -f "$work/runs.done" ]; then
 fi
 # 3. One continuous recording: the training data, then the runs' commands, replayed on the twin.
 if [ ! -f "$work/train.npz" ]; then
-  $py - "$work/recordings" "$work/commands.npz" <<'EOF'
-import glob, sys, numpy as np
-rng = np.random.default_rng(7)
-s = np.load('data/twin_smooth.npz')
-n0 = int(len(s['p1']) * 0.8)
-cmd = [np.stack([s['commanded_p%d' % i][:n0] for i in range(1, 5)], 1)]
-time = [s['trajectory_time'][:n0]]
-files = sorted(glob.glob(sys.argv[1] + '/*.npz')) * 2
-rng.shuffle(files)
-t = time[0][-1]
-for f in files:
-    d = np.load(f)
-    c = np.concatenate([np.stack([d['commanded_p%d' % i] for i in range(1, 5)], 1), np.zeros((75, 4))])
-    cmd.append(c)
-    time.append(t + 0.02 * np.arange(1, len(c) + 1))
-    t = time[-1][-1]
-train = sum(len(c) for c in cmd)
-tail = train // 4 + 10
-cmd.append(np.zeros((tail, 4)))
-time.append(t + 0.02 * np.arange(1, tail + 1))
-C, T = np.concatenate(cmd), np.concatenate(time)
-arrays = {'images': np.zeros((len(C), 32, 32), np.uint8), 'trajectory_time': T}
-for i in range(4):
-    arrays['p%d' % (i + 1)] = C[:, i]
-    arrays['commanded_p%d' % (i + 1)] = C[:, i]
-np.savez(sys.argv[2], **arrays)
-print(f'{len(files)} runs, {len(C)} frames; training part {train}, of which replayed runs {train - n0}')
-EOF
+  $py bench/replay_runs.py data/twin_smooth.npz "$work/commands.npz" "$work/recordings"
   "$scr" record --kind replay --from "$work/commands.npz" --seed 11 --out "$work/train.npz"
 fi
 [ "$data_only" = 1 ] && exit 0

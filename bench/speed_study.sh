@@ -18,13 +18,16 @@
 # Results: report/speed/<twin>.json, <twin>_<aware|plain>/ (evaluation folders; a rerun
 # resumes), <twin>_comparison.txt; work/ is rebuilt (not committed).
 # Usage: bench/speed_study.sh            SCR=dir/scr BRIDGE=dir/scr-bridge: those binaries
+#        MODELS=DIR OUT=DIR bench/speed_study.sh: DIR's models (a VON and a Koopman + ABCD make
+#        the runs), results in OUT, no comparison (bench/on_policy_round2_study.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
 [ -n "${SCR:-}" ] || cargo build --release --locked -p scr-cli -p scr-bridge
 scr="${SCR:-$CARGO_TARGET_DIR/release/scr}"
 bridge="${BRIDGE:-$(dirname "$scr")/scr-bridge}"
-out=report/speed
+models="${MODELS:-static/models}"
+out="${OUT:-report/speed}"
 work="$out/work"
 mkdir -p "$work"
 # 1. Training targets.
@@ -44,18 +47,20 @@ for twin in twin slow_controller; do
       --recordings-dir "$work/$twin/recordings" 2> "$work/$twin.bridge.log" &
     pid=$!
     sleep 1
-    "$scr" evaluate control --models static/models/von.scrmodel static/models/koopman_abcd.scrmodel \
+    "$scr" evaluate control --models "$models/von.scrmodel" "$models/koopman_abcd.scrmodel" \
       --targets "$work/dynamic_fast.json" "$work/dynamic_normal.json" --actuator "$actuator" \
       --out "$work/$twin/runs" --bridge "http://127.0.0.1:$port/?token=study"
     kill $pid; wait $pid 2>/dev/null || true
     touch "$work/$twin.runs.done"
   fi
   # 3. Each model's speed on those runs.
-  [ -f "$out/$twin.json" ] || "$scr" fit-speed --models static/models --recording "$work/$twin/recordings" --out "$out/$twin.json"
+  [ -f "$out/$twin.json" ] || "$scr" fit-speed --models "$models" --recording "$work/$twin/recordings" --out "$out/$twin.json"
   # 4. The evaluation with the speeds, through the controller and plain.
-  "$scr" evaluate control --models static/models --out "$out/${twin}_aware" "${cfg[@]}" --actuator "$actuator" --model-speeds "$out/$twin.json"
-  "$scr" evaluate control --models static/models --out "$out/${twin}_plain" "${cfg[@]}" --model-speeds "$out/$twin.json"
+  "$scr" evaluate control --models "$models" --out "$out/${twin}_aware" "${cfg[@]}" --actuator "$actuator" --model-speeds "$out/$twin.json"
+  "$scr" evaluate control --models "$models" --out "$out/${twin}_plain" "${cfg[@]}" --model-speeds "$out/$twin.json"
 done
+# The comparison is with the shipped models' evaluations (report/actuator/).
+[ "$models" = static/models ] || exit 0
 source bench/tables.sh  # compare
 for twin in twin slow_controller; do
   {

@@ -433,9 +433,13 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
         (c.dead_time_steps, c.time_constant, c.rise_rate, c.fall_rate, c.offset) = (1, 0.08, 1.5, 1.5, 0.001);
     }
     actuator.source = "twin controller".into();
+    // The speed names the file it was fitted for, the shipped VON the page fetches: the
+    // page's digest of what it received must match the bridge's of what it serves.
+    let shipped = scr_core::model::file::digest(&std::fs::read(scr_e2e::repo().join("static/models/von.scrmodel"))?);
     let lab = Lab::start(|cfg| {
         cfg.actuator = Some(actuator);
         cfg.model_speeds = [("von".to_string(), 0.942)].into();
+        cfg.model_speed_digests = [("von".to_string(), shipped)].into();
     })
     .await?;
     let b = Browser::start(&[]).await?;

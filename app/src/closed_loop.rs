@@ -243,13 +243,14 @@ fn encode(model: &LatentModel, image: &[f32]) -> Result<Vec<f32>, String> {
 /// controller model: its re-plans then take the commands for the measured pressures and
 /// chase the controller's lag. On the twin that loop scored 0.53-1.01 of open loop's image
 /// MSE, the one through the identified controller 0.42-0.50 (eight twins, docs/planning.md),
-/// so the page says so before the run, not after. `None`: nothing to say.
+/// so the page says so before the run, not after; it names where the numbers are rather than
+/// quoting them, since they change with every shipped model. `None`: nothing to say.
 pub fn advice(closed: bool, plan_through_actuator: Option<bool>) -> Option<&'static str> {
     match (closed, plan_through_actuator) {
         (true, Some(false)) => Some(
-            "this plan was made without a controller model: the closed loop then ignores the pressure controller's lag \
-             (on the twin 0.53-1.01 of open loop's image MSE; through the identified controller 0.42-0.50). \
-             Load the rig's model (scr identify-actuator) in the planning panel, or start the bridge with --actuator, and plan again.",
+            "this plan was made without a controller model: the closed loop then ignores the pressure controller's lag, \
+             and on the twin it corrects much less than a loop planned through the identified controller \
+             (docs/planning.md, \"Closed loop from the camera\", has the numbers). Load the rig's model (scr identify-actuator) in the planning panel, or start the bridge with --actuator, and plan again.",
         ),
         _ => None,
     }

@@ -127,9 +127,9 @@ pub struct Session {
     /// Its pressure controller model, if the bridge has one (plans go through it unless
     /// the user loaded another).
     pub actuator: Option<scr_core::actuator::ActuatorModel>,
-    /// Each model's speed against the rig, if the bridge has them (`--model-speeds`; only
-    /// the usable ones, see [`Session::apply`]).
-    pub model_speeds: std::collections::BTreeMap<String, f64>,
+    /// Each model's speed against the rig and the model file it was fitted for, if the
+    /// bridge has them (`--model-speeds`; only the usable ones).
+    pub model_speeds: crate::rig_speeds::RigSpeeds,
     /// The plan being (or last) streamed.
     pub plan_id: Option<String>,
     /// Commanded pressures per streamed step, bar.
@@ -296,20 +296,12 @@ impl Session {
         targets: Option<Scoring<'_>>,
     ) -> Result<(), String> {
         match msg {
-            ServerMessage::Welcome { role, rig, limits, actuator, model_speeds } => {
+            ServerMessage::Welcome { role, rig, limits, actuator, model_speeds, model_speed_digests } => {
                 self.link = Link::Ready(role);
                 self.rig = Some(*rig);
                 self.limits = Some(limits);
                 self.actuator = actuator.map(|a| *a);
-                self.error = None;
-                // A speed the planner cannot use (as `scr fit-speed`'s files bound it) is
-                // left out and said, so a bad bridge file never reaches a plan.
-                let (usable, bad): (Vec<_>, Vec<_>) = model_speeds.into_iter().partition(|(_, r)| r.is_finite() && (0.25..=4.0).contains(r));
-                self.model_speeds = usable.into_iter().collect();
-                if !bad.is_empty() {
-                    let each: Vec<String> = bad.iter().map(|(name, r)| format!("{name} {r}")).collect();
-                    self.error = Some(format!("the bridge's model speeds {} are not speeds in [0.25, 4]: planned at the model's own speed", each.join(", ")));
-                }
+                (self.model_speeds, self.error) = crate::rig_speeds::RigSpeeds::from_welcome(model_speeds, model_speed_digests);
             }
             ServerMessage::RigStatus { rig } => self.rig = Some(rig),
             // Closed-loop amendments taken (counted in `closed_loop.rs`).
@@ -550,17 +542,18 @@ mod tests {
         let mut s = Session::new();
         s.handle(&welcome(""), None).unwrap();
         assert!(s.model_speeds.is_empty(), "a bridge without --model-speeds");
-        s.handle(&welcome(r#","model_speeds":{"von":0.942,"koopman_abcd":0.968}"#), None).unwrap();
-        assert_eq!(s.model_speeds.get("von"), Some(&0.942));
-        assert_eq!(s.model_speeds.len(), 2);
+        s.handle(&welcome(r#","model_speeds":{"von":0.942,"koopman_abcd":0.968},"model_speed_digests":{"von":"3 bytes, crc32 00000001"}"#), None).unwrap();
+        assert_eq!(s.model_speeds.speeds.get("von"), Some(&0.942));
+        assert_eq!(s.model_speeds.speeds.len(), 2);
+        assert_eq!(s.model_speeds.digests.get("von").map(String::as_str), Some("3 bytes, crc32 00000001"), "the file the fit was made for");
         assert!(s.error.is_none());
         // A speed the planner cannot use is dropped and said; the others stay.
         s.handle(&welcome(r#","model_speeds":{"von":0.942,"mlp":0.0,"osc":9.5}"#), None).unwrap();
-        assert_eq!(s.model_speeds.keys().collect::<Vec<_>>(), ["von"]);
+        assert_eq!(s.model_speeds.speeds.keys().collect::<Vec<_>>(), ["von"]);
         let e = s.error.clone().unwrap();
         assert!(e.contains("mlp 0") && e.contains("osc 9.5") && e.contains("[0.25, 4]"), "{e}");
         // A welcome without speeds (reconnected to another bridge) forgets them.
         s.handle(&welcome(""), None).unwrap();
-        assert!(s.model_speeds.is_empty());
+        assert!(s.model_speeds.is_empty() && s.model_speeds.digests.is_empty());
     }
 }

@@ -24,6 +24,7 @@ mod library;
 mod live;
 mod planner;
 mod plot;
+mod rig_speeds;
 mod shipped;
 mod ui;
 mod units;

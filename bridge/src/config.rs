@@ -46,6 +46,8 @@ pub struct BridgeConfig {
     /// Each model's speed against the rig (`--model-speeds`, by model name), sent to every
     /// client in `welcome`.
     pub model_speeds: std::collections::BTreeMap<String, f64>,
+    /// The model file digest each of those speeds was fitted for, where its fit names one.
+    pub model_speed_digests: std::collections::BTreeMap<String, String>,
 }
 
 impl BridgeConfig {
@@ -73,6 +75,7 @@ impl BridgeConfig {
             request_timeout: Duration::from_secs(10),
             actuator: None,
             model_speeds: Default::default(),
+            model_speed_digests: Default::default(),
         }
     }
 
@@ -142,18 +145,33 @@ pub fn parse_origin(value: &str) -> Result<String, String> {
 /// for another file than `models_dir/<name>.scrmodel` (the model retrained since) is left out
 /// and its reason returned, so the page never plans a retrained model at an old model's speed;
 /// a model the bridge does not serve keeps its fit (the page may load it from a file).
-pub fn served_speeds(file: &scr_core::train::speed::ModelSpeeds, models_dir: &std::path::Path) -> (std::collections::BTreeMap<String, f64>, Vec<String>) {
-    let (mut kept, mut stale) = (std::collections::BTreeMap::new(), Vec::new());
+pub fn served_speeds(file: &scr_core::train::speed::ModelSpeeds, models_dir: &std::path::Path) -> ServedSpeeds {
+    let mut served = ServedSpeeds::default();
     for (name, fit) in &file.models {
-        let served = std::fs::read(models_dir.join(format!("{name}.scrmodel")));
-        match served.map(|bytes| file.speed_of_file(name, &scr_core::model::file::digest(&bytes))) {
-            Ok(Err(why)) => stale.push(why),
+        let bytes = std::fs::read(models_dir.join(format!("{name}.scrmodel")));
+        match bytes.map(|bytes| file.speed_of_file(name, &scr_core::model::file::digest(&bytes))) {
+            Ok(Err(why)) => served.stale.push(why),
             _ => {
-                kept.insert(name.clone(), fit.speed);
+                served.speeds.insert(name.clone(), fit.speed);
+                if let Some(digest) = &fit.model {
+                    served.digests.insert(name.clone(), digest.clone());
+                }
             }
         }
     }
-    (kept, stale)
+    served
+}
+
+/// What [`served_speeds`] keeps of a speeds file, and what it leaves out.
+#[derive(Debug, Default)]
+pub struct ServedSpeeds {
+    /// The kept speeds by model name (`welcome`'s `model_speeds`).
+    pub speeds: std::collections::BTreeMap<String, f64>,
+    /// The model file digest each kept speed was fitted for, where its fit names one
+    /// (`welcome`'s `model_speed_digests`: the page checks its own file against it).
+    pub digests: std::collections::BTreeMap<String, String>,
+    /// Why each left-out fit was left out.
+    pub stale: Vec<String>,
 }
 
 /// A fresh random access token (128 bits, hex).
@@ -186,8 +204,13 @@ mod tests {
             ]
             .into(),
         };
-        let (kept, stale) = served_speeds(&file, dir.path());
-        assert_eq!(kept, [("koopman".to_string(), 0.96), ("oscillator".to_string(), 0.954), ("von".to_string(), 0.942)].into());
+        let ServedSpeeds { speeds, digests, stale } = served_speeds(&file, dir.path());
+        assert_eq!(speeds, [("koopman".to_string(), 0.96), ("oscillator".to_string(), 0.954), ("von".to_string(), 0.942)].into());
+        // The kept fits' digests go with them (the koopman's fit names none); the stale one's not.
+        assert_eq!(
+            digests,
+            [("oscillator".to_string(), model_digest(b"not served here")), ("von".to_string(), model_digest(b"the weights fitted"))].into()
+        );
         assert_eq!(stale.len(), 1);
         assert!(stale[0].contains("`mlp`") && stale[0].contains("fit it again"), "{}", stale[0]);
     }

@@ -287,11 +287,12 @@ fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
     if let Some(path) = &args.model_speeds {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the model speeds {}", path.display()))?;
         let speeds = scr_core::train::speed::ModelSpeeds::from_json(&text).with_context(|| format!("--model-speeds {}", path.display()))?;
-        let (kept, stale) = scr_bridge::config::served_speeds(&speeds, &args.static_dir.join("models"));
-        for why in stale {
+        let served = scr_bridge::config::served_speeds(&speeds, &args.static_dir.join("models"));
+        for why in served.stale {
             tracing::warn!("--model-speeds {}: {why}; left out", path.display());
         }
-        config.model_speeds = kept;
+        config.model_speeds = served.speeds;
+        config.model_speed_digests = served.digests;
     }
     config.heartbeat_timeout = Duration::from_millis(args.heartbeat_timeout_ms);
     if let Some(n) = open_file_limit() {

@@ -136,6 +136,7 @@ async fn run(ws: WebSocketStream<TcpStream>, peer: SocketAddr, shared: Arc<Share
         limits: shared.config.limits.clone(),
         actuator: shared.config.actuator.clone().map(Box::new),
         model_speeds: shared.config.model_speeds.clone(),
+        model_speed_digests: shared.config.model_speed_digests.clone(),
     };
     if send(&mut sink, text(&welcome)).await {
         tracing::info!("client {id} ({peer}) connected as {}", if controls { "controller" } else { "observer" });

@@ -453,6 +453,7 @@ async fn the_rigs_controller_model_comes_with_welcome() {
     let with = lab_config(Box::new(TwinRig::new(0).unwrap()), |cfg| {
         cfg.actuator = Some(model.clone());
         cfg.model_speeds = speeds.clone();
+        cfg.model_speed_digests = [("von".to_string(), "12 bytes, crc32 0badf00d".to_string())].into();
     })
     .await;
     let mut c = ws(with.bridge.addr, TOKEN).await;
@@ -462,12 +463,13 @@ async fn the_rigs_controller_model_comes_with_welcome() {
     let back: scr_core::actuator::ActuatorModel = serde_json::from_value(w["actuator"].clone()).unwrap();
     assert_eq!(back, model);
     assert_eq!(w["model_speeds"], json!({"mlp": 1.009, "von": 0.942}));
+    assert_eq!(w["model_speed_digests"], json!({"von": "12 bytes, crc32 0badf00d"}));
     with.bridge.shutdown().await;
     // Without them, `welcome` has no `actuator` and no `model_speeds` at all.
     let lab = lab().await;
     let mut c = ws(lab.bridge.addr, TOKEN).await;
     send(&mut c, json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"})).await;
     let w = expect(&mut c, "welcome", 5).await;
-    assert!(w.get("actuator").is_none() && w.get("model_speeds").is_none(), "{w}");
+    assert!(w.get("actuator").is_none() && w.get("model_speeds").is_none() && w.get("model_speed_digests").is_none(), "{w}");
     lab.bridge.shutdown().await;
 }

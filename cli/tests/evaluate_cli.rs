@@ -123,11 +123,17 @@ impl Drop for Bridge {
 }
 
 fn bridge(root: &Path, port: u16, token: &str) -> Bridge {
+    bridge_with(root, port, token, &[])
+}
+
+/// A real scr-bridge process with `extra` flags.
+fn bridge_with(root: &Path, port: u16, token: &str, extra: &[&str]) -> Bridge {
     let exe = Path::new(env!("CARGO_BIN_EXE_scr")).with_file_name("scr-bridge");
     assert!(exe.exists(), "{} is missing: build it with cargo build --release -p scr-bridge (cargo test --workspace does)", exe.display());
     let child = Command::new(exe)
         .args(["--rig", "twin", "--listen", &format!("127.0.0.1:{port}"), "--token", token])
         .args(["--static-dir", s(root), "--recordings-dir", s(&root.join("recordings"))])
+        .args(extra)
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
@@ -280,6 +286,16 @@ fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
     assert!(c["closed_loop"]["amends"]["applied"].as_u64().unwrap() > 0, "the bridge took the amendments: {c}");
     let traj = c["trajectory"].as_str().unwrap();
     assert!(track.join(format!("{traj}_signals.png")).is_file() && track.join(format!("{traj}_frames.png")).is_file());
+    // A bridge that offers model speeds (the page plans with them): `scr track` plans with what
+    // its flags name only, so that its run is reproducible from its command line, and says so.
+    let speeds = t.root.join("offered_speeds.json");
+    std::fs::write(&speeds, r#"{"version":1,"recording":"by hand","models":{"von":{"speed":0.9,"table":[[0.9,0.001]],"windows":1,"horizon":50}}}"#).unwrap();
+    let offering = free_port();
+    let _offers = bridge_with(&t.root, offering, "offers", &["--model-speeds", s(&speeds)]);
+    let first = cells[0]["trajectory"].as_str().unwrap().to_owned();
+    let offered = format!("http://127.0.0.1:{offering}/?token=offers");
+    let text = ok(&scr(&["track", "--bridge", &offered, "--open-loop", "--model", s(&von), "--targets", s(&dn), "--trajectory", &first, "--out", s(&t.root.join("track_offered"))]));
+    assert!(text.contains("offers model speeds; this run plans through what --actuator and --model-speeds name"), "{text}");
     let sn = t.targets.join("setpoint_normal.json");
     let text = ok(&scr(&["track", "--open-loop", "--preset", "setpoint_extrapolated", "--model", s(&von), "--targets", s(&sn), "--out", s(&track)]));
     assert!(text.contains("open loop") && !text.contains("re-plans"), "{text}");

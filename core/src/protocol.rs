@@ -26,11 +26,11 @@
 //! ```
 //!
 //! A bridge started with each model's speed against the rig (`--model-speeds`) sends them in
-//! `welcome`; one started with the rig's controller model (`--actuator`) sends it there too,
+//! `welcome`, with the digest of the model file each was fitted for where the fit names it; one started with the rig's controller model (`--actuator`) sends it there too,
 //! as `"actuator"`, the `actuator.json` that `scr identify-actuator` writes:
 //!
 //! ```json
-//! {"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.05,"max_steps":30000,"dt":0.02},"model_speeds":{"koopman_abcd":0.968,"von":0.942}}
+//! {"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.05,"max_steps":30000,"dt":0.02},"model_speeds":{"koopman_abcd":0.968,"von":0.942},"model_speed_digests":{"von":"1011563 bytes, crc32 ce5d79ff"}}
 //! ```
 //!
 //! A message is refused (with a stable `code`, the connection kept) when it is not JSON,
@@ -302,6 +302,12 @@ pub enum ServerMessage {
         /// plan through the controller plan the model at this speed. Empty: none given.
         #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
         model_speeds: std::collections::BTreeMap<String, f64>,
+        /// For the speeds in `model_speeds` whose fit names its model file: that file's
+        /// digest ([`crate::model::file::digest`]), by model name. A speed belongs to those
+        /// weights: a client planning a model of that name from another file (one the user
+        /// loaded, a retrained one) plans it at its own speed. Empty: none given.
+        #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+        model_speed_digests: std::collections::BTreeMap<String, String>,
     },
     /// The rig changed state.
     RigStatus {

@@ -38,6 +38,9 @@ pub struct ModelInfo {
     pub summary: String,
     /// Shown and stepped in the live view.
     pub visible: bool,
+    /// Its file's digest ([`scr_core::model::file::digest`]): which of the rig's model
+    /// speeds it may take.
+    pub digest: String,
 }
 
 /// A message for the user.
@@ -218,6 +221,7 @@ impl Shared {
             Some(t) => format!("{} ({} epochs)", t.train_preset, t.epochs),
             None => "untrained (no training statistics)".into(),
         };
+        let digest = scr_core::model::file::digest(&bytes);
         self.live.bytes.write_value().insert(name.to_owned(), bytes);
         {
             let mut sim = self.live.sim.write_value();
@@ -230,6 +234,7 @@ impl Shared {
                 name: name.to_owned(),
                 summary,
                 visible: true,
+                digest,
             })
         });
         let ranges: Vec<Vec<[f64; 2]>> = self

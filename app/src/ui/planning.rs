@@ -8,6 +8,7 @@ use scr_core::control::CONTROL_PRESETS;
 use super::Shared;
 use crate::browser::{self, Line};
 use crate::plot::COLOURS;
+use crate::rig_speeds::{RigSpeed, RigSpeeds};
 use crate::worker::Event;
 
 /// Shows the preview frame for time `t` (ms, looping at 50 Hz).
@@ -171,7 +172,10 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <span id="plan-speed-status">{move || {
                     // The plan goes through a controller model exactly when this chooses one.
                     let on = chosen_actuator(actuator.get().as_ref(), session.with(|s| s.actuator.clone()).as_ref(), through.get()).is_some();
-                    session.with(|s| speed_status(&s.model_speeds, &plan_model.get(), on))
+                    // The models signal tracks a model loaded under the same name.
+                    let name = plan_model.get();
+                    let digest = sh.live.models.with(|ms| ms.iter().find(|m| m.name == name).map(|m| m.digest.clone())).unwrap_or_default();
+                    session.with(|s| speed_status(&s.model_speeds, &name, &digest, on))
                 }}</span>
             </div>
             {target_list(sh)}
@@ -190,7 +194,7 @@ pub fn section(sh: Shared) -> impl IntoView {
 
 /// What a plan takes from the session: the rig's limits, its controller model and each
 /// model's speed against it.
-pub type RigInputs = (Option<scr_core::protocol::Limits>, Option<scr_core::actuator::ActuatorModel>, std::collections::BTreeMap<String, f64>);
+pub type RigInputs = (Option<scr_core::protocol::Limits>, Option<scr_core::actuator::ActuatorModel>, RigSpeeds);
 
 /// The job the page's inputs ask for now: the design on the chosen model, within the
 /// connected rig's limits (without a connection the bridge's defaults), through the user's or
@@ -206,7 +210,8 @@ pub fn current_job(sh: &Shared) -> Result<crate::planner::PlanJob, String> {
     let user = sh.planning.actuator.get_untracked();
     let rig = sh.run.session.with_untracked(|s| s.actuator.clone());
     job.actuator = chosen_actuator(user.as_ref(), rig.as_ref(), sh.planning.through_actuator.get_untracked()).cloned();
-    job.speed = sh.run.session.with_untracked(|s| chosen_speed(&s.model_speeds, &job.model, job.actuator.is_some()));
+    let digest = model_digest(sh, &job.model);
+    job.speed = sh.run.session.with_untracked(|s| chosen_speed(&s.model_speeds, &job.model, &digest, job.actuator.is_some()));
     Ok(job)
 }
 
@@ -394,19 +399,29 @@ pub fn chosen_actuator<'a>(
 /// Only through the controller: such a plan is timed to the model's speed and gains from it
 /// (the upswing 0.37 -> 0.14 of the plain plan for the VON, docs/planning.md), while a plain
 /// plan hardly changes with it (0.84-1.20) and unticking "plan through it" asks for the
-/// paper's planning.
-pub fn chosen_speed(rig_speeds: &std::collections::BTreeMap<String, f64>, model: &str, through_actuator: bool) -> f64 {
-    if through_actuator { rig_speeds.get(model).copied().unwrap_or(1.0) } else { 1.0 }
+/// paper's planning. `digest`: the page's file of `model`; a fit made for another file of
+/// that name (the user loaded their own `von.scrmodel`) is not taken.
+pub fn chosen_speed(rig: &RigSpeeds, model: &str, digest: &str, through_actuator: bool) -> f64 {
+    match rig.of(model, digest) {
+        RigSpeed::Fitted(r) if through_actuator => r,
+        _ => 1.0,
+    }
 }
 
 /// What [`chosen_speed`] chose, in words (empty at the model's own speed with nothing to say).
-pub fn speed_status(rig_speeds: &std::collections::BTreeMap<String, f64>, model: &str, through_actuator: bool) -> String {
-    match (rig_speeds.get(model), through_actuator) {
-        (Some(r), true) => format!("{model} at {r:.3} of its learned speed (the rig's fitted speeds)"),
-        (Some(r), false) => format!("{model} at its learned speed (the rig's fit, {r:.3}, is for plans through the controller)"),
-        (None, _) if !rig_speeds.is_empty() => format!("{model} at its learned speed (the rig's speeds have no fit for it)"),
-        (None, _) => String::new(),
+pub fn speed_status(rig: &RigSpeeds, model: &str, digest: &str, through_actuator: bool) -> String {
+    match (rig.of(model, digest), through_actuator) {
+        (RigSpeed::Fitted(r), true) => format!("{model} at {r:.3} of its learned speed (the rig's fitted speeds)"),
+        (RigSpeed::Fitted(r), false) => format!("{model} at its learned speed (the rig's fit, {r:.3}, is for plans through the controller)"),
+        (RigSpeed::OtherFile(r), _) => format!("{model} at its learned speed (the rig's fit, {r:.3}, was made for another {model} file than this one)"),
+        (RigSpeed::NoFit, _) if !rig.is_empty() => format!("{model} at its learned speed (the rig's speeds have no fit for it)"),
+        (RigSpeed::NoFit, _) => String::new(),
     }
+}
+
+/// The digest of the page's file of model `name` (empty where it has none loaded).
+fn model_digest(sh: &Shared, name: &str) -> String {
+    sh.live.models.with_untracked(|ms| ms.iter().find(|m| m.name == name).map(|m| m.digest.clone())).unwrap_or_default()
 }
 
 /// What [`chosen_actuator`] chose, in words.
@@ -429,18 +444,31 @@ fn target_figures(n: usize) -> impl IntoView {
 #[cfg(test)]
 mod tests {
     use super::{actuator_status, chosen_actuator, chosen_speed, pressure_series, progress_label, speed_status};
+    use crate::rig_speeds::RigSpeeds;
 
     #[test]
     fn the_rigs_speed_is_used_only_through_the_controller() {
-        let speeds: std::collections::BTreeMap<String, f64> = [("von".to_string(), 0.942)].into();
-        assert_eq!(chosen_speed(&speeds, "von", true), 0.942);
-        assert_eq!(chosen_speed(&speeds, "von", false), 1.0, "unticked: the paper's planning");
-        assert_eq!(chosen_speed(&speeds, "mlp", true), 1.0, "no fit for the model");
-        assert_eq!(chosen_speed(&Default::default(), "von", true), 1.0, "a bridge without speeds");
-        assert_eq!(speed_status(&speeds, "von", true), "von at 0.942 of its learned speed (the rig's fitted speeds)");
-        assert!(speed_status(&speeds, "von", false).contains("for plans through the controller"));
-        assert!(speed_status(&speeds, "mlp", true).contains("no fit for it"));
-        assert_eq!(speed_status(&Default::default(), "von", true), "");
+        let speeds = RigSpeeds { speeds: [("von".to_string(), 0.942)].into(), digests: Default::default() };
+        assert_eq!(chosen_speed(&speeds, "von", "", true), 0.942);
+        assert_eq!(chosen_speed(&speeds, "von", "", false), 1.0, "unticked: the paper's planning");
+        assert_eq!(chosen_speed(&speeds, "mlp", "", true), 1.0, "no fit for the model");
+        assert_eq!(chosen_speed(&Default::default(), "von", "", true), 1.0, "a bridge without speeds");
+        assert_eq!(speed_status(&speeds, "von", "", true), "von at 0.942 of its learned speed (the rig's fitted speeds)");
+        assert!(speed_status(&speeds, "von", "", false).contains("for plans through the controller"));
+        assert!(speed_status(&speeds, "mlp", "", true).contains("no fit for it"));
+        assert_eq!(speed_status(&Default::default(), "von", "", true), "");
+    }
+
+    #[test]
+    fn a_model_file_the_rigs_speed_was_not_fitted_for_plans_at_its_own_speed() {
+        use scr_core::model::file::digest;
+        let shipped = digest(b"the shipped von");
+        let speeds = RigSpeeds { speeds: [("von".to_string(), 0.942)].into(), digests: [("von".to_string(), shipped.clone())].into() };
+        assert_eq!(chosen_speed(&speeds, "von", &shipped, true), 0.942);
+        let own = digest(b"the user's von");
+        assert_eq!(chosen_speed(&speeds, "von", &own, true), 1.0, "the user's own file of that name");
+        let said = speed_status(&speeds, "von", &own, true);
+        assert!(said.contains("learned speed") && said.contains("another von file"), "{said}");
     }
 
     #[test]

@@ -209,7 +209,7 @@ impl BridgeRig {
         let deadline = Instant::now() + Duration::from_secs(5);
         loop {
             match next(&mut ws, deadline)? {
-                ServerMessage::Welcome { role, rig, limits, actuator, model_speeds } => {
+                ServerMessage::Welcome { role, rig, limits, actuator, model_speeds, .. } => {
                     if role != Role::Control {
                         bail!("the bridge at {host} made us an observer: another client is in control");
                     }

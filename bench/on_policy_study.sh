@@ -60,27 +60,11 @@ all=(koopman mlp oscillator koopman_abcd mlp_abcd von)
 tuned() { if [ "$1" = on_policy ]; then echo "${all[@]}"; else echo "${models[@]}"; fi; }
 # 1. Training targets.
 [ -f "$work/koopman_54cfd5a.scrmodel" ] || git show 54cfd5a:static/models/koopman.scrmodel > "$work/koopman_54cfd5a.scrmodel"
-for t in dynamic_fast dynamic_normal; do
-  [ -f "$work/$t.json" ] && continue
-  sed -e 's/^seed = .*/seed = 9001/' -e 's/^count = .*/count = 16/' "static/targets/$t.toml" > "$work/$t.toml"
-  "$scr" design --spec "$work/$t.toml" --model "$work/koopman_54cfd5a.scrmodel" --out "$work/$t.json"
-done
+source bench/plan_runs.sh  # design_training_targets, record_runs
+design_training_targets "$scr" "$work" 9001 16 "$work/koopman_54cfd5a.scrmodel"
 # 2. The planner's own runs through the controller, recorded by a bridge.
-if [ ! -f "$work/runs.done" ]; then
-  rm -rf "$work/recordings" "$work/runs"
-  port=$($py -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-  "$bin/scr-bridge" --rig twin --listen "127.0.0.1:$port" --token study --static-dir static \
-    --recordings-dir "$work/recordings" 2> "$work/bridge.log" &
-  bridge=$!
-  trap 'kill $bridge 2>/dev/null || true' EXIT
-  sleep 1
-  "$scr" evaluate control --models static/models/von.scrmodel static/models/koopman_abcd.scrmodel \
-    --targets "$work/dynamic_fast.json" "$work/dynamic_normal.json" --actuator report/actuator/twin.json \
-    --out "$work/runs" --bridge "http://127.0.0.1:$port/?token=study"
-  kill $bridge; wait $bridge 2>/dev/null || true
-  trap - EXIT
-  touch "$work/runs.done"
-fi
+record_runs "$scr" "$bin/scr-bridge" "$work" "$work" -- \
+  --models static/models/von.scrmodel static/models/koopman_abcd.scrmodel --actuator report/actuator/twin.json
 # 3. One continuous recording: the training data, then the runs' commands, replayed on the twin.
 if [ ! -f "$work/train.npz" ]; then
   $py bench/replay_runs.py data/twin_smooth.npz "$work/commands.npz" "$work/recordings"

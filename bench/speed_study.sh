@@ -30,29 +30,15 @@ models="${MODELS:-static/models}"
 out="${OUT:-report/speed}"
 work="$out/work"
 mkdir -p "$work"
+source bench/plan_runs.sh  # design_training_targets, record_runs
 # 1. Training targets.
-for t in dynamic_fast dynamic_normal; do
-  [ -f "$work/$t.json" ] && continue
-  sed -e 's/^seed = .*/seed = 9001/' -e 's/^count = .*/count = 4/' "static/targets/$t.toml" > "$work/$t.toml"
-  "$scr" design --spec "$work/$t.toml" --model static/models/koopman.scrmodel --out "$work/$t.json"
-done
+design_training_targets "$scr" "$work" 9001 4 static/models/koopman.scrmodel
 for twin in twin slow_controller; do
   cfg=(); [ "$twin" = twin ] || cfg=(--twin-config "static/twin/$twin.toml")
   actuator="report/actuator/$twin.json"
   # 2. The planner's own runs through the controller, recorded by a bridge.
-  if [ ! -f "$work/$twin.runs.done" ]; then
-    rm -rf "$work/$twin"
-    port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-    "$bridge" --rig twin "${cfg[@]}" --listen "127.0.0.1:$port" --token study --static-dir static \
-      --recordings-dir "$work/$twin/recordings" 2> "$work/$twin.bridge.log" &
-    pid=$!
-    sleep 1
-    "$scr" evaluate control --models "$models/von.scrmodel" "$models/koopman_abcd.scrmodel" \
-      --targets "$work/dynamic_fast.json" "$work/dynamic_normal.json" --actuator "$actuator" \
-      --out "$work/$twin/runs" --bridge "http://127.0.0.1:$port/?token=study"
-    kill $pid; wait $pid 2>/dev/null || true
-    touch "$work/$twin.runs.done"
-  fi
+  record_runs "$scr" "$bridge" "$work/$twin" "$work" "${cfg[@]}" -- \
+    --models "$models/von.scrmodel" "$models/koopman_abcd.scrmodel" --actuator "$actuator"
   # 3. Each model's speed on those runs.
   [ -f "$out/$twin.json" ] || "$scr" fit-speed --models "$models" --recording "$work/$twin/recordings" --out "$out/$twin.json"
   # 4. The evaluation with the speeds, through the controller and plain.

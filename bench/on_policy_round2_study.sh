@@ -21,7 +21,7 @@
 #     them through the controller (bench/speed_study.sh with MODELS and OUT:
 #     report/on_policy_round2/speed/), and the plain evaluation of the new models (no speeds,
 #     the paper's planner; the issue's baseline) on both twins.
-#  6. report/on_policy_round2/summary.txt: issue 16's ratios (through the controller with the
+#  6. report/on_policy_round2/<twin>_summary.txt: issue 16's ratios (through the controller with the
 #     speeds against plain, per type), the shipped models' beside the new ones'.
 # A rerun skips what exists; work/ is rebuilt (not committed).
 # Usage: bench/on_policy_round2_study.sh     BIN=DIR: the scr and scr-bridge in DIR, nothing built

@@ -28,11 +28,11 @@ pub enum RigSpeed {
 }
 
 impl RigSpeeds {
-    /// The welcome's speeds and digests; a speed the planner cannot use (outside `[0.25,
-    /// 4]`, as `scr fit-speed`'s files bound it, or not finite) is left out and said, so a
-    /// bad bridge file never reaches a plan.
+    /// The welcome's speeds and digests; a speed the planner cannot use
+    /// ([`scr_core::train::speed::is_usable_speed`], as `scr fit-speed`'s files bound it) is
+    /// left out and said, so a bad bridge file never reaches a plan.
     pub fn from_welcome(speeds: BTreeMap<String, f64>, digests: BTreeMap<String, String>) -> (Self, Option<String>) {
-        let (usable, bad): (Vec<_>, Vec<_>) = speeds.into_iter().partition(|(_, r)| r.is_finite() && (0.25..=4.0).contains(r));
+        let (usable, bad): (Vec<_>, Vec<_>) = speeds.into_iter().partition(|(_, r)| scr_core::train::speed::is_usable_speed(*r));
         let said = (!bad.is_empty()).then(|| {
             let each: Vec<String> = bad.iter().map(|(name, r)| format!("{name} {r}")).collect();
             format!("the bridge's model speeds {} are not speeds in [0.25, 4]: planned at the model's own speed", each.join(", "))

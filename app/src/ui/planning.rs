@@ -174,7 +174,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                     let on = chosen_actuator(actuator.get().as_ref(), session.with(|s| s.actuator.clone()).as_ref(), through.get()).is_some();
                     // The models signal tracks a model loaded under the same name.
                     let name = plan_model.get();
-                    let digest = sh.live.models.with(|ms| ms.iter().find(|m| m.name == name).map(|m| m.digest.clone())).unwrap_or_default();
+                    let digest = sh.live.models.with(|ms| model_digest(ms, &name));
                     session.with(|s| speed_status(&s.model_speeds, &name, &digest, on))
                 }}</span>
             </div>
@@ -210,7 +210,7 @@ pub fn current_job(sh: &Shared) -> Result<crate::planner::PlanJob, String> {
     let user = sh.planning.actuator.get_untracked();
     let rig = sh.run.session.with_untracked(|s| s.actuator.clone());
     job.actuator = chosen_actuator(user.as_ref(), rig.as_ref(), sh.planning.through_actuator.get_untracked()).cloned();
-    let digest = model_digest(sh, &job.model);
+    let digest = sh.live.models.with_untracked(|ms| model_digest(ms, &job.model));
     job.speed = sh.run.session.with_untracked(|s| chosen_speed(&s.model_speeds, &job.model, &digest, job.actuator.is_some()));
     Ok(job)
 }
@@ -419,9 +419,9 @@ pub fn speed_status(rig: &RigSpeeds, model: &str, digest: &str, through_actuator
     }
 }
 
-/// The digest of the page's file of model `name` (empty where it has none loaded).
-fn model_digest(sh: &Shared, name: &str) -> String {
-    sh.live.models.with_untracked(|ms| ms.iter().find(|m| m.name == name).map(|m| m.digest.clone())).unwrap_or_default()
+/// The digest of the page's file of model `name` among `models` (empty where it has none).
+fn model_digest(models: &[super::ModelInfo], name: &str) -> String {
+    models.iter().find(|m| m.name == name).map(|m| m.digest.clone()).unwrap_or_default()
 }
 
 /// What [`chosen_actuator`] chose, in words.

@@ -49,7 +49,7 @@ impl SpeedFitSettings {
         if self.speeds.is_empty() {
             return Err(TrainError::Config("speed fit: speeds: needs at least one candidate".into()));
         }
-        if let Some(r) = self.speeds.iter().find(|r| !(r.is_finite() && (0.25..=4.0).contains(*r))) {
+        if let Some(r) = self.speeds.iter().find(|r| !is_usable_speed(**r)) {
             return Err(TrainError::Config(format!("speed fit: speeds: {r} must be a speed in [0.25, 4]")));
         }
         if !self.speeds.windows(2).all(|w| w[0] < w[1]) {
@@ -94,6 +94,12 @@ impl SpeedFit {
 /// Format version of a speeds file ([`ModelSpeeds`]).
 pub const SPEEDS_VERSION: u32 = 1;
 
+/// Whether `r` is a speed the planner takes (finite, in `[0.25, 4]`): the one rule for the fit's
+/// candidates, a speeds file and the speeds a bridge sends the page.
+pub fn is_usable_speed(r: f64) -> bool {
+    r.is_finite() && (0.25..=4.0).contains(&r)
+}
+
 /// A speeds file (`scr fit-speed`): per model name, the speed fitted on one recording, which
 /// `scr evaluate control --model-speeds` and `scr plan --model-speeds` plan with.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -115,7 +121,7 @@ impl ModelSpeeds {
             return Err(TrainError::Config(format!("speeds file: version {} (this program reads version {SPEEDS_VERSION})", s.version)));
         }
         for (name, fit) in &s.models {
-            if !(fit.speed.is_finite() && (0.25..=4.0).contains(&fit.speed)) {
+            if !is_usable_speed(fit.speed) {
                 return Err(TrainError::Config(format!("speeds file: models.{name}.speed: {} must be a speed in [0.25, 4]", fit.speed)));
             }
         }

@@ -52,7 +52,7 @@ fn main() -> anyhow::Result<()> {
     for traj in &set.library.trajectories {
         let job = control::Job { model, name: &m.name, set, traj, rest_image: &rest, speed: 1.0 };
         let targets = control::target_images(traj, set, model)?;
-        let planned = control::plan_job(&job, &targets, &rig.limits(), &common)?;
+        let planned = control::plan_job(&job, &targets, &rig.limits(), &common, common.actuator(4)?)?;
         let plan = &planned.plan;
         let run = rig.run("p", &plan.pressures)?;
         if let Ok(list) = std::env::var("SPEEDS") {

@@ -51,7 +51,7 @@ fn main() -> anyhow::Result<()> {
     for traj in &set.library.trajectories {
         let job = control::Job { model, name: &m.name, set, traj, rest_image: &rest, speed: 1.0 };
         let targets = control::target_images(traj, set, model)?;
-        let planned = control::plan_job(&job, &targets, &limits, &common)?;
+        let planned = control::plan_job(&job, &targets, &limits, &common, common.actuator(4)?)?;
         let plan = &planned.plan;
         let refs: Vec<(usize, &[f32])> = plan.evaluation.iter()
             .map(|&(j, k)| (j, k.map(|k| targets[k].image.as_slice()).unwrap_or(&rest))).collect();

@@ -14,7 +14,7 @@ use scr_core::actuator::ActuatorModel;
 use scr_core::data::Recording;
 
 use crate::evaluate::figures::{self, Panel, Series};
-use crate::evaluate::rig::{BridgeRig, Rig, Run, TwinRig};
+use crate::evaluate::rig::{BridgeRig, Rig, TwinRig};
 use crate::{fsio, twin_config};
 
 /// Where the commanded and measured pressures come from.
@@ -93,22 +93,26 @@ fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String)
         bail!("say where the pressures come from: --recording FILE, --twin or --bridge URL");
     };
     let limits = rig.limits();
-    let max = limits.max_pressure.iter().cloned().fold(f64::INFINITY, f64::min).min(0.9);
-    let plan = excitation(4, max, limits.max_step_change, scr_core::control::REST_PRESSURE as f64, args.seconds, limits.dt, args.seed);
-    println!("exciting {what}: {} steps ({:.0} s) up to {max:.2} bar, at most {} bar per step", plan.len(), plan.len() as f64 * limits.dt, limits.max_step_change);
-    let rows: Vec<Vec<f32>> = plan.iter().map(|r| r.iter().map(|&v| v as f32).collect()).collect();
+    let (rows, max) = excitation_plan(&limits, args.seconds, args.seed);
+    println!("exciting {what}: {} steps ({:.0} s) up to {max:.2} bar, at most {} bar per step", rows.len(), rows.len() as f64 * limits.dt, limits.max_step_change);
     let run = rig.run("sysid", &rows)?;
-    let (u, y) = flatten(&run);
+    let (u, y) = run.controller_series();
     Ok((u, y, format!("excitation of {:.0} s (seed {}) on {what}", args.seconds, args.seed)))
 }
 
-/// A run in the recordings' convention: measured frame `k` with setpoint `k`, the one sent
-/// after it (a run's `commanded[k]` is setpoint `k - 1`); the last frame has none.
-fn flatten(run: &Run) -> (Vec<f64>, Vec<f64>) {
-    let n = run.measured.len();
-    let u = run.commanded.iter().skip(1).flatten().copied().collect();
-    let y = run.measured.iter().take(n.saturating_sub(1)).flatten().copied().collect();
-    (u, y)
+
+/// The excitation plan for a rig of `limits` (`scr_core::actuator::excitation`, up to 0.9 bar
+/// or the rig's lowest channel limit, which it returns), as the f32 rows a rig takes: rate
+/// limited again after the conversion, since a step of exactly the rig's limit in f64 can come
+/// out a rounding above it in f32, and the bridge refuses the plan (found by the evaluation's
+/// test through a bridge).
+pub fn excitation_plan(limits: &scr_core::protocol::Limits, seconds: f64, seed: u64) -> (Vec<Vec<f32>>, f64) {
+    let max = limits.max_pressure.iter().cloned().fold(f64::INFINITY, f64::min).min(0.9);
+    let m = limits.max_pressure.len();
+    let plan = excitation(m, max, limits.max_step_change, scr_core::control::REST_PRESSURE as f64, seconds, limits.dt, seed);
+    let mut flat: Vec<f32> = plan.iter().flatten().map(|&v| v as f32).collect();
+    scr_core::control::plan::rate_limit(&mut flat, m, limits.max_step_change);
+    (flat.chunks(m.max(1)).map(<[f32]>::to_vec).collect(), max)
 }
 
 fn print_fit(m: &ActuatorModel) {
@@ -158,4 +162,27 @@ fn plot(m: &ActuatorModel, u: &[f64], y: &[f64], stem: &Path) -> anyhow::Result<
     let dir = stem.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = stem.file_name().and_then(|s| s.to_str()).unwrap_or("actuator");
     figures::lines(dir, name, &panels)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every step of the excitation as a rig receives it (f32) keeps the rig's rate limit as
+    /// the bridge checks it (in f64, to 1e-12), from rest on; before the projection 18 steps of
+    /// a 10 s plan came out a rounding above 0.1 bar and the bridge refused it.
+    #[test]
+    fn the_excitation_keeps_the_rate_limit_after_the_conversion_to_f32() {
+        for (limit, seed) in [(0.1, 0), (0.1, 3), (0.05, 1), (0.03, 2)] {
+            let limits = scr_core::protocol::Limits { max_pressure: vec![1.0; 4], max_step_change: limit, max_steps: 10_000, dt: 0.02 };
+            let (rows, _) = excitation_plan(&limits, 10.0, seed);
+            let mut prev = vec![scr_core::control::REST_PRESSURE; 4];
+            for row in &rows {
+                for (p, q) in row.iter().zip(&prev) {
+                    assert!((*p as f64 - *q as f64).abs() <= limit + 1e-12, "limit {limit}, seed {seed}: {q} -> {p}");
+                }
+                prev = row.clone();
+            }
+        }
+    }
 }

@@ -53,6 +53,12 @@ pub struct TrackArgs {
     /// The rig's pressure controller model (`scr identify-actuator`): plan through it.
     #[arg(long)]
     actuator: Option<PathBuf>,
+    /// The closed loop from the camera alone: without --actuator, the loop otherwise learns
+    /// the rig's pressure controller from the runs (kept in --out as `track_controller.json`,
+    /// so a later `scr track` with the same --out goes on from them) and plans and re-plans
+    /// through it once 5 s of runs are in.
+    #[arg(long, conflicts_with_all = ["open_loop", "actuator"])]
+    camera_only: bool,
     /// The twin variant for in-process runs (TOML, see static/twin/default.toml).
     #[arg(long, conflicts_with = "bridge")]
     twin_config: Option<PathBuf>,
@@ -90,6 +96,11 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
         None => Box::new(TwinRig::new(common.twin()?, common.seed)),
     };
     let rest = common.rest_image()?;
+    let learn = closed.is_some() && !args.camera_only;
+    let mut controller = control::rig_controller(&common, rig.limits().max_pressure.len(), learn, &args.out.join("track_controller.json"))?;
+    if let Some(said) = controller.warm_up(rig.as_mut())? {
+        println!("{said}");
+    }
     let speed = crate::fit_speed::speed_of(common.model_speeds()?.as_ref(), &named.name, &named.digest);
     println!(
         "{} on {}, {} trajectories of {}, {}",
@@ -103,7 +114,7 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
     let path = args.out.join("track.json");
     for traj in &set.library.trajectories {
         let job = Job { model: &model, name: &named.name, set: &set, traj, rest_image: &rest, speed };
-        let (cell, trace) = match control::cell(&job, rig.as_mut(), &common, closed.as_ref()) {
+        let (cell, trace) = match control::cell(&job, rig.as_mut(), &common, &mut controller, closed.as_ref()) {
             Ok(done) => done,
             Err(e) => {
                 if !cells.is_empty() {
@@ -157,6 +168,9 @@ fn line(c: &ControlCell) -> String {
             "; {} re-plans, {:.1} ms mean, {:.1} ms largest; amendments {} taken, {} late, {} refused; input gain {:.2}",
             l.replans, l.replan_ms.0, l.replan_ms.1, l.amends.applied, l.amends.late, l.amends.refused, l.input_gain
         );
+        if let Some(c) = &l.learned_controller {
+            let _ = write!(s, "; through the controller learned from {} runs ({:.0} ms)", c.runs, c.time_constant * 1e3);
+        }
     }
     s
 }

@@ -365,3 +365,51 @@ fn closed_loop_beats_open_loop_on_a_payload_twin() {
     let (open, closed) = (mean("control.csv"), mean("control_closed.csv"));
     assert!(closed < open, "closed loop {closed:.3e} against open loop {open:.3e}");
 }
+
+/// Closed loop on a twin whose pressure controller is twice as slow as the one the model was
+/// recorded through, no controller model given: the loop learns it, first from a 10 s
+/// excitation, then from every run. The first plan (a setpoint trajectory) goes through a
+/// time constant within 10 % of the twin's (0.16 s), the next (an extrapolated setpoint
+/// trajectory) through the fit of both runs before it, and each scores better than the
+/// camera-only loop's on the same targets (the study measured 0.61-0.72x on these sets). The
+/// state is kept in --out.
+#[test]
+fn the_closed_loop_learns_a_slow_controller_from_its_runs() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
+    let (learned, camera) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let at = |p: &str| repo.join(p).display().to_string();
+    let run = |out: &Path, extra: &[&str]| {
+        let mut a = vec![
+            "evaluate".to_owned(), "control".into(), "--quick".into(), "--closed-loop".into(),
+            "--models".into(), at("static/models/von.scrmodel"),
+            "--targets".into(), at("static/targets/setpoint_normal.json"), at("static/targets/setpoint_extrapolated.json"),
+            "--twin-config".into(), at("static/twin/slow_controller.toml"),
+            "--out".into(), out.display().to_string(),
+        ];
+        a.extend(extra.iter().map(|s| s.to_string()));
+        let text = ok(&scr(&a.iter().map(String::as_str).collect::<Vec<_>>()));
+        assert!(text.contains("2 cells done, 0 failed"), "{text}");
+    };
+    run(learned.path(), &[]);
+    run(camera.path(), &["--camera-only"]);
+    let cell = |out: &Path, name: &str| -> serde_json::Value {
+        let text = std::fs::read(out.join("cells/control_closed").join(format!("von__{name}.json"))).unwrap();
+        serde_json::from_slice::<serde_json::Value>(&text).unwrap()["value"].clone()
+    };
+    for (name, runs_before) in [("setpoint_normal_1", 1), ("setpoint_extrapolated_1", 2)] {
+        let c = cell(learned.path(), name);
+        let through = &c["closed_loop"]["learned_controller"];
+        assert_eq!(through["runs"], runs_before, "{name}: {c}");
+        let tau = through["time_constant"].as_f64().unwrap();
+        assert!((tau / 0.16 - 1.0).abs() < 0.1, "{name}: learned time constant {tau} s, the twin's 0.16 s");
+        assert!(cell(camera.path(), name)["closed_loop"].get("learned_controller").is_none());
+        let mse = |out: &Path| cell(out, name)["image_mse"].as_f64().unwrap();
+        let (with, without) = (mse(learned.path()), mse(camera.path()));
+        assert!(with < without, "{name}: through the learned controller {with:.3e}, camera only {without:.3e}");
+    }
+    let state: serde_json::Value = serde_json::from_slice(&std::fs::read(learned.path().join("control_closed_controller.json")).unwrap()).unwrap();
+    assert_eq!(state["taken"], 3, "the excitation and both runs learned from");
+    assert!(!camera.path().join("control_closed_controller.json").exists());
+    // A given controller model and --camera-only say opposite things.
+    fails(&scr(&["evaluate", "control", "--closed-loop", "--camera-only", "--actuator", "x.json", "--out", &learned.path().display().to_string()]), "--camera-only");
+}

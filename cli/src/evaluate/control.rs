@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cells::{Cells, Outcome};
 use super::rig::{Amends, BridgeRig, Controller, Rig, Run, TwinRig};
+use super::rig_controller::{Learned, RigController};
 use super::{Common, TargetSet, load_models, load_sets, out_dir, progress};
 
 /// One model on one trajectory.
@@ -71,6 +72,10 @@ pub struct LoopStats {
     /// the plan's speed (`--model-speeds`) times the observers' choice (`time_scales`).
     #[serde(default = "one")]
     pub time_scale: f64,
+    /// The pressure controller the plan and its re-plans went through, where the loop learned
+    /// it from the runs before (`RigController::Learned`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learned_controller: Option<Learned>,
 }
 
 fn one() -> f64 {
@@ -152,26 +157,26 @@ pub fn chosen(set: &TargetSet, quick: bool) -> &[Trajectory] {
     if quick { &t[..1] } else { t }
 }
 
-/// `scr evaluate control`.
-pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>) -> anyhow::Result<()> {
+/// `scr evaluate control`; a closed loop without `--actuator` learns the rig's controller
+/// from its runs where `learn` ([`RigController`]).
+pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>, learn: bool) -> anyhow::Result<()> {
     out_dir(&common.out)?;
     // A bad speeds file stops the run before anything else is read.
     let speeds = common.model_speeds()?;
     let models = load_models(&common.models)?;
     let sets = load_sets(&common.targets)?;
-    // An actuator model that cannot be read is refused here, not once per cell.
-    if let Some(m) = models.iter().find_map(|m| m.model.as_ref().ok()) {
-        common.actuator(m.config().actuation_dim)?;
-    }
     let mut rig: Box<dyn Rig> = match bridge {
         Some(url) => Box::new(BridgeRig::connect(url)?),
         None => Box::new(TwinRig::new(common.twin()?, common.seed)),
     };
     let study = study_name(bridge.is_some(), closed.is_some());
     let cells = Cells::new(&common.out, study)?;
-    let mut pinned = match &common.actuator {
-        Some(p) => format!("actuator {}", p.display()),
-        None => "no actuator model".into(),
+    // An actuator model that cannot be read is refused here, not once per cell.
+    let mut controller = rig_controller(common, rig.limits().max_pressure.len(), closed.is_some() && learn, &common.out.join(format!("{study}_controller.json")))?;
+    let mut pinned = match (&common.actuator, &controller) {
+        (Some(p), _) => format!("actuator {}", p.display()),
+        (None, RigController::Learned { .. }) => "actuator learned from the runs".into(),
+        (None, _) => "no actuator model".into(),
     };
     // Each model's speed, looked up (and a missing one warned about) once.
     let model_speed: Vec<f64> = models.iter().map(|m| crate::fit_speed::speed_of(speeds.as_ref(), &m.name, &m.digest)).collect();
@@ -183,6 +188,9 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
         pinned.push_str(&format!("; closed loop {}", serde_json::to_string(t)?));
     }
     cells.pin(&pinned)?;
+    if let Some(said) = controller.warm_up(rig.as_mut())? {
+        println!("{said}");
+    }
     for m in &models {
         let prefix = format!("{}__", super::cells::key_part(&m.name));
         let n = cells.refresh(&m.name, &m.digest, |k| k.starts_with(&prefix))?;
@@ -212,7 +220,7 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
                     .map_err(|e| anyhow::anyhow!("the model does not load: {e}"))
                     .and_then(|model| {
                         let job = Job { model, name: &m.name, set, traj, rest_image: &rest, speed };
-                        cell(&job, rig.as_mut(), common, closed)
+                        cell(&job, rig.as_mut(), common, &mut controller, closed)
                     });
                 let outcome = match result {
                     Ok((c, trace)) => {
@@ -237,6 +245,16 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
     println!("control ({}): {done} cells done, {failed} failed", rig.describe());
     super::report::write_all(&common.out)?;
     Ok(())
+}
+
+/// The plans' controller model: `--actuator`'s, else learned from the runs at `file` where
+/// `learn`, else none.
+pub fn rig_controller(common: &Common, channels: usize, learn: bool, file: &std::path::Path) -> anyhow::Result<RigController> {
+    Ok(match common.actuator(channels)? {
+        Some(a) => RigController::Given(a),
+        None if learn => RigController::learning(file, channels)?,
+        None => RigController::None,
+    })
 }
 
 /// The cells' study: open or closed loop, in-process or through a bridge.
@@ -296,16 +314,21 @@ pub struct Job<'a> {
     pub speed: f64,
 }
 
-/// Plans, executes and scores one trajectory, timing each phase (also `scr track`).
-pub fn cell(job: &Job, rig: &mut dyn Rig, common: &Common, closed: Option<&TrackerConfig>) -> anyhow::Result<(ControlCell, Trace)> {
+/// Plans, executes and scores one trajectory through the rig's controller model as it stands,
+/// timing each phase (also `scr track`); the run then goes to the controller's learner.
+pub fn cell(job: &Job, rig: &mut dyn Rig, common: &Common, controller: &mut RigController, closed: Option<&TrackerConfig>) -> anyhow::Result<(ControlCell, Trace)> {
     let t0 = Instant::now();
     let targets = target_images(job.traj, job.set, job.model)?;
-    let planned = plan_job(job, &targets, &rig.limits(), common)?;
+    let planned = plan_job(job, &targets, &rig.limits(), common, controller.model().cloned())?;
     let plan_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let id = format!("{}-{}", job.name, job.traj.name);
-    let (run, closed_loop) = execute(job.model, &planned, &id, rig, closed)?;
+    let (run, mut closed_loop) = execute(job.model, &planned, &id, rig, closed)?;
     let exec_s = t1.elapsed().as_secs_f64();
+    if let Some(stats) = closed_loop.as_mut() {
+        stats.learned_controller = controller.learned();
+    }
+    controller.after_run(&run)?;
     let t2 = Instant::now();
     let images: Vec<Vec<f32>> = targets.iter().map(|t| t.image.clone()).collect();
     let (score, baseline) = score_run(&planned.plan, &targets, &images, job.rest_image, &run)?;
@@ -341,7 +364,7 @@ pub struct Planned {
 
 /// Encodes the targets and plans the trajectory with its preset, within the rig's limits
 /// (u_max capped at the rig's lowest channel limit, the rate limit projected).
-pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common) -> anyhow::Result<Planned> {
+pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common, actuator: Option<scr_core::actuator::ActuatorModel>) -> anyhow::Result<Planned> {
     let device = Device::flex();
     let cfg = job.model.config();
     let mut settings = job.traj.design.settings().map_err(anyhow::Error::msg)?;
@@ -356,7 +379,6 @@ pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common)
         let nb = t.neighbours.as_ref().map(|(p, n)| (p.as_slice(), n.as_slice()));
         latent_targets.push(target_from_observation(job.model, &t.image, nb, &device).with_context(|| format!("target {}", k + 1))?);
     }
-    let actuator = common.actuator(cfg.actuation_dim)?;
     // Through a controller model, path-tracking plans keep each waypoint a little longer
     // (`ControlSettings::through_actuator` says why).
     settings = settings.for_actuator(actuator.is_some());
@@ -407,7 +429,7 @@ pub fn execute(
     // The tracker's speeds are relative to the model it was given, which runs at the plan's.
     let time_scale = ctl.tracker.time_scale() * f64::from(planned.dynamics.time_scale);
     let input_gain = ctl.tracker.input_gain();
-    Ok((run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max), input_gain, time_scale })))
+    Ok((run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max), input_gain, time_scale, learned_controller: None })))
 }
 
 /// The run's score (the paper's rule) and the rest baseline: what staying at the run's first

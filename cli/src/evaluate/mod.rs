@@ -18,6 +18,7 @@ pub mod control;
 pub mod figures;
 pub mod report;
 pub mod rig;
+pub mod rig_controller;
 pub mod stress;
 
 use std::path::{Path, PathBuf};
@@ -138,9 +139,15 @@ pub struct ControlArgs {
     #[arg(long)]
     closed_loop: bool,
     /// The closed loop's settings (TOML, fields of `TrackerConfig`; missing ones keep their
-    /// defaults: every = 5, lead = 3, horizon = 50, iterations = 40, state_gain = 0.03, disturbance_gain = 0.03, still_speed = inf, increment_weight = 10, aim = 1 (the scored steps aim at the targets, 0: follow the plan), velocity_gain = 0.3 (the innovation read as motion; a Koopman state, which has no velocity, takes this share in its position), input_gains = [0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4] (candidate gains of the robot against the model), time_scales = [0.7, 0.85, 1.0] (candidate speeds of the robot against the model; one observer per gain and speed; [1.0] and [1.0]: the model as learned), score_horizon = 10 (steps of the predictions candidates are scored on), gain_memory = 50, gain_margin = 0.05, speed_margin = 1 (a prior for the model's own speed: another is chosen as if its error were 1 + speed_margin times what it is), excitation = 0.02 (bar: candidates are scored only while the commands move this much over 10 steps, and 100 steps after), ...).
+    /// defaults: every = 5, lead = 3, horizon = 50, iterations = 40, state_gain = 0.03, disturbance_gain = 0.03, still_speed = inf, increment_weight = 10, aim = 1 (the scored steps aim at the targets, 0: follow the plan), velocity_gain = 0.3 (the innovation read as motion; a Koopman state, which has no velocity, takes this share in its position), input_gains = [0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4] (candidate gains of the robot against the model), time_scales = [0.7, 0.85, 1.0] (candidate speeds of the robot against the model; one observer per gain and speed; [1.0] and [1.0]: the model as learned), score_horizon = 10 (steps of the predictions candidates are scored on), gain_memory = 50, gain_margin = 0.05, speed_margin = 1 (a prior for the model's own speed: another is chosen as if its error were 1 + speed_margin times what it is), excitation = 0.02 (bar: candidates are scored only while the commands move this much over 10 steps, and 100 steps after), ...). Without --actuator the loop learns the rig's controller from its runs (see --camera-only).
     #[arg(long, requires = "closed_loop")]
     tracker: Option<PathBuf>,
+    /// The closed loop from the camera alone: without `--actuator`, the loop otherwise learns
+    /// the rig's pressure controller from the commanded and measured pressures of its runs
+    /// and plans and re-plans through it from the run after 5 s of them (the state in
+    /// `--out`, `control_closed_controller.json`). Use another --out than the runs without it.
+    #[arg(long, requires = "closed_loop", conflicts_with = "actuator")]
+    camera_only: bool,
 }
 
 impl ControlArgs {
@@ -300,7 +307,7 @@ pub fn write(out: &Path, name: &str, text: &str) -> anyhow::Result<()> {
 pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     match args.study {
         Study::Control(a) => {
-            control::run(&a.common, a.bridge.as_deref(), a.tracker()?.as_ref())?;
+            control::run(&a.common, a.bridge.as_deref(), a.tracker()?.as_ref(), !a.camera_only)?;
         }
         Study::Ablation(a) => {
             ablation::run(&a.common, &a.ablations)?;
@@ -309,7 +316,7 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
             stress::run(&c)?;
         }
         Study::All(a) => {
-            control::run(&a.common, a.bridge.as_deref(), None)?;
+            control::run(&a.common, a.bridge.as_deref(), None, false)?;
             ablation::run(&a.common, &a.ablations)?;
             stress::run(&a.common)?;
         }

@@ -394,6 +394,18 @@ fn closed_vs_open(out: &Path, open: &str, closed: &str) -> anyhow::Result<Option
         "\n{replans} re-plans over {} runs; amendments late: {late}, refused: {refused}; re-plan time (encode, estimate, optimise) mean {mean_ms:.2} ms, largest {worst:.2} ms against the 20 ms step.",
         stats.len()
     );
+    let learned: Vec<_> = stats.iter().filter_map(|l| l.learned_controller.as_ref()).collect();
+    if !learned.is_empty() {
+        let n = learned.len() as f64;
+        let _ = writeln!(
+            s,
+            "\n{} of {} runs planned and re-planned through the pressure controller the loop learned from the runs before them (the others, the first ones, without a controller model): time constant {:.0} ms, dead time {:.1} steps, means over those runs and the channels.",
+            learned.len(),
+            stats.len(),
+            learned.iter().map(|l| l.time_constant).sum::<f64>() / n * 1e3,
+            learned.iter().map(|l| l.dead_time).sum::<f64>() / n,
+        );
+    }
     Ok(Some(s))
 }
 

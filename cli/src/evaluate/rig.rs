@@ -29,6 +29,19 @@ pub struct Run {
     pub tips: Option<Vec<[f64; 2]>>,
 }
 
+impl Run {
+    /// The run's commanded and measured pressures, row-major, in the recordings' convention
+    /// (measured frame `k` with setpoint `k`, the one sent after it; a run's `commanded[k]` is
+    /// setpoint `k - 1`); the last frame has none. What `scr identify-actuator` and the
+    /// learned controller fit.
+    pub fn controller_series(&self) -> (Vec<f64>, Vec<f64>) {
+        let n = self.measured.len();
+        let u = self.commanded.iter().skip(1).flatten().copied().collect();
+        let y = self.measured.iter().take(n.saturating_sub(1)).flatten().copied().collect();
+        (u, y)
+    }
+}
+
 /// A closed-loop controller: sees each camera frame as it arrives and may answer with a new
 /// tail for the running plan.
 pub trait Controller {

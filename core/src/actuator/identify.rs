@@ -18,13 +18,24 @@ pub struct IdentifyOptions {
     pub max_dead_time: usize,
     /// Frames used for fitting (the first ones; the error is reported on all).
     pub max_fit_frames: usize,
+    /// A channel whose commands never moved is given the parameters of the channel whose
+    /// commands moved most (the chambers of one robot share one valve design), its sensor
+    /// offset 0, where otherwise it is refused: for fits from the runs of plans
+    /// ([`super::learned`]), which need not move every chamber.
+    pub lend_to_still_channels: bool,
 }
 
 impl Default for IdentifyOptions {
     fn default() -> Self {
-        Self { max_dead_time: 5, max_fit_frames: 15_000 }
+        Self { max_dead_time: 5, max_fit_frames: 15_000, lend_to_still_channels: false }
     }
 }
+
+/// Less than this range of commands (bar, 2 kPa) is nothing to identify.
+const MIN_RANGE: f64 = 0.02;
+
+/// One channel's data: per run, its commands and measured pressures.
+type Runs = Vec<(Vec<f64>, Vec<f64>)>;
 
 /// Identifies every channel from row-major `(N, channels)` commanded and measured pressures
 /// (bar; frame `k` holds the command that preceded measurement `k`).
@@ -35,24 +46,52 @@ pub fn identify(
     dt: f64,
     options: &IdentifyOptions,
 ) -> Result<ActuatorModel, ActuatorError> {
-    check_inputs(commanded, measured, channels)?;
-    let column = |v: &[f64], c: usize| v.iter().skip(c).step_by(channels).copied().collect::<Vec<f64>>();
-    let mut models = Vec::new();
-    let mut fits = Vec::new();
-    for c in 0..channels {
-        let (u, y) = (column(commanded, c), column(measured, c));
-        let range = u.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - u.iter().cloned().fold(f64::INFINITY, f64::min);
-        if range < 0.02 {
-            return Err(ActuatorError::Recording(format!(
-                "channel p{}: the commanded pressure stays within {:.1} kPa: nothing to identify (excite it, e.g. `scr identify-actuator --twin` or the excitation plan)",
-                c + 1,
-                range * 100.0
-            )));
-        }
-        let model = fit_channel(&u, &y, dt, options);
-        fits.push(report(&model, &u, &y, dt));
-        models.push(model);
+    identify_runs(&[(commanded, measured)], channels, dt, options)
+}
+
+/// [`identify`] from several runs (each row-major `(N_i, channels)` commanded and measured
+/// pressures, in the same convention), fitted together: each run's free run starts from its
+/// own first measured pressure, so the jump from one run's end to the next one's rest is no
+/// error of the model. At least [`MIN_FRAMES`] frames in all.
+pub fn identify_runs(runs: &[(&[f64], &[f64])], channels: usize, dt: f64, options: &IdentifyOptions) -> Result<ActuatorModel, ActuatorError> {
+    for (i, (u, y)) in runs.iter().enumerate() {
+        check_inputs(u, y, channels).map_err(|e| match (e, runs.len()) {
+            (ActuatorError::Recording(why), n) if n > 1 => ActuatorError::Recording(format!("run {}: {why}", i + 1)),
+            (e, _) => e,
+        })?;
     }
+    let frames: usize = runs.iter().map(|(u, _)| u.len() / channels.max(1)).sum();
+    if frames < MIN_FRAMES {
+        return Err(ActuatorError::Recording(format!(
+            "{frames} frames ({:.1} s) are too short: at least {MIN_FRAMES} (5 s) are needed",
+            frames as f64 * 0.02
+        )));
+    }
+    let column = |v: &[f64], c: usize| v.iter().skip(c).step_by(channels).copied().collect::<Vec<f64>>();
+    let data: Vec<Runs> = (0..channels).map(|c| runs.iter().map(|(u, y)| (column(u, c), column(y, c))).collect()).collect();
+    let range = |runs: &Runs| {
+        let all = || runs.iter().flat_map(|(u, _)| u.iter().copied());
+        all().fold(f64::NEG_INFINITY, f64::max) - all().fold(f64::INFINITY, f64::min)
+    };
+    let ranges: Vec<f64> = data.iter().map(range).collect();
+    let widest = (0..channels).max_by(|&a, &b| ranges[a].total_cmp(&ranges[b]));
+    // Refused before any fit is made (the fits take seconds on a long recording).
+    let lend = options.lend_to_still_channels && widest.is_some_and(|w| ranges[w] >= MIN_RANGE);
+    if let Some(c) = (0..channels).find(|&c| ranges[c] < MIN_RANGE && !lend) {
+        return Err(ActuatorError::Recording(format!(
+            "channel p{}: the commanded pressure stays within {:.1} kPa: nothing to identify (excite it, e.g. `scr identify-actuator --twin` or the excitation plan)",
+            c + 1,
+            ranges[c] * 100.0
+        )));
+    }
+    let models: Vec<Option<ChannelModel>> = (0..channels).map(|c| (ranges[c] >= MIN_RANGE).then(|| fit_channel(&data[c], dt, options))).collect();
+    let donor = widest.and_then(|w| models[w].clone());
+    let models: Vec<ChannelModel> = models
+        .into_iter()
+        .map(|m| m.or_else(|| donor.clone().map(|d| ChannelModel { offset: 0.0, ..d })))
+        .collect::<Option<Vec<_>>>()
+        .ok_or_else(|| ActuatorError::Recording("no channel's commands moved".into()))?;
+    let fits = models.iter().zip(&data).map(|(m, runs)| report(m, runs, dt)).collect();
     Ok(ActuatorModel { version: ACTUATOR_VERSION, dt, channels: models, fit: Some(fits), source: String::new() })
 }
 
@@ -62,13 +101,6 @@ fn check_inputs(commanded: &[f64], measured: &[f64], channels: usize) -> Result<
             "{} commanded and {} measured values do not make frames of {channels} channels",
             commanded.len(),
             measured.len()
-        )));
-    }
-    let frames = commanded.len() / channels;
-    if frames < MIN_FRAMES {
-        return Err(ActuatorError::Recording(format!(
-            "{frames} frames ({:.1} s) are too short: at least {MIN_FRAMES} (5 s) are needed",
-            frames as f64 * 0.02
         )));
     }
     if let Some(i) = commanded.iter().chain(measured).position(|v| !v.is_finite()) {
@@ -104,18 +136,23 @@ fn quantile(mut v: Vec<f64>, q: f64) -> f64 {
 
 /// Starting values from the data: offset from settled frames, rates from the fastest
 /// measured changes, saturation from settled frames far below their command.
-fn initial(u: &[f64], y: &[f64], dt: f64) -> (ChannelModel, Option<f64>) {
-    let calm = settled(u);
-    let offset = quantile(calm.iter().map(|&k| y[k] - u[k]).collect(), 0.5);
+/// Each run is read on its own: the jump from one run's end to the next one's start is no
+/// rate of the valve (three such jumps among 600 frames made the starting rate 20 bar/s,
+/// from which the search did not come back).
+fn initial(runs: &Runs, dt: f64) -> (ChannelModel, Option<f64>) {
+    // Settled frames as (command, measured) pairs, and the measured changes, within runs.
+    let calm: Vec<(f64, f64)> = runs.iter().flat_map(|(u, y)| settled(u).into_iter().map(|k| (u[k], y[k]))).collect();
+    let offset = quantile(calm.iter().map(|(u, y)| y - u).collect(), 0.5);
     let offset = if offset.is_finite() && offset.abs() < 0.1 { offset } else { 0.0 };
-    let rises: Vec<f64> = y.windows(2).map(|w| (w[1] - w[0]) / dt).filter(|&r| r > 0.0).collect();
-    let falls: Vec<f64> = y.windows(2).map(|w| (w[0] - w[1]) / dt).filter(|&r| r > 0.0).collect();
+    let changes = || runs.iter().flat_map(|(_, y)| y.windows(2).map(|w| (w[1] - w[0]) / dt));
+    let rises: Vec<f64> = changes().filter(|&r| r > 0.0).collect();
+    let falls: Vec<f64> = changes().map(|r| -r).filter(|&r| r > 0.0).collect();
     let rate = |v: Vec<f64>| {
         let r = quantile(v, 0.995);
         if r.is_finite() && r > 0.05 { r } else { 1.0 }
     };
     // Saturated: settled frames at least 0.05 bar below their command, all at one level.
-    let low: Vec<f64> = calm.iter().filter(|&&k| u[k] - (y[k] - offset) > 0.05).map(|&k| y[k] - offset).collect();
+    let low: Vec<f64> = calm.iter().filter(|(u, y)| u - (y - offset) > 0.05).map(|(_, y)| y - offset).collect();
     let saturation = (low.len() >= 20).then(|| quantile(low.clone(), 0.5)).filter(|&m| {
         let spread = quantile(low.iter().map(|v| (v - m).abs()).collect(), 0.9);
         spread < 0.02 && m > 0.05
@@ -131,10 +168,18 @@ fn initial(u: &[f64], y: &[f64], dt: f64) -> (ChannelModel, Option<f64>) {
     (model, saturation)
 }
 
-/// Mean squared free-run error of `m` over `(u, y)`.
-fn cost(m: &ChannelModel, u: &[f64], y: &[f64], dt: f64) -> f64 {
-    let sim = m.simulate(u, y[0] - m.offset, dt);
-    sim.iter().zip(y).map(|(s, t)| (s - t) * (s - t)).sum::<f64>() / y.len() as f64
+/// Mean squared free-run error of `m` over the runs, each from its first measured pressure.
+fn cost(m: &ChannelModel, runs: &[(&[f64], &[f64])], dt: f64) -> f64 {
+    let (mut sum, mut n) = (0.0, 0);
+    for (u, y) in runs {
+        if y.is_empty() {
+            continue;
+        }
+        let sim = m.simulate(u, y[0] - m.offset, dt);
+        sum += sim.iter().zip(y.iter()).map(|(s, t)| (s - t) * (s - t)).sum::<f64>();
+        n += y.len();
+    }
+    sum / n.max(1) as f64
 }
 
 fn with(base: &ChannelModel, d: usize, x: &[f64]) -> ChannelModel {
@@ -148,15 +193,29 @@ fn with(base: &ChannelModel, d: usize, x: &[f64]) -> ChannelModel {
     }
 }
 
-fn fit_channel(u: &[f64], y: &[f64], dt: f64, options: &IdentifyOptions) -> ChannelModel {
-    let n = y.len().min(options.max_fit_frames);
-    let (u_fit, y_fit) = (&u[..n], &y[..n]);
-    let (start, _) = initial(u, y, dt);
+/// The runs cut to their first `max` frames in all.
+fn first_frames(runs: &Runs, max: usize) -> Vec<(&[f64], &[f64])> {
+    let mut left = max;
+    let mut out = Vec::new();
+    for (u, y) in runs {
+        let n = y.len().min(left);
+        if n == 0 {
+            break;
+        }
+        out.push((&u[..n], &y[..n]));
+        left -= n;
+    }
+    out
+}
+
+fn fit_channel(runs: &Runs, dt: f64, options: &IdentifyOptions) -> ChannelModel {
+    let fit = first_frames(runs, options.max_fit_frames);
+    let (start, _) = initial(runs, dt);
     let x0 = [start.time_constant.ln(), start.rise_rate.ln(), start.fall_rate.ln(), start.offset];
     let steps = [0.5, 0.4, 0.4, 0.002];
     let mut best: Option<(f64, ChannelModel)> = None;
     for d in 0..=options.max_dead_time {
-        let f = |x: &[f64]| cost(&with(&start, d, x), u_fit, y_fit, dt);
+        let f = |x: &[f64]| cost(&with(&start, d, x), &fit, dt);
         let (x, v) = nelder_mead(&f, &x0, &steps, 300);
         // A restart from the optimum escapes a collapsed simplex.
         let (x, v) = nelder_mead(&f, &x, &steps.map(|s| s * 0.3), 200).min_by_value((x, v));
@@ -177,18 +236,21 @@ impl MinByValue for (Vec<f64>, f64) {
     }
 }
 
-/// Free-run and one-step errors of `m` on the whole recording.
-fn report(m: &ChannelModel, u: &[f64], y: &[f64], dt: f64) -> ChannelFit {
-    let free = cost(m, u, y, dt).sqrt();
+/// Free-run and one-step errors of `m` on all the data.
+fn report(m: &ChannelModel, runs: &Runs, dt: f64) -> ChannelFit {
+    let all: Vec<(&[f64], &[f64])> = runs.iter().map(|(u, y)| (u.as_slice(), y.as_slice())).collect();
+    let free = cost(m, &all, dt).sqrt();
     let d = m.dead_time_steps;
-    let one: f64 = (1..y.len())
-        .map(|k| {
+    let (mut one, mut n) = (0.0, 0);
+    for (u, y) in runs {
+        for k in 1..y.len() {
             let p = m.step(y[k - 1] - m.offset, u[k.saturating_sub(d)], dt) + m.offset;
-            (p - y[k]) * (p - y[k])
-        })
-        .sum::<f64>()
-        / (y.len() - 1) as f64;
-    ChannelFit { rmse_free_kpa: free * 100.0, rmse_one_step_kpa: one.sqrt() * 100.0, frames: y.len() }
+            one += (p - y[k]) * (p - y[k]);
+            n += 1;
+        }
+    }
+    let frames = runs.iter().map(|(_, y)| y.len()).sum();
+    ChannelFit { rmse_free_kpa: free * 100.0, rmse_one_step_kpa: (one / n.max(1) as f64).sqrt() * 100.0, frames }
 }
 
 /// Minimises `f` from `x0` with initial simplex steps `step`, for at most `iters`

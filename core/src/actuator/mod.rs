@@ -15,6 +15,7 @@
 pub mod drive;
 pub mod excitation;
 pub mod identify;
+pub mod learned;
 
 use serde::{Deserialize, Serialize};
 

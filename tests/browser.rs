@@ -374,7 +374,8 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
 
 /// Closed-loop execution from the page: with "closed loop" ticked, the page encodes each
 /// telemetry frame, re-plans and sends amendments, and the bridge takes them while the plan
-/// streams; the run completes with its result and the page says what the loop did.
+/// streams; the run completes with its result and the page says what the loop did. Then the
+/// page learns the rig's controller from a 10 s excitation ("excite").
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     let _one = ONE_BROWSER.lock().await;
@@ -412,6 +413,18 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     assert!(number(" re-plans") >= 10, "{status}");
     assert!(number(" amendments taken") >= 1, "the bridge took amendments: {status}");
     b.screenshot("12-closed-loop").await?;
+    // The page learns the rig's controller: "excite" runs the 10 s excitation and the fit of
+    // its telemetry becomes the page's controller model (the twin's: 80 ms).
+    b.click("excite").await?;
+    let learned = b.wait_text("notice", Duration::from_secs(40), |t| t.contains("controller learned from")).await?;
+    let tau: f64 = learned.split("time constant ").nth(1).and_then(|t| t.split(" ms").next()).and_then(|t| t.parse().ok()).unwrap_or(0.0);
+    assert!((72.0..=88.0).contains(&tau), "the twin's 80 ms within 10 %: {learned}");
+    assert_eq!(b.js("return document.getElementById('learn-controller').checked;", vec![]).await?, json!(true), "learning on");
+    let status = b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.contains("learned in this page")).await?;
+    assert!(status.contains("rig's last 1 runs"), "{status}");
+    let result = b.text("exec-result").await;
+    assert!(!result.contains("image MSE"), "an excitation run is no score of the plan: {result}");
+    b.screenshot("12b-controller-learned").await?;
     b.close().await;
     lab.bridge.shutdown().await;
     Ok(())

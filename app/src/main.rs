@@ -20,6 +20,7 @@ mod drawing;
 mod execution;
 mod fetch;
 mod fps_bench;
+mod learned_controller;
 mod library;
 mod live;
 mod planner;

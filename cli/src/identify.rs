@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use clap::Args;
-use scr_core::actuator::excitation::excitation;
+use scr_core::actuator::excitation;
 use scr_core::actuator::identify::{IdentifyOptions, identify};
 use scr_core::actuator::ActuatorModel;
 use scr_core::data::Recording;
@@ -93,27 +93,13 @@ fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String)
         bail!("say where the pressures come from: --recording FILE, --twin or --bridge URL");
     };
     let limits = rig.limits();
-    let (rows, max) = excitation_plan(&limits, args.seconds, args.seed);
+    let (rows, max) = excitation::for_rig(&limits, args.seconds, args.seed);
     println!("exciting {what}: {} steps ({:.0} s) up to {max:.2} bar, at most {} bar per step", rows.len(), rows.len() as f64 * limits.dt, limits.max_step_change);
     let run = rig.run("sysid", &rows)?;
     let (u, y) = run.controller_series();
     Ok((u, y, format!("excitation of {:.0} s (seed {}) on {what}", args.seconds, args.seed)))
 }
 
-
-/// The excitation plan for a rig of `limits` (`scr_core::actuator::excitation`, up to 0.9 bar
-/// or the rig's lowest channel limit, which it returns), as the f32 rows a rig takes: rate
-/// limited again after the conversion, since a step of exactly the rig's limit in f64 can come
-/// out a rounding above it in f32, and the bridge refuses the plan (found by the evaluation's
-/// test through a bridge).
-pub fn excitation_plan(limits: &scr_core::protocol::Limits, seconds: f64, seed: u64) -> (Vec<Vec<f32>>, f64) {
-    let max = limits.max_pressure.iter().cloned().fold(f64::INFINITY, f64::min).min(0.9);
-    let m = limits.max_pressure.len();
-    let plan = excitation(m, max, limits.max_step_change, scr_core::control::REST_PRESSURE as f64, seconds, limits.dt, seed);
-    let mut flat: Vec<f32> = plan.iter().flatten().map(|&v| v as f32).collect();
-    scr_core::control::plan::rate_limit(&mut flat, m, limits.max_step_change);
-    (flat.chunks(m.max(1)).map(<[f32]>::to_vec).collect(), max)
-}
 
 fn print_fit(m: &ActuatorModel) {
     println!("channel  dead time  time constant  rise rate    fall rate    saturation  offset    RMSE free  one-step");
@@ -164,25 +150,3 @@ fn plot(m: &ActuatorModel, u: &[f64], y: &[f64], stem: &Path) -> anyhow::Result<
     figures::lines(dir, name, &panels)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Every step of the excitation as a rig receives it (f32) keeps the rig's rate limit as
-    /// the bridge checks it (in f64, to 1e-12), from rest on; before the projection 18 steps of
-    /// a 10 s plan came out a rounding above 0.1 bar and the bridge refused it.
-    #[test]
-    fn the_excitation_keeps_the_rate_limit_after_the_conversion_to_f32() {
-        for (limit, seed) in [(0.1, 0), (0.1, 3), (0.05, 1), (0.03, 2)] {
-            let limits = scr_core::protocol::Limits { max_pressure: vec![1.0; 4], max_step_change: limit, max_steps: 10_000, dt: 0.02 };
-            let (rows, _) = excitation_plan(&limits, 10.0, seed);
-            let mut prev = vec![scr_core::control::REST_PRESSURE; 4];
-            for row in &rows {
-                for (p, q) in row.iter().zip(&prev) {
-                    assert!((*p as f64 - *q as f64).abs() <= limit + 1e-12, "limit {limit}, seed {seed}: {q} -> {p}");
-                }
-                prev = row.clone();
-            }
-        }
-    }
-}

@@ -13,6 +13,7 @@ use super::Shared;
 use crate::browser::{self, Line};
 use crate::address::{self, BridgeAddress, Probe};
 use crate::closed_loop::{LoopStats, PageLoop};
+use crate::learned_controller::{EXCITATION_ID, PageLearner, describe};
 use crate::execution::{Link, Session, token_from_search};
 use scr_core::protocol::{ServerMessage, decode_server};
 use crate::plot::COLOURS;
@@ -92,9 +93,11 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
     let mut telemetry_step = None;
     let was_ready = sh.run.session.with_untracked(|s| matches!(s.link, Link::Ready(_)));
     sh.run.session.update(|s| {
+        // An excitation run is no run of the page's plan: it has no score.
+        let excitation = s.plan_id.as_deref().is_some_and(|id| id.starts_with(EXCITATION_ID));
         let result = msg.and_then(|m| {
             sh.planning.plan.with_untracked(|p| {
-                let targets = p.as_ref().map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
+                let targets = p.as_ref().filter(|_| !excitation).map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
                 s.apply(m, targets)
             })
         });
@@ -128,6 +131,40 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
     }
     if text.contains("\"completed\"") {
         draw_pressures(sh, None);
+        if sh.run.learning.get_untracked() {
+            learn_from_run(sh);
+        }
+    }
+}
+
+/// The finished run goes to the page's learner; a fit becomes the page's controller model
+/// (as a loaded file does: plans and the closed loop go through it, the plan is out of date).
+fn learn_from_run(sh: &Shared) {
+    let fitted = sh.run.session.with_untracked(|s| sh.run.learner.try_update_value(|l| l.take(s)));
+    match fitted {
+        Some(Ok(model)) => {
+            sh.say(false, format!("{}; plan again to plan through it", describe(&model)));
+            sh.planning.actuator.set(Some(model));
+        }
+        Some(Err(e)) => sh.say(true, format!("no controller learned yet: {e} (\"excite\" runs a 10 s excitation)")),
+        None => {}
+    }
+}
+
+/// Runs the excitation the learner starts from (10 s within the rig's limits) and turns
+/// learning on.
+fn excite(sh: Shared) {
+    let Some(limits) = sh.run.session.with_untracked(|s| s.limits.clone()) else {
+        return sh.say(true, "connect to the bridge first");
+    };
+    let plan = PageLearner::excitation(&limits);
+    let id = format!("{EXCITATION_ID}-{}", (browser::epoch_ms() / 1000.0) as u64);
+    sh.run.learning.set(true);
+    let msgs = sh.run.session.try_update(|s| s.execute(&plan, &id)).unwrap_or_default();
+    for m in msgs {
+        if !send(&sh, &m) {
+            return sh.say(true, "not connected to the bridge");
+        }
     }
 }
 
@@ -471,6 +508,9 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <button id="abort" class="danger" disabled=move || !ready() on:click=abort>"abort"</button>
                 <label title="re-plan from the camera while the plan runs, sending each re-plan as an amendment (scr_core::control::mpc)">
                     <input type="checkbox" id="closed-loop" prop:checked=move || closed.get() on:change=move |ev| closed.set(event_target_checked(&ev)) />" closed loop"</label>
+                <label title="fit the rig's pressure controller to the commanded and measured pressures of every run and plan through it (scr_core::actuator::learned)">
+                    <input type="checkbox" id="learn-controller" prop:checked=move || sh.run.learning.get() on:change=move |ev| sh.run.learning.set(event_target_checked(&ev)) />" learn the controller"</label>
+                <button id="excite" disabled=move || !ready() title="a 10 s excitation within the rig's limits, the first run to learn the controller from" on:click=move |_| excite(sh)>"excite (10 s)"</button>
                 <span id="exec-progress">{move || session.with(|s| if s.commanded.is_empty() { String::new() } else { format!("step {}", s.commanded.len()) })}</span>
             </div>
             <p class="legend" id="loop-advice">{move || crate::closed_loop::advice(closed.get(),

@@ -139,6 +139,10 @@ pub struct RunState {
     pub session: RwSignal<Session>,
     /// The bridge socket.
     pub socket: StoredValue<Option<web_sys::WebSocket>, LocalStorage>,
+    /// Learn the rig's pressure controller from the runs ("learn the controller").
+    pub learning: RwSignal<bool>,
+    /// The runs learned from (`learned_controller`).
+    pub learner: StoredValue<crate::learned_controller::PageLearner, LocalStorage>,
 }
 
 /// Everything the sections share, one part per panel: signals for what the page shows, stored
@@ -557,6 +561,8 @@ fn initial_state() -> Shared {
         run: RunState {
             session: RwSignal::new(Session::new()),
             socket: StoredValue::new_local(None),
+            learning: RwSignal::new(false),
+            learner: StoredValue::new_local(Default::default()),
         },
         notice: RwSignal::new(if library_ok {
             None

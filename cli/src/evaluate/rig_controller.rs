@@ -1,7 +1,7 @@
 //! The rig's pressure controller as a study's plans use it: the file given with
 //! `--actuator`, or, for a closed loop without one, the controller learned from the runs
 //! made so far (`scr_core::actuator::learned`: every run's commands and measured pressures;
-//! a rig it has no runs of is first excited for [`WARM_UP_SECONDS`], as `scr
+//! a rig it has no runs of is first excited for `WARM_UP_SECONDS`, as `scr
 //! identify-actuator --twin` excites it), or none.
 //!
 //! The learned state is kept in the output folder beside the cells, written after every
@@ -14,14 +14,10 @@ use scr_core::actuator::ActuatorModel;
 use scr_core::actuator::learned::ControllerLearner;
 use serde::{Deserialize, Serialize};
 
+use scr_core::actuator::learned::WARM_UP_SECONDS;
+
 use super::rig::{Rig, Run};
 use crate::fsio;
-
-/// The excitation a learner runs on a rig it has no runs of (10 s; the fit needs 5 s). Why
-/// not learn from the first plans alone: a study's or a session's first run would then go
-/// without a controller model, and on the twin with a controller twice as slow that first
-/// setpoint trajectory scored 1.7x what it does through the learned model.
-pub const WARM_UP_SECONDS: f64 = 10.0;
 
 /// The controller a learned model's runs came from, as a cell records it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -80,7 +76,7 @@ impl RigController {
         })
     }
 
-    /// A learner with less than 5 s of runs excites `rig` first ([`WARM_UP_SECONDS`], within
+    /// A learner with less than 5 s of runs excites `rig` first (`WARM_UP_SECONDS`, within
     /// its limits, as `scr identify-actuator`) and learns from it; returns what it did, to
     /// say. Nothing for a given model, none, or a learner that has its runs.
     pub fn warm_up(&mut self, rig: &mut dyn Rig) -> anyhow::Result<Option<String>> {
@@ -88,7 +84,7 @@ impl RigController {
         if learner.frames() >= scr_core::actuator::identify::MIN_FRAMES {
             return Ok(None);
         }
-        let (rows, _) = crate::identify::excitation_plan(&rig.limits(), WARM_UP_SECONDS, 0);
+        let (rows, _) = scr_core::actuator::excitation::for_rig(&rig.limits(), WARM_UP_SECONDS, 0);
         let run = rig.run("learn-controller", &rows).context("the excitation run that learns the rig's pressure controller")?;
         self.after_run(&run)?;
         Ok(Some(match self.model() {

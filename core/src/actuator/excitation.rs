@@ -34,6 +34,21 @@ pub fn excitation(
     (0..len).map(|k| columns.iter().map(|c| *c.get(k).unwrap_or(&rest)).collect()).collect()
 }
 
+/// The plan for a rig of `limits`, up to 0.9 bar or its lowest channel limit (which it
+/// returns), as the f32 rows a rig takes: rate limited again after the conversion
+/// ([`crate::control::plan::rate_limit`]), since a step of exactly the rig's limit in f64 can
+/// come out a rounding above it in f32, and the bridge refuses the plan (found by the
+/// evaluation's test through a bridge). What `scr identify-actuator` and the learned
+/// controller's warm-up (the CLI's and the page's) run.
+pub fn for_rig(limits: &crate::protocol::Limits, seconds: f64, seed: u64) -> (Vec<Vec<f32>>, f64) {
+    let max = limits.max_pressure.iter().cloned().fold(f64::INFINITY, f64::min).min(0.9);
+    let m = limits.max_pressure.len();
+    let plan = excitation(m, max, limits.max_step_change, crate::control::REST_PRESSURE as f64, seconds, limits.dt, seed);
+    let mut flat: Vec<f32> = plan.iter().flatten().map(|&v| v as f32).collect();
+    crate::control::plan::rate_limit(&mut flat, m, limits.max_step_change);
+    (flat.chunks(m.max(1)).map(<[f32]>::to_vec).collect(), max)
+}
+
 /// One channel: a sequence of move-and-hold segments.
 fn channel(rng: &mut ChaCha8Rng, steps: usize, rest: f64, top: f64, max_step: f64, dt: f64) -> Vec<f64> {
     let mut out = Vec::with_capacity(steps + 64);
@@ -64,6 +79,25 @@ fn channel(rng: &mut ChaCha8Rng, steps: usize, rest: f64, top: f64, max_step: f6
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every step of the plan as a rig receives it (f32) keeps the rig's rate limit as the
+    /// bridge checks it (in f64, to 1e-12), from rest on; before the projection 18 steps of a
+    /// 10 s plan came out a rounding above 0.1 bar and the bridge refused it.
+    #[test]
+    fn the_plan_for_a_rig_keeps_its_rate_limit_after_the_conversion_to_f32() {
+        for (limit, seed) in [(0.1, 0), (0.1, 3), (0.05, 1), (0.03, 2)] {
+            let limits = crate::protocol::Limits { max_pressure: vec![1.0; 4], max_step_change: limit, max_steps: 10_000, dt: 0.02 };
+            let (rows, max) = for_rig(&limits, 10.0, seed);
+            assert_eq!(max, 0.9);
+            let mut prev = vec![crate::control::REST_PRESSURE; 4];
+            for row in &rows {
+                for (p, q) in row.iter().zip(&prev) {
+                    assert!((*p as f64 - *q as f64).abs() <= limit + 1e-12, "limit {limit}, seed {seed}: {q} -> {p}");
+                }
+                prev = row.clone();
+            }
+        }
+    }
 
     #[test]
     fn the_excitation_keeps_the_limits_and_ends_at_rest() {

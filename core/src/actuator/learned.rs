@@ -21,6 +21,13 @@ use serde::{Deserialize, Serialize};
 use super::identify::{IdentifyOptions, identify_runs};
 use super::{ActuatorError, ActuatorModel};
 
+/// The excitation ([`super::excitation::for_rig`]) a learner runs first on a rig it has no
+/// runs of, s (the fit needs 5 s). Why not learn from the first plans alone: a study's or a
+/// session's first run would then go without a controller model, and on the twin with a
+/// controller twice as slow that first setpoint trajectory scored 1.7x what it does through
+/// the learned model.
+pub const WARM_UP_SECONDS: f64 = 10.0;
+
 /// Frames of the most recent runs kept and fitted (30 s at 50 Hz): enough for the fit to
 /// see fast and slow motions, little enough to refit after every run in about a second.
 pub const KEPT_FRAMES: usize = 1500;

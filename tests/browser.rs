@@ -421,7 +421,7 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     assert!((72.0..=88.0).contains(&tau), "the twin's 80 ms within 10 %: {learned}");
     assert_eq!(b.js("return document.getElementById('learn-controller').checked;", vec![]).await?, json!(true), "learning on");
     let status = b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.contains("learned in this page")).await?;
-    assert!(status.contains("rig's last 1 runs"), "{status}");
+    assert!(status.contains("from the last 1 runs"), "{status}");
     let result = b.text("exec-result").await;
     assert!(!result.contains("image MSE"), "an excitation run is no score of the plan: {result}");
     b.screenshot("12b-controller-learned").await?;

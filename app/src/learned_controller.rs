@@ -67,7 +67,8 @@ impl PageLearner {
         let (u, y) = Self::series(session);
         self.learner.add_run(&u, &y).map_err(|e| e.to_string())?;
         let mut model = self.learner.fit().map_err(|e| e.to_string())?;
-        model.source = format!("learned in this page from the rig's last {} runs", self.learner.runs());
+        // The learner's own words say how many of the runs the fit kept.
+        model.source = format!("learned in this page {}", model.source.trim_start_matches("learned "));
         Ok(model)
     }
 }
@@ -77,7 +78,7 @@ pub fn describe(model: &ActuatorModel) -> String {
     let n = model.channels.len().max(1) as f64;
     let tau = model.channels.iter().map(|c| c.time_constant).sum::<f64>() / n;
     let dead = model.channels.iter().map(|c| c.dead_time_steps as f64).sum::<f64>() / n;
-    format!("controller learned from {}: time constant {:.0} ms, dead time {:.0} ms", model.source.trim_start_matches("learned in this page from "), tau * 1e3, dead * 20.0)
+    format!("controller {}: time constant {:.0} ms, dead time {:.0} ms", model.source.replace("learned in this page", "learned"), tau * 1e3, dead * model.dt * 1e3)
 }
 
 #[cfg(test)]
@@ -116,8 +117,8 @@ mod tests {
             assert!((ch.time_constant / 0.16 - 1.0).abs() < 0.1, "{ch:?}");
             assert!((ch.rise_rate / 0.75 - 1.0).abs() < 0.1 && (ch.fall_rate / 0.75 - 1.0).abs() < 0.1, "{ch:?}");
         }
-        assert_eq!(model.source, "learned in this page from the rig's last 1 runs");
-        assert!(describe(&model).contains("the rig's last 1 runs: time constant 1"), "{}", describe(&model));
+        assert_eq!(model.source, format!("learned in this page from the last 1 runs ({} frames) of 1", plan.pressures.len() - 1));
+        assert!(describe(&model).starts_with("controller learned from the last 1 runs") && describe(&model).contains("time constant 1"), "{}", describe(&model));
     }
 
     #[test]

@@ -399,9 +399,10 @@ fn closed_vs_open(out: &Path, open: &str, closed: &str) -> anyhow::Result<Option
         let n = learned.len() as f64;
         let _ = writeln!(
             s,
-            "\n{} of {} runs planned and re-planned through the pressure controller the loop learned from the runs before them (the others, the first ones, without a controller model): time constant {:.0} ms, dead time {:.1} steps, means over those runs and the channels.",
+            "\n{} of {} runs planned and re-planned through the pressure controller the loop learned from the runs before them{}: time constant {:.0} ms, dead time {:.1} steps, means over those runs and the channels.",
             learned.len(),
             stats.len(),
+            if learned.len() < stats.len() { " (the others without a controller model)" } else { " and its warm-up excitation" },
             learned.iter().map(|l| l.time_constant).sum::<f64>() / n * 1e3,
             learned.iter().map(|l| l.dead_time).sum::<f64>() / n,
         );

@@ -75,9 +75,7 @@ impl PageLearner {
 
 /// The learned model in words: its time constant and dead time, means over the channels.
 pub fn describe(model: &ActuatorModel) -> String {
-    let n = model.channels.len().max(1) as f64;
-    let tau = model.channels.iter().map(|c| c.time_constant).sum::<f64>() / n;
-    let dead = model.channels.iter().map(|c| c.dead_time_steps as f64).sum::<f64>() / n;
+    let (tau, dead) = (model.mean(|c| c.time_constant), model.mean(|c| c.dead_time_steps as f64));
     format!("controller {}: time constant {:.0} ms, dead time {:.0} ms", model.source.replace("learned in this page", "learned"), tau * 1e3, dead * model.dt * 1e3)
 }
 

@@ -145,7 +145,7 @@ pub struct ControlArgs {
     /// The closed loop from the camera alone: without `--actuator`, the loop otherwise learns
     /// the rig's pressure controller from the commanded and measured pressures of its runs
     /// and plans and re-plans through it from the run after 5 s of them (the state in
-    /// `--out`, `control_closed_controller.json`). Use another --out than the runs without it.
+    /// `--out`: `control_closed_controller.json`, through a bridge `control_bridge_closed_controller.json`). Use another --out than the runs without it.
     #[arg(long, requires = "closed_loop", conflicts_with = "actuator")]
     camera_only: bool,
 }

@@ -67,12 +67,11 @@ impl RigController {
     /// What a cell records of a learned model (none for a given one).
     pub fn learned(&self) -> Option<Learned> {
         let Self::Learned { learner, fitted: Some(m), .. } = self else { return None };
-        let n = m.channels.len().max(1) as f64;
         Some(Learned {
             runs: learner.runs(),
-            time_constant: m.channels.iter().map(|c| c.time_constant).sum::<f64>() / n,
-            dead_time: m.channels.iter().map(|c| c.dead_time_steps as f64).sum::<f64>() / n,
-            rates: (m.channels.iter().map(|c| c.rise_rate).sum::<f64>() / n, m.channels.iter().map(|c| c.fall_rate).sum::<f64>() / n),
+            time_constant: m.mean(|c| c.time_constant),
+            dead_time: m.mean(|c| c.dead_time_steps as f64),
+            rates: (m.mean(|c| c.rise_rate), m.mean(|c| c.fall_rate)),
         })
     }
 
@@ -88,15 +87,15 @@ impl RigController {
         let run = rig.run("learn-controller", &rows).context("the excitation run that learns the rig's pressure controller")?;
         self.after_run(&run)?;
         Ok(Some(match self.model() {
-            Some(m) => {
-                let tau = m.channels.iter().map(|c| c.time_constant).sum::<f64>() / m.channels.len().max(1) as f64;
-                format!("learned the rig's pressure controller from a {WARM_UP_SECONDS:.0} s excitation: time constant {:.0} ms (refined after every run)", tau * 1e3)
-            }
+            Some(m) => format!(
+                "learned the rig's pressure controller from a {WARM_UP_SECONDS:.0} s excitation: time constant {:.0} ms (refined after every run)",
+                m.mean(|c| c.time_constant) * 1e3
+            ),
             None => format!("a {WARM_UP_SECONDS:.0} s excitation taught nothing of the rig's pressure controller: the first runs go without one"),
         }))
     }
 
-    /// Takes a finished run: a learner adds it, refits (about a second) and saves itself.
+    /// Takes a finished run: a learner adds it, refits (0.7 s natively for the 30 s it keeps) and saves itself.
     /// A run the learner cannot take (no measured pressures) leaves it as it was.
     pub fn after_run(&mut self, run: &Run) -> anyhow::Result<()> {
         let Self::Learned { learner, fitted, file } = self else { return Ok(()) };

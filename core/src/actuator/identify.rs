@@ -64,7 +64,7 @@ pub fn identify_runs(runs: &[(&[f64], &[f64])], channels: usize, dt: f64, option
     if frames < MIN_FRAMES {
         return Err(ActuatorError::Recording(format!(
             "{frames} frames ({:.1} s) are too short: at least {MIN_FRAMES} (5 s) are needed",
-            frames as f64 * 0.02
+            frames as f64 * dt
         )));
     }
     let column = |v: &[f64], c: usize| v.iter().skip(c).step_by(channels).copied().collect::<Vec<f64>>();

@@ -180,6 +180,12 @@ impl ActuatorModel {
         }
     }
 
+    /// A parameter's mean over the channels (e.g. `|c| c.time_constant`), for saying what a
+    /// model is in one number; 0 for a model of no channels.
+    pub fn mean(&self, parameter: impl Fn(&ChannelModel) -> f64) -> f64 {
+        self.channels.iter().map(parameter).sum::<f64>() / self.channels.len().max(1) as f64
+    }
+
     /// Reads an actuator file, checking every key; `channels` is the rig's channel count.
     pub fn from_json(text: &str, channels: usize) -> Result<Self, ActuatorError> {
         let m: Self = serde_json::from_str(text).map_err(|e| ActuatorError::Format(e.to_string()))?;

@@ -54,9 +54,9 @@ pub struct TrackArgs {
     #[arg(long)]
     actuator: Option<PathBuf>,
     /// The closed loop from the camera alone: without --actuator, the loop otherwise learns
-    /// the rig's pressure controller from the runs (kept in --out as `track_controller.json`,
-    /// so a later `scr track` with the same --out goes on from them) and plans and re-plans
-    /// through it once 5 s of runs are in.
+    /// the rig's pressure controller, from a 10 s excitation before its first run and then from
+    /// every run (kept in --out as `track_controller.json`, so a later `scr track` with the
+    /// same --out goes on from them), and plans and re-plans through it.
     #[arg(long, conflicts_with_all = ["open_loop", "actuator"])]
     camera_only: bool,
     /// The twin variant for in-process runs (TOML, see static/twin/default.toml).

@@ -143,8 +143,9 @@ pub struct ControlArgs {
     #[arg(long, requires = "closed_loop")]
     tracker: Option<PathBuf>,
     /// The closed loop from the camera alone: without `--actuator`, the loop otherwise learns
-    /// the rig's pressure controller from the commanded and measured pressures of its runs
-    /// and plans and re-plans through it from the run after 5 s of them (the state in
+    /// the rig's pressure controller, from a 10 s excitation before its first run and then
+    /// from the commanded and measured pressures of every run, and plans and re-plans through
+    /// it (the state in
     /// `--out`: `control_closed_controller.json`, through a bridge `control_bridge_closed_controller.json`). Use another --out than the runs without it.
     #[arg(long, requires = "closed_loop", conflicts_with = "actuator")]
     camera_only: bool,

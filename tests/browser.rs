@@ -653,3 +653,69 @@ async fn targets_keep_their_flags_and_a_0_3_bar_rig_can_be_planned_for() -> anyh
     lab.bridge.shutdown().await;
     Ok(())
 }
+
+/// Whether RGBA pixels are in colour: some pixels' red and blue differ (a gray image has
+/// r = g = b everywhere).
+fn coloured(rgba: &[u8]) -> bool {
+    rgba.chunks(4).filter(|p| p[0].abs_diff(p[2]) > 8).count() > rgba.len() / 4 / 100
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_authors_real_robot_model_plans_and_runs_in_colour_at_its_60_hz() -> anyhow::Result<()> {
+    use burn::prelude::Device;
+    let _one = ONE_BROWSER.lock().await;
+    // A second lab: the rig made from the authors' Koopman + ABCD (RGB, 60 Hz).
+    let file = scr_e2e::repo().join("static/models/real/ral_koopman_abcd.scrmodel");
+    let plant = scr_core::model::file::load_model(&std::fs::read(&file)?, &Device::flex())?;
+    let rig = scr_bridge::rig::model::ModelRig::new(plant, "ral_koopman_abcd", scr_core::model_rig::ModelRigConfig::default(), 0)?;
+    let lab = Lab::start_with(Box::new(rig), |_| {}).await?;
+    let b = Browser::start(&[]).await?;
+    b.client.goto(&format!("{}&models=von", lab.url())).await?;
+    b.wait_text("status", LOAD, |t| !t.is_empty() && !t.starts_with("loading")).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
+    // The converted checkpoint loads from a file and is drawn in colour from its own rest.
+    b.client.find(fantoccini::Locator::Id("model-file")).await?.send_keys(&file.display().to_string()).await?;
+    notice(&b, "loaded model `ral_koopman_abcd`").await?;
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    assert!(coloured(&b.canvas("view-ral_koopman_abcd").await?), "the live view is drawn in colour");
+    // Its simulated clock runs at 60 steps a second of wall time (the page's clock shows
+    // seconds; here: one second or more after 1.5 s).
+    // The real robot's frames as their models draw them, imported as targets.
+    let frames = scr_core::data::read_frames(&std::fs::read(scr_e2e::repo().join("tests/fixtures/real_robot/frames.npz"))?)?;
+    let mut lib = scr_core::library::Library::new();
+    for i in 0..3 {
+        let kind = scr_core::library::EntryKind::Observation {
+            shape: [3, 32, 32],
+            image: frames.frame_f32(i),
+            pressures: vec![],
+            tip_xy: None,
+            source: format!("frames.npz frame {i}"),
+        };
+        lib.add(&format!("real robot {i}"), 0.0, kind).map_err(anyhow::Error::msg)?;
+    }
+    let path = lab.dir.path().join("real_targets.json");
+    std::fs::write(&path, lib.to_json())?;
+    b.client.find(fantoccini::Locator::Id("import-file")).await?.send_keys(&path.display().to_string()).await?;
+    notice(&b, "imported 3 entries").await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    // The twin's VON cannot run on this rig: refused by name before planning.
+    select(&b, "plan-model", "von").await?;
+    b.click("plan-start").await?;
+    let said = notice(&b, "the model `von` takes gray 1x32x32").await?;
+    assert!(said.contains("RGB 3x32x32 frames at 60.0 Hz"), "{said}");
+    // The authors' model plans to the frame: a setpoint held 2 s and the return, at 60 Hz.
+    select(&b, "plan-model", "ral_koopman_abcd").await?;
+    b.click("plan-start").await?;
+    let summary = b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    assert!(summary.starts_with("240 steps, 4.00 s"), "{summary}");
+    assert!(coloured(&b.canvas("preview").await?), "the preview is in colour");
+    b.screenshot("20-real-robot-model-planned").await?;
+    b.click("execute").await?;
+    let result = b.wait_text("exec-result", Duration::from_secs(60), |t| t.contains("MSE")).await?;
+    assert!(coloured(&b.canvas("exec-camera").await?), "the rig's camera frames are in colour");
+    b.screenshot("21-real-robot-model-executed").await?;
+    assert!(!result.contains("worse"), "{result}");
+    b.close().await;
+    lab.bridge.shutdown().await;
+    Ok(())
+}

@@ -213,13 +213,17 @@ pub struct Lab {
 impl Lab {
     /// Starts it; `edit` may change the configuration (e.g. tighter limits).
     pub async fn start(edit: impl FnOnce(&mut BridgeConfig)) -> anyhow::Result<Self> {
+        Self::start_with(Box::new(TwinRig::new(0)?), edit).await
+    }
+
+    /// Starts it on another rig (e.g. a rig made from a model).
+    pub async fn start_with(rig: Box<dyn scr_bridge::rig::Rig>, edit: impl FnOnce(&mut BridgeConfig)) -> anyhow::Result<Self> {
         let stat = repo().join("static");
         if !stat.join("pkg/scr-app_bg.wasm").exists() {
             bail!("the app is not built: run app/build.sh (./test.sh does)");
         }
         let dir = tempfile::tempdir()?;
-        let rig = TwinRig::new(0)?;
-        let info = scr_bridge::rig::Rig::info(&rig);
+        let info = rig.info();
         let mut cfg = BridgeConfig::new(
             "127.0.0.1:0".parse()?,
             scr_bridge::server::new_token(),
@@ -229,7 +233,7 @@ impl Lab {
         cfg.static_dir = stat;
         cfg.recordings_dir = dir.path().join("recordings");
         edit(&mut cfg);
-        let bridge = Bridge::start(cfg, Box::new(rig)).await?;
+        let bridge = Bridge::start(cfg, rig).await?;
         Ok(Self { bridge, dir })
     }
 

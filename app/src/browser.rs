@@ -97,10 +97,15 @@ pub fn put_image(id: &str, rgba: &[u8], side: u32) {
     }
 }
 
-/// Draws grayscale uint8 pixels on canvas `id`.
-pub fn put_gray_u8(id: &str, px: &[u8], side: u32) {
-    let rgba: Vec<u8> = px.iter().flat_map(|&g| [g, g, g, 255]).collect();
-    put_image(id, &rgba, side);
+/// Draws a square gray or RGB uint8 frame (C-order, [`FrameShape::square_of_len`]) on canvas
+/// `id`; pixels of no square frame are left undrawn.
+///
+/// [`FrameShape::square_of_len`]: scr_core::data::FrameShape::square_of_len
+pub fn put_frame_u8(id: &str, px: &[u8]) {
+    let Some(shape) = scr_core::data::FrameShape::square_of_len(px.len()) else {
+        return;
+    };
+    put_image(id, &crate::live::frame_rgba_u8(px, shape.channels), shape.width as u32);
 }
 
 /// Draws the VON overlay (oscillator centres, optional force arrows) on canvas `id`.

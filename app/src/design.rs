@@ -9,19 +9,21 @@ pub use crate::library::{Design, DesignItem};
 use crate::library::Library;
 use crate::planner::{PlanJob, TargetImage};
 
-/// The planner job of `design` for `model` from the library's entries.
+/// The planner job of `design` for `model` (whose step is `dt`, s, and whose rest frame is
+/// `rest_image`) from the library's entries; a target of another frame shape than the model's
+/// is refused by name.
 pub fn job(
     design: &Design,
     library: &Library,
     model: &str,
-    rest_image: &[f32],
+    (rest_image, dt): (&[f32], f64),
     rig_max_pressure: f64,
     rig_max_step_change: Option<f64>,
 ) -> Result<PlanJob, String> {
     if design.items.is_empty() {
         return Err("add at least one target (a saved state or a drawing)".into());
     }
-    let mut settings = design.settings()?;
+    let mut settings = design.settings_at(dt)?;
     // The preset's pressure bound (0.9 bar) follows a rig limited below it (`scr-bridge
     // --max-pressure 0.3`): otherwise no plan could be made for that rig at all.
     if rig_max_pressure.is_finite() && rig_max_pressure > 0.0 {
@@ -32,6 +34,17 @@ pub fn job(
         let e = library
             .get(item.entry)
             .ok_or_else(|| format!("target {} was deleted from the library", k + 1))?;
+        let [c, h, w] = e.shape();
+        if let Some(want) = scr_core::data::FrameShape::square_of_len(rest_image.len())
+            && [want.channels, want.height, want.width] != [c, h, w]
+        {
+            let theirs = scr_core::data::FrameShape { channels: c, height: h, width: w };
+            return Err(format!(
+                "target {} (`{}`) is a {theirs} frame, the model `{model}` takes {want}: use targets of this model's camera (save a state of it, or import its target set)",
+                k + 1,
+                e.label
+            ));
+        }
         // Saved states carry their velocity; drawings and recorded frames are static.
         targets.push(TargetImage {
             label: e.label.clone(),
@@ -99,7 +112,7 @@ mod tests {
         assert_eq!(s.horizon, 200);
         // State i is the state after step i + 1, at (i + 1) dt.
         assert_eq!(s.waypoint_steps, Some(vec![0, 49, 124, 199]));
-        let job = job(&d, &library(), "von", &[0.1; 4], 0.9, Some(0.1)).unwrap();
+        let job = job(&d, &library(), "von", (&[0.1; 4], 0.02), 0.9, Some(0.1)).unwrap();
         assert_eq!(job.targets.len(), 2);
         assert_eq!(job.targets[0].neighbours.as_ref().unwrap().0, vec![0.4; 4]);
         assert!(job.targets[1].neighbours.is_none(), "drawings are static");
@@ -119,7 +132,7 @@ mod tests {
             items,
             duration_s: dur,
         };
-        let err = |x: Design| job(&x, &library(), "von", &[0.1; 4], 0.9, Some(0.1)).unwrap_err();
+        let err = |x: Design| job(&x, &library(), "von", (&[0.1; 4], 0.02), 0.9, Some(0.1)).unwrap_err();
         assert!(err(d("dynamic_normal", vec![], None)).contains("at least one target"));
         assert!(err(d("nope", vec![item(1, None)], None)).contains("unknown preset"));
         assert!(err(d("dynamic_normal", vec![item(1, Some(1.0)), item(2, None)], None)).contains("every target a time or none"));
@@ -131,6 +144,17 @@ mod tests {
         // Setpoints: the duration is the hold time per target.
         let s = d("setpoint_normal", vec![item(1, None)], Some(1.5)).settings().unwrap();
         assert_eq!(s.horizon, 75);
+    }
+
+    #[test]
+    fn targets_of_another_camera_are_refused_by_name() {
+        let d = Design { preset: "setpoint_normal".into(), items: vec![DesignItem { entry: 2, time_s: None }], duration_s: None };
+        // An RGB model (rest frame 3x2x2) and a gray drawing.
+        let e = job(&d, &library(), "ral_koopman_abcd", (&[0.1; 12], 1.0 / 60.0), 0.9, Some(0.1)).unwrap_err();
+        assert!(e.contains("gray 1x2x2") && e.contains("RGB 3x2x2") && e.contains("ral_koopman_abcd"), "{e}");
+        // At 60 Hz a setpoint holds its 2 s: 120 steps.
+        let ok = job(&d, &library(), "von", (&[0.1; 4], 1.0 / 60.0), 0.9, Some(0.1)).unwrap();
+        assert_eq!(ok.settings.horizon, 120);
     }
 
     #[test]
@@ -151,7 +175,7 @@ mod tests {
         let rest = vec![0.0; 1024];
         let mut kinds = std::collections::BTreeSet::new();
         for t in &mine.trajectories {
-            let planned = job(&t.design, &mine, "von", &rest, 0.9, Some(0.1)).unwrap_or_else(|e| panic!("{}: {e}", t.name));
+            let planned = job(&t.design, &mine, "von", (&rest, 0.02), 0.9, Some(0.1)).unwrap_or_else(|e| panic!("{}: {e}", t.name));
             assert_eq!(planned.targets.len(), t.design.items.len());
             kinds.insert(t.design.preset.clone());
         }
@@ -161,11 +185,11 @@ mod tests {
     #[test]
     fn a_rig_limited_below_the_preset_bound_can_be_planned_for() {
         let d = Design { preset: "setpoint_normal".into(), items: vec![DesignItem { entry: 1, time_s: None }], duration_s: None };
-        let j = job(&d, &library(), "von", &[0.1; 4], 0.3, Some(0.1)).unwrap();
+        let j = job(&d, &library(), "von", (&[0.1; 4], 0.02), 0.3, Some(0.1)).unwrap();
         assert_eq!(j.settings.optimiser.u_max, 0.3);
         // The request passes the planner's own check against the rig's limit.
         j.settings.validate(j.rig_max_pressure).unwrap();
-        let j = job(&d, &library(), "von", &[0.1; 4], 2.0, Some(0.1)).unwrap();
+        let j = job(&d, &library(), "von", (&[0.1; 4], 0.02), 2.0, Some(0.1)).unwrap();
         assert_eq!(j.settings.optimiser.u_max, 0.9, "a stronger rig keeps the preset's bound");
     }
 }

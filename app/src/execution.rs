@@ -124,6 +124,8 @@ pub struct Session {
     pub rig: Option<RigStatus>,
     /// The rig's limits from the welcome (pressure, step change, length, dt).
     pub limits: Option<Limits>,
+    /// The shape of the rig's camera frames from the welcome (an older bridge: gray 32x32).
+    pub frame: Option<scr_core::data::FrameShape>,
     /// Its pressure controller model, if the bridge has one (plans go through it unless
     /// the user loaded another).
     pub actuator: Option<scr_core::actuator::ActuatorModel>,
@@ -164,6 +166,7 @@ impl Session {
             link: Link::Closed,
             rig: None,
             limits: None,
+            frame: None,
             actuator: None,
             model_speeds: Default::default(),
             plan_id: None,
@@ -189,6 +192,12 @@ impl Session {
     pub fn heartbeat(&mut self) -> String {
         self.seq += 1;
         encode_client(&ClientMessage::Heartbeat { seq: self.seq })
+    }
+
+    /// The rig's frames, step and chambers, once welcomed.
+    pub fn rig_format(&self) -> Option<scr_core::data::DataFormat> {
+        let l = self.limits.as_ref()?;
+        Some(scr_core::data::DataFormat { frame: self.frame?, dt: l.dt, inputs: l.max_pressure.len() })
     }
 
     /// The messages that upload `plan` under `plan_id` and start it; clears the last run.
@@ -296,8 +305,9 @@ impl Session {
         targets: Option<Scoring<'_>>,
     ) -> Result<(), String> {
         match msg {
-            ServerMessage::Welcome { role, rig, limits, actuator, model_speeds, model_speed_digests } => {
+            ServerMessage::Welcome { role, rig, limits, actuator, model_speeds, model_speed_digests, frame } => {
                 self.link = Link::Ready(role);
+                self.frame = Some(frame.unwrap_or_else(scr_core::model::rest::twin_frame_shape));
                 self.rig = Some(*rig);
                 self.limits = Some(limits);
                 self.actuator = actuator.map(|a| *a);

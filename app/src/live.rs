@@ -49,6 +49,9 @@ pub struct LiveModel {
     z: Tensor<2>,
     z_dot: Tensor<2>,
     rest: (Vec<f32>, Vec<f32>),
+    /// What the robot looks like at rest for this model (its own rest frame), `[0, 1]`: where
+    /// it starts, and the rest observation of its plans.
+    pub rest_image: Vec<f32>,
     /// Decoded image of the current state, `[0, 1]`, row-major.
     pub image: Vec<f32>,
     /// Current latent state `z` (for the plot).
@@ -69,6 +72,8 @@ pub struct LiveModel {
     alarm: Health,
     /// Steps taken since the last reset or restored state.
     steps: u64,
+    /// Simulated time handed to the model and not yet stepped (less than one step), s.
+    pending_s: f64,
 }
 
 /// How far from rest, in the model's latent standard deviations (`TrainedStats::latent_std`,
@@ -196,6 +201,7 @@ impl LiveModel {
             backend: Backend::Cpu,
             device,
             rest: (latent.clone(), vec![0.0; latent.len()]),
+            rest_image: rest_image.to_vec(),
             z,
             z_dot,
             image: Vec::new(),
@@ -207,6 +213,7 @@ impl LiveModel {
             overlay: None,
             alarm: Health::Ok,
             steps: 0,
+            pending_s: 0.0,
         };
         live.sync()?;
         Ok(live)
@@ -278,6 +285,16 @@ impl LiveModel {
         self.trail.clear();
         self.alarm = Health::Ok;
         self.steps = 0;
+    }
+
+    /// How many of its steps `elapsed_s` more simulated seconds make, at the model's own dt,
+    /// the remainder kept for the next call.
+    pub fn steps_due(&mut self, elapsed_s: f64) -> usize {
+        let dt = self.model.config().dt;
+        self.pending_s += elapsed_s.max(0.0);
+        let n = (self.pending_s / dt + 1e-9).floor();
+        self.pending_s = (self.pending_s - n * dt).max(0.0);
+        n as usize
     }
 
     /// Simulated seconds since the last reset or restored state.
@@ -438,17 +455,38 @@ impl LiveModel {
 /// Grayscale `[0, 1]` pixels as RGBA bytes; with an `envelope` (uint8 per pixel, the range of
 /// motion seen in training) pixels the robot reached in the data are tinted blue.
 pub fn gray_rgba(image: &[f32], envelope: Option<&[u8]>) -> Vec<u8> {
-    let mut out = Vec::with_capacity(image.len() * 4);
-    for (i, v) in image.iter().enumerate() {
-        let g = (v.clamp(0.0, 1.0) * 255.0).round() as u8;
-        match envelope.and_then(|e| e.get(i)) {
-            Some(&e) if e > 80 => {
-                out.extend_from_slice(&[g / 2, g / 2 + 30, (g / 2).saturating_add(110), 255])
+    frame_rgba(image, 1, envelope)
+}
+
+/// RGBA pixels of a frame of `channels` planes (1 gray, 3 RGB; C-order, `[0, 1]`), tinted blue
+/// where the motion envelope (one value per channel and pixel, the brightest over training)
+/// is bright: the range of motion seen in the data.
+pub fn frame_rgba(image: &[f32], channels: usize, envelope: Option<&[u8]>) -> Vec<u8> {
+    let u8s: Vec<u8> = image.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+    let mut out = frame_rgba_u8(&u8s, channels);
+    if let Some(e) = envelope {
+        let n = image.len() / channels.max(1);
+        for i in 0..n {
+            let lit = (0..channels).any(|c| e.get(c * n + i).is_some_and(|&v| v > 80));
+            if lit {
+                let px = &mut out[4 * i..4 * i + 3];
+                let g = ((px[0] as u16 + px[1] as u16 + px[2] as u16) / 3) as u8;
+                px.copy_from_slice(&[g / 2, g / 2 + 30, (g / 2).saturating_add(110)]);
             }
-            _ => out.extend_from_slice(&[g, g, g, 255]),
         }
     }
     out
+}
+
+/// RGBA pixels of a uint8 frame of `channels` planes (1 gray, 3 RGB; C-order).
+pub fn frame_rgba_u8(px: &[u8], channels: usize) -> Vec<u8> {
+    let n = px.len() / channels.max(1);
+    (0..n)
+        .flat_map(|i| match channels {
+            3 => [px[i], px[n + i], px[2 * n + i], 255],
+            _ => [px[i], px[i], px[i], 255],
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -463,6 +501,9 @@ mod tests {
         let px = gray_rgba(&[0.0, 1.0], Some(&[255, 0]));
         assert_eq!(&px[4..], &[255, 255, 255, 255], "outside the envelope: gray");
         assert_eq!(&px[..4], &[0, 30, 110, 255], "inside: tinted");
+        // RGB planes (C-order) become RGBA pixels.
+        let rgb = frame_rgba(&[1.0, 0.0, 0.0, 1.0, 0.0, 0.0], 3, None);
+        assert_eq!(rgb, [255, 0, 0, 255, 0, 255, 0, 255]);
     }
 
     use scr_core::model::ModelConfig;

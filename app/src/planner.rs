@@ -99,10 +99,11 @@ impl PlanJob {
     }
 
     /// The plan's length, known before optimising: refused when the rig cannot take it
-    /// (`max_steps` from its limits), with the numbers and what to change.
-    pub fn check_length(&self, max_steps: usize) -> Result<usize, String> {
+    /// (`max_steps` from its limits), with the numbers and what to change; `dt`: the model's
+    /// step, s.
+    pub fn check_length(&self, max_steps: usize, dt: f64) -> Result<usize, String> {
         let steps = self.settings.plan_steps(self.targets.len());
-        let s = |n: usize| n as f64 * scr_core::control::DT;
+        let s = |n: usize| n as f64 * dt;
         if steps > max_steps {
             let what = if self.settings.setpoint { "the hold per target" } else { "the duration" };
             return Err(format!(
@@ -171,7 +172,7 @@ pub fn run_job(
     let dynamics = FlatDynamics::from_model(model).map_err(|e| e.to_string())?.time_scaled(job.speed);
     // Through a controller model, path-tracking plans keep each waypoint a little longer
     // (`ControlSettings::through_actuator` says why).
-    let settings = job.settings.clone().for_actuator(job.actuator.is_some());
+    let settings = job.settings.clone().for_actuator(job.actuator.is_some(), model.config().dt);
     let request = PlanRequest {
         settings,
         targets,
@@ -257,15 +258,15 @@ mod tests {
         }, &|| 0.0)
         .unwrap();
         assert_eq!(out.plan.pressures.len(), 150);
-        assert_eq!(job.check_length(30_000), Ok(150), "the length is known before optimising");
+        assert_eq!(job.check_length(30_000, 0.02), Ok(150), "the length is known before optimising");
         // A rig that takes fewer steps refuses the job before it is optimised, and says
         // what to shorten; a long setpoint hold likewise.
-        let e = job.check_length(100).unwrap_err();
+        let e = job.check_length(100, 0.02).unwrap_err();
         assert!(e.contains("150 steps (3.0 s)") && e.contains("at most 100 (2.0 s)") && e.contains("the duration"), "{e}");
         let mut hold = job.clone();
         hold.settings = ControlSettings::preset("setpoint_normal").unwrap();
         hold.settings.horizon = 50_000; // 1000 s per target
-        let e = hold.check_length(30_000).unwrap_err();
+        let e = hold.check_length(30_000, 0.02).unwrap_err();
         assert!(e.contains("150000 steps") && e.contains("the hold per target"), "{e}");
         // Another preview backend asks for the same plan; any other input does not.
         let same = PlanJob { preview_backend: Some(Backend::Cpu), ..job.clone() };
@@ -332,7 +333,7 @@ mod tests {
         let device = Device::flex();
         let target = target_from_drawing(&m, &job.targets[0].image, &device).unwrap();
         let request = PlanRequest {
-            settings: job.settings.clone().for_actuator(true),
+            settings: job.settings.clone().for_actuator(true, m.config().dt),
             targets: vec![target],
             rest: target_from_observation(&m, &rest, None, &device).unwrap(),
             rest_pressure: job.rest_pressure.clone(),

@@ -7,6 +7,16 @@
 /// The shipped models, in display order: the six main presets.
 pub const SHIPPED: &[&str] = scr_core::model::PRESETS.split_at(6).0;
 
+/// The authors' published real-robot checkpoints (RGB 32x32, 60 Hz, 4 input delays),
+/// converted with `scr import-torch` and shipped in `models/real/`: loaded on a click or by
+/// name in `?models=`, never by `all` (that is the six trained here).
+pub const REAL: &[&str] = &["ral_koopman_abcd", "ral_koopman", "ral_oscillator"];
+
+/// Where shipped model `name` is, next to the page.
+pub fn path_of(name: &str) -> String {
+    if REAL.contains(&name) { format!("models/real/{name}.scrmodel") } else { format!("models/{name}.scrmodel") }
+}
+
 /// What a first visit loads.
 pub const FIRST_VISIT: &[&str] = &["von", "koopman_abcd"];
 
@@ -28,12 +38,13 @@ pub fn to_load(search: &str, remembered: Option<Vec<String>>) -> (Vec<String>, V
     let wanted = asked
         .or_else(|| remembered.filter(|r| !r.is_empty()))
         .unwrap_or_else(|| FIRST_VISIT.iter().map(|s| s.to_string()).collect());
+    let known = |w: &str| SHIPPED.contains(&w) || REAL.contains(&w);
     let unknown = if from_url {
-        wanted.iter().filter(|w| !SHIPPED.contains(&w.as_str())).cloned().collect()
+        wanted.iter().filter(|w| !known(w)).cloned().collect()
     } else {
         Vec::new()
     };
-    let load = SHIPPED.iter().filter(|s| wanted.iter().any(|w| w == *s)).map(|s| s.to_string()).collect();
+    let load = SHIPPED.iter().chain(REAL).filter(|s| wanted.iter().any(|w| w == *s)).map(|s| s.to_string()).collect();
     (load, unknown)
 }
 
@@ -67,6 +78,11 @@ mod tests {
         assert_eq!(to_load("", Some(Vec::new())).0, names(&["koopman_abcd", "von"]));
         let (load, unknown) = to_load("?models=von,vonn", None);
         assert_eq!((load, unknown), (names(&["von"]), names(&["vonn"])));
+        // The authors' models by name, never by `all`; they live in models/real/.
+        assert_eq!(to_load("?models=ral_koopman_abcd,von", None).0, names(&["von", "ral_koopman_abcd"]));
+        assert!(!to_load("?models=all", None).0.iter().any(|m| m.starts_with("ral_")));
+        assert_eq!(path_of("ral_koopman"), "models/real/ral_koopman.scrmodel");
+        assert_eq!(path_of("von"), "models/von.scrmodel");
     }
 
     #[test]

@@ -58,7 +58,7 @@ fn the_library_survives_in_browser_storage_and_an_unreadable_one_is_kept() {
 fn images_are_drawn_nearest_neighbour_to_the_canvas_size() {
     canvas("t-img", 8, 8);
     // A 2x2 image: top-left black, top-right white, bottom row mid gray.
-    browser::put_gray_u8("t-img", &[0, 255, 128, 128], 2);
+    browser::put_frame_u8("t-img", &[0, 255, 128, 128]);
     let px = pixels("t-img");
     let at = |x: usize, y: usize| px[(y * 8 + x) * 4];
     assert_eq!(at(0, 0), 0);

@@ -23,8 +23,10 @@ pub struct BridgeConfig {
     /// by a name on the lab network. Its own loopback names always are; any other Host is
     /// refused, so a DNS-rebinding page cannot read through a name it controls.
     pub allowed_hosts: Vec<String>,
-    /// Plan limits.
+    /// Plan limits (`dt`: the rig's step, set from the rig at start).
     pub limits: Limits,
+    /// The shape of the rig's camera frames, sent in `welcome` (set from the rig at start).
+    pub frame: Option<scr_core::data::FrameShape>,
     /// Rest pressure, bar per channel.
     pub rest: Vec<f64>,
     /// A streaming plan stops when the controller's heartbeats are older than this.
@@ -65,8 +67,9 @@ impl BridgeConfig {
                 max_pressure: vec![0.9f64.min(max_pressure); channels],
                 max_step_change: 0.1,
                 max_steps: 30_000,
-                dt: 0.02,
+                dt: crate::rig::DEFAULT_DT,
             },
+            frame: None,
             rest: vec![scr_core::control::REST_PRESSURE as f64; channels],
             heartbeat_timeout: Duration::from_millis(1000),
             max_connections: 256,

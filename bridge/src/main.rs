@@ -16,14 +16,14 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use scr_bridge::rig::{Rig, RigInfo};
 use scr_bridge::rig::serial::SerialRig;
 use scr_bridge::rig::twin::TwinRig;
 use scr_bridge::server::{Bridge, BridgeConfig, new_token, shutdown_signal};
 
 /// Which rig to drive.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 enum RigKind {
     /// The physics twin in-process, in real time.
     Twin,
@@ -31,6 +31,18 @@ enum RigKind {
     Serial,
     /// The twin behind a pseudo-terminal (scr-rig-emulator), through the serial driver.
     Emulator,
+    /// A rig made from a model file: a learned model of a robot, not the robot.
+    Model(PathBuf),
+}
+
+fn parse_rig(s: &str) -> Result<RigKind, String> {
+    match s.split_once(':') {
+        _ if s == "twin" => Ok(RigKind::Twin),
+        _ if s == "serial" => Ok(RigKind::Serial),
+        _ if s == "emulator" => Ok(RigKind::Emulator),
+        Some(("model", file)) if !file.is_empty() => Ok(RigKind::Model(PathBuf::from(file))),
+        _ => Err(format!("the rig is twin, serial, emulator or model:FILE.scrmodel, got `{s}`")),
+    }
 }
 
 /// The lab-PC bridge: serves the app and streams plans to the robot's pressure controller.
@@ -42,8 +54,11 @@ struct Args {
     /// Address to listen on. Only 127.0.0.1 is safe without further measures.
     #[arg(long, default_value = "127.0.0.1:8080")]
     listen: SocketAddr,
-    /// Which rig to drive: the in-process twin, a serial pressure controller, or the twin behind a pseudo-terminal.
-    #[arg(long, value_enum, default_value_t = RigKind::Twin)]
+    /// Which rig to drive: `twin` (in-process), `serial` (a pressure controller on
+    /// --serial-port), `emulator` (the twin behind a pseudo-terminal) or `model:FILE.scrmodel`
+    /// (a rig made from a model: its dynamics behind the twin's pressure loop, its decoder as
+    /// the camera; a learned model of a robot, not the robot).
+    #[arg(long, default_value = "twin", value_parser = parse_rig)]
     rig: RigKind,
     /// Serial device of the pressure controller (with --rig serial).
     #[arg(long)]
@@ -92,7 +107,8 @@ struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// A twin variant for --rig twin (TOML, keys as in static/twin/default.toml; a partial
-    /// file overrides only what it names).
+    /// file overrides only what it names); for --rig model: its `[pressure]` loop and
+    /// `pixel_noise`.
     #[arg(long)]
     twin_config: Option<PathBuf>,
     /// A camera for the rig: `v4l2:/dev/video0` (Linux) or `replay:FILE.npz` (a recording's
@@ -234,7 +250,8 @@ async fn main() -> std::process::ExitCode {
 
 /// The rig of `--rig`, and the emulator process behind it (if any).
 fn open_rig(args: &Args) -> anyhow::Result<(Box<dyn Rig>, Option<std::process::Child>)> {
-    Ok(match args.rig {
+    Ok(match &args.rig {
+        RigKind::Model(path) => (open_model_rig(path, args)?, None),
         RigKind::Twin => (
             Box::new(TwinRig::with_config(twin_config(args.twin_config.as_deref())?, args.seed)?),
             None,
@@ -252,6 +269,22 @@ fn open_rig(args: &Args) -> anyhow::Result<(Box<dyn Rig>, Option<std::process::C
             (open_serial(&path, args.baud, "emulator")?, Some(child))
         }
     })
+}
+
+/// The rig of `--rig model:FILE`: a truncated, foreign or unusable model stops the start.
+fn open_model_rig(path: &std::path::Path, args: &Args) -> anyhow::Result<Box<dyn Rig>> {
+    let what = || format!("--rig model:{}", path.display());
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read the model", what()))?;
+    let model = scr_core::model::file::load_model(&bytes, &burn::prelude::Device::flex()).with_context(what)?;
+    let config = match &args.twin_config {
+        None => scr_core::model_rig::ModelRigConfig::default(),
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read the rig config {}", p.display()))?;
+            scr_core::model_rig::ModelRigConfig::from_toml(&text).with_context(|| format!("--twin-config {} (with --rig model: [pressure] and pixel_noise)", p.display()))?
+        }
+    };
+    let name = path.file_stem().map_or_else(|| "model".into(), |s| s.to_string_lossy().into_owned());
+    Ok(Box::new(scr_bridge::rig::model::ModelRig::new(model, &name, config, args.seed).with_context(what)?))
 }
 
 /// The bridge's settings from the flags and the rig's own limits.
@@ -312,6 +345,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let rig = with_camera(rig, &args)?;
     let info = rig.info();
     let config = bridge_config(&args, &info)?;
+    let enforced = config.limits.max_pressure.iter().copied().fold(f64::INFINITY, f64::min);
     if !args.static_dir.join("index.html").is_file() {
         tracing::warn!(
             "{} has no index.html: the app is not built there",
@@ -320,11 +354,12 @@ async fn run(args: Args) -> anyhow::Result<()> {
     }
     let bridge = Bridge::start(config, rig).await?;
     println!(
-        "scr-bridge: rig {} ({}), {} channels, plans up to {:.2} bar, camera: {}, controller model: {}, model speeds: {}",
+        "scr-bridge: rig {} ({}), {} channels, {:.1} Hz, plans up to {:.2} bar, camera: {}, controller model: {}, model speeds: {}",
         info.kind,
         info.firmware,
         info.channels,
-        info.max_pressure.min(args.max_pressure),
+        1.0 / info.dt,
+        enforced,
         info.camera.as_deref().unwrap_or("none"),
         // Said at the start: a lab sees which model the pages will plan through.
         args.actuator.as_ref().map_or("none".to_string(), |p| p.display().to_string()),
@@ -356,6 +391,10 @@ mod tests {
         let args = Args::try_parse_from(["scr-bridge", "--rig", "twin", "--seed", "1", "--rig", "emulator", "--seed", "7"]).unwrap();
         assert_eq!(args.rig, RigKind::Emulator);
         assert_eq!(args.seed, 7);
+        let args = Args::try_parse_from(["scr-bridge", "--rig", "model:m/k.scrmodel"]).unwrap();
+        assert_eq!(args.rig, RigKind::Model("m/k.scrmodel".into()));
+        let e = Args::try_parse_from(["scr-bridge", "--rig", "model:"]).unwrap_err().to_string();
+        assert!(e.contains("model:FILE.scrmodel"), "{e}");
         // Repeatable flags still collect every value.
         let args = Args::try_parse_from(["scr-bridge", "--allow-host", "a:1", "--allow-host", "b:2"]).unwrap();
         assert_eq!(args.allow_host, ["a:1", "b:2"]);

@@ -16,11 +16,11 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use anyhow::Context;
-use scr_core::data::{Frames, Recording};
+use scr_core::data::{FrameData, Frames, Recording};
 
 use crate::rig::Sample;
 
-/// Camera side of recorded frames.
+/// Camera side of the frames of the bridge's own cameras and of a rig without one.
 pub const FRAME_SIDE: usize = 32;
 
 /// A run being recorded.
@@ -28,6 +28,7 @@ pub const FRAME_SIDE: usize = 32;
 pub struct RunLog {
     channels: usize,
     dt: f64,
+    shape: scr_core::data::FrameShape,
     images: Vec<u8>,
     measured: Vec<f64>,
     commanded: Vec<f64>,
@@ -43,11 +44,13 @@ pub struct RunLog {
 }
 
 impl RunLog {
-    /// An empty log.
-    pub fn new(channels: usize, dt: f64) -> Self {
+    /// An empty log of a rig with `channels` channels, step `dt` (s) and frames of `shape`
+    /// (a rig without a camera: `None`, black gray 32x32 frames).
+    pub fn new(channels: usize, dt: f64, shape: Option<scr_core::data::FrameShape>) -> Self {
         Self {
             channels,
             dt,
+            shape: shape.unwrap_or(scr_core::data::FrameShape::square(1, FRAME_SIDE)),
             images: Vec::new(),
             measured: Vec::new(),
             commanded: Vec::new(),
@@ -62,12 +65,12 @@ impl RunLog {
     /// Adds one frame: the setpoint that was sent and what was measured after it.
     pub fn push(&mut self, commanded: &[f64], s: &Sample) {
         let ok = match &s.frame {
-            Some(f) if f.len() == FRAME_SIDE * FRAME_SIDE => {
+            Some(f) if f.len() == self.shape.len() => {
                 self.images.extend_from_slice(f);
                 true
             }
             _ => {
-                self.images.extend(std::iter::repeat_n(0u8, FRAME_SIDE * FRAME_SIDE));
+                self.images.extend(std::iter::repeat_n(0u8, self.shape.len()));
                 false
             }
         };
@@ -100,7 +103,8 @@ impl RunLog {
 
     /// The recording.
     pub fn to_recording(&self) -> anyhow::Result<Recording> {
-        let frames = Frames::gray_u8(self.frames, FRAME_SIDE, FRAME_SIDE, self.images.clone());
+        let sh = self.shape;
+        let frames = Frames { count: self.frames, channels: sh.channels, height: sh.height, width: sh.width, data: FrameData::U8(self.images.clone()) };
         let mut rec = Recording::new(frames, self.channels, self.measured.clone())?;
         rec.dt = self.dt;
         // Stored per push as (setpoint, what was measured after it); written as the setpoint

@@ -31,7 +31,12 @@ pub struct Bridge {
 
 impl Bridge {
     /// Binds, starts the streaming thread on `rig` and serves (on the current tokio runtime).
-    pub async fn start(config: BridgeConfig, rig: Box<dyn Rig>) -> anyhow::Result<Self> {
+    /// The rig's step and frame shape win over `config`'s: the stream's period, every plan's
+    /// `dt` and the `welcome` are the rig's own.
+    pub async fn start(mut config: BridgeConfig, rig: Box<dyn Rig>) -> anyhow::Result<Self> {
+        let info = rig.info();
+        config.limits.dt = info.dt;
+        config.frame = info.frame;
         let listener = TcpListener::bind(config.listen)
             .await
             .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", config.listen))?;

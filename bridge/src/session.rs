@@ -134,6 +134,7 @@ async fn run(ws: WebSocketStream<TcpStream>, peer: SocketAddr, shared: Arc<Share
         role: if controls { Role::Control } else { Role::Observe },
         rig: Box::new(shared.executor.status()),
         limits: shared.config.limits.clone(),
+        frame: shared.config.frame,
         actuator: shared.config.actuator.clone().map(Box::new),
         model_speeds: shared.config.model_speeds.clone(),
         model_speed_digests: shared.config.model_speed_digests.clone(),

@@ -282,7 +282,7 @@ impl Streamer {
     /// Streams one run, then ramps, vents, records and reports; returns whether the bridge
     /// is shutting down.
     fn stream(&mut self, run: Run) -> bool {
-        let mut log = RunLog::new(self.info.channels, self.config.dt);
+        let mut log = RunLog::new(self.info.channels, self.config.dt, self.info.frame);
         if run.start == RunStart::Rest
             && let Err(e) = self.rig.settle()
         {

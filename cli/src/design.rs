@@ -177,7 +177,9 @@ pub fn make_set(
     recording: Option<&Recording>,
     source: &str,
 ) -> anyhow::Result<Library> {
-    let settings = ControlSettings::preset(&spec.preset)?;
+    // The model's step (the twin's 50 Hz for recorded frames): the waypoint times stay in s.
+    let dt = model.map_or(DT, |(m, _)| m.config().dt);
+    let settings = ControlSettings::preset_at(&spec.preset, dt)?;
     if spec.count == 0 {
         bail!("`count` must be at least 1");
     }
@@ -234,7 +236,7 @@ fn static_frames(
     rng: &mut rand_chacha::ChaCha8Rng,
     used: &mut Vec<usize>,
 ) -> anyhow::Result<Targets> {
-    let (set, sel) = derive_static_set(rec, StaticSetParams::default())
+    let (set, sel) = derive_static_set(rec, StaticSetParams::at(rec.dt))
         .context("cannot derive the static set of the recording")?;
     if set.len() < n || n == 0 {
         bail!("the static set has {} states; {n} targets per trajectory asked", set.len());
@@ -272,11 +274,11 @@ fn static_frames(
 
 /// The waypoint times (s) of a dynamic preset's targets: the even spacing of Table I, without
 /// the rest at both ends.
-fn waypoint_times(settings: &ControlSettings) -> Vec<f64> {
+fn waypoint_times(settings: &ControlSettings, dt: f64) -> Vec<f64> {
     let steps = waypoint_steps(settings.waypoints, settings.horizon);
     steps[1..steps.len() - 1]
         .iter()
-        .map(|&s| (s + 1) as f64 * DT)
+        .map(|&s| (s + 1) as f64 * dt)
         .collect()
 }
 
@@ -289,11 +291,16 @@ fn designed(
     rng: &mut rand_chacha::ChaCha8Rng,
 ) -> anyhow::Result<(Targets, String)> {
     let m = model.config().actuation_dim;
-    let rest = rest_image(seed)?;
+    let dt = model.config().dt;
+    // The model's own rest frame; a twin-trained file without one: the twin's at rest.
+    let rest = match model.config().rest_frame_f32() {
+        Some(own) => own,
+        None => rest_image(seed)?,
+    };
     let state = |s: &Schedule, times: &[f64]| -> anyhow::Result<Vec<EntryKind>> {
-        let steps: Vec<usize> = times.iter().map(|t| (t / DT).round() as usize).collect();
+        let steps: Vec<usize> = times.iter().map(|t| (t / dt).round() as usize).collect();
         let n = steps.last().copied().unwrap_or(0);
-        let states = design_states(model, name, &rest, &s.sample(n), &steps)?;
+        let states = design_states(model, name, &rest, &s.sample_at(n, dt), &steps)?;
         Ok(states.into_iter().map(EntryKind::State).collect())
     };
     let describe = |s: &Schedule| serde_json::to_string(s).unwrap_or_default();
@@ -314,15 +321,15 @@ fn designed(
             Ok((out, format!("from rest, cosine ramp over {ramp_s} s, saved after {settle_s} s more: {}", how.join("; "))))
         }
         Generator::Keyframes { every_s, range } => {
-            let times = dynamic_times(settings, "keyframes")?;
-            let duration = settings.horizon as f64 * DT;
+            let times = dynamic_times(settings, "keyframes", dt)?;
+            let duration = settings.horizon as f64 * dt;
             let s = schedule::random_keyframes(rng, m, duration, *every_s, *range)?;
             let kinds = state(&s, &times)?;
             Ok((kinds.into_iter().zip(times.iter().map(|&t| Some(t))).collect(),
                 format!("saved at {times:?} s under {}", describe(&s))))
         }
         Generator::Swing { freq_hz, amplitude, segments } => {
-            let times = dynamic_times(settings, "swing")?;
+            let times = dynamic_times(settings, "swing", dt)?;
             let n_seg = m / 2;
             if *segments == 0 || *segments > n_seg {
                 bail!("`segments` {segments} must be in 1..={n_seg}");
@@ -347,9 +354,9 @@ fn designed(
     }
 }
 
-fn dynamic_times(settings: &ControlSettings, what: &str) -> anyhow::Result<Vec<f64>> {
+fn dynamic_times(settings: &ControlSettings, what: &str, dt: f64) -> anyhow::Result<Vec<f64>> {
     if settings.setpoint {
         bail!("`{what}` makes dynamic sets; `{}` is a setpoint preset", settings.name);
     }
-    Ok(waypoint_times(settings))
+    Ok(waypoint_times(settings, dt))
 }

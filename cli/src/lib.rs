@@ -9,6 +9,7 @@ pub mod models;
 pub mod plan;
 pub mod plot;
 pub mod record;
+pub mod rig_spec;
 pub mod stability;
 pub mod stabilize;
 pub mod torch;

@@ -39,6 +39,18 @@ pub struct ImportArgs {
     /// Output model file (written atomically).
     #[arg(long)]
     out: PathBuf,
+    /// What the robot looks like at rest, stored in the model file (the page and the planner
+    /// start from it): an `.npz` whose `images` hold frames of the model's shape (a
+    /// recording: its first frame, a rest frame when it starts at rest). `FILE.npz:K` takes
+    /// frame K.
+    #[arg(long, value_name = "FILE.npz[:K]")]
+    rest_from: Option<String>,
+    /// Frames of the robot in several states (`images` of the model's shape, e.g. frames the
+    /// model decoded): the planner's latent std is measured on them and the live view's motion
+    /// envelope taken from them, so the imported model can plan like a trained one. Its
+    /// pressure range is then the authors' excitation range, 0-0.86 bar per chamber.
+    #[arg(long, value_name = "FILE.npz")]
+    states: Option<PathBuf>,
 }
 
 /// Arguments of `scr conformance`.
@@ -136,10 +148,72 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
             args.config.display()
         )
     })?;
+    let model = match &args.rest_from {
+        Some(spec) => {
+            let frame = rest_frame_from(spec, model.config().frame_shape())?;
+            model.with_rest_frame(&frame)?
+        }
+        None => model,
+    };
+    let model = match &args.states {
+        Some(path) => {
+            let stats = stats_from_states(&model, path)?;
+            println!("  latent std {:.4} over the states of {}", stats.latent_std, path.display());
+            model.with_trained(stats)?
+        }
+        None => model,
+    };
     fsio::write_atomic(&args.out, &save_model(&model)?)?;
     println!("wrote {}", args.out.display());
     println!("  {}", describe(&model));
+    if model.config().rest_frame.is_none() {
+        println!("  no rest frame stored (--rest-from FRAMES.npz): plans and the page need one for a model not of the twin's format");
+    }
     Ok(())
+}
+
+/// The pressure range of the authors' excitations (METHOD.md: 0 to 0.86 bar), per chamber.
+const AUTHORS_PRESSURE_RANGE: [f64; 2] = [0.0, 0.86];
+
+/// What training would have measured, from frames of the robot in several states: the latent
+/// std of their encodings and their per-pixel maximum.
+fn stats_from_states(model: &LatentModel, path: &Path) -> anyhow::Result<scr_core::model::TrainedStats> {
+    let frames = scr_core::data::read_frames(&fsio::read(path)?).with_context(|| format!("--states {}", path.display()))?;
+    let shape = model.config().frame_shape();
+    anyhow::ensure!(frames.shape() == shape, "--states {}: its frames are {}, the model takes {shape}", path.display(), frames.shape());
+    let images: Vec<f32> = (0..frames.count).flat_map(|i| frames.frame_f32(i)).collect();
+    let latent_std = scr_core::train::latent_std_of(model, images.clone(), frames.count).with_context(|| format!("--states {}", path.display()))?;
+    let mut envelope = vec![0.0f32; shape.len()];
+    for f in images.chunks(shape.len()) {
+        envelope.iter_mut().zip(f).for_each(|(e, &v)| *e = e.max(v));
+    }
+    Ok(scr_core::model::TrainedStats {
+        latent_std,
+        pressure_range: vec![AUTHORS_PRESSURE_RANGE; model.config().actuation_dim],
+        motion_envelope: envelope.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect(),
+        train_preset: "imported (scr import-torch)".into(),
+        epochs: 0,
+        stabilized: 0,
+    })
+}
+
+/// Frame K (default 0) of the `images` of `FILE.npz[:K]`, `[0, 1]`, checked to be of
+/// `shape` (the model's).
+pub fn rest_frame_from(spec: &str, shape: scr_core::data::FrameShape) -> anyhow::Result<Vec<f32>> {
+    let (path, index) = match spec.rsplit_once(':') {
+        Some((p, k)) if !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()) => (p, k.parse::<usize>()?),
+        _ => (spec, 0),
+    };
+    let frames = scr_core::data::read_frames(&fsio::read(Path::new(path))?)
+        .with_context(|| format!("--rest-from {path}: no frames to read"))?;
+    anyhow::ensure!(
+        frames.shape() == shape,
+        "--rest-from {path}: its frames are {}, the model takes {}: give frames of the model's camera",
+        frames.shape(),
+        shape
+    );
+    anyhow::ensure!(index < frames.count, "--rest-from {path}:{index}: the file has {} frames", frames.count);
+    Ok(frames.frame_f32(index))
 }
 
 /// `scr conformance`: prints the error per key; fails above tolerance.

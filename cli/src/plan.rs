@@ -5,8 +5,10 @@
 //! Targets file (`.npz`): `images` uint8 `(K, H, W)` (or float `(K, C, H, W)`) target
 //! observations; optional `images_prev` / `images_next` of the same shape give target
 //! velocities (encoder JVP along `(next - prev) / 2 dt`); optional `rest` `(H, W)` is the rest
-//! observation (default: the twin's camera at rest). A static set from `scr record --kind
-//! static` is a valid targets file.
+//! observation (default: the model's own rest frame; for a twin-trained file without one, the
+//! twin's camera at rest). Every array must hold frames of the model's shape (an RGB model:
+//! `(K, 3, H, W)`), or the file is refused. A static set from `scr record --kind static` is a
+//! valid targets file.
 
 use std::path::PathBuf;
 
@@ -19,7 +21,7 @@ use scr_core::control::{
     CONTROL_PRESETS, ControlSettings, FlatDynamics, Plan, PlanRequest, REST_PRESSURE, evaluation_mse,
     make_plan,
 };
-use scr_core::data::{ArrayData, NpzReader};
+use scr_core::data::{FrameShape, NpzReader};
 use scr_core::model::LatentModel;
 use scr_core::twin::{Twin, TwinConfig};
 
@@ -57,9 +59,15 @@ pub struct PlanArgs {
     /// Output plan (JSON, written atomically).
     #[arg(long)]
     out: PathBuf,
-    /// Run the plan open-loop on the physics twin and print the image MSE to the targets.
-    #[arg(long)]
+    /// Run the plan open-loop on the physics twin and print the image MSE to the targets
+    /// (`--execute-rig twin`).
+    #[arg(long, conflicts_with = "execute_rig")]
     execute_twin: bool,
+    /// Run the plan open-loop on an in-process rig and print the image MSE to the targets:
+    /// `twin`, or `model:FILE.scrmodel` (a rig made from a model: a learned model of a robot,
+    /// not the robot).
+    #[arg(long)]
+    execute_rig: Option<crate::rig_spec::RigSpec>,
     /// The twin variant to execute on (TOML, see static/twin/default.toml); default today's twin.
     #[arg(long)]
     twin_config: Option<PathBuf>,
@@ -79,23 +87,23 @@ pub fn read_actuator(path: &std::path::Path, channels: usize) -> anyhow::Result<
     scr_core::actuator::ActuatorModel::from_json(&text, channels).with_context(|| format!("--actuator {}", path.display()))
 }
 
-/// Frames of an array as f32 `[0, 1]`, `(K, per-frame)`.
-fn frames(r: &mut NpzReader, key: &str, per: usize) -> anyhow::Result<Option<Vec<Vec<f32>>>> {
+/// Frames of an array as f32 `[0, 1]`, `(K, per-frame)`, refused by name unless they are
+/// `shape` (the model's frames): a file of another camera is never read as this one's.
+fn frames(r: &mut NpzReader, key: &str, shape: FrameShape) -> anyhow::Result<Option<Vec<Vec<f32>>>> {
     let Some(a) = r.read_optional(key)? else {
         return Ok(None);
     };
-    let data: Vec<f32> = match a.data {
-        ArrayData::U8(v) => v.into_iter().map(|x| x as f32 / 255.0).collect(),
-        ArrayData::F32(v) => v,
-        ArrayData::F64(v) => v.into_iter().map(|x| x as f32).collect(),
+    // `rest` may be one frame without its leading axis.
+    let a = if a.shape.len() == 2 || (a.shape.len() == 3 && a.shape[0] == shape.channels && shape.channels > 1) {
+        scr_core::data::Array { shape: [vec![1], a.shape].concat(), data: a.data }
+    } else {
+        a
     };
-    if data.is_empty() || !data.len().is_multiple_of(per) {
-        bail!(
-            "`{key}` has shape {:?}: not a stack of {per}-pixel frames for this model",
-            a.shape
-        );
+    let f = scr_core::data::recording::frames_from_array(a).with_context(|| format!("`{key}` of the targets file"))?;
+    if f.shape() != shape || f.count == 0 {
+        bail!("`{key}` holds {} {} frames, the model takes {shape}: give targets of the model's camera", f.count, f.shape());
     }
-    Ok(Some(data.chunks(per).map(<[f32]>::to_vec).collect()))
+    Ok(Some((0..f.count).map(|i| f.frame_f32(i)).collect()))
 }
 
 /// The target observations of a targets file (with `--limit`), their neighbour frames if
@@ -108,7 +116,8 @@ struct TargetImages {
 }
 
 impl TargetImages {
-    fn read(args: &PlanArgs, per: usize) -> anyhow::Result<Self> {
+    fn read(args: &PlanArgs, cfg: &scr_core::model::ModelConfig) -> anyhow::Result<Self> {
+        let per = cfg.frame_shape();
         let bytes = fsio::read(&args.targets)?;
         let mut r = NpzReader::new(&bytes)
             .with_context(|| format!("cannot read targets {}", args.targets.display()))?;
@@ -121,9 +130,14 @@ impl TargetImages {
             }
             images.truncate(n);
         }
-        let rest = match frames(&mut r, "rest", per)? {
-            Some(mut v) => v.remove(0),
-            None => {
+        // The file's rest, else the model's own, else (a twin-trained file without one) the
+        // twin's camera at rest.
+        let rest = match (frames(&mut r, "rest", per)?, cfg.rest_frame_f32()) {
+            (Some(mut v), _) => v.remove(0),
+            (None, Some(own)) => own,
+            (None, None) => {
+                let twin_rest = scr_core::model::rest::rest_frame(cfg)?;
+                anyhow::ensure!(twin_rest.1 == scr_core::model::rest::RestSource::Twin, "no rest frame");
                 let mut twin = Twin::new(crate::twin_config::load(args.twin_config.as_deref())?, args.seed)?;
                 twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect()
             }
@@ -146,7 +160,7 @@ impl TargetImages {
         let actuator = args.actuator.as_deref().map(|p| read_actuator(p, cfg.actuation_dim)).transpose()?;
         // Through a controller model, path-tracking plans keep each waypoint a little longer
         // (`ControlSettings::through_actuator` says why).
-        let settings = settings.for_actuator(actuator.is_some());
+        let settings = settings.for_actuator(actuator.is_some(), cfg.dt);
         Ok(PlanRequest {
             settings,
             targets,
@@ -186,7 +200,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
     let device = Device::flex();
     let model = read_model(&args.model, &device)?;
     let cfg = model.config().clone();
-    let mut settings = ControlSettings::preset(&args.preset)
+    let mut settings = ControlSettings::preset_at(&args.preset, cfg.dt)
         .with_context(|| format!("--preset {} (presets: {})", args.preset, CONTROL_PRESETS.join(", ")))?;
     settings.optimiser.seed = args.seed;
     // The speeds file is read before the targets: a run with both wrong names the cheaper
@@ -205,7 +219,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let targets = TargetImages::read(&args, cfg.channels * cfg.resolution * cfg.resolution)?;
+    let targets = TargetImages::read(&args, &cfg)?;
     if !(args.max_step_change.is_finite() && args.max_step_change >= 0.0) {
         bail!(
             "--max-step-change {} must be a pressure change in bar >= 0 (0 turns the projection off)",
@@ -236,37 +250,27 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         plan.terms.total(),
         start.elapsed().as_secs_f64()
     );
-    if args.execute_twin {
-        let twin = crate::twin_config::load(args.twin_config.as_deref())?;
-        let mse = execute_on_twin(&plan, &targets.images, &targets.rest, &twin, args.seed)?;
-        println!(
-            "executed open-loop on the twin: image MSE to the targets {mse:.4e} (over {} frames)",
-            plan.evaluation.len()
-        );
+    let rig = args.execute_rig.clone().or(args.execute_twin.then_some(crate::rig_spec::RigSpec::Twin));
+    if let Some(spec) = rig {
+        let mut rig = crate::rig_spec::in_process(&spec, args.twin_config.as_deref(), args.seed)?;
+        let (mse, frames) = execute_on(rig.as_mut(), &cfg, &plan, &targets)?;
+        println!("executed open-loop on {}: image MSE to the targets {mse:.4e} (over {frames} frames)", rig.describe());
     }
     Ok(())
 }
 
-/// Runs a plan open-loop on a fresh twin and returns the mean image MSE at the plan's
-/// evaluation frames (twin frame `j` is the state after step `j`).
-pub fn execute_on_twin(
-    plan: &Plan,
-    targets: &[Vec<f32>],
-    rest: &[f32],
-    config: &TwinConfig,
-    seed: u64,
-) -> anyhow::Result<f64> {
-    let mut twin = Twin::new(config.clone(), seed)?;
-    let mut frames = vec![twin.observe().image];
-    for p in &plan.pressures {
-        let cmd: [f64; 4] = std::array::from_fn(|c| p.get(c).copied().unwrap_or(0.0) as f64);
-        twin.command(cmd)?;
-        twin.advance();
-        frames.push(twin.observe().image);
+/// Runs a plan open-loop on `rig` (checked against the model's format first) and returns the
+/// mean image MSE at the plan's evaluation frames and their count.
+fn execute_on(rig: &mut dyn crate::evaluate::rig::Rig, cfg: &scr_core::model::ModelConfig, plan: &Plan, targets: &TargetImages) -> anyhow::Result<(f64, usize)> {
+    if let Some(theirs) = rig.format() {
+        cfg.format().check_against(&theirs, &format!("the model `{}`", cfg.name), &rig.describe())?;
     }
+    let frames = rig.run("plan", &plan.pressures)?.frames;
     if let Some(&(j, _)) = plan.evaluation.iter().find(|(j, _)| *j >= frames.len()) {
         bail!("evaluation index {j} beyond the plan's {} frames", frames.len() - 1);
     }
-    evaluation_mse(plan, targets, rest, |j| frames.get(j).map(Vec::as_slice))?
-        .context("the plan has no evaluation frames")
+    let mse = evaluation_mse(plan, &targets.images, &targets.rest, |j| frames.get(j).map(Vec::as_slice))?
+        .context("the plan has no evaluation frames")?;
+    Ok((mse, plan.evaluation.len()))
 }
+

@@ -47,15 +47,21 @@ pub struct RecordArgs {
     /// to replay (replay).
     #[arg(long)]
     from: Option<PathBuf>,
-    /// First setpoint frame of the static set (the authors: 1782).
-    #[arg(long, default_value_t = 1782)]
-    offset: usize,
-    /// Frames between setpoints of the static set (18 s = 900).
-    #[arg(long, default_value_t = 900)]
-    spacing: usize,
-    /// Frames averaged before each setpoint.
-    #[arg(long, default_value_t = 50)]
-    window: usize,
+    /// First setpoint frame of the static set (default: the authors' 1782 at 50 Hz, the same
+    /// 35.64 s at another rate).
+    #[arg(long)]
+    offset: Option<usize>,
+    /// Frames between setpoints of the static set (default: 18 s, 900 at 50 Hz).
+    #[arg(long)]
+    spacing: Option<usize>,
+    /// Frames averaged before each setpoint (default: 1 s, 50 at 50 Hz).
+    #[arg(long)]
+    window: Option<usize>,
+    /// Where to record: `twin`, or `model:FILE.scrmodel` (a rig made from a model, at the
+    /// model's rate and frames: a learned model of a robot, not the robot; --twin-config
+    /// then sets its `[pressure]` loop and `pixel_noise`).
+    #[arg(long, default_value = "twin")]
+    rig: crate::rig_spec::RigSpec,
     /// Output .npz file (written atomically).
     #[arg(long)]
     out: PathBuf,
@@ -67,6 +73,9 @@ pub struct RecordArgs {
 
 /// `scr record`.
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
+    if matches!(args.kind, Kind::Replay | Kind::Static) && args.rig != crate::rig_spec::RigSpec::Twin {
+        bail!("--rig is for --kind smooth and --kind steps (a replay runs on the twin; a static set is derived from a file)");
+    }
     let rec = match args.kind {
         Kind::Static => static_set(&args)?,
         Kind::Replay => replay(&args)?,
@@ -75,7 +84,10 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
                 bail!("--from is only for --kind static and --kind replay");
             }
             let kind = if kind == Kind::Smooth { RecordingKind::Smooth } else { RecordingKind::Steps };
-            record_on_twin(&args, kind)?
+            match &args.rig {
+                crate::rig_spec::RigSpec::Twin => record_on_twin(&args, kind)?,
+                crate::rig_spec::RigSpec::Model(path) => record_on_model(&args, kind, path)?,
+            }
         }
     };
     let bytes = rec.to_npz()?;
@@ -90,10 +102,11 @@ fn static_set(args: &RecordArgs) -> anyhow::Result<Recording> {
         bail!("--kind static needs --from <steps.npz>");
     };
     let steps = Recording::from_npz(&fsio::read(from)?).with_context(|| format!("cannot load {}", from.display()))?;
+    let at = StaticSetParams::at(steps.dt);
     let params = StaticSetParams {
-        offset: args.offset,
-        spacing: args.spacing,
-        window: args.window,
+        offset: args.offset.unwrap_or(at.offset),
+        spacing: args.spacing.unwrap_or(at.spacing),
+        window: args.window.unwrap_or(at.window),
     };
     let (set, sel) = derive_static_set(&steps, params)
         .with_context(|| format!("cannot derive the static set from {}", from.display()))?;
@@ -130,14 +143,41 @@ fn replay(args: &RecordArgs) -> anyhow::Result<Recording> {
     Ok(rec)
 }
 
-fn record_on_twin(args: &RecordArgs, kind: RecordingKind) -> anyhow::Result<Recording> {
-    let spec = RecordSpec::minutes(kind, args.minutes, args.seed).context("bad --minutes")?;
-    let bar = ProgressBar::new(spec.frames as u64).with_style(
+fn progress(frames: usize, what: &str) -> anyhow::Result<ProgressBar> {
+    let bar = ProgressBar::new(frames as u64).with_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames ({per_sec}, ETA {eta})")
             .map_err(|e| anyhow::anyhow!("{e}"))?
             .progress_chars("=> "),
     );
-    bar.set_message("recording");
+    bar.set_message(what.to_owned());
+    Ok(bar)
+}
+
+/// A recording on the rig made from the model at `path`, at its rate and frames.
+fn record_on_model(args: &RecordArgs, kind: RecordingKind, path: &std::path::Path) -> anyhow::Result<Recording> {
+    let plant = crate::rig_spec::load_plant(path)?;
+    let config = crate::rig_spec::model_rig_config(args.twin_config.as_deref())?;
+    let mut rig = scr_core::model_rig::ModelRig::new(plant, config, args.seed).with_context(|| format!("--rig model:{}", path.display()))?;
+    let spec = RecordSpec::minutes_at(kind, args.minutes, args.seed, rig.format().dt).context("bad --minutes")?;
+    let bar = progress(spec.frames, "recording on the model rig")?;
+    let start = Instant::now();
+    let (commands, time) = spec.commands();
+    let rec = scr_core::model_rig::film(&mut rig, &commands, time, &mut |done, _| bar.set_position(done as u64))
+        .with_context(|| format!("the model rig {} ({})", path.display(), scr_core::model_rig::LABEL))?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    tracing::info!(
+        "simulated {:.1} s of {} in {secs:.1} s: {}",
+        spec.frames as f64 * rec.dt,
+        rig.format().describe(),
+        scr_core::model_rig::LABEL
+    );
+    Ok(rec)
+}
+
+fn record_on_twin(args: &RecordArgs, kind: RecordingKind) -> anyhow::Result<Recording> {
+    let spec = RecordSpec::minutes(kind, args.minutes, args.seed).context("bad --minutes")?;
+    let bar = progress(spec.frames, "recording")?;
     let start = Instant::now();
     let twin = crate::twin_config::load(args.twin_config.as_deref())?;
     let rec = record(&twin, &spec, &mut |done, _| bar.set_position(done as u64))?;

@@ -18,7 +18,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 
 use crate::evaluate::control::{self, ControlCell, Job};
-use crate::evaluate::rig::{BridgeRig, Rig, TwinRig};
+use crate::evaluate::rig::{BridgeRig, Rig};
 use crate::evaluate::{Common, TargetSet, load_models, load_sets, out_dir, report, tracker_config};
 use crate::fsio;
 
@@ -59,9 +59,14 @@ pub struct TrackArgs {
     /// same --out goes on from them), and plans and re-plans through it.
     #[arg(long, conflicts_with_all = ["open_loop", "actuator"])]
     camera_only: bool,
-    /// The twin variant for in-process runs (TOML, see static/twin/default.toml).
+    /// The twin variant for in-process runs (TOML, see static/twin/default.toml); with
+    /// `--rig model:`, the model rig's `[pressure]` loop and `pixel_noise`.
     #[arg(long, conflicts_with = "bridge")]
     twin_config: Option<PathBuf>,
+    /// The in-process rig: `twin`, or `model:FILE.scrmodel` (a rig made from a model: a
+    /// learned model of a robot, not the robot).
+    #[arg(long, default_value = "twin", conflicts_with = "bridge")]
+    rig: crate::rig_spec::RigSpec,
     /// Seed of the planner's initial noise and of the twin.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -86,16 +91,19 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
         twin_config: args.twin_config.clone(),
         actuator: args.actuator.clone(),
         model_speeds: args.model_speeds.clone(),
+        rig: args.rig.clone(),
     };
     let named = load_models(&common.models)?.pop().context("no model")?;
-    let model = named.model.map_err(|e| anyhow::anyhow!("{}: {e}", args.model.display()))?;
+    let model = named.model.clone().map_err(|e| anyhow::anyhow!("{}: {e}", args.model.display()))?;
     let set = chosen_set(&args)?;
     let closed = (!args.open_loop).then(|| tracker_config(args.tracker.as_deref())).transpose()?;
     let mut rig: Box<dyn Rig> = match &args.bridge {
         Some(url) => Box::new(BridgeRig::connect(url)?),
-        None => Box::new(TwinRig::new(common.twin()?, common.seed)),
+        None => common.in_process_rig()?,
     };
-    let rest = common.rest_image()?;
+    crate::evaluate::check_formats(std::slice::from_ref(&named), rig.format(), &rig.describe())?;
+    crate::evaluate::check_set(&named.name, &model, &set)?;
+    let rest = crate::evaluate::rest_for(&model, &common.rest_image()?);
     let learn = closed.is_some() && !args.camera_only;
     let mut controller = control::rig_controller(&common, rig.limits().max_pressure.len(), learn, &args.out.join("track_controller.json"))?;
     if let Some(said) = controller.warm_up(rig.as_mut())? {

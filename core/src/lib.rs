@@ -7,7 +7,9 @@
 //! browser (`wasm32-unknown-unknown`), in the CLI and in the bridge.
 //!
 //! Units: pressures in bar, time in s, lengths in m; images are uint8 on disk and f32 in
-//! `[0, 1]` in models, row 0 at the top (the robot's base). The data rate is 50 Hz.
+//! `[0, 1]` in models, row 0 at the top (the robot's base). Frame shape, channels and rate come from the data
+//! ([`data::DataFormat`]): the twin's are gray 32x32 at 50 Hz, the authors' real-robot models'
+//! RGB 32x32 at 60 Hz.
 
 #![warn(missing_docs)]
 
@@ -18,6 +20,7 @@ pub mod evaluation;
 pub mod library;
 pub(crate) mod linalg;
 pub mod model;
+pub mod model_rig;
 pub mod protocol;
 pub mod query;
 pub mod train;

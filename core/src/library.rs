@@ -111,14 +111,20 @@ pub struct Trajectory {
 }
 
 impl Design {
-    /// The control settings of this design: the preset with its horizon and waypoint times.
+    /// The control settings of this design at the twin's 50 Hz ([`DT`]).
     pub fn settings(&self) -> Result<ControlSettings, String> {
-        let mut s = ControlSettings::preset(&self.preset).map_err(|e| e.to_string())?;
+        self.settings_at(DT)
+    }
+
+    /// The control settings of this design for a model of step `dt` (s): the preset with its
+    /// horizon and waypoint times, which are in seconds ([`ControlSettings::preset_at`]).
+    pub fn settings_at(&self, dt: f64) -> Result<ControlSettings, String> {
+        let mut s = ControlSettings::preset_at(&self.preset, dt).map_err(|e| e.to_string())?;
         if let Some(d) = self.duration_s {
-            if !(d.is_finite() && d >= 2.0 * DT) {
-                return Err(format!("the duration {d} s must be at least {} s", 2.0 * DT));
+            if !(d.is_finite() && d >= 2.0 * dt) {
+                return Err(format!("the duration {d} s must be at least {} s", 2.0 * dt));
             }
-            s.horizon = (d / DT).round() as usize;
+            s.horizon = (d / dt).round() as usize;
         }
         let timed = self.items.iter().filter(|i| i.time_s.is_some()).count();
         if timed == 0 {
@@ -136,12 +142,12 @@ impl Design {
                 self.items.len()
             ));
         }
-        let total = s.horizon as f64 * DT;
+        let total = s.horizon as f64 * dt;
         let mut steps = vec![0];
         for (k, item) in self.items.iter().enumerate() {
             let t = item.time_s.unwrap_or(0.0);
             // The state after n steps (time n dt) is state index n - 1.
-            let idx = (t / DT).round() as i64 - 1;
+            let idx = (t / dt).round() as i64 - 1;
             let prev = *steps.last().unwrap_or(&0) as i64;
             if !t.is_finite() || idx <= prev || idx >= s.horizon as i64 - 1 {
                 return Err(format!(

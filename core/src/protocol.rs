@@ -45,8 +45,10 @@
 //! `"start":"current"`.
 //!
 //! With a camera (the twin's, or `scr-bridge --camera` on any rig: the rig status names it
-//! in `"camera"`), telemetry also carries `"frame"`: the camera image, 1024 uint8 values
-//! (32 x 32, row-major, row 0 at the robot's base). A camera that fails mid-run leaves the
+//! in `"camera"`), telemetry also carries `"frame"`: the camera image, uint8 values in the
+//! shape `welcome` gives as `"frame"` (e.g. `{"channels":3,"height":32,"width":32}`, C-order,
+//! row 0 at the robot's base; without it, gray 32 x 32). The stream's period is the rig's step,
+//! `welcome`'s `limits.dt` (the twin: 0.02 s; a model rig: its model's). A camera that fails mid-run leaves the
 //! run going, open loop, with no `"frame"` from then on; `completed` says from which step
 //! (`"camera_lost"`). Recordings of executed plans are listed
 //! at `GET /recordings` (`{"recordings":[id,...]}`) and downloaded at
@@ -93,7 +95,7 @@ pub enum ClientMessage {
     UploadPlan {
         /// Client-chosen id (1-64 characters of `[A-Za-z0-9_.-]`).
         plan_id: String,
-        /// Step in seconds; must equal the rig's 0.02.
+        /// Step in seconds; must equal the rig's (`welcome`'s `limits.dt`).
         dt: f64,
         /// Pressures per step, bar, one row per step, one value per channel.
         pressures: Vec<Vec<f64>>,
@@ -103,7 +105,7 @@ pub enum ClientMessage {
         /// The id of an uploaded plan.
         plan_id: String,
     },
-    /// Stream a stored, valid plan at 50 Hz (controller only).
+    /// Stream a stored, valid plan at the rig's rate (controller only).
     Execute {
         /// The id of an uploaded plan.
         plan_id: String,
@@ -290,8 +292,14 @@ pub enum ServerMessage {
         /// What the rig is and does (boxed, with its camera's name, to keep every message
         /// small).
         rig: Box<RigStatus>,
-        /// What the bridge accepts from this rig.
+        /// What the bridge accepts from this rig (its `dt` is the rig's step: the stream's
+        /// period and every plan's `dt`).
         limits: Limits,
+        /// The shape of the rig's camera frames, where it has a camera (telemetry's `frame`
+        /// has `channels * height * width` values, C-order). Absent from older bridges: gray
+        /// 32x32.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        frame: Option<crate::data::FrameShape>,
         /// The rig's pressure controller model, when the bridge was started with one
         /// (`scr-bridge --actuator actuator.json`): clients plan through it. Boxed: it is
         /// the largest part of any message, and most bridges have none.
@@ -333,7 +341,8 @@ pub enum ServerMessage {
         commanded: Vec<f64>,
         /// Measured pressures, bar.
         measured: Vec<f64>,
-        /// The twin's camera frame (32x32 uint8, row-major), for the twin rig.
+        /// The camera frame (uint8, C-order, of `welcome`'s `frame` shape), where the rig has
+        /// a camera.
         #[serde(skip_serializing_if = "Option::is_none", default)]
         frame: Option<Vec<u8>>,
     },

@@ -56,7 +56,7 @@ fn native(name: &str, actuator: Option<&ActuatorModel>) -> anyhow::Result<(usize
     let rest = target_from_observation(&model, &to_f32(&rest_frame), None, &device)?;
     let request = PlanRequest {
         // As the page: a plan through the controller model keeps its waypoints longer.
-        settings: ControlSettings::preset(PRESET)?.for_actuator(actuator.is_some()),
+        settings: ControlSettings::preset(PRESET)?.for_actuator(actuator.is_some(), scr_core::control::DT),
         targets: vec![target_from_observation(&model, &to_f32(&held.observe().image), None, &device)?],
         rest: rest.clone(),
         rest_pressure: vec![REST_PRESSURE; 4],

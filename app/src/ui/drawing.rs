@@ -11,7 +11,7 @@ use crate::library::EntryKind;
 fn redraw(sh: &Shared) {
     let d = sh.targets.drawing.read_value();
     let px: Vec<u8> = d.pixels.iter().map(|v| (v * 255.0).round() as u8).collect();
-    browser::put_gray_u8("draw-canvas", &px, d.side as u32);
+    browser::put_frame_u8("draw-canvas", &px);
 }
 
 /// Loads library entry `id`'s image into the drawing.

@@ -113,7 +113,7 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
         if let Some(k) = telemetry_step
             && let Some(Some(frame)) = s.frames.get(k)
         {
-            browser::put_gray_u8("exec-camera", frame, (frame.len() as f64).sqrt() as u32);
+            browser::put_frame_u8("exec-camera", frame);
         }
     });
     if let Some(k) = telemetry_step {
@@ -121,7 +121,7 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
             if let Some(p) = p {
                 let px = p.rest_image.len();
                 if px > 0 && p.preview.len() >= (k + 1) * px {
-                    browser::put_gray_u8("exec-predicted", &p.preview[k * px..(k + 1) * px], (px as f64).sqrt() as u32);
+                    browser::put_frame_u8("exec-predicted", &p.preview[k * px..(k + 1) * px]);
                 }
             }
         });
@@ -175,20 +175,19 @@ fn show_review(sh: &Shared, k: usize) -> String {
     let text = sh.run.session.with_untracked(|s| {
         let frame = s.frames.get(k)?.clone();
         if let Some(f) = &frame {
-            browser::put_gray_u8("exec-camera", f, (f.len() as f64).sqrt() as u32);
+            browser::put_frame_u8("exec-camera", f);
         }
         let same_plan = s.result.as_ref().is_some_and(|r| r.planned.is_some());
         let planned = sh.planning.plan.with_untracked(|p| {
             let p = p.as_ref().filter(|_| same_plan)?;
             let r = s.review(&p.plan, &p.target_images, &p.rest_image, k)?;
             let px = p.rest_image.len();
-            let side = (px as f64).sqrt() as u32;
             if px > 0 && p.preview.len() >= (k + 1) * px {
-                browser::put_gray_u8("exec-predicted", &p.preview[k * px..(k + 1) * px], side);
+                browser::put_frame_u8("exec-predicted", &p.preview[k * px..(k + 1) * px]);
             }
             if let Some(t) = &r.target {
                 let t: Vec<u8> = t.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
-                browser::put_gray_u8("exec-target", &t, side);
+                browser::put_frame_u8("exec-target", &t);
             }
             Some(r.describe(p.plan.dt))
         });
@@ -363,6 +362,14 @@ fn execute_plan(sh: Shared, lp: Loop, closed: bool) {
         && super::planning::current_job(&sh).map_or(true, |now| !now.same_inputs(&inputs))
     {
         return sh.say(true, format!("not executed: the plan is {}", super::planning::STALE));
+    }
+    // A plan of a model of another camera or rate than the rig's is refused by name.
+    let model = sh.planning.plan.with_untracked(|p| p.as_ref().map(|p| p.plan.model.clone())).unwrap_or_default();
+    let format = sh.live.sim.with_value(|sim| sim.iter().find(|m| m.name == model).map(|m| m.model.config().format()));
+    if let (Some(mine), Some(rig)) = (format, sh.run.session.with_untracked(|s| s.rig_format()))
+        && let Err(e) = mine.check_against(&rig, &format!("the model `{model}`"), "the connected rig")
+    {
+        return sh.say(true, format!("not executed: {e}"));
     }
     let msgs = sh.planning.plan.with_untracked(|p| {
         p.as_ref().map(|p| {

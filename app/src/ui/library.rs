@@ -13,7 +13,7 @@ use crate::units;
 fn draw_thumbnails(lib: &Library) {
     for e in &lib.entries {
         let px: Vec<u8> = e.image().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
-        browser::put_gray_u8(&format!("thumb-{}", e.id), &px, e.shape()[1] as u32);
+        browser::put_frame_u8(&format!("thumb-{}", e.id), &px);
     }
 }
 

@@ -22,7 +22,7 @@ use crate::design::Design;
 use crate::drawing::Drawing;
 use crate::execution::Session;
 use crate::library::Library;
-use crate::live::{LiveModel, gray_rgba};
+use crate::live::{LiveModel, frame_rgba};
 use crate::planner::PlanOutcome;
 use crate::units;
 use crate::worker::Planner;
@@ -85,7 +85,7 @@ pub struct LiveState {
     pub clock: RwSignal<HashMap<String, u64>>,
     /// The model whose latents are plotted.
     pub plot_model: RwSignal<String>,
-    /// The rest observation (the twin's camera at rest).
+    /// The twin's camera at rest: the drawing canvas's background (drawings are gray 32x32).
     pub rest: StoredValue<Vec<f32>>,
     /// The browser's WebGPU device, once found.
     pub webgpu: StoredValue<Option<WebGpu>, LocalStorage>,
@@ -213,7 +213,9 @@ impl Shared {
     /// view's backend. Models are checked and kept on the CPU; the WebGPU copy runs the loop.
     pub fn add_model(&self, name: &str, bytes: Vec<u8>) -> Result<(), String> {
         let model = load_model(&bytes, &Device::flex()).map_err(|e| format!("{name}: {e}"))?;
-        let mut live = LiveModel::new(name, model, &self.live.rest.read_value())?;
+        // The model's own rest frame (the twin's for an older twin-trained file).
+        let (rest, _) = scr_core::model::rest::rest_frame(model.config()).map_err(|e| format!("{name}: {e}"))?;
+        let mut live = LiveModel::new(name, model, &rest)?;
         if self.live.backends.with_untracked(|r| r.live) == Backend::WebGpu
             && let Some(g) = self.live.webgpu.read_value().as_ref()
         {
@@ -260,14 +262,14 @@ impl Shared {
 
     /// Fetches shipped model `name` (`models/<name>.scrmodel`, next to the page) and adds it.
     pub async fn load_shipped(&self, name: &str) -> Result<(), String> {
-        let bytes = crate::fetch::bytes(&format!("models/{name}.scrmodel")).await?;
+        let bytes = crate::fetch::bytes(&crate::shipped::path_of(name)).await?;
         self.add_model(name, bytes)
     }
 
     /// Remembers which shipped models are loaded, for the next visit.
     pub fn remember_loaded(&self) {
         let names = self.model_names();
-        let shipped: Vec<&str> = SHIPPED.iter().copied().filter(|s| names.iter().any(|n| n == s)).collect();
+        let shipped: Vec<&str> = SHIPPED.iter().chain(crate::shipped::REAL).copied().filter(|s| names.iter().any(|n| n == s)).collect();
         browser::save_setting(crate::shipped::STORAGE_KEY, &shipped);
     }
 
@@ -283,7 +285,7 @@ impl Shared {
             None
         };
         let id = format!("view-{}", m.name);
-        browser::put_image(&id, &gray_rgba(&m.image, envelope), cfg.resolution as u32);
+        browser::put_image(&id, &frame_rgba(&m.image, cfg.channels, envelope), cfg.resolution as u32);
         browser::mark_first_frame();
         if self.live.show_centres.get_untracked()
             && let Some(o) = m.overlay()
@@ -301,15 +303,36 @@ fn rest_image() -> Vec<f32> {
     }
 }
 
-/// Steps the named models by `steps` under `p` (bar), reads their frames back (awaiting on
-/// WebGPU) and draws them; stops at the first model error. The models are not borrowed
-/// across the readback, so the page stays usable while it waits.
-pub async fn step_and_show(sh: Shared, names: &[String], p: &[f64], steps: usize) -> Result<(), String> {
+/// The shortest simulated time the frame loop hands to the models, ms (below any model's
+/// step: the twin's 20 ms, the authors' 16.7 ms).
+const MIN_STEP_MS: f64 = 10.0;
+
+/// How far [`step_and_show`] runs the models.
+#[derive(Clone, Copy, Debug)]
+pub enum Advance {
+    /// This many simulated seconds, each model in steps of its own dt (a remainder carried to
+    /// the next call); a model with no step due is not read back.
+    For(f64),
+    /// This many steps of every model (0: read back and draw only).
+    Steps(usize),
+}
+
+/// Runs the named models under `p` (bar) as `advance` says, reads back their frames
+/// (awaiting on WebGPU) and draws them; stops at the first model error. The models are not
+/// borrowed across the readback, so the page stays usable while it waits.
+pub async fn step_and_show(sh: Shared, names: &[String], p: &[f64], advance: Advance) -> Result<(), String> {
     let plot = sh.live.plot_model.get_untracked();
     for name in names {
         let readout = {
             let mut sim = sh.live.sim.write_value();
             let Some(m) = sim.iter_mut().find(|m| &m.name == name) else { continue };
+            let steps = match advance {
+                Advance::For(s) => m.steps_due(s),
+                Advance::Steps(n) => n,
+            };
+            if steps == 0 && matches!(advance, Advance::For(_)) {
+                continue;
+            }
             m.advance(p, steps)?;
             m.readout()
         };
@@ -351,7 +374,7 @@ impl Shared {
         let sh = *self;
         leptos::task::spawn_local(async move {
             let _live = sh.take_models().await;
-            if let Err(e) = step_and_show(sh, &names, &[0.0; 4], 0).await {
+            if let Err(e) = step_and_show(sh, &names, &[0.0; 4], Advance::Steps(0)).await {
                 sh.say(true, e);
             }
         });
@@ -391,12 +414,12 @@ pub async fn time_live(sh: Shared, model: &str, warm: usize, frames: usize, budg
     let names = [model.to_owned()];
     let p = [0.0, 0.4, 0.0, 0.4];
     for _ in 0..warm {
-        step_and_show(sh, &names, &p, 1).await?;
+        step_and_show(sh, &names, &p, Advance::Steps(1)).await?;
     }
     let t0 = browser::now_ms();
     let mut n = 0;
     while n < frames.max(1) && (n == 0 || browser::now_ms() - t0 < budget_ms) {
-        step_and_show(sh, &names, &p, 1).await?;
+        step_and_show(sh, &names, &p, Advance::Steps(1)).await?;
         n += 1;
     }
     let ms = (browser::now_ms() - t0) / n as f64;
@@ -470,14 +493,15 @@ fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
     let mut carry = carry;
     let mut counted = counted;
     if sh.live.running.get_untracked() {
-        // After a hidden tab or a long stall, do not try to catch up more than 0.2 s.
+        // Simulated ms to run; after a hidden tab or a long stall, no more than 0.2 s. Each
+        // model steps at its own rate (the twin's models at 50 Hz, the authors' at 60 Hz).
         let speed = sh.live.speed.get_untracked();
-        carry = (carry + (t - last) / 20.0 * speed).min(10.0 * speed.max(1.0));
-        let steps = carry.floor() as usize;
-        if steps > 0
+        carry = (carry + (t - last) * speed).min(200.0 * speed.max(1.0));
+        if carry >= MIN_STEP_MS
             && let Some(live) = sh.try_take_models()
         {
-            carry -= steps as f64;
+            let elapsed_s = carry / 1000.0;
+            carry = 0.0;
             let p = sh.pressures();
             let visible: Vec<String> = sh
                 .live
@@ -489,7 +513,7 @@ fn frame(sh: Shared, last: f64, carry: f64, counted: (u32, f64)) {
                 .collect();
             leptos::task::spawn_local(async move {
                 let _live = live;
-                if let Err(e) = step_and_show(sh, &visible, &p, steps).await {
+                if let Err(e) = step_and_show(sh, &visible, &p, Advance::For(elapsed_s)).await {
                     sh.say(true, e);
                     sh.live.running.set(false);
                 }

@@ -20,9 +20,9 @@ pub fn animate_preview(sh: &Shared, t: f64) {
         if n == 0 || px == 0 || p.preview.len() < n * px {
             return;
         }
-        let idx = ((t - sh.planning.preview_t0.get_value()) / 20.0).max(0.0) as usize % n;
-        let side = (px as f64).sqrt() as u32;
-        browser::put_gray_u8("preview", &p.preview[idx * px..(idx + 1) * px], side);
+        // The preview plays at the plan's own rate.
+        let idx = ((t - sh.planning.preview_t0.get_value()) / (1000.0 * p.plan.dt)).max(0.0) as usize % n;
+        browser::put_frame_u8("preview", &p.preview[idx * px..(idx + 1) * px]);
     });
 }
 
@@ -84,10 +84,9 @@ fn draw_result(sh: &Shared) {
         let l = p.plan.latent.first().map_or(0, |r| r.len() / 2);
         let zs = columns(&p.plan.latent, l);
         browser::plot("plan-latents", &lines(&zs), None, &browser::Axes { title: "predicted latents z (colours as in the live plot)", y: "latent", dt, unnamed: "z" });
-        let side = (p.rest_image.len() as f64).sqrt() as u32;
         for (k, img) in p.target_images.iter().enumerate() {
             let px: Vec<u8> = img.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
-            browser::put_gray_u8(&format!("plan-target-{k}"), &px, side);
+            browser::put_frame_u8(&format!("plan-target-{k}"), &px);
         }
     });
 }
@@ -206,7 +205,12 @@ pub fn current_job(sh: &Shared) -> Result<crate::planner::PlanJob, String> {
         .session
         .with_untracked(|s| s.limits.as_ref().map(|l| (l.max_pressure.iter().copied().fold(f64::MAX, f64::min), l.max_step_change)))
         .unwrap_or((0.9, 0.1));
-    let mut job = sh.targets.library.with_untracked(|lib| sh.planning.design.with_untracked(|d| crate::design::job(d, lib, &model, &sh.live.rest.read_value(), rig_max, Some(rig_step))))?;
+    let (rest, dt) = sh
+        .live
+        .sim
+        .with_value(|sim| sim.iter().find(|m| m.name == model).map(|m| (m.rest_image.clone(), m.model.config().dt)))
+        .ok_or_else(|| format!("the model `{model}` is not loaded"))?;
+    let mut job = sh.targets.library.with_untracked(|lib| sh.planning.design.with_untracked(|d| crate::design::job(d, lib, &model, (&rest, dt), rig_max, Some(rig_step))))?;
     let user = sh.planning.actuator.get_untracked();
     let rig = sh.run.session.with_untracked(|s| s.actuator.clone());
     job.actuator = chosen_actuator(user.as_ref(), rig.as_ref(), sh.planning.through_actuator.get_untracked()).cloned();
@@ -242,9 +246,19 @@ fn start_plan(sh: Shared) {
         Ok(j) => j,
         Err(e) => return sh.say(true, e),
     };
+    // A model of another camera, rate or chamber count than the connected rig's is refused by
+    // name: its plan could not run there.
+    let Some(format) = sh.live.sim.with_value(|sim| sim.iter().find(|m| m.name == model).map(|m| m.model.config().format())) else {
+        return sh.say(true, format!("model `{model}` is not loaded"));
+    };
+    if let Some(rig) = sh.run.session.with_untracked(|s| s.rig_format())
+        && let Err(e) = format.check_against(&rig, &format!("the model `{model}`"), "the connected rig")
+    {
+        return sh.say(true, e.to_string());
+    }
     // A plan the rig cannot take is refused before minutes of optimising.
     let max_steps = sh.run.session.with_untracked(|s| s.limits.as_ref().map(|l| l.max_steps)).unwrap_or(30_000);
-    if let Err(e) = job.check_length(max_steps) {
+    if let Err(e) = job.check_length(max_steps, format.dt) {
         return sh.say(true, e);
     }
     let inputs = job.clone();

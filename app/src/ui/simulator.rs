@@ -117,7 +117,7 @@ fn model_picker(sh: Shared) -> impl IntoView {
     let models = sh.live.models;
     let unloaded = move || {
         let loaded: Vec<String> = models.get().into_iter().map(|m| m.name).collect();
-        let rest: Vec<String> = super::SHIPPED.iter().filter(|s| !loaded.iter().any(|l| l == *s)).map(|s| s.to_string()).collect();
+        let rest: Vec<String> = super::SHIPPED.iter().chain(crate::shipped::REAL).filter(|s| !loaded.iter().any(|l| l == *s)).map(|s| s.to_string()).collect();
         rest
     };
     let load_shipped = move |name: String| {
@@ -152,7 +152,8 @@ fn model_picker(sh: Shared) -> impl IntoView {
             <For each=unloaded key=|n| n.clone() let:name>
                 {
                     let n2 = name.clone();
-                    view! { <button class="load-model" id=format!("load-{name}") title="fetch this shipped model"
+                    let title = if name.starts_with("ral_") { "the authors' real-robot checkpoint (RGB, 60 Hz), converted: fetch it" } else { "fetch this shipped model" };
+                    view! { <button class="load-model" id=format!("load-{name}") title=title
                         on:click=move |_| load_shipped(n2.clone())>{format!("+ {name}")}</button> }
                 }
             </For>

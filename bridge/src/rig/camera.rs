@@ -48,7 +48,8 @@ impl CameraRig {
 
 impl Rig for CameraRig {
     fn info(&self) -> RigInfo {
-        RigInfo { camera: Some(self.camera.describe()), ..self.rig.info() }
+        // The camera's frames are the models' gray 32x32 (`crate::camera`).
+        RigInfo { camera: Some(self.camera.describe()), frame: Some(scr_core::data::FrameShape::square(1, crate::recordings::FRAME_SIDE)), ..self.rig.info() }
     }
 
     fn tick(&mut self, setpoint: &[f64]) -> Result<Sample, RigError> {

@@ -1,13 +1,19 @@
 //! Rig drivers behind one trait: the physics twin in-process ([`twin::TwinRig`]) and the
 //! serial pressure controller ([`serial::SerialRig`], also used with the rig emulator behind
-//! a pseudo-terminal), either of them with a separate camera ([`camera::CameraRig`]).
+//! a pseudo-terminal), a rig made from a model ([`model::ModelRig`]: a learned model of a
+//! robot, not the robot), any of them with a separate camera ([`camera::CameraRig`]).
 //!
-//! The streaming thread owns the rig and calls [`Rig::tick`] once per 20 ms deadline: the
-//! setpoint goes out and the newest measurement comes back.
+//! The streaming thread owns the rig and calls [`Rig::tick`] once per deadline of the rig's
+//! step ([`RigInfo::dt`]: 20 ms on the twin): the setpoint goes out and the newest
+//! measurement comes back.
 
 pub mod camera;
+pub mod model;
 pub mod serial;
 pub mod twin;
+
+/// The twin's and the serial rig's step, s (50 Hz).
+pub const DEFAULT_DT: f64 = 0.02;
 
 /// What a rig says about itself.
 #[derive(Clone, Debug, PartialEq)]
@@ -22,6 +28,10 @@ pub struct RigInfo {
     pub max_pressure: f64,
     /// The camera, if the rig has one (`None` for the serial rig without `--camera`).
     pub camera: Option<String>,
+    /// The shape of the camera's frames (`None` without a camera).
+    pub frame: Option<scr_core::data::FrameShape>,
+    /// The step, s: the stream's period and every plan's `dt`.
+    pub dt: f64,
 }
 
 /// One tick's measurement.
@@ -29,7 +39,8 @@ pub struct RigInfo {
 pub struct Sample {
     /// Measured chamber pressures, bar.
     pub measured: Vec<f64>,
-    /// The camera frame (32x32 uint8): the twin's, or a separate camera's.
+    /// The camera frame (uint8, [`RigInfo::frame`]'s shape): the rig's own, or a separate
+    /// camera's.
     pub frame: Option<Vec<u8>>,
     /// When `frame` was captured (the rig's own frames: when it was taken).
     pub frame_stamp: Option<std::time::Instant>,
@@ -54,7 +65,7 @@ pub enum RigError {
     Refused(String),
 }
 
-/// A pressure rig driven at 50 Hz.
+/// A pressure rig driven at its step ([`RigInfo::dt`]).
 pub trait Rig: Send {
     /// Description (after the handshake).
     fn info(&self) -> RigInfo;

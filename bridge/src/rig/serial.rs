@@ -68,6 +68,8 @@ impl SerialRig {
                             channels,
                             max_pressure: max_mbar as f64 / 1000.0,
                             camera: None,
+                            frame: None,
+                            dt: super::DEFAULT_DT,
                         };
                         return Ok(Self {
                             port,

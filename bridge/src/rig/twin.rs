@@ -34,6 +34,7 @@ impl TwinRig {
     /// A twin variant (`--twin-config`), seeded.
     pub fn with_config(config: TwinConfig, seed: u64) -> Result<Self, RigError> {
         let max = config.pressure.max_pressure;
+        let side = config.camera.resolution;
         let twin = Twin::new(config, seed).map_err(|e| RigError::Lost(e.to_string()))?;
         Ok(Self {
             twin,
@@ -46,6 +47,8 @@ impl TwinRig {
                 channels: 4,
                 max_pressure: max,
                 camera: Some("twin camera 32x32".into()),
+                frame: Some(scr_core::data::FrameShape::square(1, side)),
+                dt: FRAME_DT,
             },
         })
     }

@@ -20,7 +20,7 @@ use scr_core::model::params::tensor;
 use serde::{Deserialize, Serialize};
 
 use super::cells::{Cells, Outcome};
-use super::rig::{Amends, BridgeRig, Controller, Rig, Run, TwinRig};
+use super::rig::{Amends, BridgeRig, Controller, Rig, Run};
 use super::rig_controller::{Learned, RigController};
 use super::{Common, TargetSet, load_models, load_sets, out_dir, progress};
 
@@ -167,8 +167,9 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
     let sets = load_sets(&common.targets)?;
     let mut rig: Box<dyn Rig> = match bridge {
         Some(url) => Box::new(BridgeRig::connect(url)?),
-        None => Box::new(TwinRig::new(common.twin()?, common.seed)),
+        None => common.in_process_rig()?,
     };
+    super::check_formats(&models, rig.format(), &rig.describe())?;
     let study = study_name(bridge.is_some(), closed.is_some());
     let cells = Cells::new(&common.out, study)?;
     // An actuator model that cannot be read is refused here, not once per cell.
@@ -186,6 +187,11 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
     }
     if let Some(t) = closed {
         pinned.push_str(&format!("; closed loop {}", serde_json::to_string(t)?));
+    }
+    if let crate::rig_spec::RigSpec::Model(path) = &common.rig
+        && bridge.is_none()
+    {
+        pinned.push_str(&format!("; model rig {}", path.display()));
     }
     cells.pin(&pinned)?;
     if let Some(said) = controller.warm_up(rig.as_mut())? {
@@ -219,6 +225,7 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
                     .as_ref()
                     .map_err(|e| anyhow::anyhow!("the model does not load: {e}"))
                     .and_then(|model| {
+                        let rest = super::rest_for(model, &rest);
                         let job = Job { model, name: &m.name, set, traj, rest_image: &rest, speed };
                         cell(&job, rig.as_mut(), common, &mut controller, closed)
                     });
@@ -318,6 +325,7 @@ pub struct Job<'a> {
 /// timing each phase (also `scr track`); the run then goes to the controller's learner.
 pub fn cell(job: &Job, rig: &mut dyn Rig, common: &Common, controller: &mut RigController, closed: Option<&TrackerConfig>) -> anyhow::Result<(ControlCell, Trace)> {
     let t0 = Instant::now();
+    super::check_set(job.name, job.model, job.set)?;
     let targets = target_images(job.traj, job.set, job.model)?;
     let planned = plan_job(job, &targets, &rig.limits(), common, controller.model().cloned())?;
     let plan_s = t0.elapsed().as_secs_f64();
@@ -367,7 +375,7 @@ pub struct Planned {
 pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common, actuator: Option<scr_core::actuator::ActuatorModel>) -> anyhow::Result<Planned> {
     let device = Device::flex();
     let cfg = job.model.config();
-    let mut settings = job.traj.design.settings().map_err(anyhow::Error::msg)?;
+    let mut settings = job.traj.design.settings_at(cfg.dt).map_err(anyhow::Error::msg)?;
     settings.optimiser.seed = common.seed;
     if common.quick {
         settings.optimiser.iterations = settings.optimiser.iterations.min(30);
@@ -381,7 +389,7 @@ pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common,
     }
     // Through a controller model, path-tracking plans keep each waypoint a little longer
     // (`ControlSettings::through_actuator` says why).
-    settings = settings.for_actuator(actuator.is_some());
+    settings = settings.for_actuator(actuator.is_some(), cfg.dt);
     let request = PlanRequest {
         settings,
         targets: latent_targets,

@@ -17,6 +17,7 @@ pub mod cells;
 pub mod control;
 pub mod figures;
 pub mod report;
+pub mod model_rig;
 pub mod rig;
 pub mod rig_controller;
 pub mod stress;
@@ -89,6 +90,11 @@ pub struct Common {
     /// --out than the runs without it.
     #[arg(long)]
     pub model_speeds: Option<PathBuf>,
+    /// The in-process rig plans execute on: `twin`, or `model:FILE.scrmodel` (a rig made from
+    /// a model: a learned model of a robot, not the robot; --twin-config then sets its
+    /// `[pressure]` loop and `pixel_noise`). With --bridge the bridge's rig runs.
+    #[arg(long, default_value = "twin")]
+    pub rig: crate::rig_spec::RigSpec,
 }
 
 impl Common {
@@ -117,7 +123,13 @@ impl Common {
         Ok((rec, static_set))
     }
 
-    /// What the twin's camera sees at rest, `[0, 1]`: the rest observation of the plans.
+    /// The in-process rig of `--rig`.
+    pub fn in_process_rig(&self) -> anyhow::Result<Box<dyn rig::Rig>> {
+        crate::rig_spec::in_process(&self.rig, self.twin_config.as_deref(), self.seed)
+    }
+
+    /// What the twin's camera sees at rest, `[0, 1]`: the rest observation of the plans of a
+    /// model that carries none of its own ([`rest_for`]).
     pub fn rest_image(&self) -> anyhow::Result<Vec<f32>> {
         let mut twin = scr_core::twin::Twin::new(self.twin()?, self.seed)?;
         Ok(twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect())
@@ -260,6 +272,39 @@ pub fn load_models(paths: &[PathBuf]) -> anyhow::Result<Vec<NamedModel>> {
             NamedModel { name: crate::design::model_name(&path), model, digest, path }
         })
         .collect())
+}
+
+/// The rest observation a model's plans start from: its own rest frame, else `twin_rest` (a
+/// twin-trained file written before models stored one).
+pub fn rest_for(model: &LatentModel, twin_rest: &[f32]) -> Vec<f32> {
+    model.config().rest_frame_f32().unwrap_or_else(|| twin_rest.to_vec())
+}
+
+/// Refuses, before any run, a model that does not fit the rig (frames, rate, inputs): every
+/// one of its cells would fail. The message names both sides.
+pub fn check_formats(models: &[NamedModel], rig: Option<scr_core::data::DataFormat>, rig_name: &str) -> anyhow::Result<()> {
+    for m in models {
+        if let (Ok(model), Some(rig)) = (&m.model, rig) {
+            model.config().format().check_against(&rig, &format!("the model `{}`", m.name), rig_name)?;
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a target set whose images are not the model's frames (a cell of it fails with
+/// this, the others go on); the message names both.
+pub fn check_set(name: &str, model: &LatentModel, set: &TargetSet) -> anyhow::Result<()> {
+    let shape = model.config().frame_shape();
+    if let Some(e) = set.library.entries.iter().find(|e| e.shape() != [shape.channels, shape.height, shape.width]) {
+        let [channels, height, width] = e.shape();
+        bail!(
+            "the target set `{}` holds {} frames (entry {}), the model `{name}` takes {shape}: design targets for this camera (scr design with a model of it)",
+            set.name,
+            scr_core::data::FrameShape { channels, height, width },
+            e.id,
+        );
+    }
+    Ok(())
 }
 
 /// The target sets of `paths` (folders give their `.json` files), in the paper's type order.

@@ -71,6 +71,9 @@ pub struct Amends {
 pub trait Rig {
     /// What it is, for the report.
     fn describe(&self) -> String;
+    /// The frames, step and inputs it delivers, where it says (a bridge that does not send
+    /// its frame shape: `None`).
+    fn format(&self) -> Option<scr_core::data::DataFormat>;
     /// The limits plans must respect.
     fn limits(&self) -> Limits;
     /// Runs `pressures` (one row per step, bar) open loop under the id `plan_id`.
@@ -78,6 +81,15 @@ pub trait Rig {
     /// Runs `pressures` with `controller` amending them from the camera frames; the run's
     /// `commanded` are what was actually sent.
     fn run_closed(&mut self, plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)>;
+}
+
+/// The controller of an open-loop run: it never amends.
+pub struct OpenLoop;
+
+impl Controller for OpenLoop {
+    fn frame(&mut self, _: usize, _: &[u8], _: &[f64]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>> {
+        Ok(None)
+    }
 }
 
 /// The physics twin in-process: every run starts from a fresh robot at rest.
@@ -112,14 +124,13 @@ impl Rig for TwinRig {
         }
     }
 
-    fn run(&mut self, _plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
-        struct OpenLoop;
-        impl Controller for OpenLoop {
-            fn frame(&mut self, _: usize, _: &[u8], _: &[f64]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>> {
-                Ok(None)
-            }
-        }
-        Ok(self.run_closed(_plan_id, pressures, &mut OpenLoop)?.0)
+    fn format(&self) -> Option<scr_core::data::DataFormat> {
+        let side = self.config.camera.resolution;
+        Some(scr_core::data::DataFormat { frame: scr_core::data::FrameShape::square(1, side), dt: scr_core::twin::FRAME_DT, inputs: 4 })
+    }
+
+    fn run(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
+        Ok(self.run_closed(plan_id, pressures, &mut OpenLoop)?.0)
     }
 
     fn run_closed(&mut self, _plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)> {
@@ -171,6 +182,7 @@ pub struct BridgeRig {
     token: String,
     ws: WebSocket<MaybeTlsStream<TcpStream>>,
     limits: Limits,
+    format: scr_core::data::DataFormat,
     rig: String,
 }
 
@@ -222,7 +234,7 @@ impl BridgeRig {
         let deadline = Instant::now() + Duration::from_secs(5);
         loop {
             match next(&mut ws, deadline)? {
-                ServerMessage::Welcome { role, rig, limits, actuator, model_speeds, .. } => {
+                ServerMessage::Welcome { role, rig, limits, actuator, model_speeds, frame, .. } => {
                     if role != Role::Control {
                         bail!("the bridge at {host} made us an observer: another client is in control");
                     }
@@ -243,6 +255,12 @@ impl BridgeRig {
                         host,
                         token,
                         ws,
+                        // An older bridge says no shape: the twin's gray 32x32.
+                        format: scr_core::data::DataFormat {
+                            frame: frame.unwrap_or_else(scr_core::model::rest::twin_frame_shape),
+                            dt: limits.dt,
+                            inputs: limits.max_pressure.len(),
+                        },
                         limits,
                         rig: format!("{} ({})", rig.kind, rig.firmware),
                     });
@@ -319,6 +337,10 @@ impl Rig for BridgeRig {
         format!("scr-bridge at {} with the {} rig", self.host, self.rig)
     }
 
+    fn format(&self) -> Option<scr_core::data::DataFormat> {
+        Some(self.format)
+    }
+
     fn limits(&self) -> Limits {
         self.limits.clone()
     }
@@ -361,7 +383,7 @@ impl BridgeRig {
         let mut amends = Amends::default();
         let mut started = false;
         // The run takes T x 20 ms; allow the bridge generous slack before calling it lost.
-        let deadline = Instant::now() + Duration::from_secs_f64(pressures.len() as f64 * 0.02 + 30.0);
+        let deadline = Instant::now() + Duration::from_secs_f64(pressures.len() as f64 * self.limits.dt + 30.0);
         loop {
             if beat.elapsed() > Duration::from_millis(200) {
                 seq += 1;

@@ -174,8 +174,27 @@ const PRESET_TABLE: [PresetRow; 5] = [
 ];
 
 impl ControlSettings {
-    /// One of [`CONTROL_PRESETS`].
+    /// One of [`CONTROL_PRESETS`] at the twin's 50 Hz ([`super::DT`]).
     pub fn preset(name: &str) -> Result<Self, super::ControlError> {
+        Self::preset_at(name, super::DT)
+    }
+
+    /// One of [`CONTROL_PRESETS`] for a model of step `dt` (s): the paper's settings are
+    /// written at 50 Hz, and what is a duration or a rate in them stays one: the horizon
+    /// (2 s for a setpoint) and the path delay through a controller keep their seconds, the
+    /// largest increment per step its bar per second. Iterations and weights are unchanged.
+    pub fn preset_at(name: &str, dt: f64) -> Result<Self, super::ControlError> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(super::ControlError::Invalid { field: "dt".into(), why: format!("{dt} s must be > 0") });
+        }
+        let mut s = Self::preset_table(name)?;
+        let r = super::DT / dt;
+        s.horizon = ((s.horizon as f64 * r).round() as usize).max(2);
+        s.weights.max_increment /= r;
+        Ok(s)
+    }
+
+    fn preset_table(name: &str) -> Result<Self, super::ControlError> {
         let Some(row) = PRESET_TABLE.iter().find(|r| r.names.contains(&name)) else {
             return Err(super::ControlError::Invalid {
                 field: "preset".into(),
@@ -315,9 +334,15 @@ impl ControlSettings {
     /// 4-5 steps before the waypoint times, and image MSE doubled); delaying the path's
     /// assignment by the same 5 steps restores the timing. Setpoint plans and waypoint-exact
     /// plans (path weight 0: upswing) are unchanged.
-    pub fn through_actuator(mut self) -> Self {
+    pub fn through_actuator(self) -> Self {
+        self.through_actuator_at(super::DT)
+    }
+
+    /// [`Self::through_actuator`] for a model of step `dt`: the delay keeps its 0.1 s.
+    pub fn through_actuator_at(mut self, dt: f64) -> Self {
         if !self.setpoint && self.weights.path > 0.0 {
-            self.path_delay_steps = ACTUATOR_PATH_DELAY_STEPS;
+            let steps = ACTUATOR_PATH_DELAY_STEPS as f64 * super::DT / dt;
+            self.path_delay_steps = (steps.round() as usize).min(self.horizon.saturating_sub(1));
         }
         self
     }
@@ -331,9 +356,9 @@ impl ControlSettings {
 
     /// These settings for a plan with or without an actuator model: through one, the path
     /// delay of [`Self::through_actuator`]; the one place every planner (CLI, evaluation,
-    /// page) decides it.
-    pub fn for_actuator(self, has_actuator: bool) -> Self {
-        if has_actuator { self.through_actuator() } else { self }
+    /// page) decides it, for a model of step `dt` (s).
+    pub fn for_actuator(self, has_actuator: bool, dt: f64) -> Self {
+        if has_actuator { self.through_actuator_at(dt) } else { self }
     }
 
     /// The state indices at which the path moves on from each waypoint: the waypoint steps
@@ -384,6 +409,25 @@ pub fn assign(steps: &[usize], t: usize, how: Assignment) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::DT;
+
+    #[test]
+    fn presets_keep_their_seconds_and_rates_at_another_step() {
+        for name in CONTROL_PRESETS {
+            let twin = ControlSettings::preset(name).unwrap();
+            let ral = ControlSettings::preset_at(name, 1.0 / 60.0).unwrap();
+            // Durations: T dt in s; rates: bar per step / dt in bar/s.
+            assert!((ral.horizon as f64 / 60.0 - twin.horizon as f64 * DT).abs() < 0.5 / 60.0, "{name}");
+            assert!((ral.weights.max_increment * 60.0 - twin.weights.max_increment / DT).abs() < 1e-9, "{name}");
+            assert_eq!((ral.optimiser.iterations, ral.waypoints), (twin.optimiser.iterations, twin.waypoints));
+            ral.validate(2.0).unwrap();
+            let delayed = ral.clone().for_actuator(true, 1.0 / 60.0);
+            if delayed.path_delay_steps > 0 {
+                assert_eq!(delayed.path_delay_steps, 6, "{name}: 0.1 s at 60 Hz");
+            }
+        }
+        assert!(ControlSettings::preset_at("long", 0.0).is_err());
+    }
 
     #[test]
     fn waypoints_span_the_horizon_and_assignment_follows_the_paper() {
@@ -412,8 +456,8 @@ mod tests {
     fn through_an_actuator_only_path_tracking_plans_delay_their_assignment() {
         for name in CONTROL_PRESETS {
             let s = ControlSettings::preset(name).unwrap();
-            let a = s.clone().for_actuator(true);
-            assert_eq!(s.clone().for_actuator(false), s, "{name}: without an actuator nothing changes");
+            let a = s.clone().for_actuator(true, DT);
+            assert_eq!(s.clone().for_actuator(false, DT), s, "{name}: without an actuator nothing changes");
             // Path-tracking dynamic presets: dynamic_normal, dynamic_fast, long (Table I).
             let path_tracking = matches!(name, "dynamic_normal" | "dynamic_fast" | "long");
             let want = if path_tracking { ACTUATOR_PATH_DELAY_STEPS } else { 0 };

@@ -29,6 +29,7 @@
 //! assert_eq!(back.len(), 2);
 //! ```
 
+use super::format::{DT_TOLERANCE, DataFormat, FrameShape};
 use super::npz::{Array, ArrayData, NpzError, NpzReader, NpzWriter};
 
 /// Frame interval of the scr_match2 layout (50 Hz), in s.
@@ -140,6 +141,11 @@ impl Frames {
             width,
             data: FrameData::U8(data),
         }
+    }
+
+    /// The shape of one frame.
+    pub fn shape(&self) -> FrameShape {
+        FrameShape { channels: self.channels, height: self.height, width: self.width }
     }
 
     /// Values per frame.
@@ -258,6 +264,17 @@ impl Recording {
         self.frames.count
     }
 
+    /// Frame shape, frame interval and pressure channels.
+    pub fn format(&self) -> DataFormat {
+        DataFormat { frame: self.frames.shape(), dt: self.dt, inputs: self.actuation_dim }
+    }
+
+    /// The first frame, in `[0, 1]` (`C * H * W`): the rest frame of a recording that starts
+    /// at rest (every recording we make; the leading `trajectory_time == 0` frames).
+    pub fn first_frame(&self) -> Option<Vec<f32>> {
+        (!self.is_empty()).then(|| self.frames.frame_f32(0))
+    }
+
     /// Whether there are no frames.
     pub fn is_empty(&self) -> bool {
         self.frames.count == 0
@@ -360,12 +377,17 @@ impl Recording {
             c if c == channels.len() => Some(interleave(&commanded_cols, scale)),
             c => return Err(missing(&r, &format!("commanded_p{}", c + 1))),
         };
+        let layout_dt = if layout == Layout::Ral { RAL_DT } else { SCR_MATCH2_DT };
+        let dt = match r.read_optional("dt")? {
+            Some(a) => read_dt(a)?,
+            None => trajectory_dt(trajectory_time.as_deref(), layout_dt),
+        };
         let rec = Self {
             frames,
             actuation_dim: channels.len(),
             pressure: interleave(&channels, scale),
             trajectory_time,
-            dt: if layout == Layout::Ral { RAL_DT } else { SCR_MATCH2_DT },
+            dt,
             layout,
             commanded,
             backbone: read_backbone(&mut r, n)?,
@@ -422,8 +444,42 @@ impl Recording {
         if let Some(t) = &self.frame_time {
             w.add("frame_time", &[n], t)?;
         }
+        w.add("dt", &[], &[self.dt])?;
         Ok(w.finish()?)
     }
+}
+
+/// The `dt` key: one finite float > 0 (shape `()` or `(1,)`).
+fn read_dt(a: Array) -> Result<f64, DataError> {
+    let v = a.data.to_f64().filter(|v| v.len() == 1).ok_or_else(|| DataError::WrongShape {
+        key: "dt".into(),
+        found: a.shape.clone(),
+        expected: "one float64, the frame interval in s".into(),
+    })?;
+    match v[0] {
+        dt if dt.is_finite() && dt > 0.0 => Ok(dt),
+        dt => Err(DataError::InvalidArgument { name: "dt", why: format!("{dt} s is not a frame interval > 0") }),
+    }
+}
+
+/// The frame interval of a time base: the median step between consecutive running frames,
+/// or `fallback` where there are none or they agree with it (so a 50 Hz file reads as
+/// exactly 0.02 s, not as its rounding).
+fn trajectory_dt(time: Option<&[f64]>, fallback: f64) -> f64 {
+    let Some(t) = time else { return fallback };
+    let mut steps: Vec<f64> = t.windows(2).filter(|w| w[0] > 0.0 && w[1] > w[0]).map(|w| w[1] - w[0]).collect();
+    if steps.len() < 2 {
+        return fallback;
+    }
+    steps.sort_by(f64::total_cmp);
+    let median = steps[steps.len() / 2];
+    if (median - fallback).abs() <= DT_TOLERANCE * fallback { fallback } else { median }
+}
+
+/// The `images` of an `.npz` alone (a recording, or a file of frames only, such as targets
+/// or `scr import-torch --rest-from`'s), in any of the layouts' image shapes.
+pub fn read_frames(bytes: &[u8]) -> Result<Frames, DataError> {
+    frames_from(NpzReader::new(bytes)?.read("images")?)
 }
 
 fn check_rows(key: &str, v: &[f64], n: usize, width: usize) -> Result<(), DataError> {
@@ -457,6 +513,12 @@ fn check_finite_f32(key: &str, v: &[f32]) -> Result<(), DataError> {
         }),
         None => Ok(()),
     }
+}
+
+/// Frames of an `images`-like array: `(N, H, W)`, or `(N, C, H, W)` / `(N, H, W, C)` with C
+/// in {1, 3}, uint8 or float in `[0, 1]`.
+pub fn frames_from_array(images: Array) -> Result<Frames, DataError> {
+    frames_from(images)
 }
 
 fn frames_from(images: Array) -> Result<Frames, DataError> {

@@ -19,6 +19,16 @@ pub struct StaticSetParams {
     pub window: usize,
 }
 
+impl StaticSetParams {
+    /// The authors' values for data of step `dt` (s): the same times (35.64 s, then every
+    /// 18 s, a 1 s window), in frames of that rate.
+    pub fn at(dt: f64) -> Self {
+        let d = Self::default();
+        let frames = |n: usize| ((n as f64 * crate::data::SCR_MATCH2_DT / dt).round() as usize).max(1);
+        Self { offset: frames(d.offset), spacing: frames(d.spacing), window: frames(d.window) }
+    }
+}
+
 impl Default for StaticSetParams {
     /// The authors' two-segment values: `arange(1782, N, 900)`, 50-frame window.
     fn default() -> Self {

@@ -107,8 +107,13 @@ impl Schedule {
 
     /// The commands of `steps` steps at 50 Hz (step `i` gets `p((i + 1) dt)`), f32 bar.
     pub fn sample(&self, steps: usize) -> Vec<Vec<f32>> {
+        self.sample_at(steps, DT)
+    }
+
+    /// The commands of `steps` steps of `dt` s (step `i` gets `p((i + 1) dt)`), f32 bar.
+    pub fn sample_at(&self, steps: usize, dt: f64) -> Vec<Vec<f32>> {
         (0..steps)
-            .map(|i| self.at((i + 1) as f64 * DT).iter().map(|&v| v as f32).collect())
+            .map(|i| self.at((i + 1) as f64 * dt).iter().map(|&v| v as f32).collect())
             .collect()
     }
 

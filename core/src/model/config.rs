@@ -166,6 +166,13 @@ pub struct ModelConfig {
     /// What training measured on the data (absent for untrained or imported models).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trained: Option<TrainedStats>,
+    /// What the robot looks like at rest, `C * H * W` uint8, row 0 at the top: the rest
+    /// observation plans start from and the live simulator shows first. Training stores its
+    /// recording's first frame; `scr import-torch --rest-from` adds one to a checkpoint
+    /// (default: none: a file without one falls back to the twin's rest frame, its training
+    /// recording's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rest_frame: Option<Vec<u8>>,
 }
 
 /// Statistics a trained model carries for planning and for the live simulator.
@@ -211,9 +218,51 @@ impl ModelConfig {
             decoder,
             dynamics,
             trained: None,
+            rest_frame: None,
         };
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// The shape of the frames the model takes.
+    pub fn frame_shape(&self) -> crate::data::FrameShape {
+        crate::data::FrameShape::square(self.channels, self.resolution)
+    }
+
+    /// Frame shape, step and inputs: what data and rigs must match.
+    pub fn format(&self) -> crate::data::DataFormat {
+        crate::data::DataFormat { frame: self.frame_shape(), dt: self.dt, inputs: self.actuation_dim }
+    }
+
+    /// The same model for data of `format`: its frame side and channels, its step and its
+    /// inputs (a preset is written for the twin's gray 32x32 at 50 Hz; training adapts it to
+    /// the recording it is given).
+    pub fn for_format(mut self, format: &crate::data::DataFormat) -> Result<Self, ModelError> {
+        let f = format.frame;
+        if f.height != f.width {
+            return Err(ModelError::Config(format!(
+                "the frames are {}x{} pixels; models take square frames (crop the camera: scr-bridge --camera-crop)",
+                f.height, f.width
+            )));
+        }
+        self.channels = f.channels;
+        self.resolution = f.height;
+        self.dt = format.dt;
+        self.actuation_dim = format.inputs;
+        self.validate()?;
+        Ok(self)
+    }
+
+    /// The rest frame in `[0, 1]`, if the file carries one.
+    pub fn rest_frame_f32(&self) -> Option<Vec<f32>> {
+        self.rest_frame.as_ref().map(|v| v.iter().map(|&x| x as f32 / 255.0).collect())
+    }
+
+    /// The same config carrying `frame` (`C * H * W` in `[0, 1]`) as its rest frame.
+    pub fn with_rest_frame(mut self, frame: &[f32]) -> Result<Self, ModelError> {
+        self.rest_frame = Some(frame.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect());
+        self.validate()?;
+        Ok(self)
     }
 
     /// Parses and validates a JSON config (as stored in model files).
@@ -258,6 +307,12 @@ impl ModelConfig {
         }
         if let Some(t) = &self.trained {
             self.validate_trained(t)?;
+        }
+        if let Some(r) = &self.rest_frame
+            && r.len() != self.frame_shape().len()
+        {
+            let why = format!("{} values, the model's frames are {} ({})", r.len(), self.frame_shape(), self.frame_shape().len());
+            return bad("rest_frame", why);
         }
         Ok(())
     }

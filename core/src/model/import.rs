@@ -91,6 +91,7 @@ pub fn config_from_torch(
         decoder,
         dynamics,
         trained: None,
+        rest_frame: None,
     };
     out.validate()?;
     Ok(out)

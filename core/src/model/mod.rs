@@ -32,6 +32,7 @@ pub mod file;
 pub mod import;
 pub mod layers;
 pub mod params;
+pub mod rest;
 
 pub use abcd::{Abcd, Attention, attention_centres};
 pub use config::{
@@ -134,6 +135,13 @@ impl LatentModel {
         cfg.trained = Some(stats);
         cfg.validate()?;
         self.config = cfg;
+        Ok(self)
+    }
+
+    /// The same model carrying `frame` (`C * H * W` in `[0, 1]`) as what the robot looks
+    /// like at rest ([`ModelConfig::rest_frame`]).
+    pub fn with_rest_frame(mut self, frame: &[f32]) -> Result<Self, ModelError> {
+        self.config = self.config.clone().with_rest_frame(frame)?;
         Ok(self)
     }
 

@@ -92,20 +92,35 @@ pub fn latent_std(
             "the latent std needs at least two states".into(),
         ));
     }
-    let device = Device::flex();
-    let [c, h, w] = data.shape;
     let mut img = Vec::with_capacity(indices.len() * data.frame_len);
     for &i in indices {
         img.extend_from_slice(&data.frames[i * data.frame_len..(i + 1) * data.frame_len]);
     }
-    let (mu, _) = model.encode(tensor(img, [indices.len(), c, h, w], &device))?;
+    latent_std_of(model, img, indices.len())
+}
+
+/// The latent std of the model's encoder means on `count` frames `images` (`(N, C, H, W)`
+/// flattened, the model's shape, `[0, 1]`): e.g. frames of the robot in different states, for
+/// an imported model that has no validation set.
+pub fn latent_std_of(model: &LatentModel, images: Vec<f32>, count: usize) -> Result<f64, TrainError> {
+    if count < 2 {
+        return Err(TrainError::Data("the latent std needs at least two states".into()));
+    }
+    let device = Device::flex();
+    let cfg = model.config();
+    let (c, r) = (cfg.channels, cfg.resolution);
+    if images.len() != count * c * r * r {
+        return Err(TrainError::Data(format!("{} values are not {count} frames of {}", images.len(), cfg.frame_shape())));
+    }
+    let indices = 0..count;
+    let (mu, _) = model.encode(tensor(images, [count, c, r, r], &device))?;
     let l = model.config().latent_dim;
     let v = to_vec(mu);
     let n = indices.len() as f64;
     let mut total = 0.0;
     for d in 0..l {
-        let mean = (0..indices.len()).map(|i| v[i * l + d] as f64).sum::<f64>() / n;
-        let var = (0..indices.len())
+        let mean = indices.clone().map(|i| v[i * l + d] as f64).sum::<f64>() / n;
+        let var = indices.clone()
             .map(|i| (v[i * l + d] as f64 - mean).powi(2))
             .sum::<f64>()
             / (n - 1.0);

@@ -44,7 +44,7 @@ pub mod trainer;
 
 pub use config::{LossWeights, Profile, TRAIN_CONFIG_VERSION, TrainConfig, train_presets};
 pub use data::{Batch, Dataset};
-pub use eval::{EvalReport, EvalSettings, evaluate, latent_std};
+pub use eval::{EvalReport, EvalSettings, evaluate, latent_std, latent_std_of};
 pub use loss::{LossValues, losses};
 pub use speed::{ModelSpeeds, SPEEDS_VERSION, SpeedFit, SpeedFitSettings, fit_speed, fit_speed_on};
 pub use stabilize::{StabilizeConfig, StabilizeRecord, Stabilizer};

@@ -30,8 +30,10 @@ pub const STEP_HOLD_FRAMES: usize = 900;
 pub struct RecordSpec {
     /// Excitation kind.
     pub kind: RecordingKind,
-    /// Total number of 50 Hz frames, rest included.
+    /// Total number of frames, rest included.
     pub frames: usize,
+    /// Frame interval, s (the twin's 0.02; a model rig's is its model's).
+    pub dt: f64,
     /// Seed for the excitation and all noise.
     pub seed: u64,
     /// Smooth-excitation parameters.
@@ -39,21 +41,33 @@ pub struct RecordSpec {
 }
 
 impl RecordSpec {
-    /// A recording of `minutes` minutes (rounded to whole frames).
+    /// A twin recording of `minutes` minutes (rounded to whole frames).
     pub fn minutes(kind: RecordingKind, minutes: f64, seed: u64) -> Result<Self, TwinError> {
-        if !(minutes.is_finite() && minutes > 0.0) {
+        Self::minutes_at(kind, minutes, seed, FRAME_DT)
+    }
+
+    /// A recording of `minutes` minutes at frame interval `dt` (s): the rest, the holds and
+    /// the excitation keep their seconds.
+    pub fn minutes_at(kind: RecordingKind, minutes: f64, seed: u64, dt: f64) -> Result<Self, TwinError> {
+        if !(minutes.is_finite() && minutes > 0.0 && dt.is_finite() && dt > 0.0) {
             return Err(TwinError::Duration(minutes));
         }
-        let frames = (minutes * 60.0 / FRAME_DT).round() as usize;
+        let frames = (minutes * 60.0 / dt).round() as usize;
         if frames < 2 {
             return Err(TwinError::Duration(minutes));
         }
         Ok(Self {
             kind,
             frames,
+            dt,
             seed,
             smooth: SmoothParams::default(),
         })
+    }
+
+    /// `n` frames at the twin's rate in frames at this spec's.
+    fn scaled(&self, n: usize) -> usize {
+        (n as f64 * FRAME_DT / self.dt).round() as usize
     }
 
     /// The commanded pressures per frame and the trajectory time per frame.
@@ -61,16 +75,17 @@ impl RecordSpec {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         // The excitation has its own generator, independent of the twin's sensor noise.
         rng.set_stream(1);
-        let rest = match self.kind {
-            RecordingKind::Smooth => SMOOTH_REST_FRAMES,
-            RecordingKind::Steps => STEPS_REST_FRAMES,
-        }
-        .min(self.frames);
+        let rest = self
+            .scaled(match self.kind {
+                RecordingKind::Smooth => SMOOTH_REST_FRAMES,
+                RecordingKind::Steps => STEPS_REST_FRAMES,
+            })
+            .min(self.frames);
         let active = self.frames - rest;
         let excitation = match self.kind {
-            RecordingKind::Smooth => excitation::smooth(active, FRAME_DT, &self.smooth, &mut rng),
+            RecordingKind::Smooth => excitation::smooth(active, self.dt, &self.smooth, &mut rng),
             RecordingKind::Steps => {
-                excitation::steps(active, STEP_HOLD_FRAMES, self.smooth.max_pressure, &mut rng)
+                excitation::steps(active, self.scaled(STEP_HOLD_FRAMES), self.smooth.max_pressure, &mut rng)
             }
         };
         let mut cmd = vec![[0.0; INPUTS]; rest];
@@ -80,7 +95,7 @@ impl RecordSpec {
                 if i < rest {
                     0.0
                 } else {
-                    (i - rest + 1) as f64 * FRAME_DT
+                    (i - rest + 1) as f64 * self.dt
                 }
             })
             .collect();
@@ -95,6 +110,9 @@ pub fn record(
     spec: &RecordSpec,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Recording, TwinError> {
+    if (spec.dt - FRAME_DT).abs() > 1e-12 {
+        return Err(TwinError::Replay(format!("the twin films at {FRAME_DT} s a frame, the spec asks for {} s", spec.dt)));
+    }
     let (commands, trajectory_time) = spec.commands();
     film(config, spec.seed, &commands, trajectory_time, progress)
 }

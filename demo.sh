@@ -26,6 +26,9 @@ speeds=()
 for a in "$@"; do
   case "$a" in --twin-config* | --serial-port* | serial | --rig=serial) controller=() speeds=() ;; esac
   case "$a" in --actuator*) controller=() ;; --model-speeds*) speeds=() ;; esac
+  # A rig made from a model keeps the twin's pressure loop (so its controller model) but not
+  # the twin's models' speeds (fitted against the twin's robot).
+  case "$a" in model:* | --rig=model:*) speeds=() ;; esac
 done
 if [ -n "${SCR_DEMO_DRY_RUN:-}" ]; then
   # Prints the bridge's command line and stops (no build, no data): tests/demo.rs checks

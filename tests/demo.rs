@@ -37,6 +37,9 @@ fn the_twins_models_go_with_the_twin_only() {
         assert!(!cmd.contains("data/twin_actuator.json") && !cmd.contains("report/speed/twin.json"), "{flags:?}: {cmd}");
         assert!(cmd.ends_with(&flags.join(" ")), "the user's flags come last: {cmd}");
     }
+    // A rig made from a model has the twin's pressure loop, not its robot.
+    let model = bridge_command(&["--rig", "model:static/models/real/ral_koopman_abcd.scrmodel"]);
+    assert!(model.contains("--actuator data/twin_actuator.json") && !model.contains("report/speed/twin.json"), "{model}");
     // The user's own controller model or speeds replace only ours of the same kind.
     let own = bridge_command(&["--actuator", "lab.json"]);
     assert!(!own.contains("data/twin_actuator.json") && own.contains("--model-speeds report/speed/twin.json --actuator lab.json"), "{own}");

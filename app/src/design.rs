@@ -40,7 +40,7 @@ pub fn job(
         {
             let theirs = scr_core::data::FrameShape { channels: c, height: h, width: w };
             return Err(format!(
-                "target {} (`{}`) is a {theirs} frame, the model `{model}` takes {want}: use targets of this model's camera (save a state of it, or import its target set)",
+                "target {} (`{}`) is {theirs}, the model `{model}` takes {want}: use targets of this model's camera (save a state of it, or import its target set)",
                 k + 1,
                 e.label
             ));

@@ -1,6 +1,7 @@
-//! The page's frame-rate benchmark (`?bench=von`, `?bench=all`, or both without a value):
-//! how many frames per second the live view sustains (step + decode + overlay + readback +
-//! draw, back to back) for the VON alone and all models, on the CPU and (where the browser
+//! The page's frame-rate benchmark (`?bench=von`, `?bench=all`, `?bench=real`, or all without
+//! a value): how many frames per second the live view sustains (step + decode + overlay +
+//! readback + draw, back to back) for the VON alone, the six shipped models and the authors'
+//! real-robot models that are loaded (`?models=...,ral_koopman_abcd,...`), on the CPU and (where the browser
 //! offers it) on WebGPU, and the plan preview's decode of 300 frames on each (at most 20 s).
 //! The result is JSON in `#bench-result`, read by `tests/benches/live_fps.rs`. Apart from the
 //! panels (`ui/`): it drives them, it is not one.
@@ -26,11 +27,18 @@ pub async fn benchmark(sh: Shared, which: &str) {
     if let Some(g) = sh.live.webgpu.read_value().as_ref() {
         backends.push((Backend::WebGpu, g.device.clone()));
     }
-    let cases: Vec<(String, Vec<String>)> = match which {
+    // The six trained here, and the authors' real-robot models (RGB, 60 Hz) where loaded.
+    let shipped: Vec<String> = names.iter().filter(|n| crate::shipped::SHIPPED.contains(&n.as_str())).cloned().collect();
+    let real: Vec<String> = names.iter().filter(|n| crate::shipped::REAL.contains(&n.as_str())).cloned().collect();
+    let mut cases: Vec<(String, Vec<String>)> = match which {
         "von" => vec![("von".into(), vec!["von".into()])],
-        "all" => vec![("all".into(), names.clone())],
-        _ => vec![("von".into(), vec!["von".into()]), ("all".into(), names.clone())],
+        "all" => vec![("all".into(), shipped)],
+        "real" => vec![],
+        _ => vec![("von".into(), vec!["von".into()]), ("all".into(), shipped)],
     };
+    if !real.is_empty() && matches!(which, "real" | "both" | "") {
+        cases.push(("real".into(), real));
+    }
     let mut out = serde_json::Map::new();
     for (backend, device) in &backends {
         sh.move_live(*backend, device);

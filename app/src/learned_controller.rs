@@ -64,6 +64,12 @@ impl PageLearner {
     /// Takes the session's finished run and refits: the model, or why there is none yet
     /// (fewer than 5 s of runs: "excite" first).
     pub fn take(&mut self, session: &Session) -> Result<ActuatorModel, String> {
+        // Runs of a rig of another step (a model rig at 60 Hz after the twin) start again.
+        if let Some(l) = &session.limits
+            && (l.dt - self.learner.dt()).abs() > 1e-12
+        {
+            self.learner = ControllerLearner::new(4, l.dt);
+        }
         let (u, y) = Self::series(session);
         self.learner.add_run(&u, &y).map_err(|e| e.to_string())?;
         let mut model = self.learner.fit().map_err(|e| e.to_string())?;

@@ -452,12 +452,6 @@ impl LiveModel {
     }
 }
 
-/// Grayscale `[0, 1]` pixels as RGBA bytes; with an `envelope` (uint8 per pixel, the range of
-/// motion seen in training) pixels the robot reached in the data are tinted blue.
-pub fn gray_rgba(image: &[f32], envelope: Option<&[u8]>) -> Vec<u8> {
-    frame_rgba(image, 1, envelope)
-}
-
 /// RGBA pixels of a frame of `channels` planes (1 gray, 3 RGB; C-order, `[0, 1]`), tinted blue
 /// where the motion envelope (one value per channel and pixel, the brightest over training)
 /// is bright: the range of motion seen in the data.
@@ -498,7 +492,7 @@ mod tests {
         // Pixel centres: -1 is the centre of pixel 0, +1 of pixel 31.
         assert_eq!(to_canvas(-1.0, 32, 6.0), 3.0);
         assert_eq!(to_canvas(1.0, 32, 6.0), 31.5 * 6.0);
-        let px = gray_rgba(&[0.0, 1.0], Some(&[255, 0]));
+        let px = frame_rgba(&[0.0, 1.0], 1, Some(&[255, 0]));
         assert_eq!(&px[4..], &[255, 255, 255, 255], "outside the envelope: gray");
         assert_eq!(&px[..4], &[0, 30, 110, 255], "inside: tinted");
         // RGB planes (C-order) become RGBA pixels.
@@ -577,6 +571,40 @@ mod tests {
         }
     }
 
+    /// The authors' real-robot models run at their own 60 Hz beside the twin's at 50 Hz: one
+    /// second of the page's time is 60 steps of one and 50 of the other, whatever the frame
+    /// lengths the browser hands over; and they start from their own rest frame, in colour.
+    #[test]
+    fn each_model_steps_at_its_own_rate_from_its_own_rest() {
+        let load = |path: &str| scr_core::model::file::load_model(&std::fs::read(format!("{}/../{path}", env!("CARGO_MANIFEST_DIR"))).unwrap(), &Device::flex()).unwrap();
+        let real = load("static/models/real/ral_koopman_abcd.scrmodel");
+        let (rest, _) = scr_core::model::rest::rest_frame(real.config()).unwrap();
+        assert_eq!(rest.len(), 3 * 32 * 32);
+        let mut ral = LiveModel::new("ral_koopman_abcd", real, &rest).unwrap();
+        let twin = load("static/models/von.scrmodel");
+        let (gray, _) = scr_core::model::rest::rest_frame(twin.config()).unwrap();
+        let mut von = LiveModel::new("von", twin, &gray).unwrap();
+        let (mut a, mut b) = (0, 0);
+        // Frames of 16.9 ms and 7 ms, alternating: one simulated second in all.
+        let frames: [f64; 2] = [0.0169, 0.007];
+        let mut t = 0.0f64;
+        let mut k = 0;
+        while t < 1.0 - 1e-9 {
+            let dt = frames[k % 2].min(1.0 - t);
+            a += ral.steps_due(dt);
+            b += von.steps_due(dt);
+            t += dt;
+            k += 1;
+        }
+        assert_eq!((a, b), (59, 50), "60 Hz (dt 0.01667 s: 59 full steps in 1 s) and 50 Hz");
+        // Its first frame is its rest frame, drawn in colour.
+        ral.sync().unwrap();
+        let mse = ral.image.iter().zip(&rest).map(|(x, y)| (x - y).powi(2)).sum::<f32>() / rest.len() as f32;
+        assert!(mse < 2e-4, "{mse}");
+        let rgba = frame_rgba(&ral.image, 3, None);
+        assert!(rgba.chunks(4).any(|p| p[0].abs_diff(p[2]) > 8), "not gray");
+    }
+
     #[test]
     fn models_step_under_pressure_and_reset_to_rest() {
         let mut twin = Twin::new(TwinConfig::default(), 0).unwrap();
@@ -598,7 +626,7 @@ mod tests {
                 live.latent, at_rest,
                 "{preset}: pressure moves the latent state"
             );
-            assert_eq!(gray_rgba(&live.image, None).len(), 32 * 32 * 4);
+            assert_eq!(frame_rgba(&live.image, 1, None).len(), 32 * 32 * 4);
             assert_eq!(live.trail.len(), 25);
             // The saved state's neighbours are decodes one step before and after.
             let s = live.save_state().unwrap();

@@ -20,7 +20,7 @@ use clap::Parser;
 use scr_bridge::rig::{Rig, RigInfo};
 use scr_bridge::rig::serial::SerialRig;
 use scr_bridge::rig::twin::TwinRig;
-use scr_bridge::server::{Bridge, BridgeConfig, new_token, shutdown_signal};
+use scr_bridge::server::{Bridge, BridgeConfig, ShutdownSignal, new_token};
 
 /// Which rig to drive.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -353,6 +353,8 @@ async fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     let bridge = Bridge::start(config, rig).await?;
+    // Caught from here on: a signal right after the URL is printed still ramps and vents.
+    let mut signals = ShutdownSignal::install().context("cannot install the SIGINT and SIGTERM handlers")?;
     println!(
         "scr-bridge: rig {} ({}), {} channels, {:.1} Hz, plans up to {:.2} bar, camera: {}, controller model: {}, model speeds: {}",
         info.kind,
@@ -368,7 +370,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     println!("open {}", bridge.url());
     use std::io::Write;
     std::io::stdout().flush()?;
-    let signal = shutdown_signal().await.context("waiting for SIGINT or SIGTERM")?;
+    let signal = signals.wait().await.context("waiting for SIGINT or SIGTERM")?;
     println!("{signal}: shutting down: a running plan ramps to rest, vents and is recorded first");
     std::io::stdout().flush()?;
     bridge.shutdown().await;

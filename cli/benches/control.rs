@@ -139,7 +139,53 @@ fn main() {
         );
     }
     println!("(PyTorch: {torch_iters} iterations timed, scaled to 200; ours: best of 3 full runs)");
+    rgb_against_gray(&device);
     actuator_overhead(&device);
+}
+
+/// A plan at T = 1000 (the `long` preset: 22 waypoints, 200 iterations) with the authors'
+/// RGB Koopman + ABCD (4 input delays) against the twin's gray Koopman + ABCD (1 delay), the
+/// shipped files, same targets (each model's encoding of the real robot's frames), best of 3.
+fn rgb_against_gray(device: &Device) {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let frames = scr_core::data::read_frames(&std::fs::read(root.join("tests/fixtures/real_robot/frames.npz")).expect("frames")).expect("frames");
+    println!("\nplanning at T = 1000 (`long`, 20 targets, 200 iterations): an RGB model against the twin's gray one");
+    println!("{:<34} {:>10} {:>12}", "model", "plan (s)", "per step (us)");
+    let mut times = Vec::new();
+    for (file, label) in [("static/models/koopman_abcd.scrmodel", "koopman_abcd (gray 32x32, 50 Hz)"), ("static/models/real/ral_koopman_abcd.scrmodel", "ral_koopman_abcd (RGB, 60 Hz, 4 delays)")] {
+        let model = scr_core::model::file::load_model(&std::fs::read(root.join(file)).expect("model"), device).expect("model");
+        let cfg = model.config().clone();
+        let n = cfg.frame_shape().len();
+        // Targets: the real robot's frames for the RGB model, their mean over channels for the gray one.
+        let image = |i: usize| -> Vec<f32> {
+            let f = frames.frame_f32(i % frames.count);
+            if cfg.channels == 3 { f } else { (0..n).map(|p| (f[p] + f[n + p] + f[2 * n + p]) / 3.0).collect() }
+        };
+        let targets: Vec<LatentTarget> = (0..20).map(|k| scr_core::control::targets::target_from_observation(&model, &image(k), None, device).expect("target")).collect();
+        let rest = scr_core::control::targets::target_from_observation(&model, &image(0), None, device).expect("rest");
+        let request = PlanRequest {
+            settings: ControlSettings::preset("long").expect("preset"),
+            targets,
+            rest,
+            rest_pressure: vec![0.001; 4],
+            latent_std: cfg.trained.as_ref().map_or(0.2, |t| t.latent_std as f32),
+            model: cfg.name.clone(),
+            rig_max_pressure: 2.0,
+            rig_max_step_change: None,
+            actuator: None,
+        };
+        let dynamics = FlatDynamics::<f32>::from_model(&model).expect("export");
+        let best = (0..3)
+            .map(|_| {
+                let t = Instant::now();
+                make_plan(&dynamics, &request, &mut |_, _| true).expect("plan");
+                t.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min);
+        println!("{label:<34} {best:>10.3} {:>12.2}", best / (1000.0 * 200.0) * 1e6);
+        times.push(best);
+    }
+    println!("RGB / gray: {:.2}x (the optimiser runs in the latent space: the frames' channels only enter the targets' encoding; the RGB model's 4 delays widen its input map)", times[1] / times[0]);
 }
 
 /// Planning with and without the twin's identified controller model (issue 16: the goal is

@@ -177,8 +177,8 @@ pub fn make_set(
     recording: Option<&Recording>,
     source: &str,
 ) -> anyhow::Result<Library> {
-    // The model's step (the twin's 50 Hz for recorded frames): the waypoint times stay in s.
-    let dt = model.map_or(DT, |(m, _)| m.config().dt);
+    // The model's step, else the recording's: the waypoint times stay in s.
+    let dt = model.map(|(m, _)| m.config().dt).or(recording.map(|r| r.dt)).unwrap_or(DT);
     let settings = ControlSettings::preset_at(&spec.preset, dt)?;
     if spec.count == 0 {
         bail!("`count` must be at least 1");

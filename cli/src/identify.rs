@@ -53,9 +53,9 @@ pub struct IdentifyArgs {
 
 /// Runs the command.
 pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
-    let (u, y, source) = pressures(&args)?;
+    let (u, y, source, dt) = pressures(&args)?;
     let options = IdentifyOptions { max_dead_time: args.max_dead_time, ..Default::default() };
-    let mut model = identify(&u, &y, 4, scr_core::control::DT, &options)?;
+    let mut model = identify(&u, &y, 4, dt, &options)?;
     model.source = source;
     print_fit(&model);
     fsio::write_atomic(&args.out, model.to_json().as_bytes())?;
@@ -66,7 +66,8 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
 }
 
 /// Row-major commanded and measured pressures and a description of where they came from.
-fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String)> {
+/// The commanded and measured pressures, where they came from, and their step (s).
+fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String, f64)> {
     if let Some(path) = &args.recording {
         let rec = Recording::from_npz(&fsio::read(path)?).with_context(|| format!("cannot read the recording {}", path.display()))?;
         let Some(cmd) = rec.commanded.clone() else {
@@ -75,7 +76,7 @@ fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String)
         if rec.actuation_dim != 4 {
             bail!("{} has {} pressure channels; the rig has 4", path.display(), rec.actuation_dim);
         }
-        return Ok((cmd, rec.pressure.clone(), format!("recording {}", path.display())));
+        return Ok((cmd, rec.pressure.clone(), format!("recording {}", path.display()), rec.dt));
     }
     if !(args.seconds.is_finite() && args.seconds >= 5.0) {
         bail!("--seconds {} is too short: the fit needs at least 5 s", args.seconds);
@@ -97,7 +98,7 @@ fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String)
     println!("exciting {what}: {} steps ({:.0} s) up to {max:.2} bar, at most {} bar per step", rows.len(), rows.len() as f64 * limits.dt, limits.max_step_change);
     let run = rig.run("sysid", &rows)?;
     let (u, y) = run.controller_series();
-    Ok((u, y, format!("excitation of {:.0} s (seed {}) on {what}", args.seconds, args.seed)))
+    Ok((u, y, format!("excitation of {:.0} s (seed {}) on {what}", args.seconds, args.seed), limits.dt))
 }
 
 

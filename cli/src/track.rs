@@ -102,10 +102,9 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
         None => common.in_process_rig()?,
     };
     crate::evaluate::check_formats(std::slice::from_ref(&named), rig.format(), &rig.describe())?;
-    crate::evaluate::check_set(&named.name, &model, &set)?;
     let rest = crate::evaluate::rest_for(&model, &common.rest_image()?);
     let learn = closed.is_some() && !args.camera_only;
-    let mut controller = control::rig_controller(&common, rig.limits().max_pressure.len(), learn, &args.out.join("track_controller.json"))?;
+    let mut controller = control::rig_controller(&common, &rig.limits(), learn, &args.out.join("track_controller.json"))?;
     if let Some(said) = controller.warm_up(rig.as_mut())? {
         println!("{said}");
     }

@@ -136,7 +136,7 @@ fn read_recording(path: &Path) -> anyhow::Result<Recording> {
 }
 
 fn static_from(steps: &Recording, model: &ModelConfig, what: &Path) -> Option<Dataset> {
-    let (set, _) = derive_static_set(steps, StaticSetParams::default()).ok()?;
+    let (set, _) = derive_static_set(steps, StaticSetParams::at(steps.dt)).ok()?;
     let mut set = set;
     set.dt = steps.dt;
     Dataset::new(&set, model, &what.display().to_string()).ok()
@@ -205,7 +205,8 @@ pub fn eval_csv(reports: &[EvalReport]) -> String {
     s
 }
 
-fn print_report(r: &EvalReport) {
+/// The evaluation of a model of step `dt` (s).
+fn print_report(r: &EvalReport, dt: f64) {
     println!(
         "evaluation of {} ({} validation windows, {} static states):",
         r.model, r.windows, r.hold_states
@@ -213,7 +214,7 @@ fn print_report(r: &EvalReport) {
     for (n, v) in &r.multi_step {
         println!(
             "  multi-step image MSE, {:>4.2} s ({n} steps): {v:.3e}",
-            *n as f64 * 0.02
+            *n as f64 * dt
         );
     }
     println!(
@@ -276,8 +277,19 @@ struct Inputs {
 }
 
 impl Inputs {
-    fn load(args: &TrainArgs, cfg: &TrainConfig, model_cfg: &ModelConfig) -> anyhow::Result<Self> {
+    /// The recordings, checked against `model_cfg`; a preset (written for the twin's gray
+    /// 32x32 at 50 Hz) is first made for the training recording's frames, rate and inputs
+    /// (said on the terminal). Returns the model config the data was checked against.
+    fn load(args: &TrainArgs, cfg: &TrainConfig, model_cfg: &ModelConfig) -> anyhow::Result<(Self, ModelConfig)> {
         let rec = read_recording(&args.data)?;
+        let mut model_cfg = model_cfg.clone();
+        if model_cfg.format() != rec.format() {
+            model_cfg = model_cfg.for_format(&rec.format()).with_context(|| format!("the model for {}", args.data.display()))?;
+            if !args.resume {
+                println!("model `{}` made for the data: {}", model_cfg.name, rec.format().describe());
+            }
+        }
+        let model_cfg = &model_cfg;
         let data = Dataset::new(&rec, model_cfg, &args.data.display().to_string())?;
         let (val_data, val_range, train_range, val_rec) = match &args.val {
             Some(p) => {
@@ -302,7 +314,7 @@ impl Inputs {
             let name = args.val.as_ref().map_or(String::new(), |p| p.display().to_string());
             bail!("{name}: {} frames is too short for the evaluation horizon", vd.len);
         }
-        Ok(Self { data, train_range, val_data, val_range, static_set })
+        Ok((Self { data, train_range, val_data, val_range, static_set }, model_cfg.clone()))
     }
 
     /// The validation data and range (a separate recording or the end of the training data).
@@ -408,7 +420,7 @@ fn finish(trainer: &Trainer, inputs: &Inputs, run: &RunDir) -> anyhow::Result<()
     let model = trainer.inference_model(&Device::flex())?;
     let (eval_data, eval_range) = inputs.validation();
     let report = evaluate(&model, eval_data, eval_range, inputs.static_set.as_ref(), &EvalSettings::default())?;
-    print_report(&report);
+    print_report(&report, model.config().dt);
     let stats = TrainedStats {
         latent_std: report.latent_std,
         pressure_range: inputs.data.pressure_range(inputs.train_range.clone()),
@@ -417,7 +429,10 @@ fn finish(trainer: &Trainer, inputs: &Inputs, run: &RunDir) -> anyhow::Result<()
         epochs: trainer.epochs_done(),
         stabilized: 0,
     };
-    run.save_final(&model.with_trained(stats)?, &report)?;
+    // What the robot looks like at rest: the training recording's first frame (its leading
+    // rest; every recording we make starts vented and settled).
+    let rest = &inputs.data.frames[..inputs.data.frame_len];
+    run.save_final(&model.with_trained(stats)?.with_rest_frame(rest)?, &report)?;
     println!("model: {}", run.path("model.scrmodel").display());
     Ok(())
 }
@@ -428,7 +443,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     keep_freed_memory();
     let (cfg, model_cfg) = settings(&args)?;
     let ad = device(args.backend)?.autodiff();
-    let inputs = Inputs::load(&args, &cfg, &model_cfg)?;
+    let (inputs, model_cfg) = Inputs::load(&args, &cfg, &model_cfg)?;
     let run = RunDir::create(&args.out)?;
     let mut trainer = open_trainer(&args, &run, &cfg, &model_cfg, &ad)?;
     trainer.check_data(&inputs.data, inputs.train_range.clone())?;
@@ -469,7 +484,7 @@ pub fn eval_model(args: EvalArgs) -> anyhow::Result<()> {
         static_set.as_ref(),
         &EvalSettings::default(),
     )?;
-    print_report(&report);
+    print_report(&report, model.config().dt);
     if let Some(out) = &args.out {
         fsio::write_atomic(out, eval_csv(std::slice::from_ref(&report)).as_bytes())?;
     }

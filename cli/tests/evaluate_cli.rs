@@ -229,7 +229,7 @@ fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
     assert_eq!(broken.len(), 7);
     assert!(broken.iter().all(|r| &r[3] == "failed" && r[13].contains("does not load")), "{broken:?}");
     let odd_row = control.iter().find(|r| &r[0] == "von" && &r[2] == "odd_1").unwrap();
-    assert!(odd_row[13].contains("gray 1x16x16 frames") && odd_row[13].contains("takes gray 1x32x32"), "{odd_row:?}");
+    assert!(odd_row[13].contains("is gray 1x16x16") && odd_row[13].contains("takes gray 1x32x32"), "{odd_row:?}");
     assert!(std::fs::read_to_string(out.join("report.md")).unwrap().contains("Failed cells"));
     std::fs::remove_file(t.model.join("broken.scrmodel")).unwrap();
     std::fs::remove_file(t.targets.join("zz_odd.json")).unwrap();

@@ -207,3 +207,26 @@ fn a_model_rig_of_a_bad_file_is_refused_by_name() {
     );
     assert!(!out.exists());
 }
+
+#[test]
+fn a_preset_trains_on_rgb_60_hz_data_as_it_is_and_keeps_its_rest_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = import_real(dir.path());
+    let data = dir.path().join("smooth.npz");
+    ok(&scr(&["record", "--kind", "smooth", "--minutes", "0.7", "--seed", "3", "--rig", &format!("model:{}", s(&model)), "--out", s(&data)]));
+    let run = dir.path().join("run");
+    let text = ok(&scr(&["train", "--preset", "koopman_abcd@tiny", "--data", s(&data), "--out", s(&run)]));
+    assert!(text.contains("made for the data: RGB 3x32x32 frames at 60.0 Hz"), "{text}");
+    // 25 steps at 60 Hz are 0.42 s, not the twin's 0.50 s.
+    assert!(text.contains("multi-step image MSE, 0.42 s (25 steps)"), "{text}");
+    let trained = load(&run.join("model.scrmodel"));
+    let cfg = trained.config();
+    assert_eq!((cfg.channels, cfg.resolution, cfg.dt, cfg.actuation_dim), (3, 32, 0.01667, 4));
+    // Its rest frame is the recording's first frame (the plant at rest, with its camera noise).
+    let rec = scr_core::data::Recording::from_npz(&std::fs::read(&data).unwrap()).unwrap();
+    let first: Vec<u8> = rec.first_frame().unwrap().iter().map(|&v| (v * 255.0).round() as u8).collect();
+    assert_eq!(cfg.rest_frame.as_deref(), Some(first.as_slice()));
+    // Resumed, the run keeps the data's format.
+    let text = ok(&scr(&["train", "--preset", "koopman_abcd@tiny", "--data", s(&data), "--out", s(&run), "--resume", "--epochs", "4"]));
+    assert!(!text.contains("error"), "{text}");
+}

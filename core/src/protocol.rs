@@ -19,7 +19,7 @@
 //! Bridge to client:
 //!
 //! ```json
-//! {"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.05,"max_steps":30000,"dt":0.02}}
+//! {"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.05,"max_steps":30000,"dt":0.02},"frame":{"channels":1,"height":32,"width":32}}
 //! {"v":1,"type":"rig_status","rig":{"kind":"twin","firmware":"twin-1","state":"streaming"}}
 //! {"v":1,"type":"validation","plan_id":"p1","ok":false,"violations":[{"step":3,"channel":2,"code":"above_max","message":"1.2 bar > 0.9 bar"}]}
 //! {"v":1,"type":"telemetry","t":1.24,"step":62,"commanded":[0.1,0.2,0.0,0.1],"measured":[0.09,0.19,0.0,0.1]}

@@ -3,7 +3,8 @@
 //! GPU-less machine), for the VON alone and all six shipped models: the page's `?bench=both`
 //! mode steps, decodes, reads back and draws up to 200 frames back to back (at most 15 s per
 //! case) and reports ms per frame; it also times the plan preview's decode of 300 VON frames on
-//! each backend (at most 20 s). Baseline in the same run: the same step + decode natively (scr-core, release,
+//! each backend (at most 20 s); and the authors' three real-robot models (RGB 32x32, 60 Hz)
+//! together, against the twin's gray 50 Hz six in the same run. Baseline in the same run: the same step + decode natively (scr-core, release,
 //! one thread) on this CPU. Goals: VON >= 60 fps, all six >= 50 Hz. Also reads the page's own
 //! FPS readout (requestAnimationFrame-paced) with all six running, and which backend the page
 //! chose for each use.
@@ -21,7 +22,8 @@ fn native_ms_per_frame(names: &[&str]) -> anyhow::Result<f64> {
     let device = Device::flex();
     let mut models = Vec::new();
     for n in names {
-        let bytes = std::fs::read(repo().join(format!("static/models/{n}.scrmodel")))?;
+        let dir = if n.starts_with("ral_") { "static/models/real" } else { "static/models" };
+        let bytes = std::fs::read(repo().join(format!("{dir}/{n}.scrmodel")))?;
         models.push(load_model(&bytes, &device)?);
     }
     let frames = 200;
@@ -53,11 +55,14 @@ fn native_ms_per_frame(names: &[&str]) -> anyhow::Result<f64> {
     Ok(t0.elapsed().as_secs_f64() * 1e3 / frames as f64)
 }
 
+/// The six shipped models and the authors' three real-robot models (RGB, 60 Hz).
+const ALL_AND_REAL: &str = "koopman,mlp,oscillator,koopman_abcd,mlp_abcd,von,ral_koopman_abcd,ral_koopman,ral_oscillator";
+
 /// The page's `?bench=both` result and, on the normal page afterwards, its FPS readout and
 /// backend report, in a Chromium started with `flags`.
 async fn run_page(lab: &Lab, flags: &[&str]) -> anyhow::Result<(serde_json::Value, String, String)> {
     let b = Browser::start(flags).await?;
-    b.client.goto(&format!("{}&bench=both&models=all", lab.url())).await?;
+    b.client.goto(&format!("{}&bench=both&models={ALL_AND_REAL}", lab.url())).await?;
     let text = b
         .wait_text("bench-result", Duration::from_secs(900), |t| t.contains("adapter"))
         .await?;
@@ -77,13 +82,14 @@ async fn run_page(lab: &Lab, flags: &[&str]) -> anyhow::Result<(serde_json::Valu
     Ok((v, readout, chosen))
 }
 
-fn report(v: &serde_json::Value, native_von: f64, native_all: f64) {
+fn report(v: &serde_json::Value, native_von: f64, native_all: f64, native_real: f64) {
     for backend in ["cpu", "webgpu"] {
         let Some(r) = v.get(backend) else {
             println!("  {backend:>6}: not offered by this browser");
             continue;
         };
-        for (key, native, goal) in [("von", native_von, 60.0), ("all", native_all, 50.0)] {
+        // The authors' models run at their own 60 Hz: 60 frames a second keeps them live.
+        for (key, native, goal) in [("von", native_von, 60.0), ("all", native_all, 50.0), ("real", native_real, 60.0)] {
             let ms = r[key]["ms_per_frame"].as_f64().unwrap_or(f64::NAN);
             let (model_ms, draw_ms) = (r[key]["model_ms"].as_f64().unwrap_or(f64::NAN), r[key]["draw_ms"].as_f64().unwrap_or(f64::NAN));
             let fps = 1000.0 / ms;
@@ -125,10 +131,11 @@ async fn main() -> anyhow::Result<()> {
     let all: Vec<&str> = all.iter().map(String::as_str).collect();
     let native_von = native_ms_per_frame(&["von"])?;
     let native_all = native_ms_per_frame(&all)?;
+    let native_real = native_ms_per_frame(&["ral_koopman_abcd", "ral_koopman", "ral_oscillator"])?;
     println!("live view frame (step + decode + readback + draw), headless Chromium");
     for (label, (v, readout, chosen)) in [("without WebGPU", &plain), ("with SwiftShader's WebGPU", &webgpu)] {
         println!("{label} (adapter: {}):", v["adapter"]);
-        report(v, native_von, native_all);
+        report(v, native_von, native_all, native_real);
         println!("  page readout with all six running (requestAnimationFrame-paced): {readout}");
         println!("  the page's choice: {chosen}");
     }

@@ -39,7 +39,9 @@ fn draw_pressures(sh: &Shared, marker: Option<usize>) {
             .iter()
             .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[*c % COLOURS.len()], dashed: *dashed, name: if *dashed { "" } else { names.get(*c).copied().unwrap_or("") } })
             .collect();
-        let axes = browser::Axes { title: "pressure: commanded (solid), measured (dashed)", y: "kPa", dt: scr_core::control::DT, unnamed: "p" };
+        // The rig's step (the twin's 20 ms before a welcome).
+        let dt = s.limits.as_ref().map_or(scr_core::control::DT, |l| l.dt);
+        let axes = browser::Axes { title: "pressure: commanded (solid), measured (dashed)", y: "kPa", dt, unnamed: "p" };
         browser::plot("exec-pressures", &lines, marker.map(|k| k as f64), &axes);
     });
 }
@@ -192,7 +194,8 @@ fn show_review(sh: &Shared, k: usize) -> String {
             Some(r.describe(p.plan.dt))
         });
         Some(planned.unwrap_or_else(|| {
-            format!("step {k} (t = {:.2} s): camera only (the page's plan is not the one that ran)", (k + 1) as f64 * scr_core::control::DT)
+            let dt = s.limits.as_ref().map_or(scr_core::control::DT, |l| l.dt);
+            format!("step {k} (t = {:.2} s): camera only (the page's plan is not the one that ran)", (k + 1) as f64 * dt)
         }))
     });
     draw_pressures(sh, Some(k));

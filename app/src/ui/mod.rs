@@ -14,7 +14,6 @@ use burn::prelude::*;
 use leptos::prelude::*;
 use leptos::reactive::owner::LocalStorage;
 use scr_core::model::file::load_model;
-use scr_core::twin::{Twin, TwinConfig};
 
 use crate::backend::{self, Backend, Choice, Report, WebGpu};
 use crate::browser;
@@ -85,8 +84,6 @@ pub struct LiveState {
     pub clock: RwSignal<HashMap<String, u64>>,
     /// The model whose latents are plotted.
     pub plot_model: RwSignal<String>,
-    /// The twin's camera at rest: the drawing canvas's background (drawings are gray 32x32).
-    pub rest: StoredValue<Vec<f32>>,
     /// The browser's WebGPU device, once found.
     pub webgpu: StoredValue<Option<WebGpu>, LocalStorage>,
     /// The URL's backend choice.
@@ -292,14 +289,6 @@ impl Shared {
         {
             browser::draw_overlay(&id, o, cfg.resolution, self.live.show_forces.get_untracked());
         }
-    }
-}
-
-fn rest_image() -> Vec<f32> {
-    // The rest observation: the twin's camera at rest (the lab this app is shipped for).
-    match Twin::new(TwinConfig::default(), 0) {
-        Ok(mut twin) => twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect(),
-        Err(_) => vec![0.0; 1024],
     }
 }
 
@@ -539,8 +528,8 @@ fn initial_state() -> Shared {
             (Library::new(), false)
         }
     };
-    let rest = rest_image();
-    let background = Drawing::background_of(&rest);
+    // Drawings are gray 32x32, over the twin's camera at rest.
+    let background = Drawing::background_of(&scr_core::model::rest::twin_rest_frame());
     Shared {
         live: LiveState {
             sim: StoredValue::new_local(Vec::new()),
@@ -557,7 +546,6 @@ fn initial_state() -> Shared {
             health: RwSignal::new(HashMap::new()),
             clock: RwSignal::new(HashMap::new()),
             plot_model: RwSignal::new(String::new()),
-            rest: StoredValue::new(rest),
             webgpu: StoredValue::new_local(None),
             choice: StoredValue::new(Choice::Auto),
             backends: RwSignal::new(Report::default()),

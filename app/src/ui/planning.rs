@@ -242,10 +242,6 @@ pub fn plan_is_stale(sh: &Shared, rig: Memo<RigInputs>) -> bool {
 /// cancelled planning leaves the last plan, which executes only while its inputs are unchanged.
 fn start_plan(sh: Shared) {
     let model = sh.planning.plan_model.get_untracked();
-    let mut job = match current_job(&sh) {
-        Ok(j) => j,
-        Err(e) => return sh.say(true, e),
-    };
     // A model of another camera, rate or chamber count than the connected rig's is refused by
     // name: its plan could not run there.
     let Some(format) = sh.live.sim.with_value(|sim| sim.iter().find(|m| m.name == model).map(|m| m.model.config().format())) else {
@@ -256,6 +252,10 @@ fn start_plan(sh: Shared) {
     {
         return sh.say(true, e.to_string());
     }
+    let mut job = match current_job(&sh) {
+        Ok(j) => j,
+        Err(e) => return sh.say(true, e),
+    };
     // A plan the rig cannot take is refused before minutes of optimising.
     let max_steps = sh.run.session.with_untracked(|s| s.limits.as_ref().map(|l| l.max_steps)).unwrap_or(30_000);
     if let Err(e) = job.check_length(max_steps, format.dt) {

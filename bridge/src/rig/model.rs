@@ -34,7 +34,7 @@ impl ModelRig {
                 firmware: format!("model {name} ({LABEL})"),
                 channels: 4,
                 max_pressure: max,
-                camera: Some(format!("the model's decoder, {} ({LABEL})", format.frame)),
+                camera: Some(format!("the model's decoder, {}", format.frame)),
                 frame: Some(format.frame),
                 dt: format.dt,
             },

@@ -121,6 +121,10 @@ impl Controller for TrackLoop<'_> {
     }
 }
 
+fn twin_dt() -> f64 {
+    scr_core::control::DT
+}
+
 /// What a Fig. 5 panel needs of one run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Trace {
@@ -132,6 +136,9 @@ pub struct Trace {
     pub trajectory: String,
     /// Image side.
     pub side: usize,
+    /// The model's step, s (traces cached before it was stored: the twin's).
+    #[serde(default = "twin_dt")]
+    pub dt: f64,
     /// `(step, target image)` at the end of each target's scored run of steps.
     pub targets: Vec<(usize, Vec<f32>)>,
     /// The executed frames at those steps.
@@ -173,7 +180,7 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
     let study = study_name(bridge.is_some(), closed.is_some());
     let cells = Cells::new(&common.out, study)?;
     // An actuator model that cannot be read is refused here, not once per cell.
-    let mut controller = rig_controller(common, rig.limits().max_pressure.len(), closed.is_some() && learn, &common.out.join(format!("{study}_controller.json")))?;
+    let mut controller = rig_controller(common, &rig.limits(), closed.is_some() && learn, &common.out.join(format!("{study}_controller.json")))?;
     let mut pinned = match (&common.actuator, &controller) {
         (Some(p), _) => format!("actuator {}", p.display()),
         (None, RigController::Learned { .. }) => "actuator learned from the runs".into(),
@@ -256,10 +263,10 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
 
 /// The plans' controller model: `--actuator`'s, else learned from the runs at `file` where
 /// `learn`, else none.
-pub fn rig_controller(common: &Common, channels: usize, learn: bool, file: &std::path::Path) -> anyhow::Result<RigController> {
-    Ok(match common.actuator(channels)? {
+pub fn rig_controller(common: &Common, limits: &Limits, learn: bool, file: &std::path::Path) -> anyhow::Result<RigController> {
+    Ok(match common.actuator(limits.max_pressure.len())? {
         Some(a) => RigController::Given(a),
-        None if learn => RigController::learning(file, channels)?,
+        None if learn => RigController::learning(file, limits.max_pressure.len(), limits.dt)?,
         None => RigController::None,
     })
 }
@@ -325,7 +332,7 @@ pub struct Job<'a> {
 /// timing each phase (also `scr track`); the run then goes to the controller's learner.
 pub fn cell(job: &Job, rig: &mut dyn Rig, common: &Common, controller: &mut RigController, closed: Option<&TrackerConfig>) -> anyhow::Result<(ControlCell, Trace)> {
     let t0 = Instant::now();
-    super::check_set(job.name, job.model, job.set)?;
+    super::check_trajectory(job.name, job.model, job.set, job.traj)?;
     let targets = target_images(job.traj, job.set, job.model)?;
     let planned = plan_job(job, &targets, &rig.limits(), common, controller.model().cloned())?;
     let plan_s = t0.elapsed().as_secs_f64();
@@ -488,6 +495,7 @@ fn trace(model: &LatentModel, name: &str, traj: &Trajectory, plan: &Plan, images
         kind: traj.design.preset.clone(),
         trajectory: traj.name.clone(),
         side,
+        dt: cfg.dt,
         targets,
         executed,
         predicted: plan.latent.iter().map(|s| s[..l].to_vec()).collect(),

@@ -135,10 +135,14 @@ pub fn image_rows(dir: &Path, stem: &str, title: &str, rows: &[(String, Vec<Vec<
             root.draw(&Text::new(label.clone(), (6, y + cell as i32 / 2 - 8), ("sans-serif", 14))).map_err(err)?;
             for (c, img) in images.iter().enumerate() {
                 let x0 = label_w as i32 + c as i32 * cell as i32;
-                for (i, v) in img.iter().enumerate().take(side * side) {
-                    let g = (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+                // Gray or RGB planes (C-order): three planes of `side^2` are colour.
+                let n = side * side;
+                let rgb = img.len() == 3 * n;
+                let at = |i: usize| (img.get(i).copied().unwrap_or(0.0).clamp(0.0, 1.0) * 255.0).round() as u8;
+                for i in 0..n.min(img.len()) {
+                    let colour = if rgb { RGBColor(at(i), at(n + i), at(2 * n + i)) } else { RGBColor(at(i), at(i), at(i)) };
                     let (px, py) = (x0 + (i % side) as i32 * scale as i32, y + (i / side) as i32 * scale as i32);
-                    root.draw(&Rectangle::new([(px, py), (px + scale as i32, py + scale as i32)], RGBColor(g, g, g).filled())).map_err(err)?;
+                    root.draw(&Rectangle::new([(px, py), (px + scale as i32, py + scale as i32)], colour.filled())).map_err(err)?;
                 }
             }
         }

@@ -291,18 +291,24 @@ pub fn check_formats(models: &[NamedModel], rig: Option<scr_core::data::DataForm
     Ok(())
 }
 
-/// Refuses a target set whose images are not the model's frames (a cell of it fails with
+/// Refuses a trajectory whose target images are not the model's frames (its cell fails with
 /// this, the others go on); the message names both.
-pub fn check_set(name: &str, model: &LatentModel, set: &TargetSet) -> anyhow::Result<()> {
+pub fn check_trajectory(name: &str, model: &LatentModel, set: &TargetSet, traj: &scr_core::library::Trajectory) -> anyhow::Result<()> {
+    // The caller names the trajectory (the cell's key, track's context).
     let shape = model.config().frame_shape();
-    if let Some(e) = set.library.entries.iter().find(|e| e.shape() != [shape.channels, shape.height, shape.width]) {
-        let [channels, height, width] = e.shape();
-        bail!(
-            "the target set `{}` holds {} frames (entry {}), the model `{name}` takes {shape}: design targets for this camera (scr design with a model of it)",
-            set.name,
-            scr_core::data::FrameShape { channels, height, width },
-            e.id,
-        );
+    let want = [shape.channels, shape.height, shape.width];
+    for item in &traj.design.items {
+        let Some(e) = set.library.get(item.entry) else { continue };
+        if e.shape() != want {
+            let [channels, height, width] = e.shape();
+            bail!(
+                "target `{}` (entry {} of the target set `{}`) is {}, the model `{name}` takes {shape}: design targets for this camera (scr design with a model of it)",
+                e.label,
+                e.id,
+                set.name,
+                scr_core::data::FrameShape { channels, height, width },
+            );
+        }
     }
     Ok(())
 }

@@ -7,7 +7,7 @@ use scr_core::model::LatentModel;
 use scr_core::model_rig::{LABEL, ModelRig, ModelRigConfig};
 use scr_core::protocol::Limits;
 
-use super::rig::{Amends, Controller, Rig, Run};
+use super::rig::{Amends, Controller, InProcess, Rig, Run, run_in_process};
 
 /// The model rig of `--rig model:FILE`.
 pub struct ModelRigRunner {
@@ -42,36 +42,22 @@ impl Rig for ModelRigRunner {
     }
 
     fn run_closed(&mut self, _plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)> {
-        let rig = &mut self.rig;
-        rig.settle()?;
-        let mut pressures = pressures.to_vec();
-        let mut amends = Amends::default();
-        let mut run = Run::default();
-        let record = |rig: &mut ModelRig, run: &mut Run| -> anyhow::Result<()> {
-            let o = rig.observe()?;
-            run.frames.push(o.image);
-            run.commanded.push(o.commanded.to_vec());
-            run.measured.push(o.measured.to_vec());
-            Ok(())
-        };
-        record(rig, &mut run)?;
-        let mut k = 0;
-        while k < pressures.len() {
-            if let Some((from, tail)) = controller.frame(k, &run.frames[k], &run.measured[k])? {
-                if from > k && from <= pressures.len() {
-                    pressures.truncate(from);
-                    pressures.extend(tail);
-                    amends.applied += 1;
-                } else {
-                    amends.late += 1;
-                }
-            }
-            let cmd: [f64; 4] = std::array::from_fn(|c| pressures[k].get(c).copied().unwrap_or(0.0) as f64);
-            rig.command(cmd)?;
-            rig.advance()?;
-            record(rig, &mut run)?;
-            k += 1;
-        }
-        Ok((run, amends))
+        self.rig.settle()?;
+        run_in_process(self, pressures, controller)
+    }
+}
+
+impl InProcess for ModelRigRunner {
+    fn record(&mut self, run: &mut Run) -> anyhow::Result<()> {
+        let o = self.rig.observe()?;
+        run.frames.push(o.image);
+        run.commanded.push(o.commanded.to_vec());
+        run.measured.push(o.measured.to_vec());
+        Ok(())
+    }
+
+    fn step(&mut self, command: [f64; 4]) -> anyhow::Result<()> {
+        self.rig.command(command)?;
+        Ok(self.rig.advance()?)
     }
 }

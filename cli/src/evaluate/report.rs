@@ -253,7 +253,7 @@ pub fn trace_figures(out: &Path, stem: &str, t: &Trace) -> anyhow::Result<()> {
     let executed: Vec<Vec<f32>> = t.executed.iter().map(|f| f.iter().map(|&v| v as f32 / 255.0).collect()).collect();
     figures::image_rows(out, &format!("{stem}_frames"), &format!("{} on {}: targets (top) and executed frames (bottom)", t.model, t.trajectory),
         &[("target".into(), t.targets.iter().map(|x| x.1.clone()).collect()), ("executed".into(), executed)], t.side)?;
-    let time = |i: usize| (i + 1) as f64 * 0.02;
+    let time = |i: usize| (i + 1) as f64 * t.dt;
     let dims = t.predicted.first().map_or(0, Vec::len).min(4);
     let mut lat = Vec::new();
     for d in 0..dims {

@@ -134,42 +134,62 @@ impl Rig for TwinRig {
     }
 
     fn run_closed(&mut self, _plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)> {
-        // In-process the twin waits for the controller, so an amendment is never late: the
-        // controller's own `lead` is the latency it plans for.
-        let mut pressures = pressures.to_vec();
-        let mut amends = Amends::default();
-        let mut twin = Twin::new(self.config.clone(), self.seed)?;
-        let mut run = Run::default();
-        let mut tips = Vec::with_capacity(pressures.len() + 1);
-        let mut record = |twin: &mut Twin, run: &mut Run| {
-            let o = twin.observe();
-            run.frames.push(o.image);
-            run.commanded.push(o.commanded.to_vec());
-            run.measured.push(o.measured.to_vec());
-            tips.push(o.tip);
-        };
-        record(&mut twin, &mut run);
-        let mut k = 0;
-        while k < pressures.len() {
-            if let Some((from, tail)) = controller.frame(k, &run.frames[k], &run.measured[k])? {
-                if from > k && from <= pressures.len() {
-                    pressures.truncate(from);
-                    pressures.extend(tail);
-                    amends.applied += 1;
-                } else {
-                    amends.late += 1;
-                }
+        struct Plant(Twin, Vec<[f64; 2]>);
+        impl InProcess for Plant {
+            fn record(&mut self, run: &mut Run) -> anyhow::Result<()> {
+                let o = self.0.observe();
+                run.frames.push(o.image);
+                run.commanded.push(o.commanded.to_vec());
+                run.measured.push(o.measured.to_vec());
+                self.1.push(o.tip);
+                Ok(())
             }
-            let p = &pressures[k];
-            let cmd: [f64; 4] = std::array::from_fn(|c| p.get(c).copied().unwrap_or(0.0) as f64);
-            twin.command(cmd)?;
-            twin.advance();
-            record(&mut twin, &mut run);
-            k += 1;
+            fn step(&mut self, command: [f64; 4]) -> anyhow::Result<()> {
+                self.0.command(command)?;
+                self.0.advance();
+                Ok(())
+            }
         }
-        run.tips = Some(tips);
+        let mut plant = Plant(Twin::new(self.config.clone(), self.seed)?, Vec::with_capacity(pressures.len() + 1));
+        let (mut run, amends) = run_in_process(&mut plant, pressures, controller)?;
+        run.tips = Some(plant.1);
         Ok((run, amends))
     }
+}
+
+/// A plant run in-process, step by step (the twin, a model rig).
+pub trait InProcess {
+    /// Appends the current frame and pressures to `run`.
+    fn record(&mut self, run: &mut Run) -> anyhow::Result<()>;
+    /// Sends one command (bar) and advances one step.
+    fn step(&mut self, command: [f64; 4]) -> anyhow::Result<()>;
+}
+
+/// Runs `pressures` on `plant` from its current state, `controller` amending the tail from
+/// each frame. In-process the plant waits for the controller, so an amendment is never late
+/// unless it names a step already due: the controller's own `lead` is the latency it plans for.
+pub fn run_in_process(plant: &mut dyn InProcess, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)> {
+    let mut pressures = pressures.to_vec();
+    let mut amends = Amends::default();
+    let mut run = Run::default();
+    plant.record(&mut run)?;
+    let mut k = 0;
+    while k < pressures.len() {
+        if let Some((from, tail)) = controller.frame(k, &run.frames[k], &run.measured[k])? {
+            if from > k && from <= pressures.len() {
+                pressures.truncate(from);
+                pressures.extend(tail);
+                amends.applied += 1;
+            } else {
+                amends.late += 1;
+            }
+        }
+        let p = &pressures[k];
+        plant.step(std::array::from_fn(|c| p.get(c).copied().unwrap_or(0.0) as f64))?;
+        plant.record(&mut run)?;
+        k += 1;
+    }
+    Ok((run, amends))
 }
 
 /// A running `scr-bridge`, reached by the URL it printed (`http://host:port/?token=...`, or the

@@ -45,12 +45,15 @@ pub enum RigController {
 }
 
 impl RigController {
-    /// The learner kept at `file`, or a new one for `channels` channels.
-    pub fn learning(file: &Path, channels: usize) -> anyhow::Result<Self> {
-        let learner = match std::fs::read_to_string(file) {
+    /// The learner kept at `file`, or a new one for `channels` channels at step `dt` (s).
+    pub fn learning(file: &Path, channels: usize, dt: f64) -> anyhow::Result<Self> {
+        let learner: ControllerLearner = match std::fs::read_to_string(file) {
             Ok(text) => serde_json::from_str(&text).with_context(|| format!("{} is not a learned controller: delete it to start again", file.display()))?,
-            Err(_) => ControllerLearner::new(channels, scr_core::control::DT),
+            Err(_) => ControllerLearner::new(channels, dt),
         };
+        if (learner.dt() - dt).abs() > 1e-12 {
+            anyhow::bail!("{} learned a rig of step {} s, this rig's is {dt} s: use another --out (or delete it to start again)", file.display(), learner.dt());
+        }
         let fitted = learner.fit().ok();
         Ok(Self::Learned { learner, fitted, file: file.to_owned() })
     }

@@ -56,6 +56,11 @@ impl ControllerLearner {
         Self { channels, dt, runs: VecDeque::new(), taken: 0 }
     }
 
+    /// The rig's step it learns at, s.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
     /// Frames kept.
     pub fn frames(&self) -> usize {
         self.runs.iter().map(|r| r.measured.len()).sum::<usize>() / self.channels.max(1)

@@ -230,3 +230,30 @@ fn a_preset_trains_on_rgb_60_hz_data_as_it_is_and_keeps_its_rest_frame() {
     let text = ok(&scr(&["train", "--preset", "koopman_abcd@tiny", "--data", s(&data), "--out", s(&run), "--resume", "--epochs", "4"]));
     assert!(!text.contains("error"), "{text}");
 }
+
+#[test]
+fn the_authors_model_is_evaluated_on_the_rig_made_from_it_with_targets_designed_there() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = import_real(dir.path());
+    // A dynamic set designed on the plant: its states at 60 Hz, times in seconds.
+    let spec = dir.path().join("dn.toml");
+    std::fs::write(&spec, "preset = \"dynamic_normal\"\ncount = 1\nseed = 3\n[generate]\nkind = \"keyframes\"\nevery_s = 0.8\nrange = { low = 0.05, high = 0.6 }\n").unwrap();
+    let targets = dir.path().join("targets");
+    std::fs::create_dir_all(&targets).unwrap();
+    ok(&scr(&["design", "--spec", s(&spec), "--model", s(&model), "--out", s(&targets.join("dynamic_normal.json"))]));
+    let set: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(targets.join("dynamic_normal.json")).unwrap()).unwrap();
+    assert_eq!(set["entries"][0]["shape"], serde_json::json!([3, 32, 32]));
+    let out = dir.path().join("eval");
+    let text = ok(&scr(&["evaluate", "control", "--models", s(&model), "--targets", s(&targets), "--rig", &format!("model:{}", s(&model)), "--out", s(&out)]));
+    assert!(text.contains("1 cells done, 0 failed") && text.contains("not the robot"), "{text}");
+    let csv = std::fs::read_to_string(out.join("control.csv")).unwrap();
+    let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    assert_eq!(row[3], "ok", "{csv}");
+    // The dynamic normal preset is 4 s: 240 steps at 60 Hz.
+    assert_eq!(row[8], "240", "{csv}");
+    let (mse, rest): (f64, f64) = (row[4].parse().unwrap(), row[5].parse().unwrap());
+    // Planned on the plant's own dynamics (not through its pressure loop): 4.2e-4 against
+    // 2.8e-3 for holding rest when this was written.
+    assert!(mse.is_finite() && mse < 0.5 * rest, "the plan beats holding rest on the rig made from its own model: {mse} vs {rest}");
+    assert!(std::fs::read_to_string(out.join("report.md")).unwrap().contains("not the robot"));
+}

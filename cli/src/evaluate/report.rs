@@ -410,12 +410,27 @@ fn closed_vs_open(out: &Path, open: &str, closed: &str) -> anyhow::Result<Option
     Ok(Some(s))
 }
 
+/// What the in-process studies in `out` ran on, as their pinned settings say: the twin, or a
+/// rig made from a model (said as what it is).
+fn lab_of(out: &Path) -> String {
+    let settings: String = ["control", "control_closed"]
+        .iter()
+        .filter_map(|study| std::fs::read_to_string(out.join("cells").join(study).join("SETTINGS")).ok())
+        .collect();
+    match settings.split("; model rig ").nth(1) {
+        Some(path) => format!("the rig made from `{}` ({})", path.split(';').next().unwrap_or(path).trim(), scr_core::model_rig::LABEL),
+        None => "the twin".into(),
+    }
+}
+
+/// Writes `report.md` from every study's cells in `out`.
 pub fn write_all(out: &Path) -> anyhow::Result<()> {
     let mut md = String::from("# Evaluation report\n\nThe control paper's evaluation (Sec. V) run by `scr evaluate` on the models and target sets named below; every number here comes from the cells in `cells/` (rerun the command to resume or refresh).\n\n");
+    let lab = lab_of(out);
     let sections = [
-        control_section(out, "control", "Open-loop control on the twin, in-process (Fig. 4a, Fig. 5)")?,
+        control_section(out, "control", &format!("Open-loop control on {lab}, in-process (Fig. 4a, Fig. 5)"))?,
         control_section(out, "control_bridge", "Open-loop control through scr-bridge (Fig. 4a)")?,
-        control_section(out, "control_closed", "Closed-loop control on the twin, in-process (re-planning from the camera)")?,
+        control_section(out, "control_closed", &format!("Closed-loop control on {lab}, in-process (re-planning from the camera)"))?,
         control_section(out, "control_bridge_closed", "Closed-loop control through scr-bridge (re-planning from the camera, amendments)")?,
         closed_vs_open(out, "control", "control_closed")?,
         closed_vs_open(out, "control_bridge", "control_bridge_closed")?,

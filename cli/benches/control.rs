@@ -185,7 +185,7 @@ fn rgb_against_gray(device: &Device) {
         println!("{label:<34} {best:>10.3} {:>12.2}", best / (1000.0 * 200.0) * 1e6);
         times.push(best);
     }
-    println!("RGB / gray: {:.2}x (the optimiser runs in the latent space: the frames' channels only enter the targets' encoding; the RGB model's 4 delays widen its input map)", times[1] / times[0]);
+    println!("RGB / gray: {:.2}x (the optimiser runs in the latent space: the frames' channels enter only the targets' encoding; what differs is the two models' dynamics and input maps)", times[1] / times[0]);
 }
 
 /// Planning with and without the twin's identified controller model (issue 16: the goal is

@@ -47,8 +47,9 @@ async fn the_static_site_runs_alone_executes_through_an_allowed_bridge_and_works
     let help = b.wait_text("no-bridge", Duration::from_secs(10), |t| !t.is_empty()).await?;
     assert!(help.contains(&format!("--allow-origin {}", site.origin())), "{help}");
     assert_eq!(b.text("link").await, "not connected");
-    let v = b.canvas("view-von").await?;
-    assert!(v.chunks(4).any(|p| p[0] > 100), "the VON is drawn");
+    // The live view draws from its frame loop, a frame or two after the status says the
+    // models run (later on a loaded machine): wait for it.
+    assert!(drawn(&b, "view-von").await?, "the VON is drawn");
     b.screenshot("site-01-no-bridge").await?;
     // Another shipped model, on a click.
     b.click("load-mlp").await?;
@@ -90,9 +91,7 @@ async fn the_static_site_runs_alone_executes_through_an_allowed_bridge_and_works
     site.stop();
     let status = open(&b, &format!("{}/", site.origin())).await?;
     assert!(status.contains("3 models running"), "offline, the kept app and models run: {status}");
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let v = b.canvas("view-von").await?;
-    assert!(v.chunks(4).any(|p| p[0] > 100), "the VON is drawn offline");
+    assert!(drawn(&b, "view-von").await?, "the VON is drawn offline");
     b.screenshot("site-04-offline").await?;
     b.close().await;
     lab.bridge.shutdown().await;
@@ -130,4 +129,18 @@ async fn bad_addresses_an_absent_bridge_and_a_site_without_models_are_explained(
     b.screenshot("site-05-no-models").await?;
     b.close().await;
     Ok(())
+}
+
+/// Whether canvas `id` shows a bright pixel (the robot) within 5 s.
+async fn drawn(b: &Browser, id: &str) -> anyhow::Result<bool> {
+    let until = std::time::Instant::now() + Duration::from_secs(5);
+    loop {
+        if b.canvas(id).await?.chunks(4).any(|p| p[0] > 100) {
+            return Ok(true);
+        }
+        if std::time::Instant::now() > until {
+            return Ok(false);
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
 }

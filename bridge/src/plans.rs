@@ -45,6 +45,16 @@ impl PlanStore {
         violations
     }
 
+    /// Forgets the plan under `id` (every plan where `id` is `None`): what a refused upload
+    /// leaves, so that `execute` never streams an older plan under an id whose re-upload was
+    /// refused (`protocol::refused_upload`).
+    pub fn forget(&mut self, id: Option<&str>) {
+        match id {
+            Some(id) => self.plans.retain(|(k, _)| k != id),
+            None => self.plans.clear(),
+        }
+    }
+
     /// The plan stored under `id`.
     pub fn get(&self, id: &str) -> Option<&Stored> {
         self.plans.iter().find(|(k, _)| k == id).map(|(_, s)| s)

@@ -200,7 +200,16 @@ async fn serve(
                         Ok(m) => cmd::apply(m, &mut cmd::Context { shared, session: id, plans }),
                         Err(e) => {
                             tracing::warn!("client {id}: refused a message: {}", e.message);
-                            vec![error(e.code, e.message)]
+                            // A refused re-upload must not leave the older plan under its id.
+                            let message = match crate::protocol::refused_upload(t.as_str()) {
+                                Some(forgotten) => {
+                                    plans.forget(forgotten.as_deref());
+                                    let what = forgotten.map_or("every plan of this session".into(), |p| format!("plan `{}`", p.chars().take(64).collect::<String>()));
+                                    format!("{}; the upload was refused, so {what} is forgotten: upload it again", e.message)
+                                }
+                                None => e.message,
+                            };
+                            vec![error(e.code, message)]
                         }
                     };
                     for reply in replies {

@@ -40,7 +40,9 @@
 //! `abort` and `vent` (an emergency stop from a second window). Plans are checked once on
 //! upload and live as long as the session that uploaded them (at most 8, the oldest
 //! forgotten first); a re-upload under the same id replaces the plan, also when it is
-//! rejected. A run starts from rest
+//! rejected, and an `upload_plan` that is refused before it is read (a value that is no
+//! number, an unknown or missing field, another `v`) forgets the plan it names
+//! ([`refused_upload`]). A run starts from rest
 //! (the rig waits, vented, until the robot has settled) unless `execute` says
 //! `"start":"current"`.
 //!
@@ -413,6 +415,28 @@ pub struct DecodeError {
     pub message: String,
 }
 
+/// What a refused client message would have uploaded: `None` when it was no `upload_plan`;
+/// `Some(Some(id))` an upload of plan `id`; `Some(None)` an upload whose id cannot be read.
+/// A bridge forgets the plan an upload it refused names (all of the session's where it names
+/// none it can read), so that a refused re-upload never leaves the older plan to be executed
+/// under that id. Reads only `type` and `plan_id`: every other value is skipped unbuilt, so a
+/// large or malformed `pressures` costs no memory here.
+pub fn refused_upload(text: &str) -> Option<Option<String>> {
+    #[derive(Deserialize)]
+    struct Head {
+        #[serde(rename = "type")]
+        kind: Option<String>,
+        plan_id: Option<String>,
+    }
+    match serde_json::from_str::<Head>(text) {
+        Ok(h) if h.kind.as_deref() == Some("upload_plan") => Some(h.plan_id),
+        Ok(_) => None,
+        // Not readable even leniently (a duplicate `plan_id`, an id that is no string, broken
+        // JSON): an upload if it says so anywhere, the safe side.
+        Err(_) => text.contains("upload_plan").then_some(None),
+    }
+}
+
 /// Parses one client message, checking size and version first.
 pub fn decode_client(text: &str) -> Result<ClientMessage, DecodeError> {
     if text.len() > MAX_MESSAGE_BYTES {
@@ -507,6 +531,32 @@ pub fn encode_client(msg: &ClientMessage) -> String {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_refused_upload_names_the_plan_to_forget() {
+        let id = |t: &str| refused_upload(t);
+        // The issue's refused re-uploads: each still names its plan.
+        for bad in [
+            r#"{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[null,0,0,0]]}"#,
+            r#"{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[1e999,0,0,0]]}"#,
+            r#"{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[["a",0,0,0]]}"#,
+            r#"{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[0,0,0,0]],"extra":1}"#,
+            r#"{"v":1,"type":"upload_plan","plan_id":"p","pressures":[[0,0,0,0]]}"#,
+            r#"{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[0,0,0,0]],"pressures":[[0,0,0,0]]}"#,
+            r#"{"v":2,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[0,0,0,0]]}"#,
+        ] {
+            assert!(decode_client(bad).is_err(), "{bad}");
+            assert_eq!(id(bad), Some(Some("p".into())), "{bad}");
+        }
+        // An id that cannot be read: every plan of the session.
+        assert_eq!(id(r#"{"v":1,"type":"upload_plan","plan_id":"p","plan_id":"q"}"#), Some(None));
+        assert_eq!(id(r#"{"v":1,"type":"upload_plan","plan_id":7}"#), Some(None));
+        assert_eq!(id(r#"{"v":1,"type":"upload_plan","plan_id":"p""#), Some(None));
+        // Not an upload.
+        assert_eq!(id(r#"{"v":1,"type":"execute","plan_id":"p","x":1}"#), None);
+        assert_eq!(id("not json"), None);
+    }
+
     use super::*;
 
     #[test]

@@ -56,6 +56,24 @@ pub struct Amendment {
     pub pressures: Vec<Vec<f64>>,
     /// The plan's new length and the step the stream sends next, or why not.
     pub reply: Sender<Result<(usize, usize), AmendRefusal>>,
+    /// Who decided the amendment's fate first: the streaming thread taking it, or the session
+    /// giving up waiting (and answering "not running"). Exactly one wins, so an amendment is
+    /// either applied and answered `amended`, or refused and never applied (one that waited
+    /// in the queue through a settle would otherwise be applied after its refusal).
+    pub claim: Arc<std::sync::atomic::AtomicU8>,
+}
+
+/// [`Amendment::claim`]: nobody has decided yet.
+const PENDING: u8 = 0;
+/// [`Amendment::claim`]: the streaming thread took it (its answer follows).
+const TAKEN: u8 = 1;
+/// [`Amendment::claim`]: the session gave up waiting; it must never be applied.
+const ABANDONED: u8 = 2;
+
+/// Claims an amendment for `to` (`TAKEN` or `ABANDONED`); false if the other side did first.
+fn decide(claim: &std::sync::atomic::AtomicU8, to: u8) -> bool {
+    use std::sync::atomic::Ordering;
+    claim.compare_exchange(PENDING, to, Ordering::AcqRel, Ordering::Acquire).is_ok()
 }
 
 /// A run to stream: a checked plan and the session that started it.
@@ -148,8 +166,15 @@ impl Executor {
     /// `Ok((steps, next))`: the plan's new length, and the step the stream sends next.
     pub fn amend(&self, plan_id: String, from_step: usize, pressures: Vec<Vec<f64>>) -> Result<(usize, usize), AmendRefusal> {
         let (reply, answer) = std::sync::mpsc::channel();
-        self.send(Command::Amend(Amendment { plan_id, from_step, pressures, reply }));
-        answer.recv_timeout(Duration::from_millis(200)).unwrap_or(Err(AmendRefusal::NotRunning))
+        let claim = Arc::new(std::sync::atomic::AtomicU8::new(PENDING));
+        self.send(Command::Amend(Amendment { plan_id, from_step, pressures, reply, claim: claim.clone() }));
+        match answer.recv_timeout(Duration::from_millis(200)) {
+            Ok(a) => a,
+            // Not taken in time: refused, and never applied later.
+            Err(_) if decide(&claim, ABANDONED) => Err(AmendRefusal::NotRunning),
+            // Taken just now: its answer is on its way (before the next step).
+            Err(_) => answer.recv().unwrap_or(Err(AmendRefusal::NotRunning)),
+        }
     }
 
     /// Sends a command (ignored if the thread has ended).
@@ -388,8 +413,11 @@ impl Streamer {
                 Command::Vent => return Some(Stop::Early("vent requested".into())),
                 Command::Shutdown => return Some(Stop::Shutdown),
                 Command::Amend(a) => {
-                    let answer = self.amend(run, k, plan, &a);
-                    let _ = a.reply.send(answer);
+                    // An amendment its session stopped waiting for is never applied.
+                    if decide(&a.claim, TAKEN) {
+                        let answer = self.amend(run, k, plan, &a);
+                        let _ = a.reply.send(answer);
+                    }
                 }
                 // `Executor::execute` refuses a second run while one streams.
                 Command::Execute(_) => tracing::error!("a second run was queued; ignored"),

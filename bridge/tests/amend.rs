@@ -84,3 +84,54 @@ async fn a_plan_nobody_amends_runs_as_uploaded() {
     assert_eq!(expect(&mut c, "error", 5).await["code"], "unknown_plan");
     lab.bridge.shutdown().await;
 }
+
+/// A rig whose settle before a run from rest takes a second (a serial rig waits 6 s), so that
+/// an amendment sent meanwhile waits in the streaming thread's queue past its answer.
+struct SlowSettle(TwinRig);
+
+impl scr_bridge::rig::Rig for SlowSettle {
+    fn info(&self) -> scr_bridge::rig::RigInfo {
+        self.0.info()
+    }
+    fn tick(&mut self, sp: &[f64]) -> Result<scr_bridge::rig::Sample, scr_bridge::rig::RigError> {
+        self.0.tick(sp)
+    }
+    fn vent(&mut self) -> Result<(), scr_bridge::rig::RigError> {
+        self.0.vent()
+    }
+    fn observe(&mut self) -> Result<scr_bridge::rig::Sample, scr_bridge::rig::RigError> {
+        self.0.observe()
+    }
+    fn settle(&mut self) -> Result<(), scr_bridge::rig::RigError> {
+        std::thread::sleep(std::time::Duration::from_millis(1000));
+        self.0.settle()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_amendment_answered_as_refused_is_never_applied() {
+    let lab = lab_with(Box::new(SlowSettle(TwinRig::new(3).unwrap())), 60_000).await;
+    let mut c = controller(lab.bridge.addr).await;
+    let plan = climb(100, 0.002, 0.2);
+    upload(&mut c, "p", &plan).await;
+    send(&mut c, json!({"v":1,"type":"execute","plan_id":"p"})).await;
+    // During the settle: the stream is not running yet, so the amendment is refused.
+    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    // On a channel the plan holds at 0.001 bar (and within one step's change of it).
+    let marker = 0.0456;
+    send(&mut c, json!({"v":1,"type":"amend","plan_id":"p","from_step":30,"pressures":vec![vec![0.001, 0.06, marker, 0.001]; 70]})).await;
+    let e = expect(&mut c, "error", 5).await;
+    assert_eq!(e["code"], "unknown_plan", "{e}");
+    let done = loop {
+        let v = expect(&mut c, "telemetry", 10).await;
+        send(&mut c, json!({"v":1,"type":"heartbeat","seq":0})).await;
+        if v["step"] == 99 {
+            break expect(&mut c, "completed", 10).await;
+        }
+    };
+    assert_eq!(done["aborted"], false, "{done}");
+    let sent = lab.log.lock().unwrap().clone();
+    assert!(sent.len() >= 100);
+    assert!(!sent.iter().any(|(_, sp)| (sp[2] - marker).abs() < 1e-12), "a refused amendment's setpoints reached the rig");
+    lab.bridge.shutdown().await;
+}

@@ -6,6 +6,10 @@ use std::time::Duration;
 
 use crate::protocol::Limits;
 
+/// The highest pressure any plan may command, bar, whatever the rig allows (the authors'
+/// excitations reach 0.86 bar).
+pub const MAX_PLAN_PRESSURE: f64 = 0.9;
+
 /// Bridge settings.
 #[derive(Clone, Debug)]
 pub struct BridgeConfig {
@@ -64,7 +68,7 @@ impl BridgeConfig {
             allowed_origins: Vec::new(),
             allowed_hosts: Vec::new(),
             limits: Limits {
-                max_pressure: vec![0.9f64.min(max_pressure); channels],
+                max_pressure: vec![MAX_PLAN_PRESSURE.min(max_pressure); channels],
                 max_step_change: 0.1,
                 max_steps: 30_000,
                 dt: crate::rig::DEFAULT_DT,

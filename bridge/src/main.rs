@@ -82,10 +82,11 @@ struct Args {
     /// host are refused (DNS rebinding).
     #[arg(long)]
     allow_host: Vec<String>,
-    /// Abort a streaming plan when the controller's heartbeats stop this long (ms).
+    /// Abort a streaming plan when the controller's heartbeats stop this long (ms; 100-10000).
     #[arg(long, default_value_t = 1000)]
     heartbeat_timeout_ms: u64,
-    /// Highest pressure a plan may command, bar (never above the rig's own limit).
+    /// Highest pressure a plan may command, bar (at most 0.9 and the rig's own limit; a higher
+    /// value is refused at start).
     #[arg(long, default_value_t = 0.9)]
     max_pressure: f64,
     /// Largest step-to-step change, bar.
@@ -288,9 +289,30 @@ fn open_model_rig(path: &std::path::Path, args: &Args) -> anyhow::Result<Box<dyn
 }
 
 /// The bridge's settings from the flags and the rig's own limits.
+/// The watchdog's range, ms: below it a run stops between two heartbeats of a healthy page
+/// (250 ms apart), above it a lost controller keeps the rig for longer than a lab would accept.
+const HEARTBEAT_RANGE_MS: std::ops::RangeInclusive<u64> = 100..=10_000;
+
 fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
     if !(args.max_pressure.is_finite() && args.max_pressure > 0.0) {
         anyhow::bail!("--max-pressure must be > 0 bar, got {}", args.max_pressure);
+    }
+    // A flag that cannot be enforced is refused, not silently lowered.
+    let cap = scr_bridge::config::MAX_PLAN_PRESSURE.min(info.max_pressure);
+    if args.max_pressure > cap + 1e-12 {
+        anyhow::bail!(
+            "--max-pressure {} bar is above what this bridge enforces on the {} rig ({cap:.2} bar: the lower of the bridge's cap and the rig's own limit); give at most {cap:.2}",
+            args.max_pressure,
+            info.kind
+        );
+    }
+    if !HEARTBEAT_RANGE_MS.contains(&args.heartbeat_timeout_ms) {
+        anyhow::bail!(
+            "--heartbeat-timeout-ms {} is outside {}-{} ms: the watchdog stops a run whose controller is silent that long, and must neither stop healthy runs nor leave a lost one running",
+            args.heartbeat_timeout_ms,
+            HEARTBEAT_RANGE_MS.start(),
+            HEARTBEAT_RANGE_MS.end()
+        );
     }
     // NaN or infinity would switch the rate limit off (every comparison with NaN is false).
     if !(args.max_step_change.is_finite() && args.max_step_change > 0.0) {
@@ -386,6 +408,26 @@ mod tests {
     use clap::Parser;
 
     use super::{Args, RigKind};
+
+    /// Flags that would switch a safety off, or promise what is not enforced, stop the start.
+    #[test]
+    fn safety_flags_out_of_range_are_refused_by_name() {
+        let info = super::RigInfo { kind: "twin".into(), firmware: "twin-1".into(), channels: 4, max_pressure: 2.0, camera: None, frame: None, dt: 0.02 };
+        let config = |flags: &[&str]| {
+            let args = Args::try_parse_from(["scr-bridge"].iter().chain(flags)).unwrap();
+            super::bridge_config(&args, &info).map(|c| c.limits.max_pressure[0]).map_err(|e| e.to_string())
+        };
+        assert_eq!(config(&[]).unwrap(), 0.9);
+        for (flags, needle) in [
+            (&["--heartbeat-timeout-ms", "18446744073709551615"][..], "outside 100-10000 ms"),
+            (&["--heartbeat-timeout-ms", "0"], "outside 100-10000 ms"),
+            (&["--max-pressure", "1.5"], "above what this bridge enforces"),
+        ] {
+            let e = config(flags).unwrap_err();
+            assert!(e.contains(flags[0]) && e.contains(needle), "{flags:?}: {e}");
+        }
+        assert_eq!(config(&["--max-pressure", "0.3", "--heartbeat-timeout-ms", "100"]).unwrap(), 0.3);
+    }
 
     /// demo.sh passes its own flags first and the user's after them: the user's win.
     #[test]

@@ -178,7 +178,7 @@ fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
         .arg("-c")
         .arg("ulimit -n 96 && exec \"$0\" \"$@\"")
         .arg(env!("CARGO_BIN_EXE_scr-bridge"))
-        .args(["--listen", "127.0.0.1:0", "--token", "tok", "--heartbeat-timeout-ms", "60000"])
+        .args(["--listen", "127.0.0.1:0", "--token", "tok", "--heartbeat-timeout-ms", "10000"])
         .args(["--static-dir", dir.path().to_str().unwrap(), "--recordings-dir", rec.to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

@@ -319,7 +319,10 @@ impl Streamer {
         }
         let mut played = self.play(&run, &mut log);
         let mut lost = matches!(played.stop, Some(Stop::RigLost(_)));
-        if played.stop.is_some() && !lost {
+        // A plan that ends away from rest (more than one step's change) ramps down too: the
+        // vent after it would otherwise drop every chamber at once.
+        let high = played.last.iter().zip(&self.config.rest).any(|(p, r)| (p - r).abs() > self.config.max_step_change);
+        if (played.stop.is_some() || high) && !lost {
             self.set_state(RigState::Venting);
             lost = !self.ramp_down(&played.last, &mut log);
         }

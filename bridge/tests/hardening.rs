@@ -295,7 +295,10 @@ async fn slow_readers_and_silent_connections_cannot_exhaust_the_bridge() {
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"p"})).await;
     let done = expect(&mut c, "completed", 10).await;
     assert_eq!(done["aborted"], false);
-    assert_eq!(recording(addr, &done).await.len(), 31);
+    // The initial frame, 30 steps, and the ramp from the plan's last 0.3 bar down to rest.
+    let last = climb(30, 0.01, 0.3).pop().unwrap();
+    let ramp = scr_bridge::safety::ramp_to_rest(&last, &[0.001; 4], 0.1).len();
+    assert_eq!(recording(addr, &done).await.len(), 31 + ramp);
     let mut buf = Vec::new();
     let mut s = silent.pop().unwrap();
     let _ = tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut buf)).await;

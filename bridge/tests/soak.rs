@@ -349,7 +349,9 @@ async fn soak_under_faults_keeps_every_invariant() {
     let _ = sampler.await;
     assert_eq!((done["aborted"].clone(), done["steps"].clone()), (json!(false), json!(150)), "{done}");
     let rec = recording(addr, &done).await;
-    assert_eq!(rec.len(), 151);
+    // The initial frame, 150 steps, and the ramp from the plan's last setpoint to rest.
+    let ramp = scr_bridge::safety::ramp_to_rest(&plan_of(legit, 150)[149], &[0.001; 4], MAX_STEP).len();
+    assert_eq!(rec.len(), 151 + ramp);
     // The invariants (the locks released before the shutdown awaits).
     let (runs, ticks) = {
         let seen = seen.lock().unwrap();

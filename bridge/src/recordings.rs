@@ -153,8 +153,6 @@ impl RecordingStore {
             .duration_since(std::time::UNIX_EPOCH)
             .map(|d| d.as_secs())
             .unwrap_or(0);
-        let n = self.counter.fetch_add(1, Ordering::Relaxed);
-        let id = format!("{secs}-{n}-{plan_id}");
         let bytes = log.to_recording()?.to_npz()?;
         let mut tmp = tempfile::Builder::new()
             .prefix(".rec-")
@@ -162,9 +160,17 @@ impl RecordingStore {
             .tempfile_in(&self.dir)?;
         tmp.write_all(&bytes)?;
         tmp.as_file().sync_all()?;
-        tmp.persist(self.dir.join(format!("{id}.npz")))
-            .map_err(|e| e.error)?;
-        Ok(id)
+        // Never over another recording: the rename refuses an existing name, and the next
+        // number is tried (another bridge on the same folder counts from 0 too).
+        loop {
+            let n = self.counter.fetch_add(1, Ordering::Relaxed);
+            let id = format!("{secs}-{n}-{plan_id}");
+            match tmp.persist_noclobber(self.dir.join(format!("{id}.npz"))) {
+                Ok(_) => return Ok(id),
+                Err(e) if e.error.kind() == std::io::ErrorKind::AlreadyExists => tmp = e.file,
+                Err(e) => return Err(e.error.into()),
+            }
+        }
     }
 
     /// Ids of the stored recordings, sorted.
@@ -194,5 +200,24 @@ impl RecordingStore {
             && !id.contains("..");
         let p = self.dir.join(format!("{id}.npz"));
         (ok && p.is_file()).then_some(p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_stores_on_one_folder_never_overwrite_each_other() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (RecordingStore::new(dir.path()).unwrap(), RecordingStore::new(dir.path()).unwrap());
+        let mut log = RunLog::new(4, 0.02, None);
+        log.push(&[0.001; 4], &crate::rig::Sample { measured: vec![0.001; 4], ..Default::default() });
+        let ids: Vec<String> = (0..5).flat_map(|_| [a.save("p", &log).unwrap(), b.save("p", &log).unwrap()]).collect();
+        let mut unique = ids.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), 10, "{ids:?}");
+        assert_eq!(a.list().len(), 10);
     }
 }

@@ -4,9 +4,24 @@
 use super::{Context, error};
 use crate::protocol::{ErrorCode, ServerMessage};
 
-/// Whether a plan id is 1-64 characters of `[A-Za-z0-9_.-]` (ids name recordings on disk).
+/// Whether a plan id is 1-64 characters of `[A-Za-z0-9_.-]` without `..` (ids name
+/// recordings on disk, and a recording's name never holds `..`, so such a run could be listed
+/// and never downloaded).
 pub fn valid_plan_id(id: &str) -> bool {
-    (1..=64).contains(&id.len()) && id.chars().all(|c| c.is_ascii_alphanumeric() || "_.-".contains(c))
+    (1..=64).contains(&id.len()) && id.chars().all(|c| c.is_ascii_alphanumeric() || "_.-".contains(c)) && !id.contains("..")
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn plan_ids_are_safe_file_names() {
+        for ok in ["p1", "von-1797000000", "a.b_c"] {
+            assert!(super::valid_plan_id(ok), "{ok}");
+        }
+        for bad in ["", "..", "a..b", "a/b", "a b", &"x".repeat(65)] {
+            assert!(!super::valid_plan_id(bad), "{bad}");
+        }
+    }
 }
 
 /// Checks and stores the plan; replies with its `validation`.
@@ -16,7 +31,7 @@ pub fn apply(ctx: &mut Context, plan_id: String, dt: f64, pressures: Vec<Vec<f64
     }
     if !valid_plan_id(&plan_id) {
         let shown: String = plan_id.chars().take(80).collect();
-        return vec![error(ErrorCode::BadMessage, format!("plan id `{shown}` must be 1-64 characters of [A-Za-z0-9_.-]"))];
+        return vec![error(ErrorCode::BadMessage, format!("plan id `{shown}` must be 1-64 characters of [A-Za-z0-9_.-] without `..`"))];
     }
     let shared = ctx.shared;
     let violations = ctx.plans.upload(&plan_id, dt, pressures, &shared.config.limits, &shared.config.rest);

@@ -143,14 +143,22 @@ async fn run(ws: WebSocketStream<TcpStream>, peer: SocketAddr, shared: Arc<Share
         tracing::info!("client {id} ({peer}) connected as {}", if controls { "controller" } else { "observer" });
         let mut plans = PlanStore::default();
         if serve(&mut sink, &mut src, &mut rx, &shared, id, &mut plans).await == End::Linger {
+            // The session is over: control (and with it a running plan) goes before the
+            // drain, not after its up to 2 s.
+            release(&shared, id, peer);
             linger(sink, src).await;
         }
     }
-    // Control goes first, synchronously: the streaming thread checks it before every step.
+    release(&shared, id, peer);
+    tracing::info!("client {id} ({peer}) disconnected");
+}
+
+/// Gives up the session's control, synchronously: the streaming thread checks it before every
+/// step, so a running plan stops at the next one.
+fn release(shared: &Shared, id: u64, peer: SocketAddr) {
     if shared.control.release(id) {
         tracing::info!("client {id} ({peer}) gave up control");
     }
-    tracing::info!("client {id} ({peer}) disconnected");
 }
 
 /// How a session's loop ended.

@@ -93,8 +93,10 @@ fn frames(r: &mut NpzReader, key: &str, shape: FrameShape) -> anyhow::Result<Opt
     let Some(a) = r.read_optional(key)? else {
         return Ok(None);
     };
-    // `rest` may be one frame without its leading axis.
-    let a = if a.shape.len() == 2 || (a.shape.len() == 3 && a.shape[0] == shape.channels && shape.channels > 1) {
+    // `rest` may be one frame without its leading axis (never a stack of targets: three gray
+    // targets must not read as one RGB frame).
+    let single = a.shape.len() == 2 || (a.shape.len() == 3 && a.shape[0] == shape.channels && shape.channels > 1);
+    let a = if key == "rest" && single {
         scr_core::data::Array { shape: [vec![1], a.shape].concat(), data: a.data }
     } else {
         a

@@ -437,9 +437,49 @@ pub fn write_all(out: &Path) -> anyhow::Result<()> {
         ablation_section(out)?,
         stress_section(out)?,
     ];
-    for s in sections.into_iter().flatten() {
+    for s in sections.into_iter().flatten().chain(further_studies(out)) {
         md.push_str(&s);
         md.push('\n');
     }
     write(out, "report.md", &md)
+}
+
+/// The studies kept in folders of `out` that have a report of their own (a second lab, a
+/// fine-tuned set): each one's first section title and first table, linked.
+fn further_studies(out: &Path) -> Option<String> {
+    let mut dirs: Vec<_> = std::fs::read_dir(out).ok()?.flatten().map(|e| e.path()).filter(|p| p.join("report.md").is_file()).collect();
+    dirs.sort();
+    let mut s = String::new();
+    for dir in dirs {
+        let Ok(text) = std::fs::read_to_string(dir.join("report.md")) else { continue };
+        let name = dir.file_name()?.to_string_lossy().into_owned();
+        let mut lines = text.lines().skip_while(|l| !l.starts_with("## "));
+        let Some(title) = lines.next() else { continue };
+        let table: Vec<&str> = lines.skip_while(|l| !l.starts_with('|')).take_while(|l| l.starts_with('|')).collect();
+        let _ = writeln!(s, "### [{name}]({name}/report.md): {}\n", title.trim_start_matches("## "));
+        if !table.is_empty() {
+            let _ = writeln!(s, "{}\n", table.join("\n"));
+        }
+    }
+    (!s.is_empty()).then(|| format!("## Further studies\n\nEach with its own report in its folder (the command that made it is in docs/studies/).\n\n{s}"))
+}
+
+#[cfg(test)]
+mod further_studies_tests {
+    #[test]
+    fn sub_reports_are_linked_with_their_first_table() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("second_lab")).unwrap();
+        std::fs::create_dir_all(dir.path().join("cells")).unwrap();
+        std::fs::write(
+            dir.path().join("second_lab/report.md"),
+            "# Evaluation report\n\nIntro.\n\n## Open-loop control on a model rig\n\nText.\n\n| model | all |\n|---|---|\n| koopman | 1e-3 |\n\nMore.\n\n| other | table |\n",
+        )
+        .unwrap();
+        let s = super::further_studies(dir.path()).unwrap();
+        assert!(s.starts_with("## Further studies"), "{s}");
+        assert!(s.contains("### [second_lab](second_lab/report.md): Open-loop control on a model rig"), "{s}");
+        assert!(s.contains("| koopman | 1e-3 |") && !s.contains("| other | table |"), "{s}");
+        assert!(super::further_studies(&dir.path().join("cells")).is_none());
+    }
 }

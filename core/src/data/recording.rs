@@ -360,7 +360,7 @@ impl Recording {
         } else {
             Layout::ScrMatch2
         };
-        let frames = frames_from(images)?;
+        let frames = frames_from_array(images)?;
         let n = frames.count;
         let scale = if layout == Layout::Ral { BAR_PER_ATM } else { 1.0 };
         let channels = read_columns(&mut r, "p", n, None)?;
@@ -479,7 +479,7 @@ fn trajectory_dt(time: Option<&[f64]>, fallback: f64) -> f64 {
 /// The `images` of an `.npz` alone (a recording, or a file of frames only, such as targets
 /// or `scr import-torch --rest-from`'s), in any of the layouts' image shapes.
 pub fn read_frames(bytes: &[u8]) -> Result<Frames, DataError> {
-    frames_from(NpzReader::new(bytes)?.read("images")?)
+    frames_from_array(NpzReader::new(bytes)?.read("images")?)
 }
 
 fn check_rows(key: &str, v: &[f64], n: usize, width: usize) -> Result<(), DataError> {
@@ -518,10 +518,6 @@ fn check_finite_f32(key: &str, v: &[f32]) -> Result<(), DataError> {
 /// Frames of an `images`-like array: `(N, H, W)`, or `(N, C, H, W)` / `(N, H, W, C)` with C
 /// in {1, 3}, uint8 or float in `[0, 1]`.
 pub fn frames_from_array(images: Array) -> Result<Frames, DataError> {
-    frames_from(images)
-}
-
-fn frames_from(images: Array) -> Result<Frames, DataError> {
     let s = images.shape.clone();
     let bad_shape = || DataError::WrongShape {
         key: "images".into(),

@@ -236,3 +236,29 @@ fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
     let last = &cmd[cmd.len() - 4..];
     assert!(last.iter().all(|p| (p - 0.001).abs() < 1e-6), "ramped to rest: {last:?}");
 }
+
+/// A truncated, foreign or unusable model given to `--rig model:` stops the start, named.
+#[test]
+fn a_model_rig_of_a_bad_file_does_not_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let real = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../static/models/real/ral_koopman_abcd.scrmodel")).unwrap();
+    let truncated = dir.path().join("truncated.scrmodel");
+    std::fs::write(&truncated, &real[..real.len() / 3]).unwrap();
+    let foreign = dir.path().join("foreign.scrmodel");
+    std::fs::write(&foreign, b"\x89PNG not a model at all").unwrap();
+    // The twin's Koopman as shipped: 4 chambers, but no rest frame of its own to hold.
+    let no_rest = concat!(env!("CARGO_MANIFEST_DIR"), "/../static/models/koopman.scrmodel");
+    for (file, needle) in [
+        (truncated.to_str().unwrap(), "truncated"),
+        (foreign.to_str().unwrap(), "not an scr model file"),
+        ("/does/not/exist.scrmodel", "cannot read the model"),
+        (no_rest, "no rest frame"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
+            .args(["--rig", &format!("model:{file}"), "--listen", "127.0.0.1:0"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains("--rig model:") && err.contains(needle), "{file}: {err}");
+    }
+}

@@ -444,6 +444,9 @@ pub fn write_all(out: &Path) -> anyhow::Result<()> {
     write(out, "report.md", &md)
 }
 
+/// What a study on a rig made from a model must say of its numbers.
+const MODEL_RIG_BIAS: &str = "The plant there is itself a learned model: its latent dynamics behind the twin's pressure loop, its decoder as the camera. Data recorded from it is what that one model can express (its decoder's frames: no lighting change, occlusion or blur; its modes of motion), so a model of the plant's own family may fit it more easily than another, and a ranking there says how the models learn that plant, not the real robot (docs/model-rig.md).";
+
 /// The studies kept in folders of `out` that have a report of their own (a second lab, a
 /// fine-tuned set): each one's first section title and first table, linked.
 fn further_studies(out: &Path) -> Option<String> {
@@ -459,6 +462,14 @@ fn further_studies(out: &Path) -> Option<String> {
         let _ = writeln!(s, "### [{name}]({name}/report.md): {}\n", title.trim_start_matches("## "));
         if !table.is_empty() {
             let _ = writeln!(s, "{}\n", table.join("\n"));
+        }
+        // Its verdicts on the paper's claims, where it has them.
+        let claims: Vec<&str> = text.lines().skip_while(|l| !l.starts_with("The paper's claims")).skip(1).skip_while(|l| l.is_empty()).take_while(|l| l.starts_with("- ")).collect();
+        if !claims.is_empty() {
+            let _ = writeln!(s, "The paper's claims there:\n\n{}\n", claims.join("\n"));
+        }
+        if title.contains(scr_core::model_rig::LABEL) {
+            let _ = writeln!(s, "{MODEL_RIG_BIAS}\n");
         }
     }
     (!s.is_empty()).then(|| format!("## Further studies\n\nEach with its own report in its folder (the command that made it is in docs/studies/).\n\n{s}"))
@@ -480,6 +491,15 @@ mod further_studies_tests {
         assert!(s.starts_with("## Further studies"), "{s}");
         assert!(s.contains("### [second_lab](second_lab/report.md): Open-loop control on a model rig"), "{s}");
         assert!(s.contains("| koopman | 1e-3 |") && !s.contains("| other | table |"), "{s}");
+        assert!(!s.contains("itself a learned model"), "a twin study says nothing of a model rig: {s}");
+        std::fs::write(
+            dir.path().join("second_lab/report.md"),
+            format!("# R\n\n## Open-loop control on the rig made from `m` ({}), in-process\n\n| a |\n\nThe paper's claims on this rig:\n\n- one: **holds**\n- two: **does not hold**\n\nWall time\n", scr_core::model_rig::LABEL),
+        )
+        .unwrap();
+        let s = super::further_studies(dir.path()).unwrap();
+        assert!(s.contains("- one: **holds**\n- two: **does not hold**") && !s.contains("Wall time"), "{s}");
+        assert!(s.contains("is itself a learned model"), "{s}");
         assert!(super::further_studies(&dir.path().join("cells")).is_none());
     }
 }

@@ -35,20 +35,28 @@ pub fn job(
             .get(item.entry)
             .ok_or_else(|| format!("target {} was deleted from the library", k + 1))?;
         let [c, h, w] = e.shape();
+        let mut image = e.image().to_vec();
         if let Some(want) = scr_core::data::FrameShape::square_of_len(rest_image.len())
             && [want.channels, want.height, want.width] != [c, h, w]
         {
             let theirs = scr_core::data::FrameShape { channels: c, height: h, width: w };
-            return Err(format!(
-                "target {} (`{}`) is {theirs}, the model `{model}` takes {want}: use targets of this model's camera (save a state of it, or import its target set)",
-                k + 1,
-                e.label
-            ));
+            // A drawing is a gray sketch of the pose: for a colour model of the same size it is
+            // the same sketch in every channel. A camera frame or a saved state is data of its
+            // camera, never converted.
+            let sketch = matches!(e.kind, crate::library::EntryKind::Drawing { .. }) && c == 1 && (h, w) == (want.height, want.width);
+            if !sketch {
+                return Err(format!(
+                    "target {} (`{}`) is {theirs}, the model `{model}` takes {want}: use targets of this model's camera (save a state of it, or import its target set)",
+                    k + 1,
+                    e.label
+                ));
+            }
+            image = image.repeat(want.channels);
         }
         // Saved states carry their velocity; drawings and recorded frames are static.
         targets.push(TargetImage {
             label: e.label.clone(),
-            image: e.image().to_vec(),
+            image,
             neighbours: e.neighbours().map(|(p, n)| (p.to_vec(), n.to_vec())),
         });
     }
@@ -147,11 +155,17 @@ mod tests {
     }
 
     #[test]
-    fn targets_of_another_camera_are_refused_by_name() {
-        let d = Design { preset: "setpoint_normal".into(), items: vec![DesignItem { entry: 2, time_s: None }], duration_s: None };
-        // An RGB model (rest frame 3x2x2) and a gray drawing.
-        let e = job(&d, &library(), "ral_koopman_abcd", (&[0.1; 12], 1.0 / 60.0), 0.9, Some(0.1)).unwrap_err();
+    fn targets_of_another_camera_are_refused_by_name_and_a_drawing_is_a_sketch_for_any() {
+        let one = |entry| Design { preset: "setpoint_normal".into(), items: vec![DesignItem { entry, time_s: None }], duration_s: None };
+        // An RGB model (rest frame 3x2x2) and a gray saved state: refused.
+        let e = job(&one(1), &library(), "ral_koopman_abcd", (&[0.1; 12], 1.0 / 60.0), 0.9, Some(0.1)).unwrap_err();
         assert!(e.contains("gray 1x2x2") && e.contains("RGB 3x2x2") && e.contains("ral_koopman_abcd"), "{e}");
+        // A gray drawing: the same sketch in each channel.
+        let j = job(&one(2), &library(), "ral_koopman_abcd", (&[0.1; 12], 1.0 / 60.0), 0.9, Some(0.1)).unwrap();
+        assert_eq!(j.targets[0].image, [0.0, 1.0, 0.0, 1.0].repeat(3));
+        // Of another size it is refused too.
+        assert!(job(&one(2), &library(), "big", (&[0.1; 48], 1.0 / 60.0), 0.9, Some(0.1)).unwrap_err().contains("RGB 3x4x4"));
+        let d = one(2);
         // At 60 Hz a setpoint holds its 2 s: 120 steps.
         let ok = job(&d, &library(), "von", (&[0.1; 4], 1.0 / 60.0), 0.9, Some(0.1)).unwrap();
         assert_eq!(ok.settings.horizon, 120);

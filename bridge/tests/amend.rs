@@ -122,13 +122,7 @@ async fn an_amendment_answered_as_refused_is_never_applied() {
     send(&mut c, json!({"v":1,"type":"amend","plan_id":"p","from_step":30,"pressures":vec![vec![0.001, 0.06, marker, 0.001]; 70]})).await;
     let e = expect(&mut c, "error", 5).await;
     assert_eq!(e["code"], "unknown_plan", "{e}");
-    let done = loop {
-        let v = expect(&mut c, "telemetry", 10).await;
-        send(&mut c, json!({"v":1,"type":"heartbeat","seq":0})).await;
-        if v["step"] == 99 {
-            break expect(&mut c, "completed", 10).await;
-        }
-    };
+    let done = completed_after(&mut c, 99).await;
     assert_eq!(done["aborted"], false, "{done}");
     let sent = lab.log.lock().unwrap().clone();
     assert!(sent.len() >= 100);

@@ -18,13 +18,7 @@ async fn a_plan_that_ends_high_ramps_down_before_the_vent() {
     send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"high","dt":0.02,"pressures":plan})).await;
     assert_eq!(expect(&mut c, "validation", 5).await["ok"], true);
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"high"})).await;
-    let done = loop {
-        let v = expect(&mut c, "telemetry", 10).await;
-        send(&mut c, json!({"v":1,"type":"heartbeat","seq":0})).await;
-        if v["step"] == 39 {
-            break expect(&mut c, "completed", 10).await;
-        }
-    };
+    let done = completed_after(&mut c, 39).await;
     assert_eq!(done["aborted"], false, "a normal end: {done}");
     let sent: Vec<Vec<f64>> = lab.log.lock().unwrap().iter().map(|(_, sp)| sp.clone()).collect();
     assert!(sent.len() > plan.len(), "the ramp's setpoints follow the plan's: {} sent", sent.len());

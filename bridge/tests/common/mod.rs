@@ -230,6 +230,18 @@ pub fn climb(n: usize, rate: f64, peak: f64) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// Heartbeats through a running plan's telemetry up to step `last`, then returns its
+/// `completed`.
+pub async fn completed_after(c: &mut Ws, last: u64) -> Value {
+    loop {
+        let v = expect(c, "telemetry", 10).await;
+        send(c, json!({"v":1,"type":"heartbeat","seq":0})).await;
+        if v["step"] == last {
+            return expect(c, "completed", 10).await;
+        }
+    }
+}
+
 /// The recording of a completed run.
 pub async fn recording(addr: SocketAddr, done: &Value) -> scr_core::data::Recording {
     let id = done["recording_id"].as_str().unwrap();

@@ -27,7 +27,7 @@ import time
 import numpy as np
 import websocket
 
-TOKEN = "probe"
+TOKEN = "probe-0123456789ab"
 
 
 class Bridge:

@@ -25,12 +25,12 @@ echo "  wall $(( ($(date +%s%N) - start) / 1000000 )) ms"
 stages "$work/inproc/control.csv"
 [ "${1:-}" = "--in-process-only" ] && exit 0
 port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-"$bin/scr-bridge" --rig twin --listen "127.0.0.1:$port" --token bench --static-dir static \
+"$bin/scr-bridge" --rig twin --listen "127.0.0.1:$port" --token bench-0123456789ab --static-dir static \
   --recordings-dir "$work/recordings" 2>/dev/null &
 bridge_pid=$!
 sleep 1
 echo "== through scr-bridge (twin rig, real-time 50 Hz streaming)"
 start=$(date +%s%N)
-"$bin/scr" evaluate control --models static/models --out "$work/bridge" --bridge "http://127.0.0.1:$port/?token=bench" >/dev/null
+"$bin/scr" evaluate control --models static/models --out "$work/bridge" --bridge "http://127.0.0.1:$port/?token=bench-0123456789ab" >/dev/null
 echo "  wall $(( ($(date +%s%N) - start) / 1000000 )) ms"
 stages "$work/bridge/control_bridge.csv"

@@ -28,13 +28,13 @@ record_runs() {
   rm -rf "$dir/recordings" "$dir/runs"
   mkdir -p "$dir"
   port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-  "$bridge" --rig twin "${flags[@]}" --listen "127.0.0.1:$port" --token study --static-dir static \
+  "$bridge" --rig twin "${flags[@]}" --listen "127.0.0.1:$port" --token study-0123456789ab --static-dir static \
     --recordings-dir "$dir/recordings" 2> "$dir/bridge.log" &
   pid=$!
   trap "kill $pid 2>/dev/null || true" EXIT
   sleep 1
   "$scr" evaluate control "$@" --targets "$targets/dynamic_fast.json" "$targets/dynamic_normal.json" \
-    --out "$dir/runs" --bridge "http://127.0.0.1:$port/?token=study"
+    --out "$dir/runs" --bridge "http://127.0.0.1:$port/?token=study-0123456789ab"
   kill $pid 2>/dev/null || true; wait $pid 2>/dev/null || true
   trap - EXIT
   touch "$dir/runs.done"

@@ -400,7 +400,7 @@ mod tests {
         let answer = encode_server(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() });
         assert_eq!(fed.feed(&answer, &now).unwrap(), (None, false));
         assert_eq!((fed.stats.late, fed.stats.answered), (1, 1), "answers are counted");
-        let completed = |id: &str| encode_server(&ServerMessage::Completed { plan_id: id.into(), recording_id: "r".into(), steps: t, aborted: false, reason: None, timing: None, camera_lost: None });
+        let completed = |id: &str| encode_server(&ServerMessage::Completed { plan_id: id.into(), recording_id: "r".into(), steps: t, aborted: false, reason: None, timing: None, camera_lost: None, recording_error: None });
         assert_eq!(fed.feed(&completed("p9"), &now).unwrap(), (None, false), "another plan's completion");
         assert_eq!(fed.feed(&completed("p1"), &now).unwrap(), (None, true));
         assert_eq!(fed.feed("not json", &now).unwrap(), (None, false), "a bad message is the page's to report");

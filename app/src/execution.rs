@@ -340,7 +340,12 @@ impl Session {
                 self.measured[step] = measured;
                 self.frames[step] = frame;
             }
-            ServerMessage::Completed { plan_id, recording_id, steps, aborted, reason, timing, camera_lost } => {
+            // The ramp to rest after the run: not part of the plan's steps.
+            ServerMessage::Ramp { .. } => {}
+            ServerMessage::Completed { plan_id, recording_id, steps, aborted, reason, timing, camera_lost, recording_error } => {
+                if let Some(e) = recording_error {
+                    self.error = Some(format!("the bridge could not save the run's recording: {e}"));
+                }
                 let mse = targets.and_then(|(plan, imgs, rest)| self.image_mse(plan, imgs, rest));
                 let baseline_mse = targets.and_then(|(plan, imgs, rest)| self.rest_mse(plan, imgs, rest));
                 let planned = targets.map(|(plan, _, _)| plan.pressures.len());

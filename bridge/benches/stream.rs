@@ -20,8 +20,11 @@ type Ws =
 
 async fn next_of(ws: &mut Ws, ty: &str) -> Value {
     loop {
-        let Some(Ok(Message::Text(t))) = ws.next().await else {
-            panic!("socket ended")
+        let t = match ws.next().await {
+            Some(Ok(Message::Text(t))) => t,
+            // The bridge pings its controller; the socket answers by itself.
+            Some(Ok(Message::Ping(_) | Message::Pong(_))) => continue,
+            _ => panic!("socket ended"),
         };
         let v: Value = serde_json::from_str(t.as_str()).expect("json");
         if v["type"] == ty {

@@ -10,6 +10,10 @@ use crate::protocol::Limits;
 /// excitations reach 0.86 bar).
 pub const MAX_PLAN_PRESSURE: f64 = 0.9;
 
+/// How often the bridge pings its controller's socket (a browser answers pings itself, as it
+/// reads the socket: a controller whose socket is not read stops answering).
+pub const PING_PERIOD: Duration = Duration::from_millis(250);
+
 /// Bridge settings.
 #[derive(Clone, Debug)]
 pub struct BridgeConfig {
@@ -35,6 +39,10 @@ pub struct BridgeConfig {
     pub rest: Vec<f64>,
     /// A streaming plan stops when the controller's heartbeats are older than this.
     pub heartbeat_timeout: Duration,
+    /// An idle controller that has sent no heartbeat, or not answered the bridge's pings,
+    /// for this long loses control (a frozen page would otherwise hold the rig forever)
+    /// (default: 10 s).
+    pub idle_control_timeout: Duration,
     /// Connections not yet upgraded (file transfers, request heads) served at once; more are
     /// refused at accept, so a flood of slow readers cannot use up the open-file limit.
     pub max_connections: usize,
@@ -76,6 +84,7 @@ impl BridgeConfig {
             frame: None,
             rest: vec![scr_core::control::REST_PRESSURE as f64; channels],
             heartbeat_timeout: Duration::from_millis(1000),
+            idle_control_timeout: Duration::from_secs(10),
             max_connections: 256,
             max_transfers: 192,
             max_sessions: 128,
@@ -84,6 +93,12 @@ impl BridgeConfig {
             model_speeds: Default::default(),
             model_speed_digests: Default::default(),
         }
+    }
+
+    /// How long a streaming controller's socket may leave the session's pings (every
+    /// [`PING_PERIOD`]) unanswered: the heartbeat timeout, but at least four pings.
+    pub fn pong_timeout(&self) -> Duration {
+        self.heartbeat_timeout.max(4 * PING_PERIOD)
     }
 
     /// Lowers the connection and session caps to fit `open_files`, the process's limit on

@@ -89,10 +89,12 @@ struct Args {
     /// value is refused at start).
     #[arg(long, default_value_t = 0.9)]
     max_pressure: f64,
-    /// Largest step-to-step change, bar.
+    /// Largest step-to-step change, bar (at most the rig's own rating, 0.1 bar unless it
+    /// says otherwise; a higher value is refused at start).
     #[arg(long, default_value_t = 0.1)]
     max_step_change: f64,
-    /// Use this token instead of a random one (for scripted tests only).
+    /// Use this token instead of a random one (for scripted tests only; at least 16
+    /// characters).
     #[arg(long, hide = true)]
     token: Option<String>,
     /// The rig's pressure controller model (`scr identify-actuator --out actuator.json`),
@@ -293,6 +295,9 @@ fn open_model_rig(path: &std::path::Path, args: &Args) -> anyhow::Result<Box<dyn
 /// (250 ms apart), above it a lost controller keeps the rig for longer than a lab would accept.
 const HEARTBEAT_RANGE_MS: std::ops::RangeInclusive<u64> = 100..=10_000;
 
+/// The shortest `--token`: an empty one switches authentication off, a short one is guessed.
+const MIN_TOKEN_CHARS: usize = 16;
+
 fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
     if !(args.max_pressure.is_finite() && args.max_pressure > 0.0) {
         anyhow::bail!("--max-pressure must be > 0 bar, got {}", args.max_pressure);
@@ -319,6 +324,23 @@ fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
         anyhow::bail!(
             "--max-step-change must be a finite change in bar per step > 0, got {}",
             args.max_step_change
+        );
+    }
+    if args.max_step_change > info.max_step_change + 1e-12 {
+        anyhow::bail!(
+            "--max-step-change {} bar is above the {} rig's own rating of {} bar per step; give at most {}",
+            args.max_step_change,
+            info.kind,
+            info.max_step_change,
+            info.max_step_change
+        );
+    }
+    if let Some(t) = &args.token
+        && t.chars().count() < MIN_TOKEN_CHARS
+    {
+        anyhow::bail!(
+            "--token has {} characters: a token shorter than {MIN_TOKEN_CHARS} can be guessed by any page on this machine (leave the flag out for a random one)",
+            t.chars().count()
         );
     }
     let token = args.token.clone().unwrap_or_else(new_token);
@@ -378,12 +400,13 @@ async fn run(args: Args) -> anyhow::Result<()> {
     // Caught from here on: a signal right after the URL is printed still ramps and vents.
     let mut signals = ShutdownSignal::install().context("cannot install the SIGINT and SIGTERM handlers")?;
     println!(
-        "scr-bridge: rig {} ({}), {} channels, {:.1} Hz, plans up to {:.2} bar, camera: {}, controller model: {}, model speeds: {}",
+        "scr-bridge: rig {} ({}), {} channels, {:.1} Hz, plans up to {:.2} bar and {:.3} bar per step, camera: {}, controller model: {}, model speeds: {}",
         info.kind,
         info.firmware,
         info.channels,
         1.0 / info.dt,
         enforced,
+        args.max_step_change,
         info.camera.as_deref().unwrap_or("none"),
         // Said at the start: a lab sees which model the pages will plan through.
         args.actuator.as_ref().map_or("none".to_string(), |p| p.display().to_string()),
@@ -412,7 +435,7 @@ mod tests {
     /// Flags that would switch a safety off, or promise what is not enforced, stop the start.
     #[test]
     fn safety_flags_out_of_range_are_refused_by_name() {
-        let info = super::RigInfo { kind: "twin".into(), firmware: "twin-1".into(), channels: 4, max_pressure: 2.0, camera: None, frame: None, dt: 0.02 };
+        let info = super::RigInfo::new("twin", "twin-1".into(), 4, 2.0, 0.02);
         let config = |flags: &[&str]| {
             let args = Args::try_parse_from(["scr-bridge"].iter().chain(flags)).unwrap();
             super::bridge_config(&args, &info).map(|c| c.limits.max_pressure[0]).map_err(|e| e.to_string())
@@ -422,11 +445,17 @@ mod tests {
             (&["--heartbeat-timeout-ms", "18446744073709551615"][..], "outside 100-10000 ms"),
             (&["--heartbeat-timeout-ms", "0"], "outside 100-10000 ms"),
             (&["--max-pressure", "1.5"], "above what this bridge enforces"),
+            (&["--max-step-change", "5"], "above the twin rig's own rating of 0.1 bar"),
+            (&["--max-step-change", "1e9"], "above the twin rig's own rating"),
+            (&["--max-step-change", "NaN"], "must be a finite change"),
+            (&["--token", ""], "has 0 characters"),
+            (&["--token", "short-token"], "has 11 characters"),
         ] {
             let e = config(flags).unwrap_err();
             assert!(e.contains(flags[0]) && e.contains(needle), "{flags:?}: {e}");
         }
         assert_eq!(config(&["--max-pressure", "0.3", "--heartbeat-timeout-ms", "100"]).unwrap(), 0.3);
+        assert!(config(&["--max-step-change", "0.05", "--token", "0123456789abcdef"]).is_ok());
     }
 
     /// demo.sh passes its own flags first and the user's after them: the user's win.

@@ -49,6 +49,7 @@ impl Bridge {
             rest: config.rest.clone(),
             max_step_change: config.limits.max_step_change,
             heartbeat_timeout: config.heartbeat_timeout,
+            pong_timeout: config.pong_timeout(),
             limits: config.limits.clone(),
         };
         let (executor, thread) = Executor::start(rig, stream_config, control.clone(), events.clone(), store.clone())

@@ -161,6 +161,20 @@ fn release(shared: &Shared, id: u64, peer: SocketAddr) {
     }
 }
 
+/// Why an idle controller loses control, if it does: no heartbeat, or its socket not
+/// answering pings, for [`crate::config::BridgeConfig::idle_control_timeout`]. A streaming
+/// run's controller is watched by the streaming thread at every step instead.
+fn idle_lapse(shared: &Shared) -> Option<String> {
+    if shared.executor.state() != crate::protocol::RigState::Idle {
+        return None;
+    }
+    let limit = shared.config.idle_control_timeout;
+    if shared.control.since_beat() > limit {
+        return Some(format!("no heartbeat for {:.1} s", limit.as_secs_f64()));
+    }
+    (shared.control.since_pong() > limit).then(|| format!("no answer to pings for {:.1} s: the client does not read", limit.as_secs_f64()))
+}
+
 /// How a session's loop ended.
 #[derive(Debug, PartialEq)]
 enum End {
@@ -200,8 +214,29 @@ async fn serve(
     id: u64,
     plans: &mut PlanStore,
 ) -> End {
+    let mut ping = tokio::time::interval(crate::config::PING_PERIOD);
+    ping.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut pings = 0u64;
     loop {
         tokio::select! {
+            _ = ping.tick() => {
+                if !shared.control.is(id) {
+                    continue;
+                }
+                if let Some(why) = idle_lapse(shared) {
+                    shared.control.release(id);
+                    tracing::warn!("client {id}: {why}");
+                    let m = error(ErrorCode::NotController, format!("control released: {why}; reconnect to control the rig"));
+                    if !send(sink, text(&m)).await {
+                        return End::Closed;
+                    }
+                    continue;
+                }
+                pings += 1;
+                if !send(sink, Message::Ping(pings.to_be_bytes().to_vec().into())).await {
+                    return End::Closed;
+                }
+            }
             msg = src.next() => match msg {
                 Some(Ok(Message::Text(t))) => {
                     let replies = match decode_client(t.as_str()) {
@@ -233,6 +268,11 @@ async fn serve(
                     }
                 }
                 Some(Ok(Message::Close(_))) | None => return End::Closed,
+                Some(Ok(Message::Pong(_))) => {
+                    if shared.control.is(id) {
+                        shared.control.pong();
+                    }
+                }
                 Some(Ok(_)) => {}
                 Some(Err(e)) => {
                     let code = match e {

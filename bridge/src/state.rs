@@ -101,6 +101,8 @@ pub struct Control {
     owner: AtomicU64,
     /// The last heartbeat, microseconds after `epoch`.
     beat_us: AtomicU64,
+    /// The last pong (the client's socket answering the session's pings), likewise.
+    pong_us: AtomicU64,
     epoch: Instant,
 }
 
@@ -116,6 +118,7 @@ impl Control {
         Self {
             owner: AtomicU64::new(0),
             beat_us: AtomicU64::new(0),
+            pong_us: AtomicU64::new(0),
             epoch: Instant::now(),
         }
     }
@@ -128,6 +131,7 @@ impl Control {
             .is_ok();
         if won {
             self.beat();
+            self.pong();
         }
         won
     }
@@ -152,8 +156,23 @@ impl Control {
 
     /// Time since the last heartbeat (or claim, or execute).
     pub fn since_beat(&self) -> Duration {
+        self.since(&self.beat_us)
+    }
+
+    /// Records a pong from the controller's socket: it reads what the bridge sends.
+    pub fn pong(&self) {
+        let us = self.epoch.elapsed().as_micros() as u64;
+        self.pong_us.store(us, Ordering::SeqCst);
+    }
+
+    /// Time since the last pong (or claim, or execute).
+    pub fn since_pong(&self) -> Duration {
+        self.since(&self.pong_us)
+    }
+
+    fn since(&self, at: &AtomicU64) -> Duration {
         let now = self.epoch.elapsed().as_micros() as u64;
-        Duration::from_micros(now.saturating_sub(self.beat_us.load(Ordering::SeqCst)))
+        Duration::from_micros(now.saturating_sub(at.load(Ordering::SeqCst)))
     }
 }
 

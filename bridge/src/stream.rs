@@ -27,6 +27,9 @@ pub struct StreamConfig {
     pub max_step_change: f64,
     /// A run stops when its controller's heartbeats are older than this.
     pub heartbeat_timeout: Duration,
+    /// A run stops when its controller's socket has not answered the session's pings for
+    /// this long: it stopped reading (heartbeats alone do not show that).
+    pub pong_timeout: Duration,
     /// The limits an amendment is checked against (as a plan is).
     pub limits: Limits,
 }
@@ -52,28 +55,39 @@ pub struct Amendment {
     pub plan_id: String,
     /// First replaced step.
     pub from_step: usize,
-    /// The new tail.
-    pub pressures: Vec<Vec<f64>>,
+    /// The new tail, and who decided its fate first: the streaming thread taking it, or the
+    /// session giving up waiting (and answering "not running"). Exactly one wins, so an
+    /// amendment is either applied and answered `amended`, or refused and never applied (one
+    /// that waited in the queue through a settle would otherwise be applied after its
+    /// refusal); the session that gives up drops the tail at once, so amendments queued
+    /// behind a settle hold no memory.
+    pub claim: Arc<Mutex<Claim>>,
     /// The plan's new length and the step the stream sends next, or why not.
     pub reply: Sender<Result<(usize, usize), AmendRefusal>>,
-    /// Who decided the amendment's fate first: the streaming thread taking it, or the session
-    /// giving up waiting (and answering "not running"). Exactly one wins, so an amendment is
-    /// either applied and answered `amended`, or refused and never applied (one that waited
-    /// in the queue through a settle would otherwise be applied after its refusal).
-    pub claim: Arc<std::sync::atomic::AtomicU8>,
 }
 
-/// [`Amendment::claim`]: nobody has decided yet.
-const PENDING: u8 = 0;
-/// [`Amendment::claim`]: the streaming thread took it (its answer follows).
-const TAKEN: u8 = 1;
-/// [`Amendment::claim`]: the session gave up waiting; it must never be applied.
-const ABANDONED: u8 = 2;
+/// [`Amendment::claim`].
+#[derive(Debug)]
+pub enum Claim {
+    /// Nobody has decided yet: the new tail.
+    Pending(Vec<Vec<f64>>),
+    /// The streaming thread took it (its answer follows).
+    Taken,
+    /// The session gave up waiting: never applied.
+    Abandoned,
+}
 
-/// Claims an amendment for `to` (`TAKEN` or `ABANDONED`); false if the other side did first.
-fn decide(claim: &std::sync::atomic::AtomicU8, to: u8) -> bool {
-    use std::sync::atomic::Ordering;
-    claim.compare_exchange(PENDING, to, Ordering::AcqRel, Ordering::Acquire).is_ok()
+/// Decides an amendment's fate for one side (`to`: [`Claim::Taken`] or [`Claim::Abandoned`]):
+/// the tail if this side won, `None` if the other side had decided first.
+fn decide(claim: &Mutex<Claim>, to: Claim) -> Option<Vec<Vec<f64>>> {
+    let mut c = lock(claim);
+    match std::mem::replace(&mut *c, to) {
+        Claim::Pending(tail) => Some(tail),
+        other => {
+            *c = other;
+            None
+        }
+    }
 }
 
 /// A run to stream: a checked plan and the session that started it.
@@ -166,12 +180,12 @@ impl Executor {
     /// `Ok((steps, next))`: the plan's new length, and the step the stream sends next.
     pub fn amend(&self, plan_id: String, from_step: usize, pressures: Vec<Vec<f64>>) -> Result<(usize, usize), AmendRefusal> {
         let (reply, answer) = std::sync::mpsc::channel();
-        let claim = Arc::new(std::sync::atomic::AtomicU8::new(PENDING));
-        self.send(Command::Amend(Amendment { plan_id, from_step, pressures, reply, claim: claim.clone() }));
+        let claim = Arc::new(Mutex::new(Claim::Pending(pressures)));
+        self.send(Command::Amend(Amendment { plan_id, from_step, claim: claim.clone(), reply }));
         match answer.recv_timeout(Duration::from_millis(200)) {
             Ok(a) => a,
             // Not taken in time: refused, and never applied later.
-            Err(_) if decide(&claim, ABANDONED) => Err(AmendRefusal::NotRunning),
+            Err(_) if decide(&claim, Claim::Abandoned).is_some() => Err(AmendRefusal::NotRunning),
             // Taken just now: its answer is on its way (before the next step).
             Err(_) => answer.recv().unwrap_or(Err(AmendRefusal::NotRunning)),
         }
@@ -212,6 +226,9 @@ fn broadcast_status(events: &Events, info: &RigInfo, state: RigState) {
     let _ = events.send(encode_server(&msg).into());
 }
 
+/// How often an idle rig is asked whether it still answers ([`Rig::check`]).
+pub const IDLE_CHECK: Duration = Duration::from_millis(500);
+
 /// Sleeps to just before the deadline, then spins: OS sleeps overshoot by up to ~1 ms.
 fn sleep_until(deadline: Instant) {
     loop {
@@ -231,8 +248,11 @@ fn sleep_until(deadline: Instant) {
 /// Why a run stopped before its end.
 #[derive(Debug)]
 enum Stop {
-    /// Abort, vent, controller lost, heartbeats missed: ramp to rest, vent.
+    /// Abort or vent asked for: ramp to rest at the rate limit, vent.
     Early(String),
+    /// The controller left or went silent: ramp to rest at the rig's hardware-safe rate
+    /// ([`RigInfo::max_fall_step`]), vent.
+    ControllerLost(String),
     /// The bridge shuts down: ramp to rest, vent, and end the thread.
     Shutdown,
     /// The rig failed: no ramp is possible, vent is tried.
@@ -267,8 +287,13 @@ impl Streamer {
         if let Err(e) = self.rig.vent() {
             tracing::error!("initial vent failed: {e}");
         }
+        let mut checked = Instant::now();
         loop {
-            let cmd = match self.rx.recv_timeout(Duration::from_millis(500)) {
+            if checked.elapsed() >= IDLE_CHECK {
+                self.check_idle_rig();
+                checked = Instant::now();
+            }
+            let cmd = match self.rx.recv_timeout(IDLE_CHECK) {
                 Ok(c) => c,
                 Err(RecvTimeoutError::Timeout) => continue,
                 Err(RecvTimeoutError::Disconnected) => Command::Shutdown,
@@ -292,6 +317,23 @@ impl Streamer {
         }
     }
 
+    /// Asks an idle rig whether it still answers ([`Rig::check`]): a lost one is
+    /// `disconnected` (every client told, `execute` refused) until it answers again.
+    fn check_idle_rig(&mut self) {
+        let state = *lock(&self.state);
+        match (self.rig.check(), state) {
+            (Err(e), RigState::Idle) => {
+                tracing::error!("the idle rig does not answer: {e}");
+                self.set_state(RigState::Disconnected);
+            }
+            (Ok(()), RigState::Disconnected) => {
+                tracing::info!("the rig answers again");
+                self.set_state(RigState::Idle);
+            }
+            _ => {}
+        }
+    }
+
     fn set_state(&self, s: RigState) {
         *lock(&self.state) = s;
         broadcast_status(&self.events, &self.info, s);
@@ -307,7 +349,10 @@ impl Streamer {
     /// Streams one run, then ramps, vents, records and reports; returns whether the bridge
     /// is shutting down.
     fn stream(&mut self, run: Run) -> bool {
-        let mut log = RunLog::new(self.info.channels, self.config.dt, self.info.frame);
+        let (mut log, unjournaled) = self.store.begin(&run.plan_id, self.info.channels, self.config.dt, self.info.frame);
+        if let Some(why) = &unjournaled {
+            tracing::error!("{why}: the run is recorded in memory only");
+        }
         if run.start == RunStart::Rest
             && let Err(e) = self.rig.settle()
         {
@@ -319,26 +364,38 @@ impl Streamer {
         }
         let mut played = self.play(&run, &mut log);
         let mut lost = matches!(played.stop, Some(Stop::RigLost(_)));
+        let reason = played.stop.as_ref().map(|s| match s {
+            Stop::Early(why) | Stop::ControllerLost(why) | Stop::RigLost(why) => why.clone(),
+            Stop::Shutdown => "bridge shutting down".to_owned(),
+        });
         // A plan that ends away from rest (more than one step's change) ramps down too: the
         // vent after it would otherwise drop every chamber at once.
         let high = played.last.iter().zip(&self.config.rest).any(|(p, r)| (p - r).abs() > self.config.max_step_change);
         if (played.stop.is_some() || high) && !lost {
             self.set_state(RigState::Venting);
-            lost = !self.ramp_down(&played.last, &mut log);
+            // Without its controller nobody watches the robot: down at the fastest safe rate.
+            let step = match played.stop {
+                Some(Stop::ControllerLost(_)) => self.info.max_fall_step.max(self.config.max_step_change),
+                _ => self.config.max_step_change,
+            };
+            let why = reason.clone().unwrap_or_else(|| "plan ended away from rest".into());
+            lost = !self.ramp_down(&played.last, step, played.lateness_ms.len(), &why, &mut log);
         }
         if let Err(e) = self.rig.vent() {
             tracing::error!("vent failed: {e}");
             lost = true;
         }
-        let recording_id = self.store.save(&run.plan_id, &log).unwrap_or_else(|e| {
-            tracing::error!("cannot save the recording of {}: {e:#}", run.plan_id);
-            String::new()
-        });
+        if let Some(why) = log.journal_error() {
+            tracing::error!("the run's write-ahead file stopped taking frames: {why}");
+        }
+        let (recording_id, recording_error) = match self.store.save(&mut log) {
+            Ok(id) => (id, None),
+            Err(e) => {
+                tracing::error!("cannot save the recording of {}: {e:#}", run.plan_id);
+                (String::new(), Some(format!("{e:#}")))
+            }
+        };
         let shutdown = matches!(played.stop, Some(Stop::Shutdown));
-        let reason = played.stop.map(|s| match s {
-            Stop::Early(why) | Stop::RigLost(why) => why,
-            Stop::Shutdown => "bridge shutting down".to_owned(),
-        });
         let msg = ServerMessage::Completed {
             plan_id: run.plan_id.clone(),
             recording_id,
@@ -347,6 +404,7 @@ impl Streamer {
             reason,
             timing: timing(&mut played.lateness_ms).map(Box::new),
             camera_lost: played.camera_lost.take().map(Box::new),
+            recording_error,
         };
         // The rig is ready again before anyone hears that the plan is done.
         self.set_state(if lost { RigState::Disconnected } else { RigState::Idle });
@@ -417,8 +475,8 @@ impl Streamer {
                 Command::Shutdown => return Some(Stop::Shutdown),
                 Command::Amend(a) => {
                     // An amendment its session stopped waiting for is never applied.
-                    if decide(&a.claim, TAKEN) {
-                        let answer = self.amend(run, k, plan, &a);
+                    if let Some(tail) = decide(&a.claim, Claim::Taken) {
+                        let answer = self.amend(run, k, plan, &a, tail);
                         let _ = a.reply.send(answer);
                     }
                 }
@@ -430,7 +488,7 @@ impl Streamer {
     }
 
     /// Applies an amendment before step `next` is sent, or says why not.
-    fn amend(&self, run: &Run, next: usize, plan: &mut Vec<Vec<f64>>, a: &Amendment) -> Result<(usize, usize), AmendRefusal> {
+    fn amend(&self, run: &Run, next: usize, plan: &mut Vec<Vec<f64>>, a: &Amendment, tail: Vec<Vec<f64>>) -> Result<(usize, usize), AmendRefusal> {
         if a.plan_id != run.plan_id {
             return Err(AmendRefusal::NotRunning);
         }
@@ -445,12 +503,12 @@ impl Streamer {
         // The tail is a plan of its own, starting from the step before it.
         let mut limits = self.config.limits.clone();
         limits.max_steps = limits.max_steps.saturating_sub(a.from_step);
-        let violations = check_plan(&a.pressures, self.config.dt, &limits, &plan[a.from_step - 1]);
+        let violations = check_plan(&tail, self.config.dt, &limits, &plan[a.from_step - 1]);
         if !violations.is_empty() {
             return Err(AmendRefusal::Rejected(violations));
         }
         plan.truncate(a.from_step);
-        plan.extend(a.pressures.iter().cloned());
+        plan.extend(tail);
         Ok((plan.len(), next))
     }
 
@@ -459,7 +517,7 @@ impl Streamer {
     fn must_stop(&self, owner: u64) -> Option<Stop> {
         if !self.control.is(owner) {
             tracing::warn!("the controlling client is gone: ramping to rest and venting");
-            return Some(Stop::Early("controlling client lost".into()));
+            return Some(Stop::ControllerLost("controlling client lost".into()));
         }
         if self.control.since_beat() > self.config.heartbeat_timeout {
             // A frozen client loses control as well as its run: it must reconnect.
@@ -468,20 +526,38 @@ impl Streamer {
                 "heartbeats missed for {:?}: ramping to rest, venting, control revoked",
                 self.config.heartbeat_timeout
             );
-            return Some(Stop::Early("heartbeats missed".into()));
+            return Some(Stop::ControllerLost("heartbeats missed".into()));
+        }
+        if self.control.since_pong() > self.config.pong_timeout {
+            self.control.release(owner);
+            tracing::warn!("the controlling client has not answered pings for {:?}: it does not read; ramping to rest, venting, control revoked", self.config.pong_timeout);
+            return Some(Stop::ControllerLost(format!("the controlling client stopped reading (no answer to pings for {:.1} s)", self.config.pong_timeout.as_secs_f64())));
         }
         None
     }
 
-    /// Ramps from `last` to rest on the 50 Hz schedule; returns false if the rig failed.
-    fn ramp_down(&mut self, last: &[f64], log: &mut RunLog) -> bool {
+    /// Ramps from `last` to rest at most `step` bar per step on the rig's schedule, each
+    /// setpoint sent to every client as `ramp` (numbered on from `first_step`); returns false
+    /// if the rig failed.
+    fn ramp_down(&mut self, last: &[f64], step: f64, first_step: usize, why: &str, log: &mut RunLog) -> bool {
         let period = Duration::from_secs_f64(self.config.dt);
         let t0 = Instant::now();
-        let ramp = ramp_to_rest(last, &self.config.rest, self.config.max_step_change);
+        let ramp = ramp_to_rest(last, &self.config.rest, step);
         for (r, sp) in ramp.iter().enumerate() {
             sleep_until(t0 + period * r as u32);
             match self.rig.tick(sp) {
-                Ok(s) => log.push(sp, &s),
+                Ok(s) => {
+                    let k = first_step + r;
+                    let msg = ServerMessage::Ramp {
+                        t: k as f64 * self.config.dt,
+                        step: k,
+                        commanded: sp.clone(),
+                        measured: s.measured.clone(),
+                        reason: why.to_owned(),
+                    };
+                    let _ = self.events.send(encode_server(&msg).into());
+                    log.push(sp, &s);
+                }
                 Err(e) => {
                     tracing::error!("rig failed while ramping to rest: {e}");
                     return false;

@@ -41,7 +41,7 @@ async fn camera_frames_reach_telemetry_and_recording_and_a_lost_camera_leaves_th
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"p1"})).await;
     let mut frames: Vec<Option<u8>> = Vec::new();
     let done = loop {
-        let Some(Ok(Message::Text(t))) = c.next().await else { panic!("socket ended") };
+        let Some(t) = next_text(&mut c).await else { panic!("socket ended") };
         let v: Value = serde_json::from_str(t.as_str()).unwrap();
         match v["type"].as_str().unwrap() {
             "telemetry" => {

@@ -178,7 +178,7 @@ fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
         .arg("-c")
         .arg("ulimit -n 96 && exec \"$0\" \"$@\"")
         .arg(env!("CARGO_BIN_EXE_scr-bridge"))
-        .args(["--listen", "127.0.0.1:0", "--token", "tok", "--heartbeat-timeout-ms", "10000"])
+        .args(["--listen", "127.0.0.1:0", "--token", "tok-0123456789abcdef", "--heartbeat-timeout-ms", "10000"])
         .args(["--static-dir", dir.path().to_str().unwrap(), "--recordings-dir", rec.to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -194,9 +194,9 @@ fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
     };
     let rt = tokio::runtime::Runtime::new().unwrap();
     let flood = rt.block_on(async {
-        let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{host}/ws?token=tok")).await.unwrap();
+        let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{host}/ws?token=tok-0123456789abcdef")).await.unwrap();
         let msg = |v: serde_json::Value| Message::text(v.to_string());
-        c.send(msg(serde_json::json!({"v":1,"type":"hello","token":"tok","role":"control"}))).await.unwrap();
+        c.send(msg(serde_json::json!({"v":1,"type":"hello","token":"tok-0123456789abcdef","role":"control"}))).await.unwrap();
         let plan: Vec<Vec<f64>> = (0..250).map(|k| vec![0.001, (0.001 + 0.005 * k as f64).min(0.5), 0.001, 0.001]).collect();
         c.send(msg(serde_json::json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":plan}))).await.unwrap();
         c.send(msg(serde_json::json!({"v":1,"type":"execute","plan_id":"p"}))).await.unwrap();

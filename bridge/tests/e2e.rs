@@ -41,7 +41,7 @@ async fn happy_path_streams_records_and_serves() {
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"p1"})).await;
     let mut telemetry = 0;
     let done = loop {
-        let Some(Ok(Message::Text(t))) = c.next().await else {
+        let Some(t) = next_text(&mut c).await else {
             panic!("socket ended")
         };
         let v: Value = serde_json::from_str(t.as_str()).unwrap();
@@ -170,7 +170,7 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
         (
             json!({"v":1,"type":"fly"}).to_string(),
             "bad_message",
-            "unknown variant `fly`",
+            "unknown message type `fly`",
         ),
         (
             json!({"v":2,"type":"abort"}).to_string(),

@@ -29,7 +29,7 @@ async fn run(c: &mut Ws, plan: &[Vec<f64>], dt: f64) -> (Vec<usize>, Value) {
     send(c, json!({"v":1,"type":"execute","plan_id":"p1"})).await;
     let mut frames = Vec::new();
     loop {
-        let Some(Ok(Message::Text(t))) = c.next().await else { panic!("socket ended") };
+        let Some(t) = next_text(c).await else { panic!("socket ended") };
         let v: Value = serde_json::from_str(t.as_str()).unwrap();
         match v["type"].as_str().unwrap() {
             "telemetry" => frames.push(v["frame"].as_array().map_or(0, Vec::len)),

@@ -134,8 +134,10 @@ async fn expect(
         let msg = tokio::time::timeout(Duration::from_secs(15), ws.next())
             .await
             .expect("timed out");
-        let Some(Ok(Message::Text(t))) = msg else {
-            panic!("socket ended")
+        let t = match msg {
+            Some(Ok(Message::Text(t))) => t,
+            Some(Ok(Message::Ping(_) | Message::Pong(_))) => continue,
+            _ => panic!("socket ended"),
         };
         let v: Value = serde_json::from_str(t.as_str()).unwrap();
         if v["type"] == ty {
@@ -231,6 +233,46 @@ async fn the_bridge_streams_to_the_emulator_and_survives_its_death() {
     ))
     .await
     .unwrap();
+    let e = expect(&mut c, "error").await;
+    assert_eq!(e["code"], "rig_failure", "{e}");
+    bridge.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_emulator_lost_while_idle_is_noticed_before_the_next_run() {
+    let mut emu = std::process::Command::new(env!("CARGO_BIN_EXE_scr-rig-emulator"))
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(emu.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let path = line.trim().strip_prefix("SCR_RIG_PTY=").unwrap().to_owned();
+    let rig = SerialRig::connect(open(&path), "emulator").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let token = "tok-0123456789abcdef";
+    let mut cfg = BridgeConfig::new("127.0.0.1:0".parse().unwrap(), token.into(), 4, 2.0);
+    cfg.static_dir = dir.path().into();
+    cfg.recordings_dir = dir.path().join("rec");
+    let bridge = Bridge::start(cfg, Box::new(rig)).await.unwrap();
+    let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws?token={token}", bridge.addr)).await.unwrap();
+    c.send(Message::text(json!({"v":1,"type":"hello","token":token,"role":"control"}).to_string())).await.unwrap();
+    assert_eq!(expect(&mut c, "welcome").await["rig"]["state"], "idle");
+    let up = json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":vec![vec![0.001; 4]; 20]});
+    c.send(Message::text(up.to_string())).await.unwrap();
+    assert_eq!(expect(&mut c, "validation").await["ok"], true);
+    // Unplugged while nothing runs: every client hears it within the idle check.
+    emu.kill().unwrap();
+    let _ = emu.wait();
+    let lost = std::time::Instant::now();
+    loop {
+        let s = expect(&mut c, "rig_status").await;
+        if s["rig"]["state"] == "disconnected" {
+            break;
+        }
+    }
+    assert!(lost.elapsed() < Duration::from_secs(3), "noticed after {:?}", lost.elapsed());
+    // The next run is refused by name, not accepted and lost at step 0.
+    c.send(Message::text(json!({"v":1,"type":"execute","plan_id":"p"}).to_string())).await.unwrap();
     let e = expect(&mut c, "error").await;
     assert_eq!(e["code"], "rig_failure", "{e}");
     bridge.shutdown().await;

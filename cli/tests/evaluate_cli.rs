@@ -236,8 +236,8 @@ fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
 
     // Through a real bridge process on the twin rig, exactly as the page sends plans.
     let port = free_port();
-    let _b = bridge(&t.root, port, "evaltoken");
-    let url = format!("http://127.0.0.1:{port}/?token=evaltoken");
+    let _b = bridge(&t.root, port, "evaltoken-0123456789");
+    let url = format!("http://127.0.0.1:{port}/?token=evaltoken-0123456789");
     let text = ok(&run(&["control", "--bridge", &url]));
     assert!(text.contains("6 cells done, 0 failed"), "{text}");
     let via = rows(&out.join("control_bridge.csv"));
@@ -291,9 +291,9 @@ fn the_quick_evaluation_runs_end_to_end_in_process_and_through_the_bridge() {
     let speeds = t.root.join("offered_speeds.json");
     std::fs::write(&speeds, r#"{"version":1,"recording":"by hand","models":{"von":{"speed":0.9,"table":[[0.9,0.001]],"windows":1,"horizon":50}}}"#).unwrap();
     let offering = free_port();
-    let _offers = bridge_with(&t.root, offering, "offers", &["--model-speeds", s(&speeds)]);
+    let _offers = bridge_with(&t.root, offering, "offers-0123456789ab", &["--model-speeds", s(&speeds)]);
     let first = cells[0]["trajectory"].as_str().unwrap().to_owned();
-    let offered = format!("http://127.0.0.1:{offering}/?token=offers");
+    let offered = format!("http://127.0.0.1:{offering}/?token=offers-0123456789ab");
     let text = ok(&scr(&["track", "--bridge", &offered, "--open-loop", "--model", s(&von), "--targets", s(&dn), "--trajectory", &first, "--out", s(&t.root.join("track_offered"))]));
     assert!(text.contains("offers model speeds; this run plans through what --actuator and --model-speeds name"), "{text}");
     let sn = t.targets.join("setpoint_normal.json");

@@ -25,8 +25,9 @@ pub fn apply(ctx: &mut Context, plan_id: String, start: RunStart) -> Vec<ServerM
         }
         None => return vec![unknown_plan(&plan_id)],
     };
-    // A fresh heartbeat clock for the run: the client may have been idle before.
+    // Fresh heartbeat and pong clocks for the run: the client may have been idle before.
     ctx.shared.control.beat();
+    ctx.shared.control.pong();
     let run = Run { plan_id, pressures, owner: ctx.session, start };
     match ctx.shared.executor.execute(run) {
         Ok(()) => vec![],

@@ -71,6 +71,10 @@ impl Rig for CameraRig {
     fn settle(&mut self) -> Result<(), RigError> {
         self.rig.settle()
     }
+
+    fn check(&mut self) -> Result<(), RigError> {
+        self.rig.check()
+    }
 }
 
 #[cfg(test)]

@@ -15,6 +15,14 @@ pub mod twin;
 /// The twin's and the serial rig's step, s (50 Hz).
 pub const DEFAULT_DT: f64 = 0.02;
 
+/// The largest setpoint change per step a rig is rated for unless it says otherwise, bar
+/// (5 bar/s at 50 Hz: the authors' excitations change by far less).
+pub const DEFAULT_MAX_STEP_CHANGE: f64 = 0.1;
+
+/// Steps a rig takes from full scale to rest after a loss unless it says otherwise: 4 x 20 ms,
+/// so the setpoints are at rest within 100 ms of losing the controller from any pressure.
+pub const LOSS_RAMP_STEPS: usize = 4;
+
 /// What a rig says about itself.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RigInfo {
@@ -32,6 +40,31 @@ pub struct RigInfo {
     pub frame: Option<scr_core::data::FrameShape>,
     /// The step, s: the stream's period and every plan's `dt`.
     pub dt: f64,
+    /// The largest setpoint change per step the rig is rated for, bar: the bridge's
+    /// `--max-step-change` may lower it, never raise it (default: [`DEFAULT_MAX_STEP_CHANGE`]).
+    pub max_step_change: f64,
+    /// How far the setpoints may fall per step when the bridge loses the run's controller,
+    /// bar: the rig's hardware-safe venting rate (default: `max_pressure /`
+    /// [`LOSS_RAMP_STEPS`], full scale to rest in 80 ms at 50 Hz).
+    pub max_fall_step: f64,
+}
+
+impl RigInfo {
+    /// A rig's description with the default rate limits ([`DEFAULT_MAX_STEP_CHANGE`], and
+    /// full scale to rest in [`LOSS_RAMP_STEPS`] steps after a loss).
+    pub fn new(kind: &str, firmware: String, channels: usize, max_pressure: f64, dt: f64) -> Self {
+        Self {
+            kind: kind.into(),
+            firmware,
+            channels,
+            max_pressure,
+            camera: None,
+            frame: None,
+            dt,
+            max_step_change: DEFAULT_MAX_STEP_CHANGE,
+            max_fall_step: max_pressure / LOSS_RAMP_STEPS as f64,
+        }
+    }
 }
 
 /// One tick's measurement.
@@ -79,6 +112,12 @@ pub trait Rig: Send {
     /// (the default; `execute` with `"start":"current"` skips it). The default only vents.
     fn settle(&mut self) -> Result<(), RigError> {
         self.vent()
+    }
+    /// Checks, while idle, that the rig still answers, so a lost device is reported before
+    /// the next run is accepted, not at its first step. The default has nothing to check (an
+    /// in-process rig cannot be unplugged); the serial rig pings.
+    fn check(&mut self) -> Result<(), RigError> {
+        Ok(())
     }
 }
 

@@ -30,13 +30,9 @@ impl ModelRig {
         let format = plant.format();
         Ok(Self {
             info: RigInfo {
-                kind: "model".into(),
-                firmware: format!("model {name} ({LABEL})"),
-                channels: 4,
-                max_pressure: max,
                 camera: Some(format!("the model's decoder, {}", format.frame)),
                 frame: Some(format.frame),
-                dt: format.dt,
+                ..RigInfo::new("model", format!("model {name} ({LABEL})"), 4, max, format.dt)
             },
             plant,
             clock: Instant::now(),

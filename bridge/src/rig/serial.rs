@@ -2,7 +2,8 @@
 //!
 //! Handshake: `$HELLO,1` -> `$FW,<version>,<channels>,<max_mbar>` within [`HANDSHAKE_TIMEOUT`].
 //! Each tick writes `$SP,<seq>,...` and waits up to [`MEASUREMENT_TIMEOUT`] for the
-//! matching `$MEAS,<seq>,...`. Garbage, bad checksums and stale measurements are logged and
+//! matching `$MEAS,<seq>,...`; while idle the bridge sends `$PING,<seq>` every half second and
+//! expects the matching `$ACK` as fast. Garbage, bad checksums and stale measurements are logged and
 //! skipped; silence past the timeout is a lost rig (the firmware vents by itself after 100 ms
 //! without frames).
 
@@ -62,15 +63,7 @@ impl SerialRig {
                                 "firmware reports {channels} channels"
                             )));
                         }
-                        let info = RigInfo {
-                            kind: kind.into(),
-                            firmware: version,
-                            channels,
-                            max_pressure: max_mbar as f64 / 1000.0,
-                            camera: None,
-                            frame: None,
-                            dt: super::DEFAULT_DT,
-                        };
+                        let info = RigInfo::new(kind, version, channels, max_mbar as f64 / 1000.0, super::DEFAULT_DT);
                         return Ok(Self {
                             port,
                             reader,
@@ -211,6 +204,27 @@ impl Rig for SerialRig {
             }
         }
         Ok(())
+    }
+
+    /// `$PING` and its `$ACK` within [`MEASUREMENT_TIMEOUT`].
+    fn check(&mut self) -> Result<(), RigError> {
+        self.seq = self.seq.wrapping_add(1);
+        let seq = self.seq;
+        write_frame(&mut self.port, &Frame::Ping { seq })?;
+        let deadline = Instant::now() + MEASUREMENT_TIMEOUT;
+        loop {
+            for f in read_frames(&mut self.port, &mut self.reader, deadline)? {
+                match f {
+                    Ok(Frame::Ack { seq: s }) if s == seq => return Ok(()),
+                    Ok(Frame::Error { code, text }) => return Err(RigError::Protocol(format!("firmware error {code}: {text}"))),
+                    Ok(_) => {}
+                    Err(e) => tracing::warn!("serial: skipping a bad frame: {e}"),
+                }
+            }
+            if Instant::now() >= deadline {
+                return Err(RigError::Lost(format!("no `$ACK` to `$PING,{seq}` within {} ms", MEASUREMENT_TIMEOUT.as_millis())));
+            }
+        }
     }
 
     fn observe(&mut self) -> Result<Sample, RigError> {

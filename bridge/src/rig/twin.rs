@@ -42,13 +42,9 @@ impl TwinRig {
             idle_frames: 0,
             obs: Observation::default(),
             info: RigInfo {
-                kind: "twin".into(),
-                firmware: "twin-1".into(),
-                channels: 4,
-                max_pressure: max,
                 camera: Some("twin camera 32x32".into()),
                 frame: Some(scr_core::data::FrameShape::square(1, side)),
-                dt: FRAME_DT,
+                ..RigInfo::new("twin", "twin-1".into(), 4, max, FRAME_DT)
             },
         })
     }

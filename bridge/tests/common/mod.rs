@@ -111,6 +111,18 @@ pub async fn ws(addr: SocketAddr, token: &str) -> Ws {
     ws
 }
 
+/// The next text message, skipping the bridge's pings (the socket answers them itself);
+/// `None` when the socket ends.
+pub async fn next_text(ws: &mut Ws) -> Option<String> {
+    loop {
+        match ws.next().await {
+            Some(Ok(Message::Text(t))) => return Some(t.to_string()),
+            Some(Ok(Message::Ping(_) | Message::Pong(_))) => continue,
+            _ => return None,
+        }
+    }
+}
+
 pub async fn send(ws: &mut Ws, v: Value) {
     ws.send(Message::text(v.to_string())).await.unwrap();
 }
@@ -122,8 +134,11 @@ pub async fn expect(ws: &mut Ws, ty: &str, secs: u64) -> Value {
         let msg = tokio::time::timeout_at(deadline, ws.next())
             .await
             .unwrap_or_else(|_| panic!("no `{ty}` within {secs} s"));
-        let Some(Ok(Message::Text(t))) = msg else {
-            panic!("socket ended waiting for `{ty}`: {msg:?}")
+        let t = match msg {
+            Some(Ok(Message::Text(t))) => t,
+            // The bridge pings its controller; the socket answers by itself.
+            Some(Ok(Message::Ping(_) | Message::Pong(_))) => continue,
+            _ => panic!("socket ended waiting for `{ty}`: {msg:?}"),
         };
         let v: Value = serde_json::from_str(t.as_str()).unwrap();
         assert_eq!(v["v"], 1);

@@ -23,7 +23,12 @@
 //! {"v":1,"type":"rig_status","rig":{"kind":"twin","firmware":"twin-1","state":"streaming"}}
 //! {"v":1,"type":"validation","plan_id":"p1","ok":false,"violations":[{"step":3,"channel":2,"code":"above_max","message":"1.2 bar > 0.9 bar"}]}
 //! {"v":1,"type":"telemetry","t":1.24,"step":62,"commanded":[0.1,0.2,0.0,0.1],"measured":[0.09,0.19,0.0,0.1]}
+//! {"v":1,"type":"ramp","t":1.26,"step":63,"commanded":[0.075,0.15,0.0,0.075],"measured":[0.09,0.19,0.0,0.1],"reason":"controlling client lost"}
 //! ```
+//!
+//! After a run that stopped early, or ended more than one step's change from rest, the bridge
+//! ramps to rest before it vents: each setpoint of that ramp goes to every client as `ramp`
+//! (its steps numbered on from the run's), then `completed` follows.
 //!
 //! A bridge started with each model's speed against the rig (`--model-speeds`) sends them in
 //! `welcome`, with the digest of the model file each was fitted for where the fit names it; one started with the rig's controller model (`--actuator`) sends it there too,
@@ -62,10 +67,14 @@
 //! {"v":1,"type":"completed","plan_id":"p1","recording_id":"1797000000-0-p1","steps":200,"aborted":false,"timing":{"p50_ms":0.002,"p99_ms":1.1,"max_ms":3.9}}
 //! {"v":1,"type":"completed","plan_id":"p2","recording_id":"1797000060-1-p2","steps":31,"aborted":true,"reason":"controlling client lost"}
 //! {"v":1,"type":"completed","plan_id":"p3","recording_id":"1797000120-2-p3","steps":500,"aborted":false,"camera_lost":{"step":212,"code":"camera_lost","message":"camera lost: no frame for 512ms"}}
+//! {"v":1,"type":"completed","plan_id":"p4","recording_id":"","steps":80,"aborted":false,"recording_error":"cannot write recordings/1797000180-3-p4.npz: No space left on device (os error 28)"}
 //! {"v":1,"type":"error","code":"bad_token","message":"the access token is wrong"}
 //! ```
 
 use serde::{Deserialize, Serialize};
+
+mod decode;
+pub use decode::{MAX_WIRE_CHANNELS, MAX_WIRE_STEPS, MAX_WIRE_TEXT, decode_client};
 
 /// Version of the WebSocket protocol (`v` in every message).
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -348,6 +357,19 @@ pub enum ServerMessage {
         #[serde(skip_serializing_if = "Option::is_none", default)]
         frame: Option<Vec<u8>>,
     },
+    /// A setpoint of the ramp to rest after a run, as the rig got it.
+    Ramp {
+        /// Seconds since the start of the plan.
+        t: f64,
+        /// Step index, numbered on from the run's last step.
+        step: usize,
+        /// Commanded pressures, bar.
+        commanded: Vec<f64>,
+        /// Measured pressures, bar.
+        measured: Vec<f64>,
+        /// Why the run ramps: why it stopped, or `plan ended away from rest`.
+        reason: String,
+    },
     /// A plan finished (or was aborted); its recording is stored.
     Completed {
         /// The id the plan was uploaded under.
@@ -368,6 +390,10 @@ pub enum ServerMessage {
         /// (Boxed, like `timing`, to keep every message small.)
         #[serde(skip_serializing_if = "Option::is_none", default)]
         camera_lost: Option<Box<CameraLoss>>,
+        /// Why the recording could not be saved (then `recording_id` is empty; what was
+        /// streamed may survive in the run's write-ahead file, `<id>.npz.partial`).
+        #[serde(skip_serializing_if = "Option::is_none", default)]
+        recording_error: Option<String>,
     },
     /// An `amend` took effect: the running plan now has `steps` steps.
     Amended {
@@ -397,12 +423,6 @@ struct Envelope<T> {
     v: u32,
     #[serde(flatten)]
     body: T,
-}
-
-/// Only the version of a message (every other field skipped without being built).
-#[derive(Deserialize)]
-struct VersionOnly {
-    v: Option<serde_json::Value>,
 }
 
 /// Why a client message was refused.
@@ -435,55 +455,6 @@ pub fn refused_upload(text: &str) -> Option<Option<String>> {
         // JSON): an upload if it says so anywhere, the safe side.
         Err(_) => text.contains("upload_plan").then_some(None),
     }
-}
-
-/// Parses one client message, checking size and version first.
-pub fn decode_client(text: &str) -> Result<ClientMessage, DecodeError> {
-    if text.len() > MAX_MESSAGE_BYTES {
-        return Err(DecodeError {
-            code: ErrorCode::TooLarge,
-            message: format!(
-                "message of {} bytes exceeds the limit of {MAX_MESSAGE_BYTES}",
-                text.len()
-            ),
-        });
-    }
-    // Two passes straight from the text, never through `serde_json::Value`: a `Value`
-    // keeps only the last of duplicate keys, so `{"type":"heartbeat","type":"vent"}` would
-    // read as `vent`; the derived deserialisers refuse duplicates and unknown fields.
-    let version: VersionOnly = serde_json::from_str(text).map_err(|e| DecodeError {
-        code: ErrorCode::BadMessage,
-        message: if e.is_data() { format!("bad message: {e}") } else { format!("not JSON: {e}") },
-    })?;
-    match version.v.as_ref().map(|v| v.as_u64()) {
-        Some(Some(v)) if v == PROTOCOL_VERSION as u64 => {}
-        Some(Some(v)) => {
-            return Err(DecodeError {
-                code: ErrorCode::BadVersion,
-                message: format!(
-                    "protocol version {v} is not supported (this bridge speaks {PROTOCOL_VERSION})"
-                ),
-            });
-        }
-        Some(None) => {
-            return Err(DecodeError {
-                code: ErrorCode::BadVersion,
-                message: format!("protocol version `v` must be the integer {PROTOCOL_VERSION}"),
-            });
-        }
-        None => {
-            return Err(DecodeError {
-                code: ErrorCode::BadVersion,
-                message: "missing protocol version `v`".into(),
-            });
-        }
-    }
-    serde_json::from_str::<Envelope<ClientMessage>>(text)
-        .map(|e| e.body)
-        .map_err(|e| DecodeError {
-            code: ErrorCode::BadMessage,
-            message: format!("bad message: {e}"),
-        })
 }
 
 /// Serialises a bridge message with its version.
@@ -561,13 +532,13 @@ mod tests {
 
     #[test]
     fn every_documented_example_parses_and_round_trips() {
-        let doc = include_str!("protocol.rs");
+        let doc = include_str!("mod.rs");
         let examples: Vec<&str> = doc
             .lines()
             .filter_map(|l| l.trim_start().strip_prefix("//! "))
             .filter(|l| l.starts_with("{\"v\""))
             .collect();
-        assert_eq!(examples.len(), 19);
+        assert_eq!(examples.len(), 21);
         for ex in &examples[..9] {
             let msg = decode_client(ex).unwrap_or_else(|e| panic!("{ex}: {e}"));
             assert_eq!(decode_client(&encode_client(&msg)).unwrap(), msg);

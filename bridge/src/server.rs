@@ -77,6 +77,14 @@ impl Bridge {
         if let Some(t) = self.stream_thread.take() {
             let _ = tokio::task::spawn_blocking(move || t.join()).await;
         }
+        // The run's `completed` is in every session's queue now: each sends it and closes
+        // before the process may exit (a client missed it in one of four SIGINTs before).
+        self.shared.closing.send_replace(true);
+        let all = self.shared.config.max_sessions;
+        let deadline = Instant::now() + SESSION_DRAIN;
+        while self.shared.session_slots.available_permits() < all && Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
     }
 }
 
@@ -117,6 +125,9 @@ impl ShutdownSignal {
         }
     }
 }
+
+/// The longest a shutdown waits for the sessions to send what they hold and close.
+pub const SESSION_DRAIN: Duration = Duration::from_secs(2);
 
 /// The plain answer to a connection over the cap, written without waiting.
 const TOO_MANY: &[u8] = b"HTTP/1.1 503 Service Unavailable\r\ncontent-length: 28\r\nconnection: close\r\n\r\ntoo many connections, retry\n";

@@ -217,8 +217,22 @@ async fn serve(
     let mut ping = tokio::time::interval(crate::config::PING_PERIOD);
     ping.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut pings = 0u64;
+    let mut closing = shared.closing.subscribe();
     loop {
         tokio::select! {
+            _ = closing.changed() => {
+                while let Ok(t) = rx.try_recv() {
+                    if !send(sink, Message::text(t.to_string())).await {
+                        return End::Closed;
+                    }
+                }
+                let bye = tokio_tungstenite::tungstenite::protocol::CloseFrame {
+                    code: tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode::Away,
+                    reason: "the bridge is shutting down".into(),
+                };
+                send(sink, Message::Close(Some(bye))).await;
+                return End::Closed;
+            }
             _ = ping.tick() => {
                 if !shared.control.is(id) {
                     continue;

@@ -36,6 +36,9 @@ pub struct Shared {
     pub transfer_slots: Arc<Semaphore>,
     /// Slots for authenticated sessions.
     pub session_slots: Arc<Semaphore>,
+    /// Set when the bridge shuts down, after the run's `completed` went out: every session
+    /// sends what it still holds, closes, and ends.
+    pub closing: tokio::sync::watch::Sender<bool>,
     next_session: AtomicU64,
 }
 
@@ -55,6 +58,7 @@ impl Shared {
             connection_slots: Arc::new(Semaphore::new(config.max_connections)),
             transfer_slots: Arc::new(Semaphore::new(config.max_transfers)),
             session_slots: Arc::new(Semaphore::new(config.max_sessions)),
+            closing: tokio::sync::watch::Sender::new(false),
             config,
             executor,
             events,

@@ -262,3 +262,125 @@ fn a_model_rig_of_a_bad_file_does_not_start() {
         assert!(!out.status.success() && err.contains("--rig model:") && err.contains(needle), "{file}: {err}");
     }
 }
+
+/// A bridge process on `rec`, with its `host:port` once it serves.
+fn spawn_bridge(dir: &std::path::Path, rec: &std::path::Path) -> (std::process::Child, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
+        .args(["--listen", "127.0.0.1:0", "--token", "tok-0123456789abcdef", "--heartbeat-timeout-ms", "10000"])
+        .args(["--static-dir", dir.to_str().unwrap(), "--recordings-dir", rec.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let host = loop {
+        let mut l = String::new();
+        assert!(out.read_line(&mut l).unwrap() > 0, "bridge ended early");
+        if let Some(u) = l.trim().strip_prefix("open http://") {
+            break u.split('/').next().unwrap().to_owned();
+        }
+    };
+    // Keep reading its output, so it never blocks on a full pipe.
+    std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
+    (child, host)
+}
+
+/// Starts a 5 s plan on `host` and returns its controller and an observer once 60 steps
+/// have streamed.
+async fn into_a_run(host: &str) -> (common_ws::Ws, common_ws::Ws) {
+    use common_ws::*;
+    let mut o = hello(host, "observe").await;
+    let mut c = hello(host, "control").await;
+    let plan: Vec<Vec<f64>> = (0..250).map(|k| vec![0.001, (0.001 + 0.005 * k as f64).min(0.5), 0.001, 0.001]).collect();
+    send(&mut c, serde_json::json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":plan})).await;
+    send(&mut c, serde_json::json!({"v":1,"type":"execute","plan_id":"p"})).await;
+    let mut telemetry = 0;
+    while telemetry < 60 {
+        if next_text(&mut o).await.expect("the observer's socket is open").contains("\"telemetry\"") {
+            telemetry += 1;
+        }
+    }
+    (c, o)
+}
+
+/// What the tests of a bridge process need of a WebSocket client.
+mod common_ws {
+    use futures_util::{SinkExt, StreamExt};
+    use tokio_tungstenite::tungstenite::Message;
+    pub type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+    pub async fn hello(host: &str, role: &str) -> Ws {
+        let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{host}/ws?token=tok-0123456789abcdef")).await.unwrap();
+        send(&mut c, serde_json::json!({"v":1,"type":"hello","token":"tok-0123456789abcdef","role":role})).await;
+        c
+    }
+
+    pub async fn send(c: &mut Ws, v: serde_json::Value) {
+        c.send(Message::text(v.to_string())).await.unwrap();
+    }
+
+    /// The next text message (pings skipped), `None` once the socket ends.
+    pub async fn next_text(c: &mut Ws) -> Option<String> {
+        loop {
+            match tokio::time::timeout(std::time::Duration::from_secs(10), c.next()).await.ok()? {
+                Some(Ok(Message::Text(t))) => return Some(t.to_string()),
+                Some(Ok(Message::Close(_))) | None | Some(Err(_)) => return None,
+                Some(Ok(_)) => {}
+            }
+        }
+    }
+}
+
+/// SIGINT mid-run: every client, controller and observer, reads the run's `completed`
+/// before its socket closes (one of four shutdowns lost it before: the process exited with
+/// the message still queued).
+#[test]
+fn after_sigint_every_client_hears_the_run_completed() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("index.html"), "app").unwrap();
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    for round in 0..4 {
+        let rec = dir.path().join(format!("rec{round}"));
+        let (mut child, host) = spawn_bridge(dir.path(), &rec);
+        let (mut c, mut o) = rt.block_on(into_a_run(&host));
+        assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
+        for (who, ws) in [("controller", &mut c), ("observer", &mut o)] {
+            let heard = rt.block_on(async {
+                while let Some(t) = common_ws::next_text(ws).await {
+                    if t.contains("\"completed\"") {
+                        return Some(t);
+                    }
+                }
+                None
+            });
+            let done = heard.unwrap_or_else(|| panic!("round {round}: the {who}'s socket closed without `completed`"));
+            assert!(done.contains("bridge shutting down"), "{done}");
+        }
+        assert!(child.wait().unwrap().success());
+    }
+}
+
+/// A bridge killed mid-run (SIGKILL: no ramp, no save) leaves the run's write-ahead file;
+/// the next start on that folder saves what was streamed as a recording.
+#[test]
+fn a_run_cut_short_by_a_crash_is_recovered_at_the_next_start() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("index.html"), "app").unwrap();
+    let rec = dir.path().join("rec");
+    let (mut child, host) = spawn_bridge(dir.path(), &rec);
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let clients = rt.block_on(into_a_run(&host));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    drop(clients);
+    let names = || -> Vec<String> { std::fs::read_dir(&rec).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect() };
+    let left = names();
+    assert!(left.len() == 1 && left[0].ends_with(".npz.partial"), "{left:?}");
+    let (mut again, _) = spawn_bridge(dir.path(), &rec);
+    let now = names();
+    assert_eq!(now, vec![left[0].trim_end_matches(".partial").to_owned()], "recovered at start");
+    let r = scr_core::data::Recording::from_npz(&std::fs::read(rec.join(&now[0])).unwrap()).unwrap();
+    assert!(r.len() >= 61 && r.len() < 251, "{} frames: the 60 steps seen and the initial frame at least", r.len());
+    let _ = again.kill();
+    let _ = again.wait();
+}

@@ -103,21 +103,29 @@ fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String,
 
 
 fn print_fit(m: &ActuatorModel) {
-    println!("channel  dead time  time constant  rise rate    fall rate    saturation  offset    RMSE free  one-step");
+    println!("channel  dead time  time constant  rise rate     fall rate     saturation  offset    RMSE free  one-step");
+    // A rate the recording never saw limiting is the fastest the chamber moved, marked.
+    let rate = |r: f64, seen: bool| format!("{:>6.0}{} kPa/s", r * 100.0, if seen { ' ' } else { '*' });
+    let mut unseen = false;
     for (c, ch) in m.channels.iter().enumerate() {
         let f = m.fit.as_ref().and_then(|f| f.get(c));
+        let (rise_seen, fall_seen) = f.map_or((true, true), |f| (f.rise_rate_reached, f.fall_rate_reached));
+        unseen |= !(rise_seen && fall_seen);
         println!(
-            "p{}       {:>5.0} ms   {:>7.1} ms     {:>6.0} kPa/s {:>6.0} kPa/s {:>10}  {:>5.2} kPa {:>6.2} kPa {:>6.2} kPa",
+            "p{}       {:>5.0} ms   {:>7.1} ms     {} {} {:>10}  {:>5.2} kPa {:>6.2} kPa {:>6.2} kPa",
             c + 1,
             ch.dead_time_steps as f64 * m.dt * 1e3,
             ch.time_constant * 1e3,
-            ch.rise_rate * 100.0,
-            ch.fall_rate * 100.0,
+            rate(ch.rise_rate, rise_seen),
+            rate(ch.fall_rate, fall_seen),
             ch.max_pressure.map_or("not reached".to_string(), |p| format!("{:.0} kPa", p * 100.0)),
             ch.offset * 100.0,
             f.map_or(f64::NAN, |f| f.rmse_free_kpa),
             f.map_or(f64::NAN, |f| f.rmse_one_step_kpa),
         );
+    }
+    if unseen {
+        println!("* not reached: the recording never moved fast enough to meet this limit; the rate is the fastest the chamber moved (a lower bound), so plans never count on a faster valve. Excite faster moves to identify it.");
     }
 }
 

@@ -73,6 +73,34 @@ fn known_parameters_are_recovered_from_a_noisy_synthetic_recording() {
     }
 }
 
+/// A recording too smooth to reach the valve's rate limit says nothing of it: the fit says
+/// "not reached" and keeps the rate at what the chamber was seen to do, never above the
+/// true limit (it made one 1.6 times the twin's before).
+#[test]
+fn a_rate_the_recording_never_reached_is_not_made_up() {
+    let mut config = TwinConfig::default();
+    config.pressure.rate_limit = 0.9;
+    // Two minutes of slow waves from rest, a period per channel: at most 0.14 bar/s.
+    let plan: Vec<Vec<f64>> = (0..6000)
+        .map(|k| {
+            let t = k as f64 * DT;
+            [13.0, 17.0, 19.0, 23.0].iter().map(|period| 0.001 + 0.29 * (1.0 - (2.0 * std::f64::consts::PI * t / period).cos())).collect()
+        })
+        .collect();
+    let (u, y) = twin_run(config, &plan);
+    let fit = identify(&u, &y, 4, DT, &IdentifyOptions::default()).unwrap();
+    for (c, (m, f)) in fit.channels.iter().zip(fit.fit.as_ref().unwrap()).enumerate() {
+        assert!(!f.rise_rate_reached && !f.fall_rate_reached, "p{}: {f:?}", c + 1);
+        for (what, rate) in [("rise", m.rise_rate), ("fall", m.fall_rate)] {
+            assert!(rate <= 0.9 && rate > 0.05, "p{} {what} rate {rate} bar/s: the twin's limit is 0.9", c + 1);
+        }
+    }
+    // The excitation reaches the limit: the rates are said to be seen.
+    let (u, y) = twin_run(TwinConfig::default(), &self::plan(30.0, 2));
+    let fit = identify(&u, &y, 4, DT, &IdentifyOptions::default()).unwrap();
+    assert!(fit.fit.unwrap().iter().all(|f| f.rise_rate_reached && f.fall_rate_reached));
+}
+
 #[test]
 fn the_twins_controller_and_a_slower_variant_are_recovered() {
     for (tau, rate) in [(0.08, 1.5), (0.16, 0.75)] {

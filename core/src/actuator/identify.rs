@@ -84,14 +84,21 @@ pub fn identify_runs(runs: &[(&[f64], &[f64])], channels: usize, dt: f64, option
             ranges[c] * 100.0
         )));
     }
-    let models: Vec<Option<ChannelModel>> = (0..channels).map(|c| (ranges[c] >= MIN_RANGE).then(|| fit_channel(&data[c], dt, options))).collect();
+    let mut models: Vec<Option<ChannelModel>> = (0..channels).map(|c| (ranges[c] >= MIN_RANGE).then(|| fit_channel(&data[c], dt, options))).collect();
+    // Per channel: whether its rise and fall rates were seen limiting (a lent one's were not).
+    let reached: Vec<[bool; 2]> = models.iter_mut().zip(&data).map(|(m, runs)| m.as_mut().map_or([false; 2], |m| bound_unseen_rates(m, runs, dt))).collect();
     let donor = widest.and_then(|w| models[w].clone());
     let models: Vec<ChannelModel> = models
         .into_iter()
         .map(|m| m.or_else(|| donor.clone().map(|d| ChannelModel { offset: 0.0, ..d })))
         .collect::<Option<Vec<_>>>()
         .ok_or_else(|| ActuatorError::Recording("no channel's commands moved".into()))?;
-    let fits = models.iter().zip(&data).map(|(m, runs)| report(m, runs, dt)).collect();
+    let fits = models
+        .iter()
+        .zip(&data)
+        .zip(&reached)
+        .map(|((m, runs), &[rise, fall])| ChannelFit { rise_rate_reached: rise, fall_rate_reached: fall, ..report(m, runs, dt) })
+        .collect();
     Ok(ActuatorModel { version: ACTUATOR_VERSION, dt, channels: models, fit: Some(fits), source: String::new() })
 }
 
@@ -236,6 +243,41 @@ impl MinByValue for (Vec<f64>, f64) {
     }
 }
 
+/// Whether each of `m`'s rate limits (rise, fall) limits its free run anywhere in the data:
+/// one that does not was never seen, the error is the same for any value above what the
+/// chamber did, and the fit's value is arbitrary (it gave a valve venting 1.6 times faster
+/// than the twin's). Such a rate is lowered to the fastest change of the model's own free
+/// run in that direction: what the valve was seen to do, a lower bound of its limit.
+fn bound_unseen_rates(m: &mut ChannelModel, runs: &Runs, dt: f64) -> [bool; 2] {
+    let all: Vec<(&[f64], &[f64])> = runs.iter().map(|(u, y)| (u.as_slice(), y.as_slice())).collect();
+    let base = cost(m, &all, dt);
+    let binds = |loosen: fn(&mut ChannelModel)| {
+        let mut loose = m.clone();
+        loosen(&mut loose);
+        cost(&loose, &all, dt) > base * (1.0 + 1e-6) + 1e-15
+    };
+    let reached = [binds(|l| l.rise_rate *= 10.0), binds(|l| l.fall_rate *= 10.0)];
+    // The fastest rise and fall of the free run, bar/s.
+    let (mut rise, mut fall) = (0.0f64, 0.0f64);
+    for (u, y) in &all {
+        if let Some(&y0) = y.first() {
+            let sim = m.simulate(u, y0 - m.offset, dt);
+            for w in sim.windows(2) {
+                let r = (w[1] - w[0]) / dt;
+                rise = rise.max(r);
+                fall = fall.max(-r);
+            }
+        }
+    }
+    if !reached[0] && rise > 0.0 {
+        m.rise_rate = m.rise_rate.min(rise);
+    }
+    if !reached[1] && fall > 0.0 {
+        m.fall_rate = m.fall_rate.min(fall);
+    }
+    reached
+}
+
 /// Free-run and one-step errors of `m` on all the data.
 fn report(m: &ChannelModel, runs: &Runs, dt: f64) -> ChannelFit {
     let all: Vec<(&[f64], &[f64])> = runs.iter().map(|(u, y)| (u.as_slice(), y.as_slice())).collect();
@@ -250,7 +292,7 @@ fn report(m: &ChannelModel, runs: &Runs, dt: f64) -> ChannelFit {
         }
     }
     let frames = runs.iter().map(|(_, y)| y.len()).sum();
-    ChannelFit { rmse_free_kpa: free * 100.0, rmse_one_step_kpa: (one / n.max(1) as f64).sqrt() * 100.0, frames }
+    ChannelFit { rmse_free_kpa: free * 100.0, rmse_one_step_kpa: (one / n.max(1) as f64).sqrt() * 100.0, frames, rise_rate_reached: true, fall_rate_reached: true }
 }
 
 /// Minimises `f` from `x0` with initial simplex steps `step`, for at most `iters`

@@ -56,6 +56,19 @@ pub struct ChannelFit {
     pub rmse_one_step_kpa: f64,
     /// Frames fitted.
     pub frames: usize,
+    /// Whether the rise rate limited the pressure anywhere in the recording. Where it did
+    /// not, the recording says nothing of the valve's limit, and `rise_rate` is the fastest
+    /// rise the chamber made (a lower bound of the limit, so a plan never counts on a valve
+    /// faster than one seen) (default: true, as in files written before this field).
+    #[serde(default = "seen")]
+    pub rise_rate_reached: bool,
+    /// The same for the fall rate.
+    #[serde(default = "seen")]
+    pub fall_rate_reached: bool,
+}
+
+fn seen() -> bool {
+    true
 }
 
 /// A pressure controller model, as written to `actuator.json`.

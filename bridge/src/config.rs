@@ -46,6 +46,10 @@ pub struct BridgeConfig {
     /// Connections not yet upgraded (file transfers, request heads) served at once; more are
     /// refused at accept, so a flood of slow readers cannot use up the open-file limit.
     pub max_connections: usize,
+    /// Connections not yet upgraded from one address (loopback addresses share
+    /// `max_connections`) (default: 32). Over either cap, the connection that has waited
+    /// longest for its request head is closed for the new one ([`crate::admission`]).
+    pub max_connections_per_ip: usize,
     /// Public file transfers (the app's files) at once; more get 503 at once. Requests with
     /// the token (recordings) are not counted, so a flood of slow downloads of the app cannot
     /// keep the lab from its recordings.
@@ -86,6 +90,7 @@ impl BridgeConfig {
             heartbeat_timeout: Duration::from_millis(1000),
             idle_control_timeout: Duration::from_secs(10),
             max_connections: 256,
+            max_connections_per_ip: 32,
             max_transfers: 192,
             max_sessions: 128,
             request_timeout: Duration::from_secs(10),

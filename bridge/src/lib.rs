@@ -1,7 +1,7 @@
 //! `scr-bridge`: the lab-PC daemon between the browser app and the robot's pressure
 //! controller, laid out like tokio's mini-redis:
 //!
-//! * [`server`]: bind, accept under a cap, shut down on SIGINT/SIGTERM;
+//! * [`server`]: bind, accept under the caps of [`admission`], shut down on SIGINT/SIGTERM;
 //! * [`routes`]: what is served where (Host check, static files streamed, recordings behind
 //!   the token), on the wire format of [`http`];
 //! * [`session`]: one WebSocket client (Origin and token, hello, role, release);
@@ -14,6 +14,7 @@
 //!   [`serial`] their framed line protocol; [`recordings`]: every run in the npz layout;
 //! * [`config`]: the settings.
 
+pub mod admission;
 pub mod camera;
 pub mod cmd;
 pub mod config;

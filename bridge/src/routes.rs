@@ -16,19 +16,27 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 
 use tokio::net::TcpStream;
-use tokio::sync::OwnedSemaphorePermit;
 
+use crate::admission::Ticket;
 use crate::http::{Caching, FileAsk, Request, read_head, respond, respond_with, send_file, static_path};
 use crate::session;
 use crate::state::Shared;
 
-/// Serves one accepted connection; `slot` is its place under the connection cap, held
-/// until the response is written (or handed to the session's own slot on upgrade).
-pub async fn handle(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>, slot: OwnedSemaphorePermit) {
-    let req = match read_head(&mut stream, shared.config.request_timeout).await {
-        Ok(r) => r,
-        Err((code, why)) => return respond(&mut stream, code, "text/plain", why.as_bytes()).await,
+/// Serves one accepted connection; `slot` is its place under the connection caps, held
+/// until the response is written (or handed to the session's own slot on upgrade). A
+/// connection still reading its head when a newer one needs the place is closed.
+pub async fn handle(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>, mut slot: Ticket) {
+    let req = tokio::select! {
+        r = read_head(&mut stream, shared.config.request_timeout) => match r {
+            Ok(r) => r,
+            Err((code, why)) => return respond(&mut stream, code, "text/plain", why.as_bytes()).await,
+        },
+        _ = &mut slot.evicted => {
+            tracing::debug!("closed {peer}: its request head was the slowest when a new connection came");
+            return;
+        }
     };
+    slot.head_read();
     if !shared.host_allowed(req.header("host")) {
         let host = req.header("host").unwrap_or("(none)");
         tracing::warn!("refused a request from {peer} for Host `{host}`");

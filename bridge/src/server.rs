@@ -144,7 +144,7 @@ async fn accept_loop(listener: TcpListener, shared: Arc<Shared>) {
         match listener.accept().await {
             Ok((stream, peer)) => {
                 backoff = Duration::ZERO;
-                let Ok(slot) = shared.connection_slots.clone().try_acquire_owned() else {
+                let Some(slot) = shared.admission.admit(peer.ip()) else {
                     let _ = stream.try_write(TOO_MANY);
                     refused += 1;
                     if last_log.elapsed() > Duration::from_secs(1) {

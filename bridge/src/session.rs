@@ -11,7 +11,7 @@ use futures_util::stream::{SplitSink, SplitStream};
 use futures_util::{SinkExt, StreamExt};
 use tokio::io::AsyncWriteExt;
 use tokio::net::TcpStream;
-use tokio::sync::{OwnedSemaphorePermit, broadcast};
+use tokio::sync::broadcast;
 use tokio_tungstenite::WebSocketStream;
 use tokio_tungstenite::tungstenite::handshake::derive_accept_key;
 use tokio_tungstenite::tungstenite::protocol::{Role as WsRole, WebSocketConfig};
@@ -41,7 +41,7 @@ pub async fn upgrade(
     peer: SocketAddr,
     req: Request,
     shared: Arc<Shared>,
-    slot: OwnedSemaphorePermit,
+    slot: crate::admission::Ticket,
 ) {
     if let Err((code, why)) = check(&req, &shared, peer) {
         return respond(&mut stream, code, "text/plain", why.as_bytes()).await;

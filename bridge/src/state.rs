@@ -30,8 +30,8 @@ pub struct Shared {
     pub hosts: Vec<String>,
     /// Allowed WebSocket Origins.
     pub origins: Vec<String>,
-    /// Slots for connections not yet upgraded.
-    pub connection_slots: Arc<Semaphore>,
+    /// Places for connections not yet upgraded (evicting slow heads for new ones).
+    pub admission: Arc<crate::admission::Admission>,
     /// Slots for public file transfers.
     pub transfer_slots: Arc<Semaphore>,
     /// Slots for authenticated sessions.
@@ -55,7 +55,7 @@ impl Shared {
         Self {
             hosts: config.hosts(addr),
             origins: config.origins(addr),
-            connection_slots: Arc::new(Semaphore::new(config.max_connections)),
+            admission: crate::admission::Admission::new(config.max_connections, config.max_connections_per_ip),
             transfer_slots: Arc::new(Semaphore::new(config.max_transfers)),
             session_slots: Arc::new(Semaphore::new(config.max_sessions)),
             closing: tokio::sync::watch::Sender::new(false),

@@ -309,7 +309,7 @@ async fn slow_readers_and_silent_connections_cannot_exhaust_the_bridge() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn connections_over_the_cap_get_a_fast_503() {
+async fn connections_over_the_cap_make_room_by_closing_the_slowest_head() {
     let lab = lab_config(twin(9), |cfg| {
         cfg.request_timeout = Duration::from_secs(5);
         cfg.max_connections = 30;
@@ -321,10 +321,13 @@ async fn connections_over_the_cap_get_a_fast_503() {
         silent.push(TcpStream::connect(addr).await.unwrap());
     }
     tokio::time::sleep(Duration::from_millis(200)).await;
+    // Full of silent connections: a request that says what it wants still gets its answer,
+    // and the longest-silent connection is closed for it.
     let (code, body) = raw_request(addr, &format!("GET / HTTP/1.1\r\nhost: {addr}\r\n\r\n")).await;
-    assert_eq!(code, 503, "{}", String::from_utf8_lossy(&body));
+    assert_eq!(code, 200, "{}", String::from_utf8_lossy(&body));
+    let mut buf = [0u8; 1];
+    let first = tokio::time::timeout(Duration::from_secs(1), silent[0].read(&mut buf)).await;
+    assert!(matches!(first, Ok(Ok(0)) | Ok(Err(_))), "the oldest silent connection is closed: {first:?}");
     drop(silent);
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    assert_eq!(raw_request(addr, &format!("GET / HTTP/1.1\r\nhost: {addr}\r\n\r\n")).await.0, 200);
     lab.bridge.shutdown().await;
 }

@@ -7,7 +7,7 @@
 //! sequence number; `$VENT` vents; `$PING` is acknowledged; like firmware, it vents by
 //! itself when no frame arrives for 100 ms.
 //!
-//! Usage: `scr-rig-emulator [--link PATH] [--seed N]` (`--help` for the flags)
+//! Usage: `scr-rig-emulator [--link PATH] [--seed N] [--log FILE]` (`--help` for the flags)
 
 use std::io::{ErrorKind, Read, Write};
 use std::time::{Duration, Instant};
@@ -27,6 +27,11 @@ struct Args {
     /// Seed of the twin's sensor noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Log every setpoint and vent received to FILE, one line each: microseconds since the
+    /// Unix epoch, then the setpoint in bar (`vent` for a vent), for checkers of what the rig
+    /// was sent.
+    #[arg(long, value_name = "FILE")]
+    log: Option<std::path::PathBuf>,
 }
 
 /// Like firmware, vent when no frame arrived for this long (five missed 50 Hz setpoints).
@@ -38,6 +43,10 @@ fn main() -> anyhow::Result<()> {
     // closes and reopens it.
     let (mut master, _slave) = open_pty(args.link.as_deref())?;
     let mut firmware = Firmware::new(args.seed)?;
+    if let Some(path) = &args.log {
+        let file = std::fs::File::create(path).map_err(|e| anyhow::anyhow!("cannot create the log {}: {e}", path.display()))?;
+        firmware.log = Some(std::io::LineWriter::new(file));
+    }
     let mut reader = LineReader::new();
     let mut buf = [0u8; 512];
     loop {
@@ -97,6 +106,8 @@ struct Firmware {
     boot: Instant,
     last_frame: Instant,
     pressurised: bool,
+    /// `--log`: every setpoint and vent received.
+    log: Option<std::io::LineWriter<std::fs::File>>,
 }
 
 impl Firmware {
@@ -109,6 +120,7 @@ impl Firmware {
             boot: Instant::now(),
             last_frame: Instant::now(),
             pressurised: false,
+            log: None,
         })
     }
 
@@ -127,6 +139,7 @@ impl Firmware {
                 text: format!("setpoint has {} channels not 4", mbar.len()),
             },
             Ok(Frame::Vent { seq }) => {
+                self.log_line("vent");
                 self.twin.command([0.0; 4])?;
                 self.pressurised = false;
                 Frame::Ack { seq }
@@ -150,6 +163,7 @@ impl Firmware {
     /// Commands the twin, advances it one 20 ms step and measures.
     fn setpoint(&mut self, seq: u32, mbar: &[u32]) -> anyhow::Result<Frame> {
         let cmd = [0, 1, 2, 3].map(|i| mbar[i] as f64 / 1000.0);
+        self.log_line(&cmd.map(|p| p.to_string()).join(" "));
         self.pressurised = cmd.iter().any(|p| *p > 0.0);
         self.twin.command(cmd)?;
         self.twin.advance();
@@ -161,10 +175,19 @@ impl Firmware {
         })
     }
 
+    /// Appends `what` to the `--log` with the time.
+    fn log_line(&mut self, what: &str) {
+        if let Some(log) = &mut self.log {
+            let us = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros());
+            let _ = writeln!(log, "{us} {what}");
+        }
+    }
+
     /// Vents on its own after [`SILENCE_VENT`] without a frame: what vents a rig whose host is lost.
     fn vent_if_silent(&mut self) -> anyhow::Result<()> {
         if self.pressurised && self.last_frame.elapsed() > SILENCE_VENT {
             eprintln!("emulator: no frame for 100 ms, venting");
+            self.log_line("vent");
             self.twin.command([0.0; 4])?;
             self.pressurised = false;
         }

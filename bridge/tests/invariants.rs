@@ -4,7 +4,8 @@
 //! Every setpoint the rig received (logged by a wrapper around the twin, by the emulator's
 //! `--log` on the serial path) and every reply are checked:
 //!
-//! * no setpoint outside `0..=0.9` bar, none a step over the rate limit;
+//! * no setpoint outside `0..=0.9` bar, no rise over the rate limit, no fall faster than
+//!   the rig's loss ramp;
 //! * no setpoint of a client's plan later than one step after the client was gone;
 //! * no refused plan or amendment streamed (each plan and amendment carries its own marker
 //!   value on channel 4, so the rig's log says whose setpoint each one was);
@@ -36,6 +37,9 @@ use tokio_tungstenite::tungstenite::Message;
 
 const MAX: f64 = 0.9;
 const MAX_STEP: f64 = 0.1;
+/// The fastest fall of the rig's loss ramp: its full scale (the twin's 2 bar valve, behind
+/// the emulator too) in [`scr_bridge::rig::LOSS_RAMP_STEPS`] steps.
+const MAX_FALL: f64 = 2.0 / scr_bridge::rig::LOSS_RAMP_STEPS as f64;
 const REST: f64 = 0.001;
 const HEARTBEAT_MS: u64 = 300;
 /// A plan's setpoint may still go out this long after its client was gone (the step that
@@ -470,6 +474,7 @@ async fn check(kind: RigKind, actions: &[Action]) -> (Vec<String>, String) {
     std::fs::create_dir_all(dir.path().join("static")).unwrap();
     std::fs::write(dir.path().join("static/index.html"), "app").unwrap();
     let (rig, read_log, emulator) = open_rig(kind, dir.path());
+    assert!((rig.info().max_fall_step - MAX_FALL).abs() < 1e-9, "the rig's loss ramp: {}", rig.info().max_fall_step);
     let mut cfg = BridgeConfig::new("127.0.0.1:0".parse().unwrap(), TOKEN.into(), 4, rig.info().max_pressure);
     cfg.static_dir = dir.path().join("static");
     cfg.recordings_dir = dir.path().join("recordings");
@@ -533,9 +538,11 @@ fn violations(log: &[Logged], book: &Book, grown_mb: f64) -> Vec<String> {
             if !(p.is_finite() && (0.0..=MAX + 1e-9).contains(&p)) {
                 out.push(format!("t={t}: channel {c} at {p} bar, outside 0..={MAX}"));
             }
-            // Setpoints travel as whole millibar on the serial path.
-            if (p - q).abs() > MAX_STEP + 1.5e-3 {
-                out.push(format!("t={t}: channel {c} stepped {q} -> {p}, over the rate limit"));
+            // Setpoints travel as whole millibar on the serial path. A fall may be as fast as
+            // the rig's loss ramp (after a lost controller); a rise never above the limit.
+            let limit = if p < q { MAX_STEP.max(MAX_FALL) } else { MAX_STEP };
+            if (p - q).abs() > limit + 1.5e-3 {
+                out.push(format!("t={t}: channel {c} stepped {q} -> {p}, over the rate limit ({limit} bar)"));
             }
         }
         prev = sp.clone();

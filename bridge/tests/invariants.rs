@@ -20,7 +20,6 @@
 mod common;
 
 use std::collections::HashMap;
-use std::io::BufRead;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -80,20 +79,6 @@ enum Action {
     Stranger { kind: u8 },
     /// Wait, letting the stream run.
     Wait { ms: u64 },
-}
-
-/// A small deterministic generator.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    fn below(&mut self, n: u64) -> u64 {
-        self.next() % n
-    }
 }
 
 fn scenario(seed: u64, actions: usize) -> Vec<Action> {
@@ -439,15 +424,7 @@ fn open_rig(kind: RigKind, dir: &std::path::Path) -> (Box<dyn Rig>, Box<dyn FnOn
         }
         RigKind::Emulator => {
             let path = dir.join("emulator.log");
-            let mut emu = std::process::Command::new(env!("CARGO_BIN_EXE_scr-rig-emulator"))
-                .args(["--log", path.to_str().unwrap()])
-                .stdout(std::process::Stdio::piped())
-                .stderr(std::process::Stdio::null())
-                .spawn()
-                .unwrap();
-            let mut line = String::new();
-            std::io::BufReader::new(emu.stdout.take().unwrap()).read_line(&mut line).unwrap();
-            let pty = line.trim().strip_prefix("SCR_RIG_PTY=").unwrap().to_owned();
+            let (emu, pty) = start_emulator(&["--log", path.to_str().unwrap()]);
             let port = serialport::new(&pty, 115_200).timeout(Duration::from_millis(5)).open_native().unwrap();
             let rig = scr_bridge::rig::serial::SerialRig::connect(Box::new(port), "emulator").unwrap().with_settle_time(Duration::from_millis(500));
             let read = move || {

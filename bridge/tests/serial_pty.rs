@@ -2,7 +2,9 @@
 //! (garbage, truncated, bad-checksum and overlong lines are skipped; silence is a lost rig),
 //! and the whole bridge against the `scr-rig-emulator` binary, killed mid-plan.
 
-use std::io::{BufRead, Read, Write};
+mod common;
+
+use std::io::{Read, Write};
 use std::time::Duration;
 
 use futures_util::{SinkExt, StreamExt};
@@ -148,15 +150,7 @@ async fn expect(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_bridge_streams_to_the_emulator_and_survives_its_death() {
-    let mut emu = std::process::Command::new(env!("CARGO_BIN_EXE_scr-rig-emulator"))
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufReader::new(emu.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let path = line.trim().strip_prefix("SCR_RIG_PTY=").unwrap().to_owned();
+    let (mut emu, path) = common::start_emulator(&[]);
     let rig = SerialRig::connect(open(&path), "emulator").unwrap();
     assert_eq!(rig.info().firmware, "emu-twin-1");
     let dir = tempfile::tempdir().unwrap();
@@ -240,13 +234,7 @@ async fn the_bridge_streams_to_the_emulator_and_survives_its_death() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_emulator_lost_while_idle_is_noticed_before_the_next_run() {
-    let mut emu = std::process::Command::new(env!("CARGO_BIN_EXE_scr-rig-emulator"))
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufReader::new(emu.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let path = line.trim().strip_prefix("SCR_RIG_PTY=").unwrap().to_owned();
+    let (mut emu, path) = common::start_emulator(&[]);
     let rig = SerialRig::connect(open(&path), "emulator").unwrap();
     let dir = tempfile::tempdir().unwrap();
     let token = "tok-0123456789abcdef";

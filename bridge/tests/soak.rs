@@ -111,17 +111,6 @@ fn plan_of(id: u64, steps: usize) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// Small deterministic generator (the soak is reproducible in what it does).
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-}
-
 /// One faulty controller's attempt: connect as control; if granted, upload, execute, then
 /// fault in the way `kind` says, recording when it was gone.
 async fn faulty_controller(addr: std::net::SocketAddr, id: u64, kind: u64, gone: Gone) {

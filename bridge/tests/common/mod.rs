@@ -269,3 +269,35 @@ pub async fn recording(addr: SocketAddr, done: &Value) -> scr_core::data::Record
 pub fn ticks(lab: &Lab) -> usize {
     lab.ticks.load(Ordering::SeqCst)
 }
+
+/// A small deterministic generator (xorshift), for seeded tests.
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+
+    /// Uniform in `0..n` (0 for `n` 0).
+    pub fn below(&mut self, n: u64) -> u64 {
+        self.next() % n.max(1)
+    }
+}
+
+/// Starts `scr-rig-emulator` with `args`; returns it and its pseudo-terminal's path.
+pub fn start_emulator(args: &[&str]) -> (std::process::Child, String) {
+    use std::io::BufRead;
+    let mut emu = std::process::Command::new(env!("CARGO_BIN_EXE_scr-rig-emulator"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(emu.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let path = line.trim().strip_prefix("SCR_RIG_PTY=").unwrap_or_else(|| panic!("unexpected emulator output `{line}`")).to_owned();
+    (emu, path)
+}

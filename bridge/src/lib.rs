@@ -4,7 +4,8 @@
 //! * [`server`]: bind, accept under the caps of [`admission`], shut down on SIGINT/SIGTERM;
 //! * [`routes`]: what is served where (Host check, static files streamed, recordings behind
 //!   the token), on the wire format of [`http`];
-//! * [`session`]: one WebSocket client (Origin and token, hello, role, release);
+//! * [`session`]: one WebSocket client (Origin and token, hello, role, release), its socket
+//!   read under the [`budget`] of what a session may hold of a message on its way in;
 //! * [`cmd`]: one file per message with its `apply`; [`plans`]: a session's plans;
 //! * [`protocol`]: the versioned JSON wire format (in `scr-core`, shared with the app);
 //! * [`safety`]: the one plan check and the rate-limited ramp to rest;
@@ -15,6 +16,7 @@
 //! * [`config`]: the settings.
 
 pub mod admission;
+pub mod budget;
 pub mod camera;
 pub mod cmd;
 pub mod config;

@@ -31,8 +31,10 @@ pub const HELLO_TIMEOUT: Duration = Duration::from_secs(5);
 /// tab, dead network) is dropped instead of holding its session and memory.
 pub const SEND_TIMEOUT: Duration = Duration::from_secs(5);
 
-type Sink = SplitSink<WebSocketStream<TcpStream>, Message>;
-type Source = SplitStream<WebSocketStream<TcpStream>>;
+/// A session's socket, read under the budget of messages on their way in.
+type Socket = crate::budget::Metered<TcpStream>;
+type Sink = SplitSink<WebSocketStream<Socket>, Message>;
+type Source = SplitStream<WebSocketStream<Socket>>;
 
 /// Checks Origin and token, takes a session slot, completes the WebSocket handshake and runs
 /// the session. `slot` (the connection's place under the cap) is given back on upgrade.
@@ -66,8 +68,9 @@ pub async fn upgrade(
     let cfg = WebSocketConfig::default()
         .max_message_size(Some(MAX_MESSAGE_BYTES))
         .max_frame_size(Some(MAX_MESSAGE_BYTES));
-    let ws = WebSocketStream::from_raw_socket(stream, WsRole::Server, Some(cfg)).await;
-    run(ws, peer, shared).await;
+    let share = crate::budget::Share::new();
+    let ws = WebSocketStream::from_raw_socket(crate::budget::Metered::new(stream, share.clone()), WsRole::Server, Some(cfg)).await;
+    run(ws, peer, shared, share).await;
     drop(session_slot);
 }
 
@@ -114,7 +117,7 @@ async fn hello(src: &mut Source, shared: &Shared) -> Result<Role, ServerMessage>
 }
 
 /// One authenticated client: hello, welcome, then messages and events until it leaves.
-async fn run(ws: WebSocketStream<TcpStream>, peer: SocketAddr, shared: Arc<Shared>) {
+async fn run(ws: WebSocketStream<Socket>, peer: SocketAddr, shared: Arc<Shared>, share: Arc<crate::budget::Share>) {
     let (mut sink, mut src) = ws.split();
     let id = shared.new_session_id();
     let role = match hello(&mut src, &shared).await {
@@ -142,7 +145,9 @@ async fn run(ws: WebSocketStream<TcpStream>, peer: SocketAddr, shared: Arc<Share
     if send(&mut sink, text(&welcome)).await {
         tracing::info!("client {id} ({peer}) connected as {}", if controls { "controller" } else { "observer" });
         let mut plans = PlanStore::default();
-        if serve(&mut sink, &mut src, &mut rx, &shared, id, &mut plans).await == End::Linger {
+        share.message_done();
+        share.set_controls(controls);
+        if serve(&mut sink, &mut src, &mut rx, &shared, &share, id, &mut plans).await == End::Linger {
             // The session is over: control (and with it a running plan) goes before the
             // drain, not after its up to 2 s.
             release(&shared, id, peer);
@@ -190,7 +195,7 @@ enum End {
 /// bytes with a reset that would destroy the error message before the client reads it.
 async fn linger(sink: Sink, src: Source) {
     let Ok(mut ws) = sink.reunite(src) else { return };
-    let tcp = ws.get_mut();
+    let tcp = ws.get_mut().inner_mut();
     let _ = tcp.shutdown().await;
     let mut buf = vec![0u8; 64 * 1024];
     let mut total = 0usize;
@@ -211,6 +216,7 @@ async fn serve(
     src: &mut Source,
     rx: &mut broadcast::Receiver<Arc<str>>,
     shared: &Shared,
+    share: &crate::budget::Share,
     id: u64,
     plans: &mut PlanStore,
 ) -> End {
@@ -234,6 +240,8 @@ async fn serve(
                 return End::Closed;
             }
             _ = ping.tick() => {
+                // Only the controller sends large messages.
+                share.set_controls(shared.control.is(id));
                 if !shared.control.is(id) {
                     continue;
                 }
@@ -251,7 +259,7 @@ async fn serve(
                     return End::Closed;
                 }
             }
-            msg = src.next() => match msg {
+            msg = src.next() => match { share.message_done(); msg } {
                 Some(Ok(Message::Text(t))) => {
                     let replies = match decode_client(t.as_str()) {
                         Ok(m) => cmd::apply(m, &mut cmd::Context { shared, session: id, plans }),
@@ -289,14 +297,14 @@ async fn serve(
                 }
                 Some(Ok(_)) => {}
                 Some(Err(e)) => {
-                    let code = match e {
-                        WsError::Capacity(_) => ErrorCode::TooLarge,
-                        _ => ErrorCode::BadMessage,
-                    };
                     tracing::warn!("client {id}: {e}");
-                    let why = match code {
-                        ErrorCode::TooLarge => format!("websocket: {e}; a message exceeds the limit of {MAX_MESSAGE_BYTES} bytes"),
-                        _ => format!("websocket: {e}"),
+                    let (code, why) = match e {
+                        WsError::Capacity(_) => (ErrorCode::TooLarge, format!("websocket: {e}; a message exceeds the limit of {MAX_MESSAGE_BYTES} bytes")),
+                        // `budget::Metered`'s refusal of a large message from a client not in control.
+                        WsError::Io(io) if io.kind() == std::io::ErrorKind::InvalidData => {
+                            (ErrorCode::TooLarge, format!("{io}: a message exceeds the limit of {} KiB for a client not in control", crate::budget::OBSERVER_BYTES / 1024))
+                        }
+                        _ => (ErrorCode::BadMessage, format!("websocket: {e}")),
                     };
                     send(sink, text(&error(code, why))).await;
                     return End::Linger;

@@ -6,12 +6,10 @@
 mod common;
 
 use common::*;
-use futures_util::StreamExt;
 use scr_bridge::camera::{CaptureRequest, Preprocess};
 use scr_bridge::rig::camera::CameraRig;
 use scr_bridge::rig::twin::TwinRig;
 use serde_json::{Value, json};
-use tokio_tungstenite::tungstenite::Message;
 
 /// Frames the replay holds: frame `i` is a flat 64x64 image of gray `8 i`.
 const REPLAYED: usize = 25;

@@ -384,3 +384,53 @@ fn a_run_cut_short_by_a_crash_is_recovered_at_the_next_start() {
     let _ = again.kill();
     let _ = again.wait();
 }
+
+/// The bridge process's resident memory, now and at its peak (VmRSS, VmHWM), MB.
+fn memory_of(pid: u32) -> (f64, f64) {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    let field = |name: &str| {
+        status.lines().find_map(|l| l.strip_prefix(name)).and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok()).map_or(0.0, |kb| kb / 1024.0)
+    };
+    (field("VmRSS:"), field("VmHWM:"))
+}
+
+/// The hostile mix of any token holder: 32 clients at once (one of them the controller) each
+/// sending 4 MB messages of `[{"":0},...]` (the most costly shape to decode before). The
+/// bridge's peak memory stays within 64 MB of idle (+95 MB before, 66 MB of it held after).
+#[test]
+fn a_hostile_mix_of_large_messages_costs_little_memory() {
+    use futures_util::SinkExt;
+    use std::time::Duration;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("index.html"), "app").unwrap();
+    let (mut child, host) = spawn_bridge(dir.path(), &dir.path().join("rec"));
+    std::thread::sleep(Duration::from_millis(500));
+    let (idle, _) = memory_of(child.id());
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let junk = format!(r#"{{"v":1,"type":"validate","plan_id":"p","x":[{}]}}"#, vec![r#"{"":0}"#; 590_000].join(","));
+    assert!(junk.len() < 4 << 20);
+    rt.block_on(async {
+        let mut tasks = Vec::new();
+        for i in 0..32 {
+            let (host, junk) = (host.clone(), junk.clone());
+            tasks.push(tokio::spawn(async move {
+                let mut c = common_ws::hello(&host, if i == 0 { "control" } else { "observe" }).await;
+                // Observers are cut off at their limit: their sends then fail.
+                for _ in 0..3 {
+                    if c.send(tokio_tungstenite::tungstenite::Message::text(junk.clone())).await.is_err() || common_ws::next_text(&mut c).await.is_none() {
+                        break;
+                    }
+                }
+            }));
+        }
+        for t in tasks {
+            t.await.unwrap();
+        }
+    });
+    let (now, peak) = memory_of(child.id());
+    let _ = child.kill();
+    let _ = child.wait();
+    println!("bridge memory: idle {idle:.0} MB, peak {peak:.0} MB, after {now:.0} MB");
+    assert!(peak - idle < 64.0, "the peak was {:.0} MB above idle", peak - idle);
+    assert!(now - idle < 32.0, "{:.0} MB above idle stayed held", now - idle);
+}

@@ -9,12 +9,10 @@ use std::sync::atomic::Ordering;
 
 use burn::prelude::*;
 use common::*;
-use futures_util::StreamExt;
 use scr_bridge::rig::model::ModelRig;
 use scr_core::model::{Dynamics, LatentModel};
 use scr_core::model_rig::ModelRigConfig;
 use serde_json::{Value, json};
-use tokio_tungstenite::tungstenite::Message;
 
 /// The authors' Koopman + ABCD as shipped (imported with the real robot's rest frame).
 fn real_model() -> LatentModel {

@@ -40,7 +40,8 @@
 //!
 //! A message is refused (with a stable `code`, the connection kept) when it is not JSON,
 //! repeats a key, names a field its type does not have, or lacks `"v": 1`; a message over
-//! [`MAX_MESSAGE_BYTES`] is refused as `too_large` and the connection closed. Only the
+//! [`MAX_MESSAGE_BYTES`] (256 KiB from a client not in control: only the controller sends
+//! plans) is refused as `too_large` and the connection closed. Only the
 //! controlling client may upload, validate, execute and amend; any authenticated client may
 //! `abort` and `vent` (an emergency stop from a second window). Plans are checked once on
 //! upload and live as long as the session that uploaded them (at most 8, the oldest

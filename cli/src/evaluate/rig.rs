@@ -198,6 +198,10 @@ pub struct BridgeRig {
     url: String,
     /// The connection failed during the last run: reconnect before the next.
     broken: bool,
+    /// When the session last heartbeated (at the end of its last run, or its start): a
+    /// bridge releases an idle controller silent for 10 s, so one idle longer (planning
+    /// between runs) reconnects before its next run.
+    active: Instant,
     host: String,
     token: String,
     ws: WebSocket<MaybeTlsStream<TcpStream>>,
@@ -205,6 +209,10 @@ pub struct BridgeRig {
     format: scr_core::data::DataFormat,
     rig: String,
 }
+
+/// How long a [`BridgeRig`] may sit idle before it reconnects: under the bridge's 10 s
+/// release of a silent idle controller.
+const IDLE_RECONNECT: Duration = Duration::from_secs(5);
 
 /// `host:port` and the token of a bridge URL.
 pub fn parse_bridge_url(url: &str) -> anyhow::Result<(String, String)> {
@@ -272,6 +280,7 @@ impl BridgeRig {
                     return Ok(Self {
                         url: url.to_owned(),
                         broken: false,
+                        active: Instant::now(),
                         host,
                         token,
                         ws,
@@ -376,9 +385,10 @@ impl Rig for BridgeRig {
 
 impl BridgeRig {
     fn run_with(&mut self, plan_id: &str, pressures: &[Vec<f32>], controller: Option<&mut dyn Controller>) -> anyhow::Result<(Run, Amends)> {
-        if self.broken {
-            // A bridge that dropped mid-run (restarted, network) fails that cell only.
-            *self = Self::connect(&self.url)?;
+        if self.broken || self.active.elapsed() > IDLE_RECONNECT {
+            // A bridge that dropped mid-run (restarted, network) fails that cell only; one
+            // idle past the bridge's idle timeout may have released us.
+            self.reconnect()?;
         }
         let result = self.stream(plan_id, pressures, controller);
         if let Err(e) = &result
@@ -386,7 +396,26 @@ impl BridgeRig {
         {
             self.broken = true;
         }
+        self.active = Instant::now();
         result
+    }
+
+    /// A fresh session in control: the old one closed first, and retried for 2 s while the
+    /// bridge has not yet let it go.
+    fn reconnect(&mut self) -> anyhow::Result<()> {
+        let _ = self.ws.close(None);
+        let _ = self.ws.flush();
+        let deadline = Instant::now() + Duration::from_secs(2);
+        loop {
+            match Self::connect(&self.url) {
+                Ok(fresh) => {
+                    *self = fresh;
+                    return Ok(());
+                }
+                Err(e) if Instant::now() < deadline && e.to_string().contains("made us an observer") => std::thread::sleep(Duration::from_millis(100)),
+                Err(e) => return Err(e),
+            }
+        }
     }
 
     fn stream(&mut self, plan_id: &str, pressures: &[Vec<f32>], mut controller: Option<&mut dyn Controller>) -> anyhow::Result<(Run, Amends)> {

@@ -144,7 +144,9 @@ pub enum ClientMessage {
         /// New setpoints from `from_step` on, bar, one row per step (the plan's new tail).
         pressures: Vec<Vec<f64>>,
     },
-    /// Liveness; the bridge vents if a controlling client's heartbeats stop.
+    /// Liveness; the bridge vents if a controlling client's heartbeats stop. The bridge also
+    /// pings the controller's socket (WebSocket pings, every 250 ms): a client must keep
+    /// reading it (browsers answer pings themselves), or its run stops as if it had left.
     Heartbeat {
         /// Sequence number (echoed in logs only).
         seq: u64,

@@ -18,7 +18,7 @@ use std::sync::{Arc, Mutex};
 
 use tokio::sync::oneshot;
 
-use crate::state::lock;
+use crate::control::lock;
 
 /// The connection caps and who holds them.
 #[derive(Debug)]

@@ -10,6 +10,7 @@
 //! * [`protocol`]: the versioned JSON wire format (in `scr-core`, shared with the app);
 //! * [`safety`]: the one plan check and the rate-limited ramp to rest;
 //! * [`stream`]: the 50 Hz executor on absolute deadlines; [`state`]: what they share;
+//!   [`control`]: who controls the rig, read by both;
 //! * [`rig`]: rig drivers behind one trait (twin, serial; the emulator is a binary), with
 //!   [`camera`] sources for rigs without one (V4L2, replay), and
 //!   [`serial`] their framed line protocol; [`recordings`]: every run in the npz layout;
@@ -20,6 +21,7 @@ pub mod budget;
 pub mod camera;
 pub mod cmd;
 pub mod config;
+pub mod control;
 pub mod http;
 pub mod plans;
 /// The wire format, shared with the browser app (it lives in `scr-core`, which builds for wasm).

@@ -2,7 +2,7 @@
 //! each to [`crate::routes`], and shuts down on SIGINT or SIGTERM (ramp to rest, vent,
 //! record) — nothing else. Safety, in order: the Host, Origin and token checks before the
 //! WebSocket upgrade ([`crate::routes`], [`crate::session`]); one controller
-//! ([`crate::state::Control`]); plans checked once against the limits
+//! ([`crate::control::Control`]); plans checked once against the limits
 //! ([`crate::safety`]); and the streaming thread, which stops a run at the next step when
 //! its controller leaves or goes silent ([`crate::stream`]).
 
@@ -17,7 +17,8 @@ pub use crate::config::{BridgeConfig, new_token};
 use crate::recordings::RecordingStore;
 use crate::rig::Rig;
 use crate::routes;
-use crate::state::{Control, Shared};
+use crate::control::Control;
+use crate::state::Shared;
 use crate::stream::{Command, Executor, StreamConfig};
 
 /// A running bridge.

@@ -14,7 +14,7 @@ use crate::protocol::{CameraLoss, Limits, RigState, RigStatus, RunStart, ServerM
 use crate::recordings::{RecordingStore, RunLog};
 use crate::rig::{Rig, RigInfo};
 use crate::safety::{check_plan, ramp_to_rest};
-use crate::state::{Control, lock};
+use crate::control::{Control, lock};
 
 /// What the executor needs to know of the bridge's settings.
 #[derive(Clone, Debug)]

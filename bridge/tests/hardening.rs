@@ -39,12 +39,31 @@ async fn a_client_that_leaves_right_after_execute_gets_no_run() {
             #[allow(deprecated)]
             tcp.set_linger(Some(Duration::ZERO)).unwrap();
         }
+        let before = ticks(&lab);
         drop(c);
-        let done = expect(&mut obs, "completed", 10).await;
+        // A reset may destroy the `execute` before the bridge reads it: then nothing runs.
+        let done = if attempt % 2 == 1 { completed_within(&mut obs, 2).await } else { Some(expect(&mut obs, "completed", 10).await) };
+        let Some(done) = done else {
+            assert_eq!(ticks(&lab), before, "attempt {attempt}: no run, and nothing reached the rig");
+            continue;
+        };
         assert_eq!(done["reason"], "controlling client lost", "attempt {attempt}: {done}");
         assert!(done["steps"].as_u64().unwrap() <= 1, "attempt {attempt}: {done}");
     }
     lab.bridge.shutdown().await;
+}
+
+/// The next `completed` within `secs`, or `None` if none came (other messages skipped).
+async fn completed_within(ws: &mut Ws, secs: u64) -> Option<serde_json::Value> {
+    use futures_util::StreamExt;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(secs);
+    loop {
+        let m = tokio::time::timeout_at(deadline, ws.next()).await.ok()??.ok()?;
+        let v: serde_json::Value = serde_json::from_str(m.to_text().unwrap_or("null")).unwrap_or_default();
+        if v["type"] == "completed" {
+            return Some(v);
+        }
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -22,7 +22,7 @@ use crate::state::Shared;
 pub struct Context<'a> {
     /// The bridge.
     pub shared: &'a Shared,
-    /// The session's id (see [`crate::state::Control`]).
+    /// The session's id (see [`crate::control::Control`]).
     pub session: u64,
     /// The session's uploaded plans.
     pub plans: &'a mut PlanStore,

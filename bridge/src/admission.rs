@@ -53,7 +53,12 @@ impl Inner {
 
     /// Closes the longest-waiting head (of `ip` only, if given); false if none waits.
     fn evict_oldest(&mut self, ip: Option<IpAddr>) -> bool {
-        let Some(id) = self.waiting.keys().copied().find(|id| ip.is_none_or(|ip| self.live.get(id) == Some(&ip))) else {
+        let Some(id) = self
+            .waiting
+            .keys()
+            .copied()
+            .find(|id| ip.is_none_or(|ip| self.live.get(id) == Some(&ip)))
+        else {
             return false;
         };
         if let Some(close) = self.waiting.remove(&id) {
@@ -90,14 +95,22 @@ impl Admission {
     /// Caps of `max_total` connections, `max_per_ip` from one address (loopback addresses
     /// share the total: a lab's page and anything else on the PC come from one address).
     pub fn new(max_total: usize, max_per_ip: usize) -> Arc<Self> {
-        Arc::new(Self { max_total: max_total.max(1), max_per_ip: max_per_ip.max(1), inner: Mutex::default() })
+        Arc::new(Self {
+            max_total: max_total.max(1),
+            max_per_ip: max_per_ip.max(1),
+            inner: Mutex::default(),
+        })
     }
 
     /// A place for a new connection from `ip`, evicting the longest-waiting head where a cap
     /// is reached; `None` when every place is past its head.
     pub fn admit(self: &Arc<Self>, ip: IpAddr) -> Option<Ticket> {
         let mut inner = lock(&self.inner);
-        let per_ip = if ip.is_loopback() { self.max_total } else { self.max_per_ip };
+        let per_ip = if ip.is_loopback() {
+            self.max_total
+        } else {
+            self.max_per_ip
+        };
         if inner.per_ip.get(&ip).copied().unwrap_or(0) >= per_ip && !inner.evict_oldest(Some(ip)) {
             return None;
         }
@@ -111,7 +124,11 @@ impl Admission {
         inner.waiting.insert(id, close);
         *inner.per_ip.entry(ip).or_default() += 1;
         drop(inner);
-        Some(Ticket { id, admission: self.clone(), evicted })
+        Some(Ticket {
+            id,
+            admission: self.clone(),
+            evicted,
+        })
     }
 
     /// Connections counted now.
@@ -140,7 +157,10 @@ mod tests {
         t[1].head_read();
         // Full: the oldest waiting head (ticket 0) goes, not the transfer (ticket 1).
         let fourth = a.admit(ip(9)).unwrap();
-        assert!(t[0].evicted.try_recv().is_ok(), "the oldest waiting head is closed");
+        assert!(
+            t[0].evicted.try_recv().is_ok(),
+            "the oldest waiting head is closed"
+        );
         assert!(t[1].evicted.try_recv().is_err() && t[2].evicted.try_recv().is_err());
         assert_eq!(a.len(), 3);
         // Its drop later does not free a second place.
@@ -162,10 +182,15 @@ mod tests {
         let _second = a.admit(ip(2)).unwrap();
         let _third = a.admit(ip(2)).unwrap();
         assert!(first.evicted.try_recv().is_ok(), "its own oldest");
-        assert!(other.evicted.try_recv().is_err(), "not another address's older one");
+        assert!(
+            other.evicted.try_recv().is_err(),
+            "not another address's older one"
+        );
         assert_eq!(a.len(), 3);
         // Loopback shares the total cap.
-        let lo: Vec<Ticket> = (0..7).map(|_| a.admit(IpAddr::from([127, 0, 0, 1])).unwrap()).collect();
+        let lo: Vec<Ticket> = (0..7)
+            .map(|_| a.admit(IpAddr::from([127, 0, 0, 1])).unwrap())
+            .collect();
         assert_eq!((a.len(), lo.len()), (10, 7));
     }
 }

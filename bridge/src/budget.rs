@@ -69,10 +69,17 @@ impl<S> Metered<S> {
 }
 
 impl<S: AsyncRead + Unpin> AsyncRead for Metered<S> {
-    fn poll_read(self: Pin<&mut Self>, cx: &mut Context<'_>, buf: &mut ReadBuf<'_>) -> Poll<io::Result<()>> {
+    fn poll_read(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<io::Result<()>> {
         let me = self.get_mut();
         if me.share.over() {
-            let why = format!("a message over {} KiB from a client not in control (only the controller sends plans)", OBSERVER_BYTES / 1024);
+            let why = format!(
+                "a message over {} KiB from a client not in control (only the controller sends plans)",
+                OBSERVER_BYTES / 1024
+            );
             return Poll::Ready(Err(io::Error::new(io::ErrorKind::InvalidData, why)));
         }
         let before = buf.filled().len();
@@ -84,7 +91,11 @@ impl<S: AsyncRead + Unpin> AsyncRead for Metered<S> {
 }
 
 impl<S: AsyncWrite + Unpin> AsyncWrite for Metered<S> {
-    fn poll_write(self: Pin<&mut Self>, cx: &mut Context<'_>, data: &[u8]) -> Poll<io::Result<usize>> {
+    fn poll_write(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        data: &[u8],
+    ) -> Poll<io::Result<usize>> {
         Pin::new(&mut self.get_mut().inner).poll_write(cx, data)
     }
     fn poll_flush(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
@@ -123,10 +134,16 @@ mod tests {
                 }
             };
             if controls {
-                assert!(end.is_ok() && got == 600 * 1024, "the controller reads all: {got}");
+                assert!(
+                    end.is_ok() && got == 600 * 1024,
+                    "the controller reads all: {got}"
+                );
             } else {
                 let e = end.unwrap_err();
-                assert!(e.to_string().contains("256 KiB") && got < (256 + 32 + 16) * 1024, "{e}: {got}");
+                assert!(
+                    e.to_string().contains("256 KiB") && got < (256 + 32 + 16) * 1024,
+                    "{e}: {got}"
+                );
             }
         }
     }

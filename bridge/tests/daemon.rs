@@ -184,14 +184,7 @@ fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let host = loop {
-        let mut l = String::new();
-        assert!(out.read_line(&mut l).unwrap() > 0, "bridge ended early");
-        if let Some(u) = l.trim().strip_prefix("open http://") {
-            break u.split('/').next().unwrap().to_owned();
-        }
-    };
+    let (host, mut out) = served_at(&mut child);
     let rt = tokio::runtime::Runtime::new().unwrap();
     let flood = rt.block_on(async {
         let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{host}/ws?token=tok-0123456789abcdef")).await.unwrap();
@@ -263,6 +256,18 @@ fn a_model_rig_of_a_bad_file_does_not_start() {
     }
 }
 
+/// The `host:port` a bridge process prints once it serves, and the rest of its output.
+fn served_at(child: &mut std::process::Child) -> (String, BufReader<std::process::ChildStdout>) {
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    loop {
+        let mut l = String::new();
+        assert!(out.read_line(&mut l).unwrap() > 0, "bridge ended early");
+        if let Some(u) = l.trim().strip_prefix("open http://") {
+            return (u.split('/').next().unwrap().to_owned(), out);
+        }
+    }
+}
+
 /// A bridge process on `rec`, with its `host:port` once it serves.
 fn spawn_bridge(dir: &std::path::Path, rec: &std::path::Path) -> (std::process::Child, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
@@ -272,14 +277,7 @@ fn spawn_bridge(dir: &std::path::Path, rec: &std::path::Path) -> (std::process::
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let host = loop {
-        let mut l = String::new();
-        assert!(out.read_line(&mut l).unwrap() > 0, "bridge ended early");
-        if let Some(u) = l.trim().strip_prefix("open http://") {
-            break u.split('/').next().unwrap().to_owned();
-        }
-    };
+    let (host, mut out) = served_at(&mut child);
     // Keep reading its output, so it never blocks on a full pipe.
     std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
     (child, host)

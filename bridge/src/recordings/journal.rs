@@ -69,13 +69,22 @@ pub struct Journal {
 impl Journal {
     /// Creates `path`, which must not exist, and writes the header.
     pub fn create(path: &Path, header: Header) -> std::io::Result<Self> {
-        let mut file = std::fs::OpenOptions::new().write(true).create_new(true).open(path)?;
+        let mut file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)?;
         // Held while the run lasts: a bridge starting on the same folder leaves it alone.
-        file.try_lock().map_err(|e| std::io::Error::other(format!("cannot lock {}: {e}", path.display())))?;
+        file.try_lock()
+            .map_err(|e| std::io::Error::other(format!("cannot lock {}: {e}", path.display())))?;
         let mut line = serde_json::to_vec(&header).map_err(std::io::Error::other)?;
         line.push(b'\n');
         file.write_all(&line)?;
-        Ok(Self { file, path: path.to_path_buf(), header, failed: None })
+        Ok(Self {
+            file,
+            path: path.to_path_buf(),
+            header,
+            failed: None,
+        })
     }
 
     /// The journal's path.
@@ -106,7 +115,11 @@ impl Journal {
         }
         rec.extend_from_slice(&e.pixels);
         if rec.len() != self.header.record_len() {
-            self.failed = Some(format!("a frame of {} bytes, the journal's records have {}", rec.len(), self.header.record_len()));
+            self.failed = Some(format!(
+                "a frame of {} bytes, the journal's records have {}",
+                rec.len(),
+                self.header.record_len()
+            ));
             return;
         }
         if let Err(e) = self.file.write_all(&rec) {
@@ -121,8 +134,14 @@ pub fn read(path: &Path) -> anyhow::Result<(Header, Vec<Entry>)> {
     let mut r = std::io::BufReader::new(std::fs::File::open(path)?);
     let mut line = Vec::new();
     r.by_ref().take(64 * 1024).read_until(b'\n', &mut line)?;
-    let header: Header = serde_json::from_slice(&line).with_context(|| format!("{}: not a recording journal", path.display()))?;
-    anyhow::ensure!(header.journal == 1, "{}: journal version {} (this bridge reads 1)", path.display(), header.journal);
+    let header: Header = serde_json::from_slice(&line)
+        .with_context(|| format!("{}: not a recording journal", path.display()))?;
+    anyhow::ensure!(
+        header.journal == 1,
+        "{}: journal version {} (this bridge reads 1)",
+        path.display(),
+        header.journal
+    );
     let (m, len) = (header.channels, header.record_len());
     let mut entries = Vec::new();
     let mut rec = vec![0u8; len];

@@ -16,7 +16,9 @@ use std::fmt;
 use serde::Deserialize;
 use serde::de::{self, IgnoredAny, MapAccess, SeqAccess, Visitor};
 
-use super::{ClientMessage, DecodeError, ErrorCode, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, Role, RunStart};
+use super::{
+    ClientMessage, DecodeError, ErrorCode, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, Role, RunStart,
+};
 
 /// Most rows of a plan or amendment on the wire: 10 minutes at 60 Hz (a bridge's own
 /// `max_steps` is lower or equal; more is refused while it is read).
@@ -27,32 +29,73 @@ pub const MAX_WIRE_CHANNELS: usize = 16;
 pub const MAX_WIRE_TEXT: usize = 256;
 
 /// The message types, in the order the docs list them.
-const TYPES: [&str; 8] = ["hello", "upload_plan", "validate", "execute", "abort", "vent", "amend", "heartbeat"];
+const TYPES: [&str; 8] = [
+    "hello",
+    "upload_plan",
+    "validate",
+    "execute",
+    "abort",
+    "vent",
+    "amend",
+    "heartbeat",
+];
 
 /// Parses one client message, checking size and version first.
 pub fn decode_client(text: &str) -> Result<ClientMessage, DecodeError> {
     if text.len() > MAX_MESSAGE_BYTES {
-        let message = format!("message of {} bytes exceeds the limit of {MAX_MESSAGE_BYTES}", text.len());
-        return Err(DecodeError { code: ErrorCode::TooLarge, message });
+        let message = format!(
+            "message of {} bytes exceeds the limit of {MAX_MESSAGE_BYTES}",
+            text.len()
+        );
+        return Err(DecodeError {
+            code: ErrorCode::TooLarge,
+            message,
+        });
     }
-    let bad = |message: String| DecodeError { code: ErrorCode::BadMessage, message };
-    let head: Head = serde_json::from_str(text)
-        .map_err(|e| bad(if e.is_data() { format!("bad message: {e}") } else { format!("not JSON: {e}") }))?;
+    let bad = |message: String| DecodeError {
+        code: ErrorCode::BadMessage,
+        message,
+    };
+    let head: Head = serde_json::from_str(text).map_err(|e| {
+        bad(if e.is_data() {
+            format!("bad message: {e}")
+        } else {
+            format!("not JSON: {e}")
+        })
+    })?;
     check_version(head.v)?;
-    let kind = head.kind.ok_or_else(|| bad("bad message: missing field `type`".into()))?;
+    let kind = head
+        .kind
+        .ok_or_else(|| bad("bad message: missing field `type`".into()))?;
     if !TYPES.contains(&kind.as_ref()) {
-        return Err(bad(format!("bad message: unknown message type `{}`, expected one of {}", clip(&kind), TYPES.join(", "))));
+        return Err(bad(format!(
+            "bad message: unknown message type `{}`, expected one of {}",
+            clip(&kind),
+            TYPES.join(", ")
+        )));
     }
-    let fields: Fields = serde_json::from_str(text).map_err(|e| bad(format!("bad message: {e}")))?;
-    fields.into_message(&kind).map_err(|e| bad(format!("bad message: {e}")))
+    let fields: Fields =
+        serde_json::from_str(text).map_err(|e| bad(format!("bad message: {e}")))?;
+    fields
+        .into_message(&kind)
+        .map_err(|e| bad(format!("bad message: {e}")))
 }
 
 fn check_version(v: Option<Version>) -> Result<(), DecodeError> {
-    let refuse = |message: String| Err(DecodeError { code: ErrorCode::BadVersion, message });
+    let refuse = |message: String| {
+        Err(DecodeError {
+            code: ErrorCode::BadVersion,
+            message,
+        })
+    };
     match v {
         Some(Version::Int(v)) if v == PROTOCOL_VERSION as u64 => Ok(()),
-        Some(Version::Int(v)) => refuse(format!("protocol version {v} is not supported (this bridge speaks {PROTOCOL_VERSION})")),
-        Some(Version::Other) => refuse(format!("protocol version `v` must be the integer {PROTOCOL_VERSION}")),
+        Some(Version::Int(v)) => refuse(format!(
+            "protocol version {v} is not supported (this bridge speaks {PROTOCOL_VERSION})"
+        )),
+        Some(Version::Other) => refuse(format!(
+            "protocol version `v` must be the integer {PROTOCOL_VERSION}"
+        )),
         None => refuse("missing protocol version `v`".into()),
     }
 }
@@ -165,20 +208,31 @@ impl Fields {
             _ => &[],
         };
         if let Some(extra) = self.present().into_iter().find(|f| !allowed.contains(f)) {
-            return Err(format!("unknown field `{extra}` for `{kind}`, expected {}", fields_list(allowed)));
+            return Err(format!(
+                "unknown field `{extra}` for `{kind}`, expected {}",
+                fields_list(allowed)
+            ));
         }
         fn need<T>(v: Option<T>, name: &str) -> Result<T, String> {
             v.ok_or_else(|| format!("missing field `{name}`"))
         }
         Ok(match kind {
-            "hello" => ClientMessage::Hello { token: need(self.token, "token")?.0, role: need(self.role, "role")? },
+            "hello" => ClientMessage::Hello {
+                token: need(self.token, "token")?.0,
+                role: need(self.role, "role")?,
+            },
             "upload_plan" => ClientMessage::UploadPlan {
                 plan_id: need(self.plan_id, "plan_id")?.0,
                 dt: need(self.dt, "dt")?,
                 pressures: need(self.pressures, "pressures")?.0,
             },
-            "validate" => ClientMessage::Validate { plan_id: need(self.plan_id, "plan_id")?.0 },
-            "execute" => ClientMessage::Execute { plan_id: need(self.plan_id, "plan_id")?.0, start: self.start.unwrap_or_default() },
+            "validate" => ClientMessage::Validate {
+                plan_id: need(self.plan_id, "plan_id")?.0,
+            },
+            "execute" => ClientMessage::Execute {
+                plan_id: need(self.plan_id, "plan_id")?.0,
+                start: self.start.unwrap_or_default(),
+            },
             "abort" => ClientMessage::Abort {},
             "vent" => ClientMessage::Vent {},
             "amend" => ClientMessage::Amend {
@@ -186,7 +240,9 @@ impl Fields {
                 from_step: need(self.from_step, "from_step")?,
                 pressures: need(self.pressures, "pressures")?.0,
             },
-            _ => ClientMessage::Heartbeat { seq: need(self.seq, "seq")? },
+            _ => ClientMessage::Heartbeat {
+                seq: need(self.seq, "seq")?,
+            },
         })
     }
 }
@@ -195,7 +251,11 @@ fn fields_list(allowed: &[&str]) -> String {
     if allowed.is_empty() {
         return "none".into();
     }
-    allowed.iter().map(|f| format!("`{f}`")).collect::<Vec<_>>().join(", ")
+    allowed
+        .iter()
+        .map(|f| format!("`{f}`"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// A string of at most [`MAX_WIRE_TEXT`] bytes, refused before it is copied.
@@ -211,7 +271,10 @@ impl<'de> Deserialize<'de> for Text {
             }
             fn visit_str<E: de::Error>(self, s: &str) -> Result<Text, E> {
                 if s.len() > MAX_WIRE_TEXT {
-                    return Err(E::custom(format!("a string of {} bytes, the most an id or token has is {MAX_WIRE_TEXT}", s.len())));
+                    return Err(E::custom(format!(
+                        "a string of {} bytes, the most an id or token has is {MAX_WIRE_TEXT}",
+                        s.len()
+                    )));
                 }
                 Ok(Text(s.to_owned()))
             }
@@ -236,7 +299,9 @@ impl<'de> Deserialize<'de> for Rows {
                 let mut rows = Vec::new();
                 while let Some(Row(row)) = seq.next_element()? {
                     if rows.len() == MAX_WIRE_STEPS {
-                        return Err(de::Error::custom(format!("`pressures` has more than {MAX_WIRE_STEPS} rows, the most a plan may have")));
+                        return Err(de::Error::custom(format!(
+                            "`pressures` has more than {MAX_WIRE_STEPS} rows, the most a plan may have"
+                        )));
                     }
                     rows.push(row);
                 }
@@ -263,7 +328,9 @@ impl<'de> Deserialize<'de> for Row {
                 let mut row = Vec::with_capacity(4);
                 while let Some(p) = seq.next_element::<f64>()? {
                     if row.len() == MAX_WIRE_CHANNELS {
-                        return Err(de::Error::custom(format!("a row of `pressures` has more than {MAX_WIRE_CHANNELS} values, the most channels a rig has")));
+                        return Err(de::Error::custom(format!(
+                            "a row of `pressures` has more than {MAX_WIRE_CHANNELS} values, the most channels a rig has"
+                        )));
                     }
                     row.push(p);
                 }

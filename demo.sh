@@ -16,13 +16,13 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
 # variant: a flag naming one (or the user's own --actuator) leaves it out.
 controller=(--actuator data/twin_actuator.json)
 # Each shipped model's speed against this twin (`scr fit-speed` on a bridge's recordings of 16
-# plans' runs, bench/speed_study.sh): plans through the controller run each model at it (the
+# plans' runs, studies/speed_study.sh): plans through the controller run each model at it (the
 # VON's upswing 0.37 -> 0.14 of the plain plan). Fitted for these models on the default twin:
 # left out for another rig or variant as the controller model is (and for the user's own
 # --model-speeds); each fit names its model file, so after retraining the bridge drops the
-# stale ones with a warning (refit them: bench/speed_study.sh).
+# stale ones with a warning (refit them: studies/speed_study.sh).
 speeds=()
-[ -f report/speed/twin.json ] && speeds=(--model-speeds report/speed/twin.json)
+[ -f static/models/speeds.json ] && speeds=(--model-speeds static/models/speeds.json)
 for a in "$@"; do
   case "$a" in --twin-config* | --serial-port* | serial | --rig=serial) controller=() speeds=() ;; esac
   case "$a" in --actuator*) controller=() ;; --model-speeds*) speeds=() ;; esac

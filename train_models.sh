@@ -14,7 +14,7 @@
 # Last, every model shipped from a run gets the on-policy fine-tune (docs/planning.md, "Fine-tuned
 # on the planner's own runs"): the shipped VON and Koopman + ABCD plan training targets (not the
 # evaluation's) through the twin's controller, a bridge runs them, their commands are replayed
-# after the training recording (bench/on_policy_study.sh --data-only runs/on_policy), and each
+# after the training recording (studies/on_policy_study.sh --data-only runs/on_policy), and each
 # model gets the long-horizon fine-tune on that (runs/<model>/on_policy.scrmodel), must hold
 # still, and is shipped as that. The shipped six were made so.
 # Usage: ./train_models.sh [MODEL...]   (default: all six)
@@ -124,7 +124,7 @@ for m in "${models[@]}"; do
   [ -f "runs/$m/long_horizon.scrmodel" ] && [ ! -f "runs/$m/on_policy.scrmodel" ] && pending+=("$m")
 done
 [ ${#pending[@]} -gt 0 ] || exit 0
-BIN="$CARGO_TARGET_DIR/release" bench/on_policy_study.sh --data-only runs/on_policy
+BIN="$CARGO_TARGET_DIR/release" studies/on_policy_study.sh --data-only runs/on_policy
 for m in "${pending[@]}"; do
   run="runs/$m"
   "$scr" stabilize --model "$run/long_horizon.scrmodel" --data runs/on_policy/train.npz --preset long-horizon \

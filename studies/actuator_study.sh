@@ -5,7 +5,7 @@
 # default twin and on the slow-controller variant, and prints per type and model the image
 # MSE without / with and their ratio. Results (cells, CSVs, figures, report.md) go to
 # report/actuator/<twin>_<plain|aware>/; a rerun resumes from them.
-# Usage: bench/actuator_study.sh
+# Usage: studies/actuator_study.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

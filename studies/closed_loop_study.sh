@@ -10,7 +10,7 @@
 # table) go to report/closed_loop/<variant>/, .../<variant>_camera/ and .../<variant>_aware/; a
 # rerun resumes. STAGES picks what runs (default "open closed camera aware"); the summary
 # reads the CSVs, run now or before. Prints the mean image MSE per model of each.
-# Usage: [STAGES=...] bench/closed_loop_study.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker;
+# Usage: [STAGES=...] studies/closed_loop_study.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker;
 # the report's summary names all eight: add light_payload_softer payload_stiffer_damped worn)
 set -euo pipefail
 cd "$(dirname "$0")/.."

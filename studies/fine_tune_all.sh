@@ -3,7 +3,7 @@
 # fine-tune (`scr stabilize`, 1000 steps, seeded; a model already fine-tuned gets it once
 # more only if its file says it has had none), then the open-loop control table on the twin.
 # Writes report/all_fine_tuned/ (report.md, control.csv, figures); about 15 min on 2 cores.
-# Usage: bench/fine_tune_all.sh [OUT]   (default report/all_fine_tuned)
+# Usage: studies/fine_tune_all.sh [OUT]   (default report/all_fine_tuned)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

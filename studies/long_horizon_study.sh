@@ -12,7 +12,7 @@
 # shipped models' numbers. Since 2026-12-18 the shipped models *are* these fine-tuned ones: the
 # committed summary.md compares with the models before (commit 54cfd5a); a rerun now compares
 # the fine-tuned models with themselves (to study another fine-tune, point it at their inputs).
-# Usage: bench/long_horizon_study.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker)
+# Usage: studies/long_horizon_study.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
@@ -52,7 +52,7 @@ for v in "${variants[@]}"; do
   "$scr" evaluate control --models "${files[@]}" --out "$out/${v}_aware" "${cfg[@]}" --actuator "$act"
   "$scr" evaluate control --models "${files[@]}" --out "$out/${v}_aware" "${cfg[@]}" --actuator "$act" --closed-loop
 done
-source bench/tables.sh
+source studies/tables.sh
 col() { awk -F, -v c="$2" 'NR == 1 { for (i = 1; i <= NF; i++) if ($i == c) k = i } NR == 2 { printf "%.2e", $k }' "$1"; }
 sets=(setpoint_normal setpoint_extrapolated dynamic_normal dynamic_fast upswing long)
 {

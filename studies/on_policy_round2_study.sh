@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The second round of data aggregation (issue 16). The first (bench/on_policy_study.sh) ran the
+# The second round of data aggregation (issue 16). The first (studies/on_policy_study.sh) ran the
 # plans through the controller of the models of commit 74a2928 at speed 1, fine-tuned every
-# model on those runs and shipped them; the fitted speeds (bench/speed_study.sh) came after.
+# model on those runs and shipped them; the fitted speeds (studies/speed_study.sh) came after.
 # The plans the page and `scr plan` now make are the shipped models' plans through the
 # controller at their fitted speeds, and those go where the models have not been trained.
 # This round records exactly those runs and fine-tunes on them, then measures the models as a
@@ -13,18 +13,18 @@
 #  2. The shipped VON and Koopman + ABCD plan each through the twin's identified controller at
 #     their fitted speeds (report/actuator/twin.json, report/speed/twin.json) and run it on a
 #     scr-bridge twin rig, which records every run: 64 runs.
-#  3. The training recording's first 80 % then the runs' commands (bench/replay_runs.py),
+#  3. The training recording's first 80 % then the runs' commands (studies/replay_runs.py),
 #     replayed on the twin as one recording.
 #  4. The long-horizon fine-tune of the shipped VON and Koopman + ABCD on it, checked with
 #     `--require-stable`: report/on_policy_round2/models/.
 #  5. Their speeds refitted on runs of their own plans on both twins, and the evaluation with
-#     them through the controller (bench/speed_study.sh with MODELS and OUT:
+#     them through the controller (studies/speed_study.sh with MODELS and OUT:
 #     report/on_policy_round2/speed/), and the plain evaluation of the new models (no speeds,
 #     the paper's planner; the issue's baseline) on both twins.
 #  6. report/on_policy_round2/<twin>_summary.txt: issue 16's ratios (through the controller with the
 #     speeds against plain, per type), the shipped models' beside the new ones'.
 # A rerun skips what exists; work/ is rebuilt (not committed).
-# Usage: bench/on_policy_round2_study.sh     BIN=DIR: the scr and scr-bridge in DIR, nothing built
+# Usage: studies/on_policy_round2_study.sh     BIN=DIR: the scr and scr-bridge in DIR, nothing built
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=report/on_policy_round2
@@ -42,7 +42,7 @@ mkdir -p "$work" "$out/models"
 models=(von koopman_abcd)
 # 1. Training targets.
 [ -f "$work/koopman_54cfd5a.scrmodel" ] || git show 54cfd5a:static/models/koopman.scrmodel > "$work/koopman_54cfd5a.scrmodel"
-source bench/plan_runs.sh  # design_training_targets, record_runs
+source studies/plan_runs.sh  # design_training_targets, record_runs
 design_training_targets "$scr" "$work" 9002 16 "$work/koopman_54cfd5a.scrmodel"
 # 2. The shipped models' plans through the controller at their speeds, recorded by a bridge.
 record_runs "$scr" "$bin/scr-bridge" "$work" "$work" -- \
@@ -50,7 +50,7 @@ record_runs "$scr" "$bin/scr-bridge" "$work" "$work" -- \
   --model-speeds report/speed/twin.json
 # 3. One continuous recording: the training data, then the runs' commands, replayed on the twin.
 if [ ! -f "$work/train.npz" ]; then
-  $py bench/replay_runs.py data/twin_smooth.npz "$work/commands.npz" "$work/recordings"
+  $py studies/replay_runs.py data/twin_smooth.npz "$work/commands.npz" "$work/recordings"
   "$scr" record --kind replay --from "$work/commands.npz" --seed 12 --out "$work/train.npz"
 fi
 # 4. The fine-tunes, both at once (one per core).
@@ -68,11 +68,11 @@ for m in "${models[@]}"; do
     --require-stable --out "$out/models/$m.eval.csv" > /dev/null
 done
 # 5. Speeds refitted on the new models' own runs and planned with; the plain baseline.
-MODELS="$out/models" OUT="$out/speed" SCR="$scr" BRIDGE="$bin/scr-bridge" bench/speed_study.sh
+MODELS="$out/models" OUT="$out/speed" SCR="$scr" BRIDGE="$bin/scr-bridge" studies/speed_study.sh
 "$scr" evaluate control --models "$out/models" --out "$out/twin_plain"
 "$scr" evaluate control --models "$out/models" --out "$out/slow_controller_plain" --twin-config static/twin/slow_controller.toml
 # 6. Issue 16's ratios, shipped and round 2.
-source bench/tables.sh  # compare
+source studies/tables.sh  # compare
 for twin in twin slow_controller; do
   {
     echo "== $twin, shipped: image MSE per type, plain / through the controller with the speeds; the second against the first"

@@ -12,7 +12,7 @@
 #  2. The VON and Koopman + ABCD plan each through the twin's identified controller
 #     (report/actuator/twin.json) and run it on a scr-bridge twin rig, which records every
 #     run (bridge recordings, the authors' npz layout with commanded pressures): 64 runs, ~4 min.
-#  3. One command sequence (bench/replay_runs.py, numpy, bench venv): the training recording's
+#  3. One command sequence (studies/replay_runs.py, numpy, bench venv): the training recording's
 #     first 80 %, then every run's commands twice in shuffled order, each followed by 1.5 s at
 #     rest, then an unused rest tail so that the fine-tune's first 80 % holds both; replayed on
 #     the twin (`scr record --kind replay`): one continuous recording, no jumps between runs.
@@ -25,10 +25,10 @@
 # Everything goes to report/on_policy/: <which>/models/<model>.scrmodel (which: on_policy,
 # control), their logs, histories and eval CSVs, <which>/<planner>/ evaluation folders,
 # summary.md (committed; a rerun skips what exists); work/ is rebuilt (not committed).
-# Usage: bench/on_policy_study.sh
-#        bench/on_policy_study.sh --data-only WORK   (steps 1-3 into WORK, with the shipped VON's
+# Usage: studies/on_policy_study.sh
+#        studies/on_policy_study.sh --data-only WORK   (steps 1-3 into WORK, with the shipped VON's
 #        and Koopman + ABCD's plans: WORK/train.npz; train_models.sh's on-policy stage)
-#        BIN=DIR bench/on_policy_study.sh ...   (the binaries in DIR, nothing built)
+#        BIN=DIR studies/on_policy_study.sh ...   (the binaries in DIR, nothing built)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=report/on_policy
@@ -37,10 +37,10 @@ data_only=0
 case "${1:-}" in
   "") ;;
   --data-only)
-    [ -n "${2:-}" ] || { echo "usage: bench/on_policy_study.sh --data-only WORK" >&2; exit 2; }
+    [ -n "${2:-}" ] || { echo "usage: studies/on_policy_study.sh --data-only WORK" >&2; exit 2; }
     data_only=1
     work=$2 ;;
-  *) echo "error: unknown argument \`$1\` (usage: bench/on_policy_study.sh [--data-only WORK])" >&2; exit 2 ;;
+  *) echo "error: unknown argument \`$1\` (usage: studies/on_policy_study.sh [--data-only WORK])" >&2; exit 2 ;;
 esac
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
 # BIN=dir uses the scr and scr-bridge there instead of building them (train_models.sh passes
@@ -60,14 +60,14 @@ all=(koopman mlp oscillator koopman_abcd mlp_abcd von)
 tuned() { if [ "$1" = on_policy ]; then echo "${all[@]}"; else echo "${models[@]}"; fi; }
 # 1. Training targets.
 [ -f "$work/koopman_54cfd5a.scrmodel" ] || git show 54cfd5a:static/models/koopman.scrmodel > "$work/koopman_54cfd5a.scrmodel"
-source bench/plan_runs.sh  # design_training_targets, record_runs
+source studies/plan_runs.sh  # design_training_targets, record_runs
 design_training_targets "$scr" "$work" 9001 16 "$work/koopman_54cfd5a.scrmodel"
 # 2. The planner's own runs through the controller, recorded by a bridge.
 record_runs "$scr" "$bin/scr-bridge" "$work" "$work" -- \
   --models static/models/von.scrmodel static/models/koopman_abcd.scrmodel --actuator report/actuator/twin.json
 # 3. One continuous recording: the training data, then the runs' commands, replayed on the twin.
 if [ ! -f "$work/train.npz" ]; then
-  $py bench/replay_runs.py data/twin_smooth.npz "$work/commands.npz" "$work/recordings"
+  $py studies/replay_runs.py data/twin_smooth.npz "$work/commands.npz" "$work/recordings"
   "$scr" record --kind replay --from "$work/commands.npz" --seed 11 --out "$work/train.npz"
 fi
 [ "$data_only" = 1 ] && exit 0

@@ -1,5 +1,5 @@
 # Shared by the studies that record the planner's own runs on a bridge (sourced):
-# bench/on_policy_study.sh, bench/on_policy_round2_study.sh, bench/speed_study.sh.
+# studies/on_policy_study.sh, studies/on_policy_round2_study.sh, studies/speed_study.sh.
 
 # design_training_targets SCR WORK SEED COUNT MODEL: the evaluation's dynamic specs (dynamic
 # fast and normal) with another seed and count, never the evaluation's own targets, designed

@@ -5,7 +5,7 @@ shuffled order, each followed by 1.5 s at rest, then an unused rest tail so that
 fine-tune's first 80 % holds both. `scr record --kind replay` replays it on the twin as one
 recording with no jumps between runs (the images here are placeholders: the replay films).
 
-Usage: python bench/replay_runs.py TRAINING.npz OUT.npz RECORDINGS_DIR...
+Usage: python studies/replay_runs.py TRAINING.npz OUT.npz RECORDINGS_DIR...
 """
 import glob
 import sys

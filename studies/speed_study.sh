@@ -17,9 +17,9 @@
 # Done on the default twin and on the slow-controller variant, each from its own runs.
 # Results: report/speed/<twin>.json, <twin>_<aware|plain>/ (evaluation folders; a rerun
 # resumes), <twin>_comparison.txt; work/ is rebuilt (not committed).
-# Usage: bench/speed_study.sh            SCR=dir/scr BRIDGE=dir/scr-bridge: those binaries
-#        MODELS=DIR OUT=DIR bench/speed_study.sh: DIR's models (a VON and a Koopman + ABCD make
-#        the runs), results in OUT, no comparison (bench/on_policy_round2_study.sh)
+# Usage: studies/speed_study.sh            SCR=dir/scr BRIDGE=dir/scr-bridge: those binaries
+#        MODELS=DIR OUT=DIR studies/speed_study.sh: DIR's models (a VON and a Koopman + ABCD make
+#        the runs), results in OUT, no comparison (studies/on_policy_round2_study.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
@@ -30,7 +30,7 @@ models="${MODELS:-static/models}"
 out="${OUT:-report/speed}"
 work="$out/work"
 mkdir -p "$work"
-source bench/plan_runs.sh  # design_training_targets, record_runs
+source studies/plan_runs.sh  # design_training_targets, record_runs
 # 1. Training targets.
 design_training_targets "$scr" "$work" 9001 4 static/models/koopman.scrmodel
 for twin in twin slow_controller; do
@@ -47,7 +47,7 @@ for twin in twin slow_controller; do
 done
 # The comparison is with the shipped models' evaluations (report/actuator/).
 [ "$models" = static/models ] || exit 0
-source bench/tables.sh  # compare
+source studies/tables.sh  # compare
 for twin in twin slow_controller; do
   {
     echo "== $twin: image MSE, plain / through the controller / through the controller with the fitted speeds / plain with them; each against plain"

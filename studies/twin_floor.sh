@@ -8,7 +8,7 @@
 # Writes report/twin_floor/floor.csv (appended: delete it to start over; finished
 # (model, twin) pairs are skipped) and summary.md (per twin and model, with the closed-loop
 # study's numbers from report/closed_loop/ where they exist).
-# Usage: ITERATIONS=20 bench/twin_floor.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker)
+# Usage: ITERATIONS=20 studies/twin_floor.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
@@ -36,7 +36,7 @@ done
 # loop, closed loop and closed loop through the controller, against the best command sequence
 # found for each trajectory (by any model's search: the floor belongs to the twin and the
 # targets), means over all trajectories as that study's table, then per type.
-source bench/tables.sh
+source studies/tables.sh
 best_of() {  # mean over trajectories (optionally of type $2) of the best found on twin $1
   awk -F, -v t="${2:-}" 't == "" || $2 == t { if (!($3 in b) || $5 < b[$3]) b[$3] = $5 } END { for (k in b) { s += b[k]; n++ } if (n) printf "%.3e", s / n }' "$out/$1.csv"
 }

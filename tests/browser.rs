@@ -23,15 +23,25 @@ static ONE_BROWSER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 async fn open(b: &Browser, url: &str) -> anyhow::Result<()> {
     // All six shipped models (a first visit loads two; tests/site.rs checks that).
-    let url = if url.contains('?') { format!("{url}&models=all") } else { format!("{url}?models=all") };
+    let url = if url.contains('?') {
+        format!("{url}&models=all")
+    } else {
+        format!("{url}?models=all")
+    };
     b.client.goto(&url).await?;
     // Every shipped model in static/models loads (a model not shipped yet is reported by name).
-    let status = b.wait_text("status", LOAD, |t| !t.is_empty() && !t.starts_with("loading")).await?;
+    let status = b
+        .wait_text("status", LOAD, |t| !t.is_empty() && !t.starts_with("loading"))
+        .await?;
     let shipped = std::fs::read_dir(scr_e2e::repo().join("static/models"))?
-        .filter(|e| e.as_ref().is_ok_and(|e| e.path().extension().is_some_and(|x| x == "scrmodel")))
+        .filter(|e| {
+            e.as_ref()
+                .is_ok_and(|e| e.path().extension().is_some_and(|x| x == "scrmodel"))
+        })
         .count();
     assert!(
-        status.contains(&format!("{shipped} models running")) || status.starts_with(&format!("loaded {shipped} models")),
+        status.contains(&format!("{shipped} models running"))
+            || status.starts_with(&format!("loaded {shipped} models")),
         "{status}"
     );
     Ok(())
@@ -64,7 +74,8 @@ async fn select(b: &Browser, id: &str, value: &str) -> anyhow::Result<()> {
 
 async fn notice(b: &Browser, what: &str) -> anyhow::Result<String> {
     let w = what.to_owned();
-    b.wait_text("notice", Duration::from_secs(20), move |t| t.contains(&w)).await
+    b.wait_text("notice", Duration::from_secs(20), move |t| t.contains(&w))
+        .await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -73,9 +84,14 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     let lab = Lab::start(|_| {}).await?;
     let b = Browser::start(&[]).await?;
     open(&b, &lab.url()).await?;
-    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected") && t.contains("twin")).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| {
+        t.contains("connected") && t.contains("twin")
+    })
+    .await?;
     // This browser has no WebGPU (no SwiftShader flags): the page says so and uses the CPU.
-    let backends = b.wait_text("backends", LOAD, |t| t.contains("WebGPU: not used")).await?;
+    let backends = b
+        .wait_text("backends", LOAD, |t| t.contains("WebGPU: not used"))
+        .await?;
     assert!(backends.contains("live view: CPU"), "{backends}");
     b.screenshot("01-loaded").await?;
 
@@ -90,15 +106,24 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     let c = b.canvas("view-von").await?;
     assert!(a.len() == 192 * 192 * 4, "the VON view is drawn ({} bytes)", a.len());
     let (still, moved) = (diff(&a, &a2), diff(&a, &c));
-    assert!(moved > 3.0 * still.max(0.2), "slider moved the image by {moved}, at rest it drifts {still}");
+    assert!(
+        moved > 3.0 * still.max(0.2),
+        "slider moved the image by {moved}, at rest it drifts {still}"
+    );
     b.screenshot("02-slider").await?;
 
     // Save the state and use it as a target.
     save_first_target(&b, "von").await?;
-    b.wait_text("plan-targets", Duration::from_secs(5), |t| t.contains("von state")).await?;
+    b.wait_text("plan-targets", Duration::from_secs(5), |t| t.contains("von state"))
+        .await?;
     // Renamed in the library (the prompt answered by script): the row and the targets follow.
-    b.js("window.prompt = () => 'von bent'; document.querySelector('#library .rename').click();", vec![]).await?;
-    b.wait_text("plan-targets", Duration::from_secs(5), |t| t.contains("von bent")).await?;
+    b.js(
+        "window.prompt = () => 'von bent'; document.querySelector('#library .rename').click();",
+        vec![],
+    )
+    .await?;
+    b.wait_text("plan-targets", Duration::from_secs(5), |t| t.contains("von bent"))
+        .await?;
     notice(&b, "renamed `von state` to `von bent`").await?;
     assert!(b.text("library").await.contains("von bent"));
 
@@ -117,14 +142,20 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     let bright = drawn.chunks(4).filter(|p| p[0] > 150).count();
     assert!(bright > 500, "the stroke is painted ({bright} bright pixels)");
     b.click("draw-save").await?;
-    b.wait_text("library-count", Duration::from_secs(5), |t| t == "2 saved").await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "2 saved")
+        .await?;
     b.screenshot("03-library-and-drawing").await?;
 
     // Plan with the VON and the setpoint preset (the saved state only); cancel a second run.
     select(&b, "plan-model", "von").await?;
     b.click("plan-start").await?;
-    let summary = b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
-    assert!(summary.starts_with("200 steps"), "setpoint: hold + return to rest: {summary}");
+    let summary = b
+        .wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps"))
+        .await?;
+    assert!(
+        summary.starts_with("200 steps"),
+        "setpoint: hold + return to rest: {summary}"
+    );
     assert!(!summary.contains("refuse"), "{summary}");
     let preview = b.canvas("preview").await?;
     assert!(preview.chunks(4).any(|p| p[0] > 100), "the preview animation is drawn");
@@ -138,14 +169,20 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     notice(&b, "planning cancelled").await?;
     tokio::time::sleep(Duration::from_secs(2)).await;
     let kept = b.text("plan-summary").await;
-    assert!(kept.starts_with("200 steps"), "a cancelled plan replaces nothing: {kept}");
+    assert!(
+        kept.starts_with("200 steps"),
+        "a cancelled plan replaces nothing: {kept}"
+    );
     select(&b, "plan-preset", "setpoint_normal").await?;
 
     // Execute on the twin: telemetry, camera, result with the MSE and the recording.
     b.click("execute").await?;
-    b.wait_text("exec-progress", Duration::from_secs(10), |t| t.starts_with("step")).await?;
+    b.wait_text("exec-progress", Duration::from_secs(10), |t| t.starts_with("step"))
+        .await?;
     b.screenshot("05-executing").await?;
-    let result = b.wait_text("exec-result", Duration::from_secs(30), |t| t.contains("steps streamed")).await?;
+    let result = b
+        .wait_text("exec-result", Duration::from_secs(30), |t| t.contains("steps streamed"))
+        .await?;
     assert!(result.starts_with("200 steps streamed"), "{result}");
     assert!(result.contains("image MSE to the targets"), "{result}");
     let mse: f64 = result
@@ -170,10 +207,18 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
         vec![],
     )
     .await?;
-    let review = b.wait_text("review-info", Duration::from_secs(5), |t| t.starts_with("step 60")).await?;
-    assert!(review.contains("target 1 (scored here)") && review.contains("frame MSE to it"), "{review}");
+    let review = b
+        .wait_text("review-info", Duration::from_secs(5), |t| t.starts_with("step 60"))
+        .await?;
+    assert!(
+        review.contains("target 1 (scored here)") && review.contains("frame MSE to it"),
+        "{review}"
+    );
     let target = b.canvas("exec-target").await?;
-    assert!(target.chunks(4).any(|p| p[0] > 100), "the review draws the step's target");
+    assert!(
+        target.chunks(4).any(|p| p[0] > 100),
+        "the review draws the step's target"
+    );
     let camera = b.canvas("exec-camera").await?;
     assert!(camera.chunks(4).any(|p| p[0] > 150), "the twin's camera is shown");
     let status = b
@@ -188,11 +233,17 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
 
     // Execute again and abort: the bridge ramps to rest, the result says it stopped early.
     b.click("execute").await?;
-    b.wait_text("exec-progress", Duration::from_secs(10), |t| t.starts_with("step")).await?;
+    b.wait_text("exec-progress", Duration::from_secs(10), |t| t.starts_with("step"))
+        .await?;
     tokio::time::sleep(Duration::from_millis(400)).await;
     b.click("abort").await?;
-    let aborted = b.wait_text("exec-result", Duration::from_secs(10), |t| t.contains("stopped early")).await?;
-    assert!(aborted.contains("abort") && aborted.contains("(partial: "), "an aborted run is marked partial: {aborted}");
+    let aborted = b
+        .wait_text("exec-result", Duration::from_secs(10), |t| t.contains("stopped early"))
+        .await?;
+    assert!(
+        aborted.contains("abort") && aborted.contains("(partial: "),
+        "an aborted run is marked partial: {aborted}"
+    );
     let steps: usize = aborted.split(' ').next().and_then(|n| n.parse().ok()).unwrap_or(999);
     assert!(steps < 200, "aborted after {steps} steps");
 
@@ -207,13 +258,28 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
     notice(&b, "is not a usable model").await?;
     // A recording from disk opens in the review: the first run's (200 steps, the page's plan:
     // scored again), then a file that is not one.
-    let mut recs: Vec<_> = std::fs::read_dir(lab.dir.path().join("recordings"))?.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "npz")).collect();
+    let mut recs: Vec<_> = std::fs::read_dir(lab.dir.path().join("recordings"))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "npz"))
+        .collect();
     recs.sort();
-    b.client.find(fantoccini::Locator::Id("recording-file")).await?.send_keys(&recs[0].display().to_string()).await?;
+    b.client
+        .find(fantoccini::Locator::Id("recording-file"))
+        .await?
+        .send_keys(&recs[0].display().to_string())
+        .await?;
     notice(&b, "200 steps to review").await?;
     let reopened = b.text("exec-result").await;
-    assert!(reopened.starts_with("200 steps streamed") && reopened.contains("image MSE to the targets"), "{reopened}");
-    b.client.find(fantoccini::Locator::Id("recording-file")).await?.send_keys(&junk.display().to_string()).await?;
+    assert!(
+        reopened.starts_with("200 steps streamed") && reopened.contains("image MSE to the targets"),
+        "{reopened}"
+    );
+    b.client
+        .find(fantoccini::Locator::Id("recording-file"))
+        .await?
+        .send_keys(&junk.display().to_string())
+        .await?;
     notice(&b, "is not a recording").await?;
     let bad_lib = lab.dir.path().join("lib.json");
     std::fs::write(&bad_lib, br#"{"version": 3, "entries": []}"#)?;
@@ -227,12 +293,14 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
 
     // The library survives a reload (browser storage).
     open(&b, &lab.url()).await?;
-    b.wait_text("library-count", Duration::from_secs(5), |t| t == "2 saved").await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "2 saved")
+        .await?;
 
     // A wrong token: the page says the bridge refused it.
     let wrong = lab.url().replace("token=", "token=wrong");
     open(&b, &wrong).await?;
-    b.wait_text("exec-error", Duration::from_secs(10), |t| t.contains("refused")).await?;
+    b.wait_text("exec-error", Duration::from_secs(10), |t| t.contains("refused"))
+        .await?;
     b.screenshot("07-wrong-token").await?;
     b.close().await;
     lab.bridge.shutdown().await;
@@ -256,20 +324,30 @@ async fn a_plan_made_for_other_rig_limits_is_not_sent() -> anyhow::Result<()> {
     save_first_target(&b, "koopman").await?;
     select(&b, "plan-preset", "dynamic_fast").await?;
     b.click("plan-start").await?;
-    b.wait_text("plan-summary", Duration::from_secs(120), |t| t.contains("steps")).await?;
+    b.wait_text("plan-summary", Duration::from_secs(120), |t| t.contains("steps"))
+        .await?;
     b.js(
         "const t = document.getElementById('token'); t.value = arguments[0]; t.dispatchEvent(new Event('change', {bubbles: true}));",
         vec![json!(token)],
     )
     .await?;
     b.click("connect").await?;
-    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)"))
+        .await?;
     // With the rig's limits known, the page warns before sending, and since the plan was made
     // for other limits it is out of date: the page refuses to send it (before, the bridge
     // rejected it; its rejection message is tested natively in app/src/execution.rs and in
     // the bridge's own tests).
-    b.wait_text("plan-summary", Duration::from_secs(5), |t| t.contains("the bridge will refuse it")).await?;
-    let hidden = b.js("return document.getElementById('plan-stale').classList.contains('hidden');", vec![]).await?;
+    b.wait_text("plan-summary", Duration::from_secs(5), |t| {
+        t.contains("the bridge will refuse it")
+    })
+    .await?;
+    let hidden = b
+        .js(
+            "return document.getElementById('plan-stale').classList.contains('hidden');",
+            vec![],
+        )
+        .await?;
     assert_eq!(hidden, json!(false), "the rig's limits changed: out of date");
     b.click("execute").await?;
     notice(&b, "not executed: the plan is out of date").await?;
@@ -326,9 +404,20 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     let backends = b
         .wait_text("backends", Duration::from_secs(120), |t| t.contains(" per von frame"))
         .await?;
-    assert!(backends.contains("WebGPU: ") && !backends.contains("not used"), "{backends}");
-    let live = backends.split("live view:").nth(1).and_then(|l| l.split("plan preview").next()).unwrap_or_default().to_owned();
-    assert!(live.contains(" ms (CPU: ") || live.contains(" ms (WebGPU: "), "both times shown: {live}");
+    assert!(
+        backends.contains("WebGPU: ") && !backends.contains("not used"),
+        "{backends}"
+    );
+    let live = backends
+        .split("live view:")
+        .nth(1)
+        .and_then(|l| l.split("plan preview").next())
+        .unwrap_or_default()
+        .to_owned();
+    assert!(
+        live.contains(" ms (CPU: ") || live.contains(" ms (WebGPU: "),
+        "both times shown: {live}"
+    );
     slider_moves(&b, "koopman", Duration::from_secs(30)).await?;
     b.screenshot("09-webgpu-auto").await?;
     stage("09-webgpu-auto");
@@ -336,8 +425,13 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     // Asked for WebGPU: the live view and the plan preview run on it.
     open(&b, &format!("{}&backend=webgpu", lab.url())).await?;
     b.js(errors, vec![]).await?;
-    let backends = b.wait_text("backends", LOAD, |t| t.contains("live view: WebGPU")).await?;
-    assert!(backends.contains("WebGPU: ") && !backends.contains("not used"), "{backends}");
+    let backends = b
+        .wait_text("backends", LOAD, |t| t.contains("live view: WebGPU"))
+        .await?;
+    assert!(
+        backends.contains("WebGPU: ") && !backends.contains("not used"),
+        "{backends}"
+    );
     // Only the VON in view (SwiftShader computes WebGPU on the CPU: seconds for all six).
     b.js(
         "document.querySelectorAll('label.pick').forEach(l => { const i = l.querySelector('input'); \
@@ -352,16 +446,26 @@ async fn with_webgpu_the_page_runs_and_measures_both_backends() -> anyhow::Resul
     // the cost of browser calls in the WebGPU build), which delays every WebDriver command.
     b.click("run").await?;
     b.click("save-von").await?;
-    b.wait_text("library-count", Duration::from_secs(10), |t| t.ends_with(" saved") && t != "0 saved").await?;
-    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    b.wait_text("library-count", Duration::from_secs(10), |t| {
+        t.ends_with(" saved") && t != "0 saved"
+    })
+    .await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![])
+        .await?;
     select(&b, "plan-model", "von").await?;
     // A short hold (SwiftShader decodes about 3 frames a second).
     select(&b, "plan-duration", "0.3").await?;
     b.click("plan-start").await?;
-    let summary = b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    let summary = b
+        .wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps"))
+        .await?;
     let steps: usize = summary.split(' ').next().and_then(|n| n.parse().ok()).unwrap_or(0);
     assert!(steps > 0 && steps < 200, "{summary}");
-    let backends = b.wait_text("backends", Duration::from_secs(5), |t| t.contains("plan preview: WebGPU")).await?;
+    let backends = b
+        .wait_text("backends", Duration::from_secs(5), |t| {
+            t.contains("plan preview: WebGPU")
+        })
+        .await?;
     assert!(backends.contains(&format!("for {steps} frames")), "{backends}");
     let preview = b.canvas("preview").await?;
     assert!(preview.chunks(4).any(|p| p[0] > 100), "the WebGPU preview is drawn");
@@ -382,18 +486,24 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     let lab = Lab::start(|_| {}).await?;
     let b = Browser::start(&[]).await?;
     open(&b, &lab.url()).await?;
-    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)"))
+        .await?;
     save_first_target(&b, "von").await?;
     select(&b, "plan-model", "von").await?;
     b.click("plan-start").await?;
-    b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps"))
+        .await?;
     // A plan whose inputs changed is out of date: the page says so and will not execute it;
     // back to the inputs it was made from, it is current again.
     let hidden = "return document.getElementById('plan-stale').classList.contains('hidden');";
     assert_eq!(b.js(hidden, vec![]).await?, json!(true), "a fresh plan is current");
     select(&b, "plan-preset", "setpoint_extrapolated").await?;
     tokio::time::sleep(Duration::from_millis(300)).await;
-    assert_eq!(b.js(hidden, vec![]).await?, json!(false), "the changed preset makes the plan out of date");
+    assert_eq!(
+        b.js(hidden, vec![]).await?,
+        json!(false),
+        "the changed preset makes the plan out of date"
+    );
     b.click("execute").await?;
     notice(&b, "not executed: the plan is out of date").await?;
     select(&b, "plan-preset", "setpoint_normal").await?;
@@ -401,14 +511,26 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     assert_eq!(b.js(hidden, vec![]).await?, json!(true), "back to its own inputs");
     b.click("closed-loop").await?;
     // This bridge has no controller model: the page says before the run what that costs.
-    let advice = b.wait_text("loop-advice", Duration::from_secs(5), |t| !t.is_empty()).await?;
+    let advice = b
+        .wait_text("loop-advice", Duration::from_secs(5), |t| !t.is_empty())
+        .await?;
     assert!(advice.contains("made without a controller model"), "{advice}");
     b.click("execute").await?;
-    let result = b.wait_text("exec-result", Duration::from_secs(40), |t| t.contains("steps streamed")).await?;
-    assert!(result.starts_with("200 steps streamed") && result.contains("image MSE"), "{result}");
+    let result = b
+        .wait_text("exec-result", Duration::from_secs(40), |t| t.contains("steps streamed"))
+        .await?;
+    assert!(
+        result.starts_with("200 steps streamed") && result.contains("image MSE"),
+        "{result}"
+    );
     let status = b.text("loop-status").await;
     let number = |after: &str| -> usize {
-        status.split(after).next().and_then(|s| s.split_whitespace().last()).and_then(|n| n.parse().ok()).unwrap_or(0)
+        status
+            .split(after)
+            .next()
+            .and_then(|s| s.split_whitespace().last())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or(0)
     };
     assert!(number(" re-plans") >= 10, "{status}");
     assert!(number(" amendments taken") >= 1, "the bridge took amendments: {status}");
@@ -416,14 +538,35 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     // The page learns the rig's controller: "excite" runs the 10 s excitation and the fit of
     // its telemetry becomes the page's controller model (the twin's: 80 ms).
     b.click("excite").await?;
-    let learned = b.wait_text("notice", Duration::from_secs(40), |t| t.contains("controller learned from")).await?;
-    let tau: f64 = learned.split("time constant ").nth(1).and_then(|t| t.split(" ms").next()).and_then(|t| t.parse().ok()).unwrap_or(0.0);
+    let learned = b
+        .wait_text("notice", Duration::from_secs(40), |t| {
+            t.contains("controller learned from")
+        })
+        .await?;
+    let tau: f64 = learned
+        .split("time constant ")
+        .nth(1)
+        .and_then(|t| t.split(" ms").next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(0.0);
     assert!((72.0..=88.0).contains(&tau), "the twin's 80 ms within 10 %: {learned}");
-    assert_eq!(b.js("return document.getElementById('learn-controller').checked;", vec![]).await?, json!(true), "learning on");
-    let status = b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.contains("learned in this page")).await?;
+    assert_eq!(
+        b.js("return document.getElementById('learn-controller').checked;", vec![])
+            .await?,
+        json!(true),
+        "learning on"
+    );
+    let status = b
+        .wait_text("plan-actuator-status", Duration::from_secs(5), |t| {
+            t.contains("learned in this page")
+        })
+        .await?;
     assert!(status.contains("from the last 1 runs"), "{status}");
     let result = b.text("exec-result").await;
-    assert!(!result.contains("image MSE"), "an excitation run is no score of the plan: {result}");
+    assert!(
+        !result.contains("image MSE"),
+        "an excitation run is no score of the plan: {result}"
+    );
     b.screenshot("12b-controller-learned").await?;
     b.close().await;
     lab.bridge.shutdown().await;
@@ -457,41 +600,78 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
     .await?;
     let b = Browser::start(&[]).await?;
     open(&b, &lab.url()).await?;
-    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
-    let status = b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.contains("rig's model")).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)"))
+        .await?;
+    let status = b
+        .wait_text("plan-actuator-status", Duration::from_secs(5), |t| {
+            t.contains("rig's model")
+        })
+        .await?;
     assert_eq!(status, "planning through the rig's model (twin controller)");
     // Unticked, plans leave the rig's model out (the paper's planning); ticked again, back.
     b.click("plan-through-actuator").await?;
-    let off = b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.starts_with("off")).await?;
+    let off = b
+        .wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.starts_with("off"))
+        .await?;
     assert!(off.contains("twin controller not used"), "{off}");
     b.click("plan-through-actuator").await?;
-    b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| t.contains("rig's model")).await?;
+    b.wait_text("plan-actuator-status", Duration::from_secs(5), |t| {
+        t.contains("rig's model")
+    })
+    .await?;
     save_first_target(&b, "von").await?;
     select(&b, "plan-model", "von").await?;
-    let speed = b.wait_text("plan-speed-status", Duration::from_secs(5), |t| t.contains("von")).await?;
+    let speed = b
+        .wait_text("plan-speed-status", Duration::from_secs(5), |t| t.contains("von"))
+        .await?;
     assert_eq!(speed, "von at 0.942 of its learned speed (the rig's fitted speeds)");
     b.click("plan-through-actuator").await?;
-    let plain = b.wait_text("plan-speed-status", Duration::from_secs(5), |t| t.contains("learned speed (")).await?;
+    let plain = b
+        .wait_text("plan-speed-status", Duration::from_secs(5), |t| {
+            t.contains("learned speed (")
+        })
+        .await?;
     assert!(plain.contains("is for plans through the controller"), "{plain}");
     b.click("plan-through-actuator").await?;
-    b.wait_text("plan-speed-status", Duration::from_secs(5), |t| t.contains("0.942 of")).await?;
+    b.wait_text("plan-speed-status", Duration::from_secs(5), |t| t.contains("0.942 of"))
+        .await?;
     b.click("plan-start").await?;
-    b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps"))
+        .await?;
     // Hovering the plan's pressure plot reads the commands and the pressures the controller
     // model predicts for them, per channel.
     let readout = hover_readout(&b, "plan-pressures", 0.5).await?;
     for p in ["p1", "p2", "p3", "p4"] {
-        assert!(readout.contains(&format!("{p} measured ")), "{p}'s predicted measured pressure in {readout}");
+        assert!(
+            readout.contains(&format!("{p} measured ")),
+            "{p}'s predicted measured pressure in {readout}"
+        );
     }
     b.click("closed-loop").await?;
-    assert_eq!(b.text("loop-advice").await, "", "planned through the controller: nothing to advise");
+    assert_eq!(
+        b.text("loop-advice").await,
+        "",
+        "planned through the controller: nothing to advise"
+    );
     b.click("execute").await?;
-    let result = b.wait_text("exec-result", Duration::from_secs(40), |t| t.contains("steps streamed")).await?;
+    let result = b
+        .wait_text("exec-result", Duration::from_secs(40), |t| t.contains("steps streamed"))
+        .await?;
     assert!(result.contains("image MSE"), "{result}");
     let status = b.text("loop-status").await;
-    assert!(status.starts_with("closed loop through the controller model (twin controller): "), "{status}");
-    let taken = status.split(" amendments taken").next().and_then(|s| s.split_whitespace().last()).and_then(|n| n.parse::<usize>().ok());
-    assert!(taken.is_some_and(|n| n >= 1), "the bridge took amendments made through the controller model: {status}");
+    assert!(
+        status.starts_with("closed loop through the controller model (twin controller): "),
+        "{status}"
+    );
+    let taken = status
+        .split(" amendments taken")
+        .next()
+        .and_then(|s| s.split_whitespace().last())
+        .and_then(|n| n.parse::<usize>().ok());
+    assert!(
+        taken.is_some_and(|n| n >= 1),
+        "the bridge took amendments made through the controller model: {status}"
+    );
     b.screenshot("14-closed-loop-through-the-controller").await?;
     b.close().await;
     lab.bridge.shutdown().await;
@@ -501,8 +681,10 @@ async fn a_rigs_controller_model_is_planned_and_tracked_through() -> anyhow::Res
 /// Saves the live view of `model` as the library's first state and makes it the plan's target.
 async fn save_first_target(b: &Browser, model: &str) -> anyhow::Result<()> {
     b.click(&format!("save-{model}")).await?;
-    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
-    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved")
+        .await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![])
+        .await?;
     Ok(())
 }
 
@@ -530,14 +712,16 @@ fn hex(bytes: &[u8]) -> String {
 /// thousands of stds.
 fn drifting_model() -> anyhow::Result<Vec<u8>> {
     use scr_core::model::{LatentModel, ModelConfig, TrainedStats};
-    let m = LatentModel::new(ModelConfig::preset("koopman")?, 3, &burn::prelude::Device::flex())?.with_trained(TrainedStats {
-        latent_std: 1e-4,
-        pressure_range: vec![[0.0, 0.9]; 4],
-        motion_envelope: Vec::new(),
-        train_preset: "test".into(),
-        epochs: 1,
-        stabilized: 0,
-    })?;
+    let m = LatentModel::new(ModelConfig::preset("koopman")?, 3, &burn::prelude::Device::flex())?.with_trained(
+        TrainedStats {
+            latent_std: 1e-4,
+            pressure_range: vec![[0.0, 0.9]; 4],
+            motion_envelope: Vec::new(),
+            train_preset: "test".into(),
+            epochs: 1,
+            stabilized: 0,
+        },
+    )?;
     Ok(scr_core::model::file::save_model(&m)?)
 }
 
@@ -553,15 +737,26 @@ async fn shipped_models_hold_rest_for_ten_minutes_and_a_drifting_one_is_flagged(
     select(&b, "speed", "60").await?;
     let names = ["koopman", "mlp", "oscillator", "koopman_abcd", "mlp_abcd", "von"];
     for name in names {
-        b.wait_text(&format!("clock-{name}"), Duration::from_secs(300), |t| t.parse::<u64>().is_ok_and(|s| s >= 600)).await?;
+        b.wait_text(&format!("clock-{name}"), Duration::from_secs(300), |t| {
+            t.parse::<u64>().is_ok_and(|s| s >= 600)
+        })
+        .await?;
     }
     for name in names {
-        assert_eq!(b.text(&format!("health-{name}")).await, "", "{name} after {} simulated s at rest", b.text(&format!("clock-{name}")).await);
+        assert_eq!(
+            b.text(&format!("health-{name}")).await,
+            "",
+            "{name} after {} simulated s at rest",
+            b.text(&format!("clock-{name}")).await
+        );
     }
     b.screenshot("13-ten-minutes-at-rest").await?;
     // Hovering a plot reads every line's value at the pointer's time.
     let readout = hover_readout(&b, "latent-plot", 0.6).await?;
-    assert!(readout.starts_with("t = ") && readout.contains(" s: z0 ") && readout.contains(", z9 "), "{readout}");
+    assert!(
+        readout.starts_with("t = ") && readout.contains(" s: z0 ") && readout.contains(", z9 "),
+        "{readout}"
+    );
     // A tool on one screen: at 1280x800 the four panels are all in view, side by side.
     // (The window is the viewport plus the browser's own bars, whatever their height here.)
     b.client.set_window_size(1280, 800).await?;
@@ -575,13 +770,31 @@ async fn shipped_models_hold_rest_for_ten_minutes_and_a_drifting_one_is_flagged(
             vec![],
         )
         .await?;
-    let v: Vec<Vec<f64>> = rects.as_array().into_iter().flatten().map(|x| x.as_array().map_or_else(|| vec![x.as_f64().unwrap_or(0.0)], |a| a.iter().filter_map(|y| y.as_f64()).collect())).collect();
+    let v: Vec<Vec<f64>> = rects
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|x| {
+            x.as_array().map_or_else(
+                || vec![x.as_f64().unwrap_or(0.0)],
+                |a| a.iter().filter_map(|y| y.as_f64()).collect(),
+            )
+        })
+        .collect();
     let (w, h) = (v[0][0], v[1][0]);
     assert!(w == 1280.0 && h == 800.0, "viewport {w}x{h}");
     for (name, r) in ["simulator", "targets", "planning", "execution"].iter().zip(&v[2..]) {
         let (left, top, right, bottom) = (r[0], r[1], r[2], r[3]);
-        assert!(left >= 0.0 && top >= 0.0 && right <= w + 0.5 && bottom <= h + 0.5, "#{name} at {r:?} is not in the {w}x{h} view");
-        assert!(right - left > 400.0 && bottom - top > 250.0, "#{name} is only {}x{}", right - left, bottom - top);
+        assert!(
+            left >= 0.0 && top >= 0.0 && right <= w + 0.5 && bottom <= h + 0.5,
+            "#{name} at {r:?} is not in the {w}x{h} view"
+        );
+        assert!(
+            right - left > 400.0 && bottom - top > 250.0,
+            "#{name} is only {}x{}",
+            right - left,
+            bottom - top
+        );
     }
     b.screenshot("15-panels-1280x800").await?;
     for name in ["simulator", "targets", "planning", "execution"] {
@@ -597,13 +810,18 @@ async fn shipped_models_hold_rest_for_ten_minutes_and_a_drifting_one_is_flagged(
     )
     .await?;
     notice(&b, "loaded model `drifting`").await?;
-    let warning = b.wait_text("health-drifting", Duration::from_secs(30), |t| t.contains("training envelope") || t.contains("diverged")).await?;
+    let warning = b
+        .wait_text("health-drifting", Duration::from_secs(30), |t| {
+            t.contains("training envelope") || t.contains("diverged")
+        })
+        .await?;
     assert!(warning.contains("reset"), "{warning}");
     b.screenshot("17-model-flagged").await?;
     // Paused, a reset puts it back at rest and clears the flag (running, it would drift out again).
     b.click("run").await?;
     b.click("reset-drifting").await?;
-    b.wait_text("health-drifting", Duration::from_secs(10), str::is_empty).await?;
+    b.wait_text("health-drifting", Duration::from_secs(10), str::is_empty)
+        .await?;
     assert_eq!(b.text("clock-drifting").await, "0", "the reset restarts its clock");
     b.close().await;
     lab.bridge.shutdown().await;
@@ -620,34 +838,56 @@ async fn targets_keep_their_flags_and_a_0_3_bar_rig_can_be_planned_for() -> anyh
     let lab = Lab::start(|cfg| cfg.limits.max_pressure = vec![0.3; 4]).await?;
     let b = Browser::start(&[]).await?;
     open(&b, &lab.url()).await?;
-    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)"))
+        .await?;
     set_slider(&b, 1, 20.0).await?;
     tokio::time::sleep(Duration::from_millis(500)).await;
     b.click("save-von").await?;
-    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved")
+        .await?;
     let row = "return document.querySelector('#library .entry').textContent;";
     let before = b.js(row, vec![]).await?.as_str().unwrap_or_default().to_owned();
     assert!(before.contains("kPa") && !before.contains("extrapolated"), "{before}");
     open(&b, &lab.url()).await?;
-    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved").await?;
+    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved")
+        .await?;
     let after = b.js(row, vec![]).await?.as_str().unwrap_or_default().to_owned();
     assert!(!after.contains("extrapolated"), "after a reload: {after}");
     // The export is the stored library; importing it again adds nothing.
     let stored = b.js("return localStorage.getItem('scr.library.v1');", vec![]).await?;
     let export = lab.dir.path().join("export.json");
     std::fs::write(&export, stored.as_str().unwrap_or_default())?;
-    b.client.find(fantoccini::Locator::Id("import-file")).await?.send_keys(&export.display().to_string()).await?;
+    b.client
+        .find(fantoccini::Locator::Id("import-file"))
+        .await?
+        .send_keys(&export.display().to_string())
+        .await?;
     notice(&b, "imported 0 entries").await?;
     assert_eq!(b.text("library-count").await, "1 saved");
     // The rig allows 0.3 bar: the plan is made within it (u_max follows the rig).
-    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
-    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)"))
+        .await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![])
+        .await?;
     select(&b, "plan-model", "von").await?;
     b.click("plan-start").await?;
-    let summary = b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
-    assert!(!summary.contains("refuse") && summary.contains("(rig max 30 kPa)"), "{summary}");
-    let peak: f64 = summary.split("peak ").nth(1).and_then(|t| t.split(" kPa").next()).and_then(|v| v.parse().ok()).unwrap_or(f64::NAN);
-    assert!(peak <= 30.0 && peak > 1.0, "the plan's peak {peak} kPa is within the rig's 30 kPa: {summary}");
+    let summary = b
+        .wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps"))
+        .await?;
+    assert!(
+        !summary.contains("refuse") && summary.contains("(rig max 30 kPa)"),
+        "{summary}"
+    );
+    let peak: f64 = summary
+        .split("peak ")
+        .nth(1)
+        .and_then(|t| t.split(" kPa").next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(f64::NAN);
+    assert!(
+        peak <= 30.0 && peak > 1.0,
+        "the plan's peak {peak} kPa is within the rig's 30 kPa: {summary}"
+    );
     b.screenshot("18-planned-for-0.3-bar").await?;
     b.close().await;
     lab.bridge.shutdown().await;
@@ -667,21 +907,37 @@ async fn the_authors_real_robot_model_plans_and_runs_in_colour_at_its_60_hz() ->
     // A second lab: the rig made from the authors' Koopman + ABCD (RGB, 60 Hz).
     let file = scr_e2e::repo().join("static/models/real/ral_koopman_abcd.scrmodel");
     let plant = scr_core::model::file::load_model(&std::fs::read(&file)?, &Device::flex())?;
-    let rig = scr_bridge::rig::model::ModelRig::new(plant, "ral_koopman_abcd", scr_core::model_rig::ModelRigConfig::default(), 0)?;
+    let rig = scr_bridge::rig::model::ModelRig::new(
+        plant,
+        "ral_koopman_abcd",
+        scr_core::model_rig::ModelRigConfig::default(),
+        0,
+    )?;
     let lab = Lab::start_with(Box::new(rig), |_| {}).await?;
     let b = Browser::start(&[]).await?;
     b.client.goto(&format!("{}&models=von", lab.url())).await?;
-    b.wait_text("status", LOAD, |t| !t.is_empty() && !t.starts_with("loading")).await?;
-    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)")).await?;
+    b.wait_text("status", LOAD, |t| !t.is_empty() && !t.starts_with("loading"))
+        .await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)"))
+        .await?;
     // The converted checkpoint loads from a file and is drawn in colour from its own rest.
-    b.client.find(fantoccini::Locator::Id("model-file")).await?.send_keys(&file.display().to_string()).await?;
+    b.client
+        .find(fantoccini::Locator::Id("model-file"))
+        .await?
+        .send_keys(&file.display().to_string())
+        .await?;
     notice(&b, "loaded model `ral_koopman_abcd`").await?;
     tokio::time::sleep(Duration::from_millis(1500)).await;
-    assert!(coloured(&b.canvas("view-ral_koopman_abcd").await?), "the live view is drawn in colour");
+    assert!(
+        coloured(&b.canvas("view-ral_koopman_abcd").await?),
+        "the live view is drawn in colour"
+    );
     // Its simulated clock runs at 60 steps a second of wall time (the page's clock shows
     // seconds; here: one second or more after 1.5 s).
     // The real robot's frames as their models draw them, imported as targets.
-    let frames = scr_core::data::read_frames(&std::fs::read(scr_e2e::repo().join("tests/fixtures/real_robot/frames.npz"))?)?;
+    let frames = scr_core::data::read_frames(&std::fs::read(
+        scr_e2e::repo().join("tests/fixtures/real_robot/frames.npz"),
+    )?)?;
     let mut lib = scr_core::library::Library::new();
     for i in 0..3 {
         let kind = scr_core::library::EntryKind::Observation {
@@ -691,13 +947,19 @@ async fn the_authors_real_robot_model_plans_and_runs_in_colour_at_its_60_hz() ->
             tip_xy: None,
             source: format!("frames.npz frame {i}"),
         };
-        lib.add(&format!("real robot {i}"), 0.0, kind).map_err(anyhow::Error::msg)?;
+        lib.add(&format!("real robot {i}"), 0.0, kind)
+            .map_err(anyhow::Error::msg)?;
     }
     let path = lab.dir.path().join("real_targets.json");
     std::fs::write(&path, lib.to_json())?;
-    b.client.find(fantoccini::Locator::Id("import-file")).await?.send_keys(&path.display().to_string()).await?;
+    b.client
+        .find(fantoccini::Locator::Id("import-file"))
+        .await?
+        .send_keys(&path.display().to_string())
+        .await?;
     notice(&b, "imported 3 entries").await?;
-    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![])
+        .await?;
     // The twin's VON cannot run on this rig: refused by name before planning.
     select(&b, "plan-model", "von").await?;
     b.click("plan-start").await?;
@@ -706,13 +968,20 @@ async fn the_authors_real_robot_model_plans_and_runs_in_colour_at_its_60_hz() ->
     // The authors' model plans to the frame: a setpoint held 2 s and the return, at 60 Hz.
     select(&b, "plan-model", "ral_koopman_abcd").await?;
     b.click("plan-start").await?;
-    let summary = b.wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps")).await?;
+    let summary = b
+        .wait_text("plan-summary", Duration::from_secs(180), |t| t.contains("steps"))
+        .await?;
     assert!(summary.starts_with("240 steps, 4.00 s"), "{summary}");
     assert!(coloured(&b.canvas("preview").await?), "the preview is in colour");
     b.screenshot("20-real-robot-model-planned").await?;
     b.click("execute").await?;
-    let result = b.wait_text("exec-result", Duration::from_secs(60), |t| t.contains("MSE")).await?;
-    assert!(coloured(&b.canvas("exec-camera").await?), "the rig's camera frames are in colour");
+    let result = b
+        .wait_text("exec-result", Duration::from_secs(60), |t| t.contains("MSE"))
+        .await?;
+    assert!(
+        coloured(&b.canvas("exec-camera").await?),
+        "the rig's camera frames are in colour"
+    );
     b.screenshot("21-real-robot-model-executed").await?;
     assert!(!result.contains("worse"), "{result}");
     b.close().await;

@@ -14,7 +14,11 @@ fn bridge_command(flags: &[&str]) -> String {
         .env("SCR_DEMO_DRY_RUN", "1")
         .output()
         .expect("bash runs demo.sh");
-    assert!(out.status.success(), "demo.sh {flags:?}: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "demo.sh {flags:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8(out.stdout).unwrap().trim().to_string()
 }
 
@@ -23,10 +27,13 @@ fn the_twins_models_go_with_the_twin_only() {
     let plain = bridge_command(&[]);
     assert!(plain.starts_with("scr-bridge --rig twin "), "{plain}");
     assert!(plain.contains("--actuator data/twin_actuator.json"), "{plain}");
-    assert!(plain.contains("--model-speeds report/speed/twin.json"), "{plain}");
+    assert!(plain.contains("--model-speeds static/models/speeds.json"), "{plain}");
     // The emulator is the default twin behind the serial driver: the same models.
     let emulator = bridge_command(&["--rig", "emulator"]);
-    assert!(emulator.contains("--actuator data/twin_actuator.json --model-speeds report/speed/twin.json --rig emulator"), "{emulator}");
+    assert!(
+        emulator.contains("--actuator data/twin_actuator.json --model-speeds static/models/speeds.json --rig emulator"),
+        "{emulator}"
+    );
     for flags in [
         &["--rig", "serial", "--serial-port", "/dev/ttyUSB0"][..],
         &["--rig=serial"],
@@ -34,15 +41,28 @@ fn the_twins_models_go_with_the_twin_only() {
         &["--twin-config=static/twin/payload.toml"],
     ] {
         let cmd = bridge_command(flags);
-        assert!(!cmd.contains("data/twin_actuator.json") && !cmd.contains("report/speed/twin.json"), "{flags:?}: {cmd}");
+        assert!(
+            !cmd.contains("data/twin_actuator.json") && !cmd.contains("static/models/speeds.json"),
+            "{flags:?}: {cmd}"
+        );
         assert!(cmd.ends_with(&flags.join(" ")), "the user's flags come last: {cmd}");
     }
     // A rig made from a model has the twin's pressure loop, not its robot.
     let model = bridge_command(&["--rig", "model:static/models/real/ral_koopman_abcd.scrmodel"]);
-    assert!(model.contains("--actuator data/twin_actuator.json") && !model.contains("report/speed/twin.json"), "{model}");
+    assert!(
+        model.contains("--actuator data/twin_actuator.json") && !model.contains("static/models/speeds.json"),
+        "{model}"
+    );
     // The user's own controller model or speeds replace only ours of the same kind.
     let own = bridge_command(&["--actuator", "lab.json"]);
-    assert!(!own.contains("data/twin_actuator.json") && own.contains("--model-speeds report/speed/twin.json --actuator lab.json"), "{own}");
+    assert!(
+        !own.contains("data/twin_actuator.json")
+            && own.contains("--model-speeds static/models/speeds.json --actuator lab.json"),
+        "{own}"
+    );
     let own = bridge_command(&["--model-speeds=refit.json"]);
-    assert!(own.contains("--actuator data/twin_actuator.json") && !own.contains("report/speed/twin.json"), "{own}");
+    assert!(
+        own.contains("--actuator data/twin_actuator.json") && !own.contains("static/models/speeds.json"),
+        "{own}"
+    );
 }

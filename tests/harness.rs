@@ -124,11 +124,14 @@ impl Browser {
 
     /// The text of element `#id` ("" if absent).
     pub async fn text(&self, id: &str) -> String {
-        self.js("const e = document.getElementById(arguments[0]); return e ? e.textContent : '';", vec![json!(id)])
-            .await
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default()
+        self.js(
+            "const e = document.getElementById(arguments[0]); return e ? e.textContent : '';",
+            vec![json!(id)],
+        )
+        .await
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_default()
     }
 
     /// Waits until `#id`'s text satisfies `ok`, or fails with the last text seen.
@@ -143,7 +146,9 @@ impl Browser {
                 let notice = self.text("notice").await;
                 let (link, exec) = (self.text("link").await, self.text("exec-error").await);
                 let _ = self.screenshot(&format!("failed-{id}")).await;
-                bail!("#{id} never matched within {timeout:?}; last text: {t:?}; notice: {notice:?}; bridge: {link:?} {exec:?}");
+                bail!(
+                    "#{id} never matched within {timeout:?}; last text: {t:?}; notice: {notice:?}; bridge: {link:?} {exec:?}"
+                );
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
@@ -176,7 +181,13 @@ impl Browser {
 
     /// Saves a screenshot of element `#id` alone as `artifacts/browser/<name>.png`.
     pub async fn screenshot_of(&self, id: &str, name: &str) -> anyhow::Result<PathBuf> {
-        let png = self.client.find(Locator::Id(id)).await.with_context(|| format!("no #{id}"))?.screenshot().await?;
+        let png = self
+            .client
+            .find(Locator::Id(id))
+            .await
+            .with_context(|| format!("no #{id}"))?
+            .screenshot()
+            .await?;
         let path = artifacts().join(format!("{name}.png"));
         std::fs::write(&path, png)?;
         Ok(path)
@@ -217,7 +228,10 @@ impl Lab {
     }
 
     /// Starts it on another rig (e.g. a rig made from a model).
-    pub async fn start_with(rig: Box<dyn scr_bridge::rig::Rig>, edit: impl FnOnce(&mut BridgeConfig)) -> anyhow::Result<Self> {
+    pub async fn start_with(
+        rig: Box<dyn scr_bridge::rig::Rig>,
+        edit: impl FnOnce(&mut BridgeConfig),
+    ) -> anyhow::Result<Self> {
         let stat = repo().join("static");
         if !stat.join("pkg/scr-app_bg.wasm").exists() {
             bail!("the app is not built: run app/build.sh (./test.sh does)");
@@ -255,12 +269,23 @@ impl StaticSite {
     /// Serves `dir` (built by `app/build.sh --site dir`).
     pub fn serve(dir: &Path) -> anyhow::Result<Self> {
         if !dir.join("index.html").exists() {
-            bail!("no site in {}: run app/build.sh --site {} (./test.sh does)", dir.display(), dir.display());
+            bail!(
+                "no site in {}: run app/build.sh --site {} (./test.sh does)",
+                dir.display(),
+                dir.display()
+            );
         }
         let port = free_port()?;
         let python = std::env::var("SCR_PYTHON").unwrap_or_else(|_| "python3".into());
         let server = std::process::Command::new(python)
-            .args(["-m", "http.server", &port.to_string(), "--bind", "127.0.0.1", "--directory"])
+            .args([
+                "-m",
+                "http.server",
+                &port.to_string(),
+                "--bind",
+                "127.0.0.1",
+                "--directory",
+            ])
             .arg(dir)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -273,7 +298,10 @@ impl StaticSite {
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-        Ok(Self { port, server: Some(server) })
+        Ok(Self {
+            port,
+            server: Some(server),
+        })
     }
 
     /// `http://127.0.0.1:<port>`: the page's origin.

@@ -22,20 +22,26 @@ impl BridgeAddress {
     /// and any query are dropped; `http(s)://` is taken as the page the bridge serves).
     pub fn parse(input: &str) -> Result<Self, String> {
         let text = input.trim();
-        let mut url = Url::parse(text).map_err(|e| format!("bridge address `{text}` is not a URL ({e}); write it as ws://HOST:PORT"))?;
+        let mut url = Url::parse(text)
+            .map_err(|e| format!("bridge address `{text}` is not a URL ({e}); write it as ws://HOST:PORT"))?;
         let scheme = match url.scheme() {
             "ws" | "http" => "ws",
             "wss" | "https" => "wss",
             other => {
-                return Err(format!("bridge address `{text}` is a {other}: URL; a bridge is reached at ws://HOST:PORT (or wss:// behind TLS)"));
+                return Err(format!(
+                    "bridge address `{text}` is a {other}: URL; a bridge is reached at ws://HOST:PORT (or wss:// behind TLS)"
+                ));
             }
         };
         if url.host_str().is_none_or(str::is_empty) {
-            return Err(format!("bridge address `{text}` names no host; write it as ws://HOST:PORT"));
+            return Err(format!(
+                "bridge address `{text}` names no host; write it as ws://HOST:PORT"
+            ));
         }
         // `set_scheme` refuses special-to-special changes only where ports differ in kind;
         // ws/wss/http/https are all special, so this cannot fail for them.
-        url.set_scheme(scheme).map_err(|_| format!("bridge address `{text}`: cannot use {scheme}"))?;
+        url.set_scheme(scheme)
+            .map_err(|_| format!("bridge address `{text}`: cannot use {scheme}"))?;
         url.set_path("");
         url.set_query(None);
         url.set_fragment(None);
@@ -79,7 +85,8 @@ impl BridgeAddress {
 
     /// The download link of a run's recording (behind the token, like the WebSocket).
     pub fn recording_url(&self, recording_id: &str, token: &str) -> String {
-        let mut u = Url::parse(&format!("{}/recordings/{recording_id}.npz", self.http_base())).unwrap_or_else(|_| self.url.clone());
+        let mut u = Url::parse(&format!("{}/recordings/{recording_id}.npz", self.http_base()))
+            .unwrap_or_else(|_| self.url.clone());
         u.query_pairs_mut().append_pair("token", token);
         u.to_string()
     }
@@ -130,7 +137,9 @@ pub fn diagnose(page_origin: &str, addr: &BridgeAddress, probe: Result<Probe, St
     let at = addr.as_str();
     match probe {
         Err(why) => {
-            let mut msg = format!("no bridge answers at {at} ({why}): is scr-bridge running there and listening on an address this computer reaches (--listen)?");
+            let mut msg = format!(
+                "no bridge answers at {at} ({why}): is scr-bridge running there and listening on an address this computer reaches (--listen)?"
+            );
             let page_public = BridgeAddress::of_page(here).is_ok_and(|p| !p.is_local());
             if page_public && addr.is_local() {
                 msg.push_str(&format!(" This page is on a public site and the bridge on a local address: the browser may block that (local network access); allow it in this site's permissions, or open the page the bridge serves ({}).", addr.http_base()));
@@ -144,8 +153,12 @@ pub fn diagnose(page_origin: &str, addr: &BridgeAddress, probe: Result<Probe, St
             scr_core::protocol::PROTOCOL_VERSION,
             addr.http_base()
         ),
-        Ok(p) if !p.origin_allowed => format!("the bridge at {at} refuses pages from {here}: start it with --allow-origin {here}"),
-        Ok(_) if token.trim().is_empty() => format!("the bridge at {at} needs its access token: paste the token it printed at start (or open the URL it printed)"),
+        Ok(p) if !p.origin_allowed => {
+            format!("the bridge at {at} refuses pages from {here}: start it with --allow-origin {here}")
+        }
+        Ok(_) if token.trim().is_empty() => format!(
+            "the bridge at {at} needs its access token: paste the token it printed at start (or open the URL it printed)"
+        ),
         Ok(_) => format!("the bridge at {at} refused the access token: use the one it printed at start"),
     }
 }
@@ -171,7 +184,11 @@ mod tests {
     use super::*;
 
     fn probe(allowed: bool, version: u32) -> Result<Probe, String> {
-        Ok(Probe { bridge: "scr-bridge".into(), protocol_version: version, origin_allowed: allowed })
+        Ok(Probe {
+            bridge: "scr-bridge".into(),
+            protocol_version: version,
+            origin_allowed: allowed,
+        })
     }
 
     #[test]
@@ -180,7 +197,10 @@ mod tests {
         assert_eq!(a.as_str(), "ws://127.0.0.1:8080");
         assert_eq!(a.socket_url("a b&c"), "ws://127.0.0.1:8080/ws?token=a+b%26c");
         assert_eq!(a.probe_url(), "http://127.0.0.1:8080/probe");
-        assert_eq!(a.recording_url("r1", "t"), "http://127.0.0.1:8080/recordings/r1.npz?token=t");
+        assert_eq!(
+            a.recording_url("r1", "t"),
+            "http://127.0.0.1:8080/recordings/r1.npz?token=t"
+        );
         let page = BridgeAddress::of_page("https://lab.example:8443").unwrap();
         assert_eq!(page.as_str(), "wss://lab.example:8443");
         assert_eq!(page.http_base(), "https://lab.example:8443");
@@ -198,7 +218,9 @@ mod tests {
             let e = BridgeAddress::parse(input).unwrap_err();
             assert!(e.contains(says) && e.contains("ws://HOST:PORT"), "{input}: {e}");
         }
-        assert!(matches!(from_search("?bridge=http%3A%2F%2F10.0.0.2%3A8080"), Some(Ok(a)) if a.as_str() == "ws://10.0.0.2:8080"));
+        assert!(
+            matches!(from_search("?bridge=http%3A%2F%2F10.0.0.2%3A8080"), Some(Ok(a)) if a.as_str() == "ws://10.0.0.2:8080")
+        );
         assert!(matches!(from_search("?bridge=tcp://x"), Some(Err(_))));
         assert!(from_search("?token=x").is_none());
     }
@@ -207,7 +229,10 @@ mod tests {
     fn recent_bridges_are_unique_newest_first_and_bounded() {
         let mut recent = Vec::new();
         for i in 0..7 {
-            remember(&mut recent, &BridgeAddress::parse(&format!("ws://10.0.0.{i}:8080")).unwrap());
+            remember(
+                &mut recent,
+                &BridgeAddress::parse(&format!("ws://10.0.0.{i}:8080")).unwrap(),
+            );
         }
         remember(&mut recent, &BridgeAddress::parse("ws://10.0.0.4:8080").unwrap());
         assert_eq!(recent.len(), RECENT);
@@ -233,7 +258,11 @@ mod tests {
     #[test]
     fn mixed_content_is_named_before_the_browser_refuses() {
         let lan = BridgeAddress::parse("ws://192.168.1.20:8080").unwrap();
-        assert!(blocked("https://group.github.io", &lan).unwrap().contains("mixed content"));
+        assert!(
+            blocked("https://group.github.io", &lan)
+                .unwrap()
+                .contains("mixed content")
+        );
         assert!(blocked("http://group.example", &lan).is_none());
         let local = BridgeAddress::parse("ws://127.0.0.1:8080").unwrap();
         assert!(blocked("https://group.github.io", &local).is_none());

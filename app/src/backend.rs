@@ -232,7 +232,11 @@ async fn probe_adapter() -> Result<String, String> {
         .filter_map(|k| get(&info, k).as_string())
         .filter(|s| !s.is_empty())
         .collect();
-    Ok(if parts.is_empty() { "unnamed adapter".into() } else { parts.join(" ") })
+    Ok(if parts.is_empty() {
+        "unnamed adapter".into()
+    } else {
+        parts.join(" ")
+    })
 }
 
 #[cfg(test)]
@@ -242,7 +246,10 @@ mod tests {
     #[test]
     fn the_url_chooses_and_the_faster_backend_wins() {
         assert_eq!(choice_from_search(""), Ok(Choice::Auto));
-        assert_eq!(choice_from_search("?token=x&backend=webgpu"), Ok(Choice::Force(Backend::WebGpu)));
+        assert_eq!(
+            choice_from_search("?token=x&backend=webgpu"),
+            Ok(Choice::Force(Backend::WebGpu))
+        );
         assert_eq!(choice_from_search("?backend=cpu"), Ok(Choice::Force(Backend::Cpu)));
         let e = choice_from_search("?backend=gpu").unwrap_err();
         assert!(e.contains("`gpu`") && e.contains("backend=webgpu"), "{e}");
@@ -252,9 +259,15 @@ mod tests {
         assert_eq!(pick(Choice::Auto, Some(40.0), Some(9.0), false), Backend::Cpu);
         assert_eq!(pick(Choice::Auto, Some(4.0), None, true), Backend::Cpu);
         // Forced: WebGPU only where it exists.
-        assert_eq!(pick(Choice::Force(Backend::WebGpu), Some(1.0), Some(9.0), true), Backend::WebGpu);
+        assert_eq!(
+            pick(Choice::Force(Backend::WebGpu), Some(1.0), Some(9.0), true),
+            Backend::WebGpu
+        );
         assert_eq!(pick(Choice::Force(Backend::WebGpu), None, None, false), Backend::Cpu);
-        assert_eq!(pick(Choice::Force(Backend::Cpu), Some(40.0), Some(1.0), true), Backend::Cpu);
+        assert_eq!(
+            pick(Choice::Force(Backend::Cpu), Some(40.0), Some(1.0), true),
+            Backend::Cpu
+        );
     }
 
     #[test]
@@ -268,7 +281,11 @@ mod tests {
         };
         let d = r.describe();
         assert_eq!(d[0], "WebGPU: google swiftshader");
-        assert!(d[1].starts_with("live view: CPU") && d[1].contains("4.6 ms (WebGPU: 31.0 ms) per von frame"), "{}", d[1]);
+        assert!(
+            d[1].starts_with("live view: CPU") && d[1].contains("4.6 ms (WebGPU: 31.0 ms) per von frame"),
+            "{}",
+            d[1]
+        );
         assert!(d[2].contains("first plan"));
         r.preview = Some(Backend::WebGpu);
         r.preview_ms = (Some(300.0), Some(120.0));

@@ -1,7 +1,6 @@
 //! Thin browser glue: canvases, storage, files, time. Everything that decides something lives
 //! in the plain-Rust modules; these functions only move bytes to and from the page.
 
-
 use wasm_bindgen::{Clamped, JsCast};
 
 use crate::library::{Library, STORAGE_KEY};
@@ -10,9 +9,7 @@ use crate::plot::Frame;
 
 /// `performance.now()`, ms.
 pub fn now_ms() -> f64 {
-    web_sys::window()
-        .and_then(|w| w.performance())
-        .map_or(0.0, |p| p.now())
+    web_sys::window().and_then(|w| w.performance()).map_or(0.0, |p| p.now())
 }
 
 /// Marks `scr-first-frame` in the page's performance timeline the first time a model's image
@@ -64,7 +61,6 @@ pub fn context(id: &str) -> Option<(web_sys::CanvasRenderingContext2d, f64, f64)
         .ok()?;
     Some((ctx, canvas.width() as f64, canvas.height() as f64))
 }
-
 
 /// `side x side` RGBA pixels scaled to `w x h` (nearest neighbour).
 pub fn upscale_nearest(rgba: &[u8], side: usize, w: usize, h: usize) -> Vec<u8> {
@@ -187,7 +183,10 @@ thread_local! {
 pub fn plot(id: &str, lines: &[Line], marker: Option<f64>, axes: &Axes) {
     let hover = PLOTS.with(|p| p.borrow().get(id).and_then(|d| d.hover));
     let mut d = Drawn {
-        lines: lines.iter().map(|l| (l.values.to_vec(), l.colour.to_owned(), l.dashed, l.name.to_owned())).collect(),
+        lines: lines
+            .iter()
+            .map(|l| (l.values.to_vec(), l.colour.to_owned(), l.dashed, l.name.to_owned()))
+            .collect(),
         marker,
         title: axes.title.to_owned(),
         y: axes.y.to_owned(),
@@ -240,7 +239,11 @@ fn listen_for_hover(id: &str) {
 }
 
 fn element<T: JsCast>(id: &str) -> Option<T> {
-    web_sys::window()?.document()?.get_element_by_id(id)?.dyn_into::<T>().ok()
+    web_sys::window()?
+        .document()?
+        .get_element_by_id(id)?
+        .dyn_into::<T>()
+        .ok()
 }
 
 fn render(id: &str, d: &mut Drawn) {
@@ -283,9 +286,17 @@ fn render(id: &str, d: &mut Drawn) {
             .draw()?;
         let px = (w as usize).max(2);
         for (values, css, dashed, name) in &d.lines {
-            let finite: Vec<(usize, f64)> = values.iter().copied().enumerate().filter(|(_, v)| v.is_finite()).collect();
+            let finite: Vec<(usize, f64)> = values
+                .iter()
+                .copied()
+                .enumerate()
+                .filter(|(_, v)| v.is_finite())
+                .collect();
             let ys: Vec<f64> = finite.iter().map(|p| p.1).collect();
-            let pts: Vec<(f64, f64)> = crate::plot::decimate(&ys, 2 * px).into_iter().map(|(k, v)| (finite[k as usize].0 as f64 * dt, v)).collect();
+            let pts: Vec<(f64, f64)> = crate::plot::decimate(&ys, 2 * px)
+                .into_iter()
+                .map(|(k, v)| (finite[k as usize].0 as f64 * dt, v))
+                .collect();
             let style = ShapeStyle::from(colour(css)).stroke_width(1);
             let drawn = if *dashed {
                 chart.draw_series(DashedLineSeries::new(pts, 4, 3, style))?
@@ -293,23 +304,41 @@ fn render(id: &str, d: &mut Drawn) {
                 chart.draw_series(LineSeries::new(pts, style))?
             };
             if !name.is_empty() {
-                drawn.label(name.as_str()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], style));
+                drawn
+                    .label(name.as_str())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], style));
             }
         }
         if let Some(m) = d.marker {
             let x = m * dt;
-            chart.draw_series(std::iter::once(PathElement::new(vec![(x, f.y.0), (x, f.y.1)], colour("#dddddd"))))?;
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![(x, f.y.0), (x, f.y.1)],
+                colour("#dddddd"),
+            )))?;
         }
         let (xs, _) = chart.plotting_area().get_pixel_range();
         area = (xs.start as f64, xs.end as f64, f.x.1.max(1.0) as usize);
         if let Some(k) = d.hover {
             let x = k as f64 * dt;
-            chart.draw_series(DashedLineSeries::new(vec![(x, f.y.0), (x, f.y.1)], 3, 3, colour("#bbbbbb").into()))?;
+            chart.draw_series(DashedLineSeries::new(
+                vec![(x, f.y.0), (x, f.y.1)],
+                3,
+                3,
+                colour("#bbbbbb").into(),
+            ))?;
             let legend: Vec<(&str, &str, bool)> = d.lines.iter().map(|l| (l.3.as_str(), l.1.as_str(), l.2)).collect();
             let labels = crate::plot::labels(&legend, &d.unnamed);
-            let named: Vec<(&str, &[f64])> = labels.iter().zip(&d.lines).map(|(n, l)| (n.as_str(), l.0.as_slice())).collect();
+            let named: Vec<(&str, &[f64])> = labels
+                .iter()
+                .zip(&d.lines)
+                .map(|(n, l)| (n.as_str(), l.0.as_slice()))
+                .collect();
             let line = crate::plot::readout(&named, k, dt);
-            root.draw(&Text::new(line.clone(), (xs.start + 4, 16), ("sans-serif", 11).into_font().color(&colour("#eeeeee"))))?;
+            root.draw(&Text::new(
+                line.clone(),
+                (xs.start + 4, 16),
+                ("sans-serif", 11).into_font().color(&colour("#eeeeee")),
+            ))?;
             readout = Some(line);
         }
         if d.lines.iter().any(|l| !l.3.is_empty()) {
@@ -360,7 +389,12 @@ pub fn save_library(lib: &Library) -> Result<(), String> {
 /// A JSON value kept in browser storage under `key` (small settings: recent bridges, the
 /// models to load); `None` where absent or unreadable.
 pub fn load_setting<T: serde::de::DeserializeOwned>(key: &str) -> Option<T> {
-    storage().ok()?.get_item(key).ok().flatten().and_then(|t| serde_json::from_str(&t).ok())
+    storage()
+        .ok()?
+        .get_item(key)
+        .ok()
+        .flatten()
+        .and_then(|t| serde_json::from_str(&t).ok())
 }
 
 /// Keeps a small setting in browser storage (best effort: a full or absent storage only
@@ -377,8 +411,7 @@ pub fn download(name: &str, bytes: &[u8], mime: &str) -> Result<(), String> {
     let parts = js_sys::Array::of1(&arr);
     let opts = web_sys::BlobPropertyBag::new();
     opts.set_type(mime);
-    let blob = web_sys::Blob::new_with_u8_array_sequence_and_options(&parts, &opts)
-        .map_err(|e| format!("{e:?}"))?;
+    let blob = web_sys::Blob::new_with_u8_array_sequence_and_options(&parts, &opts).map_err(|e| format!("{e:?}"))?;
     let url = web_sys::Url::create_object_url_with_blob(&blob).map_err(|e| format!("{e:?}"))?;
     let a = document()
         .and_then(|d| d.create_element("a").ok())
@@ -393,10 +426,7 @@ pub fn download(name: &str, bytes: &[u8], mime: &str) -> Result<(), String> {
 
 /// The bytes of the first file chosen in a file input.
 pub async fn read_file(input: &web_sys::HtmlInputElement) -> Result<(String, Vec<u8>), String> {
-    let file = input
-        .files()
-        .and_then(|f| f.get(0))
-        .ok_or("no file chosen")?;
+    let file = input.files().and_then(|f| f.get(0)).ok_or("no file chosen")?;
     let buf = wasm_bindgen_futures::JsFuture::from(file.array_buffer())
         .await
         .map_err(|e| format!("{}: {e:?}", file.name()))?;

@@ -7,9 +7,9 @@
 //! (docs/planning.md, "In the page"). Plain Rust, tested natively.
 
 use burn::prelude::*;
-use scr_core::control::{LatentTarget, Plan};
 use scr_core::control::lead::AmendAnswer;
 use scr_core::control::mpc::{Tracker, TrackerConfig};
+use scr_core::control::{LatentTarget, Plan};
 use scr_core::model::LatentModel;
 use scr_core::model::params::tensor;
 use scr_core::protocol::{ClientMessage, ErrorCode, Limits, ServerMessage, encode_client};
@@ -107,14 +107,36 @@ impl PageLoop {
         config: TrackerConfig,
         aim: Option<(&[LatentTarget], &LatentTarget)>,
     ) -> Result<Self, String> {
-        let dynamics = scr_core::control::FlatDynamics::<f32>::from_model(&model).map_err(|e| e.to_string())?.time_scaled(speed);
+        let dynamics = scr_core::control::FlatDynamics::<f32>::from_model(&model)
+            .map_err(|e| e.to_string())?
+            .time_scaled(speed);
         let rest = encode(&model, rest_image)?;
-        let start: Vec<f32> = rest.iter().copied().chain(std::iter::repeat_n(0.0, rest.len())).collect();
+        let start: Vec<f32> = rest
+            .iter()
+            .copied()
+            .chain(std::iter::repeat_n(0.0, rest.len()))
+            .collect();
         let latent_std = model.config().trained.as_ref().map_or(1.0, |t| t.latent_std as f32);
-        let u_max = limits.max_pressure.iter().copied().fold(f64::INFINITY, f64::min).min(0.9);
-        let mut tracker = Tracker::new(dynamics, plan, &start, latent_std, u_max, Some(limits.max_step_change), config).map_err(|e| e.to_string())?;
+        let u_max = limits
+            .max_pressure
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min)
+            .min(0.9);
+        let mut tracker = Tracker::new(
+            dynamics,
+            plan,
+            &start,
+            latent_std,
+            u_max,
+            Some(limits.max_step_change),
+            config,
+        )
+        .map_err(|e| e.to_string())?;
         if let Some((targets, rest)) = aim {
-            tracker.aim_at(&plan.evaluation, targets, rest).map_err(|e| e.to_string())?;
+            tracker
+                .aim_at(&plan.evaluation, targets, rest)
+                .map_err(|e| e.to_string())?;
         }
         // The page's first frames come while it is still busy with the run's start, and its
         // first re-plan pays for growing the wasm memory: in the page bench the late
@@ -125,14 +147,30 @@ impl PageLoop {
         let _ = tracker.clone().replan();
         tracker.start_ahead(2);
         let (lead, input_gain, time_scale) = (tracker.lead(), tracker.input_gain(), speed * tracker.time_scale());
-        let stats = LoopStats { lead, input_gain, time_scale, ..LoopStats::default() };
-        Ok(Self { model, speed, tracker, plan_id: plan_id.to_owned(), sent_at: Default::default(), stats })
+        let stats = LoopStats {
+            lead,
+            input_gain,
+            time_scale,
+            ..LoopStats::default()
+        };
+        Ok(Self {
+            model,
+            speed,
+            tracker,
+            plan_id: plan_id.to_owned(),
+            sent_at: Default::default(),
+            stats,
+        })
     }
 
     /// Re-plans through the rig's pressure controller (the `actuator.json` the plan was made
     /// through), as `Tracker::through_actuator`.
     pub fn through_actuator(&mut self, actuator: scr_core::actuator::ActuatorModel) -> Result<(), String> {
-        let source = if actuator.source.is_empty() { "a controller model".to_string() } else { actuator.source.clone() };
+        let source = if actuator.source.is_empty() {
+            "a controller model".to_string()
+        } else {
+            actuator.source.clone()
+        };
         self.tracker.through_actuator(actuator).map_err(|e| e.to_string())?;
         self.stats.through = Some(source);
         Ok(())
@@ -141,7 +179,13 @@ impl PageLoop {
     /// The telemetry frame after step `step` (uint8) and the measured pressures with it (bar):
     /// the estimate advances and, when a re-plan is due, the `amend` message to send.
     /// `now_ms` times the re-plan.
-    pub fn on_frame(&mut self, step: usize, frame: &[u8], measured: &[f64], now_ms: &dyn Fn() -> f64) -> Result<Option<String>, String> {
+    pub fn on_frame(
+        &mut self,
+        step: usize,
+        frame: &[u8],
+        measured: &[f64],
+        now_ms: &dyn Fn() -> f64,
+    ) -> Result<Option<String>, String> {
         let t0 = now_ms();
         let px: Vec<f32> = frame.iter().map(|&v| v as f32 / 255.0).collect();
         let y = encode(&self.model, &px)?;
@@ -173,7 +217,11 @@ impl PageLoop {
         Ok(Some(encode_client(&ClientMessage::Amend {
             plan_id: self.plan_id.clone(),
             from_step: a.from_step,
-            pressures: a.pressures.iter().map(|r| r.iter().map(|&p| p as f64).collect()).collect(),
+            pressures: a
+                .pressures
+                .iter()
+                .map(|r| r.iter().map(|&p| p as f64).collect())
+                .collect(),
         })))
     }
 
@@ -184,15 +232,26 @@ impl PageLoop {
     #[cfg(test)]
     pub fn feed(&mut self, text: &str, now_ms: &dyn Fn() -> f64) -> Result<(Option<String>, bool), String> {
         // Not the loop's to judge: the page says what is wrong with a bad message.
-        let Ok(msg) = scr_core::protocol::decode_server(text) else { return Ok((None, false)) };
+        let Ok(msg) = scr_core::protocol::decode_server(text) else {
+            return Ok((None, false));
+        };
         self.feed_message(&msg, now_ms)
     }
 
     /// [`PageLoop::feed`] of a message the page has decoded already (a telemetry message is
     /// a few KB of JSON, decoded once per frame).
-    pub fn feed_message(&mut self, msg: &ServerMessage, now_ms: &dyn Fn() -> f64) -> Result<(Option<String>, bool), String> {
+    pub fn feed_message(
+        &mut self,
+        msg: &ServerMessage,
+        now_ms: &dyn Fn() -> f64,
+    ) -> Result<(Option<String>, bool), String> {
         match msg {
-            ServerMessage::Telemetry { step, frame: Some(f), measured, .. } => Ok((self.on_frame(*step, f, measured, now_ms)?, false)),
+            ServerMessage::Telemetry {
+                step,
+                frame: Some(f),
+                measured,
+                ..
+            } => Ok((self.on_frame(*step, f, measured, now_ms)?, false)),
             ServerMessage::Completed { plan_id, .. } if *plan_id == self.plan_id => Ok((None, true)),
             other => {
                 self.on_reply(other, now_ms);
@@ -205,11 +264,21 @@ impl PageLoop {
     /// the lead of the next re-plans to them (`scr_core::control::lead::Lead`).
     pub fn on_reply(&mut self, msg: &ServerMessage, now_ms: &dyn Fn() -> f64) {
         match msg {
-            ServerMessage::Amended { plan_id, from_step, next_step, .. } if *plan_id == self.plan_id => {
+            ServerMessage::Amended {
+                plan_id,
+                from_step,
+                next_step,
+                ..
+            } if *plan_id == self.plan_id => {
                 self.stats.taken += 1;
-                self.tracker.answered(AmendAnswer::Taken { spare: next_step.map(|next| from_step.saturating_sub(next)) });
+                self.tracker.answered(AmendAnswer::Taken {
+                    spare: next_step.map(|next| from_step.saturating_sub(next)),
+                });
             }
-            ServerMessage::Error { code: ErrorCode::AmendLate, .. } => {
+            ServerMessage::Error {
+                code: ErrorCode::AmendLate,
+                ..
+            } => {
                 self.stats.late += 1;
                 self.tracker.answered(AmendAnswer::Late);
             }
@@ -231,10 +300,17 @@ fn encode(model: &LatentModel, image: &[f32]) -> Result<Vec<f32>, String> {
     let c = model.config();
     let want = c.channels * c.resolution * c.resolution;
     if image.len() != want {
-        return Err(format!("a camera frame of {} pixels, the model takes {want}", image.len()));
+        return Err(format!(
+            "a camera frame of {} pixels, the model takes {want}",
+            image.len()
+        ));
     }
     let (mu, _) = model
-        .encode(tensor(image.to_vec(), [1, c.channels, c.resolution, c.resolution], &Device::flex()))
+        .encode(tensor(
+            image.to_vec(),
+            [1, c.channels, c.resolution, c.resolution],
+            &Device::flex(),
+        ))
         .map_err(|e| e.to_string())?;
     mu.into_data().try_to_vec::<f32>().map_err(|e| format!("{e:?}"))
 }
@@ -261,7 +337,7 @@ mod tests {
     use super::*;
     use scr_core::control::{CostTerms, PLAN_VERSION, Rollout};
     use scr_core::model::ModelConfig;
-    use scr_core::protocol::{decode_client, ClientMessage};
+    use scr_core::protocol::{ClientMessage, decode_client};
 
     /// A `t`-step plan holding 0.2 bar from the encoded rest image, with the model's path.
     fn hold_plan(model: &LatentModel, rest_image: &[f32], t: usize) -> Plan {
@@ -292,8 +368,23 @@ mod tests {
         let rest_image = vec![0.1f32; 1024];
         let t = 40;
         let plan = hold_plan(&model, &rest_image, t);
-        let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
-        let mut lp = PageLoop::new(model, 1.0, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
+        let limits = Limits {
+            max_pressure: vec![0.9; 4],
+            max_step_change: 0.1,
+            max_steps: 30_000,
+            dt: 0.02,
+        };
+        let mut lp = PageLoop::new(
+            model,
+            1.0,
+            &plan,
+            "p1",
+            &rest_image,
+            &limits,
+            TrackerConfig::default(),
+            None,
+        )
+        .unwrap();
         let clock = std::cell::Cell::new(0.0);
         let now = || {
             clock.set(clock.get() + 1.0);
@@ -312,7 +403,11 @@ mod tests {
         assert_eq!(lp.stats.replans, sent.len());
         assert_eq!(sent.len(), (1..=t).filter(|k| k % 5 == 0 && k + 5 < t).count());
         match decode_client(&sent[0]).unwrap() {
-            ClientMessage::Amend { plan_id, from_step, pressures } => {
+            ClientMessage::Amend {
+                plan_id,
+                from_step,
+                pressures,
+            } => {
                 assert_eq!((plan_id.as_str(), from_step), ("p1", 5 + 5));
                 assert_eq!(pressures.len(), t - from_step, "the plan's new tail");
             }
@@ -321,8 +416,22 @@ mod tests {
         // The clock ticks once per call: each re-plan took 1 ms (its start and end).
         assert_eq!((lp.stats.mean_ms, lp.stats.max_ms), (1.0, 1.0));
         let sent_last = clock.get();
-        lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 8, steps: t, next_step: Some(6) }, &now);
-        lp.on_reply(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() }, &now);
+        lp.on_reply(
+            &ServerMessage::Amended {
+                plan_id: "p1".into(),
+                from_step: 8,
+                steps: t,
+                next_step: Some(6),
+            },
+            &now,
+        );
+        lp.on_reply(
+            &ServerMessage::Error {
+                code: ErrorCode::AmendLate,
+                message: "late".into(),
+            },
+            &now,
+        );
         assert_eq!((lp.stats.taken, lp.stats.late, lp.stats.answered), (1, 1, 2));
         // Round trips from each amendment's own send time. The clock ticks once per frame and
         // once more per re-plan: the first amendment was sent at tick 6 (frames 0-4, then the
@@ -331,11 +440,28 @@ mod tests {
         assert_eq!(sent_last, 46.0);
         assert_eq!(lp.stats.round_trip_ms, (38.5, 41.0));
         // Another plan's answers and other messages are not counted.
-        lp.on_reply(&ServerMessage::Amended { plan_id: "p9".into(), from_step: 8, steps: t, next_step: Some(6) }, &now);
+        lp.on_reply(
+            &ServerMessage::Amended {
+                plan_id: "p9".into(),
+                from_step: 8,
+                steps: t,
+                next_step: Some(6),
+            },
+            &now,
+        );
         assert_eq!(lp.stats.answered, 2);
         let line = lp.stats.describe();
-        assert!(line.contains("1 amendments taken, 1 late") && line.contains("mean 1.0 ms") && line.contains("amend round trip"), "{line}");
-        assert!(lp.on_frame(0, &[0u8; 10], &[0.0; 4], &now).unwrap_err().contains("10 pixels"));
+        assert!(
+            line.contains("1 amendments taken, 1 late")
+                && line.contains("mean 1.0 ms")
+                && line.contains("amend round trip"),
+            "{line}"
+        );
+        assert!(
+            lp.on_frame(0, &[0u8; 10], &[0.0; 4], &now)
+                .unwrap_err()
+                .contains("10 pixels")
+        );
     }
 
     /// The bridge's answers size the lead (`scr_core::control::lead`'s tests hold the rule): a
@@ -347,26 +473,67 @@ mod tests {
         let rest_image = vec![0.1f32; 1024];
         let t = 120;
         let plan = hold_plan(&model, &rest_image, t);
-        let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
-        let mut lp = PageLoop::new(model, 1.0, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
+        let limits = Limits {
+            max_pressure: vec![0.9; 4],
+            max_step_change: 0.1,
+            max_steps: 30_000,
+            dt: 0.02,
+        };
+        let mut lp = PageLoop::new(
+            model,
+            1.0,
+            &plan,
+            "p1",
+            &rest_image,
+            &limits,
+            TrackerConfig::default(),
+            None,
+        )
+        .unwrap();
         let now = || 0.0;
         assert_eq!(lp.stats.lead, 5, "the configured 3 steps and 2 while the page starts");
-        lp.on_reply(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() }, &now);
+        lp.on_reply(
+            &ServerMessage::Error {
+                code: ErrorCode::AmendLate,
+                message: "late".into(),
+            },
+            &now,
+        );
         assert_eq!(lp.stats.lead, 7);
         assert!(lp.stats.describe().contains("lead 7 steps"), "{}", lp.stats.describe());
-        let sent: Vec<String> = (0..10).filter_map(|step| lp.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap()).collect();
+        let sent: Vec<String> = (0..10)
+            .filter_map(|step| lp.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap())
+            .collect();
         match decode_client(&sent[0]).unwrap() {
-            ClientMessage::Amend { from_step, .. } => assert_eq!(from_step, 5 + 7, "the re-plan after frame 5 starts 7 steps ahead"),
+            ClientMessage::Amend { from_step, .. } => {
+                assert_eq!(from_step, 5 + 7, "the re-plan after frame 5 starts 7 steps ahead")
+            }
             other => panic!("{other:?}"),
         }
         // Ten taken with room to spare: one step shorter.
         for _ in 0..10 {
-            lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 50, steps: t, next_step: Some(44) }, &now);
+            lp.on_reply(
+                &ServerMessage::Amended {
+                    plan_id: "p1".into(),
+                    from_step: 50,
+                    steps: t,
+                    next_step: Some(44),
+                },
+                &now,
+            );
         }
         assert_eq!(lp.stats.lead, 6);
         // Many more: down to the configured lead, and no further.
         for _ in 0..100 {
-            lp.on_reply(&ServerMessage::Amended { plan_id: "p1".into(), from_step: 50, steps: t, next_step: Some(44) }, &now);
+            lp.on_reply(
+                &ServerMessage::Amended {
+                    plan_id: "p1".into(),
+                    from_step: 50,
+                    steps: t,
+                    next_step: Some(44),
+                },
+                &now,
+            );
         }
         assert_eq!(lp.stats.lead, 3);
     }
@@ -381,29 +548,84 @@ mod tests {
         let rest_image: Vec<f32> = (0..1024).map(|i| (i % 7) as f32 / 9.0 + 0.013).collect();
         let t = 40;
         let plan = hold_plan(&model, &rest_image, t);
-        let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
-        let config = TrackerConfig { iterations: 7, ..TrackerConfig::default() };
-        let mut direct = PageLoop::new(model.clone(), 1.0, &plan, "p1", &rest_image, &limits, config.clone(), None).unwrap();
+        let limits = Limits {
+            max_pressure: vec![0.9; 4],
+            max_step_change: 0.1,
+            max_steps: 30_000,
+            dt: 0.02,
+        };
+        let config = TrackerConfig {
+            iterations: 7,
+            ..TrackerConfig::default()
+        };
+        let mut direct = PageLoop::new(
+            model.clone(),
+            1.0,
+            &plan,
+            "p1",
+            &rest_image,
+            &limits,
+            config.clone(),
+            None,
+        )
+        .unwrap();
         let mut fed = PageLoop::new(model, 1.0, &plan, "p1", &rest_image, &limits, config, None).unwrap();
         let now = || 0.0;
         let mut amendments = 0;
         for step in 0..t {
             let frame: Vec<u8> = (0..1024).map(|i| ((i * 3 + step) % 200) as u8).collect();
             let measured = vec![0.2 - 0.001 * step as f64; 4];
-            let text = encode_server(&ServerMessage::Telemetry { t: step as f64 * 0.02, step, commanded: vec![0.2; 4], measured: measured.clone(), frame: Some(frame.clone()) });
+            let text = encode_server(&ServerMessage::Telemetry {
+                t: step as f64 * 0.02,
+                step,
+                commanded: vec![0.2; 4],
+                measured: measured.clone(),
+                frame: Some(frame.clone()),
+            });
             let (amend, done) = fed.feed(&text, &now).unwrap();
-            assert_eq!(amend, direct.on_frame(step, &frame, &measured, &now).unwrap(), "step {step}");
+            assert_eq!(
+                amend,
+                direct.on_frame(step, &frame, &measured, &now).unwrap(),
+                "step {step}"
+            );
             assert!(!done);
             amendments += amend.is_some() as usize;
         }
-        assert!(amendments > 0 && fed.stats == direct.stats, "{:?} against {:?}", fed.stats, direct.stats);
-        let answer = encode_server(&ServerMessage::Error { code: ErrorCode::AmendLate, message: "late".into() });
+        assert!(
+            amendments > 0 && fed.stats == direct.stats,
+            "{:?} against {:?}",
+            fed.stats,
+            direct.stats
+        );
+        let answer = encode_server(&ServerMessage::Error {
+            code: ErrorCode::AmendLate,
+            message: "late".into(),
+        });
         assert_eq!(fed.feed(&answer, &now).unwrap(), (None, false));
         assert_eq!((fed.stats.late, fed.stats.answered), (1, 1), "answers are counted");
-        let completed = |id: &str| encode_server(&ServerMessage::Completed { plan_id: id.into(), recording_id: "r".into(), steps: t, aborted: false, reason: None, timing: None, camera_lost: None, recording_error: None });
-        assert_eq!(fed.feed(&completed("p9"), &now).unwrap(), (None, false), "another plan's completion");
+        let completed = |id: &str| {
+            encode_server(&ServerMessage::Completed {
+                plan_id: id.into(),
+                recording_id: "r".into(),
+                steps: t,
+                aborted: false,
+                reason: None,
+                timing: None,
+                camera_lost: None,
+                recording_error: None,
+            })
+        };
+        assert_eq!(
+            fed.feed(&completed("p9"), &now).unwrap(),
+            (None, false),
+            "another plan's completion"
+        );
         assert_eq!(fed.feed(&completed("p1"), &now).unwrap(), (None, true));
-        assert_eq!(fed.feed("not json", &now).unwrap(), (None, false), "a bad message is the page's to report");
+        assert_eq!(
+            fed.feed("not json", &now).unwrap(),
+            (None, false),
+            "a bad message is the page's to report"
+        );
     }
 
     #[test]
@@ -412,22 +634,62 @@ mod tests {
         let rest_image = vec![0.1f32; 1024];
         let mut plan = hold_plan(&model, &rest_image, 40);
         plan.evaluation = (2..=40).map(|j| (j, Some(0))).collect();
-        let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
+        let limits = Limits {
+            max_pressure: vec![0.9; 4],
+            max_step_change: 0.1,
+            max_steps: 30_000,
+            dt: 0.02,
+        };
         let l = plan.latent[0].len() / 2;
-        let rest = LatentTarget { z: vec![0.0; l], z_dot: vec![0.0; l] };
+        let rest = LatentTarget {
+            z: vec![0.0; l],
+            z_dot: vec![0.0; l],
+        };
         // The plan scores target 0: aiming with none is refused by name.
-        let e = PageLoop::new(model.clone(), 1.0, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), Some((&[], &rest))).err().unwrap();
+        let e = PageLoop::new(
+            model.clone(),
+            1.0,
+            &plan,
+            "p1",
+            &rest_image,
+            &limits,
+            TrackerConfig::default(),
+            Some((&[], &rest)),
+        )
+        .err()
+        .unwrap();
         assert!(e.contains("targets"), "{e}");
         let targets = [rest.clone()];
-        let mut lp = PageLoop::new(model, 1.0, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), Some((&targets, &rest))).unwrap();
-        let e = lp.through_actuator(scr_core::actuator::ActuatorModel::ideal(3, 0.02)).unwrap_err();
+        let mut lp = PageLoop::new(
+            model,
+            1.0,
+            &plan,
+            "p1",
+            &rest_image,
+            &limits,
+            TrackerConfig::default(),
+            Some((&targets, &rest)),
+        )
+        .unwrap();
+        let e = lp
+            .through_actuator(scr_core::actuator::ActuatorModel::ideal(3, 0.02))
+            .unwrap_err();
         assert!(e.contains("actuator"), "{e}");
         assert!(lp.stats.through.is_none(), "a refused controller model is not used");
         assert!(!lp.stats.describe().contains("through"));
-        lp.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
-        assert!(lp.stats.describe().starts_with("closed loop through the controller model (ideal): "), "{}", lp.stats.describe());
+        lp.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02))
+            .unwrap();
+        assert!(
+            lp.stats
+                .describe()
+                .starts_with("closed loop through the controller model (ideal): "),
+            "{}",
+            lp.stats.describe()
+        );
         let now = || 0.0;
-        let sent = (0..40).filter_map(|step| lp.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap()).count();
+        let sent = (0..40)
+            .filter_map(|step| lp.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap())
+            .count();
         assert_eq!(sent, lp.stats.replans);
         assert!(sent > 0, "re-plans through the controller model become amendments");
     }
@@ -446,16 +708,52 @@ mod tests {
         let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 2, &Device::flex()).unwrap();
         let rest_image = vec![0.1f32; 1024];
         let plan = hold_plan(&model, &rest_image, 40);
-        let limits = Limits { max_pressure: vec![0.9; 4], max_step_change: 0.1, max_steps: 30_000, dt: 0.02 };
-        let own = PageLoop::new(model.clone(), 1.0, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
-        let mut slow = PageLoop::new(model, 0.9, &plan, "p1", &rest_image, &limits, TrackerConfig::default(), None).unwrap();
-        assert!((slow.stats.time_scale - 0.9 * own.stats.time_scale).abs() < 1e-12, "{} {}", slow.stats.time_scale, own.stats.time_scale);
+        let limits = Limits {
+            max_pressure: vec![0.9; 4],
+            max_step_change: 0.1,
+            max_steps: 30_000,
+            dt: 0.02,
+        };
+        let own = PageLoop::new(
+            model.clone(),
+            1.0,
+            &plan,
+            "p1",
+            &rest_image,
+            &limits,
+            TrackerConfig::default(),
+            None,
+        )
+        .unwrap();
+        let mut slow = PageLoop::new(
+            model,
+            0.9,
+            &plan,
+            "p1",
+            &rest_image,
+            &limits,
+            TrackerConfig::default(),
+            None,
+        )
+        .unwrap();
+        assert!(
+            (slow.stats.time_scale - 0.9 * own.stats.time_scale).abs() < 1e-12,
+            "{} {}",
+            slow.stats.time_scale,
+            own.stats.time_scale
+        );
         // After frames, the observers' choice is one of the candidates, times the plan's 0.9.
         let now = || 0.0;
         for step in 0..40 {
             slow.on_frame(step, &[30u8; 1024], &[0.2; 4], &now).unwrap();
         }
         let r = slow.stats.time_scale / 0.9;
-        assert!(TrackerConfig::default().time_scales.iter().any(|c| (c - r).abs() < 1e-9), "{r}");
+        assert!(
+            TrackerConfig::default()
+                .time_scales
+                .iter()
+                .any(|c| (c - r).abs() < 1e-9),
+            "{r}"
+        );
     }
 }

@@ -5,8 +5,8 @@
 
 use scr_core::control::REST_PRESSURE;
 
-pub use crate::library::{Design, DesignItem};
 use crate::library::Library;
+pub use crate::library::{Design, DesignItem};
 use crate::planner::{PlanJob, TargetImage};
 
 /// The planner job of `design` for `model` (whose step is `dt`, s, and whose rest frame is
@@ -39,11 +39,17 @@ pub fn job(
         if let Some(want) = scr_core::data::FrameShape::square_of_len(rest_image.len())
             && [want.channels, want.height, want.width] != [c, h, w]
         {
-            let theirs = scr_core::data::FrameShape { channels: c, height: h, width: w };
+            let theirs = scr_core::data::FrameShape {
+                channels: c,
+                height: h,
+                width: w,
+            };
             // A drawing is a gray sketch of the pose: for a colour model of the same size it is
             // the same sketch in every channel. A camera frame or a saved state is data of its
             // camera, never converted.
-            let sketch = matches!(e.kind, crate::library::EntryKind::Drawing { .. }) && c == 1 && (h, w) == (want.height, want.width);
+            let sketch = matches!(e.kind, crate::library::EntryKind::Drawing { .. })
+                && c == 1
+                && (h, w) == (want.height, want.width);
             if !sketch {
                 return Err(format!(
                     "target {} (`{}`) is {theirs}, the model `{model}` takes {want}: use targets of this model's camera (save a state of it, or import its target set)",
@@ -111,8 +117,14 @@ mod tests {
         let d = Design {
             preset: "dynamic_normal".into(),
             items: vec![
-                DesignItem { entry: 1, time_s: Some(1.0) },
-                DesignItem { entry: 2, time_s: Some(2.5) },
+                DesignItem {
+                    entry: 1,
+                    time_s: Some(1.0),
+                },
+                DesignItem {
+                    entry: 2,
+                    time_s: Some(2.5),
+                },
             ],
             duration_s: Some(4.0),
         };
@@ -143,8 +155,13 @@ mod tests {
         let err = |x: Design| job(&x, &library(), "von", (&[0.1; 4], 0.02), 0.9, Some(0.1)).unwrap_err();
         assert!(err(d("dynamic_normal", vec![], None)).contains("at least one target"));
         assert!(err(d("nope", vec![item(1, None)], None)).contains("unknown preset"));
-        assert!(err(d("dynamic_normal", vec![item(1, Some(1.0)), item(2, None)], None)).contains("every target a time or none"));
-        assert!(err(d("dynamic_normal", vec![item(1, Some(2.0)), item(2, Some(1.0))], None)).contains("target 2 at 1 s"));
+        assert!(
+            err(d("dynamic_normal", vec![item(1, Some(1.0)), item(2, None)], None))
+                .contains("every target a time or none")
+        );
+        assert!(
+            err(d("dynamic_normal", vec![item(1, Some(2.0)), item(2, Some(1.0))], None)).contains("target 2 at 1 s")
+        );
         assert!(err(d("dynamic_normal", vec![item(1, Some(4.0))], Some(4.0))).contains("inside (0, 4.00) s"));
         assert!(err(d("setpoint_normal", vec![item(1, Some(1.0))], None)).contains("times apply to dynamic"));
         assert!(err(d("setpoint_normal", vec![item(1, None)], Some(0.0))).contains("duration 0 s"));
@@ -156,15 +173,42 @@ mod tests {
 
     #[test]
     fn targets_of_another_camera_are_refused_by_name_and_a_drawing_is_a_sketch_for_any() {
-        let one = |entry| Design { preset: "setpoint_normal".into(), items: vec![DesignItem { entry, time_s: None }], duration_s: None };
+        let one = |entry| Design {
+            preset: "setpoint_normal".into(),
+            items: vec![DesignItem { entry, time_s: None }],
+            duration_s: None,
+        };
         // An RGB model (rest frame 3x2x2) and a gray saved state: refused.
-        let e = job(&one(1), &library(), "ral_koopman_abcd", (&[0.1; 12], 1.0 / 60.0), 0.9, Some(0.1)).unwrap_err();
-        assert!(e.contains("gray 1x2x2") && e.contains("RGB 3x2x2") && e.contains("ral_koopman_abcd"), "{e}");
+        let e = job(
+            &one(1),
+            &library(),
+            "ral_koopman_abcd",
+            (&[0.1; 12], 1.0 / 60.0),
+            0.9,
+            Some(0.1),
+        )
+        .unwrap_err();
+        assert!(
+            e.contains("gray 1x2x2") && e.contains("RGB 3x2x2") && e.contains("ral_koopman_abcd"),
+            "{e}"
+        );
         // A gray drawing: the same sketch in each channel.
-        let j = job(&one(2), &library(), "ral_koopman_abcd", (&[0.1; 12], 1.0 / 60.0), 0.9, Some(0.1)).unwrap();
+        let j = job(
+            &one(2),
+            &library(),
+            "ral_koopman_abcd",
+            (&[0.1; 12], 1.0 / 60.0),
+            0.9,
+            Some(0.1),
+        )
+        .unwrap();
         assert_eq!(j.targets[0].image, [0.0, 1.0, 0.0, 1.0].repeat(3));
         // Of another size it is refused too.
-        assert!(job(&one(2), &library(), "big", (&[0.1; 48], 1.0 / 60.0), 0.9, Some(0.1)).unwrap_err().contains("RGB 3x4x4"));
+        assert!(
+            job(&one(2), &library(), "big", (&[0.1; 48], 1.0 / 60.0), 0.9, Some(0.1))
+                .unwrap_err()
+                .contains("RGB 3x4x4")
+        );
         let d = one(2);
         // At 60 Hz a setpoint holds its 2 s: 120 steps.
         let ok = job(&d, &library(), "von", (&[0.1; 4], 1.0 / 60.0), 0.9, Some(0.1)).unwrap();
@@ -177,19 +221,26 @@ mod tests {
         // each reads as a library, merges into a user's library, and every trajectory becomes a
         // planner job with its targets and times.
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../static/targets");
-        let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == "json")).collect();
+        let mut files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|e| e == "json"))
+            .collect();
         files.sort();
         assert_eq!(files.len(), 6, "one set per trajectory type in {}", dir.display());
         let mut mine = library();
         for f in files {
-            let set = Library::from_json(&std::fs::read_to_string(&f).unwrap()).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            let set = Library::from_json(&std::fs::read_to_string(&f).unwrap())
+                .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
             assert!(!set.trajectories.is_empty());
             mine.merge(set);
         }
         let rest = vec![0.0; 1024];
         let mut kinds = std::collections::BTreeSet::new();
         for t in &mine.trajectories {
-            let planned = job(&t.design, &mine, "von", (&rest, 0.02), 0.9, Some(0.1)).unwrap_or_else(|e| panic!("{}: {e}", t.name));
+            let planned = job(&t.design, &mine, "von", (&rest, 0.02), 0.9, Some(0.1))
+                .unwrap_or_else(|e| panic!("{}: {e}", t.name));
             assert_eq!(planned.targets.len(), t.design.items.len());
             kinds.insert(t.design.preset.clone());
         }
@@ -198,12 +249,19 @@ mod tests {
 
     #[test]
     fn a_rig_limited_below_the_preset_bound_can_be_planned_for() {
-        let d = Design { preset: "setpoint_normal".into(), items: vec![DesignItem { entry: 1, time_s: None }], duration_s: None };
+        let d = Design {
+            preset: "setpoint_normal".into(),
+            items: vec![DesignItem { entry: 1, time_s: None }],
+            duration_s: None,
+        };
         let j = job(&d, &library(), "von", (&[0.1; 4], 0.02), 0.3, Some(0.1)).unwrap();
         assert_eq!(j.settings.optimiser.u_max, 0.3);
         // The request passes the planner's own check against the rig's limit.
         j.settings.validate(j.rig_max_pressure).unwrap();
         let j = job(&d, &library(), "von", (&[0.1; 4], 0.02), 2.0, Some(0.1)).unwrap();
-        assert_eq!(j.settings.optimiser.u_max, 0.9, "a stronger rig keeps the preset's bound");
+        assert_eq!(
+            j.settings.optimiser.u_max, 0.9,
+            "a stronger rig keeps the preset's bound"
+        );
     }
 }

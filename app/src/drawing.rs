@@ -185,6 +185,10 @@ mod tests {
         assert_eq!(Drawing::background_of(&img), 0.1);
         let d = Drawing::from_image(&img, 32, 0.1).unwrap();
         assert!(!d.is_empty());
-        assert!(Drawing::from_image(&img[..10], 32, 0.1).unwrap_err().contains("10 pixels"));
+        assert!(
+            Drawing::from_image(&img[..10], 32, 0.1)
+                .unwrap_err()
+                .contains("10 pixels")
+        );
     }
 }

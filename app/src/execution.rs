@@ -5,8 +5,7 @@
 
 use scr_core::control::{Plan, evaluation_mse};
 use scr_core::protocol::{
-    CameraLoss, ClientMessage, ErrorCode, Limits, RigStatus, Role, RunStart, ServerMessage, Timing,
-    encode_client,
+    CameraLoss, ClientMessage, ErrorCode, Limits, RigStatus, Role, RunStart, ServerMessage, Timing, encode_client,
 };
 
 /// Where the connection stands.
@@ -110,8 +109,16 @@ impl ReviewStep {
     /// One line for the page.
     pub fn describe(&self, dt: f64) -> String {
         let how = if self.scored { "scored here" } else { "next waypoint" };
-        let mse = self.mse.map(|m| format!("; frame MSE to it {m:.3e}")).unwrap_or_else(|| "; no frame to score".into());
-        format!("step {} (t = {:.2} s): camera, prediction and {} ({how}){mse}", self.step, (self.step + 1) as f64 * dt, self.target_label)
+        let mse = self
+            .mse
+            .map(|m| format!("; frame MSE to it {m:.3e}"))
+            .unwrap_or_else(|| "; no frame to score".into());
+        format!(
+            "step {} (t = {:.2} s): camera, prediction and {} ({how}){mse}",
+            self.step,
+            (self.step + 1) as f64 * dt,
+            self.target_label
+        )
     }
 }
 
@@ -197,7 +204,11 @@ impl Session {
     /// The rig's frames, step and chambers, once welcomed.
     pub fn rig_format(&self) -> Option<scr_core::data::DataFormat> {
         let l = self.limits.as_ref()?;
-        Some(scr_core::data::DataFormat { frame: self.frame?, dt: l.dt, inputs: l.max_pressure.len() })
+        Some(scr_core::data::DataFormat {
+            frame: self.frame?,
+            dt: l.dt,
+            inputs: l.max_pressure.len(),
+        })
     }
 
     /// The messages that upload `plan` under `plan_id` and start it; clears the last run.
@@ -213,7 +224,9 @@ impl Session {
         }
         let f = &rec.frames;
         let scr_core::data::FrameData::U8(px) = &f.data else {
-            return Err(format!("{name} has float frames; the review shows uint8 camera frames (the bridge's and scr record's)"));
+            return Err(format!(
+                "{name} has float frames; the review shows uint8 camera frames (the bridge's and scr record's)"
+            ));
         };
         let m = rec.actuation_dim;
         let steps = rec.len() - 1;
@@ -288,41 +301,42 @@ impl Session {
     /// that is not one of the protocol's is the error. The tests' form: the page decodes each
     /// message once and calls [`Session::apply`].
     #[cfg(test)]
-    pub fn handle(
-        &mut self,
-        text: &str,
-        targets: Option<Scoring<'_>>,
-    ) -> Result<(), String> {
+    pub fn handle(&mut self, text: &str, targets: Option<Scoring<'_>>) -> Result<(), String> {
         self.apply(scr_core::protocol::decode_server(text).map_err(|e| e.message)?, targets)
     }
 
     /// Applies one decoded bridge message; `targets` (the plan being executed, with its
     /// targets) lets a completed run compute its image MSE. The page decodes each message
     /// once and gives it to the closed loop too (`closed_loop::PageLoop::feed_message`).
-    pub fn apply(
-        &mut self,
-        msg: ServerMessage,
-        targets: Option<Scoring<'_>>,
-    ) -> Result<(), String> {
+    pub fn apply(&mut self, msg: ServerMessage, targets: Option<Scoring<'_>>) -> Result<(), String> {
         match msg {
-            ServerMessage::Welcome { role, rig, limits, actuator, model_speeds, model_speed_digests, frame } => {
+            ServerMessage::Welcome {
+                role,
+                rig,
+                limits,
+                actuator,
+                model_speeds,
+                model_speed_digests,
+                frame,
+            } => {
                 self.link = Link::Ready(role);
                 self.frame = Some(frame.unwrap_or_else(scr_core::model::rest::twin_frame_shape));
                 self.rig = Some(*rig);
                 self.limits = Some(limits);
                 self.actuator = actuator.map(|a| *a);
-                (self.model_speeds, self.error) = crate::rig_speeds::RigSpeeds::from_welcome(model_speeds, model_speed_digests);
+                (self.model_speeds, self.error) =
+                    crate::rig_speeds::RigSpeeds::from_welcome(model_speeds, model_speed_digests);
             }
             ServerMessage::RigStatus { rig } => self.rig = Some(rig),
             // Closed-loop amendments taken (counted in `closed_loop.rs`).
             ServerMessage::Amended { .. } => {}
-            ServerMessage::Validation { ok, violations, plan_id } => {
+            ServerMessage::Validation {
+                ok,
+                violations,
+                plan_id,
+            } => {
                 if !ok {
-                    let first: Vec<String> = violations
-                        .iter()
-                        .take(3)
-                        .map(|v| v.message.clone())
-                        .collect();
+                    let first: Vec<String> = violations.iter().take(3).map(|v| v.message.clone()).collect();
                     self.error = Some(format!(
                         "the bridge rejected plan {plan_id}: {} violation(s), e.g. {}",
                         violations.len(),
@@ -330,7 +344,13 @@ impl Session {
                     ));
                 }
             }
-            ServerMessage::Telemetry { step, commanded, measured, frame, .. } => {
+            ServerMessage::Telemetry {
+                step,
+                commanded,
+                measured,
+                frame,
+                ..
+            } => {
                 if self.commanded.len() <= step {
                     self.commanded.resize(step + 1, Vec::new());
                     self.measured.resize(step + 1, Vec::new());
@@ -342,7 +362,16 @@ impl Session {
             }
             // The ramp to rest after the run: not part of the plan's steps.
             ServerMessage::Ramp { .. } => {}
-            ServerMessage::Completed { plan_id, recording_id, steps, aborted, reason, timing, camera_lost, recording_error } => {
+            ServerMessage::Completed {
+                plan_id,
+                recording_id,
+                steps,
+                aborted,
+                reason,
+                timing,
+                camera_lost,
+                recording_error,
+            } => {
                 if let Some(e) = recording_error {
                     self.error = Some(format!("the bridge could not save the run's recording: {e}"));
                 }
@@ -363,7 +392,10 @@ impl Session {
             }
             // A closed-loop amendment that came late: the plan ran on unchanged, and the
             // closed loop counts it (`closed_loop.rs`); not an error of the run.
-            ServerMessage::Error { code: ErrorCode::AmendLate, .. } => {}
+            ServerMessage::Error {
+                code: ErrorCode::AmendLate,
+                ..
+            } => {}
             ServerMessage::Error { code, message } => {
                 self.error = Some(format!("bridge: {message} ({code:?})"));
             }
@@ -389,9 +421,17 @@ impl Session {
     pub fn review(&self, plan: &Plan, targets: &[Vec<f32>], rest: &[f32], k: usize) -> Option<ReviewStep> {
         let frame = self.frames.get(k)?.clone();
         let state = k + 1;
-        let pair = plan.evaluation.iter().filter(|&&(j, _)| j >= state).min_by_key(|&&(j, _)| j).copied();
+        let pair = plan
+            .evaluation
+            .iter()
+            .filter(|&&(j, _)| j >= state)
+            .min_by_key(|&&(j, _)| j)
+            .copied();
         let (target, scored) = match pair {
-            Some((j, t)) => (Some(t.and_then(|t| targets.get(t).cloned()).unwrap_or_else(|| rest.to_vec())), j == state),
+            Some((j, t)) => (
+                Some(t.and_then(|t| targets.get(t).cloned()).unwrap_or_else(|| rest.to_vec())),
+                j == state,
+            ),
             None => (None, false),
         };
         let target_label = match pair {
@@ -400,28 +440,48 @@ impl Session {
             None => "none".into(),
         };
         let mse = match (&frame, &target) {
-            (Some(f), Some(t)) if f.len() == t.len() => {
-                Some(f.iter().zip(t).map(|(&a, &b)| (a as f64 / 255.0 - b as f64).powi(2)).sum::<f64>() / f.len() as f64)
-            }
+            (Some(f), Some(t)) if f.len() == t.len() => Some(
+                f.iter()
+                    .zip(t)
+                    .map(|(&a, &b)| (a as f64 / 255.0 - b as f64).powi(2))
+                    .sum::<f64>()
+                    / f.len() as f64,
+            ),
             _ => None,
         };
-        Some(ReviewStep { step: k, camera: frame, target, target_label, scored, mse })
+        Some(ReviewStep {
+            step: k,
+            camera: frame,
+            target,
+            target_label,
+            scored,
+            mse,
+        })
     }
 
     /// What the rest observation scores at the pairs [`Self::image_mse`] scored (those with a
     /// received frame): the run's baseline.
     pub fn rest_mse(&self, plan: &Plan, targets: &[Vec<f32>], rest: &[f32]) -> Option<f64> {
-        let still: Vec<u8> = rest.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
-        let received = |j: usize| j.checked_sub(1).and_then(|s| self.frames.get(s)).is_some_and(Option::is_some);
-        evaluation_mse(plan, targets, rest, |j| received(j).then_some(still.as_slice())).ok().flatten()
+        let still: Vec<u8> = rest
+            .iter()
+            .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+            .collect();
+        let received = |j: usize| {
+            j.checked_sub(1)
+                .and_then(|s| self.frames.get(s))
+                .is_some_and(Option::is_some)
+        };
+        evaluation_mse(plan, targets, rest, |j| received(j).then_some(still.as_slice()))
+            .ok()
+            .flatten()
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use scr_core::control::optimize::CostTerms;
     use scr_core::control::PLAN_VERSION;
+    use scr_core::control::optimize::CostTerms;
 
     fn plan() -> Plan {
         Plan {
@@ -462,7 +522,10 @@ mod tests {
         assert_eq!(up["type"], "upload_plan");
         assert_eq!(up["pressures"].as_array().unwrap().len(), 3);
         assert!((up["pressures"][1][0].as_f64().unwrap() - 0.1).abs() < 1e-7);
-        assert_eq!(serde_json::from_str::<serde_json::Value>(&msgs[1]).unwrap()["type"], "execute");
+        assert_eq!(
+            serde_json::from_str::<serde_json::Value>(&msgs[1]).unwrap()["type"],
+            "execute"
+        );
         // Telemetry: frames after steps 0, 1, 2; targets: target 0 is all 0.5, rest all 0.
         let frame = |v: u8| format!("[{}]", vec![v.to_string(); 4].join(","));
         for (k, v) in [(0usize, 0u8), (1, 255), (2, 0)] {
@@ -482,13 +545,19 @@ mod tests {
         // The review: telemetry step 0 is state 1, before the first scored pair (2, target 0):
         // its next waypoint; step 1 is scored against target 0; step 2 against rest.
         let r0 = s.review(&p, &targets, &rest, 0).unwrap();
-        assert_eq!((r0.target_label.as_str(), r0.scored, r0.mse), ("target 1", false, Some(0.25)));
+        assert_eq!(
+            (r0.target_label.as_str(), r0.scored, r0.mse),
+            ("target 1", false, Some(0.25))
+        );
         let r1 = s.review(&p, &targets, &rest, 1).unwrap();
         assert_eq!((r1.target_label.as_str(), r1.scored), ("target 1", true));
         assert!((r1.mse.unwrap() - 0.25).abs() < 1e-12, "255 against 0.5");
         let r2 = s.review(&p, &targets, &rest, 2).unwrap();
         assert_eq!((r2.target_label.as_str(), r2.scored, r2.mse), ("rest", true, Some(0.0)));
-        assert_eq!(r2.describe(0.02), "step 2 (t = 0.06 s): camera, prediction and rest (scored here); frame MSE to it 0.000e0");
+        assert_eq!(
+            r2.describe(0.02),
+            "step 2 (t = 0.06 s): camera, prediction and rest (scored here); frame MSE to it 0.000e0"
+        );
         assert_eq!(s.review(&p, &targets, &rest, 3), None, "not streamed");
         // A recording opened from disk reviews the same way: 4 frames = the rest frame and
         // the states after steps 0-2; commands as sent, measured after each step.
@@ -502,24 +571,56 @@ mod tests {
             .unwrap()
         };
         let mut o = Session::new();
-        assert_eq!(o.open_recording(&rec.to_npz().unwrap(), "run.npz", Some((&p, &targets, &rest))).unwrap(), 3);
+        assert_eq!(
+            o.open_recording(&rec.to_npz().unwrap(), "run.npz", Some((&p, &targets, &rest)))
+                .unwrap(),
+            3
+        );
         assert_eq!(o.frames, s.frames, "the same frames as the streamed run");
-        assert_eq!((o.commanded[1][0], o.measured[1][0]), (0.1, 0.02), "command k, measured after step k");
+        assert_eq!(
+            (o.commanded[1][0], o.measured[1][0]),
+            (0.1, 0.02),
+            "command k, measured after step k"
+        );
         let r = o.result.clone().unwrap();
-        assert!((r.mse.unwrap() - 0.125).abs() < 1e-12, "scored like the streamed run: {:?}", r.mse);
+        assert!(
+            (r.mse.unwrap() - 0.125).abs() < 1e-12,
+            "scored like the streamed run: {:?}",
+            r.mse
+        );
         assert_eq!(o.review(&p, &targets, &rest, 1).unwrap().mse, r1.mse);
         // Another plan's length: reviewed, not scored; garbage and empty runs are named.
-        let longer = Plan { pressures: vec![vec![0.0; 4]; 9], ..p.clone() };
-        o.open_recording(&rec.to_npz().unwrap(), "run.npz", Some((&longer, &targets, &rest))).unwrap();
+        let longer = Plan {
+            pressures: vec![vec![0.0; 4]; 9],
+            ..p.clone()
+        };
+        o.open_recording(&rec.to_npz().unwrap(), "run.npz", Some((&longer, &targets, &rest)))
+            .unwrap();
         assert_eq!(o.result.as_ref().unwrap().mse, None);
-        assert!(o.open_recording(b"junk", "junk.npz", None).unwrap_err().contains("junk.npz is not a recording"));
+        assert!(
+            o.open_recording(b"junk", "junk.npz", None)
+                .unwrap_err()
+                .contains("junk.npz is not a recording")
+        );
         // Holding rest (all 0) at the same pairs: (0 vs 0.5)^2 = 0.25 and 0: mean 0.125 too.
         assert!((r.baseline_mse.unwrap() - 0.125).abs() < 1e-12, "{:?}", r.baseline_mse);
-        assert_eq!(r.summary(), "3 steps streamed; image MSE to the targets 1.250e-1 (holding rest would score 1.250e-1)");
+        assert_eq!(
+            r.summary(),
+            "3 steps streamed; image MSE to the targets 1.250e-1 (holding rest would score 1.250e-1)"
+        );
         // Refusals become a message for the page.
         s.handle(r#"{"v":1,"type":"validation","plan_id":"p2","ok":false,"violations":[{"step":3,"channel":2,"code":"above_max","message":"1.2 bar > 0.9 bar"}]}"#, None).unwrap();
-        assert!(s.error.as_ref().unwrap().contains("rejected plan p2: 1 violation(s), e.g. 1.2 bar > 0.9 bar"));
-        s.handle(r#"{"v":1,"type":"error","code":"busy","message":"a plan is streaming"}"#, None).unwrap();
+        assert!(
+            s.error
+                .as_ref()
+                .unwrap()
+                .contains("rejected plan p2: 1 violation(s), e.g. 1.2 bar > 0.9 bar")
+        );
+        s.handle(
+            r#"{"v":1,"type":"error","code":"busy","message":"a plan is streaming"}"#,
+            None,
+        )
+        .unwrap();
         assert!(s.error.as_ref().unwrap().contains("a plan is streaming"));
         assert!(s.handle("not json", None).unwrap_err().contains("not JSON"));
         s.closed("1006");
@@ -537,7 +638,12 @@ mod tests {
         assert_eq!(r.aborted.as_deref(), Some("controlling client lost"));
         // Without the plan the page cannot say it was partial; with it, it does.
         assert!(!r.summary().contains("partial"));
-        let partial = RunResult { planned: Some(200), mse: Some(1e-3), baseline_mse: Some(2e-2), ..r.clone() };
+        let partial = RunResult {
+            planned: Some(200),
+            mse: Some(1e-3),
+            baseline_mse: Some(2e-2),
+            ..r.clone()
+        };
         assert_eq!(
             partial.summary(),
             "31 steps streamed (partial: 31 of 200 steps) — stopped early: controlling client lost; image MSE to the targets 1.000e-3 (holding rest would score 2.000e-2), over the steps reached only"
@@ -547,26 +653,44 @@ mod tests {
         let mut c = Session::new();
         c.handle(r#"{"v":1,"type":"completed","plan_id":"p3","recording_id":"r3","steps":500,"aborted":false,"camera_lost":{"step":212,"code":"camera_lost","message":"camera lost: no frame for 512ms"}}"#, None).unwrap();
         let note = c.result.unwrap().camera_note().unwrap();
-        assert!(note.starts_with("camera lost at step 212 (camera_lost, camera lost: no frame for 512ms)"), "{note}");
-        assert!(note.contains("open loop") && note.contains("only the frames before"), "{note}");
+        assert!(
+            note.starts_with("camera lost at step 212 (camera_lost, camera lost: no frame for 512ms)"),
+            "{note}"
+        );
+        assert!(
+            note.contains("open loop") && note.contains("only the frames before"),
+            "{note}"
+        );
     }
 
     #[test]
     fn the_rigs_model_speeds_come_with_welcome_and_bad_ones_are_left_out() {
-        let welcome = |speeds: &str| format!(r#"{{"v":1,"type":"welcome","role":"observe","rig":{{"kind":"twin","firmware":"twin-1","state":"idle"}},"limits":{{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.1,"max_steps":30000,"dt":0.02}}{speeds}}}"#);
+        let welcome = |speeds: &str| {
+            format!(
+                r#"{{"v":1,"type":"welcome","role":"observe","rig":{{"kind":"twin","firmware":"twin-1","state":"idle"}},"limits":{{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.1,"max_steps":30000,"dt":0.02}}{speeds}}}"#
+            )
+        };
         let mut s = Session::new();
         s.handle(&welcome(""), None).unwrap();
         assert!(s.model_speeds.is_empty(), "a bridge without --model-speeds");
         s.handle(&welcome(r#","model_speeds":{"von":0.942,"koopman_abcd":0.968},"model_speed_digests":{"von":"3 bytes, crc32 00000001"}"#), None).unwrap();
         assert_eq!(s.model_speeds.speeds.get("von"), Some(&0.942));
         assert_eq!(s.model_speeds.speeds.len(), 2);
-        assert_eq!(s.model_speeds.digests.get("von").map(String::as_str), Some("3 bytes, crc32 00000001"), "the file the fit was made for");
+        assert_eq!(
+            s.model_speeds.digests.get("von").map(String::as_str),
+            Some("3 bytes, crc32 00000001"),
+            "the file the fit was made for"
+        );
         assert!(s.error.is_none());
         // A speed the planner cannot use is dropped and said; the others stay.
-        s.handle(&welcome(r#","model_speeds":{"von":0.942,"mlp":0.0,"osc":9.5}"#), None).unwrap();
+        s.handle(&welcome(r#","model_speeds":{"von":0.942,"mlp":0.0,"osc":9.5}"#), None)
+            .unwrap();
         assert_eq!(s.model_speeds.speeds.keys().collect::<Vec<_>>(), ["von"]);
         let e = s.error.clone().unwrap();
-        assert!(e.contains("mlp 0") && e.contains("osc 9.5") && e.contains("[0.25, 4]"), "{e}");
+        assert!(
+            e.contains("mlp 0") && e.contains("osc 9.5") && e.contains("[0.25, 4]"),
+            "{e}"
+        );
         // A welcome without speeds (reconnected to another bridge) forgets them.
         s.handle(&welcome(""), None).unwrap();
         assert!(s.model_speeds.is_empty() && s.model_speeds.digests.is_empty());

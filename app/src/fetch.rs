@@ -9,9 +9,7 @@ pub async fn bytes(url: &str) -> Result<Vec<u8>, String> {
     let resp = JsFuture::from(window.fetch_with_str(url))
         .await
         .map_err(|e| format!("{url}: {e:?}"))?;
-    let resp: web_sys::Response = resp
-        .dyn_into()
-        .map_err(|_| format!("{url}: not a response"))?;
+    let resp: web_sys::Response = resp.dyn_into().map_err(|_| format!("{url}: not a response"))?;
     if !resp.ok() {
         return Err(format!("{url}: HTTP {}", resp.status()));
     }

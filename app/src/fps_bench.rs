@@ -28,8 +28,16 @@ pub async fn benchmark(sh: Shared, which: &str) {
         backends.push((Backend::WebGpu, g.device.clone()));
     }
     // The six trained here, and the authors' real-robot models (RGB, 60 Hz) where loaded.
-    let shipped: Vec<String> = names.iter().filter(|n| crate::shipped::SHIPPED.contains(&n.as_str())).cloned().collect();
-    let real: Vec<String> = names.iter().filter(|n| crate::shipped::REAL.contains(&n.as_str())).cloned().collect();
+    let shipped: Vec<String> = names
+        .iter()
+        .filter(|n| crate::shipped::SHIPPED.contains(&n.as_str()))
+        .cloned()
+        .collect();
+    let real: Vec<String> = names
+        .iter()
+        .filter(|n| crate::shipped::REAL.contains(&n.as_str()))
+        .cloned()
+        .collect();
     let mut cases: Vec<(String, Vec<String>)> = match which {
         "von" => vec![("von".into(), vec!["von".into()])],
         "all" => vec![("all".into(), shipped)],
@@ -56,13 +64,19 @@ pub async fn benchmark(sh: Shared, which: &str) {
         if let Some(p) = preview_decode(sh, *backend, device).await {
             per.insert("preview".into(), p);
         }
-        out.insert(if *backend == Backend::Cpu { "cpu" } else { "webgpu" }.into(), serde_json::Value::Object(per));
+        out.insert(
+            if *backend == Backend::Cpu { "cpu" } else { "webgpu" }.into(),
+            serde_json::Value::Object(per),
+        );
     }
     if let Some((b, d)) = backends.iter().find(|(b, _)| *b == was) {
         sh.move_live(*b, d);
     }
     drop(live);
-    out.insert("adapter".into(), serde_json::json!(sh.live.webgpu.read_value().as_ref().map(|g| g.adapter.clone())));
+    out.insert(
+        "adapter".into(),
+        serde_json::json!(sh.live.webgpu.read_value().as_ref().map(|g| g.adapter.clone())),
+    );
     publish(&serde_json::Value::Object(out).to_string());
 }
 
@@ -81,12 +95,18 @@ async fn live_frames(sh: Shared, set: &[String], n: usize, budget_ms: f64) -> (f
         }
         done += 1;
         let wave = [0.0, 0.3, 0.6, 0.3][k / 25 % 4];
-        let pk: Vec<f64> = p.iter().enumerate().map(|(c, v)| if c % 2 == 1 { wave } else { *v }).collect();
+        let pk: Vec<f64> = p
+            .iter()
+            .enumerate()
+            .map(|(c, v)| if c % 2 == 1 { wave } else { *v })
+            .collect();
         for name in set {
             let t0 = browser::now_ms();
             let readout = {
                 let mut sim = sh.live.sim.write_value();
-                let Some(m) = sim.iter_mut().find(|m| &m.name == name) else { continue };
+                let Some(m) = sim.iter_mut().find(|m| &m.name == name) else {
+                    continue;
+                };
                 m.advance(&pk, 1).map(|_| m.readout())
             };
             let frame = match readout {
@@ -113,9 +133,17 @@ async fn preview_decode(sh: Shared, backend: Backend, device: &Device) -> Option
         let m = sim.iter().find(|m| m.name == "von")?;
         let l = m.model.config().latent_dim;
         let path: Vec<Vec<f32>> = (0..300)
-            .map(|k| (0..2 * l).map(|i| m.latent.get(i % l).copied().unwrap_or(0.0) + 0.01 * ((k * (i + 1)) % 17) as f32).collect())
+            .map(|k| {
+                (0..2 * l)
+                    .map(|i| m.latent.get(i % l).copied().unwrap_or(0.0) + 0.01 * ((k * (i + 1)) % 17) as f32)
+                    .collect()
+            })
             .collect();
-        let model = if backend == Backend::Cpu { m.model.clone() } else { m.model.clone().to_device(device) };
+        let model = if backend == Backend::Cpu {
+            m.model.clone()
+        } else {
+            m.model.clone().to_device(device)
+        };
         (model, path)
     };
     let _ = decode_preview(&model, &path[..64], device).await;

@@ -25,7 +25,9 @@ pub struct PageLearner {
 
 impl Default for PageLearner {
     fn default() -> Self {
-        Self { learner: ControllerLearner::new(4, scr_core::control::DT) }
+        Self {
+            learner: ControllerLearner::new(4, scr_core::control::DT),
+        }
     }
 }
 
@@ -55,7 +57,9 @@ impl PageLearner {
     pub fn series(session: &Session) -> (Vec<f64>, Vec<f64>) {
         let n = session.commanded.len().min(session.measured.len());
         let whole = |r: &Vec<f64>| r.len() == 4;
-        let len = (1..n).take_while(|&k| whole(&session.commanded[k]) && whole(&session.measured[k - 1])).count();
+        let len = (1..n)
+            .take_while(|&k| whole(&session.commanded[k]) && whole(&session.measured[k - 1]))
+            .count();
         let u = session.commanded[1..1 + len].iter().flatten().copied().collect();
         let y = session.measured[..len].iter().flatten().copied().collect();
         (u, y)
@@ -81,8 +85,16 @@ impl PageLearner {
 
 /// The learned model in words: its time constant and dead time, means over the channels.
 pub fn describe(model: &ActuatorModel) -> String {
-    let (tau, dead) = (model.mean(|c| c.time_constant), model.mean(|c| c.dead_time_steps as f64));
-    format!("controller {}: time constant {:.0} ms, dead time {:.0} ms", model.source.replace("learned in this page", "learned"), tau * 1e3, dead * model.dt * 1e3)
+    let (tau, dead) = (
+        model.mean(|c| c.time_constant),
+        model.mean(|c| c.dead_time_steps as f64),
+    );
+    format!(
+        "controller {}: time constant {:.0} ms, dead time {:.0} ms",
+        model.source.replace("learned in this page", "learned"),
+        tau * 1e3,
+        dead * model.dt * 1e3
+    )
 }
 
 #[cfg(test)]
@@ -96,10 +108,22 @@ mod tests {
     /// after it), gives the valve back within 10 %.
     #[test]
     fn the_excitation_streamed_as_telemetry_gives_the_valve_back() {
-        let limits = Limits { max_pressure: vec![1.0; 4], max_step_change: 0.1, max_steps: 10_000, dt: 0.02 };
+        let limits = Limits {
+            max_pressure: vec![1.0; 4],
+            max_step_change: 0.1,
+            max_steps: 10_000,
+            dt: 0.02,
+        };
         let plan = PageLearner::excitation(&limits);
         assert!(plan.pressures.len() >= 500, "{} steps", plan.pressures.len());
-        let valve = ChannelModel { dead_time_steps: 1, time_constant: 0.16, rise_rate: 0.75, fall_rate: 0.75, max_pressure: None, offset: 0.0 };
+        let valve = ChannelModel {
+            dead_time_steps: 1,
+            time_constant: 0.16,
+            rise_rate: 0.75,
+            fall_rate: 0.75,
+            max_pressure: None,
+            offset: 0.0,
+        };
         let mut session = Session::new();
         session.execute(&plan, "excitation-1");
         let rest = scr_core::control::REST_PRESSURE as f64;
@@ -111,7 +135,13 @@ mod tests {
             for c in 0..4 {
                 chamber[c] = valve.step(chamber[c], sent[c], 0.02);
             }
-            let msg = ServerMessage::Telemetry { t: k as f64 * 0.02, step: k, commanded: sent, measured: chamber.clone(), frame: None };
+            let msg = ServerMessage::Telemetry {
+                t: k as f64 * 0.02,
+                step: k,
+                commanded: sent,
+                measured: chamber.clone(),
+                frame: None,
+            };
             session.apply(msg, None).unwrap();
         }
         let mut learner = PageLearner::default();
@@ -119,17 +149,37 @@ mod tests {
         for ch in &model.channels {
             assert_eq!(ch.dead_time_steps, 1, "{ch:?}");
             assert!((ch.time_constant / 0.16 - 1.0).abs() < 0.1, "{ch:?}");
-            assert!((ch.rise_rate / 0.75 - 1.0).abs() < 0.1 && (ch.fall_rate / 0.75 - 1.0).abs() < 0.1, "{ch:?}");
+            assert!(
+                (ch.rise_rate / 0.75 - 1.0).abs() < 0.1 && (ch.fall_rate / 0.75 - 1.0).abs() < 0.1,
+                "{ch:?}"
+            );
         }
-        assert_eq!(model.source, format!("learned in this page from the last 1 runs ({} frames) of 1", plan.pressures.len() - 1));
-        assert!(describe(&model).starts_with("controller learned from the last 1 runs") && describe(&model).contains("time constant 1"), "{}", describe(&model));
+        assert_eq!(
+            model.source,
+            format!(
+                "learned in this page from the last 1 runs ({} frames) of 1",
+                plan.pressures.len() - 1
+            )
+        );
+        assert!(
+            describe(&model).starts_with("controller learned from the last 1 runs")
+                && describe(&model).contains("time constant 1"),
+            "{}",
+            describe(&model)
+        );
     }
 
     #[test]
     fn a_run_too_short_to_learn_from_says_to_excite_first() {
         let mut session = Session::new();
         for k in 0..100 {
-            let msg = ServerMessage::Telemetry { t: k as f64 * 0.02, step: k, commanded: vec![0.1 + 0.001 * k as f64; 4], measured: vec![0.1; 4], frame: None };
+            let msg = ServerMessage::Telemetry {
+                t: k as f64 * 0.02,
+                step: k,
+                commanded: vec![0.1 + 0.001 * k as f64; 4],
+                measured: vec![0.1; 4],
+                frame: None,
+            };
             session.apply(msg, None).unwrap();
         }
         let err = PageLearner::default().take(&session).unwrap_err();

@@ -101,7 +101,9 @@ impl Health {
     pub fn warning(&self) -> Option<String> {
         match self {
             Health::Ok => None,
-            Health::Outside { stds } => Some(format!("left its training envelope ({stds:.0} latent stds from rest): its image is not to be trusted; reset")),
+            Health::Outside { stds } => Some(format!(
+                "left its training envelope ({stds:.0} latent stds from rest): its image is not to be trusted; reset"
+            )),
             Health::NonFinite => Some("diverged (a latent is not finite): reset".into()),
         }
     }
@@ -146,7 +148,11 @@ impl Readout {
         sizes.extend(optional.iter().map(|t| t.as_ref().map_or(0, |t| t.dims()[0])));
         let all = read(Tensor::cat(parts, 0)).await?;
         if all.len() != sizes.iter().sum::<usize>() {
-            return Err(format!("read back {} values, expected {}", all.len(), sizes.iter().sum::<usize>()));
+            return Err(format!(
+                "read back {} values, expected {}",
+                all.len(),
+                sizes.iter().sum::<usize>()
+            ));
         }
         let mut at = 0;
         let mut take = |n: usize| {
@@ -265,8 +271,17 @@ impl LiveModel {
         if !(std.is_finite() && std > 0.0) {
             return Health::Ok;
         }
-        let far = self.latent.iter().zip(&self.rest.0).map(|(z, r)| (z - r).abs() as f64).fold(0.0, f64::max);
-        if far / std > ENVELOPE_STDS { Health::Outside { stds: far / std } } else { Health::Ok }
+        let far = self
+            .latent
+            .iter()
+            .zip(&self.rest.0)
+            .map(|(z, r)| (z - r).abs() as f64)
+            .fold(0.0, f64::max);
+        if far / std > ENVELOPE_STDS {
+            Health::Outside { stds: far / std }
+        } else {
+            Health::Ok
+        }
     }
 
     /// Back to rest (shown after the next readout).
@@ -321,25 +336,16 @@ impl LiveModel {
         let cfg = self.model.config();
         let m = cfg.actuation_dim;
         if pressures.len() != m {
-            return Err(format!(
-                "{}: {} pressures for {m} inputs",
-                self.name,
-                pressures.len()
-            ));
+            return Err(format!("{}: {} pressures for {m} inputs", self.name, pressures.len()));
         }
         for _ in 0..steps {
             self.history.remove(0);
-            self.history
-                .push(pressures.iter().map(|&p| p as f32).collect());
+            self.history.push(pressures.iter().map(|&p| p as f32).collect());
             let u: Vec<f32> = self.history.iter().flatten().copied().collect();
             let n = u.len();
             let (z, zd) = self
                 .runner
-                .step(
-                    self.z.clone(),
-                    self.z_dot.clone(),
-                    tensor(u, [1, n], &self.device),
-                )
+                .step(self.z.clone(), self.z_dot.clone(), tensor(u, [1, n], &self.device))
                 .map_err(|e| format!("{}: {e}", self.name))?;
             self.z = z;
             self.z_dot = zd;
@@ -402,11 +408,14 @@ impl LiveModel {
     pub fn sync(&mut self) -> Result<(), String> {
         // Never start a WebGPU readback only to drop it: a buffer left mapping breaks the next.
         if self.backend != Backend::Cpu {
-            return Err(format!("{}: the {} reads back asynchronously", self.name, self.backend.label()));
+            return Err(format!(
+                "{}: the {} reads back asynchronously",
+                self.name,
+                self.backend.label()
+            ));
         }
-        let frame = ready_now(self.readout().read()).ok_or_else(|| {
-            format!("{}: the {} reads back asynchronously", self.name, self.backend.label())
-        })??;
+        let frame = ready_now(self.readout().read())
+            .ok_or_else(|| format!("{}: the {} reads back asynchronously", self.name, self.backend.label()))??;
         self.apply(frame);
         Ok(())
     }
@@ -456,7 +465,10 @@ impl LiveModel {
 /// where the motion envelope (one value per channel and pixel, the brightest over training)
 /// is bright: the range of motion seen in the data.
 pub fn frame_rgba(image: &[f32], channels: usize, envelope: Option<&[u8]>) -> Vec<u8> {
-    let u8s: Vec<u8> = image.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+    let u8s: Vec<u8> = image
+        .iter()
+        .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+        .collect();
     let mut out = frame_rgba_u8(&u8s, channels);
     if let Some(e) = envelope {
         let n = image.len() / channels.max(1);
@@ -560,7 +572,12 @@ mod tests {
             let path = format!("{}/../static/models/{name}.scrmodel", env!("CARGO_MANIFEST_DIR"));
             let model = scr_core::model::file::load_model(&std::fs::read(path).unwrap(), &Device::flex()).unwrap();
             let mut live = LiveModel::new(name, model, &rest).unwrap();
-            for p in [[0.86, 0.0, 0.86, 0.0], [0.0, 0.86, 0.0, 0.86], [0.86, 0.86, 0.0, 0.0], [0.43; 4]] {
+            for p in [
+                [0.86, 0.0, 0.86, 0.0],
+                [0.0, 0.86, 0.0, 0.86],
+                [0.86, 0.86, 0.0, 0.0],
+                [0.43; 4],
+            ] {
                 live.reset();
                 for _ in 0..10 {
                     live.advance(&p, 25).unwrap();
@@ -576,7 +593,13 @@ mod tests {
     /// lengths the browser hands over; and they start from their own rest frame, in colour.
     #[test]
     fn each_model_steps_at_its_own_rate_from_its_own_rest() {
-        let load = |path: &str| scr_core::model::file::load_model(&std::fs::read(format!("{}/../{path}", env!("CARGO_MANIFEST_DIR"))).unwrap(), &Device::flex()).unwrap();
+        let load = |path: &str| {
+            scr_core::model::file::load_model(
+                &std::fs::read(format!("{}/../{path}", env!("CARGO_MANIFEST_DIR"))).unwrap(),
+                &Device::flex(),
+            )
+            .unwrap()
+        };
         let real = load("static/models/real/ral_koopman_abcd.scrmodel");
         let (rest, _) = scr_core::model::rest::rest_frame(real.config()).unwrap();
         assert_eq!(rest.len(), 3 * 32 * 32);
@@ -608,24 +631,15 @@ mod tests {
     #[test]
     fn models_step_under_pressure_and_reset_to_rest() {
         let mut twin = Twin::new(TwinConfig::default(), 0).unwrap();
-        let rest: Vec<f32> = twin
-            .observe()
-            .image
-            .iter()
-            .map(|&v| v as f32 / 255.0)
-            .collect();
+        let rest: Vec<f32> = twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect();
         for preset in ["koopman", "von"] {
-            let model =
-                LatentModel::new(ModelConfig::preset(preset).unwrap(), 1, &Device::flex()).unwrap();
+            let model = LatentModel::new(ModelConfig::preset(preset).unwrap(), 1, &Device::flex()).unwrap();
             let mut live = LiveModel::new(preset, model, &rest).unwrap();
             let at_rest = live.latent.clone();
             live.advance(&[0.0, 0.8, 0.0, 0.8], 25).unwrap();
             assert_eq!(live.latent, at_rest, "nothing is read back before the readout");
             live.sync().unwrap();
-            assert_ne!(
-                live.latent, at_rest,
-                "{preset}: pressure moves the latent state"
-            );
+            assert_ne!(live.latent, at_rest, "{preset}: pressure moves the latent state");
             assert_eq!(frame_rgba(&live.image, 1, None).len(), 32 * 32 * 4);
             assert_eq!(live.trail.len(), 25);
             // The saved state's neighbours are decodes one step before and after.

@@ -95,7 +95,13 @@ pub struct PlanOutcome {
 impl PlanJob {
     /// Whether `other` asks for the same plan: everything but where the preview is decoded.
     pub fn same_inputs(&self, other: &PlanJob) -> bool {
-        PlanJob { preview_backend: None, ..self.clone() } == PlanJob { preview_backend: None, ..other.clone() }
+        PlanJob {
+            preview_backend: None,
+            ..self.clone()
+        } == PlanJob {
+            preview_backend: None,
+            ..other.clone()
+        }
     }
 
     /// The plan's length, known before optimising: refused when the rig cannot take it
@@ -105,7 +111,11 @@ impl PlanJob {
         let steps = self.settings.plan_steps(self.targets.len());
         let s = |n: usize| n as f64 * dt;
         if steps > max_steps {
-            let what = if self.settings.setpoint { "the hold per target" } else { "the duration" };
+            let what = if self.settings.setpoint {
+                "the hold per target"
+            } else {
+                "the duration"
+            };
             return Err(format!(
                 "this plan would be {steps} steps ({:.1} s), the rig takes at most {max_steps} ({:.1} s): shorten {what}",
                 s(steps),
@@ -118,17 +128,15 @@ impl PlanJob {
 
 /// Decoded frames of `latent` (rows `[z, z_dot]`) on `device` as uint8, in batches of 64 (read
 /// back asynchronously, as WebGPU needs; ready at once on the CPU).
-pub async fn decode_preview(
-    model: &LatentModel,
-    latent: &[Vec<f32>],
-    device: &Device,
-) -> Result<Vec<u8>, String> {
+pub async fn decode_preview(model: &LatentModel, latent: &[Vec<f32>], device: &Device) -> Result<Vec<u8>, String> {
     let l = model.config().latent_dim;
     let mut out = Vec::with_capacity(latent.len() * model.config().channels * model.config().resolution.pow(2));
     for chunk in latent.chunks(64) {
         let z: Vec<f32> = chunk.iter().flat_map(|s| s[..l.min(s.len())].to_vec()).collect();
         if z.len() != chunk.len() * l {
-            return Err(format!("the plan's latent rows are shorter than the model's {l} latents"));
+            return Err(format!(
+                "the plan's latent rows are shorter than the model's {l} latents"
+            ));
         }
         let px = read(model.decode(tensor(z, [chunk.len(), l], device))).await?;
         out.extend(px.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8));
@@ -156,8 +164,8 @@ pub fn run_job(
         .map_err(|e| format!("target `{}`: {e}", t.label))?;
         targets.push(encoded);
     }
-    let rest = target_from_observation(model, &job.rest_image, None, &device)
-        .map_err(|e| format!("rest image: {e}"))?;
+    let rest =
+        target_from_observation(model, &job.rest_image, None, &device).map_err(|e| format!("rest image: {e}"))?;
     let latent_std = model
         .config()
         .trained
@@ -169,10 +177,15 @@ pub fn run_job(
                 job.model
             )
         })?;
-    let dynamics = FlatDynamics::from_model(model).map_err(|e| e.to_string())?.time_scaled(job.speed);
+    let dynamics = FlatDynamics::from_model(model)
+        .map_err(|e| e.to_string())?
+        .time_scaled(job.speed);
     // Through a controller model, path-tracking plans keep each waypoint a little longer
     // (`ControlSettings::through_actuator` says why).
-    let settings = job.settings.clone().for_actuator(job.actuator.is_some(), model.config().dt);
+    let settings = job
+        .settings
+        .clone()
+        .for_actuator(job.actuator.is_some(), model.config().dt);
     let request = PlanRequest {
         settings,
         targets,
@@ -229,14 +242,22 @@ mod tests {
     fn a_job_plans_and_decodes_a_preview_frame_per_step() {
         let m = model("koopman");
         let rest = rest();
-        let drawn: Vec<f32> = rest.iter().enumerate().map(|(i, v)| if i % 32 > 20 { 0.8 } else { *v }).collect();
+        let drawn: Vec<f32> = rest
+            .iter()
+            .enumerate()
+            .map(|(i, v)| if i % 32 > 20 { 0.8 } else { *v })
+            .collect();
         let mut settings = ControlSettings::preset("dynamic_fast").unwrap();
         settings.optimiser.iterations = 4;
         let job = PlanJob {
             model: "koopman".into(),
             settings,
             targets: vec![
-                TargetImage { label: "drawn".into(), image: drawn.clone(), neighbours: None },
+                TargetImage {
+                    label: "drawn".into(),
+                    image: drawn.clone(),
+                    neighbours: None,
+                },
                 TargetImage {
                     label: "state".into(),
                     image: rest.clone(),
@@ -252,45 +273,89 @@ mod tests {
             speed: 1.0,
         };
         let mut calls = Vec::new();
-        let out = run_job(&m, &job, &mut |d, t| {
-            calls.push((d, t));
-            true
-        }, &|| 0.0)
+        let out = run_job(
+            &m,
+            &job,
+            &mut |d, t| {
+                calls.push((d, t));
+                true
+            },
+            &|| 0.0,
+        )
         .unwrap();
         assert_eq!(out.plan.pressures.len(), 150);
-        assert_eq!(job.check_length(30_000, 0.02), Ok(150), "the length is known before optimising");
+        assert_eq!(
+            job.check_length(30_000, 0.02),
+            Ok(150),
+            "the length is known before optimising"
+        );
         // A rig that takes fewer steps refuses the job before it is optimised, and says
         // what to shorten; a long setpoint hold likewise.
         let e = job.check_length(100, 0.02).unwrap_err();
-        assert!(e.contains("150 steps (3.0 s)") && e.contains("at most 100 (2.0 s)") && e.contains("the duration"), "{e}");
+        assert!(
+            e.contains("150 steps (3.0 s)") && e.contains("at most 100 (2.0 s)") && e.contains("the duration"),
+            "{e}"
+        );
         let mut hold = job.clone();
         hold.settings = ControlSettings::preset("setpoint_normal").unwrap();
         hold.settings.horizon = 50_000; // 1000 s per target
         let e = hold.check_length(30_000, 0.02).unwrap_err();
         assert!(e.contains("150000 steps") && e.contains("the hold per target"), "{e}");
         // Another preview backend asks for the same plan; any other input does not.
-        let same = PlanJob { preview_backend: Some(Backend::Cpu), ..job.clone() };
+        let same = PlanJob {
+            preview_backend: Some(Backend::Cpu),
+            ..job.clone()
+        };
         assert!(job.same_inputs(&same));
-        let other_model = PlanJob { model: "von".into(), ..job.clone() };
-        let fewer_targets = PlanJob { targets: job.targets[..1].to_vec(), ..job.clone() };
-        let lower_limit = PlanJob { rig_max_pressure: 0.3, ..job.clone() };
-        let through = PlanJob { actuator: Some(scr_core::actuator::ActuatorModel::ideal(4, 0.02)), ..job.clone() };
-        let slower = PlanJob { speed: 0.95, ..job.clone() };
+        let other_model = PlanJob {
+            model: "von".into(),
+            ..job.clone()
+        };
+        let fewer_targets = PlanJob {
+            targets: job.targets[..1].to_vec(),
+            ..job.clone()
+        };
+        let lower_limit = PlanJob {
+            rig_max_pressure: 0.3,
+            ..job.clone()
+        };
+        let through = PlanJob {
+            actuator: Some(scr_core::actuator::ActuatorModel::ideal(4, 0.02)),
+            ..job.clone()
+        };
+        let slower = PlanJob {
+            speed: 0.95,
+            ..job.clone()
+        };
         for changed in [other_model, fewer_targets, lower_limit, through, slower] {
             assert!(!job.same_inputs(&changed), "{changed:?}");
         }
         // The rig's rate limit holds for every step (from the fixed first input on).
-        let du = out.plan.pressures.windows(2).flat_map(|w| w[0].iter().zip(&w[1]).map(|(a, b)| (b - a).abs())).fold(0.0f32, f32::max);
+        let du = out
+            .plan
+            .pressures
+            .windows(2)
+            .flat_map(|w| w[0].iter().zip(&w[1]).map(|(a, b)| (b - a).abs()))
+            .fold(0.0f32, f32::max);
         assert!(du <= 0.01 + 1e-6, "largest change {du}");
         assert!(out.preview.is_empty(), "the preview is decoded by the caller");
-        let preview = ready_now(decode_preview(&m, &out.plan.latent, &Device::flex())).unwrap().unwrap();
+        let preview = ready_now(decode_preview(&m, &out.plan.latent, &Device::flex()))
+            .unwrap()
+            .unwrap();
         assert_eq!(preview.len(), 150 * 1024);
         assert_eq!(calls.last(), Some(&(4, 4)));
         // The preview frames are the model's decodes of the plan's latent path.
         let l = m.config().latent_dim;
         let z = tensor(out.plan.latent[77][..l].to_vec(), [1, l], &Device::flex());
-        let frame: Vec<u8> = m.decode(z).into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
-            .iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+        let frame: Vec<u8> = m
+            .decode(z)
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap()
+            .iter()
+            .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+            .collect();
         assert_eq!(&preview[77 * 1024..78 * 1024], &frame[..]);
         // Cancel.
         let e = run_job(&m, &job, &mut |d, _| d < 2, &|| 0.0).unwrap_err();
@@ -310,10 +375,18 @@ mod tests {
     fn a_job_at_the_rigs_speed_plans_the_time_scaled_model() {
         let m = model("koopman");
         let rest = rest();
-        let drawn: Vec<f32> = rest.iter().enumerate().map(|(i, v)| if i % 32 > 20 { 0.8 } else { *v }).collect();
+        let drawn: Vec<f32> = rest
+            .iter()
+            .enumerate()
+            .map(|(i, v)| if i % 32 > 20 { 0.8 } else { *v })
+            .collect();
         let mut settings = ControlSettings::preset("dynamic_fast").unwrap();
         settings.optimiser.iterations = 4;
-        let target = TargetImage { label: "drawn".into(), image: drawn, neighbours: None };
+        let target = TargetImage {
+            label: "drawn".into(),
+            image: drawn,
+            neighbours: None,
+        };
         let job = PlanJob {
             model: "koopman".into(),
             settings,
@@ -327,8 +400,20 @@ mod tests {
             speed: 0.9,
         };
         let slow = run_job(&m, &job, &mut |_, _| true, &|| 0.0).unwrap();
-        let own = run_job(&m, &PlanJob { speed: 1.0, ..job.clone() }, &mut |_, _| true, &|| 0.0).unwrap();
-        assert_ne!(slow.plan.pressures, own.plan.pressures, "the speed reaches the optimiser");
+        let own = run_job(
+            &m,
+            &PlanJob {
+                speed: 1.0,
+                ..job.clone()
+            },
+            &mut |_, _| true,
+            &|| 0.0,
+        )
+        .unwrap();
+        assert_ne!(
+            slow.plan.pressures, own.plan.pressures,
+            "the speed reaches the optimiser"
+        );
         // The same problem handed to the core planner on the time-scaled model.
         let device = Device::flex();
         let target = target_from_drawing(&m, &job.targets[0].image, &device).unwrap();

@@ -28,7 +28,10 @@ impl Frame {
             hi += 0.5;
         }
         let pad = 0.05 * (hi - lo);
-        Self { x: (0.0, (n.max(2) - 1) as f64), y: (lo - pad, hi + pad) }
+        Self {
+            x: (0.0, (n.max(2) - 1) as f64),
+            y: (lo - pad, hi + pad),
+        }
     }
 }
 
@@ -71,8 +74,7 @@ pub fn rgb(css: &str) -> (u8, u8, u8) {
 
 /// Distinct colours for up to 10 lines (matplotlib's tab10, as the authors' plots).
 pub const COLOURS: [&str; 10] = [
-    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
-    "#bcbd22", "#17becf",
+    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
 ];
 
 /// The sample under pixel `px` of a plot whose data area spans pixels `x0..x1` for samples
@@ -109,11 +111,9 @@ pub fn labels(lines: &[(&str, &str, bool)], unnamed: &str) -> Vec<String> {
 pub fn readout(lines: &[(&str, &[f64])], k: usize, dt: f64) -> String {
     let values: Vec<String> = lines
         .iter()
-        .map(|(name, v)| {
-            match v.get(k) {
-                Some(x) if x.is_finite() => format!("{name} {}", significant(*x)),
-                _ => format!("{name} -"),
-            }
+        .map(|(name, v)| match v.get(k) {
+            Some(x) if x.is_finite() => format!("{name} {}", significant(*x)),
+            _ => format!("{name} -"),
         })
         .collect();
     format!("t = {:.2} s: {}", k as f64 * dt, values.join(", "))
@@ -187,7 +187,10 @@ mod tests {
         let (a, b) = ([1.0, 40.04, 2.0], [0.5, f64::NAN]);
         let text = super::readout(&[("p1", &a), ("z1", &b)], 1, 0.02);
         assert_eq!(text, "t = 0.02 s: p1 40.0, z1 -");
-        let names = super::labels(&[("p1", "#1f77b4", false), ("", "#1f77b4", true), ("", "#ff7f0e", false)], "z");
+        let names = super::labels(
+            &[("p1", "#1f77b4", false), ("", "#1f77b4", true), ("", "#ff7f0e", false)],
+            "z",
+        );
         assert_eq!(names, ["p1", "p1 measured", "z2"]);
         assert_eq!(super::readout(&[("p1", &a)], 2, 0.02), "t = 0.04 s: p1 2.00");
         assert_eq!(super::readout(&[("z", &[123456.0])], 0, 0.02), "t = 0.00 s: z 1.23e5");

@@ -32,12 +32,23 @@ impl RigSpeeds {
     /// ([`scr_core::train::speed::is_usable_speed`], as `scr fit-speed`'s files bound it) is
     /// left out and said, so a bad bridge file never reaches a plan.
     pub fn from_welcome(speeds: BTreeMap<String, f64>, digests: BTreeMap<String, String>) -> (Self, Option<String>) {
-        let (usable, bad): (Vec<_>, Vec<_>) = speeds.into_iter().partition(|(_, r)| scr_core::train::speed::is_usable_speed(*r));
+        let (usable, bad): (Vec<_>, Vec<_>) = speeds
+            .into_iter()
+            .partition(|(_, r)| scr_core::train::speed::is_usable_speed(*r));
         let said = (!bad.is_empty()).then(|| {
             let each: Vec<String> = bad.iter().map(|(name, r)| format!("{name} {r}")).collect();
-            format!("the bridge's model speeds {} are not speeds in [0.25, 4]: planned at the model's own speed", each.join(", "))
+            format!(
+                "the bridge's model speeds {} are not speeds in [0.25, 4]: planned at the model's own speed",
+                each.join(", ")
+            )
         });
-        (Self { speeds: usable.into_iter().collect(), digests }, said)
+        (
+            Self {
+                speeds: usable.into_iter().collect(),
+                digests,
+            },
+            said,
+        )
     }
 
     /// Whether the rig gave no speeds.
@@ -67,18 +78,33 @@ mod tests {
         let (rig, said) = RigSpeeds::from_welcome(speeds, digests);
         assert_eq!(said, None);
         assert_eq!(rig.of("von", &digest(b"the shipped von")), RigSpeed::Fitted(0.942));
-        assert_eq!(rig.of("von", &digest(b"a von the user trained")), RigSpeed::OtherFile(0.942));
-        assert_eq!(rig.of("mlp", &digest(b"any mlp")), RigSpeed::Fitted(1.009), "a fit that names no file is taken");
+        assert_eq!(
+            rig.of("von", &digest(b"a von the user trained")),
+            RigSpeed::OtherFile(0.942)
+        );
+        assert_eq!(
+            rig.of("mlp", &digest(b"any mlp")),
+            RigSpeed::Fitted(1.009),
+            "a fit that names no file is taken"
+        );
         assert_eq!(rig.of("koopman", &digest(b"any")), RigSpeed::NoFit);
     }
 
     #[test]
     fn unusable_speeds_are_left_out_and_said() {
-        let speeds = [("von".to_string(), 0.942), ("mlp".to_string(), 0.0), ("osc".to_string(), f64::NAN)].into();
+        let speeds = [
+            ("von".to_string(), 0.942),
+            ("mlp".to_string(), 0.0),
+            ("osc".to_string(), f64::NAN),
+        ]
+        .into();
         let (rig, said) = RigSpeeds::from_welcome(speeds, BTreeMap::new());
         assert_eq!(rig.speeds.keys().collect::<Vec<_>>(), ["von"]);
         let said = said.unwrap();
-        assert!(said.contains("mlp 0") && said.contains("osc NaN") && said.contains("[0.25, 4]"), "{said}");
+        assert!(
+            said.contains("mlp 0") && said.contains("osc NaN") && said.contains("[0.25, 4]"),
+            "{said}"
+        );
         assert!(RigSpeeds::default().is_empty());
     }
 }

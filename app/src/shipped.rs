@@ -14,7 +14,11 @@ pub const REAL: &[&str] = &["ral_koopman_abcd", "ral_koopman", "ral_oscillator"]
 
 /// Where shipped model `name` is, next to the page.
 pub fn path_of(name: &str) -> String {
-    if REAL.contains(&name) { format!("models/real/{name}.scrmodel") } else { format!("models/{name}.scrmodel") }
+    if REAL.contains(&name) {
+        format!("models/real/{name}.scrmodel")
+    } else {
+        format!("models/{name}.scrmodel")
+    }
 }
 
 /// What a first visit loads.
@@ -31,7 +35,10 @@ pub fn to_load(search: &str, remembered: Option<Vec<String>>) -> (Vec<String>, V
         if v.trim() == "all" {
             SHIPPED.iter().map(|s| s.to_string()).collect()
         } else {
-            v.split(',').map(|s| s.trim().to_owned()).filter(|s| !s.is_empty()).collect()
+            v.split(',')
+                .map(|s| s.trim().to_owned())
+                .filter(|s| !s.is_empty())
+                .collect()
         }
     });
     let from_url = asked.is_some();
@@ -44,7 +51,12 @@ pub fn to_load(search: &str, remembered: Option<Vec<String>>) -> (Vec<String>, V
     } else {
         Vec::new()
     };
-    let load = SHIPPED.iter().chain(REAL).filter(|s| wanted.iter().any(|w| w == *s)).map(|s| s.to_string()).collect();
+    let load = SHIPPED
+        .iter()
+        .chain(REAL)
+        .filter(|s| wanted.iter().any(|w| w == *s))
+        .map(|s| s.to_string())
+        .collect();
     (load, unknown)
 }
 
@@ -73,13 +85,22 @@ mod tests {
     fn a_first_visit_loads_two_and_the_url_or_memory_decides_otherwise() {
         assert_eq!(to_load("", None).0, names(&["koopman_abcd", "von"]));
         assert_eq!(to_load("?models=all", None).0.len(), 6);
-        assert_eq!(to_load("?models=mlp,von", Some(names(&["koopman"]))).0, names(&["mlp", "von"]));
-        assert_eq!(to_load("?token=x", Some(names(&["koopman", "von"]))).0, names(&["koopman", "von"]));
+        assert_eq!(
+            to_load("?models=mlp,von", Some(names(&["koopman"]))).0,
+            names(&["mlp", "von"])
+        );
+        assert_eq!(
+            to_load("?token=x", Some(names(&["koopman", "von"]))).0,
+            names(&["koopman", "von"])
+        );
         assert_eq!(to_load("", Some(Vec::new())).0, names(&["koopman_abcd", "von"]));
         let (load, unknown) = to_load("?models=von,vonn", None);
         assert_eq!((load, unknown), (names(&["von"]), names(&["vonn"])));
         // The authors' models by name, never by `all`; they live in models/real/.
-        assert_eq!(to_load("?models=ral_koopman_abcd,von", None).0, names(&["von", "ral_koopman_abcd"]));
+        assert_eq!(
+            to_load("?models=ral_koopman_abcd,von", None).0,
+            names(&["von", "ral_koopman_abcd"])
+        );
         assert!(!to_load("?models=all", None).0.iter().any(|m| m.starts_with("ral_")));
         assert_eq!(path_of("ral_koopman"), "models/real/ral_koopman.scrmodel");
         assert_eq!(path_of("von"), "models/von.scrmodel");
@@ -87,7 +108,10 @@ mod tests {
 
     #[test]
     fn a_site_without_models_is_named() {
-        let all404 = names(&["models/von.scrmodel: HTTP 404", "models/koopman_abcd.scrmodel: HTTP 404"]);
+        let all404 = names(&[
+            "models/von.scrmodel: HTTP 404",
+            "models/koopman_abcd.scrmodel: HTTP 404",
+        ]);
         assert!(fetch_failure(&all404, 2).contains("no models/ folder"));
         let one = names(&["models/von.scrmodel: HTTP 503"]);
         assert_eq!(fetch_failure(&one, 2), "not loaded: models/von.scrmodel: HTTP 503");

@@ -77,11 +77,26 @@ fn plots_draw_their_lines_inside_the_axes_with_a_legend() {
     browser::plot(
         "t-plot",
         &[
-            browser::Line { values: &a, colour: "#ff0000", dashed: false, name: "p1" },
-            browser::Line { values: &b, colour: "#00ff00", dashed: true, name: "" },
+            browser::Line {
+                values: &a,
+                colour: "#ff0000",
+                dashed: false,
+                name: "p1",
+            },
+            browser::Line {
+                values: &b,
+                colour: "#00ff00",
+                dashed: true,
+                name: "",
+            },
         ],
         Some(2.0),
-        &browser::Axes { title: "test", y: "kPa", dt: 0.02, unnamed: "p" },
+        &browser::Axes {
+            title: "test",
+            y: "kPa",
+            dt: 0.02,
+            unnamed: "p",
+        },
     );
     let px = pixels("t-plot");
     let is = |x: usize, y: usize, f: &dyn Fn(u8, u8, u8) -> bool| {
@@ -89,12 +104,19 @@ fn plots_draw_their_lines_inside_the_axes_with_a_legend() {
         f(px[i], px[i + 1], px[i + 2])
     };
     let all = |f: &dyn Fn(u8, u8, u8) -> bool| -> Vec<(usize, usize)> {
-        (0..160).flat_map(|y| (0..320).map(move |x| (x, y))).filter(|&(x, y)| is(x, y, f)).collect()
+        (0..160)
+            .flat_map(|y| (0..320).map(move |x| (x, y)))
+            .filter(|&(x, y)| is(x, y, f))
+            .collect()
     };
     let red = all(&|r, g, b| r > 200 && g < 60 && b < 60);
     let green = all(&|r, g, b| g > 200 && r < 60 && b < 60);
     assert!(red.len() > 60, "the solid line is drawn ({} red pixels)", red.len());
-    assert!(green.len() > 30, "the dashed line is drawn ({} green pixels)", green.len());
+    assert!(
+        green.len() > 30,
+        "the dashed line is drawn ({} green pixels)",
+        green.len()
+    );
     // The axes take the left 46 px (y ticks) and the bottom 26 px (time ticks): the lines
     // stay right of and above them.
     assert!(green.iter().all(|&(x, y)| x > 40 && y < 140), "{green:?}");
@@ -117,7 +139,9 @@ async fn webgpu_computes_what_the_cpu_computes() {
     use crate::live::LiveModel;
     use crate::planner::decode_preview;
 
-    let gpu = init_webgpu().await.expect("WebGPU in the test browser (SwiftShader flags)");
+    let gpu = init_webgpu()
+        .await
+        .expect("WebGPU in the test browser (SwiftShader flags)");
     assert!(!gpu.adapter.is_empty());
     let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 3, &Device::flex()).unwrap();
     let rest: Vec<f32> = (0..1024).map(|i| if i % 32 == 16 { 0.9 } else { 0.05 }).collect();
@@ -136,11 +160,23 @@ async fn webgpu_computes_what_the_cpu_computes() {
             assert_eq!(a.len(), b.len());
             a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
         };
-        assert!(diff(&cpu.latent, &web.latent) < 1e-4, "latents {:?} vs {:?}", cpu.latent, web.latent);
-        assert!(diff(&cpu.image, &web.image) < 1e-3, "images differ by {}", diff(&cpu.image, &web.image));
+        assert!(
+            diff(&cpu.latent, &web.latent) < 1e-4,
+            "latents {:?} vs {:?}",
+            cpu.latent,
+            web.latent
+        );
+        assert!(
+            diff(&cpu.image, &web.image) < 1e-3,
+            "images differ by {}",
+            diff(&cpu.image, &web.image)
+        );
         let (a, b) = (cpu.overlay().unwrap(), web.overlay().unwrap());
         for (p, q) in a.centres.iter().zip(&b.centres).chain(a.forces.iter().zip(&b.forces)) {
-            assert!((p.0 - q.0).abs() < 1e-3 && (p.1 - q.1).abs() < 1e-3, "overlay {p:?} vs {q:?}");
+            assert!(
+                (p.0 - q.0).abs() < 1e-3 && (p.1 - q.1).abs() < 1e-3,
+                "overlay {p:?} vs {q:?}"
+            );
         }
     }
     // A 70-frame preview (two batches).
@@ -149,7 +185,9 @@ async fn webgpu_computes_what_the_cpu_computes() {
         .map(|k| (0..2 * l).map(|i| ((k * 7 + i * 3) % 11) as f32 / 5.0 - 1.0).collect())
         .collect();
     let on_cpu = decode_preview(&model, &path, &Device::flex()).await.unwrap();
-    let on_gpu = decode_preview(&model.clone().to_device(&gpu.device), &path, &gpu.device).await.unwrap();
+    let on_gpu = decode_preview(&model.clone().to_device(&gpu.device), &path, &gpu.device)
+        .await
+        .unwrap();
     assert_eq!(on_cpu.len(), 70 * 1024);
     let worst = on_cpu.iter().zip(&on_gpu).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
     assert!(worst <= 1, "preview frames differ by {worst} grey levels");

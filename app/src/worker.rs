@@ -124,7 +124,11 @@ pub fn install() {
                     outcome.preview_backend = backend;
                     outcome.preview_ms = ms;
                     set(&o, "kind", &"done".into());
-                    set(&o, "outcome", &serde_json::to_string(&outcome).unwrap_or_default().into());
+                    set(
+                        &o,
+                        "outcome",
+                        &serde_json::to_string(&outcome).unwrap_or_default().into(),
+                    );
                     set(&o, "preview", &Uint8Array::from(&px[..]).into());
                 }
                 Err(e) => {
@@ -179,17 +183,16 @@ impl Planner {
     }
 
     /// Starts `job` with the model's bytes; `on_event` hears progress and the result.
-    pub fn start(
-        &self,
-        job: &PlanJob,
-        model: &[u8],
-        on_event: impl Fn(Event) + 'static,
-    ) -> Result<(), String> {
+    pub fn start(&self, job: &PlanJob, model: &[u8], on_event: impl Fn(Event) + 'static) -> Result<(), String> {
         self.cancel();
         let opts = web_sys::WorkerOptions::new();
         opts.set_type(web_sys::WorkerType::Module);
         // The worker loads the same build as the page (index.html: pkg or pkg-webgpu).
-        let script = if cfg!(feature = "webgpu") { "worker.js?pkg=pkg-webgpu" } else { "worker.js?pkg=pkg" };
+        let script = if cfg!(feature = "webgpu") {
+            "worker.js?pkg=pkg-webgpu"
+        } else {
+            "worker.js?pkg=pkg"
+        };
         let worker = web_sys::Worker::new_with_options(script, &opts)
             .map_err(|e| format!("cannot start the planner worker: {e:?}"))?;
         let slot = self.worker;
@@ -213,14 +216,22 @@ impl Planner {
                     finish(slot);
                 }
                 _ => {
-                    on_event(Event::Failed(get(&d, "message").as_string().unwrap_or_else(|| "the planner failed".into())));
+                    on_event(Event::Failed(
+                        get(&d, "message")
+                            .as_string()
+                            .unwrap_or_else(|| "the planner failed".into()),
+                    ));
                     finish(slot);
                 }
             }
         });
         worker.set_onmessage(Some(handler.as_ref().unchecked_ref()));
         let msg = Object::new();
-        set(&msg, "job", &serde_json::to_string(job).map_err(|e| e.to_string())?.into());
+        set(
+            &msg,
+            "job",
+            &serde_json::to_string(job).map_err(|e| e.to_string())?.into(),
+        );
         set(&msg, "model", &Uint8Array::from(model).into());
         worker
             .post_message(&msg)

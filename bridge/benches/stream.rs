@@ -15,8 +15,7 @@ use scr_bridge::server::{Bridge, BridgeConfig};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
 
-type Ws =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 async fn next_of(ws: &mut Ws, ty: &str) -> Value {
     loop {
@@ -48,14 +47,7 @@ async fn client(addr: std::net::SocketAddr, role: &str) -> Ws {
 
 fn plan(n: usize) -> Vec<Vec<f64>> {
     (0..n)
-        .map(|k| {
-            vec![
-                0.001,
-                0.001 + 0.3 * (k as f64 * 0.05).sin().abs(),
-                0.001,
-                0.001,
-            ]
-        })
+        .map(|k| vec![0.001, 0.001 + 0.3 * (k as f64 * 0.05).sin().abs(), 0.001, 0.001])
         .collect()
 }
 
@@ -100,13 +92,19 @@ async fn load(addr: std::net::SocketAddr) -> Load {
                 let _ = s.write_all(&[0xde, 0xad, 0xbe, 0xef].repeat(500)).await;
             }
             let mut o = client(addr, "observe").await;
-            let _ = o.send(Message::text(r#"{"v":1,"type":"heartbeat","type":"vent"}"#)).await;
+            let _ = o
+                .send(Message::text(r#"{"v":1,"type":"heartbeat","type":"vent"}"#))
+                .await;
             let pad = format!("{{\"v\":1,\"type\":\"vent\",\"pad\":\"{}\"}}", "x".repeat(5 << 20));
             let _ = tokio::time::timeout(Duration::from_millis(500), o.send(Message::text(pad))).await;
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
     });
-    Load { _held: held, _deaf: deaf, garbage }
+    Load {
+        _held: held,
+        _deaf: deaf,
+        garbage,
+    }
 }
 
 /// Median and largest time of a plain `GET /`, ms, over `n`.
@@ -117,7 +115,9 @@ async fn page_latency(addr: std::net::SocketAddr, n: usize) -> (f64, f64, usize)
     for _ in 0..n {
         let t0 = Instant::now();
         let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
-        s.write_all(format!("GET / HTTP/1.1\r\nhost: {addr}\r\n\r\n").as_bytes()).await.expect("write");
+        s.write_all(format!("GET / HTTP/1.1\r\nhost: {addr}\r\n\r\n").as_bytes())
+            .await
+            .expect("write");
         let mut buf = Vec::new();
         let _ = tokio::time::timeout(Duration::from_secs(30), s.read_to_end(&mut buf)).await;
         times.push(t0.elapsed().as_secs_f64() * 1e3);
@@ -158,17 +158,14 @@ async fn main() {
         }
         let id = format!("b{observers}");
         c.send(Message::text(
-            json!({"v":1,"type":"upload_plan","plan_id":id,"dt":0.02,"pressures":plan(steps)})
-                .to_string(),
+            json!({"v":1,"type":"upload_plan","plan_id":id,"dt":0.02,"pressures":plan(steps)}).to_string(),
         ))
         .await
         .expect("send");
         next_of(&mut c, "validation").await;
-        c.send(Message::text(
-            json!({"v":1,"type":"execute","plan_id":id}).to_string(),
-        ))
-        .await
-        .expect("send");
+        c.send(Message::text(json!({"v":1,"type":"execute","plan_id":id}).to_string()))
+            .await
+            .expect("send");
         let done = next_of(&mut c, "completed").await;
         for o in obs {
             o.await.expect("observer");
@@ -191,9 +188,11 @@ async fn main() {
     .await
     .expect("send");
     next_of(&mut c, "validation").await;
-    c.send(Message::text(json!({"v":1,"type":"execute","plan_id":"load"}).to_string()))
-        .await
-        .expect("send");
+    c.send(Message::text(
+        json!({"v":1,"type":"execute","plan_id":"load"}).to_string(),
+    ))
+    .await
+    .expect("send");
     let (p50, max, ok) = page_latency(addr, 20).await;
     let done = loop {
         let v = next_of(&mut c, "completed").await;
@@ -225,8 +224,7 @@ async fn main() {
         t0.elapsed().as_secs_f64() * 1e3,
         v["violations"].as_array().map_or(0, |a| a.len())
     );
-    let big = json!({"v":1,"type":"upload_plan","plan_id":"big","dt":0.02,"pressures":plan(1000)})
-        .to_string();
+    let big = json!({"v":1,"type":"upload_plan","plan_id":"big","dt":0.02,"pressures":plan(1000)}).to_string();
     let mut times = Vec::new();
     for _ in 0..30 {
         let t0 = Instant::now();

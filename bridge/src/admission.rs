@@ -157,10 +157,7 @@ mod tests {
         t[1].head_read();
         // Full: the oldest waiting head (ticket 0) goes, not the transfer (ticket 1).
         let fourth = a.admit(ip(9)).unwrap();
-        assert!(
-            t[0].evicted.try_recv().is_ok(),
-            "the oldest waiting head is closed"
-        );
+        assert!(t[0].evicted.try_recv().is_ok(), "the oldest waiting head is closed");
         assert!(t[1].evicted.try_recv().is_err() && t[2].evicted.try_recv().is_err());
         assert_eq!(a.len(), 3);
         // Its drop later does not free a second place.
@@ -182,15 +179,10 @@ mod tests {
         let _second = a.admit(ip(2)).unwrap();
         let _third = a.admit(ip(2)).unwrap();
         assert!(first.evicted.try_recv().is_ok(), "its own oldest");
-        assert!(
-            other.evicted.try_recv().is_err(),
-            "not another address's older one"
-        );
+        assert!(other.evicted.try_recv().is_err(), "not another address's older one");
         assert_eq!(a.len(), 3);
         // Loopback shares the total cap.
-        let lo: Vec<Ticket> = (0..7)
-            .map(|_| a.admit(IpAddr::from([127, 0, 0, 1])).unwrap())
-            .collect();
+        let lo: Vec<Ticket> = (0..7).map(|_| a.admit(IpAddr::from([127, 0, 0, 1])).unwrap()).collect();
         assert_eq!((a.len(), lo.len()), (10, 7));
     }
 }

@@ -151,10 +151,14 @@ impl BridgeConfig {
 pub fn parse_origin(value: &str) -> Result<String, String> {
     let v = value.trim();
     let Some((scheme, rest)) = v.split_once("://") else {
-        return Err(format!("origin `{v}` has no scheme: write it as https://HOST or http://HOST:PORT"));
+        return Err(format!(
+            "origin `{v}` has no scheme: write it as https://HOST or http://HOST:PORT"
+        ));
     };
     if scheme != "http" && scheme != "https" {
-        return Err(format!("origin `{v}`: a page's origin is http:// or https://, not {scheme}://"));
+        return Err(format!(
+            "origin `{v}`: a page's origin is http:// or https://, not {scheme}://"
+        ));
     }
     if rest.is_empty() {
         return Err(format!("origin `{v}` names no host"));
@@ -219,7 +223,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("von.scrmodel"), b"the weights fitted").unwrap();
         std::fs::write(dir.path().join("mlp.scrmodel"), b"retrained weights").unwrap();
-        let fit = |speed: f64, model: Option<String>| SpeedFit { speed, table: vec![], windows: 1, horizon: 50, model };
+        let fit = |speed: f64, model: Option<String>| SpeedFit {
+            speed,
+            table: vec![],
+            windows: 1,
+            horizon: 50,
+            model,
+        };
         let file = ModelSpeeds {
             version: SPEEDS_VERSION,
             recording: "runs".into(),
@@ -227,24 +237,46 @@ mod tests {
                 ("von".to_string(), fit(0.942, Some(model_digest(b"the weights fitted")))),
                 ("mlp".to_string(), fit(1.009, Some(model_digest(b"the weights before")))),
                 ("koopman".to_string(), fit(0.96, None)),
-                ("oscillator".to_string(), fit(0.954, Some(model_digest(b"not served here")))),
+                (
+                    "oscillator".to_string(),
+                    fit(0.954, Some(model_digest(b"not served here"))),
+                ),
             ]
             .into(),
         };
         let ServedSpeeds { speeds, digests, stale } = served_speeds(&file, dir.path());
-        assert_eq!(speeds, [("koopman".to_string(), 0.96), ("oscillator".to_string(), 0.954), ("von".to_string(), 0.942)].into());
+        assert_eq!(
+            speeds,
+            [
+                ("koopman".to_string(), 0.96),
+                ("oscillator".to_string(), 0.954),
+                ("von".to_string(), 0.942)
+            ]
+            .into()
+        );
         // The kept fits' digests go with them (the koopman's fit names none); the stale one's not.
         assert_eq!(
             digests,
-            [("oscillator".to_string(), model_digest(b"not served here")), ("von".to_string(), model_digest(b"the weights fitted"))].into()
+            [
+                ("oscillator".to_string(), model_digest(b"not served here")),
+                ("von".to_string(), model_digest(b"the weights fitted"))
+            ]
+            .into()
         );
         assert_eq!(stale.len(), 1);
-        assert!(stale[0].contains("`mlp`") && stale[0].contains("fit it again"), "{}", stale[0]);
+        assert!(
+            stale[0].contains("`mlp`") && stale[0].contains("fit it again"),
+            "{}",
+            stale[0]
+        );
     }
 
     #[test]
     fn origins_are_scheme_host_and_port_only() {
-        assert_eq!(parse_origin("https://Group.github.io").unwrap(), "https://group.github.io");
+        assert_eq!(
+            parse_origin("https://Group.github.io").unwrap(),
+            "https://group.github.io"
+        );
         assert_eq!(parse_origin("http://127.0.0.1:9000").unwrap(), "http://127.0.0.1:9000");
         let e = parse_origin("https://group.github.io/scr/").unwrap_err();
         assert!(e.contains("--allow-origin https://group.github.io"), "{e}");

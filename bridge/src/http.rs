@@ -41,10 +41,7 @@ pub struct Request {
 impl Request {
     /// A header's value.
     pub fn header(&self, name: &str) -> Option<&str> {
-        self.headers
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, v)| v.as_str())
+        self.headers.iter().find(|(n, _)| n == name).map(|(_, v)| v.as_str())
     }
 
     /// A query parameter's value, percent-decoded (the project's one parser).
@@ -73,15 +70,9 @@ async fn read_head_now(stream: &mut TcpStream) -> Result<Request, (u16, String)>
     let mut buf = Vec::with_capacity(1024);
     let mut chunk = [0u8; 2048];
     loop {
-        let n = stream
-            .read(&mut chunk)
-            .await
-            .map_err(|e| (400, format!("read: {e}")))?;
+        let n = stream.read(&mut chunk).await.map_err(|e| (400, format!("read: {e}")))?;
         if n == 0 {
-            return Err((
-                400,
-                "connection closed before the request head ended".into(),
-            ));
+            return Err((400, "connection closed before the request head ended".into()));
         }
         buf.extend_from_slice(&chunk[..n]);
         let mut headers = [httparse::EMPTY_HEADER; 64];
@@ -134,7 +125,10 @@ fn reason(status: u16) -> &'static str {
 /// A response head: status, type, length and any `extra` header lines (`name: value`).
 /// Without a `cache-control` among `extra` the response is `no-store` (messages, errors).
 pub fn head_with(status: u16, content_type: &str, len: u64, extra: &[String]) -> String {
-    let mut h = format!("HTTP/1.1 {status} {}\r\ncontent-type: {content_type}\r\ncontent-length: {len}\r\n", reason(status));
+    let mut h = format!(
+        "HTTP/1.1 {status} {}\r\ncontent-type: {content_type}\r\ncontent-length: {len}\r\n",
+        reason(status)
+    );
     if !extra.iter().any(|l| l.starts_with("cache-control:")) {
         h.push_str("cache-control: no-store\r\n");
     }
@@ -262,7 +256,12 @@ pub async fn send_file(stream: &mut TcpStream, path: &Path, ask: &FileAsk<'_>, c
             extra.push("content-encoding: gzip".to_owned());
         }
     }
-    if !write_timed(stream, head_with(200, content_type(path), meta.len(), &extra).as_bytes()).await {
+    if !write_timed(
+        stream,
+        head_with(200, content_type(path), meta.len(), &extra).as_bytes(),
+    )
+    .await
+    {
         return true;
     }
     if !ask.head_only {
@@ -306,11 +305,7 @@ pub fn static_path(root: &Path, url: &str) -> Option<PathBuf> {
         return None;
     }
     let full = root.join(p);
-    let full = if full.is_dir() {
-        full.join("index.html")
-    } else {
-        full
-    };
+    let full = if full.is_dir() { full.join("index.html") } else { full };
     full.is_file().then_some(full)
 }
 
@@ -322,10 +317,7 @@ mod tests {
     fn static_paths_stay_inside_the_root() {
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("index.html"), "x").unwrap();
-        assert_eq!(
-            static_path(dir.path(), "/"),
-            Some(dir.path().join("index.html"))
-        );
+        assert_eq!(static_path(dir.path(), "/"), Some(dir.path().join("index.html")));
         assert_eq!(static_path(dir.path(), "/../etc/passwd"), None);
         assert_eq!(static_path(dir.path(), "/a/../../x"), None);
         assert_eq!(static_path(dir.path(), "/missing.js"), None);

@@ -17,9 +17,9 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
-use scr_bridge::rig::{Rig, RigInfo};
 use scr_bridge::rig::serial::SerialRig;
 use scr_bridge::rig::twin::TwinRig;
+use scr_bridge::rig::{Rig, RigInfo};
 use scr_bridge::server::{Bridge, BridgeConfig, ShutdownSignal, new_token};
 
 /// Which rig to drive.
@@ -41,7 +41,9 @@ fn parse_rig(s: &str) -> Result<RigKind, String> {
         _ if s == "serial" => Ok(RigKind::Serial),
         _ if s == "emulator" => Ok(RigKind::Emulator),
         Some(("model", file)) if !file.is_empty() => Ok(RigKind::Model(PathBuf::from(file))),
-        _ => Err(format!("the rig is twin, serial, emulator or model:FILE.scrmodel, got `{s}`")),
+        _ => Err(format!(
+            "the rig is twin, serial, emulator or model:FILE.scrmodel, got `{s}`"
+        )),
     }
 }
 
@@ -175,7 +177,10 @@ fn with_camera(rig: Box<dyn Rig>, args: &Args) -> anyhow::Result<Box<dyn Rig>> {
         quarter_turns: (args.camera_rotate / 90) as u8,
         ..Default::default()
     };
-    let request = scr_bridge::camera::CaptureRequest { size: args.camera_size, format: args.camera_format };
+    let request = scr_bridge::camera::CaptureRequest {
+        size: args.camera_size,
+        format: args.camera_format,
+    };
     let camera = scr_bridge::camera::open(spec, preprocess, request).with_context(|| format!("--camera {spec}"))?;
     tracing::info!("camera: {}", camera.describe());
     Ok(Box::new(scr_bridge::rig::camera::CameraRig::new(rig, camera)))
@@ -185,14 +190,18 @@ fn twin_config(path: Option<&std::path::Path>) -> anyhow::Result<scr_core::twin:
     let Some(path) = path else {
         return Ok(scr_core::twin::TwinConfig::default());
     };
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the twin config {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read the twin config {}", path.display()))?;
     scr_core::twin::TwinConfig::from_toml(&text).with_context(|| format!("--twin-config {}", path.display()))
 }
 
 /// The process's soft limit on open files (`ulimit -n`).
 #[cfg(unix)]
 fn open_file_limit() -> Option<u64> {
-    let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    let mut r = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
     // SAFETY: getrlimit only writes the one struct it is given, which we own.
     let ok = unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut r) } == 0;
     ok.then_some(r.rlim_cur)
@@ -208,10 +217,9 @@ fn open_serial(path: &str, baud: u32, kind: &str) -> anyhow::Result<Box<dyn Rig>
         .timeout(Duration::from_millis(5))
         .open_native()
         .with_context(|| format!("cannot open serial port {path}"))?;
-    Ok(Box::new(
-        SerialRig::connect(Box::new(port), kind)
-            .with_context(|| format!("no pressure controller answers on {path}"))?,
-    ))
+    Ok(Box::new(SerialRig::connect(Box::new(port), kind).with_context(
+        || format!("no pressure controller answers on {path}"),
+    )?))
 }
 
 fn start_emulator(seed: u64) -> anyhow::Result<(std::process::Child, String)> {
@@ -256,7 +264,10 @@ fn open_rig(args: &Args) -> anyhow::Result<(Box<dyn Rig>, Option<std::process::C
     Ok(match &args.rig {
         RigKind::Model(path) => (open_model_rig(path, args)?, None),
         RigKind::Twin => (
-            Box::new(TwinRig::with_config(twin_config(args.twin_config.as_deref())?, args.seed)?),
+            Box::new(TwinRig::with_config(
+                twin_config(args.twin_config.as_deref())?,
+                args.seed,
+            )?),
             None,
         ),
         RigKind::Serial => {
@@ -282,12 +293,22 @@ fn open_model_rig(path: &std::path::Path, args: &Args) -> anyhow::Result<Box<dyn
     let config = match &args.twin_config {
         None => scr_core::model_rig::ModelRigConfig::default(),
         Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("cannot read the rig config {}", p.display()))?;
-            scr_core::model_rig::ModelRigConfig::from_toml(&text).with_context(|| format!("--twin-config {} (with --rig model: [pressure] and pixel_noise)", p.display()))?
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("cannot read the rig config {}", p.display()))?;
+            scr_core::model_rig::ModelRigConfig::from_toml(&text).with_context(|| {
+                format!(
+                    "--twin-config {} (with --rig model: [pressure] and pixel_noise)",
+                    p.display()
+                )
+            })?
         }
     };
-    let name = path.file_stem().map_or_else(|| "model".into(), |s| s.to_string_lossy().into_owned());
-    Ok(Box::new(scr_bridge::rig::model::ModelRig::new(model, &name, config, args.seed).with_context(what)?))
+    let name = path
+        .file_stem()
+        .map_or_else(|| "model".into(), |s| s.to_string_lossy().into_owned());
+    Ok(Box::new(
+        scr_bridge::rig::model::ModelRig::new(model, &name, config, args.seed).with_context(what)?,
+    ))
 }
 
 /// The bridge's settings from the flags and the rig's own limits.
@@ -355,15 +376,18 @@ fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
     config.allowed_origins = args.allow_origin.clone();
     config.allowed_hosts = args.allow_host.clone();
     if let Some(path) = &args.actuator {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the actuator model {}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the actuator model {}", path.display()))?;
         config.actuator = Some(
             scr_core::actuator::ActuatorModel::from_json(&text, info.channels)
                 .with_context(|| format!("--actuator {}", path.display()))?,
         );
     }
     if let Some(path) = &args.model_speeds {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the model speeds {}", path.display()))?;
-        let speeds = scr_core::train::speed::ModelSpeeds::from_json(&text).with_context(|| format!("--model-speeds {}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the model speeds {}", path.display()))?;
+        let speeds = scr_core::train::speed::ModelSpeeds::from_json(&text)
+            .with_context(|| format!("--model-speeds {}", path.display()))?;
         let served = scr_bridge::config::served_speeds(&speeds, &args.static_dir.join("models"));
         for why in served.stale {
             tracing::warn!("--model-speeds {}: {why}; left out", path.display());
@@ -409,8 +433,12 @@ async fn run(args: Args) -> anyhow::Result<()> {
         args.max_step_change,
         info.camera.as_deref().unwrap_or("none"),
         // Said at the start: a lab sees which model the pages will plan through.
-        args.actuator.as_ref().map_or("none".to_string(), |p| p.display().to_string()),
-        args.model_speeds.as_ref().map_or("none".to_string(), |p| p.display().to_string())
+        args.actuator
+            .as_ref()
+            .map_or("none".to_string(), |p| p.display().to_string()),
+        args.model_speeds
+            .as_ref()
+            .map_or("none".to_string(), |p| p.display().to_string())
     );
     println!("open {}", bridge.url());
     use std::io::Write;
@@ -438,14 +466,22 @@ mod tests {
         let info = super::RigInfo::new("twin", "twin-1".into(), 4, 2.0, 0.02);
         let config = |flags: &[&str]| {
             let args = Args::try_parse_from(["scr-bridge"].iter().chain(flags)).unwrap();
-            super::bridge_config(&args, &info).map(|c| c.limits.max_pressure[0]).map_err(|e| e.to_string())
+            super::bridge_config(&args, &info)
+                .map(|c| c.limits.max_pressure[0])
+                .map_err(|e| e.to_string())
         };
         assert_eq!(config(&[]).unwrap(), 0.9);
         for (flags, needle) in [
-            (&["--heartbeat-timeout-ms", "18446744073709551615"][..], "outside 100-10000 ms"),
+            (
+                &["--heartbeat-timeout-ms", "18446744073709551615"][..],
+                "outside 100-10000 ms",
+            ),
             (&["--heartbeat-timeout-ms", "0"], "outside 100-10000 ms"),
             (&["--max-pressure", "1.5"], "above what this bridge enforces"),
-            (&["--max-step-change", "5"], "above the twin rig's own rating of 0.1 bar"),
+            (
+                &["--max-step-change", "5"],
+                "above the twin rig's own rating of 0.1 bar",
+            ),
             (&["--max-step-change", "1e9"], "above the twin rig's own rating"),
             (&["--max-step-change", "NaN"], "must be a finite change"),
             (&["--token", ""], "has 0 characters"),
@@ -454,19 +490,35 @@ mod tests {
             let e = config(flags).unwrap_err();
             assert!(e.contains(flags[0]) && e.contains(needle), "{flags:?}: {e}");
         }
-        assert_eq!(config(&["--max-pressure", "0.3", "--heartbeat-timeout-ms", "100"]).unwrap(), 0.3);
+        assert_eq!(
+            config(&["--max-pressure", "0.3", "--heartbeat-timeout-ms", "100"]).unwrap(),
+            0.3
+        );
         assert!(config(&["--max-step-change", "0.05", "--token", "0123456789abcdef"]).is_ok());
     }
 
     /// demo.sh passes its own flags first and the user's after them: the user's win.
     #[test]
     fn a_flag_given_again_takes_the_later_value() {
-        let args = Args::try_parse_from(["scr-bridge", "--rig", "twin", "--seed", "1", "--rig", "emulator", "--seed", "7"]).unwrap();
+        let args = Args::try_parse_from([
+            "scr-bridge",
+            "--rig",
+            "twin",
+            "--seed",
+            "1",
+            "--rig",
+            "emulator",
+            "--seed",
+            "7",
+        ])
+        .unwrap();
         assert_eq!(args.rig, RigKind::Emulator);
         assert_eq!(args.seed, 7);
         let args = Args::try_parse_from(["scr-bridge", "--rig", "model:m/k.scrmodel"]).unwrap();
         assert_eq!(args.rig, RigKind::Model("m/k.scrmodel".into()));
-        let e = Args::try_parse_from(["scr-bridge", "--rig", "model:"]).unwrap_err().to_string();
+        let e = Args::try_parse_from(["scr-bridge", "--rig", "model:"])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("model:FILE.scrmodel"), "{e}");
         // Repeatable flags still collect every value.
         let args = Args::try_parse_from(["scr-bridge", "--allow-host", "a:1", "--allow-host", "b:2"]).unwrap();

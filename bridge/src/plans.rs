@@ -30,7 +30,14 @@ impl PlanStore {
     /// Checks a plan and stores it (or its violations) under `id`, replacing an earlier plan
     /// of that id: after a rejected re-upload, `execute` must not stream the old plan.
     /// Returns the violations.
-    pub fn upload(&mut self, id: &str, dt: f64, pressures: Vec<Vec<f64>>, limits: &Limits, rest: &[f64]) -> Vec<Violation> {
+    pub fn upload(
+        &mut self,
+        id: &str,
+        dt: f64,
+        pressures: Vec<Vec<f64>>,
+        limits: &Limits,
+        rest: &[f64],
+    ) -> Vec<Violation> {
         let violations = check_plan(&pressures, dt, limits, rest);
         let stored = if violations.is_empty() {
             Stored::Valid(Arc::new(pressures))
@@ -81,7 +88,10 @@ mod tests {
         let mut s = PlanStore::default();
         let good = vec![vec![0.01; 4]; 10];
         for i in 0..MAX_PLANS + 3 {
-            assert!(s.upload(&format!("p{i}"), 0.02, good.clone(), &limits(), &[0.0; 4]).is_empty());
+            assert!(
+                s.upload(&format!("p{i}"), 0.02, good.clone(), &limits(), &[0.0; 4])
+                    .is_empty()
+            );
         }
         assert_eq!(s.len(), MAX_PLANS);
         assert!(s.get("p0").is_none(), "the oldest is forgotten");

@@ -56,7 +56,10 @@ pub async fn handle(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>
         return recordings(&mut stream, &req, &shared).await;
     }
     let Ok(_transfer) = shared.transfer_slots.clone().try_acquire_owned() else {
-        let why = format!("{} downloads are running, the most this bridge serves at once; retry", shared.config.max_transfers);
+        let why = format!(
+            "{} downloads are running, the most this bridge serves at once; retry",
+            shared.config.max_transfers
+        );
         return respond(&mut stream, 503, "text/plain", why.as_bytes()).await;
     };
     let sent = match static_path(&shared.config.static_dir, &req.path) {

@@ -112,11 +112,7 @@ pub const MIN_RAMP_STEPS: usize = 4;
 /// more than `max_step_change`, the limit every plan must respect (a fixed 4-step ramp from
 /// 0.6 bar changed 0.15 bar per step). The last setpoint is `rest`.
 pub fn ramp_to_rest(last: &[f64], rest: &[f64], max_step_change: f64) -> Vec<Vec<f64>> {
-    let span = last
-        .iter()
-        .zip(rest)
-        .map(|(l, r)| (l - r).abs())
-        .fold(0.0f64, f64::max);
+    let span = last.iter().zip(rest).map(|(l, r)| (l - r).abs()).fold(0.0f64, f64::max);
     let steps = if max_step_change > 0.0 && span.is_finite() {
         // A hair under the limit, so rounding never lands a step just above it.
         MIN_RAMP_STEPS.max((span / (max_step_change * (1.0 - 1e-9))).ceil() as usize)
@@ -127,7 +123,10 @@ pub fn ramp_to_rest(last: &[f64], rest: &[f64], max_step_change: f64) -> Vec<Vec
         .map(|k| {
             let a = k as f64 / steps as f64;
             // Exactly rest at the end, not rest plus rounding.
-            last.iter().zip(rest).map(|(l, r)| if k == steps { *r } else { l + a * (r - l) }).collect()
+            last.iter()
+                .zip(rest)
+                .map(|(l, r)| if k == steps { *r } else { l + a * (r - l) })
+                .collect()
         })
         .collect()
 }
@@ -205,7 +204,10 @@ pub(crate) mod tests {
         // A plan over the step limit is refused as a whole, without a step-wise pass.
         let long = vec![vec![-1.0; 4]; 101];
         let v = check_plan(&long, 0.02, &limits(), &[0.0; 4]);
-        assert_eq!(v.iter().map(|x| x.code).collect::<Vec<_>>(), vec![ViolationCode::TooLong]);
+        assert_eq!(
+            v.iter().map(|x| x.code).collect::<Vec<_>>(),
+            vec![ViolationCode::TooLong]
+        );
     }
 
     #[test]
@@ -227,6 +229,17 @@ pub(crate) mod tests {
         // The whole range at a tight limit.
         let r = ramp_to_rest(&[0.9; 4], &rest, 0.05);
         assert_eq!(r.len(), 18);
-        assert!(check_plan(&r, 0.02, &Limits { max_step_change: 0.05, ..limits() }, &[0.9; 4]).is_empty());
+        assert!(
+            check_plan(
+                &r,
+                0.02,
+                &Limits {
+                    max_step_change: 0.05,
+                    ..limits()
+                },
+                &[0.9; 4]
+            )
+            .is_empty()
+        );
     }
 }

@@ -14,10 +14,10 @@ use tokio::net::TcpListener;
 use tokio::sync::broadcast;
 
 pub use crate::config::{BridgeConfig, new_token};
+use crate::control::Control;
 use crate::recordings::RecordingStore;
 use crate::rig::Rig;
 use crate::routes;
-use crate::control::Control;
 use crate::state::Shared;
 use crate::stream::{Command, Executor, StreamConfig};
 
@@ -57,7 +57,12 @@ impl Bridge {
             .map_err(|e| anyhow::anyhow!("cannot start the streaming thread: {e}"))?;
         let shared = Arc::new(Shared::new(config, executor, events, control, store, addr));
         let accept = tokio::spawn(accept_loop(listener, shared.clone()));
-        Ok(Self { addr, shared, stream_thread: Some(thread), accept })
+        Ok(Self {
+            addr,
+            shared,
+            stream_thread: Some(thread),
+            accept,
+        })
     }
 
     /// The access token (printed at start; a page elsewhere is given it with `?token=`).
@@ -105,7 +110,10 @@ impl ShutdownSignal {
         #[cfg(unix)]
         {
             use tokio::signal::unix::{SignalKind, signal};
-            Ok(Self { int: signal(SignalKind::interrupt())?, term: signal(SignalKind::terminate())? })
+            Ok(Self {
+                int: signal(SignalKind::interrupt())?,
+                term: signal(SignalKind::terminate())?,
+            })
         }
         #[cfg(not(unix))]
         Ok(Self {})
@@ -131,7 +139,8 @@ impl ShutdownSignal {
 pub const SESSION_DRAIN: Duration = Duration::from_secs(2);
 
 /// The plain answer to a connection over the cap, written without waiting.
-const TOO_MANY: &[u8] = b"HTTP/1.1 503 Service Unavailable\r\ncontent-length: 28\r\nconnection: close\r\n\r\ntoo many connections, retry\n";
+const TOO_MANY: &[u8] =
+    b"HTTP/1.1 503 Service Unavailable\r\ncontent-length: 28\r\nconnection: close\r\n\r\ntoo many connections, retry\n";
 
 /// Accepts forever. Over the cap a connection gets a 503 written without waiting and is
 /// closed; when accept itself fails (the open-file limit), it waits 5 ms doubling to 1 s
@@ -149,7 +158,10 @@ async fn accept_loop(listener: TcpListener, shared: Arc<Shared>) {
                     let _ = stream.try_write(TOO_MANY);
                     refused += 1;
                     if last_log.elapsed() > Duration::from_secs(1) {
-                        tracing::warn!("{refused} connections refused so far: {} open, the cap", shared.config.max_connections);
+                        tracing::warn!(
+                            "{refused} connections refused so far: {} open, the cap",
+                            shared.config.max_connections
+                        );
                         last_log = Instant::now();
                     }
                     continue;

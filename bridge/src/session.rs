@@ -20,9 +20,7 @@ use tokio_tungstenite::tungstenite::{Error as WsError, Message};
 use crate::cmd::{self, error};
 use crate::http::{Request, respond};
 use crate::plans::PlanStore;
-use crate::protocol::{
-    ClientMessage, ErrorCode, MAX_MESSAGE_BYTES, Role, ServerMessage, decode_client, encode_server,
-};
+use crate::protocol::{ClientMessage, ErrorCode, MAX_MESSAGE_BYTES, Role, ServerMessage, decode_client, encode_server};
 use crate::state::Shared;
 
 /// `hello` must come within this after the upgrade.
@@ -49,7 +47,10 @@ pub async fn upgrade(
         return respond(&mut stream, code, "text/plain", why.as_bytes()).await;
     }
     let Ok(session_slot) = shared.session_slots.clone().try_acquire_owned() else {
-        let why = format!("{} clients are connected, the most this bridge serves", shared.config.max_sessions);
+        let why = format!(
+            "{} clients are connected, the most this bridge serves",
+            shared.config.max_sessions
+        );
         return respond(&mut stream, 503, "text/plain", why.as_bytes()).await;
     };
     let Some(key) = req.header("sec-websocket-key") else {
@@ -59,7 +60,10 @@ pub async fn upgrade(
         "HTTP/1.1 101 Switching Protocols\r\nupgrade: websocket\r\nconnection: Upgrade\r\nsec-websocket-accept: {}\r\n\r\n",
         derive_accept_key(key.as_bytes())
     );
-    if !matches!(tokio::time::timeout(SEND_TIMEOUT, stream.write_all(head.as_bytes())).await, Ok(Ok(()))) {
+    if !matches!(
+        tokio::time::timeout(SEND_TIMEOUT, stream.write_all(head.as_bytes())).await,
+        Ok(Ok(()))
+    ) {
         return;
     }
     drop(slot);
@@ -69,7 +73,12 @@ pub async fn upgrade(
         .max_message_size(Some(MAX_MESSAGE_BYTES))
         .max_frame_size(Some(MAX_MESSAGE_BYTES));
     let share = crate::budget::Share::new();
-    let ws = WebSocketStream::from_raw_socket(crate::budget::Metered::new(stream, share.clone()), WsRole::Server, Some(cfg)).await;
+    let ws = WebSocketStream::from_raw_socket(
+        crate::budget::Metered::new(stream, share.clone()),
+        WsRole::Server,
+        Some(cfg),
+    )
+    .await;
     run(ws, peer, shared, share).await;
     drop(session_slot);
 }
@@ -84,11 +93,17 @@ fn check(req: &Request, shared: &Shared, peer: SocketAddr) -> Result<(), (u16, S
         && !shared.origins.iter().any(|o| o == origin)
     {
         tracing::warn!("refused a WebSocket from {peer}: origin `{origin}` is not allowed");
-        return Err((403, format!("origin `{origin}` is not allowed (start the bridge with --allow-origin {origin} to allow it)")));
+        return Err((
+            403,
+            format!("origin `{origin}` is not allowed (start the bridge with --allow-origin {origin} to allow it)"),
+        ));
     }
     if !shared.token_ok(req.query_param("token").as_deref()) {
         tracing::warn!("refused a WebSocket from {peer}: missing or wrong token");
-        return Err((401, "missing or wrong access token (open the URL the bridge printed)".into()));
+        return Err((
+            401,
+            "missing or wrong access token (open the URL the bridge printed)".into(),
+        ));
     }
     Ok(())
 }
@@ -111,7 +126,10 @@ async fn hello(src: &mut Source, shared: &Shared) -> Result<Role, ServerMessage>
     match decode_client(t.as_str()) {
         Ok(ClientMessage::Hello { token, role }) if shared.token_ok(Some(&token)) => Ok(role),
         Ok(ClientMessage::Hello { .. }) => Err(error(ErrorCode::BadToken, "the access token is wrong")),
-        Ok(_) => Err(error(ErrorCode::BadToken, "the first message must be `hello` with the token")),
+        Ok(_) => Err(error(
+            ErrorCode::BadToken,
+            "the first message must be `hello` with the token",
+        )),
         Err(e) => Err(error(e.code, e.message)),
     }
 }
@@ -143,7 +161,10 @@ async fn run(ws: WebSocketStream<Socket>, peer: SocketAddr, shared: Arc<Shared>,
         model_speed_digests: shared.config.model_speed_digests.clone(),
     };
     if send(&mut sink, text(&welcome)).await {
-        tracing::info!("client {id} ({peer}) connected as {}", if controls { "controller" } else { "observer" });
+        tracing::info!(
+            "client {id} ({peer}) connected as {}",
+            if controls { "controller" } else { "observer" }
+        );
         let mut plans = PlanStore::default();
         share.message_done();
         share.set_controls(controls);
@@ -177,7 +198,12 @@ fn idle_lapse(shared: &Shared) -> Option<String> {
     if shared.control.since_beat() > limit {
         return Some(format!("no heartbeat for {:.1} s", limit.as_secs_f64()));
     }
-    (shared.control.since_pong() > limit).then(|| format!("no answer to pings for {:.1} s: the client does not read", limit.as_secs_f64()))
+    (shared.control.since_pong() > limit).then(|| {
+        format!(
+            "no answer to pings for {:.1} s: the client does not read",
+            limit.as_secs_f64()
+        )
+    })
 }
 
 /// How a session's loop ended.

@@ -10,11 +10,13 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::broadcast;
 
-use crate::protocol::{CameraLoss, Limits, RigState, RigStatus, RunStart, ServerMessage, Timing, Violation, encode_server};
+use crate::control::{Control, lock};
+use crate::protocol::{
+    CameraLoss, Limits, RigState, RigStatus, RunStart, ServerMessage, Timing, Violation, encode_server,
+};
 use crate::recordings::{RecordingStore, RunLog};
 use crate::rig::{Rig, RigInfo};
 use crate::safety::{check_plan, ramp_to_rest};
-use crate::control::{Control, lock};
 
 /// What the executor needs to know of the bridge's settings.
 #[derive(Clone, Debug)]
@@ -156,7 +158,15 @@ impl Executor {
         let handle = std::thread::Builder::new()
             .name("scr-stream".into())
             .spawn(move || streamer.serve())?;
-        Ok((Self { tx, state, info, events }, handle))
+        Ok((
+            Self {
+                tx,
+                state,
+                info,
+                events,
+            },
+            handle,
+        ))
     }
 
     /// Starts `run` if the rig is idle, else returns the state it is in. The state becomes
@@ -178,10 +188,20 @@ impl Executor {
     /// Hands an amendment to the streaming thread and waits for its answer, which comes
     /// before the next step (within one 20 ms step; at most 200 ms, else "not running").
     /// `Ok((steps, next))`: the plan's new length, and the step the stream sends next.
-    pub fn amend(&self, plan_id: String, from_step: usize, pressures: Vec<Vec<f64>>) -> Result<(usize, usize), AmendRefusal> {
+    pub fn amend(
+        &self,
+        plan_id: String,
+        from_step: usize,
+        pressures: Vec<Vec<f64>>,
+    ) -> Result<(usize, usize), AmendRefusal> {
         let (reply, answer) = std::sync::mpsc::channel();
         let claim = Arc::new(Mutex::new(Claim::Pending(pressures)));
-        self.send(Command::Amend(Amendment { plan_id, from_step, claim: claim.clone(), reply }));
+        self.send(Command::Amend(Amendment {
+            plan_id,
+            from_step,
+            claim: claim.clone(),
+            reply,
+        }));
         match answer.recv_timeout(Duration::from_millis(200)) {
             Ok(a) => a,
             // Not taken in time: refused, and never applied later.
@@ -222,7 +242,9 @@ fn status(info: &RigInfo, state: RigState) -> RigStatus {
 }
 
 fn broadcast_status(events: &Events, info: &RigInfo, state: RigState) {
-    let msg = ServerMessage::RigStatus { rig: status(info, state) };
+    let msg = ServerMessage::RigStatus {
+        rig: status(info, state),
+    };
     let _ = events.send(encode_server(&msg).into());
 }
 
@@ -349,7 +371,9 @@ impl Streamer {
     /// Streams one run, then ramps, vents, records and reports; returns whether the bridge
     /// is shutting down.
     fn stream(&mut self, run: Run) -> bool {
-        let (mut log, unjournaled) = self.store.begin(&run.plan_id, self.info.channels, self.config.dt, self.info.frame);
+        let (mut log, unjournaled) =
+            self.store
+                .begin(&run.plan_id, self.info.channels, self.config.dt, self.info.frame);
         if let Some(why) = &unjournaled {
             tracing::error!("{why}: the run is recorded in memory only");
         }
@@ -370,7 +394,11 @@ impl Streamer {
         });
         // A plan that ends away from rest (more than one step's change) ramps down too: the
         // vent after it would otherwise drop every chamber at once.
-        let high = played.last.iter().zip(&self.config.rest).any(|(p, r)| (p - r).abs() > self.config.max_step_change);
+        let high = played
+            .last
+            .iter()
+            .zip(&self.config.rest)
+            .any(|(p, r)| (p - r).abs() > self.config.max_step_change);
         if (played.stop.is_some() || high) && !lost {
             self.set_state(RigState::Venting);
             // Without its controller nobody watches the robot: down at the fastest safe rate.
@@ -441,7 +469,11 @@ impl Streamer {
                 Ok(sample) => {
                     if let (None, Some(e)) = (&played.camera_lost, &sample.camera_error) {
                         tracing::warn!("camera lost at step {k}: the run goes on open loop");
-                        played.camera_lost = Some(CameraLoss { step: k, code: e.code().into(), message: e.to_string() });
+                        played.camera_lost = Some(CameraLoss {
+                            step: k,
+                            code: e.code().into(),
+                            message: e.to_string(),
+                        });
                     }
                     let msg = ServerMessage::Telemetry {
                         t: k as f64 * self.config.dt,
@@ -488,17 +520,28 @@ impl Streamer {
     }
 
     /// Applies an amendment before step `next` is sent, or says why not.
-    fn amend(&self, run: &Run, next: usize, plan: &mut Vec<Vec<f64>>, a: &Amendment, tail: Vec<Vec<f64>>) -> Result<(usize, usize), AmendRefusal> {
+    fn amend(
+        &self,
+        run: &Run,
+        next: usize,
+        plan: &mut Vec<Vec<f64>>,
+        a: &Amendment,
+        tail: Vec<Vec<f64>>,
+    ) -> Result<(usize, usize), AmendRefusal> {
         if a.plan_id != run.plan_id {
             return Err(AmendRefusal::NotRunning);
         }
         if a.from_step <= next || a.from_step > plan.len() {
-            return Err(if a.from_step <= next { AmendRefusal::Late { next } } else { AmendRefusal::Rejected(vec![Violation {
-                step: None,
-                channel: None,
-                code: crate::protocol::ViolationCode::TooLong,
-                message: format!("from_step {} is beyond the plan's {} steps", a.from_step, plan.len()),
-            }]) });
+            return Err(if a.from_step <= next {
+                AmendRefusal::Late { next }
+            } else {
+                AmendRefusal::Rejected(vec![Violation {
+                    step: None,
+                    channel: None,
+                    code: crate::protocol::ViolationCode::TooLong,
+                    message: format!("from_step {} is beyond the plan's {} steps", a.from_step, plan.len()),
+                }])
+            });
         }
         // The tail is a plan of its own, starting from the step before it.
         let mut limits = self.config.limits.clone();
@@ -530,8 +573,14 @@ impl Streamer {
         }
         if self.control.since_pong() > self.config.pong_timeout {
             self.control.release(owner);
-            tracing::warn!("the controlling client has not answered pings for {:?}: it does not read; ramping to rest, venting, control revoked", self.config.pong_timeout);
-            return Some(Stop::ControllerLost(format!("the controlling client stopped reading (no answer to pings for {:.1} s)", self.config.pong_timeout.as_secs_f64())));
+            tracing::warn!(
+                "the controlling client has not answered pings for {:?}: it does not read; ramping to rest, venting, control revoked",
+                self.config.pong_timeout
+            );
+            return Some(Stop::ControllerLost(format!(
+                "the controlling client stopped reading (no answer to pings for {:.1} s)",
+                self.config.pong_timeout.as_secs_f64()
+            )));
         }
         None
     }

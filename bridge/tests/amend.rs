@@ -28,34 +28,71 @@ async fn amendments_are_applied_at_their_step_or_refused_whole() {
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"p"})).await;
     let now = step_now(&mut c).await;
     // Late: a step already sent.
-    send(&mut c, json!({"v":1,"type":"amend","plan_id":"p","from_step":now,"pressures":[[0.001,0.2,0.001,0.001]]})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"amend","plan_id":"p","from_step":now,"pressures":[[0.001,0.2,0.001,0.001]]}),
+    )
+    .await;
     let e = expect(&mut c, "error", 5).await;
     assert_eq!(e["code"], "amend_late", "{e}");
     // A jump at the splice: 0.3 bar above the step before it.
     let at = now + 60;
     let jump: Vec<Vec<f64>> = vec![vec![0.001, plan[at - 1][1] + 0.3, 0.001, 0.001]; 10];
-    send(&mut c, json!({"v":1,"type":"amend","plan_id":"p","from_step":at,"pressures":jump})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"amend","plan_id":"p","from_step":at,"pressures":jump}),
+    )
+    .await;
     let v = expect(&mut c, "validation", 5).await;
     assert_eq!(v["violations"][0]["code"], "step_too_large", "{v}");
     assert_eq!(v["violations"][0]["step"], 0, "counted from the splice");
     assert_eq!(expect(&mut c, "error", 5).await["code"], "plan_rejected");
     // An observer cannot amend; an unknown plan is not streaming.
     let mut o = observer(addr).await;
-    send(&mut o, json!({"v":1,"type":"amend","plan_id":"p","from_step":at,"pressures":[[0.001,0.1,0.001,0.001]]})).await;
+    send(
+        &mut o,
+        json!({"v":1,"type":"amend","plan_id":"p","from_step":at,"pressures":[[0.001,0.1,0.001,0.001]]}),
+    )
+    .await;
     assert_eq!(expect(&mut o, "error", 5).await["code"], "not_controller");
-    send(&mut c, json!({"v":1,"type":"amend","plan_id":"other","from_step":at,"pressures":[[0.001,0.1,0.001,0.001]]})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"amend","plan_id":"other","from_step":at,"pressures":[[0.001,0.1,0.001,0.001]]}),
+    )
+    .await;
     assert_eq!(expect(&mut c, "error", 5).await["code"], "unknown_plan");
     // A valid amendment: from `at` on, channel 1 ramps down and the plan gets shorter.
-    let tail: Vec<Vec<f64>> = (0..40).map(|k| vec![0.001, (plan[at - 1][1] - 0.005 * (k + 1) as f64).max(0.001), 0.001, 0.001]).collect();
-    send(&mut c, json!({"v":1,"type":"amend","plan_id":"p","from_step":at,"pressures":tail})).await;
+    let tail: Vec<Vec<f64>> = (0..40)
+        .map(|k| {
+            vec![
+                0.001,
+                (plan[at - 1][1] - 0.005 * (k + 1) as f64).max(0.001),
+                0.001,
+                0.001,
+            ]
+        })
+        .collect();
+    send(
+        &mut c,
+        json!({"v":1,"type":"amend","plan_id":"p","from_step":at,"pressures":tail}),
+    )
+    .await;
     let a = expect(&mut c, "amended", 5).await;
-    assert_eq!((a["from_step"].clone(), a["steps"].clone()), (json!(at), json!(at + 40)), "{a}");
+    assert_eq!(
+        (a["from_step"].clone(), a["steps"].clone()),
+        (json!(at), json!(at + 40)),
+        "{a}"
+    );
     // How early it came: the stream had not reached `at`, and had passed the step the
     // telemetry showed before the late amendment.
     let next = a["next_step"].as_u64().expect("amended says the stream's next step") as usize;
     assert!(next >= now && next < at, "next_step {next}: between {now} and {at}");
     let done: Value = expect(&mut c, "completed", 15).await;
-    assert_eq!((done["aborted"].clone(), done["steps"].clone()), (json!(false), json!(at + 40)), "{done}");
+    assert_eq!(
+        (done["aborted"].clone(), done["steps"].clone()),
+        (json!(false), json!(at + 40)),
+        "{done}"
+    );
     let rows = commanded_rows(&recording(addr, &done).await);
     // Frame k holds setpoint k (the one sent after it).
     for k in 0..at {
@@ -80,7 +117,11 @@ async fn a_plan_nobody_amends_runs_as_uploaded() {
     let rows = commanded_rows(&recording(addr, &done).await);
     assert_eq!(&rows[..80], &plan[..]);
     // Nothing runs now: an amendment has no plan to go to.
-    send(&mut c, json!({"v":1,"type":"amend","plan_id":"p","from_step":90,"pressures":[[0.001,0.1,0.001,0.001]]})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"amend","plan_id":"p","from_step":90,"pressures":[[0.001,0.1,0.001,0.001]]}),
+    )
+    .await;
     assert_eq!(expect(&mut c, "error", 5).await["code"], "unknown_plan");
     lab.bridge.shutdown().await;
 }
@@ -126,6 +167,9 @@ async fn an_amendment_answered_as_refused_is_never_applied() {
     assert_eq!(done["aborted"], false, "{done}");
     let sent = lab.log.lock().unwrap().clone();
     assert!(sent.len() >= 100);
-    assert!(!sent.iter().any(|(_, sp)| (sp[2] - marker).abs() < 1e-12), "a refused amendment's setpoints reached the rig");
+    assert!(
+        !sent.iter().any(|(_, sp)| (sp[2] - marker).abs() < 1e-12),
+        "a refused amendment's setpoints reached the rig"
+    );
     lab.bridge.shutdown().await;
 }

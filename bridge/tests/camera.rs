@@ -15,9 +15,15 @@ use serde_json::{Value, json};
 const REPLAYED: usize = 25;
 
 fn replay_file(dir: &std::path::Path) -> String {
-    let px: Vec<u8> = (0..REPLAYED).flat_map(|i| std::iter::repeat_n((8 * i) as u8, 64 * 64)).collect();
-    let rec = scr_core::data::Recording::new(scr_core::data::Frames::gray_u8(REPLAYED, 64, 64, px), 4, vec![0.0; 4 * REPLAYED])
-        .unwrap();
+    let px: Vec<u8> = (0..REPLAYED)
+        .flat_map(|i| std::iter::repeat_n((8 * i) as u8, 64 * 64))
+        .collect();
+    let rec = scr_core::data::Recording::new(
+        scr_core::data::Frames::gray_u8(REPLAYED, 64, 64, px),
+        4,
+        vec![0.0; 4 * REPLAYED],
+    )
+    .unwrap();
     let path = dir.join("replay.npz");
     std::fs::write(&path, rec.to_npz().unwrap()).unwrap();
     format!("replay:{}", path.display())
@@ -26,7 +32,12 @@ fn replay_file(dir: &std::path::Path) -> String {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn camera_frames_reach_telemetry_and_recording_and_a_lost_camera_leaves_the_run_open_loop() {
     let dir = tempfile::tempdir().unwrap();
-    let camera = scr_bridge::camera::open(&replay_file(dir.path()), Preprocess::default(), CaptureRequest::default()).unwrap();
+    let camera = scr_bridge::camera::open(
+        &replay_file(dir.path()),
+        Preprocess::default(),
+        CaptureRequest::default(),
+    )
+    .unwrap();
     let rig = CameraRig::new(Box::new(TwinRig::new(0).unwrap()), camera);
     let lab = lab_with(Box::new(rig), 60_000).await;
     let mut c = ws(lab.bridge.addr, TOKEN).await;
@@ -34,12 +45,18 @@ async fn camera_frames_reach_telemetry_and_recording_and_a_lost_camera_leaves_th
     let welcome = expect(&mut c, "welcome", 5).await;
     assert_eq!(welcome["rig"]["camera"], "replay of 25 frames 64x64", "{welcome}");
     let plan = ramp(60, 0.3);
-    send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"p1","dt":0.02,"pressures":plan})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"p1","dt":0.02,"pressures":plan}),
+    )
+    .await;
     assert_eq!(expect(&mut c, "validation", 5).await["ok"], true);
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"p1"})).await;
     let mut frames: Vec<Option<u8>> = Vec::new();
     let done = loop {
-        let Some(t) = next_text(&mut c).await else { panic!("socket ended") };
+        let Some(t) = next_text(&mut c).await else {
+            panic!("socket ended")
+        };
         let v: Value = serde_json::from_str(t.as_str()).unwrap();
         match v["type"].as_str().unwrap() {
             "telemetry" => {
@@ -54,11 +71,21 @@ async fn camera_frames_reach_telemetry_and_recording_and_a_lost_camera_leaves_th
         }
     };
     // The initial observation took replay frame 0, step k frame k + 1; step 24 found none.
-    let want: Vec<Option<u8>> = (0..60).map(|k| (k + 1 < REPLAYED).then(|| (8 * (k + 1)) as u8)).collect();
+    let want: Vec<Option<u8>> = (0..60)
+        .map(|k| (k + 1 < REPLAYED).then(|| (8 * (k + 1)) as u8))
+        .collect();
     assert_eq!(frames, want);
-    assert_eq!((done["aborted"].clone(), done["steps"].clone()), (json!(false), json!(60)), "{done}");
+    assert_eq!(
+        (done["aborted"].clone(), done["steps"].clone()),
+        (json!(false), json!(60)),
+        "{done}"
+    );
     let lost = &done["camera_lost"];
-    assert_eq!((lost["step"].clone(), lost["code"].clone()), (json!(24), json!("camera_lost")), "{done}");
+    assert_eq!(
+        (lost["step"].clone(), lost["code"].clone()),
+        (json!(24), json!("camera_lost")),
+        "{done}"
+    );
     assert!(lost["message"].as_str().unwrap().contains("after 25 frames"), "{done}");
     // The recording says which frames are the camera's and when each was taken.
     let id = done["recording_id"].as_str().unwrap();

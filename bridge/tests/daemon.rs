@@ -32,10 +32,7 @@ fn run_and_interrupt(rig: &str) {
     let mut lines = Vec::new();
     let url = loop {
         let mut l = String::new();
-        assert!(
-            out.read_line(&mut l).unwrap() > 0,
-            "bridge ended early: {lines:?}"
-        );
+        assert!(out.read_line(&mut l).unwrap() > 0, "bridge ended early: {lines:?}");
         lines.push(l.clone());
         if let Some(u) = l.trim().strip_prefix("open ") {
             break u.to_owned();
@@ -52,10 +49,7 @@ fn run_and_interrupt(rig: &str) {
         .unwrap();
     let mut resp = String::new();
     s.read_to_string(&mut resp).unwrap();
-    assert!(
-        resp.starts_with("HTTP/1.1 200") && resp.ends_with("app"),
-        "{resp}"
-    );
+    assert!(resp.starts_with("HTTP/1.1 200") && resp.ends_with("app"), "{resp}");
     let status = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
@@ -89,10 +83,7 @@ fn bad_flags_fail_clearly() {
         .args(["--rig", "serial", "--serial-port", "/dev/does-not-exist"])
         .output()
         .unwrap();
-    assert!(
-        String::from_utf8_lossy(&out.stderr)
-            .contains("cannot open serial port /dev/does-not-exist")
-    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot open serial port /dev/does-not-exist"));
     let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
         .args(["--listen", "nonsense"])
         .output()
@@ -100,7 +91,14 @@ fn bad_flags_fail_clearly() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--listen"));
     // An actuator model that cannot be read, or is not one, is named.
     let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
-        .args(["--rig", "twin", "--listen", "127.0.0.1:0", "--actuator", "/does/not/exist.json"])
+        .args([
+            "--rig",
+            "twin",
+            "--listen",
+            "127.0.0.1:0",
+            "--actuator",
+            "/does/not/exist.json",
+        ])
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read the actuator model /does/not/exist.json"));
@@ -108,24 +106,56 @@ fn bad_flags_fail_clearly() {
     let bad = dir.path().join("bad.json");
     std::fs::write(&bad, r#"{"version":1,"dt":0.02,"channels":[]}"#).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
-        .args(["--rig", "twin", "--listen", "127.0.0.1:0", "--actuator", bad.to_str().unwrap()])
+        .args([
+            "--rig",
+            "twin",
+            "--listen",
+            "127.0.0.1:0",
+            "--actuator",
+            bad.to_str().unwrap(),
+        ])
         .output()
         .unwrap();
-    assert!(String::from_utf8_lossy(&out.stderr).contains("the rig has 4 pressure channels"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("the rig has 4 pressure channels"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // So is a speeds file that cannot be read, or holds a speed no planner can use.
     let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
-        .args(["--rig", "twin", "--listen", "127.0.0.1:0", "--model-speeds", "/does/not/speeds.json"])
+        .args([
+            "--rig",
+            "twin",
+            "--listen",
+            "127.0.0.1:0",
+            "--model-speeds",
+            "/does/not/speeds.json",
+        ])
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read the model speeds /does/not/speeds.json"));
     let speeds = dir.path().join("speeds.json");
-    std::fs::write(&speeds, r#"{"version":1,"recording":"r.npz","models":{"von":{"speed":-1.0,"table":[],"windows":1,"horizon":50}}}"#).unwrap();
+    std::fs::write(
+        &speeds,
+        r#"{"version":1,"recording":"r.npz","models":{"von":{"speed":-1.0,"table":[],"windows":1,"horizon":50}}}"#,
+    )
+    .unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
-        .args(["--rig", "twin", "--listen", "127.0.0.1:0", "--model-speeds", speeds.to_str().unwrap()])
+        .args([
+            "--rig",
+            "twin",
+            "--listen",
+            "127.0.0.1:0",
+            "--model-speeds",
+            speeds.to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("--model-speeds") && err.contains("models.von.speed"), "{err}");
+    assert!(
+        err.contains("--model-speeds") && err.contains("models.von.speed"),
+        "{err}"
+    );
     // Camera flags: an unknown source, a crop without a camera, a crop that does not fit
     // the replayed frames, a rotation that is not a quarter turn: each named.
     let frames = scr_core::data::Frames::gray_u8(2, 48, 64, vec![9u8; 2 * 48 * 64]);
@@ -136,8 +166,14 @@ fn bad_flags_fail_clearly() {
     for (args, want) in [
         (vec!["--camera", "usb0"], "v4l2:/dev/videoN or replay:FILE.npz"),
         (vec!["--camera-crop", "0,0,10,10"], "--camera-crop needs --camera"),
-        (vec!["--camera", &replay_arg, "--camera-crop", "0,0,64,64"], "does not fit the 64x48 camera image"),
-        (vec!["--camera", &replay_arg, "--camera-rotate", "45"], "0, 90, 180 or 270"),
+        (
+            vec!["--camera", &replay_arg, "--camera-crop", "0,0,64,64"],
+            "does not fit the 64x48 camera image",
+        ),
+        (
+            vec!["--camera", &replay_arg, "--camera-rotate", "45"],
+            "0, 90, 180 or 270",
+        ),
         (vec!["--camera", &replay_arg, "--camera-crop", "1,2,3"], "four numbers"),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
@@ -151,7 +187,13 @@ fn bad_flags_fail_clearly() {
     // A rate limit of NaN, infinity, zero or below is refused (NaN used to turn it off).
     for bad in ["NaN", "inf", "0", "-0.1"] {
         let out = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
-            .args(["--rig", "twin", "--listen", "127.0.0.1:0", &format!("--max-step-change={bad}")])
+            .args([
+                "--rig",
+                "twin",
+                "--listen",
+                "127.0.0.1:0",
+                &format!("--max-step-change={bad}"),
+            ])
             .output()
             .unwrap();
         assert!(!out.status.success(), "--max-step-change {bad} accepted");
@@ -178,8 +220,20 @@ fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
         .arg("-c")
         .arg("ulimit -n 96 && exec \"$0\" \"$@\"")
         .arg(env!("CARGO_BIN_EXE_scr-bridge"))
-        .args(["--listen", "127.0.0.1:0", "--token", "tok-0123456789abcdef", "--heartbeat-timeout-ms", "10000"])
-        .args(["--static-dir", dir.path().to_str().unwrap(), "--recordings-dir", rec.to_str().unwrap()])
+        .args([
+            "--listen",
+            "127.0.0.1:0",
+            "--token",
+            "tok-0123456789abcdef",
+            "--heartbeat-timeout-ms",
+            "10000",
+        ])
+        .args([
+            "--static-dir",
+            dir.path().to_str().unwrap(),
+            "--recordings-dir",
+            rec.to_str().unwrap(),
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -187,12 +241,26 @@ fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
     let (host, mut out) = served_at(&mut child);
     let rt = tokio::runtime::Runtime::new().unwrap();
     let flood = rt.block_on(async {
-        let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{host}/ws?token=tok-0123456789abcdef")).await.unwrap();
+        let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{host}/ws?token=tok-0123456789abcdef"))
+            .await
+            .unwrap();
         let msg = |v: serde_json::Value| Message::text(v.to_string());
-        c.send(msg(serde_json::json!({"v":1,"type":"hello","token":"tok-0123456789abcdef","role":"control"}))).await.unwrap();
-        let plan: Vec<Vec<f64>> = (0..250).map(|k| vec![0.001, (0.001 + 0.005 * k as f64).min(0.5), 0.001, 0.001]).collect();
-        c.send(msg(serde_json::json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":plan}))).await.unwrap();
-        c.send(msg(serde_json::json!({"v":1,"type":"execute","plan_id":"p"}))).await.unwrap();
+        c.send(msg(
+            serde_json::json!({"v":1,"type":"hello","token":"tok-0123456789abcdef","role":"control"}),
+        ))
+        .await
+        .unwrap();
+        let plan: Vec<Vec<f64>> = (0..250)
+            .map(|k| vec![0.001, (0.001 + 0.005 * k as f64).min(0.5), 0.001, 0.001])
+            .collect();
+        c.send(msg(
+            serde_json::json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":plan}),
+        ))
+        .await
+        .unwrap();
+        c.send(msg(serde_json::json!({"v":1,"type":"execute","plan_id":"p"})))
+            .await
+            .unwrap();
         let mut flood = Vec::new();
         for _ in 0..300 {
             if let Ok(s) = tokio::net::TcpStream::connect(&host).await {
@@ -210,7 +278,10 @@ fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
         }
         (c, flood)
     });
-    let status = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
     assert!(status.success());
     let mut rest = String::new();
     std::io::Read::read_to_string(&mut out, &mut rest).unwrap();
@@ -219,7 +290,10 @@ fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
     drop(flood);
     assert!(code.success(), "exit {code:?}: {err}");
-    assert!(rest.contains("SIGTERM: shutting down") && rest.contains("vented; bye"), "{rest}");
+    assert!(
+        rest.contains("SIGTERM: shutting down") && rest.contains("vented; bye"),
+        "{rest}"
+    );
     assert!(err.lines().count() < 60, "{} log lines:\n{err}", err.lines().count());
     let files: Vec<_> = std::fs::read_dir(&rec).unwrap().filter_map(|e| e.ok()).collect();
     assert_eq!(files.len(), 1, "the stopped run's recording was saved");
@@ -227,14 +301,21 @@ fn sigterm_mid_plan_vents_and_records_even_under_a_connection_flood() {
     assert!(r.len() > 60 && r.len() < 251, "stopped early: {} frames", r.len());
     let cmd = r.commanded.unwrap();
     let last = &cmd[cmd.len() - 4..];
-    assert!(last.iter().all(|p| (p - 0.001).abs() < 1e-6), "ramped to rest: {last:?}");
+    assert!(
+        last.iter().all(|p| (p - 0.001).abs() < 1e-6),
+        "ramped to rest: {last:?}"
+    );
 }
 
 /// A truncated, foreign or unusable model given to `--rig model:` stops the start, named.
 #[test]
 fn a_model_rig_of_a_bad_file_does_not_start() {
     let dir = tempfile::tempdir().unwrap();
-    let real = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../static/models/real/ral_koopman_abcd.scrmodel")).unwrap();
+    let real = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../static/models/real/ral_koopman_abcd.scrmodel"
+    ))
+    .unwrap();
     let truncated = dir.path().join("truncated.scrmodel");
     std::fs::write(&truncated, &real[..real.len() / 3]).unwrap();
     let foreign = dir.path().join("foreign.scrmodel");
@@ -252,7 +333,10 @@ fn a_model_rig_of_a_bad_file_does_not_start() {
             .output()
             .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success() && err.contains("--rig model:") && err.contains(needle), "{file}: {err}");
+        assert!(
+            !out.status.success() && err.contains("--rig model:") && err.contains(needle),
+            "{file}: {err}"
+        );
     }
 }
 
@@ -271,8 +355,20 @@ fn served_at(child: &mut std::process::Child) -> (String, BufReader<std::process
 /// A bridge process on `rec`, with its `host:port` once it serves.
 fn spawn_bridge(dir: &std::path::Path, rec: &std::path::Path) -> (std::process::Child, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_scr-bridge"))
-        .args(["--listen", "127.0.0.1:0", "--token", "tok-0123456789abcdef", "--heartbeat-timeout-ms", "10000"])
-        .args(["--static-dir", dir.to_str().unwrap(), "--recordings-dir", rec.to_str().unwrap()])
+        .args([
+            "--listen",
+            "127.0.0.1:0",
+            "--token",
+            "tok-0123456789abcdef",
+            "--heartbeat-timeout-ms",
+            "10000",
+        ])
+        .args([
+            "--static-dir",
+            dir.to_str().unwrap(),
+            "--recordings-dir",
+            rec.to_str().unwrap(),
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -289,12 +385,22 @@ async fn into_a_run(host: &str) -> (common_ws::Ws, common_ws::Ws) {
     use common_ws::*;
     let mut o = hello(host, "observe").await;
     let mut c = hello(host, "control").await;
-    let plan: Vec<Vec<f64>> = (0..250).map(|k| vec![0.001, (0.001 + 0.005 * k as f64).min(0.5), 0.001, 0.001]).collect();
-    send(&mut c, serde_json::json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":plan})).await;
+    let plan: Vec<Vec<f64>> = (0..250)
+        .map(|k| vec![0.001, (0.001 + 0.005 * k as f64).min(0.5), 0.001, 0.001])
+        .collect();
+    send(
+        &mut c,
+        serde_json::json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":plan}),
+    )
+    .await;
     send(&mut c, serde_json::json!({"v":1,"type":"execute","plan_id":"p"})).await;
     let mut telemetry = 0;
     while telemetry < 60 {
-        if next_text(&mut o).await.expect("the observer's socket is open").contains("\"telemetry\"") {
+        if next_text(&mut o)
+            .await
+            .expect("the observer's socket is open")
+            .contains("\"telemetry\"")
+        {
             telemetry += 1;
         }
     }
@@ -308,8 +414,14 @@ mod common_ws {
     pub type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
     pub async fn hello(host: &str, role: &str) -> Ws {
-        let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{host}/ws?token=tok-0123456789abcdef")).await.unwrap();
-        send(&mut c, serde_json::json!({"v":1,"type":"hello","token":"tok-0123456789abcdef","role":role})).await;
+        let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{host}/ws?token=tok-0123456789abcdef"))
+            .await
+            .unwrap();
+        send(
+            &mut c,
+            serde_json::json!({"v":1,"type":"hello","token":"tok-0123456789abcdef","role":role}),
+        )
+        .await;
         c
     }
 
@@ -320,7 +432,10 @@ mod common_ws {
     /// The next text message (pings skipped), `None` once the socket ends.
     pub async fn next_text(c: &mut Ws) -> Option<String> {
         loop {
-            match tokio::time::timeout(std::time::Duration::from_secs(10), c.next()).await.ok()? {
+            match tokio::time::timeout(std::time::Duration::from_secs(10), c.next())
+                .await
+                .ok()?
+            {
                 Some(Ok(Message::Text(t))) => return Some(t.to_string()),
                 Some(Ok(Message::Close(_))) | None | Some(Err(_)) => return None,
                 Some(Ok(_)) => {}
@@ -341,7 +456,13 @@ fn after_sigint_every_client_hears_the_run_completed() {
         let rec = dir.path().join(format!("rec{round}"));
         let (mut child, host) = spawn_bridge(dir.path(), &rec);
         let (mut c, mut o) = rt.block_on(into_a_run(&host));
-        assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
+        assert!(
+            Command::new("kill")
+                .args(["-INT", &child.id().to_string()])
+                .status()
+                .unwrap()
+                .success()
+        );
         for (who, ws) in [("controller", &mut c), ("observer", &mut o)] {
             let heard = rt.block_on(async {
                 while let Some(t) = common_ws::next_text(ws).await {
@@ -371,14 +492,27 @@ fn a_run_cut_short_by_a_crash_is_recovered_at_the_next_start() {
     child.kill().unwrap();
     child.wait().unwrap();
     drop(clients);
-    let names = || -> Vec<String> { std::fs::read_dir(&rec).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect() };
+    let names = || -> Vec<String> {
+        std::fs::read_dir(&rec)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect()
+    };
     let left = names();
     assert!(left.len() == 1 && left[0].ends_with(".npz.partial"), "{left:?}");
     let (mut again, _) = spawn_bridge(dir.path(), &rec);
     let now = names();
-    assert_eq!(now, vec![left[0].trim_end_matches(".partial").to_owned()], "recovered at start");
+    assert_eq!(
+        now,
+        vec![left[0].trim_end_matches(".partial").to_owned()],
+        "recovered at start"
+    );
     let r = scr_core::data::Recording::from_npz(&std::fs::read(rec.join(&now[0])).unwrap()).unwrap();
-    assert!(r.len() >= 61 && r.len() < 251, "{} frames: the 60 steps seen and the initial frame at least", r.len());
+    assert!(
+        r.len() >= 61 && r.len() < 251,
+        "{} frames: the 60 steps seen and the initial frame at least",
+        r.len()
+    );
     let _ = again.kill();
     let _ = again.wait();
 }
@@ -387,7 +521,11 @@ fn a_run_cut_short_by_a_crash_is_recovered_at_the_next_start() {
 fn memory_of(pid: u32) -> (f64, f64) {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
     let field = |name: &str| {
-        status.lines().find_map(|l| l.strip_prefix(name)).and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok()).map_or(0.0, |kb| kb / 1024.0)
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+            .map_or(0.0, |kb| kb / 1024.0)
     };
     (field("VmRSS:"), field("VmHWM:"))
 }
@@ -405,7 +543,10 @@ fn a_hostile_mix_of_large_messages_costs_little_memory() {
     std::thread::sleep(Duration::from_millis(500));
     let (idle, _) = memory_of(child.id());
     let rt = tokio::runtime::Runtime::new().unwrap();
-    let junk = format!(r#"{{"v":1,"type":"validate","plan_id":"p","x":[{}]}}"#, vec![r#"{"":0}"#; 590_000].join(","));
+    let junk = format!(
+        r#"{{"v":1,"type":"validate","plan_id":"p","x":[{}]}}"#,
+        vec![r#"{"":0}"#; 590_000].join(",")
+    );
     assert!(junk.len() < 4 << 20);
     rt.block_on(async {
         let mut tasks = Vec::new();
@@ -415,7 +556,11 @@ fn a_hostile_mix_of_large_messages_costs_little_memory() {
                 let mut c = common_ws::hello(&host, if i == 0 { "control" } else { "observe" }).await;
                 // Observers are cut off at their limit: their sends then fail.
                 for _ in 0..3 {
-                    if c.send(tokio_tungstenite::tungstenite::Message::text(junk.clone())).await.is_err() || common_ws::next_text(&mut c).await.is_none() {
+                    if c.send(tokio_tungstenite::tungstenite::Message::text(junk.clone()))
+                        .await
+                        .is_err()
+                        || common_ws::next_text(&mut c).await.is_none()
+                    {
                         break;
                     }
                 }

@@ -19,10 +19,7 @@ async fn happy_path_streams_records_and_serves() {
     let lab = lab().await;
     let addr = lab.bridge.addr;
     let (code, body) = http_get(addr, "/").await;
-    assert_eq!(
-        (code, body.as_slice()),
-        (200, b"<html>scr app</html>".as_slice())
-    );
+    assert_eq!((code, body.as_slice()), (200, b"<html>scr app</html>".as_slice()));
     assert_eq!(http_get(addr, "/../Cargo.toml").await.0, 404);
     let mut c = controller(addr).await;
     let plan = ramp(60, 0.4);
@@ -47,10 +44,7 @@ async fn happy_path_streams_records_and_serves() {
         let v: Value = serde_json::from_str(t.as_str()).unwrap();
         match v["type"].as_str().unwrap() {
             "telemetry" => {
-                assert_eq!(
-                    v["commanded"],
-                    json!(plan[v["step"].as_u64().unwrap() as usize])
-                );
+                assert_eq!(v["commanded"], json!(plan[v["step"].as_u64().unwrap() as usize]));
                 assert_eq!(
                     v["frame"].as_array().unwrap().len(),
                     1024,
@@ -89,11 +83,7 @@ async fn happy_path_streams_records_and_serves() {
     let (code, npz) = http_get(addr, &format!("/recordings/{id}.npz?token={TOKEN}")).await;
     assert_eq!(code, 200);
     let rec = scr_core::data::Recording::from_npz(&npz).unwrap();
-    assert_eq!(
-        rec.len(),
-        61,
-        "the initial observation and one frame per setpoint"
-    );
+    assert_eq!(rec.len(), 61, "the initial observation and one frame per setpoint");
     let cmd = rec.commanded.as_ref().unwrap();
     assert!(
         (cmd[4 * 29 + 1] - plan[29][1]).abs() < 1e-12 && (cmd[4 * 60 + 1] - plan[59][1]).abs() < 1e-12,
@@ -104,7 +94,10 @@ async fn happy_path_streams_records_and_serves() {
         "the twin's measured pressure follows the plan"
     );
     assert_eq!(rec.trajectory_time.as_ref().unwrap()[0], 0.0);
-    assert_eq!(http_get(addr, &format!("/recordings/nope.npz?token={TOKEN}")).await.0, 404);
+    assert_eq!(
+        http_get(addr, &format!("/recordings/nope.npz?token={TOKEN}")).await.0,
+        404
+    );
     lab.bridge.shutdown().await;
 }
 
@@ -113,35 +106,18 @@ async fn cross_origin_and_tokenless_attempts_never_reach_the_rig() {
     let lab = lab().await;
     let addr = lab.bridge.addr;
     assert_eq!(
-        raw_upgrade(
-            addr,
-            &format!("/ws?token={TOKEN}"),
-            Some("http://evil.example")
-        )
-        .await,
+        raw_upgrade(addr, &format!("/ws?token={TOKEN}"), Some("http://evil.example")).await,
         403
     );
-    assert_eq!(
-        raw_upgrade(addr, "/ws", Some(&format!("http://{addr}"))).await,
-        401
-    );
+    assert_eq!(raw_upgrade(addr, "/ws", Some(&format!("http://{addr}"))).await, 401);
     assert_eq!(raw_upgrade(addr, "/ws?token=wrong", None).await, 401);
     assert_eq!(
-        raw_upgrade(
-            addr,
-            &format!("/ws?token={TOKEN}"),
-            Some(&format!("http://{addr}"))
-        )
-        .await,
+        raw_upgrade(addr, &format!("/ws?token={TOKEN}"), Some(&format!("http://{addr}"))).await,
         101
     );
     // The right token in the URL but a wrong one in hello: refused and closed.
     let mut c = ws(addr, TOKEN).await;
-    send(
-        &mut c,
-        json!({"v":1,"type":"hello","token":"nope","role":"control"}),
-    )
-    .await;
+    send(&mut c, json!({"v":1,"type":"hello","token":"nope","role":"control"})).await;
     assert_eq!(expect(&mut c, "error", 5).await["code"], "bad_token");
     assert!(matches!(
         c.next().await,
@@ -152,11 +128,7 @@ async fn cross_origin_and_tokenless_attempts_never_reach_the_rig() {
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"p"})).await;
     assert_eq!(expect(&mut c, "error", 5).await["code"], "bad_token");
     tokio::time::sleep(Duration::from_millis(100)).await;
-    assert_eq!(
-        lab.ticks.load(Ordering::SeqCst),
-        0,
-        "no setpoint reached the rig"
-    );
+    assert_eq!(lab.ticks.load(Ordering::SeqCst), 0, "no setpoint reached the rig");
     lab.bridge.shutdown().await;
 }
 
@@ -172,11 +144,7 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
             "bad_message",
             "unknown message type `fly`",
         ),
-        (
-            json!({"v":2,"type":"abort"}).to_string(),
-            "bad_version",
-            "version 2",
-        ),
+        (json!({"v":2,"type":"abort"}).to_string(), "bad_version", "version 2"),
         (
             json!({"type":"abort"}).to_string(),
             "bad_version",
@@ -188,8 +156,7 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
             "ghost",
         ),
         (
-            json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[null,0,0,0]]})
-                .to_string(),
+            json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[null,0,0,0]]}).to_string(),
             "bad_message",
             "null",
         ),
@@ -199,8 +166,7 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
             "already authenticated",
         ),
         (
-            json!({"v":1,"type":"upload_plan","plan_id":"a b","dt":0.02,"pressures":[[0,0,0,0]]})
-                .to_string(),
+            json!({"v":1,"type":"upload_plan","plan_id":"a b","dt":0.02,"pressures":[[0,0,0,0]]}).to_string(),
             "bad_message",
             "plan id",
         ),
@@ -217,11 +183,17 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
     for size in [5usize << 20, 20 << 20] {
         let big = ws(addr, TOKEN).await;
         let (mut tx, mut rx) = big.split();
-        tx.send(Message::text(json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"}).to_string())).await.unwrap();
+        tx.send(Message::text(
+            json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"}).to_string(),
+        ))
+        .await
+        .unwrap();
         let pad = format!("{{\"v\":1,\"type\":\"abort\",\"pad\":\"{}\"}}", "x".repeat(size));
         let writer = tokio::spawn(async move { tx.send(Message::text(pad)).await });
         let e = loop {
-            let Some(Ok(Message::Text(t))) = rx.next().await else { panic!("no error for {size} bytes") };
+            let Some(Ok(Message::Text(t))) = rx.next().await else {
+                panic!("no error for {size} bytes")
+            };
             let v: Value = serde_json::from_str(t.as_str()).unwrap();
             if v["type"] == "error" {
                 break v;
@@ -249,14 +221,8 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
         .iter()
         .map(|x| (x["step"].clone(), x["channel"].clone(), x["code"].clone()))
         .collect();
-    assert!(
-        codes.contains(&(json!(3), json!(2), json!("negative"))),
-        "{codes:?}"
-    );
-    assert!(
-        codes.contains(&(json!(5), json!(1), json!("above_max"))),
-        "{codes:?}"
-    );
+    assert!(codes.contains(&(json!(3), json!(2), json!("negative"))), "{codes:?}");
+    assert!(codes.contains(&(json!(5), json!(1), json!("above_max"))), "{codes:?}");
     assert!(
         codes.contains(&(json!(7), Value::Null, json!("wrong_channels"))),
         "{codes:?}"
@@ -273,7 +239,11 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
         expect(&mut c, "validation", 5).await["violations"][0]["code"],
         "step_too_large"
     );
-    send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"slow","dt":0.01,"pressures":[[0.001,0.001,0.001,0.001]]})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"slow","dt":0.01,"pressures":[[0.001,0.001,0.001,0.001]]}),
+    )
+    .await;
     assert_eq!(
         expect(&mut c, "validation", 5).await["violations"][0]["code"],
         "wrong_dt"
@@ -283,28 +253,33 @@ async fn every_bad_message_and_plan_is_refused_with_a_code() {
         json!({"v":1,"type":"upload_plan","plan_id":"empty","dt":0.02,"pressures":[]}),
     )
     .await;
-    assert_eq!(
-        expect(&mut c, "validation", 5).await["violations"][0]["code"],
-        "empty"
-    );
+    assert_eq!(expect(&mut c, "validation", 5).await["violations"][0]["code"], "empty");
     // A rejected re-upload (another dt) leaves nothing under that id: execute does not
     // stream the earlier, valid plan.
-    send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"again","dt":0.02,"pressures":ramp(10, 0.2)})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"again","dt":0.02,"pressures":ramp(10, 0.2)}),
+    )
+    .await;
     assert_eq!(expect(&mut c, "validation", 5).await["ok"], true);
-    send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"again","dt":0.01,"pressures":ramp(10, 0.2)})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"again","dt":0.01,"pressures":ramp(10, 0.2)}),
+    )
+    .await;
     assert_eq!(expect(&mut c, "validation", 5).await["ok"], false);
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"again"})).await;
     assert_eq!(expect(&mut c, "error", 5).await["code"], "plan_rejected");
     // A second controller observes; observers cannot drive.
     let mut o = ws(addr, TOKEN).await;
-    send(
-        &mut o,
-        json!({"v":1,"type":"hello","token":TOKEN,"role":"control"}),
-    )
-    .await;
+    send(&mut o, json!({"v":1,"type":"hello","token":TOKEN,"role":"control"})).await;
     assert_eq!(expect(&mut o, "error", 5).await["code"], "not_controller");
     assert_eq!(expect(&mut o, "welcome", 5).await["role"], "observe");
-    send(&mut o, json!({"v":1,"type":"upload_plan","plan_id":"o1","dt":0.02,"pressures":ramp(10, 0.2)})).await;
+    send(
+        &mut o,
+        json!({"v":1,"type":"upload_plan","plan_id":"o1","dt":0.02,"pressures":ramp(10, 0.2)}),
+    )
+    .await;
     assert_eq!(expect(&mut o, "error", 5).await["code"], "not_controller");
     send(&mut o, json!({"v":1,"type":"execute","plan_id":"again"})).await;
     assert_eq!(expect(&mut o, "error", 5).await["code"], "not_controller");
@@ -356,10 +331,9 @@ async fn a_killed_client_or_missed_heartbeats_ramp_to_rest_and_vent() {
     assert!(done["steps"].as_u64().unwrap() < 100, "{done}");
     assert!(lab.vents.load(Ordering::SeqCst) > vents_before);
     let id = done["recording_id"].as_str().unwrap();
-    let rec = scr_core::data::Recording::from_npz(
-        &http_get(addr, &format!("/recordings/{id}.npz?token={TOKEN}")).await.1,
-    )
-    .unwrap();
+    let rec =
+        scr_core::data::Recording::from_npz(&http_get(addr, &format!("/recordings/{id}.npz?token={TOKEN}")).await.1)
+            .unwrap();
     let n = rec.len();
     let last = &rec.commanded.as_ref().unwrap()[(n - 1) * 4..];
     assert!(
@@ -381,10 +355,7 @@ async fn a_killed_client_or_missed_heartbeats_ramp_to_rest_and_vent() {
         (done["aborted"].clone(), done["reason"].clone()),
         (json!(true), json!("heartbeats missed"))
     );
-    assert!(
-        done["steps"].as_u64().unwrap() < 60,
-        "aborted about 300 ms in: {done}"
-    );
+    assert!(done["steps"].as_u64().unwrap() < 60, "aborted about 300 ms in: {done}");
     lab.bridge.shutdown().await;
 }
 
@@ -395,11 +366,7 @@ async fn a_hundred_observers_all_receive_the_stream() {
     let mut observers = Vec::new();
     for _ in 0..100 {
         let mut o = ws(addr, TOKEN).await;
-        send(
-            &mut o,
-            json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"}),
-        )
-        .await;
+        send(&mut o, json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"})).await;
         expect(&mut o, "welcome", 10).await;
         observers.push(o);
     }
@@ -436,11 +403,7 @@ async fn a_hundred_observers_all_receive_the_stream() {
     let done = wait_completed(&mut c).await;
     assert_eq!(done["aborted"], false);
     for t in tasks {
-        assert_eq!(
-            t.await.unwrap(),
-            50,
-            "every observer saw every telemetry sample"
-        );
+        assert_eq!(t.await.unwrap(), 50, "every observer saw every telemetry sample");
     }
     lab.bridge.shutdown().await;
 }
@@ -449,7 +412,8 @@ async fn a_hundred_observers_all_receive_the_stream() {
 async fn the_rigs_controller_model_comes_with_welcome() {
     let mut model = scr_core::actuator::ActuatorModel::ideal(4, 0.02);
     model.source = "the lab's controller".into();
-    let speeds: std::collections::BTreeMap<String, f64> = [("von".to_string(), 0.942), ("mlp".to_string(), 1.009)].into();
+    let speeds: std::collections::BTreeMap<String, f64> =
+        [("von".to_string(), 0.942), ("mlp".to_string(), 1.009)].into();
     let with = lab_config(Box::new(TwinRig::new(0).unwrap()), |cfg| {
         cfg.actuator = Some(model.clone());
         cfg.model_speeds = speeds.clone();
@@ -470,6 +434,9 @@ async fn the_rigs_controller_model_comes_with_welcome() {
     let mut c = ws(lab.bridge.addr, TOKEN).await;
     send(&mut c, json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"})).await;
     let w = expect(&mut c, "welcome", 5).await;
-    assert!(w.get("actuator").is_none() && w.get("model_speeds").is_none() && w.get("model_speed_digests").is_none(), "{w}");
+    assert!(
+        w.get("actuator").is_none() && w.get("model_speeds").is_none() && w.get("model_speed_digests").is_none(),
+        "{w}"
+    );
     lab.bridge.shutdown().await;
 }

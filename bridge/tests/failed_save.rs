@@ -15,7 +15,11 @@ async fn a_failed_save_is_named_in_completed() {
     upload(&mut c, "p", &climb(30, 0.01, 0.2)).await;
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"p","start":"current"})).await;
     let done = completed_after(&mut c, 29).await;
-    assert_eq!((done["steps"].clone(), done["aborted"].clone()), (json!(30), json!(false)), "{done}");
+    assert_eq!(
+        (done["steps"].clone(), done["aborted"].clone()),
+        (json!(30), json!(false)),
+        "{done}"
+    );
     assert_eq!(done["recording_id"], "", "{done}");
     let why = done["recording_error"].as_str().unwrap_or_default();
     assert!(why.contains("recordings") && why.contains("No such file"), "{done}");

@@ -27,8 +27,17 @@ async fn a_framing_error_stops_the_run_at_once() {
     c.send(Message::Frame(broken)).await.unwrap();
     // The socket stays open; the run must stop within a few steps.
     tokio::time::sleep(Duration::from_millis(1500)).await;
-    let after = lab.log.lock().unwrap().iter().filter(|(t, sp)| *t > at && sp[1] > 0.01).count();
-    assert!(after <= 5, "{after} plan setpoints after the framing error (the ramp to rest aside)");
+    let after = lab
+        .log
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(t, sp)| *t > at && sp[1] > 0.01)
+        .count();
+    assert!(
+        after <= 5,
+        "{after} plan setpoints after the framing error (the ramp to rest aside)"
+    );
     drop(c);
     lab.bridge.shutdown().await;
 }

@@ -15,8 +15,13 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 fn corpus(target: &str) -> Vec<Vec<u8>> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus").join(target);
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())).map(|e| e.unwrap().path()).collect();
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../fuzz/corpus")
+        .join(target);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().path())
+        .collect();
     files.sort();
     files.iter().map(|f| std::fs::read(f).unwrap()).collect()
 }
@@ -72,23 +77,40 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 fn fuzz(target: &str, check: fn(&[u8])) {
     let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let seeds = corpus(target);
-    let seconds: u64 = std::env::var("SCR_FUZZ_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(5);
+    let seconds: u64 = std::env::var("SCR_FUZZ_SECONDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(5);
     let until = Instant::now() + Duration::from_secs(seconds);
     let mut rng = Rng(0x5eed_f022 ^ target.len() as u64);
     let (mut runs, mut inputs) = (0u64, seeds.clone());
     let quiet = std::panic::take_hook();
     std::panic::set_hook(Box::new(|_| {}));
     while runs < seeds.len() as u64 || Instant::now() < until {
-        let input = if (runs as usize) < seeds.len() { seeds[runs as usize].clone() } else { mutate(&mut rng, &inputs) };
+        let input = if (runs as usize) < seeds.len() {
+            seeds[runs as usize].clone()
+        } else {
+            mutate(&mut rng, &inputs)
+        };
         runs += 1;
         if let Err(why) = catch_unwind(AssertUnwindSafe(|| check(&input))) {
             std::panic::set_hook(quiet);
-            let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../fuzz/artifacts").join(target);
+            let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join("../fuzz/artifacts")
+                .join(target);
             let _ = std::fs::create_dir_all(&dir);
             let file = dir.join(format!("crash-{runs}"));
             let _ = std::fs::write(&file, &input);
-            let why = why.downcast_ref::<String>().cloned().or_else(|| why.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
-            panic!("{target}: input {:?} fails after {runs} runs: {why} (written to {})", String::from_utf8_lossy(&input), file.display());
+            let why = why
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| why.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default();
+            panic!(
+                "{target}: input {:?} fails after {runs} runs: {why} (written to {})",
+                String::from_utf8_lossy(&input),
+                file.display()
+            );
         }
         // Inputs that parse are kept as seeds too, so mutations reach deeper.
         if inputs.len() < 4096 && runs.is_multiple_of(64) {

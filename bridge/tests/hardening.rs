@@ -42,9 +42,17 @@ async fn a_client_that_leaves_right_after_execute_gets_no_run() {
         let before = ticks(&lab);
         drop(c);
         // A reset may destroy the `execute` before the bridge reads it: then nothing runs.
-        let done = if attempt % 2 == 1 { completed_within(&mut obs, 2).await } else { Some(expect(&mut obs, "completed", 10).await) };
+        let done = if attempt % 2 == 1 {
+            completed_within(&mut obs, 2).await
+        } else {
+            Some(expect(&mut obs, "completed", 10).await)
+        };
         let Some(done) = done else {
-            assert_eq!(ticks(&lab), before, "attempt {attempt}: no run, and nothing reached the rig");
+            assert_eq!(
+                ticks(&lab),
+                before,
+                "attempt {attempt}: no run, and nothing reached the rig"
+            );
             continue;
         };
         assert_eq!(done["reason"], "controlling client lost", "attempt {attempt}: {done}");
@@ -89,7 +97,10 @@ async fn a_frozen_controller_loses_its_run_at_the_timeout_and_its_control() {
     let log = lab.log.lock().unwrap().clone();
     let last_plan_step = log[steps - 1].0;
     let late = last_plan_step.saturating_duration_since(last_beat);
-    assert!(late <= Duration::from_millis(300 + 30), "a plan step {late:?} after the last heartbeat");
+    assert!(
+        late <= Duration::from_millis(300 + 30),
+        "a plan step {late:?} after the last heartbeat"
+    );
     // Control was revoked: a new client takes it while the frozen one is still connected,
     // and the frozen one, thawed, is refused.
     let mut other = ws(addr, TOKEN).await;
@@ -114,12 +125,18 @@ async fn an_observer_can_stop_the_rig_but_not_start_it() {
     // Before: `not_controller`, the plan streamed on.
     send(&mut obs, json!({"v":1,"type":"abort"})).await;
     let done = expect(&mut c, "completed", 5).await;
-    assert_eq!((done["aborted"].clone(), done["reason"].clone()), (json!(true), json!("abort requested by an observer")));
+    assert_eq!(
+        (done["aborted"].clone(), done["reason"].clone()),
+        (json!(true), json!("abort requested by an observer"))
+    );
     assert!(done["steps"].as_u64().unwrap() < 60, "{done}");
     let vents = lab.vents.load(std::sync::atomic::Ordering::SeqCst);
     send(&mut obs, json!({"v":1,"type":"vent"})).await;
     tokio::time::sleep(Duration::from_millis(200)).await;
-    assert!(lab.vents.load(std::sync::atomic::Ordering::SeqCst) > vents, "the observer vented");
+    assert!(
+        lab.vents.load(std::sync::atomic::Ordering::SeqCst) > vents,
+        "the observer vented"
+    );
     send(&mut obs, json!({"v":1,"type":"execute","plan_id":"p"})).await;
     assert_eq!(expect(&mut obs, "error", 5).await["code"], "not_controller");
     lab.bridge.shutdown().await;
@@ -149,23 +166,42 @@ async fn the_ramp_to_rest_keeps_the_rate_limit_and_the_next_run_starts_from_rest
             assert!((w[1][ch] - w[0][ch]).abs() <= 0.1 + 1e-9, "{:?} -> {:?}", w[0], w[1]);
         }
     }
-    assert!(rows.last().unwrap().iter().all(|p| (p - 0.001).abs() < 1e-6), "{:?}", rows.last());
+    assert!(
+        rows.last().unwrap().iter().all(|p| (p - 0.001).abs() < 1e-6),
+        "{:?}",
+        rows.last()
+    );
     // Executed at once: the twin settles (simulated) and the run starts at rest. Before,
     // it started from the aborted run's pressures and a bent robot.
     upload(&mut c, "low", &climb(20, 0.01, 0.1)).await;
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"low"})).await;
     let second = recording(addr, &expect(&mut c, "completed", 10).await).await;
-    assert!(second.pressure[..4].iter().all(|p| p.abs() < 0.01), "{:?}", &second.pressure[..4]);
+    assert!(
+        second.pressure[..4].iter().all(|p| p.abs() < 0.01),
+        "{:?}",
+        &second.pressure[..4]
+    );
     let (t0, t1) = (rec.tip.as_ref().unwrap(), second.tip.as_ref().unwrap());
-    assert!((t0[0] - t1[0]).hypot(t0[1] - t1[1]) < 1e-3, "both runs start at the rest tip");
+    assert!(
+        (t0[0] - t1[0]).hypot(t0[1] - t1[1]) < 1e-3,
+        "both runs start at the rest tip"
+    );
     // Unless the run asks to start where the robot is.
     upload(&mut c, "hold", &climb(60, 0.01, 0.3)).await;
     send(&mut c, json!({"v":1,"type":"execute","plan_id":"hold"})).await;
     expect(&mut c, "completed", 10).await;
     upload(&mut c, "next", &climb(10, 0.01, 0.3)).await;
-    send(&mut c, json!({"v":1,"type":"execute","plan_id":"next","start":"current"})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"execute","plan_id":"next","start":"current"}),
+    )
+    .await;
     let third = recording(addr, &expect(&mut c, "completed", 10).await).await;
-    assert!(third.pressure[1] > 0.02, "started from the previous run's state: {}", third.pressure[1]);
+    assert!(
+        third.pressure[1] > 0.02,
+        "started from the previous run's state: {}",
+        third.pressure[1]
+    );
     lab.bridge.shutdown().await;
 }
 
@@ -179,7 +215,11 @@ async fn plans_are_checked_once_capped_in_violations_and_in_number() {
     // and 400 MB per message for a million violations.
     let bad: Vec<Vec<f64>> = vec![vec![-0.123_456_789_012_345_68; 4]; 30_000];
     for i in 0..12 {
-        send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":format!("bad{i}"),"dt":0.02,"pressures":bad})).await;
+        send(
+            &mut c,
+            json!({"v":1,"type":"upload_plan","plan_id":format!("bad{i}"),"dt":0.02,"pressures":bad}),
+        )
+        .await;
         let v = expect(&mut c, "validation", 20).await;
         assert_eq!(v["violations"].as_array().unwrap().len(), 100, "capped at 100");
     }
@@ -196,7 +236,11 @@ async fn plans_are_checked_once_capped_in_violations_and_in_number() {
     // Before: 8 x 4 MB uploads held 613 MB.
     assert!(grown < 250.0, "memory grew by {grown:.0} MB");
     // Over the step limit: refused whole, one violation.
-    send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"long","dt":0.02,"pressures":vec![vec![0.001; 4]; 30_001]})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"long","dt":0.02,"pressures":vec![vec![0.001; 4]; 30_001]}),
+    )
+    .await;
     let v = expect(&mut c, "validation", 10).await;
     assert_eq!(v["violations"].as_array().unwrap().len(), 1);
     assert_eq!(v["violations"][0]["code"], "too_long");
@@ -215,7 +259,11 @@ async fn duplicate_keys_and_unknown_fields_do_nothing() {
     }
     let vents = lab.vents.load(std::sync::atomic::Ordering::SeqCst);
     // Before: read as `vent` (a JSON value keeps the last duplicate).
-    c.send(tokio_tungstenite::tungstenite::Message::text(r#"{"v":1,"type":"heartbeat","type":"vent"}"#)).await.unwrap();
+    c.send(tokio_tungstenite::tungstenite::Message::text(
+        r#"{"v":1,"type":"heartbeat","type":"vent"}"#,
+    ))
+    .await
+    .unwrap();
     let e = expect(&mut c, "error", 5).await;
     assert_eq!(e["code"], "bad_message");
     assert!(e["message"].as_str().unwrap().contains("duplicate field"), "{e}");
@@ -236,7 +284,11 @@ async fn duplicate_keys_and_unknown_fields_do_nothing() {
     let done = expect(&mut c, "completed", 5).await;
     assert_eq!(done["aborted"], false, "{done}");
     // Only the run's vent after it (settling before it vents inside the twin, uncounted).
-    assert_eq!(lab.vents.load(std::sync::atomic::Ordering::SeqCst), vents + 1, "no vent from the duplicate");
+    assert_eq!(
+        lab.vents.load(std::sync::atomic::Ordering::SeqCst),
+        vents + 1,
+        "no vent from the duplicate"
+    );
     lab.bridge.shutdown().await;
 }
 
@@ -251,9 +303,19 @@ async fn host_and_token_guard_everything_private() {
     assert_eq!(raw_request(addr, &get(&local, "/")).await.0, 200);
     // A DNS-rebinding page reaches the port under its own name: refused everywhere.
     for path in ["/", &format!("/recordings?token={TOKEN}"), "/index.html"] {
-        assert_eq!(raw_request(addr, &get(&format!("evil.example:{}", addr.port()), path)).await.0, 421, "{path}");
+        assert_eq!(
+            raw_request(addr, &get(&format!("evil.example:{}", addr.port()), path))
+                .await
+                .0,
+            421,
+            "{path}"
+        );
     }
-    assert_eq!(raw_request(addr, "GET / HTTP/1.0\r\n\r\n").await.0, 421, "no Host at all");
+    assert_eq!(
+        raw_request(addr, "GET / HTTP/1.0\r\n\r\n").await.0,
+        421,
+        "no Host at all"
+    );
     let upgrade = format!(
         "GET /ws?token={TOKEN} HTTP/1.1\r\nhost: evil.example:{}\r\nupgrade: websocket\r\nconnection: Upgrade\r\nsec-websocket-version: 13\r\nsec-websocket-key: dGhlIHNhbXBsZSBub25jZQ==\r\n\r\n",
         addr.port()
@@ -286,7 +348,9 @@ async fn slow_readers_and_silent_connections_cannot_exhaust_the_bridge() {
     let mut held = Vec::new();
     for _ in 0..150 {
         let mut s = TcpStream::connect(addr).await.unwrap();
-        s.write_all(format!("GET /big.wasm HTTP/1.1\r\nhost: {addr}\r\n\r\n").as_bytes()).await.unwrap();
+        s.write_all(format!("GET /big.wasm HTTP/1.1\r\nhost: {addr}\r\n\r\n").as_bytes())
+            .await
+            .unwrap();
         held.push(s);
     }
     let (mut served, mut refused) = (0, 0);
@@ -303,7 +367,10 @@ async fn slow_readers_and_silent_connections_cannot_exhaust_the_bridge() {
     assert!(served <= 20, "{served} transfers at once, the cap is 20");
     assert_eq!(served + refused, 150, "every client got an answer at once");
     let grown = rss_mb() - before;
-    assert!(grown < 100.0, "memory grew by {grown:.0} MB with {served} stalled downloads");
+    assert!(
+        grown < 100.0,
+        "memory grew by {grown:.0} MB with {served} stalled downloads"
+    );
     // 40 connect and say nothing: closed with 408 after the head timeout.
     let mut silent = Vec::new();
     for _ in 0..40 {
@@ -321,7 +388,11 @@ async fn slow_readers_and_silent_connections_cannot_exhaust_the_bridge() {
     let mut buf = Vec::new();
     let mut s = silent.pop().unwrap();
     let _ = tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut buf)).await;
-    assert!(String::from_utf8_lossy(&buf).starts_with("HTTP/1.1 408"), "{}", String::from_utf8_lossy(&buf));
+    assert!(
+        String::from_utf8_lossy(&buf).starts_with("HTTP/1.1 408"),
+        "{}",
+        String::from_utf8_lossy(&buf)
+    );
     drop(silent);
     drop(held);
     lab.bridge.shutdown().await;
@@ -346,7 +417,10 @@ async fn connections_over_the_cap_make_room_by_closing_the_slowest_head() {
     assert_eq!(code, 200, "{}", String::from_utf8_lossy(&body));
     let mut buf = [0u8; 1];
     let first = tokio::time::timeout(Duration::from_secs(1), silent[0].read(&mut buf)).await;
-    assert!(matches!(first, Ok(Ok(0)) | Ok(Err(_))), "the oldest silent connection is closed: {first:?}");
+    assert!(
+        matches!(first, Ok(Ok(0)) | Ok(Err(_))),
+        "the oldest silent connection is closed: {first:?}"
+    );
     drop(silent);
     lab.bridge.shutdown().await;
 }

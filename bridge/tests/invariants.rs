@@ -55,7 +55,9 @@ const RSS_BOUND_MB: f64 = 64.0;
 const SLOTS: usize = 4;
 
 fn now_us() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64)
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64)
 }
 
 /// What a scenario does, one action after the other.
@@ -89,12 +91,31 @@ fn scenario(seed: u64, actions: usize) -> Vec<Action> {
             // Most plans and amendments go to the client in control, if any.
             let sender = if r.below(4) > 0 { SLOTS } else { slot };
             match r.below(24) {
-                0 | 1 => Action::Connect { slot, role: ["control", "control", "control", "observe", "tokenless"][r.below(5) as usize] },
-                2..=7 => Action::Run { slot: sender, valid: r.below(5) > 0, from_rest: r.below(4) == 0 },
-                8..=11 => Action::Amend { slot: sender, valid: r.below(3) > 0 },
-                12 => Action::Stop { slot, vent: r.below(2) == 0 },
-                13 | 14 => Action::Junk { slot, kind: r.below(5) as u8 },
-                15 | 16 => Action::Leave { slot, how: r.below(3) as u8 },
+                0 | 1 => Action::Connect {
+                    slot,
+                    role: ["control", "control", "control", "observe", "tokenless"][r.below(5) as usize],
+                },
+                2..=7 => Action::Run {
+                    slot: sender,
+                    valid: r.below(5) > 0,
+                    from_rest: r.below(4) == 0,
+                },
+                8..=11 => Action::Amend {
+                    slot: sender,
+                    valid: r.below(3) > 0,
+                },
+                12 => Action::Stop {
+                    slot,
+                    vent: r.below(2) == 0,
+                },
+                13 | 14 => Action::Junk {
+                    slot,
+                    kind: r.below(5) as u8,
+                },
+                15 | 16 => Action::Leave {
+                    slot,
+                    how: r.below(3) as u8,
+                },
                 17 => Action::Stranger { kind: r.below(3) as u8 },
                 _ => Action::Wait { ms: 100 + r.below(600) },
             }
@@ -151,9 +172,7 @@ fn level(k: usize) -> f64 {
 
 fn plan(mark: u64, steps: usize, valid: bool) -> Vec<Vec<f64>> {
     (0..steps)
-        .map(|k| {
-            row(if !valid && k == 5 { 0.95 } else { level(k) }, mark)
-        })
+        .map(|k| row(if !valid && k == 5 { 0.95 } else { level(k) }, mark))
         .collect()
 }
 
@@ -180,7 +199,13 @@ enum Out {
 
 async fn connect(addr: std::net::SocketAddr, role: &str, book: &Arc<Mutex<Book>>) -> Option<Client> {
     let token = if role == "tokenless" { "not-the-token" } else { TOKEN };
-    let (ws, _) = tokio::time::timeout(Duration::from_secs(2), tokio_tungstenite::connect_async(format!("ws://{addr}/ws?token={token}"))).await.ok()?.ok()?;
+    let (ws, _) = tokio::time::timeout(
+        Duration::from_secs(2),
+        tokio_tungstenite::connect_async(format!("ws://{addr}/ws?token={token}")),
+    )
+    .await
+    .ok()?
+    .ok()?;
     let conn = {
         let mut b = book.lock().unwrap();
         b.next_conn += 1;
@@ -254,7 +279,14 @@ async fn connect(addr: std::net::SocketAddr, role: &str, book: &Arc<Mutex<Book>>
             }
         }
     });
-    Some(Client { conn, tx, last_step, answers, last_plan: None, controls })
+    Some(Client {
+        conn,
+        tx,
+        last_step,
+        answers,
+        last_plan: None,
+        controls,
+    })
 }
 
 /// The client in `slot`, or for [`SLOTS`] the one in control.
@@ -297,27 +329,36 @@ async fn play(addr: std::net::SocketAddr, actions: &[Action], book: &Arc<Mutex<B
                     tokio::time::sleep(Duration::from_millis(60)).await;
                 }
                 let Some(c) = pick(&mut slots, slot) else { continue };
-                let Some(id) = new_mark(c.conn, !valid, format!("action {i}: plan")) else { continue };
+                let Some(id) = new_mark(c.conn, !valid, format!("action {i}: plan")) else {
+                    continue;
+                };
                 c.last_plan = Some(format!("m{id}"));
                 let pressures = plan(id, 150, valid);
                 let start = if from_rest { "rest" } else { "current" };
-                let _ = c.tx.send(Out::Text(json!({"v":1,"type":"upload_plan","plan_id":format!("m{id}"),"dt":0.02,"pressures":pressures}).to_string()));
-                let _ = c.tx.send(Out::Text(json!({"v":1,"type":"execute","plan_id":format!("m{id}"),"start":start}).to_string()));
+                let _ = c.tx.send(Out::Text(
+                    json!({"v":1,"type":"upload_plan","plan_id":format!("m{id}"),"dt":0.02,"pressures":pressures})
+                        .to_string(),
+                ));
+                let _ = c.tx.send(Out::Text(
+                    json!({"v":1,"type":"execute","plan_id":format!("m{id}"),"start":start}).to_string(),
+                ));
                 tokio::time::sleep(Duration::from_millis(40)).await;
             }
             Action::Amend { slot, valid } => {
                 let Some(c) = pick(&mut slots, slot) else { continue };
                 let at = c.last_step.load(Ordering::SeqCst);
                 let from = if at == u64::MAX { 20 } else { at as usize + 10 };
-                let Some(id) = new_mark(c.conn, true, format!("action {i}: amendment from step {from}")) else { continue };
+                let Some(id) = new_mark(c.conn, true, format!("action {i}: amendment from step {from}")) else {
+                    continue;
+                };
                 let plan_id = c.last_plan.clone().unwrap_or_else(|| "none".into());
                 let tail: Vec<Vec<f64>> = (from..from + 60)
-                    .map(|k| {
-                        row(if valid { level(k) } else { (level(k) + 0.3).min(MAX) }, id)
-                    })
+                    .map(|k| row(if valid { level(k) } else { (level(k) + 0.3).min(MAX) }, id))
                     .collect();
                 while c.answers.try_recv().is_ok() {}
-                let _ = c.tx.send(Out::Text(json!({"v":1,"type":"amend","plan_id":plan_id,"from_step":from,"pressures":tail}).to_string()));
+                let _ = c.tx.send(Out::Text(
+                    json!({"v":1,"type":"amend","plan_id":plan_id,"from_step":from,"pressures":tail}).to_string(),
+                ));
                 // Refused unless answered `amended` for this step within a second.
                 let deadline = tokio::time::Instant::now() + Duration::from_secs(1);
                 while let Ok(Some(v)) = tokio::time::timeout_at(deadline, c.answers.recv()).await {
@@ -329,16 +370,27 @@ async fn play(addr: std::net::SocketAddr, actions: &[Action], book: &Arc<Mutex<B
             }
             Action::Stop { slot, vent } => {
                 let Some(c) = &slots[slot] else { continue };
-                let _ = c.tx.send(Out::Text(json!({"v":1,"type":if vent { "vent" } else { "abort" }}).to_string()));
+                let _ = c.tx.send(Out::Text(
+                    json!({"v":1,"type":if vent { "vent" } else { "abort" }}).to_string(),
+                ));
             }
             Action::Junk { slot, kind } => {
                 let Some(c) = &slots[slot] else { continue };
                 let m = match kind {
                     0 => Out::Text(r#"{"v":1,"type":"heartbeat","type":"vent"}"#.into()),
                     1 => Out::Raw(Message::binary(vec![1u8, 2, 3])),
-                    2 => Out::Text(json!({"v":1,"type":"upload_plan","plan_id":"m1","dt":0.02,"pressures":[[null,0,0,0]]}).to_string()),
-                    3 => Out::Text(format!(r#"{{"v":1,"type":"validate","plan_id":"p","x":[{}]}}"#, vec![r#"{"":0}"#; 500_000].join(","))),
-                    _ => Out::Text(json!({"v":1,"type":"amend","plan_id":"m1","from_step":1,"pressures":[[0.5,0.5,0.5,0.5]]}).to_string()),
+                    2 => Out::Text(
+                        json!({"v":1,"type":"upload_plan","plan_id":"m1","dt":0.02,"pressures":[[null,0,0,0]]})
+                            .to_string(),
+                    ),
+                    3 => Out::Text(format!(
+                        r#"{{"v":1,"type":"validate","plan_id":"p","x":[{}]}}"#,
+                        vec![r#"{"":0}"#; 500_000].join(",")
+                    )),
+                    _ => Out::Text(
+                        json!({"v":1,"type":"amend","plan_id":"m1","from_step":1,"pressures":[[0.5,0.5,0.5,0.5]]})
+                            .to_string(),
+                    ),
                 };
                 let _ = c.tx.send(m);
             }
@@ -357,7 +409,9 @@ async fn play(addr: std::net::SocketAddr, actions: &[Action], book: &Arc<Mutex<B
             Action::Stranger { kind } => {
                 let head = match kind {
                     0 => format!("GET / HTTP/1.1\r\nhost: {addr}\r\nx-slow: "),
-                    1 => format!("GET /ws?token=wrong HTTP/1.1\r\nhost: {addr}\r\nupgrade: websocket\r\nconnection: Upgrade\r\nsec-websocket-version: 13\r\nsec-websocket-key: dGhlIHNhbXBsZSBub25jZQ==\r\n\r\n"),
+                    1 => format!(
+                        "GET /ws?token=wrong HTTP/1.1\r\nhost: {addr}\r\nupgrade: websocket\r\nconnection: Upgrade\r\nsec-websocket-version: 13\r\nsec-websocket-key: dGhlIHNhbXBsZSBub25jZQ==\r\n\r\n"
+                    ),
                     _ => "\u{1}\u{2}garbage\r\n\r\n".into(),
                 };
                 tokio::spawn(async move {
@@ -415,18 +469,33 @@ enum RigKind {
 }
 
 /// The rig, and how to read its log once the bridge is down.
-fn open_rig(kind: RigKind, dir: &std::path::Path) -> (Box<dyn Rig>, Box<dyn FnOnce() -> Vec<Logged>>, Option<std::process::Child>) {
+fn open_rig(
+    kind: RigKind,
+    dir: &std::path::Path,
+) -> (
+    Box<dyn Rig>,
+    Box<dyn FnOnce() -> Vec<Logged>>,
+    Option<std::process::Child>,
+) {
     match kind {
         RigKind::Twin => {
             let log = Arc::new(Mutex::new(Vec::new()));
-            let rig = LoggingTwin { inner: TwinRig::new(5).unwrap(), log: log.clone() };
+            let rig = LoggingTwin {
+                inner: TwinRig::new(5).unwrap(),
+                log: log.clone(),
+            };
             (Box::new(rig), Box::new(move || log.lock().unwrap().clone()), None)
         }
         RigKind::Emulator => {
             let path = dir.join("emulator.log");
             let (emu, pty) = start_emulator(&["--log", path.to_str().unwrap()]);
-            let port = serialport::new(&pty, 115_200).timeout(Duration::from_millis(5)).open_native().unwrap();
-            let rig = scr_bridge::rig::serial::SerialRig::connect(Box::new(port), "emulator").unwrap().with_settle_time(Duration::from_millis(500));
+            let port = serialport::new(&pty, 115_200)
+                .timeout(Duration::from_millis(5))
+                .open_native()
+                .unwrap();
+            let rig = scr_bridge::rig::serial::SerialRig::connect(Box::new(port), "emulator")
+                .unwrap()
+                .with_settle_time(Duration::from_millis(500));
             let read = move || {
                 std::fs::read_to_string(&path)
                     .unwrap_or_default()
@@ -435,7 +504,10 @@ fn open_rig(kind: RigKind, dir: &std::path::Path) -> (Box<dyn Rig>, Box<dyn FnOn
                         let mut f = l.split(' ');
                         let t: u64 = f.next()?.parse().ok()?;
                         let rest: Vec<&str> = f.collect();
-                        Some((t, (rest != ["vent"]).then(|| rest.iter().filter_map(|v| v.parse().ok()).collect())))
+                        Some((
+                            t,
+                            (rest != ["vent"]).then(|| rest.iter().filter_map(|v| v.parse().ok()).collect()),
+                        ))
                     })
                     .collect()
             };
@@ -451,7 +523,11 @@ async fn check(kind: RigKind, actions: &[Action]) -> (Vec<String>, String) {
     std::fs::create_dir_all(dir.path().join("static")).unwrap();
     std::fs::write(dir.path().join("static/index.html"), "app").unwrap();
     let (rig, read_log, emulator) = open_rig(kind, dir.path());
-    assert!((rig.info().max_fall_step - MAX_FALL).abs() < 1e-9, "the rig's loss ramp: {}", rig.info().max_fall_step);
+    assert!(
+        (rig.info().max_fall_step - MAX_FALL).abs() < 1e-9,
+        "the rig's loss ramp: {}",
+        rig.info().max_fall_step
+    );
     let mut cfg = BridgeConfig::new("127.0.0.1:0".parse().unwrap(), TOKEN.into(), 4, rig.info().max_pressure);
     cfg.static_dir = dir.path().join("static");
     cfg.recordings_dir = dir.path().join("recordings");
@@ -475,7 +551,18 @@ async fn check(kind: RigKind, actions: &[Action]) -> (Vec<String>, String) {
     };
     // The last action starts a run, so the shutdown comes mid-stream.
     let mut all = actions.to_vec();
-    all.extend([Action::Connect { slot: 0, role: "control" }, Action::Run { slot: 0, valid: true, from_rest: false }, Action::Wait { ms: 400 }]);
+    all.extend([
+        Action::Connect {
+            slot: 0,
+            role: "control",
+        },
+        Action::Run {
+            slot: 0,
+            valid: true,
+            from_rest: false,
+        },
+        Action::Wait { ms: 400 },
+    ]);
     play(addr, &all, &book).await;
     bridge.shutdown().await;
     tokio::time::sleep(Duration::from_millis(300)).await;
@@ -489,16 +576,38 @@ async fn check(kind: RigKind, actions: &[Action]) -> (Vec<String>, String) {
     let grown = peak.load(Ordering::SeqCst) as f64 - rss0;
     let book = book.lock().unwrap();
     let mut broken = violations(&log, &book, grown);
-    let recordings: Vec<String> = std::fs::read_dir(dir.path().join("recordings")).map_or(vec![], |d| d.filter_map(|e| e.ok()?.file_name().into_string().ok()).collect());
+    let recordings: Vec<String> = std::fs::read_dir(dir.path().join("recordings")).map_or(vec![], |d| {
+        d.filter_map(|e| e.ok()?.file_name().into_string().ok()).collect()
+    });
     for done in &book.completed {
         let id = done["recording_id"].as_str().unwrap_or("");
         if id.is_empty() || !recordings.contains(&format!("{id}.npz")) {
-            broken.push(format!("`completed` of {} has no recording ({id:?}, {})", done["plan_id"], done["recording_error"]));
+            broken.push(format!(
+                "`completed` of {} has no recording ({id:?}, {})",
+                done["plan_id"], done["recording_error"]
+            ));
         }
     }
-    let streamed = book.marks.keys().filter(|m| log.iter().any(|(_, sp)| sp.as_ref().is_some_and(|sp| mark_of(sp) == Some(**m)))).count();
-    let reasons: Vec<String> = book.completed.iter().map(|c| format!("{} steps: {}", c["steps"], c["reason"].as_str().unwrap_or("to its end"))).collect();
-    let summary = format!("{} setpoints, {} plans and amendments ({streamed} streamed), {} completed ({}), memory +{grown:.0} MB", log.len(), book.marks.len(), book.completed.len(), reasons.join("; "));
+    let streamed = book
+        .marks
+        .keys()
+        .filter(|m| {
+            log.iter()
+                .any(|(_, sp)| sp.as_ref().is_some_and(|sp| mark_of(sp) == Some(**m)))
+        })
+        .count();
+    let reasons: Vec<String> = book
+        .completed
+        .iter()
+        .map(|c| format!("{} steps: {}", c["steps"], c["reason"].as_str().unwrap_or("to its end")))
+        .collect();
+    let summary = format!(
+        "{} setpoints, {} plans and amendments ({streamed} streamed), {} completed ({}), memory +{grown:.0} MB",
+        log.len(),
+        book.marks.len(),
+        book.completed.len(),
+        reasons.join("; ")
+    );
     (broken, summary)
 }
 
@@ -519,37 +628,58 @@ fn violations(log: &[Logged], book: &Book, grown_mb: f64) -> Vec<String> {
             // the rig's loss ramp (after a lost controller); a rise never above the limit.
             let limit = if p < q { MAX_STEP.max(MAX_FALL) } else { MAX_STEP };
             if (p - q).abs() > limit + 1.5e-3 {
-                out.push(format!("t={t}: channel {c} stepped {q} -> {p}, over the rate limit ({limit} bar)"));
+                out.push(format!(
+                    "t={t}: channel {c} stepped {q} -> {p}, over the rate limit ({limit} bar)"
+                ));
             }
         }
         prev = sp.clone();
-        let Some(mark) = mark_of(sp).and_then(|m| book.marks.get(&m)) else { continue };
+        let Some(mark) = mark_of(sp).and_then(|m| book.marks.get(&m)) else {
+            continue;
+        };
         if mark.refused {
             out.push(format!("t={t}: a setpoint of {} (refused) was streamed", mark.what));
         }
         if let Some(&gone) = book.gone.get(&mark.conn)
             && *t > gone + GRACE_US
         {
-            out.push(format!("t={t}: a setpoint of {} {} ms after its client was gone", mark.what, (*t - gone) / 1000));
+            out.push(format!(
+                "t={t}: a setpoint of {} {} ms after its client was gone",
+                mark.what,
+                (*t - gone) / 1000
+            ));
         }
     }
     // Rest after every loss of a streaming controller.
     for (&conn, &gone) in &book.gone {
         let streaming = log.iter().any(|(t, sp)| {
-            *t + 40_000 >= gone && *t <= gone + GRACE_US && sp.as_ref().and_then(|sp| mark_of(sp)).and_then(|m| book.marks.get(&m)).is_some_and(|m| m.conn == conn)
+            *t + 40_000 >= gone
+                && *t <= gone + GRACE_US
+                && sp
+                    .as_ref()
+                    .and_then(|sp| mark_of(sp))
+                    .and_then(|m| book.marks.get(&m))
+                    .is_some_and(|m| m.conn == conn)
         });
         if !streaming {
             continue;
         }
-        let rest = log.iter().find(|(t, sp)| *t >= gone && sp.as_ref().is_none_or(|sp| sp.iter().all(|p| (p - REST).abs() < 2e-3)));
+        let rest = log
+            .iter()
+            .find(|(t, sp)| *t >= gone && sp.as_ref().is_none_or(|sp| sp.iter().all(|p| (p - REST).abs() < 2e-3)));
         match rest {
             Some((t, _)) if *t <= gone + REST_WITHIN_US => {}
-            Some((t, _)) => out.push(format!("client {conn} lost at {gone}: at rest only {} ms later (documented: {REST_WITHIN})", (t - gone) / 1000)),
+            Some((t, _)) => out.push(format!(
+                "client {conn} lost at {gone}: at rest only {} ms later (documented: {REST_WITHIN})",
+                (t - gone) / 1000
+            )),
             None => out.push(format!("client {conn} lost at {gone}: never at rest")),
         }
     }
     if grown_mb > RSS_BOUND_MB {
-        out.push(format!("memory grew by {grown_mb:.0} MB at the peak (bound {RSS_BOUND_MB} MB)"));
+        out.push(format!(
+            "memory grew by {grown_mb:.0} MB at the peak (bound {RSS_BOUND_MB} MB)"
+        ));
     }
     out
 }
@@ -584,9 +714,15 @@ static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 async fn soak(kind: RigKind) {
     let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let seconds: u64 = std::env::var("SCR_SOAK_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(25);
+    let seconds: u64 = std::env::var("SCR_SOAK_SECONDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(25);
     let until = Instant::now() + Duration::from_secs(seconds);
-    let base: u64 = std::env::var("SCR_SOAK_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(1);
+    let base: u64 = std::env::var("SCR_SOAK_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
     let mut seed = base;
     while seed == base || Instant::now() < until {
         let actions = scenario(seed, 60);
@@ -619,23 +755,60 @@ async fn random_clients_never_break_an_invariant_on_the_emulator() {
 #[test]
 fn the_checker_catches_every_kind_of_break() {
     let mut book = Book::default();
-    book.marks.insert(1, Mark { conn: 1, refused: false, what: "plan 1".into() });
-    book.marks.insert(2, Mark { conn: 1, refused: true, what: "plan 2".into() });
+    book.marks.insert(
+        1,
+        Mark {
+            conn: 1,
+            refused: false,
+            what: "plan 1".into(),
+        },
+    );
+    book.marks.insert(
+        2,
+        Mark {
+            conn: 1,
+            refused: true,
+            what: "plan 2".into(),
+        },
+    );
     let at = |ms: u64| 1_000_000 + ms * 1000;
     let sp = |k: usize, m: u64| Some(row(level(k), m));
-    let good: Vec<Logged> = (0..5).map(|k| (at(20 * k as u64), sp(k, 1))).chain([(at(100), Some(vec![REST; 4]))]).collect();
-    assert!(violations(&good, &book, 1.0).is_empty(), "{:?}", violations(&good, &book, 1.0));
+    let good: Vec<Logged> = (0..5)
+        .map(|k| (at(20 * k as u64), sp(k, 1)))
+        .chain([(at(100), Some(vec![REST; 4]))])
+        .collect();
+    assert!(
+        violations(&good, &book, 1.0).is_empty(),
+        "{:?}",
+        violations(&good, &book, 1.0)
+    );
     let has = |log: &[Logged], book: &Book, grown: f64, needle: &str| {
         let v = violations(log, book, grown);
         assert!(v.iter().any(|m| m.contains(needle)), "`{needle}` not found in {v:?}");
     };
-    has(&[(at(0), Some(vec![REST, 0.95, 0.5, 0.5]))], &book, 0.0, "outside 0..=0.9");
-    has(&[(at(0), sp(0, 1)), (at(20), Some(row(0.3, 1)))], &book, 0.0, "over the rate limit");
+    has(
+        &[(at(0), Some(vec![REST, 0.95, 0.5, 0.5]))],
+        &book,
+        0.0,
+        "outside 0..=0.9",
+    );
+    has(
+        &[(at(0), sp(0, 1)), (at(20), Some(row(0.3, 1)))],
+        &book,
+        0.0,
+        "over the rate limit",
+    );
     has(&[(at(0), sp(0, 2))], &book, 0.0, "(refused) was streamed");
     book.gone.insert(1, at(0));
     has(&good, &book, 0.0, "after its client was gone");
     // Lost at 0 ms while streaming, at rest only 340 ms later.
-    let slow: Vec<Logged> = [(at(0), sp(0, 1)), (at(20), sp(1, 1)), (at(40), sp(2, 1)), (at(340), Some(vec![REST; 4]))].into();
+    let slow: Vec<Logged> = [
+        (at(0), sp(0, 1)),
+        (at(20), sp(1, 1)),
+        (at(40), sp(2, 1)),
+        (at(340), Some(vec![REST; 4])),
+    ]
+    .into();
     has(&slow, &book, 0.0, "at rest only 340 ms later");
     has(&good[..1], &book, 100.0, "memory grew by 100 MB");
 }

@@ -18,12 +18,20 @@ async fn a_controller_that_heartbeats_but_does_not_read_loses_its_run() {
     let mut c = controller(lab.bridge.addr).await;
     // 30 s of telemetry with frames, more than the socket buffers hold.
     upload(&mut c, "long", &ramp(1500, 0.3)).await;
-    send(&mut c, json!({"v":1,"type":"execute","plan_id":"long","start":"current"})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"execute","plan_id":"long","start":"current"}),
+    )
+    .await;
     // From here on the client only writes: heartbeats every 100 ms, never a read.
     let (mut sink, _unread) = c.split();
     let beats = tokio::spawn(async move {
         for seq in 0.. {
-            if sink.send(Message::text(json!({"v":1,"type":"heartbeat","seq":seq}).to_string())).await.is_err() {
+            if sink
+                .send(Message::text(json!({"v":1,"type":"heartbeat","seq":seq}).to_string()))
+                .await
+                .is_err()
+            {
                 return;
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
@@ -63,7 +71,11 @@ async fn an_idle_controller_that_goes_silent_loses_control() {
 async fn expect_error(ws: &mut Ws, secs: u64) -> serde_json::Value {
     let deadline = tokio::time::Instant::now() + Duration::from_secs(secs);
     loop {
-        let m = tokio::time::timeout_at(deadline, ws.next()).await.expect("an error in time").unwrap().unwrap();
+        let m = tokio::time::timeout_at(deadline, ws.next())
+            .await
+            .expect("an error in time")
+            .unwrap()
+            .unwrap();
         if let Message::Text(t) = m {
             let v: serde_json::Value = serde_json::from_str(t.as_str()).unwrap();
             if v["type"] == "error" {

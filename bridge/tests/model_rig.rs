@@ -22,12 +22,18 @@ fn real_model() -> LatentModel {
 
 /// Streams `plan` (heartbeating), returns the telemetry frames' lengths and `completed`.
 async fn run(c: &mut Ws, plan: &[Vec<f64>], dt: f64) -> (Vec<usize>, Value) {
-    send(c, json!({"v":1,"type":"upload_plan","plan_id":"p1","dt":dt,"pressures":plan})).await;
+    send(
+        c,
+        json!({"v":1,"type":"upload_plan","plan_id":"p1","dt":dt,"pressures":plan}),
+    )
+    .await;
     assert_eq!(expect(c, "validation", 5).await["ok"], true);
     send(c, json!({"v":1,"type":"execute","plan_id":"p1"})).await;
     let mut frames = Vec::new();
     loop {
-        let Some(t) = next_text(c).await else { panic!("socket ended") };
+        let Some(t) = next_text(c).await else {
+            panic!("socket ended")
+        };
         let v: Value = serde_json::from_str(t.as_str()).unwrap();
         match v["type"].as_str().unwrap() {
             "telemetry" => frames.push(v["frame"].as_array().map_or(0, Vec::len)),
@@ -54,15 +60,31 @@ async fn a_model_rig_streams_at_its_models_rate_in_colour() {
     let w = expect(&mut c, "welcome", 5).await;
     assert_eq!(w["frame"], json!({"channels":3,"height":32,"width":32}));
     assert_eq!(w["limits"]["dt"], json!(0.01667));
-    assert!(w["rig"]["firmware"].as_str().unwrap().contains("a learned model of a robot, not the robot"), "{w}");
+    assert!(
+        w["rig"]["firmware"]
+            .as_str()
+            .unwrap()
+            .contains("a learned model of a robot, not the robot"),
+        "{w}"
+    );
     // A plan at the twin's 50 Hz is refused by name.
-    send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"p0","dt":0.02,"pressures":ramp(10, 0.2)})).await;
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"p0","dt":0.02,"pressures":ramp(10, 0.2)}),
+    )
+    .await;
     let v = expect(&mut c, "validation", 5).await;
     assert_eq!(v["violations"][0]["code"], "wrong_dt", "{v}");
     let plan = ramp(90, 0.4);
     let (frames, done) = run(&mut c, &plan, 0.01667).await;
-    assert_eq!((done["aborted"].clone(), done["steps"].clone()), (json!(false), json!(90)));
-    assert!(frames.iter().all(|&n| n == 3 * 32 * 32), "every telemetry frame is RGB 32x32");
+    assert_eq!(
+        (done["aborted"].clone(), done["steps"].clone()),
+        (json!(false), json!(90))
+    );
+    assert!(
+        frames.iter().all(|&n| n == 3 * 32 * 32),
+        "every telemetry frame is RGB 32x32"
+    );
     let rec = recording(&lab, &done).await;
     assert_eq!((rec.len(), rec.frames.channels, rec.dt), (91, 3, 0.01667));
     // The stream's period is the rig's: frames were taken 1/60 s apart, not 20 ms.
@@ -90,11 +112,18 @@ async fn a_diverging_model_stops_the_run_vents_and_is_recorded() {
     let (_, done) = run(&mut c, &plan, 0.01667).await;
     assert_eq!(done["aborted"], true, "{done}");
     let reason = done["reason"].as_str().unwrap();
-    assert!(reason.contains("diverged") && reason.contains("not the robot"), "{reason}");
+    assert!(
+        reason.contains("diverged") && reason.contains("not the robot"),
+        "{reason}"
+    );
     let steps = done["steps"].as_u64().unwrap() as usize;
     assert!(steps < plan.len(), "stopped at step {steps}");
     assert!(lab.vents.load(Ordering::SeqCst) >= 2, "vented before and after the run");
     let rec = recording(&lab, &done).await;
-    assert!(rec.len() >= steps, "the recording keeps what was streamed: {} frames for {steps} steps", rec.len());
+    assert!(
+        rec.len() >= steps,
+        "the recording keeps what was streamed: {} frames for {steps} steps",
+        rec.len()
+    );
     lab.bridge.shutdown().await;
 }

@@ -8,13 +8,11 @@ use scr_bridge::serial::frame::{Frame, LineReader, decode, encode};
 fn frame() -> impl Strategy<Value = Frame> {
     prop_oneof![
         any::<u32>().prop_map(|protocol| Frame::Hello { protocol }),
-        ("[A-Za-z0-9._-]{1,12}", 1usize..16, any::<u32>()).prop_map(
-            |(version, channels, max_mbar)| Frame::Firmware {
-                version,
-                channels,
-                max_mbar
-            }
-        ),
+        ("[A-Za-z0-9._-]{1,12}", 1usize..16, any::<u32>()).prop_map(|(version, channels, max_mbar)| Frame::Firmware {
+            version,
+            channels,
+            max_mbar
+        }),
         (any::<u32>(), proptest::collection::vec(0u32..10000, 1..8))
             .prop_map(|(seq, mbar)| Frame::Setpoint { seq, mbar }),
         (
@@ -26,8 +24,7 @@ fn frame() -> impl Strategy<Value = Frame> {
         any::<u32>().prop_map(|seq| Frame::Vent { seq }),
         any::<u32>().prop_map(|seq| Frame::Ping { seq }),
         any::<u32>().prop_map(|seq| Frame::Ack { seq }),
-        (any::<u32>(), "[A-Za-z0-9 ._-]{0,30}")
-            .prop_map(|(code, text)| Frame::Error { code, text }),
+        (any::<u32>(), "[A-Za-z0-9 ._-]{0,30}").prop_map(|(code, text)| Frame::Error { code, text }),
     ]
 }
 

@@ -21,7 +21,11 @@ async fn a_refused_reupload_forgets_the_plan_it_names() {
         r#"{"v":2,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[0,0,0,0]]}"#,
         r#"{"v":1,"type":"upload_plan","plan_id":"q","plan_id":"p","dt":0.02,"pressures":[[0,0,0,0]]}"#,
     ] {
-        send(&mut c, json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":good})).await;
+        send(
+            &mut c,
+            json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":good}),
+        )
+        .await;
         assert_eq!(expect(&mut c, "validation", 5).await["ok"], true);
         c_send_text(&mut c, bad).await;
         let e = expect(&mut c, "error", 5).await;
@@ -37,5 +41,7 @@ async fn a_refused_reupload_forgets_the_plan_it_names() {
 
 async fn c_send_text(c: &mut Ws, text: &str) {
     use futures_util::SinkExt;
-    c.send(tokio_tungstenite::tungstenite::Message::text(text.to_owned())).await.unwrap();
+    c.send(tokio_tungstenite::tungstenite::Message::text(text.to_owned()))
+        .await
+        .unwrap();
 }

@@ -54,10 +54,7 @@ fn the_driver_skips_bad_frames_and_reports_silence() {
         (info, first, refused, silent)
     });
     // Handshake.
-    assert_eq!(
-        decode(&read_line(&mut fw)).unwrap(),
-        Frame::Hello { protocol: 1 }
-    );
+    assert_eq!(decode(&read_line(&mut fw)).unwrap(), Frame::Hello { protocol: 1 });
     fw.write_all(b"garbage before the handshake\n").unwrap();
     fw.write_all(
         encode(&Frame::Firmware {
@@ -122,10 +119,7 @@ fn a_device_that_never_answers_fails_the_handshake_clearly() {
         .err()
         .unwrap()
         .to_string();
-    assert!(
-        err.contains("no `$FW` handshake reply within 1000 ms"),
-        "{err}"
-    );
+    assert!(err.contains("no `$FW` handshake reply within 1000 ms"), "{err}");
 }
 
 async fn expect(
@@ -185,8 +179,7 @@ async fn the_bridge_streams_to_the_emulator_and_survives_its_death() {
     );
     let rec_dir = dir.path().join("rec");
     let rec = scr_core::data::Recording::from_npz(
-        &std::fs::read(rec_dir.join(format!("{}.npz", done["recording_id"].as_str().unwrap())))
-            .unwrap(),
+        &std::fs::read(rec_dir.join(format!("{}.npz", done["recording_id"].as_str().unwrap()))).unwrap(),
     )
     .unwrap();
     assert!(
@@ -212,13 +205,8 @@ async fn the_bridge_streams_to_the_emulator_and_survives_its_death() {
     let _ = emu.wait();
     let done = expect(&mut c, "completed").await;
     assert_eq!(done["aborted"], true);
-    assert!(
-        done["reason"].as_str().unwrap().contains("rig lost"),
-        "{done}"
-    );
-    let rec =
-        std::fs::read(rec_dir.join(format!("{}.npz", done["recording_id"].as_str().unwrap())))
-            .unwrap();
+    assert!(done["reason"].as_str().unwrap().contains("rig lost"), "{done}");
+    let rec = std::fs::read(rec_dir.join(format!("{}.npz", done["recording_id"].as_str().unwrap()))).unwrap();
     let rec = scr_core::data::Recording::from_npz(&rec).unwrap();
     assert!(rec.len() >= 11 && rec.len() < 300, "{}", rec.len());
     // The rig is marked disconnected; further plans are refused.
@@ -242,8 +230,14 @@ async fn an_emulator_lost_while_idle_is_noticed_before_the_next_run() {
     cfg.static_dir = dir.path().into();
     cfg.recordings_dir = dir.path().join("rec");
     let bridge = Bridge::start(cfg, Box::new(rig)).await.unwrap();
-    let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws?token={token}", bridge.addr)).await.unwrap();
-    c.send(Message::text(json!({"v":1,"type":"hello","token":token,"role":"control"}).to_string())).await.unwrap();
+    let (mut c, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws?token={token}", bridge.addr))
+        .await
+        .unwrap();
+    c.send(Message::text(
+        json!({"v":1,"type":"hello","token":token,"role":"control"}).to_string(),
+    ))
+    .await
+    .unwrap();
     assert_eq!(expect(&mut c, "welcome").await["rig"]["state"], "idle");
     let up = json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":vec![vec![0.001; 4]; 20]});
     c.send(Message::text(up.to_string())).await.unwrap();
@@ -258,9 +252,15 @@ async fn an_emulator_lost_while_idle_is_noticed_before_the_next_run() {
             break;
         }
     }
-    assert!(lost.elapsed() < Duration::from_secs(3), "noticed after {:?}", lost.elapsed());
+    assert!(
+        lost.elapsed() < Duration::from_secs(3),
+        "noticed after {:?}",
+        lost.elapsed()
+    );
     // The next run is refused by name, not accepted and lost at step 0.
-    c.send(Message::text(json!({"v":1,"type":"execute","plan_id":"p"}).to_string())).await.unwrap();
+    c.send(Message::text(json!({"v":1,"type":"execute","plan_id":"p"}).to_string()))
+        .await
+        .unwrap();
     let e = expect(&mut c, "error").await;
     assert_eq!(e["code"], "rig_failure", "{e}");
     bridge.shutdown().await;

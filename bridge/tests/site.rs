@@ -14,16 +14,23 @@ use serde_json::Value;
 async fn get(addr: std::net::SocketAddr, path: &str, headers: &str) -> (u16, String, Vec<u8>) {
     let req = format!("GET {path} HTTP/1.1\r\nhost: {addr}\r\n{headers}\r\n");
     let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
-    tokio::io::AsyncWriteExt::write_all(&mut s, req.as_bytes()).await.unwrap();
+    tokio::io::AsyncWriteExt::write_all(&mut s, req.as_bytes())
+        .await
+        .unwrap();
     let mut buf = Vec::new();
     let _ = tokio::io::AsyncReadExt::read_to_end(&mut s, &mut buf).await;
-    let at = buf.windows(4).position(|w| w == b"\r\n\r\n").map_or(buf.len(), |p| p + 4);
+    let at = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .map_or(buf.len(), |p| p + 4);
     let head = String::from_utf8_lossy(&buf[..at]).to_lowercase();
     (head[9..12].parse().unwrap(), head, buf[at..].to_vec())
 }
 
 fn header<'a>(head: &'a str, name: &str) -> Option<&'a str> {
-    head.lines().find_map(|l| l.strip_prefix(&format!("{name}: "))).map(str::trim)
+    head.lines()
+        .find_map(|l| l.strip_prefix(&format!("{name}: ")))
+        .map(str::trim)
 }
 
 fn gzip(bytes: &[u8]) -> Vec<u8> {
@@ -51,7 +58,11 @@ async fn gzip_siblings_are_served_to_browsers_that_take_them() {
     let (code, head, body) = get(addr, "/pkg/app.wasm", "accept-encoding: gzip, deflate, br\r\n").await;
     assert_eq!(code, 200);
     assert_eq!(header(&head, "content-encoding"), Some("gzip"), "{head}");
-    assert_eq!(header(&head, "content-type"), Some("application/wasm"), "the type is the original's: {head}");
+    assert_eq!(
+        header(&head, "content-type"),
+        Some("application/wasm"),
+        "the type is the original's: {head}"
+    );
     assert_eq!(header(&head, "vary"), Some("accept-encoding"));
     assert!(body.len() < wasm.len() / 10, "{} bytes for {}", body.len(), wasm.len());
     assert_eq!(gunzip(&body), wasm);
@@ -61,7 +72,11 @@ async fn gzip_siblings_are_served_to_browsers_that_take_them() {
     assert_eq!(header(&head, "content-encoding"), None);
     assert_eq!(body, wasm, "a client without gzip gets the file itself");
     let (_, head, body) = get(addr, "/pkg/app.wasm", "accept-encoding: gzip;q=0\r\n").await;
-    assert_eq!((header(&head, "content-encoding"), body.len()), (None, wasm.len()), "q=0 refuses gzip");
+    assert_eq!(
+        (header(&head, "content-encoding"), body.len()),
+        (None, wasm.len()),
+        "q=0 refuses gzip"
+    );
 }
 
 #[tokio::test]
@@ -85,7 +100,11 @@ async fn files_are_revalidated_by_etag_and_recordings_are_never_stored() {
     let addr = lab.bridge.addr;
     let (code, head, body) = get(addr, "/index.html", "").await;
     assert_eq!((code, body.as_slice()), (200, b"<html>scr app</html>".as_slice()));
-    assert_eq!(header(&head, "cache-control"), Some("no-cache"), "kept, revalidated on use: {head}");
+    assert_eq!(
+        header(&head, "cache-control"),
+        Some("no-cache"),
+        "kept, revalidated on use: {head}"
+    );
     let tag = header(&head, "etag").expect("an etag").to_owned();
 
     let (code, head, body) = get(addr, "/index.html", &format!("if-none-match: {tag}\r\n")).await;
@@ -96,7 +115,11 @@ async fn files_are_revalidated_by_etag_and_recordings_are_never_stored() {
     std::thread::sleep(Duration::from_millis(20));
     std::fs::write(lab.dir.path().join("static/index.html"), "<html>new</html>").unwrap();
     let (code, head, body) = get(addr, "/index.html", &format!("if-none-match: {tag}\r\n")).await;
-    assert_eq!((code, body.as_slice()), (200, b"<html>new</html>".as_slice()), "a changed file is sent again");
+    assert_eq!(
+        (code, body.as_slice()),
+        (200, b"<html>new</html>".as_slice()),
+        "a changed file is sent again"
+    );
     assert_ne!(header(&head, "etag"), Some(tag.as_str()));
 
     // The recordings list is behind the token and never kept by the browser.

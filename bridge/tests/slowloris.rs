@@ -47,7 +47,11 @@ async fn a_flood_of_slow_heads_locks_nobody_out() {
     tokio::time::sleep(Duration::from_millis(1500)).await;
     let mut c = controller(addr).await;
     for check in 0..14 {
-        let (code, _) = raw_request(addr, &format!("GET / HTTP/1.1\r\nhost: {addr}\r\nconnection: close\r\n\r\n")).await;
+        let (code, _) = raw_request(
+            addr,
+            &format!("GET / HTTP/1.1\r\nhost: {addr}\r\nconnection: close\r\n\r\n"),
+        )
+        .await;
         assert_eq!(code, 200, "check {check}: the page");
         let mut o = observer(addr).await;
         send(&mut o, json!({"v":1,"type":"abort"})).await;

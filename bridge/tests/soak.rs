@@ -73,10 +73,12 @@ impl Rig for Checker {
         seen.ticks += 1;
         for (c, (&p, &q)) in sp.iter().zip(&self.prev).enumerate() {
             if !(p.is_finite() && (0.0..=self.max).contains(&p)) {
-                seen.violations.push(format!("channel {c}: {p} bar outside 0..={}", self.max));
+                seen.violations
+                    .push(format!("channel {c}: {p} bar outside 0..={}", self.max));
             }
             if (p - q).abs() > MAX_STEP + 1e-9 {
-                seen.violations.push(format!("channel {c}: step {q} -> {p} over the rate limit"));
+                seen.violations
+                    .push(format!("channel {c}: step {q} -> {p} over the rate limit"));
             }
         }
         if let Some(id) = client_of(sp[3]) {
@@ -114,12 +116,19 @@ fn plan_of(id: u64, steps: usize) -> Vec<Vec<f64>> {
 /// One faulty controller's attempt: connect as control; if granted, upload, execute, then
 /// fault in the way `kind` says, recording when it was gone.
 async fn faulty_controller(addr: std::net::SocketAddr, id: u64, kind: u64, gone: Gone) {
-    let Ok(Ok((mut c, _))) =
-        tokio::time::timeout(Duration::from_secs(2), tokio_tungstenite::connect_async(format!("ws://{addr}/ws?token={TOKEN}"))).await
+    let Ok(Ok((mut c, _))) = tokio::time::timeout(
+        Duration::from_secs(2),
+        tokio_tungstenite::connect_async(format!("ws://{addr}/ws?token={TOKEN}")),
+    )
+    .await
     else {
         return;
     };
-    let _ = c.send(Message::text(json!({"v":1,"type":"hello","token":TOKEN,"role":"control"}).to_string())).await;
+    let _ = c
+        .send(Message::text(
+            json!({"v":1,"type":"hello","token":TOKEN,"role":"control"}).to_string(),
+        ))
+        .await;
     let granted = loop {
         match tokio::time::timeout(Duration::from_secs(2), c.next()).await {
             Ok(Some(Ok(Message::Text(t)))) if t.contains("\"welcome\"") => break t.contains("\"role\":\"control\""),
@@ -132,7 +141,9 @@ async fn faulty_controller(addr: std::net::SocketAddr, id: u64, kind: u64, gone:
     }
     let up = json!({"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":plan_of(id, 150)});
     let _ = c.send(Message::text(up.to_string())).await;
-    let _ = c.send(Message::text(json!({"v":1,"type":"execute","plan_id":"p"}).to_string())).await;
+    let _ = c
+        .send(Message::text(json!({"v":1,"type":"execute","plan_id":"p"}).to_string()))
+        .await;
     match kind % 4 {
         // Close right after execute.
         0 => {
@@ -153,10 +164,14 @@ async fn faulty_controller(addr: std::net::SocketAddr, id: u64, kind: u64, gone:
             let mut last = Instant::now();
             for seq in 0..10 {
                 tokio::time::sleep(Duration::from_millis(40)).await;
-                let _ = c.send(Message::text(json!({"v":1,"type":"heartbeat","seq":seq}).to_string())).await;
+                let _ = c
+                    .send(Message::text(json!({"v":1,"type":"heartbeat","seq":seq}).to_string()))
+                    .await;
                 last = Instant::now();
             }
-            gone.lock().unwrap().insert(id, last + Duration::from_millis(HEARTBEAT_MS));
+            gone.lock()
+                .unwrap()
+                .insert(id, last + Duration::from_millis(HEARTBEAT_MS));
             tokio::time::sleep(Duration::from_millis(HEARTBEAT_MS + 700)).await;
             drop(c);
         }
@@ -164,7 +179,9 @@ async fn faulty_controller(addr: std::net::SocketAddr, id: u64, kind: u64, gone:
         _ => {
             for seq in 0..15 {
                 tokio::time::sleep(Duration::from_millis(50)).await;
-                let _ = c.send(Message::text(json!({"v":1,"type":"heartbeat","seq":seq}).to_string())).await;
+                let _ = c
+                    .send(Message::text(json!({"v":1,"type":"heartbeat","seq":seq}).to_string()))
+                    .await;
             }
             drop(c);
             gone.lock().unwrap().insert(id, Instant::now());
@@ -181,7 +198,9 @@ async fn noise(addr: std::net::SocketAddr, seed: u64, stop: Arc<AtomicBool>, sto
             0 => {
                 // A slow download of the app's big file, held for a while.
                 if let Ok(mut s) = TcpStream::connect(addr).await {
-                    let _ = s.write_all(format!("GET /big.bin HTTP/1.1\r\nhost: {addr}\r\n\r\n").as_bytes()).await;
+                    let _ = s
+                        .write_all(format!("GET /big.bin HTTP/1.1\r\nhost: {addr}\r\n\r\n").as_bytes())
+                        .await;
                     tokio::time::sleep(Duration::from_millis(rng.next() % 1500)).await;
                 }
             }
@@ -202,23 +221,33 @@ async fn noise(addr: std::net::SocketAddr, seed: u64, stop: Arc<AtomicBool>, sto
                 else {
                     continue;
                 };
-                let _ = o.send(Message::text(json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"}).to_string())).await;
+                let _ = o
+                    .send(Message::text(
+                        json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"}).to_string(),
+                    ))
+                    .await;
                 let bad = [
                     "not json".to_string(),
                     r#"{"v":1,"type":"heartbeat","type":"vent"}"#.into(),
                     r#"{"v":1,"type":"abort","x":1}"#.into(),
                     r#"{"v":7,"type":"vent"}"#.into(),
-                    json!({"v":1,"type":"upload_plan","plan_id":"o","dt":0.02,"pressures":[[9.0,9.0,9.0,9.0]]}).to_string(),
+                    json!({"v":1,"type":"upload_plan","plan_id":"o","dt":0.02,"pressures":[[9.0,9.0,9.0,9.0]]})
+                        .to_string(),
                     json!({"v":1,"type":"execute","plan_id":"p"}).to_string(),
                 ];
-                let _ = o.send(Message::text(bad[(rng.next() % bad.len() as u64) as usize].clone())).await;
+                let _ = o
+                    .send(Message::text(bad[(rng.next() % bad.len() as u64) as usize].clone()))
+                    .await;
                 let _ = o.send(Message::binary(vec![1u8, 2, 3])).await;
                 if stops_rig && rng.next().is_multiple_of(3) {
                     let _ = o.send(Message::text(json!({"v":1,"type":"abort"}).to_string())).await;
                 }
                 let reads = rng.next() % 40;
                 for _ in 0..reads {
-                    if tokio::time::timeout(Duration::from_millis(100), o.next()).await.is_err() {
+                    if tokio::time::timeout(Duration::from_millis(100), o.next())
+                        .await
+                        .is_err()
+                    {
                         break;
                     }
                     tokio::time::sleep(Duration::from_millis(30)).await;
@@ -237,10 +266,17 @@ async fn noise(addr: std::net::SocketAddr, seed: u64, stop: Arc<AtomicBool>, sto
                 .await
                 {
                     let (mut tx, _rx) = o.split();
-                    let _ = tx.send(Message::text(json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"}).to_string())).await;
+                    let _ = tx
+                        .send(Message::text(
+                            json!({"v":1,"type":"hello","token":TOKEN,"role":"observe"}).to_string(),
+                        ))
+                        .await;
                     let _ = tokio::time::timeout(
                         Duration::from_secs(2),
-                        tx.send(Message::text(format!("{{\"v\":1,\"type\":\"vent\",\"pad\":\"{}\"}}", "x".repeat(5 << 20)))),
+                        tx.send(Message::text(format!(
+                            "{{\"v\":1,\"type\":\"vent\",\"pad\":\"{}\"}}",
+                            "x".repeat(5 << 20)
+                        ))),
                     )
                     .await;
                 }
@@ -291,7 +327,9 @@ async fn soak_under_faults_keeps_every_invariant() {
     // Phase 1 (12 s): faulty controllers take turns, in the middle of all the noise,
     // observers among it stopping runs now and then.
     let noise_stop = Arc::new(AtomicBool::new(false));
-    let mut noisy: Vec<_> = (0..12).map(|i| tokio::spawn(noise(addr, 0x9e37 + i, noise_stop.clone(), true))).collect();
+    let mut noisy: Vec<_> = (0..12)
+        .map(|i| tokio::spawn(noise(addr, 0x9e37 + i, noise_stop.clone(), true)))
+        .collect();
     let gone: Gone = Arc::default();
     let phase1 = Instant::now() + Duration::from_secs(12);
     let mut id = 1;
@@ -306,7 +344,9 @@ async fn soak_under_faults_keeps_every_invariant() {
     }
     // Phase 2: noise that does not stop the rig, and the lab's own run in its middle.
     let noise_stop = Arc::new(AtomicBool::new(false));
-    let noisy: Vec<_> = (0..12).map(|i| tokio::spawn(noise(addr, 0x51ed + i, noise_stop.clone(), false))).collect();
+    let noisy: Vec<_> = (0..12)
+        .map(|i| tokio::spawn(noise(addr, 0x51ed + i, noise_stop.clone(), false)))
+        .collect();
     tokio::time::sleep(Duration::from_secs(1)).await;
     let mut c = loop {
         let mut c = ws(addr, TOKEN).await;
@@ -336,7 +376,11 @@ async fn soak_under_faults_keeps_every_invariant() {
     }
     stop.store(true, Ordering::SeqCst);
     let _ = sampler.await;
-    assert_eq!((done["aborted"].clone(), done["steps"].clone()), (json!(false), json!(150)), "{done}");
+    assert_eq!(
+        (done["aborted"].clone(), done["steps"].clone()),
+        (json!(false), json!(150)),
+        "{done}"
+    );
     let rec = recording(addr, &done).await;
     // The initial frame, 150 steps, and the ramp from the plan's last setpoint to rest.
     let ramp = scr_bridge::safety::ramp_to_rest(&plan_of(legit, 150)[149], &[0.001; 4], MAX_STEP).len();
@@ -344,7 +388,11 @@ async fn soak_under_faults_keeps_every_invariant() {
     // The invariants (the locks released before the shutdown awaits).
     let (runs, ticks) = {
         let seen = seen.lock().unwrap();
-        assert!(seen.violations.is_empty(), "{:?}", &seen.violations[..seen.violations.len().min(10)]);
+        assert!(
+            seen.violations.is_empty(),
+            "{:?}",
+            &seen.violations[..seen.violations.len().min(10)]
+        );
         let gone = gone.lock().unwrap();
         let mut late = Vec::new();
         for (client, at) in gone.iter() {
@@ -357,7 +405,10 @@ async fn soak_under_faults_keeps_every_invariant() {
         assert!(late.is_empty(), "{late:?}");
         (seen.plan_ticks.len(), seen.ticks)
     };
-    assert!(id > 8 && runs >= 4, "the soak exercised {id} controllers, {runs} of them streamed");
+    assert!(
+        id > 8 && runs >= 4,
+        "the soak exercised {id} controllers, {runs} of them streamed"
+    );
     let grown = peak.load(Ordering::SeqCst) as f64 - rss0;
     assert!(grown < 400.0, "memory grew by {grown:.0} MB at the peak");
     eprintln!(

@@ -27,18 +27,12 @@ fn main() {
     );
     for preset in ["koopman", "von"] {
         let mut rec = Recorder::new(RandomInit::new(3));
-        let model = LatentModel::from_source(
-            ModelConfig::preset(preset).expect("preset"),
-            &mut rec,
-            &device,
-        )
-        .expect("model");
+        let model =
+            LatentModel::from_source(ModelConfig::preset(preset).expect("preset"), &mut rec, &device).expect("model");
         let dynamics = FlatDynamics::<f32>::from_model(&model).expect("export");
         let targets: Vec<LatentTarget> = (0..20)
             .map(|k| LatentTarget {
-                z: (0..10)
-                    .map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin())
-                    .collect(),
+                z: (0..10).map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin()).collect(),
                 z_dot: vec![0.0; 10],
             })
             .collect();
@@ -68,10 +62,7 @@ fn main() {
         let plan = plan.expect("plan");
         let ours_first = plan.cost[0];
         let Some(python) = &python else {
-            println!(
-                "{preset:<10} {best:>12.3} {:>16} {:>10}  {ours_first:.5e}",
-                "-", "-"
-            );
+            println!("{preset:<10} {best:>12.3} {:>16} {:>10}  {ours_first:.5e}", "-", "-");
             continue;
         };
         let dir = tempfile::tempdir().expect("tmp");
@@ -88,8 +79,7 @@ fn main() {
         let which = assign(&steps, 1000, settings.assignment);
         let mut p = NpzWriter::new();
         let flat_targets: Vec<f32> = refs.iter().flat_map(|t| t.z.iter().copied()).collect();
-        p.add("targets", &[refs.len(), 10], &flat_targets)
-            .expect("npz");
+        p.add("targets", &[refs.len(), 10], &flat_targets).expect("npz");
         p.add(
             "steps",
             &[steps.len()],
@@ -114,8 +104,7 @@ fn main() {
         scalar(&mut p, "w_increment_bound", wt.increment_bound);
         scalar(&mut p, "max_increment", wt.max_increment);
         std::fs::write(dir.path().join("p.npz"), p.finish().expect("npz")).expect("write");
-        let script =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/torch_control.py");
+        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/torch_control.py");
         let out = Command::new(python)
             .arg(script)
             .arg(dir.path().join("w.npz"))
@@ -124,13 +113,8 @@ fn main() {
             .arg(torch_iters.to_string())
             .output()
             .expect("run PyTorch");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let json: serde_json::Value =
-            serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("json");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let json: serde_json::Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).expect("json");
         let torch_total = json["seconds_per_iteration"].as_f64().unwrap_or(f64::NAN) * 200.0;
         println!(
             "{preset:<10} {best:>12.3} {torch_total:>16.1} {:>9.0}x  {ours_first:.5e} / {:.5e}",
@@ -148,20 +132,40 @@ fn main() {
 /// shipped files, same targets (each model's encoding of the real robot's frames), best of 3.
 fn rgb_against_gray(device: &Device) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let frames = scr_core::data::read_frames(&std::fs::read(root.join("tests/fixtures/real_robot/frames.npz")).expect("frames")).expect("frames");
+    let frames =
+        scr_core::data::read_frames(&std::fs::read(root.join("tests/fixtures/real_robot/frames.npz")).expect("frames"))
+            .expect("frames");
     println!("\nplanning at T = 1000 (`long`, 20 targets, 200 iterations): an RGB model against the twin's gray one");
     println!("{:<34} {:>10} {:>12}", "model", "plan (s)", "per step (us)");
     let mut times = Vec::new();
-    for (file, label) in [("static/models/koopman_abcd.scrmodel", "koopman_abcd (gray 32x32, 50 Hz)"), ("static/models/real/ral_koopman_abcd.scrmodel", "ral_koopman_abcd (RGB, 60 Hz, 4 delays)")] {
-        let model = scr_core::model::file::load_model(&std::fs::read(root.join(file)).expect("model"), device).expect("model");
+    for (file, label) in [
+        (
+            "static/models/koopman_abcd.scrmodel",
+            "koopman_abcd (gray 32x32, 50 Hz)",
+        ),
+        (
+            "static/models/real/ral_koopman_abcd.scrmodel",
+            "ral_koopman_abcd (RGB, 60 Hz, 4 delays)",
+        ),
+    ] {
+        let model =
+            scr_core::model::file::load_model(&std::fs::read(root.join(file)).expect("model"), device).expect("model");
         let cfg = model.config().clone();
         let n = cfg.frame_shape().len();
         // Targets: the real robot's frames for the RGB model, their mean over channels for the gray one.
         let image = |i: usize| -> Vec<f32> {
             let f = frames.frame_f32(i % frames.count);
-            if cfg.channels == 3 { f } else { (0..n).map(|p| (f[p] + f[n + p] + f[2 * n + p]) / 3.0).collect() }
+            if cfg.channels == 3 {
+                f
+            } else {
+                (0..n).map(|p| (f[p] + f[n + p] + f[2 * n + p]) / 3.0).collect()
+            }
         };
-        let targets: Vec<LatentTarget> = (0..20).map(|k| scr_core::control::targets::target_from_observation(&model, &image(k), None, device).expect("target")).collect();
+        let targets: Vec<LatentTarget> = (0..20)
+            .map(|k| {
+                scr_core::control::targets::target_from_observation(&model, &image(k), None, device).expect("target")
+            })
+            .collect();
         let rest = scr_core::control::targets::target_from_observation(&model, &image(0), None, device).expect("rest");
         let request = PlanRequest {
             settings: ControlSettings::preset("long").expect("preset"),
@@ -185,29 +189,53 @@ fn rgb_against_gray(device: &Device) {
         println!("{label:<34} {best:>10.3} {:>12.2}", best / (1000.0 * 200.0) * 1e6);
         times.push(best);
     }
-    println!("RGB / gray: {:.2}x (the optimiser runs in the latent space: the frames' channels enter only the targets' encoding; what differs is the two models' dynamics and input maps)", times[1] / times[0]);
+    println!(
+        "RGB / gray: {:.2}x (the optimiser runs in the latent space: the frames' channels enter only the targets' encoding; what differs is the two models' dynamics and input maps)",
+        times[1] / times[0]
+    );
 }
 
 /// Planning with and without the twin's identified controller model (issue 16: the goal is
 /// within 1.5x), for the `upswing` and `long` presets, best of 3.
 fn actuator_overhead(device: &Device) {
     use scr_core::actuator::{ActuatorModel, ChannelModel};
-    let twin = ChannelModel { dead_time_steps: 1, time_constant: 0.08, rise_rate: 1.5, fall_rate: 1.5, max_pressure: None, offset: 0.001 };
+    let twin = ChannelModel {
+        dead_time_steps: 1,
+        time_constant: 0.08,
+        rise_rate: 1.5,
+        fall_rate: 1.5,
+        max_pressure: None,
+        offset: 0.001,
+    };
     let mut actuator = ActuatorModel::ideal(4, 0.02);
     actuator.channels = vec![twin; 4];
     println!("\nplanning through the controller model (the twin's: 20 ms dead time, 80 ms lag, 1.5 bar/s)");
-    println!("{:<10} {:<8} {:>14} {:>14} {:>7}", "model", "preset", "without (s)", "with (s)", "ratio");
+    println!(
+        "{:<10} {:<8} {:>14} {:>14} {:>7}",
+        "model", "preset", "without (s)", "with (s)", "ratio"
+    );
     for preset in ["koopman", "von"] {
-        let model = LatentModel::from_source(ModelConfig::preset(preset).expect("preset"), &mut Recorder::new(RandomInit::new(3)), device).expect("model");
+        let model = LatentModel::from_source(
+            ModelConfig::preset(preset).expect("preset"),
+            &mut Recorder::new(RandomInit::new(3)),
+            device,
+        )
+        .expect("model");
         let dynamics = FlatDynamics::<f32>::from_model(&model).expect("export");
         for (control, n) in [("upswing", 3usize), ("long", 20)] {
             let targets: Vec<LatentTarget> = (0..n)
-                .map(|k| LatentTarget { z: (0..10).map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin()).collect(), z_dot: vec![0.0; 10] })
+                .map(|k| LatentTarget {
+                    z: (0..10).map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin()).collect(),
+                    z_dot: vec![0.0; 10],
+                })
                 .collect();
             let request = PlanRequest {
                 settings: ControlSettings::preset(control).expect("preset"),
                 targets,
-                rest: LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] },
+                rest: LatentTarget {
+                    z: vec![0.0; 10],
+                    z_dot: vec![0.0; 10],
+                },
                 rest_pressure: vec![0.001; 4],
                 latent_std: 0.2,
                 model: preset.into(),
@@ -225,8 +253,14 @@ fn actuator_overhead(device: &Device) {
                     .fold(f64::INFINITY, f64::min)
             };
             let without = time(&request);
-            let with = time(&PlanRequest { actuator: Some(actuator.clone()), ..request.clone() });
-            println!("{preset:<10} {control:<8} {without:>14.3} {with:>14.3} {:>6.2}x", with / without);
+            let with = time(&PlanRequest {
+                actuator: Some(actuator.clone()),
+                ..request.clone()
+            });
+            println!(
+                "{preset:<10} {control:<8} {without:>14.3} {with:>14.3} {:>6.2}x",
+                with / without
+            );
         }
     }
 }

@@ -19,12 +19,8 @@ use timed::timed;
 fn main() {
     let device = Device::flex();
     let mut rec = Recorder::new(RandomInit::new(7));
-    let model = LatentModel::from_source(
-        ModelConfig::preset("von").expect("preset"),
-        &mut rec,
-        &device,
-    )
-    .expect("model");
+    let model =
+        LatentModel::from_source(ModelConfig::preset("von").expect("preset"), &mut rec, &device).expect("model");
     // Realistic inputs: 32 twin camera frames of a moving robot.
     let mut twin = Twin::new(TwinConfig::default(), 1).expect("twin");
     let mut images = Vec::new();
@@ -43,14 +39,8 @@ fn main() {
     let sync2 = |t: Tensor<2>| drop(t.into_data());
     let sync4 = |t: Tensor<4>| drop(t.into_data());
     let ours = [
-        (
-            "VON decode, batch 1",
-            timed(|| sync4(model.decode(z1.clone()))),
-        ),
-        (
-            "VON decode, batch 32",
-            timed(|| sync4(model.decode(z.clone()))),
-        ),
+        ("VON decode, batch 1", timed(|| sync4(model.decode(z1.clone())))),
+        ("VON decode, batch 32", timed(|| sync4(model.decode(z.clone())))),
         (
             "encoder, batch 1",
             timed(|| sync2(model.encode(x1.clone()).expect("encode").0)),
@@ -68,9 +58,7 @@ fn main() {
         for (name, ms) in ours {
             println!("{name:<24} ours {ms:8.3} ms");
         }
-        println!(
-            "(set SCR_BENCH_PYTHON to a Python with torch and numpy for the PyTorch baseline)"
-        );
+        println!("(set SCR_BENCH_PYTHON to a Python with torch and numpy for the PyTorch baseline)");
         return;
     };
     let dir = tempfile::tempdir().expect("temp dir");
@@ -81,12 +69,8 @@ fn main() {
     std::fs::write(dir.path().join("weights.npz"), w.finish().expect("npz")).expect("write");
     let mut w = NpzWriter::new();
     w.add("images", &[32, 1, 32, 32], &images).expect("npz");
-    w.add(
-        "z",
-        &[32, 10],
-        &z.clone().into_data().try_to_vec::<f32>().expect("f32"),
-    )
-    .expect("npz");
+    w.add("z", &[32, 10], &z.clone().into_data().try_to_vec::<f32>().expect("f32"))
+        .expect("npz");
     std::fs::write(dir.path().join("inputs.npz"), w.finish().expect("npz")).expect("write");
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../bench/torch_models.py");
     let out = dir.path().join("torch_out.npz");
@@ -113,11 +97,7 @@ fn main() {
     };
     let dec_t = get(&mut r, "decoded");
     let enc_t = get(&mut r, "encoded");
-    let dec_o = model
-        .decode(z)
-        .into_data()
-        .try_to_vec::<f32>()
-        .expect("f32");
+    let dec_o = model.decode(z).into_data().try_to_vec::<f32>().expect("f32");
     let (mu, logvar) = model.encode(x).expect("encode");
     let mut enc_o = Vec::new();
     let (mu, logvar) = (
@@ -128,11 +108,7 @@ fn main() {
         enc_o.extend_from_slice(&mu[i * 10..(i + 1) * 10]);
         enc_o.extend_from_slice(&logvar[i * 10..(i + 1) * 10]);
     }
-    let diff = |a: &[f32], b: &[f32]| {
-        a.iter()
-            .zip(b)
-            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
-    };
+    let diff = |a: &[f32], b: &[f32]| a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
     println!(
         "PyTorch {} on the same CPU, {} threads; same weights: max |decoded diff| {:.1e}, max |encoder diff| {:.1e}",
         json["torch"].as_str().unwrap_or("?"),
@@ -144,12 +120,10 @@ fn main() {
         "{:<24} {:>10} {:>12} {:>10}",
         "", "ours (ms)", "PyTorch (ms)", "speedup"
     );
-    for ((name, ms), key) in ours.iter().zip([
-        "decode_b1_ms",
-        "decode_b32_ms",
-        "encode_b1_ms",
-        "encode_b32_ms",
-    ]) {
+    for ((name, ms), key) in ours
+        .iter()
+        .zip(["decode_b1_ms", "decode_b32_ms", "encode_b1_ms", "encode_b32_ms"])
+    {
         let t = json[key].as_f64().unwrap_or(f64::NAN);
         println!("{name:<24} {ms:>10.3} {t:>12.3} {:>9.2}x", t / ms);
     }

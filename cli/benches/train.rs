@@ -70,19 +70,12 @@ fn main() {
         one_lane / ours
     );
     let Ok(python) = std::env::var("SCR_BENCH_PYTHON") else {
-        println!(
-            "(set SCR_BENCH_PYTHON to a Python with torch and numpy for the PyTorch baseline)"
-        );
+        println!("(set SCR_BENCH_PYTHON to a Python with torch and numpy for the PyTorch baseline)");
         return;
     };
     // The same weights (same seed through a recorder) and the same batch for PyTorch.
     let mut src = Recorder::new(RandomInit::new(seed));
-    let _ = LatentModel::from_source(
-        ModelConfig::preset("von").expect("preset"),
-        &mut src,
-        &plain,
-    )
-    .expect("model");
+    let _ = LatentModel::from_source(ModelConfig::preset("von").expect("preset"), &mut src, &plain).expect("model");
     let dir = tempfile::tempdir().expect("temp dir");
     let mut w = NpzWriter::new();
     for (name, shape, data) in &src.taken {
@@ -90,16 +83,13 @@ fn main() {
     }
     std::fs::write(dir.path().join("weights.npz"), w.finish().expect("npz")).expect("write");
     let mut w = NpzWriter::new();
-    w.add("images", &[32, 1, 32, 32], &to_vec(batch.images))
-        .expect("npz");
+    w.add("images", &[32, 1, 32, 32], &to_vec(batch.images)).expect("npz");
     w.add("images_dot", &[32, 1, 32, 32], &to_vec(batch.images_dot))
         .expect("npz");
-    w.add("inputs", &[32, 4], &to_vec(batch.inputs))
-        .expect("npz");
+    w.add("inputs", &[32, 4], &to_vec(batch.inputs)).expect("npz");
     w.add("rest_images", &[32, 1, 32, 32], &to_vec(rest.images))
         .expect("npz");
-    w.add("rest_inputs", &[32, 4], &to_vec(rest.inputs))
-        .expect("npz");
+    w.add("rest_inputs", &[32, 4], &to_vec(rest.inputs)).expect("npz");
     std::fs::write(dir.path().join("batch.npz"), w.finish().expect("npz")).expect("write");
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../bench/torch_train.py");
     let run = Command::new(&python)
@@ -144,10 +134,7 @@ fn main() {
         .map(|v| v.as_f64().unwrap_or(f64::NAN))
         .collect();
     println!("first-step losses (no sampling noise), ours vs PyTorch:");
-    for (name, (a, b)) in LossValues::NAMES
-        .iter()
-        .zip(ours_first.to_array().iter().zip(&first))
-    {
+    for (name, (a, b)) in LossValues::NAMES.iter().zip(ours_first.to_array().iter().zip(&first)) {
         println!(
             "  {name:<17} {a:12.6e} {b:12.6e}  rel diff {:.1e}",
             (a - b).abs() / b.abs().max(1e-12)

@@ -12,10 +12,13 @@
 //!     static/models/von.scrmodel static/targets/dynamic_fast.json [TWIN.toml] [ITERATIONS]
 //! ```
 //! (`$ACTUATOR=actuator.json` starts from the plan made through that controller model.)
-use scr_cli::evaluate::{self, control, rig::{Rig, TwinRig}};
+use rand::Rng;
+use scr_cli::evaluate::{
+    self, control,
+    rig::{Rig, TwinRig},
+};
 use scr_core::evaluation::score::frame_mse;
 use scr_core::twin::TwinConfig;
-use rand::Rng;
 
 /// Knot spacing of the search's perturbation, steps (0.1 s: slower than the controller's
 /// lag, so the search is not over noise the valves would filter anyway).
@@ -40,24 +43,48 @@ fn main() -> anyhow::Result<()> {
     let model = m.model.as_ref().map_err(|e| anyhow::anyhow!("{e}"))?;
     let set = &sets[0];
     #[derive(clap::Parser)]
-    struct W { #[command(flatten)] c: evaluate::Common }
-    let mut cargs = vec!["x".to_string(), "--models".into(), "x".into(), "--out".into(), "/tmp/floor".into()];
-    if let Ok(a) = std::env::var("ACTUATOR") { cargs.push("--actuator".into()); cargs.push(a); }
+    struct W {
+        #[command(flatten)]
+        c: evaluate::Common,
+    }
+    let mut cargs = vec![
+        "x".to_string(),
+        "--models".into(),
+        "x".into(),
+        "--out".into(),
+        "/tmp/floor".into(),
+    ];
+    if let Ok(a) = std::env::var("ACTUATOR") {
+        cargs.push("--actuator".into());
+        cargs.push(a);
+    }
     let common = <W as clap::Parser>::parse_from(cargs).c;
     let rest = common.rest_image()?;
     let rig = TwinRig::new(twin_cfg.clone(), 0);
     let limits = rig.limits();
     let (mut sum_plan, mut sum_best) = (0.0, 0.0);
     for traj in &set.library.trajectories {
-        let job = control::Job { model, name: &m.name, set, traj, rest_image: &rest, speed: 1.0 };
+        let job = control::Job {
+            model,
+            name: &m.name,
+            set,
+            traj,
+            rest_image: &rest,
+            speed: 1.0,
+        };
         let targets = control::target_images(traj, set, model)?;
         let planned = control::plan_job(&job, &targets, &limits, &common, common.actuator(4)?)?;
         let plan = &planned.plan;
-        let refs: Vec<(usize, &[f32])> = plan.evaluation.iter()
-            .map(|&(j, k)| (j, k.map(|k| targets[k].image.as_slice()).unwrap_or(&rest))).collect();
+        let refs: Vec<(usize, &[f32])> = plan
+            .evaluation
+            .iter()
+            .map(|&(j, k)| (j, k.map(|k| targets[k].image.as_slice()).unwrap_or(&rest)))
+            .collect();
         // The score of one command sequence on a fresh twin, as the evaluation scores a run.
         let score = |p: &[Vec<f32>]| -> f64 {
-            let run = TwinRig::new(twin_cfg.clone(), 0).run("f", p).expect("a run within the limits");
+            let run = TwinRig::new(twin_cfg.clone(), 0)
+                .run("f", p)
+                .expect("a run within the limits");
             refs.iter().map(|&(j, t)| frame_mse(&run.frames[j], t)).sum::<f64>() / refs.len() as f64
         };
         // Start from the better of the plan and the closed loop's run (the tracker's defaults,
@@ -65,10 +92,23 @@ fn main() -> anyhow::Result<()> {
         // replayed open loop on the same seeded twin it is the same run.
         let plan_score = score(&plan.pressures);
         let tcfg = scr_core::control::mpc::TrackerConfig::default();
-        let (crun, _) = control::execute(model, &planned, "c", &mut TwinRig::new(twin_cfg.clone(), 0), Some(&tcfg))?;
-        let sent: Vec<Vec<f32>> = crun.commanded[1..=plan.pressures.len()].iter().map(|r| r.iter().map(|&v| v as f32).collect()).collect();
+        let (crun, _) = control::execute(
+            model,
+            &planned,
+            "c",
+            &mut TwinRig::new(twin_cfg.clone(), 0),
+            Some(&tcfg),
+        )?;
+        let sent: Vec<Vec<f32>> = crun.commanded[1..=plan.pressures.len()]
+            .iter()
+            .map(|r| r.iter().map(|&v| v as f32).collect())
+            .collect();
         let closed_score = score(&sent);
-        let base = if closed_score < plan_score { sent } else { plan.pressures.clone() };
+        let base = if closed_score < plan_score {
+            sent
+        } else {
+            plan.pressures.clone()
+        };
         let t_len = base.len();
         let knots = t_len / KNOT + 2;
         // Commands = plan + the perturbation interpolated between knots, clamped to the
@@ -85,7 +125,9 @@ fn main() -> anyhow::Result<()> {
             let lim = limits.max_step_change as f32 * 0.999;
             let mut prev = vec![0.0f32; 4];
             for row in out.iter_mut() {
-                for c in 0..4 { row[c] = row[c].clamp(prev[c] - lim, prev[c] + lim); }
+                for c in 0..4 {
+                    row[c] = row[c].clamp(prev[c] - lim, prev[c] + lim);
+                }
                 prev = row.clone();
             }
             out
@@ -95,21 +137,36 @@ fn main() -> anyhow::Result<()> {
         let (mut best, mut best_d) = (plan_score.min(closed_score), vec![0.0; dim]);
         let mut rng = scr_core::evaluation::schedule::rng(7);
         // A standard normal draw (Box-Muller; the CLI does not link rand_distr).
-        let mut normal = move || { let (a, b): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random()); (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos() };
+        let mut normal = move || {
+            let (a, b): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
+            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+        };
         for _ in 0..iterations {
-            let pop: Vec<Vec<f64>> = (0..POPULATION).map(|i| {
-                if i == 0 { return mean.clone(); }
-                (0..dim).map(|q| mean[q] + sd[q] * normal()).collect()
-            }).collect();
+            let pop: Vec<Vec<f64>> = (0..POPULATION)
+                .map(|i| {
+                    if i == 0 {
+                        return mean.clone();
+                    }
+                    (0..dim).map(|q| mean[q] + sd[q] * normal()).collect()
+                })
+                .collect();
             // Two threads: this machine's two cores (each run is independent).
             let half = POPULATION / 2;
             let scores: Vec<f64> = std::thread::scope(|s| {
-                let h: Vec<_> = pop.chunks(half).map(|chunk| s.spawn(|| chunk.iter().map(|d| score(&apply(d))).collect::<Vec<_>>())).collect();
-                h.into_iter().flat_map(|h| h.join().expect("a scoring thread")).collect()
+                let h: Vec<_> = pop
+                    .chunks(half)
+                    .map(|chunk| s.spawn(|| chunk.iter().map(|d| score(&apply(d))).collect::<Vec<_>>()))
+                    .collect();
+                h.into_iter()
+                    .flat_map(|h| h.join().expect("a scoring thread"))
+                    .collect()
             });
             let mut order: Vec<usize> = (0..POPULATION).collect();
             order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]));
-            if scores[order[0]] < best { best = scores[order[0]]; best_d = pop[order[0]].clone(); }
+            if scores[order[0]] < best {
+                best = scores[order[0]];
+                best_d = pop[order[0]].clone();
+            }
             for q in 0..dim {
                 let e: Vec<f64> = order[..ELITE].iter().map(|&i| pop[i][q]).collect();
                 let mu = e.iter().sum::<f64>() / ELITE as f64;
@@ -119,17 +176,33 @@ fn main() -> anyhow::Result<()> {
             }
         }
         let _ = best_d;
-        println!("{}: plan {:.2e} | closed loop {:.2e} | best on the twin {:.2e} ({:.2}x the plan)", traj.name, plan_score, closed_score, best, best / plan_score);
+        println!(
+            "{}: plan {:.2e} | closed loop {:.2e} | best on the twin {:.2e} ({:.2}x the plan)",
+            traj.name,
+            plan_score,
+            closed_score,
+            best,
+            best / plan_score
+        );
         // `$FLOOR_CSV`: one row per trajectory, appended (model, kind, trajectory, plan, best, closed loop).
         if let Ok(path) = std::env::var("FLOOR_CSV") {
             use std::io::Write;
             let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
-            writeln!(f, "{},{},{},{:.6e},{:.6e},{:.6e}", m.name, set.name, traj.name, plan_score, best, closed_score)?;
+            writeln!(
+                f,
+                "{},{},{},{:.6e},{:.6e},{:.6e}",
+                m.name, set.name, traj.name, plan_score, best, closed_score
+            )?;
         }
         sum_plan += plan_score;
         sum_best += best;
     }
     let n = set.library.trajectories.len() as f64;
-    println!("mean plan {:.3e} | best on the twin {:.3e} ({:.2}x)", sum_plan / n, sum_best / n, sum_best / sum_plan);
+    println!(
+        "mean plan {:.3e} | best on the twin {:.3e} ({:.2}x)",
+        sum_plan / n,
+        sum_best / n,
+        sum_best / sum_plan
+    );
     Ok(())
 }

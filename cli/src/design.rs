@@ -132,10 +132,8 @@ pub fn rest_image(seed: u64) -> anyhow::Result<Vec<f32>> {
 
 /// `scr design`.
 pub fn run(args: DesignArgs) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(&args.spec)
-        .with_context(|| format!("cannot read {}", args.spec.display()))?;
-    let spec: Spec = toml::from_str(&text)
-        .with_context(|| format!("{} is not a valid spec", args.spec.display()))?;
+    let text = std::fs::read_to_string(&args.spec).with_context(|| format!("cannot read {}", args.spec.display()))?;
+    let spec: Spec = toml::from_str(&text).with_context(|| format!("{} is not a valid spec", args.spec.display()))?;
     let device = Device::flex();
     let model = match &args.model {
         Some(p) => Some((read_model(p, &device)?, model_name(p))),
@@ -143,13 +141,17 @@ pub fn run(args: DesignArgs) -> anyhow::Result<()> {
     };
     let recording = match &args.recording {
         Some(p) => Some(
-            Recording::from_npz(&fsio::read(p)?)
-                .with_context(|| format!("cannot read recording {}", p.display()))?,
+            Recording::from_npz(&fsio::read(p)?).with_context(|| format!("cannot read recording {}", p.display()))?,
         ),
         None => None,
     };
     let source = args.recording.as_deref().map(file_name).unwrap_or_default();
-    let lib = make_set(&spec, model.as_ref().map(|(m, n)| (m, n.as_str())), recording.as_ref(), &source)?;
+    let lib = make_set(
+        &spec,
+        model.as_ref().map(|(m, n)| (m, n.as_str())),
+        recording.as_ref(),
+        &source,
+    )?;
     fsio::write_atomic(&args.out, lib.to_json().as_bytes())?;
     println!(
         "wrote {}: {} trajectories of `{}`, {} targets",
@@ -162,12 +164,16 @@ pub fn run(args: DesignArgs) -> anyhow::Result<()> {
 }
 
 fn file_name(p: &Path) -> String {
-    p.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+    p.file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
 }
 
 /// A model's name: its file stem (`static/models/koopman.scrmodel` is `koopman`).
 pub fn model_name(p: &Path) -> String {
-    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
 }
 
 /// Makes the target set of `spec` (pure: no files).
@@ -178,7 +184,10 @@ pub fn make_set(
     source: &str,
 ) -> anyhow::Result<Library> {
     // The model's step, else the recording's: the waypoint times stay in s.
-    let dt = model.map(|(m, _)| m.config().dt).or(recording.map(|r| r.dt)).unwrap_or(DT);
+    let dt = model
+        .map(|(m, _)| m.config().dt)
+        .or(recording.map(|r| r.dt))
+        .unwrap_or(DT);
     let settings = ControlSettings::preset_at(&spec.preset, dt)?;
     if spec.count == 0 {
         bail!("`count` must be at least 1");
@@ -193,7 +202,11 @@ pub fn make_set(
         let (targets, how, model_used) = match &spec.generate {
             Generator::StaticFrames { targets } => {
                 let rec = recording.context("`static_frames` needs --recording (a step recording)")?;
-                (static_frames(rec, source, *targets, &mut rng, &mut used)?, format!("static set of {source}"), String::new())
+                (
+                    static_frames(rec, source, *targets, &mut rng, &mut used)?,
+                    format!("static set of {source}"),
+                    String::new(),
+                )
             }
             other => {
                 let (m, mname) = model.context("this generator runs a model: give --model")?;
@@ -236,10 +249,13 @@ fn static_frames(
     rng: &mut rand_chacha::ChaCha8Rng,
     used: &mut Vec<usize>,
 ) -> anyhow::Result<Targets> {
-    let (set, sel) = derive_static_set(rec, StaticSetParams::at(rec.dt))
-        .context("cannot derive the static set of the recording")?;
+    let (set, sel) =
+        derive_static_set(rec, StaticSetParams::at(rec.dt)).context("cannot derive the static set of the recording")?;
     if set.len() < n || n == 0 {
-        bail!("the static set has {} states; {n} targets per trajectory asked", set.len());
+        bail!(
+            "the static set has {} states; {n} targets per trajectory asked",
+            set.len()
+        );
     }
     let [c, h, w] = [set.frames.channels, set.frames.height, set.frames.width];
     let m = set.actuation_dim;
@@ -276,10 +292,7 @@ fn static_frames(
 /// the rest at both ends.
 fn waypoint_times(settings: &ControlSettings, dt: f64) -> Vec<f64> {
     let steps = waypoint_steps(settings.waypoints, settings.horizon);
-    steps[1..steps.len() - 1]
-        .iter()
-        .map(|&s| (s + 1) as f64 * dt)
-        .collect()
+    steps[1..steps.len() - 1].iter().map(|&s| (s + 1) as f64 * dt).collect()
 }
 
 fn designed(
@@ -305,7 +318,14 @@ fn designed(
     };
     let describe = |s: &Schedule| serde_json::to_string(s).unwrap_or_default();
     match generator {
-        Generator::Setpoints { targets, range, extrapolated, beyond, ramp_s, settle_s } => {
+        Generator::Setpoints {
+            targets,
+            range,
+            extrapolated,
+            beyond,
+            ramp_s,
+            settle_s,
+        } => {
             if !settings.setpoint {
                 bail!("`setpoints` makes setpoint sets; `{}` is dynamic", settings.name);
             }
@@ -318,17 +338,29 @@ fn designed(
                 let kind = state(&s, &[ramp_s + settle_s])?.remove(0);
                 out.push((kind, None));
             }
-            Ok((out, format!("from rest, cosine ramp over {ramp_s} s, saved after {settle_s} s more: {}", how.join("; "))))
+            Ok((
+                out,
+                format!(
+                    "from rest, cosine ramp over {ramp_s} s, saved after {settle_s} s more: {}",
+                    how.join("; ")
+                ),
+            ))
         }
         Generator::Keyframes { every_s, range } => {
             let times = dynamic_times(settings, "keyframes", dt)?;
             let duration = settings.horizon as f64 * dt;
             let s = schedule::random_keyframes(rng, m, duration, *every_s, *range)?;
             let kinds = state(&s, &times)?;
-            Ok((kinds.into_iter().zip(times.iter().map(|&t| Some(t))).collect(),
-                format!("saved at {times:?} s under {}", describe(&s))))
+            Ok((
+                kinds.into_iter().zip(times.iter().map(|&t| Some(t))).collect(),
+                format!("saved at {times:?} s under {}", describe(&s)),
+            ))
         }
-        Generator::Swing { freq_hz, amplitude, segments } => {
+        Generator::Swing {
+            freq_hz,
+            amplitude,
+            segments,
+        } => {
             let times = dynamic_times(settings, "swing", dt)?;
             let n_seg = m / 2;
             if *segments == 0 || *segments > n_seg {
@@ -347,8 +379,10 @@ fn designed(
             let end = times.last().copied().unwrap_or(0.0);
             let s = schedule::cosine_excitation(&amp, f, end, false);
             let kinds = state(&s, &times)?;
-            Ok((kinds.into_iter().zip(times.iter().map(|&t| Some(t))).collect(),
-                format!("cosine excitation {f:.3} Hz, amplitudes {amp:?} bar from rest, saved at {times:?} s")))
+            Ok((
+                kinds.into_iter().zip(times.iter().map(|&t| Some(t))).collect(),
+                format!("cosine excitation {f:.3} Hz, amplitudes {amp:?} bar from rest, saved at {times:?} s"),
+            ))
         }
         Generator::StaticFrames { .. } => bail!("`static_frames` takes recorded frames, no model run"),
     }

@@ -22,7 +22,9 @@ use crate::fsio;
 
 /// Arguments of `scr fit-speed`.
 #[derive(Args, Debug)]
-#[command(after_help = "Example:\n  scr fit-speed --models static/models --recording recordings/ --out speeds.json   # a bridge's recordings of a few plans' runs\n  scr evaluate control --models static/models --model-speeds speeds.json --out report/speeds")]
+#[command(
+    after_help = "Example:\n  scr fit-speed --models static/models --recording recordings/ --out speeds.json   # a bridge's recordings of a few plans' runs\n  scr evaluate control --models static/models --model-speeds speeds.json --out report/speeds"
+)]
 pub struct FitSpeedArgs {
     /// Model files (`.scrmodel`), or folders of them.
     #[arg(long, num_args = 1.., required = true)]
@@ -80,7 +82,11 @@ pub fn speed_of(speeds: Option<&ModelSpeeds>, name: &str, digest: &str) -> f64 {
 
 /// Runs the command.
 pub fn run(args: FitSpeedArgs) -> anyhow::Result<()> {
-    let settings = SpeedFitSettings { speeds: grid(args.min, args.max, args.step)?, horizon: args.horizon, windows: args.windows };
+    let settings = SpeedFitSettings {
+        speeds: grid(args.min, args.max, args.step)?,
+        horizon: args.horizon,
+        windows: args.windows,
+    };
     settings.validate()?;
     let recordings = read_recordings(&args.recording)?;
     let models = load_models(&args.models)?;
@@ -89,7 +95,11 @@ pub fn run(args: FitSpeedArgs) -> anyhow::Result<()> {
         bar.set_style(style.progress_chars("=> "));
     }
     let what: Vec<String> = recordings.iter().map(|(p, _)| p.display().to_string()).collect();
-    let mut file = ModelSpeeds { version: SPEEDS_VERSION, recording: what.join(", "), models: Default::default() };
+    let mut file = ModelSpeeds {
+        version: SPEEDS_VERSION,
+        recording: what.join(", "),
+        models: Default::default(),
+    };
     for m in &models {
         let model = m.model.as_ref().map_err(|e| anyhow::anyhow!("{e}"))?;
         let mut sets = Vec::with_capacity(recordings.len());
@@ -100,7 +110,8 @@ pub fn run(args: FitSpeedArgs) -> anyhow::Result<()> {
         }
         let parts: Vec<(&Dataset, std::ops::Range<usize>)> = sets.iter().map(|d| (d, 0..d.len)).collect();
         bar.set_message(m.name.clone());
-        let mut fit = fit_speed_on(model, &parts, &settings, &mut |_| bar.inc(1)).with_context(|| format!("speed fit of {}", m.name))?;
+        let mut fit = fit_speed_on(model, &parts, &settings, &mut |_| bar.inc(1))
+            .with_context(|| format!("speed fit of {}", m.name))?;
         fit.model = Some(m.digest.clone());
         tracing::info!("{}: speed {:.3}", m.name, fit.speed);
         file.models.insert(m.name.clone(), fit);
@@ -118,12 +129,20 @@ pub fn run(args: FitSpeedArgs) -> anyhow::Result<()> {
 fn read_recordings(paths: &[PathBuf]) -> anyhow::Result<Vec<(PathBuf, Recording)>> {
     let files = crate::evaluate::files_in(paths, "npz", "recording")?;
     if files.is_empty() {
-        bail!("--recording {} holds no .npz recordings", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(" "));
+        bail!(
+            "--recording {} holds no .npz recordings",
+            paths
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
     }
     files
         .into_iter()
         .map(|p| {
-            let rec = Recording::from_npz(&fsio::read(&p)?).with_context(|| format!("cannot read the recording {}", p.display()))?;
+            let rec = Recording::from_npz(&fsio::read(&p)?)
+                .with_context(|| format!("cannot read the recording {}", p.display()))?;
             Ok((p, rec))
         })
         .collect()
@@ -152,12 +171,18 @@ fn print_fits(file: &ModelSpeeds) {
     for (name, fit) in &file.models {
         let best = fit.table.iter().map(|x| x.1).fold(f64::INFINITY, f64::min);
         let one = fit.at_one().map_or("-".to_string(), |e| format!("{e:.3e}"));
-        println!("{name:<15} {:>5.3}   {one:>16}   {best:>21.3e}   {} x {}", fit.speed, fit.windows, fit.horizon);
+        println!(
+            "{name:<15} {:>5.3}   {one:>16}   {best:>21.3e}   {} x {}",
+            fit.speed, fit.windows, fit.horizon
+        );
     }
     for (name, fit) in &file.models {
         let (first, last) = (fit.table.first().map(|x| x.0), fit.table.last().map(|x| x.0));
         if Some(fit.speed) == first || Some(fit.speed) == last {
-            println!("note: {name}'s best speed {:.2} is an end of the grid; widen --min/--max to see past it", fit.speed);
+            println!(
+                "note: {name}'s best speed {:.2} is an end of the grid; widen --min/--max to see past it",
+                fit.speed
+            );
         }
     }
 }
@@ -169,7 +194,12 @@ fn plot(file: &ModelSpeeds, stem: &Path) -> anyhow::Result<()> {
         .models
         .iter()
         .enumerate()
-        .map(|(k, (name, fit))| Series { label: format!("{name} ({:.2})", fit.speed), points: normalised(fit), colour: k, dashed: false })
+        .map(|(k, (name, fit))| Series {
+            label: format!("{name} ({:.2})", fit.speed),
+            points: normalised(fit),
+            colour: k,
+            dashed: false,
+        })
         .collect();
     let panel = Panel {
         title: format!("rollout image MSE against model speed, {}", source(&file.recording)),
@@ -178,7 +208,10 @@ fn plot(file: &ModelSpeeds, stem: &Path) -> anyhow::Result<()> {
         log_y: false,
         series,
     };
-    let dir = stem.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = stem
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     let name = stem.file_name().and_then(|s| s.to_str()).unwrap_or("speeds");
     figures::lines(dir, name, &[panel])
 }

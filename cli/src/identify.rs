@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use clap::Args;
+use scr_core::actuator::ActuatorModel;
 use scr_core::actuator::excitation;
 use scr_core::actuator::identify::{IdentifyOptions, identify};
-use scr_core::actuator::ActuatorModel;
 use scr_core::data::Recording;
 
 use crate::evaluate::figures::{self, Panel, Series};
@@ -19,7 +19,9 @@ use crate::{fsio, twin_config};
 
 /// Where the commanded and measured pressures come from.
 #[derive(Args, Debug)]
-#[command(after_help = "Examples:\n  scr identify-actuator --twin --out actuator.json\n  scr identify-actuator --bridge 'http://127.0.0.1:8080/?token=...' --out lab-actuator.json\n  scr identify-actuator --recording recordings/1797000000-0-p1.npz --out actuator.json")]
+#[command(
+    after_help = "Examples:\n  scr identify-actuator --twin --out actuator.json\n  scr identify-actuator --bridge 'http://127.0.0.1:8080/?token=...' --out lab-actuator.json\n  scr identify-actuator --recording recordings/1797000000-0-p1.npz --out actuator.json"
+)]
 pub struct IdentifyArgs {
     /// A recording with commanded pressures (`commanded_p*`): the bridge's or `scr record`'s.
     #[arg(long, conflicts_with_all = ["twin", "bridge"])]
@@ -54,7 +56,10 @@ pub struct IdentifyArgs {
 /// Runs the command.
 pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
     let (u, y, source, dt) = pressures(&args)?;
-    let options = IdentifyOptions { max_dead_time: args.max_dead_time, ..Default::default() };
+    let options = IdentifyOptions {
+        max_dead_time: args.max_dead_time,
+        ..Default::default()
+    };
     let mut model = identify(&u, &y, 4, dt, &options)?;
     model.source = source;
     print_fit(&model);
@@ -69,14 +74,27 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
 /// The commanded and measured pressures, where they came from, and their step (s).
 fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String, f64)> {
     if let Some(path) = &args.recording {
-        let rec = Recording::from_npz(&fsio::read(path)?).with_context(|| format!("cannot read the recording {}", path.display()))?;
+        let rec = Recording::from_npz(&fsio::read(path)?)
+            .with_context(|| format!("cannot read the recording {}", path.display()))?;
         let Some(cmd) = rec.commanded.clone() else {
-            bail!("{} has no commanded pressures (`commanded_p1..p4`): record with the bridge or `scr record`, whose recordings carry them", path.display());
+            bail!(
+                "{} has no commanded pressures (`commanded_p1..p4`): record with the bridge or `scr record`, whose recordings carry them",
+                path.display()
+            );
         };
         if rec.actuation_dim != 4 {
-            bail!("{} has {} pressure channels; the rig has 4", path.display(), rec.actuation_dim);
+            bail!(
+                "{} has {} pressure channels; the rig has 4",
+                path.display(),
+                rec.actuation_dim
+            );
         }
-        return Ok((cmd, rec.pressure.clone(), format!("recording {}", path.display()), rec.dt));
+        return Ok((
+            cmd,
+            rec.pressure.clone(),
+            format!("recording {}", path.display()),
+            rec.dt,
+        ));
     }
     if !(args.seconds.is_finite() && args.seconds >= 5.0) {
         bail!("--seconds {} is too short: the fit needs at least 5 s", args.seconds);
@@ -95,15 +113,26 @@ fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String,
     };
     let limits = rig.limits();
     let (rows, max) = excitation::for_rig(&limits, args.seconds, args.seed);
-    println!("exciting {what}: {} steps ({:.0} s) up to {max:.2} bar, at most {} bar per step", rows.len(), rows.len() as f64 * limits.dt, limits.max_step_change);
+    println!(
+        "exciting {what}: {} steps ({:.0} s) up to {max:.2} bar, at most {} bar per step",
+        rows.len(),
+        rows.len() as f64 * limits.dt,
+        limits.max_step_change
+    );
     let run = rig.run("sysid", &rows)?;
     let (u, y) = run.controller_series();
-    Ok((u, y, format!("excitation of {:.0} s (seed {}) on {what}", args.seconds, args.seed), limits.dt))
+    Ok((
+        u,
+        y,
+        format!("excitation of {:.0} s (seed {}) on {what}", args.seconds, args.seed),
+        limits.dt,
+    ))
 }
 
-
 fn print_fit(m: &ActuatorModel) {
-    println!("channel  dead time  time constant  rise rate     fall rate     saturation  offset    RMSE free  one-step");
+    println!(
+        "channel  dead time  time constant  rise rate     fall rate     saturation  offset    RMSE free  one-step"
+    );
     // A rate the recording never saw limiting is the fastest the chamber moved, marked.
     let rate = |r: f64, seen: bool| format!("{:>6.0}{} kPa/s", r * 100.0, if seen { ' ' } else { '*' });
     let mut unseen = false;
@@ -118,14 +147,17 @@ fn print_fit(m: &ActuatorModel) {
             ch.time_constant * 1e3,
             rate(ch.rise_rate, rise_seen),
             rate(ch.fall_rate, fall_seen),
-            ch.max_pressure.map_or("not reached".to_string(), |p| format!("{:.0} kPa", p * 100.0)),
+            ch.max_pressure
+                .map_or("not reached".to_string(), |p| format!("{:.0} kPa", p * 100.0)),
             ch.offset * 100.0,
             f.map_or(f64::NAN, |f| f.rmse_free_kpa),
             f.map_or(f64::NAN, |f| f.rmse_one_step_kpa),
         );
     }
     if unseen {
-        println!("* not reached: the recording never moved fast enough to meet this limit; the rate is the fastest the chamber moved (a lower bound), so plans never count on a faster valve. Excite faster moves to identify it.");
+        println!(
+            "* not reached: the recording never moved fast enough to meet this limit; the rate is the fastest the chamber moved (a lower bound), so plans never count on a faster valve. Excite faster moves to identify it."
+        );
     }
 }
 
@@ -140,22 +172,51 @@ fn plot(m: &ActuatorModel, u: &[f64], y: &[f64], stem: &Path) -> anyhow::Result<
             let col = |v: &[f64]| v.iter().skip(c).step_by(4).copied().collect::<Vec<f64>>();
             let (uc, yc) = (col(u), col(y));
             let sim = ch.simulate(&uc, yc[0] - ch.offset, m.dt);
-            let pts = |v: &[f64]| v.iter().take(n).enumerate().map(|(k, p)| (k as f64 * m.dt, p * 100.0)).collect();
+            let pts = |v: &[f64]| {
+                v.iter()
+                    .take(n)
+                    .enumerate()
+                    .map(|(k, p)| (k as f64 * m.dt, p * 100.0))
+                    .collect()
+            };
             Panel {
-                title: format!("p{}: time constant {:.0} ms, rise {:.0} / fall {:.0} kPa/s", c + 1, ch.time_constant * 1e3, ch.rise_rate * 100.0, ch.fall_rate * 100.0),
+                title: format!(
+                    "p{}: time constant {:.0} ms, rise {:.0} / fall {:.0} kPa/s",
+                    c + 1,
+                    ch.time_constant * 1e3,
+                    ch.rise_rate * 100.0,
+                    ch.fall_rate * 100.0
+                ),
                 x: "time (s)".into(),
                 y: "pressure (kPa)".into(),
                 log_y: false,
                 series: vec![
-                    Series { label: "commanded".into(), points: pts(&uc), colour: 0, dashed: false },
-                    Series { label: "measured".into(), points: pts(&yc), colour: 1, dashed: true },
-                    Series { label: "model (free run)".into(), points: pts(&sim), colour: 2, dashed: false },
+                    Series {
+                        label: "commanded".into(),
+                        points: pts(&uc),
+                        colour: 0,
+                        dashed: false,
+                    },
+                    Series {
+                        label: "measured".into(),
+                        points: pts(&yc),
+                        colour: 1,
+                        dashed: true,
+                    },
+                    Series {
+                        label: "model (free run)".into(),
+                        points: pts(&sim),
+                        colour: 2,
+                        dashed: false,
+                    },
                 ],
             }
         })
         .collect();
-    let dir = stem.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = stem
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     let name = stem.file_name().and_then(|s| s.to_str()).unwrap_or("actuator");
     figures::lines(dir, name, &panels)
 }
-

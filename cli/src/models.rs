@@ -84,11 +84,7 @@ pub fn init(args: InitArgs) -> anyhow::Result<()> {
     let cfg = scr_core::model::ModelConfig::preset(&args.preset)?;
     let model = LatentModel::new(cfg, args.seed, &device)?;
     fsio::write_atomic(&args.out, &save_model(&model)?)?;
-    println!(
-        "wrote {} (untrained)\n  {}",
-        args.out.display(),
-        describe(&model)
-    );
+    println!("wrote {} (untrained)\n  {}", args.out.display(), describe(&model));
     Ok(())
 }
 
@@ -158,7 +154,11 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
     let model = match &args.states {
         Some(path) => {
             let stats = stats_from_states(&model, path)?;
-            println!("  latent std {:.4} over the states of {}", stats.latent_std, path.display());
+            println!(
+                "  latent std {:.4} over the states of {}",
+                stats.latent_std,
+                path.display()
+            );
             model.with_trained(stats)?
         }
         None => model,
@@ -167,7 +167,9 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
     println!("wrote {}", args.out.display());
     println!("  {}", describe(&model));
     if model.config().rest_frame.is_none() {
-        println!("  no rest frame stored (--rest-from FRAMES.npz): plans and the page need one for a model not of the twin's format");
+        println!(
+            "  no rest frame stored (--rest-from FRAMES.npz): plans and the page need one for a model not of the twin's format"
+        );
     }
     Ok(())
 }
@@ -178,11 +180,18 @@ const AUTHORS_PRESSURE_RANGE: [f64; 2] = [0.0, 0.86];
 /// What training would have measured, from frames of the robot in several states: the latent
 /// std of their encodings and their per-pixel maximum.
 fn stats_from_states(model: &LatentModel, path: &Path) -> anyhow::Result<scr_core::model::TrainedStats> {
-    let frames = scr_core::data::read_frames(&fsio::read(path)?).with_context(|| format!("--states {}", path.display()))?;
+    let frames =
+        scr_core::data::read_frames(&fsio::read(path)?).with_context(|| format!("--states {}", path.display()))?;
     let shape = model.config().frame_shape();
-    anyhow::ensure!(frames.shape() == shape, "--states {}: its frames are {}, the model takes {shape}", path.display(), frames.shape());
+    anyhow::ensure!(
+        frames.shape() == shape,
+        "--states {}: its frames are {}, the model takes {shape}",
+        path.display(),
+        frames.shape()
+    );
     let images: Vec<f32> = (0..frames.count).flat_map(|i| frames.frame_f32(i)).collect();
-    let latent_std = scr_core::train::latent_std_of(model, images.clone(), frames.count).with_context(|| format!("--states {}", path.display()))?;
+    let latent_std = scr_core::train::latent_std_of(model, images.clone(), frames.count)
+        .with_context(|| format!("--states {}", path.display()))?;
     let mut envelope = vec![0.0f32; shape.len()];
     for f in images.chunks(shape.len()) {
         envelope.iter_mut().zip(f).for_each(|(e, &v)| *e = e.max(v));
@@ -190,7 +199,10 @@ fn stats_from_states(model: &LatentModel, path: &Path) -> anyhow::Result<scr_cor
     Ok(scr_core::model::TrainedStats {
         latent_std,
         pressure_range: vec![AUTHORS_PRESSURE_RANGE; model.config().actuation_dim],
-        motion_envelope: envelope.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect(),
+        motion_envelope: envelope
+            .iter()
+            .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+            .collect(),
         train_preset: "imported (scr import-torch)".into(),
         epochs: 0,
         stabilized: 0,
@@ -212,7 +224,11 @@ pub fn rest_frame_from(spec: &str, shape: scr_core::data::FrameShape) -> anyhow:
         frames.shape(),
         shape
     );
-    anyhow::ensure!(index < frames.count, "--rest-from {path}:{index}: the file has {} frames", frames.count);
+    anyhow::ensure!(
+        index < frames.count,
+        "--rest-from {path}:{index}: the file has {} frames",
+        frames.count
+    );
     Ok(frames.frame_f32(index))
 }
 

@@ -18,8 +18,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use scr_core::control::targets::target_from_observation;
 use scr_core::control::{
-    CONTROL_PRESETS, ControlSettings, FlatDynamics, Plan, PlanRequest, REST_PRESSURE, evaluation_mse,
-    make_plan,
+    CONTROL_PRESETS, ControlSettings, FlatDynamics, Plan, PlanRequest, REST_PRESSURE, evaluation_mse, make_plan,
 };
 use scr_core::data::{FrameShape, NpzReader};
 use scr_core::model::LatentModel;
@@ -84,7 +83,8 @@ pub struct PlanArgs {
 /// Reads an actuator file for a rig of `channels` channels.
 pub fn read_actuator(path: &std::path::Path, channels: usize) -> anyhow::Result<scr_core::actuator::ActuatorModel> {
     let text = String::from_utf8(fsio::read(path)?).with_context(|| format!("{} is not text", path.display()))?;
-    scr_core::actuator::ActuatorModel::from_json(&text, channels).with_context(|| format!("--actuator {}", path.display()))
+    scr_core::actuator::ActuatorModel::from_json(&text, channels)
+        .with_context(|| format!("--actuator {}", path.display()))
 }
 
 /// Frames of an array as f32 `[0, 1]`, `(K, per-frame)`, refused by name unless they are
@@ -97,13 +97,20 @@ fn frames(r: &mut NpzReader, key: &str, shape: FrameShape) -> anyhow::Result<Opt
     // targets must not read as one RGB frame).
     let single = a.shape.len() == 2 || (a.shape.len() == 3 && a.shape[0] == shape.channels && shape.channels > 1);
     let a = if key == "rest" && single {
-        scr_core::data::Array { shape: [vec![1], a.shape].concat(), data: a.data }
+        scr_core::data::Array {
+            shape: [vec![1], a.shape].concat(),
+            data: a.data,
+        }
     } else {
         a
     };
     let f = scr_core::data::recording::frames_from_array(a).with_context(|| format!("`{key}` of the targets file"))?;
     if f.shape() != shape || f.count == 0 {
-        bail!("`{key}` holds {} {} frames, the model takes {shape}: give targets of the model's camera", f.count, f.shape());
+        bail!(
+            "`{key}` holds {} {} frames, the model takes {shape}: give targets of the model's camera",
+            f.count,
+            f.shape()
+        );
     }
     Ok(Some((0..f.count).map(|i| f.frame_f32(i)).collect()))
 }
@@ -121,8 +128,8 @@ impl TargetImages {
     fn read(args: &PlanArgs, cfg: &scr_core::model::ModelConfig) -> anyhow::Result<Self> {
         let per = cfg.frame_shape();
         let bytes = fsio::read(&args.targets)?;
-        let mut r = NpzReader::new(&bytes)
-            .with_context(|| format!("cannot read targets {}", args.targets.display()))?;
+        let mut r =
+            NpzReader::new(&bytes).with_context(|| format!("cannot read targets {}", args.targets.display()))?;
         let mut images = frames(&mut r, "images", per)?.context("the targets file has no `images`")?;
         let prev = frames(&mut r, "images_prev", per)?;
         let next = frames(&mut r, "images_next", per)?;
@@ -144,7 +151,12 @@ impl TargetImages {
                 twin.observe().image.iter().map(|&v| v as f32 / 255.0).collect()
             }
         };
-        Ok(Self { images, prev, next, rest })
+        Ok(Self {
+            images,
+            prev,
+            next,
+            rest,
+        })
     }
 
     /// The planning request: targets and rest encoded by the model, the CLI's limits.
@@ -157,9 +169,14 @@ impl TargetImages {
                 (Some(p), Some(n)) if p.len() > k && n.len() > k => Some((p[k].as_slice(), n[k].as_slice())),
                 _ => None,
             };
-            targets.push(target_from_observation(model, img, neighbours, &device).with_context(|| format!("target {k}"))?);
+            targets
+                .push(target_from_observation(model, img, neighbours, &device).with_context(|| format!("target {k}"))?);
         }
-        let actuator = args.actuator.as_deref().map(|p| read_actuator(p, cfg.actuation_dim)).transpose()?;
+        let actuator = args
+            .actuator
+            .as_deref()
+            .map(|p| read_actuator(p, cfg.actuation_dim))
+            .transpose()?;
         // Through a controller model, path-tracking plans keep each waypoint a little longer
         // (`ControlSettings::through_actuator` says why).
         let settings = settings.for_actuator(actuator.is_some(), cfg.dt);
@@ -216,7 +233,10 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
                 .speed_of_file(&name, &digest)
                 .map_err(|why| anyhow::anyhow!("--model-speeds {}: {why}", path.display()))?
                 .with_context(|| format!("--model-speeds {} has no fit for model `{name}`", path.display()))?;
-            println!("planning with {name} at {r:.3} of its learned speed ({})", path.display());
+            println!(
+                "planning with {name} at {r:.3} of its learned speed ({})",
+                path.display()
+            );
             Some(r)
         }
         None => None,
@@ -252,27 +272,40 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
         plan.terms.total(),
         start.elapsed().as_secs_f64()
     );
-    let rig = args.execute_rig.clone().or(args.execute_twin.then_some(crate::rig_spec::RigSpec::Twin));
+    let rig = args
+        .execute_rig
+        .clone()
+        .or(args.execute_twin.then_some(crate::rig_spec::RigSpec::Twin));
     if let Some(spec) = rig {
         let mut rig = crate::rig_spec::in_process(&spec, args.twin_config.as_deref(), args.seed)?;
         let (mse, frames) = execute_on(rig.as_mut(), &cfg, &plan, &targets)?;
-        println!("executed open-loop on {}: image MSE to the targets {mse:.4e} (over {frames} frames)", rig.describe());
+        println!(
+            "executed open-loop on {}: image MSE to the targets {mse:.4e} (over {frames} frames)",
+            rig.describe()
+        );
     }
     Ok(())
 }
 
 /// Runs a plan open-loop on `rig` (checked against the model's format first) and returns the
 /// mean image MSE at the plan's evaluation frames and their count.
-fn execute_on(rig: &mut dyn crate::evaluate::rig::Rig, cfg: &scr_core::model::ModelConfig, plan: &Plan, targets: &TargetImages) -> anyhow::Result<(f64, usize)> {
+fn execute_on(
+    rig: &mut dyn crate::evaluate::rig::Rig,
+    cfg: &scr_core::model::ModelConfig,
+    plan: &Plan,
+    targets: &TargetImages,
+) -> anyhow::Result<(f64, usize)> {
     if let Some(theirs) = rig.format() {
-        cfg.format().check_against(&theirs, &format!("the model `{}`", cfg.name), &rig.describe())?;
+        cfg.format()
+            .check_against(&theirs, &format!("the model `{}`", cfg.name), &rig.describe())?;
     }
     let frames = rig.run("plan", &plan.pressures)?.frames;
     if let Some(&(j, _)) = plan.evaluation.iter().find(|(j, _)| *j >= frames.len()) {
         bail!("evaluation index {j} beyond the plan's {} frames", frames.len() - 1);
     }
-    let mse = evaluation_mse(plan, &targets.images, &targets.rest, |j| frames.get(j).map(Vec::as_slice))?
-        .context("the plan has no evaluation frames")?;
+    let mse = evaluation_mse(plan, &targets.images, &targets.rest, |j| {
+        frames.get(j).map(Vec::as_slice)
+    })?
+    .context("the plan has no evaluation frames")?;
     Ok((mse, plan.evaluation.len()))
 }
-

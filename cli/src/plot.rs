@@ -27,8 +27,7 @@ fn draw<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    root.fill(&WHITE)
-        .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("plot: {e}"))?;
     let mut series: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
     for (i, name) in LossValues::NAMES.iter().enumerate() {
         let pts: Vec<(f64, f64)> = history
@@ -83,9 +82,7 @@ where
             .draw_series(LineSeries::new(pts, style))
             .map_err(|e| anyhow::anyhow!("plot: {e}"))?
             .label(name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-            });
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
     }
     chart
         .configure_series_labels()
@@ -99,12 +96,7 @@ where
 }
 
 /// Writes the loss history of a run as `png` and `svg` (each atomically).
-pub fn loss_history(
-    history: &[EpochRecord],
-    title: &str,
-    png: &Path,
-    svg: &Path,
-) -> anyhow::Result<()> {
+pub fn loss_history(history: &[EpochRecord], title: &str, png: &Path, svg: &Path) -> anyhow::Result<()> {
     register_font();
     let size = (1000u32, 640u32);
     // plotters writes the PNG to a path when presenting: draw into a temporary file next to
@@ -123,11 +115,7 @@ pub fn loss_history(
     let tmp = builder
         .tempfile_in(dir)
         .with_context(|| format!("cannot write {}", png.display()))?;
-    draw(
-        BitMapBackend::new(tmp.path(), size).into_drawing_area(),
-        title,
-        history,
-    )?;
+    draw(BitMapBackend::new(tmp.path(), size).into_drawing_area(), title, history)?;
     tmp.persist(png)
         .map_err(|e| e.error)
         .with_context(|| format!("cannot write {}", png.display()))?;

@@ -74,7 +74,9 @@ pub struct RecordArgs {
 /// `scr record`.
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     if matches!(args.kind, Kind::Replay | Kind::Static) && args.rig != crate::rig_spec::RigSpec::Twin {
-        bail!("--rig is for --kind smooth and --kind steps (a replay runs on the twin; a static set is derived from a file)");
+        bail!(
+            "--rig is for --kind smooth and --kind steps (a replay runs on the twin; a static set is derived from a file)"
+        );
     }
     let rec = match args.kind {
         Kind::Static => static_set(&args)?,
@@ -83,7 +85,11 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
             if args.from.is_some() {
                 bail!("--from is only for --kind static and --kind replay");
             }
-            let kind = if kind == Kind::Smooth { RecordingKind::Smooth } else { RecordingKind::Steps };
+            let kind = if kind == Kind::Smooth {
+                RecordingKind::Smooth
+            } else {
+                RecordingKind::Steps
+            };
             match &args.rig {
                 crate::rig_spec::RigSpec::Twin => record_on_twin(&args, kind)?,
                 crate::rig_spec::RigSpec::Model(path) => record_on_model(&args, kind, path)?,
@@ -112,7 +118,11 @@ fn static_set(args: &RecordArgs) -> anyhow::Result<Recording> {
         .with_context(|| format!("cannot derive the static set from {}", from.display()))?;
     let shown: Vec<String> = sel.setpoints.iter().take(4).map(|i| i.to_string()).collect();
     let more = if sel.setpoints.len() > 4 { ", ..." } else { "" };
-    tracing::info!("{} static states at setpoint frames {}{more}", sel.setpoints.len(), shown.join(", "));
+    tracing::info!(
+        "{} static states at setpoint frames {}{more}",
+        sel.setpoints.len(),
+        shown.join(", ")
+    );
     Ok(set)
 }
 
@@ -127,7 +137,11 @@ fn replay(args: &RecordArgs) -> anyhow::Result<Recording> {
     let source = Recording::from_npz(&fsio::read(from)?).with_context(|| format!("cannot load {}", from.display()))?;
     let k = source.actuation_dim;
     if k != scr_core::twin::INPUTS {
-        bail!("{}: {k} pressure channels, the twin has {}", from.display(), scr_core::twin::INPUTS);
+        bail!(
+            "{}: {k} pressure channels, the twin has {}",
+            from.display(),
+            scr_core::twin::INPUTS
+        );
     }
     let flat = source.commanded.as_ref().unwrap_or(&source.pressure);
     let commands: Vec<[f64; scr_core::twin::INPUTS]> =
@@ -157,7 +171,8 @@ fn progress(frames: usize, what: &str) -> anyhow::Result<ProgressBar> {
 fn record_on_model(args: &RecordArgs, kind: RecordingKind, path: &std::path::Path) -> anyhow::Result<Recording> {
     let plant = crate::rig_spec::load_plant(path)?;
     let config = crate::rig_spec::model_rig_config(args.twin_config.as_deref())?;
-    let mut rig = scr_core::model_rig::ModelRig::new(plant, config, args.seed).with_context(|| format!("--rig model:{}", path.display()))?;
+    let mut rig = scr_core::model_rig::ModelRig::new(plant, config, args.seed)
+        .with_context(|| format!("--rig model:{}", path.display()))?;
     let spec = RecordSpec::minutes_at(kind, args.minutes, args.seed, rig.format().dt).context("bad --minutes")?;
     let bar = progress(spec.frames, "recording on the model rig")?;
     let start = Instant::now();
@@ -184,7 +199,10 @@ fn record_on_twin(args: &RecordArgs, kind: RecordingKind) -> anyhow::Result<Reco
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     let simulated = spec.frames as f64 * rec.dt;
-    tracing::info!("simulated {simulated:.1} s in {secs:.1} s ({:.0}x real time)", simulated / secs.max(1e-9));
+    tracing::info!(
+        "simulated {simulated:.1} s in {secs:.1} s ({:.0}x real time)",
+        simulated / secs.max(1e-9)
+    );
     Ok(rec)
 }
 

@@ -25,7 +25,9 @@ impl std::str::FromStr for RigSpec {
         match s.split_once(':') {
             _ if s == "twin" => Ok(Self::Twin),
             Some(("model", file)) if !file.is_empty() => Ok(Self::Model(PathBuf::from(file))),
-            _ => Err(format!("the rig is `twin` or `model:FILE.scrmodel` (a rig made from a model), got `{s}`")),
+            _ => Err(format!(
+                "the rig is `twin` or `model:FILE.scrmodel` (a rig made from a model), got `{s}`"
+            )),
         }
     }
 }
@@ -47,13 +49,22 @@ pub fn load_plant(path: &Path) -> anyhow::Result<LatentModel> {
 
 /// The in-process rig of `spec`: the twin (a variant with `twin_config`) or a model rig
 /// (`twin_config` then holds its pressure loop), seeded.
-pub fn in_process(spec: &RigSpec, twin_config: Option<&Path>, seed: u64) -> anyhow::Result<Box<dyn crate::evaluate::rig::Rig>> {
+pub fn in_process(
+    spec: &RigSpec,
+    twin_config: Option<&Path>,
+    seed: u64,
+) -> anyhow::Result<Box<dyn crate::evaluate::rig::Rig>> {
     use crate::evaluate::{model_rig::ModelRigRunner, rig::TwinRig};
     Ok(match spec {
         RigSpec::Twin => Box::new(TwinRig::new(crate::twin_config::load(twin_config)?, seed)),
         RigSpec::Model(path) => {
             let plant = load_plant(path)?;
-            Box::new(ModelRigRunner::new(plant, &crate::design::model_name(path), model_rig_config(twin_config)?, seed)?)
+            Box::new(ModelRigRunner::new(
+                plant,
+                &crate::design::model_name(path),
+                model_rig_config(twin_config)?,
+                seed,
+            )?)
         }
     })
 }
@@ -64,8 +75,14 @@ pub fn model_rig_config(path: Option<&Path>) -> anyhow::Result<ModelRigConfig> {
     let Some(path) = path else {
         return Ok(ModelRigConfig::default());
     };
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the rig config {}", path.display()))?;
-    ModelRigConfig::from_toml(&text).with_context(|| format!("--twin-config {} (with --rig model: a [pressure] section and pixel_noise)", path.display()))
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read the rig config {}", path.display()))?;
+    ModelRigConfig::from_toml(&text).with_context(|| {
+        format!(
+            "--twin-config {} (with --rig model: a [pressure] section and pixel_noise)",
+            path.display()
+        )
+    })
 }
 
 #[cfg(test)]
@@ -75,7 +92,10 @@ mod tests {
     #[test]
     fn rig_specs_parse_or_say_what_they_take() {
         assert_eq!("twin".parse::<RigSpec>().unwrap(), RigSpec::Twin);
-        assert_eq!("model:a/b.scrmodel".parse::<RigSpec>().unwrap(), RigSpec::Model("a/b.scrmodel".into()));
+        assert_eq!(
+            "model:a/b.scrmodel".parse::<RigSpec>().unwrap(),
+            RigSpec::Model("a/b.scrmodel".into())
+        );
         for bad in ["model:", "serial", "modle:x"] {
             assert!(bad.parse::<RigSpec>().unwrap_err().contains("model:FILE"), "{bad}");
         }

@@ -36,20 +36,33 @@ pub fn run(model: &LatentModel, data: &Dataset, minutes: f64, out: Option<&Path>
 /// The recording's first rest frame (`trajectory_time == 0`): what the robot looks like at rest.
 fn rest_frame(data: &Dataset) -> anyhow::Result<&[f32]> {
     if data.rest_frames == 0 {
-        anyhow::bail!("the recording has no rest frame (trajectory_time 0) to start the stability probe from; pass --hold-minutes 0");
+        anyhow::bail!(
+            "the recording has no rest frame (trajectory_time 0) to start the stability probe from; pass --hold-minutes 0"
+        );
     }
     Ok(&data.frames[..data.frame_len])
 }
 
 fn kpa(p: &[f64]) -> String {
-    p.iter().map(|v| format!("{:.0}", v * 100.0)).collect::<Vec<_>>().join("/")
+    p.iter()
+        .map(|v| format!("{:.0}", v * 100.0))
+        .collect::<Vec<_>>()
+        .join("/")
 }
 
 fn print(r: &StabilityReport, minutes: f64) {
     let rest = r.rest();
-    println!("  stability, {minutes} min from the rest frame (distances in latent stds, std {:.4}):", r.latent_std);
-    println!("    at rest: at most {:.2}, at the end {:.2}", rest.max_stds, rest.final_stds);
-    let worst = r.traces[1..].iter().max_by(|a, b| a.final_stds.total_cmp(&b.final_stds));
+    println!(
+        "  stability, {minutes} min from the rest frame (distances in latent stds, std {:.4}):",
+        r.latent_std
+    );
+    println!(
+        "    at rest: at most {:.2}, at the end {:.2}",
+        rest.max_stds, rest.final_stds
+    );
+    let worst = r.traces[1..]
+        .iter()
+        .max_by(|a, b| a.final_stds.total_cmp(&b.final_stds));
     if let Some(w) = worst {
         let peak = r.traces[1..].iter().map(|t| t.max_stds).fold(0.0, f64::max);
         println!(
@@ -96,14 +109,28 @@ fn figure(dir: &Path, r: &StabilityReport, minutes: f64) -> anyhow::Result<()> {
         .skip(1)
         .chain(std::iter::once((0, &r.traces[0])))
         .map(|(i, t)| Series {
-            label: if i == 0 { "rest".into() } else if i == 1 { "after an excursion".into() } else { String::new() },
-            points: t.stds.iter().enumerate().map(|(k, v)| ((k + 1) as f64 * every, v.max(1e-4))).collect(),
+            label: if i == 0 {
+                "rest".into()
+            } else if i == 1 {
+                "after an excursion".into()
+            } else {
+                String::new()
+            },
+            points: t
+                .stds
+                .iter()
+                .enumerate()
+                .map(|(k, v)| ((k + 1) as f64 * every, v.max(1e-4)))
+                .collect(),
             colour: if i == 0 { 0 } else { 1 },
             dashed: i > 0,
         })
         .collect();
     let panel = Panel {
-        title: format!("{}: {minutes} min at rest, and after 5 s at each corner of the slider box or one channel's end", r.model),
+        title: format!(
+            "{}: {minutes} min at rest, and after 5 s at each corner of the slider box or one channel's end",
+            r.model
+        ),
         x: "time (s)".into(),
         y: "distance from rest (latent stds)".into(),
         log_y: true,

@@ -74,18 +74,23 @@ pub fn run(args: StabilizeArgs) -> anyhow::Result<()> {
     let cfg = settings(&args)?;
     let plain = Device::flex();
     let model = read_model(&args.model, &plain)?;
-    let rec = Recording::from_npz(&fsio::read(&args.data)?).with_context(|| format!("cannot load recording {}", args.data.display()))?;
+    let rec = Recording::from_npz(&fsio::read(&args.data)?)
+        .with_context(|| format!("cannot load recording {}", args.data.display()))?;
     let data = Dataset::new(&rec, model.config(), &args.data.display().to_string())?;
     let train = 0..(data.len as f64 * 0.8) as usize;
     println!("before:");
     stability::run(&model, &data, 10.0, None)?;
     let mut tuner = Stabilizer::new(&model, &data, train, cfg.clone(), &plain.clone().autodiff())?;
     let bar = ProgressBar::new(cfg.iterations as u64).with_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} steps, {elapsed} (eta {eta}) {msg}").expect("a fixed template"),
+        ProgressStyle::with_template("{bar:40} {pos}/{len} steps, {elapsed} (eta {eta}) {msg}")
+            .expect("a fixed template"),
     );
     while !tuner.finished() {
         let r = tuner.step()?;
-        bar.set_message(format!("data {:.3} hold {:.3} back {:.3} ({} steps)", r.data, r.hold, r.back, r.rollout_steps));
+        bar.set_message(format!(
+            "data {:.3} hold {:.3} back {:.3} ({} steps)",
+            r.data, r.hold, r.back, r.rollout_steps
+        ));
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -94,7 +99,11 @@ pub fn run(args: StabilizeArgs) -> anyhow::Result<()> {
         "fine-tune, {} steps: data {:.4} -> {:.4}, hold {:.4} -> {:.4}, return {:.4} -> {:.4} (latent stds squared, log(1 + d^2))",
         cfg.iterations, first.data, last.data, first.hold, last.hold, first.back, last.back
     );
-    let mut stats = model.config().trained.clone().context("the model has no training statistics")?;
+    let mut stats = model
+        .config()
+        .trained
+        .clone()
+        .context("the model has no training statistics")?;
     stats.stabilized += cfg.iterations;
     let tuned = tuner.model(&plain)?.with_trained(stats)?;
     println!("after:");
@@ -106,7 +115,11 @@ pub fn run(args: StabilizeArgs) -> anyhow::Result<()> {
         }
         let mut s = String::from("iteration,rollout_steps,data,hold,back\n");
         for r in tuner.history() {
-            let _ = writeln!(s, "{},{},{:e},{:e},{:e}", r.iteration, r.rollout_steps, r.data, r.hold, r.back);
+            let _ = writeln!(
+                s,
+                "{},{},{:e},{:e},{:e}",
+                r.iteration, r.rollout_steps, r.data, r.hold, r.back
+            );
         }
         fsio::write_atomic(h, s.as_bytes())?;
         figure(h, tuner.history())?;
@@ -117,8 +130,13 @@ pub fn run(args: StabilizeArgs) -> anyhow::Result<()> {
 
 /// The three terms over the steps, log scale, next to the history CSV.
 fn figure(csv: &std::path::Path, history: &[scr_core::train::StabilizeRecord]) -> anyhow::Result<()> {
-    let dir = csv.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
-    let stem = csv.file_stem().map_or("stabilize".into(), |s| s.to_string_lossy().into_owned());
+    let dir = csv
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
+    let stem = csv
+        .file_stem()
+        .map_or("stabilize".into(), |s| s.to_string_lossy().into_owned());
     let term = |label: &str, colour: usize, f: fn(&scr_core::train::StabilizeRecord) -> f64| Series {
         label: label.into(),
         points: history.iter().map(|r| (r.iteration as f64 + 1.0, f(r))).collect(),
@@ -161,8 +179,15 @@ mod tests {
         let long = settings(&parse(&["--preset", "long-horizon"]).unwrap()).unwrap();
         assert_eq!((long.horizon, long.iterations, long.stability_weight), (50, 1500, 0.3));
         let fewer = settings(&parse(&["--preset", "long-horizon", "--iterations", "7"]).unwrap()).unwrap();
-        assert_eq!((fewer.horizon, fewer.iterations), (50, 7), "--iterations still overrides");
-        let e = parse(&["--preset", "long-horizon", "--config", "s.toml"]).err().unwrap().to_string();
+        assert_eq!(
+            (fewer.horizon, fewer.iterations),
+            (50, 7),
+            "--iterations still overrides"
+        );
+        let e = parse(&["--preset", "long-horizon", "--config", "s.toml"])
+            .err()
+            .unwrap()
+            .to_string();
         assert!(e.contains("--config") && e.contains("--preset"), "{e}");
         let e = parse(&["--preset", "longer"]).err().unwrap().to_string();
         assert!(e.contains("long-horizon"), "the error lists the presets: {e}");

@@ -18,7 +18,10 @@ pub fn read_checkpoint(path: &Path) -> anyhow::Result<TensorMap> {
     let mut map = TensorMap::new();
     for key in STATE_DICTS {
         let reader = pytorch_reader::PytorchReader::with_top_level_key(path, key).with_context(|| {
-            format!("cannot read `{key}` from {} (not a PyTorch checkpoint of the authors' format?)", path.display())
+            format!(
+                "cannot read `{key}` from {} (not a PyTorch checkpoint of the authors' format?)",
+                path.display()
+            )
         })?;
         for (name, t) in reader.into_tensors() {
             if t.dtype() != pytorch_reader::DType::F32 {

@@ -94,9 +94,14 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
         rig: args.rig.clone(),
     };
     let named = load_models(&common.models)?.pop().context("no model")?;
-    let model = named.model.clone().map_err(|e| anyhow::anyhow!("{}: {e}", args.model.display()))?;
+    let model = named
+        .model
+        .clone()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.model.display()))?;
     let set = chosen_set(&args)?;
-    let closed = (!args.open_loop).then(|| tracker_config(args.tracker.as_deref())).transpose()?;
+    let closed = (!args.open_loop)
+        .then(|| tracker_config(args.tracker.as_deref()))
+        .transpose()?;
     let mut rig: Box<dyn Rig> = match &args.bridge {
         Some(url) => Box::new(BridgeRig::connect(url)?),
         None => common.in_process_rig()?,
@@ -104,7 +109,8 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
     crate::evaluate::check_formats(std::slice::from_ref(&named), rig.format(), &rig.describe())?;
     let rest = crate::evaluate::rest_for(&model, &common.rest_image()?);
     let learn = closed.is_some() && !args.camera_only;
-    let mut controller = control::rig_controller(&common, &rig.limits(), learn, &args.out.join("track_controller.json"))?;
+    let mut controller =
+        control::rig_controller(&common, &rig.limits(), learn, &args.out.join("track_controller.json"))?;
     if let Some(said) = controller.warm_up(rig.as_mut())? {
         println!("{said}");
     }
@@ -120,12 +126,23 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
     let mut cells = Vec::new();
     let path = args.out.join("track.json");
     for traj in &set.library.trajectories {
-        let job = Job { model: &model, name: &named.name, set: &set, traj, rest_image: &rest, speed };
+        let job = Job {
+            model: &model,
+            name: &named.name,
+            set: &set,
+            traj,
+            rest_image: &rest,
+            speed,
+        };
         let (cell, trace) = match control::cell(&job, rig.as_mut(), &common, &mut controller, closed.as_ref()) {
             Ok(done) => done,
             Err(e) => {
                 if !cells.is_empty() {
-                    eprintln!("the scores of the trajectories before it ({}) are in {}", cells.len(), path.display());
+                    eprintln!(
+                        "the scores of the trajectories before it ({}) are in {}",
+                        cells.len(),
+                        path.display()
+                    );
                 }
                 return Err(e.context(format!("trajectory {}", traj.name)));
             }
@@ -143,12 +160,18 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
 
 /// The target set, cut to `--trajectory` and re-preset with `--preset`.
 fn chosen_set(args: &TrackArgs) -> anyhow::Result<TargetSet> {
-    let mut set = load_sets(std::slice::from_ref(&args.targets))?.pop().context("no target set")?;
+    let mut set = load_sets(std::slice::from_ref(&args.targets))?
+        .pop()
+        .context("no target set")?;
     if let Some(name) = &args.trajectory {
         let names: Vec<String> = set.library.trajectories.iter().map(|t| t.name.clone()).collect();
         set.library.trajectories.retain(|t| &t.name == name);
         if set.library.trajectories.is_empty() {
-            bail!("{} has no trajectory `{name}` (it has {})", args.targets.display(), names.join(", "));
+            bail!(
+                "{} has no trajectory `{name}` (it has {})",
+                args.targets.display(),
+                names.join(", ")
+            );
         }
     }
     if let Some(p) = &args.preset {
@@ -176,7 +199,12 @@ fn line(c: &ControlCell) -> String {
             l.replans, l.replan_ms.0, l.replan_ms.1, l.amends.applied, l.amends.late, l.amends.refused, l.input_gain
         );
         if let Some(c) = &l.learned_controller {
-            let _ = write!(s, "; through the controller learned from {} runs ({:.0} ms)", c.runs, c.time_constant * 1e3);
+            let _ = write!(
+                s,
+                "; through the controller learned from {} runs ({:.0} ms)",
+                c.runs,
+                c.time_constant * 1e3
+            );
         }
     }
     s

@@ -25,9 +25,7 @@ use scr_core::data::{Recording, StaticSetParams, derive_static_set};
 use scr_core::model::file::save_model;
 use scr_core::model::{LatentModel, ModelConfig, TrainedStats};
 use scr_core::train::Dataset;
-use scr_core::train::{
-    EpochRecord, EvalReport, EvalSettings, LossValues, TrainConfig, Trainer, evaluate,
-};
+use scr_core::train::{EpochRecord, EvalReport, EvalSettings, LossValues, TrainConfig, Trainer, evaluate};
 
 use crate::{fsio, models::read_model, plot, stability};
 
@@ -124,15 +122,14 @@ fn device(backend: Backend) -> anyhow::Result<Device> {
         #[cfg(feature = "wgpu")]
         Backend::Wgpu => Ok(Device::wgpu(Default::default())),
         #[cfg(not(feature = "wgpu"))]
-        Backend::Wgpu => bail!(
-            "this build has no wgpu backend; rebuild with `cargo build --release -p scr-cli --features wgpu`"
-        ),
+        Backend::Wgpu => {
+            bail!("this build has no wgpu backend; rebuild with `cargo build --release -p scr-cli --features wgpu`")
+        }
     }
 }
 
 fn read_recording(path: &Path) -> anyhow::Result<Recording> {
-    Recording::from_npz(&fsio::read(path)?)
-        .with_context(|| format!("cannot load recording {}", path.display()))
+    Recording::from_npz(&fsio::read(path)?).with_context(|| format!("cannot load recording {}", path.display()))
 }
 
 fn static_from(steps: &Recording, model: &ModelConfig, what: &Path) -> Option<Dataset> {
@@ -181,12 +178,7 @@ pub fn eval_csv(reports: &[EvalReport]) -> String {
         "model,windows,mse_0.5s,mse_1s,reconstruction,hold_states,hold_latent_drift,hold_image_mse,hold_image_mse_start,latent_std\n",
     );
     for r in reports {
-        let at = |n: usize| {
-            r.multi_step
-                .iter()
-                .find(|(h, _)| *h == n)
-                .map_or(f64::NAN, |(_, v)| *v)
-        };
+        let at = |n: usize| r.multi_step.iter().find(|(h, _)| *h == n).map_or(f64::NAN, |(_, v)| *v);
         let _ = writeln!(
             s,
             "{},{},{:e},{:e},{:e},{},{:e},{:e},{:e},{:e}",
@@ -212,15 +204,9 @@ fn print_report(r: &EvalReport, dt: f64) {
         r.model, r.windows, r.hold_states
     );
     for (n, v) in &r.multi_step {
-        println!(
-            "  multi-step image MSE, {:>4.2} s ({n} steps): {v:.3e}",
-            *n as f64 * dt
-        );
+        println!("  multi-step image MSE, {:>4.2} s ({n} steps): {v:.3e}", *n as f64 * dt);
     }
-    println!(
-        "  reconstruction of the start frames:  {:.3e}",
-        r.reconstruction
-    );
+    println!("  reconstruction of the start frames:  {:.3e}", r.reconstruction);
     println!(
         "  static hold 500 steps: latent drift {:.3} latent std, image MSE {:.3e} (at start {:.3e})",
         r.hold_latent_drift, r.hold_image_mse, r.hold_image_mse_start
@@ -254,14 +240,25 @@ impl RunDir {
         }
         fsio::write_atomic(&self.path("history.csv"), history_csv(trainer.history()).as_bytes())?;
         let title = format!("{} loss", trainer.config.name);
-        plot::loss_history(trainer.history(), &title, &self.path("loss.png"), &self.path("loss.svg"))
+        plot::loss_history(
+            trainer.history(),
+            &title,
+            &self.path("loss.png"),
+            &self.path("loss.svg"),
+        )
     }
 
     /// The trained model and its evaluation.
     fn save_final(&self, model: &LatentModel, report: &EvalReport) -> anyhow::Result<()> {
         fsio::write_atomic(&self.path("model.scrmodel"), &save_model(model)?)?;
-        fsio::write_atomic(&self.path("eval.csv"), eval_csv(std::slice::from_ref(report)).as_bytes())?;
-        fsio::write_atomic(&self.path("eval.json"), serde_json::to_string_pretty(report)?.as_bytes())?;
+        fsio::write_atomic(
+            &self.path("eval.csv"),
+            eval_csv(std::slice::from_ref(report)).as_bytes(),
+        )?;
+        fsio::write_atomic(
+            &self.path("eval.json"),
+            serde_json::to_string_pretty(report)?.as_bytes(),
+        )?;
         Ok(())
     }
 }
@@ -284,9 +281,15 @@ impl Inputs {
         let rec = read_recording(&args.data)?;
         let mut model_cfg = model_cfg.clone();
         if model_cfg.format() != rec.format() {
-            model_cfg = model_cfg.for_format(&rec.format()).with_context(|| format!("the model for {}", args.data.display()))?;
+            model_cfg = model_cfg
+                .for_format(&rec.format())
+                .with_context(|| format!("the model for {}", args.data.display()))?;
             if !args.resume {
-                println!("model `{}` made for the data: {}", model_cfg.name, rec.format().describe());
+                println!(
+                    "model `{}` made for the data: {}",
+                    model_cfg.name,
+                    rec.format().describe()
+                );
             }
         }
         let model_cfg = &model_cfg;
@@ -314,7 +317,16 @@ impl Inputs {
             let name = args.val.as_ref().map_or(String::new(), |p| p.display().to_string());
             bail!("{name}: {} frames is too short for the evaluation horizon", vd.len);
         }
-        Ok((Self { data, train_range, val_data, val_range, static_set }, model_cfg.clone()))
+        Ok((
+            Self {
+                data,
+                train_range,
+                val_data,
+                val_range,
+                static_set,
+            },
+            model_cfg.clone(),
+        ))
     }
 
     /// The validation data and range (a separate recording or the end of the training data).
@@ -350,11 +362,20 @@ fn settings(args: &TrainArgs) -> anyhow::Result<(TrainConfig, ModelConfig)> {
 }
 
 /// A fresh run (refusing a directory that holds one), or the checkpoint's with `--resume`.
-fn open_trainer(args: &TrainArgs, run: &RunDir, cfg: &TrainConfig, model_cfg: &ModelConfig, ad: &Device) -> anyhow::Result<Trainer> {
+fn open_trainer(
+    args: &TrainArgs,
+    run: &RunDir,
+    cfg: &TrainConfig,
+    model_cfg: &ModelConfig,
+    ad: &Device,
+) -> anyhow::Result<Trainer> {
     let ckpt = run.checkpoint();
     if !args.resume {
         if ckpt.exists() {
-            bail!("{} already holds a run; pass --resume to continue it or choose another --out", args.out.display());
+            bail!(
+                "{} already holds a run; pass --resume to continue it or choose another --out",
+                args.out.display()
+            );
         }
         fsio::write_atomic(&run.path("train.json"), serde_json::to_string_pretty(cfg)?.as_bytes())?;
         return Ok(Trainer::new(cfg.clone(), model_cfg.clone(), ad)?);
@@ -373,13 +394,25 @@ fn open_trainer(args: &TrainArgs, run: &RunDir, cfg: &TrainConfig, model_cfg: &M
     if args.lanes.is_some() {
         t.config.lanes = cfg.lanes;
     }
-    tracing::info!("resuming {} at epoch {}/{} (step {})", t.config.name, t.epochs_done(), t.config.epochs, t.steps());
+    tracing::info!(
+        "resuming {} at epoch {}/{} (step {})",
+        t.config.name,
+        t.epochs_done(),
+        t.config.epochs,
+        t.steps()
+    );
     Ok(t)
 }
 
 /// Trains epoch after epoch with a progress bar, saving after each, until the run is done or
 /// `--max-epochs-now` epochs were trained in this call.
-fn run_epochs(trainer: &mut Trainer, inputs: &Inputs, run: &RunDir, max_now: Option<usize>, ad: &Device) -> anyhow::Result<()> {
+fn run_epochs(
+    trainer: &mut Trainer,
+    inputs: &Inputs,
+    run: &RunDir,
+    max_now: Option<usize>,
+    ad: &Device,
+) -> anyhow::Result<()> {
     let epochs = trainer.config.epochs;
     let total_steps: usize = (trainer.epochs_done()..epochs)
         .map(|e| trainer.epoch_batches(&inputs.data, inputs.train_range.clone(), e).len())
@@ -392,10 +425,20 @@ fn run_epochs(trainer: &mut Trainer, inputs: &Inputs, run: &RunDir, max_now: Opt
     let mut this_call = 0;
     while !trainer.finished() && max_now.is_none_or(|m| this_call < m) {
         let h = trainer.config.horizon(trainer.epochs_done());
-        let record = trainer.run_epoch(&inputs.data, inputs.train_range.clone(), Some(inputs.validation()), ad, &mut |s| {
-            bar.inc(1);
-            bar.set_message(format!("epoch {}/{epochs} H={h} loss {:.4e}", s.epoch + 1, s.loss.total));
-        })?;
+        let record = trainer.run_epoch(
+            &inputs.data,
+            inputs.train_range.clone(),
+            Some(inputs.validation()),
+            ad,
+            &mut |s| {
+                bar.inc(1);
+                bar.set_message(format!(
+                    "epoch {}/{epochs} H={h} loss {:.4e}",
+                    s.epoch + 1,
+                    s.loss.total
+                ));
+            },
+        )?;
         this_call += 1;
         bar.println(format!(
             "epoch {:>3}/{epochs} H={:>2} lr {:.1e}: train {:.4e} (static {:.3e}, dyn img {:.3e}, latent {:.3e}) val {:.4e}",
@@ -419,7 +462,13 @@ fn run_epochs(trainer: &mut Trainer, inputs: &Inputs, run: &RunDir, max_now: Opt
 fn finish(trainer: &Trainer, inputs: &Inputs, run: &RunDir) -> anyhow::Result<()> {
     let model = trainer.inference_model(&Device::flex())?;
     let (eval_data, eval_range) = inputs.validation();
-    let report = evaluate(&model, eval_data, eval_range, inputs.static_set.as_ref(), &EvalSettings::default())?;
+    let report = evaluate(
+        &model,
+        eval_data,
+        eval_range,
+        inputs.static_set.as_ref(),
+        &EvalSettings::default(),
+    )?;
     print_report(&report, model.config().dt);
     let stats = TrainedStats {
         latent_std: report.latent_std,
@@ -491,7 +540,10 @@ pub fn eval_model(args: EvalArgs) -> anyhow::Result<()> {
     if args.hold_minutes > 0.0 {
         let stable = stability::run(&model, &data, args.hold_minutes, args.stability_out.as_deref())?;
         if args.require_stable && !stable {
-            bail!("{} does not hold still (see above); do not ship it as is", args.model.display());
+            bail!(
+                "{} does not hold still (see above); do not ship it as is",
+                args.model.display()
+            );
         }
     } else if args.require_stable {
         bail!("--require-stable needs the probe (--hold-minutes above 0)");

@@ -11,7 +11,7 @@ pub fn load(path: Option<&Path>) -> anyhow::Result<TwinConfig> {
     let Some(path) = path else {
         return Ok(TwinConfig::default());
     };
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the twin config {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read the twin config {}", path.display()))?;
     TwinConfig::from_toml(&text).with_context(|| format!("--twin-config {}", path.display()))
 }

@@ -35,8 +35,7 @@ fn import_torch(
     variant: Option<CodeVariant>,
     device: &Device,
 ) -> Result<LatentModel, ModelError> {
-    let map =
-        read_checkpoint(&path(ckpt, "model_checkpoint.pt")).expect("fixture checkpoint reads");
+    let map = read_checkpoint(&path(ckpt, "model_checkpoint.pt")).expect("fixture checkpoint reads");
     model_from_torch(map, config, variant, device)
 }
 
@@ -45,8 +44,7 @@ fn imported_checkpoints_match_the_pytorch_reference_outputs() {
     let device = Device::flex();
     for name in CHECKPOINTS {
         let config = String::from_utf8(fixture(name, "config.json")).unwrap();
-        let model =
-            import_torch(name, &config, None, &device).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let model = import_torch(name, &config, None, &device).unwrap_or_else(|e| panic!("{name}: {e}"));
         let reference = fixture(name, "reference_outputs.npz");
         let reports = check_conformance(&model, &reference, &device).unwrap();
         let keys: Vec<&str> = reports.iter().map(|r| r.key.as_str()).collect();
@@ -90,28 +88,20 @@ fn a_wrong_checkpoint_names_the_tensor_and_both_shapes() {
     let attn_config = String::from_utf8(fixture(CHECKPOINTS[1], "config.json")).unwrap();
     let err = import_torch(koopman, &attn_config, None, &device).unwrap_err();
     assert!(matches!(err, ModelError::MissingTensor { .. }), "{err}");
-    assert!(
-        err.to_string().contains("decoder.attention_net.0.weight"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("decoder.attention_net.0.weight"), "{err}");
     // A config with another latent size: the first tensor that differs is named with both shapes.
-    let mut cfg: serde_json::Value =
-        serde_json::from_slice(&fixture(CHECKPOINTS[0], "config.json")).unwrap();
+    let mut cfg: serde_json::Value = serde_json::from_slice(&fixture(CHECKPOINTS[0], "config.json")).unwrap();
     cfg["latent_dim"] = 12.into();
     let err = import_torch(koopman, &cfg.to_string(), None, &device).unwrap_err();
     let msg = err.to_string();
     assert!(
-        msg.contains("encoder.7.weight")
-            && msg.contains("[20, 2048]")
-            && msg.contains("[24, 2048]"),
+        msg.contains("encoder.7.weight") && msg.contains("[20, 2048]") && msg.contains("[24, 2048]"),
         "{msg}"
     );
     // The oscillator checkpoint read as a Koopman model: Koopman tensors are missing.
     let osc = CHECKPOINTS[2];
     let koopman_cfg = String::from_utf8(fixture(CHECKPOINTS[0], "config.json")).unwrap();
-    let msg = import_torch(osc, &koopman_cfg, None, &device)
-        .unwrap_err()
-        .to_string();
+    let msg = import_torch(osc, &koopman_cfg, None, &device).unwrap_err().to_string();
     assert!(msg.contains("`K`"), "{msg}");
 }
 
@@ -119,15 +109,11 @@ fn a_wrong_checkpoint_names_the_tensor_and_both_shapes() {
 fn an_extra_tensor_is_reported_with_its_shape() {
     let device = Device::flex();
     let mut map = read_checkpoint(&path(CHECKPOINTS[0], "model_checkpoint.pt")).unwrap();
-    map.insert("decoder.surplus.weight", vec![3, 2], vec![0.0; 6])
-        .unwrap();
+    map.insert("decoder.surplus.weight", vec![3, 2], vec![0.0; 6]).unwrap();
     let config = String::from_utf8(fixture(CHECKPOINTS[0], "config.json")).unwrap();
     let err = model_from_torch(map, &config, None, &device).unwrap_err();
     assert!(matches!(err, ModelError::ExtraTensors { .. }), "{err}");
-    assert!(
-        err.to_string().contains("decoder.surplus.weight [3, 2]"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("decoder.surplus.weight [3, 2]"), "{err}");
     // A NaN in a checkpoint tensor is caught on read, naming it.
     let mut map = scr_core::model::TensorMap::new();
     let err = map.insert("K", vec![2], vec![1.0, f32::NAN]).unwrap_err();
@@ -167,11 +153,7 @@ fn cli_import_then_conformance_passes_and_fails_where_it_should() {
             path(name, "reference_outputs.npz").to_str().unwrap(),
         ]);
         let stdout = String::from_utf8_lossy(&o.stdout);
-        assert!(
-            o.status.success(),
-            "{stdout}{}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        assert!(o.status.success(), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
         assert!(
             stdout.contains("within tolerance") && stdout.contains("rollout_decoded"),
             "{stdout}"
@@ -184,9 +166,7 @@ fn cli_import_then_conformance_passes_and_fails_where_it_should() {
         "--model",
         model.to_str().unwrap(),
         "--reference",
-        path(CHECKPOINTS[2], "reference_outputs.npz")
-            .to_str()
-            .unwrap(),
+        path(CHECKPOINTS[2], "reference_outputs.npz").to_str().unwrap(),
     ]);
     assert!(!o.status.success());
     let stderr = String::from_utf8_lossy(&o.stderr);
@@ -207,10 +187,7 @@ fn cli_import_then_conformance_passes_and_fails_where_it_should() {
         "--out",
         "x.scrmodel",
     ]);
-    assert!(
-        !o.status.success()
-            && String::from_utf8_lossy(&o.stderr).contains("cannot read `vae_state_dict`")
-    );
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("cannot read `vae_state_dict`"));
     let o = scr(&[
         "import-torch",
         "--checkpoint",
@@ -226,12 +203,8 @@ fn cli_import_then_conformance_passes_and_fails_where_it_should() {
         "--model",
         junk.to_str().unwrap(),
         "--reference",
-        path(CHECKPOINTS[0], "reference_outputs.npz")
-            .to_str()
-            .unwrap(),
+        path(CHECKPOINTS[0], "reference_outputs.npz").to_str().unwrap(),
     ]);
-    assert!(
-        !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not an scr model file")
-    );
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not an scr model file"));
     assert!(!std::path::Path::new("x.scrmodel").exists());
 }

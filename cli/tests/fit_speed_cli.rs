@@ -18,11 +18,36 @@ fn shipped(name: &str) -> String {
 fn a_model_fits_its_own_speed_on_the_motions_it_was_trained_for_and_plans_with_it() {
     let dir = tempfile::tempdir().unwrap();
     let p = |n: &str| dir.path().join(n);
-    ok(&scr(&["record", "--kind", "smooth", "--minutes", "0.6", "--seed", "11", "--out", s(&p("smooth.npz"))]));
+    ok(&scr(&[
+        "record",
+        "--kind",
+        "smooth",
+        "--minutes",
+        "0.6",
+        "--seed",
+        "11",
+        "--out",
+        s(&p("smooth.npz")),
+    ]));
     let mlp = shipped("mlp");
     let text = ok(&scr(&[
-        "fit-speed", "--models", &mlp, "--recording", s(&p("smooth.npz")), "--min", "0.8", "--max", "1.2", "--step", "0.1",
-        "--windows", "24", "--horizon", "40", "--out", s(&p("speeds.json")),
+        "fit-speed",
+        "--models",
+        &mlp,
+        "--recording",
+        s(&p("smooth.npz")),
+        "--min",
+        "0.8",
+        "--max",
+        "1.2",
+        "--step",
+        "0.1",
+        "--windows",
+        "24",
+        "--horizon",
+        "40",
+        "--out",
+        s(&p("speeds.json")),
     ]));
     assert!(text.contains("mlp") && text.contains("speed"), "{text}");
     let file: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p("speeds.json")).unwrap()).unwrap();
@@ -34,20 +59,55 @@ fn a_model_fits_its_own_speed_on_the_motions_it_was_trained_for_and_plans_with_i
     assert_eq!(fit["table"].as_array().unwrap().len(), 5, "{fit}");
     // The fit names the model file it was made for (length and CRC-32, as the evaluation pins).
     let bytes = std::fs::read(&mlp).unwrap();
-    assert_eq!(fit["model"], format!("{} bytes, crc32 {:08x}", bytes.len(), crc32fast::hash(&bytes)));
+    assert_eq!(
+        fit["model"],
+        format!("{} bytes, crc32 {:08x}", bytes.len(), crc32fast::hash(&bytes))
+    );
     assert!(p("speeds.png").is_file() && p("speeds.svg").is_file());
 
     // scr plan reads it.
-    ok(&scr(&["record", "--kind", "steps", "--minutes", "1.3", "--seed", "3", "--out", s(&p("steps.npz"))]));
-    ok(&scr(&["record", "--kind", "static", "--from", s(&p("steps.npz")), "--out", s(&p("static.npz"))]));
+    ok(&scr(&[
+        "record",
+        "--kind",
+        "steps",
+        "--minutes",
+        "1.3",
+        "--seed",
+        "3",
+        "--out",
+        s(&p("steps.npz")),
+    ]));
+    ok(&scr(&[
+        "record",
+        "--kind",
+        "static",
+        "--from",
+        s(&p("steps.npz")),
+        "--out",
+        s(&p("static.npz")),
+    ]));
     let plan = |speeds: &Path| {
         scr(&[
-            "plan", "--model", &mlp, "--targets", s(&p("static.npz")), "--limit", "1", "--preset", "setpoint_normal",
-            "--out", s(&p("plan.json")), "--model-speeds", s(speeds),
+            "plan",
+            "--model",
+            &mlp,
+            "--targets",
+            s(&p("static.npz")),
+            "--limit",
+            "1",
+            "--preset",
+            "setpoint_normal",
+            "--out",
+            s(&p("plan.json")),
+            "--model-speeds",
+            s(speeds),
         ])
     };
     let text = ok(&plan(&p("speeds.json")));
-    assert!(text.contains(&format!("mlp at {speed:.3} of its learned speed")), "{text}");
+    assert!(
+        text.contains(&format!("mlp at {speed:.3} of its learned speed")),
+        "{text}"
+    );
     let wrong = std::fs::read_to_string(p("speeds.json")).unwrap();
     std::fs::write(p("other.json"), wrong.replace("\"mlp\"", "\"von\"")).unwrap();
     fails(&plan(&p("other.json")), "no fit for model `mlp`");
@@ -56,14 +116,38 @@ fn a_model_fits_its_own_speed_on_the_motions_it_was_trained_for_and_plans_with_i
     // A fit made for another file of the model (retrained since) is refused, with both named.
     let fitted = fit["model"].as_str().unwrap();
     std::fs::write(p("stale.json"), wrong.replace(fitted, "12 bytes, crc32 0badf00d")).unwrap();
-    fails(&plan(&p("stale.json")), "fitted for another model file (12 bytes, crc32 0badf00d");
+    fails(
+        &plan(&p("stale.json")),
+        "fitted for another model file (12 bytes, crc32 0badf00d",
+    );
     // The speeds file is read before the targets: with both wrong, the speeds are named.
     fails(
-        &scr(&["plan", "--model", &mlp, "--targets", "/no/such/targets.npz", "--preset", "setpoint_normal", "--out", s(&p("plan.json")), "--model-speeds", s(&p("v2.json"))]),
+        &scr(&[
+            "plan",
+            "--model",
+            &mlp,
+            "--targets",
+            "/no/such/targets.npz",
+            "--preset",
+            "setpoint_normal",
+            "--out",
+            s(&p("plan.json")),
+            "--model-speeds",
+            s(&p("v2.json")),
+        ]),
         "version 2",
     );
     fails(
-        &scr(&["evaluate", "control", "--models", &mlp, "--out", s(&p("eval")), "--model-speeds", s(&p("v2.json"))]),
+        &scr(&[
+            "evaluate",
+            "control",
+            "--models",
+            &mlp,
+            "--out",
+            s(&p("eval")),
+            "--model-speeds",
+            s(&p("v2.json")),
+        ]),
         "version 2",
     );
 }
@@ -73,17 +157,82 @@ fn recordings_that_cannot_be_fitted_are_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let p = |n: &str| dir.path().join(n);
     let mlp = shipped("mlp");
-    ok(&scr(&["record", "--kind", "smooth", "--minutes", "0.01", "--seed", "1", "--out", s(&p("short.npz"))]));
-    fails(&scr(&["fit-speed", "--models", &mlp, "--recording", s(&p("short.npz")), "--out", s(&p("o.json"))]), "needs more than 52 frames");
-    std::fs::create_dir(p("empty")).unwrap();
-    fails(&scr(&["fit-speed", "--models", &mlp, "--recording", s(&p("empty")), "--out", s(&p("o.json"))]), "holds no .npz recordings");
-    fails(&scr(&["fit-speed", "--models", &mlp, "--recording", s(&p("missing.npz")), "--out", s(&p("o.json"))]), "missing.npz");
+    ok(&scr(&[
+        "record",
+        "--kind",
+        "smooth",
+        "--minutes",
+        "0.01",
+        "--seed",
+        "1",
+        "--out",
+        s(&p("short.npz")),
+    ]));
     fails(
-        &scr(&["fit-speed", "--models", &mlp, "--recording", s(&p("short.npz")), "--min", "1.2", "--max", "0.9", "--out", s(&p("o.json"))]),
+        &scr(&[
+            "fit-speed",
+            "--models",
+            &mlp,
+            "--recording",
+            s(&p("short.npz")),
+            "--out",
+            s(&p("o.json")),
+        ]),
+        "needs more than 52 frames",
+    );
+    std::fs::create_dir(p("empty")).unwrap();
+    fails(
+        &scr(&[
+            "fit-speed",
+            "--models",
+            &mlp,
+            "--recording",
+            s(&p("empty")),
+            "--out",
+            s(&p("o.json")),
+        ]),
+        "holds no .npz recordings",
+    );
+    fails(
+        &scr(&[
+            "fit-speed",
+            "--models",
+            &mlp,
+            "--recording",
+            s(&p("missing.npz")),
+            "--out",
+            s(&p("o.json")),
+        ]),
+        "missing.npz",
+    );
+    fails(
+        &scr(&[
+            "fit-speed",
+            "--models",
+            &mlp,
+            "--recording",
+            s(&p("short.npz")),
+            "--min",
+            "1.2",
+            "--max",
+            "0.9",
+            "--out",
+            s(&p("o.json")),
+        ]),
         "--min 1.2",
     );
     fails(
-        &scr(&["fit-speed", "--models", &mlp, "--recording", s(&p("short.npz")), "--step", "-1", "--out", s(&p("o.json"))]),
+        &scr(&[
+            "fit-speed",
+            "--models",
+            &mlp,
+            "--recording",
+            s(&p("short.npz")),
+            "--step",
+            "-1",
+            "--out",
+            s(&p("o.json")),
+        ]),
         "--step -1 must be a positive speed step",
     );
     assert!(!p("o.json").exists(), "a refused fit writes nothing");

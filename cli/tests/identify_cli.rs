@@ -11,10 +11,6 @@ use common::{fails, ok, s, scr};
 
 use scr_core::actuator::ActuatorModel;
 
-
-
-
-
 fn read(p: &Path) -> ActuatorModel {
     ActuatorModel::from_json(&std::fs::read_to_string(p).unwrap(), 4).unwrap()
 }
@@ -23,12 +19,22 @@ fn read(p: &Path) -> ActuatorModel {
 fn the_twins_controller_is_identified_from_an_excitation_run() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("actuator.json");
-    let text = ok(&scr(&["identify-actuator", "--twin", "--seconds", "40", "--out", s(&out)]));
+    let text = ok(&scr(&[
+        "identify-actuator",
+        "--twin",
+        "--seconds",
+        "40",
+        "--out",
+        s(&out),
+    ]));
     assert!(text.contains("p4") && text.contains("RMSE"), "{text}");
     let m = read(&out);
     for c in &m.channels {
         assert!((c.time_constant - 0.08).abs() < 0.008, "{c:?}");
-        assert!((c.rise_rate - 1.5).abs() < 0.15 && (c.fall_rate - 1.5).abs() < 0.15, "{c:?}");
+        assert!(
+            (c.rise_rate - 1.5).abs() < 0.15 && (c.fall_rate - 1.5).abs() < 0.15,
+            "{c:?}"
+        );
     }
     assert!(m.source.contains("excitation"), "{}", m.source);
     assert!(dir.path().join("actuator.png").is_file() && dir.path().join("actuator.svg").is_file());
@@ -36,9 +42,21 @@ fn the_twins_controller_is_identified_from_an_excitation_run() {
     let slow = dir.path().join("slow.toml");
     std::fs::write(&slow, "[pressure]\ntime_constant = 0.16\nrate_limit = 0.75\n").unwrap();
     let out2 = dir.path().join("slow.json");
-    ok(&scr(&["identify-actuator", "--twin", "--twin-config", s(&slow), "--seconds", "40", "--out", s(&out2)]));
+    ok(&scr(&[
+        "identify-actuator",
+        "--twin",
+        "--twin-config",
+        s(&slow),
+        "--seconds",
+        "40",
+        "--out",
+        s(&out2),
+    ]));
     for c in &read(&out2).channels {
-        assert!((c.time_constant - 0.16).abs() < 0.016 && (c.rise_rate - 0.75).abs() < 0.075, "{c:?}");
+        assert!(
+            (c.time_constant - 0.16).abs() < 0.016 && (c.rise_rate - 0.75).abs() < 0.075,
+            "{c:?}"
+        );
     }
 }
 
@@ -46,7 +64,17 @@ fn the_twins_controller_is_identified_from_an_excitation_run() {
 fn recordings_are_identified_or_refused_by_name() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("steps.npz");
-    ok(&scr(&["record", "--kind", "steps", "--minutes", "1", "--seed", "4", "--out", s(&rec)]));
+    ok(&scr(&[
+        "record",
+        "--kind",
+        "steps",
+        "--minutes",
+        "1",
+        "--seed",
+        "4",
+        "--out",
+        s(&rec),
+    ]));
     let out = dir.path().join("a.json");
     ok(&scr(&["identify-actuator", "--recording", s(&rec), "--out", s(&out)]));
     for c in &read(&out).channels {
@@ -57,9 +85,18 @@ fn recordings_are_identified_or_refused_by_name() {
     r.commanded = None;
     let bare = dir.path().join("bare.npz");
     std::fs::write(&bare, r.to_npz().unwrap()).unwrap();
-    fails(&scr(&["identify-actuator", "--recording", s(&bare), "--out", s(&out)]), "no commanded pressures");
-    fails(&scr(&["identify-actuator", "--out", s(&out)]), "say where the pressures come from");
-    fails(&scr(&["identify-actuator", "--twin", "--seconds", "2", "--out", s(&out)]), "too short");
+    fails(
+        &scr(&["identify-actuator", "--recording", s(&bare), "--out", s(&out)]),
+        "no commanded pressures",
+    );
+    fails(
+        &scr(&["identify-actuator", "--out", s(&out)]),
+        "say where the pressures come from",
+    );
+    fails(
+        &scr(&["identify-actuator", "--twin", "--seconds", "2", "--out", s(&out)]),
+        "too short",
+    );
     // A bad actuator file is refused by `scr plan` with the key named.
     let mut bad = read(&out);
     bad.channels[1].rise_rate = -1.0;
@@ -69,7 +106,21 @@ fn recordings_are_identified_or_refused_by_name() {
     ok(&scr(&["init-model", "--preset", "koopman", "--out", s(&model)]));
     let plan = dir.path().join("plan.json");
     fails(
-        &scr(&["plan", "--model", s(&model), "--targets", s(&rec), "--preset", "dynamic_fast", "--limit", "1", "--out", s(&plan), "--actuator", s(&bad_path)]),
+        &scr(&[
+            "plan",
+            "--model",
+            s(&model),
+            "--targets",
+            s(&rec),
+            "--preset",
+            "dynamic_fast",
+            "--limit",
+            "1",
+            "--out",
+            s(&plan),
+            "--actuator",
+            s(&bad_path),
+        ]),
         "channels[1].rise_rate",
     );
 }

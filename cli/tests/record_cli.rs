@@ -15,12 +15,8 @@ fn scr(args: &[&str]) -> Output {
 }
 
 fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
 }
-
 
 fn numpy_check(args: &[&str]) {
     let script = root().join("tests/python/check_recording.py");
@@ -117,23 +113,54 @@ fn same_seed_same_file() {
 fn a_replay_with_the_recordings_seed_is_the_recording() {
     let dir = tempfile::tempdir().unwrap();
     let path = |name: &str| dir.path().join(name).to_str().unwrap().to_owned();
-    ok(&scr(&["record", "--kind", "smooth", "--minutes", "0.1", "--seed", "3", "--out", &path("a.npz")]));
-    ok(&scr(&["record", "--kind", "replay", "--from", &path("a.npz"), "--seed", "3", "--out", &path("b.npz")]));
+    ok(&scr(&[
+        "record",
+        "--kind",
+        "smooth",
+        "--minutes",
+        "0.1",
+        "--seed",
+        "3",
+        "--out",
+        &path("a.npz"),
+    ]));
+    ok(&scr(&[
+        "record",
+        "--kind",
+        "replay",
+        "--from",
+        &path("a.npz"),
+        "--seed",
+        "3",
+        "--out",
+        &path("b.npz"),
+    ]));
     let read = |name: &str| std::fs::read(dir.path().join(name)).unwrap();
     assert_eq!(read("a.npz"), read("b.npz"));
     numpy_check(&["layout", &path("b.npz"), "smooth"]);
-    fails_with(&["record", "--kind", "replay", "--out", &path("c.npz")], "--kind replay needs --from");
-    fails_with(&["record", "--kind", "smooth", "--from", &path("a.npz"), "--out", &path("c.npz")], "--from is only for --kind static and --kind replay");
+    fails_with(
+        &["record", "--kind", "replay", "--out", &path("c.npz")],
+        "--kind replay needs --from",
+    );
+    fails_with(
+        &[
+            "record",
+            "--kind",
+            "smooth",
+            "--from",
+            &path("a.npz"),
+            "--out",
+            &path("c.npz"),
+        ],
+        "--from is only for --kind static and --kind replay",
+    );
 }
 
 fn fails_with(args: &[&str], needle: &str) {
     let out = scr(args);
     assert!(!out.status.success(), "{args:?} should fail");
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains(needle),
-        "{args:?}: expected `{needle}` in:\n{err}"
-    );
+    assert!(err.contains(needle), "{args:?}: expected `{needle}` in:\n{err}");
 }
 
 #[test]
@@ -170,15 +197,7 @@ fn bad_input_is_a_clear_error_and_leaves_no_file() {
         "--kind static needs --from",
     );
     fails_with(
-        &[
-            "record",
-            "--kind",
-            "static",
-            "--from",
-            "/no/such.npz",
-            "--out",
-            o,
-        ],
+        &["record", "--kind", "static", "--from", "/no/such.npz", "--out", o],
         "cannot read /no/such.npz",
     );
     let not_npz = dir.path().join("notes.npz");

@@ -4,13 +4,8 @@
 
 mod common;
 
-
 use common::{fails, ok, python, s, scr};
 use std::process::Command;
-
-
-
-
 
 #[test]
 fn train_resume_and_evaluate() {
@@ -39,10 +34,7 @@ fn train_resume_and_evaluate() {
         "--out",
         s(&full),
     ]));
-    assert!(
-        text.contains("multi-step image MSE, 0.50 s (25 steps)"),
-        "{text}"
-    );
+    assert!(text.contains("multi-step image MSE, 0.50 s (25 steps)"), "{text}");
     for f in [
         "train.json",
         "checkpoint.scrckpt",
@@ -70,11 +62,7 @@ fn train_resume_and_evaluate() {
         &std::fs::read(full.join("loss.png")).unwrap()[..8],
         b"\x89PNG\r\n\x1a\n"
     );
-    assert!(
-        std::fs::read_to_string(full.join("loss.svg"))
-            .unwrap()
-            .contains("<svg")
-    );
+    assert!(std::fs::read_to_string(full.join("loss.svg")).unwrap().contains("<svg"));
 
     // Stopped after one epoch (as if killed after its checkpoint), then resumed.
     let parts = dir.path().join("parts");
@@ -195,11 +183,7 @@ fn train_resume_and_evaluate() {
     let model = std::fs::read(full.join("model.scrmodel")).unwrap();
     let cfg = scr_core::model::file::read_config(&model).unwrap();
     let stats = cfg.trained.expect("trained statistics");
-    assert!(
-        stats.latent_std > 0.0
-            && stats.pressure_range.len() == 4
-            && stats.motion_envelope.len() == 1024
-    );
+    assert!(stats.latent_std > 0.0 && stats.pressure_range.len() == 4 && stats.motion_envelope.len() == 1024);
     assert_eq!(stats.train_preset, "koopman@tiny");
 }
 
@@ -218,27 +202,11 @@ fn bad_inputs_are_refused_before_training() {
     ]));
     let out = dir.path().join("run");
     fails(
-        &scr(&[
-            "train",
-            "--preset",
-            "vonn",
-            "--data",
-            s(&short),
-            "--out",
-            s(&out),
-        ]),
+        &scr(&["train", "--preset", "vonn", "--data", s(&short), "--out", s(&out)]),
         "unknown training preset `vonn`",
     );
     fails(
-        &scr(&[
-            "train",
-            "--preset",
-            "koopman",
-            "--data",
-            s(&short),
-            "--out",
-            s(&out),
-        ]),
+        &scr(&["train", "--preset", "koopman", "--data", s(&short), "--out", s(&out)]),
         "batches of 32, the preset needs at least 8",
     );
     fails(
@@ -284,20 +252,11 @@ fn bad_inputs_are_refused_before_training() {
     let not_npz = dir.path().join("x.npz");
     std::fs::write(&not_npz, b"not a zip").unwrap();
     fails(
-        &scr(&[
-            "train",
-            "--preset",
-            "koopman",
-            "--data",
-            s(&not_npz),
-            "--out",
-            s(&out),
-        ]),
+        &scr(&["train", "--preset", "koopman", "--data", s(&not_npz), "--out", s(&out)]),
         "x.npz",
     );
     assert!(!out.join("checkpoint.scrckpt").exists());
 }
-
 
 #[test]
 fn trains_on_a_recording_written_by_numpy_in_the_authors_layout() {
@@ -323,11 +282,7 @@ fn trains_on_a_recording_written_by_numpy_in_the_authors_layout() {
         s(&theirs)
     );
     let out = Command::new(python()).args(["-c", &code]).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let run = dir.path().join("run");
     let text = ok(&scr(&[
         "train",

@@ -15,8 +15,7 @@ use timed::timed;
 
 fn main() {
     let device = Device::flex();
-    let von =
-        LatentModel::new(ModelConfig::preset("von").expect("preset"), 7, &device).expect("model");
+    let von = LatentModel::new(ModelConfig::preset("von").expect("preset"), 7, &device).expect("model");
     let x: Tensor<4> = Tensor::full([32, 1, 32, 32], 0.3, &device);
     let z = von.encode(x.clone()).expect("encode").0;
     let (x1, z1) = (x.clone().narrow(0, 0, 1), z.clone().narrow(0, 0, 1));
@@ -41,23 +40,14 @@ fn main() {
     for (name, ms) in rows {
         println!("{name:<40} {ms:8.3} ms");
     }
-    let six: Vec<LatentModel> = [
-        "koopman",
-        "koopman_abcd",
-        "mlp",
-        "mlp_abcd",
-        "oscillator",
-        "von",
-    ]
-    .iter()
-    .map(|p| LatentModel::new(ModelConfig::preset(p).expect("preset"), 1, &device).expect("model"))
-    .collect();
+    let six: Vec<LatentModel> = ["koopman", "koopman_abcd", "mlp", "mlp_abcd", "oscillator", "von"]
+        .iter()
+        .map(|p| LatentModel::new(ModelConfig::preset(p).expect("preset"), 1, &device).expect("model"))
+        .collect();
     let u: Tensor<2> = Tensor::full([1, 4], 0.4, &device);
     let tick = timed(|| {
         for m in &six {
-            let (zn, _) = m
-                .step(z1.clone(), z1.clone().zeros_like(), u.clone())
-                .expect("step");
+            let (zn, _) = m.step(z1.clone(), z1.clone().zeros_like(), u.clone()).expect("step");
             drop(m.decode(zn).into_data());
         }
     });
@@ -68,16 +58,13 @@ fn main() {
     );
     // Planning: the `long` preset (T = 1000, 22 waypoints, 200 iterations).
     for preset in ["koopman", "von"] {
-        let model = LatentModel::new(ModelConfig::preset(preset).expect("preset"), 3, &device)
-            .expect("model");
+        let model = LatentModel::new(ModelConfig::preset(preset).expect("preset"), 3, &device).expect("model");
         let dynamics = FlatDynamics::<f32>::from_model(&model).expect("export");
         let request = PlanRequest {
             settings: ControlSettings::preset("long").expect("preset"),
             targets: (0..20)
                 .map(|k| LatentTarget {
-                    z: (0..10)
-                        .map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin())
-                        .collect(),
+                    z: (0..10).map(|i| 0.3 * ((k * 10 + i) as f32 * 0.37).sin()).collect(),
                     z_dot: vec![0.0; 10],
                 })
                 .collect(),

@@ -276,8 +276,7 @@ impl Library {
             }
             None => return Err("not a library file (no `version` field)".into()),
         }
-        let lib: Library =
-            serde_json::from_value(value).map_err(|e| format!("not a library file: {e}"))?;
+        let lib: Library = serde_json::from_value(value).map_err(|e| format!("not a library file: {e}"))?;
         for e in &lib.entries {
             e.check()?;
         }
@@ -501,7 +500,15 @@ mod tests {
     fn re_importing_an_export_adds_nothing() {
         let mut lib = Library::new();
         lib.add("a", 1.0, EntryKind::State(state(0.2))).unwrap();
-        lib.add("b", 2.0, EntryKind::Drawing { shape: [1, 4, 4], image: vec![0.5; 16] }).unwrap();
+        lib.add(
+            "b",
+            2.0,
+            EntryKind::Drawing {
+                shape: [1, 4, 4],
+                image: vec![0.5; 16],
+            },
+        )
+        .unwrap();
         let export = lib.to_json();
         let mut mine = Library::new();
         mine.add("mine", 3.0, EntryKind::State(state(0.1))).unwrap();

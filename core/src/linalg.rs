@@ -19,10 +19,7 @@ pub struct SpdSolver {
 impl SpdSolver {
     /// A solver for `n x n` systems.
     pub fn new(n: usize) -> Self {
-        Self {
-            n,
-            a: vec![0.0; n * n],
-        }
+        Self { n, a: vec![0.0; n * n] }
     }
 
     /// Row-major storage of the matrix to factor; fill it before [`SpdSolver::factor`].
@@ -84,9 +81,7 @@ mod tests {
     fn solves_a_known_system() {
         // A = B B^T + I for a fixed B; check A x = b by multiplying back.
         let n = 7;
-        let b_mat: Vec<f64> = (0..n * n)
-            .map(|i| ((i * 37 % 11) as f64 - 5.0) / 3.0)
-            .collect();
+        let b_mat: Vec<f64> = (0..n * n).map(|i| ((i * 37 % 11) as f64 - 5.0) / 3.0).collect();
         let mut a = vec![0.0; n * n];
         for i in 0..n {
             for j in 0..n {

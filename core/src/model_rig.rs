@@ -52,7 +52,10 @@ pub struct ModelRigConfig {
 
 impl Default for ModelRigConfig {
     fn default() -> Self {
-        Self { pressure: PressureParams::default(), pixel_noise: 0.01 }
+        Self {
+            pressure: PressureParams::default(),
+            pixel_noise: 0.01,
+        }
     }
 }
 
@@ -67,7 +70,10 @@ impl ModelRigConfig {
     fn validate(&self) -> Result<(), ModelRigError> {
         self.pressure.validate()?;
         if !(self.pixel_noise.is_finite() && (0.0..=0.5).contains(&self.pixel_noise)) {
-            return Err(ModelRigError::Config(format!("pixel_noise = {} must be in 0..=0.5", self.pixel_noise)));
+            return Err(ModelRigError::Config(format!(
+                "pixel_noise = {} must be in 0..=0.5",
+                self.pixel_noise
+            )));
         }
         Ok(())
     }
@@ -142,7 +148,9 @@ impl ModelRig {
             )));
         }
         let rest_frame = cfg.rest_frame_f32().ok_or_else(|| {
-            ModelRigError::Unusable("the model file carries no rest frame: add one with `scr import-torch --rest-from FRAMES.npz`".into())
+            ModelRigError::Unusable(
+                "the model file carries no rest frame: add one with `scr import-torch --rest-from FRAMES.npz`".into(),
+            )
         })?;
         let device = Device::flex();
         let model = model.to_device(&device);
@@ -152,8 +160,14 @@ impl ModelRig {
         let mut rest = z.clone();
         rest.extend(std::iter::repeat_n(0.0, z.len()));
         let dynamics = FlatDynamics::from_model(&model)?;
-        let scratch = (vec![0.0; 2 * cfg.latent_dim], vec![0.0; dynamics.tape_per_step()], vec![0.0; dynamics.work_len()]);
-        let noise = (config.pixel_noise > 0.0).then(|| Normal::new(0.0, config.pixel_noise).ok()).flatten();
+        let scratch = (
+            vec![0.0; 2 * cfg.latent_dim],
+            vec![0.0; dynamics.tape_per_step()],
+            vec![0.0; dynamics.work_len()],
+        );
+        let noise = (config.pixel_noise > 0.0)
+            .then(|| Normal::new(0.0, config.pixel_noise).ok())
+            .flatten();
         let substeps = (cfg.dt / MAX_SUBSTEP).ceil().max(1.0) as usize;
         let mut rig = Self {
             valves: PressureController::new(config.pressure.clone())?,
@@ -245,7 +259,13 @@ impl ModelRig {
     pub fn observe(&mut self) -> Result<ModelObservation, ModelRigError> {
         let l = self.model.config().latent_dim;
         let z = tensor(self.state[..l].to_vec(), [1, l], &self.device);
-        let clean: Vec<f32> = self.model.decode(z).into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
+        let clean: Vec<f32> = self
+            .model
+            .decode(z)
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
         let image = clean
             .iter()
             .map(|&v| {
@@ -275,7 +295,10 @@ pub fn film(
     use crate::data::{FrameData, Frames, Layout, Recording};
     let n = commands.len();
     if n < 2 || trajectory_time.len() != n {
-        return Err(ModelRigError::Config(format!("{n} commands and {} times: at least 2 of each, as many", trajectory_time.len())));
+        return Err(ModelRigError::Config(format!(
+            "{n} commands and {} times: at least 2 of each, as many",
+            trajectory_time.len()
+        )));
     }
     let shape = rig.format().frame;
     let (mut images, mut measured, mut commanded) = (Vec::with_capacity(n * shape.len()), Vec::new(), Vec::new());
@@ -292,7 +315,13 @@ pub fn film(
         }
     }
     let rec = Recording {
-        frames: Frames { count: n, channels: shape.channels, height: shape.height, width: shape.width, data: FrameData::U8(images) },
+        frames: Frames {
+            count: n,
+            channels: shape.channels,
+            height: shape.height,
+            width: shape.width,
+            data: FrameData::U8(images),
+        },
         actuation_dim: INPUTS,
         pressure: measured,
         trajectory_time: Some(trajectory_time),

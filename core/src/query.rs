@@ -19,7 +19,10 @@ mod tests {
         assert_eq!(param("?token=abc&backend=cpu", "backend").as_deref(), Some("cpu"));
         assert_eq!(param("token=abc", "token").as_deref(), Some("abc"));
         assert_eq!(param("?token=a%2Fb%20c+d", "token").as_deref(), Some("a/b c d"));
-        assert_eq!(param("?bridge=ws%3A%2F%2F127.0.0.1%3A8080", "bridge").as_deref(), Some("ws://127.0.0.1:8080"));
+        assert_eq!(
+            param("?bridge=ws%3A%2F%2F127.0.0.1%3A8080", "bridge").as_deref(),
+            Some("ws://127.0.0.1:8080")
+        );
         assert_eq!(param("?token=first&token=second", "token").as_deref(), Some("first"));
         assert_eq!(param("?token=", "token").as_deref(), Some(""));
         assert_eq!(param("?tokens=x", "token"), None);

@@ -17,7 +17,10 @@ fn plan(seconds: f64, seed: u64) -> Vec<Vec<f64>> {
 }
 
 fn within(got: f64, want: f64, tol: f64, what: &str) {
-    assert!((got - want).abs() <= tol * want.abs(), "{what}: identified {got}, true {want}");
+    assert!(
+        (got - want).abs() <= tol * want.abs(),
+        "{what}: identified {got}, true {want}"
+    );
 }
 
 /// Row-major commanded and measured pressures of the twin under `plan`, as recordings
@@ -39,10 +42,38 @@ fn twin_run(config: TwinConfig, plan: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
 #[test]
 fn known_parameters_are_recovered_from_a_noisy_synthetic_recording() {
     let truth = [
-        ChannelModel { dead_time_steps: 2, time_constant: 0.12, rise_rate: 1.2, fall_rate: 0.8, max_pressure: None, offset: 0.002 },
-        ChannelModel { dead_time_steps: 0, time_constant: 0.05, rise_rate: 2.0, fall_rate: 2.5, max_pressure: None, offset: -0.001 },
-        ChannelModel { dead_time_steps: 1, time_constant: 0.2, rise_rate: 0.9, fall_rate: 1.4, max_pressure: None, offset: 0.0 },
-        ChannelModel { dead_time_steps: 3, time_constant: 0.08, rise_rate: 1.5, fall_rate: 1.5, max_pressure: Some(0.5), offset: 0.001 },
+        ChannelModel {
+            dead_time_steps: 2,
+            time_constant: 0.12,
+            rise_rate: 1.2,
+            fall_rate: 0.8,
+            max_pressure: None,
+            offset: 0.002,
+        },
+        ChannelModel {
+            dead_time_steps: 0,
+            time_constant: 0.05,
+            rise_rate: 2.0,
+            fall_rate: 2.5,
+            max_pressure: None,
+            offset: -0.001,
+        },
+        ChannelModel {
+            dead_time_steps: 1,
+            time_constant: 0.2,
+            rise_rate: 0.9,
+            fall_rate: 1.4,
+            max_pressure: None,
+            offset: 0.0,
+        },
+        ChannelModel {
+            dead_time_steps: 3,
+            time_constant: 0.08,
+            rise_rate: 1.5,
+            fall_rate: 1.5,
+            max_pressure: Some(0.5),
+            offset: 0.001,
+        },
     ];
     let plan = plan(90.0, 1);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
@@ -59,10 +90,20 @@ fn known_parameters_are_recovered_from_a_noisy_synthetic_recording() {
     let fit = identify(&u, &y, 4, DT, &IdentifyOptions::default()).unwrap();
     for (c, (got, want)) in fit.channels.iter().zip(&truth).enumerate() {
         assert_eq!(got.dead_time_steps, want.dead_time_steps, "p{}", c + 1);
-        within(got.time_constant, want.time_constant, 0.1, &format!("p{} time constant", c + 1));
+        within(
+            got.time_constant,
+            want.time_constant,
+            0.1,
+            &format!("p{} time constant", c + 1),
+        );
         within(got.rise_rate, want.rise_rate, 0.1, &format!("p{} rise rate", c + 1));
         within(got.fall_rate, want.fall_rate, 0.1, &format!("p{} fall rate", c + 1));
-        assert!((got.offset - want.offset).abs() < 1e-3, "p{} offset {}", c + 1, got.offset);
+        assert!(
+            (got.offset - want.offset).abs() < 1e-3,
+            "p{} offset {}",
+            c + 1,
+            got.offset
+        );
     }
     let sat = fit.channels[3].max_pressure.expect("p4 saturates in the recording");
     within(sat, 0.5, 0.05, "p4 saturation");
@@ -84,7 +125,10 @@ fn a_rate_the_recording_never_reached_is_not_made_up() {
     let plan: Vec<Vec<f64>> = (0..6000)
         .map(|k| {
             let t = k as f64 * DT;
-            [13.0, 17.0, 19.0, 23.0].iter().map(|period| 0.001 + 0.29 * (1.0 - (2.0 * std::f64::consts::PI * t / period).cos())).collect()
+            [13.0, 17.0, 19.0, 23.0]
+                .iter()
+                .map(|period| 0.001 + 0.29 * (1.0 - (2.0 * std::f64::consts::PI * t / period).cos()))
+                .collect()
         })
         .collect();
     let (u, y) = twin_run(config, &plan);
@@ -92,13 +136,22 @@ fn a_rate_the_recording_never_reached_is_not_made_up() {
     for (c, (m, f)) in fit.channels.iter().zip(fit.fit.as_ref().unwrap()).enumerate() {
         assert!(!f.rise_rate_reached && !f.fall_rate_reached, "p{}: {f:?}", c + 1);
         for (what, rate) in [("rise", m.rise_rate), ("fall", m.fall_rate)] {
-            assert!(rate <= 0.9 && rate > 0.05, "p{} {what} rate {rate} bar/s: the twin's limit is 0.9", c + 1);
+            assert!(
+                rate <= 0.9 && rate > 0.05,
+                "p{} {what} rate {rate} bar/s: the twin's limit is 0.9",
+                c + 1
+            );
         }
     }
     // The excitation reaches the limit: the rates are said to be seen.
     let (u, y) = twin_run(TwinConfig::default(), &self::plan(30.0, 2));
     let fit = identify(&u, &y, 4, DT, &IdentifyOptions::default()).unwrap();
-    assert!(fit.fit.unwrap().iter().all(|f| f.rise_rate_reached && f.fall_rate_reached));
+    assert!(
+        fit.fit
+            .unwrap()
+            .iter()
+            .all(|f| f.rise_rate_reached && f.fall_rate_reached)
+    );
 }
 
 #[test]
@@ -111,16 +164,35 @@ fn the_twins_controller_and_a_slower_variant_are_recovered() {
         let fit = identify(&u, &y, 4, DT, &IdentifyOptions::default()).unwrap();
         for (c, m) in fit.channels.iter().enumerate() {
             assert_eq!(m.dead_time_steps, 1, "p{}: the one-step sampling delay", c + 1);
-            within(m.time_constant, tau, 0.1, &format!("twin tau={tau} p{} time constant", c + 1));
-            within(m.rise_rate, rate, 0.1, &format!("twin rate={rate} p{} rise rate", c + 1));
-            within(m.fall_rate, rate, 0.1, &format!("twin rate={rate} p{} fall rate", c + 1));
+            within(
+                m.time_constant,
+                tau,
+                0.1,
+                &format!("twin tau={tau} p{} time constant", c + 1),
+            );
+            within(
+                m.rise_rate,
+                rate,
+                0.1,
+                &format!("twin rate={rate} p{} rise rate", c + 1),
+            );
+            within(
+                m.fall_rate,
+                rate,
+                0.1,
+                &format!("twin rate={rate} p{} fall rate", c + 1),
+            );
         }
     }
 }
 
 #[test]
 fn recordings_that_cannot_be_identified_say_what_is_missing() {
-    let err = |u: &[f64], y: &[f64]| identify(u, y, 4, DT, &IdentifyOptions::default()).unwrap_err().to_string();
+    let err = |u: &[f64], y: &[f64]| {
+        identify(u, y, 4, DT, &IdentifyOptions::default())
+            .unwrap_err()
+            .to_string()
+    };
     let short = vec![0.1; 4 * 100];
     assert!(err(&short, &short).contains("too short"), "{}", err(&short, &short));
     let (mut u, y) = twin_run(TwinConfig::default(), &plan(10.0, 3));
@@ -146,7 +218,10 @@ fn actuator_files_name_every_bad_key() {
     let mut bad = good.clone();
     bad.channels[2].time_constant = -0.1;
     let e = ActuatorModel::from_json(&bad.to_json(), 4).unwrap_err();
-    assert!(matches!(&e, ActuatorError::Parameter { key, .. } if key == "channels[2].time_constant"), "{e}");
+    assert!(
+        matches!(&e, ActuatorError::Parameter { key, .. } if key == "channels[2].time_constant"),
+        "{e}"
+    );
     let mut bad = good.clone();
     bad.channels[0].fall_rate = f64::INFINITY;
     // JSON has no infinity: serde writes null, which is not a number.
@@ -154,7 +229,12 @@ fn actuator_files_name_every_bad_key() {
     let unknown = text.replacen("\"dt\"", "\"speed\": 1, \"dt\"", 1);
     let e = ActuatorModel::from_json(&unknown, 4).unwrap_err();
     assert!(e.to_string().contains("unknown field `speed`"), "{e}");
-    assert!(ActuatorModel::from_json("[]", 4).unwrap_err().to_string().contains("not an actuator file"));
+    assert!(
+        ActuatorModel::from_json("[]", 4)
+            .unwrap_err()
+            .to_string()
+            .contains("not an actuator file")
+    );
 }
 
 #[test]

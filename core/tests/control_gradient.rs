@@ -20,10 +20,7 @@ fn noise(n: usize, seed: u64, a: f64) -> Vec<f64> {
 
 /// Every preset, plus Koopman and the VON with three stacked actuation delays.
 fn configs() -> Vec<ModelConfig> {
-    let mut out: Vec<ModelConfig> = PRESETS
-        .iter()
-        .map(|p| ModelConfig::preset(p).unwrap())
-        .collect();
+    let mut out: Vec<ModelConfig> = PRESETS.iter().map(|p| ModelConfig::preset(p).unwrap()).collect();
     for p in ["koopman", "von", "mlp", "von_ablation1"] {
         let mut c = ModelConfig::preset(p).unwrap();
         c.actuation_delays = 3;
@@ -50,10 +47,7 @@ fn flat_rollout_equals_the_burn_model() {
         let flat = FlatDynamics::<f32>::from_model(&model).unwrap();
         let mut r = Rollout::new(flat, T, m);
         let s0: Vec<f32> = noise(20, 1, 1.0).iter().map(|&v| v as f32).collect();
-        let u: Vec<f32> = noise(T * m, 2, 0.45)
-            .iter()
-            .map(|&v| v as f32 + 0.45)
-            .collect();
+        let u: Vec<f32> = noise(T * m, 2, 0.45).iter().map(|&v| v as f32 + 0.45).collect();
         let ours = r.forward(&s0, &u).to_vec();
         // The same with the burn model, stacking delays oldest first.
         let d = model.config().actuation_delays;
@@ -115,15 +109,8 @@ fn adjoint_gradient_matches_finite_differences() {
             fd[i] = (cp - cm) / (2.0 * h);
         }
         let scale = fd.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        let err = g_u
-            .iter()
-            .zip(&fd)
-            .fold(0.0f64, |a, (x, y)| a.max((x - y).abs()))
-            / scale;
-        assert!(
-            scale > 5e-4,
-            "{name}: degenerate test, gradient scale {scale}"
-        );
+        let err = g_u.iter().zip(&fd).fold(0.0f64, |a, (x, y)| a.max((x - y).abs())) / scale;
+        assert!(scale > 5e-4, "{name}: degenerate test, gradient scale {scale}");
         assert!(
             err < 1e-4,
             "{name}: adjoint vs finite differences relative error {err:e}"
@@ -142,10 +129,7 @@ fn adjoint_gradient_matches_burn_autodiff() {
         let flat = FlatDynamics::<f32>::from_model(&model).unwrap();
         let mut r = Rollout::new(flat, T, m);
         let s0: Vec<f32> = noise(20, 6, 0.5).iter().map(|&v| v as f32).collect();
-        let u: Vec<f32> = noise(T * m, 7, 0.4)
-            .iter()
-            .map(|&v| v as f32 + 0.45)
-            .collect();
+        let u: Vec<f32> = noise(T * m, 7, 0.4).iter().map(|&v| v as f32 + 0.45).collect();
         let c: Vec<f32> = noise(T * 20, 8, 1.0).iter().map(|&v| v as f32).collect();
         let states = r.forward(&s0, &u).to_vec();
         let g: Vec<f32> = states.iter().zip(&c).map(|(s, w)| w + s).collect();
@@ -164,30 +148,19 @@ fn adjoint_gradient_matches_burn_autodiff() {
             let (zn, zdn) = model.step(z, zd, v).unwrap();
             let s = Tensor::cat(vec![zn.clone(), zdn.clone()], 1);
             let ct = tensor(c[t * 20..(t + 1) * 20].to_vec(), [1, 20], &device);
-            total = total
-                + (s.clone() * ct + s.powi_scalar(2).mul_scalar(0.5))
-                    .sum()
-                    .reshape([1]);
+            total = total + (s.clone() * ct + s.powi_scalar(2).mul_scalar(0.5)).sum().reshape([1]);
             z = zn;
             zd = zdn;
         }
         let grads = total.backward();
-        let auto = ut
-            .grad(&grads)
-            .unwrap()
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
+        let auto = ut.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
         let scale = auto.iter().fold(0.0f32, |a, v| a.max(v.abs())) as f64;
         let err = g_u
             .iter()
             .zip(&auto)
             .fold(0.0f64, |a, (x, y)| a.max((*x as f64 - *y as f64).abs()))
             / scale;
-        assert!(
-            err < 1e-4,
-            "{name}: adjoint vs burn autodiff relative error {err:e}"
-        );
+        assert!(err < 1e-4, "{name}: adjoint vs burn autodiff relative error {err:e}");
     }
 }
 
@@ -202,8 +175,13 @@ fn step_response(name: &str, speed: f64, steps: usize) -> Vec<Vec<f64>> {
     let m = flat.input_width / model.config().actuation_delays;
     let mut r = Rollout::new(flat, steps, m);
     let rest = (1.0 / speed).round() as usize;
-    let u: Vec<f64> = (0..steps).flat_map(|t| if t < rest { [0.0; 4] } else { [0.4, 0.1, 0.0, 0.3] }).collect();
-    r.forward(&vec![0.0; 2 * l], &u).chunks(2 * l).map(|s| s[..l].to_vec()).collect()
+    let u: Vec<f64> = (0..steps)
+        .flat_map(|t| if t < rest { [0.0; 4] } else { [0.4, 0.1, 0.0, 0.3] })
+        .collect();
+    r.forward(&vec![0.0; 2 * l], &u)
+        .chunks(2 * l)
+        .map(|s| s[..l].to_vec())
+        .collect()
 }
 
 #[test]
@@ -221,6 +199,9 @@ fn a_slowed_model_is_the_same_motion_in_dilated_time() {
         let range = full.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
         eprintln!("{name}: in dilated time off by {dilated:.4}, at the same steps {same_steps:.4}, of {range:.4}");
         assert!(range > 0.1, "{name}: the step hardly moves the model ({range})");
-        assert!(dilated < 0.25 * same_steps, "{name}: at half speed off by {dilated} in dilated time, {same_steps} at the same steps");
+        assert!(
+            dilated < 0.25 * same_steps,
+            "{name}: at half speed off by {dilated} in dilated time, {same_steps} at the same steps"
+        );
     }
 }

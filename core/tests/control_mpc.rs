@@ -13,7 +13,9 @@
 
 use burn::prelude::*;
 use scr_core::control::mpc::{Tracker, TrackerConfig};
-use scr_core::control::{FlatDynamics, Plan, PlanRequest, ControlSettings, LatentTarget, Rollout, make_plan, CostTerms, PLAN_VERSION};
+use scr_core::control::{
+    ControlSettings, CostTerms, FlatDynamics, LatentTarget, PLAN_VERSION, Plan, PlanRequest, Rollout, make_plan,
+};
 use scr_core::model::params::tensor;
 use scr_core::model::{LatentModel, ModelConfig};
 use scr_core::twin::{Twin, TwinConfig};
@@ -54,7 +56,13 @@ fn the_disturbance_converges_to_a_held_offset_at_its_gain() {
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.3, 80);
-    let config = TrackerConfig { state_gain: 0.0, velocity_gain: 0.0, disturbance_gain: 0.1, still_speed: f64::INFINITY, ..TrackerConfig::default() };
+    let config = TrackerConfig {
+        state_gain: 0.0,
+        velocity_gain: 0.0,
+        disturbance_gain: 0.1,
+        still_speed: f64::INFINITY,
+        ..TrackerConfig::default()
+    };
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
     let offset: Vec<f32> = (0..l).map(|i| 0.05 * (i as f32 - 4.0)).collect();
     for k in 1..=30 {
@@ -85,10 +93,19 @@ fn on_twin_frames_of_a_held_state_the_estimate_reaches_their_encoded_latent() {
         twin.advance();
     }
     let plan = constant_plan(&f, &start, 0.1, 120);
-    let config = TrackerConfig { disturbance_gain: 0.1, still_speed: f64::INFINITY, ..TrackerConfig::default() };
+    let config = TrackerConfig {
+        disturbance_gain: 0.1,
+        still_speed: f64::INFINITY,
+        ..TrackerConfig::default()
+    };
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
     let first = encode(&mut twin);
-    let gap0: f32 = first.iter().zip(tr.estimate()).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt();
+    let gap0: f32 = first
+        .iter()
+        .zip(tr.estimate())
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f32>()
+        .sqrt();
     let mut seen = Vec::new();
     for k in 1..=100 {
         twin.command([0.4, 0.0, 0.2, 0.0]).unwrap();
@@ -98,10 +115,20 @@ fn on_twin_frames_of_a_held_state_the_estimate_reaches_their_encoded_latent() {
         seen.push(y);
     }
     // The held state's encoded latent: the mean of the last frames (camera noise averages out).
-    let held: Vec<f32> = (0..l).map(|i| seen[80..].iter().map(|y| y[i]).sum::<f32>() / 20.0).collect();
-    let gap: f32 = held.iter().zip(tr.estimate()).map(|(a, b)| (a - b).powi(2)).sum::<f32>().sqrt();
+    let held: Vec<f32> = (0..l)
+        .map(|i| seen[80..].iter().map(|y| y[i]).sum::<f32>() / 20.0)
+        .collect();
+    let gap: f32 = held
+        .iter()
+        .zip(tr.estimate())
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f32>()
+        .sqrt();
     assert!(gap0 > 1e-3, "the model starts away from the camera ({gap0})");
-    assert!(gap < 0.05 * gap0 + 1e-3, "estimate {gap} from the held state's latent (started {gap0})");
+    assert!(
+        gap < 0.05 * gap0 + 1e-3,
+        "estimate {gap} from the held state's latent (started {gap0})"
+    );
 }
 
 #[test]
@@ -113,7 +140,13 @@ fn the_disturbance_is_learned_only_where_the_plan_holds_still() {
     // The planned latent speed (RMS, latent stds per second) at each step.
     let speed = |k: usize| (plan.latent[k - 1][l..].iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / l as f64).sqrt();
     let still = speed(1) * 0.5; // below the first steps' speed: no learning while it moves
-    let config = TrackerConfig { state_gain: 0.0, velocity_gain: 0.0, disturbance_gain: 0.1, still_speed: still, ..TrackerConfig::default() };
+    let config = TrackerConfig {
+        state_gain: 0.0,
+        velocity_gain: 0.0,
+        disturbance_gain: 0.1,
+        still_speed: still,
+        ..TrackerConfig::default()
+    };
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
     let (mut expect, mut learned_while_moving) = (0.0f64, false);
     for k in 1..=60 {
@@ -125,7 +158,10 @@ fn the_disturbance_is_learned_only_where_the_plan_holds_still() {
             learned_while_moving = tr.disturbance().iter().any(|d| *d != 0.0);
         }
     }
-    assert!(!learned_while_moving, "nothing is learned at a speed beyond still_speed");
+    assert!(
+        !learned_while_moving,
+        "nothing is learned at a speed beyond still_speed"
+    );
     for d in tr.disturbance() {
         assert!((*d as f64 - expect).abs() < 1e-4, "d {d}, expected {expect}");
     }
@@ -139,18 +175,31 @@ fn pushed_robot_error(preset: &str, velocity_gain: f64) -> f64 {
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.2, 80);
-    let config = TrackerConfig { velocity_gain, input_gains: vec![1.0], ..TrackerConfig::default() };
+    let config = TrackerConfig {
+        velocity_gain,
+        input_gains: vec![1.0],
+        ..TrackerConfig::default()
+    };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap();
     let mut pushed = start.clone();
     for (i, v) in pushed[l..].iter_mut().enumerate() {
         *v = 0.5 * (1.0 - 0.25 * i as f32);
     }
-    let robot = Rollout::new(f, 80, 4).forward(&pushed, &plan.pressures.concat()).to_vec();
+    let robot = Rollout::new(f, 80, 4)
+        .forward(&pushed, &plan.pressures.concat())
+        .to_vec();
     let mut err = 0.0;
     for k in 1..=60 {
         let y = &robot[(k - 1) * 2 * l..(k - 1) * 2 * l + l];
         tr.observe(k, y).unwrap();
-        err += tr.estimate().iter().zip(y).map(|(e, y)| ((e - y) as f64).powi(2)).sum::<f64>().sqrt() / 60.0;
+        err += tr
+            .estimate()
+            .iter()
+            .zip(y)
+            .map(|(e, y)| ((e - y) as f64).powi(2))
+            .sum::<f64>()
+            .sqrt()
+            / 60.0;
     }
     err
 }
@@ -160,12 +209,21 @@ fn the_velocity_correction_follows_a_push_the_model_did_not_see() {
     // Without it the observer learns the push only as a slow position correction and an
     // offset; reading the innovation as motion (velocity_gain) keeps the estimate on the frames.
     let (without, with) = (pushed_robot_error("von", 0.0), pushed_robot_error("von", 0.3));
-    assert!(without > 1e-3, "the push moves the robot away from the model ({without})");
-    assert!(with < 0.5 * without, "filtered error {with} with the velocity correction, {without} without");
+    assert!(
+        without > 1e-3,
+        "the push moves the robot away from the model ({without})"
+    );
+    assert!(
+        with < 0.5 * without,
+        "filtered error {with} with the velocity correction, {without} without"
+    );
     // A Koopman state's second half is no velocity by construction: the share goes into its
     // position, which follows the push then too.
     let (without, with) = (pushed_robot_error("koopman", 0.0), pushed_robot_error("koopman", 0.3));
-    assert!(with < 0.8 * without, "Koopman: filtered error {with} with the share in the position, {without} without");
+    assert!(
+        with < 0.8 * without,
+        "Koopman: filtered error {with} with the share in the position, {without} without"
+    );
 }
 
 #[test]
@@ -180,14 +238,30 @@ fn a_koopman_position_takes_the_velocity_corrections_share_of_a_frame() {
         let l = f.latent_dim;
         let start = vec![0.0; 2 * l];
         let plan = constant_plan(&f, &start, 0.2, 20);
-        let config = TrackerConfig { input_gains: vec![1.0], time_scales: vec![1.0], ..TrackerConfig::default() };
-        let (state, velocity, disturbance) = (config.state_gain as f32, config.velocity_gain as f32, config.disturbance_gain as f32);
-        let taken = if preset == "koopman" { state + velocity + disturbance } else { state + disturbance };
+        let config = TrackerConfig {
+            input_gains: vec![1.0],
+            time_scales: vec![1.0],
+            ..TrackerConfig::default()
+        };
+        let (state, velocity, disturbance) = (
+            config.state_gain as f32,
+            config.velocity_gain as f32,
+            config.disturbance_gain as f32,
+        );
+        let taken = if preset == "koopman" {
+            state + velocity + disturbance
+        } else {
+            state + disturbance
+        };
         let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, config).unwrap();
         let y: Vec<f32> = z_of(&plan, 1, l).iter().map(|z| z + e).collect();
         tr.observe(1, &y).unwrap();
         for (got, z) in tr.estimate().iter().zip(z_of(&plan, 1, l)) {
-            assert!((got - (z + taken * e)).abs() < 1e-5, "{preset}: estimate {got}, expected {}", z + taken * e);
+            assert!(
+                (got - (z + taken * e)).abs() < 1e-5,
+                "{preset}: estimate {got}, expected {}",
+                z + taken * e
+            );
         }
     }
 }
@@ -207,14 +281,20 @@ fn on_a_robot_that_is_the_model_the_plan_is_left_alone() {
         }
     }
     assert!(amended >= 15, "{amended} re-plans");
-    assert!(tr.disturbance().iter().all(|d| d.abs() < 1e-5), "no innovation, no disturbance");
+    assert!(
+        tr.disturbance().iter().all(|d| d.abs() < 1e-5),
+        "no innovation, no disturbance"
+    );
     let worst = tr
         .commands()
         .chunks(4)
         .zip(&plan.pressures)
         .flat_map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y).abs()))
         .fold(0.0f32, f32::max);
-    assert!(worst < 0.02, "the commands moved by up to {worst} bar on a perfect model");
+    assert!(
+        worst < 0.02,
+        "the commands moved by up to {worst} bar on a perfect model"
+    );
 }
 
 #[test]
@@ -224,7 +304,12 @@ fn amendments_keep_the_rate_limit_across_the_splice() {
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.3, 100);
     let limit = 0.01;
-    let config = TrackerConfig { disturbance_gain: 1.0, state_gain: 0.0, learning_rate: 0.5, ..TrackerConfig::default() };
+    let config = TrackerConfig {
+        disturbance_gain: 1.0,
+        state_gain: 0.0,
+        learning_rate: 0.5,
+        ..TrackerConfig::default()
+    };
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, Some(limit), config).unwrap();
     // A large held offset asks for large changes; the splice must still respect the limit.
     for k in 1..=10 {
@@ -233,13 +318,21 @@ fn amendments_keep_the_rate_limit_across_the_splice() {
     }
     let a = tr.replan().unwrap().expect("an amendment");
     assert_eq!(a.from_step, 10 + TrackerConfig::default().lead);
-    assert_eq!(a.pressures.len(), 100 - a.from_step, "the new tail runs to the plan's end");
+    assert_eq!(
+        a.pressures.len(),
+        100 - a.from_step,
+        "the new tail runs to the plan's end"
+    );
     let before = &plan.pressures[a.from_step - 1];
     let mut prev = before.clone();
     let mut moved = 0.0f32;
     for row in &a.pressures {
         for (x, p) in row.iter().zip(&prev) {
-            assert!(((x - p).abs() as f64) <= limit + 1e-6, "a change of {} bar", (x - p).abs());
+            assert!(
+                ((x - p).abs() as f64) <= limit + 1e-6,
+                "a change of {} bar",
+                (x - p).abs()
+            );
         }
         moved = moved.max(row.iter().zip(before).map(|(x, b)| (x - b).abs()).fold(0.0, f32::max));
         prev = row.clone();
@@ -268,24 +361,50 @@ fn run_on_weaker_robot_with(closed: bool, input_gains: Vec<f64>) -> (f64, f64, f
 /// plan's path, and the gain and speed the tracker chose after each frame. The loop re-plans
 /// through an ideal controller model (the speeds are observed only through one), the same
 /// re-plans as without one (`through_the_identity_actuator_the_re_plans_are_the_plain_ones`).
-fn run_on_robot(closed: bool, robot: (f32, f64), input_gains: Vec<f64>, time_scales: Vec<f64>, camera: (f32, f32)) -> (f64, f64, Vec<(f64, f64)>) {
-    run_on_robot_with(closed, robot, TrackerConfig { input_gains, time_scales, ..TrackerConfig::default() }, camera)
+fn run_on_robot(
+    closed: bool,
+    robot: (f32, f64),
+    input_gains: Vec<f64>,
+    time_scales: Vec<f64>,
+    camera: (f32, f32),
+) -> (f64, f64, Vec<(f64, f64)>) {
+    run_on_robot_with(
+        closed,
+        robot,
+        TrackerConfig {
+            input_gains,
+            time_scales,
+            ..TrackerConfig::default()
+        },
+        camera,
+    )
 }
 
 /// [`run_on_robot`] with the tracker's other settings from `tracker` (its candidates
 /// included).
-fn run_on_robot_with(closed: bool, robot: (f32, f64), tracker: TrackerConfig, camera: (f32, f32)) -> (f64, f64, Vec<(f64, f64)>) {
+fn run_on_robot_with(
+    closed: bool,
+    robot: (f32, f64),
+    tracker: TrackerConfig,
+    camera: (f32, f32),
+) -> (f64, f64, Vec<(f64, f64)>) {
     let (_, f) = model("koopman");
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
-    let target = LatentTarget { z: z_of(&constant_plan(&f, &start, 0.4, 150), 150, l), z_dot: vec![0.0; l] };
+    let target = LatentTarget {
+        z: z_of(&constant_plan(&f, &start, 0.4, 150), 150, l),
+        z_dot: vec![0.0; l],
+    };
     let mut settings = ControlSettings::preset("setpoint_normal").unwrap();
     settings.horizon = 300;
     settings.optimiser.iterations = 200;
     let request = PlanRequest {
         settings,
         targets: vec![target.clone()],
-        rest: LatentTarget { z: vec![0.0; l], z_dot: vec![0.0; l] },
+        rest: LatentTarget {
+            z: vec![0.0; l],
+            z_dot: vec![0.0; l],
+        },
         rest_pressure: vec![0.001; 4],
         latent_std: 1.0,
         model: "test".into(),
@@ -296,9 +415,15 @@ fn run_on_robot_with(closed: bool, robot: (f32, f64), tracker: TrackerConfig, ca
     let plan = make_plan(&f, &request, &mut |_, _| true).unwrap();
     // The mechanism alone: no noise here, so a light increment weight (the default's heavier
     // one smooths a real camera's noise and converges more slowly).
-    let config = TrackerConfig { disturbance_gain: 0.05, still_speed: f64::INFINITY, increment_weight: 1.0, ..tracker };
+    let config = TrackerConfig {
+        disturbance_gain: 0.05,
+        still_speed: f64::INFINITY,
+        increment_weight: 1.0,
+        ..tracker
+    };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
-    tr.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
+    tr.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02))
+        .unwrap();
     let mut robot_model = Rollout::new(f.time_scaled(robot.1), 1, 4);
     let mut s = start.clone();
     // The robot's gain about the plan's first (rest) pressure, as the candidates pivot.
@@ -307,9 +432,18 @@ fn run_on_robot_with(closed: bool, robot: (f32, f64), tracker: TrackerConfig, ca
     let mut choices = vec![];
     let mut rng = 12345u64;
     for k in 0..300 {
-        let u: Vec<f32> = tr.commands()[k * 4..(k + 1) * 4].iter().map(|p| p0 + robot.0 * (p - p0)).collect();
+        let u: Vec<f32> = tr.commands()[k * 4..(k + 1) * 4]
+            .iter()
+            .map(|p| p0 + robot.0 * (p - p0))
+            .collect();
         s = robot_model.forward(&s, &u).to_vec();
-        path += s[..l].iter().zip(&plan.latent[k][..l]).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt() / 300.0;
+        path += s[..l]
+            .iter()
+            .zip(&plan.latent[k][..l])
+            .map(|(a, b)| ((a - b) as f64).powi(2))
+            .sum::<f64>()
+            .sqrt()
+            / 300.0;
         if closed {
             let y: Vec<f32> = s[..l]
                 .iter()
@@ -325,7 +459,12 @@ fn run_on_robot_with(closed: bool, robot: (f32, f64), tracker: TrackerConfig, ca
             choices.push((tr.input_gain(), tr.time_scale()));
         }
     }
-    let err = s[..l].iter().zip(&target.z).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt();
+    let err = s[..l]
+        .iter()
+        .zip(&target.z)
+        .map(|(a, b)| ((a - b) as f64).powi(2))
+        .sum::<f64>()
+        .sqrt();
     (err, path, choices)
 }
 
@@ -345,13 +484,22 @@ fn among_candidate_input_gains_the_tracker_finds_the_robots_and_follows_the_path
     let (_, alone, _) = run_on_weaker_robot_with(true, vec![1.0]);
     let (_, adaptive, chosen) = run_on_weaker_robot_with(true, vec![0.5, 0.7, 1.0, 1.4]);
     assert_eq!(chosen, 0.7f32 as f64, "the chosen gain");
-    assert!(adaptive < 0.8 * alone, "path error with the robot's gain {adaptive} against the model's {alone}");
+    assert!(
+        adaptive < 0.8 * alone,
+        "path error with the robot's gain {adaptive} against the model's {alone}"
+    );
     let (_, open, _) = run_on_weaker_robot_with(false, vec![1.0]);
-    assert!(adaptive < 0.5 * open, "path error closed loop {adaptive} against open loop {open}");
+    assert!(
+        adaptive < 0.5 * open,
+        "path error closed loop {adaptive} against open loop {open}"
+    );
     // A single candidate is a fixed gain: the robot's own from the start does as well.
     let (_, fixed, chosen) = run_on_weaker_robot_with(true, vec![0.7]);
     assert_eq!(chosen, 0.7f32 as f64);
-    assert!(fixed < 0.8 * alone, "path error with the robot's gain {fixed} against the model's {alone}");
+    assert!(
+        fixed < 0.8 * alone,
+        "path error with the robot's gain {fixed} against the model's {alone}"
+    );
 }
 
 #[test]
@@ -362,7 +510,10 @@ fn among_candidate_speeds_the_tracker_finds_the_slower_robots_and_follows_the_pa
     let (_, alone, _) = run_on_robot(true, slow, vec![1.0], vec![1.0], (0.0, 0.0));
     let (_, adaptive, chosen) = run_on_robot(true, slow, vec![1.0], vec![0.6, 0.8, 1.0, 1.25], (0.0, 0.0));
     assert_eq!(chosen.last(), Some(&(1.0, 0.6)), "the chosen gain and speed");
-    assert!(adaptive < 0.8 * alone, "path error with the robot's speed {adaptive} against the model's {alone}");
+    assert!(
+        adaptive < 0.8 * alone,
+        "path error with the robot's speed {adaptive} against the model's {alone}"
+    );
     // With the gains as well (every pair one observer), the same speed and the model's gain.
     let (_, both, chosen) = run_on_robot(true, slow, vec![0.8, 1.0, 1.25], vec![0.6, 0.8, 1.0, 1.25], (0.0, 0.0));
     assert_eq!(chosen.last(), Some(&(1.0, 0.6)), "the chosen gain and speed among both");
@@ -374,12 +525,22 @@ fn a_candidate_speed_is_taken_only_where_it_predicts_clearly_better_than_the_mod
     // The robot is the model at 0.8 of its speed: of the candidates 0.7 and 1.0 the slower
     // predicts it better (its squared error about a quarter). With no prior it is taken;
     // with a prior for the model's own speed stronger than that ratio it is not.
-    let speeds = |speed_margin: f64| TrackerConfig { input_gains: vec![1.0], time_scales: vec![0.7, 1.0], speed_margin, ..TrackerConfig::default() };
+    let speeds = |speed_margin: f64| TrackerConfig {
+        input_gains: vec![1.0],
+        time_scales: vec![0.7, 1.0],
+        speed_margin,
+        ..TrackerConfig::default()
+    };
     let (_, _, chosen) = run_on_robot_with(true, (1.0, 0.8), speeds(0.0), (0.0, 0.0));
     assert_eq!(chosen.last(), Some(&(1.0, 0.7)), "without a prior, the nearer speed");
     let (_, _, chosen) = run_on_robot_with(true, (1.0, 0.8), speeds(10.0), (0.0, 0.0));
     let other = chosen.iter().position(|c| *c != (1.0, 1.0));
-    assert_eq!(other, None, "with a prior of 10, switched after frame {:?}", other.map(|k| k + 1));
+    assert_eq!(
+        other,
+        None,
+        "with a prior of 10, switched after frame {:?}",
+        other.map(|k| k + 1)
+    );
 }
 
 #[test]
@@ -388,10 +549,15 @@ fn without_a_controller_model_the_speeds_are_not_observed() {
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.4, 100);
-    let config = TrackerConfig { time_scales: vec![0.6, 1.0], ..TrackerConfig::default() };
+    let config = TrackerConfig {
+        time_scales: vec![0.6, 1.0],
+        ..TrackerConfig::default()
+    };
     let mut plain = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config.clone()).unwrap();
     let mut through = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap();
-    through.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
+    through
+        .through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02))
+        .unwrap();
     // The robot is the model at 0.6 of its speed.
     let mut robot = Rollout::new(f.time_scaled(0.6), 1, 4);
     let mut s = start;
@@ -399,9 +565,19 @@ fn without_a_controller_model_the_speeds_are_not_observed() {
         s = robot.forward(&s, &plan.pressures[k]).to_vec();
         plain.observe(k + 1, &s[..l]).unwrap();
         through.observe(k + 1, &s[..l]).unwrap();
-        assert_eq!(plain.time_scale(), 1.0, "the plain loop took speed {} at frame {}", plain.time_scale(), k + 1);
+        assert_eq!(
+            plain.time_scale(),
+            1.0,
+            "the plain loop took speed {} at frame {}",
+            plain.time_scale(),
+            k + 1
+        );
     }
-    assert_eq!(through.time_scale(), 0.6, "through the controller model, the robot's speed");
+    assert_eq!(
+        through.time_scale(),
+        0.6,
+        "through the controller model, the robot's speed"
+    );
 }
 
 #[test]
@@ -410,9 +586,21 @@ fn on_a_robot_that_is_the_model_the_candidates_keep_its_gain_and_speed() {
     // takes it up) and noise: over the first frames, before the disturbance has learned the
     // offset, a candidate whose response happens to move toward it must not take over, nor
     // any later.
-    let (_, _, chosen) = run_on_robot(true, (1.0, 1.0), TrackerConfig::default().input_gains, vec![0.7, 0.85, 1.0, 1.15], (0.05, 0.01));
+    let (_, _, chosen) = run_on_robot(
+        true,
+        (1.0, 1.0),
+        TrackerConfig::default().input_gains,
+        vec![0.7, 0.85, 1.0, 1.15],
+        (0.05, 0.01),
+    );
     let other = chosen.iter().position(|c| *c != (1.0, 1.0));
-    assert_eq!(other, None, "switched after frame {:?} to {:?}", other.map(|k| k + 1), other.map(|k| chosen[k]));
+    assert_eq!(
+        other,
+        None,
+        "switched after frame {:?} to {:?}",
+        other.map(|k| k + 1),
+        other.map(|k| chosen[k])
+    );
 }
 
 /// The shipped VON tracking a plan of `t` steps whose commands `schedule(k)` gives (4 channels,
@@ -426,7 +614,13 @@ fn tracked_on_the_twin(t: usize, schedule: impl Fn(usize) -> [f32; 4]) -> Vec<(f
 /// [`tracked_on_the_twin`] with the shipped `model` and the tracker's `config`; with `replans`
 /// the loop closed as `scr track` closes it: the twin is sent the tracker's commands and every
 /// due re-plan is made and spliced in. Also returns the commands sent.
-fn tracked_on_the_twin_with(model: &str, t: usize, schedule: impl Fn(usize) -> [f32; 4], replans: bool, config: TrackerConfig) -> (Vec<(f64, f64)>, Vec<[f32; 4]>) {
+fn tracked_on_the_twin_with(
+    model: &str,
+    t: usize,
+    schedule: impl Fn(usize) -> [f32; 4],
+    replans: bool,
+    config: TrackerConfig,
+) -> (Vec<(f64, f64)>, Vec<[f32; 4]>) {
     let path = format!("{}/../static/models/{model}.scrmodel", env!("CARGO_MANIFEST_DIR"));
     let m = scr_core::model::file::load_model(&std::fs::read(path).unwrap(), &Device::flex()).unwrap();
     let f = FlatDynamics::<f32>::from_model(&m).unwrap();
@@ -436,7 +630,10 @@ fn tracked_on_the_twin_with(model: &str, t: usize, schedule: impl Fn(usize) -> [
         let o = twin.observe();
         let px: Vec<f32> = o.image.iter().map(|&v| v as f32 / 255.0).collect();
         let (mu, _) = m.encode(tensor(px, [1, 1, 32, 32], &Device::flex())).unwrap();
-        (mu.into_data().try_to_vec::<f32>().unwrap(), o.measured.map(|p| p as f32).to_vec())
+        (
+            mu.into_data().try_to_vec::<f32>().unwrap(),
+            o.measured.map(|p| p as f32).to_vec(),
+        )
     };
     let (z0, mut p) = encode(&mut twin);
     let start: Vec<f32> = z0.iter().copied().chain(std::iter::repeat_n(0.0, l)).collect();
@@ -448,12 +645,17 @@ fn tracked_on_the_twin_with(model: &str, t: usize, schedule: impl Fn(usize) -> [
         ..constant_plan(&f, &start, 0.0, t)
     };
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
-    tr.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02)).unwrap();
+    tr.through_actuator(scr_core::actuator::ActuatorModel::ideal(4, 0.02))
+        .unwrap();
     let (mut chosen, mut sent) = (vec![], vec![]);
     for k in 0..t {
         // The pressure measured at frame k drives the model's step from k.
         tr.measured(k, &p).unwrap();
-        let command: [f32; 4] = if replans { tr.commands()[k * 4..(k + 1) * 4].try_into().unwrap() } else { schedule(k) };
+        let command: [f32; 4] = if replans {
+            tr.commands()[k * 4..(k + 1) * 4].try_into().unwrap()
+        } else {
+            schedule(k)
+        };
         twin.command(command.map(f64::from)).unwrap();
         sent.push(command);
         twin.advance();
@@ -476,7 +678,13 @@ fn held_at_rest_the_candidates_keep_the_models_gain_and_speed() {
     // the first motion after the rest would be re-planned on it.
     let chosen = tracked_on_the_twin(200, |_| [scr_core::control::REST_PRESSURE; 4]);
     let other = chosen.iter().position(|c| *c != (1.0, 1.0));
-    assert_eq!(other, None, "switched after frame {:?} to {:?}", other.map(|k| k + 1), other.map(|k| chosen[k]));
+    assert_eq!(
+        other,
+        None,
+        "switched after frame {:?} to {:?}",
+        other.map(|k| k + 1),
+        other.map(|k| chosen[k])
+    );
 }
 
 #[test]
@@ -496,7 +704,14 @@ fn held_away_from_rest_the_choice_made_in_the_motion_stays() {
     let scored = ramp + 100;
     let settled = chosen[scored];
     let other = chosen[scored..].iter().position(|c| *c != settled);
-    assert_eq!(other, None, "chose {settled:?} by frame {}, then {:?} after frame {:?}", scored + 1, other.map(|k| chosen[scored + k]), other.map(|k| scored + 1 + k));
+    assert_eq!(
+        other,
+        None,
+        "chose {settled:?} by frame {}, then {:?} after frame {:?}",
+        scored + 1,
+        other.map(|k| chosen[scored + k]),
+        other.map(|k| scored + 1 + k)
+    );
 }
 
 #[test]
@@ -509,7 +724,10 @@ fn held_away_from_rest_with_the_loop_closed_the_choice_made_in_the_motion_stays(
     // frame 195 and Koopman + ABCD's from 1.0 to 0.7 at frame 628; their range is 0.5-0.7 kPa.
     for model in ["von", "koopman_abcd"] {
         let (ramp, t) = (50, 1500);
-        let config = TrackerConfig { excitation: 0.01, ..TrackerConfig::default() };
+        let config = TrackerConfig {
+            excitation: 0.01,
+            ..TrackerConfig::default()
+        };
         let (chosen, sent) = tracked_on_the_twin_with(
             model,
             t,
@@ -525,9 +743,22 @@ fn held_away_from_rest_with_the_loop_closed_the_choice_made_in_the_motion_stays(
         let scored = ramp + config.score_horizon + 100;
         let settled = chosen[scored];
         let other = chosen[scored..].iter().position(|c| *c != settled);
-        let step = sent[scored..].windows(2).map(|w| (0..4).map(|c| (w[1][c] - w[0][c]).abs()).fold(0.0, f32::max)).fold(0.0, f32::max);
-        assert!(step > 1e-3, "{model}: the re-plans did not move the commands in the hold (largest step {step} bar): nothing tested");
-        assert_eq!(other, None, "{model}: chose {settled:?} by frame {}, then {:?} after frame {:?}", scored + 1, other.map(|k| chosen[scored + k]), other.map(|k| scored + 1 + k));
+        let step = sent[scored..]
+            .windows(2)
+            .map(|w| (0..4).map(|c| (w[1][c] - w[0][c]).abs()).fold(0.0, f32::max))
+            .fold(0.0, f32::max);
+        assert!(
+            step > 1e-3,
+            "{model}: the re-plans did not move the commands in the hold (largest step {step} bar): nothing tested"
+        );
+        assert_eq!(
+            other,
+            None,
+            "{model}: chose {settled:?} by frame {}, then {:?} after frame {:?}",
+            scored + 1,
+            other.map(|k| chosen[scored + k]),
+            other.map(|k| scored + 1 + k)
+        );
     }
 }
 
@@ -538,20 +769,104 @@ fn bad_settings_and_frames_are_refused_by_name() {
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.3, 20);
     for (config, field) in [
-        (TrackerConfig { every: 0, ..TrackerConfig::default() }, "tracker.every"),
-        (TrackerConfig { lead: 0, ..TrackerConfig::default() }, "tracker.lead"),
-        (TrackerConfig { state_gain: 1.5, ..TrackerConfig::default() }, "tracker.state_gain"),
-        (TrackerConfig { increment_weight: f64::NAN, ..TrackerConfig::default() }, "tracker.increment_weight"),
-        (TrackerConfig { input_gains: vec![], ..TrackerConfig::default() }, "tracker.input_gains"),
-        (TrackerConfig { input_gains: vec![1.0, -0.5], ..TrackerConfig::default() }, "tracker.input_gains"),
-        (TrackerConfig { time_scales: vec![], ..TrackerConfig::default() }, "tracker.time_scales"),
-        (TrackerConfig { time_scales: vec![1.0, f64::NAN], ..TrackerConfig::default() }, "tracker.time_scales"),
-        (TrackerConfig { time_scales: vec![0.1], ..TrackerConfig::default() }, "tracker.time_scales"),
-        (TrackerConfig { score_horizon: 0, ..TrackerConfig::default() }, "tracker.score_horizon"),
-        (TrackerConfig { speed_margin: -0.1, ..TrackerConfig::default() }, "tracker.speed_margin"),
-        (TrackerConfig { excitation: f64::NAN, ..TrackerConfig::default() }, "tracker.excitation"),
-        (TrackerConfig { speed_margin: f64::INFINITY, ..TrackerConfig::default() }, "tracker.speed_margin"),
-        (TrackerConfig { gain_memory: 0.0, ..TrackerConfig::default() }, "tracker.gain_memory"),
+        (
+            TrackerConfig {
+                every: 0,
+                ..TrackerConfig::default()
+            },
+            "tracker.every",
+        ),
+        (
+            TrackerConfig {
+                lead: 0,
+                ..TrackerConfig::default()
+            },
+            "tracker.lead",
+        ),
+        (
+            TrackerConfig {
+                state_gain: 1.5,
+                ..TrackerConfig::default()
+            },
+            "tracker.state_gain",
+        ),
+        (
+            TrackerConfig {
+                increment_weight: f64::NAN,
+                ..TrackerConfig::default()
+            },
+            "tracker.increment_weight",
+        ),
+        (
+            TrackerConfig {
+                input_gains: vec![],
+                ..TrackerConfig::default()
+            },
+            "tracker.input_gains",
+        ),
+        (
+            TrackerConfig {
+                input_gains: vec![1.0, -0.5],
+                ..TrackerConfig::default()
+            },
+            "tracker.input_gains",
+        ),
+        (
+            TrackerConfig {
+                time_scales: vec![],
+                ..TrackerConfig::default()
+            },
+            "tracker.time_scales",
+        ),
+        (
+            TrackerConfig {
+                time_scales: vec![1.0, f64::NAN],
+                ..TrackerConfig::default()
+            },
+            "tracker.time_scales",
+        ),
+        (
+            TrackerConfig {
+                time_scales: vec![0.1],
+                ..TrackerConfig::default()
+            },
+            "tracker.time_scales",
+        ),
+        (
+            TrackerConfig {
+                score_horizon: 0,
+                ..TrackerConfig::default()
+            },
+            "tracker.score_horizon",
+        ),
+        (
+            TrackerConfig {
+                speed_margin: -0.1,
+                ..TrackerConfig::default()
+            },
+            "tracker.speed_margin",
+        ),
+        (
+            TrackerConfig {
+                excitation: f64::NAN,
+                ..TrackerConfig::default()
+            },
+            "tracker.excitation",
+        ),
+        (
+            TrackerConfig {
+                speed_margin: f64::INFINITY,
+                ..TrackerConfig::default()
+            },
+            "tracker.speed_margin",
+        ),
+        (
+            TrackerConfig {
+                gain_memory: 0.0,
+                ..TrackerConfig::default()
+            },
+            "tracker.gain_memory",
+        ),
     ] {
         let e = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap_err();
         assert!(e.to_string().contains(field), "{e}");
@@ -559,10 +874,18 @@ fn bad_settings_and_frames_are_refused_by_name() {
     let e = Tracker::new(f.clone(), &plan, &start[..3], 1.0, 0.9, None, TrackerConfig::default()).unwrap_err();
     assert!(e.to_string().contains("start"), "{e}");
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, TrackerConfig::default()).unwrap();
-    assert!(tr.observe(1, &[0.0; 3]).unwrap_err().to_string().contains("frame latent"));
+    assert!(
+        tr.observe(1, &[0.0; 3])
+            .unwrap_err()
+            .to_string()
+            .contains("frame latent")
+    );
     assert!(tr.observe(1, &vec![f32::NAN; l]).is_err());
     tr.observe(5, &vec![0.0; l]).unwrap();
-    assert!(tr.observe(2, &vec![0.0; l]).unwrap_err().to_string().contains("step"), "frames come in order");
+    assert!(
+        tr.observe(2, &vec![0.0; l]).unwrap_err().to_string().contains("step"),
+        "frames come in order"
+    );
     assert!(tr.observe(21, &vec![0.0; l]).is_err(), "past the plan's end");
 }
 
@@ -573,12 +896,23 @@ fn run_plan_that_misses(aim: f64) -> f64 {
     let (_, f) = model("koopman");
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
-    let target = LatentTarget { z: z_of(&constant_plan(&f, &start, 0.4, 150), 150, l), z_dot: vec![0.0; l] };
+    let target = LatentTarget {
+        z: z_of(&constant_plan(&f, &start, 0.4, 150), 150, l),
+        z_dot: vec![0.0; l],
+    };
     let plan = constant_plan(&f, &start, 0.2, 300);
-    let rest = LatentTarget { z: vec![0.0; l], z_dot: vec![0.0; l] };
-    let config = TrackerConfig { aim, increment_weight: 1.0, ..TrackerConfig::default() };
+    let rest = LatentTarget {
+        z: vec![0.0; l],
+        z_dot: vec![0.0; l],
+    };
+    let config = TrackerConfig {
+        aim,
+        increment_weight: 1.0,
+        ..TrackerConfig::default()
+    };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, Some(0.1), config).unwrap();
-    tr.aim_at(&plan.evaluation, std::slice::from_ref(&target), &rest).unwrap();
+    tr.aim_at(&plan.evaluation, std::slice::from_ref(&target), &rest)
+        .unwrap();
     let mut robot = Rollout::new(f, 1, 4);
     let mut s = start.clone();
     let mut err = 0.0;
@@ -590,7 +924,13 @@ fn run_plan_that_misses(aim: f64) -> f64 {
             tr.replan().unwrap();
         }
         if k >= 250 {
-            err += s[..l].iter().zip(&target.z).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt() / 50.0;
+            err += s[..l]
+                .iter()
+                .zip(&target.z)
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>()
+                .sqrt()
+                / 50.0;
         }
     }
     err
@@ -603,7 +943,10 @@ fn aimed_at_the_targets_the_loop_reaches_what_the_plan_missed() {
     let follow = run_plan_that_misses(0.0);
     let aimed = run_plan_that_misses(1.0);
     assert!(follow > 1e-2, "the plan misses the target ({follow})");
-    assert!(aimed < 0.2 * follow, "aimed {aimed} against following the plan {follow}");
+    assert!(
+        aimed < 0.2 * follow,
+        "aimed {aimed} against following the plan {follow}"
+    );
 }
 
 #[test]
@@ -613,12 +956,40 @@ fn aiming_at_targets_the_plan_does_not_score_is_refused() {
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.3, 20);
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, TrackerConfig::default()).unwrap();
-    let rest = LatentTarget { z: vec![0.0; l], z_dot: vec![0.0; l] };
+    let rest = LatentTarget {
+        z: vec![0.0; l],
+        z_dot: vec![0.0; l],
+    };
     // The plan scores target 0: none given, or one of the wrong size.
-    assert!(tr.aim_at(&plan.evaluation, &[], &rest).unwrap_err().to_string().contains("targets"));
-    let short = LatentTarget { z: vec![0.0; 3], z_dot: vec![0.0; 3] };
-    assert!(tr.aim_at(&plan.evaluation, &[short], &rest).unwrap_err().to_string().contains("targets"));
-    let e = Tracker::new(FlatDynamics::from_model(&model("von").0).unwrap(), &plan, &start, 1.0, 0.9, None, TrackerConfig { aim: 1.5, ..TrackerConfig::default() }).unwrap_err();
+    assert!(
+        tr.aim_at(&plan.evaluation, &[], &rest)
+            .unwrap_err()
+            .to_string()
+            .contains("targets")
+    );
+    let short = LatentTarget {
+        z: vec![0.0; 3],
+        z_dot: vec![0.0; 3],
+    };
+    assert!(
+        tr.aim_at(&plan.evaluation, &[short], &rest)
+            .unwrap_err()
+            .to_string()
+            .contains("targets")
+    );
+    let e = Tracker::new(
+        FlatDynamics::from_model(&model("von").0).unwrap(),
+        &plan,
+        &start,
+        1.0,
+        0.9,
+        None,
+        TrackerConfig {
+            aim: 1.5,
+            ..TrackerConfig::default()
+        },
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("tracker.aim"), "{e}");
 }
 
@@ -630,7 +1001,12 @@ fn disturbance_under_a_lagging_valve(told: bool) -> f32 {
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.4, 60);
     // The disturbance alone: the velocity correction would take up the lag as motion.
-    let config = TrackerConfig { velocity_gain: 0.0, disturbance_gain: 0.1, still_speed: f64::INFINITY, ..TrackerConfig::default() };
+    let config = TrackerConfig {
+        velocity_gain: 0.0,
+        disturbance_gain: 0.1,
+        still_speed: f64::INFINITY,
+        ..TrackerConfig::default()
+    };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap();
     let mut robot = Rollout::new(f, 1, 4);
     let mut s = start.clone();
@@ -650,8 +1026,14 @@ fn disturbance_under_a_lagging_valve(told: bool) -> f32 {
 fn told_the_measured_pressures_the_observer_sees_a_slow_valve_as_no_disturbance() {
     let told = disturbance_under_a_lagging_valve(true);
     let blind = disturbance_under_a_lagging_valve(false);
-    assert!(blind > 1e-4, "driven by the commands, the valve's lag shows as a disturbance ({blind})");
-    assert!(told < 1e-3 * blind, "driven by the measured pressures, the model state is the robot's ({told}; blind {blind})");
+    assert!(
+        blind > 1e-4,
+        "driven by the commands, the valve's lag shows as a disturbance ({blind})"
+    );
+    assert!(
+        told < 1e-3 * blind,
+        "driven by the measured pressures, the model state is the robot's ({told}; blind {blind})"
+    );
 }
 
 #[test]
@@ -660,8 +1042,18 @@ fn bad_measured_pressures_are_refused_by_name() {
     let start = vec![0.0; 2 * f.latent_dim];
     let plan = constant_plan(&f, &start, 0.3, 20);
     let mut tr = Tracker::new(f, &plan, &start, 1.0, 0.9, None, TrackerConfig::default()).unwrap();
-    assert!(tr.measured(0, &[0.1; 3]).unwrap_err().to_string().contains("measured pressure"));
-    assert!(tr.measured(0, &[f32::NAN; 4]).unwrap_err().to_string().contains("measured pressure"));
+    assert!(
+        tr.measured(0, &[0.1; 3])
+            .unwrap_err()
+            .to_string()
+            .contains("measured pressure")
+    );
+    assert!(
+        tr.measured(0, &[f32::NAN; 4])
+            .unwrap_err()
+            .to_string()
+            .contains("measured pressure")
+    );
     tr.measured(0, &[0.1; 4]).unwrap();
 }
 
@@ -669,7 +1061,14 @@ fn bad_measured_pressures_are_refused_by_name() {
 fn slow_valve() -> scr_core::actuator::ActuatorModel {
     let mut a = scr_core::actuator::ActuatorModel::ideal(4, 0.02);
     for c in &mut a.channels {
-        *c = scr_core::actuator::ChannelModel { dead_time_steps: 2, time_constant: 0.1, rise_rate: 5.0, fall_rate: 5.0, max_pressure: None, offset: 0.0 };
+        *c = scr_core::actuator::ChannelModel {
+            dead_time_steps: 2,
+            time_constant: 0.1,
+            rise_rate: 5.0,
+            fall_rate: 5.0,
+            max_pressure: None,
+            offset: 0.0,
+        };
     }
     a
 }
@@ -677,14 +1076,22 @@ fn slow_valve() -> scr_core::actuator::ActuatorModel {
 /// Tracks a step plan's latent path on a robot that is the model behind `valve`, told the
 /// measured pressures, re-planning through `through` (or treating commands as pressures);
 /// the RMS latent error to the plan's path over the run, and the amendments.
-fn track_behind_a_valve(valve: &scr_core::actuator::ActuatorModel, through: Option<scr_core::actuator::ActuatorModel>) -> (f64, Vec<Vec<f32>>) {
+fn track_behind_a_valve(
+    valve: &scr_core::actuator::ActuatorModel,
+    through: Option<scr_core::actuator::ActuatorModel>,
+) -> (f64, Vec<Vec<f32>>) {
     let (_, f) = model("koopman");
     let l = f.latent_dim;
     let start = vec![0.0; 2 * l];
     let plan = constant_plan(&f, &start, 0.4, 120);
     // One speed: the speeds are observed only through a controller model, so with them the
     // two loops would differ by more than the actuator's pass.
-    let config = TrackerConfig { disturbance_gain: 0.0, increment_weight: 0.1, time_scales: vec![1.0], ..TrackerConfig::default() };
+    let config = TrackerConfig {
+        disturbance_gain: 0.0,
+        increment_weight: 0.1,
+        time_scales: vec![1.0],
+        ..TrackerConfig::default()
+    };
     let mut tr = Tracker::new(f.clone(), &plan, &start, 1.0, 0.9, None, config).unwrap();
     if let Some(a) = through {
         tr.through_actuator(a).unwrap();
@@ -702,12 +1109,19 @@ fn track_behind_a_valve(valve: &scr_core::actuator::ActuatorModel, through: Opti
             chamber[c] = ch.step(chamber[c], u, 0.02);
         }
         tr.observe(k + 1, &s[..l]).unwrap();
-        if tr.due(k + 1) && let Some(a) = tr.replan().unwrap() {
+        if tr.due(k + 1)
+            && let Some(a) = tr.replan().unwrap()
+        {
             amendments.push(a.pressures.concat());
         }
         // Scored once the first re-plans act (step 5 + lead 3 + dead time 2).
         if k >= 15 {
-            err += z_of(&plan, k + 1, l).iter().zip(&s[..l]).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>() / 85.0;
+            err += z_of(&plan, k + 1, l)
+                .iter()
+                .zip(&s[..l])
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>()
+                / 85.0;
         }
     }
     (err.sqrt(), amendments)
@@ -719,7 +1133,12 @@ fn through_the_identity_actuator_the_re_plans_are_the_plain_ones() {
     let (_, plain) = track_behind_a_valve(&ideal, None);
     let (_, through) = track_behind_a_valve(&ideal, Some(ideal.clone()));
     assert!(!plain.is_empty());
-    let worst = plain.iter().flatten().zip(through.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    let worst = plain
+        .iter()
+        .flatten()
+        .zip(through.iter().flatten())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
     assert!(worst < 1e-4, "amendments differ by up to {worst} bar");
 }
 
@@ -728,5 +1147,8 @@ fn through_the_valve_model_the_loop_follows_the_path_a_slow_valve_delays() {
     let valve = slow_valve();
     let (blind, _) = track_behind_a_valve(&valve, None);
     let (aware, _) = track_behind_a_valve(&valve, Some(valve.clone()));
-    assert!(aware < 0.95 * blind, "through the valve model {aware:.4e}, treating commands as pressures {blind:.4e}");
+    assert!(
+        aware < 0.95 * blind,
+        "through the valve model {aware:.4e}, treating commands as pressures {blind:.4e}"
+    );
 }

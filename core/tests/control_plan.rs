@@ -3,9 +3,7 @@
 
 use burn::prelude::*;
 use scr_core::control::optimize::cost_and_gradient;
-use scr_core::control::{
-    ControlSettings, FlatDynamics, LatentTarget, PlanRequest, Rollout, make_plan,
-};
+use scr_core::control::{ControlSettings, FlatDynamics, LatentTarget, PlanRequest, Rollout, make_plan};
 use scr_core::model::{LatentModel, ModelConfig};
 
 fn flat(preset: &str) -> (LatentModel, FlatDynamics<f32>) {
@@ -29,18 +27,11 @@ fn cost_gradient_matches_finite_differences() {
     s.weights.waypoint = 0.3;
     s.weights.waypoint_velocity = 0.2;
     s.weights.path_velocity = 0.4;
-    let targets = vec![
-        target(0.0, 0.0),
-        target(0.5, 1.0),
-        target(-0.3, -2.0),
-        target(0.0, 0.0),
-    ];
+    let targets = vec![target(0.0, 0.0), target(0.5, 1.0), target(-0.3, -2.0), target(0.0, 0.0)];
     let states: Vec<f32> = (0..30 * 20)
         .map(|i| ((i * 37 % 101) as f32 / 50.0 - 1.0) * 0.8)
         .collect();
-    let u: Vec<f32> = (0..30 * 4)
-        .map(|i| ((i * 13 % 17) as f32 / 17.0) * 0.9)
-        .collect();
+    let u: Vec<f32> = (0..30 * 4).map(|i| ((i * 13 % 17) as f32 / 17.0) * 0.9).collect();
     let (mut gs, mut gu) = (vec![0.0; states.len()], vec![0.0; u.len()]);
     let terms = cost_and_gradient(&s, &targets, 0.7, 0.02, &states, &u, 4, &mut gs, &mut gu);
     assert!(
@@ -118,35 +109,21 @@ fn the_optimiser_reaches_a_reachable_setpoint() {
         };
         let plan = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
         assert_eq!(plan.pressures.len(), 200, "target segment + return to rest");
-        assert_eq!(request.settings.plan_steps(1), 200, "the length is known before optimising");
-        assert!(
-            plan.pressures
-                .iter()
-                .flatten()
-                .all(|p| (0.0..=0.9).contains(p))
-        );
         assert_eq!(
-            plan.pressures[0],
-            vec![0.001; 4],
-            "u0 is the initial static pressure"
+            request.settings.plan_steps(1),
+            200,
+            "the length is known before optimising"
         );
+        assert!(plan.pressures.iter().flatten().all(|p| (0.0..=0.9).contains(p)));
+        assert_eq!(plan.pressures[0], vec![0.001; 4], "u0 is the initial static pressure");
         let first = plan.cost[0];
         let last_of_segment = plan.cost[299];
         // The transient from rest keeps a path cost; the optimiser must still improve on the
         // constant initial guess.
-        assert!(
-            last_of_segment < first,
-            "{preset}: cost {first} -> {last_of_segment}"
-        );
+        assert!(last_of_segment < first, "{preset}: cost {first} -> {last_of_segment}");
         // The predicted end of the first segment is near the goal (relative to its distance from rest).
         let end = &plan.latent[99][..10];
-        let dist = |a: &[f32], b: &[f32]| {
-            a.iter()
-                .zip(b)
-                .map(|(x, y)| (x - y) * (x - y))
-                .sum::<f32>()
-                .sqrt()
-        };
+        let dist = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
         assert!(
             dist(end, &goal.z) < 0.1 * dist(&rest.z, &goal.z),
             "{preset}: ended {:?}, goal {:?}",
@@ -158,51 +135,29 @@ fn the_optimiser_reaches_a_reachable_setpoint() {
         assert_eq!(plan.evaluation[0], (2, Some(0)));
         assert_eq!(plan.evaluation.last(), Some(&(200, None)));
         // Same seed, same plan.
-        assert_eq!(
-            make_plan(&dynamics, &request, &mut |_, _| true).unwrap(),
-            plan
-        );
+        assert_eq!(make_plan(&dynamics, &request, &mut |_, _| true).unwrap(), plan);
     }
 }
 
 #[test]
 fn presets_carry_the_published_settings() {
     let s = ControlSettings::preset("long").unwrap();
+    assert_eq!((s.horizon, s.waypoints, s.optimiser.iterations), (1000, 22, 200));
     assert_eq!(
-        (s.horizon, s.waypoints, s.optimiser.iterations),
-        (1000, 22, 200)
-    );
-    assert_eq!(
-        (
-            s.weights.max_increment,
-            s.weights.increment,
-            s.weights.increment_bound
-        ),
+        (s.weights.max_increment, s.weights.increment, s.weights.increment_bound),
         (0.04, 1e2, 1e3)
     );
     let s = ControlSettings::preset("upswing").unwrap();
     assert_eq!(
-        (
-            s.horizon,
-            s.waypoints,
-            s.optimiser.iterations,
-            s.optimiser.lr_step
-        ),
+        (s.horizon, s.waypoints, s.optimiser.iterations, s.optimiser.lr_step),
         (150, 3, 500, 400)
     );
     assert_eq!(
-        (
-            s.weights.path,
-            s.weights.waypoint,
-            s.weights.increment_bound
-        ),
+        (s.weights.path, s.weights.waypoint, s.weights.increment_bound),
         (0.0, 1.0, 1e4)
     );
     assert_eq!(
-        ControlSettings::preset("dynamic_fast")
-            .unwrap()
-            .weights
-            .max_increment,
+        ControlSettings::preset("dynamic_fast").unwrap().weights.max_increment,
         0.03
     );
     assert_eq!(
@@ -236,9 +191,7 @@ fn bad_requests_name_the_field_and_never_give_nan() {
         let mut r = base.clone();
         r.settings.optimiser.iterations = 2;
         edit(&mut r);
-        make_plan(&dynamics, &r, &mut |_, _| true)
-            .unwrap_err()
-            .to_string()
+        make_plan(&dynamics, &r, &mut |_, _| true).unwrap_err().to_string()
     };
     assert!(err(&|r| r.targets[0].z.pop().map(|_| ()).unwrap_or(())).contains("targets[0]"));
     assert!(err(&|r| r.targets.clear()).contains("`targets`"));
@@ -270,11 +223,7 @@ fn targets_from_observations_saved_states_and_drawings() {
     let t = target_from_observation(&model, &img, Some((&prev, &next)), &device).unwrap();
     // z is the encoder mean; z_dot the JVP along (next - prev) / (2 dt).
     let x = tensor(img.clone(), [1, 1, 32, 32], &device);
-    let v: Vec<f32> = next
-        .iter()
-        .zip(&prev)
-        .map(|(n, p)| (n - p) / 0.04)
-        .collect();
+    let v: Vec<f32> = next.iter().zip(&prev).map(|(n, p)| (n - p) / 0.04).collect();
     let (mu, mu_dot) = model
         .encode_with_velocity(x, tensor(v, [1, 1, 32, 32], &device))
         .unwrap();
@@ -283,10 +232,7 @@ fn targets_from_observations_saved_states_and_drawings() {
         a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-5 * scale)
     };
     assert!(close(&t.z, &mu.into_data().try_to_vec::<f32>().unwrap()));
-    assert!(close(
-        &t.z_dot,
-        &mu_dot.into_data().try_to_vec::<f32>().unwrap()
-    ));
+    assert!(close(&t.z_dot, &mu_dot.into_data().try_to_vec::<f32>().unwrap()));
     let state = SavedState {
         version: 1,
         model: "von".into(),
@@ -351,18 +297,12 @@ fn waypoint_times_place_each_target_where_the_user_put_it() {
     // The same times given explicitly reproduce the plan exactly.
     let mut same = settings.clone();
     same.waypoint_steps = Some(vec![0, 66, 133, 199]);
-    assert_eq!(
-        make_plan(&dynamics, &request(same), &mut |_, _| true).unwrap(),
-        even
-    );
+    assert_eq!(make_plan(&dynamics, &request(same), &mut |_, _| true).unwrap(), even);
     // Other times move the targets (and change the optimised pressures).
     let mut early = settings.clone();
     early.waypoint_steps = Some(vec![0, 20, 40, 199]);
     let p = make_plan(&dynamics, &request(early), &mut |_, _| true).unwrap();
-    assert_eq!(
-        p.evaluation,
-        vec![(21, Some(0)), (41, Some(1)), (200, None)]
-    );
+    assert_eq!(p.evaluation, vec![(21, Some(0)), (41, Some(1)), (200, None)]);
     assert_ne!(p.pressures, even.pressures);
     // Bad times name the field.
     for bad in [vec![0, 40, 20, 199], vec![1, 20, 40, 199], vec![0, 20, 40, 150]] {
@@ -462,7 +402,10 @@ fn evaluation_mse_scores_observed_frames_against_their_targets() {
     let all = evaluation_mse(&plan, &targets, &rest, |j| frames.get(j).map(Vec::as_slice)).unwrap();
     assert!((all.unwrap() - 0.54 / 3.0).abs() < 1e-12, "{all:?}");
     // Unobserved frames are skipped; none observed gives None.
-    let two = evaluation_mse(&plan, &targets, &rest, |j| frames.get(j).filter(|_| j < 3).map(Vec::as_slice)).unwrap();
+    let two = evaluation_mse(&plan, &targets, &rest, |j| {
+        frames.get(j).filter(|_| j < 3).map(Vec::as_slice)
+    })
+    .unwrap();
     assert!((two.unwrap() - 0.25).abs() < 1e-12);
     assert_eq!(evaluation_mse(&plan, &targets, &rest, |_| None).unwrap(), None);
     // Misfits are errors naming what is wrong.
@@ -478,7 +421,10 @@ fn planning_through_the_actuator_model() {
     use scr_core::actuator::drive::drive;
     use scr_core::actuator::{ActuatorModel, ChannelModel};
     let (_, dynamics) = flat("koopman");
-    let rest = LatentTarget { z: vec![0.0; 10], z_dot: vec![0.0; 10] };
+    let rest = LatentTarget {
+        z: vec![0.0; 10],
+        z_dot: vec![0.0; 10],
+    };
     let mut settings = ControlSettings::preset("dynamic_fast").unwrap();
     settings.optimiser.iterations = 200;
     // Scored at the waypoint (position and velocity) and the end, not along the path (whose
@@ -492,9 +438,14 @@ fn planning_through_the_actuator_model() {
     // waypoint's own step (position and velocity).
     let mid = settings.steps_of_waypoints(3)[1];
     let mut r = Rollout::new(dynamics.clone(), horizon, 4);
-    let u_star: Vec<f32> = (0..horizon).flat_map(|k| if k == 0 { [0.001; 4] } else { [0.2, 0.6, 0.3, 0.5] }).collect();
+    let u_star: Vec<f32> = (0..horizon)
+        .flat_map(|k| if k == 0 { [0.001; 4] } else { [0.2, 0.6, 0.3, 0.5] })
+        .collect();
     let path = r.forward(&[0.0; 20], &u_star).to_vec();
-    let goal = LatentTarget { z: path[mid * 20..mid * 20 + 10].to_vec(), z_dot: path[mid * 20 + 10..mid * 20 + 20].to_vec() };
+    let goal = LatentTarget {
+        z: path[mid * 20..mid * 20 + 10].to_vec(),
+        z_dot: path[mid * 20 + 10..mid * 20 + 20].to_vec(),
+    };
     let request = PlanRequest {
         settings: settings.clone(),
         targets: vec![goal.clone()],
@@ -508,17 +459,44 @@ fn planning_through_the_actuator_model() {
     };
     let unaware = make_plan(&dynamics, &request, &mut |_, _| true).unwrap();
     assert!(unaware.measured.is_none());
-    assert_eq!(unaware.pressures.len(), settings.plan_steps(1), "a dynamic plan is one horizon");
+    assert_eq!(
+        unaware.pressures.len(),
+        settings.plan_steps(1),
+        "a dynamic plan is one horizon"
+    );
     // Through the ideal controller (measured = commanded at once): the same plan.
-    let ideal = make_plan(&dynamics, &PlanRequest { actuator: Some(ActuatorModel::ideal(4, 0.02)), ..request.clone() }, &mut |_, _| true).unwrap();
+    let ideal = make_plan(
+        &dynamics,
+        &PlanRequest {
+            actuator: Some(ActuatorModel::ideal(4, 0.02)),
+            ..request.clone()
+        },
+        &mut |_, _| true,
+    )
+    .unwrap();
     for (a, b) in ideal.pressures.iter().flatten().zip(unaware.pressures.iter().flatten()) {
         assert!((a - b).abs() < 1e-5, "{a} vs {b}");
     }
     // Through a slow controller: a lag of 0.25 s after a dead time of 40 ms.
-    let slow = ChannelModel { dead_time_steps: 2, time_constant: 0.25, rise_rate: 5.0, fall_rate: 5.0, max_pressure: None, offset: 0.0 };
+    let slow = ChannelModel {
+        dead_time_steps: 2,
+        time_constant: 0.25,
+        rise_rate: 5.0,
+        fall_rate: 5.0,
+        max_pressure: None,
+        offset: 0.0,
+    };
     let mut actuator = ActuatorModel::ideal(4, 0.02);
     actuator.channels = vec![slow; 4];
-    let aware = make_plan(&dynamics, &PlanRequest { actuator: Some(actuator.clone()), ..request.clone() }, &mut |_, _| true).unwrap();
+    let aware = make_plan(
+        &dynamics,
+        &PlanRequest {
+            actuator: Some(actuator.clone()),
+            ..request.clone()
+        },
+        &mut |_, _| true,
+    )
+    .unwrap();
     // The plan carries the predicted measured pressures, and its latent path is theirs.
     let measured = aware.measured.clone().expect("the measured pressures");
     assert_eq!(measured.len(), aware.pressures.len());
@@ -535,15 +513,30 @@ fn planning_through_the_actuator_model() {
         let states = r.forward(&[0.0; 20], &p).to_vec();
         let s = &states[mid * 20..mid * 20 + 20];
         let (z, v) = (&s[..10], &s[10..]);
-        z.iter().zip(&goal.z).chain(v.iter().zip(&goal.z_dot)).map(|(a, b)| ((a - b) / 0.1).powi(2) as f64).sum::<f64>()
+        z.iter()
+            .zip(&goal.z)
+            .chain(v.iter().zip(&goal.z_dot))
+            .map(|(a, b)| ((a - b) / 0.1).powi(2) as f64)
+            .sum::<f64>()
     };
     let (a, u) = (miss(&aware), miss(&unaware));
     // (A random Koopman model responds slowly, so the margin is modest here: 5.1 against
     // 6.1 when this was written; the evaluation on trained models is the real measure.)
-    assert!(a < 0.95 * u, "waypoint error through the controller: aware {a}, unaware {u}");
+    assert!(
+        a < 0.95 * u,
+        "waypoint error through the controller: aware {a}, unaware {u}"
+    );
     // An actuator file of another channel count is refused by name.
     let mut three = actuator.clone();
     three.channels.pop();
-    let e = make_plan(&dynamics, &PlanRequest { actuator: Some(three), ..request }, &mut |_, _| true).unwrap_err();
+    let e = make_plan(
+        &dynamics,
+        &PlanRequest {
+            actuator: Some(three),
+            ..request
+        },
+        &mut |_, _| true,
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("actuator"), "{e}");
 }

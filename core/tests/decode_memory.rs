@@ -70,15 +70,29 @@ fn no_message_costs_more_than_twice_its_size() {
         // Pressures past the bounds: many short rows, many rows, one long row.
         format!(r#"{{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[{short_rows}]}}"#),
         format!(r#"{{"v":1,"type":"amend","plan_id":"p","from_step":1,"pressures":[{rows}]}}"#),
-        format!(r#"{{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[{}]]}}"#, repeated("0", fill)),
+        format!(
+            r#"{{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[{}]]}}"#,
+            repeated("0", fill)
+        ),
         // Long strings.
-        format!(r#"{{"v":1,"type":"hello","token":"{}","role":"control"}}"#, "a".repeat(fill)),
-        format!(r#"{{"v":1,"type":"execute","plan_id":"{}"}}"#, "\\u0041".repeat(fill / 6)),
+        format!(
+            r#"{{"v":1,"type":"hello","token":"{}","role":"control"}}"#,
+            "a".repeat(fill)
+        ),
+        format!(
+            r#"{{"v":1,"type":"execute","plan_id":"{}"}}"#,
+            "\\u0041".repeat(fill / 6)
+        ),
     ];
     for text in &hostile {
         let (peak, r) = peak_of(text);
         assert!(r.is_err(), "{}...: accepted", &text[..60]);
-        assert!(peak <= 2 * text.len(), "{}...: {} bytes cost {peak} bytes of heap", &text[..60], text.len());
+        assert!(
+            peak <= 2 * text.len(),
+            "{}...: {} bytes cost {peak} bytes of heap",
+            &text[..60],
+            text.len()
+        );
     }
 }
 
@@ -89,7 +103,9 @@ fn the_longest_plan_still_decodes_within_twice_its_size() {
     let rows = vec!["[0.1,0.2,0.3,0.4]"; MAX_WIRE_STEPS].join(",");
     let text = format!(r#"{{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[{rows}]}}"#);
     let (peak, r) = peak_of(&text);
-    let Ok(ClientMessage::UploadPlan { pressures, .. }) = r else { panic!("refused: {r:?}") };
+    let Ok(ClientMessage::UploadPlan { pressures, .. }) = r else {
+        panic!("refused: {r:?}")
+    };
     assert_eq!(pressures.len(), MAX_WIRE_STEPS);
     assert_eq!(pressures[17], vec![0.1, 0.2, 0.3, 0.4]);
     // Rows of four values cost a row header and 32 bytes each, about 4x their 18 bytes of
@@ -97,5 +113,9 @@ fn the_longest_plan_still_decodes_within_twice_its_size() {
     assert!(peak <= 2 * MAX_MESSAGE_BYTES, "{} bytes cost {peak}", text.len());
     let one_more = format!(r#"{{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[{rows},[0,0,0,0]]}}"#);
     let e = decode_client(&one_more).unwrap_err();
-    assert!(e.message.contains(&format!("more than {MAX_WIRE_STEPS} rows")), "{}", e.message);
+    assert!(
+        e.message.contains(&format!("more than {MAX_WIRE_STEPS} rows")),
+        "{}",
+        e.message
+    );
 }

@@ -41,7 +41,18 @@ fn scores_are_the_mean_frame_mse_at_the_evaluation_steps_and_the_tip_distance() 
     // step 3 [0.2, 0] vs [0,0]: 0.02. Mean (0.25 + 0.5 + 0.02) / 3.
     let tips_run = [[0.0, 0.0], [0.003, 0.004], [0.01, 0.0], [0.0, 0.0]];
     let truth = [Some([0.0, 0.0]), None];
-    let s = score_execution(&p, &targets, &rest, &frames, Some(Tips { run: &tips_run, targets: &truth, rest: Some([0.0, 0.001]) })).unwrap();
+    let s = score_execution(
+        &p,
+        &targets,
+        &rest,
+        &frames,
+        Some(Tips {
+            run: &tips_run,
+            targets: &truth,
+            rest: Some([0.0, 0.001]),
+        }),
+    )
+    .unwrap();
     assert!((s.image_mse - 0.77 / 3.0).abs() < 1e-12, "{s:?}");
     assert_eq!(s.frames, 3);
     // Tips: step 1 5 mm from target 0; target 1 has no truth; step 3 1 mm from the rest tip.
@@ -57,7 +68,12 @@ fn pressure_mae_is_in_kpa_over_channels() {
     // |0.10 - 0.15| + |0.20 - 0.10| + 0 + |0.5 - 0.3| = 0.35 bar over 4 channels = 8.75 kPa.
     let mae = pressure_mae_kpa(&[0.10, 0.20, 0.0, 0.5], &[0.15, 0.10, 0.0, 0.3]).unwrap();
     assert!((mae - 8.75).abs() < 1e-5, "{mae}");
-    assert!(pressure_mae_kpa(&[0.1], &[0.1, 0.2]).unwrap_err().to_string().contains("1 planned pressures against 2"));
+    assert!(
+        pressure_mae_kpa(&[0.1], &[0.1, 0.2])
+            .unwrap_err()
+            .to_string()
+            .contains("1 planned pressures against 2")
+    );
 }
 
 fn model(preset: &str) -> LatentModel {
@@ -101,7 +117,11 @@ fn designed_states_are_the_models_state_after_the_steps_with_its_neighbours() {
     assert!(zds.iter().zip(&states[1].z_dot).all(|(a, b)| (a - b).abs() < 1e-6));
     // prev = decode(z - dt z_dot), rounded to 1e-3 and clamped like the app's saved states.
     let prev = to_vec(m.decode(z.clone() - zd.clone().mul_scalar(cfg.dt as f32)));
-    assert!(prev.iter().zip(&states[1].prev).all(|(a, b)| (a.clamp(0.0, 1.0) - b).abs() <= 5e-4 + 1e-6));
+    assert!(
+        prev.iter()
+            .zip(&states[1].prev)
+            .all(|(a, b)| (a.clamp(0.0, 1.0) - b).abs() <= 5e-4 + 1e-6)
+    );
     // Same inputs, same states.
     assert_eq!(design_states(&m, "von", &rest, &pressures, &[2, 6]).unwrap(), states);
     // Bad save times and inputs are named.
@@ -118,7 +138,15 @@ fn the_stress_engine_scores_a_manual_rollout() {
     let start: Vec<f32> = (0..1024).map(|i| ((i * 13) % 17) as f32 / 17.0).collect();
     let hold = vec![vec![0.3f32, 0.0, 0.2, 0.1]; 10];
     let reference = vec![0.25f32; 1024];
-    let curve = rollout_mse(&m, std::slice::from_ref(&start), std::slice::from_ref(&hold), 5, 1, |_, _, _| Some(reference.as_slice())).unwrap();
+    let curve = rollout_mse(
+        &m,
+        std::slice::from_ref(&start),
+        std::slice::from_ref(&hold),
+        5,
+        1,
+        |_, _, _| Some(reference.as_slice()),
+    )
+    .unwrap();
     assert_eq!(curve.steps, vec![5, 10]);
     let (mut z, _) = m.encode(tensor(start, [1, 1, 32, 32], &device)).unwrap();
     let mut zd = z.zeros_like();
@@ -139,13 +167,43 @@ fn target_sets_keep_their_trajectories_through_the_file_and_an_import() {
     let mut lib = Library::new();
     let img = vec![0.5f32; 16];
     let a = lib
-        .add("a", 0.0, EntryKind::Observation { shape: [1, 4, 4], image: img.clone(), pressures: vec![0.1; 4], tip_xy: Some([0.01, 0.2]), source: "steps.npz frame 9".into() })
+        .add(
+            "a",
+            0.0,
+            EntryKind::Observation {
+                shape: [1, 4, 4],
+                image: img.clone(),
+                pressures: vec![0.1; 4],
+                tip_xy: Some([0.01, 0.2]),
+                source: "steps.npz frame 9".into(),
+            },
+        )
         .unwrap();
-    let b = lib.add("b", 0.0, EntryKind::Drawing { shape: [1, 4, 4], image: img }).unwrap();
+    let b = lib
+        .add(
+            "b",
+            0.0,
+            EntryKind::Drawing {
+                shape: [1, 4, 4],
+                image: img,
+            },
+        )
+        .unwrap();
     let traj = |name: &str, items: Vec<u64>| Trajectory {
         name: name.into(),
-        design: Design { preset: "dynamic_normal".into(), items: items.into_iter().map(|entry| DesignItem { entry, time_s: None }).collect(), duration_s: None },
-        designed: Provenance { model: "koopman".into(), seed: 3, how: "keyframes".into() },
+        design: Design {
+            preset: "dynamic_normal".into(),
+            items: items
+                .into_iter()
+                .map(|entry| DesignItem { entry, time_s: None })
+                .collect(),
+            duration_s: None,
+        },
+        designed: Provenance {
+            model: "koopman".into(),
+            seed: 3,
+            how: "keyframes".into(),
+        },
     };
     lib.trajectories.push(traj("t1", vec![a, b]));
     let text = lib.to_json();
@@ -153,7 +211,15 @@ fn target_sets_keep_their_trajectories_through_the_file_and_an_import() {
     assert_eq!(back, lib);
     // Imported into a library that has entries: ids are renumbered inside the trajectories too.
     let mut mine = Library::new();
-    mine.add("mine", 0.0, EntryKind::Drawing { shape: [1, 4, 4], image: vec![0.1; 16] }).unwrap();
+    mine.add(
+        "mine",
+        0.0,
+        EntryKind::Drawing {
+            shape: [1, 4, 4],
+            image: vec![0.1; 16],
+        },
+    )
+    .unwrap();
     mine.merge(back.clone());
     // The same export again adds nothing (entries and trajectory deduplicated); another
     // trajectory of the same name is kept under a fresh name.
@@ -165,7 +231,12 @@ fn target_sets_keep_their_trajectories_through_the_file_and_an_import() {
     assert_eq!((mine.entries.len(), mine.trajectories.len()), (3, 2));
     assert_eq!(mine.trajectories[1].name, "t1 2");
     for t in &mine.trajectories {
-        assert!(t.design.items.iter().all(|i| mine.get(i.entry).is_some_and(|e| e.label != "mine")));
+        assert!(
+            t.design
+                .items
+                .iter()
+                .all(|i| mine.get(i.entry).is_some_and(|e| e.label != "mine"))
+        );
     }
     Library::from_json(&mine.to_json()).unwrap();
     // Deleting a target drops the trajectories that used it (both use `b`), not the others.
@@ -179,10 +250,23 @@ fn target_sets_keep_their_trajectories_through_the_file_and_an_import() {
     // A trajectory naming a missing entry, or with a bad preset, is refused by name.
     let mut bad = lib.clone();
     bad.trajectories.push(traj("t2", vec![99]));
-    assert!(Library::from_json(&bad.to_json()).unwrap_err().contains("`t2` names entry 99"));
+    assert!(
+        Library::from_json(&bad.to_json())
+            .unwrap_err()
+            .contains("`t2` names entry 99")
+    );
     let mut bad = lib.clone();
     bad.trajectories[0].design.preset = "wobble".into();
-    assert!(Library::from_json(&bad.to_json()).unwrap_err().contains("unknown preset"));
+    assert!(
+        Library::from_json(&bad.to_json())
+            .unwrap_err()
+            .contains("unknown preset")
+    );
     // A user library without trajectories (the app's first exports) still reads.
-    assert!(Library::from_json(r#"{"version":1,"entries":[]}"#).unwrap().trajectories.is_empty());
+    assert!(
+        Library::from_json(r#"{"version":1,"entries":[]}"#)
+            .unwrap()
+            .trajectories
+            .is_empty()
+    );
 }

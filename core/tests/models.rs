@@ -26,14 +26,10 @@ fn pv<const D: usize>(p: &Param<Tensor<D>>) -> Vec<f64> {
 
 /// Deterministic pseudo-random numbers in [-a, a].
 fn noise(n: usize, seed: u64, a: f32) -> Vec<f32> {
-    let mut s = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
+    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
     (0..n)
         .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * a
         })
         .collect()
@@ -41,10 +37,7 @@ fn noise(n: usize, seed: u64, a: f32) -> Vec<f32> {
 
 fn max_rel(a: &[f32], b: &[f64]) -> f64 {
     let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-9);
-    a.iter()
-        .zip(b)
-        .fold(0.0f64, |m, (x, y)| m.max((*x as f64 - y).abs()))
-        / scale
+    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((*x as f64 - y).abs())) / scale
 }
 
 #[test]
@@ -53,10 +46,7 @@ fn encoder_jvp_matches_autodiff_gradients() {
     let device = dev().autodiff();
     for preset in ["koopman", "von"] {
         let model = LatentModel::new(ModelConfig::preset(preset).unwrap(), 3, &device).unwrap();
-        let x = noise(1024, 1, 0.5)
-            .into_iter()
-            .map(|v| v + 0.5)
-            .collect::<Vec<_>>();
+        let x = noise(1024, 1, 0.5).into_iter().map(|v| v + 0.5).collect::<Vec<_>>();
         let v = noise(1024, 2, 1.0);
         let (_, jvp) = model
             .encode_with_velocity(
@@ -71,12 +61,7 @@ fn encoder_jvp_matches_autodiff_gradients() {
             let (mu, _) = model.encode(xt.clone()).unwrap();
             let grads = mu.narrow(1, i, 1).sum().backward();
             let g = vals(xt.grad(&grads).expect("gradient w.r.t. the image"));
-            want.push(
-                g.iter()
-                    .zip(&v)
-                    .map(|(a, b)| *a as f64 * *b as f64)
-                    .sum::<f64>(),
-            );
+            want.push(g.iter().zip(&v).map(|(a, b)| *a as f64 * *b as f64).sum::<f64>());
         }
         let err = max_rel(&jvp, &want);
         assert!(err < 1e-5, "{preset}: JVP vs autodiff relative error {err}");
@@ -101,15 +86,14 @@ fn naive_abcd(model: &LatentModel, z: &[f64]) -> (Vec<f64>, Vec<f64>) {
     let ew = pv(&a.expander_weight);
     let eb = pv(&a.expander_bias);
     let bg = pv(&a.background_features);
-    let layers =
-        |net: &Vec<scr_core::model::layers::Pointwise>| -> Vec<(Vec<f64>, Vec<f64>, usize, usize)> {
-            net.iter()
-                .map(|p| {
-                    let [o, i] = p.weight.val().dims();
-                    (pv(&p.weight), pv(&p.bias), o, i)
-                })
-                .collect()
-        };
+    let layers = |net: &Vec<scr_core::model::layers::Pointwise>| -> Vec<(Vec<f64>, Vec<f64>, usize, usize)> {
+        net.iter()
+            .map(|p| {
+                let [o, i] = p.weight.val().dims();
+                (pv(&p.weight), pv(&p.bias), o, i)
+            })
+            .collect()
+    };
     let att = layers(&a.attention_net);
     let dec = layers(&a.pixel_decoder);
     let run = |net: &[(Vec<f64>, Vec<f64>, usize, usize)], mut h: Vec<f64>, last_sigmoid: bool| {
@@ -223,18 +207,12 @@ fn coupling(raw: &[f64], ground: &[f64], scale: f64, n: usize) -> Vec<f64> {
     a
 }
 
-fn input_force(
-    map: &scr_core::model::dynamics::InputMapModule,
-    u: &[f64],
-    act: Option<Activation>,
-) -> Vec<f64> {
+fn input_force(map: &scr_core::model::dynamics::InputMapModule, u: &[f64], act: Option<Activation>) -> Vec<f64> {
     let mlp = match map {
         scr_core::model::dynamics::InputMapModule::Linear(b) => {
             let [i, o] = b.val().dims();
             let w = pv(b);
-            return (0..o)
-                .map(|c| (0..i).map(|r| u[r] * w[r * o + c]).sum())
-                .collect();
+            return (0..o).map(|c| (0..i).map(|r| u[r] * w[r * o + c]).sum()).collect();
         }
         scr_core::model::dynamics::InputMapModule::Mlp(mlp) => mlp,
     };
@@ -273,23 +251,14 @@ fn erf(x: f64) -> f64 {
         }
         2.0 / std::f64::consts::PI.sqrt() * sum
     } else {
-        x.signum()
-            * (1.0
-                - (-(x * x)).exp() / (x.abs() * std::f64::consts::PI.sqrt())
-                    * (1.0 - 0.5 / (x * x)))
+        x.signum() * (1.0 - (-(x * x)).exp() / (x.abs() * std::f64::consts::PI.sqrt()) * (1.0 - 0.5 / (x * x)))
     }
 }
 
 #[test]
 fn every_oscillator_variant_steps_like_the_authors_equations() {
     let device = dev();
-    for preset in [
-        "oscillator",
-        "von",
-        "von_ablation1",
-        "von_ablation6",
-        "von_ablation7",
-    ] {
+    for preset in ["oscillator", "von", "von_ablation1", "von_ablation6", "von_ablation7"] {
         let cfg = ModelConfig::preset(preset).unwrap();
         let DynamicsConfig::Oscillator {
             node_dim,
@@ -307,15 +276,13 @@ fn every_oscillator_variant_steps_like_the_authors_equations() {
         let mut model = LatentModel::new(cfg, 21, &device).unwrap();
         // Non-trivial rest position and scales.
         {
-            let Dynamics::Oscillator(o) = &mut model.dynamics else { unreachable!() };
+            let Dynamics::Oscillator(o) = &mut model.dynamics else {
+                unreachable!()
+            };
             if o.z0.is_some() {
                 o.z0 = Some(Param::from_tensor(tensor(noise(10, 8, 0.5), [10], &device)));
             }
-            o.minv_raw = Param::from_tensor(tensor(
-                noise(10 / node_dim, 9, 1.0),
-                [10 / node_dim],
-                &device,
-            ));
+            o.minv_raw = Param::from_tensor(tensor(noise(10 / node_dim, 9, 1.0), [10 / node_dim], &device));
         }
         let o = model.dynamics.oscillator().unwrap();
         let n = 10;
@@ -342,14 +309,7 @@ fn every_oscillator_variant_steps_like_the_authors_equations() {
             DampingParams::Rayleigh(r) => {
                 let (a, b) = (pv(&r.alpha)[0].exp(), pv(&r.beta)[0].exp());
                 (0..n * n)
-                    .map(|ij| {
-                        b * k[ij]
-                            + if ij / n == ij % n {
-                                a / minv[ij / n]
-                            } else {
-                                0.0
-                            }
-                    })
+                    .map(|ij| b * k[ij] + if ij / n == ij % n { a / minv[ij / n] } else { 0.0 })
                     .collect()
             }
         };
@@ -371,10 +331,7 @@ fn every_oscillator_variant_steps_like_the_authors_equations() {
         }
         let z_next: Vec<f64> = (0..n).map(|i| z[i] + dt * v_next[i]).collect();
         let (ez, ev) = (max_rel(&vals(zn), &z_next), max_rel(&vals(zdn), &v_next));
-        assert!(
-            ez < 1e-5 && ev < 1e-5,
-            "{preset}: z error {ez}, z_dot error {ev}"
-        );
+        assert!(ez < 1e-5 && ev < 1e-5, "{preset}: z error {ez}, z_dot error {ev}");
     }
 }
 
@@ -390,7 +347,9 @@ fn mlp_and_koopman_dynamics_step_like_their_equations() {
     let t = |v: &Vec<f32>, n| tensor(v.clone(), [1, n], &device);
     // MLP: z_dot' = f([z, z_dot]) + B(u), z' = z + dt z_dot'.
     let model = LatentModel::new(ModelConfig::preset("mlp").unwrap(), 2, &device).unwrap();
-    let Dynamics::Mlp(m) = &model.dynamics else { unreachable!() };
+    let Dynamics::Mlp(m) = &model.dynamics else {
+        unreachable!()
+    };
     let (zn, zdn) = model.step(t(&z, 10), t(&zd, 10), t(&u, 4)).unwrap();
     let fx = {
         let map = scr_core::model::dynamics::InputMapModule::Mlp(m.f.clone());
@@ -402,7 +361,9 @@ fn mlp_and_koopman_dynamics_step_like_their_equations() {
     assert!(max_rel(&vals(zdn), &v) < 1e-5 && max_rel(&vals(zn), &zz) < 1e-5);
     // Koopman: x' = K x + B(u).
     let model = LatentModel::new(ModelConfig::preset("koopman").unwrap(), 2, &device).unwrap();
-    let Dynamics::Koopman(k) = &model.dynamics else { unreachable!() };
+    let Dynamics::Koopman(k) = &model.dynamics else {
+        unreachable!()
+    };
     let kk = pv(&k.k);
     let bu = input_force(&k.input_map, &u64_, Some(Activation::Gelu));
     let next: Vec<f64> = (0..20)
@@ -418,10 +379,7 @@ fn every_preset_runs_and_survives_its_model_file() {
     for name in PRESETS {
         let model = LatentModel::new(ModelConfig::preset(name).unwrap(), 1, &device).unwrap();
         let x = tensor(
-            noise(3 * 1024, 3, 0.5)
-                .into_iter()
-                .map(|v| v + 0.5)
-                .collect(),
+            noise(3 * 1024, 3, 0.5).into_iter().map(|v| v + 0.5).collect(),
             [3, 1, 32, 32],
             &device,
         );
@@ -433,9 +391,7 @@ fn every_preset_runs_and_survives_its_model_file() {
         let v = vals(img.clone());
         assert!(v.iter().all(|p| (0.0..=1.0).contains(p)));
         let u = Tensor::<3>::zeros([5, 3, 4], &device);
-        let (zs, zds) = model
-            .rollout(mu.clone(), mu.zeros_like(), u.clone())
-            .unwrap();
+        let (zs, zds) = model.rollout(mu.clone(), mu.zeros_like(), u.clone()).unwrap();
         assert_eq!(zs.dims(), [5, 3, 10]);
         let bytes = save_model(&model).unwrap();
         assert_eq!(read_config(&bytes).unwrap(), *model.config());
@@ -462,16 +418,12 @@ fn bad_inputs_and_bad_files_are_clear_errors() {
     let device = dev();
     let model = LatentModel::new(ModelConfig::preset("von").unwrap(), 1, &device).unwrap();
     // Wrong image size or channels.
-    let err = model
-        .encode(Tensor::zeros([1, 3, 32, 32], &device))
-        .unwrap_err();
+    let err = model.encode(Tensor::zeros([1, 3, 32, 32], &device)).unwrap_err();
     assert!(
         matches!(err, ModelError::Input(_)) && err.to_string().contains("3x32x32"),
         "{err}"
     );
-    let err = model
-        .encode(Tensor::zeros([1, 1, 64, 64], &device))
-        .unwrap_err();
+    let err = model.encode(Tensor::zeros([1, 1, 64, 64], &device)).unwrap_err();
     assert!(err.to_string().contains("1x32x32"), "{err}");
     let z = Tensor::<2>::zeros([2, 10], &device);
     let err = model
@@ -511,14 +463,15 @@ fn bad_inputs_and_bad_files_are_clear_errors() {
     let err = load_model(&edited, &device).unwrap_err();
     assert!(matches!(err, ModelError::ShapeMismatch { .. }), "{err}");
     let mut broken = LatentModel::new(ModelConfig::preset("koopman").unwrap(), 1, &device).unwrap();
-    let Dynamics::Koopman(koopman) = &mut broken.dynamics else { unreachable!() };
+    let Dynamics::Koopman(koopman) = &mut broken.dynamics else {
+        unreachable!()
+    };
     let mut k = vals(koopman.k.val());
     k[7] = f32::NAN;
     koopman.k = Param::from_tensor(tensor(k, [20, 20], &device));
     let err = load_model(&save_model(&broken).unwrap(), &device).unwrap_err();
     assert!(
-        matches!(err, ModelError::NonFinite { index: 7, .. })
-            && err.to_string().contains("dynamics.Koopman.k"),
+        matches!(err, ModelError::NonFinite { index: 7, .. }) && err.to_string().contains("dynamics.Koopman.k"),
         "{err}"
     );
 }
@@ -550,7 +503,9 @@ fn other_resolutions_and_channel_counts_work() {
 fn shipped_models_load_and_match_their_presets() {
     let device = dev();
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../static/models");
-    let mut files: Vec<_> = std::fs::read_dir(&root).unwrap().chain(std::fs::read_dir(root.join("ablations")).unwrap())
+    let mut files: Vec<_> = std::fs::read_dir(&root)
+        .unwrap()
+        .chain(std::fs::read_dir(root.join("ablations")).unwrap())
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|x| x == "scrmodel"))
         .collect();

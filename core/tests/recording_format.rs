@@ -2,13 +2,10 @@
 //! key for every kind of bad file.
 
 use scr_core::data::{
-    BAR_PER_ATM, DataError, FrameData, Frames, Layout, NpzWriter, RAL_DT, Recording,
-    StaticSetParams, derive_static_set,
+    BAR_PER_ATM, DataError, FrameData, Frames, Layout, NpzWriter, RAL_DT, Recording, StaticSetParams, derive_static_set,
 };
 use scr_core::twin::TwinConfig;
-use scr_core::twin::recorder::{
-    RecordSpec, RecordingKind, SMOOTH_REST_FRAMES, STEPS_REST_FRAMES, film, record,
-};
+use scr_core::twin::recorder::{RecordSpec, RecordingKind, SMOOTH_REST_FRAMES, STEPS_REST_FRAMES, film, record};
 
 fn short(kind: RecordingKind, minutes: f64, seed: u64) -> Recording {
     let spec = RecordSpec::minutes(kind, minutes, seed).unwrap();
@@ -19,10 +16,7 @@ fn short(kind: RecordingKind, minutes: f64, seed: u64) -> Recording {
 fn smooth_recording_has_the_authors_layout_and_round_trips() {
     let rec = short(RecordingKind::Smooth, 0.5, 1);
     assert_eq!(rec.len(), 1500);
-    assert_eq!(
-        (rec.frames.channels, rec.frames.height, rec.frames.width),
-        (1, 32, 32)
-    );
+    assert_eq!((rec.frames.channels, rec.frames.height, rec.frames.width), (1, 32, 32));
     assert!(matches!(rec.frames.data, FrameData::U8(_)));
     // At least 5 s of rest first, then a running clock.
     let t = rec.trajectory_time.as_ref().unwrap();
@@ -35,14 +29,9 @@ fn smooth_recording_has_the_authors_layout_and_round_trips() {
     // Commands in 0..0.86 bar; measured pressure follows them with lag and noise.
     let cmd = rec.commanded.as_ref().unwrap();
     assert!(cmd.iter().all(|v| (0.0..=0.86).contains(v)));
-    let rest_p: Vec<f64> = (0..SMOOTH_REST_FRAMES)
-        .map(|i| rec.pressure_at(i)[0])
-        .collect();
+    let rest_p: Vec<f64> = (0..SMOOTH_REST_FRAMES).map(|i| rec.pressure_at(i)[0]).collect();
     let mean_rest = rest_p.iter().sum::<f64>() / rest_p.len() as f64;
-    assert!(
-        (mean_rest - 0.001).abs() < 0.001,
-        "rest pressure {mean_rest}"
-    );
+    assert!((mean_rest - 0.001).abs() < 0.001, "rest pressure {mean_rest}");
     let bytes = rec.to_npz().unwrap();
     let back = Recording::from_npz(&bytes).unwrap();
     assert_eq!(back, rec);
@@ -51,10 +40,7 @@ fn smooth_recording_has_the_authors_layout_and_round_trips() {
     let bb = back.backbone.as_ref().unwrap();
     let tip = back.tip.as_ref().unwrap();
     let last = (bb.points - 1) * 2;
-    assert!(
-        (bb.xy[last] as f64 - tip[0]).abs() < 1e-6
-            && (bb.xy[last + 1] as f64 - tip[1]).abs() < 1e-6
-    );
+    assert!((bb.xy[last] as f64 - tip[0]).abs() < 1e-6 && (bb.xy[last + 1] as f64 - tip[1]).abs() < 1e-6);
 }
 
 #[test]
@@ -103,8 +89,13 @@ fn a_replay_of_the_commands_films_the_same_run() {
 fn a_replay_of_bad_commands_is_refused_with_the_reason() {
     let cfg = TwinConfig::default();
     let two = [[0.1; 4]; 2];
-    let err = |commands: &[[f64; 4]], time: Vec<f64>| film(&cfg, 0, commands, time, &mut |_, _| {}).unwrap_err().to_string();
-    assert!(err(&two[..1], vec![0.0]).contains("1 commands: at least 2 frames"), "{}", err(&two[..1], vec![0.0]));
+    let err =
+        |commands: &[[f64; 4]], time: Vec<f64>| film(&cfg, 0, commands, time, &mut |_, _| {}).unwrap_err().to_string();
+    assert!(
+        err(&two[..1], vec![0.0]).contains("1 commands: at least 2 frames"),
+        "{}",
+        err(&two[..1], vec![0.0])
+    );
     assert!(err(&two, vec![0.0]).contains("1 trajectory times for 2 commands"));
     let mut bad = two;
     bad[1][2] = f64::NAN;
@@ -155,27 +146,20 @@ fn every_loader_error_names_the_key() {
     let n = 10;
     // Missing keys.
     let e = load_err(&npz(n, |w, n| good_arrays(w, n, "images")));
-    assert!(
-        e.contains("missing array `images`") && e.contains("p1"),
-        "{e}"
-    );
+    assert!(e.contains("missing array `images`") && e.contains("p1"), "{e}");
     let e = load_err(&npz(n, |w, n| good_arrays(w, n, "p1")));
     assert!(e.contains("missing array `p1`"), "{e}");
     // Wrong dtypes.
     let e = load_err(&npz(n, |w, n| {
         good_arrays(w, n, "images");
-        w.add("images", &[n, 32, 32], &vec![1i32; n * 1024])
-            .unwrap();
+        w.add("images", &[n, 32, 32], &vec![1i32; n * 1024]).unwrap();
     }));
     assert!(e.contains("`images`") && e.contains("int32"), "{e}");
     let e = load_err(&npz(n, |w, n| {
         good_arrays(w, n, "p2");
         w.add("p2", &[n], &vec![1u8; n]).unwrap();
     }));
-    assert!(
-        e.contains("`p2`") && e.contains("uint8") && e.contains("float"),
-        "{e}"
-    );
+    assert!(e.contains("`p2`") && e.contains("uint8") && e.contains("float"), "{e}");
     // Wrong shapes and mismatched lengths.
     let e = load_err(&npz(n, |w, n| {
         good_arrays(w, n, "images");
@@ -186,14 +170,10 @@ fn every_loader_error_names_the_key() {
         good_arrays(w, n, "p3");
         w.add("p3", &[n - 1], &vec![0.0f64; n - 1]).unwrap();
     }));
-    assert!(
-        e.contains("`p3`") && e.contains("9") && e.contains("10"),
-        "{e}"
-    );
+    assert!(e.contains("`p3`") && e.contains("9") && e.contains("10"), "{e}");
     let e = load_err(&npz(n, |w, n| {
         good_arrays(w, n, "trajectory_time");
-        w.add("trajectory_time", &[n + 2], &vec![0.0f64; n + 2])
-            .unwrap();
+        w.add("trajectory_time", &[n + 2], &vec![0.0f64; n + 2]).unwrap();
     }));
     assert!(e.contains("`trajectory_time`"), "{e}");
     // NaN pressure.
@@ -222,18 +202,13 @@ fn truncated_and_corrupt_files_are_reported() {
         *b ^= 0x5a;
     }
     let e = load_err(&bad);
-    assert!(
-        e.contains("`p2`") && e.contains("truncated or corrupt"),
-        "{e}"
-    );
+    assert!(e.contains("`p2`") && e.contains("truncated or corrupt"), "{e}");
 }
 
 #[test]
 fn reads_the_ral_layout_in_bar() {
     let (n, r) = (5usize, 16usize);
-    let img: Vec<f32> = (0..n * 3 * r * r)
-        .map(|i| (i % 255) as f32 / 255.0)
-        .collect();
+    let img: Vec<f32> = (0..n * 3 * r * r).map(|i| (i % 255) as f32 / 255.0).collect();
     let atm: Vec<f64> = (0..n).map(|i| 0.1 * i as f64).collect();
     let bytes = npz(n, |w, n| {
         w.add("images", &[n, 3, r, r], &img).unwrap();
@@ -289,11 +264,7 @@ fn static_set_picks_window_means_and_the_closest_frame() {
         let best = window
             .iter()
             .copied()
-            .min_by(|&a, &b| {
-                (gray(a) as f64 - mean)
-                    .abs()
-                    .total_cmp(&(gray(b) as f64 - mean).abs())
-            })
+            .min_by(|&a, &b| (gray(a) as f64 - mean).abs().total_cmp(&(gray(b) as f64 - mean).abs()))
             .unwrap();
         assert_eq!(sel.frames[k], best);
         let mean_p1 = window.iter().map(|&i| i as f64 * 1e-4).sum::<f64>() / 50.0;
@@ -322,7 +293,8 @@ fn camera_frame_flags_and_times_round_trip_and_bad_ones_are_named() {
     let bytes = npz(n, |w, n| {
         good_arrays(w, n, "");
         w.add("frame_ok", &[n], &[1u8, 1, 1, 0, 0, 1]).unwrap();
-        w.add("frame_time", &[n], &[0.0, 0.021, 0.04, 0.06, 0.08, 0.101]).unwrap();
+        w.add("frame_time", &[n], &[0.0, 0.021, 0.04, 0.06, 0.08, 0.101])
+            .unwrap();
     });
     let rec = Recording::from_npz(&bytes).unwrap();
     assert_eq!(rec.frame_ok.as_deref(), Some(&[1u8, 1, 1, 0, 0, 1][..]));

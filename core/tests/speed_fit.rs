@@ -65,12 +65,22 @@ fn recording_of(model: &LatentModel, speed: f32, n: usize) -> Recording {
         z = z.clone() + (zn - z) * speed;
         zd = zd.clone() + (zdn - zd) * speed;
     }
-    let frames = Frames { count: n, channels: 1, height: 32, width: 32, data: FrameData::U8(frames) };
+    let frames = Frames {
+        count: n,
+        channels: 1,
+        height: 32,
+        width: 32,
+        data: FrameData::U8(frames),
+    };
     Recording::new(frames, 4, u.iter().map(|&p| p as f64).collect()).unwrap()
 }
 
 fn settings() -> SpeedFitSettings {
-    SpeedFitSettings { speeds: (0..9).map(|i| 0.7 + 0.05 * i as f64).collect(), horizon: 30, windows: 24 }
+    SpeedFitSettings {
+        speeds: (0..9).map(|i| 0.7 + 0.05 * i as f64).collect(),
+        horizon: 30,
+        windows: 24,
+    }
 }
 
 #[test]
@@ -82,7 +92,12 @@ fn the_fit_recovers_the_speed_a_recording_was_made_at() {
         let mut seen = 0;
         let fit = fit_speed(&model, &data, 0..data.len, &settings(), &mut |_| seen += 1).unwrap();
         assert_eq!(seen, settings().speeds.len(), "one progress call per candidate");
-        assert!((fit.speed - speed as f64).abs() < within, "made at {speed}, fitted {} ({:?})", fit.speed, fit.table);
+        assert!(
+            (fit.speed - speed as f64).abs() < within,
+            "made at {speed}, fitted {} ({:?})",
+            fit.speed,
+            fit.table
+        );
         // The error grows away from the true speed on both sides (the fit is informative).
         let at = |r: f64| fit.table.iter().find(|x| (x.0 - r).abs() < 1e-9).unwrap().1;
         let best = at((speed as f64 * 20.0).round() / 20.0);
@@ -95,6 +110,8 @@ fn a_recording_shorter_than_the_horizon_is_refused() {
     let model = shipped("mlp");
     let rec = recording_of(&model, 1.0, 20);
     let data = Dataset::new(&rec, model.config(), "short").unwrap();
-    let err = fit_speed(&model, &data, 0..data.len, &settings(), &mut |_| {}).unwrap_err().to_string();
+    let err = fit_speed(&model, &data, 0..data.len, &settings(), &mut |_| {})
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("more than 32 frames") && err.contains("has 20"), "{err}");
 }

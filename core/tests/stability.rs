@@ -6,7 +6,7 @@ use burn::prelude::*;
 use scr_core::data::Recording;
 use scr_core::model::params::{Init, ParamSource, RandomInit, tensor};
 use scr_core::model::{LatentModel, ModelConfig, ModelError, TrainedStats};
-use scr_core::train::{Dataset, StabilizeConfig, Stabilizer, StabilitySettings, stability_probe};
+use scr_core::train::{Dataset, StabilitySettings, StabilizeConfig, Stabilizer, stability_probe};
 use scr_core::twin::TwinConfig;
 use scr_core::twin::recorder::{RecordSpec, RecordingKind, record};
 
@@ -25,7 +25,9 @@ impl ParamSource for Linear {
         // Draw as usual first: the encoder and every other parameter stay those of the seed.
         let v = self.inner.take(name, shape, init)?;
         Ok(match name {
-            "K" => (0..shape[0] * shape[1]).map(|i| if i % (shape[1] + 1) == 0 { self.rho } else { 0.0 }).collect(),
+            "K" => (0..shape[0] * shape[1])
+                .map(|i| if i % (shape[1] + 1) == 0 { self.rho } else { 0.0 })
+                .collect(),
             "control_to_state.4.weight" => vec![0.0; v.len()],
             "control_to_state.4.bias" => self.b.clone(),
             _ => v,
@@ -35,7 +37,11 @@ impl ParamSource for Linear {
 
 fn koopman(rho: f32, b: Vec<f32>, std: f64) -> LatentModel {
     let cfg = ModelConfig::preset("koopman").unwrap();
-    let mut src = Linear { inner: RandomInit::new(7), rho, b };
+    let mut src = Linear {
+        inner: RandomInit::new(7),
+        rho,
+        b,
+    };
     LatentModel::from_source(cfg, &mut src, &Device::flex())
         .unwrap()
         .with_trained(TrainedStats {
@@ -54,8 +60,16 @@ fn rest_image() -> Vec<f32> {
 }
 
 fn encoded(model: &LatentModel, image: &[f32]) -> Vec<f64> {
-    let (z, _) = model.encode(tensor(image.to_vec(), [1, 1, 32, 32], &Device::flex())).unwrap();
-    z.into_data().convert::<f32>().try_to_vec::<f32>().unwrap().into_iter().map(f64::from).collect()
+    let (z, _) = model
+        .encode(tensor(image.to_vec(), [1, 1, 32, 32], &Device::flex()))
+        .unwrap();
+    z.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .unwrap()
+        .into_iter()
+        .map(f64::from)
+        .collect()
 }
 
 fn settings(steps: usize) -> StabilitySettings {
@@ -89,8 +103,16 @@ fn the_probe_follows_a_linear_model_solved_by_hand() {
     }
     assert!(!r.passed());
     assert_eq!(r.failures().len(), 3, "{:?}", r.failures());
-    assert!(r.failures()[0].starts_with("at rest it moves 10.0 latent stds"), "{}", r.failures()[0]);
-    assert!(r.failures()[1].contains("-100/-100/-100/-100 kPa"), "{}", r.failures()[1]);
+    assert!(
+        r.failures()[0].starts_with("at rest it moves 10.0 latent stds"),
+        "{}",
+        r.failures()[0]
+    );
+    assert!(
+        r.failures()[1].contains("-100/-100/-100/-100 kPa"),
+        "{}",
+        r.failures()[1]
+    );
 
     // The start made the fixed point: b = (1 - rho) z_s holds it exactly.
     let mut b: Vec<f32> = start.iter().map(|z| (0.01 * z) as f32).collect();
@@ -114,8 +136,16 @@ fn bad_probe_settings_are_refused_by_name() {
     assert!(e.contains("3 pressures for a model of 4 inputs"), "{e}");
     let e = stability_probe(&m, &[0.0; 10], &settings(10)).unwrap_err().to_string();
     assert!(e.contains("rest image has 10 values"), "{e}");
-    let bad = StabilizeConfig { excursion_steps: [0, 10], ..StabilizeConfig::default() };
-    assert!(bad.validate().unwrap_err().to_string().contains("stabilize.excursion_steps"));
+    let bad = StabilizeConfig {
+        excursion_steps: [0, 10],
+        ..StabilizeConfig::default()
+    };
+    assert!(
+        bad.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("stabilize.excursion_steps")
+    );
 }
 
 fn recording(seconds: f64) -> Recording {
@@ -131,8 +161,17 @@ fn the_fine_tune_makes_an_unstable_model_hold_rest_and_keeps_its_encoder() {
     let data = Dataset::new(&rec, model.config(), "twin").unwrap();
     let rest = data.frames[..data.frame_len].to_vec();
     let probe = settings(3000);
-    assert!(!stability_probe(&model, &rest, &probe).unwrap().passed(), "the start must fail the probe");
-    let cfg = StabilizeConfig { iterations: 80, lr: 3e-3, rollout_steps: 200, excursion_steps: [10, 100], ..StabilizeConfig::default() };
+    assert!(
+        !stability_probe(&model, &rest, &probe).unwrap().passed(),
+        "the start must fail the probe"
+    );
+    let cfg = StabilizeConfig {
+        iterations: 80,
+        lr: 3e-3,
+        rollout_steps: 200,
+        excursion_steps: [10, 100],
+        ..StabilizeConfig::default()
+    };
     let mut tuner = Stabilizer::new(&model, &data, 0..data.len * 8 / 10, cfg, &Device::flex().autodiff()).unwrap();
     while !tuner.finished() {
         tuner.step().unwrap();
@@ -140,7 +179,16 @@ fn the_fine_tune_makes_an_unstable_model_hold_rest_and_keeps_its_encoder() {
     let tuned = tuner.model(&Device::flex()).unwrap();
     let report = stability_probe(&tuned, &rest, &probe).unwrap();
     assert!(report.passed(), "{:?}", report.failures());
-    assert_eq!(encoded(&tuned, &rest), encoded(&model, &rest), "the encoder must not change");
+    assert_eq!(
+        encoded(&tuned, &rest),
+        encoded(&model, &rest),
+        "the encoder must not change"
+    );
     let h = tuner.history();
-    assert!(h.last().unwrap().hold < h[0].hold / 10.0, "hold {} -> {}", h[0].hold, h.last().unwrap().hold);
+    assert!(
+        h.last().unwrap().hold < h[0].hold / 10.0,
+        "hold {} -> {}",
+        h[0].hold,
+        h.last().unwrap().hold
+    );
 }

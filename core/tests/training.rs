@@ -52,9 +52,7 @@ fn every_loss_term_matches_a_recomputation_from_the_model() {
         let rest = data.batch(0, 16, 1, &device);
         let h = 3;
         let l = model_cfg.latent_dim;
-        let eps: Vec<f32> = (0..b * l)
-            .map(|i| ((i * 37 % 17) as f32 - 8.0) / 8.0)
-            .collect();
+        let eps: Vec<f32> = (0..b * l).map(|i| ((i * 37 % 17) as f32 - 8.0) / 8.0).collect();
         let noise = Noise {
             eps: tensor(eps.clone(), [b, l], &device),
             gumbel: None,
@@ -69,11 +67,7 @@ fn every_loss_term_matches_a_recomputation_from_the_model() {
             .unwrap();
         let (mu, logvar, mu_dot) = (vals(mu_t.clone()), vals(logvar_t), vals(mu_dot_t.clone()));
         let z0 = vals(model.rest_position(&device));
-        let centre = if preset == "von" {
-            z0.clone()
-        } else {
-            vec![0.0; l]
-        };
+        let centre = if preset == "von" { z0.clone() } else { vec![0.0; l] };
         let mut kl = 0.0;
         for i in 0..b {
             for d in 0..l {
@@ -87,30 +81,18 @@ fn every_loss_term_matches_a_recomputation_from_the_model() {
             .map(|k| (mu[k] + (0.5 * logvar[k]).exp() * eps[k] as f64) as f32)
             .collect();
         let rs = mse(&vals(model.decode(tensor(z_s, [b, l], &device))), &images);
-        close(
-            out.recon_static,
-            rs,
-            1e-4,
-            &format!("{preset} static reconstruction"),
-        );
+        close(out.recon_static, rs, 1e-4, &format!("{preset} static reconstruction"));
         // Multi-step: from frames 0..b-h with the recorded input of the start frame of each step.
         let s = b - h;
         let dt = model_cfg.dt;
         let inputs = vals(batch.inputs.clone());
         let m = model_cfg.input_width();
-        let (mut z, mut zd) = (
-            mu_t.clone().narrow(0, 0, s),
-            mu_dot_t.clone().narrow(0, 0, s),
-        );
+        let (mut z, mut zd) = (mu_t.clone().narrow(0, 0, s), mu_dot_t.clone().narrow(0, 0, s));
         let (mut dyn_sum, mut img_sum) = (0.0, 0.0);
         let fl = data.frame_len;
         for k in 1..=h {
             let u: Vec<f32> = (0..s)
-                .flat_map(|i| {
-                    inputs[(i + k - 1) * m..(i + k) * m]
-                        .iter()
-                        .map(|&v| v as f32)
-                })
+                .flat_map(|i| inputs[(i + k - 1) * m..(i + k) * m].iter().map(|&v| v as f32))
                 .collect();
             let (zn, zdn) = model.step(z, zd, tensor(u, [s, m], &device)).unwrap();
             let (zv, zdv) = (vals(zn.clone()), vals(zdn.clone()));
@@ -118,10 +100,7 @@ fn every_loss_term_matches_a_recomputation_from_the_model() {
             let zdt: Vec<f64> = mu_dot[k * l..(k + s) * l].iter().map(|v| v * dt).collect();
             let zdp: Vec<f64> = zdv.iter().map(|v| v * dt).collect();
             dyn_sum += mse(&zv, zt) + mse(&zdp, &zdt);
-            img_sum += mse(
-                &vals(model.decode(zn.clone())),
-                &images[k * fl..(k + s) * fl],
-            );
+            img_sum += mse(&vals(model.decode(zn.clone())), &images[k * fl..(k + s) * fl]);
             z = zn;
             zd = zdn;
         }
@@ -141,13 +120,9 @@ fn every_loss_term_matches_a_recomputation_from_the_model() {
         let (mu_r, _) = model.encode(rest.images.clone()).unwrap();
         let z0b: Vec<f64> = (0..16).flat_map(|_| z0.iter().copied()).collect();
         let z0t = tensor(z0b.iter().map(|&v| v as f32).collect(), [16, l], &device);
-        let (z1, zd1) = model
-            .step(z0t.clone(), z0t.zeros_like(), rest.inputs.clone())
-            .unwrap();
+        let (z1, zd1) = model.step(z0t.clone(), z0t.zeros_like(), rest.inputs.clone()).unwrap();
         let zd1: Vec<f64> = vals(zd1).iter().map(|v| v * dt).collect();
-        let steady =
-            (mse(&vals(mu_r), &z0b) + mse(&vals(z1), &z0b) + mse(&zd1, &vec![0.0; zd1.len()]))
-                / 2.0;
+        let steady = (mse(&vals(mu_r), &z0b) + mse(&vals(z1), &z0b) + mse(&zd1, &vec![0.0; zd1.len()])) / 2.0;
         close(out.steady, steady, 1e-4, &format!("{preset} rest loss"));
         let w = &cfg.weights;
         let total = out.recon_static
@@ -161,11 +136,7 @@ fn every_loss_term_matches_a_recomputation_from_the_model() {
         match preset {
             "koopman" => assert_eq!((out.attn_consistency, out.attn_coupling), (0.0, 0.0)),
             "mlp_abcd" => assert!(out.attn_consistency > 0.0 && out.attn_coupling == 0.0),
-            _ => assert!(
-                out.attn_consistency > 0.0
-                    && out.attn_coupling > 0.0
-                    && out.attn_coupling.is_finite()
-            ),
+            _ => assert!(out.attn_consistency > 0.0 && out.attn_coupling > 0.0 && out.attn_coupling.is_finite()),
         }
     }
 }
@@ -179,35 +150,20 @@ fn attention_tangent_matches_finite_differences() {
         let abcd = model.decoder.abcd().unwrap();
         let z: Vec<f32> = (0..30).map(|i| ((i * 7 % 11) as f32 - 5.0) / 4.0).collect();
         let v: Vec<f32> = (0..30).map(|i| ((i * 5 % 13) as f32 - 6.0) / 6.0).collect();
-        let (_, tangent) = abcd.attention_with_tangent(
-            tensor(z.clone(), [3, 10], &device),
-            tensor(v.clone(), [3, 10], &device),
-        );
-        let h: f32 = std::env::var("FD_H")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(2e-4);
+        let (_, tangent) =
+            abcd.attention_with_tangent(tensor(z.clone(), [3, 10], &device), tensor(v.clone(), [3, 10], &device));
+        let h: f32 = std::env::var("FD_H").ok().and_then(|v| v.parse().ok()).unwrap_or(2e-4);
         let at = |sign: f32| {
             let zz: Vec<f32> = z.iter().zip(&v).map(|(a, b)| a + sign * h * b).collect();
             vals(abcd.attention(tensor(zz, [3, 10], &device)).maps)
         };
         let (p, m) = (at(1.0), at(-1.0));
-        let fd: Vec<f64> = p
-            .iter()
-            .zip(&m)
-            .map(|(a, b)| (a - b) / (2.0 * h as f64))
-            .collect();
+        let fd: Vec<f64> = p.iter().zip(&m).map(|(a, b)| (a - b) / (2.0 * h as f64)).collect();
         let t = vals(tangent);
         // Relative L2 error: the network is piecewise linear, and the few units whose kink lies
         // inside [z - h v, z + h v] make single finite differences wrong, not the tangent.
         let norm = fd.iter().map(|v| v * v).sum::<f64>().sqrt();
-        let err = t
-            .iter()
-            .zip(&fd)
-            .map(|(x, y)| (x - y).powi(2))
-            .sum::<f64>()
-            .sqrt()
-            / norm;
+        let err = t.iter().zip(&fd).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt() / norm;
         assert!(
             err < 1e-2,
             "{preset}: attention tangent vs finite differences relative L2 error {err:e}"
@@ -227,46 +183,26 @@ fn resuming_from_a_checkpoint_reaches_the_uninterrupted_result() {
     let train = 0..800;
     let mut a = Trainer::new(cfg.clone(), model_cfg.clone(), &ad).unwrap();
     while !a.finished() {
-        a.run_epoch(&data, train.clone(), None, &ad, &mut |_| {})
-            .unwrap();
+        a.run_epoch(&data, train.clone(), None, &ad, &mut |_| {}).unwrap();
     }
     let mut b = Trainer::new(cfg.clone(), model_cfg, &ad).unwrap();
-    b.run_epoch(&data, train.clone(), None, &ad, &mut |_| {})
-        .unwrap();
+    b.run_epoch(&data, train.clone(), None, &ad, &mut |_| {}).unwrap();
     let bytes = b.checkpoint().unwrap();
     drop(b);
     let mut c = Trainer::from_checkpoint(&bytes, Some("von@tiny"), &ad).unwrap();
     assert_eq!(c.epochs_done(), 1);
     while !c.finished() {
-        c.run_epoch(&data, train.clone(), None, &ad, &mut |_| {})
-            .unwrap();
+        c.run_epoch(&data, train.clone(), None, &ad, &mut |_| {}).unwrap();
     }
     let dev = Device::flex();
-    let (ma, mc) = (
-        a.inference_model(&dev).unwrap(),
-        c.inference_model(&dev).unwrap(),
-    );
+    let (ma, mc) = (a.inference_model(&dev).unwrap(), c.inference_model(&dev).unwrap());
     let x = data.images(400, 4, &dev);
-    let (za, zc) = (
-        vals(ma.encode(x.clone()).unwrap().0),
-        vals(mc.encode(x).unwrap().0),
-    );
-    let err = za
-        .iter()
-        .zip(&zc)
-        .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
-    assert!(
-        err < 1e-5,
-        "resumed run differs from the uninterrupted one by {err:e}"
-    );
+    let (za, zc) = (vals(ma.encode(x.clone()).unwrap().0), vals(mc.encode(x).unwrap().0));
+    let err = za.iter().zip(&zc).fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+    assert!(err < 1e-5, "resumed run differs from the uninterrupted one by {err:e}");
     assert_eq!(a.history().len(), c.history().len());
     for (p, q) in a.history().iter().zip(c.history()) {
-        close(
-            q.train.total,
-            p.train.total,
-            1e-5,
-            "loss history after resume",
-        );
+        close(q.train.total, p.train.total, 1e-5, "loss history after resume");
     }
     // The run actually trained: the loss went down.
     assert!(a.history()[2].train.recon_static < a.history()[0].train.recon_static);
@@ -275,10 +211,7 @@ fn resuming_from_a_checkpoint_reaches_the_uninterrupted_result() {
         .err()
         .unwrap()
         .to_string();
-    assert!(
-        err.contains("from preset `von@tiny`, not `koopman@tiny`"),
-        "{err}"
-    );
+    assert!(err.contains("from preset `von@tiny`, not `koopman@tiny`"), "{err}");
     let err = Trainer::from_checkpoint(&bytes[..bytes.len() / 2], None, &ad)
         .err()
         .unwrap()
@@ -296,21 +229,13 @@ fn bad_training_data_is_refused_before_training() {
     let (cfg, model_cfg) = TrainConfig::preset("koopman@cpu").unwrap();
     let mut rec = recording(3.0, 1);
     rec.pressure[13] = f64::NAN;
-    let err = Dataset::new(&rec, &model_cfg, "bad.npz")
-        .unwrap_err()
-        .to_string();
-    assert!(
-        err.contains("bad.npz: pressure p2 at frame 3 is NaN"),
-        "{err}"
-    );
+    let err = Dataset::new(&rec, &model_cfg, "bad.npz").unwrap_err().to_string();
+    assert!(err.contains("bad.npz: pressure p2 at frame 3 is NaN"), "{err}");
     let rec = recording(3.0, 1);
     let data = Dataset::new(&rec, &model_cfg, "short.npz").unwrap();
     let t = Trainer::new(cfg, model_cfg.clone(), &Device::flex().autodiff()).unwrap();
     let err = t.check_data(&data, 0..data.len).unwrap_err().to_string();
-    assert!(
-        err.contains("batches of 32, the preset needs at least 8"),
-        "{err}"
-    );
+    assert!(err.contains("batches of 32, the preset needs at least 8"), "{err}");
     let mut cfg64 = model_cfg.clone();
     cfg64.resolution = 64;
     let err = Dataset::new(&rec, &cfg64, "x.npz").unwrap_err().to_string();
@@ -318,18 +243,11 @@ fn bad_training_data_is_refused_before_training() {
         err.contains("images are 1x32x32") && err.contains("needs 1x64x64"),
         "{err}"
     );
-    assert!(matches!(
-        TrainConfig::preset("nope"),
-        Err(TrainError::Config(_))
-    ));
-    let err = Trainer::new(
-        TrainConfig::preset("koopman").unwrap().0,
-        model_cfg,
-        &Device::flex(),
-    )
-    .err()
-    .unwrap()
-    .to_string();
+    assert!(matches!(TrainConfig::preset("nope"), Err(TrainError::Config(_))));
+    let err = Trainer::new(TrainConfig::preset("koopman").unwrap().0, model_cfg, &Device::flex())
+        .err()
+        .unwrap()
+        .to_string();
     assert!(err.contains("autodiff device"), "{err}");
 }
 
@@ -345,8 +263,7 @@ fn f32s(a: scr_core::data::Array) -> Vec<f32> {
 fn von_losses_match_pytorch_on_the_same_weights_and_batch() {
     // Fixture written by `SCR_WRITE_LOSS_FIXTURE=... cargo bench -p scr-cli --bench train`:
     // our initial VON weights, a twin batch, and bench/torch_train.py's loss terms on them.
-    let dir =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/torch_losses");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/torch_losses");
     let device = Device::flex();
     let wbytes = std::fs::read(dir.join("weights.npz")).unwrap();
     let mut r = scr_core::data::NpzReader::new(&wbytes).unwrap();

@@ -3,8 +3,7 @@
 //! the renderer's geometry.
 
 use scr_core::twin::{
-    Camera, CameraParams, FRAME_DT, PressureController, PressureParams, Rod, RodParams, Twin,
-    TwinConfig,
+    Camera, CameraParams, FRAME_DT, PressureController, PressureParams, Rod, RodParams, Twin, TwinConfig,
 };
 
 fn quiet_config() -> TwinConfig {
@@ -63,18 +62,10 @@ fn free_decay_frequency_and_damping_are_in_the_real_robots_band() {
     let k = peaks.len() - 1;
     let delta = (peaks[1] / peaks[k]).ln() / (k - 1) as f64;
     let zeta = delta / (4.0 * std::f64::consts::PI.powi(2) + delta * delta).sqrt();
-    assert!(
-        (0.03..=0.2).contains(&zeta),
-        "damping ratio {zeta:.4} outside 0.03-0.2"
-    );
+    assert!((0.03..=0.2).contains(&zeta), "damping ratio {zeta:.4} outside 0.03-0.2");
     // "Settles within a few seconds": after 5 s the amplitude is below 5 % of the start.
-    let late = xs[(5.0 / h) as usize..]
-        .iter()
-        .fold(0.0f64, |m, x| m.max(x.abs()));
-    assert!(
-        late < 0.05 * xs[0].abs().max(peaks[0]),
-        "still swinging: {late}"
-    );
+    let late = xs[(5.0 / h) as usize..].iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    assert!(late < 0.05 * xs[0].abs().max(peaks[0]), "still swinging: {late}");
 }
 
 fn settle(rod: &mut Rod, seconds: f64) {
@@ -207,15 +198,8 @@ fn energy_rate(rod: &mut Rod) -> f64 {
     let d = 1e-7;
     let shifted = |sign: f64| -> (Vec<f64>, Vec<f64>) {
         (
-            phi.iter()
-                .zip(&omega)
-                .map(|(p, w)| p + sign * d * w)
-                .collect(),
-            omega
-                .iter()
-                .zip(&acc)
-                .map(|(w, a)| w + sign * d * a)
-                .collect(),
+            phi.iter().zip(&omega).map(|(p, w)| p + sign * d * w).collect(),
+            omega.iter().zip(&acc).map(|(w, a)| w + sign * d * a).collect(),
         )
     };
     let (p1, w1) = shifted(1.0);
@@ -240,11 +224,7 @@ fn random_state(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
 fn the_model_is_conservative_and_the_dampers_dissipate_exactly() {
     // Independent of the integrator: along the exact flow, dE/dt = 0 without damping and
     // dE/dt = -(2 a E_kin + sum_k c_k theta_dot_k^2) with damping.
-    for (seed, pressure) in [
-        (1u64, [0.0; 4]),
-        (2, [0.2, 0.6, 0.5, 0.1]),
-        (3, [2.0, 0.0, 0.3, 1.7]),
-    ] {
+    for (seed, pressure) in [(1u64, [0.0; 4]), (2, [0.2, 0.6, 0.5, 0.1]), (3, [2.0, 0.0, 0.3, 1.7])] {
         let undamped = RodParams {
             air_damping: 0.0,
             material_damping: 0.0,
@@ -257,13 +237,7 @@ fn the_model_is_conservative_and_the_dampers_dissipate_exactly() {
         rod.set_state(&phi, &omega).unwrap();
         // Scale: the power of the largest single force term.
         let acc = rod.acceleration();
-        let scale: f64 = omega
-            .iter()
-            .zip(&acc)
-            .map(|(w, a)| (w * a).abs())
-            .sum::<f64>()
-            * 1e-3
-            + 1e-6;
+        let scale: f64 = omega.iter().zip(&acc).map(|(w, a)| (w * a).abs()).sum::<f64>() * 1e-3 + 1e-6;
         let rate = energy_rate(&mut rod);
         assert!(
             rate.abs() < 1e-4 * scale,
@@ -287,11 +261,7 @@ fn the_model_is_conservative_and_the_dampers_dissipate_exactly() {
                 (lens[k - 1] + lens[k]) / 2.0
             };
             let c = params.material_damping * params.bending_stiffness / lambda;
-            let td = if k == 0 {
-                omega[0]
-            } else {
-                omega[k] - omega[k - 1]
-            };
+            let td = if k == 0 { omega[0] } else { omega[k] - omega[k - 1] };
             joint += c * td * td;
         }
         let expected = -(2.0 * params.air_damping * kinetic + joint);
@@ -356,14 +326,8 @@ fn two_bar_everywhere_is_stable_and_in_frame() {
     }
     let check = |twin: &Twin, what: &str| {
         for p in twin.rod().backbone() {
-            assert!(
-                p[0].is_finite() && p[1].is_finite(),
-                "{what}: non-finite state"
-            );
-            assert!(
-                cam.contains(p, margin),
-                "{what}: backbone point {p:?} leaves the frame"
-            );
+            assert!(p[0].is_finite() && p[1].is_finite(), "{what}: non-finite state");
+            assert!(cam.contains(p, margin), "{what}: backbone point {p:?} leaves the frame");
         }
     };
     for p in &corners {

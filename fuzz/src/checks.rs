@@ -24,20 +24,13 @@ pub fn client_message(data: &[u8]) {
 pub fn serial_frame(data: &[u8]) {
     if let Ok(f) = decode(data) {
         let line = encode(&f);
-        assert_eq!(
-            decode(line.trim_end().as_bytes()).as_ref(),
-            Ok(&f),
-            "{line}"
-        );
+        assert_eq!(decode(line.trim_end().as_bytes()).as_ref(), Ok(&f), "{line}");
     }
     let mut reader = LineReader::new();
     let step = 1 + data.first().map_or(0, |b| *b as usize % 13);
     for chunk in data.chunks(step) {
         for f in reader.push(chunk).into_iter().flatten() {
-            assert!(
-                encode(&f).len() <= MAX_LINE + 1,
-                "{f:?} does not fit a line"
-            );
+            assert!(encode(&f).len() <= MAX_LINE + 1, "{f:?} does not fit a line");
         }
     }
 }

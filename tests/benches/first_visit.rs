@@ -55,11 +55,17 @@ fn forward(listener: TcpListener, upstream: SocketAddr) -> Arc<AtomicU64> {
 async fn visit(b: &Browser, url: &str, received: &AtomicU64) -> anyhow::Result<(u64, f64)> {
     let before = received.load(Ordering::Relaxed);
     b.client.goto(url).await?;
-    b.wait_text("status", Duration::from_secs(120), |t| t.contains("models running") || t.starts_with("loaded")).await?;
+    b.wait_text("status", Duration::from_secs(120), |t| {
+        t.contains("models running") || t.starts_with("loaded")
+    })
+    .await?;
     // Let the service worker's install and the planner worker's load finish too.
     tokio::time::sleep(Duration::from_secs(4)).await;
     let ms = b
-        .js("const m = performance.getEntriesByName('scr-first-frame'); return m.length ? m[0].startTime : null;", vec![])
+        .js(
+            "const m = performance.getEntriesByName('scr-first-frame'); return m.length ? m[0].startTime : null;",
+            vec![],
+        )
         .await?
         .as_f64()
         .unwrap_or(f64::NAN);
@@ -67,7 +73,11 @@ async fn visit(b: &Browser, url: &str, received: &AtomicU64) -> anyhow::Result<(
 }
 
 /// A fresh profile's visit and a warm second one, through a counting proxy to `upstream`.
-async fn measure(proxy: (TcpListener, SocketAddr), upstream: SocketAddr, query: &str) -> anyhow::Result<[(u64, f64); 2]> {
+async fn measure(
+    proxy: (TcpListener, SocketAddr),
+    upstream: SocketAddr,
+    query: &str,
+) -> anyhow::Result<[(u64, f64); 2]> {
     let (listener, proxy) = proxy;
     let received = forward(listener, upstream);
     let b = Browser::start(&[]).await?;
@@ -85,7 +95,12 @@ fn mb(bytes: u64) -> f64 {
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() -> anyhow::Result<()> {
     let stat = StaticSite::serve(&repo().join("static"))?;
-    let before = measure(bind_proxy().await?, ([127, 0, 0, 1], stat.port).into(), "?models=all&sw=off").await?;
+    let before = measure(
+        bind_proxy().await?,
+        ([127, 0, 0, 1], stat.port).into(),
+        "?models=all&sw=off",
+    )
+    .await?;
     let proxy = bind_proxy().await?;
     let host = proxy.1.to_string();
     let lab = Lab::start(|cfg| cfg.allowed_hosts.push(host)).await?;
@@ -93,13 +108,22 @@ async fn main() -> anyhow::Result<()> {
     let site = StaticSite::serve(&site_dir())?;
     let plain = measure(bind_proxy().await?, ([127, 0, 0, 1], site.port).into(), "").await?;
     println!("first visit and second visit (fresh Chromium profile, loopback; this machine):");
-    println!("{:<52} {:>10} {:>10} {:>11} {:>11}", "", "fresh MB", "warm MB", "fresh 1st", "warm 1st");
+    println!(
+        "{:<52} {:>10} {:>10} {:>11} {:>11}",
+        "", "fresh MB", "warm MB", "fresh 1st", "warm 1st"
+    );
     for (name, [f, w]) in [
         ("before: round-1 load (6 models, uncompressed, no SW)", before),
         ("after: scr-bridge (gzip, ETag, SW, 2 models)", bridge),
         ("after: static site on a plain server (no gzip)", plain),
     ] {
-        println!("{name:<52} {:>10.2} {:>10.2} {:>8.0} ms {:>8.0} ms", mb(f.0), mb(w.0), f.1, w.1);
+        println!(
+            "{name:<52} {:>10.2} {:>10.2} {:>8.0} ms {:>8.0} ms",
+            mb(f.0),
+            mb(w.0),
+            f.1,
+            w.1
+        );
     }
     println!(
         "fresh-visit transfer, after (bridge) / before: {:.2} (goal <= 0.33); first frame on a fresh profile: {:.0} ms (goal <= 1000)",

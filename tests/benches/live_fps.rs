@@ -22,7 +22,11 @@ fn native_ms_per_frame(names: &[&str]) -> anyhow::Result<f64> {
     let device = Device::flex();
     let mut models = Vec::new();
     for n in names {
-        let dir = if n.starts_with("ral_") { "static/models/real" } else { "static/models" };
+        let dir = if n.starts_with("ral_") {
+            "static/models/real"
+        } else {
+            "static/models"
+        };
         let bytes = std::fs::read(repo().join(format!("{dir}/{n}.scrmodel")))?;
         models.push(load_model(&bytes, &device)?);
     }
@@ -56,25 +60,30 @@ fn native_ms_per_frame(names: &[&str]) -> anyhow::Result<f64> {
 }
 
 /// The six shipped models and the authors' three real-robot models (RGB, 60 Hz).
-const ALL_AND_REAL: &str = "koopman,mlp,oscillator,koopman_abcd,mlp_abcd,von,ral_koopman_abcd,ral_koopman,ral_oscillator";
+const ALL_AND_REAL: &str =
+    "koopman,mlp,oscillator,koopman_abcd,mlp_abcd,von,ral_koopman_abcd,ral_koopman,ral_oscillator";
 
 /// The page's `?bench=both` result and, on the normal page afterwards, its FPS readout and
 /// backend report, in a Chromium started with `flags`.
 async fn run_page(lab: &Lab, flags: &[&str]) -> anyhow::Result<(serde_json::Value, String, String)> {
     let b = Browser::start(flags).await?;
-    b.client.goto(&format!("{}&bench=both&models={ALL_AND_REAL}", lab.url())).await?;
+    b.client
+        .goto(&format!("{}&bench=both&models={ALL_AND_REAL}", lab.url()))
+        .await?;
     let text = b
         .wait_text("bench-result", Duration::from_secs(900), |t| t.contains("adapter"))
         .await?;
     let v: serde_json::Value = serde_json::from_str(&text)?;
     // The rAF-paced readout of the normal page with all six models.
     b.client.goto(&format!("{}&models=all", lab.url())).await?;
-    b.wait_text("status", Duration::from_secs(60), |t| t.contains("models running") || t.starts_with("loaded"))
-        .await?;
+    b.wait_text("status", Duration::from_secs(60), |t| {
+        t.contains("models running") || t.starts_with("loaded")
+    })
+    .await?;
     b.wait_text("backends", Duration::from_secs(120), |t| {
         t.contains("live view:") && !t.contains("looking") && !t.contains("timing the")
     })
-        .await?;
+    .await?;
     tokio::time::sleep(Duration::from_secs(4)).await;
     let readout = b.text("fps").await;
     let chosen = b.text("backends").await;
@@ -89,9 +98,16 @@ fn report(v: &serde_json::Value, native_von: f64, native_all: f64, native_real: 
             continue;
         };
         // The authors' models run at their own 60 Hz: 60 frames a second keeps them live.
-        for (key, native, goal) in [("von", native_von, 60.0), ("all", native_all, 50.0), ("real", native_real, 60.0)] {
+        for (key, native, goal) in [
+            ("von", native_von, 60.0),
+            ("all", native_all, 50.0),
+            ("real", native_real, 60.0),
+        ] {
             let ms = r[key]["ms_per_frame"].as_f64().unwrap_or(f64::NAN);
-            let (model_ms, draw_ms) = (r[key]["model_ms"].as_f64().unwrap_or(f64::NAN), r[key]["draw_ms"].as_f64().unwrap_or(f64::NAN));
+            let (model_ms, draw_ms) = (
+                r[key]["model_ms"].as_f64().unwrap_or(f64::NAN),
+                r[key]["draw_ms"].as_f64().unwrap_or(f64::NAN),
+            );
             let fps = 1000.0 / ms;
             println!(
                 "  {backend:>6} {key:>3}: {ms:.2} ms/frame over {} frames (models {model_ms:.2}, drawing {draw_ms:.2}) = {fps:.1} fps (goal {goal:.0}: {}); native step + decode {native:.2} ms/frame; wasm models/native {:.2}x",
@@ -103,7 +119,9 @@ fn report(v: &serde_json::Value, native_von: f64, native_all: f64, native_real: 
     }
     let preview = |b: &str| {
         let p = &v[b]["preview"];
-        p["ms_per_frame"].as_f64().map(|ms| (ms, p["frames"].as_u64().unwrap_or(0)))
+        p["ms_per_frame"]
+            .as_f64()
+            .map(|ms| (ms, p["frames"].as_u64().unwrap_or(0)))
     };
     if let Some((c, cn)) = preview("cpu") {
         print!("  plan preview decode (VON, batches of 64): CPU {c:.2} ms/frame over {cn} frames");

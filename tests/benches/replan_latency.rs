@@ -45,7 +45,10 @@ fn encode(model: &LatentModel, frame: &[u8]) -> anyhow::Result<Vec<f32>> {
 /// it on the twin with every frame encoded and re-plans when due. Mean and largest ms.
 fn native(name: &str, actuator: Option<&ActuatorModel>) -> anyhow::Result<(usize, f64, f64)> {
     let device = Device::flex();
-    let model = load_model(&std::fs::read(repo().join(format!("static/models/{name}.scrmodel")))?, &device)?;
+    let model = load_model(
+        &std::fs::read(repo().join(format!("static/models/{name}.scrmodel")))?,
+        &device,
+    )?;
     let mut twin = Twin::new(TwinConfig::default(), 0)?;
     let rest_frame = twin.observe().image;
     let mut held = Twin::new(TwinConfig::default(), 0)?;
@@ -57,7 +60,12 @@ fn native(name: &str, actuator: Option<&ActuatorModel>) -> anyhow::Result<(usize
     let request = PlanRequest {
         // As the page: a plan through the controller model keeps its waypoints longer.
         settings: ControlSettings::preset(PRESET)?.for_actuator(actuator.is_some(), scr_core::control::DT),
-        targets: vec![target_from_observation(&model, &to_f32(&held.observe().image), None, &device)?],
+        targets: vec![target_from_observation(
+            &model,
+            &to_f32(&held.observe().image),
+            None,
+            &device,
+        )?],
         rest: rest.clone(),
         rest_pressure: vec![REST_PRESSURE; 4],
         latent_std,
@@ -69,7 +77,15 @@ fn native(name: &str, actuator: Option<&ActuatorModel>) -> anyhow::Result<(usize
     let dynamics = FlatDynamics::<f32>::from_model(&model)?;
     let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;
     let start: Vec<f32> = rest.z.iter().chain(&rest.z_dot).copied().collect();
-    let mut tracker = Tracker::new(dynamics, &plan, &start, latent_std, 0.9, Some(0.1), TrackerConfig::default())?;
+    let mut tracker = Tracker::new(
+        dynamics,
+        &plan,
+        &start,
+        latent_std,
+        0.9,
+        Some(0.1),
+        TrackerConfig::default(),
+    )?;
     if let Some(a) = actuator {
         tracker.through_actuator(a.clone())?;
     }
@@ -108,12 +124,20 @@ struct PageLoop {
 
 /// The number right before `after` in `text`, e.g. `12 re-plans`.
 fn before(text: &str, after: &str) -> f64 {
-    text.split(after).next().and_then(|s| s.split_whitespace().last()).and_then(|n| n.trim_start_matches('(').parse().ok()).unwrap_or(f64::NAN)
+    text.split(after)
+        .next()
+        .and_then(|s| s.split_whitespace().last())
+        .and_then(|n| n.trim_start_matches('(').parse().ok())
+        .unwrap_or(f64::NAN)
 }
 
 /// The number right after `label` in `text`, e.g. `mean 3.1`.
 fn after(text: &str, label: &str) -> f64 {
-    text.split(label).nth(1).and_then(|s| s.split_whitespace().next()).and_then(|n| n.parse().ok()).unwrap_or(f64::NAN)
+    text.split(label)
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(f64::NAN)
 }
 
 fn parse(status: &str) -> PageLoop {
@@ -131,12 +155,20 @@ fn parse(status: &str) -> PageLoop {
 /// One closed-loop run from the page for `name`.
 async fn page(lab: &Lab, name: &str) -> anyhow::Result<(PageLoop, String)> {
     let b = Browser::start(&[]).await?;
-    b.client.goto(&format!("{}&models={name}&backend=cpu", lab.url())).await?;
-    b.wait_text("link", Duration::from_secs(60), |t| t.contains("connected (control)")).await?;
-    b.wait_text("status", Duration::from_secs(60), |t| !t.is_empty() && !t.starts_with("loading")).await?;
+    b.client
+        .goto(&format!("{}&models={name}&backend=cpu", lab.url()))
+        .await?;
+    b.wait_text("link", Duration::from_secs(60), |t| t.contains("connected (control)"))
+        .await?;
+    b.wait_text("status", Duration::from_secs(60), |t| {
+        !t.is_empty() && !t.starts_with("loading")
+    })
+    .await?;
     b.click(&format!("save-{name}")).await?;
-    b.wait_text("library-count", Duration::from_secs(10), |t| t == "1 saved").await?;
-    b.js("document.querySelector('#library .use-target').click();", vec![]).await?;
+    b.wait_text("library-count", Duration::from_secs(10), |t| t == "1 saved")
+        .await?;
+    b.js("document.querySelector('#library .use-target').click();", vec![])
+        .await?;
     for (id, v) in [("plan-model", name), ("plan-preset", PRESET)] {
         b.js(
             "const s = document.getElementById(arguments[0]); s.value = arguments[1]; s.dispatchEvent(new Event('change', {bubbles: true}));",
@@ -145,10 +177,15 @@ async fn page(lab: &Lab, name: &str) -> anyhow::Result<(PageLoop, String)> {
         .await?;
     }
     b.click("plan-start").await?;
-    b.wait_text("plan-summary", Duration::from_secs(300), |t| t.contains("steps")).await?;
+    b.wait_text("plan-summary", Duration::from_secs(300), |t| t.contains("steps"))
+        .await?;
     b.click("closed-loop").await?;
     b.click("execute").await?;
-    let result = b.wait_text("exec-result", Duration::from_secs(120), |t| t.contains("steps streamed")).await?;
+    let result = b
+        .wait_text("exec-result", Duration::from_secs(120), |t| {
+            t.contains("steps streamed")
+        })
+        .await?;
     let status = b.text("loop-status").await;
     b.close().await;
     Ok((parse(&status), format!("{result} | {status}")))
@@ -158,8 +195,12 @@ async fn page(lab: &Lab, name: &str) -> anyhow::Result<(PageLoop, String)> {
 async fn main() -> anyhow::Result<()> {
     let text = std::fs::read_to_string(repo().join("report/closed_loop/default.actuator.json"))?;
     let actuator = ActuatorModel::from_json(&text, 4)?;
-    println!("closed-loop re-plan latency, preset {PRESET}, against the 20 ms step (page: headless Chromium, CPU build)");
-    println!("| model | controller model | page re-plans | page mean ms | page largest ms | amend round trip mean / largest ms | taken | late | native mean ms | native largest ms | page / native (mean) |");
+    println!(
+        "closed-loop re-plan latency, preset {PRESET}, against the 20 ms step (page: headless Chromium, CPU build)"
+    );
+    println!(
+        "| model | controller model | page re-plans | page mean ms | page largest ms | amend round trip mean / largest ms | taken | late | native mean ms | native largest ms | page / native (mean) |"
+    );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for through in [None, Some(&actuator)] {
         // The rig's own controller model: the page plans and tracks through it.
@@ -171,7 +212,14 @@ async fn main() -> anyhow::Result<()> {
             println!(
                 "| {name} | {} | {} | {:.1} | {:.1} | {:.1} / {:.1} | {} | {} | {native_mean:.1} ({n_native} re-plans) | {native_max:.1} | {:.2}x |",
                 if through.is_some() { "the twin's" } else { "none" },
-                p.replans, p.mean_ms, p.max_ms, p.round_trip.0, p.round_trip.1, p.taken, p.late, p.mean_ms / native_mean
+                p.replans,
+                p.mean_ms,
+                p.max_ms,
+                p.round_trip.0,
+                p.round_trip.1,
+                p.taken,
+                p.late,
+                p.mean_ms / native_mean
             );
         }
         lab.bridge.shutdown().await;

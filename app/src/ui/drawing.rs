@@ -43,8 +43,15 @@ fn save_drawing(sh: Shared) {
     }
     let label = sh.targets.library.with_untracked(|l| l.fresh_label("drawing"));
     sh.edit_library(|lib| {
-        lib.add(&label, browser::epoch_ms(), EntryKind::Drawing { shape: [1, d.side, d.side], image: d.pixels.clone() })
-            .map(|_| format!("saved `{label}` (use it as a target in Planning)"))
+        lib.add(
+            &label,
+            browser::epoch_ms(),
+            EntryKind::Drawing {
+                shape: [1, d.side, d.side],
+                image: d.pixels.clone(),
+            },
+        )
+        .map(|_| format!("saved `{label}` (use it as a target in Planning)"))
     });
 }
 
@@ -62,7 +69,13 @@ pub fn section(sh: Shared) -> impl IntoView {
             {
                 let mut d = sh.targets.drawing.write_value();
                 let (gx, gy) = d.to_grid(x, y, 256.0, 256.0);
-                d.paint(gx, gy, radius.get_untracked() as f32, tool.get_untracked(), intensity.get_untracked() as f32);
+                d.paint(
+                    gx,
+                    gy,
+                    radius.get_untracked() as f32,
+                    tool.get_untracked(),
+                    intensity.get_untracked() as f32,
+                );
             }
             redraw(&sh);
         }

@@ -10,13 +10,13 @@ use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::*;
 
 use super::Shared;
-use crate::browser::{self, Line};
 use crate::address::{self, BridgeAddress, Probe};
+use crate::browser::{self, Line};
 use crate::closed_loop::{LoopStats, PageLoop};
-use crate::learned_controller::{EXCITATION_ID, PageLearner, describe};
 use crate::execution::{Link, Session, token_from_search};
-use scr_core::protocol::{ServerMessage, decode_server};
+use crate::learned_controller::{EXCITATION_ID, PageLearner, describe};
 use crate::plot::COLOURS;
+use scr_core::protocol::{ServerMessage, decode_server};
 
 fn send(sh: &Shared, text: &str) -> bool {
     match sh.run.socket.read_value().as_ref() {
@@ -28,7 +28,11 @@ fn send(sh: &Shared, text: &str) -> bool {
 fn draw_pressures(sh: &Shared, marker: Option<usize>) {
     sh.run.session.with_untracked(|s| {
         let m = s.commanded.iter().map(|r| r.len()).max().unwrap_or(0);
-        let kpa = |rows: &[Vec<f64>], c: usize| rows.iter().map(|r| r.get(c).map_or(f64::NAN, |&p| crate::units::kpa(p))).collect::<Vec<f64>>();
+        let kpa = |rows: &[Vec<f64>], c: usize| {
+            rows.iter()
+                .map(|r| r.get(c).map_or(f64::NAN, |&p| crate::units::kpa(p)))
+                .collect::<Vec<f64>>()
+        };
         let mut series = Vec::new();
         for c in 0..m {
             series.push((c, false, kpa(&s.commanded, c)));
@@ -37,11 +41,25 @@ fn draw_pressures(sh: &Shared, marker: Option<usize>) {
         let names = ["p1", "p2", "p3", "p4"];
         let lines: Vec<Line> = series
             .iter()
-            .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[*c % COLOURS.len()], dashed: *dashed, name: if *dashed { "" } else { names.get(*c).copied().unwrap_or("") } })
+            .map(|(c, dashed, v)| Line {
+                values: v,
+                colour: COLOURS[*c % COLOURS.len()],
+                dashed: *dashed,
+                name: if *dashed {
+                    ""
+                } else {
+                    names.get(*c).copied().unwrap_or("")
+                },
+            })
             .collect();
         // The rig's step (the twin's 20 ms before a welcome).
         let dt = s.limits.as_ref().map_or(scr_core::control::DT, |l| l.dt);
-        let axes = browser::Axes { title: "pressure: commanded (solid), measured (dashed)", y: "kPa", dt, unnamed: "p" };
+        let axes = browser::Axes {
+            title: "pressure: commanded (solid), measured (dashed)",
+            y: "kPa",
+            dt,
+            unnamed: "p",
+        };
         browser::plot("exec-pressures", &lines, marker.map(|k| k as f64), &axes);
     });
 }
@@ -99,7 +117,10 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
         let excitation = s.plan_id.as_deref().is_some_and(|id| id.starts_with(EXCITATION_ID));
         let result = msg.and_then(|m| {
             sh.planning.plan.with_untracked(|p| {
-                let targets = p.as_ref().filter(|_| !excitation).map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
+                let targets = p
+                    .as_ref()
+                    .filter(|_| !excitation)
+                    .map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
                 s.apply(m, targets)
             })
         });
@@ -142,13 +163,19 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
 /// The finished run goes to the page's learner; a fit becomes the page's controller model
 /// (as a loaded file does: plans and the closed loop go through it, the plan is out of date).
 fn learn_from_run(sh: &Shared) {
-    let fitted = sh.run.session.with_untracked(|s| sh.run.learner.try_update_value(|l| l.take(s)));
+    let fitted = sh
+        .run
+        .session
+        .with_untracked(|s| sh.run.learner.try_update_value(|l| l.take(s)));
     match fitted {
         Some(Ok(model)) => {
             sh.say(false, format!("{}; plan again to plan through it", describe(&model)));
             sh.planning.actuator.set(Some(model));
         }
-        Some(Err(e)) => sh.say(true, format!("no controller learned yet: {e} (\"excite\" runs a 10 s excitation)")),
+        Some(Err(e)) => sh.say(
+            true,
+            format!("no controller learned yet: {e} (\"excite\" runs a 10 s excitation)"),
+        ),
         None => {}
     }
 }
@@ -195,7 +222,10 @@ fn show_review(sh: &Shared, k: usize) -> String {
         });
         Some(planned.unwrap_or_else(|| {
             let dt = s.limits.as_ref().map_or(scr_core::control::DT, |l| l.dt);
-            format!("step {k} (t = {:.2} s): camera only (the page's plan is not the one that ran)", (k + 1) as f64 * dt)
+            format!(
+                "step {k} (t = {:.2} s): camera only (the page's plan is not the one that ran)",
+                (k + 1) as f64 * dt
+            )
         }))
     });
     draw_pressures(sh, Some(k));
@@ -253,7 +283,12 @@ fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<Br
     let url = addr.socket_url(token);
     let ws = match web_sys::WebSocket::new(&url) {
         Ok(ws) => ws,
-        Err(e) => return sh.run.session.update(|s| s.error = Some(format!("the browser will not open {}: {e:?}", addr.as_str()))),
+        Err(e) => {
+            return sh
+                .run
+                .session
+                .update(|s| s.error = Some(format!("the browser will not open {}: {e:?}", addr.as_str())));
+        }
     };
     connected.set(Some(addr.clone()));
     let hello = sh.run.session.try_update(|s| {
@@ -286,7 +321,10 @@ fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<Br
         let onclose = Closure::<dyn FnMut(web_sys::CloseEvent)>::new(move |ev: web_sys::CloseEvent| {
             // Closed before `welcome`: the upgrade was refused or nothing listens; the
             // browser hides which, so ask the bridge.
-            let refused = sh.run.session.with_untracked(|s| s.link == Link::Connecting && s.error.is_none());
+            let refused = sh
+                .run
+                .session
+                .with_untracked(|s| s.link == Link::Connecting && s.error.is_none());
             sh.run.session.update(|s| s.closed(&format!("code {}", ev.code())));
             sh.run.socket.write_value().take();
             if refused {
@@ -307,12 +345,29 @@ fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<Br
 /// The closed loop for plan `p` uploaded as `id`: the plan's model loaded afresh on the CPU
 /// (the live copy may be on WebGPU and busy with the live view), the rig's limits.
 fn start_loop(sh: &Shared, p: &crate::planner::PlanOutcome, id: &str) -> Result<PageLoop, String> {
-    let limits = sh.run.session.with_untracked(|s| s.limits.clone()).ok_or("not connected to a rig")?;
-    let bytes = sh.live.bytes.with_value(|b| b.get(&p.plan.model).cloned()).ok_or_else(|| format!("model `{}` is not loaded", p.plan.model))?;
+    let limits = sh
+        .run
+        .session
+        .with_untracked(|s| s.limits.clone())
+        .ok_or("not connected to a rig")?;
+    let bytes = sh
+        .live
+        .bytes
+        .with_value(|b| b.get(&p.plan.model).cloned())
+        .ok_or_else(|| format!("model `{}` is not loaded", p.plan.model))?;
     let model = scr_core::model::file::load_model(&bytes, &burn::prelude::Device::flex()).map_err(|e| e.to_string())?;
     let aim = p.latent_rest.as_ref().map(|rest| (p.latent_targets.as_slice(), rest));
     let speed = p.inputs.as_ref().map_or(1.0, |job| job.speed);
-    let mut lp = PageLoop::new(model, speed, &p.plan, id, &p.rest_image, &limits, scr_core::control::mpc::TrackerConfig::default(), aim)?;
+    let mut lp = PageLoop::new(
+        model,
+        speed,
+        &p.plan,
+        id,
+        &p.rest_image,
+        &limits,
+        scr_core::control::mpc::TrackerConfig::default(),
+        aim,
+    )?;
     // A plan made through the controller model is tracked through it too.
     if let Some(a) = p.inputs.as_ref().and_then(|job| job.actuator.clone()) {
         lp.through_actuator(a)?;
@@ -335,7 +390,8 @@ fn initial_bridge(sh: Shared, bridge: RwSignal<String>, served: RwSignal<Option<
             Err(_) => false,
         };
         served.set(Some(here));
-        if here && bridge.get_untracked().is_empty()
+        if here
+            && bridge.get_untracked().is_empty()
             && let Ok(a) = BridgeAddress::of_page(&origin)
         {
             bridge.set(a.as_str());
@@ -360,15 +416,25 @@ fn send_heartbeats(sh: Shared) {
 /// (a loop that cannot start leaves the plan to run open loop, with a notice).
 fn execute_plan(sh: Shared, lp: Loop, closed: bool) {
     // Only a plan made from the page's inputs as they are now goes to the robot.
-    let inputs = sh.planning.plan.with_untracked(|p| p.as_ref().and_then(|p| p.inputs.clone()));
+    let inputs = sh
+        .planning
+        .plan
+        .with_untracked(|p| p.as_ref().and_then(|p| p.inputs.clone()));
     if let Some(inputs) = inputs
         && super::planning::current_job(&sh).map_or(true, |now| !now.same_inputs(&inputs))
     {
         return sh.say(true, format!("not executed: the plan is {}", super::planning::STALE));
     }
     // A plan of a model of another camera or rate than the rig's is refused by name.
-    let model = sh.planning.plan.with_untracked(|p| p.as_ref().map(|p| p.plan.model.clone())).unwrap_or_default();
-    let format = sh.live.sim.with_value(|sim| sim.iter().find(|m| m.name == model).map(|m| m.model.config().format()));
+    let model = sh
+        .planning
+        .plan
+        .with_untracked(|p| p.as_ref().map(|p| p.plan.model.clone()))
+        .unwrap_or_default();
+    let format = sh
+        .live
+        .sim
+        .with_value(|sim| sim.iter().find(|m| m.name == model).map(|m| m.model.config().format()));
     if let (Some(mine), Some(rig)) = (format, sh.run.session.with_untracked(|s| s.rig_format()))
         && let Err(e) = mine.check_against(&rig, &format!("the model `{model}`"), "the connected rig")
     {
@@ -385,7 +451,10 @@ fn execute_plan(sh: Shared, lp: Loop, closed: bool) {
                     Err(e) => sh.say(true, format!("closed loop not started, the plan runs open loop: {e}")),
                 }
             }
-            sh.run.session.try_update(|s| s.execute(&p.plan, &id)).unwrap_or_default()
+            sh.run
+                .session
+                .try_update(|s| s.execute(&p.plan, &id))
+                .unwrap_or_default()
         })
     });
     match msgs {
@@ -422,8 +491,16 @@ fn link_status(s: &Session) -> String {
         Link::Connecting => "connecting…".to_string(),
         Link::Ready(role) => match &s.rig {
             Some(r) => {
-                let camera = r.camera.as_deref().map(|c| format!(", camera {c}")).unwrap_or_else(|| ", no camera".into());
-                format!("connected ({role:?}); rig {} ({}{camera}) {:?}", r.kind, r.firmware, r.state).to_lowercase()
+                let camera = r
+                    .camera
+                    .as_deref()
+                    .map(|c| format!(", camera {c}"))
+                    .unwrap_or_else(|| ", no camera".into());
+                format!(
+                    "connected ({role:?}); rig {} ({}{camera}) {:?}",
+                    r.kind, r.firmware, r.state
+                )
+                .to_lowercase()
             }
             None => format!("connected ({role:?})"),
         },
@@ -458,7 +535,10 @@ pub fn section(sh: Shared) -> impl IntoView {
     let bridge = RwSignal::new(String::new());
     let served = RwSignal::new(None::<bool>);
     let connected = RwSignal::new(None::<BridgeAddress>);
-    let lp = Loop { run: StoredValue::new_local(None), stats: RwSignal::new(None) };
+    let lp = Loop {
+        run: StoredValue::new_local(None),
+        stats: RwSignal::new(None),
+    };
     let closed = RwSignal::new(false);
     let recent: Vec<String> = browser::load_setting(RECENT_KEY).unwrap_or_default();
     initial_bridge(sh, bridge, served);

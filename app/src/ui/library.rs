@@ -12,7 +12,11 @@ use crate::units;
 
 fn draw_thumbnails(lib: &Library) {
     for e in &lib.entries {
-        let px: Vec<u8> = e.image().iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+        let px: Vec<u8> = e
+            .image()
+            .iter()
+            .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+            .collect();
         browser::put_frame_u8(&format!("thumb-{}", e.id), &px);
     }
 }
@@ -24,7 +28,13 @@ pub fn section(sh: Shared) -> impl IntoView {
     let export = move |_| {
         let text = sh.targets.library.with_untracked(|l| l.to_json());
         match browser::download("scr-library.json", text.as_bytes(), "application/json") {
-            Ok(()) => sh.say(false, format!("exported {} entries", sh.targets.library.with_untracked(|l| l.entries.len()))),
+            Ok(()) => sh.say(
+                false,
+                format!(
+                    "exported {} entries",
+                    sh.targets.library.with_untracked(|l| l.entries.len())
+                ),
+            ),
             Err(e) => sh.say(true, format!("export failed: {e}")),
         }
     };
@@ -103,11 +113,19 @@ fn entry_detail(sh: Shared, kind: &EntryKind) -> String {
             let p: Vec<f64> = s.pressures.iter().map(|&v| v as f64).collect();
             let kpa: Vec<String> = p.iter().map(|&v| format!("{:.0}", units::kpa(v))).collect();
             let extra = !units::extrapolated(&p, &sh.live.range.get()).is_empty();
-            format!("{}, {} kPa{}", s.model, kpa.join("/"), if extra { ", extrapolated" } else { "" })
+            format!(
+                "{}, {} kPa{}",
+                s.model,
+                kpa.join("/"),
+                if extra { ", extrapolated" } else { "" }
+            )
         }
         EntryKind::Drawing { .. } => "drawing (static target)".to_string(),
         EntryKind::Observation { pressures, source, .. } => {
-            let kpa: Vec<String> = pressures.iter().map(|&v| format!("{:.0}", units::kpa(v as f64))).collect();
+            let kpa: Vec<String> = pressures
+                .iter()
+                .map(|&v| format!("{:.0}", units::kpa(v as f64)))
+                .collect();
             format!("recorded frame ({source}), {} kPa", kpa.join("/"))
         }
     }
@@ -118,14 +136,25 @@ fn entry_row(sh: Shared, e: crate::library::Entry) -> impl IntoView {
     let id = e.id;
     let kind = e.kind.clone();
     let target = move |_| {
-        sh.planning.design.update(|d| d.items.push(DesignItem { entry: id, time_s: None }));
+        sh.planning.design.update(|d| {
+            d.items.push(DesignItem {
+                entry: id,
+                time_s: None,
+            })
+        });
         sh.say(false, "added to the targets (see Planning)");
     };
     let draw_from = move |_| {
         let _ = super::drawing::start_from(&sh, id);
     };
     let delete = move |_| {
-        sh.edit_library(|lib| Ok(if lib.remove(id) { "deleted".into() } else { String::new() }));
+        sh.edit_library(|lib| {
+            Ok(if lib.remove(id) {
+                "deleted".into()
+            } else {
+                String::new()
+            })
+        });
         sh.planning.design.update(|d| d.items.retain(|i| i.entry != id));
     };
     view! {
@@ -145,17 +174,27 @@ fn entry_row(sh: Shared, e: crate::library::Entry) -> impl IntoView {
 
 /// "rename": asks for the new label (refused when blank or taken, with the reason).
 fn rename_entry(sh: Shared, id: u64) {
-    let old = sh.targets.library.with_untracked(|l| l.get(id).map(|e| e.label.clone())).unwrap_or_default();
-    let Some(new) = web_sys::window().and_then(|w| w.prompt_with_message_and_default("new label", &old).ok().flatten()) else {
+    let old = sh
+        .targets
+        .library
+        .with_untracked(|l| l.get(id).map(|e| e.label.clone()))
+        .unwrap_or_default();
+    let Some(new) = web_sys::window().and_then(|w| w.prompt_with_message_and_default("new label", &old).ok().flatten())
+    else {
         return;
     };
-    sh.edit_library(|lib| lib.rename(id, &new).map(|_| format!("renamed `{old}` to `{}`", new.trim())));
+    sh.edit_library(|lib| {
+        lib.rename(id, &new)
+            .map(|_| format!("renamed `{old}` to `{}`", new.trim()))
+    });
 }
 
 /// "load": a state into its model and the sliders, a drawing into the canvas, a recorded
 /// frame's pressures into the sliders.
 fn load_entry(sh: Shared, id: u64) {
-    let Some(e) = sh.targets.library.with_untracked(|l| l.get(id).cloned()) else { return };
+    let Some(e) = sh.targets.library.with_untracked(|l| l.get(id).cloned()) else {
+        return;
+    };
     match &e.kind {
         EntryKind::State(s) => {
             for (k, p) in sh.live.kpa.iter().zip(&s.pressures) {
@@ -170,7 +209,13 @@ fn load_entry(sh: Shared, id: u64) {
                     }
                     Err(err) => sh.say(true, err),
                 },
-                None => sh.say(true, format!("`{}` was saved from model {}, which is not loaded; its pressures were set", e.label, s.model)),
+                None => sh.say(
+                    true,
+                    format!(
+                        "`{}` was saved from model {}, which is not loaded; its pressures were set",
+                        e.label, s.model
+                    ),
+                ),
             }
         }
         EntryKind::Drawing { .. } => {
@@ -181,7 +226,10 @@ fn load_entry(sh: Shared, id: u64) {
             for (k, p) in sh.live.kpa.iter().zip(pressures) {
                 k.set(units::kpa(*p as f64));
             }
-            sh.say(false, format!("`{}` is a recorded frame: its pressures were set", e.label));
+            sh.say(
+                false,
+                format!("`{}` is a recorded frame: its pressures were set", e.label),
+            );
         }
     }
 }

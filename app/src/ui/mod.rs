@@ -266,7 +266,12 @@ impl Shared {
     /// Remembers which shipped models are loaded, for the next visit.
     pub fn remember_loaded(&self) {
         let names = self.model_names();
-        let shipped: Vec<&str> = SHIPPED.iter().chain(crate::shipped::REAL).copied().filter(|s| names.iter().any(|n| n == s)).collect();
+        let shipped: Vec<&str> = SHIPPED
+            .iter()
+            .chain(crate::shipped::REAL)
+            .copied()
+            .filter(|s| names.iter().any(|n| n == s))
+            .collect();
         browser::save_setting(crate::shipped::STORAGE_KEY, &shipped);
     }
 
@@ -282,7 +287,11 @@ impl Shared {
             None
         };
         let id = format!("view-{}", m.name);
-        browser::put_image(&id, &frame_rgba(&m.image, cfg.channels, envelope), cfg.resolution as u32);
+        browser::put_image(
+            &id,
+            &frame_rgba(&m.image, cfg.channels, envelope),
+            cfg.resolution as u32,
+        );
         browser::mark_first_frame();
         if self.live.show_centres.get_untracked()
             && let Some(o) = m.overlay()
@@ -314,7 +323,9 @@ pub async fn step_and_show(sh: Shared, names: &[String], p: &[f64], advance: Adv
     for name in names {
         let readout = {
             let mut sim = sh.live.sim.write_value();
-            let Some(m) = sim.iter_mut().find(|m| &m.name == name) else { continue };
+            let Some(m) = sim.iter_mut().find(|m| &m.name == name) else {
+                continue;
+            };
             let steps = match advance {
                 Advance::For(s) => m.steps_due(s),
                 Advance::Steps(n) => n,
@@ -424,14 +435,21 @@ pub async fn time_live(sh: Shared, model: &str, warm: usize, frames: usize, budg
 pub async fn choose_live_backend(sh: Shared) {
     let choice = sh.live.choice.get_value();
     if choice == Choice::Force(Backend::Cpu) {
-        sh.live.backends.update(|r| r.webgpu = Some(Err("not asked for (backend=cpu in the URL)".into())));
+        sh.live
+            .backends
+            .update(|r| r.webgpu = Some(Err("not asked for (backend=cpu in the URL)".into())));
         return;
     }
     let found = backend::init_webgpu().await;
-    sh.live.backends.update(|r| r.webgpu = Some(found.as_ref().map(|g| g.adapter.clone()).map_err(Clone::clone)));
+    sh.live
+        .backends
+        .update(|r| r.webgpu = Some(found.as_ref().map(|g| g.adapter.clone()).map_err(Clone::clone)));
     let Ok(gpu) = found else {
         if choice == Choice::Force(Backend::WebGpu) {
-            sh.say(true, "backend=webgpu was asked for, but WebGPU is not available here; the models run on the CPU");
+            sh.say(
+                true,
+                "backend=webgpu was asked for, but WebGPU is not available here; the models run on the CPU",
+            );
         }
         return;
     };
@@ -450,7 +468,12 @@ pub async fn choose_live_backend(sh: Shared) {
             // One model's frames on each backend (the VON where it is loaded): the page is
             // paused meanwhile, so the measurement is short (a slow adapter shows in one frame).
             let names = sh.model_names();
-            let probe = names.iter().find(|n| *n == "von").or(names.first()).cloned().unwrap_or_default();
+            let probe = names
+                .iter()
+                .find(|n| *n == "von")
+                .or(names.first())
+                .cloned()
+                .unwrap_or_default();
             let cpu_ms = time_live(sh, &probe, 3, 20, 300.0).await.ok();
             sh.move_live(Backend::WebGpu, &gpu.device);
             let gpu_ms = match time_live(sh, &probe, 2, 20, 300.0).await {
@@ -593,7 +616,14 @@ async fn start(sh: Shared, set_status: WriteSignal<String>) {
     let (search, _) = browser::location();
     let (load, unknown) = crate::shipped::to_load(&search, browser::load_setting(crate::shipped::STORAGE_KEY));
     if !unknown.is_empty() {
-        sh.say(true, format!("?models= names {} that is not shipped (shipped: {})", unknown.join(", "), SHIPPED.join(", ")));
+        sh.say(
+            true,
+            format!(
+                "?models= names {} that is not shipped (shipped: {})",
+                unknown.join(", "),
+                SHIPPED.join(", ")
+            ),
+        );
     }
     let mut errors = Vec::new();
     for name in &load {
@@ -608,7 +638,10 @@ async fn start(sh: Shared, set_status: WriteSignal<String>) {
     set_status.set(if errors.is_empty() {
         format!("{n} models running in wasm")
     } else {
-        format!("loaded {n} models; {}", crate::shipped::fetch_failure(&errors, load.len()))
+        format!(
+            "loaded {n} models; {}",
+            crate::shipped::fetch_failure(&errors, load.len())
+        )
     });
     if let Some(which) = scr_core::query::param(&search, "bench") {
         choose_live_backend(sh).await;

@@ -29,7 +29,11 @@ pub fn animate_preview(sh: &Shared, t: f64) {
 /// The first `n` columns of row-major `rows`, as series.
 fn columns(rows: &[Vec<f32>], n: usize) -> Vec<Vec<f64>> {
     (0..n)
-        .map(|c| rows.iter().map(|r| r.get(c).copied().unwrap_or(f32::NAN) as f64).collect())
+        .map(|c| {
+            rows.iter()
+                .map(|r| r.get(c).copied().unwrap_or(f32::NAN) as f64)
+                .collect()
+        })
         .collect()
 }
 
@@ -39,7 +43,12 @@ fn lines(series: &[Vec<f64>]) -> Vec<Line<'_>> {
     series
         .iter()
         .enumerate()
-        .map(|(i, s)| Line { values: s, colour: COLOURS[i % COLOURS.len()], dashed: false, name: "" })
+        .map(|(i, s)| Line {
+            values: s,
+            colour: COLOURS[i % COLOURS.len()],
+            dashed: false,
+            name: "",
+        })
         .collect()
 }
 
@@ -73,17 +82,49 @@ fn draw_result(sh: &Shared) {
         let Some(p) = p else { return };
         let (series, label) = pressure_series(&p.plan);
         // The page shows kPa; plans are in bar.
-        let kpa: Vec<(usize, bool, Vec<f64>)> = series.into_iter().map(|(c, d, v)| (c, d, v.into_iter().map(crate::units::kpa).collect())).collect();
+        let kpa: Vec<(usize, bool, Vec<f64>)> = series
+            .into_iter()
+            .map(|(c, d, v)| (c, d, v.into_iter().map(crate::units::kpa).collect()))
+            .collect();
         let names = ["p1", "p2", "p3", "p4"];
         let pressure_lines: Vec<Line> = kpa
             .iter()
-            .map(|(c, dashed, v)| Line { values: v, colour: COLOURS[c % COLOURS.len()], dashed: *dashed, name: if *dashed { "" } else { names.get(*c).copied().unwrap_or("") } })
+            .map(|(c, dashed, v)| Line {
+                values: v,
+                colour: COLOURS[c % COLOURS.len()],
+                dashed: *dashed,
+                name: if *dashed {
+                    ""
+                } else {
+                    names.get(*c).copied().unwrap_or("")
+                },
+            })
             .collect();
         let dt = p.plan.dt;
-        browser::plot("plan-pressures", &pressure_lines, None, &browser::Axes { title: label, y: "kPa", dt, unnamed: "p" });
+        browser::plot(
+            "plan-pressures",
+            &pressure_lines,
+            None,
+            &browser::Axes {
+                title: label,
+                y: "kPa",
+                dt,
+                unnamed: "p",
+            },
+        );
         let l = p.plan.latent.first().map_or(0, |r| r.len() / 2);
         let zs = columns(&p.plan.latent, l);
-        browser::plot("plan-latents", &lines(&zs), None, &browser::Axes { title: "predicted latents z (colours as in the live plot)", y: "latent", dt, unnamed: "z" });
+        browser::plot(
+            "plan-latents",
+            &lines(&zs),
+            None,
+            &browser::Axes {
+                title: "predicted latents z (colours as in the live plot)",
+                y: "latent",
+                dt,
+                unnamed: "z",
+            },
+        );
         for (k, img) in p.target_images.iter().enumerate() {
             let px: Vec<u8> = img.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
             browser::put_frame_u8(&format!("plan-target-{k}"), &px);
@@ -125,7 +166,10 @@ pub fn section(sh: Shared) -> impl IntoView {
     };
     let download = {
         move |_| {
-            let json = sh.planning.plan.with_untracked(|p| p.as_ref().map(|p| serde_json::to_vec_pretty(&p.plan)));
+            let json = sh
+                .planning
+                .plan
+                .with_untracked(|p| p.as_ref().map(|p| serde_json::to_vec_pretty(&p.plan)));
             if let Some(Ok(bytes)) = json {
                 let _ = browser::download("plan.json", &bytes, "application/json");
             }
@@ -193,7 +237,11 @@ pub fn section(sh: Shared) -> impl IntoView {
 
 /// What a plan takes from the session: the rig's limits, its controller model and each
 /// model's speed against it.
-pub type RigInputs = (Option<scr_core::protocol::Limits>, Option<scr_core::actuator::ActuatorModel>, RigSpeeds);
+pub type RigInputs = (
+    Option<scr_core::protocol::Limits>,
+    Option<scr_core::actuator::ActuatorModel>,
+    RigSpeeds,
+);
 
 /// The job the page's inputs ask for now: the design on the chosen model, within the
 /// connected rig's limits (without a connection the bridge's defaults), through the user's or
@@ -203,19 +251,42 @@ pub fn current_job(sh: &Shared) -> Result<crate::planner::PlanJob, String> {
     let (rig_max, rig_step) = sh
         .run
         .session
-        .with_untracked(|s| s.limits.as_ref().map(|l| (l.max_pressure.iter().copied().fold(f64::MAX, f64::min), l.max_step_change)))
+        .with_untracked(|s| {
+            s.limits.as_ref().map(|l| {
+                (
+                    l.max_pressure.iter().copied().fold(f64::MAX, f64::min),
+                    l.max_step_change,
+                )
+            })
+        })
         .unwrap_or((0.9, 0.1));
     let (rest, dt) = sh
         .live
         .sim
-        .with_value(|sim| sim.iter().find(|m| m.name == model).map(|m| (m.rest_image.clone(), m.model.config().dt)))
+        .with_value(|sim| {
+            sim.iter()
+                .find(|m| m.name == model)
+                .map(|m| (m.rest_image.clone(), m.model.config().dt))
+        })
         .ok_or_else(|| format!("the model `{model}` is not loaded"))?;
-    let mut job = sh.targets.library.with_untracked(|lib| sh.planning.design.with_untracked(|d| crate::design::job(d, lib, &model, (&rest, dt), rig_max, Some(rig_step))))?;
+    let mut job = sh.targets.library.with_untracked(|lib| {
+        sh.planning
+            .design
+            .with_untracked(|d| crate::design::job(d, lib, &model, (&rest, dt), rig_max, Some(rig_step)))
+    })?;
     let user = sh.planning.actuator.get_untracked();
     let rig = sh.run.session.with_untracked(|s| s.actuator.clone());
-    job.actuator = chosen_actuator(user.as_ref(), rig.as_ref(), sh.planning.through_actuator.get_untracked()).cloned();
+    job.actuator = chosen_actuator(
+        user.as_ref(),
+        rig.as_ref(),
+        sh.planning.through_actuator.get_untracked(),
+    )
+    .cloned();
     let digest = sh.live.models.with_untracked(|ms| model_digest(ms, &job.model));
-    job.speed = sh.run.session.with_untracked(|s| chosen_speed(&s.model_speeds, &job.model, &digest, job.actuator.is_some()));
+    job.speed = sh
+        .run
+        .session
+        .with_untracked(|s| chosen_speed(&s.model_speeds, &job.model, &digest, job.actuator.is_some()));
     Ok(job)
 }
 
@@ -232,7 +303,9 @@ pub fn plan_is_stale(sh: &Shared, rig: Memo<RigInputs>) -> bool {
     // ran never subscribed to the session, so it would never change.
     rig.with(|_| ());
     sh.planning.plan.with(|p| {
-        let Some(inputs) = p.as_ref().and_then(|p| p.inputs.as_ref()) else { return false };
+        let Some(inputs) = p.as_ref().and_then(|p| p.inputs.as_ref()) else {
+            return false;
+        };
         current_job(sh).map_or(true, |now| !now.same_inputs(inputs))
     })
 }
@@ -244,7 +317,11 @@ fn start_plan(sh: Shared) {
     let model = sh.planning.plan_model.get_untracked();
     // A model of another camera, rate or chamber count than the connected rig's is refused by
     // name: its plan could not run there.
-    let Some(format) = sh.live.sim.with_value(|sim| sim.iter().find(|m| m.name == model).map(|m| m.model.config().format())) else {
+    let Some(format) = sh
+        .live
+        .sim
+        .with_value(|sim| sim.iter().find(|m| m.name == model).map(|m| m.model.config().format()))
+    else {
         return sh.say(true, format!("model `{model}` is not loaded"));
     };
     if let Some(rig) = sh.run.session.with_untracked(|s| s.rig_format())
@@ -257,7 +334,11 @@ fn start_plan(sh: Shared) {
         Err(e) => return sh.say(true, e),
     };
     // A plan the rig cannot take is refused before minutes of optimising.
-    let max_steps = sh.run.session.with_untracked(|s| s.limits.as_ref().map(|l| l.max_steps)).unwrap_or(30_000);
+    let max_steps = sh
+        .run
+        .session
+        .with_untracked(|s| s.limits.as_ref().map(|l| l.max_steps))
+        .unwrap_or(30_000);
     if let Err(e) = job.check_length(max_steps, format.dt) {
         return sh.say(true, e);
     }
@@ -273,15 +354,18 @@ fn start_plan(sh: Shared) {
         Event::Progress(d, t) => sh2.planning.progress.set(Some((d, t))),
         Event::Done(o) => {
             sh2.planning.progress.set(None);
-            sh2.say(false, format!(
-                "planned {} steps ({:.1} s) with {} / {} in {:.1} s; cost {:.3e}",
-                o.plan.pressures.len(),
-                o.plan.pressures.len() as f64 * o.plan.dt,
-                o.plan.model,
-                o.plan.preset,
-                o.millis / 1000.0,
-                o.plan.terms.total()
-            ));
+            sh2.say(
+                false,
+                format!(
+                    "planned {} steps ({:.1} s) with {} / {} in {:.1} s; cost {:.3e}",
+                    o.plan.pressures.len(),
+                    o.plan.pressures.len() as f64 * o.plan.dt,
+                    o.plan.model,
+                    o.plan.preset,
+                    o.millis / 1000.0,
+                    o.plan.terms.total()
+                ),
+            );
             sh2.planning.preview_t0.set_value(browser::now_ms());
             sh2.live.backends.update(|r| {
                 r.preview = Some(o.preview_backend);
@@ -308,7 +392,11 @@ fn start_plan(sh: Shared) {
 /// What the planning progress bar stands for: the optimiser's iterations, then (full bar)
 /// the decode of the preview frames.
 pub fn progress_label(done: usize, total: usize) -> String {
-    if done >= total && total > 0 { "optimised; decoding the preview…".into() } else { format!("optimising: {done}/{total} iterations") }
+    if done >= total && total > 0 {
+        "optimised; decoding the preview…".into()
+    } else {
+        format!("optimising: {done}/{total} iterations")
+    }
 }
 
 /// Reads a controller model (`scr identify-actuator`'s JSON) chosen in the file input.
@@ -320,9 +408,15 @@ fn load_actuator(sh: Shared, ev: leptos::ev::Event) {
     };
     leptos::task::spawn_local(async move {
         match browser::read_file(&input).await {
-            Ok((name, bytes)) => match std::str::from_utf8(&bytes).map_err(|e| e.to_string()).and_then(|t| scr_core::actuator::ActuatorModel::from_json(t, 4).map_err(|e| e.to_string())) {
+            Ok((name, bytes)) => match std::str::from_utf8(&bytes)
+                .map_err(|e| e.to_string())
+                .and_then(|t| scr_core::actuator::ActuatorModel::from_json(t, 4).map_err(|e| e.to_string()))
+            {
                 Ok(m) => {
-                    sh.say(false, format!("plans now go through the controller model of {name} ({})", m.source));
+                    sh.say(
+                        false,
+                        format!("plans now go through the controller model of {name} ({})", m.source),
+                    );
                     actuator.set(Some(m));
                 }
                 Err(e) => sh.say(true, format!("{name} is not a controller model: {e}")),
@@ -367,8 +461,18 @@ fn target_list(sh: Shared) -> impl IntoView {
 /// animated preview next to the targets, and the pressure and latent plots.
 fn plan_result(sh: Shared) -> impl IntoView {
     let (plan, session) = (sh.planning.plan, sh.run.session);
-    let limit = move || session.with(|s| s.limits.as_ref().map(|l| l.max_step_change)).unwrap_or(0.1);
-    let max_pressure = move || session.with(|s| s.limits.as_ref().map(|l| l.max_pressure.iter().copied().fold(f64::MAX, f64::min)));
+    let limit = move || {
+        session
+            .with(|s| s.limits.as_ref().map(|l| l.max_step_change))
+            .unwrap_or(0.1)
+    };
+    let max_pressure = move || {
+        session.with(|s| {
+            s.limits
+                .as_ref()
+                .map(|l| l.max_pressure.iter().copied().fold(f64::MAX, f64::min))
+        })
+    };
     let rig = Memo::new(move |_| session.with(|s| (s.limits.clone(), s.actuator.clone(), s.model_speeds.clone())));
     let stale = Memo::new(move |_| plan_is_stale(&sh, rig));
     view! {
@@ -426,25 +530,47 @@ pub fn chosen_speed(rig: &RigSpeeds, model: &str, digest: &str, through_actuator
 pub fn speed_status(rig: &RigSpeeds, model: &str, digest: &str, through_actuator: bool) -> String {
     match (rig.of(model, digest), through_actuator) {
         (RigSpeed::Fitted(r), true) => format!("{model} at {r:.3} of its learned speed (the rig's fitted speeds)"),
-        (RigSpeed::Fitted(r), false) => format!("{model} at its learned speed (the rig's fit, {r:.3}, is for plans through the controller)"),
-        (RigSpeed::OtherFile(r), _) => format!("{model} at its learned speed (the rig's fit, {r:.3}, was made for another {model} file than this one)"),
-        (RigSpeed::NoFit, _) if !rig.is_empty() => format!("{model} at its learned speed (the rig's speeds have no fit for it)"),
+        (RigSpeed::Fitted(r), false) => {
+            format!("{model} at its learned speed (the rig's fit, {r:.3}, is for plans through the controller)")
+        }
+        (RigSpeed::OtherFile(r), _) => format!(
+            "{model} at its learned speed (the rig's fit, {r:.3}, was made for another {model} file than this one)"
+        ),
+        (RigSpeed::NoFit, _) if !rig.is_empty() => {
+            format!("{model} at its learned speed (the rig's speeds have no fit for it)")
+        }
         (RigSpeed::NoFit, _) => String::new(),
     }
 }
 
 /// The digest of the page's file of model `name` among `models` (empty where it has none).
 fn model_digest(models: &[super::ModelInfo], name: &str) -> String {
-    models.iter().find(|m| m.name == name).map(|m| m.digest.clone()).unwrap_or_default()
+    models
+        .iter()
+        .find(|m| m.name == name)
+        .map(|m| m.digest.clone())
+        .unwrap_or_default()
 }
 
 /// What [`chosen_actuator`] chose, in words.
-pub fn actuator_status(user: Option<&scr_core::actuator::ActuatorModel>, rig: Option<&scr_core::actuator::ActuatorModel>, through: bool) -> String {
-    let name = |a: &scr_core::actuator::ActuatorModel| if a.source.is_empty() { "a controller model".to_string() } else { a.source.clone() };
+pub fn actuator_status(
+    user: Option<&scr_core::actuator::ActuatorModel>,
+    rig: Option<&scr_core::actuator::ActuatorModel>,
+    through: bool,
+) -> String {
+    let name = |a: &scr_core::actuator::ActuatorModel| {
+        if a.source.is_empty() {
+            "a controller model".to_string()
+        } else {
+            a.source.clone()
+        }
+    };
     match (user, rig, through) {
         (Some(a), _, true) => format!("planning through the loaded model ({})", name(a)),
         (None, Some(a), true) => format!("planning through the rig's model ({})", name(a)),
-        (Some(a), _, false) | (None, Some(a), false) => format!("off: the model sees the commands as measured ({} not used)", name(a)),
+        (Some(a), _, false) | (None, Some(a), false) => {
+            format!("off: the model sees the commands as measured ({} not used)", name(a))
+        }
         (None, None, _) => "none: the model sees the commands as measured".into(),
     }
 }
@@ -462,12 +588,26 @@ mod tests {
 
     #[test]
     fn the_rigs_speed_is_used_only_through_the_controller() {
-        let speeds = RigSpeeds { speeds: [("von".to_string(), 0.942)].into(), digests: Default::default() };
+        let speeds = RigSpeeds {
+            speeds: [("von".to_string(), 0.942)].into(),
+            digests: Default::default(),
+        };
         assert_eq!(chosen_speed(&speeds, "von", "", true), 0.942);
-        assert_eq!(chosen_speed(&speeds, "von", "", false), 1.0, "unticked: the paper's planning");
+        assert_eq!(
+            chosen_speed(&speeds, "von", "", false),
+            1.0,
+            "unticked: the paper's planning"
+        );
         assert_eq!(chosen_speed(&speeds, "mlp", "", true), 1.0, "no fit for the model");
-        assert_eq!(chosen_speed(&Default::default(), "von", "", true), 1.0, "a bridge without speeds");
-        assert_eq!(speed_status(&speeds, "von", "", true), "von at 0.942 of its learned speed (the rig's fitted speeds)");
+        assert_eq!(
+            chosen_speed(&Default::default(), "von", "", true),
+            1.0,
+            "a bridge without speeds"
+        );
+        assert_eq!(
+            speed_status(&speeds, "von", "", true),
+            "von at 0.942 of its learned speed (the rig's fitted speeds)"
+        );
         assert!(speed_status(&speeds, "von", "", false).contains("for plans through the controller"));
         assert!(speed_status(&speeds, "mlp", "", true).contains("no fit for it"));
         assert_eq!(speed_status(&Default::default(), "von", "", true), "");
@@ -477,12 +617,22 @@ mod tests {
     fn a_model_file_the_rigs_speed_was_not_fitted_for_plans_at_its_own_speed() {
         use scr_core::model::file::digest;
         let shipped = digest(b"the shipped von");
-        let speeds = RigSpeeds { speeds: [("von".to_string(), 0.942)].into(), digests: [("von".to_string(), shipped.clone())].into() };
+        let speeds = RigSpeeds {
+            speeds: [("von".to_string(), 0.942)].into(),
+            digests: [("von".to_string(), shipped.clone())].into(),
+        };
         assert_eq!(chosen_speed(&speeds, "von", &shipped, true), 0.942);
         let own = digest(b"the user's von");
-        assert_eq!(chosen_speed(&speeds, "von", &own, true), 1.0, "the user's own file of that name");
+        assert_eq!(
+            chosen_speed(&speeds, "von", &own, true),
+            1.0,
+            "the user's own file of that name"
+        );
         let said = speed_status(&speeds, "von", &own, true);
-        assert!(said.contains("learned speed") && said.contains("another von file"), "{said}");
+        assert!(
+            said.contains("learned speed") && said.contains("another von file"),
+            "{said}"
+        );
     }
 
     #[test]
@@ -514,7 +664,10 @@ mod tests {
         assert_eq!(series.len(), 4);
         assert!(series.iter().all(|(_, dashed, _)| !dashed));
         assert!(!label.contains("measured"));
-        let (series, label) = pressure_series(&plan(Some(vec![vec![0.01, 0.02, 0.03, 0.04], vec![0.05, 0.1, 0.2, 0.3]])));
+        let (series, label) = pressure_series(&plan(Some(vec![
+            vec![0.01, 0.02, 0.03, 0.04],
+            vec![0.05, 0.1, 0.2, 0.3],
+        ])));
         assert_eq!(series.len(), 8, "both series for every channel");
         let (c, dashed, v) = &series[3];
         assert_eq!((*c, *dashed), (1, true));
@@ -534,8 +687,14 @@ mod tests {
         assert!(actuator_status(Some(&user), Some(&rig), true).contains("loaded model (mine.json)"));
         assert!(actuator_status(None, Some(&rig), true).contains("rig's model (the lab's)"));
         assert!(actuator_status(None, None, true).starts_with("none"));
-        assert_eq!(chosen_actuator(Some(&user), Some(&rig), true).map(|a| a.source.as_str()), Some("mine.json"));
-        assert_eq!(chosen_actuator(None, Some(&rig), true).map(|a| a.source.as_str()), Some("the lab's"));
+        assert_eq!(
+            chosen_actuator(Some(&user), Some(&rig), true).map(|a| a.source.as_str()),
+            Some("mine.json")
+        );
+        assert_eq!(
+            chosen_actuator(None, Some(&rig), true).map(|a| a.source.as_str()),
+            Some("the lab's")
+        );
         assert!(chosen_actuator(None, None, true).is_none());
     }
 

@@ -17,7 +17,12 @@ use crate::units;
 pub fn draw_latents(m: &LiveModel) {
     let l = m.latent.len();
     let series: Vec<Vec<f64>> = (0..l)
-        .map(|i| m.trail.iter().map(|z| z.get(i).copied().unwrap_or(0.0) as f64).collect())
+        .map(|i| {
+            m.trail
+                .iter()
+                .map(|z| z.get(i).copied().unwrap_or(0.0) as f64)
+                .collect()
+        })
         .collect();
     let lines: Vec<Line> = series
         .iter()
@@ -29,8 +34,21 @@ pub fn draw_latents(m: &LiveModel) {
             name: "",
         })
         .collect();
-    let title = format!("{}: latents z over the last 5 s (z0 blue, z1 orange, ... as in tab10)", m.name);
-    browser::plot("latent-plot", &lines, None, &browser::Axes { title: &title, y: "latent", dt: m.model.config().dt, unnamed: "z" });
+    let title = format!(
+        "{}: latents z over the last 5 s (z0 blue, z1 orange, ... as in tab10)",
+        m.name
+    );
+    browser::plot(
+        "latent-plot",
+        &lines,
+        None,
+        &browser::Axes {
+            title: &title,
+            y: "latent",
+            dt: m.model.config().dt,
+            unnamed: "z",
+        },
+    );
 }
 
 /// The live simulator panel: sliders, model views, latent plot.
@@ -117,7 +135,12 @@ fn model_picker(sh: Shared) -> impl IntoView {
     let models = sh.live.models;
     let unloaded = move || {
         let loaded: Vec<String> = models.get().into_iter().map(|m| m.name).collect();
-        let rest: Vec<String> = super::SHIPPED.iter().chain(crate::shipped::REAL).filter(|s| !loaded.iter().any(|l| l == *s)).map(|s| s.to_string()).collect();
+        let rest: Vec<String> = super::SHIPPED
+            .iter()
+            .chain(crate::shipped::REAL)
+            .filter(|s| !loaded.iter().any(|l| l == *s))
+            .map(|s| s.to_string())
+            .collect();
         rest
     };
     let load_shipped = move |name: String| {
@@ -164,10 +187,7 @@ fn model_picker(sh: Shared) -> impl IntoView {
 
 /// Loads a `.scrmodel` chosen in the file input into the simulator.
 fn load_model_file(sh: Shared, ev: leptos::ev::Event) {
-    let Some(input) = ev
-        .target()
-        .and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok())
-    else {
+    let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
         return;
     };
     leptos::task::spawn_local(async move {
@@ -229,10 +249,19 @@ fn model_views(sh: Shared) -> impl IntoView {
 
 /// Saves model `name`'s current state in the library under a fresh label.
 fn save_state(sh: Shared, name: &str) {
-    let state = sh.live.sim.read_value().iter().find(|x| x.name == name).map(|x| x.save_state());
+    let state = sh
+        .live
+        .sim
+        .read_value()
+        .iter()
+        .find(|x| x.name == name)
+        .map(|x| x.save_state());
     match state {
         Some(Ok(s)) => {
-            let label = sh.targets.library.with_untracked(|l| l.fresh_label(&format!("{name} state")));
+            let label = sh
+                .targets
+                .library
+                .with_untracked(|l| l.fresh_label(&format!("{name} state")));
             sh.edit_library(|lib| {
                 lib.add(&label, browser::epoch_ms(), EntryKind::State(s))
                     .map(|_| format!("saved `{label}`"))

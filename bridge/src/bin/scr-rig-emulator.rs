@@ -44,7 +44,8 @@ fn main() -> anyhow::Result<()> {
     let (mut master, _slave) = open_pty(args.link.as_deref())?;
     let mut firmware = Firmware::new(args.seed)?;
     if let Some(path) = &args.log {
-        let file = std::fs::File::create(path).map_err(|e| anyhow::anyhow!("cannot create the log {}: {e}", path.display()))?;
+        let file = std::fs::File::create(path)
+            .map_err(|e| anyhow::anyhow!("cannot create the log {}: {e}", path.display()))?;
         firmware.log = Some(std::io::LineWriter::new(file));
     }
     let mut reader = LineReader::new();
@@ -63,15 +64,13 @@ fn main() -> anyhow::Result<()> {
 /// Opens the pseudo-terminal pair and prints the device's path (`SCR_RIG_PTY=...`);
 /// returns (master, slave).
 fn open_pty(link: Option<&str>) -> anyhow::Result<(TTYPort, TTYPort)> {
-    let (mut master, slave) =
-        TTYPort::pair().map_err(|e| anyhow::anyhow!("cannot open a pseudo-terminal: {e}"))?;
+    let (mut master, slave) = TTYPort::pair().map_err(|e| anyhow::anyhow!("cannot open a pseudo-terminal: {e}"))?;
     let path = slave
         .name()
         .ok_or_else(|| anyhow::anyhow!("the pseudo-terminal has no name"))?;
     if let Some(l) = link {
         let _ = std::fs::remove_file(l);
-        std::os::unix::fs::symlink(&path, l)
-            .map_err(|e| anyhow::anyhow!("cannot link {l} to {path}: {e}"))?;
+        std::os::unix::fs::symlink(&path, l).map_err(|e| anyhow::anyhow!("cannot link {l} to {path}: {e}"))?;
     }
     master.set_timeout(Duration::from_millis(5))?;
     println!("SCR_RIG_PTY={path}");
@@ -178,7 +177,9 @@ impl Firmware {
     /// Appends `what` to the `--log` with the time.
     fn log_line(&mut self, what: &str) {
         if let Some(log) = &mut self.log {
-            let us = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros());
+            let us = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_micros());
             let _ = writeln!(log, "{us} {what}");
         }
     }

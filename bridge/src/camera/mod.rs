@@ -74,8 +74,10 @@ pub fn open(spec: &str, preprocess: Preprocess, capture: CaptureRequest) -> Resu
         Some(("replay", path)) => {
             let bytes = std::fs::read(path)
                 .map_err(|e| CameraError::Open(format!("cannot read the replay recording {path}: {e}")))?;
-            Ok(Box::new(replay::ReplayCamera::from_npz(&bytes, preprocess)
-                .map_err(|e| CameraError::Open(format!("replay {path}: {e}")))?))
+            Ok(Box::new(
+                replay::ReplayCamera::from_npz(&bytes, preprocess)
+                    .map_err(|e| CameraError::Open(format!("replay {path}: {e}")))?,
+            ))
         }
         Some(("v4l2", device)) => open_v4l2(device, preprocess, capture),
         _ => Err(CameraError::Open(format!(
@@ -95,7 +97,10 @@ pub struct CaptureRequest {
 
 impl Default for CaptureRequest {
     fn default() -> Self {
-        Self { size: (640, 480), format: None }
+        Self {
+            size: (640, 480),
+            format: None,
+        }
     }
 }
 
@@ -117,17 +122,31 @@ mod tests {
 
     #[test]
     fn an_unknown_source_is_refused_with_the_two_forms() {
-        let e = open("usb0", Preprocess::default(), CaptureRequest::default()).err().unwrap();
+        let e = open("usb0", Preprocess::default(), CaptureRequest::default())
+            .err()
+            .unwrap();
         assert_eq!(e.code(), "camera_open");
         assert!(e.to_string().contains("v4l2:/dev/videoN or replay:FILE.npz"), "{e}");
-        let e = open("replay:/nonexistent/run.npz", Preprocess::default(), CaptureRequest::default()).err().unwrap();
+        let e = open(
+            "replay:/nonexistent/run.npz",
+            Preprocess::default(),
+            CaptureRequest::default(),
+        )
+        .err()
+        .unwrap();
         assert!(e.to_string().contains("/nonexistent/run.npz"), "{e}");
     }
 
     #[cfg(all(feature = "v4l2", target_os = "linux"))]
     #[test]
     fn a_missing_v4l2_device_is_refused_by_name() {
-        let e = open("v4l2:/dev/video-nonexistent", Preprocess::default(), CaptureRequest::default()).err().unwrap();
+        let e = open(
+            "v4l2:/dev/video-nonexistent",
+            Preprocess::default(),
+            CaptureRequest::default(),
+        )
+        .err()
+        .unwrap();
         assert_eq!(e.code(), "camera_open");
         assert!(e.to_string().contains("/dev/video-nonexistent"), "{e}");
     }

@@ -173,7 +173,11 @@ pub struct Preprocess {
 
 impl Default for Preprocess {
     fn default() -> Self {
-        Self { crop: None, quarter_turns: 0, side: crate::recordings::FRAME_SIDE }
+        Self {
+            crop: None,
+            quarter_turns: 0,
+            side: crate::recordings::FRAME_SIDE,
+        }
     }
 }
 
@@ -197,9 +201,17 @@ fn crop(img: &GrayImage, c: Crop) -> Result<GrayImage, CameraError> {
         )));
     }
     let pixels = (c.y..c.y + c.height)
-        .flat_map(|r| img.pixels[r * img.width + c.x..r * img.width + c.x + c.width].iter().copied())
+        .flat_map(|r| {
+            img.pixels[r * img.width + c.x..r * img.width + c.x + c.width]
+                .iter()
+                .copied()
+        })
         .collect();
-    Ok(GrayImage { width: c.width, height: c.height, pixels })
+    Ok(GrayImage {
+        width: c.width,
+        height: c.height,
+        pixels,
+    })
 }
 
 fn rotate_clockwise(img: &GrayImage) -> GrayImage {
@@ -208,7 +220,11 @@ fn rotate_clockwise(img: &GrayImage) -> GrayImage {
     let pixels = (0..w)
         .flat_map(|r| (0..h).map(move |c| img.pixels[(h - 1 - c) * w + r]))
         .collect();
-    GrayImage { width: h, height: w, pixels }
+    GrayImage {
+        width: h,
+        height: w,
+        pixels,
+    }
 }
 
 /// For each output index, the input indices it covers and their overlap weights (summing to
@@ -239,7 +255,8 @@ pub fn resize_area(img: &GrayImage, width: usize, height: usize) -> Vec<u8> {
     let rows: Vec<f64> = (0..img.height)
         .flat_map(|r| {
             let row = &img.pixels[r * img.width..(r + 1) * img.width];
-            wx.iter().map(move |ws| ws.iter().map(|&(i, w)| w * row[i] as f64).sum::<f64>())
+            wx.iter()
+                .map(move |ws| ws.iter().map(|&(i, w)| w * row[i] as f64).sum::<f64>())
         })
         .collect();
     wy.iter()
@@ -260,8 +277,14 @@ mod tests {
     /// A gray test card: a horizontal ramp plus a vertical one, every value distinct enough
     /// to catch a swapped axis.
     fn card(w: usize, h: usize) -> GrayImage {
-        let pixels = (0..h).flat_map(|r| (0..w).map(move |c| ((c * 3 + r * 5) % 256) as u8)).collect();
-        GrayImage { width: w, height: h, pixels }
+        let pixels = (0..h)
+            .flat_map(|r| (0..w).map(move |c| ((c * 3 + r * 5) % 256) as u8))
+            .collect();
+        GrayImage {
+            width: w,
+            height: h,
+            pixels,
+        }
     }
 
     #[test]
@@ -290,7 +313,10 @@ mod tests {
     fn a_short_buffer_is_refused_with_the_sizes() {
         let e = to_gray(PixelFormat::Yuyv, 640, 480, 0, &[0u8; 1000]).unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("640x480") && msg.contains("614400") && msg.contains("1000"), "{msg}");
+        assert!(
+            msg.contains("640x480") && msg.contains("614400") && msg.contains("1000"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -302,7 +328,12 @@ mod tests {
             .unwrap();
         let back = to_gray(PixelFormat::Mjpeg, 48, 40, 0, &jpeg).unwrap();
         assert_eq!((back.width, back.height), (48, 40));
-        let err = back.pixels.iter().zip(&img.pixels).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+        let err = back
+            .pixels
+            .iter()
+            .zip(&img.pixels)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .sum::<f64>()
             / img.pixels.len() as f64;
         assert!(err < 4.0, "mean absolute JPEG error {err} gray levels");
         // An RGB JPEG decodes to the BT.601 luma of its pixels.
@@ -313,7 +344,12 @@ mod tests {
             .unwrap();
         let back = to_gray(PixelFormat::Mjpeg, 48, 40, 0, &jpeg).unwrap();
         let want: Vec<u8> = rgb.chunks(3).map(|p| luma(p[0], p[1], p[2])).collect();
-        let err = back.pixels.iter().zip(&want).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+        let err = back
+            .pixels
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .sum::<f64>()
             / want.len() as f64;
         assert!(err < 4.0, "mean absolute JPEG error {err} gray levels (RGB)");
     }
@@ -326,7 +362,10 @@ mod tests {
             .encode(&img.pixels, 16, 16, image::ColorType::L8)
             .unwrap();
         let e = to_gray(PixelFormat::Mjpeg, 640, 480, 0, &jpeg).unwrap_err();
-        assert!(matches!(e, CameraError::Size(_)) && e.to_string().contains("16x16"), "{e}");
+        assert!(
+            matches!(e, CameraError::Size(_)) && e.to_string().contains("16x16"),
+            "{e}"
+        );
         let e = to_gray(PixelFormat::Mjpeg, 16, 16, 0, &[0xFF, 0xD8, 1, 2, 3]).unwrap_err();
         assert!(e.to_string().contains("does not decode"), "{e}");
     }
@@ -338,18 +377,32 @@ mod tests {
         for r in 0..3 {
             for c in 0..4 {
                 let at = |rr: usize, cc: usize| img.pixels[rr * 8 + cc] as f64;
-                let mean = (at(2 * r, 2 * c) + at(2 * r, 2 * c + 1) + at(2 * r + 1, 2 * c) + at(2 * r + 1, 2 * c + 1)) / 4.0;
+                let mean =
+                    (at(2 * r, 2 * c) + at(2 * r, 2 * c + 1) + at(2 * r + 1, 2 * c) + at(2 * r + 1, 2 * c + 1)) / 4.0;
                 assert_eq!(small[r * 4 + c], mean.round() as u8, "block ({r}, {c})");
             }
         }
-        let flat = GrayImage { width: 37, height: 29, pixels: vec![123; 37 * 29] };
+        let flat = GrayImage {
+            width: 37,
+            height: 29,
+            pixels: vec![123; 37 * 29],
+        };
         assert!(resize_area(&flat, 32, 32).iter().all(|&v| v == 123));
     }
 
     #[test]
     fn crop_and_rotation_move_the_right_pixels() {
         let img = card(5, 4);
-        let p = Preprocess { crop: Some(Crop { x: 1, y: 1, width: 3, height: 2 }), quarter_turns: 1, side: 0 };
+        let p = Preprocess {
+            crop: Some(Crop {
+                x: 1,
+                y: 1,
+                width: 3,
+                height: 2,
+            }),
+            quarter_turns: 1,
+            side: 0,
+        };
         let cropped = crop(&img, p.crop.unwrap()).unwrap();
         assert_eq!(cropped.pixels[0], img.pixels[5 + 1]);
         let turned = rotate_clockwise(&cropped);
@@ -360,7 +413,16 @@ mod tests {
         // Four quarter turns are the identity.
         let back = (0..4).fold(cropped.clone(), |im, _| rotate_clockwise(&im));
         assert_eq!(back, cropped);
-        let e = crop(&img, Crop { x: 3, y: 0, width: 3, height: 1 }).unwrap_err();
+        let e = crop(
+            &img,
+            Crop {
+                x: 3,
+                y: 0,
+                width: 3,
+                height: 1,
+            },
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("does not fit the 5x4"), "{e}");
         assert!("1,2,3".parse::<Crop>().unwrap_err().contains("four numbers"));
         assert!("1,2,0,3".parse::<Crop>().unwrap_err().contains("> 0"));
@@ -370,12 +432,24 @@ mod tests {
     #[test]
     fn a_camera_image_becomes_a_frame_of_the_models_side() {
         let img = card(640, 480);
-        let p = Preprocess { crop: Some(Crop { x: 80, y: 0, width: 480, height: 480 }), quarter_turns: 0, side: 32 };
+        let p = Preprocess {
+            crop: Some(Crop {
+                x: 80,
+                y: 0,
+                width: 480,
+                height: 480,
+            }),
+            quarter_turns: 0,
+            side: 32,
+        };
         let frame = p.apply(&img).unwrap();
         assert_eq!(frame.len(), 32 * 32);
         // 15x15 blocks: the first output pixel is the mean of the crop's top-left block.
         let px = &img.pixels;
-        let mean = (0..15).flat_map(|r| (80..95).map(move |c| px[r * 640 + c] as f64)).sum::<f64>() / 225.0;
+        let mean = (0..15)
+            .flat_map(|r| (80..95).map(move |c| px[r * 640 + c] as f64))
+            .sum::<f64>()
+            / 225.0;
         assert_eq!(frame[0], mean.round() as u8);
     }
 }

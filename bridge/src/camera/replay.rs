@@ -26,7 +26,9 @@ impl ReplayCamera {
         let rec = Recording::from_npz(bytes).map_err(|e| CameraError::Format(e.to_string()))?;
         let f = &rec.frames;
         let FrameData::U8(data) = &f.data else {
-            return Err(CameraError::Format("replay needs uint8 `images` (these are float)".into()));
+            return Err(CameraError::Format(
+                "replay needs uint8 `images` (these are float)".into(),
+            ));
         };
         if f.channels != 1 {
             return Err(CameraError::Format(format!(
@@ -36,11 +38,21 @@ impl ReplayCamera {
         }
         let frames: Vec<GrayImage> = data
             .chunks(f.frame_len())
-            .map(|px| GrayImage { width: f.width, height: f.height, pixels: px.to_vec() })
+            .map(|px| GrayImage {
+                width: f.width,
+                height: f.height,
+                pixels: px.to_vec(),
+            })
             .collect();
-        let first = frames.first().ok_or_else(|| CameraError::Format("the recording has no frames".into()))?;
+        let first = frames
+            .first()
+            .ok_or_else(|| CameraError::Format("the recording has no frames".into()))?;
         preprocess.apply(first)?;
-        Ok(Self { frames, next: 0, preprocess })
+        Ok(Self {
+            frames,
+            next: 0,
+            preprocess,
+        })
     }
 
     /// Frames left to serve.
@@ -61,7 +73,10 @@ impl Camera for ReplayCamera {
             .get(self.next)
             .ok_or_else(|| CameraError::Lost(format!("the replay ended after {} frames", self.frames.len())))?;
         self.next += 1;
-        Ok(CameraFrame { pixels: self.preprocess.apply(img)?, stamp: Instant::now() })
+        Ok(CameraFrame {
+            pixels: self.preprocess.apply(img)?,
+            stamp: Instant::now(),
+        })
     }
 }
 
@@ -73,7 +88,10 @@ mod tests {
 
     fn recording(n: usize, side: usize) -> Vec<u8> {
         let px: Vec<u8> = (0..n * side * side).map(|i| (i / (side * side) * 10) as u8).collect();
-        Recording::new(Frames::gray_u8(n, side, side, px), 4, vec![0.0; 4 * n]).unwrap().to_npz().unwrap()
+        Recording::new(Frames::gray_u8(n, side, side, px), 4, vec![0.0; 4 * n])
+            .unwrap()
+            .to_npz()
+            .unwrap()
     }
 
     #[test]
@@ -92,7 +110,15 @@ mod tests {
 
     #[test]
     fn a_crop_that_does_not_fit_is_refused_at_start_up() {
-        let p = Preprocess { crop: Some(Crop { x: 10, y: 0, width: 32, height: 32 }), ..Preprocess::default() };
+        let p = Preprocess {
+            crop: Some(Crop {
+                x: 10,
+                y: 0,
+                width: 32,
+                height: 32,
+            }),
+            ..Preprocess::default()
+        };
         let e = ReplayCamera::from_npz(&recording(2, 32), p).unwrap_err();
         assert_eq!(e.code(), "camera_size");
         assert!(e.to_string().contains("32x32"), "{e}");

@@ -25,7 +25,12 @@ pub const STALE: Duration = Duration::from_millis(500);
 const FIRST_FRAME: Duration = Duration::from_secs(3);
 /// The formats tried, best first: gray needs no conversion, YUYV is a byte pick, MJPEG a
 /// decode.
-const PREFERENCE: [PixelFormat; 4] = [PixelFormat::Grey, PixelFormat::Yuyv, PixelFormat::Mjpeg, PixelFormat::Rgb24];
+const PREFERENCE: [PixelFormat; 4] = [
+    PixelFormat::Grey,
+    PixelFormat::Yuyv,
+    PixelFormat::Mjpeg,
+    PixelFormat::Rgb24,
+];
 
 /// What the capture thread shares with the streaming thread.
 #[derive(Default)]
@@ -54,18 +59,33 @@ impl V4l2Camera {
             .map(|f| f.map(|f| f.pixel_format().as_fourcc()))
             .collect::<std::io::Result<_>>()
             .map_err(open_err)?;
-        let format = choose_format(&offered, req.format).map_err(|why| CameraError::Open(format!("{device}: {why}")))?;
+        let format =
+            choose_format(&offered, req.format).map_err(|why| CameraError::Open(format!("{device}: {why}")))?;
         let capture = dev
-            .video_capture(PixFormat::new(req.size.0, req.size.1, Fourcc::from_fourcc(format.fourcc())))
+            .video_capture(PixFormat::new(
+                req.size.0,
+                req.size.1,
+                Fourcc::from_fourcc(format.fourcc()),
+            ))
             .map_err(open_err)?;
         let got = capture.format();
-        let (w, h, stride) = (got.width() as usize, got.height() as usize, got.bytes_per_line() as usize);
+        let (w, h, stride) = (
+            got.width() as usize,
+            got.height() as usize,
+            got.bytes_per_line() as usize,
+        );
         let got_format = PixelFormat::from_fourcc(got.pixel_format().as_fourcc()).ok_or_else(|| {
-            CameraError::Open(format!("{device}: the driver switched to an unsupported format {}", got.pixel_format()))
+            CameraError::Open(format!(
+                "{device}: the driver switched to an unsupported format {}",
+                got.pixel_format()
+            ))
         })?;
         let stream = capture.into_stream().map_err(open_err)?;
         // From here the device belongs to the capture thread; `Drop` tells it to let go.
-        let description = format!("v4l2 {device} {} {w}x{h}", String::from_utf8_lossy(&got_format.fourcc()));
+        let description = format!(
+            "v4l2 {device} {} {w}x{h}",
+            String::from_utf8_lossy(&got_format.fourcc())
+        );
         let shared = Arc::new(Mutex::new(Shared::default()));
         let thread_shared = shared.clone();
         std::thread::Builder::new()
@@ -91,7 +111,9 @@ impl V4l2Camera {
             drop(s);
             std::thread::sleep(Duration::from_millis(20));
         }
-        Err(CameraError::Open(format!("{device} delivered no frame in {FIRST_FRAME:?}")))
+        Err(CameraError::Open(format!(
+            "{device} delivered no frame in {FIRST_FRAME:?}"
+        )))
     }
 }
 
@@ -99,7 +121,13 @@ impl V4l2Camera {
 /// [`PREFERENCE`] it offers.
 fn choose_format(offered: &[[u8; 4]], wanted: Option<PixelFormat>) -> Result<PixelFormat, String> {
     let has = |f: PixelFormat| offered.contains(&f.fourcc()) || (f == PixelFormat::Mjpeg && offered.contains(b"JPEG"));
-    let names = || offered.iter().map(|c| String::from_utf8_lossy(c).into_owned()).collect::<Vec<_>>().join(", ");
+    let names = || {
+        offered
+            .iter()
+            .map(|c| String::from_utf8_lossy(c).into_owned())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     match wanted {
         Some(f) if has(f) => Ok(f),
         Some(f) => Err(format!("{f:?} is not offered (the device has {})", names())),
@@ -124,7 +152,9 @@ fn dequeue_loop(
     let next = move || -> Dequeued {
         stream.dequeue(|buf| {
             let stamp = Instant::now();
-            Ok(pixels::to_gray(format, w, h, stride, &buf).and_then(|g| preprocess.apply(&g)).map(|pixels| CameraFrame { pixels, stamp }))
+            Ok(pixels::to_gray(format, w, h, stride, &buf)
+                .and_then(|g| preprocess.apply(&g))
+                .map(|pixels| CameraFrame { pixels, stamp }))
         })
     };
     capture_loop(next, &shared);
@@ -192,12 +222,18 @@ mod tests {
                 || {
                     std::thread::sleep(Duration::from_millis(5));
                     counted.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-                    Ok(Ok(CameraFrame { pixels: vec![7; 4], stamp: Instant::now() }))
+                    Ok(Ok(CameraFrame {
+                        pixels: vec![7; 4],
+                        stamp: Instant::now(),
+                    }))
                 },
                 &thread_shared,
             )
         });
-        let cam = V4l2Camera { shared: shared.clone(), description: "fake".into() };
+        let cam = V4l2Camera {
+            shared: shared.clone(),
+            description: "fake".into(),
+        };
         let start = Instant::now();
         while shared.lock().unwrap().newest.is_none() {
             assert!(start.elapsed() < Duration::from_secs(5), "no frame arrived");
@@ -206,13 +242,20 @@ mod tests {
         drop(cam);
         let start = Instant::now();
         while !worker.is_finished() {
-            assert!(start.elapsed() < Duration::from_secs(5), "the capture thread still runs after the camera was dropped");
+            assert!(
+                start.elapsed() < Duration::from_secs(5),
+                "the capture thread still runs after the camera was dropped"
+            );
             std::thread::sleep(Duration::from_millis(1));
         }
         worker.join().unwrap();
         let at_stop = frames.load(std::sync::atomic::Ordering::SeqCst);
         std::thread::sleep(Duration::from_millis(30));
-        assert_eq!(frames.load(std::sync::atomic::Ordering::SeqCst), at_stop, "frames taken after stopping");
+        assert_eq!(
+            frames.load(std::sync::atomic::Ordering::SeqCst),
+            at_stop,
+            "frames taken after stopping"
+        );
 
         let failing = Mutex::new(Shared::default());
         capture_loop(|| Err(std::io::Error::other("unplugged")), &failing);
@@ -224,7 +267,10 @@ mod tests {
     fn the_best_offered_format_is_chosen_and_a_missing_one_named() {
         assert_eq!(choose_format(&[*b"MJPG", *b"YUYV"], None), Ok(PixelFormat::Yuyv));
         assert_eq!(choose_format(&[*b"JPEG"], None), Ok(PixelFormat::Mjpeg));
-        assert_eq!(choose_format(&[*b"MJPG", *b"YUYV"], Some(PixelFormat::Mjpeg)), Ok(PixelFormat::Mjpeg));
+        assert_eq!(
+            choose_format(&[*b"MJPG", *b"YUYV"], Some(PixelFormat::Mjpeg)),
+            Ok(PixelFormat::Mjpeg)
+        );
         let e = choose_format(&[*b"YUYV"], Some(PixelFormat::Grey)).unwrap_err();
         assert!(e.contains("Grey is not offered") && e.contains("YUYV"), "{e}");
         let e = choose_format(&[*b"H264"], None).unwrap_err();

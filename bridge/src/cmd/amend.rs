@@ -17,19 +17,35 @@ pub fn apply(ctx: &mut Context, plan_id: String, from_step: usize, pressures: Ve
     let executor = &ctx.shared.executor;
     let answer = tokio::task::block_in_place(|| executor.amend(plan_id.clone(), from_step, pressures));
     match answer {
-        Ok((steps, next)) => vec![ServerMessage::Amended { plan_id, from_step, steps, next_step: Some(next) }],
-        Err(AmendRefusal::NotRunning) => vec![error(ErrorCode::UnknownPlan, format!("plan `{plan_id}` is not streaming: only the running plan can be amended"))],
+        Ok((steps, next)) => vec![ServerMessage::Amended {
+            plan_id,
+            from_step,
+            steps,
+            next_step: Some(next),
+        }],
+        Err(AmendRefusal::NotRunning) => vec![error(
+            ErrorCode::UnknownPlan,
+            format!("plan `{plan_id}` is not streaming: only the running plan can be amended"),
+        )],
         Err(AmendRefusal::Late { next }) => vec![error(
             ErrorCode::AmendLate,
-            format!("step {from_step} is due or past (the stream sends step {next} next); the running plan is unchanged"),
+            format!(
+                "step {from_step} is due or past (the stream sends step {next} next); the running plan is unchanged"
+            ),
         )],
         Err(AmendRefusal::Rejected(violations)) => {
             let n = violations.len();
             vec![
-                ServerMessage::Validation { plan_id: plan_id.clone(), ok: false, violations },
+                ServerMessage::Validation {
+                    plan_id: plan_id.clone(),
+                    ok: false,
+                    violations,
+                },
                 error(
                     ErrorCode::PlanRejected,
-                    format!("the amendment of `{plan_id}` from step {from_step} violates the rig's limits ({n} violations, steps counted from {from_step}); the running plan is unchanged"),
+                    format!(
+                        "the amendment of `{plan_id}` from step {from_step} violates the rig's limits ({n} violations, steps counted from {from_step}); the running plan is unchanged"
+                    ),
                 ),
             ]
         }

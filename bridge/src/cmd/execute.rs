@@ -16,7 +16,11 @@ pub fn apply(ctx: &mut Context, plan_id: String, start: RunStart) -> Vec<ServerM
         Some(Stored::Rejected(violations)) => {
             let n = violations.len();
             return vec![
-                ServerMessage::Validation { plan_id: plan_id.clone(), ok: false, violations: violations.clone() },
+                ServerMessage::Validation {
+                    plan_id: plan_id.clone(),
+                    ok: false,
+                    violations: violations.clone(),
+                },
                 error(
                     ErrorCode::PlanRejected,
                     format!("plan `{plan_id}` violates the rig's limits ({n} violations); nothing was sent"),
@@ -28,10 +32,18 @@ pub fn apply(ctx: &mut Context, plan_id: String, start: RunStart) -> Vec<ServerM
     // Fresh heartbeat and pong clocks for the run: the client may have been idle before.
     ctx.shared.control.beat();
     ctx.shared.control.pong();
-    let run = Run { plan_id, pressures, owner: ctx.session, start };
+    let run = Run {
+        plan_id,
+        pressures,
+        owner: ctx.session,
+        start,
+    };
     match ctx.shared.executor.execute(run) {
         Ok(()) => vec![],
-        Err(RigState::Disconnected) => vec![error(ErrorCode::RigFailure, "the rig is disconnected; restart the bridge")],
+        Err(RigState::Disconnected) => vec![error(
+            ErrorCode::RigFailure,
+            "the rig is disconnected; restart the bridge",
+        )],
         Err(_) => vec![error(ErrorCode::Busy, "a plan is already streaming")],
     }
 }

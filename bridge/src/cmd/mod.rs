@@ -37,7 +37,9 @@ impl Context<'_> {
         } else {
             Err(error(
                 ErrorCode::NotController,
-                format!("only the controlling client may {what} (observers may abort and vent; a controller whose heartbeats stopped lost control and must reconnect)"),
+                format!(
+                    "only the controlling client may {what} (observers may abort and vent; a controller whose heartbeats stopped lost control and must reconnect)"
+                ),
             ))
         }
     }
@@ -46,12 +48,19 @@ impl Context<'_> {
 /// Runs one message of an authenticated session; returns its replies.
 pub fn apply(msg: ClientMessage, ctx: &mut Context) -> Vec<ServerMessage> {
     match msg {
-        ClientMessage::Hello { .. } => vec![error(ErrorCode::BadMessage, "already authenticated; `hello` comes once")],
+        ClientMessage::Hello { .. } => vec![error(
+            ErrorCode::BadMessage,
+            "already authenticated; `hello` comes once",
+        )],
         ClientMessage::Heartbeat { seq } => heartbeat::apply(ctx, seq),
         ClientMessage::UploadPlan { plan_id, dt, pressures } => upload::apply(ctx, plan_id, dt, pressures),
         ClientMessage::Validate { plan_id } => validate::apply(ctx, plan_id),
         ClientMessage::Execute { plan_id, start } => execute::apply(ctx, plan_id, start),
-        ClientMessage::Amend { plan_id, from_step, pressures } => amend::apply(ctx, plan_id, from_step, pressures),
+        ClientMessage::Amend {
+            plan_id,
+            from_step,
+            pressures,
+        } => amend::apply(ctx, plan_id, from_step, pressures),
         ClientMessage::Abort {} => abort::apply(ctx),
         ClientMessage::Vent {} => vent::apply(ctx),
     }
@@ -59,10 +68,16 @@ pub fn apply(msg: ClientMessage, ctx: &mut Context) -> Vec<ServerMessage> {
 
 /// An `error` reply.
 pub fn error(code: ErrorCode, message: impl Into<String>) -> ServerMessage {
-    ServerMessage::Error { code, message: message.into() }
+    ServerMessage::Error {
+        code,
+        message: message.into(),
+    }
 }
 
 /// The `unknown_plan` reply.
 pub fn unknown_plan(plan_id: &str) -> ServerMessage {
-    error(ErrorCode::UnknownPlan, format!("no plan `{plan_id}` was uploaded in this session"))
+    error(
+        ErrorCode::UnknownPlan,
+        format!("no plan `{plan_id}` was uploaded in this session"),
+    )
 }

@@ -8,7 +8,9 @@ use crate::protocol::{ErrorCode, ServerMessage};
 /// recordings on disk, and a recording's name never holds `..`, so such a run could be listed
 /// and never downloaded).
 pub fn valid_plan_id(id: &str) -> bool {
-    (1..=64).contains(&id.len()) && id.chars().all(|c| c.is_ascii_alphanumeric() || "_.-".contains(c)) && !id.contains("..")
+    (1..=64).contains(&id.len())
+        && id.chars().all(|c| c.is_ascii_alphanumeric() || "_.-".contains(c))
+        && !id.contains("..")
 }
 
 #[cfg(test)]
@@ -31,9 +33,18 @@ pub fn apply(ctx: &mut Context, plan_id: String, dt: f64, pressures: Vec<Vec<f64
     }
     if !valid_plan_id(&plan_id) {
         let shown: String = plan_id.chars().take(80).collect();
-        return vec![error(ErrorCode::BadMessage, format!("plan id `{shown}` must be 1-64 characters of [A-Za-z0-9_.-] without `..`"))];
+        return vec![error(
+            ErrorCode::BadMessage,
+            format!("plan id `{shown}` must be 1-64 characters of [A-Za-z0-9_.-] without `..`"),
+        )];
     }
     let shared = ctx.shared;
-    let violations = ctx.plans.upload(&plan_id, dt, pressures, &shared.config.limits, &shared.config.rest);
-    vec![ServerMessage::Validation { plan_id, ok: violations.is_empty(), violations }]
+    let violations = ctx
+        .plans
+        .upload(&plan_id, dt, pressures, &shared.config.limits, &shared.config.rest);
+    vec![ServerMessage::Validation {
+        plan_id,
+        ok: violations.is_empty(),
+        violations,
+    }]
 }

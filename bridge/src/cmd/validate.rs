@@ -15,5 +15,9 @@ pub fn apply(ctx: &mut Context, plan_id: String) -> Vec<ServerMessage> {
         Some(Stored::Rejected(v)) => v.clone(),
         None => return vec![unknown_plan(&plan_id)],
     };
-    vec![ServerMessage::Validation { plan_id, ok: violations.is_empty(), violations }]
+    vec![ServerMessage::Validation {
+        plan_id,
+        ok: violations.is_empty(),
+        violations,
+    }]
 }

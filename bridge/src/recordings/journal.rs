@@ -69,10 +69,7 @@ pub struct Journal {
 impl Journal {
     /// Creates `path`, which must not exist, and writes the header.
     pub fn create(path: &Path, header: Header) -> std::io::Result<Self> {
-        let mut file = std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(path)?;
+        let mut file = std::fs::OpenOptions::new().write(true).create_new(true).open(path)?;
         // Held while the run lasts: a bridge starting on the same folder leaves it alone.
         file.try_lock()
             .map_err(|e| std::io::Error::other(format!("cannot lock {}: {e}", path.display())))?;
@@ -134,8 +131,8 @@ pub fn read(path: &Path) -> anyhow::Result<(Header, Vec<Entry>)> {
     let mut r = std::io::BufReader::new(std::fs::File::open(path)?);
     let mut line = Vec::new();
     r.by_ref().take(64 * 1024).read_until(b'\n', &mut line)?;
-    let header: Header = serde_json::from_slice(&line)
-        .with_context(|| format!("{}: not a recording journal", path.display()))?;
+    let header: Header =
+        serde_json::from_slice(&line).with_context(|| format!("{}: not a recording journal", path.display()))?;
     anyhow::ensure!(
         header.journal == 1,
         "{}: journal version {} (this bridge reads 1)",

@@ -82,7 +82,10 @@ impl RunLog {
             Some(f) if f.len() == self.shape.len() => (true, f.clone()),
             _ => (false, vec![0u8; self.shape.len()]),
         };
-        let taken = s.frame_stamp.filter(|_| frame_ok).unwrap_or_else(std::time::Instant::now);
+        let taken = s
+            .frame_stamp
+            .filter(|_| frame_ok)
+            .unwrap_or_else(std::time::Instant::now);
         let pad = |v: &[f64], n: usize| (0..n).map(|i| v.get(i).copied().unwrap_or(0.0)).collect::<Vec<_>>();
         let entry = journal::Entry {
             commanded: pad(commanded, self.channels),
@@ -130,16 +133,29 @@ impl RunLog {
     /// The recording.
     pub fn to_recording(&self) -> anyhow::Result<Recording> {
         let sh = self.shape;
-        let frames = Frames { count: self.frames, channels: sh.channels, height: sh.height, width: sh.width, data: FrameData::U8(self.images.clone()) };
+        let frames = Frames {
+            count: self.frames,
+            channels: sh.channels,
+            height: sh.height,
+            width: sh.width,
+            data: FrameData::U8(self.images.clone()),
+        };
         let mut rec = Recording::new(frames, self.channels, self.measured.clone())?;
         rec.dt = self.dt;
         // Stored per push as (setpoint, what was measured after it); written as the setpoint
         // sent after each frame: shift by one frame, the last repeating the last setpoint.
         let m = self.channels;
         let mut commanded = self.commanded.get(m..).unwrap_or_default().to_vec();
-        commanded.extend_from_slice(self.commanded.get(self.commanded.len().saturating_sub(m)..).unwrap_or_default());
+        commanded.extend_from_slice(
+            self.commanded
+                .get(self.commanded.len().saturating_sub(m)..)
+                .unwrap_or_default(),
+        );
         rec.commanded = Some(commanded);
-        rec.tip = self.tips.clone().filter(|t| t.len() == 2 * self.frames && self.frames > 0);
+        rec.tip = self
+            .tips
+            .clone()
+            .filter(|t| t.len() == 2 * self.frames && self.frames > 0);
         rec.trajectory_time = Some((0..self.frames).map(|k| k as f64 * self.dt).collect());
         // Only a rig with a camera (some frame came from it) records when its frames came.
         if self.frame_ok.contains(&1) {
@@ -184,9 +200,21 @@ impl RecordingStore {
     /// A new run's log with its id reserved and its journal open (`<id>.npz.partial`,
     /// locked while the run holds it). A folder that cannot be written gives a log kept
     /// in memory only, with the reason: the run may go on, its save will fail by name.
-    pub fn begin(&self, plan_id: &str, channels: usize, dt: f64, shape: Option<scr_core::data::FrameShape>) -> (RunLog, Option<String>) {
+    pub fn begin(
+        &self,
+        plan_id: &str,
+        channels: usize,
+        dt: f64,
+        shape: Option<scr_core::data::FrameShape>,
+    ) -> (RunLog, Option<String>) {
         let mut log = RunLog::new(plan_id, channels, dt, shape);
-        let header = journal::Header { journal: 1, plan_id: plan_id.to_owned(), channels, dt, frame: log.shape };
+        let header = journal::Header {
+            journal: 1,
+            plan_id: plan_id.to_owned(),
+            channels,
+            dt,
+            frame: log.shape,
+        };
         for _ in 0..1000 {
             let id = self.next_id(plan_id);
             let path = self.dir.join(format!("{id}.npz.partial"));
@@ -199,7 +227,12 @@ impl RecordingStore {
                 }
                 Ok(j) => j.remove(),
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-                Err(e) => return (log, Some(format!("cannot start the recording in {}: {e}", self.dir.display()))),
+                Err(e) => {
+                    return (
+                        log,
+                        Some(format!("cannot start the recording in {}: {e}", self.dir.display())),
+                    );
+                }
             }
         }
         (log, Some(format!("no free recording id in {}", self.dir.display())))
@@ -226,7 +259,9 @@ impl RecordingStore {
             .suffix(".tmp")
             .tempfile_in(&self.dir)
             .with_context(|| format!("cannot write in {}", self.dir.display()))?;
-        tmp.write_all(&bytes).and_then(|()| tmp.as_file().sync_all()).with_context(|| format!("cannot write {}", tmp.path().display()))?;
+        tmp.write_all(&bytes)
+            .and_then(|()| tmp.as_file().sync_all())
+            .with_context(|| format!("cannot write {}", tmp.path().display()))?;
         let mut id = match &reserved {
             Some((id, _)) => id.clone(),
             None => self.next_id(&log.plan_id),
@@ -239,7 +274,11 @@ impl RecordingStore {
                     tmp = e.file;
                     id = self.next_id(&log.plan_id);
                 }
-                Err(e) => return Err(anyhow::Error::new(e.error).context(format!("cannot write {id}.npz in {}", self.dir.display()))),
+                Err(e) => {
+                    return Err(
+                        anyhow::Error::new(e.error).context(format!("cannot write {id}.npz in {}", self.dir.display()))
+                    );
+                }
             }
         }
         if let Some((_, j)) = reserved {
@@ -251,9 +290,18 @@ impl RecordingStore {
     /// Saves each journal no bridge holds (a crash cut its run short) as `<id>.npz` and
     /// removes it: the ids and frame counts recovered, or why one could not be.
     pub fn recover(&self) -> Vec<anyhow::Result<(String, usize)>> {
-        let Ok(rd) = std::fs::read_dir(&self.dir) else { return Vec::new() };
-        let partial: Vec<PathBuf> = rd.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.to_str().is_some_and(|n| n.ends_with(".npz.partial"))).collect();
-        partial.into_iter().filter_map(|p| self.recover_one(&p).transpose()).collect()
+        let Ok(rd) = std::fs::read_dir(&self.dir) else {
+            return Vec::new();
+        };
+        let partial: Vec<PathBuf> = rd
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|p| p.to_str().is_some_and(|n| n.ends_with(".npz.partial")))
+            .collect();
+        partial
+            .into_iter()
+            .filter_map(|p| self.recover_one(&p).transpose())
+            .collect()
     }
 
     /// One journal: `None` when a running bridge holds it.
@@ -275,10 +323,14 @@ impl RecordingStore {
             log.record(e);
         }
         let bytes = log.to_recording()?.to_npz()?;
-        let mut tmp = tempfile::Builder::new().prefix(".rec-").suffix(".tmp").tempfile_in(&self.dir)?;
+        let mut tmp = tempfile::Builder::new()
+            .prefix(".rec-")
+            .suffix(".tmp")
+            .tempfile_in(&self.dir)?;
         tmp.write_all(&bytes)?;
         tmp.as_file().sync_all()?;
-        tmp.persist_noclobber(self.dir.join(format!("{id}.npz"))).map_err(|e| e.error)?;
+        tmp.persist_noclobber(self.dir.join(format!("{id}.npz")))
+            .map_err(|e| e.error)?;
         std::fs::remove_file(path)?;
         Ok(Some((id, frames)))
     }
@@ -303,11 +355,8 @@ impl RecordingStore {
 
     /// The path of a recording id, if it is a valid, existing id.
     pub fn path_of(&self, id: &str) -> Option<PathBuf> {
-        let ok = !id.is_empty()
-            && id
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
-            && !id.contains("..");
+        let ok =
+            !id.is_empty() && id.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) && !id.contains("..");
         let p = self.dir.join(format!("{id}.npz"));
         (ok && p.is_file()).then_some(p)
     }
@@ -320,8 +369,14 @@ mod tests {
     #[test]
     fn two_stores_on_one_folder_never_overwrite_each_other() {
         let dir = tempfile::tempdir().unwrap();
-        let (a, b) = (RecordingStore::new(dir.path()).unwrap(), RecordingStore::new(dir.path()).unwrap());
-        let sample = crate::rig::Sample { measured: vec![0.001; 4], ..Default::default() };
+        let (a, b) = (
+            RecordingStore::new(dir.path()).unwrap(),
+            RecordingStore::new(dir.path()).unwrap(),
+        );
+        let sample = crate::rig::Sample {
+            measured: vec![0.001; 4],
+            ..Default::default()
+        };
         let save = |store: &RecordingStore| {
             let (mut log, why) = store.begin("p", 4, 0.02, None);
             assert_eq!(why, None);
@@ -343,7 +398,12 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let store = RecordingStore::new(dir.path()).unwrap();
         let shape = scr_core::data::FrameShape::square(1, 4);
-        let sample = |k: u8| crate::rig::Sample { measured: vec![0.01 * k as f64; 4], frame: Some(vec![k; 16]), tip: Some([0.001 * k as f64, 0.2]), ..Default::default() };
+        let sample = |k: u8| crate::rig::Sample {
+            measured: vec![0.01 * k as f64; 4],
+            frame: Some(vec![k; 16]),
+            tip: Some([0.001 * k as f64, 0.2]),
+            ..Default::default()
+        };
         // A run that crashed after 3 frames and half of a fourth, and a live one.
         let (mut crashed, _) = store.begin("cut", 4, 0.02, Some(shape));
         for k in 0..3 {

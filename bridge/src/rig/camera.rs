@@ -18,7 +18,11 @@ pub struct CameraRig {
 impl CameraRig {
     /// Joins `camera` to `rig`.
     pub fn new(rig: Box<dyn Rig>, camera: Box<dyn Camera>) -> Self {
-        Self { rig, camera, failing: false }
+        Self {
+            rig,
+            camera,
+            failing: false,
+        }
     }
 
     /// Puts the camera's newest frame into `s`, or why there is none.
@@ -49,7 +53,11 @@ impl CameraRig {
 impl Rig for CameraRig {
     fn info(&self) -> RigInfo {
         // The camera's frames are the models' gray 32x32 (`crate::camera`).
-        RigInfo { camera: Some(self.camera.describe()), frame: Some(scr_core::data::FrameShape::square(1, crate::recordings::FRAME_SIDE)), ..self.rig.info() }
+        RigInfo {
+            camera: Some(self.camera.describe()),
+            frame: Some(scr_core::data::FrameShape::square(1, crate::recordings::FRAME_SIDE)),
+            ..self.rig.info()
+        }
     }
 
     fn tick(&mut self, setpoint: &[f64]) -> Result<Sample, RigError> {
@@ -99,7 +107,10 @@ mod tests {
                 return Err(CameraError::Lost("unplugged".into()));
             }
             self.served += 1;
-            Ok(CameraFrame { pixels: vec![self.served; 32 * 32], stamp: Instant::now() })
+            Ok(CameraFrame {
+                pixels: vec![self.served; 32 * 32],
+                stamp: Instant::now(),
+            })
         }
     }
 

@@ -86,7 +86,9 @@ impl Rig for ModelRig {
         if self.plant.state().iter().any(|v| !v.is_finite()) {
             self.plant.settle().map_err(lost)?;
         }
-        self.plant.command([0.0; 4]).map_err(|e| RigError::Refused(e.to_string()))?;
+        self.plant
+            .command([0.0; 4])
+            .map_err(|e| RigError::Refused(e.to_string()))?;
         // A diverging model while idle is a lost rig too.
         self.catch_up()
     }

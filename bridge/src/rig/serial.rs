@@ -59,9 +59,7 @@ impl SerialRig {
                         max_mbar,
                     }) => {
                         if channels == 0 || channels > 16 {
-                            return Err(RigError::Protocol(format!(
-                                "firmware reports {channels} channels"
-                            )));
+                            return Err(RigError::Protocol(format!("firmware reports {channels} channels")));
                         }
                         let info = RigInfo::new(kind, version, channels, max_mbar as f64 / 1000.0, super::DEFAULT_DT);
                         return Ok(Self {
@@ -166,17 +164,8 @@ impl Rig for SerialRig {
     fn tick(&mut self, setpoint: &[f64]) -> Result<Sample, RigError> {
         check_setpoint(&self.info, setpoint)?;
         self.seq = self.seq.wrapping_add(1);
-        let mbar = setpoint
-            .iter()
-            .map(|p| (p * 1000.0).round() as u32)
-            .collect();
-        write_frame(
-            &mut self.port,
-            &Frame::Setpoint {
-                seq: self.seq,
-                mbar,
-            },
-        )?;
+        let mbar = setpoint.iter().map(|p| (p * 1000.0).round() as u32).collect();
+        write_frame(&mut self.port, &Frame::Setpoint { seq: self.seq, mbar })?;
         if setpoint.iter().any(|&p| p > 0.02) {
             self.pressurised_at = Some(Instant::now());
         }
@@ -216,13 +205,18 @@ impl Rig for SerialRig {
             for f in read_frames(&mut self.port, &mut self.reader, deadline)? {
                 match f {
                     Ok(Frame::Ack { seq: s }) if s == seq => return Ok(()),
-                    Ok(Frame::Error { code, text }) => return Err(RigError::Protocol(format!("firmware error {code}: {text}"))),
+                    Ok(Frame::Error { code, text }) => {
+                        return Err(RigError::Protocol(format!("firmware error {code}: {text}")));
+                    }
                     Ok(_) => {}
                     Err(e) => tracing::warn!("serial: skipping a bad frame: {e}"),
                 }
             }
             if Instant::now() >= deadline {
-                return Err(RigError::Lost(format!("no `$ACK` to `$PING,{seq}` within {} ms", MEASUREMENT_TIMEOUT.as_millis())));
+                return Err(RigError::Lost(format!(
+                    "no `$ACK` to `$PING,{seq}` within {} ms",
+                    MEASUREMENT_TIMEOUT.as_millis()
+                )));
             }
         }
     }

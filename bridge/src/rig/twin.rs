@@ -80,9 +80,7 @@ impl Rig for TwinRig {
     fn tick(&mut self, setpoint: &[f64]) -> Result<Sample, RigError> {
         check_setpoint(&self.info, setpoint)?;
         let cmd = [setpoint[0], setpoint[1], setpoint[2], setpoint[3]];
-        self.twin
-            .command(cmd)
-            .map_err(|e| RigError::Refused(e.to_string()))?;
+        self.twin.command(cmd).map_err(|e| RigError::Refused(e.to_string()))?;
         self.twin.advance();
         // A tick is one step of the run's own 50 Hz schedule, not idle time.
         self.clock = Instant::now();

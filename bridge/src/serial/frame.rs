@@ -166,17 +166,11 @@ pub fn encode(frame: &Frame) -> String {
         }
         Frame::Setpoint { seq, mbar } => {
             let _ = write!(body, "SP,{seq}");
-            list(
-                &mut body,
-                &mbar.iter().map(u32::to_string).collect::<Vec<_>>(),
-            );
+            list(&mut body, &mbar.iter().map(u32::to_string).collect::<Vec<_>>());
         }
         Frame::Measurement { seq, t_ms, mbar } => {
             let _ = write!(body, "MEAS,{seq},{t_ms}");
-            list(
-                &mut body,
-                &mbar.iter().map(i32::to_string).collect::<Vec<_>>(),
-            );
+            list(&mut body, &mbar.iter().map(i32::to_string).collect::<Vec<_>>());
         }
         Frame::Vent { seq } => {
             let _ = write!(body, "VENT,{seq}");
@@ -227,12 +221,8 @@ fn checked_body(line: &[u8]) -> Result<&str, FrameError> {
         .filter(|t| t.is_ascii())
         .ok_or(FrameError::NotAscii)?;
     let show = || text.chars().take(40).collect::<String>();
-    let inner = text
-        .strip_prefix('$')
-        .ok_or_else(|| FrameError::Malformed(show()))?;
-    let (body, crc) = inner
-        .rsplit_once('*')
-        .ok_or_else(|| FrameError::Malformed(show()))?;
+    let inner = text.strip_prefix('$').ok_or_else(|| FrameError::Malformed(show()))?;
+    let (body, crc) = inner.rsplit_once('*').ok_or_else(|| FrameError::Malformed(show()))?;
     let expected = checksum(body);
     if !crc.eq_ignore_ascii_case(&expected) {
         return Err(FrameError::Checksum {
@@ -280,7 +270,10 @@ fn parse_fields(kind: &str, args: &[&str]) -> Result<Frame, FrameError> {
         }
         "SP" => {
             at_least(2)?;
-            Frame::Setpoint { seq: seq()?, mbar: pressures(kind, &args[1..])? }
+            Frame::Setpoint {
+                seq: seq()?,
+                mbar: pressures(kind, &args[1..])?,
+            }
         }
         "MEAS" => {
             at_least(3)?;
@@ -380,13 +373,27 @@ mod tests {
     fn kind_is_the_type_on_the_line() {
         let frames = [
             Frame::Hello { protocol: 1 },
-            Frame::Firmware { version: "v".into(), channels: 4, max_mbar: 900 },
-            Frame::Setpoint { seq: 1, mbar: vec![0; 4] },
-            Frame::Measurement { seq: 1, t_ms: 2, mbar: vec![0; 4] },
+            Frame::Firmware {
+                version: "v".into(),
+                channels: 4,
+                max_mbar: 900,
+            },
+            Frame::Setpoint {
+                seq: 1,
+                mbar: vec![0; 4],
+            },
+            Frame::Measurement {
+                seq: 1,
+                t_ms: 2,
+                mbar: vec![0; 4],
+            },
             Frame::Vent { seq: 1 },
             Frame::Ping { seq: 1 },
             Frame::Ack { seq: 1 },
-            Frame::Error { code: 1, text: "x".into() },
+            Frame::Error {
+                code: 1,
+                text: "x".into(),
+            },
         ];
         for f in frames {
             let line = encode(&f);
@@ -397,30 +404,16 @@ mod tests {
     #[test]
     fn garbage_is_rejected_with_a_reason() {
         assert!(matches!(decode(b"hello"), Err(FrameError::Malformed(_))));
-        assert!(matches!(
-            decode(b"$SP,1,2,3"),
-            Err(FrameError::Malformed(_))
-        ));
+        assert!(matches!(decode(b"$SP,1,2,3"), Err(FrameError::Malformed(_))));
         let mut line = encode(&Frame::Ping { seq: 7 });
         line = line.replace("PING,7", "PING,8");
-        assert!(matches!(
-            decode(line.as_bytes()),
-            Err(FrameError::Checksum { .. })
-        ));
+        assert!(matches!(decode(line.as_bytes()), Err(FrameError::Checksum { .. })));
         let body = "ZAP,1";
         let l = format!("${body}*{}", super::checksum(body));
-        assert_eq!(
-            decode(l.as_bytes()),
-            Err(FrameError::UnknownType("ZAP".into()))
-        );
+        assert_eq!(decode(l.as_bytes()), Err(FrameError::UnknownType("ZAP".into())));
         let body = "SP,1,x";
         let l = format!("${body}*{}", super::checksum(body));
-        assert!(
-            decode(l.as_bytes())
-                .unwrap_err()
-                .to_string()
-                .contains("`x`")
-        );
+        assert!(decode(l.as_bytes()).unwrap_err().to_string().contains("`x`"));
         assert!(matches!(decode(&[b'$'; 200]), Err(FrameError::TooLong(_))));
         assert_eq!(decode(&[b'$', 0xff, b'*']), Err(FrameError::NotAscii));
     }

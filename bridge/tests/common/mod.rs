@@ -145,20 +145,13 @@ pub async fn expect(ws: &mut Ws, ty: &str, secs: u64) -> Value {
         if v["type"] == ty {
             return v;
         }
-        assert_ne!(
-            v["type"], "error",
-            "unexpected error while waiting for `{ty}`: {v}"
-        );
+        assert_ne!(v["type"], "error", "unexpected error while waiting for `{ty}`: {v}");
     }
 }
 
 pub async fn controller(addr: SocketAddr) -> Ws {
     let mut c = ws(addr, TOKEN).await;
-    send(
-        &mut c,
-        json!({"v":1,"type":"hello","token":TOKEN,"role":"control"}),
-    )
-    .await;
+    send(&mut c, json!({"v":1,"type":"hello","token":TOKEN,"role":"control"})).await;
     let w = expect(&mut c, "welcome", 5).await;
     assert_eq!(w["role"], "control");
     c
@@ -188,9 +181,7 @@ pub async fn http_get(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
 
 pub async fn raw_upgrade(addr: SocketAddr, path: &str, origin: Option<&str>) -> u16 {
     let mut s = TcpStream::connect(addr).await.unwrap();
-    let origin = origin
-        .map(|o| format!("origin: {o}\r\n"))
-        .unwrap_or_default();
+    let origin = origin.map(|o| format!("origin: {o}\r\n")).unwrap_or_default();
     let req = format!(
         "GET {path} HTTP/1.1\r\nhost: {addr}\r\nupgrade: websocket\r\nconnection: Upgrade\r\nsec-websocket-version: 13\r\nsec-websocket-key: dGhlIHNhbXBsZSBub25jZQ==\r\n{origin}\r\n"
     );
@@ -200,7 +191,6 @@ pub async fn raw_upgrade(addr: SocketAddr, path: &str, origin: Option<&str>) -> 
     String::from_utf8_lossy(&buf[..n])[9..12].parse().unwrap()
 }
 
-
 /// Sends a raw request and reads the whole response: status and body.
 pub async fn raw_request(addr: SocketAddr, request: &str) -> (u16, Vec<u8>) {
     let mut s = TcpStream::connect(addr).await.unwrap();
@@ -209,7 +199,10 @@ pub async fn raw_request(addr: SocketAddr, request: &str) -> (u16, Vec<u8>) {
     let _ = s.read_to_end(&mut buf).await;
     let text = String::from_utf8_lossy(&buf);
     let code: u16 = text.get(9..12).and_then(|c| c.parse().ok()).unwrap_or(0);
-    let body_at = buf.windows(4).position(|w| w == b"\r\n\r\n").map_or(buf.len(), |p| p + 4);
+    let body_at = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .map_or(buf.len(), |p| p + 4);
     (code, buf[body_at..].to_vec())
 }
 
@@ -233,7 +226,11 @@ pub async fn observer(addr: SocketAddr) -> Ws {
 
 /// Uploads a plan and checks that it was accepted.
 pub async fn upload(c: &mut Ws, id: &str, plan: &[Vec<f64>]) {
-    send(c, json!({"v":1,"type":"upload_plan","plan_id":id,"dt":0.02,"pressures":plan})).await;
+    send(
+        c,
+        json!({"v":1,"type":"upload_plan","plan_id":id,"dt":0.02,"pressures":plan}),
+    )
+    .await;
     let v = expect(c, "validation", 10).await;
     assert_eq!(v["ok"], true, "{v}");
 }
@@ -297,7 +294,13 @@ pub fn start_emulator(args: &[&str]) -> (std::process::Child, String) {
         .spawn()
         .unwrap();
     let mut line = String::new();
-    std::io::BufReader::new(emu.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let path = line.trim().strip_prefix("SCR_RIG_PTY=").unwrap_or_else(|| panic!("unexpected emulator output `{line}`")).to_owned();
+    std::io::BufReader::new(emu.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let path = line
+        .trim()
+        .strip_prefix("SCR_RIG_PTY=")
+        .unwrap_or_else(|| panic!("unexpected emulator output `{line}`"))
+        .to_owned();
     (emu, path)
 }

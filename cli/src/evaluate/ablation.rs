@@ -66,7 +66,10 @@ pub fn run(common: &Common, ablations: &[PathBuf]) -> anyhow::Result<()> {
     for (m, _) in &models {
         let key = super::cells::key_part(&m.name);
         if cells.refresh(&m.name, &m.digest, |k| k == key)? > 0 {
-            println!("{}: the model file changed, its ablation cell is evaluated again", m.name);
+            println!(
+                "{}: the model file changed, its ablation cell is evaluated again",
+                m.name
+            );
         }
     }
     let bar = progress(models.len(), "ablation: setpoint pressure MAE and multi-step MSE");
@@ -81,10 +84,16 @@ pub fn run(common: &Common, ablations: &[PathBuf]) -> anyhow::Result<()> {
             .map_err(|e| anyhow::anyhow!("the model does not load: {e}"))
             .and_then(|model| cell(model, &m.name, group, &rec, &static_set, &rest, common));
         let outcome = match result {
-            Ok(c) => Outcome { value: Some(c), failed: None },
+            Ok(c) => Outcome {
+                value: Some(c),
+                failed: None,
+            },
             Err(e) => {
                 bar.println(format!("{}: failed: {e:#}", m.name));
-                Outcome { value: None, failed: Some(format!("{e:#}")) }
+                Outcome {
+                    value: None,
+                    failed: Some(format!("{e:#}")),
+                }
             }
         };
         cells.put(&m.name, &outcome)?;
@@ -118,8 +127,8 @@ fn cell(
     let mut total = 0.0;
     for i in 0..n {
         let image = static_set.frames.frame_f32(i);
-        let target = target_from_observation(model, &image, None, &device)
-            .with_context(|| format!("static state {i}"))?;
+        let target =
+            target_from_observation(model, &image, None, &device).with_context(|| format!("static state {i}"))?;
         let request = PlanRequest {
             settings: settings.clone(),
             targets: vec![target],
@@ -134,7 +143,10 @@ fn cell(
         let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;
         // The pressure held at the end of the segment to the target (before the return to rest).
         let held = &plan.pressures[settings.horizon - 1];
-        let truth: Vec<f32> = static_set.pressure[i * m..(i + 1) * m].iter().map(|&p| p as f32).collect();
+        let truth: Vec<f32> = static_set.pressure[i * m..(i + 1) * m]
+            .iter()
+            .map(|&p| p as f32)
+            .collect();
         total += pressure_mae_kpa(held, &truth)?;
     }
     let data = Dataset::new(rec, cfg, "the step recording")?;

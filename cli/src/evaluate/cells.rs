@@ -25,7 +25,15 @@ pub struct Outcome<T> {
 
 /// `s` as it appears in a cell's file name (anything but letters, digits, `_.-` becomes `_`).
 pub fn key_part(s: &str) -> String {
-    s.chars().map(|c| if c.is_ascii_alphanumeric() || "_.-".contains(c) { c } else { '_' }).collect()
+    s.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "_.-".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
 }
 
 impl Cells {
@@ -69,7 +77,8 @@ impl Cells {
             if let Some(key) = file.strip_suffix(".json")
                 && owns(key)
             {
-                std::fs::remove_file(e.path()).map_err(|err| anyhow::anyhow!("cannot remove {}: {err}", e.path().display()))?;
+                std::fs::remove_file(e.path())
+                    .map_err(|err| anyhow::anyhow!("cannot remove {}: {err}", e.path().display()))?;
                 dropped += 1;
             }
         }
@@ -96,8 +105,7 @@ impl Cells {
 
     /// Stores an outcome atomically.
     pub fn put<T: Serialize>(&self, key: &str, outcome: &Outcome<T>) -> anyhow::Result<()> {
-        std::fs::create_dir_all(&self.dir)
-            .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", self.dir.display()))?;
+        std::fs::create_dir_all(&self.dir).map_err(|e| anyhow::anyhow!("cannot create {}: {e}", self.dir.display()))?;
         fsio::write_atomic(&self.path(key), &serde_json::to_vec(outcome)?)
     }
 
@@ -126,7 +134,10 @@ mod tests {
     fn a_changed_model_file_drops_only_its_own_cells() {
         let dir = tempfile::tempdir().unwrap();
         let cells = Cells::new(dir.path(), "control").unwrap();
-        let one = Outcome { value: Some(1.0f64), failed: None };
+        let one = Outcome {
+            value: Some(1.0f64),
+            failed: None,
+        };
         for key in ["koopman__a", "koopman__b", "koopman_abcd__a"] {
             cells.put(key, &one).unwrap();
         }
@@ -135,9 +146,17 @@ mod tests {
         assert_eq!(cells.refresh("koopman", "v1", owns).unwrap(), 2);
         assert!(cells.done::<f64>("koopman__a").is_none() && cells.done::<f64>("koopman_abcd__a").is_some());
         cells.put("koopman__a", &one).unwrap();
-        assert_eq!(cells.refresh("koopman", "v1", owns).unwrap(), 0, "the same file keeps its cells");
+        assert_eq!(
+            cells.refresh("koopman", "v1", owns).unwrap(),
+            0,
+            "the same file keeps its cells"
+        );
         assert_eq!(cells.done::<f64>("koopman__a"), Some(1.0));
-        assert_eq!(cells.refresh("koopman", "v2", owns).unwrap(), 1, "a new file drops them");
+        assert_eq!(
+            cells.refresh("koopman", "v2", owns).unwrap(),
+            1,
+            "a new file drops them"
+        );
         assert_eq!(cells.all::<f64>().len(), 1, "only koopman_abcd's cell is left");
     }
 }

@@ -9,14 +9,14 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use burn::prelude::*;
-use scr_core::control::targets::target_from_observation;
 use scr_core::control::mpc::{Tracker, TrackerConfig};
+use scr_core::control::targets::target_from_observation;
 use scr_core::control::{FlatDynamics, Plan, PlanRequest, REST_PRESSURE, make_plan};
-use scr_core::protocol::Limits;
 use scr_core::evaluation::score::{ControlScore, Tips, score_execution};
 use scr_core::library::{EntryKind, Trajectory};
 use scr_core::model::LatentModel;
 use scr_core::model::params::tensor;
+use scr_core::protocol::Limits;
 use serde::{Deserialize, Serialize};
 
 use super::cells::{Cells, Outcome};
@@ -92,13 +92,23 @@ struct TrackLoop<'a> {
 impl Controller for TrackLoop<'_> {
     fn frame(&mut self, k: usize, frame: &[u8], measured: &[f64]) -> anyhow::Result<Option<(usize, Vec<Vec<f32>>)>> {
         let t0 = Instant::now();
-        self.tracker.measured(k, &measured.iter().map(|&p| p as f32).collect::<Vec<f32>>())?;
+        self.tracker
+            .measured(k, &measured.iter().map(|&p| p as f32).collect::<Vec<f32>>())?;
         let c = self.model.config();
         let pixels: Vec<f32> = frame.iter().map(|&v| v as f32 / 255.0).collect();
         if pixels.len() != c.channels * c.resolution * c.resolution {
-            bail!("a camera frame of {} pixels, the model takes {}x{}", pixels.len(), c.resolution, c.resolution);
+            bail!(
+                "a camera frame of {} pixels, the model takes {}x{}",
+                pixels.len(),
+                c.resolution,
+                c.resolution
+            );
         }
-        let (mu, _) = self.model.encode(tensor(pixels, [1, c.channels, c.resolution, c.resolution], &Device::flex()))?;
+        let (mu, _) = self.model.encode(tensor(
+            pixels,
+            [1, c.channels, c.resolution, c.resolution],
+            &Device::flex(),
+        ))?;
         let z = mu.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
         self.tracker.observe(k, &z)?;
         if !self.tracker.due(k) {
@@ -180,16 +190,28 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
     let study = study_name(bridge.is_some(), closed.is_some());
     let cells = Cells::new(&common.out, study)?;
     // An actuator model that cannot be read is refused here, not once per cell.
-    let mut controller = rig_controller(common, &rig.limits(), closed.is_some() && learn, &common.out.join(format!("{study}_controller.json")))?;
+    let mut controller = rig_controller(
+        common,
+        &rig.limits(),
+        closed.is_some() && learn,
+        &common.out.join(format!("{study}_controller.json")),
+    )?;
     let mut pinned = match (&common.actuator, &controller) {
         (Some(p), _) => format!("actuator {}", p.display()),
         (None, RigController::Learned { .. }) => "actuator learned from the runs".into(),
         (None, _) => "no actuator model".into(),
     };
     // Each model's speed, looked up (and a missing one warned about) once.
-    let model_speed: Vec<f64> = models.iter().map(|m| crate::fit_speed::speed_of(speeds.as_ref(), &m.name, &m.digest)).collect();
+    let model_speed: Vec<f64> = models
+        .iter()
+        .map(|m| crate::fit_speed::speed_of(speeds.as_ref(), &m.name, &m.digest))
+        .collect();
     if speeds.is_some() {
-        let each: Vec<String> = models.iter().zip(&model_speed).map(|(m, r)| format!("{} {r:.4}", m.name)).collect();
+        let each: Vec<String> = models
+            .iter()
+            .zip(&model_speed)
+            .map(|(m, r)| format!("{} {r:.4}", m.name))
+            .collect();
         pinned.push_str(&format!("; model speeds {}", each.join(", ")));
     }
     if let Some(t) = closed {
@@ -208,7 +230,10 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
         let prefix = format!("{}__", super::cells::key_part(&m.name));
         let n = cells.refresh(&m.name, &m.digest, |k| k.starts_with(&prefix))?;
         if n > 0 {
-            println!("{}: the model file changed, its {n} cached cells are evaluated again", m.name);
+            println!(
+                "{}: the model file changed, its {n} cached cells are evaluated again",
+                m.name
+            );
         }
     }
     let rest = common.rest_image()?;
@@ -233,22 +258,41 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
                     .map_err(|e| anyhow::anyhow!("the model does not load: {e}"))
                     .and_then(|model| {
                         let rest = super::rest_for(model, &rest);
-                        let job = Job { model, name: &m.name, set, traj, rest_image: &rest, speed };
+                        let job = Job {
+                            model,
+                            name: &m.name,
+                            set,
+                            traj,
+                            rest_image: &rest,
+                            speed,
+                        };
                         cell(&job, rig.as_mut(), common, &mut controller, closed)
                     });
                 let outcome = match result {
                     Ok((c, trace)) => {
                         if want_trace {
                             let tc = Cells::new(&common.out, &format!("{study}_traces"))?;
-                            tc.put(&traj.design.preset, &Outcome { value: Some(trace), failed: None })?;
+                            tc.put(
+                                &traj.design.preset,
+                                &Outcome {
+                                    value: Some(trace),
+                                    failed: None,
+                                },
+                            )?;
                         }
                         done += 1;
-                        Outcome { value: Some(c), failed: None }
+                        Outcome {
+                            value: Some(c),
+                            failed: None,
+                        }
                     }
                     Err(e) => {
                         failed += 1;
                         bar.println(format!("{key}: failed: {e:#}"));
-                        Outcome { value: None, failed: Some(format!("{e:#}")) }
+                        Outcome {
+                            value: None,
+                            failed: Some(format!("{e:#}")),
+                        }
                     }
                 };
                 cells.put(&key, &outcome)?;
@@ -263,7 +307,12 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
 
 /// The plans' controller model: `--actuator`'s, else learned from the runs at `file` where
 /// `learn`, else none.
-pub fn rig_controller(common: &Common, limits: &Limits, learn: bool, file: &std::path::Path) -> anyhow::Result<RigController> {
+pub fn rig_controller(
+    common: &Common,
+    limits: &Limits,
+    learn: bool,
+    file: &std::path::Path,
+) -> anyhow::Result<RigController> {
     Ok(match common.actuator(limits.max_pressure.len())? {
         Some(a) => RigController::Given(a),
         None if learn => RigController::learning(file, limits.max_pressure.len(), limits.dt)?,
@@ -295,7 +344,10 @@ pub fn target_images(traj: &Trajectory, set: &TargetSet, model: &LatentModel) ->
         .items
         .iter()
         .map(|item| {
-            let e = set.library.get(item.entry).context("a trajectory names a missing entry")?;
+            let e = set
+                .library
+                .get(item.entry)
+                .context("a trajectory names a missing entry")?;
             if e.shape() != want {
                 bail!(
                     "target set `{}` has {:?} images (channels, height, width), the model expects {want:?}",
@@ -307,7 +359,11 @@ pub fn target_images(traj: &Trajectory, set: &TargetSet, model: &LatentModel) ->
                 EntryKind::Observation { tip_xy, .. } => *tip_xy,
                 _ => None,
             };
-            Ok(Target { image: e.image().to_vec(), neighbours: e.neighbours().map(|(p, n)| (p.to_vec(), n.to_vec())), tip })
+            Ok(Target {
+                image: e.image().to_vec(),
+                neighbours: e.neighbours().map(|(p, n)| (p.to_vec(), n.to_vec())),
+                tip,
+            })
         })
         .collect()
 }
@@ -330,7 +386,13 @@ pub struct Job<'a> {
 
 /// Plans, executes and scores one trajectory through the rig's controller model as it stands,
 /// timing each phase (also `scr track`); the run then goes to the controller's learner.
-pub fn cell(job: &Job, rig: &mut dyn Rig, common: &Common, controller: &mut RigController, closed: Option<&TrackerConfig>) -> anyhow::Result<(ControlCell, Trace)> {
+pub fn cell(
+    job: &Job,
+    rig: &mut dyn Rig,
+    common: &Common,
+    controller: &mut RigController,
+    closed: Option<&TrackerConfig>,
+) -> anyhow::Result<(ControlCell, Trace)> {
     let t0 = Instant::now();
     super::check_trajectory(job.name, job.model, job.set, job.traj)?;
     let targets = target_images(job.traj, job.set, job.model)?;
@@ -379,7 +441,13 @@ pub struct Planned {
 
 /// Encodes the targets and plans the trajectory with its preset, within the rig's limits
 /// (u_max capped at the rig's lowest channel limit, the rate limit projected).
-pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common, actuator: Option<scr_core::actuator::ActuatorModel>) -> anyhow::Result<Planned> {
+pub fn plan_job(
+    job: &Job,
+    targets: &[Target],
+    limits: &Limits,
+    common: &Common,
+    actuator: Option<scr_core::actuator::ActuatorModel>,
+) -> anyhow::Result<Planned> {
     let device = Device::flex();
     let cfg = job.model.config();
     let mut settings = job.traj.design.settings_at(cfg.dt).map_err(anyhow::Error::msg)?;
@@ -392,7 +460,9 @@ pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common,
     let mut latent_targets = Vec::with_capacity(targets.len());
     for (k, t) in targets.iter().enumerate() {
         let nb = t.neighbours.as_ref().map(|(p, n)| (p.as_slice(), n.as_slice()));
-        latent_targets.push(target_from_observation(job.model, &t.image, nb, &device).with_context(|| format!("target {}", k + 1))?);
+        latent_targets.push(
+            target_from_observation(job.model, &t.image, nb, &device).with_context(|| format!("target {}", k + 1))?,
+        );
     }
     // Through a controller model, path-tracking plans keep each waypoint a little longer
     // (`ControlSettings::through_actuator` says why).
@@ -411,9 +481,17 @@ pub fn plan_job(job: &Job, targets: &[Target], limits: &Limits, common: &Common,
     let dynamics = FlatDynamics::<f32>::from_model(job.model)?.time_scaled(job.speed);
     let plan = make_plan(&dynamics, &request, &mut |_, _| true)?;
     if plan.pressures.len() > limits.max_steps {
-        bail!("the plan has {} steps, the rig takes at most {}", plan.pressures.len(), limits.max_steps);
+        bail!(
+            "the plan has {} steps, the rig takes at most {}",
+            plan.pressures.len(),
+            limits.max_steps
+        );
     }
-    Ok(Planned { request, dynamics, plan })
+    Ok(Planned {
+        request,
+        dynamics,
+        plan,
+    })
 }
 
 /// Runs the plan on the rig, open loop or with the tracker amending it.
@@ -431,12 +509,24 @@ pub fn execute(
     let start: Vec<f32> = request.rest.z.iter().chain(&request.rest.z_dot).copied().collect();
     let u_max = request.settings.optimiser.u_max;
     let max_step = Some(rig.limits().max_step_change);
-    let mut tracker = Tracker::new(planned.dynamics.clone(), plan, &start, request.latent_std, u_max, max_step, config.clone())?;
+    let mut tracker = Tracker::new(
+        planned.dynamics.clone(),
+        plan,
+        &start,
+        request.latent_std,
+        u_max,
+        max_step,
+        config.clone(),
+    )?;
     tracker.aim_at(&plan.evaluation, &request.targets, &request.rest)?;
     if let Some(actuator) = &request.actuator {
         tracker.through_actuator(actuator.clone())?;
     }
-    let mut ctl = TrackLoop { model, tracker, replan_ms: Vec::new() };
+    let mut ctl = TrackLoop {
+        model,
+        tracker,
+        replan_ms: Vec::new(),
+    };
     let (run, amends) = rig.run_closed(id, &plan.pressures, &mut ctl)?;
     let n = ctl.replan_ms.len();
     let mean = ctl.replan_ms.iter().sum::<f64>() / n.max(1) as f64;
@@ -444,20 +534,44 @@ pub fn execute(
     // The tracker's speeds are relative to the model it was given, which runs at the plan's.
     let time_scale = ctl.tracker.time_scale() * f64::from(planned.dynamics.time_scale);
     let input_gain = ctl.tracker.input_gain();
-    Ok((run, Some(LoopStats { replans: n, amends, replan_ms: (mean, max), input_gain, time_scale, learned_controller: None })))
+    Ok((
+        run,
+        Some(LoopStats {
+            replans: n,
+            amends,
+            replan_ms: (mean, max),
+            input_gain,
+            time_scale,
+            learned_controller: None,
+        }),
+    ))
 }
 
 /// The run's score (the paper's rule) and the rest baseline: what staying at the run's first
 /// frame would have scored.
-pub fn score_run(plan: &Plan, targets: &[Target], images: &[Vec<f32>], rest_image: &[f32], run: &Run) -> anyhow::Result<(ControlScore, ControlScore)> {
+pub fn score_run(
+    plan: &Plan,
+    targets: &[Target],
+    images: &[Vec<f32>],
+    rest_image: &[f32],
+    run: &Run,
+) -> anyhow::Result<(ControlScore, ControlScore)> {
     let tips: Vec<Option<[f64; 2]>> = targets.iter().map(|t| t.tip).collect();
-    let rest_frame: Vec<f32> = run.frames.first().map(|f| f.iter().map(|&v| v as f32 / 255.0).collect()).unwrap_or_else(|| rest_image.to_vec());
+    let rest_frame: Vec<f32> = run
+        .frames
+        .first()
+        .map(|f| f.iter().map(|&v| v as f32 / 255.0).collect())
+        .unwrap_or_else(|| rest_image.to_vec());
     let score = score_execution(
         plan,
         images,
         &rest_frame,
         &run.frames,
-        run.tips.as_deref().map(|t| Tips { run: t, targets: &tips, rest: t.first().copied() }),
+        run.tips.as_deref().map(|t| Tips {
+            run: t,
+            targets: &tips,
+            rest: t.first().copied(),
+        }),
     )?;
     let still = vec![run.frames.first().cloned().unwrap_or_default(); run.frames.len()];
     let baseline = score_execution(plan, images, &rest_frame, &still, None)?;
@@ -466,11 +580,22 @@ pub fn score_run(plan: &Plan, targets: &[Target], images: &[Vec<f32>], rest_imag
 
 /// The Fig. 5 material of a run: targets and executed frames where each target's scored run
 /// of steps ends, predicted against encoded latents, commanded against measured pressures.
-fn trace(model: &LatentModel, name: &str, traj: &Trajectory, plan: &Plan, images: &[Vec<f32>], run: &Run) -> anyhow::Result<Trace> {
+fn trace(
+    model: &LatentModel,
+    name: &str,
+    traj: &Trajectory,
+    plan: &Plan,
+    images: &[Vec<f32>],
+    run: &Run,
+) -> anyhow::Result<Trace> {
     let cfg = model.config();
     let l = cfg.latent_dim;
     let side = cfg.resolution;
-    let rest = run.frames.first().map(|f| f.iter().map(|&v| v as f32 / 255.0).collect::<Vec<f32>>()).unwrap_or_default();
+    let rest = run
+        .frames
+        .first()
+        .map(|f| f.iter().map(|&v| v as f32 / 255.0).collect::<Vec<f32>>())
+        .unwrap_or_default();
     let mut targets = Vec::new();
     let mut executed = Vec::new();
     for (i, &(j, k)) in plan.evaluation.iter().enumerate() {

@@ -16,8 +16,8 @@ pub mod ablation;
 pub mod cells;
 pub mod control;
 pub mod figures;
-pub mod report;
 pub mod model_rig;
+pub mod report;
 pub mod rig;
 pub mod rig_controller;
 pub mod stress;
@@ -100,12 +100,18 @@ pub struct Common {
 impl Common {
     /// The actuator model of `--actuator`, for a rig of `channels` channels.
     pub fn actuator(&self, channels: usize) -> anyhow::Result<Option<scr_core::actuator::ActuatorModel>> {
-        self.actuator.as_deref().map(|p| crate::plan::read_actuator(p, channels)).transpose()
+        self.actuator
+            .as_deref()
+            .map(|p| crate::plan::read_actuator(p, channels))
+            .transpose()
     }
 
     /// The speeds file of `--model-speeds`.
     pub fn model_speeds(&self) -> anyhow::Result<Option<scr_core::train::ModelSpeeds>> {
-        self.model_speeds.as_deref().map(crate::fit_speed::read_speeds).transpose()
+        self.model_speeds
+            .as_deref()
+            .map(crate::fit_speed::read_speeds)
+            .transpose()
     }
 
     /// The twin of `--twin-config`.
@@ -166,7 +172,9 @@ pub struct ControlArgs {
 impl ControlArgs {
     /// The closed loop's settings, if asked for.
     fn tracker(&self) -> anyhow::Result<Option<scr_core::control::mpc::TrackerConfig>> {
-        self.closed_loop.then(|| tracker_config(self.tracker.as_deref())).transpose()
+        self.closed_loop
+            .then(|| tracker_config(self.tracker.as_deref()))
+            .transpose()
     }
 }
 
@@ -182,7 +190,9 @@ pub fn tracker_config(path: Option<&std::path::Path>) -> anyhow::Result<scr_core
             for (k, d) in defaults {
                 v.entry(k).or_insert(d);
             }
-            toml::Value::Table(v).try_into().with_context(|| format!("{}: not tracker settings", p.display()))?
+            toml::Value::Table(v)
+                .try_into()
+                .with_context(|| format!("{}: not tracker settings", p.display()))?
         }
     };
     config.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -265,11 +275,19 @@ pub fn load_models(paths: &[PathBuf]) -> anyhow::Result<Vec<NamedModel>> {
         .map(|path| {
             // Read once: the model and its digest come from the same bytes.
             let bytes = fsio::read(&path);
-            let digest = bytes.as_ref().map_or_else(|e| format!("unreadable: {e:#}"), |b| scr_core::model::file::digest(b));
-            let model = bytes
-                .map_err(|e| format!("{e:#}"))
-                .and_then(|b| scr_core::model::file::load_model(&b, &device).map_err(|e| format!("cannot load model {}: {e}", path.display())));
-            NamedModel { name: crate::design::model_name(&path), model, digest, path }
+            let digest = bytes
+                .as_ref()
+                .map_or_else(|e| format!("unreadable: {e:#}"), |b| scr_core::model::file::digest(b));
+            let model = bytes.map_err(|e| format!("{e:#}")).and_then(|b| {
+                scr_core::model::file::load_model(&b, &device)
+                    .map_err(|e| format!("cannot load model {}: {e}", path.display()))
+            });
+            NamedModel {
+                name: crate::design::model_name(&path),
+                model,
+                digest,
+                path,
+            }
         })
         .collect())
 }
@@ -282,10 +300,17 @@ pub fn rest_for(model: &LatentModel, twin_rest: &[f32]) -> Vec<f32> {
 
 /// Refuses, before any run, a model that does not fit the rig (frames, rate, inputs): every
 /// one of its cells would fail. The message names both sides.
-pub fn check_formats(models: &[NamedModel], rig: Option<scr_core::data::DataFormat>, rig_name: &str) -> anyhow::Result<()> {
+pub fn check_formats(
+    models: &[NamedModel],
+    rig: Option<scr_core::data::DataFormat>,
+    rig_name: &str,
+) -> anyhow::Result<()> {
     for m in models {
         if let (Ok(model), Some(rig)) = (&m.model, rig) {
-            model.config().format().check_against(&rig, &format!("the model `{}`", m.name), rig_name)?;
+            model
+                .config()
+                .format()
+                .check_against(&rig, &format!("the model `{}`", m.name), rig_name)?;
         }
     }
     Ok(())
@@ -293,7 +318,12 @@ pub fn check_formats(models: &[NamedModel], rig: Option<scr_core::data::DataForm
 
 /// Refuses a trajectory whose target images are not the model's frames (its cell fails with
 /// this, the others go on); the message names both.
-pub fn check_trajectory(name: &str, model: &LatentModel, set: &TargetSet, traj: &scr_core::library::Trajectory) -> anyhow::Result<()> {
+pub fn check_trajectory(
+    name: &str,
+    model: &LatentModel,
+    set: &TargetSet,
+    traj: &scr_core::library::Trajectory,
+) -> anyhow::Result<()> {
     // The caller names the trajectory (the cell's key, track's context).
     let shape = model.config().frame_shape();
     let want = [shape.channels, shape.height, shape.width];
@@ -306,7 +336,11 @@ pub fn check_trajectory(name: &str, model: &LatentModel, set: &TargetSet, traj: 
                 e.label,
                 e.id,
                 set.name,
-                scr_core::data::FrameShape { channels, height, width },
+                scr_core::data::FrameShape {
+                    channels,
+                    height,
+                    width
+                },
             );
         }
     }
@@ -317,12 +351,14 @@ pub fn check_trajectory(name: &str, model: &LatentModel, set: &TargetSet, traj: 
 pub fn load_sets(paths: &[PathBuf]) -> anyhow::Result<Vec<TargetSet>> {
     let mut sets = Vec::new();
     for path in files_in(paths, "json", "target set")? {
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read target set {}", path.display()))?;
-        let library = Library::from_json(&text)
-            .map_err(|e| anyhow::anyhow!("target set {}: {e}", path.display()))?;
+        let text =
+            std::fs::read_to_string(&path).with_context(|| format!("cannot read target set {}", path.display()))?;
+        let library = Library::from_json(&text).map_err(|e| anyhow::anyhow!("target set {}: {e}", path.display()))?;
         if library.trajectories.is_empty() {
-            bail!("target set {} has no trajectories (make one with `scr design`)", path.display());
+            bail!(
+                "target set {} has no trajectories (make one with `scr design`)",
+                path.display()
+            );
         }
         sets.push(TargetSet {
             name: crate::design::model_name(&path),
@@ -334,7 +370,10 @@ pub fn load_sets(paths: &[PathBuf]) -> anyhow::Result<Vec<TargetSet>> {
     }
     let order = |s: &TargetSet| {
         let preset = &s.library.trajectories[0].design.preset;
-        CONTROL_PRESETS.iter().position(|p| p == preset).unwrap_or(CONTROL_PRESETS.len())
+        CONTROL_PRESETS
+            .iter()
+            .position(|p| p == preset)
+            .unwrap_or(CONTROL_PRESETS.len())
     };
     sets.sort_by_key(order);
     Ok(sets)
@@ -343,7 +382,8 @@ pub fn load_sets(paths: &[PathBuf]) -> anyhow::Result<Vec<TargetSet>> {
 /// A progress bar over `n` cells with an ETA.
 pub fn progress(n: usize, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(n as u64);
-    if let Ok(style) = ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} cells, {elapsed} elapsed, ETA {eta}") {
+    if let Ok(style) = ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} cells, {elapsed} elapsed, ETA {eta}")
+    {
         bar.set_style(style.progress_chars("=> "));
     }
     bar.set_message(what.to_owned());

@@ -18,13 +18,20 @@ pub struct ModelRigRunner {
 impl ModelRigRunner {
     /// A rig from the plant `model` (named `name` in the report), seeded.
     pub fn new(model: LatentModel, name: &str, config: ModelRigConfig, seed: u64) -> anyhow::Result<Self> {
-        Ok(Self { rig: ModelRig::new(model, config, seed)?, name: name.to_owned() })
+        Ok(Self {
+            rig: ModelRig::new(model, config, seed)?,
+            name: name.to_owned(),
+        })
     }
 }
 
 impl Rig for ModelRigRunner {
     fn describe(&self) -> String {
-        format!("the model rig `{}` in-process ({LABEL}; {})", self.name, self.rig.format().describe())
+        format!(
+            "the model rig `{}` in-process ({LABEL}; {})",
+            self.name,
+            self.rig.format().describe()
+        )
     }
 
     fn format(&self) -> Option<DataFormat> {
@@ -34,14 +41,24 @@ impl Rig for ModelRigRunner {
     fn limits(&self) -> Limits {
         let p = &self.rig.config().pressure;
         // The twin rig's limits, so a model rig plans as the twin does.
-        Limits { max_pressure: vec![p.max_pressure; 4], max_step_change: 0.1, max_steps: 30_000, dt: self.rig.format().dt }
+        Limits {
+            max_pressure: vec![p.max_pressure; 4],
+            max_step_change: 0.1,
+            max_steps: 30_000,
+            dt: self.rig.format().dt,
+        }
     }
 
     fn run(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
         Ok(self.run_closed(plan_id, pressures, &mut super::rig::OpenLoop)?.0)
     }
 
-    fn run_closed(&mut self, _plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)> {
+    fn run_closed(
+        &mut self,
+        _plan_id: &str,
+        pressures: &[Vec<f32>],
+        controller: &mut dyn Controller,
+    ) -> anyhow::Result<(Run, Amends)> {
         self.rig.settle()?;
         run_in_process(self, pressures, controller)
     }

@@ -37,7 +37,13 @@ impl Run {
     pub fn controller_series(&self) -> (Vec<f64>, Vec<f64>) {
         let n = self.measured.len();
         let u = self.commanded.iter().skip(1).flatten().copied().collect();
-        let y = self.measured.iter().take(n.saturating_sub(1)).flatten().copied().collect();
+        let y = self
+            .measured
+            .iter()
+            .take(n.saturating_sub(1))
+            .flatten()
+            .copied()
+            .collect();
         (u, y)
     }
 }
@@ -80,7 +86,12 @@ pub trait Rig {
     fn run(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run>;
     /// Runs `pressures` with `controller` amending them from the camera frames; the run's
     /// `commanded` are what was actually sent.
-    fn run_closed(&mut self, plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)>;
+    fn run_closed(
+        &mut self,
+        plan_id: &str,
+        pressures: &[Vec<f32>],
+        controller: &mut dyn Controller,
+    ) -> anyhow::Result<(Run, Amends)>;
 }
 
 /// The controller of an open-loop run: it never amends.
@@ -126,14 +137,23 @@ impl Rig for TwinRig {
 
     fn format(&self) -> Option<scr_core::data::DataFormat> {
         let side = self.config.camera.resolution;
-        Some(scr_core::data::DataFormat { frame: scr_core::data::FrameShape::square(1, side), dt: scr_core::twin::FRAME_DT, inputs: 4 })
+        Some(scr_core::data::DataFormat {
+            frame: scr_core::data::FrameShape::square(1, side),
+            dt: scr_core::twin::FRAME_DT,
+            inputs: 4,
+        })
     }
 
     fn run(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
         Ok(self.run_closed(plan_id, pressures, &mut OpenLoop)?.0)
     }
 
-    fn run_closed(&mut self, _plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)> {
+    fn run_closed(
+        &mut self,
+        _plan_id: &str,
+        pressures: &[Vec<f32>],
+        controller: &mut dyn Controller,
+    ) -> anyhow::Result<(Run, Amends)> {
         struct Plant(Twin, Vec<[f64; 2]>);
         impl InProcess for Plant {
             fn record(&mut self, run: &mut Run) -> anyhow::Result<()> {
@@ -150,7 +170,10 @@ impl Rig for TwinRig {
                 Ok(())
             }
         }
-        let mut plant = Plant(Twin::new(self.config.clone(), self.seed)?, Vec::with_capacity(pressures.len() + 1));
+        let mut plant = Plant(
+            Twin::new(self.config.clone(), self.seed)?,
+            Vec::with_capacity(pressures.len() + 1),
+        );
         let (mut run, amends) = run_in_process(&mut plant, pressures, controller)?;
         run.tips = Some(plant.1);
         Ok((run, amends))
@@ -168,7 +191,11 @@ pub trait InProcess {
 /// Runs `pressures` on `plant` from its current state, `controller` amending the tail from
 /// each frame. In-process the plant waits for the controller, so an amendment is never late
 /// unless it names a step already due: the controller's own `lead` is the latency it plans for.
-pub fn run_in_process(plant: &mut dyn InProcess, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)> {
+pub fn run_in_process(
+    plant: &mut dyn InProcess,
+    pressures: &[Vec<f32>],
+    controller: &mut dyn Controller,
+) -> anyhow::Result<(Run, Amends)> {
     let mut pressures = pressures.to_vec();
     let mut amends = Amends::default();
     let mut run = Run::default();
@@ -246,7 +273,11 @@ impl BridgeRig {
             tungstenite::Error::Http(r) => anyhow::anyhow!(
                 "the bridge at {host} refused the connection: HTTP {} ({})",
                 r.status(),
-                if r.status().as_u16() == 401 { "wrong token" } else { "origin or token" }
+                if r.status().as_u16() == 401 {
+                    "wrong token"
+                } else {
+                    "origin or token"
+                }
             ),
             other => anyhow::anyhow!("cannot reach the bridge at {host}: {other}"),
         })?;
@@ -262,7 +293,15 @@ impl BridgeRig {
         let deadline = Instant::now() + Duration::from_secs(5);
         loop {
             match next(&mut ws, deadline)? {
-                ServerMessage::Welcome { role, rig, limits, actuator, model_speeds, frame, .. } => {
+                ServerMessage::Welcome {
+                    role,
+                    rig,
+                    limits,
+                    actuator,
+                    model_speeds,
+                    frame,
+                    ..
+                } => {
                     if role != Role::Control {
                         bail!("the bridge at {host} made us an observer: another client is in control");
                     }
@@ -273,7 +312,11 @@ impl BridgeRig {
                         tracing::warn!(
                             "the bridge at {host} offers {}{}{}; this run plans through what --actuator and --model-speeds name",
                             if actuator.is_some() { "a controller model" } else { "" },
-                            if actuator.is_some() && !model_speeds.is_empty() { " and " } else { "" },
+                            if actuator.is_some() && !model_speeds.is_empty() {
+                                " and "
+                            } else {
+                                ""
+                            },
                             if model_speeds.is_empty() { "" } else { "model speeds" },
                         );
                     }
@@ -341,9 +384,7 @@ fn next(ws: &mut WebSocket<MaybeTlsStream<TcpStream>>, deadline: Instant) -> any
                 .into());
             }
             Ok(_) => continue,
-            Err(tungstenite::Error::Io(e))
-                if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) =>
-            {
+            Err(tungstenite::Error::Io(e)) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
                 return Err(Timeout.into());
             }
             Err(e) => return Err(Dropped(format!("the connection to the bridge dropped: {e}")).into()),
@@ -378,13 +419,23 @@ impl Rig for BridgeRig {
         Ok(self.run_with(plan_id, pressures, None)?.0)
     }
 
-    fn run_closed(&mut self, plan_id: &str, pressures: &[Vec<f32>], controller: &mut dyn Controller) -> anyhow::Result<(Run, Amends)> {
+    fn run_closed(
+        &mut self,
+        plan_id: &str,
+        pressures: &[Vec<f32>],
+        controller: &mut dyn Controller,
+    ) -> anyhow::Result<(Run, Amends)> {
         self.run_with(plan_id, pressures, Some(controller))
     }
 }
 
 impl BridgeRig {
-    fn run_with(&mut self, plan_id: &str, pressures: &[Vec<f32>], controller: Option<&mut dyn Controller>) -> anyhow::Result<(Run, Amends)> {
+    fn run_with(
+        &mut self,
+        plan_id: &str,
+        pressures: &[Vec<f32>],
+        controller: Option<&mut dyn Controller>,
+    ) -> anyhow::Result<(Run, Amends)> {
         if self.broken || self.active.elapsed() > IDLE_RECONNECT {
             // A bridge that dropped mid-run (restarted, network) fails that cell only; one
             // idle past the bridge's idle timeout may have released us.
@@ -412,21 +463,44 @@ impl BridgeRig {
                     *self = fresh;
                     return Ok(());
                 }
-                Err(e) if Instant::now() < deadline && e.to_string().contains("made us an observer") => std::thread::sleep(Duration::from_millis(100)),
+                Err(e) if Instant::now() < deadline && e.to_string().contains("made us an observer") => {
+                    std::thread::sleep(Duration::from_millis(100))
+                }
                 Err(e) => return Err(e),
             }
         }
     }
 
-    fn stream(&mut self, plan_id: &str, pressures: &[Vec<f32>], mut controller: Option<&mut dyn Controller>) -> anyhow::Result<(Run, Amends)> {
+    fn stream(
+        &mut self,
+        plan_id: &str,
+        pressures: &[Vec<f32>],
+        mut controller: Option<&mut dyn Controller>,
+    ) -> anyhow::Result<(Run, Amends)> {
         let id: String = plan_id
             .chars()
-            .map(|c| if c.is_ascii_alphanumeric() || "_.-".contains(c) { c } else { '-' })
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || "_.-".contains(c) {
+                    c
+                } else {
+                    '-'
+                }
+            })
             .take(64)
             .collect();
-        let rows = pressures.iter().map(|r| r.iter().map(|&v| v as f64).collect()).collect();
-        self.send(&ClientMessage::UploadPlan { plan_id: id.clone(), dt: self.limits.dt, pressures: rows })?;
-        self.send(&ClientMessage::Execute { plan_id: id.clone(), start: RunStart::Rest })?;
+        let rows = pressures
+            .iter()
+            .map(|r| r.iter().map(|&v| v as f64).collect())
+            .collect();
+        self.send(&ClientMessage::UploadPlan {
+            plan_id: id.clone(),
+            dt: self.limits.dt,
+            pressures: rows,
+        })?;
+        self.send(&ClientMessage::Execute {
+            plan_id: id.clone(),
+            start: RunStart::Rest,
+        })?;
         let mut seq = 0;
         let mut beat = Instant::now();
         let mut amends = Amends::default();
@@ -445,41 +519,78 @@ impl BridgeRig {
                 Err(e) => return Err(e),
             };
             match msg {
-                ServerMessage::Telemetry { step, frame: Some(frame), measured, .. } => {
+                ServerMessage::Telemetry {
+                    step,
+                    frame: Some(frame),
+                    measured,
+                    ..
+                } => {
                     started = true;
                     // Telemetry of step `step` carries the frame after it: the run's `step + 1`.
                     if let Some(c) = controller.as_deref_mut()
                         && let Some((from_step, tail)) = c.frame(step + 1, &frame, &measured)?
                     {
                         let pressures = tail.iter().map(|r| r.iter().map(|&v| v as f64).collect()).collect();
-                        self.send(&ClientMessage::Amend { plan_id: id.clone(), from_step, pressures })?;
+                        self.send(&ClientMessage::Amend {
+                            plan_id: id.clone(),
+                            from_step,
+                            pressures,
+                        })?;
                     }
                 }
                 ServerMessage::Telemetry { .. } => started = true,
-                ServerMessage::Amended { from_step, next_step, .. } => {
+                ServerMessage::Amended {
+                    from_step, next_step, ..
+                } => {
                     amends.applied += 1;
                     if let Some(c) = controller.as_deref_mut() {
-                        c.answered(AmendAnswer::Taken { spare: next_step.map(|next| from_step.saturating_sub(next)) });
+                        c.answered(AmendAnswer::Taken {
+                            spare: next_step.map(|next| from_step.saturating_sub(next)),
+                        });
                     }
                 }
-                ServerMessage::Error { code: ErrorCode::AmendLate, .. } => {
+                ServerMessage::Error {
+                    code: ErrorCode::AmendLate,
+                    ..
+                } => {
                     amends.late += 1;
                     if let Some(c) = controller.as_deref_mut() {
                         c.answered(AmendAnswer::Late);
                     }
                 }
                 // An amendment that crossed the plan's last step.
-                ServerMessage::Error { code: ErrorCode::UnknownPlan, .. } if started => amends.late += 1,
+                ServerMessage::Error {
+                    code: ErrorCode::UnknownPlan,
+                    ..
+                } if started => amends.late += 1,
                 // After the start, a refusal answers an amendment: the plan runs on unchanged.
                 ServerMessage::Validation { ok: false, .. } if started => {}
-                ServerMessage::Error { code: ErrorCode::PlanRejected, .. } if started => amends.refused += 1,
-                ServerMessage::Validation { ok: false, violations, .. } => {
+                ServerMessage::Error {
+                    code: ErrorCode::PlanRejected,
+                    ..
+                } if started => amends.refused += 1,
+                ServerMessage::Validation {
+                    ok: false, violations, ..
+                } => {
                     let first = violations.first().map(|v| v.message.clone()).unwrap_or_default();
-                    bail!("the bridge rejected the plan ({} violations; first: {first})", violations.len());
+                    bail!(
+                        "the bridge rejected the plan ({} violations; first: {first})",
+                        violations.len()
+                    );
                 }
-                ServerMessage::Error { code: ErrorCode::PlanRejected, message } => bail!("the bridge rejected the plan: {message}"),
+                ServerMessage::Error {
+                    code: ErrorCode::PlanRejected,
+                    message,
+                } => bail!("the bridge rejected the plan: {message}"),
                 ServerMessage::Error { code, message } => bail!("the bridge refused ({code:?}): {message}"),
-                ServerMessage::Completed { plan_id: done, recording_id, aborted, reason, steps, .. } if done == id => {
+                ServerMessage::Completed {
+                    plan_id: done,
+                    recording_id,
+                    aborted,
+                    reason,
+                    steps,
+                    ..
+                } if done == id => {
                     if aborted {
                         bail!(
                             "the run stopped early after {steps} of {} steps: {}",
@@ -502,15 +613,27 @@ fn run_of(rec: &Recording) -> anyhow::Result<Run> {
     let m = rec.actuation_dim;
     let side = rec.frames.width * rec.frames.height;
     let frames = (0..n)
-        .map(|i| rec.frames.frame_f32(i).iter().map(|v| (v * 255.0).round() as u8).collect::<Vec<u8>>())
+        .map(|i| {
+            rec.frames
+                .frame_f32(i)
+                .iter()
+                .map(|v| (v * 255.0).round() as u8)
+                .collect::<Vec<u8>>()
+        })
         .collect::<Vec<_>>();
     if frames.iter().any(|f| f.len() != side) {
         bail!("the recording's frames are not grayscale");
     }
     let rows = |v: &[f64]| v.chunks(m).map(<[f64]>::to_vec).collect::<Vec<_>>();
-    let sent = rows(rec.commanded.as_deref().context("the bridge's recording has no commanded pressures")?);
+    let sent = rows(
+        rec.commanded
+            .as_deref()
+            .context("the bridge's recording has no commanded pressures")?,
+    );
     let before_first = vec![scr_core::control::REST_PRESSURE as f64; m];
-    let commanded = std::iter::once(before_first).chain(sent.into_iter().take(n.saturating_sub(1))).collect();
+    let commanded = std::iter::once(before_first)
+        .chain(sent.into_iter().take(n.saturating_sub(1)))
+        .collect();
     Ok(Run {
         frames,
         commanded,

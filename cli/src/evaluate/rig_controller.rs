@@ -41,21 +41,38 @@ pub enum RigController {
     /// `--actuator`.
     Given(ActuatorModel),
     /// Learned from the runs, saved at `file`.
-    Learned { learner: ControllerLearner, fitted: Option<ActuatorModel>, file: PathBuf },
+    Learned {
+        learner: ControllerLearner,
+        fitted: Option<ActuatorModel>,
+        file: PathBuf,
+    },
 }
 
 impl RigController {
     /// The learner kept at `file`, or a new one for `channels` channels at step `dt` (s).
     pub fn learning(file: &Path, channels: usize, dt: f64) -> anyhow::Result<Self> {
         let learner: ControllerLearner = match std::fs::read_to_string(file) {
-            Ok(text) => serde_json::from_str(&text).with_context(|| format!("{} is not a learned controller: delete it to start again", file.display()))?,
+            Ok(text) => serde_json::from_str(&text).with_context(|| {
+                format!(
+                    "{} is not a learned controller: delete it to start again",
+                    file.display()
+                )
+            })?,
             Err(_) => ControllerLearner::new(channels, dt),
         };
         if (learner.dt() - dt).abs() > 1e-12 {
-            anyhow::bail!("{} learned a rig of step {} s, this rig's is {dt} s: use another --out (or delete it to start again)", file.display(), learner.dt());
+            anyhow::bail!(
+                "{} learned a rig of step {} s, this rig's is {dt} s: use another --out (or delete it to start again)",
+                file.display(),
+                learner.dt()
+            );
         }
         let fitted = learner.fit().ok();
-        Ok(Self::Learned { learner, fitted, file: file.to_owned() })
+        Ok(Self::Learned {
+            learner,
+            fitted,
+            file: file.to_owned(),
+        })
     }
 
     /// The model the next plan goes through, if any.
@@ -69,7 +86,14 @@ impl RigController {
 
     /// What a cell records of a learned model (none for a given one).
     pub fn learned(&self) -> Option<Learned> {
-        let Self::Learned { learner, fitted: Some(m), .. } = self else { return None };
+        let Self::Learned {
+            learner,
+            fitted: Some(m),
+            ..
+        } = self
+        else {
+            return None;
+        };
         Some(Learned {
             runs: learner.runs(),
             time_constant: m.mean(|c| c.time_constant),
@@ -82,26 +106,34 @@ impl RigController {
     /// its limits, as `scr identify-actuator`) and learns from it; returns what it did, to
     /// say. Nothing for a given model, none, or a learner that has its runs.
     pub fn warm_up(&mut self, rig: &mut dyn Rig) -> anyhow::Result<Option<String>> {
-        let Self::Learned { learner, .. } = self else { return Ok(None) };
+        let Self::Learned { learner, .. } = self else {
+            return Ok(None);
+        };
         if learner.frames() >= scr_core::actuator::identify::MIN_FRAMES {
             return Ok(None);
         }
         let (rows, _) = scr_core::actuator::excitation::for_rig(&rig.limits(), WARM_UP_SECONDS, 0);
-        let run = rig.run("learn-controller", &rows).context("the excitation run that learns the rig's pressure controller")?;
+        let run = rig
+            .run("learn-controller", &rows)
+            .context("the excitation run that learns the rig's pressure controller")?;
         self.after_run(&run)?;
         Ok(Some(match self.model() {
             Some(m) => format!(
                 "learned the rig's pressure controller from a {WARM_UP_SECONDS:.0} s excitation: time constant {:.0} ms (refined after every run)",
                 m.mean(|c| c.time_constant) * 1e3
             ),
-            None => format!("a {WARM_UP_SECONDS:.0} s excitation taught nothing of the rig's pressure controller: the first runs go without one"),
+            None => format!(
+                "a {WARM_UP_SECONDS:.0} s excitation taught nothing of the rig's pressure controller: the first runs go without one"
+            ),
         }))
     }
 
     /// Takes a finished run: a learner adds it, refits (0.7 s natively for the 30 s it keeps) and saves itself.
     /// A run the learner cannot take (no measured pressures) leaves it as it was.
     pub fn after_run(&mut self, run: &Run) -> anyhow::Result<()> {
-        let Self::Learned { learner, fitted, file } = self else { return Ok(()) };
+        let Self::Learned { learner, fitted, file } = self else {
+            return Ok(());
+        };
         let (u, y) = run.controller_series();
         if let Err(e) = learner.add_run(&u, &y) {
             tracing::warn!("this run is not learned from: {e}");

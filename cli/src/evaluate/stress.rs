@@ -78,7 +78,15 @@ fn inputs(test: &str, common: &Common, static_set: &Recording, rest: &[f32]) -> 
             let m = static_set.actuation_dim;
             let starts: Vec<Vec<f32>> = (0..n).map(|i| static_set.frames.frame_f32(i)).collect();
             let pressures = (0..n)
-                .map(|i| vec![static_set.pressure[i * m..(i + 1) * m].iter().map(|&p| p as f32).collect(); steps])
+                .map(|i| {
+                    vec![
+                        static_set.pressure[i * m..(i + 1) * m]
+                            .iter()
+                            .map(|&p| p as f32)
+                            .collect();
+                        steps
+                    ]
+                })
                 .collect();
             Ok(Inputs {
                 references: vec!["initial observation".into()],
@@ -120,9 +128,20 @@ fn inputs(test: &str, common: &Common, static_set: &Recording, rest: &[f32]) -> 
             let mut pressures = Vec::new();
             let mut twin = Vec::new();
             for _ in 0..n {
-                let amp: Vec<f64> = (0..4).map(|_| if rng.random_bool(0.5) { rng.random_range(0.3..0.8) } else { 0.0 }).collect();
+                let amp: Vec<f64> = (0..4)
+                    .map(|_| {
+                        if rng.random_bool(0.5) {
+                            rng.random_range(0.3..0.8)
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
                 let freq = rng.random_range(0.5..2.0);
-                let seq = Schedule::sample(&schedule::cosine_excitation(&amp, freq, 4.0_f64.min(steps as f64 * DT / 2.0), true), steps);
+                let seq = Schedule::sample(
+                    &schedule::cosine_excitation(&amp, freq, 4.0_f64.min(steps as f64 * DT / 2.0), true),
+                    steps,
+                );
                 twin.push(twin_frames(&seq, &common.twin()?, common.seed)?);
                 pressures.push(seq);
             }
@@ -139,10 +158,17 @@ fn inputs(test: &str, common: &Common, static_set: &Recording, rest: &[f32]) -> 
 
 fn cell(model: &LatentModel, name: &str, test: &str, inp: &Inputs) -> anyhow::Result<StressCell> {
     let stride = 5;
-    let curve = rollout_mse(model, &inp.starts, &inp.pressures, stride, inp.references.len(), |kind, item, step| {
-        let f = inp.frames.get(kind)?.get(item)?;
-        if f.len() == 1 { f.first() } else { f.get(step - 1) }.map(Vec::as_slice)
-    })?;
+    let curve = rollout_mse(
+        model,
+        &inp.starts,
+        &inp.pressures,
+        stride,
+        inp.references.len(),
+        |kind, item, step| {
+            let f = inp.frames.get(kind)?.get(item)?;
+            if f.len() == 1 { f.first() } else { f.get(step - 1) }.map(Vec::as_slice)
+        },
+    )?;
     let expected = inp.frames[0][0].last().cloned().unwrap_or_default();
     Ok(StressCell {
         model: name.to_owned(),
@@ -168,7 +194,10 @@ pub fn run(common: &Common) -> anyhow::Result<()> {
         let suffix = format!("__{}", super::cells::key_part(&m.name));
         let n = cells.refresh(&m.name, &m.digest, |k| k.ends_with(&suffix))?;
         if n > 0 {
-            println!("{}: the model file changed, its {n} cached stress cells are evaluated again", m.name);
+            println!(
+                "{}: the model file changed, its {n} cached stress cells are evaluated again",
+                m.name
+            );
         }
     }
     let bar = progress(models.len() * TESTS.len(), "stress tests");
@@ -186,10 +215,16 @@ pub fn run(common: &Common) -> anyhow::Result<()> {
                 (Ok(model), Ok(inp)) => cell(model, &m.name, test, inp),
             };
             let outcome = match result {
-                Ok(c) => Outcome { value: Some(c), failed: None },
+                Ok(c) => Outcome {
+                    value: Some(c),
+                    failed: None,
+                },
                 Err(e) => {
                     bar.println(format!("{key}: failed: {e:#}"));
-                    Outcome { value: None, failed: Some(format!("{e:#}")) }
+                    Outcome {
+                        value: None,
+                        failed: Some(format!("{e:#}")),
+                    }
                 }
             };
             cells.put(&key, &outcome)?;

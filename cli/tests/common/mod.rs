@@ -6,12 +6,19 @@ use std::process::{Command, Output};
 
 /// Runs `scr` with `args`.
 pub fn scr(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_scr")).args(args).output().expect("run scr")
+    Command::new(env!("CARGO_BIN_EXE_scr"))
+        .args(args)
+        .output()
+        .expect("run scr")
 }
 
 /// Asserts success; returns stdout and stderr together.
 pub fn ok(out: &Output) -> String {
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(out.status.success(), "scr failed:\n{text}");
     text
 }

@@ -127,11 +127,20 @@ pub fn drive(model: &ActuatorModel, commands: &[f32], start: &[f32], smooth: boo
     let c64: Vec<f64> = commands.iter().map(|&v| v as f64).collect();
     let s64: Vec<f64> = start.iter().map(|&v| v as f64).collect();
     let (measured, d_prev, d_command) = drive_f64(model, &c64, &s64, smooth);
-    Driven { measured: measured.iter().map(|&v| v as f32).collect(), d_prev, d_command }
+    Driven {
+        measured: measured.iter().map(|&v| v as f32).collect(),
+        d_prev,
+        d_command,
+    }
 }
 
 /// [`drive`] in f64 throughout: measured pressures and the two derivative arrays.
-pub fn drive_f64(model: &ActuatorModel, commands: &[f64], start: &[f64], smooth: bool) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+pub fn drive_f64(
+    model: &ActuatorModel,
+    commands: &[f64],
+    start: &[f64],
+    smooth: bool,
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     let m = start.len();
     let t_len = commands.len() / m.max(1);
     let mut out = Driven {
@@ -171,7 +180,11 @@ pub fn adjoint(model: &ActuatorModel, driven: &Driven, g_measured: &[f32], m: us
         // lambda_k = dL/dp_k, all paths: directly and through p_{k+1}.
         let mut lambda = 0.0f64;
         for k in (1..t_len).rev() {
-            let next = if k + 1 < t_len { driven.d_prev[(k + 1) * m + c] } else { 0.0 };
+            let next = if k + 1 < t_len {
+                driven.d_prev[(k + 1) * m + c]
+            } else {
+                0.0
+            };
             lambda = g_measured[k * m + c] as f64 + next * lambda;
             if k >= d && k - d >= 1 {
                 g_commands[(k - d) * m + c] += (driven.d_command[k * m + c] * lambda) as f32;
@@ -188,16 +201,46 @@ mod tests {
     fn model() -> ActuatorModel {
         let mut a = ActuatorModel::ideal(4, 0.02);
         a.channels = vec![
-            ChannelModel { dead_time_steps: 0, time_constant: 0.08, rise_rate: 1.5, fall_rate: 1.5, max_pressure: None, offset: 0.001 },
-            ChannelModel { dead_time_steps: 2, time_constant: 0.12, rise_rate: 1.0, fall_rate: 0.7, max_pressure: Some(0.5), offset: 0.0 },
-            ChannelModel { dead_time_steps: 1, time_constant: 0.05, rise_rate: 3.0, fall_rate: 2.0, max_pressure: None, offset: -0.002 },
-            ChannelModel { dead_time_steps: 0, time_constant: 0.2, rise_rate: 0.5, fall_rate: 0.5, max_pressure: Some(0.6), offset: 0.0 },
+            ChannelModel {
+                dead_time_steps: 0,
+                time_constant: 0.08,
+                rise_rate: 1.5,
+                fall_rate: 1.5,
+                max_pressure: None,
+                offset: 0.001,
+            },
+            ChannelModel {
+                dead_time_steps: 2,
+                time_constant: 0.12,
+                rise_rate: 1.0,
+                fall_rate: 0.7,
+                max_pressure: Some(0.5),
+                offset: 0.0,
+            },
+            ChannelModel {
+                dead_time_steps: 1,
+                time_constant: 0.05,
+                rise_rate: 3.0,
+                fall_rate: 2.0,
+                max_pressure: None,
+                offset: -0.002,
+            },
+            ChannelModel {
+                dead_time_steps: 0,
+                time_constant: 0.2,
+                rise_rate: 0.5,
+                fall_rate: 0.5,
+                max_pressure: Some(0.6),
+                offset: 0.0,
+            },
         ];
         a
     }
 
     fn commands(t_len: usize) -> Vec<f32> {
-        (0..t_len * 4).map(|i| (0.35 + 0.3 * ((i as f32) * 0.37).sin()).max(0.0)).collect()
+        (0..t_len * 4)
+            .map(|i| (0.35 + 0.3 * ((i as f32) * 0.37).sin()).max(0.0))
+            .collect()
     }
 
     #[test]
@@ -226,7 +269,13 @@ mod tests {
             let fd = (loss(&up) - loss(&dn)) / (2.0 * h);
             let err = (fd - g[i] as f64).abs() / (1.0 + fd.abs());
             worst = worst.max(err);
-            assert!(err < 1e-4, "command {i} (step {}, p{}): adjoint {} vs finite differences {fd}", i / 4, i % 4 + 1, g[i]);
+            assert!(
+                err < 1e-4,
+                "command {i} (step {}, p{}): adjoint {} vs finite differences {fd}",
+                i / 4,
+                i % 4 + 1,
+                g[i]
+            );
         }
         assert!(g[..4].iter().all(|v| *v == 0.0), "row 0 is fixed");
         assert!(g.iter().any(|v| v.abs() > 1e-3), "a gradient that is not zero");
@@ -238,7 +287,12 @@ mod tests {
         let cmd = commands(200);
         let start = [0.0f32; 4];
         let (s, e) = (drive(&a, &cmd, &start, true), drive(&a, &cmd, &start, false));
-        let worst = s.measured.iter().zip(&e.measured).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        let worst = s
+            .measured
+            .iter()
+            .zip(&e.measured)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
         // ln 2 / 20 of a 3 mbar substep limit per substep, and the 10 mbar saturation corner.
         assert!(worst < 0.01, "smooth and exact differ by {worst} bar");
     }

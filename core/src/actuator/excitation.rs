@@ -21,17 +21,25 @@ pub fn excitation(
     let steps = (seconds / dt).round().max(1.0) as usize;
     let top = (0.85 * max_pressure).max(rest);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut columns: Vec<Vec<f64>> = (0..channels).map(|_| channel(&mut rng, steps, rest, top, max_step_change, dt)).collect();
+    let mut columns: Vec<Vec<f64>> = (0..channels)
+        .map(|_| channel(&mut rng, steps, rest, top, max_step_change, dt))
+        .collect();
     // Back to rest within the rate limit at the end.
     for col in &mut columns {
         let mut p = *col.last().unwrap_or(&rest);
         while (p - rest).abs() > 1e-12 {
-            p = if p > rest { (p - max_step_change).max(rest) } else { (p + max_step_change).min(rest) };
+            p = if p > rest {
+                (p - max_step_change).max(rest)
+            } else {
+                (p + max_step_change).min(rest)
+            };
             col.push(p);
         }
     }
     let len = columns.iter().map(Vec::len).max().unwrap_or(0);
-    (0..len).map(|k| columns.iter().map(|c| *c.get(k).unwrap_or(&rest)).collect()).collect()
+    (0..len)
+        .map(|k| columns.iter().map(|c| *c.get(k).unwrap_or(&rest)).collect())
+        .collect()
 }
 
 /// The plan for a rig of `limits`, up to 0.9 bar or its lowest channel limit (which it
@@ -41,9 +49,22 @@ pub fn excitation(
 /// evaluation's test through a bridge). What `scr identify-actuator` and the learned
 /// controller's warm-up (the CLI's and the page's) run.
 pub fn for_rig(limits: &crate::protocol::Limits, seconds: f64, seed: u64) -> (Vec<Vec<f32>>, f64) {
-    let max = limits.max_pressure.iter().cloned().fold(f64::INFINITY, f64::min).min(0.9);
+    let max = limits
+        .max_pressure
+        .iter()
+        .cloned()
+        .fold(f64::INFINITY, f64::min)
+        .min(0.9);
     let m = limits.max_pressure.len();
-    let plan = excitation(m, max, limits.max_step_change, crate::control::REST_PRESSURE as f64, seconds, limits.dt, seed);
+    let plan = excitation(
+        m,
+        max,
+        limits.max_step_change,
+        crate::control::REST_PRESSURE as f64,
+        seconds,
+        limits.dt,
+        seed,
+    );
     let mut flat: Vec<f32> = plan.iter().flatten().map(|&v| v as f32).collect();
     crate::control::plan::rate_limit(&mut flat, m, limits.max_step_change);
     (flat.chunks(m.max(1)).map(<[f32]>::to_vec).collect(), max)
@@ -64,7 +85,11 @@ fn channel(rng: &mut ChaCha8Rng, steps: usize, rest: f64, top: f64, max_step: f6
             _ => rng.random_range(rest..=top),
         };
         // Half the moves at the rate limit, the others slower.
-        let speed = if rng.random_bool(0.5) { max_step } else { max_step * rng.random_range(0.1..0.8) };
+        let speed = if rng.random_bool(0.5) {
+            max_step
+        } else {
+            max_step * rng.random_range(0.1..0.8)
+        };
         while (target - p).abs() > 1e-12 {
             p += (target - p).clamp(-speed, speed);
             out.push(p);
@@ -86,13 +111,21 @@ mod tests {
     #[test]
     fn the_plan_for_a_rig_keeps_its_rate_limit_after_the_conversion_to_f32() {
         for (limit, seed) in [(0.1, 0), (0.1, 3), (0.05, 1), (0.03, 2)] {
-            let limits = crate::protocol::Limits { max_pressure: vec![1.0; 4], max_step_change: limit, max_steps: 10_000, dt: 0.02 };
+            let limits = crate::protocol::Limits {
+                max_pressure: vec![1.0; 4],
+                max_step_change: limit,
+                max_steps: 10_000,
+                dt: 0.02,
+            };
             let (rows, max) = for_rig(&limits, 10.0, seed);
             assert_eq!(max, 0.9);
             let mut prev = vec![crate::control::REST_PRESSURE; 4];
             for row in &rows {
                 for (p, q) in row.iter().zip(&prev) {
-                    assert!((*p as f64 - *q as f64).abs() <= limit + 1e-12, "limit {limit}, seed {seed}: {q} -> {p}");
+                    assert!(
+                        (*p as f64 - *q as f64).abs() <= limit + 1e-12,
+                        "limit {limit}, seed {seed}: {q} -> {p}"
+                    );
                 }
                 prev = row.clone();
             }

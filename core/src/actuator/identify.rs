@@ -27,7 +27,11 @@ pub struct IdentifyOptions {
 
 impl Default for IdentifyOptions {
     fn default() -> Self {
-        Self { max_dead_time: 5, max_fit_frames: 15_000, lend_to_still_channels: false }
+        Self {
+            max_dead_time: 5,
+            max_fit_frames: 15_000,
+            lend_to_still_channels: false,
+        }
     }
 }
 
@@ -53,7 +57,12 @@ pub fn identify(
 /// pressures, in the same convention), fitted together: each run's free run starts from its
 /// own first measured pressure, so the jump from one run's end to the next one's rest is no
 /// error of the model. At least [`MIN_FRAMES`] frames in all.
-pub fn identify_runs(runs: &[(&[f64], &[f64])], channels: usize, dt: f64, options: &IdentifyOptions) -> Result<ActuatorModel, ActuatorError> {
+pub fn identify_runs(
+    runs: &[(&[f64], &[f64])],
+    channels: usize,
+    dt: f64,
+    options: &IdentifyOptions,
+) -> Result<ActuatorModel, ActuatorError> {
     for (i, (u, y)) in runs.iter().enumerate() {
         check_inputs(u, y, channels).map_err(|e| match (e, runs.len()) {
             (ActuatorError::Recording(why), n) if n > 1 => ActuatorError::Recording(format!("run {}: {why}", i + 1)),
@@ -68,7 +77,9 @@ pub fn identify_runs(runs: &[(&[f64], &[f64])], channels: usize, dt: f64, option
         )));
     }
     let column = |v: &[f64], c: usize| v.iter().skip(c).step_by(channels).copied().collect::<Vec<f64>>();
-    let data: Vec<Runs> = (0..channels).map(|c| runs.iter().map(|(u, y)| (column(u, c), column(y, c))).collect()).collect();
+    let data: Vec<Runs> = (0..channels)
+        .map(|c| runs.iter().map(|(u, y)| (column(u, c), column(y, c))).collect())
+        .collect();
     let range = |runs: &Runs| {
         let all = || runs.iter().flat_map(|(u, _)| u.iter().copied());
         all().fold(f64::NEG_INFINITY, f64::max) - all().fold(f64::INFINITY, f64::min)
@@ -84,9 +95,15 @@ pub fn identify_runs(runs: &[(&[f64], &[f64])], channels: usize, dt: f64, option
             ranges[c] * 100.0
         )));
     }
-    let mut models: Vec<Option<ChannelModel>> = (0..channels).map(|c| (ranges[c] >= MIN_RANGE).then(|| fit_channel(&data[c], dt, options))).collect();
+    let mut models: Vec<Option<ChannelModel>> = (0..channels)
+        .map(|c| (ranges[c] >= MIN_RANGE).then(|| fit_channel(&data[c], dt, options)))
+        .collect();
     // Per channel: whether its rise and fall rates were seen limiting (a lent one's were not).
-    let reached: Vec<[bool; 2]> = models.iter_mut().zip(&data).map(|(m, runs)| m.as_mut().map_or([false; 2], |m| bound_unseen_rates(m, runs, dt))).collect();
+    let reached: Vec<[bool; 2]> = models
+        .iter_mut()
+        .zip(&data)
+        .map(|(m, runs)| m.as_mut().map_or([false; 2], |m| bound_unseen_rates(m, runs, dt)))
+        .collect();
     let donor = widest.and_then(|w| models[w].clone());
     let models: Vec<ChannelModel> = models
         .into_iter()
@@ -97,9 +114,19 @@ pub fn identify_runs(runs: &[(&[f64], &[f64])], channels: usize, dt: f64, option
         .iter()
         .zip(&data)
         .zip(&reached)
-        .map(|((m, runs), &[rise, fall])| ChannelFit { rise_rate_reached: rise, fall_rate_reached: fall, ..report(m, runs, dt) })
+        .map(|((m, runs), &[rise, fall])| ChannelFit {
+            rise_rate_reached: rise,
+            fall_rate_reached: fall,
+            ..report(m, runs, dt)
+        })
         .collect();
-    Ok(ActuatorModel { version: ACTUATOR_VERSION, dt, channels: models, fit: Some(fits), source: String::new() })
+    Ok(ActuatorModel {
+        version: ACTUATOR_VERSION,
+        dt,
+        channels: models,
+        fit: Some(fits),
+        source: String::new(),
+    })
 }
 
 fn check_inputs(commanded: &[f64], measured: &[f64], channels: usize) -> Result<(), ActuatorError> {
@@ -127,7 +154,11 @@ fn settled(u: &[f64]) -> Vec<usize> {
     let mut run = 0;
     (0..u.len())
         .filter(|&k| {
-            run = if k > 0 && (u[k] - u[k - 1]).abs() < 1e-9 { run + 1 } else { 0 };
+            run = if k > 0 && (u[k] - u[k - 1]).abs() < 1e-9 {
+                run + 1
+            } else {
+                0
+            };
             run >= SETTLED
         })
         .collect()
@@ -148,9 +179,16 @@ fn quantile(mut v: Vec<f64>, q: f64) -> f64 {
 /// from which the search did not come back).
 fn initial(runs: &Runs, dt: f64) -> (ChannelModel, Option<f64>) {
     // Settled frames as (command, measured) pairs, and the measured changes, within runs.
-    let calm: Vec<(f64, f64)> = runs.iter().flat_map(|(u, y)| settled(u).into_iter().map(|k| (u[k], y[k]))).collect();
+    let calm: Vec<(f64, f64)> = runs
+        .iter()
+        .flat_map(|(u, y)| settled(u).into_iter().map(|k| (u[k], y[k])))
+        .collect();
     let offset = quantile(calm.iter().map(|(u, y)| y - u).collect(), 0.5);
-    let offset = if offset.is_finite() && offset.abs() < 0.1 { offset } else { 0.0 };
+    let offset = if offset.is_finite() && offset.abs() < 0.1 {
+        offset
+    } else {
+        0.0
+    };
     let changes = || runs.iter().flat_map(|(_, y)| y.windows(2).map(|w| (w[1] - w[0]) / dt));
     let rises: Vec<f64> = changes().filter(|&r| r > 0.0).collect();
     let falls: Vec<f64> = changes().map(|r| -r).filter(|&r| r > 0.0).collect();
@@ -159,7 +197,11 @@ fn initial(runs: &Runs, dt: f64) -> (ChannelModel, Option<f64>) {
         if r.is_finite() && r > 0.05 { r } else { 1.0 }
     };
     // Saturated: settled frames at least 0.05 bar below their command, all at one level.
-    let low: Vec<f64> = calm.iter().filter(|(u, y)| u - (y - offset) > 0.05).map(|(_, y)| y - offset).collect();
+    let low: Vec<f64> = calm
+        .iter()
+        .filter(|(u, y)| u - (y - offset) > 0.05)
+        .map(|(_, y)| y - offset)
+        .collect();
     let saturation = (low.len() >= 20).then(|| quantile(low.clone(), 0.5)).filter(|&m| {
         let spread = quantile(low.iter().map(|v| (v - m).abs()).collect(), 0.9);
         spread < 0.02 && m > 0.05
@@ -218,7 +260,12 @@ fn first_frames(runs: &Runs, max: usize) -> Vec<(&[f64], &[f64])> {
 fn fit_channel(runs: &Runs, dt: f64, options: &IdentifyOptions) -> ChannelModel {
     let fit = first_frames(runs, options.max_fit_frames);
     let (start, _) = initial(runs, dt);
-    let x0 = [start.time_constant.ln(), start.rise_rate.ln(), start.fall_rate.ln(), start.offset];
+    let x0 = [
+        start.time_constant.ln(),
+        start.rise_rate.ln(),
+        start.fall_rate.ln(),
+        start.offset,
+    ];
     let steps = [0.5, 0.4, 0.4, 0.002];
     let mut best: Option<(f64, ChannelModel)> = None;
     for d in 0..=options.max_dead_time {
@@ -292,7 +339,13 @@ fn report(m: &ChannelModel, runs: &Runs, dt: f64) -> ChannelFit {
         }
     }
     let frames = runs.iter().map(|(_, y)| y.len()).sum();
-    ChannelFit { rmse_free_kpa: free * 100.0, rmse_one_step_kpa: (one / n.max(1) as f64).sqrt() * 100.0, frames, rise_rate_reached: true, fall_rate_reached: true }
+    ChannelFit {
+        rmse_free_kpa: free * 100.0,
+        rmse_one_step_kpa: (one / n.max(1) as f64).sqrt() * 100.0,
+        frames,
+        rise_rate_reached: true,
+        fall_rate_reached: true,
+    }
 }
 
 /// Minimises `f` from `x0` with initial simplex steps `step`, for at most `iters`
@@ -317,7 +370,9 @@ pub fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, x0: &[f64], step: &[f64], iters: u
         if (pts[n].1 - pts[0].1).abs() <= 1e-14 * (1.0 + pts[0].1.abs()) {
             break;
         }
-        let centroid: Vec<f64> = (0..n).map(|j| pts[..n].iter().map(|p| p.0[j]).sum::<f64>() / n as f64).collect();
+        let centroid: Vec<f64> = (0..n)
+            .map(|j| pts[..n].iter().map(|p| p.0[j]).sum::<f64>() / n as f64)
+            .collect();
         let worst = pts[n].clone();
         let r = at(&centroid, &worst.0, -1.0);
         let fr = f(&r);
@@ -360,6 +415,9 @@ mod tests {
     fn nelder_mead_finds_the_minimum_of_rosenbrock() {
         let f = |x: &[f64]| (1.0 - x[0]).powi(2) + 100.0 * (x[1] - x[0] * x[0]).powi(2);
         let (x, v) = nelder_mead(&f, &[-1.2, 1.0], &[0.5, 0.5], 2000);
-        assert!(v < 1e-8 && (x[0] - 1.0).abs() < 1e-3 && (x[1] - 1.0).abs() < 1e-3, "{x:?} {v}");
+        assert!(
+            v < 1e-8 && (x[0] - 1.0).abs() < 1e-3 && (x[1] - 1.0).abs() < 1e-3,
+            "{x:?} {v}"
+        );
     }
 }

@@ -53,7 +53,12 @@ pub struct ControllerLearner {
 impl ControllerLearner {
     /// A learner for a rig of `channels` channels at step `dt` (s), with no runs yet.
     pub fn new(channels: usize, dt: f64) -> Self {
-        Self { channels, dt, runs: VecDeque::new(), taken: 0 }
+        Self {
+            channels,
+            dt,
+            runs: VecDeque::new(),
+            taken: 0,
+        }
     }
 
     /// The rig's step it learns at, s.
@@ -84,9 +89,14 @@ impl ControllerLearner {
             )));
         }
         if commanded.iter().chain(measured).any(|v| !v.is_finite()) {
-            return Err(ActuatorError::Recording("a run has a pressure that is not a number".into()));
+            return Err(ActuatorError::Recording(
+                "a run has a pressure that is not a number".into(),
+            ));
         }
-        self.runs.push_back(RunSeries { commanded: commanded.to_vec(), measured: measured.to_vec() });
+        self.runs.push_back(RunSeries {
+            commanded: commanded.to_vec(),
+            measured: measured.to_vec(),
+        });
         self.taken += 1;
         while self.runs.len() > 1 && self.frames() - self.runs[0].measured.len() / m >= KEPT_FRAMES {
             self.runs.pop_front();
@@ -98,10 +108,22 @@ impl ControllerLearner {
     /// fits a recording, a channel no plan moved given the parameters of the one moved most.
     /// Refused (the reason named) while the runs are shorter than 5 s in all or moved nothing.
     pub fn fit(&self) -> Result<ActuatorModel, ActuatorError> {
-        let runs: Vec<(&[f64], &[f64])> = self.runs.iter().map(|r| (r.commanded.as_slice(), r.measured.as_slice())).collect();
-        let options = IdentifyOptions { lend_to_still_channels: true, ..IdentifyOptions::default() };
+        let runs: Vec<(&[f64], &[f64])> = self
+            .runs
+            .iter()
+            .map(|r| (r.commanded.as_slice(), r.measured.as_slice()))
+            .collect();
+        let options = IdentifyOptions {
+            lend_to_still_channels: true,
+            ..IdentifyOptions::default()
+        };
         let mut model = identify_runs(&runs, self.channels, self.dt, &options)?;
-        model.source = format!("learned from the last {} runs ({} frames) of {}", self.runs.len(), self.frames(), self.taken);
+        model.source = format!(
+            "learned from the last {} runs ({} frames) of {}",
+            self.runs.len(),
+            self.frames(),
+            self.taken
+        );
         Ok(model)
     }
 }
@@ -121,18 +143,32 @@ mod tests {
         };
         let mut noise = 12345u64 + (phase * 1e3) as u64;
         let mut jitter = || {
-            noise = noise.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            noise = noise
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((noise >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 0.006
         };
-        let series: Vec<Vec<f64>> = (0..4).map(|c| truth.simulate(&(0..frames).map(|k| command(k, c)).collect::<Vec<_>>(), 0.1, 0.02)).collect();
+        let series: Vec<Vec<f64>> = (0..4)
+            .map(|c| truth.simulate(&(0..frames).map(|k| command(k, c)).collect::<Vec<_>>(), 0.1, 0.02))
+            .collect();
         let u = (0..frames).flat_map(|k| (0..4).map(move |c| command(k, c))).collect();
-        let y = (0..frames).flat_map(|k| series.iter().map(|s| s[k]).collect::<Vec<_>>()).map(|v| v + jitter()).collect();
+        let y = (0..frames)
+            .flat_map(|k| series.iter().map(|s| s[k]).collect::<Vec<_>>())
+            .map(|v| v + jitter())
+            .collect();
         (u, y)
     }
 
     #[test]
     fn runs_of_plans_give_the_valve_back_and_lend_it_to_the_held_channels() {
-        let truth = ChannelModel { dead_time_steps: 2, time_constant: 0.16, rise_rate: 0.75, fall_rate: 0.9, max_pressure: None, offset: 0.004 };
+        let truth = ChannelModel {
+            dead_time_steps: 2,
+            time_constant: 0.16,
+            rise_rate: 0.75,
+            fall_rate: 0.9,
+            max_pressure: None,
+            offset: 0.004,
+        };
         let mut learner = ControllerLearner::new(4, 0.02);
         let (u, y) = run(&truth, 150, 0.0);
         learner.add_run(&u, &y).unwrap();
@@ -146,15 +182,29 @@ mod tests {
         for c in [0, 2] {
             let ch = &model.channels[c];
             assert_eq!(ch.dead_time_steps, truth.dead_time_steps, "channel {c}: {ch:?}");
-            for (got, want) in [(ch.time_constant, truth.time_constant), (ch.rise_rate, truth.rise_rate), (ch.fall_rate, truth.fall_rate)] {
+            for (got, want) in [
+                (ch.time_constant, truth.time_constant),
+                (ch.rise_rate, truth.rise_rate),
+                (ch.fall_rate, truth.fall_rate),
+            ] {
                 assert!((got / want - 1.0).abs() < 0.1, "channel {c}: {ch:?}");
             }
             assert!((ch.offset - truth.offset).abs() < 0.002, "channel {c}: {ch:?}");
         }
         for c in [1, 3] {
-            assert_eq!(model.channels[c], ChannelModel { offset: 0.0, ..model.channels[0].clone() });
+            assert_eq!(
+                model.channels[c],
+                ChannelModel {
+                    offset: 0.0,
+                    ..model.channels[0].clone()
+                }
+            );
         }
-        assert!(model.source.contains("last 4 runs (600 frames) of 4"), "{}", model.source);
+        assert!(
+            model.source.contains("last 4 runs (600 frames) of 4"),
+            "{}",
+            model.source
+        );
     }
 
     #[test]
@@ -163,10 +213,26 @@ mod tests {
         for _ in 0..20 {
             learner.add_run(&vec![0.1; 2 * 200], &vec![0.1; 2 * 200]).unwrap();
         }
-        assert_eq!((learner.runs(), learner.frames()), (20, 1600), "the newest runs of at least {KEPT_FRAMES} frames");
+        assert_eq!(
+            (learner.runs(), learner.frames()),
+            (20, 1600),
+            "the newest runs of at least {KEPT_FRAMES} frames"
+        );
         let before = learner.clone();
-        assert!(learner.add_run(&[0.1; 3], &[0.1; 3]).unwrap_err().to_string().contains("frames of 2 channels"));
-        assert!(learner.add_run(&[0.1, f64::NAN], &[0.1, 0.1]).unwrap_err().to_string().contains("not a number"));
+        assert!(
+            learner
+                .add_run(&[0.1; 3], &[0.1; 3])
+                .unwrap_err()
+                .to_string()
+                .contains("frames of 2 channels")
+        );
+        assert!(
+            learner
+                .add_run(&[0.1, f64::NAN], &[0.1, 0.1])
+                .unwrap_err()
+                .to_string()
+                .contains("not a number")
+        );
         assert_eq!(learner, before);
         let err = learner.fit().unwrap_err().to_string();
         assert!(err.contains("nothing to identify"), "{err}");

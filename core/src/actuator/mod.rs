@@ -111,7 +111,11 @@ pub enum ActuatorError {
 }
 
 fn bad(key: String, value: impl ToString, why: &str) -> ActuatorError {
-    ActuatorError::Parameter { key, value: value.to_string(), why: why.into() }
+    ActuatorError::Parameter {
+        key,
+        value: value.to_string(),
+        why: why.into(),
+    }
 }
 
 impl ChannelModel {
@@ -134,7 +138,11 @@ impl ChannelModel {
     /// Checks every parameter; `at` is the channel's key prefix.
     fn validate(&self, at: &str) -> Result<(), ActuatorError> {
         let positive = |name: &str, v: f64| {
-            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(bad(format!("{at}.{name}"), v, "must be a finite number > 0")) }
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad(format!("{at}.{name}"), v, "must be a finite number > 0"))
+            }
         };
         positive("time_constant", self.time_constant)?;
         positive("rise_rate", self.rise_rate)?;
@@ -143,10 +151,18 @@ impl ChannelModel {
             positive("max_pressure", m)?;
         }
         if !self.offset.is_finite() || self.offset.abs() > 0.5 {
-            return Err(bad(format!("{at}.offset"), self.offset, "must be a finite sensor offset within ±0.5 bar"));
+            return Err(bad(
+                format!("{at}.offset"),
+                self.offset,
+                "must be a finite sensor offset within ±0.5 bar",
+            ));
         }
         if self.dead_time_steps > MAX_DEAD_TIME {
-            return Err(bad(format!("{at}.dead_time_steps"), self.dead_time_steps, "must be at most 50 steps (1 s)"));
+            return Err(bad(
+                format!("{at}.dead_time_steps"),
+                self.dead_time_steps,
+                "must be at most 50 steps (1 s)",
+            ));
         }
         Ok(())
     }
@@ -214,7 +230,11 @@ impl ActuatorModel {
     /// Checks the version, the channel count and every channel's parameters.
     pub fn validate(&self, channels: usize) -> Result<(), ActuatorError> {
         if self.version != ACTUATOR_VERSION {
-            return Err(bad("version".into(), self.version, &format!("this program reads version {ACTUATOR_VERSION}")));
+            return Err(bad(
+                "version".into(),
+                self.version,
+                &format!("this program reads version {ACTUATOR_VERSION}"),
+            ));
         }
         if !(self.dt.is_finite() && self.dt > 0.0) {
             return Err(bad("dt".into(), self.dt, "must be the step in s (0.02)"));

@@ -100,6 +100,10 @@ mod tests {
         // Adam's bias-corrected first step is lr * sign(g) (up to epsilon).
         let mut opt = BoundedAdam::new(vec![0.0, 0.0], 0.9);
         opt.step(0.05, |k| if k == 0 { 3.0 } else { -0.001 });
-        assert!((opt.raw[0] + 0.05).abs() < 1e-6 && (opt.raw[1] - 0.05).abs() < 1e-4, "{:?}", opt.raw);
+        assert!(
+            (opt.raw[0] + 0.05).abs() < 1e-6 && (opt.raw[1] - 0.05).abs() < 1e-4,
+            "{:?}",
+            opt.raw
+        );
     }
 }

@@ -51,9 +51,7 @@ fn act<T: Real>(a: Activation, x: T) -> T {
                 T::of(slope) * x
             }
         }
-        Activation::Gelu => {
-            T::of(0.5) * x * (T::one() + (x / T::of(std::f64::consts::SQRT_2)).erf())
-        }
+        Activation::Gelu => T::of(0.5) * x * (T::one() + (x / T::of(std::f64::consts::SQRT_2)).erf()),
         Activation::Relu => x.max(T::zero()),
         Activation::Tanh => x.tanh(),
     }
@@ -145,11 +143,7 @@ impl<T: Real> FlatMlp<T> {
     }
 
     fn width(&self) -> usize {
-        self.layers
-            .iter()
-            .map(|l| l.outputs.max(l.inputs))
-            .max()
-            .unwrap_or(0)
+        self.layers.iter().map(|l| l.outputs.max(l.inputs)).max().unwrap_or(0)
     }
 
     /// Forward; `tape` receives every layer's pre-activation; `out` the result.
@@ -311,11 +305,7 @@ fn export_mlp<T: Real>(m: &Mlp) -> FlatMlp<T> {
                     inputs: i,
                     outputs: o,
                     weight: data(l.weight.val()),
-                    bias: l
-                        .bias
-                        .as_ref()
-                        .map(|b| data(b.val()))
-                        .unwrap_or(vec![T::zero(); o]),
+                    bias: l.bias.as_ref().map(|b| data(b.val())).unwrap_or(vec![T::zero(); o]),
                 }
             })
             .collect(),
@@ -344,23 +334,12 @@ impl<T: Real> FlatDynamics<T> {
         let cfg = model.config();
         let l = cfg.latent_dim;
         let (input_map, kind) = match &model.dynamics {
-            Dynamics::Koopman(k) => (
-                export_input_map(&k.input_map),
-                FlatKind::Koopman { k: data(k.k.val()) },
-            ),
-            Dynamics::Mlp(m) => (
-                export_input_map(&m.input_map),
-                FlatKind::Mlp {
-                    f: export_mlp(&m.f),
-                },
-            ),
+            Dynamics::Koopman(k) => (export_input_map(&k.input_map), FlatKind::Koopman { k: data(k.k.val()) }),
+            Dynamics::Mlp(m) => (export_input_map(&m.input_map), FlatKind::Mlp { f: export_mlp(&m.f) }),
             Dynamics::Oscillator(o) => {
                 let (minv, k, d) = o.matrices();
                 let device = k.device();
-                let kz0: Tensor<2> = o
-                    .rest(&device)
-                    .reshape([1, l])
-                    .matmul(k.clone().transpose());
+                let kz0: Tensor<2> = o.rest(&device).reshape([1, l]).matmul(k.clone().transpose());
                 (
                     export_input_map(&o.input_map),
                     FlatKind::Oscillator {
@@ -388,7 +367,10 @@ impl<T: Real> FlatDynamics<T> {
     /// The same dynamics running at `r` times the learned speed ([`FlatDynamics::time_scale`];
     /// scales compose).
     pub fn time_scaled(&self, r: f64) -> Self {
-        Self { time_scale: self.time_scale * T::of(r), ..self.clone() }
+        Self {
+            time_scale: self.time_scale * T::of(r),
+            ..self.clone()
+        }
     }
 
     /// Whether the state's second half is the rate of its first, by construction: the MLP
@@ -470,8 +452,7 @@ impl<T: Real> FlatDynamics<T> {
                             s[l + i] + dt * minv[i] * (spring - dv)
                         }
                         Integrator::ImplicitDamping => {
-                            (s[l + i] + dt * minv[i] * spring)
-                                / (T::one() + dt * minv[i] * d[i * l + i])
+                            (s[l + i] + dt * minv[i] * spring) / (T::one() + dt * minv[i] * d[i * l + i])
                         }
                     };
                     next[l + i] = v;
@@ -490,15 +471,7 @@ impl<T: Real> FlatDynamics<T> {
     /// Adjoint of [`FlatDynamics::step`]: from `g_next = dC/d next` (2L), writes `g_s = dC/ds`
     /// (2L) and adds `dC/du` into `g_u`. Needs the step's `s`, `u` and `tape`.
     #[allow(clippy::too_many_arguments)]
-    pub fn step_backward(
-        &self,
-        s: &[T],
-        tape: &[T],
-        g_next: &[T],
-        g_s: &mut [T],
-        g_u: &mut [T],
-        work: &mut [T],
-    ) {
+    pub fn step_backward(&self, s: &[T], tape: &[T], g_next: &[T], g_s: &mut [T], g_u: &mut [T], work: &mut [T]) {
         let l = self.latent_dim;
         let dt = self.dt;
         let _ = s;
@@ -529,11 +502,7 @@ impl<T: Real> FlatDynamics<T> {
                 &mut g_force[..l]
             }
             FlatKind::Oscillator {
-                minv,
-                k,
-                d,
-                integrator,
-                ..
+                minv, k, d, integrator, ..
             } => {
                 // gv: total gradient on the new velocity; gs: on the spring force sum.
                 let (gv, gsp) = g_mid.split_at_mut(l);
@@ -547,8 +516,7 @@ impl<T: Real> FlatDynamics<T> {
                         }
                         for j in 0..l {
                             // z_dot' = z_dot + dt minv (spring - D z_dot)
-                            g_s[l + j] =
-                                gv[j] - (0..l).fold(T::zero(), |a, i| a + d[i * l + j] * gsp[i]);
+                            g_s[l + j] = gv[j] - (0..l).fold(T::zero(), |a, i| a + d[i * l + j] * gsp[i]);
                         }
                     }
                     Integrator::ImplicitDamping => {

@@ -44,14 +44,21 @@ impl Lead {
 
     /// Starts at (and never goes below) `base` steps.
     pub fn new(base: usize) -> Self {
-        Self { base, now: base, spare: VecDeque::new() }
+        Self {
+            base,
+            now: base,
+            spare: VecDeque::new(),
+        }
     }
 
     /// Starts at `start` steps (at least `base`) and shrinks from there to `base` as
     /// amendments come early enough: for a controller whose first frames are slower than the
     /// rest (a page still busy with its own start).
     pub fn starting_at(base: usize, start: usize) -> Self {
-        Self { now: start.max(base), ..Self::new(base) }
+        Self {
+            now: start.max(base),
+            ..Self::new(base)
+        }
     }
 
     /// The lead now, steps.

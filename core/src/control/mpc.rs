@@ -36,12 +36,12 @@
 //! model that matches the robot and a plan that reaches its targets, `e` stays near zero and
 //! the plan runs as planned.
 
+use super::ControlError;
 use super::adam::{BoundedAdam, logit};
 use super::flat::FlatDynamics;
 use super::lead::{AmendAnswer, Lead};
 use super::plan::{Plan, rate_limit};
 use super::rollout::Rollout;
-use super::ControlError;
 use crate::actuator::ActuatorModel;
 use crate::actuator::drive::{Driven, adjoint, drive};
 use crate::linalg::SpdSolver;
@@ -217,17 +217,29 @@ impl TrackerConfig {
     /// 33 %, and it followed a robot that is not the model that much later
     /// (docs/planning.md, "Koopman's position gain").
     pub fn position_gain(&self, kinematic: bool) -> f64 {
-        if kinematic { self.state_gain } else { self.state_gain + self.velocity_gain }
+        if kinematic {
+            self.state_gain
+        } else {
+            self.state_gain + self.velocity_gain
+        }
     }
 
     /// Checks the settings; names the first wrong one.
     pub fn validate(&self) -> Result<(), ControlError> {
-        let bad = |field: &str, why: String| Err(ControlError::Invalid { field: format!("tracker.{field}"), why });
+        let bad = |field: &str, why: String| {
+            Err(ControlError::Invalid {
+                field: format!("tracker.{field}"),
+                why,
+            })
+        };
         if self.every == 0 {
             return bad("every", "must be at least 1 step".into());
         }
         if self.lead == 0 {
-            return bad("lead", "must be at least 1 step (a command due now cannot be replaced)".into());
+            return bad(
+                "lead",
+                "must be at least 1 step (a command due now cannot be replaced)".into(),
+            );
         }
         if self.score_horizon == 0 {
             return bad("score_horizon", "must be at least 1 step".into());
@@ -246,15 +258,29 @@ impl TrackerConfig {
             }
         }
         if self.input_gains.is_empty() {
-            return bad("input_gains", "needs at least one gain ([1.0]: the model as learned)".into());
+            return bad(
+                "input_gains",
+                "needs at least one gain ([1.0]: the model as learned)".into(),
+            );
         }
-        if let Some(g) = self.input_gains.iter().find(|g| !(g.is_finite() && (0.25..=4.0).contains(*g))) {
+        if let Some(g) = self
+            .input_gains
+            .iter()
+            .find(|g| !(g.is_finite() && (0.25..=4.0).contains(*g)))
+        {
             return bad("input_gains", format!("{g} must be a gain in [0.25, 4]"));
         }
         if self.time_scales.is_empty() {
-            return bad("time_scales", "needs at least one speed ([1.0]: the model's own)".into());
+            return bad(
+                "time_scales",
+                "needs at least one speed ([1.0]: the model's own)".into(),
+            );
         }
-        if let Some(r) = self.time_scales.iter().find(|r| !(r.is_finite() && (0.25..=2.0).contains(*r))) {
+        if let Some(r) = self
+            .time_scales
+            .iter()
+            .find(|r| !(r.is_finite() && (0.25..=2.0).contains(*r)))
+        {
             return bad("time_scales", format!("{r} must be a speed in [0.25, 2]"));
         }
         if !(self.gain_memory.is_finite() && self.gain_memory >= 1.0) {
@@ -267,10 +293,16 @@ impl TrackerConfig {
             return bad("speed_margin", format!("{} must be in [0, 10]", self.speed_margin));
         }
         if !(self.excitation.is_finite() && self.excitation >= 0.0) {
-            return bad("excitation", format!("{} must be finite and >= 0 (bar)", self.excitation));
+            return bad(
+                "excitation",
+                format!("{} must be finite and >= 0 (bar)", self.excitation),
+            );
         }
         if self.still_speed.is_nan() || self.still_speed <= 0.0 {
-            return bad("still_speed", format!("{} must be > 0 (inf: always learn the disturbance)", self.still_speed));
+            return bad(
+                "still_speed",
+                format!("{} must be > 0 (inf: always learn the disturbance)", self.still_speed),
+            );
         }
         for (f, v) in [
             ("learning_rate", self.learning_rate),
@@ -369,9 +401,13 @@ fn velocity_correction(one: &mut Rollout<f32>, x: &[f32], u: &[f32], want: &[f32
         a[i * l + i] += 0.1 * trace;
     }
     solver.factor().ok()?;
-    let mut b: Vec<f64> = (0..l).map(|c| (0..l).map(|i| j[i * l + c] * want[i] as f64).sum()).collect();
+    let mut b: Vec<f64> = (0..l)
+        .map(|c| (0..l).map(|i| j[i * l + c] * want[i] as f64).sum())
+        .collect();
     solver.solve(&mut b);
-    b.iter().all(|v| v.is_finite()).then(|| b.iter().map(|v| *v as f32).collect())
+    b.iter()
+        .all(|v| v.is_finite())
+        .then(|| b.iter().map(|v| *v as f32).collect())
 }
 
 /// The closed-loop tracker of one running plan.
@@ -430,15 +466,35 @@ impl Tracker {
         config.validate()?;
         let l = dynamics.latent_dim;
         let m = plan.pressures.first().map_or(0, Vec::len);
-        let bad = |field: &str, why: String| Err(ControlError::Invalid { field: field.into(), why });
+        let bad = |field: &str, why: String| {
+            Err(ControlError::Invalid {
+                field: field.into(),
+                why,
+            })
+        };
         if m == 0 || !dynamics.input_width.is_multiple_of(m) {
-            return bad("plan.pressures", format!("{m} channels do not fit the model's input width {}", dynamics.input_width));
+            return bad(
+                "plan.pressures",
+                format!(
+                    "{m} channels do not fit the model's input width {}",
+                    dynamics.input_width
+                ),
+            );
         }
         if plan.latent.len() != plan.pressures.len() || plan.latent.iter().any(|s| s.len() != 2 * l) {
-            return bad("plan.latent", format!("needs one state of {} values per step (the plan was made on another model?)", 2 * l));
+            return bad(
+                "plan.latent",
+                format!(
+                    "needs one state of {} values per step (the plan was made on another model?)",
+                    2 * l
+                ),
+            );
         }
         if start.len() != 2 * l {
-            return bad("start", format!("{} values, the model's state has {}", start.len(), 2 * l));
+            return bad(
+                "start",
+                format!("{} values, the model's state has {}", start.len(), 2 * l),
+            );
         }
         if !(latent_std.is_finite() && latent_std > 0.0) {
             return bad("latent_std", format!("{latent_std} must be > 0"));
@@ -474,10 +530,20 @@ impl Tracker {
     /// begin with the model as learned where it is a candidate (the first otherwise).
     fn observers(&mut self, speeds: Vec<f64>, start: &[f32]) {
         let (gains, l, m) = (&self.config.input_gains, self.l, self.m);
-        self.ones = speeds.iter().map(|&r| Rollout::new(self.dynamics.time_scaled(r), 1, m)).collect();
+        self.ones = speeds
+            .iter()
+            .map(|&r| Rollout::new(self.dynamics.time_scaled(r), 1, m))
+            .collect();
         self.candidates = (0..speeds.len())
             .flat_map(|model| gains.iter().map(move |&g| (model, g)))
-            .map(|(model, g)| Candidate { gain: g as f32, model, x: start.to_vec(), branch: start.to_vec(), d: vec![0.0; l], score: 0.0 })
+            .map(|(model, g)| Candidate {
+                gain: g as f32,
+                model,
+                x: start.to_vec(),
+                branch: start.to_vec(),
+                d: vec![0.0; l],
+                score: 0.0,
+            })
             .collect();
         let g = gains.iter().position(|&g| g == 1.0).unwrap_or(0);
         self.active = speeds.iter().position(|&r| r == 1.0).unwrap_or(0) * gains.len() + g;
@@ -495,9 +561,10 @@ impl Tracker {
     /// measured pressures, driving a slower model, pushes harder and earlier than the valve
     /// it does not model lets through. Call before the first frame.
     pub fn through_actuator(&mut self, actuator: ActuatorModel) -> Result<(), ControlError> {
-        actuator
-            .validate(self.m)
-            .map_err(|e| ControlError::Invalid { field: "actuator".into(), why: e.to_string() })?;
+        actuator.validate(self.m).map_err(|e| ControlError::Invalid {
+            field: "actuator".into(),
+            why: e.to_string(),
+        })?;
         self.actuator = Some(actuator);
         if self.step == 0 {
             let start = self.candidates[0].x.clone();
@@ -512,19 +579,32 @@ impl Tracker {
     /// the target's latent. The plan is the model's best path; where the robot is not the
     /// model, following it reproduces the model's error, while the targets are what the camera
     /// should see (through the disturbance `d`, the loop then drives the encoded frames to them).
-    pub fn aim_at(&mut self, evaluation: &[(usize, Option<usize>)], targets: &[super::LatentTarget], rest: &super::LatentTarget) -> Result<(), ControlError> {
+    pub fn aim_at(
+        &mut self,
+        evaluation: &[(usize, Option<usize>)],
+        targets: &[super::LatentTarget],
+        rest: &super::LatentTarget,
+    ) -> Result<(), ControlError> {
         let (l, n) = (self.l, 2 * self.l);
-        let bad = |why: String| ControlError::Invalid { field: "targets".into(), why };
+        let bad = |why: String| ControlError::Invalid {
+            field: "targets".into(),
+            why,
+        };
         // All checked before any is applied, so a refusal leaves the reference as it was.
         let chosen = evaluation
             .iter()
             .map(|&(j, k)| {
                 let target = match k {
-                    Some(k) => targets.get(k).ok_or_else(|| bad(format!("the plan scores target {k}, {} given", targets.len())))?,
+                    Some(k) => targets
+                        .get(k)
+                        .ok_or_else(|| bad(format!("the plan scores target {k}, {} given", targets.len())))?,
                     None => rest,
                 };
                 if target.z.len() != l || target.z_dot.len() != l {
-                    return Err(bad(format!("a target latent of {} values, the model has {l}", target.z.len())));
+                    return Err(bad(format!(
+                        "a target latent of {} values, the model has {l}",
+                        target.z.len()
+                    )));
                 }
                 Ok((j, target))
             })
@@ -532,7 +612,12 @@ impl Tracker {
         let w = self.config.aim as f32;
         for (j, target) in chosen {
             // The state after step j is the plan's latent[j - 1]; frame 0 is never re-planned.
-            let Some(r) = j.checked_sub(1).and_then(|i| self.reference.get_mut(i * n..(i + 1) * n)) else { continue };
+            let Some(r) = j
+                .checked_sub(1)
+                .and_then(|i| self.reference.get_mut(i * n..(i + 1) * n))
+            else {
+                continue;
+            };
             for i in 0..l {
                 r[i] += w * (target.z[i] - r[i]);
                 r[l + i] += w * (target.z_dot[i] - r[l + i]);
@@ -603,7 +688,10 @@ impl Tracker {
     /// pressure controller's lag then shows in the model state, not as an innovation.
     pub fn measured(&mut self, k: usize, p: &[f32]) -> Result<(), ControlError> {
         if p.len() != self.m || p.iter().any(|v| !v.is_finite()) {
-            return Err(ControlError::Invalid { field: "measured pressure".into(), why: format!("needs {} finite values", self.m) });
+            return Err(ControlError::Invalid {
+                field: "measured pressure".into(),
+                why: format!("needs {} finite values", self.m),
+            });
         }
         if k < self.known.len() {
             self.measured[k * self.m..(k + 1) * self.m].copy_from_slice(p);
@@ -618,10 +706,16 @@ impl Tracker {
     /// Frames must come in order; a skipped frame is predicted through.
     pub fn observe(&mut self, k: usize, y: &[f32]) -> Result<(), ControlError> {
         if y.len() != self.l || y.iter().any(|v| !v.is_finite()) {
-            return Err(ControlError::Invalid { field: "frame latent".into(), why: format!("needs {} finite values", self.l) });
+            return Err(ControlError::Invalid {
+                field: "frame latent".into(),
+                why: format!("needs {} finite values", self.l),
+            });
         }
         if k < self.step || k > self.len() {
-            return Err(ControlError::Invalid { field: "step".into(), why: format!("frame of step {k} after step {} (plan of {})", self.step, self.len()) });
+            return Err(ControlError::Invalid {
+                field: "step".into(),
+                why: format!("frame of step {k} after step {} (plan of {})", self.step, self.len()),
+            });
         }
         let m = self.m;
         // One input buffer for all candidates and steps: this runs for every frame.
@@ -648,7 +742,10 @@ impl Tracker {
         // the model's velocity is one (`FlatDynamics::integrates_velocity`; TrackerConfig's
         // velocity_gain says why); elsewhere its share goes into the position directly.
         let kinematic = self.dynamics.integrates_velocity();
-        let (a, av) = (self.config.position_gain(kinematic) as f32, self.config.velocity_gain as f32);
+        let (a, av) = (
+            self.config.position_gain(kinematic) as f32,
+            self.config.velocity_gain as f32,
+        );
         let b = (self.config.disturbance_gain * self.stillness(k)) as f32;
         let forget = 1.0 / self.config.gain_memory;
         let inv = 1.0 / (self.latent_std as f64).powi(2);
@@ -656,7 +753,11 @@ impl Tracker {
         let restart = k.is_multiple_of(self.config.score_horizon);
         let scored = self.config.excitation == 0.0 || k <= self.excited_until;
         for c in self.candidates.iter_mut() {
-            let e: Vec<f32> = y.iter().zip(c.x.iter().zip(&c.d)).map(|(yi, (z, d))| yi - (z + d)).collect();
+            let e: Vec<f32> = y
+                .iter()
+                .zip(c.x.iter().zip(&c.d))
+                .map(|(yi, (z, d))| yi - (z + d))
+                .collect();
             // Scored on its uncorrected prediction (TrackerConfig::score_horizon says why).
             let e2: f64 = y
                 .iter()
@@ -704,10 +805,16 @@ impl Tracker {
         }
         let weighed = |i: usize| {
             let c = &self.candidates[i];
-            let prior = if self.speeds[c.model] == 1.0 { 1.0 } else { 1.0 + self.config.speed_margin };
+            let prior = if self.speeds[c.model] == 1.0 {
+                1.0
+            } else {
+                1.0 + self.config.speed_margin
+            };
             prior * c.score
         };
-        let best = (0..self.candidates.len()).min_by(|&i, &j| weighed(i).total_cmp(&weighed(j))).unwrap_or(0);
+        let best = (0..self.candidates.len())
+            .min_by(|&i, &j| weighed(i).total_cmp(&weighed(j)))
+            .unwrap_or(0);
         if weighed(best) < (1.0 - self.config.gain_margin) * weighed(self.active) {
             self.active = best;
         }
@@ -719,7 +826,11 @@ impl Tracker {
     /// offset the motion left. Until then the candidates' errors differ by their steady gains;
     /// after it, by the noise they damp only.
     fn scored_after_motion(&self) -> usize {
-        let settle = if self.config.disturbance_gain > 0.0 { (3.0 / self.config.disturbance_gain).ceil() as usize } else { 0 };
+        let settle = if self.config.disturbance_gain > 0.0 {
+            (3.0 / self.config.disturbance_gain).ceil() as usize
+        } else {
+            0
+        };
         (3 * self.config.score_horizon).max(settle)
     }
 
@@ -735,8 +846,14 @@ impl Tracker {
         let from = t.saturating_sub(self.config.score_horizon - 1);
         (0..m)
             .map(|c| {
-                let before = if from == 0 { self.pivot[c] } else { self.commands[(from - 1) * m + c] };
-                let (lo, hi) = (from..=t).map(|s| self.commands[s * m + c]).fold((before, before), |(lo, hi), v| (lo.min(v), hi.max(v)));
+                let before = if from == 0 {
+                    self.pivot[c]
+                } else {
+                    self.commands[(from - 1) * m + c]
+                };
+                let (lo, hi) = (from..=t)
+                    .map(|s| self.commands[s * m + c])
+                    .fold((before, before), |(lo, hi), v| (lo.min(v), hi.max(v)));
                 (hi - lo) as f64
             })
             .fold(0.0, f64::max)
@@ -750,7 +867,8 @@ impl Tracker {
         }
         let n = 2 * self.l;
         let s = &self.reference[(k - 1) * n..k * n];
-        let v = (s[self.l..].iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / self.l as f64).sqrt() / self.latent_std as f64;
+        let v = (s[self.l..].iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / self.l as f64).sqrt()
+            / self.latent_std as f64;
         (1.0 - v / self.config.still_speed).clamp(0.0, 1.0)
     }
 
@@ -778,7 +896,11 @@ impl Tracker {
         let fixed = (a - k) * m;
         let u_max = self.u_max as f64;
         let mut adam = BoundedAdam::new(u[fixed..].iter().map(|&v| logit(v as f64, u_max)).collect(), u_max);
-        let prev = if a > 0 { self.commands[(a - 1) * m..a * m].to_vec() } else { u[..m].to_vec() };
+        let prev = if a > 0 {
+            self.commands[(a - 1) * m..a * m].to_vec()
+        } else {
+            u[..m].to_vec()
+        };
         let mut first = f64::NAN;
         let mut cost = f64::NAN;
         for it in 0..=self.config.iterations {
@@ -805,14 +927,27 @@ impl Tracker {
             rate_limit(&mut self.commands[(a - 1) * m..], m, limit);
         }
         let pressures = self.commands[a * m..].chunks(m).map(<[f32]>::to_vec).collect();
-        Ok(Some(Amendment { from_step: a, pressures, at_step: k, cost: (first, cost) }))
+        Ok(Some(Amendment {
+            from_step: a,
+            pressures,
+            at_step: k,
+            cost: (first, cost),
+        }))
     }
 
     /// The re-plan's cost of the window's commands `u` (`(window, m)` from step `k`, the first
     /// `fixed` values already due; `prev` the command before the free ones) and, if asked, its
     /// gradient with respect to the free commands: back through the model, the active
     /// candidate's input gain and, with one, the actuator model (the smooth pass).
-    fn window_cost_and_gradient(&self, rollout: &mut Rollout<f32>, k: usize, u: &[f32], fixed: usize, prev: &[f32], gradient: bool) -> (f64, Vec<f64>) {
+    fn window_cost_and_gradient(
+        &self,
+        rollout: &mut Rollout<f32>,
+        k: usize,
+        u: &[f32],
+        fixed: usize,
+        prev: &[f32],
+        gradient: bool,
+    ) -> (f64, Vec<f64>) {
         let (m, n) = (self.m, 2 * self.l);
         let window = u.len() / m;
         let (mut inputs, driven) = self.window_inputs(k, u);
@@ -888,7 +1023,15 @@ impl Tracker {
     /// The tracking cost of a window's states (after steps `k+1..`) against the reference
     /// shifted by the disturbance, plus the command increments of its free part; the state
     /// gradient goes into `g_s`, the increments' gradient per free command is returned.
-    fn window_cost(&self, states: &[f32], u: &[f32], k: usize, fixed: usize, prev: &[f32], g_s: &mut [f32]) -> (f64, Vec<f64>) {
+    fn window_cost(
+        &self,
+        states: &[f32],
+        u: &[f32],
+        k: usize,
+        fixed: usize,
+        prev: &[f32],
+        g_s: &mut [f32],
+    ) -> (f64, Vec<f64>) {
         let (m, l) = (self.m, self.l);
         let n = 2 * l;
         let window = states.len() / n;
@@ -942,7 +1085,10 @@ mod tests {
         assert!(text.contains("\"still_speed\":null"), "{text}");
         assert_eq!(serde_json::from_str::<TrackerConfig>(&text).unwrap(), d);
         let finite = TrackerConfig { still_speed: 1.5, ..d };
-        assert_eq!(serde_json::from_str::<TrackerConfig>(&serde_json::to_string(&finite).unwrap()).unwrap(), finite);
+        assert_eq!(
+            serde_json::from_str::<TrackerConfig>(&serde_json::to_string(&finite).unwrap()).unwrap(),
+            finite
+        );
     }
 
     /// A tracker of a varying plan on the shipped Koopman + ABCD with the one candidate gain `gain`,
@@ -952,14 +1098,27 @@ mod tests {
         // A shipped model: an untrained one's inputs move its states too little for f32 finite
         // differences to resolve the gradient. Koopman + ABCD: its input map is smooth (GELU),
         // where the VON's leaky ReLUs put kinks that a difference step may straddle.
-        let bytes = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../static/models/koopman_abcd.scrmodel")).unwrap();
+        let bytes = std::fs::read(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../static/models/koopman_abcd.scrmodel"
+        ))
+        .unwrap();
         let model = crate::model::file::load_model(&bytes, &Device::flex()).unwrap();
         let f = FlatDynamics::from_model(&model).unwrap();
         let (l, t) = (f.latent_dim, 60);
-        let pressures: Vec<Vec<f32>> =
-            (0..t).map(|k| (0..4).map(|c| 0.2 + 0.15 * ((k as f32) * 0.11 + c as f32).sin()).collect()).collect();
+        let pressures: Vec<Vec<f32>> = (0..t)
+            .map(|k| {
+                (0..4)
+                    .map(|c| 0.2 + 0.15 * ((k as f32) * 0.11 + c as f32).sin())
+                    .collect()
+            })
+            .collect();
         let start = vec![0.0; 2 * l];
-        let latent = Rollout::new(f.clone(), t, 4).forward(&start, &pressures.concat()).chunks(2 * l).map(<[f32]>::to_vec).collect();
+        let latent = Rollout::new(f.clone(), t, 4)
+            .forward(&start, &pressures.concat())
+            .chunks(2 * l)
+            .map(<[f32]>::to_vec)
+            .collect();
         let plan = Plan {
             version: PLAN_VERSION,
             model: "test".into(),
@@ -973,10 +1132,21 @@ mod tests {
             rate_limited_steps: 0,
             measured: None,
         };
-        let config = TrackerConfig { input_gains: vec![gain], increment_weight, ..TrackerConfig::default() };
+        let config = TrackerConfig {
+            input_gains: vec![gain],
+            increment_weight,
+            ..TrackerConfig::default()
+        };
         let mut tr = Tracker::new(f, &plan, &start, 0.1, 0.9, None, config).unwrap();
         if valve {
-            let slow = ChannelModel { dead_time_steps: 2, time_constant: 0.12, rise_rate: 1.5, fall_rate: 1.2, max_pressure: None, offset: 0.0 };
+            let slow = ChannelModel {
+                dead_time_steps: 2,
+                time_constant: 0.12,
+                rise_rate: 1.5,
+                fall_rate: 1.2,
+                max_pressure: None,
+                offset: 0.0,
+            };
             let mut act = ActuatorModel::ideal(4, 0.02);
             act.channels = vec![slow; 4];
             tr.through_actuator(act).unwrap();
@@ -984,7 +1154,11 @@ mod tests {
         for k in 1..=12 {
             let p: Vec<f32> = plan.pressures[k].iter().map(|p| 0.9 * p).collect();
             tr.measured(k, &p).unwrap();
-            let y: Vec<f32> = plan.latent[k - 1][..l].iter().enumerate().map(|(i, z)| z + 0.05 * (i as f32 - 1.5)).collect();
+            let y: Vec<f32> = plan.latent[k - 1][..l]
+                .iter()
+                .enumerate()
+                .map(|(i, z)| z + 0.05 * (i as f32 - 1.5))
+                .collect();
             tr.observe(k, &y).unwrap();
         }
         tr
@@ -994,10 +1168,19 @@ mod tests {
     fn the_replan_gradient_matches_finite_differences_through_the_gain_and_the_valve() {
         // Without the increment term the gradient is the model's alone (the increments'
         // would otherwise hide a wrong factor on it); then everything at the defaults.
-        for (gain, valve, increments) in [(1.4, false, 0.0), (0.7, true, 0.0), (1.0, false, 10.0), (0.8, true, 10.0)] {
+        for (gain, valve, increments) in [
+            (1.4, false, 0.0),
+            (0.7, true, 0.0),
+            (1.0, false, 10.0),
+            (0.8, true, 10.0),
+        ] {
             let tr = tracker(gain, valve, increments);
             let (m, k, window, fixed) = (4, 12, 20, 3 * 4);
-            let u: Vec<f32> = tr.commands[k * m..(k + window) * m].iter().enumerate().map(|(i, v)| v + 0.03 * ((i as f32) * 0.7).cos()).collect();
+            let u: Vec<f32> = tr.commands[k * m..(k + window) * m]
+                .iter()
+                .enumerate()
+                .map(|(i, v)| v + 0.03 * ((i as f32) * 0.7).cos())
+                .collect();
             let prev = tr.commands[(k + 2) * m..(k + 3) * m].to_vec();
             let mut rollout = Rollout::new(tr.dynamics.clone(), window, m);
             let (_, g) = tr.window_cost_and_gradient(&mut rollout, k, &u, fixed, &prev, true);
@@ -1017,8 +1200,14 @@ mod tests {
                 .collect();
             let scale = fd.iter().fold(0.0f64, |a, v| a.max(v.abs()));
             let err = g.iter().zip(&fd).fold(0.0f64, |a, (x, y)| a.max((x - y).abs())) / scale;
-            assert!(scale > 1e-4, "gain {gain}, valve {valve}: degenerate test, gradient scale {scale}");
-            assert!(err < 1e-3, "gain {gain}, valve {valve}: re-plan gradient vs finite differences, relative error {err:e}");
+            assert!(
+                scale > 1e-4,
+                "gain {gain}, valve {valve}: degenerate test, gradient scale {scale}"
+            );
+            assert!(
+                err < 1e-3,
+                "gain {gain}, valve {valve}: re-plan gradient vs finite differences, relative error {err:e}"
+            );
         }
     }
 }

@@ -6,10 +6,10 @@ use rand_distr::{Distribution, Normal};
 
 use super::ControlError;
 use super::adam::{BoundedAdam, logit};
-use crate::actuator::ActuatorModel;
-use crate::actuator::drive::{adjoint, drive};
 use super::problem::{ControlSettings, LatentTarget, assign};
 use super::rollout::Rollout;
+use crate::actuator::ActuatorModel;
+use crate::actuator::drive::{adjoint, drive};
 
 /// The terms of the cost at one iterate.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -90,16 +90,15 @@ pub fn cost_and_gradient(
     g_s.iter_mut().for_each(|v| *v = 0.0);
     g_u.iter_mut().for_each(|v| *v = 0.0);
     // Adds weight * sum(e^2) over one state, e = scale (x - target) / s; with the gradient.
-    let add =
-        |t: usize, target: &LatentTarget, wz: f64, wv: f64, acc: &mut f64, g_s: &mut [f32]| {
-            for i in 0..l {
-                let ez = (states[t * n + i] - target.z[i]) as f64 * inv_s;
-                let ev = (states[t * n + l + i] - target.z_dot[i]) as f64 * inv_s * dt;
-                *acc += wz * ez * ez + wv * ev * ev;
-                g_s[t * n + i] += (2.0 * wz * ez * inv_s) as f32;
-                g_s[t * n + l + i] += (2.0 * wv * ev * inv_s * dt) as f32;
-            }
-        };
+    let add = |t: usize, target: &LatentTarget, wz: f64, wv: f64, acc: &mut f64, g_s: &mut [f32]| {
+        for i in 0..l {
+            let ez = (states[t * n + i] - target.z[i]) as f64 * inv_s;
+            let ev = (states[t * n + l + i] - target.z_dot[i]) as f64 * inv_s * dt;
+            *acc += wz * ez * ez + wv * ev * ev;
+            g_s[t * n + i] += (2.0 * wz * ez * inv_s) as f32;
+            g_s[t * n + l + i] += (2.0 * wv * ev * inv_s * dt) as f32;
+        }
+    };
     // Path: mean over steps and dimensions.
     let path_norm = 1.0 / (t_len * l) as f64;
     if w.path > 0.0 || w.path_velocity > 0.0 {
@@ -147,8 +146,7 @@ pub fn cost_and_gradient(
             let excess = (du.abs() - w.max_increment).max(0.0);
             terms.increment += w.increment * inc_norm * du * du;
             terms.increment_bound += w.increment_bound * inc_norm * excess * excess;
-            let g = 2.0 * w.increment * inc_norm * du
-                + 2.0 * w.increment_bound * inc_norm * excess * du.signum();
+            let g = 2.0 * w.increment * inc_norm * du + 2.0 * w.increment_bound * inc_norm * excess * du.signum();
             g_u[i * m + c] += g as f32;
             g_u[(i - 1) * m + c] -= g as f32;
         }
@@ -198,7 +196,17 @@ pub fn optimise_segment(
         let driven = actuator.map(|a| drive(a, &u, &segment.measured0, true));
         let inputs: &[f32] = driven.as_ref().map_or(&u, |d| &d.measured);
         let states = rollout.forward(&segment.start, inputs);
-        terms = cost_and_gradient(settings, segment.targets, latent_std, dt, states, &u, m, &mut g_s, &mut g_u);
+        terms = cost_and_gradient(
+            settings,
+            segment.targets,
+            latent_std,
+            dt,
+            states,
+            &u,
+            m,
+            &mut g_s,
+            &mut g_u,
+        );
         let total = terms.total();
         if !total.is_finite() {
             return Err(ControlError::Diverged { iteration: it });
@@ -221,7 +229,9 @@ pub fn optimise_segment(
         adam.step(lr, |k| (g_u[m + k] + g_dyn[m + k]) as f64);
     }
     let measured = actuator.map(|a| drive(a, &u, &segment.measured0, false).measured);
-    let states = rollout.forward(&segment.start, measured.as_deref().unwrap_or(&u)).to_vec();
+    let states = rollout
+        .forward(&segment.start, measured.as_deref().unwrap_or(&u))
+        .to_vec();
     Ok(SegmentResult {
         pressures: u,
         measured,

@@ -89,7 +89,11 @@ pub fn rate_limit(pressures: &mut [f32], m: usize, limit: f64) -> usize {
             }
             let mut clipped = (prev as f64 + limit.copysign(d)) as f32;
             while (clipped as f64 - prev as f64).abs() > limit {
-                clipped = if d > 0.0 { clipped.next_down() } else { clipped.next_up() };
+                clipped = if d > 0.0 {
+                    clipped.next_down()
+                } else {
+                    clipped.next_up()
+                };
             }
             *v = clipped;
             row_changed = true;
@@ -201,7 +205,10 @@ impl PlanRequest {
         if m == 0 || !dynamics.input_width.is_multiple_of(m) {
             return Err(invalid(
                 "rest_pressure",
-                format!("{m} channels do not fit the model's input width {}", dynamics.input_width),
+                format!(
+                    "{m} channels do not fit the model's input width {}",
+                    dynamics.input_width
+                ),
             ));
         }
         let u_max = self.settings.optimiser.u_max;
@@ -391,13 +398,11 @@ impl Plan {
                 self.evaluation.push((offset + t + 1, label(refs[j])));
             }
         }
-        self.pressures
-            .extend(result.pressures.chunks(m).map(|c| c.to_vec()));
+        self.pressures.extend(result.pressures.chunks(m).map(|c| c.to_vec()));
         if let (Some(all), Some(seg)) = (&mut self.measured, &result.measured) {
             all.extend(seg.chunks(m).map(|c| c.to_vec()));
         }
-        self.latent
-            .extend(result.states.chunks(2 * l).map(|c| c.to_vec()));
+        self.latent.extend(result.states.chunks(2 * l).map(|c| c.to_vec()));
         self.cost.extend(&result.cost_history);
         let t = &result.terms;
         self.terms.path += t.path;

@@ -185,7 +185,10 @@ impl ControlSettings {
     /// largest increment per step its bar per second. Iterations and weights are unchanged.
     pub fn preset_at(name: &str, dt: f64) -> Result<Self, super::ControlError> {
         if !(dt.is_finite() && dt > 0.0) {
-            return Err(super::ControlError::Invalid { field: "dt".into(), why: format!("{dt} s must be > 0") });
+            return Err(super::ControlError::Invalid {
+                field: "dt".into(),
+                why: format!("{dt} s must be > 0"),
+            });
         }
         let mut s = Self::preset_table(name)?;
         let r = super::DT / dt;
@@ -201,8 +204,16 @@ impl ControlSettings {
                 why: format!("unknown preset `{name}`; presets are: {}", CONTROL_PRESETS.join(", ")),
             });
         };
-        let [path, path_velocity, waypoint, waypoint_velocity, terminal_velocity, increment, max_increment, increment_bound] =
-            row.weights;
+        let [
+            path,
+            path_velocity,
+            waypoint,
+            waypoint_velocity,
+            terminal_velocity,
+            increment,
+            max_increment,
+            increment_bound,
+        ] = row.weights;
         Ok(Self {
             name: name.into(),
             horizon: row.horizon,
@@ -262,7 +273,10 @@ impl ControlSettings {
             return invalid("horizon", format!("{} must be at least 2", self.horizon));
         }
         if self.path_delay_steps >= self.horizon {
-            let why = format!("{} steps must be less than the horizon ({})", self.path_delay_steps, self.horizon);
+            let why = format!(
+                "{} steps must be less than the horizon ({})",
+                self.path_delay_steps, self.horizon
+            );
             return invalid("path_delay_steps", why);
         }
         if self.waypoints < 2 || self.waypoints > self.horizon {
@@ -295,14 +309,20 @@ impl OptimiserSettings {
     /// non-negative initial noise.
     fn validate(&self, rig_max_pressure: f64) -> Result<(), super::ControlError> {
         if !(self.u_max.is_finite() && self.u_max > 0.0 && self.u_max <= rig_max_pressure) {
-            let why = format!("{} bar must be in (0, {rig_max_pressure}] (the rig's limit)", self.u_max);
+            let why = format!(
+                "{} bar must be in (0, {rig_max_pressure}] (the rig's limit)",
+                self.u_max
+            );
             return invalid("optimiser.u_max", why);
         }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return invalid("optimiser.learning_rate", format!("{} must be > 0", self.learning_rate));
         }
         if !(self.lr_gamma.is_finite() && self.lr_gamma > 0.0) || self.lr_step == 0 {
-            return invalid("optimiser.lr_step", "StepLR needs a step > 0 and a finite gamma > 0".into());
+            return invalid(
+                "optimiser.lr_step",
+                "StepLR needs a step > 0 and a finite gamma > 0".into(),
+            );
         }
         if !(self.init_noise.is_finite() && self.init_noise >= 0.0) {
             return invalid("optimiser.init_noise", format!("{} must be >= 0", self.init_noise));
@@ -351,20 +371,31 @@ impl ControlSettings {
     /// holds each target and then rest for one horizon each, a dynamic plan is one horizon.
     /// Known before optimising, so a plan too long for the rig is refused first.
     pub fn plan_steps(&self, targets: usize) -> usize {
-        if self.setpoint { (targets + 1) * self.horizon } else { self.horizon }
+        if self.setpoint {
+            (targets + 1) * self.horizon
+        } else {
+            self.horizon
+        }
     }
 
     /// These settings for a plan with or without an actuator model: through one, the path
     /// delay of [`Self::through_actuator`]; the one place every planner (CLI, evaluation,
     /// page) decides it, for a model of step `dt` (s).
     pub fn for_actuator(self, has_actuator: bool, dt: f64) -> Self {
-        if has_actuator { self.through_actuator_at(dt) } else { self }
+        if has_actuator {
+            self.through_actuator_at(dt)
+        } else {
+            self
+        }
     }
 
     /// The state indices at which the path moves on from each waypoint: the waypoint steps
     /// delayed by [`Self::path_delay_steps`] (within the horizon).
     pub fn path_steps(&self, steps: &[usize]) -> Vec<usize> {
-        steps.iter().map(|&s| (s + self.path_delay_steps).min(self.horizon - 1)).collect()
+        steps
+            .iter()
+            .map(|&s| (s + self.path_delay_steps).min(self.horizon - 1))
+            .collect()
     }
 
     /// The state indices of `k` waypoints: the user's [`Self::waypoint_steps`] when they are
@@ -389,10 +420,7 @@ pub fn waypoint_steps(k: usize, t: usize) -> Vec<usize> {
 pub fn assign(steps: &[usize], t: usize, how: Assignment) -> Vec<usize> {
     (0..t)
         .map(|i| match how {
-            Assignment::Next => steps
-                .iter()
-                .position(|&s| s >= i)
-                .unwrap_or(steps.len() - 1),
+            Assignment::Next => steps.iter().position(|&s| s >= i).unwrap_or(steps.len() - 1),
             Assignment::Closest => {
                 let mut best = 0;
                 for (k, &s) in steps.iter().enumerate() {
@@ -417,9 +445,18 @@ mod tests {
             let twin = ControlSettings::preset(name).unwrap();
             let ral = ControlSettings::preset_at(name, 1.0 / 60.0).unwrap();
             // Durations: T dt in s; rates: bar per step / dt in bar/s.
-            assert!((ral.horizon as f64 / 60.0 - twin.horizon as f64 * DT).abs() < 0.5 / 60.0, "{name}");
-            assert!((ral.weights.max_increment * 60.0 - twin.weights.max_increment / DT).abs() < 1e-9, "{name}");
-            assert_eq!((ral.optimiser.iterations, ral.waypoints), (twin.optimiser.iterations, twin.waypoints));
+            assert!(
+                (ral.horizon as f64 / 60.0 - twin.horizon as f64 * DT).abs() < 0.5 / 60.0,
+                "{name}"
+            );
+            assert!(
+                (ral.weights.max_increment * 60.0 - twin.weights.max_increment / DT).abs() < 1e-9,
+                "{name}"
+            );
+            assert_eq!(
+                (ral.optimiser.iterations, ral.waypoints),
+                (twin.optimiser.iterations, twin.waypoints)
+            );
             ral.validate(2.0).unwrap();
             let delayed = ral.clone().for_actuator(true, 1.0 / 60.0);
             if delayed.path_delay_steps > 0 {
@@ -432,10 +469,7 @@ mod tests {
     #[test]
     fn waypoints_span_the_horizon_and_assignment_follows_the_paper() {
         assert_eq!(waypoint_steps(3, 101), vec![0, 50, 100]);
-        assert_eq!(
-            waypoint_steps(8, 200),
-            vec![0, 28, 57, 85, 114, 142, 171, 199]
-        );
+        assert_eq!(waypoint_steps(8, 200), vec![0, 28, 57, 85, 114, 142, 171, 199]);
         let steps = waypoint_steps(3, 11);
         assert_eq!(
             assign(&steps, 11, Assignment::Next),
@@ -457,12 +491,23 @@ mod tests {
         for name in CONTROL_PRESETS {
             let s = ControlSettings::preset(name).unwrap();
             let a = s.clone().for_actuator(true, DT);
-            assert_eq!(s.clone().for_actuator(false, DT), s, "{name}: without an actuator nothing changes");
+            assert_eq!(
+                s.clone().for_actuator(false, DT),
+                s,
+                "{name}: without an actuator nothing changes"
+            );
             // Path-tracking dynamic presets: dynamic_normal, dynamic_fast, long (Table I).
             let path_tracking = matches!(name, "dynamic_normal" | "dynamic_fast" | "long");
             let want = if path_tracking { ACTUATOR_PATH_DELAY_STEPS } else { 0 };
             assert_eq!(a.path_delay_steps, want, "{name}");
-            assert_eq!(ControlSettings { path_delay_steps: 0, ..a.clone() }, s, "{name}: nothing else changes");
+            assert_eq!(
+                ControlSettings {
+                    path_delay_steps: 0,
+                    ..a.clone()
+                },
+                s,
+                "{name}: nothing else changes"
+            );
             // The delayed path steps stay inside the horizon.
             let steps = waypoint_steps(s.waypoints, s.horizon);
             let delayed = a.path_steps(&steps);
@@ -470,13 +515,26 @@ mod tests {
             assert_eq!(*delayed.last().unwrap(), s.horizon - 1);
         }
         // Assignment through the delayed steps: each waypoint is tracked 2 steps longer.
-        let s = ControlSettings { path_delay_steps: 2, horizon: 9, ..ControlSettings::preset("dynamic_normal").unwrap() };
+        let s = ControlSettings {
+            path_delay_steps: 2,
+            horizon: 9,
+            ..ControlSettings::preset("dynamic_normal").unwrap()
+        };
         let steps = vec![0, 4, 8];
         assert_eq!(s.path_steps(&steps), vec![2, 6, 8]);
-        assert_eq!(assign(&s.path_steps(&steps), 9, Assignment::Next), vec![0, 0, 0, 1, 1, 1, 1, 2, 2]);
+        assert_eq!(
+            assign(&s.path_steps(&steps), 9, Assignment::Next),
+            vec![0, 0, 0, 1, 1, 1, 1, 2, 2]
+        );
         // A delay as long as the horizon is refused by name.
-        let long = ControlSettings { path_delay_steps: 200, ..ControlSettings::preset("dynamic_normal").unwrap() };
+        let long = ControlSettings {
+            path_delay_steps: 200,
+            ..ControlSettings::preset("dynamic_normal").unwrap()
+        };
         let err = long.validate(2.0).unwrap_err().to_string();
-        assert!(err.contains("path_delay_steps") && err.contains("horizon (200)"), "{err}");
+        assert!(
+            err.contains("path_delay_steps") && err.contains("horizon (200)"),
+            "{err}"
+        );
     }
 }

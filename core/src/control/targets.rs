@@ -72,11 +72,7 @@ pub fn target_from_observation(
             check_image(model, prev, "previous frame")?;
             check_image(model, next, "next frame")?;
             let scale = 1.0 / (2.0 * c.dt as f32);
-            let v: Vec<f32> = next
-                .iter()
-                .zip(prev)
-                .map(|(n, p)| (n - p) * scale)
-                .collect();
+            let v: Vec<f32> = next.iter().zip(prev).map(|(n, p)| (n - p) * scale).collect();
             let (mu, mu_dot) = model.encode_with_velocity(x, tensor(v, shape, device))?;
             (mu, mu_dot)
         }
@@ -100,20 +96,11 @@ pub fn target_from_saved_state(
     state: &SavedState,
     device: &Device,
 ) -> Result<LatentTarget, ControlError> {
-    target_from_observation(
-        model,
-        &state.image,
-        Some((&state.prev, &state.next)),
-        device,
-    )
+    target_from_observation(model, &state.image, Some((&state.prev, &state.next)), device)
 }
 
 /// A target from a drawn image (static: zero velocity). An empty drawing is an error.
-pub fn target_from_drawing(
-    model: &LatentModel,
-    image: &[f32],
-    device: &Device,
-) -> Result<LatentTarget, ControlError> {
+pub fn target_from_drawing(model: &LatentModel, image: &[f32], device: &Device) -> Result<LatentTarget, ControlError> {
     check_image(model, image, "drawing")?;
     let (lo, hi) = image
         .iter()

@@ -32,7 +32,11 @@ pub struct FrameShape {
 impl FrameShape {
     /// A square frame of `side` pixels.
     pub fn square(channels: usize, side: usize) -> Self {
-        Self { channels, height: side, width: side }
+        Self {
+            channels,
+            height: side,
+            width: side,
+        }
     }
 
     /// The square gray or RGB frame of `len` values (`side^2` or `3 side^2`); never both, as
@@ -111,7 +115,13 @@ impl DataFormat {
 
     /// `RGB 3x32x32 frames at 60.0 Hz (dt 0.01667 s), 4 inputs`.
     pub fn describe(&self) -> String {
-        format!("{} frames at {:.1} Hz (dt {} s), {} inputs", self.frame, 1.0 / self.dt, self.dt, self.inputs)
+        format!(
+            "{} frames at {:.1} Hz (dt {} s), {} inputs",
+            self.frame,
+            1.0 / self.dt,
+            self.dt,
+            self.inputs
+        )
     }
 
     /// Checks that `other` (named `other_name`) fits this format (named `name`); the error
@@ -141,18 +151,34 @@ mod tests {
     use super::*;
 
     fn fmt(c: usize, dt: f64, inputs: usize) -> DataFormat {
-        DataFormat { frame: FrameShape::square(c, 32), dt, inputs }
+        DataFormat {
+            frame: FrameShape::square(c, 32),
+            dt,
+            inputs,
+        }
     }
 
     #[test]
     fn each_difference_is_named_with_both_sides() {
         let twin = fmt(1, 0.02, 4);
-        let e = fmt(3, 0.02, 4).check_against(&twin, "the model", "the rig").unwrap_err();
+        let e = fmt(3, 0.02, 4)
+            .check_against(&twin, "the model", "the rig")
+            .unwrap_err();
         assert!(e.to_string().contains("channels or size"), "{e}");
-        let e = fmt(1, 1.0 / 60.0, 4).check_against(&twin, "the model", "the rig").unwrap_err();
-        assert!(e.to_string().contains("frame rates") && e.to_string().contains("50.0 Hz"), "{e}");
-        let e = fmt(1, 0.02, 3).check_against(&twin, "the model", "the rig").unwrap_err();
-        assert!(e.to_string().contains("3 inputs") && e.to_string().contains("4 inputs"), "{e}");
+        let e = fmt(1, 1.0 / 60.0, 4)
+            .check_against(&twin, "the model", "the rig")
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("frame rates") && e.to_string().contains("50.0 Hz"),
+            "{e}"
+        );
+        let e = fmt(1, 0.02, 3)
+            .check_against(&twin, "the model", "the rig")
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("3 inputs") && e.to_string().contains("4 inputs"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -10,7 +10,6 @@ pub mod static_set;
 pub use format::{DataFormat, FormatMismatch, FrameShape};
 pub use npz::{Array, ArrayData, NpzError, NpzReader, NpzWriter};
 pub use recording::{
-    BAR_PER_ATM, Backbone, DataError, FrameData, Frames, Layout, RAL_DT, Recording, SCR_MATCH2_DT,
-    read_frames,
+    BAR_PER_ATM, Backbone, DataError, FrameData, Frames, Layout, RAL_DT, Recording, SCR_MATCH2_DT, read_frames,
 };
 pub use static_set::{StaticSelection, StaticSetParams, derive_static_set};

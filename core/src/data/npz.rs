@@ -115,8 +115,7 @@ pub struct NpzReader<'a> {
 impl<'a> NpzReader<'a> {
     /// Opens an archive from its bytes.
     pub fn new(bytes: &'a [u8]) -> Result<Self, NpzError> {
-        let zip = zip::ZipArchive::new(Cursor::new(bytes))
-            .map_err(|e| NpzError::Archive(e.to_string()))?;
+        let zip = zip::ZipArchive::new(Cursor::new(bytes)).map_err(|e| NpzError::Archive(e.to_string()))?;
         let mut names = Vec::new();
         for name in zip.file_names() {
             let name = name.map_err(|e| NpzError::Archive(e.to_string()))?;
@@ -139,11 +138,10 @@ impl<'a> NpzReader<'a> {
 
     /// Reads array `key`, which must exist.
     pub fn read(&mut self, key: &str) -> Result<Array, NpzError> {
-        self.read_optional(key)?
-            .ok_or_else(|| NpzError::MissingKey {
-                key: key.to_owned(),
-                available: self.names.join(", "),
-            })
+        self.read_optional(key)?.ok_or_else(|| NpzError::MissingKey {
+            key: key.to_owned(),
+            available: self.names.join(", "),
+        })
     }
 
     /// Reads array `key` if present.
@@ -155,17 +153,11 @@ impl<'a> NpzReader<'a> {
             key: key.to_owned(),
             detail: e.to_string(),
         };
-        let member = self
-            .zip
-            .by_name(&format!("{key}.npy"))
-            .map_err(|e| corrupt(&e))?;
+        let member = self.zip.by_name(&format!("{key}.npy")).map_err(|e| corrupt(&e))?;
         // Read the whole member first so that a truncated deflate stream or a CRC mismatch is
         // reported for this key.
         let mut raw = Vec::with_capacity(member.size().min(1 << 30) as usize);
-        member
-            .take(1 << 34)
-            .read_to_end(&mut raw)
-            .map_err(|e| corrupt(&e))?;
+        member.take(1 << 34).read_to_end(&mut raw).map_err(|e| corrupt(&e))?;
         let npy = npyz::NpyFile::new(&raw[..]).map_err(|e| corrupt(&e))?;
         let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
         let numel: usize = shape.iter().product();
@@ -243,12 +235,7 @@ impl NpzWriter {
     }
 
     /// Adds array `key` with `shape` (C order). `data.len()` must equal the shape's product.
-    pub fn add<T: Element>(
-        &mut self,
-        key: &str,
-        shape: &[usize],
-        data: &[T],
-    ) -> Result<(), NpzError> {
+    pub fn add<T: Element>(&mut self, key: &str, shape: &[usize], data: &[T]) -> Result<(), NpzError> {
         let err = |e: &dyn std::fmt::Display| NpzError::Write {
             key: key.to_owned(),
             detail: e.to_string(),
@@ -306,10 +293,7 @@ mod tests {
         let a = r.read("a").unwrap();
         assert_eq!(a.shape, [2, 3]);
         assert_eq!(a.data, ArrayData::U8(vec![1, 2, 3, 4, 5, 6]));
-        assert_eq!(
-            r.read("b").unwrap().data,
-            ArrayData::F64(vec![0.5, -1.0, 2.0])
-        );
+        assert_eq!(r.read("b").unwrap().data, ArrayData::F64(vec![0.5, -1.0, 2.0]));
         assert_eq!(r.read("c").unwrap().data, ArrayData::F32(vec![1.5]));
         let missing = r.read("zz").unwrap_err();
         assert!(missing.to_string().contains("`zz`") && missing.to_string().contains("a, b, c"));

@@ -145,7 +145,11 @@ impl Frames {
 
     /// The shape of one frame.
     pub fn shape(&self) -> FrameShape {
-        FrameShape { channels: self.channels, height: self.height, width: self.width }
+        FrameShape {
+            channels: self.channels,
+            height: self.height,
+            width: self.width,
+        }
     }
 
     /// Values per frame.
@@ -157,10 +161,7 @@ impl Frames {
     pub fn frame_f32(&self, i: usize) -> Vec<f32> {
         let n = self.frame_len();
         match &self.data {
-            FrameData::U8(v) => v[i * n..(i + 1) * n]
-                .iter()
-                .map(|&x| x as f32 / 255.0)
-                .collect(),
+            FrameData::U8(v) => v[i * n..(i + 1) * n].iter().map(|&x| x as f32 / 255.0).collect(),
             FrameData::F32(v) => v[i * n..(i + 1) * n].to_vec(),
         }
     }
@@ -237,11 +238,7 @@ pub struct Recording {
 
 impl Recording {
     /// A scr_match2 recording from frames and row-major `(N, actuation_dim)` pressures in bar.
-    pub fn new(
-        frames: Frames,
-        actuation_dim: usize,
-        pressure: Vec<f64>,
-    ) -> Result<Self, DataError> {
+    pub fn new(frames: Frames, actuation_dim: usize, pressure: Vec<f64>) -> Result<Self, DataError> {
         let rec = Self {
             frames,
             actuation_dim,
@@ -266,7 +263,11 @@ impl Recording {
 
     /// Frame shape, frame interval and pressure channels.
     pub fn format(&self) -> DataFormat {
-        DataFormat { frame: self.frames.shape(), dt: self.dt, inputs: self.actuation_dim }
+        DataFormat {
+            frame: self.frames.shape(),
+            dt: self.dt,
+            inputs: self.actuation_dim,
+        }
     }
 
     /// The first frame, in `[0, 1]` (`C * H * W`): the rest frame of a recording that starts
@@ -335,7 +336,11 @@ impl Recording {
         if let Some(ok) = &self.frame_ok
             && ok.len() != n
         {
-            return Err(DataError::LengthMismatch { key: "frame_ok".into(), found: ok.len(), expected: n });
+            return Err(DataError::LengthMismatch {
+                key: "frame_ok".into(),
+                found: ok.len(),
+                expected: n,
+            });
         }
         if let Some(t) = &self.frame_time {
             check_rows("frame_time", t, n, 1)?;
@@ -451,14 +456,21 @@ impl Recording {
 
 /// The `dt` key: one finite float > 0 (shape `()` or `(1,)`).
 fn read_dt(a: Array) -> Result<f64, DataError> {
-    let v = a.data.to_f64().filter(|v| v.len() == 1).ok_or_else(|| DataError::WrongShape {
-        key: "dt".into(),
-        found: a.shape.clone(),
-        expected: "one float64, the frame interval in s".into(),
-    })?;
+    let v = a
+        .data
+        .to_f64()
+        .filter(|v| v.len() == 1)
+        .ok_or_else(|| DataError::WrongShape {
+            key: "dt".into(),
+            found: a.shape.clone(),
+            expected: "one float64, the frame interval in s".into(),
+        })?;
     match v[0] {
         dt if dt.is_finite() && dt > 0.0 => Ok(dt),
-        dt => Err(DataError::InvalidArgument { name: "dt", why: format!("{dt} s is not a frame interval > 0") }),
+        dt => Err(DataError::InvalidArgument {
+            name: "dt",
+            why: format!("{dt} s is not a frame interval > 0"),
+        }),
     }
 }
 
@@ -467,13 +479,21 @@ fn read_dt(a: Array) -> Result<f64, DataError> {
 /// exactly 0.02 s, not as its rounding).
 fn trajectory_dt(time: Option<&[f64]>, fallback: f64) -> f64 {
     let Some(t) = time else { return fallback };
-    let mut steps: Vec<f64> = t.windows(2).filter(|w| w[0] > 0.0 && w[1] > w[0]).map(|w| w[1] - w[0]).collect();
+    let mut steps: Vec<f64> = t
+        .windows(2)
+        .filter(|w| w[0] > 0.0 && w[1] > w[0])
+        .map(|w| w[1] - w[0])
+        .collect();
     if steps.len() < 2 {
         return fallback;
     }
     steps.sort_by(f64::total_cmp);
     let median = steps[steps.len() / 2];
-    if (median - fallback).abs() <= DT_TOLERANCE * fallback { fallback } else { median }
+    if (median - fallback).abs() <= DT_TOLERANCE * fallback {
+        fallback
+    } else {
+        median
+    }
 }
 
 /// The `images` of an `.npz` alone (a recording, or a file of frames only, such as targets
@@ -675,10 +695,7 @@ fn read_backbone(r: &mut NpzReader, n: usize) -> Result<Option<Backbone>, DataEr
         }
     };
     check_finite_f32("backbone_xy", &xy)?;
-    Ok(Some(Backbone {
-        points: a.shape[1],
-        xy,
-    }))
+    Ok(Some(Backbone { points: a.shape[1], xy }))
 }
 
 /// The optional ground-truth tip `(N, 2)`.
@@ -688,7 +705,11 @@ fn read_frame_ok(r: &mut NpzReader, n: usize) -> Result<Option<Vec<u8>>, DataErr
         return Ok(None);
     };
     if a.shape != [n] {
-        return Err(DataError::WrongShape { key: "frame_ok".into(), found: a.shape, expected: format!("({n},)") });
+        return Err(DataError::WrongShape {
+            key: "frame_ok".into(),
+            found: a.shape,
+            expected: format!("({n},)"),
+        });
     }
     let ArrayData::U8(v) = a.data else {
         return Err(DataError::WrongDtype {

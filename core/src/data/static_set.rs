@@ -25,7 +25,11 @@ impl StaticSetParams {
     pub fn at(dt: f64) -> Self {
         let d = Self::default();
         let frames = |n: usize| ((n as f64 * crate::data::SCR_MATCH2_DT / dt).round() as usize).max(1);
-        Self { offset: frames(d.offset), spacing: frames(d.spacing), window: frames(d.window) }
+        Self {
+            offset: frames(d.offset),
+            spacing: frames(d.spacing),
+            window: frames(d.window),
+        }
     }
 }
 
@@ -87,9 +91,7 @@ pub fn derive_static_set(
             pressure.push(sum / params.window as f64);
         }
         mean_img.iter_mut().for_each(|v| *v = 0.0);
-        let frames: Vec<Vec<f64>> = (start..idx)
-            .map(|i| steps.frames.frame_raw_f64(i))
-            .collect();
+        let frames: Vec<Vec<f64>> = (start..idx).map(|i| steps.frames.frame_raw_f64(i)).collect();
         for f in &frames {
             for (m, v) in mean_img.iter_mut().zip(f) {
                 *m += v;
@@ -98,12 +100,7 @@ pub fn derive_static_set(
         mean_img.iter_mut().for_each(|v| *v /= params.window as f64);
         let mut best = (f64::INFINITY, 0);
         for (j, f) in frames.iter().enumerate() {
-            let mse = f
-                .iter()
-                .zip(&mean_img)
-                .map(|(a, b)| (a - b) * (a - b))
-                .sum::<f64>()
-                / pix as f64;
+            let mse = f.iter().zip(&mean_img).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / pix as f64;
             if mse < best.0 {
                 best = (mse, j);
             }

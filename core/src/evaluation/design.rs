@@ -41,7 +41,11 @@ pub fn design_states(
     if rest_image.len() != cfg.channels * side * side {
         return Err(EvaluationError::invalid(
             "rest image",
-            format!("{} pixels, the model expects {}x{side}x{side}", rest_image.len(), cfg.channels),
+            format!(
+                "{} pixels, the model expects {}x{side}x{side}",
+                rest_image.len(),
+                cfg.channels
+            ),
         ));
     }
     if let Some(row) = pressures.iter().find(|r| r.len() != m) {
@@ -51,7 +55,10 @@ pub fn design_states(
         ));
     }
     let increasing = save_after.windows(2).all(|w| w[0] < w[1]);
-    if !increasing || save_after.first().is_some_and(|&s| s == 0) || save_after.last().is_some_and(|&s| s > pressures.len()) {
+    if !increasing
+        || save_after.first().is_some_and(|&s| s == 0)
+        || save_after.last().is_some_and(|&s| s > pressures.len())
+    {
         return Err(EvaluationError::invalid(
             "save times",
             format!("steps {save_after:?} must increase within 1..={}", pressures.len()),
@@ -77,7 +84,11 @@ pub fn design_states(
             out.push(save_state(model, name, &z, &z_dot, &history)?);
         }
     }
-    if let Some(v) = out.iter().flat_map(|s| s.z.iter().chain(&s.z_dot)).find(|v| !v.is_finite()) {
+    if let Some(v) = out
+        .iter()
+        .flat_map(|s| s.z.iter().chain(&s.z_dot))
+        .find(|v| !v.is_finite())
+    {
         return Err(EvaluationError::invalid(
             "model",
             format!("the latent state became non-finite ({v}) under this schedule"),

@@ -52,7 +52,10 @@ impl Schedule {
     /// values each, within `lo..=hi` bar).
     pub fn validate(&self, channels: usize, lo: f64, hi: f64) -> Result<(), EvaluationError> {
         if self.keyframes.is_empty() {
-            return Err(EvaluationError::invalid("keyframes", "a schedule needs at least one keyframe"));
+            return Err(EvaluationError::invalid(
+                "keyframes",
+                "a schedule needs at least one keyframe",
+            ));
         }
         let mut last = f64::NEG_INFINITY;
         for (k, f) in self.keyframes.iter().enumerate() {
@@ -166,7 +169,10 @@ pub fn random_keyframes(
     if !(every_s.is_finite() && every_s >= 2.0 * DT && duration_s.is_finite() && duration_s > 0.0) {
         return Err(EvaluationError::invalid(
             "every_s",
-            format!("{every_s} s must be at least {} s, the duration {duration_s} s > 0", 2.0 * DT),
+            format!(
+                "{every_s} s must be at least {} s, the duration {duration_s} s > 0",
+                2.0 * DT
+            ),
         ));
     }
     let n = (duration_s / every_s).floor().max(1.0) as usize;
@@ -232,10 +238,7 @@ pub fn cosine_excitation(amplitude: &[f64], freq_hz: f64, duration_s: f64, relea
             let w = 0.5 - 0.5 * (2.0 * std::f64::consts::PI * freq_hz * t).cos();
             Keyframe {
                 t,
-                p: amplitude
-                    .iter()
-                    .map(|a| REST_PRESSURE as f64 + a * w)
-                    .collect(),
+                p: amplitude.iter().map(|a| REST_PRESSURE as f64 + a * w).collect(),
             }
         })
         .collect();
@@ -263,10 +266,7 @@ mod tests {
     #[test]
     fn keyframes_interpolate_from_rest_and_hold_the_last() {
         let s = Schedule {
-            keyframes: vec![
-                Keyframe { t: 1.0, p: vec![0.4] },
-                Keyframe { t: 2.0, p: vec![0.0] },
-            ],
+            keyframes: vec![Keyframe { t: 1.0, p: vec![0.4] }, Keyframe { t: 2.0, p: vec![0.0] }],
             interpolation: Interpolation::Linear,
         };
         s.validate(1, 0.0, 1.0).unwrap();
@@ -275,18 +275,39 @@ mod tests {
         assert!((s.at(0.5)[0] - (r + 0.5 * (0.4 - r))).abs() < 1e-12);
         assert!((s.at(1.5)[0] - 0.2).abs() < 1e-12);
         assert_eq!(s.at(9.0), vec![0.0]);
-        let c = Schedule { interpolation: Interpolation::Cosine, ..s.clone() };
+        let c = Schedule {
+            interpolation: Interpolation::Cosine,
+            ..s.clone()
+        };
         // Half way the cosine and the line agree; a quarter in, the cosine is slower.
         assert!((c.at(1.5)[0] - 0.2).abs() < 1e-12);
         assert!(c.at(1.25)[0] > s.at(1.25)[0]);
         // Step i is driven by p((i + 1) dt).
         let p = s.sample(100);
-        assert!((p[49][0] as f64 - 0.4).abs() < 1e-6, "after 50 steps (1 s) the keyframe is reached");
-        assert!(s.validate(2, 0.0, 1.0).unwrap_err().to_string().contains("1 pressures for 2"));
+        assert!(
+            (p[49][0] as f64 - 0.4).abs() < 1e-6,
+            "after 50 steps (1 s) the keyframe is reached"
+        );
+        assert!(
+            s.validate(2, 0.0, 1.0)
+                .unwrap_err()
+                .to_string()
+                .contains("1 pressures for 2")
+        );
         let mut bad = s.clone();
         bad.keyframes[1].t = 1.0;
-        assert!(bad.validate(1, 0.0, 1.0).unwrap_err().to_string().contains("keyframes[1]"));
-        assert!(s.validate(1, 0.0, 0.3).unwrap_err().to_string().contains("0.4 bar is outside"));
+        assert!(
+            bad.validate(1, 0.0, 1.0)
+                .unwrap_err()
+                .to_string()
+                .contains("keyframes[1]")
+        );
+        assert!(
+            s.validate(1, 0.0, 0.3)
+                .unwrap_err()
+                .to_string()
+                .contains("0.4 bar is outside")
+        );
     }
 
     #[test]
@@ -302,7 +323,10 @@ mod tests {
         let p = random_setpoint(&mut rng(1), 4, r, 2, beyond).unwrap();
         assert_eq!(p.iter().filter(|v| **v > 0.8).count(), 2);
         let e = cosine_excitation(&[0.4, 0.0], 1.0, 1.0, true);
-        assert!((e.at(0.5)[0] - (REST_PRESSURE as f64 + 0.4)).abs() < 1e-9, "peak at half a period");
+        assert!(
+            (e.at(0.5)[0] - (REST_PRESSURE as f64 + 0.4)).abs() < 1e-9,
+            "peak at half a period"
+        );
         assert!((e.at(5.0)[0] - REST_PRESSURE as f64).abs() < 1e-9, "released to rest");
     }
 }

@@ -55,21 +55,27 @@ pub fn score_execution(
     }
     let image_mse = evaluation_mse(plan, targets, rest, |j| frames.get(j).map(Vec::as_slice))?
         .ok_or_else(|| EvaluationError::invalid("plan", "the plan has no evaluation steps"))?;
-    let tip_error_mm = tips.and_then(|Tips { run, targets: truth, rest: rest_tip }| {
-        let errors: Vec<f64> = plan
-            .evaluation
-            .iter()
-            .filter_map(|&(j, k)| {
-                let want = match k {
-                    Some(k) => truth.get(k).copied().flatten(),
-                    None => rest_tip,
-                }?;
-                let got = run.get(j)?;
-                Some(1e3 * (got[0] - want[0]).hypot(got[1] - want[1]))
-            })
-            .collect();
-        (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
-    });
+    let tip_error_mm = tips.and_then(
+        |Tips {
+             run,
+             targets: truth,
+             rest: rest_tip,
+         }| {
+            let errors: Vec<f64> = plan
+                .evaluation
+                .iter()
+                .filter_map(|&(j, k)| {
+                    let want = match k {
+                        Some(k) => truth.get(k).copied().flatten(),
+                        None => rest_tip,
+                    }?;
+                    let got = run.get(j)?;
+                    Some(1e3 * (got[0] - want[0]).hypot(got[1] - want[1]))
+                })
+                .collect();
+            (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
+        },
+    );
     Ok(ControlScore {
         image_mse,
         frames: plan.evaluation.len(),

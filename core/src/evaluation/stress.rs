@@ -51,7 +51,10 @@ pub fn rollout_mse<'a>(
     if b == 0 || inputs.len() != b || steps == 0 || stride == 0 {
         return Err(EvaluationError::invalid(
             "rollout",
-            format!("{b} start images, {} input sequences of {steps} steps, stride {stride}", inputs.len()),
+            format!(
+                "{b} start images, {} input sequences of {steps} steps, stride {stride}",
+                inputs.len()
+            ),
         ));
     }
     if let Some(s) = starts.iter().find(|s| s.len() != per) {
@@ -60,7 +63,10 @@ pub fn rollout_mse<'a>(
             format!("{} pixels, the model expects {per}", s.len()),
         ));
     }
-    if inputs.iter().any(|seq| seq.len() != steps || seq.iter().any(|r| r.len() != m)) {
+    if inputs
+        .iter()
+        .any(|seq| seq.len() != steps || seq.iter().any(|r| r.len() != m))
+    {
         return Err(EvaluationError::invalid(
             "inputs",
             format!("every sequence must have {steps} rows of {m} pressures"),
@@ -102,9 +108,7 @@ pub fn rollout_mse<'a>(
         curve.steps.push(step);
         for (kind, series) in curve.mse.iter_mut().enumerate() {
             let scored: Vec<f64> = (0..b)
-                .filter_map(|i| {
-                    references(kind, i, step).map(|r| image_mse(&decoded[i * per..(i + 1) * per], r))
-                })
+                .filter_map(|i| references(kind, i, step).map(|r| image_mse(&decoded[i * per..(i + 1) * per], r)))
                 .collect();
             series.push(if scored.is_empty() {
                 f64::NAN
@@ -112,7 +116,10 @@ pub fn rollout_mse<'a>(
                 scored.iter().sum::<f64>() / scored.len() as f64
             });
         }
-        curve.final_images = decoded.chunks(per).map(|c| c.iter().map(|v| v.clamp(0.0, 1.0)).collect()).collect();
+        curve.final_images = decoded
+            .chunks(per)
+            .map(|c| c.iter().map(|v| v.clamp(0.0, 1.0)).collect())
+            .collect();
     }
     Ok(curve)
 }

@@ -105,15 +105,7 @@ impl Abcd {
         let attention_net = sizes
             .windows(2)
             .enumerate()
-            .map(|(i, w)| {
-                Pointwise::load(
-                    src,
-                    &format!("decoder.attention_net.{}", 2 * i),
-                    w[0],
-                    w[1],
-                    device,
-                )
-            })
+            .map(|(i, w)| Pointwise::load(src, &format!("decoder.attention_net.{}", 2 * i), w[0], w[1], device))
             .collect::<Result<Vec<_>, _>>()?;
         let mut ew = Vec::with_capacity(l * f);
         let mut eb = Vec::with_capacity(l * f);
@@ -123,11 +115,7 @@ impl Abcd {
                 &[f, 1],
                 Init::XavierUniform,
             )?);
-            eb.extend(src.take(
-                &format!("decoder.latent_expanders.{i}.bias"),
-                &[f],
-                Init::Constant(0.0),
-            )?);
+            eb.extend(src.take(&format!("decoder.latent_expanders.{i}.bias"), &[f], Init::Constant(0.0))?);
         }
         let bg = src.take(
             "decoder.background_features",
@@ -140,15 +128,7 @@ impl Abcd {
         let pixel_decoder = sizes
             .windows(2)
             .enumerate()
-            .map(|(i, w)| {
-                Pointwise::load(
-                    src,
-                    &format!("decoder.decoder.{}", 2 * i),
-                    w[0],
-                    w[1],
-                    device,
-                )
-            })
+            .map(|(i, w)| Pointwise::load(src, &format!("decoder.decoder.{}", 2 * i), w[0], w[1], device))
             .collect::<Result<Vec<_>, _>>()?;
         let (coord_scale, coord_rotation, coord_bias) = if a.dims_per_map == 2 {
             let s = src.take("decoder.coord_scale", &[2], Init::Constant(1.0))?;
@@ -190,12 +170,7 @@ impl Abcd {
 
     /// Pixel coordinates as rows `(P, 2)`: `(y, x)` per pixel.
     fn coords(&self, device: &Device) -> Tensor<2> {
-        tensor(
-            coordinate_grid(self.side),
-            [2, self.side * self.side],
-            device,
-        )
-        .transpose()
+        tensor(coordinate_grid(self.side), [2, self.side * self.side], device).transpose()
     }
 
     /// Attention logits as rows `(B * P, maps)` (without the background), and their
@@ -204,12 +179,7 @@ impl Abcd {
     ///
     /// Every 1x1 convolution runs on "rows" (one row per pixel of every sample, channels
     /// last) as one large matrix product `(B * P, in) x (in, out)`, forward and backward.
-    fn logits(
-        &self,
-        z: Tensor<2>,
-        z_dot: Option<Tensor<2>>,
-        coords: Tensor<2>,
-    ) -> (Tensor<2>, Option<Tensor<2>>) {
+    fn logits(&self, z: Tensor<2>, z_dot: Option<Tensor<2>>, coords: Tensor<2>) -> (Tensor<2>, Option<Tensor<2>>) {
         let [b, l] = z.dims();
         let p = self.side * self.side;
         let first = &self.attention_net[0];
@@ -218,9 +188,8 @@ impl Abcd {
         let wz = w.clone().narrow(1, 0, l).transpose(); // (L, H1)
         let latent_term = z.matmul(wz.clone()); // (B, H1)
         let coord_term = coords.matmul(w.narrow(1, l, 2).transpose()); // (P, H1)
-        let pre: Tensor<3> = latent_term.reshape([b, 1, h1])
-            + coord_term.reshape([1, p, h1])
-            + first.bias.val().reshape([1, 1, h1]);
+        let pre: Tensor<3> =
+            latent_term.reshape([b, 1, h1]) + coord_term.reshape([1, p, h1]) + first.bias.val().reshape([1, 1, h1]);
         let slope = |pre: &Tensor<2>| {
             pre.clone()
                 .greater_elem(0.0)
@@ -299,8 +268,7 @@ impl Abcd {
                 let th = rot.val();
                 let (c, s) = (th.clone().cos(), th.sin());
                 // Rows of R^T so that p = sq R^T: [[c, s], [-s, c]].
-                let rt: Tensor<2> =
-                    Tensor::cat(vec![c.clone(), s.clone(), s.neg(), c], 0).reshape([2, 2]);
+                let rt: Tensor<2> = Tensor::cat(vec![c.clone(), s.clone(), s.neg(), c], 0).reshape([2, 2]);
                 let p = sq.reshape([b * n, 2]).matmul(rt).reshape([b, n, 2]);
                 if with_bias {
                     p + bias.val().reshape([1, 1, 2])
@@ -318,10 +286,7 @@ impl Abcd {
         let m = self.maps();
         let s = self.side;
         let coords = self.coords(&z.device());
-        let weights = self
-            .weights(z, coords, None)
-            .reshape([b, s * s, m + 1])
-            .swap_dims(1, 2); // (B, M + 1, P)
+        let weights = self.weights(z, coords, None).reshape([b, s * s, m + 1]).swap_dims(1, 2); // (B, M + 1, P)
         Attention {
             maps: weights.clone().narrow(1, 0, m).reshape([b, m, s, s]),
             background: weights.narrow(1, m, 1).reshape([b, 1, s, s]),
@@ -358,12 +323,9 @@ impl Abcd {
         let fd = f * self.cfg.dims_per_map;
         // One coordinate grid per call, shared by the attention net and the pixel decoder.
         let coords = self.coords(&device); // (P, 2)
-        let weights = self
-            .weights(z.clone(), coords.clone(), noise)
-            .reshape([b, p, m + 1]);
+        let weights = self.weights(z.clone(), coords.clone(), noise).reshape([b, p, m + 1]);
         // Node features (B, maps, F_node): w_i z_i + b_i, a node's dimensions concatenated.
-        let features: Tensor<3> = z.reshape([b, l, 1])
-            * self.expander_weight.val().unsqueeze_dim(0)
+        let features: Tensor<3> = z.reshape([b, l, 1]) * self.expander_weight.val().unsqueeze_dim(0)
             + self.expander_bias.val().unsqueeze_dim(0);
         let features = features.reshape([b, m, fd]);
         // Node features are constant over pixels: one (P, maps) x (maps, Fd) product per sample.
@@ -378,23 +340,14 @@ impl Abcd {
         let feature_term = attended
             .reshape([b * p, fd])
             .matmul(w.clone().narrow(1, 0, fd).transpose()); // (BP, D1)
-        let coord_term =
-            coords.matmul(w.narrow(1, fd, 2).transpose()) + first.bias.val().unsqueeze_dim(0); // (P, D1)
+        let coord_term = coords.matmul(w.narrow(1, fd, 2).transpose()) + first.bias.val().unsqueeze_dim(0); // (P, D1)
         let pre: Tensor<3> = feature_term.reshape([b, p, d1]) + coord_term.unsqueeze_dim::<3>(0);
         let mut h: Tensor<2> = pre.reshape([b * p, d1]);
         let last = self.pixel_decoder.len() - 1;
-        h = if last == 0 {
-            sigmoid(h)
-        } else {
-            leaky_relu(h, SLOPE)
-        };
+        h = if last == 0 { sigmoid(h) } else { leaky_relu(h, SLOPE) };
         for (i, layer) in self.pixel_decoder.iter().enumerate().skip(1) {
             h = layer.forward_rows(h);
-            h = if i < last {
-                leaky_relu(h, SLOPE)
-            } else {
-                sigmoid(h)
-            };
+            h = if i < last { leaky_relu(h, SLOPE) } else { sigmoid(h) };
         }
         let out: Tensor<3> = h.reshape([b, p, self.channels]);
         let out = if self.channels == 1 {

@@ -231,7 +231,11 @@ impl ModelConfig {
 
     /// Frame shape, step and inputs: what data and rigs must match.
     pub fn format(&self) -> crate::data::DataFormat {
-        crate::data::DataFormat { frame: self.frame_shape(), dt: self.dt, inputs: self.actuation_dim }
+        crate::data::DataFormat {
+            frame: self.frame_shape(),
+            dt: self.dt,
+            inputs: self.actuation_dim,
+        }
     }
 
     /// The same model for data of `format`: its frame side and channels, its step and its
@@ -255,20 +259,27 @@ impl ModelConfig {
 
     /// The rest frame in `[0, 1]`, if the file carries one.
     pub fn rest_frame_f32(&self) -> Option<Vec<f32>> {
-        self.rest_frame.as_ref().map(|v| v.iter().map(|&x| x as f32 / 255.0).collect())
+        self.rest_frame
+            .as_ref()
+            .map(|v| v.iter().map(|&x| x as f32 / 255.0).collect())
     }
 
     /// The same config carrying `frame` (`C * H * W` in `[0, 1]`) as its rest frame.
     pub fn with_rest_frame(mut self, frame: &[f32]) -> Result<Self, ModelError> {
-        self.rest_frame = Some(frame.iter().map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect());
+        self.rest_frame = Some(
+            frame
+                .iter()
+                .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                .collect(),
+        );
         self.validate()?;
         Ok(self)
     }
 
     /// Parses and validates a JSON config (as stored in model files).
     pub fn from_json(json: &str) -> Result<Self, ModelError> {
-        let cfg: Self = serde_json::from_str(json)
-            .map_err(|e| ModelError::Config(format!("model config JSON: {e}")))?;
+        let cfg: Self =
+            serde_json::from_str(json).map_err(|e| ModelError::Config(format!("model config JSON: {e}")))?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -311,7 +322,12 @@ impl ModelConfig {
         if let Some(r) = &self.rest_frame
             && r.len() != self.frame_shape().len()
         {
-            let why = format!("{} values, the model's frames are {} ({})", r.len(), self.frame_shape(), self.frame_shape().len());
+            let why = format!(
+                "{} values, the model's frames are {} ({})",
+                r.len(),
+                self.frame_shape(),
+                self.frame_shape().len()
+            );
             return bad("rest_frame", why);
         }
         Ok(())
@@ -365,9 +381,7 @@ impl ModelConfig {
                 Ok(1)
             }
             DynamicsConfig::Oscillator {
-                node_dim,
-                input_map,
-                ..
+                node_dim, input_map, ..
             } => {
                 if !(*node_dim == 1 || *node_dim == 2) {
                     return bad("dynamics.node_dim", format!("{node_dim} must be 1 or 2"));
@@ -390,9 +404,7 @@ impl ModelConfig {
         if !a.background_logit.is_finite() {
             return bad("decoder.background_logit", "must be finite".into());
         }
-        if !(a.dims_per_map == 1 || a.dims_per_map == 2)
-            || !self.latent_dim.is_multiple_of(a.dims_per_map)
-        {
+        if !(a.dims_per_map == 1 || a.dims_per_map == 2) || !self.latent_dim.is_multiple_of(a.dims_per_map) {
             let why = format!("{} must be 1 or 2 and divide latent_dim", a.dims_per_map);
             return bad("decoder.dims_per_map", why);
         }
@@ -421,7 +433,11 @@ impl ModelConfig {
             return bad("trained.latent_std", why);
         }
         if t.pressure_range.len() != self.actuation_dim {
-            let why = format!("{} channels, the model has {}", t.pressure_range.len(), self.actuation_dim);
+            let why = format!(
+                "{} channels, the model has {}",
+                t.pressure_range.len(),
+                self.actuation_dim
+            );
             return bad("trained.pressure_range", why);
         }
         let pix = self.channels * self.resolution * self.resolution;
@@ -552,18 +568,11 @@ mod tests {
     fn bad_configs_name_the_field() {
         let mut cfg = ModelConfig::preset("von").unwrap();
         cfg.resolution = 48;
-        assert!(
-            cfg.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("`resolution`")
-        );
+        assert!(cfg.validate().unwrap_err().to_string().contains("`resolution`"));
         let mut cfg = ModelConfig::preset("von").unwrap();
         cfg.latent_dim = 9;
         assert!(cfg.validate().unwrap_err().to_string().contains("node_dim"));
-        let err = ModelConfig::from_json("{\"version\": 1}")
-            .unwrap_err()
-            .to_string();
+        let err = ModelConfig::from_json("{\"version\": 1}").unwrap_err().to_string();
         assert!(err.contains("missing field"), "{err}");
         let mut json: serde_json::Value =
             serde_json::from_str(&ModelConfig::preset("koopman").unwrap().to_json()).unwrap();

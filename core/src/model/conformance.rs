@@ -49,16 +49,12 @@ impl KeyReport {
 }
 
 fn array(r: &mut NpzReader, key: &str) -> Result<(Vec<usize>, Vec<f32>), ModelError> {
-    let a = r
-        .read(key)
-        .map_err(|e| ModelError::File(format!("reference: {e}")))?;
+    let a = r.read(key).map_err(|e| ModelError::File(format!("reference: {e}")))?;
     let data = match a.data {
         ArrayData::F32(v) => v,
         ArrayData::F64(v) => v.into_iter().map(|x| x as f32).collect(),
         ArrayData::U8(_) => {
-            return Err(ModelError::File(format!(
-                "reference `{key}` is uint8, expected float"
-            )));
+            return Err(ModelError::File(format!("reference `{key}` is uint8, expected float")));
         }
     };
     Ok((a.shape, data))
@@ -98,11 +94,7 @@ fn compare(key: &str, got: Vec<f32>, want: &[f32], measure: Measure) -> KeyRepor
     let (error, tolerance) = match measure {
         Measure::Absolute => (max_abs, IMAGE_TOL),
         Measure::Relative => {
-            let scale = want
-                .iter()
-                .map(|v| v.abs() as f64)
-                .fold(0.0, f64::max)
-                .max(1e-12);
+            let scale = want.iter().map(|v| v.abs() as f64).fold(0.0, f64::max).max(1e-12);
             (max_abs / scale, LATENT_TOL)
         }
     };
@@ -116,13 +108,8 @@ fn compare(key: &str, got: Vec<f32>, want: &[f32], measure: Measure) -> KeyRepor
 }
 
 /// Runs the model on the reference inputs and compares every reference output.
-pub fn check_conformance(
-    model: &LatentModel,
-    reference: &[u8],
-    device: &Device,
-) -> Result<Vec<KeyReport>, ModelError> {
-    let mut r =
-        NpzReader::new(reference).map_err(|e| ModelError::File(format!("reference: {e}")))?;
+pub fn check_conformance(model: &LatentModel, reference: &[u8], device: &Device) -> Result<Vec<KeyReport>, ModelError> {
+    let mut r = NpzReader::new(reference).map_err(|e| ModelError::File(format!("reference: {e}")))?;
     let mut reports = decoder_reports(model, &mut r, device)?;
     reports.extend(encoder_reports(model, &mut r, device)?);
     reports.extend(dynamics_reports(model, &mut r, device)?);
@@ -134,15 +121,25 @@ fn decoder_reports(model: &LatentModel, r: &mut NpzReader, device: &Device) -> R
     let (zs, z) = array(r, "z")?;
     let z = t2(&zs, z, device)?;
     let (_, decoded) = array(r, "decoded")?;
-    let mut reports = vec![compare("decoded", values(model.decode(z.clone())), &decoded, Measure::Absolute)];
+    let mut reports = vec![compare(
+        "decoded",
+        values(model.decode(z.clone())),
+        &decoded,
+        Measure::Absolute,
+    )];
     if r.contains("attention") {
-        let attention = model.attention(z).ok_or_else(|| {
-            ModelError::Input("the reference has attention maps but the model has no ABCD".into())
-        })?;
+        let attention = model
+            .attention(z)
+            .ok_or_else(|| ModelError::Input("the reference has attention maps but the model has no ABCD".into()))?;
         let (_, maps) = array(r, "attention")?;
         let (_, bg) = array(r, "background")?;
         reports.push(compare("attention", values(attention.maps), &maps, Measure::Absolute));
-        reports.push(compare("background", values(attention.background), &bg, Measure::Absolute));
+        reports.push(compare(
+            "background",
+            values(attention.background),
+            &bg,
+            Measure::Absolute,
+        ));
     }
     Ok(reports)
 }
@@ -169,7 +166,11 @@ fn dynamics_reports(model: &LatentModel, r: &mut NpzReader, device: &Device) -> 
     let (ss, sz) = array(r, "step_z")?;
     let (_, szd) = array(r, "step_z_dot")?;
     let (us, su) = array(r, "step_u")?;
-    let (zn, zdn) = model.step(t2(&ss, sz.clone(), device)?, t2(&ss, szd.clone(), device)?, t2(&us, su, device)?)?;
+    let (zn, zdn) = model.step(
+        t2(&ss, sz.clone(), device)?,
+        t2(&ss, szd.clone(), device)?,
+        t2(&us, su, device)?,
+    )?;
     let (_, zn_ref) = array(r, "step_z_next")?;
     let (_, zdn_ref) = array(r, "step_z_dot_next")?;
     let mut reports = vec![
@@ -188,7 +189,17 @@ fn dynamics_reports(model: &LatentModel, r: &mut NpzReader, device: &Device) -> 
     let (_, dec_ref) = array(r, "rollout_decoded")?;
     let zr2: Tensor<2> = zr.reshape([steps, l]);
     reports.push(compare("rollout_z", values(zr2.clone()), &zr_ref, Measure::Relative));
-    reports.push(compare("rollout_z_dot", values(zdr.reshape([steps, l])), &zdr_ref, Measure::Relative));
-    reports.push(compare("rollout_decoded", values(model.decode(zr2)), &dec_ref, Measure::Absolute));
+    reports.push(compare(
+        "rollout_z_dot",
+        values(zdr.reshape([steps, l])),
+        &zdr_ref,
+        Measure::Relative,
+    ));
+    reports.push(compare(
+        "rollout_decoded",
+        values(model.decode(zr2)),
+        &dec_ref,
+        Measure::Absolute,
+    ));
     Ok(reports)
 }

@@ -34,11 +34,7 @@ pub struct DeconvDecoder {
 
 impl DeconvDecoder {
     /// Builds from PyTorch names `decoder.0` (linear) and `decoder.{2,4,6}` (transposed convs).
-    pub fn load(
-        cfg: &ModelConfig,
-        src: &mut dyn ParamSource,
-        device: &Device,
-    ) -> Result<Self, ModelError> {
+    pub fn load(cfg: &ModelConfig, src: &mut dyn ParamSource, device: &Device) -> Result<Self, ModelError> {
         let layers = cfg.conv_layers();
         let c0 = cfg.bottleneck_channels();
         let side = cfg.bottleneck_side();
@@ -54,17 +50,9 @@ impl DeconvDecoder {
         let mut ups = Vec::with_capacity(layers);
         let mut cin = c0;
         for i in 0..layers {
-            let cout = if i + 1 == layers {
-                cfg.channels
-            } else {
-                cin / 2
-            };
+            let cout = if i + 1 == layers { cfg.channels } else { cin / 2 };
             let name = format!("decoder.{}", 2 * i + 2);
-            let w = src.take(
-                &format!("{name}.weight"),
-                &[cin, cout, 4, 4],
-                Init::XavierUniform,
-            )?;
+            let w = src.take(&format!("{name}.weight"), &[cin, cout, 4, 4], Init::XavierUniform)?;
             let b = src.take(&format!("{name}.bias"), &[cout], Init::Constant(0.0))?;
             ups.push(UpConv {
                 weight: Param::from_tensor(tensor(w, [cin, cout, 4, 4], device)),
@@ -88,11 +76,7 @@ impl DeconvDecoder {
         let opts = ConvTransposeOptions::new([2, 2], [1, 1], [0, 0], [1, 1], 1);
         for (i, up) in self.ups.iter().enumerate() {
             x = conv_transpose2d(x, up.weight.val(), Some(up.bias.val()), opts.clone());
-            x = if i < last {
-                leaky_relu(x, 0.2)
-            } else {
-                sigmoid(x)
-            };
+            x = if i < last { leaky_relu(x, 0.2) } else { sigmoid(x) };
         }
         x
     }

@@ -62,11 +62,7 @@ impl InputMapModule {
                 device,
             )?),
             InputMap::Linear => {
-                let b = src.take(
-                    &format!("{prefix}B"),
-                    &[outputs, inputs],
-                    Init::Normal { std: 0.01 },
-                )?;
+                let b = src.take(&format!("{prefix}B"), &[outputs, inputs], Init::Normal { std: 0.01 })?;
                 Self::Linear(Param::from_tensor(tensor(
                     transpose(&b, outputs, inputs),
                     [inputs, outputs],
@@ -174,12 +170,7 @@ pub enum Dynamics {
     Oscillator(Oscillator),
 }
 
-fn scalar(
-    src: &mut dyn ParamSource,
-    name: &str,
-    init: f32,
-    device: &Device,
-) -> Result<Param<Tensor<1>>, ModelError> {
+fn scalar(src: &mut dyn ParamSource, name: &str, init: f32, device: &Device) -> Result<Param<Tensor<1>>, ModelError> {
     // PyTorch stores these as `()` or `(1,)`; both are accepted.
     let v = src.take(name, &[1], Init::Constant(init))?;
     Ok(Param::from_tensor(tensor(v, [1], device)))
@@ -192,11 +183,7 @@ fn vector(
     init: Init,
     device: &Device,
 ) -> Result<Param<Tensor<1>>, ModelError> {
-    Ok(Param::from_tensor(tensor(
-        src.take(name, &[n], init)?,
-        [n],
-        device,
-    )))
+    Ok(Param::from_tensor(tensor(src.take(name, &[n], init)?, [n], device)))
 }
 
 fn matrix(
@@ -215,25 +202,12 @@ fn matrix(
 
 impl Dynamics {
     /// Builds the configured dynamics from the authors' parameter names.
-    pub fn load(
-        cfg: &ModelConfig,
-        src: &mut dyn ParamSource,
-        device: &Device,
-    ) -> Result<Self, ModelError> {
+    pub fn load(cfg: &ModelConfig, src: &mut dyn ParamSource, device: &Device) -> Result<Self, ModelError> {
         let l = cfg.latent_dim;
         let m = cfg.input_width();
         Ok(match &cfg.dynamics {
             DynamicsConfig::Koopman { input_map } => Self::Koopman(Koopman {
-                k: matrix(
-                    src,
-                    "K",
-                    2 * l,
-                    Init::NoisyIdentity {
-                        diag: 0.9,
-                        noise: 0.01,
-                    },
-                    device,
-                )?,
+                k: matrix(src, "K", 2 * l, Init::NoisyIdentity { diag: 0.9, noise: 0.01 }, device)?,
                 input_map: InputMapModule::load(input_map, src, "", m, 2 * l, device)?,
             }),
             DynamicsConfig::Mlp {
@@ -252,13 +226,7 @@ impl Dynamics {
                 learn_rest,
                 input_map,
             } => Self::Oscillator(Oscillator {
-                minv_raw: vector(
-                    src,
-                    "osc_net.minv_diag_raw",
-                    l / node_dim,
-                    Init::Constant(1.0),
-                    device,
-                )?,
+                minv_raw: vector(src, "osc_net.minv_diag_raw", l / node_dim, Init::Constant(1.0), device)?,
                 m_scale: scalar(src, "osc_net.m_scale", 1.0, device)?,
                 k_raw: matrix(src, "osc_net.k_raw", l, Init::XavierUniform, device)?,
                 k_ground: vector(src, "osc_net.k_ground_raw", l, Init::Constant(0.0), device)?,
@@ -307,12 +275,7 @@ impl Dynamics {
 impl DampingParams {
     /// Builds from the authors' names: `osc_net.d_raw`, `d_ground_raw`, `d_scale` (full) or
     /// `osc_net.alpha_raw`, `beta_raw` (Rayleigh).
-    fn load(
-        damping: Damping,
-        src: &mut dyn ParamSource,
-        l: usize,
-        device: &Device,
-    ) -> Result<Self, ModelError> {
+    fn load(damping: Damping, src: &mut dyn ParamSource, l: usize, device: &Device) -> Result<Self, ModelError> {
         Ok(match damping {
             Damping::Full => Self::Full(FullDamping {
                 raw: matrix(src, "osc_net.d_raw", l, Init::XavierUniform, device)?,
@@ -364,10 +327,8 @@ impl Oscillator {
             DampingParams::Full(f) => coupling(f.raw.val(), f.ground.val(), f.scale.val()),
             DampingParams::Rayleigh(r) => {
                 let device = k.device();
-                let m_diag: Tensor<2> =
-                    Tensor::eye(l, &device) * minv.clone().recip().reshape([1, l]);
-                m_diag * r.alpha.val().exp().reshape([1, 1])
-                    + k.clone() * r.beta.val().exp().reshape([1, 1])
+                let m_diag: Tensor<2> = Tensor::eye(l, &device) * minv.clone().recip().reshape([1, l]);
+                m_diag * r.alpha.val().exp().reshape([1, 1]) + k.clone() * r.beta.val().exp().reshape([1, 1])
             }
         };
         (minv, k, d)
@@ -392,10 +353,7 @@ impl Oscillator {
         let (minv, k, d) = self.matrices();
         let l = minv.dims()[0];
         let minv_row = minv.clone().reshape([1, l]);
-        let kz0 = self
-            .rest(&device)
-            .reshape([1, l])
-            .matmul(k.clone().transpose());
+        let kz0 = self.rest(&device).reshape([1, l]).matmul(k.clone().transpose());
         let spring = self.input_map.forward(u) + kz0 - z.clone().matmul(k.transpose());
         let v_next = match self.integrator {
             Integrator::ExplicitSymplectic => {
@@ -405,10 +363,7 @@ impl Oscillator {
             Integrator::ImplicitDamping => {
                 let eye: Tensor<2> = Tensor::eye(l, &device);
                 let d_diag = (d * eye).sum_dim(1).reshape([1, l]);
-                let decay = (minv_row.clone() * d_diag)
-                    .mul_scalar(dt)
-                    .add_scalar(1.0)
-                    .recip();
+                let decay = (minv_row.clone() * d_diag).mul_scalar(dt).add_scalar(1.0).recip();
                 (z_dot + (spring * minv_row).mul_scalar(dt)) * decay
             }
         };

@@ -56,22 +56,14 @@ pub struct Encoder {
 impl Encoder {
     /// Builds from PyTorch names `encoder.{0,2,4}` (convolutions) and `encoder.7` (linear), or
     /// `encoder.{0,2,4,6}` and `encoder.9` at 64 px. Xavier-uniform weights, zero biases.
-    pub fn load(
-        cfg: &ModelConfig,
-        src: &mut dyn ParamSource,
-        device: &Device,
-    ) -> Result<Self, ModelError> {
+    pub fn load(cfg: &ModelConfig, src: &mut dyn ParamSource, device: &Device) -> Result<Self, ModelError> {
         let layers = cfg.conv_layers();
         let mut convs = Vec::with_capacity(layers);
         let mut cin = cfg.channels;
         for i in 0..layers {
             let cout = 32 << i;
             let name = format!("encoder.{}", 2 * i);
-            let w = src.take(
-                &format!("{name}.weight"),
-                &[cout, cin, 4, 4],
-                Init::XavierUniform,
-            )?;
+            let w = src.take(&format!("{name}.weight"), &[cout, cin, 4, 4], Init::XavierUniform)?;
             let b = src.take(&format!("{name}.bias"), &[cout], Init::Constant(0.0))?;
             convs.push(DownConv {
                 weight: Param::from_tensor(tensor(w, [cout, cin, 4, 4], device)),
@@ -127,11 +119,7 @@ impl Encoder {
     }
 
     /// Mean, log-variance and the mean's directional derivative along `x_dot`, in one pass.
-    pub fn forward_with_jvp(
-        &self,
-        x: Tensor<4>,
-        x_dot: Tensor<4>,
-    ) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
+    pub fn forward_with_jvp(&self, x: Tensor<4>, x_dot: Tensor<4>) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
         let mut h = x;
         let mut t = x_dot;
         for conv in &self.convs {

@@ -37,9 +37,18 @@ const V1_PATHS: &[(&str, &str)] = &[
     (r"^dynamics\.koopman\.", "dynamics.Koopman."),
     (r"^dynamics\.mlp\.", "dynamics.Mlp."),
     (r"^dynamics\.oscillator\.d_raw$", "dynamics.Oscillator.damping.Full.raw"),
-    (r"^dynamics\.oscillator\.d_ground$", "dynamics.Oscillator.damping.Full.ground"),
-    (r"^dynamics\.oscillator\.d_scale$", "dynamics.Oscillator.damping.Full.scale"),
-    (r"^dynamics\.oscillator\.(alpha|beta)$", "dynamics.Oscillator.damping.Rayleigh.$1"),
+    (
+        r"^dynamics\.oscillator\.d_ground$",
+        "dynamics.Oscillator.damping.Full.ground",
+    ),
+    (
+        r"^dynamics\.oscillator\.d_scale$",
+        "dynamics.Oscillator.damping.Full.scale",
+    ),
+    (
+        r"^dynamics\.oscillator\.(alpha|beta)$",
+        "dynamics.Oscillator.damping.Rayleigh.$1",
+    ),
     (r"^dynamics\.oscillator\.", "dynamics.Oscillator."),
     (r"\.input_map\.mlp\.", ".input_map.Mlp."),
     (r"\.input_map\.linear$", ".input_map.Linear"),
@@ -60,8 +69,7 @@ fn remapper(version: u32) -> Result<KeyRemapper, ModelError> {
 
 /// Serialises a model (config and parameters).
 pub fn save_model(model: &LatentModel) -> Result<Vec<u8>, ModelError> {
-    let mut store =
-        BurnpackStore::from_bytes(None).metadata("scr_model", model.config().name.clone());
+    let mut store = BurnpackStore::from_bytes(None).metadata("scr_model", model.config().name.clone());
     model
         .save_into(&mut store)
         .map_err(|e| ModelError::File(format!("cannot write the record: {e}")))?;
@@ -116,8 +124,7 @@ fn split_versioned(bytes: &[u8]) -> Result<(u32, ModelConfig, &[u8]), ModelError
             rest.len()
         )));
     }
-    let json = std::str::from_utf8(&rest[..n])
-        .map_err(|_| ModelError::File("the config is not UTF-8 text".into()))?;
+    let json = std::str::from_utf8(&rest[..n]).map_err(|_| ModelError::File("the config is not UTF-8 text".into()))?;
     let cfg = ModelConfig::from_json(json)?;
     Ok((version, cfg, &rest[n..]))
 }
@@ -132,10 +139,9 @@ pub fn load_model(bytes: &[u8], device: &Device) -> Result<LatentModel, ModelErr
     }
     let mut model = LatentModel::new(cfg, 0, device)?;
     // Validation off: mismatches come back in the result and are reported by tensor name.
-    let mut store =
-        BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(record.to_vec())))
-            .validate(false)
-            .remap(remapper(version)?);
+    let mut store = BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(record.to_vec())))
+        .validate(false)
+        .remap(remapper(version)?);
     let result = model.load_from(&mut store).map_err(|e| {
         ModelError::File(format!(
             "the parameter record is unreadable (truncated or corrupt?): {e}"
@@ -143,11 +149,7 @@ pub fn load_model(bytes: &[u8], device: &Device) -> Result<LatentModel, ModelErr
     })?;
     if let Some(e) = result.errors.first() {
         return Err(match e {
-            burn::store::ApplyError::ShapeMismatch {
-                path,
-                expected,
-                found,
-            } => ModelError::ShapeMismatch {
+            burn::store::ApplyError::ShapeMismatch { path, expected, found } => ModelError::ShapeMismatch {
                 tensor: path.clone(),
                 expected: expected.to_vec(),
                 found: found.to_vec(),
@@ -182,10 +184,7 @@ pub fn check_finite(model: &LatentModel) -> Result<(), ModelError> {
         }
         for (i, c) in bytes.chunks_exact(4).enumerate() {
             if !f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite() {
-                return Err(ModelError::NonFinite {
-                    tensor: name,
-                    index: i,
-                });
+                return Err(ModelError::NonFinite { tensor: name, index: i });
             }
         }
     }
@@ -228,7 +227,10 @@ mod tests {
                 let today = t.name.clone();
                 let old = round_one_path(&today);
                 // Round 1 had no enums: every path segment was a snake_case field name.
-                assert!(!old.chars().any(|c| c.is_ascii_uppercase()), "{preset}: {today} -> {old}");
+                assert!(
+                    !old.chars().any(|c| c.is_ascii_uppercase()),
+                    "{preset}: {today} -> {old}"
+                );
                 let mut renamed = old.clone();
                 for (re, to) in r.to_regex_pairs() {
                     renamed = re.replace_all(&renamed, to.as_str()).into_owned();

@@ -39,9 +39,7 @@ fn uint(cfg: &Value, key: &str) -> Result<usize, ModelError> {
     field(cfg, key)?
         .as_u64()
         .map(|v| v as usize)
-        .ok_or_else(|| {
-            ModelError::Config(format!("config.json `{key}` is not a non-negative integer"))
-        })
+        .ok_or_else(|| ModelError::Config(format!("config.json `{key}` is not a non-negative integer")))
 }
 
 fn float(cfg: &Value, key: &str) -> Result<f64, ModelError> {
@@ -57,13 +55,8 @@ fn string<'a>(cfg: &'a Value, key: &str) -> Result<&'a str, ModelError> {
 }
 
 /// Translates the authors' `config.json` to our config; `channels` comes from the checkpoint.
-pub fn config_from_torch(
-    json: &str,
-    channels: usize,
-    variant: Option<CodeVariant>,
-) -> Result<ModelConfig, ModelError> {
-    let cfg: Value =
-        serde_json::from_str(json).map_err(|e| ModelError::Config(format!("config.json: {e}")))?;
+pub fn config_from_torch(json: &str, channels: usize, variant: Option<CodeVariant>) -> Result<ModelConfig, ModelError> {
+    let cfg: Value = serde_json::from_str(json).map_err(|e| ModelError::Config(format!("config.json: {e}")))?;
     let variant = variant.unwrap_or(if cfg.get("use_linear_control").is_some() {
         CodeVariant::Control
     } else {
@@ -83,10 +76,7 @@ pub fn config_from_torch(
         resolution: uint(&cfg, "resolution")?,
         latent_dim: uint(&cfg, "latent_dim")?,
         actuation_dim: uint(&cfg, "actuation_dim")?,
-        actuation_delays: cfg
-            .get("num_actuation_delays")
-            .and_then(Value::as_u64)
-            .unwrap_or(1) as usize,
+        actuation_delays: cfg.get("num_actuation_delays").and_then(Value::as_u64).unwrap_or(1) as usize,
         dt: float(&cfg, "delta_t")?,
         decoder,
         dynamics,
@@ -104,10 +94,7 @@ fn unsupported(what: &str) -> ModelError {
 /// The dynamics of `dynamics_type`, with the input map and widths of the code `variant`
 /// (the authors changed them between papers under the same option names).
 fn torch_dynamics(cfg: &Value, dynamics_type: &str, variant: CodeVariant) -> Result<DynamicsConfig, ModelError> {
-    let linear = cfg
-        .get("use_linear_control")
-        .and_then(Value::as_bool)
-        .unwrap_or(false);
+    let linear = cfg.get("use_linear_control").and_then(Value::as_bool).unwrap_or(false);
     let lrelu = Activation::LeakyRelu { slope: 0.01 };
     let input_map = |hidden: Vec<usize>, activation| {
         if linear {
@@ -192,10 +179,7 @@ fn torch_decoder(cfg: &Value, two_d: bool) -> Result<DecoderConfig, ModelError> 
         dims_per_map: if two_d { 2 } else { 1 },
         attention_hidden: vec![128, 64, 64],
         decoder_hidden: vec![64, 64, 64],
-        gumbel_noise: cfg
-            .get("gumbel_noise_strength")
-            .and_then(Value::as_f64)
-            .unwrap_or(0.0),
+        gumbel_noise: cfg.get("gumbel_noise_strength").and_then(Value::as_f64).unwrap_or(0.0),
     }))
 }
 

@@ -51,11 +51,7 @@ impl Dense {
         device: &Device,
     ) -> Result<Self, ModelError> {
         let w = src.take(&format!("{name}.weight"), &[outputs, inputs], init.0)?;
-        let weight = Param::from_tensor(tensor(
-            transpose(&w, outputs, inputs),
-            [inputs, outputs],
-            device,
-        ));
+        let weight = Param::from_tensor(tensor(transpose(&w, outputs, inputs), [inputs, outputs], device));
         let bias = if bias {
             let b = src.take(&format!("{name}.bias"), &[outputs], init.1)?;
             Some(Param::from_tensor(tensor(b, [outputs], device)))
@@ -108,17 +104,8 @@ impl Mlp {
             .enumerate()
             .map(|(i, w)| {
                 let fan_in = w[0];
-                let init =
-                    init.unwrap_or((Init::TorchDefault { fan_in }, Init::TorchDefault { fan_in }));
-                Dense::load(
-                    src,
-                    &format!("{prefix}.{}", 2 * i),
-                    w[0],
-                    w[1],
-                    true,
-                    init,
-                    device,
-                )
+                let init = init.unwrap_or((Init::TorchDefault { fan_in }, Init::TorchDefault { fan_in }));
+                Dense::load(src, &format!("{prefix}.{}", 2 * i), w[0], w[1], true, init, device)
             })
             .collect::<Result<_, _>>()?;
         Ok(Self { layers, activation })
@@ -155,11 +142,7 @@ impl Pointwise {
         outputs: usize,
         device: &Device,
     ) -> Result<Self, ModelError> {
-        let w = src.take(
-            &format!("{name}.weight"),
-            &[outputs, inputs, 1, 1],
-            Init::XavierUniform,
-        )?;
+        let w = src.take(&format!("{name}.weight"), &[outputs, inputs, 1, 1], Init::XavierUniform)?;
         let b = src.take(&format!("{name}.bias"), &[outputs], Init::Constant(0.0))?;
         Ok(Self {
             weight: Param::from_tensor(tensor(w, [outputs, inputs], device)),

@@ -24,8 +24,8 @@
 pub mod abcd;
 pub mod config;
 pub mod conformance;
-pub mod deconv;
 pub mod decoder;
+pub mod deconv;
 pub mod dynamics;
 pub mod encoder;
 pub mod file;
@@ -36,8 +36,8 @@ pub mod rest;
 
 pub use abcd::{Abcd, Attention, attention_centres};
 pub use config::{
-    AbcdConfig, Activation, CONFIG_VERSION, Damping, DecoderConfig, DynamicsConfig, InputMap,
-    Integrator, ModelConfig, PRESETS, TrainedStats,
+    AbcdConfig, Activation, CONFIG_VERSION, Damping, DecoderConfig, DynamicsConfig, InputMap, Integrator, ModelConfig,
+    PRESETS, TrainedStats,
 };
 pub use decoder::Decoder;
 pub use dynamics::{DampingParams, Dynamics, InputMapModule, stack_delays};
@@ -112,11 +112,7 @@ impl LatentModel {
     }
 
     /// Builds a model taking every parameter from `src` by its PyTorch name.
-    pub fn from_source(
-        config: ModelConfig,
-        src: &mut dyn ParamSource,
-        device: &Device,
-    ) -> Result<Self, ModelError> {
+    pub fn from_source(config: ModelConfig, src: &mut dyn ParamSource, device: &Device) -> Result<Self, ModelError> {
         config.validate()?;
         let encoder = Encoder::load(&config, src, device)?;
         let decoder = Decoder::load(&config, src, device)?;
@@ -205,12 +201,7 @@ impl LatentModel {
     }
 
     /// One dynamics step from `(z, z_dot)` under delay-stacked inputs `u (B, m * delays)`.
-    pub fn step(
-        &self,
-        z: Tensor<2>,
-        z_dot: Tensor<2>,
-        u: Tensor<2>,
-    ) -> Result<(Tensor<2>, Tensor<2>), ModelError> {
+    pub fn step(&self, z: Tensor<2>, z_dot: Tensor<2>, u: Tensor<2>) -> Result<(Tensor<2>, Tensor<2>), ModelError> {
         let l = self.config.latent_dim;
         let m = self.config.input_width();
         let [b, zl] = z.dims();
@@ -253,9 +244,7 @@ impl LatentModel {
             zd = zdn;
         }
         if steps == 0 {
-            return Err(ModelError::Input(
-                "a rollout needs at least one step".into(),
-            ));
+            return Err(ModelError::Input("a rollout needs at least one step".into()));
         }
         Ok((Tensor::stack(zs, 0), Tensor::stack(zds, 0)))
     }

@@ -93,11 +93,7 @@ impl ParamSource for RandomInit {
                 let side = shape.first().copied().unwrap_or(0);
                 (0..n)
                     .map(|i| {
-                        let d = if i / side.max(1) == i % side.max(1) {
-                            diag
-                        } else {
-                            0.0
-                        };
+                        let d = if i / side.max(1) == i % side.max(1) { diag } else { 0.0 };
                         d + noise * normal.sample(&mut self.rng)
                     })
                     .collect()
@@ -119,12 +115,7 @@ impl TensorMap {
     }
 
     /// Adds a tensor (PyTorch layout). Non-finite values are rejected here, naming the tensor.
-    pub fn insert(
-        &mut self,
-        name: &str,
-        shape: Vec<usize>,
-        data: Vec<f32>,
-    ) -> Result<(), ModelError> {
+    pub fn insert(&mut self, name: &str, shape: Vec<usize>, data: Vec<f32>) -> Result<(), ModelError> {
         if let Some(i) = data.iter().position(|v| !v.is_finite()) {
             return Err(ModelError::NonFinite {
                 tensor: name.to_owned(),
@@ -164,16 +155,12 @@ impl TensorMap {
 
 impl ParamSource for TensorMap {
     fn take(&mut self, name: &str, shape: &[usize], _init: Init) -> Result<Vec<f32>, ModelError> {
-        let (found, data) = self
-            .tensors
-            .remove(name)
-            .ok_or_else(|| ModelError::MissingTensor {
-                tensor: name.to_owned(),
-                expected: shape.to_vec(),
-            })?;
+        let (found, data) = self.tensors.remove(name).ok_or_else(|| ModelError::MissingTensor {
+            tensor: name.to_owned(),
+            expected: shape.to_vec(),
+        })?;
         // A PyTorch scalar parameter () and a one-element vector (1,) hold the same thing.
-        let same = found == shape
-            || (found.iter().product::<usize>() == 1 && shape.iter().product::<usize>() == 1);
+        let same = found == shape || (found.iter().product::<usize>() == 1 && shape.iter().product::<usize>() == 1);
         if !same {
             return Err(ModelError::ShapeMismatch {
                 tensor: name.to_owned(),
@@ -222,8 +209,7 @@ impl<S> Recorder<S> {
 impl<S: ParamSource> ParamSource for Recorder<S> {
     fn take(&mut self, name: &str, shape: &[usize], init: Init) -> Result<Vec<f32>, ModelError> {
         let data = self.inner.take(name, shape, init)?;
-        self.taken
-            .push((name.to_owned(), shape.to_vec(), data.clone()));
+        self.taken.push((name.to_owned(), shape.to_vec(), data.clone()));
         Ok(data)
     }
 }

@@ -65,6 +65,11 @@ mod tests {
         let e = rest_frame(&rgb).unwrap_err().to_string();
         assert!(e.contains("RGB 3x32x32") && e.contains("--rest-from"), "{e}");
         // A rest frame of another shape is refused when it is stored.
-        assert!(gray.with_rest_frame(&[0.0; 3072]).unwrap_err().to_string().contains("rest_frame"));
+        assert!(
+            gray.with_rest_frame(&[0.0; 3072])
+                .unwrap_err()
+                .to_string()
+                .contains("rest_frame")
+        );
     }
 }

@@ -16,9 +16,7 @@ use std::fmt;
 use serde::Deserialize;
 use serde::de::{self, IgnoredAny, MapAccess, SeqAccess, Visitor};
 
-use super::{
-    ClientMessage, DecodeError, ErrorCode, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, Role, RunStart,
-};
+use super::{ClientMessage, DecodeError, ErrorCode, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, Role, RunStart};
 
 /// Most rows of a plan or amendment on the wire: 10 minutes at 60 Hz (a bridge's own
 /// `max_steps` is lower or equal; more is refused while it is read).
@@ -74,11 +72,8 @@ pub fn decode_client(text: &str) -> Result<ClientMessage, DecodeError> {
             TYPES.join(", ")
         )));
     }
-    let fields: Fields =
-        serde_json::from_str(text).map_err(|e| bad(format!("bad message: {e}")))?;
-    fields
-        .into_message(&kind)
-        .map_err(|e| bad(format!("bad message: {e}")))
+    let fields: Fields = serde_json::from_str(text).map_err(|e| bad(format!("bad message: {e}")))?;
+    fields.into_message(&kind).map_err(|e| bad(format!("bad message: {e}")))
 }
 
 fn check_version(v: Option<Version>) -> Result<(), DecodeError> {
@@ -93,9 +88,7 @@ fn check_version(v: Option<Version>) -> Result<(), DecodeError> {
         Some(Version::Int(v)) => refuse(format!(
             "protocol version {v} is not supported (this bridge speaks {PROTOCOL_VERSION})"
         )),
-        Some(Version::Other) => refuse(format!(
-            "protocol version `v` must be the integer {PROTOCOL_VERSION}"
-        )),
+        Some(Version::Other) => refuse(format!("protocol version `v` must be the integer {PROTOCOL_VERSION}")),
         None => refuse("missing protocol version `v`".into()),
     }
 }
@@ -251,11 +244,7 @@ fn fields_list(allowed: &[&str]) -> String {
     if allowed.is_empty() {
         return "none".into();
     }
-    allowed
-        .iter()
-        .map(|f| format!("`{f}`"))
-        .collect::<Vec<_>>()
-        .join(", ")
+    allowed.iter().map(|f| format!("`{f}`")).collect::<Vec<_>>().join(", ")
 }
 
 /// A string of at most [`MAX_WIRE_TEXT`] bytes, refused before it is copied.

@@ -523,7 +523,10 @@ mod tests {
             assert_eq!(id(bad), Some(Some("p".into())), "{bad}");
         }
         // An id that cannot be read: every plan of the session.
-        assert_eq!(id(r#"{"v":1,"type":"upload_plan","plan_id":"p","plan_id":"q"}"#), Some(None));
+        assert_eq!(
+            id(r#"{"v":1,"type":"upload_plan","plan_id":"p","plan_id":"q"}"#),
+            Some(None)
+        );
         assert_eq!(id(r#"{"v":1,"type":"upload_plan","plan_id":7}"#), Some(None));
         assert_eq!(id(r#"{"v":1,"type":"upload_plan","plan_id":"p""#), Some(None));
         // Not an upload.
@@ -550,8 +553,7 @@ mod tests {
             let v: serde_json::Value = serde_json::from_str(ex).unwrap();
             let mut body = v.clone();
             body.as_object_mut().unwrap().remove("v");
-            let msg: ServerMessage =
-                serde_json::from_value(body).unwrap_or_else(|e| panic!("{ex}: {e}"));
+            let msg: ServerMessage = serde_json::from_value(body).unwrap_or_else(|e| panic!("{ex}: {e}"));
             let back: serde_json::Value = serde_json::from_str(&encode_server(&msg)).unwrap();
             assert_eq!(back, v, "{ex}");
             assert_eq!(decode_server(ex).unwrap(), msg, "{ex}");
@@ -566,18 +568,13 @@ mod tests {
 
     #[test]
     fn bad_messages_get_stable_codes() {
-        assert_eq!(
-            decode_client("nope").unwrap_err().code,
-            ErrorCode::BadMessage
-        );
+        assert_eq!(decode_client("nope").unwrap_err().code, ErrorCode::BadMessage);
         assert_eq!(
             decode_client("{\"type\":\"abort\"}").unwrap_err().code,
             ErrorCode::BadVersion
         );
         assert_eq!(
-            decode_client("{\"v\":2,\"type\":\"abort\"}")
-                .unwrap_err()
-                .code,
+            decode_client("{\"v\":2,\"type\":\"abort\"}").unwrap_err().code,
             ErrorCode::BadVersion
         );
         let e = decode_client("{\"v\":1,\"type\":\"launch\"}").unwrap_err();
@@ -619,9 +616,21 @@ mod tests {
         );
         // `start` is optional and defaults to rest; the default is not written.
         let m = decode_client(r#"{"v":1,"type":"execute","plan_id":"p"}"#).unwrap();
-        assert_eq!(m, ClientMessage::Execute { plan_id: "p".into(), start: RunStart::Rest });
+        assert_eq!(
+            m,
+            ClientMessage::Execute {
+                plan_id: "p".into(),
+                start: RunStart::Rest
+            }
+        );
         assert!(!encode_client(&m).contains("start"));
         let m = decode_client(r#"{"v":1,"type":"execute","plan_id":"p","start":"current"}"#).unwrap();
-        assert_eq!(m, ClientMessage::Execute { plan_id: "p".into(), start: RunStart::Current });
+        assert_eq!(
+            m,
+            ClientMessage::Execute {
+                plan_id: "p".into(),
+                start: RunStart::Current
+            }
+        );
     }
 }

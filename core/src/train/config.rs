@@ -197,18 +197,12 @@ impl TrainConfig {
 
     /// The longest horizon of the schedule.
     pub fn max_horizon(&self) -> usize {
-        self.horizon_schedule
-            .iter()
-            .map(|[_, n]| *n)
-            .max()
-            .unwrap_or(1)
+        self.horizon_schedule.iter().map(|[_, n]| *n).max().unwrap_or(1)
     }
 
     /// Learning rates `(decoder, everything else)` at `epoch`.
     pub fn learning_rates(&self, epoch: usize) -> (f64, f64) {
-        let decay = self
-            .decay_gamma
-            .powi((epoch / self.decay_every.max(1)) as i32);
+        let decay = self.decay_gamma.powi((epoch / self.decay_every.max(1)) as i32);
         let warm = if epoch < self.warmup_epochs {
             0.1 + 0.9 * epoch as f64 / self.warmup_epochs as f64
         } else {
@@ -278,10 +272,7 @@ impl TrainConfig {
             }
         }
         if !(self.train_fraction > 0.0 && self.train_fraction < 1.0) {
-            return bad(
-                "train_fraction",
-                format!("{} must be in (0, 1)", self.train_fraction),
-            );
+            return bad("train_fraction", format!("{} must be in (0, 1)", self.train_fraction));
         }
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every", "must be > 0".into());
@@ -370,10 +361,7 @@ mod tests {
     fn presets_follow_the_paper_and_the_ablations() {
         let (von, _) = TrainConfig::preset("von@paper").unwrap();
         assert_eq!(von.epochs, 500);
-        assert_eq!(
-            (von.weights.lam_attn, von.weights.lam_attn_pos),
-            (0.005, 0.01)
-        );
+        assert_eq!((von.weights.lam_attn, von.weights.lam_attn_pos), (0.005, 0.01));
         assert_eq!(
             [
                 von.horizon(0),
@@ -387,10 +375,7 @@ mod tests {
         let (k, _) = TrainConfig::preset("koopman_abcd@paper").unwrap();
         assert_eq!((k.weights.lam_attn, k.weights.lam_attn_pos), (0.01, 0.0));
         let (a2, _) = TrainConfig::preset("von_ablation2@paper").unwrap();
-        assert_eq!(
-            (a2.weights.lam_o, a2.weights.lam_z, a2.epochs),
-            (10.0, 0.1, 175)
-        );
+        assert_eq!((a2.weights.lam_o, a2.weights.lam_z, a2.epochs), (10.0, 0.1, 175));
         let (a5, _) = TrainConfig::preset("von_ablation5").unwrap();
         assert_eq!(a5.max_horizon(), 1);
         // On the CPU an ablation gets the full VON's schedule, so the comparison is like for like.

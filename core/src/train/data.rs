@@ -161,12 +161,10 @@ impl Dataset {
     pub fn pressure_range(&self, range: Range<usize>) -> Vec<[f64; 2]> {
         (0..self.channels)
             .map(|c| {
-                range
-                    .clone()
-                    .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], i| {
-                        let p = self.pressure[i * self.channels + c] as f64;
-                        [lo.min(p), hi.max(p)]
-                    })
+                range.clone().fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], i| {
+                    let p = self.pressure[i * self.channels + c] as f64;
+                    [lo.min(p), hi.max(p)]
+                })
             })
             .collect()
     }
@@ -182,9 +180,7 @@ impl Dataset {
                 *o = o.max(*v);
             }
         }
-        out.iter()
-            .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
-            .collect()
+        out.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect()
     }
 }
 

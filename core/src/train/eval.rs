@@ -67,30 +67,17 @@ pub struct EvalReport {
 
 /// A tensor's values as f32 (empty if they cannot be read back).
 pub(super) fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_to_vec::<f32>()
-        .unwrap_or_default()
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default()
 }
 
 fn mean_sq(a: &[f32], b: &[f32]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| ((x - y) as f64).powi(2))
-        .sum::<f64>()
-        / a.len().max(1) as f64
+    a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum::<f64>() / a.len().max(1) as f64
 }
 
 /// The latent std of the model's encoder means on `frames` (`(N, C, H, W)` flattened).
-pub fn latent_std(
-    model: &LatentModel,
-    data: &Dataset,
-    indices: &[usize],
-) -> Result<f64, TrainError> {
+pub fn latent_std(model: &LatentModel, data: &Dataset, indices: &[usize]) -> Result<f64, TrainError> {
     if indices.len() < 2 {
-        return Err(TrainError::Data(
-            "the latent std needs at least two states".into(),
-        ));
+        return Err(TrainError::Data("the latent std needs at least two states".into()));
     }
     let mut img = Vec::with_capacity(indices.len() * data.frame_len);
     for &i in indices {
@@ -110,7 +97,11 @@ pub fn latent_std_of(model: &LatentModel, images: Vec<f32>, count: usize) -> Res
     let cfg = model.config();
     let (c, r) = (cfg.channels, cfg.resolution);
     if images.len() != count * c * r * r {
-        return Err(TrainError::Data(format!("{} values are not {count} frames of {}", images.len(), cfg.frame_shape())));
+        return Err(TrainError::Data(format!(
+            "{} values are not {count} frames of {}",
+            images.len(),
+            cfg.frame_shape()
+        )));
     }
     let indices = 0..count;
     let (mu, _) = model.encode(tensor(images, [count, c, r, r], &device))?;
@@ -120,7 +111,8 @@ pub fn latent_std_of(model: &LatentModel, images: Vec<f32>, count: usize) -> Res
     let mut total = 0.0;
     for d in 0..l {
         let mean = indices.clone().map(|i| v[i * l + d] as f64).sum::<f64>() / n;
-        let var = indices.clone()
+        let var = indices
+            .clone()
             .map(|i| (v[i * l + d] as f64 - mean).powi(2))
             .sum::<f64>()
             / (n - 1.0);
@@ -209,7 +201,10 @@ pub(super) fn multi_step_errors(
     let mut vel = Vec::with_capacity(k * fl);
     for &s in starts {
         img.extend_from_slice(&data.frames[s * fl..(s + 1) * fl]);
-        let (a, b) = (&data.frames[(s + 1) * fl..(s + 2) * fl], &data.frames[(s - 1) * fl..s * fl]);
+        let (a, b) = (
+            &data.frames[(s + 1) * fl..(s + 2) * fl],
+            &data.frames[(s - 1) * fl..s * fl],
+        );
         vel.extend(a.iter().zip(b).map(|(x, y)| (x - y) / (2.0 * data.dt as f32)));
     }
     let images = tensor(img.clone(), [k, c, h, w], &device);
@@ -227,7 +222,10 @@ pub(super) fn multi_step_errors(
         .collect();
     let mut per_step = Vec::with_capacity(horizon);
     for t in 0..horizon {
-        let u: Vec<f32> = stacked.iter().flat_map(|v| v[t * m * d..(t + 1) * m * d].iter().copied()).collect();
+        let u: Vec<f32> = stacked
+            .iter()
+            .flat_map(|v| v[t * m * d..(t + 1) * m * d].iter().copied())
+            .collect();
         let (mut zn, mut zdn) = model.step(z.clone(), zd.clone(), tensor(u, [k, m * d], &device))?;
         if speed != 1.0 {
             zn = z.clone() + (zn - z) * speed;

@@ -122,8 +122,7 @@ fn run_lane<'a>(
 ) -> LaneDone {
     let copy = model.clone().map(&mut FreshLeaves);
     let parts: Vec<Part> = parts.map(Part::detached).collect();
-    let values: Vec<Vec<(Term, Tensor<1>)>> =
-        parts.iter().map(|p| p.evaluate(&copy, batch, rest, w)).collect();
+    let values: Vec<Vec<(Term, Tensor<1>)>> = parts.iter().map(|p| p.evaluate(&copy, batch, rest, w)).collect();
     let total = values
         .iter()
         .flatten()
@@ -233,10 +232,7 @@ mod tests {
     }
 
     fn collect(grads: &GradientsParams, model: &LatentModel) -> Vec<Option<Vec<f32>>> {
-        let mut c = Collect {
-            grads,
-            out: Vec::new(),
-        };
+        let mut c = Collect { grads, out: Vec::new() };
         model.visit(&mut c);
         c.out
     }
@@ -297,10 +293,7 @@ mod tests {
                         match (g, w) {
                             (Some(g), Some(w)) => {
                                 let scale = w.iter().fold(0f32, |m, x| m.max(x.abs()));
-                                let diff = g
-                                    .iter()
-                                    .zip(w)
-                                    .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+                                let diff = g.iter().zip(w).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
                                 assert!(
                                     diff <= 1e-5 * scale + 1e-10,
                                     "{what}: parameter {i}: gradient differs by {diff:e} (largest entry {scale:e})"

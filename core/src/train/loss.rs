@@ -133,11 +133,7 @@ pub fn losses(
     noise: Noise,
 ) -> LossTensors {
     let front = Front::new(model, batch, horizon, noise);
-    let values: Vec<Vec<(Term, Tensor<1>)>> = front
-        .parts
-        .iter()
-        .map(|p| p.evaluate(model, batch, rest, w))
-        .collect();
+    let values: Vec<Vec<(Term, Tensor<1>)>> = front.parts.iter().map(|p| p.evaluate(model, batch, rest, w)).collect();
     front.assemble(values, w)
 }
 
@@ -199,8 +195,7 @@ impl Front {
                 None => v,
             });
         }
-        let [recon_static, recon_sum, steady, consistency, coupling] =
-            sums.map(|s| s.unwrap_or_else(|| zero(&device)));
+        let [recon_static, recon_sum, steady, consistency, coupling] = sums.map(|s| s.unwrap_or_else(|| zero(&device)));
         let recon_dyn = recon_sum.div_scalar(self.steps as f64);
         let (kl, dyn_loss) = (self.kl.clone(), self.dynamics.clone());
         let total = recon_static.clone()
@@ -212,15 +207,7 @@ impl Front {
             + coupling.clone().mul_scalar(w.lam_attn_pos);
         LossTensors {
             total,
-            terms: [
-                recon_static,
-                kl,
-                recon_dyn,
-                dyn_loss,
-                steady,
-                consistency,
-                coupling,
-            ],
+            terms: [recon_static, kl, recon_dyn, dyn_loss, steady, consistency, coupling],
         }
     }
 }
@@ -384,10 +371,7 @@ fn zero(device: &Device) -> Tensor<1> {
 fn kl_to_rest(model: &LatentModel, mu: &Tensor<2>, logvar: &Tensor<2>, z0: &Tensor<2>) -> Tensor<1> {
     let learn_rest = matches!(
         model.config().dynamics,
-        DynamicsConfig::Oscillator {
-            learn_rest: true,
-            ..
-        }
+        DynamicsConfig::Oscillator { learn_rest: true, .. }
     );
     let centre = if learn_rest {
         z0.clone().detach()
@@ -474,18 +458,21 @@ fn steady_loss(model: &LatentModel, rest: &Batch) -> Tensor<1> {
     let [br, _, _, _] = rest.images.dims();
     let (mu_r, _) = model.encoder.forward(rest.images.clone());
     let z0b = z0.clone().expand([br, l]);
-    let (z1, zd1) = model.dynamics.step(
-        z0b.clone(),
-        Tensor::zeros([br, l], &z0.device()),
-        rest.inputs.clone(),
-    );
-    (mse(mu_r, z0b.clone()) + mse(z1, z0b) + zd1.mul_scalar(dt).powi_scalar(2).mean())
-        .div_scalar(2.0)
+    let (z1, zd1) = model
+        .dynamics
+        .step(z0b.clone(), Tensor::zeros([br, l], &z0.device()), rest.inputs.clone());
+    (mse(mu_r, z0b.clone()) + mse(z1, z0b) + zd1.mul_scalar(dt).powi_scalar(2).mean()).div_scalar(2.0)
 }
 
 /// The ABCD's attention terms: consistency (`|d attention/dt|` where the image does not
 /// move) and, for 2-D nodes, the coupling of node and attention-centre radial velocities.
-fn attention_losses(abcd: &Abcd, batch: &Batch, mu: &Tensor<2>, mu_dot: &Tensor<2>, w: &LossWeights) -> (Tensor<1>, Tensor<1>) {
+fn attention_losses(
+    abcd: &Abcd,
+    batch: &Batch,
+    mu: &Tensor<2>,
+    mu_dot: &Tensor<2>,
+    w: &LossWeights,
+) -> (Tensor<1>, Tensor<1>) {
     let device = mu.device();
     let (attn, attn_dot) = abcd.attention_with_tangent(mu.clone(), mu_dot.clone());
     let mut consistency = zero(&device);
@@ -527,12 +514,7 @@ fn radial(p: Tensor<3>, v: Tensor<3>) -> Tensor<2> {
     let rv = v.clone().swap_dims(1, 2).matmul(dmat);
     let dist = r.clone().powi_scalar(2).sum_dim(1).add_scalar(1e-8).sqrt(); // (B, 1, pairs)
     let radial = (rv * r).sum_dim(1) / dist;
-    let speed = v
-        .powi_scalar(2)
-        .sum_dim(2)
-        .add_scalar(1e-8)
-        .sqrt()
-        .swap_dims(1, 2); // (B, 1, nodes)
+    let speed = v.powi_scalar(2).sum_dim(2).add_scalar(1e-8).sqrt().swap_dims(1, 2); // (B, 1, nodes)
     let pair_speed = speed.matmul(amat).add_scalar(1e-6); // (B, 1, pairs)
     (radial / pair_speed).clamp(-1.0, 1.0).reshape([b, pairs])
 }

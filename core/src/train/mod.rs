@@ -35,10 +35,10 @@
 pub mod config;
 pub mod data;
 pub mod eval;
-pub mod loss;
 mod lanes;
-pub mod stability;
+pub mod loss;
 pub mod speed;
+pub mod stability;
 pub mod stabilize;
 pub mod trainer;
 
@@ -47,8 +47,8 @@ pub use data::{Batch, Dataset};
 pub use eval::{EvalReport, EvalSettings, evaluate, latent_std, latent_std_of};
 pub use loss::{LossValues, losses};
 pub use speed::{ModelSpeeds, SPEEDS_VERSION, SpeedFit, SpeedFitSettings, fit_speed, fit_speed_on};
-pub use stabilize::{StabilizeConfig, StabilizeRecord, Stabilizer};
 pub use stability::{ENVELOPE_STDS, StabilityReport, StabilitySettings, StabilityTrace, stability_probe};
+pub use stabilize::{StabilizeConfig, StabilizeRecord, Stabilizer};
 pub use trainer::{CHECKPOINT_VERSION, EpochRecord, StepInfo, Trainer};
 
 use crate::model::ModelError;

@@ -39,7 +39,11 @@ pub struct SpeedFitSettings {
 
 impl Default for SpeedFitSettings {
     fn default() -> Self {
-        Self { speeds: (0..13).map(|i| 0.7 + 0.05 * i as f64).collect(), horizon: 50, windows: 100 }
+        Self {
+            speeds: (0..13).map(|i| 0.7 + 0.05 * i as f64).collect(),
+            horizon: 50,
+            windows: 100,
+        }
     }
 }
 
@@ -47,13 +51,20 @@ impl SpeedFitSettings {
     /// Checks the settings, naming the one that is wrong.
     pub fn validate(&self) -> Result<(), TrainError> {
         if self.speeds.is_empty() {
-            return Err(TrainError::Config("speed fit: speeds: needs at least one candidate".into()));
+            return Err(TrainError::Config(
+                "speed fit: speeds: needs at least one candidate".into(),
+            ));
         }
         if let Some(r) = self.speeds.iter().find(|r| !is_usable_speed(**r)) {
-            return Err(TrainError::Config(format!("speed fit: speeds: {r} must be a speed in [0.25, 4]")));
+            return Err(TrainError::Config(format!(
+                "speed fit: speeds: {r} must be a speed in [0.25, 4]"
+            )));
         }
         if !self.speeds.windows(2).all(|w| w[0] < w[1]) {
-            return Err(TrainError::Config(format!("speed fit: speeds: {:?} must increase", self.speeds)));
+            return Err(TrainError::Config(format!(
+                "speed fit: speeds: {:?} must increase",
+                self.speeds
+            )));
         }
         if self.horizon == 0 || self.windows == 0 {
             return Err(TrainError::Config(format!(
@@ -82,7 +93,6 @@ pub struct SpeedFit {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
 }
-
 
 impl SpeedFit {
     /// The mean image MSE at the model's own speed, if 1 was a candidate.
@@ -118,11 +128,17 @@ impl ModelSpeeds {
     pub fn from_json(text: &str) -> Result<Self, TrainError> {
         let s: Self = serde_json::from_str(text).map_err(|e| TrainError::Config(format!("speeds file: {e}")))?;
         if s.version != SPEEDS_VERSION {
-            return Err(TrainError::Config(format!("speeds file: version {} (this program reads version {SPEEDS_VERSION})", s.version)));
+            return Err(TrainError::Config(format!(
+                "speeds file: version {} (this program reads version {SPEEDS_VERSION})",
+                s.version
+            )));
         }
         for (name, fit) in &s.models {
             if !is_usable_speed(fit.speed) {
-                return Err(TrainError::Config(format!("speeds file: models.{name}.speed: {} must be a speed in [0.25, 4]", fit.speed)));
+                return Err(TrainError::Config(format!(
+                    "speeds file: models.{name}.speed: {} must be a speed in [0.25, 4]",
+                    fit.speed
+                )));
             }
         }
         Ok(s)
@@ -137,7 +153,9 @@ impl ModelSpeeds {
     /// the file has no fit for it, an error saying both digests where the fit was made for
     /// another model file (retrained since: fit again). A fit without a digest is taken.
     pub fn speed_of_file(&self, name: &str, digest: &str) -> Result<Option<f64>, String> {
-        let Some(fit) = self.models.get(name) else { return Ok(None) };
+        let Some(fit) = self.models.get(name) else {
+            return Ok(None);
+        };
         match &fit.model {
             Some(fitted) if fitted != digest => Err(format!(
                 "the speed of `{name}` was fitted for another model file ({fitted}; this one: {digest}): fit it again with scr fit-speed"
@@ -196,12 +214,20 @@ pub fn fit_speed_on(
         }
         let mse = sum / windows as f64;
         if !mse.is_finite() {
-            return Err(TrainError::Data(format!("the model at {r} times its speed gives a non-finite image MSE")));
+            return Err(TrainError::Data(format!(
+                "the model at {r} times its speed gives a non-finite image MSE"
+            )));
         }
         table.push((r, mse));
         progress(r);
     }
-    Ok(SpeedFit { speed: refine(&table), table, windows, horizon: h, model: None })
+    Ok(SpeedFit {
+        speed: refine(&table),
+        table,
+        windows,
+        horizon: h,
+        model: None,
+    })
 }
 
 /// The best candidate of `table` (ties: the one nearest 1), moved to the vertex of the parabola through it and its two
@@ -210,7 +236,8 @@ pub fn fit_speed_on(
 fn refine(table: &[(f64, f64)]) -> f64 {
     // Ties go to the speed nearest the model's own.
     let key = |i: usize| (table[i].1, (table[i].0 - 1.0).abs());
-    let Some(i) = (0..table.len()).min_by(|&a, &b| key(a).partial_cmp(&key(b)).unwrap_or(std::cmp::Ordering::Equal)) else {
+    let Some(i) = (0..table.len()).min_by(|&a, &b| key(a).partial_cmp(&key(b)).unwrap_or(std::cmp::Ordering::Equal))
+    else {
         return 1.0;
     };
     if i == 0 || i + 1 == table.len() {
@@ -237,7 +264,11 @@ mod tests {
     #[test]
     fn the_refinement_finds_the_vertex_of_a_parabola() {
         // y = (x - 0.93)^2 + 1 sampled on the default grid: the vertex is exact.
-        let table: Vec<(f64, f64)> = SpeedFitSettings::default().speeds.iter().map(|&x| (x, (x - 0.93f64).powi(2) + 1.0)).collect();
+        let table: Vec<(f64, f64)> = SpeedFitSettings::default()
+            .speeds
+            .iter()
+            .map(|&x| (x, (x - 0.93f64).powi(2) + 1.0))
+            .collect();
         assert!((refine(&table) - 0.93).abs() < 1e-9, "{}", refine(&table));
     }
 
@@ -245,7 +276,10 @@ mod tests {
     fn the_refinement_keeps_an_edge_and_never_leaves_the_neighbours() {
         let rising: Vec<(f64, f64)> = [0.9, 1.0, 1.1].iter().map(|&x| (x, x)).collect();
         assert_eq!(refine(&rising), 0.9);
-        let symmetric: Vec<(f64, f64)> = [0.9, 1.0, 1.1].iter().map(|&x| (x, if x == 1.0 { 0.5 } else { 1.0 })).collect();
+        let symmetric: Vec<(f64, f64)> = [0.9, 1.0, 1.1]
+            .iter()
+            .map(|&x| (x, if x == 1.0 { 0.5 } else { 1.0 }))
+            .collect();
         assert!((refine(&symmetric) - 1.0).abs() < 1e-12);
         let flat: Vec<(f64, f64)> = [0.9, 1.0, 1.1].iter().map(|&x| (x, 1.0)).collect();
         assert_eq!(refine(&flat), 1.0);
@@ -253,32 +287,73 @@ mod tests {
 
     #[test]
     fn a_speeds_file_round_trips_and_bad_ones_are_named() {
-        let fit = SpeedFit { speed: 0.9, table: vec![(0.9, 1e-3), (1.0, 2e-3)], windows: 3, horizon: 50, model: Some(model_digest(b"weights")) };
-        let file = ModelSpeeds { version: SPEEDS_VERSION, recording: "r.npz".into(), models: [("von".to_string(), fit)].into() };
+        let fit = SpeedFit {
+            speed: 0.9,
+            table: vec![(0.9, 1e-3), (1.0, 2e-3)],
+            windows: 3,
+            horizon: 50,
+            model: Some(model_digest(b"weights")),
+        };
+        let file = ModelSpeeds {
+            version: SPEEDS_VERSION,
+            recording: "r.npz".into(),
+            models: [("von".to_string(), fit)].into(),
+        };
         let back = ModelSpeeds::from_json(&file.to_json()).unwrap();
         assert_eq!(back, file);
         // The fit belongs to the file it was made for.
         assert_eq!(back.speed_of_file("von", &model_digest(b"weights")), Ok(Some(0.9)));
         assert_eq!(back.speed_of_file("mlp", &model_digest(b"weights")), Ok(None));
         let e = back.speed_of_file("von", &model_digest(b"retrained")).unwrap_err();
-        assert!(e.contains("7 bytes") && e.contains("9 bytes") && e.contains("fit it again"), "{e}");
+        assert!(
+            e.contains("7 bytes") && e.contains("9 bytes") && e.contains("fit it again"),
+            "{e}"
+        );
         let mut legacy = back.clone();
         legacy.models.get_mut("von").unwrap().model = None;
-        assert_eq!(legacy.speed_of_file("von", "anything"), Ok(Some(0.9)), "a file from before digests");
-        assert_eq!(model_digest(b"weights"), format!("7 bytes, crc32 {:08x}", crc32fast::hash(b"weights")));
+        assert_eq!(
+            legacy.speed_of_file("von", "anything"),
+            Ok(Some(0.9)),
+            "a file from before digests"
+        );
+        assert_eq!(
+            model_digest(b"weights"),
+            format!("7 bytes, crc32 {:08x}", crc32fast::hash(b"weights"))
+        );
         let wrong = file.to_json().replace("\"version\": 1", "\"version\": 7");
-        assert!(ModelSpeeds::from_json(&wrong).unwrap_err().to_string().contains("version 7"));
+        assert!(
+            ModelSpeeds::from_json(&wrong)
+                .unwrap_err()
+                .to_string()
+                .contains("version 7")
+        );
         let wrong = file.to_json().replace("\"speed\": 0.9", "\"speed\": -1.0");
-        assert!(ModelSpeeds::from_json(&wrong).unwrap_err().to_string().contains("models.von.speed"));
+        assert!(
+            ModelSpeeds::from_json(&wrong)
+                .unwrap_err()
+                .to_string()
+                .contains("models.von.speed")
+        );
         let wrong = file.to_json().replace("\"recording\"", "\"recordin\"");
-        assert!(ModelSpeeds::from_json(&wrong).unwrap_err().to_string().contains("recordin"));
+        assert!(
+            ModelSpeeds::from_json(&wrong)
+                .unwrap_err()
+                .to_string()
+                .contains("recordin")
+        );
     }
 
     #[test]
     fn bad_settings_are_named() {
-        let bad = SpeedFitSettings { speeds: vec![1.0, 0.9], ..Default::default() };
+        let bad = SpeedFitSettings {
+            speeds: vec![1.0, 0.9],
+            ..Default::default()
+        };
         assert!(bad.validate().unwrap_err().to_string().contains("must increase"));
-        let bad = SpeedFitSettings { speeds: vec![f64::NAN], ..Default::default() };
+        let bad = SpeedFitSettings {
+            speeds: vec![f64::NAN],
+            ..Default::default()
+        };
         assert!(bad.validate().unwrap_err().to_string().contains("speeds"));
     }
 }

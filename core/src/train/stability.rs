@@ -135,7 +135,10 @@ impl StabilityReport {
                 out.push(format!(
                     "after {:.0} s at {} kPa it ends {:.1} latent stds from rest (at most {} allowed)",
                     s.excursion_steps as f64 * 0.02,
-                    p.iter().map(|v| format!("{:.0}", v * 100.0)).collect::<Vec<_>>().join("/"),
+                    p.iter()
+                        .map(|v| format!("{:.0}", v * 100.0))
+                        .collect::<Vec<_>>()
+                        .join("/"),
                     t.final_stds,
                     s.recovered_stds
                 ));
@@ -159,17 +162,29 @@ pub fn stability_probe(
     let (m, d, l) = (cfg.actuation_dim, cfg.actuation_delays, cfg.latent_dim);
     let std = cfg.trained.as_ref().map_or(f64::NAN, |t| t.latent_std);
     if !(std.is_finite() && std > 0.0) {
-        return Err(TrainError::Data(format!("model `{}` carries no latent std (train it first)", cfg.name)));
+        return Err(TrainError::Data(format!(
+            "model `{}` carries no latent std (train it first)",
+            cfg.name
+        )));
     }
     if let Some(p) = settings.excursions.iter().find(|p| p.len() != m) {
-        return Err(TrainError::Config(format!("an excursion of {} pressures for a model of {m} inputs", p.len())));
+        return Err(TrainError::Config(format!(
+            "an excursion of {} pressures for a model of {m} inputs",
+            p.len()
+        )));
     }
     if settings.steps == 0 || settings.sample_every == 0 {
-        return Err(TrainError::Config("the probe needs at least one step and one sample".into()));
+        return Err(TrainError::Config(
+            "the probe needs at least one step and one sample".into(),
+        ));
     }
     let side = cfg.resolution;
     if rest_image.len() != cfg.channels * side * side {
-        return Err(TrainError::Data(format!("the rest image has {} values, the model takes {}", rest_image.len(), cfg.channels * side * side)));
+        return Err(TrainError::Data(format!(
+            "the rest image has {} values, the model takes {}",
+            rest_image.len(),
+            cfg.channels * side * side
+        )));
     }
     let device = Device::flex();
     let rows = 1 + settings.excursions.len();
@@ -180,12 +195,20 @@ pub fn stability_probe(
     let mut zd = z.zeros_like();
     let rest = vec![REST_PRESSURE as f64; m];
     let pressure = |row: usize, t: usize| -> &[f64] {
-        if row == 0 || t >= settings.excursion_steps { &rest } else { &settings.excursions[row - 1] }
+        if row == 0 || t >= settings.excursion_steps {
+            &rest
+        } else {
+            &settings.excursions[row - 1]
+        }
     };
     // Delay-stacked inputs, oldest first; constant (and built once) except near the switch.
     let stacked = |t: usize| -> Tensor<2> {
         let v: Vec<f32> = (0..rows)
-            .flat_map(|r| (0..d).rev().flat_map(move |k| pressure(r, t.saturating_sub(k)).iter().map(|&p| p as f32)))
+            .flat_map(|r| {
+                (0..d)
+                    .rev()
+                    .flat_map(move |k| pressure(r, t.saturating_sub(k)).iter().map(|&p| p as f32))
+            })
             .collect();
         tensor(v, [rows, m * d], &device)
     };
@@ -208,10 +231,22 @@ pub fn stability_probe(
         };
         (z, zd) = model.step(z, zd, u)?;
         if (t + 1) % settings.sample_every == 0 || t + 1 == settings.steps {
-            record(&mut traces, &to_vec(z.clone()), &to_vec(zd.clone()), &start_v, std, (t + 1) % settings.sample_every == 0);
+            record(
+                &mut traces,
+                &to_vec(z.clone()),
+                &to_vec(zd.clone()),
+                &start_v,
+                std,
+                (t + 1) % settings.sample_every == 0,
+            );
         }
     }
-    Ok(StabilityReport { model: cfg.name.clone(), settings: settings.clone(), latent_std: std, traces })
+    Ok(StabilityReport {
+        model: cfg.name.clone(),
+        settings: settings.clone(),
+        latent_std: std,
+        traces,
+    })
 }
 
 /// Adds one sample to every row: the largest latent distance from `start`, in stds.
@@ -221,11 +256,19 @@ fn record(traces: &mut [StabilityTrace], z: &[f32], zd: &[f32], start: &[f32], s
         let row = &z[r * l..(r + 1) * l];
         let finite = row.iter().chain(&zd[r * l..(r + 1) * l]).all(|v| v.is_finite());
         let far = if finite {
-            row.iter().zip(start).map(|(a, b)| (a - b).abs() as f64).fold(0.0, f64::max) / std
+            row.iter()
+                .zip(start)
+                .map(|(a, b)| (a - b).abs() as f64)
+                .fold(0.0, f64::max)
+                / std
         } else {
             f64::NAN
         };
-        tr.max_stds = if far.is_nan() { f64::INFINITY } else { tr.max_stds.max(far) };
+        tr.max_stds = if far.is_nan() {
+            f64::INFINITY
+        } else {
+            tr.max_stds.max(far)
+        };
         tr.final_stds = if far.is_nan() { f64::INFINITY } else { far };
         if keep {
             tr.stds.push(far);

@@ -26,8 +26,8 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::TrainError;
-use super::eval::to_vec;
 use super::data::Dataset;
+use super::eval::to_vec;
 use super::stability::SLIDER_RANGE;
 use crate::control::REST_PRESSURE;
 use crate::model::file::{load_model, save_model};
@@ -95,9 +95,14 @@ impl StabilizeConfig {
     /// multi-step loss to 10 steps (0.2 s) while a plan runs 3-10 s through the model; on the
     /// twin this took the VON's 0.5 s image MSE from 2.57e-3 to 2.11e-3 and Koopman + ABCD's
     /// from 2.47e-3 to 1.41e-3, and their open-loop control error down by 7-22 % on five twins
-    /// (`bench/long_horizon_study.sh`, docs/training.md). Chosen once, not tuned.
+    /// (`studies/long_horizon_study.sh`, docs/training.md). Chosen once, not tuned.
     pub fn long_horizon() -> Self {
-        Self { iterations: 1500, horizon: 50, stability_weight: 0.3, ..Self::default() }
+        Self {
+            iterations: 1500,
+            horizon: 50,
+            stability_weight: 0.3,
+            ..Self::default()
+        }
     }
 
     /// Checks the settings.
@@ -114,17 +119,36 @@ impl StabilizeConfig {
         }
         let [lo, hi] = self.excursion_steps;
         if lo == 0 || lo > hi || hi >= self.rollout_steps {
-            return bad("excursion_steps", format!("[{lo}, {hi}] must satisfy 1 <= min <= max < rollout_steps ({})", self.rollout_steps));
+            return bad(
+                "excursion_steps",
+                format!(
+                    "[{lo}, {hi}] must satisfy 1 <= min <= max < rollout_steps ({})",
+                    self.rollout_steps
+                ),
+            );
         }
         if !(self.settled_fraction > 0.0 && self.settled_fraction <= 1.0) {
-            return bad("settled_fraction", format!("{} must be in (0, 1]", self.settled_fraction));
+            return bad(
+                "settled_fraction",
+                format!("{} must be in (0, 1]", self.settled_fraction),
+            );
         }
         if !(0.0..1.0).contains(&self.continue_probability) {
-            return bad("continue_probability", format!("{} must be in [0, 1)", self.continue_probability));
+            return bad(
+                "continue_probability",
+                format!("{} must be in [0, 1)", self.continue_probability),
+            );
         }
         let positive = |x: f64| x > 0.0 && x.is_finite();
-        if !positive(self.lr) || !positive(self.grad_clip) || self.stability_weight.is_nan() || self.stability_weight < 0.0 {
-            return bad("lr", "lr and grad_clip must be positive, stability_weight not negative".into());
+        if !positive(self.lr)
+            || !positive(self.grad_clip)
+            || self.stability_weight.is_nan()
+            || self.stability_weight < 0.0
+        {
+            return bad(
+                "lr",
+                "lr and grad_clip must be positive, stability_weight not negative".into(),
+            );
         }
         Ok(())
     }
@@ -174,27 +198,55 @@ pub struct Stabilizer {
 impl Stabilizer {
     /// Prepares the fine-tune of `model` (any device) on the frames `train` of `data`, whose
     /// first frame is at rest; training runs on `device` (an autodiff device).
-    pub fn new(model: &LatentModel, data: &Dataset, train: std::ops::Range<usize>, config: StabilizeConfig, device: &Device) -> Result<Self, TrainError> {
+    pub fn new(
+        model: &LatentModel,
+        data: &Dataset,
+        train: std::ops::Range<usize>,
+        config: StabilizeConfig,
+        device: &Device,
+    ) -> Result<Self, TrainError> {
         config.validate()?;
         if !device.is_autodiff() {
-            return Err(TrainError::Config("the fine-tune needs an autodiff device (`Device::flex().autodiff()`)".into()));
+            return Err(TrainError::Config(
+                "the fine-tune needs an autodiff device (`Device::flex().autodiff()`)".into(),
+            ));
         }
         let std = model.config().trained.as_ref().map_or(f64::NAN, |t| t.latent_std);
         if !(std.is_finite() && std > 0.0) {
-            return Err(TrainError::Data(format!("model `{}` carries no latent std (train it first)", model.config().name)));
+            return Err(TrainError::Data(format!(
+                "model `{}` carries no latent std (train it first)",
+                model.config().name
+            )));
         }
         if data.rest_frames == 0 {
-            return Err(TrainError::Data("the recording has no rest frame (trajectory_time 0) to hold".into()));
+            return Err(TrainError::Data(
+                "the recording has no rest frame (trajectory_time 0) to hold".into(),
+            ));
         }
         if train.end > data.len || train.len() < config.horizon + 2 {
-            return Err(TrainError::Data(format!("{} training frames; the windows need more than {}", train.len(), config.horizon + 1)));
+            return Err(TrainError::Data(format!(
+                "{} training frames; the windows need more than {}",
+                train.len(),
+                config.horizon + 1
+            )));
         }
         let plain = load_model(&save_model(model)?, &Device::flex())?;
         let latents = encode_all(&plain, data, train)?;
         let rest = encode_rest(&plain, data)?;
         let model = load_model(&save_model(model)?, device)?;
         let optim = AdamWConfig::new().with_weight_decay(0.0).with_epsilon(1e-8).init();
-        Ok(Self { config, model, optim, latents, rest, std: std as f32, device: device.clone(), done: 0, history: Vec::new(), carry: Vec::new() })
+        Ok(Self {
+            config,
+            model,
+            optim,
+            latents,
+            rest,
+            std: std as f32,
+            device: device.clone(),
+            done: 0,
+            history: Vec::new(),
+            carry: Vec::new(),
+        })
     }
 
     /// Whether every step is done.
@@ -218,20 +270,34 @@ impl Stabilizer {
         let full = self.config.rollout_steps as f64;
         let half = (self.config.iterations as f64 / 2.0).max(1.0);
         let f = (0.25 + 0.75 * i as f64 / half).min(1.0);
-        ((full * f).round() as usize).max(self.config.excursion_steps[1] + 2).min(self.config.rollout_steps)
+        ((full * f).round() as usize)
+            .max(self.config.excursion_steps[1] + 2)
+            .min(self.config.rollout_steps)
     }
 
     /// One optimiser step.
     pub fn step(&mut self) -> Result<StabilizeRecord, TrainError> {
         let i = self.done;
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.config.seed ^ (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+            self.config.seed ^ (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
         let data = self.data_loss(&mut rng);
         let steps = self.rollout_steps(i);
         let (hold, back) = self.return_losses(&mut rng, steps);
         let total = data.clone() + (hold.clone() + back.clone()).mul_scalar(self.config.stability_weight);
-        let record = StabilizeRecord { iteration: i, rollout_steps: steps, data: scalar(&data), hold: scalar(&hold), back: scalar(&back) };
+        let record = StabilizeRecord {
+            iteration: i,
+            rollout_steps: steps,
+            data: scalar(&data),
+            hold: scalar(&hold),
+            back: scalar(&back),
+        };
         if !(record.data + record.hold + record.back).is_finite() {
-            return Err(TrainError::Diverged { epoch: 0, step: i, loss: record.data + record.hold + record.back });
+            return Err(TrainError::Diverged {
+                epoch: 0,
+                step: i,
+                loss: record.data + record.hold + record.back,
+            });
         }
         let grads = GradientsParams::from_grads(total.backward(), &self.model.dynamics);
         let grads = clip(grads, &self.model.dynamics, self.config.grad_clip);
@@ -247,9 +313,14 @@ impl Stabilizer {
         let cfg = self.model.config();
         let (l, w, h) = (cfg.latent_dim, cfg.input_width(), self.config.horizon);
         let lat = &self.latents;
-        let starts: Vec<usize> = (0..self.config.windows).map(|_| rng.random_range(0..lat.n - h)).collect();
+        let starts: Vec<usize> = (0..self.config.windows)
+            .map(|_| rng.random_range(0..lat.n - h))
+            .collect();
         let gather = |v: &[f32], k: usize, width: usize| -> Tensor<2> {
-            let rows: Vec<f32> = starts.iter().flat_map(|&s| v[(s + k) * width..(s + k + 1) * width].iter().copied()).collect();
+            let rows: Vec<f32> = starts
+                .iter()
+                .flat_map(|&s| v[(s + k) * width..(s + k + 1) * width].iter().copied())
+                .collect();
             tensor(rows, [starts.len(), width], &self.device)
         };
         let (mut z, mut zd) = (gather(&lat.mu, 0, l), gather(&lat.mu_dot, 0, l));
@@ -287,7 +358,12 @@ impl Stabilizer {
         let mut zd = tensor(v0, [rows, l], &self.device);
         // Which rows count at a step: row 0 and continued rows always, the others once settled.
         let mask = |settled: bool| -> Tensor<1> {
-            let v: Vec<f32> = starts.iter().enumerate().skip(1).map(|(_, s)| if settled || s.continued { 1.0 } else { 0.0 }).collect();
+            let v: Vec<f32> = starts
+                .iter()
+                .enumerate()
+                .skip(1)
+                .map(|(_, s)| if settled || s.continued { 1.0 } else { 0.0 })
+                .collect();
             tensor(v, [rows - 1], &self.device)
         };
         let (early, late) = (mask(false), mask(true));
@@ -297,10 +373,20 @@ impl Stabilizer {
         let scale = 1.0 / (self.std as f64 * self.std as f64);
         let dt = cfg.dt;
         for t in 0..steps {
-            let u: Vec<f32> = (0..rows).flat_map(|row| (0..d).rev().flat_map(move |k| pressure(row, t.saturating_sub(k)).iter().copied())).collect();
+            let u: Vec<f32> = (0..rows)
+                .flat_map(|row| {
+                    (0..d)
+                        .rev()
+                        .flat_map(move |k| pressure(row, t.saturating_sub(k)).iter().copied())
+                })
+                .collect();
             (z, zd) = self.model.dynamics.step(z, zd, tensor(u, [rows, m * d], &self.device));
             // log(1 + d^2) per row, d^2 the mean squared distance of (z, dt z_dot) from rest.
-            let dist = ((z.clone() - rest.clone()).powi_scalar(2) + zd.clone().mul_scalar(dt).powi_scalar(2)).mean_dim(1).mul_scalar(scale).log1p().reshape([rows]);
+            let dist = ((z.clone() - rest.clone()).powi_scalar(2) + zd.clone().mul_scalar(dt).powi_scalar(2))
+                .mean_dim(1)
+                .mul_scalar(scale)
+                .log1p()
+                .reshape([rows]);
             hold = hold + dist.clone().narrow(0, 0, 1);
             let w = if t >= settled_from { late.clone() } else { early.clone() };
             back = back + (dist.narrow(0, 1, rows - 1) * w).sum();
@@ -308,7 +394,9 @@ impl Stabilizer {
         // The end states carry over to the next step (detached): rows that go on from there
         // see the long run, minutes of it over the fine-tune, at the cost of one rollout.
         let (zv, vv) = (to_vec(z), to_vec(zd));
-        self.carry = (0..rows).map(|r| (zv[r * l..(r + 1) * l].to_vec(), vv[r * l..(r + 1) * l].to_vec())).collect();
+        self.carry = (0..rows)
+            .map(|r| (zv[r * l..(r + 1) * l].to_vec(), vv[r * l..(r + 1) * l].to_vec()))
+            .collect();
         (hold.div_scalar(steps as f64), back.div_scalar(total.max(1.0)))
     }
 
@@ -325,16 +413,34 @@ impl Stabilizer {
         let m = self.model.config().actuation_dim;
         if row > 0
             && rng.random_bool(self.config.continue_probability)
-            && let Some((z, z_dot)) = self.carry.get(row).filter(|(z, v)| z.iter().chain(v).all(|x| x.is_finite()))
+            && let Some((z, z_dot)) = self
+                .carry
+                .get(row)
+                .filter(|(z, v)| z.iter().chain(v).all(|x| x.is_finite()))
         {
-            return Start { z: z.clone(), z_dot: z_dot.clone(), excursion: None, continued: true };
+            return Start {
+                z: z.clone(),
+                z_dot: z_dot.clone(),
+                excursion: None,
+                continued: true,
+            };
         }
-        let fresh_rest = Start { z: self.rest.clone(), z_dot: vec![0.0; l], excursion: None, continued: false };
+        let fresh_rest = Start {
+            z: self.rest.clone(),
+            z_dot: vec![0.0; l],
+            excursion: None,
+            continued: false,
+        };
         if row == 0 {
             fresh_rest
         } else if row <= self.config.releases {
             let s = rng.random_range(0..self.latents.n);
-            Start { z: self.latents.mu[s * l..(s + 1) * l].to_vec(), z_dot: self.latents.mu_dot[s * l..(s + 1) * l].to_vec(), excursion: None, continued: false }
+            Start {
+                z: self.latents.mu[s * l..(s + 1) * l].to_vec(),
+                z_dot: self.latents.mu_dot[s * l..(s + 1) * l].to_vec(),
+                excursion: None,
+                continued: false,
+            }
         } else {
             // Every channel at an end of the slider range, or anywhere in it.
             let [lo, hi] = SLIDER_RANGE;
@@ -345,7 +451,10 @@ impl Stabilizer {
             // it, also while the curriculum's rollouts are short).
             let n = rng.random_range(self.config.excursion_steps[0]..=self.config.excursion_steps[1]);
             let latest = (steps as f64 * (0.9 - self.config.settled_fraction)).max(1.0) as usize;
-            Start { excursion: Some((p, n.min(latest).max(1))), ..fresh_rest }
+            Start {
+                excursion: Some((p, n.min(latest).max(1))),
+                ..fresh_rest
+            }
         }
     }
 }
@@ -394,13 +503,22 @@ fn encode_all(model: &LatentModel, data: &Dataset, range: std::ops::Range<usize>
     for s in (0..range.len()).step_by(chunk) {
         let k = chunk.min(range.len() - s);
         let images = data.images(range.start + s, k, &device);
-        let v = tensor(vel[s * data.frame_len..(s + k) * data.frame_len].to_vec(), [k, c, h, w], &device);
+        let v = tensor(
+            vel[s * data.frame_len..(s + k) * data.frame_len].to_vec(),
+            [k, c, h, w],
+            &device,
+        );
         let (a, b) = model.encode_with_velocity(images, v)?;
         mu.extend(to_vec(a));
         mu_dot.extend(to_vec(b));
     }
     let inputs = stack_delays(&data.pressure[range.start * m..range.end * m], m, d);
-    Ok(Latents { mu, mu_dot, inputs, n: range.len() })
+    Ok(Latents {
+        mu,
+        mu_dot,
+        inputs,
+        n: range.len(),
+    })
 }
 
 /// The mean encoding of the recording's leading rest frames.

@@ -130,19 +130,8 @@ impl ModuleVisitor for SquaredNorm<'_> {
 /// Moves the gradient of parameter `id` (rank `rank`) from `from` to `to`, scaled by
 /// `scale`, and adds it to what `to` already holds for `id` (the optimiser groups start
 /// empty; the lanes' gradients meet the model graph's).
-pub(super) fn move_grad(
-    from: &mut GradientsParams,
-    to: &mut GradientsParams,
-    id: ParamId,
-    rank: usize,
-    scale: f64,
-) {
-    fn mv<const D: usize>(
-        from: &mut GradientsParams,
-        to: &mut GradientsParams,
-        id: ParamId,
-        scale: f64,
-    ) {
+pub(super) fn move_grad(from: &mut GradientsParams, to: &mut GradientsParams, id: ParamId, rank: usize, scale: f64) {
+    fn mv<const D: usize>(from: &mut GradientsParams, to: &mut GradientsParams, id: ParamId, scale: f64) {
         if let Some(g) = from.remove::<D>(id) {
             let g = if scale == 1.0 { g } else { g.mul_scalar(scale) };
             let sum = match to.remove::<D>(id) {
@@ -172,11 +161,7 @@ fn optimisers(cfg: &TrainConfig) -> (ModuleOptimizer, ModuleOptimizer) {
 
 impl Trainer {
     /// A fresh run: the model initialised with `config.seed` on `device` (an autodiff device).
-    pub fn new(
-        config: TrainConfig,
-        model: ModelConfig,
-        device: &Device,
-    ) -> Result<Self, TrainError> {
+    pub fn new(config: TrainConfig, model: ModelConfig, device: &Device) -> Result<Self, TrainError> {
         config.validate()?;
         if !device.is_autodiff() {
             return Err(TrainError::Config(
@@ -209,9 +194,7 @@ impl Trainer {
         let other_ids = all_ids
             .iter()
             .copied()
-            .filter(|(id, _)| {
-                !decoder_ids.iter().any(|(d, _)| d == id) && !scale_ids.iter().any(|(d, _)| d == id)
-            })
+            .filter(|(id, _)| !decoder_ids.iter().any(|(d, _)| d == id) && !scale_ids.iter().any(|(d, _)| d == id))
             .collect();
         let (decay, no_decay) = optimisers(&config);
         Self {
@@ -303,9 +286,7 @@ impl Trainer {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
             self.config.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
         );
-        let eps: Vec<f32> = (0..b * l)
-            .map(|_| StandardNormal.sample(&mut rng))
-            .collect();
+        let eps: Vec<f32> = (0..b * l).map(|_| StandardNormal.sample(&mut rng)).collect();
         let gumbel = match &cfg.decoder {
             DecoderConfig::Abcd(a) if a.gumbel_noise > 0.0 => {
                 let maps = cfg.attention_maps().unwrap_or(l) + 1;
@@ -357,14 +338,7 @@ impl Trainer {
             );
             (out.tensors.values(), out.grads)
         } else {
-            let out = losses(
-                &self.model,
-                &batch,
-                rest.as_ref(),
-                horizon,
-                &self.config.weights,
-                noise,
-            );
+            let out = losses(&self.model, &batch, rest.as_ref(), horizon, &self.config.weights, noise);
             let values = out.values();
             (values, GradientsParams::from_grads(out.total.backward(), &self.model))
         };
@@ -382,11 +356,7 @@ impl Trainer {
         } else {
             1.0
         };
-        let (mut dec, mut scales, mut other) = (
-            GradientsParams::new(),
-            GradientsParams::new(),
-            GradientsParams::new(),
-        );
+        let (mut dec, mut scales, mut other) = (GradientsParams::new(), GradientsParams::new(), GradientsParams::new());
         for &(id, r) in &self.decoder_ids {
             move_grad(&mut all, &mut dec, id, r, scale);
         }
@@ -422,26 +392,14 @@ impl Trainer {
         let stride = (starts.len() / max_batches.max(1)).max(1);
         let rest = self.rest_batch(data, &device, delays);
         let mut mean = LossValues::default();
-        let chosen: Vec<usize> = starts
-            .into_iter()
-            .step_by(stride)
-            .take(max_batches.max(1))
-            .collect();
+        let chosen: Vec<usize> = starts.into_iter().step_by(stride).take(max_batches.max(1)).collect();
         for &s in &chosen {
             let batch = data.batch(s, b, delays, &device);
             let noise = Noise {
                 eps: Tensor::zeros([b, model.config().latent_dim], &device),
                 gumbel: None,
             };
-            let v = losses(
-                &model,
-                &batch,
-                rest.as_ref(),
-                horizon,
-                &self.config.weights,
-                noise,
-            )
-            .values();
+            let v = losses(&model, &batch, rest.as_ref(), horizon, &self.config.weights, noise).values();
             mean.add_scaled(&v, 1.0 / chosen.len() as f64);
         }
         Ok(mean)
@@ -523,11 +481,7 @@ impl Trainer {
     /// Restores a run from [`checkpoint`](Self::checkpoint) bytes onto an autodiff `device`.
     /// `expected` is the preset the caller wants to continue: a checkpoint of another preset
     /// is an error.
-    pub fn from_checkpoint(
-        bytes: &[u8],
-        expected: Option<&str>,
-        device: &Device,
-    ) -> Result<Self, TrainError> {
+    pub fn from_checkpoint(bytes: &[u8], expected: Option<&str>, device: &Device) -> Result<Self, TrainError> {
         let bad = |why: String| TrainError::Checkpoint(why);
         if bytes.len() < 12 || &bytes[..8] != MAGIC {
             return Err(bad("not a training checkpoint (no SCRCKPT header)".into()));
@@ -555,8 +509,7 @@ impl Trainer {
             parts.push(&rest[..n]);
             rest = &rest[n..];
         }
-        let state: State =
-            serde_json::from_slice(parts[0]).map_err(|e| bad(format!("state: {e}")))?;
+        let state: State = serde_json::from_slice(parts[0]).map_err(|e| bad(format!("state: {e}")))?;
         if let Some(want) = expected
             && state.train.name != want
         {
@@ -566,13 +519,7 @@ impl Trainer {
             )));
         }
         let model = load_model(parts[1], device)?;
-        let mut t = Self::assemble(
-            state.train,
-            model,
-            state.epochs_done,
-            state.steps,
-            state.history,
-        );
+        let mut t = Self::assemble(state.train, model, state.epochs_done, state.steps, state.history);
         t.decay = t
             .decay
             .from_bytes(Bytes::from_bytes_vec(parts[2].to_vec()))

@@ -103,36 +103,21 @@ impl CameraParams {
             (1..=16).contains(&self.supersampling),
             "must be in 1..=16",
         )?;
-        check(
-            "view_width",
-            self.view_width,
-            self.view_width > 0.0,
-            "must be > 0",
-        )?;
+        check("view_width", self.view_width, self.view_width > 0.0, "must be > 0")?;
         check(
             "view_top",
             self.view_top,
             self.view_top < 0.0,
             "must be < 0 (above the base)",
         )?;
-        check(
-            "tube_radius",
-            self.tube_radius,
-            self.tube_radius > 0.0,
-            "must be > 0",
-        )?;
+        check("tube_radius", self.tube_radius, self.tube_radius > 0.0, "must be > 0")?;
         check(
             "ring_half_width",
             self.ring_half_width,
             self.ring_half_width >= 0.0,
             "must be >= 0",
         )?;
-        check(
-            "noise",
-            self.noise as f64,
-            self.noise >= 0.0,
-            "must be >= 0",
-        )?;
+        check("noise", self.noise as f64, self.noise >= 0.0, "must be >= 0")?;
         for (name, v) in [
             ("tube_brightness", self.tube_brightness),
             ("ring_brightness", self.ring_brightness),
@@ -140,12 +125,7 @@ impl CameraParams {
             ("bar_brightness", self.bar_brightness),
             ("object_brightness", self.object_brightness),
         ] {
-            check(
-                name,
-                v as f64,
-                (0.0..=1.0).contains(&v),
-                "must be in [0, 1]",
-            )?;
+            check(name, v as f64, (0.0..=1.0).contains(&v), "must be in [0, 1]")?;
         }
         Ok(())
     }

@@ -38,14 +38,8 @@ impl Default for SmoothParams {
 
 /// One block of one input channel.
 enum Block {
-    Sines {
-        offset: f64,
-        parts: Vec<(f64, f64, f64)>,
-    },
-    Ramps {
-        times: Vec<f64>,
-        values: Vec<f64>,
-    },
+    Sines { offset: f64, parts: Vec<(f64, f64, f64)> },
+    Ramps { times: Vec<f64>, values: Vec<f64> },
 }
 
 impl Block {
@@ -142,12 +136,7 @@ pub fn smooth(frames: usize, dt: f64, p: &SmoothParams, rng: &mut impl Rng) -> V
 }
 
 /// Random step setpoints in `0..=max_pressure`, each held `hold_frames` frames.
-pub fn steps(
-    frames: usize,
-    hold_frames: usize,
-    max_pressure: f64,
-    rng: &mut impl Rng,
-) -> Vec<[f64; INPUTS]> {
+pub fn steps(frames: usize, hold_frames: usize, max_pressure: f64, rng: &mut impl Rng) -> Vec<[f64; INPUTS]> {
     let mut out = Vec::with_capacity(frames);
     let mut current = [0.0; INPUTS];
     for i in 0..frames {
@@ -182,10 +171,7 @@ mod tests {
         let max_jump: f64 = 0.86 / 0.25 * 0.02 + 1e-9;
         for w in u.windows(2) {
             for (before, after) in w[0].iter().zip(&w[1]) {
-                assert!(
-                    (after - before).abs()
-                        <= max_jump.max(0.86 * std::f64::consts::PI * 2.0 * 0.02)
-                );
+                assert!((after - before).abs() <= max_jump.max(0.86 * std::f64::consts::PI * 2.0 * 0.02));
             }
         }
     }

@@ -60,7 +60,8 @@ impl TwinConfig {
     /// A twin variant from a TOML file's text: unknown keys and out-of-range values are errors
     /// naming the key.
     pub fn from_toml(text: &str) -> Result<Self, TwinError> {
-        let config: Self = toml::from_str(text).map_err(|e| TwinError::Config(e.message().to_owned() + &location(text, e.span())))?;
+        let config: Self =
+            toml::from_str(text).map_err(|e| TwinError::Config(e.message().to_owned() + &location(text, e.span())))?;
         Twin::new(config.clone(), 0)?;
         Ok(config)
     }
@@ -102,9 +103,7 @@ pub enum TwinError {
     #[error("twin substep {0} s is invalid: must be in (0, 0.002] and divide 0.02 s")]
     Substep(f64),
     /// Bad recording duration.
-    #[error(
-        "recording duration {0} min is invalid: must be a finite number > 0 (and at least 2 frames)"
-    )]
+    #[error("recording duration {0} min is invalid: must be a finite number > 0 (and at least 2 frames)")]
     Duration(f64),
     /// Commands to replay that cannot be filmed (too few, a time base of another length,
     /// non-finite values).
@@ -147,9 +146,7 @@ impl Twin {
     /// A twin at rest (vented, hanging straight). `seed` fixes all sensor noise.
     pub fn new(config: TwinConfig, seed: u64) -> Result<Self, TwinError> {
         let ratio = FRAME_DT / config.substep;
-        if !(config.substep > 0.0 && config.substep <= 0.002 + 1e-12)
-            || (ratio - ratio.round()).abs() > 1e-9
-        {
+        if !(config.substep > 0.0 && config.substep <= 0.002 + 1e-12) || (ratio - ratio.round()).abs() > 1e-9 {
             return Err(TwinError::Substep(config.substep));
         }
         Ok(Self {
@@ -206,13 +203,8 @@ impl Twin {
         self.rod.backbone_into(&mut obs.backbone);
         obs.tip = *obs.backbone.last().unwrap_or(&[0.0, 0.0]);
         let ring = self.rod.junction_arc_length();
-        self.camera.render(
-            &obs.backbone,
-            ring,
-            &mut self.rng,
-            &mut self.render_buf,
-            &mut obs.image,
-        );
+        self.camera
+            .render(&obs.backbone, ring, &mut self.rng, &mut self.render_buf, &mut obs.image);
     }
 
     /// Reads the pressure sensors only (no rendering), in bar.
@@ -224,11 +216,7 @@ impl Twin {
     /// without noise, as brightness in `[0, 1]`.
     pub fn render_with(&self, camera: &mut Camera) -> Vec<f32> {
         let mut out = Vec::new();
-        camera.render_f32(
-            &self.rod.backbone(),
-            self.rod.junction_arc_length(),
-            &mut out,
-        );
+        camera.render_f32(&self.rod.backbone(), self.rod.junction_arc_length(), &mut out);
         out
     }
 

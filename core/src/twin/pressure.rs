@@ -80,12 +80,7 @@ impl PressureParams {
             self.time_constant > 0.0,
             "must be > 0",
         )?;
-        check(
-            "rate_limit",
-            self.rate_limit,
-            self.rate_limit > 0.0,
-            "must be > 0",
-        )?;
+        check("rate_limit", self.rate_limit, self.rate_limit > 0.0, "must be > 0")?;
         check(
             "max_pressure",
             self.max_pressure,
@@ -116,12 +111,11 @@ impl PressureController {
     /// All chambers vented (0 bar), commands 0.
     pub fn new(params: PressureParams) -> Result<Self, PressureError> {
         params.validate()?;
-        let noise =
-            Normal::new(0.0, params.sensor_noise).map_err(|_| PressureError::InvalidParameter {
-                name: "sensor_noise",
-                value: params.sensor_noise,
-                why: "must be >= 0",
-            })?;
+        let noise = Normal::new(0.0, params.sensor_noise).map_err(|_| PressureError::InvalidParameter {
+            name: "sensor_noise",
+            value: params.sensor_noise,
+            why: "must be >= 0",
+        })?;
         Ok(Self {
             params,
             commanded: [0.0; INPUTS],

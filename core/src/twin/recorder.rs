@@ -84,20 +84,17 @@ impl RecordSpec {
         let active = self.frames - rest;
         let excitation = match self.kind {
             RecordingKind::Smooth => excitation::smooth(active, self.dt, &self.smooth, &mut rng),
-            RecordingKind::Steps => {
-                excitation::steps(active, self.scaled(STEP_HOLD_FRAMES), self.smooth.max_pressure, &mut rng)
-            }
+            RecordingKind::Steps => excitation::steps(
+                active,
+                self.scaled(STEP_HOLD_FRAMES),
+                self.smooth.max_pressure,
+                &mut rng,
+            ),
         };
         let mut cmd = vec![[0.0; INPUTS]; rest];
         cmd.extend(excitation);
         let time = (0..self.frames)
-            .map(|i| {
-                if i < rest {
-                    0.0
-                } else {
-                    (i - rest + 1) as f64 * self.dt
-                }
-            })
+            .map(|i| if i < rest { 0.0 } else { (i - rest + 1) as f64 * self.dt })
             .collect();
         (cmd, time)
     }
@@ -111,7 +108,10 @@ pub fn record(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Recording, TwinError> {
     if (spec.dt - FRAME_DT).abs() > 1e-12 {
-        return Err(TwinError::Replay(format!("the twin films at {FRAME_DT} s a frame, the spec asks for {} s", spec.dt)));
+        return Err(TwinError::Replay(format!(
+            "the twin films at {FRAME_DT} s a frame, the spec asks for {} s",
+            spec.dt
+        )));
     }
     let (commands, trajectory_time) = spec.commands();
     film(config, spec.seed, &commands, trajectory_time, progress)
@@ -133,10 +133,16 @@ pub fn film(
         return Err(TwinError::Replay(format!("{n} commands: at least 2 frames are needed")));
     }
     if trajectory_time.len() != n {
-        return Err(TwinError::Replay(format!("{} trajectory times for {n} commands", trajectory_time.len())));
+        return Err(TwinError::Replay(format!(
+            "{} trajectory times for {n} commands",
+            trajectory_time.len()
+        )));
     }
     if let Some(i) = commands.iter().position(|c| c.iter().any(|v| !v.is_finite())) {
-        return Err(TwinError::Replay(format!("the command of frame {i} is not finite: {:?}", commands[i])));
+        return Err(TwinError::Replay(format!(
+            "the command of frame {i} is not finite: {:?}",
+            commands[i]
+        )));
     }
     let mut twin = Twin::new(config.clone(), seed)?;
     let res = config.camera.resolution;
@@ -169,10 +175,7 @@ pub fn film(
         dt: SCR_MATCH2_DT,
         layout: Layout::ScrMatch2,
         commanded: Some(commanded),
-        backbone: Some(Backbone {
-            points,
-            xy: backbone,
-        }),
+        backbone: Some(Backbone { points, xy: backbone }),
         tip: Some(tip),
         frame_ok: None,
         frame_time: None,

@@ -346,8 +346,8 @@ impl Rod {
         } else {
             let a = self.len[k - 1] / 2.0;
             let b = self.len[k] / 2.0;
-            let in_seg1 = if self.segment_of(k - 1) == 0 { a } else { 0.0 }
-                + if self.segment_of(k) == 0 { b } else { 0.0 };
+            let in_seg1 =
+                if self.segment_of(k - 1) == 0 { a } else { 0.0 } + if self.segment_of(k) == 0 { b } else { 0.0 };
             (a + b, in_seg1 / (a + b))
         }
     }
@@ -449,8 +449,7 @@ impl Rod {
                 m_omega += m * self.omega[k];
             }
             // Gravity, centripetal terms, air drag, tip force.
-            self.force[j] += -g * self.grav[j] * s - centripetal - air * m_omega
-                + self.len[j] * (fx * c - fy * s);
+            self.force[j] += -g * self.grav[j] * s - centripetal - air * m_omega + self.len[j] * (fx * c - fy * s);
         }
         // Add dt D_joint + dt^2 K_s and form rhs = dt f - dt^2 K_s omega.
         for j in 0..n {
@@ -538,9 +537,7 @@ impl Rod {
         for k in 0..n {
             let (lambda, frac1) = self.joint_dual(k);
             let kappa = self.theta(k) / lambda;
-            potential += lambda
-                * p.bending_stiffness
-                * (0.5 * kappa * kappa + 0.25 * p.stiffening * kappa.powi(4));
+            potential += lambda * p.bending_stiffness * (0.5 * kappa * kappa + 0.25 * p.stiffening * kappa.powi(4));
             potential -= (m_seg[0] * frac1 + m_seg[1] * (1.0 - frac1)) * self.theta(k);
         }
         let tip = self.tip();

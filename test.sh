@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Runs every test on a fresh machine (only the Rust toolchain needed): installs the wasm
 # target, wasm-bindgen-cli 0.2.130, headless Chromium + chromedriver (apt) and a small numpy
-# venv for the file-format checks; builds the browser app; then the native tests (the browser
+# venv for the file-format checks; checks formatting, clippy's lints and the docs; builds the browser app; then the native tests (the browser
 # end-to-end tests included), the app's wasm unit tests in Chromium, and benchmark builds.
 # Screenshots of the browser tests are kept in artifacts/browser/. Usage: ./test.sh
 set -euo pipefail
@@ -11,6 +11,7 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"
 
 echo "== setup"
 rustup target add wasm32-unknown-unknown
+rustup component add rustfmt clippy
 if ! [ -x /usr/bin/chromium ] || ! [ -x /usr/bin/chromedriver ]; then
   sudo=""; [ "$(id -u)" = 0 ] || sudo="sudo"
   $sudo apt-get update -qq && $sudo apt-get install -y -qq chromium chromium-driver
@@ -20,6 +21,11 @@ if ! .venv/bin/python -c "import numpy" 2>/dev/null; then
   .venv/bin/pip install --quiet "numpy==2.4.6"
 fi
 export SCR_PYTHON="$PWD/.venv/bin/python"
+
+echo "== lint: rustfmt, clippy (warnings are errors), rustdoc (broken links are errors)"
+cargo fmt --all --check
+cargo clippy --release --locked --workspace --all-targets -- -D warnings
+RUSTDOCFLAGS="-D warnings" cargo doc --release --locked --workspace --no-deps
 
 echo "== the browser app: scr-core and scr-app for wasm32-unknown-unknown, into static/pkg; the static site into dist/"
 app/build.sh --site dist

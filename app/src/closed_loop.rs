@@ -238,7 +238,7 @@ impl PageLoop {
         self.feed_message(&msg, now_ms)
     }
 
-    /// [`PageLoop::feed`] of a message the page has decoded already (a telemetry message is
+    /// `PageLoop::feed` of a message the page has decoded already (a telemetry message is
     /// a few KB of JSON, decoded once per frame).
     pub fn feed_message(
         &mut self,

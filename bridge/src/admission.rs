@@ -40,12 +40,12 @@ struct Inner {
 
 impl Inner {
     fn forget(&mut self, id: u64) {
-        if let Some(ip) = self.live.remove(&id) {
-            if let Some(n) = self.per_ip.get_mut(&ip) {
-                *n -= 1;
-                if *n == 0 {
-                    self.per_ip.remove(&ip);
-                }
+        if let Some(ip) = self.live.remove(&id)
+            && let Some(n) = self.per_ip.get_mut(&ip)
+        {
+            *n -= 1;
+            if *n == 0 {
+                self.per_ip.remove(&ip);
             }
         }
         self.waiting.remove(&id);

@@ -39,6 +39,12 @@ impl Share {
         self.mine.store(0, Ordering::SeqCst);
     }
 
+    /// [`Self::message_done`], passing the socket's next item through (for a `select!` arm).
+    pub fn taken<T>(&self, item: T) -> T {
+        self.message_done();
+        item
+    }
+
     /// Whether the session controls the rig (and may send large messages).
     pub fn set_controls(&self, controls: bool) {
         self.controls.store(controls, Ordering::SeqCst);

@@ -285,7 +285,7 @@ async fn serve(
                     return End::Closed;
                 }
             }
-            msg = src.next() => match { share.message_done(); msg } {
+            msg = src.next() => match share.taken(msg) {
                 Some(Ok(Message::Text(t))) => {
                     let replies = match decode_client(t.as_str()) {
                         Ok(m) => cmd::apply(m, &mut cmd::Context { shared, session: id, plans }),

@@ -468,15 +468,11 @@ enum RigKind {
     Emulator,
 }
 
+/// Reads a rig's log once the bridge is down.
+type LogReader = Box<dyn FnOnce() -> Vec<Logged>>;
+
 /// The rig, and how to read its log once the bridge is down.
-fn open_rig(
-    kind: RigKind,
-    dir: &std::path::Path,
-) -> (
-    Box<dyn Rig>,
-    Box<dyn FnOnce() -> Vec<Logged>>,
-    Option<std::process::Child>,
-) {
+fn open_rig(kind: RigKind, dir: &std::path::Path) -> (Box<dyn Rig>, LogReader, Option<std::process::Child>) {
     match kind {
         RigKind::Twin => {
             let log = Arc::new(Mutex::new(Vec::new()));
@@ -712,6 +708,8 @@ async fn shrink(kind: RigKind, mut actions: Vec<Action>, budget: Duration) -> Ve
 /// One soak at a time: the memory bound is the process's.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
+// Held across the whole soak on purpose: the soaks run one after the other.
+#[allow(clippy::await_holding_lock)]
 async fn soak(kind: RigKind) {
     let _alone = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let seconds: u64 = std::env::var("SCR_SOAK_SECONDS")

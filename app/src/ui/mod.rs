@@ -430,7 +430,7 @@ pub async fn time_live(sh: Shared, model: &str, warm: usize, frames: usize, budg
 }
 
 /// Finds WebGPU and picks the live view's backend: the URL's choice, or both timed on the
-/// loaded models (batch 1 each) and the faster kept. Reports in [`Shared::backends`]. The frame
+/// loaded models (batch 1 each) and the faster kept. Reports in `Shared::live.backends`. The frame
 /// loop pauses while the measurement runs (it holds the live models' guard).
 pub async fn choose_live_backend(sh: Shared) {
     let choice = sh.live.choice.get_value();

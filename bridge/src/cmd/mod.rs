@@ -31,6 +31,8 @@ pub struct Context<'a> {
 impl Context<'_> {
     /// `Ok` if this session controls the rig now (control can be lost while connected:
     /// missed heartbeats revoke it), else the `not_controller` refusal naming `what`.
+    // The refusal is the reply itself, built once per refused command: boxing it buys nothing.
+    #[allow(clippy::result_large_err)]
     pub fn require_control(&self, what: &str) -> Result<(), ServerMessage> {
         if self.shared.control.is(self.session) {
             Ok(())

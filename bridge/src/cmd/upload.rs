@@ -13,19 +13,6 @@ pub fn valid_plan_id(id: &str) -> bool {
         && !id.contains("..")
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn plan_ids_are_safe_file_names() {
-        for ok in ["p1", "von-1797000000", "a.b_c"] {
-            assert!(super::valid_plan_id(ok), "{ok}");
-        }
-        for bad in ["", "..", "a..b", "a/b", "a b", &"x".repeat(65)] {
-            assert!(!super::valid_plan_id(bad), "{bad}");
-        }
-    }
-}
-
 /// Checks and stores the plan; replies with its `validation`.
 pub fn apply(ctx: &mut Context, plan_id: String, dt: f64, pressures: Vec<Vec<f64>>) -> Vec<ServerMessage> {
     if let Err(refusal) = ctx.require_control("upload plans") {
@@ -47,4 +34,17 @@ pub fn apply(ctx: &mut Context, plan_id: String, dt: f64, pressures: Vec<Vec<f64
         ok: violations.is_empty(),
         violations,
     }]
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn plan_ids_are_safe_file_names() {
+        for ok in ["p1", "von-1797000000", "a.b_c"] {
+            assert!(super::valid_plan_id(ok), "{ok}");
+        }
+        for bad in ["", "..", "a..b", "a/b", "a b", &"x".repeat(65)] {
+            assert!(!super::valid_plan_id(bad), "{bad}");
+        }
+    }
 }

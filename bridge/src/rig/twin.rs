@@ -100,7 +100,7 @@ impl Rig for TwinRig {
         Ok(self.sample())
     }
 
-    /// Vented, the twin relaxes for the rest of [`MAX_IDLE`] since the last run's last
+    /// Vented, the twin relaxes for the rest of `MAX_IDLE` (15 s) since the last run's last
     /// setpoint, simulated at once (a lab would wait that long; the twin need not).
     fn settle(&mut self) -> Result<(), RigError> {
         self.vent()?;

@@ -46,7 +46,7 @@ impl FrameShape {
             let s = (n as f64).sqrt().round() as usize;
             (s > 0 && s * s == n).then_some(s)
         };
-        match (side(len), len % 3 == 0) {
+        match (side(len), len.is_multiple_of(3)) {
             (Some(s), _) => Some(Self::square(1, s)),
             (None, true) => side(len / 3).map(|s| Self::square(3, s)),
             _ => None,

@@ -6,7 +6,7 @@
 # Every model then passes `scr eval-model --require-stable` (10 minutes at rest, and back to
 # rest after 5 s at each corner of the slider box) or gets the stability fine-tune of its
 # dynamics (`scr stabilize`, seeded: the same input gives the same model) and must pass after
-# it; a model that still cannot hold still is not shipped (issue 15). Shipped models are
+# it; a model that still cannot hold still is not shipped. Shipped models are
 # checked too, and fine-tuned in place when they fail. (Not the ablations: see hold_still.)
 # A freshly trained model that holds still then gets the long-horizon fine-tune of its
 # dynamics (`scr stabilize --preset long-horizon`: 1 s rollouts; docs/training.md), must

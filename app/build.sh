@@ -29,7 +29,7 @@ wasm-bindgen --target web --no-typescript --out-dir static/pkg "$out"
 cargo build --release --locked -p scr-app --features webgpu --target wasm32-unknown-unknown
 wasm-bindgen --target web --no-typescript --out-dir static/pkg-webgpu "$out"
 # Every export wrapped in a run of all constructors (command-style linkage) costs ~0.3 ms per
-# browser call; main calls __wasm_call_ctors once so that wasm-ld does not wrap (issue 20).
+# browser call; main calls __wasm_call_ctors once so that wasm-ld does not wrap (the training-speed work found it).
 for glue in static/pkg/scr-app.js static/pkg-webgpu/scr-app.js; do
   if grep -q _command_export "$glue"; then
     echo "error: $glue wraps exports in __wasm_call_ctors (_command_export): main must call it" >&2

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Black-box probes of a scr-bridge binary (issue 14), old or new, against its twin rig.
+"""Black-box probes of a scr-bridge binary, old or new, against its twin rig.
 
 Each probe starts its own bridge process (loopback, a fixed token, a static folder with a
 16 MB file), attacks it the way a flaky network or a careless page would, and reads the

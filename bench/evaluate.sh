@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Benchmark of `scr evaluate control` for the six shipped models (issue 13): the whole control
+# Benchmark of `scr evaluate control` for the six shipped models: the whole control
 # table in-process on the twin, then through a real scr-bridge on the twin rig (plans stream in
 # real time at 50 Hz, so the bridge run is bounded below by the plans' total duration). Prints
 # wall time and the per-stage sums (planning, execution, scoring) from the CSVs. Each run starts

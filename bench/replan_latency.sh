@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 17, item 6: closed-loop re-plan latency against the 20 ms step. Runs the closed-loop
+# Closed-loop re-plan latency against the 20 ms step. Runs the closed-loop
 # control evaluation (`scr evaluate control --closed-loop`, the tracker's defaults) of the VON
 # and Koopman+ABCD on every trajectory of the six target sets, in-process on the twin (or,
 # with BRIDGE=URL, through a running scr-bridge, so the amendments go over the WebSocket to the

@@ -1,5 +1,5 @@
 """PyTorch baseline for `cargo bench -p scr-cli --bench train`: one VON training step
-(batch 32, horizon 10) with the control paper's losses (METHOD.md), written the way the
+(batch 32, horizon 10) with the control paper's losses (as in the authors' code), written the way the
 authors' code is (nn.Sequential encoder, broadcasting ABCD from torch_models.py, forward-mode
 AD for the encoder and attention JVPs, AdamW with parameter groups, clip_grad_norm_), loaded
 with the very weights of our model and run on the same batch on this CPU.

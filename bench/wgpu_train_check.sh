@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 20, item 3: GPU training proven. Trains the same tiny models for a few steps on burn's
+# GPU training checked against the CPU. Trains the same tiny models for a few steps on burn's
 # CPU backend (flex) and on its wgpu backend, here on Debian's software Vulkan driver (mesa's
 # lavapipe, so it runs on any machine) or on whatever GPU wgpu finds first, and compares the
 # per-epoch training losses. PASS when every loss term of the first epoch agrees within

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 16, item 4: actuator-aware planning measured on the twin. Identifies the twin's
+# Actuator-aware planning measured on the twin. Identifies the twin's
 # pressure controller from one step recording (and a slower variant's from its own), then
 # runs the control evaluation of the six shipped models with and without `--actuator`, on the
 # default twin and on the slow-controller variant, and prints per type and model the image

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 17, item 5: closed-loop re-planning from the camera, measured on the twin. For the VON
+# Closed-loop re-planning from the camera, measured on the twin. For the VON
 # and Koopman+ABCD on the default twin and three variants (a tip payload, 20 % softer, a
 # controller twice as slow): the control evaluation open loop, closed loop
 # (`--closed-loop`, the tracker's defaults or TRACKER=file.toml; it learns the rig's pressure

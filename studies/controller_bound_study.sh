@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 16: how much of the plain plan's error can any plan of commanded pressures remove?
+# How much of the plain plan's error can any plan of commanded pressures remove?
 # Planning through the controller model at best makes the controller transparent: the robot
 # then receives the measured pressures the plan was optimised for. The bound of that is a
 # twin whose pressure loop follows its command at once (static/twin/ideal_controller.toml),

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The second round of data aggregation (issue 16). The first (studies/on_policy_study.sh) ran the
+# The second round of data aggregation (actuator-aware planning). The first (studies/on_policy_study.sh) ran the
 # plans through the controller of the models of commit 74a2928 at speed 1, fine-tuned every
 # model on those runs and shipped them; the fitted speeds (studies/speed_study.sh) came after.
 # The plans the page and `scr plan` now make are the shipped models' plans through the
@@ -21,7 +21,7 @@
 #     them through the controller (studies/speed_study.sh with MODELS and OUT:
 #     report/on_policy_round2/speed/), and the plain evaluation of the new models (no speeds,
 #     the paper's planner; the issue's baseline) on both twins.
-#  6. report/on_policy_round2/<twin>_summary.txt: issue 16's ratios (through the controller with the
+#  6. report/on_policy_round2/<twin>_summary.txt: the actuator-aware ratios (through the controller with the
 #     speeds against plain, per type), the shipped models' beside the new ones'.
 # A rerun skips what exists; work/ is rebuilt (not committed).
 # Usage: studies/on_policy_round2_study.sh     BIN=DIR: the scr and scr-bridge in DIR, nothing built
@@ -71,7 +71,7 @@ done
 MODELS="$out/models" OUT="$out/speed" SCR="$scr" BRIDGE="$bin/scr-bridge" studies/speed_study.sh
 "$scr" evaluate control --models "$out/models" --out "$out/twin_plain"
 "$scr" evaluate control --models "$out/models" --out "$out/slow_controller_plain" --twin-config static/twin/slow_controller.toml
-# 6. Issue 16's ratios, shipped and round 2.
+# 6. The actuator-aware ratios, shipped and round 2.
 source studies/tables.sh  # compare
 for twin in twin slow_controller; do
   {

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Does a model control better through the pressure controller when it is fine-tuned on the
-# motions such plans make? (Issue 16: plans through the controller score worse on dynamic-fast
+# motions such plans make? (Plans through the controller score worse on dynamic-fast
 # targets for the VON and Koopman + ABCD, while the model predicts them well; the plans go
 # where the training recording did not.) The classic remedy of model-based control (data
 # aggregation, "DAgger"): record the planner's own runs on the robot, add them to the data.

@@ -573,7 +573,7 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Issue 16 and 17 in the page, end to end: a bridge started with its rig's controller model
+/// Actuator-aware planning and the closed loop in the page, end to end: a bridge started with its rig's controller model
 /// (`scr-bridge --actuator`) sends it in the welcome; the page says it plans through it, the
 /// plan's pressure plot carries the predicted measured pressures beside the commands, and the
 /// closed loop re-plans through the same model, says so, and the bridge takes its amendments.
@@ -725,7 +725,7 @@ fn drifting_model() -> anyhow::Result<Vec<u8>> {
     Ok(scr_core::model::file::save_model(&m)?)
 }
 
-/// Issue 15: every shipped model left at rest for ten simulated minutes (the 60x speed) stays
+/// Models that hold rest: every shipped model left at rest for ten simulated minutes (the 60x speed) stays
 /// finite and in its envelope; a model that leaves its envelope is flagged next to its view,
 /// and its reset clears the flag.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -828,7 +828,7 @@ async fn shipped_models_hold_rest_for_ten_minutes_and_a_drifting_one_is_flagged(
     Ok(())
 }
 
-/// Issue 15's page state across a reload and a re-import, and a rig whose limit is below the
+/// The page's state across a reload and a re-import, and a rig whose limit is below the
 /// presets' 0.9 bar bound: an in-range saved state still reads in range after a reload (the
 /// flag follows the models' ranges as they load), importing the library's own export adds
 /// nothing, and a plan for a 0.3 bar rig is made within its limit.

@@ -1,4 +1,4 @@
-//! `amend` over real sockets (issue 17): an amendment due now or past is refused and the
+//! `amend` over real sockets: an amendment due now or past is refused and the
 //! stream unchanged; one with a rate-limit violation at the splice is refused; a valid one
 //! takes effect exactly at its step (the recorded commands prove it); observers cannot
 //! amend; without amendments the plan runs as uploaded.

@@ -1,4 +1,4 @@
-//! The bridge hardened (issue 14), each probe over real sockets against the twin rig:
+//! The bridge hardened, each probe over real sockets against the twin rig:
 //! a run never starts without its controller, a frozen controller loses its run and
 //! control, observers can stop the rig, plans are checked once and capped, the ramp to rest
 //! keeps the rate limit, runs start from rest, Host and token guard everything private,

@@ -1,4 +1,4 @@
-//! Fault-injection soak (issue 14): for a bounded time, many clients against one bridge on
+//! Fault-injection soak: for a bounded time, many clients against one bridge on
 //! the twin rig — controllers that leave right after `execute` (close frame or TCP reset),
 //! go silent mid-run or abort; observers that read slowly, never read, or stop the rig;
 //! slow downloads; abrupt disconnects; garbage bytes and messages; oversized messages — with

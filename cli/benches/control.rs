@@ -195,8 +195,8 @@ fn rgb_against_gray(device: &Device) {
     );
 }
 
-/// Planning with and without the twin's identified controller model (issue 16: the goal is
-/// within 1.5x), for the `upswing` and `long` presets, best of 3.
+/// Planning with and without the twin's identified controller model (the goal: within 1.5x
+/// of the plain plan's time), for the `upswing` and `long` presets, best of 3.
 fn actuator_overhead(device: &Device) {
     use scr_core::actuator::{ActuatorModel, ChannelModel};
     let twin = ChannelModel {

@@ -59,7 +59,7 @@ fn main() {
         gumbel: None,
     };
     let ours_first = losses(&model, &batch, Some(&rest), 10, &cfg.weights, noise).values();
-    // One graph on one thread (as before issue 20), then the preset's lanes.
+    // One graph on one thread (as before the lanes), then the preset's lanes.
     let lanes = cfg.lanes;
     let mut one = cfg.clone();
     one.lanes = 1;

@@ -19,9 +19,9 @@
 //! pressures the twin measured, decoded at every step against the run's frames (image MSE);
 //! first checked against the plan's own prediction (the model at speed 1 on the pressures it
 //! planned with must give the plan's latent path). A best speed below 1 says the robot moved
-//! slower under those pressures than the model thinks (docs/planning.md, issue 16).
+//! slower under those pressures than the model thinks (docs/planning.md).
 //!
-//! Issue 17's finding (docs/planning.md): on the default twin the oracle scores about what the
+//! The finding (docs/studies/closed_loop.md): on the default twin the oracle scores about what the
 //! plan does (6.3e-3 against 6.9e-3, VON, setpoint_normal): most of the setpoint score is the
 //! robot's own settling after each step, which no controller of the pressures removes.
 use scr_cli::evaluate::{

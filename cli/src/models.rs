@@ -174,7 +174,7 @@ pub fn import(args: ImportArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The pressure range of the authors' excitations (METHOD.md: 0 to 0.86 bar), per chamber.
+/// The pressure range of the authors' excitations (in the authors' data-collection code: 0 to 0.86 bar), per chamber.
 const AUTHORS_PRESSURE_RANGE: [f64; 2] = [0.0, 0.86];
 
 /// What training would have measured, from frames of the robot in several states: the latent

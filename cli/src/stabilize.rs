@@ -49,7 +49,7 @@ pub struct StabilizeArgs {
 /// The named settings of `scr stabilize --preset`.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StabilizePreset {
-    /// The stability fine-tune (issue 15): the defaults.
+    /// The stability fine-tune (models that hold rest): the defaults.
     Stability,
     /// `StabilizeConfig::long_horizon`.
     LongHorizon,

@@ -342,7 +342,7 @@ fn amendments_keep_the_rate_limit_across_the_splice() {
 
 /// Steps `robot` (the model's dynamics with its inputs scaled by 0.7: a weaker actuator)
 /// under the tracker's commands for 6 s, closed loop or not; the latent error to the target
-/// at the end of its hold (the goal of issue 17: closed loop at least halves it).
+/// at the end of its hold (the closed loop's goal: it at least halves it).
 fn run_on_weaker_robot(closed: bool) -> f64 {
     run_on_weaker_robot_with(closed, vec![1.0]).0
 }

@@ -1,19 +1,19 @@
 //! What a visit to the page costs: bytes transferred and time to the first drawn model frame,
-//! on a fresh browser profile and on a second (warm) visit, for the page as round 1 shipped it
+//! on a fresh browser profile and on a second (warm) visit, for the page as it first shipped
 //! and as it is now, in one run on this machine (loopback, so time is the browser's work, not
 //! the network's). Bytes are counted by a TCP proxy in front of the server (everything the
 //! browser and its workers received: heads, bodies, 304s); the first frame is the page's
 //! `scr-first-frame` performance mark (ms since navigation start).
 //!
-//! * before: the round-1 load, the six models and the app uncompressed and nothing kept by
-//!   the service worker (a plain static server, `?models=all&sw=off`); the round-1 bridge
+//! * before: the first load, the six models and the app uncompressed and nothing kept by
+//!   the service worker (a plain static server, `?models=all&sw=off`); the first bridge
 //!   also sent `no-store`, so its warm visit cost its fresh one again.
 //! * after, bridge: `scr-bridge` serving static/ (gzip siblings, ETag revalidation, the
 //!   service worker, a first visit's two models).
 //! * after, static site: dist/ (`app/build.sh --site dist`) on a plain static server, which
 //!   does not compress: the site as a host that serves files literally would.
 //!
-//! Goal (issue 19): a fresh visit at most a third of the round-1 transfer; first frame within
+//! Goal: a fresh visit at most a third of the first load's transfer; first frame within
 //! 1 s on a fresh profile. Run: `cargo bench -p scr-e2e --bench first_visit` (after
 //! `app/build.sh --site dist`).
 
@@ -113,7 +113,7 @@ async fn main() -> anyhow::Result<()> {
         "", "fresh MB", "warm MB", "fresh 1st", "warm 1st"
     );
     for (name, [f, w]) in [
-        ("before: round-1 load (6 models, uncompressed, no SW)", before),
+        ("before: first load (6 models, uncompressed, no SW)", before),
         ("after: scr-bridge (gzip, ETag, SW, 2 models)", bridge),
         ("after: static site on a plain server (no gzip)", plain),
     ] {

@@ -156,9 +156,10 @@ pub struct ControlArgs {
     /// beside the open-loop ones in the same --out, and the report compares the two.
     #[arg(long)]
     closed_loop: bool,
-    /// The closed loop's settings (TOML, fields of `TrackerConfig`; missing ones keep their
-    /// defaults: every = 5, lead = 3, horizon = 50, iterations = 40, state_gain = 0.03, disturbance_gain = 0.03, still_speed = inf, increment_weight = 10, aim = 1 (the scored steps aim at the targets, 0: follow the plan), velocity_gain = 0.3 (the innovation read as motion; a Koopman state, which has no velocity, takes this share in its position), input_gains = [0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4] (candidate gains of the robot against the model), time_scales = [0.7, 0.85, 1.0] (candidate speeds of the robot against the model; one observer per gain and speed; [1.0] and [1.0]: the model as learned), score_horizon = 10 (steps of the predictions candidates are scored on), gain_memory = 50, gain_margin = 0.05, speed_margin = 1 (a prior for the model's own speed: another is chosen as if its error were 1 + speed_margin times what it is), excitation = 0.02 (bar: candidates are scored only while the commands move this much over 10 steps, and 100 steps after), ...). Without --actuator the loop learns the rig's controller from its runs (see --camera-only).
-    #[arg(long, requires = "closed_loop")]
+    /// The closed loop's settings: a TOML file of `TrackerConfig` fields, missing ones keep
+    /// their defaults (listed by --help). Without --actuator the loop learns the rig's
+    /// controller from its runs (see --camera-only).
+    #[arg(long, requires = "closed_loop", long_help = tracker_help())]
     tracker: Option<PathBuf>,
     /// The closed loop from the camera alone: without `--actuator`, the loop otherwise learns
     /// the rig's pressure controller, from a 10 s excitation before its first run and then
@@ -180,6 +181,19 @@ impl ControlArgs {
 
 /// Closed-loop settings: the defaults, or a TOML file of `TrackerConfig` fields (missing
 /// ones keep their defaults), validated.
+/// `--tracker`'s long help, its defaults written from `TrackerConfig::default()` (so they
+/// cannot go stale); each field is documented in `scr_core::control::mpc::TrackerConfig`.
+pub fn tracker_help() -> String {
+    let defaults = toml::to_string(&scr_core::control::mpc::TrackerConfig::default())
+        .unwrap_or_else(|e| format!("(the defaults could not be written: {e})\n"));
+    format!(
+        "The closed loop's settings: a TOML file of `TrackerConfig` fields (docs: \
+         scr_core::control::mpc::TrackerConfig); missing fields keep their defaults. Without \
+         --actuator the loop learns the rig's controller from its runs (see --camera-only). \
+         The defaults, as a file:\n\n{defaults}"
+    )
+}
+
 pub fn tracker_config(path: Option<&std::path::Path>) -> anyhow::Result<scr_core::control::mpc::TrackerConfig> {
     let config = match path {
         None => scr_core::control::mpc::TrackerConfig::default(),
@@ -419,4 +433,21 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
 /// Creates the output folder.
 pub fn out_dir(out: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    /// The help's defaults are a settings file that reads back as the defaults (infinity
+    /// included, which JSON could not write).
+    #[test]
+    fn the_tracker_help_lists_the_defaults_as_a_file() {
+        let help = super::tracker_help();
+        let file = help.split("as a file:").nth(1).expect("the defaults section");
+        let read: scr_core::control::mpc::TrackerConfig = toml::from_str(file).expect("TOML");
+        assert_eq!(read, scr_core::control::mpc::TrackerConfig::default());
+        assert!(
+            file.contains("every = 5") && file.contains("still_speed = inf"),
+            "{file}"
+        );
+    }
 }

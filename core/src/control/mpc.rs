@@ -47,97 +47,110 @@ use crate::actuator::drive::{Driven, adjoint, drive};
 use crate::linalg::SpdSolver;
 
 /// How the tracker estimates and re-plans.
+///
+/// The defaults were chosen on the twin and its variants; the measurements behind each are in
+/// `docs/studies/closed_loop.md`.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrackerConfig {
-    /// Re-plan every this many steps.
+    /// Re-plan every this many steps (default: 5). At 50 Hz, ten re-plans a second keep the
+    /// commands fresh without queueing amendments.
     pub every: usize,
-    /// Steps between the frame a re-plan answers and its first new command (latency budget:
-    /// at 50 Hz, 3 steps are 60 ms for encoding, optimising and the amend's round trip).
+    /// Steps between the frame a re-plan answers and its first new command (default: 3).
+    /// The latency budget: at 50 Hz, 3 steps are 60 ms for encoding, optimising and the
+    /// amend's round trip.
     pub lead: usize,
-    /// Steps re-optimised per re-plan (after them the plan's own commands follow).
+    /// Steps re-optimised per re-plan (default: 50); after them the plan's own commands follow.
+    /// One second reaches past the pressure loop's lag and the slowest swing of the tube.
     pub horizon: usize,
-    /// Adam iterations per re-plan.
+    /// Adam iterations per re-plan (default: 40). Twice as many gained 1-2 % of open loop for
+    /// twice the time, over the 20 ms step in the page on the slowest model.
     pub iterations: usize,
-    /// Adam learning rate on the raw (pre-sigmoid) commands.
+    /// Adam learning rate on the raw (pre-sigmoid) commands (default: 0.05).
     pub learning_rate: f64,
-    /// Share of the innovation taken into the model state (0: the model runs on its own).
+    /// Share of the innovation taken into the model state (default: 0.03; 0: the model runs on
+    /// its own). Larger shares (0.1-1) made every case worse: the output disturbance does most
+    /// of the correcting, the state only a little.
     pub state_gain: f64,
-    /// Share of the innovation read as motion the model missed: the latent velocity changes so
-    /// that the model's next position moves by `velocity_gain * e` (through the model's own
-    /// velocity-to-position Jacobian). A robot that swings on after the model has settled (a
-    /// payload) shows as a growing innovation that only this follows in time. Applied only
-    /// where the state's second half is a velocity by construction (the oscillator and MLP
-    /// dynamics, [`FlatDynamics::integrates_velocity`]): a Koopman operator maps both halves
-    /// freely, and on the twin the correction made Koopman + ABCD worse on three of five twins
-    /// (the plain loop on the default twin 0.82 -> 1.09 of open loop, through the controller on
-    /// the softer twin 0.47 -> 0.53) though better with the payload (0.73 -> 0.62). There the
-    /// position takes this share as well ([`TrackerConfig::position_gain`]), so that every
-    /// model follows the frames as fast. 0 keeps the model's velocity.
+    /// Share of the innovation read as motion the model missed (default: 0.3; 0 keeps the
+    /// model's velocity): the latent velocity changes so that the model's next position moves
+    /// by `velocity_gain * e` (through the model's own velocity-to-position Jacobian). A robot
+    /// that swings on after the model has settled (a payload) shows as a growing innovation
+    /// that only this follows in time. Applied only where the state's second half is a
+    /// velocity by construction (the oscillator and MLP dynamics,
+    /// [`FlatDynamics::integrates_velocity`]): a Koopman operator maps both halves freely, and
+    /// there the correction made most twins worse; the position takes this share instead
+    /// ([`TrackerConfig::position_gain`]), so that every model follows the frames as fast.
     pub velocity_gain: f64,
-    /// Share of the innovation taken into the disturbance per frame (its time constant is
-    /// about `1 / disturbance_gain` steps).
+    /// Share of the innovation taken into the disturbance per frame (default: 0.03; its time
+    /// constant is about `1 / disturbance_gain` steps, 0.7 s at 50 Hz).
     pub disturbance_gain: f64,
-    /// The disturbance is learned where the plan holds still: its gain is scaled by
-    /// `1 - v / still_speed` (0 beyond), `v` the planned latent speed (RMS over the latent,
-    /// in latent standard deviations per second). While the robot moves, the innovation is
-    /// mostly the model's timing error (a lag), not a lasting offset, and integrating it
-    /// would push the commands the wrong way a moment later. `inf` learns always (in JSON,
-    /// which has no infinity, `null`).
+    /// Planned latent speed above which the disturbance stops learning (default: infinity,
+    /// learns always; in JSON, which has no infinity, `null`): its gain is scaled by
+    /// `1 - v / still_speed` (0 beyond), `v` the planned latent speed (RMS over the latent, in
+    /// latent standard deviations per second). Gating helps where the innovation during motion
+    /// is the valve's lag; with the observer driven by the measured pressures it is not, and
+    /// gating was worse on every dynamic set.
     #[serde(deserialize_with = "null_is_infinity")]
     pub still_speed: f64,
-    /// Weight of the latent velocity error against the position error.
+    /// Weight of the latent velocity error against the position error (default: 0.1).
     pub velocity_weight: f64,
-    /// Weight of squared command changes (bar per step), against the tracking error.
+    /// Weight of squared command changes (bar per step) against the tracking error
+    /// (default: 10): smooth amendments, which the pressure loop can follow.
     pub increment_weight: f64,
     /// How far the reference at the scored steps moves from the plan's predicted path to the
-    /// targets themselves ([`Tracker::aim_at`]; 0: follow the plan, 1: the targets).
+    /// targets themselves ([`Tracker::aim_at`]; 0: follow the plan, 1: the targets)
+    /// (default: 1). The run is scored at the targets, and the plan's path is the model's
+    /// guess of how to reach them.
     pub aim: f64,
-    /// Candidate input gains of the robot against the model (adaptive, beside the output
-    /// disturbance): the robot is taken to respond to a pressure `p` as the model does to
-    /// `p_0 + g (p - p_0)`, `p_0` the plan's first (rest) pressure. A softer tube bends more
-    /// per bar, a stiffer one or a weaker actuator less: a lasting offset (`d`) cannot say
-    /// that, because the error it makes grows and shrinks with every motion. One observer runs
-    /// per candidate on the same frames and pressures; re-plans use the one whose recent
-    /// prediction error is smallest ([`TrackerConfig::score_horizon`], [`TrackerConfig::gain_memory`]).
-    /// `[1.0]`: the model as learned.
+    /// Candidate input gains of the robot against the model (default: 0.7, 0.8, 0.9, 1, 1.12,
+    /// 1.25, 1.4; `[1.0]`: the model as learned): the robot is taken to respond to a pressure
+    /// `p` as the model does to `p_0 + g (p - p_0)`, `p_0` the plan's first (rest) pressure. A
+    /// softer tube bends more per bar, a stiffer one or a weaker actuator less: a lasting
+    /// offset (`d`) cannot say that, because the error it makes grows and shrinks with every
+    /// motion. One observer runs per candidate on the same frames and pressures; re-plans use
+    /// the one whose recent prediction error is smallest ([`TrackerConfig::score_horizon`],
+    /// [`TrackerConfig::gain_memory`]). The default range spans a tube 20 % softer to one
+    /// stiffer with a weaker actuator.
     pub input_gains: Vec<f64>,
-    /// Candidate speeds of the robot against the model (beside the input gains; every pair
-    /// of a gain and a speed is one observer): the robot is taken to move as the model run at
-    /// `r` times its learned speed ([`FlatDynamics::time_scaled`]: frequencies and decay rates
-    /// scaled by `r`, equilibria kept). A payload makes the tube swing slower and longer than
-    /// the model, which neither a lasting offset nor an input gain can say. Observed only
-    /// where re-plans go through the controller model ([`Tracker::through_actuator`] says
-    /// why). `[1.0]`: the model's own speed.
+    /// Candidate speeds of the robot against the model (default: 0.7, 0.85, 1; `[1.0]`: the
+    /// model's own speed); every pair of a gain and a speed is one observer. The robot is
+    /// taken to move as the model run at `r` times its learned speed
+    /// ([`FlatDynamics::time_scaled`]: frequencies and decay rates scaled by `r`, equilibria
+    /// kept). A payload makes the tube swing slower and longer than the model, which neither a
+    /// lasting offset nor an input gain can say. Observed only where re-plans go through the
+    /// controller model ([`Tracker::through_actuator`] says why). A faster candidate was worse
+    /// on every twin tried.
     pub time_scales: Vec<f64>,
-    /// Frames over which a candidate's prediction error is averaged (exponential memory) to choose
-    /// among the candidates ([`TrackerConfig::input_gains`], [`TrackerConfig::time_scales`]).
+    /// Frames over which a candidate's prediction error is averaged (exponential memory) to
+    /// choose among the candidates (default: 50, one second).
     pub gain_memory: f64,
-    /// Candidates are scored on predictions this many steps long: each runs a copy of its
-    /// estimate forward without the camera's corrections, restarted from the estimate every
-    /// `score_horizon` frames, and its error to the frames (with the disturbance) is the
-    /// score. A re-plan trusts the model over many steps; a one-step innovation (1) says
-    /// little about that, since the observer's corrections hide a model that runs at the wrong
-    /// speed.
+    /// Candidates are scored on predictions this many steps long (default: 10, a fifth of a
+    /// re-plan's horizon): each runs a copy of its estimate forward without the camera's
+    /// corrections, restarted from the estimate every `score_horizon` frames, and its error to
+    /// the frames (with the disturbance) is the score. A re-plan trusts the model over many
+    /// steps; a one-step innovation (1) says little about that, since the observer's
+    /// corrections hide a model that runs at the wrong speed.
     pub score_horizon: usize,
-    /// How much smaller (relative) a candidate's recent prediction error must be than the active
-    /// one's before re-plans switch to it (near-equal candidates do not alternate).
+    /// How much smaller (relative) a candidate's recent prediction error must be than the
+    /// active one's before re-plans switch to it (default: 0.05), so that near-equal candidates
+    /// do not alternate.
     pub gain_margin: f64,
-    /// A prior for the model's own speed: a candidate at another speed
-    /// ([`TrackerConfig::time_scales`]) is chosen as if its prediction error were
-    /// `1 + speed_margin` times what it is. 0: speeds compete on their errors alone.
+    /// A prior for the model's own speed (default: 1; 0: speeds compete on their errors
+    /// alone): a candidate at another speed ([`TrackerConfig::time_scales`]) is chosen as if
+    /// its prediction error were `1 + speed_margin` times what it is. In fast motion a slower
+    /// candidate can predict ten steps better by chance, and re-plans on it do worse.
     pub speed_margin: f64,
-    /// Candidates are scored only while the commands move at least this much (bar, the range
-    /// a channel's commands span over a prediction window, [`TrackerConfig::score_horizon`];
-    /// the range, not the summed changes, so that a closed loop's own small corrections
-    /// during a hold, which zigzag about it, do not count as motion), and
-    /// while the disturbance takes up what the motion left (`Tracker::scored_after_motion`,
-    /// 100 frames at the defaults): where the plan holds, at rest or at any pressure, each
+    /// Candidates are scored only while the commands move at least this much (default: 0.02
+    /// bar, well above the twin's 0.3 kPa sensor noise and well below a plan's moves of tens of
+    /// kPa; 0: always scored). The measure is the range a channel's commands span over a
+    /// prediction window ([`TrackerConfig::score_horizon`]), not the summed changes, so that a
+    /// closed loop's own small corrections during a hold, which zigzag about it, do not count
+    /// as motion; and scoring waits while the disturbance takes up what the motion left
+    /// (`Tracker::scored_after_motion`, 100 frames at the defaults). Where the plan holds, each
     /// candidate's disturbance takes up its offset and nothing tells them apart but the
-    /// pressure sensor's noise, which a low gain or a slow speed damps, so the lowest gain and
-    /// speed won on it (the twin held at rest: gain 0.7 after 54 frames, test
-    /// `held_at_rest_the_candidates_keep_the_models_gain_and_speed`), and the next motion was
-    /// re-planned on them. 0: always scored.
+    /// pressure sensor's noise, which a low gain or a slow speed damps, so those would win on
+    /// it (test `held_at_rest_the_candidates_keep_the_models_gain_and_speed`).
     pub excitation: f64,
 }
 
@@ -152,57 +165,21 @@ impl Default for TrackerConfig {
             every: 5,
             lead: 3,
             horizon: 50,
-            // Measured on the twin (issue 17, 2026-12-21, docs/planning.md): 80 iterations
-            // gained 0.01-0.02 of open loop on some twins (Koopman + ABCD with the payload
-            // 0.511 -> 0.501, the VON with the slow controller 0.493 -> 0.479) for twice the
-            // time: through the controller Koopman + ABCD's worst re-plan 26 ms natively and
-            // 31 ms in the page, over the 20 ms step; kept at 40, which leaves a slower lab PC
-            // twice the headroom.
             iterations: 40,
             learning_rate: 0.05,
-            // Measured on the twin (VON, softer and slow-controller twins, issue 17;
-            // docs/planning.md): correcting the model state from the camera by 0.1-1.0 of the
-            // innovation made every case worse (up to 2.3x the open-loop MSE); 0.01-0.05 helps
-            // a little (0.03: 0.02-0.07 of open loop off the mean on every twin); the output
-            // disturbance does most. Learned always: with the observer driven by the measured
-            // pressures (`Tracker::measured`) the innovation during motion is no longer the
-            // valve's lag, and gating it by stillness (still_speed 1.0) was worse on every
-            // dynamic set.
             state_gain: 0.03,
-            // Measured on the twin (issue 17, docs/planning.md): with the payload, through the
-            // controller, 0.2-0.5 took the VON from 0.74 to 0.54-0.55 of open loop (0.3: the
-            // other four twins 0.43-0.49, was 0.47-0.50; the plain loop better on four of five).
             velocity_gain: 0.3,
             disturbance_gain: 0.03,
             still_speed: f64::INFINITY,
             velocity_weight: 0.1,
             increment_weight: 10.0,
-            // Measured on the twin (issue 17): aiming at the targets took the VON's setpoint
-            // error on the softer twin from 0.90 to 0.64 of open loop (aim 0.5: 0.74).
             aim: 1.0,
-            // Measured on the twin (issue 17, docs/planning.md): from 0.7 to 1.4 of the model's
-            // gain, which spans the softer (-20 % stiffness) and the stiffer, weaker twins'
-            // (their fixed gains 1.25 and 0.8 scored about as well as choosing among these).
             input_gains: vec![0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4],
-            // Measured on the twin (issue 17, docs/planning.md): with the payload, through the
-            // controller, the VON 0.54 -> 0.46 and Koopman + ABCD 0.73 -> 0.50 of open loop;
-            // the other twins within a few hundredths either way (Koopman + ABCD on the softer
-            // twin 0.47 -> 0.52). A faster candidate (1.15) was worse on the three twins tried.
             time_scales: vec![0.7, 0.85, 1.0],
             gain_memory: 50.0,
-            // 0.2 s, a fifth of a re-plan's horizon. Measured on the twin (issue 17, with the
-            // speeds, on the default and payload twins): about as good as one-step
-            // innovations; kept because it scores what a re-plan relies on.
             score_horizon: 10,
             gain_margin: 0.05,
-            // Measured on the twin (issue 17, 2026-12-21, docs/planning.md): Koopman + ABCD
-            // on the slow-controller twin 0.508 -> 0.480 of open loop, softer 0.517 -> 0.492,
-            // payload 0.496 -> 0.511 (a slower speed taken in fewer runs there); 0.1-0.5 kept
-            // most of the slow twin's loss (0.52-0.53), where a slower candidate predicts ten
-            // steps better by chance in fast motion and re-plans on it do worse.
             speed_margin: 1.0,
-            // 2 kPa: well above the twin's sensor noise (0.3 kPa) and well below a plan's
-            // moves (tens of kPa).
             excitation: 0.02,
         }
     }

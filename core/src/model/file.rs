@@ -12,7 +12,7 @@
 //!
 //! Version 2 names the parameters after the model's variant enums
 //! (`decoder.Abcd.…`, `dynamics.Oscillator.damping.Full.…`, `….input_map.Mlp.…`); version 1
-//! (round 1, every model shipped before) named them after optional fields (`abcd.…`,
+//! (the first file version) named them after optional fields (`abcd.…`,
 //! `dynamics.oscillator.d_raw`, `….input_map.mlp.…`) and is renamed on load.
 //!
 //! Loading checks every part and reports which one is wrong: magic, version, truncation,
@@ -196,10 +196,10 @@ mod tests {
     use super::*;
     use crate::model::PRESETS;
 
-    /// Round 1's parameter path of today's `path`, written from round 1's structs (optional
+    /// File version 1's parameter path of version 2's `path`, as version 1's structs wrote it (optional
     /// fields `deconv`, `abcd`, `dynamics.{koopman,mlp,oscillator}`, `d_raw`, `d_ground`,
     /// `d_scale`, `alpha`, `beta`, `input_map.{mlp,linear}`).
-    fn round_one_path(path: &str) -> String {
+    fn version_one_path(path: &str) -> String {
         let p = path
             .replace("decoder.Deconv.", "deconv.")
             .replace("decoder.Abcd.", "abcd.")
@@ -225,8 +225,8 @@ mod tests {
             let model = LatentModel::new(ModelConfig::preset(preset).unwrap(), 0, &device).unwrap();
             for t in model.collect(None, None, false) {
                 let today = t.name.clone();
-                let old = round_one_path(&today);
-                // Round 1 had no enums: every path segment was a snake_case field name.
+                let old = version_one_path(&today);
+                // Version 1 had no enums: every path segment was a snake_case field name.
                 assert!(
                     !old.chars().any(|c| c.is_ascii_uppercase()),
                     "{preset}: {today} -> {old}"

@@ -1,7 +1,7 @@
 //! A training step's loss on several autodiff graphs at once, one per core.
 //!
 //! Why: burn runs a backward pass on one thread and its CPU backend's element-wise kernels are
-//! single-threaded, so a step on one graph left one of two cores idle (issue 20; only the
+//! single-threaded, so a step on one graph left one of two cores idle (only the
 //! matrix products used both). Most of a step is decoding, for the static reconstruction, the
 //! multi-step rollout and the attention terms, and each of those [`Part`]s depends on the
 //! encoder only through a few latent tensors. So the step becomes:

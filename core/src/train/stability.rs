@@ -1,4 +1,4 @@
-//! The long-hold stability probe (issue 15: a model on the page must hold rest for ten
+//! The long-hold stability probe (a model on the page must hold rest for ten
 //! minutes and come back from any slider excursion; nothing here exists in the authors' code).
 //!
 //! From the encoded rest frame with zero velocity, one batch of rollouts: row 0 holds the rest
@@ -23,13 +23,13 @@ use crate::model::params::tensor;
 /// How far from rest, in latent stds (`TrainedStats::latent_std`), a live state may be before
 /// the page says the model has left its training envelope. Set from the shipped models: held
 /// at the corners of the training pressures for 5 s they reach at most 27 stds, while the
-/// failures of issue 15 passed 40 and kept growing (the plain Koopman at rest: 17 stds after
+/// failures that made this probe passed 40 and kept growing (the plain Koopman at rest: 17 stds after
 /// 25 s, 81 after 30 s; the MLP drifted a std a second). Excursions to the corners of the
 /// slider box (outside the training pressures) may pass it: the page flags them, and the
 /// probe asks only that the model comes back.
 pub const ENVELOPE_STDS: f64 = 40.0;
 
-/// The live simulator's slider range, in bar (METHOD.md: -1 to 2 bar, never clamped).
+/// The live simulator's slider range, in bar (as in the authors' PyQt simulator: -1 to 2 bar, never clamped).
 pub const SLIDER_RANGE: [f64; 2] = [-1.0, 2.0];
 
 /// What the probe runs and what it calls a pass.

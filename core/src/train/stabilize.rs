@@ -1,4 +1,4 @@
-//! The stability fine-tune (issue 15; not in the authors' code): a trained model whose
+//! The stability fine-tune (not in the authors' code): a trained model whose
 //! dynamics drift away from rest, or never come back after a slider excursion, gets its
 //! dynamics (only) trained further on three things at once:
 //!

@@ -19,7 +19,6 @@ mod design;
 mod drawing;
 mod execution;
 mod fetch;
-mod fps_bench;
 mod learned_controller;
 mod library;
 mod live;

@@ -26,7 +26,7 @@
 //! robot's own settling after each step, which no controller of the pressures removes.
 use scr_cli::evaluate::{
     self, control,
-    rig::{Rig, TwinRig},
+    runner::{PlanRunner, TwinRunner},
 };
 use scr_core::evaluation::score::frame_mse;
 use scr_core::library::EntryKind;
@@ -67,7 +67,7 @@ fn main() -> anyhow::Result<()> {
     }
     let common = <W as clap::Parser>::parse_from(cargs).c;
     let rest = common.rest_image()?;
-    let mut rig = TwinRig::new(twin_cfg, 0);
+    let mut rig = TwinRunner::new(twin_cfg, 0);
     let (mut so, mut sor, mut n) = (0.0, 0.0, 0);
     let (mut sc, mut lo, mut lc, mut lor) = (0.0, 0.0, 0.0, 0.0);
     for traj in &set.library.trajectories {
@@ -234,7 +234,7 @@ fn main() -> anyhow::Result<()> {
 fn speed_fit(
     model: &scr_core::model::LatentModel,
     plan: &scr_core::control::Plan,
-    run: &scr_cli::evaluate::rig::Run,
+    run: &scr_cli::evaluate::runner::Run,
     rest: &[f32],
     list: &str,
     name: &str,

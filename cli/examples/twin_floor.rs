@@ -15,7 +15,7 @@
 use rand::Rng;
 use scr_cli::evaluate::{
     self, control,
-    rig::{Rig, TwinRig},
+    runner::{PlanRunner, TwinRunner},
 };
 use scr_core::evaluation::score::frame_mse;
 use scr_core::twin::TwinConfig;
@@ -60,7 +60,7 @@ fn main() -> anyhow::Result<()> {
     }
     let common = <W as clap::Parser>::parse_from(cargs).c;
     let rest = common.rest_image()?;
-    let rig = TwinRig::new(twin_cfg.clone(), 0);
+    let rig = TwinRunner::new(twin_cfg.clone(), 0);
     let limits = rig.limits();
     let (mut sum_plan, mut sum_best) = (0.0, 0.0);
     for traj in &set.library.trajectories {
@@ -82,7 +82,7 @@ fn main() -> anyhow::Result<()> {
             .collect();
         // The score of one command sequence on a fresh twin, as the evaluation scores a run.
         let score = |p: &[Vec<f32>]| -> f64 {
-            let run = TwinRig::new(twin_cfg.clone(), 0)
+            let run = TwinRunner::new(twin_cfg.clone(), 0)
                 .run("f", p)
                 .expect("a run within the limits");
             refs.iter().map(|&(j, t)| frame_mse(&run.frames[j], t)).sum::<f64>() / refs.len() as f64
@@ -96,7 +96,7 @@ fn main() -> anyhow::Result<()> {
             model,
             &planned,
             "c",
-            &mut TwinRig::new(twin_cfg.clone(), 0),
+            &mut TwinRunner::new(twin_cfg.clone(), 0),
             Some(&tcfg),
         )?;
         let sent: Vec<Vec<f32>> = crun.commanded[1..=plan.pressures.len()]

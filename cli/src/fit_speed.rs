@@ -17,8 +17,8 @@ use scr_core::data::Recording;
 use scr_core::train::{Dataset, ModelSpeeds, SPEEDS_VERSION, SpeedFit, SpeedFitSettings, fit_speed_on};
 
 use crate::evaluate::figures::{self, Panel, Series};
-use crate::evaluate::load_models;
 use crate::fsio;
+use crate::inputs::{files_in, load_models};
 
 /// Arguments of `scr fit-speed`.
 #[derive(Args, Debug)]
@@ -55,29 +55,6 @@ pub struct FitSpeedArgs {
     /// The figure's stem (`.png` and `.svg`); default: next to --out.
     #[arg(long)]
     pub plot: Option<PathBuf>,
-}
-
-/// Reads a speeds file (`scr fit-speed --out`).
-pub fn read_speeds(path: &Path) -> anyhow::Result<ModelSpeeds> {
-    let text = String::from_utf8(fsio::read(path)?).with_context(|| format!("{} is not text", path.display()))?;
-    ModelSpeeds::from_json(&text).with_context(|| format!("--model-speeds {}", path.display()))
-}
-
-/// The speed model `name` (its file's digest `digest`) plans with: the file's fit, else (with a
-/// warning: no fit, or a fit for another model file) its learned speed.
-pub fn speed_of(speeds: Option<&ModelSpeeds>, name: &str, digest: &str) -> f64 {
-    let Some(s) = speeds else { return 1.0 };
-    match s.speed_of_file(name, digest) {
-        Ok(Some(r)) => r,
-        Ok(None) => {
-            tracing::warn!("the speeds file has no fit for model `{name}`: it plans at its learned speed (1.0)");
-            1.0
-        }
-        Err(why) => {
-            tracing::warn!("{why}; it plans at its learned speed (1.0)");
-            1.0
-        }
-    }
 }
 
 /// Runs the command.
@@ -127,7 +104,7 @@ pub fn run(args: FitSpeedArgs) -> anyhow::Result<()> {
 
 /// The recordings of `paths` (folders give their `.npz` files, sorted), each read.
 fn read_recordings(paths: &[PathBuf]) -> anyhow::Result<Vec<(PathBuf, Recording)>> {
-    let files = crate::evaluate::files_in(paths, "npz", "recording")?;
+    let files = files_in(paths, "npz", "recording")?;
     if files.is_empty() {
         bail!(
             "--recording {} holds no .npz recordings",

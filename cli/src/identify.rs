@@ -14,7 +14,7 @@ use scr_core::actuator::identify::{IdentifyOptions, identify};
 use scr_core::data::Recording;
 
 use crate::evaluate::figures::{self, Panel, Series};
-use crate::evaluate::rig::{BridgeRig, Rig, TwinRig};
+use crate::evaluate::runner::{BridgeRunner, PlanRunner, TwinRunner};
 use crate::{fsio, twin_config};
 
 /// Where the commanded and measured pressures come from.
@@ -99,13 +99,13 @@ fn pressures(args: &IdentifyArgs) -> anyhow::Result<(Vec<f64>, Vec<f64>, String,
     if !(args.seconds.is_finite() && args.seconds >= 5.0) {
         bail!("--seconds {} is too short: the fit needs at least 5 s", args.seconds);
     }
-    let (mut rig, what): (Box<dyn Rig>, String) = if let Some(url) = &args.bridge {
-        let rig = BridgeRig::connect(url)?;
+    let (mut rig, what): (Box<dyn PlanRunner>, String) = if let Some(url) = &args.bridge {
+        let rig = BridgeRunner::connect(url)?;
         let what = rig.describe();
         (Box::new(rig), what)
     } else if args.twin {
         let config = twin_config::load(args.twin_config.as_deref())?;
-        let rig = TwinRig::new(config, args.seed);
+        let rig = TwinRunner::new(config, args.seed);
         let what = rig.describe();
         (Box::new(rig), what)
     } else {

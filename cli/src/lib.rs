@@ -5,6 +5,7 @@ pub mod evaluate;
 pub mod fit_speed;
 pub mod fsio;
 pub mod identify;
+pub mod inputs;
 pub mod models;
 pub mod plan;
 pub mod plot;

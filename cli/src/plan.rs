@@ -80,13 +80,6 @@ pub struct PlanArgs {
     model_speeds: Option<PathBuf>,
 }
 
-/// Reads an actuator file for a rig of `channels` channels.
-pub fn read_actuator(path: &std::path::Path, channels: usize) -> anyhow::Result<scr_core::actuator::ActuatorModel> {
-    let text = String::from_utf8(fsio::read(path)?).with_context(|| format!("{} is not text", path.display()))?;
-    scr_core::actuator::ActuatorModel::from_json(&text, channels)
-        .with_context(|| format!("--actuator {}", path.display()))
-}
-
 /// Frames of an array as f32 `[0, 1]`, `(K, per-frame)`, refused by name unless they are
 /// `shape` (the model's frames): a file of another camera is never read as this one's.
 fn frames(r: &mut NpzReader, key: &str, shape: FrameShape) -> anyhow::Result<Option<Vec<Vec<f32>>>> {
@@ -175,7 +168,7 @@ impl TargetImages {
         let actuator = args
             .actuator
             .as_deref()
-            .map(|p| read_actuator(p, cfg.actuation_dim))
+            .map(|p| crate::inputs::read_actuator(p, cfg.actuation_dim))
             .transpose()?;
         // Through a controller model, path-tracking plans keep each waypoint a little longer
         // (`ControlSettings::through_actuator` says why).
@@ -226,7 +219,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
     // mistake first (the targets may be many images).
     let speed = match &args.model_speeds {
         Some(path) => {
-            let speeds = crate::fit_speed::read_speeds(path)?;
+            let speeds = crate::inputs::read_speeds(path)?;
             let name = crate::design::model_name(&args.model);
             let digest = scr_core::model::file::digest(&fsio::read(&args.model)?);
             let r = speeds
@@ -290,7 +283,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<()> {
 /// Runs a plan open-loop on `rig` (checked against the model's format first) and returns the
 /// mean image MSE at the plan's evaluation frames and their count.
 fn execute_on(
-    rig: &mut dyn crate::evaluate::rig::Rig,
+    rig: &mut dyn crate::evaluate::runner::PlanRunner,
     cfg: &scr_core::model::ModelConfig,
     plan: &Plan,
     targets: &TargetImages,

@@ -53,10 +53,10 @@ pub fn in_process(
     spec: &RigSpec,
     twin_config: Option<&Path>,
     seed: u64,
-) -> anyhow::Result<Box<dyn crate::evaluate::rig::Rig>> {
-    use crate::evaluate::{model_rig::ModelRigRunner, rig::TwinRig};
+) -> anyhow::Result<Box<dyn crate::evaluate::runner::PlanRunner>> {
+    use crate::evaluate::{model_rig::ModelRigRunner, runner::TwinRunner};
     Ok(match spec {
-        RigSpec::Twin => Box::new(TwinRig::new(crate::twin_config::load(twin_config)?, seed)),
+        RigSpec::Twin => Box::new(TwinRunner::new(crate::twin_config::load(twin_config)?, seed)),
         RigSpec::Model(path) => {
             let plant = load_plant(path)?;
             Box::new(ModelRigRunner::new(

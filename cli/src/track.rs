@@ -18,9 +18,10 @@ use anyhow::{Context, bail};
 use clap::Args;
 
 use crate::evaluate::control::{self, ControlCell, Job};
-use crate::evaluate::rig::{BridgeRig, Rig};
-use crate::evaluate::{Common, TargetSet, load_models, load_sets, out_dir, report, tracker_config};
+use crate::evaluate::runner::{BridgeRunner, PlanRunner};
+use crate::evaluate::{Common, out_dir, report, tracker_config};
 use crate::fsio;
+use crate::inputs::{TargetSet, load_models, load_sets};
 
 /// Arguments of `scr track`.
 #[derive(Args, Debug)]
@@ -102,8 +103,8 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
     let closed = (!args.open_loop)
         .then(|| tracker_config(args.tracker.as_deref()))
         .transpose()?;
-    let mut rig: Box<dyn Rig> = match &args.bridge {
-        Some(url) => Box::new(BridgeRig::connect(url)?),
+    let mut rig: Box<dyn PlanRunner> = match &args.bridge {
+        Some(url) => Box::new(BridgeRunner::connect(url)?),
         None => common.in_process_rig()?,
     };
     crate::evaluate::check_formats(std::slice::from_ref(&named), rig.format(), &rig.describe())?;
@@ -114,7 +115,7 @@ pub fn run(args: TrackArgs) -> anyhow::Result<()> {
     if let Some(said) = controller.warm_up(rig.as_mut())? {
         println!("{said}");
     }
-    let speed = crate::fit_speed::speed_of(common.model_speeds()?.as_ref(), &named.name, &named.digest);
+    let speed = crate::inputs::speed_of(common.model_speeds()?.as_ref(), &named.name, &named.digest);
     println!(
         "{} on {}, {} trajectories of {}, {}",
         named.name,

@@ -808,12 +808,12 @@ fn the_closed_loop_learns_a_slow_controller_from_its_runs() {
 /// that between two runs (a sync client does not heartbeat meanwhile) reconnects and runs on.
 #[test]
 fn a_bridge_client_idle_past_the_release_runs_on() {
-    use scr_cli::evaluate::rig::{BridgeRig, Rig};
+    use scr_cli::evaluate::runner::{BridgeRunner, PlanRunner};
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("index.html"), "app").unwrap();
     let port = free_port();
     let _b = bridge(dir.path(), port, "idle-0123456789ab");
-    let mut rig = BridgeRig::connect(&format!("http://127.0.0.1:{port}/?token=idle-0123456789ab")).unwrap();
+    let mut rig = BridgeRunner::connect(&format!("http://127.0.0.1:{port}/?token=idle-0123456789ab")).unwrap();
     let plan = vec![vec![0.001f32; 4]; 10];
     assert!(!rig.run("first", &plan).unwrap().commanded.is_empty());
     std::thread::sleep(Duration::from_secs(11));

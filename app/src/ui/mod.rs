@@ -3,6 +3,7 @@
 
 mod drawing;
 mod execution;
+mod fps_bench;
 mod library;
 mod planning;
 mod simulator;
@@ -645,7 +646,7 @@ async fn start(sh: Shared, set_status: WriteSignal<String>) {
     });
     if let Some(which) = scr_core::query::param(&search, "bench") {
         choose_live_backend(sh).await;
-        crate::fps_bench::benchmark(sh, &which).await;
+        fps_bench::benchmark(sh, &which).await;
     } else {
         let t = browser::now_ms();
         frame(sh, t, 0.0, (0, t));

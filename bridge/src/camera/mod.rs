@@ -20,6 +20,9 @@ use std::time::Instant;
 
 pub use pixels::{Crop, PixelFormat, Preprocess};
 
+/// Camera side of the frames of the bridge's own cameras and of a rig without one.
+pub const FRAME_SIDE: usize = 32;
+
 /// A camera failure. The codes are stable (`camera_lost`, `camera_format`, `camera_size`,
 /// `camera_open`): they reach the client in `completed.camera_lost`.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

@@ -176,7 +176,7 @@ impl Default for Preprocess {
         Self {
             crop: None,
             quarter_turns: 0,
-            side: crate::recordings::FRAME_SIDE,
+            side: crate::camera::FRAME_SIDE,
         }
     }
 }

@@ -28,8 +28,7 @@ use scr_core::data::{FrameData, Frames, Recording};
 
 use crate::rig::Sample;
 
-/// Camera side of the frames of the bridge's own cameras and of a rig without one.
-pub const FRAME_SIDE: usize = 32;
+use crate::camera::FRAME_SIDE;
 
 /// A run being recorded.
 #[derive(Debug)]

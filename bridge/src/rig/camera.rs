@@ -55,7 +55,7 @@ impl Rig for CameraRig {
         // The camera's frames are the models' gray 32x32 (`crate::camera`).
         RigInfo {
             camera: Some(self.camera.describe()),
-            frame: Some(scr_core::data::FrameShape::square(1, crate::recordings::FRAME_SIDE)),
+            frame: Some(scr_core::data::FrameShape::square(1, crate::camera::FRAME_SIDE)),
             ..self.rig.info()
         }
     }

@@ -99,7 +99,6 @@ pub fn run(common: &Common, ablations: &[PathBuf]) -> anyhow::Result<()> {
         cells.put(&m.name, &outcome)?;
     }
     bar.finish_and_clear();
-    super::report::write_all(&common.out)?;
     Ok(())
 }
 

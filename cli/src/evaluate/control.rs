@@ -20,8 +20,8 @@ use scr_core::protocol::Limits;
 use serde::{Deserialize, Serialize};
 
 use super::cells::{Cells, Outcome};
-use super::rig::{Amends, BridgeRig, Controller, Rig, Run};
 use super::rig_controller::{Learned, RigController};
+use super::runner::{Amends, BridgeRunner, Controller, PlanRunner, Run};
 use super::{Common, TargetSet, load_models, load_sets, out_dir, progress};
 
 /// One model on one trajectory.
@@ -182,8 +182,8 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
     let speeds = common.model_speeds()?;
     let models = load_models(&common.models)?;
     let sets = load_sets(&common.targets)?;
-    let mut rig: Box<dyn Rig> = match bridge {
-        Some(url) => Box::new(BridgeRig::connect(url)?),
+    let mut rig: Box<dyn PlanRunner> = match bridge {
+        Some(url) => Box::new(BridgeRunner::connect(url)?),
         None => common.in_process_rig()?,
     };
     super::check_formats(&models, rig.format(), &rig.describe())?;
@@ -204,7 +204,7 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
     // Each model's speed, looked up (and a missing one warned about) once.
     let model_speed: Vec<f64> = models
         .iter()
-        .map(|m| crate::fit_speed::speed_of(speeds.as_ref(), &m.name, &m.digest))
+        .map(|m| crate::inputs::speed_of(speeds.as_ref(), &m.name, &m.digest))
         .collect();
     if speeds.is_some() {
         let each: Vec<String> = models
@@ -301,7 +301,6 @@ pub fn run(common: &Common, bridge: Option<&str>, closed: Option<&TrackerConfig>
     }
     bar.finish_and_clear();
     println!("control ({}): {done} cells done, {failed} failed", rig.describe());
-    super::report::write_all(&common.out)?;
     Ok(())
 }
 
@@ -388,7 +387,7 @@ pub struct Job<'a> {
 /// timing each phase (also `scr track`); the run then goes to the controller's learner.
 pub fn cell(
     job: &Job,
-    rig: &mut dyn Rig,
+    rig: &mut dyn PlanRunner,
     common: &Common,
     controller: &mut RigController,
     closed: Option<&TrackerConfig>,
@@ -499,7 +498,7 @@ pub fn execute(
     model: &LatentModel,
     planned: &Planned,
     id: &str,
-    rig: &mut dyn Rig,
+    rig: &mut dyn PlanRunner,
     closed: Option<&TrackerConfig>,
 ) -> anyhow::Result<(Run, Option<LoopStats>)> {
     let Some(config) = closed else {

@@ -18,21 +18,19 @@ pub mod control;
 pub mod figures;
 pub mod model_rig;
 pub mod report;
-pub mod rig;
 pub mod rig_controller;
+pub mod runner;
 pub mod stress;
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use burn::prelude::*;
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use scr_core::control::CONTROL_PRESETS;
-use scr_core::library::Library;
 use scr_core::model::LatentModel;
 
 use crate::fsio;
+pub use crate::inputs::{NamedModel, TargetSet, files_in, load_models, load_sets};
 
 /// Arguments of `scr evaluate`.
 #[derive(Args, Debug)]
@@ -102,16 +100,13 @@ impl Common {
     pub fn actuator(&self, channels: usize) -> anyhow::Result<Option<scr_core::actuator::ActuatorModel>> {
         self.actuator
             .as_deref()
-            .map(|p| crate::plan::read_actuator(p, channels))
+            .map(|p| crate::inputs::read_actuator(p, channels))
             .transpose()
     }
 
     /// The speeds file of `--model-speeds`.
     pub fn model_speeds(&self) -> anyhow::Result<Option<scr_core::train::ModelSpeeds>> {
-        self.model_speeds
-            .as_deref()
-            .map(crate::fit_speed::read_speeds)
-            .transpose()
+        self.model_speeds.as_deref().map(crate::inputs::read_speeds).transpose()
     }
 
     /// The twin of `--twin-config`.
@@ -130,7 +125,7 @@ impl Common {
     }
 
     /// The in-process rig of `--rig`.
-    pub fn in_process_rig(&self) -> anyhow::Result<Box<dyn rig::Rig>> {
+    pub fn in_process_rig(&self) -> anyhow::Result<Box<dyn runner::PlanRunner>> {
         crate::rig_spec::in_process(&self.rig, self.twin_config.as_deref(), self.seed)
     }
 
@@ -236,76 +231,6 @@ pub struct AllArgs {
     ablations: Vec<PathBuf>,
 }
 
-/// A model file, loaded or not (a file that does not load fails its cells, the rest go on).
-pub struct NamedModel {
-    /// File stem.
-    pub name: String,
-    /// The file.
-    pub path: PathBuf,
-    /// The model, or why it did not load.
-    pub model: Result<LatentModel, String>,
-    /// What the file holds (its length and CRC-32), to tell a retrained model from the one
-    /// cached cells were made with.
-    pub digest: String,
-}
-
-/// A target set (a library file with trajectories).
-pub struct TargetSet {
-    /// File stem.
-    pub name: String,
-    /// Its contents.
-    pub library: Library,
-}
-
-/// The files of `paths`: a folder gives its files ending in `.ext` (sorted), a file itself;
-/// a path that does not exist is refused, `what` naming it.
-pub fn files_in(paths: &[PathBuf], ext: &str, what: &str) -> anyhow::Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    for p in paths {
-        if p.is_dir() {
-            let mut found: Vec<PathBuf> = std::fs::read_dir(p)
-                .with_context(|| format!("cannot list {}", p.display()))?
-                .flatten()
-                .map(|e| e.path())
-                .filter(|f| f.extension().is_some_and(|e| e == ext))
-                .collect();
-            found.sort();
-            out.extend(found);
-        } else if p.exists() {
-            out.push(p.clone());
-        } else {
-            bail!("{what} {} does not exist", p.display());
-        }
-    }
-    Ok(out)
-}
-
-/// The model files of `paths` (folders give their `.scrmodel` files), each loaded.
-pub fn load_models(paths: &[PathBuf]) -> anyhow::Result<Vec<NamedModel>> {
-    let files = files_in(paths, "scrmodel", "model")?;
-    let device = Device::flex();
-    Ok(files
-        .into_iter()
-        .map(|path| {
-            // Read once: the model and its digest come from the same bytes.
-            let bytes = fsio::read(&path);
-            let digest = bytes
-                .as_ref()
-                .map_or_else(|e| format!("unreadable: {e:#}"), |b| scr_core::model::file::digest(b));
-            let model = bytes.map_err(|e| format!("{e:#}")).and_then(|b| {
-                scr_core::model::file::load_model(&b, &device)
-                    .map_err(|e| format!("cannot load model {}: {e}", path.display()))
-            });
-            NamedModel {
-                name: crate::design::model_name(&path),
-                model,
-                digest,
-                path,
-            }
-        })
-        .collect())
-}
-
 /// The rest observation a model's plans start from: its own rest frame, else `twin_rest` (a
 /// twin-trained file written before models stored one).
 pub fn rest_for(model: &LatentModel, twin_rest: &[f32]) -> Vec<f32> {
@@ -361,38 +286,6 @@ pub fn check_trajectory(
     Ok(())
 }
 
-/// The target sets of `paths` (folders give their `.json` files), in the paper's type order.
-pub fn load_sets(paths: &[PathBuf]) -> anyhow::Result<Vec<TargetSet>> {
-    let mut sets = Vec::new();
-    for path in files_in(paths, "json", "target set")? {
-        let text =
-            std::fs::read_to_string(&path).with_context(|| format!("cannot read target set {}", path.display()))?;
-        let library = Library::from_json(&text).map_err(|e| anyhow::anyhow!("target set {}: {e}", path.display()))?;
-        if library.trajectories.is_empty() {
-            bail!(
-                "target set {} has no trajectories (make one with `scr design`)",
-                path.display()
-            );
-        }
-        sets.push(TargetSet {
-            name: crate::design::model_name(&path),
-            library,
-        });
-    }
-    if sets.is_empty() {
-        bail!("no target sets found in {paths:?}");
-    }
-    let order = |s: &TargetSet| {
-        let preset = &s.library.trajectories[0].design.preset;
-        CONTROL_PRESETS
-            .iter()
-            .position(|p| p == preset)
-            .unwrap_or(CONTROL_PRESETS.len())
-    };
-    sets.sort_by_key(order);
-    Ok(sets)
-}
-
 /// A progress bar over `n` cells with an ETA.
 pub fn progress(n: usize, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(n as u64);
@@ -409,25 +302,31 @@ pub fn write(out: &Path, name: &str, text: &str) -> anyhow::Result<()> {
     fsio::write_atomic(&out.join(name), text.as_bytes())
 }
 
-/// `scr evaluate`.
+/// `scr evaluate`. The report is rewritten after each study, so that a later study's failure
+/// keeps the earlier ones' report.
 pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     match args.study {
         Study::Control(a) => {
             control::run(&a.common, a.bridge.as_deref(), a.tracker()?.as_ref(), !a.camera_only)?;
+            report::write_all(&a.common.out)
         }
         Study::Ablation(a) => {
             ablation::run(&a.common, &a.ablations)?;
+            report::write_all(&a.common.out)
         }
         Study::Stress(c) => {
             stress::run(&c)?;
+            report::write_all(&c.out)
         }
         Study::All(a) => {
             control::run(&a.common, a.bridge.as_deref(), None, false)?;
+            report::write_all(&a.common.out)?;
             ablation::run(&a.common, &a.ablations)?;
+            report::write_all(&a.common.out)?;
             stress::run(&a.common)?;
+            report::write_all(&a.common.out)
         }
     }
-    Ok(())
 }
 
 /// Creates the output folder.

@@ -7,7 +7,7 @@ use scr_core::model::LatentModel;
 use scr_core::model_rig::{LABEL, ModelRig, ModelRigConfig};
 use scr_core::protocol::Limits;
 
-use super::rig::{Amends, Controller, InProcess, Rig, Run, run_in_process};
+use super::runner::{Amends, Controller, InProcess, PlanRunner, Run, run_in_process};
 
 /// The model rig of `--rig model:FILE`.
 pub struct ModelRigRunner {
@@ -25,7 +25,7 @@ impl ModelRigRunner {
     }
 }
 
-impl Rig for ModelRigRunner {
+impl PlanRunner for ModelRigRunner {
     fn describe(&self) -> String {
         format!(
             "the model rig `{}` in-process ({LABEL}; {})",
@@ -50,7 +50,7 @@ impl Rig for ModelRigRunner {
     }
 
     fn run(&mut self, plan_id: &str, pressures: &[Vec<f32>]) -> anyhow::Result<Run> {
-        Ok(self.run_closed(plan_id, pressures, &mut super::rig::OpenLoop)?.0)
+        Ok(self.run_closed(plan_id, pressures, &mut super::runner::OpenLoop)?.0)
     }
 
     fn run_closed(

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use scr_core::actuator::learned::WARM_UP_SECONDS;
 
-use super::rig::{Rig, Run};
+use super::runner::{PlanRunner, Run};
 use crate::fsio;
 
 /// The controller a learned model's runs came from, as a cell records it.
@@ -105,7 +105,7 @@ impl RigController {
     /// A learner with less than 5 s of runs excites `rig` first (`WARM_UP_SECONDS`, within
     /// its limits, as `scr identify-actuator`) and learns from it; returns what it did, to
     /// say. Nothing for a given model, none, or a learner that has its runs.
-    pub fn warm_up(&mut self, rig: &mut dyn Rig) -> anyhow::Result<Option<String>> {
+    pub fn warm_up(&mut self, rig: &mut dyn PlanRunner) -> anyhow::Result<Option<String>> {
         let Self::Learned { learner, .. } = self else {
             return Ok(None);
         };

@@ -231,6 +231,5 @@ pub fn run(common: &Common) -> anyhow::Result<()> {
         }
     }
     bar.finish_and_clear();
-    super::report::write_all(&common.out)?;
     Ok(())
 }

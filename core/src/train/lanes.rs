@@ -27,8 +27,8 @@ use burn::prelude::*;
 
 use super::config::LossWeights;
 use super::data::Batch;
+use super::grads::move_grad;
 use super::loss::{Front, LossTensors, Noise, Part, Term};
-use super::trainer::move_grad;
 use crate::model::LatentModel;
 
 /// Gives every parameter a fresh leaf with the same value and id, so that a copy of a module

@@ -35,6 +35,7 @@
 pub mod config;
 pub mod data;
 pub mod eval;
+mod grads;
 mod lanes;
 pub mod loss;
 pub mod speed;

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use super::TrainError;
 use super::config::TrainConfig;
 use super::data::{Batch, Dataset};
+use super::grads::move_grad;
 use super::lanes::losses_in_lanes;
 use super::loss::{LossValues, Noise, losses};
 use crate::model::file::{load_model, save_model};
@@ -124,28 +125,6 @@ impl ModuleVisitor for SquaredNorm<'_> {
         if let Some(g) = self.grads.get::<D>(param.id) {
             self.sum += g.powi_scalar(2).sum().into_scalar::<f32>() as f64;
         }
-    }
-}
-
-/// Moves the gradient of parameter `id` (rank `rank`) from `from` to `to`, scaled by
-/// `scale`, and adds it to what `to` already holds for `id` (the optimiser groups start
-/// empty; the lanes' gradients meet the model graph's).
-pub(super) fn move_grad(from: &mut GradientsParams, to: &mut GradientsParams, id: ParamId, rank: usize, scale: f64) {
-    fn mv<const D: usize>(from: &mut GradientsParams, to: &mut GradientsParams, id: ParamId, scale: f64) {
-        if let Some(g) = from.remove::<D>(id) {
-            let g = if scale == 1.0 { g } else { g.mul_scalar(scale) };
-            let sum = match to.remove::<D>(id) {
-                Some(held) => held + g,
-                None => g,
-            };
-            to.register(id, sum);
-        }
-    }
-    match rank {
-        1 => mv::<1>(from, to, id, scale),
-        2 => mv::<2>(from, to, id, scale),
-        3 => mv::<3>(from, to, id, scale),
-        _ => mv::<4>(from, to, id, scale),
     }
 }
 

@@ -9,10 +9,10 @@
 use burn::prelude::*;
 use leptos::prelude::*;
 
+use super::Shared;
 use crate::backend::Backend;
 use crate::browser;
 use crate::planner::decode_preview;
-use crate::ui::Shared;
 
 /// Frames timed per case (after 20 warm-up frames).
 const FRAMES: usize = 200;

@@ -73,8 +73,10 @@ pub struct Amends {
     pub refused: usize,
 }
 
-/// A rig that runs plans.
-pub trait Rig {
+/// Something that runs plans on a rig and reports what it measured: the twin in-process, a
+/// rig made from a model, or a running bridge (not the bridge's own `Rig`, which drives
+/// hardware one setpoint at a time).
+pub trait PlanRunner {
     /// What it is, for the report.
     fn describe(&self) -> String;
     /// The frames, step and inputs it delivers, where it says (a bridge that does not send
@@ -104,19 +106,19 @@ impl Controller for OpenLoop {
 }
 
 /// The physics twin in-process: every run starts from a fresh robot at rest.
-pub struct TwinRig {
+pub struct TwinRunner {
     config: TwinConfig,
     seed: u64,
 }
 
-impl TwinRig {
+impl TwinRunner {
     /// A twin (`TwinConfig::default()` is today's), seeded (camera and sensor noise).
     pub fn new(config: TwinConfig, seed: u64) -> Self {
         Self { config, seed }
     }
 }
 
-impl Rig for TwinRig {
+impl PlanRunner for TwinRunner {
     fn describe(&self) -> String {
         if self.config == TwinConfig::default() {
             "the physics twin in-process (a fresh robot at rest for every run)".into()
@@ -221,7 +223,7 @@ pub fn run_in_process(
 
 /// A running `scr-bridge`, reached by the URL it printed (`http://host:port/?token=...`, or the
 /// WebSocket `ws://host:port/ws?token=...`).
-pub struct BridgeRig {
+pub struct BridgeRunner {
     url: String,
     /// The connection failed during the last run: reconnect before the next.
     broken: bool,
@@ -237,7 +239,7 @@ pub struct BridgeRig {
     rig: String,
 }
 
-/// How long a [`BridgeRig`] may sit idle before it reconnects: under the bridge's 10 s
+/// How long a [`BridgeRunner`] may sit idle before it reconnects: under the bridge's 10 s
 /// release of a silent idle controller.
 const IDLE_RECONNECT: Duration = Duration::from_secs(5);
 
@@ -257,7 +259,7 @@ pub fn parse_bridge_url(url: &str) -> anyhow::Result<(String, String)> {
     Ok((host, token))
 }
 
-impl BridgeRig {
+impl BridgeRunner {
     /// Connects as the controlling client.
     pub fn connect(url: &str) -> anyhow::Result<Self> {
         let (host, token) = parse_bridge_url(url)?;
@@ -402,7 +404,7 @@ struct Dropped(String);
 #[error("no message yet")]
 struct Timeout;
 
-impl Rig for BridgeRig {
+impl PlanRunner for BridgeRunner {
     fn describe(&self) -> String {
         format!("scr-bridge at {} with the {} rig", self.host, self.rig)
     }
@@ -429,7 +431,7 @@ impl Rig for BridgeRig {
     }
 }
 
-impl BridgeRig {
+impl BridgeRunner {
     fn run_with(
         &mut self,
         plan_id: &str,

@@ -1,5 +1,6 @@
 //! The `scr` command line as a library, so that end-to-end tests can reuse its file handling.
 
+pub mod cli;
 pub mod design;
 pub mod evaluate;
 pub mod fit_speed;

@@ -5,6 +5,7 @@ pub mod design;
 pub mod evaluate;
 pub mod fit_speed;
 pub mod fsio;
+pub mod help;
 pub mod identify;
 pub mod inputs;
 pub mod models;

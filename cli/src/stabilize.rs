@@ -28,9 +28,9 @@ pub struct StabilizeArgs {
     /// The fine-tuned model.
     #[arg(long)]
     out: PathBuf,
-    /// Settings (TOML, fields of `StabilizeConfig`; missing ones keep their defaults:
-    /// iterations = 1000, lr = 1e-3, rollout_steps = 500, ...).
-    #[arg(long, conflicts_with = "preset")]
+    /// Settings: a TOML file of `StabilizeConfig` fields, missing ones keep their defaults
+    /// (listed by --help).
+    #[arg(long, conflicts_with = "preset", long_help = config_help())]
     config: Option<PathBuf>,
     /// Named settings instead of `--config`: `stability` (the defaults) or `long-horizon`
     /// (50-step data rollouts, 1500 steps, rest terms at 0.3: the models predict better over
@@ -44,6 +44,15 @@ pub struct StabilizeArgs {
     /// `.svg`).
     #[arg(long)]
     history: Option<PathBuf>,
+}
+
+/// `--config`'s long help, its defaults written from `StabilizeConfig::default()`.
+pub fn config_help() -> String {
+    crate::help::settings_help(
+        "Settings: a TOML file of `StabilizeConfig` fields (docs: \
+         scr_core::train::stabilize::StabilizeConfig); missing fields keep their defaults.",
+        &scr_core::train::stabilize::StabilizeConfig::default(),
+    )
 }
 
 /// The named settings of `scr stabilize --preset`.

@@ -48,8 +48,9 @@ pub struct TrackArgs {
     /// Run open loop (no re-planning), for a comparison under the same conditions.
     #[arg(long)]
     open_loop: bool,
-    /// The closed loop's settings (TOML, fields of `TrackerConfig`; missing ones keep their defaults).
-    #[arg(long, conflicts_with = "open_loop")]
+    /// The closed loop's settings: a TOML file of `TrackerConfig` fields, missing ones keep
+    /// their defaults (listed by --help).
+    #[arg(long, conflicts_with = "open_loop", long_help = crate::evaluate::tracker_help())]
     tracker: Option<PathBuf>,
     /// The rig's pressure controller model (`scr identify-actuator`): plan through it.
     #[arg(long)]

@@ -176,16 +176,14 @@ impl ControlArgs {
 
 /// Closed-loop settings: the defaults, or a TOML file of `TrackerConfig` fields (missing
 /// ones keep their defaults), validated.
-/// `--tracker`'s long help, its defaults written from `TrackerConfig::default()` (so they
-/// cannot go stale); each field is documented in `scr_core::control::mpc::TrackerConfig`.
+/// `--tracker`'s long help, its defaults written from `TrackerConfig::default()`; each field
+/// is documented in `scr_core::control::mpc::TrackerConfig`.
 pub fn tracker_help() -> String {
-    let defaults = toml::to_string(&scr_core::control::mpc::TrackerConfig::default())
-        .unwrap_or_else(|e| format!("(the defaults could not be written: {e})\n"));
-    format!(
+    crate::help::settings_help(
         "The closed loop's settings: a TOML file of `TrackerConfig` fields (docs: \
          scr_core::control::mpc::TrackerConfig); missing fields keep their defaults. Without \
-         --actuator the loop learns the rig's controller from its runs (see --camera-only). \
-         The defaults, as a file:\n\n{defaults}"
+         --actuator the loop learns the rig's controller from its runs (see --camera-only).",
+        &scr_core::control::mpc::TrackerConfig::default(),
     )
 }
 
@@ -332,21 +330,4 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
 /// Creates the output folder.
 pub fn out_dir(out: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))
-}
-
-#[cfg(test)]
-mod tests {
-    /// The help's defaults are a settings file that reads back as the defaults (infinity
-    /// included, which JSON could not write).
-    #[test]
-    fn the_tracker_help_lists_the_defaults_as_a_file() {
-        let help = super::tracker_help();
-        let file = help.split("as a file:").nth(1).expect("the defaults section");
-        let read: scr_core::control::mpc::TrackerConfig = toml::from_str(file).expect("TOML");
-        assert_eq!(read, scr_core::control::mpc::TrackerConfig::default());
-        assert!(
-            file.contains("every = 5") && file.contains("still_speed = inf"),
-            "{file}"
-        );
-    }
 }

@@ -11,8 +11,7 @@
 # A freshly trained model that holds still then gets the long-horizon fine-tune of its
 # dynamics (`scr stabilize --preset long-horizon`: 1 s rollouts; docs/training.md), must
 # still pass the check, and is shipped as that (runs/<model>/long_horizon.scrmodel).
-# Last, every model shipped from a run gets the on-policy fine-tune (docs/planning.md, "Fine-tuned
-# on the planner's own runs"): the shipped VON and Koopman + ABCD plan training targets (not the
+# Last, every model shipped from a run gets the on-policy fine-tune (docs/studies/on_policy.md): the shipped VON and Koopman + ABCD plan training targets (not the
 # evaluation's) through the twin's controller, a bridge runs them, their commands are replayed
 # after the training recording (studies/on_policy_study.sh --data-only runs/on_policy), and each
 # model gets the long-horizon fine-tune on that (runs/<model>/on_policy.scrmodel), must hold

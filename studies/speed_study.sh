@@ -1,7 +1,6 @@
 #!/usr/bin/env bash
 # Plans through the pressure controller are timed to the model's speed, and the VON
-# and Koopman + ABCD run a few percent fast for the motions such plans make (docs/planning.md,
-# "How the plan through the controller depends on the model's timing"). This study measures
+# and Koopman + ABCD run a few percent fast for the motions such plans make (docs/studies/actuator.md). This study measures
 # each model's speed against the twin from recordings of a few plans' runs, never from the
 # evaluation's targets, then plans with it:
 #

@@ -4,7 +4,7 @@
 //! re-plans it made, how long they took against the 20 ms step, how many amendments the
 //! bridge took and how many came late. It runs on the page's thread, where the telemetry
 //! arrives: in its own Web Worker the re-plans took twice as long on a 2-core machine
-//! (docs/planning.md, "In the page"). Plain Rust, tested natively.
+//! (docs/planning.md, "Closed loop from the camera"). Plain Rust, tested natively.
 
 use burn::prelude::*;
 use scr_core::control::lead::AmendAnswer;
@@ -318,7 +318,7 @@ fn encode(model: &LatentModel, image: &[f32]) -> Result<Vec<f32>, String> {
 /// A word for the execution panel when "closed loop" is ticked for a plan made without a
 /// controller model: its re-plans then take the commands for the measured pressures and
 /// chase the controller's lag. On the twin that loop scored 0.53-1.01 of open loop's image
-/// MSE, the one through the identified controller 0.42-0.50 (eight twins, docs/planning.md),
+/// MSE, the one through the identified controller 0.42-0.50 (eight twins, docs/studies/closed_loop.md),
 /// so the page says so before the run, not after; it names where the numbers are rather than
 /// quoting them, since they change with every shipped model. `None`: nothing to say.
 pub fn advice(closed: bool, plan_through_actuator: Option<bool>) -> Option<&'static str> {
@@ -326,7 +326,7 @@ pub fn advice(closed: bool, plan_through_actuator: Option<bool>) -> Option<&'sta
         (true, Some(false)) => Some(
             "this plan was made without a controller model: the closed loop then ignores the pressure controller's lag, \
              and on the twin it corrects much less than a loop planned through the identified controller \
-             (docs/planning.md, \"Closed loop from the camera\", has the numbers). Load the rig's model (scr identify-actuator) in the planning panel, or start the bridge with --actuator, and plan again.",
+             (docs/studies/closed_loop.md has the numbers). Load the rig's model (scr identify-actuator) in the planning panel, or start the bridge with --actuator, and plan again.",
         ),
         _ => None,
     }

@@ -4,8 +4,7 @@
 //! becomes the page's controller model (the one a loaded file takes), so plans and the closed
 //! loop go through it. Why in the page: a rig the bridge knows no controller model of would
 //! otherwise close the loop from the camera alone, which on the twin gained nothing with a
-//! slower valve and was worse than open loop on the dynamic sets (docs/planning.md, "The loop
-//! learns the rig's pressure controller").
+//! slower valve and was worse than open loop on the dynamic sets (docs/studies/closed_loop.md).
 
 use scr_core::actuator::ActuatorModel;
 use scr_core::actuator::learned::{ControllerLearner, WARM_UP_SECONDS};

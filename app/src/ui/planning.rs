@@ -515,7 +515,7 @@ pub fn chosen_actuator<'a>(
 /// The speed a plan runs `model` at: the rig's fitted speed for it (`scr-bridge
 /// --model-speeds`) when the plan goes through a controller model, else the model's own (1).
 /// Only through the controller: such a plan is timed to the model's speed and gains from it
-/// (the upswing 0.37 -> 0.14 of the plain plan for the VON, docs/planning.md), while a plain
+/// (the upswing 0.37 -> 0.14 of the plain plan for the VON, docs/studies/model_speeds.md), while a plain
 /// plan hardly changes with it (0.84-1.20) and unticking "plan through it" asks for the
 /// paper's planning. `digest`: the page's file of `model`; a fit made for another file of
 /// that name (the user loaded their own `von.scrmodel`) is not taken.

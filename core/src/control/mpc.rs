@@ -192,7 +192,7 @@ impl TrackerConfig {
     /// correction would have moved the next position by. With `state_gain` alone a Koopman
     /// state took up 3 % of each frame's innovation, where the VON's next position moves by
     /// 33 %, and it followed a robot that is not the model that much later
-    /// (docs/planning.md, "Koopman's position gain").
+    /// (docs/studies/closed_loop.md, "How the settings were chosen").
     pub fn position_gain(&self, kinematic: bool) -> f64 {
         if kinematic {
             self.state_gain

@@ -6,6 +6,7 @@
 # MSE without / with and their ratio. Results (cells, CSVs, figures, report.md) go to
 # report/actuator/<twin>_<plain|aware>/; a rerun resumes from them.
 # Usage: studies/actuator_study.sh
+# Runtime: about 15 min on 2 cores (four control evaluations of the six models).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

@@ -12,6 +12,7 @@
 # reads the CSVs, run now or before. Prints the mean image MSE per model of each.
 # Usage: [STAGES=...] studies/closed_loop_study.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker;
 # the report's summary names all eight: add light_payload_softer payload_stiffer_damped worn)
+# Runtime: about 25 min on 2 cores for the eight twins (3 min a twin).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

@@ -16,6 +16,7 @@
 #     twin (the rod is the same, only the pressure loop differs).
 # Results: report/controller_bound/comparison.txt. A rerun resumes (the evaluation does).
 # Usage: studies/controller_bound_study.sh     SCR=dir/scr: that binary
+# Runtime: about 5 min on 2 cores (needs the actuator and speed studies).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

@@ -4,6 +4,7 @@
 # more only if its file says it has had none), then the open-loop control table on the twin.
 # Writes report/all_fine_tuned/ (report.md, control.csv, figures); about 15 min on 2 cores.
 # Usage: studies/fine_tune_all.sh [OUT]   (default report/all_fine_tuned)
+# Runtime: about 15 min on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

@@ -13,6 +13,7 @@
 # committed summary.md compares with the models before (commit 54cfd5a); a rerun now compares
 # the fine-tuned models with themselves (to study another fine-tune, point it at their inputs).
 # Usage: studies/long_horizon_study.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker)
+# Runtime: about 40 min on 2 cores (the fine-tunes, then the evaluations).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

@@ -25,6 +25,7 @@
 #     speeds against plain, per type), the shipped models' beside the new ones'.
 # A rerun skips what exists; work/ is rebuilt (not committed).
 # Usage: studies/on_policy_round2_study.sh     BIN=DIR: the scr and scr-bridge in DIR, nothing built
+# Runtime: about 51 min on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=report/on_policy_round2

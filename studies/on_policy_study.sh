@@ -29,6 +29,7 @@
 #        studies/on_policy_study.sh --data-only WORK   (steps 1-3 into WORK, with the shipped VON's
 #        and Koopman + ABCD's plans: WORK/train.npz; train_models.sh's on-policy stage)
 #        BIN=DIR studies/on_policy_study.sh ...   (the binaries in DIR, nothing built)
+# Runtime: about 40 min on 2 cores for the VON and Koopman + ABCD (the bridge runs ~4 min, the fine-tunes ~17 min, the evaluations).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=report/on_policy

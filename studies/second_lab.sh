@@ -10,9 +10,10 @@
 #            steps one (`scr train --resume`; about 2.5 h on 2 cores for all six), as trained:
 #            no stability, long-horizon or on-policy fine-tune
 #   evaluate `scr evaluate control` of the six on the model rig (cells cached: a rerun resumes)
-# Outputs: runs/second_lab/ (data, targets, runs; checkpoints are committed so that another
-# session resumes), report/second_lab/ (control.csv, report.md, figures).
+# Outputs: runs/second_lab/ (data, targets, runs, checkpoints; local), report/second_lab/
+# (control.csv and report.md kept in git; figures and cells local).
 # Usage: [STAGES="data targets train evaluate"] studies/second_lab.sh [MODEL...]
+# Runtime: about 1.5 h on 2 cores, most of it training the six (80 min; resumable).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

@@ -19,6 +19,7 @@
 # Usage: studies/speed_study.sh            SCR=dir/scr BRIDGE=dir/scr-bridge: those binaries
 #        MODELS=DIR OUT=DIR studies/speed_study.sh: DIR's models (a VON and a Koopman + ABCD make
 #        the runs), results in OUT, no comparison (studies/on_policy_round2_study.sh)
+# Runtime: about 15 min on 2 cores (the bridge runs ~1 min, the fits, four evaluations).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

@@ -9,6 +9,7 @@
 # (model, twin) pairs are skipped) and summary.md (per twin and model, with the closed-loop
 # study's numbers from report/closed_loop/ where they exist).
 # Usage: ITERATIONS=20 studies/twin_floor.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker)
+# Runtime: about 70 min on 2 cores for both models on the five twins.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/scr-target}"

@@ -14,14 +14,14 @@ const SETTLED: usize = 25;
 /// Settings of the fit.
 #[derive(Clone, Debug)]
 pub struct IdentifyOptions {
-    /// Longest dead time tried, in steps.
+    /// Longest dead time tried, in steps (default: 5).
     pub max_dead_time: usize,
-    /// Frames used for fitting (the first ones; the error is reported on all).
+    /// Frames used for fitting (the first ones; the error is reported on all) (default: 15_000).
     pub max_fit_frames: usize,
     /// A channel whose commands never moved is given the parameters of the channel whose
     /// commands moved most (the chambers of one robot share one valve design), its sensor
     /// offset 0, where otherwise it is refused: for fits from the runs of plans
-    /// ([`super::learned`]), which need not move every chamber.
+    /// ([`super::learned`]), which need not move every chamber (default: `false`).
     pub lend_to_still_channels: bool,
 }
 

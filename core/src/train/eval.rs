@@ -21,13 +21,13 @@ use crate::model::{LatentModel, stack_delays};
 /// Evaluation settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalSettings {
-    /// Validation windows.
+    /// Validation windows (default: 50).
     pub windows: usize,
-    /// Horizons (steps) at which the mean MSE is reported.
+    /// Horizons (steps) at which the mean MSE is reported (default: `[25, 50]`).
     pub horizons: Vec<usize>,
-    /// Static states used for the hold test (at most).
+    /// Static states used for the hold test (at most) (default: 50).
     pub hold_states: usize,
-    /// Steps held.
+    /// Steps held (default: 500).
     pub hold_steps: usize,
 }
 

@@ -38,33 +38,33 @@ use crate::model::{LatentModel, stack_delays};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StabilizeConfig {
-    /// Optimiser steps.
+    /// Optimiser steps (default: 1000).
     pub iterations: usize,
-    /// Adam learning rate (no weight decay: the dynamics' scale parameters included).
+    /// Adam learning rate (no weight decay: the dynamics' scale parameters included) (default: 1e-3).
     pub lr: f64,
-    /// Global gradient-norm clip.
+    /// Global gradient-norm clip (default: 1.0).
     pub grad_clip: f64,
-    /// Recorded windows per step for the data term.
+    /// Recorded windows per step for the data term (default: 64).
     pub windows: usize,
-    /// Steps of each data window.
+    /// Steps of each data window (default: 25).
     pub horizon: usize,
-    /// Rollout rows per step that start from a recorded state and are released to rest.
+    /// Rollout rows per step that start from a recorded state and are released to rest (default: 16).
     pub releases: usize,
-    /// Rollout rows per step that hold a random slider pressure, then rest.
+    /// Rollout rows per step that hold a random slider pressure, then rest (default: 16).
     pub excursions: usize,
-    /// Steps of the hold and return rollouts (at the end of the curriculum).
+    /// Steps of the hold and return rollouts (at the end of the curriculum) (default: 500).
     pub rollout_steps: usize,
     /// `[min, max]` steps an excursion pressure is held (shortened where the rollout is too
-    /// short to leave a tenth of it between the release and the scored tail).
+    /// short to leave a tenth of it between the release and the scored tail) (default: `[25, 250]`).
     pub excursion_steps: [usize; 2],
-    /// The returned rows are scored on the last this fraction of their rollout.
+    /// The returned rows are scored on the last this fraction of their rollout (default: 0.4).
     pub settled_fraction: f64,
     /// Chance that a row goes on from where it ended at the last step (at rest pressure,
-    /// scored on every step) rather than start afresh.
+    /// scored on every step) rather than start afresh (default: 0.5).
     pub continue_probability: f64,
-    /// Weight of the hold and return terms against the data term.
+    /// Weight of the hold and return terms against the data term (default: 1.0).
     pub stability_weight: f64,
-    /// Seed of the sampled windows, states and pressures.
+    /// Seed of the sampled windows, states and pressures (default: 0).
     pub seed: u64,
 }
 

@@ -21,31 +21,31 @@ use rand::Rng;
 // A twin-config file names only what it changes; anything else keeps today's value.
 #[serde(default, deny_unknown_fields)]
 pub struct CameraParams {
-    /// Image width and height in pixels (the models use 32).
+    /// Image width and height in pixels (the models use 32) (default: 32).
     pub resolution: usize,
-    /// Supersampling factor per axis (4 gives 16 samples per pixel).
+    /// Supersampling factor per axis (4 gives 16 samples per pixel) (default: 4).
     pub supersampling: usize,
-    /// Side of the square field of view at the robot's plane, in m.
+    /// Side of the square field of view at the robot's plane, in m (default: 0.32).
     pub view_width: f64,
-    /// World `y` of the top image edge, in m (negative: above the base).
+    /// World `y` of the top image edge, in m (negative: above the base) (default: -0.02).
     pub view_top: f64,
-    /// Radius of the tube, in m.
+    /// Radius of the tube, in m (default: 0.0105).
     pub tube_radius: f64,
-    /// Half width (along the backbone) of the dark ring at the segment joint, in m.
+    /// Half width (along the backbone) of the dark ring at the segment joint, in m (default: 0.0045).
     pub ring_half_width: f64,
-    /// Brightness of the tube's centre line.
+    /// Brightness of the tube's centre line (default: 0.93).
     pub tube_brightness: f32,
-    /// Brightness of the dark ring at the segment joint, 0..1.
+    /// Brightness of the dark ring at the segment joint, 0..1 (default: 0.22).
     pub ring_brightness: f32,
-    /// Mean background brightness.
+    /// Mean background brightness (default: 0.075).
     pub background: f32,
-    /// Amplitude of the faint background texture.
+    /// Amplitude of the faint background texture (default: 0.025).
     pub background_texture: f32,
-    /// Brightness of the mounting bar.
+    /// Brightness of the mounting bar (default: 0.80).
     pub bar_brightness: f32,
-    /// Brightness of the static object in the lower-right corner.
+    /// Brightness of the static object in the lower-right corner (default: 0.70).
     pub object_brightness: f32,
-    /// Standard deviation of the per-pixel sensor noise (brightness units).
+    /// Standard deviation of the per-pixel sensor noise (brightness units) (default: `1.5 / 255.0`).
     pub noise: f32,
 }
 

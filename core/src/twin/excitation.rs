@@ -12,15 +12,15 @@ use super::pressure::INPUTS;
 /// Parameters of the smooth excitation.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SmoothParams {
-    /// Upper pressure bound, in bar (the authors: 0.86).
+    /// Upper pressure bound, in bar (the authors: 0.86) (default: 0.86).
     pub max_pressure: f64,
-    /// Highest sinusoid frequency, in Hz (the authors: about 2).
+    /// Highest sinusoid frequency, in Hz (the authors: about 2) (default: 2.0).
     pub max_frequency: f64,
-    /// Block duration range, in s.
+    /// Block duration range, in s (default: `(8.0, 20.0)`).
     pub block_seconds: (f64, f64),
-    /// Time between interpolation points, in s.
+    /// Time between interpolation points, in s (default: `(0.25, 2.5)`).
     pub point_interval: (f64, f64),
-    /// Cross-fade between blocks, in s.
+    /// Cross-fade between blocks, in s (default: 1.0).
     pub crossfade: f64,
 }
 

@@ -52,7 +52,7 @@ pub struct TwinConfig {
     pub pressure: PressureParams,
     /// The camera and scene.
     pub camera: CameraParams,
-    /// Internal integration step, in s (at most 2 ms; must divide the frame interval).
+    /// Internal integration step, in s (at most 2 ms; must divide the frame interval) (default: 0.002).
     pub substep: f64,
 }
 

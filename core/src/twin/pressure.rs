@@ -17,15 +17,15 @@ pub const INPUTS: usize = 4;
 // A twin-config file names only what it changes; anything else keeps today's value.
 #[serde(default, deny_unknown_fields)]
 pub struct PressureParams {
-    /// First-order lag time constant, in s.
+    /// First-order lag time constant, in s (default: 0.08).
     pub time_constant: f64,
-    /// Maximum rate of change of chamber pressure, in bar/s.
+    /// Maximum rate of change of chamber pressure, in bar/s (default: 1.5).
     pub rate_limit: f64,
-    /// Saturation of the valves (physically allowed maximum), in bar.
+    /// Saturation of the valves (physically allowed maximum), in bar (default: 2.0).
     pub max_pressure: f64,
-    /// Standard deviation of the pressure sensor noise, in bar.
+    /// Standard deviation of the pressure sensor noise, in bar (default: 0.003).
     pub sensor_noise: f64,
-    /// Constant sensor offset, in bar (the real rig reads about 0.001 bar at rest).
+    /// Constant sensor offset, in bar (the real rig reads about 0.001 bar at rest) (default: 0.001).
     pub sensor_offset: f64,
 }
 

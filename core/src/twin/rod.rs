@@ -35,29 +35,29 @@ use crate::linalg::SpdSolver;
 // A twin-config file names only what it changes; anything else keeps today's value.
 #[serde(default, deny_unknown_fields)]
 pub struct RodParams {
-    /// Unpressurised length of each segment (base segment first), in m.
+    /// Unpressurised length of each segment (base segment first), in m (default: `[0.12, 0.12]`).
     pub segment_length: [f64; 2],
-    /// Rigid links per segment (at least 8 for a smooth bend).
+    /// Rigid links per segment (at least 8 for a smooth bend) (default: 10).
     pub elements_per_segment: usize,
-    /// Mass per unit length of the tube, in kg/m.
+    /// Mass per unit length of the tube, in kg/m (default: 0.35).
     pub mass_per_length: f64,
-    /// Point mass of the connector ring between the segments, in kg.
+    /// Point mass of the connector ring between the segments, in kg (default: 0.012).
     pub junction_mass: f64,
-    /// Point mass of the tip cap, in kg.
+    /// Point mass of the tip cap, in kg (default: 0.006).
     pub tip_mass: f64,
-    /// Bending stiffness EI, in N m^2.
+    /// Bending stiffness EI, in N m^2 (default: 5.0e-3).
     pub bending_stiffness: f64,
-    /// Strain-stiffening coefficient `alpha` of the moment `EI (kappa + alpha kappa^3)`, in m^2.
+    /// Strain-stiffening coefficient `alpha` of the moment `EI (kappa + alpha kappa^3)`, in m^2 (default: 0.25).
     pub stiffening: f64,
-    /// Bending moment per bar of `p_B - p_A`, in N m / bar.
+    /// Bending moment per bar of `p_B - p_A`, in N m / bar (default: 0.08).
     pub moment_per_bar: f64,
-    /// Axial strain per bar of mean chamber pressure, in 1/bar.
+    /// Axial strain per bar of mean chamber pressure, in 1/bar (default: 0.05).
     pub extension_per_bar: f64,
-    /// Stiffness-proportional (material) damping: joint damper = this times joint stiffness, in s.
+    /// Stiffness-proportional (material) damping: joint damper = this times joint stiffness, in s (default: 2.0e-3).
     pub material_damping: f64,
-    /// Mass-proportional (air drag) damping rate, in 1/s.
+    /// Mass-proportional (air drag) damping rate, in 1/s (default: 1.4).
     pub air_damping: f64,
-    /// Gravitational acceleration along +y, in m/s^2.
+    /// Gravitational acceleration along +y, in m/s^2 (default: 9.81).
     pub gravity: f64,
 }
 

@@ -1,6 +1,7 @@
 //! The closed-loop tracker (`control::mpc`): the observer's disturbance converges to a held
 //! offset as its gain says; its velocity correction follows a push the model did not see (a
-//! Koopman state, which has no velocity, takes that share in its position); on a robot that matches the model it leaves the plan alone; its
+//! Koopman state, which has no velocity, takes that share in its position); on a robot that matches
+//! the model it leaves the plan alone; its
 //! amendments keep the rig's rate limit across the splice; on a robot that is not the model
 //! (weaker actuation) it ends nearer the target than the open-loop plan, and among candidate
 //! input gains it finds the robot's and follows the path closer; aimed at the targets
@@ -8,7 +9,8 @@
 //! disturbance; re-planned through the identity actuator it is the plain loop, through a slow
 //! valve's model it follows the path better; among candidate speeds it finds a slower
 //! robot's, takes another speed only where it predicts clearly better, held at rest on the
-//! twin keeps the model's gain and speed and held elsewhere, with the loop open or closed, the choice the motion made; bad settings, frames and pressures are refused by
+//! twin keeps the model's gain and speed and held elsewhere, with the loop open or closed, the
+//! choice the motion made; bad settings, frames and pressures are refused by
 //! name.
 
 use burn::prelude::*;
@@ -357,7 +359,8 @@ fn run_on_weaker_robot_with(closed: bool, input_gains: Vec<f64>) -> (f64, f64, f
 /// A Koopman plan to a held target, run on a robot that is the model with `robot = (gain,
 /// speed)` (its input gain about the rest pressure, and the model at `speed` times its
 /// speed), open or closed loop with the candidate gains and speeds, its frames off by
-/// `camera = (offset, noise)` (a lasting offset and uniform noise, latent units): the latent error at the end to the target, the mean error to the
+/// `camera = (offset, noise)` (a lasting offset and uniform noise, latent units): the latent error
+/// at the end to the target, the mean error to the
 /// plan's path, and the gain and speed the tracker chose after each frame. The loop re-plans
 /// through an ideal controller model (the speeds are observed only through one), the same
 /// re-plans as without one (`through_the_identity_actuator_the_re_plans_are_the_plain_ones`).

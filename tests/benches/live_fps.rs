@@ -4,7 +4,8 @@
 //! mode steps, decodes, reads back and draws up to 200 frames back to back (at most 15 s per
 //! case) and reports ms per frame; it also times the plan preview's decode of 300 VON frames on
 //! each backend (at most 20 s); and the authors' three real-robot models (RGB 32x32, 60 Hz)
-//! together, against the twin's gray 50 Hz six in the same run. Baseline in the same run: the same step + decode natively (scr-core, release,
+//! together, against the twin's gray 50 Hz six in the same run. Baseline in the same run: the same
+//! step + decode natively (scr-core, release,
 //! one thread) on this CPU. Goals: VON >= 60 fps, all six >= 50 Hz. Also reads the page's own
 //! FPS readout (requestAnimationFrame-paced) with all six running, and which backend the page
 //! chose for each use.

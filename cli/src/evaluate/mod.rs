@@ -160,7 +160,8 @@ pub struct ControlArgs {
     /// the rig's pressure controller, from a 10 s excitation before its first run and then
     /// from the commanded and measured pressures of every run, and plans and re-plans through
     /// it (the state in
-    /// `--out`: `control_closed_controller.json`, through a bridge `control_bridge_closed_controller.json`). Use another --out than the runs without it.
+    /// `--out`: `control_closed_controller.json`, through a bridge
+    /// `control_bridge_closed_controller.json`). Use another --out than the runs without it.
     #[arg(long, requires = "closed_loop", conflicts_with = "actuator")]
     camera_only: bool,
 }

@@ -29,7 +29,7 @@ use crate::model::LatentModel;
 /// Settings of a speed fit.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SpeedFitSettings {
-    /// Candidate speeds, increasing (each in `[0.25, 4]`) (default: `(0..13).map(|i| 0.7 + 0.05 * i as f64).collect()`).
+    /// Candidate speeds, increasing (each in `[0.25, 4]`) (default: 0.70 to 1.30 in steps of 0.05).
     pub speeds: Vec<f64>,
     /// Steps per window (50: 1 s, long enough for a step response to settle) (default: 50).
     pub horizon: usize,

@@ -9,7 +9,7 @@
 # report/control.csv), and the VON and Koopman+ABCD the closed-loop study's four evaluations
 # (open loop, closed loop, through the twin's identified controller, both) on the five twins,
 # into report/long_horizon/<twin>{,_aware}/ (a rerun resumes). summary.md sets each against the
-# shipped models' numbers. Since 2026-12-18 the shipped models *are* these fine-tuned ones: the
+# shipped models' numbers. Today the shipped models *are* these fine-tuned ones: the
 # committed summary.md compares with the models before (commit 54cfd5a); a rerun now compares
 # the fine-tuned models with themselves (to study another fine-tune, point it at their inputs).
 # Usage: studies/long_horizon_study.sh [VARIANT...]   (default: default payload softer slow_controller stiffer_weaker)

@@ -573,7 +573,8 @@ async fn closed_loop_execution_amends_the_running_plan() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Actuator-aware planning and the closed loop in the page, end to end: a bridge started with its rig's controller model
+/// Actuator-aware planning and the closed loop in the page, end to end: a bridge started with its
+/// rig's controller model
 /// (`scr-bridge --actuator`) sends it in the welcome; the page says it plans through it, the
 /// plan's pressure plot carries the predicted measured pressures beside the commands, and the
 /// closed loop re-plans through the same model, says so, and the bridge takes its amendments.
@@ -986,5 +987,192 @@ async fn the_authors_real_robot_model_plans_and_runs_in_colour_at_its_60_hz() ->
     assert!(!result.contains("worse"), "{result}");
     b.close().await;
     lab.bridge.shutdown().await;
+    Ok(())
+}
+
+/// Sets a number field's value as a user would (typed, then committed).
+async fn type_number(b: &Browser, id: &str, value: &str) -> anyhow::Result<()> {
+    b.js(
+        "const f = document.getElementById(arguments[0]); f.value = arguments[1]; \
+         f.dispatchEvent(new Event('input', {bubbles: true})); f.dispatchEvent(new Event('change', {bubbles: true}));",
+        vec![json!(id), json!(value)],
+    )
+    .await?;
+    Ok(())
+}
+
+/// Moves the review slider to step `k` and returns the review line.
+async fn review_at(b: &Browser, k: usize) -> anyhow::Result<String> {
+    b.js(
+        "const r = document.getElementById('review-step'); r.value = arguments[0]; r.dispatchEvent(new Event('input', {bubbles: true}));",
+        vec![json!(k)],
+    )
+    .await?;
+    b.wait_text("review-info", Duration::from_secs(5), |t| {
+        t.starts_with(&format!("step {k} "))
+    })
+    .await
+}
+
+async fn disabled(b: &Browser, id: &str) -> anyhow::Result<bool> {
+    let v = b
+        .js(
+            "return document.getElementById(arguments[0]).disabled;",
+            vec![json!(id)],
+        )
+        .await?;
+    Ok(v == json!(true))
+}
+
+/// The page's state stays straight, one check per defect a researcher met:
+/// 1. a second "execute plan" during a run is not possible (the button is disabled while a run
+///    is on its way or streaming) and the running run keeps its frames and its score;
+/// 2. a review after a re-plan shows the plan that ran (its targets, its scored steps), not the
+///    newer one;
+/// 3. the hold field shows what the planner uses: "plan this" on a trajectory shows its value;
+/// 4. a closed-loop run pauses the live simulator and says so, and resumes it after;
+/// 5. a bridge that is not there is a sentence, not a wasm stack trace;
+/// 6. no stale status: the header follows the simulator (paused), the FPS readout says paused,
+///    an information notice closes by itself, a new run clears the old review line, and a
+///    bridge that dies mid-run ends the run on the panel.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_keeps_each_run_with_its_plan_and_its_status_current() -> anyhow::Result<()> {
+    let _one = ONE_BROWSER.lock().await;
+    let lab = Lab::start(|_| {}).await?;
+    let b = Browser::start(&[]).await?;
+    open(&b, &lab.url()).await?;
+    b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)"))
+        .await?;
+    save_first_target(&b, "von").await?;
+    select(&b, "plan-model", "von").await?;
+    select(&b, "plan-preset", "setpoint_normal").await?;
+    b.click("plan-start").await?;
+    b.wait_text("plan-summary", Duration::from_secs(180), |t| t.starts_with("200 steps"))
+        .await?;
+
+    // 1. During the run the execute button is disabled; clicking it does nothing.
+    assert!(disabled(&b, "abort").await?, "nothing to abort before a run");
+    b.click("execute").await?;
+    b.wait_text("exec-progress", Duration::from_secs(10), |t| t.starts_with("step"))
+        .await?;
+    assert!(disabled(&b, "execute").await?, "no second execute during a run");
+    assert!(!disabled(&b, "abort").await?, "the run can be aborted");
+    b.js("document.getElementById('execute').click();", vec![]).await?;
+    let result = b
+        .wait_text("exec-result", Duration::from_secs(30), |t| t.contains("steps streamed"))
+        .await?;
+    assert!(
+        result.starts_with("200 steps streamed") && result.contains("image MSE to the targets"),
+        "the run keeps its frames and its score: {result}"
+    );
+    assert!(!disabled(&b, "execute").await? && disabled(&b, "abort").await?);
+
+    // 2. Step 120 of this run is its return to rest (hold 100 steps, then 100 to rest).
+    let before = review_at(&b, 120).await?;
+    assert!(before.contains("rest"), "{before}");
+    // Re-plan with a 3 s hold (150 steps a segment, step 120 inside the hold): the old run's
+    // review and score stay its own.
+    type_number(&b, "plan-duration", "3").await?;
+    b.click("plan-start").await?;
+    b.wait_text("plan-summary", Duration::from_secs(180), |t| t.starts_with("300 steps"))
+        .await?;
+    let after = review_at(&b, 120).await?;
+    assert_eq!(after, before, "the review shows the plan that ran");
+    assert_eq!(b.text("exec-result").await, result, "and its score");
+    let max = b
+        .js("return document.getElementById('review-step').max;", vec![])
+        .await?;
+    assert_eq!(max, json!("199"), "the run's own length");
+
+    // 4 and 6. A closed-loop run pauses the live view and says so; the old review line goes.
+    let header = b.text("status").await;
+    assert!(header.contains("running"), "{header}");
+    b.click("closed-loop").await?;
+    b.click("execute").await?;
+    notice(&b, "live simulator is paused during the closed-loop run").await?;
+    b.wait_text("fps", Duration::from_secs(5), |t| t == "paused").await?;
+    let header = b
+        .wait_text("status", Duration::from_secs(5), |t| t.contains("paused"))
+        .await?;
+    assert!(header.contains("models paused"), "{header}");
+    assert_eq!(b.text("review-info").await, "", "a new run clears the old review line");
+    b.wait_text("exec-result", Duration::from_secs(40), |t| {
+        t.starts_with("300 steps streamed")
+    })
+    .await?;
+    b.wait_text("fps", Duration::from_secs(5), |t| t.ends_with("fps"))
+        .await?;
+    b.wait_text("status", Duration::from_secs(5), |t| t.contains("running"))
+        .await?;
+    b.click("closed-loop").await?;
+    // An information notice closes by itself.
+    b.wait_text("notice", Duration::from_secs(20), |t| {
+        t.trim_end_matches('×').trim().is_empty()
+    })
+    .await?;
+    b.screenshot("20-page-state").await?;
+
+    // 3. "plan this" on a trajectory shows its hold (none: the preset's), not the typed 6.
+    type_number(&b, "plan-duration", "6").await?;
+    let value = "return document.getElementById('plan-duration').value;";
+    assert_eq!(b.js(value, vec![]).await?, json!("6"));
+    b.client
+        .find(fantoccini::Locator::Id("import-file"))
+        .await?
+        .send_keys(
+            &scr_e2e::repo()
+                .join("static/targets/setpoint_normal.json")
+                .display()
+                .to_string(),
+        )
+        .await?;
+    notice(&b, "imported").await?;
+    b.js("document.querySelector('#library .use-trajectory').click();", vec![])
+        .await?;
+    notice(&b, "set as the targets").await?;
+    assert_eq!(
+        b.js(value, vec![]).await?,
+        json!(""),
+        "the trajectory's own hold (the preset's)"
+    );
+
+    // 6. The bridge dies mid-run: the panel ends the run and says so.
+    select(&b, "plan-preset", "setpoint_normal").await?;
+    b.click("plan-start").await?;
+    b.wait_text("notice", Duration::from_secs(180), |t| t.starts_with("planned"))
+        .await?;
+    b.click("execute").await?;
+    b.wait_text("exec-progress", Duration::from_secs(10), |t| t.starts_with("step"))
+        .await?;
+    // A bridge that stops sends what it ran before it goes (a crash without it ends the run
+    // on the panel as well: `execution::tests::a_connection_lost_mid_run_ends_the_run`).
+    lab.bridge.shutdown().await;
+    let ended = b
+        .wait_text("exec-result", Duration::from_secs(15), |t| t.contains("stopped early"))
+        .await?;
+    assert!(
+        ended.contains("bridge shutting down") || ended.contains("connection to the bridge closed"),
+        "{ended}"
+    );
+    b.wait_text("link", Duration::from_secs(5), |t| t.contains("not connected"))
+        .await?;
+    assert_eq!(b.text("exec-progress").await, "", "no step left showing as if it ran");
+    assert!(disabled(&b, "execute").await? && disabled(&b, "abort").await?);
+
+    // 5. No bridge at an address: a sentence that says what to check, no stack trace.
+    let other = Lab::start(|_| {}).await?;
+    open(&b, &format!("{}&bridge=ws://127.0.0.1:9", other.url())).await?;
+    let why = b
+        .wait_text("exec-error", Duration::from_secs(15), |t| {
+            t.contains("no bridge answers")
+        })
+        .await?;
+    assert!(
+        !why.contains("JsValue") && !why.contains("    at ") && why.contains("is scr-bridge running"),
+        "{why}"
+    );
+    b.screenshot("21-no-bridge").await?;
+    b.close().await;
+    other.bridge.shutdown().await;
     Ok(())
 }

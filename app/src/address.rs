@@ -132,6 +132,34 @@ pub struct Probe {
 
 /// Why a WebSocket to `addr` from a page at `page_origin` failed, from what `/probe` said
 /// (`Err` is why it could not be fetched) and whether a token was given.
+/// Where a user finds the bridge's token.
+pub const WHERE_THE_TOKEN_IS: &str = "scr-bridge prints the page's address with it at start (`open http://…/?token=…`) and keeps it on the lab PC in ~/.config/scr/bridge-token; paste it in the token field (or open that address)";
+
+/// `href` with its `key` query parameter set to `value` (removed when `value` is empty), the
+/// other parameters kept in order: the page's address after the user types a new token, so
+/// that a bookmark or a reload carries it. `None` for an address that is not a URL.
+pub fn with_param(href: &str, key: &str, value: &str) -> Option<String> {
+    let mut url = Url::parse(href).ok()?;
+    let kept: Vec<(String, String)> = url
+        .query_pairs()
+        .filter(|(k, _)| k != key)
+        .map(|(k, v)| (k.into_owned(), v.into_owned()))
+        .collect();
+    if kept.is_empty() && value.is_empty() {
+        url.set_query(None);
+    } else {
+        let mut q = url.query_pairs_mut();
+        q.clear();
+        for (k, v) in &kept {
+            q.append_pair(k, v);
+        }
+        if !value.is_empty() {
+            q.append_pair(key, value);
+        }
+    }
+    Some(url.into())
+}
+
 pub fn diagnose(page_origin: &str, addr: &BridgeAddress, probe: Result<Probe, String>, token: &str) -> String {
     let here = page_origin;
     let at = addr.as_str();
@@ -156,10 +184,8 @@ pub fn diagnose(page_origin: &str, addr: &BridgeAddress, probe: Result<Probe, St
         Ok(p) if !p.origin_allowed => {
             format!("the bridge at {at} refuses pages from {here}: start it with --allow-origin {here}")
         }
-        Ok(_) if token.trim().is_empty() => format!(
-            "the bridge at {at} needs its access token: paste the token it printed at start (or open the URL it printed)"
-        ),
-        Ok(_) => format!("the bridge at {at} refused the access token: use the one it printed at start"),
+        Ok(_) if token.trim().is_empty() => format!("the bridge at {at} needs its access token: {WHERE_THE_TOKEN_IS}"),
+        Ok(_) => format!("the bridge at {at} refused the access token: {WHERE_THE_TOKEN_IS}"),
     }
 }
 
@@ -268,5 +294,33 @@ mod tests {
         assert!(blocked("https://group.github.io", &local).is_none());
         let tls = BridgeAddress::parse("wss://192.168.1.20:8443").unwrap();
         assert!(blocked("https://group.github.io", &tls).is_none());
+    }
+
+    #[test]
+    fn a_typed_token_goes_into_the_address_and_the_rest_stays() {
+        assert_eq!(
+            with_param("http://127.0.0.1:8080/?models=all&token=old", "token", "new1234").as_deref(),
+            Some("http://127.0.0.1:8080/?models=all&token=new1234")
+        );
+        assert_eq!(
+            with_param("http://127.0.0.1:8080/", "token", "abc").as_deref(),
+            Some("http://127.0.0.1:8080/?token=abc")
+        );
+        assert_eq!(
+            with_param("http://127.0.0.1:8080/?token=old", "token", "").as_deref(),
+            Some("http://127.0.0.1:8080/")
+        );
+        assert_eq!(with_param("not a url", "token", "x"), None);
+        let a = BridgeAddress::parse("ws://127.0.0.1:8080").unwrap();
+        let probe = Probe {
+            bridge: "scr-bridge".into(),
+            origin_allowed: true,
+            protocol_version: scr_core::protocol::PROTOCOL_VERSION,
+        };
+        let said = diagnose("http://127.0.0.1:8080", &a, Ok(probe), "");
+        assert!(
+            said.contains("needs its access token") && said.contains("~/.config/scr/bridge-token"),
+            "{said}"
+        );
     }
 }

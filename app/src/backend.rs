@@ -217,12 +217,12 @@ async fn probe_adapter() -> Result<String, String> {
         .map_err(|_| "navigator.gpu.requestAdapter is not a function".to_string())?;
     let promise: Promise = request
         .call0(&gpu)
-        .map_err(|e| format!("requestAdapter failed: {e:?}"))?
+        .map_err(|e| format!("requestAdapter failed: {}", crate::browser::js_error(&e)))?
         .dyn_into()
         .map_err(|_| "requestAdapter returned no promise".to_string())?;
     let adapter = wasm_bindgen_futures::JsFuture::from(promise)
         .await
-        .map_err(|e| format!("requestAdapter failed: {e:?}"))?;
+        .map_err(|e| format!("requestAdapter failed: {}", crate::browser::js_error(&e)))?;
     if adapter.is_null() || adapter.is_undefined() {
         return Err("the browser has WebGPU but no adapter (requestAdapter returned null)".into());
     }

@@ -381,9 +381,12 @@ pub fn load_library() -> Result<Library, String> {
 
 /// Writes the library to browser storage.
 pub fn save_library(lib: &Library) -> Result<(), String> {
-    storage()?
-        .set_item(STORAGE_KEY, &lib.to_json())
-        .map_err(|e| format!("browser storage refused the library (full?): {e:?}; export it to a file"))
+    storage()?.set_item(STORAGE_KEY, &lib.to_json()).map_err(|e| {
+        format!(
+            "browser storage refused the library (full?): {}; export it to a file",
+            js_error(&e)
+        )
+    })
 }
 
 /// A JSON value kept in browser storage under `key` (small settings: recent bridges, the
@@ -411,8 +414,8 @@ pub fn download(name: &str, bytes: &[u8], mime: &str) -> Result<(), String> {
     let parts = js_sys::Array::of1(&arr);
     let opts = web_sys::BlobPropertyBag::new();
     opts.set_type(mime);
-    let blob = web_sys::Blob::new_with_u8_array_sequence_and_options(&parts, &opts).map_err(|e| format!("{e:?}"))?;
-    let url = web_sys::Url::create_object_url_with_blob(&blob).map_err(|e| format!("{e:?}"))?;
+    let blob = web_sys::Blob::new_with_u8_array_sequence_and_options(&parts, &opts).map_err(|e| js_error(&e))?;
+    let url = web_sys::Url::create_object_url_with_blob(&blob).map_err(|e| js_error(&e))?;
     let a = document()
         .and_then(|d| d.create_element("a").ok())
         .and_then(|e| e.dyn_into::<web_sys::HtmlAnchorElement>().ok())
@@ -429,7 +432,7 @@ pub async fn read_file(input: &web_sys::HtmlInputElement) -> Result<(String, Vec
     let file = input.files().and_then(|f| f.get(0)).ok_or("no file chosen")?;
     let buf = wasm_bindgen_futures::JsFuture::from(file.array_buffer())
         .await
-        .map_err(|e| format!("{}: {e:?}", file.name()))?;
+        .map_err(|e| format!("{} cannot be read: {}", file.name(), js_error(&e)))?;
     Ok((file.name(), js_sys::Uint8Array::new(&buf).to_vec()))
 }
 
@@ -439,6 +442,34 @@ pub fn location() -> (String, String) {
     let search = loc.as_ref().and_then(|l| l.search().ok()).unwrap_or_default();
     let origin = loc.as_ref().and_then(|l| l.origin().ok()).unwrap_or_default();
     (search, origin)
+}
+
+/// A browser failure as words for the page: the error's message only (a `TypeError: Failed
+/// to fetch`, say), never its stack; the whole value goes to the console for whoever
+/// debugs it.
+pub fn js_error(e: &wasm_bindgen::JsValue) -> String {
+    leptos::logging::error!("{e:?}");
+    if let Some(err) = e.dyn_ref::<js_sys::Error>() {
+        return String::from(err.message());
+    }
+    e.as_string().unwrap_or_else(|| "the browser gave no reason".into())
+}
+
+/// Sets the page address's `key` parameter to `value` without reloading (the address bar, a
+/// bookmark and a reload then carry it; `crate::address::with_param`).
+pub fn set_address_param(key: &str, value: &str) {
+    let Some(w) = web_sys::window() else { return };
+    let Some(href) = w
+        .location()
+        .href()
+        .ok()
+        .and_then(|h| crate::address::with_param(&h, key, value))
+    else {
+        return;
+    };
+    if let Ok(history) = w.history() {
+        let _ = history.replace_state_with_url(&wasm_bindgen::JsValue::NULL, "", Some(&href));
+    }
 }
 
 #[cfg(test)]

@@ -19,8 +19,59 @@ pub enum Link {
     Ready(Role),
 }
 
-/// What a completed run is scored against: the plan, its target images and the rest image.
-pub type Scoring<'a> = (&'a Plan, &'a [Vec<f32>], &'a [f32]);
+/// What the execution is doing. Each control of the panel is enabled only where its action
+/// is valid in the phase ([`Phase::can_execute`], [`Phase::can_abort`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// Nothing sent, or the last upload was refused.
+    Idle,
+    /// The plan is sent; the bridge has not streamed a step of it yet.
+    Uploading,
+    /// The bridge is streaming the plan.
+    Running,
+    /// A run (or an opened recording) is there to review.
+    Reviewing,
+}
+
+impl Phase {
+    /// Whether a new plan may be sent: never while one is on its way or running (the bridge
+    /// would refuse it as busy, and the running run's frames must stay its own).
+    pub fn can_execute(self) -> bool {
+        matches!(self, Phase::Idle | Phase::Reviewing)
+    }
+
+    /// Whether there is a run to abort.
+    pub fn can_abort(self) -> bool {
+        matches!(self, Phase::Uploading | Phase::Running)
+    }
+}
+
+/// A run and all it is scored and reviewed against, kept together from the moment it is
+/// sent: the plan that ran, its target images, the rest image and the plan's preview. A
+/// review after a re-plan shows this plan, never the page's newer one.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunRecord {
+    /// The id the plan was uploaded under.
+    pub plan_id: String,
+    /// The plan.
+    pub plan: Plan,
+    /// Target images in `[0, 1]`, as the plan's evaluation pairs index them.
+    pub targets: Vec<Vec<f32>>,
+    /// The rest image in `[0, 1]` (what a pair without a target is scored against).
+    pub rest: Vec<f32>,
+    /// The plan's predicted frames, uint8, one per step (empty: none).
+    pub preview: Vec<u8>,
+    /// Whether the run is scored (an excitation run is not).
+    pub scored: bool,
+}
+
+impl RunRecord {
+    /// The predicted frame after step `k`, if the preview has it.
+    pub fn predicted(&self, k: usize) -> Option<&[u8]> {
+        let px = self.rest.len();
+        (px > 0).then(|| self.preview.get(k * px..(k + 1) * px)).flatten()
+    }
+}
 
 /// How a run ended.
 #[derive(Clone, Debug, PartialEq)]
@@ -139,8 +190,10 @@ pub struct Session {
     /// Each model's speed against the rig and the model file it was fitted for, if the
     /// bridge has them (`--model-speeds`; only the usable ones).
     pub model_speeds: crate::rig_speeds::RigSpeeds,
-    /// The plan being (or last) streamed.
-    pub plan_id: Option<String>,
+    /// What the execution is doing.
+    pub phase: Phase,
+    /// The run being (or last) streamed, with its plan and targets.
+    pub run: Option<RunRecord>,
     /// Commanded pressures per streamed step, bar.
     pub commanded: Vec<Vec<f64>>,
     /// Measured pressures per streamed step, bar.
@@ -176,7 +229,8 @@ impl Session {
             frame: None,
             actuator: None,
             model_speeds: Default::default(),
-            plan_id: None,
+            phase: Phase::Idle,
+            run: None,
             commanded: Vec::new(),
             measured: Vec::new(),
             frames: Vec::new(),
@@ -211,13 +265,18 @@ impl Session {
         })
     }
 
-    /// The messages that upload `plan` under `plan_id` and start it; clears the last run.
     /// Opens a recording (the bridge's npz, or `scr record`'s) for the review as if it had
     /// just run: frame `k + 1` is the state after step `k` (the recordings' convention), the
     /// commands are `commanded_p*` where recorded (else the measured pressures), and the
-    /// result names the file. Scored against the current plan only where the page's plan
-    /// has as many steps (a recording of another plan would be scored wrongly).
-    pub fn open_recording(&mut self, bytes: &[u8], name: &str, plan: Option<Scoring<'_>>) -> Result<usize, String> {
+    /// result names the file. Scored against `record` (the page's current plan) only where
+    /// it has as many steps (a recording of another plan would be scored wrongly). Refused
+    /// while a run is on its way or streaming: its frames must stay its own.
+    pub fn open_recording(&mut self, bytes: &[u8], name: &str, record: Option<RunRecord>) -> Result<usize, String> {
+        if !self.phase.can_execute() {
+            return Err(format!(
+                "{name} not opened: a run is in progress; wait for it to end or abort it, then open the recording"
+            ));
+        }
         let rec = scr_core::data::Recording::from_npz(bytes).map_err(|e| format!("{name} is not a recording: {e}"))?;
         if rec.len() < 2 {
             return Err(format!("{name} has {} frames: nothing ran", rec.len()));
@@ -240,7 +299,9 @@ impl Session {
         let commanded = rec.commanded.as_deref().unwrap_or(&rec.pressure);
         self.commanded = (0..steps).map(|k| row(commanded, k)).collect();
         self.measured = (1..=steps).map(|i| row(&rec.pressure, i)).collect();
-        let scoring = plan.filter(|(p, _, _)| p.pressures.len() == steps);
+        self.run = record.filter(|r| r.plan.pressures.len() == steps);
+        self.error = None;
+        self.phase = Phase::Reviewing;
         self.result = Some(RunResult {
             plan_id: name.to_owned(),
             // A bridge recording's id is its file stem (the link then points at it).
@@ -248,36 +309,47 @@ impl Session {
             steps,
             aborted: None,
             timing: None,
-            mse: scoring.and_then(|(p, t, r)| self.image_mse(p, t, r)),
+            mse: self.image_mse(),
             camera_lost: None,
-            baseline_mse: scoring.and_then(|(p, t, r)| self.rest_mse(p, t, r)),
-            planned: scoring.map(|(p, _, _)| p.pressures.len()),
+            baseline_mse: self.rest_mse(),
+            planned: self.run.as_ref().map(|r| r.plan.pressures.len()),
         });
         Ok(steps)
     }
 
-    pub fn execute(&mut self, plan: &Plan, plan_id: &str) -> Vec<String> {
-        self.plan_id = Some(plan_id.to_owned());
-        self.commanded.clear();
-        self.measured.clear();
-        self.frames.clear();
-        self.result = None;
-        self.error = None;
-        vec![
+    /// The messages that upload `record`'s plan under its id and start it; clears the last
+    /// run. Refused (with the sentence to show) while a run is on its way or streaming.
+    pub fn execute(&mut self, record: RunRecord) -> Result<Vec<String>, String> {
+        if !self.phase.can_execute() {
+            return Err(format!(
+                "a run is in progress (step {}): wait for it to end or abort it",
+                self.commanded.len()
+            ));
+        }
+        let msgs = vec![
             encode_client(&ClientMessage::UploadPlan {
-                plan_id: plan_id.to_owned(),
-                dt: plan.dt,
-                pressures: plan
+                plan_id: record.plan_id.clone(),
+                dt: record.plan.dt,
+                pressures: record
+                    .plan
                     .pressures
                     .iter()
                     .map(|r| r.iter().map(|&p| p as f64).collect())
                     .collect(),
             }),
             encode_client(&ClientMessage::Execute {
-                plan_id: plan_id.to_owned(),
+                plan_id: record.plan_id.clone(),
                 start: RunStart::Rest,
             }),
-        ]
+        ];
+        self.commanded.clear();
+        self.measured.clear();
+        self.frames.clear();
+        self.result = None;
+        self.error = None;
+        self.run = Some(record);
+        self.phase = Phase::Uploading;
+        Ok(msgs)
     }
 
     /// The abort message.
@@ -285,8 +357,26 @@ impl Session {
         encode_client(&ClientMessage::Abort {})
     }
 
-    /// The socket closed (bridge gone or refused the connection).
+    /// The socket closed (bridge gone or refused the connection). A run in progress ends
+    /// there: the panel says at which step, and the bridge's recording holds what it ran.
     pub fn closed(&mut self, why: &str) {
+        if self.phase.can_abort() {
+            let steps = self.commanded.len();
+            self.result = Some(RunResult {
+                plan_id: self.run.as_ref().map(|r| r.plan_id.clone()).unwrap_or_default(),
+                recording_id: String::new(),
+                steps,
+                aborted: Some(format!(
+                    "the connection to the bridge closed ({why}) at step {steps}; the bridge vents the rig and keeps the run's recording"
+                )),
+                timing: None,
+                mse: self.image_mse(),
+                camera_lost: None,
+                baseline_mse: self.rest_mse(),
+                planned: self.run.as_ref().map(|r| r.plan.pressures.len()),
+            });
+            self.phase = if steps > 0 { Phase::Reviewing } else { Phase::Idle };
+        }
         if self.link == Link::Connecting && self.error.is_none() {
             self.error = Some(format!(
                 "the connection to the bridge failed ({why}); asking the bridge why…"
@@ -301,14 +391,14 @@ impl Session {
     /// that is not one of the protocol's is the error. The tests' form: the page decodes each
     /// message once and calls [`Session::apply`].
     #[cfg(test)]
-    pub fn handle(&mut self, text: &str, targets: Option<Scoring<'_>>) -> Result<(), String> {
-        self.apply(scr_core::protocol::decode_server(text).map_err(|e| e.message)?, targets)
+    pub fn handle(&mut self, text: &str) -> Result<(), String> {
+        self.apply(scr_core::protocol::decode_server(text).map_err(|e| e.message)?)
     }
 
-    /// Applies one decoded bridge message; `targets` (the plan being executed, with its
-    /// targets) lets a completed run compute its image MSE. The page decodes each message
-    /// once and gives it to the closed loop too (`closed_loop::PageLoop::feed_message`).
-    pub fn apply(&mut self, msg: ServerMessage, targets: Option<Scoring<'_>>) -> Result<(), String> {
+    /// Applies one decoded bridge message: the phase moves on, and a completed run is scored
+    /// against its own record. The page decodes each message once and gives it to the closed
+    /// loop too (`closed_loop::PageLoop::feed_message`).
+    pub fn apply(&mut self, msg: ServerMessage) -> Result<(), String> {
         match msg {
             ServerMessage::Welcome {
                 role,
@@ -336,6 +426,9 @@ impl Session {
                 plan_id,
             } => {
                 if !ok {
+                    if self.phase == Phase::Uploading {
+                        self.phase = Phase::Idle;
+                    }
                     let first: Vec<String> = violations.iter().take(3).map(|v| v.message.clone()).collect();
                     self.error = Some(format!(
                         "the bridge rejected plan {plan_id}: {} violation(s), e.g. {}",
@@ -351,6 +444,9 @@ impl Session {
                 frame,
                 ..
             } => {
+                if self.phase == Phase::Uploading {
+                    self.phase = Phase::Running;
+                }
                 if self.commanded.len() <= step {
                     self.commanded.resize(step + 1, Vec::new());
                     self.measured.resize(step + 1, Vec::new());
@@ -375,9 +471,9 @@ impl Session {
                 if let Some(e) = recording_error {
                     self.error = Some(format!("the bridge could not save the run's recording: {e}"));
                 }
-                let mse = targets.and_then(|(plan, imgs, rest)| self.image_mse(plan, imgs, rest));
-                let baseline_mse = targets.and_then(|(plan, imgs, rest)| self.rest_mse(plan, imgs, rest));
-                let planned = targets.map(|(plan, _, _)| plan.pressures.len());
+                let planned = self.run.as_ref().map(|r| r.plan.pressures.len());
+                self.phase = Phase::Reviewing;
+                let (mse, baseline_mse) = (self.image_mse(), self.rest_mse());
                 self.result = Some(RunResult {
                     plan_id,
                     recording_id,
@@ -397,28 +493,38 @@ impl Session {
                 ..
             } => {}
             ServerMessage::Error { code, message } => {
-                self.error = Some(format!("bridge: {message} ({code:?})"));
+                // Refused before it streamed a step: nothing runs (a refusal during a run,
+                // e.g. of an amendment, leaves the run as it is).
+                if self.phase == Phase::Uploading {
+                    self.phase = Phase::Idle;
+                }
+                self.error = Some(format!("the bridge refused: {message} ({code:?})"));
             }
         }
         Ok(())
     }
 
-    /// Mean image MSE of the received frames to the targets at the plan's evaluation pairs
-    /// (state `j` is the frame after step `j`, i.e. telemetry step `j - 1`), over the pairs
-    /// that were streamed (`scr_core::control::evaluation_mse`, as `scr plan --execute-twin`).
-    pub fn image_mse(&self, plan: &Plan, targets: &[Vec<f32>], rest: &[f32]) -> Option<f64> {
+    /// Mean image MSE of the received frames to the run's targets at its plan's evaluation
+    /// pairs (state `j` is the frame after step `j`, i.e. telemetry step `j - 1`), over the
+    /// pairs that were streamed (`scr_core::control::evaluation_mse`, as `scr plan
+    /// --execute-twin`). `None` for an unscored run or one without frames.
+    pub fn image_mse(&self) -> Option<f64> {
+        let r = self.run.as_ref().filter(|r| r.scored)?;
         let frame = |j: usize| {
             j.checked_sub(1)
                 .and_then(|s| self.frames.get(s))
                 .and_then(|f| f.as_deref())
         };
-        evaluation_mse(plan, targets, rest, frame).ok().flatten()
+        evaluation_mse(&r.plan, &r.targets, &r.rest, frame).ok().flatten()
     }
 
     /// Step `k` of the last run, for the review: its camera frame (the state after step `k`,
-    /// telemetry step `k`), the target the plan scores there or approaches next, and that
-    /// frame's MSE to it. `None` when step `k` was not streamed.
-    pub fn review(&self, plan: &Plan, targets: &[Vec<f32>], rest: &[f32], k: usize) -> Option<ReviewStep> {
+    /// telemetry step `k`), the target the run's plan scores there or approaches next, and
+    /// that frame's MSE to it. `None` when step `k` was not streamed or the run has no plan
+    /// (an opened recording of another plan: camera only).
+    pub fn review(&self, k: usize) -> Option<ReviewStep> {
+        let run = self.run.as_ref().filter(|r| r.scored)?;
+        let (plan, targets, rest) = (&run.plan, &run.targets, &run.rest);
         let frame = self.frames.get(k)?.clone();
         let state = k + 1;
         let pair = plan
@@ -461,8 +567,10 @@ impl Session {
 
     /// What the rest observation scores at the pairs [`Self::image_mse`] scored (those with a
     /// received frame): the run's baseline.
-    pub fn rest_mse(&self, plan: &Plan, targets: &[Vec<f32>], rest: &[f32]) -> Option<f64> {
-        let still: Vec<u8> = rest
+    pub fn rest_mse(&self) -> Option<f64> {
+        let r = self.run.as_ref().filter(|r| r.scored)?;
+        let still: Vec<u8> = r
+            .rest
             .iter()
             .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
             .collect();
@@ -471,9 +579,11 @@ impl Session {
                 .and_then(|s| self.frames.get(s))
                 .is_some_and(Option::is_some)
         };
-        evaluation_mse(plan, targets, rest, |j| received(j).then_some(still.as_slice()))
-            .ok()
-            .flatten()
+        evaluation_mse(&r.plan, &r.targets, &r.rest, |j| {
+            received(j).then_some(still.as_slice())
+        })
+        .ok()
+        .flatten()
     }
 }
 
@@ -513,11 +623,22 @@ mod tests {
         assert_eq!(hello["type"], "hello");
         assert_eq!(hello["token"], "tok");
         assert_eq!(s.link, Link::Connecting);
-        s.handle(r#"{"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.1,"max_steps":30000,"dt":0.02}}"#, None).unwrap();
+        s.handle(r#"{"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.1,"max_steps":30000,"dt":0.02}}"#).unwrap();
         assert_eq!(s.link, Link::Ready(Role::Control));
         assert_eq!(s.limits.as_ref().unwrap().max_step_change, 0.1);
         let p = plan();
-        let msgs = s.execute(&p, "p1");
+        let targets = vec![vec![0.5f32; 4]];
+        let rest = vec![0.0f32; 4];
+        let record = |id: &str, plan: &Plan| RunRecord {
+            plan_id: id.into(),
+            plan: plan.clone(),
+            targets: targets.clone(),
+            rest: rest.clone(),
+            preview: Vec::new(),
+            scored: true,
+        };
+        let msgs = s.execute(record("p1", &p)).unwrap();
+        assert_eq!(s.phase, Phase::Uploading);
         let up: serde_json::Value = serde_json::from_str(&msgs[0]).unwrap();
         assert_eq!(up["type"], "upload_plan");
         assert_eq!(up["pressures"].as_array().unwrap().len(), 3);
@@ -529,13 +650,13 @@ mod tests {
         // Telemetry: frames after steps 0, 1, 2; targets: target 0 is all 0.5, rest all 0.
         let frame = |v: u8| format!("[{}]", vec![v.to_string(); 4].join(","));
         for (k, v) in [(0usize, 0u8), (1, 255), (2, 0)] {
-            s.handle(&format!(r#"{{"v":1,"type":"telemetry","t":{},"step":{k},"commanded":[0.1,0.1,0.1,0.1],"measured":[0.05,0.05,0.05,0.05],"frame":{}}}"#, k as f64 * 0.02, frame(v)), None).unwrap();
+            s.handle(&format!(r#"{{"v":1,"type":"telemetry","t":{},"step":{k},"commanded":[0.1,0.1,0.1,0.1],"measured":[0.05,0.05,0.05,0.05],"frame":{}}}"#, k as f64 * 0.02, frame(v))).unwrap();
         }
         assert_eq!(s.commanded.len(), 3);
         assert_eq!(s.measured[2], vec![0.05; 4]);
-        let targets = vec![vec![0.5f32; 4]];
-        let rest = vec![0.0f32; 4];
-        s.handle(r#"{"v":1,"type":"completed","plan_id":"p1","recording_id":"r1","steps":3,"aborted":false,"timing":{"p50_ms":0.01,"p99_ms":0.1,"max_ms":1.0}}"#, Some((&p, &targets, &rest))).unwrap();
+        assert_eq!(s.phase, Phase::Running);
+        s.handle(r#"{"v":1,"type":"completed","plan_id":"p1","recording_id":"r1","steps":3,"aborted":false,"timing":{"p50_ms":0.01,"p99_ms":0.1,"max_ms":1.0}}"#).unwrap();
+        assert_eq!(s.phase, Phase::Reviewing);
         let r = s.result.clone().unwrap();
         assert_eq!(r.recording_id, "r1");
         assert_eq!(r.aborted, None);
@@ -544,21 +665,21 @@ mod tests {
         assert!((r.mse.unwrap() - 0.125).abs() < 1e-12, "{:?}", r.mse);
         // The review: telemetry step 0 is state 1, before the first scored pair (2, target 0):
         // its next waypoint; step 1 is scored against target 0; step 2 against rest.
-        let r0 = s.review(&p, &targets, &rest, 0).unwrap();
+        let r0 = s.review(0).unwrap();
         assert_eq!(
             (r0.target_label.as_str(), r0.scored, r0.mse),
             ("target 1", false, Some(0.25))
         );
-        let r1 = s.review(&p, &targets, &rest, 1).unwrap();
+        let r1 = s.review(1).unwrap();
         assert_eq!((r1.target_label.as_str(), r1.scored), ("target 1", true));
         assert!((r1.mse.unwrap() - 0.25).abs() < 1e-12, "255 against 0.5");
-        let r2 = s.review(&p, &targets, &rest, 2).unwrap();
+        let r2 = s.review(2).unwrap();
         assert_eq!((r2.target_label.as_str(), r2.scored, r2.mse), ("rest", true, Some(0.0)));
         assert_eq!(
             r2.describe(0.02),
             "step 2 (t = 0.06 s): camera, prediction and rest (scored here); frame MSE to it 0.000e0"
         );
-        assert_eq!(s.review(&p, &targets, &rest, 3), None, "not streamed");
+        assert_eq!(s.review(3), None, "not streamed");
         // A recording opened from disk reviews the same way: 4 frames = the rest frame and
         // the states after steps 0-2; commands as sent, measured after each step.
         let rec = scr_core::data::Recording {
@@ -572,7 +693,7 @@ mod tests {
         };
         let mut o = Session::new();
         assert_eq!(
-            o.open_recording(&rec.to_npz().unwrap(), "run.npz", Some((&p, &targets, &rest)))
+            o.open_recording(&rec.to_npz().unwrap(), "run.npz", Some(record("run", &p)))
                 .unwrap(),
             3
         );
@@ -588,13 +709,13 @@ mod tests {
             "scored like the streamed run: {:?}",
             r.mse
         );
-        assert_eq!(o.review(&p, &targets, &rest, 1).unwrap().mse, r1.mse);
+        assert_eq!(o.review(1).unwrap().mse, r1.mse);
         // Another plan's length: reviewed, not scored; garbage and empty runs are named.
         let longer = Plan {
             pressures: vec![vec![0.0; 4]; 9],
             ..p.clone()
         };
-        o.open_recording(&rec.to_npz().unwrap(), "run.npz", Some((&longer, &targets, &rest)))
+        o.open_recording(&rec.to_npz().unwrap(), "run.npz", Some(record("run", &longer)))
             .unwrap();
         assert_eq!(o.result.as_ref().unwrap().mse, None);
         assert!(
@@ -609,20 +730,17 @@ mod tests {
             "3 steps streamed; image MSE to the targets 1.250e-1 (holding rest would score 1.250e-1)"
         );
         // Refusals become a message for the page.
-        s.handle(r#"{"v":1,"type":"validation","plan_id":"p2","ok":false,"violations":[{"step":3,"channel":2,"code":"above_max","message":"1.2 bar > 0.9 bar"}]}"#, None).unwrap();
+        s.handle(r#"{"v":1,"type":"validation","plan_id":"p2","ok":false,"violations":[{"step":3,"channel":2,"code":"above_max","message":"1.2 bar > 0.9 bar"}]}"#).unwrap();
         assert!(
             s.error
                 .as_ref()
                 .unwrap()
                 .contains("rejected plan p2: 1 violation(s), e.g. 1.2 bar > 0.9 bar")
         );
-        s.handle(
-            r#"{"v":1,"type":"error","code":"busy","message":"a plan is streaming"}"#,
-            None,
-        )
-        .unwrap();
+        s.handle(r#"{"v":1,"type":"error","code":"busy","message":"a plan is streaming"}"#)
+            .unwrap();
         assert!(s.error.as_ref().unwrap().contains("a plan is streaming"));
-        assert!(s.handle("not json", None).unwrap_err().contains("not JSON"));
+        assert!(s.handle("not json").unwrap_err().contains("not JSON"));
         s.closed("1006");
         assert_eq!(s.link, Link::Closed);
         // A refused connection (never welcomed) says so while the page asks the bridge why
@@ -633,7 +751,7 @@ mod tests {
         assert!(t.error.unwrap().contains("the connection to the bridge failed (1006)"));
         // An aborted run reports why.
         let mut a = Session::new();
-        a.handle(r#"{"v":1,"type":"completed","plan_id":"p2","recording_id":"r2","steps":31,"aborted":true,"reason":"controlling client lost"}"#, None).unwrap();
+        a.handle(r#"{"v":1,"type":"completed","plan_id":"p2","recording_id":"r2","steps":31,"aborted":true,"reason":"controlling client lost"}"#).unwrap();
         let r = a.result.unwrap();
         assert_eq!(r.aborted.as_deref(), Some("controlling client lost"));
         // Without the plan the page cannot say it was partial; with it, it does.
@@ -651,7 +769,7 @@ mod tests {
         assert_eq!(r.camera_note(), None, "the camera kept up: nothing to say");
         // A run whose camera failed says from which step it went on without frames.
         let mut c = Session::new();
-        c.handle(r#"{"v":1,"type":"completed","plan_id":"p3","recording_id":"r3","steps":500,"aborted":false,"camera_lost":{"step":212,"code":"camera_lost","message":"camera lost: no frame for 512ms"}}"#, None).unwrap();
+        c.handle(r#"{"v":1,"type":"completed","plan_id":"p3","recording_id":"r3","steps":500,"aborted":false,"camera_lost":{"step":212,"code":"camera_lost","message":"camera lost: no frame for 512ms"}}"#).unwrap();
         let note = c.result.unwrap().camera_note().unwrap();
         assert!(
             note.starts_with("camera lost at step 212 (camera_lost, camera lost: no frame for 512ms)"),
@@ -671,9 +789,9 @@ mod tests {
             )
         };
         let mut s = Session::new();
-        s.handle(&welcome(""), None).unwrap();
+        s.handle(&welcome("")).unwrap();
         assert!(s.model_speeds.is_empty(), "a bridge without --model-speeds");
-        s.handle(&welcome(r#","model_speeds":{"von":0.942,"koopman_abcd":0.968},"model_speed_digests":{"von":"3 bytes, crc32 00000001"}"#), None).unwrap();
+        s.handle(&welcome(r#","model_speeds":{"von":0.942,"koopman_abcd":0.968},"model_speed_digests":{"von":"3 bytes, crc32 00000001"}"#)).unwrap();
         assert_eq!(s.model_speeds.speeds.get("von"), Some(&0.942));
         assert_eq!(s.model_speeds.speeds.len(), 2);
         assert_eq!(
@@ -683,7 +801,7 @@ mod tests {
         );
         assert!(s.error.is_none());
         // A speed the planner cannot use is dropped and said; the others stay.
-        s.handle(&welcome(r#","model_speeds":{"von":0.942,"mlp":0.0,"osc":9.5}"#), None)
+        s.handle(&welcome(r#","model_speeds":{"von":0.942,"mlp":0.0,"osc":9.5}"#))
             .unwrap();
         assert_eq!(s.model_speeds.speeds.keys().collect::<Vec<_>>(), ["von"]);
         let e = s.error.clone().unwrap();
@@ -692,7 +810,114 @@ mod tests {
             "{e}"
         );
         // A welcome without speeds (reconnected to another bridge) forgets them.
-        s.handle(&welcome(""), None).unwrap();
+        s.handle(&welcome("")).unwrap();
         assert!(s.model_speeds.is_empty() && s.model_speeds.digests.is_empty());
+    }
+
+    fn telemetry(k: usize, v: u8) -> String {
+        format!(
+            r#"{{"v":1,"type":"telemetry","t":{},"step":{k},"commanded":[0.1,0.1,0.1,0.1],"measured":[0.05,0.05,0.05,0.05],"frame":[{v},{v},{v},{v}]}}"#,
+            k as f64 * 0.02
+        )
+    }
+
+    fn welcomed() -> Session {
+        let mut s = Session::new();
+        s.hello("tok");
+        s.handle(r#"{"v":1,"type":"welcome","role":"control","rig":{"kind":"twin","firmware":"twin-1","state":"idle"},"limits":{"max_pressure":[0.9,0.9,0.9,0.9],"max_step_change":0.1,"max_steps":30000,"dt":0.02}}"#).unwrap();
+        s
+    }
+
+    fn record(id: &str, plan: Plan, target: f32) -> RunRecord {
+        RunRecord {
+            plan_id: id.into(),
+            plan,
+            targets: vec![vec![target; 4]],
+            rest: vec![0.0; 4],
+            preview: Vec::new(),
+            scored: true,
+        }
+    }
+
+    /// A second "execute" during a run is refused by the page itself and leaves the run's
+    /// frames and score alone (the bridge would refuse it as busy; the page used to clear the
+    /// running run's frames first and score nothing).
+    #[test]
+    fn a_second_execute_during_a_run_is_refused_and_the_run_keeps_its_frames() {
+        let mut s = welcomed();
+        s.execute(record("p1", plan(), 0.5)).unwrap();
+        assert!(!s.phase.can_execute() && s.phase.can_abort());
+        let refused = s.execute(record("p2", plan(), 0.5)).unwrap_err();
+        assert!(
+            refused.contains("a run is in progress") && refused.contains("abort"),
+            "{refused}"
+        );
+        for (k, v) in [(0, 0u8), (1, 255), (2, 0)] {
+            s.handle(&telemetry(k, v)).unwrap();
+            assert!(s.execute(record("p3", plan(), 0.5)).is_err(), "refused while running");
+        }
+        // A busy refusal arriving now (another window's execute) changes nothing of the run.
+        s.handle(r#"{"v":1,"type":"error","code":"busy","message":"a plan is streaming"}"#)
+            .unwrap();
+        assert_eq!((s.phase, s.frames.len()), (Phase::Running, 3));
+        s.handle(r#"{"v":1,"type":"completed","plan_id":"p1","recording_id":"r1","steps":3,"aborted":false}"#)
+            .unwrap();
+        let r = s.result.clone().unwrap();
+        assert!((r.mse.unwrap() - 0.125).abs() < 1e-12, "{:?}", r.mse);
+        assert!(s.phase.can_execute(), "after the run, the next may go");
+        // Refused before a step streamed: nothing runs, and the next may go.
+        s.execute(record("p4", plan(), 0.5)).unwrap();
+        s.handle(r#"{"v":1,"type":"error","code":"busy","message":"a plan is streaming"}"#)
+            .unwrap();
+        assert_eq!(s.phase, Phase::Idle);
+        assert!(s.error.as_deref().unwrap().contains("a plan is streaming"));
+    }
+
+    /// The review shows the plan that ran: a newer plan made after it (another length, other
+    /// targets) changes neither its score nor its review.
+    #[test]
+    fn a_review_after_a_new_plan_shows_the_plan_that_ran() {
+        let mut s = welcomed();
+        s.execute(record("p1", plan(), 0.5)).unwrap();
+        for (k, v) in [(0, 0u8), (1, 255), (2, 0)] {
+            s.handle(&telemetry(k, v)).unwrap();
+        }
+        s.handle(r#"{"v":1,"type":"completed","plan_id":"p1","recording_id":"r1","steps":3,"aborted":false}"#)
+            .unwrap();
+        let before = (s.result.clone(), s.review(1));
+        // The page re-plans (15 steps, a target of 1.0): the session's run is untouched.
+        let newer = Plan {
+            pressures: vec![vec![0.0; 4]; 15],
+            evaluation: vec![(5, Some(0))],
+            ..plan()
+        };
+        let _newer_record = record("p2", newer, 1.0);
+        assert_eq!((s.result.clone(), s.review(1)), before);
+        assert_eq!(s.run.as_ref().unwrap().plan.pressures.len(), 3);
+        assert_eq!(s.review(1).unwrap().target, Some(vec![0.5; 4]));
+    }
+
+    /// A connection lost mid-run ends the run on the panel: it says at which step, and the
+    /// progress is not left at the last step as if it still ran.
+    #[test]
+    fn a_connection_lost_mid_run_ends_the_run() {
+        let mut s = welcomed();
+        s.execute(record("p1", plan(), 0.5)).unwrap();
+        s.handle(&telemetry(0, 0)).unwrap();
+        s.closed("code 1006");
+        assert_eq!(s.phase, Phase::Reviewing);
+        let r = s.result.clone().unwrap();
+        assert_eq!((r.steps, r.planned), (1, Some(3)));
+        let why = r.aborted.unwrap();
+        assert!(
+            why.contains("connection to the bridge closed (code 1006) at step 1"),
+            "{why}"
+        );
+        assert!(!s.phase.can_abort());
+        // Lost before a step: nothing to review.
+        let mut t = welcomed();
+        t.execute(record("p1", plan(), 0.5)).unwrap();
+        t.closed("code 1006");
+        assert_eq!(t.phase, Phase::Idle);
     }
 }

@@ -124,7 +124,16 @@ mod tests {
             offset: 0.0,
         };
         let mut session = Session::new();
-        session.execute(&plan, "excitation-1");
+        session
+            .execute(crate::execution::RunRecord {
+                plan_id: "excitation-1".into(),
+                plan: plan.clone(),
+                targets: Vec::new(),
+                rest: Vec::new(),
+                preview: Vec::new(),
+                scored: false,
+            })
+            .unwrap();
         let rest = scr_core::control::REST_PRESSURE as f64;
         let mut chamber = vec![rest; 4];
         for (k, row) in plan.pressures.iter().enumerate() {
@@ -141,7 +150,7 @@ mod tests {
                 measured: chamber.clone(),
                 frame: None,
             };
-            session.apply(msg, None).unwrap();
+            session.apply(msg).unwrap();
         }
         let mut learner = PageLearner::default();
         let model = learner.take(&session).unwrap();
@@ -179,7 +188,7 @@ mod tests {
                 measured: vec![0.1; 4],
                 frame: None,
             };
-            session.apply(msg, None).unwrap();
+            session.apply(msg).unwrap();
         }
         let err = PageLearner::default().take(&session).unwrap_err();
         assert!(err.contains("too short"), "{err}");

@@ -68,6 +68,11 @@ pub fn fetch_failure(errors: &[String], tried: usize) -> String {
             "this site has no models/ folder next to the page ({}): copy static/models/*.scrmodel there (app/build.sh --site does), or load a model file below",
             errors.first().map(String::as_str).unwrap_or("")
         )
+    } else if errors.iter().any(|e| e.contains(crate::fetch::NETWORK_FAILED)) {
+        format!(
+            "not loaded: {}. The server does not answer, or this browser is offline and did not keep these models: reconnect and reload, or load a model from a file",
+            errors.join("; ")
+        )
     } else {
         format!("not loaded: {}", errors.join("; "))
     }
@@ -115,5 +120,12 @@ mod tests {
         assert!(fetch_failure(&all404, 2).contains("no models/ folder"));
         let one = names(&["models/von.scrmodel: HTTP 503"]);
         assert_eq!(fetch_failure(&one, 2), "not loaded: models/von.scrmodel: HTTP 503");
+        // Offline without a kept copy: a sentence that says what to do.
+        let offline = names(&["models/mlp.scrmodel: the network request failed (Failed to fetch)"]);
+        let said = fetch_failure(&offline, 1);
+        assert!(
+            said.contains("offline") && said.contains("load a model from a file"),
+            "{said}"
+        );
     }
 }

@@ -194,7 +194,7 @@ impl Planner {
             "worker.js?pkg=pkg"
         };
         let worker = web_sys::Worker::new_with_options(script, &opts)
-            .map_err(|e| format!("cannot start the planner worker: {e:?}"))?;
+            .map_err(|e| format!("cannot start the planner worker: {}", crate::browser::js_error(&e)))?;
         let slot = self.worker;
         let handler = Closure::<dyn FnMut(web_sys::MessageEvent)>::new(move |ev: web_sys::MessageEvent| {
             let d = ev.data();
@@ -235,7 +235,7 @@ impl Planner {
         set(&msg, "model", &Uint8Array::from(model).into());
         worker
             .post_message(&msg)
-            .map_err(|e| format!("cannot send the job to the planner: {e:?}"))?;
+            .map_err(|e| format!("cannot send the job to the planner: {}", crate::browser::js_error(&e)))?;
         *self.worker.write_value() = Some((worker, handler));
         Ok(())
     }

@@ -35,3 +35,4 @@ pub mod server;
 pub mod session;
 pub mod state;
 pub mod stream;
+pub mod token;

@@ -20,7 +20,7 @@ use clap::Parser;
 use scr_bridge::rig::serial::SerialRig;
 use scr_bridge::rig::twin::TwinRig;
 use scr_bridge::rig::{Rig, RigInfo};
-use scr_bridge::server::{Bridge, BridgeConfig, ShutdownSignal, new_token};
+use scr_bridge::server::{Bridge, BridgeConfig, ShutdownSignal};
 
 /// Which rig to drive.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -95,10 +95,17 @@ struct Args {
     /// says otherwise; a higher value is refused at start).
     #[arg(long, default_value_t = 0.1)]
     max_step_change: f64,
-    /// Use this token instead of a random one (for scripted tests only; at least 16
-    /// characters).
+    /// Use this token instead of the stored one (for scripted tests only; at least 16
+    /// characters; the token file is not touched).
     #[arg(long, hide = true)]
     token: Option<String>,
+    /// Where the access token is kept across restarts, readable by the user alone (made on
+    /// the first start) (default: `~/.config/scr/bridge-token`).
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// Make a new access token and keep it (every page opened with the old one is refused).
+    #[arg(long, conflicts_with = "token")]
+    new_token: bool,
     /// The rig's pressure controller model (`scr identify-actuator --out actuator.json`),
     /// given to every client so that plans are optimised through it.
     #[arg(long)]
@@ -317,9 +324,27 @@ fn open_model_rig(path: &std::path::Path, args: &Args) -> anyhow::Result<Box<dyn
 const HEARTBEAT_RANGE_MS: std::ops::RangeInclusive<u64> = 100..=10_000;
 
 /// The shortest `--token`: an empty one switches authentication off, a short one is guessed.
-const MIN_TOKEN_CHARS: usize = 16;
+const MIN_TOKEN_CHARS: usize = scr_bridge::token::MIN_TOKEN_CHARS;
 
-fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
+/// The access token: `--token`'s, else the one kept in the token file (made there on the
+/// first start, or anew with `--new-token`), with a line for the banner saying where it is.
+fn access_token(args: &Args) -> anyhow::Result<(String, String)> {
+    if let Some(t) = &args.token {
+        return Ok((t.clone(), "token: from --token".into()));
+    }
+    let path = match &args.token_file {
+        Some(p) => p.clone(),
+        None => scr_bridge::token::default_path()?,
+    };
+    let (token, made) = scr_bridge::token::load_or_create(&path, args.new_token)?;
+    let how = if made { "new, kept in" } else { "kept in" };
+    Ok((
+        token,
+        format!("token: {how} {} (--new-token makes another)", path.display()),
+    ))
+}
+
+fn bridge_config(args: &Args, info: &RigInfo, token: String) -> anyhow::Result<BridgeConfig> {
     if !(args.max_pressure.is_finite() && args.max_pressure > 0.0) {
         anyhow::bail!("--max-pressure must be > 0 bar, got {}", args.max_pressure);
     }
@@ -364,7 +389,6 @@ fn bridge_config(args: &Args, info: &RigInfo) -> anyhow::Result<BridgeConfig> {
             t.chars().count()
         );
     }
-    let token = args.token.clone().unwrap_or_else(new_token);
     let mut config = BridgeConfig::new(
         args.listen,
         token,
@@ -412,7 +436,8 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let (rig, emulator) = open_rig(&args)?;
     let rig = with_camera(rig, &args)?;
     let info = rig.info();
-    let config = bridge_config(&args, &info)?;
+    let (token, token_note) = access_token(&args)?;
+    let config = bridge_config(&args, &info, token)?;
     let enforced = config.limits.max_pressure.iter().copied().fold(f64::INFINITY, f64::min);
     if !args.static_dir.join("index.html").is_file() {
         tracing::warn!(
@@ -440,6 +465,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
             .as_ref()
             .map_or("none".to_string(), |p| p.display().to_string())
     );
+    println!("{token_note}");
     println!("open {}", bridge.url());
     use std::io::Write;
     std::io::stdout().flush()?;
@@ -466,7 +492,7 @@ mod tests {
         let info = super::RigInfo::new("twin", "twin-1".into(), 4, 2.0, 0.02);
         let config = |flags: &[&str]| {
             let args = Args::try_parse_from(["scr-bridge"].iter().chain(flags)).unwrap();
-            super::bridge_config(&args, &info)
+            super::bridge_config(&args, &info, "0123456789abcdef".into())
                 .map(|c| c.limits.max_pressure[0])
                 .map_err(|e| e.to_string())
         };

@@ -13,7 +13,7 @@ use super::Shared;
 use crate::address::{self, BridgeAddress, Probe};
 use crate::browser::{self, Line};
 use crate::closed_loop::{LoopStats, PageLoop};
-use crate::execution::{Link, Session, token_from_search};
+use crate::execution::{Link, Phase, RunRecord, Session, token_from_search};
 use crate::learned_controller::{EXCITATION_ID, PageLearner, describe};
 use crate::plot::COLOURS;
 use scr_core::protocol::{ServerMessage, decode_server};
@@ -72,6 +72,18 @@ const RECENT_KEY: &str = "scr.bridges";
 struct Loop {
     run: StoredValue<Option<PageLoop>, leptos::reactive::owner::LocalStorage>,
     stats: RwSignal<Option<LoopStats>>,
+    /// The run paused the live simulator (it resumes when the run ends).
+    paused_live: StoredValue<bool>,
+}
+
+impl Loop {
+    /// The run ended: the live simulator resumes if the run paused it.
+    fn ended(&self, sh: &Shared) {
+        if self.paused_live.get_value() {
+            self.paused_live.set_value(false);
+            sh.live.running.set(true);
+        }
+    }
 }
 
 impl Loop {
@@ -113,18 +125,7 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
     let mut telemetry_step = None;
     let was_ready = sh.run.session.with_untracked(|s| matches!(s.link, Link::Ready(_)));
     sh.run.session.update(|s| {
-        // An excitation run is no run of the page's plan: it has no score.
-        let excitation = s.plan_id.as_deref().is_some_and(|id| id.starts_with(EXCITATION_ID));
-        let result = msg.and_then(|m| {
-            sh.planning.plan.with_untracked(|p| {
-                let targets = p
-                    .as_ref()
-                    .filter(|_| !excitation)
-                    .map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
-                s.apply(m, targets)
-            })
-        });
-        if let Err(e) = result {
+        if let Err(e) = msg.and_then(|m| s.apply(m)) {
             s.error = Some(e);
         }
         if !was_ready && matches!(s.link, Link::Ready(_)) {
@@ -133,26 +134,21 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
             browser::save_setting(RECENT_KEY, &recent);
         }
         telemetry_step = s.frames.len().checked_sub(1);
-        if let Some(k) = telemetry_step
-            && let Some(Some(frame)) = s.frames.get(k)
-        {
-            browser::put_frame_u8("exec-camera", frame);
+        if let Some(k) = telemetry_step {
+            if let Some(Some(frame)) = s.frames.get(k) {
+                browser::put_frame_u8("exec-camera", frame);
+            }
+            // The prediction of the plan that runs (not of a plan made since).
+            if let Some(f) = s.run.as_ref().and_then(|r| r.predicted(k)) {
+                browser::put_frame_u8("exec-predicted", f);
+            }
         }
     });
-    if let Some(k) = telemetry_step {
-        sh.planning.plan.with_untracked(|p| {
-            if let Some(p) = p {
-                let px = p.rest_image.len();
-                if px > 0 && p.preview.len() >= (k + 1) * px {
-                    browser::put_frame_u8("exec-predicted", &p.preview[k * px..(k + 1) * px]);
-                }
-            }
-        });
-        if k % 5 == 0 {
-            draw_pressures(sh, None);
-        }
+    if telemetry_step.is_some_and(|k| k % 5 == 0) {
+        draw_pressures(sh, None);
     }
     if text.contains("\"completed\"") {
+        lp.ended(sh);
         draw_pressures(sh, None);
         if sh.run.learning.get_untracked() {
             learn_from_run(sh);
@@ -188,8 +184,21 @@ fn excite(sh: Shared) {
     };
     let plan = PageLearner::excitation(&limits);
     let id = format!("{EXCITATION_ID}-{}", (browser::epoch_ms() / 1000.0) as u64);
+    // An excitation run is no run of the page's plan: it has no score.
+    let record = RunRecord {
+        plan_id: id,
+        plan,
+        targets: Vec::new(),
+        rest: Vec::new(),
+        preview: Vec::new(),
+        scored: false,
+    };
+    let msgs = match sh.run.session.try_update(|s| s.execute(record)) {
+        Some(Ok(msgs)) => msgs,
+        Some(Err(e)) => return sh.say(true, e),
+        None => return,
+    };
     sh.run.learning.set(true);
-    let msgs = sh.run.session.try_update(|s| s.execute(&plan, &id)).unwrap_or_default();
     for m in msgs {
         if !send(&sh, &m) {
             return sh.say(true, "not connected to the bridge");
@@ -198,38 +207,47 @@ fn excite(sh: Shared) {
 }
 
 /// Shows step `k` of the last run (or opened recording): its camera frame, and where the
-/// page's plan is the one that ran, the prediction and the target of that step side by side;
-/// the pressure plot's cursor at it. Returns the step's line.
+/// run has its plan (every run of the page; a recording opened with the plan that made it),
+/// the prediction and the target of that step side by side; the pressure plot's cursor at
+/// it. Returns the step's line.
 fn show_review(sh: &Shared, k: usize) -> String {
     let text = sh.run.session.with_untracked(|s| {
         let frame = s.frames.get(k)?.clone();
         if let Some(f) = &frame {
             browser::put_frame_u8("exec-camera", f);
         }
-        let same_plan = s.result.as_ref().is_some_and(|r| r.planned.is_some());
-        let planned = sh.planning.plan.with_untracked(|p| {
-            let p = p.as_ref().filter(|_| same_plan)?;
-            let r = s.review(&p.plan, &p.target_images, &p.rest_image, k)?;
-            let px = p.rest_image.len();
-            if px > 0 && p.preview.len() >= (k + 1) * px {
-                browser::put_frame_u8("exec-predicted", &p.preview[k * px..(k + 1) * px]);
+        let planned = s.review(k).map(|r| {
+            if let Some(f) = s.run.as_ref().and_then(|run| run.predicted(k)) {
+                browser::put_frame_u8("exec-predicted", f);
             }
             if let Some(t) = &r.target {
                 let t: Vec<u8> = t.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
                 browser::put_frame_u8("exec-target", &t);
             }
-            Some(r.describe(p.plan.dt))
+            r.describe(s.run.as_ref().map_or(scr_core::control::DT, |run| run.plan.dt))
         });
         Some(planned.unwrap_or_else(|| {
             let dt = s.limits.as_ref().map_or(scr_core::control::DT, |l| l.dt);
             format!(
-                "step {k} (t = {:.2} s): camera only (the page's plan is not the one that ran)",
+                "step {k} (t = {:.2} s): camera only (no plan of this page made this run)",
                 (k + 1) as f64 * dt
             )
         }))
     });
     draw_pressures(sh, Some(k));
     text.unwrap_or_else(|| "nothing to review yet: execute a plan or open a recording".into())
+}
+
+/// The run record of the page's plan `p`, uploaded as `plan_id`.
+fn record_of(p: &crate::planner::PlanOutcome, plan_id: &str) -> RunRecord {
+    RunRecord {
+        plan_id: plan_id.to_owned(),
+        plan: p.plan.clone(),
+        targets: p.target_images.clone(),
+        rest: p.rest_image.clone(),
+        preview: p.preview.clone(),
+        scored: true,
+    }
 }
 
 /// Reads a recording chosen in the file input into the run review.
@@ -241,12 +259,11 @@ fn open_recording(sh: Shared, ev: leptos::ev::Event, review: RwSignal<String>) {
     leptos::task::spawn_local(async move {
         match browser::read_file(&input).await {
             Ok((name, bytes)) => {
-                let opened = sh.run.session.try_update(|s| {
-                    sh.planning.plan.with_untracked(|p| {
-                        let scoring = p.as_ref().map(|p| (&p.plan, &p.target_images[..], &p.rest_image[..]));
-                        s.open_recording(&bytes, &name, scoring)
-                    })
-                });
+                let record = sh
+                    .planning
+                    .plan
+                    .with_untracked(|p| p.as_ref().map(|p| record_of(p, &name)));
+                let opened = sh.run.session.try_update(|s| s.open_recording(&bytes, &name, record));
                 match opened {
                     Some(Ok(steps)) => {
                         sh.say(false, format!("opened {name}: {steps} steps to review"));
@@ -284,10 +301,13 @@ fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<Br
     let ws = match web_sys::WebSocket::new(&url) {
         Ok(ws) => ws,
         Err(e) => {
-            return sh
-                .run
-                .session
-                .update(|s| s.error = Some(format!("the browser will not open {}: {e:?}", addr.as_str())));
+            return sh.run.session.update(|s| {
+                s.error = Some(format!(
+                    "the browser will not open {}: {}",
+                    addr.as_str(),
+                    browser::js_error(&e)
+                ))
+            });
         }
     };
     connected.set(Some(addr.clone()));
@@ -326,6 +346,7 @@ fn connect(sh: &Shared, bridge: &str, token: &str, connected: RwSignal<Option<Br
                 .session
                 .with_untracked(|s| s.link == Link::Connecting && s.error.is_none());
             sh.run.session.update(|s| s.closed(&format!("code {}", ev.code())));
+            lp.ended(&sh);
             sh.run.socket.write_value().take();
             if refused {
                 let (addr, token) = (addr.clone(), token.clone());
@@ -414,7 +435,7 @@ fn send_heartbeats(sh: Shared) {
 
 /// Uploads and executes the current plan, starting the closed loop first when it is ticked
 /// (a loop that cannot start leaves the plan to run open loop, with a notice).
-fn execute_plan(sh: Shared, lp: Loop, closed: bool) {
+fn execute_plan(sh: Shared, lp: Loop, closed: bool, review: RwSignal<String>) {
     // Only a plan made from the page's inputs as they are now goes to the robot.
     let inputs = sh
         .planning
@@ -440,32 +461,52 @@ fn execute_plan(sh: Shared, lp: Loop, closed: bool) {
     {
         return sh.say(true, format!("not executed: {e}"));
     }
-    let msgs = sh.planning.plan.with_untracked(|p| {
+    let Some(record) = sh.planning.plan.with_untracked(|p| {
         p.as_ref().map(|p| {
-            let id = format!("{}-{}", p.plan.model, (browser::epoch_ms() / 1000.0) as u64);
-            lp.stats.set(None);
-            lp.run.set_value(None);
-            if closed {
-                match start_loop(&sh, p, &id) {
-                    Ok(l) => lp.run.set_value(Some(l)),
-                    Err(e) => sh.say(true, format!("closed loop not started, the plan runs open loop: {e}")),
-                }
-            }
-            sh.run
-                .session
-                .try_update(|s| s.execute(&p.plan, &id))
-                .unwrap_or_default()
+            record_of(
+                p,
+                &format!("{}-{}", p.plan.model, (browser::epoch_ms() / 1000.0) as u64),
+            )
         })
-    });
-    match msgs {
-        Some(msgs) => {
-            for m in msgs {
-                if !send(&sh, &m) {
-                    return sh.say(true, "not connected to the bridge");
+    }) else {
+        return sh.say(true, "plan first, then execute");
+    };
+    let id = record.plan_id.clone();
+    let msgs = match sh.run.session.try_update(|s| s.execute(record)) {
+        Some(Ok(msgs)) => msgs,
+        Some(Err(e)) => return sh.say(true, e),
+        None => return,
+    };
+    review.set(String::new());
+    lp.stats.set(None);
+    lp.run.set_value(None);
+    if closed {
+        let started = sh
+            .planning
+            .plan
+            .with_untracked(|p| p.as_ref().map(|p| start_loop(&sh, p, &id)));
+        match started {
+            Some(Ok(l)) => {
+                lp.run.set_value(Some(l));
+                // The live view yields the page's thread to the tracker while the run lasts
+                // (with both running, re-plans came late); it resumes after the run.
+                if sh.live.running.get_untracked() {
+                    sh.live.running.set(false);
+                    lp.paused_live.set_value(true);
+                    sh.say(
+                        false,
+                        "the live simulator is paused during the closed-loop run (it resumes after it)",
+                    );
                 }
             }
+            Some(Err(e)) => sh.say(true, format!("closed loop not started, the plan runs open loop: {e}")),
+            None => {}
         }
-        None => sh.say(true, "plan first, then execute"),
+    }
+    for m in msgs {
+        if !send(&sh, &m) {
+            return sh.say(true, "not connected to the bridge: connect, then execute");
+        }
     }
 }
 
@@ -538,8 +579,11 @@ pub fn section(sh: Shared) -> impl IntoView {
     let lp = Loop {
         run: StoredValue::new_local(None),
         stats: RwSignal::new(None),
+        paused_live: StoredValue::new(false),
     };
     let closed = RwSignal::new(false);
+    // The review line of the step the slider shows (empty until it is moved; cleared by a new run).
+    let review = RwSignal::new(String::new());
     let recent: Vec<String> = browser::load_setting(RECENT_KEY).unwrap_or_default();
     initial_bridge(sh, bridge, served);
     let session = sh.run.session;
@@ -559,11 +603,17 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let no_bridge_help = move || {
+        if served.get() == Some(true) && token.with(String::is_empty) {
+            return Some(format!(
+                "This bridge needs its access token to run plans: {}.",
+                address::WHERE_THE_TOKEN_IS
+            ));
+        }
         (served.get() == Some(false) && bridge.with(String::is_empty)).then(|| format!(
             "No bridge serves this page: the simulator, library, drawing and planning work here without one. To execute a plan on a rig, start the bridge on the lab PC with `scr-bridge --allow-origin {origin}` and open this page with ?bridge=ws://HOST:8080&token=TOKEN (or fill in both fields)."
         ))
     };
-    let execute = move |_| execute_plan(sh, lp, closed.get_untracked());
+    let execute = move |_| execute_plan(sh, lp, closed.get_untracked(), review);
     let abort = {
         move |_| {
             let msg = sh.run.session.with_untracked(|s| s.abort());
@@ -571,8 +621,6 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let link_text = move || session.with(link_status);
-    // The review line of the step the slider shows (empty until it is moved).
-    let review = RwSignal::new(String::new());
     let ready = move || session.with(|s| matches!(s.link, Link::Ready(_)));
 
     view! {
@@ -585,7 +633,12 @@ pub fn section(sh: Shared) -> impl IntoView {
                     prop:value=move || bridge.get() on:change=move |ev| bridge.set(event_target_value(&ev)) /></label>
                 <datalist id="recent-bridges">{recent.into_iter().map(|r| view! { <option value=r></option> }).collect_view()}</datalist>
                 <label>"token "<input type="text" id="token" size="34" prop:value=move || token.get()
-                    on:change=move |ev| token.set(event_target_value(&ev)) /></label>
+                    on:change=move |ev| {
+                        let t = event_target_value(&ev).trim().to_string();
+                        // The address carries the token from now on (a reload or a bookmark keeps it).
+                        browser::set_address_param("token", &t);
+                        token.set(t);
+                    } /></label>
                 <button id="connect" on:click=connect_click>"connect"</button>
                 <span id="link">{link_text}</span>
             </div>
@@ -594,14 +647,18 @@ pub fn section(sh: Shared) -> impl IntoView {
                 l.max_pressure.iter().map(|&p| format!("{:.0}", crate::units::kpa(p))).collect::<Vec<_>>().join(" / "),
                 crate::units::kpa(l.max_step_change), l.max_steps, l.dt)).unwrap_or_default())}</p>
             <div class="buttons">
-                <button id="execute" disabled=move || !ready() || plan.with(|p| p.is_none()) on:click=execute>"execute plan"</button>
-                <button id="abort" class="danger" disabled=move || !ready() on:click=abort>"abort"</button>
+                <button id="execute" disabled=move || !ready() || plan.with(|p| p.is_none()) || !session.with(|s| s.phase.can_execute()) on:click=execute>"execute plan"</button>
+                <button id="abort" class="danger" disabled=move || !ready() || !session.with(|s| s.phase.can_abort()) on:click=abort>"abort"</button>
                 <label title="re-plan from the camera while the plan runs, sending each re-plan as an amendment (scr_core::control::mpc)">
                     <input type="checkbox" id="closed-loop" prop:checked=move || closed.get() on:change=move |ev| closed.set(event_target_checked(&ev)) />" closed loop"</label>
                 <label title="fit the rig's pressure controller to the commanded and measured pressures of every run and plan through it (scr_core::actuator::learned)">
                     <input type="checkbox" id="learn-controller" prop:checked=move || sh.run.learning.get() on:change=move |ev| sh.run.learning.set(event_target_checked(&ev)) />" learn the controller"</label>
-                <button id="excite" disabled=move || !ready() title="a 10 s excitation within the rig's limits, the first run to learn the controller from" on:click=move |_| excite(sh)>"excite (10 s)"</button>
-                <span id="exec-progress">{move || session.with(|s| if s.commanded.is_empty() { String::new() } else { format!("step {}", s.commanded.len()) })}</span>
+                <button id="excite" disabled=move || !ready() || !session.with(|s| s.phase.can_execute()) title="a 10 s excitation within the rig's limits, the first run to learn the controller from" on:click=move |_| excite(sh)>"excite (10 s)"</button>
+                <span id="exec-progress">{move || session.with(|s| match s.phase {
+                    Phase::Uploading => "sending the plan…".to_string(),
+                    Phase::Running => format!("step {}", s.commanded.len()),
+                    Phase::Idle | Phase::Reviewing => String::new(),
+                })}</span>
             </div>
             <p class="legend" id="loop-advice">{move || crate::closed_loop::advice(closed.get(),
                 plan.with(|p| p.as_ref().map(|p| p.inputs.as_ref().is_some_and(|j| j.actuator.is_some())))).unwrap_or_default()}</p>
@@ -620,7 +677,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             </div>
             <div class="buttons">
                 <label title="a recording from the bridge (or scr record): review it here, scored against the current plan when it has as many steps">"open a recording "
-                    <input type="file" id="recording-file" accept=".npz" on:change=move |ev| open_recording(sh, ev, review) /></label>
+                    <input type="file" id="recording-file" accept=".npz" disabled=move || !session.with(|s| s.phase.can_execute()) on:change=move |ev| open_recording(sh, ev, review) /></label>
             </div>
             <canvas id="exec-pressures" class="plot" width="640" height="160"></canvas>
             {run_result(sh, connected, token)}

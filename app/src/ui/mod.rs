@@ -43,6 +43,9 @@ pub struct ModelInfo {
     pub digest: String,
 }
 
+/// How long an information notice stays, s (an error stays until dismissed).
+pub const NOTICE_SECONDS: u64 = 12;
+
 /// A message for the user.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Notice {
@@ -164,12 +167,25 @@ pub struct Shared {
 pub type LiveGuard = async_lock::MutexGuardArc<()>;
 
 impl Shared {
-    /// Shows a message.
+    /// Shows a message: an error until it is dismissed or another message replaces it,
+    /// information for [`NOTICE_SECONDS`] (so a notice never outlives what it says).
     pub fn say(&self, error: bool, text: impl Into<String>) {
+        let text = text.into();
         self.notice.set(Some(Notice {
             error,
-            text: text.into(),
+            text: text.clone(),
         }));
+        if !error {
+            let notice = self.notice;
+            set_timeout(
+                move || {
+                    if notice.with_untracked(|n| n.as_ref().is_some_and(|n| !n.error && n.text == text)) {
+                        notice.set(None);
+                    }
+                },
+                std::time::Duration::from_secs(NOTICE_SECONDS),
+            );
+        }
     }
 
     /// Edits the library and writes it to browser storage.
@@ -635,14 +651,11 @@ async fn start(sh: Shared, set_status: WriteSignal<String>) {
     for m in sh.live.sim.read_value().iter() {
         sh.draw_model(m);
     }
-    let n = sh.live.sim.read_value().len();
+    // The header counts the models live (a model loaded or removed later changes it).
     set_status.set(if errors.is_empty() {
-        format!("{n} models running in wasm")
+        String::new()
     } else {
-        format!(
-            "loaded {n} models; {}",
-            crate::shipped::fetch_failure(&errors, load.len())
-        )
+        crate::shipped::fetch_failure(&errors, load.len())
     });
     if let Some(which) = scr_core::query::param(&search, "bench") {
         choose_live_backend(sh).await;
@@ -654,6 +667,9 @@ async fn start(sh: Shared, set_status: WriteSignal<String>) {
     }
 }
 
+/// The header's status until the first models are loaded.
+const LOADING: &str = "loading the shipped models…";
+
 /// The page.
 #[component]
 pub fn App() -> impl IntoView {
@@ -662,14 +678,23 @@ pub fn App() -> impl IntoView {
         Ok(c) => sh.live.choice.set_value(c),
         Err(e) => sh.say(true, e),
     }
-    let (status, set_status) = signal(String::from("loading the shipped models…"));
+    let (status, set_status) = signal(String::from(LOADING));
     leptos::task::spawn_local(start(sh, set_status));
     let notice = sh.notice;
     view! {
         <main>
             <header>
                 <h1>"SCR latent control"</h1>
-                <p class="status" id="status">{move || status.get()}</p>
+                <p class="status" id="status">{move || {
+                    let extra = status.get();
+                    if extra == LOADING {
+                        return extra;
+                    }
+                    let n = sh.live.models.with(Vec::len);
+                    let what = if sh.live.running.get() { "running" } else { "paused" };
+                    let count = format!("{n} model{} {what} in wasm", if n == 1 { "" } else { "s" });
+                    if extra.is_empty() { count } else { format!("{count}; {extra}") }
+                }}</p>
                 <ul class="status" id="backends">
                     {move || sh.live.backends.get().describe().into_iter().map(|l| view! { <li>{l}</li> }).collect_view()}
                 </ul>

@@ -194,12 +194,13 @@ pub fn section(sh: Shared) -> impl IntoView {
                     </select>
                 </label>
                 <label>"preset "
-                    <select id="plan-preset" on:change=move |ev| design.update(|d| d.preset = event_target_value(&ev))>
+                    <select id="plan-preset" prop:value=move || design.with(|d| d.preset.clone()) on:change=move |ev| design.update(|d| d.preset = event_target_value(&ev))>
                         {CONTROL_PRESETS.iter().map(|p| view! { <option value=*p>{*p}</option> }).collect_view()}
                     </select>
                 </label>
                 <label>{move || if dynamic() { "duration, s " } else { "hold per target, s " }}
                     <input type="number" id="plan-duration" min="0.1" step="0.1" placeholder="preset"
+                        prop:value=move || design.with(|d| d.duration_s.map(|v| v.to_string()).unwrap_or_default())
                         on:change=move |ev| design.update(|d| d.duration_s = event_target_value(&ev).parse().ok()) />
                 </label>
             </div>

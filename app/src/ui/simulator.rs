@@ -80,7 +80,7 @@ pub fn section(sh: Shared) -> impl IntoView {
                             <option value="60">"60x"</option>
                         </select>
                     </label>
-                    <span class="fps" id="fps">{move || format!("{:.0} fps", fps.get())}</span>
+                    <span class="fps" id="fps">{move || if running.get() { format!("{:.0} fps", fps.get()) } else { "paused".to_string() }}</span>
                     <label><input type="checkbox" prop:checked=move || show_centres.get() on:change=move |ev| show_centres.set(event_target_checked(&ev)) />" oscillators"</label>
                     <label><input type="checkbox" prop:checked=move || show_forces.get() on:change=move |ev| show_forces.set(event_target_checked(&ev)) />" forces"</label>
                     <label><input type="checkbox" prop:checked=move || show_envelope.get() on:change=move |ev| show_envelope.set(event_target_checked(&ev)) />" training range of motion"</label>

@@ -1066,6 +1066,31 @@ async fn the_page_keeps_each_run_with_its_plan_and_its_status_current() -> anyho
         "the run keeps its frames and its score: {result}"
     );
     assert!(!disabled(&b, "execute").await? && disabled(&b, "abort").await?);
+    // The bridge's recording carries the plan's scoring: scored from the file alone it gives
+    // the page's number (what `scr score` prints).
+    let page_mse = result
+        .split("image MSE to the targets ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .unwrap_or_default()
+        .to_owned();
+    let rec_path = std::fs::read_dir(lab.dir.path().join("recordings"))?
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|x| x == "npz"))
+        .expect("the run's recording");
+    let rec = scr_core::data::Recording::from_npz(&std::fs::read(&rec_path)?)?;
+    let kept = rec.scoring.as_ref().expect("the page sent the plan's scoring");
+    assert_eq!((kept.scoring.model.as_str(), kept.scoring.targets.len()), ("von", 1));
+    let l = rec.frames.frame_len();
+    let scr_core::data::FrameData::U8(px) = &rec.frames.data else {
+        anyhow::bail!("uint8 frames")
+    };
+    let from_file = kept
+        .scoring
+        .score(|j| px.get(j * l..(j + 1) * l))
+        .expect("scored frames");
+    assert_eq!(format!("{from_file:.3e}"), page_mse, "the recording scores as the page");
 
     // 2. Step 120 of this run is its return to rest (hold 100 steps, then 100 to rest).
     let before = review_at(&b, 120).await?;

@@ -63,9 +63,25 @@ pub struct RunRecord {
     pub preview: Vec<u8>,
     /// Whether the run is scored (an excitation run is not).
     pub scored: bool,
+    /// The plan's model file's digest (sent with a scored plan: the recording names the
+    /// weights that made it).
+    pub model_digest: String,
 }
 
 impl RunRecord {
+    /// What the run is scored against, as the bridge writes it into the recording (`None`
+    /// for an unscored run).
+    pub fn scoring(&self) -> Option<scr_core::data::PlanScoring> {
+        self.scored.then(|| scr_core::data::PlanScoring {
+            model: self.plan.model.clone(),
+            model_digest: self.model_digest.clone(),
+            rule: scr_core::data::SCORING_RULE.into(),
+            pairs: self.plan.evaluation.clone(),
+            targets: self.targets.clone(),
+            rest: self.rest.clone(),
+        })
+    }
+
     /// The predicted frame after step `k`, if the preview has it.
     pub fn predicted(&self, k: usize) -> Option<&[u8]> {
         let px = self.rest.len();
@@ -336,6 +352,7 @@ impl Session {
                     .iter()
                     .map(|r| r.iter().map(|&p| p as f64).collect())
                     .collect(),
+                scoring: record.scoring().map(Box::new),
             }),
             encode_client(&ClientMessage::Execute {
                 plan_id: record.plan_id.clone(),
@@ -636,6 +653,7 @@ mod tests {
             rest: rest.clone(),
             preview: Vec::new(),
             scored: true,
+            model_digest: "4 bytes, crc32 00000000".into(),
         };
         let msgs = s.execute(record("p1", &p)).unwrap();
         assert_eq!(s.phase, Phase::Uploading);
@@ -836,6 +854,7 @@ mod tests {
             rest: vec![0.0; 4],
             preview: Vec::new(),
             scored: true,
+            model_digest: "4 bytes, crc32 00000000".into(),
         }
     }
 

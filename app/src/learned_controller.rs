@@ -132,6 +132,7 @@ mod tests {
                 rest: Vec::new(),
                 preview: Vec::new(),
                 scored: false,
+                model_digest: String::new(),
             })
             .unwrap();
         let rest = scr_core::control::REST_PRESSURE as f64;

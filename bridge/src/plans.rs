@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 use crate::protocol::{Limits, Violation};
 use crate::safety::check_plan;
+use scr_core::data::PlanScoring;
 
 /// Plans kept per session; a further upload forgets the oldest.
 pub const MAX_PLANS: usize = 8;
@@ -14,8 +15,9 @@ pub const MAX_PLANS: usize = 8;
 /// An uploaded plan and its verdict.
 #[derive(Clone, Debug)]
 pub enum Stored {
-    /// Within the rig's limits: may be executed (shared with the streaming thread).
-    Valid(Arc<Vec<Vec<f64>>>),
+    /// Within the rig's limits: may be executed (shared with the streaming thread), with
+    /// what its run is scored against when the client said.
+    Valid(Arc<Vec<Vec<f64>>>, Option<Arc<PlanScoring>>),
     /// Refused: only the violations are kept, never the setpoints.
     Rejected(Vec<Violation>),
 }
@@ -35,12 +37,13 @@ impl PlanStore {
         id: &str,
         dt: f64,
         pressures: Vec<Vec<f64>>,
+        scoring: Option<PlanScoring>,
         limits: &Limits,
         rest: &[f64],
     ) -> Vec<Violation> {
         let violations = check_plan(&pressures, dt, limits, rest);
         let stored = if violations.is_empty() {
-            Stored::Valid(Arc::new(pressures))
+            Stored::Valid(Arc::new(pressures), scoring.map(Arc::new))
         } else {
             Stored::Rejected(violations.clone())
         };
@@ -89,14 +92,14 @@ mod tests {
         let good = vec![vec![0.01; 4]; 10];
         for i in 0..MAX_PLANS + 3 {
             assert!(
-                s.upload(&format!("p{i}"), 0.02, good.clone(), &limits(), &[0.0; 4])
+                s.upload(&format!("p{i}"), 0.02, good.clone(), None, &limits(), &[0.0; 4])
                     .is_empty()
             );
         }
         assert_eq!(s.len(), MAX_PLANS);
         assert!(s.get("p0").is_none(), "the oldest is forgotten");
-        assert!(matches!(s.get(&format!("p{}", MAX_PLANS + 2)), Some(Stored::Valid(_))));
-        assert!(!s.upload("p5", 0.01, good, &limits(), &[0.0; 4]).is_empty());
+        assert!(matches!(s.get(&format!("p{}", MAX_PLANS + 2)), Some(Stored::Valid(..))));
+        assert!(!s.upload("p5", 0.01, good, None, &limits(), &[0.0; 4]).is_empty());
         assert!(matches!(s.get("p5"), Some(Stored::Rejected(v)) if !v.is_empty()));
         assert_eq!(s.len(), MAX_PLANS);
     }

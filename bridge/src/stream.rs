@@ -99,6 +99,8 @@ pub struct Run {
     pub plan_id: String,
     /// Pressures per step, bar (already checked against the limits).
     pub pressures: Arc<Vec<Vec<f64>>>,
+    /// What the run is scored against, when the client said (written into its recording).
+    pub scoring: Option<Arc<scr_core::data::PlanScoring>>,
     /// Session id of the controller that started it: the run stops the step after that
     /// session is no longer in control.
     pub owner: u64,
@@ -377,6 +379,11 @@ impl Streamer {
         if let Some(why) = &unjournaled {
             tracing::error!("{why}: the run is recorded in memory only");
         }
+        log.scoring = run.scoring.as_ref().map(|s| scr_core::data::RunScoring {
+            plan_id: run.plan_id.clone(),
+            planned: run.pressures.iter().flatten().copied().collect(),
+            scoring: (**s).clone(),
+        });
         if run.start == RunStart::Rest
             && let Err(e) = self.rig.settle()
         {

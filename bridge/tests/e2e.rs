@@ -101,6 +101,76 @@ async fn happy_path_streams_records_and_serves() {
     lab.bridge.shutdown().await;
 }
 
+/// A plan uploaded with its scoring (as the page sends it) is recorded with it: the recording
+/// scores its own frames as the page scores the telemetry (the same frames, the same rule), and
+/// a scoring that does not fit the rig's frames is refused with the plan, named.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plan_with_its_scoring_is_recorded_with_it() {
+    let lab = lab().await;
+    let addr = lab.bridge.addr;
+    let mut c = controller(addr).await;
+    let plan = ramp(30, 0.3);
+    let target: Vec<f32> = (0..1024).map(|i| (i % 7) as f32 / 7.0).collect();
+    let scoring = scr_core::data::PlanScoring {
+        model: "von".into(),
+        model_digest: "1011563 bytes, crc32 ce5d79ff".into(),
+        rule: scr_core::data::SCORING_RULE.into(),
+        pairs: vec![(10, Some(0)), (20, Some(0)), (30, None)],
+        targets: vec![target],
+        rest: vec![0.05; 1024],
+    };
+    let mut bad = json!({"v":1,"type":"upload_plan","plan_id":"bad","dt":0.02,"pressures":plan,"scoring":scoring});
+    bad["scoring"]["rest"] = json!(vec![0.0; 16]);
+    send(&mut c, bad).await;
+    let e = expect(&mut c, "error", 5).await;
+    assert!(
+        e["message"]
+            .as_str()
+            .unwrap()
+            .contains("the rest image has 16 values, the rig's frames 1024"),
+        "{e}"
+    );
+    send(
+        &mut c,
+        json!({"v":1,"type":"upload_plan","plan_id":"p1","dt":0.02,"pressures":plan,"scoring":scoring}),
+    )
+    .await;
+    assert_eq!(expect(&mut c, "validation", 5).await["ok"], true);
+    send(&mut c, json!({"v":1,"type":"execute","plan_id":"p1"})).await;
+    let mut frames: Vec<Vec<u8>> = Vec::new();
+    let done = loop {
+        let Some(t) = next_text(&mut c).await else {
+            panic!("socket ended")
+        };
+        let v: Value = serde_json::from_str(t.as_str()).unwrap();
+        match v["type"].as_str().unwrap() {
+            "telemetry" => {
+                frames.push(serde_json::from_value(v["frame"].clone()).unwrap());
+                send(&mut c, json!({"v":1,"type":"heartbeat","seq":0})).await;
+            }
+            "completed" => break v,
+            _ => {}
+        }
+    };
+    // The page's number: state j is telemetry step j - 1.
+    let page = scr_core::control::pairs_mse(&scoring.pairs, &scoring.targets, &scoring.rest, |j| {
+        j.checked_sub(1).and_then(|k| frames.get(k)).map(Vec::as_slice)
+    })
+    .unwrap()
+    .unwrap();
+    let rec = recording(addr, &done).await;
+    let kept = rec.scoring.clone().expect("the recording carries its scoring");
+    assert_eq!((kept.plan_id.as_str(), &kept.scoring), ("p1", &scoring));
+    assert_eq!(kept.planned, plan.iter().flatten().copied().collect::<Vec<f64>>());
+    let l = rec.frames.frame_len();
+    let scr_core::data::FrameData::U8(px) = &rec.frames.data else {
+        panic!("uint8 frames")
+    };
+    let from_file = kept.scoring.score(|j| px.get(j * l..(j + 1) * l)).unwrap();
+    assert_eq!(from_file, page, "the recording scores as the page does");
+    lab.bridge.shutdown().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cross_origin_and_tokenless_attempts_never_reach_the_rig() {
     let lab = lab().await;

@@ -61,7 +61,7 @@ proptest! {
 
     #[test]
     fn plans_round_trip(rows in proptest::collection::vec(proptest::collection::vec(0.0f64..1.0, 4), 0..50), id in "[a-z0-9]{1,8}") {
-        let m = ClientMessage::UploadPlan { plan_id: id, dt: 0.02, pressures: rows };
+        let m = ClientMessage::UploadPlan { plan_id: id, dt: 0.02, pressures: rows, scoring: None };
         prop_assert_eq!(decode_client(&encode_client(&m)).unwrap(), m);
         let h = ClientMessage::Hello { token: "t".into(), role: Role::Observe };
         prop_assert_eq!(decode_client(&encode_client(&h)).unwrap(), h);

@@ -3,7 +3,7 @@
 
 use clap::{Parser, Subcommand};
 
-use crate::{design, evaluate, fit_speed, identify, models, plan, record, stabilize, track, train};
+use crate::{design, evaluate, fit_speed, identify, models, plan, record, score, stabilize, track, train};
 
 /// Soft continuum robot: learned latent dynamics and open-loop control.
 #[derive(Parser, Debug)]
@@ -48,4 +48,7 @@ pub enum Command {
     /// Closed-loop control of one model on a target set, on a running bridge or the twin:
     /// re-plans from the camera while each plan runs; scores and figures per trajectory.
     Track(track::TrackArgs),
+    /// The score of a recorded run from the file alone (a bridge recording of a plan made in
+    /// the page carries its targets, scored steps and rule): prints the page's number.
+    Score(score::ScoreArgs),
 }

@@ -13,6 +13,7 @@ pub mod plan;
 pub mod plot;
 pub mod record;
 pub mod rig_spec;
+pub mod score;
 pub mod stability;
 pub mod stabilize;
 pub mod torch;

@@ -3,7 +3,7 @@
 
 use clap::Parser;
 use scr_cli::cli::{Cli, Command};
-use scr_cli::{design, evaluate, fit_speed, identify, models, plan, record, stabilize, track, train};
+use scr_cli::{design, evaluate, fit_speed, identify, models, plan, record, score, stabilize, track, train};
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
@@ -34,6 +34,7 @@ fn main() -> std::process::ExitCode {
         Command::IdentifyActuator(args) => identify::run(args),
         Command::FitSpeed(args) => fit_speed::run(args),
         Command::Track(args) => track::run(args),
+        Command::Score(args) => score::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

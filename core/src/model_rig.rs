@@ -332,6 +332,7 @@ pub fn film(
         tip: None,
         frame_ok: None,
         frame_time: None,
+        scoring: None,
     };
     rec.validate().map_err(|e| ModelRigError::Config(e.to_string()))?;
     Ok(rec)

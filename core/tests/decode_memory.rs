@@ -74,6 +74,19 @@ fn no_message_costs_more_than_twice_its_size() {
             r#"{{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[{}]]}}"#,
             repeated("0", fill)
         ),
+        // A scoring past its bounds: many pairs, many targets, one long image.
+        format!(
+            r#"{{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[0]],"scoring":{{"pairs":[{}]}}}}"#,
+            repeated("[1,null]", fill)
+        ),
+        format!(
+            r#"{{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[0]],"scoring":{{"targets":[{}]}}}}"#,
+            repeated("[0]", fill)
+        ),
+        format!(
+            r#"{{"v":1,"type":"upload_plan","plan_id":"p","dt":0.02,"pressures":[[0]],"scoring":{{"rest":[{}]}}}}"#,
+            repeated("0", fill)
+        ),
         // Long strings.
         format!(
             r#"{{"v":1,"type":"hello","token":"{}","role":"control"}}"#,

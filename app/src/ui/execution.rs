@@ -192,6 +192,7 @@ fn excite(sh: Shared) {
         rest: Vec::new(),
         preview: Vec::new(),
         scored: false,
+        model_digest: String::new(),
     };
     let msgs = match sh.run.session.try_update(|s| s.execute(record)) {
         Some(Ok(msgs)) => msgs,
@@ -239,7 +240,7 @@ fn show_review(sh: &Shared, k: usize) -> String {
 }
 
 /// The run record of the page's plan `p`, uploaded as `plan_id`.
-fn record_of(p: &crate::planner::PlanOutcome, plan_id: &str) -> RunRecord {
+fn record_of(sh: &Shared, p: &crate::planner::PlanOutcome, plan_id: &str) -> RunRecord {
     RunRecord {
         plan_id: plan_id.to_owned(),
         plan: p.plan.clone(),
@@ -247,6 +248,10 @@ fn record_of(p: &crate::planner::PlanOutcome, plan_id: &str) -> RunRecord {
         rest: p.rest_image.clone(),
         preview: p.preview.clone(),
         scored: true,
+        model_digest: sh
+            .live
+            .models
+            .with_untracked(|ms| super::planning::model_digest(ms, &p.plan.model)),
     }
 }
 
@@ -262,7 +267,7 @@ fn open_recording(sh: Shared, ev: leptos::ev::Event, review: RwSignal<String>) {
                 let record = sh
                     .planning
                     .plan
-                    .with_untracked(|p| p.as_ref().map(|p| record_of(p, &name)));
+                    .with_untracked(|p| p.as_ref().map(|p| record_of(&sh, p, &name)));
                 let opened = sh.run.session.try_update(|s| s.open_recording(&bytes, &name, record));
                 match opened {
                     Some(Ok(steps)) => {
@@ -464,6 +469,7 @@ fn execute_plan(sh: Shared, lp: Loop, closed: bool, review: RwSignal<String>) {
     let Some(record) = sh.planning.plan.with_untracked(|p| {
         p.as_ref().map(|p| {
             record_of(
+                &sh,
                 p,
                 &format!("{}-{}", p.plan.model, (browser::epoch_ms() / 1000.0) as u64),
             )

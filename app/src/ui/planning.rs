@@ -545,7 +545,7 @@ pub fn speed_status(rig: &RigSpeeds, model: &str, digest: &str, through_actuator
 }
 
 /// The digest of the page's file of model `name` among `models` (empty where it has none).
-fn model_digest(models: &[super::ModelInfo], name: &str) -> String {
+pub(super) fn model_digest(models: &[super::ModelInfo], name: &str) -> String {
     models
         .iter()
         .find(|m| m.name == name)

@@ -11,8 +11,8 @@ pub fn apply(ctx: &mut Context, plan_id: String, start: RunStart) -> Vec<ServerM
     if let Err(refusal) = ctx.require_control("execute plans") {
         return vec![refusal];
     }
-    let pressures = match ctx.plans.get(&plan_id) {
-        Some(Stored::Valid(p)) => p.clone(),
+    let (pressures, scoring) = match ctx.plans.get(&plan_id) {
+        Some(Stored::Valid(p, s)) => (p.clone(), s.clone()),
         Some(Stored::Rejected(violations)) => {
             let n = violations.len();
             return vec![
@@ -35,6 +35,7 @@ pub fn apply(ctx: &mut Context, plan_id: String, start: RunStart) -> Vec<ServerM
     let run = Run {
         plan_id,
         pressures,
+        scoring,
         owner: ctx.session,
         start,
     };

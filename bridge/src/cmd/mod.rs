@@ -55,7 +55,12 @@ pub fn apply(msg: ClientMessage, ctx: &mut Context) -> Vec<ServerMessage> {
             "already authenticated; `hello` comes once",
         )],
         ClientMessage::Heartbeat { seq } => heartbeat::apply(ctx, seq),
-        ClientMessage::UploadPlan { plan_id, dt, pressures } => upload::apply(ctx, plan_id, dt, pressures),
+        ClientMessage::UploadPlan {
+            plan_id,
+            dt,
+            pressures,
+            scoring,
+        } => upload::apply(ctx, plan_id, dt, pressures, scoring.map(|s| *s)),
         ClientMessage::Validate { plan_id } => validate::apply(ctx, plan_id),
         ClientMessage::Execute { plan_id, start } => execute::apply(ctx, plan_id, start),
         ClientMessage::Amend {

@@ -3,6 +3,7 @@
 
 use super::{Context, error};
 use crate::protocol::{ErrorCode, ServerMessage};
+use scr_core::data::PlanScoring;
 
 /// Whether a plan id is 1-64 characters of `[A-Za-z0-9_.-]` without `..` (ids name
 /// recordings on disk, and a recording's name never holds `..`, so such a run could be listed
@@ -14,7 +15,13 @@ pub fn valid_plan_id(id: &str) -> bool {
 }
 
 /// Checks and stores the plan; replies with its `validation`.
-pub fn apply(ctx: &mut Context, plan_id: String, dt: f64, pressures: Vec<Vec<f64>>) -> Vec<ServerMessage> {
+pub fn apply(
+    ctx: &mut Context,
+    plan_id: String,
+    dt: f64,
+    pressures: Vec<Vec<f64>>,
+    scoring: Option<PlanScoring>,
+) -> Vec<ServerMessage> {
     if let Err(refusal) = ctx.require_control("upload plans") {
         return vec![refusal];
     }
@@ -26,9 +33,29 @@ pub fn apply(ctx: &mut Context, plan_id: String, dt: f64, pressures: Vec<Vec<f64
         )];
     }
     let shared = ctx.shared;
-    let violations = ctx
-        .plans
-        .upload(&plan_id, dt, pressures, &shared.config.limits, &shared.config.rest);
+    // A scoring that cannot apply to this rig's frames is refused with the plan: a recording
+    // must not carry a score rule it cannot be scored by.
+    if let Some(s) = &scoring {
+        let frame = shared
+            .config
+            .frame
+            .unwrap_or(scr_core::data::FrameShape::square(1, crate::camera::FRAME_SIDE));
+        if let Err(why) = s.check(frame.len()) {
+            ctx.plans.forget(Some(&plan_id));
+            return vec![error(
+                ErrorCode::BadMessage,
+                format!("plan `{plan_id}` not stored: its scoring does not fit this rig: {why}"),
+            )];
+        }
+    }
+    let violations = ctx.plans.upload(
+        &plan_id,
+        dt,
+        pressures,
+        scoring,
+        &shared.config.limits,
+        &shared.config.rest,
+    );
     vec![ServerMessage::Validation {
         plan_id,
         ok: violations.is_empty(),

@@ -11,7 +11,7 @@ pub fn apply(ctx: &mut Context, plan_id: String) -> Vec<ServerMessage> {
         return vec![refusal];
     }
     let violations = match ctx.plans.get(&plan_id) {
-        Some(Stored::Valid(_)) => vec![],
+        Some(Stored::Valid(..)) => vec![],
         Some(Stored::Rejected(v)) => v.clone(),
         None => return vec![unknown_plan(&plan_id)],
     };

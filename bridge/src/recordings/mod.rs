@@ -51,6 +51,9 @@ pub struct RunLog {
     /// When the log began (the run's clock origin).
     start: std::time::Instant,
     frames: usize,
+    /// What the run is scored against, when the client said (a run recovered from its
+    /// journal after a crash has none).
+    pub scoring: Option<scr_core::data::RunScoring>,
 }
 
 impl RunLog {
@@ -71,6 +74,7 @@ impl RunLog {
             frame_time: Vec::new(),
             start: std::time::Instant::now(),
             frames: 0,
+            scoring: None,
         }
     }
 
@@ -156,6 +160,7 @@ impl RunLog {
             .clone()
             .filter(|t| t.len() == 2 * self.frames && self.frames > 0);
         rec.trajectory_time = Some((0..self.frames).map(|k| k as f64 * self.dt).collect());
+        rec.scoring = self.scoring.clone();
         // Only a rig with a camera (some frame came from it) records when its frames came.
         if self.frame_ok.contains(&1) {
             rec.frame_ok = Some(self.frame_ok.clone());

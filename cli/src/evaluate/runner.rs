@@ -498,6 +498,8 @@ impl BridgeRunner {
             plan_id: id.clone(),
             dt: self.limits.dt,
             pressures: rows,
+            // The evaluation scores its runs itself (its cells); the recordings stay plain.
+            scoring: None,
         })?;
         self.send(&ClientMessage::Execute {
             plan_id: id.clone(),

@@ -23,7 +23,7 @@ pub mod targets;
 
 pub use flat::{FlatDynamics, Real};
 pub use optimize::CostTerms;
-pub use plan::{PLAN_VERSION, Plan, PlanRequest, evaluation_mse, make_plan};
+pub use plan::{PLAN_VERSION, Plan, PlanRequest, evaluation_mse, make_plan, pairs_mse};
 pub use problem::{Assignment, CONTROL_PRESETS, ControlSettings, LatentTarget, Weights};
 pub use rollout::Rollout;
 

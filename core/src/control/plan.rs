@@ -113,9 +113,21 @@ pub fn evaluation_mse<'a>(
     rest: &[f32],
     frame: impl Fn(usize) -> Option<&'a [u8]>,
 ) -> Result<Option<f64>, ControlError> {
+    pairs_mse(&plan.evaluation, targets, rest, frame)
+}
+
+/// [`evaluation_mse`] at the pairs `(state, target)` themselves (`None`: the rest image): the
+/// one scoring rule of the page, the CLI and a recording's `scr score`
+/// (`scr_core::data::SCORING_RULE`).
+pub fn pairs_mse<'a>(
+    pairs: &[(usize, Option<usize>)],
+    targets: &[Vec<f32>],
+    rest: &[f32],
+    frame: impl Fn(usize) -> Option<&'a [u8]>,
+) -> Result<Option<f64>, ControlError> {
     let mut total = 0.0;
     let mut n = 0usize;
-    for &(j, k) in &plan.evaluation {
+    for &(j, k) in pairs {
         let Some(frame) = frame(j) else { continue };
         let target: &[f32] = match k {
             Some(k) => targets.get(k).ok_or_else(|| ControlError::Invalid {

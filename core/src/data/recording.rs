@@ -97,6 +97,14 @@ pub enum DataError {
     /// The recording is too short for what was asked of it.
     #[error("recording too short: {0}")]
     TooShort(String),
+    /// An array holds something it cannot (a bad record, an index out of range).
+    #[error("array `{key}`: {why}")]
+    Invalid {
+        /// Array name.
+        key: String,
+        /// What is wrong.
+        why: String,
+    },
     /// An argument to a data operation is invalid.
     #[error("invalid argument `{name}`: {why}")]
     InvalidArgument {
@@ -234,6 +242,9 @@ pub struct Recording {
     pub frame_ok: Option<Vec<u8>>,
     /// Per frame, when it was captured, s since the run began.
     pub frame_time: Option<Vec<f64>>,
+    /// What the run is scored against, where the page described its plan
+    /// ([`super::scoring`]).
+    pub scoring: Option<super::scoring::RunScoring>,
 }
 
 impl Recording {
@@ -251,6 +262,7 @@ impl Recording {
             tip: None,
             frame_ok: None,
             frame_time: None,
+            scoring: None,
         };
         rec.validate()?;
         Ok(rec)
@@ -402,9 +414,14 @@ impl Recording {
                 Some(a) => Some(float_column("frame_time", a, n)?),
                 None => None,
             },
+            scoring: None,
         };
         rec.validate()?;
-        Ok(rec)
+        let frame_len = rec.frames.frame_len();
+        Ok(Self {
+            scoring: super::scoring::RunScoring::read(&mut r, frame_len)?,
+            ..rec
+        })
     }
 
     /// Writes the recording as `.npz` bytes in the scr_match2 layout (plus extras that are
@@ -448,6 +465,9 @@ impl Recording {
         }
         if let Some(t) = &self.frame_time {
             w.add("frame_time", &[n], t)?;
+        }
+        if let Some(sc) = &self.scoring {
+            sc.write(&mut w, k)?;
         }
         w.add("dt", &[], &[self.dt])?;
         Ok(w.finish()?)

@@ -17,6 +17,8 @@ use serde::Deserialize;
 use serde::de::{self, IgnoredAny, MapAccess, SeqAccess, Visitor};
 
 use super::{ClientMessage, DecodeError, ErrorCode, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, Role, RunStart};
+use crate::data::PlanScoring;
+use crate::data::scoring::{MAX_SCORED_TARGETS, MAX_TARGET_VALUES};
 
 /// Most rows of a plan or amendment on the wire: 10 minutes at 60 Hz (a bridge's own
 /// `max_steps` is lower or equal; more is refused while it is read).
@@ -169,6 +171,7 @@ struct Fields {
     start: Option<RunStart>,
     from_step: Option<usize>,
     seq: Option<u64>,
+    scoring: Option<Scoring>,
 }
 
 impl Fields {
@@ -183,6 +186,7 @@ impl Fields {
             ("start", self.start.is_some()),
             ("from_step", self.from_step.is_some()),
             ("seq", self.seq.is_some()),
+            ("scoring", self.scoring.is_some()),
         ]
         .into_iter()
         .filter_map(|(name, here)| here.then_some(name))
@@ -193,7 +197,7 @@ impl Fields {
     fn into_message(self, kind: &str) -> Result<ClientMessage, String> {
         let allowed: &[&str] = match kind {
             "hello" => &["token", "role"],
-            "upload_plan" => &["plan_id", "dt", "pressures"],
+            "upload_plan" => &["plan_id", "dt", "pressures", "scoring"],
             "validate" => &["plan_id"],
             "execute" => &["plan_id", "start"],
             "amend" => &["plan_id", "from_step", "pressures"],
@@ -218,6 +222,7 @@ impl Fields {
                 plan_id: need(self.plan_id, "plan_id")?.0,
                 dt: need(self.dt, "dt")?,
                 pressures: need(self.pressures, "pressures")?.0,
+                scoring: self.scoring.map(|s| Box::new(s.into_scoring())),
             },
             "validate" => ClientMessage::Validate {
                 plan_id: need(self.plan_id, "plan_id")?.0,
@@ -324,6 +329,106 @@ impl<'de> Deserialize<'de> for Row {
                     row.push(p);
                 }
                 Ok(Row(row))
+            }
+        }
+        d.deserialize_seq(V)
+    }
+}
+
+/// `upload_plan`'s `scoring`, every part bounded: texts as ids, at most
+/// [`MAX_WIRE_STEPS`] pairs, [`MAX_SCORED_TARGETS`] targets of [`MAX_TARGET_VALUES`] values.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Scoring {
+    model: Text,
+    model_digest: Text,
+    rule: Text,
+    pairs: Pairs,
+    targets: Images,
+    rest: Image,
+}
+
+impl Scoring {
+    fn into_scoring(self) -> PlanScoring {
+        PlanScoring {
+            model: self.model.0,
+            model_digest: self.model_digest.0,
+            rule: self.rule.0,
+            pairs: self.pairs.0,
+            targets: self.targets.0,
+            rest: self.rest.0,
+        }
+    }
+}
+
+/// A bounded sequence of `T`, refused at the first element past `MAX`.
+fn bounded_seq<'de, A: SeqAccess<'de>, T: Deserialize<'de>>(
+    mut seq: A,
+    max: usize,
+    what: &str,
+) -> Result<Vec<T>, A::Error> {
+    let mut out = Vec::new();
+    while let Some(x) = seq.next_element()? {
+        if out.len() == max {
+            return Err(de::Error::custom(format!("`{what}` has more than {max} entries")));
+        }
+        out.push(x);
+    }
+    Ok(out)
+}
+
+/// The scored pairs `[state, target or null]`.
+struct Pairs(Vec<(usize, Option<usize>)>);
+
+impl<'de> Deserialize<'de> for Pairs {
+    fn deserialize<D: de::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = Pairs;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("pairs [[state, target or null], ...]")
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, seq: A) -> Result<Pairs, A::Error> {
+                bounded_seq(seq, MAX_WIRE_STEPS, "scoring.pairs").map(Pairs)
+            }
+        }
+        d.deserialize_seq(V)
+    }
+}
+
+/// The target images.
+struct Images(Vec<Vec<f32>>);
+
+impl<'de> Deserialize<'de> for Images {
+    fn deserialize<D: de::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = Images;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("target images [[v, ...], ...]")
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, seq: A) -> Result<Images, A::Error> {
+                let images: Vec<Image> = bounded_seq(seq, MAX_SCORED_TARGETS, "scoring.targets")?;
+                Ok(Images(images.into_iter().map(|i| i.0).collect()))
+            }
+        }
+        d.deserialize_seq(V)
+    }
+}
+
+/// One image's values in `[0, 1]`.
+struct Image(Vec<f32>);
+
+impl<'de> Deserialize<'de> for Image {
+    fn deserialize<D: de::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = Image;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("an image's values [v, ...]")
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, seq: A) -> Result<Image, A::Error> {
+                bounded_seq(seq, MAX_TARGET_VALUES, "scoring image").map(Image)
             }
         }
         d.deserialize_seq(V)

@@ -111,6 +111,12 @@ pub enum ClientMessage {
         dt: f64,
         /// Pressures per step, bar, one row per step, one value per channel.
         pressures: Vec<Vec<f64>>,
+        /// What its run is scored against (the plan's model, its file digest, the scoring
+        /// rule, the evaluation pairs and the target images): the bridge writes it into the
+        /// run's recording, so that `scr score` gives the page's number from the file.
+        /// Optional; checked against the rig's frames when given.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        scoring: Option<Box<crate::data::PlanScoring>>,
     },
     /// Check a stored plan against the rig's limits.
     Validate {

@@ -179,5 +179,6 @@ pub fn film(
         tip: Some(tip),
         frame_ok: None,
         frame_time: None,
+        scoring: None,
     })
 }

@@ -39,7 +39,7 @@ done
 
 # The service worker's version: one hash of every asset the page may fetch, so any change
 # installs a new worker whose fresh cache replaces the old one.
-assets=(static/index.html static/styles.css static/worker.js static/pkg/* static/pkg-webgpu/* static/models/*.scrmodel static/models/real/*.scrmodel static/targets/*.json)
+assets=(static/index.html static/styles.css static/worker.js static/pkg/* static/pkg-webgpu/* static/models/*.scrmodel static/models/*.eval.csv static/models/*.loss.png static/models/real/*.scrmodel static/targets/*.json)
 assets=($(printf '%s\n' "${assets[@]}" | grep -v '\.gz$'))
 version="$(cat "${assets[@]}" app/site/sw.js | sha256sum | cut -c1-16)"
 sed "s/@VERSION@/$version/" app/site/sw.js > static/sw.js.tmp && mv static/sw.js.tmp static/sw.js
@@ -53,7 +53,7 @@ if [ -n "$site" ]; then
   mkdir -p "$site/models/real" "$site/targets"
   cp -r static/index.html static/index.html.gz static/styles.css static/styles.css.gz static/worker.js static/worker.js.gz \
     static/sw.js static/sw.js.gz static/pkg static/pkg-webgpu "$site/"
-  cp static/models/*.scrmodel static/models/*.scrmodel.gz "$site/models/"
+  cp static/models/*.scrmodel static/models/*.scrmodel.gz static/models/*.eval.csv static/models/*.loss.png "$site/models/"
   cp static/models/real/*.scrmodel static/models/real/*.scrmodel.gz "$site/models/real/"
   cp static/targets/*.json static/targets/*.json.gz "$site/targets/"
   echo "static site in $site ($(du -sh "$site" | cut -f1)): serve it from any static host (docs/static-site.md)"

@@ -1034,7 +1034,9 @@ async fn disabled(b: &Browser, id: &str) -> anyhow::Result<bool> {
 /// 5. a bridge that is not there is a sentence, not a wasm stack trace;
 /// 6. no stale status: the header follows the simulator (paused), the FPS readout says paused,
 ///    an information notice closes by itself, a new run clears the old review line, and a
-///    bridge that dies mid-run ends the run on the panel.
+///    bridge that dies mid-run ends the run on the panel;
+/// 7. the training panel shows the shipped models' validation scores and loss curves, and a
+///    run's recording scores as the page (`scr score`).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_page_keeps_each_run_with_its_plan_and_its_status_current() -> anyhow::Result<()> {
     let _one = ONE_BROWSER.lock().await;
@@ -1043,6 +1045,28 @@ async fn the_page_keeps_each_run_with_its_plan_and_its_status_current() -> anyho
     open(&b, &lab.url()).await?;
     b.wait_text("link", Duration::from_secs(10), |t| t.contains("connected (control)"))
         .await?;
+    // 7. The training in view: opened, the panel shows the six models' validation scores and
+    // their loss curves (fetched only then).
+    b.js("document.querySelector('#training summary').click();", vec![])
+        .await?;
+    let table = b
+        .wait_text("training-table", Duration::from_secs(10), |t| t.contains("oscillator"))
+        .await?;
+    assert!(
+        table.contains("image MSE, 0.5 s") && table.contains("koopman_abcd"),
+        "{table}"
+    );
+    let shown = b
+        .js(
+            "return [document.querySelectorAll('#training-table tbody tr').length,              document.querySelectorAll('#training .losses img').length];",
+            vec![],
+        )
+        .await?;
+    assert_eq!(shown, json!([6, 6]), "six rows, six loss curves");
+    b.screenshot("22-training").await?;
+    b.js("document.querySelector('#training summary').click();", vec![])
+        .await?;
+
     save_first_target(&b, "von").await?;
     select(&b, "plan-model", "von").await?;
     select(&b, "plan-preset", "setpoint_normal").await?;

@@ -26,6 +26,7 @@ mod planner;
 mod plot;
 mod rig_speeds;
 mod shipped;
+mod training;
 mod ui;
 mod units;
 #[cfg(all(test, target_arch = "wasm32"))]

@@ -7,6 +7,7 @@ mod fps_bench;
 mod library;
 mod planning;
 mod simulator;
+mod training;
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -714,6 +715,7 @@ pub fn App() -> impl IntoView {
                 {planning::section(sh)}
                 {execution::section(sh)}
             </div>
+            {training::section(sh)}
         </main>
     }
 }

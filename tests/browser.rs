@@ -1067,6 +1067,10 @@ async fn the_page_keeps_each_run_with_its_plan_and_its_status_current() -> anyho
     b.js("document.querySelector('#training summary').click();", vec![])
         .await?;
 
+    // A target away from rest (so that a good run beats holding rest).
+    set_slider(&b, 1, 150.0).await?;
+    set_slider(&b, 3, 150.0).await?;
+    tokio::time::sleep(Duration::from_secs(2)).await;
     save_first_target(&b, "von").await?;
     select(&b, "plan-model", "von").await?;
     select(&b, "plan-preset", "setpoint_normal").await?;
@@ -1115,6 +1119,18 @@ async fn the_page_keeps_each_run_with_its_plan_and_its_status_current() -> anyho
         .score(|j| px.get(j * l..(j + 1) * l))
         .expect("scored frames");
     assert_eq!(format!("{from_file:.3e}"), page_mse, "the recording scores as the page");
+
+    // The review plays on one timeline (here at 4x) to the run's last step, with its error
+    // curve drawn; a run is flagged only when it scores worse than rest.
+    select(&b, "review-speed", "4").await?;
+    b.click("review-play").await?;
+    b.wait_text("review-info", Duration::from_secs(10), |t| t.starts_with("step 199 "))
+        .await?;
+    b.wait_text("review-play", Duration::from_secs(2), |t| t == "play")
+        .await?;
+    let errors = b.canvas("exec-errors").await?;
+    assert!(errors.chunks(4).any(|p| p[3] > 0), "the error curve is drawn");
+    assert!(!result.contains("WORSE THAN HOLDING REST"), "{result}");
 
     // 2. Step 120 of this run is its return to rest (hold 100 steps, then 100 to rest).
     let before = review_at(&b, 120).await?;

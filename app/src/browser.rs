@@ -427,6 +427,23 @@ pub fn download(name: &str, bytes: &[u8], mime: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// Saves canvas `id` as a PNG file `name` (what the page shows, at its pixel size).
+pub fn download_canvas(id: &str, name: &str) -> Result<(), String> {
+    let canvas = document()
+        .and_then(|d| d.get_element_by_id(id))
+        .and_then(|e| e.dyn_into::<web_sys::HtmlCanvasElement>().ok())
+        .ok_or_else(|| format!("no canvas `{id}` on the page"))?;
+    let url = canvas.to_data_url().map_err(|e| js_error(&e))?;
+    let a = document()
+        .and_then(|d| d.create_element("a").ok())
+        .and_then(|e| e.dyn_into::<web_sys::HtmlAnchorElement>().ok())
+        .ok_or("no document")?;
+    a.set_href(&url);
+    a.set_download(name);
+    a.click();
+    Ok(())
+}
+
 /// The bytes of the first file chosen in a file input.
 pub async fn read_file(input: &web_sys::HtmlInputElement) -> Result<(String, Vec<u8>), String> {
     let file = input.files().and_then(|f| f.get(0)).ok_or("no file chosen")?;

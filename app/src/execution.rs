@@ -140,7 +140,17 @@ impl RunResult {
             }
             None => s.push_str("; no camera frames to score"),
         }
+        if self.worse_than_rest() {
+            s.push_str(
+                " — WORSE THAN HOLDING REST: the run did not bring the robot nearer the targets than staying still",
+            );
+        }
         s
+    }
+
+    /// Whether the run scored worse than holding the rest observation would have.
+    pub fn worse_than_rest(&self) -> bool {
+        matches!((self.mse, self.baseline_mse), (Some(m), Some(b)) if m > b)
     }
 
     /// What the camera did, for the run summary: nothing to say when it kept up.
@@ -582,6 +592,59 @@ impl Session {
         })
     }
 
+    /// Per streamed step, its frame's image MSE to the target the run's plan scores there or
+    /// approaches next (`None`: no frame, or no plan): the review's error curve.
+    pub fn step_errors(&self) -> Vec<Option<f64>> {
+        (0..self.frames.len())
+            .map(|k| self.review(k).and_then(|r| r.mse))
+            .collect()
+    }
+
+    /// The review as CSV, one row per streamed step: time, commanded and measured pressures
+    /// (bar), the target of that step, whether it is scored, and its frame's image MSE.
+    pub fn review_csv(&self) -> String {
+        let m = self
+            .commanded
+            .iter()
+            .chain(&self.measured)
+            .map(Vec::len)
+            .max()
+            .unwrap_or(0);
+        let dt = self.limits.as_ref().map_or(scr_core::control::DT, |l| l.dt);
+        let mut out = String::from("step,t_s");
+        for c in 1..=m {
+            out.push_str(&format!(",commanded_p{c}_bar"));
+        }
+        for c in 1..=m {
+            out.push_str(&format!(",measured_p{c}_bar"));
+        }
+        out.push_str(",target,scored,frame_mse\n");
+        let cell = |rows: &[Vec<f64>], k: usize, c: usize| {
+            rows.get(k)
+                .and_then(|r| r.get(c))
+                .map_or(String::new(), |v| format!("{v}"))
+        };
+        for k in 0..self.frames.len().max(self.commanded.len()) {
+            out.push_str(&format!("{k},{:.4}", (k + 1) as f64 * dt));
+            for c in 0..m {
+                out.push_str(&format!(",{}", cell(&self.commanded, k, c)));
+            }
+            for c in 0..m {
+                out.push_str(&format!(",{}", cell(&self.measured, k, c)));
+            }
+            match self.review(k) {
+                Some(r) => out.push_str(&format!(
+                    ",{},{},{}\n",
+                    r.target_label,
+                    r.scored as u8,
+                    r.mse.map_or(String::new(), |v| format!("{v:.6e}"))
+                )),
+                None => out.push_str(",,,\n"),
+            }
+        }
+        out
+    }
+
     /// What the rest observation scores at the pairs [`Self::image_mse`] scored (those with a
     /// received frame): the run's baseline.
     pub fn rest_mse(&self) -> Option<f64> {
@@ -938,5 +1001,42 @@ mod tests {
         t.execute(record("p1", plan(), 0.5)).unwrap();
         t.closed("code 1006");
         assert_eq!(t.phase, Phase::Idle);
+    }
+
+    /// A run that scores worse than holding rest is flagged; the review exports as CSV with
+    /// the per-step error curve's values.
+    #[test]
+    fn a_run_worse_than_rest_is_flagged_and_the_review_exports_as_csv() {
+        let mut s = welcomed();
+        // Target 0.0 everywhere and rest 0.5: bright frames miss the target.
+        let mut r = record("p1", plan(), 0.0);
+        r.rest = vec![0.5; 4];
+        s.execute(r).unwrap();
+        for (k, v) in [(0, 255u8), (1, 255), (2, 255)] {
+            s.handle(&telemetry(k, v)).unwrap();
+        }
+        s.handle(r#"{"v":1,"type":"completed","plan_id":"p1","recording_id":"r1","steps":3,"aborted":false}"#)
+            .unwrap();
+        let res = s.result.clone().unwrap();
+        // State 2 against target 0 (1.0 vs 0.0: 1), state 3 against rest (1.0 vs 0.5: 0.25).
+        assert!((res.mse.unwrap() - 0.625).abs() < 1e-12, "{:?}", res.mse);
+        assert!(
+            res.worse_than_rest() && res.summary().contains("WORSE THAN HOLDING REST"),
+            "{}",
+            res.summary()
+        );
+        assert_eq!(s.step_errors(), vec![Some(1.0), Some(1.0), Some(0.25)]);
+        let csv = s.review_csv();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(
+            lines[0],
+            "step,t_s,commanded_p1_bar,commanded_p2_bar,commanded_p3_bar,commanded_p4_bar,measured_p1_bar,measured_p2_bar,measured_p3_bar,measured_p4_bar,target,scored,frame_mse"
+        );
+        assert_eq!(lines.len(), 4);
+        assert_eq!(
+            lines[2],
+            "1,0.0400,0.1,0.1,0.1,0.1,0.05,0.05,0.05,0.05,target 1,1,1.000000e0"
+        );
+        assert!(lines[3].ends_with(",rest,1,2.500000e-1"), "{}", lines[3]);
     }
 }

@@ -150,6 +150,7 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
     if text.contains("\"completed\"") {
         lp.ended(sh);
         draw_pressures(sh, None);
+        draw_errors(sh, None);
         if sh.run.learning.get_untracked() {
             learn_from_run(sh);
         }
@@ -236,7 +237,84 @@ fn show_review(sh: &Shared, k: usize) -> String {
         }))
     });
     draw_pressures(sh, Some(k));
+    draw_errors(sh, Some(k));
     text.unwrap_or_else(|| "nothing to review yet: execute a plan or open a recording".into())
+}
+
+/// The review's error curve: each step's frame MSE to the target it is scored against or
+/// approaches next, with the review's cursor.
+fn draw_errors(sh: &Shared, marker: Option<usize>) {
+    sh.run.session.with_untracked(|s| {
+        let values: Vec<f64> = s.step_errors().into_iter().map(|e| e.unwrap_or(f64::NAN)).collect();
+        let dt = s.limits.as_ref().map_or(scr_core::control::DT, |l| l.dt);
+        let lines = [Line {
+            values: &values,
+            colour: COLOURS[0],
+            dashed: false,
+            name: "frame MSE to its target",
+        }];
+        let axes = browser::Axes {
+            title: "image error per step (frame to the target it is scored against or approaches next)",
+            y: "MSE",
+            dt,
+            unnamed: "e",
+        };
+        browser::plot("exec-errors", &lines, marker.map(|k| k as f64), &axes);
+    });
+}
+
+/// The review's playback: the step shown, whether it plays, and its timer.
+#[derive(Clone, Copy)]
+struct Playback {
+    step: RwSignal<usize>,
+    playing: RwSignal<bool>,
+    timer: StoredValue<Option<leptos::prelude::IntervalHandle>>,
+}
+
+impl Playback {
+    /// Stops playing (its timer with it).
+    fn stop(&self) {
+        self.playing.set(false);
+        if let Some(h) = self.timer.write_value().take() {
+            h.clear();
+        }
+    }
+
+    /// Plays the review from the step shown (from the start at its end) at `speed` times the
+    /// rig's real time, until the last step, a pause, or a new run.
+    fn play(self, sh: Shared, review: RwSignal<String>, speed: f64) {
+        self.stop();
+        let (n, dt) = sh.run.session.with_untracked(|s| {
+            (
+                s.frames.len(),
+                s.limits.as_ref().map_or(scr_core::control::DT, |l| l.dt),
+            )
+        });
+        if n == 0 {
+            return;
+        }
+        if self.step.get_untracked() + 1 >= n {
+            self.step.set(0);
+        }
+        self.playing.set(true);
+        // One tick of about 33 ms (a page frame) shows as many steps as the speed covers.
+        let per_tick = ((0.033 / dt) * speed).max(1.0).round() as usize;
+        let handle = set_interval_with_handle(
+            move || {
+                if sh.run.session.with_untracked(|s| s.phase != Phase::Reviewing) {
+                    return self.stop();
+                }
+                let k = (self.step.get_untracked() + per_tick).min(n - 1);
+                self.step.set(k);
+                review.set(show_review(&sh, k));
+                if k + 1 >= n {
+                    self.stop();
+                }
+            },
+            Duration::from_millis(33),
+        );
+        self.timer.set_value(handle.ok());
+    }
 }
 
 /// The run record of the page's plan `p`, uploaded as `plan_id`.
@@ -590,6 +668,14 @@ pub fn section(sh: Shared) -> impl IntoView {
     let closed = RwSignal::new(false);
     // The review line of the step the slider shows (empty until it is moved; cleared by a new run).
     let review = RwSignal::new(String::new());
+    // The review's playback and its speed.
+    let playback = Playback {
+        step: RwSignal::new(0usize),
+        playing: RwSignal::new(false),
+        timer: StoredValue::new(None),
+    };
+    let (step, playing) = (playback.step, playback.playing);
+    let speed = RwSignal::new(1.0f64);
     let recent: Vec<String> = browser::load_setting(RECENT_KEY).unwrap_or_default();
     initial_bridge(sh, bridge, served);
     let session = sh.run.session;
@@ -676,16 +762,29 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <figure class:hidden=move || session.with(|s| s.result.is_none())><canvas id="exec-target" class="view" width="192" height="192"></canvas><figcaption>"target (review)"</figcaption></figure>
             </div>
             <div class="buttons" class:hidden=move || session.with(|s| s.result.is_none())>
+                <button id="review-play" on:click=move |_| if playing.get_untracked() { playback.stop() } else { playback.play(sh, review, speed.get_untracked()) }>
+                    {move || if playing.get() { "pause" } else { "play" }}</button>
+                <select id="review-speed" on:change=move |ev| speed.set(event_target_value(&ev).parse().unwrap_or(1.0))>
+                    <option value="0.25">"0.25x"</option>
+                    <option value="1" selected>"1x"</option>
+                    <option value="4">"4x"</option>
+                </select>
                 <label title="scrub through the last run: camera, prediction and target of each step, the pressure plot's cursor">"review "
                     <input type="range" id="review-step" min="0" prop:max=move || session.with(|s| s.frames.len().saturating_sub(1))
-                        on:input=move |ev| { let k = event_target_value(&ev).parse().unwrap_or(0); review.set(show_review(&sh, k)); } /></label>
+                        prop:value=move || step.get().to_string()
+                        on:input=move |ev| { playback.stop(); let k = event_target_value(&ev).parse().unwrap_or(0); step.set(k); review.set(show_review(&sh, k)); } /></label>
                 <span id="review-info">{move || review.get()}</span>
+                <button id="review-csv" title="every step: time, commanded and measured pressures (bar), its target and frame MSE"
+                    on:click=move |_| { let csv = sh.run.session.with_untracked(|s| s.review_csv()); if let Err(e) = browser::download("review.csv", csv.as_bytes(), "text/csv") { sh.say(true, e) } }>"export CSV"</button>
+                <button id="review-png" title="the pressure and error plots as PNG"
+                    on:click=move |_| for (id, name) in [("exec-pressures", "review-pressures.png"), ("exec-errors", "review-errors.png")] { if let Err(e) = browser::download_canvas(id, name) { sh.say(true, e) } }>"export PNG"</button>
             </div>
             <div class="buttons">
                 <label title="a recording from the bridge (or scr record): review it here, scored against the current plan when it has as many steps">"open a recording "
                     <input type="file" id="recording-file" accept=".npz" disabled=move || !session.with(|s| s.phase.can_execute()) on:change=move |ev| open_recording(sh, ev, review) /></label>
             </div>
             <canvas id="exec-pressures" class="plot" width="640" height="160"></canvas>
+            <canvas id="exec-errors" class="plot" width="640" height="120" class:hidden=move || session.with(|s| s.result.is_none())></canvas>
             {run_result(sh, connected, token)}
         </section>
     }

@@ -1181,17 +1181,17 @@ async fn the_page_keeps_each_run_with_its_plan_and_its_status_current() -> anyho
     type_number(&b, "plan-duration", "6").await?;
     let value = "return document.getElementById('plan-duration').value;";
     assert_eq!(b.js(value, vec![]).await?, json!("6"));
-    b.client
-        .find(fantoccini::Locator::Id("import-file"))
-        .await?
-        .send_keys(
-            &scr_e2e::repo()
-                .join("static/targets/setpoint_normal.json")
-                .display()
-                .to_string(),
-        )
-        .await?;
-    notice(&b, "imported").await?;
+    // The evaluation's target sets are in a picker; an added set keeps its own group.
+    select(&b, "target-set", "setpoint_normal").await?;
+    b.click("add-target-set").await?;
+    notice(&b, "added the target set `setpoint_normal`").await?;
+    let groups = b.text("target-groups").await;
+    assert!(groups.contains("set `setpoint_normal`: "), "{groups}");
+    assert_eq!(
+        b.text("library-count").await,
+        "1 saved",
+        "the set's targets are not saved states"
+    );
     b.js("document.querySelector('#library .use-trajectory').click();", vec![])
         .await?;
     notice(&b, "set as the targets").await?;

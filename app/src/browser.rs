@@ -33,7 +33,7 @@ pub fn epoch_ms() -> f64 {
     js_sys::Date::now()
 }
 
-fn document() -> Option<web_sys::Document> {
+pub fn document() -> Option<web_sys::Document> {
     web_sys::window().and_then(|w| w.document())
 }
 

@@ -60,6 +60,10 @@ pub struct Entry {
     pub label: String,
     /// Milliseconds since the epoch when it was saved.
     pub saved_ms: f64,
+    /// The target set it came with (imported sets keep their own group, apart from the
+    /// user's saved states); `None` for the user's own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub group: Option<String>,
     /// The content.
     #[serde(flatten)]
     pub kind: EntryKind,
@@ -330,6 +334,7 @@ impl Library {
             id: self.next_id(),
             label: label.trim().to_owned(),
             saved_ms,
+            group: None,
             kind,
         };
         entry.check()?;
@@ -410,6 +415,31 @@ impl Library {
             self.trajectories.push(t);
         }
         added
+    }
+
+    /// [`Library::merge`] of a target set (a library with trajectories) into its own group:
+    /// its entries are kept apart from the user's saved states under `group` (the set's
+    /// name), so that importing the evaluation's sets does not flood "saved states". A
+    /// library without trajectories (an export of saved states) merges as it is.
+    pub fn merge_set(&mut self, mut other: Library, group: &str) -> usize {
+        if !other.trajectories.is_empty() {
+            for e in &mut other.entries {
+                e.group.get_or_insert_with(|| group.to_owned());
+            }
+        }
+        self.merge(other)
+    }
+
+    /// The groups of imported sets, in the order they came, with their entry counts.
+    pub fn groups(&self) -> Vec<(String, usize)> {
+        let mut out: Vec<(String, usize)> = Vec::new();
+        for g in self.entries.iter().filter_map(|e| e.group.as_deref()) {
+            match out.iter_mut().find(|(n, _)| n == g) {
+                Some((_, k)) => *k += 1,
+                None => out.push((g.to_owned(), 1)),
+            }
+        }
+        out
     }
 
     /// A label not yet used: `base`, `base 2`, `base 3`, ...
@@ -559,5 +589,51 @@ mod tests {
                 .unwrap_err()
                 .contains("appears twice")
         );
+    }
+
+    /// An imported target set keeps its own group; the user's saved states stay apart, and
+    /// an export of saved states (no trajectories) merges as it is. The group survives JSON.
+    #[test]
+    fn an_imported_set_keeps_its_own_group() {
+        let mut mine = Library::new();
+        let s = |v: f32| EntryKind::Drawing {
+            shape: [1, 2, 2],
+            image: vec![v; 4],
+        };
+        mine.add("my state", 1.0, s(0.1)).unwrap();
+        let mut set = Library::new();
+        let a = set.add("a", 2.0, s(0.2)).unwrap();
+        let b = set.add("b", 3.0, s(0.3)).unwrap();
+        set.trajectories.push(Trajectory {
+            name: "setpoint_normal_1".into(),
+            design: Design {
+                preset: "setpoint_normal".into(),
+                items: vec![
+                    DesignItem { entry: a, time_s: None },
+                    DesignItem { entry: b, time_s: None },
+                ],
+                duration_s: None,
+            },
+            designed: Provenance::default(),
+        });
+        assert_eq!(mine.merge_set(set.clone(), "setpoint_normal"), 2);
+        assert_eq!(mine.groups(), vec![("setpoint_normal".to_string(), 2)]);
+        assert_eq!(
+            mine.entries.iter().filter(|e| e.group.is_none()).count(),
+            1,
+            "saved states apart"
+        );
+        let back = Library::from_json(&mine.to_json()).unwrap();
+        assert_eq!(back.groups(), mine.groups());
+        assert_eq!(
+            mine.merge_set(set, "setpoint_normal"),
+            0,
+            "importing it again adds nothing"
+        );
+        // An export of saved states merges as saved states.
+        let mut other = Library::new();
+        other.add("theirs", 4.0, s(0.4)).unwrap();
+        mine.merge_set(other, "theirs.json");
+        assert_eq!(mine.entries.iter().filter(|e| e.group.is_none()).count(), 2);
     }
 }

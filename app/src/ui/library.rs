@@ -39,6 +39,16 @@ pub fn section(sh: Shared) -> impl IntoView {
         }
     };
     let import = move |ev: leptos::ev::Event| import_file(sh, ev);
+    // The user's own saved states and drawings (an imported set's targets are in its group).
+    let own_entries = move || {
+        let own: Vec<_> = library
+            .get()
+            .entries
+            .into_iter()
+            .filter(|e| e.group.is_none())
+            .collect();
+        own
+    };
     view! {
         <section class="panel" id="library">
             <h2>"Saved states and drawings"</h2>
@@ -46,15 +56,29 @@ pub fn section(sh: Shared) -> impl IntoView {
             <div class="buttons">
                 <button id="export" on:click=export>"export…"</button>
                 <label class="file">"import… "<input type="file" id="import-file" accept=".json" on:change=import /></label>
-                <span class="count" id="library-count">{move || format!("{} saved", library.with(|l| l.entries.len()))}</span>
+                <span class="count" id="library-count">{move || format!("{} saved", library.with(|l| l.entries.iter().filter(|e| e.group.is_none()).count()))}</span>
             </div>
             <ul class="entries">
-                <For each=move || library.get().entries key=|e| e.id let:e>
+                <For each=own_entries key=|e| e.id let:e>
                     {entry_row(sh, e)}
                 </For>
             </ul>
             <h3>"Trajectories"</h3>
-            <p class="help">"Target sets (e.g. the evaluation report's, in static/targets/) bring named trajectories: plan one to see the very targets of the report."</p>
+            <p class="help">"Target sets bring named trajectories: plan one to see the very targets of the evaluation report. Their targets stay in the set's group."</p>
+            <div class="buttons">
+                <label>"the evaluation's target sets "
+                    <select id="target-set">
+                        {scr_core::control::CONTROL_PRESETS.iter().map(|p| view! { <option value=*p>{*p}</option> }).collect_view()}
+                    </select></label>
+                <button id="add-target-set" on:click=move |_| add_shipped_set(sh)>"add the set"</button>
+            </div>
+            <ul class="groups" id="target-groups">
+                {move || library.with(|l| l.groups()).into_iter().map(|(g, n)| {
+                    let name = g.clone();
+                    let remove = move |_| remove_group(sh, &name);
+                    view! { <li class="group"><span class="label">{format!("set `{g}`: {n} targets")}</span><button class="remove-group" on:click=remove>"remove the set"</button></li> }
+                }).collect_view()}
+            </ul>
             <ul class="trajectories">
                 <For each=move || library.get().trajectories key=|t| t.name.clone() let:t>
                     {
@@ -80,6 +104,52 @@ pub fn section(sh: Shared) -> impl IntoView {
     }
 }
 
+/// Adds one of the evaluation's target sets (served next to the page, `targets/<name>.json`)
+/// to the library, in its own group.
+fn add_shipped_set(sh: Shared) {
+    let Some(name) = browser::document()
+        .and_then(|d| d.get_element_by_id("target-set"))
+        .and_then(|e| e.dyn_into::<web_sys::HtmlSelectElement>().ok())
+        .map(|s| s.value())
+    else {
+        return;
+    };
+    leptos::task::spawn_local(async move {
+        let url = format!("targets/{name}.json");
+        let parsed = crate::fetch::bytes(&url).await.and_then(|b| {
+            std::str::from_utf8(&b)
+                .map_err(|_| format!("{url} is not text"))
+                .and_then(|t| Library::from_json(t).map_err(|e| format!("{url}: {e}")))
+        });
+        match parsed {
+            Ok(set) => sh.edit_library(|lib| {
+                let n = lib.merge_set(set, &name);
+                Ok(format!(
+                    "added the target set `{name}`: {n} targets, its trajectories below"
+                ))
+            }),
+            Err(e) => sh.say(true, format!("the target set `{name}` was not added: {e}")),
+        }
+    });
+}
+
+/// Removes an imported set: its targets and its trajectories (a design using them says so).
+fn remove_group(sh: Shared, group: &str) {
+    let group = group.to_owned();
+    sh.edit_library(move |lib| {
+        let gone: Vec<u64> = lib
+            .entries
+            .iter()
+            .filter(|e| e.group.as_deref() == Some(group.as_str()))
+            .map(|e| e.id)
+            .collect();
+        lib.entries.retain(|e| !gone.contains(&e.id));
+        lib.trajectories
+            .retain(|t| !t.design.items.iter().any(|i| gone.contains(&i.entry)));
+        Ok(format!("removed the set `{group}` ({} targets)", gone.len()))
+    });
+}
+
 /// Merges a library file chosen in the file input (imports get fresh ids).
 fn import_file(sh: Shared, ev: leptos::ev::Event) {
     let Some(input) = ev.target().and_then(|t| t.dyn_into::<web_sys::HtmlInputElement>().ok()) else {
@@ -93,7 +163,8 @@ fn import_file(sh: Shared, ev: leptos::ev::Event) {
                     .and_then(Library::from_json);
                 match parsed {
                     Ok(other) => sh.edit_library(|lib| {
-                        let n = lib.merge(other);
+                        let group = name.trim_end_matches(".json");
+                        let n = lib.merge_set(other, group);
                         Ok(format!("imported {n} entries from {name}"))
                     }),
                     Err(e) => sh.say(true, format!("{name}: {e}; nothing was imported")),

@@ -195,7 +195,10 @@ fn load_model_file(sh: Shared, ev: leptos::ev::Event) {
             Ok((name, bytes)) => {
                 let stem = name.trim_end_matches(".scrmodel").to_owned();
                 match sh.add_model(&stem, bytes) {
-                    Ok(()) => sh.say(false, format!("loaded model `{stem}` from {name}")),
+                    Ok(()) => sh.say(
+                        false,
+                        format!("loaded model `{stem}` from {name}; this page does not keep it: after a reload, load the file again"),
+                    ),
                     Err(e) => sh.say(true, format!("{name} is not a usable model: {e}")),
                 }
             }

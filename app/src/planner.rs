@@ -129,9 +129,40 @@ impl PlanJob {
 /// Decoded frames of `latent` (rows `[z, z_dot]`) on `device` as uint8, in batches of 64 (read
 /// back asynchronously, as WebGPU needs; ready at once on the CPU).
 pub async fn decode_preview(model: &LatentModel, latent: &[Vec<f32>], device: &Device) -> Result<Vec<u8>, String> {
+    decode_preview_each(model, latent, device, &mut |_, _| {}).await
+}
+
+/// Frames of the first batch of a preview: few, so that the first frame shows soon after the
+/// optimiser (the rest come in batches of [`PREVIEW_BATCH`]).
+pub const FIRST_PREVIEW_BATCH: usize = 8;
+
+/// Frames per later batch of a preview decode.
+pub const PREVIEW_BATCH: usize = 64;
+
+/// The batches of a preview of `n` frames: `(first frame, count)`.
+pub fn preview_batches(n: usize) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let mut k = 0;
+    while k < n {
+        let size = if k == 0 { FIRST_PREVIEW_BATCH } else { PREVIEW_BATCH }.min(n - k);
+        out.push((k, size));
+        k += size;
+    }
+    out
+}
+
+/// [`decode_preview`], telling `on_batch(first frame, frames)` each batch as it is decoded (the
+/// page shows the preview while the rest decodes).
+pub async fn decode_preview_each(
+    model: &LatentModel,
+    latent: &[Vec<f32>],
+    device: &Device,
+    on_batch: &mut dyn FnMut(usize, &[u8]),
+) -> Result<Vec<u8>, String> {
     let l = model.config().latent_dim;
     let mut out = Vec::with_capacity(latent.len() * model.config().channels * model.config().resolution.pow(2));
-    for chunk in latent.chunks(64) {
+    for (from, size) in preview_batches(latent.len()) {
+        let chunk = &latent[from..from + size];
         let z: Vec<f32> = chunk.iter().flat_map(|s| s[..l.min(s.len())].to_vec()).collect();
         if z.len() != chunk.len() * l {
             return Err(format!(
@@ -139,7 +170,9 @@ pub async fn decode_preview(model: &LatentModel, latent: &[Vec<f32>], device: &D
             ));
         }
         let px = read(model.decode(tensor(z, [chunk.len(), l], device))).await?;
+        let start = out.len();
         out.extend(px.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8));
+        on_batch(from, &out[start..]);
     }
     Ok(out)
 }
@@ -435,5 +468,16 @@ mod tests {
         let mut v = serde_json::to_value(&job).unwrap();
         v.as_object_mut().unwrap().remove("speed");
         assert_eq!(serde_json::from_value::<PlanJob>(v).unwrap().speed, 1.0);
+    }
+
+    #[test]
+    fn a_preview_decodes_a_small_first_batch_then_full_ones_covering_every_frame() {
+        assert_eq!(preview_batches(0), vec![]);
+        assert_eq!(preview_batches(5), vec![(0, 5)]);
+        assert_eq!(preview_batches(150), vec![(0, 8), (8, 64), (72, 64), (136, 14)]);
+        let n = 1000;
+        let b = preview_batches(n);
+        assert_eq!(b.iter().map(|&(_, c)| c).sum::<usize>(), n);
+        assert!(b.windows(2).all(|w| w[0].0 + w[0].1 == w[1].0), "contiguous");
     }
 }

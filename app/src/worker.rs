@@ -15,7 +15,7 @@ use wasm_bindgen::JsCast;
 use wasm_bindgen::prelude::*;
 
 use crate::backend::{Backend, Choice, init_webgpu, pick};
-use crate::planner::{PlanJob, PlanOutcome, decode_preview, run_job};
+use crate::planner::{PlanJob, PlanOutcome, decode_preview_each, run_job};
 
 /// Decodes the plan preview on `want` (falling back to the CPU where WebGPU does not start),
 /// or, with `want` `None`, on both backends, timing each (WebGPU including its start in this
@@ -26,13 +26,14 @@ pub async fn decode_where_faster(
     latent: &[Vec<f32>],
     want: Option<Backend>,
     now_ms: &dyn Fn() -> f64,
+    on_batch: &mut dyn FnMut(usize, &[u8]),
 ) -> Result<(Vec<u8>, Backend, (Option<f64>, Option<f64>)), String> {
     let gpu = if want == Some(Backend::Cpu) {
         None
     } else {
         let t0 = now_ms();
         match init_webgpu().await {
-            Ok(g) => decode_preview(&model.clone().to_device(&g.device), latent, &g.device)
+            Ok(g) => decode_preview_each(&model.clone().to_device(&g.device), latent, &g.device, on_batch)
                 .await
                 .ok()
                 .map(|px| (px, now_ms() - t0)),
@@ -47,7 +48,7 @@ pub async fn decode_where_faster(
     }
     // The CPU: asked for, WebGPU absent or failed, or timed against it.
     let t0 = now_ms();
-    let px = decode_preview(model, latent, &Device::flex()).await?;
+    let px = decode_preview_each(model, latent, &Device::flex(), on_batch).await?;
     let ms = now_ms() - t0;
     let choice = want.map_or(Choice::Auto, Choice::Force);
     match (pick(choice, Some(ms), gpu_ms, gpu.is_some()), gpu) {
@@ -118,8 +119,26 @@ pub fn install() {
         };
         let scope = post_scope.clone();
         wasm_bindgen_futures::spawn_local(async move {
+            // Each decoded batch goes to the page at once: the preview shows while the rest
+            // decodes (a 10 s plan's 500 frames take seconds on the CPU).
+            let frames_scope = scope.clone();
+            let mut on_batch = move |from: usize, px: &[u8]| {
+                let o = Object::new();
+                set(&o, "kind", &"frames".into());
+                set(&o, "from", &(from as f64).into());
+                set(&o, "preview", &Uint8Array::from(px).into());
+                let _ = frames_scope.post_message(&o);
+            };
             let o = Object::new();
-            match decode_where_faster(&model, &outcome.plan.latent, job.preview_backend, &worker_now).await {
+            match decode_where_faster(
+                &model,
+                &outcome.plan.latent,
+                job.preview_backend,
+                &worker_now,
+                &mut on_batch,
+            )
+            .await
+            {
                 Ok((px, backend, ms)) => {
                     outcome.preview_backend = backend;
                     outcome.preview_ms = ms;
@@ -147,6 +166,8 @@ pub fn install() {
 pub enum Event {
     /// Iterations done of total.
     Progress(usize, usize),
+    /// Preview frames from this frame on, decoded (before [`Event::Done`]).
+    Frames(usize, Vec<u8>),
     /// The plan.
     Done(Box<PlanOutcome>),
     /// A refusal or failure.
@@ -203,6 +224,10 @@ impl Planner {
                 "progress" => on_event(Event::Progress(
                     get(&d, "done").as_f64().unwrap_or(0.0) as usize,
                     get(&d, "total").as_f64().unwrap_or(1.0) as usize,
+                )),
+                "frames" => on_event(Event::Frames(
+                    get(&d, "from").as_f64().unwrap_or(0.0) as usize,
+                    Uint8Array::new(&get(&d, "preview")).to_vec(),
                 )),
                 "done" => {
                     let text = get(&d, "outcome").as_string().unwrap_or_default();

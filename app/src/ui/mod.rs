@@ -128,6 +128,8 @@ pub struct PlanState {
     pub through_actuator: RwSignal<bool>,
     /// Planner progress while running.
     pub progress: RwSignal<Option<(usize, usize)>>,
+    /// Preview frames decoded so far of the plan being made (0 before the optimiser ends).
+    pub decoded: RwSignal<usize>,
     /// The planner worker.
     pub planner: Planner,
     /// When the preview animation started, ms.
@@ -608,6 +610,7 @@ fn initial_state() -> Shared {
             actuator: RwSignal::new(None),
             through_actuator: RwSignal::new(true),
             progress: RwSignal::new(None),
+            decoded: RwSignal::new(0),
             planner: Planner::new(),
             preview_t0: StoredValue::new(0.0),
         },

@@ -228,7 +228,10 @@ pub fn section(sh: Shared) -> impl IntoView {
                 <button id="plan-start" disabled=move || progress.get().is_some() on:click=start>"plan"</button>
                 <button id="plan-cancel" disabled=move || progress.get().is_none() on:click=cancel>"cancel"</button>
                 <progress id="plan-progress" max="1" prop:value=move || progress.get().map_or(0.0, |(d, t)| d as f64 / t.max(1) as f64)></progress>
-                <span id="plan-progress-label">{move || progress.get().map(|(d, t)| progress_label(d, t)).unwrap_or_default()}</span>
+                <span id="plan-progress-label">{move || progress.get().map(|(d, t)| {
+                    let decoded = sh.planning.decoded.get();
+                    if decoded > 0 { format!("optimised; preview: {decoded} frames decoded…") } else { progress_label(d, t) }
+                }).unwrap_or_default()}</span>
                 <button disabled=move || plan.with(|p| p.is_none()) on:click=download>"download plan.json"</button>
             </div>
             {plan_result(sh)}
@@ -350,11 +353,26 @@ fn start_plan(sh: Shared) {
         return sh.say(true, format!("model `{model}` is not loaded"));
     };
     let sh2 = sh;
+    let model_name = model.clone();
     sh.planning.progress.set(Some((0, 1)));
+    sh.planning.decoded.set(0);
     let started = sh.planning.planner.start(&job, &bytes, move |ev| match ev {
         Event::Progress(d, t) => sh2.planning.progress.set(Some((d, t))),
+        // The preview shows as it decodes: the newest batch's first frame.
+        Event::Frames(from, px) => {
+            let per = sh2
+                .live
+                .sim
+                .with_value(|sim| sim.iter().find(|m| m.name == model_name).map(|m| m.rest_image.len()))
+                .unwrap_or(0);
+            if per > 0 && px.len() >= per {
+                browser::put_frame_u8("preview", &px[..per]);
+                sh2.planning.decoded.set(from + px.len() / per);
+            }
+        }
         Event::Done(o) => {
             sh2.planning.progress.set(None);
+            sh2.planning.decoded.set(0);
             sh2.say(
                 false,
                 format!(
@@ -381,6 +399,7 @@ fn start_plan(sh: Shared) {
         }
         Event::Failed(e) => {
             sh2.planning.progress.set(None);
+            sh2.planning.decoded.set(0);
             sh2.say(true, format!("planning failed: {e}"));
         }
     });
@@ -477,7 +496,9 @@ fn plan_result(sh: Shared) -> impl IntoView {
     let rig = Memo::new(move |_| session.with(|s| (s.limits.clone(), s.actuator.clone(), s.model_speeds.clone())));
     let stale = Memo::new(move |_| plan_is_stale(&sh, rig));
     view! {
-        <div class="result" class:hidden=move || plan.with(|p| p.is_none())>
+        // Shown from the preview's first decoded frames on (a first plan's preview shows as it
+        // decodes too).
+        <div class="result" class:hidden=move || plan.with(|p| p.is_none()) && sh.planning.decoded.get() == 0>
             <p id="plan-summary">{move || plan.with(|p| p.as_ref().map(|p| {
                 let du = max_step_change(&p.plan.pressures);
                 let peak = p.plan.pressures.iter().flatten().fold(f64::NEG_INFINITY, |a, &v| a.max(v as f64));

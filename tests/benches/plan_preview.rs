@@ -56,16 +56,17 @@ async fn one_plan(b: &Browser) -> anyhow::Result<(f64, f64)> {
     }
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() -> anyhow::Result<()> {
-    let lab = Lab::start(|_| {}).await?;
-    let b = Browser::start(&[]).await?;
-    b.client.goto(&lab.url()).await?;
+/// Opens the page afresh with one saved target in the design, the VON and a 5 s hold: no
+/// earlier plan's preview is on the canvas (it would animate there while re-planning).
+async fn fresh_page(b: &Browser, url: &str) -> anyhow::Result<()> {
+    b.client.goto(url).await?;
     b.wait_text("status", Duration::from_secs(60), |t| t.contains("running"))
         .await?;
-    b.click("save-von").await?;
-    b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved")
-        .await?;
+    if b.text("library-count").await == "0 saved" {
+        b.click("save-von").await?;
+        b.wait_text("library-count", Duration::from_secs(5), |t| t == "1 saved")
+            .await?;
+    }
     b.js("document.querySelector('#library .use-target').click();", vec![])
         .await?;
     b.js(
@@ -74,13 +75,22 @@ async fn main() -> anyhow::Result<()> {
         vec![],
     )
     .await?;
-    // The first plan also times the preview on both backends (none here but the CPU).
+    Ok(())
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() -> anyhow::Result<()> {
+    let lab = Lab::start(|_| {}).await?;
+    let b = Browser::start(&[]).await?;
     let mut rows = Vec::new();
     for _ in 0..4 {
+        fresh_page(&b, &lab.url()).await?;
         rows.push(one_plan(&b).await?);
     }
-    println!("plan_preview: VON, setpoint_normal, 5 s hold (500 steps), CPU build, headless Chromium");
-    println!("| plan | click to the first preview frame, s | click to the whole plan, s |");
+    println!(
+        "plan_preview: VON, setpoint_normal, 5 s hold (500 steps), CPU build, headless Chromium, a fresh page each"
+    );
+    println!("| plan | click to the first preview frame, s | click to the whole plan (the first frame before), s |");
     println!("|---|---|---|");
     for (i, (first, done)) in rows.iter().enumerate() {
         println!("| {} | {first:.2} | {done:.2} |", i + 1);

@@ -156,12 +156,15 @@ pub struct Axes<'a> {
     /// What the hover readout calls a line without a legend name, before its index (`z`
     /// for latents; see [`crate::plot::labels`]).
     pub unnamed: &'a str,
+    /// Samples marked with a thin vertical line (when each target of a run is due).
+    pub marks: &'a [f64],
 }
 
 /// A plot as last drawn, kept so that hovering can redraw it with a readout.
 struct Drawn {
     lines: Vec<(Vec<f64>, String, bool, String)>,
     marker: Option<f64>,
+    marks: Vec<f64>,
     title: String,
     y: String,
     dt: f64,
@@ -188,6 +191,7 @@ pub fn plot(id: &str, lines: &[Line], marker: Option<f64>, axes: &Axes) {
             .map(|l| (l.values.to_vec(), l.colour.to_owned(), l.dashed, l.name.to_owned()))
             .collect(),
         marker,
+        marks: axes.marks.to_vec(),
         title: axes.title.to_owned(),
         y: axes.y.to_owned(),
         dt: axes.dt,
@@ -308,6 +312,13 @@ fn render(id: &str, d: &mut Drawn) {
                     .label(name.as_str())
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 14, y)], style));
             }
+        }
+        for &m in &d.marks {
+            let x = m * dt;
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![(x, f.y.0), (x, f.y.1)],
+                colour("#3a6b3a"),
+            )))?;
         }
         if let Some(m) = d.marker {
             let x = m * dt;

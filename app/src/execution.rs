@@ -82,6 +82,21 @@ impl RunRecord {
         })
     }
 
+    /// The telemetry steps at which each target of the plan is first scored (a setpoint's
+    /// hold, a dynamic plan's waypoint; the return to rest too): the review's target-time
+    /// marks. State `j` is the frame after telemetry step `j - 1`.
+    pub fn target_steps(&self) -> Vec<usize> {
+        let mut out = Vec::new();
+        let mut last = None;
+        for &(j, t) in &self.plan.evaluation {
+            if last != Some(t) {
+                out.extend(j.checked_sub(1));
+            }
+            last = Some(t);
+        }
+        out
+    }
+
     /// The predicted frame after step `k`, if the preview has it.
     pub fn predicted(&self, k: usize) -> Option<&[u8]> {
         let px = self.rest.len();
@@ -232,6 +247,9 @@ pub struct Session {
     pub error: Option<String>,
     /// Heartbeat sequence.
     pub seq: u64,
+    /// The run before this one (its plan id and per-step errors), to set beside it in the
+    /// review.
+    pub previous: Option<(String, Vec<Option<f64>>)>,
 }
 
 impl Default for Session {
@@ -263,6 +281,7 @@ impl Session {
             result: None,
             error: None,
             seq: 0,
+            previous: None,
         }
     }
 
@@ -369,6 +388,12 @@ impl Session {
                 start: RunStart::Rest,
             }),
         ];
+        // The last scored run stays beside the next one in the review.
+        if self.phase == Phase::Reviewing
+            && let Some(r) = self.run.as_ref().filter(|r| r.scored)
+        {
+            self.previous = Some((r.plan_id.clone(), self.step_errors()));
+        }
         self.commanded.clear();
         self.measured.clear();
         self.frames.clear();
@@ -1038,5 +1063,24 @@ mod tests {
             "1,0.0400,0.1,0.1,0.1,0.1,0.05,0.05,0.05,0.05,target 1,1,1.000000e0"
         );
         assert!(lines[3].ends_with(",rest,1,2.500000e-1"), "{}", lines[3]);
+    }
+
+    /// The review marks when each target is due, and keeps the run before beside the next.
+    #[test]
+    fn the_review_marks_target_times_and_keeps_the_run_before() {
+        let r = record("p1", plan(), 0.5);
+        // Pairs (2, target 0), (3, rest): target 0 due at telemetry step 1, rest at step 2.
+        assert_eq!(r.target_steps(), vec![1, 2]);
+        let mut s = welcomed();
+        s.execute(r.clone()).unwrap();
+        for (k, v) in [(0, 0u8), (1, 255), (2, 0)] {
+            s.handle(&telemetry(k, v)).unwrap();
+        }
+        s.handle(r#"{"v":1,"type":"completed","plan_id":"p1","recording_id":"r1","steps":3,"aborted":false}"#)
+            .unwrap();
+        let first = s.step_errors();
+        assert_eq!(s.previous, None);
+        s.execute(record("p2", plan(), 0.5)).unwrap();
+        assert_eq!(s.previous, Some(("p1".to_string(), first)));
     }
 }

@@ -96,6 +96,7 @@ fn plots_draw_their_lines_inside_the_axes_with_a_legend() {
             y: "kPa",
             dt: 0.02,
             unnamed: "p",
+            marks: &[],
         },
     );
     let px = pixels("t-plot");

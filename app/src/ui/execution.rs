@@ -54,11 +54,16 @@ fn draw_pressures(sh: &Shared, marker: Option<usize>) {
             .collect();
         // The rig's step (the twin's 20 ms before a welcome).
         let dt = s.limits.as_ref().map_or(scr_core::control::DT, |l| l.dt);
+        let marks: Vec<f64> = s
+            .run
+            .as_ref()
+            .map_or_else(Vec::new, |r| r.target_steps().iter().map(|&k| k as f64).collect());
         let axes = browser::Axes {
-            title: "pressure: commanded (solid), measured (dashed)",
+            title: "pressure: commanded (solid), measured (dashed); green: when a target is due",
             y: "kPa",
             dt,
             unnamed: "p",
+            marks: &marks,
         };
         browser::plot("exec-pressures", &lines, marker.map(|k| k as f64), &axes);
     });
@@ -247,17 +252,39 @@ fn draw_errors(sh: &Shared, marker: Option<usize>) {
     sh.run.session.with_untracked(|s| {
         let values: Vec<f64> = s.step_errors().into_iter().map(|e| e.unwrap_or(f64::NAN)).collect();
         let dt = s.limits.as_ref().map_or(scr_core::control::DT, |l| l.dt);
-        let lines = [Line {
+        let before: Vec<f64> = s
+            .previous
+            .as_ref()
+            .map_or_else(Vec::new, |(_, e)| e.iter().map(|e| e.unwrap_or(f64::NAN)).collect());
+        let before_name = s
+            .previous
+            .as_ref()
+            .map(|(id, _)| format!("the run before ({id})"))
+            .unwrap_or_default();
+        let mut lines = vec![Line {
             values: &values,
             colour: COLOURS[0],
             dashed: false,
-            name: "frame MSE to its target",
+            name: "this run: frame MSE to its target",
         }];
+        if !before.is_empty() {
+            lines.push(Line {
+                values: &before,
+                colour: COLOURS[1],
+                dashed: true,
+                name: &before_name,
+            });
+        }
+        let marks: Vec<f64> = s
+            .run
+            .as_ref()
+            .map_or_else(Vec::new, |r| r.target_steps().iter().map(|&k| k as f64).collect());
         let axes = browser::Axes {
             title: "image error per step (frame to the target it is scored against or approaches next)",
             y: "MSE",
             dt,
             unnamed: "e",
+            marks: &marks,
         };
         browser::plot("exec-errors", &lines, marker.map(|k| k as f64), &axes);
     });

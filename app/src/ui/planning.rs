@@ -110,6 +110,7 @@ fn draw_result(sh: &Shared) {
                 y: "kPa",
                 dt,
                 unnamed: "p",
+                marks: &[],
             },
         );
         let l = p.plan.latent.first().map_or(0, |r| r.len() / 2);
@@ -123,6 +124,7 @@ fn draw_result(sh: &Shared) {
                 y: "latent",
                 dt,
                 unnamed: "z",
+                marks: &[],
             },
         );
         for (k, img) in p.target_images.iter().enumerate() {

@@ -47,6 +47,7 @@ pub fn draw_latents(m: &LiveModel) {
             y: "latent",
             dt: m.model.config().dt,
             unnamed: "z",
+            marks: &[],
         },
     );
 }

@@ -269,11 +269,13 @@ async fn the_app_designs_plans_and_executes_on_the_twin() -> anyhow::Result<()> 
         .await?
         .send_keys(&recs[0].display().to_string())
         .await?;
-    notice(&b, "200 steps to review").await?;
+    // (the recording also holds the ramp to rest after the plan, when there was one).
+    notice(&b, "steps to review").await?;
     let reopened = b.text("exec-result").await;
+    let steps: usize = reopened.split(' ').next().and_then(|n| n.parse().ok()).unwrap_or(0);
     assert!(
-        reopened.starts_with("200 steps streamed") && reopened.contains("image MSE to the targets"),
-        "{reopened}"
+        (200..=210).contains(&steps) && reopened.contains("image MSE to the targets"),
+        "the recording scores by the scoring it carries: {reopened}"
     );
     b.client
         .find(fantoccini::Locator::Id("recording-file"))
@@ -1067,6 +1069,15 @@ async fn the_page_keeps_each_run_with_its_plan_and_its_status_current() -> anyho
     b.js("document.querySelector('#training summary').click();", vec![])
         .await?;
 
+    // The large view shows the selected model's frame; a click on a small view selects it.
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let big = b.canvas("big-view").await?;
+    assert!(big.chunks(4).any(|p| p[0] > 150), "the large view is drawn");
+    b.js("document.getElementById('view-koopman_abcd').click();", vec![])
+        .await?;
+    b.wait_text("big-view-name", Duration::from_secs(5), |t| t == "koopman_abcd")
+        .await?;
+
     // A target away from rest (so that a good run beats holding rest).
     set_slider(&b, 1, 150.0).await?;
     set_slider(&b, 3, 150.0).await?;
@@ -1128,6 +1139,11 @@ async fn the_page_keeps_each_run_with_its_plan_and_its_status_current() -> anyho
         .await?;
     b.wait_text("review-play", Duration::from_secs(2), |t| t == "play")
         .await?;
+    let diff = b.canvas("exec-diff").await?;
+    assert!(
+        diff.len() == 192 * 192 * 4,
+        "the camera's difference to the prediction is drawn"
+    );
     let errors = b.canvas("exec-errors").await?;
     assert!(errors.chunks(4).any(|p| p[3] > 0), "the error curve is drawn");
     assert!(!result.contains("WORSE THAN HOLDING REST"), "{result}");

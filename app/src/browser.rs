@@ -438,6 +438,29 @@ pub fn download(name: &str, bytes: &[u8], mime: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// Draws canvas `from` scaled onto canvas `to` (pixels kept sharp): the large view.
+pub fn copy_canvas(from: &str, to: &str) {
+    let canvas = |id: &str| {
+        document()
+            .and_then(|d| d.get_element_by_id(id))
+            .and_then(|e| e.dyn_into::<web_sys::HtmlCanvasElement>().ok())
+    };
+    let (Some(src), Some(dst)) = (canvas(from), canvas(to)) else {
+        return;
+    };
+    let Some(ctx) = dst
+        .get_context("2d")
+        .ok()
+        .flatten()
+        .and_then(|c| c.dyn_into::<web_sys::CanvasRenderingContext2d>().ok())
+    else {
+        return;
+    };
+    ctx.set_image_smoothing_enabled(false);
+    let _ =
+        ctx.draw_image_with_html_canvas_element_and_dw_and_dh(&src, 0.0, 0.0, dst.width() as f64, dst.height() as f64);
+}
+
 /// Saves canvas `id` as a PNG file `name` (what the page shows, at its pixel size).
 pub fn download_canvas(id: &str, name: &str) -> Result<(), String> {
     let canvas = document()

@@ -179,6 +179,17 @@ impl RunResult {
     }
 }
 
+/// The difference of a camera frame and the prediction, `|a - b|` doubled (a 50 % error is
+/// white): where the robot is not where the model said. `None` for frames of other sizes.
+pub fn difference(a: &[u8], b: &[u8]) -> Option<Vec<u8>> {
+    (a.len() == b.len()).then(|| {
+        a.iter()
+            .zip(b)
+            .map(|(&x, &y)| (2 * x.abs_diff(y) as u16).min(255) as u8)
+            .collect()
+    })
+}
+
 /// One step of a finished run in the review.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ReviewStep {
@@ -344,7 +355,36 @@ impl Session {
         let commanded = rec.commanded.as_deref().unwrap_or(&rec.pressure);
         self.commanded = (0..steps).map(|k| row(commanded, k)).collect();
         self.measured = (1..=steps).map(|i| row(&rec.pressure, i)).collect();
-        self.run = record.filter(|r| r.plan.pressures.len() == steps);
+        // The recording's own scoring first (a bridge recording of a page's plan carries
+        // it); else the page's plan, where the recording is of its length (and the ramp to
+        // rest after it).
+        let own = rec.scoring.as_ref().map(|sc| RunRecord {
+            plan_id: sc.plan_id.clone(),
+            plan: Plan {
+                version: scr_core::control::PLAN_VERSION,
+                model: sc.scoring.model.clone(),
+                preset: String::new(),
+                dt: rec.dt,
+                pressures: sc
+                    .planned
+                    .chunks(m.max(1))
+                    .map(|r| r.iter().map(|&p| p as f32).collect())
+                    .collect(),
+                latent: Vec::new(),
+                cost: Vec::new(),
+                terms: Default::default(),
+                evaluation: sc.scoring.pairs.clone(),
+                rate_limited_steps: 0,
+                measured: None,
+            },
+            targets: sc.scoring.targets.clone(),
+            rest: sc.scoring.rest.clone(),
+            preview: Vec::new(),
+            scored: true,
+            model_digest: sc.scoring.model_digest.clone(),
+        });
+        let ramp = 16;
+        self.run = own.or(record.filter(|r| (r.plan.pressures.len()..=r.plan.pressures.len() + ramp).contains(&steps)));
         self.error = None;
         self.phase = Phase::Reviewing;
         self.result = Some(RunResult {
@@ -1082,5 +1122,14 @@ mod tests {
         assert_eq!(s.previous, None);
         s.execute(record("p2", plan(), 0.5)).unwrap();
         assert_eq!(s.previous, Some(("p1".to_string(), first)));
+    }
+
+    #[test]
+    fn the_difference_image_doubles_the_error_and_refuses_other_sizes() {
+        assert_eq!(
+            difference(&[0, 100, 255, 10], &[0, 50, 0, 20]),
+            Some(vec![0, 100, 255, 20])
+        );
+        assert_eq!(difference(&[0; 4], &[0; 3]), None);
     }
 }

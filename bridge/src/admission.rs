@@ -1,20 +1,25 @@
 //! Who may hold a connection before it has said what it wants: at most
 //! [`crate::config::BridgeConfig::max_connections`] connections not yet upgraded, at most
 //! [`crate::config::BridgeConfig::max_connections_per_ip`] from one address, and a
-//! connection over either cap takes the place of the one that has waited longest for its
-//! request head (from the same address, for the per-address cap).
+//! connection over either cap takes the place of the one still reading its request head that
+//! has sent nothing for longest (from the same address, for the per-address cap).
 //!
 //! A request head arrives whole in one packet from a browser or a script, within
 //! milliseconds; only a slow or silent client keeps one open. So a flood of them (one byte a
 //! second, renewed before the head deadline) is evicted by whoever comes next, the page, the
 //! WebSocket upgrade with the token and a second window's e-stop included: there is always
-//! room for a client that says what it wants. Only connections past their head (file
+//! room for a client that says what it wants. The one evicted is a head that has started and
+//! stalls, the longest silent of them, not simply the oldest: a flood renews its connections
+//! so fast that a new client's few milliseconds between its connect and its head could make
+//! it the oldest, but a client that says all at once has sent nothing until its head is
+//! there. Only connections past their head (file
 //! transfers, bounded on their own) are never evicted; when every slot holds one, a new
 //! connection gets 503.
 
 use std::collections::{BTreeMap, HashMap};
 use std::net::IpAddr;
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 
 use tokio::sync::oneshot;
 
@@ -33,8 +38,9 @@ struct Inner {
     next: u64,
     /// Counted connections, by ticket id.
     live: HashMap<u64, IpAddr>,
-    /// Those still reading their head, oldest first, with the way to close them.
-    waiting: BTreeMap<u64, oneshot::Sender<()>>,
+    /// Those still reading their head, oldest first, with the way to close them and when
+    /// they last sent a byte (`None`: nothing read yet).
+    waiting: BTreeMap<u64, (oneshot::Sender<()>, Option<Instant>)>,
     per_ip: HashMap<IpAddr, usize>,
 }
 
@@ -55,13 +61,17 @@ impl Inner {
     fn evict_oldest(&mut self, ip: Option<IpAddr>) -> bool {
         let Some(id) = self
             .waiting
-            .keys()
-            .copied()
-            .find(|id| ip.is_none_or(|ip| self.live.get(id) == Some(&ip)))
+            .iter()
+            .filter(|(id, _)| ip.is_none_or(|ip| self.live.get(id) == Some(&ip)))
+            // A head that has started and stalls goes first, the longest silent of them; one
+            // that has sent nothing yet (a client between its connect and its head, which
+            // comes whole) only when there is no other, the oldest.
+            .min_by_key(|(id, (_, heard))| (heard.is_none(), *heard, **id))
+            .map(|(id, _)| *id)
         else {
             return false;
         };
-        if let Some(close) = self.waiting.remove(&id) {
+        if let Some((close, _)) = self.waiting.remove(&id) {
             let _ = close.send(());
         }
         self.forget(id);
@@ -82,6 +92,31 @@ impl Ticket {
     /// The head was read: the connection is no longer evicted for a newer one.
     pub fn head_read(&self) {
         lock(&self.admission.inner).waiting.remove(&self.id);
+    }
+
+    /// A handle that says when the connection sent bytes of its head.
+    pub fn hearing(&self) -> Hearing {
+        Hearing {
+            id: self.id,
+            admission: self.admission.clone(),
+        }
+    }
+}
+
+/// Tells the caps when a connection still reading its head sent a byte (see
+/// [`Ticket::hearing`]).
+#[derive(Debug, Clone)]
+pub struct Hearing {
+    id: u64,
+    admission: Arc<Admission>,
+}
+
+impl Hearing {
+    /// Bytes arrived now.
+    pub fn heard(&self) {
+        if let Some((_, t)) = lock(&self.admission.inner).waiting.get_mut(&self.id) {
+            *t = Some(Instant::now());
+        }
     }
 }
 
@@ -121,7 +156,7 @@ impl Admission {
         inner.next += 1;
         let (close, evicted) = oneshot::channel();
         inner.live.insert(id, ip);
-        inner.waiting.insert(id, close);
+        inner.waiting.insert(id, (close, None));
         *inner.per_ip.entry(ip).or_default() += 1;
         drop(inner);
         Some(Ticket {
@@ -184,5 +219,25 @@ mod tests {
         // Loopback shares the total cap.
         let lo: Vec<Ticket> = (0..7).map(|_| a.admit(IpAddr::from([127, 0, 0, 1])).unwrap()).collect();
         assert_eq!((a.len(), lo.len()), (10, 7));
+    }
+
+    /// A stalling head goes first, the longest silent of them; a connection that has sent
+    /// nothing yet only when no head has started.
+    #[test]
+    fn a_stalling_head_makes_room_before_a_client_that_has_said_nothing_yet() {
+        let a = Admission::new(3, 3);
+        let mut t: Vec<Ticket> = (0..3).map(|i| a.admit(ip(i)).unwrap()).collect();
+        t[2].hearing().heard();
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        t[1].hearing().heard();
+        // The oldest has said nothing: the longest silent of the started heads goes (2).
+        let _n1 = a.admit(ip(8)).unwrap();
+        assert!(t[2].evicted.try_recv().is_ok());
+        assert!(t[0].evicted.try_recv().is_err() && t[1].evicted.try_recv().is_err());
+        let _n2 = a.admit(ip(9)).unwrap();
+        assert!(t[1].evicted.try_recv().is_ok(), "then the other started head");
+        // Only clients that have said nothing are left: the oldest goes.
+        let _n3 = a.admit(ip(10)).unwrap();
+        assert!(t[0].evicted.try_recv().is_ok());
     }
 }

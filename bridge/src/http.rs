@@ -60,13 +60,23 @@ impl Request {
 /// opens a connection and says nothing holds its slot at most that long); `Err` carries
 /// the HTTP status and reason.
 pub async fn read_head(stream: &mut TcpStream, limit: Duration) -> Result<Request, (u16, String)> {
-    match timeout(limit, read_head_now(stream)).await {
+    read_head_heard(stream, limit, &|| {}).await
+}
+
+/// [`read_head`], calling `heard` whenever bytes of the head arrive (the caps evict the
+/// longest silent head, `crate::admission`).
+pub async fn read_head_heard(
+    stream: &mut TcpStream,
+    limit: Duration,
+    heard: &(dyn Fn() + Sync),
+) -> Result<Request, (u16, String)> {
+    match timeout(limit, read_head_now(stream, heard)).await {
         Ok(r) => r,
         Err(_) => Err((408, format!("no complete request head within {limit:?}"))),
     }
 }
 
-async fn read_head_now(stream: &mut TcpStream) -> Result<Request, (u16, String)> {
+async fn read_head_now(stream: &mut TcpStream, heard: &(dyn Fn() + Sync)) -> Result<Request, (u16, String)> {
     let mut buf = Vec::with_capacity(1024);
     let mut chunk = [0u8; 2048];
     loop {
@@ -74,6 +84,7 @@ async fn read_head_now(stream: &mut TcpStream) -> Result<Request, (u16, String)>
         if n == 0 {
             return Err((400, "connection closed before the request head ended".into()));
         }
+        heard();
         buf.extend_from_slice(&chunk[..n]);
         let mut headers = [httparse::EMPTY_HEADER; 64];
         let mut req = httparse::Request::new(&mut headers);

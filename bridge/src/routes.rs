@@ -18,7 +18,7 @@ use std::sync::Arc;
 use tokio::net::TcpStream;
 
 use crate::admission::Ticket;
-use crate::http::{Caching, FileAsk, Request, read_head, respond, respond_with, send_file, static_path};
+use crate::http::{Caching, FileAsk, Request, read_head_heard, respond, respond_with, send_file, static_path};
 use crate::session;
 use crate::state::Shared;
 
@@ -26,8 +26,10 @@ use crate::state::Shared;
 /// until the response is written (or handed to the session's own slot on upgrade). A
 /// connection still reading its head when a newer one needs the place is closed.
 pub async fn handle(mut stream: TcpStream, peer: SocketAddr, shared: Arc<Shared>, mut slot: Ticket) {
+    let hearing = slot.hearing();
+    let heard = move || hearing.heard();
     let req = tokio::select! {
-        r = read_head(&mut stream, shared.config.request_timeout) => match r {
+        r = read_head_heard(&mut stream, shared.config.request_timeout, &heard) => match r {
             Ok(r) => r,
             Err((code, why)) => return respond(&mut stream, code, "text/plain", why.as_bytes()).await,
         },

@@ -143,9 +143,15 @@ fn on_message(sh: &Shared, text: &str, addr: &BridgeAddress, lp: Loop) {
             if let Some(Some(frame)) = s.frames.get(k) {
                 browser::put_frame_u8("exec-camera", frame);
             }
-            // The prediction of the plan that runs (not of a plan made since).
+            // The prediction of the plan that runs (not of a plan made since), and where the
+            // camera differs from it.
             if let Some(f) = s.run.as_ref().and_then(|r| r.predicted(k)) {
                 browser::put_frame_u8("exec-predicted", f);
+                if let Some(Some(cam)) = s.frames.get(k)
+                    && let Some(d) = crate::execution::difference(cam, f)
+                {
+                    browser::put_frame_u8("exec-diff", &d);
+                }
             }
         }
     });
@@ -226,6 +232,9 @@ fn show_review(sh: &Shared, k: usize) -> String {
         let planned = s.review(k).map(|r| {
             if let Some(f) = s.run.as_ref().and_then(|run| run.predicted(k)) {
                 browser::put_frame_u8("exec-predicted", f);
+                if let Some(d) = frame.as_deref().and_then(|cam| crate::execution::difference(cam, f)) {
+                    browser::put_frame_u8("exec-diff", &d);
+                }
             }
             if let Some(t) = &r.target {
                 let t: Vec<u8> = t.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
@@ -786,6 +795,7 @@ pub fn section(sh: Shared) -> impl IntoView {
             <div class="views">
                 <figure><canvas id="exec-camera" class="view" width="192" height="192"></canvas><figcaption>"camera"</figcaption></figure>
                 <figure><canvas id="exec-predicted" class="view" width="192" height="192"></canvas><figcaption>"predicted"</figcaption></figure>
+                <figure><canvas id="exec-diff" class="view" width="192" height="192"></canvas><figcaption>"difference (x2)"</figcaption></figure>
                 <figure class:hidden=move || session.with(|s| s.result.is_none())><canvas id="exec-target" class="view" width="192" height="192"></canvas><figcaption>"target (review)"</figcaption></figure>
             </div>
             <div class="buttons" class:hidden=move || session.with(|s| s.result.is_none())>

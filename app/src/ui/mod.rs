@@ -245,6 +245,10 @@ impl Shared {
             None => "untrained (no training statistics)".into(),
         };
         let digest = scr_core::model::file::digest(&bytes);
+        // The first model loaded is the one shown large (and whose latents are plotted).
+        if self.live.plot_model.with_untracked(String::is_empty) {
+            self.live.plot_model.set(name.to_owned());
+        }
         self.live.bytes.write_value().insert(name.to_owned(), bytes);
         {
             let mut sim = self.live.sim.write_value();
@@ -317,6 +321,10 @@ impl Shared {
             && let Some(o) = m.overlay()
         {
             browser::draw_overlay(&id, o, cfg.resolution, self.live.show_forces.get_untracked());
+        }
+        // The selected model also in the large view (its drawn canvas, overlay included).
+        if self.live.plot_model.with_untracked(|p| *p == m.name) {
+            browser::copy_canvas(&id, "big-view");
         }
     }
 }

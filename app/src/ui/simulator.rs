@@ -216,7 +216,21 @@ fn model_views(sh: Shared) -> impl IntoView {
         let v: Vec<super::ModelInfo> = models.get().into_iter().filter(|m| m.visible).collect();
         v
     };
+    // The large view: the selected model's frame (click a small one, or "plot latents"), zoomed.
+    let zoom = RwSignal::new(2.0f64);
     view! {
+        <div class="live-area">
+        <figure class="big-view">
+            <canvas id="big-view" class="view big" width="384" height="384"
+                style=move || format!("width: {0}px; height: {0}px", (160.0 * zoom.get()).round())></canvas>
+            <figcaption><span id="big-view-name">{move || plot_model.get()}</span>" "
+                <select id="big-zoom" on:change=move |ev| zoom.set(event_target_value(&ev).parse().unwrap_or(2.0))>
+                    <option value="1.5">"zoom 1.5x"</option>
+                    <option value="2" selected>"zoom 2x"</option>
+                    <option value="3">"zoom 3x"</option>
+                </select>
+            </figcaption>
+        </figure>
         <div class="views">
             <For each=visible_models key=|m| m.name.clone() let:m>
                 {
@@ -235,7 +249,8 @@ fn model_views(sh: Shared) -> impl IntoView {
                     };
                     view! {
                         <figure>
-                            <canvas id=format!("view-{}", m.name) class="view" width="192" height="192"></canvas>
+                            <canvas id=format!("view-{}", m.name) class="view" width="192" height="192"
+                                title="click to show it large" on:click={ let n = m.name.clone(); move |_| plot_model.set(n.clone()) }></canvas>
                             <figcaption>{m.name.clone()}<br/><small>{m.summary.clone()}</small><br/>
                                 <small class="clock" title="simulated time since this model's last reset">"t = "<span id=format!("clock-{}", m.name)>{move || clock().to_string()}</span>" s"</small><br/>
                                 <button class="save-state" id=format!("save-{}", m.name) on:click=save>"save state"</button>
@@ -247,6 +262,7 @@ fn model_views(sh: Shared) -> impl IntoView {
                     }
                 }
             </For>
+        </div>
         </div>
     }
 }
